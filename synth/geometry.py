@@ -1,0 +1,249 @@
+"""Camera frames, projection, rigid transforms and rotations: the single owner of these conventions.
+
+Conventions (see DESIGN.md):
+
+- Camera frame: OpenCV (x right, y down, z forward). Poses map model to camera:
+  ``x_cam = R @ x_obj + t``, metres.
+- pyrender and MuJoCo cameras look down -z (OpenGL). :func:`opengl_camera_pose` is the only place
+  where one converts into the other.
+- Continuous image coordinates: ``(u, v) = (fx x/z + cx, fy y/z + cy)``; pixel ``(col, row)`` covers
+  ``[col, col + 1) x [row, row + 1)``, so its centre is at ``(col + 0.5, row + 0.5)``. This is the
+  convention of the renderers of bop_toolkit and pyrender with ``K`` used as-is (with it, bop19
+  visibility reproduces the official LM-O ``px_count_all``), and :func:`backproject_depth` uses the
+  same centres, so back-projected rendered depth lies exactly on the rendered surface.
+- Depth images are z-depth in metres (0 = no measurement); distance images hold the ray length.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# Flip of the y and z axes: OpenCV camera axes expressed in the OpenGL camera frame and vice versa.
+_CV_GL_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
+
+PIXEL_CENTER = 0.5  # offset of a pixel's centre from its integer corner, in pixels
+
+
+def _check_shape(name: str, a: np.ndarray, shape: tuple) -> None:
+    """Raise ValueError naming the expected and actual shape (``-1`` matches any size)."""
+    if a.ndim != len(shape) or any(s != -1 and s != d for s, d in zip(shape, a.shape, strict=True)):
+        exp = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} must have shape {exp}, got {tuple(a.shape)}")
+
+
+def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
+    """Pinhole intrinsics ``K``: (3, 3) float64, pixels."""
+    if not (np.isfinite([fx, fy, cx, cy]).all()):
+        raise ValueError(f"intrinsics must be finite, got fx={fx}, fy={fy}, cx={cx}, cy={cy}")
+    if fx <= 0 or fy <= 0:
+        raise ValueError(f"focal lengths must be positive, got fx={fx}, fy={fy}")
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
+
+
+def pose_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Homogeneous (4, 4) float64 transform from rotation (3, 3) and translation (3,) (metres)."""
+    R = np.asarray(R, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64).reshape(-1)
+    _check_shape("R", R, (3, 3))
+    _check_shape("t", t, (3,))
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = t
+    return T
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid (4, 4) transform."""
+    T = np.asarray(T, dtype=np.float64)
+    _check_shape("T", T, (4, 4))
+    Ti = np.eye(4)
+    Ti[:3, :3] = T[:3, :3].T
+    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return Ti
+
+
+def transform_points(R: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """``R @ p + t`` for points (N, 3) -> (N, 3), dtype of the points preserved where float."""
+    points = np.asarray(points)
+    _check_shape("points", points, (-1, 3))
+    out = points @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
+    return out.astype(points.dtype) if points.dtype.kind == "f" else out
+
+
+def opengl_camera_pose(R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
+    """Pose of a pyrender/MuJoCo (OpenGL, looks down -z) camera node in the world.
+
+    Args:
+        R_w2c: (3, 3) world-to-camera rotation, OpenCV camera frame.
+        t_w2c: (3,) world-to-camera translation, metres, OpenCV camera frame.
+
+    Returns:
+        (4, 4) float64 camera-to-world transform of the OpenGL camera. With ``R_w2c = I`` and
+        ``t_w2c = 0`` (the world *is* the OpenCV camera frame) this is ``diag(1, -1, -1, 1)``.
+    """
+    return invert_pose(pose_matrix(R_w2c, t_w2c)) @ _CV_GL_FLIP
+
+
+def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Project camera-frame points (N, 3) metres to continuous image coordinates (N, 2) pixels.
+
+    Points must be in front of the camera (z > 0); others yield inf/nan.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    _check_shape("points", points, (-1, 3))
+    _check_shape("K", np.asarray(K), (3, 3))
+    p = points @ np.asarray(K, dtype=np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return p[:, :2] / p[:, 2:3]
+
+
+def pixel_of(uv: np.ndarray) -> np.ndarray:
+    """Integer pixel (col, row) (N, 2) int64 containing continuous image coordinates (N, 2)."""
+    return np.floor(np.asarray(uv, dtype=np.float64)).astype(np.int64)
+
+
+def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """Per-pixel ray directions with z = 1: (H, W, 3) float64, OpenCV camera frame."""
+    K = np.asarray(K, dtype=np.float64)
+    _check_shape("K", K, (3, 3))
+    u = np.arange(width, dtype=np.float64) + PIXEL_CENTER
+    v = np.arange(height, dtype=np.float64) + PIXEL_CENTER
+    y = (v - K[1, 2]) / K[1, 1]
+    rays = np.empty((height, width, 3), dtype=np.float64)
+    rays[..., 0] = (u[None, :] - K[0, 2] - K[0, 1] * y[:, None]) / K[0, 0]
+    rays[..., 1] = y[:, None]
+    rays[..., 2] = 1.0
+    return rays
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Back-project a z-depth image to camera-frame points.
+
+    Args:
+        depth: (H, W) float, metres, 0 = no measurement.
+        K: (3, 3) intrinsics.
+        mask: optional (H, W) bool; only these pixels (and only valid depth) are returned.
+
+    Returns:
+        (N, 3) float32 points, metres, OpenCV camera frame, in row-major pixel order.
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
+    h, w = depth.shape
+    sel = depth > 0
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != depth.shape:
+            raise ValueError(f"mask must have the depth's shape {depth.shape}, got {mask.shape}")
+        sel &= mask
+    rows, cols = np.nonzero(sel)
+    z = depth[rows, cols].astype(np.float64)
+    K = np.asarray(K, dtype=np.float64)
+    y = (rows + PIXEL_CENTER - K[1, 2]) / K[1, 1]
+    x = (cols + PIXEL_CENTER - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.stack([x * z, y * z, z], axis=1).astype(np.float32)
+
+
+def depth_to_distance(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Convert z-depth (H, W) metres to distance along the pixel's ray (H, W) float64 metres."""
+    depth = np.asarray(depth, dtype=np.float64)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
+    rays = pixel_rays(K, depth.shape[1], depth.shape[0])
+    return depth * np.linalg.norm(rays, axis=2)
+
+
+# ---------------------------------------------------------------- rotations
+
+
+def axis_angle_to_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
+    """Rotation (3, 3) float64 of ``angle_rad`` radians about ``axis`` (3,), Rodrigues' formula."""
+    axis = np.asarray(axis, dtype=np.float64).reshape(3)
+    n = np.linalg.norm(axis)
+    if n == 0:
+        raise ValueError("rotation axis must be non-zero")
+    k = axis / n
+    Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
+    return np.eye(3) + np.sin(angle_rad) * Kx + (1 - np.cos(angle_rad)) * (Kx @ Kx)
+
+
+def random_rotation(rng: np.random.Generator) -> np.ndarray:
+    """Uniformly distributed rotation (3, 3) float64 (Shoemake's quaternion method)."""
+    u1, u2, u3 = rng.random(3)
+    q = np.array(
+        [
+            np.sqrt(1 - u1) * np.sin(2 * np.pi * u2),
+            np.sqrt(1 - u1) * np.cos(2 * np.pi * u2),
+            np.sqrt(u1) * np.sin(2 * np.pi * u3),
+            np.sqrt(u1) * np.cos(2 * np.pi * u3),
+        ]
+    )
+    return quaternion_to_matrix(q)
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation (3, 3) float64 from a quaternion (4,) in (x, y, z, w) order (normalised here)."""
+    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_to_quaternion_wxyz(R: np.ndarray) -> np.ndarray:
+    """Quaternion (4,) in MuJoCo's (w, x, y, z) order from a rotation (3, 3)."""
+    R = np.asarray(R, dtype=np.float64)
+    _check_shape("R", R, (3, 3))
+    tr = np.trace(R)
+    if tr > 0:
+        s = np.sqrt(tr + 1.0) * 2
+        q = [0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s]
+    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
+        s = np.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2]) * 2
+        q = [(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s]
+    elif R[1, 1] > R[2, 2]:
+        s = np.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2]) * 2
+        q = [(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s]
+    else:
+        s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
+        q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
+    q = np.array(q)
+    return q / np.linalg.norm(q)
+
+
+def quaternion_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation (3, 3) from a quaternion (4,) in MuJoCo's (w, x, y, z) order."""
+    w, x, y, z = np.asarray(q, dtype=np.float64)
+    return quaternion_to_matrix(np.array([x, y, z, w]))
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Angle (degrees) of the relative rotation ``R_a R_b^T``."""
+    c = (np.trace(np.asarray(R_a) @ np.asarray(R_b).T) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def look_at_w2c(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera ``(R_w2c (3, 3), t_w2c (3,))`` of an OpenCV camera at ``eye`` looking at ``target``.
+
+    The camera's -y axis (image up) is aligned as closely as possible with ``up`` (world frame).
+    """
+    eye = np.asarray(eye, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    z = target - eye
+    if np.linalg.norm(z) == 0:
+        raise ValueError("camera eye and target coincide")
+    z /= np.linalg.norm(z)
+    up = np.asarray(up, dtype=np.float64)
+    x = np.cross(z, up)  # OpenCV: x = y * z with y (image down) close to -up
+    if np.linalg.norm(x) < 1e-9:  # looking straight along up: pick any perpendicular
+        x = np.cross(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R_c2w = np.stack([x, y, z], axis=1)
+    R_w2c = R_c2w.T
+    return R_w2c, -R_w2c @ eye
