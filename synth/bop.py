@@ -1,0 +1,469 @@
+"""BOP dataset format: reader and writer of the on-disk layout.
+
+Follows https://github.com/thodan/bop_toolkit/blob/master/docs/bop_datasets_format.md so that
+existing tools read our output unchanged, and reads any BOP dataset (LM, LM-O, YCB-V, ...) too.
+On disk poses, model coordinates and depth (times ``depth_scale``) are millimetres; everything this
+module returns is metres (conversion through :mod:`synth.units`, here and nowhere else).
+
+Writes are atomic (temporary file + ``os.replace``) so a killed run never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from synth.units import MM_PER_M
+
+# ------------------------------------------------------------------ low-level atomic I/O
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _fmt_json(obj: object) -> str:
+    return json.dumps(obj, indent=1, sort_keys=False) + "\n"
+
+
+def write_json(path: str | os.PathLike, obj: object) -> None:
+    """Write a JSON file atomically, with the indentation bop_toolkit uses (stable bytes)."""
+    atomic_write_bytes(path, _fmt_json(obj).encode("utf-8"))
+
+
+def read_json(path: str | os.PathLike) -> object:
+    """Read a JSON file; a missing or malformed file raises ValueError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"missing BOP file: {path}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+
+
+def _encode_png(img: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise ValueError(f"could not encode PNG from array of shape {img.shape} dtype {img.dtype}")
+    return buf.tobytes()
+
+
+def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95) -> None:
+    """Write an RGB image (H, W, 3) uint8; format from the suffix (.png or .jpg)."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
+        raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    bgr = np.ascontiguousarray(rgb[..., ::-1])
+    if str(path).lower().endswith((".jpg", ".jpeg")):
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpg_quality])
+        if not ok:
+            raise ValueError("could not encode JPEG")
+        atomic_write_bytes(path, buf.tobytes())
+    else:
+        atomic_write_bytes(path, _encode_png(bgr))
+
+
+def read_rgb(path: str | os.PathLike) -> np.ndarray:
+    """Read an RGB image as (H, W, 3) uint8 (a grey image is expanded to 3 channels)."""
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"could not read image {path} (missing or corrupt)")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: float) -> None:
+    """Write z-depth (H, W) float metres as a BOP uint16 PNG: ``value * depth_scale`` = mm.
+
+    Raises ValueError when a depth does not fit in uint16 at this ``depth_scale``.
+    """
+    depth_m = np.asarray(depth_m)
+    if depth_m.ndim != 2:
+        raise ValueError(f"depth must have shape (H, W), got {depth_m.shape}")
+    if not np.isfinite(depth_m).all() or (depth_m < 0).any():
+        raise ValueError(f"{path}: depth contains NaN, inf or negative values")
+    q = np.round(depth_m.astype(np.float64) * MM_PER_M / depth_scale)
+    if q.max(initial=0) > 65535:
+        raise ValueError(
+            f"{path}: depth {depth_m.max():.3f} m does not fit uint16 with depth_scale {depth_scale}; "
+            "raise depth_scale"
+        )
+    atomic_write_bytes(path, _encode_png(q.astype(np.uint16)))
+
+
+def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
+    """Read a BOP depth PNG as z-depth (H, W) float32 metres (0 = no measurement)."""
+    d = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
+    if d is None:
+        raise ValueError(f"could not read depth image {path} (missing or corrupt)")
+    return (d.astype(np.float64) * (depth_scale / MM_PER_M)).astype(np.float32)
+
+
+def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
+    """Write a binary mask (H, W) bool as an 8-bit PNG with values 0/255 (BOP convention)."""
+    mask = np.asarray(mask)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must have shape (H, W), got {mask.shape}")
+    atomic_write_bytes(path, _encode_png(mask.astype(bool).astype(np.uint8) * 255))
+
+
+def read_mask(path: str | os.PathLike) -> np.ndarray:
+    """Read a BOP mask PNG as (H, W) bool."""
+    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if m is None:
+        raise ValueError(f"could not read mask {path} (missing or corrupt)")
+    return m > 127
+
+
+def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray]) -> None:
+    """Write float32 (H, W) channels to one ZIP-compressed OpenEXR file, atomically."""
+    import OpenEXR
+
+    chans = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    with OpenEXR.File(header, chans) as f:
+        f.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """Read all channels of an OpenEXR file as float32 (H, W) arrays."""
+    import OpenEXR
+
+    if not Path(path).is_file():
+        raise ValueError(f"missing EXR file: {path}")
+    with OpenEXR.File(str(path)) as f:
+        return {k: np.array(c.pixels, dtype=np.float32) for k, c in f.channels().items()}
+
+
+# ------------------------------------------------------------------ records
+
+
+@dataclass(frozen=True)
+class FrameCamera:
+    """Camera of one frame (``scene_camera.json`` entry), in metres.
+
+    Attributes:
+        K: (3, 3) float64 intrinsics, pixels.
+        depth_scale: multiply a depth PNG value by this to get millimetres.
+        R_w2c: (3, 3) float64 world-to-camera rotation, or None when not stored.
+        t_w2c: (3,) float64 world-to-camera translation in metres, or None.
+        width, height: image size in pixels when stored (our extension), else None.
+    """
+
+    K: np.ndarray
+    depth_scale: float = 1.0
+    R_w2c: np.ndarray | None = None
+    t_w2c: np.ndarray | None = None
+    width: int | None = None
+    height: int | None = None
+
+
+@dataclass(frozen=True)
+class GTPose:
+    """One annotated object instance (``scene_gt.json`` entry): model-to-camera R (3, 3), t (3,) metres."""
+
+    obj_id: int
+    R: np.ndarray
+    t: np.ndarray
+
+
+@dataclass(frozen=True)
+class GTInfo:
+    """One ``scene_gt_info.json`` entry. Boxes are (x, y, w, h) pixels; -1 when not visible."""
+
+    bbox_obj: tuple[int, int, int, int]
+    bbox_visib: tuple[int, int, int, int]
+    px_count_all: int
+    px_count_valid: int
+    px_count_visib: int
+    visib_fract: float
+
+
+@dataclass(frozen=True)
+class ModelInfo:
+    """One ``models_info.json`` entry converted to metres.
+
+    Attributes:
+        diameter: metres.
+        min_xyz, size_xyz: (3,) float64 metres.
+        symmetries_discrete: tuple of (4, 4) float64 transforms, translation in metres.
+        symmetries_continuous: tuple of (axis (3,), offset (3,) metres) pairs.
+    """
+
+    diameter: float
+    min_xyz: np.ndarray
+    size_xyz: np.ndarray
+    symmetries_discrete: tuple[np.ndarray, ...] = ()
+    symmetries_continuous: tuple[tuple[np.ndarray, np.ndarray], ...] = ()
+
+    @property
+    def is_symmetric(self) -> bool:
+        return bool(self.symmetries_discrete or self.symmetries_continuous)
+
+
+def _floats(v: object, n: int, where: str) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64).reshape(-1)
+    if a.size != n or not np.isfinite(a).all():
+        raise ValueError(f"{where}: expected {n} finite numbers, got {v!r}")
+    return a
+
+
+# ------------------------------------------------------------------ scene files
+
+
+def load_scene_camera(path: str | os.PathLike) -> dict[int, FrameCamera]:
+    """Read ``scene_camera.json`` -> {im_id: FrameCamera} (metres)."""
+    raw = read_json(path)
+    out = {}
+    for k, v in raw.items():
+        where = f"{path}: frame {k}"
+        if "cam_K" not in v:
+            raise ValueError(f"{where}: missing 'cam_K'")
+        R = _floats(v["cam_R_w2c"], 9, where + " cam_R_w2c").reshape(3, 3) if "cam_R_w2c" in v else None
+        t = _floats(v["cam_t_w2c"], 3, where + " cam_t_w2c") / MM_PER_M if "cam_t_w2c" in v else None
+        out[int(k)] = FrameCamera(
+            K=_floats(v["cam_K"], 9, where + " cam_K").reshape(3, 3),
+            depth_scale=float(v.get("depth_scale", 1.0)),
+            R_w2c=R,
+            t_w2c=t,
+            width=int(v["width"]) if "width" in v else None,
+            height=int(v["height"]) if "height" in v else None,
+        )
+    return dict(sorted(out.items()))
+
+
+def scene_camera_json(cams: dict[int, FrameCamera]) -> dict:
+    """Inverse of :func:`load_scene_camera`: the JSON-ready dict (mm)."""
+    out = {}
+    for im_id, c in sorted(cams.items()):
+        e: dict = {"cam_K": [float(x) for x in np.asarray(c.K).reshape(-1)], "depth_scale": float(c.depth_scale)}
+        if c.R_w2c is not None:
+            e["cam_R_w2c"] = [float(x) for x in np.asarray(c.R_w2c).reshape(-1)]
+            e["cam_t_w2c"] = [float(x) for x in np.asarray(c.t_w2c).reshape(-1) * MM_PER_M]
+        if c.width is not None:
+            e["width"], e["height"] = int(c.width), int(c.height)
+        out[str(im_id)] = e
+    return out
+
+
+def load_scene_gt(path: str | os.PathLike) -> dict[int, list[GTPose]]:
+    """Read ``scene_gt.json`` -> {im_id: [GTPose, ...]} (translations in metres)."""
+    raw = read_json(path)
+    out = {}
+    for k, lst in raw.items():
+        poses = []
+        for i, e in enumerate(lst):
+            where = f"{path}: frame {k} instance {i}"
+            for key in ("obj_id", "cam_R_m2c", "cam_t_m2c"):
+                if key not in e:
+                    raise ValueError(f"{where}: missing '{key}'")
+            poses.append(
+                GTPose(
+                    obj_id=int(e["obj_id"]),
+                    R=_floats(e["cam_R_m2c"], 9, where + " cam_R_m2c").reshape(3, 3),
+                    t=_floats(e["cam_t_m2c"], 3, where + " cam_t_m2c") / MM_PER_M,
+                )
+            )
+        out[int(k)] = poses
+    return dict(sorted(out.items()))
+
+
+def scene_gt_json(gt: dict[int, list[GTPose]]) -> dict:
+    """Inverse of :func:`load_scene_gt` (mm)."""
+    return {
+        str(im_id): [
+            {
+                "cam_R_m2c": [float(x) for x in np.asarray(p.R).reshape(-1)],
+                "cam_t_m2c": [float(x) for x in np.asarray(p.t).reshape(-1) * MM_PER_M],
+                "obj_id": int(p.obj_id),
+            }
+            for p in poses
+        ]
+        for im_id, poses in sorted(gt.items())
+    }
+
+
+def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
+    """Read ``scene_gt_info.json`` -> {im_id: [GTInfo, ...]} in the order of ``scene_gt.json``."""
+    raw = read_json(path)
+    out = {}
+    for k, lst in raw.items():
+        infos = []
+        for i, e in enumerate(lst):
+            try:
+                infos.append(
+                    GTInfo(
+                        bbox_obj=tuple(int(x) for x in e["bbox_obj"]),
+                        bbox_visib=tuple(int(x) for x in e["bbox_visib"]),
+                        px_count_all=int(e["px_count_all"]),
+                        px_count_valid=int(e["px_count_valid"]),
+                        px_count_visib=int(e["px_count_visib"]),
+                        visib_fract=float(e["visib_fract"]),
+                    )
+                )
+            except KeyError as err:
+                raise ValueError(f"{path}: frame {k} instance {i}: missing {err}") from None
+        out[int(k)] = infos
+    return dict(sorted(out.items()))
+
+
+def scene_gt_info_json(info: dict[int, list[GTInfo]]) -> dict:
+    """Inverse of :func:`load_scene_gt_info`."""
+    return {
+        str(im_id): [
+            {
+                "bbox_obj": [int(x) for x in g.bbox_obj],
+                "bbox_visib": [int(x) for x in g.bbox_visib],
+                "px_count_all": int(g.px_count_all),
+                "px_count_valid": int(g.px_count_valid),
+                "px_count_visib": int(g.px_count_visib),
+                "visib_fract": float(g.visib_fract),
+            }
+            for g in lst
+        ]
+        for im_id, lst in sorted(info.items())
+    }
+
+
+def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
+    """Read ``models_info.json`` -> {obj_id: ModelInfo} (metres)."""
+    raw = read_json(path)
+    out = {}
+    for k, e in raw.items():
+        where = f"{path}: object {k}"
+        try:
+            disc = tuple(
+                _disc_to_m(_floats(s, 16, where + " symmetries_discrete").reshape(4, 4))
+                for s in e.get("symmetries_discrete", [])
+            )
+            cont = tuple(
+                (_floats(s["axis"], 3, where + " axis"), _floats(s["offset"], 3, where + " offset") / MM_PER_M)
+                for s in e.get("symmetries_continuous", [])
+            )
+            out[int(k)] = ModelInfo(
+                diameter=float(e["diameter"]) / MM_PER_M,
+                min_xyz=np.array([e["min_x"], e["min_y"], e["min_z"]], dtype=np.float64) / MM_PER_M,
+                size_xyz=np.array([e["size_x"], e["size_y"], e["size_z"]], dtype=np.float64) / MM_PER_M,
+                symmetries_discrete=disc,
+                symmetries_continuous=cont,
+            )
+        except KeyError as err:
+            raise ValueError(f"{where}: missing {err}") from None
+    return dict(sorted(out.items()))
+
+
+def _disc_to_m(T: np.ndarray) -> np.ndarray:
+    T = T.copy()
+    T[:3, 3] /= MM_PER_M
+    return T
+
+
+# ------------------------------------------------------------------ dataset / scene views
+
+
+def _image_path(folder: Path, im_id: int) -> Path | None:
+    for ext in (".png", ".jpg", ".jpeg", ".tif"):
+        p = folder / f"{im_id:06d}{ext}"
+        if p.exists():
+            return p
+    return None
+
+
+class BopScene:
+    """One scene folder ``<split>/SSSSSS`` of a BOP dataset (lazy image reading)."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        if not self.path.is_dir():
+            raise ValueError(f"scene folder not found: {self.path}")
+        self.scene_id = int(self.path.name)
+        self.camera = load_scene_camera(self.path / "scene_camera.json")
+        gt_path = self.path / "scene_gt.json"
+        self.gt = load_scene_gt(gt_path) if gt_path.exists() else {}
+        info_path = self.path / "scene_gt_info.json"
+        self.gt_info = load_scene_gt_info(info_path) if info_path.exists() else {}
+
+    @property
+    def image_ids(self) -> list[int]:
+        return sorted(self.camera)
+
+    def rgb_path(self, im_id: int) -> Path | None:
+        return _image_path(self.path / "rgb", im_id) or _image_path(self.path / "gray", im_id)
+
+    def depth_path(self, im_id: int) -> Path | None:
+        return _image_path(self.path / "depth", im_id)
+
+    def rgb(self, im_id: int) -> np.ndarray:
+        p = self.rgb_path(im_id)
+        if p is None:
+            raise ValueError(f"{self.path}: no rgb image for frame {im_id}")
+        return read_rgb(p)
+
+    def depth(self, im_id: int) -> np.ndarray | None:
+        """Sensor z-depth (H, W) float32 metres, or None when the frame has no depth image."""
+        p = self.depth_path(im_id)
+        return None if p is None else read_depth(p, self.camera[im_id].depth_scale)
+
+    def mask(self, im_id: int, gt_index: int, visible: bool = True) -> np.ndarray:
+        folder = "mask_visib" if visible else "mask"
+        return read_mask(self.path / folder / f"{im_id:06d}_{gt_index:06d}.png")
+
+
+class BopDataset:
+    """A BOP dataset root: ``models/``, optional ``models_eval/``, and split folders of scenes."""
+
+    def __init__(self, root: str | os.PathLike):
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise ValueError(f"dataset folder not found: {self.root}")
+
+    def models_dir(self, eval_models: bool = False) -> Path:
+        """``models_eval/`` when asked for and present (as bop_toolkit scores on it), else ``models/``."""
+        if eval_models and (self.root / "models_eval" / "models_info.json").exists():
+            return self.root / "models_eval"
+        return self.root / "models"
+
+    def models_info(self, eval_models: bool = False) -> dict[int, ModelInfo]:
+        return load_models_info(self.models_dir(eval_models) / "models_info.json")
+
+    def model_path(self, obj_id: int, eval_models: bool = False) -> Path:
+        return self.models_dir(eval_models) / f"obj_{obj_id:06d}.ply"
+
+    def splits(self) -> list[str]:
+        return sorted(
+            p.name for p in self.root.iterdir() if p.is_dir() and any(_is_scene_dir(q) for q in p.iterdir())
+        )
+
+    def scene_ids(self, split: str) -> list[int]:
+        d = self.root / split
+        if not d.is_dir():
+            raise ValueError(f"split {split!r} not found in {self.root}; available: {self.splits()}")
+        return sorted(int(p.name) for p in d.iterdir() if _is_scene_dir(p))
+
+    def scene(self, split: str, scene_id: int) -> BopScene:
+        return BopScene(self.root / split / f"{scene_id:06d}")
+
+
+def _is_scene_dir(p: Path) -> bool:
+    return p.is_dir() and p.name.isdigit() and (p / "scene_camera.json").exists()

@@ -1,0 +1,73 @@
+"""The camera-frame conventions owner: projection, back-projection, OpenCV<->OpenGL, rotations."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from synth import geometry as g
+
+K = g.intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+
+
+def test_backproject_inverts_projection_at_pixel_centres():
+    depth = np.zeros((480, 640), np.float32)
+    depth[100, 200] = 1.25
+    p = g.backproject_depth(depth, K)
+    assert p.shape == (1, 3)
+    uv = g.project_points(p, K)
+    np.testing.assert_allclose(uv[0], [200.5, 100.5], atol=1e-4)
+    np.testing.assert_array_equal(g.pixel_of(uv)[0], [200, 100])
+
+
+def test_depth_to_distance_is_ray_length():
+    depth = np.full((4, 6), 2.0)
+    kk = g.intrinsics_matrix(10.0, 10.0, 3.0, 2.0)
+    dist = g.depth_to_distance(depth, kk)
+    x = (0 + 0.5 - 3.0) / 10.0
+    y = (0 + 0.5 - 2.0) / 10.0
+    assert dist[0, 0] == pytest.approx(2.0 * np.sqrt(1 + x * x + y * y))
+    pts = g.backproject_depth(depth.astype(np.float32), kk)
+    np.testing.assert_allclose(np.linalg.norm(pts, axis=1), dist.reshape(-1), rtol=1e-6)
+
+
+def test_opengl_camera_pose_flips_y_and_z():
+    T = g.opengl_camera_pose(np.eye(3), np.zeros(3))
+    np.testing.assert_array_equal(T, np.diag([1.0, -1.0, -1.0, 1.0]))
+    # A point in front of an OpenCV camera (z > 0) is at negative z in the OpenGL camera frame.
+    R, t = g.look_at_w2c([0.0, -1.0, 0.5], [0.0, 0.0, 0.0])
+    T_gl = g.opengl_camera_pose(R, t)
+    p_world = np.array([0.0, 0.0, 0.0, 1.0])
+    p_gl = g.invert_pose(T_gl) @ p_world
+    p_cv = g.pose_matrix(R, t) @ p_world
+    np.testing.assert_allclose(p_gl[:3], p_cv[:3] * [1, -1, -1], atol=1e-12)
+
+
+def test_look_at_keeps_world_up_at_image_top():
+    R, t = g.look_at_w2c([1.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(g.transform_points(R, t, np.zeros((1, 3)))[0], [0, 0, np.sqrt(2)], atol=1e-12)
+    above = g.transform_points(R, t, np.array([[0.0, 0.0, 0.1]]))[0]
+    assert above[1] < 0  # image y points down, so a point above the target is at negative y
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0)
+
+
+def test_rotations_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        R = g.random_rotation(rng)
+        np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+        q = g.matrix_to_quaternion_wxyz(R)
+        np.testing.assert_allclose(g.quaternion_wxyz_to_matrix(q), R, atol=1e-12)
+    Rz = g.axis_angle_to_matrix([0, 0, 1], np.pi / 2)
+    np.testing.assert_allclose(Rz @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    assert g.rotation_angle_deg(Rz, np.eye(3)) == pytest.approx(90.0)
+
+
+def test_bad_inputs_name_the_problem():
+    with pytest.raises(ValueError, match="focal lengths must be positive"):
+        g.intrinsics_matrix(-1.0, 500.0, 320.0, 240.0)
+    with pytest.raises(ValueError, match=r"points must have shape \(N, 3\), got \(4, 2\)"):
+        g.project_points(np.zeros((4, 2)), K)
+    with pytest.raises(ValueError, match="mask must have the depth's shape"):
+        g.backproject_depth(np.ones((3, 3)), K, mask=np.ones((2, 2), bool))
