@@ -1,0 +1,335 @@
+"""Scene configs: YAML files loaded into frozen dataclasses, validated on load.
+
+Unknown keys and out-of-range values raise :class:`ConfigError` (a ``ValueError``) whose message
+names the key (dotted path), the value and what is allowed. Library code never reads environment
+variables; the CLI passes overrides (``--seed``, ``--split``) explicitly.
+
+Lengths are metres, angles degrees *in the YAML* (named ``*_deg``) and radians in code.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Union, get_args, get_origin, get_type_hints
+
+import numpy as np
+import yaml
+
+from synth.geometry import intrinsics_matrix
+
+
+class ConfigError(ValueError):
+    """A config value is unknown, malformed or out of range."""
+
+
+# Camera intrinsics presets (fx, fy, cx, cy, width, height) -- the real values of DESIGN.md.
+CAMERA_PRESETS: dict[str, tuple[float, float, float, float, int, int]] = {
+    "linemod": (572.4114, 573.57043, 325.2611, 242.04899, 640, 480),
+    "ycbv_uw": (1066.778, 1067.487, 312.9869, 241.3109, 640, 480),
+    "ycbv_cmu": (1077.836, 1078.189, 323.7872, 279.6921, 640, 480),
+    "tudl": (515.0, 515.0, 321.566, 214.08, 640, 480),
+    "real275": (591.0125, 590.16775, 322.525, 244.11084, 640, 480),
+    "camera25": (577.5, 577.5, 319.5, 239.5, 640, 480),
+}
+
+
+def _rng(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False):
+    """Field metadata: numeric range check (applies to each element of a tuple)."""
+    return {"range": (lo, hi, strict_lo)}
+
+
+def _choice(*allowed: str):
+    return {"choices": allowed}
+
+
+@dataclass(frozen=True)
+class AssetsConfig:
+    """Which object library the scene draws from (see :func:`synth.assets.load_library`)."""
+
+    source: str = field(default="builtin", metadata=_choice("builtin", "bop", "category", "files"))
+    path: str | None = None  # BOP models/ folder, or a folder/glob of mesh files for 'files'
+    obj_ids: tuple[int, ...] | None = None
+    categories: tuple[str, ...] | None = None
+    instances_per_category: int = field(default=1, metadata=_rng(1, 10000))
+    unit: str = field(default="mm", metadata=_choice("mm", "m", "cm"))
+    seed: int = field(default=0, metadata=_rng(0))
+
+
+@dataclass(frozen=True)
+class ObjectsConfig:
+    """How many library objects per scene: annotated targets and un-annotated distractors."""
+
+    targets: tuple[int, int] = field(default=(3, 3), metadata=_rng(0, 64))
+    distractors: tuple[int, int] = field(default=(0, 0), metadata=_rng(0, 64))
+    repeat_targets: bool = False  # allow the same object twice in one scene
+
+
+@dataclass(frozen=True)
+class WorkspaceConfig:
+    kind: str = field(default="table", metadata=_choice("table", "bin"))
+    half_extent: tuple[float, float] = field(default=(0.25, 0.25), metadata=_rng(0.02, 10.0))
+    wall_height: float = field(default=0.12, metadata=_rng(0.01, 2.0))
+    color: tuple[float, float, float] = field(default=(0.55, 0.5, 0.45), metadata=_rng(0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    timestep: float = field(default=0.002, metadata=_rng(1e-4, 0.02))
+    max_time_s: float = field(default=4.0, metadata=_rng(0.1, 60.0))
+    lin_vel_tol: float = field(default=0.005, metadata=_rng(0.0, 1.0, strict_lo=True))
+    ang_vel_tol: float = field(default=0.05, metadata=_rng(0.0, 10.0, strict_lo=True))
+    friction: float = field(default=0.8, metadata=_rng(0.0, 5.0))
+    drop_height: tuple[float, float] = field(default=(0.05, 0.35), metadata=_rng(0.0, 5.0))
+
+
+@dataclass(frozen=True)
+class IntrinsicsConfig:
+    """A named preset (optionally rescaled to ``width`` x ``height``) or explicit fx, fy, cx, cy."""
+
+    preset: str | None = field(default="linemod", metadata=_choice(*CAMERA_PRESETS))
+    fx: float | None = field(default=None, metadata=_rng(0.0, None, strict_lo=True))
+    fy: float | None = field(default=None, metadata=_rng(0.0, None, strict_lo=True))
+    cx: float | None = None
+    cy: float | None = None
+    width: int | None = field(default=None, metadata=_rng(8, 8192))
+    height: int | None = field(default=None, metadata=_rng(8, 8192))
+
+    def resolve(self) -> tuple[np.ndarray, int, int, str]:
+        """``(K (3, 3), width, height, preset name or 'custom')``."""
+        explicit = [self.fx, self.fy, self.cx, self.cy]
+        if self.preset is None or any(v is not None for v in explicit):
+            if any(v is None for v in explicit) or self.width is None or self.height is None:
+                raise ConfigError(
+                    "camera.intrinsics: explicit intrinsics need all of fx, fy, cx, cy, width, height "
+                    f"(got fx={self.fx}, fy={self.fy}, cx={self.cx}, cy={self.cy}, width={self.width}, "
+                    f"height={self.height}); or give a preset: {sorted(CAMERA_PRESETS)}"
+                )
+            fx, fy, cx, cy, w, h, name = self.fx, self.fy, self.cx, self.cy, self.width, self.height, "custom"
+        else:
+            fx, fy, cx, cy, w0, h0 = CAMERA_PRESETS[self.preset]
+            w, h = self.width or w0, self.height or h0
+            sx, sy = w / w0, h / h0
+            fx, fy, cx, cy, name = fx * sx, fy * sy, cx * sx, cy * sy, self.preset
+        if not (0 <= cx <= w and 0 <= cy <= h):
+            raise ConfigError(
+                f"camera.intrinsics: principal point ({cx}, {cy}) lies outside the {w}x{h} image"
+            )
+        return intrinsics_matrix(fx, fy, cx, cy), int(w), int(h), name
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Camera placement on a shell around the workspace centre, plus intrinsics."""
+
+    intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
+    distance: tuple[float, float] = field(default=(0.5, 1.0), metadata=_rng(0.05, 20.0))
+    elevation_deg: tuple[float, float] = field(default=(25.0, 80.0), metadata=_rng(1.0, 89.9))
+    azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=_rng(-360.0, 720.0))
+    lookat_jitter: float = field(default=0.05, metadata=_rng(0.0, 1.0))
+    inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=_rng(-180.0, 180.0))
+
+
+@dataclass(frozen=True)
+class AnnotationConfig:
+    visib_delta_mm: float = field(default=15.0, metadata=_rng(0.0, 1000.0, strict_lo=True))
+    min_visib_fract: float = field(default=0.0, metadata=_rng(0.0, 1.0))
+
+
+@dataclass(frozen=True)
+class OutputConfig:
+    depth_scale: float = field(default=0.1, metadata=_rng(0.0, 100.0, strict_lo=True))
+    rgb_format: str = field(default="png", metadata=_choice("png", "jpg"))
+    write_exr: bool = True
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """A whole generation config (one YAML file)."""
+
+    name: str = "unnamed"
+    split: str = "train"
+    seed: int = field(default=0, metadata=_rng(0))
+    num_scenes: int = field(default=2, metadata=_rng(1, 10_000_000))
+    frames_per_scene: int = field(default=2, metadata=_rng(1, 10_000))
+    assets: AssetsConfig = field(default_factory=AssetsConfig)
+    objects: ObjectsConfig = field(default_factory=ObjectsConfig)
+    workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    lighting: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.lighting
+    sensor: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.sensors
+    annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
+    output: OutputConfig = field(default_factory=OutputConfig)
+    background: tuple[float, float, float] = field(default=(0.3, 0.3, 0.3), metadata=_rng(0.0, 1.0))
+
+    def to_dict(self) -> dict:
+        """Plain-data form (tuples as lists), for manifests and round trips through :func:`config_from_dict`."""
+        return _to_plain(self)
+
+
+# ------------------------------------------------------------------ generic validating builder
+
+
+def _to_plain(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, Mapping):
+        return {str(k): _to_plain(v) for k, v in obj.items()}
+    if isinstance(obj, tuple | list):
+        return [_to_plain(v) for v in obj]
+    return obj
+
+
+def _freeze(v: Any) -> Any:
+    if isinstance(v, Mapping):
+        return types.MappingProxyType({str(k): _freeze(x) for k, x in v.items()})
+    if isinstance(v, list | tuple):
+        return tuple(_freeze(x) for x in v)
+    return v
+
+
+def _check_number(key: str, v: Any, want_int: bool) -> float | int:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise ConfigError(f"{key}: expected {'an integer' if want_int else 'a number'}, got {v!r}")
+    if isinstance(v, float) and not math.isfinite(v):
+        raise ConfigError(f"{key}: value {v!r} is not finite; allowed: a finite number")
+    if want_int and not float(v).is_integer():
+        raise ConfigError(f"{key}: expected an integer, got {v!r}")
+    return int(v) if want_int else float(v)
+
+
+def _coerce(key: str, tp: Any, v: Any, meta: Mapping) -> Any:
+    origin, args = get_origin(tp), get_args(tp)
+    if origin in (Union, types.UnionType):
+        if v is None and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(key, inner[0], v, meta)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(v, Mapping):
+            raise ConfigError(f"{key}: expected a mapping of {[f.name for f in dataclasses.fields(tp)]}, got {v!r}")
+        return _build(tp, v, key)
+    if tp is Mapping or origin is Mapping or (origin is not None and issubclass(origin, Mapping)):
+        if not isinstance(v, Mapping):
+            raise ConfigError(f"{key}: expected a mapping, got {v!r}")
+        _check_finite_tree(key, v)
+        return _freeze(v)
+    if origin is tuple:
+        if not isinstance(v, list | tuple):
+            v = [v, v] if len(args) == 2 and args[1] is not Ellipsis else [v]
+        if args and args[-1] is Ellipsis:
+            items = [_coerce(f"{key}[{i}]", args[0], x, meta) for i, x in enumerate(v)]
+        else:
+            if len(v) != len(args):
+                raise ConfigError(f"{key}: expected {len(args)} values, got {len(v)} ({v!r})")
+            items = [_coerce(f"{key}[{i}]", a, x, meta) for i, (a, x) in enumerate(zip(args, v, strict=True))]
+        if len(args) == 2 and args[1] is not Ellipsis and args[0] in (int, float) and items[0] > items[1]:
+            raise ConfigError(f"{key}: range {list(v)} has min > max; allowed: [min, max] with min <= max")
+        return tuple(items)
+    if tp is bool:
+        if not isinstance(v, bool):
+            raise ConfigError(f"{key}: expected true or false, got {v!r}")
+        return v
+    if tp in (int, float):
+        x = _check_number(key, v, tp is int)
+        lo, hi, strict_lo = meta.get("range", (None, None, False))
+        if lo is not None and (x < lo or (strict_lo and x == lo)):
+            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: {'>' if strict_lo else '>='} {lo}")
+        if hi is not None and x > hi:
+            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: <= {hi}")
+        return x
+    if tp is str:
+        if not isinstance(v, str):
+            raise ConfigError(f"{key}: expected a string, got {v!r}")
+        choices = meta.get("choices")
+        if choices and v not in choices:
+            raise ConfigError(f"{key}: unknown value {v!r}; allowed: {list(choices)}")
+        return v
+    raise TypeError(f"unsupported config type {tp} at {key}")  # programming error
+
+
+def _check_finite_tree(key: str, v: Any) -> None:
+    if isinstance(v, Mapping):
+        for k, x in v.items():
+            _check_finite_tree(f"{key}.{k}", x)
+    elif isinstance(v, list | tuple):
+        for i, x in enumerate(v):
+            _check_finite_tree(f"{key}[{i}]", x)
+    elif isinstance(v, float) and not math.isfinite(v):
+        raise ConfigError(f"{key}: value {v!r} is not finite; allowed: a finite number")
+
+
+def _build(cls: type, data: Mapping, prefix: str = "") -> Any:
+    hints = get_type_hints(cls)
+    names = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(map(str, data)) - set(names))
+    if unknown:
+        where = f"{prefix}." if prefix else ""
+        raise ConfigError(f"unknown config key {where}{unknown[0]!r}; allowed keys{' in ' + prefix if prefix else ''}: "
+                          f"{sorted(names)}")
+    kwargs = {}
+    for name, value in data.items():
+        key = f"{prefix}.{name}" if prefix else str(name)
+        kwargs[name] = _coerce(key, hints[name], value, names[name].metadata)
+    return cls(**kwargs)
+
+
+def config_from_dict(data: Mapping) -> SceneConfig:
+    """Build and validate a :class:`SceneConfig` from a plain mapping (e.g. parsed YAML)."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
+    cfg = _build(SceneConfig, data)
+    cfg.camera.intrinsics.resolve()  # fail early on inconsistent intrinsics
+    lo, hi = cfg.objects.targets
+    if hi == 0 and cfg.objects.distractors[1] == 0:
+        raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")
+    _validate_plugins(cfg)
+    return cfg
+
+
+def _validate_plugins(cfg: SceneConfig) -> None:
+    """Let the owners of the ``lighting`` and ``sensor`` sections validate them (when present)."""
+    try:
+        from synth import lighting
+    except ImportError:  # pragma: no cover - module lands separately
+        lighting = None
+    if lighting is not None and hasattr(lighting, "validate_config"):
+        try:
+            lighting.validate_config(dict(cfg.lighting))
+        except ValueError as e:
+            raise ConfigError(f"lighting: {e}") from None
+    try:
+        from synth import sensors
+    except ImportError:  # pragma: no cover
+        sensors = None
+    if sensors is not None and hasattr(sensors, "validate_config"):
+        try:
+            sensors.validate_config(_to_plain(cfg.sensor))
+        except ValueError as e:
+            raise ConfigError(f"sensor: {e}") from None
+
+
+def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) -> SceneConfig:
+    """Load a YAML scene config; ``overrides`` (e.g. ``{'seed': 3, 'split': 'test'}``) replace top-level keys."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{path}: a scene config must be a mapping at the top level")
+    data = dict(data)
+    for k, v in (overrides or {}).items():
+        if v is not None:
+            data[k] = v
+    try:
+        return config_from_dict(data)
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None

@@ -1,0 +1,73 @@
+"""Scene sampling: which objects go into a scene and where the cameras look from.
+
+Pure functions of a config section and an explicit ``np.random.Generator``.
+World frame: z up, table top at z = 0, workspace centred on the origin; metres.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from synth.config import CameraConfig, ObjectsConfig
+from synth.geometry import axis_angle_to_matrix, look_at_w2c
+from synth.scene import Camera
+
+
+def sample_object_indices(
+    cfg: ObjectsConfig, n_library: int, rng: np.random.Generator, n_distractor_library: int | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw target and distractor indices into the object library.
+
+    Args:
+        cfg: how many targets / distractors per scene (inclusive ranges).
+        n_library: number of objects available as targets.
+        rng: random stream of the scene ('assets').
+        n_distractor_library: size of the distractor library (defaults to ``n_library``).
+
+    Returns:
+        ``(targets (T,) int64, distractors (D,) int64)``; targets are distinct unless
+        ``cfg.repeat_targets``.
+    """
+    if n_library <= 0:
+        raise ValueError("the object library is empty: no objects to place in the scene")
+    n_t = int(rng.integers(cfg.targets[0], cfg.targets[1] + 1))
+    if not cfg.repeat_targets:
+        if n_t > n_library:
+            raise ValueError(
+                f"objects.targets asks for up to {cfg.targets[1]} distinct objects but the library has "
+                f"{n_library}; lower objects.targets or set objects.repeat_targets: true"
+            )
+        targets = np.sort(rng.choice(n_library, size=n_t, replace=False))
+    else:
+        targets = np.sort(rng.integers(0, n_library, size=n_t))
+    n_d = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
+    nd_lib = n_library if n_distractor_library is None else n_distractor_library
+    distractors = rng.integers(0, nd_lib, size=n_d) if n_d and nd_lib else np.zeros(0, dtype=np.int64)
+    return targets.astype(np.int64), np.asarray(distractors, dtype=np.int64)
+
+
+def sample_camera(
+    cfg: CameraConfig, rng: np.random.Generator, center: np.ndarray | None = None
+) -> Camera:
+    """A camera on a shell around ``center`` looking at it (with jitter and in-plane rotation).
+
+    Args:
+        cfg: camera section of the config.
+        rng: random stream ('camera'), one draw sequence per frame.
+        center: (3,) look-at centre in the world, metres (default: the origin).
+
+    Returns:
+        :class:`synth.scene.Camera` with ``R_w2c``/``t_w2c`` in the OpenCV convention.
+    """
+    center = np.zeros(3) if center is None else np.asarray(center, dtype=np.float64)
+    K, w, h, preset = cfg.intrinsics.resolve()
+    dist = rng.uniform(*cfg.distance)
+    elev = np.radians(rng.uniform(*cfg.elevation_deg))
+    azim = np.radians(rng.uniform(*cfg.azimuth_deg))
+    target = center + rng.uniform(-1.0, 1.0, size=3) * cfg.lookat_jitter * np.array([1.0, 1.0, 0.5])
+    eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
+    R_w2c, _ = look_at_w2c(eye, target, up=(0.0, 0.0, 1.0))
+    roll = np.radians(rng.uniform(*cfg.inplane_deg))
+    R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], roll) @ R_w2c  # rotate about the optical axis
+    t_w2c = -R_w2c @ eye
+    return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=t_w2c, preset=preset)
