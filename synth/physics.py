@@ -1,0 +1,589 @@
+"""MuJoCo drop simulation: objects fall onto a table or into a bin and come to rest.
+
+Input per object is its collision geometry as convex parts (each an (M, 3) float64 vertex array,
+metres, object frame): the convex hull of a convex shape or a convex decomposition (coacd) of a
+concave one. The output is the resting pose of each *object frame* (the mesh origin), which maps
+object-frame vertices to the world: ``x_world = R @ x_obj + t`` (metres, world frame, z up, the
+workspace top is z = 0).
+
+MuJoCo recentres and realigns mesh geoms to their inertial frame; here every object is a free body
+declared *at its object frame* with its geoms at the body origin, and ``compiler alignfree="false"``
+keeps the body frame where it was declared, so the free joint's position/quaternion *is* the object
+pose (MuJoCo stores the recentring in ``geom_pos``/``geom_quat``). Tests check this on objects whose
+origin lies off their centre of mass.
+
+The scene description is not touched: :func:`simulate_drop` returns a new :class:`DropResult`.
+All randomness (initial orientations and positions) comes from the explicit generator; the simulation
+itself is deterministic, so one seed gives bitwise-identical poses.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, fields
+
+import mujoco
+import numpy as np
+from scipy.spatial import ConvexHull, QhullError
+
+from synth.geometry import matrix_to_quaternion_wxyz, quaternion_wxyz_to_matrix, random_rotation
+
+# ---------------------------------------------------------------- constants
+
+REASON_FELL = "fell_below_workspace"  # centre of mass dropped below z = -removal_margin_m
+REASON_OUTSIDE = "outside_workspace"  # at the end, centre of mass outside the table/bin footprint
+
+BLOWUP_MSG = "MuJoCo simulation blew up"  # prefix of every PhysicsBlowUpError message
+PARAM_RANGE_MSG = "{cls}.{name}={value!r} is out of range; allowed: {allowed}"
+
+TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
+PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
+PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
+GRAVITY_M_S2 = 9.81
+
+# Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
+# (solimp d = 0.99 beyond 1 mm of penetration, time constant 10 ms = 5 timesteps at 2 ms), elliptic
+# friction cones with a high impratio so that stacked objects do not creep, condim 6 so that torsional
+# and rolling friction stop spinning and rolling parts.
+_SOLREF = "0.01 1"
+_SOLIMP = "0.95 0.99 0.001 0.5 2"
+_IMPRATIO = 10.0
+_CONDIM = 6
+_SOLVER_ITERATIONS = 100
+_SOLVER_TOLERANCE = 1e-8
+
+_BAD_WARNINGS = {
+    mujoco.mjtWarning.mjWARN_BADQACC: "bad acceleration (NaN/inf or > 1e10)",
+    mujoco.mjtWarning.mjWARN_BADQVEL: "bad velocity (NaN/inf or > 1e10)",
+    mujoco.mjtWarning.mjWARN_BADQPOS: "bad position (NaN/inf or > 1e10)",
+    mujoco.mjtWarning.mjWARN_CONTACTFULL: "contact buffer full (contacts were dropped)",
+    mujoco.mjtWarning.mjWARN_CNSTRFULL: "constraint buffer full (constraints were dropped)",
+}
+
+
+class PhysicsBlowUpError(RuntimeError):
+    """The simulation produced a non-finite or absurd state; its poses must not be used."""
+
+
+# ---------------------------------------------------------------- configuration
+
+
+def _range_error(cls: str, name: str, value: object, allowed: str) -> ValueError:
+    return ValueError(PARAM_RANGE_MSG.format(cls=cls, name=name, value=value, allowed=allowed))
+
+
+def _check_range(cls: str, name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open: bool) -> None:
+    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    ok = ok and math.isfinite(value)
+    ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
+    if not ok:
+        allowed = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
+        raise _range_error(cls, name, value, allowed)
+
+
+def _from_mapping(cls, d: Mapping[str, object]):
+    names = {f.name for f in fields(cls)}
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise ValueError(f"unknown {cls.__name__} key(s) {unknown}; allowed: {sorted(names)}")
+    return cls(**dict(d))
+
+
+@dataclass(frozen=True)
+class PhysicsParams:
+    """Drop simulation settings (validated on construction; SI units).
+
+    Attributes:
+        timestep: integration step, seconds, in (0, 0.01].
+        max_time_s: simulated time limit, seconds, in (0, 600].
+        lin_vel_tol: an object is still when its linear speed is below this, m/s, in (0, 10].
+        ang_vel_tol: ... and its angular speed is below this, rad/s, in (0, 100].
+        hold_time_s: every object must stay still this long, seconds, in [0, max_time_s).
+        friction: sliding friction coefficient, in [0, 5].
+        torsional_friction: torsional friction, metres, in [0, 1].
+        rolling_friction: rolling friction, metres, in [0, 1].
+        density_kg_m3: object density when no masses are given, kg/m^3, in (0, 1e5].
+        drop_height_m: (low, high) height of each object's lowest bounding-sphere point above the
+            workspace top at release, metres, 0 <= low <= high <= 10.
+        removal_margin_m: an object whose centre of mass falls below z = -removal_margin_m is removed,
+            metres, in (0, 10].
+        check_every_steps: rest and blow-up checks run every this many steps, in [1, 1000].
+        blowup_speed_m_s: a kept object faster than this (m/s) counts as a blow-up, in (0, 1e4].
+    """
+
+    timestep: float = 0.002
+    max_time_s: float = 4.0
+    lin_vel_tol: float = 0.005
+    ang_vel_tol: float = 0.05
+    hold_time_s: float = 0.2
+    friction: float = 0.8
+    torsional_friction: float = 0.005
+    rolling_friction: float = 0.0001
+    density_kg_m3: float = 500.0
+    drop_height_m: tuple[float, float] = (0.05, 0.4)
+    removal_margin_m: float = 0.05
+    check_every_steps: int = 5
+    blowup_speed_m_s: float = 100.0
+
+    def __post_init__(self) -> None:
+        c = type(self).__name__
+        _check_range(c, "timestep", self.timestep, 0.0, 0.01, True, False)
+        _check_range(c, "max_time_s", self.max_time_s, 0.0, 600.0, True, False)
+        _check_range(c, "lin_vel_tol", self.lin_vel_tol, 0.0, 10.0, True, False)
+        _check_range(c, "ang_vel_tol", self.ang_vel_tol, 0.0, 100.0, True, False)
+        _check_range(c, "hold_time_s", self.hold_time_s, 0.0, self.max_time_s, False, True)
+        _check_range(c, "friction", self.friction, 0.0, 5.0, False, False)
+        _check_range(c, "torsional_friction", self.torsional_friction, 0.0, 1.0, False, False)
+        _check_range(c, "rolling_friction", self.rolling_friction, 0.0, 1.0, False, False)
+        _check_range(c, "density_kg_m3", self.density_kg_m3, 0.0, 1e5, True, False)
+        _check_range(c, "removal_margin_m", self.removal_margin_m, 0.0, 10.0, True, False)
+        _check_range(c, "blowup_speed_m_s", self.blowup_speed_m_s, 0.0, 1e4, True, False)
+        n = self.check_every_steps
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or not 1 <= n <= 1000:
+            raise _range_error(c, "check_every_steps", n, "integer in [1, 1000]")
+        h = self.drop_height_m
+        try:
+            lo, hi = (float(x) for x in h)
+        except (TypeError, ValueError):
+            raise _range_error(c, "drop_height_m", h, "(low, high) with 0 <= low <= high <= 10") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 10.0):
+            raise _range_error(c, "drop_height_m", h, "(low, high) with 0 <= low <= high <= 10")
+        object.__setattr__(self, "drop_height_m", (lo, hi))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
+        """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
+        return _from_mapping(cls, d)
+
+
+@dataclass(frozen=True)
+class Workspace:
+    """Where objects are dropped. The top of the table / the bin floor is the plane z = 0.
+
+    Attributes:
+        kind: 'table' (a finite box top) or 'bin' (floor plus four walls).
+        half_extent_xy: (hx, hy) half size of the table top or of the bin's *inner* floor, metres,
+            centred on the world origin, each in (0, 100].
+        wall_height: bin wall height above the floor, metres, in (0, 10] (ignored for 'table').
+        wall_thickness: bin wall thickness, metres, in (0, 1] (ignored for 'table').
+    """
+
+    kind: str = "table"
+    half_extent_xy: tuple[float, float] = (0.3, 0.3)
+    wall_height: float = 0.15
+    wall_thickness: float = 0.01
+
+    def __post_init__(self) -> None:
+        c = type(self).__name__
+        if self.kind not in ("table", "bin"):
+            raise _range_error(c, "kind", self.kind, "'table' or 'bin'")
+        try:
+            hx, hy = (float(x) for x in self.half_extent_xy)
+        except (TypeError, ValueError):
+            raise _range_error(c, "half_extent_xy", self.half_extent_xy, "(hx, hy), each in (0, 100]") from None
+        if not all(math.isfinite(v) and 0.0 < v <= 100.0 for v in (hx, hy)):
+            raise _range_error(c, "half_extent_xy", self.half_extent_xy, "(hx, hy), each in (0, 100]")
+        object.__setattr__(self, "half_extent_xy", (hx, hy))
+        _check_range(c, "wall_height", self.wall_height, 0.0, 10.0, True, False)
+        _check_range(c, "wall_thickness", self.wall_thickness, 0.0, 1.0, True, False)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, object]) -> Workspace:
+        """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
+        return _from_mapping(cls, d)
+
+
+@dataclass(frozen=True)
+class DropResult:
+    """Outcome of one drop (new values; nothing is written back into the scene).
+
+    Attributes:
+        R: (N, 3, 3) float64 final rotation of each object frame, world frame. For a removed object,
+            its pose when it was removed.
+        t: (N, 3) float64 final translation of each object frame, metres, world frame.
+        kept: (N,) bool, False for removed objects.
+        removed: ((index, reason), ...) for removed objects, reason :data:`REASON_FELL` or
+            :data:`REASON_OUTSIDE`, in the order of removal.
+        settled: True when every kept object was still for ``hold_time_s`` before ``max_time_s``.
+        moving: indices of kept objects that were not at rest at the end (empty when settled).
+        sim_time_s: simulated seconds.
+        n_steps: MuJoCo steps taken.
+        R_init: (N, 3, 3) float64 rotations at release, world frame.
+        t_init: (N, 3) float64 translations at release, metres, world frame. Passing
+            ``initial_poses=(R_init, t_init)`` to :func:`simulate_drop` reproduces the drop bitwise.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    kept: np.ndarray
+    removed: tuple[tuple[int, str], ...]
+    settled: bool
+    moving: tuple[int, ...]
+    sim_time_s: float
+    n_steps: int
+    R_init: np.ndarray
+    t_init: np.ndarray
+
+
+# ---------------------------------------------------------------- inputs
+
+
+def _check_parts(parts: Sequence[Sequence[np.ndarray]]) -> list[list[np.ndarray]]:
+    """Validate per-object convex parts; returns float64 (M, 3) arrays."""
+    if len(parts) == 0:
+        raise ValueError("parts must hold at least one object")
+    out = []
+    for i, obj in enumerate(parts):
+        if len(obj) == 0:
+            raise ValueError(f"object {i} has no convex parts")
+        obj_out = []
+        for j, p in enumerate(obj):
+            v = np.asarray(p, dtype=np.float64)
+            if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
+                raise ValueError(f"object {i} part {j} must have shape (M >= 4, 3), got {tuple(v.shape)}")
+            if not np.isfinite(v).all():
+                raise ValueError(f"object {i} part {j} has non-finite vertices")
+            obj_out.append(v)
+        out.append(obj_out)
+    return out
+
+
+def _hull_volume(i: int, j: int, v: np.ndarray) -> float:
+    """Volume (m^3) of the convex hull of one part; ValueError when it is flat or degenerate."""
+    try:
+        vol = ConvexHull(v).volume
+    except QhullError:
+        vol = 0.0
+    if not vol > 1e-15:
+        raise ValueError(f"object {i} part {j} is degenerate (flat or zero-volume convex hull)")
+    return float(vol)
+
+
+def bounding_spheres(parts: Sequence[Sequence[np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
+    """Bounding sphere of each object's parts.
+
+    Returns:
+        centres: (N, 3) float64, metres, object frame (middle of the parts' bounding box).
+        radii: (N,) float64, metres.
+    """
+    parts = _check_parts(parts)
+    centres = np.empty((len(parts), 3))
+    radii = np.empty(len(parts))
+    for i, obj in enumerate(parts):
+        v = np.concatenate(obj, axis=0)
+        c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+        centres[i] = c
+        radii[i] = np.linalg.norm(v - c, axis=1).max()
+    return centres, radii
+
+
+def _check_workspace(workspace: Workspace, params: PhysicsParams) -> None:
+    if not isinstance(workspace, Workspace):
+        raise ValueError(f"workspace must be a Workspace, got {type(workspace).__name__}")
+    if not isinstance(params, PhysicsParams):
+        raise ValueError(f"params must be PhysicsParams, got {type(params).__name__}")
+
+
+def sample_initial_poses(
+    parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random release poses above the workspace whose bounding spheres do not overlap.
+
+    Each object gets a uniform random rotation (:func:`synth.geometry.random_rotation`) and a bounding
+    sphere centred over the workspace footprint (kept inside it where the sphere fits), its lowest point
+    ``params.drop_height_m`` above z = 0, rejection-sampled against the spheres already placed; after
+    :data:`PLACEMENT_TRIES` failures the object is released above all others. Spheres are separated by
+    at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at release.
+
+    Returns:
+        R: (N, 3, 3) float64 rotations, world frame.
+        t: (N, 3) float64 object-frame origins, metres, world frame.
+    """
+    _check_workspace(workspace, params)
+    if not isinstance(rng, np.random.Generator):
+        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    centres, radii = bounding_spheres(parts)
+    hx, hy = workspace.half_extent_xy
+    lo, hi = params.drop_height_m
+    n = len(radii)
+    R = np.empty((n, 3, 3))
+    t = np.empty((n, 3))
+    placed_c = np.empty((n, 3))
+    for i in range(n):
+        R[i] = random_rotation(rng)
+        r = radii[i]
+        ax, ay = max(hx - r, 0.0), max(hy - r, 0.0)
+        c = None
+        for _ in range(PLACEMENT_TRIES):
+            cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), rng.uniform(lo, hi) + r + PLACEMENT_GAP_M])
+            d = np.linalg.norm(placed_c[:i] - cand, axis=1)
+            if np.all(d >= radii[:i] + r + PLACEMENT_GAP_M):
+                c = cand
+                break
+        if c is None:  # crowded: release it above everything placed so far
+            top = float(np.max(placed_c[:i, 2] + radii[:i]))
+            c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + r + PLACEMENT_GAP_M])
+        placed_c[i] = c
+        t[i] = c - R[i] @ centres[i]
+    return R, t
+
+
+# ---------------------------------------------------------------- MJCF
+
+
+def _fmt(values) -> str:
+    """Space-separated shortest round-trip reprs (exact float64 in the XML)."""
+    return " ".join(repr(float(x)) for x in np.asarray(values, dtype=np.float64).ravel())
+
+
+def _workspace_xml(workspace: Workspace) -> list[str]:
+    hx, hy = workspace.half_extent_xy
+    h = TABLE_THICKNESS_M / 2
+    if workspace.kind == "table":
+        return [f'<geom name="table" type="box" size="{_fmt([hx, hy, h])}" pos="{_fmt([0, 0, -h])}"/>']
+    wt, wh = workspace.wall_thickness, workspace.wall_height
+    ox, oy = hx + wt, hy + wt
+    return [
+        f'<geom name="bin_floor" type="box" size="{_fmt([ox, oy, h])}" pos="{_fmt([0, 0, -h])}"/>',
+        f'<geom name="bin_wall_px" type="box" size="{_fmt([wt / 2, oy, wh / 2])}" '
+        f'pos="{_fmt([hx + wt / 2, 0, wh / 2])}"/>',
+        f'<geom name="bin_wall_nx" type="box" size="{_fmt([wt / 2, oy, wh / 2])}" '
+        f'pos="{_fmt([-hx - wt / 2, 0, wh / 2])}"/>',
+        f'<geom name="bin_wall_py" type="box" size="{_fmt([ox, wt / 2, wh / 2])}" '
+        f'pos="{_fmt([0, hy + wt / 2, wh / 2])}"/>',
+        f'<geom name="bin_wall_ny" type="box" size="{_fmt([ox, wt / 2, wh / 2])}" '
+        f'pos="{_fmt([0, -hy - wt / 2, wh / 2])}"/>',
+    ]
+
+
+def build_mjcf(
+    parts: Sequence[Sequence[np.ndarray]],
+    workspace: Workspace,
+    params: PhysicsParams,
+    R_init: np.ndarray,
+    t_init: np.ndarray,
+    masses: Sequence[float] | None = None,
+) -> str:
+    """MJCF model of the workspace and the objects released at ``(R_init, t_init)``.
+
+    Object ``i`` is the free body ``obj_i`` (joint ``obj_i``) declared at its object frame, with one
+    mesh geom ``obj_i_part_j`` per convex part (vertices inlined, exact float64 reprs; MuJoCo takes
+    their convex hull). ``compiler alignfree="false"`` keeps the body frame at the object frame, so the
+    free joint's ``qpos`` is the object pose (see :func:`poses_from_qpos`).
+
+    Args:
+        parts: N objects, each a sequence of (M, 3) float64 vertex arrays, metres, object frame.
+        workspace: table or bin.
+        params: simulation settings.
+        R_init: (N, 3, 3) rotations at release, world frame.
+        t_init: (N, 3) translations at release, metres, world frame.
+        masses: optional (N,) kg; otherwise ``params.density_kg_m3``. A given mass is spread over the
+            parts with one density (mass / sum of part hull volumes).
+
+    Returns:
+        The MJCF XML string (``mujoco.MjModel.from_xml_string`` compiles it; no asset files needed).
+    """
+    _check_workspace(workspace, params)
+    parts = _check_parts(parts)
+    n = len(parts)
+    R_init = np.asarray(R_init, dtype=np.float64)
+    t_init = np.asarray(t_init, dtype=np.float64)
+    if R_init.shape != (n, 3, 3) or t_init.shape != (n, 3):
+        raise ValueError(
+            f"initial poses must have shapes ({n}, 3, 3) and ({n}, 3), got {R_init.shape} and {t_init.shape}"
+        )
+    if not (np.isfinite(R_init).all() and np.isfinite(t_init).all()):
+        raise ValueError("initial poses must be finite")
+    vols = [[_hull_volume(i, j, v) for j, v in enumerate(obj)] for i, obj in enumerate(parts)]
+    if masses is None:
+        dens = [params.density_kg_m3] * n
+    else:
+        m = np.asarray(masses, dtype=np.float64).reshape(-1)
+        if m.shape != (n,) or not (np.isfinite(m).all() and (m > 0).all()):
+            raise ValueError(f"masses must be ({n},) positive finite kg, got {np.asarray(masses).tolist()}")
+        dens = [float(m[i] / sum(vols[i])) for i in range(n)]
+
+    fr = _fmt([params.friction, params.torsional_friction, params.rolling_friction])
+    lines = [
+        '<mujoco model="synth_drop">',
+        '  <compiler angle="radian" alignfree="false" autolimits="true"/>',
+        f'  <option timestep="{_fmt([params.timestep])}" gravity="0 0 {-GRAVITY_M_S2!r}" integrator="implicitfast"'
+        f' cone="elliptic" impratio="{_IMPRATIO!r}" solver="Newton" iterations="{_SOLVER_ITERATIONS}"'
+        f' tolerance="{_SOLVER_TOLERANCE!r}"/>',
+        "  <default>",
+        f'    <geom condim="{_CONDIM}" friction="{fr}" solref="{_SOLREF}" solimp="{_SOLIMP}"/>',
+        "  </default>",
+        "  <asset>",
+    ]
+    for i, obj in enumerate(parts):
+        for j, v in enumerate(obj):
+            lines.append(f'    <mesh name="obj_{i}_part_{j}" vertex="{_fmt(v)}"/>')
+    lines += ["  </asset>", "  <worldbody>"]
+    lines += ["    " + s for s in _workspace_xml(workspace)]
+    for i, obj in enumerate(parts):
+        q = matrix_to_quaternion_wxyz(R_init[i])
+        lines.append(f'    <body name="obj_{i}" pos="{_fmt(t_init[i])}" quat="{_fmt(q)}">')
+        lines.append(f'      <freejoint name="obj_{i}"/>')
+        for j in range(len(obj)):
+            lines.append(
+                f'      <geom name="obj_{i}_part_{j}" type="mesh" mesh="obj_{i}_part_{j}" density="{dens[i]!r}"/>'
+            )
+        lines.append("    </body>")
+    lines += ["  </worldbody>", "</mujoco>"]
+    return "\n".join(lines) + "\n"
+
+
+def compile_model(xml: str) -> mujoco.MjModel:
+    """Compile MJCF from :func:`build_mjcf`; MuJoCo compile errors become ValueError with context."""
+    try:
+        return mujoco.MjModel.from_xml_string(xml)
+    except ValueError as e:  # e.g. a part too thin for MuJoCo's inertia computation
+        raise ValueError(f"MuJoCo could not compile the drop model: {e}") from e
+
+
+def poses_from_qpos(qpos: np.ndarray, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
+    """Object poses from the state of a :func:`build_mjcf` model.
+
+    Args:
+        qpos: (7 N,) float64 MuJoCo ``qpos`` (free joints: position, quaternion w x y z).
+        n_objects: N.
+
+    Returns:
+        R: (N, 3, 3) float64 rotations, world frame; t: (N, 3) float64 metres, world frame.
+    """
+    q = np.asarray(qpos, dtype=np.float64).reshape(n_objects, 7)
+    R = np.stack([quaternion_wxyz_to_matrix(qi) for qi in q[:, 3:7]])
+    return R, q[:, :3].copy()
+
+
+# ---------------------------------------------------------------- simulation
+
+
+def _check_blowup(data: mujoco.MjData, speed: np.ndarray, kept: np.ndarray, params: PhysicsParams, step: int) -> None:
+    """Raise PhysicsBlowUpError on MuJoCo's bad-state warnings, non-finite state or absurd speed."""
+    where = f"at step {step} (t = {step * params.timestep:.4f} s)"
+    for w, what in _BAD_WARNINGS.items():
+        if data.warning[int(w)].number > 0:
+            raise PhysicsBlowUpError(f"{BLOWUP_MSG} {where}: MuJoCo warning, {what}")
+    if not (np.isfinite(data.qpos).all() and np.isfinite(data.qvel).all()):
+        raise PhysicsBlowUpError(f"{BLOWUP_MSG} {where}: non-finite state")
+    fast = kept & (speed > params.blowup_speed_m_s)
+    if fast.any():
+        i = int(np.flatnonzero(fast)[0])
+        raise PhysicsBlowUpError(
+            f"{BLOWUP_MSG} {where}: object {i} moves at {speed[i]:.3g} m/s > {params.blowup_speed_m_s} m/s"
+        )
+
+
+def _run(
+    model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, str]], bool, tuple[int, ...], int]:
+    """Step until every kept object is still for ``hold_time_s`` or ``max_time_s`` passes."""
+    body_ids = np.array([model.body(f"obj_{i}").id for i in range(n)])
+    geoms_of = [np.flatnonzero(model.geom_bodyid == b) for b in body_ids]
+    qpos = data.qpos.reshape(n, 7)  # views into MuJoCo's buffers
+    qvel = data.qvel.reshape(n, 6)
+    kept = np.ones(n, dtype=bool)
+    removed: list[tuple[int, str]] = []
+    R_out = np.empty((n, 3, 3))
+    t_out = np.empty((n, 3))
+    still_since = np.full(n, np.inf)
+    max_steps = int(math.ceil(params.max_time_s / params.timestep - 1e-9))
+    hold = params.hold_time_s - 1e-9
+    step = 0
+    settled = False
+    lin = np.zeros(n)
+    ang = np.zeros(n)
+    while step < max_steps:
+        k = min(params.check_every_steps, max_steps - step)
+        mujoco.mj_step(model, data, k)
+        step += k
+        lin = np.linalg.norm(qvel[:, :3], axis=1)
+        ang = np.linalg.norm(qvel[:, 3:], axis=1)
+        _check_blowup(data, lin, kept, params, step)
+        fell = kept & (data.xipos[body_ids, 2] < -params.removal_margin_m)
+        for i in np.flatnonzero(fell):
+            kept[i] = False
+            removed.append((int(i), REASON_FELL))
+            R_out[i], t_out[i] = (a[0] for a in poses_from_qpos(qpos[i], 1))
+            model.geom_contype[geoms_of[i]] = 0  # it falls freely from now on, touching nothing
+            model.geom_conaffinity[geoms_of[i]] = 0
+        now = step * params.timestep
+        still = (lin < params.lin_vel_tol) & (ang < params.ang_vel_tol)
+        still_since = np.where(still, np.minimum(still_since, now), np.inf)
+        if np.all(~kept | (now - still_since >= hold)):
+            settled = True
+            break
+    R, t = poses_from_qpos(data.qpos, n)
+    hx, hy = workspace.half_extent_xy
+    com = data.xipos[body_ids]
+    outside = kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))
+    for i in np.flatnonzero(outside):
+        kept[i] = False
+        removed.append((int(i), REASON_OUTSIDE))
+    R[~kept & ~outside] = R_out[~kept & ~outside]
+    t[~kept & ~outside] = t_out[~kept & ~outside]
+    still = (lin < params.lin_vel_tol) & (ang < params.ang_vel_tol)
+    moving = () if settled else tuple(int(i) for i in np.flatnonzero(kept & ~still))
+    return R, t, kept, removed, settled, moving, step
+
+
+def simulate_drop(
+    parts: Sequence[Sequence[np.ndarray]],
+    workspace: Workspace,
+    params: PhysicsParams,
+    rng: np.random.Generator,
+    masses: Sequence[float] | None = None,
+    initial_poses: tuple[np.ndarray, np.ndarray] | None = None,
+) -> DropResult:
+    """Drop objects onto a table or into a bin and simulate until they rest.
+
+    Objects are released at :func:`sample_initial_poses` (or ``initial_poses``) and stepped with MuJoCo;
+    every ``check_every_steps`` steps the free-joint velocities are checked (vectorised). The run stops
+    when every kept object has had linear speed < ``lin_vel_tol`` and angular speed < ``ang_vel_tol``
+    for ``hold_time_s``, or at ``max_time_s`` (then ``settled=False`` and ``moving`` lists the objects
+    still in motion). Objects whose centre of mass falls below z = -``removal_margin_m`` are removed
+    (collisions off) with :data:`REASON_FELL`; kept objects whose centre of mass ends outside the
+    footprint are removed with :data:`REASON_OUTSIDE`.
+
+    Args:
+        parts: N objects, each a sequence of convex parts, (M, 3) float64 vertices, metres, object frame.
+        workspace: table or bin; its top/floor is z = 0.
+        params: simulation settings.
+        rng: the only source of randomness (release orientations and positions); unused when
+            ``initial_poses`` is given.
+        masses: optional (N,) kg per object (default: ``params.density_kg_m3``).
+        initial_poses: optional ``(R (N, 3, 3), t (N, 3) metres)`` release poses, world frame.
+
+    Returns:
+        :class:`DropResult` with object-frame poses (``x_world = R @ x_obj + t``). Deterministic: the
+        same inputs and seed give bitwise-identical arrays.
+
+    Raises:
+        ValueError: invalid inputs.
+        PhysicsBlowUpError: NaN/inf or absurd state, or MuJoCo's bad-state/buffer-full warnings; no
+            poses are returned then.
+    """
+    _check_workspace(workspace, params)
+    parts = _check_parts(parts)
+    if initial_poses is None:
+        R0, t0 = sample_initial_poses(parts, workspace, params, rng)
+    else:
+        R0, t0 = (np.array(a, dtype=np.float64) for a in initial_poses)
+    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params)
+    return DropResult(
+        R=R,
+        t=t,
+        kept=kept,
+        removed=tuple(removed),
+        settled=settled,
+        moving=moving,
+        sim_time_s=steps * params.timestep,
+        n_steps=steps,
+        R_init=R0,
+        t_init=t0,
+    )

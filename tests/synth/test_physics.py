@@ -1,0 +1,348 @@
+"""Tests of synth.physics: closed-form rest poses, object-frame exactness, determinism, removal, blow-ups."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+import trimesh
+
+from synth import physics
+from synth.geometry import axis_angle_to_matrix
+from synth.physics import (
+    BLOWUP_MSG,
+    REASON_FELL,
+    REASON_OUTSIDE,
+    PhysicsBlowUpError,
+    PhysicsParams,
+    Workspace,
+    bounding_spheres,
+    build_mjcf,
+    compile_model,
+    poses_from_qpos,
+    sample_initial_poses,
+    simulate_drop,
+)
+
+TABLE = Workspace("table", (0.3, 0.3))
+PARAMS = PhysicsParams()
+COS_1DEG = np.cos(np.radians(1.0))
+
+
+def _hull(mesh: trimesh.Trimesh) -> list[np.ndarray]:
+    return [np.asarray(mesh.convex_hull.vertices, dtype=np.float64)]
+
+
+def _box(half: tuple[float, float, float]) -> list[np.ndarray]:
+    return _hull(trimesh.creation.box(extents=2 * np.asarray(half)))
+
+
+def _eight_shapes() -> list[list[np.ndarray]]:
+    shapes = [
+        trimesh.creation.box((0.06, 0.04, 0.02)),
+        trimesh.creation.icosphere(2, 0.03),
+        trimesh.creation.capsule(height=0.05, radius=0.02, count=(16, 16)),
+        trimesh.creation.cylinder(radius=0.03, height=0.06),
+        trimesh.creation.cone(radius=0.03, height=0.06),
+        trimesh.creation.box((0.05, 0.05, 0.05)),
+        trimesh.creation.annulus(r_min=0.01, r_max=0.03, height=0.03),
+        trimesh.creation.box((0.1, 0.03, 0.03)),
+    ]
+    return [_hull(s) for s in shapes]
+
+
+def _mujoco_world_vertices(model: mujoco.MjModel, data: mujoco.MjData, geom: str) -> np.ndarray:
+    """World vertices of a mesh geom as MuJoCo itself places them (recentred mesh + geom pose)."""
+    g = model.geom(geom)
+    mid = int(model.geom_dataid[g.id])
+    adr, num = model.mesh_vertadr[mid], model.mesh_vertnum[mid]
+    v = model.mesh_vert[adr : adr + num].astype(np.float64)
+    return v @ data.geom_xmat[g.id].reshape(3, 3).T + data.geom_xpos[g.id]
+
+
+def _nn_dist(a: np.ndarray, b: np.ndarray) -> float:
+    """Largest distance from a point of a to its nearest point of b, metres."""
+    return float(np.linalg.norm(a[:, None] - b[None], axis=2).min(axis=1).max())
+
+
+# ---------------------------------------------------------------- closed-form rest poses
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_box_rests_on_a_face_at_its_half_height(seed):
+    half = np.array([0.03, 0.02, 0.01])
+    res = simulate_drop([_box(tuple(half))], TABLE, PARAMS, np.random.default_rng(seed))
+    assert res.settled and res.kept.all() and res.removed == ()
+    R, t = res.R[0], res.t[0]
+    k = int(np.argmax(np.abs(R[2])))  # body axis closest to world z
+    assert abs(R[2, k]) > COS_1DEG, "box is not face-down"
+    assert abs(t[2] - half[k]) < 1e-3
+    v = _box(tuple(half))[0] @ R.T + t
+    assert abs(v[:, 2].min()) < 1e-3
+
+
+def test_box_released_nearly_flat_rests_on_its_largest_face():
+    half = (0.03, 0.02, 0.01)
+    R0 = axis_angle_to_matrix([1.0, 0.3, 0.0], np.radians(5.0))[None]
+    t0 = np.array([[0.0, 0.0, 0.06]])
+    res = simulate_drop([_box(half)], TABLE, PARAMS, None, initial_poses=(R0, t0))
+    assert res.settled
+    assert abs(res.R[0][2, 2]) > COS_1DEG
+    assert abs(res.t[0, 2] - 0.01) < 1e-3
+
+
+def test_sphere_rests_at_its_radius():
+    r = 0.03
+    res = simulate_drop([_hull(trimesh.creation.icosphere(3, r))], TABLE, PARAMS, np.random.default_rng(3))
+    assert res.settled and res.kept.all()
+    assert abs(res.t[0, 2] - r) < 1e-3
+
+
+def test_capsule_lies_on_its_side_at_its_radius():
+    r = 0.02
+    caps = _hull(trimesh.creation.capsule(height=0.06, radius=r, count=(24, 24)))
+    res = simulate_drop([caps], TABLE, PARAMS, np.random.default_rng(4))
+    assert res.settled
+    assert abs(res.t[0, 2] - r) < 1e-3
+    axis = res.R[0][:, 2]  # trimesh capsules lie along their z axis
+    assert abs(axis[2]) < np.sin(np.radians(2.0)), "capsule axis is not horizontal"
+
+
+# ---------------------------------------------------------------- object frame vs MuJoCo's inertial frame
+
+
+def _off_centre_box() -> tuple[list[np.ndarray], np.ndarray]:
+    half = np.array([0.04, 0.025, 0.01])
+    R_off = axis_angle_to_matrix([0.2, 1.0, -0.4], 0.7)
+    t_off = np.array([0.08, -0.05, 0.03])  # the object origin is far from the box centre
+    v = _box(tuple(half))[0] @ R_off.T + t_off
+    return [v], half
+
+
+def test_pose_maps_object_frame_vertices_exactly_like_mujoco():
+    parts, _ = _off_centre_box()
+    parts = [parts, _eight_shapes()[4]]  # plus a cone: its origin is not its centre of mass either
+    R = np.stack([axis_angle_to_matrix([1.0, 2.0, 3.0], 1.1), axis_angle_to_matrix([0.0, 1.0, 0.0], -2.0)])
+    t = np.array([[0.1, -0.05, 0.2], [-0.1, 0.1, 0.3]])
+    model = compile_model(build_mjcf(parts, TABLE, PARAMS, R, t))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    R_back, t_back = poses_from_qpos(data.qpos, 2)
+    np.testing.assert_allclose(R_back, R, atol=1e-12)
+    np.testing.assert_allclose(t_back, t, atol=1e-15)
+    for i, obj in enumerate(parts):
+        mine = obj[0] @ R_back[i].T + t_back[i]
+        theirs = _mujoco_world_vertices(model, data, f"obj_{i}_part_0")
+        assert _nn_dist(theirs, mine) < 1e-6  # MuJoCo stores vertices as float32
+        assert _nn_dist(mine, theirs) < 1e-6
+    # MuJoCo did recentre the meshes (otherwise this test would prove nothing)
+    assert np.linalg.norm(model.geom_pos[model.geom("obj_0_part_0").id]) > 0.05
+
+
+def test_off_centre_object_rests_with_its_geometry_on_the_table():
+    parts, half = _off_centre_box()
+    res = simulate_drop([parts], TABLE, PARAMS, np.random.default_rng(5))
+    assert res.settled
+    v = parts[0] @ res.R[0].T + res.t[0]
+    assert abs(v[:, 2].min()) < 1e-3
+    centre = v.mean(axis=0)  # box centre in the world
+    assert np.any(np.abs(centre[2] - half) < 1e-3)
+
+
+# ---------------------------------------------------------------- determinism and release
+
+
+def test_same_seed_gives_bitwise_identical_results():
+    parts = _eight_shapes()[:6]
+    a = simulate_drop(parts, TABLE, PARAMS, np.random.default_rng(11))
+    b = simulate_drop(parts, TABLE, PARAMS, np.random.default_rng(11))
+    c = simulate_drop(parts, TABLE, PARAMS, None, initial_poses=(a.R_init, a.t_init))
+    for other in (b, c):
+        for name in ("R", "t", "kept", "R_init", "t_init"):
+            assert np.array_equal(getattr(a, name), getattr(other, name)), name
+        assert (a.removed, a.settled, a.moving, a.n_steps) == (
+            other.removed,
+            other.settled,
+            other.moving,
+            other.n_steps,
+        )
+    d = simulate_drop(parts, TABLE, PARAMS, np.random.default_rng(12))
+    assert not np.array_equal(a.t, d.t)
+
+
+@pytest.mark.parametrize("workspace", [TABLE, Workspace("bin", (0.08, 0.06)), Workspace("table", (0.05, 0.05))])
+def test_no_interpenetration_at_release(workspace):
+    parts = _eight_shapes()
+    centres, radii = bounding_spheres(parts)
+    for seed in range(8):
+        R, t = sample_initial_poses(parts, workspace, PARAMS, np.random.default_rng(seed))
+        c = np.einsum("nij,nj->ni", R, centres) + t
+        d = np.linalg.norm(c[:, None] - c[None], axis=2)
+        iu = np.triu_indices(len(parts), 1)
+        assert np.all(d[iu] >= (radii[:, None] + radii[None])[iu])
+        assert np.all(c[:, 2] - radii >= PARAMS.drop_height_m[0])
+        model = compile_model(build_mjcf(parts, workspace, PARAMS, R, t))
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 0, f"seed {seed}: {data.ncon} contacts at release"
+
+
+# ---------------------------------------------------------------- multi-object drops
+
+
+@pytest.mark.parametrize("workspace", [TABLE, Workspace("bin", (0.1, 0.1), wall_height=0.1)])
+def test_eight_objects_settle_inside_the_workspace(workspace):
+    parts = _eight_shapes()
+    res = simulate_drop(parts, workspace, PARAMS, np.random.default_rng(21))
+    assert res.settled and res.moving == ()
+    assert res.sim_time_s < PARAMS.max_time_s
+    if workspace.kind == "bin":
+        assert res.kept.all() and res.removed == ()
+    else:  # a ball may legitimately roll off a table
+        assert res.kept.sum() >= 6
+        assert all(reason in (REASON_FELL, REASON_OUTSIDE) for _, reason in res.removed)
+        assert sorted(i for i, _ in res.removed) == np.flatnonzero(~res.kept).tolist()
+    assert res.R.shape == (8, 3, 3) and res.t.shape == (8, 3) and res.R.dtype == np.float64
+    np.testing.assert_allclose(
+        np.einsum("nij,nkj->nik", res.R, res.R), np.broadcast_to(np.eye(3), (8, 3, 3)), atol=1e-9
+    )
+    hx, hy = workspace.half_extent_xy
+    for i in np.flatnonzero(res.kept):
+        v = parts[i][0] @ res.R[i].T + res.t[i]
+        assert v[:, 2].min() > -1e-3
+        if workspace.kind == "bin":
+            assert np.all(np.abs(v[:, 0]) < hx + 1e-3) and np.all(np.abs(v[:, 1]) < hy + 1e-3)
+    # at rest, nothing sinks into anything by more than a millimetre
+    keep = np.flatnonzero(res.kept)
+    model = compile_model(build_mjcf([parts[i] for i in keep], workspace, PARAMS, res.R[keep], res.t[keep]))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    assert data.ncon > 0
+    assert data.contact.dist[: data.ncon].min() > -1e-3
+
+
+def test_unsettled_objects_are_reported():
+    params = PhysicsParams(max_time_s=0.1, hold_time_s=0.05)
+    res = simulate_drop(_eight_shapes()[:3], TABLE, params, np.random.default_rng(0))
+    assert not res.settled
+    assert res.moving == (0, 1, 2)  # still falling
+    assert res.n_steps == 50 and res.sim_time_s == pytest.approx(0.1)
+
+
+def test_given_masses_are_used():
+    parts = [_box((0.02, 0.02, 0.02)), _eight_shapes()[6] + [np.asarray(trimesh.creation.box((0.01,) * 3).vertices)]]
+    R = np.broadcast_to(np.eye(3), (2, 3, 3))
+    t = np.array([[0.0, 0.0, 0.1], [0.2, 0.0, 0.1]])
+    model = compile_model(build_mjcf(parts, TABLE, PARAMS, R, t, masses=[0.25, 1.5]))
+    np.testing.assert_allclose(
+        model.body_mass[[model.body("obj_0").id, model.body("obj_1").id]], [0.25, 1.5], rtol=1e-5
+    )
+    default = compile_model(build_mjcf(parts[:1], TABLE, PARAMS, R[:1], t[:1]))
+    assert default.body_mass[default.body("obj_0").id] == pytest.approx(PARAMS.density_kg_m3 * 0.04**3, rel=1e-5)
+
+
+# ---------------------------------------------------------------- removal
+
+
+def test_object_released_off_the_table_is_removed():
+    R = np.broadcast_to(np.eye(3), (2, 3, 3))
+    t = np.array([[0.0, 0.0, 0.05], [TABLE.half_extent_xy[0] + 0.2, 0.0, 0.05]])
+    res = simulate_drop([_box((0.02, 0.02, 0.02))] * 2, TABLE, PARAMS, None, initial_poses=(R, t))
+    assert res.removed == ((1, REASON_FELL),)
+    assert res.kept.tolist() == [True, False]
+    assert res.settled and res.moving == ()
+    assert abs(res.t[0, 2] - 0.02) < 1e-3
+    assert np.isfinite(res.t[1]).all() and res.t[1, 2] < -PARAMS.removal_margin_m  # pose at removal
+
+
+def test_object_outside_footprint_at_the_end_is_removed():
+    params = PhysicsParams(max_time_s=0.05, hold_time_s=0.01)
+    R = np.eye(3)[None]
+    t = np.array([[TABLE.half_extent_xy[0] + 0.1, 0.0, 0.0]])  # off the edge, has not fallen far yet
+    res = simulate_drop([_box((0.02, 0.02, 0.02))], TABLE, params, None, initial_poses=(R, t))
+    assert res.removed == ((0, REASON_OUTSIDE),)
+    assert not res.kept[0]
+
+
+# ---------------------------------------------------------------- blow-ups
+
+
+def test_absurd_release_position_is_reported_as_blow_up(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    R, t = np.eye(3)[None], np.array([[0.0, 0.0, 1e11]])
+    with pytest.raises(PhysicsBlowUpError, match=f"^{BLOWUP_MSG} .*bad position"):
+        simulate_drop([_box((0.02, 0.02, 0.02))], TABLE, PARAMS, None, initial_poses=(R, t))
+
+
+@pytest.mark.parametrize(
+    ("value", "reason"), [(np.nan, "bad velocity"), (np.inf, "bad velocity"), (-1e3, "moves at 1e\\+03 m/s")]
+)
+def test_injected_bad_state_is_detected_not_reset(value, reason, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    # MuJoCo silently resets a NaN state to qpos0 (autoreset); the loop must still catch it.
+    model = compile_model(build_mjcf([_box((0.02, 0.02, 0.02))], TABLE, PARAMS, np.eye(3)[None], [[0, 0, 0.1]]))
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    data.qvel[2] = value
+    with pytest.raises(PhysicsBlowUpError, match=f"^{BLOWUP_MSG} .*{reason}"):
+        physics._run(model, data, 1, TABLE, PARAMS)
+
+
+# ---------------------------------------------------------------- validation
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [
+        ("timestep", 0.0),
+        ("timestep", 0.1),
+        ("max_time_s", -1.0),
+        ("lin_vel_tol", 0.0),
+        ("ang_vel_tol", float("nan")),
+        ("hold_time_s", 5.0),
+        ("friction", -0.1),
+        ("rolling_friction", 2.0),
+        ("density_kg_m3", 0.0),
+        ("drop_height_m", (0.5, 0.1)),
+        ("drop_height_m", (-0.1, 0.1)),
+        ("drop_height_m", 0.3),
+        ("removal_margin_m", 0.0),
+        ("check_every_steps", 0),
+        ("check_every_steps", 2.5),
+        ("blowup_speed_m_s", True),
+    ],
+)
+def test_param_errors_name_field_value_and_range(name, value):
+    with pytest.raises(ValueError, match=rf"^PhysicsParams\.{name}=.* is out of range; allowed: "):
+        PhysicsParams(**{name: value})
+
+
+@pytest.mark.parametrize(
+    ("name", "value"),
+    [("kind", "floor"), ("half_extent_xy", (0.0, 0.3)), ("half_extent_xy", (0.3,)), ("wall_height", 0.0)],
+)
+def test_workspace_errors_name_field(name, value):
+    with pytest.raises(ValueError, match=rf"^Workspace\.{name}=.* is out of range; allowed: "):
+        Workspace(**{name: value})
+
+
+def test_from_dict_rejects_unknown_keys_and_converts_lists():
+    p = PhysicsParams.from_dict({"drop_height_m": [0.1, 0.2], "friction": 0.5})
+    assert p.drop_height_m == (0.1, 0.2) and p.friction == 0.5
+    with pytest.raises(ValueError, match=r"unknown PhysicsParams key\(s\) \['frction'\]"):
+        PhysicsParams.from_dict({"frction": 0.5})
+    assert Workspace.from_dict({"kind": "bin", "half_extent_xy": [0.1, 0.2]}).half_extent_xy == (0.1, 0.2)
+
+
+def test_bad_parts_are_rejected_with_their_index():
+    flat = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=float) * 0.05
+    box = _box((0.02, 0.02, 0.02))
+    R, t = np.broadcast_to(np.eye(3), (2, 3, 3)), np.zeros((2, 3))
+    with pytest.raises(ValueError, match="object 1 part 0 is degenerate"):
+        build_mjcf([box, [flat]], TABLE, PARAMS, R, t)
+    with pytest.raises(ValueError, match=r"object 0 part 1 must have shape \(M >= 4, 3\), got \(3, 3\)"):
+        simulate_drop([box + [np.zeros((3, 3))]], TABLE, PARAMS, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="object 0 has no convex parts"):
+        simulate_drop([[]], TABLE, PARAMS, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="masses must be"):
+        build_mjcf([box, box], TABLE, PARAMS, R, t, masses=[1.0, -1.0])
