@@ -1,0 +1,347 @@
+"""Pose error functions: one pure function per error, bop_toolkit's argument order.
+
+Every function takes ``(R_est, t_est, R_gt, t_gt, ...)`` with
+
+- ``R_*``: (3, 3) float rotation, model -> camera (``x_cam = R @ x_obj + t``, see ``synth.geometry``);
+- ``t_*``: (3,) float translation, metres, camera frame;
+- ``pts``: (N, 3) float model points, metres, model frame (bop_toolkit uses the vertices of
+  ``models_eval/``);
+- ``syms``: ``(R_syms (S, 3, 3), t_syms (S, 3) metres)`` from :func:`eval.symmetry.symmetry_transformations`;
+- ``K``: (3, 3) float64 intrinsics, pixels.
+
+Distances are returned in metres, projection errors in pixels, angles in degrees. The ``*_batch``
+variants score B estimates of one object against one ground-truth pose at once and are tested against
+the reference functions.
+
+References: Hinterstoisser et al., ACCV 2012 (ADD, ADI); Hodan et al., ECCVW 2016 and Hodan, Michel et al.,
+ECCV 2018 (VSD); Hodan et al., ECCVW 2020 / BOP Challenge 2019 (MSSD, MSPD); Brachmann et al., CVPR 2016
+(Proj); bop_toolkit ``pose_error.py``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from synth.geometry import depth_to_distance, project_points, transform_points
+from synth.visibility import visib_mask
+
+Syms = tuple[np.ndarray, np.ndarray]
+
+# Rows of a batch processed at once, so that (chunk, N, 3) float64 buffers stay around 100 MB.
+_BATCH_POINTS = 4_000_000
+
+
+# ---------------------------------------------------------------- input checks
+
+
+def _rot(name: str, R: np.ndarray) -> np.ndarray:
+    R = np.asarray(R, dtype=np.float64)
+    if R.shape != (3, 3):
+        raise ValueError(f"{name} must have shape (3, 3), got {R.shape}")
+    return R
+
+
+def _vec(name: str, t: np.ndarray) -> np.ndarray:
+    t = np.asarray(t, dtype=np.float64)
+    if t.size != 3:
+        raise ValueError(f"{name} must have 3 values (shape (3,) or (3, 1)), got shape {t.shape}")
+    return t.reshape(3)
+
+
+def _pts(pts: np.ndarray) -> np.ndarray:
+    pts = np.asarray(pts, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
+        raise ValueError(f"pts must have shape (N, 3) with N > 0, got {pts.shape}")
+    return pts
+
+
+def _K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    return K
+
+
+def _syms(syms: Syms) -> Syms:
+    R_s, t_s = (np.asarray(a, dtype=np.float64) for a in syms)
+    if R_s.ndim != 3 or R_s.shape[1:] != (3, 3) or t_s.shape != (len(R_s), 3) or len(R_s) == 0:
+        raise ValueError(f"syms must be (R_syms (S, 3, 3), t_syms (S, 3)) with S > 0, got {R_s.shape} and {t_s.shape}")
+    return R_s, t_s
+
+
+def _batch(R_est: np.ndarray, t_est: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    R_est = np.asarray(R_est, dtype=np.float64)
+    t_est = np.asarray(t_est, dtype=np.float64)
+    if R_est.ndim != 3 or R_est.shape[1:] != (3, 3):
+        raise ValueError(f"R_est must have shape (B, 3, 3), got {R_est.shape}")
+    t_est = t_est.reshape(len(t_est), -1) if t_est.ndim == 3 else t_est
+    if t_est.shape != (len(R_est), 3):
+        raise ValueError(f"t_est must have shape (B, 3) with B = {len(R_est)}, got {t_est.shape}")
+    return R_est, t_est
+
+
+def _chunks(n_rows: int, n_pts: int):
+    step = max(1, _BATCH_POINTS // max(1, n_pts))
+    for s in range(0, n_rows, step):
+        yield slice(s, min(n_rows, s + step))
+
+
+# ---------------------------------------------------------------- reference errors
+
+
+def add(R_est, t_est, R_gt, t_gt, pts) -> float:
+    """ADD: mean distance between corresponding model points (Hinterstoisser et al., ACCV 2012).
+
+    ``e = mean_i || (R_est p_i + t_est) - (R_gt p_i + t_gt) ||``, metres.
+    """
+    pts = _pts(pts)
+    a = transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts)
+    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
+    return float(np.linalg.norm(a - b, axis=1).mean())
+
+
+def adi(R_est, t_est, R_gt, t_gt, pts) -> float:
+    """ADD-S / ADI: mean distance from each GT-posed point to the nearest estimate-posed point.
+
+    Hinterstoisser et al., ACCV 2012 (for objects with indistinguishable views); nearest neighbours with
+    a KD-tree (``scipy.spatial.cKDTree``) as in bop_toolkit. Metres.
+    """
+    pts = _pts(pts)
+    a = transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts)
+    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
+    d, _ = cKDTree(a).query(b, k=1)
+    return float(d.mean())
+
+
+def mssd(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> float:
+    """MSSD: Maximum Symmetry-Aware Surface Distance (BOP Challenge 2019; Hodan et al., ECCVW 2020).
+
+    ``e = min_s max_i || (R_est p_i + t_est) - (R_gt (R_s p_i + t_s) + t_gt) ||``, metres.
+    """
+    pts = _pts(pts)
+    R_e, t_e, R_g, t_g = _rot("R_est", R_est), _vec("t_est", t_est), _rot("R_gt", R_gt), _vec("t_gt", t_gt)
+    a = transform_points(R_e, t_e, pts)
+    best = np.inf
+    for R_s, t_s in zip(*_syms(syms), strict=True):
+        b = transform_points(R_g @ R_s, R_g @ t_s + t_g, pts)
+        best = min(best, float(np.linalg.norm(a - b, axis=1).max()))
+    return best
+
+
+def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> float:
+    """MSPD: Maximum Symmetry-Aware Projection Distance (BOP Challenge 2019; Hodan et al., ECCVW 2020).
+
+    ``e = min_s max_i || proj(R_est p_i + t_est) - proj(R_gt (R_s p_i + t_s) + t_gt) ||``, pixels,
+    unnormalised (the BOP protocol scales the threshold by image width / 640).
+    """
+    pts = _pts(pts)
+    K = _K(K)
+    R_e, t_e, R_g, t_g = _rot("R_est", R_est), _vec("t_est", t_est), _rot("R_gt", R_gt), _vec("t_gt", t_gt)
+    a = project_points(transform_points(R_e, t_e, pts), K)
+    best = np.inf
+    for R_s, t_s in zip(*_syms(syms), strict=True):
+        b = project_points(transform_points(R_g @ R_s, R_g @ t_s + t_g, pts), K)
+        best = min(best, float(np.linalg.norm(a - b, axis=1).max()))
+    return best
+
+
+def re(R_est, R_gt) -> float:
+    """Rotation error: angle of ``R_est R_gt^T`` in degrees, in [0, 180] (Hodan et al., ECCVW 2016)."""
+    R_e, R_g = _rot("R_est", R_est), _rot("R_gt", R_gt)
+    c = np.clip(0.5 * (np.trace(R_e @ R_g.T) - 1.0), -1.0, 1.0)
+    return float(np.degrees(np.arccos(c)))
+
+
+def te(t_est, t_gt) -> float:
+    """Translation error ``|| t_est - t_gt ||``, metres (Hodan et al., ECCVW 2016)."""
+    return float(np.linalg.norm(_vec("t_est", t_est) - _vec("t_gt", t_gt)))
+
+
+def proj(R_est, t_est, R_gt, t_gt, K, pts) -> float:
+    """Proj (2D projection error): mean distance of projected model points, pixels (Brachmann et al., CVPR 2016)."""
+    pts = _pts(pts)
+    K = _K(K)
+    a = project_points(transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts), K)
+    b = project_points(transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts), K)
+    return float(np.linalg.norm(a - b, axis=1).mean())
+
+
+def mask_iou(mask_est: np.ndarray, mask_gt: np.ndarray) -> float:
+    """Intersection over union of two (H, W) binary masks; 0.0 when both are empty.
+
+    The BOP "complement over union" error ``cou_mask`` is ``1 - mask_iou``.
+    """
+    a = np.asarray(mask_est).astype(bool)
+    b = np.asarray(mask_gt).astype(bool)
+    if a.shape != b.shape or a.ndim != 2:
+        raise ValueError(f"masks must both have shape (H, W), got {a.shape} and {b.shape}")
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 0.0
+
+
+# ---------------------------------------------------------------- VSD
+
+
+def vsd(
+    R_est,
+    t_est,
+    R_gt,
+    t_gt,
+    depth_test: np.ndarray,
+    K: np.ndarray,
+    render_depth: Callable[[np.ndarray, np.ndarray], np.ndarray],
+    delta: float = 0.015,
+    taus: Sequence[float] = tuple(np.arange(0.05, 0.51, 0.05)),
+    diameter: float | None = None,
+    normalized_by_diameter: bool = True,
+    cost_type: str = "step",
+) -> list[float]:
+    """VSD: Visible Surface Discrepancy (Hodan et al., ECCVW 2016; Hodan, Michel et al., ECCV 2018).
+
+    The model is rendered at both poses; depths become distance images; the bop19 visibility masks
+    (:func:`synth.visibility.visib_mask`) of
+    the GT rendering (``V_gt``) and of the estimate (``V_est``, which also keeps pixels of ``V_gt`` the
+    estimate covers) are compared with the test image. With ``D = |dist_est - dist_gt|`` on
+    ``V_gt & V_est`` (divided by ``diameter`` when ``normalized_by_diameter``), the 'step' cost gives
+    ``e(tau) = (#{D >= tau} + #(V_gt ^ V_est)) / #(V_gt | V_est)`` (1.0 when the union is empty).
+
+    Parameters
+    ----------
+    depth_test : (H, W) float
+        Test depth image, z-depth metres, 0 = no measurement.
+    render_depth : callable ``(R (3, 3), t (3,) metres) -> (H, W) float`` z-depth metres
+        Renders the object alone with the test camera ``K`` (0 = background). See
+        :func:`eval.render.depth_renderer` for one backed by ``synth.render``.
+    delta : float
+        Visibility tolerance, metres (BOP: 15 mm, 5 mm for ITODD).
+    taus : sequence of float
+        Misalignment tolerances: fractions of the diameter when ``normalized_by_diameter`` (BOP19:
+        0.05..0.5), metres otherwise.
+    diameter : float
+        Object diameter, metres (required when ``normalized_by_diameter``).
+    cost_type : {'step', 'tlinear'}
+        Pixel-wise matching cost; 'step' is the one used since the SIXD Challenge 2017.
+
+    Returns
+    -------
+    list of float, one error in [0, 1] per tau.
+    """
+    if cost_type not in ("step", "tlinear"):
+        raise ValueError(f"cost_type must be 'step' or 'tlinear', got {cost_type!r}")
+    if normalized_by_diameter and (diameter is None or diameter <= 0):
+        raise ValueError(f"normalized_by_diameter needs a positive diameter (metres), got {diameter}")
+    K = _K(K)
+    depth_test = np.asarray(depth_test, dtype=np.float64)
+    if depth_test.ndim != 2:
+        raise ValueError(f"depth_test must have shape (H, W), got {depth_test.shape}")
+    depth_est = np.asarray(render_depth(_rot("R_est", R_est), _vec("t_est", t_est)), dtype=np.float64)
+    depth_gt = np.asarray(render_depth(_rot("R_gt", R_gt), _vec("t_gt", t_gt)), dtype=np.float64)
+    for name, d in (("est", depth_est), ("gt", depth_gt)):
+        if d.shape != depth_test.shape:
+            raise ValueError(
+                f"render_depth returned shape {d.shape} for the {name} pose; the test depth is {depth_test.shape}"
+            )
+    dist_test = depth_to_distance(depth_test, K)
+    dist_est = depth_to_distance(depth_est, K)
+    dist_gt = depth_to_distance(depth_gt, K)
+
+    v_gt = visib_mask(dist_gt, dist_test, delta, mode="bop19")
+    v_est = visib_mask(dist_est, dist_test, delta, mode="bop19") | (v_gt & (dist_est > 0))
+    inter = v_gt & v_est
+    union_count = int((v_gt | v_est).sum())
+    if union_count == 0:
+        return [1.0] * len(taus)
+    comp_count = union_count - int(inter.sum())
+    dists = np.abs(dist_gt[inter] - dist_est[inter])
+    if normalized_by_diameter:
+        dists = dists / float(diameter)
+    out = []
+    for tau in taus:
+        costs = (dists >= tau) if cost_type == "step" else np.minimum(dists / tau, 1.0)
+        out.append(float((np.sum(costs) + comp_count) / union_count))
+    return out
+
+
+# ---------------------------------------------------------------- batched errors
+
+
+def add_batch(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
+    """:func:`add` for B estimates against one GT pose: R_est (B, 3, 3), t_est (B, 3) -> (B,) metres."""
+    R_e, t_e = _batch(R_est, t_est)
+    pts = _pts(pts)
+    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
+    out = np.empty(len(R_e))
+    for sl in _chunks(len(R_e), len(pts)):
+        a = np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]
+        out[sl] = np.linalg.norm(a - b[None], axis=2).mean(axis=1)
+    return out
+
+
+def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
+    """:func:`adi` for B estimates against one GT pose -> (B,) metres.
+
+    Rigid motions preserve distances, so each GT-posed point is mapped into the model frame of the
+    estimate (``R_est^T (x - t_est)``) and queried against one KD-tree of the model points, built once
+    (pass ``tree = cKDTree(pts)`` to reuse it across calls).
+    """
+    R_e, t_e = _batch(R_est, t_est)
+    pts = _pts(pts)
+    tree = cKDTree(pts) if tree is None else tree
+    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
+    out = np.empty(len(R_e))
+    for sl in _chunks(len(R_e), len(pts)):
+        q = np.einsum("bji,bnj->bni", R_e[sl], b[None] - t_e[sl, None, :])  # R^T (b - t)
+        d, _ = tree.query(q.reshape(-1, 3), k=1)
+        out[sl] = d.reshape(-1, len(pts)).mean(axis=1)
+    return out
+
+
+def mssd_batch(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:
+    """:func:`mssd` for B estimates against one GT pose -> (B,) metres."""
+    R_e, t_e = _batch(R_est, t_est)
+    pts = _pts(pts)
+    R_g, t_g = _rot("R_gt", R_gt), _vec("t_gt", t_gt)
+    gt_sym = [transform_points(R_g @ R1, R_g @ t1 + t_g, pts) for R1, t1 in zip(*_syms(syms), strict=True)]
+    out = np.full(len(R_e), np.inf)
+    for sl in _chunks(len(R_e), len(pts)):
+        a = np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]
+        for b in gt_sym:
+            out[sl] = np.minimum(out[sl], np.linalg.norm(a - b[None], axis=2).max(axis=1))
+    return out
+
+
+def mspd_batch(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> np.ndarray:
+    """:func:`mspd` for B estimates against one GT pose -> (B,) pixels."""
+    R_e, t_e = _batch(R_est, t_est)
+    pts = _pts(pts)
+    K = _K(K)
+    R_g, t_g = _rot("R_gt", R_gt), _vec("t_gt", t_gt)
+    gt_sym = [
+        project_points(transform_points(R_g @ R1, R_g @ t1 + t_g, pts), K) for R1, t1 in zip(*_syms(syms), strict=True)
+    ]
+    out = np.full(len(R_e), np.inf)
+    for sl in _chunks(len(R_e), len(pts)):
+        p = (np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]) @ K.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pe = p[..., :2] / p[..., 2:3]
+        for b in gt_sym:
+            out[sl] = np.minimum(out[sl], np.linalg.norm(pe - b[None], axis=2).max(axis=1))
+    return out
+
+
+def re_batch(R_est, R_gt) -> np.ndarray:
+    """:func:`re` for R_est (B, 3, 3) against one R_gt -> (B,) degrees."""
+    R_e = np.asarray(R_est, dtype=np.float64)
+    if R_e.ndim != 3 or R_e.shape[1:] != (3, 3):
+        raise ValueError(f"R_est must have shape (B, 3, 3), got {R_e.shape}")
+    c = np.clip(0.5 * (np.einsum("bij,ij->b", R_e, _rot("R_gt", R_gt)) - 1.0), -1.0, 1.0)
+    return np.degrees(np.arccos(c))
+
+
+def te_batch(t_est, t_gt) -> np.ndarray:
+    """:func:`te` for t_est (B, 3) against one t_gt -> (B,) metres."""
+    t_e = np.asarray(t_est, dtype=np.float64).reshape(-1, 3)
+    return np.linalg.norm(t_e - _vec("t_gt", t_gt)[None], axis=1)

@@ -1,0 +1,187 @@
+"""Results files: BOP19 pose CSV (instance level) and our JSON format for category-level estimates.
+
+BOP19 CSV (https://github.com/thodan/bop_toolkit/blob/master/docs/bop_challenge_2019.md):
+header ``scene_id,im_id,obj_id,score,R,t,time``; one estimate per row; ``R`` is the row-major 3x3
+model-to-camera rotation as 9 space-separated floats, ``t`` the translation in **mm** as 3
+space-separated floats, ``time`` seconds per image (the same for all rows of an image, -1 if
+unknown). In memory everything is metres (converted here, at I/O only).
+
+Category-level results (NOCS-style; our format, JSON):
+
+.. code-block:: json
+
+    {"format": "s2r-category-results/1",
+     "estimates": [{"scene_id": 1, "im_id": 0, "category": "mug", "score": 0.9,
+                    "R": [9 floats, row-major, object -> camera],
+                    "t": [3 floats, metres, camera frame],
+                    "size": [3 floats, metres: full box extents along the object x, y, z axes]}]}
+
+The canonical object frame is the NOCS one (y up the symmetry axis for bottle/bowl/can/mug). The pose
+maps the box ``[-size/2, size/2]`` into the camera frame; a NOCS ``sRT`` with normalised scales ``s_n``
+corresponds to ``R = sR / s``, ``size = s * s_n`` with ``s = cbrt(det(sR))``.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from synth.bop import atomic_write_bytes
+from synth.units import MM_PER_M
+
+BOP_CSV_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+CATEGORY_FORMAT = "s2r-category-results/1"
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """One instance-level estimate: R (3, 3) model -> camera, t (3,) metres, time seconds (-1 unknown)."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    R: np.ndarray
+    t: np.ndarray
+    time: float = -1.0
+
+
+@dataclass(frozen=True)
+class CategoryEstimate:
+    """One category-level estimate: R (3, 3), t (3,) metres, size (3,) metres (full box extents)."""
+
+    scene_id: int
+    im_id: int
+    category: str
+    score: float
+    R: np.ndarray
+    t: np.ndarray
+    size: np.ndarray
+
+
+def _floats(text: str, n: int, where: str) -> np.ndarray:
+    try:
+        vals = [float(x) for x in text.replace(",", " ").split()]
+    except ValueError:
+        raise ValueError(f"{where}: expected {n} space-separated numbers, got {text!r}") from None
+    if len(vals) != n or not all(math.isfinite(v) for v in vals):
+        raise ValueError(f"{where}: expected {n} finite numbers, got {len(vals)} in {text!r}")
+    return np.array(vals, dtype=np.float64)
+
+
+def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> list[PoseEstimate]:
+    """Read a BOP19 results CSV into :class:`PoseEstimate` (metres).
+
+    Raises ValueError naming the file, row (1-based, header = row 1) and field on any bad value, a
+    missing column, or (``check_rotation``) an ``R`` that is not a rotation within 1e-3.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"results file not found: {path}")
+    out = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        missing = [c for c in BOP_CSV_FIELDS if c not in (reader.fieldnames or [])]
+        if missing:
+            raise ValueError(
+                f"{path}: header must be {','.join(BOP_CSV_FIELDS)}; missing {missing} (got {reader.fieldnames})"
+            )
+        for row_no, row in enumerate(reader, start=2):
+            where = f"{path}: row {row_no}"
+            try:
+                ids = [int(row[k]) for k in ("scene_id", "im_id", "obj_id")]
+            except (TypeError, ValueError):
+                raise ValueError(f"{where}: scene_id, im_id, obj_id must be integers, got {dict(row)}") from None
+            try:
+                score, time = float(row["score"]), float(row["time"])
+            except (TypeError, ValueError):
+                raise ValueError(
+                    f"{where}: fields score and time must be numbers, got {row['score']!r}, {row['time']!r}"
+                ) from None
+            if not math.isfinite(score):
+                raise ValueError(f"{where}: field score must be finite, got {row['score']!r}")
+            R = _floats(row["R"] or "", 9, where + ", field R").reshape(3, 3)
+            t = _floats(row["t"] or "", 3, where + ", field t") / MM_PER_M
+            if check_rotation:
+                err = np.abs(R @ R.T - np.eye(3)).max()
+                if err > 1e-3 or np.linalg.det(R) < 0:
+                    det = np.linalg.det(R)
+                    raise ValueError(f"{where}, field R: not a rotation (|R R^T - I| = {err:.2e}, det {det:.3f})")
+            out.append(PoseEstimate(ids[0], ids[1], ids[2], score, R, t, time))
+    return out
+
+
+def _fmt(a: Iterable[float]) -> str:
+    return " ".join(repr(float(x)) for x in a)
+
+
+def write_bop_results(path: str | os.PathLike, estimates: Iterable[PoseEstimate]) -> None:
+    """Write estimates (metres) as a BOP19 results CSV (mm), atomically."""
+    lines = [",".join(BOP_CSV_FIELDS)]
+    for e in estimates:
+        R = np.asarray(e.R, dtype=np.float64).reshape(-1)
+        t = np.asarray(e.t, dtype=np.float64).reshape(-1) * MM_PER_M
+        lines.append(
+            f"{int(e.scene_id)},{int(e.im_id)},{int(e.obj_id)},{float(e.score)!r},{_fmt(R)},{_fmt(t)},{float(e.time)!r}"
+        )
+    atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+
+
+def read_category_results(path: str | os.PathLike) -> list[CategoryEstimate]:
+    """Read category-level estimates (format in the module docstring)."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise ValueError(f"results file not found: {path}") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    if not isinstance(raw, dict) or raw.get("format") != CATEGORY_FORMAT or not isinstance(raw.get("estimates"), list):
+        raise ValueError(f"{path}: expected an object with format {CATEGORY_FORMAT!r} and a list 'estimates'")
+    out = []
+    for i, e in enumerate(raw["estimates"]):
+        where = f"{path}: estimates[{i}]"
+        try:
+            out.append(
+                CategoryEstimate(
+                    int(e["scene_id"]),
+                    int(e["im_id"]),
+                    str(e["category"]),
+                    float(e["score"]),
+                    _floats(" ".join(map(str, e["R"])), 9, where + ", field R").reshape(3, 3),
+                    _floats(" ".join(map(str, e["t"])), 3, where + ", field t"),
+                    _floats(" ".join(map(str, e["size"])), 3, where + ", field size"),
+                )
+            )
+        except KeyError as err:
+            raise ValueError(f"{where}: missing field {err}") from None
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"{where}: {err}") from None
+    return out
+
+
+def write_category_results(path: str | os.PathLike, estimates: Iterable[CategoryEstimate]) -> None:
+    """Write category-level estimates (format in the module docstring), atomically."""
+    doc = {
+        "format": CATEGORY_FORMAT,
+        "estimates": [
+            {
+                "scene_id": int(e.scene_id),
+                "im_id": int(e.im_id),
+                "category": e.category,
+                "score": float(e.score),
+                "R": [float(x) for x in np.asarray(e.R).reshape(-1)],
+                "t": [float(x) for x in np.asarray(e.t).reshape(-1)],
+                "size": [float(x) for x in np.asarray(e.size).reshape(-1)],
+            }
+            for e in estimates
+        ],
+    }
+    atomic_write_bytes(path, json.dumps(doc, indent=1).encode())
