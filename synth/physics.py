@@ -6,11 +6,11 @@ concave one. The output is the resting pose of each *object frame* (the mesh ori
 object-frame vertices to the world: ``x_world = R @ x_obj + t`` (metres, world frame, z up, the
 workspace top is z = 0).
 
-MuJoCo recentres and realigns mesh geoms to their inertial frame; here every object is a free body
-declared *at its object frame* with its geoms at the body origin, and ``compiler alignfree="false"``
-keeps the body frame where it was declared, so the free joint's position/quaternion *is* the object
-pose (MuJoCo stores the recentring in ``geom_pos``/``geom_quat``). Tests check this on objects whose
-origin lies off their centre of mass.
+MuJoCo recentres and realigns mesh geoms to their inertial frame (and, with ``compiler alignfree``,
+may move a free body's frame there too). Every object is therefore a free body declared *at its object
+frame* with a site ``obj_i`` at the body origin: MuJoCo carries the site along whatever it recentres,
+so the site's world pose *is* the object pose (:func:`object_poses`). Tests check this on objects
+whose origin lies far from their centre of mass, with and without ``alignfree``.
 
 The scene description is not touched: :func:`simulate_drop` returns a new :class:`DropResult`.
 All randomness (initial orientations and positions) comes from the explicit generator; the simulation
@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from synth.geometry import matrix_to_quaternion_wxyz, quaternion_wxyz_to_matrix, random_rotation
+from synth.geometry import matrix_to_quaternion_wxyz, random_rotation
 
 # ---------------------------------------------------------------- constants
 
@@ -367,10 +367,9 @@ def build_mjcf(
 ) -> str:
     """MJCF model of the workspace and the objects released at ``(R_init, t_init)``.
 
-    Object ``i`` is the free body ``obj_i`` (joint ``obj_i``) declared at its object frame, with one
-    mesh geom ``obj_i_part_j`` per convex part (vertices inlined, exact float64 reprs; MuJoCo takes
-    their convex hull). ``compiler alignfree="false"`` keeps the body frame at the object frame, so the
-    free joint's ``qpos`` is the object pose (see :func:`poses_from_qpos`).
+    Object ``i`` is the free body ``obj_i`` (joint ``obj_i``) declared at its object frame, with a site
+    ``obj_i`` at the object origin (see :func:`object_poses`) and one mesh geom ``obj_i_part_j`` per
+    convex part (vertices inlined as exact float64 reprs; MuJoCo takes their convex hull).
 
     Args:
         parts: N objects, each a sequence of (M, 3) float64 vertex arrays, metres, object frame.
@@ -407,7 +406,7 @@ def build_mjcf(
     fr = _fmt([params.friction, params.torsional_friction, params.rolling_friction])
     lines = [
         '<mujoco model="synth_drop">',
-        '  <compiler angle="radian" alignfree="false" autolimits="true"/>',
+        '  <compiler angle="radian" autolimits="true"/>',
         f'  <option timestep="{_fmt([params.timestep])}" gravity="0 0 {-GRAVITY_M_S2!r}" integrator="implicitfast"'
         f' cone="elliptic" impratio="{_IMPRATIO!r}" solver="Newton" iterations="{_SOLVER_ITERATIONS}"'
         f' tolerance="{_SOLVER_TOLERANCE!r}"/>',
@@ -425,6 +424,7 @@ def build_mjcf(
         q = matrix_to_quaternion_wxyz(R_init[i])
         lines.append(f'    <body name="obj_{i}" pos="{_fmt(t_init[i])}" quat="{_fmt(q)}">')
         lines.append(f'      <freejoint name="obj_{i}"/>')
+        lines.append(f'      <site name="obj_{i}" pos="0 0 0"/>')
         for j in range(len(obj)):
             lines.append(
                 f'      <geom name="obj_{i}_part_{j}" type="mesh" mesh="obj_{i}_part_{j}" density="{dens[i]!r}"/>'
@@ -442,19 +442,18 @@ def compile_model(xml: str) -> mujoco.MjModel:
         raise ValueError(f"MuJoCo could not compile the drop model: {e}") from e
 
 
-def poses_from_qpos(qpos: np.ndarray, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
-    """Object poses from the state of a :func:`build_mjcf` model.
+def object_poses(model: mujoco.MjModel, data: mujoco.MjData, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
+    """Object-frame poses in a :func:`build_mjcf` model, from the sites at the object origins.
 
-    Args:
-        qpos: (7 N,) float64 MuJoCo ``qpos`` (free joints: position, quaternion w x y z).
-        n_objects: N.
+    ``data`` must hold current kinematics: after ``mj_step`` (which computes them *before*
+    integrating), call ``mujoco.mj_kinematics`` or ``mujoco.mj_forward`` first.
 
     Returns:
-        R: (N, 3, 3) float64 rotations, world frame; t: (N, 3) float64 metres, world frame.
+        R: (N, 3, 3) float64 rotations, world frame; t: (N, 3) float64 metres, world frame, such that
+        ``x_world = R[i] @ x_obj + t[i]`` for the object-frame vertices of object ``i``.
     """
-    q = np.asarray(qpos, dtype=np.float64).reshape(n_objects, 7)
-    R = np.stack([quaternion_wxyz_to_matrix(qi) for qi in q[:, 3:7]])
-    return R, q[:, :3].copy()
+    ids = [model.site(f"obj_{i}").id for i in range(n_objects)]
+    return data.site_xmat[ids].reshape(n_objects, 3, 3).copy(), data.site_xpos[ids].copy()
 
 
 # ---------------------------------------------------------------- simulation
@@ -479,22 +478,23 @@ def _check_blowup(data: mujoco.MjData, speed: np.ndarray, kept: np.ndarray, para
 def _run(
     model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, str]], bool, tuple[int, ...], int]:
-    """Step until every kept object is still for ``hold_time_s`` or ``max_time_s`` passes."""
+    """Step until every kept object is still for ``hold_time_s`` or ``max_time_s`` passes.
+
+    Returns ``(R, t, kept, removed, settled, moving, n_steps)`` as in :class:`DropResult`.
+    """
     body_ids = np.array([model.body(f"obj_{i}").id for i in range(n)])
     geoms_of = [np.flatnonzero(model.geom_bodyid == b) for b in body_ids]
-    qpos = data.qpos.reshape(n, 7)  # views into MuJoCo's buffers
-    qvel = data.qvel.reshape(n, 6)
+    qvel = data.qvel.reshape(n, 6)  # a view into MuJoCo's buffer: [v world (m/s), omega local (rad/s)]
     kept = np.ones(n, dtype=bool)
     removed: list[tuple[int, str]] = []
-    R_out = np.empty((n, 3, 3))
-    t_out = np.empty((n, 3))
+    R_removed = np.zeros((n, 3, 3))
+    t_removed = np.zeros((n, 3))
     still_since = np.full(n, np.inf)
     max_steps = int(math.ceil(params.max_time_s / params.timestep - 1e-9))
     hold = params.hold_time_s - 1e-9
     step = 0
     settled = False
-    lin = np.zeros(n)
-    ang = np.zeros(n)
+    still = np.zeros(n, dtype=bool)
     while step < max_steps:
         k = min(params.check_every_steps, max_steps - step)
         mujoco.mj_step(model, data, k)
@@ -502,29 +502,31 @@ def _run(
         lin = np.linalg.norm(qvel[:, :3], axis=1)
         ang = np.linalg.norm(qvel[:, 3:], axis=1)
         _check_blowup(data, lin, kept, params, step)
-        fell = kept & (data.xipos[body_ids, 2] < -params.removal_margin_m)
-        for i in np.flatnonzero(fell):
-            kept[i] = False
-            removed.append((int(i), REASON_FELL))
-            R_out[i], t_out[i] = (a[0] for a in poses_from_qpos(qpos[i], 1))
-            model.geom_contype[geoms_of[i]] = 0  # it falls freely from now on, touching nothing
-            model.geom_conaffinity[geoms_of[i]] = 0
+        fell = kept & (data.xipos[body_ids, 2] < -params.removal_margin_m)  # kinematics of the last step
+        if fell.any():
+            mujoco.mj_kinematics(model, data)
+            R_now, t_now = object_poses(model, data, n)
+            for i in np.flatnonzero(fell):
+                kept[i] = False
+                removed.append((int(i), REASON_FELL))
+                R_removed[i], t_removed[i] = R_now[i], t_now[i]
+                model.geom_contype[geoms_of[i]] = 0  # it falls freely from now on, touching nothing
+                model.geom_conaffinity[geoms_of[i]] = 0
         now = step * params.timestep
         still = (lin < params.lin_vel_tol) & (ang < params.ang_vel_tol)
         still_since = np.where(still, np.minimum(still_since, now), np.inf)
         if np.all(~kept | (now - still_since >= hold)):
             settled = True
             break
-    R, t = poses_from_qpos(data.qpos, n)
+    mujoco.mj_kinematics(model, data)
+    R, t = object_poses(model, data, n)
+    fallen = ~kept
+    R[fallen], t[fallen] = R_removed[fallen], t_removed[fallen]
     hx, hy = workspace.half_extent_xy
     com = data.xipos[body_ids]
-    outside = kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))
-    for i in np.flatnonzero(outside):
+    for i in np.flatnonzero(kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
         kept[i] = False
         removed.append((int(i), REASON_OUTSIDE))
-    R[~kept & ~outside] = R_out[~kept & ~outside]
-    t[~kept & ~outside] = t_out[~kept & ~outside]
-    still = (lin < params.lin_vel_tol) & (ang < params.ang_vel_tol)
     moving = () if settled else tuple(int(i) for i in np.flatnonzero(kept & ~still))
     return R, t, kept, removed, settled, moving, step
 

@@ -19,7 +19,7 @@ from synth.physics import (
     bounding_spheres,
     build_mjcf,
     compile_model,
-    poses_from_qpos,
+    object_poses,
     sample_initial_poses,
     simulate_drop,
 )
@@ -119,24 +119,36 @@ def _off_centre_box() -> tuple[list[np.ndarray], np.ndarray]:
     return [v], half
 
 
-def test_pose_maps_object_frame_vertices_exactly_like_mujoco():
+@pytest.mark.parametrize("alignfree", [None, "false", "true"])
+def test_pose_maps_object_frame_vertices_exactly_like_mujoco(alignfree):
     parts, _ = _off_centre_box()
     parts = [parts, _eight_shapes()[4]]  # plus a cone: its origin is not its centre of mass either
     R = np.stack([axis_angle_to_matrix([1.0, 2.0, 3.0], 1.1), axis_angle_to_matrix([0.0, 1.0, 0.0], -2.0)])
     t = np.array([[0.1, -0.05, 0.2], [-0.1, 0.1, 0.3]])
-    model = compile_model(build_mjcf(parts, TABLE, PARAMS, R, t))
+    xml = build_mjcf(parts, TABLE, PARAMS, R, t)
+    if alignfree is not None:  # MuJoCo may also move free bodies to their inertial frame
+        assert "<compiler " in xml
+        xml = xml.replace("<compiler ", f'<compiler alignfree="{alignfree}" ', 1)
+    model = compile_model(xml)
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    R_back, t_back = poses_from_qpos(data.qpos, 2)
+    R_back, t_back = object_poses(model, data, 2)
     np.testing.assert_allclose(R_back, R, atol=1e-12)
-    np.testing.assert_allclose(t_back, t, atol=1e-15)
+    np.testing.assert_allclose(t_back, t, atol=1e-12)
     for i, obj in enumerate(parts):
         mine = obj[0] @ R_back[i].T + t_back[i]
         theirs = _mujoco_world_vertices(model, data, f"obj_{i}_part_0")
         assert _nn_dist(theirs, mine) < 1e-6  # MuJoCo stores vertices as float32
         assert _nn_dist(mine, theirs) < 1e-6
-    # MuJoCo did recentre the meshes (otherwise this test would prove nothing)
-    assert np.linalg.norm(model.geom_pos[model.geom("obj_0_part_0").id]) > 0.05
+    # MuJoCo did recentre the meshes or the bodies (otherwise this test would prove nothing)
+    g = model.geom("obj_0_part_0").id
+    assert np.linalg.norm(model.geom_pos[g]) > 0.05 or np.linalg.norm(data.xpos[model.body("obj_0").id] - t[0]) > 0.05
+    # and after stepping, the pose still follows the geometry
+    mujoco.mj_step(model, data, 20)
+    mujoco.mj_kinematics(model, data)
+    R_back, t_back = object_poses(model, data, 2)
+    theirs = _mujoco_world_vertices(model, data, "obj_0_part_0")
+    assert _nn_dist(theirs, parts[0][0] @ R_back[0].T + t_back[0]) < 1e-6
 
 
 def test_off_centre_object_rests_with_its_geometry_on_the_table():
