@@ -94,22 +94,36 @@ def _from_mapping(cls, d: Mapping[str, object]):
 class PhysicsParams:
     """Drop simulation settings (validated on construction; SI units).
 
-    Attributes:
-        timestep: integration step, seconds, in (0, 0.01].
-        max_time_s: simulated time limit, seconds, in (0, 600].
-        lin_vel_tol: an object is still when its linear speed is below this, m/s, in (0, 10].
-        ang_vel_tol: ... and its angular speed is below this, rad/s, in (0, 100].
-        hold_time_s: every object must stay still this long, seconds, in [0, max_time_s).
-        friction: sliding friction coefficient, in [0, 5].
-        torsional_friction: torsional friction, metres, in [0, 1].
-        rolling_friction: rolling friction, metres, in [0, 1].
-        density_kg_m3: object density when no masses are given, kg/m^3, in (0, 1e5].
-        drop_height_m: (low, high) height of each object's lowest bounding-sphere point above the
-            workspace top at release, metres, 0 <= low <= high <= 10.
-        removal_margin_m: an object whose centre of mass falls below z = -removal_margin_m is removed,
-            metres, in (0, 10].
-        check_every_steps: rest and blow-up checks run every this many steps, in [1, 1000].
-        blowup_speed_m_s: a kept object faster than this (m/s) counts as a blow-up, in (0, 1e4].
+    Attributes
+    ----------
+    timestep
+        integration step, seconds, in (0, 0.01].
+    max_time_s
+        simulated time limit, seconds, in (0, 600].
+    lin_vel_tol
+        an object is still when its linear speed is below this, m/s, in (0, 10].
+    ang_vel_tol
+        ... and its angular speed is below this, rad/s, in (0, 100].
+    hold_time_s
+        every object must stay still this long, seconds, in [0, max_time_s).
+    friction
+        sliding friction coefficient, in [0, 5].
+    torsional_friction
+        torsional friction, metres, in [0, 1].
+    rolling_friction
+        rolling friction, metres, in [0, 1].
+    density_kg_m3
+        object density when no masses are given, kg/m^3, in (0, 1e5].
+    drop_height_m
+        (low, high) height of each object's lowest bounding-sphere point above the
+        workspace top at release, metres, 0 <= low <= high <= 10.
+    removal_margin_m
+        an object whose centre of mass falls below z = -removal_margin_m is removed,
+        metres, in (0, 10].
+    check_every_steps
+        rest and blow-up checks run every this many steps, in [1, 1000].
+    blowup_speed_m_s
+        a kept object faster than this (m/s) counts as a blow-up, in (0, 1e4].
     """
 
     timestep: float = 0.002
@@ -161,12 +175,17 @@ class PhysicsParams:
 class Workspace:
     """Where objects are dropped. The top of the table / the bin floor is the plane z = 0.
 
-    Attributes:
-        kind: 'table' (a finite box top) or 'bin' (floor plus four walls).
-        half_extent_xy: (hx, hy) half size of the table top or of the bin's *inner* floor, metres,
-            centred on the world origin, each in (0, 100].
-        wall_height: bin wall height above the floor, metres, in (0, 10] (ignored for 'table').
-        wall_thickness: bin wall thickness, metres, in (0, 1] (ignored for 'table').
+    Attributes
+    ----------
+    kind
+        'table' (a finite box top) or 'bin' (floor plus four walls).
+    half_extent_xy
+        (hx, hy) half size of the table top or of the bin's *inner* floor, metres,
+        centred on the world origin, each in (0, 100].
+    wall_height
+        bin wall height above the floor, metres, in (0, 10] (ignored for 'table').
+    wall_thickness
+        bin wall thickness, metres, in (0, 1] (ignored for 'table').
     """
 
     kind: str = "table"
@@ -198,20 +217,31 @@ class Workspace:
 class DropResult:
     """Outcome of one drop (new values; nothing is written back into the scene).
 
-    Attributes:
-        R: (N, 3, 3) float64 final rotation of each object frame, world frame. For a removed object,
-            its pose when it was removed.
-        t: (N, 3) float64 final translation of each object frame, metres, world frame.
-        kept: (N,) bool, False for removed objects.
-        removed: ((index, reason), ...) for removed objects, reason :data:`REASON_FELL` or
-            :data:`REASON_OUTSIDE`, in the order of removal.
-        settled: True when every kept object was still for ``hold_time_s`` before ``max_time_s``.
-        moving: indices of kept objects that were not at rest at the end (empty when settled).
-        sim_time_s: simulated seconds.
-        n_steps: MuJoCo steps taken.
-        R_init: (N, 3, 3) float64 rotations at release, world frame.
-        t_init: (N, 3) float64 translations at release, metres, world frame. Passing
-            ``initial_poses=(R_init, t_init)`` to :func:`simulate_drop` reproduces the drop bitwise.
+    Attributes
+    ----------
+    R
+        (N, 3, 3) float64 final rotation of each object frame, world frame. For a removed object,
+        its pose when it was removed.
+    t
+        (N, 3) float64 final translation of each object frame, metres, world frame.
+    kept
+        (N,) bool, False for removed objects.
+    removed
+        ((index, reason), ...) for removed objects, reason :data:`REASON_FELL` or
+        :data:`REASON_OUTSIDE`, in the order of removal.
+    settled
+        True when every kept object was still for ``hold_time_s`` before ``max_time_s``.
+    moving
+        indices of kept objects that were not at rest at the end (empty when settled).
+    sim_time_s
+        simulated seconds.
+    n_steps
+        MuJoCo steps taken.
+    R_init
+        (N, 3, 3) float64 rotations at release, world frame.
+    t_init
+        (N, 3) float64 translations at release, metres, world frame. Passing
+        ``initial_poses=(R_init, t_init)`` to :func:`simulate_drop` reproduces the drop bitwise.
     """
 
     R: np.ndarray
@@ -263,9 +293,12 @@ def _hull_volume(i: int, j: int, v: np.ndarray) -> float:
 def bounding_spheres(parts: Sequence[Sequence[np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
     """Bounding sphere of each object's parts.
 
-    Returns:
-        centres: (N, 3) float64, metres, object frame (middle of the parts' bounding box).
-        radii: (N,) float64, metres.
+    Returns
+    -------
+    centres : (N, 3) float64
+        Metres, object frame (middle of the parts' bounding box).
+    radii : (N,) float64
+        Metres.
     """
     parts = _check_parts(parts)
     centres = np.empty((len(parts), 3))
@@ -296,9 +329,12 @@ def sample_initial_poses(
     :data:`PLACEMENT_TRIES` failures the object is released above all others. Spheres are separated by
     at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at release.
 
-    Returns:
-        R: (N, 3, 3) float64 rotations, world frame.
-        t: (N, 3) float64 object-frame origins, metres, world frame.
+    Returns
+    -------
+    R : (N, 3, 3) float64
+        Rotations, world frame.
+    t : (N, 3) float64
+        Object-frame origins, metres, world frame.
     """
     _check_workspace(workspace, params)
     if not isinstance(rng, np.random.Generator):
@@ -371,17 +407,27 @@ def build_mjcf(
     ``obj_i`` at the object origin (see :func:`object_poses`) and one mesh geom ``obj_i_part_j`` per
     convex part (vertices inlined as exact float64 reprs; MuJoCo takes their convex hull).
 
-    Args:
-        parts: N objects, each a sequence of (M, 3) float64 vertex arrays, metres, object frame.
-        workspace: table or bin.
-        params: simulation settings.
-        R_init: (N, 3, 3) rotations at release, world frame.
-        t_init: (N, 3) translations at release, metres, world frame.
-        masses: optional (N,) kg; otherwise ``params.density_kg_m3``. A given mass is spread over the
-            parts with one density (mass / sum of part hull volumes).
+    Parameters
+    ----------
+    parts : sequence of N sequences of (M, 3) float64 arrays
+        Convex parts of each object, vertices in metres, object frame.
+    workspace : Workspace
+        Table or bin.
+    params : PhysicsParams
+        Simulation settings.
+    R_init : (N, 3, 3) float64
+        Rotations at release, world frame.
+    t_init : (N, 3) float64
+        Translations at release, metres, world frame.
+    masses : (N,) float64, optional
+        Kilograms; otherwise ``params.density_kg_m3``. A given mass is spread over the parts with one
+        density (mass / sum of part hull volumes).
 
-    Returns:
-        The MJCF XML string (``mujoco.MjModel.from_xml_string`` compiles it; no asset files needed).
+    Returns
+    -------
+    str
+        The MJCF XML (:func:`compile_model` / ``mujoco.MjModel.from_xml_string`` compiles it; no asset
+        files needed).
     """
     _check_workspace(workspace, params)
     parts = _check_parts(parts)
@@ -448,9 +494,13 @@ def object_poses(model: mujoco.MjModel, data: mujoco.MjData, n_objects: int) -> 
     ``data`` must hold current kinematics: after ``mj_step`` (which computes them *before*
     integrating), call ``mujoco.mj_kinematics`` or ``mujoco.mj_forward`` first.
 
-    Returns:
-        R: (N, 3, 3) float64 rotations, world frame; t: (N, 3) float64 metres, world frame, such that
-        ``x_world = R[i] @ x_obj + t[i]`` for the object-frame vertices of object ``i``.
+    Returns
+    -------
+    R : (N, 3, 3) float64
+        Rotations, world frame.
+    t : (N, 3) float64
+        Translations, metres, world frame; ``x_world = R[i] @ x_obj + t[i]`` for the object-frame
+        vertices of object ``i``.
     """
     ids = [model.site(f"obj_{i}").id for i in range(n_objects)]
     return data.site_xmat[ids].reshape(n_objects, 3, 3).copy(), data.site_xpos[ids].copy()
@@ -549,23 +599,35 @@ def simulate_drop(
     (collisions off) with :data:`REASON_FELL`; kept objects whose centre of mass ends outside the
     footprint are removed with :data:`REASON_OUTSIDE`.
 
-    Args:
-        parts: N objects, each a sequence of convex parts, (M, 3) float64 vertices, metres, object frame.
-        workspace: table or bin; its top/floor is z = 0.
-        params: simulation settings.
-        rng: the only source of randomness (release orientations and positions); unused when
-            ``initial_poses`` is given.
-        masses: optional (N,) kg per object (default: ``params.density_kg_m3``).
-        initial_poses: optional ``(R (N, 3, 3), t (N, 3) metres)`` release poses, world frame.
+    Parameters
+    ----------
+    parts : sequence of N sequences of (M, 3) float64 arrays
+        Convex parts of each object (convex hull or convex decomposition), vertices in metres,
+        object frame.
+    workspace : Workspace
+        Table or bin; its top/floor is z = 0.
+    params : PhysicsParams
+        Simulation settings.
+    rng : numpy.random.Generator
+        The only source of randomness (release orientations and positions); unused when
+        ``initial_poses`` is given.
+    masses : (N,) float64, optional
+        Kilograms per object (default: ``params.density_kg_m3``).
+    initial_poses : tuple of (N, 3, 3) and (N, 3) float64, optional
+        Release poses ``(R, t)``, world frame, metres (e.g. ``(res.R_init, res.t_init)``).
 
-    Returns:
-        :class:`DropResult` with object-frame poses (``x_world = R @ x_obj + t``). Deterministic: the
-        same inputs and seed give bitwise-identical arrays.
+    Returns
+    -------
+    DropResult
+        Object-frame poses (``x_world = R @ x_obj + t``) and the outcome. Deterministic: the same
+        inputs and seed give bitwise-identical arrays.
 
-    Raises:
-        ValueError: invalid inputs.
-        PhysicsBlowUpError: NaN/inf or absurd state, or MuJoCo's bad-state/buffer-full warnings; no
-            poses are returned then.
+    Raises
+    ------
+    ValueError
+        Invalid inputs.
+    PhysicsBlowUpError
+        NaN/inf or absurd state, or MuJoCo's bad-state/buffer-full warnings; no poses are returned.
     """
     _check_workspace(workspace, params)
     parts = _check_parts(parts)
@@ -577,6 +639,8 @@ def simulate_drop(
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params)
+    for arr in (R, t, kept, R0, t0):
+        arr.flags.writeable = False  # results are values: nobody edits them in place
     return DropResult(
         R=R,
         t=t,

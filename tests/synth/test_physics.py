@@ -180,6 +180,8 @@ def test_same_seed_gives_bitwise_identical_results():
         )
     d = simulate_drop(parts, TABLE, PARAMS, np.random.default_rng(12))
     assert not np.array_equal(a.t, d.t)
+    with pytest.raises(ValueError, match="read-only"):
+        a.t[0, 0] = 1.0
 
 
 @pytest.mark.parametrize("workspace", [TABLE, Workspace("bin", (0.08, 0.06)), Workspace("table", (0.05, 0.05))])
