@@ -360,3 +360,42 @@ def test_bad_parts_are_rejected_with_their_index():
         simulate_drop([[]], TABLE, PARAMS, np.random.default_rng(0))
     with pytest.raises(ValueError, match="masses must be"):
         build_mjcf([box, box], TABLE, PARAMS, R, t, masses=[1.0, -1.0])
+
+
+# ---------------------------------------------------------------- stacking, multi-part objects, speed
+
+
+def test_box_stacked_on_a_box_stays_on_top():
+    half = (0.03, 0.03, 0.01)
+    R = np.broadcast_to(np.eye(3), (2, 3, 3))
+    t = np.array([[0.0, 0.0, 0.0105], [0.005, -0.004, 0.035]])
+    res = simulate_drop([_box(half)] * 2, TABLE, PARAMS, None, initial_poses=(R, t))
+    assert res.settled and res.kept.all()
+    np.testing.assert_allclose(res.t[:, 2], [0.01, 0.03], atol=1e-3)
+    np.testing.assert_allclose(res.t[1, :2], [0.005, -0.004], atol=1e-3)  # no creep
+    assert np.all(np.abs(res.R[:, 2, 2]) > COS_1DEG)
+
+
+def test_multi_part_object_with_off_centre_origin_rests_on_its_base():
+    # a U-shaped tray from three convex parts; its origin sits 5 cm beside the parts
+    base = np.asarray(trimesh.creation.box((0.08, 0.04, 0.01)).vertices) + [0.05, 0.0, 0.005]
+    wall = np.asarray(trimesh.creation.box((0.01, 0.04, 0.04)).vertices)
+    parts = [base, wall + [0.015, 0.0, 0.03], wall + [0.085, 0.0, 0.03]]
+    R0 = axis_angle_to_matrix([0.0, 1.0, 0.0], np.radians(3.0))[None]
+    res = simulate_drop([parts], TABLE, PARAMS, None, initial_poses=(R0, np.array([[-0.05, 0.0, 0.02]])))
+    assert res.settled and res.kept.all()
+    assert abs(res.R[0][2, 2]) > COS_1DEG
+    assert abs(res.t[0, 2]) < 1e-3  # the origin is at the bottom face of the base
+    v = np.concatenate(parts) @ res.R[0].T + res.t[0]
+    assert abs(v[:, 2].min()) < 1e-3
+
+
+def test_eight_objects_three_simulated_seconds_run_fast():
+    import time
+
+    params = PhysicsParams(max_time_s=3.0, lin_vel_tol=1e-9, ang_vel_tol=1e-9)  # never at rest: full 3 s
+    start = time.perf_counter()
+    res = simulate_drop(_eight_shapes(), TABLE, params, np.random.default_rng(0))
+    wall = time.perf_counter() - start
+    assert res.n_steps == 1500 and not res.settled
+    assert wall < 2.0, f"8 objects x 3 simulated s took {wall:.2f} s wall (expected about 0.1 s)"
