@@ -283,7 +283,10 @@ class _GLRenderer(pyrender.Renderer):
         GL.glDepthRange(0.0, 1.0)
         GL.glClearColor(0.0, 0.0, 0.0, 0.0)
         GL.glClearDepth(1.0)
+        GL.glScissor(0, 0, width, height)  # clear only the window (the FBO may be larger)
+        GL.glEnable(GL.GL_SCISSOR_TEST)
         GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        GL.glDisable(GL.GL_SCISSOR_TEST)
         program = None
         for prim, M, code in draws:
             flags = RenderFlags.DEPTH_ONLY if code is None else RenderFlags.SEG
@@ -328,6 +331,16 @@ def _code_color(code: int) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- public renderer
+
+
+def _bounding_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Vertices (N, 3) float64 whose projections bound the mesh's: the convex hull's when it exists."""
+    vertices = np.asarray(mesh.vertices, dtype=np.float64)
+    try:
+        hull = np.asarray(mesh.convex_hull.vertices, dtype=np.float64)
+    except Exception:  # degenerate (flat) meshes have no 3D hull; all vertices bound it too
+        return vertices
+    return hull if len(hull) >= 4 else vertices
 
 
 @dataclass
@@ -389,7 +402,13 @@ class Renderer:
         if self._window is not None:
             self._window.delete()
         self._gl.delete()
-        self._platform.delete_context()
+        # Destroy only our context: eglTerminate would also end every other renderer's display
+        # connection (EGL displays are shared per device within a process and not reference counted).
+        from OpenGL.EGL import EGL_NO_CONTEXT, EGL_NO_SURFACE, eglDestroyContext, eglMakeCurrent
+
+        p = self._platform
+        eglMakeCurrent(p._egl_display, EGL_NO_SURFACE, EGL_NO_SURFACE, EGL_NO_CONTEXT)
+        eglDestroyContext(p._egl_display, p._egl_context)
         self._platform = None
 
     def _enter(self) -> None:
@@ -424,7 +443,7 @@ class Renderer:
         for prim in pm.primitives:
             prim._add_to_context()
         self._gl._meshes.add(pm)
-        self._meshes[key] = _MeshEntry(pm, np.asarray(mesh.vertices, dtype=np.float64), [])
+        self._meshes[key] = _MeshEntry(pm, _bounding_vertices(mesh), [])
 
     def remove_mesh(self, key: str) -> None:
         """Unregister a mesh and free its GPU buffers."""
@@ -528,7 +547,8 @@ class Renderer:
         P = projection_matrix(K, width, height, self.znear, self.zfar)
 
         # exact depth + labels: one single-sample flat-colour pass; colour code = item index + 1
-        draws = [(prim, M, _code_color(i + 1)) for i, (e, M, _) in enumerate(parsed) for prim in e.mesh.primitives]
+        order = np.argsort([M[2, 3] for _, M, _ in parsed], kind="stable")  # near first: early depth test
+        draws = [(prim, parsed[i][1], _code_color(i + 1)) for i in order for prim in parsed[i][0].mesh.primitives]
         self._gl.draw_flat(buffers.exact, width, height, draws, V, P)
         depth = self._gl.read_depth(buffers.exact, width, height, self.znear, self.zfar)
         codes = self._gl.read_codes(buffers.exact, width, height)

@@ -1,0 +1,227 @@
+"""Renderer: pixel convention, depth on the surface, exact labels, amodal 3x canvas, LM-O gt_info.
+
+A failing image comparison leaves the images under pytest's tmp_path.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+
+from synth.geometry import (
+    axis_angle_to_matrix,
+    backproject_depth,
+    intrinsics_matrix,
+    pixel_of,
+    project_points,
+    transform_points,
+)
+from synth.render import BACKGROUND_LABEL, Renderer
+from synth.scene import Light, Lighting
+from synth.visibility import frame_visibility
+
+K_LMO = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+W, H = 640, 480
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer()
+    r.add_mesh("box", trimesh.creation.box((0.04, 0.06, 0.03)))
+    r.add_mesh("cube1mm", trimesh.creation.box((0.001, 0.001, 0.001)))
+    r.add_mesh("plate", trimesh.creation.box((0.1, 0.08, 0.002)))
+    r.add_mesh("sphere", trimesh.creation.icosphere(subdivisions=3, radius=0.05))
+    yield r
+    r.close()
+
+
+def _save(tmp_path, name, img):
+    img = np.asarray(img)
+    if img.dtype != np.uint8:
+        img = (255 * (img - img.min()) / max(np.ptp(img), 1e-9)).astype(np.uint8)
+    cv2.imwrite(str(tmp_path / f"{name}.png"), img)
+
+
+def test_projected_point_lands_in_its_pixel(renderer):
+    rng = np.random.default_rng(0)
+    K = intrinsics_matrix(600.0, 610.0, 301.3, 222.7)
+    for _ in range(10):
+        # a point whose projection is near (not at) a pixel centre, so a 1 mm cube covers that centre
+        col, row = rng.integers(20, 300), rng.integers(20, 220)
+        uv = np.array([col + 0.5 + rng.uniform(-0.1, 0.1), row + 0.5 + rng.uniform(-0.1, 0.1)])
+        z = rng.uniform(0.4, 0.6)
+        p = np.array([(uv[0] - K[0, 2]) * z / K[0, 0], (uv[1] - K[1, 2]) * z / K[1, 1], z])
+        out = renderer.render([("cube1mm", np.eye(3), p, 7)], K, 320, 240, rgb=False, amodal=False)
+        c, r = pixel_of(project_points(p[None], K))[0]
+        assert (c, r) == (col, row)
+        assert out.labels[r, c] == 7
+        rows, cols = np.nonzero(out.labels == 7)
+        assert np.abs(cols - c).max() <= 1 and np.abs(rows - r).max() <= 1
+
+
+def test_silhouette_edges_follow_pixel_centres(renderer):
+    """A fronto-parallel plate covers exactly the pixels whose centres project inside it (K as-is)."""
+    t = np.array([0.0123, -0.0071, 0.7])
+    out = renderer.render([("plate", np.eye(3), t, 1)], K_LMO, W, H, rgb=False, amodal=False)
+    front = t[2] - 0.001
+    corners = np.array([[-0.05, -0.04, front], [0.05, 0.04, front]]) + [t[0], t[1], 0.0]
+    (u0, v0), (u1, v1) = project_points(corners, K_LMO)
+    cols, rows = np.arange(W) + 0.5, np.arange(H) + 0.5
+    expected = ((rows > v0) & (rows < v1))[:, None] & ((cols > u0) & (cols < u1))[None, :]
+    np.testing.assert_array_equal(out.labels == 1, expected)
+    np.testing.assert_allclose(out.depth[expected], front, atol=2e-6)
+    assert (out.depth[~expected] == 0).all() and (out.labels[~expected] == BACKGROUND_LABEL).all()
+
+
+def test_backprojected_depth_lies_on_posed_surface(renderer):
+    R = axis_angle_to_matrix([0.3, 1.0, -0.4], 0.9)
+    t = np.array([0.03, -0.02, 0.6])
+    for key in ("box", "sphere"):
+        out = renderer.render([(key, R, t, 1)], K_LMO, W, H, rgb=False, amodal=False)
+        pts = backproject_depth(out.depth, K_LMO, out.labels == 1).astype(np.float64)
+        assert len(pts) > 1000
+        mesh = renderer_mesh(key)
+        mesh.vertices = transform_points(R, t, mesh.vertices)
+        _, dist, _ = trimesh.proximity.closest_point(mesh, pts[:: max(1, len(pts) // 2000)])
+        assert np.median(dist) < 1e-3 and np.percentile(dist, 99) < 1e-3, key
+
+
+def renderer_mesh(key: str) -> trimesh.Trimesh:
+    return {
+        "box": trimesh.creation.box((0.04, 0.06, 0.03)),
+        "sphere": trimesh.creation.icosphere(subdivisions=3, radius=0.05),
+    }[key]
+
+
+def test_labels_occlusion_and_unannotated(renderer):
+    items = [
+        ("box", np.eye(3), [0.0, 0.0, 0.6], 1),
+        ("box", np.eye(3), [0.02, 0.0, 0.5], 2),  # in front of 1, partly overlapping
+        ("plate", np.eye(3), [0.0, 0.0, 0.8], 0),  # un-annotated backdrop
+    ]
+    out = renderer.render(items, K_LMO, W, H, rgb=False)
+    assert set(np.unique(out.labels)) == {BACKGROUND_LABEL, 0, 1, 2}
+    assert set(out.amodal) == {1, 2}
+    a1 = out.amodal[1].mask
+    assert (out.labels[a1 & out.amodal[2].mask] == 2).all()  # the nearer box wins
+    assert (out.labels[a1] != 1).sum() > 0 and (out.labels == 1).sum() > 0
+    np.testing.assert_array_equal((out.labels >= 0), out.depth > 0)
+
+
+def test_truncated_object_counts_canvas_pixels(renderer):
+    """Windowed amodal render == the whole 3x canvas rendered as bop_toolkit does (cx + W, cy + H)."""
+    R = axis_angle_to_matrix([1.0, 0.2, 0.0], 0.5)
+    t = np.array([0.27, -0.1, 0.5])  # sticks out of the right image border
+    a = renderer.render_amodal("sphere", R, t, K_LMO, W, H)
+    Kc = K_LMO.copy()
+    Kc[0, 2] += W
+    Kc[1, 2] += H
+    big = renderer.render([("sphere", R, t, 1)], Kc, 3 * W, 3 * H, rgb=False, amodal=False)
+    canvas = big.depth > 0
+    assert a.px_count_outside > 0
+    assert a.px_count_all == canvas.sum()
+    np.testing.assert_array_equal(a.mask, canvas[H : 2 * H, W : 2 * W])  # masks exact, depth to 10 um
+    np.testing.assert_allclose(a.depth, big.depth[H : 2 * H, W : 2 * W], atol=1e-5, rtol=0)
+    ys, xs = np.nonzero(canvas)
+    assert a.extent == (xs.min() - W, ys.min() - H, xs.max() - W, ys.max() - H)
+    assert a.extent[2] >= W
+    # entirely outside the canvas / behind the camera
+    assert renderer.render_amodal("sphere", R, [5.0, 0, 0.5], K_LMO, W, H).px_count_all == 0
+    assert renderer.render_amodal("sphere", R, [0, 0, -1.0], K_LMO, W, H).extent is None
+
+
+def test_amodal_equals_solo_render(renderer):
+    items = [("box", np.eye(3), [0.0, 0.0, 0.6], 1), ("box", np.eye(3), [0.02, 0.0, 0.5], 2)]
+    out = renderer.render(items, K_LMO, W, H, rgb=False)
+    solo = renderer.render(items[:1], K_LMO, W, H, rgb=False, amodal=False)
+    np.testing.assert_array_equal(out.amodal[1].depth, solo.depth)
+    assert out.amodal[1].px_count_outside == 0
+
+
+def test_deterministic_and_size_cache(renderer, tmp_path):
+    L = Lighting(ambient=np.full(3, 0.2), lights=(Light("point", np.zeros(3), np.array([0, 0, 1.0]), np.ones(3), 3.0),))
+    items = [("sphere", np.eye(3), [0.0, 0.0, 0.5], 1), ("box", np.eye(3), [0.05, 0.03, 0.45], 0)]
+    a = renderer.render(items, K_LMO, W, H, L)
+    renderer.render(items, K_LMO / 2 + np.diag([0, 0, 0.5]), 320, 240, L)  # another size in between
+    b = renderer.render(items, K_LMO, W, H, L)
+    if not np.array_equal(a.rgb, b.rgb):
+        _save(tmp_path, "a", a.rgb)
+        _save(tmp_path, "b", b.rgb)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    np.testing.assert_array_equal(a.amodal[1].depth, b.amodal[1].depth)
+    assert a.rgb.shape == (H, W, 3) and a.rgb.dtype == np.uint8
+    assert a.depth.dtype == np.float32 and a.labels.dtype == np.int32
+    assert a.rgb[a.labels == 1].mean() > a.rgb[a.labels == BACKGROUND_LABEL].mean()
+
+
+def test_lights_in_world_frame_match_camera_frame(renderer):
+    R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], 0.7)
+    t_w2c = np.array([0.1, -0.2, 0.3])
+    p_cam, d_cam = np.array([0.2, -0.3, 0.1]), np.array([0.0, 0.0, 1.0])
+    world = Lighting(np.full(3, 0.1), (Light("spot", R_w2c.T @ (p_cam - t_w2c), R_w2c.T @ d_cam, np.ones(3), 5.0),))
+    cam = Lighting(np.full(3, 0.1), (Light("spot", p_cam, d_cam, np.ones(3), 5.0),))
+    items = [("sphere", np.eye(3), [0.0, 0.0, 0.5], 1)]
+    a = renderer.render(items, K_LMO, W, H, world, world_to_camera=(R_w2c, t_w2c), amodal=False)
+    b = renderer.render(items, K_LMO, W, H, cam, amodal=False)
+    assert np.abs(a.rgb.astype(int) - b.rgb.astype(int)).max() <= 1
+    assert a.rgb[a.labels == 1].std() > 1  # actually shaded
+
+
+def test_bad_input_raises(renderer):
+    item = [("box", np.eye(3), [0, 0, 0.5], 1)]
+    with pytest.raises(ValueError, match="K must have shape"):
+        renderer.render(item, np.eye(2), W, H)
+    with pytest.raises(ValueError, match="image size"):
+        renderer.render(item, K_LMO, 0, H)
+    with pytest.raises(ValueError, match="unknown mesh key"):
+        renderer.render([("nope", np.eye(3), [0, 0, 0.5], 1)], K_LMO, W, H)
+    with pytest.raises(ValueError, match="used twice"):
+        renderer.render(item * 2, K_LMO, W, H)
+    with pytest.raises(ValueError, match="already registered"):
+        renderer.add_mesh("box", trimesh.creation.box())
+    with pytest.raises(ValueError, match="unknown light kind"):
+        area = Light("area", np.zeros(3), np.ones(3), np.ones(3), 1.0)
+        renderer.render(item, K_LMO, W, H, Lighting(np.zeros(3), (area,)))
+
+
+# ---------------------------------------------------------------- real LM-O frame 3
+
+
+def test_lmo_frame3_gt_info(lmo_root, capsys):
+    """bop19 on real Kinect depth with the official poses reproduces scene_gt_info.json."""
+    scene = lmo_root / "test" / "000002"
+    gt = json.loads((scene / "scene_gt.json").read_text())["3"]
+    cam = json.loads((scene / "scene_camera.json").read_text())["3"]
+    ref = json.loads((scene / "scene_gt_info.json").read_text())["3"]
+    K = np.array(cam["cam_K"], dtype=np.float64).reshape(3, 3)
+    raw = cv2.imread(str(scene / "depth" / "000003.png"), cv2.IMREAD_ANYDEPTH)
+    depth = raw.astype(np.float64) * cam["depth_scale"] / 1000.0
+    with Renderer() as r:
+        items = []
+        for i, g in enumerate(gt):
+            key = f"obj_{g['obj_id']:06d}"
+            mesh = trimesh.load(lmo_root / "models" / f"{key}.ply", process=False)
+            mesh.apply_scale(1e-3)
+            r.add_mesh(key, mesh)
+            R = np.array(g["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
+            items.append((key, R, np.array(g["cam_t_m2c"]) / 1000.0, i + 1))
+        out = r.render(items, K, depth.shape[1], depth.shape[0], rgb=False)
+    vis = frame_visibility([out.amodal[i + 1] for i in range(len(gt))], depth, K, delta=0.015)
+    rows = []
+    for g, v, e in zip(gt, vis, ref, strict=True):
+        d = v.info.to_bop()
+        rows.append((g["obj_id"], *(d[k] - e[k] for k in ("px_count_all", "px_count_valid", "px_count_visib"))))
+        assert d["px_count_all"] == e["px_count_all"], g["obj_id"]
+        assert abs(d["px_count_visib"] - e["px_count_visib"]) <= 5, g["obj_id"]
+        assert abs(d["px_count_valid"] - e["px_count_valid"]) <= 5, g["obj_id"]
+        assert abs(d["visib_fract"] - e["visib_fract"]) < 0.005
+        assert np.abs(np.subtract(d["bbox_obj"], e["bbox_obj"])).max() <= 1
+        assert np.abs(np.subtract(d["bbox_visib"], e["bbox_visib"])).max() <= 1
+    with capsys.disabled():
+        print("\nLM-O frame 3, ours - official (obj_id, px_count_all, px_count_valid, px_count_visib):", rows)
