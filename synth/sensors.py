@@ -1,0 +1,733 @@
+"""Depth sensor models: clean rendered z-depth in, simulated sensor depth out.
+
+Models are chosen by name (:data:`DEPTH_SENSORS`, :func:`make_depth_sensor`):
+
+- ``kinect_v1``: structured light (Nguyen, Izadi and Lovell, "Modeling Kinect sensor noise for improved
+  3D reconstruction and tracking", 3DIMPVT 2012): axial noise
+  ``sigma_z = 0.0012 + 0.0019 (z - 0.4)^2`` m (plus ``0.0001 theta^2 / (sqrt(z) (pi/2 - theta)^2)``
+  above 60 deg incidence), lateral noise ``sigma_L = 0.8 + 0.035 theta / (pi/2 - theta)`` px, disparity
+  quantisation (``d = fx b / z`` rounded to 1/8 px), projector shadows, grazing-angle and dark-surface
+  dropout, working range.
+- ``realsense_d400``: active stereo; RMS error ``z^2 * subpixel / (fx * baseline)`` (Intel, "Tuning depth
+  cameras for best performance", D400 white paper), stereo-occlusion and depth-edge invalidation,
+  grazing-angle dropout, working range.
+- ``gaussian``: i.i.d. Gaussian depth noise and uniform random dropout.
+- ``none``: identity (a copy).
+
+All models are pure functions of (depth, K, rng, params[, rgb, normals]) returning a new float32 image;
+each draws the same random arrays whatever its parameter values, so a sweep over one parameter (noise
+scale, dropout...) with a fixed seed varies only that factor.
+
+Camera conventions come from :mod:`synth.geometry` (OpenCV frame, pixel centres at ``+0.5``, z-depth in
+metres with 0 = no measurement). The projector (Kinect) or second imager (D400) sits at ``+x`` of the
+depth camera by default (``projector_side``), with the same orientation and intrinsics (rectified pair),
+so a surface point at column ``u`` and depth ``z`` is seen by it at column ``u - fx b / z`` of the same
+row. Its shadow therefore falls on the **-x side (left in the image)** of a foreground object, with a
+width of ``fx b (1/z_front - 1/z_back)`` px.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+
+from synth.geometry import PIXEL_CENTER
+
+# ------------------------------------------------------------------ parameter validation
+
+
+def param_range(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False, open_hi: bool = False):
+    """Field metadata: allowed numeric range (``None`` = unbounded)."""
+    return {"range": (lo, hi, open_lo, open_hi)}
+
+
+def param_choice(*allowed: str):
+    """Field metadata: allowed string values."""
+    return {"choices": allowed}
+
+
+def _allowed_text(meta: Mapping, kind: type) -> str:
+    if "choices" in meta:
+        return f"one of {list(meta['choices'])}"
+    lo, hi, open_lo, open_hi = meta.get("range", (None, None, False, False))
+    what = "an integer" if kind is int else "a number"
+    if lo is not None and hi is not None:
+        return f"{what} in {'(' if open_lo else '['}{lo}, {hi}{')' if open_hi else ']'}"
+    if lo is not None:
+        return f"{what} {'>' if open_lo else '>='} {lo}"
+    if hi is not None:
+        return f"{what} {'<' if open_hi else '<='} {hi}"
+    return what
+
+
+def check_param(where: str, key: str, value: Any, kind: type, meta: Mapping) -> Any:
+    """Validate one parameter value; return it converted to ``kind``.
+
+    Parameters
+    ----------
+    where : name of the model/config section, used in messages (``'kinect_v1'``).
+    key : parameter name.
+    value : the value to check.
+    kind : ``float``, ``int``, ``bool`` or ``str``.
+    meta : field metadata with an optional ``'range'`` (lo, hi, open_lo, open_hi) or ``'choices'``.
+
+    Raises
+    ------
+    ValueError
+        Naming ``where.key``, the value and what is allowed.
+    """
+    name = f"{where}.{key}"
+    if kind is bool:
+        if not isinstance(value, bool | np.bool_):
+            raise ValueError(f"{name} = {value!r} is not allowed; allowed: true or false")
+        return bool(value)
+    if kind is str:
+        if not isinstance(value, str) or ("choices" in meta and value not in meta["choices"]):
+            raise ValueError(f"{name} = {value!r} is not allowed; allowed: {_allowed_text(meta, kind)}")
+        return value
+    allowed = _allowed_text(meta, kind)
+    if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
+        raise ValueError(f"{name} = {value!r} is not a number; allowed: {allowed}")
+    x = float(value)
+    if not math.isfinite(x) or (kind is int and not x.is_integer()):
+        raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
+    lo, hi, open_lo, open_hi = meta.get("range", (None, None, False, False))
+    if (lo is not None and (x < lo or (open_lo and x == lo))) or (
+        hi is not None and (x > hi or (open_hi and x == hi))
+    ):
+        raise ValueError(f"{name} = {value!r} is out of range; allowed: {allowed}")
+    return int(x) if kind is int else x
+
+
+_KINDS = {"float": float, "int": int, "bool": bool, "str": str}
+
+
+def validate_dataclass(obj: Any, where: str) -> None:
+    """Check every field of a frozen params dataclass against its metadata (used in ``__post_init__``)."""
+    for f in dataclasses.fields(obj):
+        kind = _KINDS[str(f.type)]
+        object.__setattr__(obj, f.name, check_param(where, f.name, getattr(obj, f.name), kind, f.metadata))
+
+
+def params_from_dict(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
+    """Build the params dataclass ``cls`` from a plain mapping; unknown keys raise ValueError."""
+    data = {} if data is None else data
+    if not isinstance(data, Mapping):
+        raise ValueError(f"{where} parameters must be a mapping, got {data!r}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    for k in data:
+        if k not in names:
+            raise ValueError(f"unknown {where} parameter {k!r}; allowed: {names}")
+    return cls(**dict(data))
+
+
+# ------------------------------------------------------------------ parameters of each model
+
+
+@dataclass(frozen=True)
+class KinectV1Params:
+    """Parameters of :func:`kinect_v1`.
+
+    Attributes
+    ----------
+    baseline_m : camera-projector baseline, metres.
+    projector_side : ``'+x'`` or ``'-x'``: side of the depth camera the projector sits on.
+    disparity_step_px : disparity quantisation step (1/8 px on the Kinect); 0 disables quantisation.
+    axial_noise_scale : multiplies Nguyen's ``sigma_z``; 0 disables axial noise.
+    lateral_noise_scale : multiplies Nguyen's ``sigma_L``; 0 disables lateral noise.
+    sigma_includes_quantisation : Nguyen's ``sigma_z`` was measured on quantised real depth, so by
+        default the Gaussian part has variance ``sigma_z^2 - q_z^2 / 12`` (``q_z`` the depth step of one
+        disparity step at that depth, clamped at 0) and the total error after quantisation matches
+        ``sigma_z``. False adds the full ``sigma_z`` before quantising.
+    projector_shadow : drop pixels whose surface point the projector does not illuminate.
+    max_incidence_deg : drop pixels whose incidence angle exceeds this, degrees.
+    min_range_m, max_range_m : working range; measurements outside are dropped, metres.
+    dark_threshold : linear luminance (0-1) below which a surface counts as dark (needs ``rgb``).
+    dark_dropout_prob : probability that a dark pixel is dropped.
+    """
+
+    baseline_m: float = field(default=0.075, metadata=param_range(0.0, 1.0, open_lo=True))
+    projector_side: str = field(default="+x", metadata=param_choice("+x", "-x"))
+    disparity_step_px: float = field(default=0.125, metadata=param_range(0.0, 4.0))
+    axial_noise_scale: float = field(default=1.0, metadata=param_range(0.0, 100.0))
+    lateral_noise_scale: float = field(default=1.0, metadata=param_range(0.0, 100.0))
+    sigma_includes_quantisation: bool = True
+    projector_shadow: bool = True
+    max_incidence_deg: float = field(default=80.0, metadata=param_range(0.0, 90.0, open_lo=True))
+    min_range_m: float = field(default=0.3, metadata=param_range(0.0, 100.0))
+    max_range_m: float = field(default=6.0, metadata=param_range(0.0, 100.0, open_lo=True))
+    dark_threshold: float = field(default=0.02, metadata=param_range(0.0, 1.0))
+    dark_dropout_prob: float = field(default=0.5, metadata=param_range(0.0, 1.0))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, "kinect_v1")
+        _check_range_order("kinect_v1", self.min_range_m, self.max_range_m)
+
+
+@dataclass(frozen=True)
+class RealSenseD400Params:
+    """Parameters of :func:`realsense_d400`.
+
+    Attributes
+    ----------
+    baseline_m : stereo baseline, metres (50 mm on the D415/D435).
+    subpixel_px : RMS disparity error, pixels (about 0.08 for a well-textured scene).
+    noise_scale : multiplies the RMS error; 0 disables noise.
+    imager_side : ``'+x'`` or ``'-x'``: side of the reference imager the second imager sits on.
+    stereo_occlusion : drop pixels the second imager cannot see (the stereo occlusion band).
+    edge_width_px : on each side of a depth discontinuity, the nearest ``edge_width_px`` pixels are
+        invalidated; 0 disables.
+    edge_jump_rel : a 4-neighbour depth difference above ``edge_jump_rel * min(z)`` (or a valid pixel
+        next to a missing one) is a discontinuity.
+    max_incidence_deg : drop pixels whose incidence angle exceeds this, degrees.
+    min_range_m, max_range_m : working range, metres.
+    """
+
+    baseline_m: float = field(default=0.05, metadata=param_range(0.0, 1.0, open_lo=True))
+    subpixel_px: float = field(default=0.08, metadata=param_range(0.0, 10.0))
+    noise_scale: float = field(default=1.0, metadata=param_range(0.0, 100.0))
+    imager_side: str = field(default="+x", metadata=param_choice("+x", "-x"))
+    stereo_occlusion: bool = True
+    edge_width_px: int = field(default=1, metadata=param_range(0, 64))
+    edge_jump_rel: float = field(default=0.03, metadata=param_range(0.0, 10.0, open_lo=True))
+    max_incidence_deg: float = field(default=80.0, metadata=param_range(0.0, 90.0, open_lo=True))
+    min_range_m: float = field(default=0.1, metadata=param_range(0.0, 100.0))
+    max_range_m: float = field(default=10.0, metadata=param_range(0.0, 100.0, open_lo=True))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, "realsense_d400")
+        _check_range_order("realsense_d400", self.min_range_m, self.max_range_m)
+
+
+@dataclass(frozen=True)
+class GaussianParams:
+    """Parameters of :func:`gaussian_depth`: noise std ``sigma_m`` (metres), dropout probability."""
+
+    sigma_m: float = field(default=0.001, metadata=param_range(0.0, 1.0))
+    dropout: float = field(default=0.0, metadata=param_range(0.0, 1.0))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, "gaussian")
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """The ``none`` model has no parameters."""
+
+
+def _check_range_order(where: str, lo: float, hi: float) -> None:
+    if lo >= hi:
+        raise ValueError(
+            f"{where}.min_range_m = {lo!r} must be below {where}.max_range_m = {hi!r}; allowed: min < max"
+        )
+
+
+# ------------------------------------------------------------------ input checks and geometry
+
+
+def _check_depth(depth: np.ndarray) -> np.ndarray:
+    depth = np.asarray(depth)
+    if depth.ndim != 2 or depth.dtype.kind not in "fiu":
+        raise ValueError(f"depth must be a (H, W) numeric array in metres, got shape {depth.shape} {depth.dtype}")
+    depth = depth.astype(np.float32, copy=False)
+    if not np.isfinite(depth).all() or (depth < 0).any():
+        raise ValueError("depth must be finite and >= 0 (metres, 0 = no measurement)")
+    return depth
+
+
+def _check_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        raise ValueError(f"K must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
+    return K
+
+
+def _depth_gradients(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One-sided depth derivatives along u and v, each taken towards the neighbour of closer depth.
+
+    Returns ``(z_u, z_v, ok)``: (H, W) float32 metres per pixel, and (H, W) bool, True where the pixel
+    is valid and has a valid neighbour along both axes.
+    """
+    zinf = np.where(depth > 0, depth, np.float32(np.inf))
+    h, w = depth.shape
+    out = []
+    ok = depth > 0
+    for axis in (1, 0):
+        with np.errstate(invalid="ignore"):
+            diff = zinf[:, 1:] - zinf[:, :-1] if axis == 1 else zinf[1:] - zinf[:-1]
+        np.nan_to_num(diff, copy=False, nan=np.inf, posinf=np.inf, neginf=np.inf)
+        fwd = np.full((h, w), np.inf, np.float32)  # z[c+1] - z[c]
+        back = np.full((h, w), np.inf, np.float32)  # z[c] - z[c-1]
+        if axis == 1:
+            fwd[:, :-1] = diff
+            back[:, 1:] = diff
+        else:
+            fwd[:-1] = diff
+            back[1:] = diff
+        g = np.where(np.abs(fwd) <= np.abs(back), fwd, back)
+        has = g < np.inf
+        ok &= has
+        g[~has] = 0.0
+        out.append(g)
+    return out[0], out[1], ok
+
+
+def _normals_unnormalised(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Camera-facing normal components ``(nx, ny, nz)``, each (H, W) float32, not normalised.
+
+    With ``P = z (x, y, 1)``, ``x = (u + 0.5 - cx) / fx`` and ``y = (v + 0.5 - cy) / fy`` (skew ignored),
+    ``dP/dv x dP/du`` is proportional to ``(fx z_u, fy z_v, -(z + x fx z_u + y fy z_v))``, whose dot
+    product with the ray ``(x, y, 1)`` is ``-z``.
+    """
+    h, w = depth.shape
+    fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
+    x = ((np.arange(w, dtype=np.float32) + PIXEL_CENTER - np.float32(K[0, 2])) / fx)[None, :]
+    y = ((np.arange(h, dtype=np.float32) + PIXEL_CENTER - np.float32(K[1, 2])) / fy)[:, None]
+    a, b = _depth_gradients(depth)[:2]
+    a *= fx
+    b *= fy
+    c = x * a
+    c += y * b
+    c += depth
+    c *= -1.0
+    return a, b, c
+
+
+def surface_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit surface normals from a z-depth image by back-projection and finite differences.
+
+    Along each image axis the derivative is taken towards the neighbour (forward or backward) whose
+    depth is closer, so normals next to a depth discontinuity come from the pixel's own surface; an
+    axis without a valid neighbour contributes a zero derivative. Normals point towards the camera.
+
+    Parameters
+    ----------
+    depth : (H, W) float, z-depth in metres, 0 = no measurement.
+    K : (3, 3) intrinsics, pixels (skew ignored for the derivatives).
+
+    Returns
+    -------
+    (H, W, 3) float32 unit normals, OpenCV camera frame; zeros where the depth is missing.
+    """
+    depth = _check_depth(depth)
+    K = _check_K(K)
+    n = np.stack(_normals_unnormalised(depth, K), axis=-1)
+    norm = np.linalg.norm(n, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n = np.where((depth > 0)[..., None], n / norm, np.float32(0.0))
+    return n.astype(np.float32)
+
+
+def incidence_angles(depth: np.ndarray, K: np.ndarray, normals: np.ndarray | None = None) -> np.ndarray:
+    """Angle between the surface normal and the viewing ray at every pixel.
+
+    Parameters
+    ----------
+    depth : (H, W) float, z-depth in metres, 0 = no measurement.
+    K : (3, 3) intrinsics, pixels.
+    normals : optional (H, W, 3) surface normals, camera frame (any sign, any length); estimated from
+        the depth as in :func:`surface_normals` when not given.
+
+    Returns
+    -------
+    (H, W) float32, radians in [0, pi/2]; NaN where the depth is missing.
+    """
+    depth = _check_depth(depth)
+    K = _check_K(K)
+    h, w = depth.shape
+    x = ((np.arange(w, dtype=np.float32) + PIXEL_CENTER - np.float32(K[0, 2])) / np.float32(K[0, 0]))[None, :]
+    y = ((np.arange(h, dtype=np.float32) + PIXEL_CENTER - np.float32(K[1, 2])) / np.float32(K[1, 1]))[:, None]
+    ray_norm = np.sqrt(x * x + y * y + 1.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if normals is None:
+            a, b, nz = _normals_unnormalised(depth, K)
+            a *= a
+            b *= b
+            nz *= nz
+            a += b
+            a += nz
+            c = depth / (np.sqrt(a) * ray_norm)  # |n . ray| = z
+        else:
+            normals = np.asarray(normals, dtype=np.float32)
+            if normals.shape != (h, w, 3):
+                raise ValueError(f"normals must have shape {(h, w, 3)}, got {normals.shape}")
+            dot = normals[..., 0] * x + normals[..., 1] * y + normals[..., 2]
+            c = np.abs(dot) / (np.linalg.norm(normals, axis=2) * ray_norm)
+    theta = np.arccos(np.clip(np.nan_to_num(c, nan=1.0), 0.0, 1.0)).astype(np.float32)
+    theta[depth <= 0] = np.nan
+    return theta
+
+
+def projector_shadow_mask(depth: np.ndarray, K: np.ndarray, offset_x_m: float) -> np.ndarray:
+    """Pixels whose surface point is not visible from a second viewpoint displaced along x.
+
+    The second viewpoint (structured-light projector, or the second imager of a stereo pair) has the
+    camera's orientation and intrinsics and sits at ``(offset_x_m, 0, 0)`` in the camera frame, so the
+    pair is rectified: a point at column ``u`` (pixel centre) and depth ``z`` projects to column
+    ``u_p = u - fx offset_x_m / z`` of the same row. For ``offset_x_m > 0`` a point is hidden iff some
+    point further right in its row projects at or left of it (``u_p`` is not below the running minimum
+    of ``u_p`` over the columns to its right), computed with a reverse cumulative minimum per row; the
+    shadow falls on the -x (left) side of foreground objects, ``fx offset (1/z_front - 1/z_back)`` px
+    wide. Missing pixels (depth 0) hide nothing.
+
+    Parameters
+    ----------
+    depth : (H, W) float, z-depth in metres, 0 = no measurement.
+    K : (3, 3) intrinsics, pixels (skew ignored).
+    offset_x_m : signed displacement of the second viewpoint along the camera x axis, metres.
+
+    Returns
+    -------
+    (H, W) bool, True where a valid pixel is shadowed.
+    """
+    depth = _check_depth(depth)
+    K = _check_K(K)
+    valid = depth > 0
+    if offset_x_m == 0:
+        return np.zeros_like(valid)
+    with np.errstate(divide="ignore"):
+        disp = np.float32(K[0, 0] * abs(offset_x_m)) / depth
+    cols = np.arange(depth.shape[1], dtype=np.float32)
+    if offset_x_m > 0:
+        up = np.where(valid, cols - disp, np.inf).astype(np.float32)
+        run = np.minimum.accumulate(up[:, ::-1], axis=1)[:, ::-1]
+        nxt = np.concatenate([run[:, 1:], np.full((up.shape[0], 1), np.inf, np.float32)], axis=1)
+        return valid & (up >= nxt)
+    up = np.where(valid, cols + disp, -np.inf).astype(np.float32)
+    run = np.maximum.accumulate(up, axis=1)
+    prv = np.concatenate([np.full((up.shape[0], 1), -np.inf, np.float32), run[:, :-1]], axis=1)
+    return valid & (up <= prv)
+
+
+def depth_discontinuities(depth: np.ndarray, jump_rel: float) -> np.ndarray:
+    """Pixels next to a depth discontinuity (4-neighbourhood), on both sides of it.
+
+    A discontinuity between two 4-neighbours is a depth difference above ``jump_rel * min(z)``, or a
+    valid pixel next to a missing one (the missing one is not marked).
+
+    Parameters
+    ----------
+    depth : (H, W) float, metres, 0 = no measurement.
+    jump_rel : relative jump threshold (> 0).
+
+    Returns
+    -------
+    (H, W) bool, True on valid pixels adjacent to a discontinuity.
+    """
+    depth = _check_depth(depth)
+    valid = depth > 0
+    mark = np.zeros_like(valid)
+    for axis in (0, 1):
+        a = depth[:-1] if axis == 0 else depth[:, :-1]
+        b = depth[1:] if axis == 0 else depth[:, 1:]
+        va, vb = a > 0, b > 0
+        jump = (va != vb) | (va & vb & (np.abs(a - b) > jump_rel * np.minimum(a, b)))
+        if axis == 0:
+            mark[:-1] |= jump
+            mark[1:] |= jump
+        else:
+            mark[:, :-1] |= jump
+            mark[:, 1:] |= jump
+    return mark & valid
+
+
+def _dark_mask(rgb: np.ndarray, shape: tuple[int, int], threshold: float) -> np.ndarray:
+    from synth.rgb_sensor import srgb_to_linear  # deferred: rgb_sensor imports this module
+
+    rgb = np.asarray(rgb)
+    if rgb.shape != (*shape, 3):
+        raise ValueError(f"rgb must have shape {(*shape, 3)} (the depth's H, W and 3 channels), got {rgb.shape}")
+    lin = srgb_to_linear(rgb) if rgb.dtype == np.uint8 else np.asarray(rgb, dtype=np.float32)
+    lum = lin @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    return lum < threshold
+
+
+# ------------------------------------------------------------------ the models
+
+
+def kinect_axial_sigma(z_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
+    """Nguyen et al. (2012) axial noise std of the Kinect v1, metres.
+
+    ``0.0012 + 0.0019 (z - 0.4)^2``, plus ``0.0001 theta^2 / (sqrt(z) (pi/2 - theta)^2)`` above 60 deg.
+    Arrays of any shape (z in metres, theta in radians, broadcast), float32 result.
+    """
+    z, th = np.broadcast_arrays(np.asarray(z_m, dtype=np.float32), np.asarray(theta_rad, dtype=np.float32))
+    sigma = z - np.float32(0.4)
+    sigma *= sigma
+    sigma *= np.float32(0.0019)
+    sigma += np.float32(0.0012)
+    steep = th > np.float32(np.radians(60.0))
+    if steep.any():
+        t = np.minimum(th[steep], np.float32(np.radians(89.0)))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sigma[steep] += 0.0001 * t * t / (np.sqrt(z[steep]) * (np.float32(np.pi / 2) - t) ** 2)
+    return sigma
+
+
+def kinect_lateral_sigma(theta_rad: np.ndarray) -> np.ndarray:
+    """Nguyen et al. (2012) lateral noise std of the Kinect v1, pixels: ``0.8 + 0.035 theta / (pi/2 - theta)``.
+
+    theta (radians, any shape) is clipped to [0, 89 deg]; float32 result.
+    """
+    th = np.clip(np.asarray(theta_rad, dtype=np.float32), 0.0, np.float32(np.radians(89.0)))
+    return (0.8 + 0.035 * th / (np.pi / 2 - th)).astype(np.float32)
+
+
+def kinect_v1(
+    depth: np.ndarray,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    params: KinectV1Params | None = None,
+    rgb: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """Simulate a Kinect v1 depth image from a clean one.
+
+    Steps, in order: incidence angles (from ``normals`` or the depth); dropout of projector shadows,
+    of pixels beyond ``max_incidence_deg`` and of dark pixels (when ``rgb`` is given); lateral noise as
+    a per-pixel nearest-neighbour resampling at positions shifted by ``N(0, sigma_L(theta)^2)`` px in u
+    and v (holes and edges move with it); axial Gaussian noise ``sigma_z(z, theta)`` of the resampled
+    surface point; disparity quantisation ``z = fx b / (round(fx b / z / step) step)``; working range.
+
+    Parameters
+    ----------
+    depth : (H, W) float, clean z-depth, metres, 0 = no measurement.
+    K : (3, 3) intrinsics, pixels (fx is the disparity focal length).
+    rng : random generator; the same draws are made whatever the parameters.
+    params : model parameters (defaults: :class:`KinectV1Params`).
+    rgb : optional (H, W, 3) image: uint8 sRGB, or float linear albedo in [0, 1], for dark dropout.
+    normals : optional (H, W, 3) camera-frame surface normals (computed from the depth otherwise).
+
+    Returns
+    -------
+    (H, W) float32 sensor z-depth, metres, 0 = no measurement.
+    """
+    p = KinectV1Params() if params is None else params
+    depth = _check_depth(depth)
+    K = _check_K(K)
+    h, w = depth.shape
+    n_lat = rng.standard_normal((2, h, w), dtype=np.float32)
+    n_ax = rng.standard_normal((h, w), dtype=np.float32)
+    u_dark = rng.random((h, w), dtype=np.float32)
+
+    valid = depth > 0
+    theta = incidence_angles(depth, K, normals)
+    keep = valid & (theta <= np.radians(p.max_incidence_deg))
+    if p.projector_shadow:
+        side = 1.0 if p.projector_side == "+x" else -1.0
+        keep &= ~projector_shadow_mask(depth, K, side * p.baseline_m)
+    if rgb is not None and p.dark_dropout_prob > 0:
+        keep &= ~(_dark_mask(rgb, (h, w), p.dark_threshold) & (u_dark < p.dark_dropout_prob))
+    z = np.where(keep, depth, np.float32(0.0))
+
+    # Lateral noise: sample the (masked) image at jittered positions, nearest pixel.
+    sig_l = kinect_lateral_sigma(np.where(valid, theta, 0.0))
+    sig_l *= np.float32(p.lateral_noise_scale)
+    src_c = np.floor(n_lat[0] * sig_l + (np.arange(w, dtype=np.float32) + 0.5)).astype(np.intp)
+    src_r = np.floor(n_lat[1] * sig_l + (np.arange(h, dtype=np.float32)[:, None] + 0.5)).astype(np.intp)
+    np.clip(src_c, 0, w - 1, out=src_c)
+    np.clip(src_r, 0, h - 1, out=src_r)
+    src_r *= w
+    src_r += src_c
+    z = np.take(z.ravel(), src_r)
+    th = np.take(theta.ravel(), src_r)
+    meas = z > 0
+
+    # Axial noise, with the quantisation variance taken out of the Gaussian part when asked.
+    fb = np.float32(K[0, 0] * p.baseline_m)
+    z1 = np.where(meas, z, np.float32(1.0))
+    sigma = kinect_axial_sigma(z1, np.where(meas, th, np.float32(0.0)))
+    sigma *= np.float32(p.axial_noise_scale)
+    if p.sigma_includes_quantisation and p.disparity_step_px > 0:
+        q_z = z1 * z1 * np.float32(p.disparity_step_px / math.sqrt(12.0)) / fb
+        sigma = np.sqrt(np.maximum(sigma * sigma - q_z * q_z, np.float32(0.0)))
+    n_ax *= sigma
+    z1 += n_ax
+
+    # Disparity quantisation, then the working range.
+    meas &= z1 > 0
+    if p.disparity_step_px > 0:
+        step = np.float32(p.disparity_step_px)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            d = np.rint(fb / (z1 * step))
+            d *= step
+            z1 = fb / d
+        meas &= d > 0
+    meas &= (z1 >= p.min_range_m) & (z1 <= p.max_range_m)
+    z = np.where(meas, z1, np.float32(0.0))
+    return z.astype(np.float32)
+
+
+def realsense_d400(
+    depth: np.ndarray,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    params: RealSenseD400Params | None = None,
+    rgb: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """Simulate an Intel RealSense D400 (active stereo) depth image from a clean one.
+
+    Gaussian depth error with RMS ``z^2 * subpixel / (fx * baseline)`` (metres), invalidation of the
+    stereo-occlusion band (points the second imager cannot see), of ``edge_width_px`` pixels on each
+    side of depth discontinuities and of pixels beyond ``max_incidence_deg``; working range.
+
+    Parameters
+    ----------
+    depth : (H, W) float, clean z-depth, metres, 0 = no measurement.
+    K : (3, 3) intrinsics, pixels.
+    rng : random generator; the same draws are made whatever the parameters.
+    params : model parameters (defaults: :class:`RealSenseD400Params`).
+    rgb : unused (accepted for a uniform interface).
+    normals : optional (H, W, 3) camera-frame surface normals (computed from the depth otherwise).
+
+    Returns
+    -------
+    (H, W) float32 sensor z-depth, metres, 0 = no measurement.
+    """
+    p = RealSenseD400Params() if params is None else params
+    depth = _check_depth(depth)
+    K = _check_K(K)
+    noise = rng.standard_normal(depth.shape, dtype=np.float32)
+    valid = depth > 0
+    keep = valid & (incidence_angles(depth, K, normals) <= np.radians(p.max_incidence_deg))
+    if p.stereo_occlusion:
+        side = 1.0 if p.imager_side == "+x" else -1.0
+        keep &= ~projector_shadow_mask(depth, K, side * p.baseline_m)
+    if p.edge_width_px > 0:
+        edges = depth_discontinuities(depth, p.edge_jump_rel).astype(np.uint8)
+        if p.edge_width_px > 1:
+            k = 2 * p.edge_width_px - 1
+            edges = cv2.dilate(edges, np.ones((k, k), np.uint8))
+        keep &= edges == 0
+    sigma = np.float32(p.noise_scale * p.subpixel_px / (K[0, 0] * p.baseline_m)) * depth**2
+    z = np.where(keep, depth + sigma * noise, np.float32(0.0))
+    z = np.where((z >= p.min_range_m) & (z <= p.max_range_m), z, np.float32(0.0))
+    return z.astype(np.float32)
+
+
+def gaussian_depth(
+    depth: np.ndarray,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    params: GaussianParams | None = None,
+    rgb: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """Add i.i.d. ``N(0, sigma_m^2)`` noise to valid pixels and drop each with probability ``dropout``.
+
+    Parameters
+    ----------
+    depth : (H, W) float, clean z-depth, metres, 0 = no measurement.
+    K, rgb, normals : unused (accepted for a uniform interface); K is still shape-checked.
+    rng : random generator; the same draws are made whatever the parameters.
+
+    Returns
+    -------
+    (H, W) float32 z-depth, metres; pixels whose noisy depth is <= 0 become 0 (missing).
+    """
+    p = GaussianParams() if params is None else params
+    depth = _check_depth(depth)
+    _check_K(K)
+    noise = rng.standard_normal(depth.shape, dtype=np.float32)
+    u = rng.random(depth.shape, dtype=np.float32)
+    keep = (depth > 0) & (u >= p.dropout)
+    z = np.where(keep, depth + np.float32(p.sigma_m) * noise, np.float32(0.0))
+    return np.maximum(z, 0.0).astype(np.float32)
+
+
+def no_noise(
+    depth: np.ndarray,
+    K: np.ndarray,
+    rng: np.random.Generator,
+    params: NoParams | None = None,
+    rgb: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+) -> np.ndarray:
+    """Identity: a float32 copy of the clean depth (draws nothing from ``rng``)."""
+    depth = _check_depth(depth)
+    _check_K(K)
+    return depth.copy()
+
+
+# ------------------------------------------------------------------ registry and sensor objects
+
+
+DepthModel = Callable[..., np.ndarray]
+
+#: name -> (params dataclass, model function)
+DEPTH_SENSORS: dict[str, tuple[type, DepthModel]] = {
+    "none": (NoParams, no_noise),
+    "gaussian": (GaussianParams, gaussian_depth),
+    "kinect_v1": (KinectV1Params, kinect_v1),
+    "realsense_d400": (RealSenseD400Params, realsense_d400),
+}
+
+
+@dataclass(frozen=True)
+class DepthSensor:
+    """A named depth sensor model with validated parameters (build with :func:`make_depth_sensor`)."""
+
+    name: str
+    params: Any
+
+    def apply(
+        self,
+        depth: np.ndarray,
+        K: np.ndarray,
+        rng: np.random.Generator,
+        rgb: np.ndarray | None = None,
+        normals: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """Sensor depth (H, W) float32 metres from clean z-depth (H, W) metres; see the model function."""
+        return DEPTH_SENSORS[self.name][1](depth, K, rng, self.params, rgb=rgb, normals=normals)
+
+    def describe(self) -> dict[str, Any]:
+        """``{'model': name, 'params': {every parameter: value}}``, plain JSON-ready data."""
+        return {"model": self.name, "params": dataclasses.asdict(self.params)}
+
+
+def make_depth_sensor(name: str, params: Mapping[str, Any] | None = None) -> DepthSensor:
+    """Depth sensor ``name`` (one of :data:`DEPTH_SENSORS`) with ``params`` over the defaults.
+
+    Raises
+    ------
+    ValueError
+        Unknown name (lists the allowed ones), unknown parameter or out-of-range value (names the key,
+        the value and what is allowed).
+    """
+    if name not in DEPTH_SENSORS:
+        raise ValueError(f"unknown depth sensor model {name!r}; allowed: {sorted(DEPTH_SENSORS)}")
+    cls, _ = DEPTH_SENSORS[name]
+    return DepthSensor(name, params_from_dict(cls, params, name))
+
+
+def depth_sensor_from_config(section: Mapping[str, Any] | None) -> DepthSensor:
+    """Depth sensor from a config mapping ``{'model': name, **params}`` (empty or None: ``'none'``)."""
+    section = dict(section or {})
+    name = section.pop("model", "none")
+    return make_depth_sensor(name, section)
+
+
+def validate_config(section: Mapping[str, Any]) -> None:
+    """Validate a scene config's ``sensor`` section: ``{'depth': {'model': ..., ...}, 'rgb': {...}}``.
+
+    Both sub-sections are optional. Raises ValueError naming the offending key.
+    """
+    from synth.rgb_sensor import make_rgb_sensor  # deferred: rgb_sensor imports this module
+
+    if not isinstance(section, Mapping):
+        raise ValueError(f"the sensor section must be a mapping, got {section!r}")
+    for k in section:
+        if k not in ("depth", "rgb"):
+            raise ValueError(f"unknown sensor section key {k!r}; allowed: ['depth', 'rgb']")
+    depth_sensor_from_config(section.get("depth"))
+    make_rgb_sensor(section.get("rgb"))
