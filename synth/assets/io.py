@@ -1,0 +1,200 @@
+"""Reading user meshes and BOP ``models/`` folders; writing BOP ``models/`` folders.
+
+On disk BOP models are PLY in millimetres with ``models_info.json`` (diameter, bbox, symmetries in
+mm); in memory everything is metres (conversion via :mod:`synth.units`, only here). Our extra
+per-object metadata (name, category, size, concave) goes to ``models_meta.json`` beside it, which
+BOP tools ignore.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+import uuid
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from synth.assets.model import ObjectModel, check_mesh, vertex_rgba
+from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
+from synth.units import m_to_mm, mm_to_m, unit_scale
+
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
+MODELS_INFO = "models_info.json"
+MODELS_META = "models_meta.json"
+
+
+def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
+    """Read a mesh file (PLY/OBJ/STL/GLB/glTF) as one triangle mesh in metres with vertex colours.
+
+    Args:
+        path: mesh file; multi-part files (OBJ groups, glTF scenes) are concatenated.
+        unit: length unit of the file's coordinates: 'mm' or 'm' (or 'cm').
+
+    Returns:
+        Trimesh, metres, the file's own frame, vertices in file order (no merging), ``visual`` holding
+        (N, 4) uint8 RGBA vertex colours (sampled from a texture when there is one; grey when none).
+
+    Raises:
+        ValueError: unknown unit or suffix, missing/unreadable/empty file, zero-area mesh, or a
+            diameter outside 5 mm - 5 m after conversion (wrong unit).
+    """
+    scale = unit_scale(unit)
+    path = Path(path)
+    if path.suffix.lower() not in MESH_SUFFIXES:
+        raise ValueError(f"{path}: unsupported mesh format {path.suffix!r}; allowed: {list(MESH_SUFFIXES)}")
+    if not path.is_file():
+        raise ValueError(f"mesh file not found: {path}")
+    try:
+        loaded = trimesh.load(path, force="mesh", process=False)
+    except Exception as e:  # trimesh raises many types for corrupt files
+        raise ValueError(f"{path}: could not read mesh ({type(e).__name__}: {e})") from None
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise ValueError(f"{path}: file holds no triangle mesh (got {type(loaded).__name__})")
+    rgba = vertex_rgba(loaded)
+    mesh = trimesh.Trimesh(
+        np.asarray(loaded.vertices, dtype=np.float64) * scale, np.asarray(loaded.faces, dtype=np.int64),
+        vertex_colors=rgba, process=False,
+    )
+    check_mesh(mesh, str(path), unit)
+    return mesh
+
+
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        raise ValueError(f"{path}: could not read JSON ({e})") from None
+
+
+def _models_dir(path: str | os.PathLike) -> Path:
+    p = Path(path)
+    if not (p / MODELS_INFO).is_file() and (p / "models" / MODELS_INFO).is_file():
+        p = p / "models"  # a dataset root was given
+    if not (p / MODELS_INFO).is_file():
+        raise ValueError(f"no {MODELS_INFO} in {p}: expected a BOP models folder (obj_XXXXXX.ply + {MODELS_INFO})")
+    return p
+
+
+def load_bop_models(models_dir: str | os.PathLike, obj_ids: list[int] | None = None) -> list[ObjectModel]:
+    """Read a BOP ``models/`` folder (or a dataset root holding one).
+
+    Args:
+        models_dir: folder with ``obj_XXXXXX.ply`` (mm) and ``models_info.json``.
+        obj_ids: ids to load (all listed in ``models_info.json`` when None).
+
+    Returns:
+        Models sorted by id: meshes in metres, symmetries converted to metres, name/category/size/concave
+        from ``models_meta.json`` when present (else name ``obj_XXXXXX``).
+    """
+    d = _models_dir(models_dir)
+    info = {int(k): v for k, v in _read_json(d / MODELS_INFO).items()}
+    meta = {int(k): v for k, v in _read_json(d / MODELS_META).items()} if (d / MODELS_META).is_file() else {}
+    if obj_ids is not None and (unknown := set(obj_ids) - set(info)):
+        raise ValueError(f"obj_ids {sorted(unknown)} not in {d / MODELS_INFO}; available: {sorted(info)}")
+    out = []
+    for oid in sorted(info if obj_ids is None else set(obj_ids)):
+        where = f"{d / MODELS_INFO} object {oid}"
+        e, m = info[oid], meta.get(oid, {})
+        disc = tuple(discrete_from_bop(s, where) for s in e.get("symmetries_discrete", []))
+        cont = tuple(continuous_from_bop(s, where) for s in e.get("symmetries_continuous", []))
+        size = mm_to_m(np.asarray(m["size_mm"], dtype=np.float64)) if m.get("size_mm") is not None else None
+        out.append(ObjectModel(
+            oid, m.get("name", f"obj_{oid:06d}"), load_mesh(d / f"obj_{oid:06d}.ply", "mm"), disc, cont,
+            category=m.get("category"), size=size, concave=bool(m.get("concave", False)),
+        ))
+    return out
+
+
+def models_info_entry(model: ObjectModel) -> dict:
+    """The BOP ``models_info.json`` entry of a model, millimetres.
+
+    Keys: ``diameter``, ``min_x/y/z``, ``size_x/y/z`` and, when declared, ``symmetries_discrete``
+    (lists of 16 row-major floats, translation mm) and ``symmetries_continuous``
+    (``{"axis": [3], "offset": [3] mm}``), as bop_toolkit reads them.
+    """
+    lo, ext = m_to_mm(model.bbox_min), m_to_mm(model.extents)
+    entry: dict = {"diameter": float(m_to_mm(model.diameter))}
+    entry.update({f"min_{a}": float(v) for a, v in zip("xyz", lo, strict=True)})
+    entry.update({f"size_{a}": float(v) for a, v in zip("xyz", ext, strict=True)})
+    if model.symmetries_discrete:
+        entry["symmetries_discrete"] = [discrete_to_bop(T) for T in model.symmetries_discrete]
+    if model.symmetries_continuous:
+        entry["symmetries_continuous"] = [continuous_to_bop(s) for s in model.symmetries_continuous]
+    return entry
+
+
+def ply_bytes(mesh: trimesh.Trimesh) -> bytes:
+    """Binary little-endian PLY in mm (float x y z, nx ny nz, uchar red green blue alpha) of a metre mesh.
+
+    The layout of the BOP models, read unchanged by bop_toolkit's ``inout.load_ply`` and trimesh.
+    """
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    f = np.asarray(mesh.faces, dtype=np.int32)
+    vt = np.dtype([(n, "<f4") for n in ("x", "y", "z", "nx", "ny", "nz")]
+                  + [(n, "u1") for n in ("red", "green", "blue", "alpha")])
+    verts = np.empty(len(v), dtype=vt)
+    for i, n in enumerate("xyz"):
+        verts[n] = m_to_mm(v[:, i])
+    normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
+    for i, n in enumerate(("nx", "ny", "nz")):
+        verts[n] = normals[:, i]
+    rgba = vertex_rgba(mesh)
+    for i, n in enumerate(("red", "green", "blue", "alpha")):
+        verts[n] = rgba[:, i]
+    faces = np.empty(len(f), dtype=np.dtype([("n", "u1"), ("idx", "<i4", (3,))]))
+    faces["n"], faces["idx"] = 3, f
+    header = "\n".join([
+        "ply", "format binary_little_endian 1.0", "comment sim2real-pose synth.assets, units mm",
+        f"element vertex {len(v)}", *[f"property float {n}" for n in ("x", "y", "z", "nx", "ny", "nz")],
+        *[f"property uchar {n}" for n in ("red", "green", "blue", "alpha")],
+        f"element face {len(f)}", "property list uchar int vertex_indices", "end_header",
+    ]) + "\n"
+    return header.encode("ascii") + verts.tobytes() + faces.tobytes()
+
+
+def _meta_entry(model: ObjectModel) -> dict:
+    size = None if model.size is None else [float(x) for x in m_to_mm(np.asarray(model.size, dtype=np.float64))]
+    return {"name": model.name, "category": model.category, "size_mm": size, "concave": bool(model.concave)}
+
+
+def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -> None:
+    """Write ``obj_XXXXXX.ply`` (mm, vertex colours), ``models_info.json`` and ``models_meta.json``.
+
+    The folder is built beside ``models_dir`` under a temporary name and renamed into place, so a
+    killed run never leaves a half-written models folder; an existing ``models_dir`` is replaced.
+
+    Args:
+        models: models with distinct ``obj_id``.
+        models_dir: the ``models/`` folder to create (e.g. ``OUT/models``).
+    """
+    ids = [m.obj_id for m in models]
+    if not models:
+        raise ValueError("write_bop_models needs at least one model")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+    out = Path(models_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        os.chmod(tmp, 0o755)
+        info, meta = {}, {}
+        for m in sorted(models, key=lambda m: m.obj_id):
+            (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(m.mesh))
+            info[str(m.obj_id)] = models_info_entry(m)
+            meta[str(m.obj_id)] = _meta_entry(m)
+        (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
+        (tmp / MODELS_META).write_text(json.dumps(meta, indent=2) + "\n")
+        if out.exists():
+            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(out, old)
+            os.rename(tmp, out)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

@@ -1,0 +1,155 @@
+"""Object models: the mesh, symmetries and metadata of one object, in metres, object frame.
+
+An :class:`ObjectModel` is what every other part of the project sees of an object (physics, renderer,
+annotation, metrics). It is built by the loaders (:mod:`synth.assets.io`), the procedural set
+(:mod:`synth.assets.procedural`) and the category families (:mod:`synth.assets.categories`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import trimesh
+from scipy.spatial import ConvexHull, QhullError
+
+# A mesh whose diameter (metres, after unit conversion) falls outside this range was almost surely
+# declared with the wrong unit (e.g. a mm mesh read as metres).
+MIN_DIAMETER_M = 0.005
+MAX_DIAMETER_M = 5.0
+
+DEFAULT_RGBA = np.array([160, 160, 160, 255], dtype=np.uint8)
+
+
+def mesh_diameter(vertices: np.ndarray) -> float:
+    """Largest distance between two vertices, exact (searched over the convex hull vertices only).
+
+    Args:
+        vertices: (N, 3) float, any unit.
+
+    Returns:
+        Diameter in the unit of ``vertices``; 0.0 for fewer than two distinct vertices.
+    """
+    v = np.asarray(vertices, dtype=np.float64).reshape(-1, 3)
+    if len(v) < 2:
+        return 0.0
+    try:
+        v = v[ConvexHull(v).vertices]
+    except QhullError:  # flat or degenerate point set: fall back to all (unique) vertices
+        v = np.unique(v, axis=0)
+    best = 0.0
+    for i in range(0, len(v), 512):  # chunked pairwise distances: O(chunk * N) memory
+        d2 = ((v[i : i + 512, None, :] - v[None, :, :]) ** 2).sum(-1)
+        best = max(best, float(d2.max()))
+    return float(np.sqrt(best))
+
+
+def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
+    """Raise ValueError when ``mesh`` (already in metres) is empty, flat or of implausible size.
+
+    Args:
+        mesh: the mesh, metres.
+        source: where it came from (file name or generator), quoted in the message.
+        unit: the unit it was declared in, quoted in the message.
+    """
+    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise ValueError(f"{source}: mesh is empty ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
+    if not np.isfinite(mesh.vertices).all():
+        raise ValueError(f"{source}: mesh has non-finite vertex coordinates")
+    if float(mesh.area) <= 0.0:
+        raise ValueError(f"{source}: mesh has zero surface area (all faces degenerate)")
+    d = mesh_diameter(mesh.vertices)
+    if not MIN_DIAMETER_M <= d <= MAX_DIAMETER_M:
+        hint = "'mm'" if d > MAX_DIAMETER_M else "'m'"
+        raise ValueError(
+            f"{source}: diameter {d:.6g} m after reading it in unit={unit!r} is outside "
+            f"[{MIN_DIAMETER_M}, {MAX_DIAMETER_M}] m; the unit is probably wrong (try unit={hint})"
+        )
+
+
+def vertex_rgba(mesh: trimesh.Trimesh) -> np.ndarray:
+    """Per-vertex colours (N, 4) uint8 RGBA of a mesh (textures sampled, missing colour -> grey)."""
+    vis = mesh.visual
+    if getattr(vis, "kind", None) == "texture":
+        try:
+            vis = vis.to_color()
+        except Exception:  # texture without image or UVs: fall back to the material colour below
+            vis = None
+    if vis is not None and getattr(vis, "kind", None) in ("vertex", "face"):
+        c = np.asarray(vis.vertex_colors, dtype=np.uint8)
+        if c.shape == (len(mesh.vertices), 4):
+            return c.copy()
+    return np.tile(DEFAULT_RGBA, (len(mesh.vertices), 1))
+
+
+def _check_symmetries(discrete: tuple, continuous: tuple, name: str) -> None:
+    for T in discrete:
+        T = np.asarray(T)
+        if T.shape != (4, 4):
+            raise ValueError(f"{name}: discrete symmetry must be a (4, 4) transform, got shape {T.shape}")
+        R = T[:3, :3]
+        if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
+            raise ValueError(f"{name}: discrete symmetry has a non-rotation 3x3 block:\n{R}")
+    for c in continuous:
+        if set(c) != {"axis", "offset"}:
+            raise ValueError(f"{name}: continuous symmetry needs keys 'axis' and 'offset', got {sorted(c)}")
+        if np.asarray(c["axis"]).shape != (3,) or np.linalg.norm(c["axis"]) == 0:
+            raise ValueError(f"{name}: continuous symmetry axis must be a non-zero (3,) vector")
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectModel:
+    """One object: mesh plus symmetries and metadata, metres, object frame.
+
+    Attributes:
+        obj_id: BOP object id (positive int).
+        name: human-readable name.
+        mesh: triangle mesh, metres, object frame, vertex colours set (uint8 RGBA).
+        symmetries_discrete: tuple of (4, 4) float64 transforms (translation in metres) mapping the
+            object onto itself, identity excluded (as in BOP ``models_info.json``).
+        symmetries_continuous: tuple of ``{"axis": (3,) float64 unit, "offset": (3,) float64 metres}``:
+            the object is invariant under any rotation about the line through ``offset`` along ``axis``.
+        category: category name for category-level objects (REAL275 families), else None.
+        size: (3,) float64 metres, tight bbox extents in the canonical frame (category objects).
+        concave: True when physics needs a convex decomposition rather than the convex hull.
+    """
+
+    obj_id: int
+    name: str
+    mesh: trimesh.Trimesh
+    symmetries_discrete: tuple[np.ndarray, ...] = ()
+    symmetries_continuous: tuple[dict, ...] = ()
+    category: str | None = None
+    size: np.ndarray | None = None
+    concave: bool = False
+
+    def __post_init__(self) -> None:
+        if isinstance(self.obj_id, bool) or not isinstance(self.obj_id, (int, np.integer)) or self.obj_id < 1:
+            raise ValueError(f"obj_id must be a positive integer, got {self.obj_id!r}")
+        if not isinstance(self.mesh, trimesh.Trimesh):
+            raise ValueError(f"{self.name}: mesh must be a trimesh.Trimesh, got {type(self.mesh).__name__}")
+        _check_symmetries(self.symmetries_discrete, self.symmetries_continuous, self.name)
+        if self.size is not None and np.asarray(self.size).shape != (3,):
+            raise ValueError(f"{self.name}: size must have shape (3,), got {np.asarray(self.size).shape}")
+
+    @cached_property
+    def diameter(self) -> float:
+        """Largest distance between two vertices, metres (BOP definition)."""
+        return mesh_diameter(self.mesh.vertices)
+
+    @property
+    def bbox_min(self) -> np.ndarray:
+        """(3,) float64 metres: minimum corner of the axis-aligned bbox in the object frame."""
+        return np.asarray(self.mesh.vertices, dtype=np.float64).min(axis=0)
+
+    @property
+    def extents(self) -> np.ndarray:
+        """(3,) float64 metres: axis-aligned bbox extents in the object frame."""
+        v = np.asarray(self.mesh.vertices, dtype=np.float64)
+        return v.max(axis=0) - v.min(axis=0)
+
+    @property
+    def is_symmetric(self) -> bool:
+        """True when the model declares any discrete or continuous symmetry."""
+        return bool(self.symmetries_discrete or self.symmetries_continuous)
