@@ -80,7 +80,7 @@ def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> li
     """Read a BOP19 results CSV into :class:`PoseEstimate` (metres).
 
     Raises ValueError naming the file, row (1-based, header = row 1) and field on any bad value, a
-    missing column, or (``check_rotation``) an ``R`` that is not a rotation within 1e-3.
+    missing column, or (``check_rotation``) an ``R`` that is not a rotation within 1e-2 (real GT is often off by ~2e-3).
     """
     path = Path(path)
     if not path.is_file():
@@ -111,7 +111,7 @@ def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> li
             t = _floats(row["t"] or "", 3, where + ", field t") / MM_PER_M
             if check_rotation:
                 err = np.abs(R @ R.T - np.eye(3)).max()
-                if err > 1e-3 or np.linalg.det(R) < 0:
+                if err > 1e-2 or np.linalg.det(R) < 0:
                     det = np.linalg.det(R)
                     raise ValueError(f"{where}, field R: not a rotation (|R R^T - I| = {err:.2e}, det {det:.3f})")
             out.append(PoseEstimate(ids[0], ids[1], ids[2], score, R, t, time))

@@ -400,10 +400,6 @@ def evaluate_bop19(
     else:
         scores["bop19_average_recall_partial"] = float(np.mean(ars))
         scores["skipped_metrics"] = skipped
-        log.warning(
-            "BOP19: %s not scored; bop19_average_recall is not reported (partial mean of %s instead)",
-            ", ".join(skipped),
-            ", ".join(metrics),
         )
     scores["bop19_average_time_per_image"] = average_time_per_image(estimates)
     scores["per_object"] = {m: {str(o): r for o, r in c.obj_average_recall().items()} for m, c in curves.items()}

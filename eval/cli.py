@@ -1,0 +1,333 @@
+"""``s2r evaluate {bop,add,nocs}``: score results files and write scores.json, summary.md and plots.
+
+The ``s2r`` dispatcher (``synth.cli``) imports this module lazily and calls :func:`register`;
+``python -m eval.cli evaluate ...`` works standalone.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import re
+import sys
+from pathlib import Path
+
+import numpy as np
+
+EXIT_FAIL_UNDER = 3
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", required=True, help="output folder (scores.json, summary.md, *.png)")
+    p.add_argument(
+        "--fail-under",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help=f"exit with status {EXIT_FAIL_UNDER} when score KEY (dots for nested keys) is below VALUE; repeatable",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def register(subparsers) -> None:
+    """Add ``evaluate`` with sub-commands ``bop``, ``add`` and ``nocs`` to an argparse subparsers object."""
+    ev = subparsers.add_parser("evaluate", help="score pose estimates (BOP19/BOP24, ADD(-S), NOCS)")
+    sub = ev.add_subparsers(dest="protocol_command", required=True)
+
+    b = sub.add_parser("bop", help="BOP19 average recall (VSD, MSSD, MSPD) or BOP24 detection mAP")
+    b.add_argument("dataset", help="BOP dataset folder (models/, models_eval/, <split>/)")
+    b.add_argument("results", help="BOP19 results CSV: scene_id,im_id,obj_id,score,R,t,time (t in mm)")
+    b.add_argument("--split", default="test")
+    b.add_argument(
+        "--targets",
+        default=None,
+        help="targets JSON (default: <dataset>/test_targets_bop19.json "
+        "if present, else every GT instance with visib_fract >= 0.1)",
+    )
+    b.add_argument("--metrics", default="vsd,mssd,mspd", help="comma-separated subset of vsd,mssd,mspd")
+    b.add_argument("--protocol", choices=("bop19", "bop24"), default="bop19")
+    b.add_argument("--vsd-delta-mm", type=float, default=15.0, help="VSD visibility tolerance (mm)")
+    _add_common(b)
+    b.set_defaults(func=cmd_bop)
+
+    a = sub.add_parser("add", help="ADD(-S) accuracy at 10%% of the diameter and YCB-V ADD-S / ADD(-S) AUC")
+    a.add_argument("dataset")
+    a.add_argument("results", help="BOP19 results CSV")
+    a.add_argument("--split", default="test")
+    a.add_argument("--targets", default=None)
+    a.add_argument("--fraction", type=float, default=0.1, help="ADD(-S) threshold as a fraction of the diameter")
+    a.add_argument("--auc-max-cm", type=float, default=10.0, help="upper limit of the AUC threshold range (cm)")
+    _add_common(a)
+    a.set_defaults(func=cmd_add)
+
+    n = sub.add_parser("nocs", help="NOCS 3D IoU and n°m cm mAP (corrected and legacy IoU, labelled)")
+    n.add_argument("gt", help="NOCS REAL275/CAMERA folder with *_label.pkl, or a category results JSON used as GT")
+    n.add_argument("results", help="category-level results JSON (format: eval.results)")
+    n.add_argument(
+        "--model-extents",
+        default=None,
+        help="JSON {model_name: [3 floats]} normalised extents, when _label.pkl has no 'sizes'",
+    )
+    _add_common(n)
+    n.set_defaults(func=cmd_nocs)
+
+
+# ---------------------------------------------------------------- bop / add
+
+
+def _load_bop(args):
+    from eval.models import load_eval_models
+    from eval.protocols.data import load_bop_frames, load_targets, targets_from_gt
+    from eval.results import read_bop_results
+    from synth.bop import BopDataset
+
+    ds = BopDataset(args.dataset)
+    ests = read_bop_results(args.results)
+    tpath = Path(args.targets) if args.targets else ds.root / "test_targets_bop19.json"
+    if args.targets or tpath.exists():
+        targets = [t for t in load_targets(tpath)]
+        frames = load_bop_frames(ds, args.split, {(t.scene_id, t.im_id) for t in targets})
+        target_note = f"targets from {tpath}"
+    else:
+        frames = load_bop_frames(ds, args.split)
+        targets = targets_from_gt(frames.values(), 0.1)
+        target_note = "targets: every GT instance with visib_fract >= 0.1 (no targets file)"
+    obj_ids = {t.obj_id for t in targets} | {g.obj_id for f in frames.values() for g in f.gts}
+    known = set(ds.models_info(eval_models=True))
+    unknown = sorted({e.obj_id for e in ests} - known)
+    if unknown:
+        raise ValueError(f"{args.results}: obj_id {unknown} not in the dataset's models_info.json ({sorted(known)})")
+    models = load_eval_models(ds, obj_ids & known)
+    return ds, ests, targets, frames, models, target_note
+
+
+def cmd_bop(args) -> int:
+    from eval import report
+    from eval.protocols.bop import evaluate_bop19, evaluate_bop24
+
+    metrics = tuple(m.strip().lower() for m in args.metrics.split(",") if m.strip())
+    ds, ests, targets, frames, models, target_note = _load_bop(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    notes = [
+        f"dataset {ds.root}, split {args.split}, results {args.results}",
+        target_note,
+        f"{len(ests)} estimates, {len(targets)} targets, errors on {ds.models_dir(True).name}/",
+    ]
+    plots = []
+    if args.protocol == "bop19":
+        if "vsd" in metrics:
+            missing = [k for k in sorted({(t.scene_id, t.im_id) for t in targets}) if frames[k].load_depth() is None]
+            if missing:
+                raise ValueError(
+                    f"VSD needs depth but {len(missing)} target frame(s) have none (first: scene {missing[0][0]} "
+                    f"image {missing[0][1]}); score MSSD and MSPD alone with --metrics mssd,mspd"
+                )
+        skipped = [m for m in ("vsd", "mssd", "mspd") if m not in metrics]
+        if skipped:
+            msg = (
+                f"{', '.join(m.upper() for m in skipped)} skipped (--metrics {args.metrics}): "
+                "bop19_average_recall is not reported; bop19_average_recall_partial is the mean of "
+                + ", ".join(m.upper() for m in metrics)
+            )
+            print(f"s2r evaluate bop: note: {msg}", file=sys.stderr)
+            notes.append(msg)
+        factory = None
+        if "vsd" in metrics:
+            from eval.render import SynthRenderFactory
+
+            factory = SynthRenderFactory()
+        try:
+            scores, curves = evaluate_bop19(
+                frames,
+                ests,
+                models,
+                targets,
+                metrics,
+                factory,
+                vsd_delta=args.vsd_delta_mm / 1000.0,
+                progress=not args.quiet,
+            )
+        finally:
+            if factory is not None:
+                factory.close()
+        for m, c in curves.items():
+            xs = np.asarray(c.thresholds)
+            cur = {"all objects": (xs, c.recall.mean(axis=0))}
+            cur.update({f"obj {o}": (xs, r.mean(axis=0)) for o, r in sorted(c.obj_recall.items())})
+            unit = "px (x 640/width)" if m == "mspd" else "fraction of diameter"
+            plots.append(
+                str(
+                    report.plot_curves(
+                        out / f"recall_{m}.png", f"BOP19 {m.upper()} recall", f"threshold ({unit})", "recall", cur
+                    )
+                )
+            )
+            scores.setdefault("recall_curves", {})[m] = {
+                "thresholds": list(c.thresholds),
+                "taus": list(c.taus),
+                "recall": c.recall.tolist(),
+            }
+        title = "BOP19 pose evaluation"
+    else:
+        scores, curves = evaluate_bop24(
+            frames, ests, models, tuple(m for m in metrics if m != "vsd") or ("mssd", "mspd"), progress=not args.quiet
+        )
+        if "vsd" in metrics:
+            notes.append("VSD is not part of BOP24 detection; skipped")
+        for m, c in curves.items():
+            xs = np.asarray(c.thresholds)
+            cur = {"mean over objects": (xs, c.ap)}
+            cur.update({f"obj {o}": (xs, a) for o, a in sorted(c.obj_ap.items())})
+            plots.append(str(report.plot_curves(out / f"ap_{m}.png", f"BOP24 {m.upper()} AP", "threshold", "AP", cur)))
+            scores.setdefault("ap_curves", {})[m] = {"thresholds": list(c.thresholds), "ap": c.ap.tolist()}
+        title = "BOP24 6D detection evaluation"
+    return _finish(args, out, scores, title, notes, scores.get("per_object"), plots)
+
+
+def cmd_add(args) -> int:
+    from eval import report
+    from eval.protocols.add import evaluate_add
+
+    ds, ests, targets, frames, models, target_note = _load_bop(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    scores, ie = evaluate_add(frames, ests, models, targets, args.fraction, args.auc_max_cm / 100.0)
+    xs = np.linspace(0.0, args.auc_max_cm / 100.0, 51)
+    cur = {
+        "ADD-S": (xs * 100, [(ie.adds < x).mean() if len(ie.adds) else 0 for x in xs]),
+        "ADD(-S)": (xs * 100, [(ie.add_s < x).mean() if len(ie.add_s) else 0 for x in xs]),
+    }
+    plots = [
+        str(
+            report.plot_curves(
+                out / "accuracy_vs_threshold.png", "ADD-S / ADD(-S) accuracy", "threshold (cm)", "accuracy", cur
+            )
+        )
+    ]
+    per_obj = {
+        k: {o: v[k] for o, v in scores["per_object"].items()} for k in ("add_s_accuracy", "adds_auc", "add_s_auc")
+    }
+    notes = [
+        f"dataset {ds.root}, split {args.split}, results {args.results}",
+        target_note,
+        f"ADD(-S): ADD-S for symmetric objects, correct below {args.fraction:g} x diameter; "
+        f"AUC over 0-{args.auc_max_cm:g} cm",
+    ]
+    return _finish(args, out, scores, "ADD(-S) evaluation", notes, per_obj, plots)
+
+
+# ---------------------------------------------------------------- nocs
+
+
+def _ids_from_prefix(prefix: Path) -> tuple[int, int]:
+    digits = re.findall(r"\d+", prefix.parent.name)
+    return (int(digits[-1]) if digits else 0), int(re.findall(r"\d+", prefix.name)[-1])
+
+
+def _load_nocs_gt(path: Path, extents_path: str | None):
+    import json
+
+    from eval.nocs_data import list_nocs_frames, load_nocs_frame
+    from eval.protocols.nocs import CategoryGT
+    from eval.results import read_category_results
+
+    if path.is_file():
+        return [CategoryGT(e.scene_id, e.im_id, e.category, e.R, e.t, e.size) for e in read_category_results(path)]
+    extents = None
+    if extents_path:
+        extents = {k: np.asarray(v, dtype=np.float64) for k, v in json.loads(Path(extents_path).read_text()).items()}
+    gts = []
+    for prefix in list_nocs_frames(path):
+        fr = load_nocs_frame(prefix, model_extents=extents)
+        sid, iid = _ids_from_prefix(prefix)
+        for inst in fr.instances:
+            if inst.size is None:
+                raise ValueError(
+                    f"{prefix}_label.pkl: instance {inst.inst_id} ({inst.model}) has no size; "
+                    "pass --model-extents JSON {model_name: [x, y, z]} (normalised NOCS extents)"
+                )
+            gts.append(CategoryGT(sid, iid, inst.category, inst.R, inst.t, inst.size, inst.handle_visible))
+    return gts
+
+
+def cmd_nocs(args) -> int:
+    from eval import report
+    from eval.protocols.nocs import evaluate_nocs
+    from eval.results import read_category_results
+
+    gts = _load_nocs_gt(Path(args.gt), args.model_extents)
+    ests = read_category_results(args.results)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    res = {"corrected": evaluate_nocs(gts, ests, legacy_iou=False), "legacy": evaluate_nocs(gts, ests, legacy_iou=True)}
+    scores: dict = {}
+    for k, v in res["corrected"]["mAP"].items():
+        scores[f"nocs_mAP_{k}"] = v
+    for k, v in res["legacy"]["mAP"].items():
+        if k.startswith("iou"):
+            scores[f"nocs_legacy_mAP_{k}"] = v
+    scores.update(res)
+    plots = []
+    for variant in ("corrected", "legacy"):
+        c = res[variant]["iou_curve"]
+        cur = {k: (c["thresholds"], v) for k, v in c.items() if k != "thresholds"}
+        plots.append(
+            str(
+                report.plot_curves(
+                    out / f"ap_iou_{variant}.png", f"NOCS 3D IoU AP ({variant} IoU)", "IoU threshold", "AP", cur
+                )
+            )
+        )
+    per_cat = {
+        k: {c: v[k] for c, v in res["corrected"]["per_category"].items()}
+        for k in next(iter(res["corrected"]["per_category"].values()), {})
+        if k != "gt_count"
+    }
+    notes = [
+        f"GT {args.gt}, results {args.results}: {len(gts)} GT instances, {len(ests)} estimates",
+        "corrected IoU: axis-aligned boxes of the posed corners; legacy IoU: the released NOCS code "
+        "(min/max over the wrong axis), as in most published REAL275 tables",
+        "n°m cm AP over the predictions and GTs matched at IoU > 0.1 (NOCS use_matches_for_pose)",
+    ]
+    return _finish(args, out, scores, "NOCS category-level evaluation", notes, per_cat, plots)
+
+
+# ---------------------------------------------------------------- shared
+
+
+def _finish(args, out: Path, scores: dict, title: str, notes: list[str], per_object, plots) -> int:
+    from eval import report
+
+    failures = report.check_fail_under(scores, args.fail_under)  # validate before writing
+    path = report.write_scores(out, scores)
+    headline = {k: v for k, v in scores.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
+    report.write_markdown(out, title, headline, notes, per_object, plots)
+    for k, v in headline.items():
+        print(f"{k}: {v:.4f}")
+    print(f"wrote {path}")
+    if failures:
+        for f in failures:
+            print(f"s2r evaluate: FAIL: {f}", file=sys.stderr)
+        return EXIT_FAIL_UNDER
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Standalone entry: ``python -m eval.cli evaluate {bop,add,nocs} ...``."""
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    logging.basicConfig(level=logging.WARNING, format="%(message)s")
+    parser = argparse.ArgumentParser(prog="python -m eval.cli")
+    sub = parser.add_subparsers(dest="command", required=True)
+    register(sub)
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as e:
+        print(f"evaluate {args.protocol_command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,154 @@
+"""ADD(-S) protocols: accuracy at 10 % of the diameter (LM / LM-O) and the YCB-V AUC up to 10 cm.
+
+- ADD(-S) accuracy (Hinterstoisser et al., ACCV 2012): an estimate is correct when its ADD error (ADD-S
+  for symmetric objects) is below ``0.1 x diameter``; per target the ``inst_count`` best-scored
+  estimates are matched greedily as in bop_toolkit's ``ad`` error; accuracy = matched / instances.
+- YCB-V AUC (Xiang et al., PoseCNN, RSS 2018): each GT instance takes its matched estimate's ADD-S
+  (and ADD(-S)) error, inf when none; the accuracy-vs-threshold curve for thresholds in [0, 10 cm]
+  is integrated (VOC-style, as PoseCNN's ``VOCap``) and normalised to [0, 1].
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from eval import errors as E
+from eval.models import EvalModel
+from eval.protocols.data import Frame, Target
+from eval.protocols.matching import greedy_match, score_order
+from eval.results import PoseEstimate
+
+AUC_MAX_M = 0.10
+ADD_FRACTION = 0.1
+
+
+def auc(errors_m: np.ndarray, max_threshold: float = AUC_MAX_M) -> float:
+    """Area under the accuracy-vs-threshold curve on [0, max_threshold], normalised to [0, 1].
+
+    Parameters
+    ----------
+    errors_m : (N,) float, metres; inf for instances without an estimate.
+    """
+    d = np.sort(np.asarray(errors_m, dtype=np.float64).reshape(-1))
+    n = len(d)
+    if n == 0:
+        return 0.0
+    d[d > max_threshold] = np.inf
+    acc = np.arange(1, n + 1, dtype=np.float64) / n
+    keep = np.isfinite(d)
+    d, acc = d[keep], acc[keep]
+    if len(d) == 0:
+        return 0.0
+    mrec = np.concatenate(([0.0], d, [max_threshold]))
+    mpre = np.concatenate(([0.0], acc, [acc[-1]]))
+    for i in range(1, len(mpre)):
+        mpre[i] = max(mpre[i], mpre[i - 1])
+    i = np.nonzero(mrec[1:] != mrec[:-1])[0] + 1
+    return float(np.sum((mrec[i] - mrec[i - 1]) * mpre[i]) / max_threshold)
+
+
+@dataclass
+class InstanceErrors:
+    """Per GT instance of the targets: object id, ADD, ADD-S and ADD(-S) errors (metres, inf = missed)."""
+
+    obj_id: np.ndarray  # (M,) int64
+    add: np.ndarray  # (M,) float64
+    adds: np.ndarray
+    add_s: np.ndarray
+    diameter: np.ndarray  # (M,) metres
+
+
+def instance_errors(
+    frames: Mapping[tuple[int, int], Frame],
+    estimates: Sequence[PoseEstimate],
+    models: Mapping[int, EvalModel],
+    targets: Sequence[Target],
+) -> InstanceErrors:
+    """Match estimates to GT instances and return the errors per valid GT instance.
+
+    Per target, the ``inst_count`` best-scored estimates are matched greedily by score to the GT
+    instance with the lowest ADD(-S) error (no threshold); valid instances are the ``inst_count`` most
+    visible ones. Unmatched instances get inf.
+    """
+    groups: dict[tuple[int, int, int], list[int]] = {}
+    for i, e in enumerate(estimates):
+        groups.setdefault((e.scene_id, e.im_id, e.obj_id), []).append(i)
+    trees: dict[int, cKDTree] = {}
+    rows = []
+    for tg in targets:
+        fr = frames.get((tg.scene_id, tg.im_id))
+        if fr is None:
+            raise ValueError(f"target scene {tg.scene_id} image {tg.im_id} has no ground truth frame")
+        if tg.obj_id not in models:
+            raise ValueError(f"no model for object {tg.obj_id}; models: {sorted(models)}")
+        m = models[tg.obj_id]
+        gt_idx = [g for g, inst in enumerate(fr.gts) if inst.obj_id == tg.obj_id]
+        gt_idx = sorted(gt_idx, key=lambda g: fr.gts[g].visib_fract, reverse=True)[: tg.inst_count]
+        idx = groups.get((tg.scene_id, tg.im_id, tg.obj_id), [])
+        sc = np.array([estimates[i].score for i in idx], dtype=np.float64)
+        idx = [idx[j] for j in score_order(sc)[: tg.inst_count]]
+        errs = np.full((3, len(idx), len(gt_idx)), np.inf)
+        if idx:
+            R_e = np.stack([estimates[i].R for i in idx])
+            t_e = np.stack([estimates[i].t for i in idx])
+            tree = trees.setdefault(m.obj_id, cKDTree(m.pts))
+            for j, g in enumerate(gt_idx):
+                gt = fr.gts[g]
+                errs[0, :, j] = E.add_batch(R_e, t_e, gt.R, gt.t, m.pts)
+                errs[1, :, j] = E.adi_batch(R_e, t_e, gt.R, gt.t, m.pts, tree=tree)
+        errs[2] = errs[1] if m.symmetric else errs[0]
+        sc_top = np.array([estimates[i].score for i in idx], dtype=np.float64)
+        match = greedy_match(sc_top, errs[2], np.inf) if idx else np.full(len(gt_idx), -1)
+        for j in range(len(gt_idx)):
+            e = match[j]
+            vals = [errs[k, e, j] if e >= 0 else np.inf for k in range(3)]
+            rows.append((tg.obj_id, *vals, m.diameter))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 5)
+    return InstanceErrors(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3], a[:, 4])
+
+
+def evaluate_add(
+    frames: Mapping[tuple[int, int], Frame],
+    estimates: Sequence[PoseEstimate],
+    models: Mapping[int, EvalModel],
+    targets: Sequence[Target],
+    fraction: float = ADD_FRACTION,
+    auc_max_m: float = AUC_MAX_M,
+) -> tuple[dict, InstanceErrors]:
+    """ADD(-S) accuracy at ``fraction`` x diameter and ADD-S / ADD(-S) AUC up to ``auc_max_m``.
+
+    Returns
+    -------
+    scores : dict
+        ``add_s_accuracy`` (pooled), ``add_s_accuracy_mean_obj``, ``adds_auc``, ``add_s_auc`` (pooled
+        over all instances, as PoseCNN's "ALL"), and ``per_object`` {obj_id: {...}}.
+    errors : InstanceErrors
+    """
+    ie = instance_errors(frames, estimates, models, targets)
+    correct = ie.add_s < fraction * ie.diameter
+    per_obj = {}
+    for o in sorted(set(ie.obj_id.tolist())):
+        sel = ie.obj_id == o
+        per_obj[str(o)] = {
+            "add_s_accuracy": float(correct[sel].mean()),
+            "adds_auc": auc(ie.adds[sel], auc_max_m),
+            "add_s_auc": auc(ie.add_s[sel], auc_max_m),
+            "instances": int(sel.sum()),
+        }
+    scores = {
+        "add_s_accuracy": float(correct.mean()) if len(correct) else 0.0,
+        "add_s_accuracy_mean_obj": float(np.mean([v["add_s_accuracy"] for v in per_obj.values()])) if per_obj else 0.0,
+        "adds_auc": auc(ie.adds, auc_max_m),
+        "add_s_auc": auc(ie.add_s, auc_max_m),
+        "adds_auc_mean_obj": float(np.mean([v["adds_auc"] for v in per_obj.values()])) if per_obj else 0.0,
+        "add_s_auc_mean_obj": float(np.mean([v["add_s_auc"] for v in per_obj.values()])) if per_obj else 0.0,
+        "add_fraction_of_diameter": fraction,
+        "auc_max_m": auc_max_m,
+        "instances": int(len(correct)),
+        "per_object": per_obj,
+    }
+    return scores, ie

@@ -1,0 +1,117 @@
+"""Reports: scores.json, a short Markdown summary and recall/AP-vs-threshold plots (matplotlib Agg)."""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from synth.bop import atomic_write_bytes
+
+
+def _jsonable(x):
+    if isinstance(x, Mapping):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _jsonable(x.tolist())
+    if isinstance(x, (np.floating, float)):
+        return float(x)
+    if isinstance(x, (np.integer,)):
+        return int(x)
+    return x
+
+
+def write_scores(out_dir: str | os.PathLike, scores: Mapping) -> Path:
+    """Write ``out_dir/scores.json`` (atomically) and return its path."""
+    p = Path(out_dir) / "scores.json"
+    atomic_write_bytes(p, (json.dumps(_jsonable(scores), indent=1, sort_keys=False) + "\n").encode())
+    return p
+
+
+def write_markdown(
+    out_dir: str | os.PathLike,
+    title: str,
+    headline: Mapping[str, float],
+    notes: list[str],
+    per_object: Mapping[str, Mapping[str, float]] | None = None,
+    plots: list[str] = (),
+) -> Path:
+    """Write ``out_dir/summary.md``: headline scores, notes, a per-object table and plot links."""
+    lines = [f"# {title}", "", "| score | value |", "| --- | --- |"]
+    lines += [f"| {k} | {v:.4f} |" for k, v in headline.items() if isinstance(v, (int, float))]
+    if notes:
+        lines += [""] + [f"- {n}" for n in notes]
+    if per_object:
+        cols = list(per_object)
+        objs = sorted({o for c in cols for o in per_object[c]}, key=lambda s: (len(s), s))
+        lines += ["", "| object | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+        for o in objs:
+            cells = [f"{per_object[c][o]:.4f}" if o in per_object[c] else "-" for c in cols]
+            lines.append(f"| {o} | " + " | ".join(cells) + " |")
+    if plots:
+        lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in plots]
+    p = Path(out_dir) / "summary.md"
+    atomic_write_bytes(p, ("\n".join(lines) + "\n").encode())
+    return p
+
+
+def plot_curves(
+    out_path: str | os.PathLike,
+    title: str,
+    xlabel: str,
+    ylabel: str,
+    curves: Mapping[str, tuple[np.ndarray, np.ndarray]],
+) -> Path:
+    """Line plot of ``{label: (x, y)}`` saved as PNG with matplotlib's Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.5), dpi=100)
+    for label, (x, y) in curves.items():
+        ax.plot(np.asarray(x), np.asarray(y), marker="o", ms=3, label=label)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out_path)
+    plt.close(fig)
+    return out_path
+
+
+def check_fail_under(scores: Mapping, conditions: list[str]) -> list[str]:
+    """Failures of ``KEY=VALUE`` conditions (score below VALUE); raises ValueError on a bad condition.
+
+    Keys may address nested entries with dots (``per_object.mssd.5``).
+    """
+    failures = []
+    for cond in conditions:
+        key, sep, val = cond.partition("=")
+        if not sep:
+            raise ValueError(f"--fail-under expects KEY=VALUE, got {cond!r}")
+        try:
+            threshold = float(val)
+        except ValueError:
+            raise ValueError(f"--fail-under {cond!r}: VALUE must be a number") from None
+        node = scores
+        for part in key.split("."):
+            if not isinstance(node, Mapping) or part not in node:
+                avail = sorted(k for k, v in scores.items() if isinstance(v, (int, float)))
+                raise ValueError(f"--fail-under: no score {key!r}; available: {avail}")
+            node = node[part]
+        if not isinstance(node, (int, float)):
+            raise ValueError(f"--fail-under: {key!r} is not a number")
+        if float(node) < threshold:
+            failures.append(f"{key} = {float(node):.4f} < {threshold}")
+    return failures
