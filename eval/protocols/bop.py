@@ -400,7 +400,6 @@ def evaluate_bop19(
     else:
         scores["bop19_average_recall_partial"] = float(np.mean(ars))
         scores["skipped_metrics"] = skipped
-        )
     scores["bop19_average_time_per_image"] = average_time_per_image(estimates)
     scores["per_object"] = {m: {str(o): r for o, r in c.obj_average_recall().items()} for m, c in curves.items()}
     scores["targets_count"] = curves[metrics[0]].targets_count
