@@ -78,16 +78,6 @@ class WorkspaceConfig:
 
 
 @dataclass(frozen=True)
-class PhysicsConfig:
-    timestep: float = field(default=0.002, metadata=_rng(1e-4, 0.02))
-    max_time_s: float = field(default=4.0, metadata=_rng(0.1, 60.0))
-    lin_vel_tol: float = field(default=0.005, metadata=_rng(0.0, 1.0, strict_lo=True))
-    ang_vel_tol: float = field(default=0.05, metadata=_rng(0.0, 10.0, strict_lo=True))
-    friction: float = field(default=0.8, metadata=_rng(0.0, 5.0))
-    drop_height: tuple[float, float] = field(default=(0.05, 0.35), metadata=_rng(0.0, 5.0))
-
-
-@dataclass(frozen=True)
 class IntrinsicsConfig:
     """A named preset (optionally rescaled to ``width`` x ``height``) or explicit fx, fy, cx, cy."""
 
@@ -159,7 +149,7 @@ class SceneConfig:
     assets: AssetsConfig = field(default_factory=AssetsConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
-    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    physics: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.physics.PhysicsParams
     camera: CameraConfig = field(default_factory=CameraConfig)
     lighting: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.lighting
     sensor: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.sensors
@@ -293,7 +283,13 @@ def config_from_dict(data: Mapping) -> SceneConfig:
 
 
 def _validate_plugins(cfg: SceneConfig) -> None:
-    """Let the owners of the ``lighting`` and ``sensor`` sections validate them (when present)."""
+    """Let the owners of the ``physics``, ``lighting`` and ``sensor`` sections validate them."""
+    from synth.physics import PhysicsParams
+
+    try:
+        PhysicsParams.from_dict(dict(cfg.physics))
+    except ValueError as e:
+        raise ConfigError(f"physics: {e}") from None
     try:
         from synth import lighting
     except ImportError:  # pragma: no cover - module lands separately

@@ -50,6 +50,7 @@ def test_presets_hold_the_real_values():
          "principal point (100.0, 1.0) lies outside the 8x8 image"),
         ({"frames_per_scene": 0}, "frames_per_scene: value 0 is out of range; allowed: >= 1"),
         ({"physics": {"max_time_s": math.inf}}, "physics.max_time_s: value inf is not finite"),
+        ({"physics": {"timestep": 0.5}}, "physics: "),
         ({"workspace": {"kind": "shelf"}}, "workspace.kind: unknown value 'shelf'; allowed: ['table', 'bin']"),
         ({"objects": {"targets": 0}}, "zero objects per scene"),
         ({"seed": 1.5}, "seed: expected an integer, got 1.5"),
@@ -92,9 +93,9 @@ def test_property_bad_scalars_never_pass_silently(v):
     try:
         cfg = config_from_dict({"physics": {"timestep": v}})
     except ConfigError as e:
-        assert "physics.timestep" in str(e)
+        assert "timestep" in str(e)
     else:
-        assert isinstance(v, float) and 1e-4 <= v <= 0.02 and cfg.physics.timestep == v
+        assert isinstance(v, float) and 0 < v <= 0.01 and cfg.physics["timestep"] == v
 
 
 def test_camera_sampling_is_seeded_and_looks_at_the_workspace():
