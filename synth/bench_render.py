@@ -2,9 +2,10 @@
 
 Renders the 8 LM-O objects of frame 3 of test scene 2 at 640x480 (poses jittered per frame): one
 RGB-D pass (RGB, exact depth and labels) plus the amodal depth of every object, and reports frames/s
-per process, the aggregate over ``--processes`` parallel processes, and CPU seconds per frame.
-``--reference`` also times pyrender's stock ``OffscreenRenderer`` (4x MSAA buffers, depth blitted
-with nearest-sample filtering; one RGB-D pass plus one depth pass per object on the full image).
+per process, the aggregate over ``--processes`` parallel processes, and CPU milliseconds per frame
+(the robust number on a shared machine). ``--msaa`` also times ``antialias=True``; ``--reference``
+also times pyrender's stock ``OffscreenRenderer`` (4x MSAA buffers, depth blitted with nearest-sample
+filtering; one RGB-D pass plus one depth pass per object on the full image, scenes rebuilt per frame).
 """
 
 from __future__ import annotations
@@ -110,17 +111,19 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--lmo-root", type=Path, default=DEFAULT_LMO, help="real LM-O slice (default: ../shared)")
     p.add_argument("--frames", type=int, default=20, help="frames per process")
     p.add_argument("--processes", type=int, default=2, help="parallel processes, one renderer each")
-    p.add_argument("--no-antialias", action="store_true", help="single-sample RGB (default: 4x MSAA RGB)")
+    p.add_argument("--msaa", action="store_true", help="also time antialias=True (4x MSAA RGB)")
     p.add_argument("--reference", action="store_true", help="also time pyrender's stock OffscreenRenderer")
     a = p.parse_args(argv)
     if not (a.lmo_root / "models").is_dir():
         p.error(f"LM-O slice not found at {a.lmo_root}; pass --lmo-root")
-    runs = [("synth.render" + (" (no RGB anti-aliasing)" if a.no_antialias else " (4x MSAA RGB)"), False)]
+    runs = [("synth.render (default, single-sample RGB)", False, False)]
+    if a.msaa:
+        runs.append(("synth.render (antialias=True, 4x MSAA RGB)", True, False))
     if a.reference:
-        runs.append(("pyrender OffscreenRenderer (reference)", True))
+        runs.append(("pyrender OffscreenRenderer (reference, inexact depth)", True, True))
     ctx = mp.get_context("spawn")
-    for name, reference in runs:
-        jobs = [(str(a.lmo_root), a.frames, not a.no_antialias, reference, s) for s in range(a.processes)]
+    for name, antialias, reference in runs:
+        jobs = [(str(a.lmo_root), a.frames, antialias, reference, s) for s in range(a.processes)]
         with ctx.Pool(a.processes) as pool:
             res = pool.map(_worker, jobs)
         wall = max(w for w, _ in res)

@@ -14,7 +14,7 @@ light positions and directions are already expressed in the OpenCV camera frame.
 
 Exactness (DESIGN.md "Pixel exactness"): depth, labels and amodal depth come from **single-sample**
 framebuffers (no multisampling, no blit), so every value is the surface at the pixel centre. Only the
-RGB image may be anti-aliased (4x MSAA, resolved by a linear blit).
+RGB image may be anti-aliased (``antialias=True``: 4x MSAA, resolved by a linear blit).
 
 pyrender and PyOpenGL pick the GL platform when first imported; this module requests headless EGL
 (``PYOPENGL_PLATFORM=egl``) unless the caller chose a platform before importing it.
@@ -509,7 +509,7 @@ class Renderer:
         world_to_camera: tuple[np.ndarray, np.ndarray] | None = None,
         bg_color: Sequence[float] = (0.0, 0.0, 0.0),
         rgb: bool = True,
-        antialias: bool = True,
+        antialias: bool = False,
         amodal: bool = True,
     ) -> RenderResult:
         """Render one frame.
@@ -527,7 +527,9 @@ class Renderer:
                 directions into the camera frame; None: lights are already in the OpenCV camera frame.
             bg_color: (3,) linear RGB in [0, 1] of the RGB background.
             rgb: render the lit colour image (False skips that pass).
-            antialias: 4x MSAA for the RGB image (depth and labels are always single-sample).
+            antialias: 4x MSAA for the RGB image (depth and labels are always single-sample). Off by
+                default: on Mesa's software rasteriser it about doubles the frame time (LM-O, 640x480),
+                and the RGB sensor model blurs the image anyway.
             amodal: render every annotated object alone (see :meth:`render_amodal`).
 
         Returns:
