@@ -161,6 +161,20 @@ def _meta_entry(model: ObjectModel) -> dict:
     return {"name": model.name, "category": model.category, "size_mm": size, "concave": bool(model.concave)}
 
 
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Rename the finished folder ``tmp`` to ``out``, replacing an existing ``out``."""
+    try:
+        os.rename(tmp, out)  # atomic when ``out`` does not exist
+        return
+    except OSError:
+        if not out.exists():
+            raise
+    old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
+    os.rename(out, old)
+    os.rename(tmp, out)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -> None:
     """Write ``obj_XXXXXX.ply`` (mm, vertex colours), ``models_info.json`` and ``models_meta.json``.
 
@@ -188,13 +202,7 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
             meta[str(m.obj_id)] = _meta_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
         (tmp / MODELS_META).write_text(json.dumps(meta, indent=2) + "\n")
-        if out.exists():
-            old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
-            os.rename(out, old)
-            os.rename(tmp, out)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.rename(tmp, out)
+        _swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import glob
 import os
 from pathlib import Path
 
@@ -33,6 +34,10 @@ def _category_models(categories: list[str] | None, per_category: int, seed: int)
 def _file_models(path: str | os.PathLike | list, unit: str) -> list[ObjectModel]:
     if isinstance(path, (list, tuple)):
         files = [Path(p) for p in path]
+    elif any(ch in str(path) for ch in "*?["):
+        files = sorted(Path(p) for p in glob.glob(str(path)) if Path(p).suffix.lower() in MESH_SUFFIXES)
+        if not files:
+            raise ValueError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) match {path}")
     elif Path(path).is_dir():
         files = sorted(p for p in Path(path).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
         if not files:
@@ -57,8 +62,8 @@ def load_library(
     Args:
         source: 'builtin' (procedural set of ``assets/manifest.yaml``), 'bop' (a BOP ``models/`` folder at
             ``path``), 'category' (REAL275 families, ``instances_per_category`` random instances of each of
-            ``categories``, drawn from ``seed``) or 'files' (user meshes: a file, a folder or a list of
-            files at ``path``, coordinates in ``unit``; ids 1..N in sorted file order, no symmetries).
+            ``categories``, drawn from ``seed``) or 'files' (user meshes: a file, a folder, a glob pattern
+            or a list of files at ``path``, coordinates in ``unit``; ids 1..N in sorted file order, no symmetries).
         path: folder or file(s) for 'bop' and 'files'.
         obj_ids: subset of ids for 'builtin', 'bop' and 'files'.
         categories: subset of :data:`~synth.assets.categories.CATEGORIES` for 'category' (all when None).
