@@ -460,7 +460,7 @@ def kinect_axial_sigma(z_m: np.ndarray, theta_rad: np.ndarray) -> np.ndarray:
     Arrays of any shape (z in metres, theta in radians, broadcast), float32 result.
     """
     z, th = np.broadcast_arrays(np.asarray(z_m, dtype=np.float32), np.asarray(theta_rad, dtype=np.float32))
-    sigma = z - np.float32(0.4)
+    sigma = np.array(z - np.float32(0.4), dtype=np.float32)  # an array even for scalar input
     sigma *= sigma
     sigma *= np.float32(0.0019)
     sigma += np.float32(0.0012)
