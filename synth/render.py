@@ -442,6 +442,9 @@ class Renderer:
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
         for prim in pm.primitives:
             prim._add_to_context()
+            for tex in prim.material.textures - self._gl._mesh_textures:
+                tex._add_to_context()
+                self._gl._mesh_textures.add(tex)
         self._gl._meshes.add(pm)
         self._meshes[key] = _MeshEntry(pm, _bounding_vertices(mesh), [])
 
@@ -455,6 +458,9 @@ class Renderer:
         self._active = [n for n in self._active if n.mesh is not entry.mesh]
         for prim in entry.mesh.primitives:
             prim.delete()
+            for tex in prim.material.textures & self._gl._mesh_textures:
+                tex.delete()
+                self._gl._mesh_textures.discard(tex)
         self._gl._meshes.discard(entry.mesh)
         del self._meshes[key]
 

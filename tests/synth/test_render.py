@@ -225,3 +225,38 @@ def test_lmo_frame3_gt_info(lmo_root, capsys):
         assert np.abs(np.subtract(d["bbox_visib"], e["bbox_visib"])).max() <= 1
     with capsys.disabled():
         print("\nLM-O frame 3, ours - official (obj_id, px_count_all, px_count_valid, px_count_visib):", rows)
+
+
+def test_many_labels_encode_exactly(renderer):
+    """Labels beyond one colour byte (300 items) come back exactly at their projected pixels."""
+    K = intrinsics_matrix(500.0, 500.0, 160.0, 120.0)
+    items, pix = [], []
+    for i in range(300):
+        col, row = 10 + 10 * (i % 30), 10 + 10 * (i // 30)
+        p = np.array([(col + 0.5 - 160.0) * 0.5 / 500.0, (row + 0.5 - 120.0) * 0.5 / 500.0, 0.5])
+        items.append(("cube1mm", np.eye(3), p, i + 1))
+        pix.append((row, col))
+    out = renderer.render(items, K, 320, 240, rgb=False, amodal=False)
+    for (row, col), (_, _, _, label) in zip(pix, items, strict=True):
+        assert out.labels[row, col] == label
+
+
+def test_shadows_and_textures_render(renderer, tmp_path):
+    mesh = trimesh.creation.box((0.05, 0.05, 0.05))
+    rng = np.random.default_rng(0)
+    image = (rng.random((8, 8, 3)) * 255).astype(np.uint8)
+    mesh.visual = trimesh.visual.TextureVisuals(uv=rng.random((len(mesh.vertices), 2)), image=image)
+    renderer.add_mesh("textured", mesh)
+    try:
+        light = Light("directional", np.zeros(3), np.array([0.3, 0.2, 1.0]), np.ones(3), 3.0)
+        spot = Light("spot", np.array([0.2, -0.2, 0.0]), np.array([-0.2, 0.2, 0.8]), np.ones(3), 8.0)
+        items = [("plate", np.eye(3), [0, 0, 0.7], 0), ("textured", np.eye(3), [0, 0, 0.6], 1)]
+        lit = renderer.render(items, K_LMO, W, H, Lighting(np.full(3, 0.1), (light, spot), shadows=True))
+        flat = renderer.render(items, K_LMO, W, H, Lighting(np.full(3, 0.1), (light, spot), shadows=False))
+        _save(tmp_path, "shadows", lit.rgb)
+        plate = lit.labels == 0
+        assert lit.rgb[plate].mean() < flat.rgb[plate].mean()  # the cube shadows part of the plate
+        assert lit.rgb[lit.labels == 1].std() > 5  # texture visible
+    finally:
+        renderer.remove_mesh("textured")
+    assert "textured" not in renderer.mesh_keys
