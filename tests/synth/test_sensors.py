@@ -287,7 +287,8 @@ def test_realsense_edge_invalidation_and_stereo_occlusion():
     assert (row[300:303] == 0).all() and row[303] > 0  # 3 box pixels at the left edge
     assert (out[200:203, 310:370] == 0).all() and (out[197:200, 310:370] == 0).all()
     assert (out[196, 310:370] > 0).all() and (out[203, 310:370] > 0).all()
-    assert depth_discontinuities(depth, 0.03).sum() == 2 * (2 * 80 + 2 * 80)
+    # box border pixels (4 x 80, corners shared) plus the wall pixels 4-adjacent to the box (4 x 80)
+    assert depth_discontinuities(depth, 0.03).sum() == (4 * 80 - 4) + 4 * 80
 
 
 # ------------------------------------------------------------------ gaussian, none
