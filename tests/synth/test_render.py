@@ -260,3 +260,20 @@ def test_shadows_and_textures_render(renderer, tmp_path):
     finally:
         renderer.remove_mesh("textured")
     assert "textured" not in renderer.mesh_keys
+
+
+def test_other_thread_is_refused(renderer):
+    import threading
+
+    errors = []
+
+    def work():
+        try:
+            renderer.render([], K_LMO, W, H)
+        except RuntimeError as e:
+            errors.append(str(e))
+
+    th = threading.Thread(target=work)
+    th.start()
+    th.join()
+    assert errors and "thread" in errors[0]
