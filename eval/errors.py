@@ -294,7 +294,7 @@ def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
     out = np.empty(len(R_e))
     for sl in _chunks(len(R_e), len(pts)):
         q = np.einsum("bji,bnj->bni", R_e[sl], b[None] - t_e[sl, None, :])  # R^T (b - t)
-        d, _ = tree.query(q.reshape(-1, 3), k=1)
+        d, _ = tree.query(q.reshape(-1, 3), k=1, workers=-1)
         out[sl] = d.reshape(-1, len(pts)).mean(axis=1)
     return out
 
