@@ -403,3 +403,28 @@ def _timed(f) -> float:
     t = time.perf_counter()
     f()
     return time.perf_counter() - t
+
+
+def test_real_kinect_holes_lie_on_the_side_the_model_puts_the_projector_shadow(lmo_root):
+    """Real LM-O Kinect depth (frame 3): holes at depth jumps mostly have the nearer surface on their
+    right, i.e. they are shadows on the -x side of objects, as the default ``projector_side='+x'`` gives."""
+    import cv2
+
+    path = lmo_root / "test" / "000002" / "depth" / "000003.png"
+    if not path.exists():
+        pytest.skip(f"real LM-O depth frame not found at {path}")
+    depth = cv2.imread(str(path), cv2.IMREAD_UNCHANGED).astype(np.float32) / 1000.0  # depth_scale 1.0: mm
+    inv = np.pad(depth == 0, ((0, 0), (1, 1)))
+    r0, c0 = np.nonzero(inv[:, 1:] & ~inv[:, :-1])  # first hole column (unpadded index c0)
+    r1, c1 = np.nonzero(~inv[:, 1:] & inv[:, :-1])  # one past the last hole column
+    assert np.array_equal(r0, r1)
+    inside = (c0 > 0) & (c1 < depth.shape[1]) & (c1 - c0 <= 60)
+    z_left = depth[r0[inside], c0[inside] - 1]
+    z_right = depth[r1[inside], c1[inside]]
+    jump = np.abs(z_left - z_right) > 0.05
+    nearer_right = int(np.sum(jump & (z_right < z_left)))
+    nearer_left = int(np.sum(jump & (z_right > z_left)))
+    assert nearer_right > 1.5 * nearer_left
+    # and the model reproduces the side on a synthetic box
+    shadow = projector_shadow_mask(box_on_wall(), K_LM, KinectV1Params().baseline_m)
+    assert shadow[:, :300].any() and not shadow[:, 380:].any()
