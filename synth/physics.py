@@ -40,6 +40,7 @@ PARAM_RANGE_MSG = "{cls}.{name}={value!r} is out of range; allowed: {allowed}"
 TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
 PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
+PLACEMENT_TRIES_PER_LAYER = 20  # after this many failures the height band rises by one sphere radius
 GRAVITY_M_S2 = 9.81
 
 # Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
@@ -117,6 +118,10 @@ class PhysicsParams:
     drop_height_m
         (low, high) height of each object's lowest bounding-sphere point above the
         workspace top at release, metres, 0 <= low <= high <= 10.
+    drop_xy_fraction
+        bounding-sphere centres are released over the central ``drop_xy_fraction`` of the footprint
+        (per axis, and never closer to the edge than their radius), in [0, 1]; objects released near
+        the edge tend to bounce off.
     removal_margin_m
         an object whose centre of mass falls below z = -removal_margin_m is removed,
         metres, in (0, 10].
@@ -133,9 +138,10 @@ class PhysicsParams:
     hold_time_s: float = 0.2
     friction: float = 0.8
     torsional_friction: float = 0.005
-    rolling_friction: float = 0.0001
+    rolling_friction: float = 0.0003
     density_kg_m3: float = 500.0
     drop_height_m: tuple[float, float] = (0.05, 0.4)
+    drop_xy_fraction: float = 0.8
     removal_margin_m: float = 0.05
     check_every_steps: int = 5
     blowup_speed_m_s: float = 100.0
@@ -151,6 +157,7 @@ class PhysicsParams:
         _check_range(c, "torsional_friction", self.torsional_friction, 0.0, 1.0, False, False)
         _check_range(c, "rolling_friction", self.rolling_friction, 0.0, 1.0, False, False)
         _check_range(c, "density_kg_m3", self.density_kg_m3, 0.0, 1e5, True, False)
+        _check_range(c, "drop_xy_fraction", self.drop_xy_fraction, 0.0, 1.0, False, False)
         _check_range(c, "removal_margin_m", self.removal_margin_m, 0.0, 10.0, True, False)
         _check_range(c, "blowup_speed_m_s", self.blowup_speed_m_s, 0.0, 1e4, True, False)
         n = self.check_every_steps
@@ -232,7 +239,8 @@ class DropResult:
     settled
         True when every kept object was still for ``hold_time_s`` before ``max_time_s``.
     moving
-        indices of kept objects that were not at rest at the end (empty when settled).
+        indices of kept objects that had not been still for ``hold_time_s`` at the end (empty when
+        settled).
     sim_time_s
         simulated seconds.
     n_steps
@@ -324,10 +332,12 @@ def sample_initial_poses(
     """Random release poses above the workspace whose bounding spheres do not overlap.
 
     Each object gets a uniform random rotation (:func:`synth.geometry.random_rotation`) and a bounding
-    sphere centred over the workspace footprint (kept inside it where the sphere fits), its lowest point
-    ``params.drop_height_m`` above z = 0, rejection-sampled against the spheres already placed; after
-    :data:`PLACEMENT_TRIES` failures the object is released above all others. Spheres are separated by
-    at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at release.
+    sphere centred over the central ``drop_xy_fraction`` of the footprint (kept inside it where the
+    sphere fits), its lowest point ``params.drop_height_m`` above z = 0, rejection-sampled against the
+    spheres already placed. Every :data:`PLACEMENT_TRIES_PER_LAYER` failures the height band rises by
+    one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others.
+    Spheres are separated by at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at
+    release.
 
     Returns
     -------
@@ -349,10 +359,13 @@ def sample_initial_poses(
     for i in range(n):
         R[i] = random_rotation(rng)
         r = radii[i]
-        ax, ay = max(hx - r, 0.0), max(hy - r, 0.0)
+        f = params.drop_xy_fraction
+        ax, ay = max(min(f * hx, hx - r), 0.0), max(min(f * hy, hy - r), 0.0)
         c = None
-        for _ in range(PLACEMENT_TRIES):
-            cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), rng.uniform(lo, hi) + r + PLACEMENT_GAP_M])
+        for attempt in range(PLACEMENT_TRIES):
+            lift = (attempt // PLACEMENT_TRIES_PER_LAYER) * r  # crowded: try a little higher
+            z = rng.uniform(lo, hi) + lift + r + PLACEMENT_GAP_M
+            cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), z])
             d = np.linalg.norm(placed_c[:i] - cand, axis=1)
             if np.all(d >= radii[:i] + r + PLACEMENT_GAP_M):
                 c = cand
@@ -544,7 +557,6 @@ def _run(
     hold = params.hold_time_s - 1e-9
     step = 0
     settled = False
-    still = np.zeros(n, dtype=bool)
     while step < max_steps:
         k = min(params.check_every_steps, max_steps - step)
         mujoco.mj_step(model, data, k)
@@ -577,7 +589,8 @@ def _run(
     for i in np.flatnonzero(kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
         kept[i] = False
         removed.append((int(i), REASON_OUTSIDE))
-    moving = () if settled else tuple(int(i) for i in np.flatnonzero(kept & ~still))
+    now = step * params.timestep
+    moving = () if settled else tuple(int(i) for i in np.flatnonzero(kept & (now - still_since < hold)))
     return R, t, kept, removed, settled, moving, step
 
 

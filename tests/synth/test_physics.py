@@ -224,8 +224,9 @@ def test_eight_objects_settle_inside_the_workspace(workspace):
     for i in np.flatnonzero(res.kept):
         v = parts[i][0] @ res.R[i].T + res.t[i]
         assert v[:, 2].min() > -1e-3
-        if workspace.kind == "bin":
-            assert np.all(np.abs(v[:, 0]) < hx + 1e-3) and np.all(np.abs(v[:, 1]) < hy + 1e-3)
+        if workspace.kind == "bin":  # nothing pokes through a wall (it may lean over the rim)
+            low = v[v[:, 2] < workspace.wall_height]
+            assert np.all(np.abs(low[:, 0]) < hx + 1e-3) and np.all(np.abs(low[:, 1]) < hy + 1e-3)
     # at rest, nothing sinks into anything by more than a millimetre
     keep = np.flatnonzero(res.kept)
     model = compile_model(build_mjcf([parts[i] for i in keep], workspace, PARAMS, res.R[keep], res.t[keep]))
@@ -320,6 +321,7 @@ def test_injected_bad_state_is_detected_not_reset(value, reason, tmp_path, monke
         ("drop_height_m", (0.5, 0.1)),
         ("drop_height_m", (-0.1, 0.1)),
         ("drop_height_m", 0.3),
+        ("drop_xy_fraction", 1.5),
         ("removal_margin_m", 0.0),
         ("check_every_steps", 0),
         ("check_every_steps", 2.5),
