@@ -335,7 +335,8 @@ def sample_initial_poses(
     sphere centred over the central ``drop_xy_fraction`` of the footprint (kept inside it where the
     sphere fits), its lowest point ``params.drop_height_m`` above z = 0, rejection-sampled against the
     spheres already placed. Every :data:`PLACEMENT_TRIES_PER_LAYER` failures the height band rises by
-    one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others.
+    one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others. An
+    object whose sphere is wider than a bin is released above the bin walls.
     Spheres are separated by at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at
     release.
 
@@ -361,10 +362,14 @@ def sample_initial_poses(
         r = radii[i]
         f = params.drop_xy_fraction
         ax, ay = max(min(f * hx, hx - r), 0.0), max(min(f * hy, hy - r), 0.0)
+        lo_i, hi_i = lo, hi
+        if workspace.kind == "bin" and (r > hx or r > hy):  # wider than the bin: release above the walls
+            lo_i = max(lo, workspace.wall_height)
+            hi_i = max(hi, lo_i)
         c = None
         for attempt in range(PLACEMENT_TRIES):
             lift = (attempt // PLACEMENT_TRIES_PER_LAYER) * r  # crowded: try a little higher
-            z = rng.uniform(lo, hi) + lift + r + PLACEMENT_GAP_M
+            z = rng.uniform(lo_i, hi_i) + lift + r + PLACEMENT_GAP_M
             cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), z])
             d = np.linalg.norm(placed_c[:i] - cand, axis=1)
             if np.all(d >= radii[:i] + r + PLACEMENT_GAP_M):

@@ -184,7 +184,10 @@ def test_same_seed_gives_bitwise_identical_results():
         a.t[0, 0] = 1.0
 
 
-@pytest.mark.parametrize("workspace", [TABLE, Workspace("bin", (0.08, 0.06)), Workspace("table", (0.05, 0.05))])
+@pytest.mark.parametrize(
+    "workspace",
+    [TABLE, Workspace("bin", (0.08, 0.06)), Workspace("table", (0.05, 0.05)), Workspace("bin", (0.03, 0.03))],
+)
 def test_no_interpenetration_at_release(workspace):
     parts = _eight_shapes()
     centres, radii = bounding_spheres(parts)
