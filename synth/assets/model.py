@@ -38,11 +38,15 @@ def mesh_diameter(vertices: np.ndarray) -> float:
         v = v[ConvexHull(v).vertices]
     except QhullError:  # flat or degenerate point set: fall back to all (unique) vertices
         v = np.unique(v, axis=0)
-    best = 0.0
-    for i in range(0, len(v), 512):  # chunked pairwise distances: O(chunk * N) memory
-        d2 = ((v[i : i + 512, None, :] - v[None, :, :]) ** 2).sum(-1)
-        best = max(best, float(d2.max()))
-    return float(np.sqrt(best))
+    # Squared distances by the Gram identity in row blocks (BLAS), then the best pair recomputed directly.
+    sq = np.einsum("ij,ij->i", v, v)
+    best, pair = -1.0, (0, 0)
+    for i in range(0, len(v), 2048):
+        d2 = sq[i : i + 2048, None] + sq[None, :] - 2.0 * (v[i : i + 2048] @ v.T)
+        k = int(np.argmax(d2))
+        if d2.flat[k] > best:
+            best, pair = float(d2.flat[k]), (i + k // len(v), k % len(v))
+    return float(np.linalg.norm(v[pair[0]] - v[pair[1]]))
 
 
 def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:

@@ -165,4 +165,7 @@ def test_cli_bad_config_fails_cleanly(tmp_path, capsys):
 def test_cli_info(smoke_dataset, capsys):
     assert s2r(["info", str(smoke_dataset)]) == 0
     out = capsys.readouterr().out
-    assert "split 'train': 2 scenes, 4 frames, 12 annotated instances" in out
+    ds = bop.BopDataset(smoke_dataset)
+    n_inst = sum(len(v) for sid in ds.scene_ids("train") for v in ds.scene("train", sid).gt.values())
+    assert f"split 'train': 2 scenes, 4 frames, {n_inst} annotated instances" in out
+    assert "visible fraction: mean" in out
