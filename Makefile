@@ -33,6 +33,7 @@ demo: setup
 	$(VENV)/bin/s2r demo --out $(OUT)
 
 test: setup
+	$(VENV)/bin/ruff check synth eval posemodels tests
 	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider
 
 lint: setup
