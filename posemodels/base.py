@@ -1,0 +1,67 @@
+"""The contract between the data pipeline, the training loop and the three pose pipelines.
+
+Batches are dicts of tensors produced by :mod:`posemodels.data` (collated by a DataLoader).
+Every tensor is float32 unless stated; lengths in metres; points in the OpenCV camera frame.
+
+===================  ==============  ===========================================================
+key                  shape           meaning
+===================  ==============  ===========================================================
+``points``           (B, N, 3)       observed points cut from the depth by the 2D box (and, for
+                                     G2L/FS-Net, the 3D sphere), sampled to N
+``seg``              (B, N)          1.0 where the point belongs to the target object (thesis
+                                     2.5.4 labels: within 8 mm of the posed mesh), else 0.0
+``one_hot``          (B, C)          class one-hot (C = number of classes of the dataset)
+``class_index``      (B,) int64      index of the class in the dataset's class map
+``obj_id``           (B,) int64      BOP object id
+``R``, ``t``         (B, 3, 3), (B, 3)  ground-truth model-to-camera pose
+``keypoints``        (B, K, 3)       canonical keypoints in the model frame (bbox corners or FPS)
+``model_points``     (B, M, 3)       points sampled on the model surface, model frame
+``diameter``         (B,)            model diameter
+``symmetric``        (B,) bool       the model declares a symmetry (ADD-S instead of ADD)
+``center``           (B, 3)          centre of the 3D sphere / crop (camera frame); G2L and FS-Net
+``box``              (B, 4)          2D box (x, y, w, h) pixels used for the crop
+``scene_id``/``im_id``  (B,) int64   where the sample comes from
+``size``             (B, 3)          category level: GT size (x, y, z extents, model frame)
+``mean_size``        (B, 3)          category level: mean size of the category
+===================  ==============  ===========================================================
+
+A pipeline is a ``torch.nn.Module`` implementing :class:`PoseModel`; :data:`MODELS` maps the CLI name
+to a ``build_model(config: dict) -> PoseModel`` factory (imported lazily).
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Protocol, runtime_checkable
+
+import torch
+
+MODELS: dict[str, str] = {
+    "g2l": "posemodels.g2l:build_model",
+    "pointposenet": "posemodels.pointposenet:build_model",
+    "fsnet": "posemodels.fsnet:build_model",
+}
+
+
+@runtime_checkable
+class PoseModel(Protocol):
+    """What the training loop, prediction and the studies need from a pipeline."""
+
+    name: str
+
+    def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
+        """Total training loss (scalar tensor) and its named components (floats, for logging)."""
+
+    def estimate(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        """Inference: at least ``R`` (B, 3, 3) and ``t`` (B, 3); FS-Net adds ``size`` (B, 3)."""
+
+    def config(self) -> dict:
+        """JSON-ready constructor arguments, stored in checkpoints to rebuild the model."""
+
+
+def build_model(name: str, config: dict) -> PoseModel:
+    """Build pipeline ``name`` (one of :data:`MODELS`) from its config dict."""
+    if name not in MODELS:
+        raise ValueError(f"unknown pose model {name!r}; allowed: {sorted(MODELS)}")
+    module, func = MODELS[name].split(":")
+    return getattr(importlib.import_module(module), func)(config)
