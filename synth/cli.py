@@ -15,7 +15,13 @@ import sys
 from pathlib import Path
 
 # Sub-command providers outside synth, imported only if installed.
-PLUGIN_MODULES = ("eval.cli", "posemodels.cli", "eval.studies.cli")
+PLUGIN_MODULES = (
+    "synth.label_cli",
+    "synth.validate",
+    "eval.cli",
+    "posemodels.cli",
+    "posemodels.studies",
+)
 
 
 def _cmd_generate(args: argparse.Namespace) -> int:
