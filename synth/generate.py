@@ -5,6 +5,12 @@ Each scene depends only on ``(config, master seed, scene index)`` (streams from
 written into a hidden temporary folder and renamed into place only when complete; the manifest is
 rewritten atomically after every scene. Re-running on a finished output does nothing; on a partial
 one it completes the missing scenes (and discards half-written temporary folders).
+
+Two backends run the scenes: ``local`` (a spawn-context process pool on this machine, the default) and
+``ray`` (Ray actors, each holding one :class:`SceneBuilder` and renderer, on a local Ray instance or an
+existing cluster). Ray workers write a scene into a private temporary folder and ship its files back to
+the driver, which writes them exactly as the local backend does, so the nodes need no shared filesystem
+and the bytes do not depend on the backend.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ import json
 import multiprocessing as mp
 import os
 import shutil
+import tempfile
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -25,6 +32,8 @@ from synth.config import SceneConfig, config_from_dict
 from synth.scene_builder import SceneBuilder
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
+BACKENDS = ("local", "ray")
+RAY_MISSING = "--backend ray needs Ray, an optional extra: pip install 'sim2real-pose[ray]' (or pip install 'ray>=2.9')"
 _PACKAGES = ("sim2real-pose", "numpy", "mujoco", "pyrender2", "trimesh", "opencv-python-headless", "coacd")
 
 
@@ -128,6 +137,40 @@ def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> dic
     return stats
 
 
+def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path) -> None:
+    """Write a scene shipped as ``{relative path: bytes}`` atomically to ``out_split/SSSSSS``."""
+    final = out_split / f"{scene_index:06d}"
+    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    try:
+        for rel, data in files.items():
+            p = tmp / rel
+            p.parent.mkdir(parents=True, exist_ok=True)
+            p.write_bytes(data)
+        if final.exists():
+            shutil.rmtree(final)
+        os.replace(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _folder_files(folder: Path) -> dict[str, bytes]:
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _remove_stale(out: Path, out_split: Path) -> None:
+    """Remove what a killed run can leave behind: scene temp folders, models/ and manifest temp files."""
+    for stale in out_split.glob(".tmp-*"):
+        shutil.rmtree(stale, ignore_errors=True)
+    for stale in out.glob(".models.*.tmp"):  # synth.assets.write_bop_models builds models/ under this name
+        shutil.rmtree(stale, ignore_errors=True)
+    for stale in out.glob(".manifest.json.*.tmp"):  # bop.atomic_write_bytes of the manifest
+        if stale.is_file():
+            stale.unlink()
+
+
 # ------------------------------------------------------------------ driver
 
 
@@ -139,24 +182,37 @@ def generate(
     cfg: SceneConfig,
     out: str | os.PathLike,
     *,
-    workers: int = 1,
+    workers: int | None = None,
     config_dir: str | os.PathLike | None = None,
     progress: bool = True,
+    backend: str = "local",
+    address: str | None = None,
 ) -> GenerationReport:
     """Generate (or complete) split ``cfg.split`` of the BOP dataset at ``out``.
 
     Args:
         cfg: validated scene config.
         out: dataset folder; ``models/`` is shared by all splits in it.
-        workers: parallel processes (>= 1); the output does not depend on it.
+        workers: parallel processes (local) or Ray actors (ray), >= 1; the output does not depend on it.
+            Default: 1 for ``local``; for ``ray`` the number of CPUs of the Ray cluster.
         config_dir: folder that relative paths in the config (``assets.path``) are relative to.
         progress: show a progress bar.
+        backend: ``"local"`` (process pool on this machine) or ``"ray"`` (needs the ``ray`` extra).
+        address: Ray cluster address (``"auto"``, ``"ray://host:10001"``, ...) for ``backend="ray"``;
+            None connects to the Ray already initialised in this process, or starts a local one.
 
     Raises:
-        ValueError: bad arguments, or ``out`` holds this split generated from a different config.
+        ValueError: bad arguments, Ray missing for ``backend="ray"``, or ``out`` holds this split
+            generated from a different config.
     """
-    if not isinstance(workers, int) or workers < 1:
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+    if address is not None and backend != "ray":
+        raise ValueError(f"address {address!r} is only used with backend 'ray', got backend {backend!r}")
+    if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
         raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+    if backend == "ray":
+        _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
     t0 = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -171,8 +227,7 @@ def generate(
         )
     out_split = out / split
     out_split.mkdir(parents=True, exist_ok=True)
-    for stale in out_split.glob(".tmp-*"):  # leftovers of a killed run
-        shutil.rmtree(stale, ignore_errors=True)
+    _remove_stale(out, out_split)
 
     builder = SceneBuilder(cfg, config_dir=config_dir)  # loads the library once here: models/ + validation
     builder.write_models(out / "models")
@@ -188,7 +243,11 @@ def generate(
 
     bar = _progress(len(todo), f"generate {split}", progress)
     try:
-        for scene_index, stats in _run(builder, cfg, todo, out_split, workers, config_dir):
+        if backend == "ray":
+            results = _run_ray(cfg, todo, out_split, workers, config_dir, address)
+        else:
+            results = _run(builder, cfg, todo, out_split, workers or 1, config_dir)
+        for scene_index, stats in results:
             report.scenes_written.append(scene_index)
             report.frames_written += stats["frames"]
             for k, v in stats["timings_s"].items():
@@ -216,6 +275,68 @@ def _run(
     cdir = None if config_dir is None else str(config_dir)
     with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(cfg.to_dict(), cdir)) as pool:
         yield from pool.imap_unordered(_worker_scene, [(i, str(out_split)) for i in todo])
+
+
+# ------------------------------------------------------------------ Ray backend
+
+
+def _import_ray():
+    try:
+        import ray
+    except ModuleNotFoundError as e:
+        if e.name != "ray":
+            raise
+        raise ValueError(RAY_MISSING) from None
+    return ray
+
+
+class SceneWorker:
+    """One Ray actor: a :class:`SceneBuilder` (library, collision parts, renderer) reused across scenes."""
+
+    def __init__(self, cfg_dict: dict, config_dir: str | None) -> None:
+        self.builder = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
+
+    def build(self, scene_index: int) -> tuple[int, dict, dict[str, bytes]]:
+        """Build scene ``scene_index``; returns (index, stats, files as {relative path: bytes})."""
+        with tempfile.TemporaryDirectory(prefix=f"s2r-scene-{scene_index:06d}-") as d:
+            stats = self.builder.build_and_write(scene_index, Path(d))
+            return scene_index, stats, _folder_files(Path(d))
+
+    def pid(self) -> int:
+        return os.getpid()
+
+
+def _run_ray(
+    cfg: SceneConfig, todo: list[int], out_split: Path, workers: int | None, config_dir, address: str | None
+) -> Iterator[tuple[int, dict]]:
+    """Scenes as calls on Ray actors; the driver writes each returned scene atomically."""
+    if not todo:
+        return
+    ray = _import_ray()
+    from ray.util import ActorPool
+
+    started = not ray.is_initialized()
+    if started:
+        if address is None:  # a private local instance for this run
+            ray.init(include_dashboard=False, logging_level="WARNING")
+        else:
+            ray.init(address=address, logging_level="WARNING")
+    try:
+        n = workers if workers is not None else max(1, int(ray.cluster_resources().get("CPU", 1)))
+        cdir = None if config_dir is None else str(config_dir)
+        actor_cls = ray.remote(num_cpus=1)(SceneWorker)
+        actors = [actor_cls.remote(cfg.to_dict(), cdir) for _ in range(min(n, len(todo)))]
+        try:
+            pool = ActorPool(actors)
+            for scene_index, stats, files in pool.map_unordered(lambda a, i: a.build.remote(i), todo):
+                write_scene_files(files, scene_index, out_split)
+                yield scene_index, stats
+        finally:
+            for a in actors:
+                ray.kill(a)
+    finally:
+        if started:
+            ray.shutdown()
 
 
 class _NoBar:
