@@ -30,7 +30,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
 
     cfg = load_config(args.config, overrides={"seed": args.seed, "split": args.split})
     report = generate(
-        cfg, args.out, workers=args.workers, config_dir=Path(args.config).resolve().parent, progress=not args.quiet
+        cfg,
+        args.out,
+        workers=args.workers,
+        config_dir=Path(args.config).resolve().parent,
+        progress=not args.quiet,
+        backend=args.backend,
+        address=args.address,
     )
     print(report.summary())
     return 0
@@ -67,7 +73,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--out", required=True, help="dataset folder (created; re-running completes a partial one)")
     g.add_argument("--split", default=None, help="split to write (default: the config's 'split', e.g. train)")
     g.add_argument("--seed", type=int, default=None, help="master seed (default: the config's 'seed')")
-    g.add_argument("--workers", type=int, default=1, help="parallel processes (output is identical for any number)")
+    g.add_argument(
+        "--workers", type=int, default=None,
+        help="parallel processes, or Ray actors (default: 1 local; all cluster CPUs with Ray); output is identical",
+    )
+    g.add_argument(
+        "--backend", choices=("local", "ray"), default="local",
+        help="local processes (default) or Ray tasks (pip install 'sim2real-pose[ray]'); output is identical",
+    )
+    g.add_argument(
+        "--address", default=None,
+        help="Ray cluster address for --backend ray (e.g. 'auto' or 'ray://head:10001'; default: start a local Ray)",
+    )
     g.add_argument("--quiet", action="store_true", help="no progress bar")
     g.set_defaults(func=_cmd_generate)
 
