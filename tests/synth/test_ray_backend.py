@@ -1,0 +1,66 @@
+"""Ray backend: same bytes as the local backend, resume, and a clear error when Ray is missing."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+from synth.cli import main as s2r
+from synth.config import load_config
+from synth.generate import RAY_MISSING, generate
+
+SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
+
+
+def _tree_hashes(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def test_missing_ray_gives_install_hint(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` now fails as if not installed
+    with pytest.raises(ValueError, match=r"pip install 'sim2real-pose\[ray\]'"):
+        generate(load_config(SMOKE), tmp_path / "ds", backend="ray", config_dir=SMOKE.parent, progress=False)
+    assert not (tmp_path / "ds").exists()  # failed before any work
+    rc = s2r(["generate", str(SMOKE), "--out", str(tmp_path / "ds"), "--backend", "ray", "--quiet"])
+    assert rc == 2 and RAY_MISSING in capsys.readouterr().err
+
+
+def test_bad_backend_arguments(tmp_path):
+    with pytest.raises(ValueError, match="backend must be one of"):
+        generate(load_config(SMOKE), tmp_path / "ds", backend="dask", progress=False)
+    with pytest.raises(ValueError, match="only used with backend 'ray'"):
+        generate(load_config(SMOKE), tmp_path / "ds", address="auto", progress=False)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    ray = pytest.importorskip("ray")
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="WARNING")
+    yield ray
+    ray.shutdown()
+
+
+def test_ray_matches_local_and_resumes(ray_local, tmp_path):
+    cfg = load_config(SMOKE)
+    local = tmp_path / "local"
+    generate(cfg, local, workers=1, config_dir=SMOKE.parent, progress=False)
+
+    remote = tmp_path / "ray"
+    rep = generate(cfg, remote, workers=2, backend="ray", config_dir=SMOKE.parent, progress=False)
+    assert rep.scenes_written == [0, 1] and rep.frames_written == 4
+    assert ray_local.is_initialized()  # a Ray the caller started is left running
+    assert _tree_hashes(remote) == _tree_hashes(local)
+
+    # resume: a missing scene is re-made by a Ray actor, identical to the local one
+    shutil.rmtree(remote / "train" / "000001")
+    rep = generate(cfg, remote, backend="ray", config_dir=SMOKE.parent, progress=False)
+    assert rep.scenes_written == [1] and rep.scenes_skipped == 1
+    assert _tree_hashes(remote) == _tree_hashes(local)
