@@ -20,6 +20,7 @@ import json
 import multiprocessing as mp
 import os
 import shutil
+import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -109,8 +110,23 @@ def _write_manifest(out: Path, manifest: dict) -> None:
 _BUILDER: SceneBuilder | None = None
 
 
+def _die_with_parent() -> None:
+    """Linux: have the kernel SIGKILL this worker when the driver dies (no orphan finishing a scene later)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        import ctypes
+        import signal
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # best effort: without it an orphan only finishes its current scene
+        pass
+
+
 def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     global _BUILDER
+    _die_with_parent()
     _BUILDER = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
 
 
@@ -164,7 +180,8 @@ def _remove_stale(out: Path, out_split: Path) -> None:
     """Remove what a killed run can leave behind: scene temp folders, models/ and manifest temp files."""
     for stale in out_split.glob(".tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)
-    for stale in out.glob(".models.*.tmp"):  # synth.assets.write_bop_models builds models/ under this name
+    # synth.assets.write_bop_models builds models/ as .models.*.tmp and swaps an old one out as .models.old-*
+    for stale in (*out.glob(".models.*.tmp"), *out.glob(".models.old-*")):
         shutil.rmtree(stale, ignore_errors=True)
     for stale in out.glob(".manifest.json.*.tmp"):  # bop.atomic_write_bytes of the manifest
         if stale.is_file():
