@@ -23,7 +23,15 @@ key                  shape           meaning
 ``scene_id``/``im_id``  (B,) int64   where the sample comes from
 ``size``             (B, 3)          category level: GT size (x, y, z extents, model frame)
 ``mean_size``        (B, 3)          category level: mean size of the category
+``valid``            (B,) bool       False when the sample has no usable points (no detection, no
+                                     depth in the crop); losses ignore it, metrics count a miss
 ===================  ==============  ===========================================================
+
+Samples come from :class:`posemodels.data.PosePointDataset` (or :func:`posemodels.data.make_sample`).
+Every model config accepts ``num_classes`` (the training loop fills it from the dataset's class map, the
+sorted obj_ids of ``models_info.json``, stored in checkpoints). A model may define
+``default_data_config() -> posemodels.data.DataConfig`` (how :func:`posemodels.train.train` cuts samples
+when the caller gives none).
 
 A pipeline is a ``torch.nn.Module`` implementing :class:`PoseModel`; :data:`MODELS` maps the CLI name
 to a ``build_model(config: dict) -> PoseModel`` factory (imported lazily).

@@ -1,0 +1,570 @@
+"""Point-cloud data pipeline shared by the three pipelines: BOP dataset -> batch-contract samples.
+
+One sample per annotated object instance above a visibility threshold (see :mod:`posemodels.base`
+for the keys). The observed points are cut from the sensor depth by a 2D box (``box_source``):
+
+- ``'gt'``: the GT visible box ``bbox_visib``;
+- ``'jitter'``: the GT box shifted and scaled at random, labels by the fast point relabelling of
+  thesis Algorithm 1 (:func:`relabel_augmented_box`): points of the GT box in the intersection keep
+  their labels, every other point of the augmented box is background;
+- ``'detector'``: the box of the best-overlapping detection of the same object from
+  :mod:`posemodels.detector` (``Detector.load(run_dir)``); no detection gives ``valid = False``.
+
+Optionally (G2L-Net, FS-Net) only points inside the 3D sphere are kept: the sphere of radius
+``sphere_radius x diameter`` around a centre (thesis eq. 4.1; the peak of the class probability
+map back-projected with its depth). With GT boxes the centre is an object point (thesis fig. 4.8
+"randomly choose an object point as 3D sphere center"): random in training (``'jitter'``), the
+object point nearest the median of the object points otherwise; with the detector the back-projected
+``center_uv`` of the detection.
+
+Point-wise labels (thesis 2.5.4: within 8 mm of the posed mesh), in this order of preference:
+``labels/{im_id:06d}.png`` (uint16, instance ``k + 1`` for ``scene_gt`` index ``k``); else, in
+generated scenes, ``mask_visib`` and ``|sensor depth - clean depth| < 8 mm`` (clean depth from
+``depth_exr/``); else (real data) :func:`synth.labels.label_points` on the crop against all posed
+objects of the frame.
+
+Determinism: sample ``i`` of epoch ``e`` uses ``np.random.default_rng([seed, e, i])``, whatever the
+number of DataLoader workers; call :meth:`PosePointDataset.set_epoch` before each epoch.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import OrderedDict
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+import trimesh
+from torch.utils.data import Dataset
+
+from synth.bop import BopDataset, BopScene, read_exr, read_mask
+from synth.geometry import PIXEL_CENTER, backproject_depth
+from synth.units import MM_PER_M
+
+LABEL_EPSILON_M = 0.008  # thesis 2.5.4
+BOX_SOURCES = ("gt", "jitter", "detector")
+KEYPOINT_SCHEMES = ("bbx8", "fps4", "fps8", "fps12")
+
+
+# ------------------------------------------------------------------ configuration
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """How samples are cut (stored in checkpoints so that prediction cuts them the same way).
+
+    Attributes:
+        num_points: N points per sample (sampled with replacement when fewer are observed).
+        num_model_points: M model surface points per sample (fixed per object).
+        min_visib_fract: instances with a smaller ``visib_fract`` are skipped.
+        box_source: one of :data:`BOX_SOURCES`.
+        sphere: keep only points inside the 3D sphere (G2L-Net / FS-Net).
+        sphere_radius: sphere radius in object diameters (thesis: 1).
+        keypoints: one of :data:`KEYPOINT_SCHEMES` (bbox corners or FPS-K on the model points).
+        jitter_shift: max box centre shift, fraction of the box size (``'jitter'``).
+        jitter_scale: (lo, hi) box size factor range (``'jitter'``).
+        detector_run: run folder of the 2D detector (``'detector'``).
+    """
+
+    num_points: int = 1024
+    num_model_points: int = 512
+    min_visib_fract: float = 0.1
+    box_source: str = "gt"
+    sphere: bool = True
+    sphere_radius: float = 1.0
+    keypoints: str = "bbx8"
+    jitter_shift: float = 0.15
+    jitter_scale: tuple[float, float] = (0.85, 1.2)
+    detector_run: str | None = None
+
+    def __post_init__(self) -> None:
+        def bad(key: str, allowed: str) -> None:
+            raise ValueError(f"data config: {key}={getattr(self, key)!r} not allowed; {allowed}")
+
+        if not (isinstance(self.num_points, int) and self.num_points >= 1):
+            bad("num_points", "a positive integer")
+        if not (isinstance(self.num_model_points, int) and self.num_model_points >= 8):
+            bad("num_model_points", "an integer >= 8")
+        if not 0.0 <= self.min_visib_fract <= 1.0:
+            bad("min_visib_fract", "a fraction in [0, 1]")
+        if self.box_source not in BOX_SOURCES:
+            bad("box_source", f"one of {BOX_SOURCES}")
+        if not self.sphere_radius > 0:
+            bad("sphere_radius", "a positive number of diameters")
+        if self.keypoints not in KEYPOINT_SCHEMES:
+            bad("keypoints", f"one of {KEYPOINT_SCHEMES}")
+        if not 0.0 <= self.jitter_shift < 1.0:
+            bad("jitter_shift", "a fraction in [0, 1)")
+        lo, hi = self.jitter_scale
+        if not 0 < lo <= hi:
+            bad("jitter_scale", "0 < lo <= hi")
+        if self.box_source == "detector" and not self.detector_run:
+            bad("detector_run", "a detector run folder when box_source='detector'")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["jitter_scale"] = list(self.jitter_scale)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> DataConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"data config: unknown keys {unknown}; allowed: {sorted(known)}")
+        d = dict(d)
+        if "jitter_scale" in d:
+            d["jitter_scale"] = tuple(float(x) for x in d["jitter_scale"])
+        return cls(**d)
+
+    def replace(self, **kw) -> DataConfig:
+        d = asdict(self)
+        d.update(kw)
+        return DataConfig(**d)
+
+
+# ------------------------------------------------------------------ pure functions
+
+
+def box_window(box: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
+    """Integer pixel window ``(x0, y0, x1, y1)`` (exclusive ends) of box (x, y, w, h) pixels, clipped."""
+    x, y, w, h = (float(v) for v in box)
+    x0, y0 = int(np.clip(np.floor(x), 0, width)), int(np.clip(np.floor(y), 0, height))
+    x1, y1 = int(np.clip(np.ceil(x + w), 0, width)), int(np.clip(np.ceil(y + h), 0, height))
+    return x0, y0, max(x0, x1), max(y0, y1)
+
+
+def crop_box_points(depth: np.ndarray, K: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Back-project the valid depth inside a 2D box.
+
+    Args:
+        depth: (H, W) float z-depth, metres, 0 = none.
+        K: (3, 3) intrinsics.
+        box: (4,) (x, y, w, h) pixels.
+
+    Returns:
+        points (n, 3) float32 metres camera frame, and their pixels (n, 2) int64 (col, row), row-major.
+    """
+    h, w = depth.shape
+    x0, y0, x1, y1 = box_window(box, w, h)
+    sel = np.zeros(depth.shape, dtype=bool)
+    sel[y0:y1, x0:x1] = True
+    pts = backproject_depth(depth, K, sel)
+    rows, cols = np.nonzero(sel & (depth > 0))
+    return pts, np.stack([cols, rows], axis=1).astype(np.int64)
+
+
+def jitter_box(
+    box: np.ndarray, rng: np.random.Generator, width: int, height: int, shift: float = 0.15,
+    scale: tuple[float, float] = (0.85, 1.2),
+) -> np.ndarray:
+    """Online 2D box augmentation: centre shifted by up to ``shift`` x size, size scaled in ``scale``.
+
+    Returns a (4,) float64 (x, y, w, h) box clipped to the image (at least 2 x 2 pixels).
+    """
+    x, y, w, h = (float(v) for v in box)
+    cx = x + w / 2 + rng.uniform(-shift, shift) * w
+    cy = y + h / 2 + rng.uniform(-shift, shift) * h
+    w2, h2 = w * rng.uniform(*scale), h * rng.uniform(*scale)
+    x0, y0 = np.clip(cx - w2 / 2, 0, width - 2), np.clip(cy - h2 / 2, 0, height - 2)
+    x1, y1 = np.clip(cx + w2 / 2, x0 + 2, width), np.clip(cy + h2 / 2, y0 + 2, height)
+    return np.array([x0, y0, x1 - x0, y1 - y0], dtype=np.float64)
+
+
+def relabel_augmented_box(
+    depth: np.ndarray, K: np.ndarray, box_gt: np.ndarray, box_aug: np.ndarray,
+    points_gt: np.ndarray, pixels_gt: np.ndarray, labels_gt: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Thesis Algorithm 1 (online 2D augmentation with fast point relabelling).
+
+    The GT box points keep their labels where they lie in the intersection of the two boxes; the
+    intersection's depth is set to zero, the augmented box back-projected, and those remaining points
+    labelled background. Exact when every object point of the GT box's object lies inside the GT box
+    (true for ``bbox_visib``).
+
+    Args:
+        depth: (H, W) float z-depth, metres.
+        K: (3, 3) intrinsics.
+        box_gt, box_aug: (4,) (x, y, w, h) pixels.
+        points_gt: (n, 3) float32 points of the GT box; pixels_gt: (n, 2) int64 (col, row);
+        labels_gt: (n,) labels (any dtype).
+
+    Returns:
+        points (m, 3) float32, pixels (m, 2) int64, labels (m,) of the augmented box.
+    """
+    h, w = depth.shape
+    gx0, gy0, gx1, gy1 = box_window(box_gt, w, h)
+    ax0, ay0, ax1, ay1 = box_window(box_aug, w, h)
+    ix0, iy0, ix1, iy1 = max(gx0, ax0), max(gy0, ay0), min(gx1, ax1), min(gy1, ay1)
+    c, r = pixels_gt[:, 0], pixels_gt[:, 1]
+    inter = (c >= ix0) & (c < ix1) & (r >= iy0) & (r < iy1)
+    d = depth.copy()
+    if ix1 > ix0 and iy1 > iy0:
+        d[iy0:iy1, ix0:ix1] = 0.0  # step 3
+    rest_pts, rest_pix = crop_box_points(d, K, box_aug)  # steps 4-5 (z = 0 removed by the back-projection)
+    rest_lab = np.zeros(len(rest_pts), dtype=labels_gt.dtype)  # step 6
+    return (
+        np.concatenate([points_gt[inter], rest_pts]).astype(np.float32),
+        np.concatenate([pixels_gt[inter], rest_pix]),
+        np.concatenate([labels_gt[inter], rest_lab]),
+    )
+
+
+def sphere_mask(points: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) bool: points (n, 3) within ``radius`` (metres, inclusive) of ``center`` (3,), same frame."""
+    d2 = ((np.asarray(points, np.float64) - np.asarray(center, np.float64).reshape(1, 3)) ** 2).sum(axis=1)
+    return d2 <= float(radius) ** 2
+
+
+def sample_indices(n: int, num: int, rng: np.random.Generator) -> np.ndarray:
+    """``num`` indices into ``n`` items: without replacement when ``n >= num``, else all plus repeats."""
+    if n <= 0:
+        raise ValueError("cannot sample from zero points")
+    if n >= num:
+        return np.sort(rng.choice(n, size=num, replace=False))
+    return np.concatenate([np.arange(n), rng.choice(n, size=num - n, replace=True)])
+
+
+def bbox_corners(min_xyz: np.ndarray, size_xyz: np.ndarray) -> np.ndarray:
+    """The 8 corners (8, 3) float64 of the model's axis-aligned box (metres, model frame)."""
+    lo, hi = np.asarray(min_xyz, np.float64), np.asarray(min_xyz, np.float64) + np.asarray(size_xyz, np.float64)
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def farthest_point_sampling(points: np.ndarray, k: int) -> np.ndarray:
+    """Deterministic FPS: start at the point farthest from the centroid. Returns (k, 3) of ``points``."""
+    pts = np.asarray(points, np.float64)
+    if not 1 <= k <= len(pts):
+        raise ValueError(f"FPS needs 1 <= k <= {len(pts)}, got {k}")
+    idx = [int(np.argmax(((pts - pts.mean(0)) ** 2).sum(1)))]
+    d = ((pts - pts[idx[0]]) ** 2).sum(1)
+    for _ in range(k - 1):
+        idx.append(int(np.argmax(d)))
+        d = np.minimum(d, ((pts - pts[idx[-1]]) ** 2).sum(1))
+    return pts[idx]
+
+
+def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: int = 2) -> np.ndarray | None:
+    """Thesis eq. 4.1: the 3D point (3,) metres of continuous pixel ``uv`` with its depth.
+
+    The depth is the median of the valid depths within ``window`` pixels (the peak may sit on a hole);
+    None when there is none.
+    """
+    h, w = depth.shape
+    c, r = int(np.floor(uv[0])), int(np.floor(uv[1]))
+    patch = depth[max(r - window, 0): r + window + 1, max(c - window, 0): c + window + 1]
+    z = patch[patch > 0]
+    if len(z) == 0:
+        return None
+    z = float(np.median(z))
+    x = (float(uv[0]) - K[0, 2]) / K[0, 0]
+    y = (float(uv[1]) - K[1, 2]) / K[1, 1]
+    return np.array([x * z, y * z, z], dtype=np.float64)
+
+
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two (x, y, w, h) boxes."""
+    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+# ------------------------------------------------------------------ objects
+
+
+@dataclass(frozen=True)
+class ObjectModel:
+    """What samples need of one object: surface points, keypoints, diameter, symmetry (metres, model frame)."""
+
+    obj_id: int
+    model_points: np.ndarray  # (M, 3) float32
+    keypoints: np.ndarray  # (K, 3) float32
+    diameter: float
+    symmetric: bool
+    mesh_path: Path
+
+
+def load_object_models(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str) -> dict:
+    """{obj_id: ObjectModel} from ``models/`` (points sampled with a fixed seed per object)."""
+    infos = ds.models_info()
+    out = {}
+    for o in obj_ids:
+        if o not in infos:
+            raise ValueError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
+        path = ds.model_path(o)
+        mesh = trimesh.load(str(path), process=False, force="mesh")
+        mesh.apply_scale(1.0 / MM_PER_M)
+        pts, _ = trimesh.sample.sample_surface(mesh, num_model_points, seed=o)
+        if keypoints == "bbx8":
+            kp = bbox_corners(infos[o].min_xyz, infos[o].size_xyz)
+        else:
+            dense, _ = trimesh.sample.sample_surface(mesh, 4096, seed=o)
+            kp = farthest_point_sampling(dense, int(keypoints[3:]))
+        out[o] = ObjectModel(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
+                             infos[o].is_symmetric, path)
+    return out
+
+
+# ------------------------------------------------------------------ dataset
+
+
+@dataclass(frozen=True)
+class SampleRef:
+    """Where sample ``i`` comes from."""
+
+    scene_id: int
+    im_id: int
+    gt_index: int
+    obj_id: int
+    visib_fract: float
+
+
+class PosePointDataset(Dataset):
+    """Batch-contract samples (see :mod:`posemodels.base`) of one split of a BOP dataset.
+
+    Args:
+        root: BOP dataset folder (ours or a real one such as LM-O).
+        split: split folder name (e.g. ``'train'``, ``'test'``).
+        config: :class:`DataConfig`.
+        class_map: obj_ids in class order (one-hot index); default: all objects of ``models_info.json``.
+            Prediction must pass the class map of the checkpoint.
+        seed: master seed of the per-sample generators.
+        obj_ids: only these objects (default: the class map).
+        scene_ids: only these scenes (default: all of the split).
+    """
+
+    def __init__(
+        self, root: str | os.PathLike, split: str, config: DataConfig | None = None,
+        class_map: list[int] | None = None, seed: int = 0, obj_ids: list[int] | None = None,
+        scene_ids: list[int] | None = None,
+    ) -> None:
+        self.ds = BopDataset(root)
+        self.split = split
+        self.config = config or DataConfig()
+        self.seed = int(seed)
+        self.epoch = 0
+        infos = self.ds.models_info()
+        self.class_map = [int(o) for o in (class_map if class_map is not None else sorted(infos))]
+        if not self.class_map:
+            raise ValueError(f"{self.ds.root}: no objects in models_info.json")
+        self.class_index = {o: i for i, o in enumerate(self.class_map)}
+        wanted = set(self.class_map if obj_ids is None else obj_ids)
+        all_scenes = self.ds.scene_ids(split)  # raises on a missing split
+        if not all_scenes:
+            raise ValueError(f"split {split!r} of {self.ds.root} has no scenes")
+        self.scenes: dict[int, BopScene] = {}
+        refs = []
+        for sid in all_scenes if scene_ids is None else scene_ids:
+            sc = self.ds.scene(split, sid)
+            if not sc.gt_info:
+                raise ValueError(f"{sc.path}: scene_gt_info.json missing; the visibility filter needs it")
+            self.scenes[sid] = sc
+            for im_id, poses in sc.gt.items():
+                if sc.depth_path(im_id) is None:
+                    continue  # e.g. LM-O frames without depth
+                infos_im = sc.gt_info.get(im_id, [])
+                for k, p in enumerate(poses):
+                    if p.obj_id not in wanted or p.obj_id not in self.class_index or k >= len(infos_im):
+                        continue
+                    vf = infos_im[k].visib_fract
+                    if vf >= self.config.min_visib_fract and infos_im[k].px_count_visib > 0:
+                        refs.append(SampleRef(sid, im_id, k, p.obj_id, vf))
+        if not refs:
+            raise ValueError(
+                f"no objects with visib_fract >= {self.config.min_visib_fract} and depth in split {split!r} of "
+                f"{self.ds.root} (objects {sorted(wanted)})"
+            )
+        self.refs = refs
+        self.objects = load_object_models(
+            self.ds, sorted({r.obj_id for r in refs}), self.config.num_model_points, self.config.keypoints
+        )
+        self._frame_cache: OrderedDict = OrderedDict()
+        self._surface_index: dict = {}
+        self._detector = None
+        self._detections: OrderedDict = OrderedDict()
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def set_epoch(self, epoch: int) -> None:
+        """Select the generators of epoch ``epoch`` (before creating the DataLoader iterator)."""
+        self.epoch = int(epoch)
+
+    # --- frame data (small LRU cache: consecutive samples often share a frame)
+    def _frame(self, sid: int, im_id: int) -> dict:
+        key = (sid, im_id)
+        if key in self._frame_cache:
+            self._frame_cache.move_to_end(key)
+            return self._frame_cache[key]
+        sc = self.scenes[sid]
+        fr = {"depth": sc.depth(im_id), "K": sc.camera[im_id].K, "labels": None, "clean": None}
+        lab = sc.path / "labels" / f"{im_id:06d}.png"
+        if lab.exists():
+            import cv2
+
+            fr["labels"] = cv2.imread(str(lab), cv2.IMREAD_ANYDEPTH)
+        elif (sc.path / "depth_exr" / f"{im_id:06d}.exr").exists() and (sc.path / "mask_visib").is_dir():
+            fr["clean"] = read_exr(sc.path / "depth_exr" / f"{im_id:06d}.exr").get("clean")
+        self._frame_cache[key] = fr
+        while len(self._frame_cache) > 4:
+            self._frame_cache.popitem(last=False)
+        return fr
+
+    def point_labels(self, ref: SampleRef, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        """(n,) float32 1/0 labels of points (n, 3) at pixels (n, 2) (col, row) for instance ``ref``."""
+        fr = self._frame(ref.scene_id, ref.im_id)
+        c, r = pixels[:, 0], pixels[:, 1]
+        if fr["labels"] is not None:
+            return (fr["labels"][r, c] == ref.gt_index + 1).astype(np.float32)
+        sc = self.scenes[ref.scene_id]
+        if fr["clean"] is not None:
+            mask = read_mask(sc.path / "mask_visib" / f"{ref.im_id:06d}_{ref.gt_index:06d}.png")
+            near = np.abs(fr["depth"][r, c] - fr["clean"][r, c]) < LABEL_EPSILON_M
+            return (mask[r, c] & near).astype(np.float32)
+        return self._label_real(ref, points)
+
+    def _label_real(self, ref: SampleRef, points: np.ndarray) -> np.ndarray:
+        from synth.labels import SurfaceIndex, label_points
+
+        poses = self.scenes[ref.scene_id].gt[ref.im_id]
+        objs = []
+        for p in poses:
+            if p.obj_id not in self._surface_index:
+                mesh = trimesh.load(str(self.ds.model_path(p.obj_id)), process=False, force="mesh")
+                mesh.apply_scale(1.0 / MM_PER_M)
+                self._surface_index[p.obj_id] = SurfaceIndex.from_mesh(mesh, cover_m=0.002)
+            objs.append((self._surface_index[p.obj_id], p.R, p.t))
+        lab, _ = label_points(points, objs, LABEL_EPSILON_M)
+        return (lab == ref.gt_index + 1).astype(np.float32)
+
+    # --- detector boxes
+    def _detection(self, ref: SampleRef, box_gt: np.ndarray):
+        key = (ref.scene_id, ref.im_id)
+        if key not in self._detections:
+            if self._detector is None:
+                self._detector = load_detector(self.config.detector_run)
+            sc = self.scenes[ref.scene_id]
+            self._detections[key] = self._detector.detect(sc.rgb(ref.im_id), sc.camera[ref.im_id].K)
+            while len(self._detections) > 8:
+                self._detections.popitem(last=False)
+        cands = [d for d in self._detections[key] if d.obj_id == ref.obj_id]
+        if not cands:
+            return None
+        return max(cands, key=lambda d: (box_iou(np.asarray(d.box, float), box_gt), d.score))
+
+    # --- one sample
+    def __getitem__(self, index: int) -> dict:
+        ref = self.refs[index]
+        rng = np.random.default_rng([self.seed, self.epoch, int(index)])
+        sc = self.scenes[ref.scene_id]
+        fr = self._frame(ref.scene_id, ref.im_id)
+        depth, K = fr["depth"], fr["K"]
+        pose = sc.gt[ref.im_id][ref.gt_index]
+        box_gt = np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, dtype=np.float64)
+        obj = self.objects[ref.obj_id]
+        cfg = self.config
+        center_uv = None
+        valid = True
+        pts_gt, pix_gt = crop_box_points(depth, K, box_gt)
+        if cfg.box_source == "gt":
+            box, pts, pix = box_gt, pts_gt, pix_gt
+            lab = self.point_labels(ref, pts, pix)
+        elif cfg.box_source == "jitter":
+            lab_gt = self.point_labels(ref, pts_gt, pix_gt)
+            box = jitter_box(box_gt, rng, depth.shape[1], depth.shape[0], cfg.jitter_shift, cfg.jitter_scale)
+            pts, pix, lab = relabel_augmented_box(depth, K, box_gt, box, pts_gt, pix_gt, lab_gt)
+        else:
+            det = self._detection(ref, box_gt)
+            if det is None:
+                valid = False
+                box, pts, pix = box_gt, pts_gt, pix_gt
+            else:
+                box = np.asarray(det.box, dtype=np.float64)
+                center_uv = np.asarray(det.center_uv, dtype=np.float64)
+                pts, pix = crop_box_points(depth, K, box)
+            lab = self.point_labels(ref, pts, pix)
+        return make_sample(
+            pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], len(self.class_map), pose.R, pose.t,
+            cfg, rng, center_uv=center_uv, random_center=cfg.box_source == "jitter", valid=valid,
+            ids=(ref.scene_id, ref.im_id),
+        )
+
+
+def make_sample(
+    points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray,
+    obj: ObjectModel, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
+    cfg: DataConfig, rng: np.random.Generator, center_uv: np.ndarray | None = None, random_center: bool = False,
+    valid: bool = True, ids: tuple[int, int] = (-1, -1),
+) -> dict:
+    """Sphere crop + sampling of one object's box points into a batch-contract sample (tensors).
+
+    Args:
+        points: (n, 3) float32 metres camera frame (the box crop); labels: (n,) 1/0.
+        center_uv: (2,) pixels of the class-map peak (detector); otherwise the centre is an object point.
+        R, t: GT pose, or None at inference without GT (zeros stored).
+    """
+    labels = np.asarray(labels, dtype=np.float32)
+    center = backproject_pixel(depth, K, center_uv) if center_uv is not None else None
+    if center is None:
+        obj_pts = points[labels > 0.5]
+        if len(obj_pts):
+            if random_center:
+                center = obj_pts[rng.integers(len(obj_pts))].astype(np.float64)
+            else:
+                med = np.median(obj_pts, axis=0)
+                center = obj_pts[np.argmin(((obj_pts - med) ** 2).sum(1))].astype(np.float64)
+        elif len(points):
+            center = np.median(points, axis=0).astype(np.float64)
+        else:
+            center = np.zeros(3)
+    if cfg.sphere and len(points):
+        keep = sphere_mask(points, center, cfg.sphere_radius * obj.diameter)
+        points, labels = points[keep], labels[keep]
+    if len(points) == 0:
+        valid = False
+        points = np.asarray(center, np.float32).reshape(1, 3)
+        labels = np.zeros(1, np.float32)
+    idx = sample_indices(len(points), cfg.num_points, rng)
+    one_hot = np.zeros(num_classes, dtype=np.float32)
+    one_hot[class_index] = 1.0
+    return {
+        "points": torch.from_numpy(np.ascontiguousarray(points[idx], dtype=np.float32)),
+        "seg": torch.from_numpy(labels[idx]),
+        "one_hot": torch.from_numpy(one_hot),
+        "class_index": torch.tensor(class_index, dtype=torch.int64),
+        "obj_id": torch.tensor(obj.obj_id, dtype=torch.int64),
+        "R": torch.from_numpy(np.asarray(R if R is not None else np.eye(3), dtype=np.float32)),
+        "t": torch.from_numpy(np.asarray(t if t is not None else np.zeros(3), dtype=np.float32)),
+        "keypoints": torch.from_numpy(obj.keypoints),
+        "model_points": torch.from_numpy(obj.model_points),
+        "diameter": torch.tensor(obj.diameter, dtype=torch.float32),
+        "symmetric": torch.tensor(obj.symmetric),
+        "center": torch.from_numpy(np.asarray(center, dtype=np.float32)),
+        "box": torch.from_numpy(np.asarray(box, dtype=np.float32)),
+        "scene_id": torch.tensor(ids[0], dtype=torch.int64),
+        "im_id": torch.tensor(ids[1], dtype=torch.int64),
+        "valid": torch.tensor(bool(valid)),
+    }
+
+
+def load_detector(run_dir: str | os.PathLike | None):
+    """``posemodels.detector.Detector.load(run_dir)``, with a clear error while it is missing."""
+    if not run_dir:
+        raise ValueError("box source 'detector' needs a detector run folder (train one with 's2r train detector')")
+    try:
+        from posemodels.detector import Detector
+    except ImportError as e:
+        raise ValueError(f"box source 'detector' needs posemodels.detector, which is not available ({e})") from None
+    return Detector.load(run_dir)
+
+
+__all__ = [
+    "BOX_SOURCES", "DataConfig", "KEYPOINT_SCHEMES", "ObjectModel", "PIXEL_CENTER", "PosePointDataset", "SampleRef",
+    "backproject_pixel", "bbox_corners", "box_iou", "box_window", "crop_box_points", "farthest_point_sampling",
+    "jitter_box", "load_detector", "load_object_models", "make_sample", "relabel_augmented_box", "sample_indices",
+    "sphere_mask",
+]

@@ -1,0 +1,400 @@
+"""G2L-Net (thesis chapter 4; Chen et al., CVPR 2020): global to local 6D pose from a point cloud.
+
+Global localisation happens in the data pipeline (:mod:`posemodels.data`: 2D box, then the 3D sphere
+of one diameter around the back-projected class-map peak). This module holds the three networks:
+
+- **Translation localisation** (4.3.2): a PointNet segments the sphere points (object / not); a tiny
+  PointNet on the segmented points, centred on their mean ``T_bar``, regresses ``dT = T - T_bar``.
+- **Rotation localisation** (4.3.3) on the segmented points centred at the estimated ``T``:
+  block A predicts per-point unit vectors to the K keypoints (its hidden per-point features are the
+  embedding vector features, EVF); block B takes EVF + A's vectors and regresses the K rotated
+  keypoints ``R p_k`` (rotation by Kabsch at inference); block C, the rotation residual estimator
+  (RRE), regresses ``R p_k - B`` and is trained online against B's current error (B detached).
+- Loss eq. 4.6: ``L = L_tran + l1 L_seg + l2 L_A + l3 L_B + l4 L_C`` with the thesis weights
+  ``(l1, l2, l3, l4) = (0.01, 1, 0.001, 0.001)``. The thesis does not give units; here ``L_tran`` is in
+  metres and ``L_B``, ``L_C`` in millimetres (so that ``0.001 L_B`` is of the order of ``L_tran``).
+
+Ablation switches (Table 4.1/4.2): ``sphere`` (the data crop), ``evf`` (False: block B sees plain
+point features, no block A), ``rre`` (block C), ``keypoints`` (``bbx8``/``fps4``/``fps8``/``fps12``).
+Width presets: ``'thesis'`` (Frustum-PointNets v1 widths: segmentation 64-64-64-128-1024 | 512-256-128-128,
+T-Net 128-128-256 | 256-128, and the same PointNet pattern for rotation) and ``'small'`` for CPU runs.
+
+Inference is exact-rewritten for speed: every Linear+BatchNorm pair is folded into one affine map in
+eval mode, and a global feature concatenated to every point is applied as a per-object bias
+(``W [x; g] = W_x x + W_g g``), computed once per object. Training uses the same factorisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from posemodels.data import DataConfig
+from posemodels.kabsch import kabsch
+
+M_TO_MM = 1000.0
+
+WIDTHS = {
+    "thesis": {
+        "seg_point": (64, 64, 64, 128, 1024), "seg_local_at": 1, "seg_head": (512, 256, 128, 128),
+        "tnet_point": (128, 128, 256), "tnet_head": (256, 128),
+        "rot_point": (64, 128, 1024), "rot_local_at": 0, "rot_evf": (512, 256, 128),
+        "rot_dec_point": (256, 1024), "rot_dec_head": (512, 256),
+        "num_points": 1024,
+    },
+    "small": {
+        "seg_point": (32, 32, 64, 256), "seg_local_at": 1, "seg_head": (128, 64),
+        "tnet_point": (64, 64, 128), "tnet_head": (128, 64),
+        "rot_point": (32, 64, 256), "rot_local_at": 0, "rot_evf": (128, 64),
+        "rot_dec_point": (128, 256), "rot_dec_head": (128, 64),
+        "num_points": 512,
+    },
+}
+
+
+@dataclass(frozen=True)
+class G2LConfig:
+    """Constructor arguments (stored in checkpoints).
+
+    Attributes:
+        num_classes: one-hot size C; num_keypoints: K (8 for ``bbx8``).
+        width: ``'thesis'`` or ``'small'`` (CPU preset).
+        sphere, evf, rre: ablation switches; keypoints: keypoint scheme of the data.
+        lambdas: (l1, l2, l3, l4) of eq. 4.6.
+        seg_threshold: object probability above which a point is segmented at inference.
+    """
+
+    num_classes: int = 8
+    width: str = "thesis"
+    sphere: bool = True
+    evf: bool = True
+    rre: bool = True
+    keypoints: str = "bbx8"
+    lambdas: tuple[float, float, float, float] = (0.01, 1.0, 0.001, 0.001)
+    seg_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.width not in WIDTHS:
+            raise ValueError(f"g2l: width={self.width!r} not allowed; one of {sorted(WIDTHS)}")
+        if not (isinstance(self.num_classes, int) and self.num_classes >= 1):
+            raise ValueError(f"g2l: num_classes={self.num_classes!r}: need an integer >= 1")
+        if self.keypoints not in ("bbx8", "fps4", "fps8", "fps12"):
+            raise ValueError(f"g2l: keypoints={self.keypoints!r}: one of bbx8, fps4, fps8, fps12")
+        if len(self.lambdas) != 4:
+            raise ValueError(f"g2l: lambdas must be 4 numbers (eq. 4.6), got {self.lambdas!r}")
+
+    @property
+    def num_keypoints(self) -> int:
+        return 8 if self.keypoints == "bbx8" else int(self.keypoints[3:])
+
+
+# ------------------------------------------------------------------ building blocks
+
+
+class LinBN(nn.Module):
+    """Linear + BatchNorm + ReLU on (..., C) features; folded into one affine map in eval mode.
+
+    ``extra`` input dims are the per-object part of a concatenation ``[x_point; g_object]``: pass
+    ``bias_in`` (B, extra) and it is applied as a per-object bias (exactly ``W [x; g]``).
+    """
+
+    def __init__(self, c_in: int, c_out: int, extra: int = 0, bn: bool = True, relu: bool = True) -> None:
+        super().__init__()
+        self.lin = nn.Linear(c_in, c_out)
+        self.glob = nn.Linear(extra, c_out, bias=False) if extra else None
+        self.bn = nn.BatchNorm1d(c_out) if bn else None
+        self.relu = relu
+
+    def affine(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """(W (out, in), b (out,), W_glob (out, extra) or None) with eval-mode BN folded in."""
+        W, b = self.lin.weight, self.lin.bias
+        Wg = None if self.glob is None else self.glob.weight
+        if self.bn is not None and not self.training:
+            s = self.bn.weight * torch.rsqrt(self.bn.running_var + self.bn.eps)
+            W, b = W * s[:, None], (b - self.bn.running_mean) * s + self.bn.bias
+            Wg = None if Wg is None else Wg * s[:, None]
+        return W, b, Wg
+
+    def forward(self, x: torch.Tensor, bias_in: torch.Tensor | None = None) -> torch.Tensor:
+        if self.training or self.bn is None:
+            y = self.lin(x)
+            if self.glob is not None:
+                g = self.glob(bias_in)
+                y = y + (g[:, None, :] if y.dim() == 3 else g)
+            if self.bn is not None:
+                shape = y.shape
+                y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
+        else:
+            W, b, Wg = self.affine()
+            if Wg is not None:
+                bias = bias_in @ Wg.T + b  # (B, out): the global feature's contribution, once per object
+                y = torch.baddbmm(bias[:, None, :], x, W.T.expand(x.shape[0], -1, -1)) if x.dim() == 3 else (
+                    x @ W.T + bias
+                )
+            else:
+                y = F.linear(x, W, b)
+        return F.relu(y) if self.relu else y
+
+
+class MLP(nn.Module):
+    """Stack of :class:`LinBN`; the first layer may take a per-object ``extra`` input."""
+
+    def __init__(self, c_in: int, widths: tuple[int, ...], extra: int = 0) -> None:
+        super().__init__()
+        layers, c = [], c_in
+        for i, w in enumerate(widths):
+            layers.append(LinBN(c, w, extra=extra if i == 0 else 0))
+            c = w
+        self.layers = nn.ModuleList(layers)
+        self.c_out = c
+
+    def forward(self, x: torch.Tensor, bias_in: torch.Tensor | None = None, keep: int | None = None):
+        """Returns the output, and the output of layer ``keep`` when asked (the local point feature)."""
+        kept = None
+        for i, layer in enumerate(self.layers):
+            x = layer(x, bias_in if i == 0 else None)
+            if keep is not None and i == keep:
+                kept = x
+        return (x, kept) if keep is not None else x
+
+
+def masked_max(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Max over points (B, N, C) -> (B, C) of the points where mask (B, N) is true (all if none is)."""
+    if mask is None:
+        return x.max(dim=1).values
+    m = mask & mask.any(dim=1, keepdim=True) | ~mask.any(dim=1, keepdim=True)
+    return x.masked_fill(~m[..., None], float("-inf")).max(dim=1).values
+
+
+class SegNet(nn.Module):
+    """PointNet segmentation (Frustum-PointNets v1 instance segmentation): per-point object logit."""
+
+    def __init__(self, C: int, w: dict) -> None:
+        super().__init__()
+        self.point = MLP(3, w["seg_point"])
+        self.local_at = w["seg_local_at"]
+        c_local = w["seg_point"][self.local_at]
+        self.head = MLP(c_local, w["seg_head"], extra=w["seg_point"][-1] + C)
+        self.out = LinBN(self.head.c_out, 1, bn=False, relu=False)
+
+    def forward(self, pts: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
+        feat, local = self.point(pts, keep=self.local_at)
+        g = torch.cat([feat.max(dim=1).values, one_hot], dim=1)
+        return self.out(self.head(local, g))[..., 0]
+
+
+class TNet(nn.Module):
+    """Tiny PointNet regressing the residual ``T - mean(object points)`` (metres)."""
+
+    def __init__(self, C: int, w: dict) -> None:
+        super().__init__()
+        self.point = MLP(3, w["tnet_point"])
+        self.head = MLP(w["tnet_point"][-1] + C, w["tnet_head"])
+        self.out = LinBN(self.head.c_out, 3, bn=False, relu=False)
+
+    def forward(self, pts_c: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
+        g = masked_max(self.point(pts_c), mask)
+        return self.out(self.head(torch.cat([g, one_hot], dim=1)))
+
+
+class RotNet(nn.Module):
+    """Rotation localisation: EVF extractor + block A (vectors), block B (keypoints), block C (residual)."""
+
+    def __init__(self, C: int, K: int, w: dict, evf: bool, rre: bool) -> None:
+        super().__init__()
+        self.K, self.evf, self.rre = K, evf, rre
+        self.point = MLP(3, w["rot_point"])
+        self.local_at = w["rot_local_at"]
+        self.feat = MLP(w["rot_point"][self.local_at], w["rot_evf"], extra=w["rot_point"][-1] + C)
+        c_evf = self.feat.c_out
+        self.block_a = LinBN(c_evf, 3 * K, bn=False, relu=False) if evf else None
+        c_dec = c_evf + (3 * K if evf else 0)
+        self.block_b = _Decoder(c_dec, C, 3 * K, w)
+        self.block_c = _Decoder(c_dec, C, 3 * K, w) if rre else None
+
+    def forward(self, pts_c: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> dict:
+        feat, local = self.point(pts_c, keep=self.local_at)
+        g = torch.cat([masked_max(feat, mask), one_hot], dim=1)
+        evf = self.feat(local, g)
+        out = {}
+        if self.block_a is not None:
+            v = self.block_a(evf).reshape(*evf.shape[:2], self.K, 3)
+            out["vectors"] = F.normalize(v, dim=-1)
+            dec_in = torch.cat([evf, out["vectors"].flatten(2)], dim=2)
+        else:
+            dec_in = evf
+        out["kp_b"] = self.block_b(dec_in, mask, one_hot).reshape(-1, self.K, 3)
+        if self.block_c is not None:
+            out["kp_c"] = self.block_c(dec_in, mask, one_hot).reshape(-1, self.K, 3)
+        return out
+
+
+class _Decoder(nn.Module):
+    """Point MLP -> masked max pool -> FC head -> ``c_out`` (keypoint coordinates, metres)."""
+
+    def __init__(self, c_in: int, C: int, c_out: int, w: dict) -> None:
+        super().__init__()
+        self.point = MLP(c_in, w["rot_dec_point"])
+        self.head = MLP(w["rot_dec_point"][-1] + C, w["rot_dec_head"])
+        self.out = LinBN(self.head.c_out, c_out, bn=False, relu=False)
+
+    def forward(self, x: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
+        g = masked_max(self.point(x), mask)
+        return self.out(self.head(torch.cat([g, one_hot], dim=1)))
+
+
+# ------------------------------------------------------------------ the pipeline
+
+
+def _masked_mean(pts: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Mean (B, 3) of the points (B, N, 3) where mask (B, N) holds; all points where none does."""
+    m = mask.float()
+    m = torch.where(m.sum(1, keepdim=True) > 0, m, torch.ones_like(m))
+    return (pts * m[..., None]).sum(1) / m.sum(1, keepdim=True)
+
+
+class G2LNet(nn.Module):
+    """G2L-Net pose part (after the detector); implements :class:`posemodels.base.PoseModel`."""
+
+    name = "g2l"
+
+    def __init__(self, cfg: G2LConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        w = WIDTHS[cfg.width]
+        C, K = cfg.num_classes, cfg.num_keypoints
+        self.seg = SegNet(C, w)
+        self.tnet = TNet(C, w)
+        self.rot = RotNet(C, K, w, cfg.evf, cfg.rre)
+
+    def config(self) -> dict:
+        d = asdict(self.cfg)
+        d["lambdas"] = list(self.cfg.lambdas)
+        return d
+
+    def default_data_config(self) -> DataConfig:
+        """Data cut for training: jittered boxes (Algorithm 1), sphere per the switch, N per the preset."""
+        return DataConfig(
+            num_points=WIDTHS[self.cfg.width]["num_points"], box_source="jitter", sphere=self.cfg.sphere,
+            keypoints=self.cfg.keypoints,
+        )
+
+    # --- forward pieces
+    def _check(self, batch: dict) -> None:
+        pts = batch["points"]
+        if pts.dim() != 3 or pts.shape[-1] != 3:
+            raise ValueError(f"points must be (B, N, 3), got {tuple(pts.shape)}")
+        if batch["one_hot"].shape != (pts.shape[0], self.cfg.num_classes):
+            raise ValueError(
+                f"one_hot must be (B, {self.cfg.num_classes}) for this model, got {tuple(batch['one_hot'].shape)}"
+            )
+        if batch["keypoints"].shape[1] != self.cfg.num_keypoints:
+            raise ValueError(
+                f"keypoints must be (B, {self.cfg.num_keypoints}, 3) ({self.cfg.keypoints}), "
+                f"got {tuple(batch['keypoints'].shape)}"
+            )
+
+    def forward(self, batch: dict, seg_mask: torch.Tensor | None = None) -> dict:
+        """All outputs; ``seg_mask`` (B, N) bool overrides the predicted segmentation (training: GT)."""
+        self._check(batch)
+        pts, one_hot = batch["points"], batch["one_hot"]
+        centre = batch["center"][:, None, :]  # work relative to the sphere centre: well-scaled inputs
+        x = pts - centre
+        logits = self.seg(x, one_hot)
+        mask = seg_mask if seg_mask is not None else torch.sigmoid(logits) > self.cfg.seg_threshold
+        mean = _masked_mean(x, mask)
+        dT = self.tnet(x - mean[:, None], mask, one_hot)
+        T_local = mean + dT
+        T_used = T_local.detach() if self.training else T_local
+        rot = self.rot(x - T_used[:, None], mask, one_hot)
+        return {"seg_logits": logits, "mask": mask, "mean": mean + centre[:, 0], "dT": dT,
+                "T": T_local + centre[:, 0], **rot}
+
+    def _keypoints(self, out: dict) -> torch.Tensor:
+        kp = out["kp_b"]
+        if "kp_c" in out:
+            kp = kp + out["kp_c"]
+        return kp
+
+    def loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        """Eq. 4.6 on a batch (GT segmentation drives the centroid and the rotation crop)."""
+        gt_mask = batch["seg"] > 0.5
+        out = self.forward(batch, seg_mask=gt_mask)
+        valid = batch["valid"].float()
+        wsum = valid.sum().clamp_min(1.0)
+        R, t = batch["R"], batch["t"]
+        l1, l2, l3, l4 = self.cfg.lambdas
+        # segmentation: cross-entropy per point
+        ce = F.binary_cross_entropy_with_logits(out["seg_logits"], batch["seg"], reduction="none").mean(1)
+        l_seg = (ce * valid).sum() / wsum
+        # translation residual (eq. 4.2), metres
+        l_tran = ((out["T"] - t).norm(dim=1) * valid).sum() / wsum
+        # rotated keypoints R p_k (relative to t)
+        kp_gt = batch["keypoints"] @ R.transpose(1, 2)
+        parts = {"seg": l_seg.item(), "tran": l_tran.item()}
+        total = l_tran + l1 * l_seg
+        objw = gt_mask.float() * valid[:, None]
+        if "vectors" in out:  # block A (eq. 4.3) on object points
+            v_gt = F.normalize(kp_gt[:, None, :, :] + t[:, None, None, :] - batch["points"][:, :, None, :], dim=-1)
+            err = (out["vectors"] - v_gt).norm(dim=-1).mean(-1)  # (B, N)
+            l_a = (err * objw).sum() / objw.sum().clamp_min(1.0)
+            total = total + l2 * l_a
+            parts["A"] = l_a.item()
+        e_b = (kp_gt - out["kp_b"]) * M_TO_MM
+        l_b = (e_b.norm(dim=-1).mean(-1) * valid).sum() / wsum  # eq. 4.4, mm
+        total = total + l3 * l_b
+        parts["B_mm"] = l_b.item()
+        if "kp_c" in out:  # eq. 4.5: target is B's current error (online)
+            target = e_b.detach()
+            l_c = ((target - out["kp_c"] * M_TO_MM).norm(dim=-1).mean(-1) * valid).sum() / wsum
+            total = total + l4 * l_c
+            parts["C_mm"] = l_c.item()
+        return total, parts
+
+    @torch.no_grad()
+    def estimate(self, batch: dict) -> dict[str, torch.Tensor]:
+        """Inference: ``R`` (B, 3, 3) by Kabsch from canonical to predicted keypoints, ``t`` (B, 3) metres."""
+        if batch["points"].shape[0] == 1 and not self.training:
+            out = self._forward_single(batch)
+        else:
+            out = self.forward(batch)
+        kp = self._keypoints(out)
+        R, _ = kabsch(batch["keypoints"].to(kp.dtype), kp)
+        return {"R": R, "t": out["T"], "seg": out["mask"]}
+
+    def _forward_single(self, batch: dict) -> dict:
+        """Batch of one in eval mode: the rotation/translation nets run on the segmented points only.
+
+        Equal to :meth:`forward` (masked max pooling over the same points, fixed BN statistics).
+        """
+        out = self.forward_seg_only(batch)
+        pts, one_hot, centre = batch["points"], batch["one_hot"], batch["center"][:, None, :]
+        x = pts - centre
+        mask = out["mask"]
+        sel = x[mask[0]][None] if bool(mask.any()) else x
+        mean = sel.mean(1)
+        dT = self.tnet(sel - mean[:, None], None, one_hot)
+        T_local = mean + dT
+        rot = self.rot(sel - T_local[:, None], None, one_hot)
+        return {**out, "T": T_local + centre[:, 0], **rot}
+
+    def forward_seg_only(self, batch: dict) -> dict:
+        self._check(batch)
+        x = batch["points"] - batch["center"][:, None, :]
+        logits = self.seg(x, batch["one_hot"])
+        return {"seg_logits": logits, "mask": torch.sigmoid(logits) > self.cfg.seg_threshold}
+
+
+def build_model(config: dict) -> G2LNet:
+    """Registry factory (:data:`posemodels.base.MODELS`): ``G2LNet(G2LConfig(**config))``."""
+    config = dict(config)
+    if "lambdas" in config:
+        config["lambdas"] = tuple(float(x) for x in config["lambdas"])
+    known = set(G2LConfig.__dataclass_fields__)
+    unknown = sorted(set(config) - known)
+    if unknown:
+        raise ValueError(f"g2l: unknown config keys {unknown}; allowed: {sorted(known)}")
+    return G2LNet(G2LConfig(**config))

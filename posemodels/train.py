@@ -1,0 +1,361 @@
+"""One training loop for every pose pipeline of :data:`posemodels.base.MODELS`.
+
+Adam, a per-epoch LR schedule (cosine, step or constant), CPU or CUDA, a tqdm bar with running
+losses, validation after every epoch with ADD(-S) at 10 % of the diameter (:mod:`eval.errors`, on
+``models_eval/`` points), and checkpoints that hold everything needed to rebuild and to resume:
+
+``RUN/last.pt`` (every epoch) and ``RUN/best.pt`` (best validation ADD(-S)); each is a dict of plain
+types and tensors (``torch.load(..., weights_only=True)`` reads it) with ``format``, ``model_name``,
+``model_config``, ``data_config``, ``train_config``, ``class_map`` (obj_ids in one-hot order),
+``seed``, ``epoch`` (completed epochs), ``model`` (state dict), ``optimizer``, ``scheduler``,
+``torch_rng`` and ``history``. Saves are atomic (temporary file + rename).
+
+Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator
+seeded with ``(seed, e)``, each sample's randomness from ``(seed, e, index)`` (:mod:`posemodels.data`),
+and the global torch RNG state (dropout, ...) is saved and restored.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from posemodels.base import MODELS, build_model
+from posemodels.data import DataConfig, PosePointDataset
+
+CHECKPOINT_FORMAT = "s2r-posemodel/1"
+LR_SCHEDULES = ("cosine", "step", "none")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings (stored in checkpoints).
+
+    Attributes:
+        epochs: total epochs (a resumed run continues up to this number).
+        batch_size: objects per batch.
+        lr: Adam learning rate; weight_decay: Adam L2 weight decay.
+        lr_schedule: one of :data:`LR_SCHEDULES` (cosine to ``lr * lr_min_factor``; step halves every
+            ``lr_step`` epochs).
+        workers: DataLoader worker processes (0 = in the main process).
+        val_split: split to validate on; None: the last ``val_fraction`` of the training split's scenes.
+        val_max: at most this many validation objects (evenly spaced, deterministic).
+        deterministic: ``torch.use_deterministic_algorithms(True)`` (exact resume on CPU).
+    """
+
+    epochs: int = 10
+    batch_size: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    lr_schedule: str = "cosine"
+    lr_min_factor: float = 0.05
+    lr_step: int = 10
+    workers: int = 0
+    val_split: str | None = None
+    val_fraction: float = 0.1
+    val_max: int = 500
+    deterministic: bool = False
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.epochs, int) and self.epochs >= 1):
+            raise ValueError(f"epochs={self.epochs!r}: need an integer >= 1")
+        if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
+            raise ValueError(f"batch_size={self.batch_size!r}: need an integer >= 1")
+        if not self.lr > 0:
+            raise ValueError(f"lr={self.lr!r}: need a positive learning rate")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"lr_schedule={self.lr_schedule!r}: allowed {LR_SCHEDULES}")
+        if not 0 < self.val_fraction < 1:
+            raise ValueError(f"val_fraction={self.val_fraction!r}: need a fraction in (0, 1)")
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` returns: the run folder, per-epoch history, best validation ADD(-S), seconds."""
+
+    run_dir: Path
+    history: list[dict] = field(default_factory=list)
+    best_add_s: float = -1.0
+    train_seconds: float = 0.0
+
+
+def resolve_device(device: str | None) -> torch.device:
+    """``'cpu'``, ``'cuda'`` (error when unavailable) or None (CUDA when available)."""
+    if device is None:
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
+        raise ValueError(f"device={device!r}: allowed 'cpu', 'cuda' or 'cuda:N'")
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"device={device!r} requested but CUDA is not available; use --device cpu")
+    return torch.device(device)
+
+
+def to_device(batch: dict, device: torch.device) -> dict:
+    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
+
+
+def atomic_torch_save(obj: object, path: Path) -> None:
+    """``torch.save`` to a temporary file in the same folder, then rename (never a half-written file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
+    """Read a checkpoint with ``weights_only=True``; ``path`` may be the run folder (reads best.pt, else last.pt)."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"
+    if not p.is_file():
+        raise ValueError(f"no checkpoint at {path} (expected a run folder with best.pt/last.pt or a .pt file)")
+    ck = torch.load(p, map_location=map_location, weights_only=True)
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint")
+    return ck
+
+
+def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
+    """Rebuild the model of a checkpoint (eval mode) -> (model, checkpoint dict)."""
+    ck = load_checkpoint(path, map_location=device)
+    model = build_model(ck["model_name"], dict(ck["model_config"]))
+    model.load_state_dict(ck["model"])
+    return model.to(device).eval(), ck
+
+
+def split_scenes(ds_root: str | os.PathLike, split: str, val_fraction: float) -> tuple[list[int], list[int]]:
+    """Training and validation scenes of one split: the last ``val_fraction`` of the scenes validate."""
+    from synth.bop import BopDataset
+
+    ids = BopDataset(ds_root).scene_ids(split)
+    if len(ids) < 2:
+        return ids, ids  # too few scenes to hold any out: validate on the training scene (stated in the log)
+    n_val = max(1, int(round(len(ids) * val_fraction)))
+    return ids[:-n_val], ids[-n_val:]
+
+
+@torch.no_grad()
+def add_s_errors(est: dict, batch: dict, eval_pts: dict[int, np.ndarray]) -> np.ndarray:
+    """ADD (ADD-S for symmetric objects) error per sample (B,) metres, from :mod:`eval.errors`."""
+    from eval import errors as E
+
+    R_e, t_e = est["R"].double().cpu().numpy(), est["t"].double().cpu().numpy()
+    out = np.empty(len(R_e))
+    for i in range(len(R_e)):
+        o = int(batch["obj_id"][i])
+        pts = eval_pts[o]
+        Rg, tg = batch["R"][i].double().cpu().numpy(), batch["t"][i].double().cpu().numpy()
+        f = E.adi_batch if bool(batch["symmetric"][i]) else E.add_batch
+        out[i] = f(R_e[i : i + 1], t_e[i : i + 1], Rg, tg, pts)[0]
+    return out
+
+
+@torch.no_grad()
+def validate(model: torch.nn.Module, loader: DataLoader, device: torch.device, eval_pts: dict) -> dict:
+    """ADD(-S) accuracy at 0.1 d and mean validation losses over ``loader``."""
+    model.eval()
+    errs, diam, sums, n = [], [], {}, 0
+    for batch in loader:
+        batch = to_device(batch, device)
+        _, parts = model.loss(batch)
+        for k, v in parts.items():
+            sums[k] = sums.get(k, 0.0) + float(v) * len(batch["points"])
+        n += len(batch["points"])
+        est = model.estimate(batch)
+        e = add_s_errors(est, batch, eval_pts)
+        e[~batch["valid"].cpu().numpy()] = np.inf
+        errs.append(e)
+        diam.append(batch["diameter"].cpu().numpy())
+    errs, diam = np.concatenate(errs), np.concatenate(diam)
+    return {
+        "add_s": float((errs < 0.1 * diam).mean()),
+        "add_s_err_mm_median": float(np.median(errs) * 1000),
+        **{f"val_{k}": v / max(n, 1) for k, v in sums.items()},
+    }
+
+
+def _evenly(n: int, k: int) -> list[int]:
+    return list(range(n)) if n <= k else np.linspace(0, n - 1, k).round().astype(int).tolist()
+
+
+def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
+    if cfg.lr_schedule == "cosine":
+        return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * cfg.lr_min_factor)
+    if cfg.lr_schedule == "step":
+        return torch.optim.lr_scheduler.StepLR(opt, step_size=cfg.lr_step, gamma=0.5)
+    return torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0)
+
+
+def train(
+    model_name: str,
+    data_root: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    split: str = "train",
+    model_config: dict | None = None,
+    data_config: DataConfig | None = None,
+    train_config: TrainConfig | None = None,
+    device: str | None = "cpu",
+    seed: int = 0,
+    resume: bool = False,
+    progress: bool = True,
+    log=print,
+) -> TrainResult:
+    """Train pipeline ``model_name`` on one split of a BOP dataset, validating every epoch.
+
+    Args:
+        model_name: a key of :data:`posemodels.base.MODELS`.
+        data_root: BOP dataset folder; split: training split.
+        out_dir: run folder (checkpoints, ``log.jsonl``); must not hold a checkpoint unless ``resume``.
+        model_config: constructor arguments of the pipeline (``build_model(name, config)``).
+        data_config: how samples are cut (default: the pipeline's ``default_data_config()`` when it
+            has one, else :class:`DataConfig` with jittered boxes).
+        resume: continue ``out_dir/last.pt`` up to ``train_config.epochs`` (configs come from it).
+    """
+    if model_name not in MODELS:
+        raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
+    out = Path(out_dir)
+    dev = resolve_device(device)
+    ck = None
+    if resume:
+        if not (out / "last.pt").exists():
+            raise ValueError(f"--resume: no checkpoint {out / 'last.pt'}")
+        ck = load_checkpoint(out / "last.pt", map_location="cpu")
+        if ck["model_name"] != model_name:
+            raise ValueError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
+        model_config = dict(ck["model_config"])
+        data_config = DataConfig.from_dict(dict(ck["data_config"]))
+        epochs = train_config.epochs if train_config is not None else ck["train_config"]["epochs"]
+        train_config = TrainConfig(**{**dict(ck["train_config"]), "epochs": int(epochs)})
+        seed = int(ck["seed"])
+    elif (out / "last.pt").exists():
+        raise ValueError(f"{out} already holds a run (last.pt); pass --resume or choose another --out")
+    train_config = train_config or TrainConfig()
+    if train_config.deterministic:
+        torch.use_deterministic_algorithms(True)
+    torch.manual_seed(seed)
+
+    model_config = dict(model_config or {})
+    if ck is None:
+        from synth.bop import BopDataset
+
+        class_map = sorted(BopDataset(data_root).models_info())
+    else:
+        class_map = [int(o) for o in ck["class_map"]]
+    model_config.setdefault("num_classes", len(class_map))
+    model = build_model(model_name, model_config)
+    if data_config is None:
+        data_config = model.default_data_config() if hasattr(model, "default_data_config") else DataConfig(
+            box_source="jitter"
+        )
+
+    # data: training scenes and validation scenes (held out or another split)
+    if train_config.val_split is None:
+        tr_scenes, va_scenes = split_scenes(data_root, split, train_config.val_fraction)
+        va_split = split
+        if tr_scenes == va_scenes:
+            log(f"note: split {split!r} has one scene; validating on the training scene")
+    else:
+        tr_scenes, va_scenes, va_split = None, None, train_config.val_split
+    train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes)
+    class_map = train_ds.class_map
+    val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
+    val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes)
+    val_sub = torch.utils.data.Subset(val_ds, _evenly(len(val_ds), train_config.val_max))
+    val_loader = DataLoader(val_sub, batch_size=train_config.batch_size, shuffle=False,
+                            num_workers=train_config.workers)
+    from eval.models import load_eval_models
+
+    eval_pts = {o: m.pts for o, m in load_eval_models(train_ds.ds, class_map).items()}
+
+    model_config = model.config()
+    model.to(dev)
+    opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
+    sched = make_scheduler(opt, train_config)
+    start_epoch, history, best = 0, [], -1.0
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        opt.load_state_dict(ck["optimizer"])
+        sched.load_state_dict(ck["scheduler"])
+        torch.set_rng_state(ck["torch_rng"])
+        start_epoch = int(ck["epoch"])
+        history = [dict(h) for h in ck["history"]]
+        best = max([h.get("add_s", -1.0) for h in history], default=-1.0)
+    out.mkdir(parents=True, exist_ok=True)
+    log(
+        f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
+        f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev}, epochs {start_epoch}->"
+        f"{train_config.epochs}"
+    )
+
+    t_start = time.time()
+    for epoch in range(start_epoch, train_config.epochs):
+        model.train()
+        train_ds.set_epoch(epoch)
+        gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
+        loader = DataLoader(train_ds, batch_size=train_config.batch_size, shuffle=True, generator=gen,
+                            num_workers=train_config.workers, drop_last=len(train_ds) > train_config.batch_size)
+        sums, n, t0 = {}, 0, time.time()
+        bar = _bar(loader, progress, f"epoch {epoch + 1}/{train_config.epochs}")
+        for batch in bar:
+            batch = to_device(batch, dev)
+            loss, parts = model.loss(batch)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            b = len(batch["points"])
+            for k, v in {"loss": float(loss), **parts}.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * b
+            n += b
+            if progress:
+                bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
+        sched.step()
+        val = validate(model, val_loader, dev, eval_pts)
+        rec = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t0, 2),
+               **{k: v / max(n, 1) for k, v in sums.items()}, **val}
+        history.append(rec)
+        state = {
+            "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
+            "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
+            "seed": int(seed), "epoch": epoch + 1, "model": model.state_dict(), "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
+        }
+        atomic_torch_save(state, out / "last.pt")
+        if val["add_s"] > best:
+            best = val["add_s"]
+            atomic_torch_save(state, out / "best.pt")
+        with open(out / "log.jsonl", "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        log(
+            f"epoch {epoch + 1}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d {val['add_s']:.3f} "
+            f"(median err {val['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s"
+        )
+    return TrainResult(out, history, best, time.time() - t_start)
+
+
+def _bar(it, enabled: bool, desc: str):
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, desc=desc, leave=False, dynamic_ncols=True)
+
+
+__all__ = [
+    "CHECKPOINT_FORMAT", "LR_SCHEDULES", "TrainConfig", "TrainResult", "add_s_errors", "atomic_torch_save",
+    "load_checkpoint", "load_model", "resolve_device", "split_scenes", "to_device", "train", "validate",
+]
