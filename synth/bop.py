@@ -199,6 +199,17 @@ class GTInfo:
     px_count_visib: int
     visib_fract: float
 
+    def to_bop(self) -> dict:
+        """JSON-ready dict with bop_toolkit's keys (one entry of ``scene_gt_info.json``)."""
+        return {
+            "bbox_obj": [int(x) for x in self.bbox_obj],
+            "bbox_visib": [int(x) for x in self.bbox_visib],
+            "px_count_all": int(self.px_count_all),
+            "px_count_valid": int(self.px_count_valid),
+            "px_count_visib": int(self.px_count_visib),
+            "visib_fract": float(self.visib_fract),
+        }
+
 
 @dataclass(frozen=True)
 class ModelInfo:
@@ -330,20 +341,7 @@ def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
 
 def scene_gt_info_json(info: dict[int, list[GTInfo]]) -> dict:
     """Inverse of :func:`load_scene_gt_info`."""
-    return {
-        str(im_id): [
-            {
-                "bbox_obj": [int(x) for x in g.bbox_obj],
-                "bbox_visib": [int(x) for x in g.bbox_visib],
-                "px_count_all": int(g.px_count_all),
-                "px_count_valid": int(g.px_count_valid),
-                "px_count_visib": int(g.px_count_visib),
-                "visib_fract": float(g.visib_fract),
-            }
-            for g in lst
-        ]
-        for im_id, lst in sorted(info.items())
-    }
+    return {str(im_id): [g.to_bop() for g in lst] for im_id, lst in sorted(info.items())}
 
 
 def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.bop import GTInfo as GtInfo  # the one scene_gt_info record (reader and writer)
 from synth.geometry import pixel_rays
 
 DEFAULT_DELTA_M = 0.015
@@ -35,29 +36,6 @@ DEFAULT_DELTA_M = 0.015
 
 VISIB_MODES = ("bop18", "bop19")
 NO_BBOX = (-1, -1, -1, -1)
-
-
-@dataclass(frozen=True)
-class GtInfo:
-    """One object's entry of BOP ``scene_gt_info.json`` (pixel counts, boxes ``[x, y, w, h]``)."""
-
-    px_count_all: int
-    px_count_valid: int
-    px_count_visib: int
-    visib_fract: float
-    bbox_obj: tuple[int, int, int, int]
-    bbox_visib: tuple[int, int, int, int]
-
-    def to_bop(self) -> dict:
-        """JSON-ready dict with bop_toolkit's keys."""
-        return {
-            "bbox_obj": [int(v) for v in self.bbox_obj],
-            "bbox_visib": [int(v) for v in self.bbox_visib],
-            "px_count_all": int(self.px_count_all),
-            "px_count_valid": int(self.px_count_valid),
-            "px_count_visib": int(self.px_count_visib),
-            "visib_fract": float(self.visib_fract),
-        }
 
 
 @dataclass(frozen=True)
@@ -175,7 +153,14 @@ def object_visibility(
             bbox_obj = (x0, y0, x1 - x0, y1 - y0)
         ys, xs = np.nonzero(visib)
         bbox_visib = calc_2d_bbox(xs, ys)
-    info = GtInfo(n_all, n_valid, n_visib, n_visib / n_all if n_all > 0 else 0.0, bbox_obj, bbox_visib)
+    info = GtInfo(
+        bbox_obj=bbox_obj,
+        bbox_visib=bbox_visib,
+        px_count_all=n_all,
+        px_count_valid=n_valid,
+        px_count_visib=n_visib,
+        visib_fract=n_visib / n_all if n_all > 0 else 0.0,
+    )
     return ObjectVisibility(info, mask, visib)
 
 
