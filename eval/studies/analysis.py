@@ -1,0 +1,129 @@
+"""Study analysis: metric vs factor value per model, paired drops against a reference value, claim checks."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from eval.studies.scores import METRIC_TITLES, ScoreTable
+from eval.studies.stats import (
+    DEFAULT_CI,
+    DEFAULT_N_BOOT,
+    Estimate,
+    claim_holds,
+    drop_detected,
+    scene_bootstrap_mean,
+)
+
+RESULTS_FORMAT = "s2r-study-results/1"
+CLAIM_RULE = (
+    "the claim 'no drop larger than X' holds iff the upper bound of the {ci:.0%} bootstrap interval (over scenes) "
+    "of the paired drop is <= X; a drop is detected iff the interval's lower bound is > 0"
+)
+
+
+def _values_in_order(table: ScoreTable) -> list[str]:
+    order: dict[str, int] = {}
+    for v, i in zip(table.value, table.index, strict=True):
+        order.setdefault(str(v), int(i))
+    return sorted(order, key=lambda v: (order[v], v))
+
+
+def paired_drop(
+    table: ScoreTable,
+    model: str,
+    value: str,
+    reference: str,
+    metric: str = "add_s",
+    rng: np.random.Generator | None = None,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci: float = DEFAULT_CI,
+    **metric_kw,
+) -> Estimate:
+    """Paired drop ``score(reference) - score(value)`` of ``model`` over instances scored under both.
+
+    Instances pair by ``(scene_id, view, gt_index)``; the interval resamples scenes.
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    correct = table.correct(metric, **metric_kw).astype(np.float64)
+    m = table.model == model
+
+    def keyed(v: str) -> dict[tuple[int, int, int], float]:
+        sel = np.nonzero(m & (table.value == v))[0]
+        return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
+
+    ref, val = keyed(reference), keyed(value)
+    keys = sorted(set(ref) & set(val))
+    d = np.array([ref[k] - val[k] for k in keys], dtype=np.float64)
+    scenes = np.array([k[0] for k in keys], dtype=np.int64)
+    return scene_bootstrap_mean(d, scenes, rng, n_boot, ci)
+
+
+def analyse(
+    table: ScoreTable,
+    factor: str,
+    reference: str | None = None,
+    metric: str = "add_s",
+    max_drop: float = 0.05,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci: float = DEFAULT_CI,
+    seed: int = 0,
+    values: Sequence[str] | None = None,
+    **metric_kw,
+) -> dict:
+    """Per model: the metric at every factor value and the paired drop against ``reference``.
+
+    Parameters
+    ----------
+    table : per-instance scores (:func:`eval.studies.scores.score_study`).
+    factor : name of the varied factor (for the report).
+    reference : the value drops are measured against (default: the first value of the sweep), e.g. the
+        training camera.
+    metric : ``add_s`` (ADD(-S) < 10 % of the diameter) or ``nm`` (n°m cm; ``deg``/``cm`` keywords).
+    max_drop : X of the claim "no drop larger than X", as a fraction of instances (0.05 = 5 points).
+    n_boot, ci, seed : bootstrap resamples, interval coverage, seed of the resampling generator.
+
+    Returns
+    -------
+    dict, JSON-ready (``results.json``): ``factor``, ``metric``, ``reference``, ``values``, ``claim`` and
+    ``models: {name: {per_value: {v: Estimate}, paired: {v: Estimate + detected, claim_holds}, claim_holds}}``.
+    """
+    values = list(values) if values is not None else _values_in_order(table)
+    if not values:
+        raise ValueError("the study has no scored instances (no frames, or no valid GT instances)")
+    reference = values[0] if reference is None else str(reference)
+    if reference not in values:
+        raise ValueError(f"reference value {reference!r} is not among the factor values {values}")
+    if max_drop < 0:
+        raise ValueError(f"max_drop must be >= 0, got {max_drop}")
+    correct = table.correct(metric, **metric_kw).astype(np.float64)
+    models_out = {}
+    for name in sorted({str(m) for m in table.model}, key=lambda s: list(table.model).index(s)):
+        per_value, paired = {}, {}
+        for v in values:
+            sel = (table.model == name) & (table.value == v)
+            rng = np.random.default_rng(seed)
+            per_value[v] = scene_bootstrap_mean(correct[sel], table.scene_id[sel], rng, n_boot, ci).to_dict()
+            if v == reference:
+                continue
+            d = paired_drop(table, name, v, reference, metric, np.random.default_rng(seed), n_boot, ci, **metric_kw)
+            paired[v] = {**d.to_dict(), "detected": drop_detected(d), "claim_holds": claim_holds(d, max_drop)}
+        models_out[name] = {
+            "per_value": per_value,
+            "paired": paired,
+            "claim_holds": all(p["claim_holds"] for p in paired.values()),
+            "drop_detected": any(p["detected"] for p in paired.values()),
+        }
+    return {
+        "format": RESULTS_FORMAT,
+        "factor": factor,
+        "metric": metric,
+        "metric_title": METRIC_TITLES.get(metric, metric),
+        "metric_params": dict(metric_kw),
+        "reference": reference,
+        "values": values,
+        "claim": {"max_drop": max_drop, "rule": CLAIM_RULE.format(ci=ci)},
+        "bootstrap": {"n_boot": n_boot, "ci": ci, "seed": seed, "unit": "scene"},
+        "models": models_out,
+    }
