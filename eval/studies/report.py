@@ -1,0 +1,323 @@
+"""Study reports: ``results.json``, ``report.md`` and a self-contained ``report.html``.
+
+The HTML page carries everything inline (CSS in a ``<style>`` element, plots as base64 PNG and the
+contact sheet as base64 JPEG ``data:`` URIs), so it opens from a file, an e-mail attachment or a CI
+artifact with no network access and nothing beside it. The same plots are also written as PNG files
+next to it for reuse.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+import os
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from eval.results import PoseEstimate
+from eval.studies.conditions import FrameCondition
+from eval.studies.drawing import EST_COLORS, GT_COLOR, box_corners, draw_box, fit_width, grid, label
+from synth.bop import BopDataset, atomic_write_bytes
+
+
+def _clean(x):
+    """JSON-ready copy: numpy scalars/arrays to Python, NaN/inf to null."""
+    if isinstance(x, Mapping):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _clean(x.tolist())
+    if isinstance(x, bool | np.bool_):
+        return bool(x)
+    if isinstance(x, int | np.integer):
+        return int(x)
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(float(x)) else None
+    return x
+
+
+def write_results_json(path: str | os.PathLike, results: Mapping) -> Path:
+    """Write ``results`` (from :func:`eval.studies.analysis.analyse`) as JSON, atomically."""
+    path = Path(path)
+    atomic_write_bytes(path, (json.dumps(_clean(results), indent=1) + "\n").encode())
+    return path
+
+
+# ---------------------------------------------------------------- plots
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    _pyplot().close(fig)
+    return buf.getvalue()
+
+
+def _offsets(n: int, width: float = 0.25) -> np.ndarray:
+    return np.linspace(-width / 2, width / 2, n) if n > 1 else np.zeros(1)
+
+
+def plot_metric(results: Mapping, dpi: int = 90) -> bytes:
+    """PNG: metric (with its bootstrap interval) vs factor value, one series per model."""
+    plt = _pyplot()
+    values, models = results["values"], results["models"]
+    fig, ax = plt.subplots(figsize=(6.0, 3.6), dpi=dpi)
+    x = np.arange(len(values), dtype=np.float64)
+    for off, (name, m) in zip(_offsets(len(models)), models.items(), strict=True):
+        pv = [m["per_value"][v] for v in values]
+        y = np.array([p["mean"] for p in pv], dtype=np.float64) * 100
+        lo = np.array([p["lo"] for p in pv], dtype=np.float64) * 100
+        hi = np.array([p["hi"] for p in pv], dtype=np.float64) * 100
+        ax.errorbar(x + off, y, yerr=[y - lo, hi - y], marker="o", ms=4, capsize=3, label=name)
+    ax.set_xticks(x, values, rotation=20 if max(len(v) for v in values) > 8 else 0, fontsize=8)
+    ax.set_xlim(-0.5, len(values) - 0.5)
+    ax.set_xlabel(results["factor"])
+    ax.set_ylabel(f"{results['metric_title'].split(' (')[0]} (%)")
+    ax.set_ylim(-3, 103)
+    ax.set_title(f"{results['factor']} study: {results['metric_title']}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+def plot_drop(results: Mapping, dpi: int = 90) -> bytes:
+    """PNG: paired drop vs the reference value (with interval) per model, and the claim threshold X."""
+    plt = _pyplot()
+    values = [v for v in results["values"] if v != results["reference"]]
+    models = results["models"]
+    fig, ax = plt.subplots(figsize=(6.0, 3.6), dpi=dpi)
+    x = np.arange(len(values), dtype=np.float64)
+    for off, (name, m) in zip(_offsets(len(models)), models.items(), strict=True):
+        pd = [m["paired"][v] for v in values]
+        y = np.array([p["mean"] for p in pd], dtype=np.float64) * 100
+        lo = np.array([p["lo"] for p in pd], dtype=np.float64) * 100
+        hi = np.array([p["hi"] for p in pd], dtype=np.float64) * 100
+        ax.errorbar(x + off, y, yerr=[y - lo, hi - y], marker="s", ms=4, capsize=3, ls="none", label=name)
+    X = results["claim"]["max_drop"] * 100
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.axhline(X, color="tab:red", ls="--", lw=1.0, label=f"claim: no drop > {X:g} pts")
+    ax.set_xticks(x, values, rotation=20 if values and max(len(v) for v in values) > 8 else 0, fontsize=8)
+    ax.set_xlim(-0.5, len(values) - 0.5)
+    ax.set_xlabel(f"{results['factor']} (paired against {results['reference']})")
+    ax.set_ylabel("drop (percentage points)")
+    ax.set_title(f"paired drop of {results['metric_title'].split(' (')[0]} vs {results['reference']}", fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return _png(fig)
+
+
+# ---------------------------------------------------------------- contact sheet
+
+
+def contact_sheet(
+    conditions: Sequence[FrameCondition],
+    predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]],
+    max_scenes: int = 1,
+    tile_width: int = 220,
+) -> np.ndarray:
+    """(H, W, 3) uint8 RGB: one column per factor value, one row per (scene, model).
+
+    Each tile is the frame's RGB with ground-truth 3D boxes (green) and the model's estimates (one colour
+    per model) drawn over it; the first view of the first ``max_scenes`` scenes are shown.
+    """
+    by_key: dict[tuple[int, int], dict[int, FrameCondition]] = {}
+    for c in conditions:
+        by_key.setdefault((c.scene_id, c.view), {}).setdefault(c.index, c)
+    keys = sorted(by_key)
+    scenes = sorted({k[0] for k in keys})[:max_scenes]
+    keys = [min(k for k in keys if k[0] == s) for s in scenes]
+    est_index: dict[tuple[str, str, int, int], list[PoseEstimate]] = {}
+    for name, per_ds in predictions.items():
+        for root, ests in per_ds.items():
+            r = str(Path(root).resolve())
+            for e in ests:
+                est_index.setdefault((name, r, e.scene_id, e.im_id), []).append(e)
+    datasets: dict[str, tuple[BopDataset, dict]] = {}
+    rows = []
+    for key in keys:
+        conds = [by_key[key][i] for i in sorted(by_key[key])]
+        for mi, name in enumerate(predictions):
+            row = []
+            for c in conds:
+                r = str(Path(c.root).resolve())
+                if r not in datasets:
+                    ds = BopDataset(r)
+                    datasets[r] = (ds, ds.models_info())
+                ds, infos = datasets[r]
+                scene = ds.scene(c.split, c.scene_id)
+                img = np.ascontiguousarray(scene.rgb(c.im_id)[..., :3])
+                if img.ndim == 2:
+                    img = np.repeat(img[..., None], 3, axis=2)
+                K = scene.camera[c.im_id].K
+                for gt in scene.gt.get(c.im_id, []):
+                    info = infos.get(gt.obj_id)
+                    if info is not None:
+                        draw_box(img, box_corners(info.min_xyz, info.size_xyz), gt.R, gt.t, K, GT_COLOR)
+                for e in est_index.get((name, r, c.scene_id, c.im_id), []):
+                    info = infos.get(e.obj_id)
+                    if info is not None:
+                        draw_box(img, box_corners(info.min_xyz, info.size_xyz), e.R, e.t, K,
+                                 EST_COLORS[mi % len(EST_COLORS)])
+                row.append(label(fit_width(img, tile_width), f"{name} | {c.value} | s{c.scene_id}", scale=0.33))
+            rows.append(row)
+    return grid(rows)
+
+
+def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 85) -> bytes:
+    """Encode an (H, W, 3) uint8 RGB image as PNG or JPEG bytes."""
+    bgr = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR)
+    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
+    ok, buf = cv2.imencode("." + fmt, bgr, params)
+    if not ok:
+        raise ValueError(f"could not encode image as {fmt}")
+    return buf.tobytes()
+
+
+# ---------------------------------------------------------------- text
+
+
+def _pct(x) -> str:
+    return "n/a" if x is None or not math.isfinite(float(x)) else f"{100 * float(x):.1f}"
+
+
+def _interval(e: Mapping) -> str:
+    return f"{_pct(e['mean'])} [{_pct(e['lo'])}, {_pct(e['hi'])}]"
+
+
+def summary_lines(results: Mapping) -> list[str]:
+    """One sentence per model: does the claim hold, and where is a drop detected."""
+    X = 100 * results["claim"]["max_drop"]
+    out = []
+    for name, m in results["models"].items():
+        det = [v for v, p in m["paired"].items() if p["detected"]]
+        fails = [v for v, p in m["paired"].items() if not p["claim_holds"]]
+        claim = "holds" if m["claim_holds"] else f"does not hold (at {', '.join(fails)})"
+        drops = f"drop detected at {', '.join(det)}" if det else "no drop detected"
+        out.append(f"{name}: '{results['metric_title'].split(' (')[0]} drops by no more than {X:g} points "
+                   f"vs {results['reference']}' {claim}; {drops}.")
+    return out
+
+
+def _table_rows(results: Mapping, name: str) -> list[list[str]]:
+    m = results["models"][name]
+    rows = []
+    for v in results["values"]:
+        pv = m["per_value"][v]
+        if v == results["reference"]:
+            rows.append([v + " (reference)", _interval(pv), str(pv["n"]), str(pv["n_scenes"]), "-", "-", "-"])
+            continue
+        p = m["paired"][v]
+        rows.append([v, _interval(pv), str(pv["n"]), str(pv["n_scenes"]), _interval(p) + f" (n={p['n']})",
+                     "yes" if p["detected"] else "no", "holds" if p["claim_holds"] else "fails"])
+    return rows
+
+
+HEADERS = ["value", "metric % [CI]", "instances", "scenes", "paired drop pts [CI]", "drop detected", "claim"]
+
+
+def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequence[str] = ()) -> str:
+    """``report.md``: summary, the claim rule, one table per model, notes and links to the PNG files."""
+    X = 100 * results["claim"]["max_drop"]
+    lines = [f"# {results['factor']} study", "", f"Metric: {results['metric_title']}. Reference value: "
+             f"`{results['reference']}`. Claim: no drop larger than {X:g} percentage points.", ""]
+    lines += [f"- {s}" for s in summary_lines(results)]
+    lines += ["", f"Rule: {results['claim']['rule']}.", ""]
+    for name in results["models"]:
+        lines += [f"## {name}", "", "| " + " | ".join(HEADERS) + " |", "|" + "---|" * len(HEADERS)]
+        lines += ["| " + " | ".join(r) + " |" for r in _table_rows(results, name)]
+        lines.append("")
+    lines += [f"![{Path(p).stem}]({p})" for p in images]
+    if notes:
+        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+    return "\n".join(lines) + "\n"
+
+
+CSS = """
+body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px;color:#222;max-width:1100px}
+table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:4px 8px;font-size:13px}
+th{background:#f2f2f2}td.ok{color:#176c17}td.bad{color:#b01515;font-weight:600}
+img{max-width:100%;border:1px solid #ddd;margin:6px 0}.note{color:#555;font-size:13px}
+"""
+
+
+def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes: Sequence[str] = ()) -> str:
+    """Self-contained ``report.html``; ``images`` is ``{caption: (mime type, bytes)}`` embedded as data: URIs."""
+    e = html.escape
+    X = 100 * results["claim"]["max_drop"]
+    parts = [
+        "<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'>",
+        f"<title>{e(results['factor'])} study</title><style>{CSS}</style></head><body>",
+        f"<h1>{e(results['factor'])} study</h1>",
+        f"<p>Metric: {e(results['metric_title'])}. Reference value: <code>{e(results['reference'])}</code>. "
+        f"Claim: no drop larger than {X:g} percentage points.</p><ul>",
+    ]
+    parts += [f"<li>{e(s)}</li>" for s in summary_lines(results)]
+    parts += ["</ul>", f"<p class='note'>Rule: {e(results['claim']['rule'])}. Bootstrap: "
+              f"{results['bootstrap']['n_boot']} resamples of scenes, seed {results['bootstrap']['seed']}.</p>"]
+    for name in results["models"]:
+        parts.append(f"<h2>{e(name)}</h2><table><tr>" + "".join(f"<th>{e(h)}</th>" for h in HEADERS) + "</tr>")
+        for r in _table_rows(results, name):
+            cls = {"holds": "ok", "fails": "bad"}
+            cells = "".join(f"<td class='{cls.get(c, '')}'>{e(c)}</td>" for c in r)
+            parts.append(f"<tr>{cells}</tr>")
+        parts.append("</table>")
+    for caption, (mime, data) in images.items():
+        b64 = base64.b64encode(data).decode("ascii")
+        parts.append(f"<h3>{e(caption)}</h3><img alt='{e(caption)}' src='data:{mime};base64,{b64}'>")
+    if notes:
+        parts.append("<h2>Notes</h2><ul>" + "".join(f"<li class='note'>{e(n)}</li>" for n in notes) + "</ul>")
+    parts.append("</body></html>")
+    return "\n".join(parts) + "\n"
+
+
+def write_report(
+    out_dir: str | os.PathLike,
+    results: Mapping,
+    conditions: Sequence[FrameCondition] | None = None,
+    predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]] | None = None,
+    notes: Sequence[str] = (),
+    max_scenes: int = 1,
+) -> dict[str, Path]:
+    """Write ``results.json``, ``report.md``, ``report.html`` and the plot PNGs into ``out_dir``.
+
+    With ``conditions`` and ``predictions`` a contact sheet of example frames is added.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {"results": write_results_json(out / "results.json", results)}
+    metric_png, drop_png = plot_metric(results), plot_drop(results)
+    atomic_write_bytes(out / "plot_metric.png", metric_png)
+    atomic_write_bytes(out / "plot_drop.png", drop_png)
+    paths.update(plot_metric=out / "plot_metric.png", plot_drop=out / "plot_drop.png")
+    images = {
+        f"{results['metric_title']} vs {results['factor']} (bootstrap interval over scenes)": ("image/png", metric_png),
+        f"paired drop vs {results['reference']}": ("image/png", drop_png),
+    }
+    if conditions and predictions:
+        sheet = encode_image(contact_sheet(conditions, predictions, max_scenes=max_scenes), "jpg")
+        atomic_write_bytes(out / "contact_sheet.jpg", sheet)
+        paths["contact_sheet"] = out / "contact_sheet.jpg"
+        images["example frames: ground truth (green) and estimates (one colour per model)"] = ("image/jpeg", sheet)
+    md = render_markdown(results, notes, [p.name for k, p in paths.items() if k != "results"])
+    atomic_write_bytes(out / "report.md", md.encode())
+    atomic_write_bytes(out / "report.html", render_html(results, images, notes).encode())
+    paths.update(markdown=out / "report.md", html=out / "report.html")
+    return paths
