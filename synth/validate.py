@@ -1,0 +1,835 @@
+"""``s2r validate DATASET``: check a BOP dataset (ours or anyone's) and list every problem found.
+
+:func:`validate_dataset` is pure (it reads, never writes) and returns :class:`Problem` records; the CLI
+prints them with the file and frame and exits 1 when any is an error. Checks:
+
+- **files**: ``models/models_info.json`` and one ``obj_XXXXXX.ply`` per object; per scene
+  ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json`` with the same frame ids; per frame an
+  ``rgb/`` (or ``gray/``) image; depth and masks (see *completeness*); leftover temporary files.
+- **JSON fields and types**: ``cam_K`` (finite, fx, fy > 0, principal point inside the image),
+  ``depth_scale`` > 0, ``width``/``height``; ``obj_id`` known to ``models_info.json``, ``cam_R_m2c`` a
+  rotation, ``cam_t_m2c`` finite; gt_info counts and boxes, ``visib_fract`` in [0, 1] equal to
+  ``px_count_visib / px_count_all``; ``models_info`` diameters and sizes (in mm).
+- **images** (every frame, header only): PNG/JPEG complete (no truncation), size equal to
+  ``width``/``height`` of ``scene_camera.json`` when given, otherwise the same for all modalities of a
+  frame; depth a 16-bit single-channel PNG, masks 8-bit single-channel.
+- **poses**: in front of the camera (``t_z > 0``); translation plausible in millimetres (``|t|`` below
+  half the object's diameter means the camera sits inside the object: almost always a pose written in
+  metres; above 100 m likely micrometres).
+- **content** (on a sample of frames, decoded): masks binary 0/255; ``mask_visib`` inside ``mask``;
+  ``mask_visib`` pixel count equal to ``px_count_visib``; the measured depth on the visible mask lies
+  at the object's depth (median within one diameter of ``t_z``; only pixels with a measurement count,
+  so real data whose masks cover holes in the depth pass); depth not empty.
+- **rendered** (sample, models from ``models/``, :class:`synth.render.Renderer`): each ``mask/`` equals
+  the model's silhouette at its GT pose (IoU; a mask that matches another instance better is reported
+  as swapped), and ``px_count_all``/``visib_fract`` recomputed with
+  :func:`synth.visibility.frame_visibility` (bop19, delta from our manifest, else 15 mm) on the frame's
+  depth match ``scene_gt_info.json``.
+
+Completeness: a dataset with a sim2real-pose ``manifest.json`` (or ``strict=True``) must have depth,
+``mask/`` and ``mask_visib/`` for every frame and instance, and every scene the manifest lists as
+complete. Other datasets are often slices or subsets (the real LM-O slice has depth for 1 of 24
+frames, and no masks), so there a missing depth or mask file is a *warning* (one per scene and
+modality) and the checks that need it run on the frames that have it; a missing rgb/gray image is
+always an error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import struct
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+ERROR, WARNING = "error", "warning"
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+PNG_IEND = b"IEND\xaeB`\x82"
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")
+DEFAULT_SAMPLE = 50
+DEFAULT_DELTA_MM = 15.0
+MAX_TRANSLATION_MM = 1e5  # 100 m
+ROT_TOL = 1e-2  # real BOP annotations (LM-O) are orthonormal to only ~2e-3
+VISIB_FRACT_TOL = 0.03
+VISIB_FRACT_TOL_DEFAULT = VISIB_FRACT_TOL
+SILHOUETTE_MIN_IOU = 0.9
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One finding.
+
+    Attributes:
+        file: path relative to the dataset root (``"."`` for the root itself).
+        frame: image id it concerns, or None.
+        check: short category, e.g. ``missing-file``, ``truncated-image``, ``pose-units``.
+        message: what is wrong, with the values, and where possible what to do.
+        level: ``"error"`` or ``"warning"`` (warnings do not fail validation).
+    """
+
+    file: str
+    frame: int | None
+    check: str
+    message: str
+    level: str = ERROR
+
+    def __str__(self) -> str:
+        where = self.file if self.frame is None else f"{self.file} [frame {self.frame}]"
+        return f"{self.level.upper()} {where}: {self.check}: {self.message}"
+
+
+class _Collector:
+    def __init__(self, root: Path) -> None:
+        self.root = root
+        self.problems: list[Problem] = []
+
+    def rel(self, p: Path) -> str:
+        try:
+            return p.relative_to(self.root).as_posix() or "."
+        except ValueError:
+            return str(p)
+
+    def add(self, path: Path, frame: int | None, check: str, message: str, level: str = ERROR) -> None:
+        self.problems.append(Problem(self.rel(path), frame, check, message, level))
+
+
+# ------------------------------------------------------------------ image headers
+
+
+@dataclass(frozen=True)
+class _ImageHeader:
+    width: int
+    height: int
+    channels: int
+    bit_depth: int
+
+
+def _image_header(path: Path) -> tuple[_ImageHeader | None, str | None]:
+    """(header, None) for a complete image, (None, reason) when truncated, corrupt or unreadable."""
+    try:
+        data_len = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(33)
+            f.seek(max(0, data_len - 12))
+            tail = f.read()
+    except OSError as e:
+        return None, f"unreadable ({e})"
+    suffix = path.suffix.lower()
+    if suffix == ".png":
+        if len(head) < 33 or not head.startswith(PNG_SIGNATURE) or head[12:16] != b"IHDR":
+            return None, "not a PNG file (bad signature or header)"
+        if not tail.endswith(PNG_IEND):
+            return None, f"truncated PNG ({data_len} bytes, no IEND chunk at the end)"
+        w, h, bit_depth, color_type = struct.unpack(">IIBB", head[16:26])
+        channels = {0: 1, 2: 3, 3: 1, 4: 2, 6: 4}.get(color_type, 0)
+        return _ImageHeader(w, h, channels, bit_depth), None
+    if suffix in (".jpg", ".jpeg"):
+        if not head.startswith(b"\xff\xd8"):
+            return None, "not a JPEG file"
+        if not tail.rstrip(b"\x00").endswith(b"\xff\xd9"):
+            return None, f"truncated JPEG ({data_len} bytes, no end-of-image marker)"
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            w, h = im.size
+            channels = len(im.getbands())
+            bit_depth = 16 if im.mode.startswith("I;16") or im.mode == "I" else 8
+    except Exception as e:  # PIL raises many types for corrupt files
+        return None, f"could not read image header ({type(e).__name__}: {e})"
+    return _ImageHeader(w, h, channels, bit_depth), None
+
+
+def _find_image(folder: Path, im_id: int) -> Path | None:
+    for ext in IMAGE_EXTS:
+        p = folder / f"{im_id:06d}{ext}"
+        if p.exists():
+            return p
+    return None
+
+
+# ------------------------------------------------------------------ JSON field checks
+
+
+def _numbers(v: object, n: int) -> np.ndarray | None:
+    """(n,) float64 when ``v`` is a list of n finite numbers (not bools), else None."""
+    if not isinstance(v, list) or len(v) != n:
+        return None
+    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
+        return None
+    a = np.asarray(v, dtype=np.float64)
+    return a if np.isfinite(a).all() else None
+
+
+def _is_int(v: object) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _load_json(c: _Collector, path: Path, required: bool = True) -> object | None:
+    if not path.is_file():
+        if required:
+            c.add(path, None, "missing-file", "required BOP file is missing")
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        c.add(path, None, "bad-json", f"not valid JSON ({e})")
+    except OSError as e:
+        c.add(path, None, "unreadable", str(e))
+    return None
+
+
+def _frame_dict(c: _Collector, path: Path, raw: object) -> dict[int, object] | None:
+    if raw is None:
+        return None
+    if not isinstance(raw, dict):
+        c.add(path, None, "bad-json", f"top level must be an object keyed by image id, got {type(raw).__name__}")
+        return None
+    out = {}
+    for k, v in raw.items():
+        if not str(k).isdigit():
+            c.add(path, None, "bad-field", f"key {k!r} is not an image id (non-negative integer)")
+            continue
+        out[int(k)] = v
+    return dict(sorted(out.items()))
+
+
+@dataclass
+class _Model:
+    diameter_mm: float
+    min_xyz_mm: np.ndarray
+    size_xyz_mm: np.ndarray
+
+
+def _check_models(c: _Collector, root: Path) -> dict[int, _Model]:
+    mdir = root / "models"
+    info_path = mdir / "models_info.json"
+    raw = _load_json(c, info_path)
+    models: dict[int, _Model] = {}
+    if raw is None:
+        return models
+    if not isinstance(raw, dict) or not raw:
+        c.add(info_path, None, "bad-json", "must be a non-empty object keyed by obj_id")
+        return models
+    for k, e in raw.items():
+        where = f"object {k}"
+        if not str(k).isdigit():
+            c.add(info_path, None, "bad-field", f"key {k!r} is not an obj_id (positive integer)")
+            continue
+        if not isinstance(e, dict):
+            c.add(info_path, None, "bad-field", f"{where}: entry must be an object")
+            continue
+        keys = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
+        missing = [f for f in keys if f not in e]
+        if missing:
+            c.add(info_path, None, "bad-field", f"{where}: missing {missing}")
+            continue
+        vals = _numbers([e[f] for f in keys], len(keys))
+        if vals is None:
+            c.add(info_path, None, "bad-field", f"{where}: {list(keys)} must be finite numbers")
+            continue
+        diameter = float(vals[0])
+        if diameter <= 0 or (vals[4:] < 0).any():
+            c.add(info_path, None, "bad-field", f"{where}: diameter {diameter} and sizes must be positive")
+            continue
+        if diameter < 1.0:
+            c.add(info_path, None, "model-units",
+                  f"{where}: diameter {diameter} mm is below 1 mm; models_info (and the PLY) look like metres, "
+                  "BOP uses millimetres")
+        elif diameter > 1e4:
+            c.add(info_path, None, "model-units", f"{where}: diameter {diameter} mm is above 10 m; wrong unit?")
+        if diameter + 1e-6 < float(np.linalg.norm(vals[4:])) * 0.5:
+            c.add(info_path, None, "bad-field",
+                  f"{where}: diameter {diameter} mm is smaller than half its box diagonal "
+                  f"{float(np.linalg.norm(vals[4:])):.3f} mm")
+        for f in ("symmetries_discrete", "symmetries_continuous"):
+            if f in e and not isinstance(e[f], list):
+                c.add(info_path, None, "bad-field", f"{where}: {f} must be a list")
+        ply = mdir / f"obj_{int(k):06d}.ply"
+        if not ply.is_file():
+            c.add(ply, None, "missing-file", f"model of object {k} listed in models_info.json is missing")
+        models[int(k)] = _Model(diameter, vals[1:4].copy(), vals[4:].copy())
+    return models
+
+
+def _check_camera(c: _Collector, path: Path, im_id: int, e: object) -> dict | None:
+    """Parsed camera {K, depth_scale, width, height} or None when unusable."""
+    if not isinstance(e, dict):
+        c.add(path, im_id, "bad-field", "entry must be an object")
+        return None
+    if "cam_K" not in e:
+        c.add(path, im_id, "bad-field", "missing 'cam_K'")
+        return None
+    K = _numbers(e["cam_K"], 9)
+    if K is None:
+        c.add(path, im_id, "bad-field", f"cam_K must be 9 finite numbers, got {e['cam_K']!r}")
+        return None
+    K = K.reshape(3, 3)
+    ok = True
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        c.add(path, im_id, "bad-intrinsics", f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
+        ok = False
+    if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
+        c.add(path, im_id, "bad-intrinsics",
+              f"cam_K must be upper-triangular with last row [0, 0, 1], got {K.tolist()}")
+        ok = False
+    depth_scale = e.get("depth_scale", 1.0)
+    if not isinstance(depth_scale, (int, float)) or isinstance(depth_scale, bool) or not (
+        math.isfinite(depth_scale) and depth_scale > 0
+    ):
+        c.add(path, im_id, "bad-field", f"depth_scale must be a positive number, got {depth_scale!r}")
+        depth_scale = None
+    width = height = None
+    if "width" in e or "height" in e:
+        width, height = e.get("width"), e.get("height")
+        if not (_is_int(width) and _is_int(height) and width > 0 and height > 0):
+            c.add(path, im_id, "bad-field", f"width/height must be positive integers, got {width!r}/{height!r}")
+            width = height = None
+    for f, n in (("cam_R_w2c", 9), ("cam_t_w2c", 3)):
+        if f in e and _numbers(e[f], n) is None:
+            c.add(path, im_id, "bad-field", f"{f} must be {n} finite numbers")
+    if width is not None and not (0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height):
+        c.add(path, im_id, "bad-intrinsics",
+              f"principal point ({K[0, 2]}, {K[1, 2]}) lies outside the {width}x{height} image")
+        ok = False
+    return {"K": K, "depth_scale": depth_scale, "width": width, "height": height, "ok": ok}
+
+
+def _check_gt(c: _Collector, path: Path, im_id: int, lst: object, models: dict[int, _Model]) -> list[dict] | None:
+    if not isinstance(lst, list):
+        c.add(path, im_id, "bad-field", "entry must be a list of instances")
+        return None
+    out = []
+    for i, e in enumerate(lst):
+        rec = {"obj_id": None, "R": None, "t_mm": None}
+        out.append(rec)
+        if not isinstance(e, dict):
+            c.add(path, im_id, "bad-field", f"instance {i}: must be an object")
+            continue
+        missing = [f for f in ("obj_id", "cam_R_m2c", "cam_t_m2c") if f not in e]
+        if missing:
+            c.add(path, im_id, "bad-field", f"instance {i}: missing {missing}")
+            continue
+        if not _is_int(e["obj_id"]):
+            c.add(path, im_id, "bad-field", f"instance {i}: obj_id must be an integer, got {e['obj_id']!r}")
+        elif models and e["obj_id"] not in models:
+            c.add(path, im_id, "unknown-object",
+                  f"instance {i}: obj_id {e['obj_id']} is not in models/models_info.json ({sorted(models)})")
+        else:
+            rec["obj_id"] = e["obj_id"]
+        R = _numbers(e["cam_R_m2c"], 9)
+        if R is None:
+            c.add(path, im_id, "bad-field", f"instance {i}: cam_R_m2c must be 9 finite numbers")
+        else:
+            R = R.reshape(3, 3)
+            err = float(np.abs(R @ R.T - np.eye(3)).max())
+            if err > ROT_TOL or np.linalg.det(R) < 0:
+                c.add(path, im_id, "bad-rotation", f"instance {i}: cam_R_m2c is not a rotation "
+                      f"(|R R^T - I| = {err:.2g}, det {np.linalg.det(R):.3f})")
+            else:
+                rec["R"] = R
+        t = _numbers(e["cam_t_m2c"], 3)
+        if t is None:
+            c.add(path, im_id, "bad-field", f"instance {i}: cam_t_m2c must be 3 finite numbers")
+        else:
+            if _check_translation(c, path, im_id, i, rec["obj_id"], t, models):
+                rec["t_mm"] = t  # only plausible translations go on to the image checks
+    return out
+
+
+def _check_translation(c, path, im_id, i, obj_id, t, models) -> bool:
+    """True when the translation is plausible (in front of the camera, millimetres)."""
+    norm = float(np.linalg.norm(t))
+    if t[2] <= 0:
+        c.add(path, im_id, "pose-behind-camera",
+              f"instance {i} (obj {obj_id}): t_z = {t[2]:.4g} mm <= 0 puts the model behind the camera")
+        return False
+    m = models.get(obj_id) if obj_id is not None else None
+    if m is not None and norm < 0.5 * m.diameter_mm:
+        c.add(path, im_id, "pose-units",
+              f"instance {i} (obj {obj_id}): |cam_t_m2c| = {norm:.4g} mm is less than the object's radius "
+              f"({0.5 * m.diameter_mm:.4g} mm): the camera would be inside the object; translation in metres "
+              "instead of millimetres?")
+        return False
+    if norm > MAX_TRANSLATION_MM:
+        c.add(path, im_id, "pose-units",
+              f"instance {i} (obj {obj_id}): |cam_t_m2c| = {norm:.4g} mm is over 100 m; wrong unit?")
+        return False
+    return True
+
+
+GT_INFO_INT_FIELDS = ("px_count_all", "px_count_valid", "px_count_visib")
+
+
+def _check_gt_info(c: _Collector, path: Path, im_id: int, lst: object) -> list[dict | None] | None:
+    if not isinstance(lst, list):
+        c.add(path, im_id, "bad-field", "entry must be a list of instances")
+        return None
+    out: list[dict | None] = []
+    for i, e in enumerate(lst):
+        out.append(None)
+        if not isinstance(e, dict):
+            c.add(path, im_id, "bad-field", f"instance {i}: must be an object")
+            continue
+        missing = [f for f in ("bbox_obj", "bbox_visib", *GT_INFO_INT_FIELDS, "visib_fract") if f not in e]
+        if missing:
+            c.add(path, im_id, "bad-field", f"instance {i}: missing {missing}")
+            continue
+        bad = [f for f in ("bbox_obj", "bbox_visib") if not (isinstance(e[f], list) and len(e[f]) == 4
+                                                             and all(_is_int(x) for x in e[f]))]
+        bad += [f for f in GT_INFO_INT_FIELDS if not (_is_int(e[f]) and e[f] >= 0)]
+        vf = e["visib_fract"]
+        if not (isinstance(vf, (int, float)) and not isinstance(vf, bool) and 0.0 <= vf <= 1.0):
+            bad.append("visib_fract")
+        if bad:
+            c.add(path, im_id, "bad-field", f"instance {i}: wrong type or range for {bad} "
+                  "(boxes: 4 ints; counts: ints >= 0; visib_fract: number in [0, 1])")
+            continue
+        a, v = e["px_count_all"], e["px_count_visib"]
+        if v > a:
+            c.add(path, im_id, "bad-gt-info", f"instance {i}: px_count_visib {v} > px_count_all {a}")
+        expect = v / a if a > 0 else 0.0
+        if abs(expect - vf) > 1e-3:
+            c.add(path, im_id, "bad-gt-info",
+                  f"instance {i}: visib_fract {vf:.4f} != px_count_visib / px_count_all = {expect:.4f}")
+        out[-1] = e
+    return out
+
+
+# ------------------------------------------------------------------ scenes
+
+
+@dataclass
+class _Frame:
+    scene_dir: Path
+    im_id: int
+    cam: dict
+    gt: list[dict]
+    info: list[dict | None] | None
+    rgb: Path | None
+    depth: Path | None
+    masks: dict[str, list[Path | None]]
+
+
+MODALITY_FOLDERS = ("depth", "mask", "mask_visib")
+
+
+def _check_scene(c: _Collector, sdir: Path, models: dict[int, _Model], strict: bool) -> list[_Frame]:
+    cam_p, gt_p, info_p = sdir / "scene_camera.json", sdir / "scene_gt.json", sdir / "scene_gt_info.json"
+    cams = _frame_dict(c, cam_p, _load_json(c, cam_p))
+    gts = _frame_dict(c, gt_p, _load_json(c, gt_p))
+    infos = _frame_dict(c, info_p, _load_json(c, info_p))
+    for leftover in sorted(sdir.glob(".*")):
+        c.add(leftover, None, "leftover-temp", "temporary file of an interrupted write", WARNING)
+    if cams is None:
+        return []
+    for name, d, p in (("scene_gt.json", gts, gt_p), ("scene_gt_info.json", infos, info_p)):
+        if d is None:
+            continue
+        extra, missing = sorted(set(d) - set(cams)), sorted(set(cams) - set(d))
+        if missing:
+            c.add(p, None, "frame-mismatch", f"frames {missing} of scene_camera.json have no entry in {name}")
+        if extra:
+            c.add(p, None, "frame-mismatch", f"frames {extra} are not in scene_camera.json")
+
+    frames: list[_Frame] = []
+    have = {m: 0 for m in MODALITY_FOLDERS}
+    lacking: dict[str, list[tuple[int, Path]]] = {m: [] for m in MODALITY_FOLDERS}
+    for im_id, e in cams.items():
+        cam = _check_camera(c, cam_p, im_id, e)
+        if cam is None:
+            continue
+        gt = _check_gt(c, gt_p, im_id, gts[im_id], models) if gts and im_id in gts else None
+        info = _check_gt_info(c, info_p, im_id, infos[im_id]) if infos and im_id in infos else None
+        if gt is not None and info is not None and len(gt) != len(info):
+            c.add(info_p, im_id, "frame-mismatch",
+                  f"{len(info)} instances in scene_gt_info.json but {len(gt)} in scene_gt.json")
+            info = None
+        rgb = _find_image(sdir / "rgb", im_id) or _find_image(sdir / "gray", im_id)
+        if rgb is None:
+            c.add(sdir / "rgb" / f"{im_id:06d}.png", im_id, "missing-file", "no rgb/ or gray/ image for this frame")
+        depth = _find_image(sdir / "depth", im_id)
+        if depth is None:
+            lacking["depth"].append((im_id, sdir / "depth" / f"{im_id:06d}.png"))
+        else:
+            have["depth"] += 1
+        masks: dict[str, list[Path | None]] = {}
+        for kind in ("mask", "mask_visib"):
+            lst = []
+            for k in range(len(gt or [])):
+                p = sdir / kind / f"{im_id:06d}_{k:06d}.png"
+                if p.is_file():
+                    have[kind] += 1
+                    lst.append(p)
+                else:
+                    lacking[kind].append((im_id, p))
+                    lst.append(None)
+            masks[kind] = lst
+        frame = _Frame(sdir, im_id, cam, gt or [], info, rgb, depth, masks)
+        _check_headers(c, frame)
+        frames.append(frame)
+
+    for kind in MODALITY_FOLDERS:
+        miss = lacking[kind]
+        if not miss:
+            continue
+        if strict:
+            for im_id, p in miss:
+                c.add(p, im_id, "missing-file", f"{kind} image missing")
+        elif not (sdir / kind).is_dir():
+            c.add(sdir / kind, None, "partial-modality",
+                  f"no {kind}/ folder: checks needing {kind} were skipped", WARNING)
+        else:
+            c.add(sdir / kind, None, "partial-modality",
+                  f"{len(miss)} {kind} files missing ({have[kind]} present; frames "
+                  f"{sorted({i for i, _ in miss})[:10]}{'...' if len(miss) > 10 else ''}); checks needing them "
+                  "were skipped there", WARNING)
+    return frames
+
+
+def _check_headers(c: _Collector, f: _Frame) -> None:
+    """Completeness, format and size of every image of a frame (headers only)."""
+    W, H = f.cam["width"], f.cam["height"]
+    sizes: dict[str, tuple[int, int]] = {}
+    items = [("rgb", f.rgb)] + [("depth", f.depth)]
+    items += [(kind, p) for kind in ("mask", "mask_visib") for p in f.masks[kind]]
+    bad = set()
+    for kind, p in items:
+        if p is None:
+            continue
+        hdr, err = _image_header(p)
+        if hdr is None:
+            c.add(p, f.im_id, "corrupt-image", err)
+            bad.add(p)
+            continue
+        if kind == "depth" and (p.suffix.lower() != ".png" or hdr.channels != 1 or hdr.bit_depth != 16):
+            c.add(p, f.im_id, "bad-depth-format",
+                  f"depth must be a 16-bit single-channel PNG, got {hdr.channels} channel(s) of {hdr.bit_depth} bit")
+        if kind.startswith("mask") and (hdr.channels != 1 or hdr.bit_depth != 8):
+            c.add(p, f.im_id, "bad-mask-format",
+                  f"mask must be an 8-bit single-channel PNG, got {hdr.channels} channel(s) of {hdr.bit_depth} bit")
+        size = (hdr.width, hdr.height)
+        if W is not None and size != (W, H):
+            c.add(p, f.im_id, "image-size", f"{kind} image is {size[0]}x{size[1]}, scene_camera.json says {W}x{H}")
+        sizes.setdefault(kind, size)
+        if size != next(iter(sizes.values())):
+            c.add(p, f.im_id, "image-size",
+                  f"{kind} image is {size[0]}x{size[1]} but {next(iter(sizes))} is "
+                  f"{next(iter(sizes.values()))[0]}x{next(iter(sizes.values()))[1]}")
+    if f.rgb in bad:
+        f.rgb = None
+    if f.depth in bad:
+        f.depth = None
+    for kind in ("mask", "mask_visib"):
+        f.masks[kind] = [None if p in bad else p for p in f.masks[kind]]
+    if W is None and sizes:
+        f.cam["width"], f.cam["height"] = next(iter(sizes.values()))
+        K = f.cam["K"]
+        w, h = f.cam["width"], f.cam["height"]
+        if not (0 <= K[0, 2] <= w and 0 <= K[1, 2] <= h):
+            c.add(f.scene_dir / "scene_camera.json", f.im_id, "bad-intrinsics",
+                  f"principal point ({K[0, 2]}, {K[1, 2]}) lies outside the {w}x{h} image")
+            f.cam["ok"] = False
+
+
+# ------------------------------------------------------------------ content checks (sampled frames)
+
+
+def _read_mask_checked(c: _Collector, p: Path, im_id: int) -> np.ndarray | None:
+    import cv2
+
+    m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    if m is None or m.ndim != 2:
+        c.add(p, im_id, "corrupt-image", "mask could not be decoded as a single-channel image")
+        return None
+    vals = np.unique(m)
+    if not set(vals.tolist()) <= {0, 255}:
+        c.add(p, im_id, "bad-mask-format", f"mask values must be 0 or 255, found {vals[:6].tolist()}")
+    return m > 127
+
+
+def _check_content(c: _Collector, f: _Frame, models: dict[int, _Model], renderer, delta_mm: float) -> None:
+    import cv2
+
+    if f.rgb is not None and cv2.imread(str(f.rgb), cv2.IMREAD_UNCHANGED) is None:
+        c.add(f.rgb, f.im_id, "corrupt-image", "rgb image could not be decoded")
+    depth_m = None
+    if f.depth is not None and f.cam["depth_scale"] is not None:
+        d = cv2.imread(str(f.depth), cv2.IMREAD_UNCHANGED)
+        if d is None:
+            c.add(f.depth, f.im_id, "corrupt-image", "depth image could not be decoded")
+        else:
+            depth_m = d.astype(np.float64) * f.cam["depth_scale"] / 1000.0
+            if not (depth_m > 0).any():
+                c.add(f.depth, f.im_id, "empty-depth", "depth image has no valid (non-zero) pixel")
+    masks = {kind: [None if p is None else _read_mask_checked(c, p, f.im_id) for p in f.masks[kind]]
+             for kind in ("mask", "mask_visib")}
+    for k, g in enumerate(f.gt):
+        mv = masks["mask_visib"][k] if k < len(masks["mask_visib"]) else None
+        ma = masks["mask"][k] if k < len(masks["mask"]) else None
+        pv = f.masks["mask_visib"][k] if k < len(f.masks["mask_visib"]) else None
+        if mv is not None and ma is not None and mv.shape == ma.shape:
+            outside = int((mv & ~ma).sum())
+            if outside > max(2, 0.01 * mv.sum()):
+                c.add(pv, f.im_id, "mask-mismatch",
+                      f"instance {k}: {outside} of {int(mv.sum())} visible pixels lie outside the amodal mask "
+                      f"{f.masks['mask'][k].name}")
+        info = f.info[k] if f.info is not None and k < len(f.info) else None
+        if mv is not None and info is not None:
+            n = int(mv.sum())
+            if abs(n - info["px_count_visib"]) > max(2, 0.01 * info["px_count_visib"]):
+                c.add(pv, f.im_id, "mask-mismatch",
+                      f"instance {k}: mask has {n} pixels but scene_gt_info.json px_count_visib is "
+                      f"{info['px_count_visib']}")
+        m = models.get(g["obj_id"]) if g["obj_id"] is not None else None
+        if mv is not None and depth_m is not None and m is not None and g["t_mm"] is not None \
+                and mv.shape == depth_m.shape and g["t_mm"][2] > 0:
+            z = depth_m[mv & (depth_m > 0)] * 1000.0
+            if len(z) >= 10:
+                med, tz = float(np.median(z)), float(g["t_mm"][2])
+                if abs(med - tz) > m.diameter_mm + 0.05 * tz:
+                    c.add(pv, f.im_id, "mask-depth",
+                          f"instance {k} (obj {g['obj_id']}): depth under the visible mask is {med:.0f} mm "
+                          f"(median) but the object is at t_z = {tz:.0f} mm (diameter {m.diameter_mm:.0f} mm): "
+                          "wrong mask (swapped?), wrong pose or wrong depth_scale")
+    if renderer is not None:
+        _check_rendered(c, f, models, renderer, masks, depth_m, delta_mm)
+
+
+def _check_rendered(c: _Collector, f: _Frame, models, renderer, masks, depth_m, delta_mm: float) -> None:
+    from synth.visibility import frame_visibility
+
+    usable = [k for k, g in enumerate(f.gt)
+              if g["obj_id"] in models and g["R"] is not None and g["t_mm"] is not None and g["t_mm"][2] > 0]
+    if not usable or f.cam["width"] is None or not f.cam["ok"]:
+        return
+    if not any(m is not None for m in masks["mask"]) and depth_m is None:
+        return
+    K, W, H = f.cam["K"], f.cam["width"], f.cam["height"]
+    amodal = {}
+    for k in usable:
+        g = f.gt[k]
+        key = renderer.ensure(g["obj_id"])
+        if key is None:
+            continue
+        amodal[k] = renderer.r.render_amodal(key, g["R"], g["t_mm"] / 1000.0, K, W, H)
+    sil = {k: a.depth > 0 for k, a in amodal.items()}
+    for k, s in sil.items():
+        ma = masks["mask"][k] if k < len(masks["mask"]) else None
+        if ma is None or ma.shape != s.shape:
+            continue
+        iou = _iou(ma, s)
+        if iou < SILHOUETTE_MIN_IOU and (ma.any() or s.any()):
+            best = max(((_iou(ma, s2), j) for j, s2 in sil.items() if j != k), default=(0.0, None))
+            hint = (f"; it matches instance {best[1]} (IoU {best[0]:.2f}): masks swapped?"
+                    if best[1] is not None and best[0] > max(iou, 0.5) else "; wrong mask or wrong pose?")
+            c.add(f.masks["mask"][k], f.im_id, "mask-mismatch",
+                  f"instance {k} (obj {f.gt[k]['obj_id']}): mask differs from the model rendered at its GT pose "
+                  f"(IoU {iou:.2f}){hint}")
+    if depth_m is None or f.info is None or depth_m.shape != (H, W):
+        return
+    keys = sorted(amodal)
+    vis = frame_visibility([amodal[k] for k in keys], depth_m.astype(np.float32), K, delta=delta_mm / 1000.0)
+    p_info = f.scene_dir / "scene_gt_info.json"
+    for k, v in zip(keys, vis, strict=True):
+        info = f.info[k] if k < len(f.info) else None
+        if info is None:
+            continue
+        a, a_rec = info["px_count_all"], v.info.px_count_all
+        if abs(a - a_rec) > max(10, 0.02 * a):
+            c.add(p_info, f.im_id, "visib-recompute",
+                  f"instance {k} (obj {f.gt[k]['obj_id']}): px_count_all {a} but the model rendered at its pose "
+                  f"covers {a_rec} px")
+        if abs(info["visib_fract"] - v.info.visib_fract) > VISIB_FRACT_TOL:
+            c.add(p_info, f.im_id, "visib-recompute",
+                  f"instance {k} (obj {f.gt[k]['obj_id']}): visib_fract {info['visib_fract']:.3f} but recomputed "
+                  f"{v.info.visib_fract:.3f} (bop19, delta {delta_mm:g} mm, on this frame's depth)")
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    u = int((a | b).sum())
+    return 1.0 if u == 0 else int((a & b).sum()) / u
+
+
+class _ModelRenderer:
+    """Renderer with the dataset's models loaded on demand (metres)."""
+
+    def __init__(self, c: _Collector, root: Path) -> None:
+        from synth.render import Renderer
+
+        self.c, self.root = c, root
+        self.r = Renderer()
+        self.keys: dict[int, str | None] = {}
+
+    def ensure(self, obj_id: int) -> str | None:
+        if obj_id not in self.keys:
+            from synth.assets.io import load_mesh
+
+            p = self.root / "models" / f"obj_{obj_id:06d}.ply"
+            key = None
+            if p.is_file():
+                try:
+                    self.r.add_mesh(f"obj{obj_id}", load_mesh(p, "mm"))
+                    key = f"obj{obj_id}"
+                except ValueError as e:
+                    self.c.add(p, None, "bad-model", str(e))
+            self.keys[obj_id] = key
+        return self.keys[obj_id]
+
+    def close(self) -> None:
+        self.r.close()
+
+
+# ------------------------------------------------------------------ dataset
+
+
+def _our_manifest(root: Path) -> dict | None:
+    p = root / "manifest.json"
+    if not p.is_file():
+        return None
+    try:
+        m = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return None
+    return m if isinstance(m, dict) and str(m.get("format", "")).startswith("sim2real-pose/") else None
+
+
+def _scene_dirs(root: Path) -> dict[str, list[Path]]:
+    splits = {}
+    for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
+        if d.name.startswith("models"):
+            continue
+        scenes = sorted(q for q in d.iterdir() if q.is_dir() and q.name.isdigit())
+        if scenes:
+            splits[d.name] = scenes
+    return splits
+
+
+def validate_dataset(
+    root: str | os.PathLike,
+    *,
+    sample: int | None = DEFAULT_SAMPLE,
+    rng: np.random.Generator | None = None,
+    strict: bool | None = None,
+    render: bool = True,
+    splits: Iterable[str] | None = None,
+) -> list[Problem]:
+    """Check a BOP dataset; returns every problem found (errors and warnings), never raises on bad data.
+
+    Args:
+        root: dataset folder (``models/`` + split folders of scene folders).
+        sample: number of frames whose images are decoded and checked for content (masks, depth,
+            rendered silhouettes, recomputed ``visib_fract``); None checks every frame. Headers, JSON
+            and poses are always checked for every frame.
+        rng: draws the sample; None uses ``np.random.default_rng(0)`` (the same sample every run).
+        strict: require depth and masks for every frame; None: only for datasets with a
+            sim2real-pose ``manifest.json``.
+        render: render models for the silhouette and ``visib_fract`` checks (needs OpenGL).
+        splits: only these splits (default: all).
+
+    Returns:
+        Problems in the order found; validation passes when none has ``level == "error"``.
+
+    Raises:
+        ValueError: ``root`` is not a folder or ``sample`` < 1.
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise ValueError(f"dataset folder not found: {root}")
+    if sample is not None and (not _is_int(sample) or sample < 1):
+        raise ValueError(f"sample must be a positive integer or None, got {sample!r}")
+    rng = np.random.default_rng(0) if rng is None else rng
+    c = _Collector(root)
+    manifest = _our_manifest(root)
+    strict = manifest is not None if strict is None else strict
+    models = _check_models(c, root)
+    for leftover in sorted(root.glob(".*")):
+        if leftover.name.endswith(".tmp") or leftover.name.startswith(".models."):
+            c.add(leftover, None, "leftover-temp", "temporary file/folder of an interrupted write", WARNING)
+
+    found = _scene_dirs(root)
+    if splits is not None:
+        wanted = list(splits)
+        for s in wanted:
+            if s not in found:
+                c.add(root / s, None, "missing-file", f"split {s!r} not found; splits: {sorted(found)}")
+        found = {s: v for s, v in found.items() if s in wanted}
+    if not found:
+        c.add(root, None, "missing-file", "no split folder with scene folders (SSSSSS/) found")
+    delta_mm = DEFAULT_DELTA_MM
+    if manifest is not None:
+        _check_manifest(c, root, manifest, found)
+    frames: list[_Frame] = []
+    for split, scenes in found.items():
+        for leftover in sorted((root / split).glob(".*")):
+            c.add(leftover, None, "leftover-temp", "temporary folder of an interrupted run", WARNING)
+        for sdir in scenes:
+            frames += _check_scene(c, sdir, models, strict)
+        if manifest is not None:
+            entry = manifest.get("splits", {}).get(split, {})
+            cfg_delta = entry.get("config", {}).get("annotation", {}).get("visib_delta_mm")
+            if isinstance(cfg_delta, (int, float)) and cfg_delta > 0:
+                delta_mm = float(cfg_delta)
+
+    if not frames:
+        return c.problems
+    idx = np.arange(len(frames))
+    if sample is not None and sample < len(frames):
+        idx = np.sort(rng.choice(len(frames), size=sample, replace=False))
+    renderer = None
+    if render and models:
+        try:
+            renderer = _ModelRenderer(c, root)
+        except Exception as e:  # no OpenGL on this machine: the rendered checks are skipped, and said so
+            c.add(root, None, "render-skipped", f"rendered checks skipped: no OpenGL renderer ({e})", WARNING)
+    try:
+        for i in idx:
+            _check_content(c, frames[int(i)], models, renderer, delta_mm)
+    finally:
+        if renderer is not None:
+            renderer.close()
+    return c.problems
+
+
+def _check_manifest(c: _Collector, root: Path, manifest: dict, found: dict[str, list[Path]]) -> None:
+    p = root / "manifest.json"
+    for split, entry in manifest.get("splits", {}).items():
+        done = entry.get("completed", []) if isinstance(entry, dict) else []
+        on_disk = {int(s.name) for s in found.get(split, [])}
+        missing = sorted(set(done) - on_disk)
+        if missing:
+            c.add(p, None, "missing-scene", f"split {split!r}: scenes {missing} are listed as complete but missing")
+
+
+# ------------------------------------------------------------------ CLI
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    sample = None if args.sample == 0 else args.sample
+    problems = validate_dataset(
+        args.dataset, sample=sample, rng=np.random.default_rng(args.seed), strict=True if args.strict else None,
+        render=not args.no_render,
+    )
+    errors = [p for p in problems if p.level == ERROR]
+    for p in problems:
+        print(p)
+    print(f"{args.dataset}: {len(errors)} error(s), {len(problems) - len(errors)} warning(s)")
+    return 1 if errors else 0
+
+
+def register(subparsers) -> None:
+    """Add ``s2r validate`` to the ``s2r`` dispatcher."""
+    v = subparsers.add_parser("validate", help="check a BOP dataset: files, JSON, image sizes, masks, poses")
+    v.add_argument("dataset", help="BOP dataset folder (models/ + split folders)")
+    v.add_argument("--sample", type=int, default=DEFAULT_SAMPLE,
+                   help=f"frames decoded and rendered for the content checks (default {DEFAULT_SAMPLE}; 0 = all)")
+    v.add_argument("--seed", type=int, default=0, help="seed of the frame sample")
+    v.add_argument("--strict", action="store_true",
+                   help="require depth and masks for every frame (default: only for sim2real-pose datasets)")
+    v.add_argument("--no-render", action="store_true", help="skip the checks that render models (no OpenGL)")
+    v.set_defaults(func=_cmd_validate)
