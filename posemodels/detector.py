@@ -804,6 +804,7 @@ def _batch(
     rng: np.random.Generator,
     augment_on: bool = True,
 ) -> dict[str, torch.Tensor]:
+    """Stack images and targets of ``frames``: augmented crops of ``crop_wh``, or plain resizes."""
     imgs, heat, index, size, offset, mask = [], [], [], [], [], []
     wo, ho = crop_wh
     for fr in frames:
@@ -814,8 +815,8 @@ def _batch(
         if augment_on:
             crop, boxes, keep = augment(img, fr.boxes, crop_wh, base, rng)
             x = _color_jitter(crop.astype(np.float32) / 255.0, rng)
-        else:  # plain resize; the crop size must then be the network input size
-            crop = cv2.resize(img, (w_in, h_in), interpolation=cv2.INTER_AREA if w_in < w else cv2.INTER_LINEAR)
+        else:  # plain resize (frames of one batch must then share their size)
+            crop, _ = resize_for_network(img, input_size)
             boxes = fr.boxes * np.array([base[0], base[1], base[0], base[1]])
             keep = np.arange(len(fr.boxes))
             x = crop.astype(np.float32) / 255.0
@@ -864,6 +865,7 @@ def train_detector(
     val_every: int = 1,
     progress: bool = True,
     max_iters: int | None = None,
+    augment: bool = True,
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
@@ -882,6 +884,7 @@ def train_detector(
         batch_size, lr, width: optimisation and network width (base channels).
         val_every: validate every this many epochs (and after the last).
         max_iters: stop after this many iterations (smoke tests).
+        augment: False trains on the plain network-input resize (overfitting checks).
 
     Returns:
         metrics dict (also in ``metrics.json``): per-epoch losses, validation mAP, training time.
@@ -912,7 +915,7 @@ def train_detector(
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids)}, "data_root": str(data_root),
-                     "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr,
+                     "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr, "augment": augment,
                      "epochs": epochs, "device": str(dev), "n_train_frames": len(frames), "history": []}
     bar = None
     if progress:
@@ -932,7 +935,7 @@ def train_detector(
             idx = order[b * batch_size : (b + 1) * batch_size]
             if len(idx) < batch_size:
                 idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
-            batch = _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng)
+            batch = _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng, augment)
             batch = {k: v.to(dev) for k, v in batch.items()}
             for g in opt.param_groups:
                 g["lr"] = lr_at(it)

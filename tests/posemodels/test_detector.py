@@ -28,6 +28,15 @@ from posemodels.detector import (
 )
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _one_torch_thread():
+    """One intra-op thread: on a shared, loaded CPU torch's thread pool oversubscribes (7x slower here)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
 @pytest.fixture(scope="module")
 def smoke_data(tmp_path_factory):
     from synth.config import load_config
@@ -41,8 +50,8 @@ def smoke_data(tmp_path_factory):
 @pytest.fixture(scope="module")
 def trained(smoke_data, tmp_path_factory):
     run = tmp_path_factory.mktemp("det_run")
-    m = train_detector(smoke_data, out_dir=run, epochs=10, batch_size=4, input_size=128, width=8, lr=3e-3,
-                       val_split="train", val_every=100, progress=False)
+    m = train_detector(smoke_data, out_dir=run, epochs=8, batch_size=4, input_size=128, width=8, lr=5e-3,
+                       val_split="train", val_every=100, progress=False, augment=False)
     return run, m
 
 
@@ -226,7 +235,7 @@ def test_detection_map_hand_cases():
 def test_training_reduces_loss_and_writes_run(trained):
     run, m = trained
     losses = [h["loss"] for h in m["history"]]
-    assert len(losses) == 10 and np.mean(losses[-3:]) < 0.8 * losses[0]
+    assert len(losses) == 8 and losses[-1] < 0.75 * losses[0]
     assert (run / "checkpoint.pt").is_file()
     saved = json.loads((run / "metrics.json").read_text())
     assert saved["final"]["val_mAP50"] == pytest.approx(m["final"]["val_mAP50"])
@@ -234,7 +243,7 @@ def test_training_reduces_loss_and_writes_run(trained):
 
 
 def test_training_is_deterministic(smoke_data, tmp_path):
-    kw = dict(epochs=1, batch_size=2, input_size=96, width=4, progress=False, max_iters=2)
+    kw = dict(epochs=1, batch_size=2, input_size=64, width=4, progress=False, max_iters=2)
     train_detector(smoke_data, out_dir=tmp_path / "a", **kw)
     train_detector(smoke_data, out_dir=tmp_path / "b", **kw)
     a, b = Detector.load(tmp_path / "a"), Detector.load(tmp_path / "b")
