@@ -126,8 +126,11 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class AnnotationConfig:
+    """Visibility tolerance (bop19 rule) and the point-wise label threshold (thesis 2.5.4), millimetres."""
+
     visib_delta_mm: float = field(default=15.0, metadata=_rng(0.0, 1000.0, strict_lo=True))
     min_visib_fract: float = field(default=0.0, metadata=_rng(0.0, 1.0))
+    label_epsilon_mm: float = field(default=8.0, metadata=_rng(0.0, 1000.0, strict_lo=True))
 
 
 @dataclass(frozen=True)
@@ -135,6 +138,36 @@ class OutputConfig:
     depth_scale: float = field(default=0.1, metadata=_rng(0.0, 100.0, strict_lo=True))
     rgb_format: str = field(default="png", metadata=_choice("png", "jpg"))
     write_exr: bool = True
+    write_labels: bool = True  # labels/{im_id:06d}.png on the sensor depth
+
+
+@dataclass(frozen=True)
+class OcclusionConfig:
+    """Occluder mode: distractors placed between the camera and one target to reach a visible-fraction band.
+
+    ``band`` is the requested ``visib_fract`` range of the target (None: no occluders; a
+    ``variations`` factor ``occlusion_band`` sets it per value). The search renders depth only,
+    measures the target's bop19 visible fraction and adjusts the occluder for at most ``max_tries``
+    renders; a frame that misses its band is written and recorded as a miss in scene_conditions.json.
+    """
+
+    band: tuple[float, float] | None = field(default=None, metadata=_rng(0.0, 1.0))
+    max_tries: int = field(default=12, metadata=_rng(1, 200))
+    gap_m: float = field(default=0.02, metadata=_rng(0.0, 1.0))  # clearance occluder-target, bounding spheres
+    min_target_visib: float = field(default=0.5, metadata=_rng(0.0, 1.0))  # targets eligible before occluding
+
+
+# The factors a ``variations`` section can sweep, and what each value is.
+VARIATION_FACTORS: dict[str, str] = {
+    "camera": "an intrinsics preset name or an intrinsics mapping (preset/fx/fy/cx/cy/width/height)",
+    "lighting_level": "a number >= 0 (lighting.level: multiplies every light and the ambient level)",
+    "light_azimuth_deg": "a number in [-720, 720] (lighting.azimuth_override_deg)",
+    "color_temperature_k": "a colour temperature in kelvin (lighting.color_temperature_override_k)",
+    "depth_sensor": "a depth sensor model name or a sensor.depth mapping ({model: ..., params})",
+    "noise_level": "a number >= 0 multiplying the configured depth sensor's noise",
+    "occlusion_band": "a [min, max] visible-fraction band in [0, 1] for the occluded target",
+}
+MAX_VARIATION_VALUES = 1000
 
 
 @dataclass(frozen=True)
@@ -156,6 +189,18 @@ class SceneConfig:
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
     background: tuple[float, float, float] = field(default=(0.3, 0.3, 0.3), metadata=_rng(0.0, 1.0))
+    occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
+    variations: Mapping[str, Any] = field(default_factory=dict)  # {factor, values}: see resolve_variations
+
+    @property
+    def num_values(self) -> int:
+        """Values per view of the ``variations`` factor (1 without variations)."""
+        return len(self.variations.get("values", ())) if self.variations else 1
+
+    @property
+    def images_per_scene(self) -> int:
+        """Frames written per scene: ``frames_per_scene`` views x ``num_values``."""
+        return self.frames_per_scene * self.num_values
 
     def to_dict(self) -> dict:
         """Plain-data form (tuples as lists), for manifests and round trips through :func:`config_from_dict`."""
@@ -279,7 +324,143 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     if hi == 0 and cfg.objects.distractors[1] == 0:
         raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")
     _validate_plugins(cfg)
+    resolve_variations(cfg)
     return cfg
+
+
+@dataclass(frozen=True)
+class VariationValue:
+    """One value of the swept factor, resolved.
+
+    Attributes:
+        factor: one of :data:`VARIATION_FACTORS` (or 'none' without variations).
+        index: position in ``variations.values``.
+        value: the value as written in the config, JSON-ready (recorded per frame).
+        intrinsics: ``(K (3, 3), width, height, preset name)`` for 'camera', else None.
+        lighting: lighting section overrides (``level``, ``azimuth_override_deg``,
+            ``color_temperature_override_k``) for the lighting factors, else empty.
+        depth_sensor: the ``sensor.depth`` section to use (None: the config's).
+        occlusion_band: requested (min, max) visible fraction for 'occlusion_band' (None: the config's).
+    """
+
+    factor: str
+    index: int
+    value: Any
+    intrinsics: tuple | None = None
+    lighting: Mapping[str, Any] = field(default_factory=dict)
+    depth_sensor: Mapping[str, Any] | None = None
+    occlusion_band: tuple[float, float] | None = None
+
+    def record(self) -> dict:
+        """``{'factor', 'value', 'index'}`` for scene_conditions.json."""
+        return {"factor": self.factor, "value": _to_plain(self.value), "index": self.index}
+
+
+_NOISE_PARAMS = {  # depth sensor model -> parameters that ``noise_level`` multiplies
+    "kinect_v1": ("axial_noise_scale", "lateral_noise_scale"),
+    "realsense_d400": ("noise_scale",),
+    "gaussian": ("sigma_m",),
+}
+
+
+def scale_depth_noise(section: Mapping[str, Any] | None, level: float) -> dict:
+    """A ``sensor.depth`` section with its noise multiplied by ``level`` (see ``_NOISE_PARAMS``)."""
+    from synth.sensors import DEPTH_SENSORS
+
+    sec = dict(_to_plain(section or {}))
+    model = sec.get("model", "none")
+    if model not in _NOISE_PARAMS:
+        raise ConfigError(
+            f"variations: factor 'noise_level' needs a noisy sensor.depth model, got {model!r}; "
+            f"allowed: {sorted(_NOISE_PARAMS)}"
+        )
+    defaults = DEPTH_SENSORS[model][0]()
+    for key in _NOISE_PARAMS[model]:
+        sec[key] = float(sec.get(key, getattr(defaults, key))) * float(level)
+    return sec
+
+
+def _number(key: str, v: Any, lo: float, hi: float) -> float:
+    x = _check_number(key, v, False)
+    if not lo <= x <= hi:
+        raise ConfigError(f"{key}: value {v!r} is out of range; allowed: [{lo}, {hi}]")
+    return x
+
+
+def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
+    """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations).
+
+    Config syntax::
+
+        variations:
+          factor: camera          # one of VARIATION_FACTORS
+          values: [linemod, ycbv_uw, {preset: null, fx: 600, fy: 600, cx: 320, cy: 240, width: 640, height: 480}]
+
+    Raises:
+        ConfigError: unknown factor or key, empty values, or a value the factor does not accept.
+    """
+    sec = cfg.variations
+    if not sec:
+        return [VariationValue("none", 0, None)]
+    unknown = sorted(set(sec) - {"factor", "values"})
+    if unknown:
+        raise ConfigError(f"unknown config key variations.{unknown[0]!r}; allowed keys in variations: "
+                          "['factor', 'values']")
+    factor = sec.get("factor")
+    if factor not in VARIATION_FACTORS:
+        raise ConfigError(f"variations.factor: unknown value {factor!r}; allowed: {list(VARIATION_FACTORS)}")
+    values = sec.get("values")
+    if not isinstance(values, list | tuple) or not 1 <= len(values) <= MAX_VARIATION_VALUES:
+        raise ConfigError(f"variations.values: expected a list of 1-{MAX_VARIATION_VALUES} values "
+                          f"({VARIATION_FACTORS[factor]}), got {values!r}")
+    out = []
+    for i, v in enumerate(values):
+        key = f"variations.values[{i}]"
+        if factor == "camera":
+            if isinstance(v, str):
+                ic = _coerce(key, IntrinsicsConfig, {"preset": v}, {})
+            elif isinstance(v, Mapping):
+                ic = _coerce(key, IntrinsicsConfig, v, {})
+            else:
+                raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
+            try:
+                resolved = ic.resolve()
+            except ConfigError as e:
+                raise ConfigError(f"{key}: {e}") from None
+            out.append(VariationValue(factor, i, v, intrinsics=resolved))
+        elif factor in ("lighting_level", "light_azimuth_deg", "color_temperature_k"):
+            name = {"lighting_level": "level", "light_azimuth_deg": "azimuth_override_deg",
+                    "color_temperature_k": "color_temperature_override_k"}[factor]
+            x = _check_number(key, v, False)
+            over = {**dict(_to_plain(cfg.lighting)), name: x}
+            from synth.lighting import validate_config as validate_lighting
+
+            try:
+                validate_lighting(over)
+            except ValueError as e:
+                raise ConfigError(f"{key}: {e}") from None
+            out.append(VariationValue(factor, i, x, lighting={name: x}))
+        elif factor == "depth_sensor":
+            if isinstance(v, str):
+                sec_d = {"model": v}
+            elif isinstance(v, Mapping):
+                sec_d = dict(_to_plain(v))
+            else:
+                raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
+            from synth.sensors import depth_sensor_from_config
+
+            try:
+                depth_sensor_from_config(sec_d)
+            except ValueError as e:
+                raise ConfigError(f"{key}: {e}") from None
+            out.append(VariationValue(factor, i, v, depth_sensor=sec_d))
+        elif factor == "noise_level":
+            x = _number(key, v, 0.0, 100.0)
+            out.append(VariationValue(factor, i, x, depth_sensor=scale_depth_noise(cfg.sensor.get("depth"), x)))
+        else:  # occlusion_band
+            band = _coerce(key, tuple[float, float], v, {"range": (0.0, 1.0, False)})
+            out.append(VariationValue(factor, i, list(band), occlusion_band=band))
+    return out
 
 
 def _validate_plugins(cfg: SceneConfig) -> None:

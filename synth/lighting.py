@@ -268,6 +268,7 @@ def sample_lighting(config: LightingConfig | Mapping[str, Any], rng: np.random.G
                 color=color,
                 intensity=float(intensity),
                 spot_outer_angle_rad=float(spot[i]),
+                color_temperature_k=float(temps[i]),
             )
         )
     return Lighting(ambient=ambient, lights=tuple(lights), shadows=c.shadows)
@@ -290,6 +291,7 @@ def lighting_to_dict(lighting: Lighting) -> dict[str, Any]:
                 "color": vec(li.color),
                 "intensity": float(li.intensity),
                 "spot_outer_angle_rad": float(li.spot_outer_angle_rad),
+                "color_temperature_k": None if li.color_temperature_k is None else float(li.color_temperature_k),
             }
             for li in lighting.lights
         ],

@@ -23,6 +23,7 @@ class Light:
         color: (3,) float64 linear RGB in [0, 1].
         intensity: pyrender units: candela-like for point/spot lights, lux for directional lights.
         spot_outer_angle_rad: cone half-angle of a spot light.
+        color_temperature_k: black-body temperature ``color`` was made from, kelvin (None: not a black body).
     """
 
     kind: str
@@ -31,6 +32,7 @@ class Light:
     color: np.ndarray
     intensity: float
     spot_outer_angle_rad: float = np.pi / 4
+    color_temperature_k: float | None = None
 
 
 @dataclass(frozen=True)

@@ -8,9 +8,10 @@ one view of a layout into images and ground truth, so a variation can re-render 
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -18,14 +19,18 @@ import trimesh
 
 from synth import bop
 from synth.assets import ObjectModel, collision_parts, load_library, write_bop_models
-from synth.config import SceneConfig
+from synth.config import SceneConfig, VariationValue, resolve_variations
+from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
+from synth.occlusion import Placement, in_band, search_occluder
 from synth.physics import PhysicsParams, Workspace, simulate_drop
+from synth.rgb_sensor import make_rgb_sensor
 from synth.sampling import sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
 from synth.seeds import scene_rngs, stream_rng
-from synth.sensors import depth_sensor_from_config
-from synth.visibility import ObjectVisibility, frame_visibility
+from synth.sensors import DepthSensor, depth_sensor_from_config
+from synth.units import MM_PER_M
+from synth.visibility import ObjectVisibility, frame_visibility, object_visibility, ray_lengths
 
 WORKSPACE_KEY = "__workspace__"
 
@@ -40,9 +45,11 @@ class SceneLayout:
         mesh_keys: renderer key of each placed object.
         annotated: (N,) bool, True for targets (written to ``scene_gt``).
         R: (N, 3, 3) float64 resting rotations, world frame. t: (N, 3) float64 metres.
-        cameras: one :class:`Camera` per frame.
-        lightings: one :class:`Lighting` per frame.
+        cameras: one :class:`Camera` per view.
+        lightings: one :class:`Lighting` per view (the config's lighting).
         physics: summary of the drop (settled, removed objects, simulated time).
+        lighting_states: per view, the 'lighting' generator state its draw started from, so a
+            lighting variation re-draws the same lights with other overrides.
     """
 
     scene_index: int
@@ -54,6 +61,7 @@ class SceneLayout:
     cameras: tuple[Camera, ...]
     lightings: tuple[Lighting, ...]
     physics: dict
+    lighting_states: tuple[dict, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -66,6 +74,10 @@ class FrameData:
         gt: model-to-camera poses of the annotated objects (:class:`synth.bop.GTPose`).
         visibility: per annotated object, :class:`synth.visibility.ObjectVisibility`.
         conditions: what this frame was made under (camera preset, K, lights, sensor parameters).
+        labels: (H, W) uint16 point-wise labels on ``depth`` (0 background, k + 1 = gt[k]), or None
+            when ``output.write_labels`` is off.
+        camera: the frame's :class:`Camera` (intrinsics may differ from the layout's under a
+            'camera' variation).
     """
 
     rgb: np.ndarray
@@ -74,6 +86,9 @@ class FrameData:
     gt: list[bop.GTPose]
     visibility: list[ObjectVisibility]
     conditions: dict
+    labels: np.ndarray | None = None
+    camera: Camera | None = None
+    problems: list[str] = field(default_factory=list)
 
 
 def workspace_mesh(kind: str, half_extent: tuple[float, float], wall_height: float, color) -> trimesh.Trimesh:
@@ -115,8 +130,12 @@ class SceneBuilder:
             raise ValueError(f"assets: object ids must be unique, got {ids}")
         # Distractors are never annotated, so they must not look like a target: draw them from the
         # built-in set, minus any object that is also a target of this library.
+        self.variations: list[VariationValue] = resolve_variations(cfg)
+        self.uses_occluders = cfg.occlusion.band is not None or any(
+            v.occlusion_band is not None for v in self.variations
+        )
         self.distractors: list[ObjectModel] = []
-        if cfg.objects.distractors[1] > 0:
+        if cfg.objects.distractors[1] > 0 or self.uses_occluders:
             builtin = load_library("builtin")
             target_names = {m.name for m in self.library}
             self.distractors = [m for m in builtin if m.name not in target_names]
@@ -125,8 +144,16 @@ class SceneBuilder:
         self.physics_params = PhysicsParams.from_dict(dict(cfg.physics))
         w = cfg.workspace
         self.workspace = Workspace(kind=w.kind, half_extent_xy=w.half_extent, wall_height=w.wall_height)
-        self.sensor = depth_sensor_from_config(dict(cfg.sensor) if cfg.sensor else None)
+        sensor = dict(cfg.sensor)
+        self.sensor: DepthSensor = depth_sensor_from_config(sensor.get("depth"))
+        self._sensors = {
+            v.index: depth_sensor_from_config(v.depth_sensor) for v in self.variations if v.depth_sensor is not None
+        }
+        self.rgb_sensor = make_rgb_sensor(sensor["rgb"]) if sensor.get("rgb") is not None else None
         self._parts: dict[str, list[np.ndarray]] = {}
+        self._surfaces: dict[str, SurfaceIndex] = {}
+        self._spheres: dict[str, tuple[np.ndarray, float]] = {}
+        self._base: dict[tuple[int, int], tuple] = {}  # (scene, view) -> unoccluded clean render (occluders)
         self._renderer = None
 
     # -------------------------------------------------------------- resources
@@ -189,7 +216,11 @@ class SceneBuilder:
             for i, reason in drop.removed
         ]
         cameras = tuple(sample_camera(cfg.camera, rngs["camera"]) for _ in range(cfg.frames_per_scene))
-        lightings = tuple(self._lighting(c, rngs["lighting"]) for c in cameras)
+        states, lightings = [], []
+        for c in cameras:
+            states.append(rngs["lighting"].bit_generator.state)
+            lightings.append(self._lighting(c, rngs["lighting"]))
+        lightings = tuple(lightings)
         return SceneLayout(
             scene_index=scene_index,
             models=tuple(m for m, k in zip(models, keep, strict=True) if k),
@@ -205,17 +236,52 @@ class SceneBuilder:
                 "removed": removed,
                 "sim_time_s": float(drop.sim_time_s),
             },
+            lighting_states=tuple(states),
         )
 
-    def _lighting(self, camera: Camera, rng: np.random.Generator) -> Lighting:
-        return sample_lighting(dict(self.cfg.lighting), rng)
+    def _lighting(self, camera: Camera, rng: np.random.Generator, overrides: dict | None = None) -> Lighting:
+        return sample_lighting({**dict(self.cfg.lighting), **(overrides or {})}, rng)
 
-    def render_frame(self, layout: SceneLayout, frame: int, timings: dict[str, float] | None = None) -> FrameData:
-        """Render and annotate view ``frame`` of ``layout``."""
+    # -------------------------------------------------------------- one frame
+
+    def frame_setup(self, layout: SceneLayout, view: int, value_index: int = 0) -> tuple[Camera, Lighting]:
+        """Camera and lighting of ``view`` under variation value ``value_index`` (same poses for every value)."""
+        var = self.variations[value_index]
+        cam = layout.cameras[view]
+        if var.intrinsics is not None:
+            K, w, h, preset = var.intrinsics
+            cam = dataclasses.replace(cam, K=np.array(K, dtype=np.float64), width=w, height=h, preset=preset)
+        lighting = layout.lightings[view]
+        if var.lighting:
+            rng = np.random.default_rng()
+            rng.bit_generator.state = layout.lighting_states[view]
+            lighting = self._lighting(cam, rng, dict(var.lighting))
+        return cam, lighting
+
+    def _surface(self, key: str, model: ObjectModel) -> SurfaceIndex:
+        if key not in self._surfaces:
+            self._surfaces[key] = SurfaceIndex.from_mesh(model.mesh)
+        return self._surfaces[key]
+
+    def _sphere(self, key: str, model: ObjectModel) -> tuple[np.ndarray, float]:
+        """Bounding sphere (centre (3,) model frame, radius) of a model, metres (centre of its box)."""
+        if key not in self._spheres:
+            v = np.asarray(model.mesh.vertices, dtype=np.float64)
+            c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+            self._spheres[key] = (c, float(np.linalg.norm(v - c, axis=1).max()))
+        return self._spheres[key]
+
+    def render_frame(
+        self, layout: SceneLayout, frame: int, timings: dict[str, float] | None = None, value_index: int = 0
+    ) -> FrameData:
+        """Render and annotate view ``frame`` of ``layout`` under variation value ``value_index``."""
         timings = {} if timings is None else timings
-        cam, lighting = layout.cameras[frame], layout.lightings[frame]
+        cfg = self.cfg
+        view = frame
+        var = self.variations[value_index]
+        cam, lighting = self.frame_setup(layout, view, value_index)
         t0 = time.perf_counter()
-        items, gt = [(WORKSPACE_KEY, cam.R_w2c, cam.t_w2c, 0)], []
+        items, gt, gt_keys = [(WORKSPACE_KEY, cam.R_w2c, cam.t_w2c, 0)], [], []
         for j, (m, key) in enumerate(zip(layout.models, layout.mesh_keys, strict=True)):
             self._ensure_mesh(key, m)
             R_c = cam.R_w2c @ layout.R[j]
@@ -223,37 +289,134 @@ class SceneBuilder:
             label = 0
             if layout.annotated[j]:
                 gt.append(bop.GTPose(obj_id=int(m.obj_id), R=R_c, t=t_c))
+                gt_keys.append((key, m))
                 label = len(gt)
             items.append((key, R_c, t_c, label))
+        delta = cfg.annotation.visib_delta_mm / MM_PER_M
+        band = var.occlusion_band if var.occlusion_band is not None else cfg.occlusion.band
+        occ_record, problems = None, []
+        if band is not None:
+            extra, occ_record = self._place_occluders(layout, view, value_index, cam, items, gt, gt_keys, band, delta)
+            items = items + extra
         res = self.renderer.render(
             items, cam.K, cam.width, cam.height, lighting,
-            world_to_camera=(cam.R_w2c, cam.t_w2c), bg_color=self.cfg.background,
+            world_to_camera=(cam.R_w2c, cam.t_w2c), bg_color=cfg.background,
         )
         t1 = time.perf_counter()
-        rng = stream_rng(self.cfg.seed, layout.scene_index, "sensor", frame)
-        depth = self.sensor.apply(res.depth, cam.K, rng, rgb=res.rgb)
-        vis = frame_visibility(
-            [res.amodal[k + 1] for k in range(len(gt))], depth, cam.K,
-            delta=self.cfg.annotation.visib_delta_mm / 1000.0,
-        )
+        rgb = res.rgb
+        if self.rgb_sensor is not None:  # keyed by view, not by variation value: paired values share noise
+            rgb = self.rgb_sensor.apply(rgb, stream_rng(cfg.seed, layout.scene_index, "rgb", view))
+        sensor = self._sensors.get(value_index, self.sensor)
+        rng = stream_rng(cfg.seed, layout.scene_index, "sensor", view)
+        depth = sensor.apply(res.depth, cam.K, rng, rgb=res.rgb)
+        vis = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], depth, cam.K, delta=delta)
+        labels = None
+        if cfg.output.write_labels:
+            objs = [(self._surface(k, m), g.R, g.t) for (k, m), g in zip(gt_keys, gt, strict=True)]
+            labels = label_depth(depth, cam.K, objs, cfg.annotation.label_epsilon_mm / MM_PER_M)
         t2 = time.perf_counter()
         timings["render"] = timings.get("render", 0.0) + (t1 - t0)
         timings["annotation"] = timings.get("annotation", 0.0) + (t2 - t1)
+        if occ_record is not None and occ_record["target"] is not None:
+            measured = float(vis[occ_record["target"]].info.visib_fract)
+            occ_record["visib_fract"] = measured  # the written value (sensor depth), not the search's
+            occ_record["in_band"] = bool(in_band(measured, band))
+            if not occ_record["in_band"]:
+                problems.append(f"view {view}: occlusion band {list(band)} missed (target visib_fract "
+                                f"{measured:.3f}; {occ_record['reason'] or 'sensor depth moved it out'})")
+        elif occ_record is not None:
+            problems.append(f"view {view}: occlusion band {list(band)} missed ({occ_record['reason']})")
         conditions = {
             "scene_index": layout.scene_index,
-            "im_id": frame,
-            "seed": self.cfg.seed,
+            "im_id": view * len(self.variations) + value_index,
+            "view": view,
+            "seed": cfg.seed,
             "camera_preset": cam.preset,
             "cam_K": [float(x) for x in cam.K.reshape(-1)],
             "width": cam.width,
             "height": cam.height,
             "lighting": lighting_record(lighting),
-            "depth_sensor": self.sensor.describe(),
+            "depth_sensor": sensor.describe(),
+            "rgb_sensor": None if self.rgb_sensor is None else self.rgb_sensor.describe(),
+            "instances": [
+                {"obj_id": int(m.obj_id), "name": m.name, "category": m.category,
+                 "size_m": None if m.size is None else [float(x) for x in np.asarray(m.size).reshape(-1)]}
+                for _, m in gt_keys
+            ],
         }
-        return FrameData(res.rgb, res.depth, depth, gt, vis, conditions)
+        if var.factor != "none":
+            conditions["variation"] = var.record()
+        if occ_record is not None:
+            conditions["occlusion"] = occ_record
+        return FrameData(rgb, res.depth, depth, gt, vis, conditions, labels, cam, problems)
+
+    def _place_occluders(self, layout, view, value_index, cam, items, gt, gt_keys, band, delta):
+        """Search an occluder placement for one target (see :mod:`synth.occlusion`); returns (items, record)."""
+        cfg = self.cfg
+        oc = cfg.occlusion
+        base_key = (layout.scene_index, view, cam.width, cam.height, *np.asarray(cam.K).reshape(-1).tolist())
+        if base_key not in self._base:
+            self._base.clear()
+            res = self.renderer.render(items, cam.K, cam.width, cam.height, rgb=False)
+            lengths = ray_lengths(cam.K, cam.width, cam.height)
+            base = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], res.depth, cam.K, delta=delta)
+            self._base[base_key] = (res.amodal, lengths, [v.info.visib_fract for v in base])
+        amodal, lengths, base_visib = self._base[base_key]
+        record = {"requested_band": [float(band[0]), float(band[1])], "target": None, "target_obj_id": None,
+                  "occluders": [], "tries": 0, "search_visib_fract": None, "visib_fract": None,
+                  "in_band": False, "reason": ""}
+        if not gt:
+            record["reason"] = "no annotated object in view"
+            return [], record
+        # the target depends on the view only, so every value of an occlusion sweep occludes the same object
+        pick = stream_rng(cfg.seed, layout.scene_index, "occluder", view)
+        eligible = [k for k, v in enumerate(base_visib) if v >= oc.min_target_visib]
+        if not eligible:
+            record["reason"] = (f"no target with visib_fract >= {oc.min_target_visib} before occluding "
+                                f"(best {max(base_visib):.3f})")
+            return [], record
+        k = eligible[int(pick.integers(len(eligible)))]
+        key_t, model_t = gt_keys[k]
+        c_m, r_t = self._sphere(key_t, model_t)
+        center = gt[k].R @ c_m + gt[k].t
+        pool_keys = [f"dis{i}" for i in range(len(self.distractors))]
+        pool = [self._sphere(pk, m) for pk, m in zip(pool_keys, self.distractors, strict=True)]
+
+        def measure(p: Placement) -> float:
+            pk = pool_keys[p.model]
+            self._ensure_mesh(pk, self.distractors[p.model])
+            res = self.renderer.render(items + [(pk, p.R, p.t, 0)], cam.K, cam.width, cam.height,
+                                       rgb=False, amodal=False)
+            dist = res.depth.astype(np.float64) * lengths
+            a = amodal[k + 1]
+            v = object_visibility(a.depth, dist, lengths, px_count_outside=a.px_count_outside, extent=a.extent,
+                                  delta=delta)
+            return v.info.visib_fract
+
+        rng = stream_rng(cfg.seed, layout.scene_index, "occluder", view, value_index + 1)
+        out = search_occluder(band, center, r_t, pool, base_visib[k], measure, rng,
+                              max_tries=oc.max_tries, gap_m=oc.gap_m)
+        record.update(target=k, target_obj_id=int(gt[k].obj_id), tries=out.tries,
+                      search_visib_fract=float(out.visib_fract), reason=out.reason)
+        extra = []
+        if out.placement is not None:
+            p = out.placement
+            pk = pool_keys[p.model]
+            self._ensure_mesh(pk, self.distractors[p.model])
+            extra.append((pk, p.R, p.t, 0))
+            record["occluders"].append({"name": self.distractors[p.model].name,
+                                        "cam_R_m2c": [float(x) for x in p.R.reshape(-1)],
+                                        "cam_t_m2c_m": [float(x) for x in p.t]})
+        return extra, record
+
+    # -------------------------------------------------------------- one scene
 
     def build_and_write(self, scene_index: int, folder: str | os.PathLike) -> dict:
-        """Build scene ``scene_index`` and write it in BOP layout into ``folder``; returns stats."""
+        """Build scene ``scene_index`` and write it in BOP layout into ``folder``; returns stats.
+
+        Frame ``im_id = view * n_values + value_index``: every view is rendered once per value of the
+        ``variations`` factor with the same object and camera poses.
+        """
         folder = Path(folder)
         cfg = self.cfg
         timings: dict[str, float] = {}
@@ -262,25 +425,33 @@ class SceneBuilder:
         timings["physics"] = time.perf_counter() - t0
         cams, gts, infos, conds = {}, {}, {}, {}
         ext = "jpg" if cfg.output.rgb_format == "jpg" else "png"
-        for f in range(cfg.frames_per_scene):
-            fd = self.render_frame(layout, f, timings)
-            tw = time.perf_counter()
-            cam = layout.cameras[f]
-            bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb)
-            bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
-            if cfg.output.write_exr:
-                bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth})
-            for k, v in enumerate(fd.visibility):
-                bop.write_mask(folder / "mask" / f"{f:06d}_{k:06d}.png", v.mask)
-                bop.write_mask(folder / "mask_visib" / f"{f:06d}_{k:06d}.png", v.mask_visib)
-            cams[f] = bop.FrameCamera(
-                K=cam.K, depth_scale=cfg.output.depth_scale, R_w2c=cam.R_w2c, t_w2c=cam.t_w2c,
-                width=cam.width, height=cam.height,
-            )
-            gts[f] = fd.gt
-            infos[f] = [v.info.to_bop() for v in fd.visibility]
-            conds[str(f)] = {**fd.conditions, "physics": layout.physics}
-            timings["write"] = timings.get("write", 0.0) + (time.perf_counter() - tw)
+        nv = len(self.variations)
+        problems = []
+        for view in range(cfg.frames_per_scene):
+            for vi in range(nv):
+                f = view * nv + vi
+                fd = self.render_frame(layout, view, timings, value_index=vi)
+                problems += fd.problems
+                tw = time.perf_counter()
+                cam = fd.camera
+                bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb)
+                bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
+                if cfg.output.write_exr:
+                    bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth})
+                if fd.labels is not None:
+                    write_label_image(folder / "labels" / f"{f:06d}.png", fd.labels)
+                for k, v in enumerate(fd.visibility):
+                    bop.write_mask(folder / "mask" / f"{f:06d}_{k:06d}.png", v.mask)
+                    bop.write_mask(folder / "mask_visib" / f"{f:06d}_{k:06d}.png", v.mask_visib)
+                cams[f] = bop.FrameCamera(
+                    K=cam.K, depth_scale=cfg.output.depth_scale, R_w2c=cam.R_w2c, t_w2c=cam.t_w2c,
+                    width=cam.width, height=cam.height,
+                )
+                gts[f] = fd.gt
+                infos[f] = [v.info.to_bop() for v in fd.visibility]
+                conds[str(f)] = {**fd.conditions, "physics": layout.physics}
+                timings["write"] = timings.get("write", 0.0) + (time.perf_counter() - tw)
+        self._base.clear()
         tw = time.perf_counter()
         bop.write_json(folder / "scene_camera.json", bop.scene_camera_json(cams))
         bop.write_json(folder / "scene_gt.json", bop.scene_gt_json(gts))
@@ -288,11 +459,10 @@ class SceneBuilder:
         # scene_gt_info.json last: its presence marks a complete scene folder
         bop.write_json(folder / "scene_gt_info.json", {str(k): v for k, v in sorted(infos.items())})
         timings["write"] += time.perf_counter() - tw
-        problems = []
         if not layout.physics["settled"]:
             problems.append(f"objects {layout.physics['moving_obj_ids']} still moving at the physics time limit")
         problems += [f"object {r['obj_id']} removed: {r['reason']}" for r in layout.physics["removed"]]
-        return {"frames": cfg.frames_per_scene, "timings_s": timings, "problems": problems}
+        return {"frames": cfg.frames_per_scene * nv, "timings_s": timings, "problems": problems}
 
 
 def lighting_record(lighting: Lighting) -> dict:
@@ -307,6 +477,7 @@ def lighting_record(lighting: Lighting) -> dict:
                 "direction": [float(x) for x in np.asarray(li.direction).reshape(-1)],
                 "color": [float(x) for x in np.asarray(li.color).reshape(-1)],
                 "intensity": float(li.intensity),
+                "color_temperature_k": None if li.color_temperature_k is None else float(li.color_temperature_k),
             }
             for li in lighting.lights
         ],

@@ -1,0 +1,170 @@
+"""Occlusion control: place a distractor between the camera and a target to reach a visible-fraction band.
+
+The occluder floats on the line of sight to the target (camera frame, metres), far enough in front
+of the target that the two bounding spheres keep ``gap_m`` apart. Two knobs set the coverage: the
+occluder's distance from the camera (nearer looks bigger) and its lateral offset from the line of
+sight. The search measures the real bop19 ``visib_fract`` of the target for every placement (a
+callback that renders depth only), so a band is reached by measurement, never assumed:
+
+1. the occluder centred on the line of sight at the distance where it looks 1.5x the target's size;
+   if the target is still too visible, move it nearer the camera (up to the near limit);
+2. bisection on the lateral offset between "centred" (too occluded) and "beside the target"
+   (the target's unoccluded visible fraction) until the measurement lies inside the band.
+
+After ``max_tries`` measurements without a hit the result says so (``hit=False``) and keeps the
+placement whose measurement came nearest the band.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from synth.geometry import random_rotation
+
+NEAR_LIMIT_M = 0.08  # occluder surfaces stay this far in front of the camera
+
+
+@dataclass(frozen=True)
+class Placement:
+    """An occluder pose, model-to-camera (OpenCV frame): R (3, 3), t (3,) metres; ``model`` indexes the pool."""
+
+    model: int
+    R: np.ndarray
+    t: np.ndarray
+
+
+@dataclass(frozen=True)
+class OcclusionResult:
+    """Outcome of :func:`search_occluder`.
+
+    Attributes:
+        placement: the chosen occluder (None when the target needed none or none fits).
+        visib_fract: measured visible fraction of the target with that placement.
+        hit: ``visib_fract`` lies in the band.
+        tries: measurements made.
+        reason: why the band was missed ('' on a hit).
+    """
+
+    placement: Placement | None
+    visib_fract: float
+    hit: bool
+    tries: int
+    reason: str = ""
+
+
+def in_band(v: float, band: tuple[float, float]) -> bool:
+    """``band[0] <= v <= band[1]``."""
+    return band[0] <= v <= band[1]
+
+
+def _band_gap(v: float, band: tuple[float, float]) -> float:
+    return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
+
+
+def search_occluder(
+    band: tuple[float, float],
+    target_center: np.ndarray,
+    target_radius: float,
+    pool: Sequence[tuple[np.ndarray, float]],
+    base_visib: float,
+    measure: Callable[[Placement], float],
+    rng: np.random.Generator,
+    *,
+    max_tries: int = 12,
+    gap_m: float = 0.02,
+) -> OcclusionResult:
+    """Find an occluder placement giving the target a visible fraction inside ``band``.
+
+    Args:
+        band: requested (min, max) visible fraction, 0 <= min <= max <= 1.
+        target_center: (3,) float64 bounding-sphere centre of the target, metres, camera frame.
+        target_radius: its bounding-sphere radius, metres.
+        pool: candidate occluders: per model ``(centre (3,) of its bounding sphere in the model
+            frame, radius)``, metres.
+        base_visib: the target's visible fraction without occluder.
+        measure: renders the scene plus one occluder and returns the target's visible fraction.
+        rng: random generator (occluder choice, orientation, offset direction); draws a fixed
+            sequence whatever the measurements.
+        max_tries: measurements allowed (>= 1).
+        gap_m: clearance between the occluder's and the target's bounding spheres, metres.
+
+    Returns:
+        :class:`OcclusionResult`.
+    """
+    lo, hi = float(band[0]), float(band[1])
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise ValueError(f"band must satisfy 0 <= min <= max <= 1, got {band}")
+    if max_tries < 1:
+        raise ValueError(f"max_tries must be >= 1, got {max_tries}")
+    if not pool:
+        raise ValueError("no occluder models to place (the pool is empty)")
+    c = np.asarray(target_center, dtype=np.float64).reshape(3)
+    dist = float(np.linalg.norm(c))
+    # fixed draws: orientation, lateral direction, model choice
+    R = random_rotation(rng)
+    phi = float(rng.uniform(0.0, 2.0 * math.pi))
+    u_pick = float(rng.random())
+    if base_visib < lo:
+        return OcclusionResult(None, base_visib, False, 0, f"target visible fraction {base_visib:.3f} without "
+                               f"occluders is already below the band {[lo, hi]}")
+    radii = np.array([r for _, r in pool], dtype=np.float64)
+    big = np.nonzero(radii >= 0.7 * target_radius)[0]
+    choice = big if len(big) else np.array([int(np.argmax(radii))])
+    m = int(choice[min(int(u_pick * len(choice)), len(choice) - 1)])
+    centre_m, r_o = np.asarray(pool[m][0], dtype=np.float64), float(radii[m])
+    ray = c / dist
+    e1 = np.cross(ray, [0.0, 1.0, 0.0] if abs(ray[1]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(ray, e1)
+    lateral_dir = math.cos(phi) * e1 + math.sin(phi) * e2
+    s_max = dist - (target_radius + r_o + gap_m)
+    s_min = r_o + NEAR_LIMIT_M
+    if s_max < s_min:
+        return OcclusionResult(None, base_visib, False, 0, "no room for an occluder between camera and target")
+    s = float(np.clip(r_o * dist / (1.5 * target_radius), s_min, s_max))
+
+    def place(s_: float, offset: float) -> Placement:
+        centre = ray * s_ + lateral_dir * offset
+        return Placement(m, R, centre - R @ centre_m)
+
+    def clear_offset(s_: float) -> float:  # angular radii add up: occluder just beside the target
+        return 1.05 * s_ * (target_radius / dist + r_o / s_)
+
+    tries, best = 0, (math.inf, None, base_visib)
+
+    def try_(p: Placement) -> float:
+        nonlocal tries, best
+        tries += 1
+        v = float(measure(p))
+        if _band_gap(v, band) < best[0]:
+            best = (_band_gap(v, band), p, v)
+        return v
+
+    # 1. centred; nearer the camera while the target stays too visible
+    while True:
+        v0 = try_(place(s, 0.0))
+        if in_band(v0, band):
+            return OcclusionResult(best[1], v0, True, tries)
+        if v0 < lo or s <= s_min * 1.0001 or tries >= max_tries:
+            break
+        s = max(s_min, s * 0.6)
+    if v0 > hi:
+        return OcclusionResult(best[1], best[2], False, tries,
+                               f"occluder too small: target still {v0:.3f} visible when centred")
+    # 2. bisection on the lateral offset: [a (too occluded), b (visible enough)]
+    a, b = 0.0, clear_offset(s)
+    while tries < max_tries:
+        mid = 0.5 * (a + b)
+        v = try_(place(s, mid))
+        if in_band(v, band):
+            return OcclusionResult(best[1], v, True, tries)
+        if v < lo:
+            a = mid
+        else:
+            b = mid
+    return OcclusionResult(best[1], best[2], False, tries,
+                           f"band not reached in {tries} tries (nearest {best[2]:.3f})")
