@@ -20,7 +20,7 @@ PLUGIN_MODULES = (
     "synth.validate",
     "eval.cli",
     "posemodels.cli",
-    "posemodels.studies",
+    "posemodels.studies",  # study, demo
 )
 
 
@@ -39,28 +39,13 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         address=args.address,
     )
     print(report.summary())
-    return 0
+    return 1 if report.scenes_failed else 0  # skipped scenes are recorded; the exit status says so
 
 
 def _cmd_info(args: argparse.Namespace) -> int:
     from synth.info import dataset_summary
 
     print(dataset_summary(args.dataset))
-    return 0
-
-
-def _cmd_demo(args: argparse.Namespace) -> int:
-    from synth.config import load_config
-    from synth.generate import generate
-    from synth.info import dataset_summary
-
-    repo_scenes = Path(__file__).resolve().parents[1] / "scenes"
-    cfg_path = repo_scenes / "smoke.yaml"
-    cfg = load_config(cfg_path)
-    out = Path(args.out)
-    report = generate(cfg, out / "smoke", workers=args.workers, config_dir=cfg_path.parent, progress=True)
-    print(report.summary())
-    print(dataset_summary(out / "smoke"))
     return 0
 
 
@@ -91,11 +76,6 @@ def build_parser() -> argparse.ArgumentParser:
     i = sub.add_parser("info", help="summarise a BOP dataset (scenes, frames, objects, visibility)")
     i.add_argument("dataset")
     i.set_defaults(func=_cmd_info)
-
-    d = sub.add_parser("demo", help="the main job on the built-in default: generate the smoke scenes and summarise")
-    d.add_argument("--out", default="out/demo")
-    d.add_argument("--workers", type=int, default=2)
-    d.set_defaults(func=_cmd_demo)
 
     for name in PLUGIN_MODULES:
         try:

@@ -30,6 +30,7 @@ from pathlib import Path
 
 from synth import bop
 from synth.config import SceneConfig, config_from_dict
+from synth.physics import PhysicsBlowUpError
 from synth.scene_builder import SceneBuilder
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
@@ -63,6 +64,7 @@ class GenerationReport:
     scenes_total: int
     scenes_written: list[int] = field(default_factory=list)
     scenes_skipped: int = 0
+    scenes_failed: list[int] = field(default_factory=list)
     frames_written: int = 0
     wall_s: float = 0.0
     timings_s: dict[str, float] = field(default_factory=dict)
@@ -75,6 +77,8 @@ class GenerationReport:
             f"in {self.wall_s:.1f} s ({fps:.2f} frames/s); {self.scenes_skipped} of {self.scenes_total} "
             "scenes were already complete"
         ]
+        if self.scenes_failed:
+            lines.append(f"{len(self.scenes_failed)} scenes skipped (physics blow-up): {sorted(self.scenes_failed)}")
         if self.timings_s:
             total = sum(self.timings_s.values()) or 1.0
             share = ", ".join(f"{k} {100 * v / total:.0f}%" for k, v in self.timings_s.items())
@@ -133,7 +137,15 @@ def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
 def _worker_scene(args: tuple[int, str]) -> tuple[int, dict]:
     scene_index, out_split = args
     assert _BUILDER is not None, "worker not initialised"
-    return scene_index, write_scene(_BUILDER, scene_index, Path(out_split))
+    return scene_index, _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
+
+
+def _write_scene_or_skip(builder: SceneBuilder, scene_index: int, out_split: Path) -> dict:
+    """:func:`write_scene`, but a physics blow-up skips the scene (recorded) instead of ending the run."""
+    try:
+        return write_scene(builder, scene_index, out_split)
+    except PhysicsBlowUpError as e:
+        return {"frames": 0, "timings_s": {}, "problems": [], "failed": str(e)}
 
 
 def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> dict:
@@ -265,6 +277,15 @@ def generate(
         else:
             results = _run(builder, cfg, todo, out_split, workers or 1, config_dir)
         for scene_index, stats in results:
+            if "failed" in stats:  # recorded skip: no files, the reason in the report and the manifest
+                report.scenes_failed.append(scene_index)
+                report.problems.append(f"scene {scene_index} skipped: {stats['failed']}")
+                entry.setdefault("failed", {})[str(scene_index)] = stats["failed"]
+                _write_manifest(out, manifest)
+                bar.update(1)
+                continue
+            if entry.get("failed", {}).pop(str(scene_index), None) is not None and not entry["failed"]:
+                del entry["failed"]
             report.scenes_written.append(scene_index)
             report.frames_written += stats["frames"]
             for k, v in stats["timings_s"].items():
@@ -277,6 +298,7 @@ def generate(
         bar.close()
         builder.close()
     report.scenes_written.sort()
+    report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0
     return report
 
@@ -286,7 +308,7 @@ def _run(
 ) -> Iterator[tuple[int, dict]]:
     if workers == 1 or len(todo) <= 1:
         for i in todo:
-            yield i, write_scene(builder, i, out_split)
+            yield i, _write_scene_or_skip(builder, i, out_split)
         return
     ctx = mp.get_context("spawn")  # fresh processes: each creates its own GL context and renderer
     cdir = None if config_dir is None else str(config_dir)
@@ -316,7 +338,10 @@ class SceneWorker:
     def build(self, scene_index: int) -> tuple[int, dict, dict[str, bytes]]:
         """Build scene ``scene_index``; returns (index, stats, files as {relative path: bytes})."""
         with tempfile.TemporaryDirectory(prefix=f"s2r-scene-{scene_index:06d}-") as d:
-            stats = self.builder.build_and_write(scene_index, Path(d))
+            try:
+                stats = self.builder.build_and_write(scene_index, Path(d))
+            except PhysicsBlowUpError as e:
+                return scene_index, {"frames": 0, "timings_s": {}, "problems": [], "failed": str(e)}, {}
             return scene_index, stats, _folder_files(Path(d))
 
     def pid(self) -> int:
@@ -346,7 +371,8 @@ def _run_ray(
         try:
             pool = ActorPool(actors)
             for scene_index, stats, files in pool.map_unordered(lambda a, i: a.build.remote(i), todo):
-                write_scene_files(files, scene_index, out_split)
+                if "failed" not in stats:
+                    write_scene_files(files, scene_index, out_split)
                 yield scene_index, stats
         finally:
             for a in actors:
