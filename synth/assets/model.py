@@ -18,6 +18,8 @@ from scipy.spatial import ConvexHull, QhullError
 # declared with the wrong unit (e.g. a mm mesh read as metres).
 MIN_DIAMETER_M = 0.005
 MAX_DIAMETER_M = 5.0
+# Meshes above this many faces are refused with a decimation hint (labels and collision get slow).
+MAX_FACES = 500_000
 
 DEFAULT_RGBA = np.array([160, 160, 160, 255], dtype=np.uint8)
 
@@ -59,6 +61,12 @@ def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
     """
     if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
         raise ValueError(f"{source}: mesh is empty ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
+    if len(mesh.faces) > MAX_FACES:
+        raise ValueError(
+            f"{source}: mesh has {len(mesh.faces):,} faces (limit {MAX_FACES:,}); decimate it first, e.g. "
+            "trimesh's simplify_quadric_decimation or Blender/MeshLab, to keep labelling, physics and "
+            "rendering fast (BOP's own models have at most ~100k faces)"
+        )
     if not np.isfinite(mesh.vertices).all():
         raise ValueError(f"{source}: mesh has non-finite vertex coordinates")
     if float(mesh.area) <= 0.0:

@@ -119,7 +119,6 @@ def _subdivided_box(n: int, size: float = 0.05) -> trimesh.Trimesh:
     return trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces), process=False)
 
 
-@pytest.mark.xfail(strict=True, reason="gap: synth.assets.check_mesh has no face limit (reported to its owner)")
 def test_million_face_mesh_is_refused_with_a_decimation_hint():
     mesh = _subdivided_box(290)
     assert len(mesh.faces) > 1_000_000
