@@ -429,6 +429,37 @@ def _resample_heatmap(heat: torch.Tensor, scale_xy: tuple[float, float], image_w
     return out[0].numpy().astype(np.float32)
 
 
+def heatmap_peak(heat: np.ndarray, box: tuple[float, float, float, float] | None = None) -> tuple[np.ndarray, float]:
+    """Peak of one class map from :meth:`Detector.heatmap`, optionally restricted to a box.
+
+    Args:
+        heat: (ceil(H/4), ceil(W/4)) float32 class probabilities on the stride-4 grid of the original image.
+        box: (x, y, w, h) original pixels; only cells whose centres lie inside count (the nearest cell to
+            the box centre when none does).
+
+    Returns:
+        ((2,) float64 continuous pixel (u, v) of the peak cell's centre, its probability).
+    """
+    heat = np.asarray(heat)
+    if heat.ndim != 2:
+        raise ValueError(f"heat must be one (H/4, W/4) class map, got shape {heat.shape}")
+    uc = np.arange(heat.shape[1]) * STRIDE + STRIDE / 2
+    vc = np.arange(heat.shape[0]) * STRIDE + STRIDE / 2
+    h = heat
+    if box is not None:
+        x, y, w, bh = box
+        cols = np.nonzero((uc >= x) & (uc <= x + w))[0]
+        rows = np.nonzero((vc >= y) & (vc <= y + bh))[0]
+        if cols.size == 0:
+            cols = np.array([int(np.clip((x + w / 2) // STRIDE, 0, heat.shape[1] - 1))])
+        if rows.size == 0:
+            rows = np.array([int(np.clip((y + bh / 2) // STRIDE, 0, heat.shape[0] - 1))])
+        h = np.full_like(heat, -np.inf)
+        h[rows[:, None], cols[None, :]] = heat[rows[:, None], cols[None, :]]
+    r, c = np.unravel_index(int(np.argmax(h)), h.shape)
+    return np.array([uc[c], vc[r]], dtype=np.float64), float(heat[r, c])
+
+
 # --------------------------------------------------------------------------------------------------
 # Detector
 
@@ -564,6 +595,9 @@ def _frames(data_root: str | os.PathLike, split: str, class_ids: Sequence[int]) 
         sc = ds.scene(split, sid)
         for im in sc.image_ids:
             keep, kc, ign, ic = [], [], [], []
+            if sc.gt.get(im) and len(sc.gt_info.get(im, [])) != len(sc.gt[im]):
+                raise ValueError(f"{sc.path}: scene_gt_info.json missing or incomplete for frame {im} "
+                                 "(the detector needs bbox_visib and visib_fract)")
             for gt, info in zip(sc.gt.get(im, []), sc.gt_info.get(im, []), strict=True):
                 if gt.obj_id not in cmap:
                     raise ValueError(f"{sc.path}: object {gt.obj_id} not in the class map {tuple(class_ids)}")

@@ -23,6 +23,7 @@ from posemodels.detector import (
     encode_targets,
     focal_loss,
     gaussian_radius,
+    heatmap_peak,
     input_shape,
     train_detector,
 )
@@ -176,9 +177,12 @@ def test_detector_detect_and_heatmap_in_original_pixels():
     hm = det.heatmap(rgb)
     assert hm.shape == (2, math.ceil(111 / 4), math.ceil(157 / 4)) and hm.dtype == np.float32
     for c in range(2):
-        r, col = np.unravel_index(np.argmax(hm[c]), hm[c].shape)
         centre = boxes[c, :2] + boxes[c, 2:] / 2
-        assert abs(STRIDE * col + 2 - centre[0]) <= 4 and abs(STRIDE * r + 2 - centre[1]) <= 4
+        uv, p = heatmap_peak(hm[c])
+        assert np.all(np.abs(uv - centre) <= 4) and p > 0.5
+        uv_in, _ = heatmap_peak(hm[c], tuple(boxes[1 - c]))  # restricted to the other box: stays inside it
+        x, y, w, h = boxes[1 - c]
+        assert x <= uv_in[0] <= x + w and y <= uv_in[1] <= y + h
 
 
 # -- augmentation ---------------------------------------------------------------------------------

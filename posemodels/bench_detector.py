@@ -1,0 +1,95 @@
+"""Detector benchmark (a script, not a test): train on a generated lmo_like set, score held-out scenes.
+
+    python -m posemodels.bench_detector [--data /work/data/lmo_like] [--out /work/runs/detector_lmo]
+        [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only]
+
+Prints and writes ``OUT/bench.json``: training time, mAP@0.5 and mAP@0.5:0.95 (COCO 101-point box AP,
+BOP24-style: GT with visib_fract < 0.1 ignored) on the test split, per-object AP@0.5, and the time of
+``Detector.detect`` per image (resize + network + decoding) at the data's resolution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from posemodels.detector import Detector, evaluate_detector, train_detector
+from synth.bop import BopDataset
+
+
+def _speed(det: Detector, data: str, split: str, n: int = 30) -> dict:
+    ds = BopDataset(data)
+    sc = ds.scene(split, ds.scene_ids(split)[0])
+    imgs = [sc.rgb(i) for i in sc.image_ids][:5]
+    for im in imgs:  # warm-up
+        det.detect(im)
+    ts = []
+    for k in range(n):
+        t0 = time.perf_counter()
+        det.detect(imgs[k % len(imgs)])
+        ts.append(time.perf_counter() - t0)
+    return {"ms_median": 1000 * float(np.median(ts)), "ms_min": 1000 * float(np.min(ts)),
+            "image_hw": list(imgs[0].shape[:2]), "threads": torch.get_num_threads()}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--data", default="/work/data/lmo_like")
+    p.add_argument("--train-split", default="train")
+    p.add_argument("--test-split", default="test")
+    p.add_argument("--out", default="/work/runs/detector_lmo")
+    p.add_argument("--epochs", type=int, default=6)
+    p.add_argument("--input-size", type=int, default=256)
+    p.add_argument("--width", type=int, default=16)
+    p.add_argument("--batch-size", type=int, default=8)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is fastest on a loaded CPU)")
+    p.add_argument("--val-every", type=int, default=2)
+    p.add_argument("--eval-only", action="store_true", help="score an existing OUT/checkpoint.pt")
+    a = p.parse_args(argv)
+    torch.set_num_threads(a.threads)
+    out = Path(a.out)
+    load0 = os.getloadavg()
+    train = None
+    if not a.eval_only:
+        train = train_detector(a.data, a.train_split, out, epochs=a.epochs, seed=a.seed, val_split=a.test_split,
+                               input_size=a.input_size, batch_size=a.batch_size, lr=a.lr, width=a.width,
+                               val_every=a.val_every)
+    det = Detector.load(out)
+    res = evaluate_detector(det, a.data, a.test_split, progress=True)
+    speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}
+    report = {
+        "data": a.data, "train_split": a.train_split, "test_split": a.test_split,
+        "n_test_images": res["n_images"], "n_test_gt": res["n_gt"],
+        "mAP50": res["mAP50"], "mAP50_95": res["mAP50_95"], "AP50_per_obj": res["AP50_per_obj"],
+        "train_time_s": None if train is None else train["train_time_s"],
+        "iters": None if train is None else train["iters"],
+        "n_train_frames": None if train is None else train["n_train_frames"],
+        "history": None if train is None else train["history"],
+        "input_size": det.config.input_size, "width": det.config.width, "epochs": a.epochs,
+        "batch_size": a.batch_size, "train_threads": a.threads, "speed": speeds,
+        "loadavg_start": load0, "loadavg_end": os.getloadavg(),
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "bench.json").write_text(json.dumps(report, indent=1))
+    print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
+          f"({res['n_gt']} GT)")
+    print("AP@0.5 per object:", {k: round(v, 3) for k, v in res["AP50_per_obj"].items()})
+    if train is not None:
+        print(f"training {train['train_time_s'] / 60:.1f} min, {train['iters']} iterations, "
+              f"input {det.config.input_size} px long side, width {det.config.width}, {a.threads} thread(s)")
+    for k, s in speeds.items():
+        print(f"detect() {s['image_hw'][1]}x{s['image_hw'][0]}: median {s['ms_median']:.1f} ms ({k})")
+    print(f"load average start {load0[0]:.1f}, end {os.getloadavg()[0]:.1f} (2 cores, shared)")
+    return report
+
+
+if __name__ == "__main__":
+    main()
