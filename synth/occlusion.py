@@ -7,7 +7,8 @@ sight. The search measures the real bop19 ``visib_fract`` of the target for ever
 callback that renders depth only), so a band is reached by measurement, never assumed:
 
 1. the occluder centred on the line of sight at the distance where it looks 1.5x the target's size;
-   if the target is still too visible, move it nearer the camera (up to the near limit);
+   if the target is still too visible, move it nearer the camera (up to the near limit), and if that
+   fails too (a hollow or thin occluder), start again with another model and orientation;
 2. bisection on the lateral offset between "centred" (too occluded) and "beside the target"
    (the target's unoccluded visible fraction) until the measurement lies inside the band.
 
@@ -25,7 +26,8 @@ import numpy as np
 
 from synth.geometry import random_rotation
 
-NEAR_LIMIT_M = 0.08  # occluder surfaces stay this far in front of the camera
+NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
+ATTEMPTS = 3  # occluder models / orientations tried in turn
 
 
 @dataclass(frozen=True)
@@ -76,6 +78,7 @@ def search_occluder(
     *,
     max_tries: int = 12,
     gap_m: float = 0.02,
+    near_m: float = NEAR_LIMIT_M,
 ) -> OcclusionResult:
     """Find an occluder placement giving the target a visible fraction inside ``band``.
 
@@ -91,6 +94,8 @@ def search_occluder(
             sequence whatever the measurements.
         max_tries: measurements allowed (>= 1).
         gap_m: clearance between the occluder's and the target's bounding spheres, metres.
+        near_m: the occluder's bounding sphere stays this far from the camera, metres (beyond the
+            depth sensor's minimum range, or the sensor would drop the occluder and see the target).
 
     Returns:
         :class:`OcclusionResult`.
@@ -104,37 +109,21 @@ def search_occluder(
         raise ValueError("no occluder models to place (the pool is empty)")
     c = np.asarray(target_center, dtype=np.float64).reshape(3)
     dist = float(np.linalg.norm(c))
-    # fixed draws: orientation, lateral direction, model choice
-    R = random_rotation(rng)
-    phi = float(rng.uniform(0.0, 2.0 * math.pi))
-    u_pick = float(rng.random())
+    # fixed draws, one set per attempt: orientation, lateral direction, model choice
+    draws = [(random_rotation(rng), float(rng.uniform(0.0, 2.0 * math.pi)), float(rng.random()))
+             for _ in range(ATTEMPTS)]
     if base_visib < lo:
         return OcclusionResult(None, base_visib, False, 0, f"target visible fraction {base_visib:.3f} without "
                                f"occluders is already below the band {[lo, hi]}")
     radii = np.array([r for _, r in pool], dtype=np.float64)
     big = np.nonzero(radii >= 0.7 * target_radius)[0]
-    choice = big if len(big) else np.array([int(np.argmax(radii))])
-    m = int(choice[min(int(u_pick * len(choice)), len(choice) - 1)])
-    centre_m, r_o = np.asarray(pool[m][0], dtype=np.float64), float(radii[m])
+    choice = big if len(big) else np.argsort(-radii)[: max(1, min(3, len(radii)))]
     ray = c / dist
     e1 = np.cross(ray, [0.0, 1.0, 0.0] if abs(ray[1]) < 0.9 else [1.0, 0.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(ray, e1)
-    lateral_dir = math.cos(phi) * e1 + math.sin(phi) * e2
-    s_max = dist - (target_radius + r_o + gap_m)
-    s_min = r_o + NEAR_LIMIT_M
-    if s_max < s_min:
-        return OcclusionResult(None, base_visib, False, 0, "no room for an occluder between camera and target")
-    s = float(np.clip(r_o * dist / (1.5 * target_radius), s_min, s_max))
-
-    def place(s_: float, offset: float) -> Placement:
-        centre = ray * s_ + lateral_dir * offset
-        return Placement(m, R, centre - R @ centre_m)
-
-    def clear_offset(s_: float) -> float:  # angular radii add up: occluder just beside the target
-        return 1.05 * s_ * (target_radius / dist + r_o / s_)
-
     tries, best = 0, (math.inf, None, base_visib)
+    reason = ""
 
     def try_(p: Placement) -> float:
         nonlocal tries, best
@@ -144,27 +133,48 @@ def search_occluder(
             best = (_band_gap(v, band), p, v)
         return v
 
-    # 1. centred; nearer the camera while the target stays too visible
-    while True:
-        v0 = try_(place(s, 0.0))
-        if in_band(v0, band):
-            return OcclusionResult(best[1], v0, True, tries)
-        if v0 < lo or s <= s_min * 1.0001 or tries >= max_tries:
-            break
-        s = max(s_min, s * 0.6)
-    if v0 > hi:
-        return OcclusionResult(best[1], best[2], False, tries,
-                               f"occluder too small: target still {v0:.3f} visible when centred")
-    # 2. bisection on the lateral offset: [a (too occluded), b (visible enough)]
-    a, b = 0.0, clear_offset(s)
-    while tries < max_tries:
-        mid = 0.5 * (a + b)
-        v = try_(place(s, mid))
-        if in_band(v, band):
-            return OcclusionResult(best[1], v, True, tries)
-        if v < lo:
-            a = mid
-        else:
-            b = mid
-    return OcclusionResult(best[1], best[2], False, tries,
-                           f"band not reached in {tries} tries (nearest {best[2]:.3f})")
+    for attempt, (R, phi, u_pick) in enumerate(draws):
+        # a hollow or thin occluder (a nut seen through its hole) may not cover the target: the next
+        # attempt takes another model and orientation
+        m = int(choice[(min(int(u_pick * len(choice)), len(choice) - 1) + attempt) % len(choice)])
+        centre_m, r_o = np.asarray(pool[m][0], dtype=np.float64), float(radii[m])
+        lateral_dir = math.cos(phi) * e1 + math.sin(phi) * e2
+        s_max = dist - (target_radius + r_o + gap_m)
+        s_min = r_o + near_m
+        if s_max < s_min:
+            reason = "no room for an occluder between camera and target"
+            continue
+        s = float(np.clip(r_o * dist / (1.5 * target_radius), s_min, s_max))
+        budget = tries + max(1, (max_tries - tries) // (ATTEMPTS - attempt))
+
+        def place(s_: float, offset: float, R=R, m=m, centre_m=centre_m, lateral_dir=lateral_dir) -> Placement:
+            centre = ray * s_ + lateral_dir * offset
+            return Placement(m, R, centre - R @ centre_m)
+
+        # 1. centred; nearer the camera while the target stays too visible
+        while True:
+            v0 = try_(place(s, 0.0))
+            if in_band(v0, band):
+                return OcclusionResult(best[1], v0, True, tries)
+            if v0 < lo or s <= s_min * 1.0001 or tries >= budget:
+                break
+            s = max(s_min, s * 0.6)
+        if v0 > hi:
+            reason = f"occluder too small: target still {v0:.3f} visible when centred"
+            if tries >= max_tries:
+                break
+            continue
+        # 2. bisection on the lateral offset: [a (too occluded), b (visible enough)]
+        a, b = 0.0, 1.05 * s * (target_radius / dist + r_o / s)  # b: angular radii add up, side by side
+        while tries < max_tries:
+            mid = 0.5 * (a + b)
+            v = try_(place(s, mid))
+            if in_band(v, band):
+                return OcclusionResult(best[1], v, True, tries)
+            if v < lo:
+                a = mid
+            else:
+                b = mid
+        reason = f"band not reached in {tries} tries"
+        break
+    return OcclusionResult(best[1], best[2], False, tries, f"{reason} (nearest {best[2]:.3f})")

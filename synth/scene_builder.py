@@ -22,7 +22,7 @@ from synth.assets import ObjectModel, collision_parts, load_library, write_bop_m
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
-from synth.occlusion import Placement, in_band, search_occluder
+from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
 from synth.physics import PhysicsParams, Workspace, simulate_drop
 from synth.rgb_sensor import make_rgb_sensor
 from synth.sampling import sample_camera, sample_object_indices
@@ -322,8 +322,11 @@ class SceneBuilder:
             occ_record["visib_fract"] = measured  # the written value (sensor depth), not the search's
             occ_record["in_band"] = bool(in_band(measured, band))
             if not occ_record["in_band"]:
+                if not occ_record["reason"]:
+                    occ_record["reason"] = (f"the search measured {occ_record['search_visib_fract']:.3f} on the "
+                                            f"clean depth, the sensor depth gives {measured:.3f}")
                 problems.append(f"view {view}: occlusion band {list(band)} missed (target visib_fract "
-                                f"{measured:.3f}; {occ_record['reason'] or 'sensor depth moved it out'})")
+                                f"{measured:.3f}; {occ_record['reason']})")
         elif occ_record is not None:
             problems.append(f"view {view}: occlusion band {list(band)} missed ({occ_record['reason']})")
         conditions = {
@@ -394,10 +397,16 @@ class SceneBuilder:
             return v.info.visib_fract
 
         rng = stream_rng(cfg.seed, layout.scene_index, "occluder", view, value_index + 1)
-        out = search_occluder(band, center, r_t, pool, base_visib[k], measure, rng,
-                              max_tries=oc.max_tries, gap_m=oc.gap_m)
+        # the search measures clean depth; the written visib_fract comes from the sensor depth, whose
+        # holes count as visible (bop19): aim inside the band, off its inner edges
+        sensor = self._sensors.get(value_index, self.sensor)
+        margin = 0.15 * (band[1] - band[0]) if sensor.name != "none" else 0.0
+        inner = (band[0] + margin if band[0] > 0 else 0.0, band[1] - margin if band[1] < 1 else 1.0)
+        near = max(NEAR_LIMIT_M, float(getattr(sensor.params, "min_range_m", 0.0)) + 0.02)
+        out = search_occluder(inner, center, r_t, pool, base_visib[k], measure, rng,
+                              max_tries=oc.max_tries, gap_m=oc.gap_m, near_m=near)
         record.update(target=k, target_obj_id=int(gt[k].obj_id), tries=out.tries,
-                      search_visib_fract=float(out.visib_fract), reason=out.reason)
+                      search_visib_fract=float(out.visib_fract), reason="" if out.hit else out.reason)
         extra = []
         if out.placement is not None:
             p = out.placement
