@@ -33,8 +33,9 @@ from synth.bop import atomic_write_bytes
 from synth.geometry import backproject_depth
 
 DEFAULT_EPSILON_M = 0.008  # thesis 2.5.4
-DEFAULT_COVER_M = 0.001
-MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge triangles rather than exceeding it
+DEFAULT_COVER_M = 0.002
+MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge meshes rather than exceeding it
+SUBDIVIDE_COVERS = 3  # triangles are bisected down to edges of this many grid steps before sampling
 BACKGROUND = 0
 
 
@@ -108,6 +109,30 @@ def _grid_weights(n: int) -> np.ndarray:
     return np.stack([n - i - j, i, j], axis=1).astype(np.float64) / n
 
 
+def _bisect_to_edge(tri: np.ndarray, max_edge: float) -> tuple[np.ndarray, np.ndarray]:
+    """Split triangles (F, 3, 3) at the midpoint of their longest edge until no edge exceeds ``max_edge``.
+
+    Returns the pieces (M, 3, 3) and the index (M,) of the triangle each piece came from.
+    """
+    done, done_ids = [], []
+    cur, ids = tri, np.arange(len(tri))
+    while len(cur):
+        e = np.linalg.norm(cur[:, [1, 2, 0]] - cur, axis=2)  # edge i runs from vertex i to vertex i + 1
+        longest = e.argmax(axis=1)
+        ok = e[np.arange(len(cur)), longest] <= max_edge
+        done.append(cur[ok])
+        done_ids.append(ids[ok])
+        cur, ids, longest = cur[~ok], ids[~ok], longest[~ok]
+        if not len(cur):
+            break
+        r = np.arange(len(cur))
+        a, b, c = cur[r, longest], cur[r, (longest + 1) % 3], cur[r, (longest + 2) % 3]
+        m = 0.5 * (a + b)
+        cur = np.concatenate([np.stack([a, m, c], axis=1), np.stack([m, b, c], axis=1)])
+        ids = np.concatenate([ids, ids])
+    return np.concatenate(done), np.concatenate(done_ids)
+
+
 def _unique_rows(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``np.unique(a, axis=0, return_inverse=True)`` for (N, 3) float64 (bit-identical rows), but fast.
 
@@ -153,10 +178,13 @@ class SurfaceIndex:
         tri = np.asarray(mesh.triangles, dtype=np.float64)
         if tri.ndim != 3 or len(tri) == 0:
             raise ValueError(f"mesh has no triangles (faces shape {np.shape(mesh.faces)})")
-        edges = np.linalg.norm(tri[:, [1, 2, 0]] - tri, axis=2).max(axis=1)
-        # a triangle's points lie within (longest edge) / sqrt(3) of a vertex; the n-grid's cells are
-        # the triangle scaled by 1/n, so n = ceil(edge / (sqrt(3) cover)) covers it to ``cover``
         while True:
+            # long or sliver triangles are bisected (their own face id kept) so the grid stays dense
+            # only where the surface is; the pieces tile the original triangle exactly
+            sub, owner = _bisect_to_edge(tri, SUBDIVIDE_COVERS * math.sqrt(3.0) * cover_m)
+            edges = np.linalg.norm(sub[:, [1, 2, 0]] - sub, axis=2).max(axis=1)
+            # a triangle's points lie within (longest edge) / sqrt(3) of a vertex; the n-grid's cells are
+            # the triangle scaled by 1/n, so n = ceil(edge / (sqrt(3) cover)) covers it to ``cover``
             n = np.maximum(np.ceil(edges / (math.sqrt(3.0) * cover_m)), 1).astype(np.int64)
             if int(((n + 1) * (n + 2) // 2).sum()) <= MAX_SAMPLES:
                 break
@@ -165,8 +193,8 @@ class SurfaceIndex:
         for k in np.unique(n):
             sel = np.nonzero(n == k)[0]
             w = _grid_weights(int(k))
-            samples.append(np.einsum("sv,fvc->fsc", w, tri[sel]).reshape(-1, 3))
-            faces.append(np.repeat(sel, len(w)))
+            samples.append(np.einsum("sv,fvc->fsc", w, sub[sel]).reshape(-1, 3))
+            faces.append(np.repeat(owner[sel], len(w)))
         # shared vertices and edges repeat grid points: keep one sample, remember all its triangles
         uniq, inverse = _unique_rows(np.concatenate(samples))
         order = np.argsort(inverse, kind="stable")

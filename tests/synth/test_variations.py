@@ -129,3 +129,46 @@ def test_bad_variations_name_key_value_and_allowed(variations, message):
     with pytest.raises(ConfigError) as e:
         config_from_dict(_cfg(variations=variations))
     assert message in str(e.value)
+
+
+PRESETS = {  # preset -> (factor, number of values)
+    "occlusion.yaml": ("occlusion_band", 5),
+    "illumination.yaml": ("lighting_level", 6),
+    "intrinsics.yaml": ("camera", 6),
+    "noise.yaml": ("depth_sensor", 4),
+    "category.yaml": (None, 1),
+}
+
+
+def _tiny_preset(name: str) -> dict:
+    """A shipped preset shrunk to one scene, one view, 80x60 and the built-in (or convex category) objects."""
+    d = yaml.safe_load((SCENES / name).read_text())
+    d.update(num_scenes=1, frames_per_scene=1)
+    d["camera"]["intrinsics"] = {**d["camera"]["intrinsics"], "width": 80, "height": 60}
+    if d["assets"]["source"] == "bop":  # the LM-O meshes live outside the repo: the same set-up on built-ins
+        d["assets"] = {"source": "builtin", "obj_ids": [1, 2, 3, 4, 5, 6]}
+        d["objects"] = {"targets": [3, 3], "distractors": [0, 0]}
+    if d["assets"]["source"] == "category":  # convex categories: no CoACD decomposition on a cold cache
+        d["assets"].update(categories=["bottle", "can", "camera"], instances_per_category=1)
+        d["objects"]["targets"] = [3, 3]
+    if d.get("variations", {}).get("factor") == "camera":
+        d["variations"]["values"] = [{"preset": v, "width": 80, "height": 60} for v in d["variations"]["values"]]
+    return d
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_stress_presets_generate_a_tiny_version(name, tmp_path):
+    factor, n = PRESETS[name]
+    sc = _gen(tmp_path, name.split(".")[0], _tiny_preset(name))
+    cond = _conditions(sc)
+    assert sorted(cond) == list(range(n))
+    if factor is None:
+        assert "variation" not in cond[0]
+    else:
+        assert [cond[i]["variation"]["index"] for i in range(n)] == list(range(n))
+        assert all(cond[i]["variation"]["factor"] == factor and cond[i]["view"] == 0 for i in range(n))
+    assert (sc.path / "labels" / "000000.png").exists()
+    if name == "category.yaml":  # NOCS-style size per instance, and the REAL275 camera
+        assert cond[0]["camera_preset"] == "real275"
+        assert all(i["category"] in ("bottle", "can", "camera") and len(i["size_m"]) == 3
+                   for i in cond[0]["instances"])
