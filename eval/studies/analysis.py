@@ -11,8 +11,10 @@ from eval.studies.stats import (
     DEFAULT_CI,
     DEFAULT_N_BOOT,
     Estimate,
+    bootstrap_draws,
     claim_holds,
     drop_detected,
+    interval,
     scene_bootstrap_mean,
 )
 
@@ -125,5 +127,67 @@ def analyse(
         "values": values,
         "claim": {"max_drop": max_drop, "rule": CLAIM_RULE.format(ci=ci)},
         "bootstrap": {"n_boot": n_boot, "ci": ci, "seed": seed, "unit": "scene"},
+        "models": models_out,
+    }
+
+
+def analyse_unpaired(
+    table: ScoreTable,
+    factor: str,
+    reference: str | None = None,
+    metric: str = "add_s",
+    max_drop: float = 0.05,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci: float = DEFAULT_CI,
+    seed: int = 0,
+    **metric_kw,
+) -> dict:
+    """Like :func:`analyse` for values that show *different* scenes (e.g. synthetic vs real).
+
+    Nothing pairs, so each value's metric is bootstrapped on its own, resampling **frames** (a real set
+    may hold a single scene), and the drop ``metric(reference) - metric(value)`` takes its interval
+    from the differences of independent draws. Same claim rule as :func:`analyse`.
+    """
+    values = _values_in_order(table)
+    if not values:
+        raise ValueError("the study has no scored instances (no frames, or no valid GT instances)")
+    reference = values[0] if reference is None else str(reference)
+    if reference not in values:
+        raise ValueError(f"reference value {reference!r} is not among the factor values {values}")
+    correct = table.correct(metric, **metric_kw).astype(np.float64)
+    frame = table.dataset * 10**12 + table.scene_id * 10**6 + table.im_id
+    models_out = {}
+    for name in sorted({str(m) for m in table.model}, key=lambda s: list(table.model).index(s)):
+        draws, per_value, paired = {}, {}, {}
+        for i, v in enumerate(values):
+            sel = (table.model == name) & (table.value == v)
+            draws[v] = bootstrap_draws(correct[sel], frame[sel], np.random.default_rng([seed, i]), n_boot)
+            pt, d, n, c = draws[v]
+            per_value[v] = (interval(pt, d, n, c, ci) if n else Estimate(*(float("nan"),) * 3, 0, 0)).to_dict()
+        r_pt, r_d, r_n, _ = draws[reference]
+        for v in values:
+            if v == reference:
+                continue
+            pt, d, n, c = draws[v]
+            est = (interval(r_pt - pt, r_d - d, n, c, ci) if n and r_n else Estimate(*(float("nan"),) * 3, 0, 0))
+            paired[v] = {**est.to_dict(), "detected": drop_detected(est), "claim_holds": claim_holds(est, max_drop)}
+        models_out[name] = {
+            "per_value": per_value,
+            "paired": paired,
+            "claim_holds": all(p["claim_holds"] for p in paired.values()),
+            "drop_detected": any(p["detected"] for p in paired.values()),
+        }
+    return {
+        "format": RESULTS_FORMAT,
+        "factor": factor,
+        "metric": metric,
+        "metric_title": METRIC_TITLES.get(metric, metric),
+        "metric_params": dict(metric_kw),
+        "reference": reference,
+        "values": values,
+        "paired": False,
+        "claim": {"max_drop": max_drop, "rule": CLAIM_RULE.format(ci=ci).replace("over scenes", "over frames")
+                  .replace("paired drop", "unpaired drop")},
+        "bootstrap": {"n_boot": n_boot, "ci": ci, "seed": seed, "unit": "frame"},
         "models": models_out,
     }

@@ -115,9 +115,10 @@ def plot_drop(results: Mapping, dpi: int = 90) -> bytes:
     ax.axhline(X, color="tab:red", ls="--", lw=1.0, label=f"claim: no drop > {X:g} pts")
     ax.set_xticks(x, values, rotation=20 if values and max(len(v) for v in values) > 8 else 0, fontsize=8)
     ax.set_xlim(-0.5, len(values) - 0.5)
-    ax.set_xlabel(f"{results['factor']} (paired against {results['reference']})")
+    ax.set_xlabel(f"{results['factor']} (against {results['reference']})")
     ax.set_ylabel("drop (percentage points)")
-    ax.set_title(f"paired drop of {results['metric_title'].split(' (')[0]} vs {results['reference']}", fontsize=9)
+    kind = "paired" if results.get("paired", True) else "unpaired"
+    ax.set_title(f"{kind} drop of {results['metric_title'].split(' (')[0]} vs {results['reference']}", fontsize=9)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -203,16 +204,23 @@ def _interval(e: Mapping) -> str:
 
 
 def summary_lines(results: Mapping) -> list[str]:
-    """One sentence per model: does the claim hold, and where is a drop detected."""
+    """One sentence per model: does the claim hold, where is a drop detected, where is the evidence too thin."""
     X = 100 * results["claim"]["max_drop"]
+    metric = results["metric_title"].split(" (")[0]
     out = []
     for name, m in results["models"].items():
         det = [v for v, p in m["paired"].items() if p["detected"]]
-        fails = [v for v, p in m["paired"].items() if not p["claim_holds"]]
-        claim = "holds" if m["claim_holds"] else f"does not hold (at {', '.join(fails)})"
-        drops = f"drop detected at {', '.join(det)}" if det else "no drop detected"
-        out.append(f"{name}: '{results['metric_title'].split(' (')[0]} drops by no more than {X:g} points "
-                   f"vs {results['reference']}' {claim}; {drops}.")
+        thin = [f"{v} (upper bound {_pct(p['hi'])})" for v, p in m["paired"].items()
+                if not p["claim_holds"] and not p["detected"]]
+        if m["claim_holds"]:
+            verdict = "holds at every value"
+        else:
+            verdict = "does not hold"
+            if det:
+                verdict += f": drop detected at {', '.join(det)}"
+            if thin:
+                verdict += ("; " if det else ": ") + f"inconclusive (interval too wide) at {', '.join(thin)}"
+        out.append(f"{name}: claim '{metric} drops by no more than {X:g} points vs {results['reference']}' {verdict}.")
     return out
 
 
@@ -230,7 +238,10 @@ def _table_rows(results: Mapping, name: str) -> list[list[str]]:
     return rows
 
 
-HEADERS = ["value", "metric % [CI]", "instances", "scenes", "paired drop pts [CI]", "drop detected", "claim"]
+def headers(results: Mapping) -> list[str]:
+    unit = results.get("bootstrap", {}).get("unit", "scene")
+    kind = "paired drop" if results.get("paired", True) else "drop (unpaired)"
+    return ["value", "metric % [CI]", "instances", f"{unit}s", f"{kind} pts [CI]", "drop detected", "claim"]
 
 
 def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequence[str] = ()) -> str:
@@ -241,7 +252,8 @@ def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequenc
     lines += [f"- {s}" for s in summary_lines(results)]
     lines += ["", f"Rule: {results['claim']['rule']}.", ""]
     for name in results["models"]:
-        lines += [f"## {name}", "", "| " + " | ".join(HEADERS) + " |", "|" + "---|" * len(HEADERS)]
+        hd = headers(results)
+        lines += [f"## {name}", "", "| " + " | ".join(hd) + " |", "|" + "---|" * len(hd)]
         lines += ["| " + " | ".join(r) + " |" for r in _table_rows(results, name)]
         lines.append("")
     lines += [f"![{Path(p).stem}]({p})" for p in images]
@@ -271,9 +283,10 @@ def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes
     ]
     parts += [f"<li>{e(s)}</li>" for s in summary_lines(results)]
     parts += ["</ul>", f"<p class='note'>Rule: {e(results['claim']['rule'])}. Bootstrap: "
-              f"{results['bootstrap']['n_boot']} resamples of scenes, seed {results['bootstrap']['seed']}.</p>"]
+              f"{results['bootstrap']['n_boot']} resamples of {results['bootstrap']['unit']}s, "
+              f"seed {results['bootstrap']['seed']}.</p>"]
     for name in results["models"]:
-        parts.append(f"<h2>{e(name)}</h2><table><tr>" + "".join(f"<th>{e(h)}</th>" for h in HEADERS) + "</tr>")
+        parts.append(f"<h2>{e(name)}</h2><table><tr>" + "".join(f"<th>{e(h)}</th>" for h in headers(results)) + "</tr>")
         for r in _table_rows(results, name):
             cls = {"holds": "ok", "fails": "bad"}
             cells = "".join(f"<td class='{cls.get(c, '')}'>{e(c)}</td>" for c in r)
@@ -307,9 +320,12 @@ def write_report(
     atomic_write_bytes(out / "plot_metric.png", metric_png)
     atomic_write_bytes(out / "plot_drop.png", drop_png)
     paths.update(plot_metric=out / "plot_metric.png", plot_drop=out / "plot_drop.png")
+    unit = results.get("bootstrap", {}).get("unit", "scene")
+    kind = "paired" if results.get("paired", True) else "unpaired"
     images = {
-        f"{results['metric_title']} vs {results['factor']} (bootstrap interval over scenes)": ("image/png", metric_png),
-        f"paired drop vs {results['reference']}": ("image/png", drop_png),
+        f"{results['metric_title']} vs {results['factor']} (bootstrap interval over {unit}s)": ("image/png",
+                                                                                               metric_png),
+        f"{kind} drop vs {results['reference']}": ("image/png", drop_png),
     }
     if conditions and predictions:
         sheet = encode_image(contact_sheet(conditions, predictions, max_scenes=max_scenes), "jpg")

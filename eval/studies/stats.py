@@ -62,27 +62,44 @@ def scene_bootstrap_mean(
     -------
     :class:`Estimate`; all NaN (n = 0) when ``values`` is empty.
     """
-    values = np.asarray(values, dtype=np.float64).reshape(-1)
-    scenes = np.asarray(scenes).reshape(-1)
-    if values.shape != scenes.shape:
-        raise ValueError(f"values and scenes must have the same shape, got {values.shape} and {scenes.shape}")
     if not 0.0 < ci < 1.0:
         raise ValueError(f"ci must be in (0, 1), got {ci}")
+    point, draws, n, c = bootstrap_draws(values, scenes, rng, n_boot)
+    if n == 0:
+        return Estimate(float("nan"), float("nan"), float("nan"), 0, 0)
+    return interval(point, draws, n, c, ci)
+
+
+def bootstrap_draws(
+    values: np.ndarray, clusters: np.ndarray, rng: np.random.Generator, n_boot: int = DEFAULT_N_BOOT
+) -> tuple[float, np.ndarray, int, int]:
+    """``(pooled mean, (n_boot,) resampled means, n values, n clusters)`` of a cluster bootstrap.
+
+    ``values`` (M,) float, ``clusters`` (M,) labels (scenes, or frames); empty input gives NaN and no draws.
+    """
+    values = np.asarray(values, dtype=np.float64).reshape(-1)
+    clusters = np.asarray(clusters).reshape(-1)
+    if values.shape != clusters.shape:
+        raise ValueError(f"values and scenes must have the same shape, got {values.shape} and {clusters.shape}")
     if n_boot < 1:
         raise ValueError(f"n_boot must be >= 1, got {n_boot}")
     if len(values) == 0:
-        return Estimate(float("nan"), float("nan"), float("nan"), 0, 0)
+        return float("nan"), np.zeros(0), 0, 0
     if not np.isfinite(values).all():
         raise ValueError("values must be finite (score missed instances as 0/1 or cap their errors)")
-    labels, inv = np.unique(scenes, return_inverse=True)
+    labels, inv = np.unique(clusters, return_inverse=True)
     sums = np.bincount(inv, weights=values, minlength=len(labels))
     counts = np.bincount(inv, minlength=len(labels)).astype(np.float64)
     c = len(labels)
     weights = rng.multinomial(c, np.full(c, 1.0 / c), size=n_boot).astype(np.float64)  # (B, C) draw counts
-    stats = (weights @ sums) / (weights @ counts)
+    return float(sums.sum() / counts.sum()), (weights @ sums) / (weights @ counts), int(len(values)), int(c)
+
+
+def interval(point: float, draws: np.ndarray, n: int, n_clusters: int, ci: float = DEFAULT_CI) -> Estimate:
+    """:class:`Estimate` with the percentile interval of bootstrap ``draws``."""
     a = (1.0 - ci) / 2.0
-    lo, hi = np.quantile(stats, [a, 1.0 - a])
-    return Estimate(float(sums.sum() / counts.sum()), float(lo), float(hi), int(len(values)), int(c))
+    lo, hi = np.quantile(draws, [a, 1.0 - a])
+    return Estimate(float(point), float(lo), float(hi), int(n), int(n_clusters))
 
 
 def claim_holds(drop: Estimate, max_drop: float) -> bool:
