@@ -1,0 +1,412 @@
+"""``s2r study ...`` and ``s2r demo``: generate a paired stress set, predict with trained runs, report.
+
+::
+
+    s2r study intrinsics|occlusion|illumination|noise --config scenes/X.yaml --model RUN [--model RUN ...] --out DIR
+    s2r study sim2real --model RUN --real ../shared/real/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
+    s2r demo --out DIR
+
+A study generates its stress set into ``DIR/data`` (or ``--data``; the generator resumes a finished or
+partial set and refuses one made from another config), runs ``s2r predict`` for each run on every
+factor value, scores per GT instance with :mod:`eval.studies` and writes ``DIR/results.json``,
+``DIR/report.md`` and ``DIR/report.html``. Intrinsics studies add the camera-dependent positive control
+(:mod:`eval.studies.controls`) unless ``--no-control``.
+
+The stress set comes from the config's ``variations:`` section (one dataset, frames recorded with their
+factor value in ``scene_conditions.json``). For intrinsics a config without that section also works with
+``--cameras linemod,ycbv_uw,...``: the same config and seed are generated once per camera preset (same
+layouts and camera poses, since the camera pose draw does not depend on the intrinsics).
+
+torch and the generator are imported inside the commands, so registering them costs nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+STUDY_FACTORS: dict[str, tuple[str, ...]] = {
+    "intrinsics": ("camera",),
+    "illumination": ("lighting_level", "light_azimuth_deg", "color_temperature_k"),
+    "noise": ("noise_level", "depth_sensor"),
+    "occlusion": ("occlusion_band",),
+}
+REPO_SCENES = Path(__file__).resolve().parents[1] / "scenes"
+
+
+def _log(msg: str) -> None:
+    print(msg, flush=True)
+
+
+# ---------------------------------------------------------------- stress sets
+
+
+def _camera_override(cfg_dict: dict, preset: str) -> dict:
+    """``cfg_dict`` with the camera preset replaced, keeping the image size of the base config."""
+    from synth.config import config_from_dict
+
+    _, w, h, _ = config_from_dict(cfg_dict).camera.intrinsics.resolve()
+    d = json.loads(json.dumps(cfg_dict))
+    d["camera"]["intrinsics"] = {"preset": preset, "width": w, "height": h}
+    if "variations" in d:
+        d["variations"] = {}
+    return d
+
+
+def prepare_stress_set(
+    config: str | os.PathLike | dict,
+    data_dir: str | os.PathLike,
+    study: str,
+    split: str = "test",
+    workers: int = 1,
+    cameras: Sequence[str] | None = None,
+    config_dir: str | os.PathLike | None = None,
+    log: Callable[[str], None] = _log,
+) -> tuple[list, list[str]]:
+    """Generate (or reuse) the stress set of ``study``; returns ``(FrameConditions, notes)``.
+
+    ``config`` is a YAML path or a plain config dict. With ``cameras`` (intrinsics only) one dataset per
+    preset is generated under ``data_dir/<preset>``; otherwise the config's ``variations`` section is used.
+    """
+    from eval.studies.conditions import conditions_from_datasets, read_variation_conditions
+    from synth.config import config_from_dict, load_config
+    from synth.generate import generate
+
+    if isinstance(config, dict):
+        cfg = config_from_dict({**config, "split": split})
+        cdir = Path(config_dir) if config_dir else REPO_SCENES
+    else:
+        cfg = load_config(config, overrides={"split": split})
+        cdir = Path(config).resolve().parent
+    data_dir = Path(data_dir)
+    notes = []
+    variations = dict(getattr(cfg, "variations", {}) or {})
+    if cameras:
+        if study != "intrinsics":
+            raise ValueError(f"--cameras is for the intrinsics study, not {study!r}")
+        base = cfg.to_dict()
+        datasets = []
+        for preset in cameras:
+            root = data_dir / preset
+            t0 = time.perf_counter()
+            rep = generate(config_from_dict(_camera_override(base, preset)), root, workers=workers, config_dir=cdir,
+                           progress=False)
+            log(f"stress set {preset}: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
+                f"({time.perf_counter() - t0:.1f} s) in {root}")
+            datasets.append((preset, root))
+        notes.append(f"one dataset per camera ({', '.join(cameras)}) from the same config and seed "
+                     f"({cfg.num_scenes} scenes x {cfg.frames_per_scene} views): frames pair by scene and view")
+        return conditions_from_datasets("camera", datasets, split), notes
+    if not variations:
+        hint = " (or pass --cameras linemod,ycbv_uw,...)" if study == "intrinsics" else ""
+        raise ValueError(f"config {getattr(config, 'name', config)!s}: no 'variations:' section, so there is "
+                         f"nothing to sweep{hint}")
+    factor = variations.get("factor")
+    if factor not in STUDY_FACTORS[study]:
+        raise ValueError(f"the {study} study sweeps {list(STUDY_FACTORS[study])}, but the config varies {factor!r}")
+    t0 = time.perf_counter()
+    rep = generate(cfg, data_dir, workers=workers, config_dir=cdir, progress=False)
+    log(f"stress set: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
+        f"({time.perf_counter() - t0:.1f} s) in {data_dir}")
+    conds = read_variation_conditions(data_dir, split)
+    notes.append(f"paired stress set {data_dir} ({cfg.num_scenes} scenes, factor {factor}, "
+                 f"{len(variations.get('values', []))} values): frames pair by scene and view")
+    return conds, notes
+
+
+# ---------------------------------------------------------------- prediction
+
+
+def run_label(run: str | os.PathLike, taken: set[str]) -> str:
+    """A unique short name for a run (its folder name, ``-2``... on clashes)."""
+    p = Path(run)
+    name = p.parent.name if p.suffix == ".pt" else p.name
+    label, k = name, 2
+    while label in taken:
+        label, k = f"{name}-{k}", k + 1
+    taken.add(label)
+    return label
+
+
+def predict_runs(
+    runs: Sequence[str | os.PathLike],
+    roots: Sequence[Path],
+    split: str,
+    out_dir: Path,
+    boxes: str = "gt",
+    device: str = "cpu",
+    detector: str | None = None,
+    log: Callable[[str], None] = _log,
+) -> tuple[dict, list[str]]:
+    """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``."""
+    from eval.results import PoseEstimate, write_bop_results
+    from posemodels.predict import predict
+
+    preds: dict[str, dict[str, list]] = {}
+    notes: list[str] = []
+    taken: set[str] = set()
+    for run in runs:
+        label = run_label(run, taken)
+        per_root: dict[str, list] = {}
+        for i, root in enumerate(roots):
+            t0 = time.perf_counter()
+            est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector)
+            pe = [PoseEstimate(e.scene_id, e.im_id, e.obj_id, float(e.score), e.R, e.t, float(e.seconds)) for e in est]
+            per_root[str(root)] = pe
+            csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            write_bop_results(csv, pe)
+            ms = 1000 * sum(e.seconds for e in est) / max(len(est), 1)
+            log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
+                f"({ms:.0f} ms/object pose time)")
+        preds[label] = per_root
+        notes.append(f"model {label}: run {run}, {boxes} 2D boxes")
+    return preds, notes
+
+
+def _reference_K(conditions, reference: str | None):
+    from synth.bop import BopDataset
+
+    ref = [c for c in conditions if reference is None or c.value == reference]
+    ref = min(ref, key=lambda c: (c.index, c.scene_id, c.im_id)) if ref else conditions[0]
+    return BopDataset(ref.root).scene(ref.split, ref.scene_id).camera[ref.im_id].K, ref.value
+
+
+def run_study(
+    study: str,
+    conditions: Sequence,
+    predictions: dict,
+    out_dir: str | os.PathLike,
+    reference: str | None = None,
+    metric: str = "add_s",
+    max_drop: float = 0.05,
+    control: bool = True,
+    n_boot: int = 2000,
+    seed: int = 0,
+    visib_gt_min: float = 0.1,
+    notes: Sequence[str] = (),
+    log: Callable[[str], None] = _log,
+) -> dict:
+    """Score, analyse and report; returns the paths written (``results``, ``markdown``, ``html``, plots)."""
+    from eval.studies.analysis import analyse
+    from eval.studies.conditions import factor_values
+    from eval.studies.controls import CONTROL_NAME, box_size_translation
+    from eval.studies.report import write_report
+    from eval.studies.scores import score_study
+
+    notes = list(notes)
+    values = factor_values(list(conditions))
+    reference = values[0] if reference is None else reference
+    predictions = dict(predictions)
+    if control and study == "intrinsics":
+        K_train, ref_value = _reference_K(conditions, reference)
+        predictions[CONTROL_NAME] = box_size_translation(conditions, K_train)
+        notes.append(f"{CONTROL_NAME}: positive control, camera-dependent by construction: GT rotation, translation "
+                     f"from the GT amodal 2D box assuming the reference camera's K ({ref_value}); a study that "
+                     "does not report a drop for it cannot detect camera dependence")
+    t0 = time.perf_counter()
+    table = score_study(conditions, predictions, visib_gt_min=visib_gt_min)
+    factor = conditions[0].factor
+    res = analyse(table, factor, reference=reference, metric=metric, max_drop=max_drop, n_boot=n_boot, seed=seed,
+                  values=values)
+    res["study"] = study
+    notes.append(f"scored {len(table)} model x GT-instance rows (visib_fract >= {visib_gt_min}) in "
+                 f"{time.perf_counter() - t0:.1f} s")
+    return write_report(out_dir, res, conditions, predictions, notes=notes)
+
+
+# ---------------------------------------------------------------- commands
+
+
+def cmd_study(args: argparse.Namespace) -> int:
+    if args.study == "sim2real":
+        return cmd_sim2real(args)
+    if not args.config:
+        raise ValueError(f"s2r study {args.study} needs --config scenes/X.yaml")
+    if not args.model:
+        raise ValueError("give at least one --model RUN (a run folder of 's2r train')")
+    out = Path(args.out)
+    data = Path(args.data) if args.data else out / "data"
+    cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
+    conds, notes = prepare_stress_set(args.config, data, args.study, split=args.split, workers=args.workers,
+                                      cameras=cameras)
+    roots = sorted({Path(c.root) for c in conds}, key=lambda r: min(c.index for c in conds if Path(c.root) == r))
+    preds, pnotes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
+                                 detector=args.detector)
+    paths = run_study(args.study, conds, preds, out, reference=args.reference, metric=args.metric,
+                      max_drop=args.max_drop, control=not args.no_control, n_boot=args.n_boot, seed=args.seed,
+                      notes=notes + pnotes)
+    print(f"report: {paths['html']}")
+    return 0
+
+
+def cmd_sim2real(args: argparse.Namespace) -> int:
+    """Same metric on the real frames with depth and on a synthetic test set of the same meshes."""
+    from eval.studies.analysis import analyse_unpaired
+    from eval.studies.conditions import conditions_from_datasets
+    from eval.studies.report import write_report
+    from eval.studies.scores import score_study
+    from synth.bop import BopDataset
+
+    if not args.real:
+        raise ValueError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. ../shared/real/lmo)")
+    if not args.model:
+        raise ValueError("give at least one --model RUN")
+    out = Path(args.out)
+    real = Path(args.real)
+    if args.synthetic:
+        synth_root = Path(args.synthetic)
+    elif args.config:
+        from synth.config import load_config
+        from synth.generate import generate
+
+        synth_root = Path(args.data) if args.data else out / "data"
+        cfg = load_config(args.config, overrides={"split": args.split})
+        generate(cfg, synth_root, workers=args.workers, config_dir=Path(args.config).resolve().parent, progress=False)
+    else:
+        raise ValueError("s2r study sim2real needs --synthetic DATA or --config scenes/lmo_like.yaml")
+    conds = conditions_from_datasets("domain", [("synthetic", synth_root), ("real", real)], args.split)
+    rds = BopDataset(real)
+    conds = [c for c in conds if c.value != "real" or rds.scene(c.split, c.scene_id).depth_path(c.im_id) is not None]
+    n_real = sum(c.value == "real" for c in conds)
+    if n_real == 0:
+        raise ValueError(f"{real / args.split}: no frame has a depth image; nothing to compare")
+    preds, notes = predict_runs(args.model, [synth_root, real], args.split, out, boxes=args.boxes,
+                                device=args.device, detector=args.detector)
+    table = score_study(conds, preds)
+    res = analyse_unpaired(table, "domain", reference="synthetic", metric=args.metric, max_drop=args.max_drop,
+                           n_boot=args.n_boot, seed=args.seed)
+    res["study"] = "sim2real"
+    notes = [f"real: {real} ({n_real} frames with depth); synthetic: {synth_root}", *notes,
+             "sim2real compares different scenes: the drop is unpaired (independent bootstraps over frames)"]
+    paths = write_report(out, res, conds, preds, notes=notes)
+    print(f"report: {paths['html']}")
+    return 0
+
+
+# ---------------------------------------------------------------- demo
+
+
+DEMO_CAMERAS = ("linemod", "tudl", "ycbv_uw")  # training camera first; f = 572, 515, 1067 px at 640x480
+DEMO_PIPELINES = ("g2l", "pointposenet", "fsnet")
+# CPU-sized pipelines for the demo (the thesis widths and 10k voting hypotheses take minutes per epoch/object here)
+DEMO_MODEL_CONFIGS = {"g2l": {"width": "small"}, "pointposenet": {"width": "small", "voting": {"n_hypotheses": 1000}},
+                      "fsnet": {}}
+
+
+def _demo_config(split: str, num_scenes: int, seed: int) -> dict:
+    import yaml
+
+    d = yaml.safe_load((REPO_SCENES / "smoke.yaml").read_text())
+    d.update(name=f"demo-{split}", split=split, seed=seed, num_scenes=num_scenes, frames_per_scene=2)
+    d["camera"] = {**d["camera"], "intrinsics": {"preset": "linemod", "width": 320, "height": 240}}
+    return d
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
+    from synth.config import config_from_dict
+    from synth.generate import generate
+
+    t_start = time.perf_counter()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    data = out / "data"
+    _log(f"[demo] 1/4 training set (built-in objects, LINEMOD camera) -> {data / 'train'}")
+    rep = generate(config_from_dict(_demo_config("train", args.train_scenes, 0)), data / "train", workers=args.workers,
+                   config_dir=REPO_SCENES, progress=False)
+    _log(rep.summary().splitlines()[0])
+    _log(f"[demo] 2/4 intrinsics stress set: the same {args.test_scenes} test scenes under {', '.join(DEMO_CAMERAS)}")
+    conds, notes = prepare_stress_set(_demo_config("test", args.test_scenes, 1), data / "intrinsics", "intrinsics",
+                                      workers=args.workers, cameras=DEMO_CAMERAS)
+    _log(f"[demo] 3/4 training {', '.join(DEMO_PIPELINES)} briefly ({args.epochs} epochs each, CPU)")
+    runs, failed = [], []
+    for name in DEMO_PIPELINES:
+        run = out / "runs" / name
+        t0 = time.perf_counter()
+        try:
+            _train_brief(name, data / "train", run, args.epochs)
+            runs.append(run)
+            _log(f"  {name}: trained in {time.perf_counter() - t0:.0f} s -> {run}")
+        except Exception as e:  # noqa: BLE001 - a pipeline still being written must not stop the demo
+            failed.append(f"{name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
+            _log(f"  {name}: could not be trained ({failed[-1]}); the study goes on without it")
+    _log("[demo] 4/4 intrinsics study (paired drop vs the training camera, positive control included)")
+    roots = [Path(c.root) for c in sorted({(c.index, str(c.root)): c for c in conds}.values(), key=lambda c: c.index)]
+    roots = list(dict.fromkeys(roots))
+    preds, pnotes = predict_runs(runs, roots, "test", out / "study_intrinsics", device="cpu") if runs else ({}, [])
+    notes += pnotes + [f"not in the study (training failed): {f}" for f in failed]
+    notes.append(f"demo training: {args.epochs} epochs on {args.train_scenes} scenes x 2 views at 320x240, "
+                 f"small widths ({json.dumps(DEMO_MODEL_CONFIGS)}) -- far too little for useful poses; the demo "
+                 "shows the pipeline end to end, not the thesis' accuracy")
+    paths = run_study("intrinsics", conds, preds, out / "study_intrinsics", reference=DEMO_CAMERAS[0],
+                      max_drop=args.max_drop, n_boot=1000, notes=notes)
+    wall = time.perf_counter() - t_start
+    _log(f"[demo] done in {wall:.0f} s")
+    _log(f"report: {paths['html'].resolve()}")
+    return 0
+
+
+def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
+    import shutil
+
+    from posemodels.data import DataConfig
+    from posemodels.train import TrainConfig, train
+
+    if run.is_dir():  # the demo's own earlier run: train afresh
+        shutil.rmtree(run)
+    data_cfg = DataConfig().replace(num_points=256)
+    train(name, data, run, split="train", model_config=DEMO_MODEL_CONFIGS.get(name, {}), data_config=data_cfg,
+          train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=0,
+          progress=False, log=lambda *a, **k: None)
+
+
+# ---------------------------------------------------------------- registration
+
+
+def register(subparsers) -> None:
+    """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`synth.cli`)."""
+    s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
+    s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))
+    s.add_argument("--config", default=None, help="scene config YAML with a 'variations:' section (scenes/X.yaml)")
+    s.add_argument("--model", action="append", default=[], metavar="RUN", help="trained run folder; repeatable")
+    s.add_argument("--out", required=True, help="study folder: results.json, report.md, report.html")
+    s.add_argument("--data", default=None, help="where the stress set is generated / reused (default: OUT/data)")
+    s.add_argument("--split", default="test")
+    s.add_argument("--cameras", default=None,
+                   help="intrinsics without a variations section: comma-separated camera presets, one dataset each")
+    s.add_argument("--reference", default=None, help="factor value drops are measured against (default: the first)")
+    s.add_argument("--metric", default="add_s", choices=("add_s", "nm"), help="ADD(-S) < 0.1 d, or 5°5cm")
+    s.add_argument("--max-drop", type=float, default=0.05,
+                   help="claim 'no drop larger than X' (fraction: 0.05 = 5 points); holds iff the CI upper bound <= X")
+    s.add_argument("--no-control", action="store_true", help="intrinsics: leave out the positive control")
+    s.add_argument("--boxes", default="gt", choices=("gt", "detector"))
+    s.add_argument("--detector", default=None, help="detector run (--boxes detector)")
+    s.add_argument("--device", default="cpu")
+    s.add_argument("--workers", type=int, default=1, help="generator processes")
+    s.add_argument("--n-boot", type=int, default=2000)
+    s.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    s.add_argument("--real", default=None, help="sim2real: real BOP dataset (e.g. ../shared/real/lmo)")
+    s.add_argument("--synthetic", default=None, help="sim2real: synthetic BOP dataset of the same meshes")
+    s.set_defaults(func=cmd_study)
+
+    d = subparsers.add_parser("demo", help="the main job: stress set, three pipelines trained briefly, a study report")
+    d.add_argument("--out", default="out/demo")
+    d.add_argument("--workers", type=int, default=2)
+    d.add_argument("--epochs", type=int, default=2)
+    d.add_argument("--train-scenes", type=int, default=6)
+    d.add_argument("--test-scenes", type=int, default=4)
+    d.add_argument("--max-drop", type=float, default=0.05)
+    d.set_defaults(func=cmd_demo)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    p = argparse.ArgumentParser(prog="posemodels.studies")
+    register(p.add_subparsers(dest="command", required=True))
+    a = p.parse_args()
+    sys.exit(int(a.func(a) or 0))
