@@ -1,0 +1,266 @@
+"""FS-Net benchmark on held-out procedural REAL275-category instances: ``python -m posemodels.bench_fsnet``.
+
+Trains on some instances of each category and tests on instances never seen in training. Observations
+are made here, fast and without the renderer: each instance's surface is densely sampled, posed upright on
+a table plane in front of a REAL275 camera (elevation 20-70 deg, random yaw, 0.45-1.0 m), a distractor
+instance stands next to it, and a z-buffer at half resolution keeps the visible points (depth noise 1 mm).
+The 3D sphere (radius 0.6 x the mean-size diagonal of the category) is centred on the visible object
+points plus 1 cm noise ("GT boxes"); no detector boxes (no detector in the repo yet). Points carry the
+labels of the thesis (1 on the object). Scores: NOCS IoU (corrected) and n°m cm as fractions of the test
+objects, plus the NOCS mAP of :func:`eval.protocols.nocs.evaluate_nocs`.
+
+Writes JSON to ``--out`` (default /work/data/category_fsnet/bench.json); the data cache lives beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from eval.protocols.nocs import CategoryGT, evaluate_nocs, nocs_iou, pose_error_deg_cm
+from eval.results import CategoryEstimate
+from posemodels.fsnet import build_model
+from synth.assets.categories import CATEGORIES
+from synth.assets.library import load_library
+
+K_REAL275 = np.array([[591.0125, 0.0, 322.525], [0.0, 590.16775, 244.11084], [0.0, 0.0, 1.0]])
+WIDTH, HEIGHT = 640, 480
+
+
+def _surface(model, n: int, rng: np.random.Generator) -> np.ndarray:
+    import trimesh
+
+    pts, _ = trimesh.sample.sample_surface(model.mesh, n, seed=int(rng.integers(1 << 31)))
+    return np.asarray(pts, dtype=np.float64)
+
+
+def _frame(up: np.ndarray, yaw: float) -> np.ndarray:
+    """Rotation with y = up and a yaw about it (object -> camera)."""
+    y = up / np.linalg.norm(up)
+    x = np.array([1.0, 0.0, 0.0]) - y[0] * y
+    x /= np.linalg.norm(x)
+    z = np.cross(x, y)
+    base = np.stack([x, y, z], axis=1)
+    c, s = np.cos(yaw), np.sin(yaw)
+    return base @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def observe(target, distractor, surf_t, surf_d, mean_size, rng, n_points: int = 256) -> dict:
+    """One observation of ``target`` (dict of numpy arrays in the batch contract)."""
+    elev = np.radians(rng.uniform(20, 70))
+    up = np.array([0.0, -np.cos(elev), -np.sin(elev)])  # world up in the camera frame
+    up = up + rng.normal(0, 0.03, 3)
+    up /= np.linalg.norm(up)
+    R = _frame(up, rng.uniform(0, 2 * np.pi))
+    depth = rng.uniform(0.45, 1.0)
+    t = np.array([rng.uniform(-0.12, 0.12) * depth, rng.uniform(-0.08, 0.08) * depth, depth])
+    size = np.asarray(target.size, dtype=np.float64)
+    foot = t - up * size[1] / 2
+    # distractor on the table beside the target
+    ang = rng.uniform(0, 2 * np.pi)
+    side = np.cross(up, [0.0, 0.0, 1.0])
+    side /= np.linalg.norm(side)
+    fwd = np.cross(side, up)
+    gap = (np.linalg.norm(size[[0, 2]]) + np.linalg.norm(np.asarray(distractor.size)[[0, 2]])) / 2
+    off = (np.cos(ang) * side + np.sin(ang) * fwd) * gap * rng.uniform(0.9, 1.4)
+    Rd = _frame(up, rng.uniform(0, 2 * np.pi))
+    td = foot + off + up * distractor.size[1] / 2
+    # table points on a disc around the foot
+    rad = 0.6 * float(np.linalg.norm(mean_size)) * 1.5
+    r, a = rad * np.sqrt(rng.random(3000)), rng.uniform(0, 2 * np.pi, 3000)
+    table = foot + np.outer(r * np.cos(a), side) + np.outer(r * np.sin(a), fwd)
+    pts = np.concatenate([surf_t @ R.T + t, surf_d @ Rd.T + td, table])
+    lab = np.concatenate([np.ones(len(surf_t)), np.zeros(len(surf_d) + len(table))])
+    # z-buffer at half resolution
+    uv = pts @ K_REAL275.T
+    z = uv[:, 2]
+    u, v = (uv[:, 0] / z / 2).astype(int), (uv[:, 1] / z / 2).astype(int)
+    ok = (z > 0.1) & (u >= 0) & (v >= 0) & (u < WIDTH // 2) & (v < HEIGHT // 2)
+    pix = np.where(ok, v * (WIDTH // 2) + u, -1)
+    zbuf = np.full((WIDTH // 2) * (HEIGHT // 2), np.inf)
+    np.minimum.at(zbuf, pix[ok], z[ok])
+    vis = ok & (z <= zbuf[np.maximum(pix, 0)] + 0.004)
+    pts, lab = pts[vis], lab[vis]
+    pts = pts + pts / np.linalg.norm(pts, axis=1, keepdims=True) * rng.normal(0, 0.001, (len(pts), 1))
+    obj = pts[lab > 0]
+    if len(obj) < 20:
+        return {}
+    centre = obj.mean(0) + rng.normal(0, 0.01, 3)
+    keep = np.linalg.norm(pts - centre, axis=1) < 0.6 * float(np.linalg.norm(mean_size))
+    pts, lab = pts[keep], lab[keep]
+    idx = rng.choice(len(pts), n_points, replace=len(pts) < n_points)
+    return {"points": pts[idx], "seg": lab[idx], "R": R, "t": t, "size": size, "center": centre}
+
+
+def make_split(models, mean_sizes, n_per_model, rng, n_points, distractors) -> dict:
+    rows = []
+    surfs = {m.obj_id: _surface(m, 8000, rng) for m in models + distractors}
+    for m in models:
+        for _ in range(n_per_model):
+            while True:
+                d = distractors[int(rng.integers(len(distractors)))]
+                if d is m and len(distractors) > 1:
+                    continue
+                o = observe(m, d, surfs[m.obj_id], surfs[d.obj_id], mean_sizes[m.category], rng, n_points)
+                if o:
+                    break
+            o["class_index"] = CATEGORIES.index(m.category)
+            o["mean_size"] = mean_sizes[m.category]
+            o["model_points"] = surfs[m.obj_id][:: max(1, len(surfs[m.obj_id]) // 512)][:512]
+            rows.append(o)
+    return {k: np.stack([r[k] for r in rows]) for k in rows[0]}
+
+
+def dataset(root: Path, train_inst: int, test_inst: int, train_per: int, test_per: int, n_points: int,
+            seed: int = 0) -> tuple[dict, dict]:
+    """Train / test arrays, cached as npz under ``root``. Test instances never appear in training."""
+    root.mkdir(parents=True, exist_ok=True)
+    f = root / f"data_{train_inst}_{test_inst}_{train_per}_{test_per}_{n_points}_{seed}.npz"
+    if f.exists():
+        z = np.load(f)
+        tr = {k[3:]: z[k] for k in z.files if k.startswith("tr_")}
+        te = {k[3:]: z[k] for k in z.files if k.startswith("te_")}
+        return tr, te
+    lib = load_library("category", instances_per_category=train_inst + test_inst, seed=seed)
+    by_cat = {c: [m for m in lib if m.category == c] for c in CATEGORIES}
+    train_m = [m for c in CATEGORIES for m in by_cat[c][:train_inst]]
+    test_m = [m for c in CATEGORIES for m in by_cat[c][train_inst:]]
+    # eq. 5.6: mean size over the training instances of each category
+    mean_sizes = {c: np.mean([m.size for m in by_cat[c][:train_inst]], axis=0) for c in CATEGORIES}
+    rng = np.random.default_rng(seed)
+    tr = make_split(train_m, mean_sizes, train_per, rng, n_points, train_m)
+    te = make_split(test_m, mean_sizes, test_per, rng, n_points, test_m)
+    np.savez_compressed(f, **{"tr_" + k: v for k, v in tr.items()}, **{"te_" + k: v for k, v in te.items()})
+    return tr, te
+
+
+def to_batch(arr: dict, idx: np.ndarray) -> dict[str, torch.Tensor]:
+    b = {k: torch.as_tensor(v[idx], dtype=torch.float32) for k, v in arr.items() if k != "class_index"}
+    ci = torch.as_tensor(arr["class_index"][idx], dtype=torch.long)
+    b["class_index"] = ci
+    b["one_hot"] = torch.nn.functional.one_hot(ci, len(CATEGORIES)).float()
+    return b
+
+
+def train(cfg: dict, tr: dict, steps: int, batch: int, lr: float = 1e-3, seed: int = 0, log=print):
+    torch.manual_seed(seed)
+    model = build_model(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr)
+    sched = torch.optim.lr_scheduler.StepLR(opt, max(1, steps // 4), 0.5)  # halved 4 times (thesis: every 10 of 50)
+    rng = np.random.default_rng(seed)
+    n = len(tr["class_index"])
+    model.train()
+    t0 = time.time()
+    for step in range(steps):
+        loss, parts = model.loss(to_batch(tr, rng.choice(n, batch, replace=False)))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        if step % max(1, steps // 10) == 0 or step == steps - 1:
+            msg = " ".join(f"{k}={v:.4f}" for k, v in parts.items())
+            log(f"  step {step:5d} {msg} ({time.time() - t0:.0f} s)")
+    return model, time.time() - t0
+
+
+def evaluate(model, te: dict, batch: int = 32) -> dict:
+    model.eval()
+    gts, ests, ious, errs = [], [], [], []
+    for s in range(0, len(te["class_index"]), batch):
+        idx = np.arange(s, min(s + batch, len(te["class_index"])))
+        out = model.estimate(to_batch(te, idx))
+        for j, i in enumerate(idx):
+            cat = CATEGORIES[int(te["class_index"][i])]
+            g = CategoryGT(int(i), 0, cat, te["R"][i], te["t"][i], te["size"][i])
+            prob = out["seg_prob"][j]
+            score = float(prob[prob > 0.5].mean().nan_to_num(0.5))  # mean object probability
+            e = CategoryEstimate(int(i), 0, cat, score, out["R"][j].double().numpy(), out["t"][j].double().numpy(),
+                                 out["size"][j].double().numpy())
+            gts.append(g)
+            ests.append(e)
+            ious.append(nocs_iou(g, e))
+            errs.append(pose_error_deg_cm(g, e))
+    ious, errs = np.array(ious), np.array(errs)
+    acc = {
+        "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
+    }
+    for d, c in ((5, 2), (5, 5), (10, 2), (10, 5), (10, 10)):
+        acc[f"{d}deg{c}cm"] = float(np.mean((errs[:, 0] <= d) & (errs[:, 1] <= c)))
+    acc["rot_err_deg_median"] = float(np.median(errs[:, 0]))
+    acc["trans_err_cm_median"] = float(np.median(errs[:, 1]))
+    per_cat = {}
+    for c in CATEGORIES:
+        m = np.array([g.category == c for g in gts])
+        if m.any():
+            per_cat[c] = {"iou50": float(np.mean(ious[m] > 0.5)),
+                          "10deg5cm": float(np.mean((errs[m, 0] <= 10) & (errs[m, 1] <= 5))),
+                          "rot_err_deg_median": float(np.median(errs[m, 0]))}
+    nocs = evaluate_nocs(gts, ests)
+    return {"accuracy": acc, "per_category": per_cat, "nocs_mAP": nocs["mAP"], "n_test": len(gts)}
+
+
+def speed(model, te: dict, repeats: int = 20) -> float:
+    """Median ms for the pose and size of one object (batch of 1, this CPU, 1 thread)."""
+    model.eval()
+    b = to_batch(te, np.array([0]))
+    model.estimate(b)
+    ts = []
+    for i in range(repeats):
+        b = to_batch(te, np.array([i % len(te["class_index"])]))
+        t = time.perf_counter()
+        model.estimate(b)
+        ts.append((time.perf_counter() - t) * 1000)
+    return float(np.median(ts))
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--root", default="/work/data/category_fsnet")
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--train-instances", type=int, default=8)
+    ap.add_argument("--test-instances", type=int, default=3)
+    ap.add_argument("--train-per", type=int, default=60)
+    ap.add_argument("--test-per", type=int, default=20)
+    ap.add_argument("--points", type=int, default=256)
+    ap.add_argument("--widths", default="tiny")
+    ap.add_argument("--steps", type=int, default=1500)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--variants", default="main", help="comma list: main, r6d, corners, nodef, norec, quaternion, "
+                    "euler, axis_angle, matrix")
+    ap.add_argument("--threads", type=int, default=1)
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    root = Path(args.root)
+    out = Path(args.out) if args.out else root / "bench.json"
+    t0 = time.time()
+    tr, te = dataset(root, args.train_instances, args.test_instances, args.train_per, args.test_per, args.points)
+    print(f"data: {len(tr['class_index'])} train / {len(te['class_index'])} test observations "
+          f"({time.time() - t0:.0f} s)", flush=True)
+    base = {"widths": args.widths, "support_num": 3, "neighbours": 8}
+    variants = {
+        "main": {}, "r6d": {"rotation": "r6d"}, "corners": {"rotation": "corners"}, "nodef": {"deform": False},
+        "norec": {"reconstruct": False}, "quaternion": {"rotation": "quaternion"}, "euler": {"rotation": "euler"},
+        "axis_angle": {"rotation": "axis_angle"}, "matrix": {"rotation": "matrix"},
+    }
+    results = json.loads(out.read_text()) if out.exists() else {}
+    for name in args.variants.split(","):
+        cfg = {**base, **variants[name]}
+        print(f"variant {name}: {cfg}, {args.steps} steps x {args.batch}", flush=True)
+        model, t_train = train(cfg, tr, args.steps, args.batch, log=lambda s: print(s, flush=True))
+        res = evaluate(model, te)
+        res.update(config=cfg, steps=args.steps, batch=args.batch, train_time_s=t_train, ms_per_object=speed(model, te),
+                   n_train=len(tr["class_index"]), threads=args.threads)
+        results[name] = res
+        print(json.dumps({name: {k: res[k] for k in ("accuracy", "nocs_mAP", "ms_per_object", "train_time_s")}},
+                         indent=1), flush=True)
+        out.write_text(json.dumps(results, indent=1))
+        torch.save({"config": model.config(), "state": model.state_dict()}, root / f"fsnet_{name}.pt")
+
+
+if __name__ == "__main__":
+    main()
