@@ -18,6 +18,8 @@ key                  shape           meaning
 ``model_points``     (B, M, 3)       points sampled on the model surface, model frame
 ``diameter``         (B,)            model diameter
 ``symmetric``        (B,) bool       the model declares a symmetry (ADD-S instead of ADD)
+``sym_R``            (B, S, 3, 3)    symmetry rotations of the model (identity first, identity padding):
+                                     ``R @ sym_R[s]`` is an equally correct GT rotation
 ``center``           (B, 3)          centre of the 3D sphere / crop (camera frame); G2L and FS-Net
 ``box``              (B, 4)          2D box (x, y, w, h) pixels used for the crop
 ``scene_id``/``im_id``  (B,) int64   where the sample comes from

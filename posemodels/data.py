@@ -44,6 +44,7 @@ from synth.geometry import PIXEL_CENTER, backproject_depth
 from synth.units import MM_PER_M
 
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
+MAX_SYMMETRIES = 36  # symmetry rotations per sample (``sym_R``), padded with the identity
 BOX_SOURCES = ("gt", "jitter", "detector")
 KEYPOINT_SCHEMES = ("bbx8", "fps4", "fps8", "fps12")
 
@@ -120,9 +121,9 @@ class DataConfig:
         return cls(**d)
 
     def replace(self, **kw) -> DataConfig:
-        d = asdict(self)
+        d = self.to_dict()
         d.update(kw)
-        return DataConfig(**d)
+        return DataConfig.from_dict(d)
 
 
 # ------------------------------------------------------------------ pure functions
@@ -286,6 +287,7 @@ class ObjectModel:
     diameter: float
     symmetric: bool
     mesh_path: Path
+    sym_R: np.ndarray  # (MAX_SYMMETRIES, 3, 3) float32 symmetry rotations, identity first and as padding
 
 
 def load_object_models(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str) -> dict:
@@ -305,8 +307,25 @@ def load_object_models(ds: BopDataset, obj_ids: list[int], num_model_points: int
             dense, _ = trimesh.sample.sample_surface(mesh, 4096, seed=o)
             kp = farthest_point_sampling(dense, int(keypoints[3:]))
         out[o] = ObjectModel(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
-                             infos[o].is_symmetric, path)
+                             infos[o].is_symmetric, path, symmetry_rotations(infos[o]))
     return out
+
+
+def symmetry_rotations(info, max_count: int = MAX_SYMMETRIES) -> np.ndarray:
+    """(max_count, 3, 3) float32 rotations of the model's symmetries (:func:`eval.symmetry.symmetry_transformations`;
+    continuous ones discretised and thinned evenly to ``max_count``), identity first, padded with identity.
+
+    Losses take the minimum over them (symmetric objects have several correct keypoint sets); the
+    translation parts of the symmetries are ignored (LM-O: below 1 mm).
+    """
+    from eval.symmetry import symmetry_transformations
+
+    R_s, _ = symmetry_transformations(info, max_sym_disc_step=0.05)
+    if len(R_s) > max_count:
+        R_s = R_s[np.linspace(0, len(R_s) - 1, max_count).round().astype(int)]
+    out = np.tile(np.eye(3), (max_count, 1, 1))
+    out[: len(R_s)] = R_s
+    return out.astype(np.float32)
 
 
 # ------------------------------------------------------------------ dataset
@@ -543,6 +562,7 @@ def make_sample(
         "model_points": torch.from_numpy(obj.model_points),
         "diameter": torch.tensor(obj.diameter, dtype=torch.float32),
         "symmetric": torch.tensor(obj.symmetric),
+        "sym_R": torch.from_numpy(obj.sym_R),
         "center": torch.from_numpy(np.asarray(center, dtype=np.float32)),
         "box": torch.from_numpy(np.asarray(box, dtype=np.float32)),
         "scene_id": torch.tensor(ids[0], dtype=torch.int64),

@@ -46,11 +46,11 @@ WIDTHS = {
         "num_points": 1024,
     },
     "small": {
-        "seg_point": (32, 32, 64, 256), "seg_local_at": 1, "seg_head": (128, 64),
-        "tnet_point": (64, 64, 128), "tnet_head": (128, 64),
-        "rot_point": (32, 64, 256), "rot_local_at": 0, "rot_evf": (128, 64),
-        "rot_dec_point": (128, 256), "rot_dec_head": (128, 64),
-        "num_points": 512,
+        "seg_point": (32, 32, 64, 128), "seg_local_at": 1, "seg_head": (64, 64),
+        "tnet_point": (32, 64, 128), "tnet_head": (128, 64),
+        "rot_point": (32, 64, 128), "rot_local_at": 0, "rot_evf": (128, 64),
+        "rot_dec_point": (64, 128), "rot_dec_head": (128, 64),
+        "num_points": 256,
     },
 }
 
@@ -92,6 +92,14 @@ class G2LConfig:
 
 
 # ------------------------------------------------------------------ building blocks
+
+
+def _small_init(layer: "LinBN", gain: float = 0.01) -> "LinBN":
+    """Output layers start near zero (residuals, keypoints in metres), so early steps are not spent shrinking them."""
+    with torch.no_grad():
+        layer.lin.weight.mul_(gain)
+        layer.lin.bias.zero_()
+    return layer
 
 
 class LinBN(nn.Module):
@@ -193,7 +201,7 @@ class TNet(nn.Module):
         super().__init__()
         self.point = MLP(3, w["tnet_point"])
         self.head = MLP(w["tnet_point"][-1] + C, w["tnet_head"])
-        self.out = LinBN(self.head.c_out, 3, bn=False, relu=False)
+        self.out = _small_init(LinBN(self.head.c_out, 3, bn=False, relu=False))
 
     def forward(self, pts_c: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
         g = masked_max(self.point(pts_c), mask)
@@ -239,7 +247,7 @@ class _Decoder(nn.Module):
         super().__init__()
         self.point = MLP(c_in, w["rot_dec_point"])
         self.head = MLP(w["rot_dec_point"][-1] + C, w["rot_dec_head"])
-        self.out = LinBN(self.head.c_out, c_out, bn=False, relu=False)
+        self.out = _small_init(LinBN(self.head.c_out, c_out, bn=False, relu=False), 0.1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
         g = masked_max(self.point(x), mask)
@@ -332,8 +340,8 @@ class G2LNet(nn.Module):
         l_seg = (ce * valid).sum() / wsum
         # translation residual (eq. 4.2), metres
         l_tran = ((out["T"] - t).norm(dim=1) * valid).sum() / wsum
-        # rotated keypoints R p_k (relative to t)
-        kp_gt = batch["keypoints"] @ R.transpose(1, 2)
+        # rotated keypoints R S p_k (relative to t), S the symmetry closest to block B's output
+        kp_gt = symmetric_keypoint_targets(batch["keypoints"], R, batch.get("sym_R"), out["kp_b"].detach())
         parts = {"seg": l_seg.item(), "tran": l_tran.item()}
         total = l_tran + l1 * l_seg
         objw = gt_mask.float() * valid[:, None]
@@ -374,7 +382,7 @@ class G2LNet(nn.Module):
         pts, one_hot, centre = batch["points"], batch["one_hot"], batch["center"][:, None, :]
         x = pts - centre
         mask = out["mask"]
-        sel = x[mask[0]][None] if bool(mask.any()) else x
+        sel = x[0][mask[0]][None] if bool(mask.any()) else x
         mean = sel.mean(1)
         dT = self.tnet(sel - mean[:, None], None, one_hot)
         T_local = mean + dT
@@ -386,6 +394,18 @@ class G2LNet(nn.Module):
         x = batch["points"] - batch["center"][:, None, :]
         logits = self.seg(x, batch["one_hot"])
         return {"seg_logits": logits, "mask": torch.sigmoid(logits) > self.cfg.seg_threshold}
+
+
+def symmetric_keypoint_targets(
+    kp: torch.Tensor, R: torch.Tensor, sym_R: torch.Tensor | None, pred: torch.Tensor
+) -> torch.Tensor:
+    """Keypoint targets ``R S p_k`` (B, K, 3) with the symmetry S (of ``sym_R`` (B, S, 3, 3)) nearest ``pred``."""
+    if sym_R is None:
+        return kp @ R.transpose(1, 2)
+    RS = R[:, None] @ sym_R  # (B, S, 3, 3)
+    cand = torch.einsum("bsij,bkj->bski", RS, kp)  # (B, S, K, 3)
+    best = (cand - pred[:, None]).norm(dim=-1).mean(-1).argmin(dim=1)
+    return cand[torch.arange(len(kp)), best]
 
 
 def build_model(config: dict) -> G2LNet:

@@ -10,7 +10,8 @@ types and tensors (``torch.load(..., weights_only=True)`` reads it) with ``forma
 ``seed``, ``epoch`` (completed epochs), ``model`` (state dict), ``optimizer``, ``scheduler``,
 ``torch_rng`` and ``history``. Saves are atomic (temporary file + rename).
 
-Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator
+Batches group the objects of a frame (:class:`FrameGroupedBatches`: frames are decoded once per
+epoch). Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator
 seeded with ``(seed, e)``, each sample's randomness from ``(seed, e, index)`` (:mod:`posemodels.data`),
 and the global torch RNG state (dropout, ...) is saved and restored.
 """
@@ -48,6 +49,8 @@ class TrainConfig:
         val_split: split to validate on; None: the last ``val_fraction`` of the training split's scenes.
         val_max: at most this many validation objects (evenly spaced, deterministic).
         deterministic: ``torch.use_deterministic_algorithms(True)`` (exact resume on CPU).
+        threads: torch intra-op threads (None: torch's default). On a shared, oversubscribed CPU one
+            thread is often several times faster than two (OpenMP threads spin waiting for each other).
     """
 
     epochs: int = 10
@@ -62,6 +65,7 @@ class TrainConfig:
     val_fraction: float = 0.1
     val_max: int = 500
     deterministic: bool = False
+    threads: int | None = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.epochs, int) and self.epochs >= 1):
@@ -78,12 +82,14 @@ class TrainConfig:
 
 @dataclass
 class TrainResult:
-    """What :func:`train` returns: the run folder, per-epoch history, best validation ADD(-S), seconds."""
+    """What :func:`train` returns: the run folder, per-epoch history, best validation ADD(-S), seconds,
+    and the model as trained (last epoch, eval mode)."""
 
     run_dir: Path
     history: list[dict] = field(default_factory=list)
     best_add_s: float = -1.0
     train_seconds: float = 0.0
+    model: torch.nn.Module | None = None
 
 
 def resolve_device(device: str | None) -> torch.device:
@@ -190,6 +196,32 @@ def _evenly(n: int, k: int) -> list[int]:
     return list(range(n)) if n <= k else np.linspace(0, n - 1, k).round().astype(int).tolist()
 
 
+class FrameGroupedBatches(torch.utils.data.Sampler):
+    """Shuffled batches that take the objects of a frame together (each frame is decoded once per epoch
+    instead of once per object). Frames and the objects within them are shuffled by ``generator``."""
+
+    def __init__(self, refs: list, batch_size: int, generator: torch.Generator, drop_last: bool) -> None:
+        self.groups: dict[tuple[int, int], list[int]] = {}
+        for i, r in enumerate(refs):
+            self.groups.setdefault((r.scene_id, r.im_id), []).append(i)
+        self.batch_size, self.generator, self.drop_last = batch_size, generator, drop_last
+        self.n = len(refs)
+
+    def __iter__(self):
+        keys = list(self.groups)
+        order = []
+        for f in torch.randperm(len(keys), generator=self.generator).tolist():
+            g = self.groups[keys[f]]
+            order += [g[j] for j in torch.randperm(len(g), generator=self.generator).tolist()]
+        for k in range(0, len(order), self.batch_size):
+            b = order[k : k + self.batch_size]
+            if len(b) == self.batch_size or not self.drop_last:
+                yield b
+
+    def __len__(self) -> int:
+        return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
+
+
 def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
     if cfg.lr_schedule == "cosine":
         return torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=cfg.epochs, eta_min=cfg.lr * cfg.lr_min_factor)
@@ -245,6 +277,8 @@ def train(
     train_config = train_config or TrainConfig()
     if train_config.deterministic:
         torch.use_deterministic_algorithms(True)
+    if train_config.threads is not None:
+        torch.set_num_threads(int(train_config.threads))
     torch.manual_seed(seed)
 
     model_config = dict(model_config or {})
@@ -305,8 +339,9 @@ def train(
         model.train()
         train_ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
-        loader = DataLoader(train_ds, batch_size=train_config.batch_size, shuffle=True, generator=gen,
-                            num_workers=train_config.workers, drop_last=len(train_ds) > train_config.batch_size)
+        batches = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
+                                      drop_last=len(train_ds) > train_config.batch_size)
+        loader = DataLoader(train_ds, batch_sampler=batches, num_workers=train_config.workers, generator=gen)
         sums, n, t0 = {}, 0, time.time()
         bar = _bar(loader, progress, f"epoch {epoch + 1}/{train_config.epochs}")
         for batch in bar:
@@ -318,7 +353,7 @@ def train(
             loss.backward()
             opt.step()
             b = len(batch["points"])
-            for k, v in {"loss": float(loss), **parts}.items():
+            for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * b
             n += b
             if progress:
@@ -344,7 +379,7 @@ def train(
             f"epoch {epoch + 1}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d {val['add_s']:.3f} "
             f"(median err {val['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s"
         )
-    return TrainResult(out, history, best, time.time() - t_start)
+    return TrainResult(out, history, best, time.time() - t_start, model.eval())
 
 
 def _bar(it, enabled: bool, desc: str):

@@ -1,0 +1,123 @@
+"""``s2r train`` and ``s2r predict`` (registered into the ``s2r`` dispatcher of :mod:`synth.cli`).
+
+torch is imported inside the command functions so that ``s2r generate`` stays fast.
+
+::
+
+    s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume]
+    s2r train detector --data DIR --out RUN [--epochs N]
+    s2r predict RUN --data DIR --split test [--boxes gt|detector] --out results.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import yaml
+
+TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
+
+
+def _kv(items: list[str] | None, what: str) -> dict:
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise ValueError(f"{what} {it!r}: expected KEY=VALUE")
+        k, v = it.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    if args.model == "detector":
+        try:
+            from posemodels.detector import train_detector
+        except ImportError as e:
+            raise ValueError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
+        train_detector(args.data, args.split, args.out, epochs=args.epochs or 10, device=args.device, seed=args.seed,
+                       **_kv(args.set, "--set"))
+        return 0
+    from posemodels.base import MODELS
+    from posemodels.data import DataConfig
+    from posemodels.train import TrainConfig, train
+
+    if args.model not in MODELS:
+        raise ValueError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
+    tc = {"batch_size": args.batch_size, "lr": args.lr, "workers": args.workers, "val_split": args.val_split,
+          "deterministic": args.deterministic, "lr_schedule": args.lr_schedule, "val_max": args.val_max,
+          "threads": args.threads}
+    if args.epochs is not None:
+        tc["epochs"] = args.epochs
+    data_kw = _kv(args.data_set, "--data-set")
+    if args.box_source:
+        data_kw["box_source"] = args.box_source
+    model_cfg = _kv(args.set, "--set")
+    data_cfg = None
+    if data_kw and not args.resume:
+        from posemodels.base import build_model
+
+        probe = build_model(args.model, {"num_classes": 1, **model_cfg})
+        base = probe.default_data_config() if hasattr(probe, "default_data_config") else DataConfig()
+        data_cfg = base.replace(**data_kw)
+    res = train(
+        args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
+        train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
+        progress=not args.quiet,
+    )
+    print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
+    return 0
+
+
+def cmd_predict(args: argparse.Namespace) -> int:
+    from posemodels.predict import predict, write_results
+
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
+
+    est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
+                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib)
+    write_results(est, args.out)
+    ms = 1000 * sum(e.seconds for e in est) / max(len(est), 1)
+    print(json.dumps({"estimates": len(est), "out": str(args.out), "pose_ms_per_object": round(ms, 2)}))
+    return 0
+
+
+def register(subparsers) -> None:
+    t = subparsers.add_parser("train", help="train a pose pipeline (g2l, pointposenet, fsnet) or the 2D detector")
+    t.add_argument("model", choices=TRAINABLE)
+    t.add_argument("--data", required=True, help="BOP dataset folder")
+    t.add_argument("--out", required=True, help="run folder (checkpoints, log.jsonl)")
+    t.add_argument("--split", default="train")
+    t.add_argument("--val-split", default=None, help="validate on this split (default: last 10%% of the scenes)")
+    t.add_argument("--epochs", type=int, default=None)
+    t.add_argument("--batch-size", type=int, default=32)
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--lr-schedule", default="cosine", choices=("cosine", "step", "none"))
+    t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    t.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
+    t.add_argument("--val-max", type=int, default=500, help="at most this many validation objects per epoch")
+    t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
+    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
+    t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")
+    t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
+    t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")
+    t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.set_defaults(func=cmd_train)
+
+    p = subparsers.add_parser("predict", help="estimate poses with a trained run; writes a BOP19 results CSV")
+    p.add_argument("run", help="run folder or checkpoint")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--boxes", default="gt", choices=("gt", "detector"))
+    p.add_argument("--detector", default=None, help="detector run folder (--boxes detector)")
+    p.add_argument("--refine", type=int, default=0, help="iterative refinement steps (thesis fig. 4.12)")
+    p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--out", required=True, help="results CSV")
+    p.set_defaults(func=cmd_predict)

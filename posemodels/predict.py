@@ -1,0 +1,190 @@
+"""Prediction with a trained pose model: per-object estimates written as a BOP19 results CSV.
+
+Box sources: ``'gt'`` (the GT visible boxes of the instances above the visibility threshold; one
+estimate per instance) or ``'detector'`` (the detections of :mod:`posemodels.detector` on each RGB
+frame; one estimate per detection of a known object, scored by the detection score). Optional
+iterative refinement (thesis fig. 4.12): the model at the estimated pose gives a new 2D box (the box of
+its projected vertices, which is the box of its rendered silhouette) and the new sphere centre (the
+estimated translation's pixel back-projected with its depth); the estimate is repeated ``refine_iters``
+times.
+
+The CSV ``time`` is per image (BOP convention): the summed pose-part time of its objects (seconds).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
+from posemodels.train import load_model, resolve_device
+
+BOX_CHOICES = ("gt", "detector")
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """One estimate with its provenance: R (3, 3), t (3,) metres, pose-part seconds, GT index or -1."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    R: np.ndarray
+    t: np.ndarray
+    seconds: float
+    gt_index: int = -1
+    visib_fract: float = -1.0
+
+
+def refined_box(obj: ObjectModel, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int):
+    """Box (x, y, w, h) of the model at pose (R, t) in the image, and the pixel (2,) of t; None if not visible."""
+    from synth.geometry import project_points
+
+    uv = project_points(obj.model_points.astype(np.float64) @ R.T + t, K)
+    if not np.isfinite(uv).all():
+        return None
+    x0, y0 = np.clip(uv.min(0), 0, [width, height])
+    x1, y1 = np.clip(uv.max(0), 0, [width, height])
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        return None
+    c = project_points(np.asarray(t, np.float64).reshape(1, 3), K)[0]
+    return np.array([x0, y0, x1 - x0, y1 - y0]), c
+
+
+def _run(model, sample: dict, device) -> tuple[np.ndarray, np.ndarray, float]:
+    batch = {k: v[None].to(device) for k, v in sample.items()}
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    t0 = time.perf_counter()
+    est = model.estimate(batch)
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    dt = time.perf_counter() - t0
+    return est["R"][0].double().cpu().numpy(), est["t"][0].double().cpu().numpy(), dt
+
+
+def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, center_uv, obj, device, ids):
+    pts, _ = crop_box_points(depth, K, box)
+    lab = np.zeros(len(pts), np.float32)  # unknown at inference: the centre comes from center_uv
+    rng = np.random.default_rng([ds.seed, *ids])
+    s = make_sample(pts, lab, box, K, depth, obj, ds.class_index[obj.obj_id], len(ds.class_map), None, None, cfg,
+                    rng, center_uv=center_uv, ids=ids[:2])
+    if not bool(s["valid"]):
+        return None
+    return _run(model, s, device)
+
+
+def predict(
+    run: str | os.PathLike,
+    data_root: str | os.PathLike,
+    split: str = "test",
+    boxes: str = "gt",
+    device: str | None = "cpu",
+    detector_run: str | None = None,
+    refine_iters: int = 0,
+    min_visib_fract: float | None = None,
+    num_points: int | None = None,
+    max_objects: int | None = None,
+) -> list[Estimate]:
+    """Estimates of a trained model on one split (see the module docstring).
+
+    Args:
+        run: run folder or checkpoint file (``s2r train``).
+        boxes: one of :data:`BOX_CHOICES`.
+        detector_run: detector run folder (``boxes='detector'``).
+        refine_iters: iterations of the fig. 4.12 refinement.
+        min_visib_fract: GT boxes: instances with at least this visibility (default: the checkpoint's).
+        max_objects: stop after this many estimates (quick looks).
+    """
+    if boxes not in BOX_CHOICES:
+        raise ValueError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
+    if refine_iters < 0:
+        raise ValueError(f"refine_iters={refine_iters}: need >= 0")
+    dev = resolve_device(device)
+    model, ck = load_model(run, dev)
+    cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt")
+    if min_visib_fract is not None:
+        cfg = cfg.replace(min_visib_fract=float(min_visib_fract))
+    if num_points is not None:
+        cfg = cfg.replace(num_points=int(num_points))
+    class_map = [int(o) for o in ck["class_map"]]
+    ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]))
+    out: list[Estimate] = []
+    if boxes == "gt":
+        for i, ref in enumerate(ds.refs):
+            if max_objects is not None and len(out) >= max_objects:
+                break
+            s = ds[i]
+            if not bool(s["valid"]):
+                continue
+            R, t, dt = _run(model, s, dev)
+            if refine_iters:
+                R, t, dt = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt, dev,
+                                   refine_iters)
+            out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract))
+        return out
+    detector = load_detector(detector_run)
+    frames = sorted({(r.scene_id, r.im_id) for r in ds.refs})
+    for sid, im_id in frames:
+        sc = ds.scenes[sid]
+        K = sc.camera[im_id].K
+        depth = sc.depth(im_id)
+        for j, det in enumerate(detector.detect(sc.rgb(im_id), K)):
+            if det.obj_id not in ds.class_index:
+                continue
+            if det.obj_id not in ds.objects:
+                from posemodels.data import load_object_models
+
+                ds.objects.update(load_object_models(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints))
+            obj = ds.objects[det.obj_id]
+            r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
+                              obj, dev, (sid, im_id, j))
+            if r is None:
+                continue
+            R, t, dt = r
+            if refine_iters:
+                R, t, dt = _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, dev, refine_iters)
+            out.append(Estimate(sid, im_id, det.obj_id, float(det.score), R, t, dt))
+            if max_objects is not None and len(out) >= max_objects:
+                return out
+    return out
+
+
+def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, dev, iters):
+    sc = ds.scenes[sid]
+    K = sc.camera[im_id].K
+    depth = sc.depth(im_id)
+    for k in range(iters):
+        nb = refined_box(obj, R, t, K, depth.shape[1], depth.shape[0])
+        if nb is None:
+            break
+        r = _estimate_box(model, ds, cfg, depth, K, nb[0], nb[1], obj, dev, (sid, im_id, 1000 + k))
+        if r is None:
+            break
+        R, t, d = r
+        dt += d
+    return R, t, dt
+
+
+def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
+    """Write estimates as a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image)."""
+    from eval.results import PoseEstimate, write_bop_results
+
+    per_image: dict[tuple[int, int], float] = {}
+    for e in estimates:
+        per_image[(e.scene_id, e.im_id)] = per_image.get((e.scene_id, e.im_id), 0.0) + e.seconds
+    write_bop_results(
+        path,
+        [PoseEstimate(e.scene_id, e.im_id, e.obj_id, e.score, e.R, e.t, per_image[(e.scene_id, e.im_id)])
+         for e in estimates],
+    )
+    return Path(path)
+
+
+__all__ = ["BOX_CHOICES", "Estimate", "predict", "refined_box", "write_results"]
