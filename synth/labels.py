@@ -290,7 +290,6 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
     labels = np.zeros(n, dtype=np.uint16)
     # pass 1: nearest-sample bounds per object on the points inside its box (grown by epsilon)
     cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (point ids, model-frame points, d_s)
-    hits = np.zeros(n, dtype=np.int32)
     indexes = []
     for k, obj in enumerate(objects):
         if len(obj) != 3:
@@ -318,12 +317,24 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
         near = d_s - idx.cover_m < epsilon_m  # may lie within epsilon
         sel, local, d_s = sel[near], local[near], d_s[near]
         cand.append((sel, local, d_s))
-        hits[sel] += 1
+    # per point: the smallest upper bound (capped at epsilon) and the two smallest lower bounds
+    u_min = np.full(n, epsilon_m)
+    l_1, l_2 = np.full(n, np.inf), np.full(n, np.inf)
+    for k, (sel, _, d_s) in enumerate(cand):
+        lower = np.maximum(d_s - indexes[k].cover_m, 0.0)
+        np.minimum.at(u_min, sel, d_s)
+        second = np.minimum(l_2[sel], np.maximum(l_1[sel], lower))
+        l_1[sel] = np.minimum(l_1[sel], lower)
+        l_2[sel] = second
     # pass 2: decide; exact distances only where the bounds do not
     for k, (sel, local, d_s) in enumerate(cand):
         idx = indexes[k]
-        need = (hits[sel] > 1) | (d_s >= epsilon_m)
-        d = d_s.copy()
+        lower = np.maximum(d_s - idx.cover_m, 0.0)
+        others = np.where(lower <= l_1[sel], l_2[sel], l_1[sel])  # smallest lower bound of the other objects
+        sure = (d_s < epsilon_m) & (d_s <= others)  # within epsilon and no other object can be nearer
+        contender = lower <= u_min[sel]  # might be the nearest object within epsilon
+        need = ~sure & contender & (lower < epsilon_m)
+        d = np.where(sure, d_s, np.inf)
         if need.any():
             d[need] = idx.exact_distance(local[need], d_s[need])
         ok = d < epsilon_m

@@ -127,7 +127,8 @@ def test_label_points_offsets_and_ties():
     pts = np.array([[0.1, 0.1, -0.005], [0.1, 0.1, -0.009], [0.1, 0.1, 0.005], [0.1, 0.1, 0.007]])
     lab, dist = label_points(pts, objs, EPS)
     assert lab.tolist() == [1, 0, 1, 2]
-    np.testing.assert_allclose(dist[[0, 2, 3]], [0.005, 0.005, 0.005], atol=1e-12)
+    np.testing.assert_allclose(dist[[2, 3]], [0.005, 0.005], atol=1e-12)  # ties: exact distances
+    assert 0.005 - 1e-12 <= dist[0] < EPS  # a sure label keeps an upper bound of its distance
 
 
 def test_bad_inputs_raise():
