@@ -69,10 +69,10 @@ class VotingParams:
     n_hypotheses: int = 10_000
     epsilon: float = 0.01
     theta: float = 0.99
-    n_weight_points: int = 64
+    n_weight_points: int = 32
     parallel_sin2: float = 1e-3
     tau: float = 0.01
-    preemptive_batch: int = 32
+    preemptive_batch: int = 16
     selection: str = "score"
     kabsch_weights: bool = True
     refine_radius: float = 0.0

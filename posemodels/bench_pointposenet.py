@@ -1,0 +1,311 @@
+"""PointPoseNet benchmark: voting speed (10k hypotheses per object) and the thesis Table 3.6 curve.
+
+``python -m posemodels.bench_pointposenet`` prints
+
+1. the time to generate and score 10,000 hypotheses for one object (pairs -> keypoint hypotheses -> eq. 3.2
+   weights -> Kabsch -> pre-emptive eq. 3.3 selection), on a synthetic object (a posed LM-O mesh when
+   ``../shared/real/lmo`` is there, else a box) with noisy ground-truth vectors; best of several runs, wall and
+   CPU time, with a per-stage breakdown;
+2. a Table 3.6-style curve (hypotheses vs ms per object vs ADD(-S) at 0.1 d) on a generated BOP set
+   (``--data``, default ``/work/data/lmo_like`` split ``test``, ground-truth 2D boxes): with ``--run`` the
+   trained network's segmentation and vectors, otherwise an oracle (GT segmentation, GT vectors + noise) that
+   isolates the voting;
+3. with ``--run``: ADD(-S) per object and per visibility band, and ``--real`` per-object ADD(-S) on the real
+   LM-O frame 3 (the only real frame with depth).
+
+Timings use one intra-op thread (``--threads``); on a shared machine, read the CPU-time column.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from posemodels.voting import (
+    DistanceField,
+    VotingParams,
+    canonical_order,
+    keypoint_hypotheses,
+    preemptive_select,
+    sample_pairs,
+    vote_pose,
+    vote_weights,
+)
+
+DEFAULT_DATA = "/work/data/lmo_like"
+DEFAULT_REAL = str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo")
+CURVE_COUNTS = (1000, 2000, 5000, 10000, 20000)
+BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 0.5), (0.5, 0.7), (0.7, 0.9), (0.9, 1.01))
+
+
+# ---------------------------------------------------------------- timing
+
+
+def _timed(fn, repeats: int) -> tuple[float, float, object]:
+    """Best wall and CPU seconds over ``repeats`` calls, and the last result."""
+    wall, cpu, out = np.inf, np.inf, None
+    for _ in range(repeats):
+        w0, c0 = time.perf_counter(), time.process_time()
+        out = fn()
+        wall, cpu = min(wall, time.perf_counter() - w0), min(cpu, time.process_time() - c0)
+    return wall, cpu, out
+
+
+def synthetic_object(n_points: int = 500, noise: float = 0.05, seed: int = 0) -> dict:
+    """A posed object with ``n_points`` camera-facing surface points and GT vectors + Gaussian noise.
+
+    Uses LM-O object 1 (ape) when the real slice is present, else a 8 x 6 x 10 cm box.
+    """
+    rng = np.random.default_rng(seed)
+    mesh_path = Path(DEFAULT_REAL) / "models" / "obj_000001.ply"
+    if mesh_path.exists():
+        import trimesh
+
+        mesh = trimesh.load(str(mesh_path), process=False, force="mesh")
+        mesh.apply_scale(1e-3)
+        surf, face = trimesh.sample.sample_surface(mesh, 20000, seed=seed)
+        normals = mesh.face_normals[face]
+    else:
+        half = np.array([0.04, 0.03, 0.05])
+        surf = rng.uniform(-1, 1, (20000, 3))
+        ax = rng.integers(0, 3, len(surf))
+        surf[np.arange(len(surf)), ax] = np.sign(surf[np.arange(len(surf)), ax])
+        normals = np.sign(surf) * (np.abs(surf) == 1)
+        surf = surf * half
+    from synth.geometry import random_rotation
+
+    R, t = random_rotation(rng), np.array([0.03, -0.02, 0.8])
+    cam = surf @ R.T + t
+    facing = ((normals @ R.T) * cam).sum(1) < 0
+    vis = cam[facing]
+    pts = vis[rng.choice(len(vis), n_points, replace=False)]
+    lo, hi = surf.min(0), surf.max(0)
+    kp = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    vec = (kp @ R.T + t)[None] - pts[:, None]
+    vec /= np.linalg.norm(vec, axis=2, keepdims=True)
+    vec += noise * rng.normal(size=vec.shape)
+    f = torch.float32
+    return {"points": torch.tensor(pts, dtype=f), "vectors": torch.tensor(vec, dtype=f),
+            "keypoints": torch.tensor(kp, dtype=f), "field": DistanceField.from_points(surf[::10]),
+            "R": R, "t": t, "surface": surf[::10]}
+
+
+def speed(params: VotingParams, repeats: int = 7, n_points: int = 500) -> dict:
+    """Milliseconds for one object's voting at ``params.n_hypotheses``, whole and per stage."""
+    obj = synthetic_object(n_points)
+    pts, vec, kp, field = obj["points"], obj["vectors"], obj["keypoints"], obj["field"]
+    wall, cpu, res = _timed(lambda: vote_pose(pts, vec, kp, field, params, torch.Generator().manual_seed(0)), repeats)
+    add = float(np.linalg.norm(obj["surface"] @ res.R.double().numpy().T + res.t.double().numpy()
+                               - (obj["surface"] @ obj["R"].T + obj["t"]), axis=1).mean())
+    # per stage, on the same inputs (canonical order done once)
+    order = canonical_order(pts)
+    p, v = pts[order], torch.nn.functional.normalize(vec[order], dim=-1)
+    g = torch.Generator().manual_seed(0)
+    stages = {}
+    _, stages["pairs_and_midpoints"], (h, d, ok) = _timed(
+        lambda: keypoint_hypotheses(p, v, *sample_pairs(len(p), params.n_hypotheses, g), params.parallel_sin2), repeats)
+    sub = torch.linspace(0, len(p) - 1, min(params.n_weight_points, len(p))).round().long()
+    _, stages["weights_eq_3_2"], w = _timed(lambda: vote_weights(h, d, p[sub], v[sub], params.epsilon, params.theta),
+                                            repeats)
+    from posemodels.kabsch import kabsch
+
+    src = kp[None].expand(len(h), -1, -1)
+    _, stages["kabsch"], (R, t) = _timed(lambda: kabsch(src, torch.where(ok[..., None], h, 0.0), (w + 1e-3) * ok),
+                                         repeats)
+    prior = torch.zeros(len(R))
+    _, stages["preemptive_eq_3_3"], _ = _timed(
+        lambda: preemptive_select(R, t, prior, p, field, params.tau, params.preemptive_batch, g), repeats)
+    return {"n_hypotheses": params.n_hypotheses, "object_points": n_points, "wall_ms": wall * 1e3,
+            "cpu_ms": cpu * 1e3, "stages_cpu_ms": {k: s * 1e3 for k, s in stages.items()},
+            "add_mm": add * 1e3, "threads": torch.get_num_threads()}
+
+
+# ---------------------------------------------------------------- predictions on a BOP set
+
+
+def collect(data_root: str, split: str, run: str | None, max_objects: int, noise: float, seed: int = 0) -> tuple:
+    """Per object of the split (GT boxes): segmented points, unit vectors, keypoints, field, GT, visibility."""
+    from posemodels.data import DataConfig, PosePointDataset
+    from posemodels.pointposenet import PointPoseNet, PointPoseNetConfig
+
+    if run is not None:
+        from posemodels.train import load_model
+
+        model, ck = load_model(run)
+        cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
+        class_map = [int(o) for o in ck["class_map"]]
+    else:
+        model, cfg, class_map = None, DataConfig(num_points=1024, box_source="gt", sphere=False,
+                                                 min_visib_fract=0.0), None
+    ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=seed)
+    idx = np.arange(len(ds)) if len(ds) <= max_objects else np.linspace(0, len(ds) - 1, max_objects).round()
+    helper = model or PointPoseNet(PointPoseNetConfig(num_classes=len(ds.class_map)))
+    out = []
+    for i in idx.astype(int):
+        s = ds[int(i)]
+        b = {k: v[None] for k, v in s.items()}
+        t0 = time.process_time()
+        if model is not None:
+            with torch.no_grad():
+                net = model.forward(b["points"], b["one_hot"])
+            logits, vec = net["seg_logits"][0], net["vectors"][0]
+        else:
+            seg = s["seg"]
+            logits = torch.stack([-(seg * 2 - 1), seg * 2 - 1], -1)
+            vec = helper.targets(b)[0]
+            vec = vec + noise * torch.randn(vec.shape, generator=torch.Generator().manual_seed(int(i)))
+        pts, v = helper.object_points(s["points"], logits, vec)
+        net_ms = (time.process_time() - t0) * 1e3
+        ref = ds.refs[int(i)]
+        out.append({
+            "points": pts, "vectors": v, "keypoints": s["keypoints"], "obj_id": ref.obj_id,
+            "field": helper.distance_field(ref.obj_id, s["model_points"]), "R": s["R"].double().numpy(),
+            "t": s["t"].double().numpy(), "visib": ref.visib_fract, "net_ms": net_ms,
+            "scene_id": ref.scene_id, "im_id": ref.im_id,
+        })
+    return out, ds
+
+
+def add_s_correct(items: list[dict], poses: list[tuple[np.ndarray, np.ndarray]], ds) -> np.ndarray:
+    """(n,) float errors in diameters (ADD, or ADD-S for symmetric objects) on ``models_eval/`` points."""
+    from eval import errors as E
+    from eval.models import load_eval_models
+
+    models = load_eval_models(ds.ds, sorted({it["obj_id"] for it in items}))
+    out = np.empty(len(items))
+    for k, (it, (R, t)) in enumerate(zip(items, poses, strict=True)):
+        m = models[it["obj_id"]]
+        f = E.adi if m.symmetric else E.add
+        out[k] = f(R, t, it["R"], it["t"], m.pts) / m.diameter
+    return out
+
+
+def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[list, float]:
+    """Vote every object; returns the poses and the mean CPU milliseconds per object."""
+    poses, cpu = [], 0.0
+    for it in items:
+        c0 = time.process_time()
+        if len(it["points"]) < 2:
+            R, t = np.eye(3), it["points"].double().mean(0).numpy() if len(it["points"]) else np.zeros(3)
+        else:
+            r = vote_pose(it["points"], it["vectors"], it["keypoints"], it["field"], params,
+                          torch.Generator().manual_seed(seed))
+            R, t = r.R.double().numpy(), r.t.double().numpy()
+        cpu += time.process_time() - c0
+        poses.append((R, t))
+    return poses, cpu * 1e3 / max(len(items), 1)
+
+
+def by_band(err: np.ndarray, visib: np.ndarray) -> list[dict]:
+    rows = []
+    for lo, hi in BANDS:
+        sel = (visib >= lo) & (visib < hi)
+        rows.append({"band": f"{lo:.1f}-{min(hi, 1.0):.1f}", "n": int(sel.sum()),
+                     "add_s": float((err[sel] < 0.1).mean()) if sel.any() else float("nan")})
+    return rows
+
+
+def by_object(err: np.ndarray, obj: np.ndarray) -> dict:
+    return {int(o): {"n": int((obj == o).sum()), "add_s": float((err[obj == o] < 0.1).mean())} for o in np.unique(obj)}
+
+
+# ---------------------------------------------------------------- main
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", default=DEFAULT_DATA, help="generated BOP set for the curve (skipped when absent)")
+    ap.add_argument("--split", default="test")
+    ap.add_argument("--run", default=None, help="trained PointPoseNet run folder (else: oracle vectors + noise)")
+    ap.add_argument("--noise", type=float, default=0.1, help="oracle: std of the noise added to GT unit vectors")
+    ap.add_argument("--max-objects", type=int, default=100, help="objects of the split used for the curve")
+    ap.add_argument("--counts", default=",".join(map(str, CURVE_COUNTS)), help="hypothesis counts of the curve")
+    ap.add_argument("--real", default=DEFAULT_REAL, help="real LM-O slice (frame 3), with --run")
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--voting", default="{}", help="JSON VotingParams overrides, e.g. '{\"refine_radius\": 0.01}'")
+    ap.add_argument("--ablation", action="store_true", help="with --run: also MEA, OPT and refit selections")
+    ap.add_argument("--json", default=None, help="write all results to this JSON file")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    base = json.loads(args.voting)
+    if args.run is not None:
+        from posemodels.train import load_checkpoint
+
+        base = {**dict(load_checkpoint(args.run)["model_config"].get("voting", {})), **base}
+    params = VotingParams.from_dict({**base, "n_hypotheses": 10_000})
+    report: dict = {}
+
+    sp = speed(params)
+    report["speed"] = sp
+    print(f"voting, {sp['n_hypotheses']} hypotheses, {sp['object_points']} object points, {sp['threads']} thread(s): "
+          f"{sp['cpu_ms']:.1f} ms CPU ({sp['wall_ms']:.1f} ms wall), best of 7; target <= 100 ms "
+          f"[{'OK' if sp['cpu_ms'] <= 100 else 'OVER'}]; ADD {sp['add_mm']:.2f} mm on the synthetic object")
+    print("  stages (ms CPU): " + ", ".join(f"{k} {v:.1f}" for k, v in sp["stages_cpu_ms"].items()))
+
+    if Path(args.data, args.split).is_dir():
+        items, ds = collect(args.data, args.split, args.run, args.max_objects, args.noise)
+        source = f"network {args.run}" if args.run else f"oracle (GT seg, GT vectors + N(0, {args.noise}^2))"
+        print(f"\nTable 3.6-style curve: {len(items)} objects of {args.data}/{args.split}, GT boxes, {source}")
+        print(f"{'hypotheses':>10} {'ms/object':>10} {'ADD(-S)':>8}")
+        curve = []
+        for n in (int(c) for c in args.counts.split(",")):
+            poses, ms = vote_all(items, VotingParams.from_dict({**params.to_dict(), "n_hypotheses": n}))
+            err = add_s_correct(items, poses, ds)
+            curve.append({"n_hypotheses": n, "cpu_ms_per_object": ms, "add_s": float((err < 0.1).mean())})
+            print(f"{n:>10} {ms:>10.1f} {(err < 0.1).mean():>8.3f}")
+        report["curve"] = {"source": source, "objects": len(items), "rows": curve}
+        if args.run:
+            report["accuracy"] = _accuracy(items, ds, params, args.ablation)
+    else:
+        print(f"\n(no {args.data}/{args.split}: curve skipped)")
+    if args.run and Path(args.real, "test").is_dir():
+        report["real_lmo_frame3"] = _real(args.run, args.real, params)
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return report
+
+
+def _accuracy(items, ds, params: VotingParams, ablation: bool) -> dict:
+    visib = np.array([it["visib"] for it in items])
+    obj = np.array([it["obj_id"] for it in items])
+    variants = {"S": params}
+    if ablation:
+        d = params.to_dict()
+        variants.update({"S+refit": VotingParams.from_dict({**d, "refine_radius": 0.01}),
+                         "MEA": VotingParams.from_dict({**d, "selection": "mean"}),
+                         "OPT": VotingParams.from_dict({**d, "selection": "opt"})})
+    out = {}
+    for name, p in variants.items():
+        poses, ms = vote_all(items, p)
+        err = add_s_correct(items, poses, ds)
+        out[name] = {"add_s": float((err < 0.1).mean()), "n": len(err), "cpu_ms_per_object": ms,
+                     "bands": by_band(err, visib), "objects": by_object(err, obj),
+                     "net_ms": float(np.mean([it["net_ms"] for it in items]))}
+        print(f"\n[{name}] ADD(-S) {out[name]['add_s']:.3f} on {len(err)} objects ({ms:.0f} ms voting per object)")
+        bands, objs = out[name]["bands"], out[name]["objects"]
+        print("  by visibility: " + ", ".join(f"{r['band']}: {r['add_s']:.2f} (n={r['n']})" for r in bands))
+        print("  by object: " + ", ".join(f"{o}: {v['add_s']:.2f} (n={v['n']})" for o, v in objs.items()))
+    return out
+
+
+def _real(run: str, real_root: str, params: VotingParams) -> dict:
+    """Per-object ADD(-S) on the real LM-O frame 3 (GT boxes, labels by the real-data labeller)."""
+    items, ds = collect(real_root, "test", run, 10_000, 0.0)
+    poses, _ = vote_all(items, params)
+    err = add_s_correct(items, poses, ds)
+    res = {int(it["obj_id"]): {"err_d": float(e), "add_s": bool(e < 0.1), "visib": float(it["visib"])}
+           for it, e in zip(items, err, strict=True)}
+    print(f"\nreal LM-O frame 3 (scene 2), GT boxes: ADD(-S) {np.mean([r['add_s'] for r in res.values()]):.3f} "
+          f"on {len(res)} objects")
+    print("  " + ", ".join(f"{o}: {'ok' if r['add_s'] else 'x'} ({r['err_d']:.2f} d, vis {r['visib']:.2f})"
+                           for o, r in res.items()))
+    return res
+
+
+if __name__ == "__main__":
+    main()
