@@ -244,6 +244,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     log=print,
+    stop_after_epoch: int | None = None,
 ) -> TrainResult:
     """Train pipeline ``model_name`` on one split of a BOP dataset, validating every epoch.
 
@@ -255,6 +256,8 @@ def train(
         data_config: how samples are cut (default: the pipeline's ``default_data_config()`` when it
             has one, else :class:`DataConfig` with jittered boxes).
         resume: continue ``out_dir/last.pt`` up to ``train_config.epochs`` (configs come from it).
+        stop_after_epoch: return after this epoch although the schedule runs to ``epochs`` (an
+            interruption; ``resume`` continues it exactly).
     """
     if model_name not in MODELS:
         raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
@@ -335,7 +338,8 @@ def train(
     )
 
     t_start = time.time()
-    for epoch in range(start_epoch, train_config.epochs):
+    last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
+    for epoch in range(start_epoch, last):
         model.train()
         train_ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)

@@ -1,0 +1,86 @@
+"""Training loop: overfitting a tiny set, checkpoints (weights_only), reload = same predictions, resume, CLI."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from eval.results import read_bop_results
+from posemodels.data import DataConfig, PosePointDataset
+from posemodels.train import TrainConfig, load_checkpoint, load_model, train
+from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
+
+SMALL = {"width": "small"}
+DATA = DataConfig(num_points=64, box_source="jitter")
+
+
+def _train(root, out, epochs: int, resume: bool = False, deterministic: bool = False, stop: int | None = None):
+    return train(
+        "g2l", root, out, model_config=SMALL, data_config=DATA, resume=resume, progress=False, log=lambda s: None,
+        stop_after_epoch=stop,
+        train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1, deterministic=deterministic),
+    )
+
+
+@pytest.fixture(scope="module")
+def trained(smoke_root, tmp_path_factory):  # noqa: F811
+    return _train(smoke_root, tmp_path_factory.mktemp("g2l_run") / "run", epochs=8)
+
+
+def test_losses_decrease_when_overfitting_a_tiny_set(trained):
+    h = trained.history
+    assert len(h) == 8
+    assert h[-1]["loss"] < 0.8 * h[0]["loss"]
+    assert h[-1]["B_mm"] < h[0]["B_mm"] and h[-1]["seg"] < h[0]["seg"]
+    assert all(0.0 <= r["add_s"] <= 1.0 for r in h)
+
+
+def test_checkpoint_holds_config_seed_class_map_and_loads_weights_only(trained):
+    ck = load_checkpoint(trained.run_dir / "last.pt")
+    assert ck["model_name"] == "g2l" and ck["epoch"] == 8 and ck["seed"] == 0
+    assert ck["model_config"]["width"] == "small" and ck["data_config"]["num_points"] == 64
+    assert ck["class_map"] == sorted(ck["class_map"]) and ck["model_config"]["num_classes"] == len(ck["class_map"])
+    assert (trained.run_dir / "best.pt").exists() and (trained.run_dir / "log.jsonl").read_text().count("\n") == 8
+    assert not list(trained.run_dir.glob(".*.tmp"))
+
+
+def test_trained_then_reloaded_model_predicts_identically(trained, smoke_root):  # noqa: F811
+    model, ck = load_model(trained.run_dir / "last.pt")
+    ds = PosePointDataset(smoke_root, "train", DataConfig.from_dict(ck["data_config"]).replace(box_source="gt"),
+                          class_map=ck["class_map"])
+    batch = torch.utils.data.default_collate([ds[i] for i in range(3)])
+    a, b = trained.model.estimate(batch), model.estimate(batch)
+    assert torch.equal(a["R"], b["R"]) and torch.equal(a["t"], b["t"])
+
+
+def test_resume_gives_the_weights_of_an_uninterrupted_run(smoke_root, tmp_path):  # noqa: F811
+    full = _train(smoke_root, tmp_path / "full", epochs=2, deterministic=True)
+    _train(smoke_root, tmp_path / "part", epochs=2, deterministic=True, stop=1)  # interrupted after epoch 1
+    resumed = _train(smoke_root, tmp_path / "part", epochs=2, resume=True, deterministic=True)
+    torch.use_deterministic_algorithms(False)
+    sa, sb = full.model.state_dict(), resumed.model.state_dict()
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_run_folder_errors(trained, smoke_root, tmp_path):  # noqa: F811
+    with pytest.raises(ValueError, match="already holds a run"):
+        _train(smoke_root, trained.run_dir, epochs=1)
+    with pytest.raises(ValueError, match="no checkpoint"):
+        _train(smoke_root, tmp_path / "empty", epochs=1, resume=True)
+    with pytest.raises(ValueError, match="unknown pose model"):
+        train("nope", smoke_root, tmp_path / "x")
+    with pytest.raises(ValueError, match="no checkpoint"):
+        load_checkpoint(tmp_path)
+
+
+def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, capsys):  # noqa: F811
+    from synth.cli import main
+
+    out = tmp_path / "res.csv"
+    assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out", str(out),
+                 "--refine", "1", "--threads", "1"]) == 0
+    est = read_bop_results(out)
+    assert len(est) > 0 and all(e.time > 0 for e in est)
+    assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "nope", "--out",
+                 str(out)]) == 2
+    assert "split 'nope' not found" in capsys.readouterr().err
