@@ -43,8 +43,9 @@ def mesh_diameter(vertices: np.ndarray) -> float:
     # Squared distances by the Gram identity in row blocks (BLAS), then the best pair recomputed directly.
     sq = np.einsum("ij,ij->i", v, v)
     best, pair = -1.0, (0, 0)
-    for i in range(0, len(v), 2048):
-        d2 = sq[i : i + 2048, None] + sq[None, :] - 2.0 * (v[i : i + 2048] @ v.T)
+    rows = max(1, min(2048, 2**24 // len(v)))  # keep each block at <= 16M distances (128 MB)
+    for i in range(0, len(v), rows):
+        d2 = sq[i : i + rows, None] + sq[None, :] - 2.0 * (v[i : i + rows] @ v.T)
         k = int(np.argmax(d2))
         if d2.flat[k] > best:
             best, pair = float(d2.flat[k]), (i + k // len(v), k % len(v))
