@@ -52,6 +52,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is fastest on a loaded CPU)")
     p.add_argument("--val-every", type=int, default=2)
+    p.add_argument("--init-from", default=None, help="warm start from this run (continue a training)")
     p.add_argument("--eval-only", action="store_true", help="score an existing OUT/checkpoint.pt")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
@@ -61,7 +62,7 @@ def main(argv: list[str] | None = None) -> dict:
     if not a.eval_only:
         train = train_detector(a.data, a.train_split, out, epochs=a.epochs, seed=a.seed, val_split=a.test_split,
                                input_size=a.input_size, batch_size=a.batch_size, lr=a.lr, width=a.width,
-                               val_every=a.val_every)
+                               val_every=a.val_every, init_from=a.init_from)
     det = Detector.load(out)
     res = evaluate_detector(det, a.data, a.test_split, progress=True)
     speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}
@@ -73,7 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
         "iters": None if train is None else train["iters"],
         "n_train_frames": None if train is None else train["n_train_frames"],
         "history": None if train is None else train["history"],
-        "input_size": det.config.input_size, "width": det.config.width, "epochs": a.epochs,
+        "init_from": a.init_from, "input_size": det.config.input_size, "width": det.config.width, "epochs": a.epochs,
         "batch_size": a.batch_size, "train_threads": a.threads, "speed": speeds,
         "loadavg_start": load0, "loadavg_end": os.getloadavg(),
     }

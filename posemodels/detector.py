@@ -900,6 +900,7 @@ def train_detector(
     progress: bool = True,
     max_iters: int | None = None,
     augment: bool = True,
+    init_from: str | os.PathLike | None = None,
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
@@ -919,6 +920,8 @@ def train_detector(
         val_every: validate every this many epochs (and after the last).
         max_iters: stop after this many iterations (smoke tests).
         augment: False trains on the plain network-input resize (overfitting checks).
+        init_from: warm start from this run's checkpoint (same class map and width; the optimiser and the
+            LR schedule start afresh), to continue a training in several sittings.
 
     Returns:
         metrics dict (also in ``metrics.json``): per-epoch losses, validation mAP, training time.
@@ -932,6 +935,12 @@ def train_detector(
     gen = torch.Generator().manual_seed(seed)
     net = CenterNet(len(class_ids), width)
     net.init_weights(gen)
+    if init_from is not None:
+        prev = Detector.load(init_from)
+        if prev.class_ids != class_ids or prev.config.width != width:
+            raise ValueError(f"init_from {init_from}: class map {prev.class_ids} / width {prev.config.width} differ "
+                             f"from this training's {class_ids} / {width}")
+        net.load_state_dict(prev.net.state_dict())
     det = Detector(config, net, device)
     dev = det.device
     rng = np.random.default_rng(seed)
@@ -950,6 +959,7 @@ def train_detector(
     out.mkdir(parents=True, exist_ok=True)
     metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids)}, "data_root": str(data_root),
                      "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr, "augment": augment,
+                     "init_from": None if init_from is None else str(init_from),
                      "epochs": epochs, "device": str(dev), "n_train_frames": len(frames), "history": []}
     bar = None
     if progress:

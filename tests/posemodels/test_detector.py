@@ -294,3 +294,12 @@ def test_bad_inputs_raise_value_errors(tmp_path):
         DetectorConfig(class_ids=(1,), input_size=100)
     with pytest.raises(ValueError, match="dataset folder not found"):
         train_detector(tmp_path / "missing", out_dir=tmp_path / "run")
+
+
+def test_warm_start_continues_and_checks_the_class_map(trained, smoke_data, tmp_path):
+    run, m = trained
+    kw = dict(out_dir=tmp_path / "c", batch_size=4, input_size=128, progress=False, augment=False, lr=5e-3)
+    cont = train_detector(smoke_data, epochs=1, width=8, init_from=run, **kw)
+    assert cont["history"][0]["loss"] < m["history"][0]["loss"]  # starts from the trained weights
+    with pytest.raises(ValueError, match="differ from this training"):
+        train_detector(smoke_data, epochs=1, width=4, init_from=run, **kw)
