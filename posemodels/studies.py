@@ -299,12 +299,16 @@ DEMO_MODEL_CONFIGS = {"g2l": {"width": "small"}, "pointposenet": {"width": "smal
                       "fsnet": {}}
 
 
-def _demo_config(split: str, num_scenes: int, seed: int) -> dict:
+def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] = ()) -> dict:
+    """smoke.yaml at 320x240, 2 views per scene; with ``cameras`` a paired ``variations`` sweep over them."""
     import yaml
 
     d = yaml.safe_load((REPO_SCENES / "smoke.yaml").read_text())
     d.update(name=f"demo-{split}", split=split, seed=seed, num_scenes=num_scenes, frames_per_scene=2)
-    d["camera"] = {**d["camera"], "intrinsics": {"preset": "linemod", "width": 320, "height": 240}}
+    size = {"width": 320, "height": 240}
+    d["camera"] = {**d["camera"], "intrinsics": {"preset": DEMO_CAMERAS[0], **size}}
+    if cameras:  # presets rescaled to the same image size: only K changes between the values of a view
+        d["variations"] = {"factor": "camera", "values": [{"preset": c, **size} for c in cameras]}
     return d
 
 
@@ -322,8 +326,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
                    config_dir=REPO_SCENES, progress=False)
     _log(rep.summary().splitlines()[0])
     _log(f"[demo] 2/4 intrinsics stress set: the same {args.test_scenes} test scenes under {', '.join(DEMO_CAMERAS)}")
-    conds, notes = prepare_stress_set(_demo_config("test", args.test_scenes, 1), data / "intrinsics", "intrinsics",
-                                      workers=args.workers, cameras=DEMO_CAMERAS)
+    conds, notes = prepare_stress_set(_demo_config("test", args.test_scenes, 1, DEMO_CAMERAS), data / "intrinsics",
+                                      "intrinsics", workers=args.workers)
     _log(f"[demo] 3/4 training {', '.join(DEMO_PIPELINES)} briefly ({args.epochs} epochs each, CPU)")
     runs, failed = [], []
     for name in DEMO_PIPELINES:
@@ -352,16 +356,38 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _fsnet_instance_config(data: Path) -> dict:
+    """FS-Net is category level; on the built-in instances each object is its own category (name, model size)."""
+    from synth.bop import BopDataset
+
+    ds = BopDataset(data)
+    meta = json.loads((ds.models_dir() / "models_meta.json").read_text())
+    infos = ds.models_info()
+    names = {int(k): (v.get("name") or f"obj_{int(k):06d}") for k, v in meta.items()}
+    objects = {str(o): {"category": names[o], "size_mm": [float(x) * 1000.0 for x in infos[o].size_xyz]}
+               for o in sorted(infos) if o in names}
+    return {"classes": [names[o] for o in sorted(infos) if o in names], "objects": objects}
+
+
 def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
     import shutil
 
-    from posemodels.data import DataConfig
+    from posemodels.base import build_model
     from posemodels.train import TrainConfig, train
 
     if run.is_dir():  # the demo's own earlier run: train afresh
         shutil.rmtree(run)
-    data_cfg = DataConfig().replace(num_points=256)
-    train(name, data, run, split="train", model_config=DEMO_MODEL_CONFIGS.get(name, {}), data_config=data_cfg,
+    model_cfg = dict(DEMO_MODEL_CONFIGS.get(name, {}))
+    if name == "fsnet":
+        model_cfg.update(_fsnet_instance_config(data))
+    probe = build_model(name, {"num_classes": 1, **model_cfg})
+    data_cfg = probe.default_data_config() if hasattr(probe, "default_data_config") else None
+    if data_cfg is None:
+        from posemodels.data import DataConfig
+
+        data_cfg = DataConfig()
+    data_cfg = data_cfg.replace(num_points=256)
+    train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
           train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=0,
           progress=False, log=lambda *a, **k: None)
 

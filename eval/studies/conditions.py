@@ -63,6 +63,8 @@ def value_label(value: object) -> str:
         return f"{value:g}"
     if isinstance(value, dict) and "name" in value:
         return str(value["name"])
+    if isinstance(value, dict) and value.get("preset") and all(k in ("preset", "width", "height") for k in value):
+        return str(value["preset"])  # a camera preset rescaled to the set's image size
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 

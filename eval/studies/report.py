@@ -220,6 +220,10 @@ def summary_lines(results: Mapping) -> list[str]:
                 verdict += f": drop detected at {', '.join(det)}"
             if thin:
                 verdict += ("; " if det else ": ") + f"inconclusive (interval too wide) at {', '.join(thin)}"
+        ref = m["per_value"].get(results["reference"], {}).get("mean")
+        if ref is not None and math.isfinite(float(ref)) and ref < 0.5:
+            verdict += (f" (floor: only {_pct(ref)} % correct at {results['reference']}, so no drop can exceed that; "
+                        "invariance of a model this weak says little)")
         out.append(f"{name}: claim '{metric} drops by no more than {X:g} points vs {results['reference']}' {verdict}.")
     return out
 

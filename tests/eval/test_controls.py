@@ -11,7 +11,7 @@ import yaml
 
 from eval.results import PoseEstimate
 from eval.studies.analysis import analyse
-from eval.studies.conditions import conditions_from_datasets
+from eval.studies.conditions import conditions_from_datasets, factor_values, read_variation_conditions
 from eval.studies.controls import CONTROL_NAME, box_size_translation, translation_from_box
 from eval.studies.report import write_report
 from eval.studies.scores import score_study
@@ -40,26 +40,25 @@ def test_translation_from_box_is_exact_for_the_training_camera_and_biased_otherw
 
 
 @pytest.fixture(scope="module")
-def intrinsics_set(tmp_path_factory) -> list[tuple[str, Path]]:
-    """The same 3 scenes (1 view each, 160x120) rendered under two camera presets: a paired set."""
+def intrinsics_set(tmp_path_factory) -> Path:
+    """The same 3 scenes (1 view each, 160x120) rendered under two cameras by the generator's ``variations``."""
     from synth.config import config_from_dict
     from synth.generate import generate
 
     base = yaml.safe_load((SCENES / "smoke.yaml").read_text())
     base.update(split="test", num_scenes=3, frames_per_scene=1)
-    out = []
-    for preset in CAMERAS:
-        d = {**base, "camera": {**base["camera"], "intrinsics": {"preset": preset, "width": 160, "height": 120}}}
-        root = tmp_path_factory.mktemp(f"intr_{preset}")
-        generate(config_from_dict(d), root, workers=1, config_dir=SCENES, progress=False)
-        out.append((preset, root))
-    return out
+    size = {"width": 160, "height": 120}
+    base["camera"] = {**base["camera"], "intrinsics": {"preset": CAMERAS[0], **size}}
+    base["variations"] = {"factor": "camera", "values": [{"preset": c, **size} for c in CAMERAS]}
+    root = tmp_path_factory.mktemp("intrinsics")
+    generate(config_from_dict(base), root, workers=1, config_dir=SCENES, progress=False)
+    return root
 
 
-def _oracle(datasets) -> dict[str, list[PoseEstimate]]:
+def _oracle(roots) -> dict[str, list[PoseEstimate]]:
     """A camera-independent 'model': the ground truth moved by 2 mm."""
     out = {}
-    for _, root in datasets:
+    for root in roots:
         ds = BopDataset(root)
         ests = out.setdefault(str(root), [])
         for sid in ds.scene_ids("test"):
@@ -68,10 +67,25 @@ def _oracle(datasets) -> dict[str, list[PoseEstimate]]:
     return out
 
 
+def test_variation_records_pair_views(intrinsics_set):
+    conds = read_variation_conditions(intrinsics_set, "test")
+    assert factor_values(conds) == list(CAMERAS)
+    assert {c.factor for c in conds} == {"camera"}
+    views = {}
+    for c in conds:
+        views.setdefault((c.scene_id, c.view), set()).add(c.value)
+    assert len(views) == 3 and all(v == set(CAMERAS) for v in views.values())
+    by_ds = conditions_from_datasets("camera", [("a", intrinsics_set), ("b", intrinsics_set)], "test")
+    assert len(by_ds) == 2 * len(conds) and {c.view for c in by_ds} == {c.im_id for c in by_ds}
+    with pytest.raises(ValueError, match="unique"):
+        conditions_from_datasets("camera", [("a", intrinsics_set), ("a", intrinsics_set)], "test")
+
+
 def test_intrinsics_study_detects_the_control_and_not_the_oracle(intrinsics_set, tmp_path):
-    conds = conditions_from_datasets("camera", intrinsics_set, "test")
-    K_train = BopDataset(intrinsics_set[0][1]).scene("test", 0).camera[0].K
-    preds = {CONTROL_NAME: box_size_translation(conds, K_train), "oracle": _oracle(intrinsics_set)}
+    conds = read_variation_conditions(intrinsics_set, "test")
+    ref = next(c for c in conds if c.value == CAMERAS[0])
+    K_train = BopDataset(intrinsics_set).scene("test", ref.scene_id).camera[ref.im_id].K
+    preds = {CONTROL_NAME: box_size_translation(conds, K_train), "oracle": _oracle([intrinsics_set])}
     table = score_study(conds, preds)
     res = analyse(table, "camera", reference="linemod", max_drop=0.05, n_boot=500)
     ctrl, oracle = res["models"][CONTROL_NAME], res["models"]["oracle"]

@@ -52,3 +52,11 @@ def test_tiny_scene_errors():
         tiny_scene(num_objects=9)
     with pytest.raises(ValueError, match="unknown depth sensor"):
         tiny_scene(sensor="lidar")
+
+
+def test_readme_example(tiny_scene_data):
+    from synth.geometry import backproject_depth
+
+    s = tiny_scene_data
+    pts = backproject_depth(s.depth, s.K, s.masks_visib[0])
+    assert len(pts) > 0 and (pts[:, 2] > 0).all()
