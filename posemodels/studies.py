@@ -201,6 +201,15 @@ def run_study(
 
     notes = list(notes)
     values = factor_values(list(conditions))
+    target_only = False
+    if study == "occlusion":
+        # score the occluded target only, at any visibility; the least occluded band is the reference
+        misses = [c for c in conditions if not c.in_band]
+        conditions = [c for c in conditions if c.in_band]
+        target_only, visib_gt_min = True, 0.0
+        reference = values[-1] if reference is None else reference
+        notes.append(f"occlusion: only the occluded target of each frame is scored (any visib_fract); "
+                     f"{len(misses)} frames whose target missed its band are left out")
     reference = values[0] if reference is None else reference
     predictions = dict(predictions)
     if control and study == "intrinsics":
@@ -210,7 +219,7 @@ def run_study(
                      f"from the GT amodal 2D box assuming the reference camera's K ({ref_value}); a study that "
                      "does not report a drop for it cannot detect camera dependence")
     t0 = time.perf_counter()
-    table = score_study(conditions, predictions, visib_gt_min=visib_gt_min)
+    table = score_study(conditions, predictions, visib_gt_min=visib_gt_min, target_only=target_only)
     factor = conditions[0].factor
     res = analyse(table, factor, reference=reference, metric=metric, max_drop=max_drop, n_boot=n_boot, seed=seed,
                   values=values)

@@ -41,6 +41,10 @@ class FrameCondition:
         Label of the factor value (e.g. ``linemod``), as the report prints it.
     index : int
         Position of the value in the sweep (orders the plots).
+    target_gt : int
+        Occlusion sets: index (in ``scene_gt.json``) of the instance the occluders were placed for, else -1.
+    in_band : bool
+        Occlusion sets: the target's rendered ``visib_fract`` reached the requested band.
     """
 
     root: Path
@@ -51,6 +55,8 @@ class FrameCondition:
     factor: str
     value: str
     index: int
+    target_gt: int = -1
+    in_band: bool = True
 
 
 def value_label(value: object) -> str:
@@ -90,10 +96,13 @@ def read_variation_conditions(root: str | os.PathLike, split: str = "test") -> l
                 )
             im_id = int(key)
             factors.add(str(var.get("factor", "factor")))
+            occ = c.get("occlusion") if isinstance(c.get("occlusion"), dict) else {}
+            target = occ.get("target")
             out.append(
                 FrameCondition(
                     ds.root, split, sid, im_id, int(c.get("view", im_id)), str(var.get("factor", "factor")),
                     value_label(var["value"]), int(var.get("index", 0)),
+                    target_gt=int(target) if target is not None else -1, in_band=bool(occ.get("in_band", True)),
                 )
             )
     if len(factors) > 1:

@@ -152,6 +152,7 @@ def score_study(
     conditions: Sequence[FrameCondition],
     predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]],
     visib_gt_min: float = 0.1,
+    target_only: bool = False,
 ) -> ScoreTable:
     """Score every model on every frame of ``conditions``.
 
@@ -161,6 +162,8 @@ def score_study(
     predictions : ``{model name: {dataset root: estimates}}``; a model with no estimate for a frame scores
         it as missed.
     visib_gt_min : GT instances less visible than this are not scored.
+    target_only : score only each frame's ``target_gt`` instance (occlusion sets: the occluded target);
+        frames without a target are skipped.
     """
     groups = group_by_dataset(list(conditions))
     roots = sorted({str(Path(r).resolve()) for r, _ in groups})
@@ -181,7 +184,11 @@ def score_study(
                 fr = frames.get((c.scene_id, c.im_id))
                 if fr is None:
                     continue
+                if target_only and c.target_gt < 0:
+                    continue
                 for row in match_frame(fr, ests_by_frame.get((c.scene_id, c.im_id), []), models, visib_gt_min):
+                    if target_only and row["gt_index"] != c.target_gt:
+                        continue
                     rows.append({**row, "model": name, "value": c.value, "index": c.index, "dataset": d_index,
                                  "scene_id": c.scene_id, "view": c.view, "im_id": c.im_id})
     return ScoreTable.from_rows(rows, roots)
