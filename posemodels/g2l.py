@@ -17,7 +17,9 @@ of one diameter around the back-projected class-map peak). This module holds the
 Ablation switches (Table 4.1/4.2): ``sphere`` (the data crop), ``evf`` (False: block B sees plain
 point features, no block A), ``rre`` (block C), ``keypoints`` (``bbx8``/``fps4``/``fps8``/``fps12``).
 Width presets: ``'thesis'`` (Frustum-PointNets v1 widths: segmentation 64-64-64-128-1024 | 512-256-128-128,
-T-Net 128-128-256 | 256-128, and the same PointNet pattern for rotation) and ``'small'`` for CPU runs.
+T-Net 128-128-256 | 256-128; the thesis text gives no rotation-net widths, so the rotation net follows the
+same PointNet pattern: 64-128-1024 | EVF 512-256-128, decoders B and C 256-512 | 512-256; N = 1024 points)
+and ``'small'`` for CPU runs (about 1/20 of the parameters, N = 256; the benchmark ran with N = 128).
 
 Inference is exact-rewritten for speed: every Linear+BatchNorm pair is folded into one affine map in
 eval mode, and a global feature concatenated to every point is applied as a per-object bias
@@ -42,7 +44,7 @@ WIDTHS = {
         "seg_point": (64, 64, 64, 128, 1024), "seg_local_at": 1, "seg_head": (512, 256, 128, 128),
         "tnet_point": (128, 128, 256), "tnet_head": (256, 128),
         "rot_point": (64, 128, 1024), "rot_local_at": 0, "rot_evf": (512, 256, 128),
-        "rot_dec_point": (256, 1024), "rot_dec_head": (512, 256),
+        "rot_dec_point": (256, 512), "rot_dec_head": (512, 256),
         "num_points": 1024,
     },
     "small": {
@@ -116,6 +118,10 @@ class LinBN(nn.Module):
         self.bn = nn.BatchNorm1d(c_out) if bn else None
         self.relu = relu
 
+    def train(self, mode: bool = True) -> LinBN:
+        self._folded = None  # (re)fold on the next eval-mode call
+        return super().train(mode)
+
     def affine(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """(W (out, in), b (out,), W_glob (out, extra) or None) with eval-mode BN folded in."""
         W, b = self.lin.weight, self.lin.bias
@@ -135,16 +141,26 @@ class LinBN(nn.Module):
             if self.bn is not None:
                 shape = y.shape
                 y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
-        else:
-            W, b, Wg = self.affine()
-            if Wg is not None:
-                bias = bias_in @ Wg.T + b  # (B, out): the global feature's contribution, once per object
-                y = torch.baddbmm(bias[:, None, :], x, W.T.expand(x.shape[0], -1, -1)) if x.dim() == 3 else (
-                    x @ W.T + bias
-                )
+            return F.relu(y) if self.relu else y
+        # eval: folded weights, cached until the next train()/eval() call (under no_grad only)
+        if getattr(self, "_folded", None) is None or torch.is_grad_enabled():
+            with torch.no_grad():
+                W, b, Wg = self.affine()
+                folded = (W.T.contiguous(), b, None if Wg is None else Wg.T.contiguous())
+            if torch.is_grad_enabled():
+                W, b, Wg = self.affine()
+                folded = (W.T, b, None if Wg is None else Wg.T)
             else:
-                y = F.linear(x, W, b)
-        return F.relu(y) if self.relu else y
+                self._folded = folded
+        WT, b, WgT = folded if torch.is_grad_enabled() else self._folded
+        bias = b if WgT is None else bias_in @ WgT + b  # global feature: a per-object bias, once per object
+        if x.dim() == 3 and x.shape[0] == 1:
+            y = torch.addmm(bias.reshape(1, -1), x[0], WT)[None]
+        elif x.dim() == 3:
+            y = torch.baddbmm(bias[:, None, :] if bias.dim() == 2 else bias, x, WT.expand(x.shape[0], -1, -1))
+        else:
+            y = torch.addmm(bias if bias.dim() == 2 else bias[None], x, WT)
+        return y.relu_() if self.relu else y
 
 
 class MLP(nn.Module):
