@@ -71,6 +71,9 @@ def value_label(value: object) -> str:
         return str(value["name"])
     if isinstance(value, dict) and value.get("preset") and all(k in ("preset", "width", "height") for k in value):
         return str(value["preset"])  # a camera preset rescaled to the set's image size
+    if isinstance(value, dict) and isinstance(value.get("model"), str):  # a depth sensor section
+        params = ",".join(f"{k}={value_label(v)}" for k, v in sorted(value.items()) if k != "model")
+        return f"{value['model']}({params})" if params else value["model"]
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 

@@ -135,3 +135,11 @@ def test_report_files_and_html_is_self_contained(tmp_path):
     assert not re.search(r"<(script|link|iframe)\b", page, re.I)
     assert not re.search(r"url\(\s*['\"]?(https?:)?//", page, re.I)  # no CSS fetches
     assert paths["plot_metric"].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_value_labels():
+    from eval.studies.conditions import value_label
+
+    assert value_label("linemod") == "linemod" and value_label(0.5) == "0.5" and value_label([0.2, 0.4]) == "[0.2,0.4]"
+    assert value_label({"preset": "tudl", "width": 320, "height": 240}) == "tudl"
+    assert value_label({"model": "gaussian", "sigma_m": 0.004}) == "gaussian(sigma_m=0.004)"
