@@ -145,8 +145,10 @@ def analyse_unpaired(
     """Like :func:`analyse` for values that show *different* scenes (e.g. synthetic vs real).
 
     Nothing pairs, so each value's metric is bootstrapped on its own, resampling **frames** (a real set
-    may hold a single scene), and the drop ``metric(reference) - metric(value)`` takes its interval
-    from the differences of independent draws. Same claim rule as :func:`analyse`.
+    may hold a single scene; a value with a single frame resamples its instances instead, which ignores
+    frame-to-frame variation and is flagged ``unit: instance``), and the drop
+    ``metric(reference) - metric(value)`` takes its interval from the differences of independent draws.
+    Same claim rule as :func:`analyse`.
     """
     values = _values_in_order(table)
     if not values:
@@ -161,9 +163,13 @@ def analyse_unpaired(
         draws, per_value, paired = {}, {}, {}
         for i, v in enumerate(values):
             sel = (table.model == name) & (table.value == v)
-            draws[v] = bootstrap_draws(correct[sel], frame[sel], np.random.default_rng([seed, i]), n_boot)
+            clusters, unit = frame[sel], "frame"
+            if len(np.unique(clusters)) < 2:  # one frame (e.g. the LM-O slice): resampling it says nothing
+                clusters, unit = np.arange(int(sel.sum())), "instance"
+            draws[v] = bootstrap_draws(correct[sel], clusters, np.random.default_rng([seed, i]), n_boot)
             pt, d, n, c = draws[v]
             per_value[v] = (interval(pt, d, n, c, ci) if n else Estimate(*(float("nan"),) * 3, 0, 0)).to_dict()
+            per_value[v]["unit"] = unit
         r_pt, r_d, r_n, _ = draws[reference]
         for v in values:
             if v == reference:

@@ -133,6 +133,7 @@ def contact_sheet(
     predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]],
     max_scenes: int = 1,
     tile_width: int = 220,
+    paired: bool = True,
 ) -> np.ndarray:
     """(H, W, 3) uint8 RGB: one column per factor value, one row per (scene, model).
 
@@ -141,7 +142,8 @@ def contact_sheet(
     """
     by_key: dict[tuple[int, int], dict[int, FrameCondition]] = {}
     for c in conditions:
-        by_key.setdefault((c.scene_id, c.view), {}).setdefault(c.index, c)
+        key = (c.scene_id, c.view) if paired else (0, 0)  # unpaired: the first frame of every value
+        by_key.setdefault(key, {}).setdefault(c.index, c)
     keys = sorted(by_key)
     scenes = sorted({k[0] for k in keys})[:max_scenes]
     keys = [min(k for k in keys if k[0] == s) for s in scenes]
@@ -233,11 +235,12 @@ def _table_rows(results: Mapping, name: str) -> list[list[str]]:
     rows = []
     for v in results["values"]:
         pv = m["per_value"][v]
+        shown = v + (" (1 frame: instances resampled)" if pv.get("unit") == "instance" else "")
         if v == results["reference"]:
-            rows.append([v + " (reference)", _interval(pv), str(pv["n"]), str(pv["n_scenes"]), "-", "-", "-"])
+            rows.append([shown + " (reference)", _interval(pv), str(pv["n"]), str(pv["n_scenes"]), "-", "-", "-"])
             continue
         p = m["paired"][v]
-        rows.append([v, _interval(pv), str(pv["n"]), str(pv["n_scenes"]), _interval(p) + f" (n={p['n']})",
+        rows.append([shown, _interval(pv), str(pv["n"]), str(pv["n_scenes"]), _interval(p) + f" (n={p['n']})",
                      "yes" if p["detected"] else "no", "holds" if p["claim_holds"] else "fails"])
     return rows
 
@@ -332,7 +335,8 @@ def write_report(
         f"{kind} drop vs {results['reference']}": ("image/png", drop_png),
     }
     if conditions and predictions:
-        sheet = encode_image(contact_sheet(conditions, predictions, max_scenes=max_scenes), "jpg")
+        sheet = contact_sheet(conditions, predictions, max_scenes=max_scenes, paired=results.get("paired", True))
+        sheet = encode_image(sheet, "jpg")
         atomic_write_bytes(out / "contact_sheet.jpg", sheet)
         paths["contact_sheet"] = out / "contact_sheet.jpg"
         images["example frames: ground truth (green) and estimates (one colour per model)"] = ("image/jpeg", sheet)

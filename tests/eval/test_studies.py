@@ -143,3 +143,20 @@ def test_value_labels():
     assert value_label("linemod") == "linemod" and value_label(0.5) == "0.5" and value_label([0.2, 0.4]) == "[0.2,0.4]"
     assert value_label({"preset": "tudl", "width": 320, "height": 240}) == "tudl"
     assert value_label({"model": "gaussian", "sigma_m": 0.004}) == "gaussian(sigma_m=0.004)"
+
+
+def test_unpaired_single_frame_resamples_instances():
+    from eval.studies.analysis import analyse_unpaired
+
+    rows = []
+    for s in range(5):  # synthetic: 5 frames, all correct
+        rows += [dict(model="m", value="synthetic", index=0, dataset=0, scene_id=s, im_id=0, gt_index=g,
+                      add_s_m=0.001, diameter_m=0.1) for g in range(4)]
+    rows += [dict(model="m", value="real", index=1, dataset=1, scene_id=2, im_id=3, gt_index=g,
+                  add_s_m=0.001 if g < 4 else 1.0, diameter_m=0.1) for g in range(8)]  # one frame, half wrong
+    res = analyse_unpaired(ScoreTable.from_rows(rows), "domain", n_boot=500)
+    real = res["models"]["m"]["per_value"]["real"]
+    assert real["unit"] == "instance" and real["lo"] < 0.5 < real["hi"]
+    d = res["models"]["m"]["paired"]["real"]
+    assert d["mean"] == pytest.approx(0.5) and d["detected"] and not d["claim_holds"]
+    assert res["paired"] is False and res["bootstrap"]["unit"] == "frame"
