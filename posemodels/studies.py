@@ -232,7 +232,15 @@ def run_study(
 # ---------------------------------------------------------------- commands
 
 
+def _set_threads(n: int | None) -> None:
+    if n is not None:
+        import torch
+
+        torch.set_num_threads(int(n))
+
+
 def cmd_study(args: argparse.Namespace) -> int:
+    _set_threads(args.threads)
     if args.study == "sim2real":
         return cmd_sim2real(args)
     if not args.config:
@@ -327,6 +335,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from synth.generate import generate
 
     t_start = time.perf_counter()
+    _set_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "data"
@@ -426,6 +435,7 @@ def register(subparsers) -> None:
     s.add_argument("--workers", type=int, default=1, help="generator processes")
     s.add_argument("--n-boot", type=int, default=2000)
     s.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    s.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
     s.add_argument("--real", default=None, help="sim2real: real BOP dataset (e.g. ../shared/real/lmo)")
     s.add_argument("--synthetic", default=None, help="sim2real: synthetic BOP dataset of the same meshes")
     s.set_defaults(func=cmd_study)
@@ -437,6 +447,8 @@ def register(subparsers) -> None:
     d.add_argument("--train-scenes", type=int, default=6)
     d.add_argument("--test-scenes", type=int, default=4)
     d.add_argument("--max-drop", type=float, default=0.05)
+    d.add_argument("--threads", type=int, default=1,
+                   help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
     d.set_defaults(func=cmd_demo)
 
 
