@@ -252,15 +252,17 @@ def main(argv: list[str] | None = None) -> dict:
         source = f"network {args.run}" if args.run else f"oracle (GT seg, GT vectors + N(0, {args.noise}^2))"
         print(f"\nTable 3.6-style curve: {len(items)} objects of {args.data}/{args.split}, GT boxes, {source}")
         print(f"{'hypotheses':>10} {'ms/object':>10} {'ADD(-S)':>8}")
-        curve = []
+        curve, at_10k = [], None
         for n in (int(c) for c in args.counts.split(",")):
             poses, ms = vote_all(items, VotingParams.from_dict({**params.to_dict(), "n_hypotheses": n}))
             err = add_s_correct(items, poses, ds)
             curve.append({"n_hypotheses": n, "cpu_ms_per_object": ms, "add_s": float((err < 0.1).mean())})
-            print(f"{n:>10} {ms:>10.1f} {(err < 0.1).mean():>8.3f}")
+            print(f"{n:>10} {ms:>10.1f} {(err < 0.1).mean():>8.3f}", flush=True)
+            if n == params.n_hypotheses:
+                at_10k = (err, ms)
         report["curve"] = {"source": source, "objects": len(items), "rows": curve}
         if args.run:
-            report["accuracy"] = _accuracy(items, ds, params, args.ablation)
+            report["accuracy"] = _accuracy(items, ds, params, args.ablation, at_10k)
     else:
         print(f"\n(no {args.data}/{args.split}: curve skipped)")
     if args.run and Path(args.real, "test").is_dir():
@@ -270,7 +272,7 @@ def main(argv: list[str] | None = None) -> dict:
     return report
 
 
-def _accuracy(items, ds, params: VotingParams, ablation: bool) -> dict:
+def _accuracy(items, ds, params: VotingParams, ablation: bool, done: tuple | None = None) -> dict:
     visib = np.array([it["visib"] for it in items])
     obj = np.array([it["obj_id"] for it in items])
     variants = {"S": params}
@@ -281,8 +283,11 @@ def _accuracy(items, ds, params: VotingParams, ablation: bool) -> dict:
                          "OPT": VotingParams.from_dict({**d, "selection": "opt"})})
     out = {}
     for name, p in variants.items():
-        poses, ms = vote_all(items, p)
-        err = add_s_correct(items, poses, ds)
+        if name == "S" and done is not None:  # the curve's row at the same parameters
+            err, ms = done
+        else:
+            poses, ms = vote_all(items, p)
+            err = add_s_correct(items, poses, ds)
         out[name] = {"add_s": float((err < 0.1).mean()), "n": len(err), "cpu_ms_per_object": ms,
                      "bands": by_band(err, visib), "objects": by_object(err, obj),
                      "net_ms": float(np.mean([it["net_ms"] for it in items]))}
