@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from eval.protocols.nocs import CategoryGT, evaluate_nocs, nocs_iou, pose_error_deg_cm
-from eval.results import CategoryEstimate
+from eval.results import CategoryEstimate, write_category_results
 from posemodels.fsnet import build_model
 from synth.assets.categories import CATEGORIES
 from synth.assets.library import load_library
@@ -168,7 +168,7 @@ def train(cfg: dict, tr: dict, steps: int, batch: int, lr: float = 1e-3, seed: i
     return model, time.time() - t0
 
 
-def evaluate(model, te: dict, batch: int = 32) -> dict:
+def evaluate(model, te: dict, batch: int = 32, results_path: Path | None = None) -> dict:
     model.eval()
     gts, ests, ious, errs = [], [], [], []
     for s in range(0, len(te["class_index"]), batch):
@@ -186,6 +186,8 @@ def evaluate(model, te: dict, batch: int = 32) -> dict:
             ious.append(nocs_iou(g, e))
             errs.append(pose_error_deg_cm(g, e))
     ious, errs = np.array(ious), np.array(errs)
+    if results_path is not None:  # the category-level results format that `s2r evaluate nocs` reads
+        write_category_results(results_path, ests)
     acc = {
         "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
     }
@@ -252,7 +254,7 @@ def main(argv: list[str] | None = None) -> None:
         cfg = {**base, **variants[name]}
         print(f"variant {name}: {cfg}, {args.steps} steps x {args.batch}", flush=True)
         model, t_train = train(cfg, tr, args.steps, args.batch, log=lambda s: print(s, flush=True))
-        res = evaluate(model, te)
+        res = evaluate(model, te, results_path=root / f"results_{name}.json")
         res.update(config=cfg, steps=args.steps, batch=args.batch, train_time_s=t_train, ms_per_object=speed(model, te),
                    n_train=len(tr["class_index"]), threads=args.threads)
         results[name] = res
