@@ -21,7 +21,8 @@ from eval.studies.stats import (
 RESULTS_FORMAT = "s2r-study-results/1"
 CLAIM_RULE = (
     "the claim 'no drop larger than X' holds iff the upper bound of the {ci:.0%} bootstrap interval (over scenes) "
-    "of the paired drop is <= X; a drop is detected iff the interval's lower bound is > 0"
+    "of the paired drop is <= X; a drop is detected iff the interval's lower bound is > 0; the claim is untestable "
+    "for a model whose reference score is <= X (no drop could exceed X)"
 )
 
 
@@ -116,6 +117,8 @@ def analyse(
             "paired": paired,
             "claim_holds": all(p["claim_holds"] for p in paired.values()),
             "drop_detected": any(p["detected"] for p in paired.values()),
+            # a drop cannot exceed the reference score: with it <= X the claim holds whatever the model does
+            "claim_testable": bool(per_value[reference]["mean"] > max_drop),
         }
     return {
         "format": RESULTS_FORMAT,
@@ -182,6 +185,7 @@ def analyse_unpaired(
             "paired": paired,
             "claim_holds": all(p["claim_holds"] for p in paired.values()),
             "drop_detected": any(p["detected"] for p in paired.values()),
+            "claim_testable": bool(np.nan_to_num(per_value[reference]["mean"]) > max_drop),
         }
     return {
         "format": RESULTS_FORMAT,

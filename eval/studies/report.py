@@ -214,7 +214,9 @@ def summary_lines(results: Mapping) -> list[str]:
         det = [v for v, p in m["paired"].items() if p["detected"]]
         thin = [f"{v} (upper bound {_pct(p['hi'])})" for v, p in m["paired"].items()
                 if not p["claim_holds"] and not p["detected"]]
-        if m["claim_holds"]:
+        if not m.get("claim_testable", True):
+            verdict = "is untestable (reference score <= X, so no drop could exceed X)"
+        elif m["claim_holds"]:
             verdict = "holds at every value"
         else:
             verdict = "does not hold"
@@ -223,7 +225,7 @@ def summary_lines(results: Mapping) -> list[str]:
             if thin:
                 verdict += ("; " if det else ": ") + f"inconclusive (interval too wide) at {', '.join(thin)}"
         ref = m["per_value"].get(results["reference"], {}).get("mean")
-        if ref is not None and math.isfinite(float(ref)) and ref < 0.5:
+        if ref is not None and math.isfinite(float(ref)) and ref < 0.5 and m.get("claim_testable", True):
             verdict += (f" (floor: only {_pct(ref)} % correct at {results['reference']}, so no drop can exceed that; "
                         "invariance of a model this weak says little)")
         out.append(f"{name}: claim '{metric} drops by no more than {X:g} points vs {results['reference']}' {verdict}.")

@@ -84,10 +84,19 @@ def test_growing_error_is_reported_with_a_drop_flat_without():
     assert grows["paired"]["3"]["detected"] and grows["paired"]["3"]["lo"] > 0.5
     drops = [grows["paired"][v]["mean"] for v in VALUES[1:]]
     assert drops == sorted(drops)  # the drop grows with the factor
-    assert not flat["drop_detected"] and flat["claim_holds"]
+    assert not flat["drop_detected"] and flat["claim_holds"] and flat["claim_testable"]
     assert all(p["mean"] == 0.0 and p["hi"] == 0.0 for p in flat["paired"].values())
     assert res["reference"] == "0" and res["values"] == list(VALUES)
     assert grows["per_value"]["0"]["mean"] == 1.0 and flat["per_value"]["3"]["mean"] == 1.0
+
+
+def test_claim_is_untestable_when_the_reference_score_is_below_x(tmp_path):
+    rows = [dict(model="weak", value=v, index=i, scene_id=s, gt_index=0, add_s_m=1.0, diameter_m=0.1)
+            for s in range(4) for i, v in enumerate(VALUES)]
+    res = analyse(ScoreTable.from_rows(rows), "f", n_boot=100)
+    assert res["models"]["weak"]["claim_holds"] and not res["models"]["weak"]["claim_testable"]
+    md = write_report(tmp_path, res)["markdown"].read_text()
+    assert "untestable" in md
 
 
 def test_paired_drop_uses_only_instances_scored_under_both_values():
