@@ -113,13 +113,25 @@ def sim_to_real(run: str, lmo: str) -> dict:
 
 
 @torch.no_grad()
-def speed(width: str, num_points: int, threads: int, repeats: int = 30) -> dict:
+def speed(width: str, num_points: int, threads: int, repeats: int = 30, seg_threshold: float = -1.0) -> dict:
+    """Pose-part time per object. ``seg_threshold=-1``: every point segmented as object (worst case)."""
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    model = build_model({"num_classes": 8, "width": width, "seg_threshold": -1.0}).eval()  # all points object
+    model = build_model({"num_classes": 8, "width": width, "seg_threshold": seg_threshold}).eval()
     pts = torch.randn(1, num_points, 3) * 0.05 + torch.tensor([0.0, 0.0, 0.8])
     batch = {"points": pts, "one_hot": torch.eye(8)[:1], "keypoints": torch.randn(1, 8, 3) * 0.05,
              "center": pts[:, 0].clone()}
+    macs = [0]
+
+    def hook(mod, inp, out):
+        macs[0] += out.numel() // out.shape[-1] * mod.lin.in_features * mod.lin.out_features
+
+    from posemodels.g2l import LinBN
+
+    handles = [m.register_forward_hook(hook) for m in model.modules() if isinstance(m, LinBN)]
+    seg_fraction = float(model.estimate(batch)["seg"].float().mean())
+    for h in handles:
+        h.remove()
     for _ in range(5):
         model.estimate(batch)
     ts = []
@@ -128,7 +140,8 @@ def speed(width: str, num_points: int, threads: int, repeats: int = 30) -> dict:
         model.estimate(batch)
         ts.append(time.perf_counter() - t0)
     return {"width": width, "num_points": num_points, "threads": threads, "ms_median": 1000 * float(np.median(ts)),
-            "ms_min": 1000 * float(np.min(ts)), "params": sum(p.numel() for p in model.parameters())}
+            "ms_min": 1000 * float(np.min(ts)), "params": sum(p.numel() for p in model.parameters()),
+            "gflop": 2 * macs[0] / 1e9, "segmented_fraction": seg_fraction}
 
 
 def matmul_gflops(threads: int) -> float:
@@ -166,7 +179,12 @@ def main(argv: list[str] | None = None) -> int:
             r = speed(width, WIDTHS[width]["num_points"], th)
             res["speed"].append(r)
             print(f"speed {width:6s} N={r['num_points']:4d} threads={th}: {r['ms_median']:.1f} ms/object "
-                  f"(min {r['ms_min']:.1f}), {r['params']:,} parameters", flush=True)
+                  f"(min {r['ms_min']:.1f}), {r['params']:,} parameters, {r['gflop']:.2f} GFLOP, all points "
+                  "segmented", flush=True)
+    r = speed("thesis", WIDTHS["thesis"]["num_points"], 1, seg_threshold=0.5)
+    res["speed"].append(r)
+    print(f"speed thesis N=1024 threads=1, {r['segmented_fraction']:.0%} segmented: {r['ms_median']:.1f} ms/object "
+          f"(min {r['ms_min']:.1f}), {r['gflop']:.2f} GFLOP", flush=True)
     if not a.speed_only:
         torch.set_num_threads(a.threads)
         res["accuracy"] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run, a.max_objects)

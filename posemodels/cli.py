@@ -63,7 +63,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
         train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
-        progress=not args.quiet,
+        progress=not args.quiet, init_from=args.init_from,
     )
     print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
     return 0
@@ -105,6 +105,7 @@ def register(subparsers) -> None:
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
     t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
+    t.add_argument("--init-from", default=None, help="start from the weights of this run (new optimizer/schedule)")
     t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.set_defaults(func=cmd_train)

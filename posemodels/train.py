@@ -245,6 +245,7 @@ def train(
     progress: bool = True,
     log=print,
     stop_after_epoch: int | None = None,
+    init_from: str | os.PathLike | None = None,
 ) -> TrainResult:
     """Train pipeline ``model_name`` on one split of a BOP dataset, validating every epoch.
 
@@ -258,6 +259,8 @@ def train(
         resume: continue ``out_dir/last.pt`` up to ``train_config.epochs`` (configs come from it).
         stop_after_epoch: return after this epoch although the schedule runs to ``epochs`` (an
             interruption; ``resume`` continues it exactly).
+        init_from: start from the weights of this run/checkpoint (same model config; fresh optimizer and
+            schedule), e.g. to continue a finished cosine schedule with a new one.
     """
     if model_name not in MODELS:
         raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
@@ -322,6 +325,12 @@ def train(
     opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
     sched = make_scheduler(opt, train_config)
     start_epoch, history, best = 0, [], -1.0
+    if init_from is not None and ck is None:
+        init = load_checkpoint(init_from, map_location="cpu")
+        if init["model_name"] != model_name or [int(o) for o in init["class_map"]] != class_map:
+            raise ValueError(f"--init-from {init_from}: a {init['model_name']!r} run with another class map")
+        model.load_state_dict(init["model"])
+        log(f"initialised from {init_from} (epoch {init['epoch']})")
     if ck is not None:
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
