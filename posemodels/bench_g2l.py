@@ -181,10 +181,6 @@ def main(argv: list[str] | None = None) -> int:
             print(f"speed {width:6s} N={r['num_points']:4d} threads={th}: {r['ms_median']:.1f} ms/object "
                   f"(min {r['ms_min']:.1f}), {r['params']:,} parameters, {r['gflop']:.2f} GFLOP, all points "
                   "segmented", flush=True)
-    r = speed("thesis", WIDTHS["thesis"]["num_points"], 1, seg_threshold=0.5)
-    res["speed"].append(r)
-    print(f"speed thesis N=1024 threads=1, {r['segmented_fraction']:.0%} segmented: {r['ms_median']:.1f} ms/object "
-          f"(min {r['ms_min']:.1f}), {r['gflop']:.2f} GFLOP", flush=True)
     if not a.speed_only:
         torch.set_num_threads(a.threads)
         res["accuracy"] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run, a.max_objects)

@@ -188,9 +188,9 @@ class MLP(nn.Module):
 def masked_max(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
     """Max over points (B, N, C) -> (B, C) of the points where mask (B, N) is true (all if none is)."""
     if mask is None:
-        return x.max(dim=1).values
+        return x.amax(dim=1)
     m = mask & mask.any(dim=1, keepdim=True) | ~mask.any(dim=1, keepdim=True)
-    return x.masked_fill(~m[..., None], float("-inf")).max(dim=1).values
+    return x.masked_fill(~m[..., None], float("-inf")).amax(dim=1)
 
 
 class SegNet(nn.Module):
@@ -206,7 +206,7 @@ class SegNet(nn.Module):
 
     def forward(self, pts: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
         feat, local = self.point(pts, keep=self.local_at)
-        g = torch.cat([feat.max(dim=1).values, one_hot], dim=1)
+        g = torch.cat([feat.amax(dim=1), one_hot], dim=1)
         return self.out(self.head(local, g))[..., 0]
 
 
