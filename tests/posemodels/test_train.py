@@ -84,3 +84,15 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "nope", "--out",
                  str(out)]) == 2
     assert "split 'nope' not found" in capsys.readouterr().err
+
+
+def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
+    from synth.cli import main
+
+    run = tmp_path / "cli_run"
+    args = ["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "1", "--batch-size", "4",
+            "--threads", "1", "--quiet", "--set", "width=small", "--data-set", "num_points=32"]
+    assert main(args) == 0
+    assert load_checkpoint(run)["data_config"]["num_points"] == 32
+    assert main([*args[:5], str(tmp_path / "bad"), "--set", "widht=small"]) == 2
+    assert "unknown config keys ['widht']" in capsys.readouterr().err
