@@ -443,9 +443,9 @@ def register(subparsers) -> None:
     d = subparsers.add_parser("demo", help="the main job: stress set, three pipelines trained briefly, a study report")
     d.add_argument("--out", default="out/demo")
     d.add_argument("--workers", type=int, default=2)
-    d.add_argument("--epochs", type=int, default=2)
-    d.add_argument("--train-scenes", type=int, default=6)
-    d.add_argument("--test-scenes", type=int, default=4)
+    d.add_argument("--epochs", type=int, default=30)
+    d.add_argument("--train-scenes", type=int, default=12)
+    d.add_argument("--test-scenes", type=int, default=6)
     d.add_argument("--max-drop", type=float, default=0.05)
     d.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
