@@ -7,12 +7,15 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
     s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume]
     s2r train detector --data DIR --out RUN [--epochs N]
     s2r predict RUN --data DIR --split test [--boxes gt|detector] --out results.csv
+    torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import sys
 
 import yaml
 
@@ -40,8 +43,12 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0
     from posemodels.base import MODELS
     from posemodels.data import DataConfig
-    from posemodels.train import TrainConfig, train
+    from posemodels.train import DistConfig, TrainConfig, train
 
+    dist = DistConfig.from_env(os.environ)  # torchrun's RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR/PORT
+    if args.distributed and dist is None:
+        raise ValueError("--distributed: no torchrun environment (WORLD_SIZE, RANK, ...); start with "
+                         "torchrun --nproc-per-node N -m posemodels.cli train ...")
     if args.model not in MODELS:
         raise ValueError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
     tc = {"batch_size": args.batch_size, "lr": args.lr, "workers": args.workers, "val_split": args.val_split,
@@ -63,9 +70,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
         train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
-        progress=not args.quiet, init_from=args.init_from,
+        progress=not args.quiet, init_from=args.init_from, dist=dist,
     )
-    print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
+    if dist is None or dist.rank == 0:
+        print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
     return 0
 
 
@@ -108,6 +116,8 @@ def register(subparsers) -> None:
     t.add_argument("--init-from", default=None, help="start from the weights of this run (new optimizer/schedule)")
     t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--distributed", action="store_true",
+                   help="require a torchrun environment (data parallel; used whenever torchrun's WORLD_SIZE is set)")
     t.set_defaults(func=cmd_train)
 
     p = subparsers.add_parser("predict", help="estimate poses with a trained run; writes a BOP19 results CSV")
@@ -122,3 +132,9 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--out", required=True, help="results CSV")
     p.set_defaults(func=cmd_predict)
+
+
+if __name__ == "__main__":  # ``python -m posemodels.cli train ...`` (the entry torchrun -m uses)
+    from synth.cli import main
+
+    sys.exit(main(sys.argv[1:]))

@@ -8,12 +8,24 @@ losses, validation after every epoch with ADD(-S) at 10 % of the diameter (:mod:
 types and tensors (``torch.load(..., weights_only=True)`` reads it) with ``format``, ``model_name``,
 ``model_config``, ``data_config``, ``train_config``, ``class_map`` (obj_ids in one-hot order),
 ``seed``, ``epoch`` (completed epochs), ``model`` (state dict), ``optimizer``, ``scheduler``,
-``torch_rng`` and ``history``. Saves are atomic (temporary file + rename).
+``torch_rng``, ``module_rngs`` (the model's own generators), ``history``, ``world_size`` and, for a
+multi-process run, ``rng_ranks`` (every rank's RNG states). Saves are atomic (temporary file, fsync,
+rename).
 
 Batches group the objects of a frame (:class:`FrameGroupedBatches`: frames are decoded once per
 epoch). Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator
 seeded with ``(seed, e)``, each sample's randomness from ``(seed, e, index)`` (:mod:`posemodels.data`),
-and the global torch RNG state (dropout, ...) is saved and restored.
+and the global torch RNG state (dropout, ...) is saved and restored. A run killed at any moment
+(SIGKILL included) resumes exactly: ``best.pt`` is written before ``last.pt``, and on resume
+``log.jsonl`` is rewritten from the checkpoint's history and stale temporary files are removed.
+
+Multi-process data parallel training (:class:`DistConfig`, e.g. under ``torchrun``; gloo on CPU,
+NCCL on CUDA): every rank builds the same global batch order and trains on its share of each batch
+(:class:`ShardedBatches`), gradients are averaged by ``DistributedDataParallel``, BatchNorm buffers
+are broadcast from rank 0 after each epoch (so all ranks hold identical weights), and rank 0 alone
+validates and writes checkpoints and logs. ``batch_size`` is the global batch (objects per step over
+all ranks). BatchNorm statistics are per rank (SyncBatchNorm needs a GPU), so a 2-process run is close
+to, not bitwise equal to, a single-process run with the same global batch.
 """
 
 from __future__ import annotations
@@ -26,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.distributed as tdist
 from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model
@@ -92,6 +105,97 @@ class TrainResult:
     model: torch.nn.Module | None = None
 
 
+@dataclass(frozen=True)
+class DistConfig:
+    """One process of a multi-process data-parallel run (what ``torchrun`` puts in the environment).
+
+    Attributes:
+        rank, world_size: this process and the number of processes.
+        local_rank: the process on its node (picks ``cuda:local_rank`` on CUDA).
+        master_addr, master_port: rendezvous of rank 0 (``tcp://addr:port``).
+        backend: None: ``gloo`` on CPU, ``nccl`` on CUDA.
+        timeout_s: collective timeout (rank 0 validates while the others wait).
+    """
+
+    rank: int
+    world_size: int
+    local_rank: int = 0
+    master_addr: str = "127.0.0.1"
+    master_port: int = 29500
+    backend: str | None = None
+    timeout_s: float = 1800.0
+
+    def __post_init__(self) -> None:
+        if not (self.world_size >= 1 and 0 <= self.rank < self.world_size):
+            raise ValueError(f"distributed: rank {self.rank} / world size {self.world_size} is not a valid process")
+
+    @classmethod
+    def from_env(cls, env) -> DistConfig | None:
+        """From torchrun's variables (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR``,
+        ``MASTER_PORT``) in the mapping ``env``; None when ``WORLD_SIZE`` is not set."""
+        if "WORLD_SIZE" not in env:
+            return None
+        try:
+            return cls(rank=int(env.get("RANK", 0)), world_size=int(env["WORLD_SIZE"]),
+                       local_rank=int(env.get("LOCAL_RANK", 0)), master_addr=env.get("MASTER_ADDR", "127.0.0.1"),
+                       master_port=int(env.get("MASTER_PORT", 29500)))
+        except ValueError as e:
+            raise ValueError(f"distributed: bad torchrun environment ({e})") from None
+
+
+class ShardedBatches(torch.utils.data.Sampler):
+    """Rank ``rank``'s share ``b[rank::world_size]`` of every global batch ``b`` of ``batches``.
+
+    Every rank iterates the same seeded global order, so the shards of one step partition the global
+    batch and all ranks take the same number of steps (which ``DistributedDataParallel`` requires);
+    the split depends only on (seed, epoch, rank), never on timing.
+    """
+
+    def __init__(self, batches, rank: int, world_size: int) -> None:
+        self.batches, self.rank, self.world_size = batches, rank, world_size
+
+    def __iter__(self):
+        for b in self.batches:
+            if len(b) < self.world_size:
+                raise ValueError(f"a batch of {len(b)} objects cannot be split over {self.world_size} processes")
+            yield b[self.rank :: self.world_size]
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+
+class _LossForward(torch.nn.Module):
+    """``forward(batch) = model.loss(batch)``: DistributedDataParallel synchronises gradients of what
+    goes through ``forward``."""
+
+    def __init__(self, model: torch.nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: dict):
+        return self.model.loss(batch)
+
+
+def _init_distributed(dist: DistConfig, device: str | None) -> tuple[torch.device, bool]:
+    """Join the process group (unless already joined) -> (this rank's device, whether we created the group)."""
+    from datetime import timedelta
+
+    cuda = device is not None and device.startswith("cuda")
+    dev = torch.device(f"cuda:{dist.local_rank}") if cuda else resolve_device(device or "cpu")
+    if cuda:
+        resolve_device("cuda")
+        torch.cuda.set_device(dev)
+    if tdist.is_initialized():
+        if tdist.get_world_size() != dist.world_size or tdist.get_rank() != dist.rank:
+            raise ValueError("distributed: the process group does not match the given rank/world size")
+        return dev, False
+    tdist.init_process_group(
+        backend=dist.backend or ("nccl" if cuda else "gloo"), init_method=f"tcp://{dist.master_addr}:{dist.master_port}",
+        rank=dist.rank, world_size=dist.world_size, timeout=timedelta(seconds=dist.timeout_s),
+    )
+    return dev, True
+
+
 def resolve_device(device: str | None) -> torch.device:
     """``'cpu'``, ``'cuda'`` (error when unavailable) or None (CUDA when available)."""
     if device is None:
@@ -113,7 +217,10 @@ def atomic_torch_save(obj: object, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        torch.save(obj, tmp)
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())  # the rename must never expose a file whose data is not on disk
         os.replace(tmp, path)
     finally:
         if tmp.exists():
@@ -246,6 +353,7 @@ def train(
     log=print,
     stop_after_epoch: int | None = None,
     init_from: str | os.PathLike | None = None,
+    dist: DistConfig | None = None,
 ) -> TrainResult:
     """Train pipeline ``model_name`` on one split of a BOP dataset, validating every epoch.
 
@@ -261,11 +369,33 @@ def train(
             interruption; ``resume`` continues it exactly).
         init_from: start from the weights of this run/checkpoint (same model config; fresh optimizer and
             schedule), e.g. to continue a finished cosine schedule with a new one.
+        dist: this process of a multi-process run (:class:`DistConfig`; ``out_dir`` must be the same
+            folder for all ranks). The process group is joined unless already initialised, and left
+            on return if it was joined here.
     """
     if model_name not in MODELS:
         raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
+    if dist is None or dist.world_size == 1:
+        return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
+                      resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1)
+    dev, created = _init_distributed(dist, device)
+    try:
+        return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed,
+                      resume, progress and dist.rank == 0, log if dist.rank == 0 else (lambda s: None),
+                      stop_after_epoch, init_from, dist.rank, dist.world_size)
+    finally:
+        if created and tdist.is_initialized():
+            tdist.destroy_process_group()
+
+
+def _remove_stale_temporaries(out: Path) -> None:
+    for tmp in out.glob(".*.pt.*.tmp"):  # left by a process killed while saving (atomic_torch_save)
+        tmp.unlink(missing_ok=True)
+
+
+def _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed, resume,
+           progress, log, stop_after_epoch, init_from, rank: int, world: int) -> TrainResult:
     out = Path(out_dir)
-    dev = resolve_device(device)
     ck = None
     if resume:
         if not (out / "last.pt").exists():
@@ -335,15 +465,32 @@ def train(
         model.load_state_dict(ck["model"])
         opt.load_state_dict(ck["optimizer"])
         sched.load_state_dict(ck["scheduler"])
-        torch.set_rng_state(ck["torch_rng"])
+        rngs = ck.get("rng_ranks")
+        if world > 1 and rngs is not None and len(rngs) == world:
+            _set_rng_snapshot(model, rngs[rank])
+        else:
+            _set_rng_snapshot(model, {"torch": ck["torch_rng"], "generators": ck.get("module_rngs", {})})
+        if int(ck.get("world_size", 1)) != world:
+            log(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
         start_epoch = int(ck["epoch"])
         history = [dict(h) for h in ck["history"]]
         best = max([h.get("add_s", -1.0) for h in history], default=-1.0)
-    out.mkdir(parents=True, exist_ok=True)
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        _remove_stale_temporaries(out)
+        if ck is not None:  # the log may lack the epoch whose checkpoint was written just before a kill
+            _write_log(out / "log.jsonl", history)
+    ddp = None
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
+
+        # a pipeline whose loss skips some parameters sets ddp_find_unused_parameters = True
+        ddp = DistributedDataParallel(_LossForward(model), device_ids=[dev.index] if dev.type == "cuda" else None,
+                                      find_unused_parameters=bool(getattr(model, "ddp_find_unused_parameters", False)))
     log(
         f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
         f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev}, epochs {start_epoch}->"
-        f"{train_config.epochs}"
+        f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
     )
 
     t_start = time.time()
@@ -354,12 +501,14 @@ def train(
         gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
         batches = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
                                       drop_last=len(train_ds) > train_config.batch_size)
+        if world > 1:
+            batches = ShardedBatches(batches, rank, world)
         loader = DataLoader(train_ds, batch_sampler=batches, num_workers=train_config.workers, generator=gen)
         sums, n, t0 = {}, 0, time.time()
         bar = _bar(loader, progress, f"epoch {epoch + 1}/{train_config.epochs}")
         for batch in bar:
             batch = to_device(batch, dev)
-            loss, parts = model.loss(batch)
+            loss, parts = model.loss(batch) if ddp is None else ddp(batch)
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
             opt.zero_grad(set_to_none=True)
@@ -372,6 +521,17 @@ def train(
             if progress:
                 bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
         sched.step()
+        rngs = None
+        if world > 1:
+            sums, n = _all_reduce_sums(sums, n, dev)  # global training losses
+            for b in model.buffers():  # BatchNorm statistics are per rank: all ranks take rank 0's
+                tdist.broadcast(b, 0)
+            rngs = [None] * world
+            tdist.all_gather_object(rngs, _rng_snapshot(model))
+        if rank != 0:
+            history.append({"epoch": epoch + 1})
+            tdist.barrier()  # rank 0 validates and saves
+            continue
         val = validate(model, val_loader, dev, eval_pts)
         rec = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t0, 2),
                **{k: v / max(n, 1) for k, v in sums.items()}, **val}
@@ -381,18 +541,56 @@ def train(
             "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
             "seed": int(seed), "epoch": epoch + 1, "model": model.state_dict(), "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
+            "module_rngs": _rng_snapshot(model)["generators"], "world_size": world,
+            **({"rng_ranks": rngs} if rngs else {}),
         }
-        atomic_torch_save(state, out / "last.pt")
+        # best.pt before last.pt: a kill between the two re-runs this epoch on resume and rewrites best.pt
         if val["add_s"] > best:
             best = val["add_s"]
             atomic_torch_save(state, out / "best.pt")
+        atomic_torch_save(state, out / "last.pt")
         with open(out / "log.jsonl", "a") as f:
             f.write(json.dumps(rec) + "\n")
+        if world > 1:
+            tdist.barrier()
         log(
             f"epoch {epoch + 1}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d {val['add_s']:.3f} "
             f"(median err {val['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s"
         )
     return TrainResult(out, history, best, time.time() - t_start, model.eval())
+
+
+def _module_generators(model: torch.nn.Module) -> dict[str, torch.Generator]:
+    """torch.Generator attributes of the model's modules (e.g. FS-Net's online deformation), by name."""
+    return {f"{mn}.{an}" if mn else an: g for mn, m in model.named_modules() for an, g in vars(m).items()
+            if isinstance(g, torch.Generator)}
+
+
+def _rng_snapshot(model: torch.nn.Module) -> dict:
+    """The global torch RNG and the model's own generators (restored on resume for an exact continuation)."""
+    return {"torch": torch.get_rng_state(),
+            "generators": {k: g.get_state() for k, g in _module_generators(model).items()}}
+
+
+def _set_rng_snapshot(model: torch.nn.Module, snap: dict) -> None:
+    torch.set_rng_state(snap["torch"])
+    gens = _module_generators(model)
+    for k, state in dict(snap.get("generators") or {}).items():
+        if k in gens:
+            gens[k].set_state(state)
+
+
+def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
+    keys = sorted(sums)
+    t = torch.tensor([sums[k] for k in keys] + [float(n)], dtype=torch.float64, device=dev)
+    tdist.all_reduce(t)
+    return dict(zip(keys, t[:-1].tolist(), strict=True)), int(t[-1].item())
+
+
+def _write_log(path: Path, history: list[dict]) -> None:
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("".join(json.dumps(h) + "\n" for h in history))
+    os.replace(tmp, path)
 
 
 def _bar(it, enabled: bool, desc: str):
@@ -404,6 +602,7 @@ def _bar(it, enabled: bool, desc: str):
 
 
 __all__ = [
-    "CHECKPOINT_FORMAT", "LR_SCHEDULES", "TrainConfig", "TrainResult", "add_s_errors", "atomic_torch_save",
+    "CHECKPOINT_FORMAT", "LR_SCHEDULES", "DistConfig", "ShardedBatches", "TrainConfig", "TrainResult",
+    "add_s_errors", "atomic_torch_save",
     "load_checkpoint", "load_model", "resolve_device", "split_scenes", "to_device", "train", "validate",
 ]
