@@ -59,8 +59,17 @@ def read_json(path: str | os.PathLike) -> object:
         raise ValueError(f"{path}: not valid JSON ({e})") from None
 
 
-def _encode_png(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+_PNG_DEFAULT = (cv2.IMWRITE_PNG_COMPRESSION, 3)
+# Measured on lmo_like 640x480 frames (CPU ms per image, loaded 2-core machine): cv2's adaptive row
+# filters dominate the encoding time, not zlib. Depth: SUB filter + level 1 2.5 ms (was 5.8, files +15 %).
+# Binary masks: no filter + run-length zlib 0.6 ms (was 1.6-2.5, files 3x smaller).
+_PNG_DEPTH = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
+_PNG_MASK = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
+             cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE)
+
+
+def _encode_png(img: np.ndarray, params: tuple[int, ...] = _PNG_DEFAULT) -> bytes:
+    ok, buf = cv2.imencode(".png", img, list(params))
     if not ok:
         raise ValueError(f"could not encode PNG from array of shape {img.shape} dtype {img.dtype}")
     return buf.tobytes()
@@ -105,7 +114,7 @@ def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: f
             f"{path}: depth {depth_m.max():.3f} m does not fit uint16 with depth_scale {depth_scale}; "
             "raise depth_scale"
         )
-    atomic_write_bytes(path, _encode_png(q.astype(np.uint16)))
+    atomic_write_bytes(path, _encode_png(q.astype(np.uint16), _PNG_DEPTH))
 
 
 def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
@@ -121,7 +130,7 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
     mask = np.asarray(mask)
     if mask.ndim != 2:
         raise ValueError(f"mask must have shape (H, W), got {mask.shape}")
-    atomic_write_bytes(path, _encode_png(mask.astype(bool).astype(np.uint8) * 255))
+    atomic_write_bytes(path, _encode_png(mask.astype(bool).astype(np.uint8) * 255, _PNG_MASK))
 
 
 def read_mask(path: str | os.PathLike) -> np.ndarray:
