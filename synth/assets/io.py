@@ -8,6 +8,7 @@ BOP tools ignore.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from synth.assets.model import ObjectModel, check_mesh, vertex_rgba
+from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
@@ -48,6 +49,14 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
         raise ValueError(f"{path}: unsupported mesh format {path.suffix!r}; allowed: {list(MESH_SUFFIXES)}")
     if not path.is_file():
         raise ValueError(f"mesh file not found: {path}")
+    key = _cache_key(path, scale)
+    cached = _read_cached(key)
+    if cached is not None:
+        vertices, faces, rgba, diameter = cached
+        mesh = trimesh.Trimesh(vertices, faces, vertex_colors=rgba, process=False)
+        set_cached_diameter(mesh, diameter)
+        check_mesh(mesh, str(path), unit)
+        return mesh
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for corrupt files
@@ -60,7 +69,60 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
         vertex_colors=rgba, process=False,
     )
     check_mesh(mesh, str(path), unit)
+    _write_cached(key, mesh)
     return mesh
+
+
+# Parsing an ASCII PLY with trimesh takes ~0.15 s per LM-O mesh and every generation worker process
+# loads the whole library, so parsed meshes (metres, faces, RGBA, diameter) are cached as .npz files
+# keyed by the file's bytes, the unit scale and the trimesh version. The mesh built from a cache
+# file is identical to the one built from the parse (same arrays); a missing, corrupt or foreign
+# cache file is ignored and rewritten.
+MESH_CACHE_DIR = Path("~/.cache/sim2real-pose/meshes")
+_MESH_CACHE_FORMAT = "mesh-1"
+
+
+def _cache_key(path: Path, scale: float) -> str:
+    h = hashlib.sha256(path.read_bytes())
+    h.update(f"|{_MESH_CACHE_FORMAT}|{scale!r}|{trimesh.__version__}".encode())
+    return h.hexdigest()[:32]
+
+
+def _cache_file(key: str) -> Path:
+    return MESH_CACHE_DIR.expanduser() / f"{key}.npz"
+
+
+def _read_cached(key: str) -> tuple | None:
+    f = _cache_file(key)
+    if not f.is_file():
+        return None
+    try:
+        with np.load(f, allow_pickle=False) as z:
+            v, fa, c, d = z["vertices"], z["faces"], z["rgba"], float(z["diameter"])
+        if v.dtype != np.float64 or fa.dtype != np.int64 or c.dtype != np.uint8:
+            return None
+        if v.ndim != 2 or v.shape[1] != 3 or fa.ndim != 2 or fa.shape[1] != 3 or c.shape != (len(v), 4):
+            return None
+        return v, fa, c, d
+    except Exception:  # unreadable cache file: parse the mesh again
+        return None
+
+
+def _write_cached(key: str, mesh: trimesh.Trimesh) -> None:
+    f = _cache_file(key)
+    try:
+        f.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".npz", dir=f.parent)
+        with os.fdopen(fd, "wb") as out:
+            np.savez(out, vertices=np.asarray(mesh.vertices, dtype=np.float64),
+                     faces=np.asarray(mesh.faces, dtype=np.int64), rgba=vertex_rgba(mesh),
+                     diameter=np.float64(cached_diameter(mesh)))
+        os.replace(tmp, f)
+    except OSError:  # read-only or full home: the cache is an optimisation only
+        try:
+            os.unlink(tmp)
+        except (OSError, UnboundLocalError):
+            pass
 
 
 def _read_json(path: Path) -> dict:

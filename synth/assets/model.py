@@ -52,6 +52,28 @@ def mesh_diameter(vertices: np.ndarray) -> float:
     return float(np.linalg.norm(v[pair[0]] - v[pair[1]]))
 
 
+_DIAMETER_KEY = "sim2real_pose_diameter"
+
+
+def cached_diameter(mesh: trimesh.Trimesh) -> float:
+    """:func:`mesh_diameter` of ``mesh.vertices``, memoised in the mesh's own trimesh cache.
+
+    trimesh clears that cache whenever the mesh data change, so a stored value never goes stale;
+    checking a mesh and later asking its model for the diameter costs one hull search, not two
+    (about 0.14 s for a 20k-vertex LM-O mesh).
+    """
+    d = mesh._cache[_DIAMETER_KEY]
+    if d is None:
+        d = mesh_diameter(mesh.vertices)
+        mesh._cache[_DIAMETER_KEY] = d
+    return float(d)
+
+
+def set_cached_diameter(mesh: trimesh.Trimesh, diameter: float) -> None:
+    """Store a diameter known for exactly these vertices (e.g. read from a mesh cache file)."""
+    mesh._cache[_DIAMETER_KEY] = float(diameter)
+
+
 def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
     """Raise ValueError when ``mesh`` (already in metres) is empty, flat or of implausible size.
 
@@ -72,7 +94,7 @@ def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
         raise ValueError(f"{source}: mesh has non-finite vertex coordinates")
     if float(mesh.area) <= 0.0:
         raise ValueError(f"{source}: mesh has zero surface area (all faces degenerate)")
-    d = mesh_diameter(mesh.vertices)
+    d = cached_diameter(mesh)
     if not MIN_DIAMETER_M <= d <= MAX_DIAMETER_M:
         hint = "'mm'" if d > MAX_DIAMETER_M else "'m'"
         raise ValueError(
@@ -149,7 +171,7 @@ class ObjectModel:
     @cached_property
     def diameter(self) -> float:
         """Largest distance between two vertices, metres (BOP definition)."""
-        return mesh_diameter(self.mesh.vertices)
+        return cached_diameter(self.mesh)
 
     @property
     def bbox_min(self) -> np.ndarray:
