@@ -68,6 +68,8 @@ class GenerationReport:
     frames_written: int = 0
     wall_s: float = 0.0
     timings_s: dict[str, float] = field(default_factory=dict)
+    cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds per finer stage, summed over workers
+    startup_cpu_s: list[float] = field(default_factory=list)  # per local worker process: CPU seconds of its start-up
     problems: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -128,15 +130,28 @@ def _die_with_parent() -> None:
         pass
 
 
+_STARTUP_CPU_S: float | None = None  # reported once, with the worker's first scene
+
+
 def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     global _BUILDER
     _die_with_parent()
+    # One llvmpipe rasteriser thread per worker process: the pool already runs one worker per core,
+    # and Mesa's default (one thread per CPU in every worker) makes the workers' threads contend.
+    # Set here, in our own child process, before its GL context exists (Mesa reads it at context creation).
+    os.environ["LP_NUM_THREADS"] = "1"
     _BUILDER = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
+    _BUILDER.renderer  # noqa: B018 - create the GL context now, so start-up cost is not billed to a scene
 
 
 def _worker_scene(args: tuple[int, str]) -> tuple[int, dict]:
+    global _STARTUP_CPU_S
     scene_index, out_split = args
     assert _BUILDER is not None, "worker not initialised"
+    if _STARTUP_CPU_S is None:
+        _STARTUP_CPU_S = time.process_time()  # interpreter start, imports, library load, GL context
+        stats = _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
+        return scene_index, {**stats, "startup_cpu_s": _STARTUP_CPU_S}
     return scene_index, _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
 
 
@@ -290,6 +305,10 @@ def generate(
             report.frames_written += stats["frames"]
             for k, v in stats["timings_s"].items():
                 report.timings_s[k] = report.timings_s.get(k, 0.0) + v
+            for k, v in stats.get("cpu_s", {}).items():
+                report.cpu_s[k] = report.cpu_s.get(k, 0.0) + v
+            if "startup_cpu_s" in stats:
+                report.startup_cpu_s.append(stats["startup_cpu_s"])
             report.problems += [f"scene {scene_index}: {p}" for p in stats.get("problems", [])]
             entry["completed"] = sorted({*entry["completed"], scene_index})
             _write_manifest(out, manifest)

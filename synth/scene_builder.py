@@ -272,10 +272,18 @@ class SceneBuilder:
         return self._spheres[key]
 
     def render_frame(
-        self, layout: SceneLayout, frame: int, timings: dict[str, float] | None = None, value_index: int = 0
+        self, layout: SceneLayout, frame: int, timings: dict[str, float] | None = None, value_index: int = 0,
+        cpu: dict[str, float] | None = None,
     ) -> FrameData:
-        """Render and annotate view ``frame`` of ``layout`` under variation value ``value_index``."""
+        """Render and annotate view ``frame`` of ``layout`` under variation value ``value_index``.
+
+        ``timings`` accumulates wall seconds per stage (render, annotation); ``cpu`` accumulates this
+        process's CPU seconds (all threads, ``time.process_time``) per finer stage: render, sensor,
+        visibility, labels.
+        """
         timings = {} if timings is None else timings
+        cpu = {} if cpu is None else cpu
+        c0 = time.process_time()
         cfg = self.cfg
         view = frame
         var = self.variations[value_index]
@@ -303,18 +311,24 @@ class SceneBuilder:
             world_to_camera=(cam.R_w2c, cam.t_w2c), bg_color=cfg.background,
         )
         t1 = time.perf_counter()
+        c1 = time.process_time()
         rgb = res.rgb
         if self.rgb_sensor is not None:  # keyed by view, not by variation value: paired values share noise
             rgb = self.rgb_sensor.apply(rgb, stream_rng(cfg.seed, layout.scene_index, "rgb", view))
         sensor = self._sensors.get(value_index, self.sensor)
         rng = stream_rng(cfg.seed, layout.scene_index, "sensor", view)
         depth = sensor.apply(res.depth, cam.K, rng, rgb=res.rgb)
+        c2 = time.process_time()
         vis = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], depth, cam.K, delta=delta)
+        c3 = time.process_time()
         labels = None
         if cfg.output.write_labels:
             objs = [(self._surface(k, m), g.R, g.t) for (k, m), g in zip(gt_keys, gt, strict=True)]
             labels = label_depth(depth, cam.K, objs, cfg.annotation.label_epsilon_mm / MM_PER_M)
         t2 = time.perf_counter()
+        c4 = time.process_time()
+        for k, v in (("render", c1 - c0), ("sensor", c2 - c1), ("visibility", c3 - c2), ("labels", c4 - c3)):
+            cpu[k] = cpu.get(k, 0.0) + v
         timings["render"] = timings.get("render", 0.0) + (t1 - t0)
         timings["annotation"] = timings.get("annotation", 0.0) + (t2 - t1)
         if occ_record is not None and occ_record["target"] is not None:
@@ -429,9 +443,11 @@ class SceneBuilder:
         folder = Path(folder)
         cfg = self.cfg
         timings: dict[str, float] = {}
-        t0 = time.perf_counter()
+        cpu: dict[str, float] = {}
+        t0, c0 = time.perf_counter(), time.process_time()
         layout = self.layout(scene_index)
         timings["physics"] = time.perf_counter() - t0
+        cpu["physics"] = time.process_time() - c0
         cams, gts, infos, conds = {}, {}, {}, {}
         ext = "jpg" if cfg.output.rgb_format == "jpg" else "png"
         nv = len(self.variations)
@@ -439,9 +455,9 @@ class SceneBuilder:
         for view in range(cfg.frames_per_scene):
             for vi in range(nv):
                 f = view * nv + vi
-                fd = self.render_frame(layout, view, timings, value_index=vi)
+                fd = self.render_frame(layout, view, timings, value_index=vi, cpu=cpu)
                 problems += fd.problems
-                tw = time.perf_counter()
+                tw, cw = time.perf_counter(), time.process_time()
                 cam = fd.camera
                 bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb)
                 bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
@@ -460,18 +476,20 @@ class SceneBuilder:
                 infos[f] = [v.info.to_bop() for v in fd.visibility]
                 conds[str(f)] = {**fd.conditions, "physics": layout.physics}
                 timings["write"] = timings.get("write", 0.0) + (time.perf_counter() - tw)
+                cpu["write"] = cpu.get("write", 0.0) + (time.process_time() - cw)
         self._base.clear()
-        tw = time.perf_counter()
+        tw, cw = time.perf_counter(), time.process_time()
         bop.write_json(folder / "scene_camera.json", bop.scene_camera_json(cams))
         bop.write_json(folder / "scene_gt.json", bop.scene_gt_json(gts))
         bop.write_json(folder / "scene_conditions.json", conds)
         # scene_gt_info.json last: its presence marks a complete scene folder
         bop.write_json(folder / "scene_gt_info.json", {str(k): v for k, v in sorted(infos.items())})
         timings["write"] += time.perf_counter() - tw
+        cpu["write"] += time.process_time() - cw
         if not layout.physics["settled"]:
             problems.append(f"objects {layout.physics['moving_obj_ids']} still moving at the physics time limit")
         problems += [f"object {r['obj_id']} removed: {r['reason']}" for r in layout.physics["removed"]]
-        return {"frames": cfg.frames_per_scene * nv, "timings_s": timings, "problems": problems}
+        return {"frames": cfg.frames_per_scene * nv, "timings_s": timings, "cpu_s": cpu, "problems": problems}
 
 
 def lighting_record(lighting: Lighting) -> dict:
