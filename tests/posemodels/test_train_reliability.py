@@ -159,3 +159,17 @@ def test_sigkill_while_writing_a_checkpoint_leaves_the_previous_one_intact(smoke
     ref = _reference(smoke_root, epochs, tmp_path)
     _same_weights(run, ref)
     assert _log(run) == _log(ref)
+
+
+def test_model_generators_are_saved_and_restored_with_the_rng():
+    # e.g. FS-Net's online deformation draws from its own torch.Generator: without it in the checkpoint a
+    # resumed FS-Net run diverges from the uninterrupted one
+    from posemodels.train import _rng_snapshot, _set_rng_snapshot
+
+    model = torch.nn.Sequential(torch.nn.Linear(2, 2))
+    model[0]._gen = torch.Generator().manual_seed(7)
+    snap = _rng_snapshot(model)
+    assert list(snap["generators"]) == ["0._gen"]
+    want = (torch.rand(3, generator=model[0]._gen), torch.rand(3))
+    _set_rng_snapshot(model, snap)
+    assert torch.equal(torch.rand(3, generator=model[0]._gen), want[0]) and torch.equal(torch.rand(3), want[1])
