@@ -23,6 +23,16 @@ generated scenes, ``mask_visib`` and ``|sensor depth - clean depth| < 8 mm`` (cl
 ``depth_exr/``); else (real data) :func:`synth.labels.label_points` on the crop against all posed
 objects of the frame.
 
+Classes (``DataConfig.class_by``): ``'object'`` (instance level: the class map is obj_ids, one-hot over them)
+or ``'category'`` (category level, FS-Net: the classes are the categories of ``models/models_meta.json``,
+written by :mod:`synth.assets.io` for category assets, in ``DataConfig.categories`` order, default the
+REAL275 order). In category mode every instance of a known category is a sample whatever its obj_id, so
+a test split of *other* instances (a dataset generated with another ``assets.seed``) is predicted, and the
+samples carry ``size`` (GT box extents of the instance, metres, model frame, from ``size_mm``) and
+``mean_size`` (eq. 5.6 mean over the instances of the category; by default those of this dataset's
+``models/``, which for the training dataset are the training instances; prediction passes the training
+means of the checkpoint).
+
 Determinism: sample ``i`` of epoch ``e`` uses ``np.random.default_rng([seed, e, i])``, whatever the
 number of DataLoader workers; call :meth:`PosePointDataset.set_epoch` before each epoch.
 """
@@ -46,6 +56,7 @@ from synth.units import MM_PER_M
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
 MAX_SYMMETRIES = 36  # symmetry rotations per sample (``sym_R``), padded with the identity
 BOX_SOURCES = ("gt", "jitter", "detector")
+CLASS_BY = ("object", "category")
 KEYPOINT_SCHEMES = ("bbx8", "fps4", "fps8", "fps12")
 
 
@@ -67,6 +78,9 @@ class DataConfig:
         jitter_shift: max box centre shift, fraction of the box size (``'jitter'``).
         jitter_scale: (lo, hi) box size factor range (``'jitter'``).
         detector_run: run folder of the 2D detector (``'detector'``).
+        class_by: one of :data:`CLASS_BY` (see the module docstring).
+        categories: category classes in one-hot order (``class_by='category'``); None = the REAL275 order
+            :data:`synth.assets.categories.CATEGORIES`.
     """
 
     num_points: int = 1024
@@ -79,6 +93,8 @@ class DataConfig:
     jitter_shift: float = 0.15
     jitter_scale: tuple[float, float] = (0.85, 1.2)
     detector_run: str | None = None
+    class_by: str = "object"
+    categories: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
         def bad(key: str, allowed: str) -> None:
@@ -103,10 +119,19 @@ class DataConfig:
             bad("jitter_scale", "0 < lo <= hi")
         if self.box_source == "detector" and not self.detector_run:
             bad("detector_run", "a detector run folder when box_source='detector'")
+        if self.class_by not in CLASS_BY:
+            bad("class_by", f"one of {CLASS_BY}")
+        if self.categories is not None and (
+            not self.categories or not all(isinstance(c, str) and c for c in self.categories)
+            or len(set(self.categories)) != len(self.categories)
+        ):
+            bad("categories", "a non-empty list of distinct category names")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["jitter_scale"] = list(self.jitter_scale)
+        if self.categories is not None:
+            d["categories"] = list(self.categories)
         return d
 
     @classmethod
@@ -118,6 +143,8 @@ class DataConfig:
         d = dict(d)
         if "jitter_scale" in d:
             d["jitter_scale"] = tuple(float(x) for x in d["jitter_scale"])
+        if d.get("categories") is not None:
+            d["categories"] = tuple(str(c) for c in d["categories"])
         return cls(**d)
 
     def replace(self, **kw) -> DataConfig:
@@ -350,16 +377,23 @@ class PosePointDataset(Dataset):
         split: split folder name (e.g. ``'train'``, ``'test'``).
         config: :class:`DataConfig`.
         class_map: obj_ids in class order (one-hot index); default: all objects of ``models_info.json``.
-            Prediction must pass the class map of the checkpoint.
+            Prediction must pass the class map of the checkpoint. Ignored when ``config.class_by ==
+            'category'`` (obj_ids of another dataset name other instances; the classes are categories):
+            then ``class_map`` is all objects of this dataset's ``models_info.json``.
         seed: master seed of the per-sample generators.
         obj_ids: only these objects (default: the class map).
         scene_ids: only these scenes (default: all of the split).
+        mean_sizes: ``class_by='category'``: {category: (3,) metres} eq. 5.6 mean sizes to put in the samples
+            (prediction: the training means); None = the means over this dataset's instances.
+
+    Attributes (category mode): ``categories`` (class order), ``obj_category`` {obj_id: name},
+    ``sizes`` {obj_id: (3,) metres}, ``mean_sizes`` {category: (3,) metres}.
     """
 
     def __init__(
         self, root: str | os.PathLike, split: str, config: DataConfig | None = None,
         class_map: list[int] | None = None, seed: int = 0, obj_ids: list[int] | None = None,
-        scene_ids: list[int] | None = None,
+        scene_ids: list[int] | None = None, mean_sizes: dict | None = None,
     ) -> None:
         self.ds = BopDataset(root)
         self.split = split
@@ -367,10 +401,20 @@ class PosePointDataset(Dataset):
         self.seed = int(seed)
         self.epoch = 0
         infos = self.ds.models_info()
+        self.categories: list[str] | None = None
+        self.obj_category: dict[int, str] = {}
+        self.sizes: dict[int, np.ndarray] = {}
+        self.mean_sizes: dict[str, np.ndarray] = {}
+        if self.config.class_by == "category":
+            class_map = None  # instances of this dataset; classes are categories
+            self._init_categories(infos, mean_sizes)
         self.class_map = [int(o) for o in (class_map if class_map is not None else sorted(infos))]
         if not self.class_map:
             raise ValueError(f"{self.ds.root}: no objects in models_info.json")
         self.class_index = {o: i for i, o in enumerate(self.class_map)}
+        if self.categories is not None:  # class index = category index; objects of other categories are skipped
+            self.class_index = {o: self.categories.index(c) for o, c in self.obj_category.items()
+                                if o in set(self.class_map)}
         wanted = set(self.class_map if obj_ids is None else obj_ids)
         all_scenes = self.ds.scene_ids(split)  # raises on a missing split
         if not all_scenes:
@@ -405,6 +449,51 @@ class PosePointDataset(Dataset):
         self._surface_index: dict = {}
         self._detector = None
         self._detections: OrderedDict = OrderedDict()
+
+    def _init_categories(self, infos: dict, mean_sizes: dict | None) -> None:
+        import json
+
+        from synth.assets.categories import CATEGORIES
+
+        path = self.ds.models_dir() / "models_meta.json"
+        if not path.is_file():
+            raise ValueError(
+                f"class_by='category' needs {path} (per obj_id name, category, size_mm; written by s2r generate "
+                "for category assets); use class_by='object' for instance-level data"
+            )
+        try:
+            meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
+        except (ValueError, AttributeError) as e:
+            raise ValueError(f"{path}: could not read ({e})") from None
+        self.categories = list(self.config.categories or CATEGORIES)
+        for o, m in sorted(meta.items()):
+            cat, size = m.get("category"), m.get("size_mm")
+            if o not in infos or cat not in self.categories:
+                continue
+            if size is None or len(size) != 3:
+                raise ValueError(f"{path}: object {o} ({cat}) has no 3-vector size_mm")
+            self.obj_category[o] = cat
+            self.sizes[o] = np.asarray(size, dtype=np.float64) / MM_PER_M
+        if not self.obj_category:
+            raise ValueError(f"{path}: no object of the categories {self.categories}")
+        for c in self.categories:
+            own = [self.sizes[o] for o, oc in self.obj_category.items() if oc == c]
+            if mean_sizes is not None and c in mean_sizes:
+                self.mean_sizes[c] = np.asarray(mean_sizes[c], dtype=np.float64).reshape(3)
+            elif own:
+                self.mean_sizes[c] = np.mean(own, axis=0)
+
+    def category_keys(self, obj_id: int) -> dict:
+        """Category mode: ``{'size', 'mean_size'}`` (3,) float32 arrays of an object; {} in object mode."""
+        if self.categories is None:
+            return {}
+        return {"size": self.sizes[obj_id].astype(np.float32),
+                "mean_size": self.mean_sizes[self.obj_category[obj_id]].astype(np.float32)}
+
+    @property
+    def num_classes(self) -> int:
+        """Length of the one-hot: categories in category mode, else the class map."""
+        return len(self.categories) if self.categories is not None else len(self.class_map)
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -507,9 +596,9 @@ class PosePointDataset(Dataset):
                 pts, pix = crop_box_points(depth, K, box)
             lab = self.point_labels(ref, pts, pix)
         return make_sample(
-            pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], len(self.class_map), pose.R, pose.t,
+            pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], self.num_classes, pose.R, pose.t,
             cfg, rng, center_uv=center_uv, random_center=cfg.box_source == "jitter", valid=valid,
-            ids=(ref.scene_id, ref.im_id),
+            ids=(ref.scene_id, ref.im_id), extra=self.category_keys(ref.obj_id),
         )
 
 
@@ -517,7 +606,7 @@ def make_sample(
     points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray,
     obj: ObjectModel, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
     cfg: DataConfig, rng: np.random.Generator, center_uv: np.ndarray | None = None, random_center: bool = False,
-    valid: bool = True, ids: tuple[int, int] = (-1, -1),
+    valid: bool = True, ids: tuple[int, int] = (-1, -1), extra: dict | None = None,
 ) -> dict:
     """Sphere crop + sampling of one object's box points into a batch-contract sample (tensors).
 
@@ -525,6 +614,7 @@ def make_sample(
         points: (n, 3) float32 metres camera frame (the box crop); labels: (n,) 1/0.
         center_uv: (2,) pixels of the class-map peak (detector); otherwise the centre is an object point.
         R, t: GT pose, or None at inference without GT (zeros stored).
+        extra: more keys (numpy arrays, e.g. category-level ``size`` / ``mean_size``) added as tensors.
     """
     labels = np.asarray(labels, dtype=np.float32)
     center = backproject_pixel(depth, K, center_uv) if center_uv is not None else None
@@ -550,7 +640,7 @@ def make_sample(
     idx = sample_indices(len(points), cfg.num_points, rng)
     one_hot = np.zeros(num_classes, dtype=np.float32)
     one_hot[class_index] = 1.0
-    return {
+    sample = {
         "points": torch.from_numpy(np.ascontiguousarray(points[idx], dtype=np.float32)),
         "seg": torch.from_numpy(labels[idx]),
         "one_hot": torch.from_numpy(one_hot),
@@ -569,6 +659,9 @@ def make_sample(
         "im_id": torch.tensor(ids[1], dtype=torch.int64),
         "valid": torch.tensor(bool(valid)),
     }
+    for k, v in (extra or {}).items():
+        sample[k] = torch.from_numpy(np.ascontiguousarray(v))
+    return sample
 
 
 def load_detector(run_dir: str | os.PathLike | None):
@@ -583,7 +676,8 @@ def load_detector(run_dir: str | os.PathLike | None):
 
 
 __all__ = [
-    "BOX_SOURCES", "DataConfig", "KEYPOINT_SCHEMES", "ObjectModel", "PIXEL_CENTER", "PosePointDataset", "SampleRef",
+    "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectModel", "PIXEL_CENTER", "PosePointDataset",
+    "SampleRef",
     "backproject_pixel", "bbox_corners", "box_iou", "box_window", "crop_box_points", "farthest_point_sampling",
     "jitter_box", "load_detector", "load_object_models", "make_sample", "relabel_augmented_box", "sample_indices",
     "sphere_mask",

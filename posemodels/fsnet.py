@@ -20,8 +20,14 @@ Batch keys used (see :mod:`posemodels.base`): ``points``, ``one_hot``, ``center`
 ``seg``, ``R``, ``t``, ``size``, ``mean_size``, ``class_index``; ``model_points`` (canonical frame) when
 present makes the deformed size exact. ``estimate`` returns ``R``, ``t``, ``size``, ``seg_prob``, ``score`` and
 ``category`` (list of class names).
-Batches of :mod:`posemodels.data` (classes = obj_ids, no ``size``) are completed by :meth:`FSNet.prepare`
-from the dataset's ``models_meta.json`` (config ``models_meta``).
+Category level through :mod:`posemodels.data` (the default data config when no object table is given:
+``class_by='category'``): batches carry the category ``class_index`` / ``one_hot``, ``size`` and ``mean_size``
+themselves, so held-out instances (other obj_ids, another dataset) are predicted. The eq. 5.6 mean sizes seen in
+training are recorded in the weights (buffers ``train_mean_size``, ``train_mean_known``) and replace the batch's
+``mean_size`` at inference, so a test set of other instances is decoded against the training means
+(:meth:`FSNet.mean_sizes`).
+Batches of :mod:`posemodels.data` in object mode (classes = obj_ids, no ``size``) are completed by
+:meth:`FSNet.prepare` from the dataset's ``models_meta.json`` (config ``models_meta``; the instance-level mode).
 """
 
 from __future__ import annotations
@@ -167,6 +173,9 @@ class FSNet(nn.Module):
         self.residual = ResidualPointNet(c, max(64, cfg.width_tuple[-1] // 2))
         sym = torch.tensor([n in cfg.symmetric_classes for n in cfg.classes])
         self.register_buffer("class_symmetric", sym, persistent=False)
+        # eq. 5.6 mean sizes of the training batches (category mode), stored with the weights
+        self.register_buffer("train_mean_size", torch.zeros(c, 3))
+        self.register_buffer("train_mean_known", torch.zeros(c, dtype=torch.bool))
         self._gen = torch.Generator().manual_seed(int(cfg.seed))
         self._obj_table = self._object_table(cfg)
 
@@ -187,14 +196,52 @@ class FSNet(nn.Module):
             means[ci] = torch.stack([r[1] for r in rows.values() if r[0] == ci]).mean(0)
         return {o: (ci, sz, means[ci]) for o, (ci, sz) in rows.items()}
 
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        """As :meth:`torch.nn.Module.load_state_dict`; checkpoints from before the recorded mean sizes load
+        with none recorded."""
+        state_dict = dict(state_dict)
+        for k in ("train_mean_size", "train_mean_known"):
+            state_dict.setdefault(k, getattr(self, k).detach().clone())
+        return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def mean_sizes(self) -> dict[str, list[float]]:
+        """{class: (3,) metres} eq. 5.6 mean sizes recorded in training (category-mode batches)."""
+        known = self.train_mean_known.cpu().tolist()
+        sizes = self.train_mean_size.detach().cpu().double().tolist()
+        return {c: sizes[i] for i, c in enumerate(self.cfg.classes) if known[i]}
+
+    def _record_means(self, batch: dict[str, torch.Tensor]) -> None:
+        ci = batch["class_index"].long()
+        self.train_mean_size[ci] = batch["mean_size"].detach().to(self.train_mean_size)
+        self.train_mean_known[ci] = True
+
+    def _training_means(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        ci = batch["class_index"].long().to(self.train_mean_known.device)
+        known = self.train_mean_known[ci]
+        if not bool(known.any()):
+            return batch
+        ms = batch["mean_size"]
+        new = dict(batch)
+        new["mean_size"] = torch.where(known[:, None].to(ms.device), self.train_mean_size[ci].to(ms), ms)
+        return new
+
     def prepare(self, batch: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Add the category keys (``class_index``, ``one_hot``, ``size``, ``mean_size``) to a batch of
-        :mod:`posemodels.data`, whose classes are obj_ids, from the object table of the config."""
+        """Category keys of a batch.
+
+        Category-mode batches of :mod:`posemodels.data` (``size`` and ``mean_size`` present) are used as they
+        are, except that at inference the ``mean_size`` of classes seen in training is the recorded training
+        mean. Object-mode batches (classes = obj_ids) get ``class_index``, ``one_hot``, ``size`` and
+        ``mean_size`` from the object table of the config.
+        """
         if "mean_size" in batch and "size" in batch or self._obj_table is None:
             if "mean_size" not in batch:
-                raise ValueError("fsnet needs batch keys 'size' and 'mean_size' (category level) or a config "
-                                 "'models_meta' / 'objects' table to derive them from 'obj_id'")
-            return batch
+                raise ValueError("fsnet needs batch keys 'size' and 'mean_size' (category level: data config "
+                                 "class_by='category') or a config 'models_meta' / 'objects' table to derive them "
+                                 "from 'obj_id'")
+            if batch["one_hot"].shape[-1] != len(self.cfg.classes):
+                raise ValueError(f"batch one_hot has {batch['one_hot'].shape[-1]} classes, fsnet classes are "
+                                 f"{list(self.cfg.classes)}: data config 'categories' must list the same classes")
+            return self._training_means(batch) if not self.training else batch
         ids = [int(o) for o in batch["obj_id"]]
         if unknown := sorted(set(ids) - set(self._obj_table)):
             raise ValueError(f"obj_ids {unknown} are not in the fsnet object table")
@@ -208,10 +255,14 @@ class FSNet(nn.Module):
         return new
 
     def default_data_config(self):
-        """Data cut for :func:`posemodels.train.train`: jittered GT boxes, 3D sphere, 512 points."""
+        """Data cut for :func:`posemodels.train.train`: jittered GT boxes, 3D sphere, 512 points; classes by
+        category (``self.cfg.classes``) unless the config has an object table (instance level / obj_id classes)."""
         from posemodels.data import DataConfig
 
-        return DataConfig(num_points=512, box_source="jitter", sphere=True)
+        if self.cfg.objects:
+            return DataConfig(num_points=512, box_source="jitter", sphere=True)
+        return DataConfig(num_points=512, box_source="jitter", sphere=True, class_by="category",
+                          categories=tuple(self.cfg.classes))
 
     # ------------------------------------------------------------------ forward
 
@@ -271,6 +322,8 @@ class FSNet(nn.Module):
     def loss(self, batch: dict[str, torch.Tensor]) -> tuple[torch.Tensor, dict[str, float]]:
         """Eq. 5.13: ``l_seg L_seg + l_rec L_rec + l_R L_R + l_res L_res`` (weights in the config)."""
         batch = self.prepare(batch)
+        if self.training:
+            self._record_means(batch)
         if self.training and self.cfg.deform:
             batch = self.augment(batch)
         seg = batch["seg"] > 0.5
