@@ -9,6 +9,12 @@ estimated translation's pixel back-projected with its depth); the estimate is re
 times.
 
 The CSV ``time`` is per image (BOP convention): the summed pose-part time of its objects (seconds).
+
+Category level (FS-Net, whose ``estimate()`` returns ``size``): :func:`write_results` writes the
+``s2r-category-results/1`` JSON of :mod:`eval.results` instead (category from ``estimate()['category']``,
+else the data's class map). With a checkpoint trained with ``class_by='category'`` the split may hold other
+instances than training (another dataset with other obj_ids): every instance of a known category is
+predicted, with the training mean sizes of the model.
 """
 
 from __future__ import annotations
@@ -40,6 +46,8 @@ class Estimate:
     seconds: float
     gt_index: int = -1
     visib_fract: float = -1.0
+    category: str | None = None
+    size: np.ndarray | None = None  # (3,) metres, category level
 
 
 def refined_box(obj: ObjectModel, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int):
@@ -57,7 +65,8 @@ def refined_box(obj: ObjectModel, R: np.ndarray, t: np.ndarray, K: np.ndarray, w
     return np.array([x0, y0, x1 - x0, y1 - y0]), c
 
 
-def _run(model, sample: dict, device) -> tuple[np.ndarray, np.ndarray, float]:
+def _run(model, sample: dict, device) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """(R, t, seconds, extra) of one sample; extra: ``size`` (3,) and ``category`` when the model gives them."""
     batch = {k: v[None].to(device) for k, v in sample.items()}
     if device.type == "cuda":
         torch.cuda.synchronize()
@@ -66,15 +75,28 @@ def _run(model, sample: dict, device) -> tuple[np.ndarray, np.ndarray, float]:
     if device.type == "cuda":
         torch.cuda.synchronize()
     dt = time.perf_counter() - t0
-    return est["R"][0].double().cpu().numpy(), est["t"][0].double().cpu().numpy(), dt
+    extra = {}
+    if "size" in est:
+        extra["size"] = est["size"][0].double().cpu().numpy()
+        if "category" in est:
+            extra["category"] = str(est["category"][0])
+    return est["R"][0].double().cpu().numpy(), est["t"][0].double().cpu().numpy(), dt, extra
+
+
+def _category(ds: PosePointDataset, obj_id: int, extra: dict) -> str | None:
+    if "size" not in extra:
+        return None
+    if "category" in extra:
+        return extra["category"]
+    return ds.obj_category.get(obj_id) or f"obj_{obj_id:06d}"
 
 
 def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, center_uv, obj, device, ids):
     pts, _ = crop_box_points(depth, K, box)
     lab = np.zeros(len(pts), np.float32)  # unknown at inference: the centre comes from center_uv
     rng = np.random.default_rng([ds.seed, *ids])
-    s = make_sample(pts, lab, box, K, depth, obj, ds.class_index[obj.obj_id], len(ds.class_map), None, None, cfg,
-                    rng, center_uv=center_uv, ids=ids[:2])
+    s = make_sample(pts, lab, box, K, depth, obj, ds.class_index[obj.obj_id], ds.num_classes, None, None, cfg,
+                    rng, center_uv=center_uv, ids=ids[:2], extra=ds.category_keys(obj.obj_id))
     if not bool(s["valid"]):
         return None
     return _run(model, s, device)
@@ -114,7 +136,14 @@ def predict(
     if num_points is not None:
         cfg = cfg.replace(num_points=int(num_points))
     class_map = [int(o) for o in ck["class_map"]]
-    ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]))
+    mean_sizes = None
+    if cfg.class_by == "category":
+        if boxes == "detector":
+            raise ValueError("boxes='detector' with a category-level checkpoint (class_by='category') is not "
+                             "supported: the 2D detector's classes are obj_ids of its training set")
+        # eq. 5.6: the means the model was trained against (recorded in the weights), not the test instances'
+        mean_sizes = model.mean_sizes() if hasattr(model, "mean_sizes") else None
+    ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]), mean_sizes=mean_sizes)
     out: list[Estimate] = []
     if boxes == "gt":
         for i, ref in enumerate(ds.refs):
@@ -123,11 +152,12 @@ def predict(
             s = ds[i]
             if not bool(s["valid"]):
                 continue
-            R, t, dt = _run(model, s, dev)
+            R, t, dt, extra = _run(model, s, dev)
             if refine_iters:
-                R, t, dt = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt, dev,
-                                   refine_iters)
-            out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract))
+                R, t, dt, extra = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt,
+                                          extra, dev, refine_iters)
+            out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract,
+                                _category(ds, ref.obj_id, extra), extra.get("size")))
         return out
     detector = load_detector(detector_run)
     frames = sorted({(r.scene_id, r.im_id) for r in ds.refs})
@@ -147,16 +177,17 @@ def predict(
                               obj, dev, (sid, im_id, j))
             if r is None:
                 continue
-            R, t, dt = r
+            R, t, dt, extra = r
             if refine_iters:
-                R, t, dt = _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, dev, refine_iters)
-            out.append(Estimate(sid, im_id, det.obj_id, float(det.score), R, t, dt))
+                R, t, dt, extra = _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, refine_iters)
+            out.append(Estimate(sid, im_id, det.obj_id, float(det.score), R, t, dt,
+                                category=_category(ds, det.obj_id, extra), size=extra.get("size")))
             if max_objects is not None and len(out) >= max_objects:
                 return out
     return out
 
 
-def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, dev, iters):
+def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, iters):
     sc = ds.scenes[sid]
     K = sc.camera[im_id].K
     depth = sc.depth(im_id)
@@ -167,14 +198,23 @@ def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, dev, iters):
         r = _estimate_box(model, ds, cfg, depth, K, nb[0], nb[1], obj, dev, (sid, im_id, 1000 + k))
         if r is None:
             break
-        R, t, d = r
+        R, t, d, extra = r
         dt += d
-    return R, t, dt
+    return R, t, dt, extra
 
 
 def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
-    """Write estimates as a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image)."""
-    from eval.results import PoseEstimate, write_bop_results
+    """Write estimates: the category-level JSON (:func:`eval.results.write_category_results`) when they carry a
+    ``size`` (FS-Net), else a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image)."""
+    from eval.results import CategoryEstimate, PoseEstimate, write_bop_results, write_category_results
+
+    if any(e.size is not None for e in estimates):
+        if missing := [e for e in estimates if e.size is None or e.category is None]:
+            raise ValueError(f"{len(missing)} of {len(estimates)} estimates have no size/category; cannot mix "
+                             "instance- and category-level results in one file")
+        write_category_results(path, [CategoryEstimate(e.scene_id, e.im_id, e.category, e.score, e.R, e.t, e.size)
+                                      for e in estimates])
+        return Path(path)
 
     per_image: dict[tuple[int, int], float] = {}
     for e in estimates:
