@@ -62,8 +62,21 @@ def register(subparsers) -> None:
     a.set_defaults(func=cmd_add)
 
     n = sub.add_parser("nocs", help="NOCS 3D IoU and n°m cm mAP (corrected and legacy IoU, labelled)")
-    n.add_argument("gt", help="NOCS REAL275/CAMERA folder with *_label.pkl, or a category results JSON used as GT")
+    n.add_argument(
+        "gt",
+        metavar="DATASET",
+        help="our generated BOP category dataset (models/models_meta.json + <split>/ scene_gt.json), a NOCS "
+        "REAL275/CAMERA folder with *_label.pkl, or a category results JSON used as GT",
+    )
     n.add_argument("results", help="category-level results JSON (format: eval.results)")
+    n.add_argument("--split", default="test", help="split of a BOP category dataset (default: test)")
+    n.add_argument(
+        "--min-visib",
+        type=float,
+        default=0.1,
+        help="BOP category dataset: GT instances with a smaller visib_fract are left out (default 0.1, as "
+        "s2r predict with GT boxes)",
+    )
     n.add_argument(
         "--model-extents",
         default=None,
@@ -226,15 +239,25 @@ def _ids_from_prefix(prefix: Path) -> tuple[int, int]:
     return (int(digits[-1]) if digits else 0), int(re.findall(r"\d+", prefix.name)[-1])
 
 
-def _load_nocs_gt(path: Path, extents_path: str | None):
+def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min_visib: float = 0.1):
+    """(GT instances, notes) from a BOP category dataset, a category results JSON or a NOCS folder."""
     import json
 
     from eval.nocs_data import list_nocs_frames, load_nocs_frame
     from eval.protocols.nocs import CategoryGT
+    from eval.protocols.nocs_bop import MUG_HANDLE_NOTE, is_bop_category_dataset, load_bop_category_gt
     from eval.results import read_category_results
 
     if path.is_file():
-        return [CategoryGT(e.scene_id, e.im_id, e.category, e.R, e.t, e.size) for e in read_category_results(path)]
+        gts = [CategoryGT(e.scene_id, e.im_id, e.category, e.R, e.t, e.size) for e in read_category_results(path)]
+        return gts, [f"GT from the category results file {path}"]
+    if is_bop_category_dataset(path):
+        gts = load_bop_category_gt(path, split, min_visib)
+        notes = [f"GT: BOP category dataset {path}, split {split}: scene_gt.json poses, models_meta.json sizes and "
+                 f"categories, instances with visib_fract >= {min_visib:g}"]
+        if any(g.category == "mug" for g in gts):
+            notes.append(MUG_HANDLE_NOTE)
+        return gts, notes
     extents = None
     if extents_path:
         extents = {k: np.asarray(v, dtype=np.float64) for k, v in json.loads(Path(extents_path).read_text()).items()}
@@ -249,7 +272,7 @@ def _load_nocs_gt(path: Path, extents_path: str | None):
                     "pass --model-extents JSON {model_name: [x, y, z]} (normalised NOCS extents)"
                 )
             gts.append(CategoryGT(sid, iid, inst.category, inst.R, inst.t, inst.size, inst.handle_visible))
-    return gts
+    return gts, [f"GT: NOCS folder {path}"]
 
 
 def cmd_nocs(args) -> int:
@@ -257,7 +280,9 @@ def cmd_nocs(args) -> int:
     from eval.protocols.nocs import evaluate_nocs
     from eval.results import read_category_results
 
-    gts = _load_nocs_gt(Path(args.gt), args.model_extents)
+    gts, gt_notes = _load_nocs_gt(Path(args.gt), args.model_extents, args.split, args.min_visib)
+    if not gts:
+        raise ValueError(f"{args.gt}: no GT instances (split {args.split}, visib_fract >= {args.min_visib:g})")
     ests = read_category_results(args.results)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -290,6 +315,7 @@ def cmd_nocs(args) -> int:
         "corrected IoU: axis-aligned boxes of the posed corners; legacy IoU: the released NOCS code "
         "(min/max over the wrong axis), as in most published REAL275 tables",
         "n°m cm AP over the predictions and GTs matched at IoU > 0.1 (NOCS use_matches_for_pose)",
+        *gt_notes,
     ]
     return _finish(args, out, scores, "NOCS category-level evaluation", notes, per_cat, plots)
 
