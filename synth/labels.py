@@ -160,6 +160,11 @@ class SurfaceIndex:
         tree: KD-tree over ``samples``.
         cover_m: every surface point lies within this distance of a sample of its own triangle.
         bounds: (2, 3) float64 model-frame axis-aligned box of the vertices, metres.
+        piece_owner: (P,) int64 triangle of each piece (the triangles bisected to short edges; the
+            pieces of a triangle tile it exactly).
+        piece_center: (P, 3) float64 vertex centroid of each piece; piece_radius: (P,) float64 its
+            largest centroid-to-vertex distance (every point of the piece lies within it).
+        piece_tree: KD-tree over ``piece_center``.
     """
 
     triangles: np.ndarray
@@ -169,6 +174,10 @@ class SurfaceIndex:
     tree: cKDTree
     cover_m: float
     bounds: np.ndarray
+    piece_owner: np.ndarray
+    piece_center: np.ndarray
+    piece_radius: np.ndarray
+    piece_tree: cKDTree
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, cover_m: float = DEFAULT_COVER_M) -> SurfaceIndex:
@@ -202,7 +211,11 @@ class SurfaceIndex:
         face_start = np.searchsorted(inverse[order], np.arange(len(uniq) + 1))
         lo, hi = tri.reshape(-1, 3).min(axis=0), tri.reshape(-1, 3).max(axis=0)
         tree = cKDTree(uniq, compact_nodes=False, balanced_tree=False)
-        return cls(tri, uniq, face_start, face_ids, tree, float(cover_m), np.stack([lo, hi]))
+        center = sub.mean(axis=1)
+        radius = np.linalg.norm(sub - center[:, None, :], axis=2).max(axis=1) * (1 + 1e-9) + 1e-12
+        piece_tree = cKDTree(center, compact_nodes=False, balanced_tree=False)
+        return cls(tri, uniq, face_start, face_ids, tree, float(cover_m), np.stack([lo, hi]),
+                   owner.astype(np.int64), center, radius, piece_tree)
 
     def bounds_distance(self, points: np.ndarray, upper_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Nearest-sample distance per point: ``(d_s, sample index)``; ``inf`` where ``d_s > upper_m``.
@@ -213,6 +226,35 @@ class SurfaceIndex:
             return np.empty(0), np.empty(0, dtype=np.int64)
         d, i = self.tree.query(points, k=1, distance_upper_bound=upper_m)
         return d, i
+
+    def exact_distance_below(self, points: np.ndarray, cap_m: float) -> np.ndarray:
+        """Exact distance (N,) float64, metres, from points (N, 3) (model frame) where it is below ``cap_m``.
+
+        Where the distance is ``>= cap_m`` the result is some value ``>= cap_m`` (often inf). The
+        closest triangle piece of a point at distance ``d < cap_m`` has its centre within
+        ``d + radius < cap_m + max radius``, so one radius query on the piece centres finds it; pairs
+        whose centre-distance bound ``|p - centre| - radius`` is not below ``cap_m`` are dropped before
+        the exact point-triangle distance, which is computed on the *original* triangles (so the
+        value is the same as :meth:`exact_distance`'s).
+        """
+        n = len(points)
+        out = np.full(n, np.inf)
+        if n == 0:
+            return out
+        r = float(cap_m) + float(self.piece_radius.max())
+        pair = cKDTree(points).sparse_distance_matrix(self.piece_tree, r * (1 + 1e-9) + 1e-12,
+                                                      output_type="ndarray")
+        if len(pair) == 0:
+            return out
+        keep = pair["v"] - self.piece_radius[pair["j"]] < cap_m
+        pt, face = pair["i"][keep].astype(np.int64), self.piece_owner[pair["j"][keep]]
+        if len(pt) == 0:
+            return out
+        key = np.unique(pt * len(self.triangles) + face)  # several pieces of one triangle: one pair
+        pt, face = key // len(self.triangles), key % len(self.triangles)
+        d = point_triangle_distances(points[pt], self.triangles[face])
+        np.minimum.at(out, pt, d)
+        return out
 
     def exact_distance(self, points: np.ndarray, upper_m: np.ndarray) -> np.ndarray:
         """Exact distance (N,) float64, metres, from points (N, 3) (model frame) to the surface.
@@ -335,8 +377,8 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
         contender = lower <= u_min[sel]  # might be the nearest object within epsilon
         need = ~sure & contender & (lower < epsilon_m)
         d = np.where(sure, d_s, np.inf)
-        if need.any():
-            d[need] = idx.exact_distance(local[need], d_s[need])
+        if need.any():  # only d < epsilon matters from here on: an exact value below it, else >= epsilon
+            d[need] = idx.exact_distance_below(local[need], epsilon_m)
         ok = d < epsilon_m
         sel, d = sel[ok], d[ok]
         closer = d < best[sel]
