@@ -143,3 +143,16 @@ def test_real_lmo_frame3_samples_have_object_points(lmo_root):
     # object points lie near the GT-posed model (within its radius of the centre of its points)
     centre = (s["R"] @ s["model_points"].T).T.mean(0) + s["t"]
     assert (obj - centre).norm(dim=1).max() < s["diameter"]
+
+
+def test_category_mode_config_round_trip_and_errors(smoke_root):
+    cfg = DataConfig(class_by="category", categories=("can", "mug"))
+    again = DataConfig.from_dict(cfg.to_dict())
+    assert again == cfg and again.categories == ("can", "mug")
+    with pytest.raises(ValueError, match="class_by"):
+        DataConfig(class_by="instance")
+    with pytest.raises(ValueError, match="categories"):
+        DataConfig(class_by="category", categories=("can", "can"))
+    # the built-in smoke objects have no REAL275 category: a clear error, not an empty dataset
+    with pytest.raises(ValueError, match="models_meta.json|no object of the categories"):
+        PosePointDataset(smoke_root, "train", DataConfig(num_points=32, class_by="category"))
