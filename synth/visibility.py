@@ -23,6 +23,7 @@ bop_toolkit both boxes are ``[-1, -1, -1, -1]`` when no pixel is visible.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -64,6 +65,13 @@ def ray_lengths(K: np.ndarray, width: int, height: int) -> np.ndarray:
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got width={width}, height={height}")
     return np.linalg.norm(pixel_rays(K, width, height), axis=2)
+
+
+@functools.lru_cache(maxsize=8)
+def _cached_ray_lengths(K_bytes: bytes, width: int, height: int) -> np.ndarray:
+    lengths = ray_lengths(np.frombuffer(K_bytes, dtype=np.float64).reshape(3, 3), width, height)
+    lengths.setflags(write=False)
+    return lengths
 
 
 def visib_mask(
@@ -138,21 +146,27 @@ def object_visibility(
     if px_count_outside < 0:
         raise ValueError(f"px_count_outside must be >= 0, got {px_count_outside}")
     mask = depth_obj > 0
-    dist_obj = np.where(mask, depth_obj * lengths, 0.0)
-    visib = visib_mask(dist_obj, dist_scene, delta, mode)
-    n_all = int(np.count_nonzero(mask)) + int(px_count_outside)
-    n_valid = int(np.count_nonzero(dist_scene[mask] > 0))
-    n_visib = int(np.count_nonzero(visib))
+    visib = np.zeros(mask.shape, dtype=bool)
+    rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+    n_in, n_valid, n_visib = 0, 0, 0
+    if rows.size:  # work inside the object's bounding box only (same result, a fraction of the pixels)
+        win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+        m = mask[win]
+        dist_obj = np.where(m, depth_obj[win] * lengths[win], 0.0)
+        visib[win] = visib_mask(dist_obj, dist_scene[win], delta, mode)
+        n_in = int(np.count_nonzero(m))
+        n_valid = int(np.count_nonzero(dist_scene[win][m] > 0))
+        n_visib = int(np.count_nonzero(visib[win]))
+    n_all = n_in + int(px_count_outside)
     bbox_obj, bbox_visib = NO_BBOX, NO_BBOX
     if n_visib > 0:  # bop_toolkit computes both boxes only for visible objects
-        if extent is None:
-            ys, xs = np.nonzero(mask)
-            bbox_obj = calc_2d_bbox(xs, ys)
+        if extent is None:  # the box of the in-image mask = its rows/columns range
+            bbox_obj = (int(cols[0]), int(rows[0]), int(cols[-1] - cols[0]), int(rows[-1] - rows[0]))
         else:
             x0, y0, x1, y1 = (int(v) for v in extent)
             bbox_obj = (x0, y0, x1 - x0, y1 - y0)
-        ys, xs = np.nonzero(visib)
-        bbox_visib = calc_2d_bbox(xs, ys)
+        ys, xs = np.nonzero(visib[win])
+        bbox_visib = calc_2d_bbox(xs + int(cols[0]), ys + int(rows[0]))
     info = GtInfo(
         bbox_obj=bbox_obj,
         bbox_visib=bbox_visib,
@@ -188,7 +202,7 @@ def frame_visibility(
     if depth_scene.ndim != 2:
         raise ValueError(f"depth_scene must have shape (H, W), got {depth_scene.shape}")
     h, w = depth_scene.shape
-    lengths = ray_lengths(K, w, h)
+    lengths = _cached_ray_lengths(np.asarray(K, dtype=np.float64).tobytes(), w, h)
     dist_scene = depth_scene.astype(np.float64) * lengths
     return [
         object_visibility(
