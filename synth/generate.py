@@ -259,7 +259,8 @@ def generate(
         _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
     t0 = time.perf_counter()
-    out.mkdir(parents=True, exist_ok=True)
+    # Load and check the object library before anything is written, so a bad config leaves no trace.
+    builder = SceneBuilder(cfg, config_dir=config_dir)
     manifest = read_manifest(out)
     split = cfg.split
     entry = manifest["splits"].get(split)
@@ -270,11 +271,13 @@ def generate(
             f"now {chash}); use another --out or --split, or delete {out / split}"
         )
     out_split = out / split
-    out_split.mkdir(parents=True, exist_ok=True)
     _remove_stale(out, out_split)
-
-    builder = SceneBuilder(cfg, config_dir=config_dir)  # loads the library once here: models/ + validation
-    builder.write_models(out / "models")
+    try:
+        builder.write_models(out / "models")  # writes models/, or refuses other meshes under the same ids
+    except ValueError:
+        builder.close()
+        raise
+    out_split.mkdir(parents=True, exist_ok=True)
     todo = [i for i in range(cfg.num_scenes) if not _scene_done(out_split, i)]
     report = GenerationReport(out=out, split=split, scenes_total=cfg.num_scenes)
     report.scenes_skipped = cfg.num_scenes - len(todo)

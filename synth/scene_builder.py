@@ -9,6 +9,7 @@ one view of a layout into images and ground truth, so a variation can re-render 
 from __future__ import annotations
 
 import dataclasses
+import json
 import os
 import time
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ import numpy as np
 import trimesh
 
 from synth import bop
-from synth.assets import ObjectModel, collision_parts, load_library, write_bop_models
+from synth.assets import ObjectModel, collision_parts, load_library, models_info_entry, write_bop_models
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
@@ -107,6 +108,14 @@ def workspace_mesh(kind: str, half_extent: tuple[float, float], wall_height: flo
     return mesh
 
 
+def _same_model_info(a: dict, b: dict, rel: float = 1e-6) -> bool:
+    """Two ``models_info.json`` entries describe the same mesh (diameter and box to ``rel``, same symmetries)."""
+    keys = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
+    if any(abs(float(a.get(k, np.nan)) - float(b[k])) > rel * max(1.0, abs(float(b[k]))) for k in keys):
+        return False
+    return all(len(a.get(k, [])) == len(b.get(k, [])) for k in ("symmetries_discrete", "symmetries_continuous"))
+
+
 class SceneBuilder:
     """Builds scenes of one config; one per process (it owns the process's renderer)."""
 
@@ -163,12 +172,23 @@ class SceneBuilder:
         models_dir = Path(models_dir)
         info_path = models_dir / "models_info.json"
         if info_path.exists():
-            have = set(bop.load_models_info(info_path))
+            have = bop.read_json(info_path)
             want = {m.obj_id for m in self.library}
-            if not want <= have:
+            missing = sorted(want - {int(k) for k in have})
+            if missing:
                 raise ValueError(
-                    f"{models_dir} holds objects {sorted(have)} but this config needs {sorted(want)}; "
-                    "generate into another --out"
+                    f"{models_dir} holds objects {sorted(int(k) for k in have)} but this config needs "
+                    f"{sorted(want)}; generate into another --out"
+                )
+            # Same ids are not enough: another assets.seed or source gives other meshes under the same ids.
+            differ = [
+                m.obj_id for m in self.library
+                if not _same_model_info(have[str(m.obj_id)], json.loads(json.dumps(models_info_entry(m))))
+            ]
+            if differ:
+                raise ValueError(
+                    f"{models_dir}: objects {differ} differ from this config's meshes (other assets source, "
+                    "seed or files under the same obj_ids); generate into another --out"
                 )
             return
         write_bop_models(self.library, models_dir)

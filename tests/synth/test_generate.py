@@ -152,6 +152,21 @@ def test_other_config_into_same_split_is_refused(smoke_dataset, tmp_path):
     assert bop.BopDataset(out).splits() == ["test", "train"]
 
 
+def test_other_meshes_under_the_same_ids_are_refused(smoke_dataset, tmp_path):
+    out = tmp_path / "copy"
+    shutil.copytree(smoke_dataset, out)
+    cfg = load_config(
+        SMOKE,
+        overrides={
+            "split": "test",
+            "assets": {"source": "category", "categories": ["bottle", "can"], "instances_per_category": 3},
+        },
+    )
+    with pytest.raises(ValueError, match=r"differ from this config's meshes"):
+        generate(cfg, out, workers=1, config_dir=SMOKE.parent, progress=False)
+    assert not (out / "test").exists()  # refused before anything was written
+
+
 def test_cli_bad_config_fails_cleanly(tmp_path, capsys):
     bad = tmp_path / "bad.yaml"
     bad.write_text("num_scenes: 2\ncamera:\n  intrinsics: {preset: linemod, fx: -3}\n")
