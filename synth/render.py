@@ -154,6 +154,20 @@ def _light_pose(position: np.ndarray, direction: np.ndarray) -> np.ndarray:
     return T
 
 
+class _OrderedLightScene(pyrender.Scene):
+    """A scene whose lights are iterated in a fixed order (by node name).
+
+    pyrender's shader setup iterates ``scene.light_nodes``, a set whose order follows object ids, so the
+    float summation order of the light contributions (and a few RGB values by 1 LSB) depended on the
+    process's history: ``--workers 1`` and ``--workers 2`` wrote different RGB bytes.
+    """
+
+    @property
+    def light_nodes(self) -> list:
+        nodes = self.point_light_nodes | self.spot_light_nodes | self.directional_light_nodes
+        return sorted(nodes, key=lambda n: n.name or "")
+
+
 class _KCamera(pyrender.Camera):
     """pyrender camera using :func:`projection_matrix` (K as-is, skew supported)."""
 
@@ -376,7 +390,7 @@ class Renderer:
         self._sizes: OrderedDict[tuple[int, int], _SizeBuffers] = OrderedDict()
         self._window: _Framebuffer | None = None  # grow-only single-sample FBO for amodal windows
         self._meshes: dict[str, _MeshEntry] = {}
-        self._scene = pyrender.Scene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
+        self._scene = _OrderedLightScene(bg_color=np.zeros(4), ambient_light=np.zeros(3))
         self._camera = _KCamera(self.znear, self.zfar)
         self._scene.add(self._camera, pose=opengl_camera_pose(np.eye(3), np.zeros(3)))
         self._active: list[pyrender.Node] = []  # mesh nodes currently in the scene
@@ -703,7 +717,7 @@ class Renderer:
         count[light.kind] += 1
         if k == len(pool):
             cls = {"point": pyrender.PointLight, "spot": pyrender.SpotLight, "directional": pyrender.DirectionalLight}
-            pool.append(pyrender.Node(light=cls[light.kind](), matrix=np.eye(4)))
+            pool.append(pyrender.Node(name=f"{light.kind}_{k:03d}", light=cls[light.kind](), matrix=np.eye(4)))
         pl = pool[k].light
         pl.color = np.asarray(light.color, dtype=np.float64)
         pl.intensity = float(light.intensity)
