@@ -21,15 +21,17 @@ import tempfile
 import time
 from pathlib import Path
 
+from synth.generate import tree_hashes
+
 REPO = Path(__file__).resolve().parents[1]
 
 
 def _tree_digest(root: Path) -> str:
+    """One short digest of a whole output tree (paths and bytes)."""
     h = hashlib.sha256()
-    for p in sorted(root.rglob("*")):
-        if p.is_file():
-            h.update(str(p.relative_to(root)).encode())
-            h.update(hashlib.sha256(p.read_bytes()).digest())
+    for rel, digest in tree_hashes(root).items():
+        h.update(rel.encode())
+        h.update(bytes.fromhex(digest))
     return h.hexdigest()[:16]
 
 

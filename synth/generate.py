@@ -89,6 +89,16 @@ class GenerationReport:
         return "\n".join(lines)
 
 
+def tree_hashes(root: str | os.PathLike) -> dict[str, str]:
+    """SHA-256 of every file below ``root``, keyed by relative path: compare two outputs byte for byte."""
+    root = Path(root)
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
 # ------------------------------------------------------------------ manifest
 
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import os
 import signal
 import subprocess
@@ -14,20 +13,12 @@ import pytest
 import yaml
 
 from synth.config import load_config
-from synth.generate import generate
+from synth.generate import generate, tree_hashes
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 NUM_SCENES = 6
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="SIGKILL/process groups: Linux only")
-
-
-def _tree_hashes(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -45,7 +36,7 @@ def config(tmp_path_factory) -> Path:
 def reference(config, tmp_path_factory) -> dict[str, str]:
     out = tmp_path_factory.mktemp("ref") / "ds"
     generate(load_config(config), out, workers=1, config_dir=config.parent, progress=False)
-    return _tree_hashes(out)
+    return tree_hashes(out)
 
 
 def _s2r(config: Path, out: Path, workers: int) -> list[str]:
@@ -109,7 +100,7 @@ def test_sigkill_then_resume_is_byte_identical(config, reference, tmp_path, work
     res = subprocess.run(_s2r(config, out, 1), env=env, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert f"{len(done)} of {NUM_SCENES} scenes were already complete" in res.stdout
-    assert _tree_hashes(out) == reference
+    assert tree_hashes(out) == reference
     assert not [p for p in out.rglob(".*")], "temporary files left behind"
 
 
@@ -124,4 +115,4 @@ def test_stale_temporaries_are_cleaned(config, reference, tmp_path):
     (out / ".models.old-1234abcd").mkdir()
     (out / ".manifest.json.x1y2.tmp").write_text("{")
     generate(load_config(config), out, workers=1, config_dir=config.parent, progress=False)
-    assert _tree_hashes(out) == reference
+    assert tree_hashes(out) == reference

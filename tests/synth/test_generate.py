@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 import shutil
 from pathlib import Path
@@ -14,18 +13,10 @@ import trimesh
 from synth import bop
 from synth.cli import main as s2r
 from synth.config import load_config
-from synth.generate import generate
+from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, pixel_rays, transform_points
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
-
-
-def _tree_hashes(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")
@@ -123,20 +114,20 @@ def test_visib_fract_matches_independent_ray_casting(smoke_dataset):
 def test_workers_1_and_2_write_identical_bytes(smoke_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(load_config(SMOKE), out2, workers=2, config_dir=SMOKE.parent, progress=False)
-    assert _tree_hashes(smoke_dataset) == _tree_hashes(out2)
+    assert tree_hashes(smoke_dataset) == tree_hashes(out2)
 
 
 def test_rerun_does_nothing_and_partial_output_is_completed(smoke_dataset, tmp_path):
     out = tmp_path / "copy"
     shutil.copytree(smoke_dataset, out)
-    before = _tree_hashes(out)
+    before = tree_hashes(out)
     rep = generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
     assert rep.scenes_written == [] and rep.scenes_skipped == 2
     shutil.rmtree(out / "train" / "000001")
     (out / "train" / ".tmp-000001-999").mkdir()  # debris of a killed run
     rep = generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
     assert rep.scenes_written == [1]
-    assert _tree_hashes(out) == before
+    assert tree_hashes(out) == before
 
 
 def test_other_config_into_same_split_is_refused(smoke_dataset, tmp_path):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 import sys
 from pathlib import Path
@@ -11,17 +10,9 @@ import pytest
 
 from synth.cli import main as s2r
 from synth.config import load_config
-from synth.generate import RAY_MISSING, generate
+from synth.generate import RAY_MISSING, generate, tree_hashes
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
-
-
-def _tree_hashes(root: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(root.rglob("*"))
-        if p.is_file()
-    }
 
 
 def test_missing_ray_gives_install_hint(tmp_path, monkeypatch, capsys):
@@ -57,10 +48,10 @@ def test_ray_matches_local_and_resumes(ray_local, tmp_path):
     rep = generate(cfg, remote, workers=2, backend="ray", config_dir=SMOKE.parent, progress=False)
     assert rep.scenes_written == [0, 1] and rep.frames_written == 4
     assert ray_local.is_initialized()  # a Ray the caller started is left running
-    assert _tree_hashes(remote) == _tree_hashes(local)
+    assert tree_hashes(remote) == tree_hashes(local)
 
     # resume: a missing scene is re-made by a Ray actor, identical to the local one
     shutil.rmtree(remote / "train" / "000001")
     rep = generate(cfg, remote, backend="ray", config_dir=SMOKE.parent, progress=False)
     assert rep.scenes_written == [1] and rep.scenes_skipped == 1
-    assert _tree_hashes(remote) == _tree_hashes(local)
+    assert tree_hashes(remote) == tree_hashes(local)
