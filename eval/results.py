@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes
+from synth.bop import atomic_write_bytes, read_json
 from synth.units import MM_PER_M
 
 BOP_CSV_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -137,12 +137,7 @@ def write_bop_results(path: str | os.PathLike, estimates: Iterable[PoseEstimate]
 def read_category_results(path: str | os.PathLike) -> list[CategoryEstimate]:
     """Read category-level estimates (format in the module docstring)."""
     path = Path(path)
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"results file not found: {path}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    raw = read_json(path, what="results file")
     if not isinstance(raw, dict) or raw.get("format") != CATEGORY_FORMAT or not isinstance(raw.get("estimates"), list):
         raise ValueError(f"{path}: expected an object with format {CATEGORY_FORMAT!r} and a list 'estimates'")
     out = []

@@ -48,11 +48,11 @@ def write_json(path: str | os.PathLike, obj: object) -> None:
     atomic_write_bytes(path, _fmt_json(obj).encode("utf-8"))
 
 
-def read_json(path: str | os.PathLike) -> object:
-    """Read a JSON file; a missing or malformed file raises ValueError naming the file."""
+def read_json(path: str | os.PathLike, what: str = "BOP file") -> object:
+    """Read a JSON file; a missing or malformed file raises ValueError naming it (``what``) and its path."""
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"missing BOP file: {path}")
+        raise ValueError(f"missing {what}: {path}")
     try:
         return json.loads(path.read_text())
     except json.JSONDecodeError as e:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -69,12 +68,7 @@ def targets_from_gt(frames: Iterable[Frame], visib_gt_min: float = 0.1) -> list[
 def load_targets(path: str | os.PathLike) -> list[Target]:
     """Read a BOP targets JSON (``test_targets_bop19.json``): list of {scene_id, im_id, obj_id, inst_count}."""
     path = Path(path)
-    try:
-        raw = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise ValueError(f"targets file not found: {path}") from None
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+    raw = read_json(path, what="targets file")
     if not isinstance(raw, list):
         raise ValueError(f"{path}: expected a list of targets, got {type(raw).__name__}")
     out = []
