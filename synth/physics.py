@@ -27,7 +27,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
-from synth.geometry import matrix_to_quaternion_wxyz, random_rotation
+from synth.geometry import axis_angle_to_matrix, matrix_to_quaternion_wxyz, random_rotation
 
 # ---------------------------------------------------------------- constants
 
@@ -42,6 +42,9 @@ PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
 PLACEMENT_TRIES_PER_LAYER = 20  # after this many failures the height band rises by one sphere radius
 GRAVITY_M_S2 = 9.81
+PLACEMENTS = ("random", "upright")  # PhysicsParams.placement
+# Upright base orientation: object +y (NOCS up) -> world +z, object +x -> world +x, object +z -> world -y.
+_Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 # Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
 # (solimp d = 0.99 beyond 1 mm of penetration, time constant 10 ms = 5 timesteps at 2 ms), elliptic
@@ -129,6 +132,15 @@ class PhysicsParams:
         rest and blow-up checks run every this many steps, in [1, 1000].
     blowup_speed_m_s
         a kept object faster than this (m/s) counts as a blow-up, in (0, 1e4].
+    placement
+        release orientations: ``'random'`` (uniform over SO(3), the default) or ``'upright'`` (the
+        object's +y axis, the NOCS "up", along the world table normal +z, a uniform random yaw about it,
+        then tilted by ``upright_tilt_deg`` about a random horizontal axis); one of :data:`PLACEMENTS`.
+        With ``'upright'`` the ``drop_height_m`` band is the height of the object's *lowest vertex*
+        (not of its bounding sphere) above z = 0, so a low band releases it just above the table.
+    upright_tilt_deg
+        (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
+        (ignored for ``'random'``).
     """
 
     timestep: float = 0.002
@@ -145,6 +157,8 @@ class PhysicsParams:
     removal_margin_m: float = 0.05
     check_every_steps: int = 5
     blowup_speed_m_s: float = 100.0
+    placement: str = "random"
+    upright_tilt_deg: tuple[float, float] = (0.0, 3.0)
 
     def __post_init__(self) -> None:
         c = type(self).__name__
@@ -171,6 +185,16 @@ class PhysicsParams:
         if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 10.0):
             raise _range_error(c, "drop_height_m", h, "(low, high) with 0 <= low <= high <= 10")
         object.__setattr__(self, "drop_height_m", (lo, hi))
+        if not isinstance(self.placement, str) or self.placement not in PLACEMENTS:
+            raise _range_error(c, "placement", self.placement, " or ".join(repr(p) for p in PLACEMENTS))
+        tilt = self.upright_tilt_deg
+        try:
+            lo, hi = (float(x) for x in tilt)
+        except (TypeError, ValueError):
+            raise _range_error(c, "upright_tilt_deg", tilt, "(low, high) with 0 <= low <= high <= 90") from None
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 90.0):
+            raise _range_error(c, "upright_tilt_deg", tilt, "(low, high) with 0 <= low <= high <= 90")
+        object.__setattr__(self, "upright_tilt_deg", (lo, hi))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
@@ -326,6 +350,22 @@ def _check_workspace(workspace: Workspace, params: PhysicsParams) -> None:
         raise ValueError(f"params must be PhysicsParams, got {type(params).__name__}")
 
 
+def upright_rotation(rng: np.random.Generator, tilt_deg: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """An upright release rotation (3, 3) float64: object +y along world +z, uniform yaw, small tilt.
+
+    ``R = T @ Rz(yaw) @ Y_UP``: ``Y_UP`` maps object +y to world +z, ``yaw`` is uniform in [0, 2 pi), and
+    ``T`` turns by an angle uniform in ``tilt_deg`` (degrees) about a horizontal axis of uniform direction,
+    so the angle between ``R @ e_y`` and world +z is exactly that tilt. Draws three uniforms from ``rng``.
+    """
+    yaw, tilt_u, az = rng.random(3)
+    yaw *= 2.0 * np.pi
+    tilt = math.radians(tilt_deg[0] + tilt_u * (tilt_deg[1] - tilt_deg[0]))
+    az *= 2.0 * np.pi
+    c, s = math.cos(yaw), math.sin(yaw)
+    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt) @ rz @ _Y_UP
+
+
 def sample_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -338,7 +378,9 @@ def sample_initial_poses(
     one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others. An
     object whose sphere is wider than a bin is released above the bin walls.
     Spheres are separated by at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at
-    release.
+    release. With ``params.placement == 'upright'`` the rotation is :func:`upright_rotation` instead and
+    the height band places the lowest vertex of the object's parts (not its sphere), so the sphere may
+    reach below the table top while the parts do not.
 
     Returns
     -------
@@ -357,27 +399,40 @@ def sample_initial_poses(
     R = np.empty((n, 3, 3))
     t = np.empty((n, 3))
     placed_c = np.empty((n, 3))
+    upright = params.placement == "upright"
+    verts = [np.concatenate(obj, axis=0) for obj in _check_parts(parts)] if upright else []
+    rxy = radii.copy()  # upright: radius of the footprint disc about the sphere centre's vertical
     for i in range(n):
-        R[i] = random_rotation(rng)
         r = radii[i]
+        if upright:
+            R[i] = upright_rotation(rng, params.upright_tilt_deg)
+            v = (verts[i] - centres[i]) @ R[i].T
+            below = float(-v[:, 2].min())  # lowest part vertex below the sphere centre
+            rxy[i] = float(np.linalg.norm(v[:, :2], axis=1).max())
+        else:
+            R[i] = random_rotation(rng)
+            below = r
         f = params.drop_xy_fraction
-        ax, ay = max(min(f * hx, hx - r), 0.0), max(min(f * hy, hy - r), 0.0)
+        ax, ay = max(min(f * hx, hx - rxy[i]), 0.0), max(min(f * hy, hy - rxy[i]), 0.0)
         lo_i, hi_i = lo, hi
         if workspace.kind == "bin" and (r > hx or r > hy):  # wider than the bin: release above the walls
             lo_i = max(lo, workspace.wall_height)
             hi_i = max(hi, lo_i)
         c = None
         for attempt in range(PLACEMENT_TRIES):
-            lift = (attempt // PLACEMENT_TRIES_PER_LAYER) * r  # crowded: try a little higher
-            z = rng.uniform(lo_i, hi_i) + lift + r + PLACEMENT_GAP_M
+            # crowded: try a little higher (random placement only; upright objects stay low, side by side)
+            lift = 0.0 if upright else (attempt // PLACEMENT_TRIES_PER_LAYER) * r
+            z = rng.uniform(lo_i, hi_i) + lift + below + PLACEMENT_GAP_M
             cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), z])
-            d = np.linalg.norm(placed_c[:i] - cand, axis=1)
-            if np.all(d >= radii[:i] + r + PLACEMENT_GAP_M):
+            ok = np.linalg.norm(placed_c[:i] - cand, axis=1) >= radii[:i] + r + PLACEMENT_GAP_M
+            if upright:  # disjoint footprint discs also keep the parts apart
+                ok |= np.linalg.norm(placed_c[:i, :2] - cand[:2], axis=1) >= rxy[:i] + rxy[i] + PLACEMENT_GAP_M
+            if np.all(ok):
                 c = cand
                 break
         if c is None:  # crowded: release it above everything placed so far
             top = float(np.max(placed_c[:i, 2] + radii[:i]))
-            c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + r + PLACEMENT_GAP_M])
+            c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + below + PLACEMENT_GAP_M])
         placed_c[i] = c
         t[i] = c - R[i] @ centres[i]
     return R, t

@@ -51,6 +51,14 @@ def test_presets_hold_the_real_values():
         ({"frames_per_scene": 0}, "frames_per_scene: value 0 is out of range; allowed: >= 1"),
         ({"physics": {"max_time_s": math.inf}}, "physics.max_time_s: value inf is not finite"),
         ({"physics": {"timestep": 0.5}}, "physics: "),
+        (
+            {"physics": {"placement": "lying"}},
+            "physics: PhysicsParams.placement='lying' is out of range; allowed: 'random' or 'upright'",
+        ),
+        (
+            {"physics": {"upright_tilt_deg": [10, 5]}},
+            "physics: PhysicsParams.upright_tilt_deg=(10, 5) is out of range; allowed: (low, high) with 0 <= low <= high",
+        ),
         ({"workspace": {"kind": "shelf"}}, "workspace.kind: unknown value 'shelf'; allowed: ['table', 'bin']"),
         ({"objects": {"targets": 0}}, "zero objects per scene"),
         ({"seed": 1.5}, "seed: expected an integer, got 1.5"),

@@ -22,6 +22,7 @@ from synth.physics import (
     object_poses,
     sample_initial_poses,
     simulate_drop,
+    upright_rotation,
 )
 
 TABLE = Workspace("table", (0.3, 0.3))
@@ -204,6 +205,73 @@ def test_no_interpenetration_at_release(workspace):
         assert data.ncon == 0, f"seed {seed}: {data.ncon} contacts at release"
 
 
+# ---------------------------------------------------------------- upright placement
+
+UPRIGHT = PhysicsParams(placement="upright", drop_height_m=(0.002, 0.01), upright_tilt_deg=(0.0, 3.0))
+
+
+def _category_hulls() -> tuple[list[str], list[list[np.ndarray]]]:
+    from synth.assets import load_library
+
+    lib = load_library("category", instances_per_category=1, seed=0)
+    return [m.name.split("_")[0] for m in lib], [_hull(m.mesh) for m in lib]
+
+
+def test_default_placement_is_random_and_unchanged():
+    assert PARAMS.placement == "random"
+    parts = _eight_shapes()
+    a = sample_initial_poses(parts, TABLE, PARAMS, np.random.default_rng(3))
+    b = sample_initial_poses(parts, TABLE, PhysicsParams(placement="random"), np.random.default_rng(3))
+    assert all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+    up = sample_initial_poses(parts, TABLE, UPRIGHT, np.random.default_rng(3))
+    assert not np.array_equal(a[0], up[0])
+
+
+def test_upright_rotation_puts_y_up_with_the_drawn_tilt_and_a_uniform_yaw():
+    rng = np.random.default_rng(0)
+    Rs = np.array([upright_rotation(rng, (2.0, 5.0)) for _ in range(400)])
+    np.testing.assert_allclose(np.einsum("nij,nkj->nik", Rs, Rs), np.broadcast_to(np.eye(3), Rs.shape), atol=1e-12)
+    np.testing.assert_allclose(np.linalg.det(Rs), 1.0, atol=1e-12)
+    tilt = np.degrees(np.arccos(np.clip(Rs[:, 2, 1], -1, 1)))  # angle of R @ e_y to world +z
+    assert tilt.min() >= 2.0 - 1e-9 and tilt.max() <= 5.0 + 1e-9
+    yaw = np.arctan2(Rs[:, 1, 0], Rs[:, 0, 0])  # heading of the object x axis
+    hist, _ = np.histogram(yaw, bins=8, range=(-np.pi, np.pi))
+    assert hist.min() > 25  # 50 expected per bin
+    flat = upright_rotation(np.random.default_rng(1))
+    np.testing.assert_allclose(flat[:, 1], [0.0, 0.0, 1.0], atol=1e-12)
+
+
+def test_upright_release_is_low_and_without_contacts():
+    _, parts = _category_hulls()
+    for seed in range(4):
+        R, t = sample_initial_poses(parts, TABLE, UPRIGHT, np.random.default_rng(seed))
+        for i, p in enumerate(parts):
+            low = float((p[0] @ R[i].T + t[i])[:, 2].min())
+            tilt = np.degrees(np.arccos(np.clip(R[i, 2, 1], -1, 1)))
+            assert tilt <= 3.0 + 1e-9
+            if low < 0.05:  # not stacked above a crowded table: released just above it
+                assert UPRIGHT.drop_height_m[0] <= low <= UPRIGHT.drop_height_m[1] + 2 * physics.PLACEMENT_GAP_M
+        model = compile_model(build_mjcf(parts, TABLE, UPRIGHT, R, t))
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        assert data.ncon == 0, f"seed {seed}: {data.ncon} contacts at release"
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_upright_category_instances_settle_standing(seed):
+    names, parts = _category_hulls()
+    for name, p in zip(names, parts, strict=True):  # alone on the table: each stands on its base
+        res = simulate_drop([p], TABLE, UPRIGHT, np.random.default_rng(seed))
+        tilt = np.degrees(np.arccos(np.clip(res.R[0, 2, 1], -1, 1)))
+        assert res.settled and res.kept.all() and tilt < 4.0, (name, tilt)
+    small = [p for n, p in zip(names, parts, strict=True) if n in ("bottle", "bowl", "can", "mug")]
+    res = simulate_drop(small, TABLE, UPRIGHT, np.random.default_rng(seed))  # side by side
+    tilt = np.degrees(np.arccos(np.clip(res.R[:, 2, 1], -1, 1)))
+    assert res.settled and res.kept.all() and tilt.max() < 4.0, tilt
+    rand = simulate_drop(small, TABLE, PARAMS, np.random.default_rng(seed))  # random release: most lie down
+    assert np.degrees(np.arccos(np.clip(rand.R[:, 2, 1], -1, 1))).max() > 30.0
+
+
 # ---------------------------------------------------------------- multi-object drops
 
 
@@ -329,6 +397,11 @@ def test_injected_bad_state_is_detected_not_reset(value, reason, tmp_path, monke
         ("check_every_steps", 0),
         ("check_every_steps", 2.5),
         ("blowup_speed_m_s", True),
+        ("placement", "lying"),
+        ("placement", 1),
+        ("upright_tilt_deg", (5.0, 1.0)),
+        ("upright_tilt_deg", (0.0, 91.0)),
+        ("upright_tilt_deg", 3.0),
     ],
 )
 def test_param_errors_name_field_value_and_range(name, value):
