@@ -202,12 +202,36 @@ def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[li
 
 
 def by_band(err: np.ndarray, visib: np.ndarray) -> list[dict]:
+    """ADD(-S) < 0.1 d per :data:`BANDS` visibility band. err: (n,) float, diameters; visib: (n,) visib_fract."""
     rows = []
     for lo, hi in BANDS:
         sel = (visib >= lo) & (visib < hi)
         rows.append({"band": f"{lo:.1f}-{min(hi, 1.0):.1f}", "n": int(sel.sum()),
                      "add_s": float((err[sel] < 0.1).mean()) if sel.any() else float("nan")})
     return rows
+
+
+def g2l_bands(run: str, data_root: str, split: str) -> dict:
+    """G2L-Net's ADD(-S) overall and per visibility band on the same split, GT boxes, all visible instances.
+
+    Uses ``bench_g2l``'s own prediction and error rows (``posemodels.predict`` + ``bench_g2l._errors``), so the
+    overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by :data:`BANDS` is added here.
+    """
+    from eval.models import load_eval_models
+    from posemodels.bench_g2l import _errors
+    from posemodels.data import DataConfig, PosePointDataset
+    from posemodels.predict import predict
+    from posemodels.train import load_checkpoint
+
+    ck = load_checkpoint(run)
+    cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
+    ds = PosePointDataset(data_root, split, cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
+    models = load_eval_models(ds.ds, ck["class_map"])
+    rows = _errors(predict(run, data_root, split, boxes="gt", min_visib_fract=0.0), ds, models)
+    err = np.array([r["err_mm"] / 1000 / models[r["obj_id"]].diameter for r in rows])
+    visib = np.array([r["visib_fract"] for r in rows])
+    return {"run": str(run), "epoch": int(ck["epoch"]), "n": len(rows), "add_s": float((err < 0.1).mean()),
+            "bands": by_band(err, visib), "objects": by_object(err, np.array([r["obj_id"] for r in rows]))}
 
 
 def by_object(err: np.ndarray, obj: np.ndarray) -> dict:
@@ -229,6 +253,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--voting", default="{}", help="JSON VotingParams overrides, e.g. '{\"refine_radius\": 0.01}'")
     ap.add_argument("--ablation", action="store_true", help="with --run: also MEA, OPT and refit selections")
+    ap.add_argument("--g2l-run", action="append", default=[],
+                    help="G2L-Net run(s) to put side by side per visibility band (same split, GT boxes); repeatable")
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -265,6 +291,9 @@ def main(argv: list[str] | None = None) -> dict:
             report["accuracy"] = _accuracy(items, ds, params, args.ablation, at_10k)
     else:
         print(f"\n(no {args.data}/{args.split}: curve skipped)")
+    if args.g2l_run and Path(args.data, args.split).is_dir():
+        report["g2l"] = [g2l_bands(r, args.data, args.split) for r in args.g2l_run]
+        _side_by_side(report.get("accuracy", {}).get("S"), report["g2l"])
     if args.run and Path(args.real, "test").is_dir():
         report["real_lmo_frame3"] = _real(args.run, args.real, params)
     if args.json:
@@ -296,6 +325,17 @@ def _accuracy(items, ds, params: VotingParams, ablation: bool, done: tuple | Non
         print("  by visibility: " + ", ".join(f"{r['band']}: {r['add_s']:.2f} (n={r['n']})" for r in bands))
         print("  by object: " + ", ".join(f"{o}: {v['add_s']:.2f} (n={v['n']})" for o, v in objs.items()))
     return out
+
+
+def _side_by_side(ppn: dict | None, g2l: list[dict]) -> None:
+    """Print ADD(-S) per visibility band: PointPoseNet (selection S) above each G2L-Net run."""
+    rows = ([("PointPoseNet S", ppn)] if ppn else []) + [(f"G2L {g['run']} (ep {g['epoch']})", g) for g in g2l]
+    bands = rows[0][1]["bands"]
+    print("\nADD(-S) < 0.1 d by visibility band, GT boxes, same split")
+    print(f"{'':>44} {'all':>6} " + " ".join(f"{b['band']:>8}" for b in bands))
+    for name, r in rows:
+        print(f"{name[-44:]:>44} {r['add_s']:>6.3f} " + " ".join(f"{b['add_s']:>8.2f}" for b in r["bands"]))
+        print(f"{'objects':>44} {r['n']:>6} " + " ".join(f"{b['n']:>8}" for b in r["bands"]))
 
 
 def _real(run: str, real_root: str, params: VotingParams) -> dict:
