@@ -20,6 +20,11 @@ Coordinates (all public outputs are in **original image pixels**, continuous con
 Boxes are ``(x, y, w, h)`` pixels covering [x, x + w] x [y, y + h]; a BOP ``bbox_visib`` (integer pixels
 ``x..x+w-1``) is exactly such a box.
 
+Classes are the dataset's obj_ids (instance level, the default) or, with ``train_detector(class_by='category')``,
+the categories of ``models/models_meta.json`` (category level, FS-Net on held-out instances): then channel ``c``
+is category ``DetectorConfig.class_names[c]``, ``class_ids`` are the channel numbers 1..C and every detection
+carries its ``category``.
+
 Entry points: :func:`train_detector` (writes ``checkpoint.pt`` and ``metrics.json``), :meth:`Detector.load`,
 :meth:`Detector.detect`, :meth:`Detector.heatmap`, :func:`evaluate_detector` (COCO 101-point AP at IoU
 0.5 and 0.5:0.95, BOP24-style: GT with ``visib_fract`` < 0.1 are ignored).
@@ -32,7 +37,7 @@ import math
 import os
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -65,17 +70,19 @@ class Detection:
     """One detected object.
 
     Attributes:
-        obj_id: BOP object id.
+        obj_id: BOP object id (category detector: the channel number 1..C of ``category``).
         score: peak value of the class heatmap, in (0, 1).
         box: (x, y, w, h) float pixels of the original image, covering [x, x + w] x [y, y + h].
         center_uv: (2,) float64 continuous pixel coordinates (synth.geometry convention) of the heatmap
             peak refined by the offset head; the box centre.
+        category: the category of a category detector's detection; None for obj_id classes.
     """
 
     obj_id: int
     score: float
     box: tuple[float, float, float, float]
     center_uv: np.ndarray = field(compare=False)
+    category: str | None = None
 
 
 def input_shape(width: int, height: int, input_size: int) -> tuple[int, int]:
@@ -472,10 +479,13 @@ class DetectorConfig:
     width: int = 16
     input_size: int = 320  # longer side of the network input, pixels
     seed: int = 0
+    class_names: tuple[str, ...] = ()  # category detector: the category of each channel; () = obj_id classes
 
     def __post_init__(self) -> None:
         if not self.class_ids:
             raise ValueError("class_ids must not be empty")
+        if self.class_names and len(self.class_names) != len(self.class_ids):
+            raise ValueError(f"{len(self.class_names)} class_names for {len(self.class_ids)} class_ids")
         if self.width < 4:
             raise ValueError(f"width must be >= 4, got {self.width}")
         input_shape(64, 64, self.input_size)  # validates input_size
@@ -495,7 +505,8 @@ class Detector:
     def state(self, metrics: dict | None = None) -> dict:
         return {
             "format": CHECKPOINT_FORMAT,
-            "config": {**asdict(self.config), "class_ids": list(self.class_ids)},
+            "config": {**asdict(self.config), "class_ids": list(self.class_ids),
+                       "class_names": list(self.config.class_names)},
             "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
             "metrics": json.loads(json.dumps(metrics or {})),
         }
@@ -520,6 +531,7 @@ class Detector:
             raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r})")
         cfg = dict(ck["config"])
         cfg["class_ids"] = tuple(int(c) for c in cfg["class_ids"])
+        cfg["class_names"] = tuple(str(c) for c in cfg.get("class_names", ()))  # absent in obj_id checkpoints
         config = DetectorConfig(**cfg)
         net = CenterNet(len(config.class_ids), config.width)
         net.load_state_dict(ck["state_dict"])
@@ -554,8 +566,17 @@ class Detector:
             raise ValueError(f"K must be (3, 3), got shape {np.asarray(K).shape}")
         out, scale = self._forward(rgb)
         h, w = rgb.shape[:2]
-        return decode(out["heat"], out["size"], out["offset"], scale, self.class_ids, (w, h), score_thresh,
+        dets = decode(out["heat"], out["size"], out["offset"], scale, self.class_ids, (w, h), score_thresh,
                       max_per_class)
+        if self.config.class_names:
+            name = dict(zip(self.class_ids, self.config.class_names, strict=True))
+            dets = [replace(d, category=name[d.obj_id]) for d in dets]
+        return dets
+
+    @property
+    def class_by(self) -> str:
+        """``'category'`` when the channels are categories (:attr:`DetectorConfig.class_names`), else ``'obj_id'``."""
+        return "category" if self.config.class_names else "obj_id"
 
     def heatmap(self, rgb: np.ndarray) -> np.ndarray:
         """Class probability maps (C, ceil(H/4), ceil(W/4)) float32 in [0, 1], channel order :attr:`class_ids`.
@@ -587,9 +608,37 @@ def dataset_class_ids(data_root: str | os.PathLike) -> tuple[int, ...]:
     return tuple(sorted(BopDataset(data_root).models_info()))
 
 
-def _frames(data_root: str | os.PathLike, split: str, class_ids: Sequence[int]) -> list[_Frame]:
+def category_classes(
+    data_root: str | os.PathLike, class_names: Sequence[str] | None = None
+) -> tuple[tuple[str, ...], dict[int, int]]:
+    """Category classes of a dataset: ``(class_names, {obj_id: channel})`` from ``models/models_meta.json``.
+
+    ``class_names`` default: the categories present, in :data:`synth.assets.categories.CATEGORIES` order (others
+    after them, sorted). Given (a trained detector's), an instance of a category outside them raises ValueError.
+    """
+    from synth.assets.categories import CATEGORIES
+
+    path = BopDataset(data_root).models_dir() / "models_meta.json"
+    if not path.is_file():
+        raise ValueError(f"class_by='category' needs {path} (per obj_id category; written by s2r generate for "
+                         "category assets)")
+    meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
+    cat = {o: str(m.get("category")) for o, m in meta.items()}
+    if class_names is None:
+        present = set(cat.values())
+        class_names = [c for c in CATEGORIES if c in present] + sorted(present - set(CATEGORIES))
+    names = tuple(str(c) for c in class_names)
+    if unknown := sorted({c for c in cat.values() if c not in names}):
+        raise ValueError(f"{path}: categories {unknown} are not classes of the detector {list(names)}")
+    return names, {o: names.index(c) for o, c in sorted(cat.items())}
+
+
+def _frames(
+    data_root: str | os.PathLike, split: str, class_ids: Sequence[int], obj_class: dict[int, int] | None = None
+) -> list[_Frame]:
+    """Frames with their boxes; ``obj_class`` maps obj_id -> channel (default: the position in ``class_ids``)."""
     ds = BopDataset(data_root)
-    cmap = {c: i for i, c in enumerate(class_ids)}
+    cmap = obj_class if obj_class is not None else {c: i for i, c in enumerate(class_ids)}
     frames = []
     for sid in ds.scene_ids(split):
         sc = ds.scene(split, sid)
@@ -801,8 +850,15 @@ def evaluate_detector(
     max_per_class: int = 1,
     progress: bool = False,
 ) -> dict:
-    """Detection mAP of ``detector`` on a BOP split (:func:`detection_map`) plus ms per image."""
-    frames = _frames(data_root, split, detector.class_ids)
+    """Detection mAP of ``detector`` on a BOP split (:func:`detection_map`) plus ms per image.
+
+    A category detector is scored per category (``AP50_per_obj`` keys are its channel numbers 1..C, in the order
+    of ``class_names``); the split may hold other instances than training.
+    """
+    obj_class = None
+    if detector.config.class_names:
+        _, obj_class = category_classes(data_root, detector.config.class_names)
+    frames = _frames(data_root, split, detector.class_ids, obj_class)
     dets, gtb, gto, gti = [], [], [], []
     t_total = 0.0
     it = frames
@@ -901,6 +957,7 @@ def train_detector(
     max_iters: int | None = None,
     augment: bool = True,
     init_from: str | os.PathLike | None = None,
+    class_by: str = "obj_id",
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
@@ -922,24 +979,35 @@ def train_detector(
         augment: False trains on the plain network-input resize (overfitting checks).
         init_from: warm start from this run's checkpoint (same class map and width; the optimiser and the
             LR schedule start afresh), to continue a training in several sittings.
+        class_by: ``'obj_id'`` (one class per object of ``models_info.json``) or ``'category'`` (one class per
+            category of ``models/models_meta.json``, :func:`category_classes`; detects instances never seen).
 
     Returns:
         metrics dict (also in ``metrics.json``): per-epoch losses, validation mAP, training time.
     """
     if epochs < 1 or batch_size < 1 or lr <= 0:
         raise ValueError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
-    class_ids = dataset_class_ids(data_root)
-    frames = _frames(data_root, split, class_ids)
-    config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed)
+    if class_by not in ("obj_id", "category"):
+        raise ValueError(f"class_by={class_by!r}: allowed 'obj_id' or 'category'")
+    class_names, obj_class = (), None
+    if class_by == "category":
+        class_names, obj_class = category_classes(data_root)
+        class_ids = tuple(range(1, len(class_names) + 1))
+    else:
+        class_ids = dataset_class_ids(data_root)
+    frames = _frames(data_root, split, class_ids, obj_class)
+    config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
+                            class_names=class_names)
     crop_wh = (input_size, int(round(input_size * 0.75 / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
     gen = torch.Generator().manual_seed(seed)
     net = CenterNet(len(class_ids), width)
     net.init_weights(gen)
     if init_from is not None:
         prev = Detector.load(init_from)
-        if prev.class_ids != class_ids or prev.config.width != width:
-            raise ValueError(f"init_from {init_from}: class map {prev.class_ids} / width {prev.config.width} differ "
-                             f"from this training's {class_ids} / {width}")
+        if prev.class_ids != class_ids or prev.config.class_names != class_names or prev.config.width != width:
+            raise ValueError(f"init_from {init_from}: class map {prev.class_ids} {list(prev.config.class_names)} / "
+                             f"width {prev.config.width} differ from this training's {class_ids} "
+                             f"{list(class_names)} / {width}")
         net.load_state_dict(prev.net.state_dict())
     det = Detector(config, net, device)
     dev = det.device
@@ -957,7 +1025,8 @@ def train_detector(
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids)}, "data_root": str(data_root),
+    metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids), "class_names": list(class_names)},
+                     "class_by": class_by, "data_root": str(data_root),
                      "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr, "augment": augment,
                      "init_from": None if init_from is None else str(init_from),
                      "epochs": epochs, "device": str(dev), "n_train_frames": len(frames), "history": []}

@@ -14,7 +14,11 @@ Category level (FS-Net, whose ``estimate()`` returns ``size``): :func:`write_res
 ``s2r-category-results/1`` JSON of :mod:`eval.results` instead (category from ``estimate()['category']``,
 else the data's class map). With a checkpoint trained with ``class_by='category'`` the split may hold other
 instances than training (another dataset with other obj_ids): every instance of a known category is
-predicted, with the training mean sizes of the model.
+predicted, with the training mean sizes of the model. Detector boxes then need a category detector
+(``s2r train detector --set class_by=category``): every detection of a category of the model is estimated,
+up to :data:`CATEGORY_MAX_PER_CLASS` per category and image, with nothing of the instance known (sphere radius
+``sphere_radius`` x the diagonal of the training mean size, not the instance diameter); the estimates have
+``obj_id`` 0 and the detection score.
 """
 
 from __future__ import annotations
@@ -31,6 +35,7 @@ from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_
 from posemodels.train import load_model, resolve_device
 
 BOX_CHOICES = ("gt", "detector")
+CATEGORY_MAX_PER_CLASS = 10  # category detector: instances of one category per image (REAL275 frames hold <= 6)
 
 
 @dataclass(frozen=True)
@@ -137,10 +142,12 @@ def predict(
         cfg = cfg.replace(num_points=int(num_points))
     class_map = [int(o) for o in ck["class_map"]]
     mean_sizes = None
+    detector = load_detector(detector_run) if boxes == "detector" else None
     if cfg.class_by == "category":
-        if boxes == "detector":
-            raise ValueError("boxes='detector' with a category-level checkpoint (class_by='category') is not "
-                             "supported: the 2D detector's classes are obj_ids of its training set")
+        if detector is not None and detector.class_by != "category":
+            raise ValueError("boxes='detector' with a category-level checkpoint (class_by='category') needs a "
+                             "category detector (s2r train detector --set class_by=category); this detector's "
+                             "classes are obj_ids of its training set")
         # eq. 5.6: the means the model was trained against (recorded in the weights), not the test instances'
         mean_sizes = model.mean_sizes() if hasattr(model, "mean_sizes") else None
     ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]), mean_sizes=mean_sizes)
@@ -159,8 +166,11 @@ def predict(
             out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract,
                                 _category(ds, ref.obj_id, extra), extra.get("size")))
         return out
-    detector = load_detector(detector_run)
     frames = sorted({(r.scene_id, r.im_id) for r in ds.refs})
+    if cfg.class_by == "category":
+        if refine_iters:
+            raise ValueError("refine_iters with a category detector: the refinement needs the instance's model")
+        return _predict_category_detections(model, ds, cfg, detector, frames, dev, max_objects)
     for sid, im_id in frames:
         sc = ds.scenes[sid]
         K = sc.camera[im_id].K
@@ -182,6 +192,49 @@ def predict(
                 R, t, dt, extra = _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, refine_iters)
             out.append(Estimate(sid, im_id, det.obj_id, float(det.score), R, t, dt,
                                 category=_category(ds, det.obj_id, extra), size=extra.get("size")))
+            if max_objects is not None and len(out) >= max_objects:
+                return out
+    return out
+
+
+def category_placeholder(category: str, mean_size: np.ndarray) -> ObjectModel:
+    """What a sample needs of an unknown instance of ``category``: the corners of the mean-size box (metres,
+    centred) as model points and keypoints, diameter = the box diagonal, not symmetric (FS-Net's symmetry comes
+    from the category)."""
+    from posemodels.data import MAX_SYMMETRIES
+
+    half = 0.5 * np.asarray(mean_size, np.float64).reshape(3)
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64) * half
+    sym = np.broadcast_to(np.eye(3, dtype=np.float32), (MAX_SYMMETRIES, 3, 3)).copy()
+    return ObjectModel(0, corners.astype(np.float32), corners.astype(np.float32), float(2 * np.linalg.norm(half)),
+                       False, Path(f"<{category}>"), sym)
+
+
+def _predict_category_detections(model, ds, cfg, detector, frames, dev, max_objects) -> list[Estimate]:
+    """Detector boxes at category level: each detection of a model category, the instance unknown."""
+    cats = list(ds.categories)
+    placeholders = {c: category_placeholder(c, ds.mean_sizes[c]) for c in cats if c in ds.mean_sizes}
+    out: list[Estimate] = []
+    for sid, im_id in frames:
+        sc = ds.scenes[sid]
+        K = sc.camera[im_id].K
+        depth = sc.depth(im_id)
+        for j, det in enumerate(detector.detect(sc.rgb(im_id), K, max_per_class=CATEGORY_MAX_PER_CLASS)):
+            if det.category not in placeholders:
+                continue
+            obj = placeholders[det.category]
+            pts, _ = crop_box_points(depth, K, np.asarray(det.box, float))
+            lab = np.zeros(len(pts), np.float32)
+            rng = np.random.default_rng([ds.seed, sid, im_id, j])
+            ms = np.asarray(ds.mean_sizes[det.category], np.float32)
+            s = make_sample(pts, lab, np.asarray(det.box, float), K, depth, obj, cats.index(det.category),
+                            ds.num_classes, None, None, cfg, rng, center_uv=np.asarray(det.center_uv, float),
+                            ids=(sid, im_id), extra={"size": ms, "mean_size": ms})
+            if not bool(s["valid"]):
+                continue
+            R, t, dt, extra = _run(model, s, dev)
+            out.append(Estimate(sid, im_id, 0, float(det.score), R, t, dt, category=extra.get("category",
+                                det.category), size=extra.get("size")))
             if max_objects is not None and len(out) >= max_objects:
                 return out
     return out
@@ -227,4 +280,5 @@ def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
     return Path(path)
 
 
-__all__ = ["BOX_CHOICES", "Estimate", "predict", "refined_box", "write_results"]
+__all__ = ["BOX_CHOICES", "CATEGORY_MAX_PER_CLASS", "Estimate", "category_placeholder", "predict", "refined_box",
+           "write_results"]
