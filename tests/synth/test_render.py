@@ -277,3 +277,50 @@ def test_other_thread_is_refused(renderer):
     th.start()
     th.join()
     assert errors and "thread" in errors[0]
+
+
+def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
+    """The deferred RGB pass (shaded once per pixel) gives pyrender's forward-pass bytes, or is not used."""
+    gt = json.loads((lmo_root / "test" / "000002" / "scene_gt.json").read_text())["3"]
+    plate = trimesh.creation.box((0.6, 0.6, 0.01))
+    plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([90, 110, 130, 255], (8, 1)))
+    lighting = Lighting(np.full(3, 0.25), (
+        Light("point", np.array([-0.2, -0.1, 0.2]), np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.6, 0.3]), 15.0),
+        Light("point", np.array([0.5, -0.4, 0.3]), np.array([0.0, 0.0, 1.0]), np.ones(3), 5.0),
+        Light("spot", np.array([0.2, -0.2, 0.0]), np.array([-0.2, 0.2, 0.8]), np.ones(3), 8.0),
+        Light("directional", np.zeros(3), np.array([0.3, 0.2, 1.0]), np.array([0.9, 0.9, 1.0]), 2.0),
+    ))
+    rng = np.random.default_rng(3)
+    with Renderer() as r:
+        used = []
+        deferred = r._gl.render_deferred
+        r._gl.render_deferred = lambda *a: used.append(1) or deferred(*a)
+        r.add_mesh("plate", plate)
+        items = [("plate", np.eye(3), [0.0, 0.0, 1.1], 0)]
+        for i, g in enumerate(gt):
+            key = f"obj_{g['obj_id']:06d}"
+            mesh = trimesh.load(lmo_root / "models" / f"{key}.ply", process=False)
+            mesh.apply_scale(1e-3)
+            r.add_mesh(key, mesh)
+            items.append((key, np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"]) / 1000.0, i + 1))
+        for frame in range(3):
+            turn = [axis_angle_to_matrix(rng.normal(size=3), 0.3 * frame) for _ in items]
+            jittered = [(k, dR @ R, t, lab) for dR, (k, R, t, lab) in zip(turn, items, strict=True)]
+            r.deferred_rgb = True
+            a = r.render(jittered, K_LMO, W, H, lighting, bg_color=(0.1, 0.2, 0.3), amodal=False)
+            r.deferred_rgb = False
+            b = r.render(jittered, K_LMO, W, H, lighting, bg_color=(0.1, 0.2, 0.3), amodal=False)
+            if not np.array_equal(a.rgb, b.rgb):
+                _save(tmp_path, f"deferred{frame}", a.rgb)
+                _save(tmp_path, f"forward{frame}", b.rgb)
+            np.testing.assert_array_equal(a.rgb, b.rgb)
+            assert len(used) == frame + 1
+        # what the deferred pass cannot reproduce goes through the forward pass
+        r.deferred_rgb = True
+        r.render(jittered, K_LMO, W, H, Lighting(lighting.ambient, lighting.lights, shadows=True), amodal=False)
+        r.render(jittered, K_LMO, W, H, lighting, antialias=True, amodal=False)
+        r.render([("plate", np.eye(3), [0.0, 0.0, 1.1], 0)], K_LMO, W, H, lighting, amodal=False)
+        uncoloured = trimesh.creation.box((0.05, 0.05, 0.05))
+        r.add_mesh("uncoloured", uncoloured)
+        r.render(items + [("uncoloured", np.eye(3), [0.0, 0.0, 0.5], 0)], K_LMO, W, H, lighting, amodal=False)
+        assert len(used) == 4  # only the plate alone
