@@ -37,6 +37,7 @@ DEFAULT_COVER_M = 0.002
 MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge meshes rather than exceeding it
 SUBDIVIDE_COVERS = 3  # triangles are bisected down to edges of this many grid steps before sampling
 BACKGROUND = 0
+_KNN = 64  # piece centres fetched per point by one k-nearest query in SurfaceIndex.exact_distance_below
 
 
 # ------------------------------------------------------------------ exact point-triangle distance
@@ -165,6 +166,9 @@ class SurfaceIndex:
         piece_center: (P, 3) float64 vertex centroid of each piece; piece_radius: (P,) float64 its
             largest centroid-to-vertex distance (every point of the piece lies within it).
         piece_tree: KD-tree over ``piece_center``.
+        piece_groups: ``(piece ids, KD-tree over their centres, their largest radius)`` per size class:
+            the few large pieces get their own tree, so a query around a point need not use the largest
+            radius of the mesh for every piece (see :meth:`exact_distance_below`).
     """
 
     triangles: np.ndarray
@@ -178,6 +182,7 @@ class SurfaceIndex:
     piece_center: np.ndarray
     piece_radius: np.ndarray
     piece_tree: cKDTree
+    piece_groups: tuple = ()
 
     @classmethod
     def from_mesh(cls, mesh: trimesh.Trimesh, cover_m: float = DEFAULT_COVER_M) -> SurfaceIndex:
@@ -215,7 +220,7 @@ class SurfaceIndex:
         radius = np.linalg.norm(sub - center[:, None, :], axis=2).max(axis=1) * (1 + 1e-9) + 1e-12
         piece_tree = cKDTree(center, compact_nodes=False, balanced_tree=False)
         return cls(tri, uniq, face_start, face_ids, tree, float(cover_m), np.stack([lo, hi]),
-                   owner.astype(np.int64), center, radius, piece_tree)
+                   owner.astype(np.int64), center, radius, piece_tree, _piece_groups(center, radius, piece_tree))
 
     def bounds_distance(self, points: np.ndarray, upper_m: float) -> tuple[np.ndarray, np.ndarray]:
         """Nearest-sample distance per point: ``(d_s, sample index)``; ``inf`` where ``d_s > upper_m``.
@@ -232,22 +237,41 @@ class SurfaceIndex:
 
         Where the distance is ``>= cap_m`` the result is some value ``>= cap_m`` (often inf). The
         closest triangle piece of a point at distance ``d < cap_m`` has its centre within
-        ``d + radius < cap_m + max radius``, so one radius query on the piece centres finds it; pairs
-        whose centre-distance bound ``|p - centre| - radius`` is not below ``cap_m`` are dropped before
-        the exact point-triangle distance, which is computed on the *original* triangles (so the
-        value is the same as :meth:`exact_distance`'s).
+        ``d + radius < cap_m + max radius``, so a radius query on the piece centres finds it (per size
+        class of pieces, with that class's largest radius; a k-nearest query, and a pair query for the
+        points with more than ``_KNN`` centres in reach); pairs whose centre-distance bound
+        ``|p - centre| - radius`` is not below ``cap_m`` are dropped before the exact point-triangle
+        distance, which is computed on the *original* triangles (so the value is the same as
+        :meth:`exact_distance`'s, and extra candidate pairs cannot change a minimum below ``cap_m``).
         """
         n = len(points)
         out = np.full(n, np.inf)
         if n == 0:
             return out
-        r = float(cap_m) + float(self.piece_radius.max())
-        pair = cKDTree(points).sparse_distance_matrix(self.piece_tree, r * (1 + 1e-9) + 1e-12,
-                                                      output_type="ndarray")
-        if len(pair) == 0:
-            return out
-        keep = pair["v"] - self.piece_radius[pair["j"]] < cap_m
-        pt, face = pair["i"][keep].astype(np.int64), self.piece_owner[pair["j"][keep]]
+        pts, faces = [], []
+        groups = self.piece_groups or ((None, self.piece_tree, float(self.piece_radius.max())),)
+        for ids, tree, max_radius in groups:  # each class of pieces with the radius its largest piece needs
+            r = (float(cap_m) + max_radius) * (1 + 1e-9) + 1e-12
+            # the nearest _KNN centres within r in one C call; the few points with more go to the pair query
+            k = min(_KNN, tree.n)
+            dist, j = tree.query(points, k=k, distance_upper_bound=r)
+            dist, j = dist.reshape(n, k), j.reshape(n, k)
+            more = np.isfinite(dist[:, -1]) if k < tree.n else np.zeros(n, dtype=bool)
+            found = np.isfinite(dist) & ~more[:, None]
+            i, v, j = np.nonzero(found)[0], dist[found], j[found]
+            if more.any():
+                many = np.nonzero(more)[0]
+                pair = cKDTree(points[many]).sparse_distance_matrix(tree, r, output_type="ndarray")
+                i = np.concatenate([i, many[pair["i"]]])
+                v = np.concatenate([v, pair["v"]])
+                j = np.concatenate([j, pair["j"]])
+            if ids is not None:
+                j = ids[j]
+            # a superset of the pieces that can hold a point closer than cap_m: the minimum is the same
+            keep = v - self.piece_radius[j] < cap_m * (1 + 1e-9) + 1e-12
+            pts.append(i[keep].astype(np.int64))
+            faces.append(self.piece_owner[j[keep]])
+        pt, face = np.concatenate(pts), np.concatenate(faces)
         if len(pt) == 0:
             return out
         key = np.unique(pt * len(self.triangles) + face)  # several pieces of one triangle: one pair
@@ -282,6 +306,24 @@ class SurfaceIndex:
         out = np.full(n, np.inf)
         np.minimum.at(out, owner, d)
         return out
+
+
+def _piece_groups(center: np.ndarray, radius: np.ndarray, tree: cKDTree) -> tuple:
+    """Size classes of triangle pieces for :meth:`SurfaceIndex.exact_distance_below`.
+
+    A radius query must reach ``cap + radius`` for every piece; with one tree that is the mesh's
+    largest radius for all of them. Pieces above the 99th percentile of the radius (when the largest is
+    well above it) get their own tree, which shrinks the query ball for the rest and the candidate pairs
+    with it; the pairs that pass the centre-distance test are the same.
+    """
+    big = radius > np.quantile(radius, 0.99)
+    if not big.any() or radius.max() < 1.25 * radius[~big].max():
+        return ((None, tree, float(radius.max())),)
+    out = []
+    for sel in (~big, big):
+        ids = np.nonzero(sel)[0]
+        out.append((ids, cKDTree(center[ids], compact_nodes=False, balanced_tree=False), float(radius[ids].max())))
+    return tuple(out)
 
 
 def _as_index(mesh: SurfaceIndex | trimesh.Trimesh) -> SurfaceIndex:

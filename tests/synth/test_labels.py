@@ -56,6 +56,36 @@ def test_index_covers_every_surface_point_to_its_radius():
     assert (np.diff(idx.face_start) >= 1).all()
 
 
+@pytest.mark.parametrize("knn", [64, 4])
+def test_exact_distance_below_equals_brute_force(monkeypatch, knn):
+    """Small and large triangle pieces (separate size classes), points with more centres in reach than knn."""
+    import synth.labels as labels
+
+    monkeypatch.setattr(labels, "_KNN", knn)
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)
+    fan = trimesh.Trimesh(vertices=[[0.0, 0.0, 0.055], [0.05, 0.0, 0.055], [0.0, 0.04, 0.055]], faces=[[0, 1, 2]])
+    mesh = trimesh.util.concatenate([sphere, fan])
+    idx = SurfaceIndex.from_mesh(mesh)
+    assert len(idx.piece_groups) == 2  # the fan's pieces are far larger than the sphere's
+    rng = np.random.default_rng(5)
+    surf, _ = trimesh.sample.sample_surface(mesh, 1000, seed=4)
+    pts = surf + rng.normal(scale=0.006, size=surf.shape)
+    tri = np.asarray(mesh.triangles)
+    centre = tri.mean(axis=1)
+    radius = np.linalg.norm(tri - centre[:, None], axis=2).max(axis=1)
+    brute = np.full(len(pts), np.inf)
+    for i, p in enumerate(pts):  # every triangle that can be within 2 eps (a pruning, not a shortcut)
+        near = np.linalg.norm(centre - p, axis=1) - radius < 2 * EPS
+        if near.any():
+            t = tri[near]
+            brute[i] = np.linalg.norm(closest_points_on_triangles(np.repeat(p[None], len(t), 0), t) - p, axis=1).min()
+    ours = idx.exact_distance_below(pts, EPS)
+    below = brute < EPS
+    assert below.sum() > 500 and (~below).sum() > 50
+    np.testing.assert_array_equal(ours[below], brute[below])
+    assert (ours[~below] >= EPS).all()
+
+
 def _tiny_scene():
     """Three built-in objects close together (gaps < epsilon) at 0.5 m, 80x60, noisy depth."""
     lib = {m.name: m for m in load_library("builtin")}
