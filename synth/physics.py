@@ -378,9 +378,11 @@ def sample_initial_poses(
     one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others. An
     object whose sphere is wider than a bin is released above the bin walls.
     Spheres are separated by at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at
-    release. With ``params.placement == 'upright'`` the rotation is :func:`upright_rotation` instead and
-    the height band places the lowest vertex of the object's parts (not its sphere), so the sphere may
-    reach below the table top while the parts do not.
+    release. With ``params.placement == 'upright'`` the rotations are :func:`upright_rotation` (all drawn
+    first), the objects are placed widest footprint first (so a laptop finds room before the small objects
+    fill the table), the height band places the lowest vertex of the object's parts (not its sphere), and
+    two objects may also be side by side when their footprint discs (about the vertical through the sphere
+    centre) are disjoint; the height band never rises, a crowded object is released above all others.
 
     Returns
     -------
@@ -400,41 +402,46 @@ def sample_initial_poses(
     t = np.empty((n, 3))
     placed_c = np.empty((n, 3))
     upright = params.placement == "upright"
-    verts = [np.concatenate(obj, axis=0) for obj in _check_parts(parts)] if upright else []
     rxy = radii.copy()  # upright: radius of the footprint disc about the sphere centre's vertical
-    for i in range(n):
-        r = radii[i]
-        if upright:
+    below = radii.copy()  # height of the lowest part point below the sphere centre at release
+    order: Sequence[int] = range(n)
+    if upright:  # all rotations first, then the widest footprints take their place on the table first
+        for i, obj in enumerate(_check_parts(parts)):
             R[i] = upright_rotation(rng, params.upright_tilt_deg)
-            v = (verts[i] - centres[i]) @ R[i].T
-            below = float(-v[:, 2].min())  # lowest part vertex below the sphere centre
+            v = (np.concatenate(obj, axis=0) - centres[i]) @ R[i].T
+            below[i] = float(-v[:, 2].min())
             rxy[i] = float(np.linalg.norm(v[:, :2], axis=1).max())
-        else:
+        order = [int(i) for i in np.argsort(-rxy, kind="stable")]
+    placed: list[int] = []
+    for i in order:
+        r = radii[i]
+        if not upright:
             R[i] = random_rotation(rng)
-            below = r
         f = params.drop_xy_fraction
         ax, ay = max(min(f * hx, hx - rxy[i]), 0.0), max(min(f * hy, hy - rxy[i]), 0.0)
         lo_i, hi_i = lo, hi
         if workspace.kind == "bin" and (r > hx or r > hy):  # wider than the bin: release above the walls
             lo_i = max(lo, workspace.wall_height)
             hi_i = max(hi, lo_i)
+        done = np.array(placed, dtype=np.int64)
         c = None
         for attempt in range(PLACEMENT_TRIES):
             # crowded: try a little higher (random placement only; upright objects stay low, side by side)
             lift = 0.0 if upright else (attempt // PLACEMENT_TRIES_PER_LAYER) * r
-            z = rng.uniform(lo_i, hi_i) + lift + below + PLACEMENT_GAP_M
+            z = rng.uniform(lo_i, hi_i) + lift + below[i] + PLACEMENT_GAP_M
             cand = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), z])
-            ok = np.linalg.norm(placed_c[:i] - cand, axis=1) >= radii[:i] + r + PLACEMENT_GAP_M
+            ok = np.linalg.norm(placed_c[done] - cand, axis=1) >= radii[done] + r + PLACEMENT_GAP_M
             if upright:  # disjoint footprint discs also keep the parts apart
-                ok |= np.linalg.norm(placed_c[:i, :2] - cand[:2], axis=1) >= rxy[:i] + rxy[i] + PLACEMENT_GAP_M
+                ok |= np.linalg.norm(placed_c[done, :2] - cand[:2], axis=1) >= rxy[done] + rxy[i] + PLACEMENT_GAP_M
             if np.all(ok):
                 c = cand
                 break
         if c is None:  # crowded: release it above everything placed so far
-            top = float(np.max(placed_c[:i, 2] + radii[:i]))
-            c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + below + PLACEMENT_GAP_M])
+            top = float(np.max(placed_c[done, 2] + radii[done]))
+            c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + below[i] + PLACEMENT_GAP_M])
         placed_c[i] = c
         t[i] = c - R[i] @ centres[i]
+        placed.append(i)
     return R, t
 
 

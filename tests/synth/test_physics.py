@@ -272,6 +272,17 @@ def test_upright_category_instances_settle_standing(seed):
     assert np.degrees(np.arccos(np.clip(rand.R[:, 2, 1], -1, 1))).max() > 30.0
 
 
+def test_upright_widest_footprint_is_placed_first_and_stands():
+    names, parts = _category_hulls()
+    laptop = names.index("laptop")
+    for seed in range(3):  # all six categories on a 0.6 m table: the laptop gets its room before the others
+        res = simulate_drop(parts, TABLE, UPRIGHT, np.random.default_rng(seed))
+        tilt = np.degrees(np.arccos(np.clip(res.R[laptop, 2, 1], -1, 1)))
+        assert res.kept[laptop] and tilt < 4.0, (seed, tilt)
+        low = (parts[laptop][0] @ res.R_init[laptop].T + res.t_init[laptop])[:, 2].min()
+        assert low <= UPRIGHT.drop_height_m[1] + 2 * physics.PLACEMENT_GAP_M  # never stacked
+
+
 # ---------------------------------------------------------------- multi-object drops
 
 
