@@ -252,11 +252,14 @@ in vec4 color_multiplier;
 layout(location = 0) out vec4 g_position;
 layout(location = 1) out vec4 g_normal;
 layout(location = 2) out vec4 g_color;
+layout(location = 3) out int g_code;
+uniform int code;
 void main()
 {
     g_position = vec4(frag_position, 1.0);
     g_normal = vec4(frag_normal, 0.0);
     g_color = color_multiplier;
+    g_code = code;
 }
 """
 
@@ -334,11 +337,13 @@ def _texture(fmt: int, width: int, height: int) -> int:
 
 
 class _GBuffer:
-    """An FBO for the deferred RGB pass: RGBA8 output, three RGBA32F input textures, float32 depth."""
+    """An FBO for the deferred RGB pass: RGBA8 output, three RGBA32F input textures, R32I item codes,
+    float32 depth."""
 
     def __init__(self, width: int, height: int) -> None:
         self.width, self.height = width, height
         self.color = _renderbuffer(GL.GL_RGBA8, width, height, 0)
+        self.codes = _renderbuffer(GL.GL_R32I, width, height, 0)
         self.depth = _renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, 0)
         self.textures = [_texture(GL.GL_RGBA32F, width, height) for _ in range(3)]
         self.fbo = int(GL.glGenFramebuffers(1))
@@ -346,6 +351,7 @@ class _GBuffer:
         GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, self.color)
         for i, tex in enumerate(self.textures):
             GL.glFramebufferTexture2D(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT1 + i, GL.GL_TEXTURE_2D, tex, 0)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT4, GL.GL_RENDERBUFFER, self.codes)
         GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self.depth)
         status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
         if status != GL.GL_FRAMEBUFFER_COMPLETE:
@@ -353,7 +359,7 @@ class _GBuffer:
 
     def delete(self) -> None:
         GL.glDeleteFramebuffers(1, [self.fbo])
-        GL.glDeleteRenderbuffers(2, [self.color, self.depth])
+        GL.glDeleteRenderbuffers(3, [self.color, self.codes, self.depth])
         GL.glDeleteTextures(len(self.textures), self.textures)
 
 
@@ -456,8 +462,16 @@ class _GLRenderer(pyrender.Renderer):
             self._empty_vao = int(GL.glGenVertexArrays(1))
         return self._deferred[key]
 
-    def render_deferred(self, scene: pyrender.Scene, flags: int, gbuf: _GBuffer, plan: tuple) -> np.ndarray:
-        """The lit RGB image (H, W, 3) uint8 that pyrender's forward pass gives, shaded once per pixel."""
+    def render_deferred(
+        self, scene: pyrender.Scene, flags: int, gbuf: _GBuffer, plan: tuple, draws: list | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The lit RGB image (H, W, 3) uint8 that pyrender's forward pass gives, shaded once per pixel.
+
+        ``draws``: None draws the scene's meshes in pyrender's order and returns ``(rgb, None, None)``;
+        a list of ``(primitive, model pose (4, 4), item code >= 1)`` draws those instead, in that order,
+        and also returns the window-space depth (H, W) float32 (``glReadPixels``, bottom row first) and
+        the item codes (H, W) int32 (0 = background, top row first) of the same pass.
+        """
         defines, material = plan
         gprog, sprog = self._deferred_programs(defines)
         w, h = gbuf.width, gbuf.height
@@ -468,38 +482,54 @@ class _GLRenderer(pyrender.Renderer):
         GL.glViewport(0, 0, w, h)
         GL.glDisable(GL.GL_SCISSOR_TEST)
         attachments = [GL.GL_COLOR_ATTACHMENT1 + i for i in range(3)]
+        attachments.append(GL.GL_NONE if draws is None else GL.GL_COLOR_ATTACHMENT4)
         GL.glDrawBuffers(len(attachments), attachments)
-        GL.glClearColor(0.0, 0.0, 0.0, 0.0)
-        GL.glClearDepth(1.0)
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glDepthMask(GL.GL_TRUE)
         GL.glDepthFunc(GL.GL_LESS)
         GL.glDepthRange(0.0, 1.0)
-        GL.glClear(GL.GL_COLOR_BUFFER_BIT | GL.GL_DEPTH_BUFFER_BIT)
+        for i in range(3):
+            GL.glClearBufferfv(GL.GL_COLOR, i, np.zeros(4, np.float32))
+        if draws is not None:
+            GL.glClearBufferiv(GL.GL_COLOR, 3, np.zeros(4, np.int32))
+        GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
         GL.glDisable(GL.GL_BLEND)
         GL.glDisable(GL.GL_PROGRAM_POINT_SIZE)
         GL.glPolygonMode(GL.GL_FRONT_AND_BACK, GL.GL_FILL)
         gprog._bind()
         gprog.set_uniform("V", V)
         gprog.set_uniform("P", P)
-        for node in self._sorted_mesh_nodes(scene):  # pyrender's order: ties in depth resolve alike
-            if not node.mesh.is_visible:
-                continue
-            pose = scene.get_pose(node)
-            for prim in node.mesh.primitives:
-                gprog.set_uniform("M", pose)
-                prim._bind()
-                if prim.material.doubleSided:
-                    GL.glDisable(GL.GL_CULL_FACE)
-                else:
-                    GL.glEnable(GL.GL_CULL_FACE)
-                    GL.glCullFace(GL.GL_BACK)
-                if prim.indices is not None:
-                    GL.glDrawElementsInstanced(prim.mode, prim.indices.size, GL.GL_UNSIGNED_INT, None, 1)
-                else:
-                    GL.glDrawArraysInstanced(prim.mode, 0, len(prim.positions), 1)
-                prim._unbind()
+        if draws is None:  # pyrender's order: ties in depth resolve alike
+            nodes = [n for n in self._sorted_mesh_nodes(scene) if n.mesh.is_visible]
+            draws = [(prim, scene.get_pose(n), 0) for n in nodes for prim in n.mesh.primitives]
+            exact = False
+        else:
+            exact = True
+        for prim, pose, code in draws:
+            gprog.set_uniform("M", pose)
+            gprog.set_uniform("code", int(code))
+            prim._bind()
+            if prim.material.doubleSided:
+                GL.glDisable(GL.GL_CULL_FACE)
+            else:
+                GL.glEnable(GL.GL_CULL_FACE)
+                GL.glCullFace(GL.GL_BACK)
+            if prim.indices is not None:
+                GL.glDrawElementsInstanced(prim.mode, prim.indices.size, GL.GL_UNSIGNED_INT, None, 1)
+            else:
+                GL.glDrawArraysInstanced(prim.mode, 0, len(prim.positions), 1)
+            prim._unbind()
         gprog._unbind()
+        depth = codes = None
+        if exact:
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, gbuf.fbo)
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT4)
+            buf = GL.glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_INT)
+            codes = np.frombuffer(buf, dtype=np.int32).reshape(h, w)[::-1]
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+            depth = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT), np.float32)
+            depth = depth.reshape(h, w)
         # 2. shading: pyrender's mesh.frag once per covered pixel, blended over the background as pyrender does
         GL.glDrawBuffers(1, [GL.GL_COLOR_ATTACHMENT0])
         GL.glClearColor(*scene.bg_color)
@@ -535,7 +565,7 @@ class _GLRenderer(pyrender.Renderer):
         GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
         buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-        return np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)[::-1].copy()
+        return np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)[::-1].copy(), depth, codes
 
     def delete(self) -> None:
         for gbuf, shade in self._deferred.values():
@@ -589,12 +619,7 @@ class _GLRenderer(pyrender.Renderer):
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, fb.fbo)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
         buf = GL.glReadPixels(0, 0, width, height, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT)
-        d = np.frombuffer(buf, dtype=np.float32).reshape(height, width)[::-1]
-        hit = d < 1.0
-        ndc = 2.0 * d[hit].astype(np.float64) - 1.0
-        z = np.zeros((height, width), dtype=np.float32)
-        z[hit] = 2.0 * znear * zfar / (zfar + znear - ndc * (zfar - znear))
-        return z
+        return _linear_depth(np.frombuffer(buf, dtype=np.float32).reshape(height, width), znear, zfar)
 
     def read_codes(self, fb: _Framebuffer, width: int, height: int) -> np.ndarray:
         """24-bit colour codes (height, width) int32 of ``fb``'s lower-left window."""
@@ -603,6 +628,16 @@ class _GLRenderer(pyrender.Renderer):
         buf = GL.glReadPixels(0, 0, width, height, GL.GL_RGBA, GL.GL_UNSIGNED_BYTE)
         rgba = np.frombuffer(buf, dtype=np.uint32).reshape(height, width)[::-1]
         return (rgba & 0xFFFFFF).astype(np.int32)  # little-endian: R | G << 8 | B << 16
+
+
+def _linear_depth(window: np.ndarray, znear: float, zfar: float) -> np.ndarray:
+    """Linear z-depth (H, W) float32 metres, top row first, of a window-space depth read (bottom row first)."""
+    d = window[::-1]
+    hit = d < 1.0
+    ndc = 2.0 * d[hit].astype(np.float64) - 1.0
+    z = np.zeros(d.shape, dtype=np.float32)
+    z[hit] = 2.0 * znear * zfar / (zfar + znear - ndc * (zfar - znear))
+    return z
 
 
 def _code_color(code: int) -> np.ndarray:
@@ -840,16 +875,8 @@ class Renderer:
         V = np.linalg.inv(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(K, width, height, self.znear, self.zfar)
 
-        # exact depth + labels: one single-sample flat-colour pass; colour code = item index + 1
         order = np.argsort([M[2, 3] for _, M, _ in parsed], kind="stable")  # near first: early depth test
-        draws = [(prim, parsed[i][1], _code_color(i + 1)) for i in order for prim in parsed[i][0].mesh.primitives]
-        self._gl.draw_flat(buffers.exact, width, height, draws, V, P)
-        depth = self._gl.read_depth(buffers.exact, width, height, self.znear, self.zfar)
-        codes = self._gl.read_codes(buffers.exact, width, height)
-        lut = np.array([BACKGROUND_LABEL] + [lab for _, _, lab in parsed], dtype=np.int32)
-        labels = lut[np.minimum(codes, len(parsed))]
-
-        color = None
+        plan = flags = None
         if rgb:
             self._set_nodes(parsed)
             self._set_lights(lighting or DEFAULT_LIGHTING, world_to_camera)
@@ -861,12 +888,30 @@ class Renderer:
                 flags |= RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT
             self._gl.viewport_width, self._gl.viewport_height = width, height
             plan = self._gl.deferred_plan(self._scene, flags) if self.deferred_rgb and not antialias else None
-            if plan is None:
+            if plan is not None and buffers.gbuf is None:
+                buffers.gbuf = _GBuffer(width, height)
+        # exact depth + labels: one single-sample pass, code = item index + 1, the nearest item first. The
+        # deferred RGB pass's geometry pass is that pass (same vertex positions, order, depth test and
+        # culling) unless some mesh is double-sided (the flat pass culls back faces of every mesh).
+        one_pass = plan is not None and not any(
+            prim.material.doubleSided for e, _, _ in parsed for prim in e.mesh.primitives
+        )
+        if one_pass:
+            draws = [(prim, parsed[i][1], i + 1) for i in order for prim in parsed[i][0].mesh.primitives]
+            color, window, codes = self._gl.render_deferred(self._scene, flags, buffers.gbuf, plan, draws)
+            depth = _linear_depth(window, self.znear, self.zfar)
+        else:
+            draws = [(prim, parsed[i][1], _code_color(i + 1)) for i in order for prim in parsed[i][0].mesh.primitives]
+            self._gl.draw_flat(buffers.exact, width, height, draws, V, P)
+            depth = self._gl.read_depth(buffers.exact, width, height, self.znear, self.zfar)
+            codes = self._gl.read_codes(buffers.exact, width, height)
+            color = None
+            if plan is not None:
+                color = self._gl.render_deferred(self._scene, flags, buffers.gbuf, plan)[0]
+            elif rgb:
                 color = self._gl.render(self._scene, flags)
-            else:
-                if buffers.gbuf is None:
-                    buffers.gbuf = _GBuffer(width, height)
-                color = self._gl.render_deferred(self._scene, flags, buffers.gbuf, plan)
+        lut = np.array([BACKGROUND_LABEL] + [lab for _, _, lab in parsed], dtype=np.int32)
+        labels = lut[np.minimum(codes, len(parsed))]
 
         amodal_out = {}
         if amodal:

@@ -280,7 +280,8 @@ def test_other_thread_is_refused(renderer):
 
 
 def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
-    """The deferred RGB pass (shaded once per pixel) gives pyrender's forward-pass bytes, or is not used."""
+    """The deferred RGB pass (shaded once per pixel, its geometry pass also giving depth and labels) gives the
+    bytes of the flat exact pass plus pyrender's forward pass, or is not used."""
     gt = json.loads((lmo_root / "test" / "000002" / "scene_gt.json").read_text())["3"]
     plate = trimesh.creation.box((0.6, 0.6, 0.01))
     plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([90, 110, 130, 255], (8, 1)))
@@ -314,6 +315,8 @@ def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
                 _save(tmp_path, f"deferred{frame}", a.rgb)
                 _save(tmp_path, f"forward{frame}", b.rgb)
             np.testing.assert_array_equal(a.rgb, b.rgb)
+            np.testing.assert_array_equal(a.depth, b.depth)  # the geometry pass doubles as the exact pass
+            np.testing.assert_array_equal(a.labels, b.labels)
             assert len(used) == frame + 1
         # what the deferred pass cannot reproduce goes through the forward pass
         r.deferred_rgb = True
