@@ -392,10 +392,13 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
         sel = None if window is None else window(cc)
         if sel is None:
             sel = np.nonzero(((pts >= cam_lo) & (pts <= cam_hi)).all(axis=1))[0]
-        else:
-            sel = sel[((pts[sel] >= cam_lo) & (pts[sel] <= cam_hi)).all(axis=1)]
+        else:  # the window bounds x and y already: test z only before the exact model-frame box test
+            z = pts[sel, 2]
+            sel = sel[(z >= cam_lo[2]) & (z <= cam_hi[2])]
         local = (pts[sel] - t) @ R  # R^T (p - t)
-        inside = ((local >= lo) & (local <= hi)).all(axis=1)
+        inside = (local[:, 0] >= lo[0]) & (local[:, 0] <= hi[0])
+        for a in (1, 2):
+            inside &= (local[:, a] >= lo[a]) & (local[:, a] <= hi[a])
         sel, local = sel[inside], local[inside]
         d_s, _ = idx.bounds_distance(local, epsilon_m + idx.cover_m)
         near = d_s - idx.cover_m < epsilon_m  # may lie within epsilon
