@@ -37,6 +37,7 @@ DEFAULT_COVER_M = 0.002
 MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge meshes rather than exceeding it
 SUBDIVIDE_COVERS = 3  # triangles are bisected down to edges of this many grid steps before sampling
 BACKGROUND = 0
+_PNG_LABELS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 _KNN = 64  # piece centres fetched per point by one k-nearest query in SurfaceIndex.exact_distance_below
 
 
@@ -486,7 +487,9 @@ def write_label_image(path: str | os.PathLike, labels: np.ndarray) -> None:
     labels = np.asarray(labels)
     if labels.ndim != 2 or labels.dtype != np.uint16:
         raise ValueError(f"labels must be a (H, W) uint16 image, got shape {labels.shape} {labels.dtype}")
-    ok, buf = cv2.imencode(".png", labels, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    # SUB row filter + zlib level 1, as for depth PNGs (synth.bop): cv2's adaptive filters at level 3 took
+    # 4.1 ms per 640x480 lmo_like label image, this 1.2 ms for files ~15 % larger; the pixels are the same
+    ok, buf = cv2.imencode(".png", labels, _PNG_LABELS)
     if not ok:  # pragma: no cover - cv2 encodes any uint16 image
         raise ValueError(f"could not encode {path}")
     atomic_write_bytes(path, buf.tobytes())
