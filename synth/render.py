@@ -582,8 +582,12 @@ class _GLRenderer(pyrender.Renderer):
         """Draw ``(primitive, model pose (4, 4), rgb code (3,) in [0, 1] or None)`` into ``fb``.
 
         Depth test GL_LESS, back faces culled as in pyrender's depth and segmentation passes.
-        A None code uses the depth-only program (colour left untouched).
+        A None code uses the depth-only program; when every code is None the colour buffer is masked
+        off (neither cleared nor written), which spares the rasteriser the colour stores.
         """
+        depth_only = all(code is None for _, _, code in draws)
+        if depth_only:
+            GL.glColorMask(GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE, GL.GL_FALSE)
         GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, fb.fbo)
         GL.glViewport(0, 0, width, height)
         GL.glDisable(GL.GL_MULTISAMPLE)
@@ -613,6 +617,7 @@ class _GLRenderer(pyrender.Renderer):
             self._bind_and_draw_primitive(primitive=prim, pose=M, program=program, flags=flags)
         if program is not None:
             program._unbind()
+        GL.glColorMask(GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE, GL.GL_TRUE)
 
     def read_depth(self, fb: _Framebuffer, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
         """Linear z-depth (height, width) float32 metres of ``fb``'s lower-left window, 0 = empty."""
