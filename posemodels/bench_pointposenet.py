@@ -11,7 +11,9 @@
    trained network's segmentation and vectors, otherwise an oracle (GT segmentation, GT vectors + noise) that
    isolates the voting;
 3. with ``--run``: ADD(-S) per object and per visibility band, and ``--real`` per-object ADD(-S) on the real
-   LM-O frame 3 (the only real frame with depth).
+   LM-O frame 3 (the only real frame with depth);
+4. with ``--g2l-run`` (repeatable): G2L-Net's ADD(-S) per visibility band on the same split and GT boxes, side by
+   side with PointPoseNet's.
 
 Timings use one intra-op thread (``--threads``); on a shared machine, read the CPU-time column.
 """
