@@ -5,9 +5,9 @@ are made here, fast and without the renderer: each instance's surface is densely
 a table plane in front of a REAL275 camera (elevation 20-70 deg, random yaw, 0.45-1.0 m), a distractor
 instance stands next to it, and a z-buffer at half resolution keeps the visible points (depth noise 1 mm).
 The 3D sphere (radius 0.6 x the mean-size diagonal of the category) is centred on the visible object
-points plus 1 cm noise ("GT boxes"); no detector boxes (no detector in the repo yet). Points carry the
-labels of the thesis (1 on the object). Scores: NOCS IoU (corrected) and n°m cm as fractions of the test
-objects, plus the NOCS mAP of :func:`eval.protocols.nocs.evaluate_nocs`.
+points plus 1 cm noise ("GT boxes"); no images, so no detector boxes (those are scored on rendered data,
+FSNET.md). Points carry the labels of the thesis (1 on the object). Scores: NOCS IoU (corrected) and n°m cm as
+fractions of the test objects, plus the NOCS mAP of :func:`eval.protocols.nocs.evaluate_nocs`.
 
 Writes JSON to ``--out`` (default /work/data/category_fsnet/bench.json); the data cache lives beside it.
 """
