@@ -38,8 +38,24 @@ def cmd_train(args: argparse.Namespace) -> int:
             from posemodels.detector import train_detector
         except ImportError as e:
             raise ValueError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
+        not_for_detector = [flag for flag, given in (
+            ("--resume", args.resume), ("--box-source", args.box_source), ("--data-set", args.data_set),
+            ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
+        ) if given]
+        if not_for_detector:
+            raise ValueError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
+                             "(use --init-from to continue a run; detector options go through --set)")
+        if args.threads is not None:
+            import torch
+
+            torch.set_num_threads(args.threads)
+        kw = _kv(args.set, "--set")
+        for key, value in (("batch_size", args.batch_size), ("lr", args.lr), ("val_split", args.val_split),
+                           ("init_from", args.init_from)):
+            if value is not None:
+                kw.setdefault(key, value)
         train_detector(args.data, args.split, args.out, epochs=args.epochs or 10, device=args.device, seed=args.seed,
-                       **_kv(args.set, "--set"))
+                       progress=not args.quiet, **kw)
         return 0
     from posemodels.base import MODELS
     from posemodels.data import DataConfig
@@ -51,7 +67,8 @@ def cmd_train(args: argparse.Namespace) -> int:
                          "torchrun --nproc-per-node N -m posemodels.cli train ...")
     if args.model not in MODELS:
         raise ValueError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
-    tc = {"batch_size": args.batch_size, "lr": args.lr, "workers": args.workers, "val_split": args.val_split,
+    tc = {"batch_size": 32 if args.batch_size is None else args.batch_size, "lr": 1e-3 if args.lr is None else args.lr,
+          "workers": args.workers or 0, "val_split": args.val_split,
           "deterministic": args.deterministic, "lr_schedule": args.lr_schedule, "val_max": args.val_max,
           "threads": args.threads}
     if args.epochs is not None:
@@ -101,10 +118,10 @@ def register(subparsers) -> None:
     t.add_argument("--split", default="train")
     t.add_argument("--val-split", default=None, help="validate on this split (default: last 10%% of the scenes)")
     t.add_argument("--epochs", type=int, default=None)
-    t.add_argument("--batch-size", type=int, default=32)
-    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--batch-size", type=int, default=None, help="default 32 (detector: 8)")
+    t.add_argument("--lr", type=float, default=None, help="default 1e-3 (detector: 2e-3)")
     t.add_argument("--lr-schedule", default="cosine", choices=("cosine", "step", "none"))
-    t.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    t.add_argument("--workers", type=int, default=None, help="DataLoader worker processes (default 0)")
     t.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
     t.add_argument("--val-max", type=int, default=500, help="at most this many validation objects per epoch")
     t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")

@@ -303,3 +303,24 @@ def test_warm_start_continues_and_checks_the_class_map(trained, smoke_data, tmp_
     assert cont["history"][0]["loss"] < m["history"][0]["loss"]  # starts from the trained weights
     with pytest.raises(ValueError, match="differ from this training"):
         train_detector(smoke_data, epochs=1, width=4, init_from=run, **kw)
+
+
+def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(smoke_data, tmp_path, capsys):
+    from synth.cli import main
+
+    run = tmp_path / "cli_det"
+    before = torch.get_num_threads()
+    try:
+        rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1",
+                   "--batch-size", "2", "--lr", "1e-3", "--threads", "1", "--quiet",
+                   "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=2"])
+    finally:
+        torch.set_num_threads(before)
+    assert rc == 0 and (run / "checkpoint.pt").exists()
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert (metrics["batch_size"], metrics["lr"]) == (2, 1e-3)
+    capsys.readouterr()
+    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(tmp_path / "x"), "--resume",
+               "--box-source", "gt"])
+    assert rc == 2 and "--resume, --box-source do(es) not apply to the detector" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()
