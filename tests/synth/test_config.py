@@ -57,7 +57,8 @@ def test_presets_hold_the_real_values():
         ),
         (
             {"physics": {"upright_tilt_deg": [10, 5]}},
-            "physics: PhysicsParams.upright_tilt_deg=(10, 5) is out of range; allowed: (low, high) with 0 <= low <= high",
+            "physics: PhysicsParams.upright_tilt_deg=(10, 5) is out of range; "
+            "allowed: (low, high) with 0 <= low <= high",
         ),
         ({"workspace": {"kind": "shelf"}}, "workspace.kind: unknown value 'shelf'; allowed: ['table', 'bin']"),
         ({"objects": {"targets": 0}}, "zero objects per scene"),
