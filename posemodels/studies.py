@@ -177,6 +177,22 @@ def _reference_K(conditions, reference: str | None):
     return BopDataset(ref.root).scene(ref.split, ref.scene_id).camera[ref.im_id].K, ref.value
 
 
+def check_reference(reference: str | None, conditions: Sequence) -> str | None:
+    """The factor value ``reference`` names, spaces ignored (``'[0.8, 1.0]'`` is ``'[0.8,1.0]'``); None stays None.
+
+    Raises ValueError naming the values of the stress set when it names none of them.
+    """
+    if reference is None:
+        return None
+    from eval.studies.conditions import factor_values
+
+    values = factor_values(list(conditions))
+    match = [v for v in values if v.replace(" ", "") == str(reference).replace(" ", "")]
+    if not match:
+        raise ValueError(f"--reference {reference!r} is not among the factor values {values}")
+    return match[0]
+
+
 def run_study(
     study: str,
     conditions: Sequence,
@@ -252,10 +268,11 @@ def cmd_study(args: argparse.Namespace) -> int:
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     conds, notes = prepare_stress_set(args.config, data, args.study, split=args.split, workers=args.workers,
                                       cameras=cameras)
+    reference = check_reference(args.reference, conds)  # before minutes of prediction, not after
     roots = sorted({Path(c.root) for c in conds}, key=lambda r: min(c.index for c in conds if Path(c.root) == r))
     preds, pnotes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
                                  detector=args.detector)
-    paths = run_study(args.study, conds, preds, out, reference=args.reference, metric=args.metric,
+    paths = run_study(args.study, conds, preds, out, reference=reference, metric=args.metric,
                       max_drop=args.max_drop, control=not args.no_control, n_boot=args.n_boot, seed=args.seed,
                       notes=notes + pnotes)
     print(f"report: {paths['html']}")

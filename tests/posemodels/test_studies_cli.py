@@ -49,3 +49,15 @@ def test_camera_override_keeps_the_image_size():
 def test_run_labels_are_unique():
     taken: set[str] = set()
     assert [run_label(r, taken) for r in ("a/g2l", "b/g2l", Path("c/ppn/best.pt"))] == ["g2l", "g2l-2", "ppn"]
+
+
+def test_reference_is_checked_against_the_sweep_with_spaces_ignored():
+    from types import SimpleNamespace
+
+    from posemodels.studies import check_reference
+
+    conds = [SimpleNamespace(value=v, index=i) for i, v in enumerate(["[0.0,0.2]", "[0.8,1.0]"])]
+    assert check_reference("[0.8, 1.0]", conds) == "[0.8,1.0]"
+    assert check_reference(None, conds) is None
+    with pytest.raises(ValueError, match=r"--reference '\[0.4, 0.6\]' is not among the factor values"):
+        check_reference("[0.4, 0.6]", conds)
