@@ -86,6 +86,18 @@ def _check_range(cls: str, name: str, value: float, lo: float, hi: float, lo_ope
         raise _range_error(cls, name, value, allowed)
 
 
+def _check_band(cls: str, name: str, value: object, hi: float) -> tuple[float, float]:
+    """``value`` as a float pair ``(low, high)`` with ``0 <= low <= high <= hi``, else the range error."""
+    allowed = f"(low, high) with 0 <= low <= high <= {hi}"
+    try:
+        lo_v, hi_v = (float(x) for x in value)
+    except (TypeError, ValueError):
+        raise _range_error(cls, name, value, allowed) from None
+    if not (math.isfinite(lo_v) and math.isfinite(hi_v) and 0.0 <= lo_v <= hi_v <= hi):
+        raise _range_error(cls, name, value, allowed)
+    return lo_v, hi_v
+
+
 def _from_mapping(cls, d: Mapping[str, object]):
     names = {f.name for f in fields(cls)}
     unknown = sorted(set(d) - names)
@@ -177,24 +189,10 @@ class PhysicsParams:
         n = self.check_every_steps
         if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or not 1 <= n <= 1000:
             raise _range_error(c, "check_every_steps", n, "integer in [1, 1000]")
-        h = self.drop_height_m
-        try:
-            lo, hi = (float(x) for x in h)
-        except (TypeError, ValueError):
-            raise _range_error(c, "drop_height_m", h, "(low, high) with 0 <= low <= high <= 10") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 10.0):
-            raise _range_error(c, "drop_height_m", h, "(low, high) with 0 <= low <= high <= 10")
-        object.__setattr__(self, "drop_height_m", (lo, hi))
+        object.__setattr__(self, "drop_height_m", _check_band(c, "drop_height_m", self.drop_height_m, 10))
         if not isinstance(self.placement, str) or self.placement not in PLACEMENTS:
             raise _range_error(c, "placement", self.placement, " or ".join(repr(p) for p in PLACEMENTS))
-        tilt = self.upright_tilt_deg
-        try:
-            lo, hi = (float(x) for x in tilt)
-        except (TypeError, ValueError):
-            raise _range_error(c, "upright_tilt_deg", tilt, "(low, high) with 0 <= low <= high <= 90") from None
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi <= 90.0):
-            raise _range_error(c, "upright_tilt_deg", tilt, "(low, high) with 0 <= low <= high <= 90")
-        object.__setattr__(self, "upright_tilt_deg", (lo, hi))
+        object.__setattr__(self, "upright_tilt_deg", _check_band(c, "upright_tilt_deg", self.upright_tilt_deg, 90))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
