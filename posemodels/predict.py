@@ -96,12 +96,17 @@ def _category(ds: PosePointDataset, obj_id: int, extra: dict) -> str | None:
     return ds.obj_category.get(obj_id) or f"obj_{obj_id:06d}"
 
 
-def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, center_uv, obj, device, ids):
+def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, center_uv, obj, device, ids,
+                  class_index: int | None = None, extra: dict | None = None):
+    """One estimate from a 2D box; ``class_index`` / ``extra`` default to those of ``obj``'s obj_id (a category
+    detection passes its category's, the instance being unknown). None when the box holds no usable points."""
     pts, _ = crop_box_points(depth, K, box)
     lab = np.zeros(len(pts), np.float32)  # unknown at inference: the centre comes from center_uv
     rng = np.random.default_rng([ds.seed, *ids])
-    s = make_sample(pts, lab, box, K, depth, obj, ds.class_index[obj.obj_id], ds.num_classes, None, None, cfg,
-                    rng, center_uv=center_uv, ids=ids[:2], extra=ds.category_keys(obj.obj_id))
+    ci = ds.class_index[obj.obj_id] if class_index is None else class_index
+    extra = ds.category_keys(obj.obj_id) if extra is None else extra
+    s = make_sample(pts, lab, box, K, depth, obj, ci, ds.num_classes, None, None, cfg,
+                    rng, center_uv=center_uv, ids=ids[:2], extra=extra)
     if not bool(s["valid"]):
         return None
     return _run(model, s, device)
@@ -222,17 +227,13 @@ def _predict_category_detections(model, ds, cfg, detector, frames, dev, max_obje
         for j, det in enumerate(detector.detect(sc.rgb(im_id), K, max_per_class=CATEGORY_MAX_PER_CLASS)):
             if det.category not in placeholders:
                 continue
-            obj = placeholders[det.category]
-            pts, _ = crop_box_points(depth, K, np.asarray(det.box, float))
-            lab = np.zeros(len(pts), np.float32)
-            rng = np.random.default_rng([ds.seed, sid, im_id, j])
             ms = np.asarray(ds.mean_sizes[det.category], np.float32)
-            s = make_sample(pts, lab, np.asarray(det.box, float), K, depth, obj, cats.index(det.category),
-                            ds.num_classes, None, None, cfg, rng, center_uv=np.asarray(det.center_uv, float),
-                            ids=(sid, im_id), extra={"size": ms, "mean_size": ms})
-            if not bool(s["valid"]):
+            r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
+                              placeholders[det.category], dev, (sid, im_id, j), class_index=cats.index(det.category),
+                              extra={"size": ms, "mean_size": ms})
+            if r is None:
                 continue
-            R, t, dt, extra = _run(model, s, dev)
+            R, t, dt, extra = r
             out.append(Estimate(sid, im_id, 0, float(det.score), R, t, dt, category=extra.get("category",
                                 det.category), size=extra.get("size")))
             if max_objects is not None and len(out) >= max_objects:
