@@ -14,38 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from posemodels.data import DataConfig, PosePointDataset
-from synth.config import load_config
-from synth.generate import generate
+from tests.posemodels.category_data import CATS
 
-CATEGORY_YAML = Path(__file__).resolve().parents[2] / "scenes" / "category.yaml"
-CATS = ["bottle", "can", "camera"]
-
-
-def _tiny(tmp: Path, split: str, seed: int, assets_seed: int, per_category: int) -> Path:
-    cfg = yaml.safe_load(CATEGORY_YAML.read_text())
-    cfg.update(split=split, seed=seed, num_scenes=2, frames_per_scene=1)
-    cfg["assets"] = {"source": "category", "categories": CATS, "instances_per_category": per_category,
-                     "seed": assets_seed}
-    cfg["objects"] = {"targets": [3, 3], "distractors": [0, 0]}
-    cfg["workspace"] = {"kind": "table", "half_extent": [0.15, 0.15]}
-    cfg["camera"].update(intrinsics={"preset": "real275", "width": 160, "height": 120}, distance=[0.45, 0.6])
-    cfg["physics"] = {"max_time_s": 1.5}
-    path = tmp / f"{split}.yaml"
-    path.write_text(yaml.safe_dump(cfg))
-    out = tmp / f"{split}_ds"
-    generate(load_config(path), out, workers=1, progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
-def category_data(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("category_pipeline")
-    train = _tiny(tmp, "train", seed=5, assets_seed=0, per_category=1)
-    test = _tiny(tmp, "test", seed=105, assets_seed=1, per_category=2)
-    return tmp, train, test
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _meta(root: Path) -> dict:
@@ -86,7 +59,6 @@ def test_train_predict_evaluate_on_held_out_instances(category_data):
     tr_meta, te_meta = _meta(train_root), _meta(test_root)
     tr_sizes = {tuple(np.round(v["size_mm"], 3)) for v in tr_meta.values()}
     assert not tr_sizes & {tuple(np.round(v["size_mm"], 3)) for v in te_meta.values()}
-    torch.set_num_threads(1)
     run = tmp / "run"
     model_cfg = {"widths": "tiny", "support_num": 3, "neighbours": 8}
     from posemodels.base import build_model

@@ -13,13 +13,7 @@ from synth.geometry import axis_angle_to_matrix, random_rotation
 CFG = {"widths": "tiny", "support_num": 3, "neighbours": 6}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """One torch thread: on a shared, loaded CPU this is several times faster than two."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _batch(b=4, n=64, seed=0, cls=(0, 2, 3, 5)):

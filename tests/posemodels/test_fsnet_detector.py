@@ -8,26 +8,11 @@ import json
 
 import numpy as np
 import pytest
-import torch
 
 from posemodels.detector import Detection, Detector, category_classes, evaluate_detector, train_detector
-from tests.posemodels.test_category_pipeline import CATS, _tiny
+from tests.posemodels.category_data import CATS
 
-
-@pytest.fixture(scope="module")
-def category_data(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("fsnet_detector")
-    train = _tiny(tmp, "train", seed=5, assets_seed=0, per_category=1)
-    test = _tiny(tmp, "test", seed=105, assets_seed=1, per_category=2)
-    return tmp, train, test
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_torch_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_category_classes_follow_the_real275_order(category_data):

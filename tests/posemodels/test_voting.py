@@ -22,13 +22,7 @@ from synth.geometry import axis_angle_to_matrix, random_rotation
 HALF = np.array([0.04, 0.03, 0.05])  # half extents of a box "model", metres
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small tensors on a shared CPU: one intra-op thread is much faster than two contended ones."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _box_surface(rng: np.random.Generator, n: int = 3000) -> np.ndarray:
