@@ -3,13 +3,15 @@
 ::
 
     python -m posemodels.bench_g2l --run /work/runs/g2l_lmo_small --data /work/data/lmo_like \\
-        [--detector-run RUN] [--refine 1] [--lmo ../shared/real/lmo] [--json out.json]
+        [--detector-run RUN] [--refine 1] [--icp] [--lmo ../shared/real/lmo] [--json out.json]
     python -m posemodels.bench_g2l --speed-only
 
 - accuracy on the held-out ``test`` split with GT boxes: ADD(-S) < 0.1 d on instances with
   ``visib_fract >= 0.5`` and on all instances with visible pixels (ADD-S for symmetric objects, errors on
   ``models_eval``/``models`` vertices via :mod:`eval.errors`); with detector boxes when a detector run
   is given (each GT instance takes the best estimate of its object in its frame; no estimate = miss);
+- ``--icp``: the same rows again with depth ICP after the network (:mod:`posemodels.icp`; not in the thesis,
+  reported beside the network's own figures, never instead of them);
 - sim-to-real: the same model on the real LM-O frame 3 (the only real frame with depth), per object;
 - speed of the pose part (segmentation, translation, rotation nets and Kabsch; after the detector), batch
   of one object, thesis widths and the small preset, N = 1024 / 256 points all segmented as object (the
@@ -44,7 +46,9 @@ def _errors(estimates, ds, eval_models) -> list[dict]:
     return rows
 
 
-def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | None, max_objects: int | None) -> dict:
+def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | None, max_objects: int | None,
+             icp=None) -> dict:
+    """GT-box (and detector-box) rows; ``icp``: a :class:`posemodels.icp.ICPParams` to refine every estimate."""
     from eval.models import load_eval_models
     from posemodels.data import DataConfig, PosePointDataset
     from posemodels.predict import predict
@@ -56,13 +60,15 @@ def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | N
     models = load_eval_models(ds.ds, ck["class_map"])
     out = {}
     t0 = time.time()
-    est = predict(run, data, split, boxes="gt", min_visib_fract=0.0, refine_iters=refine, max_objects=max_objects)
+    est = predict(run, data, split, boxes="gt", min_visib_fract=0.0, refine_iters=refine, max_objects=max_objects,
+                  icp=icp)
     rows = _errors(est, ds, models)
     vis = [r for r in rows if r["visib_fract"] >= 0.5]
     out["gt_boxes"] = {
         "visib>=0.5": float(np.mean([r["correct"] for r in vis])) if vis else None, "n_visib>=0.5": len(vis),
         "all": float(np.mean([r["correct"] for r in rows])), "n_all": len(rows),
         "median_err_mm": float(np.median([r["err_mm"] for r in rows])), "refine_iters": refine,
+        "icp": icp is not None, "ms_per_object": float(np.mean([r["ms"] for r in rows])),
         "seconds": round(time.time() - t0, 1),
         "per_object_visib>=0.5": {
             str(o): float(np.mean([r["correct"] for r in vis if r["obj_id"] == o]))
@@ -71,7 +77,7 @@ def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | N
     }
     if detector_run:
         det = predict(run, data, split, boxes="detector", detector_run=detector_run, refine_iters=refine,
-                      max_objects=None if max_objects is None else 3 * max_objects)
+                      max_objects=None if max_objects is None else 3 * max_objects, icp=icp)
         from eval import errors as E
 
         best: dict[tuple, float] = {}
@@ -94,7 +100,7 @@ def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | N
     return out
 
 
-def sim_to_real(run: str, lmo: str) -> dict:
+def sim_to_real(run: str, lmo: str, icp=None) -> dict:
     from eval.models import load_eval_models
     from posemodels.data import DataConfig, PosePointDataset
     from posemodels.predict import predict
@@ -104,8 +110,8 @@ def sim_to_real(run: str, lmo: str) -> dict:
     cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
     ds = PosePointDataset(lmo, "test", cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
     models = load_eval_models(ds.ds, ck["class_map"])
-    rows = _errors(predict(run, lmo, "test", boxes="gt", min_visib_fract=0.0), ds, models)
-    return {"frame": "LM-O test scene 2 frame 3 (one real frame)",
+    rows = _errors(predict(run, lmo, "test", boxes="gt", min_visib_fract=0.0, icp=icp), ds, models)
+    return {"frame": "LM-O test scene 2 frame 3 (one real frame)", "icp": icp is not None,
             "per_object": {str(r["obj_id"]): {"visib_fract": round(r["visib_fract"], 2),
                                               "err_mm": round(r["err_mm"], 1), "correct": r["correct"]}
                            for r in rows},
@@ -167,14 +173,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lmo", default=str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo"))
     p.add_argument("--max-objects", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
+    p.add_argument("--no-speed", action="store_true", help="accuracy rows only (no speed or matmul timings)")
+    p.add_argument("--icp", action="store_true", help="also every accuracy row with depth ICP (posemodels.icp)")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the accuracy runs")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
     res: dict = {"speed": []}
-    for th in (1, 2):
+    for th in () if a.no_speed else (1, 2):
         res[f"matmul_gflops_threads{th}"] = matmul_gflops(th)
         print(f"one large fp32 matmul now: {res[f'matmul_gflops_threads{th}']:.0f} GFLOP/s with {th} threads")
-    for width in ("thesis", "small"):
+    for width in () if a.no_speed else ("thesis", "small"):
         for th in (1, 2):
             r = speed(width, WIDTHS[width]["num_points"], th)
             res["speed"].append(r)
@@ -183,11 +191,14 @@ def main(argv: list[str] | None = None) -> int:
                   "segmented", flush=True)
     if not a.speed_only:
         torch.set_num_threads(a.threads)
-        res["accuracy"] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run, a.max_objects)
-        print(json.dumps(res["accuracy"], indent=1), flush=True)
-        if (Path(a.lmo) / "models" / "models_info.json").exists():
-            res["sim_to_real"] = sim_to_real(a.run, a.lmo)
-            print(json.dumps(res["sim_to_real"], indent=1), flush=True)
+        from posemodels.icp import ICPParams
+
+        for suffix, icp in [("", None)] + ([("_icp", ICPParams())] if a.icp else []):
+            res["accuracy" + suffix] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run, a.max_objects, icp)
+            print(json.dumps({"accuracy" + suffix: res["accuracy" + suffix]}, indent=1), flush=True)
+            if (Path(a.lmo) / "models" / "models_info.json").exists():
+                res["sim_to_real" + suffix] = sim_to_real(a.run, a.lmo, icp)
+                print(json.dumps({"sim_to_real" + suffix: res["sim_to_real" + suffix]}, indent=1), flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     return 0

@@ -13,7 +13,9 @@
 3. with ``--run``: ADD(-S) per object and per visibility band, and ``--real`` per-object ADD(-S) on the real
    LM-O frame 3 (the only real frame with depth);
 4. with ``--g2l-run`` (repeatable): G2L-Net's ADD(-S) per visibility band on the same split and GT boxes, side by
-   side with PointPoseNet's.
+   side with PointPoseNet's;
+5. with ``--icp``: the same band rows for every run after depth ICP (:mod:`posemodels.icp`, not in the thesis),
+   through ``posemodels.predict`` (all instances of the split, whatever ``--max-objects``).
 
 Timings use one intra-op thread (``--threads``); on a shared machine, read the CPU-time column.
 """
@@ -213,8 +215,9 @@ def by_band(err: np.ndarray, visib: np.ndarray) -> list[dict]:
     return rows
 
 
-def g2l_bands(run: str, data_root: str, split: str) -> dict:
-    """G2L-Net's ADD(-S) overall and per visibility band on the same split, GT boxes, all visible instances.
+def run_bands(run: str, data_root: str, split: str, icp=None) -> dict:
+    """A run's ADD(-S) overall and per visibility band on a split, GT boxes, all visible instances (any model;
+    ``icp``: :class:`posemodels.icp.ICPParams` after the network).
 
     Uses ``bench_g2l``'s own prediction and error rows (``posemodels.predict`` + ``bench_g2l._errors``), so the
     overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by :data:`BANDS` is added here.
@@ -229,10 +232,12 @@ def g2l_bands(run: str, data_root: str, split: str) -> dict:
     cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
     ds = PosePointDataset(data_root, split, cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
     models = load_eval_models(ds.ds, ck["class_map"])
-    rows = _errors(predict(run, data_root, split, boxes="gt", min_visib_fract=0.0), ds, models)
+    rows = _errors(predict(run, data_root, split, boxes="gt", min_visib_fract=0.0, icp=icp), ds, models)
     err = np.array([r["err_mm"] / 1000 / models[r["obj_id"]].diameter for r in rows])
     visib = np.array([r["visib_fract"] for r in rows])
-    return {"run": str(run), "epoch": int(ck["epoch"]), "n": len(rows), "add_s": float((err < 0.1).mean()),
+    return {"run": str(run), "model": str(ck["model_name"]), "epoch": int(ck["epoch"]), "icp": icp is not None,
+            "n": len(rows), "add_s": float((err < 0.1).mean()),
+            "ms_per_object": float(np.mean([r["ms"] for r in rows])),
             "bands": by_band(err, visib), "objects": by_object(err, np.array([r["obj_id"] for r in rows]))}
 
 
@@ -257,6 +262,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--ablation", action="store_true", help="with --run: also MEA, OPT and refit selections")
     ap.add_argument("--g2l-run", action="append", default=[],
                     help="G2L-Net run(s) to put side by side per visibility band (same split, GT boxes); repeatable")
+    ap.add_argument("--icp", action="store_true",
+                    help="also the band rows of --run and every --g2l-run after depth ICP (posemodels.icp)")
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -293,9 +300,16 @@ def main(argv: list[str] | None = None) -> dict:
             report["accuracy"] = _accuracy(items, ds, params, args.ablation, at_10k)
     else:
         print(f"\n(no {args.data}/{args.split}: curve skipped)")
-    if args.g2l_run and Path(args.data, args.split).is_dir():
-        report["g2l"] = [g2l_bands(r, args.data, args.split) for r in args.g2l_run]
-        _side_by_side(report.get("accuracy", {}).get("S"), report["g2l"])
+    if (args.g2l_run or args.icp) and Path(args.data, args.split).is_dir():
+        from posemodels.icp import ICPParams
+
+        report["g2l"] = [run_bands(r, args.data, args.split) for r in args.g2l_run]
+        others = list(report["g2l"])
+        if args.icp:
+            report["icp"] = [run_bands(r, args.data, args.split, ICPParams())
+                             for r in ([args.run] if args.run else []) + args.g2l_run]
+            others += report["icp"]
+        _side_by_side(report.get("accuracy", {}).get("S"), others)
     if args.run and Path(args.real, "test").is_dir():
         report["real_lmo_frame3"] = _real(args.run, args.real, params)
     if args.json:
@@ -330,8 +344,9 @@ def _accuracy(items, ds, params: VotingParams, ablation: bool, done: tuple | Non
 
 
 def _side_by_side(ppn: dict | None, g2l: list[dict]) -> None:
-    """Print ADD(-S) per visibility band: PointPoseNet (selection S) above each G2L-Net run."""
-    rows = ([("PointPoseNet S", ppn)] if ppn else []) + [(f"G2L {g['run']} (ep {g['epoch']})", g) for g in g2l]
+    """Print ADD(-S) per visibility band: PointPoseNet (selection S) above each :func:`run_bands` row."""
+    rows = ([("PointPoseNet S", ppn)] if ppn else []) + [
+        (f"{g['model']} {g['run']} (ep {g['epoch']}){' + ICP' if g['icp'] else ''}", g) for g in g2l]
     bands = rows[0][1]["bands"]
     print("\nADD(-S) < 0.1 d by visibility band, GT boxes, same split")
     print(f"{'':>44} {'all':>6} " + " ".join(f"{b['band']:>8}" for b in bands))

@@ -102,8 +102,13 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
         torch.set_num_threads(args.threads)
 
+    icp = None
+    if args.icp or args.icp_set:
+        from posemodels.icp import icp_params
+
+        icp = icp_params(_kv(args.icp_set, "--icp-set"))
     est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
-                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib)
+                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp)
     write_results(est, args.out)
     ms = 1000 * sum(e.seconds for e in est) / max(len(est), 1)
     print(json.dumps({"estimates": len(est), "out": str(args.out), "pose_ms_per_object": round(ms, 2)}))
@@ -144,6 +149,10 @@ def register(subparsers) -> None:
     p.add_argument("--boxes", default="gt", choices=("gt", "detector"))
     p.add_argument("--detector", default=None, help="detector run folder (--boxes detector)")
     p.add_argument("--refine", type=int, default=0, help="iterative refinement steps (thesis fig. 4.12)")
+    p.add_argument("--icp", action="store_true",
+                   help="depth ICP after the network (not in the thesis; posemodels.icp, default settings)")
+    p.add_argument("--icp-set", action="append", metavar="KEY=VALUE",
+                   help="ICP setting (implies --icp; e.g. iters=50, radius_end=0.02)")
     p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
     p.add_argument("--device", default="cpu")
     p.add_argument("--threads", type=int, default=None, help="torch threads")

@@ -7,6 +7,9 @@ iterative refinement (thesis fig. 4.12): the model at the estimated pose gives a
 its projected vertices, which is the box of its rendered silhouette) and the new sphere centre (the
 estimated translation's pixel back-projected with its depth); the estimate is repeated ``refine_iters``
 times.
+Optional depth ICP (:mod:`posemodels.icp`, not in the thesis; ``icp=ICPParams()``): after the network (and any
+refinement), trimmed point-to-point ICP of the model to the depth points of the estimate's 2D box (the GT or
+detector box). Its time is part of the estimate's ``seconds``.
 
 The CSV ``time`` is per image (BOP convention): the summed pose-part time of its objects (seconds).
 
@@ -32,6 +35,7 @@ import numpy as np
 import torch
 
 from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
+from posemodels.icp import ICPParams, ModelSurface, icp_refine
 from posemodels.train import load_model, resolve_device
 
 BOX_CHOICES = ("gt", "detector")
@@ -123,6 +127,7 @@ def predict(
     min_visib_fract: float | None = None,
     num_points: int | None = None,
     max_objects: int | None = None,
+    icp: ICPParams | None = None,
 ) -> list[Estimate]:
     """Estimates of a trained model on one split (see the module docstring).
 
@@ -133,11 +138,14 @@ def predict(
         refine_iters: iterations of the fig. 4.12 refinement.
         min_visib_fract: GT boxes: instances with at least this visibility (default: the checkpoint's).
         max_objects: stop after this many estimates (quick looks).
+        icp: depth ICP after the network (:class:`posemodels.icp.ICPParams`); None: off.
     """
     if boxes not in BOX_CHOICES:
         raise ValueError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
     if refine_iters < 0:
         raise ValueError(f"refine_iters={refine_iters}: need >= 0")
+    if icp is not None and not isinstance(icp, ICPParams):
+        raise TypeError(f"icp must be a posemodels.icp.ICPParams or None, got {type(icp).__name__}")
     dev = resolve_device(device)
     model, ck = load_model(run, dev)
     cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt")
@@ -156,6 +164,9 @@ def predict(
         # eq. 5.6: the means the model was trained against (recorded in the weights), not the test instances'
         mean_sizes = model.mean_sizes() if hasattr(model, "mean_sizes") else None
     ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]), mean_sizes=mean_sizes)
+    if icp is not None and cfg.class_by == "category":
+        raise ValueError("icp with a category-level checkpoint: ICP needs the instance's model")
+    polish = _Polisher(ds, icp) if icp is not None else None
     out: list[Estimate] = []
     if boxes == "gt":
         for i, ref in enumerate(ds.refs):
@@ -168,6 +179,9 @@ def predict(
             if refine_iters:
                 R, t, dt, extra = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt,
                                           extra, dev, refine_iters)
+            if polish is not None:
+                box = ds.scenes[ref.scene_id].gt_info[ref.im_id][ref.gt_index].bbox_visib
+                R, t, dt = polish(ref.scene_id, ref.im_id, ds.objects[ref.obj_id], box, R, t, dt)
             out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract,
                                 _category(ds, ref.obj_id, extra), extra.get("size")))
         return out
@@ -195,6 +209,8 @@ def predict(
             R, t, dt, extra = r
             if refine_iters:
                 R, t, dt, extra = _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, refine_iters)
+            if polish is not None:
+                R, t, dt = polish(sid, im_id, obj, det.box, R, t, dt)
             out.append(Estimate(sid, im_id, det.obj_id, float(det.score), R, t, dt,
                                 category=_category(ds, det.obj_id, extra), size=extra.get("size")))
             if max_objects is not None and len(out) >= max_objects:
@@ -255,6 +271,24 @@ def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, iters):
         R, t, d, extra = r
         dt += d
     return R, t, dt, extra
+
+
+class _Polisher:
+    """Depth ICP of estimates (one dense model surface per object, built on first use)."""
+
+    def __init__(self, ds: PosePointDataset, params: ICPParams) -> None:
+        self.ds, self.params = ds, params
+        self.surfaces: dict[int, ModelSurface] = {}
+
+    def __call__(self, sid: int, im_id: int, obj: ObjectModel, box, R, t, dt):
+        if obj.obj_id not in self.surfaces:
+            self.surfaces[obj.obj_id] = ModelSurface.from_mesh(obj.mesh_path, self.params.surface_points, obj.obj_id)
+        sc = self.ds.scenes[sid]
+        depth = sc.depth(im_id)  # reading the file is not the estimate's time (as for the network)
+        t0 = time.perf_counter()
+        pts, _ = crop_box_points(depth, sc.camera[im_id].K, np.asarray(box, np.float64))
+        res = icp_refine(pts, self.surfaces[obj.obj_id], R, t, obj.diameter, self.params)
+        return res.R, res.t, dt + time.perf_counter() - t0
 
 
 def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:

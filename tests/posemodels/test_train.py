@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -84,6 +85,16 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "nope", "--out",
                  str(out)]) == 2
     assert "split 'nope' not found" in capsys.readouterr().err
+    plain, icp_out = tmp_path / "res_plain.csv", tmp_path / "res_icp.csv"
+    for path, extra in ((plain, []), (icp_out, ["--icp-set", "iters=5"])):
+        assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
+                     str(path), "--threads", "1", *extra]) == 0
+    pairs = list(zip(read_bop_results(plain), read_bop_results(icp_out), strict=True))
+    assert all((a.scene_id, a.im_id, a.obj_id) == (b.scene_id, b.im_id, b.obj_id) for a, b in pairs)
+    assert any(not np.allclose(a.t, b.t) for a, b in pairs)  # ICP moved estimates
+    assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
+                 str(tmp_path / "bad.csv"), "--icp-set", "iter=5"]) == 2
+    assert "icp: unknown settings ['iter']" in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
 
 
 def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
