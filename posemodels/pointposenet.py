@@ -15,7 +15,7 @@ module holds the network and calls :mod:`posemodels.voting` at inference:
 
 Inputs are centred on the per-axis median of the crop points (a translation only: directions and displacements do not
 change, and no ground truth is used). Width presets: ``'thesis'`` (PointNet segmentation widths 64-64 | 64-128-1024,
-head 512-256-128) and ``'small'`` for CPU runs.
+head 512-256-128), ``'medium'`` (64-64 | 64-128-512, head 256-128) and ``'small'`` for CPU runs.
 """
 
 from __future__ import annotations
@@ -36,6 +36,8 @@ WIDTHS = {
     # branch: one hidden layer per output head (segmentation, vectors)
     "thesis": {"local": (64, 64), "glob": (64, 128, 1024), "head": (512, 256), "branch": 128, "num_points": 1024},
     "small": {"local": (32, 32), "glob": (64, 256), "head": (128,), "branch": 64, "num_points": 512},
+    # between the two for CPU runs: the thesis' local widths and head depth, a 512-d global feature
+    "medium": {"local": (64, 64), "glob": (64, 128, 512), "head": (256, 128), "branch": 128, "num_points": 512},
 }
 
 
@@ -45,7 +47,8 @@ class PointPoseNetConfig:
 
     Attributes:
         num_classes: one-hot size C. keypoints: scheme of the data (``bbx8``, ``fps4``, ``fps8``, ``fps12``).
-        width: ``'thesis'`` or ``'small'``. target: ``'unit'`` (eq. 3.1) or ``'displacement'`` (Table 3.2).
+        width: ``'thesis'``, ``'medium'`` or ``'small'``.
+        target: ``'unit'`` (eq. 3.1) or ``'displacement'`` (Table 3.2).
         vector_weight: weight of eq. 3.4 against the segmentation cross-entropy.
         voting: :class:`posemodels.voting.VotingParams` fields (hypotheses, thresholds, selection).
         field_resolution: voxels along the longest side of each model's distance field.
