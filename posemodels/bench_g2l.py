@@ -42,7 +42,7 @@ def _errors(estimates, ds, eval_models) -> list[dict]:
         f = E.adi if m.symmetric else E.add
         err = f(e.R, e.t, gt.R, gt.t, m.pts)
         rows.append({"scene_id": e.scene_id, "im_id": e.im_id, "obj_id": e.obj_id, "visib_fract": e.visib_fract,
-                     "err_mm": 1000 * err, "correct": bool(err < 0.1 * m.diameter), "ms": 1000 * e.seconds})
+                     "err_mm": 1000 * err, "correct": bool(err < 0.1 * m.diameter), "ms": 1000 * e.time})
     return rows
 
 

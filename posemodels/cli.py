@@ -110,7 +110,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
                   detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp)
     write_results(est, args.out)
-    ms = 1000 * sum(e.seconds for e in est) / max(len(est), 1)
+    ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
     print(json.dumps({"estimates": len(est), "out": str(args.out), "pose_ms_per_object": round(ms, 2)}))
     return 0
 

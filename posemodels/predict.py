@@ -9,7 +9,7 @@ estimated translation's pixel back-projected with its depth); the estimate is re
 times.
 Optional depth ICP (:mod:`posemodels.icp`, not in the thesis; ``icp=ICPParams()``): after the network (and any
 refinement), trimmed point-to-point ICP of the model to the depth points of the estimate's 2D box (the GT or
-detector box). Its time is part of the estimate's ``seconds``.
+detector box). Its time is part of the estimate's ``time``.
 
 The CSV ``time`` is per image (BOP convention): the summed pose-part time of its objects (seconds).
 
@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from eval.results import PoseEstimate
 from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
 from posemodels.icp import ICPParams, ModelSurface, icp_refine
 from posemodels.train import load_model, resolve_device
@@ -43,16 +44,13 @@ CATEGORY_MAX_PER_CLASS = 10  # category detector: instances of one category per 
 
 
 @dataclass(frozen=True)
-class Estimate:
-    """One estimate with its provenance: R (3, 3), t (3,) metres, pose-part seconds, GT index or -1."""
+class Estimate(PoseEstimate):
+    """An :class:`eval.results.PoseEstimate` (R (3, 3), t (3,) metres) with its provenance: GT index or -1,
+    visibility, and for category-level models the category and size.
 
-    scene_id: int
-    im_id: int
-    obj_id: int
-    score: float
-    R: np.ndarray
-    t: np.ndarray
-    seconds: float
+    ``time`` is this estimate's own pose-part seconds; :func:`write_results` writes BOP's per-image sums.
+    """
+
     gt_index: int = -1
     visib_fract: float = -1.0
     category: str | None = None
@@ -294,7 +292,7 @@ class _Polisher:
 def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
     """Write estimates: the category-level JSON (:func:`eval.results.write_category_results`) when they carry a
     ``size`` (FS-Net), else a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image)."""
-    from eval.results import CategoryEstimate, PoseEstimate, write_bop_results, write_category_results
+    from eval.results import CategoryEstimate, write_bop_results, write_category_results
 
     if any(e.size is not None for e in estimates):
         if missing := [e for e in estimates if e.size is None or e.category is None]:
@@ -306,7 +304,7 @@ def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
 
     per_image: dict[tuple[int, int], float] = {}
     for e in estimates:
-        per_image[(e.scene_id, e.im_id)] = per_image.get((e.scene_id, e.im_id), 0.0) + e.seconds
+        per_image[(e.scene_id, e.im_id)] = per_image.get((e.scene_id, e.im_id), 0.0) + e.time
     write_bop_results(
         path,
         [PoseEstimate(e.scene_id, e.im_id, e.obj_id, e.score, e.R, e.t, per_image[(e.scene_id, e.im_id)])

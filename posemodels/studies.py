@@ -144,8 +144,7 @@ def predict_runs(
     log: Callable[[str], None] = _log,
 ) -> tuple[dict, list[str]]:
     """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``."""
-    from eval.results import PoseEstimate, write_bop_results
-    from posemodels.predict import predict
+    from posemodels.predict import predict, write_results
 
     preds: dict[str, dict[str, list]] = {}
     notes: list[str] = []
@@ -156,12 +155,11 @@ def predict_runs(
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
             est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector)
-            pe = [PoseEstimate(e.scene_id, e.im_id, e.obj_id, float(e.score), e.R, e.t, float(e.seconds)) for e in est]
-            per_root[str(root)] = pe
+            per_root[str(root)] = est  # predict.Estimate is an eval.results.PoseEstimate
             csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
-            write_bop_results(csv, pe)
-            ms = 1000 * sum(e.seconds for e in est) / max(len(est), 1)
+            write_results(est, csv)
+            ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
             log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
                 f"({ms:.0f} ms/object pose time)")
         preds[label] = per_root

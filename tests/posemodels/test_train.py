@@ -107,3 +107,19 @@ def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  
     assert load_checkpoint(run)["data_config"]["num_points"] == 32
     assert main([*args[:5], str(tmp_path / "bad"), "--set", "widht=small"]) == 2
     assert "unknown config keys ['widht']" in capsys.readouterr().err
+
+
+def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, smoke_root, tmp_path):  # noqa: F811
+    from eval.results import PoseEstimate
+    from posemodels.predict import Estimate, predict, write_results
+
+    est = predict(trained.run_dir, smoke_root, "train", min_visib_fract=0.0)
+    assert est and all(isinstance(e, Estimate) and isinstance(e, PoseEstimate) for e in est)
+    assert all(e.gt_index >= 0 and 0 <= e.visib_fract <= 1 for e in est)
+    write_results(est, tmp_path / "r.csv")
+    per_image = {}
+    for e in est:
+        per_image[(e.scene_id, e.im_id)] = per_image.get((e.scene_id, e.im_id), 0.0) + e.time
+    rows = read_bop_results(tmp_path / "r.csv")
+    assert len(rows) == len(est)
+    assert all(abs(r.time - per_image[(r.scene_id, r.im_id)]) < 1e-5 for r in rows)
