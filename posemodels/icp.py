@@ -18,7 +18,7 @@ ground truth.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -27,6 +27,7 @@ from scipy.spatial import cKDTree
 
 from posemodels.kabsch import kabsch
 from synth.geometry import axis_angle_to_matrix
+from synth.sensors import param_choice, param_range, params_from_dict, validate_dataclass
 
 METHODS = ("point_to_plane", "point_to_point")
 
@@ -36,7 +37,7 @@ class ICPParams:
     """Settings of :func:`icp_refine`.
 
     Attributes:
-        iters: ICP iterations (each one nearest-neighbour query and one Kabsch fit).
+        iters: ICP iterations (each one nearest-neighbour query and one pose update).
         radius_start, radius_end: inlier radius at the first and the last iteration, x object diameter.
         min_radius_m: floor of the radius, metres (depth noise of the sensor).
         max_points: observed points used at most (evenly spaced in the crop's row-major order: deterministic).
@@ -47,33 +48,20 @@ class ICPParams:
         method: ``'point_to_plane'`` or ``'point_to_point'``.
     """
 
-    iters: int = 20
-    radius_start: float = 0.2
-    radius_end: float = 0.03
-    min_radius_m: float = 0.004
-    max_points: int = 2000
-    min_inliers: int = 30
-    surface_points: int = 32768
-    method: str = "point_to_plane"
+    iters: int = field(default=20, metadata=param_range(1))
+    radius_start: float = field(default=0.2, metadata=param_range(0, open_lo=True))
+    radius_end: float = field(default=0.03, metadata=param_range(0, open_lo=True))
+    min_radius_m: float = field(default=0.004, metadata=param_range(0))
+    max_points: int = field(default=2000, metadata=param_range(3))
+    min_inliers: int = field(default=30, metadata=param_range(3))
+    surface_points: int = field(default=32768, metadata=param_range(8))
+    method: str = field(default="point_to_plane", metadata=param_choice(*METHODS))
 
     def __post_init__(self) -> None:
-        if self.method not in METHODS:
-            raise ValueError(f"icp: method={self.method!r} not allowed; need one of {METHODS}")
-        checks = {
-            "iters": isinstance(self.iters, int) and self.iters >= 1,
-            "radius_start": self.radius_start > 0,
-            "radius_end": 0 < self.radius_end <= self.radius_start,
-            "min_radius_m": self.min_radius_m >= 0,
-            "max_points": isinstance(self.max_points, int) and self.max_points >= 3,
-            "min_inliers": isinstance(self.min_inliers, int) and self.min_inliers >= 3,
-            "surface_points": isinstance(self.surface_points, int) and self.surface_points >= 8,
-        }
-        rules = {"iters": "an integer >= 1", "radius_start": "> 0", "radius_end": "in (0, radius_start]",
-                 "min_radius_m": ">= 0", "max_points": "an integer >= 3", "min_inliers": "an integer >= 3",
-                 "surface_points": "an integer >= 8"}
-        for key, ok in checks.items():
-            if not ok:
-                raise ValueError(f"icp: {key}={getattr(self, key)!r} not allowed; need {rules[key]}")
+        validate_dataclass(self, "icp")  # the project's parameter checks (synth.sensors)
+        if self.radius_end > self.radius_start:
+            raise ValueError(f"icp.radius_end = {self.radius_end!r} is not allowed; allowed: at most "
+                             f"radius_start ({self.radius_start!r})")
 
     def radii(self, diameter: float) -> np.ndarray:
         """Inlier radius (metres) of each iteration."""
@@ -84,11 +72,7 @@ class ICPParams:
 
 def icp_params(settings: dict | None = None) -> ICPParams:
     """:class:`ICPParams` from a mapping (e.g. ``--icp-set`` pairs); unknown keys are refused by name."""
-    settings = dict(settings or {})
-    known = set(ICPParams.__dataclass_fields__)
-    if unknown := sorted(set(settings) - known):
-        raise ValueError(f"icp: unknown settings {unknown}; allowed: {sorted(known)}")
-    return ICPParams(**settings)
+    return params_from_dict(ICPParams, settings, "icp")
 
 
 class ModelSurface:

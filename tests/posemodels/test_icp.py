@@ -80,12 +80,14 @@ def test_icp_is_deterministic_and_keeps_the_pose_without_enough_points(surface):
 
 def test_icp_settings_and_inputs_are_checked(surface):
     assert icp_params({"iters": 5}).iters == 5
-    with pytest.raises(ValueError, match=r"unknown settings \['iter'\]"):
+    with pytest.raises(ValueError, match="unknown icp parameter 'iter'"):
         icp_params({"iter": 5})
-    with pytest.raises(ValueError, match="radius_end=0.5 not allowed"):
+    with pytest.raises(ValueError, match=r"icp.radius_end = 0.5 is not allowed; allowed: at most radius_start"):
         ICPParams(radius_end=0.5)
-    with pytest.raises(ValueError, match="iters=0 not allowed"):
+    with pytest.raises(ValueError, match="icp.iters = 0 is out of range"):
         ICPParams(iters=0)
+    with pytest.raises(ValueError, match="icp.iters = 2.5 is not allowed"):
+        icp_params({"iters": 2.5})
     radii = ICPParams(iters=3, radius_start=0.2, radius_end=0.05, min_radius_m=0.01).radii(0.1)
     assert np.allclose(radii, [0.02, 0.01, 0.01])
     with pytest.raises(ValueError, match=r"points must have shape \(n, 3\)"):
@@ -98,7 +100,7 @@ def test_icp_settings_and_inputs_are_checked(surface):
         ModelSurface(np.zeros((2, 3)))
     with pytest.raises(ValueError, match="needs surface normals"):
         icp_refine(np.zeros((10, 3)), ModelSurface(surface.points), np.eye(3), T_GT, DIAMETER)
-    with pytest.raises(ValueError, match="method='icp' not allowed"):
+    with pytest.raises(ValueError, match="icp.method = 'icp' is not allowed"):
         ICPParams(method="icp")
 
 

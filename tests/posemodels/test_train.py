@@ -94,7 +94,7 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert any(not np.allclose(a.t, b.t) for a, b in pairs)  # ICP moved estimates
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
                  str(tmp_path / "bad.csv"), "--icp-set", "iter=5"]) == 2
-    assert "icp: unknown settings ['iter']" in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
+    assert "unknown icp parameter 'iter'" in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
 
 
 def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
