@@ -48,11 +48,11 @@ class ICPParams:
         method: ``'point_to_plane'`` or ``'point_to_point'``.
     """
 
-    iters: int = field(default=20, metadata=param_range(1))
+    iters: int = field(default=15, metadata=param_range(1))
     radius_start: float = field(default=0.2, metadata=param_range(0, open_lo=True))
     radius_end: float = field(default=0.03, metadata=param_range(0, open_lo=True))
     min_radius_m: float = field(default=0.004, metadata=param_range(0))
-    max_points: int = field(default=2000, metadata=param_range(3))
+    max_points: int = field(default=1000, metadata=param_range(3))
     min_inliers: int = field(default=30, metadata=param_range(3))
     surface_points: int = field(default=32768, metadata=param_range(8))
     method: str = field(default="point_to_plane", metadata=param_choice(*METHODS))
