@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 
 from posemodels.kabsch import kabsch
 from synth.geometry import axis_angle_to_matrix
-from synth.sensors import param_choice, param_range, params_from_dict, validate_dataclass
+from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
 
 METHODS = ("point_to_plane", "point_to_point")
 
@@ -58,7 +58,7 @@ class ICPParams:
     method: str = field(default="point_to_plane", metadata=param_choice(*METHODS))
 
     def __post_init__(self) -> None:
-        validate_dataclass(self, "icp")  # the project's parameter checks (synth.sensors)
+        validate_dataclass(self, "icp")  # the project's parameter checks (synth.params)
         if self.radius_end > self.radius_start:
             raise ValueError(f"icp.radius_end = {self.radius_end!r} is not allowed; allowed: at most "
                              f"radius_start ({self.radius_start!r})")

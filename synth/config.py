@@ -469,8 +469,8 @@ def _validate_plugins(cfg: SceneConfig) -> None:
 
     try:
         PhysicsParams.from_dict(dict(cfg.physics))
-    except ValueError as e:
-        raise ConfigError(f"physics: {e}") from None
+    except ValueError as e:  # synth.params' messages name the section ("physics.<key> = ...")
+        raise ConfigError(str(e)) from None
     try:
         from synth import lighting
     except ImportError:  # pragma: no cover - module lands separately

@@ -21,13 +21,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
 from synth.geometry import axis_angle_to_matrix, matrix_to_quaternion_wxyz, random_rotation
+from synth.params import param_choice, param_pair, param_range, params_from_dict, validate_dataclass
 
 # ---------------------------------------------------------------- constants
 
@@ -35,7 +36,6 @@ REASON_FELL = "fell_below_workspace"  # centre of mass dropped below z = -remova
 REASON_OUTSIDE = "outside_workspace"  # at the end, centre of mass outside the table/bin footprint
 
 BLOWUP_MSG = "MuJoCo simulation blew up"  # prefix of every PhysicsBlowUpError message
-PARAM_RANGE_MSG = "{cls}.{name}={value!r} is out of range; allowed: {allowed}"
 
 TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
 PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
@@ -71,39 +71,6 @@ class PhysicsBlowUpError(RuntimeError):
 
 
 # ---------------------------------------------------------------- configuration
-
-
-def _range_error(cls: str, name: str, value: object, allowed: str) -> ValueError:
-    return ValueError(PARAM_RANGE_MSG.format(cls=cls, name=name, value=value, allowed=allowed))
-
-
-def _check_range(cls: str, name: str, value: float, lo: float, hi: float, lo_open: bool, hi_open: bool) -> None:
-    ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
-    ok = ok and math.isfinite(value)
-    ok = ok and (value > lo if lo_open else value >= lo) and (value < hi if hi_open else value <= hi)
-    if not ok:
-        allowed = f"{'(' if lo_open else '['}{lo}, {hi}{')' if hi_open else ']'}"
-        raise _range_error(cls, name, value, allowed)
-
-
-def _check_band(cls: str, name: str, value: object, hi: float) -> tuple[float, float]:
-    """``value`` as a float pair ``(low, high)`` with ``0 <= low <= high <= hi``, else the range error."""
-    allowed = f"(low, high) with 0 <= low <= high <= {hi}"
-    try:
-        lo_v, hi_v = (float(x) for x in value)
-    except (TypeError, ValueError):
-        raise _range_error(cls, name, value, allowed) from None
-    if not (math.isfinite(lo_v) and math.isfinite(hi_v) and 0.0 <= lo_v <= hi_v <= hi):
-        raise _range_error(cls, name, value, allowed)
-    return lo_v, hi_v
-
-
-def _from_mapping(cls, d: Mapping[str, object]):
-    names = {f.name for f in fields(cls)}
-    unknown = sorted(set(d) - names)
-    if unknown:
-        raise ValueError(f"unknown {cls.__name__} key(s) {unknown}; allowed: {sorted(names)}")
-    return cls(**dict(d))
 
 
 @dataclass(frozen=True)
@@ -155,49 +122,33 @@ class PhysicsParams:
         (ignored for ``'random'``).
     """
 
-    timestep: float = 0.002
-    max_time_s: float = 4.0
-    lin_vel_tol: float = 0.005
-    ang_vel_tol: float = 0.05
-    hold_time_s: float = 0.2
-    friction: float = 0.8
-    torsional_friction: float = 0.005
-    rolling_friction: float = 0.0003
-    density_kg_m3: float = 500.0
-    drop_height_m: tuple[float, float] = (0.05, 0.4)
-    drop_xy_fraction: float = 0.8
-    removal_margin_m: float = 0.05
-    check_every_steps: int = 5
-    blowup_speed_m_s: float = 100.0
-    placement: str = "random"
-    upright_tilt_deg: tuple[float, float] = (0.0, 3.0)
+    timestep: float = field(default=0.002, metadata=param_range(0.0, 0.01, open_lo=True))
+    max_time_s: float = field(default=4.0, metadata=param_range(0.0, 600.0, open_lo=True))
+    lin_vel_tol: float = field(default=0.005, metadata=param_range(0.0, 10.0, open_lo=True))
+    ang_vel_tol: float = field(default=0.05, metadata=param_range(0.0, 100.0, open_lo=True))
+    hold_time_s: float = field(default=0.2, metadata=param_range(0.0))  # and < max_time_s (__post_init__)
+    friction: float = field(default=0.8, metadata=param_range(0.0, 5.0))
+    torsional_friction: float = field(default=0.005, metadata=param_range(0.0, 1.0))
+    rolling_friction: float = field(default=0.0003, metadata=param_range(0.0, 1.0))
+    density_kg_m3: float = field(default=500.0, metadata=param_range(0.0, 1e5, open_lo=True))
+    drop_height_m: tuple[float, float] = field(default=(0.05, 0.4), metadata=param_pair(0.0, 10.0, ordered=True))
+    drop_xy_fraction: float = field(default=0.8, metadata=param_range(0.0, 1.0))
+    removal_margin_m: float = field(default=0.05, metadata=param_range(0.0, 10.0, open_lo=True))
+    check_every_steps: int = field(default=5, metadata=param_range(1, 1000))
+    blowup_speed_m_s: float = field(default=100.0, metadata=param_range(0.0, 1e4, open_lo=True))
+    placement: str = field(default="random", metadata=param_choice(*PLACEMENTS))
+    upright_tilt_deg: tuple[float, float] = field(default=(0.0, 3.0), metadata=param_pair(0.0, 90.0, ordered=True))
 
     def __post_init__(self) -> None:
-        c = type(self).__name__
-        _check_range(c, "timestep", self.timestep, 0.0, 0.01, True, False)
-        _check_range(c, "max_time_s", self.max_time_s, 0.0, 600.0, True, False)
-        _check_range(c, "lin_vel_tol", self.lin_vel_tol, 0.0, 10.0, True, False)
-        _check_range(c, "ang_vel_tol", self.ang_vel_tol, 0.0, 100.0, True, False)
-        _check_range(c, "hold_time_s", self.hold_time_s, 0.0, self.max_time_s, False, True)
-        _check_range(c, "friction", self.friction, 0.0, 5.0, False, False)
-        _check_range(c, "torsional_friction", self.torsional_friction, 0.0, 1.0, False, False)
-        _check_range(c, "rolling_friction", self.rolling_friction, 0.0, 1.0, False, False)
-        _check_range(c, "density_kg_m3", self.density_kg_m3, 0.0, 1e5, True, False)
-        _check_range(c, "drop_xy_fraction", self.drop_xy_fraction, 0.0, 1.0, False, False)
-        _check_range(c, "removal_margin_m", self.removal_margin_m, 0.0, 10.0, True, False)
-        _check_range(c, "blowup_speed_m_s", self.blowup_speed_m_s, 0.0, 1e4, True, False)
-        n = self.check_every_steps
-        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or not 1 <= n <= 1000:
-            raise _range_error(c, "check_every_steps", n, "integer in [1, 1000]")
-        object.__setattr__(self, "drop_height_m", _check_band(c, "drop_height_m", self.drop_height_m, 10))
-        if not isinstance(self.placement, str) or self.placement not in PLACEMENTS:
-            raise _range_error(c, "placement", self.placement, " or ".join(repr(p) for p in PLACEMENTS))
-        object.__setattr__(self, "upright_tilt_deg", _check_band(c, "upright_tilt_deg", self.upright_tilt_deg, 90))
+        validate_dataclass(self, "physics")
+        if self.hold_time_s >= self.max_time_s:
+            raise ValueError(f"physics.hold_time_s = {self.hold_time_s!r} is out of range; allowed: a number in "
+                             f"[0.0, max_time_s) (max_time_s = {self.max_time_s!r})")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
         """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
-        return _from_mapping(cls, d)
+        return params_from_dict(cls, d, "physics")
 
 
 @dataclass(frozen=True)
@@ -217,29 +168,18 @@ class Workspace:
         bin wall thickness, metres, in (0, 1] (ignored for 'table').
     """
 
-    kind: str = "table"
-    half_extent_xy: tuple[float, float] = (0.3, 0.3)
-    wall_height: float = 0.15
-    wall_thickness: float = 0.01
+    kind: str = field(default="table", metadata=param_choice("table", "bin"))
+    half_extent_xy: tuple[float, float] = field(default=(0.3, 0.3), metadata=param_pair(0.0, 100.0, open_lo=True))
+    wall_height: float = field(default=0.15, metadata=param_range(0.0, 10.0, open_lo=True))
+    wall_thickness: float = field(default=0.01, metadata=param_range(0.0, 1.0, open_lo=True))
 
     def __post_init__(self) -> None:
-        c = type(self).__name__
-        if self.kind not in ("table", "bin"):
-            raise _range_error(c, "kind", self.kind, "'table' or 'bin'")
-        try:
-            hx, hy = (float(x) for x in self.half_extent_xy)
-        except (TypeError, ValueError):
-            raise _range_error(c, "half_extent_xy", self.half_extent_xy, "(hx, hy), each in (0, 100]") from None
-        if not all(math.isfinite(v) and 0.0 < v <= 100.0 for v in (hx, hy)):
-            raise _range_error(c, "half_extent_xy", self.half_extent_xy, "(hx, hy), each in (0, 100]")
-        object.__setattr__(self, "half_extent_xy", (hx, hy))
-        _check_range(c, "wall_height", self.wall_height, 0.0, 10.0, True, False)
-        _check_range(c, "wall_thickness", self.wall_thickness, 0.0, 1.0, True, False)
+        validate_dataclass(self, "workspace")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> Workspace:
         """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
-        return _from_mapping(cls, d)
+        return params_from_dict(cls, d, "workspace")
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,7 @@ import cv2
 import numpy as np
 
 from synth.lighting import MAX_KELVIN, MIN_KELVIN, kelvin_to_linear_rgb
-from synth.sensors import check_param, param_range, params_from_dict, validate_dataclass
+from synth.params import check_param, param_range, params_from_dict, validate_dataclass
 
 
 def _decode(x: np.ndarray) -> np.ndarray:

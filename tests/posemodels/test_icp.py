@@ -48,7 +48,8 @@ def test_icp_recovers_a_perturbed_pose_from_a_partial_view(surface):
     res = icp_refine(obs, surface, R0, t0, DIAMETER)
     assert before > 15.0
     assert _add_mm(res.R, res.t, surface) < 0.6  # the rest is the pairing with samples, not the exact surface
-    assert res.iterations == ICPParams().iters and res.inliers == min(len(obs), ICPParams().max_points) and res.rmse < 0.001
+    assert res.iterations == ICPParams().iters and res.rmse < 0.001
+    assert res.inliers == min(len(obs), ICPParams().max_points)
     assert np.allclose(res.R @ res.R.T, np.eye(3), atol=1e-9) and np.linalg.det(res.R) > 0
     p2p = icp_refine(obs, surface, R0, t0, DIAMETER, ICPParams(method="point_to_point", iters=60))
     assert _add_mm(p2p.R, p2p.t, surface) < 0.25 * before  # slower on flat faces, but on its way

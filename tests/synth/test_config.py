@@ -50,16 +50,17 @@ def test_presets_hold_the_real_values():
          "principal point (100.0, 1.0) lies outside the 8x8 image"),
         ({"frames_per_scene": 0}, "frames_per_scene: value 0 is out of range; allowed: >= 1"),
         ({"physics": {"max_time_s": math.inf}}, "physics.max_time_s: value inf is not finite"),
-        ({"physics": {"timestep": 0.5}}, "physics: "),
+        ({"physics": {"timestep": 0.5}}, "physics.timestep = 0.5 is out of range; allowed: a number in (0.0, 0.01]"),
         (
             {"physics": {"placement": "lying"}},
-            "physics: PhysicsParams.placement='lying' is out of range; allowed: 'random' or 'upright'",
+            "physics.placement = 'lying' is not allowed; allowed: one of ['random', 'upright']",
         ),
         (
             {"physics": {"upright_tilt_deg": [10, 5]}},
-            "physics: PhysicsParams.upright_tilt_deg=(10, 5) is out of range; "
-            "allowed: (low, high) with 0 <= low <= high",
+            "physics.upright_tilt_deg = (10, 5) has low > high; allowed: (low, high), low <= high, "
+            "each a number in [0.0, 90.0]",
         ),
+        ({"physics": {"frction": 0.5}}, "unknown physics parameter 'frction'"),
         ({"workspace": {"kind": "shelf"}}, "workspace.kind: unknown value 'shelf'; allowed: ['table', 'bin']"),
         ({"objects": {"targets": 0}}, "zero objects per scene"),
         ({"seed": 1.5}, "seed: expected an integer, got 1.5"),

@@ -388,6 +388,9 @@ def test_injected_bad_state_is_detected_not_reset(value, reason, tmp_path, monke
 # ---------------------------------------------------------------- validation
 
 
+REJECTED = "is out of range|is not allowed|is not a number|is not a pair|has low > high"  # synth.params' words
+
+
 @pytest.mark.parametrize(
     ("name", "value"),
     [
@@ -416,7 +419,7 @@ def test_injected_bad_state_is_detected_not_reset(value, reason, tmp_path, monke
     ],
 )
 def test_param_errors_name_field_value_and_range(name, value):
-    with pytest.raises(ValueError, match=rf"^PhysicsParams\.{name}=.* is out of range; allowed: "):
+    with pytest.raises(ValueError, match=rf"^physics\.{name} = .* ({REJECTED}); allowed: "):
         PhysicsParams(**{name: value})
 
 
@@ -425,14 +428,14 @@ def test_param_errors_name_field_value_and_range(name, value):
     [("kind", "floor"), ("half_extent_xy", (0.0, 0.3)), ("half_extent_xy", (0.3,)), ("wall_height", 0.0)],
 )
 def test_workspace_errors_name_field(name, value):
-    with pytest.raises(ValueError, match=rf"^Workspace\.{name}=.* is out of range; allowed: "):
+    with pytest.raises(ValueError, match=rf"^workspace\.{name} = .* ({REJECTED}); allowed: "):
         Workspace(**{name: value})
 
 
 def test_from_dict_rejects_unknown_keys_and_converts_lists():
     p = PhysicsParams.from_dict({"drop_height_m": [0.1, 0.2], "friction": 0.5})
     assert p.drop_height_m == (0.1, 0.2) and p.friction == 0.5
-    with pytest.raises(ValueError, match=r"unknown PhysicsParams key\(s\) \['frction'\]"):
+    with pytest.raises(ValueError, match=r"unknown physics parameter 'frction'; allowed: \["):
         PhysicsParams.from_dict({"frction": 0.5})
     assert Workspace.from_dict({"kind": "bin", "half_extent_xy": [0.1, 0.2]}).half_extent_xy == (0.1, 0.2)
 
