@@ -142,19 +142,25 @@ def predict_runs(
     device: str = "cpu",
     detector: str | None = None,
     log: Callable[[str], None] = _log,
+    icp: bool = False,
 ) -> tuple[dict, list[str]]:
-    """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``."""
+    """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``.
+
+    ``icp``: every run twice, as it is and with depth ICP after the network (label ``<run>+icp``).
+    """
+    from posemodels.icp import ICPParams
     from posemodels.predict import predict, write_results
 
     preds: dict[str, dict[str, list]] = {}
     notes: list[str] = []
     taken: set[str] = set()
-    for run in runs:
-        label = run_label(run, taken)
+    jobs = [(run, None) for run in runs] + ([(run, ICPParams()) for run in runs] if icp else [])
+    for run, icp_params in jobs:
+        label = run_label(run, taken) if icp_params is None else run_label(f"{run_label(run, set())}+icp", taken)
         per_root: dict[str, list] = {}
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
-            est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector)
+            est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector, icp=icp_params)
             per_root[str(root)] = est  # predict.Estimate is an eval.results.PoseEstimate
             csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
@@ -163,7 +169,8 @@ def predict_runs(
             log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
                 f"({ms:.0f} ms/object pose time)")
         preds[label] = per_root
-        notes.append(f"model {label}: run {run}, {boxes} 2D boxes")
+        notes.append(f"model {label}: run {run}, {boxes} 2D boxes"
+                     + (" + depth ICP (posemodels.icp, not part of the thesis pipeline)" if icp_params else ""))
     return preds, notes
 
 
@@ -269,7 +276,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     reference = check_reference(args.reference, conds)  # before minutes of prediction, not after
     roots = sorted({Path(c.root) for c in conds}, key=lambda r: min(c.index for c in conds if Path(c.root) == r))
     preds, pnotes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
-                                 detector=args.detector)
+                                 detector=args.detector, icp=args.icp)
     paths = run_study(args.study, conds, preds, out, reference=reference, metric=args.metric,
                       max_drop=args.max_drop, control=not args.no_control, n_boot=args.n_boot, seed=args.seed,
                       notes=notes + pnotes)
@@ -309,7 +316,7 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     if n_real == 0:
         raise ValueError(f"{real / args.split}: no frame has a depth image; nothing to compare")
     preds, notes = predict_runs(args.model, [synth_root, real], args.split, out, boxes=args.boxes,
-                                device=args.device, detector=args.detector)
+                                device=args.device, detector=args.detector, icp=args.icp)
     table = score_study(conds, preds)
     res = analyse_unpaired(table, "domain", reference="synthetic", metric=args.metric, max_drop=args.max_drop,
                            n_boot=args.n_boot, seed=args.seed)
@@ -446,6 +453,8 @@ def register(subparsers) -> None:
     s.add_argument("--no-control", action="store_true", help="intrinsics: leave out the positive control")
     s.add_argument("--boxes", default="gt", choices=("gt", "detector"))
     s.add_argument("--detector", default=None, help="detector run (--boxes detector)")
+    s.add_argument("--icp", action="store_true",
+                   help="also every model with depth ICP after the network (label RUN+icp; posemodels.icp)")
     s.add_argument("--device", default="cpu")
     s.add_argument("--workers", type=int, default=1, help="generator processes")
     s.add_argument("--n-boot", type=int, default=2000)

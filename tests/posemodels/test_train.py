@@ -123,3 +123,15 @@ def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, s
     rows = read_bop_results(tmp_path / "r.csv")
     assert len(rows) == len(est)
     assert all(abs(r.time - per_image[(r.scene_id, r.im_id)]) < 1e-5 for r in rows)
+
+
+def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_root, tmp_path):  # noqa: F811
+    from posemodels.studies import predict_runs
+
+    preds, notes = predict_runs([trained.run_dir], [smoke_root], "train", tmp_path, icp=True, log=lambda s: None)
+    name = trained.run_dir.name
+    assert sorted(preds) == sorted([name, f"{name}+icp"])
+    plain, refined = preds[name][str(smoke_root)], preds[f"{name}+icp"][str(smoke_root)]
+    assert len(plain) == len(refined) > 0
+    assert any(not np.allclose(a.t, b.t) for a, b in zip(plain, refined, strict=True))
+    assert (tmp_path / "predictions" / f"{name}+icp").is_dir() and any("depth ICP" in n for n in notes)
