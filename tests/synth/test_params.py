@@ -1,0 +1,63 @@
+"""synth.params: the one owner of settings checks (ranges, choices, pairs, unknown keys)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from synth.params import param_choice, param_pair, param_range, params_from_dict, validate_dataclass
+
+
+@dataclass(frozen=True)
+class Demo:
+    n: int = field(default=3, metadata=param_range(1, 10))
+    x: float = field(default=0.5, metadata=param_range(0.0, 1.0, open_lo=True))
+    mode: str = field(default="a", metadata=param_choice("a", "b"))
+    flag: bool = False
+    band: tuple[float, float] = field(default=(0.1, 0.2), metadata=param_pair(0.0, 1.0, ordered=True))
+    size: tuple[float, float] = field(default=(0.3, 0.3), metadata=param_pair(0.0, 5.0, open_lo=True))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, "demo")
+
+
+def test_values_are_converted_to_the_field_types():
+    d = params_from_dict(Demo, {"n": 4.0, "x": 1, "band": [0, 1], "size": (2, 1)}, "demo")
+    assert d.n == 4 and isinstance(d.n, int) and d.x == 1.0 and isinstance(d.x, float)
+    assert d.band == (0.0, 1.0) and all(isinstance(v, float) for v in d.band) and d.size == (2.0, 1.0)
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("n", 0, "demo.n = 0 is out of range; allowed: an integer in [1, 10]"),
+        ("n", 2.5, "demo.n = 2.5 is not allowed; allowed: an integer in [1, 10]"),
+        ("x", 0.0, "demo.x = 0.0 is out of range; allowed: a number in (0.0, 1.0]"),
+        ("x", "big", "demo.x = 'big' is not a number"),
+        ("x", True, "demo.x = True is not a number"),
+        ("mode", "c", "demo.mode = 'c' is not allowed; allowed: one of ['a', 'b']"),
+        ("flag", 1, "demo.flag = 1 is not allowed; allowed: true or false"),
+        ("band", (0.5, 0.2), "demo.band = (0.5, 0.2) has low > high; allowed: (low, high), low <= high, each a "
+                             "number in [0.0, 1.0]"),
+        ("band", (0.5, 2.0), "demo.band = (0.5, 2.0) is out of range"),
+        ("band", 0.3, "demo.band = 0.3 is not a pair"),
+        ("band", "ab", "demo.band = 'ab' is not a pair"),
+        ("band", (0.1, 0.2, 0.3), "demo.band = (0.1, 0.2, 0.3) is not a pair"),
+        ("size", (0.0, 1.0), "demo.size = (0.0, 1.0) is out of range; allowed: two values, each a number in "
+                             "(0.0, 5.0]"),
+        ("size", (float("nan"), 1.0), "demo.size = (nan, 1.0) is out of range"),
+    ],
+)
+def test_errors_name_section_key_value_and_what_is_allowed(key, value, message):
+    with pytest.raises(ValueError) as e:
+        Demo(**{key: value})
+    assert message in str(e.value)
+
+
+def test_unknown_keys_and_non_mappings_are_refused():
+    with pytest.raises(ValueError, match=r"unknown demo parameter 'nn'; allowed: \['n', 'x'"):
+        params_from_dict(Demo, {"nn": 1}, "demo")
+    with pytest.raises(ValueError, match="demo parameters must be a mapping"):
+        params_from_dict(Demo, [1, 2], "demo")
+    assert params_from_dict(Demo, None, "demo") == Demo()
