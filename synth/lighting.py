@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from synth.params import params_from_dict
 from synth.scene import Light, Lighting
 
 LIGHT_KINDS = ("point", "spot", "directional")
@@ -186,14 +187,7 @@ class LightingConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> LightingConfig:
         """Build from a plain mapping; unknown keys raise ValueError listing the allowed ones."""
-        data = {} if data is None else data
-        if not isinstance(data, Mapping):
-            raise ValueError(f"the lighting section must be a mapping, got {data!r}")
-        names = [f.name for f in dataclasses.fields(cls)]
-        for k in data:
-            if k not in names:
-                raise ValueError(f"unknown lighting key {k!r}; allowed: {names}")
-        return cls(**dict(data))
+        return params_from_dict(cls, data, "lighting")
 
     def describe(self) -> dict[str, Any]:
         """All config values as plain JSON-ready data (tuples as lists)."""
