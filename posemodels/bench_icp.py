@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from posemodels.icp import ModelSurface, icp_params, icp_refine
+from posemodels.icp import icp_params, icp_refine, load_surface
 from synth.geometry import axis_angle_to_matrix
 
 DEFAULT_REAL = str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo")
@@ -47,35 +47,35 @@ def basin(root: str, split: str, angles: list[float], shift_mm: float, params, m
 
     ds, refs = _instances(root, split, min_visib, max_objects)
     models = load_eval_models(ds.ds, sorted({r.obj_id for r in refs}))
-    surfaces: dict[int, ModelSurface] = {}
-    rows = []
-    for angle in angles:
-        before, after, errs, cpu = [], [], [], 0.0
-        for k, ref in enumerate(refs):
-            sc = ds.scenes[ref.scene_id]
-            gt = sc.gt[ref.im_id][ref.gt_index]
-            obj = ds.objects[ref.obj_id]
-            if obj.obj_id not in surfaces:
-                surfaces[obj.obj_id] = ModelSurface.from_mesh(obj.mesh_path, params.surface_points, obj.obj_id)
+    before = np.zeros((len(angles), len(refs)), bool)
+    after = np.zeros_like(before)
+    errs = np.zeros(before.shape)
+    cpu = np.zeros(len(angles))
+    for k, ref in enumerate(refs):  # each frame read and cropped once, for every angle
+        sc = ds.scenes[ref.scene_id]
+        gt = sc.gt[ref.im_id][ref.gt_index]
+        obj = ds.objects[ref.obj_id]
+        surface = load_surface(obj.mesh_path, params.surface_points, obj.obj_id)
+        depth = sc.depth(ref.im_id)
+        c0 = time.process_time()
+        pts, _ = crop_box_points(depth, sc.camera[ref.im_id].K,
+                                 np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, np.float64))
+        crop_s = time.process_time() - c0
+        m = models[ref.obj_id]
+        f = E.adi if m.symmetric else E.add
+        for a, angle in enumerate(angles):
             rng = np.random.default_rng([seed, k, int(angle * 1000)])
             axis, direction = rng.normal(size=3), rng.normal(size=3)
             R0 = axis_angle_to_matrix(axis, np.deg2rad(angle)) @ gt.R
             t0 = gt.t + shift_mm / 1000 * direction / np.linalg.norm(direction)
-            depth = sc.depth(ref.im_id)
             c0 = time.process_time()
-            pts, _ = crop_box_points(depth, sc.camera[ref.im_id].K, np.asarray(sc.gt_info[ref.im_id][ref.gt_index]
-                                                                                .bbox_visib, np.float64))
-            res = icp_refine(pts, surfaces[obj.obj_id], R0, t0, obj.diameter, params)
-            cpu += time.process_time() - c0
-            m = models[ref.obj_id]
-            f = E.adi if m.symmetric else E.add
+            res = icp_refine(pts, surface, R0, t0, obj.diameter, params)
+            cpu[a] += crop_s + time.process_time() - c0
             e0, e1 = f(R0, t0, gt.R, gt.t, m.pts), f(res.R, res.t, gt.R, gt.t, m.pts)
-            before.append(e0 < 0.1 * m.diameter)
-            after.append(e1 < 0.1 * m.diameter)
-            errs.append(1000 * e1)
-        rows.append({"angle_deg": angle, "shift_mm": shift_mm, "n": len(refs),
-                     "correct_before": float(np.mean(before)), "correct_after": float(np.mean(after)),
-                     "median_err_after_mm": float(np.median(errs)), "cpu_ms": 1000 * cpu / max(len(refs), 1)})
+            before[a, k], after[a, k], errs[a, k] = e0 < 0.1 * m.diameter, e1 < 0.1 * m.diameter, 1000 * e1
+    rows = [{"angle_deg": angle, "shift_mm": shift_mm, "n": len(refs), "correct_before": float(before[a].mean()),
+             "correct_after": float(after[a].mean()), "median_err_after_mm": float(np.median(errs[a])),
+             "cpu_ms": 1000 * cpu[a] / max(len(refs), 1)} for a, angle in enumerate(angles)]
     return {"data": f"{root}/{split}", "min_visib": min_visib, "rows": rows}
 
 
@@ -99,15 +99,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--real", default=DEFAULT_REAL, help="real LM-O slice (frame 3); skipped when absent")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    import yaml
+    from posemodels.cli import _kv  # the CLI's own KEY=VALUE parsing (YAML values)
 
-    settings = {}
-    for it in a.icp_set:
-        if "=" not in it:
-            raise SystemExit(f"--icp-set {it!r}: expected KEY=VALUE")
-        k, v = it.split("=", 1)
-        settings[k.strip()] = yaml.safe_load(v)
-    params = icp_params(settings)
+    params = icp_params(_kv(a.icp_set, "--icp-set"))
     angles = [float(x) for x in a.angles.split(",")]
     report: dict = {"params": {k: getattr(params, k) for k in params.__dataclass_fields__}}
     if Path(a.data, a.split).is_dir():

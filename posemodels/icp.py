@@ -1,4 +1,4 @@
-"""Depth-based pose refinement: trimmed point-to-point ICP of the object model to the observed depth points.
+"""Depth-based pose refinement: trimmed ICP (point-to-plane by default) of the object model to the depth points.
 
 Not part of the thesis pipelines (their own refinement is fig. 4.12's re-cropping, :mod:`posemodels.predict`):
 an optional post-step for any instance-level estimate (``s2r predict --icp``), the analogue of the "+ ICP"
@@ -19,6 +19,7 @@ ground truth.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -107,6 +108,12 @@ class ModelSurface:
         return cls(np.asarray(pts), np.asarray(mesh.face_normals)[faces])
 
 
+@lru_cache(maxsize=64)
+def load_surface(path: str | Path, count: int, seed: int) -> ModelSurface:
+    """:meth:`ModelSurface.from_mesh`, built once per (mesh, count, seed) in a process and then shared."""
+    return ModelSurface.from_mesh(path, count, seed)
+
+
 @dataclass(frozen=True)
 class ICPResult:
     """Refined pose (R (3, 3), t (3,) metres), inlier pairs and their RMS distance (metres) at the last
@@ -179,4 +186,4 @@ def _plane_step(q: np.ndarray, s: np.ndarray, n: np.ndarray, R: np.ndarray, t: n
     return R_new, t - R_new @ d
 
 
-__all__ = ["ICPParams", "ICPResult", "ModelSurface", "icp_params", "icp_refine"]
+__all__ = ["ICPParams", "ICPResult", "ModelSurface", "icp_params", "icp_refine", "load_surface"]

@@ -8,7 +8,7 @@ its projected vertices, which is the box of its rendered silhouette) and the new
 estimated translation's pixel back-projected with its depth); the estimate is repeated ``refine_iters``
 times.
 Optional depth ICP (:mod:`posemodels.icp`, not in the thesis; ``icp=ICPParams()``): after the network (and any
-refinement), trimmed point-to-point ICP of the model to the depth points of the estimate's 2D box (the GT or
+refinement), trimmed point-to-plane ICP of the model to the depth points of the estimate's 2D box (the GT or
 detector box). Its time is part of the estimate's ``time``.
 
 The CSV ``time`` is per image (BOP convention): the summed pose-part time of its objects (seconds).
@@ -36,7 +36,7 @@ import torch
 
 from eval.results import PoseEstimate
 from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
-from posemodels.icp import ICPParams, ModelSurface, icp_refine
+from posemodels.icp import ICPParams, icp_refine, load_surface
 from posemodels.train import load_model, resolve_device
 
 BOX_CHOICES = ("gt", "detector")
@@ -272,20 +272,21 @@ def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, iters):
 
 
 class _Polisher:
-    """Depth ICP of estimates (one dense model surface per object, built on first use)."""
+    """Depth ICP of estimates (dense model surfaces from :func:`posemodels.icp.load_surface`; the depth of the
+    frame in hand is kept, as consecutive estimates come from the same frame)."""
 
     def __init__(self, ds: PosePointDataset, params: ICPParams) -> None:
         self.ds, self.params = ds, params
-        self.surfaces: dict[int, ModelSurface] = {}
+        self._frame: tuple[tuple[int, int], np.ndarray] | None = None
 
     def __call__(self, sid: int, im_id: int, obj: ObjectModel, box, R, t, dt):
-        if obj.obj_id not in self.surfaces:
-            self.surfaces[obj.obj_id] = ModelSurface.from_mesh(obj.mesh_path, self.params.surface_points, obj.obj_id)
+        surface = load_surface(obj.mesh_path, self.params.surface_points, obj.obj_id)
         sc = self.ds.scenes[sid]
-        depth = sc.depth(im_id)  # reading the file is not the estimate's time (as for the network)
+        if self._frame is None or self._frame[0] != (sid, im_id):
+            self._frame = ((sid, im_id), sc.depth(im_id))  # reading the file is not the estimate's time
         t0 = time.perf_counter()
-        pts, _ = crop_box_points(depth, sc.camera[im_id].K, np.asarray(box, np.float64))
-        res = icp_refine(pts, self.surfaces[obj.obj_id], R, t, obj.diameter, self.params)
+        pts, _ = crop_box_points(self._frame[1], sc.camera[im_id].K, np.asarray(box, np.float64))
+        res = icp_refine(pts, surface, R, t, obj.diameter, self.params)
         return res.R, res.t, dt + time.perf_counter() - t0
 
 

@@ -57,7 +57,7 @@ def check_param(where: str, key: str, value: Any, kind: type, meta: Mapping) -> 
     where : name of the model/config section, used in messages (``'kinect_v1'``).
     key : parameter name.
     value : the value to check.
-    kind : ``float``, ``int``, ``bool`` or ``str``.
+    kind : ``float``, ``int``, ``bool``, ``str`` or ``tuple`` (a pair of floats).
     meta : field metadata with an optional ``'range'`` (lo, hi, open_lo, open_hi) or ``'choices'``.
 
     Raises
