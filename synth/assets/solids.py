@@ -30,6 +30,25 @@ def paint(solid: Solid, rgba: Sequence[float] | Callable[[np.ndarray], Sequence[
     return solid.set_properties(4, lambda _p, _old: c)
 
 
+def cross_section(polygon: np.ndarray) -> mf.CrossSection:
+    """2D region inside one simple closed polygon ``(N, 2)``, whatever its winding.
+
+    manifold3d 2.x/3.x take a fill rule (``FillRule.EvenOdd`` here); 4.x dropped the argument and always
+    fills by the Positive rule, under which a clockwise contour encloses nothing. Orienting the contour
+    counter-clockwise first gives the same region under both, for the simple polygons used here.
+    """
+    poly = np.asarray(polygon, dtype=np.float64)
+    if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
+        raise ValueError(f"polygon must have shape (N >= 3, 2), got {poly.shape}")
+    x, y = poly[:, 0], poly[:, 1]
+    signed_area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    if signed_area < 0:
+        poly = poly[::-1].copy()
+    if hasattr(mf, "FillRule"):  # manifold3d < 4
+        return mf.CrossSection([poly], mf.FillRule.EvenOdd)
+    return mf.CrossSection([poly])
+
+
 def box(size: Sequence[float], rgba: RGBA) -> Solid:
     """Axis-aligned box of extents ``size`` (3,) metres centred at the origin."""
     return paint(Solid.cube(tuple(float(s) for s in size), True), rgba)
@@ -55,14 +74,12 @@ def revolve(profile: np.ndarray, rgba: RGBA | Callable, segments: int = 48) -> S
     profile = np.asarray(profile, dtype=np.float64)
     if profile.ndim != 2 or profile.shape[1] != 2 or len(profile) < 3:
         raise ValueError(f"profile must have shape (N >= 3, 2), got {profile.shape}")
-    cs = mf.CrossSection([profile], mf.FillRule.EvenOdd)
-    return paint(Solid.revolve(cs, int(segments)), rgba)
+    return paint(Solid.revolve(cross_section(profile), int(segments)), rgba)
 
 
 def extrude(polygon: np.ndarray, height: float, rgba: RGBA) -> Solid:
     """Prism: polygon ``(N, 2)`` (x, y) metres extruded along z by ``height``, centred in z."""
-    cs = mf.CrossSection([np.asarray(polygon, dtype=np.float64)], mf.FillRule.EvenOdd)
-    return paint(Solid.extrude(cs, float(height)).translate((0.0, 0.0, -height / 2)), rgba)
+    return paint(Solid.extrude(cross_section(polygon), float(height)).translate((0.0, 0.0, -height / 2)), rgba)
 
 
 def torus(major: float, minor: float, rgba: RGBA, segments: int = 48, tube_segments: int = 16) -> Solid:
