@@ -1,21 +1,29 @@
 # sim2real-pose: setup, demo and tests. See README.md ("Quick start").
-#   make demo   set up everything, then run the main job (the built-in demo)
-#   make test   set up everything, then run the test suite
+#   make demo          set up everything, then run the main job (the built-in demo)
+#   make test          set up everything, then run the test suite (what CI runs)
+#   make lock          regenerate requirements.lock from the newest releases within pyproject's ranges
+#   make test-latest   the suite in a throwaway venv with the newest releases and no lock (early warning; not in CI)
 VENV   ?= .venv
 PYTHON ?= python3
 PY      = $(VENV)/bin/python
 OUT    ?= out/demo
+LOCK    = requirements.lock
+# torch is pinned to the CPU build that pip finds on these machines; an unpinned torch may pull a multi-GB CUDA build.
+TORCH   = torch==2.13.0
+# Throwaway venvs (outside the checkout, so nothing they leave is committed).
+LOCK_VENV   ?= /tmp/s2r-lock-venv
+LATEST_VENV ?= /tmp/s2r-latest-venv
 # System packages for headless OpenGL (EGL through Mesa's software rasteriser; OSMesa as fallback).
 GL_PKGS = libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6
 
-.PHONY: setup gl demo test lint bench clean
+.PHONY: setup gl demo test lint bench lock test-latest clean
 
-$(VENV)/.installed: pyproject.toml
+# Everything through the lock: the versions the suite passed with (see requirements.lock's header).
+$(VENV)/.installed: pyproject.toml $(LOCK)
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	# torch: the pinned CPU build, only when no torch is present (an unpinned torch may pull a multi-GB CUDA build).
-	$(PY) -c "import torch" 2>/dev/null || $(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[test,ray]"
+	$(PY) -m pip install -q -c $(LOCK) --upgrade pip
+	$(PY) -m pip install -q -c $(LOCK) $(TORCH)
+	$(PY) -m pip install -q -c $(LOCK) -e ".[test,ray]"
 	touch $@
 
 # Headless OpenGL: install the Mesa packages when missing and we may (root with apt-get), then check.
@@ -33,14 +41,36 @@ demo: setup
 	$(VENV)/bin/s2r demo --out $(OUT)
 
 test: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests
+	$(VENV)/bin/ruff check synth eval posemodels tests tools
 	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider
 
 lint: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests
+	$(VENV)/bin/ruff check synth eval posemodels tests tools
 
 bench: setup
 	PYOPENGL_PLATFORM=egl $(PY) -m synth.bench
+
+# A fresh venv with the newest releases that pyproject admits, then its versions as the new lock.
+# Run `make test` afterwards: a lock is only committed once the suite passed with it.
+lock:
+	rm -rf $(LOCK_VENV) && $(PYTHON) -m venv $(LOCK_VENV)
+	$(LOCK_VENV)/bin/pip install -q --upgrade pip
+	$(LOCK_VENV)/bin/pip install -q $(TORCH)
+	$(LOCK_VENV)/bin/pip install -q -e ".[test,ray]"
+	$(LOCK_VENV)/bin/python tools/write_lock.py $(LOCK_VENV)/bin/python $(LOCK)
+	rm -rf $(LOCK_VENV)
+	@echo "wrote $(LOCK); now run 'make test' before committing it"
+
+# Early warning: the newest release of every dependency, upper bounds and lock ignored (torch stays pinned).
+test-latest:
+	rm -rf $(LATEST_VENV) && $(PYTHON) -m venv $(LATEST_VENV)
+	$(LATEST_VENV)/bin/pip install -q --upgrade pip
+	$(LATEST_VENV)/bin/pip install -q $(TORCH)
+	$(LATEST_VENV)/bin/pip install -q --upgrade $$($(PYTHON) tools/write_lock.py --unbounded-requirements)
+	$(LATEST_VENV)/bin/pip install -q --no-deps -e .
+	$(LATEST_VENV)/bin/pip freeze --exclude-editable | grep -i -E "^(numpy|scipy|trimesh|pyrender2|mujoco|opencv|openexr|coacd|manifold3d|ray|torch)=" || true
+	$(LATEST_VENV)/bin/ruff check synth eval posemodels tests
+	PYOPENGL_PLATFORM=egl $(LATEST_VENV)/bin/python -m pytest -q -p no:cacheprovider
 
 clean:
 	rm -rf $(VENV) out .pytest_cache

@@ -10,7 +10,7 @@ num_scenes: 20
 frames_per_scene: 4
 assets:
   source: bop
-  path: ../../shared/real/lmo/models
+  path: ${BOP_PATH}/lmo/models   # BOP datasets live under $BOP_PATH (bop_toolkit convention)
   unit: mm
 objects:
   targets: [5, 8]

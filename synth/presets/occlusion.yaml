@@ -11,7 +11,7 @@ num_scenes: 20
 frames_per_scene: 4
 assets:
   source: bop
-  path: ../../shared/real/lmo/models   # relative to this file
+  path: ${BOP_PATH}/lmo/models   # BOP datasets live under $BOP_PATH (bop_toolkit convention)
   unit: mm
 objects:
   targets: [4, 6]

@@ -1,0 +1,50 @@
+"""Run-time data shipped inside the package: the scene presets.
+
+The presets live in ``synth/presets/*.yaml`` (package data, so they are in the wheel; the checkout's
+top-level ``scenes/`` is a link to that folder). A config argument may name a preset (``smoke`` or
+``smoke.yaml``) or be a path; a path that exists wins.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+PRESETS_DIR = Path(__file__).resolve().parent / "presets"
+
+
+def preset_names() -> list[str]:
+    """Names of the shipped scene presets (file stems), sorted."""
+    return sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
+
+
+def preset_path(name: str) -> Path:
+    """Path of the shipped preset ``name`` (with or without ``.yaml``).
+
+    Raises:
+        ValueError: no preset of that name; the message lists the presets.
+    """
+    stem = name[:-5] if name.endswith(".yaml") else name
+    p = PRESETS_DIR / f"{stem}.yaml"
+    if "/" in stem or os.sep in stem or not p.is_file():
+        raise ValueError(f"no scene preset named {name!r}; shipped presets: {preset_names()}")
+    return p
+
+
+def resolve_config_path(config: str | os.PathLike) -> Path:
+    """A config argument as a file: an existing path as given, else a shipped preset of that name.
+
+    Raises:
+        ValueError: neither a file nor a preset; the message says both and lists the presets.
+    """
+    path = Path(config)
+    if path.is_file():
+        return path
+    name = str(config)
+    looks_like_name = "/" not in name and os.sep not in name
+    if looks_like_name:
+        stem = name[:-5] if name.endswith(".yaml") else name
+        if (PRESETS_DIR / f"{stem}.yaml").is_file():
+            return PRESETS_DIR / f"{stem}.yaml"
+    raise ValueError(f"config file not found: {config} (and no shipped preset of that name; presets: "
+                     f"{preset_names()})")
