@@ -3,7 +3,7 @@
 ::
 
     s2r study intrinsics|occlusion|illumination|noise --config scenes/X.yaml --model RUN [--model RUN ...] --out DIR
-    s2r study sim2real --model RUN --real ../shared/real/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
+    s2r study sim2real --model RUN --real $BOP_PATH/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
     s2r demo --out DIR
 
 A study generates its stress set into ``DIR/data`` (or ``--data``; the generator resumes a finished or
@@ -27,8 +27,10 @@ import json
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
+
+from synth.resources import PRESETS_DIR
 
 STUDY_FACTORS: dict[str, tuple[str, ...]] = {
     "intrinsics": ("camera",),
@@ -36,7 +38,7 @@ STUDY_FACTORS: dict[str, tuple[str, ...]] = {
     "noise": ("noise_level", "depth_sensor"),
     "occlusion": ("occlusion_band",),
 }
-REPO_SCENES = Path(__file__).resolve().parents[1] / "scenes"
+REPO_SCENES = PRESETS_DIR  # the shipped presets (package data)
 
 
 def _log(msg: str) -> None:
@@ -67,22 +69,27 @@ def prepare_stress_set(
     cameras: Sequence[str] | None = None,
     config_dir: str | os.PathLike | None = None,
     log: Callable[[str], None] = _log,
+    variables: Mapping[str, str] | None = None,
 ) -> tuple[list, list[str]]:
     """Generate (or reuse) the stress set of ``study``; returns ``(FrameConditions, notes)``.
 
-    ``config`` is a YAML path or a plain config dict. With ``cameras`` (intrinsics only) one dataset per
-    preset is generated under ``data_dir/<preset>``; otherwise the config's ``variations`` section is used.
+    ``config`` is a plain config dict or a YAML path / shipped preset name, whose ``${NAME}`` strings expand
+    from ``variables``; the split's master seed is derived from the config seed and ``split``. With
+    ``cameras`` (intrinsics only) one dataset per preset is generated under ``data_dir/<preset>``;
+    otherwise the config's ``variations`` section is used.
     """
     from eval.studies.conditions import conditions_from_datasets, read_variation_conditions
     from synth.config import config_from_dict, load_config
     from synth.generate import generate
+    from synth.resources import resolve_config_path
 
     if isinstance(config, dict):
         cfg = config_from_dict({**config, "split": split})
         cdir = Path(config_dir) if config_dir else REPO_SCENES
     else:
-        cfg = load_config(config, overrides={"split": split})
-        cdir = Path(config).resolve().parent
+        path = resolve_config_path(config)
+        cfg = load_config(path, overrides={"split": split}, variables=variables)
+        cdir = path.resolve().parent
     data_dir = Path(data_dir)
     notes = []
     variations = dict(getattr(cfg, "variations", {}) or {})
@@ -272,7 +279,7 @@ def cmd_study(args: argparse.Namespace) -> int:
     data = Path(args.data) if args.data else out / "data"
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
     conds, notes = prepare_stress_set(args.config, data, args.study, split=args.split, workers=args.workers,
-                                      cameras=cameras)
+                                      cameras=cameras, variables=os.environ)
     reference = check_reference(args.reference, conds)  # before minutes of prediction, not after
     roots = sorted({Path(c.root) for c in conds}, key=lambda r: min(c.index for c in conds if Path(c.root) == r))
     preds, pnotes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
@@ -293,7 +300,7 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     from synth.bop import BopDataset
 
     if not args.real:
-        raise ValueError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. ../shared/real/lmo)")
+        raise ValueError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. $BOP_PATH/lmo)")
     if not args.model:
         raise ValueError("give at least one --model RUN")
     out = Path(args.out)
@@ -303,10 +310,12 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     elif args.config:
         from synth.config import load_config
         from synth.generate import generate
+        from synth.resources import resolve_config_path
 
         synth_root = Path(args.data) if args.data else out / "data"
-        cfg = load_config(args.config, overrides={"split": args.split})
-        generate(cfg, synth_root, workers=args.workers, config_dir=Path(args.config).resolve().parent, progress=False)
+        path = resolve_config_path(args.config)
+        cfg = load_config(path, overrides={"split": args.split}, variables=os.environ)
+        generate(cfg, synth_root, workers=args.workers, config_dir=path.resolve().parent, progress=False)
     else:
         raise ValueError("s2r study sim2real needs --synthetic DATA or --config scenes/lmo_like.yaml")
     conds = conditions_from_datasets("domain", [("synthetic", synth_root), ("real", real)], args.split)
@@ -460,7 +469,7 @@ def register(subparsers) -> None:
     s.add_argument("--n-boot", type=int, default=2000)
     s.add_argument("--seed", type=int, default=0, help="bootstrap seed")
     s.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
-    s.add_argument("--real", default=None, help="sim2real: real BOP dataset (e.g. ../shared/real/lmo)")
+    s.add_argument("--real", default=None, help="sim2real: real BOP dataset (e.g. $BOP_PATH/lmo)")
     s.add_argument("--synthetic", default=None, help="sim2real: synthetic BOP dataset of the same meshes")
     s.set_defaults(func=cmd_study)
 

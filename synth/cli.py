@@ -12,7 +12,7 @@ import argparse
 import importlib
 import os
 import sys
-from pathlib import Path
+from importlib import metadata
 
 # Sub-command providers outside synth, imported only if installed.
 PLUGIN_MODULES = (
@@ -24,19 +24,72 @@ PLUGIN_MODULES = (
 )
 
 
+# One example per sub-command, shown at the end of its --help.
+EXAMPLES: dict[str, str] = {
+    "generate": "s2r generate smoke --out out/smoke --split test\n"
+                "  s2r generate scenes/lmo_like.yaml --out out/lmo --set num_scenes=4 --set camera.distance=[0.5,1.0]",
+    "info": "s2r info out/smoke",
+    "label": "s2r label $BOP_PATH/lmo --split test --out out/lmo_labels",
+    "validate": "s2r validate out/smoke --strict",
+    "evaluate": "s2r evaluate bop out/smoke results/g2l_smoke-test.csv --split test --out out/eval",
+    "train": "s2r train g2l --data out/lmo --out runs/g2l --epochs 40",
+    "predict": "s2r predict runs/g2l --data out/lmo --split test --out results/g2l_lmo-test.csv",
+    "study": "s2r study intrinsics --config scenes/intrinsics.yaml --model runs/g2l --out out/intrinsics",
+    "demo": "s2r demo --out out/demo",
+}
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps epilog line breaks and appends ``(default: X)`` to options whose help does not say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" not in text
+            and default not in (None, False, argparse.SUPPRESS)
+            and default != []
+            and action.option_strings
+            and action.nargs != 0
+        ):
+            text += " (default: %(default)s)"
+        return text
+
+
+def _style(parser: argparse.ArgumentParser, name: str | None = None) -> None:
+    """Give ``parser`` and every sub-command below it the shared formatter and, where known, an example."""
+    parser.formatter_class = HelpFormatter
+    if name in EXAMPLES and not parser.epilog:
+        parser.epilog = "example:\n  " + EXAMPLES[name]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub_name, sub in action.choices.items():
+                _style(sub, sub_name if parser.prog == "s2r" else None)
+
+
+def _version() -> str:
+    try:
+        return metadata.version("sim2real-pose")
+    except metadata.PackageNotFoundError:  # running from a checkout that was never installed
+        return "unknown (not installed)"
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from synth.config import load_config
     from synth.generate import generate
+    from synth.resources import resolve_config_path
 
-    cfg = load_config(args.config, overrides={"seed": args.seed, "split": args.split})
+    path = resolve_config_path(args.config)
+    cfg = load_config(path, overrides={"split": args.split}, sets=args.set, variables=os.environ)
     report = generate(
         cfg,
         args.out,
         workers=args.workers,
-        config_dir=Path(args.config).resolve().parent,
+        config_dir=path.resolve().parent,
         progress=not args.quiet,
         backend=args.backend,
         address=args.address,
+        seed=args.seed,
     )
     print(report.summary())
     return 1 if report.scenes_failed else 0  # skipped scenes are recorded; the exit status says so
@@ -51,13 +104,27 @@ def _cmd_info(args: argparse.Namespace) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="s2r", description="sim2real-pose: synthetic RGB-D scenes and 6D pose evaluation")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
 
     g = sub.add_parser("generate", help="generate a BOP dataset from a scene config")
-    g.add_argument("config", help="scene config YAML (see scenes/)")
+    g.add_argument(
+        "config",
+        help="scene config: a YAML path, or the name of a shipped preset (smoke, lmo_like, occlusion, ...; "
+             "${BOP_PATH} in it expands from the environment)",
+    )
     g.add_argument("--out", required=True, help="dataset folder (created; re-running completes a partial one)")
     g.add_argument("--split", default=None, help="split to write (default: the config's 'split', e.g. train)")
-    g.add_argument("--seed", type=int, default=None, help="master seed (default: the config's 'seed')")
+    g.add_argument(
+        "--seed", type=int, default=None,
+        help="master seed of this split (default: derived from the config's 'seed' and the split name, so "
+             "train and test differ; the same --seed for two splits gives the same scenes)",
+    )
+    g.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override any config key, checked like the file (repeatable; VALUE is YAML), "
+             "e.g. --set camera.distance=[0.5,1.0] --set assets.path=/data/lmo/models",
+    )
     g.add_argument(
         "--workers", type=int, default=None,
         help="parallel processes, or Ray actors (default: 1 local; all cluster CPUs with Ray); output is identical",
@@ -86,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
             raise
         if hasattr(mod, "register"):
             mod.register(sub)
+    _style(p)
     return p
 
 

@@ -2,7 +2,8 @@
 
 Unknown keys and out-of-range values raise :class:`ConfigError` (a ``ValueError``) whose message
 names the key (dotted path), the value and what is allowed. Library code never reads environment
-variables; the CLI passes overrides (``--seed``, ``--split``) explicitly.
+variables; the CLI passes overrides (``--seed``, ``--split``, ``--set KEY=VALUE``) and the variables that
+``${NAME}`` in string values expands from (``${BOP_PATH}``: the root of the user's BOP datasets) explicitly.
 
 Lengths are metres, angles degrees *in the YAML* (named ``*_deg``) and radians in code.
 """
@@ -11,8 +12,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import types
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
@@ -491,8 +493,83 @@ def _validate_plugins(cfg: SceneConfig) -> None:
             raise ConfigError(f"sensor: {e}") from None
 
 
-def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) -> SceneConfig:
-    """Load a YAML scene config; ``overrides`` (e.g. ``{'seed': 3, 'split': 'test'}``) replace top-level keys."""
+_VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
+BOP_PATH_HINT = ("BOP_PATH is the folder that holds your BOP datasets (bop_toolkit's convention): "
+                 "export BOP_PATH=/path/to/bop, so that e.g. $BOP_PATH/lmo/models exists")
+
+
+def expand_variables(data: Any, variables: Mapping[str, str] | None, key: str = "") -> Any:
+    """``data`` with every ``${NAME}`` in its strings replaced by ``variables[NAME]``.
+
+    Raises:
+        ConfigError: a string names a variable that ``variables`` lacks (the message names the key,
+            the variable and, for ``BOP_PATH``, what it should point at).
+    """
+    if isinstance(data, Mapping):
+        return {k: expand_variables(v, variables, f"{key}.{k}" if key else str(k)) for k, v in data.items()}
+    if isinstance(data, list | tuple):
+        return [expand_variables(v, variables, f"{key}[{i}]") for i, v in enumerate(data)]
+    if not isinstance(data, str) or "${" not in data:
+        return data
+
+    def sub(m: re.Match) -> str:
+        name = m.group(1)
+        if variables is None or not variables.get(name):
+            hint = f"; {BOP_PATH_HINT}" if name == "BOP_PATH" else f"; set the environment variable {name}"
+            raise ConfigError(f"{key} = {data!r} uses ${{{name}}}, which is not set{hint}")
+        return str(variables[name])
+
+    return _VARIABLE.sub(sub, data)
+
+
+def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
+    """``data`` with ``KEY=VALUE`` overrides applied (``camera.distance=[0.5,1.0]``; VALUE is YAML).
+
+    Nested keys are dotted; missing sections are created. The result still goes through the same
+    validation as the file, so an unknown key or a bad value gets the same message.
+
+    Raises:
+        ConfigError: an item without ``=``, an empty key, a VALUE that is not YAML, or a key path through
+            a value that is not a section.
+    """
+    out = json_copy(data)
+    for item in sets:
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected KEY=VALUE (e.g. camera.distance=[0.5,1.0])")
+        key, text = item.split("=", 1)
+        parts = key.strip().split(".")
+        if not all(parts):
+            raise ConfigError(f"--set {item!r}: empty key; expected KEY=VALUE with a dotted KEY like camera.distance")
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {item!r}: value is not valid YAML ({e})") from None
+        node = out
+        for i, part in enumerate(parts[:-1]):
+            nxt = node.get(part)
+            if nxt is None:
+                nxt = node[part] = {}
+            elif not isinstance(nxt, dict):
+                where = ".".join(parts[: i + 1])
+                raise ConfigError(f"--set {item!r}: {where} is {nxt!r}, not a section with keys")
+            node = nxt
+        node[parts[-1]] = value
+    return out
+
+
+def json_copy(data: Mapping[str, Any]) -> dict:
+    """Deep copy of plain config data as dicts and lists (so that overrides never touch the original)."""
+    def copy(v: Any) -> Any:
+        if isinstance(v, Mapping):
+            return {str(k): copy(x) for k, x in v.items()}
+        if isinstance(v, list | tuple):
+            return [copy(x) for x in v]
+        return v
+    return copy(data)
+
+
+def read_config_data(path: str | Path) -> dict:
+    """The YAML mapping of a config file, unvalidated (``ConfigError`` naming the file when it is not one)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
@@ -502,11 +579,32 @@ def load_config(path: str | Path, overrides: Mapping[str, Any] | None = None) ->
         raise ConfigError(f"{path}: not valid YAML ({e})") from None
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: a scene config must be a mapping at the top level")
-    data = dict(data)
-    for k, v in (overrides or {}).items():
-        if v is not None:
-            data[k] = v
+    return dict(data)
+
+
+def load_config(
+    path: str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    sets: Sequence[str] = (),
+    variables: Mapping[str, str] | None = None,
+) -> SceneConfig:
+    """Load and validate a YAML scene config.
+
+    Args:
+        path: the YAML file.
+        overrides: top-level keys to replace (e.g. ``{'seed': 3, 'split': 'test'}``; None values are ignored).
+        sets: ``KEY=VALUE`` overrides of any (dotted) key, applied before ``overrides`` (see :func:`apply_sets`).
+        variables: what ``${NAME}`` in string values expands from (the CLI passes the environment;
+            None: no variables, so a config that uses one is refused with a message naming it).
+    """
+    path = Path(path)
+    data = read_config_data(path)
     try:
+        data = apply_sets(data, sets)
+        for k, v in (overrides or {}).items():
+            if v is not None:
+                data[k] = v
+        data = expand_variables(data, variables)
         return config_from_dict(data)
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None

@@ -15,6 +15,7 @@ and the bytes do not depend on the backend.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import multiprocessing as mp
@@ -32,6 +33,7 @@ from synth import bop
 from synth.config import SceneConfig, config_from_dict
 from synth.physics import PhysicsBlowUpError
 from synth.scene_builder import SceneBuilder
+from synth.seeds import MasterSeed, master_seed
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
 BACKENDS = ("local", "ray")
@@ -241,8 +243,14 @@ def generate(
     progress: bool = True,
     backend: str = "local",
     address: str | None = None,
+    seed: int | None = None,
 ) -> GenerationReport:
     """Generate (or complete) split ``cfg.split`` of the BOP dataset at ``out``.
+
+    The split's master seed is ``seed`` when given; otherwise it is derived from the config's ``seed`` and
+    the split name (:func:`synth.seeds.split_seed`), so the ``train`` and ``test`` splits of one config are
+    different scenes. The manifest records it (``seed``, ``seed_origin``) and every later run on the split
+    must use the same one. A split whose manifest predates per-split seeds keeps its recorded seed.
 
     Args:
         cfg: validated scene config.
@@ -254,6 +262,7 @@ def generate(
         backend: ``"local"`` (process pool on this machine) or ``"ray"`` (needs the ``ray`` extra).
         address: Ray cluster address (``"auto"``, ``"ray://host:10001"``, ...) for ``backend="ray"``;
             None connects to the Ray already initialised in this process, or starts a local one.
+        seed: explicit master seed of the split (``--seed``), >= 0; None derives it (above).
 
     Raises:
         ValueError: bad arguments, Ray missing for ``backend="ray"``, or ``out`` holds this split
@@ -269,8 +278,6 @@ def generate(
         _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
     t0 = time.perf_counter()
-    # Load and check the object library before anything is written, so a bad config leaves no trace.
-    builder = SceneBuilder(cfg, config_dir=config_dir)
     manifest = read_manifest(out)
     split = cfg.split
     entry = manifest["splits"].get(split)
@@ -280,6 +287,10 @@ def generate(
             f"{out}: split {split!r} was generated from a different config (hash {entry['config_hash']}, "
             f"now {chash}); use another --out or --split, or delete {out / split}"
         )
+    master = _split_master_seed(cfg, seed, entry, out)
+    run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed
+    # Load and check the object library before anything is written, so a bad config leaves no trace.
+    builder = SceneBuilder(run_cfg, config_dir=config_dir)
     out_split = out / split
     _remove_stale(out, out_split)
     try:
@@ -292,7 +303,8 @@ def generate(
     report = GenerationReport(out=out, split=split, scenes_total=cfg.num_scenes)
     report.scenes_skipped = cfg.num_scenes - len(todo)
     if entry is None:
-        entry = {"config_hash": chash, "config": cfg.to_dict(), "seed": cfg.seed, "completed": []}
+        entry = {"config_hash": chash, "config": cfg.to_dict(), "seed": master.seed, "seed_origin": master.record(),
+                 "completed": []}
         manifest["splits"][split] = entry
     entry["completed"] = sorted(i for i in range(cfg.num_scenes) if _scene_done(out_split, i))
     manifest["versions"] = package_versions()
@@ -301,9 +313,9 @@ def generate(
     bar = _progress(len(todo), f"generate {split}", progress)
     try:
         if backend == "ray":
-            results = _run_ray(cfg, todo, out_split, workers, config_dir, address)
+            results = _run_ray(run_cfg, todo, out_split, workers, config_dir, address)
         else:
-            results = _run(builder, cfg, todo, out_split, workers or 1, config_dir)
+            results = _run(builder, run_cfg, todo, out_split, workers or 1, config_dir)
         for scene_index, stats in results:
             if "failed" in stats:  # recorded skip: no files, the reason in the report and the manifest
                 report.scenes_failed.append(scene_index)
@@ -333,6 +345,19 @@ def generate(
     report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, out: Path) -> MasterSeed:
+    """The split's master seed: explicit, derived, or (manifests without ``seed_origin``) the recorded one."""
+    if entry is not None and "seed_origin" not in entry and seed is None:
+        return MasterSeed(int(entry["seed"]), cfg.seed, cfg.split, "legacy")
+    master = master_seed(cfg.seed, cfg.split, seed)
+    if entry is not None and int(entry["seed"]) != master.seed:
+        raise ValueError(
+            f"{out}: split {cfg.split!r} was generated with master seed {entry['seed']}, now {master.seed} "
+            f"({master.origin}); pass --seed {entry['seed']} to complete it, or use another --out or --split"
+        )
+    return master
 
 
 def _run(

@@ -106,7 +106,12 @@ def test_icp_settings_and_inputs_are_checked(surface):
 
 
 def test_predict_icp_pulls_perturbed_estimates_onto_rendered_depth(smoke_root):  # noqa: F811
-    """The predict step on the smoke scenes' depth: GT poses turned by 4° and shifted by 6 mm come back."""
+    """The predict step on the smoke scenes' depth: GT poses turned by 4° and shifted by 6 mm come back.
+
+    Scored with ADD-S (eval.errors.adi): ICP may slide a rotationally symmetric object (the soda can) about
+    its axis, which leaves the surface where it was but moves ADD's point correspondences.
+    """
+    from eval.errors import adi
     from posemodels.data import DataConfig, PosePointDataset
     from posemodels.predict import _Polisher
 
@@ -123,7 +128,7 @@ def test_predict_icp_pulls_perturbed_estimates_onto_rendered_depth(smoke_root): 
         pts = obj.model_points.astype(np.float64)
 
         def err(Ra, ta, gt=gt, pts=pts):
-            return float(np.linalg.norm(pts @ Ra.T + ta - (pts @ gt.R.T + gt.t), axis=1).mean())
+            return adi(Ra, ta, gt.R, gt.t, pts)
 
         before.append(err(R0, t0))
         after.append(err(R, t))

@@ -358,3 +358,20 @@ def test_coacd_decomposition_and_cache_hit(tmp_path, monkeypatch):
         np.testing.assert_array_equal(a, b)
     with pytest.raises(AssertionError, match="cache miss"):  # other parameters: another key
         collision_parts(m, tmp_path, threshold=0.1)
+
+
+@pytest.mark.parametrize("clockwise", [False, True])
+def test_cross_section_fills_either_winding(clockwise):
+    """manifold3d 4 fills by the Positive rule (a clockwise contour would enclose nothing); 2.x/3.x by EvenOdd."""
+    from synth.assets.solids import cross_section, extrude, revolve
+
+    square = np.array([[0.0, 0.0], [0.02, 0.0], [0.02, 0.03], [0.0, 0.03]])  # 2 x 3 cm, counter-clockwise
+    poly = square[::-1] if clockwise else square
+    assert cross_section(poly).area() == pytest.approx(0.02 * 0.03)
+    prism = extrude(poly, 0.01, (1.0, 0.0, 0.0, 1.0))
+    assert prism.volume() == pytest.approx(0.02 * 0.03 * 0.01, rel=1e-9)
+    ring = np.array([[0.01, 0.0], [0.02, 0.0], [0.02, 0.01], [0.01, 0.01]])  # r 1-2 cm, 1 cm high: a tube
+    tube = revolve(ring[::-1] if clockwise else ring, (0.0, 1.0, 0.0, 1.0), segments=256)
+    assert tube.volume() == pytest.approx(np.pi * (0.02**2 - 0.01**2) * 0.01, rel=1e-3)
+    with pytest.raises(ValueError, match="polygon must have shape"):
+        cross_section(np.zeros((2, 2)))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ SCENES = Path(__file__).resolve().parents[2] / "scenes"
 
 @pytest.mark.parametrize("path", sorted(SCENES.glob("*.yaml")), ids=lambda p: p.name)
 def test_shipped_configs_load_and_round_trip(path):
-    cfg = load_config(path)
+    cfg = load_config(path, variables=os.environ)  # conftest points BOP_PATH at ../shared/real
     assert config_from_dict(cfg.to_dict()) == cfg
 
 

@@ -15,6 +15,7 @@ from synth.cli import main as s2r
 from synth.config import load_config
 from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, pixel_rays, transform_points
+from synth.seeds import split_seed
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
@@ -48,7 +49,9 @@ def test_layout_is_bop(smoke_dataset):
     manifest = json.loads((smoke_dataset / "manifest.json").read_text())
     assert manifest["splits"]["train"]["completed"] == [0, 1]
     cond = json.loads((sc.path / "scene_conditions.json").read_text())
-    assert cond["0"]["camera_preset"] == "linemod" and cond["0"]["seed"] == 0
+    # the library derives the split's master seed from the config seed (0) and the split name
+    assert cond["0"]["camera_preset"] == "linemod" and cond["0"]["seed"] == split_seed(0, "train")
+    assert manifest["splits"]["train"]["seed_origin"]["origin"] == "derived"
 
 
 def test_backprojected_depth_lies_on_posed_models(smoke_dataset):
