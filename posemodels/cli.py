@@ -19,6 +19,8 @@ import sys
 
 import yaml
 
+from posemodels.precision import PRECISIONS
+
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
 
 
@@ -41,6 +43,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         not_for_detector = [flag for flag, given in (
             ("--resume", args.resume), ("--box-source", args.box_source), ("--data-set", args.data_set),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
+            ("--precision", args.precision),
         ) if given]
         if not_for_detector:
             raise ValueError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
@@ -70,7 +73,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     tc = {"batch_size": 32 if args.batch_size is None else args.batch_size, "lr": 1e-3 if args.lr is None else args.lr,
           "workers": args.workers or 0, "val_split": args.val_split,
           "deterministic": args.deterministic, "lr_schedule": args.lr_schedule, "val_max": args.val_max,
-          "threads": args.threads}
+          "threads": args.threads, "precision": args.precision or "auto"}
     if args.epochs is not None:
         tc["epochs"] = args.epochs
     data_kw = _kv(args.data_set, "--data-set")
@@ -108,7 +111,8 @@ def cmd_predict(args: argparse.Namespace) -> int:
 
         icp = icp_params(_kv(args.icp_set, "--icp-set"))
     est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
-                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp)
+                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp,
+                  precision=args.precision)
     write_results(est, args.out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
     print(json.dumps({"estimates": len(est), "out": str(args.out), "pose_ms_per_object": round(ms, 2)}))
@@ -130,6 +134,9 @@ def register(subparsers) -> None:
     t.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
     t.add_argument("--val-max", type=int, default=500, help="at most this many validation objects per epoch")
     t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
+    t.add_argument("--precision", default=None, choices=PRECISIONS,
+                   help="network forward precision; default auto: bf16 on CPUs with AMX/AVX-512 BF16, mixed on "
+                        "CUDA, else fp32 (losses and geometry stay fp32)")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
@@ -155,6 +162,8 @@ def register(subparsers) -> None:
                    help="ICP setting (implies --icp; e.g. iters=50, radius_end=0.02)")
     p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--precision", default="auto", choices=PRECISIONS,
+                   help="network forward precision (auto: bf16 on CPUs with bf16 matrix instructions, mixed on CUDA)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--out", required=True, help="results CSV")
     p.set_defaults(func=cmd_predict)

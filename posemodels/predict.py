@@ -37,6 +37,7 @@ import torch
 from eval.results import PoseEstimate
 from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
 from posemodels.icp import ICPParams, icp_refine, load_surface
+from posemodels.precision import autocast_forward, resolve_precision
 from posemodels.train import load_model, resolve_device
 
 BOX_CHOICES = ("gt", "detector")
@@ -126,6 +127,7 @@ def predict(
     num_points: int | None = None,
     max_objects: int | None = None,
     icp: ICPParams | None = None,
+    precision: str = "fp32",
 ) -> list[Estimate]:
     """Estimates of a trained model on one split (see the module docstring).
 
@@ -137,6 +139,7 @@ def predict(
         min_visib_fract: GT boxes: instances with at least this visibility (default: the checkpoint's).
         max_objects: stop after this many estimates (quick looks).
         icp: depth ICP after the network (:class:`posemodels.icp.ICPParams`); None: off.
+        precision: of the network forward passes (:mod:`posemodels.precision`; voting, Kabsch, ICP stay fp32).
     """
     if boxes not in BOX_CHOICES:
         raise ValueError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
@@ -146,6 +149,7 @@ def predict(
         raise TypeError(f"icp must be a posemodels.icp.ICPParams or None, got {type(icp).__name__}")
     dev = resolve_device(device)
     model, ck = load_model(run, dev)
+    autocast_forward(model, resolve_precision(precision, dev), dev.type)
     cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt")
     if min_visib_fract is not None:
         cfg = cfg.replace(min_visib_fract=float(min_visib_fract))

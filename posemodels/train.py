@@ -43,6 +43,7 @@ from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model
 from posemodels.data import DataConfig, PosePointDataset
+from posemodels.precision import PRECISIONS, autocast_forward, grad_scaler, resolve_precision
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
 LR_SCHEDULES = ("cosine", "step", "none")
@@ -64,6 +65,9 @@ class TrainConfig:
         deterministic: ``torch.use_deterministic_algorithms(True)`` (exact resume on CPU).
         threads: torch intra-op threads (None: torch's default). On a shared, oversubscribed CPU one
             thread is often several times faster than two (OpenMP threads spin waiting for each other).
+        precision: ``fp32``, ``bf16`` (CPU with AMX/AVX-512 BF16, or CUDA), ``fp16`` (CUDA) or ``auto``
+            (:func:`posemodels.precision.resolve_precision`); only the network forward passes run in it,
+            losses and geometry stay fp32. The checkpoint records the precision actually used.
     """
 
     epochs: int = 10
@@ -79,8 +83,11 @@ class TrainConfig:
     val_max: int = 500
     deterministic: bool = False
     threads: int | None = None
+    precision: str = "fp32"
 
     def __post_init__(self) -> None:
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision={self.precision!r}: allowed {list(PRECISIONS)}")
         if not (isinstance(self.epochs, int) and self.epochs >= 1):
             raise ValueError(f"epochs={self.epochs!r}: need an integer >= 1")
         if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
@@ -452,6 +459,9 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
 
     model_config = model.config()
     model.to(dev)
+    precision = resolve_precision(train_config.precision, dev)
+    autocast_forward(model, precision, dev.type)
+    scaler = grad_scaler(precision, dev.type)
     opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
     sched = make_scheduler(opt, train_config)
     start_epoch, history, best = 0, [], -1.0
@@ -489,7 +499,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
                                       find_unused_parameters=bool(getattr(model, "ddp_find_unused_parameters", False)))
     log(
         f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
-        f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev}, epochs {start_epoch}->"
+        f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev} ({precision}), epochs {start_epoch}->"
         f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
     )
 
@@ -512,8 +522,13 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
             opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
+            if scaler is None:
+                loss.backward()
+                opt.step()
+            else:  # fp16 on CUDA: scaled loss, steps skipped on overflow
+                scaler.scale(loss).backward()
+                scaler.step(opt)
+                scaler.update()
             b = len(batch["points"])
             for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * b
@@ -539,7 +554,8 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         state = {
             "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
             "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
-            "seed": int(seed), "epoch": epoch + 1, "model": model.state_dict(), "optimizer": opt.state_dict(),
+            "seed": int(seed), "epoch": epoch + 1, "precision": precision, "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
             "module_rngs": _rng_snapshot(model)["generators"], "world_size": world,
             **({"rng_ranks": rngs} if rngs else {}),
