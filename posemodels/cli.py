@@ -16,6 +16,7 @@ import argparse
 import json
 import os
 import sys
+from pathlib import Path
 
 import yaml
 
@@ -119,6 +120,31 @@ def cmd_predict(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_zoo(args: argparse.Namespace) -> int:
+    from posemodels import zoo
+
+    if args.zoo_command == "list":
+        cards = zoo.cards()
+        if args.json:
+            print(json.dumps(cards, indent=1))
+        elif not cards:
+            print(f"the zoo is empty ({zoo.ZOO_DIR})")
+        else:
+            print("\n\n".join(zoo.format_card(c) for c in cards))
+            print(f"\n{len(cards)} models, {zoo.zoo_bytes() / 1e6:.1f} MB of weights in {zoo.ZOO_DIR}")
+        return 0
+    scores = json.loads(Path(args.scores).read_text()) if args.scores else {}
+    data = {"command": args.data_command, "seed": args.data_seed}
+    if args.data_config:
+        data["config"] = yaml.safe_load(Path(args.data_config).read_text())
+    if args.requires:
+        data["requires"] = args.requires
+    card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores,
+                   description=args.description, dtype=args.dtype)
+    print(f"added zoo:{args.name} ({card})")
+    return 0
+
+
 def register(subparsers) -> None:
     t = subparsers.add_parser("train", help="train a pose pipeline (g2l, pointposenet, fsnet) or the 2D detector")
     t.add_argument("model", choices=TRAINABLE)
@@ -167,6 +193,23 @@ def register(subparsers) -> None:
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--out", required=True, help="results CSV")
     p.set_defaults(func=cmd_predict)
+
+    z = subparsers.add_parser("zoo", help="the model zoo: trained models shipped with the package (zoo:NAME)")
+    zs = z.add_subparsers(dest="zoo_command", required=True)
+    zl = zs.add_parser("list", help="print the model cards")
+    zl.add_argument("--json", action="store_true", help="the cards as JSON")
+    za = zs.add_parser("add", help="put a run into the zoo (fp16/bf16 weights + card; appends a stage if NAME exists)")
+    za.add_argument("run", help="run folder or checkpoint")
+    za.add_argument("--name", required=True)
+    za.add_argument("--command", required=True, help="the s2r train command of this run")
+    za.add_argument("--data-command", required=True, help="the s2r generate command(s) of its training data")
+    za.add_argument("--data-seed", type=int, default=None, help="master seed of the training split")
+    za.add_argument("--data-config", default=None, help="the data's scene config YAML (copied into the card)")
+    za.add_argument("--requires", default=None, help="what users must bring, e.g. '${BOP_PATH}/lmo/models'")
+    za.add_argument("--scores", default=None, help="scores.json of s2r evaluate on the held-out split")
+    za.add_argument("--description", default="")
+    za.add_argument("--dtype", default="fp16", choices=("fp16", "bf16"))
+    z.set_defaults(func=cmd_zoo)
 
 
 if __name__ == "__main__":  # ``python -m posemodels.cli train ...`` (the entry torchrun -m uses)

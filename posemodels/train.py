@@ -235,7 +235,14 @@ def atomic_torch_save(obj: object, path: Path) -> None:
 
 
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
-    """Read a checkpoint with ``weights_only=True``; ``path`` may be the run folder (reads best.pt, else last.pt)."""
+    """Read a checkpoint with ``weights_only=True``; ``path`` may be the run folder (reads best.pt, else last.pt)
+    or ``zoo:NAME`` (:mod:`posemodels.zoo`; its fp16/bf16 weights come back as fp32)."""
+    from posemodels import zoo
+
+    if zoo.is_zoo_ref(path):
+        ck = load_checkpoint(zoo.zoo_path(str(path)), map_location=map_location)
+        ck["model"] = {k: (v.float() if v.is_floating_point() else v) for k, v in ck["model"].items()}
+        return ck
     p = Path(path)
     if p.is_dir():
         p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"

@@ -36,6 +36,7 @@ EXAMPLES: dict[str, str] = {
     "predict": "s2r predict runs/g2l --data out/lmo --split test --out results/g2l_lmo-test.csv",
     "study": "s2r study intrinsics --config scenes/intrinsics.yaml --model runs/g2l --out out/intrinsics",
     "demo": "s2r demo --out out/demo",
+    "zoo": "s2r zoo list\n  s2r predict zoo:NAME --data out/lmo --split test --out results/NAME_lmo-test.csv",
 }
 
 

@@ -1,0 +1,179 @@
+"""The model zoo: small trained checkpoints shipped in the package, each with a model card.
+
+A zoo model is ``posemodels/zoo/NAME.pt`` (the run's checkpoint without optimizer, scheduler and RNG
+state, weights stored in fp16 or bf16) beside ``NAME.json``, its card: the data it was trained on (config,
+seed, commit, command), how it was trained (command, epochs, wall time, machine, precision), its scores from
+``s2r evaluate`` on a held-out split, and the history of its training stages. Anything that takes a run
+takes ``zoo:NAME`` too (:func:`posemodels.train.load_checkpoint` resolves it), so ``s2r predict zoo:NAME``,
+``s2r study ... --model zoo:NAME`` and ``s2r train ... --init-from zoo:NAME`` work; the last continues a
+zoo model's schedule, and ``s2r zoo add`` of the new run under the same name appends a stage to its card.
+
+Size limits (repository policy): each weights file <= 10 MB, the whole zoo <= 40 MB.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+from pathlib import Path
+
+ZOO_DIR = Path(__file__).resolve().parent / "zoo"
+PREFIX = "zoo:"
+MAX_FILE_BYTES = 10 * 1000 * 1000
+MAX_ZOO_BYTES = 40 * 1000 * 1000
+DTYPES = ("fp16", "bf16")
+CARD_FORMAT = "sim2real-pose/model-card-1"
+# Checkpoint entries a zoo model keeps (what predict and --init-from need, and the training history).
+_KEEP = ("format", "model_name", "model_config", "data_config", "train_config", "class_map", "seed", "epoch",
+         "precision", "history", "model")
+
+
+def is_zoo_ref(run: str | os.PathLike) -> bool:
+    return isinstance(run, str) and run.startswith(PREFIX)
+
+
+def names(zoo_dir: Path | None = None) -> list[str]:
+    """Names of the zoo models (those with both weights and a card), sorted."""
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    return sorted(p.stem for p in zoo_dir.glob("*.pt") if p.with_suffix(".json").is_file())
+
+
+def zoo_path(ref: str, zoo_dir: Path | None = None) -> Path:
+    """Weights file of ``zoo:NAME`` (or ``NAME``).
+
+    Raises:
+        ValueError: no such model; the message lists the zoo.
+    """
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    name = ref[len(PREFIX):] if is_zoo_ref(ref) else ref
+    p = zoo_dir / f"{name}.pt"
+    if "/" in name or not name or not p.is_file() or not p.with_suffix(".json").is_file():
+        raise ValueError(f"no zoo model named {name!r}; the zoo has {names(zoo_dir) or 'no models'} "
+                         f"(s2r zoo list)")
+    return p
+
+
+def read_card(name: str, zoo_dir: Path | None = None) -> dict:
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    return json.loads(zoo_path(name, zoo_dir).with_suffix(".json").read_text())
+
+
+def cards(zoo_dir: Path | None = None) -> list[dict]:
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    return [read_card(n, zoo_dir) for n in names(zoo_dir)]
+
+
+def format_card(card: dict) -> str:
+    """A few lines per model for ``s2r zoo list``."""
+    t = card.get("training", {})
+    lines = [f"zoo:{card['name']}  ({card['pipeline']}, {card['weights']['dtype']}, "
+             f"{card['weights']['bytes'] / 1e6:.2f} MB)"]
+    if card.get("description"):
+        lines.append(f"  {card['description']}")
+    d = card.get("data", {})
+    lines.append(f"  data: {d.get('command', '?')} (seed {d.get('seed', '?')}, commit {d.get('commit', '?')})")
+    if d.get("requires"):
+        lines.append(f"  needs: {d['requires']}")
+    lines.append(f"  trained: {t.get('epochs', '?')} epochs, {t.get('wall_s', 0) / 60:.1f} min, {t.get('precision')}, "
+                 f"{t.get('machine', '?')}")
+    for key, value in sorted((card.get("scores") or {}).items()):
+        lines.append(f"  {key}: {value}")
+    if len(card.get("stages", [])) > 1:
+        lines.append(f"  stages: {len(card['stages'])} (s2r zoo list --json for each)")
+    return "\n".join(lines)
+
+
+def _commit() -> str:
+    try:
+        out = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=Path(__file__).parent,
+                             capture_output=True, text=True, check=True, timeout=10)
+        return out.stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def zoo_bytes(zoo_dir: Path | None = None) -> int:
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    return sum(p.stat().st_size for p in zoo_dir.glob("*.pt"))
+
+
+def add(
+    run: str | os.PathLike,
+    name: str,
+    *,
+    data: dict,
+    command: str,
+    scores: dict | None = None,
+    description: str = "",
+    dtype: str = "fp16",
+    zoo_dir: Path | None = None,
+) -> Path:
+    """Put the checkpoint of ``run`` into the zoo as ``name``, with its card; returns the card's path.
+
+    Args:
+        run: run folder or checkpoint (its best.pt, else last.pt).
+        data: what it was trained on: ``{'command': ..., 'config': ..., 'seed': ..., 'requires': ...}``
+            (the commit is added).
+        command: the ``s2r train`` command of this stage.
+        scores: the held-out scores (``s2r evaluate`` output), as they should be read on the card.
+        dtype: weights storage, ``fp16`` or ``bf16``.
+
+    A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one.
+
+    Raises:
+        ValueError: a bad name or dtype, or a file or zoo over the size limits (nothing is written).
+    """
+    import torch
+
+    from posemodels.precision import describe_cpu
+    from posemodels.train import atomic_torch_save, load_checkpoint
+
+    if not name or not all(c.isalnum() or c in "_-" for c in name):
+        raise ValueError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
+    if dtype not in DTYPES:
+        raise ValueError(f"dtype={dtype!r}: allowed {list(DTYPES)}")
+    ck = load_checkpoint(run)
+    small = {k: ck[k] for k in _KEEP if k in ck}
+    cast = torch.float16 if dtype == "fp16" else torch.bfloat16
+    small["model"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["model"].items()}
+    small["zoo_dtype"] = dtype
+    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    zoo_dir.mkdir(parents=True, exist_ok=True)
+    tmp = zoo_dir / f".{name}.pt.check"
+    atomic_torch_save(small, tmp)
+    size = tmp.stat().st_size
+    old = zoo_dir / f"{name}.pt"
+    total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
+    if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
+        tmp.unlink()
+        raise ValueError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
+                         f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or preset")
+    history = list(ck.get("history", []))
+    stage = {
+        "run": str(run), "command": command, "epochs_total": int(ck["epoch"]),
+        "epochs": len(history) if history else int(ck["epoch"]),
+        "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
+        "precision": ck.get("precision", ck.get("train_config", {}).get("precision", "fp32")),
+        "machine": describe_cpu(), "commit": _commit(), "scores": scores or {},
+        "val_add_s_last": history[-1].get("add_s") if history else None,
+    }
+    card_path = zoo_dir / f"{name}.json"
+    stages = json.loads(card_path.read_text()).get("stages", []) if card_path.exists() else []
+    stages.append(stage)
+    card = {
+        "format": CARD_FORMAT, "name": name, "pipeline": ck["model_name"], "description": description,
+        "model_config": ck["model_config"], "class_map": ck.get("class_map"),
+        "data": {**data, "commit": data.get("commit", _commit())},
+        "training": {"command": command, "epochs": int(ck["epoch"]),
+                     "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
+                     "machine": stage["machine"]},
+        "scores": scores or {},
+        "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
+                    "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
+        "stages": stages,
+    }
+    os.replace(tmp, old)
+    card_path.write_text(json.dumps(card, indent=1) + "\n")
+    return card_path
