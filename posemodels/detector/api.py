@@ -1,0 +1,134 @@
+"""The :class:`Detector` API: configuration, checkpoint I/O, detection and class probability maps."""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from posemodels.detector.decoding import Detection, _resample_heatmap, decode
+from posemodels.detector.network import CenterNet, _check_rgb, _normalise, input_shape, resize_for_network
+
+CHECKPOINT_NAME = "checkpoint.pt"
+CHECKPOINT_FORMAT = "sim2real-pose/centernet-detector/1"
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Network and input configuration stored in the checkpoint."""
+
+    class_ids: tuple[int, ...]
+    width: int = 16
+    input_size: int = 320  # longer side of the network input, pixels
+    seed: int = 0
+    class_names: tuple[str, ...] = ()  # category detector: the category of each channel; () = obj_id classes
+
+    def __post_init__(self) -> None:
+        if not self.class_ids:
+            raise ValueError("class_ids must not be empty")
+        if self.class_names and len(self.class_names) != len(self.class_ids):
+            raise ValueError(f"{len(self.class_names)} class_names for {len(self.class_ids)} class_ids")
+        if self.width < 4:
+            raise ValueError(f"width must be >= 4, got {self.width}")
+        input_shape(64, 64, self.input_size)  # validates input_size
+
+
+class Detector:
+    """A trained detector: network + class map. Thread-unsafe; runs on the device of its network."""
+
+    def __init__(self, config: DetectorConfig, net: CenterNet | None = None, device: str = "cpu"):
+        self.config = config
+        self.class_ids: tuple[int, ...] = tuple(int(c) for c in config.class_ids)
+        self.net = net if net is not None else CenterNet(len(self.class_ids), config.width)
+        self.device = torch.device(device)
+        self.net.to(self.device).eval()
+
+    # -- I/O ------------------------------------------------------------------------------------
+    def state(self, metrics: dict | None = None) -> dict:
+        return {
+            "format": CHECKPOINT_FORMAT,
+            "config": {**asdict(self.config), "class_ids": list(self.class_ids),
+                       "class_names": list(self.config.class_names)},
+            "state_dict": {k: v.detach().cpu() for k, v in self.net.state_dict().items()},
+            "metrics": json.loads(json.dumps(metrics or {})),
+        }
+
+    def save(self, path: str | os.PathLike, metrics: dict | None = None) -> None:
+        """Write the checkpoint atomically (temporary file, fsync, rename; as the pose training loop does)."""
+        from posemodels.train import atomic_torch_save
+
+        atomic_torch_save(self.state(metrics), Path(path))
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike, device: str = "cpu") -> Detector:
+        """Load ``run_dir/checkpoint.pt`` (or a checkpoint file path) written by :func:`train_detector`."""
+        p = Path(run_dir)
+        path = p / CHECKPOINT_NAME if p.is_dir() else p
+        if not path.is_file():
+            raise ValueError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+        cfg = dict(ck["config"])
+        cfg["class_ids"] = tuple(int(c) for c in cfg["class_ids"])
+        cfg["class_names"] = tuple(str(c) for c in cfg.get("class_names", ()))  # absent in obj_id checkpoints
+        config = DetectorConfig(**cfg)
+        net = CenterNet(len(config.class_ids), config.width)
+        net.load_state_dict(ck["state_dict"])
+        return cls(config, net, device)
+
+    # -- inference ------------------------------------------------------------------------------
+    @torch.no_grad()
+    def _forward(self, rgb: np.ndarray) -> tuple[dict[str, torch.Tensor], tuple[float, float]]:
+        rgb = _check_rgb(rgb)
+        img, scale = resize_for_network(rgb, self.config.input_size)
+        x = torch.from_numpy(_normalise(img))[None].to(self.device)
+        self.net.eval()
+        out = self.net(x)
+        return {"heat": torch.sigmoid(out["heat"][0]).cpu(), "size": out["size"][0].cpu(),
+                "offset": out["offset"][0].cpu()}, scale
+
+    def detect(
+        self, rgb: np.ndarray, K: np.ndarray | None = None, score_thresh: float = 0.1, max_per_class: int = 1
+    ) -> list[Detection]:
+        """Detect objects in one image.
+
+        Args:
+            rgb: (H, W, 3) uint8 RGB image, any size.
+            K: (3, 3) intrinsics; optional and unused (the detector works in pixels), checked when given.
+            score_thresh: minimum heatmap peak.
+            max_per_class: at most this many detections per object id.
+
+        Returns:
+            Detections in original image pixels, by decreasing score.
+        """
+        if K is not None and np.asarray(K).shape != (3, 3):
+            raise ValueError(f"K must be (3, 3), got shape {np.asarray(K).shape}")
+        out, scale = self._forward(rgb)
+        h, w = rgb.shape[:2]
+        dets = decode(out["heat"], out["size"], out["offset"], scale, self.class_ids, (w, h), score_thresh,
+                      max_per_class)
+        if self.config.class_names:
+            name = dict(zip(self.class_ids, self.config.class_names, strict=True))
+            dets = [replace(d, category=name[d.obj_id]) for d in dets]
+        return dets
+
+    @property
+    def class_by(self) -> str:
+        """``'category'`` when the channels are categories (:attr:`DetectorConfig.class_names`), else ``'obj_id'``."""
+        return "category" if self.config.class_names else "obj_id"
+
+    def heatmap(self, rgb: np.ndarray) -> np.ndarray:
+        """Class probability maps (C, ceil(H/4), ceil(W/4)) float32 in [0, 1], channel order :attr:`class_ids`.
+
+        Cell (row, col) holds the probability at original pixel (4 col + 2, 4 row + 2) (continuous
+        coordinates), i.e. the centre of the original pixels [4 col, 4 col + 4) x [4 row, 4 row + 4).
+        """
+        out, scale = self._forward(rgb)
+        h, w = rgb.shape[:2]
+        return _resample_heatmap(out["heat"], scale, (w, h))
+
