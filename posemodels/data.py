@@ -49,8 +49,9 @@ import torch
 import trimesh
 from torch.utils.data import Dataset
 
+from eval.protocols.detection import box_iou
 from synth.bop import BopDataset, BopScene, read_exr, read_mask
-from synth.geometry import PIXEL_CENTER, backproject_depth
+from synth.geometry import PIXEL_CENTER, backproject_depth, backproject_uv
 from synth.units import MM_PER_M
 
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
@@ -278,7 +279,7 @@ def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: 
     """Thesis eq. 4.1: the 3D point (3,) metres of continuous pixel ``uv`` with its depth.
 
     The depth is the median of the valid depths within ``window`` pixels (the peak may sit on a hole);
-    None when there is none.
+    None when there is none. The point is :func:`synth.geometry.backproject_uv` of ``uv`` at that depth.
     """
     h, w = depth.shape
     c, r = int(np.floor(uv[0])), int(np.floor(uv[1]))
@@ -287,18 +288,7 @@ def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: 
     if len(z) == 0:
         return None
     z = float(np.median(z))
-    x = (float(uv[0]) - K[0, 2]) / K[0, 0]
-    y = (float(uv[1]) - K[1, 2]) / K[1, 1]
-    return np.array([x * z, y * z, z], dtype=np.float64)
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two (x, y, w, h) boxes."""
-    ix = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return float(inter / union) if union > 0 else 0.0
+    return backproject_uv(np.asarray(uv, dtype=np.float64).reshape(1, 2), np.array([z]), K)[0]
 
 
 # ------------------------------------------------------------------ objects
@@ -562,7 +552,7 @@ class PosePointDataset(Dataset):
         cands = [d for d in self._detections[key] if d.obj_id == ref.obj_id]
         if not cands:
             return None
-        return max(cands, key=lambda d: (box_iou(np.asarray(d.box, float), box_gt), d.score))
+        return max(cands, key=lambda d: (float(box_iou(d.box, box_gt)[0, 0]), d.score))
 
     # --- one sample
     def __getitem__(self, index: int) -> dict:
@@ -678,7 +668,7 @@ def load_detector(run_dir: str | os.PathLike | None):
 __all__ = [
     "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectModel", "PIXEL_CENTER", "PosePointDataset",
     "SampleRef",
-    "backproject_pixel", "bbox_corners", "box_iou", "box_window", "crop_box_points", "farthest_point_sampling",
+    "backproject_pixel", "bbox_corners", "box_window", "crop_box_points", "farthest_point_sampling",
     "jitter_box", "load_detector", "load_object_models", "make_sample", "relabel_augmented_box", "sample_indices",
     "sphere_mask",
 ]

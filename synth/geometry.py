@@ -40,6 +40,19 @@ def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
+def check_K(K: np.ndarray) -> np.ndarray:
+    """The one check of intrinsics passed to the library: (3, 3), finite, positive focal lengths.
+
+    Returns ``K`` as (3, 3) float64; raises ValueError naming what is wrong.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ValueError(f"K must be finite with positive focal lengths, got {K.tolist()}")
+    return K
+
+
 def pose_matrix(R: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Homogeneous (4, 4) float64 transform from rotation (3, 3) and translation (3,) (metres)."""
     R = np.asarray(R, dtype=np.float64)
@@ -100,6 +113,45 @@ def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 def pixel_of(uv: np.ndarray) -> np.ndarray:
     """Integer pixel (col, row) (N, 2) int64 containing continuous image coordinates (N, 2)."""
     return np.floor(np.asarray(uv, dtype=np.float64)).astype(np.int64)
+
+
+def backproject_uv(uv: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Camera-frame points at continuous image coordinates, given their z-depth: the inverse of :func:`project_points`.
+
+    Args:
+        uv: (N, 2) float continuous image coordinates, pixels.
+        z: (N,) float z-depth, metres.
+        K: (3, 3) intrinsics (skew included).
+
+    Returns:
+        (N, 3) float64 points, metres, OpenCV camera frame: ``z ((u - cx - s y) / fx, (v - cy) / fy, 1)``.
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    _check_shape("uv", uv, (-1, 2))
+    z = np.asarray(z, dtype=np.float64).reshape(-1)
+    if z.shape != (len(uv),):
+        raise ValueError(f"z must have shape ({len(uv)},), got {z.shape}")
+    K = np.asarray(K, dtype=np.float64)
+    _check_shape("K", K, (3, 3))
+    y = (uv[:, 1] - K[1, 2]) / K[1, 1]
+    x = (uv[:, 0] - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return np.stack([x * z, y * z, z], axis=1)
+
+
+def pixel_centre_coordinates(
+    K: np.ndarray, width: int, height: int, dtype: type = np.float32
+) -> tuple[np.ndarray, np.ndarray]:
+    """Normalised coordinates of the pixel centres, skew ignored: ``x`` (1, W) and ``y`` (H, 1) of ``dtype``.
+
+    ``x = (col + 0.5 - cx) / fx``, ``y = (row + 0.5 - cy) / fy``, computed in ``dtype``; a pixel's ray is
+    ``(x, y, 1)`` (:func:`pixel_rays` with zero skew, broadcastable and in single precision by default).
+    """
+    K = np.asarray(K, dtype=np.float64)
+    _check_shape("K", K, (3, 3))
+    f = np.dtype(dtype).type
+    x = ((np.arange(width, dtype=dtype) + PIXEL_CENTER - f(K[0, 2])) / f(K[0, 0]))[None, :]
+    y = ((np.arange(height, dtype=dtype) + PIXEL_CENTER - f(K[1, 2])) / f(K[1, 1]))[:, None]
+    return x, y
 
 
 def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:

@@ -40,6 +40,7 @@ from pyrender.constants import GLTF, ProgramFlags, RenderFlags  # noqa: E402
 from pyrender.material import MetallicRoughnessMaterial  # noqa: E402
 from pyrender.shader_program import ShaderProgram  # noqa: E402
 
+from synth.geometry import check_K as _check_K  # noqa: E402
 from synth.geometry import opengl_camera_pose, pose_matrix  # noqa: E402
 from synth.scene import Light, Lighting  # noqa: E402
 
@@ -127,15 +128,6 @@ def projection_matrix(K: np.ndarray, width: int, height: int, znear: float, zfar
     P[2, 3] = 2.0 * zfar * znear / (znear - zfar)
     P[3, 2] = -1.0
     return P
-
-
-def _check_K(K: np.ndarray) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
-    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"K must be finite with positive focal lengths, got {K.tolist()}")
-    return K
 
 
 def _check_size(width: int, height: int) -> tuple[int, int]:

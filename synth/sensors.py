@@ -37,7 +37,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from synth.geometry import PIXEL_CENTER
+from synth.geometry import check_K as _check_K
+from synth.geometry import pixel_centre_coordinates
 from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
 
 # ------------------------------------------------------------------ parameters of each model
@@ -154,15 +155,6 @@ def _check_depth(depth: np.ndarray) -> np.ndarray:
     return depth
 
 
-def _check_K(K: np.ndarray) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
-    if not (K[0, 0] > 0 and K[1, 1] > 0):
-        raise ValueError(f"K must have positive focal lengths, got fx={K[0, 0]}, fy={K[1, 1]}")
-    return K
-
-
 def _depth_gradients(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One-sided depth derivatives along u and v, each taken towards the neighbour of closer depth.
 
@@ -202,8 +194,7 @@ def _normals_unnormalised(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray,
     """
     h, w = depth.shape
     fx, fy = np.float32(K[0, 0]), np.float32(K[1, 1])
-    x = ((np.arange(w, dtype=np.float32) + PIXEL_CENTER - np.float32(K[0, 2])) / fx)[None, :]
-    y = ((np.arange(h, dtype=np.float32) + PIXEL_CENTER - np.float32(K[1, 2])) / fy)[:, None]
+    x, y = pixel_centre_coordinates(K, w, h, np.float32)
     a, b = _depth_gradients(depth)[:2]
     a *= fx
     b *= fy
@@ -256,8 +247,7 @@ def incidence_angles(depth: np.ndarray, K: np.ndarray, normals: np.ndarray | Non
     depth = _check_depth(depth)
     K = _check_K(K)
     h, w = depth.shape
-    x = ((np.arange(w, dtype=np.float32) + PIXEL_CENTER - np.float32(K[0, 2])) / np.float32(K[0, 0]))[None, :]
-    y = ((np.arange(h, dtype=np.float32) + PIXEL_CENTER - np.float32(K[1, 2])) / np.float32(K[1, 1]))[:, None]
+    x, y = pixel_centre_coordinates(K, w, h, np.float32)
     ray_norm = np.sqrt(x * x + y * y + 1.0)
     with np.errstate(invalid="ignore", divide="ignore"):
         if normals is None:

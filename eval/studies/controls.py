@@ -20,7 +20,7 @@ from eval.models import read_ply_points_m
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
-from synth.geometry import project_points, transform_points
+from synth.geometry import backproject_uv, project_points, transform_points
 
 CONTROL_NAME = "control:box-size@train-K"
 
@@ -52,7 +52,7 @@ def translation_from_box(
     pr = transform_points(R, np.zeros(3), np.asarray(pts, dtype=np.float64))
     uc, vc = x + w / 2, y + h / 2
     z = 1.0
-    t = np.array([(uc - K[0, 2]) / K[0, 0], (vc - K[1, 2]) / K[1, 1], 1.0]) * z
+    t = backproject_uv(np.array([[uc, vc]]), np.array([z]), K)[0]
     for _ in range(iterations):
         if (pr[:, 2] + t[2] <= 1e-3).any():
             t = t * 2.0  # too close: the model straddles the camera plane; move away first

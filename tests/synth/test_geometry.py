@@ -71,3 +71,31 @@ def test_bad_inputs_name_the_problem():
         g.project_points(np.zeros((4, 2)), K)
     with pytest.raises(ValueError, match="mask must have the depth's shape"):
         g.backproject_depth(np.ones((3, 3)), K, mask=np.ones((2, 2), bool))
+
+
+def test_backproject_uv_inverts_projection_with_skew():
+    kk = K.copy()
+    kk[0, 1] = 0.7
+    pts = np.array([[0.1, -0.05, 0.8], [-0.2, 0.15, 1.3]])
+    uv = g.project_points(pts, kk)
+    np.testing.assert_allclose(g.backproject_uv(uv, pts[:, 2], kk), pts, atol=1e-12)
+    with pytest.raises(ValueError, match="z must have shape"):
+        g.backproject_uv(uv, [1.0], kk)
+
+
+def test_pixel_centre_coordinates_match_pixel_rays_without_skew():
+    x, y = g.pixel_centre_coordinates(K, 7, 5, np.float64)
+    rays = g.pixel_rays(K, 7, 5)
+    np.testing.assert_allclose(np.broadcast_to(x, (5, 7)), rays[..., 0], atol=1e-12)
+    np.testing.assert_allclose(np.broadcast_to(y, (5, 7)), rays[..., 1], atol=1e-12)
+    assert g.pixel_centre_coordinates(K, 7, 5)[0].dtype == np.float32
+
+
+@pytest.mark.parametrize("bad", [np.eye(4), np.diag([0.0, 1.0, 1.0]), np.diag([np.nan, 1.0, 1.0])])
+def test_check_K_rejects_bad_intrinsics(bad):
+    with pytest.raises(ValueError, match="K must"):
+        g.check_K(bad)
+    from synth.sensors import surface_normals
+
+    with pytest.raises(ValueError, match="K must"):
+        surface_normals(np.ones((4, 4), np.float32), bad)
