@@ -30,6 +30,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from posemodels.kabsch import kabsch
+from posemodels.rotations import project_to_rotation
 
 SELECTIONS = ("score", "mean", "opt")
 
@@ -373,17 +374,6 @@ def preemptive_select(
         alive, score = alive[top], score[top]
     best = int(torch.argmax(score + prior[alive]))
     return int(alive[best]), float(score[best]) / min(start, n_pts)
-
-
-def project_to_rotation(M: torch.Tensor) -> torch.Tensor:
-    """Closest rotation (Frobenius) to each (B, 3, 3) matrix, through the one Kabsch.
-
-    With ``src = [I; -I]`` (centroid 0) and ``dst = src @ M^T``, Kabsch maximises ``tr(R^T M)``.
-    """
-    eye = torch.eye(3, dtype=M.dtype)
-    src = torch.cat([eye, -eye])[None].expand(len(M), 6, 3)
-    R, _ = kabsch(src, src @ M.transpose(1, 2))
-    return R
 
 
 def _skew(v: torch.Tensor) -> torch.Tensor:
