@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import torch
 
-from posemodels.rotations import SYMMETRIC_CATEGORIES
+from synth.assets.categories import SYMMETRIC_CATEGORIES
 
 TAPERED_CATEGORIES = ("mug", "bowl")
 

@@ -42,12 +42,12 @@ from posemodels.chamfer import chamfer_distance
 from posemodels.deform import deform_batch, sample_deformation
 from posemodels.gcn3d import GCN3DEncoder
 from posemodels.rotations import (
-    SYMMETRIC_CATEGORIES,
     canonical_symmetric,
     representation,
     rotation_from_green,
     rotation_from_vectors,
 )
+from synth.assets.categories import SYMMETRIC_CATEGORIES
 
 WIDTH_PRESETS = {
     "tiny": (16, 16, 32, 32, 64),

@@ -32,8 +32,6 @@ import torch
 
 from posemodels.kabsch import kabsch
 
-SYMMETRIC_CATEGORIES = ("bottle", "bowl", "can")  # circle-symmetric about the object y axis (thesis 5.3.3)
-
 
 def _check_R(R: torch.Tensor) -> None:
     if R.dim() != 3 or R.shape[1:] != (3, 3):

@@ -24,9 +24,8 @@ import numpy as np
 
 from eval.protocols.matching import score_order
 from eval.results import CategoryEstimate
+from synth.assets.categories import SYMMETRIC_CATEGORIES
 
-CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")
-SYMMETRIC_CATEGORIES = ("bottle", "bowl", "can")
 IOU_THRESHOLDS = (0.25, 0.5, 0.75)
 POSE_THRESHOLDS = ((5.0, 2.0), (5.0, 5.0), (10.0, 2.0), (10.0, 5.0), (10.0, 10.0))  # (deg, cm)
 IOU_POSE_THRESHOLD = 0.1

@@ -18,6 +18,8 @@ from synth.assets.symmetry import continuous_symmetry
 from synth.units import mm_to_m
 
 CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")  # REAL275 order (NOCS class ids 1-6)
+# circle-symmetric about the object y axis: the NOCS protocol's y sweep, FS-Net's dropped red vector (thesis 5.3.3)
+SYMMETRIC_CATEGORIES = ("bottle", "bowl", "can")
 _Z_UP_TO_Y_UP = rot((1, 0, 0), -90)  # old z -> new y (up), old -y -> new +z (front)
 
 
@@ -112,7 +114,6 @@ def _camera(rng: np.random.Generator) -> Solid:
 
 _BUILDERS = {"bottle": _bottle, "bowl": _bowl, "camera": _camera, "can": _can, "laptop": _laptop, "mug": _mug}
 _CONCAVE = {"bowl", "mug", "laptop"}
-_AXIAL = {"bottle", "bowl", "can"}
 
 
 def category_instance(category: str, rng: np.random.Generator, obj_id: int) -> ObjectModel:
@@ -134,7 +135,7 @@ def category_instance(category: str, rng: np.random.Generator, obj_id: int) -> O
     solid = place(_BUILDERS[category](rng), _Z_UP_TO_Y_UP)
     mesh = to_trimesh(solid, centre=True)
     check_mesh(mesh, f"{category} instance {obj_id}")
-    cont = (continuous_symmetry((0.0, 1.0, 0.0)),) if category in _AXIAL else ()
+    cont = (continuous_symmetry((0.0, 1.0, 0.0)),) if category in SYMMETRIC_CATEGORIES else ()
     lo, hi = mesh.bounds
     return ObjectModel(
         obj_id, f"{category}_{obj_id:06d}", mesh, (), cont,
