@@ -588,9 +588,9 @@ def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
 
 
 def _write_log(path: Path, history: list[dict]) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text("".join(json.dumps(h) + "\n" for h in history))
-    os.replace(tmp, path)
+    from synth.bop import atomic_write_bytes
+
+    atomic_write_bytes(path, "".join(json.dumps(h) + "\n" for h in history).encode("utf-8"))
 
 
 def _bar(it, enabled: bool, desc: str):

@@ -10,9 +10,9 @@ bytes and the decomposition parameters.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +20,7 @@ import trimesh
 from scipy.spatial import ConvexHull
 
 from synth.assets.model import ObjectModel
+from synth.bop import atomic_write_bytes
 
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/coacd")
 
@@ -95,13 +96,7 @@ def collision_parts(
     parts = _decompose(mesh, params)
     if not parts:
         raise ValueError(f"{model.name}: convex decomposition returned no parts; try a smaller threshold")
-    cache.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".npz", dir=cache)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **{f"part_{i}": p for i, p in enumerate(parts)})
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    buf = io.BytesIO()
+    np.savez(buf, **{f"part_{i}": p for i, p in enumerate(parts)})
+    atomic_write_bytes(path, buf.getvalue())
     return parts

@@ -9,6 +9,7 @@ BOP tools ignore.
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import shutil
@@ -21,6 +22,7 @@ import trimesh
 
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
+from synth.bop import atomic_write_bytes
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
@@ -109,20 +111,14 @@ def _read_cached(key: str) -> tuple | None:
 
 
 def _write_cached(key: str, mesh: trimesh.Trimesh) -> None:
-    f = _cache_file(key)
+    buf = io.BytesIO()
+    np.savez(buf, vertices=np.asarray(mesh.vertices, dtype=np.float64),
+             faces=np.asarray(mesh.faces, dtype=np.int64), rgba=vertex_rgba(mesh),
+             diameter=np.float64(cached_diameter(mesh)))
     try:
-        f.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{key}.", suffix=".npz", dir=f.parent)
-        with os.fdopen(fd, "wb") as out:
-            np.savez(out, vertices=np.asarray(mesh.vertices, dtype=np.float64),
-                     faces=np.asarray(mesh.faces, dtype=np.int64), rgba=vertex_rgba(mesh),
-                     diameter=np.float64(cached_diameter(mesh)))
-        os.replace(tmp, f)
+        atomic_write_bytes(_cache_file(key), buf.getvalue())
     except OSError:  # read-only or full home: the cache is an optimisation only
-        try:
-            os.unlink(tmp)
-        except (OSError, UnboundLocalError):
-            pass
+        pass
 
 
 def _read_json(path: Path) -> dict:
