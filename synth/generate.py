@@ -31,6 +31,7 @@ from pathlib import Path
 from synth import bop
 from synth.config import SceneConfig, config_from_dict
 from synth.physics import PhysicsBlowUpError
+from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
@@ -298,7 +299,7 @@ def generate(
     manifest["versions"] = package_versions()
     _write_manifest(out, manifest)
 
-    bar = _progress(len(todo), f"generate {split}", progress)
+    bar = progress_bar(len(todo), f"generate {split}", progress)
     try:
         if backend == "ray":
             results = _run_ray(cfg, todo, out_split, workers, config_dir, address)
@@ -412,22 +413,6 @@ def _run_ray(
     finally:
         if started:
             ray.shutdown()
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total: int, desc: str, enabled: bool):
-    if not enabled or total == 0:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="scene")
 
 
 def scene_ids_written(out: str | os.PathLike, split: str) -> list[int]:

@@ -14,6 +14,7 @@ from pathlib import Path
 from synth import bop
 from synth.assets import load_mesh
 from synth.labels import DEFAULT_EPSILON_M, SurfaceIndex, label_depth, write_label_image
+from synth.progress import progress_bar
 from synth.units import MM_PER_M
 
 
@@ -53,7 +54,7 @@ def label_dataset(
     jobs = [(s, sid) for s in splits for sid in ds.scene_ids(s)]
     frames = skipped = 0
     t_label = 0.0
-    bar = _progress(len(jobs), progress)
+    bar = progress_bar(len(jobs), "label", progress)
     for split, sid in jobs:
         scene = ds.scene(split, sid)
         for im_id in scene.image_ids:
@@ -71,22 +72,6 @@ def label_dataset(
     bar.close()
     return {"frames": frames, "skipped_no_depth": skipped, "seconds_per_frame": t_label / max(frames, 1),
             "out": str(base)}
-
-
-class _NoBar:
-    def update(self, n: int) -> None:
-        pass
-
-    def close(self) -> None:
-        pass
-
-
-def _progress(total: int, enabled: bool):
-    if not enabled or total == 0:
-        return _NoBar()
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc="label", unit="scene")
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
