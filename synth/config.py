@@ -21,6 +21,7 @@ import numpy as np
 import yaml
 
 from synth.geometry import intrinsics_matrix
+from synth.params import in_range, param_choice, param_range
 
 
 class ConfigError(ValueError):
@@ -39,12 +40,11 @@ CAMERA_PRESETS: dict[str, tuple[float, float, float, float, int, int]] = {
 
 
 def _rng(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False):
-    """Field metadata: numeric range check (applies to each element of a tuple)."""
-    return {"range": (lo, hi, strict_lo)}
+    """Field metadata: numeric range check (applies to each element of a tuple); :mod:`synth.params`' format."""
+    return param_range(lo, hi, open_lo=strict_lo)
 
 
-def _choice(*allowed: str):
-    return {"choices": allowed}
+_choice = param_choice
 
 
 @dataclass(frozen=True)
@@ -272,11 +272,11 @@ def _coerce(key: str, tp: Any, v: Any, meta: Mapping) -> Any:
         return v
     if tp in (int, float):
         x = _check_number(key, v, tp is int)
-        lo, hi, strict_lo = meta.get("range", (None, None, False))
-        if lo is not None and (x < lo or (strict_lo and x == lo)):
-            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: {'>' if strict_lo else '>='} {lo}")
-        if hi is not None and x > hi:
-            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: <= {hi}")
+        if not in_range(x, meta):  # the rule is synth.params'; the message names the side that was crossed
+            lo, hi, open_lo, _ = meta["range"]
+            below = lo is not None and (x < lo or (open_lo and x == lo))
+            allowed = f"{'>' if open_lo else '>='} {lo}" if below else f"<= {hi}"
+            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: {allowed}")
         return x
     if tp is str:
         if not isinstance(v, str):
@@ -458,7 +458,7 @@ def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             x = _number(key, v, 0.0, 100.0)
             out.append(VariationValue(factor, i, x, depth_sensor=scale_depth_noise(cfg.sensor.get("depth"), x)))
         else:  # occlusion_band
-            band = _coerce(key, tuple[float, float], v, {"range": (0.0, 1.0, False)})
+            band = _coerce(key, tuple[float, float], v, _rng(0.0, 1.0))
             out.append(VariationValue(factor, i, list(band), occlusion_band=band))
     return out
 

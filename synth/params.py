@@ -5,7 +5,8 @@ A frozen dataclass declares each field's allowed values as metadata (:func:`para
 type: ``int``, ``float``, ``bool``, ``str`` or ``tuple[float, float]``), and is built from a plain mapping by
 :func:`params_from_dict` (unknown keys refused by name). Every message names ``section.key``, the value and
 what is allowed. Used by the depth and RGB sensor models, physics, and the pose models' ICP settings; the scene
-config tree (:mod:`synth.config`) reports its own key paths and hands these sections to their owners.
+config tree (:mod:`synth.config`) declares its fields with the same metadata and judges numbers with :func:`in_range`,
+reporting its own key paths, and hands these sections to their owners.
 """
 
 from __future__ import annotations
@@ -35,7 +36,8 @@ def param_pair(lo: float | None = None, hi: float | None = None, *, open_lo: boo
     return {"range": (lo, hi, open_lo, open_hi), "pair": {"ordered": ordered}}
 
 
-def _allowed_text(meta: Mapping, kind: type) -> str:
+def allowed_text(meta: Mapping, kind: type) -> str:
+    """What a field's metadata allows, in words (``'an integer in [1, 64]'``, ``"one of ['a', 'b']"``)."""
     if "choices" in meta:
         return f"one of {list(meta['choices'])}"
     lo, hi, open_lo, open_hi = meta.get("range", (None, None, False, False))
@@ -47,6 +49,14 @@ def _allowed_text(meta: Mapping, kind: type) -> str:
     if hi is not None:
         return f"{what} {'<' if open_hi else '<='} {hi}"
     return what
+
+
+def in_range(x: float, meta: Mapping) -> bool:
+    """Whether the number ``x`` satisfies the ``'range'`` of a field's metadata (no range: always)."""
+    lo, hi, open_lo, open_hi = meta.get("range", (None, None, False, False))
+    return not ((lo is not None and (x < lo or (open_lo and x == lo))) or (
+        hi is not None and (x > hi or (open_hi and x == hi))
+    ))
 
 
 def check_param(where: str, key: str, value: Any, kind: type, meta: Mapping) -> Any:
@@ -74,25 +84,22 @@ def check_param(where: str, key: str, value: Any, kind: type, meta: Mapping) -> 
         return bool(value)
     if kind is str:
         if not isinstance(value, str) or ("choices" in meta and value not in meta["choices"]):
-            raise ValueError(f"{name} = {value!r} is not allowed; allowed: {_allowed_text(meta, kind)}")
+            raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed_text(meta, kind)}")
         return value
-    allowed = _allowed_text(meta, kind)
+    allowed = allowed_text(meta, kind)
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
         raise ValueError(f"{name} = {value!r} is not a number; allowed: {allowed}")
     x = float(value)
     if not math.isfinite(x) or (kind is int and not x.is_integer()):
         raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
-    lo, hi, open_lo, open_hi = meta.get("range", (None, None, False, False))
-    if (lo is not None and (x < lo or (open_lo and x == lo))) or (
-        hi is not None and (x > hi or (open_hi and x == hi))
-    ):
+    if not in_range(x, meta):
         raise ValueError(f"{name} = {value!r} is out of range; allowed: {allowed}")
     return int(x) if kind is int else x
 
 
 def _check_pair(name: str, value: Any, meta: Mapping) -> tuple[float, float]:
     ordered = meta.get("pair", {}).get("ordered", False)
-    each = _allowed_text(meta, float)
+    each = allowed_text(meta, float)
     allowed = f"(low, high), low <= high, each {each}" if ordered else f"two values, each {each}"
     try:
         pair = tuple(value)
