@@ -10,7 +10,7 @@ from eval.studies.scores import METRIC_TITLES, ScoreTable
 from eval.studies.stats import (
     DEFAULT_CI,
     DEFAULT_N_BOOT,
-    Estimate,
+    IntervalEstimate,
     bootstrap_draws,
     claim_holds,
     drop_detected,
@@ -43,7 +43,7 @@ def paired_drop(
     n_boot: int = DEFAULT_N_BOOT,
     ci: float = DEFAULT_CI,
     **metric_kw,
-) -> Estimate:
+) -> IntervalEstimate:
     """Paired drop ``score(reference) - score(value)`` of ``model`` over instances scored under both.
 
     Instances pair by ``(scene_id, view, gt_index)``; the interval resamples scenes.
@@ -90,7 +90,8 @@ def analyse(
     Returns
     -------
     dict, JSON-ready (``results.json``): ``factor``, ``metric``, ``reference``, ``values``, ``claim`` and
-    ``models: {name: {per_value: {v: Estimate}, paired: {v: Estimate + detected, claim_holds}, claim_holds}}``.
+    ``models: {name: {per_value: {v: IntervalEstimate}, paired: {v: IntervalEstimate + detected, claim_holds},
+    claim_holds}}``.
     """
     values = list(values) if values is not None else _values_in_order(table)
     if not values:
@@ -171,14 +172,15 @@ def analyse_unpaired(
                 clusters, unit = np.arange(int(sel.sum())), "instance"
             draws[v] = bootstrap_draws(correct[sel], clusters, np.random.default_rng([seed, i]), n_boot)
             pt, d, n, c = draws[v]
-            per_value[v] = (interval(pt, d, n, c, ci) if n else Estimate(*(float("nan"),) * 3, 0, 0)).to_dict()
+            per_value[v] = (interval(pt, d, n, c, ci) if n else IntervalEstimate(*(float("nan"),) * 3, 0, 0)).to_dict()
             per_value[v]["unit"] = unit
         r_pt, r_d, r_n, _ = draws[reference]
         for v in values:
             if v == reference:
                 continue
             pt, d, n, c = draws[v]
-            est = (interval(r_pt - pt, r_d - d, n, c, ci) if n and r_n else Estimate(*(float("nan"),) * 3, 0, 0))
+            est = (interval(r_pt - pt, r_d - d, n, c, ci) if n and r_n
+                   else IntervalEstimate(*(float("nan"),) * 3, 0, 0))
             paired[v] = {**est.to_dict(), "detected": drop_detected(est), "claim_holds": claim_holds(est, max_drop)}
         models_out[name] = {
             "per_value": per_value,

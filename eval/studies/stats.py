@@ -28,7 +28,7 @@ DEFAULT_CI = 0.95
 
 
 @dataclass(frozen=True)
-class Estimate:
+class IntervalEstimate:
     """A statistic with its bootstrap interval and support (``n`` values from ``n_scenes`` scenes)."""
 
     mean: float
@@ -47,7 +47,7 @@ def scene_bootstrap_mean(
     rng: np.random.Generator,
     n_boot: int = DEFAULT_N_BOOT,
     ci: float = DEFAULT_CI,
-) -> Estimate:
+) -> IntervalEstimate:
     """Mean of ``values`` with a percentile interval from resampling scenes with replacement.
 
     Parameters
@@ -60,13 +60,13 @@ def scene_bootstrap_mean(
 
     Returns
     -------
-    :class:`Estimate`; all NaN (n = 0) when ``values`` is empty.
+    :class:`IntervalEstimate`; all NaN (n = 0) when ``values`` is empty.
     """
     if not 0.0 < ci < 1.0:
         raise ValueError(f"ci must be in (0, 1), got {ci}")
     point, draws, n, c = bootstrap_draws(values, scenes, rng, n_boot)
     if n == 0:
-        return Estimate(float("nan"), float("nan"), float("nan"), 0, 0)
+        return IntervalEstimate(float("nan"), float("nan"), float("nan"), 0, 0)
     return interval(point, draws, n, c, ci)
 
 
@@ -95,18 +95,18 @@ def bootstrap_draws(
     return float(sums.sum() / counts.sum()), (weights @ sums) / (weights @ counts), int(len(values)), int(c)
 
 
-def interval(point: float, draws: np.ndarray, n: int, n_clusters: int, ci: float = DEFAULT_CI) -> Estimate:
-    """:class:`Estimate` with the percentile interval of bootstrap ``draws``."""
+def interval(point: float, draws: np.ndarray, n: int, n_clusters: int, ci: float = DEFAULT_CI) -> IntervalEstimate:
+    """:class:`IntervalEstimate` with the percentile interval of bootstrap ``draws``."""
     a = (1.0 - ci) / 2.0
     lo, hi = np.quantile(draws, [a, 1.0 - a])
-    return Estimate(float(point), float(lo), float(hi), int(n), int(n_clusters))
+    return IntervalEstimate(float(point), float(lo), float(hi), int(n), int(n_clusters))
 
 
-def claim_holds(drop: Estimate, max_drop: float) -> bool:
+def claim_holds(drop: IntervalEstimate, max_drop: float) -> bool:
     """The claim "no drop larger than ``max_drop``": the drop interval's upper bound is <= ``max_drop``."""
     return bool(np.isfinite(drop.hi) and drop.hi <= max_drop)
 
 
-def drop_detected(drop: Estimate) -> bool:
+def drop_detected(drop: IntervalEstimate) -> bool:
     """A drop is detected when its interval lies entirely above 0."""
     return bool(np.isfinite(drop.lo) and drop.lo > 0.0)

@@ -12,7 +12,7 @@ import pytest
 from eval.studies.analysis import analyse, paired_drop
 from eval.studies.report import write_report
 from eval.studies.scores import ScoreTable
-from eval.studies.stats import Estimate, claim_holds, drop_detected, scene_bootstrap_mean
+from eval.studies.stats import IntervalEstimate, claim_holds, drop_detected, scene_bootstrap_mean
 
 VALUES = ("0", "1", "2", "3")
 
@@ -68,11 +68,12 @@ def test_bootstrap_input_errors():
 
 
 def test_claim_rule_uses_upper_bound():
-    assert claim_holds(Estimate(0.01, -0.02, 0.04, 10, 5), 0.05)
-    assert not claim_holds(Estimate(0.01, -0.02, 0.06, 10, 5), 0.05)  # point estimate small, interval not
-    assert claim_holds(Estimate(0.05, 0.05, 0.05, 10, 5), 0.05)  # boundary: <= X holds
-    assert not claim_holds(Estimate(*(float("nan"),) * 3, 0, 0), 0.05)  # no data: no claim
-    assert drop_detected(Estimate(0.2, 0.01, 0.3, 10, 5)) and not drop_detected(Estimate(0.2, 0.0, 0.3, 10, 5))
+    assert claim_holds(IntervalEstimate(0.01, -0.02, 0.04, 10, 5), 0.05)
+    assert not claim_holds(IntervalEstimate(0.01, -0.02, 0.06, 10, 5), 0.05)  # point estimate small, interval not
+    assert claim_holds(IntervalEstimate(0.05, 0.05, 0.05, 10, 5), 0.05)  # boundary: <= X holds
+    assert not claim_holds(IntervalEstimate(*(float("nan"),) * 3, 0, 0), 0.05)  # no data: no claim
+    assert drop_detected(IntervalEstimate(0.2, 0.01, 0.3, 10, 5))
+    assert not drop_detected(IntervalEstimate(0.2, 0.0, 0.3, 10, 5))
 
 
 def test_growing_error_is_reported_with_a_drop_flat_without():
