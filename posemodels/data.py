@@ -295,7 +295,7 @@ def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: 
 
 
 @dataclass(frozen=True)
-class ObjectModel:
+class ObjectPoints:
     """What samples need of one object: surface points, keypoints, diameter, symmetry (metres, model frame)."""
 
     obj_id: int
@@ -307,8 +307,8 @@ class ObjectModel:
     sym_R: np.ndarray  # (MAX_SYMMETRIES, 3, 3) float32 symmetry rotations, identity first and as padding
 
 
-def load_object_models(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str) -> dict:
-    """{obj_id: ObjectModel} from ``models/`` (points sampled with a fixed seed per object)."""
+def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str) -> dict:
+    """{obj_id: ObjectPoints} from ``models/`` (points sampled with a fixed seed per object)."""
     infos = ds.models_info()
     out = {}
     for o in obj_ids:
@@ -323,7 +323,7 @@ def load_object_models(ds: BopDataset, obj_ids: list[int], num_model_points: int
         else:
             dense, _ = trimesh.sample.sample_surface(mesh, 4096, seed=o)
             kp = farthest_point_sampling(dense, int(keypoints[3:]))
-        out[o] = ObjectModel(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
+        out[o] = ObjectPoints(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
                              infos[o].is_symmetric, path, symmetry_rotations(infos[o]))
     return out
 
@@ -432,7 +432,7 @@ class PosePointDataset(Dataset):
                 f"{self.ds.root} (objects {sorted(wanted)})"
             )
         self.refs = refs
-        self.objects = load_object_models(
+        self.objects = load_object_points(
             self.ds, sorted({r.obj_id for r in refs}), self.config.num_model_points, self.config.keypoints
         )
         self._frame_cache: OrderedDict = OrderedDict()
@@ -594,7 +594,7 @@ class PosePointDataset(Dataset):
 
 def make_sample(
     points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray,
-    obj: ObjectModel, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
+    obj: ObjectPoints, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
     cfg: DataConfig, rng: np.random.Generator, center_uv: np.ndarray | None = None, random_center: bool = False,
     valid: bool = True, ids: tuple[int, int] = (-1, -1), extra: dict | None = None,
 ) -> dict:
@@ -666,9 +666,9 @@ def load_detector(run_dir: str | os.PathLike | None):
 
 
 __all__ = [
-    "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectModel", "PIXEL_CENTER", "PosePointDataset",
+    "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectPoints", "PIXEL_CENTER", "PosePointDataset",
     "SampleRef",
     "backproject_pixel", "bbox_corners", "box_window", "crop_box_points", "farthest_point_sampling",
-    "jitter_box", "load_detector", "load_object_models", "make_sample", "relabel_augmented_box", "sample_indices",
+    "jitter_box", "load_detector", "load_object_points", "make_sample", "relabel_augmented_box", "sample_indices",
     "sphere_mask",
 ]

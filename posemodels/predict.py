@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from eval.results import PoseEstimate
-from posemodels.data import DataConfig, ObjectModel, PosePointDataset, crop_box_points, load_detector, make_sample
+from posemodels.data import DataConfig, ObjectPoints, PosePointDataset, crop_box_points, load_detector, make_sample
 from posemodels.icp import ICPParams, icp_refine, load_surface
 from posemodels.train import load_model, resolve_device
 
@@ -57,7 +57,7 @@ class Estimate(PoseEstimate):
     size: np.ndarray | None = None  # (3,) metres, category level
 
 
-def refined_box(obj: ObjectModel, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int):
+def refined_box(obj: ObjectPoints, R: np.ndarray, t: np.ndarray, K: np.ndarray, width: int, height: int):
     """Box (x, y, w, h) of the model at pose (R, t) in the image, and the pixel (2,) of t; None if not visible."""
     from synth.geometry import project_points
 
@@ -196,9 +196,9 @@ def predict(
             if det.obj_id not in ds.class_index:
                 continue
             if det.obj_id not in ds.objects:
-                from posemodels.data import load_object_models
+                from posemodels.data import load_object_points
 
-                ds.objects.update(load_object_models(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints))
+                ds.objects.update(load_object_points(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints))
             obj = ds.objects[det.obj_id]
             r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
                               obj, dev, (sid, im_id, j))
@@ -216,7 +216,7 @@ def predict(
     return out
 
 
-def category_placeholder(category: str, mean_size: np.ndarray) -> ObjectModel:
+def category_placeholder(category: str, mean_size: np.ndarray) -> ObjectPoints:
     """What a sample needs of an unknown instance of ``category``: the corners of the mean-size box (metres,
     centred) as model points and keypoints, diameter = the box diagonal, not symmetric (FS-Net's symmetry comes
     from the category)."""
@@ -225,7 +225,7 @@ def category_placeholder(category: str, mean_size: np.ndarray) -> ObjectModel:
     half = 0.5 * np.asarray(mean_size, np.float64).reshape(3)
     corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], np.float64) * half
     sym = np.broadcast_to(np.eye(3, dtype=np.float32), (MAX_SYMMETRIES, 3, 3)).copy()
-    return ObjectModel(0, corners.astype(np.float32), corners.astype(np.float32), float(2 * np.linalg.norm(half)),
+    return ObjectPoints(0, corners.astype(np.float32), corners.astype(np.float32), float(2 * np.linalg.norm(half)),
                        False, Path(f"<{category}>"), sym)
 
 
@@ -279,7 +279,7 @@ class _Polisher:
         self.ds, self.params = ds, params
         self._frame: tuple[tuple[int, int], np.ndarray] | None = None
 
-    def __call__(self, sid: int, im_id: int, obj: ObjectModel, box, R, t, dt):
+    def __call__(self, sid: int, im_id: int, obj: ObjectPoints, box, R, t, dt):
         surface = load_surface(obj.mesh_path, self.params.surface_points, obj.obj_id)
         sc = self.ds.scenes[sid]
         if self._frame is None or self._frame[0] != (sid, im_id):
