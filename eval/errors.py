@@ -25,7 +25,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from synth.geometry import depth_to_distance, project_points, transform_points
+from synth.geometry import check_K, depth_to_distance, project_points, transform_points
 from synth.visibility import visib_mask
 
 Syms = tuple[np.ndarray, np.ndarray]
@@ -56,13 +56,6 @@ def _pts(pts: np.ndarray) -> np.ndarray:
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise ValueError(f"pts must have shape (N, 3) with N > 0, got {pts.shape}")
     return pts
-
-
-def _K(K: np.ndarray) -> np.ndarray:
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
-    return K
 
 
 def _syms(syms: Syms) -> Syms:
@@ -138,7 +131,7 @@ def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> float:
     unnormalised (the BOP protocol scales the threshold by image width / 640).
     """
     pts = _pts(pts)
-    K = _K(K)
+    K = check_K(K)
     R_e, t_e, R_g, t_g = _rot("R_est", R_est), _vec("t_est", t_est), _rot("R_gt", R_gt), _vec("t_gt", t_gt)
     a = project_points(transform_points(R_e, t_e, pts), K)
     best = np.inf
@@ -163,7 +156,7 @@ def te(t_est, t_gt) -> float:
 def proj(R_est, t_est, R_gt, t_gt, K, pts) -> float:
     """Proj (2D projection error): mean distance of projected model points, pixels (Brachmann et al., CVPR 2016)."""
     pts = _pts(pts)
-    K = _K(K)
+    K = check_K(K)
     a = project_points(transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts), K)
     b = project_points(transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts), K)
     return float(np.linalg.norm(a - b, axis=1).mean())
@@ -233,7 +226,7 @@ def vsd(
         raise ValueError(f"cost_type must be 'step' or 'tlinear', got {cost_type!r}")
     if normalized_by_diameter and (diameter is None or diameter <= 0):
         raise ValueError(f"normalized_by_diameter needs a positive diameter (metres), got {diameter}")
-    K = _K(K)
+    K = check_K(K)
     depth_test = np.asarray(depth_test, dtype=np.float64)
     if depth_test.ndim != 2:
         raise ValueError(f"depth_test must have shape (H, W), got {depth_test.shape}")
@@ -317,7 +310,7 @@ def mspd_batch(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> np.ndarray:
     """:func:`mspd` for B estimates against one GT pose -> (B,) pixels."""
     R_e, t_e = _batch(R_est, t_est)
     pts = _pts(pts)
-    K = _K(K)
+    K = check_K(K)
     R_g, t_g = _rot("R_gt", R_gt), _vec("t_gt", t_gt)
     gt_sym = [
         project_points(transform_points(R_g @ R1, R_g @ t1 + t_g, pts), K) for R1, t1 in zip(*_syms(syms), strict=True)

@@ -30,7 +30,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from synth.bop import atomic_write_bytes
-from synth.geometry import backproject_depth
+from synth.geometry import backproject_depth, check_K
 
 DEFAULT_EPSILON_M = 0.008  # thesis 2.5.4
 DEFAULT_COVER_M = 0.002
@@ -450,9 +450,7 @@ def label_depth(
     depth = np.asarray(depth)
     if depth.ndim != 2:
         raise ValueError(f"depth must have shape (H, W), got {depth.shape}")
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    K = check_K(K)
     valid = np.isfinite(depth) & (depth > 0)
     pts = backproject_depth(np.where(valid, depth, 0), K).astype(np.float64)
     h, w = depth.shape

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.bop import GTInfo as GtInfo  # the one scene_gt_info record (reader and writer)
-from synth.geometry import pixel_rays
+from synth.geometry import check_K, pixel_rays
 
 DEFAULT_DELTA_M = 0.015
 """Default visibility tolerance, metres (BOP19 scene_gt_info; the BOP PBR sets used 5 mm)."""
@@ -59,9 +59,7 @@ def ray_lengths(K: np.ndarray, width: int, height: int) -> np.ndarray:
 
     ``depth * ray_lengths(K, W, H)`` equals :func:`synth.geometry.depth_to_distance`.
     """
-    K = np.asarray(K, dtype=np.float64)
-    if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+    K = check_K(K)
     if width <= 0 or height <= 0:
         raise ValueError(f"image size must be positive, got width={width}, height={height}")
     return np.linalg.norm(pixel_rays(K, width, height), axis=2)
