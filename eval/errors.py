@@ -9,7 +9,8 @@ Every function takes ``(R_est, t_est, R_gt, t_gt, ...)`` with
 - ``syms``: ``(R_syms (S, 3, 3), t_syms (S, 3) metres)`` from :func:`eval.symmetry.symmetry_transformations`;
 - ``K``: (3, 3) float64 intrinsics, pixels.
 
-Distances are returned in metres, projection errors in pixels, angles in degrees. The ``*_batch``
+ADD(-S) (ADD-S for symmetric objects, ADD otherwise) is chosen in :func:`add_s`, :func:`add_s_batch` and
+:func:`add_s_of` only. Distances are returned in metres, projection errors in pixels, angles in degrees. The ``*_batch``
 variants score B estimates of one object against one ground-truth pose at once and are tested against
 the reference functions.
 
@@ -114,6 +115,25 @@ def adi(R_est, t_est, R_gt, t_gt, pts) -> float:
     b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
     d, _ = cKDTree(a).query(b, k=1)
     return float(d.mean())
+
+
+def add_s(R_est, t_est, R_gt, t_gt, pts, symmetric: bool) -> float:
+    """ADD(-S): :func:`adi` (ADD-S) for a symmetric object, else :func:`add` (Hinterstoisser et al., ACCV 2012).
+
+    The one owner of the "ADD-S if symmetric, else ADD" choice, with :func:`add_s_batch` and :func:`add_s_of`
+    beside it; ``symmetric`` is the model's flag (:attr:`eval.models.EvalModel.symmetric`). Metres.
+    """
+    return adi(R_est, t_est, R_gt, t_gt, pts) if symmetric else add(R_est, t_est, R_gt, t_gt, pts)
+
+
+def add_s_of(add_err, adi_err, symmetric: bool):
+    """The ADD(-S) error from an ADD and an ADD-S error already computed (float or arrays of one shape).
+
+    ``adi_err`` when ``symmetric``, else ``add_err``; the one that is not chosen may be None. For a caller that
+    needs all three errors (ADD, ADD-S and ADD(-S), as :func:`eval.protocols.add.instance_errors`) without
+    computing either twice.
+    """
+    return adi_err if symmetric else add_err
 
 
 def mssd(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> float:
@@ -297,6 +317,13 @@ def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
         d, _ = tree.query(q.reshape(-1, 3), k=1, workers=-1)
         out[sl] = d.reshape(-1, len(pts)).mean(axis=1)
     return out
+
+
+def add_s_batch(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | None = None) -> np.ndarray:
+    """:func:`add_s` for B estimates against one GT pose -> (B,) metres (``tree``: see :func:`adi_batch`)."""
+    if symmetric:
+        return adi_batch(R_est, t_est, R_gt, t_gt, pts, tree=tree)
+    return add_batch(R_est, t_est, R_gt, t_gt, pts)
 
 
 def mssd_batch(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:

@@ -270,8 +270,7 @@ def add_s_errors(est: dict, batch: dict, eval_pts: dict[int, np.ndarray]) -> np.
         o = int(batch["obj_id"][i])
         pts = eval_pts[o]
         Rg, tg = batch["R"][i].double().cpu().numpy(), batch["t"][i].double().cpu().numpy()
-        f = E.adi_batch if bool(batch["symmetric"][i]) else E.add_batch
-        out[i] = f(R_e[i : i + 1], t_e[i : i + 1], Rg, tg, pts)[0]
+        out[i] = E.add_s_batch(R_e[i : i + 1], t_e[i : i + 1], Rg, tg, pts, bool(batch["symmetric"][i]))[0]
     return out
 
 

@@ -100,7 +100,7 @@ def instance_errors(
                 gt = fr.gts[g]
                 errs[0, :, j] = E.add_batch(R_e, t_e, gt.R, gt.t, m.pts)
                 errs[1, :, j] = E.adi_batch(R_e, t_e, gt.R, gt.t, m.pts, tree=tree)
-        errs[2] = errs[1] if m.symmetric else errs[0]
+        errs[2] = E.add_s_of(errs[0], errs[1], m.symmetric)
         sc_top = np.array([estimates[i].score for i in idx], dtype=np.float64)
         match = greedy_match(sc_top, errs[2], np.inf) if idx else np.full(len(gt_idx), -1)
         for j in range(len(gt_idx)):

@@ -130,10 +130,7 @@ def match_frame(
             tree = cKDTree(m.pts) if m.symmetric else None
             for j, g in enumerate(gt_idx):
                 gt = frame.gts[g]
-                if m.symmetric:
-                    add[:, j] = E.adi_batch(R_e, t_e, gt.R, gt.t, m.pts, tree=tree)
-                else:
-                    add[:, j] = E.add_batch(R_e, t_e, gt.R, gt.t, m.pts)
+                add[:, j] = E.add_s_batch(R_e, t_e, gt.R, gt.t, m.pts, m.symmetric, tree=tree)
         match = greedy_match(np.array([e.score for e in ests]), add, np.inf) if ests else np.full(len(gt_idx), -1)
         for j, g in enumerate(gt_idx):
             gt, k = frame.gts[g], int(match[j])

@@ -62,6 +62,18 @@ def test_symmetric_object_rotated_by_its_symmetry_scores_zero():
     assert E.mspd(R_est, T0, R_gt, T0, K, pts, syms) == pytest.approx(0.0, abs=1e-9)
 
 
+def test_add_s_is_adi_for_symmetric_objects_and_add_otherwise():
+    # the 180 deg flip of a box symmetric about z: ADD sees it, ADD-S does not
+    pts = _cube_pts() * np.array([2.0, 1.0, 0.5])
+    R_flip = np.diag([-1.0, -1.0, 1.0])
+    assert E.add_s(R_flip, T0, I3, T0, pts, symmetric=True) == pytest.approx(0.0, abs=1e-12)
+    assert E.add_s(R_flip, T0, I3, T0, pts, symmetric=False) == E.add(R_flip, T0, I3, T0, pts) > 0.01
+    R_e, t_e = np.stack([I3, R_flip]), np.stack([T0 + [0.005, 0, 0], T0])
+    np.testing.assert_array_equal(E.add_s_batch(R_e, t_e, I3, T0, pts, True), E.adi_batch(R_e, t_e, I3, T0, pts))
+    np.testing.assert_array_equal(E.add_s_batch(R_e, t_e, I3, T0, pts, False), E.add_batch(R_e, t_e, I3, T0, pts))
+    assert E.add_s_of(1.0, 2.0, symmetric=True) == 2.0 and E.add_s_of(1.0, 2.0, symmetric=False) == 1.0
+
+
 def test_continuous_symmetry_discretised_as_bop_toolkit():
     info = {"symmetries_continuous": [{"axis": [0, 0, 1], "offset": [0, 0, 0]}]}
     R_s, t_s = symmetry_transformations(info, max_sym_disc_step=0.01)
