@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from eval.protocols.nocs import CategoryGT, evaluate_nocs, nocs_iou, pose_error_deg_cm
+from eval.protocols.nocs import CategoryGT, accuracy_table, evaluate_nocs, nocs_iou, pose_error_deg_cm
+from eval.protocols.nocs_bop import score_category_results
 from eval.results import CategoryEstimate, write_category_results
 from posemodels.fsnet import build_model
 from synth.assets.categories import CATEGORIES
@@ -192,53 +193,6 @@ def evaluate(model, te: dict, batch: int = 32, results_path: Path | None = None)
     return {"accuracy": acc, "per_category": per_cat, "nocs_mAP": nocs["mAP"], "n_test": len(gts)}
 
 
-def accuracy_table(gts: list, ious: np.ndarray, errs: np.ndarray) -> tuple[dict, dict]:
-    """Accuracy (fraction of GT objects) at the IoU and n deg m cm thresholds, overall and per category, from
-    per-GT corrected IoUs (G,) and (rotation deg, translation cm) errors (G, 2)."""
-    acc = {
-        "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
-    }
-    for d, c in ((5, 2), (5, 5), (10, 2), (10, 5), (10, 10)):
-        acc[f"{d}deg{c}cm"] = float(np.mean((errs[:, 0] <= d) & (errs[:, 1] <= c)))
-    acc["rot_err_deg_median"] = float(np.median(errs[:, 0]))
-    acc["trans_err_cm_median"] = float(np.median(errs[:, 1]))
-    per_cat = {}
-    for c in CATEGORIES:
-        m = np.array([g.category == c for g in gts])
-        if m.any():
-            per_cat[c] = {"iou50": float(np.mean(ious[m] > 0.5)),
-                          "10deg5cm": float(np.mean((errs[m, 0] <= 10) & (errs[m, 1] <= 5))),
-                          "rot_err_deg_median": float(np.median(errs[m, 0])),
-                          "trans_err_cm_median": float(np.median(errs[m, 1])), "n": int(m.sum())}
-    return acc, per_cat
-
-
-def score_results(data_root: str, results: str, split: str = "test", min_visib: float = 0.1) -> dict:
-    """Accuracy of an ``s2r predict`` category results file on a generated BOP category split: each GT
-    instance (``visib_fract >= min_visib``) takes the estimate of its image and category with the highest
-    corrected IoU (none: IoU 0, errors infinite), as the accuracy columns of the bench."""
-    from eval.protocols.nocs_bop import load_bop_category_gt
-    from eval.results import read_category_results
-
-    gts = load_bop_category_gt(data_root, split, min_visib)
-    by_key: dict = {}
-    for e in read_category_results(results):
-        by_key.setdefault((e.scene_id, e.im_id, e.category), []).append(e)
-    ious, errs = [], []
-    for g in gts:
-        cands = by_key.get((g.scene_id, g.im_id, g.category), [])
-        if not cands:
-            ious.append(0.0)
-            errs.append((np.inf, np.inf))
-            continue
-        iou = [nocs_iou(g, e) for e in cands]
-        k = int(np.argmax(iou))
-        ious.append(iou[k])
-        errs.append(pose_error_deg_cm(g, cands[k]))
-    acc, per_cat = accuracy_table(gts, np.array(ious), np.array(errs, dtype=np.float64))
-    return {"accuracy": acc, "per_category": per_cat, "n_gt": len(gts), "n_estimates": sum(map(len, by_key.values()))}
-
-
 def speed(model, te: dict, repeats: int = 20) -> float:
     """Median ms for the pose and size of one object (batch of 1, this CPU, 1 thread)."""
     model.eval()
@@ -272,7 +226,7 @@ def main(argv: list[str] | None = None) -> None:
                     help="only score an s2r predict category results file on DATASET's test split (accuracy)")
     args = ap.parse_args(argv)
     if args.score:
-        res = score_results(*args.score)
+        res = score_category_results(*args.score)
         print(json.dumps(res, indent=1))
         if args.out:
             Path(args.out).write_text(json.dumps(res, indent=1))

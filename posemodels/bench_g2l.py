@@ -39,8 +39,7 @@ def _errors(estimates, ds, eval_models) -> list[dict]:
     for e in estimates:
         gt = ds.scenes[e.scene_id].gt[e.im_id][e.gt_index]
         m = eval_models[e.obj_id]
-        f = E.adi if m.symmetric else E.add
-        err = f(e.R, e.t, gt.R, gt.t, m.pts)
+        err = E.add_s(e.R, e.t, gt.R, gt.t, m.pts, m.symmetric)
         rows.append({"scene_id": e.scene_id, "im_id": e.im_id, "obj_id": e.obj_id, "visib_fract": e.visib_fract,
                      "err_mm": 1000 * err, "correct": bool(err < 0.1 * m.diameter), "ms": 1000 * e.time})
     return rows
@@ -86,7 +85,7 @@ def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | N
                 if gt.obj_id != e.obj_id:
                     continue
                 m = models[e.obj_id]
-                err = (E.adi if m.symmetric else E.add)(e.R, e.t, gt.R, gt.t, m.pts) / m.diameter
+                err = E.add_s(e.R, e.t, gt.R, gt.t, m.pts, m.symmetric) / m.diameter
                 key = (e.scene_id, e.im_id, k)
                 best[key] = min(best.get(key, np.inf), err)
         ok = {"visib>=0.5": [], "all": []}

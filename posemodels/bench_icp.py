@@ -62,7 +62,6 @@ def basin(root: str, split: str, angles: list[float], shift_mm: float, params, m
                                  np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, np.float64))
         crop_s = time.process_time() - c0
         m = models[ref.obj_id]
-        f = E.adi if m.symmetric else E.add
         for a, angle in enumerate(angles):
             rng = np.random.default_rng([seed, k, int(angle * 1000)])
             axis, direction = rng.normal(size=3), rng.normal(size=3)
@@ -71,7 +70,8 @@ def basin(root: str, split: str, angles: list[float], shift_mm: float, params, m
             c0 = time.process_time()
             res = icp_refine(pts, surface, R0, t0, obj.diameter, params)
             cpu[a] += crop_s + time.process_time() - c0
-            e0, e1 = f(R0, t0, gt.R, gt.t, m.pts), f(res.R, res.t, gt.R, gt.t, m.pts)
+            e0 = E.add_s(R0, t0, gt.R, gt.t, m.pts, m.symmetric)
+            e1 = E.add_s(res.R, res.t, gt.R, gt.t, m.pts, m.symmetric)
             before[a, k], after[a, k], errs[a, k] = e0 < 0.1 * m.diameter, e1 < 0.1 * m.diameter, 1000 * e1
     rows = [{"angle_deg": angle, "shift_mm": shift_mm, "n": len(refs), "correct_before": float(before[a].mean()),
              "correct_after": float(after[a].mean()), "median_err_after_mm": float(np.median(errs[a])),

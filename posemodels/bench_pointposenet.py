@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from eval.protocols.add import accuracy_by_visibility
 from posemodels.voting import (
     DistanceField,
     VotingParams,
@@ -44,7 +45,6 @@ from posemodels.voting import (
 DEFAULT_DATA = "/work/data/lmo_like"
 DEFAULT_REAL = str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo")
 CURVE_COUNTS = (1000, 2000, 5000, 10000, 20000)
-BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 0.5), (0.5, 0.7), (0.7, 0.9), (0.9, 1.01))
 
 
 # ---------------------------------------------------------------- timing
@@ -184,8 +184,7 @@ def add_s_correct(items: list[dict], poses: list[tuple[np.ndarray, np.ndarray]],
     out = np.empty(len(items))
     for k, (it, (R, t)) in enumerate(zip(items, poses, strict=True)):
         m = models[it["obj_id"]]
-        f = E.adi if m.symmetric else E.add
-        out[k] = f(R, t, it["R"], it["t"], m.pts) / m.diameter
+        out[k] = E.add_s(R, t, it["R"], it["t"], m.pts, m.symmetric) / m.diameter
     return out
 
 
@@ -205,22 +204,13 @@ def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[li
     return poses, cpu * 1e3 / max(len(items), 1)
 
 
-def by_band(err: np.ndarray, visib: np.ndarray) -> list[dict]:
-    """ADD(-S) < 0.1 d per :data:`BANDS` visibility band. err: (n,) float, diameters; visib: (n,) visib_fract."""
-    rows = []
-    for lo, hi in BANDS:
-        sel = (visib >= lo) & (visib < hi)
-        rows.append({"band": f"{lo:.1f}-{min(hi, 1.0):.1f}", "n": int(sel.sum()),
-                     "add_s": float((err[sel] < 0.1).mean()) if sel.any() else float("nan")})
-    return rows
-
-
 def run_bands(run: str, data_root: str, split: str, icp=None) -> dict:
     """A run's ADD(-S) overall and per visibility band on a split, GT boxes, all visible instances (any model;
     ``icp``: :class:`posemodels.icp.ICPParams` after the network).
 
     Uses ``bench_g2l``'s own prediction and error rows (``posemodels.predict`` + ``bench_g2l._errors``), so the
-    overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by :data:`BANDS` is added here.
+    overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by visibility band
+    (:func:`eval.protocols.add.accuracy_by_visibility`) is added here.
     """
     from eval.models import load_eval_models
     from posemodels.bench_g2l import _errors
@@ -238,7 +228,8 @@ def run_bands(run: str, data_root: str, split: str, icp=None) -> dict:
     return {"run": str(run), "model": str(ck["model_name"]), "epoch": int(ck["epoch"]), "icp": icp is not None,
             "n": len(rows), "add_s": float((err < 0.1).mean()),
             "ms_per_object": float(np.mean([r["ms"] for r in rows])),
-            "bands": by_band(err, visib), "objects": by_object(err, np.array([r["obj_id"] for r in rows]))}
+            "bands": accuracy_by_visibility(err, visib),
+            "objects": by_object(err, np.array([r["obj_id"] for r in rows]))}
 
 
 def by_object(err: np.ndarray, obj: np.ndarray) -> dict:
@@ -334,7 +325,7 @@ def _accuracy(items, ds, params: VotingParams, ablation: bool, done: tuple | Non
             poses, ms = vote_all(items, p)
             err = add_s_correct(items, poses, ds)
         out[name] = {"add_s": float((err < 0.1).mean()), "n": len(err), "cpu_ms_per_object": ms,
-                     "bands": by_band(err, visib), "objects": by_object(err, obj),
+                     "bands": accuracy_by_visibility(err, visib), "objects": by_object(err, obj),
                      "net_ms": float(np.mean([it["net_ms"] for it in items]))}
         print(f"\n[{name}] ADD(-S) {out[name]['add_s']:.3f} on {len(err)} objects ({ms:.0f} ms voting per object)")
         bands, objs = out[name]["bands"], out[name]["objects"]

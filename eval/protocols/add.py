@@ -24,6 +24,8 @@ from eval.results import PoseEstimate
 
 AUC_MAX_M = 0.10
 ADD_FRACTION = 0.1
+# visib_fract bands [lo, hi) of :func:`accuracy_by_visibility`; the last one closes above 1 so that 1.0 counts.
+VISIBILITY_BANDS = ((0.0, 0.1), (0.1, 0.2), (0.2, 0.3), (0.3, 0.4), (0.4, 0.5), (0.5, 0.7), (0.7, 0.9), (0.9, 1.01))
 
 
 def auc(errors_m: np.ndarray, max_threshold: float = AUC_MAX_M) -> float:
@@ -49,6 +51,35 @@ def auc(errors_m: np.ndarray, max_threshold: float = AUC_MAX_M) -> float:
         mpre[i] = max(mpre[i], mpre[i - 1])
     i = np.nonzero(mrec[1:] != mrec[:-1])[0] + 1
     return float(np.sum((mrec[i] - mrec[i - 1]) * mpre[i]) / max_threshold)
+
+
+def accuracy_by_visibility(
+    err_d: np.ndarray,
+    visib: np.ndarray,
+    bands: Sequence[tuple[float, float]] = VISIBILITY_BANDS,
+    fraction: float = ADD_FRACTION,
+) -> list[dict]:
+    """ADD(-S) accuracy (error < ``fraction`` diameters) per visibility band.
+
+    Parameters
+    ----------
+    err_d : (N,) float, ADD(-S) errors in diameters (error / diameter; inf for a miss).
+    visib : (N,) float, ``visib_fract`` of each instance; band ``(lo, hi)`` holds ``lo <= visib < hi``.
+
+    Returns
+    -------
+    One row per band: ``band`` (``"lo-hi"``, hi capped at 1.0), ``n`` instances, ``add_s`` accuracy (nan when
+    the band is empty).
+    """
+    err_d, visib = np.asarray(err_d, dtype=np.float64), np.asarray(visib, dtype=np.float64)
+    if err_d.shape != visib.shape or err_d.ndim != 1:
+        raise ValueError(f"err_d and visib must both have shape (N,), got {err_d.shape} and {visib.shape}")
+    rows = []
+    for lo, hi in bands:
+        sel = (visib >= lo) & (visib < hi)
+        rows.append({"band": f"{lo:.1f}-{min(hi, 1.0):.1f}", "n": int(sel.sum()),
+                     "add_s": float((err_d[sel] < fraction).mean()) if sel.any() else float("nan")})
+    return rows
 
 
 @dataclass

@@ -157,6 +157,39 @@ def _match_pose(err: np.ndarray, scores: np.ndarray, deg: float, cm: float) -> n
     return p2g
 
 
+def accuracy_table(gts: Sequence[CategoryGT], ious: np.ndarray, errs: np.ndarray) -> tuple[dict, dict]:
+    """Accuracy (fraction of GT instances, not AP) at the IoU and n°m cm thresholds, overall and per category.
+
+    Parameters
+    ----------
+    gts : the G ground-truth instances, each already paired with at most one estimate.
+    ious : (G,) float, corrected 3D IoU of each GT with its estimate (0 without one).
+    errs : (G, 2) float, (rotation error degrees, translation error cm) of each GT (inf without an estimate).
+
+    Returns
+    -------
+    acc : ``iou25``, ``iou50``, ``iou75`` (IoU strictly above), ``5deg2cm`` ... ``10deg10cm`` (both errors at or
+        below), ``rot_err_deg_median``, ``trans_err_cm_median``.
+    per_category : {category: ``iou50``, ``10deg5cm``, the two medians and ``n``}, for categories with GT.
+    """
+    acc = {
+        "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
+    }
+    for d, c in ((5, 2), (5, 5), (10, 2), (10, 5), (10, 10)):
+        acc[f"{d}deg{c}cm"] = float(np.mean((errs[:, 0] <= d) & (errs[:, 1] <= c)))
+    acc["rot_err_deg_median"] = float(np.median(errs[:, 0]))
+    acc["trans_err_cm_median"] = float(np.median(errs[:, 1]))
+    per_cat = {}
+    for c in CATEGORIES:
+        m = np.array([g.category == c for g in gts])
+        if m.any():
+            per_cat[c] = {"iou50": float(np.mean(ious[m] > 0.5)),
+                          "10deg5cm": float(np.mean((errs[m, 0] <= 10) & (errs[m, 1] <= 5))),
+                          "rot_err_deg_median": float(np.median(errs[m, 0])),
+                          "trans_err_cm_median": float(np.median(errs[m, 1])), "n": int(m.sum())}
+    return acc, per_cat
+
+
 def evaluate_nocs(
     gts: Sequence[CategoryGT],
     estimates: Sequence[CategoryEstimate],

@@ -113,17 +113,16 @@ def test_category_placeholder_is_the_mean_size_box():
     assert p.diameter == pytest.approx(float(np.linalg.norm([0.12, 0.1, 0.09])))
 
 
-def test_score_results_accuracy_of_perfect_and_missing_estimates(category_data, tmp_path):
-    from eval.protocols.nocs_bop import load_bop_category_gt
+def test_score_category_results_accuracy_of_perfect_and_missing_estimates(category_data, tmp_path):
+    from eval.protocols.nocs_bop import load_bop_category_gt, score_category_results
     from eval.results import CategoryEstimate, write_category_results
-    from posemodels.bench_fsnet import score_results
 
     _, _, test = category_data
     gts = load_bop_category_gt(test, "test", 0.1)
     perfect = [CategoryEstimate(g.scene_id, g.im_id, g.category, 1.0, g.R, g.t, g.size) for g in gts]
     write_category_results(tmp_path / "p.json", perfect)
-    res = score_results(str(test), str(tmp_path / "p.json"))
+    res = score_category_results(str(test), str(tmp_path / "p.json"))
     assert res["n_gt"] == len(gts) and res["accuracy"]["iou75"] == 1.0 and res["accuracy"]["5deg2cm"] == 1.0
     write_category_results(tmp_path / "half.json", perfect[::2])
-    half = score_results(str(test), str(tmp_path / "half.json"))
+    half = score_category_results(str(test), str(tmp_path / "half.json"))
     assert 0.0 < half["accuracy"]["iou50"] < 1.0  # a GT without an estimate of its category counts as a miss

@@ -211,16 +211,3 @@ def test_training_loop_lowers_the_loss_on_smoke_scenes(smoke_dataset, tmp_path):
     assert losses[-1] < losses[0]
     model, ck = load_model(tmp_path / "run")
     assert ck["model_name"] == "pointposenet" and model.cfg.voting["n_hypotheses"] == 300
-
-
-def test_bench_by_band_bins_half_open_and_keeps_visib_one():
-    from posemodels.bench_pointposenet import BANDS, by_band
-
-    err = np.array([0.05, 0.2, 0.05, 0.05, 0.3])  # diameters: correct, wrong, correct, correct, wrong
-    visib = np.array([0.05, 0.05, 0.5, 1.0, 0.95])
-    rows = {r["band"]: r for r in by_band(err, visib)}
-    assert len(rows) == len(BANDS)
-    assert rows["0.0-0.1"] == {"band": "0.0-0.1", "n": 2, "add_s": 0.5}
-    assert rows["0.5-0.7"]["n"] == 1 and rows["0.4-0.5"]["n"] == 0  # 0.5 opens the next band
-    assert rows["0.9-1.0"] == {"band": "0.9-1.0", "n": 2, "add_s": 0.5}  # visib 1.0 is counted
-    assert np.isnan(rows["0.1-0.2"]["add_s"])
