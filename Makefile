@@ -41,14 +41,14 @@ demo: setup
 	$(VENV)/bin/s2r demo --out $(OUT)
 
 test: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests tools
+	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks
 	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider
 
 lint: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests tools
+	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks
 
 bench: setup
-	PYOPENGL_PLATFORM=egl $(PY) -m synth.bench
+	PYOPENGL_PLATFORM=egl $(PY) -m benchmarks.bench_generate
 
 # A fresh venv with the newest releases that pyproject admits, then its versions as the new lock.
 # Run `make test` afterwards: a lock is only committed once the suite passed with it.
@@ -69,7 +69,7 @@ test-latest:
 	$(LATEST_VENV)/bin/pip install -q --upgrade $$($(PYTHON) tools/write_lock.py --unbounded-requirements)
 	$(LATEST_VENV)/bin/pip install -q --no-deps -e .
 	$(LATEST_VENV)/bin/pip freeze --exclude-editable | grep -i -E "^(numpy|scipy|trimesh|pyrender2|mujoco|opencv|openexr|coacd|manifold3d|ray|torch)=" || true
-	$(LATEST_VENV)/bin/ruff check synth eval posemodels tests
+	$(LATEST_VENV)/bin/ruff check synth eval posemodels tests benchmarks
 	PYOPENGL_PLATFORM=egl $(LATEST_VENV)/bin/python -m pytest -q -p no:cacheprovider
 
 clean:

@@ -2,7 +2,7 @@
 
 ::
 
-    python -m posemodels.bench_icp --data /work/data/lmo_like --split test [--max-objects 120] \\
+    python -m benchmarks.bench_icp --data DATASET --split test [--max-objects 120] \\
         [--angles 5,10,20,30,45] [--shift-mm 10] [--icp-set radius_start=0.3] [--json out.json]
 
 Ground-truth poses of the split's instances (GT 2D boxes, ``visib_fract`` >= ``--min-visib``) are turned by
@@ -10,7 +10,8 @@ each angle about a random axis and shifted by ``--shift-mm`` in a random directi
 refined by :func:`posemodels.icp.icp_refine` on the depth of the GT box; the table gives the fraction within
 ADD(-S) < 0.1 d before and after, the median error after, and the CPU milliseconds per object. This isolates
 the refinement from any network: it tells how far off a network's estimate may be for ICP to rescue it. With
-``--real`` (default ``../shared/real/lmo`` when present) the same on the real LM-O frame 3 (real Kinect depth).
+``--real`` (default ``../shared/real/lmo`` when present) the same on the real LM-O frame 3 (real Kinect depth);
+without ``--data`` only those real rows.
 """
 
 from __future__ import annotations
@@ -22,10 +23,9 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import SHARED_LMO
 from posemodels.icp import icp_params, icp_refine, load_surface
 from synth.geometry import axis_angle_to_matrix
-
-DEFAULT_REAL = str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo")
 
 
 def _instances(root: str, split: str, min_visib: float, max_objects: int | None):
@@ -89,14 +89,14 @@ def _print(title: str, res: dict) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", default="/work/data/lmo_like")
+    ap.add_argument("--data", default=None, help="generated BOP dataset (rendered rows; skipped when not given)")
     ap.add_argument("--split", default="test")
     ap.add_argument("--angles", default="5,10,20,30,45", help="rotation perturbations, degrees")
     ap.add_argument("--shift-mm", type=float, default=10.0, help="translation perturbation, millimetres")
     ap.add_argument("--min-visib", type=float, default=0.5)
     ap.add_argument("--max-objects", type=int, default=120, help="instances, evenly spread over the split")
     ap.add_argument("--icp-set", action="append", default=[], metavar="KEY=VALUE", help="ICP setting")
-    ap.add_argument("--real", default=DEFAULT_REAL, help="real LM-O slice (frame 3); skipped when absent")
+    ap.add_argument("--real", default=str(SHARED_LMO), help="real LM-O slice (frame 3); skipped when absent")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     from posemodels.cli import _kv  # the CLI's own KEY=VALUE parsing (YAML values)
@@ -104,11 +104,11 @@ def main(argv: list[str] | None = None) -> dict:
     params = icp_params(_kv(a.icp_set, "--icp-set"))
     angles = [float(x) for x in a.angles.split(",")]
     report: dict = {"params": {k: getattr(params, k) for k in params.__dataclass_fields__}}
-    if Path(a.data, a.split).is_dir():
+    if a.data is not None and Path(a.data, a.split).is_dir():
         report["generated"] = basin(a.data, a.split, angles, a.shift_mm, params, a.min_visib, a.max_objects)
         _print("rendered", report["generated"])
     else:
-        print(f"(no {a.data}/{a.split}: rendered rows skipped)")
+        print(f"(no {a.data}/{a.split}: rendered rows skipped)" if a.data else "(no --data: rendered rows skipped)")
     if Path(a.real, "test").is_dir():
         report["real_lmo_frame3"] = basin(a.real, "test", angles, a.shift_mm, params, 0.0, None)
         _print("real LM-O frame 3 (real Kinect depth)", report["real_lmo_frame3"])

@@ -1,13 +1,13 @@
 """PointPoseNet benchmark: voting speed (10k hypotheses per object) and the thesis Table 3.6 curve.
 
-``python -m posemodels.bench_pointposenet`` prints
+``python -m benchmarks.bench_pointposenet [--data DATASET] [--run RUN]`` prints
 
 1. the time to generate and score 10,000 hypotheses for one object (pairs -> keypoint hypotheses -> eq. 3.2
    weights -> Kabsch -> pre-emptive eq. 3.3 selection), on a synthetic object (a posed LM-O mesh when
    ``../shared/real/lmo`` is there, else a box) with noisy ground-truth vectors; best of several runs, wall and
    CPU time, with a per-stage breakdown;
 2. a Table 3.6-style curve (hypotheses vs ms per object vs ADD(-S) at 0.1 d) on a generated BOP set
-   (``--data``, default ``/work/data/lmo_like`` split ``test``, ground-truth 2D boxes): with ``--run`` the
+   (``--data``, split ``test`` by default, ground-truth 2D boxes; skipped without ``--data``): with ``--run`` the
    trained network's segmentation and vectors, otherwise an oracle (GT segmentation, GT vectors + noise) that
    isolates the voting;
 3. with ``--run``: ADD(-S) per object and per visibility band, and ``--real`` per-object ADD(-S) on the real
@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks import SHARED_LMO
 from eval.protocols.add import accuracy_by_visibility
 from posemodels.voting import (
     DistanceField,
@@ -42,8 +43,6 @@ from posemodels.voting import (
     vote_weights,
 )
 
-DEFAULT_DATA = "/work/data/lmo_like"
-DEFAULT_REAL = str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo")
 CURVE_COUNTS = (1000, 2000, 5000, 10000, 20000)
 
 
@@ -60,13 +59,15 @@ def _timed(fn, repeats: int) -> tuple[float, float, object]:
     return wall, cpu, out
 
 
-def synthetic_object(n_points: int = 500, noise: float = 0.05, seed: int = 0) -> dict:
+def synthetic_object(
+    n_points: int = 500, noise: float = 0.05, seed: int = 0, real_root: str | Path = SHARED_LMO
+) -> dict:
     """A posed object with ``n_points`` camera-facing surface points and GT vectors + Gaussian noise.
 
-    Uses LM-O object 1 (ape) when the real slice is present, else a 8 x 6 x 10 cm box.
+    Uses LM-O object 1 (ape) when the real slice ``real_root`` is present, else a 8 x 6 x 10 cm box.
     """
     rng = np.random.default_rng(seed)
-    mesh_path = Path(DEFAULT_REAL) / "models" / "obj_000001.ply"
+    mesh_path = Path(real_root) / "models" / "obj_000001.ply"
     if mesh_path.exists():
         import trimesh
 
@@ -99,9 +100,9 @@ def synthetic_object(n_points: int = 500, noise: float = 0.05, seed: int = 0) ->
             "R": R, "t": t, "surface": surf[::10]}
 
 
-def speed(params: VotingParams, repeats: int = 7, n_points: int = 500) -> dict:
+def speed(params: VotingParams, repeats: int = 7, n_points: int = 500, real_root: str | Path = SHARED_LMO) -> dict:
     """Milliseconds for one object's voting at ``params.n_hypotheses``, whole and per stage."""
-    obj = synthetic_object(n_points)
+    obj = synthetic_object(n_points, real_root=real_root)
     pts, vec, kp, field = obj["points"], obj["vectors"], obj["keypoints"], obj["field"]
     wall, cpu, res = _timed(lambda: vote_pose(pts, vec, kp, field, params, torch.Generator().manual_seed(0)), repeats)
     add = float(np.linalg.norm(obj["surface"] @ res.R.double().numpy().T + res.t.double().numpy()
@@ -212,8 +213,8 @@ def run_bands(run: str, data_root: str, split: str, icp=None) -> dict:
     overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by visibility band
     (:func:`eval.protocols.add.accuracy_by_visibility`) is added here.
     """
+    from benchmarks.bench_g2l import _errors
     from eval.models import load_eval_models
-    from posemodels.bench_g2l import _errors
     from posemodels.data import DataConfig, PosePointDataset
     from posemodels.predict import predict
     from posemodels.train import load_checkpoint
@@ -241,13 +242,14 @@ def by_object(err: np.ndarray, obj: np.ndarray) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--data", default=DEFAULT_DATA, help="generated BOP set for the curve (skipped when absent)")
+    ap.add_argument("--data", default=None, help="generated BOP set for the curve (skipped when not given)")
     ap.add_argument("--split", default="test")
     ap.add_argument("--run", default=None, help="trained PointPoseNet run folder (else: oracle vectors + noise)")
     ap.add_argument("--noise", type=float, default=0.1, help="oracle: std of the noise added to GT unit vectors")
     ap.add_argument("--max-objects", type=int, default=100, help="objects of the split used for the curve")
     ap.add_argument("--counts", default=",".join(map(str, CURVE_COUNTS)), help="hypothesis counts of the curve")
-    ap.add_argument("--real", default=DEFAULT_REAL, help="real LM-O slice (frame 3), with --run")
+    ap.add_argument("--real", default=str(SHARED_LMO),
+                    help="real LM-O slice: frame 3 with --run, object 1's mesh for the speed test (box when absent)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--voting", default="{}", help="JSON VotingParams overrides, e.g. '{\"refine_radius\": 0.01}'")
     ap.add_argument("--ablation", action="store_true", help="with --run: also MEA, OPT and refit selections")
@@ -266,14 +268,15 @@ def main(argv: list[str] | None = None) -> dict:
     params = VotingParams.from_dict({**base, "n_hypotheses": 10_000})
     report: dict = {}
 
-    sp = speed(params)
+    sp = speed(params, real_root=args.real)
     report["speed"] = sp
     print(f"voting, {sp['n_hypotheses']} hypotheses, {sp['object_points']} object points, {sp['threads']} thread(s): "
           f"{sp['cpu_ms']:.1f} ms CPU ({sp['wall_ms']:.1f} ms wall), best of 7; target <= 100 ms "
           f"[{'OK' if sp['cpu_ms'] <= 100 else 'OVER'}]; ADD {sp['add_mm']:.2f} mm on the synthetic object")
     print("  stages (ms CPU): " + ", ".join(f"{k} {v:.1f}" for k, v in sp["stages_cpu_ms"].items()))
 
-    if Path(args.data, args.split).is_dir():
+    has_data = args.data is not None and Path(args.data, args.split).is_dir()
+    if has_data:
         items, ds = collect(args.data, args.split, args.run, args.max_objects, args.noise)
         source = f"network {args.run}" if args.run else f"oracle (GT seg, GT vectors + N(0, {args.noise}^2))"
         print(f"\nTable 3.6-style curve: {len(items)} objects of {args.data}/{args.split}, GT boxes, {source}")
@@ -290,8 +293,8 @@ def main(argv: list[str] | None = None) -> dict:
         if args.run:
             report["accuracy"] = _accuracy(items, ds, params, args.ablation, at_10k)
     else:
-        print(f"\n(no {args.data}/{args.split}: curve skipped)")
-    if (args.g2l_run or args.icp) and Path(args.data, args.split).is_dir():
+        print(f"\n(no {args.data}/{args.split}: curve skipped)" if args.data else "\n(no --data: curve skipped)")
+    if (args.g2l_run or args.icp) and has_data:
         from posemodels.icp import ICPParams
 
         report["g2l"] = [run_bands(r, args.data, args.split) for r in args.g2l_run]

@@ -2,9 +2,9 @@
 
 ::
 
-    python -m posemodels.bench_g2l --run /work/runs/g2l_lmo_small --data /work/data/lmo_like \\
+    python -m benchmarks.bench_g2l --run RUN --data DATASET \\
         [--detector-run RUN] [--refine 1] [--icp] [--lmo ../shared/real/lmo] [--json out.json]
-    python -m posemodels.bench_g2l --speed-only
+    python -m benchmarks.bench_g2l --speed-only
 
 - accuracy on the held-out ``test`` split with GT boxes: ADD(-S) < 0.1 d on instances with
   ``visib_fract >= 0.5`` and on all instances with visible pixels (ADD-S for symmetric objects, errors on
@@ -12,7 +12,8 @@
   is given (each GT instance takes the best estimate of its object in its frame; no estimate = miss);
 - ``--icp``: the same rows again with depth ICP after the network (:mod:`posemodels.icp`; not in the thesis,
   reported beside the network's own figures, never instead of them);
-- sim-to-real: the same model on the real LM-O frame 3 (the only real frame with depth), per object;
+- sim-to-real: the same model on the real LM-O frame 3 (the only real frame with depth), per object (``--lmo``,
+  default the shared slice beside the repository, skipped when absent);
 - speed of the pose part (segmentation, translation, rotation nets and Kabsch; after the detector), batch
   of one object, thesis widths and the small preset, N = 1024 / 256 points all segmented as object (the
   rotation nets' worst case), BN folded and global features as per-object biases (exact rewrites),
@@ -29,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from benchmarks import SHARED_LMO
 from posemodels.g2l import WIDTHS, build_model
 
 
@@ -164,12 +166,12 @@ def matmul_gflops(threads: int) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--run", default="/work/runs/g2l_lmo_small")
-    p.add_argument("--data", default="/work/data/lmo_like")
+    p.add_argument("--run", default=None, help="trained G2L-Net run folder (required unless --speed-only)")
+    p.add_argument("--data", default=None, help="generated BOP dataset to score on (required unless --speed-only)")
     p.add_argument("--split", default="test")
     p.add_argument("--detector-run", default=None)
     p.add_argument("--refine", type=int, default=0)
-    p.add_argument("--lmo", default=str(Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo"))
+    p.add_argument("--lmo", default=str(SHARED_LMO), help="real LM-O slice (frame 3); skipped when absent")
     p.add_argument("--max-objects", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
     p.add_argument("--no-speed", action="store_true", help="accuracy rows only (no speed or matmul timings)")
@@ -177,6 +179,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=1, help="torch threads for the accuracy runs")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    if not a.speed_only and (a.run is None or a.data is None):
+        p.error("--run and --data are required unless --speed-only")
     res: dict = {"speed": []}
     for th in () if a.no_speed else (1, 2):
         res[f"matmul_gflops_threads{th}"] = matmul_gflops(th)

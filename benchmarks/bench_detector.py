@@ -1,6 +1,6 @@
 """Detector benchmark (a script, not a test): train on a generated lmo_like set, score held-out scenes.
 
-    python -m posemodels.bench_detector [--data /work/data/lmo_like] [--out /work/runs/detector_lmo]
+    python -m benchmarks.bench_detector --data DATASET --out RUN
         [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only]
 
 Prints and writes ``OUT/bench.json``: training time, mAP@0.5 and mAP@0.5:0.95 (COCO 101-point box AP,
@@ -40,10 +40,10 @@ def _speed(det: Detector, data: str, split: str, n: int = 30) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--data", default="/work/data/lmo_like")
+    p.add_argument("--data", required=True, help="generated BOP dataset (e.g. lmo_like, train and test splits)")
     p.add_argument("--train-split", default="train")
     p.add_argument("--test-split", default="test")
-    p.add_argument("--out", default="/work/runs/detector_lmo")
+    p.add_argument("--out", required=True, help="run folder: checkpoint and bench.json")
     p.add_argument("--epochs", type=int, default=6)
     p.add_argument("--input-size", type=int, default=256)
     p.add_argument("--width", type=int, default=16)

@@ -1,7 +1,7 @@
 """Benchmark: time to score 1,000 estimates with ADD-S and with BOP19 MSSD + MSPD.
 
-Run ``python -m eval.bench [--n 1000] [--dataset ../shared/real/lmo]``. Uses the real LM-O slice
-(models_eval/, real GT) when present, else a synthetic 5,000-point model; estimates are the GT poses
+Run ``python -m benchmarks.bench_scoring [--n 1000] [--dataset ../shared/real/lmo]``. Needs a BOP dataset
+with ground truth (default: the real LM-O slice, models_eval/ and real GT); estimates are the GT poses
 perturbed with a fixed seed, spread over the targets.
 """
 
@@ -13,12 +13,11 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import SHARED_LMO
 from eval.protocols.add import evaluate_add
 from eval.protocols.bop import evaluate_bop19
 from eval.results import PoseEstimate
 from synth.geometry import axis_angle_to_matrix
-
-DEFAULT_LMO = Path(__file__).resolve().parents[2] / "shared" / "real" / "lmo"
 
 
 def _lmo(root: Path):
@@ -53,9 +52,9 @@ def _estimates(frames, targets, n: int, rng: np.random.Generator) -> tuple[list[
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m eval.bench", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_scoring", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="number of estimates")
-    ap.add_argument("--dataset", default=str(DEFAULT_LMO), help="BOP dataset (default: the real LM-O slice)")
+    ap.add_argument("--dataset", default=str(SHARED_LMO), help="BOP dataset (default: the real LM-O slice)")
     args = ap.parse_args(argv)
     if not (Path(args.dataset) / "models_eval").exists() and not (Path(args.dataset) / "models").exists():
         raise SystemExit(

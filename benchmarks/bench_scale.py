@@ -1,4 +1,4 @@
-"""Scale-out benchmark: ``python -m synth.bench_scale [--config C] [--scenes N] [--frames F] [--ray-cpus 2]``.
+"""Scale-out benchmark: ``python -m benchmarks.bench_scale [--config C] [--scenes N] [--frames F] [--ray-cpus 2]``.
 
 Generates the same scenes (default: 4 scenes x 2 frames of ``scenes/lmo_like.yaml``, 640x480, 6-8 real
 LM-O meshes) with 1 and 2 local worker processes and with the Ray backend on a local Ray instance with

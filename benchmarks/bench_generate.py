@@ -1,4 +1,4 @@
-"""Generation throughput benchmark: ``python -m synth.bench [--config C] [--scenes N] [--workers 1 2]``.
+"""Generation throughput benchmark: ``python -m benchmarks.bench_generate [--config C] [--scenes N] [--workers 1 2]``.
 
 Prints frames per second with everything written (RGB, depth, EXR, masks, labels, JSON) for each
 worker count, the share of wall time spent in physics, rendering, annotation and writing (summed over

@@ -1,4 +1,4 @@
-"""Rendering throughput on the real LM-O meshes: ``python -m synth.bench_render``.
+"""Rendering throughput on the real LM-O meshes: ``python -m benchmarks.bench_render``.
 
 Renders the 8 LM-O objects of frame 3 of test scene 2 at 640x480 (poses jittered per frame): one
 RGB-D pass (RGB, exact depth and labels) plus the amodal depth of every object, and reports frames/s
@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_LMO = Path(__file__).resolve().parents[1].parent / "shared" / "real" / "lmo"
+from benchmarks import SHARED_LMO
 
 
 def _load(lmo_root: Path) -> tuple[list, np.ndarray, dict]:
@@ -108,7 +108,7 @@ def _reference_frame(meshes: dict, K: np.ndarray):
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--lmo-root", type=Path, default=DEFAULT_LMO, help="real LM-O slice (default: ../shared)")
+    p.add_argument("--lmo-root", type=Path, default=SHARED_LMO, help="real LM-O slice (default: ../shared)")
     p.add_argument("--frames", type=int, default=20, help="frames per process")
     p.add_argument("--processes", type=int, default=2, help="parallel processes, one renderer each")
     p.add_argument("--msaa", action="store_true", help="also time antialias=True (4x MSAA RGB)")

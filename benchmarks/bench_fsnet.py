@@ -1,4 +1,14 @@
-"""FS-Net benchmark on held-out procedural REAL275-category instances: ``python -m posemodels.bench_fsnet``.
+"""FS-Net benchmark on held-out procedural REAL275-category instances: ``python -m benchmarks.bench_fsnet``.
+
+**Another code path than the pipeline's.** This script trains with a loop of its own (:func:`train`: Adam with a
+step schedule, random batches, no validation, no checkpoints or resume) on observations of its own renderer-free
+simulator (below), not with ``posemodels/train.py`` (``s2r train``) on rendered BOP data. Its figures (the
+"Benchmark" section of ``docs/benchmarks/FSNET.md`` and its ablation) measure the FS-Net model and losses, not
+the shared data pipeline or training loop; figures on rendered data come from ``s2r train`` / ``s2r predict``,
+which ``--score`` only scores.
+
+    python -m benchmarks.bench_fsnet --root DIR [--steps 1500] [--variants main,r6d,...]
+    python -m benchmarks.bench_fsnet --score DATASET RESULTS
 
 Trains on some instances of each category and tests on instances never seen in training. Observations
 are made here, fast and without the renderer: each instance's surface is densely sampled, posed upright on
@@ -9,7 +19,7 @@ points plus 1 cm noise ("GT boxes"); no images, so no detector boxes (those are 
 FSNET.md). Points carry the labels of the thesis (1 on the object). Scores: NOCS IoU (corrected) and n°m cm as
 fractions of the test objects, plus the NOCS mAP of :func:`eval.protocols.nocs.evaluate_nocs`.
 
-Writes JSON to ``--out`` (default /work/data/category_fsnet/bench.json); the data cache lives beside it.
+Writes JSON to ``--out`` (default ``ROOT/bench.json``); the data cache, results and weights go to ``--root``.
 """
 
 from __future__ import annotations
@@ -149,6 +159,7 @@ def to_batch(arr: dict, idx: np.ndarray) -> dict[str, torch.Tensor]:
 
 
 def train(cfg: dict, tr: dict, steps: int, batch: int, lr: float = 1e-3, seed: int = 0, log=print):
+    """This benchmark's own training loop (not ``posemodels.train``): Adam, lr halved every quarter of the steps."""
     torch.manual_seed(seed)
     model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr)
@@ -209,7 +220,8 @@ def speed(model, te: dict, repeats: int = 20) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", default="/work/data/category_fsnet")
+    ap.add_argument("--root", default=None, help="folder for the data cache, results and weights (required unless "
+                    "--score)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--train-instances", type=int, default=8)
     ap.add_argument("--test-instances", type=int, default=3)
@@ -231,6 +243,8 @@ def main(argv: list[str] | None = None) -> None:
         if args.out:
             Path(args.out).write_text(json.dumps(res, indent=1))
         return
+    if args.root is None:
+        ap.error("--root is required unless --score")
     torch.set_num_threads(args.threads)
     root = Path(args.root)
     out = Path(args.out) if args.out else root / "bench.json"
