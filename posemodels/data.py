@@ -665,13 +665,11 @@ def make_sample(
 
 
 def load_detector(run_dir: str | os.PathLike | None):
-    """``posemodels.detector.Detector.load(run_dir)``, with a clear error while it is missing."""
+    """``posemodels.detector.Detector.load(run_dir)``, with a clear error when no run folder is given."""
     if not run_dir:
         raise ValueError("box source 'detector' needs a detector run folder (train one with 's2r train detector')")
-    try:
-        from posemodels.detector import Detector
-    except ImportError as e:
-        raise ValueError(f"box source 'detector' needs posemodels.detector, which is not available ({e})") from None
+    from posemodels.detector import Detector  # on use: only detector boxes need it (and its cv2 and eval imports)
+
     return Detector.load(run_dir)
 
 

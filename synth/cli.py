@@ -14,7 +14,7 @@ import os
 import sys
 from importlib import metadata
 
-# Sub-command providers outside synth, imported only if installed.
+# Sub-command providers, imported by name when the parser is built (synth never imports upward at module level).
 PLUGIN_MODULES = (
     "synth.label_cli",
     "synth.validate",
@@ -145,14 +145,7 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=_cmd_info)
 
     for name in PLUGIN_MODULES:
-        try:
-            mod = importlib.import_module(name)
-        except ModuleNotFoundError as e:
-            if e.name and name.startswith(e.name):
-                continue  # provider not written/installed
-            raise
-        if hasattr(mod, "register"):
-            mod.register(sub)
+        importlib.import_module(name).register(sub)
     _style(p)
     return p
 

@@ -467,6 +467,7 @@ def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
 
 def _validate_plugins(cfg: SceneConfig) -> None:
     """Let the owners of the ``physics``, ``lighting`` and ``sensor`` sections validate them."""
+    from synth import lighting, sensors
     from synth.physics import PhysicsParams
 
     try:
@@ -474,23 +475,13 @@ def _validate_plugins(cfg: SceneConfig) -> None:
     except ValueError as e:  # synth.params' messages name the section ("physics.<key> = ...")
         raise ConfigError(str(e)) from None
     try:
-        from synth import lighting
-    except ImportError:  # pragma: no cover - module lands separately
-        lighting = None
-    if lighting is not None and hasattr(lighting, "validate_config"):
-        try:
-            lighting.validate_config(dict(cfg.lighting))
-        except ValueError as e:
-            raise ConfigError(f"lighting: {e}") from None
+        lighting.validate_config(dict(cfg.lighting))
+    except ValueError as e:
+        raise ConfigError(f"lighting: {e}") from None
     try:
-        from synth import sensors
-    except ImportError:  # pragma: no cover
-        sensors = None
-    if sensors is not None and hasattr(sensors, "validate_config"):
-        try:
-            sensors.validate_config(_to_plain(cfg.sensor))
-        except ValueError as e:
-            raise ConfigError(f"sensor: {e}") from None
+        sensors.validate_config(_to_plain(cfg.sensor))
+    except ValueError as e:
+        raise ConfigError(f"sensor: {e}") from None
 
 
 _VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
