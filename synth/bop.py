@@ -348,11 +348,6 @@ def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
     return dict(sorted(out.items()))
 
 
-def scene_gt_info_json(info: dict[int, list[GTInfo]]) -> dict:
-    """Inverse of :func:`load_scene_gt_info`."""
-    return {str(im_id): [g.to_bop() for g in lst] for im_id, lst in sorted(info.items())}
-
-
 def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
     """Read ``models_info.json`` -> {obj_id: ModelInfo} (metres)."""
     raw = read_json(path)
@@ -389,8 +384,12 @@ def _disc_to_m(T: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ dataset / scene views
 
 
-def _image_path(folder: Path, im_id: int) -> Path | None:
-    for ext in (".png", ".jpg", ".jpeg", ".tif"):
+IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")  # image files of a BOP scene folder, in lookup order
+
+
+def image_path(folder: Path, im_id: int) -> Path | None:
+    """``folder/<im_id:06d><ext>`` for the first extension of :data:`IMAGE_EXTS` that exists, else None."""
+    for ext in IMAGE_EXTS:
         p = folder / f"{im_id:06d}{ext}"
         if p.exists():
             return p
@@ -416,10 +415,10 @@ class BopScene:
         return sorted(self.camera)
 
     def rgb_path(self, im_id: int) -> Path | None:
-        return _image_path(self.path / "rgb", im_id) or _image_path(self.path / "gray", im_id)
+        return image_path(self.path / "rgb", im_id) or image_path(self.path / "gray", im_id)
 
     def depth_path(self, im_id: int) -> Path | None:
-        return _image_path(self.path / "depth", im_id)
+        return image_path(self.path / "depth", im_id)
 
     def rgb(self, im_id: int) -> np.ndarray:
         p = self.rgb_path(im_id)

@@ -47,10 +47,11 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.bop import image_path
+
 ERROR, WARNING = "error", "warning"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_IEND = b"IEND\xaeB`\x82"
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")
 DEFAULT_SAMPLE = 50
 DEFAULT_DELTA_MM = 15.0
 MAX_TRANSLATION_MM = 1e5  # 100 m
@@ -143,14 +144,6 @@ def _image_header(path: Path) -> tuple[_ImageHeader | None, str | None]:
     except Exception as e:  # PIL raises many types for corrupt files
         return None, f"could not read image header ({type(e).__name__}: {e})"
     return _ImageHeader(w, h, channels, bit_depth), None
-
-
-def _find_image(folder: Path, im_id: int) -> Path | None:
-    for ext in IMAGE_EXTS:
-        p = folder / f"{im_id:06d}{ext}"
-        if p.exists():
-            return p
-    return None
 
 
 # ------------------------------------------------------------------ JSON field checks
@@ -450,10 +443,10 @@ def _check_scene(c: _Collector, sdir: Path, models: dict[int, _Model], strict: b
             c.add(info_p, im_id, "frame-mismatch",
                   f"{len(info)} instances in scene_gt_info.json but {len(gt)} in scene_gt.json")
             info = None
-        rgb = _find_image(sdir / "rgb", im_id) or _find_image(sdir / "gray", im_id)
+        rgb = image_path(sdir / "rgb", im_id) or image_path(sdir / "gray", im_id)
         if rgb is None:
             c.add(sdir / "rgb" / f"{im_id:06d}.png", im_id, "missing-file", "no rgb/ or gray/ image for this frame")
-        depth = _find_image(sdir / "depth", im_id)
+        depth = image_path(sdir / "depth", im_id)
         if depth is None:
             lacking["depth"].append((im_id, sdir / "depth" / f"{im_id:06d}.png"))
         else:
