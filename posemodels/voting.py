@@ -307,11 +307,6 @@ class DistanceField:
         return out
 
 
-def inverse_map(R: torch.Tensor, t: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Camera points (P, 3) into the model frames of H poses: ``R^T (p - t)`` -> (H, P, 3)."""
-    return (points[None] - t[:, None, :]) @ R  # row-vector form of R^T (p - t)
-
-
 def inlier_counts(
     R: torch.Tensor, t: torch.Tensor, points: torch.Tensor, field: DistanceField, tau: float
 ) -> torch.Tensor:

@@ -453,9 +453,3 @@ def _progress(total: int, desc: str, enabled: bool):
     from tqdm import tqdm
 
     return tqdm(total=total, desc=desc, unit="scene")
-
-
-def scene_ids_written(out: str | os.PathLike, split: str) -> list[int]:
-    """Indices of complete scenes of ``split`` on disk."""
-    d = Path(out) / split
-    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and _scene_done(d, int(p.name)))

@@ -36,7 +36,6 @@ DEFAULT_EPSILON_M = 0.008  # thesis 2.5.4
 DEFAULT_COVER_M = 0.002
 MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge meshes rather than exceeding it
 SUBDIVIDE_COVERS = 3  # triangles are bisected down to edges of this many grid steps before sampling
-BACKGROUND = 0
 _PNG_LABELS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
 _KNN = 64  # piece centres fetched per point by one k-nearest query in SurfaceIndex.exact_distance_below
 
