@@ -10,10 +10,20 @@ Run them from the repository root as modules, ``python -m benchmarks.<script> --
   accuracy and speed.
 
 Their reports, with the commands and the machines that gave each figure, are in ``docs/benchmarks/``. Inputs
-(datasets, runs, output folders) are arguments; the one default is the real LM-O slice of the shared folder
-beside the repository (:data:`SHARED_LMO`, as the tests read it), used when present.
+(datasets, runs, output folders) are arguments. Like the ``s2r`` command line these scripts read ``$BOP_PATH``
+(configs' ``${BOP_PATH}``); as in the tests it defaults to the shared folder beside the repository
+(``../shared/real``), and the real LM-O slice :data:`LMO_ROOT` under it is used when present.
 """
 
+from __future__ import annotations
+
+import os
 from pathlib import Path
 
-SHARED_LMO = Path(__file__).resolve().parents[1].parent / "shared" / "real" / "lmo"
+BOP_PATH = Path(os.environ.get("BOP_PATH") or Path(__file__).resolve().parents[1].parent / "shared" / "real")
+LMO_ROOT = BOP_PATH / "lmo"
+
+
+def config_variables() -> dict[str, str]:
+    """What ``${NAME}`` in a scene config expands from: the environment, with :data:`BOP_PATH` as above."""
+    return {**os.environ, "BOP_PATH": str(BOP_PATH)}

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks import SHARED_LMO
+from benchmarks import LMO_ROOT
 from posemodels.g2l import WIDTHS, build_model
 
 
@@ -171,7 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default="test")
     p.add_argument("--detector-run", default=None)
     p.add_argument("--refine", type=int, default=0)
-    p.add_argument("--lmo", default=str(SHARED_LMO), help="real LM-O slice (frame 3); skipped when absent")
+    p.add_argument("--lmo", default=str(LMO_ROOT), help="real LM-O slice (frame 3); skipped when absent")
     p.add_argument("--max-objects", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
     p.add_argument("--no-speed", action="store_true", help="accuracy rows only (no speed or matmul timings)")

@@ -21,6 +21,8 @@ import shutil
 import tempfile
 from pathlib import Path
 
+from benchmarks import config_variables
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -36,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--sensor", default=None, choices=["none", "gaussian", "kinect_v1", "realsense_d400"],
                    help="depth sensor model replacing the config's (default: the config's)")
     args = p.parse_args(argv)
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, variables=config_variables())
     cfg = dataclasses.replace(cfg, num_scenes=args.scenes)
     if args.sensor is not None:
         d = cfg.to_dict()

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import SHARED_LMO
+from benchmarks import LMO_ROOT
 from posemodels.icp import icp_params, icp_refine, load_surface
 from synth.geometry import axis_angle_to_matrix
 
@@ -96,7 +96,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--min-visib", type=float, default=0.5)
     ap.add_argument("--max-objects", type=int, default=120, help="instances, evenly spread over the split")
     ap.add_argument("--icp-set", action="append", default=[], metavar="KEY=VALUE", help="ICP setting")
-    ap.add_argument("--real", default=str(SHARED_LMO), help="real LM-O slice (frame 3); skipped when absent")
+    ap.add_argument("--real", default=str(LMO_ROOT), help="real LM-O slice (frame 3); skipped when absent")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
     from posemodels.cli import _kv  # the CLI's own KEY=VALUE parsing (YAML values)

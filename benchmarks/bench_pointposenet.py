@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from benchmarks import SHARED_LMO
+from benchmarks import LMO_ROOT
 from eval.protocols.add import accuracy_by_visibility
 from posemodels.voting import (
     DistanceField,
@@ -60,7 +60,7 @@ def _timed(fn, repeats: int) -> tuple[float, float, object]:
 
 
 def synthetic_object(
-    n_points: int = 500, noise: float = 0.05, seed: int = 0, real_root: str | Path = SHARED_LMO
+    n_points: int = 500, noise: float = 0.05, seed: int = 0, real_root: str | Path = LMO_ROOT
 ) -> dict:
     """A posed object with ``n_points`` camera-facing surface points and GT vectors + Gaussian noise.
 
@@ -100,7 +100,7 @@ def synthetic_object(
             "R": R, "t": t, "surface": surf[::10]}
 
 
-def speed(params: VotingParams, repeats: int = 7, n_points: int = 500, real_root: str | Path = SHARED_LMO) -> dict:
+def speed(params: VotingParams, repeats: int = 7, n_points: int = 500, real_root: str | Path = LMO_ROOT) -> dict:
     """Milliseconds for one object's voting at ``params.n_hypotheses``, whole and per stage."""
     obj = synthetic_object(n_points, real_root=real_root)
     pts, vec, kp, field = obj["points"], obj["vectors"], obj["keypoints"], obj["field"]
@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--noise", type=float, default=0.1, help="oracle: std of the noise added to GT unit vectors")
     ap.add_argument("--max-objects", type=int, default=100, help="objects of the split used for the curve")
     ap.add_argument("--counts", default=",".join(map(str, CURVE_COUNTS)), help="hypothesis counts of the curve")
-    ap.add_argument("--real", default=str(SHARED_LMO),
+    ap.add_argument("--real", default=str(LMO_ROOT),
                     help="real LM-O slice: frame 3 with --run, object 1's mesh for the speed test (box when absent)")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--voting", default="{}", help="JSON VotingParams overrides, e.g. '{\"refine_radius\": 0.01}'")

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import SHARED_LMO
+from benchmarks import LMO_ROOT
 
 
 def _load(lmo_root: Path) -> tuple[list, np.ndarray, dict]:
@@ -108,7 +108,7 @@ def _reference_frame(meshes: dict, K: np.ndarray):
 
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--lmo-root", type=Path, default=SHARED_LMO, help="real LM-O slice (default: ../shared)")
+    p.add_argument("--lmo-root", type=Path, default=LMO_ROOT, help="real LM-O slice (default: $BOP_PATH/lmo)")
     p.add_argument("--frames", type=int, default=20, help="frames per process")
     p.add_argument("--processes", type=int, default=2, help="parallel processes, one renderer each")
     p.add_argument("--msaa", action="store_true", help="also time antialias=True (4x MSAA RGB)")

@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks import config_variables
 from synth.generate import tree_hashes
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=2, help="frames per scene (overrides the config)")
     p.add_argument("--ray-cpus", type=int, default=2, help="CPUs of the local Ray instance (0: skip Ray)")
     args = p.parse_args(argv)
-    cfg = load_config(args.config)
+    cfg = load_config(args.config, variables=config_variables())
     cfg = dataclasses.replace(cfg, num_scenes=args.scenes, frames_per_scene=args.frames)
     cdir = Path(args.config).resolve().parent
     _, w, h, _ = cfg.camera.intrinsics.resolve()

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks import SHARED_LMO
+from benchmarks import LMO_ROOT
 from eval.protocols.add import evaluate_add
 from eval.protocols.bop import evaluate_bop19
 from eval.results import PoseEstimate
@@ -54,7 +54,7 @@ def _estimates(frames, targets, n: int, rng: np.random.Generator) -> tuple[list[
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m benchmarks.bench_scoring", description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=1000, help="number of estimates")
-    ap.add_argument("--dataset", default=str(SHARED_LMO), help="BOP dataset (default: the real LM-O slice)")
+    ap.add_argument("--dataset", default=str(LMO_ROOT), help="BOP dataset (default: the real LM-O slice)")
     args = ap.parse_args(argv)
     if not (Path(args.dataset) / "models_eval").exists() and not (Path(args.dataset) / "models").exists():
         raise SystemExit(
