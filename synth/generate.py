@@ -440,7 +440,3 @@ def _run_ray(
             ray.shutdown()
 
 
-def scene_ids_written(out: str | os.PathLike, split: str) -> list[int]:
-    """Indices of complete scenes of ``split`` on disk."""
-    d = Path(out) / split
-    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit() and _scene_done(d, int(p.name)))

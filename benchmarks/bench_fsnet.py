@@ -1,4 +1,14 @@
-"""FS-Net benchmark on held-out procedural REAL275-category instances: ``python -m posemodels.bench_fsnet``.
+"""FS-Net benchmark on held-out procedural REAL275-category instances: ``python -m benchmarks.bench_fsnet``.
+
+**Another code path than the pipeline's.** This script trains with a loop of its own (:func:`train`: Adam with a
+step schedule, random batches, no validation, no checkpoints or resume) on observations of its own renderer-free
+simulator (below), not with ``posemodels/train.py`` (``s2r train``) on rendered BOP data. Its figures (the
+"Benchmark" section of ``docs/benchmarks/FSNET.md`` and its ablation) measure the FS-Net model and losses, not
+the shared data pipeline or training loop; figures on rendered data come from ``s2r train`` / ``s2r predict``,
+which ``--score`` only scores.
+
+    python -m benchmarks.bench_fsnet --root DIR [--steps 1500] [--variants main,r6d,...]
+    python -m benchmarks.bench_fsnet --score DATASET RESULTS
 
 Trains on some instances of each category and tests on instances never seen in training. Observations
 are made here, fast and without the renderer: each instance's surface is densely sampled, posed upright on
@@ -9,7 +19,7 @@ points plus 1 cm noise ("GT boxes"); no images, so no detector boxes (those are 
 FSNET.md). Points carry the labels of the thesis (1 on the object). Scores: NOCS IoU (corrected) and n°m cm as
 fractions of the test objects, plus the NOCS mAP of :func:`eval.protocols.nocs.evaluate_nocs`.
 
-Writes JSON to ``--out`` (default /work/data/category_fsnet/bench.json); the data cache lives beside it.
+Writes JSON to ``--out`` (default ``ROOT/bench.json``); the data cache, results and weights go to ``--root``.
 """
 
 from __future__ import annotations
@@ -22,7 +32,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from eval.protocols.nocs import CategoryGT, evaluate_nocs, nocs_iou, pose_error_deg_cm
+from eval.protocols.nocs import CategoryGT, accuracy_table, evaluate_nocs, nocs_iou, pose_error_deg_cm
+from eval.protocols.nocs_bop import score_category_results
 from eval.results import CategoryEstimate, write_category_results
 from posemodels.fsnet import build_model
 from synth.assets.categories import CATEGORIES
@@ -148,6 +159,7 @@ def to_batch(arr: dict, idx: np.ndarray) -> dict[str, torch.Tensor]:
 
 
 def train(cfg: dict, tr: dict, steps: int, batch: int, lr: float = 1e-3, seed: int = 0, log=print):
+    """This benchmark's own training loop (not ``posemodels.train``): Adam, lr halved every quarter of the steps."""
     torch.manual_seed(seed)
     model = build_model(cfg)
     opt = torch.optim.Adam(model.parameters(), lr)
@@ -192,53 +204,6 @@ def evaluate(model, te: dict, batch: int = 32, results_path: Path | None = None)
     return {"accuracy": acc, "per_category": per_cat, "nocs_mAP": nocs["mAP"], "n_test": len(gts)}
 
 
-def accuracy_table(gts: list, ious: np.ndarray, errs: np.ndarray) -> tuple[dict, dict]:
-    """Accuracy (fraction of GT objects) at the IoU and n deg m cm thresholds, overall and per category, from
-    per-GT corrected IoUs (G,) and (rotation deg, translation cm) errors (G, 2)."""
-    acc = {
-        "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
-    }
-    for d, c in ((5, 2), (5, 5), (10, 2), (10, 5), (10, 10)):
-        acc[f"{d}deg{c}cm"] = float(np.mean((errs[:, 0] <= d) & (errs[:, 1] <= c)))
-    acc["rot_err_deg_median"] = float(np.median(errs[:, 0]))
-    acc["trans_err_cm_median"] = float(np.median(errs[:, 1]))
-    per_cat = {}
-    for c in CATEGORIES:
-        m = np.array([g.category == c for g in gts])
-        if m.any():
-            per_cat[c] = {"iou50": float(np.mean(ious[m] > 0.5)),
-                          "10deg5cm": float(np.mean((errs[m, 0] <= 10) & (errs[m, 1] <= 5))),
-                          "rot_err_deg_median": float(np.median(errs[m, 0])),
-                          "trans_err_cm_median": float(np.median(errs[m, 1])), "n": int(m.sum())}
-    return acc, per_cat
-
-
-def score_results(data_root: str, results: str, split: str = "test", min_visib: float = 0.1) -> dict:
-    """Accuracy of an ``s2r predict`` category results file on a generated BOP category split: each GT
-    instance (``visib_fract >= min_visib``) takes the estimate of its image and category with the highest
-    corrected IoU (none: IoU 0, errors infinite), as the accuracy columns of the bench."""
-    from eval.protocols.nocs_bop import load_bop_category_gt
-    from eval.results import read_category_results
-
-    gts = load_bop_category_gt(data_root, split, min_visib)
-    by_key: dict = {}
-    for e in read_category_results(results):
-        by_key.setdefault((e.scene_id, e.im_id, e.category), []).append(e)
-    ious, errs = [], []
-    for g in gts:
-        cands = by_key.get((g.scene_id, g.im_id, g.category), [])
-        if not cands:
-            ious.append(0.0)
-            errs.append((np.inf, np.inf))
-            continue
-        iou = [nocs_iou(g, e) for e in cands]
-        k = int(np.argmax(iou))
-        ious.append(iou[k])
-        errs.append(pose_error_deg_cm(g, cands[k]))
-    acc, per_cat = accuracy_table(gts, np.array(ious), np.array(errs, dtype=np.float64))
-    return {"accuracy": acc, "per_category": per_cat, "n_gt": len(gts), "n_estimates": sum(map(len, by_key.values()))}
-
-
 def speed(model, te: dict, repeats: int = 20) -> float:
     """Median ms for the pose and size of one object (batch of 1, this CPU, 1 thread)."""
     model.eval()
@@ -255,7 +220,8 @@ def speed(model, te: dict, repeats: int = 20) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", default="/work/data/category_fsnet")
+    ap.add_argument("--root", default=None, help="folder for the data cache, results and weights (required unless "
+                    "--score)")
     ap.add_argument("--out", default=None)
     ap.add_argument("--train-instances", type=int, default=8)
     ap.add_argument("--test-instances", type=int, default=3)
@@ -272,11 +238,13 @@ def main(argv: list[str] | None = None) -> None:
                     help="only score an s2r predict category results file on DATASET's test split (accuracy)")
     args = ap.parse_args(argv)
     if args.score:
-        res = score_results(*args.score)
+        res = score_category_results(*args.score)
         print(json.dumps(res, indent=1))
         if args.out:
             Path(args.out).write_text(json.dumps(res, indent=1))
         return
+    if args.root is None:
+        ap.error("--root is required unless --score")
     torch.set_num_threads(args.threads)
     root = Path(args.root)
     out = Path(args.out) if args.out else root / "bench.json"
