@@ -18,6 +18,7 @@ from pathlib import Path
 PLUGIN_MODULES = (
     "synth.label_cli",
     "synth.validate",
+    "synth.realism_cli",  # fit-camera, calibrate-sensor
     "eval.cli",
     "posemodels.cli",
     "posemodels.studies",  # study, demo

@@ -113,8 +113,26 @@ class IntrinsicsConfig:
 
 
 @dataclass(frozen=True)
+class CameraFromDatasetConfig:
+    """Draw distance, elevation, in-plane angle and look-at offset from a BOP dataset's ground truth.
+
+    ``path`` is the dataset root (relative paths are relative to the config file), ``split`` its split;
+    ``jitter`` scales the Gaussian kernel of the smoothed bootstrap (0: only measured views). See
+    :mod:`synth.camera_fit`. Azimuth and intrinsics still come from the camera section.
+    """
+
+    path: str = ""
+    split: str = "test"
+    jitter: float = field(default=1.0, metadata=_rng(0.0, 10.0))
+
+
+@dataclass(frozen=True)
 class CameraConfig:
-    """Camera placement on a shell around the workspace centre, plus intrinsics."""
+    """Camera placement on a shell around the workspace centre, plus intrinsics.
+
+    With ``from_dataset`` set, ``distance``, ``elevation_deg``, ``inplane_deg`` and ``lookat_jitter``
+    are replaced by views fitted to that dataset (:mod:`synth.camera_fit`).
+    """
 
     intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
     distance: tuple[float, float] = field(default=(0.5, 1.0), metadata=_rng(0.05, 20.0))
@@ -122,6 +140,8 @@ class CameraConfig:
     azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=_rng(-360.0, 720.0))
     lookat_jitter: float = field(default=0.05, metadata=_rng(0.0, 1.0))
     inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=_rng(-180.0, 180.0))
+    # absent from to_dict() when None, so configs without it keep their manifest bytes
+    from_dataset: CameraFromDatasetConfig | None = field(default=None, metadata={"omit_if_none": True})
 
 
 @dataclass(frozen=True)
@@ -212,7 +232,8 @@ class SceneConfig:
 
 def _to_plain(obj: Any) -> Any:
     if dataclasses.is_dataclass(obj):
-        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
+                if not (f.metadata.get("omit_if_none") and getattr(obj, f.name) is None)}
     if isinstance(obj, Mapping):
         return {str(k): _to_plain(v) for k, v in obj.items()}
     if isinstance(obj, tuple | list):
@@ -320,6 +341,8 @@ def config_from_dict(data: Mapping) -> SceneConfig:
         raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
     cfg = _build(SceneConfig, data)
     cfg.camera.intrinsics.resolve()  # fail early on inconsistent intrinsics
+    if cfg.camera.from_dataset is not None and not cfg.camera.from_dataset.path:
+        raise ConfigError("camera.from_dataset.path: missing; allowed: a BOP dataset root (e.g. the LM-O folder)")
     lo, hi = cfg.objects.targets
     if hi == 0 and cfg.objects.distractors[1] == 0:
         raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from synth.camera_fit import CameraViews, sample_fitted_view
 from synth.config import CameraConfig, ObjectsConfig
 from synth.geometry import axis_angle_to_matrix, look_at_w2c
 from synth.scene import Camera
@@ -47,7 +48,7 @@ def sample_object_indices(
 
 
 def sample_camera(
-    cfg: CameraConfig, rng: np.random.Generator, center: np.ndarray | None = None
+    cfg: CameraConfig, rng: np.random.Generator, center: np.ndarray | None = None, views: CameraViews | None = None
 ) -> Camera:
     """A camera on a shell around ``center`` looking at it (with jitter and in-plane rotation).
 
@@ -55,12 +56,16 @@ def sample_camera(
         cfg: camera section of the config.
         rng: random stream ('camera'), one draw sequence per frame.
         center: (3,) look-at centre in the world, metres (default: the origin).
+        views: views fitted to a dataset (``camera.from_dataset``, :mod:`synth.camera_fit`): distance,
+            elevation, in-plane angle and look-at offset come from them instead of the config's ranges.
 
     Returns:
         :class:`synth.scene.Camera` with ``R_w2c``/``t_w2c`` in the OpenCV convention.
     """
     center = np.zeros(3) if center is None else np.asarray(center, dtype=np.float64)
     K, w, h, preset = cfg.intrinsics.resolve()
+    if views is not None:
+        return _sample_fitted_camera(cfg, rng, center, views, K, w, h, preset)
     dist = rng.uniform(*cfg.distance)
     elev = np.radians(rng.uniform(*cfg.elevation_deg))
     azim = np.radians(rng.uniform(*cfg.azimuth_deg))
@@ -71,3 +76,20 @@ def sample_camera(
     R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], roll) @ R_w2c  # rotate about the optical axis
     t_w2c = -R_w2c @ eye
     return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=t_w2c, preset=preset)
+
+
+def _sample_fitted_camera(cfg: CameraConfig, rng: np.random.Generator, center: np.ndarray, views: CameraViews,
+                          K: np.ndarray, w: int, h: int, preset: str) -> Camera:
+    """:func:`sample_camera` with a view drawn from ``views``; azimuth from ``cfg.azimuth_deg``."""
+    azim = np.radians(rng.uniform(*cfg.azimuth_deg))
+    jitter = 1.0 if cfg.from_dataset is None else cfg.from_dataset.jitter
+    v = sample_fitted_view(views, rng, jitter)
+    elev = np.radians(v["elevation_deg"])
+    back = np.array([np.cos(azim), np.sin(azim), 0.0])  # horizontal, from the look-at point to the camera
+    fwd = -back
+    lat = np.cross([0.0, 0.0, 1.0], fwd)
+    target = center - v["offset_fwd_m"] * fwd - v["offset_lat_m"] * lat  # the objects sit at look-at + offset
+    eye = target + v["distance_m"] * (np.cos(elev) * back + np.array([0.0, 0.0, np.sin(elev)]))
+    R_w2c, _ = look_at_w2c(eye, target, up=(0.0, 0.0, 1.0))
+    R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], np.radians(v["inplane_deg"])) @ R_w2c
+    return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=-R_w2c @ eye, preset=preset)

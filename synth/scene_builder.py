@@ -151,6 +151,15 @@ class SceneBuilder:
             if not self.distractors:
                 raise ValueError("objects.distractors > 0 but no built-in object differs from the targets")
         self.physics_params = PhysicsParams.from_dict(dict(cfg.physics))
+        self.camera_views = None  # camera.from_dataset: views fitted to a real dataset, read once per process
+        if cfg.camera.from_dataset is not None:
+            from synth.camera_fit import fit_camera_views
+
+            fd = cfg.camera.from_dataset
+            root = Path(fd.path)
+            if not root.is_absolute() and config_dir is not None:
+                root = (Path(config_dir) / root).resolve()
+            self.camera_views = fit_camera_views(root, fd.split)
         w = cfg.workspace
         self.workspace = Workspace(kind=w.kind, half_extent_xy=w.half_extent, wall_height=w.wall_height)
         sensor = dict(cfg.sensor)
@@ -235,7 +244,9 @@ class SceneBuilder:
             {"obj_id": int(models[i].obj_id), "annotated": bool(annotated[i]), "reason": reason}
             for i, reason in drop.removed
         ]
-        cameras = tuple(sample_camera(cfg.camera, rngs["camera"]) for _ in range(cfg.frames_per_scene))
+        cameras = tuple(
+            sample_camera(cfg.camera, rngs["camera"], views=self.camera_views) for _ in range(cfg.frames_per_scene)
+        )
         states, lightings = [], []
         for c in cameras:
             states.append(rngs["lighting"].bit_generator.state)
