@@ -18,6 +18,16 @@ def _cmd_fit_camera(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_calibrate_sensor(args: argparse.Namespace) -> int:
+    from synth.calibration import calibrate, write_sensor_yaml
+
+    cal = calibrate(args.dataset, args.split, args.model, seed=args.seed)
+    print(cal.report())
+    if args.out:
+        print(f"wrote {write_sensor_yaml(args.out, cal)}")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser(
         "fit-camera",
@@ -26,3 +36,14 @@ def register(sub: argparse._SubParsersAction) -> None:
     f.add_argument("dataset", help="BOP dataset root (holds models/ and the split folders)")
     f.add_argument("--split", default="test", help="split to measure (default: test)")
     f.set_defaults(func=_cmd_fit_camera)
+
+    c = sub.add_parser(
+        "calibrate-sensor",
+        help="fit a depth sensor model to a real BOP dataset's depth (rendered GT depth vs measured, object pixels)",
+    )
+    c.add_argument("dataset", help="real BOP dataset root (models/ in mm, split folders with depth/ and GT)")
+    c.add_argument("--split", default="test", help="split to read (default: test); every frame with depth is used")
+    c.add_argument("--model", default="kinect_v1", help="depth model to fit (kinect_v1)")
+    c.add_argument("--out", default=None, help="write the fitted sensor section here (YAML)")
+    c.add_argument("--seed", type=int, default=20261217, help="seed of the simulation's fixed random draws")
+    c.set_defaults(func=_cmd_calibrate_sensor)
