@@ -198,13 +198,16 @@ def render_gt_depth(renderer, keys: list[str], gts: list[GTPose], K: np.ndarray,
     return res.depth, labels
 
 
-def load_depth_frames(root: str | Path, split: str = "test", renderer=None) -> list[DepthFrame]:
+def load_depth_frames(
+    root: str | Path, split: str = "test", renderer=None, max_frames: int | None = None
+) -> list[DepthFrame]:
     """Every frame of ``root/split`` that has a depth image and GT, rendered and cropped.
 
     Args:
         root: BOP dataset root with ``models/`` (PLY, millimetres).
         split: split folder.
         renderer: a :class:`synth.render.Renderer` to reuse (one is created and closed otherwise).
+        max_frames: stop after this many frames with depth (None: all), in scene and image order.
 
     Raises:
         ValueError: no frame with both depth and ground truth.
@@ -220,6 +223,8 @@ def load_depth_frames(root: str | Path, split: str = "test", renderer=None) -> l
         for sid in ds.scene_ids(split):
             sc = ds.scene(split, sid)
             for im_id in sc.image_ids:
+                if max_frames is not None and len(frames) >= max_frames:
+                    break
                 gts = sc.gt.get(im_id, [])
                 real = sc.depth(im_id)
                 if real is None or not gts:

@@ -20,6 +20,7 @@ PLUGIN_MODULES = (
     "synth.validate",
     "synth.realism_cli",  # fit-camera, calibrate-sensor
     "eval.cli",
+    "eval.gap_cli",  # gap
     "posemodels.cli",
     "posemodels.studies",  # study, demo
 )

@@ -1,0 +1,355 @@
+"""Domain-gap report between two BOP datasets (e.g. generated scenes against a real capture).
+
+:func:`collect_statistics` measures one dataset; :func:`compare` turns two measurements into one
+Wasserstein-1 distance per statistic (``scipy.stats.wasserstein_distance``, in the statistic's unit);
+:func:`write_gap_report` writes ``gap.json``, one PNG per statistic and a self-contained
+``report.html`` (plots inline as base64 ``data:`` URIs, CSS inline, nothing fetched).
+
+Statistics (samples are taken on fixed pixel strides, never at random, so a dataset compared with
+itself gives exactly 0):
+
+=====================  ==========================================================  ==========
+name                   sample                                                      unit
+=====================  ==========================================================  ==========
+valid_depth_fraction   per frame: fraction of pixels with a depth measurement       fraction
+depth_in_boxes         per pixel in each GT instance's visible box: depth minus     mm
+                       the object's z (valid pixels, clipped to +-500 mm)
+object_distance        per GT instance: camera-to-object distance                   m
+visibility             per GT instance: ``visib_fract`` of scene_gt_info.json       fraction
+inplane_angle          per frame: camera roll about the optical axis relative to    deg
+                       the support plane (:func:`synth.camera_fit.measure_view`)
+rgb_colour             per pixel (stride 4): R, G and B levels; distance is the     0-255
+                       mean of the three channels' W1
+gradient_energy        per pixel (stride 4): Sobel gradient magnitude of the grey   0-255/px
+                       image
+depth_residual         per object pixel with depth: measured minus the rendered     mm
+                       GT depth, inliers (``|r| < 30 mm``), :mod:`synth.calibration`
+=====================  ==========================================================  ==========
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from synth.bop import BopDataset, atomic_write_bytes
+from synth.camera_fit import frame_up, measure_view
+
+FORMAT = "s2r-gap/1"
+STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
+    "valid_depth_fraction": ("fraction", "valid-depth fraction per frame"),
+    "depth_in_boxes": ("mm", "depth minus object z inside visible object boxes"),
+    "object_distance": ("m", "camera-to-object distance"),
+    "visibility": ("fraction", "visible fraction of GT instances"),
+    "inplane_angle": ("deg", "camera in-plane angle"),
+    "rgb_colour": ("0-255", "RGB levels (W1 averaged over channels)"),
+    "gradient_energy": ("0-255/px", "image gradient magnitude"),
+    "depth_residual": ("mm", "depth residual to the rendered GT (inliers)"),
+}
+PIXEL_STRIDE = 4
+BOX_SAMPLES = 2000  # at most this many pixels per box (fixed stride)
+BOX_CLIP_MM = 500.0
+LITTLE_DATA_FRAMES = 5
+
+
+@dataclass
+class DatasetStatistics:
+    """Samples of every statistic for one dataset (1-D float64 arrays; ``rgb_colour`` is (N, 3)).
+
+    Attributes:
+        root, split: what was measured. frames: number of frames read; depth_frames: with depth.
+        samples: statistic name -> samples (see the module table).
+    """
+
+    root: str
+    split: str
+    frames: int = 0
+    depth_frames: int = 0
+    samples: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _pick_split(ds: BopDataset, split: str | None) -> str:
+    if split is not None:
+        ds.scene_ids(split)  # raises with the available splits
+        return split
+    splits = ds.splits()
+    if not splits:
+        raise ValueError(f"{ds.root}: no split folder with scenes (expected e.g. test/000001/scene_camera.json)")
+    return "test" if "test" in splits else splits[0]
+
+
+def _strided(a: np.ndarray, n_max: int) -> np.ndarray:
+    a = a.reshape(-1)
+    return a[:: max(1, math.ceil(len(a) / n_max))] if len(a) > n_max else a
+
+
+def gradient_magnitude(grey: np.ndarray) -> np.ndarray:
+    """(H, W) float32 Sobel gradient magnitude of a (H, W) grey image in 0-255 levels (3x3, /8 normalised)."""
+    g = np.asarray(grey, dtype=np.float32)
+    gx = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3) / 8.0
+    gy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3) / 8.0
+    return np.sqrt(gx * gx + gy * gy)
+
+
+def collect_statistics(
+    root: str | Path, split: str | None = None, max_frames: int | None = None, residuals: bool = True
+) -> DatasetStatistics:
+    """Measure every frame of ``root/split`` (the first ``max_frames`` in scene, image order when given).
+
+    Args:
+        root: BOP dataset root.
+        split: split folder (default: 'test' if present, else the first split).
+        max_frames: cap on frames read (None: all).
+        residuals: render the GT meshes (``models/``) and measure depth residuals; needs EGL.
+    """
+    ds = BopDataset(root)
+    split = _pick_split(ds, split)
+    st = DatasetStatistics(str(root), split)
+    acc: dict[str, list] = {k: [] for k in STATISTICS}
+    for sid in ds.scene_ids(split):
+        sc = ds.scene(split, sid)
+        for im_id in sc.image_ids:
+            if max_frames is not None and st.frames >= max_frames:
+                break
+            st.frames += 1
+            gts = sc.gt.get(im_id, [])
+            infos = sc.gt_info.get(im_id, [])
+            if sc.rgb_path(im_id) is not None:
+                rgb = sc.rgb(im_id)
+                if rgb.ndim == 2:
+                    rgb = np.repeat(rgb[..., None], 3, axis=2)
+                sub = rgb[::PIXEL_STRIDE, ::PIXEL_STRIDE, :3].reshape(-1, 3).astype(np.float64)
+                acc["rgb_colour"].append(sub)
+                grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+                acc["gradient_energy"].append(gradient_magnitude(grey)[::PIXEL_STRIDE, ::PIXEL_STRIDE].ravel())
+            depth = sc.depth(im_id)
+            if depth is not None:
+                st.depth_frames += 1
+                acc["valid_depth_fraction"].append([float((depth > 0).mean())])
+                for g, info in zip(gts, infos, strict=False):
+                    x, y, w, h = info.bbox_visib
+                    if w <= 0 or h <= 0:
+                        continue
+                    box = depth[max(y, 0): y + h, max(x, 0): x + w]
+                    z = box[box > 0].astype(np.float64)
+                    rel = np.clip((z - g.t[2]) * 1000.0, -BOX_CLIP_MM, BOX_CLIP_MM)
+                    acc["depth_in_boxes"].append(_strided(rel, BOX_SAMPLES))
+            if gts:
+                t = np.stack([g.t for g in gts])
+                acc["object_distance"].append(np.linalg.norm(t, axis=1))
+                cam = sc.camera.get(im_id)
+                try:
+                    up, _ = frame_up(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
+                    v = measure_view(t.mean(axis=0), up)
+                except ValueError:
+                    v = None
+                if v is not None:
+                    acc["inplane_angle"].append([v[2]])
+            acc["visibility"].append([float(i.visib_fract) for i in infos])
+        if max_frames is not None and st.frames >= max_frames:
+            break
+    if residuals and st.depth_frames:
+        acc["depth_residual"] = _residuals(ds.root, split, max_frames)
+    for k in STATISTICS:
+        parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
+        if k == "rgb_colour":
+            st.samples[k] = np.concatenate(parts) if parts else np.zeros((0, 3))
+        else:
+            st.samples[k] = np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
+    if st.frames == 0:
+        raise ValueError(f"{root}/{split}: no frames to measure")
+    return st
+
+
+def _residuals(root: Path, split: str, max_frames: int | None) -> list[np.ndarray]:
+    from synth.calibration import compare_depth, load_depth_frames
+
+    frames = load_depth_frames(root, split, max_frames=max_frames)
+    out = []
+    for f in frames:
+        c = compare_depth(f, f.real)
+        out.append(_strided(c.residual_m[c.inlier] * 1000.0, 20000))
+    return out
+
+
+def w1(a: np.ndarray, b: np.ndarray) -> float:
+    """Wasserstein-1 distance of two 1-D samples; NaN when either is empty."""
+    from scipy.stats import wasserstein_distance
+
+    a, b = np.asarray(a, dtype=np.float64).reshape(-1), np.asarray(b, dtype=np.float64).reshape(-1)
+    if len(a) == 0 or len(b) == 0:
+        return float("nan")
+    return float(wasserstein_distance(a, b))
+
+
+def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
+    """One W1 distance per statistic between datasets ``a`` (synthetic) and ``b`` (real), with sample summaries."""
+    out = {}
+    for k, (unit, title) in STATISTICS.items():
+        xa, xb = a.samples[k], b.samples[k]
+        if k == "rgb_colour":
+            per = [w1(xa[:, c], xb[:, c]) for c in range(3)]
+            d = float(np.mean(per)) if all(np.isfinite(per)) else float("nan")
+            extra = {"per_channel": per,
+                     "mean_rgb": {"synthetic": xa.mean(axis=0).tolist() if len(xa) else None,
+                                  "real": xb.mean(axis=0).tolist() if len(xb) else None}}
+        else:
+            d, extra = w1(xa, xb), {}
+        out[k] = {"distance": d, "metric": "wasserstein-1", "unit": unit, "title": title,
+                  "n": {"synthetic": int(len(xa)), "real": int(len(xb))},
+                  "median": {"synthetic": float(np.median(xa, axis=0).mean()) if len(xa) else None,
+                             "real": float(np.median(xb, axis=0).mean()) if len(xb) else None},
+                  **extra}
+    return out
+
+
+# ---------------------------------------------------------------- report
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg", force=True)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=100)
+    try:
+        if name == "rgb_colour":
+            bins = np.linspace(0, 255, 52)
+            for c, col in enumerate(("r", "g", "b")):
+                for x, ls, lab in ((a, "-", "synthetic"), (b, "--", "real")):
+                    if len(x):
+                        ax.hist(x[:, c], bins=bins, density=True, histtype="step", color=col, ls=ls,
+                                label=f"{lab} {col.upper()}")
+        else:
+            both = np.concatenate([a, b]) if len(a) + len(b) else np.zeros(1)
+            lo, hi = float(np.min(both)), float(np.max(both))
+            if hi <= lo:
+                hi = lo + 1.0
+            bins = np.linspace(lo, hi, 41)
+            for x, col, lab in ((a, "tab:blue", "synthetic"), (b, "tab:orange", "real")):
+                if len(x):
+                    ax.hist(x, bins=bins, density=True, histtype="step", lw=1.5, color=col, label=f"{lab} (n={len(x)})")
+        d = entry["distance"]
+        ax.set_title(f"{entry['title']}\nW1 = {d:.4g} {entry['unit']}" if np.isfinite(d) else entry["title"],
+                     fontsize=9)
+        ax.set_xlabel(entry["unit"], fontsize=8)
+        ax.tick_params(labelsize=7)
+        ax.legend(fontsize=6)
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        return buf.getvalue()
+    finally:
+        plt.close(fig)
+
+
+def _clean(x):
+    if isinstance(x, Mapping):
+        return {str(k): _clean(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_clean(v) for v in x]
+    if isinstance(x, float | np.floating):
+        return float(x) if math.isfinite(float(x)) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatistics) -> dict[str, Path]:
+    """Write ``gap.json``, ``plot_<statistic>.png`` and ``report.html`` into ``out_dir``; returns their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    stats = compare(a, b)
+    notes = []
+    for label, s in (("synthetic", a), ("real", b)):
+        if s.depth_frames < LITTLE_DATA_FRAMES:
+            notes.append(f"{label}: {s.depth_frames} frame(s) with depth is little data; the depth statistics "
+                         "(valid fraction, boxes, residuals) describe those frames only")
+        if s.frames < LITTLE_DATA_FRAMES:
+            notes.append(f"{label}: {s.frames} frame(s) in all is little data")
+    paths: dict[str, Path] = {}
+    pngs = {}
+    for k, entry in stats.items():
+        png = _plot(k, a.samples[k], b.samples[k], entry)
+        pngs[k] = png
+        p = out / f"plot_{k}.png"
+        atomic_write_bytes(p, png)
+        entry["plot"] = p.name
+        paths[f"plot_{k}"] = p
+    doc = {"format": FORMAT,
+           "synthetic": {"root": a.root, "split": a.split, "frames": a.frames, "depth_frames": a.depth_frames},
+           "real": {"root": b.root, "split": b.split, "frames": b.frames, "depth_frames": b.depth_frames},
+           "statistics": stats, "notes": notes}
+    paths["json"] = out / "gap.json"
+    atomic_write_bytes(paths["json"], (json.dumps(_clean(doc), indent=1) + "\n").encode())
+    paths["html"] = out / "report.html"
+    atomic_write_bytes(paths["html"], _html(doc, pngs).encode())
+    return paths
+
+
+def _html(doc: Mapping, pngs: Mapping[str, bytes]) -> str:
+    e = html.escape
+    a, b = doc["synthetic"], doc["real"]
+    def fmt(v) -> str:
+        return "-" if v is None or not np.isfinite(v) else f"{v:.4g}"
+
+    rows = []
+    for k, s in doc["statistics"].items():
+        med, n = s["median"], s["n"]
+        cells = [e(k), e(s["title"]), fmt(s["distance"]), e(s["unit"]), str(n["synthetic"]), str(n["real"]),
+                 fmt(med["synthetic"]), fmt(med["real"])]
+        rows.append("<tr>" + "".join(f"<td class=n>{c}</td>" if i in (2, 4, 5, 6, 7) else f"<td>{c}</td>"
+                                     for i, c in enumerate(cells)) + "</tr>")
+    figs = "".join(
+        f"<figure><img alt='{e(k)}' src='data:image/png;base64,{base64.b64encode(p).decode()}'>"
+        f"<figcaption>{e(k)}</figcaption></figure>" for k, p in pngs.items()
+    )
+    notes = "".join(f"<li>{e(n)}</li>" for n in doc["notes"]) or "<li>none</li>"
+    return f"""<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>s2r domain gap</title>
+<style>
+body {{ font-family: sans-serif; margin: 1.5em; color: #222; }}
+table {{ border-collapse: collapse; font-size: 0.9em; }}
+td, th {{ border: 1px solid #ccc; padding: 0.25em 0.6em; }}
+td.n {{ text-align: right; font-variant-numeric: tabular-nums; }}
+figure {{ display: inline-block; margin: 0.5em; }}
+figcaption {{ font-size: 0.8em; text-align: center; }}
+</style></head><body>
+<h1>Domain gap</h1>
+<p>synthetic: <code>{e(str(a['root']))}</code> split {e(a['split'])}
+({a['frames']} frames, {a['depth_frames']} with depth)<br>
+real: <code>{e(str(b['root']))}</code> split {e(b['split'])}
+({b['frames']} frames, {b['depth_frames']} with depth)</p>
+<p>Distances are Wasserstein-1 between the two datasets' samples, in the statistic's unit (0 = same distribution).</p>
+<table><tr><th>statistic</th><th>what</th><th>W1</th><th>unit</th><th>n synthetic</th><th>n real</th>
+<th>median synthetic</th><th>median real</th></tr>
+{''.join(rows)}
+</table>
+<h2>Notes</h2><ul>{notes}</ul>
+<h2>Distributions</h2>
+{figs}
+</body></html>
+"""
+
+
+def gap(synthetic: str | Path, real: str | Path, out_dir: str | Path, synthetic_split: str | None = None,
+        real_split: str | None = None, max_frames: int | None = None, residuals: bool = True) -> dict[str, Path]:
+    """Measure both datasets and write the report (see :func:`write_gap_report`)."""
+    a = collect_statistics(synthetic, synthetic_split, max_frames, residuals)
+    b = collect_statistics(real, real_split, max_frames, residuals)
+    return write_gap_report(out_dir, a, b)
