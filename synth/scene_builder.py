@@ -392,6 +392,14 @@ class SceneBuilder:
                 for _, m in gt_keys
             ],
         }
+        if self.camera_views is not None:  # the view drawn from camera.from_dataset (absent otherwise)
+            from synth.camera_fit import VIEW_KEYS, measure_view
+
+            view_vals = measure_view(cam.t_w2c, cam.R_w2c[:, 2])  # workspace centre, world z up
+            conditions["camera_from_dataset"] = {
+                "source": self.camera_views.source,
+                **({} if view_vals is None else {k: float(v) for k, v in zip(VIEW_KEYS, view_vals, strict=True)}),
+            }
         if var.factor != "none":
             conditions["variation"] = var.record()
         if occ_record is not None:

@@ -58,3 +58,33 @@ def test_fit_on_real_lmo(lmo_root):
     assert "little data" in views.summary()
     with pytest.raises(ValueError, match="split 'nope' not found"):
         fit_camera_views(lmo_root, "nope")
+
+
+def test_scene_layout_draws_fitted_views_deterministically(tmp_path):
+    """A scene config with camera.from_dataset (fitted to a generated dataset) lays out the same cameras twice."""
+    from synth.config import config_from_dict
+    from synth.generate import generate
+    from synth.scene_builder import SceneBuilder
+    from synth.testing import tiny_scene_config
+
+    src = tmp_path / "src"
+    base = tiny_scene_config(seed=2)
+    base["frames_per_scene"] = 3
+    generate(config_from_dict(base), src, progress=False)
+    views = fit_camera_views(src, "test")
+    assert len(views.values) == 3 and set(views.up_from) == {"cam_R_w2c"}
+    np.testing.assert_allclose(views.column("inplane_deg"), 0.0, atol=1e-6)  # the source config has no roll
+    cfg = config_from_dict({**base, "camera": {**base["camera"], "from_dataset": {"path": "src", "jitter": 0.0}}})
+    builder = SceneBuilder(cfg, config_dir=tmp_path)
+    try:
+        a, b = builder.layout(0), builder.layout(0)
+        got = np.array([measure_view(c.t_w2c, c.R_w2c[:, 2]) for c in a.cameras])
+        for ca, cb in zip(a.cameras, b.cameras, strict=True):
+            np.testing.assert_array_equal(ca.R_w2c, cb.R_w2c)
+            np.testing.assert_array_equal(ca.t_w2c, cb.t_w2c)
+        # jitter 0: every drawn view is one of the measured ones
+        assert all(np.abs(views.values - g).max(axis=1).min() < 1e-9 for g in got)
+        fd = builder.render_frame(a, 0)
+        assert fd.conditions["camera_from_dataset"]["distance_m"] == pytest.approx(got[0][0])
+    finally:
+        builder.close()
