@@ -249,7 +249,10 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
                      fontsize=9)
         ax.set_xlabel(entry["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
-        ax.legend(fontsize=6)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=6)
+        else:
+            ax.text(0.5, 0.5, "no samples", transform=ax.transAxes, ha="center", va="center")
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png")

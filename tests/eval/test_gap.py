@@ -102,3 +102,13 @@ def test_report_renders_in_headless_chromium(tiny_dataset, tmp_path):
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (1400, 1100)
     assert img.std() > 10  # text, the table and plots drawn, not a blank page
+
+
+def test_gap_cli(tiny_dataset, tmp_path, capsys):
+    from synth.cli import main
+
+    assert main(["gap", str(tiny_dataset), str(tiny_dataset), "--out", str(tmp_path / "gap"), "--no-residuals"]) == 0
+    assert "valid_depth_fraction" in capsys.readouterr().out
+    doc = json.loads((tmp_path / "gap" / "gap.json").read_text())
+    assert doc["statistics"]["depth_residual"]["distance"] is None  # skipped: no samples
+    assert all(s["distance"] == 0.0 for k, s in doc["statistics"].items() if k != "depth_residual")
