@@ -18,7 +18,9 @@ from importlib import metadata
 PLUGIN_MODULES = (
     "synth.label_cli",
     "synth.validate",
+    "synth.realism_cli",  # fit-camera, calibrate-sensor
     "eval.cli",
+    "eval.gap_cli",  # gap
     "posemodels.cli",
     "posemodels.studies",  # study, demo
 )
