@@ -7,7 +7,8 @@ Run them from the repository root as modules, ``python -m benchmarks.<script> --
 - ``bench_scale``: local worker scaling and the Ray backend's overhead;
 - ``bench_scoring``: time to score estimates with ADD(-S) and BOP19 MSSD + MSPD;
 - ``bench_detector``, ``bench_g2l``, ``bench_pointposenet``, ``bench_fsnet``, ``bench_icp``: the pose pipelines'
-  accuracy and speed.
+  accuracy and speed;
+- ``bench_precision``: training-step time in fp32 and bf16 per pipeline and width, and an fp32/bf16 parity run.
 
 Their reports, with the commands and the machines that gave each figure, are in ``docs/benchmarks/``. Inputs
 (datasets, runs, output folders) are arguments. Like the ``s2r`` command line these scripts read ``$BOP_PATH``

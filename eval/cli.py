@@ -1,6 +1,6 @@
 """``s2r evaluate {bop,add,nocs}``: score results files and write scores.json, summary.md and plots.
 
-The ``s2r`` dispatcher (``synth.cli``) imports this module lazily and calls :func:`register`;
+The ``s2r`` dispatcher (``posemodels.commands``) imports this module and calls :func:`register`;
 ``python -m eval.cli evaluate ...`` works standalone.
 """
 

@@ -1,4 +1,4 @@
-"""``s2r gap``: the domain-gap report between two BOP datasets (:mod:`eval.gap`). Registered by synth.cli."""
+"""``s2r gap``: the domain-gap report between two BOP datasets (:mod:`eval.gap`). Registered by posemodels.commands."""
 
 from __future__ import annotations
 

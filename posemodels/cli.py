@@ -1,4 +1,4 @@
-"""``s2r train`` and ``s2r predict`` (registered into the ``s2r`` dispatcher of :mod:`synth.cli`).
+"""``s2r train`` and ``s2r predict`` (registered into the ``s2r`` dispatcher, :mod:`posemodels.commands`).
 
 torch is imported inside the command functions so that ``s2r generate`` stays fast.
 
@@ -213,6 +213,6 @@ def register(subparsers) -> None:
 
 
 if __name__ == "__main__":  # ``python -m posemodels.cli train ...`` (the entry torchrun -m uses)
-    from synth.cli import main
+    from posemodels.commands import main
 
     sys.exit(main(sys.argv[1:]))

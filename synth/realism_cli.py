@@ -1,6 +1,6 @@
 """``s2r fit-camera`` and ``s2r calibrate-sensor``: fit the generator to a real BOP dataset.
 
-Registered by :mod:`synth.cli` through ``register(subparsers)``; the work is in
+Registered by :mod:`posemodels.commands` through ``register(subparsers)``; the work is in
 :mod:`synth.camera_fit` and :mod:`synth.calibration`.
 """
 

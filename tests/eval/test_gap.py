@@ -105,7 +105,7 @@ def test_report_renders_in_headless_chromium(tiny_dataset, tmp_path):
 
 
 def test_gap_cli(tiny_dataset, tmp_path, capsys):
-    from synth.cli import main
+    from posemodels.commands import main
 
     assert main(["gap", str(tiny_dataset), str(tiny_dataset), "--out", str(tmp_path / "gap"), "--no-residuals"]) == 0
     assert "valid_depth_fraction" in capsys.readouterr().out

@@ -299,7 +299,7 @@ def test_warm_start_continues_and_checks_the_class_map(trained, smoke_data, tmp_
 
 
 def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(smoke_data, tmp_path, capsys):
-    from synth.cli import main
+    from posemodels.commands import main
 
     run = tmp_path / "cli_det"
     before = torch.get_num_threads()

@@ -42,7 +42,8 @@ data, work, epochs, batch, points = Path(sys.argv[1]), Path(sys.argv[2]), *map(i
 dist = T.DistConfig.from_env(os.environ)
 tdist.init_process_group("gloo")  # torchrun's env; train() uses this group and leaves it open
 opts = ["--epochs", str(epochs), "--batch-size", str(batch), "--lr", "3e-3", "--threads", "1", "--deterministic",
-        "--quiet", "--set", "width=small", "--data-set", f"num_points={points}"]
+        "--quiet", "--set", "width=small", "--data-set", f"num_points={points}",
+        "--precision", "fp32"]  # as the library run below (the CLI's default, auto, is bf16 on AMX CPUs)
 
 models, _train = [], T.train
 def recording_train(*a, **k):
@@ -99,7 +100,7 @@ def test_dist_config_from_torchrun_environment():
 
 
 def test_cli_distributed_without_torchrun_says_how_to_start_it(smoke_root, tmp_path, monkeypatch, capsys):  # noqa: F811
-    from synth.cli import main
+    from posemodels.commands import main
 
     monkeypatch.delenv("WORLD_SIZE", raising=False)
     assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(tmp_path / "r"), "--distributed"]) == 2

@@ -75,7 +75,7 @@ def test_run_folder_errors(trained, smoke_root, tmp_path):  # noqa: F811
 
 
 def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, capsys):  # noqa: F811
-    from synth.cli import main
+    from posemodels.commands import main
 
     out = tmp_path / "res.csv"
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out", str(out),
@@ -98,7 +98,7 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
 
 
 def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
-    from synth.cli import main
+    from posemodels.commands import main
 
     run = tmp_path / "cli_run"
     args = ["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "1", "--batch-size", "4",
@@ -126,7 +126,7 @@ def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, s
 
 
 def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_root, tmp_path):  # noqa: F811
-    from posemodels.studies import predict_runs
+    from posemodels.workflow import predict_runs
 
     preds, notes = predict_runs([trained.run_dir], [smoke_root], "train", tmp_path, icp=True, log=lambda s: None)
     name = trained.run_dir.name

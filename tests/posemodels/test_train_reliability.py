@@ -32,7 +32,7 @@ def _args(root: Path, run: Path, epochs: int, resume: bool = False) -> list[str]
 
 
 def _cli(args: list[str]) -> None:
-    from synth.cli import main
+    from posemodels.commands import main
 
     try:
         assert main(args) == 0
@@ -54,7 +54,7 @@ def _reference(root: Path, epochs: int, tmp_root: Path) -> Path:
 
 
 def _start(args: list[str], log: Path, prelude: str = "") -> subprocess.Popen:
-    code = f"{prelude}\nimport sys\nfrom synth.cli import main\nsys.exit(main(sys.argv[1:]))\n"
+    code = f"{prelude}\nimport sys\nfrom posemodels.commands import main\nsys.exit(main(sys.argv[1:]))\n"
     env = {**os.environ, "PYTHONPATH": str(REPO), "OMP_NUM_THREADS": "1"}
     with open(log, "wb") as f:
         return subprocess.Popen([sys.executable, "-c", code, *args], cwd=REPO, env=env, stdout=f,

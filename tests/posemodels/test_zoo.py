@@ -55,7 +55,7 @@ def test_zoo_round_trip_stages_and_predict(smoke_root, tmp_path, tmp_zoo, capsys
     card = zoo.read_card("tiny_g2l")
     assert len(card["stages"]) == 2 and card["stages"][1]["command"].startswith("s2r train g2l --init-from zoo:")
 
-    from synth.cli import main as s2r
+    from posemodels.commands import main as s2r
 
     assert s2r(["zoo", "list"]) == 0
     out = capsys.readouterr().out

@@ -262,7 +262,7 @@ def test_physics_blow_up_skips_the_scene_and_says_so(tmp_path, monkeypatch, caps
     assert entry["completed"] == [0] and "non-finite state" in entry["failed"]["1"]
 
     # the CLI exits 1 on a skipped scene; a later run that succeeds clears the record
-    from synth.cli import main as s2r
+    from posemodels.commands import main as s2r
 
     calls["n"] = 0
     monkeypatch.setattr(sb, "simulate_drop", lambda *a, **k: (_ for _ in ()).throw(PhysicsBlowUpError("boom")))

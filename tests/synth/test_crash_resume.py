@@ -40,7 +40,7 @@ def reference(config, tmp_path_factory) -> dict[str, str]:
 
 
 def _s2r(config: Path, out: Path, workers: int) -> list[str]:
-    return [sys.executable, "-m", "synth.cli", "generate", str(config), "--out", str(out),
+    return [sys.executable, "-m", "posemodels.commands", "generate", str(config), "--out", str(out),
             "--workers", str(workers), "--quiet"]
 
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import trimesh
 
+from posemodels.commands import main as s2r
 from synth import bop
-from synth.cli import main as s2r
 from synth.config import load_config
 from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, pixel_rays, transform_points

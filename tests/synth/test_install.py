@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from synth.cli import main as s2r
+from posemodels.commands import main as s2r
 from synth.config import ConfigError, apply_sets, expand_variables, load_config
 from synth.generate import generate, read_manifest
 from synth.resources import PRESETS_DIR, preset_names, resolve_config_path
@@ -185,7 +185,7 @@ def test_version_help_defaults_and_examples(capsys):
     with pytest.raises(SystemExit) as e:
         s2r(["--version"])
     assert e.value.code == 0 and capsys.readouterr().out.strip() == f"s2r {metadata.version('sim2real-pose')}"
-    from synth.cli import build_parser
+    from posemodels.commands import build_parser
 
     parser = build_parser()
     sub = next(a for a in parser._actions if a.__class__.__name__ == "_SubParsersAction")

@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 import trimesh
 
+from posemodels.commands import main as s2r
 from synth import bop
 from synth.assets import load_library
-from synth.cli import main as s2r
 from synth.geometry import axis_angle_to_matrix, backproject_depth, intrinsics_matrix
 from synth.labels import (
     SurfaceIndex,

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from synth.cli import main as s2r
+from posemodels.commands import main as s2r
 from synth.config import load_config
 from synth.generate import RAY_MISSING, generate, tree_hashes
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from synth.cli import main
+from posemodels.commands import main
 from synth.sensors import validate_config
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

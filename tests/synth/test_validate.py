@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from posemodels.commands import main as s2r
 from synth import validate
-from synth.cli import main as s2r
 from synth.config import load_config
 from synth.generate import generate
 from synth.validate import ERROR, validate_dataset

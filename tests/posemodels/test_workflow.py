@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from posemodels.studies import _camera_override, _demo_config, prepare_stress_set, register, run_label
-from synth.cli import main
+from posemodels.commands import main
+from posemodels.workflow import _camera_override, _demo_config, prepare_stress_set, register, run_label
 
 
 def test_study_and_demo_arguments():
@@ -54,7 +54,7 @@ def test_run_labels_are_unique():
 def test_reference_is_checked_against_the_sweep_with_spaces_ignored():
     from types import SimpleNamespace
 
-    from posemodels.studies import check_reference
+    from posemodels.workflow import check_reference
 
     conds = [SimpleNamespace(value=v, index=i) for i, v in enumerate(["[0.0,0.2]", "[0.8,1.0]"])]
     assert check_reference("[0.8, 1.0]", conds) == "[0.8,1.0]"

@@ -130,9 +130,11 @@ def prepare_stress_set(
 
 
 def run_label(run: str | os.PathLike, taken: set[str]) -> str:
-    """A unique short name for a run (its folder name, ``-2``... on clashes)."""
+    """A unique short name for a run (its folder name, ``zoo-NAME`` for ``zoo:NAME``, ``-2``... on clashes)."""
     p = Path(run)
     name = p.parent.name if p.suffix == ".pt" else p.name
+    if str(run).startswith("zoo:"):
+        name = "zoo-" + str(run)[4:]
     label, k = name, 2
     while label in taken:
         label, k = f"{name}-{k}", k + 1
@@ -362,6 +364,7 @@ def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] 
 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
+    from posemodels import zoo
     from synth.config import config_from_dict
     from synth.generate import generate
 
@@ -370,16 +373,29 @@ def cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     data = out / "data"
-    _log(f"[demo] 1/4 training set (built-in objects, LINEMOD camera) -> {data / 'train'}")
-    rep = generate(config_from_dict(_demo_config("train", args.train_scenes, 0)), data / "train", workers=args.workers,
-                   config_dir=REPO_SCENES, progress=False)
-    _log(rep.summary().splitlines()[0])
+
+    in_zoo = [] if args.train else [n for n in DEMO_PIPELINES if f"demo_{n}" in zoo.names()]
+    to_train = [n for n in DEMO_PIPELINES if n not in in_zoo]
+    if to_train:
+        _log(f"[demo] 1/4 training set (built-in objects, LINEMOD camera) -> {data / 'train'}")
+        rep = generate(config_from_dict(_demo_config("train", args.train_scenes, 0)), data / "train",
+                       workers=args.workers, config_dir=REPO_SCENES, progress=False)
+        _log(rep.summary().splitlines()[0])
+    else:
+        _log("[demo] 1/4 no training set needed: every pipeline comes from the zoo (s2r demo --train to train them)")
     _log(f"[demo] 2/4 intrinsics stress set: the same {args.test_scenes} test scenes under {', '.join(DEMO_CAMERAS)}")
     conds, notes = prepare_stress_set(_demo_config("test", args.test_scenes, 1, DEMO_CAMERAS), data / "intrinsics",
                                       "intrinsics", workers=args.workers)
-    _log(f"[demo] 3/4 training {', '.join(DEMO_PIPELINES)} briefly ({args.epochs} epochs each, CPU)")
+    _log("[demo] 3/4 pipelines: " + ", ".join(
+        [f"{n} from the zoo (zoo:demo_{n})" for n in in_zoo]
+        + ([f"{', '.join(to_train)} trained briefly ({args.epochs} epochs each, CPU)"] if to_train else [])))
     runs, failed = [], []
-    for name in DEMO_PIPELINES:
+    for name in in_zoo:
+        card = zoo.read_card(f"demo_{name}")
+        runs.append(f"zoo:demo_{name}")
+        notes.append(f"zoo:demo_{name}: {card['training']['epochs']} epochs ({card['training']['command']}), "
+                     f"trained on {card['data']['command']}")
+    for name in to_train:
         run = out / "runs" / name
         t0 = time.perf_counter()
         try:
@@ -394,9 +410,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
     roots = list(dict.fromkeys(roots))
     preds, pnotes = predict_runs(runs, roots, "test", out / "study_intrinsics", device="cpu") if runs else ({}, [])
     notes += pnotes + [f"not in the study (training failed): {f}" for f in failed]
-    notes.append(f"demo training: {args.epochs} epochs on {args.train_scenes} scenes x 2 views at 320x240, "
-                 f"small widths ({json.dumps(DEMO_MODEL_CONFIGS)}) -- far too little for useful poses; the demo "
-                 "shows the pipeline end to end, not the thesis' accuracy")
+    if to_train:
+        notes.append(f"demo training of {', '.join(to_train)}: {args.epochs} epochs on {args.train_scenes} scenes x "
+                     f"2 views at 320x240, small widths ({json.dumps(DEMO_MODEL_CONFIGS)}) -- far too little for "
+                     "useful poses; the demo shows the pipeline end to end, not the thesis' accuracy")
     paths = run_study("intrinsics", conds, preds, out / "study_intrinsics", reference=DEMO_CAMERAS[0],
                       max_drop=args.max_drop, n_boot=1000, notes=notes)
     wall = time.perf_counter() - t_start
@@ -445,7 +462,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
 
 
 def register(subparsers) -> None:
-    """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`synth.cli`)."""
+    """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`posemodels.commands`)."""
     s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
     s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))
     s.add_argument("--config", default=None, help="scene config YAML with a 'variations:' section (scenes/X.yaml)")
@@ -480,13 +497,15 @@ def register(subparsers) -> None:
     d.add_argument("--train-scenes", type=int, default=12)
     d.add_argument("--test-scenes", type=int, default=6)
     d.add_argument("--max-drop", type=float, default=0.05)
+    d.add_argument("--train", action="store_true",
+                   help="train every pipeline briefly instead of using the zoo's demo models (zoo:demo_*)")
     d.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
     d.set_defaults(func=cmd_demo)
 
 
 if __name__ == "__main__":  # pragma: no cover
-    p = argparse.ArgumentParser(prog="posemodels.studies")
+    p = argparse.ArgumentParser(prog="posemodels.workflow")
     register(p.add_subparsers(dest="command", required=True))
     a = p.parse_args()
     sys.exit(int(a.func(a) or 0))

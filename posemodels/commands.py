@@ -1,0 +1,102 @@
+"""The ``s2r`` command line: the dispatcher, at the top of the import graph.
+
+Every package contributes its sub-commands through a ``register(subparsers)`` function, and this module
+imports each provider directly (posemodels -> eval -> synth, nothing upward). The CLI, not the library,
+reads environment variables: ``PYOPENGL_PLATFORM`` defaults to ``egl`` here, and configs' ``${BOP_PATH}``
+expands from the environment.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from importlib import metadata
+
+import eval.cli
+import eval.gap_cli
+import posemodels.cli
+import posemodels.workflow
+import synth.cli
+import synth.label_cli
+import synth.realism_cli
+import synth.validate
+
+# The providers, in the order their sub-commands are listed in ``s2r --help``.
+PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli,
+             posemodels.cli, posemodels.workflow)
+
+# One example per sub-command, shown at the end of its --help.
+EXAMPLES: dict[str, str] = {
+    "generate": "s2r generate smoke --out out/smoke --split test\n"
+                "  s2r generate scenes/lmo_like.yaml --out out/lmo --set num_scenes=4 --set camera.distance=[0.5,1.0]",
+    "info": "s2r info out/smoke",
+    "label": "s2r label $BOP_PATH/lmo --split test --out out/lmo_labels",
+    "validate": "s2r validate out/smoke --strict",
+    "evaluate": "s2r evaluate bop out/smoke results/g2l_smoke-test.csv --split test --out out/eval",
+    "train": "s2r train g2l --data out/lmo --out runs/g2l --epochs 40",
+    "predict": "s2r predict runs/g2l --data out/lmo --split test --out results/g2l_lmo-test.csv",
+    "study": "s2r study intrinsics --config scenes/intrinsics.yaml --model runs/g2l --out out/intrinsics",
+    "demo": "s2r demo --out out/demo",
+    "zoo": "s2r zoo list\n  s2r predict zoo:NAME --data out/lmo --split test --out results/NAME_lmo-test.csv",
+}
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Keeps epilog line breaks and appends ``(default: X)`` to options whose help does not say it."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        default = action.default
+        if (
+            "default" not in text
+            and default not in (None, False, argparse.SUPPRESS)
+            and default != []
+            and action.option_strings
+            and action.nargs != 0
+        ):
+            text += " (default: %(default)s)"
+        return text
+
+
+def _style(parser: argparse.ArgumentParser, name: str | None = None) -> None:
+    """Give ``parser`` and every sub-command below it the shared formatter and, where known, an example."""
+    parser.formatter_class = HelpFormatter
+    if name in EXAMPLES and not parser.epilog:
+        parser.epilog = "example:\n  " + EXAMPLES[name]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub_name, sub in action.choices.items():
+                _style(sub, sub_name if parser.prog == "s2r" else None)
+
+
+def _version() -> str:
+    try:
+        return metadata.version("sim2real-pose")
+    except metadata.PackageNotFoundError:  # running from a checkout that was never installed
+        return "unknown (not installed)"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="s2r", description="sim2real-pose: synthetic RGB-D scenes and 6D pose evaluation")
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    sub = p.add_subparsers(dest="command", required=True)
+    for provider in PROVIDERS:
+        provider.register(sub)
+    _style(p)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except ValueError as e:  # user-facing input errors: one clear line, no traceback
+        print(f"s2r {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
