@@ -38,6 +38,9 @@ EXAMPLES: dict[str, str] = {
     "predict": "s2r predict runs/g2l --data out/lmo --split test --out results/g2l_lmo-test.csv",
     "study": "s2r study intrinsics --config scenes/intrinsics.yaml --model runs/g2l --out out/intrinsics",
     "demo": "s2r demo --out out/demo",
+    "fit-camera": "s2r fit-camera $BOP_PATH/lmo --split test",
+    "calibrate-sensor": "s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 --out sensor.yaml",
+    "gap": "s2r gap out/lmo_real $BOP_PATH/lmo --out out/gap",
     "zoo": "s2r zoo list\n  s2r predict zoo:NAME --data out/lmo --split test --out results/NAME_lmo-test.csv",
 }
 
