@@ -241,9 +241,11 @@ class _SizeBuffers:
 # attachments holding exactly the fragment shader's inputs (interpolated position, normal, vertex
 # colour) of the fragment that wins the depth test, then runs pyrender's own ``mesh.frag`` source once
 # per covered pixel on those inputs, with the same uniforms and the same blending over the background.
-# Same inputs, same shader code: the same bytes (checked against the forward pass in the tests). Scenes
-# it cannot reproduce that way (textures, shadows, MSAA, per-object light selection, differing
-# materials or shader variants) use pyrender's forward pass.
+# Same inputs, same shader code: the same bytes (checked against the forward pass in the tests). Each
+# mesh's metallic and roughness factors travel in the G-buffer too (position.w, normal.w; a covered pixel
+# is one with position z != 0, as every visible point lies beyond the near plane), so meshes may differ in
+# those two factors. Scenes it cannot reproduce that way (textures, shadows, MSAA, per-object light
+# selection, other differing material factors or shader variants) use pyrender's forward pass.
 
 _GBUF_FRAG = """#version 330 core
 in vec3 frag_position;
@@ -254,10 +256,12 @@ layout(location = 1) out vec4 g_normal;
 layout(location = 2) out vec4 g_color;
 layout(location = 3) out int g_code;
 uniform int code;
+uniform float gbuf_roughness;
+uniform float gbuf_metallic;
 void main()
 {
-    g_position = vec4(frag_position, 1.0);
-    g_normal = vec4(frag_normal, 0.0);
+    g_position = vec4(frag_position, gbuf_roughness);
+    g_normal = vec4(frag_normal, gbuf_metallic);
     g_color = color_multiplier;
     g_code = code;
 }
@@ -279,10 +283,13 @@ _DEFERRED_INPUTS = (
      "uniform sampler2D gbuf_normal;\nuniform sampler2D gbuf_color;"),
     ("void main()\n{\n", "void main()\n{\n    ivec2 gbuf_px = ivec2(gl_FragCoord.xy);\n"
      "    vec4 gbuf_p = texelFetch(gbuf_position, gbuf_px, 0);\n"
-     "    if (gbuf_p.w == 0.0) discard;\n"
+     "    if (gbuf_p.z == 0.0) discard;\n"
      "    frag_position = gbuf_p.xyz;\n"
-     "    frag_normal = texelFetch(gbuf_normal, gbuf_px, 0).xyz;\n"
+     "    vec4 gbuf_n = texelFetch(gbuf_normal, gbuf_px, 0);\n"
+     "    frag_normal = gbuf_n.xyz;\n"
      "    color_multiplier = texelFetch(gbuf_color, gbuf_px, 0);\n"),
+    ("float roughness = material.roughness_factor;", "float roughness = gbuf_p.w;"),
+    ("float metallic = material.metallic_factor;", "float metallic = gbuf_n.w;"),
 )
 # the only shader variant the deferred path reproduces: normals and vertex colours, metallic material
 _DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MATERIAL",
@@ -442,8 +449,9 @@ class _GLRenderer(pyrender.Renderer):
                 d = self._get_primitive_program(prim, flags, ProgramFlags.USE_MATERIAL).defines
                 if not {"NORMAL_LOC", "COLOR_0_LOC"} <= set(d) <= _DEFERRED_DEFINES:
                     return None
-                key = (mat.alphaMode, float(mat.metallicFactor), float(mat.roughnessFactor),
-                       tuple(np.asarray(mat.baseColorFactor, np.float64)), tuple(np.asarray(mat.emissiveFactor)))
+                # metallic and roughness factors may differ: they travel per pixel in the G-buffer
+                key = (mat.alphaMode, tuple(np.asarray(mat.baseColorFactor, np.float64)),
+                       tuple(np.asarray(mat.emissiveFactor)))
                 if defines is None:
                     defines, material = dict(d), (key, mat)
                 elif d != defines or key != material[0]:
@@ -508,6 +516,8 @@ class _GLRenderer(pyrender.Renderer):
         for prim, pose, code in draws:
             gprog.set_uniform("M", pose)
             gprog.set_uniform("code", int(code))
+            gprog.set_uniform("gbuf_roughness", float(prim.material.roughnessFactor))
+            gprog.set_uniform("gbuf_metallic", float(prim.material.metallicFactor))
             prim._bind()
             if prim.material.doubleSided:
                 GL.glDisable(GL.GL_CULL_FACE)
@@ -545,8 +555,6 @@ class _GLRenderer(pyrender.Renderer):
         sprog.set_uniform("cam_pos", cam_pos)
         sprog.set_uniform("material.emissive_factor", material.emissiveFactor)
         sprog.set_uniform("material.base_color_factor", material.baseColorFactor)
-        sprog.set_uniform("material.metallic_factor", material.metallicFactor)
-        sprog.set_uniform("material.roughness_factor", material.roughnessFactor)
         self._bind_lighting(scene, sprog, None, flags)
         for i, name in enumerate(("gbuf_position", "gbuf_normal", "gbuf_color")):
             GL.glActiveTexture(GL.GL_TEXTURE0 + i)
@@ -750,13 +758,18 @@ class Renderer:
         """Keys of the registered meshes."""
         return tuple(self._meshes)
 
-    def add_mesh(self, key: str, mesh: trimesh.Trimesh, smooth: bool = True) -> None:
+    def add_mesh(
+        self, key: str, mesh: trimesh.Trimesh, smooth: bool = True, material: tuple[float, float] | None = None
+    ) -> None:
         """Register a mesh once; its GPU buffers are reused by every later frame.
 
         Args:
             key: name used by render items.
             mesh: triangle mesh, vertices in metres, model frame; per-vertex colours are used for RGB.
             smooth: interpolate vertex normals (False: flat shading per face).
+            material: ``(metallic, roughness)`` factors in [0, 1] of pyrender's metallic-roughness material
+                (None: pyrender's defaults for the mesh, 0.2 and 0.8 for vertex colours). Meshes that
+                differ only in these stay on the deferred RGB path.
         """
         if not isinstance(key, str) or not key:
             raise ValueError(f"mesh key must be a non-empty string, got {key!r}")
@@ -764,9 +777,15 @@ class Renderer:
             raise ValueError(f"mesh key {key!r} is already registered; remove_mesh it first")
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
             raise ValueError(f"mesh {key!r} must be a trimesh.Trimesh with at least one face")
+        if material is not None:
+            mr = np.asarray(material, dtype=np.float64).reshape(-1)
+            if mr.shape != (2,) or not ((mr >= 0) & (mr <= 1)).all():
+                raise ValueError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
         self._enter()
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
         for prim in pm.primitives:
+            if material is not None:
+                prim.material.metallicFactor, prim.material.roughnessFactor = float(mr[0]), float(mr[1])
             prim._add_to_context()
             for tex in prim.material.textures - self._gl._mesh_textures:
                 tex._add_to_context()

@@ -281,7 +281,8 @@ def test_other_thread_is_refused(renderer):
 
 def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
     """The deferred RGB pass (shaded once per pixel, its geometry pass also giving depth and labels) gives the
-    bytes of the flat exact pass plus pyrender's forward pass, or is not used."""
+    bytes of the flat exact pass plus pyrender's forward pass, or is not used; meshes may differ in their
+    metallic and roughness factors."""
     gt = json.loads((lmo_root / "test" / "000002" / "scene_gt.json").read_text())["3"]
     plate = trimesh.creation.box((0.6, 0.6, 0.01))
     plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([90, 110, 130, 255], (8, 1)))
@@ -296,7 +297,7 @@ def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
         used = []
         deferred = r._gl.render_deferred
         r._gl.render_deferred = lambda *a: used.append(1) or deferred(*a)
-        r.add_mesh("plate", plate)
+        r.add_mesh("plate", plate, material=(0.05, 0.45))  # other factors than the objects': still deferred
         items = [("plate", np.eye(3), [0.0, 0.0, 1.1], 0)]
         for i, g in enumerate(gt):
             key = f"obj_{g['obj_id']:06d}"
