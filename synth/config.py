@@ -188,9 +188,12 @@ class SceneConfig:
     sensor: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.sensors
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    background: tuple[float, float, float] = field(default=(0.3, 0.3, 0.3), metadata=_rng(0.0, 1.0))
+    # a colour: the RGB clear colour behind the table; a mapping: a room (validated by synth.background)
+    background: tuple[float, float, float] | Mapping[str, Any] = field(default=(0.3, 0.3, 0.3),
+                                                                       metadata=_rng(0.0, 1.0))
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     variations: Mapping[str, Any] = field(default_factory=dict)  # {factor, values}: see resolve_variations
+    textures: Mapping[str, Any] | None = None  # validated by synth.textures; None: no textures section
 
     @property
     def num_values(self) -> int:
@@ -203,8 +206,15 @@ class SceneConfig:
         return self.frames_per_scene * self.num_values
 
     def to_dict(self) -> dict:
-        """Plain-data form (tuples as lists), for manifests and round trips through :func:`config_from_dict`."""
-        return _to_plain(self)
+        """Plain-data form (tuples as lists), for manifests and round trips through :func:`config_from_dict`.
+
+        Sections added after a format was in use are left out while unset, so a config without them keeps
+        its manifest bytes and config hash.
+        """
+        out = _to_plain(self)
+        if out.get("textures") is None:
+            del out["textures"]
+        return out
 
 
 # ------------------------------------------------------------------ generic validating builder
@@ -244,6 +254,9 @@ def _coerce(key: str, tp: Any, v: Any, meta: Mapping) -> Any:
         if v is None and type(None) in args:
             return None
         inner = [a for a in args if a is not type(None)]
+        if isinstance(v, Mapping):  # 'a colour or a section': a mapping takes the section
+            inner = [a for a in inner if a is Mapping or get_origin(a) is Mapping or dataclasses.is_dataclass(a)
+                     ] or inner
         return _coerce(key, inner[0], v, meta)
     if dataclasses.is_dataclass(tp):
         if not isinstance(v, Mapping):
@@ -480,6 +493,17 @@ def _validate_plugins(cfg: SceneConfig) -> None:
             lighting.validate_config(dict(cfg.lighting))
         except ValueError as e:
             raise ConfigError(f"lighting: {e}") from None
+    if isinstance(cfg.background, Mapping) or cfg.textures is not None:
+        from synth.background import BackgroundParams
+        from synth.textures import TextureParams
+
+        try:
+            if isinstance(cfg.background, Mapping):
+                BackgroundParams.from_dict(_to_plain(cfg.background))
+            if cfg.textures is not None:
+                TextureParams.from_dict(_to_plain(cfg.textures))
+        except ValueError as e:  # synth.params' messages name the section ("background.<key> = ...")
+            raise ConfigError(str(e)) from None
     try:
         from synth import sensors
     except ImportError:  # pragma: no cover

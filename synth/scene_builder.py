@@ -12,6 +12,7 @@ import dataclasses
 import json
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +21,7 @@ import trimesh
 
 from synth import bop
 from synth.assets import ObjectModel, collision_parts, load_library, models_info_entry, write_bop_models
+from synth.background import Background, BackgroundParams, build_background, build_table
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
@@ -30,10 +32,12 @@ from synth.sampling import sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
 from synth.seeds import scene_rngs, stream_rng
 from synth.sensors import DepthSensor, depth_sensor_from_config
+from synth.textures import TextureParams, TextureSource, jitter_colors, list_images
 from synth.units import MM_PER_M
 from synth.visibility import ObjectVisibility, frame_visibility, object_visibility, ray_lengths
 
 WORKSPACE_KEY = "__workspace__"
+DEFAULT_CLEAR_COLOR = (0.3, 0.3, 0.3)  # the RGB clear colour when ``background`` is a room (seen past no wall)
 
 
 @dataclass(frozen=True)
@@ -51,6 +55,10 @@ class SceneLayout:
         physics: summary of the drop (settled, removed objects, simulated time).
         lighting_states: per view, the 'lighting' generator state its draw started from, so a
             lighting variation re-draws the same lights with other overrides.
+        background: the room, table texture and clutter of a ``background``/``textures`` config
+            (:class:`synth.background.Background`, world frame), else None.
+        target_looks: per placed object, ``(vertex colours (V, 4) uint8, metallic, roughness)`` of a
+            target drawn with ``textures.target_*_jitter``, or None (the model as loaded).
     """
 
     scene_index: int
@@ -63,6 +71,8 @@ class SceneLayout:
     lightings: tuple[Lighting, ...]
     physics: dict
     lighting_states: tuple[dict, ...] = ()
+    background: Background | None = None
+    target_looks: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -164,6 +174,24 @@ class SceneBuilder:
         self._spheres: dict[str, tuple[np.ndarray, float]] = {}
         self._base: dict[tuple[int, int], tuple] = {}  # (scene, view) -> unoccluded clean render (occluders)
         self._renderer = None
+        # background room and textures (synth.background, synth.textures); None: the plain table of old
+        self.background_params = (BackgroundParams.from_dict(dict(cfg.background))
+                                  if isinstance(cfg.background, Mapping) else None)
+        self.texture_params = TextureParams.from_dict(dict(cfg.textures)) if cfg.textures is not None else None
+        self.texture_source = None
+        if self.texture_params is not None:
+            images = []
+            if self.texture_params.path is not None:
+                tp = Path(self.texture_params.path)
+                if not tp.is_absolute() and config_dir is not None:
+                    tp = Path(config_dir) / tp
+                images = list_images(tp)
+            self.texture_source = TextureSource(self.texture_params, images)
+        self.clutter_models: list[ObjectModel] = []
+        if self.background_params is not None and self.background_params.desk_clutter > 0:
+            target_names = {m.name for m in self.library}
+            self.clutter_models = [m for m in load_library("builtin") if m.name not in target_names]
+        self._scene_keys: tuple[int, list[str]] = (-1, [])  # meshes registered for one scene's layout
 
     # -------------------------------------------------------------- resources
 
@@ -241,6 +269,7 @@ class SceneBuilder:
             states.append(rngs["lighting"].bit_generator.state)
             lightings.append(self._lighting(c, rngs["lighting"]))
         lightings = tuple(lightings)
+        background, looks = self._background(scene_index, models, annotated, keep)
         return SceneLayout(
             scene_index=scene_index,
             models=tuple(m for m, k in zip(models, keep, strict=True) if k),
@@ -257,7 +286,76 @@ class SceneBuilder:
                 "sim_time_s": float(drop.sim_time_s),
             },
             lighting_states=tuple(states),
+            background=background,
+            target_looks=looks,
         )
+
+    def _background(self, scene_index: int, models, annotated, keep) -> tuple[Background | None, tuple]:
+        """The scene's room/table textures and its targets' looks, from the 'background' stream (keys 0, 1)."""
+        cfg = self.cfg
+        tp = self.texture_params
+        background = None
+        if self.background_params is not None:
+            background = build_background(self.background_params, cfg.workspace, cfg.camera,
+                                          stream_rng(cfg.seed, scene_index, "background", 0), tp,
+                                          self.texture_source, self.clutter_models)
+        elif tp is not None:
+            background = build_table(cfg.workspace, stream_rng(cfg.seed, scene_index, "background", 0), tp,
+                                     self.texture_source)
+        looks = ()
+        if tp is not None and (tp.target_hue_jitter_deg > 0 or tp.target_brightness_jitter > 0):
+            rng = stream_rng(cfg.seed, scene_index, "background", 1)
+            out = []
+            for m, a, k in zip(models, annotated, keep, strict=True):
+                hue = float(rng.uniform(-tp.target_hue_jitter_deg, tp.target_hue_jitter_deg))
+                bright = float(rng.uniform(1 - tp.target_brightness_jitter, 1 + tp.target_brightness_jitter))
+                metallic, rough = float(rng.uniform(*tp.metallic)), float(rng.uniform(*tp.roughness))
+                if not (a and k):
+                    continue
+                colors = getattr(m.mesh.visual, "vertex_colors", None)
+                if colors is None or len(colors) != len(m.mesh.vertices):
+                    out.append(None)
+                    continue
+                out.append((jitter_colors(np.asarray(colors), hue, bright), metallic, rough,
+                            {"obj_id": int(m.obj_id), "hue_deg": hue, "brightness": bright,
+                             "metallic": metallic, "roughness": rough}))
+            looks = tuple(out)
+        return background, looks
+
+    def _scene_meshes(self, layout: SceneLayout) -> tuple[list[str], dict[int, str]]:
+        """Register this layout's background meshes and jittered targets (dropping the previous scene's).
+
+        Returns the background mesh keys and, per placed target index, the key of its jittered copy.
+        """
+        r = self.renderer
+        idx, keys = self._scene_keys
+        prefix = f"__scene{layout.scene_index}_"
+        if idx != layout.scene_index:
+            for k in keys:
+                r.remove_mesh(k)
+            keys = []
+            if layout.background is not None:
+                for i, b in enumerate(layout.background.meshes):
+                    key = f"{prefix}bg{i}__"
+                    r.add_mesh(key, b.mesh, material=(b.metallic, b.roughness))
+                    keys.append(key)
+            t = 0
+            for j, m in enumerate(layout.models):
+                if not layout.annotated[j] or not layout.target_looks:
+                    continue
+                look = layout.target_looks[t]
+                t += 1
+                if look is None:
+                    continue
+                mesh = m.mesh.copy()
+                mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=look[0])
+                key = f"{prefix}obj{j}__"
+                r.add_mesh(key, mesh, material=(look[1], look[2]))
+                keys.append(key)
+            self._scene_keys = (layout.scene_index, keys)
+        bg = [k for k in keys if k.endswith("__") and "_bg" in k]
+        obj = {int(k[len(prefix) + 3:-2]): k for k in keys if "_obj" in k}
+        return bg, obj
 
     def _lighting(self, camera: Camera, rng: np.random.Generator, overrides: dict | None = None) -> Lighting:
         return sample_lighting({**dict(self.cfg.lighting), **(overrides or {})}, rng)
@@ -310,6 +408,12 @@ class SceneBuilder:
         cam, lighting = self.frame_setup(layout, view, value_index)
         t0 = time.perf_counter()
         items, gt, gt_keys = [(WORKSPACE_KEY, cam.R_w2c, cam.t_w2c, 0)], [], []
+        jittered: dict[int, str] = {}
+        if layout.background is not None or layout.target_looks:
+            bg_keys, jittered = self._scene_meshes(layout)
+            if layout.background is not None and layout.background.replaces_workspace:
+                items = []
+            items += [(k, cam.R_w2c, cam.t_w2c, 0) for k in bg_keys]
         for j, (m, key) in enumerate(zip(layout.models, layout.mesh_keys, strict=True)):
             self._ensure_mesh(key, m)
             R_c = cam.R_w2c @ layout.R[j]
@@ -319,7 +423,7 @@ class SceneBuilder:
                 gt.append(bop.GTPose(obj_id=int(m.obj_id), R=R_c, t=t_c))
                 gt_keys.append((key, m))
                 label = len(gt)
-            items.append((key, R_c, t_c, label))
+            items.append((jittered.get(j, key), R_c, t_c, label))  # a jittered target: same geometry
         delta = cfg.annotation.visib_delta_mm / MM_PER_M
         band = var.occlusion_band if var.occlusion_band is not None else cfg.occlusion.band
         occ_record, problems = None, []
@@ -328,7 +432,8 @@ class SceneBuilder:
             items = items + extra
         res = self.renderer.render(
             items, cam.K, cam.width, cam.height, lighting,
-            world_to_camera=(cam.R_w2c, cam.t_w2c), bg_color=cfg.background,
+            world_to_camera=(cam.R_w2c, cam.t_w2c),
+            bg_color=DEFAULT_CLEAR_COLOR if isinstance(cfg.background, Mapping) else cfg.background,
         )
         t1 = time.perf_counter()
         c1 = time.process_time()
@@ -381,6 +486,11 @@ class SceneBuilder:
                 for _, m in gt_keys
             ],
         }
+        if layout.background is not None:
+            conditions["background"] = layout.background.record
+        if self.texture_params is not None:
+            conditions["textures"] = {**self.texture_params.record(),
+                                      "targets": [look[3] for look in layout.target_looks if look is not None]}
         if var.factor != "none":
             conditions["variation"] = var.record()
         if occ_record is not None:

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 # Named sub-streams of one scene, in a fixed order. Appending a name keeps older streams unchanged.
-SCENE_STREAMS = ("assets", "layout", "physics", "camera", "lighting", "sensor", "rgb", "occluder")
+SCENE_STREAMS = ("assets", "layout", "physics", "camera", "lighting", "sensor", "rgb", "occluder", "background")
 
 
 def scene_seed_sequence(master_seed: int, scene_index: int) -> np.random.SeedSequence:

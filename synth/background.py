@@ -1,0 +1,375 @@
+"""Background geometry: a room (floor, walls, ceiling) around a desk that carries the workspace, plus clutter.
+
+The ``background`` section of a scene config (:class:`BackgroundParams`, checked by :mod:`synth.params`)
+describes ranges; :func:`build_background` draws one room from a scene's 'background' stream. Everything
+built here is un-annotated geometry: the renderer draws it with label 0, so it occludes and is occluded
+like the objects, is absent from every mask and labelled 0 in ``labels/``, and counts as an occluder in
+``visib_fract`` (it is in the rendered depth). It never enters physics: clutter stands on the desk
+outside the workspace or on the floor, upright, so it cannot touch the dropped objects.
+
+World frame as in :mod:`synth.sampling`: z up, workspace centred on the origin, table top at z = 0;
+metres. Meshes come back in the world frame with baked per-vertex colours (:mod:`synth.textures`) and
+per-surface material factors.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import trimesh
+
+from synth.params import param_pair, param_range, params_from_dict, validate_dataclass
+from synth.textures import TextureParams, TextureSource, bake_planar
+
+# Shapes of procedural clutter; distractor meshes come from the builder's distractor library.
+CLUTTER_SHAPES = ("box", "cylinder", "sphere", "cone")
+CAMERA_CLEARANCE_M = 0.25  # walls stay at least this far beyond the farthest camera position
+
+
+@dataclass(frozen=True)
+class BackgroundParams:
+    """The ``background`` section: room, desk and clutter ranges (metres).
+
+    Attributes
+    ----------
+    wall_distance_m : (low, high) distance from the workspace centre to each of the four walls, drawn per
+        wall and raised where needed so that every camera stays inside the room.
+    table_height_m : (low, high) height of the desk top above the floor.
+    wall_height_m : (low, high) height of the walls (and ceiling) above the floor.
+    ceiling : close the room with a ceiling.
+    desk_margin_m : (low, high) how far the desk extends beyond the workspace on each side.
+    desk_clutter : at most this many objects stand on the desk outside the workspace (drawn in [half, all]).
+    floor_clutter : at most this many larger objects (boxes, cabinets) stand on the floor.
+    clutter_size_m : (low, high) size of desk clutter (the largest dimension).
+    distractor_prob : probability that a desk clutter item is a distractor mesh rather than a shape.
+    grid_m : vertex spacing of floor, walls and ceiling (textures are baked per vertex).
+    desk_grid_m : vertex spacing of the desk top.
+    color_jitter : without a ``textures`` section, surfaces get plain random colours; this scales their
+        noise (0: flat).
+    """
+
+    wall_distance_m: tuple[float, float] = field(default=(1.6, 3.0), metadata=param_pair(0.3, 50.0, ordered=True))
+    table_height_m: tuple[float, float] = field(default=(0.7, 0.8), metadata=param_pair(0.05, 5.0, ordered=True))
+    wall_height_m: tuple[float, float] = field(default=(2.4, 3.0), metadata=param_pair(0.5, 20.0, ordered=True))
+    ceiling: bool = True
+    desk_margin_m: tuple[float, float] = field(default=(0.1, 0.6), metadata=param_pair(0.0, 10.0, ordered=True))
+    desk_clutter: int = field(default=8, metadata=param_range(0, 200))
+    floor_clutter: int = field(default=4, metadata=param_range(0, 200))
+    clutter_size_m: tuple[float, float] = field(default=(0.05, 0.25), metadata=param_pair(0.005, 2.0, ordered=True))
+    distractor_prob: float = field(default=0.4, metadata=param_range(0.0, 1.0))
+    grid_m: float = field(default=0.05, metadata=param_range(0.005, 1.0))
+    desk_grid_m: float = field(default=0.012, metadata=param_range(0.002, 1.0))
+    color_jitter: float = field(default=1.0, metadata=param_range(0.0, 1.0))
+
+    def __post_init__(self) -> None:
+        validate_dataclass(self, "background")
+
+    @classmethod
+    def from_dict(cls, data) -> BackgroundParams:
+        return params_from_dict(cls, data, "background")
+
+
+@dataclass(frozen=True)
+class BackgroundMesh:
+    """One background surface group: world-frame mesh with vertex colours and its material factors."""
+
+    name: str
+    mesh: trimesh.Trimesh
+    metallic: float
+    roughness: float
+
+
+@dataclass(frozen=True)
+class Background:
+    """What :func:`build_background` built: meshes (world frame) and a JSON-ready record."""
+
+    meshes: tuple[BackgroundMesh, ...]
+    record: dict
+    replaces_workspace: bool  # the desk top is the table: do not draw the workspace mesh
+
+
+# ------------------------------------------------------------------ geometry helpers
+
+
+def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
+    """A planar grid from ``origin`` spanning vectors ``u`` and ``v`` (metres), front face along u x v."""
+    origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
+    nu = max(1, math.ceil(np.linalg.norm(u) / spacing))
+    nv = max(1, math.ceil(np.linalg.norm(v) / spacing))
+    a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+    verts = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
+    return trimesh.Trimesh(verts, faces, process=False)
+
+
+def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
+    """An axis-aligned box [lo, hi] (metres) of six outward-facing grids (unshared corners: sharp shading)."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    dx, dy, dz = hi - lo
+    X, Y, Z = np.array([dx, 0, 0]), np.array([0, dy, 0]), np.array([0, 0, dz])
+    faces = [
+        grid_quad(lo + Z, X, Y, spacing),  # top (+z)
+        grid_quad(lo, Y, Z, spacing),  # -x
+        grid_quad(lo + X, Z, Y, spacing),  # +x
+        grid_quad(lo, Z, X, spacing),  # -y
+        grid_quad(lo + Y, X, Z, spacing),  # +y
+    ]
+    if not skip_bottom:
+        faces.append(grid_quad(lo, Y, X, spacing))  # bottom (-z)
+    return trimesh.util.concatenate(faces)
+
+
+def _fine(mesh: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh:
+    """Subdivide ``mesh`` until every edge is below ``spacing`` (so a baked texture shows)."""
+    v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=spacing, max_iter=6)
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
+    """A procedural clutter shape standing on z = 0, centred on the z axis, largest dimension ``size``."""
+    if kind == "box":
+        ext = size * rng.uniform(0.3, 1.0, size=3)
+        ext[int(rng.integers(3))] = size
+        return grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), max(size / 12, 0.005))
+    if kind == "cylinder":
+        r = size * rng.uniform(0.15, 0.5)
+        h = size if 2 * r < size else rng.uniform(0.3, 1.0) * size
+        m = trimesh.creation.cylinder(radius=r, height=h, sections=24)
+        m.apply_translation((0, 0, h / 2))
+    elif kind == "sphere":
+        m = trimesh.creation.icosphere(subdivisions=2, radius=size / 2)
+        m.apply_translation((0, 0, size / 2))
+    else:  # cone
+        r = size * rng.uniform(0.2, 0.5)
+        m = trimesh.creation.cone(radius=r, height=size, sections=24)
+    m = trimesh.Trimesh(m.vertices[m.faces].reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3),
+                        process=False)  # unshared vertices: flat facets, one texture sample per corner
+    return _fine(m, max(size / 10, 0.005))
+
+
+def _yaw(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
+    T = trimesh.transformations.rotation_matrix(yaw, (0, 0, 1))
+    T[:2, 3] = xy
+    out = mesh.copy()
+    out.apply_transform(T)
+    return out
+
+
+# ------------------------------------------------------------------ drawing one room
+
+
+def camera_reach(camera_cfg) -> tuple[float, float]:
+    """(horizontal, vertical) farthest camera position from the workspace centre for a ``camera`` section, m."""
+    d = float(camera_cfg.distance[1])
+    e_lo, e_hi = (math.radians(x) for x in camera_cfg.elevation_deg)
+    j = float(camera_cfg.lookat_jitter)
+    return d * math.cos(max(0.0, e_lo)) + j * math.sqrt(2), d * math.sin(min(math.pi / 2, e_hi)) + 0.5 * j
+
+
+@dataclass
+class _Painter:
+    """Textures and materials of one scene's surfaces, drawn in a fixed order from one stream."""
+
+    rng: np.random.Generator
+    source: TextureSource | None
+    tex_params: TextureParams
+    color_jitter: float
+    surfaces: dict = field(default_factory=dict)
+
+    def paint(self, name: str, mesh: trimesh.Trimesh, tile_m: tuple[float, float]) -> BackgroundMesh:
+        rng = self.rng
+        if self.source is not None:
+            tex, rec = self.source.draw(rng)
+        else:  # plain random colour with a little noise
+            from synth.textures import procedural_texture
+
+            tex, rec = procedural_texture("plain", rng), {"kind": "plain"}
+            if self.color_jitter < 1.0:
+                mean = tex.reshape(-1, 3).mean(axis=0)
+                tex = (mean + (tex - mean) * self.color_jitter).astype(np.float32)
+        tile = float(rng.uniform(*tile_m))
+        offset, rot = rng.random(2), float(rng.uniform(0, 2 * np.pi))
+        colors = bake_planar(mesh.vertices, mesh.vertex_normals, tex, tile, offset, rot)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=colors)
+        metallic = float(rng.uniform(*self.tex_params.metallic))
+        roughness = float(rng.uniform(*self.tex_params.roughness))
+        self.surfaces[name] = {**rec, "tile_m": tile, "metallic": metallic, "roughness": roughness}
+        return BackgroundMesh(name, mesh, metallic, roughness)
+
+
+def build_background(
+    params: BackgroundParams,
+    workspace,
+    camera_cfg,
+    rng: np.random.Generator,
+    textures: TextureParams | None = None,
+    texture_source: TextureSource | None = None,
+    distractors: list | None = None,
+) -> Background:
+    """Draw one room around the workspace.
+
+    Parameters
+    ----------
+    params : the ``background`` section.
+    workspace : the config's ``workspace`` section (kind, half_extent); the desk carries it.
+    camera_cfg : the config's ``camera`` section: walls are kept beyond its farthest camera position.
+    rng : the scene's 'background' stream (every draw of this function comes from it, in a fixed order).
+    textures : the ``textures`` section (None: plain random colours and default material ranges).
+    texture_source : draws textures for ``textures`` (images cached across scenes); built when None.
+    distractors : :class:`synth.assets.ObjectModel` pool for mesh clutter (None or empty: shapes only).
+
+    Returns
+    -------
+    :class:`Background`: world-frame meshes (label 0 geometry) and the record for scene_conditions.json.
+    """
+    tex_params = textures if textures is not None else TextureParams()
+    if textures is not None and texture_source is None:
+        texture_source = TextureSource(tex_params)
+    painter = _Painter(rng, texture_source if textures is not None else None, tex_params, params.color_jitter)
+    reach_xy, reach_z = camera_reach(camera_cfg)
+    need = reach_xy + CAMERA_CLEARANCE_M
+    hx, hy = (float(x) for x in workspace.half_extent)
+    # --- room
+    walls = rng.uniform(*params.wall_distance_m, size=4)  # -x, +x, -y, +y
+    walls = np.maximum(walls, need)
+    table_h = float(rng.uniform(*params.table_height_m))
+    wall_h = max(float(rng.uniform(*params.wall_height_m)), table_h + reach_z + CAMERA_CLEARANCE_M)
+    x0, x1, y0, y1 = -walls[0], walls[1], -walls[2], walls[3]
+    zf, zc = -table_h, -table_h + wall_h
+    g = params.grid_m
+    floor = grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), g)
+    wall_meshes = trimesh.util.concatenate([
+        grid_quad((x0, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # -x wall, faces +x
+        grid_quad((x1, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # +x wall, faces -x
+        grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # -y wall, faces +y
+        grid_quad((x0, y1, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # +y wall, faces -y
+    ])
+    meshes = [painter.paint("floor", floor, (0.3, 1.5)), painter.paint("walls", wall_meshes, (0.5, 2.5))]
+    if params.ceiling:
+        ceiling = grid_quad((x0, y0, zc), (0, y1 - y0, 0), (x1 - x0, 0, 0), max(g, 0.25))
+        meshes.append(painter.paint("ceiling", ceiling, (1.0, 3.0)))
+    # --- desk: top at z = 0 (a bin stands on it), margins drawn per side, four legs
+    m = rng.uniform(*params.desk_margin_m, size=4)
+    dx0, dx1 = max(-hx - m[0], x0 + 0.05), min(hx + m[1], x1 - 0.05)
+    dy0, dy1 = max(-hy - m[2], y0 + 0.05), min(hy + m[3], y1 - 0.05)
+    top_z = -0.02 if workspace.kind == "bin" else 0.0
+    th = 0.03
+    desk = grid_box((dx0, dy0, top_z - th), (dx1, dy1, top_z), params.desk_grid_m, skip_bottom=True)
+    meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
+    leg = 0.05
+    legs = trimesh.util.concatenate([
+        grid_box((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
+        for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
+    ])
+    meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
+    # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
+    clutter, placed = [], []
+    pool = list(distractors or [])
+    n_desk = int(rng.integers(params.desk_clutter // 2, params.desk_clutter + 1)) if params.desk_clutter else 0
+    for k in range(n_desk):
+        size = float(rng.uniform(*params.clutter_size_m))
+        use_mesh = bool(pool) and rng.random() < params.distractor_prob
+        if use_mesh:
+            model = pool[int(rng.integers(len(pool)))]
+            shape = model.mesh.copy()
+            shape.apply_translation((-shape.centroid[0], -shape.centroid[1], -shape.bounds[0, 2]))
+            kind, name = "mesh", model.name
+        else:
+            kind = CLUTTER_SHAPES[int(rng.integers(len(CLUTTER_SHAPES)))]
+            shape, name = _shape(kind, size, rng), kind
+        r = float(np.linalg.norm(shape.vertices[:, :2], axis=1).max())
+        yaw = float(rng.uniform(0, 2 * np.pi))
+        for _ in range(30):
+            p = rng.uniform((dx0 + r, dy0 + r), (dx1 - r, dy1 - r)) if dx1 - dx0 > 2 * r and dy1 - dy0 > 2 * r \
+                else None
+            if p is None:
+                break
+            inside_ws = abs(p[0]) < hx + r and abs(p[1]) < hy + r
+            if not inside_ws and all(np.linalg.norm(p - q) > r + rq for q, rq in placed):
+                break
+        else:
+            p = None
+        if p is None:
+            continue
+        placed.append((p, r))
+        item = _yaw(shape, yaw, p)
+        item.apply_translation((0, 0, top_z))
+        bm = painter.paint(f"clutter{k}", item, (0.05, 0.4)) if kind != "mesh" else None
+        if kind == "mesh":
+            if texture_source is not None and rng.random() < 0.5:
+                bm = painter.paint(f"clutter{k}", item, (0.05, 0.4))
+            else:  # keep the model's own colours; draw the material alone
+                metallic = float(rng.uniform(*tex_params.metallic))
+                roughness = float(rng.uniform(*tex_params.roughness))
+                painter.surfaces[f"clutter{k}"] = {"kind": "model", "metallic": metallic, "roughness": roughness}
+                bm = BackgroundMesh(f"clutter{k}", item, metallic, roughness)
+        clutter.append({"on": "desk", "kind": kind, "name": name, "position_m": [float(p[0]), float(p[1]), top_z],
+                        "yaw_deg": math.degrees(yaw), "radius_m": r, "surface": bm.name})
+        meshes.append(bm)
+    n_floor = int(rng.integers(params.floor_clutter // 2, params.floor_clutter + 1)) if params.floor_clutter else 0
+    fplaced = []
+    for k in range(n_floor):
+        ext = np.array([rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.6), rng.uniform(0.3, 1.2)])
+        r = float(np.linalg.norm(ext[:2]) / 2)
+        yaw = float(rng.uniform(0, 2 * np.pi))
+        p = None
+        for _ in range(30):
+            q = rng.uniform((x0 + r, y0 + r), (x1 - r, y1 - r))
+            clear_desk = q[0] < dx0 - r or q[0] > dx1 + r or q[1] < dy0 - r or q[1] > dy1 + r
+            if clear_desk and all(np.linalg.norm(q - o) > r + ro for o, ro in fplaced):
+                p = q
+                break
+        if p is None:
+            continue
+        fplaced.append((p, r))
+        box = grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), 0.05)
+        item = _yaw(box, yaw, p)
+        item.apply_translation((0, 0, zf))
+        bm = painter.paint(f"floor_clutter{k}", item, (0.2, 1.0))
+        clutter.append({"on": "floor", "kind": "box", "name": "box", "position_m": [float(p[0]), float(p[1]), zf],
+                        "yaw_deg": math.degrees(yaw), "size_m": [float(x) for x in ext], "surface": bm.name})
+        meshes.append(bm)
+    record = {
+        "room": {"wall_distance_m": {"-x": float(walls[0]), "+x": float(walls[1]), "-y": float(walls[2]),
+                                     "+y": float(walls[3])},
+                 "table_height_m": table_h, "wall_height_m": wall_h, "ceiling": bool(params.ceiling)},
+        "desk": {"x_m": [float(dx0), float(dx1)], "y_m": [float(dy0), float(dy1)], "top_z_m": top_z},
+        "clutter": clutter,
+        "surfaces": painter.surfaces,
+        "triangles": int(sum(len(b.mesh.faces) for b in meshes)),
+    }
+    return Background(tuple(meshes), record, replaces_workspace=workspace.kind == "table")
+
+
+def merge_by_material(meshes: tuple[BackgroundMesh, ...]) -> list[BackgroundMesh]:
+    """Concatenate meshes that share their material factors (fewer draw calls)."""
+    groups: dict[tuple[float, float], list[BackgroundMesh]] = {}
+    for b in meshes:
+        groups.setdefault((b.metallic, b.roughness), []).append(b)
+    out = []
+    for (metallic, roughness), bs in groups.items():
+        mesh = bs[0].mesh if len(bs) == 1 else trimesh.util.concatenate([b.mesh for b in bs])
+        out.append(BackgroundMesh("+".join(b.name for b in bs), mesh, metallic, roughness))
+    return out
+
+
+def build_table(
+    workspace, rng: np.random.Generator, textures: TextureParams, texture_source: TextureSource | None = None
+) -> Background:
+    """A textured table top for a config with ``textures`` but no ``background`` (kind 'table' only).
+
+    The slab has the workspace's extent and the workspace mesh's geometry (2 cm thick, top at z = 0), so
+    only its colours differ from the untextured table. A bin keeps its plain colour (empty result).
+    """
+    if workspace.kind != "table":
+        return Background((), {"table": None}, replaces_workspace=False)
+    source = texture_source if texture_source is not None else TextureSource(textures)
+    painter = _Painter(rng, source, textures, 1.0)
+    hx, hy = (float(x) for x in workspace.half_extent)
+    slab = grid_box((-hx, -hy, -0.02), (hx, hy, 0.0), 0.012)
+    mesh = painter.paint("table", slab, (0.2, 1.0))
+    return Background((mesh,), {"surfaces": painter.surfaces}, replaces_workspace=True)
