@@ -103,7 +103,9 @@ def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
-    return trimesh.Trimesh(verts, faces, process=False)
+    n = np.cross(u, v)
+    normals = np.tile(n / np.linalg.norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
+    return trimesh.Trimesh(verts, faces, vertex_normals=normals, process=False)
 
 
 def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
@@ -113,10 +115,10 @@ def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trime
     X, Y, Z = np.array([dx, 0, 0]), np.array([0, dy, 0]), np.array([0, 0, dz])
     faces = [
         grid_quad(lo + Z, X, Y, spacing),  # top (+z)
-        grid_quad(lo, Y, Z, spacing),  # -x
-        grid_quad(lo + X, Z, Y, spacing),  # +x
-        grid_quad(lo, Z, X, spacing),  # -y
-        grid_quad(lo + Y, X, Z, spacing),  # +y
+        grid_quad(lo, Z, Y, spacing),  # -x
+        grid_quad(lo + X, Y, Z, spacing),  # +x
+        grid_quad(lo, X, Z, spacing),  # -y
+        grid_quad(lo + Y, Z, X, spacing),  # +y
     ]
     if not skip_bottom:
         faces.append(grid_quad(lo, Y, X, spacing))  # bottom (-z)
@@ -154,7 +156,7 @@ def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
 def _yaw(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
     T = trimesh.transformations.rotation_matrix(yaw, (0, 0, 1))
     T[:2, 3] = xy
-    out = mesh.copy()
+    out = mesh.copy(include_cache=True)  # keeps the vertex normals (apply_transform rotates them)
     out.apply_transform(T)
     return out
 
@@ -243,10 +245,10 @@ def build_background(
     g = params.grid_m
     floor = grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), g)
     wall_meshes = trimesh.util.concatenate([
-        grid_quad((x0, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # -x wall, faces +x
-        grid_quad((x1, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # +x wall, faces -x
-        grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # -y wall, faces +y
-        grid_quad((x0, y1, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # +y wall, faces -y
+        grid_quad((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
+        grid_quad((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
+        grid_quad((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
+        grid_quad((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
     ])
     meshes = [painter.paint("floor", floor, (0.3, 1.5)), painter.paint("walls", wall_meshes, (0.5, 2.5))]
     if params.ceiling:

@@ -674,8 +674,18 @@ def _bounding_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
 @dataclass
 class _MeshEntry:
     mesh: pyrender.Mesh
-    vertices: np.ndarray  # (N, 3) float64, metres, model frame
+    source: trimesh.Trimesh | None  # kept until the bounding vertices are first needed
     nodes: list  # pyrender.Node pool for the RGB pass
+    _vertices: np.ndarray | None = None
+
+    @property
+    def vertices(self) -> np.ndarray:
+        """(N, 3) float64, metres, model frame: vertices bounding the mesh's projection (computed when an
+        amodal render first needs them; label-0 geometry never does)."""
+        if self._vertices is None:
+            self._vertices = _bounding_vertices(self.source)
+            self.source = None
+        return self._vertices
 
 
 class Renderer:
@@ -791,7 +801,46 @@ class Renderer:
                 tex._add_to_context()
                 self._gl._mesh_textures.add(tex)
         self._gl._meshes.add(pm)
-        self._meshes[key] = _MeshEntry(pm, _bounding_vertices(mesh), [])
+        self._meshes[key] = _MeshEntry(pm, mesh, [])
+
+    def add_recoloured(
+        self, key: str, like: str, vertex_colors: np.ndarray, material: tuple[float, float] | None = None
+    ) -> None:
+        """Register a copy of the registered mesh ``like`` with other per-vertex colours.
+
+        Geometry, normals and bounding vertices are reused (nothing is recomputed from a trimesh), so this
+        is the cheap way to give an object another look per scene. The result renders as
+        ``add_mesh(key, <like's trimesh with these colours>, material=material)`` would.
+
+        Args:
+            key: name of the copy.
+            like: key of a registered single-primitive mesh.
+            vertex_colors: (N, 4) uint8 RGBA, one per vertex of ``like``'s primitive.
+            material: ``(metallic, roughness)`` in [0, 1]; None keeps ``like``'s factors.
+        """
+        src = self._entry(like)
+        if key in self._meshes:
+            raise ValueError(f"mesh key {key!r} is already registered; remove_mesh it first")
+        if len(src.mesh.primitives) != 1:
+            raise ValueError(f"mesh {like!r} has {len(src.mesh.primitives)} primitives; add_recoloured needs one")
+        p = src.mesh.primitives[0]
+        vc = np.asarray(vertex_colors)
+        if vc.dtype != np.uint8 or vc.shape != (len(p.positions), 4):
+            raise ValueError(f"vertex_colors must be ({len(p.positions)}, 4) uint8, got {vc.shape} {vc.dtype}")
+        m = p.material
+        metallic, roughness = (m.metallicFactor, m.roughnessFactor) if material is None else material
+        if not (0 <= metallic <= 1 and 0 <= roughness <= 1):
+            raise ValueError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
+        mat = MetallicRoughnessMaterial(alphaMode=m.alphaMode, baseColorFactor=m.baseColorFactor,
+                                        metallicFactor=float(metallic), roughnessFactor=float(roughness),
+                                        doubleSided=m.doubleSided)
+        self._enter()
+        prim = pyrender.Primitive(positions=p.positions, normals=p.normals, color_0=vc, indices=p.indices,
+                                  material=mat, mode=p.mode)
+        prim._add_to_context()
+        pm = pyrender.Mesh(primitives=[prim])
+        self._gl._meshes.add(pm)
+        self._meshes[key] = _MeshEntry(pm, None, [], src.vertices)
 
     def remove_mesh(self, key: str) -> None:
         """Unregister a mesh and free its GPU buffers."""

@@ -347,10 +347,9 @@ class SceneBuilder:
                 t += 1
                 if look is None:
                     continue
-                mesh = m.mesh.copy()
-                mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=look[0])
                 key = f"{prefix}obj{j}__"
-                r.add_mesh(key, mesh, material=(look[1], look[2]))
+                self._ensure_mesh(layout.mesh_keys[j], m)
+                r.add_recoloured(key, layout.mesh_keys[j], look[0], material=(look[1], look[2]))
                 keys.append(key)
             self._scene_keys = (layout.scene_index, keys)
         bg = [k for k in keys if k.endswith("__") and "_bg" in k]

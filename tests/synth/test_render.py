@@ -328,3 +328,26 @@ def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
         r.add_mesh("uncoloured", uncoloured)
         r.render(items + [("uncoloured", np.eye(3), [0.0, 0.0, 0.5], 0)], K_LMO, W, H, lighting, amodal=False)
         assert len(used) == 4  # only the plate alone
+
+
+def test_add_recoloured_renders_as_a_recoloured_add_mesh(lmo_root):
+    """A recoloured copy (geometry reused) gives the bytes of registering the recoloured trimesh itself."""
+    mesh = trimesh.load(lmo_root / "models" / "obj_000005.ply", process=False)
+    mesh.apply_scale(1e-3)
+    rng = np.random.default_rng(0)
+    colors = rng.integers(0, 256, size=(len(mesh.vertices), 4), dtype=np.uint8)
+    colors[:, 3] = 255
+    copy = mesh.copy()
+    copy.visual = trimesh.visual.ColorVisuals(copy, vertex_colors=colors)
+    pose = (axis_angle_to_matrix([1.0, 0.2, 0.0], 2.0), np.array([0.01, -0.02, 0.6]))
+    with Renderer() as r:
+        r.add_mesh("orig", mesh)
+        r.add_mesh("full", copy, material=(0.1, 0.5))
+        r.add_recoloured("cheap", "orig", colors, material=(0.1, 0.5))
+        a = r.render([("full", *pose, 1)], K_LMO, W, H)
+        b = r.render([("cheap", *pose, 1)], K_LMO, W, H)
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        np.testing.assert_array_equal(a.depth, b.depth)
+        np.testing.assert_array_equal(a.amodal[1].depth, b.amodal[1].depth)
+        with pytest.raises(ValueError, match="vertex_colors must be"):
+            r.add_recoloured("bad", "orig", colors[:-1])
