@@ -26,9 +26,10 @@ camera:
   elevation_deg: [20, 80]
   lookat_jitter: 0.05
   inplane_deg: [-20, 20]
-# placeholder: the Kinect model calibrated on LM-O (issue 15 item 4, `s2r calibrate-sensor`) will go here:
-# sensor:
-#   depth: {model: kinect_v1, ...fitted parameters...}
+sensor:
+  # placeholder: the Kinect parameters calibrated on LM-O (issue 15 item 4, `s2r calibrate-sensor`) will
+  # replace the defaults here
+  depth: {model: kinect_v1}
 background:
   wall_distance_m: [1.6, 3.2]
   table_height_m: [0.7, 0.8]

@@ -32,7 +32,7 @@ from synth.sampling import sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
 from synth.seeds import scene_rngs, stream_rng
 from synth.sensors import DepthSensor, depth_sensor_from_config
-from synth.textures import TextureParams, TextureSource, jitter_colors, list_images
+from synth.textures import TextureParams, TextureSource, bake_planar, jitter_colors, list_images
 from synth.units import MM_PER_M
 from synth.visibility import ObjectVisibility, frame_visibility, object_visibility, ray_lengths
 
@@ -57,8 +57,9 @@ class SceneLayout:
             lighting variation re-draws the same lights with other overrides.
         background: the room, table texture and clutter of a ``background``/``textures`` config
             (:class:`synth.background.Background`, world frame), else None.
-        target_looks: per placed object, ``(vertex colours (V, 4) uint8, metallic, roughness)`` of a
-            target drawn with ``textures.target_*_jitter``, or None (the model as loaded).
+        looks: per placed object, ``(vertex colours (V, 4) uint8, metallic, roughness, record)``: a target
+            recoloured by ``textures.target_*_jitter``, a distractor textured by ``textures``; None: the
+            model as loaded. Empty without a ``textures`` section.
     """
 
     scene_index: int
@@ -72,7 +73,7 @@ class SceneLayout:
     physics: dict
     lighting_states: tuple[dict, ...] = ()
     background: Background | None = None
-    target_looks: tuple = ()
+    looks: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -287,11 +288,12 @@ class SceneBuilder:
             },
             lighting_states=tuple(states),
             background=background,
-            target_looks=looks,
+            looks=looks,
         )
 
     def _background(self, scene_index: int, models, annotated, keep) -> tuple[Background | None, tuple]:
-        """The scene's room/table textures and its targets' looks, from the 'background' stream (keys 0, 1)."""
+        """The scene's room/table textures and its objects' looks, from the 'background' stream (keys 0, 1, 2:
+        room, target jitter, distractor textures; each object draws the same numbers whether kept or not)."""
         cfg = self.cfg
         tp = self.texture_params
         background = None
@@ -302,25 +304,36 @@ class SceneBuilder:
         elif tp is not None:
             background = build_table(cfg.workspace, stream_rng(cfg.seed, scene_index, "background", 0), tp,
                                      self.texture_source)
-        looks = ()
-        if tp is not None and (tp.target_hue_jitter_deg > 0 or tp.target_brightness_jitter > 0):
-            rng = stream_rng(cfg.seed, scene_index, "background", 1)
-            out = []
-            for m, a, k in zip(models, annotated, keep, strict=True):
-                hue = float(rng.uniform(-tp.target_hue_jitter_deg, tp.target_hue_jitter_deg))
-                bright = float(rng.uniform(1 - tp.target_brightness_jitter, 1 + tp.target_brightness_jitter))
-                metallic, rough = float(rng.uniform(*tp.metallic)), float(rng.uniform(*tp.roughness))
-                if not (a and k):
-                    continue
-                colors = getattr(m.mesh.visual, "vertex_colors", None)
-                if colors is None or len(colors) != len(m.mesh.vertices):
-                    out.append(None)
-                    continue
-                out.append((jitter_colors(np.asarray(colors), hue, bright), metallic, rough,
+        if tp is None:
+            return background, ()
+        jitter = tp.target_hue_jitter_deg > 0 or tp.target_brightness_jitter > 0
+        rng_t = stream_rng(cfg.seed, scene_index, "background", 1)
+        rng_d = stream_rng(cfg.seed, scene_index, "background", 2)
+        out = []
+        for m, a, k in zip(models, annotated, keep, strict=True):
+            look = None
+            colors = getattr(m.mesh.visual, "vertex_colors", None)
+            has_colors = colors is not None and len(colors) == len(m.mesh.vertices)
+            if a and jitter:
+                hue = float(rng_t.uniform(-tp.target_hue_jitter_deg, tp.target_hue_jitter_deg))
+                bright = float(rng_t.uniform(1 - tp.target_brightness_jitter, 1 + tp.target_brightness_jitter))
+                metallic, rough = float(rng_t.uniform(*tp.metallic)), float(rng_t.uniform(*tp.roughness))
+                if has_colors:
+                    look = (jitter_colors(np.asarray(colors), hue, bright), metallic, rough,
                             {"obj_id": int(m.obj_id), "hue_deg": hue, "brightness": bright,
-                             "metallic": metallic, "roughness": rough}))
-            looks = tuple(out)
-        return background, looks
+                             "metallic": metallic, "roughness": rough})
+            elif not a:  # a distractor: a texture of its own, baked onto its vertices
+                tex, rec = self.texture_source.draw(rng_d)
+                tile = float(rng_d.uniform(0.05, 0.3))
+                offset, rot = rng_d.random(2), float(rng_d.uniform(0, 2 * np.pi))
+                metallic, rough = float(rng_d.uniform(*tp.metallic)), float(rng_d.uniform(*tp.roughness))
+                if k:
+                    baked = bake_planar(m.mesh.vertices, m.mesh.vertex_normals, tex, tile, offset, rot)
+                    look = (baked, metallic, rough, {"name": m.name, **rec, "tile_m": tile, "metallic": metallic,
+                                                     "roughness": rough})
+            if k:
+                out.append(look)
+        return background, tuple(out)
 
     def _scene_meshes(self, layout: SceneLayout) -> tuple[list[str], dict[int, str]]:
         """Register this layout's background meshes and jittered targets (dropping the previous scene's).
@@ -339,12 +352,7 @@ class SceneBuilder:
                     key = f"{prefix}bg{i}__"
                     r.add_mesh(key, b.mesh, material=(b.metallic, b.roughness))
                     keys.append(key)
-            t = 0
-            for j, m in enumerate(layout.models):
-                if not layout.annotated[j] or not layout.target_looks:
-                    continue
-                look = layout.target_looks[t]
-                t += 1
+            for j, (m, look) in enumerate(zip(layout.models, layout.looks, strict=False)):  # () without textures
                 if look is None:
                     continue
                 key = f"{prefix}obj{j}__"
@@ -408,7 +416,7 @@ class SceneBuilder:
         t0 = time.perf_counter()
         items, gt, gt_keys = [(WORKSPACE_KEY, cam.R_w2c, cam.t_w2c, 0)], [], []
         jittered: dict[int, str] = {}
-        if layout.background is not None or layout.target_looks:
+        if layout.background is not None or layout.looks:
             bg_keys, jittered = self._scene_meshes(layout)
             if layout.background is not None and layout.background.replaces_workspace:
                 items = []
@@ -488,8 +496,10 @@ class SceneBuilder:
         if layout.background is not None:
             conditions["background"] = layout.background.record
         if self.texture_params is not None:
+            looks = list(zip(layout.looks, layout.annotated, strict=True))
             conditions["textures"] = {**self.texture_params.record(),
-                                      "targets": [look[3] for look in layout.target_looks if look is not None]}
+                                      "targets": [lk[3] for lk, a in looks if lk is not None and a],
+                                      "distractors": [lk[3] for lk, a in looks if lk is not None and not a]}
         if var.factor != "none":
             conditions["variation"] = var.record()
         if occ_record is not None:

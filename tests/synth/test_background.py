@@ -26,7 +26,7 @@ SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 TINY = {
     "name": "bg_tiny", "seed": 3, "num_scenes": 2, "frames_per_scene": 2,
     "assets": {"source": "builtin", "obj_ids": [1, 2, 3, 4, 5, 6]},
-    "objects": {"targets": [3, 3], "distractors": [0, 0]},
+    "objects": {"targets": [3, 3], "distractors": [1, 1]},
     "workspace": {"kind": "table", "half_extent": [0.12, 0.12]},
     "physics": {"max_time_s": 3.0},
     "camera": {"intrinsics": {"preset": "linemod", "width": 160, "height": 120}, "distance": [0.5, 0.6],
@@ -183,6 +183,10 @@ def test_scene_conditions_record_the_room(tiny_dataset):
     for s in bg["surfaces"].values():
         assert 0 <= s["roughness"] <= 1 and 0 <= s["metallic"] <= 1
     assert cond["textures"]["target_brightness_jitter"] == 0.2 and cond["textures"]["targets"]
+    dis = [d for sid in (0, 1) for d in json.loads(
+        (tiny_dataset / "train" / f"{sid:06d}" / "scene_conditions.json").read_text())["0"]["textures"]["distractors"]]
+    assert dis  # an in-workspace distractor that stayed on the table wears a texture of its own
+    assert all(d["kind"] in TEXTURE_KINDS and 0.05 <= d["tile_m"] <= 0.3 for d in dis)
 
 
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
