@@ -59,8 +59,8 @@ class BackgroundParams:
     floor_clutter: int = field(default=4, metadata=param_range(0, 200))
     clutter_size_m: tuple[float, float] = field(default=(0.05, 0.25), metadata=param_pair(0.005, 2.0, ordered=True))
     distractor_prob: float = field(default=0.4, metadata=param_range(0.0, 1.0))
-    grid_m: float = field(default=0.05, metadata=param_range(0.005, 1.0))
-    desk_grid_m: float = field(default=0.012, metadata=param_range(0.002, 1.0))
+    grid_m: float = field(default=0.08, metadata=param_range(0.005, 1.0))
+    desk_grid_m: float = field(default=0.015, metadata=param_range(0.002, 1.0))
     color_jitter: float = field(default=1.0, metadata=param_range(0.0, 1.0))
 
     def __post_init__(self) -> None:
@@ -93,8 +93,8 @@ class Background:
 # ------------------------------------------------------------------ geometry helpers
 
 
-def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
-    """A planar grid from ``origin`` spanning vectors ``u`` and ``v`` (metres), front face along u x v."""
+def _grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
     origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
     nu = max(1, math.ceil(np.linalg.norm(u) / spacing))
     nv = max(1, math.ceil(np.linalg.norm(v) / spacing))
@@ -105,24 +105,42 @@ def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
     faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
     n = np.cross(u, v)
     normals = np.tile(n / np.linalg.norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
+    return verts, faces, normals
+
+
+def _mesh(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> trimesh.Trimesh:
+    """One mesh (with its exact vertex normals) from grid arrays; a single Trimesh, so no per-part overhead."""
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    verts = np.concatenate([p[0] for p in parts])
+    faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
+    normals = np.concatenate([p[2] for p in parts])
     return trimesh.Trimesh(verts, faces, vertex_normals=normals, process=False)
 
 
-def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
-    """An axis-aligned box [lo, hi] (metres) of six outward-facing grids (unshared corners: sharp shading)."""
+def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
+    """A planar grid from ``origin`` spanning vectors ``u`` and ``v`` (metres), front face along u x v."""
+    return _mesh([_grid_arrays(origin, u, v, spacing)])
+
+
+def _box_arrays(lo, hi, spacing: float, skip_bottom: bool = False) -> list:
     lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
     dx, dy, dz = hi - lo
     X, Y, Z = np.array([dx, 0, 0]), np.array([0, dy, 0]), np.array([0, 0, dz])
     faces = [
-        grid_quad(lo + Z, X, Y, spacing),  # top (+z)
-        grid_quad(lo, Z, Y, spacing),  # -x
-        grid_quad(lo + X, Y, Z, spacing),  # +x
-        grid_quad(lo, X, Z, spacing),  # -y
-        grid_quad(lo + Y, Z, X, spacing),  # +y
+        _grid_arrays(lo + Z, X, Y, spacing),  # top (+z)
+        _grid_arrays(lo, Z, Y, spacing),  # -x
+        _grid_arrays(lo + X, Y, Z, spacing),  # +x
+        _grid_arrays(lo, X, Z, spacing),  # -y
+        _grid_arrays(lo + Y, Z, X, spacing),  # +y
     ]
     if not skip_bottom:
-        faces.append(grid_quad(lo, Y, X, spacing))  # bottom (-z)
-    return trimesh.util.concatenate(faces)
+        faces.append(_grid_arrays(lo, Y, X, spacing))  # bottom (-z)
+    return faces
+
+
+def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
+    """An axis-aligned box [lo, hi] (metres) of six outward-facing grids (unshared corners: sharp shading)."""
+    return _mesh(_box_arrays(lo, hi, spacing, skip_bottom))
 
 
 def _fine(mesh: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh:
@@ -244,11 +262,11 @@ def build_background(
     zf, zc = -table_h, -table_h + wall_h
     g = params.grid_m
     floor = grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), g)
-    wall_meshes = trimesh.util.concatenate([
-        grid_quad((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
-        grid_quad((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
-        grid_quad((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
-        grid_quad((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
+    wall_meshes = _mesh([
+        _grid_arrays((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
+        _grid_arrays((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
+        _grid_arrays((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
+        _grid_arrays((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
     ])
     meshes = [painter.paint("floor", floor, (0.3, 1.5)), painter.paint("walls", wall_meshes, (0.5, 2.5))]
     if params.ceiling:
@@ -263,9 +281,9 @@ def build_background(
     desk = grid_box((dx0, dy0, top_z - th), (dx1, dy1, top_z), params.desk_grid_m, skip_bottom=True)
     meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
     leg = 0.05
-    legs = trimesh.util.concatenate([
-        grid_box((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
-        for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
+    legs = _mesh([
+        part for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
+        for part in _box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
     ])
     meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
     # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
