@@ -192,7 +192,8 @@ class SceneBuilder:
         if self.background_params is not None and self.background_params.desk_clutter > 0:
             target_names = {m.name for m in self.library}
             self.clutter_models = [m for m in load_library("builtin") if m.name not in target_names]
-        self._scene_keys: tuple[int, list[str]] = (-1, [])  # meshes registered for one scene's layout
+        # (scene index, background keys, {object index: recoloured key}) registered for one scene's layout
+        self._scene_meshes_of: tuple[int, list[str], dict[int, str]] = (-1, [], {})
 
     # -------------------------------------------------------------- resources
 
@@ -336,33 +337,28 @@ class SceneBuilder:
         return background, tuple(out)
 
     def _scene_meshes(self, layout: SceneLayout) -> tuple[list[str], dict[int, str]]:
-        """Register this layout's background meshes and jittered targets (dropping the previous scene's).
+        """Register this layout's background meshes and recoloured objects (dropping the previous scene's).
 
-        Returns the background mesh keys and, per placed target index, the key of its jittered copy.
+        Returns the background mesh keys and, per placed object index, the key of its recoloured copy.
         """
-        r = self.renderer
-        idx, keys = self._scene_keys
-        prefix = f"__scene{layout.scene_index}_"
-        if idx != layout.scene_index:
-            for k in keys:
+        if self._scene_meshes_of[0] != layout.scene_index:
+            r = self.renderer
+            _, bg, obj = self._scene_meshes_of
+            for k in [*bg, *obj.values()]:
                 r.remove_mesh(k)
-            keys = []
+            prefix = f"__scene{layout.scene_index}_"
+            bg, obj = [], {}
             if layout.background is not None:
                 for i, b in enumerate(layout.background.meshes):
-                    key = f"{prefix}bg{i}__"
-                    r.add_mesh(key, b.mesh, material=(b.metallic, b.roughness))
-                    keys.append(key)
+                    bg.append(f"{prefix}bg{i}__")
+                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness))
             for j, (m, look) in enumerate(zip(layout.models, layout.looks, strict=False)):  # () without textures
-                if look is None:
-                    continue
-                key = f"{prefix}obj{j}__"
-                self._ensure_mesh(layout.mesh_keys[j], m)
-                r.add_recoloured(key, layout.mesh_keys[j], look[0], material=(look[1], look[2]))
-                keys.append(key)
-            self._scene_keys = (layout.scene_index, keys)
-        bg = [k for k in keys if k.endswith("__") and "_bg" in k]
-        obj = {int(k[len(prefix) + 3:-2]): k for k in keys if "_obj" in k}
-        return bg, obj
+                if look is not None:
+                    obj[j] = f"{prefix}obj{j}__"
+                    self._ensure_mesh(layout.mesh_keys[j], m)
+                    r.add_recoloured(obj[j], layout.mesh_keys[j], look[0], material=(look[1], look[2]))
+            self._scene_meshes_of = (layout.scene_index, bg, obj)
+        return self._scene_meshes_of[1], self._scene_meshes_of[2]
 
     def _lighting(self, camera: Camera, rng: np.random.Generator, overrides: dict | None = None) -> Lighting:
         return sample_lighting({**dict(self.cfg.lighting), **(overrides or {})}, rng)
