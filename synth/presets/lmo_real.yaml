@@ -1,0 +1,50 @@
+# The 8 real LM-O meshes in rooms that look like a real capture (issue 15): floor, walls and ceiling at
+# random distances, a desk larger than the workspace with clutter around it, larger boxes on the floor,
+# procedural textures and randomised materials on every background surface, and a little colour jitter on
+# the targets. Depth is valid almost everywhere, as in the real LM-O frames (about 95 %).
+# Camera poses are drawn from the real LM-O test frames' GT (distance, elevation, in-plane angle, look-at
+# offset; `s2r fit-camera $BOP_PATH/lmo` prints them) and the Kinect v1 model uses the parameters
+# `s2r calibrate-sensor $BOP_PATH/lmo --split test` fitted on the real depth frame (one frame: a first
+# estimate). LINEMOD Kinect intrinsics at 640x480.
+name: lmo_real
+split: train
+seed: 1
+num_scenes: 20
+frames_per_scene: 5
+assets:
+  source: bop
+  path: ${BOP_PATH}/lmo/models   # BOP datasets live under $BOP_PATH (bop_toolkit convention)
+  unit: mm
+objects:
+  targets: [6, 8]
+  distractors: [0, 0]
+workspace:
+  kind: table
+  half_extent: [0.3, 0.3]
+camera:
+  intrinsics: {preset: linemod}
+  from_dataset: {path: "${BOP_PATH}/lmo", split: test}
+sensor:
+  # s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 (real frame 3; W1 of object-centred
+  # interior residuals to the real ones: default 1.397 mm, fitted 0.545 mm)
+  depth: {model: kinect_v1, axial_noise_scale: 1.8, dark_dropout_prob: 0.0, max_incidence_deg: 76.5,
+          lateral_noise_scale: 1.0}
+background:
+  wall_distance_m: [1.6, 3.2]
+  table_height_m: [0.7, 0.8]
+  wall_height_m: [2.4, 3.0]
+  desk_margin_m: [0.15, 0.7]
+  desk_clutter: 10
+  floor_clutter: 4
+  clutter_size_m: [0.05, 0.25]
+  distractor_prob: 0.4
+textures:
+  kinds: [plain, noise, stripes, checker, wood, marble]
+  roughness: [0.4, 1.0]
+  metallic: [0.0, 0.3]
+  target_hue_jitter_deg: 6
+  target_brightness_jitter: 0.15
+annotation:
+  visib_delta_mm: 15
+output:
+  depth_scale: 0.1
