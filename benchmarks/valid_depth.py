@@ -1,7 +1,7 @@
 """Valid-depth fraction of generated scenes against real captures (issue 15: within 10 points of real LM-O).
 
-    python benchmarks/valid_depth.py --config scenes/lmo_real.yaml --scenes 8 --real ../shared/real/lmo
-    python benchmarks/valid_depth.py --dataset OUT --real ../shared/real/lmo
+    python -m benchmarks.valid_depth --config scenes/lmo_real.yaml --scenes 8 --real $BOP_PATH/lmo
+    python -m benchmarks.valid_depth --dataset OUT --real $BOP_PATH/lmo
 
 Generates ``--scenes`` scenes of ``--config`` into a temporary folder (or reads ``--dataset``), then prints the
 fraction of depth pixels with a measurement (depth > 0 in ``depth/``) per frame: mean, median, range, and the
@@ -47,15 +47,16 @@ def main(argv: list[str] | None = None) -> int:
     src.add_argument("--dataset", help="an already generated dataset root")
     p.add_argument("--scenes", type=int, default=8)
     p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--real", default=None, help="real BOP dataset root (e.g. ../shared/real/lmo)")
+    p.add_argument("--real", default=None, help="real BOP dataset root (e.g. $BOP_PATH/lmo)")
     args = p.parse_args(argv)
     tmp = None
     try:
         if args.config:
+            from benchmarks import config_variables
             from synth.config import load_config
             from synth.generate import generate
 
-            cfg = dataclasses.replace(load_config(args.config), num_scenes=args.scenes)
+            cfg = dataclasses.replace(load_config(args.config, variables=config_variables()), num_scenes=args.scenes)
             tmp = Path(tempfile.mkdtemp(prefix="s2r-valid-depth-"))
             generate(cfg, tmp, workers=args.workers, config_dir=Path(args.config).resolve().parent, progress=False)
             root, name = tmp, f"{args.config} ({args.scenes} scenes)"

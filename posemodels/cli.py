@@ -139,7 +139,11 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         data["config"] = yaml.safe_load(Path(args.data_config).read_text())
     if args.requires:
         data["requires"] = args.requires
-    card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores,
+    heldout = {}
+    if args.heldout_command:
+        heldout = {"command": args.heldout_command, "split": args.heldout_split, "protocol": args.heldout_protocol,
+                   "boxes": "gt"}
+    card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
                    description=args.description, dtype=args.dtype)
     print(f"added zoo:{args.name} ({card})")
     return 0
@@ -207,6 +211,11 @@ def register(subparsers) -> None:
     za.add_argument("--data-config", default=None, help="the data's scene config YAML (copied into the card)")
     za.add_argument("--requires", default=None, help="what users must bring, e.g. '${BOP_PATH}/lmo/models'")
     za.add_argument("--scores", default=None, help="scores.json of s2r evaluate on the held-out split")
+    za.add_argument("--heldout-command", default=None,
+                    help="the s2r generate command of the held-out split the scores come from (DIR for its folder)")
+    za.add_argument("--heldout-split", default="test")
+    za.add_argument("--heldout-protocol", default="add", choices=("add", "bop", "nocs"),
+                    help="the s2r evaluate protocol of --scores")
     za.add_argument("--description", default="")
     za.add_argument("--dtype", default="fp16", choices=("fp16", "bf16"))
     z.set_defaults(func=cmd_zoo)

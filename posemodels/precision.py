@@ -50,8 +50,9 @@ def cpu_bf16_matmul(flags: set[str] | None = None) -> bool:
         return True
 
 
-def describe_cpu(flags: set[str] | None = None) -> str:
-    """One line naming the CPU and its bf16 matrix support, for figures and model cards."""
+def describe_cpu(flags: set[str] | None = None, threads: int | None = None) -> str:
+    """One line naming the CPU, its bf16 matrix support and the torch threads (default: the current
+    setting), for figures and model cards."""
     import torch
 
     flags = cpu_flags() if flags is None else flags
@@ -64,7 +65,8 @@ def describe_cpu(flags: set[str] | None = None) -> str:
     except OSError:
         name = platform.processor() or name
     kinds = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
-    return f"{name} ({', '.join(kinds) if kinds else 'no bf16 matrix instructions'}), {torch.get_num_threads()} threads"
+    threads = torch.get_num_threads() if threads is None else threads
+    return f"{name} ({', '.join(kinds) if kinds else 'no bf16 matrix instructions'}), {threads} torch threads"
 
 
 def resolve_precision(precision: str, device: torch.device | str) -> str:

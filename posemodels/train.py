@@ -43,7 +43,7 @@ from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model
 from posemodels.data import DataConfig, PosePointDataset
-from posemodels.precision import PRECISIONS, autocast_forward, grad_scaler, resolve_precision
+from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
 LR_SCHEDULES = ("cosine", "step", "none")
@@ -468,6 +468,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     precision = resolve_precision(train_config.precision, dev)
     autocast_forward(model, precision, dev.type)
     scaler = grad_scaler(precision, dev.type)
+    machine = describe_cpu() if dev.type == "cpu" else f"{torch.cuda.get_device_name(dev)} ({dev})"
     opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
     sched = make_scheduler(opt, train_config)
     start_epoch, history, best = 0, [], -1.0
@@ -560,7 +561,8 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         state = {
             "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
             "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
-            "seed": int(seed), "epoch": epoch + 1, "precision": precision, "model": model.state_dict(),
+            "seed": int(seed), "epoch": epoch + 1, "precision": precision, "machine": machine,
+            "model": model.state_dict(),
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
             "module_rngs": _rng_snapshot(model)["generators"], "world_size": world,

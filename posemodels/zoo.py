@@ -27,7 +27,7 @@ DTYPES = ("fp16", "bf16")
 CARD_FORMAT = "sim2real-pose/model-card-1"
 # Checkpoint entries a zoo model keeps (what predict and --init-from need, and the training history).
 _KEEP = ("format", "model_name", "model_config", "data_config", "train_config", "class_map", "seed", "epoch",
-         "precision", "history", "model")
+         "precision", "machine", "history", "model")
 
 
 def is_zoo_ref(run: str | os.PathLike) -> bool:
@@ -79,7 +79,12 @@ def format_card(card: dict) -> str:
     lines.append(f"  trained: {t.get('epochs', '?')} epochs, {t.get('wall_s', 0) / 60:.1f} min, {t.get('precision')}, "
                  f"{t.get('machine', '?')}")
     for key, value in sorted((card.get("scores") or {}).items()):
-        lines.append(f"  {key}: {value}")
+        if isinstance(value, dict):  # per object / per category: the headline score of each
+            parts = [f"{k}: {v.get('add_s_accuracy', next(iter(v.values()), '?')):.3g}" if isinstance(v, dict)
+                     else f"{k}: {v}" for k, v in value.items()]
+            lines.append(f"  {key}: {', '.join(parts)}")
+        else:
+            lines.append(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
     if len(card.get("stages", [])) > 1:
         lines.append(f"  stages: {len(card['stages'])} (s2r zoo list --json for each)")
     return "\n".join(lines)
@@ -106,6 +111,7 @@ def add(
     data: dict,
     command: str,
     scores: dict | None = None,
+    heldout: dict | None = None,
     description: str = "",
     dtype: str = "fp16",
     zoo_dir: Path | None = None,
@@ -118,6 +124,9 @@ def add(
             (the commit is added).
         command: the ``s2r train`` command of this stage.
         scores: the held-out scores (``s2r evaluate`` output), as they should be read on the card.
+        heldout: how the scores were made, so that anyone (and the tests) can re-score the model:
+            ``{'command': 's2r generate ... --out DIR --split test ...', 'split': 'test', 'protocol': 'add',
+            'boxes': 'gt'}`` (``DIR`` stands for the dataset folder).
         dtype: weights storage, ``fp16`` or ``bf16``.
 
     A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one.
@@ -156,7 +165,8 @@ def add(
         "epochs": len(history) if history else int(ck["epoch"]),
         "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
         "precision": ck.get("precision", ck.get("train_config", {}).get("precision", "fp32")),
-        "machine": describe_cpu(), "commit": _commit(), "scores": scores or {},
+        "machine": ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
+        "commit": _commit(), "scores": scores or {},
         "val_add_s_last": history[-1].get("add_s") if history else None,
     }
     card_path = zoo_dir / f"{name}.json"
@@ -166,10 +176,12 @@ def add(
         "format": CARD_FORMAT, "name": name, "pipeline": ck["model_name"], "description": description,
         "model_config": ck["model_config"], "class_map": ck.get("class_map"),
         "data": {**data, "commit": data.get("commit", _commit())},
-        "training": {"command": command, "epochs": int(ck["epoch"]),
+        # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
+        "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
                      "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
                      "machine": stage["machine"]},
         "scores": scores or {},
+        "heldout": heldout or {},
         "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
                     "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
         "stages": stages,

@@ -81,3 +81,43 @@ def test_shipped_zoo_respects_the_size_limits_and_cards_are_complete():
         assert card["data"].get("command") and card["data"].get("commit") and card["scores"], card["name"]
         total += p.stat().st_size
     assert total <= zoo.MAX_ZOO_BYTES
+
+
+def _rescoreable() -> list[str]:
+    out = []
+    for card in zoo.cards():
+        h = card.get("heldout") or {}
+        if h.get("command", "").startswith("s2r generate ") and h.get("protocol") == "add":
+            out.append(card["name"])
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", _rescoreable() or ["(no re-scoreable zoo model)"])
+def test_zoo_model_rescores_as_its_card_says(name, tmp_path, monkeypatch):
+    """Regenerate the card's held-out split with its own command, predict, score with s2r evaluate: the card's
+    ADD(-S) accuracy within 3 points (CPU differences may flip an instance or two; the data are bitwise the same)."""
+    import os
+    import shlex
+
+    from posemodels.commands import main as s2r
+    from posemodels.predict import write_results
+
+    if name.startswith("("):
+        pytest.skip("the zoo has no model with a held-out command to re-score")
+    card = zoo.read_card(name)
+    h = card["heldout"]
+    if "${BOP_PATH}" in h["command"] + json.dumps(card["data"]) and not (
+            os.environ.get("BOP_PATH") and os.path.isdir(os.environ["BOP_PATH"])):
+        pytest.skip(f"zoo:{name} needs BOP datasets under $BOP_PATH, which is not there")
+    data = tmp_path / "data"
+    argv = [a.replace("DIR", str(data)).replace("DEMO", str(data)) for a in shlex.split(h["command"])[1:]]
+    assert s2r([*argv, "--quiet"]) == 0
+    est = predict(f"zoo:{name}", data, h.get("split", "test"), boxes=h.get("boxes", "gt"))
+    csv = tmp_path / f"{name.replace('_', '-')}_data-{h.get('split', 'test')}.csv"
+    write_results(est, csv)
+    assert s2r(["evaluate", "add", str(data), str(csv), "--split", h.get("split", "test"), "--out",
+                str(tmp_path / "eval"), "--quiet"]) == 0
+    got = json.loads((tmp_path / "eval" / "scores.json").read_text())
+    assert got["instances"] == card["scores"]["instances"]
+    assert abs(got["add_s_accuracy"] - card["scores"]["add_s_accuracy"]) <= 0.03, (got, card["scores"])
