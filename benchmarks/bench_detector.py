@@ -1,11 +1,13 @@
 """Detector benchmark (a script, not a test): train on a generated lmo_like set, score held-out scenes.
 
     python -m benchmarks.bench_detector --data DATASET --out RUN
-        [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only]
+        [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only] [--real $BOP_PATH/lmo]
 
 Prints and writes ``OUT/bench.json``: training time, mAP@0.5 and mAP@0.5:0.95 (COCO 101-point box AP,
 BOP24-style: GT with visib_fract < 0.1 ignored) on the test split, per-object AP@0.5, and the time of
-``Detector.detect`` per image (resize + network + decoding) at the data's resolution.
+``Detector.detect`` per image (resize + network + decoding) at the data's resolution. With ``--real DIR``
+the same detector is also scored on a real BOP dataset's ``--real-split`` (e.g. the 24 real LM-O frames,
+GT boxes from their ``scene_gt_info.json``): the sim-to-real figure.
 """
 
 from __future__ import annotations
@@ -54,6 +56,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--val-every", type=int, default=2)
     p.add_argument("--init-from", default=None, help="warm start from this run (continue a training)")
     p.add_argument("--eval-only", action="store_true", help="score an existing OUT/checkpoint.pt")
+    p.add_argument("--real", default=None, help="also score on this real BOP dataset (e.g. $BOP_PATH/lmo)")
+    p.add_argument("--real-split", default="test")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     out = Path(a.out)
@@ -65,6 +69,7 @@ def main(argv: list[str] | None = None) -> dict:
                                val_every=a.val_every, init_from=a.init_from)
     det = Detector.load(out)
     res = evaluate_detector(det, a.data, a.test_split, progress=True)
+    real = evaluate_detector(det, a.real, a.real_split, progress=False) if a.real else None
     speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}
     report = {
         "data": a.data, "train_split": a.train_split, "test_split": a.test_split,
@@ -77,12 +82,19 @@ def main(argv: list[str] | None = None) -> dict:
         "init_from": a.init_from, "input_size": det.config.input_size, "width": det.config.width, "epochs": a.epochs,
         "batch_size": a.batch_size, "train_threads": a.threads, "speed": speeds,
         "loadavg_start": load0, "loadavg_end": os.getloadavg(),
+        "real": None if real is None else {"data": a.real, "split": a.real_split, "n_images": real["n_images"],
+                                           "n_gt": real["n_gt"], "mAP50": real["mAP50"],
+                                           "mAP50_95": real["mAP50_95"], "AP50_per_obj": real["AP50_per_obj"]},
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report, indent=1))
     print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
           f"({res['n_gt']} GT)")
     print("AP@0.5 per object:", {k: round(v, 3) for k, v in res["AP50_per_obj"].items()})
+    if real is not None:
+        print(f"real {a.real} ({a.real_split}): mAP@0.5 {real['mAP50']:.3f}  mAP@0.5:0.95 {real['mAP50_95']:.3f}  on "
+              f"{real['n_images']} images ({real['n_gt']} GT); AP@0.5 per object "
+              f"{ {k: round(v, 3) for k, v in real['AP50_per_obj'].items()} }")
     if train is not None:
         print(f"training {train['train_time_s'] / 60:.1f} min, {train['iters']} iterations, "
               f"input {det.config.input_size} px long side, width {det.config.width}, {a.threads} thread(s)")
