@@ -44,7 +44,8 @@ def _no_background(d: dict) -> dict:
 @pytest.fixture(scope="module")
 def tiny_dataset(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("bg") / "ds"
-    rep = generate(config_from_dict(TINY), out, workers=1, progress=False)
+    # master seed = the config seed, as when these tests were written (before per-split seeds)
+    rep = generate(config_from_dict(TINY), out, workers=1, progress=False, seed=TINY["seed"])
     assert rep.frames_written == 4
     return out
 
@@ -52,7 +53,7 @@ def tiny_dataset(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def tiny_plain(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("plain") / "ds"
-    generate(config_from_dict(_no_background(TINY)), out, workers=1, progress=False)
+    generate(config_from_dict(_no_background(TINY)), out, workers=1, progress=False, seed=TINY["seed"])
     return out
 
 
@@ -191,7 +192,7 @@ def test_scene_conditions_record_the_room(tiny_dataset):
 
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     out2 = tmp_path / "w2"
-    generate(config_from_dict(TINY), out2, workers=2, progress=False)
+    generate(config_from_dict(TINY), out2, workers=2, progress=False, seed=TINY["seed"])
     assert tree_hashes(tiny_dataset) == tree_hashes(out2)
 
 
@@ -214,10 +215,13 @@ def test_config_without_background_writes_the_bytes_of_before(tmp_path):
     out = tmp_path / "smoke"
     cfg = load_config(SMOKE)
     assert "textures" not in cfg.to_dict() and cfg.background == (0.3, 0.3, 0.3)
-    generate(cfg, out, workers=1, config_dir=SMOKE.parent, progress=False)
+    # the base commit's master seed was the config seed; manifest.json is left out (it gained seed_origin)
+    generate(cfg, out, workers=1, config_dir=SMOKE.parent, progress=False, seed=cfg.seed)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["splits"]["train"]["config_hash"] == _SMOKE_BASE["config_hash"]
-    assert tree_hashes(out) == json.loads(BASE_HASHES.read_text())
+    got, want = tree_hashes(out), json.loads(BASE_HASHES.read_text())
+    assert {k: v for k, v in got.items() if k != "manifest.json"} == {k: v for k, v in want.items()
+                                                                      if k != "manifest.json"}
 
 
 # ------------------------------------------------------------------ config errors

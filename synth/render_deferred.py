@@ -1,0 +1,357 @@
+"""The deferred-shading speed path of the RGB pass (Mesa's software rasteriser), apart from the exact renderer.
+
+:mod:`synth.render` owns the exact ground truth (single-sample depth, labels, amodal depth) and the
+renderer API; this module only makes its lit RGB image cheaper to compute, with the same bytes. It reuses
+pyrender's own shaders: pyrender's vertex shader fills a float32 G-buffer, and pyrender's ``mesh.frag``,
+patched to read its inputs from that buffer, shades each pixel once. Patching shader source and calling
+pyrender's private hooks ties it to the pyrender2 releases it was written and tested against
+(:data:`PYRENDER2_TESTED`); on any other release, or when the shader text is not as expected,
+:func:`deferred_supported` is False and every frame takes pyrender's forward pass (slower, same images up
+to pyrender's own changes).
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from importlib import metadata
+
+import numpy as np
+import pyrender
+from OpenGL import GL
+from pyrender.constants import GLTF, ProgramFlags, RenderFlags
+from pyrender.material import MetallicRoughnessMaterial
+from pyrender.shader_program import ShaderProgram
+
+# pyrender2 releases whose mesh.vert / mesh.frag and private renderer hooks this path was checked against
+# (the forward pass is compared with it pixel for pixel in tests/synth/test_render.py).
+PYRENDER2_TESTED = ("0.2.2",)
+
+
+def pyrender_version() -> str:
+    try:
+        return metadata.version("pyrender2")
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def deferred_supported() -> bool:
+    """Whether the installed pyrender2 is a tested release and its ``mesh.frag`` patches cleanly."""
+    return pyrender_version() in PYRENDER2_TESTED and _deferred_fragment_source() is not None
+
+
+# ---------------------------------------------------------------- deferred shading of the RGB pass
+#
+# On Mesa's software rasteriser the lit RGB pass costs most of a frame, and not because of the pixels:
+# llvmpipe runs the fragment shader on whole 4x4 blocks for every triangle that touches them, and the
+# scanned meshes have triangles of about one pixel, so pyrender's PBR shader ran ~10x per visible
+# pixel. The deferred path draws the same geometry with pyrender's own vertex shader into float32
+# attachments holding exactly the fragment shader's inputs (interpolated position, normal, vertex
+# colour) of the fragment that wins the depth test, then runs pyrender's own ``mesh.frag`` source once
+# per covered pixel on those inputs, with the same uniforms and the same blending over the background.
+# Same inputs, same shader code: the same bytes (checked against the forward pass in the tests). Each
+# mesh's metallic and roughness factors travel in the G-buffer too (position.w, normal.w; a covered pixel
+# is one with position z != 0, as every visible point lies beyond the near plane), so meshes may differ in
+# those two factors. Scenes it cannot reproduce that way (textures, shadows, MSAA, per-object light
+# selection, other differing material factors or shader variants) use pyrender's forward pass.
+
+_GBUF_FRAG = """#version 330 core
+in vec3 frag_position;
+in vec3 frag_normal;
+in vec4 color_multiplier;
+layout(location = 0) out vec4 g_position;
+layout(location = 1) out vec4 g_normal;
+layout(location = 2) out vec4 g_color;
+layout(location = 3) out int g_code;
+uniform int code;
+uniform float gbuf_roughness;
+uniform float gbuf_metallic;
+void main()
+{
+    g_position = vec4(frag_position, gbuf_roughness);
+    g_normal = vec4(frag_normal, gbuf_metallic);
+    g_color = color_multiplier;
+    g_code = code;
+}
+"""
+
+_FULLSCREEN_VERT = """#version 330 core
+void main()
+{
+    vec2 p = vec2(float((gl_VertexID << 1) & 2), float(gl_VertexID & 2));
+    gl_Position = vec4(2.0 * p - 1.0, 0.0, 1.0);
+}
+"""
+
+# pyrender's mesh.frag inputs become globals read from the G-buffer at the top of main()
+_DEFERRED_INPUTS = (
+    ("in vec3 frag_position;", "vec3 frag_position;"),
+    ("in vec3 frag_normal;", "vec3 frag_normal;"),
+    ("in vec4 color_multiplier;", "vec4 color_multiplier;\nuniform sampler2D gbuf_position;\n"
+     "uniform sampler2D gbuf_normal;\nuniform sampler2D gbuf_color;"),
+    ("void main()\n{\n", "void main()\n{\n    ivec2 gbuf_px = ivec2(gl_FragCoord.xy);\n"
+     "    vec4 gbuf_p = texelFetch(gbuf_position, gbuf_px, 0);\n"
+     "    if (gbuf_p.z == 0.0) discard;\n"
+     "    frag_position = gbuf_p.xyz;\n"
+     "    vec4 gbuf_n = texelFetch(gbuf_normal, gbuf_px, 0);\n"
+     "    frag_normal = gbuf_n.xyz;\n"
+     "    color_multiplier = texelFetch(gbuf_color, gbuf_px, 0);\n"),
+    ("float roughness = material.roughness_factor;", "float roughness = gbuf_p.w;"),
+    ("float metallic = material.metallic_factor;", "float metallic = gbuf_n.w;"),
+)
+# the only shader variant the deferred path reproduces: normals and vertex colours, metallic material
+_DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MATERIAL",
+                     "MAX_DIRECTIONAL_LIGHTS", "MAX_SPOT_LIGHTS", "MAX_POINT_LIGHTS"}
+
+
+def _deferred_fragment_source() -> str | None:
+    """pyrender's ``mesh.frag`` with its inputs read from the G-buffer; None if its text is not as expected."""
+    global _DEFERRED_SOURCE
+    if _DEFERRED_SOURCE is None:
+        path = os.path.join(os.path.dirname(pyrender.__file__), "shaders", "mesh.frag")
+        with open(path) as f:
+            text = f.read()
+        for old, new in _DEFERRED_INPUTS:
+            if text.count(old) != 1:  # another pyrender version: keep its forward pass
+                text = ""
+                break
+            text = text.replace(old, new)
+        _DEFERRED_SOURCE = text
+    return _DEFERRED_SOURCE or None
+
+
+_DEFERRED_SOURCE: str | None = None
+
+
+class _SourceProgram(ShaderProgram):
+    """A pyrender shader program whose stages are GLSL source strings or pyrender shader file names."""
+
+    def _load(self, shader: str) -> str:
+        if "\n" not in shader:  # a pyrender shader file
+            return super()._load(os.path.join(os.path.dirname(pyrender.__file__), "shaders", shader))
+        text = shader
+        for kind in ("#ifdef", "#ifndef"):
+            def repl(m: re.Match, kind: str = kind) -> str:
+                on = m.group(1) in self.defines
+                return "#if 1" if on == (kind == "#ifdef") else "#if 0"
+
+            text = re.sub(kind + r"\s+([a-zA-Z_][a-zA-Z_0-9]*)\s*$", repl, text, flags=re.MULTILINE)
+        for name, value in self.defines.items():
+            text = text.replace(name, str(value))
+        return text
+
+
+def _renderbuffer(fmt: int, width: int, height: int, samples: int) -> int:
+    rb = GL.glGenRenderbuffers(1)
+    GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
+    if samples:
+        GL.glRenderbufferStorageMultisample(GL.GL_RENDERBUFFER, samples, fmt, width, height)
+    else:
+        GL.glRenderbufferStorage(GL.GL_RENDERBUFFER, fmt, width, height)
+    return int(rb)
+
+
+def _texture(fmt: int, width: int, height: int) -> int:
+    tex = int(GL.glGenTextures(1))
+    GL.glBindTexture(GL.GL_TEXTURE_2D, tex)
+    GL.glTexImage2D(GL.GL_TEXTURE_2D, 0, fmt, width, height, 0, GL.GL_RGBA, GL.GL_FLOAT, None)
+    for p in (GL.GL_TEXTURE_MIN_FILTER, GL.GL_TEXTURE_MAG_FILTER):
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, p, GL.GL_NEAREST)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+    return tex
+
+
+class _GBuffer:
+    """An FBO for the deferred RGB pass: RGBA8 output, three RGBA32F input textures, R32I item codes,
+    float32 depth."""
+
+    def __init__(self, width: int, height: int) -> None:
+        self.width, self.height = width, height
+        self.color = _renderbuffer(GL.GL_RGBA8, width, height, 0)
+        self.codes = _renderbuffer(GL.GL_R32I, width, height, 0)
+        self.depth = _renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, 0)
+        self.textures = [_texture(GL.GL_RGBA32F, width, height) for _ in range(3)]
+        self.fbo = int(GL.glGenFramebuffers(1))
+        GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, self.color)
+        for i, tex in enumerate(self.textures):
+            GL.glFramebufferTexture2D(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT1 + i, GL.GL_TEXTURE_2D, tex, 0)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT4, GL.GL_RENDERBUFFER, self.codes)
+        GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_DEPTH_ATTACHMENT, GL.GL_RENDERBUFFER, self.depth)
+        status = GL.glCheckFramebufferStatus(GL.GL_FRAMEBUFFER)
+        if status != GL.GL_FRAMEBUFFER_COMPLETE:
+            raise RuntimeError(f"incomplete G-buffer {width}x{height}: status {status}")
+
+    def delete(self) -> None:
+        GL.glDeleteFramebuffers(1, [self.fbo])
+        GL.glDeleteRenderbuffers(3, [self.color, self.codes, self.depth])
+        GL.glDeleteTextures(len(self.textures), self.textures)
+
+
+class DeferredShadingMixin:
+    """The deferred RGB pass, mixed into :class:`synth.render`'s pyrender renderer subclass.
+
+    Needs pyrender's ``Renderer`` methods (``_compute_max_n_lights``, ``_get_primitive_program``,
+    ``_get_camera_matrices``, ``_sorted_mesh_nodes``, ``_bind_lighting``) next to it in the MRO.
+    """
+
+    def init_deferred(self) -> None:
+        self._deferred: dict[tuple, tuple[_SourceProgram, _SourceProgram]] = {}
+        self._empty_vao: int | None = None
+
+    def deferred_plan(self, scene: pyrender.Scene, flags: int) -> tuple | None:
+        """``(defines, material)`` when the deferred pass reproduces pyrender's forward pass, else None."""
+        if flags & (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT | RenderFlags.SHADOWS_POINT):
+            return None
+        if not deferred_supported():
+            return None
+        max_n = self._compute_max_n_lights(flags)
+        counts = (len(scene.directional_light_nodes), len(scene.spot_light_nodes), len(scene.point_light_nodes))
+        if any(c > m for c, m in zip(counts, max_n, strict=True)):  # pyrender then picks lights per object
+            return None
+        defines = material = None
+        for node in scene.mesh_nodes:
+            if not node.mesh.is_visible:
+                continue
+            for prim in node.mesh.primitives:
+                mat = prim.material
+                if (prim.mode != GLTF.TRIANGLES or prim.poses is not None or prim.is_transparent
+                        or not isinstance(mat, MetallicRoughnessMaterial) or mat.tex_flags or mat.wireframe):
+                    return None
+                d = self._get_primitive_program(prim, flags, ProgramFlags.USE_MATERIAL).defines
+                if not {"NORMAL_LOC", "COLOR_0_LOC"} <= set(d) <= _DEFERRED_DEFINES:
+                    return None
+                # metallic and roughness factors may differ: they travel per pixel in the G-buffer
+                key = (mat.alphaMode, tuple(np.asarray(mat.baseColorFactor, np.float64)),
+                       tuple(np.asarray(mat.emissiveFactor)))
+                if defines is None:
+                    defines, material = dict(d), (key, mat)
+                elif d != defines or key != material[0]:
+                    return None
+        return None if defines is None else (defines, material[1])
+
+    def _deferred_programs(self, defines: dict) -> tuple[_SourceProgram, _SourceProgram]:
+        key = tuple(sorted(defines.items()))
+        if key not in self._deferred:
+            gbuf = _SourceProgram("mesh.vert", _GBUF_FRAG, defines=dict(defines))
+            shade = _SourceProgram(_FULLSCREEN_VERT, _deferred_fragment_source(), defines=dict(defines))
+            for prog in (gbuf, shade):
+                prog._add_to_context()
+            self._deferred[key] = (gbuf, shade)
+        if self._empty_vao is None:
+            self._empty_vao = int(GL.glGenVertexArrays(1))
+        return self._deferred[key]
+
+    def render_deferred(
+        self, scene: pyrender.Scene, flags: int, gbuf: _GBuffer, plan: tuple, draws: list | None = None
+    ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The lit RGB image (H, W, 3) uint8 that pyrender's forward pass gives, shaded once per pixel.
+
+        ``draws``: None draws the scene's meshes in pyrender's order and returns ``(rgb, None, None)``;
+        a list of ``(primitive, model pose (4, 4), item code >= 1)`` draws those instead, in that order,
+        and also returns the window-space depth (H, W) float32 (``glReadPixels``, bottom row first) and
+        the item codes (H, W) int32 (0 = background, top row first) of the same pass.
+        """
+        defines, material = plan
+        gprog, sprog = self._deferred_programs(defines)
+        w, h = gbuf.width, gbuf.height
+        V, P = self._get_camera_matrices(scene)
+        cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+        # 1. geometry: pyrender's vertex shader and depth test, the winning fragment's inputs as float32
+        GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, gbuf.fbo)
+        GL.glViewport(0, 0, w, h)
+        GL.glDisable(GL.GL_SCISSOR_TEST)
+        attachments = [GL.GL_COLOR_ATTACHMENT1 + i for i in range(3)]
+        attachments.append(GL.GL_NONE if draws is None else GL.GL_COLOR_ATTACHMENT4)
+        GL.glDrawBuffers(len(attachments), attachments)
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glDepthMask(GL.GL_TRUE)
+        GL.glDepthFunc(GL.GL_LESS)
+        GL.glDepthRange(0.0, 1.0)
+        for i in range(3):
+            GL.glClearBufferfv(GL.GL_COLOR, i, np.zeros(4, np.float32))
+        if draws is not None:
+            GL.glClearBufferiv(GL.GL_COLOR, 3, np.zeros(4, np.int32))
+        GL.glClearBufferfv(GL.GL_DEPTH, 0, np.ones(1, np.float32))
+        GL.glDisable(GL.GL_BLEND)
+        GL.glDisable(GL.GL_PROGRAM_POINT_SIZE)
+        GL.glPolygonMode(GL.GL_FRONT_AND_BACK, GL.GL_FILL)
+        gprog._bind()
+        gprog.set_uniform("V", V)
+        gprog.set_uniform("P", P)
+        if draws is None:  # pyrender's order: ties in depth resolve alike
+            nodes = [n for n in self._sorted_mesh_nodes(scene) if n.mesh.is_visible]
+            draws = [(prim, scene.get_pose(n), 0) for n in nodes for prim in n.mesh.primitives]
+            exact = False
+        else:
+            exact = True
+        for prim, pose, code in draws:
+            gprog.set_uniform("M", pose)
+            gprog.set_uniform("code", int(code))
+            gprog.set_uniform("gbuf_roughness", float(prim.material.roughnessFactor))
+            gprog.set_uniform("gbuf_metallic", float(prim.material.metallicFactor))
+            prim._bind()
+            if prim.material.doubleSided:
+                GL.glDisable(GL.GL_CULL_FACE)
+            else:
+                GL.glEnable(GL.GL_CULL_FACE)
+                GL.glCullFace(GL.GL_BACK)
+            if prim.indices is not None:
+                GL.glDrawElementsInstanced(prim.mode, prim.indices.size, GL.GL_UNSIGNED_INT, None, 1)
+            else:
+                GL.glDrawArraysInstanced(prim.mode, 0, len(prim.positions), 1)
+            prim._unbind()
+        gprog._unbind()
+        depth = codes = None
+        if exact:
+            GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, gbuf.fbo)
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 4)
+            GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT4)
+            buf = GL.glReadPixels(0, 0, w, h, GL.GL_RED_INTEGER, GL.GL_INT)
+            codes = np.frombuffer(buf, dtype=np.int32).reshape(h, w)[::-1]
+            GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+            depth = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT), np.float32)
+            depth = depth.reshape(h, w)
+        # 2. shading: pyrender's mesh.frag once per covered pixel, blended over the background as pyrender does
+        GL.glDrawBuffers(1, [GL.GL_COLOR_ATTACHMENT0])
+        GL.glClearColor(*scene.bg_color)
+        GL.glClear(GL.GL_COLOR_BUFFER_BIT)
+        GL.glDisable(GL.GL_DEPTH_TEST)
+        GL.glDisable(GL.GL_CULL_FACE)
+        GL.glEnable(GL.GL_BLEND)
+        if material.alphaMode == "BLEND":
+            GL.glBlendFunc(GL.GL_SRC_ALPHA, GL.GL_ONE_MINUS_SRC_ALPHA)
+        else:
+            GL.glBlendFunc(GL.GL_ONE, GL.GL_ZERO)
+        sprog._bind()
+        sprog.set_uniform("cam_pos", cam_pos)
+        sprog.set_uniform("material.emissive_factor", material.emissiveFactor)
+        sprog.set_uniform("material.base_color_factor", material.baseColorFactor)
+        self._bind_lighting(scene, sprog, None, flags)
+        for i, name in enumerate(("gbuf_position", "gbuf_normal", "gbuf_color")):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + i)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, gbuf.textures[i])
+            sprog.set_uniform(name, i)
+        GL.glBindVertexArray(self._empty_vao)
+        GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
+        GL.glBindVertexArray(0)
+        for i in range(3):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + i)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+        GL.glActiveTexture(GL.GL_TEXTURE0)
+        sprog._unbind()
+        GL.glEnable(GL.GL_DEPTH_TEST)
+        GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, gbuf.fbo)
+        GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
+        GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
+        buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
+        return np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)[::-1].copy(), depth, codes
+
+    def delete_deferred(self) -> None:
+        for gbuf, shade in self._deferred.values():
+            gbuf.delete()
+            shade.delete()
+        self._deferred = {}
+        if self._empty_vao is not None:
+            GL.glDeleteVertexArrays(1, [self._empty_vao])
+            self._empty_vao = None
