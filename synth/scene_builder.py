@@ -19,7 +19,15 @@ import numpy as np
 import trimesh
 
 from synth import bop
-from synth.assets import ObjectModel, collision_parts, load_library, models_info_entry, write_bop_models
+from synth.assets import (
+    ObjectModel,
+    collision_parts,
+    load_bop_models,
+    load_library,
+    models_info_entry,
+    write_bop_eval_models,
+    write_bop_models,
+)
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
@@ -177,8 +185,10 @@ class SceneBuilder:
     # -------------------------------------------------------------- resources
 
     def write_models(self, models_dir: str | os.PathLike) -> None:
-        """Write ``models/`` (PLY mm + models_info.json), or check an existing one holds the same objects."""
+        """Write ``models/`` (PLY mm + models_info.json) and ``models_eval/`` beside it, or check an existing
+        ``models/`` holds the same objects (then ``models_eval/`` is written from it when missing)."""
         models_dir = Path(models_dir)
+        eval_dir = models_dir.parent / "models_eval"
         info_path = models_dir / "models_info.json"
         if info_path.exists():
             have = bop.read_json(info_path)
@@ -199,8 +209,11 @@ class SceneBuilder:
                     f"{models_dir}: objects {differ} differ from this config's meshes (other assets source, "
                     "seed or files under the same obj_ids); generate into another --out"
                 )
+            if not (eval_dir / "models_info.json").exists():  # a dataset written before models_eval/ existed
+                write_bop_eval_models(load_bop_models(models_dir), eval_dir)
             return
         write_bop_models(self.library, models_dir)
+        write_bop_eval_models(self.library, eval_dir)
 
     def _collision(self, key: str, model: ObjectModel) -> list[np.ndarray]:
         if key not in self._parts:

@@ -5,7 +5,7 @@ writing and collision geometry for MuJoCo.
 
 from synth.assets.categories import CATEGORIES, category_instance
 from synth.assets.collision import collision_parts
-from synth.assets.io import load_bop_models, load_mesh, models_info_entry, write_bop_models
+from synth.assets.io import load_bop_models, load_mesh, models_info_entry, write_bop_eval_models, write_bop_models
 from synth.assets.library import SOURCES, load_library
 from synth.assets.model import ObjectModel, mesh_diameter
 from synth.assets.procedural import builtin_instances
@@ -22,5 +22,6 @@ __all__ = [
     "load_mesh",
     "mesh_diameter",
     "models_info_entry",
+    "write_bop_eval_models",
     "write_bop_models",
 ]

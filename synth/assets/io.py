@@ -1,4 +1,4 @@
-"""Reading user meshes and BOP ``models/`` folders; writing BOP ``models/`` folders.
+"""Reading user meshes and BOP ``models/`` folders; writing BOP ``models/`` and ``models_eval/`` folders.
 
 On disk BOP models are PLY in millimetres with ``models_info.json`` (diameter, bbox, symmetries in
 mm); in memory everything is metres (conversion via :mod:`synth.units`, only here). Our extra
@@ -21,6 +21,7 @@ import numpy as np
 import trimesh
 
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
+from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
 from synth.bop import atomic_write_bytes
 from synth.units import m_to_mm, mm_to_m, unit_scale
@@ -185,30 +186,35 @@ def models_info_entry(model: ObjectModel) -> dict:
     return entry
 
 
-def ply_bytes(mesh: trimesh.Trimesh) -> bytes:
+def ply_bytes(mesh: trimesh.Trimesh, *, attributes: bool = True, comment: str = "") -> bytes:
     """Binary little-endian PLY in mm (float x y z, nx ny nz, uchar red green blue alpha) of a metre mesh.
 
-    The layout of the BOP models, read unchanged by bop_toolkit's ``inout.load_ply`` and trimesh.
+    The layout of the BOP models, read unchanged by bop_toolkit's ``inout.load_ply`` and trimesh. With
+    ``attributes=False`` only x y z and the faces (the layout of BOP's ``models_eval/``). ``comment`` adds
+    one header comment line.
     """
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int32)
-    vt = np.dtype([(n, "<f4") for n in ("x", "y", "z", "nx", "ny", "nz")]
-                  + [(n, "u1") for n in ("red", "green", "blue", "alpha")])
+    floats = ("x", "y", "z", "nx", "ny", "nz") if attributes else ("x", "y", "z")
+    uchars = ("red", "green", "blue", "alpha") if attributes else ()
+    vt = np.dtype([(n, "<f4") for n in floats] + [(n, "u1") for n in uchars])
     verts = np.empty(len(v), dtype=vt)
     for i, n in enumerate("xyz"):
         verts[n] = m_to_mm(v[:, i])
-    normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
-    for i, n in enumerate(("nx", "ny", "nz")):
-        verts[n] = normals[:, i]
-    rgba = vertex_rgba(mesh)
-    for i, n in enumerate(("red", "green", "blue", "alpha")):
-        verts[n] = rgba[:, i]
+    if attributes:
+        normals = np.asarray(mesh.vertex_normals, dtype=np.float64)
+        for i, n in enumerate(("nx", "ny", "nz")):
+            verts[n] = normals[:, i]
+        rgba = vertex_rgba(mesh)
+        for i, n in enumerate(uchars):
+            verts[n] = rgba[:, i]
     faces = np.empty(len(f), dtype=np.dtype([("n", "u1"), ("idx", "<i4", (3,))]))
     faces["n"], faces["idx"] = 3, f
     header = "\n".join([
         "ply", "format binary_little_endian 1.0", "comment sim2real-pose synth.assets, units mm",
-        f"element vertex {len(v)}", *[f"property float {n}" for n in ("x", "y", "z", "nx", "ny", "nz")],
-        *[f"property uchar {n}" for n in ("red", "green", "blue", "alpha")],
+        *([f"comment {comment}"] if comment else []),
+        f"element vertex {len(v)}", *[f"property float {n}" for n in floats],
+        *[f"property uchar {n}" for n in uchars],
         f"element face {len(f)}", "property list uchar int vertex_indices", "end_header",
     ]) + "\n"
     return header.encode("ascii") + verts.tobytes() + faces.tobytes()
@@ -260,6 +266,45 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
             meta[str(m.obj_id)] = _meta_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
         (tmp / MODELS_META).write_text(json.dumps(meta, indent=2) + "\n")
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_bop_eval_models(
+    models: list[ObjectModel], eval_dir: str | os.PathLike, max_edge_mm: float = EVAL_MAX_EDGE_MM
+) -> None:
+    """Write BOP's ``models_eval/``: each mesh re-sampled so that no edge exceeds ``max_edge_mm``.
+
+    The meshes are :func:`synth.assets.remesh.subdivide_to_max_edge` of the ``models/`` meshes (midpoint
+    subdivision: the same surface, vertices at most ``max_edge_mm`` apart along every edge), PLY in mm with
+    x y z and faces only, each header naming the method and the bound. ``models_info.json`` is that of
+    ``models/``: subdivision keeps the original vertices, so diameter and box are unchanged. Written like
+    :func:`write_bop_models` (a temporary folder renamed into place).
+
+    Args:
+        models: models with distinct ``obj_id`` (the ones in ``models/``).
+        eval_dir: the ``models_eval/`` folder to create (e.g. ``OUT/models_eval``).
+        max_edge_mm: the bound, millimetres, > 0.
+    """
+    ids = [m.obj_id for m in models]
+    if not models:
+        raise ValueError("write_bop_eval_models needs at least one model")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+    out = Path(eval_dir)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    comment = f"models_eval: midpoint subdivision of models/ to max edge {max_edge_mm:g} mm (same surface)"
+    try:
+        os.chmod(tmp, 0o755)
+        info = {}
+        for m in sorted(models, key=lambda m: m.obj_id):
+            fine = subdivide_to_max_edge(m.mesh, mm_to_m(float(max_edge_mm)))
+            (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(fine, attributes=False, comment=comment))
+            info[str(m.obj_id)] = models_info_entry(m)
+        (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
         _swap_into_place(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
