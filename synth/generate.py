@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from synth import bop
+from synth import bop, bop_root
 from synth.config import SceneConfig, config_from_dict
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
@@ -221,7 +221,9 @@ def _remove_stale(out: Path, out_split: Path) -> None:
     for stale in out_split.glob(".tmp-*"):
         shutil.rmtree(stale, ignore_errors=True)
     # synth.assets.write_bop_models builds models/ as .models.*.tmp and swaps an old one out as .models.old-*
-    for stale in (*out.glob(".models.*.tmp"), *out.glob(".models.old-*")):
+    # (write_bop_eval_models: the same for models_eval/)
+    for stale in (*out.glob(".models.*.tmp"), *out.glob(".models.old-*"),
+                  *out.glob(".models_eval.*.tmp"), *out.glob(".models_eval.old-*")):
         shutil.rmtree(stale, ignore_errors=True)
     for stale in out.glob(".manifest.json.*.tmp"):  # bop.atomic_write_bytes of the manifest
         if stale.is_file():
@@ -299,6 +301,8 @@ def generate(
     except ValueError:
         builder.close()
         raise
+    K, width, height, _ = cfg.camera.intrinsics.resolve()
+    bop_root.write_camera_json(out, K, width, height, cfg.output.depth_scale)  # the default camera, once
     out_split.mkdir(parents=True, exist_ok=True)
     todo = [i for i in range(cfg.num_scenes) if not _scene_done(out_split, i)]
     report = GenerationReport(out=out, split=split, scenes_total=cfg.num_scenes)
@@ -342,6 +346,8 @@ def generate(
     finally:
         bar.close()
         builder.close()
+    if split == bop_root.TARGETS_SPLIT:  # bop_toolkit's targets list the test split's images
+        bop_root.write_test_targets(out, split)
     report.scenes_written.sort()
     report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0
