@@ -17,6 +17,7 @@ import eval.cli
 import eval.gap_cli
 import posemodels.cli
 import posemodels.workflow
+import synth.bop_params_cli
 import synth.cli
 import synth.label_cli
 import synth.realism_cli
@@ -24,7 +25,7 @@ import synth.validate
 
 # The providers, in the order their sub-commands are listed in ``s2r --help``.
 PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli,
-             posemodels.cli, posemodels.workflow)
+             posemodels.cli, posemodels.workflow, synth.bop_params_cli)
 
 # One example per sub-command, shown at the end of its --help.
 EXAMPLES: dict[str, str] = {
