@@ -6,7 +6,7 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 
     s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume]
     s2r train detector --data DIR --out RUN [--epochs N]
-    s2r predict RUN --data DIR --split test [--boxes gt|detector] --out results.csv
+    s2r predict RUN --data DIR --split test [--boxes gt|detector] [--out FOLDER|FILE]   # FOLDER/METHOD_DATASET-test.csv
     torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
 """
 
@@ -114,10 +114,29 @@ def cmd_predict(args: argparse.Namespace) -> int:
     est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
                   detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp,
                   precision=args.precision)
-    write_results(est, args.out)
+    out = _results_path(args, category=any(e.size is not None for e in est))
+    write_results(est, out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
-    print(json.dumps({"estimates": len(est), "out": str(args.out), "pose_ms_per_object": round(ms, 2)}))
+    print(json.dumps({"estimates": len(est), "out": str(out), "pose_ms_per_object": round(ms, 2)}))
     return 0
+
+
+def _results_path(args: argparse.Namespace, category: bool) -> Path:
+    """``--out`` as a file (it ends in .csv or .json), else a folder that gets ``METHOD_DATASET-SPLIT.csv``
+    (:mod:`eval.result_names`; ``.json`` for category-level results). A file name bop_toolkit's scripts would
+    reject is written, with a warning."""
+    from eval.result_names import method_name, parses_as_bop_result, results_filename
+
+    out = Path(args.out)
+    if out.suffix.lower() in (".csv", ".json") and not out.is_dir():
+        if not parses_as_bop_result(out):
+            print(f"s2r predict: warning: bop_toolkit's scripts reject the results name {out.name!r}; they need "
+                  "METHOD_DATASET-SPLIT.csv (give a folder as --out to get one)", file=sys.stderr)
+        return out
+    name = results_filename(method_name(str(args.run)), Path(args.data).resolve().name, args.split,
+                            "json" if category else "csv")
+    out.mkdir(parents=True, exist_ok=True)
+    return out / name
 
 
 def cmd_zoo(args: argparse.Namespace) -> int:
@@ -191,7 +210,10 @@ def register(subparsers) -> None:
     p.add_argument("--precision", default="auto", choices=PRECISIONS,
                    help="network forward precision (auto: bf16 on CPUs with bf16 matrix instructions, mixed on CUDA)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
-    p.add_argument("--out", required=True, help="results CSV")
+    p.add_argument("--out", default=".",
+                   help="results file (.csv; .json for FS-Net), or a folder that gets METHOD_DATASET-SPLIT.csv, the "
+                        "name bop_toolkit's scripts parse (METHOD from the run, DATASET from --data's folder name "
+                        "without '_', '-', '.'; default: the current folder)")
     p.set_defaults(func=cmd_predict)
 
     z = subparsers.add_parser("zoo", help="the model zoo: trained models shipped with the package (zoo:NAME)")
