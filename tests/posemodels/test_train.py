@@ -95,6 +95,14 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
                  str(tmp_path / "bad.csv"), "--icp-set", "iter=5"]) == 2
     assert "unknown icp parameter 'iter'" in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
+    # --out FOLDER: METHOD_DATASET-SPLIT.csv, the name bop_toolkit's scripts parse
+    from eval.result_names import method_name
+
+    assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
+                 str(tmp_path / "folder"), "--threads", "1"]) == 0
+    named = tmp_path / "folder" / f"{method_name(str(trained.run_dir))}_{smoke_root.name}-train.csv"
+    assert [p.name for p in (tmp_path / "folder").iterdir()] == [named.name]
+    assert len(read_bop_results(named)) == len(read_bop_results(plain))
 
 
 def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
