@@ -17,7 +17,8 @@ It
 
 The dataset is registered as ``lm`` by default: ``eval_bop19_pose.py`` looks VSD's delta up in a table of its own
 keyed by BOP's dataset names (``vsd_deltas``, not in ``dataset_params``; 15 mm for ``lm``, our annotation
-default), so under a new name it stops with ``KeyError`` before scoring VSD. ``--name`` chooses another name.
+default) and hands it to ``eval_calc_errors.py``, so under a new name VSD stops with ``KeyError: 'NAME'``
+(``check_results_bop19.py`` and ``vis_poses.py`` run under any name). ``--name`` chooses another name.
 
 bop_toolkit needs numpy < 2 and a venv of its own (``../shared/oracles/README.md``); give its interpreter with
 ``--bop-python``. ``--bop-toolkit`` is its source folder (default ``../shared/oracles/bop_toolkit``).
