@@ -215,13 +215,16 @@ def test_config_without_background_writes_the_bytes_of_before(tmp_path):
     out = tmp_path / "smoke"
     cfg = load_config(SMOKE)
     assert "textures" not in cfg.to_dict() and cfg.background == (0.3, 0.3, 0.3)
-    # the base commit's master seed was the config seed; manifest.json is left out (it gained seed_origin)
+    # the base commit's master seed was the config seed; left out: manifest.json (it gained seed_origin) and
+    # what the base commit did not write yet (camera.json, models_eval/, issue 18's bop_toolkit files)
     generate(cfg, out, workers=1, config_dir=SMOKE.parent, progress=False, seed=cfg.seed)
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["splits"]["train"]["config_hash"] == _SMOKE_BASE["config_hash"]
-    got, want = tree_hashes(out), json.loads(BASE_HASHES.read_text())
-    assert {k: v for k, v in got.items() if k != "manifest.json"} == {k: v for k, v in want.items()
-                                                                      if k != "manifest.json"}
+    def kept(hashes: dict) -> dict:
+        return {k: v for k, v in hashes.items()
+                if k not in ("manifest.json", "camera.json") and not k.startswith("models_eval/")}
+
+    assert kept(tree_hashes(out)) == kept(json.loads(BASE_HASHES.read_text()))
 
 
 # ------------------------------------------------------------------ config errors
