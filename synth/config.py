@@ -30,6 +30,48 @@ class ConfigError(ValueError):
     """A config value is unknown, malformed or out of range."""
 
 
+EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
+DUPLICATE_KEY = "{path}: key {key!r} appears twice in one mapping (line {first} and line {line}); keep one"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    duplicate: tuple[str, int, int] | None = None
+
+
+def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError:
+            continue  # the base constructor reports unhashable keys itself
+        line = key_node.start_mark.line + 1
+        if key in seen:
+            raise _DuplicateKey(str(key), seen[key], line)
+        seen[key] = line
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: str, first: int, line: int):
+        super().__init__(key)
+        self.key, self.first, self.line = key, first, line
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping)
+
+
+def load_yaml_unique(text: str, path: str | Path) -> Any:
+    """Parse YAML like ``yaml.safe_load`` but refuse duplicate keys (``ConfigError`` naming file, key and lines)."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as e:
+        raise ConfigError(DUPLICATE_KEY.format(path=path, key=e.key, first=e.first, line=e.line)) from None
+
+
 # Camera intrinsics presets (fx, fy, cx, cy, width, height) -- the real values of DESIGN.md.
 CAMERA_PRESETS: dict[str, tuple[float, float, float, float, int, int]] = {
     "linemod": (572.4114, 573.57043, 325.2611, 242.04899, 640, 480),
@@ -587,10 +629,13 @@ def read_config_data(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = load_yaml_unique(text, path)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    if data is None or data == {}:  # empty, only comments, or "{}"
+        raise ConfigError(EMPTY_CONFIG.format(path=path))
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: a scene config must be a mapping at the top level")
     return dict(data)
