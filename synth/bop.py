@@ -24,12 +24,29 @@ from synth.units import MM_PER_M
 # ------------------------------------------------------------------ low-level atomic I/O
 
 
+def current_umask() -> int:
+    """The process's file-mode creation mask (read and restored at once: POSIX has no read-only call)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_mode(directory: bool = False) -> int:
+    """Permission bits a plain ``open()`` / ``mkdir()`` would give now: 0o666 (0o777) less the umask."""
+    return (0o777 if directory else 0o666) & ~current_umask()
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename)."""
+    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename).
+
+    The file gets the permissions a plain ``open()`` would give (0o666 less the umask), not
+    ``mkstemp``'s private 0o600.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, default_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)

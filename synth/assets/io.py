@@ -22,7 +22,7 @@ import trimesh
 
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
-from synth.bop import atomic_write_bytes
+from synth.bop import atomic_write_bytes, default_mode
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
@@ -252,7 +252,7 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        os.chmod(tmp, 0o755)
+        os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
         info, meta = {}, {}
         for m in sorted(models, key=lambda m: m.obj_id):
             (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(m.mesh))

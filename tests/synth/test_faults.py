@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
+import stat
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from synth import bop
 from synth.config import ConfigError, load_config
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
@@ -35,3 +39,30 @@ def test_duplicate_nested_key_is_an_error(tmp_path):
     p.write_text("num_scenes: 1\ncamera:\n  width: 160\n  width: 200\n")
     with pytest.raises(ConfigError, match=r"key 'width' appears twice in one mapping \(line 3 and line 4\)"):
         load_config(p)
+
+
+# ------------------------------------------------------------------ permissions (item 8)
+
+
+@pytest.fixture
+def umask():
+    """Set the process umask for one test and restore it afterwards."""
+    old = os.umask(0o022)
+    os.umask(old)
+    yield os.umask
+    os.umask(old)
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o002, 0o077])
+def test_written_files_follow_the_umask(tmp_path, umask, mask):
+    from synth.assets import load_library, write_bop_models
+
+    umask(mask)
+    bop.write_json(tmp_path / "a.json", {"x": 1})
+    bop.write_mask(tmp_path / "m.png", np.ones((4, 4), bool))
+    write_bop_models(load_library("builtin")[:1], tmp_path / "models")
+    assert stat.S_IMODE((tmp_path / "a.json").stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE((tmp_path / "m.png").stat().st_mode) == 0o666 & ~mask
+    assert stat.S_IMODE((tmp_path / "models").stat().st_mode) == 0o777 & ~mask
+    for f in (tmp_path / "models").iterdir():
+        assert stat.S_IMODE(f.stat().st_mode) == 0o666 & ~mask, f
