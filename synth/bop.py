@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -401,6 +402,32 @@ def _disc_to_m(T: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ dataset / scene views
 
 
+# Names at a dataset root that are not splits: a split called so would write into them.
+RESERVED_NAMES = frozenset({
+    "models", "models_eval", "models_cad", "models_fine", "models_reconst", "camera", "camera.json",
+    "manifest.json", "test_targets_bop19.json", "test_targets_bop24.json",
+})
+_SPLIT_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+SPLIT_NAME_RULE = "letters, digits, '_' and '-', starting with a letter or digit (e.g. train, test, train_pbr)"
+
+
+def check_split_name(split: object) -> str:
+    """Return ``split`` when it is a safe split folder name, else raise ValueError saying why.
+
+    A split is one folder directly under the dataset root: no path separators, no ``..``, not empty,
+    not hidden (our temporary folders start with a dot) and not a reserved name such as ``models``.
+    """
+    if not isinstance(split, str) or not split:
+        raise ValueError(f"split must be a non-empty folder name, got {split!r}; allowed: {SPLIT_NAME_RULE}")
+    if split in RESERVED_NAMES:
+        raise ValueError(f"split {split!r} is a reserved name at a dataset root ({sorted(RESERVED_NAMES)}); "
+                         "choose another")
+    if not _SPLIT_RE.fullmatch(split):
+        raise ValueError(f"split {split!r} is not a plain folder name (no '/', '..' or hidden names); "
+                         f"allowed: {SPLIT_NAME_RULE}")
+    return split
+
+
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")  # image files of a BOP scene folder, in lookup order
 
 
@@ -479,7 +506,7 @@ class BopDataset:
         )
 
     def scene_ids(self, split: str) -> list[int]:
-        d = self.root / split
+        d = self.root / check_split_name(split)
         if not d.is_dir():
             raise ValueError(f"split {split!r} not found in {self.root}; available: {self.splits()}")
         return sorted(int(p.name) for p in d.iterdir() if _is_scene_dir(p))

@@ -22,6 +22,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 import numpy as np
 import yaml
 
+from synth.bop import check_split_name
 from synth.geometry import intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
 
@@ -384,6 +385,10 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     if not isinstance(data, Mapping):
         raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
     cfg = _build(SceneConfig, data)
+    try:
+        check_split_name(cfg.split)
+    except ValueError as e:
+        raise ConfigError(f"split: {e}") from None
     cfg.camera.intrinsics.resolve()  # fail early on inconsistent intrinsics
     if cfg.camera.from_dataset is not None and not cfg.camera.from_dataset.path:
         raise ConfigError("camera.from_dataset.path: missing; allowed: a BOP dataset root (e.g. the LM-O folder)")

@@ -66,3 +66,25 @@ def test_written_files_follow_the_umask(tmp_path, umask, mask):
     assert stat.S_IMODE((tmp_path / "models").stat().st_mode) == 0o777 & ~mask
     for f in (tmp_path / "models").iterdir():
         assert stat.S_IMODE(f.stat().st_mode) == 0o666 & ~mask, f
+
+
+# ------------------------------------------------------------------ split names (item 2)
+
+
+@pytest.mark.parametrize(
+    "split,why",
+    [("../../escaped", "not a plain folder name"), ("a/b", "not a plain folder name"), ("..", "not a plain"),
+     (".tmp-1", "not a plain"), ("", "non-empty"), ("models", "reserved name"), ("models_eval", "reserved name")],
+)
+def test_unsafe_split_names_are_refused_before_anything_is_written(tmp_path, split, why):
+    out = tmp_path / "out"
+    with pytest.raises(ConfigError, match=rf"split: .*{why}"):
+        load_config(SMOKE, overrides={"split": split})
+    with pytest.raises(ValueError, match=why):
+        bop.BopDataset(tmp_path).scene_ids(split)
+    assert not out.exists()
+
+
+def test_plain_split_names_are_accepted():
+    for split in ("train", "test", "train_pbr", "val-2"):
+        assert load_config(SMOKE, overrides={"split": split}).split == split
