@@ -43,7 +43,7 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
 
     Raises:
         ValueError: unknown unit or suffix, missing/unreadable/empty file, zero-area mesh, or a
-            diameter outside 5 mm - 5 m after conversion (wrong unit).
+            diameter outside 5 mm - 1 m after conversion (wrong unit; the message names a unit that fits).
     """
     scale = unit_scale(unit)
     path = Path(path)

@@ -14,10 +14,12 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
-# A mesh whose diameter (metres, after unit conversion) falls outside this range was almost surely
-# declared with the wrong unit (e.g. a mm mesh read as metres).
+# Plausible diameters of a table-top object (metres, after unit conversion). Outside them a mesh was
+# almost surely declared with the wrong unit: a 135 mm mesh read as cm is 1.35 m and falls off the
+# 0.5 m table, a metre mesh read as mm is a 0.1 mm speck. The largest shipped object (a REAL275-like
+# laptop) is about 0.5 m, LM-O's largest 0.26 m.
 MIN_DIAMETER_M = 0.005
-MAX_DIAMETER_M = 5.0
+MAX_DIAMETER_M = 1.0
 # Meshes above this many faces are refused with a decimation hint (labels and collision get slow).
 MAX_FACES = 500_000
 
@@ -96,11 +98,22 @@ def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
         raise ValueError(f"{source}: mesh has zero surface area (all faces degenerate)")
     d = cached_diameter(mesh)
     if not MIN_DIAMETER_M <= d <= MAX_DIAMETER_M:
-        hint = "'mm'" if d > MAX_DIAMETER_M else "'m'"
         raise ValueError(
-            f"{source}: diameter {d:.6g} m after reading it in unit={unit!r} is outside "
-            f"[{MIN_DIAMETER_M}, {MAX_DIAMETER_M}] m; the unit is probably wrong (try unit={hint})"
+            f"{source}: diameter {d:.6g} m after reading it in unit={unit!r} is outside the plausible range "
+            f"[{MIN_DIAMETER_M}, {MAX_DIAMETER_M}] m of a table-top object; the unit is probably wrong "
+            f"({unit_hint(d, unit)})"
         )
+
+
+def unit_hint(diameter_m: float, unit: str) -> str:
+    """Which declared unit would give ``diameter_m`` (read in ``unit``) a plausible size, as advice."""
+    from synth.units import UNIT_SCALE_TO_M, unit_scale
+
+    raw = diameter_m / unit_scale(unit)  # the diameter in the file's own numbers
+    fits = [u for u, s in UNIT_SCALE_TO_M.items() if u != unit and MIN_DIAMETER_M <= raw * s <= MAX_DIAMETER_M]
+    if fits:
+        return f"try unit={fits[0]!r}: {raw * UNIT_SCALE_TO_M[fits[0]]:.4g} m"
+    return f"no unit of {sorted(UNIT_SCALE_TO_M)} gives a plausible size; rescale the file"
 
 
 def vertex_rgba(mesh: trimesh.Trimesh) -> np.ndarray:

@@ -167,11 +167,11 @@ def test_bad_inputs(tmp_path):
         load_mesh(tmp_path / "nope.ply", "mm")
     with pytest.raises(ValueError, match="unsupported mesh format '.fbx'"):
         load_mesh(tmp_path / "x.fbx", "mm")
-    with pytest.raises(ValueError, match=r"unit is probably wrong \(try unit='mm'\)"):
+    with pytest.raises(ValueError, match=r"unit is probably wrong \(try unit='mm'"):
         load_mesh(good, "m")  # 87 m diameter
     tiny = tmp_path / "tiny.stl"
     trimesh.creation.box((0.05, 0.05, 0.05)).export(tiny)  # metres
-    with pytest.raises(ValueError, match=r"unit is probably wrong \(try unit='m'\)"):
+    with pytest.raises(ValueError, match=r"unit is probably wrong \(try unit='m'"):
         load_mesh(tiny, "mm")
     (tmp_path / "empty.obj").write_text("# nothing\n")
     with pytest.raises(ValueError, match="empty|no triangle mesh|could not read"):

@@ -91,12 +91,28 @@ def test_non_watertight_mesh_is_accepted(tmp_path):
     assert len(mesh.faces) == 10
 
 
-@pytest.mark.parametrize("diameter_m,hint", [(100.0, "'mm'"), (1e-4, "'m'")], ids=["100m", "0.1mm"])
-def test_wrong_units_are_refused_with_a_hint(tmp_path, diameter_m, hint):
-    box = trimesh.creation.box([diameter_m / math.sqrt(3)] * 3)  # a cube's diameter is its diagonal
+@pytest.mark.parametrize(
+    "raw,unit,hint",
+    [(100.0, "m", "'mm'"), (0.1, "mm", "'m'"), (135.0, "cm", "'mm'")],
+    ids=["100m", "m-as-mm", "mm-as-cm"],
+)
+def test_wrong_units_are_refused_with_a_hint(tmp_path, raw, unit, hint):
+    box = trimesh.creation.box([raw / math.sqrt(3)] * 3)  # a cube's diameter is its diagonal
     p = tmp_path / "units.ply"
     box.export(p)
-    with pytest.raises(ValueError, match=rf"units.ply: diameter .* the unit is probably wrong \(try unit={hint}\)"):
+    with pytest.raises(
+        ValueError,
+        match=rf"units.ply: diameter .* is outside the plausible range \[0.005, 1.0\] m .* the unit is probably "
+              rf"wrong \(try unit={hint}",
+    ):
+        load_mesh(p, unit)
+
+
+def test_size_no_unit_can_fix_is_refused_saying_so(tmp_path):
+    box = trimesh.creation.box([1e-4 / math.sqrt(3)] * 3)
+    p = tmp_path / "speck.ply"
+    box.export(p)
+    with pytest.raises(ValueError, match=r"speck.ply: .*\(no unit of .* gives a plausible size"):
         load_mesh(p, "m")
 
 
