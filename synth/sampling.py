@@ -14,6 +14,17 @@ from synth.geometry import axis_angle_to_matrix, look_at_w2c
 from synth.scene import Camera
 
 
+def check_library_fits(cfg: ObjectsConfig, n_library: int) -> None:
+    """Raise ValueError when ``cfg.targets`` can ask for more distinct objects than the library holds."""
+    if n_library <= 0:
+        raise ValueError("the object library is empty: no objects to place in the scene")
+    if not cfg.repeat_targets and cfg.targets[1] > n_library:
+        raise ValueError(
+            f"objects.targets asks for up to {cfg.targets[1]} distinct objects but the library has "
+            f"{n_library}; lower objects.targets or set objects.repeat_targets: true"
+        )
+
+
 def sample_object_indices(
     cfg: ObjectsConfig, n_library: int, rng: np.random.Generator, n_distractor_library: int | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -29,15 +40,9 @@ def sample_object_indices(
         ``(targets (T,) int64, distractors (D,) int64)``; targets are distinct unless
         ``cfg.repeat_targets``.
     """
-    if n_library <= 0:
-        raise ValueError("the object library is empty: no objects to place in the scene")
+    check_library_fits(cfg, n_library)
     n_t = int(rng.integers(cfg.targets[0], cfg.targets[1] + 1))
     if not cfg.repeat_targets:
-        if n_t > n_library:
-            raise ValueError(
-                f"objects.targets asks for up to {cfg.targets[1]} distinct objects but the library has "
-                f"{n_library}; lower objects.targets or set objects.repeat_targets: true"
-            )
         targets = np.sort(rng.choice(n_library, size=n_t, replace=False))
     else:
         targets = np.sort(rng.integers(0, n_library, size=n_t))

@@ -19,14 +19,14 @@ import numpy as np
 import trimesh
 
 from synth import bop
-from synth.assets import ObjectModel, collision_parts, load_library, models_info_entry, write_bop_models
+from synth.assets import ObjectModel, check_solid, collision_parts, load_library, models_info_entry, write_bop_models
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
 from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
 from synth.physics import PhysicsParams, Workspace, simulate_drop
 from synth.rgb_sensor import make_rgb_sensor
-from synth.sampling import sample_camera, sample_object_indices
+from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
 from synth.seeds import scene_rngs, stream_rng
 from synth.sensors import DepthSensor, depth_sensor_from_config
@@ -137,6 +137,10 @@ class SceneBuilder:
         ids = [m.obj_id for m in self.library]
         if len(set(ids)) != len(ids):
             raise ValueError(f"assets: object ids must be unique, got {ids}")
+        # Checks that would otherwise fail in the first scene, after manifest.json and models/ exist.
+        check_library_fits(cfg.objects, len(self.library))
+        for m in self.library:
+            check_solid(m)
         # Distractors are never annotated, so they must not look like a target: draw them from the
         # built-in set, minus any object that is also a target of this library.
         self.variations: list[VariationValue] = resolve_variations(cfg)

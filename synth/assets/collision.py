@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, QhullError
 
 from synth.assets.model import ObjectModel
 from synth.bop import atomic_write_bytes
@@ -28,6 +28,31 @@ DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/coacd")
 def _hull_vertices(points: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     return points[np.sort(ConvexHull(points).vertices)]
+
+
+FLAT_MESH = (
+    "{name}: mesh is flat (its vertices span no volume; thinnest extent {thin:.3g} m), so physics cannot "
+    "give it a collision shape; give it thickness or leave it out of the library"
+)
+
+
+def check_solid(model: ObjectModel) -> None:
+    """Raise ValueError (:data:`FLAT_MESH`) when ``model``'s vertices span no volume (no convex hull).
+
+    Physics collides objects through convex hulls; a planar mesh has none (scipy's ``QhullError``),
+    so it is refused here, before anything is written, instead of crashing the first scene.
+    """
+    v = np.asarray(model.mesh.vertices, dtype=np.float64)
+    c = v - v.mean(axis=0)
+    thin = float(np.linalg.svd(c, compute_uv=False)[-1] / np.sqrt(max(1, len(v)))) if len(v) >= 3 else 0.0
+    try:
+        flat = len(v) < 4 or np.linalg.matrix_rank(c, tol=1e-9 * max(1.0, float(np.abs(c).max()))) < 3
+        if not flat:
+            ConvexHull(v)
+    except QhullError:
+        flat = True
+    if flat:
+        raise ValueError(FLAT_MESH.format(name=model.name, thin=thin))
 
 
 def _welded(mesh: trimesh.Trimesh) -> trimesh.Trimesh:

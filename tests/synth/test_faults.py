@@ -8,9 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import trimesh
+import yaml
 
 from synth import bop
-from synth.config import ConfigError, load_config
+from synth.config import ConfigError, config_from_dict, load_config
+from synth.generate import generate
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
@@ -88,3 +91,45 @@ def test_unsafe_split_names_are_refused_before_anything_is_written(tmp_path, spl
 def test_plain_split_names_are_accepted():
     for split in ("train", "test", "train_pbr", "val-2"):
         assert load_config(SMOKE, overrides={"split": split}).split == split
+
+
+# ------------------------------------------------------------------ checks before anything is written (item 5)
+
+
+def _smoke_cfg(**changes) -> dict:
+    d = yaml.safe_load(SMOKE.read_text())
+    d.update(num_scenes=1, frames_per_scene=1)
+    for k, v in changes.items():
+        d[k] = v
+    return d
+
+
+def _cli(*argv: str) -> int:
+    from posemodels.commands import main
+
+    return main(list(argv))
+
+
+def test_flat_mesh_is_refused_before_anything_is_written(tmp_path, capsys):
+    plate = trimesh.Trimesh([[0, 0, 0], [0.05, 0, 0], [0.05, 0.05, 0], [0, 0.05, 0]], [[0, 1, 2], [0, 2, 3]])
+    plate.export(tmp_path / "plate.ply")
+    cfg = _smoke_cfg(assets={"source": "files", "path": str(tmp_path / "plate.ply"), "unit": "m"},
+                     objects={"targets": [1, 1], "distractors": [0, 0]})
+    (tmp_path / "flat.yaml").write_text(yaml.safe_dump(cfg))
+    out = tmp_path / "out"
+    assert _cli("generate", str(tmp_path / "flat.yaml"), "--out", str(out), "--quiet") == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("s2r generate: error: plate: mesh is flat") and "\n" not in err
+    assert not out.exists()
+    with pytest.raises(ValueError, match=r"plate: mesh is flat \(its vertices span no volume"):
+        generate(config_from_dict(cfg), out, progress=False)
+    assert not out.exists()
+
+
+def test_targets_larger_than_the_library_are_refused_before_anything_is_written(tmp_path):
+    cfg = _smoke_cfg(objects={"targets": [2, 5], "distractors": [0, 0]})
+    cfg["assets"] = {**cfg["assets"], "obj_ids": [1, 2, 3]}
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=r"objects.targets asks for up to 5 distinct objects but the library has 3"):
+        generate(config_from_dict(cfg), out, progress=False)
+    assert not out.exists()
