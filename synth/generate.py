@@ -30,7 +30,7 @@ from importlib import metadata
 from pathlib import Path
 
 from synth import bop
-from synth.config import SceneConfig, config_from_dict
+from synth.config import SceneConfig, config_from_dict, resolve_variations
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
@@ -289,6 +289,8 @@ def generate(
             f"now {chash}); use another --out or --split, or delete {out / split}"
         )
     master = _split_master_seed(cfg, seed, entry, out)
+    if entry is None:
+        _refuse_unrecorded_scenes(out, cfg, master.seed)
     run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed
     # Load and check the object library before anything is written, so a bad config leaves no trace.
     builder = SceneBuilder(run_cfg, config_dir=config_dir)
@@ -346,6 +348,43 @@ def generate(
     report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+UNRECORDED_SCENES = (
+    "{out}: split {split!r} already holds {n} complete scenes that no manifest.json records{differ}; "
+    "they cannot be completed under this config as if it made them; use another --out or --split, or delete {where}"
+)
+
+
+def _refuse_unrecorded_scenes(out: Path, cfg: SceneConfig, seed: int) -> None:
+    """Refuse a split folder that holds scenes but has no manifest entry, naming what differs from ``cfg``.
+
+    Without the manifest nothing says which config and seed made those scenes (a lost manifest, another
+    tool, a copy); taking them as complete would mix, e.g., 200x150 scenes into a 160x120 dataset.
+    """
+    out_split = out / cfg.split
+    if not out_split.is_dir():
+        return
+    done = sorted(p for p in out_split.iterdir() if p.is_dir() and p.name.isdigit()
+                  and (p / "scene_gt_info.json").exists())
+    if not done:
+        return
+    differ = []
+    try:
+        cond = bop.read_json(done[0] / "scene_conditions.json", "scene conditions")
+        first = cond[min(cond, key=int)]
+        if int(first.get("seed", -1)) != seed:
+            differ.append(f"master seed {first.get('seed')} (this run: {seed})")
+        _, w, h, _ = cfg.camera.intrinsics.resolve()
+        camera_varies = cfg.variations is not None and resolve_variations(cfg)[0].intrinsics is not None
+        if not camera_varies and (first.get("width"), first.get("height")) != (w, h):
+            differ.append(f"image size {first.get('width')}x{first.get('height')} (this config: {w}x{h})")
+        if len(cond) != cfg.images_per_scene:
+            differ.append(f"{len(cond)} images per scene (this config: {cfg.images_per_scene})")
+    except (ValueError, KeyError, TypeError, AttributeError):
+        differ.append("their scene_conditions.json is missing or unreadable")
+    text = f"; they differ from this config in: {', '.join(differ)}" if differ else ""
+    raise ValueError(UNRECORDED_SCENES.format(out=out, split=cfg.split, n=len(done), differ=text, where=out_split))
 
 
 def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, out: Path) -> MasterSeed:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import stat
 from pathlib import Path
 
@@ -16,6 +17,21 @@ from synth.config import ConfigError, config_from_dict, load_config
 from synth.generate import generate
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
+
+
+@pytest.fixture(scope="module")
+def tiny_dataset(tmp_path_factory) -> Path:
+    """Two one-frame smoke scenes (160x120), generated once per module; copy it before changing it."""
+    out = tmp_path_factory.mktemp("tiny") / "data"
+    cfg = yaml.safe_load(SMOKE.read_text())
+    cfg.update(num_scenes=2, frames_per_scene=1)
+    generate(config_from_dict(cfg), out, progress=False)
+    return out
+
+
+def _copy(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
 
 
 # ------------------------------------------------------------------ config files (item 11)
@@ -133,3 +149,28 @@ def test_targets_larger_than_the_library_are_refused_before_anything_is_written(
     with pytest.raises(ValueError, match=r"objects.targets asks for up to 5 distinct objects but the library has 3"):
         generate(config_from_dict(cfg), out, progress=False)
     assert not out.exists()
+
+
+# ------------------------------------------------------------------ scenes without a manifest (item 1)
+
+
+@pytest.mark.parametrize(
+    "argv,differ",
+    [([], None), (["--seed", "5"], "master seed"),
+     (["--set", "camera.intrinsics.width=200", "--set", "camera.intrinsics.height=150"], "image size 160x120")],
+    ids=["same-config", "other-seed", "other-size"],
+)
+def test_scenes_without_a_manifest_are_refused_naming_what_differs(tiny_dataset, tmp_path, capsys, argv, differ):
+    out = _copy(tiny_dataset, tmp_path / "data")
+    (out / "manifest.json").unlink()
+    before = sorted(p.relative_to(out) for p in out.rglob("*"))
+    code = _cli("generate", str(SMOKE), "--out", str(out), "--quiet", "--set", "num_scenes=3",
+                "--set", "frames_per_scene=1", *argv)
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "\n" not in err
+    assert "split 'train' already holds 2 complete scenes that no manifest.json records" in err
+    if differ:
+        assert f"they differ from this config in: {differ}" in err
+    else:
+        assert "differ" not in err
+    assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing written
