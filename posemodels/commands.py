@@ -96,6 +96,19 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # user-facing input errors: one clear line, no traceback
         print(f"s2r {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # the filesystem refused (read-only, full, a file where a folder goes): say where
+        print(f"s2r {args.command}: error: {os_error_line(e)}", file=sys.stderr)
+        return 2
+
+
+def os_error_line(e: OSError) -> str:
+    """One line for a filesystem error: what failed and on which path (``ENOSPC`` etc. by name)."""
+    import errno
+
+    name = errno.errorcode.get(e.errno, "") if e.errno is not None else ""
+    what = e.strerror or str(e)
+    where = f"{e.filename}" + (f" -> {e.filename2}" if e.filename2 else "") if e.filename else "(path unknown)"
+    return f"{where}: {what}" + (f" ({name})" if name else "")
 
 
 if __name__ == "__main__":

@@ -51,10 +51,28 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None:  # write() errors (ENOSPC) name no file: name ours
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+
+
+def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
+    """ValueError when ``path`` exists but is not a folder, or its nearest existing ancestor is not writable.
+
+    Lets commands refuse an output they cannot create before doing any work (as root the permission
+    bits do not stop writes, but a read-only filesystem still does).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} is a file, not a folder")
+    parent = next((q for q in p.parents if q.exists()), Path(".")) if not p.exists() else p
+    if not parent.is_dir():
+        raise ValueError(f"{what} {p}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
 
 
 def _fmt_json(obj: object) -> str:

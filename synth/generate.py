@@ -278,6 +278,7 @@ def generate(
     if backend == "ray":
         _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
+    bop.check_writable_folder(out, "--out")
     t0 = time.perf_counter()
     manifest = read_manifest(out)
     split = cfg.split

@@ -130,6 +130,10 @@ def _read_json(path: Path) -> dict:
 
 def _models_dir(path: str | os.PathLike) -> Path:
     p = Path(path)
+    if not p.is_dir():
+        what = "is a file, not a folder" if p.exists() else "does not exist"
+        raise ValueError(f"BOP models folder {p} {what}: expected a folder with obj_XXXXXX.ply + {MODELS_INFO} "
+                         "(or a dataset root holding models/)")
     if not (p / MODELS_INFO).is_file() and (p / "models" / MODELS_INFO).is_file():
         p = p / "models"  # a dataset root was given
     if not (p / MODELS_INFO).is_file():
@@ -255,7 +259,11 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
         os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
         info, meta = {}, {}
         for m in sorted(models, key=lambda m: m.obj_id):
-            (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(m.mesh))
+            ply = tmp / f"obj_{m.obj_id:06d}.ply"
+            try:
+                ply.write_bytes(ply_bytes(m.mesh))
+            except OSError as e:  # write() errors (ENOSPC) name no file: name the model's final path
+                raise OSError(e.errno, e.strerror or str(e), str(out / ply.name)) from e
             info[str(m.obj_id)] = models_info_entry(m)
             meta[str(m.obj_id)] = _meta_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")

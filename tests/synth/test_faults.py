@@ -174,3 +174,60 @@ def test_scenes_without_a_manifest_are_refused_naming_what_differs(tiny_dataset,
     else:
         assert "differ" not in err
     assert sorted(p.relative_to(out) for p in out.rglob("*")) == before  # nothing written
+
+
+# ------------------------------------------------------------------ filesystem faults (item 6)
+
+
+def _one_line_error(capsys, cmd: str) -> str:
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"s2r {cmd}: error: ") and "\n" not in err and "Traceback" not in err, err
+    return err
+
+
+def test_generate_out_is_a_file(tmp_path, capsys):
+    f = tmp_path / "out.txt"
+    f.write_text("x")
+    assert _cli("generate", str(SMOKE), "--out", str(f), "--quiet") == 2
+    assert f"--out {f} is a file, not a folder" in _one_line_error(capsys, "generate")
+    assert _cli("generate", str(SMOKE), "--out", str(f / "sub"), "--quiet") == 2
+    assert f"{f} is a file, not a folder" in _one_line_error(capsys, "generate")
+    assert f.read_text() == "x"
+
+
+def test_generate_on_a_read_only_filesystem(tmp_path, capsys, monkeypatch):
+    real_access = os.access
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    monkeypatch.setattr(os, "access", lambda p, mode, **kw: Path(p) != ro and real_access(p, mode, **kw))
+    assert _cli("generate", str(SMOKE), "--out", str(ro / "out"), "--quiet") == 2
+    assert f"{ro} is not writable (read-only filesystem" in _one_line_error(capsys, "generate")
+    assert list(ro.iterdir()) == []
+
+
+def test_disk_full_gives_one_line_naming_the_file_and_leaves_no_temp_files(tmp_path, capsys, monkeypatch):
+    real_fdopen = os.fdopen
+
+    def full(fd, mode="r", *a, **kw):  # every atomic write lands on /dev/full: ENOSPC at flush
+        os.close(fd)
+        return real_fdopen(os.open("/dev/full", os.O_WRONLY), mode, *a, **kw)
+
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full on this system")
+    monkeypatch.setattr(bop.os, "fdopen", full)
+    out = tmp_path / "out"
+    assert _cli("generate", str(SMOKE), "--out", str(out), "--quiet", "--set", "num_scenes=1",
+                "--set", "frames_per_scene=1") == 2
+    err = _one_line_error(capsys, "generate")
+    assert f"{out}/" in err and "No space left on device (ENOSPC)" in err
+    assert not [p for p in out.rglob("*") if p.name.endswith(".tmp") or p.name.startswith(".tmp-")]
+
+
+# ------------------------------------------------------------------ messages (item 12)
+
+
+def test_missing_bop_asset_folder_is_named(tmp_path):
+    from synth.assets import load_library
+
+    with pytest.raises(ValueError, match=rf"BOP models folder {tmp_path / 'nope'} does not exist"):
+        load_library("bop", path=str(tmp_path / "nope"))
