@@ -88,6 +88,24 @@ def register(subparsers) -> None:
 
 # ---------------------------------------------------------------- bop / add
 
+def parse_metrics(text: str) -> tuple[str, ...]:
+    """``--metrics`` as a tuple of known metric names; ValueError naming unknown ones, before anything is printed."""
+    from eval.protocols.bop import METRICS
+
+    metrics = tuple(m.strip().lower() for m in text.split(",") if m.strip())
+    unknown = [m for m in metrics if m not in METRICS]
+    if unknown or not metrics:
+        raise ValueError(f"--metrics {text!r}: unknown {unknown or 'empty list'}; allowed: a comma-separated "
+                         f"subset of {','.join(METRICS)}")
+    return metrics
+
+
+def check_out_folder(out: str | os.PathLike) -> None:
+    """ValueError when ``--out`` exists but is not a folder, or cannot be written (checked before scoring)."""
+    from synth.bop import check_writable_folder
+
+    check_writable_folder(out, "--out")
+
 
 def _load_bop(args):
     from eval.models import load_eval_models
@@ -119,7 +137,8 @@ def cmd_bop(args) -> int:
     from eval import report
     from eval.protocols.bop import evaluate_bop19, evaluate_bop24
 
-    metrics = tuple(m.strip().lower() for m in args.metrics.split(",") if m.strip())
+    metrics = parse_metrics(args.metrics)  # before any work or output
+    check_out_folder(args.out)
     ds, ests, targets, frames, models, target_note = _load_bop(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -203,6 +222,8 @@ def cmd_add(args) -> int:
     from eval import report
     from eval.protocols.add import evaluate_add
 
+    check_out_folder(args.out)
+
     ds, ests, targets, frames, models, target_note = _load_bop(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -280,6 +301,7 @@ def cmd_nocs(args) -> int:
     from eval.protocols.nocs import evaluate_nocs
     from eval.results import read_category_results
 
+    check_out_folder(args.out)
     gts, gt_notes = _load_nocs_gt(Path(args.gt), args.model_extents, args.split, args.min_visib)
     if not gts:
         raise ValueError(f"{args.gt}: no GT instances (split {args.split}, visib_fract >= {args.min_visib:g})")

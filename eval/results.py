@@ -71,8 +71,11 @@ def _floats(text: str, n: int, where: str) -> np.ndarray:
         vals = [float(x) for x in text.replace(",", " ").split()]
     except ValueError:
         raise ValueError(f"{where}: expected {n} space-separated numbers, got {text!r}") from None
-    if len(vals) != n or not all(math.isfinite(v) for v in vals):
-        raise ValueError(f"{where}: expected {n} finite numbers, got {len(vals)} in {text!r}")
+    if len(vals) != n:
+        raise ValueError(f"{where}: expected {n} numbers, got {len(vals)} in {text!r}")
+    bad = [text.replace(",", " ").split()[i] for i, v in enumerate(vals) if not math.isfinite(v)]
+    if bad:
+        raise ValueError(f"{where}: expected {n} finite numbers, got non-finite {', '.join(bad)} in {text!r}")
     return np.array(vals, dtype=np.float64)
 
 
