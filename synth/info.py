@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 from collections import Counter
 from pathlib import Path
@@ -9,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import BopDataset
+from synth.validate import incomplete_split_message
 
 
 def dataset_stats(root: str | os.PathLike) -> dict:
@@ -32,6 +34,18 @@ def dataset_stats(root: str | os.PathLike) -> dict:
     return out
 
 
+def _manifest(root: Path) -> dict | None:
+    """Our ``manifest.json`` when the dataset has one (anyone else's datasets have none)."""
+    p = root / "manifest.json"
+    if not p.is_file():
+        return None
+    try:
+        m = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return None
+    return m if isinstance(m, dict) and isinstance(m.get("splits"), dict) else None
+
+
 def dataset_summary(root: str | os.PathLike) -> str:
     """Multi-line text summary: splits, scenes, frames, objects and a visibility histogram."""
     root = Path(root)
@@ -45,9 +59,18 @@ def dataset_summary(root: str | os.PathLike) -> str:
         lines.append(f"  models: {len(info)} objects in {ds.models_dir()} (diameter mm {diams})")
     if not stats:
         lines.append("  no scenes found")
+    manifest = _manifest(root)
     for split, s in stats.items():
         n_inst = sum(s["instances"].values())
         lines.append(f"  split {split!r}: {s['scenes']} scenes, {s['frames']} frames, {n_inst} annotated instances")
+        entry = manifest.get("splits", {}).get(split) if manifest else None
+        if entry is not None:
+            complete = {
+                sid for sid in ds.scene_ids(split) if (root / split / f"{sid:06d}" / "scene_gt_info.json").is_file()
+            }
+            msg = incomplete_split_message(split, entry, complete)
+            if msg is not None:
+                lines.append(f"    WARNING: {msg}")
         lines.append("    instances per object: " + ", ".join(f"{k}: {v}" for k, v in s["instances"].items()))
         v = np.asarray(s["visib_fract"], dtype=np.float64)
         if v.size:

@@ -649,6 +649,57 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if u == 0 else int((a & b).sum()) / u
 
 
+GEOMETRY_ABS_TOL_MM = 0.01  # models_info.json values are rounded; BOP's own agree with the meshes to 1e-3 mm
+GEOMETRY_REL_TOL = 1e-4  # of the diameter
+GEOMETRY_REL_TOL_EVAL = 1e-2  # models_eval/: its info describes models/, its meshes are re-sampled
+
+
+def _check_models_geometry(c: _Collector, mdir: Path, mesh_dir: Path, rel_tol: float) -> None:
+    """Recompute each model's diameter and box from its PLY and report ``models_info.json`` values that differ.
+
+    Metrics scale their thresholds by the diameter, so a wrong one silently changes every score
+    (doubling one moved a BOP19 AR from 0.8917 to 0.9010). Recomputed as bop_toolkit does: the
+    exact largest vertex distance, and the axis-aligned box of the vertices, in millimetres, from the
+    PLYs in ``mesh_dir``; a value is reported when it differs by more than ``rel_tol`` x diameter.
+    """
+    info_path = mdir / "models_info.json"
+    if not info_path.is_file():
+        return
+    try:
+        raw = json.loads(info_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return  # reported by _check_models (models/) or unreadable: nothing to compare
+    if not isinstance(raw, dict):
+        return
+    from synth.assets.io import load_mesh
+    from synth.assets.model import cached_diameter
+
+    for k, e in raw.items():
+        ply = mesh_dir / f"obj_{int(k):06d}.ply" if str(k).isdigit() else None
+        if ply is None or not isinstance(e, dict) or not ply.is_file():
+            continue
+        try:
+            mesh = load_mesh(ply, "mm")
+        except ValueError as err:
+            if mdir == mesh_dir:
+                c.add(ply, None, "bad-model", str(err))
+            continue
+        v = np.asarray(mesh.vertices, dtype=np.float64) * 1000.0
+        lo = v.min(axis=0)
+        want = {"diameter": cached_diameter(mesh) * 1000.0}
+        want.update({f"min_{a}": float(x) for a, x in zip("xyz", lo, strict=True)})
+        want.update({f"size_{a}": float(x) for a, x in zip("xyz", v.max(axis=0) - lo, strict=True)})
+        bad = []
+        for f, w in want.items():
+            got = _numbers([e.get(f)], 1)
+            if got is not None and abs(float(got[0]) - w) > max(GEOMETRY_ABS_TOL_MM, rel_tol * want["diameter"]):
+                bad.append(f"{f} {float(got[0]):.4f} (mesh: {w:.4f})")
+        if bad:
+            c.add(info_path, None, "models-info-mismatch",
+                  f"object {k}: {', '.join(bad)} mm; {c.rel(info_path)} does not describe {c.rel(ply)} "
+                  "(metrics scale by the diameter); recompute it from the mesh")
+
+
 class _ModelRenderer:
     """Renderer with the dataset's models loaded on demand (metres)."""
 
@@ -741,11 +792,16 @@ def validate_dataset(
     manifest = _our_manifest(root)
     strict = manifest is not None if strict is None else strict
     models = _check_models(c, root)
+    _check_models_geometry(c, root / "models", root / "models", GEOMETRY_REL_TOL)
+    # BOP's models_eval/models_info.json repeats the full models' values (LM-O: identical files), while its
+    # resampled meshes differ from them by up to ~0.5 % of the diameter: compare with models/, loosely.
+    _check_models_geometry(c, root / "models_eval", root / "models", GEOMETRY_REL_TOL_EVAL)
     for leftover in sorted(root.glob(".*")):
         if leftover.name.endswith(".tmp") or leftover.name.startswith(".models."):
             c.add(leftover, None, "leftover-temp", "temporary file/folder of an interrupted write", WARNING)
 
     found = _scene_dirs(root)
+    wanted = None
     if splits is not None:
         wanted = list(splits)
         for s in wanted:
@@ -756,7 +812,7 @@ def validate_dataset(
         c.add(root, None, "missing-file", "no split folder with scene folders (SSSSSS/) found")
     delta_mm = DEFAULT_DELTA_MM
     if manifest is not None:
-        _check_manifest(c, root, manifest, found)
+        _check_manifest(c, root, manifest, found, None if wanted is None else set(wanted))
     frames: list[_Frame] = []
     for split, scenes in found.items():
         for leftover in sorted((root / split).glob(".*")):
@@ -789,14 +845,43 @@ def validate_dataset(
     return c.problems
 
 
-def _check_manifest(c: _Collector, root: Path, manifest: dict, found: dict[str, list[Path]]) -> None:
+def _check_manifest(
+    c: _Collector, root: Path, manifest: dict, found: dict[str, list[Path]], selected: set[str] | None = None
+) -> None:
     p = root / "manifest.json"
     for split, entry in manifest.get("splits", {}).items():
+        if selected is not None and split not in selected:
+            continue
         done = entry.get("completed", []) if isinstance(entry, dict) else []
         on_disk = {int(s.name) for s in found.get(split, [])}
+        complete = {int(s.name) for s in found.get(split, []) if (s / "scene_gt_info.json").is_file()}
         missing = sorted(set(done) - on_disk)
         if missing:
             c.add(p, None, "missing-scene", f"split {split!r}: scenes {missing} are listed as complete but missing")
+        if (msg := incomplete_split_message(split, entry, complete)) is not None:
+            c.add(p, None, "incomplete-split", msg)
+
+
+def incomplete_split_message(split: str, entry: object, on_disk: set[int]) -> str | None:
+    """What is missing from a split that its manifest entry expects ``config.num_scenes`` scenes of, or None.
+
+    A killed run can leave fewer complete scenes than the config asks for and no temporary folder, which
+    looks like a finished (smaller) dataset; the manifest knows better. Scenes recorded as skipped
+    (``failed``: physics blow-ups) do not count as missing.
+    """
+    if not isinstance(entry, dict):
+        return None
+    n = entry.get("config", {}).get("num_scenes") if isinstance(entry.get("config"), dict) else None
+    if not _is_int(n) or n < 1:
+        return None
+    recorded = entry.get("failed")
+    failed = {int(k) for k in recorded if str(k).isdigit()} if isinstance(recorded, dict) else set()
+    missing = sorted(set(range(n)) - on_disk - failed)
+    if not missing:
+        return None
+    shown = ", ".join(map(str, missing[:10])) + (", ..." if len(missing) > 10 else "")
+    return (f"split {split!r} is incomplete: {n - len(missing)} of {n} scenes complete (the manifest's "
+            f"num_scenes), missing {shown}; re-run s2r generate with the same config and --out to complete it")
 
 
 # ------------------------------------------------------------------ CLI

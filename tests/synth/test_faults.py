@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import stat
@@ -231,3 +232,50 @@ def test_missing_bop_asset_folder_is_named(tmp_path):
 
     with pytest.raises(ValueError, match=rf"BOP models folder {tmp_path / 'nope'} does not exist"):
         load_library("bop", path=str(tmp_path / "nope"))
+
+
+# ------------------------------------------------------------------ validate: models_info vs meshes (item 4)
+
+
+def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, tmp_path):
+    from synth.validate import validate_dataset
+
+    assert not [p for p in validate_dataset(tiny_dataset, render=False) if p.check == "models-info-mismatch"]
+    out = _copy(tiny_dataset, tmp_path / "data")
+    info_path = out / "models" / "models_info.json"
+    info = json.loads(info_path.read_text())
+    k = sorted(info)[0]
+    info[k]["diameter"] *= 2
+    info[k]["size_y"] += 1.0
+    info_path.write_text(json.dumps(info))
+    bad = [p for p in validate_dataset(out, render=False) if p.check == "models-info-mismatch"]
+    assert len(bad) == 1 and bad[0].level == "error" and bad[0].file == "models/models_info.json"
+    assert bad[0].message.startswith(f"object {k}: diameter ") and "size_y" in bad[0].message
+    assert "min_x" not in bad[0].message
+    # models_eval/models_info.json (what evaluate scores with) is checked against the models/ meshes
+    shutil.copytree(tiny_dataset / "models", out / "models_eval")
+    shutil.copy(tiny_dataset / "models" / "models_info.json", info_path)
+    ev = out / "models_eval" / "models_info.json"
+    ev.write_text(json.dumps({**info, k: {**info[k], "size_y": info[k]["size_y"] - 1.0}}))
+    (bad,) = [p for p in validate_dataset(out, render=False) if p.check == "models-info-mismatch"]
+    assert bad.file == "models_eval/models_info.json" and "models/obj_" in bad.message
+
+
+# ------------------------------------------------------------------ incomplete splits (item 9)
+
+
+def test_validate_and_info_report_a_split_with_fewer_scenes_than_the_manifest_expects(tiny_dataset, tmp_path):
+    from synth.info import dataset_summary
+    from synth.validate import validate_dataset
+
+    assert not [p for p in validate_dataset(tiny_dataset, render=False) if p.check == "incomplete-split"]
+    assert "incomplete" not in dataset_summary(tiny_dataset)
+    out = _copy(tiny_dataset, tmp_path / "data")
+    shutil.rmtree(out / "train" / "000001")  # a killed run: no .tmp left, manifest says 2 scenes
+    m = json.loads((out / "manifest.json").read_text())
+    m["splits"]["train"]["completed"] = [0]
+    (out / "manifest.json").write_text(json.dumps(m))
+    (p,) = [p for p in validate_dataset(out, render=False) if p.check == "incomplete-split"]
+    expected = "split 'train' is incomplete: 1 of 2 scenes complete (the manifest's num_scenes), missing 1"
+    assert p.level == "error" and p.message.startswith(expected)
+    assert f"WARNING: {expected}" in dataset_summary(out)
