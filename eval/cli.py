@@ -30,6 +30,14 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
+def _add_strict(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--strict", action="store_true",
+        help="fail (exit 2, nothing written) instead of warning when the results file looks broken: no rows, "
+             "rows matching no image, translations that look like metres, duplicated rows",
+    )
+
+
 def register(subparsers) -> None:
     """Add ``evaluate`` with sub-commands ``bop``, ``add`` and ``nocs`` to an argparse subparsers object."""
     ev = subparsers.add_parser("evaluate", help="score pose estimates (BOP19/BOP24, ADD(-S), NOCS)")
@@ -48,6 +56,7 @@ def register(subparsers) -> None:
     b.add_argument("--metrics", default="vsd,mssd,mspd", help="comma-separated subset of vsd,mssd,mspd")
     b.add_argument("--protocol", choices=("bop19", "bop24"), default="bop19")
     b.add_argument("--vsd-delta-mm", type=float, default=15.0, help="VSD visibility tolerance (mm)")
+    _add_strict(b)
     _add_common(b)
     b.set_defaults(func=cmd_bop)
 
@@ -58,6 +67,7 @@ def register(subparsers) -> None:
     a.add_argument("--targets", default=None)
     a.add_argument("--fraction", type=float, default=0.1, help="ADD(-S) threshold as a fraction of the diameter")
     a.add_argument("--auc-max-cm", type=float, default=10.0, help="upper limit of the AUC threshold range (cm)")
+    _add_strict(a)
     _add_common(a)
     a.set_defaults(func=cmd_add)
 
@@ -130,7 +140,26 @@ def _load_bop(args):
     if unknown:
         raise ValueError(f"{args.results}: obj_id {unknown} not in the dataset's models_info.json ({sorted(known)})")
     models = load_eval_models(ds, obj_ids & known)
-    return ds, ests, targets, frames, models, target_note
+    warnings = _results_warnings(args, ds, ests)
+    return ds, ests, targets, frames, models, [target_note, *(f"warning: {w}" for w in warnings)]
+
+
+def _results_warnings(args, ds, ests) -> list[str]:
+    """Counted warnings on the results file (stderr), or ValueError under ``--strict``; before any output."""
+    from eval.results import bop_results_warnings
+    from synth.bop import read_json
+
+    keys = set()
+    for sid in ds.scene_ids(args.split):
+        cams = read_json(ds.root / args.split / f"{sid:06d}" / "scene_camera.json", "scene camera file")
+        keys |= {(sid, int(k)) for k in cams}
+    diameters = {k: v.diameter for k, v in ds.models_info(eval_models=True).items()}
+    warnings = bop_results_warnings(ests, keys, diameters, args.results)
+    if warnings and args.strict:
+        raise ValueError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
+    for w in warnings:
+        print(f"s2r evaluate: warning: {w}", file=sys.stderr)
+    return warnings
 
 
 def cmd_bop(args) -> int:
@@ -139,12 +168,12 @@ def cmd_bop(args) -> int:
 
     metrics = parse_metrics(args.metrics)  # before any work or output
     check_out_folder(args.out)
-    ds, ests, targets, frames, models, target_note = _load_bop(args)
+    ds, ests, targets, frames, models, target_notes = _load_bop(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     notes = [
         f"dataset {ds.root}, split {args.split}, results {args.results}",
-        target_note,
+        *target_notes,
         f"{len(ests)} estimates, {len(targets)} targets, errors on {ds.models_dir(True).name}/",
     ]
     plots = []
@@ -224,7 +253,7 @@ def cmd_add(args) -> int:
 
     check_out_folder(args.out)
 
-    ds, ests, targets, frames, models, target_note = _load_bop(args)
+    ds, ests, targets, frames, models, target_notes = _load_bop(args)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     scores, ie = evaluate_add(frames, ests, models, targets, args.fraction, args.auc_max_cm / 100.0)
@@ -245,7 +274,7 @@ def cmd_add(args) -> int:
     }
     notes = [
         f"dataset {ds.root}, split {args.split}, results {args.results}",
-        target_note,
+        *target_notes,
         f"ADD(-S): ADD-S for symmetric objects, correct below {args.fraction:g} x diameter; "
         f"AUC over 0-{args.auc_max_cm:g} cm",
     ]

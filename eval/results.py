@@ -79,6 +79,50 @@ def _floats(text: str, n: int, where: str) -> np.ndarray:
     return np.array(vals, dtype=np.float64)
 
 
+def bop_results_warnings(
+    ests: list[PoseEstimate],
+    image_keys: set[tuple[int, int]],
+    diameters_m: dict[int, float],
+    path: str | os.PathLike = "results",
+) -> list[str]:
+    """What in a results file is legal but almost surely broken, as one line per kind, with counts.
+
+    Each of these would be scored as a miss without a word: a header-only file, rows naming an image
+    that the dataset split does not have, translations that look like metres written where BOP wants
+    millimetres (``|t|`` below half the object's diameter puts the camera inside the object), and rows
+    repeated verbatim.
+
+    Args:
+        ests: the file's estimates (metres, as :func:`read_bop_results` returns them).
+        image_keys: ``(scene_id, im_id)`` of every image in the evaluated split.
+        diameters_m: object diameters, metres.
+        path: the results file, quoted in the messages.
+    """
+    if not ests:
+        return [f"{path}: the results file has a header but no rows; every target scores as a miss"]
+    out = []
+    stray = [e for e in ests if (e.scene_id, e.im_id) not in image_keys]
+    if stray:
+        first = stray[0]
+        out.append(f"{path}: {len(stray)} of {len(ests)} rows match no image of the split (first: scene "
+                   f"{first.scene_id} image {first.im_id}); wrong --split or ids?")
+    metres = [e for e in ests
+              if e.obj_id in diameters_m and float(np.linalg.norm(e.t)) < 0.5 * diameters_m[e.obj_id]]
+    if metres:
+        e = metres[0]
+        out.append(f"{path}: {len(metres)} of {len(ests)} rows have a translation shorter than half the object's "
+                   f"diameter (first: t = {' '.join(f'{x * MM_PER_M:.4g}' for x in e.t)} mm, obj {e.obj_id}); "
+                   "written in metres? BOP results use millimetres")
+    seen, dup = set(), 0
+    for e in ests:
+        key = (e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes())
+        dup += key in seen
+        seen.add(key)
+    if dup:
+        out.append(f"{path}: {dup} of {len(ests)} rows repeat an earlier row exactly; duplicated output?")
+    return out
+
+
 def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> list[PoseEstimate]:
     """Read a BOP19 results CSV into :class:`PoseEstimate` (metres).
 
