@@ -8,6 +8,21 @@ import argparse
 import os
 
 
+def read_meminfo_available(path: str = "/proc/meminfo") -> int | None:
+    """``MemAvailable`` in bytes from ``/proc/meminfo`` (Linux), or None where it cannot be read.
+
+    Read here, in the CLI: the library takes the figure as an argument and never reads the system.
+    """
+    try:
+        with open(path) as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from synth.config import load_config
     from synth.generate import generate
@@ -24,6 +39,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         backend=args.backend,
         address=args.address,
         seed=args.seed,
+        available_memory_bytes=read_meminfo_available(),
     )
     print(report.summary())
     return 1 if report.scenes_failed else 0  # skipped scenes are recorded; the exit status says so

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from synth import bop
 from synth.config import SceneConfig, config_from_dict, resolve_variations
+from synth.memory import check_memory
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
@@ -245,6 +246,7 @@ def generate(
     backend: str = "local",
     address: str | None = None,
     seed: int | None = None,
+    available_memory_bytes: int | None = None,
 ) -> GenerationReport:
     """Generate (or complete) split ``cfg.split`` of the BOP dataset at ``out``.
 
@@ -264,6 +266,9 @@ def generate(
         address: Ray cluster address (``"auto"``, ``"ray://host:10001"``, ...) for ``backend="ray"``;
             None connects to the Ray already initialised in this process, or starts a local one.
         seed: explicit master seed of the split (``--seed``), >= 0; None derives it (above).
+        available_memory_bytes: memory this run may use (the CLI passes ``MemAvailable``); a config whose
+            estimated buffers (:func:`synth.memory.estimate_memory`, times the worker processes on this
+            machine) do not fit is refused before any work. None: not checked.
 
     Raises:
         ValueError: bad arguments, Ray missing for ``backend="ray"``, or ``out`` holds this split
@@ -290,6 +295,9 @@ def generate(
             f"now {chash}); use another --out or --split, or delete {out / split}"
         )
     master = _split_master_seed(cfg, seed, entry, out)
+    if backend == "local" or address is None:  # the processes run on this machine
+        procs = workers or (1 if backend == "local" else (os.cpu_count() or 1))
+        check_memory(cfg, min(procs, max(1, cfg.num_scenes)), available_memory_bytes)
     if entry is None:
         _refuse_unrecorded_scenes(out, cfg, master.seed)
     run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed

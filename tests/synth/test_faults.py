@@ -279,3 +279,43 @@ def test_validate_and_info_report_a_split_with_fewer_scenes_than_the_manifest_ex
     expected = "split 'train' is incomplete: 1 of 2 scenes complete (the manifest's num_scenes), missing 1"
     assert p.level == "error" and p.message.startswith(expected)
     assert f"WARNING: {expected}" in dataset_summary(out)
+
+
+# ------------------------------------------------------------------ memory estimate (item 7)
+
+
+def test_memory_estimate_grows_with_pixels_and_objects():
+    from synth.memory import estimate_memory
+
+    small = estimate_memory(load_config(SMOKE))
+    big = estimate_memory(load_config(SMOKE, sets=["camera.intrinsics.width=1600", "camera.intrinsics.height=1200"]))
+    more = estimate_memory(load_config(SMOKE, sets=["objects.distractors=[0,5]"]))
+    assert (small.width, small.height, small.objects) == (160, 120, 3)
+    assert big.render == 100 * small.render and big.canvas == 9 * big.render * 13 // 112
+    assert more.arrays > small.arrays and more.render == small.render
+    # measured peak RSS at 1600x1200 with 3 objects: 0.68 GiB; the estimate is an upper bound, not far off
+    assert 0.68 < big.per_worker / 2**30 < 1.2
+
+
+def test_config_that_cannot_fit_in_memory_is_refused_with_the_estimate(tmp_path):
+    cfg = load_config(SMOKE, sets=["camera.intrinsics.width=8192", "camera.intrinsics.height=8192"])
+    out = tmp_path / "out"
+    with pytest.raises(ValueError, match=r"estimated memory 35\.\d GiB \(2 worker\(s\) x 17\.\d\d GiB for 8192x8192 "
+                                         r"frames with up to 3 objects: render buffers .* exceeds the 16\.0 GiB"):
+        generate(cfg, out, workers=2, progress=False, available_memory_bytes=16 * 2**30)
+    assert not out.exists()
+
+
+def test_cli_passes_meminfo_and_refuses_in_one_line(tmp_path, capsys, monkeypatch):
+    import synth.cli
+
+    meminfo = tmp_path / "meminfo"
+    meminfo.write_text("MemTotal:       24683532 kB\nMemAvailable:    1048576 kB\n")
+    assert synth.cli.read_meminfo_available(str(meminfo)) == 2**30
+    assert synth.cli.read_meminfo_available(str(tmp_path / "none")) is None
+    monkeypatch.setattr(synth.cli, "read_meminfo_available", lambda: 2**30)
+    out = tmp_path / "out"
+    assert _cli("generate", str(SMOKE), "--out", str(out), "--quiet", "--set", "camera.intrinsics.width=4096",
+                "--set", "camera.intrinsics.height=4096") == 2
+    assert "exceeds the 1.0 GiB available" in _one_line_error(capsys, "generate")
+    assert not out.exists()
