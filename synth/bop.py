@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,19 +25,54 @@ from synth.units import MM_PER_M
 # ------------------------------------------------------------------ low-level atomic I/O
 
 
+def current_umask() -> int:
+    """The process's file-mode creation mask (read and restored at once: POSIX has no read-only call)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def default_mode(directory: bool = False) -> int:
+    """Permission bits a plain ``open()`` / ``mkdir()`` would give now: 0o666 (0o777) less the umask."""
+    return (0o777 if directory else 0o666) & ~current_umask()
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename)."""
+    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename).
+
+    The file gets the permissions a plain ``open()`` would give (0o666 less the umask), not
+    ``mkstemp``'s private 0o600.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.fchmod(fd, default_mode())
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as e:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(e, OSError) and e.filename is None:  # write() errors (ENOSPC) name no file: name ours
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
+
+
+def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
+    """ValueError when ``path`` exists but is not a folder, or its nearest existing ancestor is not writable.
+
+    Lets commands refuse an output they cannot create before doing any work (as root the permission
+    bits do not stop writes, but a read-only filesystem still does).
+    """
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ValueError(f"{what} {p} is a file, not a folder")
+    parent = next((q for q in p.parents if q.exists()), Path(".")) if not p.exists() else p
+    if not parent.is_dir():
+        raise ValueError(f"{what} {p}: {parent} is a file, not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ValueError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
 
 
 def _fmt_json(obj: object) -> str:
@@ -384,6 +420,32 @@ def _disc_to_m(T: np.ndarray) -> np.ndarray:
 # ------------------------------------------------------------------ dataset / scene views
 
 
+# Names at a dataset root that are not splits: a split called so would write into them.
+RESERVED_NAMES = frozenset({
+    "models", "models_eval", "models_cad", "models_fine", "models_reconst", "camera", "camera.json",
+    "manifest.json", "test_targets_bop19.json", "test_targets_bop24.json",
+})
+_SPLIT_RE = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
+SPLIT_NAME_RULE = "letters, digits, '_' and '-', starting with a letter or digit (e.g. train, test, train_pbr)"
+
+
+def check_split_name(split: object) -> str:
+    """Return ``split`` when it is a safe split folder name, else raise ValueError saying why.
+
+    A split is one folder directly under the dataset root: no path separators, no ``..``, not empty,
+    not hidden (our temporary folders start with a dot) and not a reserved name such as ``models``.
+    """
+    if not isinstance(split, str) or not split:
+        raise ValueError(f"split must be a non-empty folder name, got {split!r}; allowed: {SPLIT_NAME_RULE}")
+    if split in RESERVED_NAMES:
+        raise ValueError(f"split {split!r} is a reserved name at a dataset root ({sorted(RESERVED_NAMES)}); "
+                         "choose another")
+    if not _SPLIT_RE.fullmatch(split):
+        raise ValueError(f"split {split!r} is not a plain folder name (no '/', '..' or hidden names); "
+                         f"allowed: {SPLIT_NAME_RULE}")
+    return split
+
+
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif")  # image files of a BOP scene folder, in lookup order
 
 
@@ -462,7 +524,7 @@ class BopDataset:
         )
 
     def scene_ids(self, split: str) -> list[int]:
-        d = self.root / split
+        d = self.root / check_split_name(split)
         if not d.is_dir():
             raise ValueError(f"split {split!r} not found in {self.root}; available: {self.splits()}")
         return sorted(int(p.name) for p in d.iterdir() if _is_scene_dir(p))

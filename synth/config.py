@@ -22,12 +22,55 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 import numpy as np
 import yaml
 
+from synth.bop import check_split_name
 from synth.geometry import intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
 
 
 class ConfigError(ValueError):
     """A config value is unknown, malformed or out of range."""
+
+
+EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
+DUPLICATE_KEY = "{path}: key {key!r} appears twice in one mapping (line {first} and line {line}); keep one"
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    duplicate: tuple[str, int, int] | None = None
+
+
+def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
+    seen: dict[Any, int] = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            hash(key)
+        except TypeError:
+            continue  # the base constructor reports unhashable keys itself
+        line = key_node.start_mark.line + 1
+        if key in seen:
+            raise _DuplicateKey(str(key), seen[key], line)
+        seen[key] = line
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key: str, first: int, line: int):
+        super().__init__(key)
+        self.key, self.first, self.line = key, first, line
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping)
+
+
+def load_yaml_unique(text: str, path: str | Path) -> Any:
+    """Parse YAML like ``yaml.safe_load`` but refuse duplicate keys (``ConfigError`` naming file, key and lines)."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as e:
+        raise ConfigError(DUPLICATE_KEY.format(path=path, key=e.key, first=e.first, line=e.line)) from None
 
 
 # Camera intrinsics presets (fx, fy, cx, cy, width, height) -- the real values of DESIGN.md.
@@ -355,6 +398,10 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     if not isinstance(data, Mapping):
         raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
     cfg = _build(SceneConfig, data)
+    try:
+        check_split_name(cfg.split)
+    except ValueError as e:
+        raise ConfigError(f"split: {e}") from None
     cfg.camera.intrinsics.resolve()  # fail early on inconsistent intrinsics
     if cfg.camera.from_dataset is not None and not cfg.camera.from_dataset.path:
         raise ConfigError("camera.from_dataset.path: missing; allowed: a BOP dataset root (e.g. the LM-O folder)")
@@ -611,10 +658,13 @@ def read_config_data(path: str | Path) -> dict:
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
+    text = path.read_text()
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = load_yaml_unique(text, path)
     except yaml.YAMLError as e:
         raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    if data is None or data == {}:  # empty, only comments, or "{}"
+        raise ConfigError(EMPTY_CONFIG.format(path=path))
     if not isinstance(data, Mapping):
         raise ConfigError(f"{path}: a scene config must be a mapping at the top level")
     return dict(data)

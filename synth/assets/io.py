@@ -23,7 +23,7 @@ import trimesh
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
-from synth.bop import atomic_write_bytes
+from synth.bop import atomic_write_bytes, default_mode
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
@@ -44,7 +44,7 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
 
     Raises:
         ValueError: unknown unit or suffix, missing/unreadable/empty file, zero-area mesh, or a
-            diameter outside 5 mm - 5 m after conversion (wrong unit).
+            diameter outside 5 mm - 1 m after conversion (wrong unit; the message names a unit that fits).
     """
     scale = unit_scale(unit)
     path = Path(path)
@@ -131,6 +131,10 @@ def _read_json(path: Path) -> dict:
 
 def _models_dir(path: str | os.PathLike) -> Path:
     p = Path(path)
+    if not p.is_dir():
+        what = "is a file, not a folder" if p.exists() else "does not exist"
+        raise ValueError(f"BOP models folder {p} {what}: expected a folder with obj_XXXXXX.ply + {MODELS_INFO} "
+                         "(or a dataset root holding models/)")
     if not (p / MODELS_INFO).is_file() and (p / "models" / MODELS_INFO).is_file():
         p = p / "models"  # a dataset root was given
     if not (p / MODELS_INFO).is_file():
@@ -258,10 +262,14 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
-        os.chmod(tmp, 0o755)
+        os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
         info, meta = {}, {}
         for m in sorted(models, key=lambda m: m.obj_id):
-            (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(m.mesh))
+            ply = tmp / f"obj_{m.obj_id:06d}.ply"
+            try:
+                ply.write_bytes(ply_bytes(m.mesh))
+            except OSError as e:  # write() errors (ENOSPC) name no file: name the model's final path
+                raise OSError(e.errno, e.strerror or str(e), str(out / ply.name)) from e
             info[str(m.obj_id)] = models_info_entry(m)
             meta[str(m.obj_id)] = _meta_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
