@@ -100,6 +100,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as e:  # user-facing input errors: one clear line, no traceback
         print(f"s2r {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # the reader went away (s2r ... | head): not an error of ours
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail again
+        return 0
     except OSError as e:  # the filesystem refused (read-only, full, a file where a folder goes): say where
         print(f"s2r {args.command}: error: {os_error_line(e)}", file=sys.stderr)
         return 2

@@ -253,7 +253,7 @@ def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, t
     assert bad[0].message.startswith(f"object {k}: diameter ") and "size_y" in bad[0].message
     assert "min_x" not in bad[0].message
     # models_eval/models_info.json (what evaluate scores with) is checked against the models/ meshes
-    shutil.copytree(tiny_dataset / "models", out / "models_eval")
+    assert (out / "models_eval" / "models_info.json").is_file()  # generated datasets have models_eval/
     shutil.copy(tiny_dataset / "models" / "models_info.json", info_path)
     ev = out / "models_eval" / "models_info.json"
     ev.write_text(json.dumps({**info, k: {**info[k], "size_y": info[k]["size_y"] - 1.0}}))
