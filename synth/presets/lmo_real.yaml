@@ -38,6 +38,10 @@ background:
   floor_clutter: 4
   clutter_size_m: [0.05, 0.25]
   distractor_prob: 0.4
+lighting:
+  # about LM-O's brightness: mean RGB of 6 frames [87, 76, 74] against the 24 real frames' [84, 80, 77]
+  # (level 1.0 gave [177, 165, 152]; s2r gap's rgb_colour W1 84.5)
+  level: 0.15
 textures:
   kinds: [plain, noise, stripes, checker, wood, marble]
   roughness: [0.4, 1.0]
