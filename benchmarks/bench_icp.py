@@ -44,6 +44,7 @@ def basin(root: str, split: str, angles: list[float], shift_mm: float, params, m
     from eval import errors as E
     from eval.models import load_eval_models
     from posemodels.data import crop_box_points
+    from synth.geometry import pixel_grid_K
 
     ds, refs = _instances(root, split, min_visib, max_objects)
     models = load_eval_models(ds.ds, sorted({r.obj_id for r in refs}))
@@ -58,7 +59,7 @@ def basin(root: str, split: str, angles: list[float], shift_mm: float, params, m
         surface = load_surface(obj.mesh_path, params.surface_points, obj.obj_id)
         depth = sc.depth(ref.im_id)
         c0 = time.process_time()
-        pts, _ = crop_box_points(depth, sc.camera[ref.im_id].K,
+        pts, _ = crop_box_points(depth, pixel_grid_K(sc.camera[ref.im_id].K, ds.pixel_center),
                                  np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, np.float64))
         crop_s = time.process_time() - c0
         m = models[ref.obj_id]

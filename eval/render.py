@@ -8,6 +8,7 @@ import numpy as np
 import trimesh
 
 from eval.models import EvalModel
+from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M
 
 
@@ -53,9 +54,12 @@ class SynthRenderFactory:
         self, model: EvalModel, K: np.ndarray, width: int, height: int
     ) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
         key = self._key(model)
+        # bop_toolkit's renderer convention (pixel centres at +0.5), whose VSD scores evaluate reproduces;
+        # its distance images (depth_im_to_dist_im_fast) use integer centres, as synth.geometry
+        K_render = pixel_grid_K(K, "bop_renderer")
 
         def render_depth(R: np.ndarray, t: np.ndarray) -> np.ndarray:
             """(H, W) float32 z-depth metres of the model alone at pose (R, t); 0 = background."""
-            return self._renderer.render_amodal(key, R, t, K, width, height).depth
+            return self._renderer.render_amodal(key, R, t, K_render, width, height).depth
 
         return render_depth

@@ -51,7 +51,7 @@ from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
 from synth.bop import BopDataset, BopScene, read_exr, read_mask
-from synth.geometry import PIXEL_CENTER, backproject_depth, backproject_uv
+from synth.geometry import backproject_depth, backproject_uv, pixel_grid_K
 from synth.units import MM_PER_M
 
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
@@ -170,7 +170,7 @@ def crop_box_points(depth: np.ndarray, K: np.ndarray, box: np.ndarray) -> tuple[
 
     Args:
         depth: (H, W) float z-depth, metres, 0 = none.
-        K: (3, 3) intrinsics.
+        K: (3, 3) intrinsics, OpenCV's pixel centres (``synth.geometry.pixel_grid_K`` for another convention).
         box: (4,) (x, y, w, h) pixels.
 
     Returns:
@@ -387,6 +387,9 @@ class PosePointDataset(Dataset):
     ) -> None:
         self.ds = BopDataset(root)
         self.split = split
+        # the split's pixel-centre convention (manifest; bop_renderer where none is recorded): back-projection
+        # uses pixel_grid_K(K, it), so points lie on the surface the depth was rendered from
+        self.pixel_center = self.ds.pixel_center(split)
         self.config = config or DataConfig()
         self.seed = int(seed)
         self.epoch = 0
@@ -499,7 +502,9 @@ class PosePointDataset(Dataset):
             self._frame_cache.move_to_end(key)
             return self._frame_cache[key]
         sc = self.scenes[sid]
-        fr = {"depth": sc.depth(im_id), "K": sc.camera[im_id].K, "labels": None, "clean": None}
+        K = sc.camera[im_id].K
+        fr = {"depth": sc.depth(im_id), "K": K, "K_px": pixel_grid_K(K, self.pixel_center), "labels": None,
+              "clean": None}
         lab = sc.path / "labels" / f"{im_id:06d}.png"
         if lab.exists():
             import cv2
@@ -560,21 +565,21 @@ class PosePointDataset(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, int(index)])
         sc = self.scenes[ref.scene_id]
         fr = self._frame(ref.scene_id, ref.im_id)
-        depth, K = fr["depth"], fr["K"]
+        depth, K, K_px = fr["depth"], fr["K"], fr["K_px"]  # K_px: back-projection only (see pixel_center)
         pose = sc.gt[ref.im_id][ref.gt_index]
         box_gt = np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, dtype=np.float64)
         obj = self.objects[ref.obj_id]
         cfg = self.config
         center_uv = None
         valid = True
-        pts_gt, pix_gt = crop_box_points(depth, K, box_gt)
+        pts_gt, pix_gt = crop_box_points(depth, K_px, box_gt)
         if cfg.box_source == "gt":
             box, pts, pix = box_gt, pts_gt, pix_gt
             lab = self.point_labels(ref, pts, pix)
         elif cfg.box_source == "jitter":
             lab_gt = self.point_labels(ref, pts_gt, pix_gt)
             box = jitter_box(box_gt, rng, depth.shape[1], depth.shape[0], cfg.jitter_shift, cfg.jitter_scale)
-            pts, pix, lab = relabel_augmented_box(depth, K, box_gt, box, pts_gt, pix_gt, lab_gt)
+            pts, pix, lab = relabel_augmented_box(depth, K_px, box_gt, box, pts_gt, pix_gt, lab_gt)
         else:
             det = self._detection(ref, box_gt)
             if det is None:
@@ -583,7 +588,7 @@ class PosePointDataset(Dataset):
             else:
                 box = np.asarray(det.box, dtype=np.float64)
                 center_uv = np.asarray(det.center_uv, dtype=np.float64)
-                pts, pix = crop_box_points(depth, K, box)
+                pts, pix = crop_box_points(depth, K_px, box)
             lab = self.point_labels(ref, pts, pix)
         return make_sample(
             pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], self.num_classes, pose.R, pose.t,
@@ -664,7 +669,7 @@ def load_detector(run_dir: str | os.PathLike | None):
 
 
 __all__ = [
-    "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectPoints", "PIXEL_CENTER", "PosePointDataset",
+    "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectPoints", "PosePointDataset",
     "SampleRef",
     "backproject_pixel", "bbox_corners", "box_window", "crop_box_points", "farthest_point_sampling",
     "jitter_box", "load_detector", "load_object_points", "make_sample", "relabel_augmented_box", "sample_indices",

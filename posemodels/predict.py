@@ -39,6 +39,7 @@ from posemodels.data import DataConfig, ObjectPoints, PosePointDataset, crop_box
 from posemodels.icp import ICPParams, icp_refine, load_surface
 from posemodels.precision import autocast_forward, resolve_precision
 from posemodels.train import load_model, resolve_device
+from synth.geometry import pixel_grid_K
 
 BOX_CHOICES = ("gt", "detector")
 CATEGORY_MAX_PER_CLASS = 10  # category detector: instances of one category per image (REAL275 frames hold <= 6)
@@ -103,7 +104,7 @@ def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, c
                   class_index: int | None = None, extra: dict | None = None):
     """One estimate from a 2D box; ``class_index`` / ``extra`` default to those of ``obj``'s obj_id (a category
     detection passes its category's, the instance being unknown). None when the box holds no usable points."""
-    pts, _ = crop_box_points(depth, K, box)
+    pts, _ = crop_box_points(depth, pixel_grid_K(K, ds.pixel_center), box)
     lab = np.zeros(len(pts), np.float32)  # unknown at inference: the centre comes from center_uv
     rng = np.random.default_rng([ds.seed, *ids])
     ci = ds.class_index[obj.obj_id] if class_index is None else class_index
@@ -289,7 +290,8 @@ class _Polisher:
         if self._frame is None or self._frame[0] != (sid, im_id):
             self._frame = ((sid, im_id), sc.depth(im_id))  # reading the file is not the estimate's time
         t0 = time.perf_counter()
-        pts, _ = crop_box_points(self._frame[1], sc.camera[im_id].K, np.asarray(box, np.float64))
+        K_px = pixel_grid_K(sc.camera[im_id].K, self.ds.pixel_center)
+        pts, _ = crop_box_points(self._frame[1], K_px, np.asarray(box, np.float64))
         res = icp_refine(pts, surface, R, t, obj.diameter, self.params)
         return res.R, res.t, dt + time.perf_counter() - t0
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.units import MM_PER_M
 
 # ------------------------------------------------------------------ low-level atomic I/O
@@ -531,6 +532,26 @@ class BopDataset:
 
     def scene(self, split: str, scene_id: int) -> BopScene:
         return BopScene(self.root / split / f"{scene_id:06d}")
+
+    def pixel_center(self, split: str) -> str:
+        """Pixel-centre convention of ``split`` (:data:`synth.geometry.PIXEL_CENTERS`), from ``manifest.json``.
+
+        See :func:`manifest_pixel_center`; a dataset without a manifest (real BOP data) reads as ``bop_renderer``.
+        """
+        p = self.root / "manifest.json"
+        return manifest_pixel_center(read_json(p, "manifest") if p.is_file() else {}, split)
+
+
+def manifest_pixel_center(manifest: object, split: str) -> str:
+    """Pixel-centre convention a sim2real-pose manifest records for ``split`` (``annotation.pixel_center``).
+
+    Splits that record none were made before the convention was recorded, with bop_toolkit's renderer
+    convention: they read as :data:`synth.geometry.UNRECORDED_PIXEL_CENTER` (``bop_renderer``).
+    """
+    entry = (manifest.get("splits") or {}).get(split) if isinstance(manifest, dict) else None
+    cfg = entry.get("config") if isinstance(entry, dict) else None
+    ann = cfg.get("annotation") if isinstance(cfg, dict) else None
+    return ann.get("pixel_center", UNRECORDED_PIXEL_CENTER) if isinstance(ann, dict) else UNRECORDED_PIXEL_CENTER
 
 
 def _is_scene_dir(p: Path) -> bool:

@@ -23,7 +23,7 @@ import numpy as np
 import yaml
 
 from synth.bop import check_split_name
-from synth.geometry import intrinsics_matrix
+from synth.geometry import DEFAULT_PIXEL_CENTER, PIXEL_CENTERS, intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
 
 
@@ -191,11 +191,20 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class AnnotationConfig:
-    """Visibility tolerance (bop19 rule) and the point-wise label threshold (thesis 2.5.4), millimetres."""
+    """Visibility tolerance (bop19 rule) and the point-wise label threshold (thesis 2.5.4), millimetres.
+
+    ``pixel_center``: the pixel-centre convention of depth, masks and labels (:data:`synth.geometry.PIXEL_CENTERS`):
+    ``opencv`` (pixel (col, row) is the ray through (u, v) = (col, row) of ``K``, the default) or
+    ``bop_renderer`` (bop_toolkit's renderer: (col + 0.5, row + 0.5)). The manifest records it; it is left out
+    of :meth:`SceneConfig.to_dict` when ``bop_renderer``, the convention of configs from before the key, so
+    those keep their config hash and a manifest without it reads as ``bop_renderer``.
+    """
 
     visib_delta_mm: float = field(default=15.0, metadata=_rng(0.0, 1000.0, strict_lo=True))
     min_visib_fract: float = field(default=0.0, metadata=_rng(0.0, 1.0))
     label_epsilon_mm: float = field(default=8.0, metadata=_rng(0.0, 1000.0, strict_lo=True))
+    pixel_center: str = field(default=DEFAULT_PIXEL_CENTER,
+                              metadata=_choice(*PIXEL_CENTERS))
 
 
 @dataclass(frozen=True)

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from synth import bop, bop_root
 from synth.config import SceneConfig, config_from_dict, resolve_variations
+from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
@@ -55,8 +56,16 @@ def package_versions() -> dict[str, str]:
 
 
 def config_hash(cfg: SceneConfig) -> str:
-    """Stable short hash of a config (identifies which config produced a split)."""
-    return hashlib.sha256(json.dumps(cfg.to_dict(), sort_keys=True).encode()).hexdigest()[:16]
+    """Stable short hash of a config (identifies which config produced a split).
+
+    ``annotation.pixel_center: bop_renderer`` is left out: configs from before that key had that convention,
+    and keep their hash.
+    """
+    d = cfg.to_dict()
+    if d["annotation"].get("pixel_center") == UNRECORDED_PIXEL_CENTER:
+        del d["annotation"]["pixel_center"]
+    return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
+
 
 
 @dataclass

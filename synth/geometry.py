@@ -6,11 +6,18 @@ Conventions (see DESIGN.md):
   ``x_cam = R @ x_obj + t``, metres.
 - pyrender and MuJoCo cameras look down -z (OpenGL). :func:`opengl_camera_pose` is the only place
   where one converts into the other.
-- Continuous image coordinates: ``(u, v) = (fx x/z + cx, fy y/z + cy)``; pixel ``(col, row)`` covers
-  ``[col, col + 1) x [row, row + 1)``, so its centre is at ``(col + 0.5, row + 0.5)``. This is the
-  convention of the renderers of bop_toolkit and pyrender with ``K`` used as-is (with it, bop19
-  visibility reproduces the official LM-O ``px_count_all``), and :func:`backproject_depth` uses the
-  same centres, so back-projected rendered depth lies exactly on the rendered surface.
+- Continuous image coordinates: ``(u, v) = (fx x/z + cx, fy y/z + cy)``. Pixel centres are OpenCV's:
+  pixel ``(col, row)`` is the ray through ``(u, v) = (col, row)`` (it covers
+  ``[col - 0.5, col + 0.5) x [row - 0.5, row + 0.5)``), so ``x = (u - cx) z / fx`` with integer ``u``, as
+  OpenCV, real calibrations, BlenderProc and bop_toolkit's ``depth_im_to_dist_im_fast`` have it. Every
+  function here and elsewhere that maps pixel indices to rays (:func:`pixel_rays`,
+  :func:`pixel_centre_coordinates`, :func:`backproject_depth`, :func:`depth_to_distance`, the renderer)
+  uses that rule for the ``K`` it is given.
+- The other convention, bop_toolkit's *renderer* (pyrender with ``K`` as-is), samples pixel ``(col, row)`` at
+  ``(col + 0.5, row + 0.5)``; with it, bop19 visibility reproduces the official ``gt_info`` of real BOP
+  datasets. It is named ``"bop_renderer"`` (:data:`PIXEL_CENTERS`) and reached through :func:`pixel_grid_K`:
+  the intrinsics under which OpenCV's rule gives that convention's rays. Pass ``pixel_grid_K(K, name)``
+  wherever pixels meet rays (rendering, back-projection, ray lengths); record and project with ``K`` itself.
 - Depth images are z-depth in metres (0 = no measurement); distance images hold the ray length.
 """
 
@@ -21,7 +28,35 @@ import numpy as np
 # Flip of the y and z axes: OpenCV camera axes expressed in the OpenGL camera frame and vice versa.
 _CV_GL_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
-PIXEL_CENTER = 0.5  # offset of a pixel's centre from its integer corner, in pixels
+PIXEL_CENTERS: dict[str, float] = {"opencv": 0.0, "bop_renderer": 0.5}
+"""Pixel-centre conventions: name -> image coordinate of pixel 0's centre, pixels (``u = col + offset``)."""
+
+DEFAULT_PIXEL_CENTER = "opencv"
+"""The convention of generated data (config ``annotation.pixel_center``)."""
+
+UNRECORDED_PIXEL_CENTER = "bop_renderer"
+"""The convention of datasets that record none: real BOP datasets, and ours made before it was recorded."""
+
+
+def pixel_centre_offset(pixel_center: str) -> float:
+    """Image coordinate (pixels) of pixel 0's centre under a convention of :data:`PIXEL_CENTERS`."""
+    if pixel_center not in PIXEL_CENTERS:
+        raise ValueError(f"unknown pixel centre convention {pixel_center!r}; allowed: {sorted(PIXEL_CENTERS)}")
+    return PIXEL_CENTERS[pixel_center]
+
+
+def pixel_grid_K(K: np.ndarray, pixel_center: str) -> np.ndarray:
+    """Intrinsics (3, 3) float64 under which OpenCV's rule gives the rays of ``pixel_center``'s convention.
+
+    Pixel ``(col, row)`` under ``pixel_center`` is the ray through ``(col + o, row + o)`` of ``K`` (``o`` from
+    :func:`pixel_centre_offset`), which is the ray through ``(col, row)`` of ``K`` with ``cx - o, cy - o``.
+    ``"opencv"`` returns ``K`` unchanged (a float64 copy). Use the result only where pixel indices meet rays.
+    """
+    K = check_K(K).copy()
+    o = pixel_centre_offset(pixel_center)
+    K[0, 2] -= o
+    K[1, 2] -= o
+    return K
 
 
 def _check_shape(name: str, a: np.ndarray, shape: tuple) -> None:
@@ -111,8 +146,11 @@ def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 
 def pixel_of(uv: np.ndarray) -> np.ndarray:
-    """Integer pixel (col, row) (N, 2) int64 containing continuous image coordinates (N, 2)."""
-    return np.floor(np.asarray(uv, dtype=np.float64)).astype(np.int64)
+    """Integer pixel (col, row) (N, 2) int64 whose area contains continuous image coordinates (N, 2).
+
+    OpenCV's centres: pixel ``col`` covers ``[col - 0.5, col + 0.5)``.
+    """
+    return np.floor(np.asarray(uv, dtype=np.float64) + 0.5).astype(np.int64)
 
 
 def backproject_uv(uv: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -143,23 +181,23 @@ def pixel_centre_coordinates(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Normalised coordinates of the pixel centres, skew ignored: ``x`` (1, W) and ``y`` (H, 1) of ``dtype``.
 
-    ``x = (col + 0.5 - cx) / fx``, ``y = (row + 0.5 - cy) / fy``, computed in ``dtype``; a pixel's ray is
+    ``x = (col - cx) / fx``, ``y = (row - cy) / fy`` (OpenCV's centres), computed in ``dtype``; a pixel's ray is
     ``(x, y, 1)`` (:func:`pixel_rays` with zero skew, broadcastable and in single precision by default).
     """
     K = np.asarray(K, dtype=np.float64)
     _check_shape("K", K, (3, 3))
     f = np.dtype(dtype).type
-    x = ((np.arange(width, dtype=dtype) + PIXEL_CENTER - f(K[0, 2])) / f(K[0, 0]))[None, :]
-    y = ((np.arange(height, dtype=dtype) + PIXEL_CENTER - f(K[1, 2])) / f(K[1, 1]))[:, None]
+    x = ((np.arange(width, dtype=dtype) - f(K[0, 2])) / f(K[0, 0]))[None, :]
+    y = ((np.arange(height, dtype=dtype) - f(K[1, 2])) / f(K[1, 1]))[:, None]
     return x, y
 
 
 def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Per-pixel ray directions with z = 1: (H, W, 3) float64, OpenCV camera frame."""
+    """Per-pixel ray directions with z = 1: (H, W, 3) float64, OpenCV camera frame (OpenCV's pixel centres)."""
     K = np.asarray(K, dtype=np.float64)
     _check_shape("K", K, (3, 3))
-    u = np.arange(width, dtype=np.float64) + PIXEL_CENTER
-    v = np.arange(height, dtype=np.float64) + PIXEL_CENTER
+    u = np.arange(width, dtype=np.float64)
+    v = np.arange(height, dtype=np.float64)
     y = (v - K[1, 2]) / K[1, 1]
     rays = np.empty((height, width, 3), dtype=np.float64)
     rays[..., 0] = (u[None, :] - K[0, 2] - K[0, 1] * y[:, None]) / K[0, 0]
@@ -169,7 +207,7 @@ def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
 
 
 def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
-    """Back-project a z-depth image to camera-frame points.
+    """Back-project a z-depth image to camera-frame points (OpenCV's pixel centres: see :func:`pixel_grid_K`).
 
     Args:
         depth: (H, W) float, metres, 0 = no measurement.
@@ -192,13 +230,13 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None 
     rows, cols = np.nonzero(sel)
     z = depth[rows, cols].astype(np.float64)
     K = np.asarray(K, dtype=np.float64)
-    y = (rows + PIXEL_CENTER - K[1, 2]) / K[1, 1]
-    x = (cols + PIXEL_CENTER - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    y = (rows - K[1, 2]) / K[1, 1]
+    x = (cols - K[0, 2] - K[0, 1] * y) / K[0, 0]
     return np.stack([x * z, y * z, z], axis=1).astype(np.float32)
 
 
 def depth_to_distance(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Convert z-depth (H, W) metres to distance along the pixel's ray (H, W) float64 metres."""
+    """Convert z-depth (H, W) metres to distance along the pixel's ray (H, W) float64 metres (OpenCV's centres)."""
     depth = np.asarray(depth, dtype=np.float64)
     if depth.ndim != 2:
         raise ValueError(f"depth must have shape (H, W), got {tuple(depth.shape)}")

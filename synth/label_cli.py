@@ -13,6 +13,7 @@ from pathlib import Path
 
 from synth import bop
 from synth.assets import load_mesh
+from synth.geometry import PIXEL_CENTERS, pixel_centre_offset, pixel_grid_K
 from synth.labels import DEFAULT_EPSILON_M, SurfaceIndex, label_depth, write_label_image
 from synth.progress import progress_bar
 from synth.units import MM_PER_M
@@ -26,8 +27,13 @@ def label_dataset(
     out: str | Path | None = None,
     eval_models: bool = False,
     progress: bool = True,
+    pixel_center: str | None = None,
 ) -> dict:
     """Label every frame with depth of ``splits`` (default: all) of the BOP dataset at ``root``.
+
+    Depth is back-projected under ``pixel_center`` (``synth.geometry.PIXEL_CENTERS``); None: each split's
+    recorded convention (``manifest.json``), ``bop_renderer`` where none is recorded (real BOP datasets, ours
+    from before the record).
 
     Returns a summary ``{'frames': n, 'skipped_no_depth': m, 'seconds_per_frame': s, 'out': path}``.
 
@@ -36,6 +42,8 @@ def label_dataset(
     """
     if not epsilon_m > 0:
         raise ValueError(f"epsilon must be positive, got {epsilon_m * MM_PER_M} mm")
+    if pixel_center is not None:
+        pixel_centre_offset(pixel_center)  # raises on an unknown convention
     ds = bop.BopDataset(root)
     base = Path(root) if out is None else Path(out)
     splits = ds.splits() if splits is None else list(splits)
@@ -55,6 +63,7 @@ def label_dataset(
     frames = skipped = 0
     t_label = 0.0
     bar = progress_bar(len(jobs), "label", progress)
+    centres = {s: pixel_center or ds.pixel_center(s) for s in splits}
     for split, sid in jobs:
         scene = ds.scene(split, sid)
         for im_id in scene.image_ids:
@@ -64,7 +73,7 @@ def label_dataset(
                 continue
             objs = [(index(g.obj_id), g.R, g.t) for g in scene.gt[im_id]]
             t0 = time.perf_counter()
-            lab = label_depth(depth, scene.camera[im_id].K, objs, epsilon_m)
+            lab = label_depth(depth, pixel_grid_K(scene.camera[im_id].K, centres[split]), objs, epsilon_m)
             t_label += time.perf_counter() - t0
             write_label_image(base / split / f"{sid:06d}" / "labels" / f"{im_id:06d}.png", lab)
             frames += 1
@@ -82,6 +91,7 @@ def _cmd_label(args: argparse.Namespace) -> int:
         out=args.out,
         eval_models=args.eval_models,
         progress=not args.quiet,
+        pixel_center=args.pixel_center,
     )
     print(f"labelled {rep['frames']} frames ({rep['seconds_per_frame']:.2f} s each) into {rep['out']}; "
           f"{rep['skipped_no_depth']} frames without depth or GT skipped")
@@ -98,4 +108,7 @@ def register(subparsers) -> None:
     p.add_argument("--out", default=None, help="write labels under this folder instead of into the dataset")
     p.add_argument("--eval-models", action="store_true", help="use models_eval/ when present")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--pixel-center", choices=sorted(PIXEL_CENTERS), default=None,
+                   help="pixel-centre convention of the depth (default: the split's, from manifest.json; "
+                        "bop_renderer where none is recorded, as for real BOP datasets)")
     p.set_defaults(func=_cmd_label)

@@ -4,9 +4,12 @@ One :class:`Renderer` per process (it owns an EGL context; never share it across
 registered once by key and stay on the GPU; frames only update node poses.
 
 Frames and pixels follow :mod:`synth.geometry`: item poses map model to the **OpenCV camera frame**
-(``x_cam = R @ x_obj + t``, metres), ``K`` is used as-is and pixel ``(col, row)`` covers
-``[col, col + 1) x [row, row + 1)`` (sampled at its centre). The pyrender world *is* the OpenCV
-camera frame; the pyrender camera node gets :func:`synth.geometry.opengl_camera_pose` of the identity.
+(``x_cam = R @ x_obj + t``, metres) and pixel ``(col, row)`` is sampled on the ray through
+``(u, v) = (col, row)`` of ``K`` (OpenCV's pixel centres). GL samples a pixel at its window centre, half a
+pixel from its corner, so the projection shifts the principal point by +0.5 px (:func:`gl_K`). For
+bop_toolkit's renderer convention pass ``synth.geometry.pixel_grid_K(K, "bop_renderer")`` (which gives back
+``K`` as-is to GL). The pyrender world *is* the OpenCV camera frame; the pyrender camera node gets
+:func:`synth.geometry.opengl_camera_pose` of the identity.
 
 Lights (:class:`synth.scene.Lighting`) are given in the **world frame** together with the camera's
 world-to-camera pose ``world_to_camera=(R_w2c, t_w2c)``; pass ``world_to_camera=None`` when the
@@ -108,13 +111,27 @@ class RenderResult:
 # ---------------------------------------------------------------- pure helpers
 
 
+def gl_K(K: np.ndarray) -> np.ndarray:
+    """Intrinsics (3, 3) float64 for GL, whose pixel ``(col, row)`` is sampled at ``(col + 0.5, row + 0.5)``.
+
+    ``cx + 0.5, cy + 0.5``: pixel ``(col, row)`` then samples the ray through ``(col, row)`` of ``K``, OpenCV's
+    pixel centres (:mod:`synth.geometry`). ``(col + 0.5 - (cx + 0.5)) / fx = (col - cx) / fx``, skew included.
+    """
+    K = np.array(K, dtype=np.float64)
+    K[0, 2] += 0.5
+    K[1, 2] += 0.5
+    return K
+
+
 def projection_matrix(K: np.ndarray, width: int, height: int, znear: float, zfar: float) -> np.ndarray:
     """OpenGL projection (4, 4) float64 for intrinsics ``K`` (skew included) and a viewport.
 
-    Maps the OpenGL camera frame (looks down -z) to clip space so that a point with OpenCV image
-    coordinates ``(u, v)`` lands at window ``x = u``, ``y = height - v``: the pixel convention of
-    :mod:`synth.geometry` with ``K`` as-is (pyrender's ``IntrinsicsCamera`` formula plus skew).
+    Maps the OpenGL camera frame (looks down -z) to clip space so that a point with image coordinates
+    ``(u, v)`` of ``K`` lands at window ``x = u + 0.5``, ``y = height - v - 0.5``: window pixel centres, so
+    pixel ``(col, row)`` samples the ray through ``(col, row)`` (OpenCV's centres, see :func:`gl_K`;
+    pyrender's ``IntrinsicsCamera`` formula plus skew, applied to ``gl_K(K)``).
     """
+    K = gl_K(K)
     fx, s, cx = K[0]
     fy, cy = K[1, 1], K[1, 2]
     P = np.zeros((4, 4))
@@ -163,7 +180,7 @@ class _OrderedLightScene(pyrender.Scene):
 
 
 class _KCamera(pyrender.Camera):
-    """pyrender camera using :func:`projection_matrix` (K as-is, skew supported)."""
+    """pyrender camera using :func:`projection_matrix` (OpenCV pixel centres of ``K``, skew supported)."""
 
     def __init__(self, znear: float, zfar: float) -> None:
         super().__init__(znear=znear, zfar=zfar)
@@ -605,7 +622,8 @@ class Renderer:
             items: sequence of ``(mesh_key, R (3, 3), t (3,) metres, label)`` poses model-to-camera
                 (OpenCV camera frame). Labels >= 1 are annotated objects (unique); 0 is un-annotated
                 geometry (table, bin, distractors) that occludes but gets no amodal depth.
-            K: (3, 3) intrinsics, pixels, used as-is.
+            K: (3, 3) intrinsics, pixels; pixel ``(col, row)`` samples the ray through ``(col, row)`` (OpenCV's
+                centres; ``synth.geometry.pixel_grid_K(K, "bop_renderer")`` gives bop_toolkit's renderer's).
             width, height: image size, pixels.
             lighting: ambient + lights in the world frame (see ``world_to_camera``); None uses
                 :data:`DEFAULT_LIGHTING`. ``lighting.shadows`` enables shadow maps for directional and
@@ -712,7 +730,7 @@ class Renderer:
         if (pts[:, 2] <= self.znear).all():
             return empty
         if (pts[:, 2] > self.znear).all():  # window = floor of the projected vertex bbox (+1 px margin)
-            p = pts @ K.T
+            p = pts @ gl_K(K).T  # in GL's coordinates, where pixel col covers [col, col + 1)
             uv = p[:, :2] / p[:, 2:3]
             lo = np.floor(uv.min(axis=0)).astype(np.int64) - 1
             hi = np.floor(uv.max(axis=0)).astype(np.int64) + 2

@@ -32,6 +32,7 @@ from synth.assets import (
 )
 from synth.background import Background, BackgroundParams, build_background, build_table
 from synth.config import SceneConfig, VariationValue, resolve_variations
+from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
 from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
@@ -462,8 +463,9 @@ class SceneBuilder:
         if band is not None:
             extra, occ_record = self._place_occluders(layout, view, value_index, cam, items, gt, gt_keys, band, delta)
             items = items + extra
+        K_px = pixel_grid_K(cam.K, cfg.annotation.pixel_center)  # where pixels meet rays; cam.K is recorded
         res = self.renderer.render(
-            items, cam.K, cam.width, cam.height, lighting,
+            items, K_px, cam.width, cam.height, lighting,
             world_to_camera=(cam.R_w2c, cam.t_w2c),
             bg_color=DEFAULT_CLEAR_COLOR if isinstance(cfg.background, Mapping) else cfg.background,
         )
@@ -474,14 +476,14 @@ class SceneBuilder:
             rgb = self.rgb_sensor.apply(rgb, stream_rng(cfg.seed, layout.scene_index, "rgb", view))
         sensor = self._sensors.get(value_index, self.sensor)
         rng = stream_rng(cfg.seed, layout.scene_index, "sensor", view)
-        depth = sensor.apply(res.depth, cam.K, rng, rgb=res.rgb)
+        depth = sensor.apply(res.depth, K_px, rng, rgb=res.rgb)
         c2 = time.process_time()
-        vis = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], depth, cam.K, delta=delta)
+        vis = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], depth, K_px, delta=delta)
         c3 = time.process_time()
         labels = None
         if cfg.output.write_labels:
             objs = [(self._surface(k, m), g.R, g.t) for (k, m), g in zip(gt_keys, gt, strict=True)]
-            labels = label_depth(depth, cam.K, objs, cfg.annotation.label_epsilon_mm / MM_PER_M)
+            labels = label_depth(depth, K_px, objs, cfg.annotation.label_epsilon_mm / MM_PER_M)
         t2 = time.perf_counter()
         c4 = time.process_time()
         for k, v in (("render", c1 - c0), ("sensor", c2 - c1), ("visibility", c3 - c2), ("labels", c4 - c3)):
@@ -544,11 +546,12 @@ class SceneBuilder:
         cfg = self.cfg
         oc = cfg.occlusion
         base_key = (layout.scene_index, view, cam.width, cam.height, *np.asarray(cam.K).reshape(-1).tolist())
+        K_px = pixel_grid_K(cam.K, cfg.annotation.pixel_center)
         if base_key not in self._base:
             self._base.clear()
-            res = self.renderer.render(items, cam.K, cam.width, cam.height, rgb=False)
-            lengths = ray_lengths(cam.K, cam.width, cam.height)
-            base = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], res.depth, cam.K, delta=delta)
+            res = self.renderer.render(items, K_px, cam.width, cam.height, rgb=False)
+            lengths = ray_lengths(K_px, cam.width, cam.height)
+            base = frame_visibility([res.amodal[k + 1] for k in range(len(gt))], res.depth, K_px, delta=delta)
             self._base[base_key] = (res.amodal, lengths, [v.info.visib_fract for v in base])
         amodal, lengths, base_visib = self._base[base_key]
         record = {"requested_band": [float(band[0]), float(band[1])], "target": None, "target_obj_id": None,
@@ -574,7 +577,7 @@ class SceneBuilder:
         def measure(p: Placement) -> float:
             pk = pool_keys[p.model]
             self._ensure_mesh(pk, self.distractors[p.model])
-            res = self.renderer.render(items + [(pk, p.R, p.t, 0)], cam.K, cam.width, cam.height,
+            res = self.renderer.render(items + [(pk, p.R, p.t, 0)], K_px, cam.width, cam.height,
                                        rgb=False, amodal=False)
             dist = res.depth.astype(np.float64) * lengths
             a = amodal[k + 1]

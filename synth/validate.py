@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import image_path
+from synth.bop import image_path, manifest_pixel_center
+from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
 ERROR, WARNING = "error", "warning"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -546,7 +547,8 @@ def _read_mask_checked(c: _Collector, p: Path, im_id: int) -> np.ndarray | None:
     return m > 127
 
 
-def _check_content(c: _Collector, f: _Frame, models: dict[int, _Model], renderer, delta_mm: float) -> None:
+def _check_content(c: _Collector, f: _Frame, models: dict[int, _Model], renderer, delta_mm: float,
+                   pixel_center: str = UNRECORDED_PIXEL_CENTER) -> None:
     import cv2
 
     if f.rgb is not None and cv2.imread(str(f.rgb), cv2.IMREAD_UNCHANGED) is None:
@@ -591,10 +593,11 @@ def _check_content(c: _Collector, f: _Frame, models: dict[int, _Model], renderer
                           f"(median) but the object is at t_z = {tz:.0f} mm (diameter {m.diameter_mm:.0f} mm): "
                           "wrong mask (swapped?), wrong pose or wrong depth_scale")
     if renderer is not None:
-        _check_rendered(c, f, models, renderer, masks, depth_m, delta_mm)
+        _check_rendered(c, f, models, renderer, masks, depth_m, delta_mm, pixel_center)
 
 
-def _check_rendered(c: _Collector, f: _Frame, models, renderer, masks, depth_m, delta_mm: float) -> None:
+def _check_rendered(c: _Collector, f: _Frame, models, renderer, masks, depth_m, delta_mm: float,
+                    pixel_center: str = UNRECORDED_PIXEL_CENTER) -> None:
     from synth.visibility import frame_visibility
 
     usable = [k for k, g in enumerate(f.gt)
@@ -603,7 +606,7 @@ def _check_rendered(c: _Collector, f: _Frame, models, renderer, masks, depth_m, 
         return
     if not any(m is not None for m in masks["mask"]) and depth_m is None:
         return
-    K, W, H = f.cam["K"], f.cam["width"], f.cam["height"]
+    K, W, H = pixel_grid_K(f.cam["K"], pixel_center), f.cam["width"], f.cam["height"]  # K: pixels meet rays
     amodal = {}
     for k in usable:
         g = f.gt[k]
@@ -762,6 +765,7 @@ def validate_dataset(
     strict: bool | None = None,
     render: bool = True,
     splits: Iterable[str] | None = None,
+    pixel_center: str | None = None,
 ) -> list[Problem]:
     """Check a BOP dataset; returns every problem found (errors and warnings), never raises on bad data.
 
@@ -775,6 +779,9 @@ def validate_dataset(
             sim2real-pose ``manifest.json``.
         render: render models for the silhouette and ``visib_fract`` checks (needs OpenGL).
         splits: only these splits (default: all).
+        pixel_center: pixel-centre convention the rendered checks use (``synth.geometry.PIXEL_CENTERS``); None:
+            each split's recorded one (``manifest.json``), ``bop_renderer`` where none is recorded (real BOP
+            datasets, whose official ``gt_info`` it reproduces, and ours from before the record).
 
     Returns:
         Problems in the order found; validation passes when none has ``level == "error"``.
@@ -787,6 +794,8 @@ def validate_dataset(
         raise ValueError(f"dataset folder not found: {root}")
     if sample is not None and (not _is_int(sample) or sample < 1):
         raise ValueError(f"sample must be a positive integer or None, got {sample!r}")
+    if pixel_center is not None:
+        pixel_centre_offset(pixel_center)  # raises on an unknown convention
     rng = np.random.default_rng(0) if rng is None else rng
     c = _Collector(root)
     manifest = _our_manifest(root)
@@ -836,9 +845,17 @@ def validate_dataset(
             renderer = _ModelRenderer(c, root)
         except Exception as e:  # no OpenGL on this machine: the rendered checks are skipped, and said so
             c.add(root, None, "render-skipped", f"rendered checks skipped: no OpenGL renderer ({e})", WARNING)
+    centres = {split: pixel_center or manifest_pixel_center(manifest or {}, split) for split in found}
+    for split, pc in centres.items():
+        if pc not in PIXEL_CENTERS:
+            c.add(root / "manifest.json", None, "bad-field",
+                  f"split {split!r}: unknown annotation.pixel_center {pc!r}; allowed: {sorted(PIXEL_CENTERS)}")
+            centres[split] = UNRECORDED_PIXEL_CENTER
     try:
         for i in idx:
-            _check_content(c, frames[int(i)], models, renderer, delta_mm)
+            f = frames[int(i)]
+            _check_content(c, f, models, renderer, delta_mm, centres.get(f.scene_dir.parent.name,
+                                                                         UNRECORDED_PIXEL_CENTER))
     finally:
         if renderer is not None:
             renderer.close()
@@ -891,7 +908,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     sample = None if args.sample == 0 else args.sample
     problems = validate_dataset(
         args.dataset, sample=sample, rng=np.random.default_rng(args.seed), strict=True if args.strict else None,
-        render=not args.no_render,
+        render=not args.no_render, pixel_center=args.pixel_center,
     )
     errors = [p for p in problems if p.level == ERROR]
     for p in problems:
@@ -910,4 +927,7 @@ def register(subparsers) -> None:
     v.add_argument("--strict", action="store_true",
                    help="require depth and masks for every frame (default: only for sim2real-pose datasets)")
     v.add_argument("--no-render", action="store_true", help="skip the checks that render models (no OpenGL)")
+    v.add_argument("--pixel-center", choices=sorted(PIXEL_CENTERS), default=None,
+                   help="pixel-centre convention of the rendered checks (default: the split's, from manifest.json; "
+                        "bop_renderer where none is recorded, as for real BOP datasets)")
     v.set_defaults(func=_cmd_validate)

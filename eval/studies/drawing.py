@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
-from synth.geometry import PIXEL_CENTER, project_points, transform_points
+from synth.geometry import DEFAULT_PIXEL_CENTER, pixel_centre_offset, project_points, transform_points
 
 GT_COLOR = (40, 220, 40)  # RGB
 EST_COLORS = ((230, 40, 40), (40, 120, 255), (255, 170, 0), (200, 60, 220), (0, 200, 200))
@@ -26,9 +26,12 @@ def box_corners(min_xyz: np.ndarray, size_xyz: np.ndarray) -> np.ndarray:
 
 
 def draw_box(
-    img: np.ndarray, corners: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, color, thickness: int = 1
+    img: np.ndarray, corners: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, color, thickness: int = 1,
+    pixel_center: str = DEFAULT_PIXEL_CENTER,
 ) -> bool:
     """Draw the box ``corners`` (8, 3) model frame, posed by ``R`` (3, 3), ``t`` (3,) metres, into ``img``.
+
+    ``pixel_center``: the image's pixel-centre convention (``synth.geometry.PIXEL_CENTERS``).
 
     ``img``: (H, W, 3) uint8 RGB, modified in place. Returns False (draws nothing) when a corner lies
     behind the camera.
@@ -39,8 +42,8 @@ def draw_box(
     uv = project_points(pc, K)
     if not np.isfinite(uv).all() or np.abs(uv).max() > 1e5:
         return False
-    # cv2 puts pixel centres at integers; synth.geometry puts them at +PIXEL_CENTER
-    p = np.round((uv - PIXEL_CENTER) * 16).astype(np.int32)  # 4 fractional bits
+    # cv2 puts pixel centres at integers; the image's convention puts pixel 0's at pixel_centre_offset
+    p = np.round((uv - pixel_centre_offset(pixel_center)) * 16).astype(np.int32)  # 4 fractional bits
     for a, b in BOX_EDGES:
         cv2.line(img, tuple(map(int, p[a])), tuple(map(int, p[b])), tuple(map(int, color)), thickness,
                  cv2.LINE_AA, shift=4)

@@ -3,6 +3,7 @@ determinism across workers, unchanged bytes without the section, config errors, 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -213,7 +214,10 @@ def test_config_without_background_writes_the_bytes_of_before(tmp_path):
     if package_versions() != _SMOKE_BASE["versions"]:
         pytest.skip(f"golden hashes were made with {_SMOKE_BASE['versions']}; here {package_versions()}")
     out = tmp_path / "smoke"
+    # the golden bytes were made with bop_toolkit's renderer convention (pixel centres at +0.5), the only one
+    # before issue 18; OpenCV's integer centres are the default now, so this config asks for the old one
     cfg = load_config(SMOKE)
+    cfg = dataclasses.replace(cfg, annotation=dataclasses.replace(cfg.annotation, pixel_center="bop_renderer"))
     assert "textures" not in cfg.to_dict() and cfg.background == (0.3, 0.3, 0.3)
     # the base commit's master seed was the config seed; left out: manifest.json (it gained seed_origin) and
     # what the base commit did not write yet (camera.json, models_eval/, issue 18's bop_toolkit files)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from synth.geometry import PIXEL_CENTER, intrinsics_matrix
+from synth.geometry import intrinsics_matrix
 from synth.sensors import (
     DEPTH_SENSORS,
     KinectV1Params,
@@ -32,8 +32,8 @@ FX = K_LM[0, 0]
 
 
 def ray_xy(K: np.ndarray = K_LM, h: int = H, w: int = W) -> tuple[np.ndarray, np.ndarray]:
-    x = (np.arange(w) + PIXEL_CENTER - K[0, 2]) / K[0, 0]
-    y = (np.arange(h) + PIXEL_CENTER - K[1, 2]) / K[1, 1]
+    x = (np.arange(w) - K[0, 2]) / K[0, 0]  # OpenCV's pixel centres, as synth.geometry
+    y = (np.arange(h) - K[1, 2]) / K[1, 1]
     return np.broadcast_to(x[None, :], (h, w)), np.broadcast_to(y[:, None], (h, w))
 
 
