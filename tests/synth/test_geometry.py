@@ -11,21 +11,44 @@ K = g.intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
 
 
 def test_backproject_inverts_projection_at_pixel_centres():
+    """OpenCV's centres: pixel (200, 100) back-projects to the ray through (u, v) = (200, 100)."""
     depth = np.zeros((480, 640), np.float32)
     depth[100, 200] = 1.25
     p = g.backproject_depth(depth, K)
     assert p.shape == (1, 3)
     uv = g.project_points(p, K)
-    np.testing.assert_allclose(uv[0], [200.5, 100.5], atol=1e-4)
+    np.testing.assert_allclose(uv[0], [200.0, 100.0], atol=1e-4)
     np.testing.assert_array_equal(g.pixel_of(uv)[0], [200, 100])
+    np.testing.assert_array_equal(g.pixel_of(uv + [0.49, -0.49])[0], [200, 100])
+    np.testing.assert_array_equal(g.pixel_of(uv + [0.51, -0.51])[0], [201, 99])
+    # bop_toolkit's renderer convention: the same pixel is the ray through (200.5, 100.5)
+    q = g.backproject_depth(depth, g.pixel_grid_K(K, "bop_renderer"))
+    np.testing.assert_allclose(g.project_points(q, K)[0], [200.5, 100.5], atol=1e-4)
+
+
+def test_pixel_grid_K_conventions():
+    np.testing.assert_array_equal(g.pixel_grid_K(K, "opencv"), K)
+    Kb = g.pixel_grid_K(K, "bop_renderer")
+    np.testing.assert_array_equal(Kb[:2, 2], K[:2, 2] - 0.5)
+    np.testing.assert_array_equal(np.delete(Kb.reshape(-1), [2, 5]), np.delete(K.reshape(-1), [2, 5]))
+    assert g.DEFAULT_PIXEL_CENTER == "opencv" and g.UNRECORDED_PIXEL_CENTER == "bop_renderer"
+    with pytest.raises(ValueError, match=r"unknown pixel centre convention 'centre'; allowed: \['bop_renderer', "):
+        g.pixel_grid_K(K, "centre")
+    # the pixel-centre coordinates agree with pixel_rays under either convention
+    for name in g.PIXEL_CENTERS:
+        Kp = g.pixel_grid_K(K, name)
+        x, y = g.pixel_centre_coordinates(Kp, 8, 6, np.float64)
+        rays = g.pixel_rays(Kp, 8, 6)
+        np.testing.assert_allclose(rays[..., 0], np.broadcast_to(x, (6, 8)), atol=1e-12)
+        np.testing.assert_allclose(rays[0, :, 0] * K[0, 0] + K[0, 2], np.arange(8) + g.pixel_centre_offset(name))
 
 
 def test_depth_to_distance_is_ray_length():
     depth = np.full((4, 6), 2.0)
     kk = g.intrinsics_matrix(10.0, 10.0, 3.0, 2.0)
     dist = g.depth_to_distance(depth, kk)
-    x = (0 + 0.5 - 3.0) / 10.0
-    y = (0 + 0.5 - 2.0) / 10.0
+    x = (0 - 3.0) / 10.0  # OpenCV's centres: pixel (0, 0) is the ray through (u, v) = (0, 0)
+    y = (0 - 2.0) / 10.0
     assert dist[0, 0] == pytest.approx(2.0 * np.sqrt(1 + x * x + y * y))
     pts = g.backproject_depth(depth.astype(np.float32), kk)
     np.testing.assert_allclose(np.linalg.norm(pts, axis=1), dist.reshape(-1), rtol=1e-6)

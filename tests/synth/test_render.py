@@ -1,5 +1,8 @@
 """Renderer: pixel convention, depth on the surface, exact labels, amodal 3x canvas, LM-O gt_info.
 
+Pixel-convention tests run under both conventions: OpenCV's integer centres (``K`` itself, the default) and
+bop_toolkit's renderer's +0.5 (``pixel_grid_K(K, "bop_renderer")``).
+
 A failing image comparison leaves the images under pytest's tmp_path.
 """
 
@@ -16,6 +19,8 @@ from synth.geometry import (
     axis_angle_to_matrix,
     backproject_depth,
     intrinsics_matrix,
+    pixel_centre_offset,
+    pixel_grid_K,
     pixel_of,
     project_points,
     transform_points,
@@ -46,48 +51,60 @@ def _save(tmp_path, name, img):
     cv2.imwrite(str(tmp_path / f"{name}.png"), img)
 
 
-def test_projected_point_lands_in_its_pixel(renderer):
+CONVENTIONS = ("opencv", "bop_renderer")
+
+
+@pytest.mark.parametrize("pixel_center", CONVENTIONS)
+def test_projected_point_lands_in_its_pixel(renderer, pixel_center):
     rng = np.random.default_rng(0)
     K = intrinsics_matrix(600.0, 610.0, 301.3, 222.7)
+    o = pixel_centre_offset(pixel_center)  # image coordinate of pixel 0's centre
     for _ in range(10):
         # a point whose projection is near (not at) a pixel centre, so a 1 mm cube covers that centre
         col, row = rng.integers(20, 300), rng.integers(20, 220)
-        uv = np.array([col + 0.5 + rng.uniform(-0.1, 0.1), row + 0.5 + rng.uniform(-0.1, 0.1)])
+        uv = np.array([col + o + rng.uniform(-0.1, 0.1), row + o + rng.uniform(-0.1, 0.1)])
         z = rng.uniform(0.4, 0.6)
         p = np.array([(uv[0] - K[0, 2]) * z / K[0, 0], (uv[1] - K[1, 2]) * z / K[1, 1], z])
-        out = renderer.render([("cube1mm", np.eye(3), p, 7)], K, 320, 240, rgb=False, amodal=False)
-        c, r = pixel_of(project_points(p[None], K))[0]
+        out = renderer.render([("cube1mm", np.eye(3), p, 7)], pixel_grid_K(K, pixel_center), 320, 240, rgb=False,
+                              amodal=False)
+        c, r = pixel_of(project_points(p[None], K) - o)[0]
         assert (c, r) == (col, row)
         assert out.labels[r, c] == 7
         rows, cols = np.nonzero(out.labels == 7)
         assert np.abs(cols - c).max() <= 1 and np.abs(rows - r).max() <= 1
 
 
-def test_silhouette_edges_follow_pixel_centres(renderer):
-    """A fronto-parallel plate covers exactly the pixels whose centres project inside it (K as-is)."""
+@pytest.mark.parametrize("pixel_center", CONVENTIONS)
+def test_silhouette_edges_follow_pixel_centres(renderer, pixel_center):
+    """A fronto-parallel plate covers exactly the pixels whose centres project inside it."""
     t = np.array([0.0123, -0.0071, 0.7])
-    out = renderer.render([("plate", np.eye(3), t, 1)], K_LMO, W, H, rgb=False, amodal=False)
+    out = renderer.render([("plate", np.eye(3), t, 1)], pixel_grid_K(K_LMO, pixel_center), W, H, rgb=False,
+                          amodal=False)
     front = t[2] - 0.001
     corners = np.array([[-0.05, -0.04, front], [0.05, 0.04, front]]) + [t[0], t[1], 0.0]
     (u0, v0), (u1, v1) = project_points(corners, K_LMO)
-    cols, rows = np.arange(W) + 0.5, np.arange(H) + 0.5
+    o = pixel_centre_offset(pixel_center)
+    cols, rows = np.arange(W) + o, np.arange(H) + o
     expected = ((rows > v0) & (rows < v1))[:, None] & ((cols > u0) & (cols < u1))[None, :]
     np.testing.assert_array_equal(out.labels == 1, expected)
     np.testing.assert_allclose(out.depth[expected], front, atol=2e-6)
     assert (out.depth[~expected] == 0).all() and (out.labels[~expected] == BACKGROUND_LABEL).all()
 
 
-def test_backprojected_depth_lies_on_posed_surface(renderer):
+@pytest.mark.parametrize("pixel_center", CONVENTIONS)
+def test_backprojected_depth_lies_on_posed_surface(renderer, pixel_center):
+    """Depth rendered and back-projected under the same convention lies on the mesh (median < 0.01 mm)."""
     R = axis_angle_to_matrix([0.3, 1.0, -0.4], 0.9)
     t = np.array([0.03, -0.02, 0.6])
+    Kp = pixel_grid_K(K_LMO, pixel_center)
     for key in ("box", "sphere"):
-        out = renderer.render([(key, R, t, 1)], K_LMO, W, H, rgb=False, amodal=False)
-        pts = backproject_depth(out.depth, K_LMO, out.labels == 1).astype(np.float64)
+        out = renderer.render([(key, R, t, 1)], Kp, W, H, rgb=False, amodal=False)
+        pts = backproject_depth(out.depth, Kp, out.labels == 1).astype(np.float64)
         assert len(pts) > 1000
         mesh = renderer_mesh(key)
         mesh.vertices = transform_points(R, t, mesh.vertices)
         _, dist, _ = trimesh.proximity.closest_point(mesh, pts[:: max(1, len(pts) // 2000)])
-        assert np.median(dist) < 1e-3 and np.percentile(dist, 99) < 1e-3, key
+        assert np.median(dist) < 1e-5 and np.percentile(dist, 99) < 1e-3, key
 
 
 def renderer_mesh(key: str) -> trimesh.Trimesh:
@@ -112,20 +129,24 @@ def test_labels_occlusion_and_unannotated(renderer):
     np.testing.assert_array_equal((out.labels >= 0), out.depth > 0)
 
 
-def test_truncated_object_counts_canvas_pixels(renderer):
+@pytest.mark.parametrize("pixel_center", CONVENTIONS)
+def test_truncated_object_counts_canvas_pixels(renderer, pixel_center):
     """Windowed amodal render == the whole 3x canvas rendered as bop_toolkit does (cx + W, cy + H)."""
     R = axis_angle_to_matrix([1.0, 0.2, 0.0], 0.5)
     t = np.array([0.27, -0.1, 0.5])  # sticks out of the right image border
-    a = renderer.render_amodal("sphere", R, t, K_LMO, W, H)
-    Kc = K_LMO.copy()
+    K = pixel_grid_K(K_LMO, pixel_center)
+    a = renderer.render_amodal("sphere", R, t, K, W, H)
+    Kc = K.copy()
     Kc[0, 2] += W
     Kc[1, 2] += H
     big = renderer.render([("sphere", R, t, 1)], Kc, 3 * W, 3 * H, rgb=False, amodal=False)
     canvas = big.depth > 0
     assert a.px_count_outside > 0
     assert a.px_count_all == canvas.sum()
-    np.testing.assert_array_equal(a.mask, canvas[H : 2 * H, W : 2 * W])  # masks exact, depth to 10 um
-    np.testing.assert_allclose(a.depth, big.depth[H : 2 * H, W : 2 * W], atol=1e-5, rtol=0)
+    # masks exact, depth to 20 um: on grazing silhouette pixels of the sphere the two projections' float32
+    # rounding moves the sample by a hair, and the depth with it (14 um measured on one pixel, opencv)
+    np.testing.assert_array_equal(a.mask, canvas[H : 2 * H, W : 2 * W])
+    np.testing.assert_allclose(a.depth, big.depth[H : 2 * H, W : 2 * W], atol=2e-5, rtol=0)
     ys, xs = np.nonzero(canvas)
     assert a.extent == (xs.min() - W, ys.min() - H, xs.max() - W, ys.max() - H)
     assert a.extent[2] >= W
@@ -211,8 +232,10 @@ def test_lmo_frame3_gt_info(lmo_root, capsys):
             r.add_mesh(key, mesh)
             R = np.array(g["cam_R_m2c"], dtype=np.float64).reshape(3, 3)
             items.append((key, R, np.array(g["cam_t_m2c"]) / 1000.0, i + 1))
-        out = r.render(items, K, depth.shape[1], depth.shape[0], rgb=False)
-    vis = frame_visibility([out.amodal[i + 1] for i in range(len(gt))], depth, K, delta=0.015)
+        # the official gt_info was made with bop_toolkit's renderer convention (pixel centres at +0.5)
+        Kp = pixel_grid_K(K, "bop_renderer")
+        out = r.render(items, Kp, depth.shape[1], depth.shape[0], rgb=False)
+    vis = frame_visibility([out.amodal[i + 1] for i in range(len(gt))], depth, Kp, delta=0.015)
     rows = []
     for g, v, e in zip(gt, vis, ref, strict=True):
         d = v.info.to_bop()
