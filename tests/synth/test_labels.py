@@ -13,7 +13,7 @@ import trimesh
 from posemodels.commands import main as s2r
 from synth import bop
 from synth.assets import load_library
-from synth.geometry import axis_angle_to_matrix, backproject_depth, intrinsics_matrix
+from synth.geometry import axis_angle_to_matrix, backproject_depth, intrinsics_matrix, pixel_grid_K
 from synth.labels import (
     SurfaceIndex,
     closest_points_on_triangles,
@@ -203,6 +203,9 @@ def test_lmo_frame3_labels_cover_each_visible_object(lmo_root, lmo_labelled, cap
     lab = read_label_image(lmo_labelled / "test" / "000002" / "labels" / "000003.png")
     assert lab.dtype == np.uint16 and lab.shape == depth.shape
     objs = [(SurfaceIndex.from_mesh(m), R, t) for m, (R, t) in zip(meshes, poses, strict=True)]
+    # a BOP dataset without our manifest records no convention: s2r label reads it as bop_toolkit's renderer's
+    assert bop.BopDataset(lmo_root).pixel_center("test") == "bop_renderer"
+    K = pixel_grid_K(K, "bop_renderer")
     t0 = time.perf_counter()
     again = label_depth(depth, K, objs, EPS)
     elapsed = time.perf_counter() - t0
@@ -224,6 +227,16 @@ def test_lmo_frame3_labels_cover_each_visible_object(lmo_root, lmo_labelled, cap
     assert min(fractions.values()) >= 0.75, fractions
     assert np.median(list(fractions.values())) >= 0.9, fractions
     assert set(np.unique(lab)) == set(range(len(gt) + 1))
+
+
+def test_label_cli_pixel_center_flag(lmo_root, tmp_path):
+    """--pixel-center overrides the recorded convention (here: OpenCV's centres on the real LM-O depth)."""
+    gt, K, depth, meshes, poses = _lmo_frame3(lmo_root)
+    assert s2r(["label", str(lmo_root), "--split", "test", "--out", str(tmp_path), "--quiet",
+                "--pixel-center", "opencv"]) == 0
+    lab = read_label_image(tmp_path / "test" / "000002" / "labels" / "000003.png")
+    objs = [(SurfaceIndex.from_mesh(m), R, t) for m, (R, t) in zip(meshes, poses, strict=True)]
+    np.testing.assert_array_equal(label_depth(depth, K, objs, EPS), lab)
 
 
 def test_label_cli_skips_frames_without_depth(lmo_root, lmo_labelled):
