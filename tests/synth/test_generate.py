@@ -14,7 +14,7 @@ from posemodels.commands import main as s2r
 from synth import bop
 from synth.config import load_config
 from synth.generate import generate, tree_hashes
-from synth.geometry import backproject_depth, depth_to_distance, pixel_rays, transform_points
+from synth.geometry import backproject_depth, depth_to_distance, pixel_grid_K, pixel_rays, transform_points
 from synth.seeds import split_seed
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
@@ -76,7 +76,11 @@ def test_backprojected_depth_lies_on_posed_models(smoke_dataset):
 
 
 def _ray_cast_visib_fract(mesh: trimesh.Trimesh, R, t, K, w, h, dist_scene, delta) -> float:
-    """Independent visible fraction: ray-cast the posed mesh over the 3x canvas (trimesh, no OpenGL)."""
+    """Independent visible fraction: ray-cast the posed mesh over the 3x canvas (trimesh, no OpenGL).
+
+    ``K``: OpenCV's pixel centres (pixel (col, row) is the ray through (col, row)); pass
+    ``pixel_grid_K(K, convention)`` for a dataset of another convention.
+    """
     posed = mesh.copy()
     posed.apply_transform(np.vstack([np.hstack([R, t[:, None]]), [0, 0, 0, 1]]))
     uv = posed.vertices @ K.T
@@ -86,7 +90,7 @@ def _ray_cast_visib_fract(mesh: trimesh.Trimesh, R, t, K, w, h, dist_scene, delt
     c0, r0, c1, r1 = max(c0, -w), max(r0, -h), min(c1, 2 * w - 1), min(r1, 2 * h - 1)
     cols, rows = np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1))
     cols, rows = cols.ravel(), rows.ravel()
-    dirs = np.stack([(cols + 0.5 - K[0, 2]) / K[0, 0], (rows + 0.5 - K[1, 2]) / K[1, 1], np.ones(cols.size)], 1)
+    dirs = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(cols.size)], 1)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     locs, idx_ray, _ = posed.ray.intersects_location(np.zeros_like(dirs), dirs, multiple_hits=False)
     if len(idx_ray) == 0:
@@ -106,7 +110,8 @@ def test_visib_fract_matches_independent_ray_casting(smoke_dataset):
     sc = ds.scene("train", 0)
     im_id = 0
     depth = sc.depth(im_id)
-    K = sc.camera[im_id].K
+    assert ds.pixel_center("train") == "opencv"  # the default, recorded in the manifest
+    K = pixel_grid_K(sc.camera[im_id].K, ds.pixel_center("train"))
     dist = depth_to_distance(depth, K)
     assert pixel_rays(K, 160, 120).shape == (120, 160, 3)
     for k, gt in enumerate(sc.gt[im_id]):
