@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 
 from synth.bop import BopDataset, GTPose
+from synth.geometry import pixel_grid_K
 from synth.sensors import KinectV1Params, incidence_angles, kinect_v1, make_depth_sensor
 from synth.units import MM_PER_M
 
@@ -54,7 +55,8 @@ class DepthFrame:
         clean: (H, W) float32 rendered z-depth of the GT-posed meshes, metres, 0 = no object.
         real: (H, W) float32 measured z-depth, metres, 0 = no measurement.
         labels: (H, W) int32, k + 1 where GT instance k is the visible surface in the render, 0 elsewhere.
-        K: (3, 3) float64 intrinsics of the crop, pixels.
+        K: (3, 3) float64 intrinsics of the crop, pixels, OpenCV pixel centres (``synth.geometry.pixel_grid_K``
+            of the camera under the split's convention).
         rgb: (H, W, 3) uint8 image of the frame (dark-surface dropout), or None.
         frame: ``(scene_id, im_id)``.
     """
@@ -213,6 +215,7 @@ def load_depth_frames(
         ValueError: no frame with both depth and ground truth.
     """
     ds = BopDataset(root)
+    pixel_center = ds.pixel_center(split)
     own = renderer is None
     if own:
         from synth.render import Renderer
@@ -239,7 +242,9 @@ def load_depth_frames(
                         renderer.add_mesh(key, _mesh_m(path), smooth=False)
                     keys.append(key)
                 h, w = real.shape
-                K = sc.camera[im_id].K
+                # rendered (and simulated) under the split's pixel-centre convention: bop_renderer for real BOP
+                # data, as its GT was made; the frame keeps this K, used only where pixels meet rays
+                K = pixel_grid_K(sc.camera[im_id].K, pixel_center)
                 clean, labels = render_gt_depth(renderer, keys, gts, K, w, h)
                 rgb = sc.rgb(im_id) if sc.rgb_path(im_id) is not None else None
                 if rgb is not None and rgb.shape[:2] != (h, w):

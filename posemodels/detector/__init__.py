@@ -6,8 +6,10 @@ Gaussian peaks at box centres), the box size and the sub-pixel offset of the cen
 The per-class heatmap is the **class probability map** from which G2L-Net and FS-Net take the sphere
 centre (thesis ch. 4): :meth:`Detector.heatmap` exposes it in original image pixels.
 
-Coordinates (all public outputs are in **original image pixels**, continuous convention of
-:mod:`synth.geometry`: pixel (col, row) covers [col, col + 1) x [row, row + 1)):
+Coordinates (all public outputs are in **original image pixels**; the detector's own continuous convention,
+pixel (col, row) covers [col, col + 1) x [row, row + 1), as BOP's integer boxes; centre targets are the
+projections of :func:`synth.geometry.project_points`, so ``center_uv`` comes back in those image coordinates,
+whatever the dataset's pixel-centre convention):
 
 - the network sees the image resized per axis by ``(sx, sy) = (W_in / W, H_in / H)`` (no letterbox, no
   padding), so a point ``u`` of the original image is ``u * sx`` in the network input;
