@@ -75,8 +75,8 @@ def _posed(mesh: trimesh.Trimesh, R, t) -> trimesh.Trimesh:
 
 def _ray_cast_distance(scene_mesh: trimesh.Trimesh, K, cols, rows) -> np.ndarray:
     """Distance (N,) from the camera centre to the first hit of the rays through pixels (cols, rows), sampled
-    at (col + 0.5, row + 0.5) as the renderer does (see test_generate's ray cast)."""
-    dirs = np.stack([(cols + 0.5 - K[0, 2]) / K[0, 0], (rows + 0.5 - K[1, 2]) / K[1, 1], np.ones(cols.size)], 1)
+    at (col, row) as the renderer does under the default convention (OpenCV's centres; see test_generate's)."""
+    dirs = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(cols.size)], 1)
     dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
     locs, idx, _ = scene_mesh.ray.intersects_location(np.zeros_like(dirs), dirs, multiple_hits=False)
     out = np.zeros(len(cols))
@@ -121,12 +121,12 @@ def test_backprojected_depth_lies_on_posed_models(tiny_dataset):
             clean = bop.read_exr(sc.path / "depth_exr" / f"{im_id:06d}.exr")["clean"]
             for k, gt in enumerate(sc.gt[im_id]):
                 mv = sc.mask(im_id, k, visible=True)
-                if mv.sum() < 10:
+                if mv.sum() < 5:  # (one sliver has 6 px under opencv, 13 under bop_renderer)
                     continue
                 pts = backproject_depth(clean, sc.camera[im_id].K, mask=mv).astype(np.float64)
                 _, dist, _ = trimesh.proximity.closest_point(models[gt.obj_id], transform_points(
                     gt.R.T, -gt.R.T @ gt.t, pts))
-                assert np.median(dist) < 1e-3
+                assert np.median(dist) < 1e-5  # 0.01 mm: OpenCV's centres, the default the manifest records
                 checked += 1
     assert checked >= 4
 
