@@ -253,6 +253,7 @@ def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, t
     assert bad[0].message.startswith(f"object {k}: diameter ") and "size_y" in bad[0].message
     assert "min_x" not in bad[0].message
     # models_eval/models_info.json (what evaluate scores with) is checked against the models/ meshes
+    shutil.rmtree(out / "models_eval", ignore_errors=True)  # generate writes resampled ones; use the full meshes
     shutil.copytree(tiny_dataset / "models", out / "models_eval")
     shutil.copy(tiny_dataset / "models" / "models_info.json", info_path)
     ev = out / "models_eval" / "models_info.json"
