@@ -159,3 +159,37 @@ def test_category_mode_config_round_trip_and_errors(smoke_root):
     # the built-in smoke objects have no REAL275 category: a clear error, not an empty dataset
     with pytest.raises(ValueError, match="models_meta.json|no object of the categories"):
         PosePointDataset(smoke_root, "train", DataConfig(num_points=32, class_by="category"))
+
+
+def _object_point_offset_mm(ds: PosePointDataset, count: int = 6) -> float:
+    """Median distance (mm) of the object-labelled sample points to the posed mesh, over the first samples."""
+    import trimesh
+
+    dists = []
+    for i in range(min(count, len(ds))):
+        s = ds[i]
+        pts = s["points"].numpy().astype(np.float64)[s["seg"].numpy() > 0.5]
+        R, t = s["R"].numpy().astype(np.float64), s["t"].numpy().astype(np.float64)
+        mesh = trimesh.load(str(ds.ds.model_path(int(s["obj_id"]))), process=False, force="mesh")  # mm
+        dists.append(trimesh.proximity.closest_point(mesh, (pts - t) @ R * 1000.0)[1])
+    return float(np.median(np.concatenate(dists)))
+
+
+def test_points_follow_the_recorded_pixel_centres(smoke_root, tmp_path):
+    """Box points are back-projected under the split's recorded convention (opencv here), so they lie on the
+    posed mesh (depth PNG steps of 0.1 mm aside); a manifest that records none (as written before issue 18)
+    reads as bop_renderer, and the same depth then lands about a millimetre off."""
+    import json
+    import shutil
+
+    ds = PosePointDataset(smoke_root, "train", DataConfig(num_points=256))
+    assert ds.pixel_center == "opencv"
+    assert _object_point_offset_mm(ds) < 0.1
+    old = tmp_path / "old"
+    shutil.copytree(smoke_root, old)
+    manifest = json.loads((old / "manifest.json").read_text())
+    del manifest["splits"]["train"]["config"]["annotation"]["pixel_center"]
+    (old / "manifest.json").write_text(json.dumps(manifest))
+    ds_old = PosePointDataset(old, "train", DataConfig(num_points=256))
+    assert ds_old.pixel_center == "bop_renderer"
+    assert _object_point_offset_mm(ds_old) > 0.3
