@@ -195,9 +195,9 @@ class AnnotationConfig:
 
     ``pixel_center``: the pixel-centre convention of depth, masks and labels (:data:`synth.geometry.PIXEL_CENTERS`):
     ``opencv`` (pixel (col, row) is the ray through (u, v) = (col, row) of ``K``, the default) or
-    ``bop_renderer`` (bop_toolkit's renderer: (col + 0.5, row + 0.5)). The manifest records it; it is left out
-    of :meth:`SceneConfig.to_dict` when ``bop_renderer``, the convention of configs from before the key, so
-    those keep their config hash and a manifest without it reads as ``bop_renderer``.
+    ``bop_renderer`` (bop_toolkit's renderer: (col + 0.5, row + 0.5)). The manifest records it with the config;
+    a manifest without it reads as ``bop_renderer``, the convention of configs from before the key, and
+    ``synth.generate.config_hash`` leaves ``bop_renderer`` out so that those keep their hash.
     """
 
     visib_delta_mm: float = field(default=15.0, metadata=_rng(0.0, 1000.0, strict_lo=True))

@@ -18,7 +18,8 @@ All models are pure functions of (depth, K, rng, params[, rgb, normals]) returni
 each draws the same random arrays whatever its parameter values, so a sweep over one parameter (noise
 scale, dropout...) with a fixed seed varies only that factor.
 
-Camera conventions come from :mod:`synth.geometry` (OpenCV frame, pixel centres at ``+0.5``, z-depth in
+Camera conventions come from :mod:`synth.geometry` (OpenCV frame, OpenCV's integer pixel centres of the ``K``
+given, ``synth.geometry.pixel_grid_K`` for another convention; z-depth in
 metres with 0 = no measurement). The projector (Kinect) or second imager (D400) sits at ``+x`` of the
 depth camera by default (``projector_side``), with the same orientation and intrinsics (rectified pair),
 so a surface point at column ``u`` and depth ``z`` is seen by it at column ``u - fx b / z`` of the same
@@ -188,7 +189,7 @@ def _depth_gradients(depth: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
 def _normals_unnormalised(depth: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Camera-facing normal components ``(nx, ny, nz)``, each (H, W) float32, not normalised.
 
-    With ``P = z (x, y, 1)``, ``x = (u + 0.5 - cx) / fx`` and ``y = (v + 0.5 - cy) / fy`` (skew ignored),
+    With ``P = z (x, y, 1)``, ``x = (u - cx) / fx`` and ``y = (v - cy) / fy`` (skew ignored, integer ``u, v``),
     ``dP/dv x dP/du`` is proportional to ``(fx z_u, fy z_v, -(z + x fx z_u + y fy z_v))``, whose dot
     product with the ray ``(x, y, 1)`` is ``-z``.
     """
