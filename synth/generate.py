@@ -67,7 +67,6 @@ def config_hash(cfg: SceneConfig) -> str:
     return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:16]
 
 
-
 @dataclass
 class GenerationReport:
     """What a :func:`generate` call did."""
