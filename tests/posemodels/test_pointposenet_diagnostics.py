@@ -1,0 +1,95 @@
+"""Issue 17 diagnostics on real generated samples (posemodels.data.PosePointDataset on the smoke scenes).
+
+(a) Line-pair voting fed the ground-truth eq. 3.1 vectors of a real sample recovers the GT pose: exactly without
+    noise, within a stated bound with noise and outliers. The vectors come from ``PointPoseNet.targets`` (so the
+    keypoint frame, the pose convention and the crop are those the network is trained on).
+(b) Over-fitting a handful of samples of one non-symmetric object drives eq. 3.4 near zero and the voted rotation
+    error below 5 degrees (targets, loss and input are consistent per sample).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from torch.utils.data import default_collate
+
+from posemodels.data import DataConfig, PosePointDataset
+from posemodels.pointposenet import PointPoseNet, PointPoseNetConfig
+from posemodels.rotations import geodesic_deg
+from posemodels.voting import VotingParams, vote_pose
+from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+NON_SYMMETRIC_SMOKE_OBJECT = 5  # builtin object 5 declares no symmetry (models_info.json of the smoke scenes)
+
+
+def _dataset(root, obj_ids=None, num_points=512) -> PosePointDataset:
+    cfg = DataConfig(num_points=num_points, num_model_points=512, box_source="gt", sphere=False)
+    return PosePointDataset(root, "train", cfg, obj_ids=obj_ids)
+
+
+def _gt_object_vectors(model: PointPoseNet, sample: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """Unique GT object points (M, 3) and their GT unit vectors (M, K, 3) of one sample."""
+    b = {k: v[None] for k, v in sample.items()}
+    v = model.targets(b)[0]
+    sel = sample["seg"] > 0.5
+    pts, first = np.unique(sample["points"][sel].numpy(), axis=0, return_index=True)
+    return torch.from_numpy(pts), v[sel][torch.from_numpy(first)]
+
+
+def _errors(R, t, sample) -> tuple[float, float]:
+    rot = float(geodesic_deg(R[None].double(), sample["R"][None].double())[0])
+    return rot, float((t - sample["t"]).norm()) * 1000.0
+
+
+@pytest.mark.parametrize("kind", ["non_symmetric", "symmetric"])
+def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke_root, kind):  # noqa: F811
+    ds = _dataset(smoke_root)
+    sym = kind == "symmetric"
+    i = next(i for i, r in enumerate(ds.refs) if ds.objects[r.obj_id].symmetric == sym)
+    s = ds[i]
+    model = PointPoseNet(PointPoseNetConfig(num_classes=ds.num_classes))
+    pts, vec = _gt_object_vectors(model, s)
+    assert len(pts) >= 100
+    field = model.distance_field(int(s["obj_id"]), s["model_points"])
+    params = VotingParams(n_hypotheses=2000)
+
+    # exact vectors: the lines meet in the keypoints, the pose is exact up to float32 rounding
+    res = vote_pose(pts, vec, s["keypoints"], field, params, torch.Generator().manual_seed(0))
+    rot, trans = _errors(res.R, res.t, s)
+    assert rot < 0.05 and trans < 0.05, (rot, trans)  # degrees, millimetres
+
+    # N(0, 0.05^2) per component on every vector, and 20 % of the points with random directions (outliers):
+    # within 2 degrees and 5 mm (measured on this sample: well under half of both)
+    g = torch.Generator().manual_seed(1)
+    noisy = vec + 0.05 * torch.randn(vec.shape, generator=g)
+    out = torch.rand(len(pts), generator=g) < 0.2
+    noisy[out] = torch.randn(noisy[out].shape, generator=g)
+    res = vote_pose(pts, noisy, s["keypoints"], field, params, torch.Generator().manual_seed(0))
+    rot, trans = _errors(res.R, res.t, s)
+    assert rot < 2.0 and trans < 5.0, (rot, trans)
+
+
+def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):  # noqa: F811
+    ds = _dataset(smoke_root, obj_ids=[NON_SYMMETRIC_SMOKE_OBJECT], num_points=256)
+    assert not ds.objects[NON_SYMMETRIC_SMOKE_OBJECT].symmetric and len(ds) >= 2
+    batch = default_collate([ds[i] for i in range(min(len(ds), 4))])
+    torch.manual_seed(0)
+    model = PointPoseNet(PointPoseNetConfig(num_classes=ds.num_classes, width="small",
+                                            voting={"n_hypotheses": 2000}))
+    opt = torch.optim.Adam(model.parameters(), lr=3e-3)
+    model.train()
+    for _ in range(300):
+        loss, parts = model.loss(batch)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    model.eval()
+    with torch.no_grad():
+        _, parts = model.loss(batch)
+        est = model.estimate(batch)
+    assert parts["vec"] < 0.1, parts  # eq. 3.4 from about 1.0 at the start
+    rot = geodesic_deg(est["R"], batch["R"])
+    assert float(rot.max()) < 5.0, rot.tolist()
