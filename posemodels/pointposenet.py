@@ -96,11 +96,14 @@ class PointPoseNetConfig:
 
 
 def _mlp(c_in: int, widths: tuple[int, ...]) -> nn.ModuleList:
+    """Linear+BN layers, registered: a plain list assigned to a module attribute is invisible to ``parameters()``,
+    ``state_dict()`` and ``eval()`` (issue 17: the whole PointNet trunk stayed at its random initialisation, was
+    not saved in checkpoints, and its BatchNorm used batch statistics at inference)."""
     layers, c = [], c_in
     for w in widths:
         layers.append(nn.ModuleList([nn.Linear(c, w), nn.BatchNorm1d(w)]))
         c = w
-    return layers
+    return nn.ModuleList(layers)
 
 
 def _run(layers: nn.ModuleList, x: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:

@@ -86,10 +86,44 @@ def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotati
         opt.zero_grad()
         loss.backward()
         opt.step()
+    assert parts["vec"] < 0.05, parts  # eq. 3.4 (training mode), from 1.2 at the start
+    # BatchNorm's running statistics lag the last steps; recompute them on these samples before eval mode
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    for bn in bns:
+        bn.reset_running_stats()
+        bn.momentum = None  # cumulative average: one pass gives the batch statistics
+    with torch.no_grad():
+        model.loss(batch)
     model.eval()
     with torch.no_grad():
         _, parts = model.loss(batch)
         est = model.estimate(batch)
-    assert parts["vec"] < 0.1, parts  # eq. 3.4 from about 1.0 at the start
+    assert parts["vec"] < 0.05, parts
     rot = geodesic_deg(est["R"], batch["R"])
     assert float(rot.max()) < 5.0, rot.tolist()
+
+
+@pytest.mark.parametrize("width", ["small", "thesis"])
+def test_every_layer_is_trained_saved_and_switched_to_eval(width):
+    """Issue 17's cause: the PointNet trunk was kept in plain lists, so only the last layers were parameters; the
+    trunk never trained, was missing from checkpoints (a reloaded model got fresh random layers) and its BatchNorm
+    stayed in training mode at inference."""
+    torch.manual_seed(0)
+    a = PointPoseNet(PointPoseNetConfig(num_classes=3, width=width))
+    registered = {id(p) for p in a.parameters()}
+    layers = [v for v in vars(a).values() if isinstance(v, list)]  # a plain list attribute hides its layers
+    assert not layers, "layers kept in a plain list are not registered"
+    assert len(registered) == sum(1 for m in a.modules() for _ in m.parameters(recurse=False))
+    assert len([m for m in a.modules() if isinstance(m, torch.nn.BatchNorm1d)]) >= 5  # the trunk's BN layers are seen
+    a.eval()
+    assert not any(m.training for m in a.modules())
+    torch.manual_seed(1)
+    b = PointPoseNet(PointPoseNetConfig(num_classes=3, width=width))
+    b.load_state_dict(a.state_dict())
+    b.eval()
+    pts = torch.randn(2, 64, 3) * 0.05
+    one_hot = torch.eye(3)[[0, 2]]
+    with torch.no_grad():
+        oa, ob = a(pts, one_hot), b(pts, one_hot)
+    torch.testing.assert_close(oa["vectors"], ob["vectors"], rtol=0, atol=0)
+    torch.testing.assert_close(oa["seg_logits"], ob["seg_logits"], rtol=0, atol=0)
