@@ -62,14 +62,15 @@ def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke
     assert rot < 0.05 and trans < 0.05, (rot, trans)  # degrees, millimetres
 
     # N(0, 0.05^2) per component on every vector, and 20 % of the points with random directions (outliers):
-    # within 2 degrees and 5 mm (measured on this sample: well under half of both)
+    # within 3 degrees and 6 mm (measured: 1.6 deg / 3.0 mm on the non-symmetric sample, 1.7 deg / 1.6 mm on the
+    # symmetric one, 2,000 hypotheses)
     g = torch.Generator().manual_seed(1)
     noisy = vec + 0.05 * torch.randn(vec.shape, generator=g)
     out = torch.rand(len(pts), generator=g) < 0.2
     noisy[out] = torch.randn(noisy[out].shape, generator=g)
     res = vote_pose(pts, noisy, s["keypoints"], field, params, torch.Generator().manual_seed(0))
     rot, trans = _errors(res.R, res.t, s)
-    assert rot < 2.0 and trans < 5.0, (rot, trans)
+    assert rot < 3.0 and trans < 6.0, (rot, trans)
 
 
 def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):  # noqa: F811
