@@ -13,9 +13,22 @@ module holds the network and calls :mod:`posemodels.voting` at inference:
   N point pairs -> keypoint hypotheses (line midpoints, eq. 3.2 weights) -> Kabsch pose hypotheses -> selection
   (eq. 3.3 with pre-emptive RANSAC on a distance field of the model, or MEA / OPT; Table 3.1).
 
-Inputs are centred on the per-axis median of the crop points (a translation only: directions and displacements do not
-change, and no ground truth is used). Width presets: ``'thesis'`` (PointNet segmentation widths 64-64 | 64-128-1024,
-head 512-256-128), ``'medium'`` (64-64 | 64-128-512, head 256-128) and ``'small'`` for CPU runs.
+Inputs of the segmentation trunk are centred on the per-axis median of the crop points (a translation only:
+directions and displacements do not change, and no ground truth is used). The vectors come from a second PointNet
+trunk on the object points only (``vector_input='object'``): ground-truth labels in training, the predicted
+segmentation at inference, centred on their per-axis median, global feature max-pooled over them. That is the
+input G2L-Net's block A has (thesis 4.3.3, where the segmented points are moved "to local canonical space" because
+PointNet is sensitive to point shift). Chapter 3 does not say how the points are centred or pooled; this is a
+departure from a single network read literally.
+
+Why (issue 17), measured on 147 training samples of LM-O driller (one object), 400 steps of batch 16, held-out
+eq. 3.4 on 18 test samples: vectors from the segmentation trunk (``vector_input='crop'``, the first version), whose
+global feature is a max over the whole box crop, background and occluders included, and where each point's vectors
+also depend on where the object sits in the crop: 0.92 (training 0.53: it memorises). From the object trunk: 0.59
+(G2L-Net's block A in the same probe: 0.56).
+
+Width presets (each trunk): ``'thesis'`` (PointNet segmentation widths 64-64 | 64-128-1024, head 512-256-128),
+``'medium'`` (64-64 | 64-128-512, head 256-128) and ``'small'`` for CPU runs.
 """
 
 from __future__ import annotations
@@ -27,9 +40,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig
+from posemodels.g2l import masked_max
 from posemodels.voting import DistanceField, VotingParams, vote_pose
 
 TARGETS = ("unit", "displacement")
+VECTOR_INPUTS = ("object", "crop")
 
 WIDTHS = {
     # local: point MLP up to the local feature; glob: on to the global feature; head: per-point trunk;
@@ -49,7 +64,11 @@ class PointPoseNetConfig:
         num_classes: one-hot size C. keypoints: scheme of the data (``bbx8``, ``fps4``, ``fps8``, ``fps12``).
         width: ``'thesis'``, ``'medium'`` or ``'small'``.
         target: ``'unit'`` (eq. 3.1) or ``'displacement'`` (Table 3.2).
-        vector_weight: weight of eq. 3.4 against the segmentation cross-entropy.
+        vector_input: what the vector head sees. ``'object'`` (default): a second PointNet trunk on the object
+            points (ground-truth labels in training, the predicted segmentation at inference), centred on their
+            per-axis median, global feature max-pooled over them only. ``'crop'``: the first version (issue 17),
+            vectors from the segmentation trunk, whose global feature is pooled over the whole box crop
+            (background included) centred on the crop median; it memorises but generalises poorly (module docstring).
         voting: :class:`posemodels.voting.VotingParams` fields (hypotheses, thresholds, selection).
         field_resolution: voxels along the longest side of each model's distance field.
         min_object_points: below this many segmented points, the most object-like points are used instead.
@@ -61,6 +80,7 @@ class PointPoseNetConfig:
     width: str = "thesis"
     target: str = "unit"
     vector_weight: float = 1.0
+    vector_input: str = "object"
     voting: dict = field(default_factory=dict)
     field_resolution: int = 64
     min_object_points: int = 8
@@ -78,6 +98,8 @@ class PointPoseNetConfig:
             bad("width", f"one of {sorted(WIDTHS)}")
         if self.target not in TARGETS:
             bad("target", f"one of {TARGETS}")
+        if self.vector_input not in VECTOR_INPUTS:
+            bad("vector_input", f"one of {VECTOR_INPUTS}")
         if not self.vector_weight > 0:
             bad("vector_weight", "> 0")
         if self.field_resolution < 3:
@@ -131,6 +153,11 @@ class PointPoseNet(nn.Module):
         self.local = _mlp(3, w["local"])
         self.glob = _mlp(w["local"][-1], w["glob"])
         c_global = w["glob"][-1] + C
+        if cfg.vector_input == "object":  # a second trunk on the object points only (G2L-Net's block A input)
+            self.vec_local = _mlp(3, w["local"])
+            self.vec_glob = _mlp(w["local"][-1], w["glob"])
+            self.vec_head = _mlp(w["local"][-1], w["head"])
+            self.vec_head_global = nn.Linear(c_global, w["head"][0], bias=False)
         self.head = _mlp(w["local"][-1], w["head"])
         self.head_global = nn.Linear(c_global, w["head"][0], bias=False)  # global part of the first head layer
         self.seg_branch = _mlp(w["head"][-1], (w["branch"],))
@@ -162,8 +189,13 @@ class PointPoseNet(nn.Module):
                 f"got {tuple(batch['keypoints'].shape)}"
             )
 
-    def forward(self, points: torch.Tensor, one_hot: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(
+        self, points: torch.Tensor, one_hot: torch.Tensor, seg_mask: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
         """Per-point outputs for points (B, N, 3) metres camera frame and one-hot (B, C).
+
+        ``seg_mask`` (B, N) bool: the object points the vector trunk pools over (``vector_input='object'``;
+        training passes the ground-truth labels); None = the predicted segmentation (object probability > 0.5).
 
         Returns ``seg_logits`` (B, N, 2) and ``vectors`` (B, N, K, 3): raw unit-vector regressions (camera frame)
         or displacements in diameters (``target='displacement'``).
@@ -173,8 +205,24 @@ class PointPoseNet(nn.Module):
         g = torch.cat([_run(self.glob, local).max(dim=1).values, one_hot], dim=1)
         h = _run(self.head, local, self.head_global(g))
         seg = self.seg_out(_run(self.seg_branch, h))
+        if self.cfg.vector_input == "object":
+            mask = seg_mask if seg_mask is not None else seg.detach().argmax(-1) == 1
+            h = self._object_features(points, mask, one_hot)
         vec = self.vec_out(_run(self.vec_branch, h)).reshape(*h.shape[:2], self.cfg.num_keypoints, 3)
         return {"seg_logits": seg, "vectors": vec}
+
+    def _object_features(self, points: torch.Tensor, mask: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
+        """Per-point features (B, N, head width) of the vector trunk: points centred on the per-axis median of the
+        object points ``mask`` (B, N) (all points where none is set), global feature max-pooled over them only.
+
+        The vectors to the keypoints then depend on the object's rotation and on the point's offset from the
+        object, not on where the object sits in a crop of background (the first version's input, issue 17).
+        """
+        m = mask & mask.any(dim=1, keepdim=True) | ~mask.any(dim=1, keepdim=True)
+        centre = points.masked_fill(~m[..., None], float("nan")).nanmedian(dim=1, keepdim=True).values
+        local = _run(self.vec_local, points - centre)
+        g = torch.cat([masked_max(_run(self.vec_glob, local), m), one_hot], dim=1)
+        return _run(self.vec_head, local, self.vec_head_global(g))
 
     # --- training
     def targets(self, batch: dict, sym: torch.Tensor | None = None) -> torch.Tensor:
@@ -188,9 +236,10 @@ class PointPoseNet(nn.Module):
         return d / batch["diameter"].clamp_min(1e-6)[:, None, None, None]
 
     def loss(self, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-        """Cross-entropy segmentation + ``vector_weight`` x eq. 3.4 (on the ground-truth object points)."""
+        """Cross-entropy segmentation + ``vector_weight`` x eq. 3.4 (on the ground-truth object points, which are
+        also the points the vector trunk pools over, as G2L-Net's block A in training)."""
         self._check(batch)
-        out = self.forward(batch["points"], batch["one_hot"])
+        out = self.forward(batch["points"], batch["one_hot"], seg_mask=batch["seg"] > 0.5)
         valid = batch["valid"].float() if "valid" in batch else torch.ones(len(batch["points"]))
         obj = (batch["seg"] > 0.5).float() * valid[:, None]  # (B, N)
         ce = F.cross_entropy(out["seg_logits"].flatten(0, 1), (batch["seg"] > 0.5).long().flatten(), reduction="none")

@@ -81,11 +81,32 @@ def test_config_errors_name_the_key():
         PointPoseNetConfig(target="offset")
     with pytest.raises(ValueError, match="unknown voting parameters"):
         PointPoseNetConfig(voting={"hypotheses": 10})
+    with pytest.raises(ValueError, match="vector_input='sphere'"):
+        PointPoseNetConfig(vector_input="sphere")
     m = _model()
     b = _batch()
     b["keypoints"] = b["keypoints"][:, :4]
     with pytest.raises(ValueError, match=r"keypoints must be \(B, 8, 3\)"):
         m.loss(b)
+
+
+def test_object_vectors_do_not_depend_on_the_background():
+    """Issue 17: the vector trunk sees the object points only, centred on their median, so another background leaves
+    the object points' vectors unchanged; the crop version (pooled over the whole crop) changes them."""
+    b = _batch(3)
+    mask = b["seg"] > 0.5
+    moved = b["points"].clone()
+    moved[~mask] = moved[~mask] * 1.3 + torch.tensor([0.05, -0.02, 0.1])  # another background
+    shift = torch.tensor([0.03, 0.01, -0.02])
+    for vector_input, same in (("object", True), ("crop", False)):
+        m = _model(vector_input=vector_input)
+        m.eval()
+        with torch.no_grad():
+            ref = m.forward(b["points"], b["one_hot"], seg_mask=mask)["vectors"][mask]
+            bg = m.forward(moved, b["one_hot"], seg_mask=mask)["vectors"][mask]
+            sh = m.forward(b["points"] + shift, b["one_hot"], seg_mask=mask)["vectors"][mask]
+        assert torch.allclose(ref, bg, atol=1e-5) == same
+        assert torch.allclose(ref, sh, atol=1e-5)  # both centre on a median: a shift of everything is invisible
 
 
 def test_targets_are_unit_vectors_pointing_at_the_posed_keypoints():
