@@ -1,4 +1,5 @@
-"""One training loop for every pose pipeline of :data:`posemodels.base.MODELS`.
+"""Training of every pose pipeline of :data:`posemodels.base.MODELS` through the one loop of
+:mod:`posemodels.loop` (which the 2D detector uses too).
 
 Adam, a per-epoch LR schedule (cosine, step or constant), CPU or CUDA, a tqdm bar with running
 losses, validation after every epoch with ADD(-S) at 10 % of the diameter (:mod:`eval.errors`, on
@@ -30,7 +31,6 @@ to, not bitwise equal to, a single-process run with the same global batch.
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -43,6 +43,16 @@ from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model
 from posemodels.data import DataConfig, PosePointDataset
+from posemodels.loop import (
+    Loop,
+    atomic_torch_save,
+    best_of,
+    prepare_run_dir,
+    restore_loop_state,
+    run_epochs,
+)
+from posemodels.loop import rng_snapshot as _rng_snapshot
+from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 - kept for callers of train
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
@@ -218,22 +228,6 @@ def to_device(batch: dict, device: torch.device) -> dict:
     return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
-def atomic_torch_save(obj: object, path: Path) -> None:
-    """``torch.save`` to a temporary file in the same folder, then rename (never a half-written file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "wb") as f:
-            torch.save(obj, f)
-            f.flush()
-            os.fsync(f.fileno())  # the rename must never expose a file whose data is not on disk
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint with ``weights_only=True``; ``path`` may be the run folder (reads best.pt, else last.pt)
     or ``zoo:NAME`` (:mod:`posemodels.zoo`; its fp16/bf16 weights come back as fp32)."""
@@ -401,11 +395,6 @@ def train(
             tdist.destroy_process_group()
 
 
-def _remove_stale_temporaries(out: Path) -> None:
-    for tmp in out.glob(".*.pt.*.tmp"):  # left by a process killed while saving (atomic_torch_save)
-        tmp.unlink(missing_ok=True)
-
-
 def _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed, resume,
            progress, log, stop_after_epoch, init_from, rank: int, world: int) -> TrainResult:
     out = Path(out_dir)
@@ -480,23 +469,14 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         log(f"initialised from {init_from} (epoch {init['epoch']})")
     if ck is not None:
         model.load_state_dict(ck["model"])
-        opt.load_state_dict(ck["optimizer"])
-        sched.load_state_dict(ck["scheduler"])
         rngs = ck.get("rng_ranks")
-        if world > 1 and rngs is not None and len(rngs) == world:
-            _set_rng_snapshot(model, rngs[rank])
-        else:
-            _set_rng_snapshot(model, {"torch": ck["torch_rng"], "generators": ck.get("module_rngs", {})})
+        start_epoch, history = restore_loop_state(
+            ck, model, opt, sched, rngs[rank] if world > 1 and rngs is not None and len(rngs) == world else None)
         if int(ck.get("world_size", 1)) != world:
             log(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
-        start_epoch = int(ck["epoch"])
-        history = [dict(h) for h in ck["history"]]
-        best = max([h.get("add_s", -1.0) for h in history], default=-1.0)
+        best = best_of(history, "add_s")
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        _remove_stale_temporaries(out)
-        if ck is not None:  # the log may lack the epoch whose checkpoint was written just before a kill
-            _write_log(out / "log.jsonl", history)
+        prepare_run_dir(out, history if ck is not None else None)
     ddp = None
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -510,98 +490,49 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
     )
 
-    t_start = time.time()
-    last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
-    for epoch in range(start_epoch, last):
-        model.train()
+    def batches(epoch: int) -> DataLoader:
         train_ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
-        batches = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
+        sampler = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
                                       drop_last=len(train_ds) > train_config.batch_size)
         if world > 1:
-            batches = ShardedBatches(batches, rank, world)
-        loader = DataLoader(train_ds, batch_sampler=batches, num_workers=train_config.workers, generator=gen)
-        sums, n, t0 = {}, 0, time.time()
-        bar = _bar(loader, progress, f"epoch {epoch + 1}/{train_config.epochs}")
-        for batch in bar:
-            batch = to_device(batch, dev)
-            loss, parts = model.loss(batch) if ddp is None else ddp(batch)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
-            opt.zero_grad(set_to_none=True)
-            if scaler is None:
-                loss.backward()
-                opt.step()
-            else:  # fp16 on CUDA: scaled loss, steps skipped on overflow
-                scaler.scale(loss).backward()
-                scaler.step(opt)
-                scaler.update()
-            b = len(batch["points"])
-            for k, v in {"loss": loss.item(), **parts}.items():
-                sums[k] = sums.get(k, 0.0) + float(v) * b
-            n += b
-            if progress:
-                bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
-        sched.step()
-        rngs = None
-        if world > 1:
-            sums, n = _all_reduce_sums(sums, n, dev)  # global training losses
-            for b in model.buffers():  # BatchNorm statistics are per rank: all ranks take rank 0's
-                tdist.broadcast(b, 0)
-            rngs = [None] * world
-            tdist.all_gather_object(rngs, _rng_snapshot(model))
-        if rank != 0:
-            history.append({"epoch": epoch + 1})
-            tdist.barrier()  # rank 0 validates and saves
-            continue
-        val = validate(model, val_loader, dev, eval_pts)
-        rec = {"epoch": epoch + 1, "lr": opt.param_groups[0]["lr"], "seconds": round(time.time() - t0, 2),
-               **{k: v / max(n, 1) for k, v in sums.items()}, **val}
-        history.append(rec)
-        state = {
+            sampler = ShardedBatches(sampler, rank, world)
+        return DataLoader(train_ds, batch_sampler=sampler, num_workers=train_config.workers, generator=gen)
+
+    def forward(batch: dict):
+        batch = to_device(batch, dev)
+        loss, parts = model.loss(batch) if ddp is None else ddp(batch)
+        return loss, parts, len(batch["points"])
+
+    def sync_epoch(sums: dict, n: int):
+        sums, n = _all_reduce_sums(sums, n, dev)  # global training losses
+        for b in model.buffers():  # BatchNorm statistics are per rank: all ranks take rank 0's
+            tdist.broadcast(b, 0)
+        rngs = [None] * world
+        tdist.all_gather_object(rngs, _rng_snapshot(model))
+        return sums, n, {"rng_ranks": rngs}
+
+    def checkpoint(epoch: int) -> dict:
+        return {
             "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
             "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
-            "seed": int(seed), "epoch": epoch + 1, "precision": precision, "machine": machine,
-            "model": model.state_dict(),
-            "optimizer": opt.state_dict(),
-            "scheduler": sched.state_dict(), "torch_rng": torch.get_rng_state(), "history": history,
-            "module_rngs": _rng_snapshot(model)["generators"], "world_size": world,
-            **({"rng_ranks": rngs} if rngs else {}),
+            "seed": int(seed), "precision": precision, "machine": machine, "model": model.state_dict(),
+            "world_size": world,
         }
-        # best.pt before last.pt: a kill between the two re-runs this epoch on resume and rewrites best.pt
-        if val["add_s"] > best:
-            best = val["add_s"]
-            atomic_torch_save(state, out / "best.pt")
-        atomic_torch_save(state, out / "last.pt")
-        with open(out / "log.jsonl", "a") as f:
-            f.write(json.dumps(rec) + "\n")
-        if world > 1:
-            tdist.barrier()
-        log(
-            f"epoch {epoch + 1}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d {val['add_s']:.3f} "
-            f"(median err {val['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s"
-        )
+
+    def describe(rec: dict) -> str:
+        return (f"epoch {rec['epoch']}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d "
+                f"{rec['add_s']:.3f} (median err {rec['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s")
+
+    loop = Loop(model=model, optimizer=opt, scheduler=sched, out=out, epochs=train_config.epochs, batches=batches,
+                forward=forward, validate=lambda epoch: validate(model, val_loader, dev, eval_pts),
+                checkpoint=checkpoint, best_key="add_s", describe=describe,
+                sync_epoch=sync_epoch if world > 1 else None, scaler=scaler, progress=progress, log=log,
+                rank=rank, world=world)
+    t_start = time.time()
+    last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
+    best = run_epochs(loop, start_epoch, last, history, best)
     return TrainResult(out, history, best, time.time() - t_start, model.eval())
-
-
-def _module_generators(model: torch.nn.Module) -> dict[str, torch.Generator]:
-    """torch.Generator attributes of the model's modules (e.g. FS-Net's online deformation), by name."""
-    return {f"{mn}.{an}" if mn else an: g for mn, m in model.named_modules() for an, g in vars(m).items()
-            if isinstance(g, torch.Generator)}
-
-
-def _rng_snapshot(model: torch.nn.Module) -> dict:
-    """The global torch RNG and the model's own generators (restored on resume for an exact continuation)."""
-    return {"torch": torch.get_rng_state(),
-            "generators": {k: g.get_state() for k, g in _module_generators(model).items()}}
-
-
-def _set_rng_snapshot(model: torch.nn.Module, snap: dict) -> None:
-    torch.set_rng_state(snap["torch"])
-    gens = _module_generators(model)
-    for k, state in dict(snap.get("generators") or {}).items():
-        if k in gens:
-            gens[k].set_state(state)
 
 
 def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
@@ -609,20 +540,6 @@ def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
     t = torch.tensor([sums[k] for k in keys] + [float(n)], dtype=torch.float64, device=dev)
     tdist.all_reduce(t)
     return dict(zip(keys, t[:-1].tolist(), strict=True)), int(t[-1].item())
-
-
-def _write_log(path: Path, history: list[dict]) -> None:
-    from synth.bop import atomic_write_bytes
-
-    atomic_write_bytes(path, "".join(json.dumps(h) + "\n" for h in history).encode("utf-8"))
-
-
-def _bar(it, enabled: bool, desc: str):
-    if not enabled:
-        return it
-    from tqdm import tqdm
-
-    return tqdm(it, desc=desc, leave=False, dynamic_ncols=True)
 
 
 __all__ = [

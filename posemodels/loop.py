@@ -1,0 +1,238 @@
+"""The training loop shared by the pose pipelines (:func:`posemodels.train.train`) and the 2D detector
+(:func:`posemodels.detector.train_detector`).
+
+It knows nothing of samples, metrics or models: a task hands it a :class:`Loop` (the model, optimiser and
+LR scheduler, how to cut the batches of an epoch, how to compute a loss, how to validate, what to store in
+a checkpoint besides the loop's own state) and :func:`run_epochs` does the rest, the same way for every task:
+
+- every step: forward, a check that the loss is finite, backward (through a ``GradScaler`` when given),
+  optional gradient-norm clipping, optimiser step, and the scheduler step when the schedule is
+  per-iteration (``scheduler_step='iteration'``; per-epoch schedules step after the epoch);
+- every epoch: losses averaged over the epoch (weighted by each batch's ``weight``), the validation
+  callback, one record in the history, and checkpoints ``RUN/best.pt`` (when the metric ``best_key`` of the
+  validation improved) and ``RUN/last.pt``, in this order, then one line of ``RUN/log.jsonl``.
+
+A checkpoint is the task's own dict (:attr:`Loop.checkpoint`) plus the loop's state (:func:`loop_state`):
+``epoch`` (completed epochs), ``optimizer``, ``scheduler``, ``torch_rng``, ``module_rngs`` (the model's own
+``torch.Generator`` attributes) and ``history``; :func:`restore_loop_state` puts it back for an exact
+resume. Saves are atomic (:func:`atomic_torch_save`: temporary file, fsync, rename). A run killed at any
+moment resumes from ``last.pt``: ``best.pt`` is written before ``last.pt``, and :func:`prepare_run_dir` rewrites
+``log.jsonl`` from the checkpoint's history and removes stale temporary files.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.distributed as tdist
+
+SCHEDULER_STEPS = ("epoch", "iteration")
+
+
+def atomic_torch_save(obj: object, path: Path) -> None:
+    """``torch.save`` to a temporary file in the same folder, then rename (never a half-written file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())  # the rename must never expose a file whose data is not on disk
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def module_generators(model: torch.nn.Module) -> dict[str, torch.Generator]:
+    """torch.Generator attributes of the model's modules (e.g. FS-Net's online deformation), by name."""
+    return {f"{mn}.{an}" if mn else an: g for mn, m in model.named_modules() for an, g in vars(m).items()
+            if isinstance(g, torch.Generator)}
+
+
+def rng_snapshot(model: torch.nn.Module) -> dict:
+    """The global torch RNG and the model's own generators (restored on resume for an exact continuation)."""
+    return {"torch": torch.get_rng_state(),
+            "generators": {k: g.get_state() for k, g in module_generators(model).items()}}
+
+
+def set_rng_snapshot(model: torch.nn.Module, snap: dict) -> None:
+    torch.set_rng_state(snap["torch"])
+    gens = module_generators(model)
+    for k, state in dict(snap.get("generators") or {}).items():
+        if k in gens:
+            gens[k].set_state(state)
+
+
+def loop_state(model: torch.nn.Module, opt: torch.optim.Optimizer, sched, epoch: int, history: list[dict]) -> dict:
+    """The loop's part of a checkpoint after ``epoch`` completed epochs."""
+    return {"epoch": int(epoch), "optimizer": opt.state_dict(), "scheduler": sched.state_dict(),
+            "torch_rng": torch.get_rng_state(), "module_rngs": rng_snapshot(model)["generators"],
+            "history": history}
+
+
+def restore_loop_state(ck: dict, model: torch.nn.Module, opt: torch.optim.Optimizer, sched,
+                       rng: dict | None = None) -> tuple[int, list[dict]]:
+    """Load optimiser, scheduler and RNG state of checkpoint ``ck`` (the model's weights are the task's) ->
+    (completed epochs, history). ``rng`` replaces the checkpoint's RNG snapshot (one rank of a multi-process run)."""
+    opt.load_state_dict(ck["optimizer"])
+    sched.load_state_dict(ck["scheduler"])
+    set_rng_snapshot(model, rng if rng is not None else {"torch": ck["torch_rng"],
+                                                         "generators": ck.get("module_rngs", {})})
+    return int(ck["epoch"]), [dict(h) for h in ck["history"]]
+
+
+def best_of(history: list[dict], key: str) -> float:
+    """The best (largest) value of validation metric ``key`` in a history; -1 when none."""
+    return max([float(h[key]) for h in history if key in h], default=-1.0)
+
+
+def prepare_run_dir(out: Path, history: list[dict] | None) -> None:
+    """Create ``out``, remove temporaries of a killed save and, on resume, rewrite ``log.jsonl`` from the history
+    (the log may lack the epoch whose checkpoint was written just before a kill)."""
+    out.mkdir(parents=True, exist_ok=True)
+    for tmp in out.glob(".*.pt.*.tmp"):  # left by a process killed while saving (atomic_torch_save)
+        tmp.unlink(missing_ok=True)
+    if history is not None:
+        write_log(out / "log.jsonl", history)
+
+
+def write_log(path: Path, history: list[dict]) -> None:
+    from synth.bop import atomic_write_bytes
+
+    atomic_write_bytes(path, "".join(json.dumps(h) + "\n" for h in history).encode("utf-8"))
+
+
+def progress_bar(it, enabled: bool, desc: str):
+    if not enabled:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, desc=desc, leave=False, dynamic_ncols=True)
+
+
+@dataclass
+class Loop:
+    """What a task gives :func:`run_epochs`.
+
+    Attributes:
+        model, optimizer, scheduler: ``scheduler.step()`` is called after every epoch, or after every
+            optimiser step when ``scheduler_step == 'iteration'``.
+        out: run folder (``best.pt``, ``last.pt``, ``log.jsonl``).
+        epochs: the schedule's total epochs (for the progress bar's label).
+        batches: epoch index (0-based) -> the batches of that epoch (drawn lazily, in order).
+        forward: batch -> (loss tensor, loss parts to average (floats), weight of the batch in the average).
+        validate: epoch index -> validation metrics (``{}`` for an epoch that is not validated).
+        checkpoint: completed epochs -> the task's part of the checkpoint (format, configs, weights, ...).
+        best_key: the validation metric (larger is better) that selects ``best.pt``.
+        describe: the epoch's history record -> the line logged after it.
+        record: epoch index -> extra fields of the epoch's history record (before the validation metrics).
+        sync_epoch: multi-process runs: (sums, n) -> (global sums, global n, extra checkpoint fields); called by
+            every rank after the epoch.
+        clip_grad_norm: clip the gradient norm to this before each step (none when None).
+        scaler: a ``torch.amp.GradScaler`` (fp16) or None.
+        rank, world: this process and the number of processes; only rank 0 validates, saves and logs.
+    """
+
+    model: torch.nn.Module
+    optimizer: torch.optim.Optimizer
+    scheduler: object
+    out: Path
+    epochs: int
+    batches: Callable[[int], Iterable]
+    forward: Callable[[object], tuple[torch.Tensor, dict, float]]
+    validate: Callable[[int], dict]
+    checkpoint: Callable[[int], dict]
+    best_key: str
+    describe: Callable[[dict], str]
+    record: Callable[[int], dict] | None = None
+    sync_epoch: Callable[[dict, float], tuple[dict, float, dict]] | None = None
+    scheduler_step: str = "epoch"
+    clip_grad_norm: float | None = None
+    scaler: object = None
+    progress: bool = True
+    log: Callable[[str], None] = print
+    rank: int = 0
+    world: int = 1
+
+    def __post_init__(self) -> None:
+        if self.scheduler_step not in SCHEDULER_STEPS:
+            raise ValueError(f"scheduler_step={self.scheduler_step!r}: allowed {SCHEDULER_STEPS}")
+
+
+def _step(loop: Loop, loss: torch.Tensor) -> None:
+    opt, scaler = loop.optimizer, loop.scaler
+    opt.zero_grad(set_to_none=True)
+    if scaler is None:
+        loss.backward()
+        if loop.clip_grad_norm is not None:
+            torch.nn.utils.clip_grad_norm_(loop.model.parameters(), loop.clip_grad_norm)
+        opt.step()
+    else:  # fp16 on CUDA: scaled loss, steps skipped on overflow
+        scaler.scale(loss).backward()
+        if loop.clip_grad_norm is not None:
+            scaler.unscale_(opt)
+            torch.nn.utils.clip_grad_norm_(loop.model.parameters(), loop.clip_grad_norm)
+        scaler.step(opt)
+        scaler.update()
+    if loop.scheduler_step == "iteration":
+        loop.scheduler.step()
+
+
+def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict], best: float) -> float:
+    """Train epochs ``start_epoch`` .. ``stop_epoch - 1`` (0-based), appending to ``history`` -> the best value of
+    ``loop.best_key`` (``best`` when it did not improve)."""
+    for epoch in range(start_epoch, stop_epoch):
+        loop.model.train()
+        sums, n, t0 = {}, 0, time.time()
+        bar = progress_bar(loop.batches(epoch), loop.progress, f"epoch {epoch + 1}/{loop.epochs}")
+        for batch in bar:
+            loss, parts, weight = loop.forward(batch)
+            if not torch.isfinite(loss):
+                raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
+            _step(loop, loss)
+            for k, v in {"loss": loss.item(), **parts}.items():
+                sums[k] = sums.get(k, 0.0) + float(v) * weight
+            n += weight
+            if loop.progress:
+                bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
+        if loop.scheduler_step == "epoch":
+            loop.scheduler.step()
+        extra = {}
+        if loop.sync_epoch is not None:
+            sums, n, extra = loop.sync_epoch(sums, n)
+        if loop.rank != 0:
+            history.append({"epoch": epoch + 1})
+            tdist.barrier()  # rank 0 validates and saves
+            continue
+        val = loop.validate(epoch)
+        rec = {"epoch": epoch + 1, "lr": loop.optimizer.param_groups[0]["lr"], "seconds": round(time.time() - t0, 2),
+               **{k: v / max(n, 1) for k, v in sums.items()}, **(loop.record(epoch) if loop.record else {}), **val}
+        history.append(rec)
+        state = {**loop.checkpoint(epoch + 1),
+                 **loop_state(loop.model, loop.optimizer, loop.scheduler, epoch + 1, history), **extra}
+        # best.pt before last.pt: a kill between the two re-runs this epoch on resume and rewrites best.pt
+        if loop.best_key in val and val[loop.best_key] > best:
+            best = float(val[loop.best_key])
+            atomic_torch_save(state, loop.out / "best.pt")
+        atomic_torch_save(state, loop.out / "last.pt")
+        with open(loop.out / "log.jsonl", "a") as f:
+            f.write(json.dumps(rec) + "\n")
+        if loop.world > 1:
+            tdist.barrier()
+        loop.log(loop.describe(rec))
+    return best
+
+
+__all__ = [
+    "SCHEDULER_STEPS", "Loop", "atomic_torch_save", "best_of", "loop_state", "module_generators",
+    "prepare_run_dir", "progress_bar", "restore_loop_state", "rng_snapshot", "run_epochs", "set_rng_snapshot",
+    "write_log",
+]
