@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--threads", type=int, default=1, help="torch intra-op threads (1 is fastest on a loaded CPU)")
     p.add_argument("--val-every", type=int, default=2)
     p.add_argument("--init-from", default=None, help="warm start from this run (continue a training)")
-    p.add_argument("--eval-only", action="store_true", help="score an existing OUT/checkpoint.pt")
+    p.add_argument("--eval-only", action="store_true", help="score an existing run OUT (its last.pt)")
     p.add_argument("--real", default=None, help="also score on this real BOP dataset (e.g. $BOP_PATH/lmo)")
     p.add_argument("--real-split", default="test")
     a = p.parse_args(argv)
@@ -67,7 +67,8 @@ def main(argv: list[str] | None = None) -> dict:
         train = train_detector(a.data, a.train_split, out, epochs=a.epochs, seed=a.seed, val_split=a.test_split,
                                input_size=a.input_size, batch_size=a.batch_size, lr=a.lr, width=a.width,
                                val_every=a.val_every, init_from=a.init_from)
-    det = Detector.load(out)
+    # the final weights, as before the detector trained through posemodels.loop (best.pt is selected on the test split)
+    det = Detector.load(out / "last.pt" if (out / "last.pt").is_file() else out)
     res = evaluate_detector(det, a.data, a.test_split, progress=True)
     real = evaluate_detector(det, a.real, a.real_split, progress=False) if a.real else None
     speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}

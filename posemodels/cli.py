@@ -5,7 +5,7 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 ::
 
     s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume]
-    s2r train detector --data DIR --out RUN [--epochs N]
+    s2r train detector --data DIR --out RUN [--epochs N] [--resume]
     s2r predict RUN --data DIR --split test [--boxes gt|detector] [--out FOLDER|FILE]   # FOLDER/METHOD_DATASET-test.csv
     torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
 """
@@ -42,13 +42,13 @@ def cmd_train(args: argparse.Namespace) -> int:
         except ImportError as e:
             raise ValueError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
         not_for_detector = [flag for flag, given in (
-            ("--resume", args.resume), ("--box-source", args.box_source), ("--data-set", args.data_set),
+            ("--box-source", args.box_source), ("--data-set", args.data_set),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
             ("--precision", args.precision),
         ) if given]
         if not_for_detector:
             raise ValueError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
-                             "(use --init-from to continue a run; detector options go through --set)")
+                             "(detector options go through --set)")
         if args.threads is not None:
             import torch
 
@@ -58,8 +58,11 @@ def cmd_train(args: argparse.Namespace) -> int:
                            ("init_from", args.init_from)):
             if value is not None:
                 kw.setdefault(key, value)
-        train_detector(args.data, args.split, args.out, epochs=args.epochs or 10, device=args.device, seed=args.seed,
-                       progress=not args.quiet, **kw)
+        if args.resume and kw:
+            raise ValueError(f"s2r train detector --resume: {', '.join(sorted(kw))} come(s) from the run's checkpoint "
+                             "(only --epochs, --device and --threads apply)")
+        train_detector(args.data, args.split, args.out, epochs=args.epochs or (None if args.resume else 10),
+                       device=args.device, seed=args.seed, progress=not args.quiet, resume=args.resume, **kw)
         return 0
     from posemodels.base import MODELS
     from posemodels.data import DataConfig

@@ -32,13 +32,14 @@ augmentation and its image cache), :mod:`~posemodels.detector.api` (:class:`Dete
 :mod:`~posemodels.detector.evaluate` and :mod:`~posemodels.detector.training`. Detection AP itself is
 :mod:`eval.protocols.detection`.
 
-Entry points: :func:`train_detector` (writes ``checkpoint.pt`` and ``metrics.json``), :meth:`Detector.load`,
+Entry points: :func:`train_detector` (through :mod:`posemodels.loop`: ``last.pt``, ``best.pt``, ``log.jsonl``,
+``metrics.json``; ``resume``), :meth:`Detector.load`,
 :meth:`Detector.detect`, :meth:`Detector.heatmap`, :func:`evaluate_detector` (COCO 101-point AP at IoU
 0.5 and 0.5:0.95, BOP24-style: GT with ``visib_fract`` < 0.1 are ignored).
 """
 
 from eval.protocols.detection import IOU_THRESHOLDS, box_iou, detection_map
-from posemodels.detector.api import CHECKPOINT_FORMAT, CHECKPOINT_NAME, Detector, DetectorConfig
+from posemodels.detector.api import CHECKPOINT_FORMAT, CHECKPOINT_NAME, RUN_FORMAT, Detector, DetectorConfig
 from posemodels.detector.augment import augment
 from posemodels.detector.decoding import Detection, decode, heatmap_peak
 from posemodels.detector.evaluate import evaluate_detector
@@ -56,7 +57,8 @@ from posemodels.detector.targets import (
 from posemodels.detector.training import train_detector
 
 __all__ = [
-    "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "INPUT_MULTIPLE", "IOU_THRESHOLDS", "STRIDE", "VISIB_MIN", "CenterNet",
+    "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "INPUT_MULTIPLE", "IOU_THRESHOLDS", "RUN_FORMAT", "STRIDE", "VISIB_MIN",
+    "CenterNet",
     "Detection", "Detector", "DetectorConfig", "Targets", "augment", "box_iou", "category_classes",
     "dataset_class_ids", "decode", "detection_map", "detector_loss", "draw_gaussian", "encode_targets",
     "evaluate_detector", "focal_loss", "gaussian_radius", "heatmap_peak", "input_shape", "reg_l1_loss",

@@ -13,8 +13,10 @@ import torch
 from posemodels.detector.decoding import Detection, _resample_heatmap, decode
 from posemodels.detector.network import CenterNet, _check_rgb, _normalise, input_shape, resize_for_network
 
-CHECKPOINT_NAME = "checkpoint.pt"
-CHECKPOINT_FORMAT = "sim2real-pose/centernet-detector/1"
+CHECKPOINT_NAME = "checkpoint.pt"  # the one checkpoint of runs made before the detector trained through posemodels.loop
+CHECKPOINT_FORMAT = "sim2real-pose/centernet-detector/1"  # weights + config + metrics (Detector.save, old runs)
+RUN_FORMAT = "sim2real-pose/centernet-detector-run/2"  # the above + the loop's state (RUN/last.pt, RUN/best.pt)
+RUN_CHECKPOINTS = ("best.pt", "last.pt", CHECKPOINT_NAME)  # what Detector.load reads in a run folder, in this order
 
 
 @dataclass(frozen=True)
@@ -59,24 +61,34 @@ class Detector:
 
     def save(self, path: str | os.PathLike, metrics: dict | None = None) -> None:
         """Write the checkpoint atomically (temporary file, fsync, rename; as the pose training loop does)."""
-        from posemodels.train import atomic_torch_save
+        from posemodels.loop import atomic_torch_save
 
         atomic_torch_save(self.state(metrics), Path(path))
 
-    @classmethod
-    def load(cls, run_dir: str | os.PathLike, device: str = "cpu") -> Detector:
-        """Load ``run_dir/checkpoint.pt`` (or a checkpoint file path) written by :func:`train_detector`."""
-        p = Path(run_dir)
-        path = p / CHECKPOINT_NAME if p.is_dir() else p
-        if not path.is_file():
-            raise ValueError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r})")
+    @staticmethod
+    def config_of(ck: dict) -> DetectorConfig:
+        """The :class:`DetectorConfig` stored in checkpoint dict ``ck``."""
         cfg = dict(ck["config"])
         cfg["class_ids"] = tuple(int(c) for c in cfg["class_ids"])
         cfg["class_names"] = tuple(str(c) for c in cfg.get("class_names", ()))  # absent in obj_id checkpoints
-        config = DetectorConfig(**cfg)
+        return DetectorConfig(**cfg)
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike, device: str = "cpu") -> Detector:
+        """Load a detector: a checkpoint file, or a run folder of :func:`train_detector` (its ``best.pt``, else
+        ``last.pt``, else the ``checkpoint.pt`` of runs made before the detector trained through
+        :mod:`posemodels.loop`)."""
+        p = Path(run_dir)
+        path = p
+        if p.is_dir():
+            path = next((p / n for n in RUN_CHECKPOINTS if (p / n).is_file()), p / RUN_CHECKPOINTS[0])
+        if not path.is_file():
+            raise ValueError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
+        ck = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(ck, dict) or ck.get("format") not in (CHECKPOINT_FORMAT, RUN_FORMAT):
+            raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r} or "
+                             f"{RUN_FORMAT!r})")
+        config = cls.config_of(ck)
         net = CenterNet(len(config.class_ids), config.width)
         net.load_state_dict(ck["state_dict"])
         return cls(config, net, device)

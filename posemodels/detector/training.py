@@ -1,10 +1,12 @@
-"""Training of the detector from scratch on a BOP split.
+"""Training of the detector from scratch on a BOP split, through the one training loop of :mod:`posemodels.loop`.
 
-This loop is still the detector's own (per-iteration warm-up and cosine LR, gradient clipping, per-epoch
-detection mAP, its own ``checkpoint.pt`` format and no resume); it is not yet :func:`posemodels.train.train`,
-whose loop is built around point-cloud pose samples and ADD(-S) validation. The checkpoint is written through
-that loop's fsync'd atomic save (:func:`posemodels.train.atomic_torch_save`), ``metrics.json`` through
-:func:`synth.bop.atomic_write_bytes`.
+Adam with a per-iteration linear warm-up and cosine decay (:class:`WarmupCosine`), gradient-norm clipping at
+35, per-epoch detection mAP (:func:`evaluate_detector`), and the loop's checkpoints: ``RUN/last.pt`` after
+every epoch and ``RUN/best.pt`` at the best validation mAP@0.5:0.95, written atomically with fsync
+(:func:`posemodels.loop.atomic_torch_save`); ``log.jsonl`` one record per epoch and ``metrics.json`` (through
+:func:`synth.bop.atomic_write_bytes`) at the end. A checkpoint is the :meth:`Detector.state` dict (format
+:data:`RUN_FORMAT`) plus the loop's state and this module's (``train_args``, ``np_rng``): ``resume=True``
+continues ``RUN/last.pt`` exactly (the numpy augmentation generator and torch's RNG are restored).
 """
 
 from __future__ import annotations
@@ -19,20 +21,53 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from posemodels.detector.api import CHECKPOINT_NAME, Detector, DetectorConfig
+from posemodels.detector.api import RUN_FORMAT, Detector, DetectorConfig
 from posemodels.detector.augment import _batch, _ImageCache
 from posemodels.detector.evaluate import evaluate_detector
 from posemodels.detector.frames import _frames, category_classes, dataset_class_ids
 from posemodels.detector.network import INPUT_MULTIPLE, CenterNet
 from posemodels.detector.targets import detector_loss
+from posemodels.loop import Loop, best_of, prepare_run_dir, restore_loop_state, run_epochs
 from synth.bop import atomic_write_bytes
+
+BEST_KEY = "val_mAP50_95"
+
+
+TRAIN_ARGS = ("split", "epochs", "seed", "val_split", "input_size", "batch_size", "lr", "width", "val_every",
+              "max_iters", "augment", "class_by")
+
+
+def warmup_cosine_lr(it: int, peak_lr: float, warm: int, total_iters: int) -> float:
+    """Learning rate of iteration ``it`` (0-based): linear warm-up over ``warm`` iterations to ``peak_lr``, then
+    cosine decay to 0 at ``total_iters``."""
+    if it < warm:
+        return peak_lr * (it + 1) / warm
+    return peak_lr * 0.5 * (1 + math.cos(math.pi * (it - warm) / max(1, total_iters - warm)))
+
+
+class WarmupCosine(torch.optim.lr_scheduler.LRScheduler):
+    """:func:`warmup_cosine_lr` as a per-iteration scheduler (``step()`` after every optimiser step).
+
+    Its state is the iteration count; the shape (peak, warm-up, total) is the one it was built with, so a run
+    resumed with more epochs continues with the longer schedule."""
+
+    def __init__(self, opt: torch.optim.Optimizer, peak_lr: float, total_iters: int, warm: int) -> None:
+        self.peak_lr, self.total_iters, self.warm = float(peak_lr), int(total_iters), int(warm)
+        super().__init__(opt)
+
+    def get_lr(self) -> list[float]:
+        return [warmup_cosine_lr(self.last_epoch, self.peak_lr, self.warm, self.total_iters)
+                for _ in self.optimizer.param_groups]
+
+    def load_state_dict(self, state_dict: dict) -> None:
+        super().load_state_dict({k: v for k, v in state_dict.items() if k not in ("peak_lr", "total_iters", "warm")})
 
 
 def train_detector(
     data_root: str | os.PathLike,
     split: str = "train",
     out_dir: str | os.PathLike = "runs/detector",
-    epochs: int = 30,
+    epochs: int | None = None,
     device: str = "cpu",
     seed: int = 0,
     val_split: str | None = None,
@@ -46,33 +81,58 @@ def train_detector(
     augment: bool = True,
     init_from: str | os.PathLike | None = None,
     class_by: str = "obj_id",
+    resume: bool = False,
+    stop_after_epoch: int | None = None,
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
-    Adam with a linear warm-up and cosine decay; augmentation (random scale 0.6-1.5, crop, flip,
+    Adam with a linear warm-up and cosine decay per iteration; augmentation (random scale 0.6-1.5, crop, flip,
     colour jitter) drawn from ``np.random.default_rng(seed)``, weights from ``torch.Generator`` seeded
     with ``seed``: two runs with the same arguments on the same device give the same weights.
 
     Args:
         data_root: BOP dataset folder (``models/models_info.json`` gives the class map).
         split: training split.
-        out_dir: run folder; ``checkpoint.pt`` (atomic, after each epoch) and ``metrics.json``.
-        epochs: passes over the training frames.
-        val_split: split for the per-epoch detection mAP (none when None).
+        out_dir: run folder: ``last.pt`` (every epoch), ``best.pt`` (best validation mAP@0.5:0.95),
+            ``log.jsonl`` and ``metrics.json``; must not hold a run unless ``resume``.
+        epochs: passes over the training frames (default 30; on resume, the checkpoint's).
+        val_split: split for the per-epoch detection mAP (none when None; then there is no ``best.pt``).
         input_size: longer side of the network input in pixels (multiple of 16); the training crop is
             ``input_size`` x ``3/4 input_size``.
         batch_size, lr, width: optimisation and network width (base channels).
         val_every: validate every this many epochs (and after the last).
         max_iters: stop after this many iterations (smoke tests).
         augment: False trains on the plain network-input resize (overfitting checks).
-        init_from: warm start from this run's checkpoint (same class map and width; the optimiser and the
-            LR schedule start afresh), to continue a training in several sittings.
+        init_from: warm start from this run or checkpoint (same class map and width; the optimiser and the
+            LR schedule start afresh), e.g. a new schedule after a finished one.
         class_by: ``'obj_id'`` (one class per object of ``models_info.json``) or ``'category'`` (one class per
             category of ``models/models_meta.json``, :func:`category_classes`; detects instances never seen).
+        resume: continue ``out_dir/last.pt`` exactly, up to ``epochs``; every other training argument comes from
+            the checkpoint.
+        stop_after_epoch: return after this many epochs although the schedule runs to ``epochs`` (an
+            interruption; ``resume`` continues it exactly).
 
     Returns:
-        metrics dict (also in ``metrics.json``): per-epoch losses, validation mAP, training time.
+        metrics dict (also in ``metrics.json``): per-epoch history (``epoch`` counts completed epochs), training
+        time of this call, iterations.
     """
+    out = Path(out_dir)
+    ck = None
+    if resume:
+        if init_from is not None:
+            raise ValueError("resume and init_from exclude each other (resume continues the run's own weights)")
+        if not (out / "last.pt").is_file():
+            raise ValueError(f"resume: no checkpoint {out / 'last.pt'}")
+        ck = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
+        if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT:
+            raise ValueError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
+        args = dict(ck["train_args"])
+        split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by = (
+            args[k] for k in TRAIN_ARGS if k != "epochs")
+        epochs = int(args["epochs"]) if epochs is None else epochs
+    elif (out / "last.pt").exists():
+        raise ValueError(f"{out} already holds a run (last.pt); pass resume=True (--resume) or choose another out")
+    epochs = 30 if epochs is None else epochs
     if epochs < 1 or batch_size < 1 or lr <= 0:
         raise ValueError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
     if class_by not in ("obj_id", "category"):
@@ -86,6 +146,8 @@ def train_detector(
     frames = _frames(data_root, split, class_ids, obj_class)
     config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
                             class_names=class_names)
+    if ck is not None and config != Detector.config_of(ck):
+        raise ValueError(f"resume: the dataset's class map {class_ids} {list(class_names)} differs from the run's")
     crop_wh = (input_size, int(round(input_size * 0.75 / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
     gen = torch.Generator().manual_seed(seed)
     net = CenterNet(len(class_ids), width)
@@ -97,6 +159,8 @@ def train_detector(
                              f"width {prev.config.width} differ from this training's {class_ids} "
                              f"{list(class_names)} / {width}")
         net.load_state_dict(prev.net.state_dict())
+    if ck is not None:
+        net.load_state_dict(ck["state_dict"])
     det = Detector(config, net, device)
     dev = det.device
     rng = np.random.default_rng(seed)
@@ -104,76 +168,64 @@ def train_detector(
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     n_batches = max(1, len(frames) // batch_size) if len(frames) >= batch_size else 1
     total_iters = epochs * n_batches if max_iters is None else min(epochs * n_batches, max_iters)
-    warm = max(1, min(100, total_iters // 10))
-
-    def lr_at(it: int) -> float:
-        if it < warm:
-            return lr * (it + 1) / warm
-        return lr * 0.5 * (1 + math.cos(math.pi * (it - warm) / max(1, total_iters - warm)))
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
+    sched = WarmupCosine(opt, lr, total_iters, warm=max(1, min(100, total_iters // 10)))
+    n_epochs = -(-total_iters // n_batches)  # max_iters may end the run early
+    start_epoch, history = 0, []
+    if ck is not None:
+        start_epoch, history = restore_loop_state(ck, net, opt, sched)
+        rng.bit_generator.state = json.loads(ck["np_rng"])
+    train_args = dict(zip(TRAIN_ARGS, (split, epochs, seed, val_split, input_size, batch_size, lr, width, val_every,
+                                       max_iters, augment, class_by), strict=True))
     metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids), "class_names": list(class_names)},
                      "class_by": class_by, "data_root": str(data_root),
                      "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr, "augment": augment,
                      "init_from": None if init_from is None else str(init_from),
-                     "epochs": epochs, "device": str(dev), "n_train_frames": len(frames), "history": []}
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total_iters, desc="train detector", unit="it")
-    it = 0
+                     "epochs": epochs, "device": str(dev), "n_train_frames": len(frames)}
+    prepare_run_dir(out, history if ck is not None else None)
+    iters = [start_epoch * n_batches]
     t_start = time.perf_counter()
-    for ep in range(epochs):
-        net.train()
+
+    def batches(ep: int):
         order = rng.permutation(len(frames))
-        sums: dict[str, float] = {}
-        n = 0
-        for b in range(n_batches):
-            if it >= total_iters:
-                break
+        for b in range(min(n_batches, total_iters - ep * n_batches)):
             idx = order[b * batch_size : (b + 1) * batch_size]
             if len(idx) < batch_size:
                 idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
-            batch = _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng, augment)
-            batch = {k: v.to(dev) for k, v in batch.items()}
-            for g in opt.param_groups:
-                g["lr"] = lr_at(it)
-            loss, parts = detector_loss(net(batch["image"]), batch)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), 35.0)
-            opt.step()
-            for k, v in parts.items():
-                sums[k] = sums.get(k, 0.0) + v
-            n += 1
-            it += 1
-            if bar is not None:
-                bar.update(1)
-                bar.set_postfix(ep=ep, **{k: f"{v:.3f}" for k, v in parts.items()})
-        rec = {"epoch": ep, "iters": it, "time_s": time.perf_counter() - t_start,
-               **{k: v / max(n, 1) for k, v in sums.items()}}
-        last = ep == epochs - 1 or it >= total_iters
-        if val_split is not None and ((ep + 1) % val_every == 0 or last):
-            net.eval()
-            val = evaluate_detector(det, data_root, val_split)
-            rec.update({"val_mAP50": val["mAP50"], "val_mAP50_95": val["mAP50_95"]})
-            if bar is not None:
-                bar.write(f"epoch {ep}: loss {rec.get('loss', 0):.3f}  val mAP@0.5 {val['mAP50']:.3f}  "
-                          f"mAP@0.5:0.95 {val['mAP50_95']:.3f}")
-        metrics["history"].append(rec)
+            yield _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng, augment)
+
+    def forward(batch: dict):
+        batch = {k: v.to(dev) for k, v in batch.items()}
+        loss, parts = detector_loss(net(batch["image"]), batch)
+        iters[0] += 1
+        return loss, parts, 1
+
+    def validate(ep: int) -> dict:
+        if val_split is None or ((ep + 1) % val_every != 0 and ep != n_epochs - 1):
+            return {}
         net.eval()
-        det.save(out / CHECKPOINT_NAME, metrics)
-        if last:
-            break
-    if bar is not None:
-        bar.close()
-    metrics["train_time_s"] = time.perf_counter() - t_start
-    metrics["iters"] = it
-    if metrics["history"]:
-        metrics["final"] = metrics["history"][-1]
+        val = evaluate_detector(det, data_root, val_split)
+        return {"val_mAP50": val["mAP50"], BEST_KEY: val["mAP50_95"]}
+
+    def describe(rec: dict) -> str:
+        val = (f", val mAP@0.5 {rec['val_mAP50']:.3f}  mAP@0.5:0.95 {rec[BEST_KEY]:.3f}" if BEST_KEY in rec else "")
+        return f"epoch {rec['epoch']}/{n_epochs}: loss {rec['loss']:.3f}{val}, {rec['seconds']:.1f} s"
+
+    def checkpoint(ep: int) -> dict:
+        return {**det.state(metrics), "format": RUN_FORMAT, "train_args": train_args,
+                "np_rng": json.dumps(rng.bit_generator.state)}
+
+    loop = Loop(model=net, optimizer=opt, scheduler=sched, out=out, epochs=n_epochs, batches=batches,
+                forward=forward, validate=validate, checkpoint=checkpoint, best_key=BEST_KEY, describe=describe,
+                record=lambda ep: {"iters": iters[0], "time_s": time.perf_counter() - t_start},
+                scheduler_step="iteration", clip_grad_norm=35.0, progress=progress,
+                log=print if progress else (lambda s: None))
+    stop = n_epochs if stop_after_epoch is None else min(n_epochs, int(stop_after_epoch))
+    run_epochs(loop, start_epoch, stop, history, best_of(history, BEST_KEY))
     net.eval()
-    det.save(out / CHECKPOINT_NAME, metrics)
+    metrics["history"] = history
+    metrics["train_time_s"] = time.perf_counter() - t_start
+    metrics["iters"] = iters[0]
+    if history:
+        metrics["final"] = history[-1]
     atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=1).encode("utf-8"))
     return metrics

@@ -11,6 +11,7 @@ import pytest
 import torch
 
 from posemodels.detector import (
+    CHECKPOINT_FORMAT,
     STRIDE,
     CenterNet,
     Detection,
@@ -233,7 +234,11 @@ def test_training_reduces_loss_and_writes_run(trained):
     run, m = trained
     losses = [h["loss"] for h in m["history"]]
     assert len(losses) == 8 and losses[-1] < 0.75 * losses[0]
-    assert (run / "checkpoint.pt").is_file()
+    # the detector trains through posemodels.loop: last.pt every epoch, best.pt at the best validation (here the
+    # only validated epoch, the last), one log.jsonl line per epoch; no checkpoint.pt any more
+    assert (run / "last.pt").is_file() and (run / "best.pt").is_file() and not (run / "checkpoint.pt").exists()
+    assert [json.loads(line)["epoch"] for line in (run / "log.jsonl").read_text().splitlines()] == list(range(1, 9))
+    assert [h["epoch"] for h in m["history"]] == list(range(1, 9))  # completed epochs, as the pose runs count
     saved = json.loads((run / "metrics.json").read_text())
     assert saved["final"]["val_mAP50"] == pytest.approx(m["final"]["val_mAP50"])
     assert 0.0 <= saved["final"]["val_mAP50_95"] <= saved["final"]["val_mAP50"] <= 1.0
@@ -245,6 +250,36 @@ def test_training_is_deterministic(smoke_data, tmp_path):
     train_detector(smoke_data, out_dir=tmp_path / "b", **kw)
     a, b = Detector.load(tmp_path / "a"), Detector.load(tmp_path / "b")
     for (k, va), vb in zip(a.net.state_dict().items(), b.net.state_dict().values(), strict=True):
+        assert torch.equal(va, vb), k
+
+
+def test_resume_continues_an_interrupted_run_exactly(smoke_data, tmp_path):
+    kw = dict(epochs=3, batch_size=2, input_size=64, width=4, progress=False, val_split="train")
+    whole = train_detector(smoke_data, out_dir=tmp_path / "whole", **kw)
+    train_detector(smoke_data, out_dir=tmp_path / "cut", stop_after_epoch=1, **kw)
+    assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["epoch"] == 1
+    with pytest.raises(ValueError, match="already holds a run"):
+        train_detector(smoke_data, out_dir=tmp_path / "cut", **kw)
+    resumed = train_detector(smoke_data, out_dir=tmp_path / "cut", resume=True, progress=False)
+    drop = ("seconds", "time_s")
+    assert [{k: v for k, v in h.items() if k not in drop} for h in resumed["history"]] == [
+        {k: v for k, v in h.items() if k not in drop} for h in whole["history"]]
+    a, b = Detector.load(tmp_path / "whole" / "last.pt"), Detector.load(tmp_path / "cut" / "last.pt")
+    for (k, va), vb in zip(a.net.state_dict().items(), b.net.state_dict().values(), strict=True):
+        assert torch.equal(va, vb), k
+    assert len((tmp_path / "cut" / "log.jsonl").read_text().splitlines()) == 3
+    with pytest.raises(ValueError, match="resume: no checkpoint"):
+        train_detector(smoke_data, out_dir=tmp_path / "none", resume=True)
+
+
+def test_load_reads_runs_written_before_the_shared_loop(trained, tmp_path):
+    # runs made before the detector trained through posemodels.loop hold one RUN/checkpoint.pt (format 1)
+    run, _ = trained
+    old = tmp_path / "old_run"
+    Detector.load(run).save(old / "checkpoint.pt", {"history": []})
+    assert torch.load(old / "checkpoint.pt", weights_only=True)["format"] == CHECKPOINT_FORMAT
+    again = Detector.load(old)
+    for (k, va), vb in zip(Detector.load(run).net.state_dict().items(), again.net.state_dict().values(), strict=True):
         assert torch.equal(va, vb), k
 
 
@@ -294,8 +329,8 @@ def test_warm_start_continues_and_checks_the_class_map(trained, smoke_data, tmp_
     kw = dict(out_dir=tmp_path / "c", batch_size=4, input_size=128, progress=False, augment=False, lr=5e-3)
     cont = train_detector(smoke_data, epochs=1, width=8, init_from=run, **kw)
     assert cont["history"][0]["loss"] < m["history"][0]["loss"]  # starts from the trained weights
-    with pytest.raises(ValueError, match="differ from this training"):
-        train_detector(smoke_data, epochs=1, width=4, init_from=run, **kw)
+    with pytest.raises(ValueError, match="differ from this training"):  # another folder: "c" holds a run now
+        train_detector(smoke_data, epochs=1, width=4, init_from=run, **{**kw, "out_dir": tmp_path / "d"})
 
 
 def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(smoke_data, tmp_path, capsys):
@@ -309,11 +344,22 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
                    "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=2"])
     finally:
         torch.set_num_threads(before)
-    assert rc == 0 and (run / "checkpoint.pt").exists()
+    assert rc == 0 and (run / "last.pt").exists()  # the shared loop's checkpoint (was checkpoint.pt)
     metrics = json.loads((run / "metrics.json").read_text())
     assert (metrics["batch_size"], metrics["lr"]) == (2, 1e-3)
     capsys.readouterr()
+    # --resume applies to the detector now (it trains through posemodels.loop); pose-only flags are still refused
     rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(tmp_path / "x"), "--resume",
                "--box-source", "gt"])
-    assert rc == 2 and "--resume, --box-source do(es) not apply to the detector" in capsys.readouterr().err
+    assert rc == 2 and "--box-source do(es) not apply to the detector" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--set", "width=8"])
+    assert rc == 2 and "width come(s) from the run's checkpoint" in capsys.readouterr().err
+    try:
+        rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--epochs", "2",
+                   "--threads", "1", "--quiet"])
+    finally:
+        torch.set_num_threads(before)
+    # max_iters=2 (from the checkpoint) was reached in epoch 1: the resumed run has nothing left to train
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert rc == 0 and metrics["epochs"] == 2 and [h["epoch"] for h in metrics["history"]] == [1]
