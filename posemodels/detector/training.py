@@ -61,6 +61,24 @@ class WarmupCosine(torch.optim.lr_scheduler.LRScheduler):
 
     def load_state_dict(self, state_dict: dict) -> None:
         super().load_state_dict({k: v for k, v in state_dict.items() if k not in ("peak_lr", "total_iters", "warm")})
+        # the optimiser's restored LR is the old shape's; the next step must use this shape's (the same value when
+        # the run resumes with its own epochs)
+        self._last_lr = self.get_lr()
+        for group, lr in zip(self.optimizer.param_groups, self._last_lr, strict=True):
+            group["lr"] = lr
+
+
+class _Sized:
+    """An iterator with a length (for the progress bar)."""
+
+    def __init__(self, it, n: int) -> None:
+        self.it, self.n = it, n
+
+    def __iter__(self):
+        return iter(self.it)
+
+    def __len__(self) -> int:
+        return self.n
 
 
 def train_detector(
@@ -185,13 +203,16 @@ def train_detector(
     iters = [start_epoch * n_batches]
     t_start = time.perf_counter()
 
-    def batches(ep: int):
+    def draw(ep: int):  # the order is drawn when the epoch starts, each batch (and its augmentation) when used
         order = rng.permutation(len(frames))
         for b in range(min(n_batches, total_iters - ep * n_batches)):
             idx = order[b * batch_size : (b + 1) * batch_size]
             if len(idx) < batch_size:
                 idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
             yield _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng, augment)
+
+    def batches(ep: int) -> _Sized:
+        return _Sized(draw(ep), min(n_batches, total_iters - ep * n_batches))
 
     def forward(batch: dict):
         batch = {k: v.to(dev) for k, v in batch.items()}

@@ -272,6 +272,27 @@ def test_resume_continues_an_interrupted_run_exactly(smoke_data, tmp_path):
         train_detector(smoke_data, out_dir=tmp_path / "none", resume=True)
 
 
+def test_warmup_cosine_scheduler_gives_the_schedule_and_resumes_into_a_longer_one():
+    from posemodels.detector.training import WarmupCosine, warmup_cosine_lr
+
+    p = [torch.nn.Parameter(torch.zeros(1))]
+    opt = torch.optim.Adam(p, lr=2e-3)
+    sched = WarmupCosine(opt, 2e-3, total_iters=12, warm=2)
+    lrs = []
+    for _ in range(12):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs == [warmup_cosine_lr(i, 2e-3, 2, 12) for i in range(12)]  # bitwise the old loop's per-step LR
+    assert lrs[:2] == [1e-3, 2e-3] and opt.param_groups[0]["lr"] == 0.0
+    # resumed with more epochs: the step count carries over, the shape is the new one (and so is the next LR)
+    opt2 = torch.optim.Adam(p, lr=2e-3)
+    sched2 = WarmupCosine(opt2, 2e-3, total_iters=16, warm=2)
+    opt2.load_state_dict(opt.state_dict())
+    sched2.load_state_dict(sched.state_dict())
+    assert sched2.last_epoch == 12 and opt2.param_groups[0]["lr"] == warmup_cosine_lr(12, 2e-3, 2, 16) > 0
+
+
 def test_load_reads_runs_written_before_the_shared_loop(trained, tmp_path):
     # runs made before the detector trained through posemodels.loop hold one RUN/checkpoint.pt (format 1)
     run, _ = trained
