@@ -32,10 +32,20 @@ CASES = (("g2l", "small"), ("g2l", "thesis"), ("pointposenet", "small"), ("point
          ("fsnet", "small"), ("fsnet", "thesis"))
 
 
+def model_config(model_name: str, width: str, data: Path) -> dict:
+    """The preset's model config (FS-Net: instance mode on the dataset's objects, ``widths`` preset)."""
+    if model_name == "fsnet":
+        from posemodels.workflow import _fsnet_instance_config
+
+        return {**_fsnet_instance_config(data), "widths": width}
+    return {"width": width}
+
+
 def _batch(model_name: str, width: str, data: Path, split: str, batch_size: int) -> tuple[dict, int]:
-    probe = build_model(model_name, {"num_classes": 1, "width": width})
+    cfg0 = model_config(model_name, width, data)
+    probe = build_model(model_name, {"num_classes": 1, **cfg0})
     ds0 = PosePointDataset(data, split, probe.default_data_config())
-    model_cfg = {"num_classes": len(ds0.class_map), "width": width}
+    model_cfg = {"num_classes": len(ds0.class_map), **cfg0}
     model = build_model(model_name, model_cfg)
     cfg = model.default_data_config()
     ds = PosePointDataset(data, split, cfg)
@@ -43,9 +53,10 @@ def _batch(model_name: str, width: str, data: Path, split: str, batch_size: int)
     return torch.utils.data.default_collate(items), cfg.num_points
 
 
-def step_ms(model_name: str, width: str, batch: dict, precision: str, steps: int, seed: int = 0) -> float:
+def step_ms(model_name: str, width: str, batch: dict, precision: str, steps: int, data: Path, seed: int = 0) -> float:
     torch.manual_seed(seed)
-    model = build_model(model_name, {"num_classes": int(batch["one_hot"].shape[1]), "width": width})
+    model = build_model(model_name, {"num_classes": int(batch["one_hot"].shape[1]),
+                                     **model_config(model_name, width, data)})
     model.train()
     autocast_forward(model, precision, "cpu")
     opt = torch.optim.Adam(model.parameters(), lr=1e-3)
@@ -69,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--steps", type=int, default=8)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--cases", default=",".join(f"{m}:{w}" for m, w in CASES), help="MODEL:WIDTH,...")
-    p.add_argument("--parity-epochs", type=int, default=3, help="0: no parity run")
+    p.add_argument("--parity-epochs", type=int, default=10, help="0: no parity run")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -84,8 +95,8 @@ def main(argv: list[str] | None = None) -> int:
         except ValueError as e:  # e.g. a preset this pipeline does not have
             print(f"{model_name:<13} {width:<7} skipped: {e}")
             continue
-        t32 = step_ms(model_name, width, batch, "fp32", args.steps)
-        t16 = step_ms(model_name, width, batch, "bf16", args.steps)
+        t32 = step_ms(model_name, width, batch, "fp32", args.steps, data)
+        t16 = step_ms(model_name, width, batch, "bf16", args.steps, data)
         rows.append({"pipeline": model_name, "width": width, "num_points": n, "batch": args.batch_size,
                      "fp32_ms": round(t32, 1), "bf16_ms": round(t16, 1)})
         print(f"{model_name:<13} {width:<7} {n:>5} {t32:>9.1f} {t16:>9.1f} {t32 / t16:>7.2f}x", flush=True)
