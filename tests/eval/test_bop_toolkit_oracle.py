@@ -7,21 +7,26 @@ bop_toolkit's dependencies (numpy < 2; ``../shared/oracles/README.md``), and the
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from benchmarks.check_bop_toolkit import DEFAULT_TOOLKIT, main
+REPO = Path(__file__).resolve().parents[2]
+DEFAULT_TOOLKIT = REPO.parent / "shared" / "oracles" / "bop_toolkit"  # as benchmarks/check_bop_toolkit.py
 
 
-def test_bop_toolkit_scripts_run_unchanged_and_agree_with_our_scores(tmp_path, capsys):
+def test_bop_toolkit_scripts_run_unchanged_and_agree_with_our_scores(tmp_path):
     py = os.environ.get("S2R_BOP_PYTHON")
     if not py:
         pytest.skip("S2R_BOP_PYTHON not set (the python of bop_toolkit's own venv; ../shared/oracles/README.md)")
     if not (DEFAULT_TOOLKIT / "scripts" / "eval_bop19_pose.py").is_file():
         pytest.skip(f"bop_toolkit not found at {DEFAULT_TOOLKIT}")
     assert Path(py).exists(), py
-    rc = main(["--bop-python", py, "--work", str(tmp_path), "--scenes", "2"])
-    out = capsys.readouterr().out
-    assert rc == 0, out
+    # the check is a script (tests do not import from benchmarks/): run it as users do
+    run = subprocess.run([sys.executable, "-m", "benchmarks.check_bop_toolkit", "--bop-python", py, "--work",
+                          str(tmp_path), "--scenes", "2"], cwd=REPO, capture_output=True, text=True)
+    out = run.stdout + run.stderr
+    assert run.returncode == 0, out
     assert "Check msg: OK" in out and "check passed" in out
