@@ -80,6 +80,22 @@ def _fmt_json(obj: object) -> str:
     return json.dumps(obj, indent=1, sort_keys=False) + "\n"
 
 
+def read_our_manifest(root: str | os.PathLike) -> dict | None:
+    """The dataset's sim2real-pose ``manifest.json``, or None (no file, unreadable, or anyone else's).
+
+    A manifest is ours when its ``format`` starts with ``sim2real-pose/`` and it has a ``splits`` mapping.
+    """
+    p = Path(root) / "manifest.json"
+    if not p.is_file():
+        return None
+    try:
+        m = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        return None
+    ours = isinstance(m, dict) and str(m.get("format", "")).startswith("sim2real-pose/")
+    return m if ours and isinstance(m.get("splits"), dict) else None
+
+
 def write_json(path: str | os.PathLike, obj: object) -> None:
     """Write a JSON file atomically, with the indentation bop_toolkit uses (stable bytes)."""
     atomic_write_bytes(path, _fmt_json(obj).encode("utf-8"))

@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
-from synth.bop import BopDataset
+from synth.bop import BopDataset, read_our_manifest
 from synth.validate import incomplete_split_message
 
 
@@ -34,18 +33,6 @@ def dataset_stats(root: str | os.PathLike) -> dict:
     return out
 
 
-def _manifest(root: Path) -> dict | None:
-    """Our ``manifest.json`` when the dataset has one (anyone else's datasets have none)."""
-    p = root / "manifest.json"
-    if not p.is_file():
-        return None
-    try:
-        m = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
-        return None
-    return m if isinstance(m, dict) and isinstance(m.get("splits"), dict) else None
-
-
 def dataset_summary(root: str | os.PathLike) -> str:
     """Multi-line text summary: splits, scenes, frames, objects and a visibility histogram."""
     root = Path(root)
@@ -59,7 +46,7 @@ def dataset_summary(root: str | os.PathLike) -> str:
         lines.append(f"  models: {len(info)} objects in {ds.models_dir()} (diameter mm {diams})")
     if not stats:
         lines.append("  no scenes found")
-    manifest = _manifest(root)
+    manifest = read_our_manifest(root)
     for split, s in stats.items():
         n_inst = sum(s["instances"].values())
         lines.append(f"  split {split!r}: {s['scenes']} scenes, {s['frames']} frames, {n_inst} annotated instances")

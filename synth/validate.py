@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import image_path, manifest_pixel_center
+from synth.bop import image_path, manifest_pixel_center, read_our_manifest
 from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
 ERROR, WARNING = "error", "warning"
@@ -735,17 +735,6 @@ class _ModelRenderer:
 # ------------------------------------------------------------------ dataset
 
 
-def _our_manifest(root: Path) -> dict | None:
-    p = root / "manifest.json"
-    if not p.is_file():
-        return None
-    try:
-        m = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
-        return None
-    return m if isinstance(m, dict) and str(m.get("format", "")).startswith("sim2real-pose/") else None
-
-
 def _scene_dirs(root: Path) -> dict[str, list[Path]]:
     splits = {}
     for d in sorted(p for p in root.iterdir() if p.is_dir() and not p.name.startswith(".")):
@@ -798,7 +787,7 @@ def validate_dataset(
         pixel_centre_offset(pixel_center)  # raises on an unknown convention
     rng = np.random.default_rng(0) if rng is None else rng
     c = _Collector(root)
-    manifest = _our_manifest(root)
+    manifest = read_our_manifest(root)
     strict = manifest is not None if strict is None else strict
     models = _check_models(c, root)
     _check_models_geometry(c, root / "models", root / "models", GEOMETRY_REL_TOL)
