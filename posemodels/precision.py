@@ -25,16 +25,21 @@ if TYPE_CHECKING:
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
 
 
-def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
-    """CPU feature flags of the first processor in ``cpuinfo`` (empty where the file does not exist)."""
+def _cpuinfo_field(name: str, cpuinfo: str | Path = "/proc/cpuinfo") -> str | None:
+    """The first processor's ``name`` field in ``cpuinfo`` (None where the file or the field does not exist)."""
     try:
         text = Path(cpuinfo).read_text()
     except OSError:
-        return set()
+        return None
     for line in text.splitlines():
-        if line.startswith("flags") and ":" in line:
-            return set(line.split(":", 1)[1].split())
-    return set()
+        if line.startswith(name) and ":" in line:
+            return line.split(":", 1)[1].strip()
+    return None
+
+
+def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
+    """CPU feature flags of the first processor in ``cpuinfo`` (empty where the file does not exist)."""
+    return set((_cpuinfo_field("flags", cpuinfo) or "").split())
 
 
 def cpu_bf16_matmul(flags: set[str] | None = None) -> bool:
@@ -56,14 +61,7 @@ def describe_cpu(flags: set[str] | None = None, threads: int | None = None) -> s
     import torch
 
     flags = cpu_flags() if flags is None else flags
-    name = "unknown CPU"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                name = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        name = platform.processor() or name
+    name = _cpuinfo_field("model name") or platform.processor() or "unknown CPU"
     kinds = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
     threads = torch.get_num_threads() if threads is None else threads
     return f"{name} ({', '.join(kinds) if kinds else 'no bf16 matrix instructions'}), {threads} torch threads"

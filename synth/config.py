@@ -626,7 +626,7 @@ def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
         ConfigError: an item without ``=``, an empty key, a VALUE that is not YAML, or a key path through
             a value that is not a section.
     """
-    out = json_copy(data)
+    out = _to_plain(data)  # a deep copy as dicts and lists: overrides never touch the original
     for item in sets:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected KEY=VALUE (e.g. camera.distance=[0.5,1.0])")
@@ -649,17 +649,6 @@ def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
             node = nxt
         node[parts[-1]] = value
     return out
-
-
-def json_copy(data: Mapping[str, Any]) -> dict:
-    """Deep copy of plain config data as dicts and lists (so that overrides never touch the original)."""
-    def copy(v: Any) -> Any:
-        if isinstance(v, Mapping):
-            return {str(k): copy(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [copy(x) for x in v]
-        return v
-    return copy(data)
 
 
 def read_config_data(path: str | Path) -> dict:

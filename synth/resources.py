@@ -18,19 +18,6 @@ def preset_names() -> list[str]:
     return sorted(p.stem for p in PRESETS_DIR.glob("*.yaml"))
 
 
-def preset_path(name: str) -> Path:
-    """Path of the shipped preset ``name`` (with or without ``.yaml``).
-
-    Raises:
-        ValueError: no preset of that name; the message lists the presets.
-    """
-    stem = name[:-5] if name.endswith(".yaml") else name
-    p = PRESETS_DIR / f"{stem}.yaml"
-    if "/" in stem or os.sep in stem or not p.is_file():
-        raise ValueError(f"no scene preset named {name!r}; shipped presets: {preset_names()}")
-    return p
-
-
 def resolve_config_path(config: str | os.PathLike) -> Path:
     """A config argument as a file: an existing path as given, else a shipped preset of that name.
 

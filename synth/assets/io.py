@@ -8,6 +8,7 @@ BOP tools ignore.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
@@ -243,6 +244,27 @@ def _swap_into_place(tmp: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
+@contextlib.contextmanager
+def _models_folder(models: list[ObjectModel], folder: str | os.PathLike, what: str):
+    """Check ``models`` (some, distinct ``obj_id``), yield ``(temporary folder, final folder)`` to fill, then
+    rename it into place; on any error the temporary folder is removed and nothing is left half-written."""
+    ids = [m.obj_id for m in models]
+    if not models:
+        raise ValueError(f"{what} needs at least one model")
+    if len(set(ids)) != len(ids):
+        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+    out = Path(folder)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
+    try:
+        os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
+        yield tmp, out
+        _swap_into_place(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
 def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -> None:
     """Write ``obj_XXXXXX.ply`` (mm, vertex colours), ``models_info.json`` and ``models_meta.json``.
 
@@ -253,16 +275,7 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
         models: models with distinct ``obj_id``.
         models_dir: the ``models/`` folder to create (e.g. ``OUT/models``).
     """
-    ids = [m.obj_id for m in models]
-    if not models:
-        raise ValueError("write_bop_models needs at least one model")
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
-    out = Path(models_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
-        os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
+    with _models_folder(models, models_dir, "write_bop_models") as (tmp, out):
         info, meta = {}, {}
         for m in sorted(models, key=lambda m: m.obj_id):
             ply = tmp / f"obj_{m.obj_id:06d}.ply"
@@ -274,10 +287,6 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
             meta[str(m.obj_id)] = _meta_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
         (tmp / MODELS_META).write_text(json.dumps(meta, indent=2) + "\n")
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_bop_eval_models(
@@ -296,24 +305,11 @@ def write_bop_eval_models(
         eval_dir: the ``models_eval/`` folder to create (e.g. ``OUT/models_eval``).
         max_edge_mm: the bound, millimetres, > 0.
     """
-    ids = [m.obj_id for m in models]
-    if not models:
-        raise ValueError("write_bop_eval_models needs at least one model")
-    if len(set(ids)) != len(ids):
-        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
-    out = Path(eval_dir)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     comment = f"models_eval: midpoint subdivision of models/ to max edge {max_edge_mm:g} mm (same surface)"
-    try:
-        os.chmod(tmp, 0o755)
+    with _models_folder(models, eval_dir, "write_bop_eval_models") as (tmp, _out):
         info = {}
         for m in sorted(models, key=lambda m: m.obj_id):
             fine = subdivide_to_max_edge(m.mesh, mm_to_m(float(max_edge_mm)))
             (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(fine, attributes=False, comment=comment))
             info[str(m.obj_id)] = models_info_entry(m)
         (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
