@@ -4,7 +4,7 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 
 ::
 
-    s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume]
+    s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume] [--no-cache]
     s2r train detector --data DIR --out RUN [--epochs N] [--resume]
     s2r predict RUN --data DIR --split test [--boxes gt|detector] [--out FOLDER|FILE]   # FOLDER/METHOD_DATASET-test.csv
     torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
@@ -44,7 +44,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         not_for_detector = [flag for flag, given in (
             ("--box-source", args.box_source), ("--data-set", args.data_set),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
-            ("--precision", args.precision),
+            ("--precision", args.precision), ("--cache/--no-cache", args.cache is not None),
+            ("--cache-dir", args.cache_dir),
         ) if given]
         if not_for_detector:
             raise ValueError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
@@ -91,10 +92,17 @@ def cmd_train(args: argparse.Namespace) -> int:
         probe = build_model(args.model, {"num_classes": 1, **model_cfg})
         base = probe.default_data_config() if hasattr(probe, "default_data_config") else DataConfig()
         data_cfg = base.replace(**data_kw)
+    cache_dir = None
+    if args.cache is not False:
+        from posemodels.sample_cache import DEFAULT_CACHE_DIR
+
+        cache_dir = Path(args.cache_dir or os.environ.get("S2R_CACHE_DIR") or DEFAULT_CACHE_DIR).expanduser()
+    elif args.cache_dir:
+        raise ValueError("--cache-dir and --no-cache contradict each other")
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
         train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
-        progress=not args.quiet, init_from=args.init_from, dist=dist,
+        progress=not args.quiet, init_from=args.init_from, dist=dist, cache_dir=cache_dir,
     )
     if dist is None or dist.rank == 0:
         print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
@@ -196,6 +204,13 @@ def register(subparsers) -> None:
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
     t.add_argument("--init-from", default=None, help="start from the weights of this run (new optimizer/schedule)")
     t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")
+    t.add_argument("--cache", action=argparse.BooleanOptionalAction, default=None,
+                   help="read the crops from a memory-mapped sample cache of the split, built on first use (one pass "
+                        "over the images) and rebuilt when the dataset changes (default: on; --no-cache decodes the "
+                        "images every epoch; same samples either way)")
+    t.add_argument("--cache-dir", default=None,
+                   help="where sample caches live (default $S2R_CACHE_DIR, else ~/.cache/sim2real-pose/samples; the "
+                        "dataset folder is never written, so read-only datasets work)")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--distributed", action="store_true",
                    help="require a torchrun environment (data parallel; used whenever torchrun's WORLD_SIZE is set)")

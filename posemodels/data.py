@@ -165,24 +165,42 @@ def box_window(box: np.ndarray, width: int, height: int) -> tuple[int, int, int,
     return x0, y0, max(x0, x1), max(y0, y1)
 
 
-def crop_box_points(depth: np.ndarray, K: np.ndarray, box: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _window_in(window: tuple[int, int, int, int], depth: np.ndarray, origin: tuple[int, int]) -> tuple[slice, slice]:
+    """Row and column slices of image ``window`` (x0, y0, x1, y1) in ``depth`` (a window of the image at ``origin``);
+    ValueError when the window does not lie inside it."""
+    x0, y0, x1, y1 = window
+    ox, oy = int(origin[0]), int(origin[1])
+    h, w = depth.shape
+    if x1 > x0 and y1 > y0 and not (ox <= x0 and oy <= y0 and x1 <= ox + w and y1 <= oy + h):
+        raise ValueError(f"box window {window} is not inside the depth window ({ox}, {oy}, {ox + w}, {oy + h})")
+    return slice(max(y0 - oy, 0), max(y1 - oy, 0)), slice(max(x0 - ox, 0), max(x1 - ox, 0))
+
+
+def crop_box_points(
+    depth: np.ndarray, K: np.ndarray, box: np.ndarray, origin: tuple[int, int] = (0, 0),
+    image_size: tuple[int, int] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Back-project the valid depth inside a 2D box.
 
     Args:
-        depth: (H, W) float z-depth, metres, 0 = none.
+        depth: (H, W) float z-depth, metres, 0 = none: the whole image, or a window of it that holds the box's
+            pixel window (:func:`box_window`), e.g. a cached crop (:mod:`posemodels.sample_cache`).
         K: (3, 3) intrinsics, OpenCV's pixel centres (``synth.geometry.pixel_grid_K`` for another convention).
         box: (4,) (x, y, w, h) pixels.
+        origin: (col, row) image pixel at ``depth[0, 0]``; image_size: (width, height) of the whole image
+            (default: ``depth``'s). The result is bitwise the same whether ``depth`` is the image or a window.
 
     Returns:
-        points (n, 3) float32 metres camera frame, and their pixels (n, 2) int64 (col, row), row-major.
+        points (n, 3) float32 metres camera frame, and their image pixels (n, 2) int64 (col, row), row-major.
     """
     h, w = depth.shape
-    x0, y0, x1, y1 = box_window(box, w, h)
+    width, height = (w, h) if image_size is None else image_size
+    rs, cs = _window_in(box_window(box, width, height), depth, origin)
     sel = np.zeros(depth.shape, dtype=bool)
-    sel[y0:y1, x0:x1] = True
-    pts = backproject_depth(depth, K, sel)
+    sel[rs, cs] = True
+    pts = backproject_depth(depth, K, sel, origin)
     rows, cols = np.nonzero(sel & (depth > 0))
-    return pts, np.stack([cols, rows], axis=1).astype(np.int64)
+    return pts, np.stack([cols + int(origin[0]), rows + int(origin[1])], axis=1).astype(np.int64)
 
 
 def jitter_box(
@@ -191,7 +209,8 @@ def jitter_box(
 ) -> np.ndarray:
     """Online 2D box augmentation: centre shifted by up to ``shift`` x size, size scaled in ``scale``.
 
-    Returns a (4,) float64 (x, y, w, h) box clipped to the image (at least 2 x 2 pixels).
+    Returns a (4,) float64 (x, y, w, h) box clipped to the image (at least 2 x 2 pixels). It lies inside
+    :func:`box_reach_window` of ``box`` with reach :func:`box_reach`.
     """
     x, y, w, h = (float(v) for v in box)
     cx = x + w / 2 + rng.uniform(-shift, shift) * w
@@ -202,9 +221,30 @@ def jitter_box(
     return np.array([x0, y0, x1 - x0, y1 - y0], dtype=np.float64)
 
 
+def box_reach(cfg: DataConfig) -> float | None:
+    """How far the boxes of ``cfg`` reach from the GT box centre, in GT box sizes (per axis): 0.5 for GT boxes,
+    ``jitter_shift + jitter_scale[1] / 2`` for jittered ones (:func:`jitter_box`), None for detector boxes
+    (anywhere in the image)."""
+    if cfg.box_source == "gt":
+        return 0.5
+    if cfg.box_source == "jitter":
+        return max(0.5, cfg.jitter_shift + cfg.jitter_scale[1] / 2)
+    return None
+
+
+def box_reach_window(box: np.ndarray, reach: float, width: int, height: int) -> tuple[int, int, int, int]:
+    """Pixel window (x0, y0, x1, y1) (exclusive ends, clipped) that holds the window of every box within ``reach``
+    box sizes of the centre of ``box`` (x, y, w, h), with 2 pixels to spare for :func:`jitter_box`'s minimum size."""
+    x, y, w, h = (float(v) for v in box)
+    cx, cy = x + w / 2, y + h / 2
+    return box_window(np.array([cx - reach * w - 2, cy - reach * h - 2, 2 * reach * w + 4, 2 * reach * h + 4]),
+                      width, height)
+
+
 def relabel_augmented_box(
     depth: np.ndarray, K: np.ndarray, box_gt: np.ndarray, box_aug: np.ndarray,
     points_gt: np.ndarray, pixels_gt: np.ndarray, labels_gt: np.ndarray,
+    origin: tuple[int, int] = (0, 0), image_size: tuple[int, int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Thesis Algorithm 1 (online 2D augmentation with fast point relabelling).
 
@@ -214,25 +254,30 @@ def relabel_augmented_box(
     (true for ``bbox_visib``).
 
     Args:
-        depth: (H, W) float z-depth, metres.
+        depth: (H, W) float z-depth, metres: the image, or a window of it holding both boxes' windows.
         K: (3, 3) intrinsics.
         box_gt, box_aug: (4,) (x, y, w, h) pixels.
         points_gt: (n, 3) float32 points of the GT box; pixels_gt: (n, 2) int64 (col, row);
         labels_gt: (n,) labels (any dtype).
+        origin, image_size: as in :func:`crop_box_points`.
 
     Returns:
         points (m, 3) float32, pixels (m, 2) int64, labels (m,) of the augmented box.
     """
     h, w = depth.shape
-    gx0, gy0, gx1, gy1 = box_window(box_gt, w, h)
-    ax0, ay0, ax1, ay1 = box_window(box_aug, w, h)
+    width, height = (w, h) if image_size is None else image_size
+    gx0, gy0, gx1, gy1 = box_window(box_gt, width, height)
+    ax0, ay0, ax1, ay1 = box_window(box_aug, width, height)
+    _window_in((ax0, ay0, ax1, ay1), depth, origin)
     ix0, iy0, ix1, iy1 = max(gx0, ax0), max(gy0, ay0), min(gx1, ax1), min(gy1, ay1)
     c, r = pixels_gt[:, 0], pixels_gt[:, 1]
     inter = (c >= ix0) & (c < ix1) & (r >= iy0) & (r < iy1)
     d = depth.copy()
     if ix1 > ix0 and iy1 > iy0:
-        d[iy0:iy1, ix0:ix1] = 0.0  # step 3
-    rest_pts, rest_pix = crop_box_points(d, K, box_aug)  # steps 4-5 (z = 0 removed by the back-projection)
+        rs, cs = _window_in((ix0, iy0, ix1, iy1), depth, origin)
+        d[rs, cs] = 0.0  # step 3
+    # steps 4-5 (z = 0 removed by the back-projection)
+    rest_pts, rest_pix = crop_box_points(d, K, box_aug, origin, (width, height))
     rest_lab = np.zeros(len(rest_pts), dtype=labels_gt.dtype)  # step 6
     return (
         np.concatenate([points_gt[inter], rest_pts]).astype(np.float32),
@@ -375,6 +420,10 @@ class PosePointDataset(Dataset):
         scene_ids: only these scenes (default: all of the split).
         mean_sizes: ``class_by='category'``: {category: (3,) metres} eq. 5.6 mean sizes to put in the samples
             (prediction: the training means); None = the means over this dataset's instances.
+        cache_dir: read the crops from the split's sample cache in this folder (:mod:`posemodels.sample_cache`),
+            building it first when it is missing, stale or corrupt; None reads the images every time. The
+            samples are bitwise the same either way. Detector boxes (anywhere in the image) are never cached.
+        progress: a progress bar while the cache is built; log: where to say that it is built or used.
 
     Attributes (category mode): ``categories`` (class order), ``obj_category`` {obj_id: name},
     ``sizes`` {obj_id: (3,) metres}, ``mean_sizes`` {category: (3,) metres}.
@@ -384,6 +433,7 @@ class PosePointDataset(Dataset):
         self, root: str | os.PathLike, split: str, config: DataConfig | None = None,
         class_map: list[int] | None = None, seed: int = 0, obj_ids: list[int] | None = None,
         scene_ids: list[int] | None = None, mean_sizes: dict | None = None,
+        cache_dir: str | os.PathLike | None = None, progress: bool = False, log=None,
     ) -> None:
         self.ds = BopDataset(root)
         self.split = split
@@ -442,6 +492,13 @@ class PosePointDataset(Dataset):
         self._surface_index: dict = {}
         self._detector = None
         self._detections: OrderedDict = OrderedDict()
+        self._other_scenes: dict[int, BopScene] = {}  # scenes of the split outside scene_ids (cache builds)
+        self.cache = None
+        self.cache_fallbacks = 0  # samples whose box left the cached window (read from the images instead)
+        if cache_dir is not None and box_reach(self.config) is not None:
+            from posemodels.sample_cache import open_or_build
+
+            self.cache = open_or_build(self, cache_dir, box_reach(self.config), progress=progress, log=log)
 
     def _init_categories(self, infos: dict, mean_sizes: dict | None) -> None:
         import json
@@ -495,13 +552,21 @@ class PosePointDataset(Dataset):
         """Select the generators of epoch ``epoch`` (before creating the DataLoader iterator)."""
         self.epoch = int(epoch)
 
+    def _scene(self, sid: int) -> BopScene:
+        """Scene ``sid`` of the split (those outside ``scene_ids`` are read on demand)."""
+        if sid in self.scenes:
+            return self.scenes[sid]
+        if sid not in self._other_scenes:
+            self._other_scenes[sid] = self.ds.scene(self.split, sid)
+        return self._other_scenes[sid]
+
     # --- frame data (small LRU cache: consecutive samples often share a frame)
     def _frame(self, sid: int, im_id: int) -> dict:
         key = (sid, im_id)
         if key in self._frame_cache:
             self._frame_cache.move_to_end(key)
             return self._frame_cache[key]
-        sc = self.scenes[sid]
+        sc = self._scene(sid)
         K = sc.camera[im_id].K
         fr = {"depth": sc.depth(im_id), "K": K, "K_px": pixel_grid_K(K, self.pixel_center), "labels": None,
               "clean": None}
@@ -523,7 +588,7 @@ class PosePointDataset(Dataset):
         c, r = pixels[:, 0], pixels[:, 1]
         if fr["labels"] is not None:
             return (fr["labels"][r, c] == ref.gt_index + 1).astype(np.float32)
-        sc = self.scenes[ref.scene_id]
+        sc = self._scene(ref.scene_id)
         if fr["clean"] is not None:
             mask = read_mask(sc.path / "mask_visib" / f"{ref.im_id:06d}_{ref.gt_index:06d}.png")
             near = np.abs(fr["depth"][r, c] - fr["clean"][r, c]) < LABEL_EPSILON_M
@@ -533,7 +598,7 @@ class PosePointDataset(Dataset):
     def _label_real(self, ref: SampleRef, points: np.ndarray) -> np.ndarray:
         from synth.labels import SurfaceIndex, label_points
 
-        poses = self.scenes[ref.scene_id].gt[ref.im_id]
+        poses = self._scene(ref.scene_id).gt[ref.im_id]
         objs = []
         for p in poses:
             if p.obj_id not in self._surface_index:
@@ -559,28 +624,38 @@ class PosePointDataset(Dataset):
             return None
         return max(cands, key=lambda d: (float(box_iou(d.box, box_gt)[0, 0]), d.score))
 
+    # --- where a sample's crop comes from: the whole frame, or the instance's cached window
+    def _region(self, ref: SampleRef) -> _Region:
+        if self.cache is not None:
+            reg = self.cache.region(ref.scene_id, ref.im_id, ref.gt_index)
+            if reg is not None:
+                return reg
+        fr = self._frame(ref.scene_id, ref.im_id)
+        h, w = fr["depth"].shape
+        return _Region(fr["depth"], (0, 0), (w, h), None)
+
+    def _region_labels(self, reg: _Region, ref: SampleRef, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+        if reg.labels is None:
+            return self.point_labels(ref, points, pixels)
+        return reg.labels[pixels[:, 1] - reg.origin[1], pixels[:, 0] - reg.origin[0]].astype(np.float32)
+
     # --- one sample
     def __getitem__(self, index: int) -> dict:
         ref = self.refs[index]
         rng = np.random.default_rng([self.seed, self.epoch, int(index)])
         sc = self.scenes[ref.scene_id]
-        fr = self._frame(ref.scene_id, ref.im_id)
-        depth, K, K_px = fr["depth"], fr["K"], fr["K_px"]  # K_px: back-projection only (see pixel_center)
+        K = sc.camera[ref.im_id].K
+        K_px = pixel_grid_K(K, self.pixel_center)  # back-projection only (see pixel_center)
         pose = sc.gt[ref.im_id][ref.gt_index]
         box_gt = np.asarray(sc.gt_info[ref.im_id][ref.gt_index].bbox_visib, dtype=np.float64)
         obj = self.objects[ref.obj_id]
         cfg = self.config
-        center_uv = None
+        center_uv, depth = None, None  # the whole depth image: detector boxes only
         valid = True
-        pts_gt, pix_gt = crop_box_points(depth, K_px, box_gt)
-        if cfg.box_source == "gt":
-            box, pts, pix = box_gt, pts_gt, pix_gt
-            lab = self.point_labels(ref, pts, pix)
-        elif cfg.box_source == "jitter":
-            lab_gt = self.point_labels(ref, pts_gt, pix_gt)
-            box = jitter_box(box_gt, rng, depth.shape[1], depth.shape[0], cfg.jitter_shift, cfg.jitter_scale)
-            pts, pix, lab = relabel_augmented_box(depth, K_px, box_gt, box, pts_gt, pix_gt, lab_gt)
-        else:
+        if cfg.box_source == "detector":
+            fr = self._frame(ref.scene_id, ref.im_id)
+            depth = fr["depth"]
+            pts_gt, pix_gt = crop_box_points(depth, K_px, box_gt)
             det = self._detection(ref, box_gt)
             if det is None:
                 valid = False
@@ -590,6 +665,20 @@ class PosePointDataset(Dataset):
                 center_uv = np.asarray(det.center_uv, dtype=np.float64)
                 pts, pix = crop_box_points(depth, K_px, box)
             lab = self.point_labels(ref, pts, pix)
+        else:
+            reg = self._region(ref)
+            pts_gt, pix_gt = crop_box_points(reg.depth, K_px, box_gt, reg.origin, reg.size)
+            lab_gt = self._region_labels(reg, ref, pts_gt, pix_gt)
+            if cfg.box_source == "gt":
+                box, pts, pix, lab = box_gt, pts_gt, pix_gt, lab_gt
+            else:
+                box = jitter_box(box_gt, rng, reg.size[0], reg.size[1], cfg.jitter_shift, cfg.jitter_scale)
+                if not reg.covers(box_window(box, *reg.size)):  # not expected (box_reach_window bounds jitter_box)
+                    self.cache_fallbacks += 1
+                    fr = self._frame(ref.scene_id, ref.im_id)
+                    reg = _Region(fr["depth"], (0, 0), reg.size, None)
+                pts, pix, lab = relabel_augmented_box(reg.depth, K_px, box_gt, box, pts_gt, pix_gt, lab_gt,
+                                                      reg.origin, reg.size)
         return make_sample(
             pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], self.num_classes, pose.R, pose.t,
             cfg, rng, center_uv=center_uv, random_center=cfg.box_source == "jitter", valid=valid,
@@ -597,8 +686,25 @@ class PosePointDataset(Dataset):
         )
 
 
+@dataclass(frozen=True)
+class _Region:
+    """The depth a sample is cut from: the whole frame (``labels`` None: labelled by
+    :meth:`PosePointDataset.point_labels`) or an instance's cached window (``labels``: (h, w) uint8, 1 on the
+    instance's points of its GT box)."""
+
+    depth: np.ndarray  # (h, w) float32 metres
+    origin: tuple[int, int]  # (col, row) image pixel at depth[0, 0]
+    size: tuple[int, int]  # (width, height) of the image
+    labels: np.ndarray | None
+
+    def covers(self, window: tuple[int, int, int, int]) -> bool:
+        x0, y0, x1, y1 = window
+        h, w = self.depth.shape
+        return self.origin[0] <= x0 and self.origin[1] <= y0 and x1 <= self.origin[0] + w and y1 <= self.origin[1] + h
+
+
 def make_sample(
-    points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray,
+    points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray | None,
     obj: ObjectPoints, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
     cfg: DataConfig, rng: np.random.Generator, center_uv: np.ndarray | None = None, random_center: bool = False,
     valid: bool = True, ids: tuple[int, int] = (-1, -1), extra: dict | None = None,
@@ -607,11 +713,14 @@ def make_sample(
 
     Args:
         points: (n, 3) float32 metres camera frame (the box crop); labels: (n,) 1/0.
+        depth: (H, W) z-depth metres of the whole image, read only with ``center_uv`` (None otherwise).
         center_uv: (2,) pixels of the class-map peak (detector); otherwise the centre is an object point.
         R, t: GT pose, or None at inference without GT (zeros stored).
         extra: more keys (numpy arrays, e.g. category-level ``size`` / ``mean_size``) added as tensors.
     """
     labels = np.asarray(labels, dtype=np.float32)
+    if center_uv is not None and depth is None:
+        raise ValueError("make_sample: center_uv needs the depth image")
     center = backproject_pixel(depth, K, center_uv) if center_uv is not None else None
     if center is None:
         obj_pts = points[labels > 0.5]
@@ -671,7 +780,8 @@ def load_detector(run_dir: str | os.PathLike | None):
 __all__ = [
     "BOX_SOURCES", "CLASS_BY", "DataConfig", "KEYPOINT_SCHEMES", "ObjectPoints", "PosePointDataset",
     "SampleRef",
-    "backproject_pixel", "bbox_corners", "box_window", "crop_box_points", "farthest_point_sampling",
+    "backproject_pixel", "bbox_corners", "box_reach", "box_reach_window", "box_window", "crop_box_points",
+    "farthest_point_sampling",
     "jitter_box", "load_detector", "load_object_points", "make_sample", "relabel_augmented_box", "sample_indices",
     "sphere_mask",
 ]

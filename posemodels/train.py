@@ -361,6 +361,7 @@ def train(
     stop_after_epoch: int | None = None,
     init_from: str | os.PathLike | None = None,
     dist: DistConfig | None = None,
+    cache_dir: str | os.PathLike | None = None,
 ) -> TrainResult:
     """Train pipeline ``model_name`` on one split of a BOP dataset, validating every epoch.
 
@@ -379,24 +380,27 @@ def train(
         dist: this process of a multi-process run (:class:`DistConfig`; ``out_dir`` must be the same
             folder for all ranks). The process group is joined unless already initialised, and left
             on return if it was joined here.
+        cache_dir: read training and validation crops from the splits' sample caches in this folder
+            (:mod:`posemodels.sample_cache`; built on first use); None decodes the images every epoch. The
+            samples, hence the run, are the same either way.
     """
     if model_name not in MODELS:
         raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
     if dist is None or dist.world_size == 1:
         return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
-                      resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1)
+                      resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1, cache_dir)
     dev, created = _init_distributed(dist, device)
     try:
         return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed,
                       resume, progress and dist.rank == 0, log if dist.rank == 0 else (lambda s: None),
-                      stop_after_epoch, init_from, dist.rank, dist.world_size)
+                      stop_after_epoch, init_from, dist.rank, dist.world_size, cache_dir)
     finally:
         if created and tdist.is_initialized():
             tdist.destroy_process_group()
 
 
 def _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed, resume,
-           progress, log, stop_after_epoch, init_from, rank: int, world: int) -> TrainResult:
+           progress, log, stop_after_epoch, init_from, rank: int, world: int, cache_dir=None) -> TrainResult:
     out = Path(out_dir)
     ck = None
     if resume:
@@ -441,10 +445,12 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
             log(f"note: split {split!r} has one scene; validating on the training scene")
     else:
         tr_scenes, va_scenes, va_split = None, None, train_config.val_split
-    train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes)
+    train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
+                                cache_dir=cache_dir, progress=progress, log=log)
     class_map = train_ds.class_map
     val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
-    val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes)
+    val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes,
+                              cache_dir=cache_dir, progress=progress, log=log)
     val_sub = torch.utils.data.Subset(val_ds, _evenly(len(val_ds), train_config.val_max))
     val_loader = DataLoader(val_sub, batch_size=train_config.batch_size, shuffle=False,
                             num_workers=train_config.workers)

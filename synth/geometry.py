@@ -206,13 +206,17 @@ def pixel_rays(K: np.ndarray, width: int, height: int) -> np.ndarray:
     return rays
 
 
-def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+def backproject_depth(
+    depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None, origin: tuple[int, int] = (0, 0)
+) -> np.ndarray:
     """Back-project a z-depth image to camera-frame points (OpenCV's pixel centres: see :func:`pixel_grid_K`).
 
     Args:
-        depth: (H, W) float, metres, 0 = no measurement.
-        K: (3, 3) intrinsics.
+        depth: (H, W) float, metres, 0 = no measurement; the whole image, or a window of it.
+        K: (3, 3) intrinsics of the whole image.
         mask: optional (H, W) bool; only these pixels (and only valid depth) are returned.
+        origin: (col, row) pixel of the image at ``depth[0, 0]`` (a window cut from a larger image). The points
+            are bitwise those of the same pixels back-projected from the whole image.
 
     Returns:
         (N, 3) float32 points, metres, OpenCV camera frame, in row-major pixel order.
@@ -230,6 +234,9 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, mask: np.ndarray | None 
     rows, cols = np.nonzero(sel)
     z = depth[rows, cols].astype(np.float64)
     K = np.asarray(K, dtype=np.float64)
+    ox, oy = int(origin[0]), int(origin[1])
+    if ox or oy:
+        cols, rows = cols + ox, rows + oy  # integers: exact
     y = (rows - K[1, 2]) / K[1, 1]
     x = (cols - K[0, 2] - K[0, 1] * y) / K[0, 0]
     return np.stack([x * z, y * z, z], axis=1).astype(np.float32)
