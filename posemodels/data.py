@@ -196,11 +196,11 @@ def crop_box_points(
     h, w = depth.shape
     width, height = (w, h) if image_size is None else image_size
     rs, cs = _window_in(box_window(box, width, height), depth, origin)
-    sel = np.zeros(depth.shape, dtype=bool)
-    sel[rs, cs] = True
-    pts = backproject_depth(depth, K, sel, origin)
-    rows, cols = np.nonzero(sel & (depth > 0))
-    return pts, np.stack([cols + int(origin[0]), rows + int(origin[1])], axis=1).astype(np.int64)
+    sub = depth[rs, cs]  # only the box's window is read
+    o = (int(origin[0]) + cs.start, int(origin[1]) + rs.start)
+    pts = backproject_depth(sub, K, None, o)
+    rows, cols = np.nonzero(sub > 0)
+    return pts, np.stack([cols + o[0], rows + o[1]], axis=1).astype(np.int64)
 
 
 def jitter_box(
@@ -268,16 +268,17 @@ def relabel_augmented_box(
     width, height = (w, h) if image_size is None else image_size
     gx0, gy0, gx1, gy1 = box_window(box_gt, width, height)
     ax0, ay0, ax1, ay1 = box_window(box_aug, width, height)
-    _window_in((ax0, ay0, ax1, ay1), depth, origin)
+    rs, cs = _window_in((ax0, ay0, ax1, ay1), depth, origin)
+    d = depth[rs, cs].copy()  # the augmented box's window
+    o = (int(origin[0]) + cs.start, int(origin[1]) + rs.start)
     ix0, iy0, ix1, iy1 = max(gx0, ax0), max(gy0, ay0), min(gx1, ax1), min(gy1, ay1)
     c, r = pixels_gt[:, 0], pixels_gt[:, 1]
     inter = (c >= ix0) & (c < ix1) & (r >= iy0) & (r < iy1)
-    d = depth.copy()
     if ix1 > ix0 and iy1 > iy0:
-        rs, cs = _window_in((ix0, iy0, ix1, iy1), depth, origin)
-        d[rs, cs] = 0.0  # step 3
+        irs, ics = _window_in((ix0, iy0, ix1, iy1), d, o)
+        d[irs, ics] = 0.0  # step 3
     # steps 4-5 (z = 0 removed by the back-projection)
-    rest_pts, rest_pix = crop_box_points(d, K, box_aug, origin, (width, height))
+    rest_pts, rest_pix = crop_box_points(d, K, box_aug, o, (width, height))
     rest_lab = np.zeros(len(rest_pts), dtype=labels_gt.dtype)  # step 6
     return (
         np.concatenate([points_gt[inter], rest_pts]).astype(np.float32),

@@ -112,8 +112,10 @@ class SampleCache:
             if n == 0:
                 self._depth, self._labels = np.zeros(0, np.float32), np.zeros(0, np.uint8)
             else:
-                self._depth = np.memmap(self.path / "depth.bin", dtype=np.float32, mode="r", shape=(n,))
-                self._labels = np.memmap(self.path / "labels.bin", dtype=np.uint8, mode="r", shape=(n,))
+                # plain ndarray views of the maps: slicing a np.memmap costs more than the crop it returns
+                maps = [np.memmap(self.path / name, dtype=dt, mode="r", shape=(n,))
+                        for name, dt in (("depth.bin", np.float32), ("labels.bin", np.uint8))]
+                self._depth, self._labels = (m.view(np.ndarray) for m in maps)
         return self._depth, self._labels
 
     def region(self, scene_id: int, im_id: int, gt_index: int):
