@@ -51,7 +51,8 @@ def run_case(model_name: str, width: str, data: Path, split: str, steps: int, ba
     if num_points is not None:
         cfg = cfg.replace(num_points=num_points)
     t0 = _clocks()
-    ds = PosePointDataset(data, split, cfg, class_map=class_map, seed=seed, cache_dir=cache_dir, progress=False)
+    kw = {} if cache_dir is None else {"cache_dir": cache_dir}  # runs on code without the cache too (--modes plain)
+    ds = PosePointDataset(data, split, cfg, class_map=class_map, seed=seed, **kw)
     t1 = _clocks()
     prec = resolve_precision(precision, "cpu")
     autocast_forward(model, prec, "cpu")
@@ -86,7 +87,7 @@ def run_case(model_name: str, width: str, data: Path, split: str, steps: int, ba
            "batches_digest": digest}
     out["data_share"] = out["data_ms"] / (out["data_ms"] + out["step_ms"])
     out["data_share_cpu"] = out["data_cpu_ms"] / (out["data_cpu_ms"] + out["step_cpu_ms"])
-    if ds.cache is not None:
+    if getattr(ds, "cache", None) is not None:
         out["cache_path"] = str(ds.cache.path)
         out["cache_bytes"] = int(ds.cache.index["bytes"])
         out["cache_build_s"] = ds.cache.index.get("build_seconds")
@@ -105,6 +106,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", default=DEFAULT_CASES,
                    help=f"MODEL:WIDTH[:N],... (N: points per sample, default the preset's; default {DEFAULT_CASES})")
     p.add_argument("--cache-dir", default=None, help="sample cache folder (default: a temporary folder)")
+    p.add_argument("--modes", default="plain,cache",
+                   help="plain (read the images), cache, or both (default); 'plain' alone runs on a checkout "
+                        "without the cache (PYTHONPATH=OLD python benchmarks/bench_data.py --modes plain)")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -123,7 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         model_name, width, *n = case.split(":")
         steps = args.thesis_steps if width == "thesis" else args.steps
         pair = []
-        for cd in (None, cache_dir):
+        modes = args.modes.split(",")
+        for cd in [None] * ("plain" in modes) + [cache_dir] * ("cache" in modes):
             r = run_case(model_name, width, data, args.split, steps, args.batch_size, args.precision, cd,
                          int(n[0]) if n else None)
             pair.append(r)
@@ -131,7 +136,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {model_name} | {width} | {r['num_points']} | {r['precision']} | {'yes' if r['cache'] else 'no'} "
                   f"| {r['data_ms']:.0f} ({r['data_cpu_ms']:.0f}) | {r['step_ms']:.0f} ({r['step_cpu_ms']:.0f}) "
                   f"| {100 * r['data_share']:.0f} % ({100 * r['data_share_cpu']:.0f} %) |", flush=True)
-        if pair[0]["batches_digest"] != pair[1]["batches_digest"]:
+        print(f"# {case}: batches digest {pair[0]['batches_digest']!r}")
+        if len(pair) == 2 and pair[0]["batches_digest"] != pair[1]["batches_digest"]:
             raise SystemExit(f"{case}: the cached batches differ from the uncached ones")
     built = [r for r in rows if r.get("cache_build_s") is not None]
     if built:

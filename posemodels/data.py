@@ -39,6 +39,7 @@ number of DataLoader workers; call :meth:`PosePointDataset.set_epoch` before eac
 
 from __future__ import annotations
 
+import math
 import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, fields
@@ -160,8 +161,9 @@ class DataConfig:
 def box_window(box: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
     """Integer pixel window ``(x0, y0, x1, y1)`` (exclusive ends) of box (x, y, w, h) pixels, clipped."""
     x, y, w, h = (float(v) for v in box)
-    x0, y0 = int(np.clip(np.floor(x), 0, width)), int(np.clip(np.floor(y), 0, height))
-    x1, y1 = int(np.clip(np.ceil(x + w), 0, width)), int(np.clip(np.ceil(y + h), 0, height))
+    # floor/ceil of the clipped value = the clipped floor/ceil (integer bounds); scalars: no numpy calls (hot path)
+    x0, y0 = math.floor(min(max(x, 0.0), width)), math.floor(min(max(y, 0.0), height))
+    x1, y1 = math.ceil(min(max(x + w, 0.0), width)), math.ceil(min(max(y + h, 0.0), height))
     return x0, y0, max(x0, x1), max(y0, y1)
 
 

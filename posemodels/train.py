@@ -14,8 +14,10 @@ multi-process run, ``rng_ranks`` (every rank's RNG states). Saves are atomic (te
 rename).
 
 Batches group the objects of a frame (:class:`FrameGroupedBatches`: frames are decoded once per
-epoch). Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator
-seeded with ``(seed, e)``, each sample's randomness from ``(seed, e, index)`` (:mod:`posemodels.data`),
+epoch); with ``cache_dir`` the crops come from the splits' sample caches instead
+(:mod:`posemodels.sample_cache`: nothing is decoded after the first build, and the samples are the same).
+Resume is exact in deterministic CPU mode: the shuffle order of epoch ``e`` comes from a generator seeded
+with ``(seed, e)``, each sample's randomness from ``(seed, e, index)`` (:mod:`posemodels.data`),
 and the global torch RNG state (dropout, ...) is saved and restored. A run killed at any moment
 (SIGKILL included) resumes exactly: ``best.pt`` is written before ``last.pt``, and on resume
 ``log.jsonl`` is rewritten from the checkpoint's history and stale temporary files are removed.

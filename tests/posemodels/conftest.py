@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -27,3 +29,18 @@ def category_data(tmp_path_factory):
     train = tiny_category_dataset(tmp, "train", seed=5, assets_seed=0, per_category=1)
     test = tiny_category_dataset(tmp, "test", seed=105, assets_seed=1, per_category=2)
     return tmp, train, test
+
+
+@pytest.fixture(scope="session", autouse=True)
+def sample_cache_dir(tmp_path_factory):
+    """``s2r train`` builds sample caches by default (in ``$S2R_CACHE_DIR``, else ``~/.cache``): the tests' CLI runs
+    (and the processes they start) build theirs in a session folder, never in the user's home."""
+    import os
+
+    old = os.environ.get("S2R_CACHE_DIR")
+    os.environ["S2R_CACHE_DIR"] = str(tmp_path_factory.mktemp("sample_cache"))
+    yield Path(os.environ["S2R_CACHE_DIR"])
+    if old is None:
+        os.environ.pop("S2R_CACHE_DIR", None)
+    else:
+        os.environ["S2R_CACHE_DIR"] = old

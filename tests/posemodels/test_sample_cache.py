@@ -57,6 +57,25 @@ def test_cached_samples_are_bitwise_the_uncached_ones(smoke_root, tmp_path, cfg)
     assert cached.cache_fallbacks == 0  # every jittered box stayed inside its cached window
 
 
+def _check_equal(root: Path, split: str, cfg: DataConfig, cache_dir: Path) -> None:
+    plain = PosePointDataset(root, split, cfg, seed=2)
+    cached = PosePointDataset(root, split, cfg, seed=2, cache_dir=cache_dir)
+    assert cached.cache is not None and len(plain) == len(cached)
+    for i in range(len(plain)):
+        assert _same(plain[i], cached[i]), (root, i)
+
+
+def test_cached_samples_equal_in_category_mode(category_data, tmp_path):
+    """FS-Net's classes: categories of ``models_meta.json``."""
+    _check_equal(category_data[1], "train", DataConfig(num_points=128, box_source="jitter", class_by="category"),
+                 tmp_path)
+
+
+def test_cached_samples_equal_on_real_lmo(lmo_root, tmp_path):
+    """Real data: labels from the posed meshes (:func:`synth.labels.label_points`), computed once at the build."""
+    _check_equal(lmo_root, "test", DataConfig(num_points=256, box_source="jitter", min_visib_fract=0.5), tmp_path)
+
+
 def test_reach_window_holds_every_jittered_box():
     rng = np.random.default_rng(0)
     for _ in range(2000):
@@ -164,3 +183,20 @@ def test_fixed_seed_training_is_the_same_with_and_without_the_cache(smoke_root, 
     sa, sb = runs[0].model.state_dict(), runs[1].model.state_dict()
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
     assert _caches(tmp_path / "cache", smoke_root)  # the run did read a cache
+
+
+def test_cli_train_caches_by_default_and_takes_no_cache(smoke_root, tmp_path, capsys, sample_cache_dir):  # noqa: F811
+    from posemodels.commands import main
+
+    base = ["train", "g2l", "--data", str(smoke_root), "--epochs", "1", "--batch-size", "4", "--threads", "1",
+            "--quiet", "--set", "width=small", "--data-set", "num_points=32", "--precision", "fp32"]
+    assert main([*base, "--out", str(tmp_path / "a"), "--cache-dir", str(tmp_path / "c")]) == 0
+    assert _caches(tmp_path / "c", smoke_root) and "sample cache: built" in capsys.readouterr().out
+    assert main([*base, "--out", str(tmp_path / "b")]) == 0  # default: $S2R_CACHE_DIR (the tests' session folder)
+    assert _caches(sample_cache_dir, smoke_root) and "sample cache" in capsys.readouterr().out
+    assert main([*base, "--out", str(tmp_path / "n"), "--no-cache"]) == 0
+    assert "sample cache" not in capsys.readouterr().out
+    assert main([*base, "--out", str(tmp_path / "x"), "--no-cache", "--cache-dir", str(tmp_path)]) == 2
+    assert "--cache-dir and --no-cache contradict" in capsys.readouterr().err
+    assert main(["train", "detector", "--data", str(smoke_root), "--out", str(tmp_path / "d"), "--no-cache"]) == 2
+    assert "--cache/--no-cache" in capsys.readouterr().err
