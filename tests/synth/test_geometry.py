@@ -122,3 +122,16 @@ def test_check_K_rejects_bad_intrinsics(bad):
 
     with pytest.raises(ValueError, match="K must"):
         surface_normals(np.ones((4, 4), np.float32), bad)
+
+
+def test_backprojecting_a_window_with_its_origin_gives_the_images_points_bitwise():
+    rng = np.random.default_rng(4)
+    depth = rng.uniform(0.3, 2.0, (48, 64)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.3] = 0.0
+    K = np.array([[571.3, 0.7, 31.26], [0, 573.1, 22.9], [0, 0, 1]])
+    mask = np.zeros(depth.shape, bool)
+    mask[7:30, 11:50] = True
+    whole = g.backproject_depth(depth, K, mask)
+    window = g.backproject_depth(depth[7:30, 11:50], K, origin=(11, 7))
+    assert len(whole) > 100 and whole.tobytes() == window.tobytes()
+    assert g.backproject_depth(depth[7:30, 11:50], K).tobytes() != whole.tobytes()  # the origin matters
