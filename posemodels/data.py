@@ -35,6 +35,11 @@ means of the checkpoint).
 
 Determinism: sample ``i`` of epoch ``e`` uses ``np.random.default_rng([seed, e, i])``, whatever the
 number of DataLoader workers; call :meth:`PosePointDataset.set_epoch` before each epoch.
+
+Sample cache (``cache_dir``, :mod:`posemodels.sample_cache`): with GT or jittered boxes the crops are cut from
+each instance's cached depth and label window instead of the decoded frame. Crops are cut with the image's
+pixel coordinates (``origin``), so a sample is bitwise the same from the frame or from the cache, and every
+random draw stays here, online.
 """
 
 from __future__ import annotations
@@ -283,7 +288,7 @@ def relabel_augmented_box(
     rest_pts, rest_pix = crop_box_points(d, K, box_aug, o, (width, height))
     rest_lab = np.zeros(len(rest_pts), dtype=labels_gt.dtype)  # step 6
     return (
-        np.concatenate([points_gt[inter], rest_pts]).astype(np.float32),
+        np.concatenate([points_gt[inter], rest_pts]).astype(np.float32, copy=False),
         np.concatenate([pixels_gt[inter], rest_pix]),
         np.concatenate([labels_gt[inter], rest_lab]),
     )
