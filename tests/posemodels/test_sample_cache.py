@@ -55,6 +55,13 @@ def test_cached_samples_are_bitwise_the_uncached_ones(smoke_root, tmp_path, cfg)
         for i in range(len(plain)):
             assert _same(plain[i], cached[i]), (epoch, i)
     assert cached.cache_fallbacks == 0  # every jittered box stayed inside its cached window
+    # DataLoader workers map the cache themselves and give the same samples
+    loader = torch.utils.data.DataLoader(cached, batch_size=len(cached), num_workers=1)
+    batch = next(iter(loader))
+    assert torch.equal(batch["points"], torch.stack([plain[i]["points"] for i in range(len(plain))]))
+    import pickle  # spawned workers get the cache's paths and index, not a copy of its maps
+
+    assert pickle.loads(pickle.dumps(cached.cache))._depth is None
 
 
 def _check_equal(root: Path, split: str, cfg: DataConfig, cache_dir: Path) -> None:
