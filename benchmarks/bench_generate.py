@@ -1,5 +1,7 @@
 """Generation throughput benchmark: ``python -m benchmarks.bench_generate [--config C] [--scenes N] [--workers 1 2]``.
 
+``--config`` takes a config file or a shipped preset name (``lmo_real``), as ``s2r generate`` does.
+
 Prints frames per second with everything written (RGB, depth, EXR, masks, labels, JSON) for each
 worker count, the share of wall time spent in physics, rendering, annotation and writing (summed over
 workers), and the CPU milliseconds per frame of each finer stage (``time.process_time`` of the
@@ -23,22 +25,26 @@ from pathlib import Path
 
 from benchmarks import config_variables
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     from synth.config import config_from_dict, load_config
     from synth.generate import generate
+    from synth.resources import resolve_config_path
 
     p = argparse.ArgumentParser(description=__doc__)
-    p.add_argument("--config", default=str(REPO / "scenes" / "lmo_like.yaml"))
+    p.add_argument("--config", default="lmo_like",
+                   help="a scene config file or a shipped preset name (lmo_like, lmo_real, smoke, ...)")
     p.add_argument("--scenes", type=int, default=4, help="scenes per run (frames = scenes x frames_per_scene)")
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--sensor", default=None, choices=["none", "gaussian", "kinect_v1", "realsense_d400"],
                    help="depth sensor model replacing the config's (default: the config's)")
     args = p.parse_args(argv)
-    cfg = load_config(args.config, variables=config_variables())
+    try:
+        config_path = resolve_config_path(args.config)
+    except ValueError as e:
+        p.error(str(e))
+    cfg = load_config(config_path, variables=config_variables())
     cfg = dataclasses.replace(cfg, num_scenes=args.scenes)
     if args.sensor is not None:
         d = cfg.to_dict()
@@ -54,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         tmp = Path(tempfile.mkdtemp(prefix="s2r-bench-"))
         load0 = os.getloadavg()[0]
         try:
-            rep = generate(cfg, tmp, workers=n, config_dir=Path(args.config).resolve().parent, progress=False)
+            rep = generate(cfg, tmp, workers=n, config_dir=config_path.resolve().parent, progress=False)
         finally:
             shutil.rmtree(tmp, ignore_errors=True)
         total = sum(rep.timings_s.values()) or 1.0

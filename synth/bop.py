@@ -121,6 +121,10 @@ _PNG_MASK = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE
              cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE)
 
 
+_PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
+RGB_PNG_PARAMS = {"default": _PNG_DEFAULT, "fast": _PNG_FAST}  # output.rgb_png (synth.config.OutputConfig)
+
+
 def _encode_png(img: np.ndarray, params: tuple[int, ...] = _PNG_DEFAULT) -> bytes:
     ok, buf = cv2.imencode(".png", img, list(params))
     if not ok:
@@ -128,11 +132,16 @@ def _encode_png(img: np.ndarray, params: tuple[int, ...] = _PNG_DEFAULT) -> byte
     return buf.tobytes()
 
 
-def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95) -> None:
-    """Write an RGB image (H, W, 3) uint8; format from the suffix (.png or .jpg)."""
+def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95, png: str = "default") -> None:
+    """Write an RGB image (H, W, 3) uint8; format from the suffix (.png or .jpg).
+
+    ``png``: PNG encoder settings, a key of :data:`RGB_PNG_PARAMS` (same pixels, other bytes and speed).
+    """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
         raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+    if png not in RGB_PNG_PARAMS:
+        raise ValueError(f"unknown PNG setting {png!r}; allowed: {sorted(RGB_PNG_PARAMS)}")
     bgr = np.ascontiguousarray(rgb[..., ::-1])
     if str(path).lower().endswith((".jpg", ".jpeg")):
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpg_quality])
@@ -140,7 +149,7 @@ def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95) -
             raise ValueError("could not encode JPEG")
         atomic_write_bytes(path, buf.tobytes())
     else:
-        atomic_write_bytes(path, _encode_png(bgr))
+        atomic_write_bytes(path, _encode_png(bgr, RGB_PNG_PARAMS[png]))
 
 
 def read_rgb(path: str | os.PathLike) -> np.ndarray:
@@ -194,12 +203,25 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     return m > 127
 
 
-def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray]) -> None:
-    """Write float32 (H, W) channels to one ZIP-compressed OpenEXR file, atomically."""
+EXR_COMPRESSIONS = {"zip": "ZIP_COMPRESSION", "htj2k": "HTJ2K256_COMPRESSION", "none": "NO_COMPRESSION"}
+"""Lossless OpenEXR codecs of :func:`write_exr` (``output.exr_compression``), by OpenEXR constant name."""
+
+
+def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], compression: str = "zip") -> None:
+    """Write float32 (H, W) channels to one OpenEXR file, atomically, with a lossless codec.
+
+    ``compression``: a key of :data:`EXR_COMPRESSIONS` (``zip`` by default; ``htj2k`` needs OpenEXR >= 3.4
+    to write and to read).
+    """
     import OpenEXR
 
+    if compression not in EXR_COMPRESSIONS:
+        raise ValueError(f"unknown EXR compression {compression!r}; allowed: {sorted(EXR_COMPRESSIONS)}")
+    codec = getattr(OpenEXR, EXR_COMPRESSIONS[compression], None)
+    if codec is None:
+        raise ValueError(f"EXR compression {compression!r} needs a newer OpenEXR than {OpenEXR.__version__}")
     chans = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    header = {"compression": codec, "type": OpenEXR.scanlineimage}
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")

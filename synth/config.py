@@ -209,10 +209,24 @@ class AnnotationConfig:
 
 @dataclass(frozen=True)
 class OutputConfig:
+    """What is written and how it is encoded.
+
+    ``rgb_png``: ``default`` (unset) encodes RGB PNGs with OpenCV's defaults (zlib level 3, adaptive row
+    filters); ``fast`` with zlib level 1 and the SUB filter, as depth and label PNGs are: the same pixels,
+    about 3x less encoding time, files about 7 % larger (lmo_real 640x480). ``exr_compression``: the
+    ``depth_exr/`` codec (:data:`synth.bop.EXR_COMPRESSIONS`), all lossless: ``zip`` (unset, the default),
+    ``htj2k`` (about half ZIP's encoding time and 20 % smaller files, read a little slower; it needs
+    OpenEXR >= 3.4 to read) or ``none``. Both are left out of the manifest while unset, so configs from
+    before them keep their bytes and config hash.
+    """
+
     depth_scale: float = field(default=0.1, metadata=_rng(0.0, 100.0, strict_lo=True))
     rgb_format: str = field(default="png", metadata=_choice("png", "jpg"))
     write_exr: bool = True
     write_labels: bool = True  # labels/{im_id:06d}.png on the sensor depth
+    rgb_png: str | None = field(default=None, metadata={**_choice("default", "fast"), "omit_if_none": True})
+    exr_compression: str | None = field(default=None,
+                                        metadata={**_choice("zip", "htj2k", "none"), "omit_if_none": True})
 
 
 @dataclass(frozen=True)

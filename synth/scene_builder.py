@@ -634,10 +634,11 @@ class SceneBuilder:
                 problems += fd.problems
                 tw, cw = time.perf_counter(), time.process_time()
                 cam = fd.camera
-                bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb)
+                bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb, png=cfg.output.rgb_png or "default")
                 bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
                 if cfg.output.write_exr:
-                    bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth})
+                    bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth},
+                                  compression=cfg.output.exr_compression or "zip")
                 if fd.labels is not None:
                     write_label_image(folder / "labels" / f"{f:06d}.png", fd.labels)
                 for k, v in enumerate(fd.visibility):

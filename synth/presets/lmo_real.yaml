@@ -50,5 +50,12 @@ textures:
   target_brightness_jitter: 0.15
 annotation:
   visib_delta_mm: 15
+physics:
+  # collide the scanned meshes through hulls of at most 128 of their 800-2400 hull vertices: the drop model
+  # compiles 5x faster and a resting object dips at most about 0.5 mm into the table (issue 15 throughput)
+  max_hull_vertices: 128
 output:
   depth_scale: 0.1
+  # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
+  rgb_png: fast
+  exr_compression: htj2k
