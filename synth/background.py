@@ -4,8 +4,11 @@ The ``background`` section of a scene config (:class:`BackgroundParams`, checked
 describes ranges; :func:`build_background` draws one room from a scene's 'background' stream. Everything
 built here is un-annotated geometry: the renderer draws it with label 0, so it occludes and is occluded
 like the objects, is absent from every mask and labelled 0 in ``labels/``, and counts as an occluder in
-``visib_fract`` (it is in the rendered depth). It never enters physics: clutter stands on the desk
-outside the workspace or on the floor, upright, so it cannot touch the dropped objects.
+``visib_fract`` (it is in the rendered depth). By default it never enters physics: clutter stands on the
+desk outside the workspace or on the floor, upright, so it cannot touch the dropped objects. With
+``clutter_physics: true`` the desk clutter is dropped with MuJoCo together with the targets
+(:func:`clutter_bodies`, :func:`desk_supports`, :func:`settle_clutter`): it is released a few millimetres
+above its place, rests on the desk (or leans on a target or another item) and leaves with what falls off.
 
 World frame as in :mod:`synth.sampling`: z up, workspace centred on the origin, table top at z = 0;
 metres. Meshes come back in the world frame with baked per-vertex colours (:mod:`synth.textures`) and
@@ -46,6 +49,8 @@ class BackgroundParams:
     distractor_prob : probability that a desk clutter item is a distractor mesh rather than a shape.
     grid_m : vertex spacing of floor, walls and ceiling (textures are baked per vertex).
     desk_grid_m : vertex spacing of the desk top.
+    clutter_physics : drop the desk clutter with MuJoCo together with the targets (a desk ring around the
+        workspace holds it up), instead of standing it upright without physics.
     color_jitter : without a ``textures`` section, surfaces get plain random colours; this scales their
         noise (0: flat).
     """
@@ -61,6 +66,7 @@ class BackgroundParams:
     distractor_prob: float = field(default=0.4, metadata=param_range(0.0, 1.0))
     grid_m: float = field(default=0.08, metadata=param_range(0.005, 1.0))
     desk_grid_m: float = field(default=0.015, metadata=param_range(0.002, 1.0))
+    clutter_physics: bool = False
     color_jitter: float = field(default=1.0, metadata=param_range(0.0, 1.0))
 
     def __post_init__(self) -> None:
@@ -393,3 +399,84 @@ def build_table(
     slab = grid_box((-hx, -hy, -0.02), (hx, hy, 0.0), 0.012)
     mesh = painter.paint("table", slab, (0.2, 1.0))
     return Background((mesh,), {"surfaces": painter.surfaces}, replaces_workspace=True)
+
+
+# ------------------------------------------------------------------ desk clutter in physics
+
+CLUTTER_LIFT_M = 0.003  # desk clutter is released this far above where it stood
+
+
+def clutter_bodies(background: Background) -> list[tuple[int, np.ndarray, np.ndarray]]:
+    """The desk clutter of ``background`` as rigid bodies for :func:`synth.physics.simulate_drop`.
+
+    Returns, per desk clutter item in record order, ``(mesh index in background.meshes, hull (M, 3) float64
+    metres in the item's frame, release translation (3,) metres, world frame)``: the item's frame is the world
+    frame shifted to its base point, so the identity rotation with that translation (lifted by
+    :data:`CLUTTER_LIFT_M`) releases it upright where :func:`build_background` stood it.
+    """
+    from scipy.spatial import ConvexHull
+
+    names = {b.name: i for i, b in enumerate(background.meshes)}
+    out = []
+    for c in background.record["clutter"]:
+        if c["on"] != "desk":
+            continue
+        i = names[c["surface"]]
+        base = np.asarray(c["position_m"], dtype=np.float64)
+        v = np.asarray(background.meshes[i].mesh.vertices, dtype=np.float64) - base
+        hull = v[np.sort(ConvexHull(v).vertices)]
+        out.append((i, hull, base + np.array([0.0, 0.0, CLUTTER_LIFT_M])))
+    return out
+
+
+def desk_supports(background: Background, workspace) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Static boxes ``(centre (3,), half size (3,))`` (metres, world frame) of the desk ring around the workspace.
+
+    Physics already has the workspace (table top or bin floor); these four boxes cover the rest of the desk top
+    (``top_z_m`` of the record) so that clutter standing there, and anything that rolls onto it, is held up.
+    """
+    d = background.record["desk"]
+    (x0, x1), (y0, y1), top = d["x_m"], d["y_m"], float(d["top_z_m"])
+    hx, hy = (float(x) for x in workspace.half_extent)
+    half_t = 0.025
+    boxes = []
+    for bx0, bx1, by0, by1 in ((x0, -hx, y0, y1), (hx, x1, y0, y1), (-hx, hx, y0, -hy), (-hx, hx, hy, y1)):
+        if bx1 - bx0 > 1e-6 and by1 - by0 > 1e-6:
+            boxes.append((np.array([(bx0 + bx1) / 2, (by0 + by1) / 2, top - half_t]),
+                          np.array([(bx1 - bx0) / 2, (by1 - by0) / 2, half_t])))
+    return boxes
+
+
+def settle_clutter(background: Background, bodies: list, R: np.ndarray, t: np.ndarray, kept: np.ndarray,
+                   reasons: dict[int, str]) -> Background:
+    """``background`` with its desk clutter moved to the poses physics gave it (and what fell off removed).
+
+    ``bodies`` is :func:`clutter_bodies`' list; ``R`` (K, 3, 3), ``t`` (K, 3) metres, world frame, and ``kept``
+    (K,) bool are the drop's results for those bodies, ``reasons`` the removal reason of each removed body
+    index. The baked colours travel with the vertices; normals are rotated. The record's clutter entries gain
+    ``"physics": {"kept", "R", "t_m"[, "removed"]}``.
+    """
+    meshes = list(background.meshes)
+    drop: set[int] = set()
+    physics_of: dict[str, dict] = {}
+    for k, (i, _, _) in enumerate(bodies):
+        b = meshes[i]
+        name = b.name
+        if not kept[k]:
+            drop.add(i)
+            physics_of[name] = {"kept": False, "removed": reasons.get(k, "")}
+            continue
+        base = np.asarray(next(c for c in background.record["clutter"] if c["surface"] == name)["position_m"])
+        v = (np.asarray(b.mesh.vertices, dtype=np.float64) - base) @ R[k].T + t[k]
+        n = np.asarray(b.mesh.vertex_normals, dtype=np.float64) @ R[k].T
+        mesh = trimesh.Trimesh(v, np.asarray(b.mesh.faces), vertex_normals=n, process=False)
+        mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.asarray(b.mesh.visual.vertex_colors))
+        meshes[i] = BackgroundMesh(name, mesh, b.metallic, b.roughness)
+        physics_of[name] = {"kept": True, "R": [float(x) for x in R[k].reshape(-1)],
+                            "t_m": [float(x) for x in t[k]]}
+    record = dict(background.record)
+    record["clutter"] = [{**c, "physics": physics_of[c["surface"]]} if c["surface"] in physics_of else c
+                         for c in background.record["clutter"]]
+    kept_meshes = tuple(b for i, b in enumerate(meshes) if i not in drop)
+    record["triangles"] = int(sum(len(b.mesh.faces) for b in kept_meshes))
+    return Background(kept_meshes, record, background.replaces_workspace)

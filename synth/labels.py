@@ -363,18 +363,22 @@ def label_points(
     return _label_points(pts, objects, epsilon_m, None)
 
 
-def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: float, window) -> tuple:
-    """:func:`label_points`; ``window(cam_corners (8, 3))`` may return the point ids worth testing."""
+def _grown_box(idx: SurfaceIndex, R: np.ndarray, t: np.ndarray, epsilon_m: float) -> tuple:
+    """``(lo (3,), hi (3,), corners (8, 3))``: the model-frame box of ``idx`` grown by ``epsilon_m + cover_m``
+    (metres) and its corners posed in the camera frame (``R @ x + t``); no point outside it is labelled."""
+    grow = epsilon_m + idx.cover_m
+    lo, hi = idx.bounds[0] - grow, idx.bounds[1] + grow
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    return lo, hi, corners @ R.T + t
+
+
+def _checked_objects(objects: Sequence[PosedMesh], epsilon_m: float) -> list[tuple]:
+    """``objects`` as ``(SurfaceIndex, R (3, 3) float64, t (3,) float64)``; ValueError on bad input."""
     if not (isinstance(epsilon_m, int | float) and epsilon_m > 0 and math.isfinite(epsilon_m)):
         raise ValueError(f"epsilon_m must be a positive number of metres, got {epsilon_m!r}")
     if len(objects) >= 65535:
         raise ValueError(f"at most 65534 objects fit uint16 labels, got {len(objects)}")
-    n = len(pts)
-    best = np.full(n, np.inf)
-    labels = np.zeros(n, dtype=np.uint16)
-    # pass 1: nearest-sample bounds per object on the points inside its box (grown by epsilon)
-    cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (point ids, model-frame points, d_s)
-    indexes = []
+    out = []
     for k, obj in enumerate(objects):
         if len(obj) != 3:
             raise ValueError(f"objects[{k}]: expected (mesh, R, t), got {len(obj)} items")
@@ -382,12 +386,22 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
         t = np.asarray(obj[2], dtype=np.float64).reshape(-1)
         if R.shape != (3, 3) or t.shape != (3,):
             raise ValueError(f"objects[{k}]: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
-        idx = _as_index(obj[0])
+        out.append((_as_index(obj[0]), R, t))
+    return out
+
+
+def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: float, window) -> tuple:
+    """:func:`label_points`; ``window(cam_corners (8, 3))`` may return the point ids worth testing."""
+    objects = _checked_objects(objects, epsilon_m)
+    n = len(pts)
+    best = np.full(n, np.inf)
+    labels = np.zeros(n, dtype=np.uint16)
+    # pass 1: nearest-sample bounds per object on the points inside its box (grown by epsilon)
+    cand: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # (point ids, model-frame points, d_s)
+    indexes = []
+    for idx, R, t in objects:
         indexes.append(idx)
-        grow = epsilon_m + idx.cover_m
-        lo, hi = idx.bounds[0] - grow, idx.bounds[1] + grow
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        cc = corners @ R.T + t
+        lo, hi, cc = _grown_box(idx, R, t, epsilon_m)
         cam_lo, cam_hi = cc.min(axis=0), cc.max(axis=0)
         sel = None if window is None else window(cc)
         if sel is None:
@@ -451,29 +465,49 @@ def label_depth(
         raise ValueError(f"depth must have shape (H, W), got {depth.shape}")
     K = check_K(K)
     valid = np.isfinite(depth) & (depth > 0)
-    pts = backproject_depth(np.where(valid, depth, 0), K).astype(np.float64)
     h, w = depth.shape
-    ids = np.full(depth.shape, -1, dtype=np.int64)
-    ids[valid] = np.arange(len(pts))  # backproject_depth returns valid pixels in row-major order
 
-    def window(corners: np.ndarray) -> np.ndarray | None:
-        """Valid points inside the projection of the object's grown box (its convex hull's bbox)."""
+    def box_window(corners: np.ndarray) -> tuple[int, int, int, int] | None:
+        """Pixel window ``(x0, y0, x1, y1)`` (clipped, half-open) holding the projection of a grown box's corners
+        (its convex hull's bbox), or None when a corner is not in front of the camera."""
         if not (corners[:, 2] > 1e-6).all():
             return None
         uv = corners[:, :2] / corners[:, 2:3] * np.diag(K)[:2] + K[:2, 2]
         uv[:, 0] += corners[:, 1] / corners[:, 2] * K[0, 1]
         x0, y0 = np.floor(uv.min(axis=0)).astype(np.int64) - 1
         x1, y1 = np.floor(uv.max(axis=0)).astype(np.int64) + 2
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+        return max(x0, 0), max(y0, 0), min(x1, w), min(y1, h)
+
+    # Only points inside some object's window can be labelled: back-project just those (the same arithmetic
+    # per pixel as a full back-projection, so the same points), unless a box reaches behind the camera.
+    objects = _checked_objects(objects, epsilon_m)  # a Trimesh is indexed once, here
+    windows = [box_window(_grown_box(idx, R, t, epsilon_m)[2]) for idx, R, t in objects]
+    if any(win is None for win in windows):
+        mask = valid
+    else:
+        mask = np.zeros_like(valid)
+        for x0, y0, x1, y1 in windows:
+            mask[y0:y1, x0:x1] = True
+        mask &= valid
+    pts = backproject_depth(np.where(mask, depth, 0), K).astype(np.float64)
+    ids = np.full(depth.shape, -1, dtype=np.int64)
+    ids[mask] = np.arange(len(pts))  # backproject_depth returns the masked pixels in row-major order
+
+    def window(corners: np.ndarray) -> np.ndarray | None:
+        """Valid points inside the projection of the object's grown box."""
+        win = box_window(corners)
+        if win is None:
+            return None
+        x0, y0, x1, y1 = win
         if x0 >= x1 or y0 >= y1:
             return np.empty(0, dtype=np.int64)
         sel = ids[y0:y1, x0:x1].ravel()
         return sel[sel >= 0]
 
     lab, _ = _label_points(pts, objects, epsilon_m, window)
-    out = np.zeros(depth.shape, dtype=np.uint16)
-    out[valid] = lab
-    return out
+    lab_all = np.zeros(depth.shape, dtype=np.uint16)
+    lab_all[mask] = lab
+    return lab_all
 
 
 # ------------------------------------------------------------------ files

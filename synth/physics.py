@@ -39,6 +39,7 @@ REASON_OUTSIDE = "outside_workspace"  # at the end, centre of mass outside the t
 
 BLOWUP_MSG = "MuJoCo simulation blew up"  # prefix of every PhysicsBlowUpError message
 
+SUPPORT_GEOM = "support_"  # name prefix of simulate_drop's extra static boxes
 TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
 PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
@@ -456,6 +457,7 @@ def build_mjcf(
     R_init: np.ndarray,
     t_init: np.ndarray,
     masses: Sequence[float] | None = None,
+    supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
 ) -> str:
     """MJCF model of the workspace and the objects released at ``(R_init, t_init)``.
 
@@ -478,6 +480,8 @@ def build_mjcf(
     masses : (N,) float64, optional
         Kilograms; otherwise ``params.density_kg_m3``. A given mass is spread over the parts with one
         density (mass / sum of part hull volumes).
+    supports : sequence of ``(centre (3,), half_size (3,))``, metres, world frame
+        Extra static boxes (e.g. the desk around the workspace, :data:`SUPPORT_GEOM` ``k``); none by default.
 
     Returns
     -------
@@ -523,6 +527,11 @@ def build_mjcf(
             lines.append(f'    <mesh name="obj_{i}_part_{j}"{hull} vertex="{_part_record(v)[1]}"/>')
     lines += ["  </asset>", "  <worldbody>"]
     lines += ["    " + s for s in _workspace_xml(workspace)]
+    for k, (centre, half) in enumerate(supports):
+        c, h = np.asarray(centre, dtype=np.float64), np.asarray(half, dtype=np.float64)
+        if c.shape != (3,) or h.shape != (3,) or not (np.isfinite(c).all() and np.isfinite(h).all() and (h > 0).all()):
+            raise ValueError(f"supports[{k}] must be (centre (3,), half size (3,) > 0) in metres, got {centre}, {half}")
+        lines.append(f'    <geom name="{SUPPORT_GEOM}{k}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}"/>')
     for i, obj in enumerate(parts):
         q = matrix_to_quaternion_wxyz(R_init[i])
         lines.append(f'    <body name="obj_{i}" pos="{_fmt(t_init[i])}" quat="{_fmt(q)}">')
@@ -583,7 +592,8 @@ def _check_blowup(data: mujoco.MjData, speed: np.ndarray, kept: np.ndarray, para
 
 
 def _run(
-    model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams
+    model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams,
+    anywhere: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, str]], bool, tuple[int, ...], int]:
     """Step until every kept object is still for ``hold_time_s`` or ``max_time_s`` passes.
 
@@ -630,7 +640,8 @@ def _run(
     R[fallen], t[fallen] = R_removed[fallen], t_removed[fallen]
     hx, hy = workspace.half_extent_xy
     com = data.xipos[body_ids]
-    for i in np.flatnonzero(kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
+    bound = kept if anywhere is None else kept & ~anywhere
+    for i in np.flatnonzero(bound & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
         kept[i] = False
         removed.append((int(i), REASON_OUTSIDE))
     now = step * params.timestep
@@ -645,6 +656,8 @@ def simulate_drop(
     rng: np.random.Generator,
     masses: Sequence[float] | None = None,
     initial_poses: tuple[np.ndarray, np.ndarray] | None = None,
+    supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
+    anywhere: Sequence[bool] | None = None,
 ) -> DropResult:
     """Drop objects onto a table or into a bin and simulate until they rest.
 
@@ -672,6 +685,11 @@ def simulate_drop(
         Kilograms per object (default: ``params.density_kg_m3``).
     initial_poses : tuple of (N, 3, 3) and (N, 3) float64, optional
         Release poses ``(R, t)``, world frame, metres (e.g. ``(res.R_init, res.t_init)``).
+    supports : sequence of ``(centre (3,), half_size (3,))``, metres, world frame, optional
+        Extra static boxes the objects can rest on (see :func:`build_mjcf`), e.g. a desk around the workspace.
+    anywhere : (N,) bool, optional
+        Objects that may come to rest outside the workspace footprint (on a support): exempt from
+        :data:`REASON_OUTSIDE`; they are still removed when they fall (:data:`REASON_FELL`).
 
     Returns
     -------
@@ -692,10 +710,15 @@ def simulate_drop(
         R0, t0 = sample_initial_poses(parts, workspace, params, rng)
     else:
         R0, t0 = (np.array(a, dtype=np.float64) for a in initial_poses)
-    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses))
+    free = None
+    if anywhere is not None:
+        free = np.asarray(anywhere, dtype=bool).reshape(-1)
+        if free.shape != (len(parts),):
+            raise ValueError(f"anywhere must be ({len(parts)},) bool, got shape {free.shape}")
+    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses, supports))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params)
+    R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params, free)
     for arr in (R, t, kept, R0, t0):
         arr.flags.writeable = False  # results are values: nobody edits them in place
     return DropResult(

@@ -381,6 +381,15 @@ class _MeshEntry:
     source: trimesh.Trimesh | None  # kept until the bounding vertices are first needed
     nodes: list  # pyrender.Node pool for the RGB pass
     _vertices: np.ndarray | None = None
+    _center: np.ndarray | None = None
+
+    @property
+    def center(self) -> np.ndarray:
+        """(3,) float64, metres, model frame: centre of the bounding box of the mesh's vertex positions."""
+        if self._center is None:
+            pos = np.concatenate([np.asarray(p.positions, dtype=np.float64) for p in self.mesh.primitives])
+            self._center = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
+        return self._center
 
     @property
     def vertices(self) -> np.ndarray:
@@ -653,7 +662,11 @@ class Renderer:
         V = np.linalg.inv(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(K, width, height, self.znear, self.zfar)
 
-        order = np.argsort([M[2, 3] for _, M, _ in parsed], kind="stable")  # near first: early depth test
+        # near first, for the early depth test: by the item's origin depth; items that share a pose (a room's
+        # floor, walls, desk and clutter all come in world coordinates) by their box centre's depth, so the desk
+        # is drawn before the floor it hides. Only depth ties between items could depend on the order.
+        near = [(M[:3, :3] @ e.center + M[:3, 3])[2] for e, M, _ in parsed]
+        order = np.lexsort((near, [M[2, 3] for _, M, _ in parsed]))
         plan = flags = None
         if rgb:
             self._set_nodes(parsed)

@@ -30,13 +30,21 @@ from synth.assets import (
     write_bop_eval_models,
     write_bop_models,
 )
-from synth.background import Background, BackgroundParams, build_background, build_table
+from synth.background import (
+    Background,
+    BackgroundParams,
+    build_background,
+    build_table,
+    clutter_bodies,
+    desk_supports,
+    settle_clutter,
+)
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
 from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
-from synth.physics import PhysicsParams, Workspace, simulate_drop
+from synth.physics import PhysicsParams, Workspace, sample_initial_poses, simulate_drop
 from synth.rgb_sensor import make_rgb_sensor
 from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
@@ -287,11 +295,26 @@ class SceneBuilder:
         keys = [f"lib{i}" for i in tgt] + [f"dis{i}" for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))
         parts = [self._collision(k, m) for k, m in zip(keys, models, strict=True)]
-        drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
-        keep = np.asarray(drop.kept, dtype=bool)
+        n = len(parts)
+        room, bodies = None, []
+        if self.background_params is not None and self.background_params.clutter_physics:
+            room = self._room(scene_index)  # the 'background' stream: the same room as without clutter physics
+            bodies = clutter_bodies(room)
+        if bodies:  # the targets' release poses are drawn as without clutter; clutter starts where it stood
+            R0, t0 = sample_initial_poses(parts, self.workspace, self.physics_params, rngs["physics"])
+            R0 = np.concatenate([R0, np.tile(np.eye(3), (len(bodies), 1, 1))])
+            t0 = np.concatenate([t0, np.stack([b[2] for b in bodies])])
+            drop = simulate_drop(parts + [[b[1]] for b in bodies], self.workspace, self.physics_params,
+                                 rngs["physics"], initial_poses=(R0, t0), supports=desk_supports(room, cfg.workspace),
+                                 anywhere=[False] * n + [True] * len(bodies))
+            room = settle_clutter(room, bodies, np.asarray(drop.R)[n:], np.asarray(drop.t)[n:],
+                                  np.asarray(drop.kept)[n:], {i - n: r for i, r in drop.removed if i >= n})
+        else:
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
+        keep = np.asarray(drop.kept, dtype=bool)[:n]
         removed = [
             {"obj_id": int(models[i].obj_id), "annotated": bool(annotated[i]), "reason": reason}
-            for i, reason in drop.removed
+            for i, reason in drop.removed if i < n
         ]
         cameras = tuple(
             sample_camera(cfg.camera, rngs["camera"], views=self.camera_views) for _ in range(cfg.frames_per_scene)
@@ -301,37 +324,46 @@ class SceneBuilder:
             states.append(rngs["lighting"].bit_generator.state)
             lightings.append(self._lighting(c, rngs["lighting"]))
         lightings = tuple(lightings)
-        background, looks = self._background(scene_index, models, annotated, keep)
+        background, looks = self._background(scene_index, models, annotated, keep, room)
         return SceneLayout(
             scene_index=scene_index,
             models=tuple(m for m, k in zip(models, keep, strict=True) if k),
             mesh_keys=tuple(k for k, kk in zip(keys, keep, strict=True) if kk),
             annotated=annotated[keep],
-            R=np.asarray(drop.R)[keep],
-            t=np.asarray(drop.t)[keep],
+            R=np.asarray(drop.R)[:n][keep],
+            t=np.asarray(drop.t)[:n][keep],
             cameras=cameras,
             lightings=lightings,
             physics={
                 "settled": bool(drop.settled),
-                "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving],
+                "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving if i < n],
                 "removed": removed,
                 "sim_time_s": float(drop.sim_time_s),
+                **({"clutter_bodies": len(bodies), "moving_clutter": sum(1 for i in drop.moving if i >= n)}
+                   if bodies else {}),
             },
             lighting_states=tuple(states),
             background=background,
             looks=looks,
         )
 
-    def _background(self, scene_index: int, models, annotated, keep) -> tuple[Background | None, tuple]:
+    def _room(self, scene_index: int) -> Background:
+        """The scene's room (``background`` section), drawn from its 'background' stream, key 0."""
+        cfg = self.cfg
+        return build_background(self.background_params, cfg.workspace, cfg.camera,
+                                stream_rng(cfg.seed, scene_index, "background", 0), self.texture_params,
+                                self.texture_source, self.clutter_models)
+
+    def _background(self, scene_index: int, models, annotated, keep, room: Background | None = None
+                    ) -> tuple[Background | None, tuple]:
         """The scene's room/table textures and its objects' looks, from the 'background' stream (keys 0, 1, 2:
-        room, target jitter, distractor textures; each object draws the same numbers whether kept or not)."""
+        room, target jitter, distractor textures; each object draws the same numbers whether kept or not).
+        ``room``: the room already built (and its clutter settled by physics), else it is built here."""
         cfg = self.cfg
         tp = self.texture_params
         background = None
         if self.background_params is not None:
-            background = build_background(self.background_params, cfg.workspace, cfg.camera,
-                                          stream_rng(cfg.seed, scene_index, "background", 0), tp,
-                                          self.texture_source, self.clutter_models)
+            background = room if room is not None else self._room(scene_index)
         elif tp is not None:
             background = build_table(cfg.workspace, stream_rng(cfg.seed, scene_index, "background", 0), tp,
                                      self.texture_source)

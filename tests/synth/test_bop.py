@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from synth import bop
+from synth.config import config_from_dict
 
 
 def test_scene_json_round_trip(tmp_path):
@@ -71,3 +72,40 @@ def test_reads_real_lmo_slice(lmo_root):
     assert info[10].is_symmetric and info[11].is_symmetric and not info[1].is_symmetric
     assert ds.models_dir(eval_models=True).name == "models_eval"
     assert sc.rgb(3).shape == (480, 640, 3)
+
+
+# ------------------------------------------------------------------ encoder choices (issue 15 throughput)
+
+
+def test_fast_rgb_png_has_the_same_pixels_in_other_bytes(tmp_path):
+    rng = np.random.default_rng(0)
+    rgb = np.clip(rng.normal(120, 40, (48, 64, 3)), 0, 255).astype(np.uint8)
+    bop.write_rgb(tmp_path / "a.png", rgb)
+    bop.write_rgb(tmp_path / "b.png", rgb, png="fast")
+    assert np.array_equal(bop.read_rgb(tmp_path / "a.png"), rgb)
+    assert np.array_equal(bop.read_rgb(tmp_path / "b.png"), rgb)
+    assert (tmp_path / "a.png").read_bytes() != (tmp_path / "b.png").read_bytes()
+    with pytest.raises(ValueError, match=r"unknown PNG setting 'slow'; allowed: \['default', 'fast'\]"):
+        bop.write_rgb(tmp_path / "c.png", rgb, png="slow")
+
+
+@pytest.mark.parametrize("codec", sorted(bop.EXR_COMPRESSIONS))
+def test_exr_codecs_are_lossless(tmp_path, codec):
+    rng = np.random.default_rng(1)
+    depth = rng.uniform(0.3, 2.0, (40, 56)).astype(np.float32)
+    depth[::7] = 0.0
+    bop.write_exr(tmp_path / "d.exr", {"clean": depth, "sensor": depth * 1.001}, compression=codec)
+    back = bop.read_exr(tmp_path / "d.exr")
+    assert np.array_equal(back["clean"], depth) and np.array_equal(back["sensor"], depth * np.float32(1.001))
+    with pytest.raises(ValueError, match=r"unknown EXR compression 'lzw'; allowed: \["):
+        bop.write_exr(tmp_path / "e.exr", {"clean": depth}, compression="lzw")
+
+
+def test_unset_encoder_choices_stay_out_of_the_config_record():
+    base = {"name": "t", "assets": {"source": "builtin"}, "objects": {"targets": [1, 1]}}
+    assert "rgb_png" not in config_from_dict(base).to_dict()["output"]
+    assert "exr_compression" not in config_from_dict(base).to_dict()["output"]
+    out = config_from_dict({**base, "output": {"rgb_png": "fast", "exr_compression": "htj2k"}}).to_dict()["output"]
+    assert out["rgb_png"] == "fast" and out["exr_compression"] == "htj2k"
+    with pytest.raises(ValueError, match=r"output.exr_compression: unknown value 'lzw'; allowed: \['zip', 'htj2k'"):
+        config_from_dict({**base, "output": {"exr_compression": "lzw"}})

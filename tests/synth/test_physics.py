@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 import trimesh
+from scipy.spatial import ConvexHull
 
 from synth import physics
 from synth.geometry import axis_angle_to_matrix
@@ -491,3 +492,56 @@ def test_eight_objects_three_simulated_seconds_run_fast():
     wall = time.perf_counter() - start
     assert res.n_steps == 1500 and not res.settled
     assert wall < 2.0, f"8 objects x 3 simulated s took {wall:.2f} s wall (expected about 0.1 s)"
+
+
+# ---------------------------------------------------------------- speed settings (issue 15)
+
+
+def test_part_text_and_volume_are_remembered_by_content_not_identity():
+    parts = _eight_shapes()
+    R0, t0 = sample_initial_poses(parts, TABLE, PARAMS, np.random.default_rng(3))
+    first = build_mjcf(parts, TABLE, PARAMS, R0, t0)
+    copies = [[np.array(p, copy=True) for p in obj] for obj in parts]  # new arrays, same values
+    assert build_mjcf(copies, TABLE, PARAMS, R0, t0) == first
+    moved = [[p + 0.001 for p in obj] for obj in parts]  # other values: other text, never a stale hit
+    assert build_mjcf(moved, TABLE, PARAMS, R0, t0) != first
+    assert physics._part_record(parts[0][0]) == (ConvexHull(parts[0][0]).volume, physics._fmt(parts[0][0]))
+
+
+def test_max_hull_vertices_caps_the_collision_hull_and_the_object_still_rests_on_the_table():
+    ball = [[np.asarray(trimesh.creation.icosphere(4, 0.04).vertices, dtype=np.float64)]]  # 2562 hull vertices
+    R, t = np.eye(3)[None], np.array([[0.0, 0.0, 0.045]])
+    assert "maxhullvert" not in build_mjcf(ball, TABLE, PARAMS, R, t)  # the default writes today's model
+    capped = PhysicsParams(max_hull_vertices=128)
+    xml = build_mjcf(ball, TABLE, capped, R, t)
+    assert 'maxhullvert="128"' in xml
+    model = compile_model(xml)
+    full = compile_model(build_mjcf(ball, TABLE, PARAMS, R, t))
+    assert model.mesh_graph.size < full.mesh_graph.size / 5  # MuJoCo's hull graph holds <= 128 vertices
+    res = simulate_drop(ball, TABLE, capped, None, initial_poses=(R, t))
+    assert res.settled and res.kept.all()
+    lowest = (ball[0][0] @ res.R[0].T + res.t[0])[:, 2].min()
+    assert -0.0015 < lowest < 0.001  # the full sphere dips about a millimetre where the coarser hull cuts it
+
+
+@pytest.mark.parametrize("value", [1, 3, -1, 2.5])
+def test_max_hull_vertices_must_be_zero_or_at_least_four(value):
+    with pytest.raises(ValueError, match=r"^physics\.max_hull_vertices = "):
+        PhysicsParams(max_hull_vertices=value)
+
+
+def test_support_boxes_hold_objects_beyond_the_workspace_and_anywhere_exempts_them():
+    box = _box((0.02, 0.02, 0.02))
+    R = np.broadcast_to(np.eye(3), (2, 3, 3))
+    x = TABLE.half_extent_xy[0] + 0.2  # over the support ring, off the workspace
+    t = np.array([[0.0, 0.0, 0.03], [x, 0.0, 0.03]])
+    ring = [(np.array([x, 0.0, -0.025]), np.array([0.1, 0.3, 0.025]))]
+    assert "support_0" in build_mjcf([box] * 2, TABLE, PARAMS, R, t, supports=ring)
+    res = simulate_drop([box] * 2, TABLE, PARAMS, None, initial_poses=(R, t), supports=ring,
+                        anywhere=[False, True])
+    assert res.kept.tolist() == [True, True] and res.removed == ()
+    assert abs(res.t[1, 2] - 0.02) < 1e-3  # rests on the support at its half height
+    bound = simulate_drop([box] * 2, TABLE, PARAMS, None, initial_poses=(R, t), supports=ring)
+    assert bound.removed == ((1, REASON_OUTSIDE),)  # without 'anywhere' the footprint rule applies
+    with pytest.raises(ValueError, match=r"supports\[0\] must be"):
+        build_mjcf([box] * 2, TABLE, PARAMS, R, t, supports=[(np.zeros(3), np.zeros(3))])
