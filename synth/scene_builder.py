@@ -307,6 +307,7 @@ class SceneBuilder:
             drop = simulate_drop(parts + [[b[1]] for b in bodies], self.workspace, self.physics_params,
                                  rngs["physics"], initial_poses=(R0, t0), supports=desk_supports(room, cfg.workspace),
                                  anywhere=[False] * n + [True] * len(bodies))
+            clutter_names = [room.meshes[b[0]].name for b in bodies]
             room = settle_clutter(room, bodies, np.asarray(drop.R)[n:], np.asarray(drop.t)[n:],
                                   np.asarray(drop.kept)[n:], {i - n: r for i, r in drop.removed if i >= n})
         else:
@@ -339,8 +340,8 @@ class SceneBuilder:
                 "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving if i < n],
                 "removed": removed,
                 "sim_time_s": float(drop.sim_time_s),
-                **({"clutter_bodies": len(bodies), "moving_clutter": sum(1 for i in drop.moving if i >= n)}
-                   if bodies else {}),
+                **({"clutter_bodies": len(bodies),
+                    "moving_clutter": [clutter_names[i - n] for i in drop.moving if i >= n]} if bodies else {}),
             },
             lighting_states=tuple(states),
             background=background,
@@ -695,7 +696,11 @@ class SceneBuilder:
         timings["write"] += time.perf_counter() - tw
         cpu["write"] += time.process_time() - cw
         if not layout.physics["settled"]:
-            problems.append(f"objects {layout.physics['moving_obj_ids']} still moving at the physics time limit")
+            moving = layout.physics["moving_obj_ids"]
+            clutter = layout.physics.get("moving_clutter", [])
+            what = " and ".join(([f"objects {moving}"] if moving or not clutter else []) +
+                                ([f"desk clutter {clutter}"] if clutter else []))
+            problems.append(f"{what} still moving at the physics time limit")
         problems += [f"object {r['obj_id']} removed: {r['reason']}" for r in layout.physics["removed"]]
         return {"frames": cfg.frames_per_scene * nv, "timings_s": timings, "cpu_s": cpu, "problems": problems}
 

@@ -328,3 +328,72 @@ def test_background_is_seeded_per_scene():
     r0, r0b, r1 = (b.layout(i).background.record for i in (0, 0, 1))
     assert json.dumps(r0) == json.dumps(r0b) and json.dumps(r0) != json.dumps(r1)
 
+
+
+# ------------------------------------------------------------------ desk clutter dropped by physics
+
+# a rolling ball of clutter takes about 4 s here to come to rest
+TINY_DROP = {**TINY, "name": "bg_tiny_drop", "physics": {"max_time_s": 6.0},
+             "background": {**TINY["background"], "clutter_physics": True}}
+
+
+def _hull_planes(points: np.ndarray) -> np.ndarray:
+    from scipy.spatial import ConvexHull
+
+    return ConvexHull(points).equations  # (F, 4): n . p + d <= 0 inside, n unit
+
+
+def _penetration(points: np.ndarray, planes: np.ndarray) -> float:
+    """Deepest point of ``points`` (N, 3) inside the convex hull ``planes`` (metres; 0 when none is inside)."""
+    s = points @ planes[:, :3].T + planes[:, 3]  # (N, F) signed distances to the facet planes
+    inside = (s <= 0).all(axis=1)
+    return float((-s[inside]).min(axis=1).max()) if inside.any() else 0.0
+
+
+@pytest.fixture(scope="module")
+def drop_layouts():
+    builder = SceneBuilder(config_from_dict({**TINY_DROP, "seed": TINY["seed"]}))
+    out = [(builder, builder.layout(i)) for i in range(2)]
+    yield out
+    builder.close()
+
+
+def test_dropped_clutter_rests_on_the_desk_without_deep_interpenetration(drop_layouts):
+    resting = total = 0
+    for builder, lay in drop_layouts:
+        assert lay.physics["settled"] and lay.physics["clutter_bodies"] > 0
+        top = lay.background.record["desk"]["top_z_m"]
+        meshes = {b.name: b.mesh for b in lay.background.meshes}
+        items = [c for c in lay.background.record["clutter"] if c["on"] == "desk"]
+        assert all("physics" in c for c in items)
+        hulls = [np.asarray(meshes[c["surface"]].vertices) for c in items if c["physics"]["kept"]]
+        targets = [np.concatenate(builder._collision(k, m)) @ lay.R[j].T + lay.t[j]
+                   for j, (k, m) in enumerate(zip(lay.mesh_keys, lay.models, strict=True))]
+        for i, v in enumerate(hulls):
+            lowest = float(v[:, 2].min()) - top
+            assert lowest > -0.001  # not sunk into the desk
+            resting += lowest < 0.001
+            total += 1
+            for other in [*hulls[:i], *hulls[i + 1:], *targets]:  # no item deep inside another item or a target
+                assert _penetration(v, _hull_planes(other)) < 0.002
+    assert total >= 10 and resting >= total // 2  # most stand on the desk; the rest lean on something
+
+
+def test_dropped_clutter_is_deterministic(drop_layouts):
+    again = SceneBuilder(config_from_dict({**TINY_DROP, "seed": TINY["seed"]}))
+    for _, lay in drop_layouts:
+        other = again.layout(lay.scene_index)
+        assert np.array_equal(other.R, lay.R) and np.array_equal(other.t, lay.t)
+        assert len(other.background.meshes) == len(lay.background.meshes)
+        for a, b in zip(other.background.meshes, lay.background.meshes, strict=True):
+            assert a.name == b.name and np.array_equal(a.mesh.vertices, b.mesh.vertices)
+    again.close()
+
+
+def test_dropped_clutter_writes_identical_bytes_with_1_or_2_workers(tmp_path):
+    one, two = tmp_path / "w1", tmp_path / "w2"
+    generate(config_from_dict(TINY_DROP), one, workers=1, progress=False, seed=TINY["seed"])
+    generate(config_from_dict(TINY_DROP), two, workers=2, progress=False, seed=TINY["seed"])
+    assert tree_hashes(one) == tree_hashes(two)
+    cond = json.loads((one / "train" / "000000" / "scene_conditions.json").read_text())["0"]
+    assert any(c.get("physics", {}).get("kept") for c in cond["background"]["clutter"])
