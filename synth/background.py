@@ -6,9 +6,10 @@ built here is un-annotated geometry: the renderer draws it with label 0, so it o
 like the objects, is absent from every mask and labelled 0 in ``labels/``, and counts as an occluder in
 ``visib_fract`` (it is in the rendered depth). By default it never enters physics: clutter stands on the
 desk outside the workspace or on the floor, upright, so it cannot touch the dropped objects. With
-``clutter_physics: true`` the desk clutter is dropped with MuJoCo together with the targets
+``clutter_physics: true`` the desk clutter is dropped with MuJoCo before the targets
 (:func:`clutter_bodies`, :func:`desk_supports`, :func:`settle_clutter`): it is released a few millimetres
-above its place, rests on the desk (or leans on a target or another item) and leaves with what falls off.
+above its place and settles on the desk ring (toppling, leaning on other clutter, or falling off, then it is
+left out); the targets then drop with the settled clutter as static obstacles they can hit and lean on.
 
 World frame as in :mod:`synth.sampling`: z up, workspace centred on the origin, table top at z = 0;
 metres. Meshes come back in the world frame with baked per-vertex colours (:mod:`synth.textures`) and
@@ -49,8 +50,8 @@ class BackgroundParams:
     distractor_prob : probability that a desk clutter item is a distractor mesh rather than a shape.
     grid_m : vertex spacing of floor, walls and ceiling (textures are baked per vertex).
     desk_grid_m : vertex spacing of the desk top.
-    clutter_physics : drop the desk clutter with MuJoCo together with the targets (a desk ring around the
-        workspace holds it up), instead of standing it upright without physics.
+    clutter_physics : drop the desk clutter with MuJoCo before the targets (a desk ring around the workspace
+        holds it up; the targets then meet it as static obstacles), instead of standing it upright unsimulated.
     color_jitter : without a ``textures`` section, surfaces get plain random colours; this scales their
         noise (0: flat).
     """

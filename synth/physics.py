@@ -40,6 +40,7 @@ REASON_OUTSIDE = "outside_workspace"  # at the end, centre of mass outside the t
 BLOWUP_MSG = "MuJoCo simulation blew up"  # prefix of every PhysicsBlowUpError message
 
 SUPPORT_GEOM = "support_"  # name prefix of simulate_drop's extra static boxes
+OBSTACLE_GEOM = "obstacle_"  # name prefix of simulate_drop's static convex obstacles
 TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
 PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
@@ -458,6 +459,7 @@ def build_mjcf(
     t_init: np.ndarray,
     masses: Sequence[float] | None = None,
     supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
+    obstacles: Sequence[np.ndarray] = (),
 ) -> str:
     """MJCF model of the workspace and the objects released at ``(R_init, t_init)``.
 
@@ -482,6 +484,8 @@ def build_mjcf(
         density (mass / sum of part hull volumes).
     supports : sequence of ``(centre (3,), half_size (3,))``, metres, world frame
         Extra static boxes (e.g. the desk around the workspace, :data:`SUPPORT_GEOM` ``k``); none by default.
+    obstacles : sequence of (M, 3) float64 arrays, metres, world frame
+        Static convex bodies (their hulls: e.g. clutter already at rest, :data:`OBSTACLE_GEOM` ``k``).
 
     Returns
     -------
@@ -525,6 +529,11 @@ def build_mjcf(
     for i, obj in enumerate(parts):
         for j, v in enumerate(obj):
             lines.append(f'    <mesh name="obj_{i}_part_{j}"{hull} vertex="{_part_record(v)[1]}"/>')
+    obstacles = [np.asarray(v, dtype=np.float64) for v in obstacles]
+    for k, v in enumerate(obstacles):
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
+            raise ValueError(f"obstacles[{k}] must be (M >= 4, 3) finite vertices in metres, got shape {v.shape}")
+        lines.append(f'    <mesh name="{OBSTACLE_GEOM}{k}"{hull} vertex="{_part_record(v)[1]}"/>')
     lines += ["  </asset>", "  <worldbody>"]
     lines += ["    " + s for s in _workspace_xml(workspace)]
     for k, (centre, half) in enumerate(supports):
@@ -532,6 +541,8 @@ def build_mjcf(
         if c.shape != (3,) or h.shape != (3,) or not (np.isfinite(c).all() and np.isfinite(h).all() and (h > 0).all()):
             raise ValueError(f"supports[{k}] must be (centre (3,), half size (3,) > 0) in metres, got {centre}, {half}")
         lines.append(f'    <geom name="{SUPPORT_GEOM}{k}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}"/>')
+    for k in range(len(obstacles)):
+        lines.append(f'    <geom name="{OBSTACLE_GEOM}{k}" type="mesh" mesh="{OBSTACLE_GEOM}{k}"/>')
     for i, obj in enumerate(parts):
         q = matrix_to_quaternion_wxyz(R_init[i])
         lines.append(f'    <body name="obj_{i}" pos="{_fmt(t_init[i])}" quat="{_fmt(q)}">')
@@ -658,6 +669,7 @@ def simulate_drop(
     initial_poses: tuple[np.ndarray, np.ndarray] | None = None,
     supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
     anywhere: Sequence[bool] | None = None,
+    obstacles: Sequence[np.ndarray] = (),
 ) -> DropResult:
     """Drop objects onto a table or into a bin and simulate until they rest.
 
@@ -690,6 +702,8 @@ def simulate_drop(
     anywhere : (N,) bool, optional
         Objects that may come to rest outside the workspace footprint (on a support): exempt from
         :data:`REASON_OUTSIDE`; they are still removed when they fall (:data:`REASON_FELL`).
+    obstacles : sequence of (M, 3) float64 arrays, metres, world frame, optional
+        Static convex bodies the objects can hit and lean on (e.g. clutter settled by an earlier drop).
 
     Returns
     -------
@@ -715,7 +729,7 @@ def simulate_drop(
         free = np.asarray(anywhere, dtype=bool).reshape(-1)
         if free.shape != (len(parts),):
             raise ValueError(f"anywhere must be ({len(parts)},) bool, got shape {free.shape}")
-    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses, supports))
+    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses, supports, obstacles))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
     R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params, free)

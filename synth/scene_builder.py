@@ -44,7 +44,7 @@ from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
 from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
-from synth.physics import PhysicsParams, Workspace, sample_initial_poses, simulate_drop
+from synth.physics import PhysicsParams, Workspace, simulate_drop
 from synth.rgb_sensor import make_rgb_sensor
 from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting
@@ -295,27 +295,33 @@ class SceneBuilder:
         keys = [f"lib{i}" for i in tgt] + [f"dis{i}" for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))
         parts = [self._collision(k, m) for k, m in zip(keys, models, strict=True)]
-        n = len(parts)
         room, bodies = None, []
         if self.background_params is not None and self.background_params.clutter_physics:
             room = self._room(scene_index)  # the 'background' stream: the same room as without clutter physics
             bodies = clutter_bodies(room)
-        if bodies:  # the targets' release poses are drawn as without clutter; clutter starts where it stood
-            R0, t0 = sample_initial_poses(parts, self.workspace, self.physics_params, rngs["physics"])
-            R0 = np.concatenate([R0, np.tile(np.eye(3), (len(bodies), 1, 1))])
-            t0 = np.concatenate([t0, np.stack([b[2] for b in bodies])])
-            drop = simulate_drop(parts + [[b[1]] for b in bodies], self.workspace, self.physics_params,
-                                 rngs["physics"], initial_poses=(R0, t0), supports=desk_supports(room, cfg.workspace),
-                                 anywhere=[False] * n + [True] * len(bodies))
+        if bodies:
+            # clutter first, released where it stood: it settles in a fraction of a second on the desk ring;
+            # then the targets drop as they would without it (same release poses), onto the desk with the
+            # settled clutter as static obstacles they can hit and lean on (simulating both together costs
+            # 4x the physics time: every resting item's contacts stay in the solver until the targets rest)
+            supports = desk_supports(room, cfg.workspace)
+            settle = simulate_drop([[b[1]] for b in bodies], self.workspace, self.physics_params, None,
+                                   initial_poses=(np.tile(np.eye(3), (len(bodies), 1, 1)),
+                                                  np.stack([b[2] for b in bodies])),
+                                   supports=supports, anywhere=[True] * len(bodies))
             clutter_names = [room.meshes[b[0]].name for b in bodies]
-            room = settle_clutter(room, bodies, np.asarray(drop.R)[n:], np.asarray(drop.t)[n:],
-                                  np.asarray(drop.kept)[n:], {i - n: r for i, r in drop.removed if i >= n})
+            kept_c = np.asarray(settle.kept, dtype=bool)
+            room = settle_clutter(room, bodies, np.asarray(settle.R), np.asarray(settle.t), kept_c,
+                                  dict(settle.removed))
+            obstacles = [b[1] @ settle.R[k].T + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"], supports=supports,
+                                 obstacles=obstacles)
         else:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
-        keep = np.asarray(drop.kept, dtype=bool)[:n]
+        keep = np.asarray(drop.kept, dtype=bool)
         removed = [
             {"obj_id": int(models[i].obj_id), "annotated": bool(annotated[i]), "reason": reason}
-            for i, reason in drop.removed if i < n
+            for i, reason in drop.removed
         ]
         cameras = tuple(
             sample_camera(cfg.camera, rngs["camera"], views=self.camera_views) for _ in range(cfg.frames_per_scene)
@@ -331,17 +337,17 @@ class SceneBuilder:
             models=tuple(m for m, k in zip(models, keep, strict=True) if k),
             mesh_keys=tuple(k for k, kk in zip(keys, keep, strict=True) if kk),
             annotated=annotated[keep],
-            R=np.asarray(drop.R)[:n][keep],
-            t=np.asarray(drop.t)[:n][keep],
+            R=np.asarray(drop.R)[keep],
+            t=np.asarray(drop.t)[keep],
             cameras=cameras,
             lightings=lightings,
             physics={
-                "settled": bool(drop.settled),
-                "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving if i < n],
+                "settled": bool(drop.settled) and (not bodies or bool(settle.settled)),
+                "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving],
                 "removed": removed,
                 "sim_time_s": float(drop.sim_time_s),
-                **({"clutter_bodies": len(bodies),
-                    "moving_clutter": [clutter_names[i - n] for i in drop.moving if i >= n]} if bodies else {}),
+                **({"clutter_bodies": len(bodies), "clutter_sim_time_s": float(settle.sim_time_s),
+                    "moving_clutter": [clutter_names[i] for i in settle.moving]} if bodies else {}),
             },
             lighting_states=tuple(states),
             background=background,

@@ -545,3 +545,16 @@ def test_support_boxes_hold_objects_beyond_the_workspace_and_anywhere_exempts_th
     assert bound.removed == ((1, REASON_OUTSIDE),)  # without 'anywhere' the footprint rule applies
     with pytest.raises(ValueError, match=r"supports\[0\] must be"):
         build_mjcf([box] * 2, TABLE, PARAMS, R, t, supports=[(np.zeros(3), np.zeros(3))])
+
+
+def test_static_obstacle_holds_an_object_dropped_onto_it():
+    box = _box((0.02, 0.02, 0.02))
+    block = np.asarray(_box((0.05, 0.05, 0.03))[0]) + [0.0, 0.0, 0.03]  # a static block standing on the table
+    R, t = np.eye(3)[None], np.array([[0.0, 0.0, 0.09]])
+    xml = build_mjcf([box], TABLE, PARAMS, R, t, obstacles=[block])
+    assert 'name="obstacle_0"' in xml
+    res = simulate_drop([box], TABLE, PARAMS, None, initial_poses=(R, t), obstacles=[block])
+    assert res.settled and res.kept.all()
+    assert abs(res.t[0, 2] - 0.08) < 1e-3  # on top of the 6 cm block at its half height
+    with pytest.raises(ValueError, match=r"obstacles\[0\] must be \(M >= 4, 3\)"):
+        build_mjcf([box], TABLE, PARAMS, R, t, obstacles=[np.zeros((3, 3))])
