@@ -301,9 +301,11 @@ class SceneBuilder:
             bodies = clutter_bodies(room)
         if bodies:
             # clutter first, released where it stood: it settles in a fraction of a second on the desk ring;
-            # then the targets drop as they would without it (same release poses), onto the desk with the
-            # settled clutter as static obstacles they can hit and lean on (simulating both together costs
-            # 4x the physics time: every resting item's contacts stay in the solver until the targets rest)
+            # then the targets drop as they would without it (same release poses) with the settled clutter as
+            # static obstacles they can hit and lean on. Simulating both together doubled the physics time
+            # (every resting item's contacts stay in the solver until the targets rest), and so did the desk
+            # ring under the targets (a target that leaves the workspace rolls on instead of falling; it is
+            # removed either way), so the targets' drop has the workspace and the obstacles only.
             supports = desk_supports(room, cfg.workspace)
             settle = simulate_drop([[b[1]] for b in bodies], self.workspace, self.physics_params, None,
                                    initial_poses=(np.tile(np.eye(3), (len(bodies), 1, 1)),
@@ -314,8 +316,7 @@ class SceneBuilder:
             room = settle_clutter(room, bodies, np.asarray(settle.R), np.asarray(settle.t), kept_c,
                                   dict(settle.removed))
             obstacles = [b[1] @ settle.R[k].T + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
-            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"], supports=supports,
-                                 obstacles=obstacles)
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"], obstacles=obstacles)
         else:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
         keep = np.asarray(drop.kept, dtype=bool)
