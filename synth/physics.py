@@ -19,7 +19,9 @@ itself is deterministic, so one seed gives bitwise-identical poses.
 
 from __future__ import annotations
 
+import hashlib
 import math
+from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -37,6 +39,8 @@ REASON_OUTSIDE = "outside_workspace"  # at the end, centre of mass outside the t
 
 BLOWUP_MSG = "MuJoCo simulation blew up"  # prefix of every PhysicsBlowUpError message
 
+SUPPORT_GEOM = "support_"  # name prefix of simulate_drop's extra static boxes
+OBSTACLE_GEOM = "obstacle_"  # name prefix of simulate_drop's static convex obstacles
 TABLE_THICKNESS_M = 0.05  # the table (and bin floor) is a box whose top face is z = 0
 PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace) at the start
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
@@ -120,6 +124,12 @@ class PhysicsParams:
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
         (ignored for ``'random'``).
+    max_hull_vertices
+        0 (the default): MuJoCo uses every vertex of each convex part. N >= 4: MuJoCo's ``maxhullvert``,
+        qhull stops after N hull vertices (its incremental insertion takes the farthest points first),
+        so a part is collided as a hull of at most N of its vertices, which lies inside the full hull.
+        Scanned meshes have hulls of 800-2400 vertices; at N = 128 the LM-O models compile 5x faster
+        and a resting object's full hull dips at most about 0.5 mm into the table (measured).
     """
 
     timestep: float = field(default=0.002, metadata=param_range(0.0, 0.01, open_lo=True))
@@ -138,9 +148,13 @@ class PhysicsParams:
     blowup_speed_m_s: float = field(default=100.0, metadata=param_range(0.0, 1e4, open_lo=True))
     placement: str = field(default="random", metadata=param_choice(*PLACEMENTS))
     upright_tilt_deg: tuple[float, float] = field(default=(0.0, 3.0), metadata=param_pair(0.0, 90.0, ordered=True))
+    max_hull_vertices: int = field(default=0, metadata=param_range(0, 100_000))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")
+        if 0 < self.max_hull_vertices < 4:
+            raise ValueError(f"physics.max_hull_vertices = {self.max_hull_vertices!r} is out of range; allowed: "
+                             "0 (all hull vertices) or an integer >= 4")
         if self.hold_time_s >= self.max_time_s:
             raise ValueError(f"physics.hold_time_s = {self.hold_time_s!r} is out of range; allowed: a number in "
                              f"[0.0, max_time_s) (max_time_s = {self.max_time_s!r})")
@@ -249,15 +263,41 @@ def _check_parts(parts: Sequence[Sequence[np.ndarray]]) -> list[list[np.ndarray]
     return out
 
 
-def _hull_volume(i: int, j: int, v: np.ndarray) -> float:
-    """Volume (m^3) of the convex hull of one part; ValueError when it is flat or degenerate."""
+_PART_CACHE: OrderedDict[bytes, tuple[float, str]] = OrderedDict()
+_PART_CACHE_SIZE = 512  # parts remembered per process (a library's parts; each entry is a few hundred kB at most)
+
+
+def _part_record(v: np.ndarray) -> tuple[float, str]:
+    """``(hull volume m^3, vertex text for the MJCF)`` of one part, (M, 3) float64, remembered by content.
+
+    A generator process drops the same library parts scene after scene; their convex hull volume (qhull)
+    and their exact float64 text cost about 15 ms per object at LM-O hull sizes, so both are computed
+    once per distinct array (keyed by a digest of its bytes: the values, not the object, decide).
+    """
+    h = hashlib.blake2b(repr(v.shape).encode(), digest_size=20)
+    h.update(np.ascontiguousarray(v).tobytes())
+    key = h.digest()
+    hit = _PART_CACHE.get(key)
+    if hit is not None:
+        _PART_CACHE.move_to_end(key)
+        return hit
     try:
-        vol = ConvexHull(v).volume
+        vol = float(ConvexHull(v).volume)
     except QhullError:
         vol = 0.0
+    rec = (vol, _fmt(v))
+    _PART_CACHE[key] = rec
+    if len(_PART_CACHE) > _PART_CACHE_SIZE:
+        _PART_CACHE.popitem(last=False)
+    return rec
+
+
+def _hull_volume(i: int, j: int, v: np.ndarray) -> float:
+    """Volume (m^3) of the convex hull of one part; ValueError when it is flat or degenerate."""
+    vol = _part_record(v)[0]
     if not vol > 1e-15:
         raise ValueError(f"object {i} part {j} is degenerate (flat or zero-volume convex hull)")
-    return float(vol)
+    return vol
 
 
 def bounding_spheres(parts: Sequence[Sequence[np.ndarray]]) -> tuple[np.ndarray, np.ndarray]:
@@ -418,6 +458,8 @@ def build_mjcf(
     R_init: np.ndarray,
     t_init: np.ndarray,
     masses: Sequence[float] | None = None,
+    supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
+    obstacles: Sequence[np.ndarray] = (),
 ) -> str:
     """MJCF model of the workspace and the objects released at ``(R_init, t_init)``.
 
@@ -440,6 +482,10 @@ def build_mjcf(
     masses : (N,) float64, optional
         Kilograms; otherwise ``params.density_kg_m3``. A given mass is spread over the parts with one
         density (mass / sum of part hull volumes).
+    supports : sequence of ``(centre (3,), half_size (3,))``, metres, world frame
+        Extra static boxes (e.g. the desk around the workspace, :data:`SUPPORT_GEOM` ``k``); none by default.
+    obstacles : sequence of (M, 3) float64 arrays, metres, world frame
+        Static convex bodies (their hulls: e.g. clutter already at rest, :data:`OBSTACLE_GEOM` ``k``).
 
     Returns
     -------
@@ -479,11 +525,24 @@ def build_mjcf(
         "  </default>",
         "  <asset>",
     ]
+    hull = f' maxhullvert="{params.max_hull_vertices}"' if params.max_hull_vertices else ""
     for i, obj in enumerate(parts):
         for j, v in enumerate(obj):
-            lines.append(f'    <mesh name="obj_{i}_part_{j}" vertex="{_fmt(v)}"/>')
+            lines.append(f'    <mesh name="obj_{i}_part_{j}"{hull} vertex="{_part_record(v)[1]}"/>')
+    obstacles = [np.asarray(v, dtype=np.float64) for v in obstacles]
+    for k, v in enumerate(obstacles):
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
+            raise ValueError(f"obstacles[{k}] must be (M >= 4, 3) finite vertices in metres, got shape {v.shape}")
+        lines.append(f'    <mesh name="{OBSTACLE_GEOM}{k}"{hull} vertex="{_part_record(v)[1]}"/>')
     lines += ["  </asset>", "  <worldbody>"]
     lines += ["    " + s for s in _workspace_xml(workspace)]
+    for k, (centre, half) in enumerate(supports):
+        c, h = np.asarray(centre, dtype=np.float64), np.asarray(half, dtype=np.float64)
+        if c.shape != (3,) or h.shape != (3,) or not (np.isfinite(c).all() and np.isfinite(h).all() and (h > 0).all()):
+            raise ValueError(f"supports[{k}] must be (centre (3,), half size (3,) > 0) in metres, got {centre}, {half}")
+        lines.append(f'    <geom name="{SUPPORT_GEOM}{k}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}"/>')
+    for k in range(len(obstacles)):
+        lines.append(f'    <geom name="{OBSTACLE_GEOM}{k}" type="mesh" mesh="{OBSTACLE_GEOM}{k}"/>')
     for i, obj in enumerate(parts):
         q = matrix_to_quaternion_wxyz(R_init[i])
         lines.append(f'    <body name="obj_{i}" pos="{_fmt(t_init[i])}" quat="{_fmt(q)}">')
@@ -544,7 +603,8 @@ def _check_blowup(data: mujoco.MjData, speed: np.ndarray, kept: np.ndarray, para
 
 
 def _run(
-    model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams
+    model: mujoco.MjModel, data: mujoco.MjData, n: int, workspace: Workspace, params: PhysicsParams,
+    anywhere: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[tuple[int, str]], bool, tuple[int, ...], int]:
     """Step until every kept object is still for ``hold_time_s`` or ``max_time_s`` passes.
 
@@ -591,7 +651,8 @@ def _run(
     R[fallen], t[fallen] = R_removed[fallen], t_removed[fallen]
     hx, hy = workspace.half_extent_xy
     com = data.xipos[body_ids]
-    for i in np.flatnonzero(kept & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
+    bound = kept if anywhere is None else kept & ~anywhere
+    for i in np.flatnonzero(bound & ((np.abs(com[:, 0]) > hx) | (np.abs(com[:, 1]) > hy))):
         kept[i] = False
         removed.append((int(i), REASON_OUTSIDE))
     now = step * params.timestep
@@ -606,6 +667,9 @@ def simulate_drop(
     rng: np.random.Generator,
     masses: Sequence[float] | None = None,
     initial_poses: tuple[np.ndarray, np.ndarray] | None = None,
+    supports: Sequence[tuple[Sequence[float], Sequence[float]]] = (),
+    anywhere: Sequence[bool] | None = None,
+    obstacles: Sequence[np.ndarray] = (),
 ) -> DropResult:
     """Drop objects onto a table or into a bin and simulate until they rest.
 
@@ -633,6 +697,13 @@ def simulate_drop(
         Kilograms per object (default: ``params.density_kg_m3``).
     initial_poses : tuple of (N, 3, 3) and (N, 3) float64, optional
         Release poses ``(R, t)``, world frame, metres (e.g. ``(res.R_init, res.t_init)``).
+    supports : sequence of ``(centre (3,), half_size (3,))``, metres, world frame, optional
+        Extra static boxes the objects can rest on (see :func:`build_mjcf`), e.g. a desk around the workspace.
+    anywhere : (N,) bool, optional
+        Objects that may come to rest outside the workspace footprint (on a support): exempt from
+        :data:`REASON_OUTSIDE`; they are still removed when they fall (:data:`REASON_FELL`).
+    obstacles : sequence of (M, 3) float64 arrays, metres, world frame, optional
+        Static convex bodies the objects can hit and lean on (e.g. clutter settled by an earlier drop).
 
     Returns
     -------
@@ -653,10 +724,15 @@ def simulate_drop(
         R0, t0 = sample_initial_poses(parts, workspace, params, rng)
     else:
         R0, t0 = (np.array(a, dtype=np.float64) for a in initial_poses)
-    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses))
+    free = None
+    if anywhere is not None:
+        free = np.asarray(anywhere, dtype=bool).reshape(-1)
+        if free.shape != (len(parts),):
+            raise ValueError(f"anywhere must be ({len(parts)},) bool, got shape {free.shape}")
+    model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses, supports, obstacles))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)
-    R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params)
+    R, t, kept, removed, settled, moving, steps = _run(model, data, len(parts), workspace, params, free)
     for arr in (R, t, kept, R0, t0):
         arr.flags.writeable = False  # results are values: nobody edits them in place
     return DropResult(

@@ -30,7 +30,15 @@ from synth.assets import (
     write_bop_eval_models,
     write_bop_models,
 )
-from synth.background import Background, BackgroundParams, build_background, build_table
+from synth.background import (
+    Background,
+    BackgroundParams,
+    build_background,
+    build_table,
+    clutter_bodies,
+    desk_supports,
+    settle_clutter,
+)
 from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
@@ -287,7 +295,30 @@ class SceneBuilder:
         keys = [f"lib{i}" for i in tgt] + [f"dis{i}" for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))
         parts = [self._collision(k, m) for k, m in zip(keys, models, strict=True)]
-        drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
+        room, bodies = None, []
+        if self.background_params is not None and self.background_params.clutter_physics:
+            room = self._room(scene_index)  # the 'background' stream: the same room as without clutter physics
+            bodies = clutter_bodies(room)
+        if bodies:
+            # clutter first, released where it stood: it settles in a fraction of a second on the desk ring;
+            # then the targets drop as they would without it (same release poses) with the settled clutter as
+            # static obstacles they can hit and lean on. Simulating both together doubled the physics time
+            # (every resting item's contacts stay in the solver until the targets rest), and so did the desk
+            # ring under the targets (a target that leaves the workspace rolls on instead of falling; it is
+            # removed either way), so the targets' drop has the workspace and the obstacles only.
+            supports = desk_supports(room, cfg.workspace)
+            settle = simulate_drop([[b[1]] for b in bodies], self.workspace, self.physics_params, None,
+                                   initial_poses=(np.tile(np.eye(3), (len(bodies), 1, 1)),
+                                                  np.stack([b[2] for b in bodies])),
+                                   supports=supports, anywhere=[True] * len(bodies))
+            clutter_names = [room.meshes[b[0]].name for b in bodies]
+            kept_c = np.asarray(settle.kept, dtype=bool)
+            room = settle_clutter(room, bodies, np.asarray(settle.R), np.asarray(settle.t), kept_c,
+                                  dict(settle.removed))
+            obstacles = [b[1] @ settle.R[k].T + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"], obstacles=obstacles)
+        else:
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
         keep = np.asarray(drop.kept, dtype=bool)
         removed = [
             {"obj_id": int(models[i].obj_id), "annotated": bool(annotated[i]), "reason": reason}
@@ -301,7 +332,7 @@ class SceneBuilder:
             states.append(rngs["lighting"].bit_generator.state)
             lightings.append(self._lighting(c, rngs["lighting"]))
         lightings = tuple(lightings)
-        background, looks = self._background(scene_index, models, annotated, keep)
+        background, looks = self._background(scene_index, models, annotated, keep, room)
         return SceneLayout(
             scene_index=scene_index,
             models=tuple(m for m, k in zip(models, keep, strict=True) if k),
@@ -312,26 +343,35 @@ class SceneBuilder:
             cameras=cameras,
             lightings=lightings,
             physics={
-                "settled": bool(drop.settled),
+                "settled": bool(drop.settled) and (not bodies or bool(settle.settled)),
                 "moving_obj_ids": [int(models[i].obj_id) for i in drop.moving],
                 "removed": removed,
                 "sim_time_s": float(drop.sim_time_s),
+                **({"clutter_bodies": len(bodies), "clutter_sim_time_s": float(settle.sim_time_s),
+                    "moving_clutter": [clutter_names[i] for i in settle.moving]} if bodies else {}),
             },
             lighting_states=tuple(states),
             background=background,
             looks=looks,
         )
 
-    def _background(self, scene_index: int, models, annotated, keep) -> tuple[Background | None, tuple]:
+    def _room(self, scene_index: int) -> Background:
+        """The scene's room (``background`` section), drawn from its 'background' stream, key 0."""
+        cfg = self.cfg
+        return build_background(self.background_params, cfg.workspace, cfg.camera,
+                                stream_rng(cfg.seed, scene_index, "background", 0), self.texture_params,
+                                self.texture_source, self.clutter_models)
+
+    def _background(self, scene_index: int, models, annotated, keep, room: Background | None = None
+                    ) -> tuple[Background | None, tuple]:
         """The scene's room/table textures and its objects' looks, from the 'background' stream (keys 0, 1, 2:
-        room, target jitter, distractor textures; each object draws the same numbers whether kept or not)."""
+        room, target jitter, distractor textures; each object draws the same numbers whether kept or not).
+        ``room``: the room already built (and its clutter settled by physics), else it is built here."""
         cfg = self.cfg
         tp = self.texture_params
         background = None
         if self.background_params is not None:
-            background = build_background(self.background_params, cfg.workspace, cfg.camera,
-                                          stream_rng(cfg.seed, scene_index, "background", 0), tp,
-                                          self.texture_source, self.clutter_models)
+            background = room if room is not None else self._room(scene_index)
         elif tp is not None:
             background = build_table(cfg.workspace, stream_rng(cfg.seed, scene_index, "background", 0), tp,
                                      self.texture_source)
@@ -634,10 +674,11 @@ class SceneBuilder:
                 problems += fd.problems
                 tw, cw = time.perf_counter(), time.process_time()
                 cam = fd.camera
-                bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb)
+                bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb, png=cfg.output.rgb_png or "default")
                 bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
                 if cfg.output.write_exr:
-                    bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth})
+                    bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth},
+                                  compression=cfg.output.exr_compression or "zip")
                 if fd.labels is not None:
                     write_label_image(folder / "labels" / f"{f:06d}.png", fd.labels)
                 for k, v in enumerate(fd.visibility):
@@ -662,7 +703,11 @@ class SceneBuilder:
         timings["write"] += time.perf_counter() - tw
         cpu["write"] += time.process_time() - cw
         if not layout.physics["settled"]:
-            problems.append(f"objects {layout.physics['moving_obj_ids']} still moving at the physics time limit")
+            moving = layout.physics["moving_obj_ids"]
+            clutter = layout.physics.get("moving_clutter", [])
+            what = " and ".join(([f"objects {moving}"] if moving or not clutter else []) +
+                                ([f"desk clutter {clutter}"] if clutter else []))
+            problems.append(f"{what} still moving at the physics time limit")
         problems += [f"object {r['obj_id']} removed: {r['reason']}" for r in layout.physics["removed"]]
         return {"frames": cfg.frames_per_scene * nv, "timings_s": timings, "cpu_s": cpu, "problems": problems}
 
