@@ -2,15 +2,20 @@
 
 ::
 
-    python -m benchmarks.bench_g2l --run RUN --data DATASET \\
+    python -m benchmarks.bench_g2l --run RUN --data DATASET --out DIR \\
         [--detector-run RUN] [--refine 1] [--icp] [--lmo ../shared/real/lmo] [--json out.json]
     python -m benchmarks.bench_g2l --speed-only
 
+Every accuracy figure comes from ``s2r evaluate add`` on a results file written by ``s2r predict`` (both run
+in-process through :mod:`benchmarks.figures`; the script prints the commands, and keeps the files under
+``--out``, which must lie outside the repository):
+
 - accuracy on the held-out ``test`` split with GT boxes: ADD(-S) < 0.1 d on instances with
-  ``visib_fract >= 0.5`` and on all instances with visible pixels (ADD-S for symmetric objects, errors on
-  ``models_eval``/``models`` vertices via :mod:`eval.errors`); with detector boxes when a detector run
-  is given (each GT instance takes the best estimate of its object in its frame; no estimate = miss);
-- ``--icp``: the same rows again with depth ICP after the network (:mod:`posemodels.icp`; not in the thesis,
+  ``visib_fract >= 0.5`` (``s2r evaluate add --min-visib 0.5``) and on all instances ``s2r predict --min-visib 0``
+  asks about (visible pixels and depth; ``--targets`` of those instances), per object and per visibility band;
+  with detector boxes when a detector run is given (``s2r evaluate add``'s matching: per target the
+  best-scored estimate of its object, no estimate = miss);
+- ``--icp``: the same rows again with depth ICP after the network (``s2r predict --icp``; not in the thesis,
   reported beside the network's own figures, never instead of them);
 - sim-to-real: the same model on the real LM-O frame 3 (the only real frame with depth), per object (``--lmo``,
   default the shared slice beside the repository, skipped when absent);
@@ -34,89 +39,69 @@ from benchmarks import LMO_ROOT
 from posemodels.g2l import WIDTHS, build_model
 
 
-def _errors(estimates, ds, eval_models) -> list[dict]:
-    from eval import errors as E
-
-    rows = []
-    for e in estimates:
-        gt = ds.scenes[e.scene_id].gt[e.im_id][e.gt_index]
-        m = eval_models[e.obj_id]
-        err = E.add_s(e.R, e.t, gt.R, gt.t, m.pts, m.symmetric)
-        rows.append({"scene_id": e.scene_id, "im_id": e.im_id, "obj_id": e.obj_id, "visib_fract": e.visib_fract,
-                     "err_mm": 1000 * err, "correct": bool(err < 0.1 * m.diameter), "ms": 1000 * e.time})
-    return rows
-
-
-def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | None, max_objects: int | None,
-             icp=None) -> dict:
-    """GT-box (and detector-box) rows; ``icp``: a :class:`posemodels.icp.ICPParams` to refine every estimate."""
-    from eval.models import load_eval_models
-    from posemodels.data import DataConfig, PosePointDataset
-    from posemodels.predict import predict
-    from posemodels.train import load_checkpoint
-
-    ck = load_checkpoint(run)
-    cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
-    ds = PosePointDataset(data, split, cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
-    models = load_eval_models(ds.ds, ck["class_map"])
-    out = {}
-    t0 = time.time()
-    est = predict(run, data, split, boxes="gt", min_visib_fract=0.0, refine_iters=refine, max_objects=max_objects,
-                  icp=icp)
-    rows = _errors(est, ds, models)
-    vis = [r for r in rows if r["visib_fract"] >= 0.5]
-    out["gt_boxes"] = {
-        "visib>=0.5": float(np.mean([r["correct"] for r in vis])) if vis else None, "n_visib>=0.5": len(vis),
-        "all": float(np.mean([r["correct"] for r in rows])), "n_all": len(rows),
-        "median_err_mm": float(np.median([r["err_mm"] for r in rows])), "refine_iters": refine,
-        "icp": icp is not None, "ms_per_object": float(np.mean([r["ms"] for r in rows])),
-        "seconds": round(time.time() - t0, 1),
-        "per_object_visib>=0.5": {
-            str(o): float(np.mean([r["correct"] for r in vis if r["obj_id"] == o]))
-            for o in sorted({r["obj_id"] for r in vis})
-        },
+def _add_rows(ev_all, ev_05, summary: dict | None = None) -> dict:
+    """A benchmark row from two ``s2r evaluate add`` runs on one results file (all asked-about instances, and
+    ``visib_fract >= 0.5``)."""
+    a, b = ev_all.scores, ev_05.scores
+    row = {
+        "visib>=0.5": b["add_s_accuracy"], "n_visib>=0.5": b["instances"],
+        "all": a["add_s_accuracy"], "n_all": a["instances"], "matched_all": a["matched"],
+        "median_err_mm": a["add_s_median_mm"],
+        "per_object_visib>=0.5": {o: v["add_s_accuracy"] for o, v in b["per_object"].items()},
+        "per_visibility_band": a["per_visibility_band"],
+        "results": str(ev_all.results), "commands": ev_all.commands + ev_05.commands,
     }
+    if summary is not None:
+        row["ms_per_object"] = summary["pose_ms_per_object"]
+    return row
+
+
+def accuracy(run: str, data: str, split: str, refine: int, detector_run: str | None, out: Path, icp: bool = False,
+             precision: str = "fp32", threads: int | None = None) -> dict:
+    """GT-box (and detector-box) rows: ``s2r predict`` into ``out``, scored by ``s2r evaluate add`` twice: on every
+    instance ``s2r predict --min-visib 0`` asks about (visible pixels and depth; a targets file) and with
+    ``--min-visib 0.5``. ``icp``: depth ICP after the network (``s2r predict --icp``)."""
+    from benchmarks import figures as F
+
+    targets = F.write_targets(out / "targets_visible.json",
+                              [r[:3] for r in F.asked_instances(run, data, split, min_visib=0.0)])
+    res = {}
+    t0 = time.time()
+    settings = {"split": split, "refine": refine, "icp": icp, "precision": precision, "threads": threads}
+    csv, summary, cmd = F.predict(run, data, out / "gt_boxes", boxes="gt", min_visib=0.0, **settings)
+    ev_all = F.evaluate("add", data, csv, out / "gt_boxes" / "eval_all", split=split, targets=targets)
+    ev_05 = F.evaluate("add", data, csv, out / "gt_boxes" / "eval_visib0.5", split=split, min_visib=0.5)
+    res["gt_boxes"] = {**_add_rows(ev_all, ev_05, summary), "refine_iters": refine, "icp": icp,
+                       "seconds": round(time.time() - t0, 1)}
+    res["gt_boxes"]["commands"].insert(0, cmd)
     if detector_run:
-        det = predict(run, data, split, boxes="detector", detector_run=detector_run, refine_iters=refine,
-                      max_objects=None if max_objects is None else 3 * max_objects, icp=icp)
-        from eval import errors as E
-
-        best: dict[tuple, float] = {}
-        for e in det:
-            for k, gt in enumerate(ds.scenes[e.scene_id].gt[e.im_id]):
-                if gt.obj_id != e.obj_id:
-                    continue
-                m = models[e.obj_id]
-                err = E.add_s(e.R, e.t, gt.R, gt.t, m.pts, m.symmetric) / m.diameter
-                key = (e.scene_id, e.im_id, k)
-                best[key] = min(best.get(key, np.inf), err)
-        ok = {"visib>=0.5": [], "all": []}
-        for r in ds.refs:
-            c = best.get((r.scene_id, r.im_id, r.gt_index), np.inf) < 0.1
-            ok["all"].append(c)
-            if r.visib_fract >= 0.5:
-                ok["visib>=0.5"].append(c)
-        out["detector_boxes"] = {k: float(np.mean(v)) if v else None for k, v in ok.items()}
-        out["detector_boxes"]["n_all"] = len(ok["all"])
-    return out
+        csv, summary, cmd = F.predict(run, data, out / "detector_boxes", boxes="detector", detector=detector_run,
+                                      **settings)
+        ev_all = F.evaluate("add", data, csv, out / "detector_boxes" / "eval_all", split=split, targets=targets)
+        ev_05 = F.evaluate("add", data, csv, out / "detector_boxes" / "eval_visib0.5", split=split, min_visib=0.5)
+        res["detector_boxes"] = _add_rows(ev_all, ev_05, summary)
+        res["detector_boxes"]["commands"].insert(0, cmd)
+    return res
 
 
-def sim_to_real(run: str, lmo: str, icp=None) -> dict:
-    from eval.models import load_eval_models
-    from posemodels.data import DataConfig, PosePointDataset
-    from posemodels.predict import predict
-    from posemodels.train import load_checkpoint
+def sim_to_real(run: str, lmo: str, out: Path, icp: bool = False, precision: str = "fp32",
+                threads: int | None = None) -> dict:
+    """The real LM-O slice: ``s2r predict`` (GT boxes) on the frames with depth, ``s2r evaluate add`` on the
+    instances it asks about (a targets file: frame 3 only has real depth)."""
+    from benchmarks import figures as F
 
-    ck = load_checkpoint(run)
-    cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
-    ds = PosePointDataset(lmo, "test", cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
-    models = load_eval_models(ds.ds, ck["class_map"])
-    rows = _errors(predict(run, lmo, "test", boxes="gt", min_visib_fract=0.0, icp=icp), ds, models)
-    return {"frame": "LM-O test scene 2 frame 3 (one real frame)", "icp": icp is not None,
-            "per_object": {str(r["obj_id"]): {"visib_fract": round(r["visib_fract"], 2),
-                                              "err_mm": round(r["err_mm"], 1), "correct": r["correct"]}
-                           for r in rows},
-            "accuracy": float(np.mean([r["correct"] for r in rows])), "n": len(rows)}
+    asked = F.asked_instances(run, lmo, "test", min_visib=0.0)
+    targets = F.write_targets(out / "targets_visible.json", [r[:3] for r in asked])
+    csv, _, cmd = F.predict(run, lmo, out, boxes="gt", min_visib=0.0, icp=icp, precision=precision, threads=threads)
+    ev = F.evaluate("add", lmo, csv, out / "eval", targets=targets)
+    rows = F.by_key(ev.instances)
+    frames = sorted({(s, i) for s, i, _, _ in asked})
+    return {"frames": [f"scene {s} image {i}" for s, i in frames], "icp": icp,
+            "per_object": {str(o): {"visib_fract": round(r["visib_fract"], 2), "err_mm": round(r["add_s_mm"], 1),
+                                    "correct": r["correct"]}
+                           for (_, _, o), rs in sorted(rows.items(), key=lambda kv: kv[0][2]) for r in rs},
+            "accuracy": ev.scores["add_s_accuracy"], "n": ev.scores["instances"], "results": str(csv),
+            "commands": [cmd, *ev.commands]}
 
 
 @torch.no_grad()
@@ -172,15 +157,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--detector-run", default=None)
     p.add_argument("--refine", type=int, default=0)
     p.add_argument("--lmo", default=str(LMO_ROOT), help="real LM-O slice (frame 3); skipped when absent")
-    p.add_argument("--max-objects", type=int, default=None)
     p.add_argument("--speed-only", action="store_true")
     p.add_argument("--no-speed", action="store_true", help="accuracy rows only (no speed or matmul timings)")
     p.add_argument("--icp", action="store_true", help="also every accuracy row with depth ICP (posemodels.icp)")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the accuracy runs")
+    p.add_argument("--precision", default="fp32", choices=("auto", "fp32", "bf16"),
+                   help="s2r predict --precision of the accuracy runs")
+    p.add_argument("--out", default=None,
+                   help="folder outside the repository for the results files and s2r evaluate outputs (required "
+                        "unless --speed-only)")
     p.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    if not a.speed_only and (a.run is None or a.data is None):
-        p.error("--run and --data are required unless --speed-only")
+    if not a.speed_only and (a.run is None or a.data is None or a.out is None):
+        p.error("--run, --data and --out are required unless --speed-only")
     res: dict = {"speed": []}
     for th in () if a.no_speed else (1, 2):
         res[f"matmul_gflops_threads{th}"] = matmul_gflops(th)
@@ -193,15 +182,23 @@ def main(argv: list[str] | None = None) -> int:
                   f"(min {r['ms_min']:.1f}), {r['params']:,} parameters, {r['gflop']:.2f} GFLOP, all points "
                   "segmented", flush=True)
     if not a.speed_only:
-        torch.set_num_threads(a.threads)
-        from posemodels.icp import ICPParams
+        from benchmarks.figures import check_out
 
-        for suffix, icp in [("", None)] + ([("_icp", ICPParams())] if a.icp else []):
-            res["accuracy" + suffix] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run, a.max_objects, icp)
+        out = check_out(a.out)
+        torch.set_num_threads(a.threads)
+        commands: list[str] = []
+        for suffix, icp in [("", False)] + ([("_icp", True)] if a.icp else []):
+            res["accuracy" + suffix] = accuracy(a.run, a.data, a.split, a.refine, a.detector_run,
+                                                out / ("accuracy" + suffix), icp, a.precision, a.threads)
             print(json.dumps({"accuracy" + suffix: res["accuracy" + suffix]}, indent=1), flush=True)
+            commands += [c for r in res["accuracy" + suffix].values() for c in r["commands"]]
             if (Path(a.lmo) / "models" / "models_info.json").exists():
-                res["sim_to_real" + suffix] = sim_to_real(a.run, a.lmo, icp)
+                res["sim_to_real" + suffix] = sim_to_real(a.run, a.lmo, out / ("sim_to_real" + suffix), icp,
+                                                          a.precision, a.threads)
                 print(json.dumps({"sim_to_real" + suffix: res["sim_to_real" + suffix]}, indent=1), flush=True)
+                commands += res["sim_to_real" + suffix]["commands"]
+        print("\nthe same figures with the s2r commands (results and scores kept under --out):")
+        print("\n".join(commands))
     if a.json:
         Path(a.json).write_text(json.dumps(res, indent=1))
     return 0

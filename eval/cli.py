@@ -56,6 +56,7 @@ def register(subparsers) -> None:
     b.add_argument("--metrics", default="vsd,mssd,mspd", help="comma-separated subset of vsd,mssd,mspd")
     b.add_argument("--protocol", choices=("bop19", "bop24"), default="bop19")
     b.add_argument("--vsd-delta-mm", type=float, default=15.0, help="VSD visibility tolerance (mm)")
+    _add_min_visib(b)
     _add_strict(b)
     _add_common(b)
     b.set_defaults(func=cmd_bop)
@@ -67,6 +68,7 @@ def register(subparsers) -> None:
     a.add_argument("--targets", default=None)
     a.add_argument("--fraction", type=float, default=0.1, help="ADD(-S) threshold as a fraction of the diameter")
     a.add_argument("--auc-max-cm", type=float, default=10.0, help="upper limit of the AUC threshold range (cm)")
+    _add_min_visib(a)
     _add_strict(a)
     _add_common(a)
     a.set_defaults(func=cmd_add)
@@ -117,16 +119,34 @@ def check_out_folder(out: str | os.PathLike) -> None:
     check_writable_folder(out, "--out")
 
 
+def _add_min_visib(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--min-visib", type=float, default=None, metavar="V",
+        help="targets: every GT instance with visib_fract >= V (bop_toolkit's visib_gt_min), instead of the "
+             "dataset's test_targets_bop19.json; cannot be combined with --targets",
+    )
+
+
 def _load_bop(args):
     from eval.models import load_eval_models
     from eval.protocols.data import load_bop_frames, load_targets, targets_from_gt
     from eval.results import read_bop_results
     from synth.bop import BopDataset
 
+    min_visib = getattr(args, "min_visib", None)
+    if min_visib is not None:
+        if args.targets:
+            raise ValueError("--targets and --min-visib cannot be combined: a targets file lists its instances")
+        if not 0.0 <= min_visib <= 1.0:
+            raise ValueError(f"--min-visib {min_visib:g}: need a visible fraction in [0, 1]")
     ds = BopDataset(args.dataset)
     ests = read_bop_results(args.results)
     tpath = Path(args.targets) if args.targets else ds.root / "test_targets_bop19.json"
-    if args.targets or tpath.exists():
+    if min_visib is not None:
+        frames = load_bop_frames(ds, args.split)
+        targets = targets_from_gt(frames.values(), min_visib)
+        target_note = f"targets: every GT instance with visib_fract >= {min_visib:g} (--min-visib)"
+    elif args.targets or tpath.exists():
         targets = [t for t in load_targets(tpath)]
         frames = load_bop_frames(ds, args.split, {(t.scene_id, t.im_id) for t in targets})
         target_note = f"targets from {tpath}"
@@ -272,11 +292,16 @@ def cmd_add(args) -> int:
     per_obj = {
         k: {o: v[k] for o, v in scores["per_object"].items()} for k in ("add_s_accuracy", "adds_auc", "add_s_auc")
     }
+    inst = report.write_instance_errors(out, ie, args.fraction)
+    bands = ", ".join(f"{r['band']}: {r['add_s']:.4f} (n={r['n']})" for r in scores["per_visibility_band"] if r["n"])
     notes = [
         f"dataset {ds.root}, split {args.split}, results {args.results}",
         *target_notes,
         f"ADD(-S): ADD-S for symmetric objects, correct below {args.fraction:g} x diameter; "
         f"AUC over 0-{args.auc_max_cm:g} cm",
+        f"{scores['matched']} of {scores['instances']} GT instances have an estimate; the others are misses",
+        f"ADD(-S) accuracy per visibility band [lo, hi) of visib_fract: {bands or 'no instances'}",
+        f"errors per GT instance: {inst.name}",
     ]
     return _finish(args, out, scores, "ADD(-S) evaluation", notes, per_obj, plots)
 
@@ -327,7 +352,7 @@ def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min
 
 def cmd_nocs(args) -> int:
     from eval import report
-    from eval.protocols.nocs import evaluate_nocs
+    from eval.protocols.nocs import category_accuracy, evaluate_nocs
     from eval.results import read_category_results
 
     check_out_folder(args.out)
@@ -345,6 +370,8 @@ def cmd_nocs(args) -> int:
         if k.startswith("iou"):
             scores[f"nocs_legacy_mAP_{k}"] = v
     scores.update(res)
+    acc = category_accuracy(gts, ests)
+    scores["accuracy"], scores["accuracy_per_category"] = acc["accuracy"], acc["per_category"]
     plots = []
     for variant in ("corrected", "legacy"):
         c = res[variant]["iou_curve"]
@@ -361,11 +388,15 @@ def cmd_nocs(args) -> int:
         for k in next(iter(res["corrected"]["per_category"].values()), {})
         if k != "gt_count"
     }
+    for k in ("iou50", "10deg5cm", "rot_err_deg_median"):
+        per_cat[f"accuracy {k}"] = {c: v[k] for c, v in acc["per_category"].items()}
     notes = [
         f"GT {args.gt}, results {args.results}: {len(gts)} GT instances, {len(ests)} estimates",
         "corrected IoU: axis-aligned boxes of the posed corners; legacy IoU: the released NOCS code "
         "(min/max over the wrong axis), as in most published REAL275 tables",
         "n°m cm AP over the predictions and GTs matched at IoU > 0.1 (NOCS use_matches_for_pose)",
+        "accuracy (scores.json 'accuracy', 'accuracy_per_category'): fraction of GT instances, each taking the "
+        "estimate of its image and category with the highest corrected IoU (IoU strictly above, n°m cm at or below)",
         *gt_notes,
     ]
     return _finish(args, out, scores, "NOCS category-level evaluation", notes, per_cat, plots)

@@ -293,6 +293,9 @@ def add_batch(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
     return out
 
 
+_PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_batch queries with all cores
+
+
 def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
     """:func:`adi` for B estimates against one GT pose -> (B,) metres.
 
@@ -307,7 +310,9 @@ def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
     out = np.empty(len(R_e))
     for sl in _chunks(len(R_e), len(pts)):
         q = np.einsum("bji,bnj->bni", R_e[sl], b[None] - t_e[sl, None, :])  # R^T (b - t)
-        d, _ = tree.query(q.reshape(-1, 3), k=1, workers=-1)
+        q = q.reshape(-1, 3)
+        # threads pay off on large queries only; one object's few thousand points are faster on one
+        d, _ = tree.query(q, k=1, workers=-1 if len(q) >= _PARALLEL_QUERY_MIN else 1)
         out[sl] = d.reshape(-1, len(pts)).mean(axis=1)
     return out
 

@@ -33,6 +33,50 @@ def write_scores(out_dir: str | os.PathLike, scores: Mapping) -> Path:
     return p
 
 
+INSTANCE_FIELDS = ("scene_id", "im_id", "gt_index", "obj_id", "visib_fract", "add_mm", "adds_mm", "add_s_mm",
+                   "diameter_mm", "correct")
+
+
+def write_instance_errors(out_dir: str | os.PathLike, errors, fraction: float) -> Path:
+    """Write ``out_dir/instances.csv``: one row per GT instance of the targets (:data:`INSTANCE_FIELDS`; errors in
+    mm, ``inf`` for a miss; ``correct`` is 1 when ADD(-S) < ``fraction`` x diameter, as the accuracy counts it).
+
+    ``errors``: an :class:`eval.protocols.add.InstanceErrors`.
+    """
+    import csv
+    import io
+
+    correct = errors.add_s < fraction * errors.diameter
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(INSTANCE_FIELDS)
+    for k in range(len(errors.obj_id)):
+        w.writerow([int(errors.scene_id[k]), int(errors.im_id[k]), int(errors.gt_index[k]), int(errors.obj_id[k]),
+                    repr(float(errors.visib_fract[k])), *(repr(float(1000.0 * e[k])) for e in
+                                                           (errors.add, errors.adds, errors.add_s, errors.diameter)),
+                    int(correct[k])])
+    p = Path(out_dir) / "instances.csv"
+    atomic_write_bytes(p, buf.getvalue().encode())
+    return p
+
+
+def read_instance_errors(path: str | os.PathLike) -> list[dict]:
+    """Rows of an ``instances.csv`` (:func:`write_instance_errors`): ints, floats (mm) and ``correct`` as bool."""
+    import csv
+
+    path = Path(path)
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        if tuple(reader.fieldnames or ()) != INSTANCE_FIELDS:
+            raise ValueError(f"{path}: expected the columns {','.join(INSTANCE_FIELDS)}, got {reader.fieldnames}")
+        rows = []
+        for r in reader:
+            rows.append({**{k: int(r[k]) for k in ("scene_id", "im_id", "gt_index", "obj_id")},
+                         **{k: float(r[k]) for k in ("visib_fract", "add_mm", "adds_mm", "add_s_mm", "diameter_mm")},
+                         "correct": r["correct"] == "1"})
+    return rows
+
+
 def write_markdown(
     out_dir: str | os.PathLike,
     title: str,

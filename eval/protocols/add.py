@@ -74,23 +74,40 @@ def accuracy_by_visibility(
     err_d, visib = np.asarray(err_d, dtype=np.float64), np.asarray(visib, dtype=np.float64)
     if err_d.shape != visib.shape or err_d.ndim != 1:
         raise ValueError(f"err_d and visib must both have shape (N,), got {err_d.shape} and {visib.shape}")
+    return _bands(err_d < fraction, visib, bands)
+
+
+def _bands(correct: np.ndarray, visib: np.ndarray, bands: Sequence[tuple[float, float]]) -> list[dict]:
+    """Rows of :func:`accuracy_by_visibility` from (N,) bool ``correct`` and (N,) ``visib``."""
     rows = []
     for lo, hi in bands:
         sel = (visib >= lo) & (visib < hi)
         rows.append({"band": f"{lo:.1f}-{min(hi, 1.0):.1f}", "n": int(sel.sum()),
-                     "add_s": float((err_d[sel] < fraction).mean()) if sel.any() else float("nan")})
+                     "add_s": float(correct[sel].mean()) if sel.any() else float("nan")})
     return rows
+
+
+def median_mm(errors_m: np.ndarray) -> float | None:
+    """Median of the finite errors (instances with an estimate) in millimetres; None when there is none."""
+    e = np.asarray(errors_m, dtype=np.float64)
+    e = e[np.isfinite(e)]
+    return float(np.median(e) * 1000.0) if len(e) else None
 
 
 @dataclass
 class InstanceErrors:
-    """Per GT instance of the targets: object id, ADD, ADD-S and ADD(-S) errors (metres, inf = missed)."""
+    """Per GT instance of the targets: object id, ADD, ADD-S and ADD(-S) errors (metres, inf = missed), where
+    the instance is (scene, image, index in ``scene_gt.json``) and its ``visib_fract``."""
 
     obj_id: np.ndarray  # (M,) int64
     add: np.ndarray  # (M,) float64
     adds: np.ndarray
     add_s: np.ndarray
     diameter: np.ndarray  # (M,) metres
+    scene_id: np.ndarray  # (M,) int64
+    im_id: np.ndarray  # (M,) int64
+    gt_index: np.ndarray  # (M,) int64, index of the instance in its frame's scene_gt.json list
+    visib_fract: np.ndarray  # (M,) float64
 
 
 def instance_errors(
@@ -137,9 +154,12 @@ def instance_errors(
         for j in range(len(gt_idx)):
             e = match[j]
             vals = [errs[k, e, j] if e >= 0 else np.inf for k in range(3)]
-            rows.append((tg.obj_id, *vals, m.diameter))
-    a = np.array(rows, dtype=np.float64).reshape(-1, 5)
-    return InstanceErrors(a[:, 0].astype(np.int64), a[:, 1], a[:, 2], a[:, 3], a[:, 4])
+            g = gt_idx[j]
+            rows.append((tg.obj_id, *vals, m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 9)
+    i64 = np.int64
+    return InstanceErrors(a[:, 0].astype(i64), a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5].astype(i64),
+                          a[:, 6].astype(i64), a[:, 7].astype(i64), a[:, 8])
 
 
 def evaluate_add(
@@ -156,7 +176,9 @@ def evaluate_add(
     -------
     scores : dict
         ``add_s_accuracy`` (pooled), ``add_s_accuracy_mean_obj``, ``adds_auc``, ``add_s_auc`` (pooled
-        over all instances, as PoseCNN's "ALL"), and ``per_object`` {obj_id: {...}}.
+        over all instances, as PoseCNN's "ALL"), ``add_s_median_mm`` (median ADD(-S) of the instances with an
+        estimate; None without any), ``matched`` (instances with an estimate), ``per_object`` {obj_id: {...}} and
+        ``per_visibility_band`` (rows of :func:`accuracy_by_visibility` over :data:`VISIBILITY_BANDS`).
     errors : InstanceErrors
     """
     ie = instance_errors(frames, estimates, models, targets)
@@ -168,6 +190,7 @@ def evaluate_add(
             "add_s_accuracy": float(correct[sel].mean()),
             "adds_auc": auc(ie.adds[sel], auc_max_m),
             "add_s_auc": auc(ie.add_s[sel], auc_max_m),
+            "add_s_median_mm": median_mm(ie.add_s[sel]),
             "instances": int(sel.sum()),
         }
     scores = {
@@ -179,7 +202,10 @@ def evaluate_add(
         "add_s_auc_mean_obj": float(np.mean([v["add_s_auc"] for v in per_obj.values()])) if per_obj else 0.0,
         "add_fraction_of_diameter": fraction,
         "auc_max_m": auc_max_m,
+        "add_s_median_mm": median_mm(ie.add_s),
         "instances": int(len(correct)),
+        "matched": int(np.isfinite(ie.add_s).sum()),
         "per_object": per_obj,
+        "per_visibility_band": _bands(correct, ie.visib_fract, VISIBILITY_BANDS),
     }
     return scores, ie

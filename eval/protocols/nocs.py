@@ -169,24 +169,52 @@ def accuracy_table(gts: Sequence[CategoryGT], ious: np.ndarray, errs: np.ndarray
     -------
     acc : ``iou25``, ``iou50``, ``iou75`` (IoU strictly above), ``5deg2cm`` ... ``10deg10cm`` (both errors at or
         below), ``rot_err_deg_median``, ``trans_err_cm_median``.
-    per_category : {category: ``iou50``, ``10deg5cm``, the two medians and ``n``}, for categories with GT.
+    per_category : {category: the same keys and ``n``}, for categories with GT.
     """
-    acc = {
-        "iou25": float(np.mean(ious > 0.25)), "iou50": float(np.mean(ious > 0.5)), "iou75": float(np.mean(ious > 0.75)),
-    }
-    for d, c in ((5, 2), (5, 5), (10, 2), (10, 5), (10, 10)):
-        acc[f"{d}deg{c}cm"] = float(np.mean((errs[:, 0] <= d) & (errs[:, 1] <= c)))
-    acc["rot_err_deg_median"] = float(np.median(errs[:, 0]))
-    acc["trans_err_cm_median"] = float(np.median(errs[:, 1]))
+    ious, errs = np.asarray(ious, dtype=np.float64).reshape(-1), np.asarray(errs, dtype=np.float64).reshape(-1, 2)
+    if len(ious) != len(gts) or len(errs) != len(gts):
+        raise ValueError(f"ious {ious.shape} and errs {errs.shape} must have one row per GT ({len(gts)})")
+
+    def table(sel: np.ndarray) -> dict:
+        out = {f"iou{int(round(t * 100))}": float(np.mean(ious[sel] > t)) for t in IOU_THRESHOLDS}
+        for d, c in POSE_THRESHOLDS:
+            out[f"{d:g}deg{c:g}cm"] = float(np.mean((errs[sel, 0] <= d) & (errs[sel, 1] <= c)))
+        out["rot_err_deg_median"] = float(np.median(errs[sel, 0]))
+        out["trans_err_cm_median"] = float(np.median(errs[sel, 1]))
+        return out
+
+    if not len(gts):
+        raise ValueError("accuracy_table: no GT instances")
+    acc = table(np.ones(len(gts), bool))
     per_cat = {}
     for c in CATEGORIES:
         m = np.array([g.category == c for g in gts])
         if m.any():
-            per_cat[c] = {"iou50": float(np.mean(ious[m] > 0.5)),
-                          "10deg5cm": float(np.mean((errs[m, 0] <= 10) & (errs[m, 1] <= 5))),
-                          "rot_err_deg_median": float(np.median(errs[m, 0])),
-                          "trans_err_cm_median": float(np.median(errs[m, 1])), "n": int(m.sum())}
+            per_cat[c] = {**table(m), "n": int(m.sum())}
     return acc, per_cat
+
+
+def category_accuracy(gts: Sequence[CategoryGT], estimates: Sequence[CategoryEstimate]) -> dict:
+    """Accuracy (:func:`accuracy_table`): each GT instance takes the estimate of its image and category with the
+    highest corrected IoU (none: IoU 0, errors infinite); an estimate may serve several GTs (no matching, unlike
+    :func:`evaluate_nocs`). Returns ``accuracy``, ``per_category``, ``n_gt`` and ``n_estimates``.
+    """
+    by_key: dict = {}
+    for e in estimates:
+        by_key.setdefault((e.scene_id, e.im_id, e.category), []).append(e)
+    ious, errs = [], []
+    for g in gts:
+        cands = by_key.get((g.scene_id, g.im_id, g.category), [])
+        if not cands:
+            ious.append(0.0)
+            errs.append((np.inf, np.inf))
+            continue
+        iou = [nocs_iou(g, e) for e in cands]
+        k = int(np.argmax(iou))
+        ious.append(iou[k])
+        errs.append(pose_error_deg_cm(g, cands[k]))
+    acc, per_cat = accuracy_table(gts, np.array(ious), np.array(errs, dtype=np.float64))
+    return {"accuracy": acc, "per_category": per_cat, "n_gt": len(gts), "n_estimates": len(estimates)}
 
 
 def evaluate_nocs(

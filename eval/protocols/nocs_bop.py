@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from eval.protocols.nocs import CategoryGT, accuracy_table, nocs_iou, pose_error_deg_cm
+from eval.protocols.nocs import CategoryGT, category_accuracy
 from eval.results import read_category_results
 from synth.bop import BopDataset
 from synth.units import MM_PER_M
@@ -102,29 +102,11 @@ def load_bop_category_gt(
 def score_category_results(
     data_root: str | os.PathLike, results: str | os.PathLike, split: str = "test", min_visib: float = 0.1
 ) -> dict:
-    """Accuracy (:func:`eval.protocols.nocs.accuracy_table`) of a category results file on a generated split.
-
-    Each GT instance (``visib_fract >= min_visib``) takes the estimate of its image and category with the highest
-    corrected IoU (none: IoU 0, errors infinite). Returns ``accuracy``, ``per_category``, ``n_gt`` and
-    ``n_estimates``.
+    """Accuracy (:func:`eval.protocols.nocs.category_accuracy`) of a category results file on a generated split
+    (GT instances with ``visib_fract >= min_visib``); ``s2r evaluate nocs`` reports the same under ``accuracy``.
+    Returns ``accuracy``, ``per_category``, ``n_gt`` and ``n_estimates``.
     """
-    gts = load_bop_category_gt(data_root, split, min_visib)
-    by_key: dict = {}
-    for e in read_category_results(results):
-        by_key.setdefault((e.scene_id, e.im_id, e.category), []).append(e)
-    ious, errs = [], []
-    for g in gts:
-        cands = by_key.get((g.scene_id, g.im_id, g.category), [])
-        if not cands:
-            ious.append(0.0)
-            errs.append((np.inf, np.inf))
-            continue
-        iou = [nocs_iou(g, e) for e in cands]
-        k = int(np.argmax(iou))
-        ious.append(iou[k])
-        errs.append(pose_error_deg_cm(g, cands[k]))
-    acc, per_cat = accuracy_table(gts, np.array(ious), np.array(errs, dtype=np.float64))
-    return {"accuracy": acc, "per_category": per_cat, "n_gt": len(gts), "n_estimates": sum(map(len, by_key.values()))}
+    return category_accuracy(load_bop_category_gt(data_root, split, min_visib), read_category_results(results))
 
 
 __all__ = [
