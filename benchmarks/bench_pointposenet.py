@@ -17,6 +17,10 @@
 5. with ``--icp``: the same band rows for every run after depth ICP (:mod:`posemodels.icp`, not in the thesis),
    through ``posemodels.predict`` (all instances of the split, whatever ``--max-objects``).
 
+Every ADD(-S) figure is ``s2r evaluate add``'s: the poses of each row are written as a results file (the writer of
+``s2r predict``; rows 4-5 run ``s2r predict`` itself) under ``--out`` (outside the repository) and scored with
+``--targets`` of the instances used (:mod:`benchmarks.figures`); the script prints those commands.
+
 Timings use one intra-op thread (``--threads``); on a shared machine, read the CPU-time column.
 """
 
@@ -31,7 +35,6 @@ import numpy as np
 import torch
 
 from benchmarks import LMO_ROOT
-from eval.protocols.add import accuracy_by_visibility
 from posemodels.voting import (
     DistanceField,
     VotingParams,
@@ -176,17 +179,16 @@ def collect(data_root: str, split: str, run: str | None, max_objects: int, noise
     return out, ds
 
 
-def add_s_correct(items: list[dict], poses: list[tuple[np.ndarray, np.ndarray]], ds) -> np.ndarray:
-    """(n,) float errors in diameters (ADD, or ADD-S for symmetric objects) on ``models_eval/`` points."""
-    from eval import errors as E
-    from eval.models import load_eval_models
+def score_items(items: list[dict], poses: list[tuple[np.ndarray, np.ndarray]], data_root: str, split: str,
+                out: Path, name: str, ms_per_object: float = -1.0):
+    """Write the poses of ``items`` as a results file (the writer of ``s2r predict``) and score it with
+    ``s2r evaluate add --targets`` (the items' instances): a :class:`benchmarks.figures.Scored`."""
+    from benchmarks import figures as F
+    from posemodels.predict import Estimate
 
-    models = load_eval_models(ds.ds, sorted({it["obj_id"] for it in items}))
-    out = np.empty(len(items))
-    for k, (it, (R, t)) in enumerate(zip(items, poses, strict=True)):
-        m = models[it["obj_id"]]
-        out[k] = E.add_s(R, t, it["R"], it["t"], m.pts, m.symmetric) / m.diameter
-    return out
+    est = [Estimate(it["scene_id"], it["im_id"], it["obj_id"], 1.0, R, t, max(ms_per_object, 0.0) / 1e3,
+                    visib_fract=it["visib"]) for it, (R, t) in zip(items, poses, strict=True)]
+    return F.score_poses(est, data_root, out, name, split)
 
 
 def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[list, float]:
@@ -205,36 +207,28 @@ def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[li
     return poses, cpu * 1e3 / max(len(items), 1)
 
 
-def run_bands(run: str, data_root: str, split: str, icp=None) -> dict:
-    """A run's ADD(-S) overall and per visibility band on a split, GT boxes, all visible instances (any model;
-    ``icp``: :class:`posemodels.icp.ICPParams` after the network).
-
-    Uses ``bench_g2l``'s own prediction and error rows (``posemodels.predict`` + ``bench_g2l._errors``), so the
-    overall figure equals ``bench_g2l``'s ``gt_boxes.all``; only the binning by visibility band
-    (:func:`eval.protocols.add.accuracy_by_visibility`) is added here.
-    """
-    from benchmarks.bench_g2l import _errors
-    from eval.models import load_eval_models
-    from posemodels.data import DataConfig, PosePointDataset
-    from posemodels.predict import predict
+def run_bands(run: str, data_root: str, split: str, out: Path, icp: bool = False) -> dict:
+    """A run's ADD(-S) overall, per visibility band and per object on a split, GT boxes, all visible instances
+    (any model; ``icp``: depth ICP after the network): ``s2r predict --min-visib 0`` into ``out``, then
+    ``s2r evaluate add --targets`` of the instances it asks about (the same rows as ``bench_g2l``'s
+    ``gt_boxes.all``)."""
+    from benchmarks import figures as F
     from posemodels.train import load_checkpoint
 
     ck = load_checkpoint(run)
-    cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt", min_visib_fract=0.0)
-    ds = PosePointDataset(data_root, split, cfg, class_map=ck["class_map"], seed=int(ck["seed"]))
-    models = load_eval_models(ds.ds, ck["class_map"])
-    rows = _errors(predict(run, data_root, split, boxes="gt", min_visib_fract=0.0, icp=icp), ds, models)
-    err = np.array([r["err_mm"] / 1000 / models[r["obj_id"]].diameter for r in rows])
-    visib = np.array([r["visib_fract"] for r in rows])
-    return {"run": str(run), "model": str(ck["model_name"]), "epoch": int(ck["epoch"]), "icp": icp is not None,
-            "n": len(rows), "add_s": float((err < 0.1).mean()),
-            "ms_per_object": float(np.mean([r["ms"] for r in rows])),
-            "bands": accuracy_by_visibility(err, visib),
-            "objects": by_object(err, np.array([r["obj_id"] for r in rows]))}
+    targets = F.write_targets(out / "targets_visible.json", [r[:3] for r in F.asked_instances(run, data_root, split)])
+    csv, summary, cmd = F.predict(run, data_root, out, split=split, boxes="gt", min_visib=0.0, icp=icp,
+                                  threads=torch.get_num_threads())
+    ev = F.evaluate("add", data_root, csv, out / "eval", split=split, targets=targets)
+    return {"run": str(run), "model": str(ck["model_name"]), "epoch": int(ck["epoch"]), "icp": icp,
+            "n": ev.scores["instances"], "add_s": ev.scores["add_s_accuracy"],
+            "ms_per_object": summary["pose_ms_per_object"], "bands": ev.scores["per_visibility_band"],
+            "objects": by_object(ev.scores), "results": str(csv), "commands": [cmd, *ev.commands]}
 
 
-def by_object(err: np.ndarray, obj: np.ndarray) -> dict:
-    return {int(o): {"n": int((obj == o).sum()), "add_s": float((err[obj == o] < 0.1).mean())} for o in np.unique(obj)}
+def by_object(scores: dict) -> dict:
+    """``{obj_id: {n, add_s}}`` from an ``s2r evaluate add`` scores.json."""
+    return {int(o): {"n": v["instances"], "add_s": v["add_s_accuracy"]} for o, v in scores["per_object"].items()}
 
 
 # ---------------------------------------------------------------- main
@@ -257,6 +251,9 @@ def main(argv: list[str] | None = None) -> dict:
                     help="G2L-Net run(s) to put side by side per visibility band (same split, GT boxes); repeatable")
     ap.add_argument("--icp", action="store_true",
                     help="also the band rows of --run and every --g2l-run after depth ICP (posemodels.icp)")
+    ap.add_argument("--out", default=None,
+                    help="folder outside the repository for the results files and s2r evaluate outputs (required "
+                         "with --data, or --run with the real slice)")
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -276,6 +273,14 @@ def main(argv: list[str] | None = None) -> dict:
     print("  stages (ms CPU): " + ", ".join(f"{k} {v:.1f}" for k, v in sp["stages_cpu_ms"].items()))
 
     has_data = args.data is not None and Path(args.data, args.split).is_dir()
+    commands: list[str] = []
+    out = None
+    if has_data or (args.run and Path(args.real, "test").is_dir()):
+        if args.out is None:
+            ap.error("--out is required to score (with --data, or --run with the real slice)")
+        from benchmarks.figures import check_out
+
+        out = check_out(args.out)
     if has_data:
         items, ds = collect(args.data, args.split, args.run, args.max_objects, args.noise)
         source = f"network {args.run}" if args.run else f"oracle (GT seg, GT vectors + N(0, {args.noise}^2))"
@@ -284,57 +289,65 @@ def main(argv: list[str] | None = None) -> dict:
         curve, at_10k = [], None
         for n in (int(c) for c in args.counts.split(",")):
             poses, ms = vote_all(items, VotingParams.from_dict({**params.to_dict(), "n_hypotheses": n}))
-            err = add_s_correct(items, poses, ds)
-            curve.append({"n_hypotheses": n, "cpu_ms_per_object": ms, "add_s": float((err < 0.1).mean())})
-            print(f"{n:>10} {ms:>10.1f} {(err < 0.1).mean():>8.3f}", flush=True)
+            sc = score_items(items, poses, args.data, args.split, out / "curve", f"ppn-{n}hyp", ms)
+            commands += sc.commands
+            curve.append({"n_hypotheses": n, "cpu_ms_per_object": ms, "add_s": sc.scores["add_s_accuracy"],
+                          "results": str(sc.results)})
+            print(f"{n:>10} {ms:>10.1f} {sc.scores['add_s_accuracy']:>8.3f}", flush=True)
             if n == params.n_hypotheses:
-                at_10k = (err, ms)
+                at_10k = (sc, ms)
         report["curve"] = {"source": source, "objects": len(items), "rows": curve}
         if args.run:
-            report["accuracy"] = _accuracy(items, ds, params, args.ablation, at_10k)
+            report["accuracy"] = _accuracy(items, args.data, args.split, out / "accuracy", params, args.ablation,
+                                           at_10k)
+            commands += [c for v in report["accuracy"].values() for c in v["commands"]]
     else:
         print(f"\n(no {args.data}/{args.split}: curve skipped)" if args.data else "\n(no --data: curve skipped)")
     if (args.g2l_run or args.icp) and has_data:
-        from posemodels.icp import ICPParams
-
-        report["g2l"] = [run_bands(r, args.data, args.split) for r in args.g2l_run]
+        report["g2l"] = [run_bands(r, args.data, args.split, out / "bands" / f"{k:02d}")
+                         for k, r in enumerate(args.g2l_run)]
         others = list(report["g2l"])
         if args.icp:
-            report["icp"] = [run_bands(r, args.data, args.split, ICPParams())
-                             for r in ([args.run] if args.run else []) + args.g2l_run]
+            report["icp"] = [run_bands(r, args.data, args.split, out / "bands_icp" / f"{k:02d}", icp=True)
+                             for k, r in enumerate(([args.run] if args.run else []) + args.g2l_run)]
             others += report["icp"]
+        commands += [c for r in others for c in r["commands"]]
         _side_by_side(report.get("accuracy", {}).get("S"), others)
     if args.run and Path(args.real, "test").is_dir():
-        report["real_lmo_frame3"] = _real(args.run, args.real, params)
+        report["real_lmo_frame3"] = _real(args.run, args.real, params, out / "real")
+        commands += report["real_lmo_frame3"].pop("commands")
+    if commands:
+        print("\nthe same figures with the s2r commands (results, targets and scores kept under --out):")
+        print("\n".join(commands))
     if args.json:
         Path(args.json).write_text(json.dumps(report, indent=1))
     return report
 
 
-def _accuracy(items, ds, params: VotingParams, ablation: bool, done: tuple | None = None) -> dict:
-    visib = np.array([it["visib"] for it in items])
-    obj = np.array([it["obj_id"] for it in items])
+def _accuracy(items, data_root: str, split: str, out: Path, params: VotingParams, ablation: bool,
+              done: tuple | None = None) -> dict:
     variants = {"S": params}
     if ablation:
         d = params.to_dict()
         variants.update({"S+refit": VotingParams.from_dict({**d, "refine_radius": 0.01}),
                          "MEA": VotingParams.from_dict({**d, "selection": "mean"}),
                          "OPT": VotingParams.from_dict({**d, "selection": "opt"})})
-    out = {}
+    out_rows = {}
     for name, p in variants.items():
         if name == "S" and done is not None:  # the curve's row at the same parameters
-            err, ms = done
+            sc, ms = done
         else:
             poses, ms = vote_all(items, p)
-            err = add_s_correct(items, poses, ds)
-        out[name] = {"add_s": float((err < 0.1).mean()), "n": len(err), "cpu_ms_per_object": ms,
-                     "bands": accuracy_by_visibility(err, visib), "objects": by_object(err, obj),
-                     "net_ms": float(np.mean([it["net_ms"] for it in items]))}
-        print(f"\n[{name}] ADD(-S) {out[name]['add_s']:.3f} on {len(err)} objects ({ms:.0f} ms voting per object)")
-        bands, objs = out[name]["bands"], out[name]["objects"]
-        print("  by visibility: " + ", ".join(f"{r['band']}: {r['add_s']:.2f} (n={r['n']})" for r in bands))
-        print("  by object: " + ", ".join(f"{o}: {v['add_s']:.2f} (n={v['n']})" for o, v in objs.items()))
-    return out
+            sc = score_items(items, poses, data_root, split, out, "ppn-" + name.replace("+", "-"), ms)
+        out_rows[name] = {"add_s": sc.scores["add_s_accuracy"], "n": sc.scores["instances"], "cpu_ms_per_object": ms,
+                          "bands": sc.scores["per_visibility_band"], "objects": by_object(sc.scores),
+                          "net_ms": float(np.mean([it["net_ms"] for it in items])), "results": str(sc.results),
+                          "commands": sc.commands}
+        r = out_rows[name]
+        print(f"\n[{name}] ADD(-S) {r['add_s']:.3f} on {r['n']} objects ({ms:.0f} ms voting per object)")
+        print("  by visibility: " + ", ".join(f"{b['band']}: {b['add_s']:.2f} (n={b['n']})" for b in r["bands"]))
+        print("  by object: " + ", ".join(f"{o}: {v['add_s']:.2f} (n={v['n']})" for o, v in r["objects"].items()))
+    return out_rows
 
 
 def _side_by_side(ppn: dict | None, g2l: list[dict]) -> None:
@@ -349,18 +362,25 @@ def _side_by_side(ppn: dict | None, g2l: list[dict]) -> None:
         print(f"{'objects':>44} {r['n']:>6} " + " ".join(f"{b['n']:>8}" for b in r["bands"]))
 
 
-def _real(run: str, real_root: str, params: VotingParams) -> dict:
-    """Per-object ADD(-S) on the real LM-O frame 3 (GT boxes, labels by the real-data labeller)."""
-    items, ds = collect(real_root, "test", run, 10_000, 0.0)
+def _real(run: str, real_root: str, params: VotingParams, out: Path) -> dict:
+    """Per-object ADD(-S) on the real LM-O frame 3 (GT boxes, labels by the real-data labeller), scored by
+    ``s2r evaluate add`` on the written poses."""
+    from benchmarks.figures import by_key
+
+    items, _ = collect(real_root, "test", run, 10_000, 0.0)
     poses, _ = vote_all(items, params)
-    err = add_s_correct(items, poses, ds)
-    res = {int(it["obj_id"]): {"err_d": float(e), "add_s": bool(e < 0.1), "visib": float(it["visib"])}
-           for it, e in zip(items, err, strict=True)}
-    print(f"\nreal LM-O frame 3 (scene 2), GT boxes: ADD(-S) {np.mean([r['add_s'] for r in res.values()]):.3f} "
-          f"on {len(res)} objects")
+    sc = score_items(items, poses, real_root, "test", out, "ppn-S")
+    rows = by_key(sc.instances)
+    res = {}
+    for it in items:
+        (r,) = rows[(it["scene_id"], it["im_id"], it["obj_id"])]
+        res[int(it["obj_id"])] = {"err_d": r["add_s_mm"] / r["diameter_mm"], "add_s": r["correct"],
+                                  "visib": float(it["visib"])}
+    print(f"\nreal LM-O frame 3 (scene 2), GT boxes: ADD(-S) {sc.scores['add_s_accuracy']:.3f} "
+          f"on {sc.scores['instances']} objects")
     print("  " + ", ".join(f"{o}: {'ok' if r['add_s'] else 'x'} ({r['err_d']:.2f} d, vis {r['visib']:.2f})"
                            for o, r in res.items()))
-    return res
+    return {**res, "commands": sc.commands}
 
 
 if __name__ == "__main__":
