@@ -10,6 +10,10 @@ Run them from the repository root as modules, ``python -m benchmarks.<script> --
   accuracy and speed;
 - ``bench_precision``: training-step time in fp32 and bf16 per pipeline and width, and an fp32/bf16 parity run.
 
+Their accuracy figures come from ``s2r evaluate`` on results files they write under ``--out`` (outside the
+repository), with ``s2r predict``'s writer or ``s2r predict`` itself, both run in-process by :mod:`benchmarks.figures`;
+each script prints the equivalent ``s2r`` commands.
+
 Their reports, with the commands and the machines that gave each figure, are in ``docs/benchmarks/``. Inputs
 (datasets, runs, output folders) are arguments. Like the ``s2r`` command line these scripts read ``$BOP_PATH``
 (configs' ``${BOP_PATH}``); as in the tests it defaults to the shared folder beside the repository

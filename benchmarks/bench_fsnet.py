@@ -32,8 +32,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from eval.protocols.nocs import CategoryGT, accuracy_table, evaluate_nocs, nocs_iou, pose_error_deg_cm
-from eval.protocols.nocs_bop import score_category_results
 from eval.results import CategoryEstimate, write_category_results
 from posemodels.fsnet import build_model
 from synth.assets.categories import CATEGORIES
@@ -180,28 +178,83 @@ def train(cfg: dict, tr: dict, steps: int, batch: int, lr: float = 1e-3, seed: i
     return model, time.time() - t0
 
 
-def evaluate(model, te: dict, batch: int = 32, results_path: Path | None = None) -> dict:
+def evaluate(model, te: dict, out: Path, name: str, batch: int = 32) -> dict:
+    """Estimates on the bench-made test observations, written as a category results file (``OUT/NAME.json``, the
+    ``s2r-category-results/1`` format of ``s2r predict``) beside their GT as one (``OUT/NAME_gt.json``), scored by
+    ``s2r evaluate nocs`` (``OUT/eval_NAME/``): accuracy and NOCS mAP, overall and per category."""
+    from benchmarks import figures as F
+
     model.eval()
-    gts, ests, ious, errs = [], [], [], []
+    gts, ests = [], []
     for s in range(0, len(te["class_index"]), batch):
         idx = np.arange(s, min(s + batch, len(te["class_index"])))
-        out = model.estimate(to_batch(te, idx))
+        res = model.estimate(to_batch(te, idx))
         for j, i in enumerate(idx):
             cat = CATEGORIES[int(te["class_index"][i])]
-            g = CategoryGT(int(i), 0, cat, te["R"][i], te["t"][i], te["size"][i])
-            prob = out["seg_prob"][j]
+            gts.append(CategoryEstimate(int(i), 0, cat, 1.0, te["R"][i], te["t"][i], te["size"][i]))
+            prob = res["seg_prob"][j]
             score = float(prob[prob > 0.5].mean().nan_to_num(0.5))  # mean object probability
-            e = CategoryEstimate(int(i), 0, cat, score, out["R"][j].double().numpy(), out["t"][j].double().numpy(),
-                                 out["size"][j].double().numpy())
-            gts.append(g)
-            ests.append(e)
-            ious.append(nocs_iou(g, e))
-            errs.append(pose_error_deg_cm(g, e))
-    if results_path is not None:  # the category-level results format that `s2r evaluate nocs` reads
-        write_category_results(results_path, ests)
-    acc, per_cat = accuracy_table(gts, np.array(ious), np.array(errs))
-    nocs = evaluate_nocs(gts, ests)
-    return {"accuracy": acc, "per_category": per_cat, "nocs_mAP": nocs["mAP"], "n_test": len(gts)}
+            ests.append(CategoryEstimate(int(i), 0, cat, score, res["R"][j].double().numpy(),
+                                         res["t"][j].double().numpy(), res["size"][j].double().numpy()))
+    out.mkdir(parents=True, exist_ok=True)
+    write_category_results(out / f"{name}_gt.json", gts)  # s2r evaluate nocs reads a results file as GT
+    write_category_results(out / f"{name}.json", ests)
+    ev = F.evaluate("nocs", out / f"{name}_gt.json", out / f"{name}.json", out / f"eval_{name}")
+    return {**_nocs_rows(ev.scores), "n_test": len(gts), "commands": ev.commands}
+
+
+def _nocs_rows(scores: dict) -> dict:
+    """The figures of an ``s2r evaluate nocs`` scores.json: accuracy and NOCS mAP (corrected IoU), per category."""
+    c = scores["corrected"]
+    return {"accuracy": scores["accuracy"], "per_category": scores["accuracy_per_category"],
+            "nocs_mAP": c["mAP"], "nocs_mAP_per_category": c["per_category"],
+            "nocs_legacy_mAP": scores["legacy"]["mAP"]}
+
+
+MAP_KEYS = ("iou25", "iou50", "iou75", "5deg2cm", "5deg5cm", "10deg2cm", "10deg5cm", "10deg10cm")
+
+
+def print_table(rows: dict) -> None:
+    """Per category: NOCS mAP and accuracy (%) at each threshold, from :func:`_nocs_rows`."""
+    print(f"{'category':<9} {'n':>4} {'':>9} " + " ".join(f"{k:>9}" for k in MAP_KEYS) + f" {'med rot':>8}")
+    cats = list(rows["nocs_mAP_per_category"])
+    for c in [*cats, "mean/all"]:
+        mp = rows["nocs_mAP"] if c == "mean/all" else rows["nocs_mAP_per_category"][c]
+        acc = rows["accuracy"] if c == "mean/all" else rows["per_category"][c]
+        n = sum(rows["per_category"][k]["n"] for k in cats) if c == "mean/all" else acc["n"]
+        print(f"{c:<9} {n:>4} {'mAP':>9} " + " ".join(f"{100 * mp[k]:>9.1f}" for k in MAP_KEYS))
+        print(f"{'':<9} {'':>4} {'accuracy':>9} " + " ".join(f"{100 * acc[k]:>9.1f}" for k in MAP_KEYS)
+              + f" {acc['rot_err_deg_median']:>7.1f}°")
+
+
+def rendered(train_data: str | None, test_data: str, out: Path, run: str | None = None, epochs: int = 20,
+             widths: str = "small", precision: str = "bf16", threads: int = 1, batch: int = 16, lr: float = 1e-3,
+             points: int = 256, seed: int = 0) -> dict:
+    """FS-Net on rendered category data through the pipeline: ``s2r train fsnet`` (unless ``run``), ``s2r predict``
+    with GT boxes on ``test_data``, ``s2r evaluate nocs``; all in-process, commands printed, files under ``out``."""
+    import os
+
+    from benchmarks import figures as F
+    from posemodels.precision import describe_cpu
+
+    res: dict = {"machine": describe_cpu(), "threads": threads, "load_average_start": os.getloadavg()}
+    commands = []
+    if run is None:
+        argv = ["train", "fsnet", "--data", train_data, "--out", out / "run", "--epochs", epochs, "--batch-size", batch,
+                "--lr", lr, "--threads", threads, "--precision", precision, "--seed", seed, "--set", f"widths={widths}",
+                "--set", "support_num=3", "--set", "neighbours=8", "--data-set", f"num_points={points}", "--quiet"]
+        t0, c0 = time.time(), time.process_time()
+        F.run_s2r(argv)
+        res.update(train_wall_s=round(time.time() - t0, 1), train_cpu_s=round(time.process_time() - c0, 1),
+                   load_average_after_training=os.getloadavg())
+        commands.append(F.command_line(argv))
+        run = str(out / "run" / "last.pt")  # best.pt is picked by instance ADD(-S), which means little here
+    csv, summary, cmd = F.predict(run, test_data, out / "pred_gt", boxes="gt", precision=precision, threads=threads)
+    ev = F.evaluate("nocs", test_data, csv, out / "eval_gt")
+    commands += [cmd, *ev.commands]
+    res.update(run=run, results=str(csv), ms_per_object=summary["pose_ms_per_object"], **_nocs_rows(ev.scores),
+               commands=commands, load_average_end=os.getloadavg())
+    return res
 
 
 def speed(model, te: dict, repeats: int = 20) -> float:
@@ -220,39 +273,61 @@ def speed(model, te: dict, repeats: int = 20) -> float:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--root", default=None, help="folder for the data cache, results and weights (required unless "
-                    "--score)")
-    ap.add_argument("--out", default=None)
+    ap.add_argument("--root", default=None, help="bench-made observations: folder (outside the repository) for the "
+                    "data cache, results, scores and weights")
+    ap.add_argument("--out", default=None, help="--rendered / --score: folder outside the repository for the run, "
+                    "results and scores; --root: the JSON file (default ROOT/bench.json)")
+    ap.add_argument("--rendered", nargs=2, metavar=("TRAIN", "TEST"), default=None,
+                    help="rendered category datasets (s2r generate category): s2r train fsnet on TRAIN (unless "
+                         "--run), s2r predict on TEST's test split, s2r evaluate nocs")
+    ap.add_argument("--run", default=None, help="--rendered: score this run instead of training one")
+    ap.add_argument("--epochs", type=int, default=20, help="--rendered: s2r train --epochs")
+    ap.add_argument("--precision", default="bf16", choices=("auto", "fp32", "bf16"),
+                    help="--rendered: s2r train / predict --precision")
+    ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--train-instances", type=int, default=8)
     ap.add_argument("--test-instances", type=int, default=3)
     ap.add_argument("--train-per", type=int, default=60)
     ap.add_argument("--test-per", type=int, default=20)
     ap.add_argument("--points", type=int, default=256)
-    ap.add_argument("--widths", default="tiny")
+    ap.add_argument("--widths", default=None, help="widths preset (default: tiny; --rendered: small)")
     ap.add_argument("--steps", type=int, default=1500)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--variants", default="main", help="comma list: main, r6d, corners, nodef, norec, quaternion, "
                     "euler, axis_angle, matrix")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--score", nargs=2, metavar=("DATASET", "RESULTS"), default=None,
-                    help="only score an s2r predict category results file on DATASET's test split (accuracy)")
+                    help="only score an s2r predict category results file on DATASET's test split (s2r evaluate "
+                         "nocs into --out: accuracy and NOCS mAP per category)")
     args = ap.parse_args(argv)
-    if args.score:
-        res = score_category_results(*args.score)
-        print(json.dumps(res, indent=1))
-        if args.out:
-            Path(args.out).write_text(json.dumps(res, indent=1))
+    from benchmarks import figures as F
+
+    if args.score or args.rendered:
+        if args.out is None:
+            ap.error("--out is required with --score and --rendered")
+        out = F.check_out(args.out)
+        if args.score:
+            ev = F.evaluate("nocs", args.score[0], args.score[1], out)
+            res = {**_nocs_rows(ev.scores), "commands": ev.commands}
+        else:
+            torch.set_num_threads(args.threads)
+            res = rendered(None if args.run else args.rendered[0], args.rendered[1], out, args.run, args.epochs,
+                           args.widths or "small", args.precision, args.threads, args.batch, args.lr, args.points)
+        print_table(res)
+        print("\nthe same figures with the s2r commands (results and scores kept under --out):")
+        print("\n".join(res["commands"]))
+        (out / "bench_fsnet.json").write_text(json.dumps(res, indent=1))
         return
     if args.root is None:
-        ap.error("--root is required unless --score")
+        ap.error("--root is required unless --score or --rendered")
     torch.set_num_threads(args.threads)
-    root = Path(args.root)
+    root = F.check_out(args.root)
     out = Path(args.out) if args.out else root / "bench.json"
     t0 = time.time()
     tr, te = dataset(root, args.train_instances, args.test_instances, args.train_per, args.test_per, args.points)
     print(f"data: {len(tr['class_index'])} train / {len(te['class_index'])} test observations "
           f"({time.time() - t0:.0f} s)", flush=True)
-    base = {"widths": args.widths, "support_num": 3, "neighbours": 8}
+    base = {"widths": args.widths or "tiny", "support_num": 3, "neighbours": 8}
     variants = {
         "main": {}, "r6d": {"rotation": "r6d"}, "corners": {"rotation": "corners"}, "nodef": {"deform": False},
         "norec": {"reconstruct": False}, "quaternion": {"rotation": "quaternion"}, "euler": {"rotation": "euler"},
@@ -262,11 +337,12 @@ def main(argv: list[str] | None = None) -> None:
     for name in args.variants.split(","):
         cfg = {**base, **variants[name]}
         print(f"variant {name}: {cfg}, {args.steps} steps x {args.batch}", flush=True)
-        model, t_train = train(cfg, tr, args.steps, args.batch, log=lambda s: print(s, flush=True))
-        res = evaluate(model, te, results_path=root / f"results_{name}.json")
+        model, t_train = train(cfg, tr, args.steps, args.batch, lr=args.lr, log=lambda s: print(s, flush=True))
+        res = evaluate(model, te, root, f"results_{name}")
         res.update(config=cfg, steps=args.steps, batch=args.batch, train_time_s=t_train, ms_per_object=speed(model, te),
                    n_train=len(tr["class_index"]), threads=args.threads)
         results[name] = res
+        print_table(res)
         print(json.dumps({name: {k: res[k] for k in ("accuracy", "nocs_mAP", "ms_per_object", "train_time_s")}},
                          indent=1), flush=True)
         out.write_text(json.dumps(results, indent=1))
