@@ -78,16 +78,39 @@ def format_card(card: dict) -> str:
         lines.append(f"  needs: {d['requires']}")
     lines.append(f"  trained: {t.get('epochs', '?')} epochs, {t.get('wall_s', 0) / 60:.1f} min, {t.get('precision')}, "
                  f"{t.get('machine', '?')}")
-    for key, value in sorted((card.get("scores") or {}).items()):
-        if isinstance(value, dict):  # per object / per category: the headline score of each
-            parts = [f"{k}: {v.get('add_s_accuracy', next(iter(v.values()), '?')):.3g}" if isinstance(v, dict)
-                     else f"{k}: {v}" for k, v in value.items()]
-            lines.append(f"  {key}: {', '.join(parts)}")
-        else:
-            lines.append(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
+    lines += _format_scores(card.get("scores") or {})
     if len(card.get("stages", [])) > 1:
         lines.append(f"  stages: {len(card['stages'])} (s2r zoo list --json for each)")
     return "\n".join(lines)
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+HEADLINE_KEYS = ("add_s_accuracy", "iou50")  # the score shown per object / category (ADD(-S), NOCS)
+
+
+def _format_scores(scores: dict) -> list[str]:
+    """Lines for the scores of a card: numbers; dicts of numbers; per-object / per-category dicts by their headline
+    score (:data:`HEADLINE_KEYS`); anything else (curves, bands, nested protocol outputs) named at the end."""
+    lines, rest = [], []
+    for key, value in sorted(scores.items()):
+        if _is_number(value):
+            lines.append(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
+        elif isinstance(value, dict) and value and all(_is_number(v) for v in value.values()):
+            lines.append(f"  {key}: " + ", ".join(f"{k} {v:.3g}" for k, v in value.items()))
+        elif isinstance(value, dict) and value and all(isinstance(v, dict) for v in value.values()):
+            head = next((h for h in HEADLINE_KEYS if all(_is_number(v.get(h)) for v in value.values())), None)
+            if head is None:
+                rest.append(key)
+                continue
+            lines.append(f"  {key} ({head}): " + ", ".join(f"{k}: {v[head]:.3g}" for k, v in value.items()))
+        else:
+            rest.append(key)
+    if rest:
+        lines.append(f"  also in the card: {', '.join(rest)} (s2r zoo list --json)")
+    return lines
 
 
 def _commit() -> str:

@@ -87,7 +87,7 @@ def _rescoreable() -> list[str]:
     out = []
     for card in zoo.cards():
         h = card.get("heldout") or {}
-        if h.get("command", "").startswith("s2r generate ") and h.get("protocol") == "add":
+        if h.get("command", "").startswith("s2r generate ") and h.get("protocol") in ("add", "nocs"):
             out.append(card["name"])
     return out
 
@@ -114,10 +114,29 @@ def test_zoo_model_rescores_as_its_card_says(name, tmp_path, monkeypatch):
     argv = [a.replace("DIR", str(data)).replace("DEMO", str(data)) for a in shlex.split(h["command"])[1:]]
     assert s2r([*argv, "--quiet"]) == 0
     est = predict(f"zoo:{name}", data, h.get("split", "test"), boxes=h.get("boxes", "gt"))
-    csv = tmp_path / f"{name.replace('_', '-')}_data-{h.get('split', 'test')}.csv"
+    ext = "json" if h["protocol"] == "nocs" else "csv"
+    csv = tmp_path / f"{name.replace('_', '-')}_data-{h.get('split', 'test')}.{ext}"
     write_results(est, csv)
-    assert s2r(["evaluate", "add", str(data), str(csv), "--split", h.get("split", "test"), "--out",
-                str(tmp_path / "eval"), "--quiet"]) == 0
+    quiet = [] if h["protocol"] == "nocs" else ["--quiet"]
+    assert s2r(["evaluate", h["protocol"], str(data), str(csv), "--split", h.get("split", "test"), "--out",
+                str(tmp_path / "eval"), *quiet]) == 0
     got = json.loads((tmp_path / "eval" / "scores.json").read_text())
+    if h["protocol"] == "nocs":
+        assert got["corrected"]["gt_count"] == card["scores"]["corrected"]["gt_count"]
+        for key in ("nocs_mAP_iou50", "nocs_mAP_10deg5cm"):
+            assert abs(got[key] - card["scores"][key]) <= 0.03, (key, got[key], card["scores"][key])
+        return
     assert got["instances"] == card["scores"]["instances"]
     assert abs(got["add_s_accuracy"] - card["scores"]["add_s_accuracy"]) <= 0.03, (got, card["scores"])
+
+
+def test_card_scores_print_numbers_headlines_and_name_the_rest():
+    from posemodels.zoo import _format_scores
+
+    lines = _format_scores({"add_s_accuracy": 0.5, "accuracy": {"iou50": 0.75, "10deg5cm": 0.25},
+                            "per_object": {"1": {"add_s_accuracy": 1.0, "instances": 3}},
+                            "accuracy_per_category": {"mug": {"iou50": 0.5, "n": 2}},
+                            "per_visibility_band": [{"band": "0.0-0.1", "n": 0}], "corrected": {"mAP": {}, "x": "y"}})
+    assert lines == ["  accuracy: iou50 0.75, 10deg5cm 0.25", "  accuracy_per_category (iou50): mug: 0.5",
+                     "  add_s_accuracy: 0.5", "  per_object (add_s_accuracy): 1: 1",
+                     "  also in the card: corrected, per_visibility_band (s2r zoo list --json)"]
