@@ -2,12 +2,16 @@
 
     python -m benchmarks.bench_detector --data DATASET --out RUN
         [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only] [--real $BOP_PATH/lmo]
+        [--train-scenes 100] [--augment real|v1|'{preset: real, cutout_prob: 0}'] [--precision auto]
+        [--draw DIR]
 
 Prints and writes ``OUT/bench.json``: training time, mAP@0.5 and mAP@0.5:0.95 (COCO 101-point box AP,
 BOP24-style: GT with visib_fract < 0.1 ignored) on the test split, per-object AP@0.5, and the time of
 ``Detector.detect`` per image (resize + network + decoding) at the data's resolution. With ``--real DIR``
 the same detector is also scored on a real BOP dataset's ``--real-split`` (e.g. the 24 real LM-O frames,
-GT boxes from their ``scene_gt_info.json``): the sim-to-real figure.
+GT boxes from their ``scene_gt_info.json``): the sim-to-real figure. Every score also comes class-agnostic
+(a diagnostic: localisation without class confusion). ``--draw DIR`` writes the real frames with GT (green)
+and detections (red, ``obj_id:score``; thick when it counts at IoU 0.5) as PNGs.
 """
 
 from __future__ import annotations
@@ -18,9 +22,12 @@ import os
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
+import yaml
 
+from eval.protocols.detection import box_iou
 from posemodels.detector import Detector, evaluate_detector, train_detector
 from synth.bop import BopDataset
 
@@ -38,6 +45,25 @@ def _speed(det: Detector, data: str, split: str, n: int = 30) -> dict:
         ts.append(time.perf_counter() - t0)
     return {"ms_median": 1000 * float(np.median(ts)), "ms_min": 1000 * float(np.min(ts)),
             "image_hw": list(imgs[0].shape[:2]), "threads": torch.get_num_threads()}
+
+
+def _draw(pairs: list, class_ids: tuple[int, ...], out: Path) -> None:
+    """Real frames with GT boxes (green) and detections (red; thick where it matches its GT at IoU >= 0.5)."""
+    out.mkdir(parents=True, exist_ok=True)
+    for fr, dets in pairs:
+        img = np.ascontiguousarray(fr.scene.rgb(fr.im_id)[:, :, ::-1])
+        gt = {class_ids[c]: b for b, c in zip(fr.boxes, fr.class_index, strict=True)}
+        for oid, (x, y, w, h) in gt.items():
+            cv2.rectangle(img, (round(x), round(y)), (round(x + w), round(y + h)), (0, 200, 0), 1)
+            cv2.putText(img, str(oid), (round(x) + 2, round(y) + 12), 0, 0.4, (0, 200, 0), 1)
+        for d in dets:
+            if d.score < 0.1:
+                continue
+            x, y, w, h = d.box
+            hit = d.obj_id in gt and box_iou(np.array([d.box]), gt[d.obj_id][None])[0, 0] >= 0.5
+            cv2.rectangle(img, (round(x), round(y)), (round(x + w), round(y + h)), (0, 0, 255), 2 if hit else 1)
+            cv2.putText(img, f"{d.obj_id}:{d.score:.2f}", (round(x), round(y + h) + 11), 0, 0.4, (0, 0, 255), 1)
+        cv2.imwrite(str(out / f"{fr.scene.path.name}_{fr.im_id:06d}.png"), img)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -58,7 +84,15 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-only", action="store_true", help="score an existing run OUT (its last.pt)")
     p.add_argument("--real", default=None, help="also score on this real BOP dataset (e.g. $BOP_PATH/lmo)")
     p.add_argument("--real-split", default="test")
+    p.add_argument("--train-scenes", type=int, default=None, help="train on the split's first N scenes (all)")
+    p.add_argument("--augment", default="real",
+                   help="augmentation preset (real, v1) or a YAML dict of AugmentConfig fields, e.g. "
+                        "'{preset: real, cutout_prob: 0}'")
+    p.add_argument("--precision", default="auto", help="training forward pass: fp32, bf16 or auto")
+    p.add_argument("--score-thresh", type=float, default=0.01, help="decoding threshold for the AP")
+    p.add_argument("--draw", default=None, help="write the real frames with GT and detections as PNGs here")
     a = p.parse_args(argv)
+    augment = yaml.safe_load(a.augment) if a.augment.strip().startswith("{") else a.augment
     torch.set_num_threads(a.threads)
     out = Path(a.out)
     load0 = os.getloadavg()
@@ -66,16 +100,24 @@ def main(argv: list[str] | None = None) -> dict:
     if not a.eval_only:
         train = train_detector(a.data, a.train_split, out, epochs=a.epochs, seed=a.seed, val_split=a.test_split,
                                input_size=a.input_size, batch_size=a.batch_size, lr=a.lr, width=a.width,
-                               val_every=a.val_every, init_from=a.init_from)
+                               val_every=a.val_every, init_from=a.init_from, augment=augment,
+                               num_scenes=a.train_scenes, precision=a.precision)
     # the final weights, as before the detector trained through posemodels.loop (best.pt is selected on the test split)
     det = Detector.load(out / "last.pt" if (out / "last.pt").is_file() else out)
-    res = evaluate_detector(det, a.data, a.test_split, progress=True)
-    real = evaluate_detector(det, a.real, a.real_split, progress=False) if a.real else None
+    res = evaluate_detector(det, a.data, a.test_split, score_thresh=a.score_thresh, progress=True, agnostic=True)
+    pairs: list = []
+    real = (evaluate_detector(det, a.real, a.real_split, score_thresh=a.score_thresh, agnostic=True,
+                              frames_out=pairs) if a.real else None)
+    if a.draw and pairs:
+        _draw(pairs, det.class_ids, Path(a.draw))
     speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}
     report = {
         "data": a.data, "train_split": a.train_split, "test_split": a.test_split,
         "n_test_images": res["n_images"], "n_test_gt": res["n_gt"],
         "mAP50": res["mAP50"], "mAP50_95": res["mAP50_95"], "AP50_per_obj": res["AP50_per_obj"],
+        "agnostic": res["agnostic"], "score_thresh": a.score_thresh, "train_scenes": a.train_scenes,
+        "augment": None if train is None else train["augment"],
+        "precision": None if train is None else train["precision"],
         "train_time_s": None if train is None else train["train_time_s"],
         "iters": None if train is None else train["iters"],
         "n_train_frames": None if train is None else train["n_train_frames"],
@@ -85,20 +127,23 @@ def main(argv: list[str] | None = None) -> dict:
         "loadavg_start": load0, "loadavg_end": os.getloadavg(),
         "real": None if real is None else {"data": a.real, "split": a.real_split, "n_images": real["n_images"],
                                            "n_gt": real["n_gt"], "mAP50": real["mAP50"],
-                                           "mAP50_95": real["mAP50_95"], "AP50_per_obj": real["AP50_per_obj"]},
+                                           "mAP50_95": real["mAP50_95"], "AP50_per_obj": real["AP50_per_obj"],
+                                           "agnostic": real["agnostic"]},
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "bench.json").write_text(json.dumps(report, indent=1))
     print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
-          f"({res['n_gt']} GT)")
+          f"({res['n_gt']} GT); class-agnostic mAP@0.5 {res['agnostic']['mAP50']:.3f}")
     print("AP@0.5 per object:", {k: round(v, 3) for k, v in res["AP50_per_obj"].items()})
     if real is not None:
         print(f"real {a.real} ({a.real_split}): mAP@0.5 {real['mAP50']:.3f}  mAP@0.5:0.95 {real['mAP50_95']:.3f}  on "
-              f"{real['n_images']} images ({real['n_gt']} GT); AP@0.5 per object "
+              f"{real['n_images']} images ({real['n_gt']} GT); class-agnostic mAP@0.5 "
+              f"{real['agnostic']['mAP50']:.3f}; AP@0.5 per object "
               f"{ {k: round(v, 3) for k, v in real['AP50_per_obj'].items()} }")
     if train is not None:
         print(f"training {train['train_time_s'] / 60:.1f} min, {train['iters']} iterations, "
-              f"input {det.config.input_size} px long side, width {det.config.width}, {a.threads} thread(s)")
+              f"input {det.config.input_size} px long side, width {det.config.width}, {a.threads} thread(s), "
+              f"{train['precision']}, {train['n_train_frames']} frames")
     for k, s in speeds.items():
         print(f"detect() {s['image_hw'][1]}x{s['image_hw'][0]}: median {s['ms_median']:.1f} ms ({k})")
     print(f"load average start {load0[0]:.1f}, end {os.getloadavg()[0]:.1f} (2 cores, shared)")

@@ -1,9 +1,26 @@
-"""Augmentation (random scale, crop, flip, colour jitter), its image cache, and training batches."""
+"""Augmentation (random scale, crop, flip, photometric jitter, blur, sharpening, sensor noise, JPEG artefacts,
+cut-out), its image cache, and training batches.
+
+:class:`AugmentConfig` holds every knob with its documented default; :data:`AUGMENT_PRESETS` names two:
+
+- ``'v1'``: the augmentation every run before the ``'real'`` preset was trained with (scale 0.6-1.5, crop, flip,
+  brightness/contrast x0.6-1.4, saturation x0.5-1.5, channel gains +-15 %, Gaussian noise sigma <= 0.03);
+  :func:`train_detector` with ``augment=True`` on a checkpoint made before presets existed resumes with it.
+- ``'real'`` (the default): ``'v1'`` widened to the gaps measured between ``lmo_real`` frames and the 24 real
+  LM-O frames at the network's input scale (docs/benchmarks/DETECTOR.md): the real frames have 2.5x the
+  contrast, 8x the Laplacian energy and visible sensor noise where the renders have none; so contrast up to
+  x2.5, gamma 0.7-1.5, saturation up to x1.8, Gaussian blur (defocus) or unsharp-mask sharpening, JPEG
+  re-encoding at quality 30-90, and cut-out patches (occlusion by things the renders do not have).
+
+Every random draw comes from the one ``np.random.Generator`` passed in; an operation whose probability is 0
+draws nothing, so ``'v1'`` consumes the generator exactly as the code before presets did (same batches).
+"""
 
 from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import asdict, dataclass, fields, replace
 
 import cv2
 import numpy as np
@@ -13,17 +30,173 @@ from posemodels.detector.frames import _Frame
 from posemodels.detector.network import STRIDE, _check_rgb, _normalise, input_shape, resize_for_network
 from posemodels.detector.targets import encode_targets
 
+KEEP_FRACTION = 0.3  # a box keeps its label while >= this fraction of its area stays in the crop and uncovered
 
-def _color_jitter(img: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """(H, W, 3) float32 [0, 1] -> jittered copy: brightness, contrast, saturation, channel gains, noise."""
-    x = img * rng.uniform(0.6, 1.4)
+
+def _pair(name: str, v, lo: float, hi: float | None = None) -> tuple[float, float]:
+    try:
+        a, b = (float(x) for x in v)
+    except (TypeError, ValueError):
+        raise ValueError(f"augment {name}={v!r}: expected a pair [low, high]") from None
+    if not (lo <= a <= b) or (hi is not None and b > hi):
+        raise ValueError(f"augment {name}={v!r}: need {lo} <= low <= high" + (f" <= {hi}" if hi is not None else ""))
+    return (a, b)
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training augmentation of the detector; ranges are ``(low, high)``, drawn uniformly.
+
+    Geometry (one affine map for image and boxes, :func:`augment`): ``scale`` multiplies the plain network
+    resize (log-uniform), random crop, horizontal flip with probability ``flip``.
+    Cut-out (before the photometric steps, so patches are jittered too): with probability ``cutout_prob``,
+    1..``cutout_max`` rectangles with sides ``cutout_size`` x the crop's height, filled with a random colour or
+    noise; a box more than ``1 - KEEP_FRACTION`` covered loses its label (:func:`cutout`).
+    Photometric, on [0, 1] floats: brightness gain, contrast about the mean, saturation about the grey,
+    per-channel gains ``1 +- channel_gain``, gamma (``x ** g``; (1, 1) draws nothing); then, with
+    probability ``blur_prob``, Gaussian blur of sigma ``blur_sigma`` crop pixels, else with probability
+    ``sharpen_prob`` unsharp masking ``x + a (x - blur(x))`` with ``a`` in ``sharpen_amount``; Gaussian noise
+    with sigma drawn from ``noise_sigma``; last, with probability ``jpeg_prob``, JPEG re-encoding at a quality
+    in ``jpeg_quality``.
+    """
+
+    scale: tuple[float, float] = (0.6, 1.5)
+    flip: float = 0.5
+    brightness: tuple[float, float] = (0.6, 1.4)
+    contrast: tuple[float, float] = (0.6, 2.5)
+    saturation: tuple[float, float] = (0.5, 1.8)
+    channel_gain: float = 0.15
+    gamma: tuple[float, float] = (0.7, 1.5)
+    blur_prob: float = 0.2
+    blur_sigma: tuple[float, float] = (0.4, 1.5)
+    sharpen_prob: float = 0.4
+    sharpen_amount: tuple[float, float] = (0.3, 1.5)
+    noise_sigma: tuple[float, float] = (0.0, 0.03)
+    jpeg_prob: float = 0.3
+    jpeg_quality: tuple[float, float] = (30.0, 90.0)
+    cutout_prob: float = 0.5
+    cutout_max: int = 3
+    cutout_size: tuple[float, float] = (0.1, 0.4)
+
+    def __post_init__(self) -> None:
+        for name, lo, hi in (("scale", 1e-3, None), ("brightness", 0.0, None), ("contrast", 0.0, None),
+                             ("saturation", 0.0, None), ("gamma", 1e-3, None), ("blur_sigma", 0.0, None),
+                             ("sharpen_amount", 0.0, None), ("noise_sigma", 0.0, 1.0), ("jpeg_quality", 1.0, 100.0),
+                             ("cutout_size", 0.0, 1.0)):
+            object.__setattr__(self, name, _pair(name, getattr(self, name), lo, hi))
+        for name in ("flip", "blur_prob", "sharpen_prob", "jpeg_prob", "cutout_prob"):
+            v = getattr(self, name)
+            if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
+                raise ValueError(f"augment {name}={v!r}: a probability in [0, 1]")
+        if not 0.0 <= self.channel_gain < 1.0:
+            raise ValueError(f"augment channel_gain={self.channel_gain!r}: allowed [0, 1)")
+        if not isinstance(self.cutout_max, int) or self.cutout_max < 1:
+            raise ValueError(f"augment cutout_max={self.cutout_max!r}: an integer >= 1")
+
+    def to_dict(self) -> dict:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+
+AUGMENT_PRESETS = {
+    "v1": AugmentConfig(contrast=(0.6, 1.4), saturation=(0.5, 1.5), gamma=(1.0, 1.0), blur_prob=0.0,
+                        sharpen_prob=0.0, jpeg_prob=0.0, cutout_prob=0.0),
+    "real": AugmentConfig(),
+}
+DEFAULT_AUGMENT = "real"
+
+
+def augment_config(spec) -> AugmentConfig | None:
+    """The augmentation of ``train_detector(augment=spec)``: None for False (plain resize); a preset for True
+    (:data:`DEFAULT_AUGMENT`) or a preset name; a dict overrides fields of ``spec.get('preset', 'real')``."""
+    if spec is False or spec is None:
+        return None
+    if spec is True:
+        return AUGMENT_PRESETS[DEFAULT_AUGMENT]
+    if isinstance(spec, AugmentConfig):
+        return spec
+    if isinstance(spec, str):
+        if spec not in AUGMENT_PRESETS:
+            raise ValueError(f"augment={spec!r}: allowed True, False, a dict of fields or one of "
+                             f"{sorted(AUGMENT_PRESETS)}")
+        return AUGMENT_PRESETS[spec]
+    if isinstance(spec, dict):
+        spec = dict(spec)
+        base = augment_config(spec.pop("preset", DEFAULT_AUGMENT))
+        allowed = {f.name for f in fields(AugmentConfig)}
+        if unknown := sorted(set(spec) - allowed):
+            raise ValueError(f"augment: unknown field(s) {unknown}; allowed {sorted(allowed)}")
+        return replace(base, **{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
+    raise ValueError(f"augment={spec!r}: allowed True, False, a preset name {sorted(AUGMENT_PRESETS)} or a dict")
+
+
+def _color_jitter(img: np.ndarray, rng: np.random.Generator, cfg: AugmentConfig = AUGMENT_PRESETS["v1"]) -> np.ndarray:
+    """(H, W, 3) float32 [0, 1] -> jittered copy: brightness, contrast, saturation, channel gains, gamma, blur or
+    sharpening, noise (:class:`AugmentConfig`)."""
+    x = img * rng.uniform(*cfg.brightness)
     m = x.mean()
-    x = (x - m) * rng.uniform(0.6, 1.4) + m
+    x = (x - m) * rng.uniform(*cfg.contrast) + m
     g = x.mean(axis=2, keepdims=True)
-    x = (x - g) * rng.uniform(0.5, 1.5) + g
-    x = x * rng.uniform(0.85, 1.15, size=3).astype(np.float32)
-    x = x + rng.normal(0.0, rng.uniform(0.0, 0.03), size=x.shape).astype(np.float32)
+    x = (x - g) * rng.uniform(*cfg.saturation) + g
+    x = x * rng.uniform(1 - cfg.channel_gain, 1 + cfg.channel_gain, size=3).astype(np.float32)
+    if cfg.gamma != (1.0, 1.0):
+        x = np.clip(x, 0.0, 1.0) ** np.float32(rng.uniform(*cfg.gamma))
+    if cfg.blur_prob > 0 and rng.random() < cfg.blur_prob:
+        x = cv2.GaussianBlur(x.astype(np.float32), (0, 0), float(rng.uniform(*cfg.blur_sigma)))
+    elif cfg.sharpen_prob > 0 and rng.random() < cfg.sharpen_prob:
+        x = x + np.float32(rng.uniform(*cfg.sharpen_amount)) * (x - cv2.GaussianBlur(x.astype(np.float32), (0, 0), 1.0))
+    x = x + rng.normal(0.0, rng.uniform(*cfg.noise_sigma), size=x.shape).astype(np.float32)
     return np.clip(x, 0.0, 1.0).astype(np.float32)
+
+
+def jpeg(img: np.ndarray, quality: int) -> np.ndarray:
+    """(H, W, 3) uint8 RGB through JPEG encoding and decoding at ``quality`` (1-100): block and ringing artefacts."""
+    ok, buf = cv2.imencode(".jpg", img[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+    if not ok:
+        raise RuntimeError("cv2.imencode('.jpg') failed")
+    return np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
+
+
+def cutout(
+    img: np.ndarray, boxes: np.ndarray, rng: np.random.Generator, max_patches: int = 3,
+    size: tuple[float, float] = (0.1, 0.4), keep_fraction: float = KEEP_FRACTION,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Random erasing (Zhong et al., AAAI 2020; DeVries and Taylor 2017 "cut-out") with label bookkeeping.
+
+    Args:
+        img: (H, W, 3) uint8 image (a training crop).
+        boxes: (N, 4) (x, y, w, h) pixels of ``img``.
+        max_patches: 1..max_patches rectangles; sides ``size`` x H, anywhere (clipped to the image), each filled
+            with a random colour (half of them) or uniform noise.
+        keep_fraction: a box keeps its label while at least this fraction of its area is left uncovered.
+
+    Returns:
+        the erased copy (H, W, 3) uint8 and the (M,) indices of the boxes that keep their labels (those boxes are
+        unchanged: the visible box of a partly covered object is not known without its mask).
+    """
+    h, w = img.shape[:2]
+    out = img.copy()
+    covered = np.zeros((h, w), bool)
+    for _ in range(int(rng.integers(1, max_patches + 1))):
+        ph, pw = (rng.uniform(*size, size=2) * h).astype(int) + 1
+        y0, x0 = int(rng.integers(-ph // 2, h - ph // 2)), int(rng.integers(-pw // 2, w - pw // 2))
+        ys, xs = slice(max(0, y0), min(h, y0 + ph)), slice(max(0, x0), min(w, x0 + pw))
+        shape = out[ys, xs].shape
+        if rng.random() < 0.5:
+            out[ys, xs] = rng.integers(0, 256, size=3, dtype=np.uint8)
+        else:
+            out[ys, xs] = rng.integers(0, 256, size=shape, dtype=np.uint8)
+        covered[ys, xs] = True
+    boxes = np.asarray(boxes, dtype=np.float64).reshape(-1, 4)
+    # covered pixels per box from the integral image over the pixels whose centres lie in the box
+    ii = np.pad(covered.cumsum(0).cumsum(1), ((1, 0), (1, 0)))
+    x0 = np.clip(np.ceil(boxes[:, 0] - 0.5), 0, w).astype(int)
+    y0 = np.clip(np.ceil(boxes[:, 1] - 0.5), 0, h).astype(int)
+    x1 = np.clip(np.ceil(boxes[:, 0] + boxes[:, 2] - 0.5), 0, w).astype(int)
+    y1 = np.clip(np.ceil(boxes[:, 1] + boxes[:, 3] - 0.5), 0, h).astype(int)
+    n_cov = ii[y1, x1] - ii[y0, x1] - ii[y1, x0] + ii[y0, x0]
+    n_all = np.maximum((x1 - x0) * (y1 - y0), 1)
+    keep = np.nonzero(n_cov <= (1.0 - keep_fraction) * n_all)[0]
+    return out, keep
 
 
 def augment(
@@ -33,6 +206,7 @@ def augment(
     base_scale: tuple[float, float],
     rng: np.random.Generator,
     scale_range: tuple[float, float] = (0.6, 1.5),
+    flip: float = 0.5,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Random scale, crop and horizontal flip of an original-size image and its boxes.
 
@@ -45,6 +219,8 @@ def augment(
         boxes: (N, 4) (x, y, w, h) original pixels.
         out_wh: crop size (W_out, H_out).
         base_scale: (sx, sy) of the plain network resize; the random scale multiplies it.
+        scale_range: the random scale's range (log-uniform).
+        flip: probability of the horizontal flip.
 
     Returns:
         crop (H_out, W_out, 3) uint8, boxes (M, 4) in crop pixels clipped to it, and the (M,) indices of
@@ -59,7 +235,7 @@ def augment(
     span_y = abs(h - ho / ay) / 2 + 0.15 * h
     cx = w / 2 + rng.uniform(-span_x, span_x)
     cy = h / 2 + rng.uniform(-span_y, span_y)
-    if rng.random() < 0.5:
+    if rng.random() < flip:
         ax = -ax
     bx, by = wo / 2 - ax * cx, ho / 2 - ay * cy
     M = np.array([[ax, 0.0, bx + 0.5 * ax - 0.5], [0.0, ay, by + 0.5 * ay - 0.5]])
@@ -82,7 +258,7 @@ def augment(
     cx0, cx1 = np.clip(x0, 0, wo), np.clip(x1, 0, wo)
     cy0, cy1 = np.clip(y0, 0, ho), np.clip(y1, 0, ho)
     carea = (cx1 - cx0) * (cy1 - cy0)
-    keep = np.nonzero((carea >= 0.3 * np.maximum(area, 1e-9)) & (cx1 - cx0 >= 2) & (cy1 - cy0 >= 2))[0]
+    keep = np.nonzero((carea >= KEEP_FRACTION * np.maximum(area, 1e-9)) & (cx1 - cx0 >= 2) & (cy1 - cy0 >= 2))[0]
     out = np.stack([cx0, cy0, cx1 - cx0, cy1 - cy0], 1)[keep]
     return crop, out, keep
 
@@ -110,9 +286,11 @@ def _batch(
     input_size: int,
     num_classes: int,
     rng: np.random.Generator,
-    augment_on: bool = True,
+    augment_on: bool | AugmentConfig = True,
 ) -> dict[str, torch.Tensor]:
-    """Stack images and targets of ``frames``: augmented crops of ``crop_wh``, or plain resizes."""
+    """Stack images and targets of ``frames``: augmented crops of ``crop_wh`` (``augment_on`` an
+    :class:`AugmentConfig`; True is the ``'v1'`` preset), or plain resizes (False)."""
+    cfg = AUGMENT_PRESETS["v1"] if augment_on is True else (augment_on or None)
     imgs, heat, index, size, offset, mask = [], [], [], [], [], []
     wo, ho = crop_wh
     for fr in frames:
@@ -120,9 +298,15 @@ def _batch(
         h, w = img.shape[:2]
         w_in, h_in = input_shape(w, h, input_size)
         base = (w_in / w, h_in / h)
-        if augment_on:
-            crop, boxes, keep = augment(img, fr.boxes, crop_wh, base, rng)
-            x = _color_jitter(crop.astype(np.float32) / 255.0, rng)
+        if cfg is not None:
+            crop, boxes, keep = augment(img, fr.boxes, crop_wh, base, rng, cfg.scale, cfg.flip)
+            if cfg.cutout_prob > 0 and rng.random() < cfg.cutout_prob:
+                crop, kept = cutout(crop, boxes, rng, cfg.cutout_max, cfg.cutout_size)
+                boxes, keep = boxes[kept], keep[kept]
+            x = _color_jitter(crop.astype(np.float32) / 255.0, rng, cfg)
+            if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
+                q = int(round(rng.uniform(*cfg.jpeg_quality)))
+                x = jpeg(np.round(x * 255.0).astype(np.uint8), q).astype(np.float32) / 255.0
         else:  # plain resize (frames of one batch must then share their size)
             crop, _ = resize_for_network(img, input_size)
             boxes = fr.boxes * np.array([base[0], base[1], base[0], base[1]])

@@ -55,13 +55,23 @@ def category_classes(
 
 
 def _frames(
-    data_root: str | os.PathLike, split: str, class_ids: Sequence[int], obj_class: dict[int, int] | None = None
+    data_root: str | os.PathLike, split: str, class_ids: Sequence[int], obj_class: dict[int, int] | None = None,
+    num_scenes: int | None = None,
 ) -> list[_Frame]:
-    """Frames with their boxes; ``obj_class`` maps obj_id -> channel (default: the position in ``class_ids``)."""
+    """Frames with their boxes; ``obj_class`` maps obj_id -> channel (default: the position in ``class_ids``);
+    ``num_scenes``: only the split's first that many scenes (by scene id; all when None)."""
     ds = BopDataset(data_root)
     cmap = obj_class if obj_class is not None else {c: i for i, c in enumerate(class_ids)}
+    scene_ids = sorted(ds.scene_ids(split))
+    if num_scenes is not None:
+        if isinstance(num_scenes, bool) or not isinstance(num_scenes, int) or num_scenes < 1:
+            raise ValueError(f"num_scenes={num_scenes!r}: an integer >= 1 (or None for all scenes)")
+        if num_scenes > len(scene_ids):
+            raise ValueError(f"num_scenes={num_scenes}: split {split!r} of {data_root} has only {len(scene_ids)} "
+                             "scenes")
+        scene_ids = scene_ids[:num_scenes]
     frames = []
-    for sid in ds.scene_ids(split):
+    for sid in scene_ids:
         sc = ds.scene(split, sid)
         for im in sc.image_ids:
             keep, kc, ign, ic = [], [], [], []

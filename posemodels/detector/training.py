@@ -22,19 +22,22 @@ import numpy as np
 import torch
 
 from posemodels.detector.api import RUN_FORMAT, Detector, DetectorConfig
-from posemodels.detector.augment import _batch, _ImageCache
+from posemodels.detector.augment import AUGMENT_PRESETS, _batch, _ImageCache, augment_config
 from posemodels.detector.evaluate import evaluate_detector
 from posemodels.detector.frames import _frames, category_classes, dataset_class_ids
 from posemodels.detector.network import INPUT_MULTIPLE, CenterNet
 from posemodels.detector.targets import detector_loss
 from posemodels.loop import Loop, best_of, prepare_run_dir, restore_loop_state, run_epochs
+from posemodels.precision import autocast_forward, resolve_precision
 from synth.bop import atomic_write_bytes
 
 BEST_KEY = "val_mAP50_95"
 
 
 TRAIN_ARGS = ("split", "epochs", "seed", "val_split", "input_size", "batch_size", "lr", "width", "val_every",
-              "max_iters", "augment", "class_by")
+              "max_iters", "augment", "class_by", "num_scenes", "precision")
+# what a checkpoint made before an argument existed trained with (augment=True then meant the 'v1' preset)
+TRAIN_ARG_DEFAULTS = {"num_scenes": None, "precision": "fp32"}
 
 
 def warmup_cosine_lr(it: int, peak_lr: float, warm: int, total_iters: int) -> float:
@@ -96,17 +99,20 @@ def train_detector(
     val_every: int = 1,
     progress: bool = True,
     max_iters: int | None = None,
-    augment: bool = True,
+    augment: bool | str | dict = True,
     init_from: str | os.PathLike | None = None,
     class_by: str = "obj_id",
     resume: bool = False,
     stop_after_epoch: int | None = None,
+    num_scenes: int | None = None,
+    precision: str = "fp32",
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
-    Adam with a linear warm-up and cosine decay per iteration; augmentation (random scale 0.6-1.5, crop, flip,
-    colour jitter) drawn from ``np.random.default_rng(seed)``, weights from ``torch.Generator`` seeded
-    with ``seed``: two runs with the same arguments on the same device give the same weights.
+    Adam with a linear warm-up and cosine decay per iteration; augmentation (:class:`AugmentConfig`: random
+    scale, crop, flip, photometric jitter, blur/sharpening, noise, JPEG, cut-out) drawn from
+    ``np.random.default_rng(seed)``, weights from ``torch.Generator`` seeded with ``seed``: two runs with the
+    same arguments on the same device and precision give the same weights.
 
     Args:
         data_root: BOP dataset folder (``models/models_info.json`` gives the class map).
@@ -120,7 +126,10 @@ def train_detector(
         batch_size, lr, width: optimisation and network width (base channels).
         val_every: validate every this many epochs (and after the last).
         max_iters: stop after this many iterations (smoke tests).
-        augment: False trains on the plain network-input resize (overfitting checks).
+        augment: True: the default preset (``'real'``, :data:`AUGMENT_PRESETS`); a preset name (``'v1'``: the
+            augmentation of runs made before presets); a dict of :class:`AugmentConfig` fields overriding
+            ``preset`` (default ``'real'``); False trains on the plain network-input resize (overfitting checks).
+            The checkpoint and ``metrics.json`` record the resolved fields.
         init_from: warm start from this run or checkpoint (same class map and width; the optimiser and the
             LR schedule start afresh), e.g. a new schedule after a finished one.
         class_by: ``'obj_id'`` (one class per object of ``models_info.json``) or ``'category'`` (one class per
@@ -129,6 +138,11 @@ def train_detector(
             the checkpoint.
         stop_after_epoch: return after this many epochs although the schedule runs to ``epochs`` (an
             interruption; ``resume`` continues it exactly).
+        num_scenes: train on the split's first this many scenes only (e.g. a 100-scene budget of a 150-scene
+            split); all when None.
+        precision: ``fp32``, ``bf16`` or ``auto`` (:func:`posemodels.precision.resolve_precision`): the
+            network's forward pass in training runs under autocast; losses, validation and the saved weights
+            stay fp32. bf16 is about 2x faster per iteration on a CPU with AVX-512 BF16.
 
     Returns:
         metrics dict (also in ``metrics.json``): per-epoch history (``epoch`` counts completed epochs), training
@@ -144,9 +158,11 @@ def train_detector(
         ck = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
         if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT:
             raise ValueError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
-        args = dict(ck["train_args"])
-        split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by = (
-            args[k] for k in TRAIN_ARGS if k != "epochs")
+        args = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
+        (split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by,
+         num_scenes, precision) = (args[k] for k in TRAIN_ARGS if k != "epochs")
+        if augment is True:  # a run made before augmentation presets
+            augment = AUGMENT_PRESETS["v1"].to_dict()
         epochs = int(args["epochs"]) if epochs is None else epochs
     elif (out / "last.pt").exists():
         raise ValueError(f"{out} already holds a run (last.pt); pass resume=True (--resume) or choose another out")
@@ -161,7 +177,10 @@ def train_detector(
         class_ids = tuple(range(1, len(class_names) + 1))
     else:
         class_ids = dataset_class_ids(data_root)
-    frames = _frames(data_root, split, class_ids, obj_class)
+    aug = augment_config(augment)
+    augment = False if aug is None else aug.to_dict()
+    prec = resolve_precision(precision, device)
+    frames = _frames(data_root, split, class_ids, obj_class, num_scenes)
     config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
                             class_names=class_names)
     if ck is not None and config != Detector.config_of(ck):
@@ -181,6 +200,7 @@ def train_detector(
         net.load_state_dict(ck["state_dict"])
     det = Detector(config, net, device)
     dev = det.device
+    autocast_forward(net, prec, dev.type)
     rng = np.random.default_rng(seed)
     cache = _ImageCache()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -193,10 +213,11 @@ def train_detector(
         start_epoch, history = restore_loop_state(ck, net, opt, sched)
         rng.bit_generator.state = json.loads(ck["np_rng"])
     train_args = dict(zip(TRAIN_ARGS, (split, epochs, seed, val_split, input_size, batch_size, lr, width, val_every,
-                                       max_iters, augment, class_by), strict=True))
+                                       max_iters, augment, class_by, num_scenes, precision), strict=True))
     metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids), "class_names": list(class_names)},
                      "class_by": class_by, "data_root": str(data_root),
-                     "split": split, "val_split": val_split, "batch_size": batch_size, "lr": lr, "augment": augment,
+                     "split": split, "num_scenes": num_scenes, "val_split": val_split, "batch_size": batch_size,
+                     "lr": lr, "augment": augment, "precision": prec,
                      "init_from": None if init_from is None else str(init_from),
                      "epochs": epochs, "device": str(dev), "n_train_frames": len(frames)}
     prepare_run_dir(out, history if ck is not None else None)
@@ -209,7 +230,8 @@ def train_detector(
             idx = order[b * batch_size : (b + 1) * batch_size]
             if len(idx) < batch_size:
                 idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
-            yield _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng, augment)
+            yield _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng,
+                         False if aug is None else aug)
 
     def batches(ep: int) -> _Sized:
         return _Sized(draw(ep), min(n_batches, total_iters - ep * n_batches))
@@ -224,7 +246,9 @@ def train_detector(
         if val_split is None or ((ep + 1) % val_every != 0 and ep != n_epochs - 1):
             return {}
         net.eval()
+        autocast_forward(net, "fp32", dev.type)  # validation in fp32, as the saved weights are used
         val = evaluate_detector(det, data_root, val_split)
+        autocast_forward(net, prec, dev.type)
         return {"val_mAP50": val["mAP50"], BEST_KEY: val["mAP50_95"]}
 
     def describe(rec: dict) -> str:
@@ -242,6 +266,7 @@ def train_detector(
                 log=print if progress else (lambda s: None))
     stop = n_epochs if stop_after_epoch is None else min(n_epochs, int(stop_after_epoch))
     run_epochs(loop, start_epoch, stop, history, best_of(history, BEST_KEY))
+    autocast_forward(net, "fp32", dev.type)
     net.eval()
     metrics["history"] = history
     metrics["train_time_s"] = time.perf_counter() - t_start
