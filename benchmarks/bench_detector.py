@@ -3,7 +3,8 @@
     python -m benchmarks.bench_detector --data DATASET --out RUN
         [--epochs 6] [--input-size 256] [--width 16] [--threads 1] [--eval-only] [--real $BOP_PATH/lmo]
         [--train-scenes 100] [--augment real|v1|'{preset: real, cutout_prob: 0}'] [--precision auto]
-        [--draw DIR]
+        [--draw DIR] [--eval-input-size 320]
+    python -m benchmarks.bench_detector --data DATASET --appearance [--real $BOP_PATH/lmo] [--augment real]
 
 Prints and writes ``OUT/bench.json``: training time, mAP@0.5 and mAP@0.5:0.95 (COCO 101-point box AP,
 BOP24-style: GT with visib_fract < 0.1 ignored) on the test split, per-object AP@0.5, and the time of
@@ -11,7 +12,13 @@ BOP24-style: GT with visib_fract < 0.1 ignored) on the test split, per-object AP
 the same detector is also scored on a real BOP dataset's ``--real-split`` (e.g. the 24 real LM-O frames,
 GT boxes from their ``scene_gt_info.json``): the sim-to-real figure. Every score also comes class-agnostic
 (a diagnostic: localisation without class confusion). ``--draw DIR`` writes the real frames with GT (green)
-and detections (red, ``obj_id:score``; thick when it counts at IoU 0.5) as PNGs.
+and detections (red, ``obj_id:score``; thick when it counts at IoU 0.5) as PNGs. ``--eval-input-size`` scores
+the trained network with another input size (a diagnostic: objects larger in pixels, same weights).
+
+``--appearance`` trains nothing: it prints image statistics at the network's input scale (grey-level std over
+the image and inside GT boxes, mean |Laplacian| and a noise estimate) of the synthetic training frames, plain
+and as the augmentation ``--augment`` gives them, and of the real frames: how far the augmentation closes the
+measured appearance gap.
 """
 
 from __future__ import annotations
@@ -20,6 +27,7 @@ import argparse
 import json
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -45,6 +53,65 @@ def _speed(det: Detector, data: str, split: str, n: int = 30) -> dict:
         ts.append(time.perf_counter() - t0)
     return {"ms_median": 1000 * float(np.median(ts)), "ms_min": 1000 * float(np.min(ts)),
             "image_hw": list(imgs[0].shape[:2]), "threads": torch.get_num_threads()}
+
+
+def _grey_stats(img: np.ndarray, boxes: np.ndarray) -> tuple[float, float, float, float]:
+    """(H, W, 3) uint8 RGB at network scale and its (N, 4) boxes -> (std, std inside boxes, mean |Laplacian|,
+    noise sigma) of the grey levels (0-255); noise: 1.4826 MAD of the residual to a 3x3 median filter."""
+    g = cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    gf = g.astype(np.float32)
+    lap = float(np.abs(cv2.Laplacian(gf, cv2.CV_32F)).mean())
+    noise = float(1.4826 * np.median(np.abs(gf - cv2.medianBlur(g, 3).astype(np.float32))))
+    inside = [gf[int(y):int(y + h), int(x):int(x + w)] for x, y, w, h in boxes]
+    inside = [p for p in inside if p.size > 4]
+    return float(gf.std()), float(np.mean([p.std() for p in inside])) if inside else float("nan"), lap, noise
+
+
+def appearance(data: str, split: str, real: str | None, real_split: str, input_size: int, augment, n: int = 200,
+               seed: int = 0) -> dict:
+    """Grey-level statistics at network scale: synthetic frames plain and augmented, real frames plain."""
+    from posemodels.detector.augment import _color_jitter, augment_config, cutout, jpeg
+    from posemodels.detector.augment import augment as geometric
+    from posemodels.detector.frames import _frames, dataset_class_ids
+    from posemodels.detector.network import input_shape, resize_for_network
+
+    cfg = augment_config(augment)
+    rng = np.random.default_rng(seed)
+    ids = dataset_class_ids(data)
+    rows: dict[str, list] = {"synthetic": [], "synthetic augmented": [], "real": []}
+    frames = _frames(data, split, ids)
+    for fr in [frames[i] for i in rng.choice(len(frames), min(n, len(frames)), replace=False)]:
+        img = fr.scene.rgb(fr.im_id)
+        h, w = img.shape[:2]
+        small, (sx, sy) = resize_for_network(img, input_size)
+        rows["synthetic"].append(_grey_stats(small, fr.boxes * [sx, sy, sx, sy]))
+        w_in, h_in = input_shape(w, h, input_size)
+        crop_wh = (input_size, int(round(input_size * 0.75 / 16)) * 16)
+        crop, boxes, _ = geometric(img, fr.boxes, crop_wh, (w_in / w, h_in / h), rng, cfg.scale, cfg.flip)
+        if cfg.cutout_prob > 0 and rng.random() < cfg.cutout_prob:
+            crop, kept = cutout(crop, boxes, rng, cfg.cutout_max, cfg.cutout_size)
+            boxes = boxes[kept]
+        x = np.round(_color_jitter(crop.astype(np.float32) / 255.0, rng, cfg) * 255).astype(np.uint8)
+        if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
+            x = jpeg(x, int(round(rng.uniform(*cfg.jpeg_quality))))
+        rows["synthetic augmented"].append(_grey_stats(x, boxes))
+    if real:
+        for fr in _frames(real, real_split, dataset_class_ids(real)):
+            small, (sx, sy) = resize_for_network(fr.scene.rgb(fr.im_id), input_size)
+            rows["real"].append(_grey_stats(small, fr.boxes * [sx, sy, sx, sy]))
+    out = {}
+    for k, v in rows.items():
+        if v:
+            a = np.asarray(v)
+            out[k] = {"n": len(v), "std": float(np.nanmean(a[:, 0])), "box_std": float(np.nanmean(a[:, 1])),
+                      "laplacian": float(a[:, 2].mean()), "noise": float(a[:, 3].mean()),
+                      "laplacian_p10_p90": [float(np.percentile(a[:, 2], 10)), float(np.percentile(a[:, 2], 90))],
+                      "std_p10_p90": [float(np.percentile(a[:, 0], 10)), float(np.percentile(a[:, 0], 90))]}
+            print(f"{k:20s} n={len(v):4d}  grey std {out[k]['std']:5.1f} (p10-p90 {out[k]['std_p10_p90'][0]:.0f}-"
+                  f"{out[k]['std_p10_p90'][1]:.0f})  in boxes {out[k]['box_std']:5.1f}  |Laplacian| "
+                  f"{out[k]['laplacian']:5.2f} (p10-p90 {out[k]['laplacian_p10_p90'][0]:.1f}-"
+                  f"{out[k]['laplacian_p10_p90'][1]:.1f})  noise {out[k]['noise']:.2f}")
+    return out
 
 
 def _draw(pairs: list, class_ids: tuple[int, ...], out: Path) -> None:
@@ -91,8 +158,18 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--precision", default="auto", help="training forward pass: fp32, bf16 or auto")
     p.add_argument("--score-thresh", type=float, default=0.01, help="decoding threshold for the AP")
     p.add_argument("--draw", default=None, help="write the real frames with GT and detections as PNGs here")
+    p.add_argument("--eval-input-size", type=int, default=None,
+                   help="score with this network input size instead of the training's (diagnostic)")
+    p.add_argument("--eval-contrast", type=float, default=None,
+                   help="scale the real frames' grey-level contrast about their mean by this factor before "
+                        "detection (diagnostic of the appearance gap)")
+    p.add_argument("--no-speed", action="store_true", help="skip the detect() timing")
+    p.add_argument("--appearance", action="store_true",
+                   help="print image statistics of synthetic (plain, augmented) and real frames; no training")
     a = p.parse_args(argv)
     augment = yaml.safe_load(a.augment) if a.augment.strip().startswith("{") else a.augment
+    if a.appearance:
+        return appearance(a.data, a.train_split, a.real, a.real_split, a.input_size, augment, seed=a.seed)
     torch.set_num_threads(a.threads)
     out = Path(a.out)
     load0 = os.getloadavg()
@@ -104,13 +181,21 @@ def main(argv: list[str] | None = None) -> dict:
                                num_scenes=a.train_scenes, precision=a.precision)
     # the final weights, as before the detector trained through posemodels.loop (best.pt is selected on the test split)
     det = Detector.load(out / "last.pt" if (out / "last.pt").is_file() else out)
+    if a.eval_input_size:
+        det = Detector(replace(det.config, input_size=a.eval_input_size), det.net)
     res = evaluate_detector(det, a.data, a.test_split, score_thresh=a.score_thresh, progress=True, agnostic=True)
     pairs: list = []
+    pre = None
+    if a.eval_contrast is not None:
+        def pre(rgb: np.ndarray, f: float = a.eval_contrast) -> np.ndarray:
+            x = rgb.astype(np.float32)
+            return np.clip((x - x.mean()) * f + x.mean(), 0, 255).round().astype(np.uint8)
     real = (evaluate_detector(det, a.real, a.real_split, score_thresh=a.score_thresh, agnostic=True,
-                              frames_out=pairs) if a.real else None)
+                              frames_out=pairs, preprocess=pre) if a.real else None)
     if a.draw and pairs:
         _draw(pairs, det.class_ids, Path(a.draw))
-    speeds = {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1] for n in (1, 2)}
+    speeds = {} if a.no_speed else {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1]
+                                    for n in (1, 2)}
     report = {
         "data": a.data, "train_split": a.train_split, "test_split": a.test_split,
         "n_test_images": res["n_images"], "n_test_gt": res["n_gt"],
@@ -131,14 +216,20 @@ def main(argv: list[str] | None = None) -> dict:
                                            "agnostic": real["agnostic"]},
     }
     out.mkdir(parents=True, exist_ok=True)
-    (out / "bench.json").write_text(json.dumps(report, indent=1))
+    report["eval_input_size"], report["eval_contrast"] = a.eval_input_size, a.eval_contrast
+    name = "bench.json"
+    if a.eval_only and (a.eval_input_size or a.eval_contrast is not None or a.score_thresh != 0.01):
+        name = f"bench_eval_in{a.eval_input_size or det.config.input_size}_c{a.eval_contrast}_t{a.score_thresh}.json"
+    (out / name).write_text(json.dumps(report, indent=1))
     print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
           f"({res['n_gt']} GT); class-agnostic mAP@0.5 {res['agnostic']['mAP50']:.3f}")
     print("AP@0.5 per object:", {k: round(v, 3) for k, v in res["AP50_per_obj"].items()})
     if real is not None:
         print(f"real {a.real} ({a.real_split}): mAP@0.5 {real['mAP50']:.3f}  mAP@0.5:0.95 {real['mAP50_95']:.3f}  on "
               f"{real['n_images']} images ({real['n_gt']} GT); class-agnostic mAP@0.5 "
-              f"{real['agnostic']['mAP50']:.3f}; AP@0.5 per object "
+              f"{real['agnostic']['mAP50']:.3f}, GT found at IoU 0.5 by its class "
+              f"{real['agnostic']['recall50']:.1%}, by any class {real['agnostic']['recall50_any_class']:.1%}; "
+              f"AP@0.5 per object "
               f"{ {k: round(v, 3) for k, v in real['AP50_per_obj'].items()} }")
     if train is not None:
         print(f"training {train['train_time_s'] / 60:.1f} min, {train['iters']} iterations, "

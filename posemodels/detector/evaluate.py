@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import replace
 
 import numpy as np
@@ -28,6 +29,24 @@ def class_agnostic(dets: list[Detection], nms_iou: float = 0.5) -> list[Detectio
     return [replace(dets[i], obj_id=0) for i in keep]
 
 
+def box_recall(
+    dets: list[list[Detection]], gt_boxes: list[np.ndarray], gt_obj_ids: list[np.ndarray],
+    gt_ignore: list[np.ndarray], iou: float = 0.5,
+) -> tuple[float, float]:
+    """Fractions of the not ignored GT boxes (per image (G, 4) boxes, (G,) ids, (G,) bool ignore) that some
+    detection overlaps with IoU >= ``iou``: (of the same obj_id, of any obj_id). 0 when there is no GT."""
+    same = anyc = n = 0
+    for d, b, o, ig in zip(dets, gt_boxes, gt_obj_ids, gt_ignore, strict=True):
+        n += int((~ig).sum())
+        if not d or not len(b):
+            continue
+        hit = box_iou(b, np.array([x.box for x in d])) >= iou
+        cls = np.asarray(o)[:, None] == np.array([x.obj_id for x in d])[None]
+        same += int((hit & cls).any(1)[~ig].sum())
+        anyc += int(hit.any(1)[~ig].sum())
+    return same / max(n, 1), anyc / max(n, 1)
+
+
 def evaluate_detector(
     detector: Detector,
     data_root: str | os.PathLike,
@@ -37,6 +56,7 @@ def evaluate_detector(
     progress: bool = False,
     agnostic: bool = False,
     frames_out: list | None = None,
+    preprocess: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> dict:
     """Detection mAP of ``detector`` on a BOP split (:func:`detection_map`) plus ms per image.
 
@@ -44,8 +64,11 @@ def evaluate_detector(
     of ``class_names``); the split may hold other instances than training.
 
     ``agnostic=True`` adds ``agnostic``: the same AP with classes ignored (:func:`class_agnostic` on the
-    detections, every GT one class), which separates localisation from class confusion (a diagnostic).
+    detections, every GT one class), and ``recall50`` / ``recall50_any_class``: the fraction of (not ignored) GT
+    boxes that some detection of the same class / of any class overlaps with IoU >= 0.5, whatever its score
+    (above ``score_thresh``). Their difference is class confusion; what neither finds is not localised.
     ``frames_out``, when a list, receives ``(frame, detections)`` per image (for drawing).
+    ``preprocess`` maps each (H, W, 3) uint8 RGB before detection (diagnostics: a test-time appearance change).
     """
     obj_class = None
     if detector.config.class_names:
@@ -60,6 +83,8 @@ def evaluate_detector(
         it = tqdm(frames, desc=f"eval {split}", unit="img")
     for fr in it:
         rgb = fr.scene.rgb(fr.im_id)
+        if preprocess is not None:
+            rgb = preprocess(rgb)
         t0 = time.perf_counter()
         dets.append(detector.detect(rgb, score_thresh=score_thresh, max_per_class=max_per_class))
         t_total += time.perf_counter() - t0
@@ -70,7 +95,9 @@ def evaluate_detector(
     res = detection_map(dets, gtb, gto, gti)
     if agnostic:
         ag = detection_map([class_agnostic(d) for d in dets], gtb, [np.zeros_like(o) for o in gto], gti)
-        res["agnostic"] = {"mAP50": ag["mAP50"], "mAP50_95": ag["mAP50_95"]}
+        same, anyc = box_recall(dets, gtb, gto, gti)
+        res["agnostic"] = {"mAP50": ag["mAP50"], "mAP50_95": ag["mAP50_95"], "recall50": same,
+                           "recall50_any_class": anyc}
     if frames_out is not None:
         frames_out.extend(zip(frames, dets, strict=True))
     res["ms_per_image"] = 1000.0 * t_total / len(frames)

@@ -19,7 +19,7 @@ from posemodels.detector.augment import (
     cutout,
     jpeg,
 )
-from posemodels.detector.evaluate import class_agnostic
+from posemodels.detector.evaluate import box_recall, class_agnostic
 from posemodels.detector.frames import _frames, dataset_class_ids
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -192,3 +192,8 @@ def test_class_agnostic_separates_class_confusion_from_localisation():
     assert [d.obj_id for d in ag[0]] == [0, 0] and [d.score for d in ag[0]] == [0.9, 0.8]  # duplicate suppressed
     assert detection_map(ag, gt, [np.zeros(2, np.int64)])["mAP50"] == 1.0
     assert class_agnostic([]) == []
+    # recall: both GT boxes are overlapped by some detection, one (object 1, by the 0.3 box) by its own class;
+    # an ignored GT does not count
+    assert box_recall(dets, gt, ids, [np.zeros(2, bool)]) == (0.5, 1.0)
+    assert box_recall(dets, gt, ids, [np.array([True, False])]) == (0.0, 1.0)
+    assert box_recall([[]], gt, ids, [np.zeros(2, bool)]) == (0.0, 0.0)
