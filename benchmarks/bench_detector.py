@@ -163,6 +163,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-contrast", type=float, default=None,
                    help="scale the real frames' grey-level contrast about their mean by this factor before "
                         "detection (diagnostic of the appearance gap)")
+    p.add_argument("--max-per-class", type=int, default=1,
+                   help="detections kept per class and image for the AP (1: LM-O has one instance of each)")
     p.add_argument("--no-speed", action="store_true", help="skip the detect() timing")
     p.add_argument("--appearance", action="store_true",
                    help="print image statistics of synthetic (plain, augmented) and real frames; no training")
@@ -183,15 +185,16 @@ def main(argv: list[str] | None = None) -> dict:
     det = Detector.load(out / "last.pt" if (out / "last.pt").is_file() else out)
     if a.eval_input_size:
         det = Detector(replace(det.config, input_size=a.eval_input_size), det.net)
-    res = evaluate_detector(det, a.data, a.test_split, score_thresh=a.score_thresh, progress=True, agnostic=True)
+    dec = {"score_thresh": a.score_thresh, "max_per_class": a.max_per_class}
+    res = evaluate_detector(det, a.data, a.test_split, progress=True, agnostic=True, **dec)
     pairs: list = []
     pre = None
     if a.eval_contrast is not None:
         def pre(rgb: np.ndarray, f: float = a.eval_contrast) -> np.ndarray:
             x = rgb.astype(np.float32)
             return np.clip((x - x.mean()) * f + x.mean(), 0, 255).round().astype(np.uint8)
-    real = (evaluate_detector(det, a.real, a.real_split, score_thresh=a.score_thresh, agnostic=True,
-                              frames_out=pairs, preprocess=pre) if a.real else None)
+    real = (evaluate_detector(det, a.real, a.real_split, agnostic=True, frames_out=pairs, preprocess=pre, **dec)
+            if a.real else None)
     if a.draw and pairs:
         _draw(pairs, det.class_ids, Path(a.draw))
     speeds = {} if a.no_speed else {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1]
@@ -217,9 +220,11 @@ def main(argv: list[str] | None = None) -> dict:
     }
     out.mkdir(parents=True, exist_ok=True)
     report["eval_input_size"], report["eval_contrast"] = a.eval_input_size, a.eval_contrast
-    name = "bench.json"
-    if a.eval_only and (a.eval_input_size or a.eval_contrast is not None or a.score_thresh != 0.01):
-        name = f"bench_eval_in{a.eval_input_size or det.config.input_size}_c{a.eval_contrast}_t{a.score_thresh}.json"
+    name = "bench.json"  # --eval-only keeps the training's bench.json and writes one file per evaluation setting
+    report["max_per_class"] = a.max_per_class
+    if a.eval_only:
+        name = (f"bench_eval_in{a.eval_input_size or det.config.input_size}_c{a.eval_contrast}_t{a.score_thresh}"
+                f"_k{a.max_per_class}.json")
     (out / name).write_text(json.dumps(report, indent=1))
     print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
           f"({res['n_gt']} GT); class-agnostic mAP@0.5 {res['agnostic']['mAP50']:.3f}")
