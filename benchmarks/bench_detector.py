@@ -70,8 +70,7 @@ def _grey_stats(img: np.ndarray, boxes: np.ndarray) -> tuple[float, float, float
 def appearance(data: str, split: str, real: str | None, real_split: str, input_size: int, augment, n: int = 200,
                seed: int = 0) -> dict:
     """Grey-level statistics at network scale: synthetic frames plain and augmented, real frames plain."""
-    from posemodels.detector.augment import _color_jitter, augment_config, cutout, jpeg
-    from posemodels.detector.augment import augment as geometric
+    from posemodels.detector.augment import augment_config, augment_frame
     from posemodels.detector.frames import _frames, dataset_class_ids
     from posemodels.detector.network import input_shape, resize_for_network
 
@@ -87,14 +86,8 @@ def appearance(data: str, split: str, real: str | None, real_split: str, input_s
         rows["synthetic"].append(_grey_stats(small, fr.boxes * [sx, sy, sx, sy]))
         w_in, h_in = input_shape(w, h, input_size)
         crop_wh = (input_size, int(round(input_size * 0.75 / 16)) * 16)
-        crop, boxes, _ = geometric(img, fr.boxes, crop_wh, (w_in / w, h_in / h), rng, cfg.scale, cfg.flip)
-        if cfg.cutout_prob > 0 and rng.random() < cfg.cutout_prob:
-            crop, kept = cutout(crop, boxes, rng, cfg.cutout_max, cfg.cutout_size)
-            boxes = boxes[kept]
-        x = np.round(_color_jitter(crop.astype(np.float32) / 255.0, rng, cfg) * 255).astype(np.uint8)
-        if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
-            x = jpeg(x, int(round(rng.uniform(*cfg.jpeg_quality))))
-        rows["synthetic augmented"].append(_grey_stats(x, boxes))
+        x, boxes, _ = augment_frame(img, fr.boxes, crop_wh, (w_in / w, h_in / h), rng, cfg)
+        rows["synthetic augmented"].append(_grey_stats(np.round(x * 255).astype(np.uint8), boxes))
     if real:
         for fr in _frames(real, real_split, dataset_class_ids(real)):
             small, (sx, sy) = resize_for_network(fr.scene.rgb(fr.im_id), input_size)

@@ -279,6 +279,28 @@ class _ImageCache:
 
 
 
+def augment_frame(
+    img: np.ndarray, boxes: np.ndarray, crop_wh: tuple[int, int], base_scale: tuple[float, float],
+    rng: np.random.Generator, cfg: AugmentConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One training sample: :func:`augment` (scale, crop, flip), :func:`cutout`, :func:`_color_jitter`, then
+    :func:`jpeg`, as :class:`AugmentConfig` draws them.
+
+    Returns:
+        the crop (H_out, W_out, 3) float32 in [0, 1], its boxes (M, 4) in crop pixels, and the (M,) indices of
+        the input boxes they come from.
+    """
+    crop, boxes, keep = augment(img, boxes, crop_wh, base_scale, rng, cfg.scale, cfg.flip)
+    if cfg.cutout_prob > 0 and rng.random() < cfg.cutout_prob:
+        crop, kept = cutout(crop, boxes, rng, cfg.cutout_max, cfg.cutout_size)
+        boxes, keep = boxes[kept], keep[kept]
+    x = _color_jitter(crop.astype(np.float32) / 255.0, rng, cfg)
+    if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
+        q = int(round(rng.uniform(*cfg.jpeg_quality)))
+        x = jpeg(np.round(x * 255.0).astype(np.uint8), q).astype(np.float32) / 255.0
+    return x, boxes, keep
+
+
 def _batch(
     frames: Sequence[_Frame],
     cache: _ImageCache,
@@ -299,14 +321,7 @@ def _batch(
         w_in, h_in = input_shape(w, h, input_size)
         base = (w_in / w, h_in / h)
         if cfg is not None:
-            crop, boxes, keep = augment(img, fr.boxes, crop_wh, base, rng, cfg.scale, cfg.flip)
-            if cfg.cutout_prob > 0 and rng.random() < cfg.cutout_prob:
-                crop, kept = cutout(crop, boxes, rng, cfg.cutout_max, cfg.cutout_size)
-                boxes, keep = boxes[kept], keep[kept]
-            x = _color_jitter(crop.astype(np.float32) / 255.0, rng, cfg)
-            if cfg.jpeg_prob > 0 and rng.random() < cfg.jpeg_prob:
-                q = int(round(rng.uniform(*cfg.jpeg_quality)))
-                x = jpeg(np.round(x * 255.0).astype(np.uint8), q).astype(np.float32) / 255.0
+            x, boxes, keep = augment_frame(img, fr.boxes, crop_wh, base, rng, cfg)
         else:  # plain resize (frames of one batch must then share their size)
             crop, _ = resize_for_network(img, input_size)
             boxes = fr.boxes * np.array([base[0], base[1], base[0], base[1]])
