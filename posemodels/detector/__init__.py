@@ -42,7 +42,7 @@ Entry points: :func:`train_detector` (through :mod:`posemodels.loop`: ``last.pt`
 
 from eval.protocols.detection import IOU_THRESHOLDS, box_iou, detection_map
 from posemodels.detector.api import CHECKPOINT_FORMAT, CHECKPOINT_NAME, RUN_FORMAT, Detector, DetectorConfig
-from posemodels.detector.augment import augment
+from posemodels.detector.augment import AUGMENT_PRESETS, AugmentConfig, augment, augment_config
 from posemodels.detector.decoding import Detection, decode, heatmap_peak
 from posemodels.detector.evaluate import evaluate_detector
 from posemodels.detector.frames import VISIB_MIN, category_classes, dataset_class_ids
@@ -59,9 +59,11 @@ from posemodels.detector.targets import (
 from posemodels.detector.training import train_detector
 
 __all__ = [
-    "CHECKPOINT_FORMAT", "CHECKPOINT_NAME", "INPUT_MULTIPLE", "IOU_THRESHOLDS", "RUN_FORMAT", "STRIDE", "VISIB_MIN",
+    "AUGMENT_PRESETS", "CHECKPOINT_FORMAT", "CHECKPOINT_NAME",
+    "INPUT_MULTIPLE", "IOU_THRESHOLDS", "RUN_FORMAT", "STRIDE", "VISIB_MIN",
     "CenterNet",
-    "Detection", "Detector", "DetectorConfig", "Targets", "augment", "box_iou", "category_classes",
+    "AugmentConfig", "Detection", "Detector", "DetectorConfig", "Targets", "augment", "augment_config",
+    "box_iou", "category_classes",
     "dataset_class_ids", "decode", "detection_map", "detector_loss", "draw_gaussian", "encode_targets",
     "evaluate_detector", "focal_loss", "gaussian_radius", "heatmap_peak", "input_shape", "reg_l1_loss",
     "resize_for_network", "train_detector",
