@@ -44,7 +44,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         not_for_detector = [flag for flag, given in (
             ("--box-source", args.box_source), ("--data-set", args.data_set),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
-            ("--precision", args.precision), ("--cache/--no-cache", args.cache is not None),
+            ("--cache/--no-cache", args.cache is not None),
             ("--cache-dir", args.cache_dir),
         ) if given]
         if not_for_detector:
@@ -56,7 +56,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             torch.set_num_threads(args.threads)
         kw = _kv(args.set, "--set")
         for key, value in (("batch_size", args.batch_size), ("lr", args.lr), ("val_split", args.val_split),
-                           ("init_from", args.init_from)):
+                           ("init_from", args.init_from), ("precision", args.precision)):
             if value is not None:
                 kw.setdefault(key, value)
         if args.resume and kw:
@@ -196,7 +196,7 @@ def register(subparsers) -> None:
     t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     t.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision; default auto: bf16 on CPUs with AMX/AVX-512 BF16, mixed on "
-                        "CUDA, else fp32 (losses and geometry stay fp32)")
+                        "CUDA, else fp32 (losses and geometry stay fp32); the detector: fp32 unless given")
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")

@@ -361,13 +361,13 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
     before = torch.get_num_threads()
     try:
         rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1",
-                   "--batch-size", "2", "--lr", "1e-3", "--threads", "1", "--quiet",
+                   "--batch-size", "2", "--lr", "1e-3", "--threads", "1", "--quiet", "--precision", "fp32",
                    "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=2"])
     finally:
         torch.set_num_threads(before)
     assert rc == 0 and (run / "last.pt").exists()  # the shared loop's checkpoint (was checkpoint.pt)
     metrics = json.loads((run / "metrics.json").read_text())
-    assert (metrics["batch_size"], metrics["lr"]) == (2, 1e-3)
+    assert (metrics["batch_size"], metrics["lr"], metrics["precision"]) == (2, 1e-3, "fp32")
     capsys.readouterr()
     # --resume applies to the detector now (it trains through posemodels.loop); pose-only flags are still refused
     rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(tmp_path / "x"), "--resume",
