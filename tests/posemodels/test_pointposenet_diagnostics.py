@@ -75,6 +75,35 @@ def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke
     assert rot < 3.0 and trans < 0.05 * diameter_mm, (rot, trans, diameter_mm)
 
 
+def test_ground_truth_vectors_on_the_real_lmo_meshes_recover_the_pose(lmo_root):
+    """(a) on the real LM-O meshes (frame 3, real Kinect depth, real-data labeller): the keypoint frame of the LM-O
+    models (mm on disk, metres here), the BBX-8 corners from models_info, the distance field from models/ and the
+    ADD points from models_eval/ all agree, for every non-symmetric object, including ape at visib 0.2."""
+    from eval import errors as E
+    from eval.models import load_eval_models
+
+    cfg = DataConfig(num_points=512, num_model_points=512, box_source="gt", sphere=False, min_visib_fract=0.0)
+    ds = PosePointDataset(lmo_root, "test", cfg)
+    evals = load_eval_models(ds.ds, ds.class_map)
+    model = PointPoseNet(PointPoseNetConfig(num_classes=ds.num_classes))
+    checked = []
+    for i, ref in enumerate(ds.refs):
+        if ds.objects[ref.obj_id].symmetric:
+            continue
+        s = ds[i]
+        pts, vec = _gt_object_vectors(model, s)
+        field = model.distance_field(ref.obj_id, s["model_points"])
+        res = vote_pose(pts, vec, s["keypoints"], field, VotingParams(n_hypotheses=500),
+                        torch.Generator().manual_seed(0))
+        rot, trans = _errors(res.R, res.t, s)
+        m = evals[ref.obj_id]
+        add_mm = 1000.0 * E.add(res.R.double().numpy(), res.t.double().numpy(), s["R"].double().numpy(),
+                                s["t"].double().numpy(), m.pts)
+        assert rot < 0.05 and trans < 0.05 and add_mm < 0.1, (ref.obj_id, rot, trans, add_mm)
+        checked.append(ref.obj_id)
+    assert sorted(checked) == [1, 5, 6, 8, 9, 12]
+
+
 def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):  # noqa: F811
     ds = _dataset(smoke_root, obj_ids=[NON_SYMMETRIC_SMOKE_OBJECT], num_points=256)
     assert not ds.objects[NON_SYMMETRIC_SMOKE_OBJECT].symmetric and len(ds) >= 2
