@@ -15,7 +15,13 @@
 4. with ``--g2l-run`` (repeatable): G2L-Net's ADD(-S) per visibility band on the same split and GT boxes, side by
    side with PointPoseNet's;
 5. with ``--icp``: the same band rows for every run after depth ICP (:mod:`posemodels.icp`, not in the thesis),
-   through ``posemodels.predict`` (all instances of the split, whatever ``--max-objects``).
+   through ``posemodels.predict`` (all instances of the split, whatever ``--max-objects``);
+6. with ``--diagnose`` (issue 17): per object, the eq. 3.4 error of the vectors at the points the voting uses, the
+   rotation-error distribution of the voted pose (flips of about 180 degrees would point at an ambiguous target) and
+   the ADD(-S) of the same voting fed the GT vectors at the same points (network against voting);
+7. with ``--probe-object OBJ`` (issue 17), instead of 2-6: PointPoseNet or G2L-Net (``--probe-model``) trained on
+   that object alone for ``--probe-steps`` steps and scored on its test instances (:func:`probe_one_object`), the
+   cheap experiment that tells a network or target problem from a budget one.
 
 Every ADD(-S) figure is ``s2r evaluate add``'s: the poses of each row are written as a results file (the writer of
 ``s2r predict``; rows 4-5 run ``s2r predict`` itself) under ``--out`` (outside the repository) and scored with
@@ -170,7 +176,10 @@ def collect(data_root: str, split: str, run: str | None, max_objects: int, noise
         pts, v = helper.object_points(s["points"], logits, vec)
         net_ms = (time.process_time() - t0) * 1e3
         ref = ds.refs[int(i)]
+        # GT eq. 3.1 vectors at the same (segmented, deduplicated) points: isolates the network from the voting
+        _, v_gt = helper.object_points(s["points"], logits, helper.targets(b)[0])
         out.append({
+            "vectors_gt": v_gt,
             "points": pts, "vectors": v, "keypoints": s["keypoints"], "obj_id": ref.obj_id,
             "field": helper.distance_field(ref.obj_id, s["model_points"]), "R": s["R"].double().numpy(),
             "t": s["t"].double().numpy(), "visib": ref.visib_fract, "net_ms": net_ms,
@@ -231,6 +240,147 @@ def by_object(scores: dict) -> dict:
     return {int(o): {"n": v["instances"], "add_s": v["add_s_accuracy"]} for o, v in scores["per_object"].items()}
 
 
+ROT_BINS_DEG = (10.0, 30.0, 90.0, 150.0)
+
+
+def _rot_bins(rot: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """Names and fractions of the rotation-error bins (degrees) :data:`ROT_BINS_DEG`."""
+    edges = (0.0, *ROT_BINS_DEG, 180.01)
+    names = [f"{a:g}-{b:g}" if b < 180 else f">={a:g}" for a, b in zip(edges[:-1], edges[1:], strict=True)]
+    return names, np.histogram(rot, bins=edges)[0] / max(len(rot), 1)
+
+
+def diagnose(items: list[dict], data_root: str, split: str, out: Path, params: VotingParams,
+             poses: list | None = None) -> dict:
+    """Per object: eq. 3.4 error of the network's unit vectors at the points the voting uses, rotation error of the
+    voted pose (median and by bins; >= 150 deg counts the flips an ambiguous target would give), and ADD(-S) of the
+    same voting fed the GT vectors at the same points (network against voting, issue 17); both ADD(-S) by
+    ``s2r evaluate add`` (:func:`score_items`)."""
+    from posemodels.rotations import geodesic_deg
+
+    if poses is None:
+        poses, _ = vote_all(items, params)
+    oracle = [{**it, "vectors": it["vectors_gt"]} for it in items]
+    poses_gt, _ = vote_all(oracle, params)
+    net = by_object(score_items(items, poses, data_root, split, out, "ppn-diag-net").scores)
+    gtv = by_object(score_items(oracle, poses_gt, data_root, split, out, "ppn-diag-gt-vectors").scores)
+    rot = np.array([float(geodesic_deg(torch.from_numpy(R)[None], torch.from_numpy(it["R"])[None])[0])
+                    for it, (R, _) in zip(items, poses, strict=True)])
+    e34 = np.array([float((it["vectors"] - it["vectors_gt"]).norm(dim=-1).mean()) if len(it["points"]) else np.nan
+                    for it in items])
+    obj = np.array([it["obj_id"] for it in items])
+    print("\nper object: eq. 3.4 |v~ - v| at the voting points, rotation error of the voted pose, ADD(-S) with the "
+          "network's vectors and with GT vectors at the same points (s2r evaluate add)")
+    names, _ = _rot_bins(rot)
+    print(f"{'obj':>4} {'n':>4} {'eq3.4':>6} {'rot med':>8} " + " ".join(f"{n:>7}" for n in names)
+          + f" {'ADD net':>8} {'ADD gt-v':>8}")
+    res = {}
+    for o in np.unique(obj):
+        k = obj == o
+        _, hist = _rot_bins(rot[k])
+        res[int(o)] = {"n": int(k.sum()), "eq3_4": float(np.nanmean(e34[k])),
+                       "rot_median_deg": float(np.median(rot[k])),
+                       "rot_bins": dict(zip(names, hist.tolist(), strict=True)),
+                       "add_s": net[int(o)]["add_s"], "add_s_gt_vectors": gtv[int(o)]["add_s"]}
+        r = res[int(o)]
+        print(f"{o:>4} {r['n']:>4} {r['eq3_4']:>6.3f} {r['rot_median_deg']:>8.1f} "
+              + " ".join(f"{h:>7.2f}" for h in hist) + f" {r['add_s']:>8.2f} {r['add_s_gt_vectors']:>8.2f}")
+    return res
+
+
+def probe_one_object(
+    data_root: str, obj_id: int, out: Path, model_name: str = "pointposenet", steps: int = 1500,
+    eval_every: int = 250, num_points: int = 512, jitter_draws: int = 2, n_test: int = 60, lr: float = 1e-3,
+    batch: int = 16, width: str = "small", precision: str = "bf16", seed: int = 0,
+) -> dict:
+    """Train PointPoseNet or G2L-Net on one object of ``data_root``'s ``train`` split for ``steps`` Adam steps (batch
+    ``batch``, cosine from ``lr`` to lr / 20) and score it on that object's ``test`` instances with visib >= 0.5.
+
+    The training samples are drawn once, ``jitter_draws`` jittered-box cuts of each instance (the online augmentation,
+    frozen), so that the steps cost only the network; this isolates how fast the network learns one object from its
+    data pipeline and from the other objects. Returns the train / held-out vector-loss curve (eq. 3.4; G2L-Net: its
+    block A), the test ADD(-S) (``s2r evaluate add`` under ``out``) and rotation-error bins of the estimates, and for
+    PointPoseNet the same voting fed the GT vectors at the same predicted-segmentation points.
+    """
+    from torch.utils.data import default_collate
+
+    from posemodels.base import build_model
+    from posemodels.data import DataConfig, PosePointDataset
+    from posemodels.precision import autocast_forward
+    from posemodels.rotations import geodesic_deg
+
+    torch.manual_seed(seed)
+    sphere = model_name != "pointposenet"
+    tr = PosePointDataset(data_root, "train", DataConfig(num_points=num_points, box_source="jitter", sphere=sphere),
+                          obj_ids=[obj_id], seed=seed)
+    model = build_model(model_name, {"num_classes": tr.num_classes, "width": width})
+    train = []
+    for e in range(jitter_draws):
+        tr.set_epoch(e)
+        train += [tr[i] for i in range(len(tr))]
+    te = PosePointDataset(data_root, "test", DataConfig(num_points=num_points, box_source="gt", sphere=sphere,
+                                                        min_visib_fract=0.5), obj_ids=[obj_id], seed=seed)
+    pick = np.linspace(0, len(te) - 1, min(n_test, len(te))).round().astype(int)
+    test = [te[int(i)] for i in pick]
+    tb = default_collate(test)
+    autocast_forward(model, precision, "cpu")
+    opt = torch.optim.Adam(model.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, steps, eta_min=lr / 20)
+    key = "vec" if model_name == "pointposenet" else "A"
+    rng = np.random.default_rng(seed)
+    curve, run, c0 = [], [], time.process_time()
+    for step in range(1, steps + 1):
+        model.train()
+        loss, parts = model.loss(default_collate([train[i] for i in rng.integers(0, len(train), batch)]))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        run.append(parts[key])
+        if step % eval_every == 0 or step == steps:
+            model.eval()
+            with torch.no_grad():
+                _, held = model.loss(tb)
+            curve.append({"step": step, "train": float(np.mean(run[-eval_every:])), "test": held[key],
+                          "cpu_s": time.process_time() - c0})
+            print(f"  step {step}: vector loss train {curve[-1]['train']:.3f}, held-out {held[key]:.3f} "
+                  f"({curve[-1]['cpu_s']:.0f} s CPU)", flush=True)
+    model.eval()
+    refs = [{"scene_id": te.refs[int(i)].scene_id, "im_id": te.refs[int(i)].im_id, "obj_id": obj_id,
+             "visib": te.refs[int(i)].visib_fract} for i in pick]
+
+    def score(R, t, name: str) -> dict:
+        rot = geodesic_deg(R.double(), tb["R"].double()).numpy()
+        poses = [(R[k].double().numpy(), t[k].double().numpy()) for k in range(len(R))]
+        sc = score_items(refs, poses, data_root, "test", out, name)
+        names, hist = _rot_bins(rot)
+        return {"add_s": sc.scores["add_s_accuracy"], "rot_median_deg": float(np.median(rot)),
+                "rot_bins": dict(zip(names, hist.tolist(), strict=True)), "commands": sc.commands}
+
+    with torch.no_grad():
+        est = model.estimate(tb)
+    res = {"obj_id": obj_id, "model": model_name, "train_samples": len(train), "test_samples": len(test),
+           "parameters": sum(p.numel() for p in model.parameters()), "curve": curve,
+           "network": score(est["R"], est["t"], f"probe-{model_name}-{obj_id}")}
+    if model_name == "pointposenet":
+        with torch.no_grad():
+            net = model.forward(tb["points"], tb["one_hot"])
+            v_gt = model.targets(tb)
+        Rs, ts = [], []
+        for k in range(len(test)):
+            pts, vec = model.object_points(tb["points"][k], net["seg_logits"][k].float(), v_gt[k])
+            r = vote_pose(pts, vec, tb["keypoints"][k], model.distance_field(obj_id, tb["model_points"][k]),
+                          model.cfg.voting_params, torch.Generator().manual_seed(0))
+            Rs.append(r.R)
+            ts.append(r.t)
+        res["gt_vectors_on_predicted_seg"] = score(torch.stack(Rs), torch.stack(ts), f"probe-gt-vectors-{obj_id}")
+    for k in ("network", "gt_vectors_on_predicted_seg"):
+        if k in res:
+            print(f"  {k}: ADD(-S) {res[k]['add_s']:.2f} (s2r evaluate add), rotation median "
+                  f"{res[k]['rot_median_deg']:.1f} deg, by bin {res[k]['rot_bins']}")
+    return res
+
+
 # ---------------------------------------------------------------- main
 
 
@@ -251,6 +401,16 @@ def main(argv: list[str] | None = None) -> dict:
                     help="G2L-Net run(s) to put side by side per visibility band (same split, GT boxes); repeatable")
     ap.add_argument("--icp", action="store_true",
                     help="also the band rows of --run and every --g2l-run after depth ICP (posemodels.icp)")
+    ap.add_argument("--min-visib", type=float, default=0.0,
+                    help="curve, accuracy and diagnosis on the instances with visib_fract >= this only")
+    ap.add_argument("--diagnose", action="store_true",
+                    help="per-object eq. 3.4 error, rotation-error bins and GT-vector voting (diagnose(); the network's"
+                         " vectors with --run, else the oracle's noisy ones)")
+    ap.add_argument("--probe-object", type=int, default=None,
+                    help="with --data and --out: train on this object alone and score it (probe_one_object), then stop")
+    ap.add_argument("--probe-model", default="pointposenet", choices=("pointposenet", "g2l"))
+    ap.add_argument("--probe-steps", type=int, default=1500)
+    ap.add_argument("--probe-points", type=int, default=512)
     ap.add_argument("--out", default=None,
                     help="folder outside the repository for the results files and s2r evaluate outputs (required "
                          "with --data, or --run with the real slice)")
@@ -264,6 +424,18 @@ def main(argv: list[str] | None = None) -> dict:
         base = {**dict(load_checkpoint(args.run)["model_config"].get("voting", {})), **base}
     params = VotingParams.from_dict({**base, "n_hypotheses": 10_000})
     report: dict = {}
+    if args.probe_object is not None:
+        if args.data is None or args.out is None:
+            ap.error("--probe-object needs --data and --out")
+        from benchmarks.figures import check_out
+
+        print(f"one-object probe: {args.probe_model}, object {args.probe_object} of {args.data}, "
+              f"{args.probe_steps} steps, {args.probe_points} points, {torch.get_num_threads()} thread(s)")
+        report["probe"] = probe_one_object(args.data, args.probe_object, check_out(args.out) / "probe",
+                                           args.probe_model, args.probe_steps, num_points=args.probe_points)
+        if args.json:
+            Path(args.json).write_text(json.dumps(report, indent=1))
+        return report
 
     sp = speed(params, real_root=args.real)
     report["speed"] = sp
@@ -283,10 +455,11 @@ def main(argv: list[str] | None = None) -> dict:
         out = check_out(args.out)
     if has_data:
         items, ds = collect(args.data, args.split, args.run, args.max_objects, args.noise)
+        items = [it for it in items if it["visib"] >= args.min_visib]
         source = f"network {args.run}" if args.run else f"oracle (GT seg, GT vectors + N(0, {args.noise}^2))"
         print(f"\nTable 3.6-style curve: {len(items)} objects of {args.data}/{args.split}, GT boxes, {source}")
         print(f"{'hypotheses':>10} {'ms/object':>10} {'ADD(-S)':>8}")
-        curve, at_10k = [], None
+        curve, at_10k, poses_10k = [], None, None
         for n in (int(c) for c in args.counts.split(",")):
             poses, ms = vote_all(items, VotingParams.from_dict({**params.to_dict(), "n_hypotheses": n}))
             sc = score_items(items, poses, args.data, args.split, out / "curve", f"ppn-{n}hyp", ms)
@@ -295,12 +468,14 @@ def main(argv: list[str] | None = None) -> dict:
                           "results": str(sc.results)})
             print(f"{n:>10} {ms:>10.1f} {sc.scores['add_s_accuracy']:>8.3f}", flush=True)
             if n == params.n_hypotheses:
-                at_10k = (sc, ms)
+                at_10k, poses_10k = (sc, ms), poses
         report["curve"] = {"source": source, "objects": len(items), "rows": curve}
         if args.run:
             report["accuracy"] = _accuracy(items, args.data, args.split, out / "accuracy", params, args.ablation,
                                            at_10k)
             commands += [c for v in report["accuracy"].values() for c in v["commands"]]
+        if args.diagnose:
+            report["diagnose"] = diagnose(items, args.data, args.split, out / "diagnose", params, poses_10k)
     else:
         print(f"\n(no {args.data}/{args.split}: curve skipped)" if args.data else "\n(no --data: curve skipped)")
     if (args.g2l_run or args.icp) and has_data:
