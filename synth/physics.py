@@ -46,9 +46,10 @@ PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
 PLACEMENT_TRIES_PER_LAYER = 20  # after this many failures the height band rises by one sphere radius
 GRAVITY_M_S2 = 9.81
-PLACEMENTS = ("random", "upright")  # PhysicsParams.placement
+PLACEMENTS = ("random", "upright", "upright_z")  # PhysicsParams.placement
 # Upright base orientation: object +y (NOCS up) -> world +z, object +x -> world +x, object +z -> world -y.
 _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+_UP = {"y": _Y_UP, "z": np.eye(3)}  # object axis -> world +z (upright_rotation's ``up``)
 
 # Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
 # (solimp d = 0.99 beyond 1 mm of penetration, time constant 10 ms = 5 timesteps at 2 ms), elliptic
@@ -118,8 +119,9 @@ class PhysicsParams:
     placement
         release orientations: ``'random'`` (uniform over SO(3), the default) or ``'upright'`` (the
         object's +y axis, the NOCS "up", along the world table normal +z, a uniform random yaw about it,
-        then tilted by ``upright_tilt_deg`` about a random horizontal axis); one of :data:`PLACEMENTS`.
-        With ``'upright'`` the ``drop_height_m`` band is the height of the object's *lowest vertex*
+        then tilted by ``upright_tilt_deg`` about a random horizontal axis), or ``'upright_z'`` (the same
+        with the object's +z up, as BOP's LINEMOD-family models stand); one of :data:`PLACEMENTS`.
+        With either upright placement the ``drop_height_m`` band is the height of the object's *lowest vertex*
         (not of its bounding sphere) above z = 0, so a low band releases it just above the table.
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
@@ -328,20 +330,26 @@ def _check_workspace(workspace: Workspace, params: PhysicsParams) -> None:
         raise ValueError(f"params must be PhysicsParams, got {type(params).__name__}")
 
 
-def upright_rotation(rng: np.random.Generator, tilt_deg: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
-    """An upright release rotation (3, 3) float64: object +y along world +z, uniform yaw, small tilt.
+def upright_rotation(
+    rng: np.random.Generator, tilt_deg: tuple[float, float] = (0.0, 0.0), up: str = "y"
+) -> np.ndarray:
+    """An upright release rotation (3, 3) float64: object +``up`` along world +z, uniform yaw, small tilt.
 
-    ``R = T @ Rz(yaw) @ Y_UP``: ``Y_UP`` maps object +y to world +z, ``yaw`` is uniform in [0, 2 pi), and
+    ``up`` is ``'y'`` (the NOCS / category convention) or ``'z'`` (BOP's LINEMOD-family models, which stand
+    on their z = min face: in the real LM-O frames every object's +z points along the table normal).
+    ``R = T @ Rz(yaw) @ UP``: ``UP`` maps object +``up`` to world +z, ``yaw`` is uniform in [0, 2 pi), and
     ``T`` turns by an angle uniform in ``tilt_deg`` (degrees) about a horizontal axis of uniform direction,
-    so the angle between ``R @ e_y`` and world +z is exactly that tilt. Draws three uniforms from ``rng``.
+    so the angle between ``R @ e_up`` and world +z is exactly that tilt. Draws three uniforms from ``rng``.
     """
+    if up not in _UP:
+        raise ValueError(f"up = {up!r}; allowed: {sorted(_UP)}")
     yaw, tilt_u, az = rng.random(3)
     yaw *= 2.0 * np.pi
     tilt = math.radians(tilt_deg[0] + tilt_u * (tilt_deg[1] - tilt_deg[0]))
     az *= 2.0 * np.pi
     c, s = math.cos(yaw), math.sin(yaw)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt) @ rz @ _Y_UP
+    return axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt) @ rz @ _UP[up]
 
 
 def sample_initial_poses(
@@ -356,11 +364,12 @@ def sample_initial_poses(
     one radius; after :data:`PLACEMENT_TRIES` failures the object is released above all others. An
     object whose sphere is wider than a bin is released above the bin walls.
     Spheres are separated by at least :data:`PLACEMENT_GAP_M`, so parts never interpenetrate at
-    release. With ``params.placement == 'upright'`` the rotations are :func:`upright_rotation` (all drawn
-    first), the objects are placed widest footprint first (so a laptop finds room before the small objects
-    fill the table), the height band places the lowest vertex of the object's parts (not its sphere), and
-    two objects may also be side by side when their footprint discs (about the vertical through the sphere
-    centre) are disjoint; the height band never rises, a crowded object is released above all others.
+    release. With ``params.placement`` ``'upright'`` or ``'upright_z'`` the rotations are
+    :func:`upright_rotation` (all drawn first), the objects are placed widest footprint first (so a laptop
+    finds room before the small objects fill the table), the height band places the lowest vertex of the
+    object's parts (not its sphere), and two objects may also be side by side when their footprint discs
+    (about the vertical through the sphere centre) are disjoint; the height band never rises, a crowded
+    object is released above all others.
 
     Returns
     -------
@@ -379,13 +388,13 @@ def sample_initial_poses(
     R = np.empty((n, 3, 3))
     t = np.empty((n, 3))
     placed_c = np.empty((n, 3))
-    upright = params.placement == "upright"
+    upright = params.placement in ("upright", "upright_z")
     rxy = radii.copy()  # upright: radius of the footprint disc about the sphere centre's vertical
     below = radii.copy()  # height of the lowest part point below the sphere centre at release
     order: Sequence[int] = range(n)
     if upright:  # all rotations first, then the widest footprints take their place on the table first
         for i, obj in enumerate(_check_parts(parts)):
-            R[i] = upright_rotation(rng, params.upright_tilt_deg)
+            R[i] = upright_rotation(rng, params.upright_tilt_deg, up="z" if params.placement == "upright_z" else "y")
             v = (np.concatenate(obj, axis=0) - centres[i]) @ R[i].T
             below[i] = float(-v[:, 2].min())
             rxy[i] = float(np.linalg.norm(v[:, :2], axis=1).max())

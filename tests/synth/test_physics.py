@@ -242,6 +242,23 @@ def test_upright_rotation_puts_y_up_with_the_drawn_tilt_and_a_uniform_yaw():
     np.testing.assert_allclose(flat[:, 1], [0.0, 0.0, 1.0], atol=1e-12)
 
 
+def test_upright_z_puts_the_object_z_axis_up_and_draws_the_same_yaw_and_tilt_as_y():
+    """``up='z'`` (BOP's LINEMOD-family models) is ``up='y'`` with the object frame turned: same draws, +z up."""
+    for seed in range(5):
+        Rz = upright_rotation(np.random.default_rng(seed), (2.0, 5.0), up="z")
+        Ry = upright_rotation(np.random.default_rng(seed), (2.0, 5.0), up="y")
+        np.testing.assert_allclose(Rz @ physics._Y_UP, Ry, atol=1e-12)
+        tilt = np.degrees(np.arccos(np.clip(Rz[2, 2], -1, 1)))  # angle of R @ e_z to world +z
+        assert 2.0 - 1e-9 <= tilt <= 5.0 + 1e-9
+    np.testing.assert_allclose(upright_rotation(np.random.default_rng(1), up="z")[:, 2], [0.0, 0.0, 1.0], atol=1e-12)
+    with pytest.raises(ValueError, match="up = 'x'"):
+        upright_rotation(np.random.default_rng(0), up="x")
+    _, parts = _category_hulls()
+    R, _ = sample_initial_poses(parts, TABLE, PhysicsParams(placement="upright_z", drop_height_m=(0.002, 0.01)),
+                                np.random.default_rng(0))
+    assert np.all(np.degrees(np.arccos(np.clip(R[:, 2, 2], -1, 1))) <= 3.0 + 1e-9)
+
+
 def test_upright_release_is_low_and_without_contacts():
     _, parts = _category_hulls()
     for seed in range(4):
