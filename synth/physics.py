@@ -50,6 +50,7 @@ PLACEMENTS = ("random", "upright", "upright_z")  # PhysicsParams.placement
 # Upright base orientation: object +y (NOCS up) -> world +z, object +x -> world +x, object +z -> world -y.
 _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _UP = {"y": _Y_UP, "z": np.eye(3)}  # object axis -> world +z (upright_rotation's ``up``)
+_PLACEMENT_UP = {"upright": "y", "upright_z": "z"}  # upright placements and the object axis each stands on
 
 # Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
 # (solimp d = 0.99 beyond 1 mm of penetration, time constant 10 ms = 5 timesteps at 2 ms), elliptic
@@ -388,13 +389,13 @@ def sample_initial_poses(
     R = np.empty((n, 3, 3))
     t = np.empty((n, 3))
     placed_c = np.empty((n, 3))
-    upright = params.placement in ("upright", "upright_z")
+    upright = params.placement in _PLACEMENT_UP
     rxy = radii.copy()  # upright: radius of the footprint disc about the sphere centre's vertical
     below = radii.copy()  # height of the lowest part point below the sphere centre at release
     order: Sequence[int] = range(n)
     if upright:  # all rotations first, then the widest footprints take their place on the table first
         for i, obj in enumerate(_check_parts(parts)):
-            R[i] = upright_rotation(rng, params.upright_tilt_deg, up="z" if params.placement == "upright_z" else "y")
+            R[i] = upright_rotation(rng, params.upright_tilt_deg, up=_PLACEMENT_UP[params.placement])
             v = (np.concatenate(obj, axis=0) - centres[i]) @ R[i].T
             below[i] = float(-v[:, 2].min())
             rxy[i] = float(np.linalg.norm(v[:, :2], axis=1).max())
