@@ -97,7 +97,11 @@ def median_mm(errors_m: np.ndarray) -> float | None:
 @dataclass
 class InstanceErrors:
     """Per GT instance of the targets: object id, ADD, ADD-S and ADD(-S) errors (metres, inf = missed), where
-    the instance is (scene, image, index in ``scene_gt.json``) and its ``visib_fract``."""
+    the instance is (scene, image, index in ``scene_gt.json``), its ``visib_fract`` and which estimate it matched.
+
+    ``est_index`` indexes the ``estimates`` sequence given to :func:`instance_errors`, so that other errors of
+    the same matches (rotation, translation: :mod:`eval.studies.scores`) need no matching of their own.
+    """
 
     obj_id: np.ndarray  # (M,) int64
     add: np.ndarray  # (M,) float64
@@ -108,6 +112,7 @@ class InstanceErrors:
     im_id: np.ndarray  # (M,) int64
     gt_index: np.ndarray  # (M,) int64, index of the instance in its frame's scene_gt.json list
     visib_fract: np.ndarray  # (M,) float64
+    est_index: np.ndarray  # (M,) int64, index of the matched estimate in ``estimates``, -1 = missed
 
 
 def instance_errors(
@@ -120,7 +125,8 @@ def instance_errors(
 
     Per target, the ``inst_count`` best-scored estimates are matched greedily by score to the GT
     instance with the lowest ADD(-S) error (no threshold); valid instances are the ``inst_count`` most
-    visible ones. Unmatched instances get inf.
+    visible ones. Unmatched instances get inf and ``est_index`` -1. Rows follow ``targets``, and within a
+    target its instances by decreasing ``visib_fract``.
     """
     groups: dict[tuple[int, int, int], list[int]] = {}
     for i, e in enumerate(estimates):
@@ -155,11 +161,12 @@ def instance_errors(
             e = match[j]
             vals = [errs[k, e, j] if e >= 0 else np.inf for k in range(3)]
             g = gt_idx[j]
-            rows.append((tg.obj_id, *vals, m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract))
-    a = np.array(rows, dtype=np.float64).reshape(-1, 9)
+            rows.append((tg.obj_id, *vals, m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract,
+                         idx[e] if e >= 0 else -1))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 10)
     i64 = np.int64
     return InstanceErrors(a[:, 0].astype(i64), a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5].astype(i64),
-                          a[:, 6].astype(i64), a[:, 7].astype(i64), a[:, 8])
+                          a[:, 6].astype(i64), a[:, 7].astype(i64), a[:, 8], a[:, 9].astype(i64))
 
 
 def evaluate_add(

@@ -1,13 +1,15 @@
 """Per GT instance scores of each model, joined with the frame's study conditions.
 
-Matching as in :mod:`eval.protocols.add`: per frame and object, the ``n`` best-scored estimates (``n`` =
-number of valid GT instances of that object) are matched greedily by score to the GT instance with the
-lowest ADD(-S) error; unmatched instances get inf errors (they count as failures). Valid instances have
-``visib_fract >= visib_gt_min`` (bop_toolkit's targets rule).
+The matching and the ADD(-S) errors are those of ``s2r evaluate add``: :func:`eval.protocols.add.instance_errors`
+on the targets of the study's frames (bop_toolkit's rule, :func:`eval.protocols.data.targets_from_gt`: the GT
+instances with ``visib_fract >= visib_gt_min``). Per frame and object the ``n`` best-scored estimates (``n`` =
+valid GT instances of that object) are matched greedily by score to the GT instance with the lowest ADD(-S)
+error; unmatched instances get inf errors (they count as failures). So a model's ADD(-S) accuracy over the
+frames of one factor value is what ``s2r evaluate add`` reports on the same results file and targets.
 
-Per instance the table keeps the ADD(-S) error (ADD-S for symmetric objects; Hinterstoisser et al. 2012),
-the rotation error (minimum over the object's symmetry transformations) and the translation error of the
-matched estimate, so a study can score ADD(-S) at 10 % of the diameter or n°m cm on the same matches.
+Per instance the table keeps the ADD(-S) error (ADD-S for symmetric objects; Hinterstoisser et al. 2012) and,
+of the same matched estimate, the rotation error (minimum over the object's symmetry transformations) and the
+translation error, so a study can score ADD(-S) at 10 % of the diameter or n°m cm on the same matches.
 """
 
 from __future__ import annotations
@@ -18,12 +20,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from eval import errors as E
 from eval.models import EvalModel, load_eval_models
-from eval.protocols.data import Frame, load_bop_frames
-from eval.protocols.matching import greedy_match, score_order
+from eval.protocols.add import InstanceErrors, instance_errors
+from eval.protocols.data import Frame, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
@@ -97,52 +97,43 @@ class ScoreTable:
         return ScoreTable(**kw, roots=roots)
 
 
-def _rot_err_sym(R_e: np.ndarray, R_gt: np.ndarray, model: EvalModel) -> np.ndarray:
-    """(B,) degrees: min over the symmetry transformations S of the angle between R_e and R_gt @ S."""
-    best = np.full(len(R_e), np.inf)
-    for R_s in model.R_syms:
-        best = np.minimum(best, E.re_batch(R_e, R_gt @ R_s))
-    return best
+def _rot_err_sym(R_e: np.ndarray, R_gt: np.ndarray, R_syms: np.ndarray) -> np.ndarray:
+    """(B,) degrees: per row, the minimum over the symmetry rotations S of the angle between R_e and R_gt @ S.
+
+    Parameters
+    ----------
+    R_e, R_gt : (B, 3, 3) float64, model -> camera; R_syms : (S, 3, 3) float64, model frame (identity included).
+    """
+    X = np.einsum("bij,sjk->bsik", R_gt, R_syms)
+    c = np.clip(0.5 * (np.einsum("bij,bsij->bs", R_e, X) - 1.0), -1.0, 1.0)
+    return np.degrees(np.arccos(c)).min(axis=1)
 
 
-def match_frame(
-    frame: Frame, estimates: Sequence[PoseEstimate], models: Mapping[int, EvalModel], visib_gt_min: float = 0.1
-) -> list[dict]:
-    """Per valid GT instance of ``frame``: ``gt_index``, ``obj_id``, ``visib_fract`` and errors of its match."""
-    groups: dict[int, list[PoseEstimate]] = {}
-    for e in estimates:
-        groups.setdefault(int(e.obj_id), []).append(e)
-    rows = []
-    by_obj: dict[int, list[int]] = {}
-    for g, inst in enumerate(frame.gts):
-        if inst.visib_fract >= visib_gt_min:
-            by_obj.setdefault(int(inst.obj_id), []).append(g)
-    for obj_id, gt_idx in sorted(by_obj.items()):
-        if obj_id not in models:
-            raise ValueError(f"no model for object {obj_id}; models: {sorted(models)}")
-        m = models[obj_id]
-        ests = groups.get(obj_id, [])
-        ests = [ests[i] for i in score_order(np.array([e.score for e in ests]))[: len(gt_idx)]]
-        add = np.full((len(ests), len(gt_idx)), np.inf)
-        if ests:
-            R_e = np.stack([e.R for e in ests])
-            t_e = np.stack([e.t for e in ests])
-            tree = cKDTree(m.pts) if m.symmetric else None
-            for j, g in enumerate(gt_idx):
-                gt = frame.gts[g]
-                add[:, j] = E.add_s_batch(R_e, t_e, gt.R, gt.t, m.pts, m.symmetric, tree=tree)
-        match = greedy_match(np.array([e.score for e in ests]), add, np.inf) if ests else np.full(len(gt_idx), -1)
-        for j, g in enumerate(gt_idx):
-            gt, k = frame.gts[g], int(match[j])
-            row = {"gt_index": g, "obj_id": obj_id, "visib_fract": float(gt.visib_fract), "diameter_m": m.diameter,
-                   "add_s_m": np.inf, "rot_err_deg": np.inf, "trans_err_m": np.inf}
-            if k >= 0:
-                e = ests[k]
-                row["add_s_m"] = float(add[k, j])
-                row["rot_err_deg"] = float(_rot_err_sym(e.R[None], gt.R, m)[0])
-                row["trans_err_m"] = float(np.linalg.norm(np.asarray(e.t).reshape(3) - gt.t.reshape(3)))
-            rows.append(row)
-    return rows
+def pose_errors(
+    ie: InstanceErrors, frames: Mapping[tuple[int, int], Frame], estimates: Sequence[PoseEstimate],
+    models: Mapping[int, EvalModel],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rotation and translation error of each instance's matched estimate (``ie.est_index``).
+
+    Returns
+    -------
+    rot_err_deg : (M,) float64, degrees, minimum over the object's symmetries; inf where missed.
+    trans_err_m : (M,) float64, metres, camera frame; inf where missed.
+    """
+    rot, trans = np.full(len(ie.obj_id), np.inf), np.full(len(ie.obj_id), np.inf)
+    hit = np.nonzero(ie.est_index >= 0)[0]
+    if len(hit) == 0:
+        return rot, trans
+    gts = [frames[(int(ie.scene_id[k]), int(ie.im_id[k]))].gts[int(ie.gt_index[k])] for k in hit]
+    R_e = np.stack([np.asarray(estimates[int(ie.est_index[k])].R, np.float64).reshape(3, 3) for k in hit])
+    t_e = np.stack([np.asarray(estimates[int(ie.est_index[k])].t, np.float64).reshape(3) for k in hit])
+    R_gt = np.stack([np.asarray(g.R, np.float64) for g in gts])
+    t_gt = np.stack([np.asarray(g.t, np.float64).reshape(3) for g in gts])
+    trans[hit] = np.linalg.norm(t_e - t_gt, axis=1)
+    for o in np.unique(ie.obj_id[hit]):
+        sel = ie.obj_id[hit] == o
+        rot[hit[sel]] = _rot_err_sym(R_e[sel], R_gt[sel], models[int(o)].R_syms)
+    return rot, trans
 
 
 def score_study(
@@ -164,28 +155,33 @@ def score_study(
     """
     groups = group_by_dataset(list(conditions))
     roots = sorted({str(Path(r).resolve()) for r, _ in groups})
-    rows: list[dict] = []
+    tables: list[ScoreTable] = []
     for (root, split), conds in groups.items():
+        if target_only:
+            conds = [c for c in conds if c.target_gt >= 0]
         ds = BopDataset(root)
         frames = load_bop_frames(ds, split, {(c.scene_id, c.im_id) for c in conds})
-        obj_ids = {g.obj_id for f in frames.values() for g in f.gts}
-        models = load_eval_models(ds, obj_ids)
+        conds = [c for c in conds if (c.scene_id, c.im_id) in frames]
+        targets = targets_from_gt([frames[k] for k in sorted({(c.scene_id, c.im_id) for c in conds})], visib_gt_min)
+        models = load_eval_models(ds, {g.obj_id for f in frames.values() for g in f.gts})
         d_index = roots.index(str(Path(root).resolve()))
         for name, per_ds in predictions.items():
-            ests_by_frame: dict[tuple[int, int], list[PoseEstimate]] = {}
-            for r, ests in per_ds.items():
-                if Path(r).resolve() == Path(root).resolve():
-                    for e in ests:
-                        ests_by_frame.setdefault((e.scene_id, e.im_id), []).append(e)
+            ests = [e for r, es in per_ds.items() if Path(r).resolve() == Path(root).resolve() for e in es]
+            ie = instance_errors(frames, ests, models, targets)
+            rot, trans = pose_errors(ie, frames, ests, models)
+            rows_of: dict[tuple[int, int], list[int]] = {}
+            for k, key in enumerate(zip(ie.scene_id.tolist(), ie.im_id.tolist(), strict=True)):
+                rows_of.setdefault(key, []).append(k)
             for c in conds:
-                fr = frames.get((c.scene_id, c.im_id))
-                if fr is None:
-                    continue
-                if target_only and c.target_gt < 0:
-                    continue
-                for row in match_frame(fr, ests_by_frame.get((c.scene_id, c.im_id), []), models, visib_gt_min):
-                    if target_only and row["gt_index"] != c.target_gt:
-                        continue
-                    rows.append({**row, "model": name, "value": c.value, "index": c.index, "dataset": d_index,
-                                 "scene_id": c.scene_id, "view": c.view, "im_id": c.im_id})
-    return ScoreTable.from_rows(rows, roots)
+                rows = np.array(rows_of.get((c.scene_id, c.im_id), []), dtype=np.int64)
+                if target_only:
+                    rows = rows[ie.gt_index[rows] == c.target_gt]
+                n = len(rows)
+                tables.append(ScoreTable(
+                    model=np.full(n, name, dtype=object), value=np.full(n, c.value, dtype=object),
+                    index=np.full(n, c.index, dtype=np.int64), dataset=np.full(n, d_index, dtype=np.int64),
+                    scene_id=ie.scene_id[rows], view=np.full(n, c.view, dtype=np.int64), im_id=ie.im_id[rows],
+                    gt_index=ie.gt_index[rows], obj_id=ie.obj_id[rows], visib_fract=ie.visib_fract[rows],
+                    add_s_m=ie.add_s[rows], diameter_m=ie.diameter[rows], rot_err_deg=rot[rows],
+                    trans_err_m=trans[rows], roots=tuple(roots)))
+    return ScoreTable.concat(tables) if tables else ScoreTable.from_rows([], roots)
