@@ -153,10 +153,16 @@ def predict_runs(
     log: Callable[[str], None] = _log,
     icp: bool = False,
 ) -> tuple[dict, list[str]]:
-    """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``.
+    """``({label: {root: [PoseEstimate]}}, notes)``; each run's results go to ``out_dir/predictions/<label>/``.
 
+    Per dataset ``NN_<name>.csv``: the BOP19 results file the study scores (the estimates are read back from it,
+    so the study's figures are those of ``s2r evaluate add`` on that file); category-level models (FS-Net) also
+    write their ``NN_<name>.json`` (``s2r evaluate nocs``).
     ``icp``: every run twice, as it is and with depth ICP after the network (label ``<run>+icp``).
     """
+    from dataclasses import replace
+
+    from eval.results import read_bop_results
     from posemodels.icp import ICPParams
     from posemodels.predict import predict, write_results
 
@@ -170,10 +176,12 @@ def predict_runs(
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
             est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector, icp=icp_params)
-            per_root[str(root)] = est  # predict.Estimate is an eval.results.PoseEstimate
             csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
-            write_results(est, csv)
+            if any(e.size is not None for e in est):
+                write_results(est, csv.with_suffix(".json"))
+            write_results([replace(e, size=None) for e in est], csv)
+            per_root[str(root)] = read_bop_results(csv)
             ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
             log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
                 f"({ms:.0f} ms/object pose time)")
@@ -244,12 +252,15 @@ def run_study(
     predictions = dict(predictions)
     if control and study == "intrinsics":
         K_train, ref_value = _reference_K(conditions, reference)
-        predictions[CONTROL_NAME] = box_size_translation(conditions, K_train)
+        predictions[CONTROL_NAME] = _through_results_file(box_size_translation(conditions, K_train),
+                                                          Path(out_dir) / "predictions" / "control")
         notes.append(f"{CONTROL_NAME}: positive control, camera-dependent by construction: GT rotation, translation "
                      f"from the GT amodal 2D box assuming the reference camera's K ({ref_value}); a study that "
                      "does not report a drop for it cannot detect camera dependence")
     t0 = time.perf_counter()
     table = score_study(conditions, predictions, visib_gt_min=visib_gt_min, target_only=target_only)
+    if not target_only:
+        notes += write_value_targets(out_dir, conditions, visib_gt_min)
     factor = conditions[0].factor
     res = analyse(table, factor, reference=reference, metric=metric, max_drop=max_drop, n_boot=n_boot, seed=seed,
                   values=values)
@@ -257,6 +268,40 @@ def run_study(
     notes.append(f"scored {len(table)} model x GT-instance rows (visib_fract >= {visib_gt_min}) in "
                  f"{time.perf_counter() - t0:.1f} s")
     return write_report(out_dir, res, conditions, predictions, notes=notes)
+
+
+def _through_results_file(per_root: Mapping[str, Sequence], folder: Path) -> dict[str, list]:
+    """Write each dataset's estimates to ``folder/NN_<name>.csv`` (BOP19) and return them as read back from it:
+    the study scores the file that ``s2r evaluate add`` reads."""
+    from eval.results import read_bop_results, write_bop_results
+
+    out = {}
+    for i, (root, ests) in enumerate(per_root.items()):
+        csv = folder / f"{i:02d}_{Path(root).name}.csv"
+        csv.parent.mkdir(parents=True, exist_ok=True)
+        write_bop_results(csv, ests)
+        out[root] = read_bop_results(csv)
+    return out
+
+
+def write_value_targets(out_dir: str | os.PathLike, conditions: Sequence, visib_gt_min: float = 0.1) -> list[str]:
+    """Write ``out_dir/targets/<dataset>_vNN.json``, the BOP targets of each factor value (NN: its index in the
+    sweep; :func:`eval.studies.scores.value_targets`); returns report notes naming them and the command that
+    scores a model's results file on them."""
+    from eval.studies.scores import value_targets
+    from synth.bop import write_json
+
+    index = {c.value: c.index for c in conditions}
+    notes, folder = [], Path(out_dir) / "targets"
+    for (root, _split, value), targets in sorted(value_targets(conditions, visib_gt_min).items(),
+                                                  key=lambda kv: (index[kv[0][2]], kv[0][0])):
+        path = folder / f"{Path(root).name}_v{index[value]:02d}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, "inst_count": t.inst_count}
+                          for t in targets])
+        notes.append(f"{value}: ADD(-S) per model = s2r evaluate add {root} predictions/MODEL/NN_{Path(root).name}.csv "
+                     f"--targets {path.relative_to(out_dir)} (the same instances and matches)")
+    return notes
 
 
 # ---------------------------------------------------------------- commands

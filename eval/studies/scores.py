@@ -23,7 +23,7 @@ import numpy as np
 
 from eval.models import EvalModel, load_eval_models
 from eval.protocols.add import InstanceErrors, instance_errors
-from eval.protocols.data import Frame, load_bop_frames, targets_from_gt
+from eval.protocols.data import Frame, Target, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
@@ -185,3 +185,25 @@ def score_study(
                     add_s_m=ie.add_s[rows], diameter_m=ie.diameter[rows], rot_err_deg=rot[rows],
                     trans_err_m=trans[rows], roots=tuple(roots)))
     return ScoreTable.concat(tables) if tables else ScoreTable.from_rows([], roots)
+
+
+def value_targets(
+    conditions: Sequence[FrameCondition], visib_gt_min: float = 0.1
+) -> dict[tuple[str, str, str], list[Target]]:
+    """The targets :func:`score_study` scores, per ``(dataset root, split, factor value)``.
+
+    Written as a BOP targets file (``s2r evaluate add DATASET RESULTS --targets FILE``), they make
+    ``s2r evaluate add`` report a model's ADD(-S) accuracy at that value on the model's results file of that
+    dataset: the same instances and matches as the study's (not for ``target_only`` studies, which keep one
+    instance of a target).
+    """
+    out: dict[tuple[str, str, str], list[Target]] = {}
+    for (root, split), conds in group_by_dataset(list(conditions)).items():
+        frames = load_bop_frames(BopDataset(root), split, {(c.scene_id, c.im_id) for c in conds})
+        by_value: dict[str, set[tuple[int, int]]] = {}
+        for c in conds:
+            if (c.scene_id, c.im_id) in frames:
+                by_value.setdefault(c.value, set()).add((c.scene_id, c.im_id))
+        for value, keys in by_value.items():
+            out[(str(root), split, value)] = targets_from_gt([frames[k] for k in sorted(keys)], visib_gt_min)
+    return out

@@ -143,3 +143,7 @@ def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_r
     assert len(plain) == len(refined) > 0
     assert any(not np.allclose(a.t, b.t) for a, b in zip(plain, refined, strict=True))
     assert (tmp_path / "predictions" / f"{name}+icp").is_dir() and any("depth ICP" in n for n in notes)
+    # the study scores its results file, as read back (what s2r evaluate add reads)
+    back = read_bop_results(tmp_path / "predictions" / name / f"00_{smoke_root.name}.csv")
+    assert [(e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()) for e in plain] == \
+        [(e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()) for e in back]
