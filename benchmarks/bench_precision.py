@@ -1,7 +1,7 @@
 """Training-step time in fp32 and bf16 per pipeline and width, and a parity check of the two precisions.
 
     python -m benchmarks.bench_precision --data DATASET [--split train] [--threads 2] [--steps 8]
-        [--parity-epochs 3] [--json out.json]
+        [--parity-epochs 3] [--json out.json] [--no-cache | --cache-dir DIR]
 
 DATASET is any generated BOP dataset the pipelines train on (e.g. ``s2r generate smoke --out D --set
 num_scenes=8``). For each pipeline and width preset it times one training step (forward, backward, Adam) on
@@ -24,6 +24,7 @@ from pathlib import Path
 import torch
 
 from posemodels.base import build_model
+from posemodels.cli import add_cache_arguments, cache_dir_from_args
 from posemodels.data import PosePointDataset
 from posemodels.precision import autocast_forward, cpu_bf16_matmul, describe_cpu
 from posemodels.train import TrainConfig, train
@@ -82,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", default=",".join(f"{m}:{w}" for m, w in CASES), help="MODEL:WIDTH,...")
     p.add_argument("--parity-epochs", type=int, default=10, help="0: no parity run")
     p.add_argument("--json", default=None)
+    add_cache_arguments(p)  # the parity runs read the sample cache, as s2r train does
     args = p.parse_args(argv)
+    cache_dir = cache_dir_from_args(args)
     torch.set_num_threads(args.threads)
     data = Path(args.data)
     print(f"machine: {describe_cpu()}; bf16 matrix instructions: {cpu_bf16_matmul()}")
@@ -106,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
                 res = train("g2l", data, Path(tmp) / "run", split=args.split, model_config={"width": "small"},
-                            progress=False, log=lambda s: None, seed=0,
+                            progress=False, log=lambda s: None, seed=0, cache_dir=cache_dir,
                             train_config=TrainConfig(epochs=args.parity_epochs, batch_size=16, lr=2e-3,
                                                      threads=args.threads, precision=precision))
                 parity[precision] = {"val_add_s": res.history[-1]["add_s"], "loss": res.history[-1]["loss"],

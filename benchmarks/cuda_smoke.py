@@ -1,6 +1,6 @@
 """CUDA smoke check: one epoch of each pipeline on a GPU, then predict, with the precision ``auto`` picks.
 
-    python -m benchmarks.cuda_smoke [--out DIR] [--device cuda] [--epochs 1]
+    python -m benchmarks.cuda_smoke [--out DIR] [--device cuda] [--epochs 1] [--no-cache | --cache-dir DIR]
 
 Generates the smoke scenes (built-in objects, 160x120) into ``DIR/data``, trains G2L-Net, PointPoseNet,
 FS-Net (instance mode on the built-in objects) and the 2D detector for ``--epochs`` on ``--device``, predicts
@@ -24,7 +24,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="work folder (default: a temporary one)")
     p.add_argument("--device", default="cuda")
     p.add_argument("--epochs", type=int, default=1)
+    from posemodels.cli import add_cache_arguments, cache_dir_from_args
+
+    add_cache_arguments(p)  # the pose pipelines read the sample cache, as s2r train does
     args = p.parse_args(argv)
+    cache_dir = cache_dir_from_args(args)
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     import torch
 
@@ -57,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
             cfg = _fsnet_instance_config(data)
         t0 = time.perf_counter()
         res = train(model, data, out / model, model_config=cfg, device=args.device, progress=False,
-                    log=lambda s: None, train_config=TrainConfig(epochs=args.epochs, batch_size=8, precision="auto"))
+                    log=lambda s: None, cache_dir=cache_dir,
+                    train_config=TrainConfig(epochs=args.epochs, batch_size=8, precision="auto"))
         runs[model] = res.run_dir
         print(f"train {model}: {time.perf_counter() - t0:.1f} s, loss {res.history[-1]['loss']:.4f}")
     t0 = time.perf_counter()

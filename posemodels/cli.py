@@ -35,6 +35,26 @@ def _kv(items: list[str] | None, what: str) -> dict:
     return out
 
 
+def add_cache_arguments(p: argparse.ArgumentParser) -> None:
+    """``--cache/--no-cache`` and ``--cache-dir`` of every command that trains pose models (``s2r train``,
+    ``s2r demo``, the benchmarks); :func:`cache_dir_from_args` resolves them."""
+    p.add_argument("--cache", action=argparse.BooleanOptionalAction, default=None,
+                   help="read the crops from a memory-mapped sample cache of the split, built on first use (one pass "
+                        "over the images) and rebuilt when the dataset changes (default: on; --no-cache decodes the "
+                        "images every epoch; same samples either way)")
+    p.add_argument("--cache-dir", default=None,
+                   help="where sample caches live (default $S2R_CACHE_DIR, else ~/.cache/sim2real-pose/samples; the "
+                        "dataset folder is never written, so read-only datasets work)")
+
+
+def cache_dir_from_args(args: argparse.Namespace) -> Path | None:
+    """The sample cache folder that :func:`add_cache_arguments`' options and ``$S2R_CACHE_DIR`` name, or None
+    (``--no-cache``): :func:`posemodels.sample_cache.resolve_cache_dir` with this process's environment."""
+    from posemodels.sample_cache import resolve_cache_dir
+
+    return resolve_cache_dir(args.cache, args.cache_dir, os.environ)
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     if args.model == "detector":
         try:
@@ -92,13 +112,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         probe = build_model(args.model, {"num_classes": 1, **model_cfg})
         base = probe.default_data_config() if hasattr(probe, "default_data_config") else DataConfig()
         data_cfg = base.replace(**data_kw)
-    cache_dir = None
-    if args.cache is not False:
-        from posemodels.sample_cache import DEFAULT_CACHE_DIR
-
-        cache_dir = Path(args.cache_dir or os.environ.get("S2R_CACHE_DIR") or DEFAULT_CACHE_DIR).expanduser()
-    elif args.cache_dir:
-        raise ValueError("--cache-dir and --no-cache contradict each other")
+    cache_dir = cache_dir_from_args(args)
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
         train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
@@ -204,13 +218,7 @@ def register(subparsers) -> None:
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
     t.add_argument("--init-from", default=None, help="start from the weights of this run (new optimizer/schedule)")
     t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")
-    t.add_argument("--cache", action=argparse.BooleanOptionalAction, default=None,
-                   help="read the crops from a memory-mapped sample cache of the split, built on first use (one pass "
-                        "over the images) and rebuilt when the dataset changes (default: on; --no-cache decodes the "
-                        "images every epoch; same samples either way)")
-    t.add_argument("--cache-dir", default=None,
-                   help="where sample caches live (default $S2R_CACHE_DIR, else ~/.cache/sim2real-pose/samples; the "
-                        "dataset folder is never written, so read-only datasets work)")
+    add_cache_arguments(t)
     t.add_argument("--quiet", action="store_true", help="no progress bar")
     t.add_argument("--distributed", action="store_true",
                    help="require a torchrun environment (data parallel; used whenever torchrun's WORLD_SIZE is set)")

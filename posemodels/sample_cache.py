@@ -41,6 +41,7 @@ import json
 import os
 import shutil
 import time
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,31 @@ CACHE_FORMAT = "s2r-sample-cache/1"
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/samples")  # the CLI's default (expanded there)
 WINDOW_COLUMNS = ("scene_id", "im_id", "gt_index", "x0", "y0", "x1", "y1", "width", "height")
 ERR_UNWRITABLE = "sample cache: cannot write {path} ({error}); pass --cache-dir with a writable folder, or --no-cache"
+
+
+ERR_CACHE_CONTRADICTION = "--cache-dir and --no-cache contradict each other"
+CACHE_DIR_ENV = "S2R_CACHE_DIR"
+
+
+def resolve_cache_dir(
+    enabled: bool | None, cache_dir: str | os.PathLike | None, environ: Mapping[str, str]
+) -> Path | None:
+    """The sample cache folder of a training command (``s2r train``, ``s2r demo``, the benchmarks), or None.
+
+    Parameters
+    ----------
+    enabled : ``--cache/--no-cache`` (None: not given, i.e. on).
+    cache_dir : ``--cache-dir``, which wins over ``environ[S2R_CACHE_DIR]``, which wins over
+        :data:`DEFAULT_CACHE_DIR`.
+    environ : the command's environment (library code reads no environment variable itself).
+
+    Raises ValueError (:data:`ERR_CACHE_CONTRADICTION`) for ``--no-cache`` with ``--cache-dir``.
+    """
+    if enabled is False:
+        if cache_dir:
+            raise ValueError(ERR_CACHE_CONTRADICTION)
+        return None
+    return Path(cache_dir or environ.get(CACHE_DIR_ENV) or DEFAULT_CACHE_DIR).expanduser()
 
 
 def dataset_identity(root: str | os.PathLike, split: str) -> dict:
@@ -307,6 +333,7 @@ def _say(log, msg: str) -> None:
 
 
 __all__ = [
-    "CACHE_FORMAT", "DEFAULT_CACHE_DIR", "ERR_UNWRITABLE", "SampleCache", "WINDOW_COLUMNS", "build_cache",
-    "cache_key", "check_cache", "dataset_cache_dir", "dataset_identity", "find_cache", "open_or_build",
+    "CACHE_DIR_ENV", "CACHE_FORMAT", "DEFAULT_CACHE_DIR", "ERR_CACHE_CONTRADICTION", "ERR_UNWRITABLE", "SampleCache",
+    "WINDOW_COLUMNS", "build_cache", "cache_key", "check_cache", "dataset_cache_dir", "dataset_identity", "find_cache",
+    "open_or_build", "resolve_cache_dir",
 ]

@@ -4,7 +4,7 @@
 
     s2r study intrinsics|occlusion|illumination|noise --config scenes/X.yaml --model RUN [--model RUN ...] --out DIR
     s2r study sim2real --model RUN --real $BOP_PATH/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
-    s2r demo --out DIR
+    s2r demo --out DIR [--train] [--no-cache | --cache-dir DIR]
 
 A study generates its stress set into ``DIR/data`` (or ``--data``; the generator resumes a finished or
 partial set and refuses one made from another config), runs ``s2r predict`` for each run on every
@@ -410,10 +410,12 @@ def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
     from posemodels import zoo
+    from posemodels.cli import cache_dir_from_args
     from synth.config import config_from_dict
     from synth.generate import generate
 
     t_start = time.perf_counter()
+    cache_dir = cache_dir_from_args(args)  # before any work: --no-cache with --cache-dir is refused at once
     _set_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -444,7 +446,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         run = out / "runs" / name
         t0 = time.perf_counter()
         try:
-            _train_brief(name, data / "train", run, args.epochs)
+            _train_brief(name, data / "train", run, args.epochs, cache_dir=cache_dir)
             runs.append(run)
             _log(f"  {name}: trained in {time.perf_counter() - t0:.0f} s -> {run}")
         except Exception as e:  # noqa: BLE001 - a pipeline still being written must not stop the demo
@@ -459,6 +461,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         notes.append(f"demo training of {', '.join(to_train)}: {args.epochs} epochs on {args.train_scenes} scenes x "
                      f"2 views at 320x240, small widths ({json.dumps(DEMO_MODEL_CONFIGS)}) -- far too little for "
                      "useful poses; the demo shows the pipeline end to end, not the thesis' accuracy")
+        notes.append(f"training crops from the sample cache in {cache_dir}" if cache_dir else
+                     "training crops decoded from the images every epoch (--no-cache)")
     paths = run_study("intrinsics", conds, preds, out / "study_intrinsics", reference=DEMO_CAMERAS[0],
                       max_drop=args.max_drop, n_boot=1000, notes=notes)
     wall = time.perf_counter() - t_start
@@ -480,7 +484,11 @@ def _fsnet_instance_config(data: Path) -> dict:
     return {"classes": [names[o] for o in sorted(infos) if o in names], "objects": objects}
 
 
-def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
+def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str | os.PathLike | None = None,
+                 seed: int = 0):
+    """Train ``name`` briefly on ``data``'s train split into ``run`` (the demo's sizes); returns the
+    :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.cli.
+    cache_dir_from_args`), None to decode the images every epoch; the weights are the same either way."""
     import shutil
 
     from posemodels.base import build_model
@@ -498,9 +506,13 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
 
         data_cfg = DataConfig()
     data_cfg = data_cfg.replace(num_points=256)
-    train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
-          train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=0,
-          progress=False, log=lambda *a, **k: None)
+    def log(msg: str, *a, **k) -> None:  # the demo says where the cache is, and nothing else of training
+        if str(msg).startswith("sample cache"):
+            _log(f"  {name}: {msg}")
+
+    return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
+                 train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=seed,
+                 progress=False, log=log, cache_dir=cache_dir)
 
 
 # ---------------------------------------------------------------- registration
@@ -508,6 +520,8 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
 
 def register(subparsers) -> None:
     """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`posemodels.commands`)."""
+    from posemodels.cli import add_cache_arguments
+
     s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
     s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))
     s.add_argument("--config", default=None, help="scene config YAML with a 'variations:' section (scenes/X.yaml)")
@@ -546,6 +560,7 @@ def register(subparsers) -> None:
                    help="train every pipeline briefly instead of using the zoo's demo models (zoo:demo_*)")
     d.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
+    add_cache_arguments(d)
     d.set_defaults(func=cmd_demo)
 
 

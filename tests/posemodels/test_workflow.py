@@ -8,6 +8,7 @@ import pytest
 
 from posemodels.commands import main
 from posemodels.workflow import _camera_override, _demo_config, prepare_stress_set, register, run_label
+from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 def test_study_and_demo_arguments():
@@ -61,3 +62,42 @@ def test_reference_is_checked_against_the_sweep_with_spaces_ignored():
     assert check_reference(None, conds) is None
     with pytest.raises(ValueError, match=r"--reference '\[0.4, 0.6\]' is not among the factor values"):
         check_reference("[0.4, 0.6]", conds)
+
+
+def test_demo_cache_options_resolve_as_s2r_trains(tmp_path, sample_cache_dir, capsys):
+    import argparse
+
+    from posemodels.cli import cache_dir_from_args
+
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers(dest="command", required=True))
+    assert cache_dir_from_args(p.parse_args(["demo"])) == sample_cache_dir  # $S2R_CACHE_DIR (the tests' conftest)
+    assert cache_dir_from_args(p.parse_args(["demo", "--cache-dir", str(tmp_path)])) == tmp_path
+    assert cache_dir_from_args(p.parse_args(["demo", "--no-cache"])) is None
+    # refused before any work: no data set is generated
+    assert main(["demo", "--out", str(tmp_path / "d"), "--no-cache", "--cache-dir", str(tmp_path)]) == 2
+    assert "--cache-dir and --no-cache contradict" in capsys.readouterr().err and not (tmp_path / "d").exists()
+
+
+def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, tmp_path, monkeypatch, capsys,  # noqa: F811
+                                                                    one_torch_thread):
+    import argparse
+
+    import torch
+
+    from posemodels.cli import cache_dir_from_args
+    from posemodels.sample_cache import dataset_cache_dir
+    from posemodels.workflow import _train_brief
+
+    monkeypatch.setenv("S2R_CACHE_DIR", str(tmp_path / "cache"))  # a fresh one: no other test's cache counts
+    p = argparse.ArgumentParser()
+    register(p.add_subparsers(dest="command", required=True))
+    cached_dir = cache_dir_from_args(p.parse_args(["demo"]))
+    runs = [_train_brief("g2l", smoke_root, tmp_path / name, epochs=1, cache_dir=c, seed=4)
+            for name, c in (("plain", None), ("cached", cached_dir))]
+    caches = list(dataset_cache_dir(tmp_path / "cache", smoke_root).glob("train-*"))
+    assert len(caches) == 1 and f"g2l: sample cache: built {caches[0]}" in capsys.readouterr().out
+    hist = [[{k: v for k, v in h.items() if k != "seconds"} for h in r.history] for r in runs]
+    assert hist[0] == hist[1] and len(hist[0]) == 1
+    sa, sb = runs[0].model.state_dict(), runs[1].model.state_dict()
+    assert sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
