@@ -7,7 +7,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from eval.results import PoseEstimate
 from eval.studies.analysis import analyse
@@ -17,9 +16,7 @@ from eval.studies.report import write_report
 from eval.studies.scores import score_study
 from synth.bop import BopDataset
 from synth.geometry import intrinsics_matrix, project_points, random_rotation, transform_points
-
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
-CAMERAS = ("linemod", "ycbv_uw")
+from tests.eval.study_data import CAMERAS, camera_sweep
 
 
 def test_translation_from_box_is_exact_for_the_training_camera_and_biased_otherwise():
@@ -42,17 +39,7 @@ def test_translation_from_box_is_exact_for_the_training_camera_and_biased_otherw
 @pytest.fixture(scope="module")
 def intrinsics_set(tmp_path_factory) -> Path:
     """The same 3 scenes (1 view each, 160x120) rendered under two cameras by the generator's ``variations``."""
-    from synth.config import config_from_dict
-    from synth.generate import generate
-
-    base = yaml.safe_load((SCENES / "smoke.yaml").read_text())
-    base.update(split="test", num_scenes=3, frames_per_scene=1)
-    size = {"width": 160, "height": 120}
-    base["camera"] = {**base["camera"], "intrinsics": {"preset": CAMERAS[0], **size}}
-    base["variations"] = {"factor": "camera", "values": [{"preset": c, **size} for c in CAMERAS]}
-    root = tmp_path_factory.mktemp("intrinsics")
-    generate(config_from_dict(base), root, workers=1, config_dir=SCENES, progress=False)
-    return root
+    return camera_sweep(tmp_path_factory.mktemp("intrinsics"), 3, CAMERAS)
 
 
 def _oracle(roots) -> dict[str, list[PoseEstimate]]:

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from eval import errors as E
 from eval.models import load_eval_models
@@ -21,25 +20,13 @@ from posemodels.commands import main
 from posemodels.workflow import run_study
 from synth.bop import BopDataset
 from synth.geometry import axis_angle_to_matrix
-
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
-CAMERAS = ("linemod", "ycbv_uw")
+from tests.eval.study_data import CAMERAS, camera_sweep
 
 
 @pytest.fixture(scope="module")
 def study_set(tmp_path_factory) -> Path:
     """6 scenes x 1 view at 160x120 rendered under two cameras (``variations``): 12 frames, paired by view."""
-    from synth.config import config_from_dict
-    from synth.generate import generate
-
-    base = yaml.safe_load((SCENES / "smoke.yaml").read_text())
-    base.update(split="test", num_scenes=6, frames_per_scene=1)
-    size = {"width": 160, "height": 120}
-    base["camera"] = {**base["camera"], "intrinsics": {"preset": CAMERAS[0], **size}}
-    base["variations"] = {"factor": "camera", "values": [{"preset": c, **size} for c in CAMERAS]}
-    root = tmp_path_factory.mktemp("study_eval")
-    generate(config_from_dict(base), root, workers=1, config_dir=SCENES, progress=False)
-    return root
+    return camera_sweep(tmp_path_factory.mktemp("study_eval"), 6, CAMERAS)
 
 
 def _noisy_model(root: Path, seed: int, t_sigma_m: float, deg: float) -> list[PoseEstimate]:
