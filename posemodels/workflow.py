@@ -300,7 +300,7 @@ def write_value_targets(out_dir: str | os.PathLike, conditions: Sequence, visib_
         write_json(path, [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, "inst_count": t.inst_count}
                           for t in targets])
         notes.append(f"{value}: ADD(-S) per model = s2r evaluate add {root} predictions/MODEL/NN_{Path(root).name}.csv "
-                     f"--targets {path.relative_to(out_dir)} (the same instances and matches)")
+                     f"--targets {path.relative_to(out_dir)} --out EVAL (the same instances and matches)")
     return notes
 
 
@@ -506,8 +506,11 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
 
         data_cfg = DataConfig()
     data_cfg = data_cfg.replace(num_points=256)
-    def log(msg: str, *a, **k) -> None:  # the demo says where the cache is, and nothing else of training
-        if str(msg).startswith("sample cache"):
+    said: set[str] = set()
+
+    def log(msg: str, *a, **k) -> None:  # the demo says where the cache is (once), and nothing else of training
+        if str(msg).startswith("sample cache") and msg not in said:
+            said.add(msg)
             _log(f"  {name}: {msg}")
 
     return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,

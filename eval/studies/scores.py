@@ -104,9 +104,13 @@ def _rot_err_sym(R_e: np.ndarray, R_gt: np.ndarray, R_syms: np.ndarray) -> np.nd
     ----------
     R_e, R_gt : (B, 3, 3) float64, model -> camera; R_syms : (S, 3, 3) float64, model frame (identity included).
     """
-    X = np.einsum("bij,sjk->bsik", R_gt, R_syms)
-    c = np.clip(0.5 * (np.einsum("bij,bsij->bs", R_e, X) - 1.0), -1.0, 1.0)
-    return np.degrees(np.arccos(c)).min(axis=1)
+    out = np.empty(len(R_e))
+    step = max(1, 2**20 // max(len(R_syms), 1))  # rows per chunk: B x S x 3 x 3 stays ~75 MB for discretised axes
+    for a in range(0, len(R_e), step):
+        X = np.einsum("bij,sjk->bsik", R_gt[a:a + step], R_syms)
+        c = np.clip(0.5 * (np.einsum("bij,bsij->bs", R_e[a:a + step], X) - 1.0), -1.0, 1.0)
+        out[a:a + step] = np.degrees(np.arccos(c)).min(axis=1)
+    return out
 
 
 def pose_errors(
