@@ -4,7 +4,7 @@
 
     s2r study intrinsics|occlusion|illumination|noise --config scenes/X.yaml --model RUN [--model RUN ...] --out DIR
     s2r study sim2real --model RUN --real $BOP_PATH/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
-    s2r demo --out DIR
+    s2r demo --out DIR [--train] [--no-cache | --cache-dir DIR]
 
 A study generates its stress set into ``DIR/data`` (or ``--data``; the generator resumes a finished or
 partial set and refuses one made from another config), runs ``s2r predict`` for each run on every
@@ -153,10 +153,16 @@ def predict_runs(
     log: Callable[[str], None] = _log,
     icp: bool = False,
 ) -> tuple[dict, list[str]]:
-    """``({label: {root: [PoseEstimate]}}, notes)``; each run's CSVs go to ``out_dir/predictions/<label>/``.
+    """``({label: {root: [PoseEstimate]}}, notes)``; each run's results go to ``out_dir/predictions/<label>/``.
 
+    Per dataset ``NN_<name>.csv``: the BOP19 results file the study scores (the estimates are read back from it,
+    so the study's figures are those of ``s2r evaluate add`` on that file); category-level models (FS-Net) also
+    write their ``NN_<name>.json`` (``s2r evaluate nocs``).
     ``icp``: every run twice, as it is and with depth ICP after the network (label ``<run>+icp``).
     """
+    from dataclasses import replace
+
+    from eval.results import read_bop_results
     from posemodels.icp import ICPParams
     from posemodels.predict import predict, write_results
 
@@ -170,10 +176,12 @@ def predict_runs(
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
             est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector, icp=icp_params)
-            per_root[str(root)] = est  # predict.Estimate is an eval.results.PoseEstimate
             csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
             csv.parent.mkdir(parents=True, exist_ok=True)
-            write_results(est, csv)
+            if any(e.size is not None for e in est):
+                write_results(est, csv.with_suffix(".json"))
+            write_results([replace(e, size=None) for e in est], csv)
+            per_root[str(root)] = read_bop_results(csv)
             ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
             log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
                 f"({ms:.0f} ms/object pose time)")
@@ -244,12 +252,15 @@ def run_study(
     predictions = dict(predictions)
     if control and study == "intrinsics":
         K_train, ref_value = _reference_K(conditions, reference)
-        predictions[CONTROL_NAME] = box_size_translation(conditions, K_train)
+        predictions[CONTROL_NAME] = _through_results_file(box_size_translation(conditions, K_train),
+                                                          Path(out_dir) / "predictions" / "control")
         notes.append(f"{CONTROL_NAME}: positive control, camera-dependent by construction: GT rotation, translation "
                      f"from the GT amodal 2D box assuming the reference camera's K ({ref_value}); a study that "
                      "does not report a drop for it cannot detect camera dependence")
     t0 = time.perf_counter()
     table = score_study(conditions, predictions, visib_gt_min=visib_gt_min, target_only=target_only)
+    if not target_only:
+        notes += write_value_targets(out_dir, conditions, visib_gt_min)
     factor = conditions[0].factor
     res = analyse(table, factor, reference=reference, metric=metric, max_drop=max_drop, n_boot=n_boot, seed=seed,
                   values=values)
@@ -257,6 +268,40 @@ def run_study(
     notes.append(f"scored {len(table)} model x GT-instance rows (visib_fract >= {visib_gt_min}) in "
                  f"{time.perf_counter() - t0:.1f} s")
     return write_report(out_dir, res, conditions, predictions, notes=notes)
+
+
+def _through_results_file(per_root: Mapping[str, Sequence], folder: Path) -> dict[str, list]:
+    """Write each dataset's estimates to ``folder/NN_<name>.csv`` (BOP19) and return them as read back from it:
+    the study scores the file that ``s2r evaluate add`` reads."""
+    from eval.results import read_bop_results, write_bop_results
+
+    out = {}
+    for i, (root, ests) in enumerate(per_root.items()):
+        csv = folder / f"{i:02d}_{Path(root).name}.csv"
+        csv.parent.mkdir(parents=True, exist_ok=True)
+        write_bop_results(csv, ests)
+        out[root] = read_bop_results(csv)
+    return out
+
+
+def write_value_targets(out_dir: str | os.PathLike, conditions: Sequence, visib_gt_min: float = 0.1) -> list[str]:
+    """Write ``out_dir/targets/<dataset>_vNN.json``, the BOP targets of each factor value (NN: its index in the
+    sweep; :func:`eval.studies.scores.value_targets`); returns report notes naming them and the command that
+    scores a model's results file on them."""
+    from eval.studies.scores import value_targets
+    from synth.bop import write_json
+
+    index = {c.value: c.index for c in conditions}
+    notes, folder = [], Path(out_dir) / "targets"
+    for (root, _split, value), targets in sorted(value_targets(conditions, visib_gt_min).items(),
+                                                  key=lambda kv: (index[kv[0][2]], kv[0][0])):
+        path = folder / f"{Path(root).name}_v{index[value]:02d}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, [{"scene_id": t.scene_id, "im_id": t.im_id, "obj_id": t.obj_id, "inst_count": t.inst_count}
+                          for t in targets])
+        notes.append(f"{value}: ADD(-S) per model = s2r evaluate add {root} predictions/MODEL/NN_{Path(root).name}.csv "
+                     f"--targets {path.relative_to(out_dir)} --out EVAL (the same instances and matches)")
+    return notes
 
 
 # ---------------------------------------------------------------- commands
@@ -365,10 +410,12 @@ def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
     from posemodels import zoo
+    from posemodels.cli import cache_dir_from_args
     from synth.config import config_from_dict
     from synth.generate import generate
 
     t_start = time.perf_counter()
+    cache_dir = cache_dir_from_args(args)  # before any work: --no-cache with --cache-dir is refused at once
     _set_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -399,7 +446,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
         run = out / "runs" / name
         t0 = time.perf_counter()
         try:
-            _train_brief(name, data / "train", run, args.epochs)
+            _train_brief(name, data / "train", run, args.epochs, cache_dir=cache_dir)
             runs.append(run)
             _log(f"  {name}: trained in {time.perf_counter() - t0:.0f} s -> {run}")
         except Exception as e:  # noqa: BLE001 - a pipeline still being written must not stop the demo
@@ -414,6 +461,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
         notes.append(f"demo training of {', '.join(to_train)}: {args.epochs} epochs on {args.train_scenes} scenes x "
                      f"2 views at 320x240, small widths ({json.dumps(DEMO_MODEL_CONFIGS)}) -- far too little for "
                      "useful poses; the demo shows the pipeline end to end, not the thesis' accuracy")
+        notes.append(f"training crops from the sample cache in {cache_dir}" if cache_dir else
+                     "training crops decoded from the images every epoch (--no-cache)")
     paths = run_study("intrinsics", conds, preds, out / "study_intrinsics", reference=DEMO_CAMERAS[0],
                       max_drop=args.max_drop, n_boot=1000, notes=notes)
     wall = time.perf_counter() - t_start
@@ -435,7 +484,11 @@ def _fsnet_instance_config(data: Path) -> dict:
     return {"classes": [names[o] for o in sorted(infos) if o in names], "objects": objects}
 
 
-def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
+def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str | os.PathLike | None = None,
+                 seed: int = 0):
+    """Train ``name`` briefly on ``data``'s train split into ``run`` (the demo's sizes); returns the
+    :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.cli.
+    cache_dir_from_args`), None to decode the images every epoch; the weights are the same either way."""
     import shutil
 
     from posemodels.base import build_model
@@ -453,9 +506,16 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
 
         data_cfg = DataConfig()
     data_cfg = data_cfg.replace(num_points=256)
-    train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
-          train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=0,
-          progress=False, log=lambda *a, **k: None)
+    said: set[str] = set()
+
+    def log(msg: str, *a, **k) -> None:  # the demo says where the cache is (once), and nothing else of training
+        if str(msg).startswith("sample cache") and msg not in said:
+            said.add(msg)
+            _log(f"  {name}: {msg}")
+
+    return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
+                 train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=seed,
+                 progress=False, log=log, cache_dir=cache_dir)
 
 
 # ---------------------------------------------------------------- registration
@@ -463,6 +523,8 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int) -> None:
 
 def register(subparsers) -> None:
     """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`posemodels.commands`)."""
+    from posemodels.cli import add_cache_arguments
+
     s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
     s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))
     s.add_argument("--config", default=None, help="scene config YAML with a 'variations:' section (scenes/X.yaml)")
@@ -501,6 +563,7 @@ def register(subparsers) -> None:
                    help="train every pipeline briefly instead of using the zoo's demo models (zoo:demo_*)")
     d.add_argument("--threads", type=int, default=1,
                    help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
+    add_cache_arguments(d)
     d.set_defaults(func=cmd_demo)
 
 
