@@ -1,4 +1,4 @@
-"""``s2r evaluate {bop,add,nocs}``: score results files and write scores.json, summary.md and plots.
+"""``s2r evaluate {bop,add,nocs,detection2d}``: score results files and write scores.json, summary.md and plots.
 
 The ``s2r`` dispatcher (``posemodels.commands``) imports this module and calls :func:`register`;
 ``python -m eval.cli evaluate ...`` works standalone.
@@ -39,8 +39,9 @@ def _add_strict(p: argparse.ArgumentParser) -> None:
 
 
 def register(subparsers) -> None:
-    """Add ``evaluate`` with sub-commands ``bop``, ``add`` and ``nocs`` to an argparse subparsers object."""
-    ev = subparsers.add_parser("evaluate", help="score pose estimates (BOP19/BOP24, ADD(-S), NOCS)")
+    """Add ``evaluate`` with sub-commands ``bop``, ``add``, ``nocs`` and ``detection2d`` to an argparse subparsers
+    object."""
+    ev = subparsers.add_parser("evaluate", help="score pose estimates (BOP19/BOP24, ADD(-S), NOCS) and 2D detections")
     sub = ev.add_subparsers(dest="protocol_command", required=True)
 
     b = sub.add_parser("bop", help="BOP19 average recall (VSD, MSSD, MSPD) or BOP24 detection mAP")
@@ -96,6 +97,29 @@ def register(subparsers) -> None:
     )
     _add_common(n)
     n.set_defaults(func=cmd_nocs)
+
+    d = sub.add_parser(
+        "detection2d",
+        help="2D box detection: COCO 101-point AP at IoU 0.5 and 0.5:0.95 per object, BOP24-style (GT with "
+             "visib_fract < 0.1 ignored)",
+    )
+    d.add_argument("dataset", help="BOP dataset folder (<split>/ with scene_gt.json and scene_gt_info.json)")
+    d.add_argument("results", help="BOP 2D detection results JSON: a list of {scene_id, image_id, category_id "
+                                   "(= obj_id), score, bbox [x, y, w, h] pixels, time} (s2r predict DETECTOR)")
+    d.add_argument("--split", default="test")
+    d.add_argument(
+        "--targets", default=None,
+        help="targets JSON whose images are scored (bop24 {scene_id, im_id} or bop19 entries); default for the test "
+             "split: <dataset>/test_targets_bop24.json, else test_targets_bop19.json, if present, else every image",
+    )
+    d.add_argument(
+        "--min-visib", type=float, default=None, metavar="V",
+        help="every image of the split, GT with visib_fract < V ignored (default 0.1, BOP24); cannot be combined "
+             "with --targets",
+    )
+    _add_strict(d)
+    _add_common(d)
+    d.set_defaults(func=cmd_detection2d)
 
 
 # ---------------------------------------------------------------- bop / add
@@ -402,6 +426,96 @@ def cmd_nocs(args) -> int:
     return _finish(args, out, scores, "NOCS category-level evaluation", notes, per_cat, plots)
 
 
+# ---------------------------------------------------------------- detection2d
+
+
+def _detection_images(args, ds) -> tuple[set[tuple[int, int]] | None, float, str]:
+    """(images to score or None for all, ignore threshold, note) from --targets / --min-visib / the defaults."""
+    from eval.protocols.data import load_target_images
+    from eval.protocols.detection import IGNORE_VISIB_BELOW
+
+    if args.min_visib is not None:
+        if args.targets:
+            raise ValueError("--targets and --min-visib cannot be combined: a targets file names the images, "
+                             f"whose GT with visib_fract < {IGNORE_VISIB_BELOW:g} are ignored")
+        if not 0.0 <= args.min_visib <= 1.0:
+            raise ValueError(f"--min-visib {args.min_visib:g}: need a visible fraction in [0, 1]")
+        return None, args.min_visib, f"every image of split {args.split}; GT with visib_fract < " \
+                                     f"{args.min_visib:g} ignored (--min-visib)"
+    tpath = Path(args.targets) if args.targets else None
+    if tpath is None and args.split == "test":
+        tpath = next((p for p in (ds.root / "test_targets_bop24.json", ds.root / "test_targets_bop19.json")
+                      if p.is_file()), None)
+    rule = f"GT with visib_fract < {IGNORE_VISIB_BELOW:g} ignored (BOP24)"
+    if tpath is None:
+        return None, IGNORE_VISIB_BELOW, f"every image of split {args.split} (no targets file); {rule}"
+    return load_target_images(tpath), IGNORE_VISIB_BELOW, f"images of the targets {tpath}; {rule}"
+
+
+def cmd_detection2d(args) -> int:
+    from eval import report
+    from eval.protocols.data import load_bop_frames
+    from eval.protocols.detection import evaluate_detections
+    from eval.results import box_results_warnings, read_box_results
+    from synth.bop import BopDataset
+
+    check_out_folder(args.out)
+    ds = BopDataset(args.dataset)
+    ests, no_box = read_box_results(args.results)
+    images, min_visib, image_note = _detection_images(args, ds)
+    frames = load_bop_frames(ds, args.split, images)
+    if images is not None and (missing := sorted(images - set(frames))):
+        raise ValueError(f"{len(missing)} target image(s) have no GT in split {args.split} of {ds.root} (first: "
+                         f"scene {missing[0][0]} image {missing[0][1]})")
+    if not frames:
+        raise ValueError(f"{ds.root}: no annotated images in split {args.split}")
+    known = set(ds.models_info())
+    if unknown := sorted({e.obj_id for e in ests} - known):
+        raise ValueError(f"{args.results}: category_id {unknown} not in the dataset's models_info.json "
+                         f"({sorted(known)})")
+    all_keys = set()
+    for sid in ds.scene_ids(args.split):
+        all_keys |= {(sid, i) for i in ds.scene(args.split, sid).image_ids}
+    warnings = box_results_warnings(ests, all_keys, no_box, args.results)
+    if warnings and args.strict:
+        raise ValueError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
+    for w in warnings:
+        print(f"s2r evaluate: warning: {w}", file=sys.stderr)
+    res = evaluate_detections(frames, ests, min_visib)
+    times: dict[tuple[int, int], float] = {}
+    for e in ests:
+        if e.time >= 0 and (e.scene_id, e.im_id) in frames:
+            times[(e.scene_id, e.im_id)] = e.time
+    timed = len(times) == len({(e.scene_id, e.im_id) for e in ests if (e.scene_id, e.im_id) in frames})
+    scores = {
+        "mAP50": res["mAP50"], "mAP50_95": res["mAP50_95"], "n_gt": res["n_gt"], "n_ignored": res["n_ignored"],
+        "n_images": res["n_images"], "n_detections": res["n_detections"], "min_visib": min_visib,
+        "average_time_per_image": float(np.mean(list(times.values()))) if times and timed else -1.0,
+        "AP50_per_obj": {str(o): v for o, v in res["AP50_per_obj"].items()},
+        "AP50_95_per_obj": {str(o): float(np.mean(v)) for o, v in res["AP_per_obj"].items()},
+        "iou_thresholds": res["iou_thresholds"], "ap_per_threshold": res["ap_per_threshold"],
+        "AP_per_obj": {str(o): v for o, v in res["AP_per_obj"].items()},
+    }
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    xs = np.asarray(res["iou_thresholds"])
+    cur = {"mean over objects": (xs, np.asarray(res["ap_per_threshold"]))}
+    cur.update({f"obj {o}": (xs, np.asarray(v)) for o, v in sorted(res["AP_per_obj"].items())})
+    plots = [str(report.plot_curves(out / "ap_iou.png", "2D detection AP", "IoU threshold", "AP", cur))]
+    notes = [
+        f"dataset {ds.root}, split {args.split}, results {args.results}",
+        image_note,
+        f"{res['n_detections']} detections on {res['n_images']} images, {res['n_gt']} GT boxes (bbox_visib), "
+        f"{res['n_ignored']} ignored",
+        "COCO 101-point AP per object, greedy matching by score (IoU >= threshold), mean over objects with GT; "
+        "mAP50_95 averages the IoU thresholds 0.5:0.05:0.95",
+        *(f"warning: {w}" for w in warnings),
+    ]
+    per_obj = {"AP50": scores["AP50_per_obj"], "AP50_95": scores["AP50_95_per_obj"]}
+    print("AP50 per object: " + (", ".join(f"{o} {v:.4f}" for o, v in scores["AP50_per_obj"].items()) or "none"))
+    return _finish(args, out, scores, "2D detection evaluation", notes, per_obj, plots)
+
+
 # ---------------------------------------------------------------- shared
 
 
@@ -413,7 +527,7 @@ def _finish(args, out: Path, scores: dict, title: str, notes: list[str], per_obj
     headline = {k: v for k, v in scores.items() if isinstance(v, (int, float)) and not isinstance(v, bool)}
     report.write_markdown(out, title, headline, notes, per_object, plots)
     for k, v in headline.items():
-        print(f"{k}: {v:.4f}")
+        print(f"{k}: {v}" if isinstance(v, int) else f"{k}: {v:.4f}")
     print(f"wrote {path}")
     if failures:
         for f in failures:
@@ -423,7 +537,7 @@ def _finish(args, out: Path, scores: dict, title: str, notes: list[str], per_obj
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Standalone entry: ``python -m eval.cli evaluate {bop,add,nocs} ...``."""
+    """Standalone entry: ``python -m eval.cli evaluate {bop,add,nocs,detection2d} ...``."""
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     logging.basicConfig(level=logging.WARNING, format="%(message)s")
     parser = argparse.ArgumentParser(prog="python -m eval.cli")

@@ -1,10 +1,17 @@
-"""Results files: BOP19 pose CSV (instance level) and our JSON format for category-level estimates.
+"""Results files: BOP19 pose CSV (instance level), BOP 2D detection JSON, and our JSON format for category-level
+estimates.
 
 BOP19 CSV (https://github.com/thodan/bop_toolkit/blob/master/docs/bop_challenge_2019.md):
 header ``scene_id,im_id,obj_id,score,R,t,time``; one estimate per row; ``R`` is the row-major 3x3
 model-to-camera rotation as 9 space-separated floats, ``t`` the translation in **mm** as 3
 space-separated floats, ``time`` seconds per image (the same for all rows of an image, -1 if
 unknown). In memory everything is metres (converted here, at I/O only).
+
+BOP 2D detection results (bop_toolkit's COCO-style ``bop22`` format, read by ``scripts/eval_bop22_coco.py`` with
+``ann_type bbox``; the BOP 2D detection task of 2022-2024): a JSON list of
+``{"scene_id", "image_id", "category_id" (= obj_id), "score", "bbox": [x, y, w, h] (pixels), "time"}``, ``time``
+seconds per image (the same for all detections of an image, -1 if unknown). An entry with an empty ``bbox`` (a
+segmentation-only result) is not a box: bop_toolkit skips it when scoring boxes, and so do we.
 
 Category-level results (NOCS-style; our format, JSON):
 
@@ -37,6 +44,7 @@ from synth.bop import atomic_write_bytes, read_json
 from synth.units import MM_PER_M
 
 BOP_CSV_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
+BOX_JSON_FIELDS = ("scene_id", "image_id", "category_id", "score", "bbox")  # required; "time" optional
 CATEGORY_FORMAT = "s2r-category-results/1"
 
 
@@ -50,6 +58,19 @@ class PoseEstimate:
     score: float
     R: np.ndarray
     t: np.ndarray
+    time: float = -1.0
+
+
+@dataclass(frozen=True)
+class BoxEstimate:
+    """One 2D detection: ``box`` (x, y, w, h) float pixels covering [x, x + w] x [y, y + h] (a BOP ``bbox_visib``
+    is such a box), time seconds per image (-1 unknown). ``obj_id`` is BOP's ``category_id``."""
+
+    scene_id: int
+    im_id: int
+    obj_id: int
+    score: float
+    box: tuple[float, float, float, float]
     time: float = -1.0
 
 
@@ -179,6 +200,94 @@ def write_bop_results(path: str | os.PathLike, estimates: Iterable[PoseEstimate]
             f"{int(e.scene_id)},{int(e.im_id)},{int(e.obj_id)},{float(e.score)!r},{_fmt(R)},{_fmt(t)},{float(e.time)!r}"
         )
     atomic_write_bytes(path, ("\n".join(lines) + "\n").encode())
+
+
+def read_box_results(path: str | os.PathLike) -> tuple[list[BoxEstimate], int]:
+    """Read BOP 2D detection results (format in the module docstring) -> (box estimates, entries without a box).
+
+    Raises ValueError naming the file, the entry (0-based) and the field on malformed JSON, a missing field, a
+    non-integer id, a non-finite score, or a ``bbox`` that is not 4 finite numbers with ``w, h >= 0``.
+    """
+    path = Path(path)
+    raw = read_json(path, what="results file")
+    if not isinstance(raw, list):
+        raise ValueError(f"{path}: expected a JSON list of detections {{{', '.join(BOX_JSON_FIELDS)}, time}} "
+                         f"(BOP 2D detection results), got {type(raw).__name__}")
+    out, no_box = [], 0
+    for i, e in enumerate(raw):
+        where = f"{path}: entry {i}"
+        if not isinstance(e, dict):
+            raise ValueError(f"{where}: expected an object, got {type(e).__name__}")
+        if missing := [k for k in BOX_JSON_FIELDS if k not in e]:
+            raise ValueError(f"{where}: missing field(s) {missing} (need {', '.join(BOX_JSON_FIELDS)})")
+        ids = [e[k] for k in ("scene_id", "image_id", "category_id")]
+        if not all(isinstance(v, int) and not isinstance(v, bool) for v in ids):
+            raise ValueError(f"{where}: scene_id, image_id, category_id must be integers, got {ids}")
+        score, time = e["score"], e.get("time", -1.0)
+        for name, v in (("score", score), ("time", time)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{where}: field {name} must be a finite number, got {v!r}")
+        box = e["bbox"]
+        if isinstance(box, list) and not box:
+            no_box += 1
+            continue
+        if (not isinstance(box, list) or len(box) != 4
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in box)):
+            raise ValueError(f"{where}: field bbox must be [x, y, w, h], 4 finite numbers (pixels), got {box!r}")
+        if box[2] < 0 or box[3] < 0:
+            raise ValueError(f"{where}: field bbox {box!r} has a negative width or height; BOP boxes are "
+                             "[x, y, w, h], not [x0, y0, x1, y1]")
+        out.append(BoxEstimate(ids[0], ids[1], ids[2], float(score), tuple(float(v) for v in box), float(time)))
+    return out, no_box
+
+
+def write_box_results(path: str | os.PathLike, estimates: Iterable[BoxEstimate]) -> None:
+    """Write 2D detections as BOP 2D detection results (format in the module docstring), atomically."""
+    doc = [{"scene_id": int(e.scene_id), "image_id": int(e.im_id), "category_id": int(e.obj_id),
+            "score": float(e.score), "bbox": [float(v) for v in e.box], "time": float(e.time)} for e in estimates]
+    atomic_write_bytes(path, (json.dumps(doc, indent=1) + "\n").encode())
+
+
+def box_results_warnings(
+    ests: list[BoxEstimate], image_keys: set[tuple[int, int]], no_box: int = 0, path: str | os.PathLike = "results"
+) -> list[str]:
+    """What in a 2D detection results file is legal but almost surely broken, one line per kind, with counts: no
+    boxes at all, entries without a box, detections naming an image the split does not have, detections repeated
+    verbatim, and an image whose detections give different times (bop_toolkit's ``check_consistent_timings``
+    refuses such a file).
+
+    Args:
+        ests, no_box: what :func:`read_box_results` returned.
+        image_keys: ``(scene_id, im_id)`` of every image in the evaluated split.
+        path: the results file, quoted in the messages.
+    """
+    out = []
+    if no_box:
+        out.append(f"{path}: {no_box} entries have an empty bbox (segmentation-only results?); they are not boxes "
+                   "and are skipped")
+    if not ests:
+        return [*out, f"{path}: the results file holds no boxes; every GT box scores as a miss"]
+    stray = [e for e in ests if (e.scene_id, e.im_id) not in image_keys]
+    if stray:
+        first = stray[0]
+        out.append(f"{path}: {len(stray)} of {len(ests)} detections match no image of the split (first: scene "
+                   f"{first.scene_id} image {first.im_id}); wrong --split or ids?")
+    seen, dup = set(), 0
+    times: dict[tuple[int, int], set[float]] = {}
+    for e in ests:
+        key = (e.scene_id, e.im_id, e.obj_id, e.score, e.box)
+        dup += key in seen
+        seen.add(key)
+        if e.time >= 0:
+            times.setdefault((e.scene_id, e.im_id), set()).add(e.time)
+    if dup:
+        out.append(f"{path}: {dup} of {len(ests)} detections repeat an earlier one exactly; duplicated output?")
+    uneven = sorted(k for k, v in times.items() if max(v) - min(v) > 0.001)
+    if uneven:
+        out.append(f"{path}: {len(uneven)} images have detections with different times (first: scene {uneven[0][0]} "
+                   f"image {uneven[0][1]}); BOP's time is per image, the same for all its detections, and "
+                   "bop_toolkit refuses the file")
+    return out
 
 
 def read_category_results(path: str | os.PathLike) -> list[CategoryEstimate]:

@@ -15,12 +15,15 @@ from synth.bop import BopDataset, read_json
 
 @dataclass(frozen=True)
 class GTInstance:
-    """One annotated instance: R (3, 3) model -> camera, t (3,) metres, visible fraction in [0, 1]."""
+    """One annotated instance: R (3, 3) model -> camera, t (3,) metres, visible fraction in [0, 1], and the box of
+    its visible pixels ``bbox_visib`` (x, y, w, h) integer pixels ``x..x+w-1`` (``scene_gt_info.json``; None when
+    the dataset has none, w or h <= 0 when nothing is visible)."""
 
     obj_id: int
     R: np.ndarray
     t: np.ndarray
     visib_fract: float = 1.0
+    bbox_visib: tuple[int, int, int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -80,6 +83,22 @@ def load_targets(path: str | os.PathLike) -> list[Target]:
     return out
 
 
+def load_target_images(path: str | os.PathLike) -> set[tuple[int, int]]:
+    """The ``(scene_id, im_id)`` images of a BOP targets JSON: ``test_targets_bop24.json`` (``{scene_id, im_id}``
+    per image) or ``test_targets_bop19.json`` (per object; its images). The images a 2D detection is scored on."""
+    path = Path(path)
+    raw = read_json(path, what="targets file")
+    if not isinstance(raw, list):
+        raise ValueError(f"{path}: expected a list of targets, got {type(raw).__name__}")
+    out = set()
+    for i, t in enumerate(raw):
+        try:
+            out.add((int(t["scene_id"]), int(t["im_id"])))
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: target {i}: needs integer scene_id and im_id ({exc})") from None
+    return out
+
+
 def _image_size(dataset: BopDataset, scene, im_id: int) -> tuple[int, int]:
     cam = scene.camera[im_id]
     if cam.width is not None and cam.height is not None:
@@ -124,7 +143,8 @@ def load_bop_frames(
                 raise ValueError(f"{scene.path / 'scene_camera.json'}: no camera for frame {im_id}")
             infos = scene.gt_info.get(im_id)
             gts = tuple(
-                GTInstance(p.obj_id, p.R, p.t, float(infos[i].visib_fract) if infos else 1.0)
+                GTInstance(p.obj_id, p.R, p.t, float(infos[i].visib_fract) if infos else 1.0,
+                           tuple(int(x) for x in infos[i].bbox_visib) if infos else None)
                 for i, p in enumerate(poses)
             )
             w, h = _image_size(dataset, scene, im_id)

@@ -5,19 +5,23 @@ Boxes are ``(x, y, w, h)`` pixels covering [x, x + w] x [y, y + h]; a BOP ``bbox
 detection matched to one counts neither way and they are not positives.
 
 Detections are any objects with ``obj_id`` (int), ``score`` (float) and ``box`` ((x, y, w, h) pixels), such
-as :class:`posemodels.detector.Detection`.
+as :class:`posemodels.detector.Detection` or :class:`eval.results.BoxEstimate` (a BOP 2D detection results file).
+:func:`detection_map` scores per-image lists; :func:`evaluate_detections` scores a results file's detections
+against the GT boxes of :func:`eval.protocols.data.load_bop_frames` (``s2r evaluate detection2d``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 
 import numpy as np
 
 from eval.protocols.bop import coco_ap
+from eval.protocols.data import Frame
 from eval.protocols.matching import greedy_match
 
 IOU_THRESHOLDS = tuple(float(x) for x in np.round(np.arange(0.5, 0.951, 0.05), 4))
+IGNORE_VISIB_BELOW = 0.1  # BOP24 (bop_toolkit calc_gt_coco): GT less visible than this are ignored, not positives
 
 
 def box_iou(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -54,7 +58,8 @@ def detection_map(
         gt_ignore: per image, (G,) bool, True for ignored GT (none by default).
 
     Returns:
-        ``{"mAP50", "mAP50_95", "AP50_per_obj": {obj_id: AP}, "ap_per_threshold": [...], "n_gt": int}``.
+        ``{"mAP50", "mAP50_95", "AP50_per_obj": {obj_id: AP}, "AP_per_obj": {obj_id: [AP per threshold]},
+        "ap_per_threshold": [...], "n_gt": int}``.
     """
     if not (len(detections) == len(gt_boxes) == len(gt_obj_ids)):
         raise ValueError("detections, gt_boxes and gt_obj_ids must have one entry per image")
@@ -103,7 +108,57 @@ def detection_map(
         "mAP50": float(per_th[k50]),
         "mAP50_95": float(per_th.mean()),
         "AP50_per_obj": {int(o): float(ap[k50, j]) for j, o in enumerate(objs)},
+        "AP_per_obj": {int(o): [float(x) for x in ap[:, j]] for j, o in enumerate(objs)},
         "ap_per_threshold": [float(x) for x in per_th],
         "n_gt": int(sum(n_pos.values())),
     }
 
+
+
+def evaluate_detections(
+    frames: Mapping[tuple[int, int], Frame],
+    detections: Sequence,
+    min_visib: float = IGNORE_VISIB_BELOW,
+    iou_thresholds: Sequence[float] = IOU_THRESHOLDS,
+) -> dict:
+    """Box AP of a results file's detections on ``frames`` (:func:`detection_map`).
+
+    GT boxes are the instances' ``bbox_visib`` (BOP's modal box); an instance with ``visib_fract < min_visib`` is
+    ignored (BOP24: 0.1), one with no visible pixel (w or h <= 0) is left out, as bop_toolkit's ``calc_gt_coco``
+    leaves out empty masks. Detections of images not in ``frames`` are not scored; an image with no detection
+    scores all its GT as misses.
+
+    Args:
+        frames: ``{(scene_id, im_id): Frame}``, GT with ``bbox_visib`` (:func:`eval.protocols.data.load_bop_frames`).
+        detections: objects with ``scene_id``, ``im_id``, ``obj_id``, ``score``, ``box``
+            (:class:`eval.results.BoxEstimate`).
+        min_visib: GT with a smaller visible fraction are ignored.
+
+    Returns:
+        :func:`detection_map`'s dict plus ``n_images``, ``n_detections`` (those scored), ``n_ignored`` (GT ignored)
+        and ``iou_thresholds``.
+
+    Raises:
+        ValueError: a GT instance without ``bbox_visib`` (no ``scene_gt_info.json``).
+    """
+    keys = sorted(frames)
+    by_image: dict[tuple[int, int], list] = {k: [] for k in keys}
+    for d in detections:
+        if (d.scene_id, d.im_id) in by_image:
+            by_image[(d.scene_id, d.im_id)].append(d)
+    boxes, ids, ignore = [], [], []
+    for k in keys:
+        gts = [g for g in frames[k].gts]
+        if any(g.bbox_visib is None for g in gts):
+            raise ValueError(f"scene {k[0]} image {k[1]}: GT without bbox_visib (scene_gt_info.json missing?); 2D "
+                             "detection is scored against the visible boxes")
+        gts = [g for g in gts if g.bbox_visib[2] > 0 and g.bbox_visib[3] > 0]
+        boxes.append(np.array([g.bbox_visib for g in gts], np.float64).reshape(-1, 4))
+        ids.append(np.array([g.obj_id for g in gts], np.int64))
+        ignore.append(np.array([g.visib_fract < min_visib for g in gts], bool))
+    res = detection_map([by_image[k] for k in keys], boxes, ids, ignore, iou_thresholds)
+    res["n_images"] = len(keys)
+    res["n_detections"] = sum(len(v) for v in by_image.values())
+    res["n_ignored"] = int(sum(int(i.sum()) for i in ignore))
+    res["iou_thresholds"] = [float(t) for t in iou_thresholds]
+    return res
