@@ -7,6 +7,7 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
     s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume] [--no-cache]
     s2r train detector --data DIR --out RUN [--epochs N] [--resume]
     s2r predict RUN --data DIR --split test [--boxes gt|detector] [--out FOLDER|FILE]   # FOLDER/METHOD_DATASET-test.csv
+    s2r predict DETECTOR_RUN|zoo:NAME --data DIR --split test --out FILE.json   # BOP 2D detection results
     torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
 """
 
@@ -109,33 +110,73 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+POSE_ONLY_PREDICT = (("--boxes", "boxes"), ("--detector", "detector"), ("--refine", "refine"), ("--icp", "icp"),
+                     ("--icp-set", "icp_set"), ("--min-visib", "min_visib"))
+DETECTOR_ONLY_PREDICT = (("--score-thresh", "score_thresh"), ("--max-per-class", "max_per_class"))
+
+
 def cmd_predict(args: argparse.Namespace) -> int:
-    from posemodels.predict import predict, write_results
+    from posemodels.detector.api import is_detector_run
 
     if args.threads is not None:
         import torch
 
         torch.set_num_threads(args.threads)
+    if is_detector_run(args.run):
+        return _predict_detector(args)
+    if given := [flag for flag, key in DETECTOR_ONLY_PREDICT if getattr(args, key) is not None]:
+        raise ValueError(f"{', '.join(given)} apply to a detector; {args.run} is a pose model")
+    from posemodels.predict import predict, write_results
 
     icp = None
     if args.icp or args.icp_set:
         from posemodels.icp import icp_params
 
         icp = icp_params(_kv(args.icp_set, "--icp-set"))
-    est = predict(args.run, args.data, args.split, boxes=args.boxes, device=args.device,
-                  detector_run=args.detector, refine_iters=args.refine, min_visib_fract=args.min_visib, icp=icp,
-                  precision=args.precision)
-    out = _results_path(args, category=any(e.size is not None for e in est))
+    est = predict(args.run, args.data, args.split, boxes=args.boxes or "gt", device=args.device,
+                  detector_run=args.detector, refine_iters=args.refine or 0, min_visib_fract=args.min_visib, icp=icp,
+                  precision=args.precision or "auto")
+    out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")
     write_results(est, out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
     print(json.dumps({"estimates": len(est), "out": str(out), "pose_ms_per_object": round(ms, 2)}))
     return 0
 
 
-def _results_path(args: argparse.Namespace, category: bool) -> Path:
-    """``--out`` as a file (it ends in .csv or .json), else a folder that gets ``METHOD_DATASET-SPLIT.csv``
-    (:mod:`eval.result_names`; ``.json`` for category-level results). A file name bop_toolkit's scripts would
-    reject is written, with a warning."""
+def _predict_detector(args: argparse.Namespace) -> int:
+    """``s2r predict DETECTOR``: BOP 2D detection results JSON (:mod:`posemodels.detector.predict`)."""
+    from eval.results import write_box_results
+    from posemodels.detector import Detector
+    from posemodels.detector.predict import MAX_PER_CLASS, SCORE_THRESH, predict_boxes
+    from posemodels.precision import autocast_forward, resolve_precision
+
+    if given := [flag for flag, key in POSE_ONLY_PREDICT if getattr(args, key) not in (None, False, [])]:
+        raise ValueError(f"{', '.join(given)} apply to pose models; {args.run} is a 2D detector (its options: "
+                         "--score-thresh, --max-per-class, --precision, --device, --threads)")
+    score_thresh = SCORE_THRESH if args.score_thresh is None else args.score_thresh
+    max_per_class = MAX_PER_CLASS if args.max_per_class is None else args.max_per_class
+    if not 0.0 <= score_thresh < 1.0 or max_per_class < 1:
+        raise ValueError(f"--score-thresh {score_thresh:g} must be in [0, 1) and --max-per-class {max_per_class} "
+                         ">= 1")
+    from posemodels.train import resolve_device
+
+    det = Detector.load(args.run, device=str(resolve_device(args.device)))
+    precision = resolve_precision(args.precision or "fp32", det.device)  # fp32 unless asked: as it validates
+    autocast_forward(det.net, precision, det.device.type)
+    out = _results_path(args, "json")
+    est = predict_boxes(det, args.data, args.split, score_thresh, max_per_class)
+    write_box_results(out, est)
+    n_img = len({(e.scene_id, e.im_id) for e in est})
+    ms = 1000 * sum({(e.scene_id, e.im_id): e.time for e in est}.values()) / max(n_img, 1)
+    print(json.dumps({"detections": len(est), "images_with_detections": n_img, "out": str(out),
+                      "precision": precision, "detect_ms_per_image": round(ms, 2)}))
+    return 0
+
+
+def _results_path(args: argparse.Namespace, ext: str) -> Path:
+    """``--out`` as a file (it ends in .csv or .json), else a folder that gets ``METHOD_DATASET-SPLIT.EXT``
+    (:mod:`eval.result_names`; ``ext`` ``json`` for category-level results and 2D detections). A file name
+    bop_toolkit's scripts would reject is written, with a warning."""
     from eval.result_names import method_name, parses_as_bop_result, results_filename
 
     out = Path(args.out)
@@ -144,8 +185,7 @@ def _results_path(args: argparse.Namespace, category: bool) -> Path:
             print(f"s2r predict: warning: bop_toolkit's scripts reject the results name {out.name!r}; they need "
                   "METHOD_DATASET-SPLIT.csv (give a folder as --out to get one)", file=sys.stderr)
         return out
-    name = results_filename(method_name(str(args.run)), Path(args.data).resolve().name, args.split,
-                            "json" if category else "csv")
+    name = results_filename(method_name(str(args.run)), Path(args.data).resolve().name, args.split, ext)
     out.mkdir(parents=True, exist_ok=True)
     return out / name
 
@@ -171,10 +211,15 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         data["requires"] = args.requires
     heldout = {}
     if args.heldout_command:
-        heldout = {"command": args.heldout_command, "split": args.heldout_split, "protocol": args.heldout_protocol,
-                   "boxes": "gt"}
+        heldout = {"command": args.heldout_command, "split": args.heldout_split, "protocol": args.heldout_protocol}
+        if args.heldout_protocol != "detection2d":
+            heldout["boxes"] = "gt"
+    extra = []
+    for dataset, split, path in args.extra_heldout or []:
+        extra.append({"dataset": dataset, "split": split, "protocol": args.heldout_protocol,
+                      "scores": json.loads(Path(path).read_text())})
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
-                   description=args.description, dtype=args.dtype)
+                   description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine)
     print(f"added zoo:{args.name} ({card})")
     return 0
 
@@ -216,24 +261,33 @@ def register(subparsers) -> None:
                    help="require a torchrun environment (data parallel; used whenever torchrun's WORLD_SIZE is set)")
     t.set_defaults(func=cmd_train)
 
-    p = subparsers.add_parser("predict", help="estimate poses with a trained run; writes a BOP19 results CSV")
-    p.add_argument("run", help="run folder or checkpoint")
+    p = subparsers.add_parser(
+        "predict", help="estimate poses with a trained run (BOP19 results CSV), or 2D boxes with a detector (BOP 2D "
+                        "detection results JSON)")
+    p.add_argument("run", help="run folder, checkpoint or zoo:NAME of a pose model or of the 2D detector")
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
-    p.add_argument("--boxes", default="gt", choices=("gt", "detector"))
+    p.add_argument("--boxes", default=None, choices=("gt", "detector"), help="pose models: 2D boxes (default: gt)")
     p.add_argument("--detector", default=None, help="detector run folder (--boxes detector)")
-    p.add_argument("--refine", type=int, default=0, help="iterative refinement steps (thesis fig. 4.12)")
+    p.add_argument("--refine", type=int, default=None,
+                   help="iterative refinement steps (thesis fig. 4.12; default 0)")
     p.add_argument("--icp", action="store_true",
                    help="depth ICP after the network (not in the thesis; posemodels.icp, default settings)")
     p.add_argument("--icp-set", action="append", metavar="KEY=VALUE",
                    help="ICP setting (implies --icp; e.g. iters=50, radius_end=0.02)")
     p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
     p.add_argument("--device", default="cpu")
-    p.add_argument("--precision", default="auto", choices=PRECISIONS,
-                   help="network forward precision (auto: bf16 on CPUs with bf16 matrix instructions, mixed on CUDA)")
+    p.add_argument("--precision", default=None, choices=PRECISIONS,
+                   help="network forward precision (default auto for pose models: bf16 on CPUs with bf16 matrix "
+                        "instructions, mixed on CUDA; fp32 for the detector, as it validates)")
+    p.add_argument("--score-thresh", type=float, default=None,
+                   help="detector: lowest detection score written (default 0.01, as AP needs the tail)")
+    p.add_argument("--max-per-class", type=int, default=None,
+                   help="detector: detections per object and image (default 1: one instance of each in LM-O)")
     p.add_argument("--threads", type=int, default=None, help="torch threads")
     p.add_argument("--out", default=".",
-                   help="results file (.csv; .json for FS-Net), or a folder that gets METHOD_DATASET-SPLIT.csv, the "
+                   help="results file (.csv; .json for FS-Net and the detector), or a folder that gets "
+                        "METHOD_DATASET-SPLIT.csv (.json), the "
                         "name bop_toolkit's scripts parse (METHOD from the run, DATASET from --data's folder name "
                         "without '_', '-', '.'; default: the current folder)")
     p.set_defaults(func=cmd_predict)
@@ -254,8 +308,13 @@ def register(subparsers) -> None:
     za.add_argument("--heldout-command", default=None,
                     help="the s2r generate command of the held-out split the scores come from (DIR for its folder)")
     za.add_argument("--heldout-split", default="test")
-    za.add_argument("--heldout-protocol", default="add", choices=("add", "bop", "nocs"),
-                    help="the s2r evaluate protocol of --scores")
+    za.add_argument("--heldout-protocol", default="add", choices=("add", "bop", "nocs", "detection2d"),
+                    help="the s2r evaluate protocol of --scores (detection2d for a detector)")
+    za.add_argument("--extra-heldout", nargs=3, action="append", metavar=("DATASET", "SPLIT", "SCORES"),
+                    help="another held-out set read as it is (e.g. '${BOP_PATH}/lmo' test, real frames) and the "
+                         "scores.json of s2r evaluate on it (same protocol); repeatable")
+    za.add_argument("--machine", default=None,
+                    help="where the run was trained, when its checkpoint does not say (detector runs)")
     za.add_argument("--description", default="")
     za.add_argument("--dtype", default="fp16", choices=("fp16", "bf16"))
     z.set_defaults(func=cmd_zoo)

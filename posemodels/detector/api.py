@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import pickle
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -17,6 +18,32 @@ CHECKPOINT_NAME = "checkpoint.pt"  # the one checkpoint of runs made before the 
 CHECKPOINT_FORMAT = "sim2real-pose/centernet-detector/1"  # weights + config + metrics (Detector.save, old runs)
 RUN_FORMAT = "sim2real-pose/centernet-detector-run/2"  # the above + the loop's state (RUN/last.pt, RUN/best.pt)
 RUN_CHECKPOINTS = ("best.pt", "last.pt", CHECKPOINT_NAME)  # what Detector.load reads in a run folder, in this order
+
+
+def is_detector_state(ck: object) -> bool:
+    """Whether a loaded checkpoint dict is a detector's (:data:`CHECKPOINT_FORMAT` or :data:`RUN_FORMAT`)."""
+    return isinstance(ck, dict) and ck.get("format") in (CHECKPOINT_FORMAT, RUN_FORMAT)
+
+
+def is_detector_run(run: str | os.PathLike) -> bool:
+    """Whether ``run`` (a run folder, a checkpoint file or ``zoo:NAME``) holds a detector rather than a pose model
+    (what ``s2r predict`` dispatches on). False when there is no checkpoint (the caller's loader says why)."""
+    from posemodels import zoo
+
+    if zoo.is_zoo_ref(run):
+        try:
+            return zoo.read_card(str(run)).get("pipeline") == "detector"
+        except ValueError:
+            return False
+    p = Path(run)
+    if p.is_dir():  # a pose run holds best.pt/last.pt too: look inside
+        p = next((p / n for n in RUN_CHECKPOINTS if (p / n).is_file()), p / RUN_CHECKPOINTS[0])
+    if not p.is_file():
+        return False
+    try:
+        return is_detector_state(torch.load(p, map_location="cpu", weights_only=True))
+    except (RuntimeError, OSError, EOFError, pickle.UnpicklingError):  # not a torch file: the pose loader says so
+        return False
 
 
 @dataclass(frozen=True)
@@ -73,24 +100,41 @@ class Detector:
         cfg["class_names"] = tuple(str(c) for c in cfg.get("class_names", ()))  # absent in obj_id checkpoints
         return DetectorConfig(**cfg)
 
-    @classmethod
-    def load(cls, run_dir: str | os.PathLike, device: str = "cpu") -> Detector:
-        """Load a detector: a checkpoint file, or a run folder of :func:`train_detector` (its ``best.pt``, else
-        ``last.pt``, else the ``checkpoint.pt`` of runs made before the detector trained through
-        :mod:`posemodels.loop`)."""
+    @staticmethod
+    def checkpoint_path(run_dir: str | os.PathLike) -> Path:
+        """The checkpoint file of a run folder (``best.pt``, else ``last.pt``, else ``checkpoint.pt``), of
+        ``zoo:NAME`` (:mod:`posemodels.zoo`), or ``run_dir`` itself."""
+        from posemodels import zoo
+
+        if zoo.is_zoo_ref(run_dir):
+            return zoo.zoo_path(str(run_dir))
         p = Path(run_dir)
-        path = p
         if p.is_dir():
-            path = next((p / n for n in RUN_CHECKPOINTS if (p / n).is_file()), p / RUN_CHECKPOINTS[0])
+            return next((p / n for n in RUN_CHECKPOINTS if (p / n).is_file()), p / RUN_CHECKPOINTS[0])
+        return p
+
+    @classmethod
+    def read_checkpoint(cls, run_dir: str | os.PathLike) -> dict:
+        """The checkpoint dict of :meth:`checkpoint_path` (``torch.load(weights_only=True)``); ValueError when it
+        is missing or not a detector's."""
+        path = cls.checkpoint_path(run_dir)
         if not path.is_file():
             raise ValueError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
         ck = torch.load(path, map_location="cpu", weights_only=True)
-        if not isinstance(ck, dict) or ck.get("format") not in (CHECKPOINT_FORMAT, RUN_FORMAT):
+        if not is_detector_state(ck):
             raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r} or "
                              f"{RUN_FORMAT!r})")
+        return ck
+
+    @classmethod
+    def load(cls, run_dir: str | os.PathLike, device: str = "cpu") -> Detector:
+        """Load a detector: a checkpoint file, ``zoo:NAME`` (fp16/bf16 weights come back as fp32), or a run folder
+        of :func:`train_detector` (its ``best.pt``, else ``last.pt``, else the ``checkpoint.pt`` of runs made
+        before the detector trained through :mod:`posemodels.loop`)."""
+        ck = cls.read_checkpoint(run_dir)
         config = cls.config_of(ck)
         net = CenterNet(len(config.class_ids), config.width)
-        net.load_state_dict(ck["state_dict"])
+        net.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in ck["state_dict"].items()})
         return cls(config, net, device)
 
     # -- inference ------------------------------------------------------------------------------
