@@ -8,6 +8,15 @@ takes ``zoo:NAME`` too (:func:`posemodels.train.load_checkpoint` resolves it), s
 ``s2r study ... --model zoo:NAME`` and ``s2r train ... --init-from zoo:NAME`` work; the last continues a
 zoo model's schedule, and ``s2r zoo add`` of the new run under the same name appends a stage to its card.
 
+The 2D detector goes into the zoo the same way (``pipeline: detector``): its checkpoint keeps the detector's own
+format (:data:`posemodels.detector.api.CHECKPOINT_FORMAT`: config, fp16 ``state_dict``, training arguments and
+history), and :meth:`posemodels.detector.Detector.load` reads ``zoo:NAME``; ``s2r predict zoo:NAME`` then writes
+BOP 2D detection results, scored by ``s2r evaluate detection2d``.
+
+A card's ``heldout`` says how its ``scores`` were made; ``extra_heldouts`` lists further held-out sets, each with
+its own ``scores`` and either a ``command`` that regenerates it or the ``dataset`` it was read from (a real
+dataset, e.g. ``${BOP_PATH}/lmo``).
+
 Size limits (repository policy): each weights file <= 10 MB, the whole zoo <= 40 MB.
 """
 
@@ -28,6 +37,7 @@ CARD_FORMAT = "sim2real-pose/model-card-1"
 # Checkpoint entries a zoo model keeps (what predict and --init-from need, and the training history).
 _KEEP = ("format", "model_name", "model_config", "data_config", "train_config", "class_map", "seed", "epoch",
          "precision", "machine", "history", "model")
+_KEEP_DETECTOR = ("config", "state_dict", "metrics", "train_args", "epoch", "history")  # + the detector's format
 
 
 def is_zoo_ref(run: str | os.PathLike) -> bool:
@@ -79,6 +89,10 @@ def format_card(card: dict) -> str:
     lines.append(f"  trained: {t.get('epochs', '?')} epochs, {t.get('wall_s', 0) / 60:.1f} min, {t.get('precision')}, "
                  f"{t.get('machine', '?')}")
     lines += _format_scores(card.get("scores") or {})
+    for extra in card.get("extra_heldouts") or []:
+        where = extra.get("dataset") or extra.get("command", "?")
+        lines.append(f"  held out too: {where} ({extra.get('split', 'test')}, s2r evaluate {extra.get('protocol')})")
+        lines += ["  " + line for line in _format_scores(extra.get("scores") or {})]
     if len(card.get("stages", [])) > 1:
         lines.append(f"  stages: {len(card['stages'])} (s2r zoo list --json for each)")
     return "\n".join(lines)
@@ -89,6 +103,7 @@ def _is_number(v) -> bool:
 
 
 HEADLINE_KEYS = ("add_s_accuracy", "iou50")  # the score shown per object / category (ADD(-S), NOCS)
+SKIP_KEYS = ("AP_per_obj", "ap_per_threshold", "iou_thresholds")  # 2D detection curves: in the card, not printed
 
 
 def _format_scores(scores: dict) -> list[str]:
@@ -96,7 +111,9 @@ def _format_scores(scores: dict) -> list[str]:
     score (:data:`HEADLINE_KEYS`); anything else (curves, bands, nested protocol outputs) named at the end."""
     lines, rest = [], []
     for key, value in sorted(scores.items()):
-        if _is_number(value):
+        if key in SKIP_KEYS:
+            rest.append(key)
+        elif _is_number(value):
             lines.append(f"  {key}: {value:.4g}" if isinstance(value, float) else f"  {key}: {value}")
         elif isinstance(value, dict) and value and all(_is_number(v) for v in value.values()):
             lines.append(f"  {key}: " + ", ".join(f"{k} {v:.3g}" for k, v in value.items()))
@@ -127,6 +144,13 @@ def zoo_bytes(zoo_dir: Path | None = None) -> int:
     return sum(p.stat().st_size for p in zoo_dir.glob("*.pt"))
 
 
+def _detector_checkpoint(run: str | os.PathLike) -> dict | None:
+    """The checkpoint dict of ``run`` when it is a detector's (:mod:`posemodels.detector`), else None."""
+    from posemodels.detector.api import Detector, is_detector_run
+
+    return Detector.read_checkpoint(run) if is_detector_run(run) else None
+
+
 def add(
     run: str | os.PathLike,
     name: str,
@@ -138,6 +162,8 @@ def add(
     description: str = "",
     dtype: str = "fp16",
     zoo_dir: Path | None = None,
+    extra_heldouts: list[dict] | None = None,
+    machine: str | None = None,
 ) -> Path:
     """Put the checkpoint of ``run`` into the zoo as ``name``, with its card; returns the card's path.
 
@@ -151,6 +177,12 @@ def add(
             ``{'command': 's2r generate ... --out DIR --split test ...', 'split': 'test', 'protocol': 'add',
             'boxes': 'gt'}`` (``DIR`` stands for the dataset folder).
         dtype: weights storage, ``fp16`` or ``bf16``.
+        extra_heldouts: further held-out sets, each ``{'command': ... or 'dataset': ..., 'split', 'protocol',
+            'scores'}`` (e.g. a detector's real frames beside its synthetic split).
+        machine: where it was trained, when the checkpoint does not say (detector runs do not record it).
+
+    A pose model's or a detector's checkpoint (:func:`posemodels.detector.api.is_detector_state`) goes in alike; a
+    detector keeps its own checkpoint format, its card says ``pipeline: detector``.
 
     A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one.
 
@@ -166,10 +198,23 @@ def add(
         raise ValueError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
     if dtype not in DTYPES:
         raise ValueError(f"dtype={dtype!r}: allowed {list(DTYPES)}")
-    ck = load_checkpoint(run)
-    small = {k: ck[k] for k in _KEEP if k in ck}
     cast = torch.float16 if dtype == "fp16" else torch.bfloat16
-    small["model"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["model"].items()}
+    det = _detector_checkpoint(run)
+    if det is not None:
+        from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
+
+        ck = det
+        small = {k: ck[k] for k in _KEEP_DETECTOR if k in ck}
+        small["format"] = DETECTOR_FORMAT  # weights, config and metrics: what Detector.load reads
+        small["state_dict"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["state_dict"].items()}
+        pipeline, model_config, class_map = "detector", dict(ck["config"]), list(ck["config"]["class_ids"])
+        precision = ck.get("metrics", {}).get("precision") or ck.get("train_args", {}).get("precision", "fp32")
+    else:
+        ck = load_checkpoint(run)
+        small = {k: ck[k] for k in _KEEP if k in ck}
+        small["model"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["model"].items()}
+        pipeline, model_config, class_map = ck["model_name"], ck["model_config"], ck.get("class_map")
+        precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
     small["zoo_dtype"] = dtype
     zoo_dir = Path(zoo_dir or ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
@@ -187,17 +232,19 @@ def add(
         "run": str(run), "command": command, "epochs_total": int(ck["epoch"]),
         "epochs": len(history) if history else int(ck["epoch"]),
         "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
-        "precision": ck.get("precision", ck.get("train_config", {}).get("precision", "fp32")),
-        "machine": ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
+        "precision": precision,
+        "machine": machine or ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
         "commit": _commit(), "scores": scores or {},
         "val_add_s_last": history[-1].get("add_s") if history else None,
     }
+    if det is not None:
+        stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
     card_path = zoo_dir / f"{name}.json"
     stages = json.loads(card_path.read_text()).get("stages", []) if card_path.exists() else []
     stages.append(stage)
     card = {
-        "format": CARD_FORMAT, "name": name, "pipeline": ck["model_name"], "description": description,
-        "model_config": ck["model_config"], "class_map": ck.get("class_map"),
+        "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
+        "model_config": model_config, "class_map": class_map,
         "data": {**data, "commit": data.get("commit", _commit())},
         # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
         "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
@@ -205,6 +252,7 @@ def add(
                      "machine": stage["machine"]},
         "scores": scores or {},
         "heldout": heldout or {},
+        "extra_heldouts": list(extra_heldouts or []),
         "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
                     "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
         "stages": stages,
