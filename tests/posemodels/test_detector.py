@@ -384,3 +384,83 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
     # max_iters=2 (from the checkpoint) was reached in epoch 1: the resumed run has nothing left to train
     metrics = json.loads((run / "metrics.json").read_text())
     assert rc == 0 and metrics["epochs"] == 2 and [h["epoch"] for h in metrics["history"]] == [1]
+
+
+# -- s2r predict DETECTOR + s2r evaluate detection2d, the zoo ---------------------------------------
+
+
+@pytest.fixture(scope="module")
+def trained_longer(smoke_data, tmp_path_factory):
+    """30 epochs (about 7 s): a detector that finds the smoke objects (mAP@0.5 1.0 on its training frames, mAP@0.5:0.95
+    about 0.6), so that two scorings agreeing means something."""
+    run = tmp_path_factory.mktemp("det_run30")
+    train_detector(smoke_data, out_dir=run, epochs=30, batch_size=4, input_size=128, width=8, lr=5e-3, progress=False,
+                   augment=False)
+    return run
+
+
+@pytest.mark.parametrize("max_per_class", [1, 3])
+def test_predict_then_evaluate_detection2d_equals_evaluate_detector(trained_longer, smoke_data, tmp_path,
+                                                                    max_per_class):
+    """The results-file path (s2r predict RUN -> JSON -> s2r evaluate detection2d) gives exactly the figures of
+    evaluate_detector on the same weights, split and decoding settings."""
+    from posemodels.commands import main as s2r
+    from posemodels.detector import evaluate_detector
+
+    run = trained_longer
+    old = evaluate_detector(Detector.load(run), smoke_data, "train", score_thresh=0.01, max_per_class=max_per_class)
+    res = tmp_path / "det_smoke-train.json"
+    assert s2r(["predict", str(run), "--data", str(smoke_data), "--split", "train", "--out", str(res),
+                "--max-per-class", str(max_per_class)]) == 0
+    assert s2r(["evaluate", "detection2d", str(smoke_data), str(res), "--split", "train", "--out",
+                str(tmp_path / "eval"), "--strict"]) == 0
+    new = json.loads((tmp_path / "eval" / "scores.json").read_text())
+    assert old["mAP50"] > 0.5 and 0.2 < old["mAP50_95"] < 0.95  # found, not perfectly: agreement means something
+    assert (new["mAP50"], new["mAP50_95"], new["n_gt"]) == (old["mAP50"], old["mAP50_95"], old["n_gt"])
+    assert new["AP50_per_obj"] == {str(k): v for k, v in old["AP50_per_obj"].items()}
+    assert new["n_images"] == old["n_images"] == 4
+    rows = json.loads(res.read_text())
+    assert len({(r["scene_id"], r["image_id"]) for r in rows}) == 4
+    assert max(sum(r["image_id"] == 0 and r["scene_id"] == 0 and r["category_id"] == c for r in rows)
+               for c in range(1, 7)) <= max_per_class
+
+
+def test_predict_refuses_options_of_the_other_kind(trained, smoke_data, tmp_path, capsys):
+    from posemodels.commands import main as s2r
+
+    run, _ = trained
+    assert s2r(["predict", str(run), "--data", str(smoke_data), "--split", "train", "--refine", "2", "--out",
+                str(tmp_path / "x.json")]) == 2
+    assert "--refine apply to pose models; " in capsys.readouterr().err
+    assert not (tmp_path / "x.json").exists()
+
+
+def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypatch, capsys):
+    from posemodels import zoo
+    from posemodels.commands import main as s2r
+    from synth.bop import BopDataset
+
+    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path / "zoo")
+    run, _ = trained
+    card_path = zoo.add(run, "tiny_det", data={"command": "s2r generate smoke --out D", "seed": 0},
+                        command="train_detector(...)", scores={"mAP50": 0.5},
+                        extra_heldouts=[{"dataset": "${BOP_PATH}/lmo", "split": "test", "protocol": "detection2d",
+                                         "scores": {"mAP50": 0.25}}])
+    card = json.loads(card_path.read_text())
+    assert card["pipeline"] == "detector" and card["class_map"] == [1, 2, 3, 4, 5, 6]
+    assert card["training"]["epochs"] == 8 and set(card["stages"][0]["val_last"]) == {"val_mAP50", "val_mAP50_95"}
+    raw = torch.load(tmp_path / "zoo" / "tiny_det.pt", weights_only=True)
+    assert raw["format"] == CHECKPOINT_FORMAT and "optimizer" not in raw and "np_rng" not in raw
+    assert {v.dtype for v in raw["state_dict"].values() if v.is_floating_point()} == {torch.float16}
+    det, full = Detector.load("zoo:tiny_det"), Detector.load(run)
+    assert {v.dtype for v in det.net.state_dict().values() if v.is_floating_point()} == {torch.float32}
+    rgb = BopDataset(smoke_data).scene("train", 0).rgb(0)
+    np.testing.assert_allclose(det.heatmap(rgb), full.heatmap(rgb), atol=2e-2)
+    res = tmp_path / "tiny-det_smoke-train.json"
+    assert s2r(["predict", "zoo:tiny_det", "--data", str(smoke_data), "--split", "train", "--out", str(res)]) == 0
+    assert len(json.loads(res.read_text())) > 0
+    capsys.readouterr()
+    assert s2r(["zoo", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "zoo:tiny_det  (detector, fp16" in out and "  mAP50: 0.5" in out
+    assert "held out too: ${BOP_PATH}/lmo (test, s2r evaluate detection2d)" in out and "    mAP50: 0.25" in out
