@@ -205,6 +205,8 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         return 0
     scores = json.loads(Path(args.scores).read_text()) if args.scores else {}
     data = {"command": args.data_command, "seed": args.data_seed}
+    if args.data_commit:
+        data["commit"] = args.data_commit
     if args.data_config:
         data["config"] = yaml.safe_load(Path(args.data_config).read_text())
     if args.requires:
@@ -302,6 +304,8 @@ def register(subparsers) -> None:
     za.add_argument("--command", required=True, help="the s2r train command of this run")
     za.add_argument("--data-command", required=True, help="the s2r generate command(s) of its training data")
     za.add_argument("--data-seed", type=int, default=None, help="master seed of the training split")
+    za.add_argument("--data-commit", default=None,
+                    help="the project commit the training data were generated at (default: the current one)")
     za.add_argument("--data-config", default=None, help="the data's scene config YAML (copied into the card)")
     za.add_argument("--requires", default=None, help="what users must bring, e.g. '${BOP_PATH}/lmo/models'")
     za.add_argument("--scores", default=None, help="scores.json of s2r evaluate on the held-out split")
