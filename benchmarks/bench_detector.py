@@ -19,6 +19,13 @@ the trained network with another input size (a diagnostic: objects larger in pix
 the image and inside GT boxes, mean |Laplacian| and a noise estimate) of the synthetic training frames, plain
 and as the augmentation ``--augment`` gives them, and of the real frames: how far the augmentation closes the
 measured appearance gap.
+
+The mAP figures come from the product: the script runs ``s2r predict OUT/last.pt --data DATA --split S --out
+OUT/s2r/...json`` and ``s2r evaluate detection2d`` on that file in-process (:mod:`benchmarks.figures`) and prints
+the equivalent commands; the results files stay in ``OUT/s2r/``. The class-agnostic AP and recalls are diagnostics
+of :func:`evaluate_detector` on the same weights; so are the scores under ``--eval-input-size`` (a network input
+no checkpoint holds) and, for the real frames, ``--eval-contrast`` (a test-time image change), labelled so in
+``bench.json`` (``figures_from``).
 """
 
 from __future__ import annotations
@@ -35,9 +42,12 @@ import numpy as np
 import torch
 import yaml
 
+from benchmarks import figures
 from eval.protocols.detection import box_iou
 from posemodels.detector import Detector, evaluate_detector, train_detector
 from synth.bop import BopDataset
+
+S2R = "s2r predict + s2r evaluate detection2d"
 
 
 def _speed(det: Detector, data: str, split: str, n: int = 30) -> dict:
@@ -126,6 +136,27 @@ def _draw(pairs: list, class_ids: tuple[int, ...], out: Path) -> None:
         cv2.imwrite(str(out / f"{fr.scene.path.name}_{fr.im_id:06d}.png"), img)
 
 
+def score_with_s2r(ckpt: Path, data: str, split: str, out: Path, score_thresh: float, max_per_class: int,
+                   threads: int) -> tuple[dict, list[str]]:
+    """``s2r predict CKPT`` on ``split`` of ``data`` into ``out`` and ``s2r evaluate detection2d`` of that file
+    (in-process, commands printed) -> (its scores.json, the two commands)."""
+    out = figures.check_out(out)
+    res, _, cmd = figures.detect(ckpt, data, out, split, score_thresh, max_per_class, threads)
+    sc = figures.evaluate("detection2d", data, res, out / f"eval_{res.stem}", split=split)
+    return sc.scores, [cmd, *sc.commands]
+
+
+def _headline(scores: dict, diag: dict) -> dict:
+    """The figures of one split: from ``s2r evaluate`` (``scores``; None when a diagnostic setting made them
+    impossible) else from :func:`evaluate_detector` (``diag``)."""
+    src = scores
+    if src is None:
+        src = {**diag, "AP50_per_obj": {str(k): v for k, v in diag["AP50_per_obj"].items()}}
+    return {"mAP50": src["mAP50"], "mAP50_95": src["mAP50_95"], "AP50_per_obj": src["AP50_per_obj"],
+            "n_gt": src["n_gt"], "n_images": src["n_images"],
+            "figures_from": S2R if scores is not None else "evaluate_detector (diagnostic setting)"}
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--data", required=True, help="generated BOP dataset (e.g. lmo_like, train and test splits)")
@@ -179,22 +210,39 @@ def main(argv: list[str] | None = None) -> dict:
     if a.eval_input_size:
         det = Detector(replace(det.config, input_size=a.eval_input_size), det.net)
     dec = {"score_thresh": a.score_thresh, "max_per_class": a.max_per_class}
-    res = evaluate_detector(det, a.data, a.test_split, progress=True, agnostic=True, **dec)
+    ckpt = out / "last.pt" if (out / "last.pt").is_file() else Detector.checkpoint_path(out)
+    commands: list[str] = []
+    s2r_test = None
+    if a.eval_input_size is None:
+        s2r_test, cmds = score_with_s2r(ckpt, a.data, a.test_split, out / "s2r", a.score_thresh, a.max_per_class,
+                                        a.threads)
+        commands += cmds
+    diag = evaluate_detector(det, a.data, a.test_split, progress=True, agnostic=True, **dec)
+    res = {**_headline(s2r_test, diag), "agnostic": diag["agnostic"]}
     pairs: list = []
     pre = None
     if a.eval_contrast is not None:
         def pre(rgb: np.ndarray, f: float = a.eval_contrast) -> np.ndarray:
             x = rgb.astype(np.float32)
             return np.clip((x - x.mean()) * f + x.mean(), 0, 255).round().astype(np.uint8)
-    real = (evaluate_detector(det, a.real, a.real_split, agnostic=True, frames_out=pairs, preprocess=pre, **dec)
-            if a.real else None)
+    real = None
+    if a.real:
+        s2r_real = None
+        if a.eval_input_size is None and pre is None:
+            s2r_real, cmds = score_with_s2r(ckpt, a.real, a.real_split, out / "s2r", a.score_thresh,
+                                            a.max_per_class, a.threads)
+            commands += cmds
+        diag_real = evaluate_detector(det, a.real, a.real_split, agnostic=True, frames_out=pairs, preprocess=pre,
+                                      **dec)
+        real = {**_headline(s2r_real, diag_real), "agnostic": diag_real["agnostic"]}
     if a.draw and pairs:
         _draw(pairs, det.class_ids, Path(a.draw))
     speeds = {} if a.no_speed else {f"threads_{n}": (torch.set_num_threads(n), _speed(det, a.data, a.test_split))[1]
                                     for n in (1, 2)}
     report = {
         "data": a.data, "train_split": a.train_split, "test_split": a.test_split,
-        "n_test_images": res["n_images"], "n_test_gt": res["n_gt"],
+        "n_test_images": res["n_images"], "n_test_gt": res["n_gt"], "figures_from": res["figures_from"],
+        "commands": commands,
         "mAP50": res["mAP50"], "mAP50_95": res["mAP50_95"], "AP50_per_obj": res["AP50_per_obj"],
         "agnostic": res["agnostic"], "score_thresh": a.score_thresh, "train_scenes": a.train_scenes,
         "augment": None if train is None else train["augment"],
@@ -209,7 +257,7 @@ def main(argv: list[str] | None = None) -> dict:
         "real": None if real is None else {"data": a.real, "split": a.real_split, "n_images": real["n_images"],
                                            "n_gt": real["n_gt"], "mAP50": real["mAP50"],
                                            "mAP50_95": real["mAP50_95"], "AP50_per_obj": real["AP50_per_obj"],
-                                           "agnostic": real["agnostic"]},
+                                           "agnostic": real["agnostic"], "figures_from": real["figures_from"]},
     }
     out.mkdir(parents=True, exist_ok=True)
     report["eval_input_size"], report["eval_contrast"] = a.eval_input_size, a.eval_contrast
@@ -220,11 +268,12 @@ def main(argv: list[str] | None = None) -> dict:
                 f"_k{a.max_per_class}.json")
     (out / name).write_text(json.dumps(report, indent=1))
     print(f"test mAP@0.5 {res['mAP50']:.3f}  mAP@0.5:0.95 {res['mAP50_95']:.3f}  on {res['n_images']} images "
-          f"({res['n_gt']} GT); class-agnostic mAP@0.5 {res['agnostic']['mAP50']:.3f}")
+          f"({res['n_gt']} GT; {res['figures_from']}); class-agnostic mAP@0.5 {res['agnostic']['mAP50']:.3f} "
+          "(diagnostic)")
     print("AP@0.5 per object:", {k: round(v, 3) for k, v in res["AP50_per_obj"].items()})
     if real is not None:
         print(f"real {a.real} ({a.real_split}): mAP@0.5 {real['mAP50']:.3f}  mAP@0.5:0.95 {real['mAP50_95']:.3f}  on "
-              f"{real['n_images']} images ({real['n_gt']} GT); class-agnostic mAP@0.5 "
+              f"{real['n_images']} images ({real['n_gt']} GT; {real['figures_from']}); class-agnostic mAP@0.5 "
               f"{real['agnostic']['mAP50']:.3f}, GT found at IoU 0.5 by its class "
               f"{real['agnostic']['recall50']:.1%}, by any class {real['agnostic']['recall50_any_class']:.1%}; "
               f"AP@0.5 per object "
@@ -236,6 +285,8 @@ def main(argv: list[str] | None = None) -> dict:
     for k, s in speeds.items():
         print(f"detect() {s['image_hw'][1]}x{s['image_hw'][0]}: median {s['ms_median']:.1f} ms ({k})")
     print(f"load average start {load0[0]:.1f}, end {os.getloadavg()[0]:.1f} (2 cores, shared)")
+    if commands:
+        print("the same figures again from the kept results files:\n  " + "\n  ".join(commands))
     return report
 
 

@@ -2,13 +2,13 @@
 ``s2r evaluate`` (issue 16: every published figure comes from ``s2r evaluate`` on a written results file).
 
 - :func:`predict` runs ``s2r predict`` in-process (the ``s2r`` dispatcher, :func:`posemodels.commands.main`) and
-  returns the results file it wrote;
+  returns the results file it wrote; :func:`detect` does the same for the 2D detector (BOP 2D detection JSON);
 - :func:`write_estimates` writes poses a script made itself (perturbed ground truth, other voting settings) with
   :func:`posemodels.predict.write_results`, the writer ``s2r predict`` uses;
 - :func:`write_targets` writes a BOP targets JSON of exactly the instances a script asked about (a subset of the
   split, frames with depth), which ``s2r evaluate --targets`` reads;
-- :func:`evaluate` runs ``s2r evaluate add|nocs|bop`` in-process and returns its ``scores.json`` (and, for ``add``,
-  its ``instances.csv`` rows).
+- :func:`evaluate` runs ``s2r evaluate add|nocs|bop|detection2d`` in-process and returns its ``scores.json`` (and,
+  for ``add``, its ``instances.csv`` rows).
 
 Each call prints the ``s2r`` command line that does the same (``$ s2r ...``) and returns it, so that a reader
 can score the kept results files again without the script. Results and scores are written under the script's
@@ -100,6 +100,26 @@ def predict(run, data, out, log=print, **settings) -> tuple[Path, dict, str]:
     return Path(summary["out"]), summary, command_line(argv)
 
 
+def detect(run, data, out, split: str = "test", score_thresh: float | None = None, max_per_class: int | None = None,
+           threads: int | None = None, log=print) -> tuple[Path, dict, str]:
+    """``s2r predict DETECTOR`` in-process -> (BOP 2D detection results JSON, its summary line, command).
+
+    ``out``: a folder (it gets ``METHOD_DATASET-SPLIT.json``) or a ``.json`` file; ``score_thresh`` and
+    ``max_per_class`` default to ``s2r predict``'s (0.01, 1).
+    """
+    argv = ["predict", str(run), "--data", str(data), "--split", split]
+    if score_thresh is not None:
+        argv += ["--score-thresh", f"{score_thresh:g}"]
+    if max_per_class is not None:
+        argv += ["--max-per-class", str(max_per_class)]
+    if threads is not None:
+        argv += ["--threads", str(threads)]
+    argv += ["--out", str(out)]
+    text = run_s2r(argv, log)
+    summary = json.loads(text.strip().splitlines()[-1])
+    return Path(summary["out"]), summary, command_line(argv)
+
+
 def write_estimates(estimates: Sequence, path: str | os.PathLike) -> Path:
     """Write :class:`posemodels.predict.Estimate` (or :class:`eval.results.PoseEstimate`) rows with the writer of
     ``s2r predict`` (:func:`posemodels.predict.write_results`)."""
@@ -133,8 +153,8 @@ def evaluate(protocol: str, data, results, out, split: str = "test", targets=Non
     the rows of its instances.csv, :func:`eval.report.read_instance_errors`)."""
     from eval.report import read_instance_errors
 
-    if protocol not in ("add", "nocs", "bop"):
-        raise ValueError(f"protocol {protocol!r}: allowed add, nocs, bop")
+    if protocol not in ("add", "nocs", "bop", "detection2d"):
+        raise ValueError(f"protocol {protocol!r}: allowed add, nocs, bop, detection2d")
     argv = ["evaluate", protocol, str(data), str(results), "--split", split, "--out", str(out)]
     if targets is not None:
         argv += ["--targets", str(targets)]
@@ -188,5 +208,6 @@ def asked_instances(run, data, split: str = "test", min_visib: float = 0.0) -> l
     return [(r.scene_id, r.im_id, r.obj_id, r.visib_fract) for r in ds.refs]
 
 
-__all__ = ["REPO_ROOT", "Scored", "asked_instances", "by_key", "check_out", "command_line", "evaluate", "predict",
+__all__ = ["REPO_ROOT", "Scored", "asked_instances", "by_key", "check_out", "command_line", "detect", "evaluate",
+           "predict",
            "predict_argv", "run_s2r", "score_poses", "write_estimates", "write_targets"]

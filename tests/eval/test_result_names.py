@@ -50,12 +50,12 @@ def test_predict_out_folder_gets_the_default_name_and_a_bad_file_name_warns(tmp_
     from posemodels.cli import _results_path
 
     args = argparse.Namespace(out=str(tmp_path / "res"), run="runs/g2l_small", data="/data/lmo_like", split="test")
-    assert _results_path(args, category=False) == tmp_path / "res" / "g2l-small_lmolike-test.csv"
+    assert _results_path(args, "csv") == tmp_path / "res" / "g2l-small_lmolike-test.csv"
     assert (tmp_path / "res").is_dir()
-    assert _results_path(args, category=True).name == "g2l-small_lmolike-test.json"
+    assert _results_path(args, "json").name == "g2l-small_lmolike-test.json"
     args.out = str(tmp_path / "results.csv")
-    assert _results_path(args, category=False) == Path(args.out)
+    assert _results_path(args, "csv") == Path(args.out)
     assert "bop_toolkit's scripts reject the results name 'results.csv'" in capsys.readouterr().err
     args.out = str(tmp_path / "g2l_lmo-test.csv")
-    _results_path(args, category=False)
+    _results_path(args, "csv")
     assert capsys.readouterr().err == ""

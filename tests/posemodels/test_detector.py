@@ -452,6 +452,9 @@ def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypat
     raw = torch.load(tmp_path / "zoo" / "tiny_det.pt", weights_only=True)
     assert raw["format"] == CHECKPOINT_FORMAT and "optimizer" not in raw and "np_rng" not in raw
     assert {v.dtype for v in raw["state_dict"].values() if v.is_floating_point()} == {torch.float16}
+    from posemodels.data import load_detector  # what --boxes detector --detector zoo:NAME loads
+
+    assert load_detector("zoo:tiny_det").class_ids == (1, 2, 3, 4, 5, 6)
     det, full = Detector.load("zoo:tiny_det"), Detector.load(run)
     assert {v.dtype for v in det.net.state_dict().values() if v.is_floating_point()} == {torch.float32}
     rgb = BopDataset(smoke_data).scene("train", 0).rgb(0)
