@@ -30,11 +30,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _add_strict(p: argparse.ArgumentParser) -> None:
+def _add_strict(p: argparse.ArgumentParser, what: str = "no rows, rows matching no image, translations that look "
+                                                         "like metres, duplicated rows") -> None:
     p.add_argument(
         "--strict", action="store_true",
-        help="fail (exit 2, nothing written) instead of warning when the results file looks broken: no rows, "
-             "rows matching no image, translations that look like metres, duplicated rows",
+        help=f"fail (exit 2, nothing written) instead of warning when the results file looks broken: {what}",
     )
 
 
@@ -117,7 +117,8 @@ def register(subparsers) -> None:
         help="every image of the split, GT with visib_fract < V ignored (default 0.1, BOP24); cannot be combined "
              "with --targets",
     )
-    _add_strict(d)
+    _add_strict(d, "no boxes, boxes matching no image, duplicated boxes, different times within an image, "
+                   "entries without a box")
     _add_common(d)
     d.set_defaults(func=cmd_detection2d)
 
@@ -198,7 +199,11 @@ def _results_warnings(args, ds, ests) -> list[str]:
         cams = read_json(ds.root / args.split / f"{sid:06d}" / "scene_camera.json", "scene camera file")
         keys |= {(sid, int(k)) for k in cams}
     diameters = {k: v.diameter for k, v in ds.models_info(eval_models=True).items()}
-    warnings = bop_results_warnings(ests, keys, diameters, args.results)
+    return _warn_or_refuse(args, bop_results_warnings(ests, keys, diameters, args.results))
+
+
+def _warn_or_refuse(args, warnings: list[str]) -> list[str]:
+    """Print each warning on stderr, or raise ValueError naming them all under ``--strict`` (before any output)."""
     if warnings and args.strict:
         raise ValueError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
     for w in warnings:
@@ -476,11 +481,7 @@ def cmd_detection2d(args) -> int:
     all_keys = set()
     for sid in ds.scene_ids(args.split):
         all_keys |= {(sid, i) for i in ds.scene(args.split, sid).image_ids}
-    warnings = box_results_warnings(ests, all_keys, no_box, args.results)
-    if warnings and args.strict:
-        raise ValueError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
-    for w in warnings:
-        print(f"s2r evaluate: warning: {w}", file=sys.stderr)
+    warnings = _warn_or_refuse(args, box_results_warnings(ests, all_keys, no_box, args.results))
     res = evaluate_detections(frames, ests, min_visib)
     times: dict[tuple[int, int], float] = {}
     for e in ests:

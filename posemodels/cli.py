@@ -270,7 +270,7 @@ def register(subparsers) -> None:
     p.add_argument("--data", required=True)
     p.add_argument("--split", default="test")
     p.add_argument("--boxes", default=None, choices=("gt", "detector"), help="pose models: 2D boxes (default: gt)")
-    p.add_argument("--detector", default=None, help="detector run folder (--boxes detector)")
+    p.add_argument("--detector", default=None, help="detector run folder, checkpoint or zoo:NAME (--boxes detector)")
     p.add_argument("--refine", type=int, default=None,
                    help="iterative refinement steps (thesis fig. 4.12; default 0)")
     p.add_argument("--icp", action="store_true",
