@@ -44,6 +44,7 @@ from pyrender.material import MetallicRoughnessMaterial
 from synth.geometry import check_K as _check_K
 from synth.geometry import opengl_camera_pose, pose_matrix
 from synth.render_deferred import DeferredShadingMixin, _GBuffer, _renderbuffer
+from synth.rgb_sensor import srgb_to_linear
 from synth.scene import Light, Lighting
 
 BACKGROUND_LABEL = -1
@@ -347,6 +348,14 @@ class _GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         return (rgba & 0xFFFFFF).astype(np.int32)  # little-endian: R | G << 8 | B << 16
 
 
+def _decode_colors(colors: np.ndarray) -> np.ndarray:
+    """(N, 3 or 4) vertex colours, uint8 or float in [0, 1], sRGB-encoded -> float32 linear (alpha kept)."""
+    c = np.asarray(colors)
+    out = (c / 255.0 if c.dtype == np.uint8 else c).astype(np.float32)
+    out[:, :3] = srgb_to_linear(c[:, :3] if c.dtype == np.uint8 else out[:, :3])
+    return out
+
+
 def _linear_depth(window: np.ndarray, znear: float, zfar: float) -> np.ndarray:
     """Linear z-depth (H, W) float32 metres, top row first, of a window-space depth read (bottom row first)."""
     d = window[::-1]
@@ -482,7 +491,8 @@ class Renderer:
         return tuple(self._meshes)
 
     def add_mesh(
-        self, key: str, mesh: trimesh.Trimesh, smooth: bool = True, material: tuple[float, float] | None = None
+        self, key: str, mesh: trimesh.Trimesh, smooth: bool = True, material: tuple[float, float] | None = None,
+        srgb_colors: bool = False,
     ) -> None:
         """Register a mesh once; its GPU buffers are reused by every later frame.
 
@@ -493,6 +503,8 @@ class Renderer:
             material: ``(metallic, roughness)`` factors in [0, 1] of pyrender's metallic-roughness material
                 (None: pyrender's defaults for the mesh, 0.2 and 0.8 for vertex colours). Meshes that
                 differ only in these stay on the deferred RGB path.
+            srgb_colors: the per-vertex colours are sRGB-encoded: decode them to linear albedo (float32,
+                IEC 61966-2-1) before upload. False: pyrender's reading, the 8-bit values as linear albedo.
         """
         if not isinstance(key, str) or not key:
             raise ValueError(f"mesh key must be a non-empty string, got {key!r}")
@@ -507,6 +519,8 @@ class Renderer:
         self._enter()
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
         for prim in pm.primitives:
+            if srgb_colors and prim.color_0 is not None:
+                prim.color_0 = _decode_colors(prim.color_0)
             if material is not None:
                 prim.material.metallicFactor, prim.material.roughnessFactor = float(mr[0]), float(mr[1])
             prim._add_to_context()
@@ -517,7 +531,8 @@ class Renderer:
         self._meshes[key] = _MeshEntry(pm, mesh, [])
 
     def add_recoloured(
-        self, key: str, like: str, vertex_colors: np.ndarray, material: tuple[float, float] | None = None
+        self, key: str, like: str, vertex_colors: np.ndarray, material: tuple[float, float] | None = None,
+        srgb_colors: bool = False,
     ) -> None:
         """Register a copy of the registered mesh ``like`` with other per-vertex colours.
 
@@ -530,6 +545,7 @@ class Renderer:
             like: key of a registered single-primitive mesh.
             vertex_colors: (N, 4) uint8 RGBA, one per vertex of ``like``'s primitive.
             material: ``(metallic, roughness)`` in [0, 1]; None keeps ``like``'s factors.
+            srgb_colors: decode ``vertex_colors`` from sRGB to linear albedo before upload (see ``add_mesh``).
         """
         src = self._entry(like)
         if key in self._meshes:
@@ -548,6 +564,8 @@ class Renderer:
                                         metallicFactor=float(metallic), roughnessFactor=float(roughness),
                                         doubleSided=m.doubleSided)
         self._enter()
+        if srgb_colors:
+            vc = _decode_colors(vc)
         prim = pyrender.Primitive(positions=p.positions, normals=p.normals, color_0=vc, indices=p.indices,
                                   material=mat, mode=p.mode)
         prim._add_to_context()

@@ -378,6 +378,8 @@ class SceneBuilder:
         if tp is None:
             return background, ()
         jitter = tp.target_hue_jitter_deg > 0 or tp.target_brightness_jitter > 0
+        # colour_space srgb: every target gets its own copy of its colours (decoded when registered)
+        own_look = jitter or tp.color_space == "srgb"
         rng_t = stream_rng(cfg.seed, scene_index, "background", 1)
         rng_d = stream_rng(cfg.seed, scene_index, "background", 2)
         out = []
@@ -385,7 +387,7 @@ class SceneBuilder:
             look = None
             colors = getattr(m.mesh.visual, "vertex_colors", None)
             has_colors = colors is not None and len(colors) == len(m.mesh.vertices)
-            if a and jitter:
+            if a and own_look:
                 hue = float(rng_t.uniform(-tp.target_hue_jitter_deg, tp.target_hue_jitter_deg))
                 bright = float(rng_t.uniform(1 - tp.target_brightness_jitter, 1 + tp.target_brightness_jitter))
                 metallic, rough = float(rng_t.uniform(*tp.metallic)), float(rng_t.uniform(*tp.roughness))
@@ -416,17 +418,19 @@ class SceneBuilder:
             _, bg, obj = self._scene_meshes_of
             for k in [*bg, *obj.values()]:
                 r.remove_mesh(k)
+            srgb = self.texture_params is not None and self.texture_params.color_space == "srgb"
             prefix = f"__scene{layout.scene_index}_"
             bg, obj = [], {}
             if layout.background is not None:
                 for i, b in enumerate(layout.background.meshes):
                     bg.append(f"{prefix}bg{i}__")
-                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness))
+                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness), srgb_colors=srgb)
             for j, (m, look) in enumerate(zip(layout.models, layout.looks, strict=False)):  # () without textures
                 if look is not None:
                     obj[j] = f"{prefix}obj{j}__"
                     self._ensure_mesh(layout.mesh_keys[j], m)
-                    r.add_recoloured(obj[j], layout.mesh_keys[j], look[0], material=(look[1], look[2]))
+                    r.add_recoloured(obj[j], layout.mesh_keys[j], look[0], material=(look[1], look[2]),
+                                     srgb_colors=srgb)
             self._scene_meshes_of = (layout.scene_index, bg, obj)
         return self._scene_meshes_of[1], self._scene_meshes_of[2]
 

@@ -44,6 +44,12 @@ class TextureParams:
     roughness, metallic : (low, high) ranges of the per-surface material factors (pyrender PBR).
     target_hue_jitter_deg : opt-in hue rotation of target objects' colours, uniform in +- this, degrees.
     target_brightness_jitter : opt-in brightness factor of target objects, uniform in 1 +- this.
+    color_space : how the renderer reads every vertex colour (scanned models, baked textures, room):
+        ``linear`` (default, as before) multiplies the 8-bit values with the light as linear albedo, so
+        pyrender's output gamma (1/2.2) brightens and desaturates them; ``srgb`` decodes them as
+        sRGB-encoded (IEC 61966-2-1) to linear albedo first (float, no 8-bit rounding), so a scanned
+        model under unit light renders with the colours it was captured with (BOP models' vertex colours
+        are camera sRGB). Every target then gets a per-scene copy of its colours, jittered or not.
     """
 
     kinds: tuple[str, ...] = TEXTURE_KINDS
@@ -53,6 +59,9 @@ class TextureParams:
     metallic: tuple[float, float] = (0.0, 0.3)
     target_hue_jitter_deg: float = 0.0
     target_brightness_jitter: float = 0.0
+    color_space: str = "linear"
+
+    COLOR_SPACES = ("linear", "srgb")  # class constant (not a field: unannotated)
 
     _META = {
         "image_prob": param_range(0.0, 1.0),
@@ -74,6 +83,9 @@ class TextureParams:
             raise ValueError(f"textures.kinds = {kinds!r} is not allowed; allowed: a non-empty list of "
                              f"{list(TEXTURE_KINDS)}")
         object.__setattr__(self, "kinds", tuple(kinds))
+        if self.color_space not in self.COLOR_SPACES:
+            raise ValueError(f"textures.color_space = {self.color_space!r} is not allowed; allowed: "
+                             f"{list(self.COLOR_SPACES)}")
         if self.path is not None and not isinstance(self.path, str):
             raise ValueError(f"textures.path = {self.path!r} is not allowed; allowed: a folder path (string)")
 
@@ -83,17 +95,20 @@ class TextureParams:
         data = {} if data is None else data
         if not hasattr(data, "keys"):
             raise ValueError(f"textures must be a mapping, got {data!r}")
-        names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:]]
+        names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:], "color_space"]
         for k in data:
             if k not in names:
                 raise ValueError(f"unknown textures parameter {k!r}; allowed: {names}")
         return cls(**dict(data))
 
     def record(self) -> dict:
-        return {"kinds": list(self.kinds), "path": self.path, "image_prob": self.image_prob,
-                "roughness": list(self.roughness), "metallic": list(self.metallic),
-                "target_hue_jitter_deg": self.target_hue_jitter_deg,
-                "target_brightness_jitter": self.target_brightness_jitter}
+        out = {"kinds": list(self.kinds), "path": self.path, "image_prob": self.image_prob,
+               "roughness": list(self.roughness), "metallic": list(self.metallic),
+               "target_hue_jitter_deg": self.target_hue_jitter_deg,
+               "target_brightness_jitter": self.target_brightness_jitter}
+        if self.color_space != "linear":  # added later: configs that leave it unset keep their manifest bytes
+            out["color_space"] = self.color_space
+        return out
 
 
 

@@ -191,6 +191,29 @@ def test_scene_conditions_record_the_room(tiny_dataset):
     assert all(d["kind"] in TEXTURE_KINDS and 0.05 <= d["tile_m"] <= 0.3 for d in dis)
 
 
+def test_srgb_color_space_changes_the_rgb_only(tiny_dataset, tmp_path):
+    """textures.color_space: srgb decodes every vertex colour before shading: the same scenes, poses, depth,
+    masks and GT; darker, more saturated RGB (sRGB decoding lowers dark channels more than bright ones); the
+    scene conditions record it, a config that leaves it unset does not."""
+    out = tmp_path / "srgb"
+    cfg = {**TINY, "textures": {**TINY["textures"], "color_space": "srgb"}}
+    generate(config_from_dict(cfg), out, workers=1, progress=False, seed=TINY["seed"])
+    a, b = bop.BopDataset(tiny_dataset), bop.BopDataset(out)
+    for sid in a.scene_ids("train"):
+        sa, sb = a.scene("train", sid), b.scene("train", sid)
+        for f in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json"):
+            assert (sa.path / f).read_bytes() == (sb.path / f).read_bytes()
+        for im in sa.image_ids:
+            np.testing.assert_array_equal(sa.depth(im), sb.depth(im))
+            ra, rb = sa.rgb(im), sb.rgb(im)
+            assert ra.mean() > rb.mean() + 5
+            sat = [cv2.cvtColor(x, cv2.COLOR_RGB2HSV)[..., 1].mean() for x in (ra, rb)]
+            assert sat[1] > sat[0] + 5
+    cond = lambda root: json.loads((root / "train" / "000000" / "scene_conditions.json").read_text())["0"]  # noqa: E731
+    assert cond(out)["textures"]["color_space"] == "srgb"
+    assert "color_space" not in cond(tiny_dataset)["textures"]
+
+
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(config_from_dict(TINY), out2, workers=2, progress=False, seed=TINY["seed"])
@@ -248,6 +271,8 @@ def test_config_without_background_writes_the_bytes_of_before(tmp_path):
     ({"textures": {"roughness": [0.2, 1.5]}}, r"textures.roughness = \[0.2, 1.5\] is out of range"),
     ({"textures": {"target_hue_jitter_deg": 200}}, "textures.target_hue_jitter_deg = 200 is out of range"),
     ({"textures": {"path": 3}}, "textures.path = 3 is not allowed"),
+    ({"textures": {"color_space": "rgb"}},
+     r"textures.color_space = 'rgb' is not allowed; allowed: \['linear', 'srgb'\]"),
 ])
 def test_config_errors_name_key_value_and_allowed(section, match):
     with pytest.raises(ConfigError, match=match):

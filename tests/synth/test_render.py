@@ -374,3 +374,33 @@ def test_add_recoloured_renders_as_a_recoloured_add_mesh(lmo_root):
         np.testing.assert_array_equal(a.amodal[1].depth, b.amodal[1].depth)
         with pytest.raises(ValueError, match="vertex_colors must be"):
             r.add_recoloured("bad", "orig", colors[:-1])
+
+
+def test_srgb_colors_are_decoded_to_linear_albedo():
+    """``srgb_colors``: 8-bit sRGB vertex colours shaded as linear albedo (decoded, IEC 61966-2-1), so under unit
+    ambient light a plate shows its own colour (pyrender's output gamma 1/2.2 against the sRGB curve: a few
+    levels); read as linear (the default) the same colours come out brighter and less saturated, as
+    pyrender gives them. add_mesh and add_recoloured decode alike; dark levels stay distinct (float upload)."""
+    plate = trimesh.creation.box((0.1, 0.08, 0.002))
+    n = len(plate.vertices)
+    items = [("p", np.eye(3), [0.0, 0.0, 0.5], 0)]
+    unit = Lighting(ambient=np.ones(3))
+    out = {}
+    with Renderer() as r:
+        for c in ((200, 100, 30), (12, 12, 12), (14, 14, 14)):
+            rgba = np.tile(np.array([*c, 255], np.uint8), (n, 1))
+            m = plate.copy()
+            m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=rgba)
+            r.add_mesh("lin", m)
+            r.add_mesh("srgb", m, srgb_colors=True)
+            r.add_recoloured("re", "lin", rgba, srgb_colors=True)
+            for k in ("lin", "srgb", "re"):
+                img = r.render([(k, *items[0][1:])], K_LMO, W, H, unit, amodal=False).rgb
+                out[c, k] = img[H // 2, W // 2].astype(int)
+                r.remove_mesh(k)
+    for c in ((200, 100, 30), (12, 12, 12), (14, 14, 14)):
+        np.testing.assert_array_equal(out[c, "srgb"], out[c, "re"])
+    np.testing.assert_allclose(out[(200, 100, 30), "srgb"], [200, 100, 30], atol=6)
+    expected_linear = 255 * (np.array([200, 100, 30]) / 255) ** (1 / 2.2)  # about (228, 166, 96)
+    np.testing.assert_allclose(out[(200, 100, 30), "lin"], expected_linear, atol=2)
+    assert (out[(14, 14, 14), "srgb"] > out[(12, 12, 12), "srgb"]).all()
