@@ -2,7 +2,11 @@
 
 Kinds (:data:`TEXTURE_KINDS`): ``plain`` (one random colour), ``noise`` (value noise summed over several
 octaves), ``stripes``, ``checker``, ``wood`` (rings around an axis, distorted by noise) and ``marble``
-(sine veins distorted by turbulence); ``image`` draws one of the images of ``textures.path``.
+(sine veins distorted by turbulence); ``image`` draws one of the images of ``textures.path``. Opt-in kinds
+(:data:`EXTRA_TEXTURE_KINDS`, not in the default list, so configs that leave ``kinds`` unset keep their bytes):
+``clutter`` (many overlapping rectangles and thin strips of random colours, dark to white, a few
+texels to a third of the tile: the busy, high-contrast, sharp-edged look of a real desk with papers,
+markers, cables and small objects).
 
 Textures reach the renderer as **per-vertex colours** of finely gridded meshes (:func:`bake_planar`),
 not as GL textures: the renderer's fast deferred RGB pass handles vertex colours only, and pyrender's
@@ -24,6 +28,8 @@ import numpy as np
 from synth.params import check_param, param_pair, param_range
 
 TEXTURE_KINDS = ("plain", "noise", "stripes", "checker", "wood", "marble")
+EXTRA_TEXTURE_KINDS = ("clutter",)
+ALL_TEXTURE_KINDS = TEXTURE_KINDS + EXTRA_TEXTURE_KINDS
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 TEXTURE_SIZE = 128  # pixels per tile of a procedural texture
 
@@ -37,7 +43,8 @@ class TextureParams:
 
     Attributes
     ----------
-    kinds : procedural kinds to draw from (subset of :data:`TEXTURE_KINDS`), uniformly.
+    kinds : procedural kinds to draw from (of :data:`ALL_TEXTURE_KINDS`; default :data:`TEXTURE_KINDS`),
+        uniformly; a kind listed twice is drawn twice as often.
     path : folder of images that also serve as textures (None: procedural only). Relative paths are
         resolved against the config's folder by the scene builder.
     image_prob : probability that a surface takes a user image instead of a procedural texture (with ``path``).
@@ -78,10 +85,10 @@ class TextureParams:
             object.__setattr__(self, key, check_param("textures", key, getattr(self, key), kind, self._META[key]))
         kinds = self.kinds
         if isinstance(kinds, str) or not isinstance(kinds, list | tuple) or not kinds or any(
-            k not in TEXTURE_KINDS for k in kinds
+            k not in ALL_TEXTURE_KINDS for k in kinds
         ):
             raise ValueError(f"textures.kinds = {kinds!r} is not allowed; allowed: a non-empty list of "
-                             f"{list(TEXTURE_KINDS)}")
+                             f"{list(ALL_TEXTURE_KINDS)}")
         object.__setattr__(self, "kinds", tuple(kinds))
         if self.color_space not in self.COLOR_SPACES:
             raise ValueError(f"textures.color_space = {self.color_space!r} is not allowed; allowed: "
@@ -158,9 +165,11 @@ def _mix(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def procedural_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_SIZE) -> np.ndarray:
-    """A tileable texture (size, size, 3) float32, colours in [0, 1], of ``kind`` (see :data:`TEXTURE_KINDS`)."""
-    if kind not in TEXTURE_KINDS:
-        raise ValueError(f"unknown texture kind {kind!r}; allowed: {list(TEXTURE_KINDS)}")
+    """A tileable texture (size, size, 3) float32, colours in [0, 1], of ``kind`` (see :data:`ALL_TEXTURE_KINDS`)."""
+    if kind not in ALL_TEXTURE_KINDS:
+        raise ValueError(f"unknown texture kind {kind!r}; allowed: {list(ALL_TEXTURE_KINDS)}")
+    if kind == "clutter":
+        return _clutter_texture(rng, size)
     a, b = _two_colors(rng)
     u = (np.arange(size, dtype=np.float32) + 0.5) / size
     U, V = np.meshgrid(u, u)
@@ -192,6 +201,30 @@ def procedural_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_
         a = np.full(3, rng.uniform(0.7, 0.95)) * (1 - 0.1 * rng.random(3))
         b = random_color(rng, saturation=(0.0, 0.4), value=(0.1, 0.5))
     return np.clip(_mix(a, b, t), 0, 1)
+
+
+def _clutter_texture(rng: np.random.Generator, size: int) -> np.ndarray:
+    """``clutter``: 40-160 rectangles (log-uniform sides of 2 texels to a third of the tile, a quarter of them
+    thin strips) in random colours (a third near black or near white), painted over a random base in draw
+    order, wrapping at the tile's edges (tileable)."""
+    tex = np.empty((size, size, 3), np.float32)
+    tex[:] = random_color(rng, value=(0.1, 0.9))
+    n = int(rng.integers(40, 161))
+    sides = np.exp(rng.uniform(np.log(2.0), np.log(max(3.0, size / 3)), (n, 2)))
+    thin = rng.random(n) < 0.25
+    sides[thin, int(rng.integers(2))] = rng.uniform(1.0, 3.0, int(thin.sum()))
+    sides = np.maximum(1, np.round(sides)).astype(np.int64)
+    corners = rng.integers(0, size, (n, 2))
+    extreme = rng.random(n)
+    for (w, h), (x, y), e in zip(sides, corners, extreme, strict=True):
+        if e < 1 / 6:
+            c = np.full(3, rng.uniform(0.0, 0.08))
+        elif e < 1 / 3:
+            c = np.full(3, rng.uniform(0.85, 1.0))
+        else:
+            c = random_color(rng, saturation=(0.0, 1.0), value=(0.1, 1.0))
+        tex[np.ix_((y + np.arange(h)) % size, (x + np.arange(w)) % size)] = c
+    return tex
 
 
 # ------------------------------------------------------------------ user images

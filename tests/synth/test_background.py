@@ -18,7 +18,14 @@ from synth.config import ConfigError, config_from_dict, load_config
 from synth.generate import generate, package_versions, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, transform_points
 from synth.scene_builder import SceneBuilder
-from synth.textures import TEXTURE_KINDS, TextureParams, TextureSource, bake_planar, procedural_texture
+from synth.textures import (
+    ALL_TEXTURE_KINDS,
+    TEXTURE_KINDS,
+    TextureParams,
+    TextureSource,
+    bake_planar,
+    procedural_texture,
+)
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
@@ -291,7 +298,7 @@ def test_texture_folder_errors(tmp_path):
 # ------------------------------------------------------------------ textures and geometry
 
 
-@pytest.mark.parametrize("kind", TEXTURE_KINDS)
+@pytest.mark.parametrize("kind", ALL_TEXTURE_KINDS)
 def test_procedural_textures_are_seeded_and_in_range(kind):
     a = procedural_texture(kind, np.random.default_rng(5), size=64)
     b = procedural_texture(kind, np.random.default_rng(5), size=64)
@@ -300,6 +307,22 @@ def test_procedural_textures_are_seeded_and_in_range(kind):
     assert 0.0 <= a.min() and a.max() <= 1.0
     c = procedural_texture(kind, np.random.default_rng(6), size=64)
     assert not np.array_equal(a, c)
+
+
+def test_clutter_texture_is_the_busiest_and_opt_in():
+    """``clutter`` (opt-in): over 8 seeds, at least twice the grey-level contrast and the mean |Laplacian| (sharp
+    edges) of every default kind, spanning near black to near white; not in the default kinds."""
+    def stats(kind):
+        texs = [procedural_texture(kind, np.random.default_rng(s)).mean(axis=-1) for s in range(8)]
+        return (np.mean([t.std() for t in texs]), np.mean([np.abs(cv2.Laplacian(t, cv2.CV_32F)).mean() for t in texs]),
+                min(t.min() for t in texs), max(t.max() for t in texs))
+
+    c = stats("clutter")
+    for kind in TEXTURE_KINDS:
+        s = stats(kind)
+        assert c[0] > 2 * s[0] and c[1] > 2 * s[1], kind
+    assert c[2] < 0.1 and c[3] > 0.85
+    assert "clutter" not in TextureParams().kinds and "clutter" in TextureParams(kinds=["clutter"]).kinds
 
 
 def test_user_images_serve_as_textures(tmp_path):
