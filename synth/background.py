@@ -236,6 +236,7 @@ def build_background(
     textures: TextureParams | None = None,
     texture_source: TextureSource | None = None,
     distractors: list | None = None,
+    target_colors: np.ndarray | None = None,
 ) -> Background:
     """Draw one room around the workspace.
 
@@ -248,6 +249,7 @@ def build_background(
     textures : the ``textures`` section (None: plain random colours and default material ranges).
     texture_source : draws textures for ``textures`` (images cached across scenes); built when None.
     distractors : :class:`synth.assets.ObjectModel` pool for mesh clutter (None or empty: shapes only).
+    target_colors : (M, 3) uint8 vertex colours of the targets, for ``textures.target_color_clutter``.
 
     Returns
     -------
@@ -325,8 +327,17 @@ def build_background(
         placed.append((p, r))
         item = _yaw(shape, yaw, p)
         item.apply_translation((0, 0, top_z))
-        bm = painter.paint(f"clutter{k}", item, (0.05, 0.4)) if kind != "mesh" else None
-        if kind == "mesh":
+        plain = tex_params.target_colored(rng, target_colors, len(item.vertices))
+        if plain is not None:  # a hard negative in a target's colour
+            item.visual = trimesh.visual.ColorVisuals(item, vertex_colors=plain)
+            metallic = float(rng.uniform(*tex_params.metallic))
+            roughness = float(rng.uniform(*tex_params.roughness))
+            painter.surfaces[f"clutter{k}"] = {"kind": "target_color", "color": [int(x) for x in plain[0, :3]],
+                                               "metallic": metallic, "roughness": roughness}
+            bm = BackgroundMesh(f"clutter{k}", item, metallic, roughness)
+        elif kind != "mesh":
+            bm = painter.paint(f"clutter{k}", item, (0.05, 0.4))
+        else:
             if texture_source is not None and rng.random() < 0.5:
                 bm = painter.paint(f"clutter{k}", item, (0.05, 0.4))
             else:  # keep the model's own colours; draw the material alone

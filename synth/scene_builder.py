@@ -223,6 +223,12 @@ class SceneBuilder:
         if self.background_params is not None and self.background_params.desk_clutter > 0:
             target_names = {m.name for m in self.library}
             self.clutter_models = [m for m in load_library("builtin") if m.name not in target_names]
+        # textures.target_color_clutter: every 16th vertex colour of every target model (a fixed pool)
+        self.target_colors = None
+        if self.texture_params is not None and self.texture_params.target_color_clutter > 0:
+            cols = [np.asarray(m.mesh.visual.vertex_colors)[::16, :3] for m in self.library
+                    if getattr(m.mesh.visual, "vertex_colors", None) is not None]
+            self.target_colors = np.concatenate(cols).astype(np.uint8) if cols else None
         # (scene index, background keys, {object index: recoloured key}) registered for one scene's layout
         self._scene_meshes_of: tuple[int, list[str], dict[int, str]] = (-1, [], {})
 
@@ -360,7 +366,7 @@ class SceneBuilder:
         cfg = self.cfg
         return build_background(self.background_params, cfg.workspace, cfg.camera,
                                 stream_rng(cfg.seed, scene_index, "background", 0), self.texture_params,
-                                self.texture_source, self.clutter_models)
+                                self.texture_source, self.clutter_models, self.target_colors)
 
     def _background(self, scene_index: int, models, annotated, keep, room: Background | None = None
                     ) -> tuple[Background | None, tuple]:
@@ -395,6 +401,12 @@ class SceneBuilder:
                     look = (jitter_colors(np.asarray(colors), hue, bright), metallic, rough,
                             {"obj_id": int(m.obj_id), "hue_deg": hue, "brightness": bright,
                              "metallic": metallic, "roughness": rough})
+            elif not a and (plain := tp.target_colored(rng_d, self.target_colors, len(m.mesh.vertices))) is not None:
+                metallic, rough = float(rng_d.uniform(*tp.metallic)), float(rng_d.uniform(*tp.roughness))
+                if k:  # a hard negative in a target's colour
+                    look = (plain, metallic, rough, {"name": m.name, "kind": "target_color",
+                                                     "color": [int(x) for x in plain[0, :3]], "metallic": metallic,
+                                                     "roughness": rough})
             elif not a:  # a distractor: a texture of its own, baked onto its vertices
                 tex, rec = self.texture_source.draw(rng_d)
                 tile = float(rng_d.uniform(0.05, 0.3))

@@ -57,6 +57,10 @@ class TextureParams:
         sRGB-encoded (IEC 61966-2-1) to linear albedo first (float, no 8-bit rounding), so a scanned
         model under unit light renders with the colours it was captured with (BOP models' vertex colours
         are camera sRGB). Every target then gets a per-scene copy of its colours, jittered or not.
+    target_color_clutter : opt-in probability that a desk clutter item or an in-workspace distractor is
+        painted one plain colour taken from a random vertex of a random target (then jittered like the
+        targets): hard negatives in the targets' own colours (real desks hold other objects of those
+        colours). 0 (default): no such draw, the bytes of before.
     """
 
     kinds: tuple[str, ...] = TEXTURE_KINDS
@@ -67,6 +71,7 @@ class TextureParams:
     target_hue_jitter_deg: float = 0.0
     target_brightness_jitter: float = 0.0
     color_space: str = "linear"
+    target_color_clutter: float = 0.0
 
     COLOR_SPACES = ("linear", "srgb")  # class constant (not a field: unannotated)
 
@@ -76,9 +81,10 @@ class TextureParams:
         "metallic": param_pair(0.0, 1.0, ordered=True),
         "target_hue_jitter_deg": param_range(0.0, 180.0),
         "target_brightness_jitter": param_range(0.0, 0.9),
+        "target_color_clutter": param_range(0.0, 1.0),
     }
     _KINDS = {"image_prob": float, "roughness": tuple, "metallic": tuple, "target_hue_jitter_deg": float,
-              "target_brightness_jitter": float}
+              "target_brightness_jitter": float, "target_color_clutter": float}
 
     def __post_init__(self) -> None:
         for key, kind in self._KINDS.items():
@@ -103,6 +109,8 @@ class TextureParams:
         if not hasattr(data, "keys"):
             raise ValueError(f"textures must be a mapping, got {data!r}")
         names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:], "color_space"]
+        names.remove("target_color_clutter")
+        names.append("target_color_clutter")
         for k in data:
             if k not in names:
                 raise ValueError(f"unknown textures parameter {k!r}; allowed: {names}")
@@ -115,7 +123,22 @@ class TextureParams:
                "target_brightness_jitter": self.target_brightness_jitter}
         if self.color_space != "linear":  # added later: configs that leave it unset keep their manifest bytes
             out["color_space"] = self.color_space
+        if self.target_color_clutter > 0:
+            out["target_color_clutter"] = self.target_color_clutter
         return out
+
+    def target_colored(self, rng: np.random.Generator, target_colors: np.ndarray | None, n: int) -> np.ndarray | None:
+        """With probability ``target_color_clutter`` (and ``target_colors``, (M, 3) uint8, given): (n, 4) uint8
+        vertex colours, one plain colour of a random row, jittered like the targets; else None. Draws nothing
+        when the option is off."""
+        if self.target_color_clutter <= 0 or target_colors is None or not len(target_colors):
+            return None
+        if rng.random() >= self.target_color_clutter:
+            return None
+        c = np.append(np.asarray(target_colors)[int(rng.integers(len(target_colors)))], 255).astype(np.uint8)
+        hue = float(rng.uniform(-self.target_hue_jitter_deg, self.target_hue_jitter_deg))
+        bright = float(rng.uniform(1 - self.target_brightness_jitter, 1 + self.target_brightness_jitter))
+        return np.tile(jitter_colors(c[None], hue, bright), (n, 1))
 
 
 

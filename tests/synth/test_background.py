@@ -221,6 +221,34 @@ def test_srgb_color_space_changes_the_rgb_only(tiny_dataset, tmp_path):
     assert "color_space" not in cond(tiny_dataset)["textures"]
 
 
+def test_target_color_clutter_paints_negatives_in_the_targets_colours(tiny_dataset, tmp_path):
+    """textures.target_color_clutter: 1 paints every desk clutter item and every in-workspace distractor one plain
+    colour of a target vertex (no jitter here: exactly one of them); 0 draws nothing (the bytes of unset)."""
+    cfg = {**TINY, "textures": {"target_color_clutter": 1.0}}
+    out = tmp_path / "neg"
+    generate(config_from_dict(cfg), out, workers=1, progress=False, seed=TINY["seed"])
+    ds = bop.BopDataset(out)
+    pool = {tuple(int(x) for x in c) for m in SceneBuilder(config_from_dict(cfg)).library
+            for c in np.asarray(m.mesh.visual.vertex_colors)[::16, :3]}
+    n_desk = n_dis = 0
+    for sid in ds.scene_ids("train"):
+        cond = json.loads((out / "train" / f"{sid:06d}" / "scene_conditions.json").read_text())["0"]
+        for c in cond["background"]["clutter"]:
+            if c["on"] == "desk":
+                surf = cond["background"]["surfaces"][c["surface"]]
+                assert surf["kind"] == "target_color" and tuple(surf["color"]) in pool
+                n_desk += 1
+        for d in cond["textures"]["distractors"]:
+            assert d["kind"] == "target_color" and tuple(d["color"]) in pool
+            n_dis += 1
+    assert n_desk > 0 and n_dis > 0
+    zero = tmp_path / "zero"
+    generate(config_from_dict({**TINY, "textures": {**TINY["textures"], "target_color_clutter": 0.0}}), zero,
+             workers=1, progress=False, seed=TINY["seed"])
+    assert {k: v for k, v in tree_hashes(zero).items() if k != "manifest.json"} == \
+        {k: v for k, v in tree_hashes(tiny_dataset).items() if k != "manifest.json"}
+
+
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(config_from_dict(TINY), out2, workers=2, progress=False, seed=TINY["seed"])
