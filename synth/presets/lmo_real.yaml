@@ -39,15 +39,19 @@ background:
   clutter_size_m: [0.05, 0.25]
   distractor_prob: 0.4
 lighting:
-  # about LM-O's brightness: mean RGB of 6 frames [87, 76, 74] against the 24 real frames' [84, 80, 77]
-  # (level 1.0 gave [177, 165, 152]; s2r gap's rgb_colour W1 84.5)
-  level: 0.15
+  # LM-O's brightness with the colours decoded (textures.color_space: srgb): mean RGB of 500 frames
+  # [91, 80, 73] against the 24 real frames' [84, 80, 77], colours in the GT boxes near the real ones
+  # (level 0.15 matched the mean with the colours read as linear, every object grey and flat; issue 15:
+  # real LM-O detector mAP@0.5 0.191 -> 0.252 at the issue's budget, docs/benchmarks/DETECTOR.md)
+  level: 0.5
 textures:
   kinds: [plain, noise, stripes, checker, wood, marble]
   roughness: [0.4, 1.0]
   metallic: [0.0, 0.3]
   target_hue_jitter_deg: 6
   target_brightness_jitter: 0.15
+  # the BOP models' vertex colours are camera sRGB: decode them to linear albedo before shading
+  color_space: srgb
 annotation:
   visib_delta_mm: 15
 physics:
