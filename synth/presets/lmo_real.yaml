@@ -58,6 +58,11 @@ physics:
   # collide the scanned meshes through hulls of at most 128 of their 800-2400 hull vertices: the drop model
   # compiles 5x faster and a resting object dips at most about 0.5 mm into the table (issue 15 throughput)
   max_hull_vertices: 128
+  # every real LM-O object stands with its model +z along the table normal: release the targets that way,
+  # from just above the table (issue 15: with textures.color_space srgb, real LM-O detector mAP@0.5
+  # 0.252 -> 0.305 at the issue's budget; docs/benchmarks/DETECTOR.md)
+  placement: upright_z
+  drop_height_m: [0.002, 0.01]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
