@@ -223,6 +223,12 @@ class SceneBuilder:
         if self.background_params is not None and self.background_params.desk_clutter > 0:
             target_names = {m.name for m in self.library}
             self.clutter_models = [m for m in load_library("builtin") if m.name not in target_names]
+        # textures.target_color_clutter: every 16th vertex colour of every target model (a fixed pool)
+        self.target_colors = None
+        if self.texture_params is not None and self.texture_params.target_color_clutter > 0:
+            cols = [np.asarray(m.mesh.visual.vertex_colors)[::16, :3] for m in self.library
+                    if getattr(m.mesh.visual, "vertex_colors", None) is not None]
+            self.target_colors = np.concatenate(cols).astype(np.uint8) if cols else None
         # (scene index, background keys, {object index: recoloured key}) registered for one scene's layout
         self._scene_meshes_of: tuple[int, list[str], dict[int, str]] = (-1, [], {})
 
@@ -360,7 +366,7 @@ class SceneBuilder:
         cfg = self.cfg
         return build_background(self.background_params, cfg.workspace, cfg.camera,
                                 stream_rng(cfg.seed, scene_index, "background", 0), self.texture_params,
-                                self.texture_source, self.clutter_models)
+                                self.texture_source, self.clutter_models, self.target_colors)
 
     def _background(self, scene_index: int, models, annotated, keep, room: Background | None = None
                     ) -> tuple[Background | None, tuple]:
@@ -378,6 +384,8 @@ class SceneBuilder:
         if tp is None:
             return background, ()
         jitter = tp.target_hue_jitter_deg > 0 or tp.target_brightness_jitter > 0
+        # colour_space srgb: every target gets its own copy of its colours (decoded when registered)
+        own_look = jitter or tp.color_space == "srgb"
         rng_t = stream_rng(cfg.seed, scene_index, "background", 1)
         rng_d = stream_rng(cfg.seed, scene_index, "background", 2)
         out = []
@@ -385,7 +393,7 @@ class SceneBuilder:
             look = None
             colors = getattr(m.mesh.visual, "vertex_colors", None)
             has_colors = colors is not None and len(colors) == len(m.mesh.vertices)
-            if a and jitter:
+            if a and own_look:
                 hue = float(rng_t.uniform(-tp.target_hue_jitter_deg, tp.target_hue_jitter_deg))
                 bright = float(rng_t.uniform(1 - tp.target_brightness_jitter, 1 + tp.target_brightness_jitter))
                 metallic, rough = float(rng_t.uniform(*tp.metallic)), float(rng_t.uniform(*tp.roughness))
@@ -393,6 +401,12 @@ class SceneBuilder:
                     look = (jitter_colors(np.asarray(colors), hue, bright), metallic, rough,
                             {"obj_id": int(m.obj_id), "hue_deg": hue, "brightness": bright,
                              "metallic": metallic, "roughness": rough})
+            elif not a and (plain := tp.target_colored(rng_d, self.target_colors, len(m.mesh.vertices))) is not None:
+                metallic, rough = float(rng_d.uniform(*tp.metallic)), float(rng_d.uniform(*tp.roughness))
+                if k:  # a hard negative in a target's colour
+                    look = (plain, metallic, rough, {"name": m.name, "kind": "target_color",
+                                                     "color": [int(x) for x in plain[0, :3]], "metallic": metallic,
+                                                     "roughness": rough})
             elif not a:  # a distractor: a texture of its own, baked onto its vertices
                 tex, rec = self.texture_source.draw(rng_d)
                 tile = float(rng_d.uniform(0.05, 0.3))
@@ -416,17 +430,19 @@ class SceneBuilder:
             _, bg, obj = self._scene_meshes_of
             for k in [*bg, *obj.values()]:
                 r.remove_mesh(k)
+            srgb = self.texture_params is not None and self.texture_params.color_space == "srgb"
             prefix = f"__scene{layout.scene_index}_"
             bg, obj = [], {}
             if layout.background is not None:
                 for i, b in enumerate(layout.background.meshes):
                     bg.append(f"{prefix}bg{i}__")
-                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness))
+                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness), srgb_colors=srgb)
             for j, (m, look) in enumerate(zip(layout.models, layout.looks, strict=False)):  # () without textures
                 if look is not None:
                     obj[j] = f"{prefix}obj{j}__"
                     self._ensure_mesh(layout.mesh_keys[j], m)
-                    r.add_recoloured(obj[j], layout.mesh_keys[j], look[0], material=(look[1], look[2]))
+                    r.add_recoloured(obj[j], layout.mesh_keys[j], look[0], material=(look[1], look[2]),
+                                     srgb_colors=srgb)
             self._scene_meshes_of = (layout.scene_index, bg, obj)
         return self._scene_meshes_of[1], self._scene_meshes_of[2]
 

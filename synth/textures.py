@@ -2,7 +2,11 @@
 
 Kinds (:data:`TEXTURE_KINDS`): ``plain`` (one random colour), ``noise`` (value noise summed over several
 octaves), ``stripes``, ``checker``, ``wood`` (rings around an axis, distorted by noise) and ``marble``
-(sine veins distorted by turbulence); ``image`` draws one of the images of ``textures.path``.
+(sine veins distorted by turbulence); ``image`` draws one of the images of ``textures.path``. Opt-in kinds
+(:data:`EXTRA_TEXTURE_KINDS`, not in the default list, so configs that leave ``kinds`` unset keep their bytes):
+``clutter`` (many overlapping rectangles and thin strips of random colours, dark to white, a few
+texels to a third of the tile: the busy, high-contrast, sharp-edged look of a real desk with papers,
+markers, cables and small objects).
 
 Textures reach the renderer as **per-vertex colours** of finely gridded meshes (:func:`bake_planar`),
 not as GL textures: the renderer's fast deferred RGB pass handles vertex colours only, and pyrender's
@@ -24,6 +28,8 @@ import numpy as np
 from synth.params import check_param, param_pair, param_range
 
 TEXTURE_KINDS = ("plain", "noise", "stripes", "checker", "wood", "marble")
+EXTRA_TEXTURE_KINDS = ("clutter",)
+ALL_TEXTURE_KINDS = TEXTURE_KINDS + EXTRA_TEXTURE_KINDS
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
 TEXTURE_SIZE = 128  # pixels per tile of a procedural texture
 
@@ -37,13 +43,24 @@ class TextureParams:
 
     Attributes
     ----------
-    kinds : procedural kinds to draw from (subset of :data:`TEXTURE_KINDS`), uniformly.
+    kinds : procedural kinds to draw from (of :data:`ALL_TEXTURE_KINDS`; default :data:`TEXTURE_KINDS`),
+        uniformly; a kind listed twice is drawn twice as often.
     path : folder of images that also serve as textures (None: procedural only). Relative paths are
         resolved against the config's folder by the scene builder.
     image_prob : probability that a surface takes a user image instead of a procedural texture (with ``path``).
     roughness, metallic : (low, high) ranges of the per-surface material factors (pyrender PBR).
     target_hue_jitter_deg : opt-in hue rotation of target objects' colours, uniform in +- this, degrees.
     target_brightness_jitter : opt-in brightness factor of target objects, uniform in 1 +- this.
+    color_space : how the renderer reads every vertex colour (scanned models, baked textures, room):
+        ``linear`` (default, as before) multiplies the 8-bit values with the light as linear albedo, so
+        pyrender's output gamma (1/2.2) brightens and desaturates them; ``srgb`` decodes them as
+        sRGB-encoded (IEC 61966-2-1) to linear albedo first (float, no 8-bit rounding), so a scanned
+        model under unit light renders with the colours it was captured with (BOP models' vertex colours
+        are camera sRGB). Every target then gets a per-scene copy of its colours, jittered or not.
+    target_color_clutter : opt-in probability that a desk clutter item or an in-workspace distractor is
+        painted one plain colour taken from a random vertex of a random target (then jittered like the
+        targets): hard negatives in the targets' own colours (real desks hold other objects of those
+        colours). 0 (default): no such draw, the bytes of before.
     """
 
     kinds: tuple[str, ...] = TEXTURE_KINDS
@@ -53,6 +70,10 @@ class TextureParams:
     metallic: tuple[float, float] = (0.0, 0.3)
     target_hue_jitter_deg: float = 0.0
     target_brightness_jitter: float = 0.0
+    color_space: str = "linear"
+    target_color_clutter: float = 0.0
+
+    COLOR_SPACES = ("linear", "srgb")  # class constant (not a field: unannotated)
 
     _META = {
         "image_prob": param_range(0.0, 1.0),
@@ -60,20 +81,24 @@ class TextureParams:
         "metallic": param_pair(0.0, 1.0, ordered=True),
         "target_hue_jitter_deg": param_range(0.0, 180.0),
         "target_brightness_jitter": param_range(0.0, 0.9),
+        "target_color_clutter": param_range(0.0, 1.0),
     }
     _KINDS = {"image_prob": float, "roughness": tuple, "metallic": tuple, "target_hue_jitter_deg": float,
-              "target_brightness_jitter": float}
+              "target_brightness_jitter": float, "target_color_clutter": float}
 
     def __post_init__(self) -> None:
         for key, kind in self._KINDS.items():
             object.__setattr__(self, key, check_param("textures", key, getattr(self, key), kind, self._META[key]))
         kinds = self.kinds
         if isinstance(kinds, str) or not isinstance(kinds, list | tuple) or not kinds or any(
-            k not in TEXTURE_KINDS for k in kinds
+            k not in ALL_TEXTURE_KINDS for k in kinds
         ):
             raise ValueError(f"textures.kinds = {kinds!r} is not allowed; allowed: a non-empty list of "
-                             f"{list(TEXTURE_KINDS)}")
+                             f"{list(ALL_TEXTURE_KINDS)}")
         object.__setattr__(self, "kinds", tuple(kinds))
+        if self.color_space not in self.COLOR_SPACES:
+            raise ValueError(f"textures.color_space = {self.color_space!r} is not allowed; allowed: "
+                             f"{list(self.COLOR_SPACES)}")
         if self.path is not None and not isinstance(self.path, str):
             raise ValueError(f"textures.path = {self.path!r} is not allowed; allowed: a folder path (string)")
 
@@ -83,17 +108,37 @@ class TextureParams:
         data = {} if data is None else data
         if not hasattr(data, "keys"):
             raise ValueError(f"textures must be a mapping, got {data!r}")
-        names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:]]
+        names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:], "color_space"]
+        names.remove("target_color_clutter")
+        names.append("target_color_clutter")
         for k in data:
             if k not in names:
                 raise ValueError(f"unknown textures parameter {k!r}; allowed: {names}")
         return cls(**dict(data))
 
     def record(self) -> dict:
-        return {"kinds": list(self.kinds), "path": self.path, "image_prob": self.image_prob,
-                "roughness": list(self.roughness), "metallic": list(self.metallic),
-                "target_hue_jitter_deg": self.target_hue_jitter_deg,
-                "target_brightness_jitter": self.target_brightness_jitter}
+        out = {"kinds": list(self.kinds), "path": self.path, "image_prob": self.image_prob,
+               "roughness": list(self.roughness), "metallic": list(self.metallic),
+               "target_hue_jitter_deg": self.target_hue_jitter_deg,
+               "target_brightness_jitter": self.target_brightness_jitter}
+        if self.color_space != "linear":  # added later: configs that leave it unset keep their manifest bytes
+            out["color_space"] = self.color_space
+        if self.target_color_clutter > 0:
+            out["target_color_clutter"] = self.target_color_clutter
+        return out
+
+    def target_colored(self, rng: np.random.Generator, target_colors: np.ndarray | None, n: int) -> np.ndarray | None:
+        """With probability ``target_color_clutter`` (and ``target_colors``, (M, 3) uint8, given): (n, 4) uint8
+        vertex colours, one plain colour of a random row, jittered like the targets; else None. Draws nothing
+        when the option is off."""
+        if self.target_color_clutter <= 0 or target_colors is None or not len(target_colors):
+            return None
+        if rng.random() >= self.target_color_clutter:
+            return None
+        c = np.append(np.asarray(target_colors)[int(rng.integers(len(target_colors)))], 255).astype(np.uint8)
+        hue = float(rng.uniform(-self.target_hue_jitter_deg, self.target_hue_jitter_deg))
+        bright = float(rng.uniform(1 - self.target_brightness_jitter, 1 + self.target_brightness_jitter))
+        return np.tile(jitter_colors(c[None], hue, bright), (n, 1))
 
 
 
@@ -143,9 +188,11 @@ def _mix(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
 
 
 def procedural_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_SIZE) -> np.ndarray:
-    """A tileable texture (size, size, 3) float32, colours in [0, 1], of ``kind`` (see :data:`TEXTURE_KINDS`)."""
-    if kind not in TEXTURE_KINDS:
-        raise ValueError(f"unknown texture kind {kind!r}; allowed: {list(TEXTURE_KINDS)}")
+    """A tileable texture (size, size, 3) float32, colours in [0, 1], of ``kind`` (see :data:`ALL_TEXTURE_KINDS`)."""
+    if kind not in ALL_TEXTURE_KINDS:
+        raise ValueError(f"unknown texture kind {kind!r}; allowed: {list(ALL_TEXTURE_KINDS)}")
+    if kind == "clutter":
+        return _clutter_texture(rng, size)
     a, b = _two_colors(rng)
     u = (np.arange(size, dtype=np.float32) + 0.5) / size
     U, V = np.meshgrid(u, u)
@@ -177,6 +224,30 @@ def procedural_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_
         a = np.full(3, rng.uniform(0.7, 0.95)) * (1 - 0.1 * rng.random(3))
         b = random_color(rng, saturation=(0.0, 0.4), value=(0.1, 0.5))
     return np.clip(_mix(a, b, t), 0, 1)
+
+
+def _clutter_texture(rng: np.random.Generator, size: int) -> np.ndarray:
+    """``clutter``: 40-160 rectangles (log-uniform sides of 2 texels to a third of the tile, a quarter of them
+    thin strips) in random colours (a third near black or near white), painted over a random base in draw
+    order, wrapping at the tile's edges (tileable)."""
+    tex = np.empty((size, size, 3), np.float32)
+    tex[:] = random_color(rng, value=(0.1, 0.9))
+    n = int(rng.integers(40, 161))
+    sides = np.exp(rng.uniform(np.log(2.0), np.log(max(3.0, size / 3)), (n, 2)))
+    thin = rng.random(n) < 0.25
+    sides[thin, int(rng.integers(2))] = rng.uniform(1.0, 3.0, int(thin.sum()))
+    sides = np.maximum(1, np.round(sides)).astype(np.int64)
+    corners = rng.integers(0, size, (n, 2))
+    extreme = rng.random(n)
+    for (w, h), (x, y), e in zip(sides, corners, extreme, strict=True):
+        if e < 1 / 6:
+            c = np.full(3, rng.uniform(0.0, 0.08))
+        elif e < 1 / 3:
+            c = np.full(3, rng.uniform(0.85, 1.0))
+        else:
+            c = random_color(rng, saturation=(0.0, 1.0), value=(0.1, 1.0))
+        tex[np.ix_((y + np.arange(h)) % size, (x + np.arange(w)) % size)] = c
+    return tex
 
 
 # ------------------------------------------------------------------ user images

@@ -39,21 +39,30 @@ background:
   clutter_size_m: [0.05, 0.25]
   distractor_prob: 0.4
 lighting:
-  # about LM-O's brightness: mean RGB of 6 frames [87, 76, 74] against the 24 real frames' [84, 80, 77]
-  # (level 1.0 gave [177, 165, 152]; s2r gap's rgb_colour W1 84.5)
-  level: 0.15
+  # LM-O's brightness with the colours decoded (textures.color_space: srgb): mean RGB of 500 frames
+  # [91, 80, 73] against the 24 real frames' [84, 80, 77], colours in the GT boxes near the real ones
+  # (level 0.15 matched the mean with the colours read as linear, every object grey and flat; issue 15:
+  # real LM-O detector mAP@0.5 0.191 -> 0.252 at the issue's budget, docs/benchmarks/DETECTOR.md)
+  level: 0.5
 textures:
   kinds: [plain, noise, stripes, checker, wood, marble]
   roughness: [0.4, 1.0]
   metallic: [0.0, 0.3]
   target_hue_jitter_deg: 6
   target_brightness_jitter: 0.15
+  # the BOP models' vertex colours are camera sRGB: decode them to linear albedo before shading
+  color_space: srgb
 annotation:
   visib_delta_mm: 15
 physics:
   # collide the scanned meshes through hulls of at most 128 of their 800-2400 hull vertices: the drop model
   # compiles 5x faster and a resting object dips at most about 0.5 mm into the table (issue 15 throughput)
   max_hull_vertices: 128
+  # every real LM-O object stands with its model +z along the table normal: release the targets that way,
+  # from just above the table (issue 15: with textures.color_space srgb, real LM-O detector mAP@0.5
+  # 0.252 -> 0.305 at the issue's budget; docs/benchmarks/DETECTOR.md)
+  placement: upright_z
+  drop_height_m: [0.002, 0.01]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR

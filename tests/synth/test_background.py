@@ -18,7 +18,14 @@ from synth.config import ConfigError, config_from_dict, load_config
 from synth.generate import generate, package_versions, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, transform_points
 from synth.scene_builder import SceneBuilder
-from synth.textures import TEXTURE_KINDS, TextureParams, TextureSource, bake_planar, procedural_texture
+from synth.textures import (
+    ALL_TEXTURE_KINDS,
+    TEXTURE_KINDS,
+    TextureParams,
+    TextureSource,
+    bake_planar,
+    procedural_texture,
+)
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
@@ -191,6 +198,57 @@ def test_scene_conditions_record_the_room(tiny_dataset):
     assert all(d["kind"] in TEXTURE_KINDS and 0.05 <= d["tile_m"] <= 0.3 for d in dis)
 
 
+def test_srgb_color_space_changes_the_rgb_only(tiny_dataset, tmp_path):
+    """textures.color_space: srgb decodes every vertex colour before shading: the same scenes, poses, depth,
+    masks and GT; darker, more saturated RGB (sRGB decoding lowers dark channels more than bright ones); the
+    scene conditions record it, a config that leaves it unset does not."""
+    out = tmp_path / "srgb"
+    cfg = {**TINY, "textures": {**TINY["textures"], "color_space": "srgb"}}
+    generate(config_from_dict(cfg), out, workers=1, progress=False, seed=TINY["seed"])
+    a, b = bop.BopDataset(tiny_dataset), bop.BopDataset(out)
+    for sid in a.scene_ids("train"):
+        sa, sb = a.scene("train", sid), b.scene("train", sid)
+        for f in ("scene_gt.json", "scene_gt_info.json", "scene_camera.json"):
+            assert (sa.path / f).read_bytes() == (sb.path / f).read_bytes()
+        for im in sa.image_ids:
+            np.testing.assert_array_equal(sa.depth(im), sb.depth(im))
+            ra, rb = sa.rgb(im), sb.rgb(im)
+            assert ra.mean() > rb.mean() + 5
+            sat = [cv2.cvtColor(x, cv2.COLOR_RGB2HSV)[..., 1].mean() for x in (ra, rb)]
+            assert sat[1] > sat[0] + 5
+    cond = lambda root: json.loads((root / "train" / "000000" / "scene_conditions.json").read_text())["0"]  # noqa: E731
+    assert cond(out)["textures"]["color_space"] == "srgb"
+    assert "color_space" not in cond(tiny_dataset)["textures"]
+
+
+def test_target_color_clutter_paints_negatives_in_the_targets_colours(tiny_dataset, tmp_path):
+    """textures.target_color_clutter: 1 paints every desk clutter item and every in-workspace distractor one plain
+    colour of a target vertex (no jitter here: exactly one of them); 0 draws nothing (the bytes of unset)."""
+    cfg = {**TINY, "textures": {"target_color_clutter": 1.0}}
+    out = tmp_path / "neg"
+    generate(config_from_dict(cfg), out, workers=1, progress=False, seed=TINY["seed"])
+    ds = bop.BopDataset(out)
+    pool = {tuple(int(x) for x in c) for m in SceneBuilder(config_from_dict(cfg)).library
+            for c in np.asarray(m.mesh.visual.vertex_colors)[::16, :3]}
+    n_desk = n_dis = 0
+    for sid in ds.scene_ids("train"):
+        cond = json.loads((out / "train" / f"{sid:06d}" / "scene_conditions.json").read_text())["0"]
+        for c in cond["background"]["clutter"]:
+            if c["on"] == "desk":
+                surf = cond["background"]["surfaces"][c["surface"]]
+                assert surf["kind"] == "target_color" and tuple(surf["color"]) in pool
+                n_desk += 1
+        for d in cond["textures"]["distractors"]:
+            assert d["kind"] == "target_color" and tuple(d["color"]) in pool
+            n_dis += 1
+    assert n_desk > 0 and n_dis > 0
+    zero = tmp_path / "zero"
+    generate(config_from_dict({**TINY, "textures": {**TINY["textures"], "target_color_clutter": 0.0}}), zero,
+             workers=1, progress=False, seed=TINY["seed"])
+    assert {k: v for k, v in tree_hashes(zero).items() if k != "manifest.json"} == \
+        {k: v for k, v in tree_hashes(tiny_dataset).items() if k != "manifest.json"}
+
+
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(config_from_dict(TINY), out2, workers=2, progress=False, seed=TINY["seed"])
@@ -248,6 +306,8 @@ def test_config_without_background_writes_the_bytes_of_before(tmp_path):
     ({"textures": {"roughness": [0.2, 1.5]}}, r"textures.roughness = \[0.2, 1.5\] is out of range"),
     ({"textures": {"target_hue_jitter_deg": 200}}, "textures.target_hue_jitter_deg = 200 is out of range"),
     ({"textures": {"path": 3}}, "textures.path = 3 is not allowed"),
+    ({"textures": {"color_space": "rgb"}},
+     r"textures.color_space = 'rgb' is not allowed; allowed: \['linear', 'srgb'\]"),
 ])
 def test_config_errors_name_key_value_and_allowed(section, match):
     with pytest.raises(ConfigError, match=match):
@@ -266,7 +326,7 @@ def test_texture_folder_errors(tmp_path):
 # ------------------------------------------------------------------ textures and geometry
 
 
-@pytest.mark.parametrize("kind", TEXTURE_KINDS)
+@pytest.mark.parametrize("kind", ALL_TEXTURE_KINDS)
 def test_procedural_textures_are_seeded_and_in_range(kind):
     a = procedural_texture(kind, np.random.default_rng(5), size=64)
     b = procedural_texture(kind, np.random.default_rng(5), size=64)
@@ -275,6 +335,22 @@ def test_procedural_textures_are_seeded_and_in_range(kind):
     assert 0.0 <= a.min() and a.max() <= 1.0
     c = procedural_texture(kind, np.random.default_rng(6), size=64)
     assert not np.array_equal(a, c)
+
+
+def test_clutter_texture_is_the_busiest_and_opt_in():
+    """``clutter`` (opt-in): over 8 seeds, at least twice the grey-level contrast and the mean |Laplacian| (sharp
+    edges) of every default kind, spanning near black to near white; not in the default kinds."""
+    def stats(kind):
+        texs = [procedural_texture(kind, np.random.default_rng(s)).mean(axis=-1) for s in range(8)]
+        return (np.mean([t.std() for t in texs]), np.mean([np.abs(cv2.Laplacian(t, cv2.CV_32F)).mean() for t in texs]),
+                min(t.min() for t in texs), max(t.max() for t in texs))
+
+    c = stats("clutter")
+    for kind in TEXTURE_KINDS:
+        s = stats(kind)
+        assert c[0] > 2 * s[0] and c[1] > 2 * s[1], kind
+    assert c[2] < 0.1 and c[3] > 0.85
+    assert "clutter" not in TextureParams().kinds and "clutter" in TextureParams(kinds=["clutter"]).kinds
 
 
 def test_user_images_serve_as_textures(tmp_path):
