@@ -144,6 +144,11 @@ def zoo_bytes(zoo_dir: Path | None = None) -> int:
     return sum(p.stat().st_size for p in zoo_dir.glob("*.pt"))
 
 
+def _cast_floats(state: dict, dtype) -> dict:
+    """``state`` (a state dict) with its floating-point tensors stored as ``dtype``; integer buffers unchanged."""
+    return {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in state.items()}
+
+
 def _detector_checkpoint(run: str | os.PathLike) -> dict | None:
     """The checkpoint dict of ``run`` when it is a detector's (:mod:`posemodels.detector`), else None."""
     from posemodels.detector.api import Detector, is_detector_run
@@ -206,13 +211,13 @@ def add(
         ck = det
         small = {k: ck[k] for k in _KEEP_DETECTOR if k in ck}
         small["format"] = DETECTOR_FORMAT  # weights, config and metrics: what Detector.load reads
-        small["state_dict"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["state_dict"].items()}
+        small["state_dict"] = _cast_floats(ck["state_dict"], cast)
         pipeline, model_config, class_map = "detector", dict(ck["config"]), list(ck["config"]["class_ids"])
         precision = ck.get("metrics", {}).get("precision") or ck.get("train_args", {}).get("precision", "fp32")
     else:
         ck = load_checkpoint(run)
         small = {k: ck[k] for k in _KEEP if k in ck}
-        small["model"] = {k: (v.to(cast) if v.is_floating_point() else v) for k, v in ck["model"].items()}
+        small["model"] = _cast_floats(ck["model"], cast)
         pipeline, model_config, class_map = ck["model_name"], ck["model_config"], ck.get("class_map")
         precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
     small["zoo_dtype"] = dtype

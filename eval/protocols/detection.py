@@ -148,7 +148,7 @@ def evaluate_detections(
             by_image[(d.scene_id, d.im_id)].append(d)
     boxes, ids, ignore = [], [], []
     for k in keys:
-        gts = [g for g in frames[k].gts]
+        gts = frames[k].gts
         if any(g.bbox_visib is None for g in gts):
             raise ValueError(f"scene {k[0]} image {k[1]}: GT without bbox_visib (scene_gt_info.json missing?); 2D "
                              "detection is scored against the visible boxes")

@@ -43,7 +43,8 @@ def predict_boxes(
         raise ValueError("a category detector's classes are categories, not obj_ids: BOP 2D detection results need "
                          "obj_ids (category_id); score it with posemodels.detector.evaluate_detector")
     ds = BopDataset(data_root)
-    keys = [(sid, im) for sid in sorted(ds.scene_ids(split)) for im in ds.scene(split, sid).image_ids]
+    # each scene's JSON files are read once: the scene objects serve both the listing and the images
+    keys = [(sc, im) for sc in (ds.scene(split, sid) for sid in sorted(ds.scene_ids(split))) for im in sc.image_ids]
     if not keys:
         raise ValueError(f"no images in split {split!r} of {data_root}")
     if progress:
@@ -51,15 +52,13 @@ def predict_boxes(
 
         keys = tqdm(keys, desc=f"detect {split}", unit="img")
     out: list[BoxEstimate] = []
-    scene = None
-    for sid, im in keys:
-        if scene is None or scene.scene_id != sid:
-            scene = ds.scene(split, sid)
+    for scene, im in keys:
         rgb = scene.rgb(im)
         t0 = time.perf_counter()
         dets = detector.detect(rgb, score_thresh=score_thresh, max_per_class=max_per_class)
         dt = time.perf_counter() - t0
-        out += [BoxEstimate(sid, im, int(d.obj_id), float(d.score), tuple(float(v) for v in d.box), dt) for d in dets]
+        out += [BoxEstimate(scene.scene_id, im, int(d.obj_id), float(d.score), tuple(float(v) for v in d.box), dt)
+                for d in dets]
     return out
 
 
