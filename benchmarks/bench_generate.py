@@ -6,7 +6,8 @@ Prints frames per second with everything written (RGB, depth, EXR, masks, labels
 worker count, the share of wall time spent in physics, rendering, annotation and writing (summed over
 workers), and the CPU milliseconds per frame of each finer stage (``time.process_time`` of the
 process that ran it, all its threads, summed over workers: physics, render, sensor, visibility,
-labels, write) plus each worker process's start-up CPU seconds. CPU figures stay meaningful on a
+labels, write) plus each worker process's start-up CPU seconds (and whether the workers were forked or
+spawned, :func:`synth.generate.start_method`). CPU figures stay meaningful on a
 loaded machine, where wall time does not; the load average is printed with them.
 ``--sensor kinect_v1`` replaces the config's depth sensor (issue 3: the target must hold with noise
 and labels on). Output goes to a temporary folder that is deleted afterwards. This is a benchmark
@@ -71,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"workers {n}: {rep.frames_written / rep.wall_s:6.2f} frames/s "
               f"({rep.frames_written} frames in {rep.wall_s:.1f} s wall, incl. start-up)   {shares}")
         startup = ", ".join(f"{s:.2f}" for s in rep.startup_cpu_s) or "in this process"
+        if rep.start_method is not None:
+            startup += f" ({rep.start_method}ed)"
         print(f"  CPU ms per frame: {cpu}  (total {cpu_total:.1f}); worker start-up CPU s: {startup}; "
               f"load average {load0:.2f} before, {os.getloadavg()[0]:.2f} after")
     return 0

@@ -6,16 +6,22 @@ written into a hidden temporary folder and renamed into place only when complete
 rewritten atomically after every scene. Re-running on a finished output does nothing; on a partial
 one it completes the missing scenes (and discards half-written temporary folders).
 
-Two backends run the scenes: ``local`` (a spawn-context process pool on this machine, the default) and
+Two backends run the scenes: ``local`` (a process pool on this machine, the default) and
 ``ray`` (Ray actors, each holding one :class:`SceneBuilder` and renderer, on a local Ray instance or an
 existing cluster). Ray workers write a scene into a private temporary folder and ship its files back to
 the driver, which writes them exactly as the local backend does, so the nodes need no shared filesystem
 and the bytes do not depend on the backend.
+
+Local workers are forked from the driver when that is safe (Linux, no GL context ever created and no other
+thread started in the driver process: :func:`start_method`): they inherit its imports and its loaded object
+library, and start in about 0.1 s of CPU instead of 2.3 s (issue 15 throughput). Otherwise they are spawned,
+each a fresh interpreter. Either way each worker creates its own GL context, and the bytes are the same.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import glob
 import hashlib
 import json
 import multiprocessing as mp
@@ -23,6 +29,7 @@ import os
 import shutil
 import sys
 import tempfile
+import threading
 import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -82,6 +89,7 @@ class GenerationReport:
     timings_s: dict[str, float] = field(default_factory=dict)
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU seconds per finer stage, summed over workers
     startup_cpu_s: list[float] = field(default_factory=list)  # per local worker process: CPU seconds of its start-up
+    start_method: str | None = None  # local worker processes: "fork" or "spawn" (start_method); None: none ran
     problems: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
@@ -155,6 +163,42 @@ def _die_with_parent() -> None:
 _STARTUP_CPU_S: float | None = None  # reported once, with the worker's first scene
 
 
+_FORK_BUILDER: SceneBuilder | None = None  # the driver's builder, inherited by forked workers (see _run)
+
+# Threads that Mesa starts with a GL context (llvmpipe rasterisers, its shader-cache queue) and keeps after the
+# context is destroyed: a process that has them must not fork workers that create GL contexts of their own.
+_GL_THREAD_NAMES = ("llvmpipe", "disk$", "gallium", "mesa")
+_HARMLESS_THREADS = ("TMonitor",)  # tqdm's progress-bar monitor (sleeps; no worker uses tqdm)
+
+
+def start_method() -> str:
+    """The multiprocessing start method of local workers: ``"fork"`` where it is safe, else ``"spawn"``.
+
+    Fork is safe here on Linux while this process has never created a GL context (:mod:`synth.render` records
+    every :class:`~synth.render.Renderer`, and no Mesa thread runs) and runs no Python thread besides the
+    main one and tqdm's monitor (BLAS thread pools are fork-safe). A forked worker then creates its own context,
+    as a spawned one does. Forking a process with a live GL driver would leave the child a driver whose
+    threads do not exist.
+    """
+    if not sys.platform.startswith("linux") or threading.current_thread() is not threading.main_thread():
+        return "spawn"
+    if any(t is not threading.main_thread() and type(t).__name__ not in _HARMLESS_THREADS
+           for t in threading.enumerate()):
+        return "spawn"
+    render = sys.modules.get("synth.render")
+    if render is not None and render.contexts_created() > 0:
+        return "spawn"
+    for path in glob.glob("/proc/self/task/*/comm"):
+        try:
+            with open(path) as f:
+                name = f.read().strip()
+        except OSError:  # a thread that just ended
+            continue
+        if any(k in name for k in _GL_THREAD_NAMES):
+            return "spawn"
+    return "fork"
+
+
 def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     global _BUILDER
     _die_with_parent()
@@ -162,7 +206,8 @@ def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     # and Mesa's default (one thread per CPU in every worker) makes the workers' threads contend.
     # Set here, in our own child process, before its GL context exists (Mesa reads it at context creation).
     os.environ["LP_NUM_THREADS"] = "1"
-    _BUILDER = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
+    # forked: the driver's builder (library, camera views) came along; spawned: build it from the config
+    _BUILDER = _FORK_BUILDER or SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
     _BUILDER.renderer  # noqa: B018 - create the GL context now, so start-up cost is not billed to a scene
 
 
@@ -339,7 +384,9 @@ def generate(
         if backend == "ray":
             results = _run_ray(run_cfg, todo, out_split, workers, config_dir, address)
         else:
-            results = _run(builder, run_cfg, todo, out_split, workers or 1, config_dir)
+            if (workers or 1) > 1 and len(todo) > 1:
+                report.start_method = start_method()
+            results = _run(builder, run_cfg, todo, out_split, workers or 1, config_dir, report.start_method)
         for scene_index, stats in results:
             if "failed" in stats:  # recorded skip: no files, the reason in the report and the manifest
                 report.scenes_failed.append(scene_index)
@@ -424,15 +471,28 @@ def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, o
 
 
 def _run(
-    builder: SceneBuilder, cfg: SceneConfig, todo: list[int], out_split: Path, workers: int, config_dir
+    builder: SceneBuilder, cfg: SceneConfig, todo: list[int], out_split: Path, workers: int, config_dir,
+    method: str | None = None,
 ) -> Iterator[tuple[int, dict]]:
+    """Scenes in this process (one worker) or in a pool started by ``method`` (default :func:`start_method`)."""
     if workers == 1 or len(todo) <= 1:
         for i in todo:
             yield i, _write_scene_or_skip(builder, i, out_split)
         return
-    ctx = mp.get_context("spawn")  # fresh processes: each creates its own GL context and renderer
+    global _FORK_BUILDER
+    method = method or start_method()  # each worker creates its own GL context and renderer
+    ctx = mp.get_context(method)
     cdir = None if config_dir is None else str(config_dir)
-    with ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(cfg.to_dict(), cdir)) as pool:
+    # a forked worker inherits the driver's builder (made from the same config; it holds no GL context) and
+    # the renderer's modules (pyrender, PyOpenGL: 0.4 s to import; importing starts no GL driver)
+    _FORK_BUILDER = builder if method == "fork" else None
+    if method == "fork":
+        import synth.render  # noqa: F401
+    try:
+        pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(cfg.to_dict(), cdir))
+    finally:
+        _FORK_BUILDER = None
+    with pool:
         yield from pool.imap_unordered(_worker_scene, [(i, str(out_split)) for i in todo])
 
 

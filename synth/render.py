@@ -373,6 +373,13 @@ def _code_color(code: int) -> np.ndarray:
 
 # ---------------------------------------------------------------- public renderer
 
+_CONTEXTS_CREATED = 0  # GL contexts this process has created (synth.generate forks workers only while 0)
+
+
+def contexts_created() -> int:
+    """How many :class:`Renderer` GL contexts this process has created (closed ones included)."""
+    return _CONTEXTS_CREATED
+
 
 def _bounding_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
     """Vertices (N, 3) float64 whose projections bound the mesh's: the convex hull's when it exists."""
@@ -432,6 +439,8 @@ class Renderer:
             raise ValueError(f"need 0 < znear < zfar, got znear={znear}, zfar={zfar}")
         from pyrender.platforms import egl
 
+        global _CONTEXTS_CREATED
+        _CONTEXTS_CREATED += 1  # counted before the driver starts: a failed start may leave its threads too
         self.znear, self.zfar = float(znear), float(zfar)
         self.deferred_rgb = bool(deferred_rgb)
         self._thread = threading.get_ident()

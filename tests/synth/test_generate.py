@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +16,7 @@ import trimesh
 from posemodels.commands import main as s2r
 from synth import bop
 from synth.config import load_config
-from synth.generate import generate, tree_hashes
+from synth.generate import generate, start_method, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, pixel_grid_K, pixel_rays, transform_points
 from synth.seeds import split_seed
 
@@ -183,3 +186,30 @@ def test_cli_info(smoke_dataset, capsys):
     n_inst = sum(len(v) for sid in ds.scene_ids("train") for v in ds.scene("train", sid).gt.values())
     assert f"split 'train': 2 scenes, 4 frames, {n_inst} annotated instances" in out
     assert "visible fraction: mean" in out
+
+
+def test_forked_workers_write_the_bytes_of_one_worker(smoke_dataset, tmp_path):
+    # this test process has created GL contexts (the fixture rendered): its pools spawn. A fresh process, which
+    # has none, forks its workers; both must write what one in-process worker wrote.
+    out = tmp_path / "forked"
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from synth.config import load_config\n"
+        "from synth.generate import generate\n"
+        f"smoke = Path({str(SMOKE)!r})\n"
+        f"rep = generate(load_config(smoke), Path({str(out)!r}), workers=2, config_dir=smoke.parent, progress=False)\n"
+        "print('start_method', rep.start_method, 'startup', rep.startup_cpu_s)\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])}
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert run.returncode == 0, run.stderr
+    assert "start_method fork" in run.stdout, run.stdout
+    assert tree_hashes(smoke_dataset) == tree_hashes(out)
+
+
+def test_a_process_that_created_a_gl_context_spawns_its_workers(smoke_dataset):
+    from synth import render
+
+    assert render.contexts_created() > 0  # the fixture's generation rendered in this process
+    assert start_method() == "spawn"
