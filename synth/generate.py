@@ -21,6 +21,7 @@ each a fresh interpreter. Either way each worker creates its own GL context, and
 from __future__ import annotations
 
 import dataclasses
+import gc
 import glob
 import hashlib
 import json
@@ -209,6 +210,9 @@ def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     # forked: the driver's builder (library, camera views) came along; spawned: build it from the config
     _BUILDER = _FORK_BUILDER or SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
     _BUILDER.renderer  # noqa: B018 - create the GL context now, so start-up cost is not billed to a scene
+    # What exists now (modules, library, renderer) lives as long as the worker: keep it out of the cyclic garbage
+    # collector's full passes, which walked all ~170k objects (~80 ms each, ~2.7 ms per lmo_real frame)
+    gc.freeze()
 
 
 def _worker_scene(args: tuple[int, str]) -> tuple[int, dict]:
