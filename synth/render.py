@@ -244,6 +244,7 @@ class _GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         super().__init__(1, 1)
         self.target: _Framebuffer | None = None
         self.resolve: _Framebuffer | None = None
+        self._max_n_lights: dict[int, list[int]] = {}
         self.init_deferred()
 
     # --- pyrender hooks
@@ -285,6 +286,14 @@ class _GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         for tex in self._shadow_textures - shadow_textures:
             tex.delete()
         self._shadow_textures = shadow_textures
+
+    def _compute_max_n_lights(self, flags: int) -> list[int]:
+        # pyrender's, which asks GL for its texture units on every call (once per drawn primitive and frame);
+        # the answer depends only on the context and the shadow flags
+        key = int(flags) & int(RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT | RenderFlags.SHADOWS_POINT)
+        if key not in self._max_n_lights:
+            self._max_n_lights[key] = super()._compute_max_n_lights(flags)
+        return list(self._max_n_lights[key])
 
     def delete(self) -> None:
         self.delete_deferred()
@@ -580,7 +589,7 @@ class Renderer:
         prim._add_to_context()
         pm = pyrender.Mesh(primitives=[prim])
         self._gl._meshes.add(pm)
-        self._meshes[key] = _MeshEntry(pm, None, [], src.vertices)
+        self._meshes[key] = _MeshEntry(pm, None, [], src.vertices, src.center)  # the same positions
 
     def remove_mesh(self, key: str) -> None:
         """Unregister a mesh and free its GPU buffers."""
@@ -696,7 +705,6 @@ class Renderer:
         order = np.lexsort((near, [M[2, 3] for _, M, _ in parsed]))
         plan = flags = None
         if rgb:
-            self._set_nodes(parsed)
             self._set_lights(lighting or DEFAULT_LIGHTING, world_to_camera)
             self._scene.bg_color = np.append(bg, 1.0)
             self._gl.target = buffers.msaa if antialias else buffers.exact
@@ -705,7 +713,8 @@ class Renderer:
             if (lighting or DEFAULT_LIGHTING).shadows:
                 flags |= RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT
             self._gl.viewport_width, self._gl.viewport_height = width, height
-            plan = self._gl.deferred_plan(self._scene, flags) if self.deferred_rgb and not antialias else None
+            meshes = [e.mesh for e, _, _ in parsed]
+            plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None
             if plan is not None and buffers.gbuf is None:
                 buffers.gbuf = _GBuffer(width, height)
         # exact depth + labels: one single-sample pass, code = item index + 1, the nearest item first. The
@@ -714,6 +723,8 @@ class Renderer:
         one_pass = plan is not None and not any(
             prim.material.doubleSided for e, _, _ in parsed for prim in e.mesh.primitives
         )
+        if rgb and not one_pass:  # pyrender's passes draw the scene's nodes; the one pass draws `parsed` itself
+            self._set_nodes(parsed)
         if one_pass:
             draws = [(prim, parsed[i][1], i + 1) for i in order for prim in parsed[i][0].mesh.primitives]
             color, window, codes = self._gl.render_deferred(self._scene, flags, buffers.gbuf, plan, draws)

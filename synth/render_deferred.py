@@ -12,6 +12,7 @@ to pyrender's own changes).
 
 from __future__ import annotations
 
+import functools
 import os
 import re
 from importlib import metadata
@@ -28,7 +29,9 @@ from pyrender.shader_program import ShaderProgram
 PYRENDER2_TESTED = ("0.2.2",)
 
 
+@functools.cache
 def pyrender_version() -> str:
+    """The installed pyrender2 release (read once per process: a metadata lookup costs ~1.4 ms per frame)."""
     try:
         return metadata.version("pyrender2")
     except metadata.PackageNotFoundError:
@@ -199,8 +202,12 @@ class DeferredShadingMixin:
         self._deferred: dict[tuple, tuple[_SourceProgram, _SourceProgram]] = {}
         self._empty_vao: int | None = None
 
-    def deferred_plan(self, scene: pyrender.Scene, flags: int) -> tuple | None:
-        """``(defines, material)`` when the deferred pass reproduces pyrender's forward pass, else None."""
+    def deferred_plan(self, scene: pyrender.Scene, flags: int, meshes: list | None = None) -> tuple | None:
+        """``(defines, material)`` when the deferred pass reproduces pyrender's forward pass, else None.
+
+        ``meshes``: the pyrender meshes to draw; None: those of the scene's mesh nodes. The scene's lights
+        count either way.
+        """
         if flags & (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT | RenderFlags.SHADOWS_POINT):
             return None
         if not deferred_supported():
@@ -210,10 +217,10 @@ class DeferredShadingMixin:
         if any(c > m for c, m in zip(counts, max_n, strict=True)):  # pyrender then picks lights per object
             return None
         defines = material = None
-        for node in scene.mesh_nodes:
-            if not node.mesh.is_visible:
+        for mesh in ([n.mesh for n in scene.mesh_nodes] if meshes is None else meshes):
+            if not mesh.is_visible:
                 continue
-            for prim in node.mesh.primitives:
+            for prim in mesh.primitives:
                 mat = prim.material
                 if (prim.mode != GLTF.TRIANGLES or prim.poses is not None or prim.is_transparent
                         or not isinstance(mat, MetallicRoughnessMaterial) or mat.tex_flags or mat.wireframe):
