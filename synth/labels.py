@@ -37,7 +37,11 @@ DEFAULT_COVER_M = 0.002
 MAX_SAMPLES = 1_000_000  # per mesh; ``cover_m`` grows for huge meshes rather than exceeding it
 SUBDIVIDE_COVERS = 3  # triangles are bisected down to edges of this many grid steps before sampling
 _PNG_LABELS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
-_KNN = 64  # piece centres fetched per point by one k-nearest query in SurfaceIndex.exact_distance_below
+# piece centres fetched per point by one k-nearest query in SurfaceIndex.exact_distance_below (the points with
+# more go to a pair query). CPU ms per frame of those calls replayed, best k of 64/96/128/192: lmo_real (Kinect
+# noise, ~730 points per frame) 16.4-18.1 at 64, 13.9-16.5 at 96, 14.0-14.9 at 128; lmo_like 15.8-18.4 at 64,
+# 15.7-17.4 at 96, 17.4-18.5 at 128. The candidate pairs, and so the distances below the cap, are the same
+_KNN = 96
 
 
 # ------------------------------------------------------------------ exact point-triangle distance
