@@ -189,7 +189,8 @@ def add(
     A pose model's or a detector's checkpoint (:func:`posemodels.detector.api.is_detector_state`) goes in alike; a
     detector keeps its own checkpoint format, its card says ``pipeline: detector``.
 
-    A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one.
+    A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one. Each stage
+    records its own ``data``; the card's top-level ``data`` is the latest stage's.
 
     Raises:
         ValueError: a bad name or dtype, or a file or zoo over the size limits (nothing is written).
@@ -233,8 +234,9 @@ def add(
         raise ValueError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
                          f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or preset")
     history = list(ck.get("history", []))
+    data = {**data, "commit": data.get("commit", _commit())}
     stage = {
-        "run": str(run), "command": command, "epochs_total": int(ck["epoch"]),
+        "run": str(run), "command": command, "data": data, "epochs_total": int(ck["epoch"]),
         "epochs": len(history) if history else int(ck["epoch"]),
         "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
         "precision": precision,
@@ -245,12 +247,15 @@ def add(
     if det is not None:
         stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
     card_path = zoo_dir / f"{name}.json"
-    stages = json.loads(card_path.read_text()).get("stages", []) if card_path.exists() else []
+    old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    stages = old_card.get("stages", [])
+    for st in stages:  # cards written before stages kept their data: the old card's data was theirs
+        st.setdefault("data", old_card.get("data", {}))
     stages.append(stage)
     card = {
         "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
         "model_config": model_config, "class_map": class_map,
-        "data": {**data, "commit": data.get("commit", _commit())},
+        "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
         # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
         "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
                      "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],

@@ -50,10 +50,13 @@ def test_zoo_round_trip_stages_and_predict(smoke_root, tmp_path, tmp_zoo, capsys
 
     # a later stage continues from the zoo model and is appended to its card
     res2 = _run(smoke_root, tmp_path / "run2", epochs=1, init_from="zoo:tiny_g2l")
-    zoo.add(res2.run_dir, "tiny_g2l", data={"command": "s2r generate smoke --out D", "seed": 0},
+    zoo.add(res2.run_dir, "tiny_g2l", data={"command": "s2r generate smoke --out D --set num_scenes=9", "seed": 1},
             command="s2r train g2l --init-from zoo:tiny_g2l ...")
     card = zoo.read_card("tiny_g2l")
     assert len(card["stages"]) == 2 and card["stages"][1]["command"].startswith("s2r train g2l --init-from zoo:")
+    # each stage keeps the data it was trained on; the card's data is the latest stage's
+    assert [st["data"]["seed"] for st in card["stages"]] == [0, 1] and card["data"]["seed"] == 1
+    assert card["stages"][1]["data"]["command"].endswith("num_scenes=9") and "commit" in card["stages"][0]["data"]
 
     from posemodels.commands import main as s2r
 
