@@ -125,7 +125,7 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 POSE_ONLY_PREDICT = (("--boxes", "boxes"), ("--detector", "detector"), ("--refine", "refine"), ("--icp", "icp"),
-                     ("--icp-set", "icp_set"), ("--min-visib", "min_visib"))
+                     ("--icp-set", "icp_set"), ("--min-visib", "min_visib"), ("--voting", "voting"))
 DETECTOR_ONLY_PREDICT = (("--score-thresh", "score_thresh"), ("--max-per-class", "max_per_class"))
 
 
@@ -149,7 +149,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
         icp = icp_params(_kv(args.icp_set, "--icp-set"))
     est = predict(args.run, args.data, args.split, boxes=args.boxes or "gt", device=args.device,
                   detector_run=args.detector, refine_iters=args.refine or 0, min_visib_fract=args.min_visib, icp=icp,
-                  precision=args.precision or "auto")
+                  precision=args.precision or "auto", voting=_kv(args.voting, "--voting") or None)
     out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")
     write_results(est, out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
@@ -286,6 +286,8 @@ def register(subparsers) -> None:
     p.add_argument("--icp-set", action="append", metavar="KEY=VALUE",
                    help="ICP setting (implies --icp; e.g. iters=50, radius_end=0.02)")
     p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
+    p.add_argument("--voting", action="append", metavar="KEY=VALUE",
+                   help="PointPoseNet: voting setting overriding the checkpoint's (e.g. tau=0.007, n_hypotheses=20000)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision (default auto for pose models: bf16 on CPUs with bf16 matrix "

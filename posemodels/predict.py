@@ -26,6 +26,7 @@ up to :data:`CATEGORY_MAX_PER_CLASS` per category and image, with nothing of the
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -116,6 +117,18 @@ def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, c
     return _run(model, s, device)
 
 
+def _override_voting(model, ck: dict, voting: dict) -> None:
+    """Replace ``voting`` keys of a PointPoseNet's config before any estimate (checked by VotingParams)."""
+    from posemodels.voting import VotingParams
+
+    if ck.get("model_name") != "pointposenet":
+        raise ValueError(f"voting settings apply to PointPoseNet; this checkpoint is {ck.get('model_name')!r}")
+    merged = {**dict(model.cfg.voting), **voting}
+    VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
+    model.cfg = dataclasses.replace(model.cfg, voting=merged)
+    model._fields.clear()  # distance fields depend on tau (their margin)
+
+
 def predict(
     run: str | os.PathLike,
     data_root: str | os.PathLike,
@@ -129,6 +142,7 @@ def predict(
     max_objects: int | None = None,
     icp: ICPParams | None = None,
     precision: str = "fp32",
+    voting: dict | None = None,
 ) -> list[Estimate]:
     """Estimates of a trained model on one split (see the module docstring).
 
@@ -141,6 +155,8 @@ def predict(
         max_objects: stop after this many estimates (quick looks).
         icp: depth ICP after the network (:class:`posemodels.icp.ICPParams`); None: off.
         precision: of the network forward passes (:mod:`posemodels.precision`; voting, Kabsch, ICP stay fp32).
+        voting: PointPoseNet only: voting settings that override the checkpoint's
+            (:class:`posemodels.voting.VotingParams` fields, e.g. ``{'tau': 0.007}``).
     """
     if boxes not in BOX_CHOICES:
         raise ValueError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
@@ -150,6 +166,8 @@ def predict(
         raise TypeError(f"icp must be a posemodels.icp.ICPParams or None, got {type(icp).__name__}")
     dev = resolve_device(device)
     model, ck = load_model(run, dev)
+    if voting:
+        _override_voting(model, ck, voting)
     autocast_forward(model, resolve_precision(precision, dev), dev.type)
     cfg = DataConfig.from_dict(dict(ck["data_config"])).replace(box_source="gt")
     if min_visib_fract is not None:

@@ -232,3 +232,22 @@ def test_training_loop_lowers_the_loss_on_smoke_scenes(smoke_dataset, tmp_path):
     assert losses[-1] < losses[0]
     model, ck = load_model(tmp_path / "run")
     assert ck["model_name"] == "pointposenet" and model.cfg.voting["n_hypotheses"] == 300
+
+    # voting settings can be overridden at prediction time; the checkpoint's other settings stay
+    from posemodels.predict import _override_voting
+
+    model.distance_field(1, torch.rand(64, 3, dtype=torch.float64))
+    _override_voting(model, ck, {"tau": 0.007})
+    assert model.cfg.voting_params.tau == 0.007 and model.cfg.voting_params.n_hypotheses == 300
+    assert model._fields == {}  # fields built for the old tau (their margin) are dropped
+
+    from eval.results import read_bop_results
+    from posemodels.commands import main
+
+    out = tmp_path / "p.csv"
+    args = ["predict", str(tmp_path / "run"), "--data", str(smoke_dataset), "--split", "train", "--threads", "1"]
+    assert main([*args, "--voting", "tau=0.007", "--voting", "n_hypotheses=50", "--out", str(out)]) == 0
+    assert len(read_bop_results(out)) > 0
+    bad = tmp_path / "bad.csv"
+    assert main([*args, "--voting", "bogus=1", "--out", str(bad)]) == 2 and not bad.exists()
+    assert main([*args, "--voting", "tau=-1", "--out", str(bad)]) == 2 and not bad.exists()

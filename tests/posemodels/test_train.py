@@ -98,6 +98,9 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
                  str(tmp_path / "bad.csv"), "--score-thresh", "0.2"]) == 2
     assert "--score-thresh apply to a detector; " in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
+    assert main(["predict", str(trained.run_dir), "--data", str(smoke_root), "--split", "train", "--out",
+                 str(tmp_path / "bad.csv"), "--voting", "tau=0.007"]) == 2
+    assert "voting settings apply to PointPoseNet" in capsys.readouterr().err and not (tmp_path / "bad.csv").exists()
     # --out FOLDER: METHOD_DATASET-SPLIT.csv, the name bop_toolkit's scripts parse
     from eval.result_names import method_name
 
