@@ -33,7 +33,7 @@ Width presets (each trunk): ``'thesis'`` (PointNet segmentation widths 64-64 | 6
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 
 import torch
 import torch.nn.functional as F
@@ -273,6 +273,16 @@ class PointPoseNet(nn.Module):
         return err
 
     # --- inference
+    def override_voting(self, voting: dict) -> None:
+        """Replace some voting settings (:class:`VotingParams` fields; checked there) before estimating.
+
+        The other settings stay; distance fields built for the old ``tau`` (their margin) are dropped.
+        """
+        merged = {**dict(self.cfg.voting), **voting}
+        VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
+        self.cfg = replace(self.cfg, voting=merged)
+        self._fields.clear()
+
     def distance_field(self, obj_id: int, model_points: torch.Tensor) -> DistanceField:
         """Distance field of an object's model points (M, 3) (model frame), built once per object and cached."""
         key = (int(obj_id), int(model_points.shape[0]))

@@ -26,7 +26,6 @@ up to :data:`CATEGORY_MAX_PER_CLASS` per category and image, with nothing of the
 
 from __future__ import annotations
 
-import dataclasses
 import os
 import time
 from dataclasses import dataclass
@@ -118,15 +117,10 @@ def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, c
 
 
 def _override_voting(model, ck: dict, voting: dict) -> None:
-    """Replace ``voting`` keys of a PointPoseNet's config before any estimate (checked by VotingParams)."""
-    from posemodels.voting import VotingParams
-
+    """``predict(voting=...)``: PointPoseNet's :meth:`~posemodels.pointposenet.PointPoseNet.override_voting`."""
     if ck.get("model_name") != "pointposenet":
         raise ValueError(f"voting settings apply to PointPoseNet; this checkpoint is {ck.get('model_name')!r}")
-    merged = {**dict(model.cfg.voting), **voting}
-    VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
-    model.cfg = dataclasses.replace(model.cfg, voting=merged)
-    model._fields.clear()  # distance fields depend on tau (their margin)
+    model.override_voting(voting)
 
 
 def predict(
