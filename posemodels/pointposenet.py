@@ -164,7 +164,7 @@ class PointPoseNet(nn.Module):
         self.vec_branch = _mlp(w["head"][-1], (w["branch"],))
         self.seg_out = nn.Linear(w["branch"], 2)
         self.vec_out = nn.Linear(w["branch"], 3 * K)
-        self._fields: dict[tuple[int, int], DistanceField] = {}
+        self._fields: dict[tuple[int, int, float], DistanceField] = {}
 
     def config(self) -> dict:
         return asdict(self.cfg)
@@ -283,12 +283,15 @@ class PointPoseNet(nn.Module):
         self.cfg = replace(self.cfg, voting=merged)
         self._fields.clear()
 
-    def distance_field(self, obj_id: int, model_points: torch.Tensor) -> DistanceField:
-        """Distance field of an object's model points (M, 3) (model frame), built once per object and cached."""
-        key = (int(obj_id), int(model_points.shape[0]))
+    def distance_field(self, obj_id: int, model_points: torch.Tensor, tau: float | None = None) -> DistanceField:
+        """Distance field of an object's model points (M, 3) (model frame), built once per object and cached.
+
+        ``tau``: the inlier threshold it will be used with (sets its margin); None = the voting's ``tau``.
+        """
+        tau = self.cfg.voting_params.tau if tau is None else float(tau)
+        key = (int(obj_id), int(model_points.shape[0]), round(tau, 9))
         if key not in self._fields:
-            p = self.cfg.voting_params
-            margin = max(2.5 * p.tau, 0.01)
+            margin = max(2.5 * tau, 0.01)
             self._fields[key] = DistanceField.from_points(
                 model_points.detach().double().cpu().numpy(), self.cfg.field_resolution, margin
             )
@@ -327,10 +330,11 @@ class PointPoseNet(nn.Module):
                 ts.append(batch["points"][b].float().mean(0).cpu())
                 fr.append(float("nan"))
                 continue
-            field = self.distance_field(int(batch["obj_id"][b]), batch["model_points"][b]) \
+            p_b = params.for_object(float(batch["diameter"][b])) if params.tau_diameter > 0 else params
+            field = self.distance_field(int(batch["obj_id"][b]), batch["model_points"][b], p_b.tau) \
                 if params.selection == "score" else None
             gen = torch.Generator().manual_seed(self.cfg.seed)
-            res = vote_pose(pts, vec, batch["keypoints"][b].float().cpu(), field, params, gen)
+            res = vote_pose(pts, vec, batch["keypoints"][b].float().cpu(), field, p_b, gen)
             Rs.append(res.R)
             ts.append(res.t)
             fr.append(res.inlier_fraction)

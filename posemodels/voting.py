@@ -23,7 +23,7 @@ CVPR 2019 (the uncertainty-driven fit that "OPT" follows); Kabsch 1976 (:mod:`po
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 import torch
@@ -57,6 +57,8 @@ class VotingParams:
         count, so a subset only rescales it (all points when larger than the object).
     parallel_sin2: pairs whose directions have sin^2(angle) below this are near-parallel and skipped.
     tau: eq. 3.3 inlier threshold on the point-to-model distance.
+    tau_diameter: when > 0, the inlier threshold is this fraction of each object's diameter instead of ``tau``
+        (one threshold in mm is tight for a large object and loose for a small one; see :meth:`for_object`).
     preemptive_batch: object points evaluated per pre-emptive RANSAC round (the survivors halve each round);
         0 scores every hypothesis on all points (exhaustive eq. 3.3).
     selection: "score" (eq. 3.3, BBX-8-S), "mean" (MEA: mean of all pose hypotheses) or "opt" (OPT: per-keypoint
@@ -73,6 +75,7 @@ class VotingParams:
     n_weight_points: int = 32
     parallel_sin2: float = 1e-3
     tau: float = 0.01
+    tau_diameter: float = 0.0
     preemptive_batch: int = 16
     selection: str = "score"
     kabsch_weights: bool = True
@@ -86,6 +89,7 @@ class VotingParams:
             "n_weight_points": (self.n_weight_points >= 1, "an integer >= 1"),
             "parallel_sin2": (0.0 <= self.parallel_sin2 < 1.0, "in [0, 1)"),
             "tau": (self.tau > 0, "> 0 metres"),
+            "tau_diameter": (0.0 <= self.tau_diameter < 1.0, "in [0, 1) object diameters (0 = use tau)"),
             "preemptive_batch": (self.preemptive_batch >= 0, "an integer >= 0"),
             "refine_radius": (self.refine_radius >= 0, ">= 0 metres"),
             "selection": (self.selection in SELECTIONS, f"one of {SELECTIONS}"),
@@ -104,6 +108,15 @@ class VotingParams:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+    def for_object(self, diameter: float) -> VotingParams:
+        """These settings for one object of ``diameter`` metres: ``tau = tau_diameter x diameter`` when
+        ``tau_diameter`` is set, else unchanged."""
+        if self.tau_diameter <= 0:
+            return self
+        if not diameter > 0:
+            raise ValueError(f"tau_diameter needs the object's diameter (> 0 metres), got {diameter!r}")
+        return replace(self, tau=self.tau_diameter * float(diameter))
 
 
 # ---------------------------------------------------------------- 3D line geometry

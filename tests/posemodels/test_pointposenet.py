@@ -13,6 +13,7 @@ import torch
 
 from posemodels.base import PoseModel, build_model
 from posemodels.pointposenet import PointPoseNet, PointPoseNetConfig
+from posemodels.voting import VotingParams
 from synth.geometry import random_rotation
 
 HALF = np.array([0.04, 0.03, 0.05])
@@ -168,6 +169,24 @@ def test_oracle_network_gives_ground_truth_pose(selection):
     err_kp = ((corners @ est["R"].transpose(1, 2)) - (corners @ b["R"].transpose(1, 2))).norm(dim=-1).max()
     assert float(err_t.max()) < 1e-4 and float(err_kp) < 1e-4  # sub-millimetre
     assert est["R"].shape == (2, 3, 3) and est["seg"].shape == b["seg"].shape
+
+
+def test_inlier_threshold_relative_to_the_diameter():
+    """``tau_diameter``: each object's inlier threshold is that fraction of its diameter (its distance field built
+    for that threshold); the oracle pose is still recovered."""
+    b = _batch(3)
+    cfg = PointPoseNetConfig(num_classes=3, width="small", voting={"n_hypotheses": 1000, "tau_diameter": 0.05})
+    m = _Oracle(cfg, b).eval()
+    est = m.estimate(b)
+    assert float((est["t"] - b["t"]).norm(dim=1).max()) < 1e-4
+    tau = 0.05 * float(b["diameter"][0])
+    assert [k[2] for k in m._fields] == [round(tau, 9)]
+    assert m.cfg.voting_params.for_object(float(b["diameter"][0])).tau == pytest.approx(tau)
+    assert VotingParams(tau=0.004).for_object(0.3).tau == 0.004  # unset: the absolute tau
+    with pytest.raises(ValueError, match="tau_diameter=1.5"):
+        VotingParams(tau_diameter=1.5)
+    with pytest.raises(ValueError, match="needs the object's diameter"):
+        VotingParams(tau_diameter=0.05).for_object(0.0)
 
 
 def test_repeated_points_are_deduplicated_before_voting():
