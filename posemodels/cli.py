@@ -235,7 +235,8 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         extra.append({"dataset": dataset, "split": split, "protocol": args.heldout_protocol,
                       "scores": json.loads(Path(path).read_text())})
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
-                   description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine)
+                   description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine,
+                   voting=_kv(args.voting, "--voting") or None)
     print(f"added zoo:{args.name} ({card})")
     return 0
 
@@ -331,6 +332,9 @@ def register(subparsers) -> None:
                     help="where the run was trained, when its checkpoint does not say (detector runs)")
     za.add_argument("--description", default="")
     za.add_argument("--dtype", default="fp16", choices=("fp16", "bf16"))
+    za.add_argument("--voting", action="append", metavar="KEY=VALUE",
+                    help="PointPoseNet: voting setting the zoo model uses instead of its run's (e.g. "
+                         "tau_diameter=0.06 chosen on a validation split); recorded in the card's stage")
     z.set_defaults(func=cmd_zoo)
 
 

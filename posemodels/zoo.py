@@ -149,6 +149,17 @@ def _cast_floats(state: dict, dtype) -> dict:
     return {k: (v.to(dtype) if v.is_floating_point() else v) for k, v in state.items()}
 
 
+def _with_voting(pipeline: str, model_config: dict, voting: dict) -> dict:
+    """``model_config`` with the voting settings ``voting`` merged in (checked by VotingParams)."""
+    from posemodels.voting import VotingParams
+
+    if pipeline != "pointposenet":
+        raise ValueError(f"voting settings apply to PointPoseNet; this run is {pipeline!r}")
+    merged = {**dict(model_config.get("voting") or {}), **voting}
+    VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
+    return {**model_config, "voting": merged}
+
+
 def _detector_checkpoint(run: str | os.PathLike) -> dict | None:
     """The checkpoint dict of ``run`` when it is a detector's (:mod:`posemodels.detector`), else None."""
     from posemodels.detector.api import Detector, is_detector_run
@@ -169,6 +180,7 @@ def add(
     zoo_dir: Path | None = None,
     extra_heldouts: list[dict] | None = None,
     machine: str | None = None,
+    voting: dict | None = None,
 ) -> Path:
     """Put the checkpoint of ``run`` into the zoo as ``name``, with its card; returns the card's path.
 
@@ -185,6 +197,9 @@ def add(
         extra_heldouts: further held-out sets, each ``{'command': ... or 'dataset': ..., 'split', 'protocol',
             'scores'}`` (e.g. a detector's real frames beside its synthetic split).
         machine: where it was trained, when the checkpoint does not say (detector runs do not record it).
+        voting: PointPoseNet only: voting settings the zoo model is to use instead of its run's
+            (:class:`posemodels.voting.VotingParams` fields, e.g. an inlier threshold chosen on a validation split);
+            merged into its ``model_config`` and recorded in the stage.
 
     A pose model's or a detector's checkpoint (:func:`posemodels.detector.api.is_detector_state`) goes in alike; a
     detector keeps its own checkpoint format, its card says ``pipeline: detector``.
@@ -207,6 +222,8 @@ def add(
     cast = torch.float16 if dtype == "fp16" else torch.bfloat16
     det = _detector_checkpoint(run)
     if det is not None:
+        if voting:
+            raise ValueError("voting settings apply to PointPoseNet; this run is the 2D detector")
         from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
 
         ck = det
@@ -221,6 +238,8 @@ def add(
         small["model"] = _cast_floats(ck["model"], cast)
         pipeline, model_config, class_map = ck["model_name"], ck["model_config"], ck.get("class_map")
         precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
+        if voting:
+            model_config = small["model_config"] = _with_voting(pipeline, model_config, voting)
     small["zoo_dtype"] = dtype
     zoo_dir = Path(zoo_dir or ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
@@ -244,6 +263,8 @@ def add(
         "commit": _commit(), "scores": scores or {},
         "val_add_s_last": history[-1].get("add_s") if history else None,
     }
+    if voting:
+        stage["voting"] = dict(voting)
     if det is not None:
         stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
     card_path = zoo_dir / f"{name}.json"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -259,6 +260,20 @@ def test_training_loop_lowers_the_loss_on_smoke_scenes(smoke_dataset, tmp_path):
     _override_voting(model, ck, {"tau": 0.007})
     assert model.cfg.voting_params.tau == 0.007 and model.cfg.voting_params.n_hypotheses == 300
     assert model._fields == {}  # fields built for the old tau (their margin) are dropped
+
+    # a zoo model can carry voting settings other than its run's (chosen on a validation split), on its card
+    from posemodels import zoo
+
+    zd = tmp_path / "zoo"
+    card = json.loads(zoo.add(tmp_path / "run", "t_ppn", data={"command": "x"}, command="x", zoo_dir=zd,
+                              voting={"tau_diameter": 0.06}).read_text())
+    assert card["model_config"]["voting"] == {"n_hypotheses": 300, "tau_diameter": 0.06}
+    assert card["stages"][-1]["voting"] == {"tau_diameter": 0.06}
+    zck = torch.load(zd / "t_ppn.pt", weights_only=True)
+    assert zck["model_config"]["voting"] == card["model_config"]["voting"]
+    with pytest.raises(ValueError, match="tau_diameter=2"):
+        zoo.add(tmp_path / "run", "t_bad", data={}, command="x", zoo_dir=zd, voting={"tau_diameter": 2})
+    assert sorted(p.name for p in zd.iterdir()) == ["t_ppn.json", "t_ppn.pt"]  # nothing written for the bad one
 
     from eval.results import read_bop_results
     from posemodels.commands import main

@@ -44,6 +44,10 @@ def test_zoo_round_trip_stages_and_predict(smoke_root, tmp_path, tmp_zoo, capsys
             assert ck["model"][k].dtype == torch.float32
             assert torch.allclose(ck["model"][k], v, rtol=2e-3, atol=1e-4), k
 
+    with pytest.raises(ValueError, match="voting settings apply to PointPoseNet; this run is 'g2l'"):
+        zoo.add(res.run_dir, "tiny_g2l_v", data={}, command="x", voting={"tau": 0.007})
+    assert zoo.names() == ["tiny_g2l"]  # nothing written
+
     est_zoo = predict("zoo:tiny_g2l", smoke_root, "train")
     est_run = predict(res.run_dir / "last.pt", smoke_root, "train")
     assert len(est_zoo) == len(est_run) > 0
