@@ -63,6 +63,67 @@ def paired_drop(
     return scene_bootstrap_mean(d, scenes, rng, n_boot, ci)
 
 
+def drop_difference(
+    table: ScoreTable,
+    model_a: str,
+    model_b: str,
+    value: str,
+    reference: str,
+    metric: str = "add_s",
+    rng: np.random.Generator | None = None,
+    n_boot: int = DEFAULT_N_BOOT,
+    ci: float = DEFAULT_CI,
+    **metric_kw,
+) -> IntervalEstimate:
+    """How much more ``model_a`` drops than ``model_b``: ``drop_a - drop_b`` at ``value`` against ``reference``.
+
+    Paired twice: over the instances both models were scored on under both values (pairing by ``(scene_id, view,
+    gt_index)``), each giving ``(ref_a - val_a) - (ref_b - val_b)``; the interval resamples scenes. An interval
+    above 0 says ``model_a`` loses more to the factor than ``model_b``, below 0 less; separate intervals of the two
+    drops are not that test (they ignore that both models saw the same instances).
+    """
+    rng = np.random.default_rng(0) if rng is None else rng
+    correct = table.correct(metric, **metric_kw).astype(np.float64)
+
+    def keyed(model: str, v: str) -> dict[tuple[int, int, int], float]:
+        sel = np.nonzero((table.model == model) & (table.value == v))[0]
+        return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
+
+    ra, va, rb, vb = keyed(model_a, reference), keyed(model_a, value), keyed(model_b, reference), keyed(model_b, value)
+    keys = sorted(set(ra) & set(va) & set(rb) & set(vb))
+    d = np.array([(ra[k] - va[k]) - (rb[k] - vb[k]) for k in keys], dtype=np.float64)
+    scenes = np.array([k[0] for k in keys], dtype=np.int64)
+    return scene_bootstrap_mean(d, scenes, rng, n_boot, ci)
+
+
+def compare_models(
+    table: ScoreTable,
+    values: Sequence[str],
+    reference: str,
+    metric: str = "add_s",
+    n_boot: int = DEFAULT_N_BOOT,
+    ci: float = DEFAULT_CI,
+    seed: int = 0,
+    **metric_kw,
+) -> list[dict]:
+    """:func:`drop_difference` for every pair of models (in the order they appear) at every non-reference value:
+    ``[{'a', 'b', 'per_value': {v: IntervalEstimate + a_drops_more, b_drops_more}}]``; empty for one model."""
+    names = list(dict.fromkeys(str(m) for m in table.model))
+    out = []
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            per_value = {}
+            for v in values:
+                if v == reference:
+                    continue
+                d = drop_difference(table, a, b, v, reference, metric, np.random.default_rng(seed), n_boot, ci,
+                                    **metric_kw)
+                per_value[v] = {**d.to_dict(), "a_drops_more": drop_detected(d),
+                                "b_drops_more": bool(np.isfinite(d.hi) and d.hi < 0.0)}
+            out.append({"a": a, "b": b, "per_value": per_value})
+    return out
+
+
 def analyse(
     table: ScoreTable,
     factor: str,
@@ -91,7 +152,7 @@ def analyse(
     -------
     dict, JSON-ready (``results.json``): ``factor``, ``metric``, ``reference``, ``values``, ``claim`` and
     ``models: {name: {per_value: {v: IntervalEstimate}, paired: {v: IntervalEstimate + detected, claim_holds},
-    claim_holds}}``.
+    claim_holds}}`` and ``comparisons`` (:func:`compare_models`: which model drops more, paired over instances).
     """
     values = list(values) if values is not None else _values_in_order(table)
     if not values:
@@ -132,6 +193,7 @@ def analyse(
         "claim": {"max_drop": max_drop, "rule": CLAIM_RULE.format(ci=ci)},
         "bootstrap": {"n_boot": n_boot, "ci": ci, "seed": seed, "unit": "scene"},
         "models": models_out,
+        "comparisons": compare_models(table, values, reference, metric, n_boot, ci, seed, **metric_kw),
     }
 
 

@@ -247,6 +247,31 @@ def _table_rows(results: Mapping, name: str) -> list[list[str]]:
     return rows
 
 
+COMPARISON_HEADERS = ["value", "drop of A - drop of B, pts [CI]", "instances", "scenes", "verdict"]
+
+
+def _comparison_rows(comp: Mapping) -> list[list[str]]:
+    rows = []
+    for v, d in comp["per_value"].items():
+        verdict = (f"{comp['a']} drops more" if d["a_drops_more"] else f"{comp['b']} drops more" if d["b_drops_more"]
+                   else "no difference detected")
+        rows.append([v, _interval(d), str(d["n"]), str(d["n_scenes"]), verdict])
+    return rows
+
+
+def comparison_lines(results: Mapping) -> list[str]:
+    """One sentence per pair of models: where one loses significantly more to the factor than the other."""
+    out = []
+    for c in results.get("comparisons") or []:
+        a_more = [v for v, d in c["per_value"].items() if d["a_drops_more"]]
+        b_more = [v for v, d in c["per_value"].items() if d["b_drops_more"]]
+        parts = [f"{c['a']} drops more than {c['b']} at {', '.join(a_more)}"] if a_more else []
+        parts += [f"{c['b']} drops more than {c['a']} at {', '.join(b_more)}"] if b_more else []
+        out.append(f"{c['a']} vs {c['b']} (paired over instances): "
+                   + ("; ".join(parts) if parts else "no difference in drop detected at any value") + ".")
+    return out
+
+
 def headers(results: Mapping) -> list[str]:
     unit = results.get("bootstrap", {}).get("unit", "scene")
     kind = "paired drop" if results.get("paired", True) else "drop (unpaired)"
@@ -258,12 +283,17 @@ def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequenc
     X = 100 * results["claim"]["max_drop"]
     lines = [f"# {results['factor']} study", "", f"Metric: {results['metric_title']}. Reference value: "
              f"`{results['reference']}`. Claim: no drop larger than {X:g} percentage points.", ""]
-    lines += [f"- {s}" for s in summary_lines(results)]
+    lines += [f"- {s}" for s in summary_lines(results) + comparison_lines(results)]
     lines += ["", f"Rule: {results['claim']['rule']}.", ""]
     for name in results["models"]:
         hd = headers(results)
         lines += [f"## {name}", "", "| " + " | ".join(hd) + " |", "|" + "---|" * len(hd)]
         lines += ["| " + " | ".join(r) + " |" for r in _table_rows(results, name)]
+        lines.append("")
+    for c in results.get("comparisons") or []:
+        lines += [f"## {c['a']} (A) against {c['b']} (B): difference of the paired drops", "",
+                  "| " + " | ".join(COMPARISON_HEADERS) + " |", "|" + "---|" * len(COMPARISON_HEADERS)]
+        lines += ["| " + " | ".join(r) + " |" for r in _comparison_rows(c)]
         lines.append("")
     lines += [f"![{Path(p).stem}]({p})" for p in images]
     if notes:
@@ -290,7 +320,7 @@ def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes
         f"<p>Metric: {e(results['metric_title'])}. Reference value: <code>{e(results['reference'])}</code>. "
         f"Claim: no drop larger than {X:g} percentage points.</p><ul>",
     ]
-    parts += [f"<li>{e(s)}</li>" for s in summary_lines(results)]
+    parts += [f"<li>{e(s)}</li>" for s in summary_lines(results) + comparison_lines(results)]
     parts += ["</ul>", f"<p class='note'>Rule: {e(results['claim']['rule'])}. Bootstrap: "
               f"{results['bootstrap']['n_boot']} resamples of {results['bootstrap']['unit']}s, "
               f"seed {results['bootstrap']['seed']}.</p>"]
@@ -300,6 +330,11 @@ def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes
             cls = {"holds": "ok", "fails": "bad"}
             cells = "".join(f"<td class='{cls.get(c, '')}'>{e(c)}</td>" for c in r)
             parts.append(f"<tr>{cells}</tr>")
+        parts.append("</table>")
+    for c in results.get("comparisons") or []:
+        parts.append(f"<h2>{e(c['a'])} (A) against {e(c['b'])} (B): difference of the paired drops</h2><table><tr>"
+                     + "".join(f"<th>{e(h)}</th>" for h in COMPARISON_HEADERS) + "</tr>")
+        parts += ["<tr>" + "".join(f"<td>{e(x)}</td>" for x in r) + "</tr>" for r in _comparison_rows(c)]
         parts.append("</table>")
     for caption, (mime, data) in images.items():
         b64 = base64.b64encode(data).decode("ascii")

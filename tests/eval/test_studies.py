@@ -9,7 +9,7 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from eval.studies.analysis import analyse, paired_drop
+from eval.studies.analysis import analyse, drop_difference, paired_drop
 from eval.studies.report import write_report
 from eval.studies.scores import ScoreTable
 from eval.studies.stats import IntervalEstimate, claim_holds, drop_detected, scene_bootstrap_mean
@@ -108,6 +108,31 @@ def test_paired_drop_uses_only_instances_scored_under_both_values():
     assert d.n == 3 * 2 * 2 and d.n_scenes == 3
 
 
+def test_difference_of_drops_pairs_instances_of_both_models():
+    # hand-made: per scene (A ref, A val, B ref, B val) correct; diameter 0.1 m, correct below 0.01 m
+    cells = {0: (1, 0, 1, 1), 1: (1, 1, 1, 1), 2: (0, 0, 1, 0), 3: (1, 0, 0, 0)}
+    rows = []
+    for s, c in cells.items():
+        for (model, v), ok in zip([("A", "0"), ("A", "1"), ("B", "0"), ("B", "1")], c, strict=True):
+            if s == 3 and model == "B" and v == "1":
+                continue  # B not scored at value 1 in scene 3: the instance does not pair
+            rows.append(dict(model=model, value=v, index=int(v), scene_id=s, gt_index=0, diameter_m=0.1,
+                             add_s_m=0.001 if ok else 1.0))
+    table = ScoreTable.from_rows(rows)
+    d = drop_difference(table, "A", "B", "1", "0", n_boot=200)
+    # (1-0)-(1-1) = 1, (1-1)-(1-1) = 0, (0-0)-(1-0) = -1: mean 0 over 3 paired instances in 3 scenes
+    assert (d.mean, d.n, d.n_scenes) == (0.0, 3, 3) and d.lo < 0 < d.hi
+    assert drop_difference(table, "B", "A", "1", "0", n_boot=200).mean == 0.0
+
+    res = analyse(_fake_table(), "fake factor", reference="0", n_boot=500)
+    (comp,) = res["comparisons"]  # one pair, in the order the models appear
+    assert (comp["a"], comp["b"]) == ("grows", "flat")
+    assert comp["per_value"]["3"]["a_drops_more"] and not comp["per_value"]["3"]["b_drops_more"]
+    grows, flat = res["models"]["grows"]["paired"]["3"]["mean"], res["models"]["flat"]["paired"]["3"]["mean"]
+    assert comp["per_value"]["3"]["mean"] == pytest.approx(grows - flat)
+    assert analyse(table.select(table.model == "A"), "f", n_boot=10)["comparisons"] == []
+
+
 def test_nm_metric_and_errors():
     table = _fake_table(n_scenes=2)
     res = analyse(table, "f", metric="nm", deg=5.0, cm=5.0, n_boot=100)
@@ -136,7 +161,9 @@ def test_report_files_and_html_is_self_contained(tmp_path):
     assert data["format"] == "s2r-study-results/1" and data["models"]["grows"]["drop_detected"] is True
     md = paths["markdown"].read_text()
     assert "| 3 |" in md and "does not hold" in md and "Rule:" in md
+    assert "grows (A) against flat (B): difference of the paired drops" in md and "grows drops more than flat" in md
     page = paths["html"].read_text()
+    assert "difference of the paired drops" in page
     p = _Refs()
     p.feed(page)
     imgs = [r for r in p.refs if r[0] == "img"]
