@@ -181,7 +181,9 @@ def collect(data_root: str, split: str, run: str | None, max_objects: int, noise
         out.append({
             "vectors_gt": v_gt,
             "points": pts, "vectors": v, "keypoints": s["keypoints"], "obj_id": ref.obj_id,
-            "field": helper.distance_field(ref.obj_id, s["model_points"]), "R": s["R"].double().numpy(),
+            "field": helper.distance_field(ref.obj_id, s["model_points"]), "diameter": float(s["diameter"]),
+            "field_for": lambda tau, o=ref.obj_id, mp=s["model_points"]: helper.distance_field(o, mp, tau),
+            "R": s["R"].double().numpy(),
             "t": s["t"].double().numpy(), "visib": ref.visib_fract, "net_ms": net_ms,
             "scene_id": ref.scene_id, "im_id": ref.im_id,
         })
@@ -208,8 +210,9 @@ def vote_all(items: list[dict], params: VotingParams, seed: int = 0) -> tuple[li
         if len(it["points"]) < 2:
             R, t = np.eye(3), it["points"].double().mean(0).numpy() if len(it["points"]) else np.zeros(3)
         else:
-            r = vote_pose(it["points"], it["vectors"], it["keypoints"], it["field"], params,
-                          torch.Generator().manual_seed(seed))
+            p = params.for_object(it["diameter"])  # tau_diameter: this object's own threshold and field
+            field = it["field"] if p is params else it["field_for"](p.tau)
+            r = vote_pose(it["points"], it["vectors"], it["keypoints"], field, p, torch.Generator().manual_seed(seed))
             R, t = r.R.double().numpy(), r.t.double().numpy()
         cpu += time.process_time() - c0
         poses.append((R, t))
