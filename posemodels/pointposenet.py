@@ -41,7 +41,7 @@ from torch import nn
 
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig
 from posemodels.g2l import masked_max
-from posemodels.voting import DistanceField, VotingParams, vote_pose
+from posemodels.voting import DistanceField, VotingParams, merge_voting, vote_pose
 
 TARGETS = ("unit", "displacement")
 VECTOR_INPUTS = ("object", "crop")
@@ -278,9 +278,7 @@ class PointPoseNet(nn.Module):
 
         The other settings stay; distance fields built for the old ``tau`` (their margin) are dropped.
         """
-        merged = {**dict(self.cfg.voting), **voting}
-        VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
-        self.cfg = replace(self.cfg, voting=merged)
+        self.cfg = replace(self.cfg, voting=merge_voting(self.cfg.voting, voting))
         self._fields.clear()
 
     def distance_field(self, obj_id: int, model_points: torch.Tensor, tau: float | None = None) -> DistanceField:

@@ -119,6 +119,14 @@ class VotingParams:
         return replace(self, tau=self.tau_diameter * float(diameter))
 
 
+def merge_voting(current: dict | None, overrides: dict) -> dict:
+    """Voting settings ``current`` with ``overrides`` on top, checked by :class:`VotingParams` (unknown keys and
+    bad values fail there, naming what is allowed); the merged dict, as model configs store it."""
+    merged = {**dict(current or {}), **overrides}
+    VotingParams.from_dict(merged)
+    return merged
+
+
 # ---------------------------------------------------------------- 3D line geometry
 
 

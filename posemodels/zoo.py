@@ -151,13 +151,11 @@ def _cast_floats(state: dict, dtype) -> dict:
 
 def _with_voting(pipeline: str, model_config: dict, voting: dict) -> dict:
     """``model_config`` with the voting settings ``voting`` merged in (checked by VotingParams)."""
-    from posemodels.voting import VotingParams
+    from posemodels.voting import merge_voting
 
     if pipeline != "pointposenet":
         raise ValueError(f"voting settings apply to PointPoseNet; this run is {pipeline!r}")
-    merged = {**dict(model_config.get("voting") or {}), **voting}
-    VotingParams.from_dict(merged)  # unknown keys and bad values fail here, naming what is allowed
-    return {**model_config, "voting": merged}
+    return {**model_config, "voting": merge_voting(model_config.get("voting"), voting)}
 
 
 def _detector_checkpoint(run: str | os.PathLike) -> dict | None:

@@ -33,6 +33,12 @@ def _values_in_order(table: ScoreTable) -> list[str]:
     return sorted(order, key=lambda v: (order[v], v))
 
 
+def _by_instance(table: ScoreTable, correct: np.ndarray, model: str, value: str) -> dict[tuple[int, int, int], float]:
+    """``correct`` of ``model``'s rows at ``value``, keyed by instance ``(scene_id, view, gt_index)`` (what pairs)."""
+    sel = np.nonzero((table.model == model) & (table.value == value))[0]
+    return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
+
+
 def paired_drop(
     table: ScoreTable,
     model: str,
@@ -50,13 +56,7 @@ def paired_drop(
     """
     rng = np.random.default_rng(0) if rng is None else rng
     correct = table.correct(metric, **metric_kw).astype(np.float64)
-    m = table.model == model
-
-    def keyed(v: str) -> dict[tuple[int, int, int], float]:
-        sel = np.nonzero(m & (table.value == v))[0]
-        return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
-
-    ref, val = keyed(reference), keyed(value)
+    ref, val = _by_instance(table, correct, model, reference), _by_instance(table, correct, model, value)
     keys = sorted(set(ref) & set(val))
     d = np.array([ref[k] - val[k] for k in keys], dtype=np.float64)
     scenes = np.array([k[0] for k in keys], dtype=np.int64)
@@ -84,12 +84,8 @@ def drop_difference(
     """
     rng = np.random.default_rng(0) if rng is None else rng
     correct = table.correct(metric, **metric_kw).astype(np.float64)
-
-    def keyed(model: str, v: str) -> dict[tuple[int, int, int], float]:
-        sel = np.nonzero((table.model == model) & (table.value == v))[0]
-        return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
-
-    ra, va, rb, vb = keyed(model_a, reference), keyed(model_a, value), keyed(model_b, reference), keyed(model_b, value)
+    ra, va, rb, vb = (_by_instance(table, correct, m, v)
+                      for m, v in ((model_a, reference), (model_a, value), (model_b, reference), (model_b, value)))
     keys = sorted(set(ra) & set(va) & set(rb) & set(vb))
     d = np.array([(ra[k] - va[k]) - (rb[k] - vb[k]) for k in keys], dtype=np.float64)
     scenes = np.array([k[0] for k in keys], dtype=np.int64)
