@@ -63,7 +63,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         except ImportError as e:
             raise ValueError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
         not_for_detector = [flag for flag, given in (
-            ("--box-source", args.box_source), ("--data-set", args.data_set),
+            ("--box-source", args.box_source), ("--data-set", args.data_set), ("--object-weight", args.object_weight),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
             ("--cache/--no-cache", args.cache is not None),
             ("--cache-dir", args.cache_dir),
@@ -102,6 +102,11 @@ def cmd_train(args: argparse.Namespace) -> int:
           "threads": args.threads, "precision": args.precision or "auto"}
     if args.epochs is not None:
         tc["epochs"] = args.epochs
+    if args.object_weight:
+        weights = _kv(args.object_weight, "--object-weight")
+        if not all(isinstance(k, str) and k.isdigit() for k in weights):
+            raise ValueError(f"--object-weight {args.object_weight}: expected OBJ_ID=WEIGHT with an integer obj_id")
+        tc["object_weights"] = {int(k): v for k, v in weights.items()}
     data_kw = _kv(args.data_set, "--data-set")
     if args.box_source:
         data_kw["box_source"] = args.box_source
@@ -263,6 +268,9 @@ def register(subparsers) -> None:
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
     t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")
+    t.add_argument("--object-weight", action="append", metavar="OBJ_ID=WEIGHT",
+                   help="draw each training object of OBJ_ID this many times per epoch on average (default 1; "
+                        "0 leaves it out; e.g. 9=3 for an object the network fits worst); repeatable")
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
     t.add_argument("--init-from", default=None, help="start from the weights of this run (new optimizer/schedule)")
     t.add_argument("--deterministic", action="store_true", help="deterministic algorithms (exact resume on CPU)")

@@ -649,7 +649,11 @@ class PosePointDataset(Dataset):
 
     # --- one sample
     def __getitem__(self, index: int) -> dict:
-        ref = self.refs[index]
+        """Sample ``index``; an index ``i + r * len(self)`` is copy ``r`` of sample ``i`` (the same object, its own
+        random draws: what ``TrainConfig.object_weights`` repeats)."""
+        if int(index) < 0 or not self.refs:
+            raise IndexError(f"sample index {index} out of range for {len(self.refs)} samples")
+        ref = self.refs[int(index) % len(self.refs)]
         rng = np.random.default_rng([self.seed, self.epoch, int(index)])
         sc = self.scenes[ref.scene_id]
         K = sc.camera[ref.im_id].K

@@ -80,6 +80,11 @@ class TrainConfig:
         precision: ``fp32``, ``bf16`` (CPU with AMX/AVX-512 BF16, or CUDA), ``fp16`` (CUDA) or ``auto``
             (:func:`posemodels.precision.resolve_precision`); only the network forward passes run in it,
             losses and geometry stay fp32. The checkpoint records the precision actually used.
+        object_weights: ``{obj_id: w}``, how many times per epoch each training object of that obj_id is drawn
+            on average (others: 1). The whole part of ``w`` is repeated; the fraction is a draw seeded by
+            (seed, epoch). Every copy is a separate sample with its own random crop, jitter and points
+            (:meth:`posemodels.data.PosePointDataset.__getitem__`). 0 leaves an object out; > 1 spends more
+            steps on an object the network fits worst (issue 17: the duck). None: every object once.
     """
 
     epochs: int = 10
@@ -96,8 +101,15 @@ class TrainConfig:
     deterministic: bool = False
     threads: int | None = None
     precision: str = "fp32"
+    object_weights: dict[int, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.object_weights is not None:
+            bad = {k: w for k, w in self.object_weights.items()
+                   if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= w < float("inf")}
+            if bad or not all(isinstance(k, int) and not isinstance(k, bool) for k in self.object_weights):
+                raise ValueError(f"object_weights={self.object_weights!r}: need {{obj_id (int): weight (a number "
+                                 f">= 0)}}" + (f"; bad weights {bad}" if bad else ""))
         if self.precision not in PRECISIONS:
             raise ValueError(f"precision={self.precision!r}: allowed {list(PRECISIONS)}")
         if not (isinstance(self.epochs, int) and self.epochs >= 1):
@@ -312,16 +324,34 @@ def _evenly(n: int, k: int) -> list[int]:
     return list(range(n)) if n <= k else np.linspace(0, n - 1, k).round().astype(int).tolist()
 
 
+def object_copies(refs: list, weights: dict[int, float], rng: np.random.Generator) -> np.ndarray:
+    """Copies (len(refs),) int of each training object in one epoch under ``TrainConfig.object_weights``:
+    ``floor(w)`` plus one more with probability ``w - floor(w)`` (``rng``); objects not in ``weights``: 1."""
+    w = np.array([float(weights.get(int(r.obj_id), 1.0)) for r in refs])
+    whole = np.floor(w)
+    return (whole + (rng.random(len(refs)) < w - whole)).astype(np.int64)
+
+
 class FrameGroupedBatches(torch.utils.data.Sampler):
     """Shuffled batches that take the objects of a frame together (each frame is decoded once per epoch
-    instead of once per object). Frames and the objects within them are shuffled by ``generator``."""
+    instead of once per object). Frames and the objects within them are shuffled by ``generator``.
 
-    def __init__(self, refs: list, batch_size: int, generator: torch.Generator, drop_last: bool) -> None:
+    ``copies`` (len(refs),) ints: sample ``i`` is drawn ``copies[i]`` times, copy ``r`` as dataset index
+    ``i + r * len(refs)`` (a separate sample with its own random draws, :class:`posemodels.data.PosePointDataset`);
+    None: every sample once (the same batches as without the argument)."""
+
+    def __init__(self, refs: list, batch_size: int, generator: torch.Generator, drop_last: bool,
+                 copies: np.ndarray | None = None) -> None:
+        if copies is not None and len(copies) != len(refs):
+            raise ValueError(f"copies must have one count per sample ({len(refs)}), got {len(copies)}")
         self.groups: dict[tuple[int, int], list[int]] = {}
+        n_refs = len(refs)
         for i, r in enumerate(refs):
-            self.groups.setdefault((r.scene_id, r.im_id), []).append(i)
+            g = self.groups.setdefault((r.scene_id, r.im_id), [])
+            g += [i] if copies is None else [i + c * n_refs for c in range(int(copies[i]))]
+        self.groups = {k: g for k, g in self.groups.items() if g}
         self.batch_size, self.generator, self.drop_last = batch_size, generator, drop_last
-        self.n = len(refs)
+        self.n = sum(len(g) for g in self.groups.values())
 
     def __iter__(self):
         keys = list(self.groups)
@@ -450,6 +480,12 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
                                 cache_dir=cache_dir, progress=progress, log=log)
     class_map = train_ds.class_map
+    if train_config.object_weights:
+        present = sorted({int(r.obj_id) for r in train_ds.refs})
+        unknown = sorted(set(train_config.object_weights) - set(present))
+        if unknown:
+            raise ValueError(f"object_weights: obj_id(s) {unknown} have no training object in {data_root} ({split}); "
+                             f"present: {present}")
     val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
     val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes,
                               cache_dir=cache_dir, progress=progress, log=log)
@@ -496,13 +532,21 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
         f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev} ({precision}), epochs {start_epoch}->"
         f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
+        + (f", object weights {train_config.object_weights}" if train_config.object_weights else "")
     )
 
     def batches(epoch: int) -> DataLoader:
         train_ds.set_epoch(epoch)
         gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
+        copies = None
+        if train_config.object_weights is not None:
+            copies = object_copies(train_ds.refs, train_config.object_weights,
+                                   np.random.default_rng([int(seed), epoch, 0, 1]))
+        n_epoch = len(train_ds) if copies is None else int(copies.sum())
+        if n_epoch == 0:
+            raise ValueError(f"object_weights={train_config.object_weights}: no training object left in epoch {epoch}")
         sampler = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
-                                      drop_last=len(train_ds) > train_config.batch_size)
+                                      drop_last=n_epoch > train_config.batch_size, copies=copies)
         if world > 1:
             sampler = ShardedBatches(sampler, rank, world)
         return DataLoader(train_ds, batch_sampler=sampler, num_workers=train_config.workers, generator=gen)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 import torch
@@ -153,3 +155,85 @@ def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_r
     back = read_bop_results(tmp_path / "predictions" / name / f"00_{smoke_root.name}.csv")
     assert [(e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()) for e in plain] == \
         [(e.scene_id, e.im_id, e.obj_id, e.score, e.R.tobytes(), e.t.tobytes()) for e in back]
+
+
+def _refs(obj_ids: list[int], per_frame: int):
+    return [type("R", (), {"scene_id": i // per_frame, "im_id": 0, "obj_id": o})() for i, o in enumerate(obj_ids)]
+
+
+def test_object_weights_draw_each_object_that_many_times_per_epoch():
+    from posemodels.train import FrameGroupedBatches, object_copies
+
+    refs = _refs([1, 9, 5] * 400, per_frame=3)
+    copies = object_copies(refs, {9: 2.5, 5: 0}, np.random.default_rng(0))
+    by_obj = {o: copies[[r.obj_id == o for r in refs]] for o in (1, 5, 9)}
+    assert (by_obj[1] == 1).all() and (by_obj[5] == 0).all()  # not in the mapping: once; 0: left out
+    assert set(by_obj[9].tolist()) == {2, 3} and abs(by_obj[9].mean() - 2.5) < 0.06  # 2 + a draw of p = 0.5
+    assert np.array_equal(copies, object_copies(refs, {9: 2.5, 5: 0}, np.random.default_rng(0)))  # seeded
+
+    n = len(refs)
+    batches = list(FrameGroupedBatches(refs, 4, torch.Generator().manual_seed(3), drop_last=False, copies=copies))
+    drawn = np.concatenate([np.asarray(b) for b in batches])
+    assert np.array_equal(np.bincount(drawn % n, minlength=n), copies)  # each object exactly its copies
+    assert len(set(drawn.tolist())) == len(drawn)  # every copy its own dataset index i + r n
+    frames = [refs[i % n].scene_id for i in drawn]
+    assert sum(a != b for a, b in zip(frames, frames[1:], strict=False)) == len(set(frames)) - 1  # frames together
+    # all weights 1 gives the unweighted epoch, batch for batch
+    plain = list(FrameGroupedBatches(refs, 4, torch.Generator().manual_seed(3), drop_last=True))
+    ones = list(FrameGroupedBatches(refs, 4, torch.Generator().manual_seed(3), drop_last=True,
+                                    copies=np.ones(n, dtype=np.int64)))
+    assert plain == ones
+    with pytest.raises(ValueError, match="one count per sample"):
+        FrameGroupedBatches(refs, 4, torch.Generator(), drop_last=True, copies=copies[:-1])
+
+
+def test_a_copy_of_a_sample_is_the_same_object_with_its_own_draws(smoke_root):  # noqa: F811
+    ds = PosePointDataset(smoke_root, "train", DATA)
+    n = len(ds)
+    a, again, copy = ds[1], ds[1], ds[1 + 2 * n]
+    assert torch.equal(torch.as_tensor(a["points"]), torch.as_tensor(again["points"]))
+    assert torch.equal(torch.as_tensor(a["one_hot"]), torch.as_tensor(copy["one_hot"]))
+    assert torch.equal(torch.as_tensor(a["R"]), torch.as_tensor(copy["R"]))
+    assert not torch.equal(torch.as_tensor(a["points"]), torch.as_tensor(copy["points"]))
+    with pytest.raises(IndexError, match="out of range"):
+        ds[-1]
+
+
+def test_object_weights_are_recorded_and_bad_ones_fail_before_anything_is_written(smoke_root, tmp_path):  # noqa: F811
+    from posemodels.train import split_scenes
+
+    train_scenes, _ = split_scenes(smoke_root, "train", TrainConfig().val_fraction)  # what train() holds out
+    obj_ids = sorted({int(r.obj_id) for r in PosePointDataset(smoke_root, "train", DATA, scene_ids=train_scenes).refs})
+
+    def run(out, weights, epochs=1):
+        return train("g2l", smoke_root, out, model_config=SMALL, data_config=DATA, progress=False,
+                     log=lambda s: None, train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1,
+                                                                  object_weights=weights))
+
+    res = run(tmp_path / "w", {obj_ids[0]: 2})
+    assert load_checkpoint(res.run_dir / "last.pt")["train_config"]["object_weights"] == {obj_ids[0]: 2}
+    present = re.escape(str(obj_ids))
+    with pytest.raises(ValueError, match=rf"obj_id\(s\) \[999\] have no training object.*present: {present}"):
+        run(tmp_path / "unknown", {999: 2})
+    with pytest.raises(ValueError, match="no training object left in epoch 0"):
+        run(tmp_path / "none", dict.fromkeys(obj_ids, 0))
+    for bad in ({obj_ids[0]: -1}, {obj_ids[0]: "two"}, {str(obj_ids[0]): 1}, {obj_ids[0]: float("inf")}):
+        with pytest.raises(ValueError, match=r"object_weights=.*need \{obj_id \(int\): weight"):
+            TrainConfig(object_weights=bad)
+    assert not (tmp_path / "unknown").exists()
+    assert not (tmp_path / "none" / "last.pt").exists()
+
+
+def test_cli_object_weight(smoke_root, tmp_path, capsys):  # noqa: F811
+    from posemodels.commands import main
+
+    base = ["train", "g2l", "--data", str(smoke_root), "--epochs", "1", "--batch-size", "4", "--threads", "1",
+            "--quiet", "--set", "width=small", "--data-set", "num_points=32"]
+    obj = sorted({int(r.obj_id) for r in PosePointDataset(smoke_root, "train", DATA).refs})[0]
+    assert main([*base, "--out", str(tmp_path / "ok"), "--object-weight", f"{obj}=0.5"]) == 0
+    assert load_checkpoint(tmp_path / "ok")["train_config"]["object_weights"] == {obj: 0.5}
+    assert main([*base, "--out", str(tmp_path / "bad"), "--object-weight", "duck=2"]) == 2
+    assert "expected OBJ_ID=WEIGHT with an integer obj_id" in capsys.readouterr().err
+    assert main([*base, "--out", str(tmp_path / "bad2"), "--object-weight", f"{obj}=-1"]) == 2
+    assert "bad weights" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
