@@ -294,7 +294,7 @@ def diagnose(items: list[dict], data_root: str, split: str, out: Path, params: V
 def probe_one_object(
     data_root: str, obj_id: int, out: Path, model_name: str = "pointposenet", steps: int = 1500,
     eval_every: int = 250, num_points: int = 512, jitter_draws: int = 2, n_test: int = 60, lr: float = 1e-3,
-    batch: int = 16, width: str = "small", precision: str = "bf16", seed: int = 0,
+    batch: int = 16, width: str = "small", precision: str = "bf16", seed: int = 0, keypoints: str = "bbx8",
 ) -> dict:
     """Train PointPoseNet or G2L-Net on one object of ``data_root``'s ``train`` split for ``steps`` Adam steps (batch
     ``batch``, cosine from ``lr`` to lr / 20) and score it on that object's ``test`` instances with visib >= 0.5.
@@ -303,7 +303,8 @@ def probe_one_object(
     frozen), so that the steps cost only the network; this isolates how fast the network learns one object from its
     data pipeline and from the other objects. Returns the train / held-out vector-loss curve (eq. 3.4; G2L-Net: its
     block A), the test ADD(-S) (``s2r evaluate add`` under ``out``) and rotation-error bins of the estimates, and for
-    PointPoseNet the same voting fed the GT vectors at the same predicted-segmentation points.
+    PointPoseNet the same voting fed the GT vectors at the same predicted-segmentation points. ``keypoints``: the
+    scheme of the targets (thesis Table 3.1: BBX-8 or FPS-K).
     """
     from torch.utils.data import default_collate
 
@@ -314,15 +315,16 @@ def probe_one_object(
 
     torch.manual_seed(seed)
     sphere = model_name != "pointposenet"
-    tr = PosePointDataset(data_root, "train", DataConfig(num_points=num_points, box_source="jitter", sphere=sphere),
-                          obj_ids=[obj_id], seed=seed)
-    model = build_model(model_name, {"num_classes": tr.num_classes, "width": width})
+    tr = PosePointDataset(data_root, "train", DataConfig(num_points=num_points, box_source="jitter", sphere=sphere,
+                                                         keypoints=keypoints), obj_ids=[obj_id], seed=seed)
+    model = build_model(model_name, {"num_classes": tr.num_classes, "width": width, "keypoints": keypoints})
     train = []
     for e in range(jitter_draws):
         tr.set_epoch(e)
         train += [tr[i] for i in range(len(tr))]
     te = PosePointDataset(data_root, "test", DataConfig(num_points=num_points, box_source="gt", sphere=sphere,
-                                                        min_visib_fract=0.5), obj_ids=[obj_id], seed=seed)
+                                                        min_visib_fract=0.5, keypoints=keypoints),
+                          obj_ids=[obj_id], seed=seed)
     pick = np.linspace(0, len(te) - 1, min(n_test, len(te))).round().astype(int)
     test = [te[int(i)] for i in pick]
     tb = default_collate(test)
@@ -414,6 +416,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--probe-model", default="pointposenet", choices=("pointposenet", "g2l"))
     ap.add_argument("--probe-steps", type=int, default=1500)
     ap.add_argument("--probe-points", type=int, default=512)
+    ap.add_argument("--probe-keypoints", default="bbx8", choices=("bbx8", "fps4", "fps8", "fps12"),
+                    help="keypoint scheme of the probe's targets (thesis Table 3.1)")
     ap.add_argument("--out", default=None,
                     help="folder outside the repository for the results files and s2r evaluate outputs (required "
                          "with --data, or --run with the real slice)")
@@ -433,9 +437,11 @@ def main(argv: list[str] | None = None) -> dict:
         from benchmarks.figures import check_out
 
         print(f"one-object probe: {args.probe_model}, object {args.probe_object} of {args.data}, "
-              f"{args.probe_steps} steps, {args.probe_points} points, {torch.get_num_threads()} thread(s)")
+              f"{args.probe_steps} steps, {args.probe_points} points, keypoints {args.probe_keypoints}, "
+              f"{torch.get_num_threads()} thread(s)")
         report["probe"] = probe_one_object(args.data, args.probe_object, check_out(args.out) / "probe",
-                                           args.probe_model, args.probe_steps, num_points=args.probe_points)
+                                           args.probe_model, args.probe_steps, num_points=args.probe_points,
+                                           keypoints=args.probe_keypoints)
         if args.json:
             Path(args.json).write_text(json.dumps(report, indent=1))
         return report

@@ -67,6 +67,11 @@ CLASS_BY = ("object", "category")
 KEYPOINT_SCHEMES = ("bbx8", "fps4", "fps8", "fps12")
 
 
+def num_keypoints(scheme: str) -> int:
+    """Keypoints of a scheme of :data:`KEYPOINT_SCHEMES` (``bbx8``: 8, ``fpsK``: K)."""
+    return 8 if scheme == "bbx8" else int(scheme[3:])
+
+
 # ------------------------------------------------------------------ configuration
 
 
@@ -82,6 +87,9 @@ class DataConfig:
         sphere: keep only points inside the 3D sphere (G2L-Net / FS-Net).
         sphere_radius: sphere radius in object diameters (thesis: 1).
         keypoints: one of :data:`KEYPOINT_SCHEMES` (bbox corners or FPS-K on the model points).
+        keypoints_by_object: ``{obj_id: scheme}``, another scheme for these objects (with as many keypoints as
+            ``keypoints``; the network's output size). Thesis Table 3.1: FPS-8 beat BBX-8 on the duck (99.6
+            against 96.1 %) while BBX-8 was better on average. None: ``keypoints`` for every object.
         jitter_shift: max box centre shift, fraction of the box size (``'jitter'``).
         jitter_scale: (lo, hi) box size factor range (``'jitter'``).
         detector_run: run folder of the 2D detector (``'detector'``).
@@ -97,6 +105,7 @@ class DataConfig:
     sphere: bool = True
     sphere_radius: float = 1.0
     keypoints: str = "bbx8"
+    keypoints_by_object: dict[int, str] | None = None
     jitter_shift: float = 0.15
     jitter_scale: tuple[float, float] = (0.85, 1.2)
     detector_run: str | None = None
@@ -119,6 +128,14 @@ class DataConfig:
             bad("sphere_radius", "a positive number of diameters")
         if self.keypoints not in KEYPOINT_SCHEMES:
             bad("keypoints", f"one of {KEYPOINT_SCHEMES}")
+        if self.keypoints_by_object is not None and not (
+            isinstance(self.keypoints_by_object, dict)
+            and all(isinstance(o, int) and not isinstance(o, bool) for o in self.keypoints_by_object)
+            and all(k in KEYPOINT_SCHEMES and num_keypoints(k) == num_keypoints(self.keypoints)
+                    for k in self.keypoints_by_object.values())
+        ):
+            bad("keypoints_by_object", f"{{obj_id (int): scheme}} with schemes of {KEYPOINT_SCHEMES} that have "
+                f"{num_keypoints(self.keypoints)} keypoints, as keypoints={self.keypoints!r} has")
         if not 0.0 <= self.jitter_shift < 1.0:
             bad("jitter_shift", "a fraction in [0, 1)")
         lo, hi = self.jitter_scale
@@ -152,7 +169,14 @@ class DataConfig:
             d["jitter_scale"] = tuple(float(x) for x in d["jitter_scale"])
         if d.get("categories") is not None:
             d["categories"] = tuple(str(c) for c in d["categories"])
+        if isinstance(d.get("keypoints_by_object"), dict):  # JSON (zoo cards) writes the obj_ids as strings
+            d["keypoints_by_object"] = {int(o) if isinstance(o, str) and o.isdigit() else o: k
+                                        for o, k in d["keypoints_by_object"].items()}
         return cls(**d)
+
+    def keypoint_scheme(self, obj_id: int) -> str:
+        """The keypoint scheme of object ``obj_id``."""
+        return (self.keypoints_by_object or {}).get(int(obj_id), self.keypoints)
 
     def replace(self, **kw) -> DataConfig:
         d = self.to_dict()
@@ -360,22 +384,29 @@ class ObjectPoints:
     sym_R: np.ndarray  # (MAX_SYMMETRIES, 3, 3) float32 symmetry rotations, identity first and as padding
 
 
-def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str) -> dict:
-    """{obj_id: ObjectPoints} from ``models/`` (points sampled with a fixed seed per object)."""
+def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str,
+                       keypoints_by_object: dict[int, str] | None = None) -> dict:
+    """{obj_id: ObjectPoints} from ``models/`` (points sampled with a fixed seed per object); each object's keypoints
+    in its scheme, ``keypoints_by_object`` (see :class:`DataConfig`) or else ``keypoints``."""
     infos = ds.models_info()
+    unknown = sorted(set(keypoints_by_object or {}) - set(infos))
+    if unknown:
+        raise ValueError(f"keypoints_by_object: objects {unknown} not in {ds.models_dir() / 'models_info.json'}; "
+                         f"has {sorted(infos)}")
     out = {}
     for o in obj_ids:
         if o not in infos:
             raise ValueError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
+        scheme = (keypoints_by_object or {}).get(o, keypoints)
         path = ds.model_path(o)
         mesh = trimesh.load(str(path), process=False, force="mesh")
         mesh.apply_scale(1.0 / MM_PER_M)
         pts, _ = trimesh.sample.sample_surface(mesh, num_model_points, seed=o)
-        if keypoints == "bbx8":
+        if scheme == "bbx8":
             kp = bbox_corners(infos[o].min_xyz, infos[o].size_xyz)
         else:
             dense, _ = trimesh.sample.sample_surface(mesh, 4096, seed=o)
-            kp = farthest_point_sampling(dense, int(keypoints[3:]))
+            kp = farthest_point_sampling(dense, num_keypoints(scheme))
         out[o] = ObjectPoints(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
                              infos[o].is_symmetric, path, symmetry_rotations(infos[o]))
     return out
@@ -494,7 +525,8 @@ class PosePointDataset(Dataset):
             )
         self.refs = refs
         self.objects = load_object_points(
-            self.ds, sorted({r.obj_id for r in refs}), self.config.num_model_points, self.config.keypoints
+            self.ds, sorted({r.obj_id for r in refs}), self.config.num_model_points, self.config.keypoints,
+            self.config.keypoints_by_object,
         )
         self._frame_cache: OrderedDict = OrderedDict()
         self._surface_index: dict = {}

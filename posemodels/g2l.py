@@ -34,7 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from posemodels.data import DataConfig
+from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.kabsch import kabsch
 
 M_TO_MM = 1000.0
@@ -83,14 +83,14 @@ class G2LConfig:
             raise ValueError(f"g2l: width={self.width!r} not allowed; one of {sorted(WIDTHS)}")
         if not (isinstance(self.num_classes, int) and self.num_classes >= 1):
             raise ValueError(f"g2l: num_classes={self.num_classes!r}: need an integer >= 1")
-        if self.keypoints not in ("bbx8", "fps4", "fps8", "fps12"):
-            raise ValueError(f"g2l: keypoints={self.keypoints!r}: one of bbx8, fps4, fps8, fps12")
+        if self.keypoints not in KEYPOINT_SCHEMES:
+            raise ValueError(f"g2l: keypoints={self.keypoints!r}: one of {', '.join(KEYPOINT_SCHEMES)}")
         if len(self.lambdas) != 4:
             raise ValueError(f"g2l: lambdas must be 4 numbers (eq. 4.6), got {self.lambdas!r}")
 
     @property
     def num_keypoints(self) -> int:
-        return 8 if self.keypoints == "bbx8" else int(self.keypoints[3:])
+        return num_keypoints(self.keypoints)
 
 
 # ------------------------------------------------------------------ building blocks

@@ -39,7 +39,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from posemodels.data import KEYPOINT_SCHEMES, DataConfig
+from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.g2l import masked_max
 from posemodels.voting import DistanceField, VotingParams, merge_voting, vote_pose
 
@@ -110,7 +110,7 @@ class PointPoseNetConfig:
 
     @property
     def num_keypoints(self) -> int:
-        return 8 if self.keypoints == "bbx8" else int(self.keypoints[3:])
+        return num_keypoints(self.keypoints)
 
     @property
     def voting_params(self) -> VotingParams:

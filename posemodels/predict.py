@@ -215,7 +215,8 @@ def predict(
             if det.obj_id not in ds.objects:
                 from posemodels.data import load_object_points
 
-                ds.objects.update(load_object_points(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints))
+                ds.objects.update(load_object_points(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints,
+                                                      cfg.keypoints_by_object))
             obj = ds.objects[det.obj_id]
             r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
                               obj, dev, (sid, im_id, j))

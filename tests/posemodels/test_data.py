@@ -119,6 +119,33 @@ def test_fps_keypoints_are_spread_and_deterministic():
     assert min(np.linalg.norm(kp[i] - kp[j]) for i in range(4) for j in range(i)) > 1.0
 
 
+def test_keypoints_by_object_gives_one_object_another_scheme(smoke_root):
+    import json
+
+    base = DataConfig(num_points=32, box_source="gt")
+    bbx = PosePointDataset(smoke_root, "train", base)
+    fps = PosePointDataset(smoke_root, "train", base.replace(keypoints="fps8"))
+    obj = sorted(bbx.objects)[1]
+    cfg = base.replace(keypoints_by_object={obj: "fps8"})
+    mixed = PosePointDataset(smoke_root, "train", cfg)
+    assert len(mixed.objects) > 1
+    for o in mixed.objects:
+        want = fps if o == obj else bbx
+        assert np.array_equal(mixed.objects[o].keypoints, want.objects[o].keypoints), o
+        assert cfg.keypoint_scheme(o) == ("fps8" if o == obj else "bbx8")
+    assert not np.array_equal(bbx.objects[obj].keypoints, fps.objects[obj].keypoints)
+    i = next(k for k, r in enumerate(mixed.refs) if r.obj_id == obj)
+    assert np.array_equal(mixed[i]["keypoints"].numpy(), fps.objects[obj].keypoints)
+    # a zoo card's JSON writes the obj_ids as strings; they come back as ints
+    assert DataConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    with pytest.raises(ValueError, match=rf"keypoints_by_object=\{{{obj}: 'fps4'\}} not allowed.*that have 8 keypo"):
+        base.replace(keypoints_by_object={obj: "fps4"})
+    with pytest.raises(ValueError, match="keypoints_by_object.*not allowed"):
+        base.replace(keypoints_by_object={obj: "corners"})
+    with pytest.raises(ValueError, match=r"keypoints_by_object: objects \[999\] not in .*models_info.json"):
+        PosePointDataset(smoke_root, "train", base.replace(keypoints_by_object={999: "fps8"}))
+
+
 def test_bad_inputs_raise_clear_errors(smoke_root, tmp_path):
     with pytest.raises(ValueError, match="split 'nope' not found"):
         PosePointDataset(smoke_root, "nope")
