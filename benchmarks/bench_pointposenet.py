@@ -416,6 +416,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--probe-model", default="pointposenet", choices=("pointposenet", "g2l"))
     ap.add_argument("--probe-steps", type=int, default=1500)
     ap.add_argument("--probe-points", type=int, default=512)
+    ap.add_argument("--probe-seed", type=int, default=0, help="seed of the probe's network, samples and test pick")
     ap.add_argument("--probe-keypoints", default="bbx8", choices=("bbx8", "fps4", "fps8", "fps12"),
                     help="keypoint scheme of the probe's targets (thesis Table 3.1)")
     ap.add_argument("--out", default=None,
@@ -438,10 +439,10 @@ def main(argv: list[str] | None = None) -> dict:
 
         print(f"one-object probe: {args.probe_model}, object {args.probe_object} of {args.data}, "
               f"{args.probe_steps} steps, {args.probe_points} points, keypoints {args.probe_keypoints}, "
-              f"{torch.get_num_threads()} thread(s)")
+              f"seed {args.probe_seed}, {torch.get_num_threads()} thread(s)")
         report["probe"] = probe_one_object(args.data, args.probe_object, check_out(args.out) / "probe",
                                            args.probe_model, args.probe_steps, num_points=args.probe_points,
-                                           keypoints=args.probe_keypoints)
+                                           keypoints=args.probe_keypoints, seed=args.probe_seed)
         if args.json:
             Path(args.json).write_text(json.dumps(report, indent=1))
         return report
