@@ -291,6 +291,59 @@ def diagnose(items: list[dict], data_root: str, split: str, out: Path, params: V
     return res
 
 
+def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 0.5, tau_diameter: float = 0.05,
+                   symmetric: tuple[int, ...] = ()) -> dict:
+    """Are an object's wrong estimates explained as well as its GT pose by the points it shows? Per instance of
+    ``split`` with visib_fract >= ``min_visib`` (declared-symmetric objects and ``symmetric`` skipped), the eq. 3.3
+    inlier fraction (distance to the model < ``tau_diameter`` x diameter, trilinear distance field) of its
+    GT-labelled crop points under the GT pose, under the GT pose turned 180 deg about each model axis, and under the
+    estimate of ``results`` (a BOP results CSV). When the estimates that are far off fit worse than the GT would,
+    the eq. 3.3 selection is not what fails: no hypothesis near the GT was generated.
+
+    Returns ``{obj_id: {n, gt, turn_x, turn_y, turn_z, far_n, far_est, far_gt, far_fit_as_well,
+    near_miss_n, near_miss_est}}`` (fractions; "far": more than 90 deg off; "near miss": 10-90 deg off).
+    """
+    from eval.results import read_bop_results
+    from posemodels.data import DataConfig, PosePointDataset
+    from posemodels.voting import DistanceField
+
+    ds = PosePointDataset(data_root, split, DataConfig(num_points=1024, box_source="gt", sphere=False,
+                                                       min_visib_fract=min_visib))
+    est = {(e.scene_id, e.im_id, e.obj_id): e for e in read_bop_results(results)}
+    turns = [np.diag([1.0 if i == a else -1.0 for i in range(3)]) for a in range(3)]
+    fields: dict[int, DistanceField] = {}
+    rows: dict[int, list] = {}
+    for i, ref in enumerate(ds.refs):
+        obj = ds.objects[ref.obj_id]
+        if obj.symmetric or ref.obj_id in symmetric:
+            continue
+        e = est.get((ref.scene_id, ref.im_id, ref.obj_id))
+        if e is None:
+            continue
+        if ref.obj_id not in fields:
+            fields[ref.obj_id] = DistanceField.from_points(obj.model_points, resolution=96)
+        s = ds[i]
+        pts = np.unique(s["points"].numpy()[s["seg"].numpy() > 0.5], axis=0).astype(np.float64)
+        R, t = s["R"].numpy().astype(np.float64), s["t"].numpy().astype(np.float64)
+        Rs = np.stack([R, *(R @ T for T in turns), e.R])  # GT, its three turns, the estimate
+        ts = np.stack([t, t, t, t, e.t])
+        q = torch.from_numpy((pts[None] - ts[:, None]) @ Rs).float()  # R^T (p - t) for each pose, row form
+        fit = (fields[ref.obj_id].lookup_trilinear(q) < tau_diameter * obj.diameter).float().mean(1).tolist()
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(e.R.T @ R) - 1) / 2, -1, 1))))
+        rows.setdefault(ref.obj_id, []).append([*fit, ang])
+    out = {}
+    for o, r in sorted(rows.items()):
+        a = np.array(r)
+        far, near = a[:, 5] > 90, (a[:, 5] > 10) & (a[:, 5] <= 90)
+        out[o] = {"n": len(a), "gt": a[:, 0].mean(), "turn_x": a[:, 1].mean(), "turn_y": a[:, 2].mean(),
+                  "turn_z": a[:, 3].mean(), "far_n": int(far.sum()),
+                  "far_est": float(a[far, 4].mean()) if far.any() else float("nan"),
+                  "far_gt": float(a[far, 0].mean()) if far.any() else float("nan"),
+                  "far_fit_as_well": int((a[far, 4] >= a[far, 0]).sum()), "near_miss_n": int(near.sum()),
+                  "near_miss_est": float(a[near, 4].mean()) if near.any() else float("nan")}
+    return out
+
+
 def probe_one_object(
     data_root: str, obj_id: int, out: Path, model_name: str = "pointposenet", steps: int = 1500,
     eval_every: int = 250, num_points: int = 512, jitter_draws: int = 2, n_test: int = 60, lr: float = 1e-3,
@@ -422,6 +475,9 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--out", default=None,
                     help="folder outside the repository for the results files and s2r evaluate outputs (required "
                          "with --data, or --run with the real slice)")
+    ap.add_argument("--ambiguity", default=None, metavar="RESULTS_CSV",
+                    help="with --data: are the estimates of this BOP results CSV that are far off explained by the "
+                         "observed points as well as the GT pose? (flip_ambiguity, visib >= --min-visib), then stop")
     ap.add_argument("--json", default=None, help="write all results to this JSON file")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -432,6 +488,23 @@ def main(argv: list[str] | None = None) -> dict:
         base = {**dict(load_checkpoint(args.run)["model_config"].get("voting", {})), **base}
     params = VotingParams.from_dict({**base, "n_hypotheses": 10_000})
     report: dict = {}
+    if args.ambiguity is not None:
+        if args.data is None:
+            ap.error("--ambiguity needs --data")
+        tau_d = params.tau_diameter or 0.05
+        amb = flip_ambiguity(args.data, args.split, args.ambiguity, min_visib=args.min_visib, tau_diameter=tau_d)
+        print(f"eq. 3.3 inlier fraction (tau {tau_d} d) of the GT-labelled points, {args.data}/{args.split}, visib >= "
+              f"{args.min_visib}: under the GT pose, the GT turned 180 deg about model x / y / z, and the estimates "
+              f"of {args.ambiguity} more than 90 deg off (far) or 10-90 deg off (near miss)")
+        print(" obj    n     GT  turn x  turn y  turn z | far n  est    GT  fit as well | near n  est")
+        for o, r in amb.items():
+            print(f"{o:4d} {r['n']:4d}  {r['gt']:.3f}  {r['turn_x']:.3f}  {r['turn_y']:.3f}  {r['turn_z']:.3f} | "
+                  f"{r['far_n']:5d}  {r['far_est']:.3f} {r['far_gt']:.3f} {r['far_fit_as_well']:5d}      | "
+                  f"{r['near_miss_n']:5d}  {r['near_miss_est']:.3f}")
+        report["ambiguity"] = {str(o): r for o, r in amb.items()}
+        if args.json:
+            Path(args.json).write_text(json.dumps(report, indent=1))
+        return report
     if args.probe_object is not None:
         if args.data is None or args.out is None:
             ap.error("--probe-object needs --data and --out")
