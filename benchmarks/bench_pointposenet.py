@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from benchmarks import LMO_ROOT
+from posemodels.data import KEYPOINT_SCHEMES
 from posemodels.voting import (
     DistanceField,
     VotingParams,
@@ -291,10 +292,10 @@ def diagnose(items: list[dict], data_root: str, split: str, out: Path, params: V
     return res
 
 
-def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 0.5, tau_diameter: float = 0.05,
-                   symmetric: tuple[int, ...] = ()) -> dict:
+def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 0.5, tau_diameter: float = 0.05
+                   ) -> dict:
     """Are an object's wrong estimates explained as well as its GT pose by the points it shows? Per instance of
-    ``split`` with visib_fract >= ``min_visib`` (declared-symmetric objects and ``symmetric`` skipped), the eq. 3.3
+    ``split`` with visib_fract >= ``min_visib`` (declared-symmetric objects skipped), the eq. 3.3
     inlier fraction (distance to the model < ``tau_diameter`` x diameter, trilinear distance field) of its
     GT-labelled crop points under the GT pose, under the GT pose turned 180 deg about each model axis, and under the
     estimate of ``results`` (a BOP results CSV). When the estimates that are far off fit worse than the GT would,
@@ -305,6 +306,7 @@ def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 
     """
     from eval.results import read_bop_results
     from posemodels.data import DataConfig, PosePointDataset
+    from posemodels.rotations import geodesic_deg
     from posemodels.voting import DistanceField
 
     ds = PosePointDataset(data_root, split, DataConfig(num_points=1024, box_source="gt", sphere=False,
@@ -315,7 +317,7 @@ def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 
     rows: dict[int, list] = {}
     for i, ref in enumerate(ds.refs):
         obj = ds.objects[ref.obj_id]
-        if obj.symmetric or ref.obj_id in symmetric:
+        if obj.symmetric:
             continue
         e = est.get((ref.scene_id, ref.im_id, ref.obj_id))
         if e is None:
@@ -329,7 +331,7 @@ def flip_ambiguity(data_root: str, split: str, results: str, min_visib: float = 
         ts = np.stack([t, t, t, t, e.t])
         q = torch.from_numpy((pts[None] - ts[:, None]) @ Rs).float()  # R^T (p - t) for each pose, row form
         fit = (fields[ref.obj_id].lookup_trilinear(q) < tau_diameter * obj.diameter).float().mean(1).tolist()
-        ang = float(np.degrees(np.arccos(np.clip((np.trace(e.R.T @ R) - 1) / 2, -1, 1))))
+        ang = float(geodesic_deg(torch.from_numpy(e.R)[None], torch.from_numpy(R)[None])[0])
         rows.setdefault(ref.obj_id, []).append([*fit, ang])
     out = {}
     for o, r in sorted(rows.items()):
@@ -470,7 +472,7 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--probe-steps", type=int, default=1500)
     ap.add_argument("--probe-points", type=int, default=512)
     ap.add_argument("--probe-seed", type=int, default=0, help="seed of the probe's network, samples and test pick")
-    ap.add_argument("--probe-keypoints", default="bbx8", choices=("bbx8", "fps4", "fps8", "fps12"),
+    ap.add_argument("--probe-keypoints", default="bbx8", choices=KEYPOINT_SCHEMES,
                     help="keypoint scheme of the probe's targets (thesis Table 3.1)")
     ap.add_argument("--out", default=None,
                     help="folder outside the repository for the results files and s2r evaluate outputs (required "
