@@ -7,13 +7,14 @@ The ``s2r`` dispatcher (``posemodels.commands``) imports this module and calls :
 from __future__ import annotations
 
 import argparse
-import logging
 import os
 import re
 import sys
 from pathlib import Path
 
 import numpy as np
+
+from synth.errors import UserError
 
 EXIT_FAIL_UNDER = 3
 
@@ -132,7 +133,7 @@ def parse_metrics(text: str) -> tuple[str, ...]:
     metrics = tuple(m.strip().lower() for m in text.split(",") if m.strip())
     unknown = [m for m in metrics if m not in METRICS]
     if unknown or not metrics:
-        raise ValueError(f"--metrics {text!r}: unknown {unknown or 'empty list'}; allowed: a comma-separated "
+        raise UserError(f"--metrics {text!r}: unknown {unknown or 'empty list'}; allowed: a comma-separated "
                          f"subset of {','.join(METRICS)}")
     return metrics
 
@@ -161,9 +162,9 @@ def _load_bop(args):
     min_visib = getattr(args, "min_visib", None)
     if min_visib is not None:
         if args.targets:
-            raise ValueError("--targets and --min-visib cannot be combined: a targets file lists its instances")
+            raise UserError("--targets and --min-visib cannot be combined: a targets file lists its instances")
         if not 0.0 <= min_visib <= 1.0:
-            raise ValueError(f"--min-visib {min_visib:g}: need a visible fraction in [0, 1]")
+            raise UserError(f"--min-visib {min_visib:g}: need a visible fraction in [0, 1]")
     ds = BopDataset(args.dataset)
     ests = read_bop_results(args.results)
     tpath = Path(args.targets) if args.targets else ds.root / "test_targets_bop19.json"
@@ -183,7 +184,7 @@ def _load_bop(args):
     known = set(ds.models_info(eval_models=True))
     unknown = sorted({e.obj_id for e in ests} - known)
     if unknown:
-        raise ValueError(f"{args.results}: obj_id {unknown} not in the dataset's models_info.json ({sorted(known)})")
+        raise UserError(f"{args.results}: obj_id {unknown} not in the dataset's models_info.json ({sorted(known)})")
     models = load_eval_models(ds, obj_ids & known)
     warnings = _results_warnings(args, ds, ests)
     return ds, ests, targets, frames, models, [target_note, *(f"warning: {w}" for w in warnings)]
@@ -203,9 +204,9 @@ def _results_warnings(args, ds, ests) -> list[str]:
 
 
 def _warn_or_refuse(args, warnings: list[str]) -> list[str]:
-    """Print each warning on stderr, or raise ValueError naming them all under ``--strict`` (before any output)."""
+    """Print each warning on stderr, or raise UserError naming them all under ``--strict`` (before any output)."""
     if warnings and args.strict:
-        raise ValueError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
+        raise UserError(f"--strict: {len(warnings)} problem(s) in the results: " + "; ".join(warnings))
     for w in warnings:
         print(f"s2r evaluate: warning: {w}", file=sys.stderr)
     return warnings
@@ -230,7 +231,7 @@ def cmd_bop(args) -> int:
         if "vsd" in metrics:
             missing = [k for k in sorted({(t.scene_id, t.im_id) for t in targets}) if frames[k].load_depth() is None]
             if missing:
-                raise ValueError(
+                raise UserError(
                     f"VSD needs depth but {len(missing)} target frame(s) have none (first: scene {missing[0][0]} "
                     f"image {missing[0][1]}); score MSSD and MSPD alone with --metrics mssd,mspd"
                 )
@@ -371,7 +372,7 @@ def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min
         sid, iid = _ids_from_prefix(prefix)
         for inst in fr.instances:
             if inst.size is None:
-                raise ValueError(
+                raise UserError(
                     f"{prefix}_label.pkl: instance {inst.inst_id} ({inst.model}) has no size; "
                     "pass --model-extents JSON {model_name: [x, y, z]} (normalised NOCS extents)"
                 )
@@ -387,7 +388,7 @@ def cmd_nocs(args) -> int:
     check_out_folder(args.out)
     gts, gt_notes = _load_nocs_gt(Path(args.gt), args.model_extents, args.split, args.min_visib)
     if not gts:
-        raise ValueError(f"{args.gt}: no GT instances (split {args.split}, visib_fract >= {args.min_visib:g})")
+        raise UserError(f"{args.gt}: no GT instances (split {args.split}, visib_fract >= {args.min_visib:g})")
     ests = read_category_results(args.results)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -441,10 +442,10 @@ def _detection_images(args, ds) -> tuple[set[tuple[int, int]] | None, float, str
 
     if args.min_visib is not None:
         if args.targets:
-            raise ValueError("--targets and --min-visib cannot be combined: a targets file names the images, "
+            raise UserError("--targets and --min-visib cannot be combined: a targets file names the images, "
                              f"whose GT with visib_fract < {IGNORE_VISIB_BELOW:g} are ignored")
         if not 0.0 <= args.min_visib <= 1.0:
-            raise ValueError(f"--min-visib {args.min_visib:g}: need a visible fraction in [0, 1]")
+            raise UserError(f"--min-visib {args.min_visib:g}: need a visible fraction in [0, 1]")
         return None, args.min_visib, f"every image of split {args.split}; GT with visib_fract < " \
                                      f"{args.min_visib:g} ignored (--min-visib)"
     tpath = Path(args.targets) if args.targets else None
@@ -470,13 +471,13 @@ def cmd_detection2d(args) -> int:
     images, min_visib, image_note = _detection_images(args, ds)
     frames = load_bop_frames(ds, args.split, images)
     if images is not None and (missing := sorted(images - set(frames))):
-        raise ValueError(f"{len(missing)} target image(s) have no GT in split {args.split} of {ds.root} (first: "
+        raise UserError(f"{len(missing)} target image(s) have no GT in split {args.split} of {ds.root} (first: "
                          f"scene {missing[0][0]} image {missing[0][1]})")
     if not frames:
-        raise ValueError(f"{ds.root}: no annotated images in split {args.split}")
+        raise UserError(f"{ds.root}: no annotated images in split {args.split}")
     known = set(ds.models_info())
     if unknown := sorted({e.obj_id for e in ests} - known):
-        raise ValueError(f"{args.results}: category_id {unknown} not in the dataset's models_info.json "
+        raise UserError(f"{args.results}: category_id {unknown} not in the dataset's models_info.json "
                          f"({sorted(known)})")
     all_keys = set()
     for sid in ds.scene_ids(args.split):
@@ -535,22 +536,3 @@ def _finish(args, out: Path, scores: dict, title: str, notes: list[str], per_obj
             print(f"s2r evaluate: FAIL: {f}", file=sys.stderr)
         return EXIT_FAIL_UNDER
     return 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    """Standalone entry: ``python -m eval.cli evaluate {bop,add,nocs,detection2d} ...``."""
-    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
-    logging.basicConfig(level=logging.WARNING, format="%(message)s")
-    parser = argparse.ArgumentParser(prog="python -m eval.cli")
-    sub = parser.add_subparsers(dest="command", required=True)
-    register(sub)
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ValueError as e:
-        print(f"evaluate {args.protocol_command}: error: {e}", file=sys.stderr)
-        return 2
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -26,6 +26,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from synth.errors import UserError
 from synth.geometry import check_K, depth_to_distance, project_points, transform_points
 from synth.visibility import visib_mask
 
@@ -41,28 +42,28 @@ _BATCH_POINTS = 4_000_000
 def _rot(name: str, R: np.ndarray) -> np.ndarray:
     R = np.asarray(R, dtype=np.float64)
     if R.shape != (3, 3):
-        raise ValueError(f"{name} must have shape (3, 3), got {R.shape}")
+        raise UserError(f"{name} must have shape (3, 3), got {R.shape}")
     return R
 
 
 def _vec(name: str, t: np.ndarray) -> np.ndarray:
     t = np.asarray(t, dtype=np.float64)
     if t.size != 3:
-        raise ValueError(f"{name} must have 3 values (shape (3,) or (3, 1)), got shape {t.shape}")
+        raise UserError(f"{name} must have 3 values (shape (3,) or (3, 1)), got shape {t.shape}")
     return t.reshape(3)
 
 
 def _pts(pts: np.ndarray) -> np.ndarray:
     pts = np.asarray(pts, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
-        raise ValueError(f"pts must have shape (N, 3) with N > 0, got {pts.shape}")
+        raise UserError(f"pts must have shape (N, 3) with N > 0, got {pts.shape}")
     return pts
 
 
 def _syms(syms: Syms) -> Syms:
     R_s, t_s = (np.asarray(a, dtype=np.float64) for a in syms)
     if R_s.ndim != 3 or R_s.shape[1:] != (3, 3) or t_s.shape != (len(R_s), 3) or len(R_s) == 0:
-        raise ValueError(f"syms must be (R_syms (S, 3, 3), t_syms (S, 3)) with S > 0, got {R_s.shape} and {t_s.shape}")
+        raise UserError(f"syms must be (R_syms (S, 3, 3), t_syms (S, 3)) with S > 0, got {R_s.shape} and {t_s.shape}")
     return R_s, t_s
 
 
@@ -70,10 +71,10 @@ def _batch(R_est: np.ndarray, t_est: np.ndarray) -> tuple[np.ndarray, np.ndarray
     R_est = np.asarray(R_est, dtype=np.float64)
     t_est = np.asarray(t_est, dtype=np.float64)
     if R_est.ndim != 3 or R_est.shape[1:] != (3, 3):
-        raise ValueError(f"R_est must have shape (B, 3, 3), got {R_est.shape}")
+        raise UserError(f"R_est must have shape (B, 3, 3), got {R_est.shape}")
     t_est = t_est.reshape(len(t_est), -1) if t_est.ndim == 3 else t_est
     if t_est.shape != (len(R_est), 3):
-        raise ValueError(f"t_est must have shape (B, 3) with B = {len(R_est)}, got {t_est.shape}")
+        raise UserError(f"t_est must have shape (B, 3) with B = {len(R_est)}, got {t_est.shape}")
     return R_est, t_est
 
 
@@ -190,7 +191,7 @@ def mask_iou(mask_est: np.ndarray, mask_gt: np.ndarray) -> float:
     a = np.asarray(mask_est).astype(bool)
     b = np.asarray(mask_gt).astype(bool)
     if a.shape != b.shape or a.ndim != 2:
-        raise ValueError(f"masks must both have shape (H, W), got {a.shape} and {b.shape}")
+        raise UserError(f"masks must both have shape (H, W), got {a.shape} and {b.shape}")
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 0.0
 
@@ -243,18 +244,18 @@ def vsd(
     list of float, one error in [0, 1] per tau.
     """
     if cost_type not in ("step", "tlinear"):
-        raise ValueError(f"cost_type must be 'step' or 'tlinear', got {cost_type!r}")
+        raise UserError(f"cost_type must be 'step' or 'tlinear', got {cost_type!r}")
     if normalized_by_diameter and (diameter is None or diameter <= 0):
-        raise ValueError(f"normalized_by_diameter needs a positive diameter (metres), got {diameter}")
+        raise UserError(f"normalized_by_diameter needs a positive diameter (metres), got {diameter}")
     K = check_K(K)
     depth_test = np.asarray(depth_test, dtype=np.float64)
     if depth_test.ndim != 2:
-        raise ValueError(f"depth_test must have shape (H, W), got {depth_test.shape}")
+        raise UserError(f"depth_test must have shape (H, W), got {depth_test.shape}")
     depth_est = np.asarray(render_depth(_rot("R_est", R_est), _vec("t_est", t_est)), dtype=np.float64)
     depth_gt = np.asarray(render_depth(_rot("R_gt", R_gt), _vec("t_gt", t_gt)), dtype=np.float64)
     for name, d in (("est", depth_est), ("gt", depth_gt)):
         if d.shape != depth_test.shape:
-            raise ValueError(
+            raise UserError(
                 f"render_depth returned shape {d.shape} for the {name} pose; the test depth is {depth_test.shape}"
             )
     dist_test = depth_to_distance(depth_test, K)
@@ -361,7 +362,7 @@ def re_batch(R_est, R_gt) -> np.ndarray:
     """:func:`re` for R_est (B, 3, 3) against one R_gt -> (B,) degrees."""
     R_e = np.asarray(R_est, dtype=np.float64)
     if R_e.ndim != 3 or R_e.shape[1:] != (3, 3):
-        raise ValueError(f"R_est must have shape (B, 3, 3), got {R_e.shape}")
+        raise UserError(f"R_est must have shape (B, 3, 3), got {R_e.shape}")
     c = np.clip(0.5 * (np.einsum("bij,ij->b", R_e, _rot("R_gt", R_gt)) - 1.0), -1.0, 1.0)
     return np.degrees(np.arccos(c))
 

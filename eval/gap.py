@@ -43,6 +43,7 @@ import numpy as np
 
 from synth.bop import BopDataset, atomic_write_bytes
 from synth.camera_fit import frame_up, measure_view
+from synth.errors import UserError
 
 FORMAT = "s2r-gap/1"
 STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
@@ -83,7 +84,7 @@ def _pick_split(ds: BopDataset, split: str | None) -> str:
         return split
     splits = ds.splits()
     if not splits:
-        raise ValueError(f"{ds.root}: no split folder with scenes (expected e.g. test/000001/scene_camera.json)")
+        raise UserError(f"{ds.root}: no split folder with scenes (expected e.g. test/000001/scene_camera.json)")
     return "test" if "test" in splits else splits[0]
 
 
@@ -166,7 +167,7 @@ def collect_statistics(
         else:
             st.samples[k] = np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
     if st.frames == 0:
-        raise ValueError(f"{root}/{split}: no frames to measure")
+        raise UserError(f"{root}/{split}: no frames to measure")
     return st
 
 

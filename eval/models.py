@@ -15,6 +15,7 @@ import trimesh
 
 from eval.symmetry import is_symmetric, symmetry_transformations
 from synth.bop import BopDataset
+from synth.errors import UserError
 from synth.units import MM_PER_M
 
 
@@ -55,7 +56,7 @@ def read_ply_points_m(path: str | Path) -> np.ndarray:
     mesh = trimesh.load(str(path), process=False, force="mesh")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if v.ndim != 2 or len(v) == 0:
-        raise ValueError(f"{path}: no vertices")
+        raise UserError(f"{path}: no vertices")
     return v / MM_PER_M
 
 
@@ -77,13 +78,13 @@ def load_eval_models(
     out = {}
     for obj_id in ids:
         if obj_id not in infos:
-            raise ValueError(
+            raise UserError(
                 f"object {obj_id} is not in {dataset.models_dir(True) / 'models_info.json'}; known: {sorted(infos)}"
             )
         info = infos[obj_id]
         path = dataset.model_path(obj_id, eval_models=True)
         if not path.exists():
-            raise ValueError(f"model file not found: {path}")
+            raise UserError(f"model file not found: {path}")
         R_s, t_s = symmetry_transformations(info, max_sym_disc_step)
         out[obj_id] = EvalModel(obj_id, read_ply_points_m(path), info.diameter, R_s, t_s, is_symmetric(info), path)
     return out

@@ -31,6 +31,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import intrinsics_matrix
 from synth.units import MM_PER_M
 
@@ -59,14 +60,14 @@ def read_nocs_depth(path: str | Path) -> np.ndarray:
     """Depth (H, W) float32 metres, 0 = none, from a REAL275 uint16 PNG or a CAMERA 3-channel encoding."""
     d = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if d is None:
-        raise ValueError(f"could not read depth image {path} (missing or corrupt)")
+        raise UserError(f"could not read depth image {path} (missing or corrupt)")
     if d.ndim == 3:
         mm = d[:, :, 1].astype(np.int64) * 256 + d[:, :, 2].astype(np.int64)
         mm = np.where(mm == CAMERA_NO_DEPTH, 0, mm)
     elif d.ndim == 2 and d.dtype == np.uint16:
         mm = d.astype(np.int64)
     else:
-        raise ValueError(f"{path}: unsupported depth encoding (shape {d.shape}, dtype {d.dtype})")
+        raise UserError(f"{path}: unsupported depth encoding (shape {d.shape}, dtype {d.dtype})")
     return (mm / MM_PER_M).astype(np.float32)
 
 
@@ -74,7 +75,7 @@ def read_nocs_mask(path: str | Path) -> np.ndarray:
     """Instance id image (H, W) int32, -1 = background (255 on disk)."""
     m = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if m is None:
-        raise ValueError(f"could not read mask {path} (missing or corrupt)")
+        raise UserError(f"could not read mask {path} (missing or corrupt)")
     if m.ndim == 3:
         m = m[:, :, 2]
     m = m.astype(np.int32)
@@ -90,11 +91,11 @@ def read_nocs_meta(path: str | Path) -> list[tuple[int, int, str]]:
         if not parts:
             continue
         if len(parts) not in (3, 4):
-            raise ValueError(f"{path}: line {n}: expected 'inst_id class_id model' (3 or 4 fields), got {line!r}")
+            raise UserError(f"{path}: line {n}: expected 'inst_id class_id model' (3 or 4 fields), got {line!r}")
         try:
             inst, cls = int(parts[0]), int(parts[1])
         except ValueError:
-            raise ValueError(f"{path}: line {n}: inst_id and class_id must be integers, got {line!r}") from None
+            raise UserError(f"{path}: line {n}: inst_id and class_id must be integers, got {line!r}") from None
         out.append((inst, cls, parts[2] if len(parts) == 3 else f"{parts[2]}/{parts[3]}"))
     return out
 
@@ -106,10 +107,10 @@ def read_nocs_label(path: str | Path, model_extents: Mapping[str, np.ndarray] | 
         with open(path, "rb") as f:
             raw = pickle.load(f)  # noqa: S301 - dataset files, documented
     except FileNotFoundError:
-        raise ValueError(f"label file not found: {path}") from None
+        raise UserError(f"label file not found: {path}") from None
     for key in ("class_ids", "rotations", "translations", "scales"):
         if key not in raw:
-            raise ValueError(f"{path}: missing key {key!r} (has {sorted(raw)})")
+            raise UserError(f"{path}: missing key {key!r} (has {sorted(raw)})")
     n = len(raw["class_ids"])
     R = np.asarray(raw["rotations"], dtype=np.float64).reshape(n, 3, 3)
     t = np.asarray(raw["translations"], dtype=np.float64).reshape(n, 3)
@@ -122,7 +123,7 @@ def read_nocs_label(path: str | Path, model_extents: Mapping[str, np.ndarray] | 
     for i in range(n):
         cls = int(raw["class_ids"][i])
         if not 1 <= cls < len(SYNSET_NAMES):
-            raise ValueError(f"{path}: instance {i}: class_id {cls} not in 1..{len(SYNSET_NAMES) - 1}")
+            raise UserError(f"{path}: instance {i}: class_id {cls} not in 1..{len(SYNSET_NAMES) - 1}")
         size = None
         if sizes is not None:
             size = sizes[i]
@@ -156,7 +157,7 @@ class NocsFrame:
         """(H, W, 3) uint8 RGB."""
         img = cv2.imread(str(self.prefix) + "_color.png", cv2.IMREAD_COLOR)
         if img is None:
-            raise ValueError(f"could not read {self.prefix}_color.png")
+            raise UserError(f"could not read {self.prefix}_color.png")
         return np.ascontiguousarray(img[..., ::-1])
 
     def depth(self) -> np.ndarray:
@@ -188,5 +189,5 @@ def list_nocs_frames(root: str | Path) -> list[Path]:
     """Prefixes of all frames under ``root`` (files ``*_color.png``), sorted."""
     root = Path(root)
     if not root.is_dir():
-        raise ValueError(f"NOCS folder not found: {root}")
+        raise UserError(f"NOCS folder not found: {root}")
     return sorted(Path(str(p)[: -len("_color.png")]) for p in root.rglob("*_color.png"))

@@ -8,6 +8,7 @@ import numpy as np
 import trimesh
 
 from eval.models import EvalModel
+from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M
 
@@ -23,7 +24,7 @@ class SynthRenderFactory:
         try:
             from synth.render import Renderer
         except ImportError as exc:  # pyrender / EGL missing
-            raise ValueError(
+            raise UserError(
                 f"VSD needs depth renders but synth.render is unavailable ({exc}); install pyrender with EGL "
                 "or score with --metrics mssd,mspd"
             ) from exc
@@ -43,7 +44,7 @@ class SynthRenderFactory:
         key = f"obj_{model.obj_id:06d}"
         if key not in self._keys:
             if model.mesh_path is None:
-                raise ValueError(f"object {model.obj_id}: no mesh file to render for VSD")
+                raise UserError(f"object {model.obj_id}: no mesh file to render for VSD")
             mesh = trimesh.load(str(model.mesh_path), process=False, force="mesh")
             mesh = trimesh.Trimesh(np.asarray(mesh.vertices) / MM_PER_M, mesh.faces, process=False)
             self._renderer.add_mesh(key, mesh, smooth=False)

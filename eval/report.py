@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import atomic_write_bytes
+from synth.errors import UserError
 
 
 def _jsonable(x):
@@ -68,7 +69,7 @@ def read_instance_errors(path: str | os.PathLike) -> list[dict]:
     with path.open(newline="") as f:
         reader = csv.DictReader(f)
         if tuple(reader.fieldnames or ()) != INSTANCE_FIELDS:
-            raise ValueError(f"{path}: expected the columns {','.join(INSTANCE_FIELDS)}, got {reader.fieldnames}")
+            raise UserError(f"{path}: expected the columns {','.join(INSTANCE_FIELDS)}, got {reader.fieldnames}")
         rows = []
         for r in reader:
             rows.append({**{k: int(r[k]) for k in ("scene_id", "im_id", "gt_index", "obj_id")},
@@ -143,19 +144,19 @@ def check_fail_under(scores: Mapping, conditions: list[str]) -> list[str]:
     for cond in conditions:
         key, sep, val = cond.partition("=")
         if not sep:
-            raise ValueError(f"--fail-under expects KEY=VALUE, got {cond!r}")
+            raise UserError(f"--fail-under expects KEY=VALUE, got {cond!r}")
         try:
             threshold = float(val)
         except ValueError:
-            raise ValueError(f"--fail-under {cond!r}: VALUE must be a number") from None
+            raise UserError(f"--fail-under {cond!r}: VALUE must be a number") from None
         node = scores
         for part in key.split("."):
             if not isinstance(node, Mapping) or part not in node:
                 avail = sorted(k for k, v in scores.items() if isinstance(v, (int, float)))
-                raise ValueError(f"--fail-under: no score {key!r}; available: {avail}")
+                raise UserError(f"--fail-under: no score {key!r}; available: {avail}")
             node = node[part]
         if not isinstance(node, (int, float)):
-            raise ValueError(f"--fail-under: {key!r} is not a number")
+            raise UserError(f"--fail-under: {key!r} is not a number")
         if float(node) < threshold:
             failures.append(f"{key} = {float(node):.4f} < {threshold}")
     return failures

@@ -14,6 +14,7 @@ import re
 from pathlib import Path
 
 from synth.bop_root import bop_toolkit_name
+from synth.errors import UserError
 
 # Names bop_toolkit's parser splits into method, dataset, split (and optional split type and id) as meant.
 RESULT_NAME_RE = re.compile(
@@ -32,7 +33,7 @@ def method_name(run: str) -> str:
         name = p.parent.resolve().name if p.suffix == ".pt" else p.resolve().name
     clean = re.sub(r"[^A-Za-z0-9-]+", "-", name).strip("-")
     if not clean:
-        raise ValueError(f"cannot form a method name from run {run!r}; give --out FILE")
+        raise UserError(f"cannot form a method name from run {run!r}; give --out FILE")
     return clean
 
 
@@ -43,9 +44,9 @@ def results_filename(method: str, dataset: str, split: str, ext: str = "csv") ->
         ValueError: a part bop_toolkit's parser would split (the message names it).
     """
     if not re.fullmatch(r"[A-Za-z0-9-]+", method):
-        raise ValueError(f"method name {method!r} must hold only letters, digits and '-' for bop_toolkit")
+        raise UserError(f"method name {method!r} must hold only letters, digits and '-' for bop_toolkit")
     if not re.fullmatch(r"[A-Za-z0-9]+", split):
-        raise ValueError(f"split {split!r} holds characters bop_toolkit's results-file parser splits at "
+        raise UserError(f"split {split!r} holds characters bop_toolkit's results-file parser splits at "
                          "('_', '-', '.'); give --out FILE")
     name = f"{method}_{bop_toolkit_name(dataset)}-{split}.{ext}"
     assert RESULT_NAME_RE.match(name), name

@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import atomic_write_bytes, read_json
+from synth.errors import UserError
 from synth.units import MM_PER_M
 
 BOP_CSV_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")
@@ -91,12 +92,12 @@ def _floats(text: str, n: int, where: str) -> np.ndarray:
     try:
         vals = [float(x) for x in text.replace(",", " ").split()]
     except ValueError:
-        raise ValueError(f"{where}: expected {n} space-separated numbers, got {text!r}") from None
+        raise UserError(f"{where}: expected {n} space-separated numbers, got {text!r}") from None
     if len(vals) != n:
-        raise ValueError(f"{where}: expected {n} numbers, got {len(vals)} in {text!r}")
+        raise UserError(f"{where}: expected {n} numbers, got {len(vals)} in {text!r}")
     bad = [text.replace(",", " ").split()[i] for i, v in enumerate(vals) if not math.isfinite(v)]
     if bad:
-        raise ValueError(f"{where}: expected {n} finite numbers, got non-finite {', '.join(bad)} in {text!r}")
+        raise UserError(f"{where}: expected {n} finite numbers, got non-finite {', '.join(bad)} in {text!r}")
     return np.array(vals, dtype=np.float64)
 
 
@@ -152,13 +153,13 @@ def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> li
     """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"results file not found: {path}")
+        raise UserError(f"results file not found: {path}")
     out = []
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         missing = [c for c in BOP_CSV_FIELDS if c not in (reader.fieldnames or [])]
         if missing:
-            raise ValueError(
+            raise UserError(
                 f"{path}: header must be {','.join(BOP_CSV_FIELDS)}; missing {missing} (got {reader.fieldnames})"
             )
         for row_no, row in enumerate(reader, start=2):
@@ -166,22 +167,22 @@ def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> li
             try:
                 ids = [int(row[k]) for k in ("scene_id", "im_id", "obj_id")]
             except (TypeError, ValueError):
-                raise ValueError(f"{where}: scene_id, im_id, obj_id must be integers, got {dict(row)}") from None
+                raise UserError(f"{where}: scene_id, im_id, obj_id must be integers, got {dict(row)}") from None
             try:
                 score, time = float(row["score"]), float(row["time"])
             except (TypeError, ValueError):
-                raise ValueError(
+                raise UserError(
                     f"{where}: fields score and time must be numbers, got {row['score']!r}, {row['time']!r}"
                 ) from None
             if not math.isfinite(score):
-                raise ValueError(f"{where}: field score must be finite, got {row['score']!r}")
+                raise UserError(f"{where}: field score must be finite, got {row['score']!r}")
             R = _floats(row["R"] or "", 9, where + ", field R").reshape(3, 3)
             t = _floats(row["t"] or "", 3, where + ", field t") / MM_PER_M
             if check_rotation:
                 err = np.abs(R @ R.T - np.eye(3)).max()
                 if err > 1e-2 or np.linalg.det(R) < 0:
                     det = np.linalg.det(R)
-                    raise ValueError(f"{where}, field R: not a rotation (|R R^T - I| = {err:.2e}, det {det:.3f})")
+                    raise UserError(f"{where}, field R: not a rotation (|R R^T - I| = {err:.2e}, det {det:.3f})")
             out.append(PoseEstimate(ids[0], ids[1], ids[2], score, R, t, time))
     return out
 
@@ -211,31 +212,31 @@ def read_box_results(path: str | os.PathLike) -> tuple[list[BoxEstimate], int]:
     path = Path(path)
     raw = read_json(path, what="results file")
     if not isinstance(raw, list):
-        raise ValueError(f"{path}: expected a JSON list of detections {{{', '.join(BOX_JSON_FIELDS)}, time}} "
+        raise UserError(f"{path}: expected a JSON list of detections {{{', '.join(BOX_JSON_FIELDS)}, time}} "
                          f"(BOP 2D detection results), got {type(raw).__name__}")
     out, no_box = [], 0
     for i, e in enumerate(raw):
         where = f"{path}: entry {i}"
         if not isinstance(e, dict):
-            raise ValueError(f"{where}: expected an object, got {type(e).__name__}")
+            raise UserError(f"{where}: expected an object, got {type(e).__name__}")
         if missing := [k for k in BOX_JSON_FIELDS if k not in e]:
-            raise ValueError(f"{where}: missing field(s) {missing} (need {', '.join(BOX_JSON_FIELDS)})")
+            raise UserError(f"{where}: missing field(s) {missing} (need {', '.join(BOX_JSON_FIELDS)})")
         ids = [e[k] for k in ("scene_id", "image_id", "category_id")]
         if not all(isinstance(v, int) and not isinstance(v, bool) for v in ids):
-            raise ValueError(f"{where}: scene_id, image_id, category_id must be integers, got {ids}")
+            raise UserError(f"{where}: scene_id, image_id, category_id must be integers, got {ids}")
         score, time = e["score"], e.get("time", -1.0)
         for name, v in (("score", score), ("time", time)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise ValueError(f"{where}: field {name} must be a finite number, got {v!r}")
+                raise UserError(f"{where}: field {name} must be a finite number, got {v!r}")
         box = e["bbox"]
         if isinstance(box, list) and not box:
             no_box += 1
             continue
         if (not isinstance(box, list) or len(box) != 4
                 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in box)):
-            raise ValueError(f"{where}: field bbox must be [x, y, w, h], 4 finite numbers (pixels), got {box!r}")
+            raise UserError(f"{where}: field bbox must be [x, y, w, h], 4 finite numbers (pixels), got {box!r}")
         if box[2] < 0 or box[3] < 0:
-            raise ValueError(f"{where}: field bbox {box!r} has a negative width or height; BOP boxes are "
+            raise UserError(f"{where}: field bbox {box!r} has a negative width or height; BOP boxes are "
                              "[x, y, w, h], not [x0, y0, x1, y1]")
         out.append(BoxEstimate(ids[0], ids[1], ids[2], float(score), tuple(float(v) for v in box), float(time)))
     return out, no_box
@@ -295,7 +296,7 @@ def read_category_results(path: str | os.PathLike) -> list[CategoryEstimate]:
     path = Path(path)
     raw = read_json(path, what="results file")
     if not isinstance(raw, dict) or raw.get("format") != CATEGORY_FORMAT or not isinstance(raw.get("estimates"), list):
-        raise ValueError(f"{path}: expected an object with format {CATEGORY_FORMAT!r} and a list 'estimates'")
+        raise UserError(f"{path}: expected an object with format {CATEGORY_FORMAT!r} and a list 'estimates'")
     out = []
     for i, e in enumerate(raw["estimates"]):
         where = f"{path}: estimates[{i}]"
@@ -312,9 +313,9 @@ def read_category_results(path: str | os.PathLike) -> list[CategoryEstimate]:
                 )
             )
         except KeyError as err:
-            raise ValueError(f"{where}: missing field {err}") from None
+            raise UserError(f"{where}: missing field {err}") from None
         except (TypeError, ValueError) as err:
-            raise ValueError(f"{where}: {err}") from None
+            raise UserError(f"{where}: {err}") from None
     return out
 
 

@@ -19,6 +19,7 @@ from typing import Any
 
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
 
 
@@ -29,7 +30,7 @@ def _sym_lists(model_info: Any, length_scale: float) -> tuple[list, list]:
         for k, sym in enumerate(model_info.get("symmetries_discrete", []) or []):
             m = np.asarray(sym, dtype=np.float64).reshape(-1)
             if m.size != 16:
-                raise ValueError(f"symmetries_discrete[{k}] must have 16 values (a 4x4 matrix), got {m.size}")
+                raise UserError(f"symmetries_discrete[{k}] must have 16 values (a 4x4 matrix), got {m.size}")
             m = m.reshape(4, 4).copy()
             m[:3, 3] *= length_scale
             disc.append(m)
@@ -39,7 +40,7 @@ def _sym_lists(model_info: Any, length_scale: float) -> tuple[list, list]:
                 axis = np.asarray(sym["axis"], dtype=np.float64).reshape(3)
                 offset = np.asarray(sym["offset"], dtype=np.float64).reshape(3) * length_scale
             except (KeyError, ValueError, TypeError) as exc:
-                raise ValueError(f"symmetries_continuous[{k}] needs 'axis' and 'offset' of 3 values: {exc}") from None
+                raise UserError(f"symmetries_continuous[{k}] needs 'axis' and 'offset' of 3 values: {exc}") from None
             cont.append((axis, offset))
         return disc, cont
     # synth.bop.ModelInfo: already metres
@@ -76,7 +77,7 @@ def symmetry_transformations(
         Translations, metres, model frame.
     """
     if max_sym_disc_step <= 0:
-        raise ValueError(f"max_sym_disc_step must be positive, got {max_sym_disc_step}")
+        raise UserError(f"max_sym_disc_step must be positive, got {max_sym_disc_step}")
     disc, cont = _sym_lists(model_info, length_scale)
     disc_R = [np.eye(3)] + [m[:3, :3] for m in disc]
     disc_t = [np.zeros(3)] + [m[:3, 3] for m in disc]

@@ -46,6 +46,8 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
+from synth.errors import UserError
+
 MODELS: dict[str, str] = {
     "g2l": "posemodels.g2l:build_model",
     "pointposenet": "posemodels.pointposenet:build_model",
@@ -72,6 +74,6 @@ class PoseModel(Protocol):
 def build_model(name: str, config: dict) -> PoseModel:
     """Build pipeline ``name`` (one of :data:`MODELS`) from its config dict."""
     if name not in MODELS:
-        raise ValueError(f"unknown pose model {name!r}; allowed: {sorted(MODELS)}")
+        raise UserError(f"unknown pose model {name!r}; allowed: {sorted(MODELS)}")
     module, func = MODELS[name].split(":")
     return getattr(importlib.import_module(module), func)(config)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from synth.errors import UserError
+
 _BIG = 1e6  # metres; stands in for "no point" in masked minima
 
 
@@ -35,11 +37,11 @@ def chamfer_distance(
         (B,) distances (metres, or m^2 when squared); 0 for a batch element where either set is empty.
     """
     if a.dim() != 3 or b.dim() != 3 or a.shape[-1] != 3 or b.shape[-1] != 3 or a.shape[0] != b.shape[0]:
-        raise ValueError(f"a and b must be (B, N, 3) and (B, M, 3), got {tuple(a.shape)} and {tuple(b.shape)}")
+        raise UserError(f"a and b must be (B, N, 3) and (B, M, 3), got {tuple(a.shape)} and {tuple(b.shape)}")
     am = torch.ones(a.shape[:2], dtype=torch.bool, device=a.device) if a_mask is None else a_mask.bool()
     bm = torch.ones(b.shape[:2], dtype=torch.bool, device=b.device) if b_mask is None else b_mask.bool()
     if am.shape != a.shape[:2] or bm.shape != b.shape[:2]:
-        raise ValueError(f"masks must be (B, N) and (B, M), got {tuple(am.shape)} and {tuple(bm.shape)}")
+        raise UserError(f"masks must be (B, N) and (B, M), got {tuple(am.shape)} and {tuple(bm.shape)}")
     d = torch.cdist(a, b, compute_mode="donot_use_mm_for_euclid_dist")  # (B, N, M), exact
     if squared:
         d = d * d

@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from posemodels.precision import PRECISIONS
+from synth.errors import UserError
 
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
 
@@ -30,7 +31,7 @@ def _kv(items: list[str] | None, what: str) -> dict:
     out = {}
     for it in items or []:
         if "=" not in it:
-            raise ValueError(f"{what} {it!r}: expected KEY=VALUE")
+            raise UserError(f"{what} {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
         out[k.strip()] = yaml.safe_load(v)
     return out
@@ -61,7 +62,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         try:
             from posemodels.detector import train_detector
         except ImportError as e:
-            raise ValueError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
+            raise UserError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
         not_for_detector = [flag for flag, given in (
             ("--box-source", args.box_source), ("--data-set", args.data_set), ("--object-weight", args.object_weight),
             ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
@@ -69,7 +70,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             ("--cache-dir", args.cache_dir),
         ) if given]
         if not_for_detector:
-            raise ValueError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
+            raise UserError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
                              "(detector options go through --set)")
         if args.threads is not None:
             import torch
@@ -81,7 +82,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             if value is not None:
                 kw.setdefault(key, value)
         if args.resume and kw:
-            raise ValueError(f"s2r train detector --resume: {', '.join(sorted(kw))} come(s) from the run's checkpoint "
+            raise UserError(f"s2r train detector --resume: {', '.join(sorted(kw))} come(s) from the run's checkpoint "
                              "(only --epochs, --device and --threads apply)")
         train_detector(args.data, args.split, args.out, epochs=args.epochs or (None if args.resume else 10),
                        device=args.device, seed=args.seed, progress=not args.quiet, resume=args.resume, **kw)
@@ -92,10 +93,10 @@ def cmd_train(args: argparse.Namespace) -> int:
 
     dist = DistConfig.from_env(os.environ)  # torchrun's RANK, WORLD_SIZE, LOCAL_RANK, MASTER_ADDR/PORT
     if args.distributed and dist is None:
-        raise ValueError("--distributed: no torchrun environment (WORLD_SIZE, RANK, ...); start with "
+        raise UserError("--distributed: no torchrun environment (WORLD_SIZE, RANK, ...); start with "
                          "torchrun --nproc-per-node N -m posemodels.cli train ...")
     if args.model not in MODELS:
-        raise ValueError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
+        raise UserError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
     tc = {"batch_size": 32 if args.batch_size is None else args.batch_size, "lr": 1e-3 if args.lr is None else args.lr,
           "workers": args.workers or 0, "val_split": args.val_split,
           "deterministic": args.deterministic, "lr_schedule": args.lr_schedule, "val_max": args.val_max,
@@ -105,7 +106,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     if args.object_weight:
         weights = _kv(args.object_weight, "--object-weight")
         if not all(isinstance(k, str) and k.isdigit() for k in weights):
-            raise ValueError(f"--object-weight {args.object_weight}: expected OBJ_ID=WEIGHT with an integer obj_id")
+            raise UserError(f"--object-weight {args.object_weight}: expected OBJ_ID=WEIGHT with an integer obj_id")
         tc["object_weights"] = {int(k): v for k, v in weights.items()}
     data_kw = _kv(args.data_set, "--data-set")
     if args.box_source:
@@ -144,7 +145,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if is_detector_run(args.run):
         return _predict_detector(args)
     if given := [flag for flag, key in DETECTOR_ONLY_PREDICT if getattr(args, key) is not None]:
-        raise ValueError(f"{', '.join(given)} apply to a detector; {args.run} is a pose model")
+        raise UserError(f"{', '.join(given)} apply to a detector; {args.run} is a pose model")
     from posemodels.predict import predict, write_results
 
     icp = None
@@ -170,12 +171,12 @@ def _predict_detector(args: argparse.Namespace) -> int:
     from posemodels.precision import autocast_forward, resolve_precision
 
     if given := [flag for flag, key in POSE_ONLY_PREDICT if getattr(args, key) not in (None, False, [])]:
-        raise ValueError(f"{', '.join(given)} apply to pose models; {args.run} is a 2D detector (its options: "
+        raise UserError(f"{', '.join(given)} apply to pose models; {args.run} is a 2D detector (its options: "
                          "--score-thresh, --max-per-class, --precision, --device, --threads)")
     score_thresh = SCORE_THRESH if args.score_thresh is None else args.score_thresh
     max_per_class = MAX_PER_CLASS if args.max_per_class is None else args.max_per_class
     if not 0.0 <= score_thresh < 1.0 or max_per_class < 1:
-        raise ValueError(f"--score-thresh {score_thresh:g} must be in [0, 1) and --max-per-class {max_per_class} "
+        raise UserError(f"--score-thresh {score_thresh:g} must be in [0, 1) and --max-per-class {max_per_class} "
                          ">= 1")
     from posemodels.train import resolve_device
 

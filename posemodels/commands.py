@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import argparse
 import os
+import shlex
 import sys
+import tempfile
+import traceback
 from importlib import metadata
+from pathlib import Path
 
 import eval.cli
 import eval.gap_cli
@@ -22,6 +26,7 @@ import synth.cli
 import synth.label_cli
 import synth.realism_cli
 import synth.validate
+from synth.errors import UserError
 
 # The providers, in the order their sub-commands are listed in ``s2r --help``.
 PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli,
@@ -84,6 +89,8 @@ def _version() -> str:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="s2r", description="sim2real-pose: synthetic RGB-D scenes and 6D pose evaluation")
     p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    p.add_argument("--debug", action="store_true",
+                   help="print the full traceback of an unexpected error instead of writing it to a file")
     sub = p.add_subparsers(dest="command", required=True)
     for provider in PROVIDERS:
         provider.register(sub)
@@ -91,22 +98,62 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+# The one line a bug gets (tests match it); the traceback goes to the file it names.
+BUG_LINE = "s2r {command}: this is a bug in sim2real-pose, not in your input: {error}"
+BUG_FILE_LINE = "s2r {command}: the traceback is in {path} (run with --debug to print it); please report it"
+INTERRUPTED_LINE = "s2r {command}: interrupted; {hint}"
+EXIT_USER, EXIT_BUG, EXIT_INTERRUPTED = 2, 1, 130
+
+
+def _resume_hint(command: str, argv: list[str]) -> str:
+    """How to go on after Ctrl-C: what was written is already consistent, so the hint is a command."""
+    again = "s2r " + shlex.join(argv)
+    if command == "train":
+        return f"resume with: {again}" + ("" if "--resume" in argv else " --resume")
+    if command in ("generate", "label"):
+        return f"resume with: {again} (finished scenes are kept, the rest is completed)"
+    return f"nothing was written half-way; run again: {again}"
+
+
+def _write_traceback(command: str) -> Path:
+    """The current exception's traceback in a new file under the temp folder (never in the user's data)."""
+    fd, name = tempfile.mkstemp(prefix=f"s2r-{command}-bug-", suffix=".txt")
+    with os.fdopen(fd, "w") as f:
+        f.write(f"s2r {_version()}, python {sys.version.split()[0]}, argv: {shlex.join(sys.argv)}\n\n")
+        f.write(traceback.format_exc())
+    return Path(name)
+
+
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except ValueError as e:  # user-facing input errors: one clear line, no traceback
+    except UserError as e:  # input the user can fix: one clear line, no traceback
         print(f"s2r {args.command}: error: {e}", file=sys.stderr)
-        return 2
+        return EXIT_USER
+    except KeyboardInterrupt:  # Ctrl-C: every command leaves consistent state behind; say how to go on
+        sub_argv = argv[argv.index(args.command):] if args.command in argv else argv
+        print(INTERRUPTED_LINE.format(command=args.command, hint=_resume_hint(args.command, sub_argv)),
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
     except BrokenPipeError:  # the reader went away (s2r ... | head): not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail again
         return 0
     except OSError as e:  # the filesystem refused (read-only, full, a file where a folder goes): say where
         print(f"s2r {args.command}: error: {os_error_line(e)}", file=sys.stderr)
-        return 2
+        return EXIT_USER
+    except Exception as e:  # anything else is ours to fix: say so, keep the traceback
+        print(BUG_LINE.format(command=args.command, error=f"{type(e).__name__}: {e}".splitlines()[0][:300]),
+              file=sys.stderr)
+        if args.debug:
+            traceback.print_exc()
+        else:
+            print(BUG_FILE_LINE.format(command=args.command, path=_write_traceback(args.command)), file=sys.stderr)
+        return EXIT_BUG
 
 
 def os_error_line(e: OSError) -> str:

@@ -57,6 +57,7 @@ from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
 from synth.bop import BopDataset, BopScene, read_exr, read_mask
+from synth.errors import UserError
 from synth.geometry import backproject_depth, backproject_uv, pixel_grid_K
 from synth.units import MM_PER_M
 
@@ -114,7 +115,7 @@ class DataConfig:
 
     def __post_init__(self) -> None:
         def bad(key: str, allowed: str) -> None:
-            raise ValueError(f"data config: {key}={getattr(self, key)!r} not allowed; {allowed}")
+            raise UserError(f"data config: {key}={getattr(self, key)!r} not allowed; {allowed}")
 
         if not (isinstance(self.num_points, int) and self.num_points >= 1):
             bad("num_points", "a positive integer")
@@ -163,7 +164,7 @@ class DataConfig:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(d) - known)
         if unknown:
-            raise ValueError(f"data config: unknown keys {unknown}; allowed: {sorted(known)}")
+            raise UserError(f"data config: unknown keys {unknown}; allowed: {sorted(known)}")
         d = dict(d)
         if "jitter_scale" in d:
             d["jitter_scale"] = tuple(float(x) for x in d["jitter_scale"])
@@ -203,7 +204,7 @@ def _window_in(window: tuple[int, int, int, int], depth: np.ndarray, origin: tup
     ox, oy = int(origin[0]), int(origin[1])
     h, w = depth.shape
     if x1 > x0 and y1 > y0 and not (ox <= x0 and oy <= y0 and x1 <= ox + w and y1 <= oy + h):
-        raise ValueError(f"box window {window} is not inside the depth window ({ox}, {oy}, {ox + w}, {oy + h})")
+        raise UserError(f"box window {window} is not inside the depth window ({ox}, {oy}, {ox + w}, {oy + h})")
     return slice(max(y0 - oy, 0), max(y1 - oy, 0)), slice(max(x0 - ox, 0), max(x1 - ox, 0))
 
 
@@ -327,7 +328,7 @@ def sphere_mask(points: np.ndarray, center: np.ndarray, radius: float) -> np.nda
 def sample_indices(n: int, num: int, rng: np.random.Generator) -> np.ndarray:
     """``num`` indices into ``n`` items: without replacement when ``n >= num``, else all plus repeats."""
     if n <= 0:
-        raise ValueError("cannot sample from zero points")
+        raise UserError("cannot sample from zero points")
     if n >= num:
         return np.sort(rng.choice(n, size=num, replace=False))
     return np.concatenate([np.arange(n), rng.choice(n, size=num - n, replace=True)])
@@ -343,7 +344,7 @@ def farthest_point_sampling(points: np.ndarray, k: int) -> np.ndarray:
     """Deterministic FPS: start at the point farthest from the centroid. Returns (k, 3) of ``points``."""
     pts = np.asarray(points, np.float64)
     if not 1 <= k <= len(pts):
-        raise ValueError(f"FPS needs 1 <= k <= {len(pts)}, got {k}")
+        raise UserError(f"FPS needs 1 <= k <= {len(pts)}, got {k}")
     idx = [int(np.argmax(((pts - pts.mean(0)) ** 2).sum(1)))]
     d = ((pts - pts[idx[0]]) ** 2).sum(1)
     for _ in range(k - 1):
@@ -391,12 +392,12 @@ def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int
     infos = ds.models_info()
     unknown = sorted(set(keypoints_by_object or {}) - set(infos))
     if unknown:
-        raise ValueError(f"keypoints_by_object: objects {unknown} not in {ds.models_dir() / 'models_info.json'}; "
+        raise UserError(f"keypoints_by_object: objects {unknown} not in {ds.models_dir() / 'models_info.json'}; "
                          f"has {sorted(infos)}")
     out = {}
     for o in obj_ids:
         if o not in infos:
-            raise ValueError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
+            raise UserError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
         scheme = (keypoints_by_object or {}).get(o, keypoints)
         path = ds.model_path(o)
         mesh = trimesh.load(str(path), process=False, force="mesh")
@@ -492,7 +493,7 @@ class PosePointDataset(Dataset):
             self._init_categories(infos, mean_sizes)
         self.class_map = [int(o) for o in (class_map if class_map is not None else sorted(infos))]
         if not self.class_map:
-            raise ValueError(f"{self.ds.root}: no objects in models_info.json")
+            raise UserError(f"{self.ds.root}: no objects in models_info.json")
         self.class_index = {o: i for i, o in enumerate(self.class_map)}
         if self.categories is not None:  # class index = category index; objects of other categories are skipped
             self.class_index = {o: self.categories.index(c) for o, c in self.obj_category.items()
@@ -500,13 +501,13 @@ class PosePointDataset(Dataset):
         wanted = set(self.class_map if obj_ids is None else obj_ids)
         all_scenes = self.ds.scene_ids(split)  # raises on a missing split
         if not all_scenes:
-            raise ValueError(f"split {split!r} of {self.ds.root} has no scenes")
+            raise UserError(f"split {split!r} of {self.ds.root} has no scenes")
         self.scenes: dict[int, BopScene] = {}
         refs = []
         for sid in all_scenes if scene_ids is None else scene_ids:
             sc = self.ds.scene(split, sid)
             if not sc.gt_info:
-                raise ValueError(f"{sc.path}: scene_gt_info.json missing; the visibility filter needs it")
+                raise UserError(f"{sc.path}: scene_gt_info.json missing; the visibility filter needs it")
             self.scenes[sid] = sc
             for im_id, poses in sc.gt.items():
                 if sc.depth_path(im_id) is None:
@@ -519,7 +520,7 @@ class PosePointDataset(Dataset):
                     if vf >= self.config.min_visib_fract and infos_im[k].px_count_visib > 0:
                         refs.append(SampleRef(sid, im_id, k, p.obj_id, vf))
         if not refs:
-            raise ValueError(
+            raise UserError(
                 f"no objects with visib_fract >= {self.config.min_visib_fract} and depth in split {split!r} of "
                 f"{self.ds.root} (objects {sorted(wanted)})"
             )
@@ -547,25 +548,25 @@ class PosePointDataset(Dataset):
 
         path = self.ds.models_dir() / "models_meta.json"
         if not path.is_file():
-            raise ValueError(
+            raise UserError(
                 f"class_by='category' needs {path} (per obj_id name, category, size_mm; written by s2r generate "
                 "for category assets); use class_by='object' for instance-level data"
             )
         try:
             meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
         except (ValueError, AttributeError) as e:
-            raise ValueError(f"{path}: could not read ({e})") from None
+            raise UserError(f"{path}: could not read ({e})") from None
         self.categories = list(self.config.categories or CATEGORIES)
         for o, m in sorted(meta.items()):
             cat, size = m.get("category"), m.get("size_mm")
             if o not in infos or cat not in self.categories:
                 continue
             if size is None or len(size) != 3:
-                raise ValueError(f"{path}: object {o} ({cat}) has no 3-vector size_mm")
+                raise UserError(f"{path}: object {o} ({cat}) has no 3-vector size_mm")
             self.obj_category[o] = cat
             self.sizes[o] = np.asarray(size, dtype=np.float64) / MM_PER_M
         if not self.obj_category:
-            raise ValueError(f"{path}: no object of the categories {self.categories}")
+            raise UserError(f"{path}: no object of the categories {self.categories}")
         for c in self.categories:
             own = [self.sizes[o] for o, oc in self.obj_category.items() if oc == c]
             if mean_sizes is not None and c in mean_sizes:
@@ -764,7 +765,7 @@ def make_sample(
     """
     labels = np.asarray(labels, dtype=np.float32)
     if center_uv is not None and depth is None:
-        raise ValueError("make_sample: center_uv needs the depth image")
+        raise UserError("make_sample: center_uv needs the depth image")
     center = backproject_pixel(depth, K, center_uv) if center_uv is not None else None
     if center is None:
         obj_pts = points[labels > 0.5]
@@ -815,7 +816,7 @@ def make_sample(
 def load_detector(run_dir: str | os.PathLike | None):
     """``posemodels.detector.Detector.load(run_dir)``, with a clear error when no run folder is given."""
     if not run_dir:
-        raise ValueError("box source 'detector' needs a detector run folder (train one with 's2r train detector')")
+        raise UserError("box source 'detector' needs a detector run folder (train one with 's2r train detector')")
     from posemodels.detector import Detector  # on use: only detector boxes need it (and its cv2 and eval imports)
 
     return Detector.load(run_dir)

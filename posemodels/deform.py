@@ -23,6 +23,7 @@ from __future__ import annotations
 import torch
 
 from synth.assets.categories import SYMMETRIC_CATEGORIES
+from synth.errors import UserError
 
 TAPERED_CATEGORIES = ("mug", "bowl")
 
@@ -39,7 +40,7 @@ def sample_deformation(
     """
     lo, hi = scale_range
     if not 0 < lo <= hi:
-        raise ValueError(f"scale_range must satisfy 0 < lo <= hi, got {scale_range}")
+        raise UserError(f"scale_range must satisfy 0 < lo <= hi, got {scale_range}")
     b = len(categories)
     u = torch.rand(b, 6, generator=generator)
     scale = lo + (hi - lo) * u[:, :3]
@@ -99,7 +100,7 @@ def deform_batch(
         frame, re-centred on the new box; only when given) and ``centre_shift`` (B, 3) canonical frame.
     """
     if points.dim() != 3 or points.shape[-1] != 3:
-        raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+        raise UserError(f"points must be (B, N, 3), got {tuple(points.shape)}")
     local = (points - t[:, None]) @ R  # rows: R^T (p - t)
     new_local = deform_canonical(local, size, params)
     if model_points is not None:

@@ -48,6 +48,7 @@ from posemodels.rotations import (
     rotation_from_vectors,
 )
 from synth.assets.categories import SYMMETRIC_CATEGORIES
+from synth.errors import UserError
 
 WIDTH_PRESETS = {
     "tiny": (16, 16, 32, 32, 64),
@@ -91,12 +92,12 @@ class FSNetConfig:
 
     def __post_init__(self) -> None:
         if not self.classes:
-            raise ValueError("classes must name at least one class")
+            raise UserError("classes must name at least one class")
         if isinstance(self.widths, str) and self.widths not in WIDTH_PRESETS:
-            raise ValueError(f"widths {self.widths!r}: allowed presets {sorted(WIDTH_PRESETS)} or 5 ints")
+            raise UserError(f"widths {self.widths!r}: allowed presets {sorted(WIDTH_PRESETS)} or 5 ints")
         representation(self.rotation)
         if self.length_scale <= 0:
-            raise ValueError(f"length_scale must be > 0, got {self.length_scale}")
+            raise UserError(f"length_scale must be > 0, got {self.length_scale}")
         if self.models_meta is not None and self.objects is None:
             import json
 
@@ -104,7 +105,7 @@ class FSNetConfig:
             object.__setattr__(self, "objects", {str(k): v for k, v in meta.items()})
         unknown = set(self.weights) - {"seg", "rec", "rot", "res"}
         if unknown:
-            raise ValueError(f"unknown loss weights {sorted(unknown)}; allowed: seg, rec, rot, res")
+            raise UserError(f"unknown loss weights {sorted(unknown)}; allowed: seg, rec, rot, res")
 
     @property
     def width_tuple(self) -> tuple[int, ...]:
@@ -189,7 +190,7 @@ class FSNet(nn.Module):
             cat = v.get("category")
             size = v.get("size_mm")
             if cat not in cfg.classes or size is None:
-                raise ValueError(f"objects[{k}]: category {cat!r} not in classes {list(cfg.classes)} or no size_mm")
+                raise UserError(f"objects[{k}]: category {cat!r} not in classes {list(cfg.classes)} or no size_mm")
             rows[int(k)] = (cfg.classes.index(cat), torch.tensor(size, dtype=torch.float32) / 1000.0)
         means = {}
         for ci in {r[0] for r in rows.values()}:
@@ -235,16 +236,16 @@ class FSNet(nn.Module):
         """
         if "mean_size" in batch and "size" in batch or self._obj_table is None:
             if "mean_size" not in batch:
-                raise ValueError("fsnet needs batch keys 'size' and 'mean_size' (category level: data config "
+                raise UserError("fsnet needs batch keys 'size' and 'mean_size' (category level: data config "
                                  "class_by='category') or a config 'models_meta' / 'objects' table to derive them "
                                  "from 'obj_id'")
             if batch["one_hot"].shape[-1] != len(self.cfg.classes):
-                raise ValueError(f"batch one_hot has {batch['one_hot'].shape[-1]} classes, fsnet classes are "
+                raise UserError(f"batch one_hot has {batch['one_hot'].shape[-1]} classes, fsnet classes are "
                                  f"{list(self.cfg.classes)}: data config 'categories' must list the same classes")
             return self._training_means(batch) if not self.training else batch
         ids = [int(o) for o in batch["obj_id"]]
         if unknown := sorted(set(ids) - set(self._obj_table)):
-            raise ValueError(f"obj_ids {unknown} are not in the fsnet object table")
+            raise UserError(f"obj_ids {unknown} are not in the fsnet object table")
         dev = batch["points"].device
         ci = torch.tensor([self._obj_table[o][0] for o in ids], device=dev)
         new = dict(batch)
@@ -279,9 +280,9 @@ class FSNet(nn.Module):
             ``rot`` (B, k) raw representation; ``t`` (B, 3) and ``size_res`` (B, 3) metres; ``mask`` (B, N).
         """
         if points.dim() != 3 or points.shape[-1] != 3:
-            raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+            raise UserError(f"points must be (B, N, 3), got {tuple(points.shape)}")
         if one_hot.shape != (points.shape[0], len(self.cfg.classes)):
-            raise ValueError(f"one_hot must be (B, {len(self.cfg.classes)}), got {tuple(one_hot.shape)}")
+            raise UserError(f"one_hot must be (B, {len(self.cfg.classes)}), got {tuple(one_hot.shape)}")
         s = self.cfg.length_scale
         x = (points - center[:, None]) / s
         feat = self.encoder(x)  # (B, N, F), translation invariant
@@ -393,7 +394,7 @@ def objects_table(models, instance_level: bool = False) -> tuple[list[str], dict
         size = m.size if (m.size is not None and not instance_level) else m.extents
         cls = m.name if instance_level else m.category
         if cls is None:
-            raise ValueError(f"{m.name}: no category; pass instance_level=True for instance-level objects")
+            raise UserError(f"{m.name}: no category; pass instance_level=True for instance-level objects")
         objs[str(m.obj_id)] = {"category": cls, "size_mm": [float(x) * 1000.0 for x in size]}
     present = {v["category"] for v in objs.values()}
     if instance_level:
@@ -408,7 +409,7 @@ def build_model(config: dict) -> FSNet:
     allowed = set(FSNetConfig.__dataclass_fields__)
     unknown = set(config) - allowed
     if unknown:
-        raise ValueError(f"unknown fsnet config keys {sorted(unknown)}; allowed: {sorted(allowed)}")
+        raise UserError(f"unknown fsnet config keys {sorted(unknown)}; allowed: {sorted(allowed)}")
     kw = dict(config)
     for key in ("classes", "circle_symmetric", "scale_range"):
         if kw.get(key) is not None:

@@ -36,6 +36,7 @@ from torch import nn
 
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.kabsch import kabsch
+from synth.errors import UserError
 
 M_TO_MM = 1000.0
 
@@ -80,13 +81,13 @@ class G2LConfig:
 
     def __post_init__(self) -> None:
         if self.width not in WIDTHS:
-            raise ValueError(f"g2l: width={self.width!r} not allowed; one of {sorted(WIDTHS)}")
+            raise UserError(f"g2l: width={self.width!r} not allowed; one of {sorted(WIDTHS)}")
         if not (isinstance(self.num_classes, int) and self.num_classes >= 1):
-            raise ValueError(f"g2l: num_classes={self.num_classes!r}: need an integer >= 1")
+            raise UserError(f"g2l: num_classes={self.num_classes!r}: need an integer >= 1")
         if self.keypoints not in KEYPOINT_SCHEMES:
-            raise ValueError(f"g2l: keypoints={self.keypoints!r}: one of {', '.join(KEYPOINT_SCHEMES)}")
+            raise UserError(f"g2l: keypoints={self.keypoints!r}: one of {', '.join(KEYPOINT_SCHEMES)}")
         if len(self.lambdas) != 4:
-            raise ValueError(f"g2l: lambdas must be 4 numbers (eq. 4.6), got {self.lambdas!r}")
+            raise UserError(f"g2l: lambdas must be 4 numbers (eq. 4.6), got {self.lambdas!r}")
 
     @property
     def num_keypoints(self) -> int:
@@ -310,13 +311,13 @@ class G2LNet(nn.Module):
     def _check(self, batch: dict) -> None:
         pts = batch["points"]
         if pts.dim() != 3 or pts.shape[-1] != 3:
-            raise ValueError(f"points must be (B, N, 3), got {tuple(pts.shape)}")
+            raise UserError(f"points must be (B, N, 3), got {tuple(pts.shape)}")
         if batch["one_hot"].shape != (pts.shape[0], self.cfg.num_classes):
-            raise ValueError(
+            raise UserError(
                 f"one_hot must be (B, {self.cfg.num_classes}) for this model, got {tuple(batch['one_hot'].shape)}"
             )
         if batch["keypoints"].shape[1] != self.cfg.num_keypoints:
-            raise ValueError(
+            raise UserError(
                 f"keypoints must be (B, {self.cfg.num_keypoints}, 3) ({self.cfg.keypoints}), "
                 f"got {tuple(batch['keypoints'].shape)}"
             )
@@ -432,5 +433,5 @@ def build_model(config: dict) -> G2LNet:
     known = set(G2LConfig.__dataclass_fields__)
     unknown = sorted(set(config) - known)
     if unknown:
-        raise ValueError(f"g2l: unknown config keys {unknown}; allowed: {sorted(known)}")
+        raise UserError(f"g2l: unknown config keys {unknown}; allowed: {sorted(known)}")
     return G2LNet(G2LConfig(**config))

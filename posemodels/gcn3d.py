@@ -21,10 +21,12 @@ import math
 import torch
 from torch import nn
 
+from synth.errors import UserError
+
 
 def _check_points(points: torch.Tensor) -> None:
     if points.dim() != 3 or points.shape[-1] != 3:
-        raise ValueError(f"points must be (B, N, 3), got {tuple(points.shape)}")
+        raise UserError(f"points must be (B, N, 3), got {tuple(points.shape)}")
 
 
 def knn_index(points: torch.Tensor, k: int, queries: torch.Tensor | None = None) -> torch.Tensor:
@@ -43,7 +45,7 @@ def knn_index(points: torch.Tensor, k: int, queries: torch.Tensor | None = None)
     q = points if self_query else queries
     n = points.shape[1]
     if k + int(self_query) > n:
-        raise ValueError(f"k={k} neighbours need more than {n} points")
+        raise UserError(f"k={k} neighbours need more than {n} points")
     d = torch.cdist(q, points, compute_mode="donot_use_mm_for_euclid_dist").contiguous()
     # unique int64 keys (float bits are monotonic for d >= 0) make the selection exact and ties stable
     key = d.float().view(torch.int32).to(torch.int64) * n + torch.arange(n, device=d.device)
@@ -72,7 +74,7 @@ def farthest_point_sample(points: torch.Tensor, m: int) -> torch.Tensor:
     _check_points(points)
     b, n, _ = points.shape
     if m > n:
-        raise ValueError(f"cannot sample {m} of {n} points")
+        raise UserError(f"cannot sample {m} of {n} points")
     ar = torch.arange(b, device=points.device)
     out = torch.empty(b, m, dtype=torch.long, device=points.device)
     cur = (points - points.mean(1, keepdim=True)).norm(dim=-1).argmax(1)
@@ -173,7 +175,7 @@ class GCN3DEncoder(nn.Module):
                  support_num: int = 7) -> None:
         super().__init__()
         if len(widths) != 5:
-            raise ValueError(f"widths must have 5 entries (conv0..conv4), got {widths}")
+            raise UserError(f"widths must have 5 entries (conv0..conv4), got {widths}")
         w = widths
         self.neighbours = neighbours
         self.conv0 = SurfaceConv(w[0], support_num)

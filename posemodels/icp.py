@@ -27,6 +27,7 @@ import torch
 from scipy.spatial import cKDTree
 
 from posemodels.kabsch import kabsch
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
 from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
 
@@ -61,7 +62,7 @@ class ICPParams:
     def __post_init__(self) -> None:
         validate_dataclass(self, "icp")  # the project's parameter checks (synth.params)
         if self.radius_end > self.radius_start:
-            raise ValueError(f"icp.radius_end = {self.radius_end!r} is not allowed; allowed: at most "
+            raise UserError(f"icp.radius_end = {self.radius_end!r} is not allowed; allowed: at most "
                              f"radius_start ({self.radius_start!r})")
 
     def radii(self, diameter: float) -> np.ndarray:
@@ -83,11 +84,11 @@ class ModelSurface:
     def __init__(self, points: np.ndarray, normals: np.ndarray | None = None) -> None:
         points = np.asarray(points, dtype=np.float64)
         if points.ndim != 2 or points.shape[1] != 3 or len(points) < 3:
-            raise ValueError(f"surface points must have shape (S, 3) with S >= 3, got {points.shape}")
+            raise UserError(f"surface points must have shape (S, 3) with S >= 3, got {points.shape}")
         if normals is not None:
             normals = np.asarray(normals, dtype=np.float64)
             if normals.shape != points.shape:
-                raise ValueError(f"normals must have the points' shape {points.shape}, got {normals.shape}")
+                raise UserError(f"normals must have the points' shape {points.shape}, got {normals.shape}")
             normals = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-12)
         self.points = points
         self.normals = normals
@@ -134,15 +135,15 @@ def icp_refine(points: np.ndarray, surface: ModelSurface, R: np.ndarray, t: np.n
     """
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must have shape (n, 3), got {points.shape}")
+        raise UserError(f"points must have shape (n, 3), got {points.shape}")
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(3)
     if R.shape != (3, 3) or not (np.isfinite(R).all() and np.isfinite(t).all()):
-        raise ValueError("R must be a finite (3, 3) rotation and t a finite (3,) translation")
+        raise UserError("R must be a finite (3, 3) rotation and t a finite (3,) translation")
     if not diameter > 0:
-        raise ValueError(f"diameter must be > 0, got {diameter}")
+        raise UserError(f"diameter must be > 0, got {diameter}")
     if params.method == "point_to_plane" and surface.normals is None:
-        raise ValueError("point_to_plane ICP needs surface normals (ModelSurface(points, normals))")
+        raise UserError("point_to_plane ICP needs surface normals (ModelSurface(points, normals))")
     radii = params.radii(diameter)
     near = np.linalg.norm(points - (R @ surface.centre + t), axis=1) < surface.radius + radii[0]
     obs = points[near]

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import torch
 
+from synth.errors import UserError
+
 
 def kabsch(
     src: torch.Tensor, dst: torch.Tensor, weights: torch.Tensor | None = None
@@ -28,7 +30,7 @@ def kabsch(
         src, dst = src[None], dst[None]
         weights = None if weights is None else weights[None]
     if src.shape != dst.shape or src.shape[-1] != 3:
-        raise ValueError(f"src and dst must both be (B, N, 3), got {tuple(src.shape)} and {tuple(dst.shape)}")
+        raise UserError(f"src and dst must both be (B, N, 3), got {tuple(src.shape)} and {tuple(dst.shape)}")
     if weights is None:
         weights = torch.ones(src.shape[:2], dtype=src.dtype, device=src.device)
     w = weights / weights.sum(dim=1, keepdim=True).clamp_min(1e-12)

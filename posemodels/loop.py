@@ -32,6 +32,8 @@ from pathlib import Path
 import torch
 import torch.distributed as tdist
 
+from synth.errors import UserError
+
 SCHEDULER_STEPS = ("epoch", "iteration")
 
 
@@ -164,7 +166,7 @@ class Loop:
 
     def __post_init__(self) -> None:
         if self.scheduler_step not in SCHEDULER_STEPS:
-            raise ValueError(f"scheduler_step={self.scheduler_step!r}: allowed {SCHEDULER_STEPS}")
+            raise UserError(f"scheduler_step={self.scheduler_step!r}: allowed {SCHEDULER_STEPS}")
 
 
 def _step(loop: Loop, loss: torch.Tensor) -> None:

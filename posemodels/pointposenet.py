@@ -42,6 +42,7 @@ from torch import nn
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.g2l import masked_max
 from posemodels.voting import DistanceField, VotingParams, merge_voting, vote_pose
+from synth.errors import UserError
 
 TARGETS = ("unit", "displacement")
 VECTOR_INPUTS = ("object", "crop")
@@ -88,7 +89,7 @@ class PointPoseNetConfig:
 
     def __post_init__(self) -> None:
         def bad(key: str, allowed: str) -> None:
-            raise ValueError(f"pointposenet: {key}={getattr(self, key)!r} not allowed; {allowed}")
+            raise UserError(f"pointposenet: {key}={getattr(self, key)!r} not allowed; {allowed}")
 
         if not (isinstance(self.num_classes, int) and self.num_classes >= 1):
             bad("num_classes", "an integer >= 1")
@@ -178,13 +179,13 @@ class PointPoseNet(nn.Module):
     def _check(self, batch: dict) -> None:
         pts = batch["points"]
         if pts.dim() != 3 or pts.shape[-1] != 3:
-            raise ValueError(f"points must be (B, N, 3), got {tuple(pts.shape)}")
+            raise UserError(f"points must be (B, N, 3), got {tuple(pts.shape)}")
         if batch["one_hot"].shape != (pts.shape[0], self.cfg.num_classes):
-            raise ValueError(
+            raise UserError(
                 f"one_hot must be (B, {self.cfg.num_classes}) for this model, got {tuple(batch['one_hot'].shape)}"
             )
         if "keypoints" in batch and batch["keypoints"].shape[1:] != (self.cfg.num_keypoints, 3):
-            raise ValueError(
+            raise UserError(
                 f"keypoints must be (B, {self.cfg.num_keypoints}, 3) ({self.cfg.keypoints}), "
                 f"got {tuple(batch['keypoints'].shape)}"
             )
@@ -351,7 +352,7 @@ def build_model(config: dict) -> PointPoseNet:
     known = set(PointPoseNetConfig.__dataclass_fields__)
     unknown = sorted(set(config) - known)
     if unknown:
-        raise ValueError(f"pointposenet: unknown config keys {unknown}; allowed: {sorted(known)}")
+        raise UserError(f"pointposenet: unknown config keys {unknown}; allowed: {sorted(known)}")
     if "voting" in config:
         config["voting"] = dict(config["voting"])
     return PointPoseNet(PointPoseNetConfig(**config))

@@ -18,6 +18,8 @@ import platform
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from synth.errors import UserError
+
 if TYPE_CHECKING:
     import torch
 
@@ -76,16 +78,16 @@ def resolve_precision(precision: str, device: torch.device | str) -> str:
     import torch
 
     if precision not in PRECISIONS:
-        raise ValueError(f"precision={precision!r}: allowed {list(PRECISIONS)}")
+        raise UserError(f"precision={precision!r}: allowed {list(PRECISIONS)}")
     dev = torch.device(device)
     if precision == "auto":
         if dev.type == "cuda":
             return "bf16" if torch.cuda.is_bf16_supported() else "fp16"
         return "bf16" if dev.type == "cpu" and cpu_bf16_matmul() else "fp32"
     if precision == "fp16" and dev.type != "cuda":
-        raise ValueError("precision='fp16' is for CUDA devices; on the CPU use 'bf16' (or 'auto')")
+        raise UserError("precision='fp16' is for CUDA devices; on the CPU use 'bf16' (or 'auto')")
     if precision == "bf16" and dev.type == "cuda" and not torch.cuda.is_bf16_supported():
-        raise ValueError("precision='bf16' requested but this CUDA device has no bf16 support; use 'fp16' or 'auto'")
+        raise UserError("precision='bf16' requested but this CUDA device has no bf16 support; use 'fp16' or 'auto'")
     return precision
 
 
@@ -108,7 +110,7 @@ def autocast_forward(model: torch.nn.Module, precision: str, device_type: str) -
     checkpoint format do not change; call again with ``fp32`` to undo it.
     """
     if precision not in ("fp32", "bf16", "fp16"):
-        raise ValueError(f"precision={precision!r}: resolve it first (resolve_precision)")
+        raise UserError(f"precision={precision!r}: resolve it first (resolve_precision)")
     if "forward" in model.__dict__:  # undo an earlier wrapper
         del model.forward
     if precision == "fp32":

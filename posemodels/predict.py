@@ -39,6 +39,7 @@ from posemodels.data import DataConfig, ObjectPoints, PosePointDataset, crop_box
 from posemodels.icp import ICPParams, icp_refine, load_surface
 from posemodels.precision import autocast_forward, resolve_precision
 from posemodels.train import load_model, resolve_device
+from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 
 BOX_CHOICES = ("gt", "detector")
@@ -119,7 +120,7 @@ def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, c
 def _override_voting(model, ck: dict, voting: dict) -> None:
     """``predict(voting=...)``: PointPoseNet's :meth:`~posemodels.pointposenet.PointPoseNet.override_voting`."""
     if ck.get("model_name") != "pointposenet":
-        raise ValueError(f"voting settings apply to PointPoseNet; this checkpoint is {ck.get('model_name')!r}")
+        raise UserError(f"voting settings apply to PointPoseNet; this checkpoint is {ck.get('model_name')!r}")
     model.override_voting(voting)
 
 
@@ -153,9 +154,9 @@ def predict(
             (:class:`posemodels.voting.VotingParams` fields, e.g. ``{'tau': 0.007}``).
     """
     if boxes not in BOX_CHOICES:
-        raise ValueError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
+        raise UserError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
     if refine_iters < 0:
-        raise ValueError(f"refine_iters={refine_iters}: need >= 0")
+        raise UserError(f"refine_iters={refine_iters}: need >= 0")
     if icp is not None and not isinstance(icp, ICPParams):
         raise TypeError(f"icp must be a posemodels.icp.ICPParams or None, got {type(icp).__name__}")
     dev = resolve_device(device)
@@ -173,14 +174,14 @@ def predict(
     detector = load_detector(detector_run) if boxes == "detector" else None
     if cfg.class_by == "category":
         if detector is not None and detector.class_by != "category":
-            raise ValueError("boxes='detector' with a category-level checkpoint (class_by='category') needs a "
+            raise UserError("boxes='detector' with a category-level checkpoint (class_by='category') needs a "
                              "category detector (s2r train detector --set class_by=category); this detector's "
                              "classes are obj_ids of its training set")
         # eq. 5.6: the means the model was trained against (recorded in the weights), not the test instances'
         mean_sizes = model.mean_sizes() if hasattr(model, "mean_sizes") else None
     ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]), mean_sizes=mean_sizes)
     if icp is not None and cfg.class_by == "category":
-        raise ValueError("icp with a category-level checkpoint: ICP needs the instance's model")
+        raise UserError("icp with a category-level checkpoint: ICP needs the instance's model")
     polish = _Polisher(ds, icp) if icp is not None else None
     out: list[Estimate] = []
     if boxes == "gt":
@@ -203,7 +204,7 @@ def predict(
     frames = sorted({(r.scene_id, r.im_id) for r in ds.refs})
     if cfg.class_by == "category":
         if refine_iters:
-            raise ValueError("refine_iters with a category detector: the refinement needs the instance's model")
+            raise UserError("refine_iters with a category detector: the refinement needs the instance's model")
         return _predict_category_detections(model, ds, cfg, detector, frames, dev, max_objects)
     for sid, im_id in frames:
         sc = ds.scenes[sid]
@@ -316,7 +317,7 @@ def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
 
     if any(e.size is not None for e in estimates):
         if missing := [e for e in estimates if e.size is None or e.category is None]:
-            raise ValueError(f"{len(missing)} of {len(estimates)} estimates have no size/category; cannot mix "
+            raise UserError(f"{len(missing)} of {len(estimates)} estimates have no size/category; cannot mix "
                              "instance- and category-level results in one file")
         write_category_results(path, [CategoryEstimate(e.scene_id, e.im_id, e.category, e.score, e.R, e.t, e.size)
                                       for e in estimates])

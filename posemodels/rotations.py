@@ -31,16 +31,17 @@ from collections.abc import Callable
 import torch
 
 from posemodels.kabsch import kabsch
+from synth.errors import UserError
 
 
 def _check_R(R: torch.Tensor) -> None:
     if R.dim() != 3 or R.shape[1:] != (3, 3):
-        raise ValueError(f"R must be (B, 3, 3), got {tuple(R.shape)}")
+        raise UserError(f"R must be (B, 3, 3), got {tuple(R.shape)}")
 
 
 def _check_y(y: torch.Tensor, k: int, name: str) -> None:
     if y.dim() != 2 or y.shape[1] != k:
-        raise ValueError(f"{name} encoding must be (B, {k}), got {tuple(y.shape)}")
+        raise UserError(f"{name} encoding must be (B, {k}), got {tuple(y.shape)}")
 
 
 # ------------------------------------------------------------------ VDR
@@ -58,7 +59,7 @@ def rotation_from_vectors(green: torch.Tensor, red: torch.Tensor) -> torch.Tenso
         their centroid at the origin, so the Kabsch fit is the exact orthogonal Procrustes solution.
     """
     if green.shape != red.shape or green.dim() != 2 or green.shape[1] != 3:
-        raise ValueError(f"green and red must both be (B, 3), got {tuple(green.shape)} and {tuple(red.shape)}")
+        raise UserError(f"green and red must both be (B, 3), got {tuple(green.shape)} and {tuple(red.shape)}")
     g = green / green.norm(dim=1, keepdim=True).clamp_min(1e-9)
     r = red / red.norm(dim=1, keepdim=True).clamp_min(1e-9)
     eye = torch.eye(3, dtype=g.dtype, device=g.device)
@@ -74,7 +75,7 @@ def rotation_from_green(green: torch.Tensor) -> torch.Tensor:
     about 8 degrees of the camera z axis), so the result depends on ``green`` only.
     """
     if green.dim() != 2 or green.shape[1] != 3:
-        raise ValueError(f"green must be (B, 3), got {tuple(green.shape)}")
+        raise UserError(f"green must be (B, 3), got {tuple(green.shape)}")
     g = green / green.norm(dim=1, keepdim=True).clamp_min(1e-9)
     ez = torch.zeros_like(g)
     ez[:, 2] = 1.0
@@ -271,7 +272,7 @@ REPRESENTATIONS: dict[str, tuple[int, Callable, Callable]] = {
 def representation(name: str) -> tuple[int, Callable, Callable]:
     """(dimension k, encode, decode) of representation ``name`` (one of :data:`REPRESENTATIONS`)."""
     if name not in REPRESENTATIONS:
-        raise ValueError(f"unknown rotation representation {name!r}; allowed: {sorted(REPRESENTATIONS)}")
+        raise UserError(f"unknown rotation representation {name!r}; allowed: {sorted(REPRESENTATIONS)}")
     return REPRESENTATIONS[name]
 
 

@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.errors import UserError
+
 CACHE_FORMAT = "s2r-sample-cache/1"
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/samples")  # the CLI's default (expanded there)
 WINDOW_COLUMNS = ("scene_id", "im_id", "gt_index", "x0", "y0", "x1", "y1", "width", "height")
@@ -72,7 +74,7 @@ def resolve_cache_dir(
     """
     if enabled is False:
         if cache_dir:
-            raise ValueError(ERR_CACHE_CONTRADICTION)
+            raise UserError(ERR_CACHE_CONTRADICTION)
         return None
     return Path(cache_dir or environ.get(CACHE_DIR_ENV) or DEFAULT_CACHE_DIR).expanduser()
 
@@ -164,27 +166,27 @@ def check_cache(path: Path) -> dict:
     try:
         index = json.loads((path / "index.json").read_text())
     except (OSError, ValueError) as e:
-        raise ValueError(f"sample cache {path}: no readable index.json ({e})") from None
+        raise UserError(f"sample cache {path}: no readable index.json ({e})") from None
     if not isinstance(index, dict) or index.get("format") != CACHE_FORMAT:
-        raise ValueError(f"sample cache {path}: format {index.get('format') if isinstance(index, dict) else None!r}, "
+        raise UserError(f"sample cache {path}: format {index.get('format') if isinstance(index, dict) else None!r}, "
                          f"expected {CACHE_FORMAT!r}")
     try:
         w = np.load(path / "windows.npy", mmap_mode="r")
     except (OSError, ValueError) as e:
-        raise ValueError(f"sample cache {path}: windows.npy unreadable ({e})") from None
+        raise UserError(f"sample cache {path}: windows.npy unreadable ({e})") from None
     if w.ndim != 2 or w.shape[1] != len(WINDOW_COLUMNS) or len(w) != index.get("instances"):
-        raise ValueError(f"sample cache {path}: windows.npy has shape {w.shape}, index.json says "
+        raise UserError(f"sample cache {path}: windows.npy has shape {w.shape}, index.json says "
                          f"{index.get('instances')} instances of {len(WINDOW_COLUMNS)} columns")
     w = np.asarray(w)
     if len(w) and ((w[:, 5] < w[:, 3]) | (w[:, 6] < w[:, 4]) | (w[:, 3] < 0) | (w[:, 4] < 0)
                    | (w[:, 5] > w[:, 7]) | (w[:, 6] > w[:, 8])).any():
-        raise ValueError(f"sample cache {path}: windows.npy holds windows outside their images")
+        raise UserError(f"sample cache {path}: windows.npy holds windows outside their images")
     pixels = int(((w[:, 5] - w[:, 3]) * (w[:, 6] - w[:, 4])).sum()) if len(w) else 0
     for name, itemsize in (("depth.bin", 4), ("labels.bin", 1)):
         f = path / name
         size = f.stat().st_size if f.is_file() else None
         if size != pixels * itemsize or index.get("pixels") != pixels:
-            raise ValueError(f"sample cache {path}: {name} has {size} bytes, the windows need {pixels * itemsize}")
+            raise UserError(f"sample cache {path}: {name} has {size} bytes, the windows need {pixels * itemsize}")
     return index
 
 
@@ -236,7 +238,7 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir()
     except OSError as e:
-        raise ValueError(ERR_UNWRITABLE.format(path=base, error=e.strerror or e)) from None
+        raise UserError(ERR_UNWRITABLE.format(path=base, error=e.strerror or e)) from None
     t0 = time.time()
     frames = []
     for sid in ds.ds.scene_ids(ds.split):
@@ -255,7 +257,7 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
                 fr = ds._frame(sid, im_id)
                 depth = fr["depth"]
                 if depth.dtype != np.float32:
-                    raise ValueError(f"{sc.path}: depth of frame {im_id} read as {depth.dtype}, expected float32")
+                    raise UserError(f"{sc.path}: depth of frame {im_id} read as {depth.dtype}, expected float32")
                 height, width = depth.shape
                 for k in inst:
                     info = sc.gt_info[im_id][k]
@@ -287,7 +289,7 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
                 raise
     except OSError as e:
         shutil.rmtree(tmp, ignore_errors=True)
-        raise ValueError(ERR_UNWRITABLE.format(path=tmp, error=e.strerror or e)) from None
+        raise UserError(ERR_UNWRITABLE.format(path=tmp, error=e.strerror or e)) from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

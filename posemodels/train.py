@@ -56,6 +56,7 @@ from posemodels.loop import (
 from posemodels.loop import rng_snapshot as _rng_snapshot
 from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 - kept for callers of train
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
+from synth.errors import UserError
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
 LR_SCHEDULES = ("cosine", "step", "none")
@@ -108,20 +109,20 @@ class TrainConfig:
             bad = {k: w for k, w in self.object_weights.items()
                    if isinstance(w, bool) or not isinstance(w, (int, float)) or not 0 <= w < float("inf")}
             if bad or not all(isinstance(k, int) and not isinstance(k, bool) for k in self.object_weights):
-                raise ValueError(f"object_weights={self.object_weights!r}: need {{obj_id (int): weight (a number "
+                raise UserError(f"object_weights={self.object_weights!r}: need {{obj_id (int): weight (a number "
                                  f">= 0)}}" + (f"; bad weights {bad}" if bad else ""))
         if self.precision not in PRECISIONS:
-            raise ValueError(f"precision={self.precision!r}: allowed {list(PRECISIONS)}")
+            raise UserError(f"precision={self.precision!r}: allowed {list(PRECISIONS)}")
         if not (isinstance(self.epochs, int) and self.epochs >= 1):
-            raise ValueError(f"epochs={self.epochs!r}: need an integer >= 1")
+            raise UserError(f"epochs={self.epochs!r}: need an integer >= 1")
         if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
-            raise ValueError(f"batch_size={self.batch_size!r}: need an integer >= 1")
+            raise UserError(f"batch_size={self.batch_size!r}: need an integer >= 1")
         if not self.lr > 0:
-            raise ValueError(f"lr={self.lr!r}: need a positive learning rate")
+            raise UserError(f"lr={self.lr!r}: need a positive learning rate")
         if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(f"lr_schedule={self.lr_schedule!r}: allowed {LR_SCHEDULES}")
+            raise UserError(f"lr_schedule={self.lr_schedule!r}: allowed {LR_SCHEDULES}")
         if not 0 < self.val_fraction < 1:
-            raise ValueError(f"val_fraction={self.val_fraction!r}: need a fraction in (0, 1)")
+            raise UserError(f"val_fraction={self.val_fraction!r}: need a fraction in (0, 1)")
 
 
 @dataclass
@@ -158,7 +159,7 @@ class DistConfig:
 
     def __post_init__(self) -> None:
         if not (self.world_size >= 1 and 0 <= self.rank < self.world_size):
-            raise ValueError(f"distributed: rank {self.rank} / world size {self.world_size} is not a valid process")
+            raise UserError(f"distributed: rank {self.rank} / world size {self.world_size} is not a valid process")
 
     @classmethod
     def from_env(cls, env) -> DistConfig | None:
@@ -171,7 +172,7 @@ class DistConfig:
                        local_rank=int(env.get("LOCAL_RANK", 0)), master_addr=env.get("MASTER_ADDR", "127.0.0.1"),
                        master_port=int(env.get("MASTER_PORT", 29500)))
         except ValueError as e:
-            raise ValueError(f"distributed: bad torchrun environment ({e})") from None
+            raise UserError(f"distributed: bad torchrun environment ({e})") from None
 
 
 class ShardedBatches(torch.utils.data.Sampler):
@@ -188,7 +189,7 @@ class ShardedBatches(torch.utils.data.Sampler):
     def __iter__(self):
         for b in self.batches:
             if len(b) < self.world_size:
-                raise ValueError(f"a batch of {len(b)} objects cannot be split over {self.world_size} processes")
+                raise UserError(f"a batch of {len(b)} objects cannot be split over {self.world_size} processes")
             yield b[self.rank :: self.world_size]
 
     def __len__(self) -> int:
@@ -218,7 +219,7 @@ def _init_distributed(dist: DistConfig, device: str | None) -> tuple[torch.devic
         torch.cuda.set_device(dev)
     if tdist.is_initialized():
         if tdist.get_world_size() != dist.world_size or tdist.get_rank() != dist.rank:
-            raise ValueError("distributed: the process group does not match the given rank/world size")
+            raise UserError("distributed: the process group does not match the given rank/world size")
         return dev, False
     tdist.init_process_group(
         backend=dist.backend or ("nccl" if cuda else "gloo"), init_method=f"tcp://{dist.master_addr}:{dist.master_port}",
@@ -232,9 +233,9 @@ def resolve_device(device: str | None) -> torch.device:
     if device is None:
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
-        raise ValueError(f"device={device!r}: allowed 'cpu', 'cuda' or 'cuda:N'")
+        raise UserError(f"device={device!r}: allowed 'cpu', 'cuda' or 'cuda:N'")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        raise ValueError(f"device={device!r} requested but CUDA is not available; use --device cpu")
+        raise UserError(f"device={device!r} requested but CUDA is not available; use --device cpu")
     return torch.device(device)
 
 
@@ -255,10 +256,10 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
     if p.is_dir():
         p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"
     if not p.is_file():
-        raise ValueError(f"no checkpoint at {path} (expected a run folder with best.pt/last.pt or a .pt file)")
+        raise UserError(f"no checkpoint at {path} (expected a run folder with best.pt/last.pt or a .pt file)")
     ck = torch.load(p, map_location=map_location, weights_only=True)
     if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint")
+        raise UserError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint")
     return ck
 
 
@@ -343,7 +344,7 @@ class FrameGroupedBatches(torch.utils.data.Sampler):
     def __init__(self, refs: list, batch_size: int, generator: torch.Generator, drop_last: bool,
                  copies: np.ndarray | None = None) -> None:
         if copies is not None and len(copies) != len(refs):
-            raise ValueError(f"copies must have one count per sample ({len(refs)}), got {len(copies)}")
+            raise UserError(f"copies must have one count per sample ({len(refs)}), got {len(copies)}")
         self.groups: dict[tuple[int, int], list[int]] = {}
         n_refs = len(refs)
         for i, r in enumerate(refs):
@@ -417,7 +418,7 @@ def train(
             samples, hence the run, are the same either way.
     """
     if model_name not in MODELS:
-        raise ValueError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
+        raise UserError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
     if dist is None or dist.world_size == 1:
         return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
                       resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1, cache_dir)
@@ -437,17 +438,17 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     ck = None
     if resume:
         if not (out / "last.pt").exists():
-            raise ValueError(f"--resume: no checkpoint {out / 'last.pt'}")
+            raise UserError(f"--resume: no checkpoint {out / 'last.pt'}")
         ck = load_checkpoint(out / "last.pt", map_location="cpu")
         if ck["model_name"] != model_name:
-            raise ValueError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
+            raise UserError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
         model_config = dict(ck["model_config"])
         data_config = DataConfig.from_dict(dict(ck["data_config"]))
         epochs = train_config.epochs if train_config is not None else ck["train_config"]["epochs"]
         train_config = TrainConfig(**{**dict(ck["train_config"]), "epochs": int(epochs)})
         seed = int(ck["seed"])
     elif (out / "last.pt").exists():
-        raise ValueError(f"{out} already holds a run (last.pt); pass --resume or choose another --out")
+        raise UserError(f"{out} already holds a run (last.pt); pass --resume or choose another --out")
     train_config = train_config or TrainConfig()
     if train_config.deterministic:
         torch.use_deterministic_algorithms(True)
@@ -484,7 +485,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         present = sorted({int(r.obj_id) for r in train_ds.refs})
         unknown = sorted(set(train_config.object_weights) - set(present))
         if unknown:
-            raise ValueError(f"object_weights: obj_id(s) {unknown} have no training object in {data_root} ({split}); "
+            raise UserError(f"object_weights: obj_id(s) {unknown} have no training object in {data_root} ({split}); "
                              f"present: {present}")
     val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
     val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes,
@@ -508,7 +509,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     if init_from is not None and ck is None:
         init = load_checkpoint(init_from, map_location="cpu")
         if init["model_name"] != model_name or [int(o) for o in init["class_map"]] != class_map:
-            raise ValueError(f"--init-from {init_from}: a {init['model_name']!r} run with another class map")
+            raise UserError(f"--init-from {init_from}: a {init['model_name']!r} run with another class map")
         model.load_state_dict(init["model"])
         log(f"initialised from {init_from} (epoch {init['epoch']})")
     if ck is not None:
@@ -544,7 +545,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
                                    np.random.default_rng([int(seed), epoch, 0, 1]))
         n_epoch = len(train_ds) if copies is None else int(copies.sum())
         if n_epoch == 0:
-            raise ValueError(f"object_weights={train_config.object_weights}: no training object left in epoch {epoch}")
+            raise UserError(f"object_weights={train_config.object_weights}: no training object left in epoch {epoch}")
         sampler = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
                                       drop_last=n_epoch > train_config.batch_size, copies=copies)
         if world > 1:

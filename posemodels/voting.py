@@ -31,6 +31,7 @@ from scipy.spatial import cKDTree
 
 from posemodels.kabsch import kabsch
 from posemodels.rotations import project_to_rotation
+from synth.errors import UserError
 
 SELECTIONS = ("score", "mean", "opt")
 
@@ -39,7 +40,7 @@ def _check(name: str, a: torch.Tensor, shape: tuple) -> None:
     """Raise ValueError naming the expected and actual shape (``-1`` matches any size)."""
     if a.dim() != len(shape) or any(s != -1 and s != d for s, d in zip(shape, a.shape, strict=True)):
         exp = "(" + ", ".join("*" if s == -1 else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {exp}, got {tuple(a.shape)}")
+        raise UserError(f"{name} must have shape {exp}, got {tuple(a.shape)}")
 
 
 # ---------------------------------------------------------------- parameters
@@ -96,14 +97,14 @@ class VotingParams:
         }
         for key, (ok, allowed) in checks.items():
             if not ok:
-                raise ValueError(f"voting parameter {key}={getattr(self, key)!r} is invalid; allowed: {allowed}")
+                raise UserError(f"voting parameter {key}={getattr(self, key)!r} is invalid; allowed: {allowed}")
 
     @classmethod
     def from_dict(cls, d: dict) -> VotingParams:
         unknown = set(d) - set(cls.__dataclass_fields__)
         if unknown:
             allowed = sorted(cls.__dataclass_fields__)
-            raise ValueError(f"unknown voting parameters {sorted(unknown)}; allowed: {allowed}")
+            raise UserError(f"unknown voting parameters {sorted(unknown)}; allowed: {allowed}")
         return cls(**d)
 
     def to_dict(self) -> dict:
@@ -115,7 +116,7 @@ class VotingParams:
         if self.tau_diameter <= 0:
             return self
         if not diameter > 0:
-            raise ValueError(f"tau_diameter needs the object's diameter (> 0 metres), got {diameter!r}")
+            raise UserError(f"tau_diameter needs the object's diameter (> 0 metres), got {diameter!r}")
         return replace(self, tau=self.tau_diameter * float(diameter))
 
 
@@ -181,7 +182,7 @@ def canonical_order(points: torch.Tensor) -> torch.Tensor:
 def sample_pairs(n_points: int, n_pairs: int, generator: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:
     """N pairs of distinct indices into ``range(n_points)``: two (N,) int64 tensors (needs n_points >= 2)."""
     if n_points < 2:
-        raise ValueError(f"need at least 2 object points to sample pairs, got {n_points}")
+        raise UserError(f"need at least 2 object points to sample pairs, got {n_points}")
     i = torch.randint(0, n_points, (n_pairs,), generator=generator)
     j = (i + torch.randint(1, n_points, (n_pairs,), generator=generator)) % n_points
     return i, j
@@ -232,7 +233,7 @@ def vote_weights(
     pv = -(points[None] * vectors.permute(1, 0, 2)).sum(-1)[:, None, :]  # (K, 1, P)
     num = h1 @ torch.cat([v, pv], 1)  # (h - p) . v_k(p)   (K, N, P)
     if not 0.0 < theta <= 1.0:
-        raise ValueError(f"theta must be in (0, 1] (with theta <= 0, eq. 3.2 counts every point), got {theta}")
+        raise UserError(f"theta must be in (0, 1] (with theta <= 0, eq. 3.2 counts every point), got {theta}")
     t2 = theta * theta
     pp = t2 * torch.cat([-2.0 * points.T, (points * points).sum(-1)[None]], 0)  # (4, P)
     d2 = torch.matmul(h1, pp).add_(t2 * (h * h).sum(-1, keepdim=True))  # theta^2 |h - p|^2
@@ -257,7 +258,7 @@ class DistanceField:
     def __init__(self, grid: torch.Tensor, origin: torch.Tensor, voxel: float, outside: float) -> None:
         _check("grid", grid, (-1, -1, -1))
         if min(grid.shape) < 3:
-            raise ValueError(f"grid must be at least 3 voxels along each axis, got {tuple(grid.shape)}")
+            raise UserError(f"grid must be at least 3 voxels along each axis, got {tuple(grid.shape)}")
         g = grid.float().clone()
         g[0], g[-1], g[:, 0], g[:, -1], g[:, :, 0], g[:, :, -1] = (outside,) * 6
         self.grid = g.contiguous()
@@ -280,9 +281,9 @@ class DistanceField:
         """
         surface = np.asarray(surface, dtype=np.float64)
         if surface.ndim != 2 or surface.shape[1] != 3 or len(surface) == 0:
-            raise ValueError(f"surface must have shape (S, 3) with S > 0, got {surface.shape}")
+            raise UserError(f"surface must have shape (S, 3) with S > 0, got {surface.shape}")
         if resolution < 3 or margin <= 0:
-            raise ValueError(f"need resolution >= 3 and margin > 0, got resolution={resolution}, margin={margin}")
+            raise UserError(f"need resolution >= 3 and margin > 0, got resolution={resolution}, margin={margin}")
         lo = surface.min(0) - margin
         extent = surface.max(0) + margin - lo
         voxel = float(extent.max()) / resolution
@@ -534,9 +535,9 @@ def vote_pose(
     _check("vectors", vectors, (len(points), -1, 3))
     _check("keypoints", keypoints, (vectors.shape[1], 3))
     if len(points) < 2:
-        raise ValueError(f"vote_pose needs at least 2 object points, got {len(points)}")
+        raise UserError(f"vote_pose needs at least 2 object points, got {len(points)}")
     if params.selection == "score" and field is None:
-        raise ValueError("selection='score' needs the model's DistanceField")
+        raise UserError("selection='score' needs the model's DistanceField")
     order = canonical_order(points)
     points = points[order].float()
     vectors = torch.nn.functional.normalize(vectors[order].float(), dim=-1, eps=1e-12)

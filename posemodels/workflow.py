@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from synth.errors import UserError
 from synth.resources import PRESETS_DIR
 
 STUDY_FACTORS: dict[str, tuple[str, ...]] = {
@@ -95,7 +96,7 @@ def prepare_stress_set(
     variations = dict(getattr(cfg, "variations", {}) or {})
     if cameras:
         if study != "intrinsics":
-            raise ValueError(f"--cameras is for the intrinsics study, not {study!r}")
+            raise UserError(f"--cameras is for the intrinsics study, not {study!r}")
         base = cfg.to_dict()
         datasets = []
         for preset in cameras:
@@ -111,11 +112,11 @@ def prepare_stress_set(
         return conditions_from_datasets("camera", datasets, split), notes
     if not variations:
         hint = " (or pass --cameras linemod,ycbv_uw,...)" if study == "intrinsics" else ""
-        raise ValueError(f"config {getattr(config, 'name', config)!s}: no 'variations:' section, so there is "
+        raise UserError(f"config {getattr(config, 'name', config)!s}: no 'variations:' section, so there is "
                          f"nothing to sweep{hint}")
     factor = variations.get("factor")
     if factor not in STUDY_FACTORS[study]:
-        raise ValueError(f"the {study} study sweeps {list(STUDY_FACTORS[study])}, but the config varies {factor!r}")
+        raise UserError(f"the {study} study sweeps {list(STUDY_FACTORS[study])}, but the config varies {factor!r}")
     t0 = time.perf_counter()
     rep = generate(cfg, data_dir, workers=workers, config_dir=cdir, progress=False)
     log(f"stress set: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
@@ -211,7 +212,7 @@ def check_reference(reference: str | None, conditions: Sequence) -> str | None:
     values = factor_values(list(conditions))
     match = [v for v in values if v.replace(" ", "") == str(reference).replace(" ", "")]
     if not match:
-        raise ValueError(f"--reference {reference!r} is not among the factor values {values}")
+        raise UserError(f"--reference {reference!r} is not among the factor values {values}")
     return match[0]
 
 
@@ -319,9 +320,9 @@ def cmd_study(args: argparse.Namespace) -> int:
     if args.study == "sim2real":
         return cmd_sim2real(args)
     if not args.config:
-        raise ValueError(f"s2r study {args.study} needs --config scenes/X.yaml")
+        raise UserError(f"s2r study {args.study} needs --config scenes/X.yaml")
     if not args.model:
-        raise ValueError("give at least one --model RUN (a run folder of 's2r train')")
+        raise UserError("give at least one --model RUN (a run folder of 's2r train')")
     out = Path(args.out)
     data = Path(args.data) if args.data else out / "data"
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
@@ -347,9 +348,9 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     from synth.bop import BopDataset
 
     if not args.real:
-        raise ValueError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. $BOP_PATH/lmo)")
+        raise UserError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. $BOP_PATH/lmo)")
     if not args.model:
-        raise ValueError("give at least one --model RUN")
+        raise UserError("give at least one --model RUN")
     out = Path(args.out)
     real = Path(args.real)
     if args.synthetic:
@@ -364,13 +365,13 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
         cfg = load_config(path, overrides={"split": args.split}, variables=os.environ)
         generate(cfg, synth_root, workers=args.workers, config_dir=path.resolve().parent, progress=False)
     else:
-        raise ValueError("s2r study sim2real needs --synthetic DATA or --config scenes/lmo_like.yaml")
+        raise UserError("s2r study sim2real needs --synthetic DATA or --config scenes/lmo_like.yaml")
     conds = conditions_from_datasets("domain", [("synthetic", synth_root), ("real", real)], args.split)
     rds = BopDataset(real)
     conds = [c for c in conds if c.value != "real" or rds.scene(c.split, c.scene_id).depth_path(c.im_id) is not None]
     n_real = sum(c.value == "real" for c in conds)
     if n_real == 0:
-        raise ValueError(f"{real / args.split}: no frame has a depth image; nothing to compare")
+        raise UserError(f"{real / args.split}: no frame has a depth image; nothing to compare")
     preds, notes = predict_runs(args.model, [synth_root, real], args.split, out, boxes=args.boxes,
                                 device=args.device, detector=args.detector, icp=args.icp)
     table = score_study(conds, preds)

@@ -28,6 +28,8 @@ import os
 import subprocess
 from pathlib import Path
 
+from synth.errors import UserError
+
 ZOO_DIR = Path(__file__).resolve().parent / "zoo"
 PREFIX = "zoo:"
 MAX_FILE_BYTES = 10 * 1000 * 1000
@@ -60,7 +62,7 @@ def zoo_path(ref: str, zoo_dir: Path | None = None) -> Path:
     name = ref[len(PREFIX):] if is_zoo_ref(ref) else ref
     p = zoo_dir / f"{name}.pt"
     if "/" in name or not name or not p.is_file() or not p.with_suffix(".json").is_file():
-        raise ValueError(f"no zoo model named {name!r}; the zoo has {names(zoo_dir) or 'no models'} "
+        raise UserError(f"no zoo model named {name!r}; the zoo has {names(zoo_dir) or 'no models'} "
                          f"(s2r zoo list)")
     return p
 
@@ -154,7 +156,7 @@ def _with_voting(pipeline: str, model_config: dict, voting: dict) -> dict:
     from posemodels.voting import merge_voting
 
     if pipeline != "pointposenet":
-        raise ValueError(f"voting settings apply to PointPoseNet; this run is {pipeline!r}")
+        raise UserError(f"voting settings apply to PointPoseNet; this run is {pipeline!r}")
     return {**model_config, "voting": merge_voting(model_config.get("voting"), voting)}
 
 
@@ -214,14 +216,14 @@ def add(
     from posemodels.train import atomic_torch_save, load_checkpoint
 
     if not name or not all(c.isalnum() or c in "_-" for c in name):
-        raise ValueError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
+        raise UserError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
     if dtype not in DTYPES:
-        raise ValueError(f"dtype={dtype!r}: allowed {list(DTYPES)}")
+        raise UserError(f"dtype={dtype!r}: allowed {list(DTYPES)}")
     cast = torch.float16 if dtype == "fp16" else torch.bfloat16
     det = _detector_checkpoint(run)
     if det is not None:
         if voting:
-            raise ValueError("voting settings apply to PointPoseNet; this run is the 2D detector")
+            raise UserError("voting settings apply to PointPoseNet; this run is the 2D detector")
         from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
 
         ck = det
@@ -248,7 +250,7 @@ def add(
     total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
     if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
         tmp.unlink()
-        raise ValueError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
+        raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
                          f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or preset")
     history = list(ck.get("history", []))
     data = {**data, "commit": data.get("commit", _commit())}

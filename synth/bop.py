@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.units import MM_PER_M
 
@@ -68,12 +69,12 @@ def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
     """
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise ValueError(f"{what} {p} is a file, not a folder")
+        raise UserError(f"{what} {p} is a file, not a folder")
     parent = next((q for q in p.parents if q.exists()), Path(".")) if not p.exists() else p
     if not parent.is_dir():
-        raise ValueError(f"{what} {p}: {parent} is a file, not a folder")
+        raise UserError(f"{what} {p}: {parent} is a file, not a folder")
     if not os.access(parent, os.W_OK | os.X_OK):
-        raise ValueError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
+        raise UserError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
 
 
 def _fmt_json(obj: object) -> str:
@@ -101,15 +102,39 @@ def write_json(path: str | os.PathLike, obj: object) -> None:
     atomic_write_bytes(path, _fmt_json(obj).encode("utf-8"))
 
 
+def _no_duplicate_keys(path: Path):
+    """A ``json`` object hook that refuses a key given twice in one object (Python keeps the last silently)."""
+
+    def hook(pairs: list[tuple[str, object]]) -> dict:
+        out: dict = {}
+        for k, v in pairs:
+            if k in out:
+                raise UserError(f"{path}: key {k!r} appears twice in one JSON object")
+            out[k] = v
+        return out
+
+    return hook
+
+
 def read_json(path: str | os.PathLike, what: str = "BOP file") -> object:
-    """Read a JSON file; a missing or malformed file raises ValueError naming it (``what``) and its path."""
+    """The parsed content of a JSON file a user's dataset holds; every problem is a :class:`UserError`.
+
+    A missing file, a folder, bytes that are not UTF-8, malformed JSON and a key given twice in one object
+    are each one line naming ``what`` and ``path``.
+    """
     path = Path(path)
     if not path.is_file():
-        raise ValueError(f"missing {what}: {path}")
+        raise UserError(f"missing {what}: {path}" + (" (a folder)" if path.is_dir() else ""))
     try:
-        return json.loads(path.read_text())
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise UserError(f"{path}: {what} is not text (byte {e.start} is not UTF-8)") from None
+    try:
+        return json.loads(text, object_pairs_hook=_no_duplicate_keys(path))
     except json.JSONDecodeError as e:
-        raise ValueError(f"{path}: not valid JSON ({e})") from None
+        raise UserError(f"{path}: {what} is not valid JSON ({e})") from None
+    except RecursionError:
+        raise UserError(f"{path}: {what} is nested too deeply to read") from None
 
 
 _PNG_DEFAULT = (cv2.IMWRITE_PNG_COMPRESSION, 3)
@@ -128,7 +153,7 @@ RGB_PNG_PARAMS = {"default": _PNG_DEFAULT, "fast": _PNG_FAST}  # output.rgb_png 
 def _encode_png(img: np.ndarray, params: tuple[int, ...] = _PNG_DEFAULT) -> bytes:
     ok, buf = cv2.imencode(".png", img, list(params))
     if not ok:
-        raise ValueError(f"could not encode PNG from array of shape {img.shape} dtype {img.dtype}")
+        raise UserError(f"could not encode PNG from array of shape {img.shape} dtype {img.dtype}")
     return buf.tobytes()
 
 
@@ -139,14 +164,14 @@ def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95, p
     """
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
+        raise UserError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
     if png not in RGB_PNG_PARAMS:
-        raise ValueError(f"unknown PNG setting {png!r}; allowed: {sorted(RGB_PNG_PARAMS)}")
+        raise UserError(f"unknown PNG setting {png!r}; allowed: {sorted(RGB_PNG_PARAMS)}")
     bgr = np.ascontiguousarray(rgb[..., ::-1])
     if str(path).lower().endswith((".jpg", ".jpeg")):
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpg_quality])
         if not ok:
-            raise ValueError("could not encode JPEG")
+            raise UserError("could not encode JPEG")
         atomic_write_bytes(path, buf.tobytes())
     else:
         atomic_write_bytes(path, _encode_png(bgr, RGB_PNG_PARAMS[png]))
@@ -156,7 +181,7 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     """Read an RGB image as (H, W, 3) uint8 (a grey image is expanded to 3 channels)."""
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ValueError(f"could not read image {path} (missing or corrupt)")
+        raise UserError(f"could not read image {path} (missing or corrupt)")
     return np.ascontiguousarray(img[..., ::-1])
 
 
@@ -167,12 +192,12 @@ def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: f
     """
     depth_m = np.asarray(depth_m)
     if depth_m.ndim != 2:
-        raise ValueError(f"depth must have shape (H, W), got {depth_m.shape}")
+        raise UserError(f"depth must have shape (H, W), got {depth_m.shape}")
     if not np.isfinite(depth_m).all() or (depth_m < 0).any():
-        raise ValueError(f"{path}: depth contains NaN, inf or negative values")
+        raise UserError(f"{path}: depth contains NaN, inf or negative values")
     q = np.round(depth_m.astype(np.float64) * MM_PER_M / depth_scale)
     if q.max(initial=0) > 65535:
-        raise ValueError(
+        raise UserError(
             f"{path}: depth {depth_m.max():.3f} m does not fit uint16 with depth_scale {depth_scale}; "
             "raise depth_scale"
         )
@@ -183,7 +208,7 @@ def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
     """Read a BOP depth PNG as z-depth (H, W) float32 metres (0 = no measurement)."""
     d = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
     if d is None:
-        raise ValueError(f"could not read depth image {path} (missing or corrupt)")
+        raise UserError(f"could not read depth image {path} (missing or corrupt)")
     return (d.astype(np.float64) * (depth_scale / MM_PER_M)).astype(np.float32)
 
 
@@ -191,7 +216,7 @@ def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
     """Write a binary mask (H, W) bool as an 8-bit PNG with values 0/255 (BOP convention)."""
     mask = np.asarray(mask)
     if mask.ndim != 2:
-        raise ValueError(f"mask must have shape (H, W), got {mask.shape}")
+        raise UserError(f"mask must have shape (H, W), got {mask.shape}")
     # a bool mask's bytes are 0/1 already: viewing them as uint8 spares two full-image copies (0.3 of 0.9 ms)
     img = mask.view(np.uint8) if mask.dtype == bool else mask.astype(bool).view(np.uint8)
     atomic_write_bytes(path, _encode_png(img * np.uint8(255), _PNG_MASK))
@@ -201,7 +226,7 @@ def read_mask(path: str | os.PathLike) -> np.ndarray:
     """Read a BOP mask PNG as (H, W) bool."""
     m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
     if m is None:
-        raise ValueError(f"could not read mask {path} (missing or corrupt)")
+        raise UserError(f"could not read mask {path} (missing or corrupt)")
     return m > 127
 
 
@@ -218,10 +243,10 @@ def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], compress
     import OpenEXR
 
     if compression not in EXR_COMPRESSIONS:
-        raise ValueError(f"unknown EXR compression {compression!r}; allowed: {sorted(EXR_COMPRESSIONS)}")
+        raise UserError(f"unknown EXR compression {compression!r}; allowed: {sorted(EXR_COMPRESSIONS)}")
     codec = getattr(OpenEXR, EXR_COMPRESSIONS[compression], None)
     if codec is None:
-        raise ValueError(f"EXR compression {compression!r} needs a newer OpenEXR than {OpenEXR.__version__}")
+        raise UserError(f"EXR compression {compression!r} needs a newer OpenEXR than {OpenEXR.__version__}")
     chans = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
     header = {"compression": codec, "type": OpenEXR.scanlineimage}
     path = Path(path)
@@ -237,7 +262,7 @@ def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
     import OpenEXR
 
     if not Path(path).is_file():
-        raise ValueError(f"missing EXR file: {path}")
+        raise UserError(f"missing EXR file: {path}")
     with OpenEXR.File(str(path)) as f:
         return {k: np.array(c.pixels, dtype=np.float32) for k, c in f.channels().items()}
 
@@ -322,7 +347,7 @@ class ModelInfo:
 def _floats(v: object, n: int, where: str) -> np.ndarray:
     a = np.asarray(v, dtype=np.float64).reshape(-1)
     if a.size != n or not np.isfinite(a).all():
-        raise ValueError(f"{where}: expected {n} finite numbers, got {v!r}")
+        raise UserError(f"{where}: expected {n} finite numbers, got {v!r}")
     return a
 
 
@@ -336,7 +361,7 @@ def load_scene_camera(path: str | os.PathLike) -> dict[int, FrameCamera]:
     for k, v in raw.items():
         where = f"{path}: frame {k}"
         if "cam_K" not in v:
-            raise ValueError(f"{where}: missing 'cam_K'")
+            raise UserError(f"{where}: missing 'cam_K'")
         R = _floats(v["cam_R_w2c"], 9, where + " cam_R_w2c").reshape(3, 3) if "cam_R_w2c" in v else None
         t = _floats(v["cam_t_w2c"], 3, where + " cam_t_w2c") / MM_PER_M if "cam_t_w2c" in v else None
         out[int(k)] = FrameCamera(
@@ -374,7 +399,7 @@ def load_scene_gt(path: str | os.PathLike) -> dict[int, list[GTPose]]:
             where = f"{path}: frame {k} instance {i}"
             for key in ("obj_id", "cam_R_m2c", "cam_t_m2c"):
                 if key not in e:
-                    raise ValueError(f"{where}: missing '{key}'")
+                    raise UserError(f"{where}: missing '{key}'")
             poses.append(
                 GTPose(
                     obj_id=int(e["obj_id"]),
@@ -420,7 +445,7 @@ def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
                     )
                 )
             except KeyError as err:
-                raise ValueError(f"{path}: frame {k} instance {i}: missing {err}") from None
+                raise UserError(f"{path}: frame {k} instance {i}: missing {err}") from None
         out[int(k)] = infos
     return dict(sorted(out.items()))
 
@@ -448,7 +473,7 @@ def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
                 symmetries_continuous=cont,
             )
         except KeyError as err:
-            raise ValueError(f"{where}: missing {err}") from None
+            raise UserError(f"{where}: missing {err}") from None
     return dict(sorted(out.items()))
 
 
@@ -471,18 +496,18 @@ SPLIT_NAME_RULE = "letters, digits, '_' and '-', starting with a letter or digit
 
 
 def check_split_name(split: object) -> str:
-    """Return ``split`` when it is a safe split folder name, else raise ValueError saying why.
+    """Return ``split`` when it is a safe split folder name, else raise UserError saying why.
 
     A split is one folder directly under the dataset root: no path separators, no ``..``, not empty,
     not hidden (our temporary folders start with a dot) and not a reserved name such as ``models``.
     """
     if not isinstance(split, str) or not split:
-        raise ValueError(f"split must be a non-empty folder name, got {split!r}; allowed: {SPLIT_NAME_RULE}")
+        raise UserError(f"split must be a non-empty folder name, got {split!r}; allowed: {SPLIT_NAME_RULE}")
     if split in RESERVED_NAMES:
-        raise ValueError(f"split {split!r} is a reserved name at a dataset root ({sorted(RESERVED_NAMES)}); "
+        raise UserError(f"split {split!r} is a reserved name at a dataset root ({sorted(RESERVED_NAMES)}); "
                          "choose another")
     if not _SPLIT_RE.fullmatch(split):
-        raise ValueError(f"split {split!r} is not a plain folder name (no '/', '..' or hidden names); "
+        raise UserError(f"split {split!r} is not a plain folder name (no '/', '..' or hidden names); "
                          f"allowed: {SPLIT_NAME_RULE}")
     return split
 
@@ -505,7 +530,7 @@ class BopScene:
     def __init__(self, path: str | os.PathLike):
         self.path = Path(path)
         if not self.path.is_dir():
-            raise ValueError(f"scene folder not found: {self.path}")
+            raise UserError(f"scene folder not found: {self.path}")
         self.scene_id = int(self.path.name)
         self.camera = load_scene_camera(self.path / "scene_camera.json")
         gt_path = self.path / "scene_gt.json"
@@ -526,7 +551,7 @@ class BopScene:
     def rgb(self, im_id: int) -> np.ndarray:
         p = self.rgb_path(im_id)
         if p is None:
-            raise ValueError(f"{self.path}: no rgb image for frame {im_id}")
+            raise UserError(f"{self.path}: no rgb image for frame {im_id}")
         return read_rgb(p)
 
     def depth(self, im_id: int) -> np.ndarray | None:
@@ -545,7 +570,7 @@ class BopDataset:
     def __init__(self, root: str | os.PathLike):
         self.root = Path(root)
         if not self.root.is_dir():
-            raise ValueError(f"dataset folder not found: {self.root}")
+            raise UserError(f"dataset folder not found: {self.root}")
 
     def models_dir(self, eval_models: bool = False) -> Path:
         """``models_eval/`` when asked for and present (as bop_toolkit scores on it), else ``models/``."""
@@ -567,7 +592,7 @@ class BopDataset:
     def scene_ids(self, split: str) -> list[int]:
         d = self.root / check_split_name(split)
         if not d.is_dir():
-            raise ValueError(f"split {split!r} not found in {self.root}; available: {self.splits()}")
+            raise UserError(f"split {split!r} not found in {self.root}; available: {self.splits()}")
         return sorted(int(p.name) for p in d.iterdir() if _is_scene_dir(p))
 
     def scene(self, split: str, scene_id: int) -> BopScene:

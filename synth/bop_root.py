@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from synth import bop
+from synth.errors import UserError
 from synth.units import MM_PER_M
 
 TARGETS_SPLIT = "test"
@@ -47,7 +48,7 @@ def bop_toolkit_name(name: str) -> str:
     """
     clean = re.sub(r"[^A-Za-z0-9]", "", name)
     if not clean:
-        raise ValueError(f"{name!r} has no letters or digits to form a bop_toolkit name from; give one explicitly")
+        raise UserError(f"{name!r} has no letters or digits to form a bop_toolkit name from; give one explicitly")
     return clean
 
 
@@ -55,7 +56,7 @@ def camera_json(K: np.ndarray, width: int, height: int, depth_scale: float) -> d
     """BOP ``camera.json`` of intrinsics ``K`` (3, 3) pixels, image size, ``depth_scale`` (PNG value -> mm)."""
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+        raise UserError(f"K must have shape (3, 3), got {K.shape}")
     return {"cx": float(K[0, 2]), "cy": float(K[1, 2]), "depth_scale": float(depth_scale), "fx": float(K[0, 0]),
             "fy": float(K[1, 1]), "height": int(height), "width": int(width)}
 
@@ -83,7 +84,7 @@ def targets_bop19(root: str | os.PathLike, split: str = TARGETS_SPLIT,
         for im_id in sorted(scene.gt):
             infos = scene.gt_info.get(im_id)
             if infos is None or len(infos) != len(scene.gt[im_id]):
-                raise ValueError(f"{scene.path}: scene_gt_info.json has no entry per instance of frame {im_id}")
+                raise UserError(f"{scene.path}: scene_gt_info.json has no entry per instance of frame {im_id}")
             counts = Counter(g.obj_id for g, i in zip(scene.gt[im_id], infos, strict=True)
                              if i.visib_fract >= min_visib_fract)
             out += [{"im_id": im_id, "inst_count": n, "obj_id": o, "scene_id": sid} for o, n in sorted(counts.items())]
@@ -139,7 +140,7 @@ def split_params(root: str | os.PathLike, split: str) -> dict:
     ds = bop.BopDataset(root)
     scene_ids = ds.scene_ids(split)
     if not scene_ids:
-        raise ValueError(f"split {split!r} of {ds.root} has no scenes")
+        raise UserError(f"split {split!r} of {ds.root} has no scenes")
     sizes: Counter = Counter()
     poses: list[bop.GTPose] = []
     rgb_ext = depth_ext = None
@@ -151,7 +152,7 @@ def split_params(root: str | os.PathLike, split: str) -> dict:
             elif (p := scene.rgb_path(im_id) or scene.depth_path(im_id)) is not None:
                 img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)  # a real dataset: size from the image
                 if img is None:
-                    raise ValueError(f"{p}: unreadable image")
+                    raise UserError(f"{p}: unreadable image")
                 sizes[(int(img.shape[1]), int(img.shape[0]))] += 1
             rgb_ext = rgb_ext or _image_ext(scene, "rgb", im_id)
             depth_ext = depth_ext or _image_ext(scene, "depth", im_id)
@@ -159,7 +160,7 @@ def split_params(root: str | os.PathLike, split: str) -> dict:
             poses += frame
     if len(sizes) != 1:
         listed = ", ".join(f"{w}x{h} ({n} frames)" for (w, h), n in sorted(sizes.items(), key=str))
-        raise ValueError(f"split {split!r} of {ds.root} has frames of several sizes ({listed}); bop_toolkit's "
+        raise UserError(f"split {split!r} of {ds.root} has frames of several sizes ({listed}); bop_toolkit's "
                          "dataset_params holds one image size per split")
     (w, h), = sizes
     modalities = [m for m, ext in (("rgb", rgb_ext), ("depth", depth_ext)) if ext is not None]
@@ -179,7 +180,7 @@ def dataset_params_entry(root: str | os.PathLike, name: str | None = None, split
     infos = ds.models_info()
     splits = ds.splits() if splits is None else list(splits)
     if not splits:
-        raise ValueError(f"{ds.root}: no split folders with scenes found")
+        raise UserError(f"{ds.root}: no split folders with scenes found")
     return {
         "name": bop_toolkit_name(ds.root.resolve().name) if name is None else bop_toolkit_name(name),
         "obj_ids": sorted(infos),

@@ -35,6 +35,7 @@ import numpy as np
 import trimesh
 
 from synth.bop import BopDataset, GTPose
+from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.sensors import KinectV1Params, incidence_angles, kinect_v1, make_depth_sensor
 from synth.units import MM_PER_M
@@ -156,7 +157,7 @@ def compare_depth(
     """
     measured = np.asarray(measured, dtype=np.float32)
     if measured.shape != frame.clean.shape:
-        raise ValueError(f"measured depth must have shape {frame.clean.shape}, got {measured.shape}")
+        raise UserError(f"measured depth must have shape {frame.clean.shape}, got {measured.shape}")
     obj, theta, edge = frame_geometry(frame, edge_px) if geometry is None else geometry
     z = frame.clean[obj]
     m = measured[obj]
@@ -238,7 +239,7 @@ def load_depth_frames(
                     if key not in renderer.mesh_keys:
                         path = ds.model_path(g.obj_id)
                         if not path.exists():
-                            raise ValueError(f"{root}: mesh {path.name} of object {g.obj_id} not found in models/")
+                            raise UserError(f"{root}: mesh {path.name} of object {g.obj_id} not found in models/")
                         renderer.add_mesh(key, _mesh_m(path), smooth=False)
                     keys.append(key)
                 h, w = real.shape
@@ -256,7 +257,7 @@ def load_depth_frames(
         if own:
             renderer.close()
     if not frames:
-        raise ValueError(f"{root}/{split}: no frame has both a depth image and ground truth to calibrate on")
+        raise UserError(f"{root}/{split}: no frame has both a depth image and ground truth to calibrate on")
     return frames
 
 
@@ -420,13 +421,13 @@ def fit_kinect_v1(
         rounds: coordinate-descent rounds.
     """
     if not frames:
-        raise ValueError("calibration needs at least one frame with depth and ground truth")
+        raise UserError("calibration needs at least one frame with depth and ground truth")
     default = KinectV1Params()
     params = base or default
     geoms = [frame_geometry(f, edge_px) for f in frames]
     real = _compare_all(frames, [f.real for f in frames], outlier_m, edge_px, geoms)
     if not real.inlier.any():
-        raise ValueError(f"no object pixel has a measured depth within {outlier_m} m of the rendered GT depth: "
+        raise UserError(f"no object pixel has a measured depth within {outlier_m} m of the rendered GT depth: "
                          "check the depth_scale and the GT poses")
     objectives = _objectives(real)
     cache: dict[KinectV1Params, float] = {}
@@ -470,6 +471,6 @@ def write_sensor_yaml(path: str | Path, cal: Calibration) -> Path:
 def calibrate(root: str | Path, split: str = "test", model: str = "kinect_v1", **kwargs) -> Calibration:
     """Load every frame of ``root/split`` with depth and GT and fit ``model`` (one of :data:`CALIBRATABLE`)."""
     if model not in CALIBRATABLE:
-        raise ValueError(f"cannot calibrate depth model {model!r}; allowed: {list(CALIBRATABLE)}")
+        raise UserError(f"cannot calibrate depth model {model!r}; allowed: {list(CALIBRATABLE)}")
     make_depth_sensor(model)
     return fit_kinect_v1(load_depth_frames(root, split), **kwargs)

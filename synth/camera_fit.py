@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import BopDataset
+from synth.errors import UserError
 from synth.geometry import look_at_w2c
 
 #: The fitted quantities, in the column order of :attr:`CameraViews.values`.
@@ -86,11 +87,11 @@ def frame_up(R_objs: np.ndarray, t_objs: np.ndarray, R_w2c: np.ndarray | None = 
     else:
         R_objs = np.asarray(R_objs, dtype=np.float64)
         if R_objs.ndim != 3 or R_objs.shape[1:] != (3, 3) or len(R_objs) == 0:
-            raise ValueError(f"R_objs must have shape (N >= 1, 3, 3), got {R_objs.shape}")
+            raise UserError(f"R_objs must have shape (N >= 1, 3, 3), got {R_objs.shape}")
         n, how = R_objs[:, :, 2].mean(axis=0), "object z axes"
     norm = np.linalg.norm(n)
     if norm < 1e-9:
-        raise ValueError("the object z axes cancel out: no support-plane normal for this frame")
+        raise UserError("the object z axes cancel out: no support-plane normal for this frame")
     n = n / norm
     if n @ -np.asarray(t_objs, dtype=np.float64).mean(axis=0) < 0:
         n = -n
@@ -159,7 +160,7 @@ def fit_camera_views(root: str | Path, split: str = "test", min_objects: int = 1
             frames.append((sid, im_id))
             ups.append(how)
     if not rows:
-        raise ValueError(f"{root}/{split}: no frame with ground truth to fit camera views to")
+        raise UserError(f"{root}/{split}: no frame with ground truth to fit camera views to")
     return CameraViews(np.array(rows), np.array(dists), tuple(frames), f"{Path(root)} split {split!r}", tuple(ups))
 
 

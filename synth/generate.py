@@ -39,6 +39,7 @@ from pathlib import Path
 
 from synth import bop, bop_root
 from synth.config import SceneConfig, config_from_dict, resolve_variations
+from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
 from synth.physics import PhysicsBlowUpError
@@ -134,7 +135,7 @@ def read_manifest(out: str | os.PathLike) -> dict:
         return {"format": MANIFEST_FORMAT, "splits": {}}
     m = bop.read_json(p)
     if m.get("format") != MANIFEST_FORMAT:
-        raise ValueError(f"{p}: not a sim2real-pose manifest (format {m.get('format')!r})")
+        raise UserError(f"{p}: not a sim2real-pose manifest (format {m.get('format')!r})")
     return m
 
 
@@ -334,11 +335,11 @@ def generate(
             generated from a different config.
     """
     if backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {BACKENDS}, got {backend!r}")
+        raise UserError(f"backend must be one of {BACKENDS}, got {backend!r}")
     if address is not None and backend != "ray":
-        raise ValueError(f"address {address!r} is only used with backend 'ray', got backend {backend!r}")
+        raise UserError(f"address {address!r} is only used with backend 'ray', got backend {backend!r}")
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
-        raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        raise UserError(f"workers must be an integer >= 1, got {workers!r}")
     if backend == "ray":
         _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
@@ -349,7 +350,7 @@ def generate(
     entry = manifest["splits"].get(split)
     chash = config_hash(cfg)
     if entry is not None and entry["config_hash"] != chash:
-        raise ValueError(
+        raise UserError(
             f"{out}: split {split!r} was generated from a different config (hash {entry['config_hash']}, "
             f"now {chash}); use another --out or --split, or delete {out / split}"
         )
@@ -458,7 +459,7 @@ def _refuse_unrecorded_scenes(out: Path, cfg: SceneConfig, seed: int) -> None:
     except (ValueError, KeyError, TypeError, AttributeError):
         differ.append("their scene_conditions.json is missing or unreadable")
     text = f"; they differ from this config in: {', '.join(differ)}" if differ else ""
-    raise ValueError(UNRECORDED_SCENES.format(out=out, split=cfg.split, n=len(done), differ=text, where=out_split))
+    raise UserError(UNRECORDED_SCENES.format(out=out, split=cfg.split, n=len(done), differ=text, where=out_split))
 
 
 def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, out: Path) -> MasterSeed:
@@ -467,7 +468,7 @@ def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, o
         return MasterSeed(int(entry["seed"]), cfg.seed, cfg.split, "legacy")
     master = master_seed(cfg.seed, cfg.split, seed)
     if entry is not None and int(entry["seed"]) != master.seed:
-        raise ValueError(
+        raise UserError(
             f"{out}: split {cfg.split!r} was generated with master seed {entry['seed']}, now {master.seed} "
             f"({master.origin}); pass --seed {entry['seed']} to complete it, or use another --out or --split"
         )
@@ -509,7 +510,7 @@ def _import_ray():
     except ModuleNotFoundError as e:
         if e.name != "ray":
             raise
-        raise ValueError(RAY_MISSING) from None
+        raise UserError(RAY_MISSING) from None
     return ray
 
 

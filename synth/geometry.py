@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from synth.errors import UserError
+
 # Flip of the y and z axes: OpenCV camera axes expressed in the OpenGL camera frame and vice versa.
 _CV_GL_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
 
@@ -41,7 +43,7 @@ UNRECORDED_PIXEL_CENTER = "bop_renderer"
 def pixel_centre_offset(pixel_center: str) -> float:
     """Image coordinate (pixels) of pixel 0's centre under a convention of :data:`PIXEL_CENTERS`."""
     if pixel_center not in PIXEL_CENTERS:
-        raise ValueError(f"unknown pixel centre convention {pixel_center!r}; allowed: {sorted(PIXEL_CENTERS)}")
+        raise UserError(f"unknown pixel centre convention {pixel_center!r}; allowed: {sorted(PIXEL_CENTERS)}")
     return PIXEL_CENTERS[pixel_center]
 
 
@@ -63,15 +65,15 @@ def _check_shape(name: str, a: np.ndarray, shape: tuple) -> None:
     """Raise ValueError naming the expected and actual shape (``-1`` matches any size)."""
     if a.ndim != len(shape) or any(s != -1 and s != d for s, d in zip(shape, a.shape, strict=True)):
         exp = "(" + ", ".join("N" if s == -1 else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} must have shape {exp}, got {tuple(a.shape)}")
+        raise UserError(f"{name} must have shape {exp}, got {tuple(a.shape)}")
 
 
 def intrinsics_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     """Pinhole intrinsics ``K``: (3, 3) float64, pixels."""
     if not (np.isfinite([fx, fy, cx, cy]).all()):
-        raise ValueError(f"intrinsics must be finite, got fx={fx}, fy={fy}, cx={cx}, cy={cy}")
+        raise UserError(f"intrinsics must be finite, got fx={fx}, fy={fy}, cx={cx}, cy={cy}")
     if fx <= 0 or fy <= 0:
-        raise ValueError(f"focal lengths must be positive, got fx={fx}, fy={fy}")
+        raise UserError(f"focal lengths must be positive, got fx={fx}, fy={fy}")
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=np.float64)
 
 
@@ -82,9 +84,9 @@ def check_K(K: np.ndarray) -> np.ndarray:
     """
     K = np.asarray(K, dtype=np.float64)
     if K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3), got {K.shape}")
+        raise UserError(f"K must have shape (3, 3), got {K.shape}")
     if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
-        raise ValueError(f"K must be finite with positive focal lengths, got {K.tolist()}")
+        raise UserError(f"K must be finite with positive focal lengths, got {K.tolist()}")
     return K
 
 
@@ -168,7 +170,7 @@ def backproject_uv(uv: np.ndarray, z: np.ndarray, K: np.ndarray) -> np.ndarray:
     _check_shape("uv", uv, (-1, 2))
     z = np.asarray(z, dtype=np.float64).reshape(-1)
     if z.shape != (len(uv),):
-        raise ValueError(f"z must have shape ({len(uv)},), got {z.shape}")
+        raise UserError(f"z must have shape ({len(uv)},), got {z.shape}")
     K = np.asarray(K, dtype=np.float64)
     _check_shape("K", K, (3, 3))
     y = (uv[:, 1] - K[1, 2]) / K[1, 1]
@@ -223,13 +225,13 @@ def backproject_depth(
     """
     depth = np.asarray(depth)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
+        raise UserError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
     h, w = depth.shape
     sel = depth > 0
     if mask is not None:
         mask = np.asarray(mask, dtype=bool)
         if mask.shape != depth.shape:
-            raise ValueError(f"mask must have the depth's shape {depth.shape}, got {mask.shape}")
+            raise UserError(f"mask must have the depth's shape {depth.shape}, got {mask.shape}")
         sel &= mask
     rows, cols = np.nonzero(sel)
     z = depth[rows, cols].astype(np.float64)
@@ -246,7 +248,7 @@ def depth_to_distance(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Convert z-depth (H, W) metres to distance along the pixel's ray (H, W) float64 metres (OpenCV's centres)."""
     depth = np.asarray(depth, dtype=np.float64)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
+        raise UserError(f"depth must have shape (H, W), got {tuple(depth.shape)}")
     rays = pixel_rays(K, depth.shape[1], depth.shape[0])
     return depth * np.linalg.norm(rays, axis=2)
 
@@ -259,7 +261,7 @@ def axis_angle_to_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     axis = np.asarray(axis, dtype=np.float64).reshape(3)
     n = np.linalg.norm(axis)
     if n == 0:
-        raise ValueError("rotation axis must be non-zero")
+        raise UserError("rotation axis must be non-zero")
     k = axis / n
     Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
     return np.eye(3) + np.sin(angle_rad) * Kx + (1 - np.cos(angle_rad)) * (Kx @ Kx)
@@ -333,7 +335,7 @@ def look_at_w2c(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0,
     target = np.asarray(target, dtype=np.float64)
     z = target - eye
     if np.linalg.norm(z) == 0:
-        raise ValueError("camera eye and target coincide")
+        raise UserError("camera eye and target coincide")
     z /= np.linalg.norm(z)
     up = np.asarray(up, dtype=np.float64)
     x = np.cross(z, up)  # OpenCV: x = y * z with y (image down) close to -up

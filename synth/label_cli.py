@@ -13,6 +13,7 @@ from pathlib import Path
 
 from synth import bop
 from synth.assets import load_mesh
+from synth.errors import UserError
 from synth.geometry import PIXEL_CENTERS, pixel_centre_offset, pixel_grid_K
 from synth.labels import DEFAULT_EPSILON_M, SurfaceIndex, label_depth, write_label_image
 from synth.progress import progress_bar
@@ -41,21 +42,21 @@ def label_dataset(
         ValueError: missing dataset, split or model file; ``epsilon_m`` not positive.
     """
     if not epsilon_m > 0:
-        raise ValueError(f"epsilon must be positive, got {epsilon_m * MM_PER_M} mm")
+        raise UserError(f"epsilon must be positive, got {epsilon_m * MM_PER_M} mm")
     if pixel_center is not None:
         pixel_centre_offset(pixel_center)  # raises on an unknown convention
     ds = bop.BopDataset(root)
     base = Path(root) if out is None else Path(out)
     splits = ds.splits() if splits is None else list(splits)
     if not splits:
-        raise ValueError(f"{root}: no split folders with scenes found")
+        raise UserError(f"{root}: no split folders with scenes found")
     indexes: dict[int, SurfaceIndex] = {}
 
     def index(obj_id: int) -> SurfaceIndex:
         if obj_id not in indexes:
             path = ds.model_path(obj_id, eval_models)
             if not path.is_file():
-                raise ValueError(f"model of object {obj_id} not found: {path}")
+                raise UserError(f"model of object {obj_id} not found: {path}")
             indexes[obj_id] = SurfaceIndex.from_mesh(load_mesh(path, "mm"))
         return indexes[obj_id]
 

@@ -30,6 +30,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from synth.bop import atomic_write_bytes
+from synth.errors import UserError
 from synth.geometry import backproject_depth, check_K
 
 DEFAULT_EPSILON_M = 0.008  # thesis 2.5.4
@@ -61,7 +62,7 @@ def closest_points_on_triangles(points: np.ndarray, triangles: np.ndarray) -> np
     p = np.asarray(points, dtype=np.float64)
     tri = np.asarray(triangles, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] != 3 or tri.shape != (len(p), 3, 3):
-        raise ValueError(f"points must be (M, 3) and triangles (M, 3, 3), got {p.shape} and {tri.shape}")
+        raise UserError(f"points must be (M, 3) and triangles (M, 3, 3), got {p.shape} and {tri.shape}")
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     ab, ac = b - a, c - a
     ap, bp, cp = p - a, p - b, p - c
@@ -192,10 +193,10 @@ class SurfaceIndex:
     def from_mesh(cls, mesh: trimesh.Trimesh, cover_m: float = DEFAULT_COVER_M) -> SurfaceIndex:
         """Index ``mesh`` (metres, model frame); ``cover_m`` trades memory for fewer exact queries."""
         if not cover_m > 0:
-            raise ValueError(f"cover_m must be positive (metres), got {cover_m}")
+            raise UserError(f"cover_m must be positive (metres), got {cover_m}")
         tri = np.asarray(mesh.triangles, dtype=np.float64)
         if tri.ndim != 3 or len(tri) == 0:
-            raise ValueError(f"mesh has no triangles (faces shape {np.shape(mesh.faces)})")
+            raise UserError(f"mesh has no triangles (faces shape {np.shape(mesh.faces)})")
         while True:
             # long or sliver triangles are bisected (their own face id kept) so the grid stays dense
             # only where the surface is; the pieces tile the original triangle exactly
@@ -335,7 +336,7 @@ def _as_index(mesh: SurfaceIndex | trimesh.Trimesh) -> SurfaceIndex:
         return mesh
     if isinstance(mesh, trimesh.Trimesh):
         return SurfaceIndex.from_mesh(mesh)
-    raise ValueError(f"objects: expected a trimesh.Trimesh or SurfaceIndex per object, got {type(mesh).__name__}")
+    raise UserError(f"objects: expected a trimesh.Trimesh or SurfaceIndex per object, got {type(mesh).__name__}")
 
 
 # ------------------------------------------------------------------ labelling
@@ -363,7 +364,7 @@ def label_points(
     """
     pts = np.asarray(points, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must have shape (N, 3), got {pts.shape}")
+        raise UserError(f"points must have shape (N, 3), got {pts.shape}")
     return _label_points(pts, objects, epsilon_m, None)
 
 
@@ -379,17 +380,17 @@ def _grown_box(idx: SurfaceIndex, R: np.ndarray, t: np.ndarray, epsilon_m: float
 def _checked_objects(objects: Sequence[PosedMesh], epsilon_m: float) -> list[tuple]:
     """``objects`` as ``(SurfaceIndex, R (3, 3) float64, t (3,) float64)``; ValueError on bad input."""
     if not (isinstance(epsilon_m, int | float) and epsilon_m > 0 and math.isfinite(epsilon_m)):
-        raise ValueError(f"epsilon_m must be a positive number of metres, got {epsilon_m!r}")
+        raise UserError(f"epsilon_m must be a positive number of metres, got {epsilon_m!r}")
     if len(objects) >= 65535:
-        raise ValueError(f"at most 65534 objects fit uint16 labels, got {len(objects)}")
+        raise UserError(f"at most 65534 objects fit uint16 labels, got {len(objects)}")
     out = []
     for k, obj in enumerate(objects):
         if len(obj) != 3:
-            raise ValueError(f"objects[{k}]: expected (mesh, R, t), got {len(obj)} items")
+            raise UserError(f"objects[{k}]: expected (mesh, R, t), got {len(obj)} items")
         R = np.asarray(obj[1], dtype=np.float64)
         t = np.asarray(obj[2], dtype=np.float64).reshape(-1)
         if R.shape != (3, 3) or t.shape != (3,):
-            raise ValueError(f"objects[{k}]: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
+            raise UserError(f"objects[{k}]: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
         out.append((_as_index(obj[0]), R, t))
     return out
 
@@ -466,7 +467,7 @@ def label_depth(
     """
     depth = np.asarray(depth)
     if depth.ndim != 2:
-        raise ValueError(f"depth must have shape (H, W), got {depth.shape}")
+        raise UserError(f"depth must have shape (H, W), got {depth.shape}")
     K = check_K(K)
     valid = np.isfinite(depth) & (depth > 0)
     h, w = depth.shape
@@ -521,12 +522,12 @@ def write_label_image(path: str | os.PathLike, labels: np.ndarray) -> None:
     """Write a label image (H, W) uint16 as a 16-bit PNG (``labels/{im_id:06d}.png``), atomically."""
     labels = np.asarray(labels)
     if labels.ndim != 2 or labels.dtype != np.uint16:
-        raise ValueError(f"labels must be a (H, W) uint16 image, got shape {labels.shape} {labels.dtype}")
+        raise UserError(f"labels must be a (H, W) uint16 image, got shape {labels.shape} {labels.dtype}")
     # SUB row filter + zlib level 1, as for depth PNGs (synth.bop): cv2's adaptive filters at level 3 took
     # 4.1 ms per 640x480 lmo_like label image, this 1.2 ms for files ~15 % larger; the pixels are the same
     ok, buf = cv2.imencode(".png", labels, _PNG_LABELS)
     if not ok:  # pragma: no cover - cv2 encodes any uint16 image
-        raise ValueError(f"could not encode {path}")
+        raise UserError(f"could not encode {path}")
     atomic_write_bytes(path, buf.tobytes())
 
 
@@ -534,5 +535,5 @@ def read_label_image(path: str | os.PathLike) -> np.ndarray:
     """Read a label PNG as (H, W) uint16 (0 = background, k + 1 = scene_gt instance k)."""
     lab = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
     if lab is None:
-        raise ValueError(f"could not read label image {path} (missing or corrupt)")
+        raise UserError(f"could not read label image {path} (missing or corrupt)")
     return lab.astype(np.uint16)

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from synth.errors import UserError
 from synth.params import params_from_dict
 from synth.scene import Light, Lighting
 
@@ -47,7 +48,7 @@ def planckian_xy(kelvin: float) -> tuple[float, float]:
     """
     T = float(kelvin)
     if not (MIN_KELVIN <= T <= MAX_KELVIN):
-        raise ValueError(f"colour temperature {kelvin!r} K is out of range; allowed: {MIN_KELVIN}-{MAX_KELVIN} K")
+        raise UserError(f"colour temperature {kelvin!r} K is out of range; allowed: {MIN_KELVIN}-{MAX_KELVIN} K")
     if T <= 4000.0:
         x = -0.2661239e9 / T**3 - 0.2343589e6 / T**2 + 0.8776956e3 / T + 0.179910
     else:
@@ -89,15 +90,15 @@ def _pair(where: str, key: str, v: Any, lo: float, hi: float, integer: bool = Fa
     allowed = f"[min, max] with {lo} <= min <= max <= {hi}" + (" (integers)" if integer else "")
     vals = list(v) if isinstance(v, list | tuple) else [v, v]
     if len(vals) != 2:
-        raise ValueError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
+        raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
     for x in vals:
         if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
-            raise ValueError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
+            raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
         if integer and not float(x).is_integer():
-            raise ValueError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
+            raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
     a, b = (int(x) if integer else float(x) for x in vals)
     if not (lo <= a <= b <= hi):
-        raise ValueError(f"{name} = {v!r} is out of range; allowed: {allowed}")
+        raise UserError(f"{name} = {v!r} is out of range; allowed: {allowed}")
     return (a, b)
 
 
@@ -107,7 +108,7 @@ def _scalar(where: str, key: str, v: Any, lo: float, hi: float, optional: bool =
         return None
     allowed = f"a number in [{lo}, {hi}]" + (" or null" if optional else "")
     if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
-        raise ValueError(f"{name} = {v!r} is out of range; allowed: {allowed}")
+        raise UserError(f"{name} = {v!r} is out of range; allowed: {allowed}")
     return float(v)
 
 
@@ -159,7 +160,7 @@ class LightingConfig:
         s(self, "num_lights", _pair(w, "num_lights", self.num_lights, 0, self.MAX_LIGHTS, integer=True))
         kinds = self.kinds if isinstance(self.kinds, list | tuple) else [self.kinds]
         if not kinds or any(k not in LIGHT_KINDS for k in kinds):
-            raise ValueError(f"lighting.kinds = {self.kinds!r} is not allowed; allowed: a non-empty list of "
+            raise UserError(f"lighting.kinds = {self.kinds!r} is not allowed; allowed: a non-empty list of "
                              f"{list(LIGHT_KINDS)}")
         s(self, "kinds", tuple(kinds))
         s(self, "radius_m", _pair(w, "radius_m", self.radius_m, 1e-3, 1e3))
@@ -171,11 +172,11 @@ class LightingConfig:
         s(self, "spot_angle_deg", _pair(w, "spot_angle_deg", self.spot_angle_deg, 0.1, 89.9))
         for key in ("shadows", "constant_luminance"):
             if not isinstance(getattr(self, key), bool):
-                raise ValueError(f"lighting.{key} = {getattr(self, key)!r} is not allowed; allowed: true or false")
+                raise UserError(f"lighting.{key} = {getattr(self, key)!r} is not allowed; allowed: true or false")
         t = self.target
         if not (isinstance(t, list | tuple | np.ndarray) and len(t) == 3
                 and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in t)):
-            raise ValueError(f"lighting.target = {t!r} is not allowed; allowed: [x, y, z] finite metres")
+            raise UserError(f"lighting.target = {t!r} is not allowed; allowed: [x, y, z] finite metres")
         s(self, "target", tuple(float(x) for x in t))
         s(self, "level", _scalar(w, "level", self.level, 0.0, 1e6))
         s(self, "azimuth_override_deg", _scalar(w, "azimuth_override_deg", self.azimuth_override_deg,
@@ -186,7 +187,7 @@ class LightingConfig:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> LightingConfig:
-        """Build from a plain mapping; unknown keys raise ValueError listing the allowed ones."""
+        """Build from a plain mapping; unknown keys raise UserError listing the allowed ones."""
         return params_from_dict(cls, data, "lighting")
 
     def describe(self) -> dict[str, Any]:

@@ -25,6 +25,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from synth.config import SceneConfig, resolve_variations
+from synth.errors import UserError
 
 RENDER_BYTES_PER_PX = 112
 CANVAS_FACTOR = 9  # 3W x 3H
@@ -88,7 +89,7 @@ def check_memory(cfg: SceneConfig, workers: int, available_bytes: int | None) ->
         return est
     total = workers * est.per_worker
     if total > available_bytes:
-        raise ValueError(NOT_ENOUGH_MEMORY.format(
+        raise UserError(NOT_ENOUGH_MEMORY.format(
             total=total / GIB, workers=workers, per=est.per_worker / GIB, w=est.width, h=est.height,
             objects=est.objects, render=est.render / GIB, canvas=est.canvas / GIB, arrays=est.arrays / GIB,
             base=est.base / GIB, avail=available_bytes / GIB,

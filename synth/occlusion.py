@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import random_rotation
 
 NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
@@ -102,11 +103,11 @@ def search_occluder(
     """
     lo, hi = float(band[0]), float(band[1])
     if not 0.0 <= lo <= hi <= 1.0:
-        raise ValueError(f"band must satisfy 0 <= min <= max <= 1, got {band}")
+        raise UserError(f"band must satisfy 0 <= min <= max <= 1, got {band}")
     if max_tries < 1:
-        raise ValueError(f"max_tries must be >= 1, got {max_tries}")
+        raise UserError(f"max_tries must be >= 1, got {max_tries}")
     if not pool:
-        raise ValueError("no occluder models to place (the pool is empty)")
+        raise UserError("no occluder models to place (the pool is empty)")
     c = np.asarray(target_center, dtype=np.float64).reshape(3)
     dist = float(np.linalg.norm(c))
     # fixed draws, one set per attempt: orientation, lateral direction, model choice

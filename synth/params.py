@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from synth.errors import ConfigError
+
 
 def param_range(lo: float | None = None, hi: float | None = None, *, open_lo: bool = False, open_hi: bool = False):
     """Field metadata: allowed numeric range (``None`` = unbounded)."""
@@ -80,20 +82,20 @@ def check_param(where: str, key: str, value: Any, kind: type, meta: Mapping) -> 
         return _check_pair(name, value, meta)
     if kind is bool:
         if not isinstance(value, bool | np.bool_):
-            raise ValueError(f"{name} = {value!r} is not allowed; allowed: true or false")
+            raise ConfigError(f"{name} = {value!r} is not allowed; allowed: true or false")
         return bool(value)
     if kind is str:
         if not isinstance(value, str) or ("choices" in meta and value not in meta["choices"]):
-            raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed_text(meta, kind)}")
+            raise ConfigError(f"{name} = {value!r} is not allowed; allowed: {allowed_text(meta, kind)}")
         return value
     allowed = allowed_text(meta, kind)
     if isinstance(value, bool | np.bool_) or not isinstance(value, int | float | np.integer | np.floating):
-        raise ValueError(f"{name} = {value!r} is not a number; allowed: {allowed}")
+        raise ConfigError(f"{name} = {value!r} is not a number; allowed: {allowed}")
     x = float(value)
     if not math.isfinite(x) or (kind is int and not x.is_integer()):
-        raise ValueError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
+        raise ConfigError(f"{name} = {value!r} is not allowed; allowed: {allowed}")
     if not in_range(x, meta):
-        raise ValueError(f"{name} = {value!r} is out of range; allowed: {allowed}")
+        raise ConfigError(f"{name} = {value!r} is out of range; allowed: {allowed}")
     return int(x) if kind is int else x
 
 
@@ -106,13 +108,13 @@ def _check_pair(name: str, value: Any, meta: Mapping) -> tuple[float, float]:
     except TypeError:
         pair = ()
     if isinstance(value, str | bytes | Mapping) or len(pair) != 2:
-        raise ValueError(f"{name} = {value!r} is not a pair; allowed: {allowed}")
+        raise ConfigError(f"{name} = {value!r} is not a pair; allowed: {allowed}")
     try:
         out = tuple(check_param(name, i, v, float, meta) for i, v in zip(("0", "1"), pair, strict=True))
     except ValueError:
-        raise ValueError(f"{name} = {value!r} is out of range; allowed: {allowed}") from None
+        raise ConfigError(f"{name} = {value!r} is out of range; allowed: {allowed}") from None
     if ordered and out[0] > out[1]:
-        raise ValueError(f"{name} = {value!r} has low > high; allowed: {allowed}")
+        raise ConfigError(f"{name} = {value!r} has low > high; allowed: {allowed}")
     return out
 
 
@@ -127,14 +129,14 @@ def validate_dataclass(obj: Any, where: str) -> None:
 
 
 def params_from_dict(cls: type, data: Mapping[str, Any] | None, where: str) -> Any:
-    """Build the params dataclass ``cls`` from a plain mapping; unknown keys raise ValueError."""
+    """Build the params dataclass ``cls`` from a plain mapping; unknown keys raise ConfigError."""
     data = {} if data is None else data
     if not isinstance(data, Mapping):
-        raise ValueError(f"{where} parameters must be a mapping, got {data!r}")
+        raise ConfigError(f"{where} parameters must be a mapping, got {data!r}")
     names = [f.name for f in dataclasses.fields(cls)]
     for k in data:
         if k not in names:
-            raise ValueError(f"unknown {where} parameter {k!r}; allowed: {names}")
+            raise ConfigError(f"unknown {where} parameter {k!r}; allowed: {names}")
     return cls(**dict(data))
 
 

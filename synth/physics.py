@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, matrix_to_quaternion_wxyz, random_rotation
 from synth.params import param_choice, param_pair, param_range, params_from_dict, validate_dataclass
 
@@ -156,15 +157,15 @@ class PhysicsParams:
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")
         if 0 < self.max_hull_vertices < 4:
-            raise ValueError(f"physics.max_hull_vertices = {self.max_hull_vertices!r} is out of range; allowed: "
+            raise UserError(f"physics.max_hull_vertices = {self.max_hull_vertices!r} is out of range; allowed: "
                              "0 (all hull vertices) or an integer >= 4")
         if self.hold_time_s >= self.max_time_s:
-            raise ValueError(f"physics.hold_time_s = {self.hold_time_s!r} is out of range; allowed: a number in "
+            raise UserError(f"physics.hold_time_s = {self.hold_time_s!r} is out of range; allowed: a number in "
                              f"[0.0, max_time_s) (max_time_s = {self.max_time_s!r})")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
-        """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
+        """Build from a config mapping (e.g. YAML); unknown keys raise UserError naming them."""
         return params_from_dict(cls, d, "physics")
 
 
@@ -195,7 +196,7 @@ class Workspace:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> Workspace:
-        """Build from a config mapping (e.g. YAML); unknown keys raise ValueError naming them."""
+        """Build from a config mapping (e.g. YAML); unknown keys raise UserError naming them."""
         return params_from_dict(cls, d, "workspace")
 
 
@@ -249,18 +250,18 @@ class DropResult:
 def _check_parts(parts: Sequence[Sequence[np.ndarray]]) -> list[list[np.ndarray]]:
     """Validate per-object convex parts; returns float64 (M, 3) arrays."""
     if len(parts) == 0:
-        raise ValueError("parts must hold at least one object")
+        raise UserError("parts must hold at least one object")
     out = []
     for i, obj in enumerate(parts):
         if len(obj) == 0:
-            raise ValueError(f"object {i} has no convex parts")
+            raise UserError(f"object {i} has no convex parts")
         obj_out = []
         for j, p in enumerate(obj):
             v = np.asarray(p, dtype=np.float64)
             if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 4:
-                raise ValueError(f"object {i} part {j} must have shape (M >= 4, 3), got {tuple(v.shape)}")
+                raise UserError(f"object {i} part {j} must have shape (M >= 4, 3), got {tuple(v.shape)}")
             if not np.isfinite(v).all():
-                raise ValueError(f"object {i} part {j} has non-finite vertices")
+                raise UserError(f"object {i} part {j} has non-finite vertices")
             obj_out.append(v)
         out.append(obj_out)
     return out
@@ -299,7 +300,7 @@ def _hull_volume(i: int, j: int, v: np.ndarray) -> float:
     """Volume (m^3) of the convex hull of one part; ValueError when it is flat or degenerate."""
     vol = _part_record(v)[0]
     if not vol > 1e-15:
-        raise ValueError(f"object {i} part {j} is degenerate (flat or zero-volume convex hull)")
+        raise UserError(f"object {i} part {j} is degenerate (flat or zero-volume convex hull)")
     return vol
 
 
@@ -326,9 +327,9 @@ def bounding_spheres(parts: Sequence[Sequence[np.ndarray]]) -> tuple[np.ndarray,
 
 def _check_workspace(workspace: Workspace, params: PhysicsParams) -> None:
     if not isinstance(workspace, Workspace):
-        raise ValueError(f"workspace must be a Workspace, got {type(workspace).__name__}")
+        raise UserError(f"workspace must be a Workspace, got {type(workspace).__name__}")
     if not isinstance(params, PhysicsParams):
-        raise ValueError(f"params must be PhysicsParams, got {type(params).__name__}")
+        raise UserError(f"params must be PhysicsParams, got {type(params).__name__}")
 
 
 def upright_rotation(
@@ -343,7 +344,7 @@ def upright_rotation(
     so the angle between ``R @ e_up`` and world +z is exactly that tilt. Draws three uniforms from ``rng``.
     """
     if up not in _UP:
-        raise ValueError(f"up = {up!r}; allowed: {sorted(_UP)}")
+        raise UserError(f"up = {up!r}; allowed: {sorted(_UP)}")
     yaw, tilt_u, az = rng.random(3)
     yaw *= 2.0 * np.pi
     tilt = math.radians(tilt_deg[0] + tilt_u * (tilt_deg[1] - tilt_deg[0]))
@@ -381,7 +382,7 @@ def sample_initial_poses(
     """
     _check_workspace(workspace, params)
     if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        raise UserError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     centres, radii = bounding_spheres(parts)
     hx, hy = workspace.half_extent_xy
     lo, hi = params.drop_height_m
@@ -509,18 +510,18 @@ def build_mjcf(
     R_init = np.asarray(R_init, dtype=np.float64)
     t_init = np.asarray(t_init, dtype=np.float64)
     if R_init.shape != (n, 3, 3) or t_init.shape != (n, 3):
-        raise ValueError(
+        raise UserError(
             f"initial poses must have shapes ({n}, 3, 3) and ({n}, 3), got {R_init.shape} and {t_init.shape}"
         )
     if not (np.isfinite(R_init).all() and np.isfinite(t_init).all()):
-        raise ValueError("initial poses must be finite")
+        raise UserError("initial poses must be finite")
     vols = [[_hull_volume(i, j, v) for j, v in enumerate(obj)] for i, obj in enumerate(parts)]
     if masses is None:
         dens = [params.density_kg_m3] * n
     else:
         m = np.asarray(masses, dtype=np.float64).reshape(-1)
         if m.shape != (n,) or not (np.isfinite(m).all() and (m > 0).all()):
-            raise ValueError(f"masses must be ({n},) positive finite kg, got {np.asarray(masses).tolist()}")
+            raise UserError(f"masses must be ({n},) positive finite kg, got {np.asarray(masses).tolist()}")
         dens = [float(m[i] / sum(vols[i])) for i in range(n)]
 
     fr = _fmt([params.friction, params.torsional_friction, params.rolling_friction])
@@ -542,14 +543,14 @@ def build_mjcf(
     obstacles = [np.asarray(v, dtype=np.float64) for v in obstacles]
     for k, v in enumerate(obstacles):
         if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4 or not np.isfinite(v).all():
-            raise ValueError(f"obstacles[{k}] must be (M >= 4, 3) finite vertices in metres, got shape {v.shape}")
+            raise UserError(f"obstacles[{k}] must be (M >= 4, 3) finite vertices in metres, got shape {v.shape}")
         lines.append(f'    <mesh name="{OBSTACLE_GEOM}{k}"{hull} vertex="{_part_record(v)[1]}"/>')
     lines += ["  </asset>", "  <worldbody>"]
     lines += ["    " + s for s in _workspace_xml(workspace)]
     for k, (centre, half) in enumerate(supports):
         c, h = np.asarray(centre, dtype=np.float64), np.asarray(half, dtype=np.float64)
         if c.shape != (3,) or h.shape != (3,) or not (np.isfinite(c).all() and np.isfinite(h).all() and (h > 0).all()):
-            raise ValueError(f"supports[{k}] must be (centre (3,), half size (3,) > 0) in metres, got {centre}, {half}")
+            raise UserError(f"supports[{k}] must be (centre (3,), half size (3,) > 0) in metres, got {centre}, {half}")
         lines.append(f'    <geom name="{SUPPORT_GEOM}{k}" type="box" size="{_fmt(h)}" pos="{_fmt(c)}"/>')
     for k in range(len(obstacles)):
         lines.append(f'    <geom name="{OBSTACLE_GEOM}{k}" type="mesh" mesh="{OBSTACLE_GEOM}{k}"/>')
@@ -572,7 +573,7 @@ def compile_model(xml: str) -> mujoco.MjModel:
     try:
         return mujoco.MjModel.from_xml_string(xml)
     except ValueError as e:  # e.g. a part too thin for MuJoCo's inertia computation
-        raise ValueError(f"MuJoCo could not compile the drop model: {e}") from e
+        raise UserError(f"MuJoCo could not compile the drop model: {e}") from e
 
 
 def object_poses(model: mujoco.MjModel, data: mujoco.MjData, n_objects: int) -> tuple[np.ndarray, np.ndarray]:
@@ -738,7 +739,7 @@ def simulate_drop(
     if anywhere is not None:
         free = np.asarray(anywhere, dtype=bool).reshape(-1)
         if free.shape != (len(parts),):
-            raise ValueError(f"anywhere must be ({len(parts)},) bool, got shape {free.shape}")
+            raise UserError(f"anywhere must be ({len(parts)},) bool, got shape {free.shape}")
     model = compile_model(build_mjcf(parts, workspace, params, R0, t0, masses, supports, obstacles))
     data = mujoco.MjData(model)
     mujoco.mj_forward(model, data)

@@ -41,6 +41,7 @@ from OpenGL import GL
 from pyrender.constants import ProgramFlags, RenderFlags
 from pyrender.material import MetallicRoughnessMaterial
 
+from synth.errors import UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import opengl_camera_pose, pose_matrix
 from synth.render_deferred import DeferredShadingMixin, _GBuffer, _renderbuffer
@@ -149,7 +150,7 @@ def projection_matrix(K: np.ndarray, width: int, height: int, znear: float, zfar
 
 def _check_size(width: int, height: int) -> tuple[int, int]:
     if int(width) != width or int(height) != height or width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive integers, got width={width}, height={height}")
+        raise UserError(f"image size must be positive integers, got width={width}, height={height}")
     return int(width), int(height)
 
 
@@ -445,7 +446,7 @@ class Renderer:
         self, znear: float = 0.01, zfar: float = 10.0, device_index: int = 0, deferred_rgb: bool = True
     ) -> None:
         if not 0 < znear < zfar:
-            raise ValueError(f"need 0 < znear < zfar, got znear={znear}, zfar={zfar}")
+            raise UserError(f"need 0 < znear < zfar, got znear={znear}, zfar={zfar}")
         from pyrender.platforms import egl
 
         global _CONTEXTS_CREATED
@@ -525,15 +526,15 @@ class Renderer:
                 IEC 61966-2-1) before upload. False: pyrender's reading, the 8-bit values as linear albedo.
         """
         if not isinstance(key, str) or not key:
-            raise ValueError(f"mesh key must be a non-empty string, got {key!r}")
+            raise UserError(f"mesh key must be a non-empty string, got {key!r}")
         if key in self._meshes:
-            raise ValueError(f"mesh key {key!r} is already registered; remove_mesh it first")
+            raise UserError(f"mesh key {key!r} is already registered; remove_mesh it first")
         if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
-            raise ValueError(f"mesh {key!r} must be a trimesh.Trimesh with at least one face")
+            raise UserError(f"mesh {key!r} must be a trimesh.Trimesh with at least one face")
         if material is not None:
             mr = np.asarray(material, dtype=np.float64).reshape(-1)
             if mr.shape != (2,) or not ((mr >= 0) & (mr <= 1)).all():
-                raise ValueError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
+                raise UserError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
         self._enter()
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
         for prim in pm.primitives:
@@ -567,17 +568,17 @@ class Renderer:
         """
         src = self._entry(like)
         if key in self._meshes:
-            raise ValueError(f"mesh key {key!r} is already registered; remove_mesh it first")
+            raise UserError(f"mesh key {key!r} is already registered; remove_mesh it first")
         if len(src.mesh.primitives) != 1:
-            raise ValueError(f"mesh {like!r} has {len(src.mesh.primitives)} primitives; add_recoloured needs one")
+            raise UserError(f"mesh {like!r} has {len(src.mesh.primitives)} primitives; add_recoloured needs one")
         p = src.mesh.primitives[0]
         vc = np.asarray(vertex_colors)
         if vc.dtype != np.uint8 or vc.shape != (len(p.positions), 4):
-            raise ValueError(f"vertex_colors must be ({len(p.positions)}, 4) uint8, got {vc.shape} {vc.dtype}")
+            raise UserError(f"vertex_colors must be ({len(p.positions)}, 4) uint8, got {vc.shape} {vc.dtype}")
         m = p.material
         metallic, roughness = (m.metallicFactor, m.roughnessFactor) if material is None else material
         if not (0 <= metallic <= 1 and 0 <= roughness <= 1):
-            raise ValueError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
+            raise UserError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
         mat = MetallicRoughnessMaterial(alphaMode=m.alphaMode, baseColorFactor=m.baseColorFactor,
                                         metallicFactor=float(metallic), roughnessFactor=float(roughness),
                                         doubleSided=m.doubleSided)
@@ -611,7 +612,7 @@ class Renderer:
         try:
             return self._meshes[key]
         except KeyError:
-            raise ValueError(f"unknown mesh key {key!r}; registered: {sorted(self._meshes)}") from None
+            raise UserError(f"unknown mesh key {key!r}; registered: {sorted(self._meshes)}") from None
 
     # --- frames
     def _buffers(self, width: int, height: int) -> _SizeBuffers:
@@ -630,21 +631,21 @@ class Renderer:
             try:
                 key, R, t, label = item
             except (TypeError, ValueError):
-                raise ValueError(f"item {i} must be (mesh_key, R (3, 3), t (3,), label), got {item!r}") from None
+                raise UserError(f"item {i} must be (mesh_key, R (3, 3), t (3,), label), got {item!r}") from None
             R = np.asarray(R, dtype=np.float64)
             t = np.asarray(t, dtype=np.float64).reshape(-1)
             if R.shape != (3, 3) or t.shape != (3,):
-                raise ValueError(f"item {i}: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
+                raise UserError(f"item {i}: R must be (3, 3) and t (3,), got {R.shape} and {t.shape}")
             if int(label) != label or label < 0:
-                raise ValueError(f"item {i}: label must be an integer >= 0, got {label!r}")
+                raise UserError(f"item {i}: label must be an integer >= 0, got {label!r}")
             label = int(label)
             if label >= 1:
                 if label in seen:
-                    raise ValueError(f"item {i}: label {label} used twice; labels >= 1 must be unique")
+                    raise UserError(f"item {i}: label {label} used twice; labels >= 1 must be unique")
                 seen.add(label)
             parsed.append((self._entry(key), pose_matrix(R, t), label))
         if len(parsed) >= 0xFFFFFF:
-            raise ValueError(f"too many items ({len(parsed)}); at most {0xFFFFFF - 1}")
+            raise UserError(f"too many items ({len(parsed)}); at most {0xFFFFFF - 1}")
         return parsed
 
     def render(
@@ -691,7 +692,7 @@ class Renderer:
         parsed = self._parse_items(items)
         bg = np.asarray(bg_color, dtype=np.float64).reshape(-1)
         if bg.shape != (3,):
-            raise ValueError(f"bg_color must have 3 components, got {bg.shape[0]}")
+            raise UserError(f"bg_color must have 3 components, got {bg.shape[0]}")
         self._enter()
         buffers = self._buffers(width, height)
         self._camera.K = K
@@ -844,10 +845,10 @@ class Renderer:
             R = np.asarray(world_to_camera[0], dtype=np.float64)
             t = np.asarray(world_to_camera[1], dtype=np.float64).reshape(-1)
             if R.shape != (3, 3) or t.shape != (3,):
-                raise ValueError(f"world_to_camera must be (R (3, 3), t (3,)), got {R.shape} and {t.shape}")
+                raise UserError(f"world_to_camera must be (R (3, 3), t (3,)), got {R.shape} and {t.shape}")
         amb = np.asarray(lighting.ambient, dtype=np.float64).reshape(-1)
         if amb.shape != (3,):
-            raise ValueError(f"lighting.ambient must have 3 components, got {amb.shape[0]}")
+            raise UserError(f"lighting.ambient must have 3 components, got {amb.shape[0]}")
         self._scene.ambient_light = amb
         for node in self._active_lights:
             self._scene.remove_node(node)
@@ -863,7 +864,7 @@ class Renderer:
 
     def _light_node(self, light: Light, count: dict[str, int]) -> pyrender.Node:
         if light.kind not in count:
-            raise ValueError(f"unknown light kind {light.kind!r}; allowed: {sorted(count)}")
+            raise UserError(f"unknown light kind {light.kind!r}; allowed: {sorted(count)}")
         pool = self._light_nodes[light.kind]
         k = count[light.kind]
         count[light.kind] += 1
@@ -876,6 +877,6 @@ class Renderer:
         if light.kind == "spot":
             outer = float(light.spot_outer_angle_rad)
             if not 0 < outer <= np.pi / 2:
-                raise ValueError(f"spot_outer_angle_rad must be in (0, pi/2], got {outer}")
+                raise UserError(f"spot_outer_angle_rad must be in (0, pi/2], got {outer}")
             pl.outerConeAngle, pl.innerConeAngle = outer, 0.0
         return pool[k]

@@ -10,6 +10,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from synth.errors import UserError
+
 PRESETS_DIR = Path(__file__).resolve().parent / "presets"
 
 
@@ -33,5 +35,5 @@ def resolve_config_path(config: str | os.PathLike) -> Path:
         stem = name[:-5] if name.endswith(".yaml") else name
         if (PRESETS_DIR / f"{stem}.yaml").is_file():
             return PRESETS_DIR / f"{stem}.yaml"
-    raise ValueError(f"config file not found: {config} (and no shipped preset of that name; presets: "
+    raise UserError(f"config file not found: {config} (and no shipped preset of that name; presets: "
                      f"{preset_names()})")

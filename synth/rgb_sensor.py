@@ -27,6 +27,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from synth.errors import UserError
 from synth.lighting import MAX_KELVIN, MIN_KELVIN, kelvin_to_linear_rgb
 from synth.params import check_param, param_range, params_from_dict, validate_dataclass
 
@@ -127,7 +128,7 @@ def apply_rgb_sensor(rgb: np.ndarray, rng: np.random.Generator, params: RgbSenso
     p = RgbSensorParams() if params is None else params
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise ValueError(f"rgb must be a (H, W, 3) uint8 image, got shape {rgb.shape} {rgb.dtype}")
+        raise UserError(f"rgb must be a (H, W, 3) uint8 image, got shape {rgb.shape} {rgb.dtype}")
     noise = rng.standard_normal(rgb.shape, dtype=np.float32)
     x = srgb_to_linear(rgb)
     if p.blur_sigma_px > 0:
@@ -161,5 +162,5 @@ class RgbSensor:
 
 
 def make_rgb_sensor(params: Mapping[str, Any] | None = None) -> RgbSensor:
-    """RGB sensor from a plain mapping of :class:`RgbSensorParams` fields (unknown keys raise ValueError)."""
+    """RGB sensor from a plain mapping of :class:`RgbSensorParams` fields (unknown keys raise UserError)."""
     return RgbSensor(params_from_dict(RgbSensorParams, params, "rgb"))

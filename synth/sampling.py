@@ -10,6 +10,7 @@ import numpy as np
 
 from synth.camera_fit import CameraViews, sample_fitted_view
 from synth.config import CameraConfig, ObjectsConfig
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, look_at_w2c
 from synth.scene import Camera
 
@@ -17,9 +18,9 @@ from synth.scene import Camera
 def check_library_fits(cfg: ObjectsConfig, n_library: int) -> None:
     """Raise ValueError when ``cfg.targets`` can ask for more distinct objects than the library holds."""
     if n_library <= 0:
-        raise ValueError("the object library is empty: no objects to place in the scene")
+        raise UserError("the object library is empty: no objects to place in the scene")
     if not cfg.repeat_targets and cfg.targets[1] > n_library:
-        raise ValueError(
+        raise UserError(
             f"objects.targets asks for up to {cfg.targets[1]} distinct objects but the library has "
             f"{n_library}; lower objects.targets or set objects.repeat_targets: true"
         )

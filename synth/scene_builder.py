@@ -40,6 +40,7 @@ from synth.background import (
     settle_clutter,
 )
 from synth.config import SceneConfig, VariationValue, resolve_variations
+from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
@@ -165,7 +166,7 @@ class SceneBuilder:
         )
         ids = [m.obj_id for m in self.library]
         if len(set(ids)) != len(ids):
-            raise ValueError(f"assets: object ids must be unique, got {ids}")
+            raise UserError(f"assets: object ids must be unique, got {ids}")
         # Checks that would otherwise fail in the first scene, after manifest.json and models/ exist.
         check_library_fits(cfg.objects, len(self.library))
         for m in self.library:
@@ -182,7 +183,7 @@ class SceneBuilder:
             target_names = {m.name for m in self.library}
             self.distractors = [m for m in builtin if m.name not in target_names]
             if not self.distractors:
-                raise ValueError("objects.distractors > 0 but no built-in object differs from the targets")
+                raise UserError("objects.distractors > 0 but no built-in object differs from the targets")
         self.physics_params = PhysicsParams.from_dict(dict(cfg.physics))
         self.camera_views = None  # camera.from_dataset: views fitted to a real dataset, read once per process
         if cfg.camera.from_dataset is not None:
@@ -245,7 +246,7 @@ class SceneBuilder:
             want = {m.obj_id for m in self.library}
             missing = sorted(want - {int(k) for k in have})
             if missing:
-                raise ValueError(
+                raise UserError(
                     f"{models_dir} holds objects {sorted(int(k) for k in have)} but this config needs "
                     f"{sorted(want)}; generate into another --out"
                 )
@@ -255,7 +256,7 @@ class SceneBuilder:
                 if not _same_model_info(have[str(m.obj_id)], json.loads(json.dumps(models_info_entry(m))))
             ]
             if differ:
-                raise ValueError(
+                raise UserError(
                     f"{models_dir}: objects {differ} differ from this config's meshes (other assets source, "
                     "seed or files under the same obj_ids); generate into another --out"
                 )

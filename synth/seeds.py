@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.errors import UserError
+
 # Named sub-streams of one scene, in a fixed order. Appending a name keeps older streams unchanged.
 SCENE_STREAMS = ("assets", "layout", "physics", "camera", "lighting", "sensor", "rgb", "occluder", "background")
 
@@ -20,7 +22,7 @@ SCENE_STREAMS = ("assets", "layout", "physics", "camera", "lighting", "sensor", 
 def scene_seed_sequence(master_seed: int, scene_index: int) -> np.random.SeedSequence:
     """Seed sequence of scene ``scene_index`` under ``master_seed`` (independent of worker count)."""
     if master_seed < 0 or scene_index < 0:
-        raise ValueError(f"seeds must be non-negative, got master_seed={master_seed}, scene_index={scene_index}")
+        raise UserError(f"seeds must be non-negative, got master_seed={master_seed}, scene_index={scene_index}")
     return np.random.SeedSequence(int(master_seed), spawn_key=(int(scene_index),))
 
 
@@ -36,7 +38,7 @@ def stream_rng(master_seed: int, scene_index: int, stream: str, *key: int) -> np
     ``stream_rng(m, i, name)`` yields the same stream as ``scene_rngs(m, i)[name]``.
     """
     if stream not in SCENE_STREAMS:
-        raise ValueError(f"unknown random stream {stream!r}; allowed: {SCENE_STREAMS}")
+        raise UserError(f"unknown random stream {stream!r}; allowed: {SCENE_STREAMS}")
     ss = np.random.SeedSequence(
         int(master_seed), spawn_key=(int(scene_index), SCENE_STREAMS.index(stream), *map(int, key))
     )
@@ -57,9 +59,9 @@ def split_seed(config_seed: int, split: str) -> int:
         A seed in [0, 2**32).
     """
     if config_seed < 0:
-        raise ValueError(f"seeds must be non-negative, got config_seed={config_seed}")
+        raise UserError(f"seeds must be non-negative, got config_seed={config_seed}")
     if not split:
-        raise ValueError("split name must be non-empty")
+        raise UserError("split name must be non-empty")
     ss = np.random.SeedSequence(int(config_seed), spawn_key=(_SPLIT_KEY, zlib.crc32(split.encode("utf-8"))))
     return int(ss.generate_state(1, np.uint32)[0])
 
@@ -81,6 +83,6 @@ def master_seed(config_seed: int, split: str, explicit: int | None = None) -> Ma
     """``explicit`` when given (the same value for two splits gives the same scenes), else :func:`split_seed`."""
     if explicit is not None:
         if isinstance(explicit, bool) or not isinstance(explicit, int | np.integer) or explicit < 0:
-            raise ValueError(f"seed must be an integer >= 0, got {explicit!r}")
+            raise UserError(f"seed must be an integer >= 0, got {explicit!r}")
         return MasterSeed(int(explicit), int(config_seed), split, "explicit")
     return MasterSeed(split_seed(config_seed, split), int(config_seed), split, "derived")

@@ -38,6 +38,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import pixel_centre_coordinates
 from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
@@ -138,7 +139,7 @@ class NoParams:
 
 def _check_range_order(where: str, lo: float, hi: float) -> None:
     if lo >= hi:
-        raise ValueError(
+        raise UserError(
             f"{where}.min_range_m = {lo!r} must be below {where}.max_range_m = {hi!r}; allowed: min < max"
         )
 
@@ -149,10 +150,10 @@ def _check_range_order(where: str, lo: float, hi: float) -> None:
 def _check_depth(depth: np.ndarray) -> np.ndarray:
     depth = np.asarray(depth)
     if depth.ndim != 2 or depth.dtype.kind not in "fiu":
-        raise ValueError(f"depth must be a (H, W) numeric array in metres, got shape {depth.shape} {depth.dtype}")
+        raise UserError(f"depth must be a (H, W) numeric array in metres, got shape {depth.shape} {depth.dtype}")
     depth = depth.astype(np.float32, copy=False)
     if not np.isfinite(depth).all() or (depth < 0).any():
-        raise ValueError("depth must be finite and >= 0 (metres, 0 = no measurement)")
+        raise UserError("depth must be finite and >= 0 (metres, 0 = no measurement)")
     return depth
 
 
@@ -262,7 +263,7 @@ def incidence_angles(depth: np.ndarray, K: np.ndarray, normals: np.ndarray | Non
         else:
             normals = np.asarray(normals, dtype=np.float32)
             if normals.shape != (h, w, 3):
-                raise ValueError(f"normals must have shape {(h, w, 3)}, got {normals.shape}")
+                raise UserError(f"normals must have shape {(h, w, 3)}, got {normals.shape}")
             dot = normals[..., 0] * x + normals[..., 1] * y + normals[..., 2]
             c = np.abs(dot) / (np.linalg.norm(normals, axis=2) * ray_norm)
     theta = np.arccos(np.clip(np.nan_to_num(c, nan=1.0), 0.0, 1.0)).astype(np.float32)
@@ -348,7 +349,7 @@ def _dark_mask(rgb: np.ndarray, shape: tuple[int, int], threshold: float) -> np.
 
     rgb = np.asarray(rgb)
     if rgb.shape != (*shape, 3):
-        raise ValueError(f"rgb must have shape {(*shape, 3)} (the depth's H, W and 3 channels), got {rgb.shape}")
+        raise UserError(f"rgb must have shape {(*shape, 3)} (the depth's H, W and 3 channels), got {rgb.shape}")
     lin = srgb_to_linear(rgb) if rgb.dtype == np.uint8 else np.asarray(rgb, dtype=np.float32)
     lum = lin @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
     return lum < threshold
@@ -609,7 +610,7 @@ def make_depth_sensor(name: str, params: Mapping[str, Any] | None = None) -> Dep
         the value and what is allowed).
     """
     if name not in DEPTH_SENSORS:
-        raise ValueError(f"unknown depth sensor model {name!r}; allowed: {sorted(DEPTH_SENSORS)}")
+        raise UserError(f"unknown depth sensor model {name!r}; allowed: {sorted(DEPTH_SENSORS)}")
     cls, _ = DEPTH_SENSORS[name]
     return DepthSensor(name, params_from_dict(cls, params, name))
 
@@ -629,9 +630,9 @@ def validate_config(section: Mapping[str, Any]) -> None:
     from synth.rgb_sensor import make_rgb_sensor  # deferred: rgb_sensor imports this module
 
     if not isinstance(section, Mapping):
-        raise ValueError(f"the sensor section must be a mapping, got {section!r}")
+        raise UserError(f"the sensor section must be a mapping, got {section!r}")
     for k in section:
         if k not in ("depth", "rgb"):
-            raise ValueError(f"unknown sensor section key {k!r}; allowed: ['depth', 'rgb']")
+            raise UserError(f"unknown sensor section key {k!r}; allowed: ['depth', 'rgb']")
     depth_sensor_from_config(section.get("depth"))
     make_rgb_sensor(section.get("rgb"))

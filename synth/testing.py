@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.bop import GTPose
+from synth.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -67,9 +68,9 @@ class TinyScene:
 def tiny_scene_config(seed: int = 0, num_objects: int = 3, width: int = 160, height: int = 120) -> dict:
     """The plain config dict :func:`tiny_scene` renders (valid input for :func:`synth.config.config_from_dict`)."""
     if not 1 <= num_objects <= 6:
-        raise ValueError(f"num_objects must be in [1, 6] (built-in objects 1-6), got {num_objects}")
+        raise UserError(f"num_objects must be in [1, 6] (built-in objects 1-6), got {num_objects}")
     if not (16 <= width <= 1280 and 16 <= height <= 960):
-        raise ValueError(f"width x height must be within 16x16 and 1280x960, got {width}x{height}")
+        raise UserError(f"width x height must be within 16x16 and 1280x960, got {width}x{height}")
     return {
         "name": "tiny",
         "split": "test",

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from synth.errors import UserError
 from synth.params import check_param, param_pair, param_range
 
 TEXTURE_KINDS = ("plain", "noise", "stripes", "checker", "wood", "marble")
@@ -93,27 +94,27 @@ class TextureParams:
         if isinstance(kinds, str) or not isinstance(kinds, list | tuple) or not kinds or any(
             k not in ALL_TEXTURE_KINDS for k in kinds
         ):
-            raise ValueError(f"textures.kinds = {kinds!r} is not allowed; allowed: a non-empty list of "
+            raise UserError(f"textures.kinds = {kinds!r} is not allowed; allowed: a non-empty list of "
                              f"{list(ALL_TEXTURE_KINDS)}")
         object.__setattr__(self, "kinds", tuple(kinds))
         if self.color_space not in self.COLOR_SPACES:
-            raise ValueError(f"textures.color_space = {self.color_space!r} is not allowed; allowed: "
+            raise UserError(f"textures.color_space = {self.color_space!r} is not allowed; allowed: "
                              f"{list(self.COLOR_SPACES)}")
         if self.path is not None and not isinstance(self.path, str):
-            raise ValueError(f"textures.path = {self.path!r} is not allowed; allowed: a folder path (string)")
+            raise UserError(f"textures.path = {self.path!r} is not allowed; allowed: a folder path (string)")
 
     @classmethod
     def from_dict(cls, data: Any) -> TextureParams:
-        """Build from the config's ``textures`` mapping; unknown keys raise ValueError naming them."""
+        """Build from the config's ``textures`` mapping; unknown keys raise UserError naming them."""
         data = {} if data is None else data
         if not hasattr(data, "keys"):
-            raise ValueError(f"textures must be a mapping, got {data!r}")
+            raise UserError(f"textures must be a mapping, got {data!r}")
         names = ["kinds", "path", "image_prob", *list(cls._KINDS)[1:], "color_space"]
         names.remove("target_color_clutter")
         names.append("target_color_clutter")
         for k in data:
             if k not in names:
-                raise ValueError(f"unknown textures parameter {k!r}; allowed: {names}")
+                raise UserError(f"unknown textures parameter {k!r}; allowed: {names}")
         return cls(**dict(data))
 
     def record(self) -> dict:
@@ -190,7 +191,7 @@ def _mix(a: np.ndarray, b: np.ndarray, t: np.ndarray) -> np.ndarray:
 def procedural_texture(kind: str, rng: np.random.Generator, size: int = TEXTURE_SIZE) -> np.ndarray:
     """A tileable texture (size, size, 3) float32, colours in [0, 1], of ``kind`` (see :data:`ALL_TEXTURE_KINDS`)."""
     if kind not in ALL_TEXTURE_KINDS:
-        raise ValueError(f"unknown texture kind {kind!r}; allowed: {list(ALL_TEXTURE_KINDS)}")
+        raise UserError(f"unknown texture kind {kind!r}; allowed: {list(ALL_TEXTURE_KINDS)}")
     if kind == "clutter":
         return _clutter_texture(rng, size)
     a, b = _two_colors(rng)
@@ -257,10 +258,10 @@ def list_images(path: str | Path) -> list[Path]:
     """Image files of a folder, sorted by name (the order the draws index into)."""
     p = Path(path)
     if not p.is_dir():
-        raise ValueError(NOT_A_FOLDER.format(path=str(path), suffixes=", ".join(IMAGE_SUFFIXES)))
+        raise UserError(NOT_A_FOLDER.format(path=str(path), suffixes=", ".join(IMAGE_SUFFIXES)))
     files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES and f.is_file())
     if not files:
-        raise ValueError(NO_IMAGES.format(path=str(path), suffixes=", ".join(IMAGE_SUFFIXES)))
+        raise UserError(NO_IMAGES.format(path=str(path), suffixes=", ".join(IMAGE_SUFFIXES)))
     return files
 
 
@@ -270,7 +271,7 @@ def load_image_texture(path: str | Path, size: int = TEXTURE_SIZE) -> np.ndarray
 
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if img is None:
-        raise ValueError(f"textures.path: cannot read image {path}")
+        raise UserError(f"textures.path: cannot read image {path}")
     img = cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA)
     return (img[:, :, ::-1].astype(np.float32) / 255.0).copy()
 

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from synth.errors import UserError
+
 MM_PER_M = 1000.0
 
 
@@ -29,4 +31,4 @@ def unit_scale(unit: str) -> float:
     try:
         return UNIT_SCALE_TO_M[unit]
     except KeyError:
-        raise ValueError(f"unknown length unit {unit!r}; allowed: {sorted(UNIT_SCALE_TO_M)}") from None
+        raise UserError(f"unknown length unit {unit!r}; allowed: {sorted(UNIT_SCALE_TO_M)}") from None

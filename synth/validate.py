@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import image_path, manifest_pixel_center, read_our_manifest
+from synth.errors import UserError
 from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
 ERROR, WARNING = "error", "warning"
@@ -780,9 +781,9 @@ def validate_dataset(
     """
     root = Path(root)
     if not root.is_dir():
-        raise ValueError(f"dataset folder not found: {root}")
+        raise UserError(f"dataset folder not found: {root}")
     if sample is not None and (not _is_int(sample) or sample < 1):
-        raise ValueError(f"sample must be a positive integer or None, got {sample!r}")
+        raise UserError(f"sample must be a positive integer or None, got {sample!r}")
     if pixel_center is not None:
         pixel_centre_offset(pixel_center)  # raises on an unknown convention
     rng = np.random.default_rng(0) if rng is None else rng

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.bop import GTInfo as GtInfo  # the one scene_gt_info record (reader and writer)
+from synth.errors import UserError
 from synth.geometry import check_K, pixel_rays
 
 DEFAULT_DELTA_M = 0.015
@@ -61,7 +62,7 @@ def ray_lengths(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """
     K = check_K(K)
     if width <= 0 or height <= 0:
-        raise ValueError(f"image size must be positive, got width={width}, height={height}")
+        raise UserError(f"image size must be positive, got width={width}, height={height}")
     return np.linalg.norm(pixel_rays(K, width, height), axis=2)
 
 
@@ -89,13 +90,13 @@ def visib_mask(
     dist_obj = np.asarray(dist_obj)
     dist_scene = np.asarray(dist_scene)
     if dist_obj.ndim != 2 or dist_obj.shape != dist_scene.shape:
-        raise ValueError(
+        raise UserError(
             f"dist_obj and dist_scene must be (H, W) of one shape, got {dist_obj.shape} and {dist_scene.shape}"
         )
     if not delta > 0:
-        raise ValueError(f"delta must be positive (metres), got {delta}")
+        raise UserError(f"delta must be positive (metres), got {delta}")
     if mode not in VISIB_MODES:
-        raise ValueError(f"unknown visibility mode {mode!r}; allowed: {list(VISIB_MODES)}")
+        raise UserError(f"unknown visibility mode {mode!r}; allowed: {list(VISIB_MODES)}")
     present = dist_obj > 0
     close = (dist_obj - dist_scene) <= delta
     if mode == "bop19":
@@ -137,12 +138,12 @@ def object_visibility(
     """
     depth_obj = np.asarray(depth_obj)
     if depth_obj.shape != dist_scene.shape or lengths.shape != dist_scene.shape:
-        raise ValueError(
+        raise UserError(
             f"depth_obj, dist_scene and lengths must share one (H, W) shape, got "
             f"{depth_obj.shape}, {dist_scene.shape} and {lengths.shape}"
         )
     if px_count_outside < 0:
-        raise ValueError(f"px_count_outside must be >= 0, got {px_count_outside}")
+        raise UserError(f"px_count_outside must be >= 0, got {px_count_outside}")
     mask = depth_obj > 0
     visib = np.zeros(mask.shape, dtype=bool)
     rows, cols = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
@@ -198,7 +199,7 @@ def frame_visibility(
     """
     depth_scene = np.asarray(depth_scene)
     if depth_scene.ndim != 2:
-        raise ValueError(f"depth_scene must have shape (H, W), got {depth_scene.shape}")
+        raise UserError(f"depth_scene must have shape (H, W), got {depth_scene.shape}")
     h, w = depth_scene.shape
     lengths = _cached_ray_lengths(np.asarray(K, dtype=np.float64).tobytes(), w, h)
     dist_scene = depth_scene.astype(np.float64) * lengths

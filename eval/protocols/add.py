@@ -21,6 +21,7 @@ from eval.models import EvalModel
 from eval.protocols.data import Frame, Target
 from eval.protocols.matching import greedy_match, score_order
 from eval.results import PoseEstimate
+from synth.errors import UserError
 
 AUC_MAX_M = 0.10
 ADD_FRACTION = 0.1
@@ -73,7 +74,7 @@ def accuracy_by_visibility(
     """
     err_d, visib = np.asarray(err_d, dtype=np.float64), np.asarray(visib, dtype=np.float64)
     if err_d.shape != visib.shape or err_d.ndim != 1:
-        raise ValueError(f"err_d and visib must both have shape (N,), got {err_d.shape} and {visib.shape}")
+        raise UserError(f"err_d and visib must both have shape (N,), got {err_d.shape} and {visib.shape}")
     return _bands(err_d < fraction, visib, bands)
 
 
@@ -136,9 +137,9 @@ def instance_errors(
     for tg in targets:
         fr = frames.get((tg.scene_id, tg.im_id))
         if fr is None:
-            raise ValueError(f"target scene {tg.scene_id} image {tg.im_id} has no ground truth frame")
+            raise UserError(f"target scene {tg.scene_id} image {tg.im_id} has no ground truth frame")
         if tg.obj_id not in models:
-            raise ValueError(f"no model for object {tg.obj_id}; models: {sorted(models)}")
+            raise UserError(f"no model for object {tg.obj_id}; models: {sorted(models)}")
         m = models[tg.obj_id]
         gt_idx = [g for g, inst in enumerate(fr.gts) if inst.obj_id == tg.obj_id]
         gt_idx = sorted(gt_idx, key=lambda g: fr.gts[g].visib_fract, reverse=True)[: tg.inst_count]

@@ -34,6 +34,7 @@ from eval.models import EvalModel
 from eval.protocols.data import Frame, Target
 from eval.protocols.matching import greedy_match, score_order
 from eval.results import PoseEstimate
+from synth.errors import UserError
 
 log = logging.getLogger(__name__)
 
@@ -114,9 +115,9 @@ def compute_errors(
         Show a tqdm progress bar.
     """
     if metric not in METRICS:
-        raise ValueError(f"unknown BOP metric {metric!r}; allowed: {list(METRICS)}")
+        raise UserError(f"unknown BOP metric {metric!r}; allowed: {list(METRICS)}")
     if metric == "vsd" and render_factory is None:
-        raise ValueError("VSD needs a render_factory (depth renders of the model at both poses)")
+        raise UserError("VSD needs a render_factory (depth renders of the model at both poses)")
     groups = _group_estimates(estimates)
     if targets is not None:
         todo = []
@@ -147,13 +148,13 @@ def compute_errors(
         fr = frames.get((sid, iid))
         if fr is None:
             if targets is not None:
-                raise ValueError(f"target scene {sid} image {iid} has no ground truth frame")
+                raise UserError(f"target scene {sid} image {iid} has no ground truth frame")
             continue  # estimate for an image without GT: not scored (as bop_toolkit)
         gt_index = np.array([g for g, inst in enumerate(fr.gts) if inst.obj_id == oid], dtype=np.int64)
         errs = np.full((len(idx), len(gt_index), n_val), np.inf)
         if len(idx) and len(gt_index):
             if oid not in models:
-                raise ValueError(f"no model for object {oid} (scene {sid}, image {iid}); models: {sorted(models)}")
+                raise UserError(f"no model for object {oid} (scene {sid}, image {iid}); models: {sorted(models)}")
             m = models[oid]
             R_e = np.stack([estimates[i].R for i in idx])
             t_e = np.stack([estimates[i].t for i in idx])
@@ -172,7 +173,7 @@ def compute_errors(
                         depth_cache[(sid, iid)] = fr.load_depth()
                     depth = depth_cache[(sid, iid)]
                     if depth is None:
-                        raise ValueError(
+                        raise UserError(
                             f"scene {sid} image {iid} has no depth image; VSD needs depth "
                             "(score MSSD and MSPD only with --metrics mssd,mspd)"
                         )
@@ -350,7 +351,7 @@ def _check_metrics(metrics: Sequence[str]) -> tuple[str, ...]:
     metrics = tuple(m.strip().lower() for m in metrics)
     bad = [m for m in metrics if m not in METRICS]
     if bad or not metrics:
-        raise ValueError(f"unknown metrics {bad or metrics}; allowed: {list(METRICS)}")
+        raise UserError(f"unknown metrics {bad or metrics}; allowed: {list(METRICS)}")
     return metrics
 
 
@@ -417,7 +418,7 @@ def evaluate_bop24(
     """BOP24 6D detection scores (``bop24_mAP``, ``bop24_mAP_mssd``, ``bop24_mAP_mspd``) and AP curves."""
     metrics = _check_metrics(metrics)
     if "vsd" in metrics:
-        raise ValueError("BOP24 detection is scored on mssd and mspd only")
+        raise UserError("BOP24 detection is scored on mssd and mspd only")
     scores: dict = {}
     curves: dict[str, APCurve] = {}
     for metric in metrics:
@@ -443,7 +444,7 @@ def average_time_per_image(estimates: Sequence[PoseEstimate]) -> float:
     for e in estimates:
         k = (e.scene_id, e.im_id)
         if k in times and not np.isclose(times[k], e.time):
-            raise ValueError(
+            raise UserError(
                 f"scene {k[0]} image {k[1]}: estimates report different times ({times[k]} and {e.time}); "
                 "BOP needs one time per image"
             )

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from synth.bop import BopDataset, read_json
+from synth.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -73,13 +74,13 @@ def load_targets(path: str | os.PathLike) -> list[Target]:
     path = Path(path)
     raw = read_json(path, what="targets file")
     if not isinstance(raw, list):
-        raise ValueError(f"{path}: expected a list of targets, got {type(raw).__name__}")
+        raise UserError(f"{path}: expected a list of targets, got {type(raw).__name__}")
     out = []
     for i, t in enumerate(raw):
         try:
             out.append(Target(int(t["scene_id"]), int(t["im_id"]), int(t["obj_id"]), int(t.get("inst_count", 1))))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: target {i}: needs integer scene_id, im_id, obj_id, inst_count ({exc})") from None
+            raise UserError(f"{path}: target {i}: needs integer scene_id, im_id, obj_id, inst_count ({exc})") from None
     return out
 
 
@@ -89,13 +90,13 @@ def load_target_images(path: str | os.PathLike) -> set[tuple[int, int]]:
     path = Path(path)
     raw = read_json(path, what="targets file")
     if not isinstance(raw, list):
-        raise ValueError(f"{path}: expected a list of targets, got {type(raw).__name__}")
+        raise UserError(f"{path}: expected a list of targets, got {type(raw).__name__}")
     out = set()
     for i, t in enumerate(raw):
         try:
             out.add((int(t["scene_id"]), int(t["im_id"])))
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: target {i}: needs integer scene_id and im_id ({exc})") from None
+            raise UserError(f"{path}: target {i}: needs integer scene_id and im_id ({exc})") from None
     return out
 
 
@@ -113,7 +114,7 @@ def _image_size(dataset: BopDataset, scene, im_id: int) -> tuple[int, int]:
         img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
         if img is not None:
             return int(img.shape[1]), int(img.shape[0])
-    raise ValueError(
+    raise UserError(
         f"{scene.path}: cannot tell the image size of frame {im_id} (no width in scene_camera/camera.json, no image)"
     )
 
@@ -131,7 +132,7 @@ def load_bop_frames(
     if wanted is not None:
         missing = sorted({s for s, _ in wanted} - set(scene_ids))
         if missing:
-            raise ValueError(f"scenes {missing} are not in {dataset.root / split} (has {scene_ids})")
+            raise UserError(f"scenes {missing} are not in {dataset.root / split} (has {scene_ids})")
         scene_ids = sorted({s for s, _ in wanted})
     out = {}
     for sid in scene_ids:
@@ -140,7 +141,7 @@ def load_bop_frames(
             if wanted is not None and (sid, im_id) not in wanted:
                 continue
             if im_id not in scene.camera:
-                raise ValueError(f"{scene.path / 'scene_camera.json'}: no camera for frame {im_id}")
+                raise UserError(f"{scene.path / 'scene_camera.json'}: no camera for frame {im_id}")
             infos = scene.gt_info.get(im_id)
             gts = tuple(
                 GTInstance(p.obj_id, p.R, p.t, float(infos[i].visib_fract) if infos else 1.0,

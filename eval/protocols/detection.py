@@ -19,6 +19,7 @@ import numpy as np
 from eval.protocols.bop import coco_ap
 from eval.protocols.data import Frame
 from eval.protocols.matching import greedy_match
+from synth.errors import UserError
 
 IOU_THRESHOLDS = tuple(float(x) for x in np.round(np.arange(0.5, 0.951, 0.05), 4))
 IGNORE_VISIB_BELOW = 0.1  # BOP24 (bop_toolkit calc_gt_coco): GT less visible than this are ignored, not positives
@@ -62,7 +63,7 @@ def detection_map(
         "ap_per_threshold": [...], "n_gt": int}``.
     """
     if not (len(detections) == len(gt_boxes) == len(gt_obj_ids)):
-        raise ValueError("detections, gt_boxes and gt_obj_ids must have one entry per image")
+        raise UserError("detections, gt_boxes and gt_obj_ids must have one entry per image")
     n_img = len(detections)
     ignore = gt_ignore if gt_ignore is not None else [np.zeros(len(g), bool) for g in gt_obj_ids]
     n_pos: dict[int, int] = {}
@@ -150,7 +151,7 @@ def evaluate_detections(
     for k in keys:
         gts = frames[k].gts
         if any(g.bbox_visib is None for g in gts):
-            raise ValueError(f"scene {k[0]} image {k[1]}: GT without bbox_visib (scene_gt_info.json missing?); 2D "
+            raise UserError(f"scene {k[0]} image {k[1]}: GT without bbox_visib (scene_gt_info.json missing?); 2D "
                              "detection is scored against the visible boxes")
         gts = [g for g in gts if g.bbox_visib[2] > 0 and g.bbox_visib[3] > 0]
         boxes.append(np.array([g.bbox_visib for g in gts], np.float64).reshape(-1, 4))

@@ -25,6 +25,7 @@ import numpy as np
 from eval.protocols.matching import score_order
 from eval.results import CategoryEstimate
 from synth.assets.categories import CATEGORIES, SYMMETRIC_CATEGORIES
+from synth.errors import UserError
 
 IOU_THRESHOLDS = (0.25, 0.5, 0.75)
 POSE_THRESHOLDS = ((5.0, 2.0), (5.0, 5.0), (10.0, 2.0), (10.0, 5.0), (10.0, 10.0))  # (deg, cm)
@@ -173,7 +174,7 @@ def accuracy_table(gts: Sequence[CategoryGT], ious: np.ndarray, errs: np.ndarray
     """
     ious, errs = np.asarray(ious, dtype=np.float64).reshape(-1), np.asarray(errs, dtype=np.float64).reshape(-1, 2)
     if len(ious) != len(gts) or len(errs) != len(gts):
-        raise ValueError(f"ious {ious.shape} and errs {errs.shape} must have one row per GT ({len(gts)})")
+        raise UserError(f"ious {ious.shape} and errs {errs.shape} must have one row per GT ({len(gts)})")
 
     def table(sel: np.ndarray) -> dict:
         out = {f"iou{int(round(t * 100))}": float(np.mean(ious[sel] > t)) for t in IOU_THRESHOLDS}
@@ -184,7 +185,7 @@ def accuracy_table(gts: Sequence[CategoryGT], ious: np.ndarray, errs: np.ndarray
         return out
 
     if not len(gts):
-        raise ValueError("accuracy_table: no GT instances")
+        raise UserError("accuracy_table: no GT instances")
     acc = table(np.ones(len(gts), bool))
     per_cat = {}
     for c in CATEGORIES:

@@ -27,6 +27,7 @@ import numpy as np
 from eval.protocols.nocs import CategoryGT, category_accuracy
 from eval.results import read_category_results
 from synth.bop import BopDataset
+from synth.errors import UserError
 from synth.units import MM_PER_M
 
 MUG_HANDLE_NOTE = (
@@ -46,11 +47,11 @@ def load_models_meta(root: str | os.PathLike) -> dict[int, dict]:
     """``{obj_id: {'name', 'category', 'size_mm', ...}}`` of a dataset's ``models/models_meta.json``."""
     path = Path(root) / "models" / "models_meta.json"
     if not path.is_file():
-        raise ValueError(f"{path} not found: category GT needs models_meta.json (written by s2r generate)")
+        raise UserError(f"{path} not found: category GT needs models_meta.json (written by s2r generate)")
     try:
         return {int(k): dict(v) for k, v in json.loads(path.read_text()).items()}
     except (ValueError, TypeError, AttributeError) as e:
-        raise ValueError(f"{path}: could not read ({e})") from None
+        raise UserError(f"{path}: could not read ({e})") from None
 
 
 def load_bop_category_gt(
@@ -81,7 +82,7 @@ def load_bop_category_gt(
                     continue
                 m = meta.get(p.obj_id)
                 if m is None or not m.get("category"):
-                    raise ValueError(
+                    raise UserError(
                         f"{sc.path}: frame {im_id} instance {k}: object {p.obj_id} has no category in {mpath}"
                     )
                 info = infos.get(p.obj_id)
@@ -90,7 +91,7 @@ def load_bop_category_gt(
                 elif info is not None:
                     size = np.asarray(info.size_xyz, dtype=np.float64)
                 else:
-                    raise ValueError(f"{mpath}: object {p.obj_id} has no size_mm and no models_info.json entry")
+                    raise UserError(f"{mpath}: object {p.obj_id} has no size_mm and no models_info.json entry")
                 R = np.asarray(p.R, dtype=np.float64)
                 t = np.asarray(p.t, dtype=np.float64)
                 if info is not None:

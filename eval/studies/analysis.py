@@ -17,6 +17,7 @@ from eval.studies.stats import (
     interval,
     scene_bootstrap_mean,
 )
+from synth.errors import UserError
 
 RESULTS_FORMAT = "s2r-study-results/1"
 CLAIM_RULE = (
@@ -152,12 +153,12 @@ def analyse(
     """
     values = list(values) if values is not None else _values_in_order(table)
     if not values:
-        raise ValueError("the study has no scored instances (no frames, or no valid GT instances)")
+        raise UserError("the study has no scored instances (no frames, or no valid GT instances)")
     reference = values[0] if reference is None else str(reference)
     if reference not in values:
-        raise ValueError(f"reference value {reference!r} is not among the factor values {values}")
+        raise UserError(f"reference value {reference!r} is not among the factor values {values}")
     if max_drop < 0:
-        raise ValueError(f"max_drop must be >= 0, got {max_drop}")
+        raise UserError(f"max_drop must be >= 0, got {max_drop}")
     correct = table.correct(metric, **metric_kw).astype(np.float64)
     models_out = {}
     for name in sorted({str(m) for m in table.model}, key=lambda s: list(table.model).index(s)):
@@ -214,10 +215,10 @@ def analyse_unpaired(
     """
     values = _values_in_order(table)
     if not values:
-        raise ValueError("the study has no scored instances (no frames, or no valid GT instances)")
+        raise UserError("the study has no scored instances (no frames, or no valid GT instances)")
     reference = values[0] if reference is None else str(reference)
     if reference not in values:
-        raise ValueError(f"reference value {reference!r} is not among the factor values {values}")
+        raise UserError(f"reference value {reference!r} is not among the factor values {values}")
     correct = table.correct(metric, **metric_kw).astype(np.float64)
     frame = table.dataset * 10**12 + table.scene_id * 10**6 + table.im_id
     models_out = {}

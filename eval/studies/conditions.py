@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from synth.bop import BopDataset
+from synth.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -88,12 +89,12 @@ def read_variation_conditions(root: str | os.PathLike, split: str = "test") -> l
     for sid in ds.scene_ids(split):
         path = ds.root / split / f"{sid:06d}" / "scene_conditions.json"
         if not path.exists():
-            raise ValueError(f"{path} is missing: not a stress set written by the generator")
+            raise UserError(f"{path} is missing: not a stress set written by the generator")
         conds = json.loads(path.read_text())
         for key, c in sorted(conds.items(), key=lambda kv: int(kv[0])):
             var = c.get("variation")
             if not isinstance(var, dict) or "value" not in var:
-                raise ValueError(
+                raise UserError(
                     f"{path}: frame {key} has no 'variation' record {{factor, value, index}}; generate the set "
                     "with a 'variations:' config section, or pass one dataset per value"
                 )
@@ -109,7 +110,7 @@ def read_variation_conditions(root: str | os.PathLike, split: str = "test") -> l
                 )
             )
     if len(factors) > 1:
-        raise ValueError(f"{ds.root / split}: frames vary different factors {sorted(factors)}; a study sweeps one")
+        raise UserError(f"{ds.root / split}: frames vary different factors {sorted(factors)}; a study sweeps one")
     return out
 
 
@@ -122,7 +123,7 @@ def conditions_from_datasets(
     only the factor.
     """
     if len({v for v, _ in datasets}) != len(datasets):
-        raise ValueError(f"factor values must be unique, got {[v for v, _ in datasets]}")
+        raise UserError(f"factor values must be unique, got {[v for v, _ in datasets]}")
     out = []
     for index, (value, root) in enumerate(datasets):
         ds = BopDataset(root)

@@ -20,6 +20,7 @@ from eval.models import read_ply_points_m
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
+from synth.errors import UserError
 from synth.geometry import backproject_uv, project_points, transform_points
 
 CONTROL_NAME = "control:box-size@train-K"
@@ -46,7 +47,7 @@ def translation_from_box(
     """
     x, y, w, h = (float(v) for v in box_xywh)
     if w <= 0 or h <= 0:
-        raise ValueError(f"box must have positive width and height, got {box_xywh}")
+        raise UserError(f"box must have positive width and height, got {box_xywh}")
     K = np.asarray(K_train, dtype=np.float64)
     R = np.asarray(R, dtype=np.float64)
     pr = transform_points(R, np.zeros(3), np.asarray(pts, dtype=np.float64))
@@ -76,7 +77,7 @@ def box_size_translation(
     """
     K_train = np.asarray(K_train, dtype=np.float64)
     if K_train.shape != (3, 3):
-        raise ValueError(f"K_train must have shape (3, 3), got {K_train.shape}")
+        raise UserError(f"K_train must have shape (3, 3), got {K_train.shape}")
     out: dict[str, list[PoseEstimate]] = {}
     for (root, split), conds in group_by_dataset(list(conditions)).items():
         ds = BopDataset(root)

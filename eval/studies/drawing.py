@@ -10,6 +10,7 @@ from collections.abc import Sequence
 import cv2
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import DEFAULT_PIXEL_CENTER, pixel_centre_offset, project_points, transform_points
 
 GT_COLOR = (40, 220, 40)  # RGB
@@ -72,7 +73,7 @@ def grid(tiles: Sequence[Sequence[np.ndarray]], pad: int = 4, bg: int = 255) -> 
     """Tile rows of (H, W, 3) uint8 images (rows may differ in length) into one image."""
     rows = [list(r) for r in tiles if len(r)]
     if not rows:
-        raise ValueError("grid needs at least one tile")
+        raise UserError("grid needs at least one tile")
     th = max(t.shape[0] for r in rows for t in r)
     tw = max(t.shape[1] for r in rows for t in r)
     ncol = max(len(r) for r in rows)

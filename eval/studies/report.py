@@ -24,6 +24,7 @@ from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition
 from eval.studies.drawing import EST_COLORS, GT_COLOR, box_corners, draw_box, fit_width, grid, label
 from synth.bop import BopDataset, atomic_write_bytes
+from synth.errors import UserError
 
 
 def _clean(x):
@@ -190,7 +191,7 @@ def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 85) -> bytes:
     params = [cv2.IMWRITE_JPEG_QUALITY, quality] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
     ok, buf = cv2.imencode("." + fmt, bgr, params)
     if not ok:
-        raise ValueError(f"could not encode image as {fmt}")
+        raise UserError(f"could not encode image as {fmt}")
     return buf.tobytes()
 
 

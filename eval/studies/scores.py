@@ -27,6 +27,7 @@ from eval.protocols.data import Frame, Target, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
+from synth.errors import UserError
 
 METRICS = ("add_s", "nm")
 METRIC_TITLES = {"add_s": "ADD(-S) accuracy (error < 10 % of the diameter)", "nm": "n°m cm accuracy"}
@@ -70,7 +71,7 @@ class ScoreTable:
             return self.add_s_m < fraction * self.diameter_m
         if metric == "nm":
             return (self.rot_err_deg < deg) & (self.trans_err_m < cm / 100.0)
-        raise ValueError(f"unknown study metric {metric!r}; allowed: {list(METRICS)}")
+        raise UserError(f"unknown study metric {metric!r}; allowed: {list(METRICS)}")
 
     @staticmethod
     def from_rows(rows: Sequence[dict], roots: Sequence[str] = ()) -> ScoreTable:
@@ -91,7 +92,7 @@ class ScoreTable:
             return ScoreTable.from_rows([])
         roots = tables[0].roots
         if any(t.roots != roots for t in tables):
-            raise ValueError("cannot concatenate score tables of different dataset lists")
+            raise UserError("cannot concatenate score tables of different dataset lists")
         kw = {f.name: np.concatenate([getattr(t, f.name) for t in tables]) for f in fields(ScoreTable)
               if f.name != "roots"}
         return ScoreTable(**kw, roots=roots)

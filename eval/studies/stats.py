@@ -23,6 +23,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from synth.errors import UserError
+
 DEFAULT_N_BOOT = 2000
 DEFAULT_CI = 0.95
 
@@ -63,7 +65,7 @@ def scene_bootstrap_mean(
     :class:`IntervalEstimate`; all NaN (n = 0) when ``values`` is empty.
     """
     if not 0.0 < ci < 1.0:
-        raise ValueError(f"ci must be in (0, 1), got {ci}")
+        raise UserError(f"ci must be in (0, 1), got {ci}")
     point, draws, n, c = bootstrap_draws(values, scenes, rng, n_boot)
     if n == 0:
         return IntervalEstimate(float("nan"), float("nan"), float("nan"), 0, 0)
@@ -80,13 +82,13 @@ def bootstrap_draws(
     values = np.asarray(values, dtype=np.float64).reshape(-1)
     clusters = np.asarray(clusters).reshape(-1)
     if values.shape != clusters.shape:
-        raise ValueError(f"values and scenes must have the same shape, got {values.shape} and {clusters.shape}")
+        raise UserError(f"values and scenes must have the same shape, got {values.shape} and {clusters.shape}")
     if n_boot < 1:
-        raise ValueError(f"n_boot must be >= 1, got {n_boot}")
+        raise UserError(f"n_boot must be >= 1, got {n_boot}")
     if len(values) == 0:
         return float("nan"), np.zeros(0), 0, 0
     if not np.isfinite(values).all():
-        raise ValueError("values must be finite (score missed instances as 0/1 or cap their errors)")
+        raise UserError("values must be finite (score missed instances as 0/1 or cap their errors)")
     labels, inv = np.unique(clusters, return_inverse=True)
     sums = np.bincount(inv, weights=values, minlength=len(labels))
     counts = np.bincount(inv, minlength=len(labels)).astype(np.float64)

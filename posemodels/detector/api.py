@@ -13,6 +13,7 @@ import torch
 
 from posemodels.detector.decoding import Detection, _resample_heatmap, decode
 from posemodels.detector.network import CenterNet, _check_rgb, _normalise, input_shape, resize_for_network
+from synth.errors import UserError
 
 CHECKPOINT_NAME = "checkpoint.pt"  # the one checkpoint of runs made before the detector trained through posemodels.loop
 CHECKPOINT_FORMAT = "sim2real-pose/centernet-detector/1"  # weights + config + metrics (Detector.save, old runs)
@@ -58,11 +59,11 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         if not self.class_ids:
-            raise ValueError("class_ids must not be empty")
+            raise UserError("class_ids must not be empty")
         if self.class_names and len(self.class_names) != len(self.class_ids):
-            raise ValueError(f"{len(self.class_names)} class_names for {len(self.class_ids)} class_ids")
+            raise UserError(f"{len(self.class_names)} class_names for {len(self.class_ids)} class_ids")
         if self.width < 4:
-            raise ValueError(f"width must be >= 4, got {self.width}")
+            raise UserError(f"width must be >= 4, got {self.width}")
         input_shape(64, 64, self.input_size)  # validates input_size
 
 
@@ -119,10 +120,10 @@ class Detector:
         is missing or not a detector's."""
         path = cls.checkpoint_path(run_dir)
         if not path.is_file():
-            raise ValueError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
+            raise UserError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
         ck = torch.load(path, map_location="cpu", weights_only=True)
         if not is_detector_state(ck):
-            raise ValueError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r} or "
+            raise UserError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r} or "
                              f"{RUN_FORMAT!r})")
         return ck
 
@@ -163,7 +164,7 @@ class Detector:
             Detections in original image pixels, by decreasing score.
         """
         if K is not None and np.asarray(K).shape != (3, 3):
-            raise ValueError(f"K must be (3, 3), got shape {np.asarray(K).shape}")
+            raise UserError(f"K must be (3, 3), got shape {np.asarray(K).shape}")
         out, scale = self._forward(rgb)
         h, w = rgb.shape[:2]
         dets = decode(out["heat"], out["size"], out["offset"], scale, self.class_ids, (w, h), score_thresh,

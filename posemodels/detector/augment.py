@@ -29,6 +29,7 @@ import torch
 from posemodels.detector.frames import _Frame
 from posemodels.detector.network import STRIDE, _check_rgb, _normalise, input_shape, resize_for_network
 from posemodels.detector.targets import encode_targets
+from synth.errors import UserError
 
 KEEP_FRACTION = 0.3  # a box keeps its label while >= this fraction of its area stays in the crop and uncovered
 
@@ -37,9 +38,9 @@ def _pair(name: str, v, lo: float, hi: float | None = None) -> tuple[float, floa
     try:
         a, b = (float(x) for x in v)
     except (TypeError, ValueError):
-        raise ValueError(f"augment {name}={v!r}: expected a pair [low, high]") from None
+        raise UserError(f"augment {name}={v!r}: expected a pair [low, high]") from None
     if not (lo <= a <= b) or (hi is not None and b > hi):
-        raise ValueError(f"augment {name}={v!r}: need {lo} <= low <= high" + (f" <= {hi}" if hi is not None else ""))
+        raise UserError(f"augment {name}={v!r}: need {lo} <= low <= high" + (f" <= {hi}" if hi is not None else ""))
     return (a, b)
 
 
@@ -87,11 +88,11 @@ class AugmentConfig:
         for name in ("flip", "blur_prob", "sharpen_prob", "jpeg_prob", "cutout_prob"):
             v = getattr(self, name)
             if not isinstance(v, int | float) or not 0.0 <= v <= 1.0:
-                raise ValueError(f"augment {name}={v!r}: a probability in [0, 1]")
+                raise UserError(f"augment {name}={v!r}: a probability in [0, 1]")
         if not 0.0 <= self.channel_gain < 1.0:
-            raise ValueError(f"augment channel_gain={self.channel_gain!r}: allowed [0, 1)")
+            raise UserError(f"augment channel_gain={self.channel_gain!r}: allowed [0, 1)")
         if not isinstance(self.cutout_max, int) or self.cutout_max < 1:
-            raise ValueError(f"augment cutout_max={self.cutout_max!r}: an integer >= 1")
+            raise UserError(f"augment cutout_max={self.cutout_max!r}: an integer >= 1")
 
     def to_dict(self) -> dict:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
@@ -116,7 +117,7 @@ def augment_config(spec) -> AugmentConfig | None:
         return spec
     if isinstance(spec, str):
         if spec not in AUGMENT_PRESETS:
-            raise ValueError(f"augment={spec!r}: allowed True, False, a dict of fields or one of "
+            raise UserError(f"augment={spec!r}: allowed True, False, a dict of fields or one of "
                              f"{sorted(AUGMENT_PRESETS)}")
         return AUGMENT_PRESETS[spec]
     if isinstance(spec, dict):
@@ -124,9 +125,9 @@ def augment_config(spec) -> AugmentConfig | None:
         base = augment_config(spec.pop("preset", DEFAULT_AUGMENT))
         allowed = {f.name for f in fields(AugmentConfig)}
         if unknown := sorted(set(spec) - allowed):
-            raise ValueError(f"augment: unknown field(s) {unknown}; allowed {sorted(allowed)}")
+            raise UserError(f"augment: unknown field(s) {unknown}; allowed {sorted(allowed)}")
         return replace(base, **{k: tuple(v) if isinstance(v, list) else v for k, v in spec.items()})
-    raise ValueError(f"augment={spec!r}: allowed True, False, a preset name {sorted(AUGMENT_PRESETS)} or a dict")
+    raise UserError(f"augment={spec!r}: allowed True, False, a preset name {sorted(AUGMENT_PRESETS)} or a dict")
 
 
 def _color_jitter(img: np.ndarray, rng: np.random.Generator, cfg: AugmentConfig = AUGMENT_PRESETS["v1"]) -> np.ndarray:

@@ -18,6 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from posemodels.detector.network import STRIDE
+from synth.errors import UserError
 
 
 @dataclass(frozen=True)
@@ -76,12 +77,12 @@ def decode(
     size = torch.as_tensor(size).detach().cpu().double().numpy()
     offset = torch.as_tensor(offset).detach().cpu().double().numpy()
     if heat.ndim != 3 or size.shape != (2, *heat.shape[1:]) or offset.shape != size.shape:
-        raise ValueError(
+        raise UserError(
             f"expected heat (C, Ho, Wo), size and offset (2, Ho, Wo); got {tuple(heat.shape)}, {size.shape}, "
             f"{offset.shape}"
         )
     if len(class_ids) != heat.shape[0]:
-        raise ValueError(f"{len(class_ids)} class ids for {heat.shape[0]} heatmap channels")
+        raise UserError(f"{len(class_ids)} class ids for {heat.shape[0]} heatmap channels")
     sx, sy = scale_xy
     peaks = _nms_peaks(heat).cpu().numpy()
     wo = heat.shape[2]
@@ -142,7 +143,7 @@ def heatmap_peak(heat: np.ndarray, box: tuple[float, float, float, float] | None
     """
     heat = np.asarray(heat)
     if heat.ndim != 2:
-        raise ValueError(f"heat must be one (H/4, W/4) class map, got shape {heat.shape}")
+        raise UserError(f"heat must be one (H/4, W/4) class map, got shape {heat.shape}")
     uc = np.arange(heat.shape[1]) * STRIDE + STRIDE / 2
     vc = np.arange(heat.shape[0]) * STRIDE + STRIDE / 2
     h = heat

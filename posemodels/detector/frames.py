@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.bop import BopDataset
+from synth.errors import UserError
 
 VISIB_MIN = 0.1  # instances less visible than this are neither targets nor counted in AP (BOP24 rule)
 
@@ -41,7 +42,7 @@ def category_classes(
 
     path = BopDataset(data_root).models_dir() / "models_meta.json"
     if not path.is_file():
-        raise ValueError(f"class_by='category' needs {path} (per obj_id category; written by s2r generate for "
+        raise UserError(f"class_by='category' needs {path} (per obj_id category; written by s2r generate for "
                          "category assets)")
     meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
     cat = {o: str(m.get("category")) for o, m in meta.items()}
@@ -50,7 +51,7 @@ def category_classes(
         class_names = [c for c in CATEGORIES if c in present] + sorted(present - set(CATEGORIES))
     names = tuple(str(c) for c in class_names)
     if unknown := sorted({c for c in cat.values() if c not in names}):
-        raise ValueError(f"{path}: categories {unknown} are not classes of the detector {list(names)}")
+        raise UserError(f"{path}: categories {unknown} are not classes of the detector {list(names)}")
     return names, {o: names.index(c) for o, c in sorted(cat.items())}
 
 
@@ -65,9 +66,9 @@ def _frames(
     scene_ids = sorted(ds.scene_ids(split))
     if num_scenes is not None:
         if isinstance(num_scenes, bool) or not isinstance(num_scenes, int) or num_scenes < 1:
-            raise ValueError(f"num_scenes={num_scenes!r}: an integer >= 1 (or None for all scenes)")
+            raise UserError(f"num_scenes={num_scenes!r}: an integer >= 1 (or None for all scenes)")
         if num_scenes > len(scene_ids):
-            raise ValueError(f"num_scenes={num_scenes}: split {split!r} of {data_root} has only {len(scene_ids)} "
+            raise UserError(f"num_scenes={num_scenes}: split {split!r} of {data_root} has only {len(scene_ids)} "
                              "scenes")
         scene_ids = scene_ids[:num_scenes]
     frames = []
@@ -76,11 +77,11 @@ def _frames(
         for im in sc.image_ids:
             keep, kc, ign, ic = [], [], [], []
             if sc.gt.get(im) and len(sc.gt_info.get(im, [])) != len(sc.gt[im]):
-                raise ValueError(f"{sc.path}: scene_gt_info.json missing or incomplete for frame {im} "
+                raise UserError(f"{sc.path}: scene_gt_info.json missing or incomplete for frame {im} "
                                  "(the detector needs bbox_visib and visib_fract)")
             for gt, info in zip(sc.gt.get(im, []), sc.gt_info.get(im, []), strict=True):
                 if gt.obj_id not in cmap:
-                    raise ValueError(f"{sc.path}: object {gt.obj_id} not in the class map {tuple(class_ids)}")
+                    raise UserError(f"{sc.path}: object {gt.obj_id} not in the class map {tuple(class_ids)}")
                 b = np.asarray(info.bbox_visib, dtype=np.float64)
                 if b[2] <= 0 or b[3] <= 0:
                     continue
@@ -89,5 +90,5 @@ def _frames(
             frames.append(_Frame(sc, im, np.reshape(keep, (-1, 4)), np.asarray(kc, np.int64),
                                  np.reshape(ign, (-1, 4)), np.asarray(ic, np.int64)))
     if not frames:
-        raise ValueError(f"no frames in split {split!r} of {data_root}")
+        raise UserError(f"no frames in split {split!r} of {data_root}")
     return frames

@@ -13,6 +13,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from synth.errors import UserError
+
 STRIDE = 4  # output stride of the heatmap, network-input pixels per cell
 INPUT_MULTIPLE = 16  # network input sides are rounded to a multiple of this
 _MEAN = np.array([0.485, 0.456, 0.406], dtype=np.float32)
@@ -26,9 +28,9 @@ def input_shape(width: int, height: int, input_size: int) -> tuple[int, int]:
     ratio changes by at most a few percent; coordinates stay exact because the scale is per axis).
     """
     if width < 1 or height < 1:
-        raise ValueError(f"image size must be positive, got {width}x{height}")
+        raise UserError(f"image size must be positive, got {width}x{height}")
     if input_size < INPUT_MULTIPLE or input_size % INPUT_MULTIPLE:
-        raise ValueError(f"input_size must be a positive multiple of {INPUT_MULTIPLE}, got {input_size}")
+        raise UserError(f"input_size must be a positive multiple of {INPUT_MULTIPLE}, got {input_size}")
     s = input_size / max(width, height)
     w_in = max(INPUT_MULTIPLE, int(round(width * s / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
     h_in = max(INPUT_MULTIPLE, int(round(height * s / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
@@ -110,9 +112,9 @@ class CenterNet(nn.Module):
 def _check_rgb(rgb: np.ndarray) -> np.ndarray:
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] < 1 or rgb.shape[1] < 1:
-        raise ValueError(f"rgb must be an (H, W, 3) uint8 image, got shape {rgb.shape}")
+        raise UserError(f"rgb must be an (H, W, 3) uint8 image, got shape {rgb.shape}")
     if rgb.dtype != np.uint8:
-        raise ValueError(f"rgb must be uint8 (0-255), got dtype {rgb.dtype}")
+        raise UserError(f"rgb must be uint8 (0-255), got dtype {rgb.dtype}")
     return rgb
 
 

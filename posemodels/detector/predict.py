@@ -13,6 +13,7 @@ import time
 from eval.results import BoxEstimate
 from posemodels.detector.api import Detector
 from synth.bop import BopDataset
+from synth.errors import UserError
 
 SCORE_THRESH = 0.01  # as evaluate_detector and the benchmarks score: AP needs the low-scored tail
 MAX_PER_CLASS = 1  # LM-O-style data: one instance of each object per image
@@ -40,13 +41,13 @@ def predict_boxes(
         ValueError: a category detector (its classes are channels, not obj_ids), or a split without images.
     """
     if detector.class_by == "category":
-        raise ValueError("a category detector's classes are categories, not obj_ids: BOP 2D detection results need "
+        raise UserError("a category detector's classes are categories, not obj_ids: BOP 2D detection results need "
                          "obj_ids (category_id); score it with posemodels.detector.evaluate_detector")
     ds = BopDataset(data_root)
     # each scene's JSON files are read once: the scene objects serve both the listing and the images
     keys = [(sc, im) for sc in (ds.scene(split, sid) for sid in sorted(ds.scene_ids(split))) for im in sc.image_ids]
     if not keys:
-        raise ValueError(f"no images in split {split!r} of {data_root}")
+        raise UserError(f"no images in split {split!r} of {data_root}")
     if progress:
         from tqdm import tqdm
 

@@ -30,6 +30,7 @@ from posemodels.detector.targets import detector_loss
 from posemodels.loop import Loop, best_of, prepare_run_dir, restore_loop_state, run_epochs
 from posemodels.precision import autocast_forward, resolve_precision
 from synth.bop import atomic_write_bytes
+from synth.errors import UserError
 
 BEST_KEY = "val_mAP50_95"
 
@@ -152,12 +153,12 @@ def train_detector(
     ck = None
     if resume:
         if init_from is not None:
-            raise ValueError("resume and init_from exclude each other (resume continues the run's own weights)")
+            raise UserError("resume and init_from exclude each other (resume continues the run's own weights)")
         if not (out / "last.pt").is_file():
-            raise ValueError(f"resume: no checkpoint {out / 'last.pt'}")
+            raise UserError(f"resume: no checkpoint {out / 'last.pt'}")
         ck = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
         if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT:
-            raise ValueError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
+            raise UserError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
         args = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
         (split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by,
          num_scenes, precision) = (args[k] for k in TRAIN_ARGS if k != "epochs")
@@ -165,12 +166,12 @@ def train_detector(
             augment = AUGMENT_PRESETS["v1"].to_dict()
         epochs = int(args["epochs"]) if epochs is None else epochs
     elif (out / "last.pt").exists():
-        raise ValueError(f"{out} already holds a run (last.pt); pass resume=True (--resume) or choose another out")
+        raise UserError(f"{out} already holds a run (last.pt); pass resume=True (--resume) or choose another out")
     epochs = 30 if epochs is None else epochs
     if epochs < 1 or batch_size < 1 or lr <= 0:
-        raise ValueError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
+        raise UserError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
     if class_by not in ("obj_id", "category"):
-        raise ValueError(f"class_by={class_by!r}: allowed 'obj_id' or 'category'")
+        raise UserError(f"class_by={class_by!r}: allowed 'obj_id' or 'category'")
     class_names, obj_class = (), None
     if class_by == "category":
         class_names, obj_class = category_classes(data_root)
@@ -184,7 +185,7 @@ def train_detector(
     config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
                             class_names=class_names)
     if ck is not None and config != Detector.config_of(ck):
-        raise ValueError(f"resume: the dataset's class map {class_ids} {list(class_names)} differs from the run's")
+        raise UserError(f"resume: the dataset's class map {class_ids} {list(class_names)} differs from the run's")
     crop_wh = (input_size, int(round(input_size * 0.75 / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
     gen = torch.Generator().manual_seed(seed)
     net = CenterNet(len(class_ids), width)
@@ -192,7 +193,7 @@ def train_detector(
     if init_from is not None:
         prev = Detector.load(init_from)
         if prev.class_ids != class_ids or prev.config.class_names != class_names or prev.config.width != width:
-            raise ValueError(f"init_from {init_from}: class map {prev.class_ids} {list(prev.config.class_names)} / "
+            raise UserError(f"init_from {init_from}: class map {prev.class_ids} {list(prev.config.class_names)} / "
                              f"width {prev.config.width} differ from this training's {class_ids} "
                              f"{list(class_names)} / {width}")
         net.load_state_dict(prev.net.state_dict())

@@ -15,6 +15,7 @@ import numpy as np
 from synth.assets.model import ObjectModel, check_mesh
 from synth.assets.solids import Solid, box, cylinder, place, revolve, rot, to_trimesh, torus, union
 from synth.assets.symmetry import continuous_symmetry
+from synth.errors import UserError
 from synth.units import mm_to_m
 
 CATEGORIES = ("bottle", "bowl", "camera", "can", "laptop", "mug")  # REAL275 order (NOCS class ids 1-6)
@@ -129,9 +130,9 @@ def category_instance(category: str, rng: np.random.Generator, obj_id: int) -> O
         ``size`` (3,) float64 metres (bbox extents), ``concave`` and the category's symmetry set.
     """
     if category not in _BUILDERS:
-        raise ValueError(f"unknown category {category!r}; allowed: {list(CATEGORIES)}")
+        raise UserError(f"unknown category {category!r}; allowed: {list(CATEGORIES)}")
     if not isinstance(rng, np.random.Generator):
-        raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+        raise UserError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     solid = place(_BUILDERS[category](rng), _Z_UP_TO_Y_UP)
     mesh = to_trimesh(solid, centre=True)
     check_mesh(mesh, f"{category} instance {obj_id}")

@@ -21,6 +21,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from synth.assets.model import ObjectModel
 from synth.bop import atomic_write_bytes
+from synth.errors import UserError
 
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/coacd")
 
@@ -52,7 +53,7 @@ def check_solid(model: ObjectModel) -> None:
     except QhullError:
         flat = True
     if flat:
-        raise ValueError(FLAT_MESH.format(name=model.name, thin=thin))
+        raise UserError(FLAT_MESH.format(name=model.name, thin=thin))
 
 
 def _welded(mesh: trimesh.Trimesh) -> trimesh.Trimesh:
@@ -110,7 +111,7 @@ def collision_parts(
     if not model.concave:
         return [_hull_vertices(model.mesh.vertices)]
     if not 0 < threshold <= 1:
-        raise ValueError(f"threshold must be in (0, 1], got {threshold}")
+        raise UserError(f"threshold must be in (0, 1], got {threshold}")
     mesh = _welded(model.mesh)
     params = {"threshold": float(threshold), "max_convex_hull": int(max_parts), "seed": int(seed)}
     cache = Path(cache_dir if cache_dir is not None else DEFAULT_CACHE_DIR).expanduser()
@@ -120,7 +121,7 @@ def collision_parts(
             return [z[f"part_{i}"] for i in range(len(z.files))]
     parts = _decompose(mesh, params)
     if not parts:
-        raise ValueError(f"{model.name}: convex decomposition returned no parts; try a smaller threshold")
+        raise UserError(f"{model.name}: convex decomposition returned no parts; try a smaller threshold")
     buf = io.BytesIO()
     np.savez(buf, **{f"part_{i}": p for i, p in enumerate(parts)})
     atomic_write_bytes(path, buf.getvalue())

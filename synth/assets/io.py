@@ -25,6 +25,7 @@ from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cac
 from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
 from synth.bop import atomic_write_bytes, default_mode
+from synth.errors import UserError
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
@@ -50,9 +51,9 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
     scale = unit_scale(unit)
     path = Path(path)
     if path.suffix.lower() not in MESH_SUFFIXES:
-        raise ValueError(f"{path}: unsupported mesh format {path.suffix!r}; allowed: {list(MESH_SUFFIXES)}")
+        raise UserError(f"{path}: unsupported mesh format {path.suffix!r}; allowed: {list(MESH_SUFFIXES)}")
     if not path.is_file():
-        raise ValueError(f"mesh file not found: {path}")
+        raise UserError(f"mesh file not found: {path}")
     key = _cache_key(path, scale)
     cached = _read_cached(key)
     if cached is not None:
@@ -64,9 +65,9 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
     try:
         loaded = trimesh.load(path, force="mesh", process=False)
     except Exception as e:  # trimesh raises many types for corrupt files
-        raise ValueError(f"{path}: could not read mesh ({type(e).__name__}: {e})") from None
+        raise UserError(f"{path}: could not read mesh ({type(e).__name__}: {e})") from None
     if not isinstance(loaded, trimesh.Trimesh):
-        raise ValueError(f"{path}: file holds no triangle mesh (got {type(loaded).__name__})")
+        raise UserError(f"{path}: file holds no triangle mesh (got {type(loaded).__name__})")
     rgba = vertex_rgba(loaded)
     mesh = trimesh.Trimesh(
         np.asarray(loaded.vertices, dtype=np.float64) * scale, np.asarray(loaded.faces, dtype=np.int64),
@@ -127,19 +128,19 @@ def _read_json(path: Path) -> dict:
     try:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as e:
-        raise ValueError(f"{path}: could not read JSON ({e})") from None
+        raise UserError(f"{path}: could not read JSON ({e})") from None
 
 
 def _models_dir(path: str | os.PathLike) -> Path:
     p = Path(path)
     if not p.is_dir():
         what = "is a file, not a folder" if p.exists() else "does not exist"
-        raise ValueError(f"BOP models folder {p} {what}: expected a folder with obj_XXXXXX.ply + {MODELS_INFO} "
+        raise UserError(f"BOP models folder {p} {what}: expected a folder with obj_XXXXXX.ply + {MODELS_INFO} "
                          "(or a dataset root holding models/)")
     if not (p / MODELS_INFO).is_file() and (p / "models" / MODELS_INFO).is_file():
         p = p / "models"  # a dataset root was given
     if not (p / MODELS_INFO).is_file():
-        raise ValueError(f"no {MODELS_INFO} in {p}: expected a BOP models folder (obj_XXXXXX.ply + {MODELS_INFO})")
+        raise UserError(f"no {MODELS_INFO} in {p}: expected a BOP models folder (obj_XXXXXX.ply + {MODELS_INFO})")
     return p
 
 
@@ -158,7 +159,7 @@ def load_bop_models(models_dir: str | os.PathLike, obj_ids: list[int] | None = N
     info = {int(k): v for k, v in _read_json(d / MODELS_INFO).items()}
     meta = {int(k): v for k, v in _read_json(d / MODELS_META).items()} if (d / MODELS_META).is_file() else {}
     if obj_ids is not None and (unknown := set(obj_ids) - set(info)):
-        raise ValueError(f"obj_ids {sorted(unknown)} not in {d / MODELS_INFO}; available: {sorted(info)}")
+        raise UserError(f"obj_ids {sorted(unknown)} not in {d / MODELS_INFO}; available: {sorted(info)}")
     out = []
     for oid in sorted(info if obj_ids is None else set(obj_ids)):
         where = f"{d / MODELS_INFO} object {oid}"
@@ -250,9 +251,9 @@ def _models_folder(models: list[ObjectModel], folder: str | os.PathLike, what: s
     rename it into place; on any error the temporary folder is removed and nothing is left half-written."""
     ids = [m.obj_id for m in models]
     if not models:
-        raise ValueError(f"{what} needs at least one model")
+        raise UserError(f"{what} needs at least one model")
     if len(set(ids)) != len(ids):
-        raise ValueError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
+        raise UserError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
     out = Path(folder)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))

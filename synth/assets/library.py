@@ -12,6 +12,7 @@ from synth.assets.categories import CATEGORIES, category_instance
 from synth.assets.io import MESH_SUFFIXES, load_bop_models, load_mesh
 from synth.assets.model import ObjectModel
 from synth.assets.procedural import builtin_instances
+from synth.errors import UserError
 
 SOURCES = ("builtin", "bop", "category", "files")
 
@@ -19,9 +20,9 @@ SOURCES = ("builtin", "bop", "category", "files")
 def _category_models(categories: list[str] | None, per_category: int, seed: int) -> list[ObjectModel]:
     cats = list(CATEGORIES) if categories is None else list(categories)
     if unknown := [c for c in cats if c not in CATEGORIES]:
-        raise ValueError(f"unknown categories {unknown}; allowed: {list(CATEGORIES)}")
+        raise UserError(f"unknown categories {unknown}; allowed: {list(CATEGORIES)}")
     if per_category < 1:
-        raise ValueError(f"instances_per_category must be >= 1, got {per_category}")
+        raise UserError(f"instances_per_category must be >= 1, got {per_category}")
     out = []
     for c in cats:
         for k in range(per_category):
@@ -37,11 +38,11 @@ def _file_models(path: str | os.PathLike | list, unit: str) -> list[ObjectModel]
     elif any(ch in str(path) for ch in "*?["):
         files = sorted(Path(p) for p in glob.glob(str(path)) if Path(p).suffix.lower() in MESH_SUFFIXES)
         if not files:
-            raise ValueError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) match {path}")
+            raise UserError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) match {path}")
     elif Path(path).is_dir():
         files = sorted(p for p in Path(path).iterdir() if p.suffix.lower() in MESH_SUFFIXES)
         if not files:
-            raise ValueError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in {path}")
+            raise UserError(f"no mesh files ({', '.join(MESH_SUFFIXES)}) in {path}")
     else:
         files = [Path(path)]
     return [ObjectModel(i + 1, f.stem, load_mesh(f, unit)) for i, f in enumerate(files)]
@@ -75,9 +76,9 @@ def load_library(
         Models sorted by ``obj_id`` (metres, object frame).
     """
     if source not in SOURCES:
-        raise ValueError(f"unknown asset source {source!r}; allowed: {list(SOURCES)}")
+        raise UserError(f"unknown asset source {source!r}; allowed: {list(SOURCES)}")
     if source in ("bop", "files") and path is None:
-        raise ValueError(f"source {source!r} needs path=")
+        raise UserError(f"source {source!r} needs path=")
     if source == "builtin":
         return builtin_instances(obj_ids)
     if source == "bop":
@@ -87,6 +88,6 @@ def load_library(
     models = _file_models(path, unit)
     if obj_ids is not None:
         if unknown := set(obj_ids) - {m.obj_id for m in models}:
-            raise ValueError(f"obj_ids {sorted(unknown)} not among the {len(models)} mesh files")
+            raise UserError(f"obj_ids {sorted(unknown)} not among the {len(models)} mesh files")
         models = [m for m in models if m.obj_id in set(obj_ids)]
     return models

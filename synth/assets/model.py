@@ -14,6 +14,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
+from synth.errors import UserError
+
 # Plausible diameters of a table-top object (metres, after unit conversion). Outside them a mesh was
 # almost surely declared with the wrong unit: a 135 mm mesh read as cm is 1.35 m and falls off the
 # 0.5 m table, a metre mesh read as mm is a 0.1 mm speck. The largest shipped object (a REAL275-like
@@ -85,20 +87,20 @@ def check_mesh(mesh: trimesh.Trimesh, source: str, unit: str = "m") -> None:
         unit: the unit it was declared in, quoted in the message.
     """
     if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
-        raise ValueError(f"{source}: mesh is empty ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
+        raise UserError(f"{source}: mesh is empty ({len(mesh.vertices)} vertices, {len(mesh.faces)} faces)")
     if len(mesh.faces) > MAX_FACES:
-        raise ValueError(
+        raise UserError(
             f"{source}: mesh has {len(mesh.faces):,} faces (limit {MAX_FACES:,}); decimate it first, e.g. "
             "trimesh's simplify_quadric_decimation or Blender/MeshLab, to keep labelling, physics and "
             "rendering fast (BOP's own models have at most ~100k faces)"
         )
     if not np.isfinite(mesh.vertices).all():
-        raise ValueError(f"{source}: mesh has non-finite vertex coordinates")
+        raise UserError(f"{source}: mesh has non-finite vertex coordinates")
     if float(mesh.area) <= 0.0:
-        raise ValueError(f"{source}: mesh has zero surface area (all faces degenerate)")
+        raise UserError(f"{source}: mesh has zero surface area (all faces degenerate)")
     d = cached_diameter(mesh)
     if not MIN_DIAMETER_M <= d <= MAX_DIAMETER_M:
-        raise ValueError(
+        raise UserError(
             f"{source}: diameter {d:.6g} m after reading it in unit={unit!r} is outside the plausible range "
             f"[{MIN_DIAMETER_M}, {MAX_DIAMETER_M}] m of a table-top object; the unit is probably wrong "
             f"({unit_hint(d, unit)})"
@@ -135,15 +137,15 @@ def _check_symmetries(discrete: tuple, continuous: tuple, name: str) -> None:
     for T in discrete:
         T = np.asarray(T)
         if T.shape != (4, 4):
-            raise ValueError(f"{name}: discrete symmetry must be a (4, 4) transform, got shape {T.shape}")
+            raise UserError(f"{name}: discrete symmetry must be a (4, 4) transform, got shape {T.shape}")
         R = T[:3, :3]
         if not np.allclose(R @ R.T, np.eye(3), atol=1e-4) or np.linalg.det(R) < 0:
-            raise ValueError(f"{name}: discrete symmetry has a non-rotation 3x3 block:\n{R}")
+            raise UserError(f"{name}: discrete symmetry has a non-rotation 3x3 block:\n{R}")
     for c in continuous:
         if set(c) != {"axis", "offset"}:
-            raise ValueError(f"{name}: continuous symmetry needs keys 'axis' and 'offset', got {sorted(c)}")
+            raise UserError(f"{name}: continuous symmetry needs keys 'axis' and 'offset', got {sorted(c)}")
         if np.asarray(c["axis"]).shape != (3,) or np.linalg.norm(c["axis"]) == 0:
-            raise ValueError(f"{name}: continuous symmetry axis must be a non-zero (3,) vector")
+            raise UserError(f"{name}: continuous symmetry axis must be a non-zero (3,) vector")
 
 
 @dataclass(frozen=True, eq=False)
@@ -174,12 +176,12 @@ class ObjectModel:
 
     def __post_init__(self) -> None:
         if isinstance(self.obj_id, bool) or not isinstance(self.obj_id, (int, np.integer)) or self.obj_id < 1:
-            raise ValueError(f"obj_id must be a positive integer, got {self.obj_id!r}")
+            raise UserError(f"obj_id must be a positive integer, got {self.obj_id!r}")
         if not isinstance(self.mesh, trimesh.Trimesh):
-            raise ValueError(f"{self.name}: mesh must be a trimesh.Trimesh, got {type(self.mesh).__name__}")
+            raise UserError(f"{self.name}: mesh must be a trimesh.Trimesh, got {type(self.mesh).__name__}")
         _check_symmetries(self.symmetries_discrete, self.symmetries_continuous, self.name)
         if self.size is not None and np.asarray(self.size).shape != (3,):
-            raise ValueError(f"{self.name}: size must have shape (3,), got {np.asarray(self.size).shape}")
+            raise UserError(f"{self.name}: size must have shape (3,), got {np.asarray(self.size).shape}")
 
     @cached_property
     def diameter(self) -> float:

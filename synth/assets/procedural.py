@@ -16,6 +16,7 @@ from synth.assets.model import ObjectModel, check_mesh
 from synth.assets.shapes import GENERATORS
 from synth.assets.solids import to_trimesh
 from synth.assets.symmetry import continuous_symmetry, rotation_group
+from synth.errors import UserError
 from synth.units import mm_to_m
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "manifest.yaml"  # package data (pyproject: package-data)
@@ -26,14 +27,14 @@ _SYM_KEYS = {"discrete", "continuous"}
 
 
 def _fail(where: str, msg: str) -> None:
-    raise ValueError(f"{where}: {msg}")
+    raise UserError(f"{where}: {msg}")
 
 
 def read_manifest(path: str | os.PathLike | None = None) -> dict:
-    """Read and validate the manifest; unknown keys, generators or parameters raise ValueError."""
+    """Read and validate the manifest; unknown keys, generators or parameters raise UserError."""
     path = Path(path) if path is not None else MANIFEST_PATH
     if not path.is_file():
-        raise ValueError(f"asset manifest not found: {path}")
+        raise UserError(f"asset manifest not found: {path}")
     data = yaml.safe_load(path.read_text())
     if not isinstance(data, dict) or not isinstance(data.get("objects"), list):
         _fail(str(path), "expected a mapping with an 'objects' list")
@@ -85,7 +86,7 @@ def builtin_instances(
     """The built-in procedural objects (deterministic: same manifest, same meshes and colours).
 
     Args:
-        obj_ids: subset of object ids to build (all when None); unknown ids raise ValueError.
+        obj_ids: subset of object ids to build (all when None); unknown ids raise UserError.
         manifest: manifest path (default: the shipped ``synth/assets/manifest.yaml``).
 
     Returns:
@@ -94,7 +95,7 @@ def builtin_instances(
     data = read_manifest(manifest)
     entries = {o["obj_id"]: o for o in data["objects"]}
     if obj_ids is not None and (unknown := set(obj_ids) - set(entries)):
-        raise ValueError(f"unknown built-in obj_ids {sorted(unknown)}; available: {sorted(entries)}")
+        raise UserError(f"unknown built-in obj_ids {sorted(unknown)}; available: {sorted(entries)}")
     seed = int(data.get("seed", 0))
     out = []
     for oid in sorted(entries if obj_ids is None else set(obj_ids)):

@@ -17,6 +17,8 @@ import numpy as np
 import trimesh
 from trimesh import remesh
 
+from synth.errors import UserError
+
 # The bound of the meshes written to ``models_eval/`` (millimetres): spacings of 2.5-5 mm, as dense as BOP's.
 EVAL_MAX_EDGE_MM = 5.0
 # Halvings are at most log2(longest edge / bound): 20 covers a 5 km edge at 5 mm.
@@ -45,11 +47,11 @@ def subdivide_to_max_edge(mesh: trimesh.Trimesh, max_edge: float) -> trimesh.Tri
         ``max_edge`` not a positive finite number, or a mesh without faces.
     """
     if not (isinstance(max_edge, int | float) and np.isfinite(max_edge) and max_edge > 0):
-        raise ValueError(f"max_edge must be a positive finite length, got {max_edge!r}")
+        raise UserError(f"max_edge must be a positive finite length, got {max_edge!r}")
     v = np.asarray(mesh.vertices, dtype=np.float64)
     f = np.asarray(mesh.faces, dtype=np.int64)
     if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"mesh needs triangle faces (F, 3), got shape {f.shape}")
+        raise UserError(f"mesh needs triangle faces (F, 3), got shape {f.shape}")
     used = np.unique(f)
     v, f = v[used], np.searchsorted(used, f)  # drop unreferenced vertices
     sv, sf = remesh.subdivide_to_size(v, f, max_edge=float(max_edge), max_iter=_MAX_ITER)

@@ -14,6 +14,7 @@ import manifold3d as mf
 import numpy as np
 import trimesh
 
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
 
 Solid = mf.Manifold
@@ -26,7 +27,7 @@ def paint(solid: Solid, rgba: Sequence[float] | Callable[[np.ndarray], Sequence[
         return solid.set_properties(4, lambda p, _old: tuple(float(c) for c in rgba(np.asarray(p))))
     c = tuple(float(x) for x in rgba)
     if len(c) != 4:
-        raise ValueError(f"colour must be RGBA (4 floats in [0, 1]), got {rgba!r}")
+        raise UserError(f"colour must be RGBA (4 floats in [0, 1]), got {rgba!r}")
     return solid.set_properties(4, lambda _p, _old: c)
 
 
@@ -39,7 +40,7 @@ def cross_section(polygon: np.ndarray) -> mf.CrossSection:
     """
     poly = np.asarray(polygon, dtype=np.float64)
     if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
-        raise ValueError(f"polygon must have shape (N >= 3, 2), got {poly.shape}")
+        raise UserError(f"polygon must have shape (N >= 3, 2), got {poly.shape}")
     x, y = poly[:, 0], poly[:, 1]
     signed_area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
     if signed_area < 0:
@@ -73,7 +74,7 @@ def revolve(profile: np.ndarray, rgba: RGBA | Callable, segments: int = 48) -> S
     """
     profile = np.asarray(profile, dtype=np.float64)
     if profile.ndim != 2 or profile.shape[1] != 2 or len(profile) < 3:
-        raise ValueError(f"profile must have shape (N >= 3, 2), got {profile.shape}")
+        raise UserError(f"profile must have shape (N >= 3, 2), got {profile.shape}")
     return paint(Solid.revolve(cross_section(profile), int(segments)), rgba)
 
 
@@ -120,11 +121,11 @@ def to_trimesh(solid: Solid, centre: bool = True, weld: bool = False) -> trimesh
         weld: merge the seam copies (watertight by vertex index, seam colours blurred).
     """
     if solid.is_empty():
-        raise ValueError(f"solid is empty (manifold status {solid.status()})")
+        raise UserError(f"solid is empty (manifold status {solid.status()})")
     m = solid.to_mesh64()
     props = np.asarray(m.vert_properties, dtype=np.float64)
     if props.shape[1] != 7:
-        raise ValueError(f"solid must carry 4 colour properties, has {props.shape[1] - 3}")
+        raise UserError(f"solid must carry 4 colour properties, has {props.shape[1] - 3}")
     faces = np.asarray(m.tri_verts, dtype=np.int64)
     if weld:
         remap = np.arange(len(props))

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, pose_matrix
 from synth.units import m_to_mm, mm_to_m
 
@@ -40,7 +41,7 @@ def rotation_group(generators: list[tuple[np.ndarray, float]]) -> tuple[np.ndarr
                     elems.append(p)
                     nxt.append(p)
                     if len(elems) > MAX_GROUP_ORDER:
-                        raise ValueError(
+                        raise UserError(
                             f"symmetry generators {generators} do not span a finite group of at most "
                             f"{MAX_GROUP_ORDER} rotations; use angles of 360/n degrees"
                         )
@@ -53,7 +54,7 @@ def continuous_symmetry(axis: np.ndarray, offset: np.ndarray = (0.0, 0.0, 0.0)) 
     axis = np.asarray(axis, dtype=np.float64).reshape(3)
     n = np.linalg.norm(axis)
     if n == 0:
-        raise ValueError("continuous symmetry axis must be non-zero")
+        raise UserError("continuous symmetry axis must be non-zero")
     return {"axis": axis / n, "offset": np.asarray(offset, dtype=np.float64).reshape(3)}
 
 
@@ -68,7 +69,7 @@ def discrete_from_bop(values: list[float], where: str) -> np.ndarray:
     """BOP list of 16 row-major floats (translation mm) -> (4, 4) float64 transform, metres."""
     a = np.asarray(values, dtype=np.float64)
     if a.size != 16:
-        raise ValueError(f"{where}: a discrete symmetry needs 16 numbers (row-major 4x4), got {a.size}")
+        raise UserError(f"{where}: a discrete symmetry needs 16 numbers (row-major 4x4), got {a.size}")
     T = a.reshape(4, 4).copy()
     T[:3, 3] = mm_to_m(T[:3, 3])
     return T
@@ -87,7 +88,7 @@ def continuous_from_bop(entry: dict, where: str) -> dict:
     try:
         axis, offset = entry["axis"], entry["offset"]
     except (KeyError, TypeError):
-        raise ValueError(f"{where}: a continuous symmetry needs 'axis' and 'offset', got {entry!r}") from None
+        raise UserError(f"{where}: a continuous symmetry needs 'axis' and 'offset', got {entry!r}") from None
     if np.asarray(axis).size != 3 or np.asarray(offset).size != 3:
-        raise ValueError(f"{where}: continuous symmetry axis/offset must have 3 numbers, got {entry!r}")
+        raise UserError(f"{where}: continuous symmetry axis/offset must have 3 numbers, got {entry!r}")
     return continuous_symmetry(np.asarray(axis, dtype=np.float64), mm_to_m(np.asarray(offset, dtype=np.float64)))

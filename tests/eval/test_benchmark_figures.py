@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 
 from eval import errors as E
-from eval.cli import main
 from eval.models import load_eval_models
 from eval.protocols.add import accuracy_by_visibility
 from eval.protocols.data import load_bop_frames
 from eval.report import read_instance_errors
 from eval.results import PoseEstimate, write_bop_results
+from posemodels.commands import main
 from synth.bop import BopDataset
 from synth.geometry import axis_angle_to_matrix
 

@@ -9,10 +9,10 @@ import cv2
 import numpy as np
 import pytest
 
-from eval.cli import main
 from eval.nocs_data import CAMERA_K, REAL275_K, list_nocs_frames, load_nocs_frame, read_nocs_depth
 from eval.protocols.nocs import CategoryGT, evaluate_nocs, iou_3d, iou_3d_legacy, nocs_iou, pose_error_deg_cm
 from eval.results import CategoryEstimate, write_category_results
+from posemodels.commands import main
 from synth.geometry import axis_angle_to_matrix
 
 I3 = np.eye(3)

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from eval.cli import EXIT_FAIL_UNDER, main
+from eval.cli import EXIT_FAIL_UNDER
 from eval.protocols.data import load_bop_frames
 from eval.results import (
     CategoryEstimate,
@@ -17,6 +17,7 @@ from eval.results import (
     write_bop_results,
     write_category_results,
 )
+from posemodels.commands import main
 from synth.bop import BopDataset
 from synth.geometry import random_rotation
 

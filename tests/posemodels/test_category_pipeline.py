@@ -49,8 +49,8 @@ def test_category_samples_carry_size_mean_size_and_category_class(category_data)
 
 
 def test_train_predict_evaluate_on_held_out_instances(category_data):
-    from eval.cli import main as evaluate_main
     from eval.protocols.nocs_bop import load_bop_category_gt
+    from posemodels.commands import main as evaluate_main
     from posemodels.predict import predict, write_results
     from posemodels.train import TrainConfig, load_checkpoint, train
 

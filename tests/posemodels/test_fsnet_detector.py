@@ -75,9 +75,9 @@ class _GTDetector:
 
 
 def test_predict_with_category_detector_boxes(category_data, monkeypatch):
-    from eval.cli import main as evaluate_main
     from posemodels import predict as pred
     from posemodels.base import build_model
+    from posemodels.commands import main as evaluate_main
     from posemodels.train import TrainConfig, train
 
     tmp, train_root, test_root = category_data
