@@ -18,11 +18,14 @@ On-disk layout per frame, prefix ``<root>/<split>/scene_N/XXXX`` (REAL275) or ``
 
 The box size (full extents, metres) of an instance is ``sizes[i]`` when stored, else ``scales[i] *
 model_extents[model]`` when normalised model extents are given, else None. ``_label.pkl`` is a
-Python pickle: only read files you trust.
+Python pickle; :func:`load_label_pickle` reads it with an unpickler that builds only what such files hold
+(numpy arrays and scalars, lists, dicts, tuples, sets, numbers, strings, bytes) and refuses any other global,
+so a crafted file cannot run code.
 """
 
 from __future__ import annotations
 
+import _codecs
 import pickle
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -39,6 +42,76 @@ SYNSET_NAMES = ("BG", "bottle", "bowl", "camera", "can", "laptop", "mug")
 REAL275_K = intrinsics_matrix(591.0125, 590.16775, 322.525, 244.11084)
 CAMERA_K = intrinsics_matrix(577.5, 577.5, 319.5, 239.5)
 CAMERA_NO_DEPTH = 32001
+
+
+def _numpy_pickle_globals() -> dict[tuple[str, str], object]:
+    """The numpy callables and types that pickled arrays, dtypes and scalars name, under numpy 1.x's module
+    names (``numpy.core``) and numpy 2.x's (``numpy._core``); looked up from the objects, not imported by name."""
+    reconstruct = np.ndarray.__reduce__(np.zeros(1))[0]
+    scalar = np.float32(0).__reduce__()[0]
+    frombuffer = np.zeros(1).__reduce_ex__(5)[0]
+    out: dict[tuple[str, str], object] = {("numpy", "ndarray"): np.ndarray, ("numpy", "dtype"): np.dtype}
+    for core in ("numpy.core", "numpy._core"):
+        out[(f"{core}.multiarray", "_reconstruct")] = reconstruct
+        out[(f"{core}.multiarray", "scalar")] = scalar
+        out[(f"{core}.numeric", "_frombuffer")] = frombuffer
+    # numpy >= 1.25 may pickle a dtype through its class (numpy.dtypes.Float64DType and the like)
+    for cls in {type(np.dtype(c)) for c in np.typecodes["All"] if c not in "Mm"} | {type(np.dtype("M8[s]"))}:
+        if cls is not np.dtype:
+            out[(cls.__module__, cls.__name__)] = cls
+    return out
+
+
+_SAFE_GLOBALS: dict[tuple[str, str], object] = {
+    **_numpy_pickle_globals(),
+    **{("builtins", t.__name__): t for t in (set, frozenset, bytearray, complex)},
+    ("__builtin__", "set"): set,  # Python 2 pickles
+    ("_codecs", "encode"): _codecs.encode,  # bytes under pickle protocol 2
+}
+
+
+class _LabelUnpickler(pickle.Unpickler):
+    """An unpickler that resolves only :data:`_SAFE_GLOBALS`; any other global is refused, never imported."""
+
+    def find_class(self, module: str, name: str) -> object:
+        try:
+            return _SAFE_GLOBALS[(module, name)]
+        except KeyError:
+            raise pickle.UnpicklingError(f"refused global {module}.{name}") from None
+
+
+def load_label_pickle(path: str | Path) -> dict:
+    """The dict of a NOCS ``_label.pkl``, read without running code (see the module docstring).
+
+    Raises
+    ------
+    UserError
+        The file is missing, empty, truncated, not a pickle, not a dict, or names a global other than
+        numpy's array and scalar reconstructors (for example ``os.system``): the message names the file and the
+        refused global.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            if not f.read(1):
+                raise UserError(f"{path}: empty file, not a NOCS label pickle")
+            f.seek(0)
+            # latin1: numpy arrays in Python 2 pickles hold their bytes as str (the NOCS convention)
+            raw = _LabelUnpickler(f, encoding="latin1").load()
+    except FileNotFoundError:
+        raise UserError(f"label file not found: {path}") from None
+    except pickle.UnpicklingError as e:
+        if str(e).startswith("refused global"):
+            raise UserError(f"{path}: {e} (a NOCS label pickle holds only numpy arrays, lists, dicts, "
+                            "numbers and strings; this file would run code)") from None
+        raise UserError(f"{path}: not a pickle ({e})") from None
+    except EOFError:
+        raise UserError(f"{path}: truncated pickle (ends before its STOP opcode)") from None
+    except (ValueError, TypeError, AttributeError, IndexError, KeyError, MemoryError, OverflowError) as e:
+        raise UserError(f"{path}: not a pickle of a NOCS label ({type(e).__name__}: {e})") from None
+    if not isinstance(raw, dict):
+        raise UserError(f"{path}: holds a {type(raw).__name__}, not a dict of a NOCS label")
+    return raw
 
 
 @dataclass(frozen=True)
@@ -103,11 +176,7 @@ def read_nocs_meta(path: str | Path) -> list[tuple[int, int, str]]:
 def read_nocs_label(path: str | Path, model_extents: Mapping[str, np.ndarray] | None = None) -> list[NocsInstance]:
     """Instances of a ``_label.pkl`` (see module docstring), metres."""
     path = Path(path)
-    try:
-        with open(path, "rb") as f:
-            raw = pickle.load(f)  # noqa: S301 - dataset files, documented
-    except FileNotFoundError:
-        raise UserError(f"label file not found: {path}") from None
+    raw = load_label_pickle(path)
     for key in ("class_ids", "rotations", "translations", "scales"):
         if key not in raw:
             raise UserError(f"{path}: missing key {key!r} (has {sorted(raw)})")

@@ -13,6 +13,7 @@ from eval.nocs_data import CAMERA_K, REAL275_K, list_nocs_frames, load_nocs_fram
 from eval.protocols.nocs import CategoryGT, evaluate_nocs, iou_3d, iou_3d_legacy, nocs_iou, pose_error_deg_cm
 from eval.results import CategoryEstimate, write_category_results
 from posemodels.commands import main
+from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
 
 I3 = np.eye(3)
@@ -164,3 +165,63 @@ def test_cli_nocs(tmp_path):
     s = json.loads((out / "scores.json").read_text())
     assert s["nocs_mAP_iou50"] == pytest.approx(1.0) and s["nocs_legacy_mAP_iou50"] == pytest.approx(1.0)
     assert s["legacy"]["iou_variant"] == "legacy" and (out / "ap_iou_legacy.png").exists()
+
+
+class _OpensAFile:
+    """A crafted pickle payload: unpickling it would call ``open(path, 'w')``, creating the file."""
+
+    def __init__(self, path):
+        self.path = str(path)
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
+
+
+def test_cli_nocs_refuses_a_label_pickle_that_would_run_code(tmp_path, capsys):
+    real = _write_frame(tmp_path / "Real" / "test" / "scene_1", "0000", camera_encoding=False)
+    planted = tmp_path / "planted.txt"
+    label = f"{real}_label.pkl"
+    with open(label, "rb") as f:
+        good = pickle.load(f)
+    with open(label, "wb") as f:
+        pickle.dump({**good, "model_list": [_OpensAFile(planted)]}, f)
+    res = tmp_path / "res.json"
+    write_category_results(res, [CategoryEstimate(1, 0, "mug", 0.9, np.eye(3), np.zeros(3), np.ones(3) * 0.1)])
+    capsys.readouterr()
+    rc = main(["evaluate", "nocs", str(tmp_path / "Real"), str(res), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and not planted.exists()
+    assert len(err.strip().splitlines()) == 1 and label in err and "io.open" in err and "refused" in err
+
+
+@pytest.mark.parametrize("protocol", [2, 3, 4, 5])
+def test_label_pickle_of_numpy_arrays_loads_under_every_protocol_and_numpy_naming(tmp_path, protocol):
+    real = _write_frame(tmp_path / "Real" / "test" / "scene_1", "0000", camera_encoding=False)
+    label = f"{real}_label.pkl"
+    with open(label, "rb") as f:
+        good = pickle.load(f)
+    good["sizes"] = np.array([[0.1, 0.2, 0.3]])
+    good["handle_visibility"] = np.array([1], np.int64)
+    good["class_ids"] = np.array([6], np.int32)
+    good["scales"] = [np.float32(0.2)]  # numpy scalars pickle through another reconstruct function
+    data = pickle.dumps(good, protocol=protocol)
+    if protocol == 2:  # files written under numpy 1.x name numpy.core (numpy 2 renamed it numpy._core)
+        data = data.replace(b"numpy._core.multiarray\n", b"numpy.core.multiarray\n")
+    with open(label, "wb") as f:
+        f.write(data)
+    (inst,) = load_nocs_frame(real).instances
+    assert inst.category == "mug" and np.allclose(inst.size, [0.1, 0.2, 0.3]) and inst.scale == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize(
+    ("content", "cause"),
+    [(b"", "empty"), (b"\x80\x04\x95 garbage", "not a pickle"), (pickle.dumps([1, 2]), "not a dict")],
+    ids=["empty", "garbage", "list"],
+)
+def test_label_pickle_that_is_not_a_label_is_one_line(tmp_path, content, cause):
+    real = _write_frame(tmp_path / "Real" / "test" / "scene_1", "0000", camera_encoding=False)
+    with open(f"{real}_label.pkl", "wb") as f:
+        f.write(content)
+    with pytest.raises(UserError, match=cause) as e:
+        load_nocs_frame(real)
+    assert f"{real}_label.pkl" in str(e.value)
