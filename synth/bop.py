@@ -61,6 +61,29 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
+def confined_path(root: str | os.PathLike, path: str | os.PathLike, what: str = "output") -> Path:
+    """``path`` unchanged when it lies inside ``root`` once every symlink on the way is followed.
+
+    The one guard of "no content of a dataset can make a command write outside the dataset or its ``--out``":
+    every writer that composes a target from a dataset's folders (a symlinked ``labels/``, split or scene
+    folder, ``models/``) passes the target through here before it writes or deletes. ``root`` itself may be a
+    symlink (the user named it); links inside it may point anywhere inside it.
+
+    Raises
+    ------
+    UserError
+        ``path`` resolves outside ``root``: the message names the path, where it leads and the fix.
+    """
+    root_real = Path(root).resolve()
+    target = Path(path).resolve()
+    if target != root_real and root_real not in target.parents:
+        link = next((q for q in (Path(path), *Path(path).parents) if q.is_symlink()), None)
+        via = f" (through the symlink {link})" if link is not None else ""
+        raise UserError(f"{what} {path} leads to {target}{via}, outside {root}; refusing to write there "
+                        f"(replace the link by a folder, or write elsewhere with --out)")
+    return Path(path)
+
+
 def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
     """ValueError when ``path`` exists but is not a folder, or its nearest existing ancestor is not writable.
 

@@ -61,6 +61,8 @@ def label_dataset(
         return indexes[obj_id]
 
     jobs = [(s, sid) for s in splits for sid in ds.scene_ids(s)]
+    for split, sid in jobs:  # before any work: no labels/ (or split, scene folder) may lead out of ``base``
+        bop.confined_path(base, base / split / f"{sid:06d}" / "labels", "labels folder")
     frames = skipped = 0
     t_label = 0.0
     bar = progress_bar(len(jobs), "label", progress)
@@ -76,7 +78,8 @@ def label_dataset(
             t0 = time.perf_counter()
             lab = label_depth(depth, pixel_grid_K(scene.camera[im_id].K, centres[split]), objs, epsilon_m)
             t_label += time.perf_counter() - t0
-            write_label_image(base / split / f"{sid:06d}" / "labels" / f"{im_id:06d}.png", lab)
+            target = base / split / f"{sid:06d}" / "labels" / f"{im_id:06d}.png"
+            write_label_image(bop.confined_path(base, target, "label image"), lab)
             frames += 1
         bar.update(1)
     bar.close()
