@@ -289,6 +289,18 @@ def _remove_stale(out: Path, out_split: Path) -> None:
             stale.unlink()
 
 
+def _check_confined(out: Path, out_split: Path) -> None:
+    """Refuse (before anything is written or swept) an entry of ``out`` that generate writes, replaces or
+    deletes in, when it is a symlink that leads out of ``out`` (:func:`synth.bop.confined_path`)."""
+    for name in ("manifest.json", bop_root.CAMERA_JSON, bop_root.TARGETS_BOP19, bop_root.TARGETS_BOP24,
+                 "models", "models_eval"):
+        bop.confined_path(out, out / name, "dataset entry")
+    bop.confined_path(out, out_split, "split folder")
+    if out_split.is_dir():
+        for scene in out_split.iterdir():  # existing entries only: new scene folders are created inside
+            bop.confined_path(out, scene, "scene folder")
+
+
 # ------------------------------------------------------------------ driver
 
 
@@ -361,6 +373,7 @@ def generate(
     if entry is None:
         _refuse_unrecorded_scenes(out, cfg, master.seed)
     run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed
+    _check_confined(out, out / split)
     # Load and check the object library before anything is written, so a bad config leaves no trace.
     builder = SceneBuilder(run_cfg, config_dir=config_dir)
     out_split = out / split

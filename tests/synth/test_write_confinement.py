@@ -59,3 +59,22 @@ def test_label_refuses_a_symlink_inside_out_that_leaves_it(lmo_root, tmp_path, c
     assert s2r(["label", str(lmo_root), "--split", "test", "--out", str(out), "--quiet"]) == 2
     assert "outside" in capsys.readouterr().err
     assert list(outside.iterdir()) == []
+
+
+SMALL = ["--quiet", "--set", "num_scenes=1", "--set", "frames_per_scene=1", "--set", "camera.intrinsics.width=80",
+         "--set", "camera.intrinsics.height=60"]
+
+
+@pytest.mark.parametrize("linked", ["train", "models", "train/000000"])
+def test_generate_refuses_a_folder_of_out_that_links_out_of_it(tmp_path, capsys, linked):
+    out, outside = tmp_path / "d", tmp_path / "outside"
+    outside.mkdir()
+    (outside / "theirs.txt").write_text("a user's file that a stale-file sweep must not touch\n")
+    (out / linked).parent.mkdir(parents=True, exist_ok=True)
+    (out / linked).symlink_to(outside)
+    capsys.readouterr()
+    assert s2r(["generate", "smoke", "--out", str(out), *SMALL]) == 2
+    err = capsys.readouterr().err
+    assert "outside" in err and linked.split("/")[-1] in err and len(err.strip().splitlines()) == 1
+    assert sorted(p.name for p in outside.iterdir()) == ["theirs.txt"]
+    assert not (out / "manifest.json").exists()  # refused before anything is written
