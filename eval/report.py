@@ -6,6 +6,7 @@ import json
 import os
 from collections.abc import Mapping
 from pathlib import Path
+from urllib.parse import quote
 
 import numpy as np
 
@@ -78,6 +79,28 @@ def read_instance_errors(path: str | os.PathLike) -> list[dict]:
     return rows
 
 
+# Markdown escapes, in order: the backslash first (so a name's own backslashes cannot undo the rest), then
+# HTML's three (so no name becomes a tag a Markdown renderer passes through), then what would end a table
+# cell, open a code span or make a link.
+_MD_ESCAPES = (("\\", "\\\\"), ("&", "&amp;"), ("<", "&lt;"), (">", "&gt;"), ("|", "\\|"), ("`", "\\`"),
+               ("[", "\\["), ("]", "\\]"))
+
+
+def md_text(text: object) -> str:
+    """``text`` (a name a user chose: model, object, factor value, file, note) as inert Markdown on one line:
+    no HTML tag, link, code span or table-cell break survives, and it renders as the characters given."""
+    out = " ".join(str(text).splitlines())
+    for raw, escaped in _MD_ESCAPES:
+        out = out.replace(raw, escaped)
+    return out
+
+
+def md_image(path: str | os.PathLike) -> str:
+    """A Markdown image of the file ``path`` (relative link, name percent-encoded, alt text escaped)."""
+    p = Path(path)
+    return f"![{md_text(p.stem)}]({quote(p.name)})"
+
+
 def write_markdown(
     out_dir: str | os.PathLike,
     title: str,
@@ -87,19 +110,19 @@ def write_markdown(
     plots: list[str] = (),
 ) -> Path:
     """Write ``out_dir/summary.md``: headline scores, notes, a per-object table and plot links."""
-    lines = [f"# {title}", "", "| score | value |", "| --- | --- |"]
-    lines += [f"| {k} | {v:.4f} |" for k, v in headline.items() if isinstance(v, (int, float))]
+    lines = [f"# {md_text(title)}", "", "| score | value |", "| --- | --- |"]
+    lines += [f"| {md_text(k)} | {v:.4f} |" for k, v in headline.items() if isinstance(v, (int, float))]
     if notes:
-        lines += [""] + [f"- {n}" for n in notes]
+        lines += [""] + [f"- {md_text(n)}" for n in notes]
     if per_object:
         cols = list(per_object)
         objs = sorted({o for c in cols for o in per_object[c]}, key=lambda s: (len(s), s))
-        lines += ["", "| object | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+        lines += ["", "| object | " + " | ".join(map(md_text, cols)) + " |", "| --- |" + " --- |" * len(cols)]
         for o in objs:
             cells = [f"{per_object[c][o]:.4f}" if o in per_object[c] else "-" for c in cols]
-            lines.append(f"| {o} | " + " | ".join(cells) + " |")
+            lines.append(f"| {md_text(o)} | " + " | ".join(cells) + " |")
     if plots:
-        lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in plots]
+        lines += [""] + [md_image(p) for p in plots]
     p = Path(out_dir) / "summary.md"
     atomic_write_bytes(p, ("\n".join(lines) + "\n").encode())
     return p

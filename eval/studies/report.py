@@ -20,6 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from eval.report import md_image, md_text
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition
 from eval.studies.drawing import EST_COLORS, GT_COLOR, box_corners, draw_box, fit_width, grid, label
@@ -282,23 +283,23 @@ def headers(results: Mapping) -> list[str]:
 def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequence[str] = ()) -> str:
     """``report.md``: summary, the claim rule, one table per model, notes and links to the PNG files."""
     X = 100 * results["claim"]["max_drop"]
-    lines = [f"# {results['factor']} study", "", f"Metric: {results['metric_title']}. Reference value: "
-             f"`{results['reference']}`. Claim: no drop larger than {X:g} percentage points.", ""]
-    lines += [f"- {s}" for s in summary_lines(results) + comparison_lines(results)]
-    lines += ["", f"Rule: {results['claim']['rule']}.", ""]
+    lines = [f"# {md_text(results['factor'])} study", "", f"Metric: {md_text(results['metric_title'])}. Reference "
+             f"value: {md_text(results['reference'])}. Claim: no drop larger than {X:g} percentage points.", ""]
+    lines += [f"- {md_text(s)}" for s in summary_lines(results) + comparison_lines(results)]
+    lines += ["", f"Rule: {md_text(results['claim']['rule'])}.", ""]
+
+    def table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
+        return (["| " + " | ".join(map(md_text, head)) + " |", "|" + "---|" * len(head)]
+                + ["| " + " | ".join(map(md_text, r)) + " |" for r in rows])
+
     for name in results["models"]:
-        hd = headers(results)
-        lines += [f"## {name}", "", "| " + " | ".join(hd) + " |", "|" + "---|" * len(hd)]
-        lines += ["| " + " | ".join(r) + " |" for r in _table_rows(results, name)]
-        lines.append("")
+        lines += [f"## {md_text(name)}", "", *table(headers(results), _table_rows(results, name)), ""]
     for c in results.get("comparisons") or []:
-        lines += [f"## {c['a']} (A) against {c['b']} (B): difference of the paired drops", "",
-                  "| " + " | ".join(COMPARISON_HEADERS) + " |", "|" + "---|" * len(COMPARISON_HEADERS)]
-        lines += ["| " + " | ".join(r) + " |" for r in _comparison_rows(c)]
-        lines.append("")
-    lines += [f"![{Path(p).stem}]({p})" for p in images]
+        lines += [f"## {md_text(c['a'])} (A) against {md_text(c['b'])} (B): difference of the paired drops", "",
+                  *table(COMPARISON_HEADERS, _comparison_rows(c)), ""]
+    lines += [md_image(p) for p in images]
     if notes:
-        lines += ["", "## Notes", ""] + [f"- {n}" for n in notes]
+        lines += ["", "## Notes", ""] + [f"- {md_text(n)}" for n in notes]
     return "\n".join(lines) + "\n"
 
 
