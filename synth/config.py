@@ -1,7 +1,8 @@
 """Scene configs: YAML files loaded into frozen dataclasses, validated on load.
 
-Unknown keys and out-of-range values raise :class:`ConfigError` (a ``ValueError``) whose message
-names the key (dotted path), the value and what is allowed. Library code never reads environment
+Unknown keys and out-of-range values raise :class:`synth.errors.ConfigError` (a ``UserError``) whose message
+names the key (dotted path), the value and what is allowed. The YAML itself (files and ``--set`` values) is
+read by :mod:`synth.yaml_input`, which bounds its nesting and alias expansion. Library code never reads environment
 variables; the CLI passes overrides (``--seed``, ``--split``, ``--set KEY=VALUE``) and the variables that
 ``${NAME}`` in string values expands from (``${BOP_PATH}``: the root of the user's BOP datasets) explicitly.
 
@@ -20,57 +21,14 @@ from pathlib import Path
 from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
-import yaml
 
 from synth.bop import check_split_name
+from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, PIXEL_CENTERS, intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
-
-
-class ConfigError(ValueError):
-    """A config value is unknown, malformed or out of range."""
-
+from synth.yaml_input import MAX_DEPTH, load_yaml, read_yaml_file
 
 EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
-DUPLICATE_KEY = "{path}: key {key!r} appears twice in one mapping (line {first} and line {line}); keep one"
-
-
-class _UniqueKeyLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key given twice in one mapping (PyYAML keeps the last silently)."""
-
-    duplicate: tuple[str, int, int] | None = None
-
-
-def _construct_unique_mapping(loader: _UniqueKeyLoader, node: yaml.MappingNode, deep: bool = False) -> dict:
-    seen: dict[Any, int] = {}
-    for key_node, _ in node.value:
-        key = loader.construct_object(key_node, deep=True)
-        try:
-            hash(key)
-        except TypeError:
-            continue  # the base constructor reports unhashable keys itself
-        line = key_node.start_mark.line + 1
-        if key in seen:
-            raise _DuplicateKey(str(key), seen[key], line)
-        seen[key] = line
-    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
-
-
-class _DuplicateKey(Exception):
-    def __init__(self, key: str, first: int, line: int):
-        super().__init__(key)
-        self.key, self.first, self.line = key, first, line
-
-
-_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_unique_mapping)
-
-
-def load_yaml_unique(text: str, path: str | Path) -> Any:
-    """Parse YAML like ``yaml.safe_load`` but refuse duplicate keys (``ConfigError`` naming file, key and lines)."""
-    try:
-        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
-    except _DuplicateKey as e:
-        raise ConfigError(DUPLICATE_KEY.format(path=path, key=e.key, first=e.first, line=e.line)) from None
 
 
 # Camera intrinsics presets (fx, fy, cx, cy, width, height) -- the real values of DESIGN.md.
@@ -648,10 +606,12 @@ def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
         parts = key.strip().split(".")
         if not all(parts):
             raise ConfigError(f"--set {item!r}: empty key; expected KEY=VALUE with a dotted KEY like camera.distance")
+        if len(parts) > MAX_DEPTH:
+            raise ConfigError(f"--set {item[:80]!r}...: a key {len(parts)} levels deep; allowed: at most {MAX_DEPTH}")
         try:
-            value = yaml.safe_load(text) if text.strip() else None
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--set {item!r}: value is not valid YAML ({e})") from None
+            value = load_yaml(text, f"--set {item!r}") if text.strip() else None
+        except ConfigError as e:  # the same limits as a file; the message keeps its old wording
+            raise ConfigError(str(e).replace(": not valid YAML", ": value is not valid YAML", 1)) from None
         node = out
         for i, part in enumerate(parts[:-1]):
             nxt = node.get(part)
@@ -668,13 +628,7 @@ def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
 def read_config_data(path: str | Path) -> dict:
     """The YAML mapping of a config file, unvalidated (``ConfigError`` naming the file when it is not one)."""
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    text = path.read_text()
-    try:
-        data = load_yaml_unique(text, path)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML ({e})") from None
+    data = read_yaml_file(path, "config file")
     if data is None or data == {}:  # empty, only comments, or "{}"
         raise ConfigError(EMPTY_CONFIG.format(path=path))
     if not isinstance(data, Mapping):

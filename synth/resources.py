@@ -24,10 +24,11 @@ def resolve_config_path(config: str | os.PathLike) -> Path:
     """A config argument as a file: an existing path as given, else a shipped preset of that name.
 
     Raises:
-        ValueError: neither a file nor a preset; the message says both and lists the presets.
+        UserError: neither a path nor a preset; the message says both and lists the presets. A folder is
+            returned as given, for :func:`synth.yaml_input.read_yaml_file` to refuse by name.
     """
     path = Path(config)
-    if path.is_file():
+    if path.is_file() or path.is_dir():  # a folder is refused by the reader, in those words
         return path
     name = str(config)
     looks_like_name = "/" not in name and os.sep not in name
