@@ -15,33 +15,16 @@ from __future__ import annotations
 
 import functools
 import platform
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from synth.errors import UserError
+from synth.machine import cpu_flags, cpu_name
 
 if TYPE_CHECKING:
     import torch
 
 # torch is imported inside the functions, so that the CLI can offer these choices without loading it.
 PRECISIONS = ("auto", "fp32", "bf16", "fp16")
-
-
-def _cpuinfo_field(name: str, cpuinfo: str | Path = "/proc/cpuinfo") -> str | None:
-    """The first processor's ``name`` field in ``cpuinfo`` (None where the file or the field does not exist)."""
-    try:
-        text = Path(cpuinfo).read_text()
-    except OSError:
-        return None
-    for line in text.splitlines():
-        if line.startswith(name) and ":" in line:
-            return line.split(":", 1)[1].strip()
-    return None
-
-
-def cpu_flags(cpuinfo: str | Path = "/proc/cpuinfo") -> set[str]:
-    """CPU feature flags of the first processor in ``cpuinfo`` (empty where the file does not exist)."""
-    return set((_cpuinfo_field("flags", cpuinfo) or "").split())
 
 
 def cpu_bf16_matmul(flags: set[str] | None = None) -> bool:
@@ -63,7 +46,7 @@ def describe_cpu(flags: set[str] | None = None, threads: int | None = None) -> s
     import torch
 
     flags = cpu_flags() if flags is None else flags
-    name = _cpuinfo_field("model name") or platform.processor() or "unknown CPU"
+    name = cpu_name()
     kinds = [f for f in ("amx_bf16", "avx512_bf16") if f in flags]
     threads = torch.get_num_threads() if threads is None else threads
     return f"{name} ({', '.join(kinds) if kinds else 'no bf16 matrix instructions'}), {threads} torch threads"

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
+from synth.linalg import matmul, norm, transform
 from synth.params import param_pair, param_range, params_from_dict, validate_dataclass
 from synth.textures import TextureParams, TextureSource, bake_planar
 
@@ -103,15 +104,15 @@ class Background:
 def _grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
     origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
-    nu = max(1, math.ceil(np.linalg.norm(u) / spacing))
-    nv = max(1, math.ceil(np.linalg.norm(v) / spacing))
+    nu = max(1, math.ceil(norm(u) / spacing))
+    nv = max(1, math.ceil(norm(v) / spacing))
     a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
     verts = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
     n = np.cross(u, v)
-    normals = np.tile(n / np.linalg.norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
+    normals = np.tile(n / norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
     return verts, faces, normals
 
 
@@ -179,10 +180,15 @@ def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
 
 
 def _yaw(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
-    T = trimesh.transformations.rotation_matrix(yaw, (0, 0, 1))
-    T[:2, 3] = xy
-    out = mesh.copy(include_cache=True)  # keeps the vertex normals (apply_transform rotates them)
-    out.apply_transform(T)
+    """``mesh`` turned by ``yaw`` radians about world z and moved by ``xy`` (metres); normals turned with it.
+
+    Products through :mod:`synth.linalg` (trimesh's ``apply_transform`` goes through BLAS)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    normals = matmul(np.asarray(mesh.vertex_normals, dtype=np.float64), R.T)
+    out = mesh.copy(include_cache=True)
+    out.vertices = transform(R, (float(xy[0]), float(xy[1]), 0.0), mesh.vertices)
+    out.vertex_normals = normals
     return out
 
 
@@ -318,7 +324,7 @@ def build_background(
             if p is None:
                 break
             inside_ws = abs(p[0]) < hx + r and abs(p[1]) < hy + r
-            if not inside_ws and all(np.linalg.norm(p - q) > r + rq for q, rq in placed):
+            if not inside_ws and all(norm(p - q) > r + rq for q, rq in placed):
                 break
         else:
             p = None
@@ -352,13 +358,13 @@ def build_background(
     fplaced = []
     for k in range(n_floor):
         ext = np.array([rng.uniform(0.2, 0.8), rng.uniform(0.2, 0.6), rng.uniform(0.3, 1.2)])
-        r = float(np.linalg.norm(ext[:2]) / 2)
+        r = norm(ext[:2]) / 2
         yaw = float(rng.uniform(0, 2 * np.pi))
         p = None
         for _ in range(30):
             q = rng.uniform((x0 + r, y0 + r), (x1 - r, y1 - r))
             clear_desk = q[0] < dx0 - r or q[0] > dx1 + r or q[1] < dy0 - r or q[1] > dy1 + r
-            if clear_desk and all(np.linalg.norm(q - o) > r + ro for o, ro in fplaced):
+            if clear_desk and all(norm(q - o) > r + ro for o, ro in fplaced):
                 p = q
                 break
         if p is None:
@@ -479,8 +485,8 @@ def settle_clutter(background: Background, bodies: list, R: np.ndarray, t: np.nd
             physics_of[name] = {"kept": False, "removed": reasons.get(k, "")}
             continue
         base = np.asarray(next(c for c in background.record["clutter"] if c["surface"] == name)["position_m"])
-        v = (np.asarray(b.mesh.vertices, dtype=np.float64) - base) @ R[k].T + t[k]
-        n = np.asarray(b.mesh.vertex_normals, dtype=np.float64) @ R[k].T
+        v = matmul(np.asarray(b.mesh.vertices, dtype=np.float64) - base, R[k].T) + t[k]
+        n = matmul(np.asarray(b.mesh.vertex_normals, dtype=np.float64), R[k].T)
         mesh = trimesh.Trimesh(v, np.asarray(b.mesh.faces), vertex_normals=n, process=False)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.asarray(b.mesh.visual.vertex_colors))
         meshes[i] = BackgroundMesh(name, mesh, b.metallic, b.roughness)

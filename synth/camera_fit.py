@@ -28,6 +28,7 @@ import numpy as np
 from synth.bop import BopDataset
 from synth.errors import UserError
 from synth.geometry import look_at_w2c
+from synth.linalg import dot, norm
 
 #: The fitted quantities, in the column order of :attr:`CameraViews.values`.
 VIEW_KEYS = ("distance_m", "elevation_deg", "inplane_deg", "offset_fwd_m", "offset_lat_m")
@@ -89,11 +90,11 @@ def frame_up(R_objs: np.ndarray, t_objs: np.ndarray, R_w2c: np.ndarray | None = 
         if R_objs.ndim != 3 or R_objs.shape[1:] != (3, 3) or len(R_objs) == 0:
             raise UserError(f"R_objs must have shape (N >= 1, 3, 3), got {R_objs.shape}")
         n, how = R_objs[:, :, 2].mean(axis=0), "object z axes"
-    norm = np.linalg.norm(n)
-    if norm < 1e-9:
+    length = norm(n)
+    if length < 1e-9:
         raise UserError("the object z axes cancel out: no support-plane normal for this frame")
-    n = n / norm
-    if n @ -np.asarray(t_objs, dtype=np.float64).mean(axis=0) < 0:
+    n = n / length
+    if dot(n, -np.asarray(t_objs, dtype=np.float64).mean(axis=0)) < 0:
         n = -n
     return n, how
 
@@ -114,7 +115,7 @@ def measure_view(center: np.ndarray, up: np.ndarray) -> np.ndarray | None:
     nz = n[2]
     if abs(nz) < 1e-6:
         return None
-    s = (n @ c) / nz  # optical axis point s * (0, 0, 1) on the plane n . (x - c) = 0
+    s = dot(n, c) / nz  # optical axis point s * (0, 0, 1) on the plane n . (x - c) = 0
     if not 0 < s < 20.0:
         return None
     L = np.array([0.0, 0.0, s])
@@ -122,11 +123,11 @@ def measure_view(center: np.ndarray, up: np.ndarray) -> np.ndarray | None:
     R_la, _ = look_at_w2c(np.zeros(3), L, up=n)
     M = R_la.T  # the actual camera (identity) = Rz(roll) @ R_la
     roll = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
-    f = L - (n @ L) * n
-    f = f / np.linalg.norm(f) if np.linalg.norm(f) > 1e-9 else np.array([0.0, 1.0, 0.0])
+    f = L - dot(n, L) * n
+    f = f / norm(f) if norm(f) > 1e-9 else np.array([0.0, 1.0, 0.0])
     lat = np.cross(n, f)
     d = c - L
-    return np.array([s, elev, roll, d @ f, d @ lat])
+    return np.array([s, elev, roll, dot(d, f), dot(d, lat)])
 
 
 def fit_camera_views(root: str | Path, split: str = "test", min_objects: int = 1) -> CameraViews:

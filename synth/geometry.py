@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from synth.errors import UserError
+from synth.linalg import matmul, norm
 
 # Flip of the y and z axes: OpenCV camera axes expressed in the OpenGL camera frame and vice versa.
 _CV_GL_FLIP = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -108,7 +109,7 @@ def invert_pose(T: np.ndarray) -> np.ndarray:
     _check_shape("T", T, (4, 4))
     Ti = np.eye(4)
     Ti[:3, :3] = T[:3, :3].T
-    Ti[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    Ti[:3, 3] = -matmul(T[:3, :3].T, T[:3, 3])
     return Ti
 
 
@@ -116,7 +117,7 @@ def transform_points(R: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.nda
     """``R @ p + t`` for points (N, 3) -> (N, 3), dtype of the points preserved where float."""
     points = np.asarray(points)
     _check_shape("points", points, (-1, 3))
-    out = points @ np.asarray(R, dtype=np.float64).T + np.asarray(t, dtype=np.float64).reshape(1, 3)
+    out = matmul(points, np.asarray(R, dtype=np.float64).T) + np.asarray(t, dtype=np.float64).reshape(1, 3)
     return out.astype(points.dtype) if points.dtype.kind == "f" else out
 
 
@@ -131,7 +132,7 @@ def opengl_camera_pose(R_w2c: np.ndarray, t_w2c: np.ndarray) -> np.ndarray:
         (4, 4) float64 camera-to-world transform of the OpenGL camera. With ``R_w2c = I`` and
         ``t_w2c = 0`` (the world *is* the OpenCV camera frame) this is ``diag(1, -1, -1, 1)``.
     """
-    return invert_pose(pose_matrix(R_w2c, t_w2c)) @ _CV_GL_FLIP
+    return matmul(invert_pose(pose_matrix(R_w2c, t_w2c)), _CV_GL_FLIP)
 
 
 def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
@@ -142,7 +143,7 @@ def project_points(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     points = np.asarray(points, dtype=np.float64)
     _check_shape("points", points, (-1, 3))
     _check_shape("K", np.asarray(K), (3, 3))
-    p = points @ np.asarray(K, dtype=np.float64).T
+    p = matmul(points, np.asarray(K, dtype=np.float64).T)
     with np.errstate(divide="ignore", invalid="ignore"):
         return p[:, :2] / p[:, 2:3]
 
@@ -259,12 +260,12 @@ def depth_to_distance(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
 def axis_angle_to_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rotation (3, 3) float64 of ``angle_rad`` radians about ``axis`` (3,), Rodrigues' formula."""
     axis = np.asarray(axis, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(axis)
+    n = norm(axis)
     if n == 0:
         raise UserError("rotation axis must be non-zero")
     k = axis / n
     Kx = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    return np.eye(3) + np.sin(angle_rad) * Kx + (1 - np.cos(angle_rad)) * (Kx @ Kx)
+    return np.eye(3) + np.sin(angle_rad) * Kx + (1 - np.cos(angle_rad)) * matmul(Kx, Kx)
 
 
 def random_rotation(rng: np.random.Generator) -> np.ndarray:
@@ -283,7 +284,7 @@ def random_rotation(rng: np.random.Generator) -> np.ndarray:
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     """Rotation (3, 3) float64 from a quaternion (4,) in (x, y, z, w) order (normalised here)."""
-    x, y, z, w = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    x, y, z, w = np.asarray(q, dtype=np.float64) / norm(np.asarray(q, dtype=np.float64))
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -311,7 +312,7 @@ def matrix_to_quaternion_wxyz(R: np.ndarray) -> np.ndarray:
         s = np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1]) * 2
         q = [(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s]
     q = np.array(q)
-    return q / np.linalg.norm(q)
+    return q / norm(q)
 
 
 def quaternion_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
@@ -322,7 +323,7 @@ def quaternion_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle (degrees) of the relative rotation ``R_a R_b^T``."""
-    c = (np.trace(np.asarray(R_a) @ np.asarray(R_b).T) - 1.0) / 2.0
+    c = (np.trace(matmul(np.asarray(R_a), np.asarray(R_b).T)) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
@@ -334,15 +335,15 @@ def look_at_w2c(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0,
     eye = np.asarray(eye, dtype=np.float64)
     target = np.asarray(target, dtype=np.float64)
     z = target - eye
-    if np.linalg.norm(z) == 0:
+    if norm(z) == 0:
         raise UserError("camera eye and target coincide")
-    z /= np.linalg.norm(z)
+    z /= norm(z)
     up = np.asarray(up, dtype=np.float64)
     x = np.cross(z, up)  # OpenCV: x = y * z with y (image down) close to -up
-    if np.linalg.norm(x) < 1e-9:  # looking straight along up: pick any perpendicular
+    if norm(x) < 1e-9:  # looking straight along up: pick any perpendicular
         x = np.cross(z, np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0]))
-    x /= np.linalg.norm(x)
+    x /= norm(x)
     y = np.cross(z, x)
     R_c2w = np.stack([x, y, z], axis=1)
     R_w2c = R_c2w.T
-    return R_w2c, -R_w2c @ eye
+    return R_w2c, -matmul(R_w2c, eye)

@@ -32,6 +32,7 @@ from scipy.spatial import cKDTree
 from synth.bop import atomic_write_bytes
 from synth.errors import UserError
 from synth.geometry import backproject_depth, check_K
+from synth.linalg import matmul
 
 DEFAULT_EPSILON_M = 0.008  # thesis 2.5.4
 DEFAULT_COVER_M = 0.002
@@ -374,7 +375,7 @@ def _grown_box(idx: SurfaceIndex, R: np.ndarray, t: np.ndarray, epsilon_m: float
     grow = epsilon_m + idx.cover_m
     lo, hi = idx.bounds[0] - grow, idx.bounds[1] + grow
     corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-    return lo, hi, corners @ R.T + t
+    return lo, hi, matmul(corners, R.T) + t
 
 
 def _checked_objects(objects: Sequence[PosedMesh], epsilon_m: float) -> list[tuple]:
@@ -414,7 +415,7 @@ def _label_points(pts: np.ndarray, objects: Sequence[PosedMesh], epsilon_m: floa
         else:  # the window bounds x and y already: test z only before the exact model-frame box test
             z = pts[sel, 2]
             sel = sel[(z >= cam_lo[2]) & (z <= cam_hi[2])]
-        local = (pts[sel] - t) @ R  # R^T (p - t)
+        local = matmul(pts[sel] - t, R)  # R^T (p - t)
         inside = (local[:, 0] >= lo[0]) & (local[:, 0] <= hi[0])
         for a in (1, 2):
             inside &= (local[:, a] >= lo[a]) & (local[:, a] <= hi[a])

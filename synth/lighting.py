@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from synth.errors import UserError
+from synth.linalg import dot, matmul, norm
 from synth.params import params_from_dict
 from synth.scene import Light, Lighting
 
@@ -72,13 +73,13 @@ def kelvin_to_linear_rgb(kelvin: float) -> np.ndarray:
     """
     x, y = planckian_xy(kelvin)
     xyz = np.array([x / y, 1.0, (1.0 - x - y) / y])
-    rgb = np.clip(_XYZ_TO_LINEAR_SRGB @ xyz, 0.0, None)
+    rgb = np.clip(matmul(_XYZ_TO_LINEAR_SRGB, xyz), 0.0, None)
     return rgb / rgb.max()
 
 
 def luminance(rgb_linear: np.ndarray) -> float:
     """Relative luminance of a linear sRGB colour (3,)."""
-    return float(np.asarray(rgb_linear, dtype=np.float64) @ _LUMA)
+    return float(dot(np.asarray(rgb_linear, dtype=np.float64), _LUMA))
 
 
 # ------------------------------------------------------------------ config
@@ -259,7 +260,7 @@ def sample_lighting(config: LightingConfig | Mapping[str, Any], rng: np.random.G
             Light(
                 kind=kind,
                 position=target + offset,
-                direction=-offset / np.linalg.norm(offset),
+                direction=-offset / norm(offset),
                 color=color,
                 intensity=float(intensity),
                 spot_outer_angle_rad=float(spot[i]),

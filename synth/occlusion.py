@@ -26,6 +26,7 @@ import numpy as np
 
 from synth.errors import UserError
 from synth.geometry import random_rotation
+from synth.linalg import matmul, norm
 
 NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
 ATTEMPTS = 3  # occluder models / orientations tried in turn
@@ -109,7 +110,7 @@ def search_occluder(
     if not pool:
         raise UserError("no occluder models to place (the pool is empty)")
     c = np.asarray(target_center, dtype=np.float64).reshape(3)
-    dist = float(np.linalg.norm(c))
+    dist = norm(c)
     # fixed draws, one set per attempt: orientation, lateral direction, model choice
     draws = [(random_rotation(rng), float(rng.uniform(0.0, 2.0 * math.pi)), float(rng.random()))
              for _ in range(ATTEMPTS)]
@@ -121,7 +122,7 @@ def search_occluder(
     choice = big if len(big) else np.argsort(-radii)[: max(1, min(3, len(radii)))]
     ray = c / dist
     e1 = np.cross(ray, [0.0, 1.0, 0.0] if abs(ray[1]) < 0.9 else [1.0, 0.0, 0.0])
-    e1 /= np.linalg.norm(e1)
+    e1 /= norm(e1)
     e2 = np.cross(ray, e1)
     tries, best = 0, (math.inf, None, base_visib)
     reason = ""
@@ -150,7 +151,7 @@ def search_occluder(
 
         def place(s_: float, offset: float, R=R, m=m, centre_m=centre_m, lateral_dir=lateral_dir) -> Placement:
             centre = ray * s_ + lateral_dir * offset
-            return Placement(m, R, centre - R @ centre_m)
+            return Placement(m, R, centre - matmul(R, centre_m))
 
         # 1. centred; nearer the camera while the target stays too visible
         while True:

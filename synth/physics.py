@@ -31,6 +31,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, matrix_to_quaternion_wxyz, random_rotation
+from synth.linalg import matmul
 from synth.params import param_choice, param_pair, param_range, params_from_dict, validate_dataclass
 
 # ---------------------------------------------------------------- constants
@@ -351,7 +352,7 @@ def upright_rotation(
     az *= 2.0 * np.pi
     c, s = math.cos(yaw), math.sin(yaw)
     rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt) @ rz @ _UP[up]
+    return matmul(matmul(axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt), rz), _UP[up])
 
 
 def sample_initial_poses(
@@ -397,7 +398,7 @@ def sample_initial_poses(
     if upright:  # all rotations first, then the widest footprints take their place on the table first
         for i, obj in enumerate(_check_parts(parts)):
             R[i] = upright_rotation(rng, params.upright_tilt_deg, up=_PLACEMENT_UP[params.placement])
-            v = (np.concatenate(obj, axis=0) - centres[i]) @ R[i].T
+            v = matmul(np.concatenate(obj, axis=0) - centres[i], R[i].T)
             below[i] = float(-v[:, 2].min())
             rxy[i] = float(np.linalg.norm(v[:, :2], axis=1).max())
         order = [int(i) for i in np.argsort(-rxy, kind="stable")]
@@ -429,7 +430,7 @@ def sample_initial_poses(
             top = float(np.max(placed_c[done, 2] + radii[done]))
             c = np.array([rng.uniform(-ax, ax), rng.uniform(-ay, ay), top + below[i] + PLACEMENT_GAP_M])
         placed_c[i] = c
-        t[i] = c - R[i] @ centres[i]
+        t[i] = c - matmul(R[i], centres[i])
         placed.append(i)
     return R, t
 

@@ -44,6 +44,7 @@ from pyrender.material import MetallicRoughnessMaterial
 from synth.errors import UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import opengl_camera_pose, pose_matrix
+from synth.linalg import invert_rigid, matmul, norm
 from synth.render_deferred import DeferredShadingMixin, _GBuffer, _renderbuffer
 from synth.rgb_sensor import srgb_to_linear
 from synth.scene import Light, Lighting
@@ -157,10 +158,10 @@ def _check_size(width: int, height: int) -> tuple[int, int]:
 def _light_pose(position: np.ndarray, direction: np.ndarray) -> np.ndarray:
     """Node pose (4, 4) whose -z axis points along ``direction`` and whose origin is ``position``."""
     z = -np.asarray(direction, dtype=np.float64)
-    n = np.linalg.norm(z)
+    n = norm(z)
     z = np.array([0.0, 0.0, 1.0]) if n == 0 else z / n
     x = np.cross([0.0, 1.0, 0.0], z) if abs(z[1]) < 0.9 else np.cross([1.0, 0.0, 0.0], z)
-    x /= np.linalg.norm(x)
+    x /= norm(x)
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2] = x, np.cross(z, x), z
     T[:3, 3] = position
@@ -696,13 +697,13 @@ class Renderer:
         self._enter()
         buffers = self._buffers(width, height)
         self._camera.K = K
-        V = np.linalg.inv(self._scene.get_pose(self._scene.main_camera_node))
+        V = invert_rigid(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(K, width, height, self.znear, self.zfar)
 
         # near first, for the early depth test: by the item's origin depth; items that share a pose (a room's
         # floor, walls, desk and clutter all come in world coordinates) by their box centre's depth, so the desk
         # is drawn before the floor it hides. Only depth ties between items could depend on the order.
-        near = [(M[:3, :3] @ e.center + M[:3, 3])[2] for e, M, _ in parsed]
+        near = [(matmul(M[:3, :3], e.center) + M[:3, 3])[2] for e, M, _ in parsed]
         order = np.lexsort((near, [M[2, 3] for _, M, _ in parsed]))
         plan = flags = None
         if rgb:
@@ -777,12 +778,12 @@ class Renderer:
     def _render_alone(self, entry: _MeshEntry, M: np.ndarray, K: np.ndarray, width: int, height: int) -> AmodalDepth:
         f = _CANVAS_FACTOR
         c0, r0, c1, r1 = -width * (f - 1) // 2, -height * (f - 1) // 2, width * (f + 1) // 2, height * (f + 1) // 2
-        pts = entry.vertices @ M[:3, :3].T + M[:3, 3]
+        pts = matmul(entry.vertices, M[:3, :3].T) + M[:3, 3]
         empty = AmodalDepth(np.zeros((height, width), np.float32), 0, None)
         if (pts[:, 2] <= self.znear).all():
             return empty
         if (pts[:, 2] > self.znear).all():  # window = floor of the projected vertex bbox (+1 px margin)
-            p = pts @ gl_K(K).T  # in GL's coordinates, where pixel col covers [col, col + 1)
+            p = matmul(pts, gl_K(K).T)  # in GL's coordinates, where pixel col covers [col, col + 1)
             uv = p[:, :2] / p[:, 2:3]
             lo = np.floor(uv.min(axis=0)).astype(np.int64) - 1
             hi = np.floor(uv.max(axis=0)).astype(np.int64) + 2
@@ -801,7 +802,7 @@ class Renderer:
         Kw = K.copy()
         Kw[0, 2] -= x0
         Kw[1, 2] -= y0
-        V = np.linalg.inv(self._scene.get_pose(self._scene.main_camera_node))
+        V = invert_rigid(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(Kw, ww, wh, self.znear, self.zfar)
         self._gl.draw_flat(fb, ww, wh, [(prim, M, None) for prim in entry.mesh.primitives], V, P)
         win = self._gl.read_depth(fb, ww, wh, self.znear, self.zfar)
@@ -856,8 +857,9 @@ class Renderer:
         count = {"point": 0, "spot": 0, "directional": 0}
         for light in lighting.lights:
             node = self._light_node(light, count)
-            pos = R @ np.asarray(light.position, dtype=np.float64) + t if light.kind != "directional" else np.zeros(3)
-            direction = R @ np.asarray(light.direction, dtype=np.float64)
+            pos = (matmul(R, np.asarray(light.position, dtype=np.float64)) + t if light.kind != "directional"
+                   else np.zeros(3))
+            direction = matmul(R, np.asarray(light.direction, dtype=np.float64))
             node.matrix = _light_pose(pos, direction)
             self._scene.add_node(node)
             self._active_lights.append(node)

@@ -12,6 +12,7 @@ from synth.camera_fit import CameraViews, sample_fitted_view
 from synth.config import CameraConfig, ObjectsConfig
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, look_at_w2c
+from synth.linalg import matmul
 from synth.scene import Camera
 
 
@@ -79,8 +80,8 @@ def sample_camera(
     eye = target + dist * np.array([np.cos(elev) * np.cos(azim), np.cos(elev) * np.sin(azim), np.sin(elev)])
     R_w2c, _ = look_at_w2c(eye, target, up=(0.0, 0.0, 1.0))
     roll = np.radians(rng.uniform(*cfg.inplane_deg))
-    R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], roll) @ R_w2c  # rotate about the optical axis
-    t_w2c = -R_w2c @ eye
+    R_w2c = matmul(axis_angle_to_matrix([0.0, 0.0, 1.0], roll), R_w2c)  # rotate about the optical axis
+    t_w2c = -matmul(R_w2c, eye)
     return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=t_w2c, preset=preset)
 
 
@@ -97,5 +98,5 @@ def _sample_fitted_camera(cfg: CameraConfig, rng: np.random.Generator, center: n
     target = center - v["offset_fwd_m"] * fwd - v["offset_lat_m"] * lat  # the objects sit at look-at + offset
     eye = target + v["distance_m"] * (np.cos(elev) * back + np.array([0.0, 0.0, np.sin(elev)]))
     R_w2c, _ = look_at_w2c(eye, target, up=(0.0, 0.0, 1.0))
-    R_w2c = axis_angle_to_matrix([0.0, 0.0, 1.0], np.radians(v["inplane_deg"])) @ R_w2c
-    return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=-R_w2c @ eye, preset=preset)
+    R_w2c = matmul(axis_angle_to_matrix([0.0, 0.0, 1.0], np.radians(v["inplane_deg"])), R_w2c)
+    return Camera(K=K, width=w, height=h, R_w2c=R_w2c, t_w2c=-matmul(R_w2c, eye), preset=preset)

@@ -41,6 +41,7 @@ import numpy as np
 from synth.errors import UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import pixel_centre_coordinates
+from synth.linalg import dot
 from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
 
 # ------------------------------------------------------------------ parameters of each model
@@ -351,7 +352,7 @@ def _dark_mask(rgb: np.ndarray, shape: tuple[int, int], threshold: float) -> np.
     if rgb.shape != (*shape, 3):
         raise UserError(f"rgb must have shape {(*shape, 3)} (the depth's H, W and 3 channels), got {rgb.shape}")
     lin = srgb_to_linear(rgb) if rgb.dtype == np.uint8 else np.asarray(rgb, dtype=np.float32)
-    lum = lin @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    lum = dot(lin, np.array([0.2126, 0.7152, 0.0722], dtype=np.float32))
     return lum < threshold
 
 

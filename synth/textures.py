@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from synth.errors import UserError
+from synth.linalg import matmul
 from synth.params import check_param, param_pair, param_range
 
 TEXTURE_KINDS = ("plain", "noise", "stripes", "checker", "wood", "marble")
@@ -334,7 +335,7 @@ def bake_planar(vertices: np.ndarray, normals: np.ndarray, tex: np.ndarray, tile
         sel = axis == a
         uv[sel] = v[sel][:, [i, j]]
     c, s = np.cos(rotation_rad), np.sin(rotation_rad)
-    uv = uv @ np.array([[c, -s], [s, c]]).T / float(tile_m)
+    uv = matmul(uv, np.array([[c, -s], [s, c]]).T) / float(tile_m)
     if offset is not None:
         uv = uv + np.asarray(offset, dtype=np.float64)
     rgb = sample_texture(tex, uv)

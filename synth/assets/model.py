@@ -15,6 +15,7 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from synth.errors import UserError
+from synth.linalg import matmul, norm
 
 # Plausible diameters of a table-top object (metres, after unit conversion). Outside them a mesh was
 # almost surely declared with the wrong unit: a 135 mm mesh read as cm is 1.35 m and falls off the
@@ -44,16 +45,17 @@ def mesh_diameter(vertices: np.ndarray) -> float:
         v = v[ConvexHull(v).vertices]
     except QhullError:  # flat or degenerate point set: fall back to all (unique) vertices
         v = np.unique(v, axis=0)
-    # Squared distances by the Gram identity in row blocks (BLAS), then the best pair recomputed directly.
+    # Squared distances by the Gram identity in row blocks (fixed-order products, synth.linalg), then the best
+    # pair recomputed directly.
     sq = np.einsum("ij,ij->i", v, v)
     best, pair = -1.0, (0, 0)
     rows = max(1, min(2048, 2**24 // len(v)))  # keep each block at <= 16M distances (128 MB)
     for i in range(0, len(v), rows):
-        d2 = sq[i : i + rows, None] + sq[None, :] - 2.0 * (v[i : i + rows] @ v.T)
+        d2 = sq[i : i + rows, None] + sq[None, :] - 2.0 * matmul(v[i : i + rows], v.T)
         k = int(np.argmax(d2))
         if d2.flat[k] > best:
             best, pair = float(d2.flat[k]), (i + k // len(v), k % len(v))
-    return float(np.linalg.norm(v[pair[0]] - v[pair[1]]))
+    return norm(v[pair[0]] - v[pair[1]])
 
 
 _DIAMETER_KEY = "sim2real_pose_diameter"

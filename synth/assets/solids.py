@@ -16,6 +16,7 @@ import trimesh
 
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
+from synth.linalg import dot
 
 Solid = mf.Manifold
 RGBA = tuple[float, float, float, float]
@@ -42,7 +43,7 @@ def cross_section(polygon: np.ndarray) -> mf.CrossSection:
     if poly.ndim != 2 or poly.shape[1] != 2 or len(poly) < 3:
         raise UserError(f"polygon must have shape (N >= 3, 2), got {poly.shape}")
     x, y = poly[:, 0], poly[:, 1]
-    signed_area = 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+    signed_area = 0.5 * float(dot(x, np.roll(y, -1)) - dot(np.roll(x, -1), y))
     if signed_area < 0:
         poly = poly[::-1].copy()
     if hasattr(mf, "FillRule"):  # manifold3d < 4

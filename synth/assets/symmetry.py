@@ -13,6 +13,7 @@ import numpy as np
 
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, pose_matrix
+from synth.linalg import matmul, norm
 from synth.units import m_to_mm, mm_to_m
 
 MAX_GROUP_ORDER = 120  # larger finite groups do not occur for real objects; guards a bad angle
@@ -36,7 +37,7 @@ def rotation_group(generators: list[tuple[np.ndarray, float]]) -> tuple[np.ndarr
         nxt = []
         for g in frontier:
             for h in gens:
-                p = h @ g
+                p = matmul(h, g)
                 if not any(np.allclose(p, e, atol=1e-6) for e in elems):
                     elems.append(p)
                     nxt.append(p)
@@ -52,7 +53,7 @@ def rotation_group(generators: list[tuple[np.ndarray, float]]) -> tuple[np.ndarr
 def continuous_symmetry(axis: np.ndarray, offset: np.ndarray = (0.0, 0.0, 0.0)) -> dict:
     """``{"axis": (3,) unit float64, "offset": (3,) float64 metres}`` of a rotational symmetry."""
     axis = np.asarray(axis, dtype=np.float64).reshape(3)
-    n = np.linalg.norm(axis)
+    n = norm(axis)
     if n == 0:
         raise UserError("continuous symmetry axis must be non-zero")
     return {"axis": axis / n, "offset": np.asarray(offset, dtype=np.float64).reshape(3)}

@@ -3,7 +3,6 @@ determinism across workers, unchanged bytes without the section, config errors, 
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from pathlib import Path
 
@@ -14,8 +13,8 @@ import trimesh
 
 from synth import bop
 from synth.background import BackgroundParams, build_background, grid_box, grid_quad
-from synth.config import ConfigError, config_from_dict, load_config
-from synth.generate import generate, package_versions, tree_hashes
+from synth.config import ConfigError, config_from_dict
+from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, depth_to_distance, transform_points
 from synth.scene_builder import SceneBuilder
 from synth.textures import (
@@ -255,38 +254,7 @@ def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     assert tree_hashes(tiny_dataset) == tree_hashes(out2)
 
 
-# ------------------------------------------------------------------ unchanged without the section
-
-# tree_hashes of `s2r generate scenes/smoke.yaml --out OUT` made at the commit before backgrounds (af86be2),
-# in tests/synth/data/smoke_base_hashes.json. The test skips where package versions differ; regenerate there
-# with `git worktree add /tmp/base af86be2`, that generate, and json.dump(tree_hashes(OUT), sort_keys=True).
-_SMOKE_BASE = {
-    "versions": {"sim2real-pose": "0.1.0", "numpy": "2.4.6", "mujoco": "4.1.0", "pyrender2": "0.2.2",
-                 "trimesh": "5.2.5", "opencv-python-headless": "5.1.0.95", "coacd": "1.0.14"},
-    "config_hash": "4e8955078a070631",
-}
-BASE_HASHES = Path(__file__).parent / "data" / "smoke_base_hashes.json"
-
-
-def test_config_without_background_writes_the_bytes_of_before(tmp_path):
-    if package_versions() != _SMOKE_BASE["versions"]:
-        pytest.skip(f"golden hashes were made with {_SMOKE_BASE['versions']}; here {package_versions()}")
-    out = tmp_path / "smoke"
-    # the golden bytes were made with bop_toolkit's renderer convention (pixel centres at +0.5), the only one
-    # before issue 18; OpenCV's integer centres are the default now, so this config asks for the old one
-    cfg = load_config(SMOKE)
-    cfg = dataclasses.replace(cfg, annotation=dataclasses.replace(cfg.annotation, pixel_center="bop_renderer"))
-    assert "textures" not in cfg.to_dict() and cfg.background == (0.3, 0.3, 0.3)
-    # the base commit's master seed was the config seed; left out: manifest.json (it gained seed_origin) and
-    # what the base commit did not write yet (camera.json, models_eval/, issue 18's bop_toolkit files)
-    generate(cfg, out, workers=1, config_dir=SMOKE.parent, progress=False, seed=cfg.seed)
-    manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["splits"]["train"]["config_hash"] == _SMOKE_BASE["config_hash"]
-    def kept(hashes: dict) -> dict:
-        return {k: v for k, v in hashes.items()
-                if k not in ("manifest.json", "camera.json") and not k.startswith("models_eval/")}
-
-    assert kept(tree_hashes(out)) == kept(json.loads(BASE_HASHES.read_text()))
+# The smoke preset's bytes are pinned by tests/synth/test_blas_kernels.py (golden hashes, every BLAS kernel).
 
 
 # ------------------------------------------------------------------ config errors
