@@ -16,17 +16,26 @@ Local workers are forked from the driver when that is safe (Linux, no GL context
 thread started in the driver process: :func:`start_method`): they inherit its imports and its loaded object
 library, and start in about 0.1 s of CPU instead of 2.3 s (issue 15 throughput). Otherwise they are spawned,
 each a fresh interpreter. Either way each worker creates its own GL context, and the bytes are the same.
+
+Runs lock what they write (:mod:`synth.locking`; the driver holds the locks, whichever the backend): a run
+holds its split for its whole length (a second run on the same split is refused, naming the first), and takes
+the dataset's lock for each change to the files its splits share (``manifest.json``, ``models/``,
+``models_eval/``, ``camera.json``, the test targets), re-reading ``manifest.json`` under it. So two runs on two
+splits of one dataset generate their scenes in parallel and both are recorded.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import gc
 import glob
 import hashlib
 import json
+import logging
 import multiprocessing as mp
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -37,11 +46,12 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
-from synth import bop, bop_root
+from synth import bop, bop_root, locking
 from synth.config import SceneConfig, config_from_dict, resolve_variations
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
+from synth.ownership import check_only_ours, remove_temporaries
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
@@ -141,6 +151,32 @@ def read_manifest(out: str | os.PathLike) -> dict:
 
 def _write_manifest(out: Path, manifest: dict) -> None:
     bop.write_json(_manifest_path(out), manifest)
+
+
+def split_lock_path(out: str | os.PathLike, split: str) -> Path:
+    """The lock file a run on ``split`` of dataset ``out`` holds for its whole length."""
+    return Path(out) / f".s2r-generate-{split}.lock"
+
+
+def dataset_lock_path(out: str | os.PathLike) -> Path:
+    """The lock file held while a run changes the files the splits of ``out`` share."""
+    return Path(out) / ".s2r-dataset.lock"
+
+
+def _dataset_files(out: Path) -> contextlib.AbstractContextManager:
+    """Hold the dataset's lock (waiting for another run that holds it) for a change to its shared files."""
+    return locking.exclusive(dataset_lock_path(out), f"the shared files of {out} (manifest.json, models/, camera.json)",
+                             wait=True, log=logging.getLogger(__name__).warning)
+
+
+def _record_split(out: Path, split: str, entry: dict) -> None:
+    """Write the split's manifest entry into the manifest as it is on disk now (other splits' runs update it
+    too), under the dataset's lock."""
+    with _dataset_files(out):
+        manifest = read_manifest(out)
+        manifest["splits"][split] = entry
+        manifest["versions"] = package_versions()
+        _write_manifest(out, manifest)
 
 
 # ------------------------------------------------------------------ worker side
@@ -243,9 +279,7 @@ def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> dic
         shutil.rmtree(tmp)
     try:
         stats = builder.build_and_write(scene_index, tmp)
-        if final.exists():  # a stale complete copy cannot exist unless generated twice: replace it
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        _move_scene_into_place(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -263,30 +297,61 @@ def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path
             p = tmp / rel
             p.parent.mkdir(parents=True, exist_ok=True)
             p.write_bytes(data)
-        if final.exists():
-            shutil.rmtree(final)
-        os.replace(tmp, final)
+        _move_scene_into_place(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+def _move_scene_into_place(tmp: Path, final: Path) -> None:
+    """Rename the finished scene ``tmp`` to ``final``; an existing ``final`` is replaced only when empty.
+
+    A complete scene is never generated again, and this module never leaves an incomplete one, so files in
+    ``final`` are someone else's (:func:`generate` refuses them before any work; this is the last guard).
+    """
+    try:
+        os.replace(tmp, final)  # replaces an empty folder; fails on one that holds anything
+    except OSError:
+        if not final.is_dir():
+            raise
+        check_only_ours(final, lambda p: False, FOREIGN_SCENE_HINT)
+        raise
+
+
+FOREIGN_SCENE_HINT = "move them away, or use another --out or --split"
 
 
 def _folder_files(folder: Path) -> dict[str, bytes]:
     return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
-def _remove_stale(out: Path, out_split: Path) -> None:
-    """Remove what a killed run can leave behind: scene temp folders, models/ and manifest temp files."""
-    for stale in out_split.glob(".tmp-*"):
-        shutil.rmtree(stale, ignore_errors=True)
-    # synth.assets.write_bop_models builds models/ as .models.*.tmp and swaps an old one out as .models.old-*
-    # (write_bop_eval_models: the same for models_eval/)
-    for stale in (*out.glob(".models.*.tmp"), *out.glob(".models.old-*"),
-                  *out.glob(".models_eval.*.tmp"), *out.glob(".models_eval.old-*")):
-        shutil.rmtree(stale, ignore_errors=True)
-    for stale in out.glob(".manifest.json.*.tmp"):  # bop.atomic_write_bytes of the manifest
-        if stale.is_file():
-            stale.unlink()
+# What a killed run can leave behind, by the exact names this project gives its temporaries (anything else,
+# however it is named, is not ours and stays): scene folders (write_scene, write_scene_files: .tmp-SCENE-PID),
+# models/ and models_eval/ built by synth.assets as .models.XXXXXXXX.tmp (tempfile.mkdtemp) and an old one
+# swapped out as .models.old-XXXXXXXX (uuid hex), the manifest written as .manifest.json.XXXXXXXX.tmp (mkstemp)
+_STALE_SCENE = re.compile(r"\.tmp-\d{6}-\d+")
+_STALE_SHARED_DIR = re.compile(r"\.(models|models_eval)\.([a-z0-9_]{8}\.tmp|old-[0-9a-f]{8})")
+_STALE_SHARED_FILE = re.compile(r"\.manifest\.json\.[a-z0-9_]{8}\.tmp")
+
+
+def _remove_stale_scenes(out_split: Path) -> None:
+    """Remove the scene temporaries of killed runs on this split (the caller holds the split's lock)."""
+    remove_temporaries(out_split, _STALE_SCENE, folders=True)
+
+
+def _remove_stale_shared(out: Path) -> None:
+    """Remove the models/ and manifest temporaries of killed runs (the caller holds the dataset's lock)."""
+    remove_temporaries(out, _STALE_SHARED_DIR, folders=True)
+    remove_temporaries(out, _STALE_SHARED_FILE, folders=False)
+
+
+def _refuse_foreign_scenes(out_split: Path, todo: list[int]) -> None:
+    """Refuse scene folders this run is to write that already hold files (they are not ours: see
+    :func:`_move_scene_into_place`), before any work."""
+    for i in todo:
+        folder = out_split / f"{i:06d}"
+        if folder.is_dir() or folder.is_symlink():
+            check_only_ours(folder, lambda p: False, FOREIGN_SCENE_HINT)
 
 
 def _check_confined(out: Path, out_split: Path) -> None:
@@ -356,6 +421,17 @@ def generate(
         _import_ray()  # fail before any work when the extra is missing
     out = Path(out)
     bop.check_writable_folder(out, "--out")
+    with locking.exclusive(split_lock_path(out, cfg.split), f"split {cfg.split!r} of {out}",
+                           "wait for it to finish, or use another --out or --split"):
+        return _generate_split(cfg, out, workers=workers, config_dir=config_dir, progress=progress, backend=backend,
+                               address=address, seed=seed, available_memory_bytes=available_memory_bytes)
+
+
+def _generate_split(
+    cfg: SceneConfig, out: Path, *, workers: int | None, config_dir: str | os.PathLike | None, progress: bool,
+    backend: str, address: str | None, seed: int | None, available_memory_bytes: int | None,
+) -> GenerationReport:
+    """:func:`generate`, its arguments checked, in the process that holds the split's lock."""
     t0 = time.perf_counter()
     manifest = read_manifest(out)
     split = cfg.split
@@ -377,25 +453,26 @@ def generate(
     # Load and check the object library before anything is written, so a bad config leaves no trace.
     builder = SceneBuilder(run_cfg, config_dir=config_dir)
     out_split = out / split
-    _remove_stale(out, out_split)
+    todo = [i for i in range(cfg.num_scenes) if not _scene_done(out_split, i)]
     try:
-        builder.write_models(out / "models")  # writes models/, or refuses other meshes under the same ids
-    except ValueError:
+        _refuse_foreign_scenes(out_split, todo)
+        _remove_stale_scenes(out_split)
+        with _dataset_files(out):
+            _remove_stale_shared(out)
+            builder.write_models(out / "models")  # writes models/, or refuses other meshes under the same ids
+            K, width, height, _ = cfg.camera.intrinsics.resolve()
+            bop_root.write_camera_json(out, K, width, height, cfg.output.depth_scale)  # the default camera, once
+    except BaseException:
         builder.close()
         raise
-    K, width, height, _ = cfg.camera.intrinsics.resolve()
-    bop_root.write_camera_json(out, K, width, height, cfg.output.depth_scale)  # the default camera, once
     out_split.mkdir(parents=True, exist_ok=True)
-    todo = [i for i in range(cfg.num_scenes) if not _scene_done(out_split, i)]
     report = GenerationReport(out=out, split=split, scenes_total=cfg.num_scenes)
     report.scenes_skipped = cfg.num_scenes - len(todo)
     if entry is None:
         entry = {"config_hash": chash, "config": cfg.to_dict(), "seed": master.seed, "seed_origin": master.record(),
                  "completed": []}
-        manifest["splits"][split] = entry
     entry["completed"] = sorted(i for i in range(cfg.num_scenes) if _scene_done(out_split, i))
-    manifest["versions"] = package_versions()
-    _write_manifest(out, manifest)
+    _record_split(out, split, entry)
 
     bar = progress_bar(len(todo), f"generate {split}", progress)
     try:
@@ -410,7 +487,7 @@ def generate(
                 report.scenes_failed.append(scene_index)
                 report.problems.append(f"scene {scene_index} skipped: {stats['failed']}")
                 entry.setdefault("failed", {})[str(scene_index)] = stats["failed"]
-                _write_manifest(out, manifest)
+                _record_split(out, split, entry)
                 bar.update(1)
                 continue
             if entry.get("failed", {}).pop(str(scene_index), None) is not None and not entry["failed"]:
@@ -425,13 +502,14 @@ def generate(
                 report.startup_cpu_s.append(stats["startup_cpu_s"])
             report.problems += [f"scene {scene_index}: {p}" for p in stats.get("problems", [])]
             entry["completed"] = sorted({*entry["completed"], scene_index})
-            _write_manifest(out, manifest)
+            _record_split(out, split, entry)
             bar.update(1)
     finally:
         bar.close()
         builder.close()
     if split == bop_root.TARGETS_SPLIT:  # bop_toolkit's targets list the test split's images
-        bop_root.write_test_targets(out, split)
+        with _dataset_files(out):
+            bop_root.write_test_targets(out, split)
     report.scenes_written.sort()
     report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0

@@ -22,6 +22,7 @@ import trimesh
 from synth import bop
 from synth.assets import (
     ObjectModel,
+    check_replaceable,
     check_solid,
     collision_parts,
     load_bop_models,
@@ -263,6 +264,8 @@ class SceneBuilder:
             if not (eval_dir / "models_info.json").exists():  # a dataset written before models_eval/ existed
                 write_bop_eval_models(load_bop_models(models_dir), eval_dir)
             return
+        for folder in (models_dir, eval_dir):  # both refused before either is written
+            check_replaceable(folder)
         write_bop_models(self.library, models_dir)
         write_bop_eval_models(self.library, eval_dir)
 

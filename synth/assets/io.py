@@ -13,6 +13,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import shutil
 import tempfile
 import uuid
@@ -26,11 +27,15 @@ from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
 from synth.bop import atomic_write_bytes, default_mode
 from synth.errors import UserError
+from synth.ownership import check_only_ours
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
 MODELS_INFO = "models_info.json"
 MODELS_META = "models_meta.json"
+PLY_SIGNATURE = "comment sim2real-pose synth.assets"  # in the header of every PLY that ply_bytes writes
+_OUR_PLY = re.compile(r"obj_\d{6}\.ply")
+REPLACE_HINT = "move them away, or write into another folder (--out)"
 
 
 def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
@@ -217,7 +222,7 @@ def ply_bytes(mesh: trimesh.Trimesh, *, attributes: bool = True, comment: str = 
     faces = np.empty(len(f), dtype=np.dtype([("n", "u1"), ("idx", "<i4", (3,))]))
     faces["n"], faces["idx"] = 3, f
     header = "\n".join([
-        "ply", "format binary_little_endian 1.0", "comment sim2real-pose synth.assets, units mm",
+        "ply", "format binary_little_endian 1.0", f"{PLY_SIGNATURE}, units mm",
         *([f"comment {comment}"] if comment else []),
         f"element vertex {len(v)}", *[f"property float {n}" for n in floats],
         *[f"property uchar {n}" for n in uchars],
@@ -231,14 +236,41 @@ def _meta_entry(model: ObjectModel) -> dict:
     return {"name": model.name, "category": model.category, "size_mm": size, "concave": bool(model.concave)}
 
 
-def _swap_into_place(tmp: Path, out: Path) -> None:
-    """Rename the finished folder ``tmp`` to ``out``, replacing an existing ``out``."""
+def _is_ours(entry: Path) -> bool:
+    """``entry`` of a models folder is a file :func:`write_bop_models` or :func:`write_bop_eval_models` wrote:
+    ``models_info.json``, ``models_meta.json``, or ``obj_XXXXXX.ply`` whose header carries our signature."""
+    if entry.is_symlink() or not entry.is_file():
+        return False
+    if entry.name in (MODELS_INFO, MODELS_META):
+        return True
+    if not _OUR_PLY.fullmatch(entry.name):
+        return False
     try:
-        os.rename(tmp, out)  # atomic when ``out`` does not exist
+        with open(entry, "rb") as f:
+            head = f.read(512)
+    except OSError:
+        return False
+    return head.startswith(b"ply\n") and PLY_SIGNATURE.encode("ascii") in head.split(b"end_header")[0]
+
+
+def check_replaceable(folder: str | os.PathLike) -> None:
+    """UserError when ``folder`` exists and holds anything this project did not write (it is refused, never
+    emptied: a user's README, their scans, the meshes ``assets.path`` points at)."""
+    folder = Path(folder)
+    if folder.exists() or folder.is_symlink():
+        check_only_ours(folder, _is_ours, REPLACE_HINT)
+
+
+def _swap_into_place(tmp: Path, out: Path) -> None:
+    """Rename the finished folder ``tmp`` to ``out``, replacing an existing ``out`` only when it is empty or
+    all ours (:func:`check_replaceable`)."""
+    try:
+        os.rename(tmp, out)  # atomic when ``out`` does not exist (or is an empty folder)
         return
     except OSError:
         if not out.exists():
             raise
+    check_replaceable(out)
     old = out.parent / f".{out.name}.old-{uuid.uuid4().hex[:8]}"
     os.rename(out, old)
     os.rename(tmp, out)
@@ -255,6 +287,7 @@ def _models_folder(models: list[ObjectModel], folder: str | os.PathLike, what: s
     if len(set(ids)) != len(ids):
         raise UserError(f"duplicate obj_ids among models: {sorted(i for i in set(ids) if ids.count(i) > 1)}")
     out = Path(folder)
+    check_replaceable(out)  # before any work; checked again before the swap
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
     try:
@@ -270,7 +303,8 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
     """Write ``obj_XXXXXX.ply`` (mm, vertex colours), ``models_info.json`` and ``models_meta.json``.
 
     The folder is built beside ``models_dir`` under a temporary name and renamed into place, so a
-    killed run never leaves a half-written models folder; an existing ``models_dir`` is replaced.
+    killed run never leaves a half-written models folder. An existing ``models_dir`` is replaced only when
+    everything in it was written here (:func:`check_replaceable`); one holding anything else is refused.
 
     Args:
         models: models with distinct ``obj_id``.

@@ -110,9 +110,11 @@ def test_stale_temporaries_are_cleaned(config, reference, tmp_path):
     generate(load_config(config), out, workers=1, config_dir=config.parent, progress=False)
     (out / "train" / ".tmp-000002-99999" / "rgb").mkdir(parents=True)
     (out / "train" / ".tmp-000002-99999" / "rgb" / "000000.png").write_bytes(b"\x89PNG half")
-    (out / ".models.abc123.tmp").mkdir()
-    (out / ".models.abc123.tmp" / "obj_000001.ply").write_bytes(b"ply")
+    # the names synth.assets (tempfile.mkdtemp, uuid hex) and bop.atomic_write_bytes (mkstemp) give them: only
+    # names of that form are removed (tests/synth/test_locking.py: look-alikes of a user's stay)
+    (out / ".models.abc1_3yz.tmp").mkdir()
+    (out / ".models.abc1_3yz.tmp" / "obj_000001.ply").write_bytes(b"ply")
     (out / ".models.old-1234abcd").mkdir()
-    (out / ".manifest.json.x1y2.tmp").write_text("{")
+    (out / ".manifest.json.x1y2_3z4.tmp").write_text("{")
     generate(load_config(config), out, workers=1, config_dir=config.parent, progress=False)
     assert tree_hashes(out) == reference
