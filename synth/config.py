@@ -588,6 +588,31 @@ def expand_variables(data: Any, variables: Mapping[str, str] | None, key: str = 
     return _VARIABLE.sub(sub, data)
 
 
+_MISSING = object()
+
+
+def config_diff(old: Any, new: Any, key: str = "", limit: int = 5) -> list[str]:
+    """The dotted keys whose values differ between two plain configs (``SceneConfig.to_dict()`` forms).
+
+    Each entry reads ``key: old -> new`` (``(absent)`` for a key one side lacks); at most ``limit`` entries,
+    in key order, with a last ``... and N more`` when there are more. Empty when the two are equal.
+    """
+    out: list[str] = []
+
+    def walk(a: Any, b: Any, k: str) -> None:
+        if isinstance(a, Mapping) and isinstance(b, Mapping):
+            for name in sorted(set(map(str, a)) | set(map(str, b))):
+                walk(a.get(name, _MISSING), b.get(name, _MISSING), f"{k}.{name}" if k else name)
+        elif a != b:
+            show = ["(absent)" if v is _MISSING else repr(v)[:60] for v in (a, b)]
+            out.append(f"{k}: {show[0]} -> {show[1]}")
+
+    walk(old, new, key)
+    if len(out) > limit:
+        out = [*out[:limit], f"... and {len(out) - limit} more"]
+    return out
+
+
 def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
     """``data`` with ``KEY=VALUE`` overrides applied (``camera.distance=[0.5,1.0]``; VALUE is YAML).
 

@@ -47,7 +47,7 @@ from importlib import metadata
 from pathlib import Path
 
 from synth import bop, bop_root, locking
-from synth.config import SceneConfig, config_from_dict, resolve_variations
+from synth.config import SceneConfig, config_diff, config_from_dict, resolve_variations
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
@@ -438,9 +438,11 @@ def _generate_split(
     entry = manifest["splits"].get(split)
     chash = config_hash(cfg)
     if entry is not None and entry["config_hash"] != chash:
+        changed = config_diff(entry.get("config"), cfg.to_dict()) if isinstance(entry.get("config"), dict) else []
+        what = "; ".join(changed) if changed else f"hash {entry['config_hash']}, now {chash}"
         raise UserError(
-            f"{out}: split {split!r} was generated from a different config (hash {entry['config_hash']}, "
-            f"now {chash}); use another --out or --split, or delete {out / split}"
+            f"{out}: split {split!r} was generated from a different config ({what}); "
+            f"use another --out or --split, or delete {out / split}"
         )
     master = _split_master_seed(cfg, seed, entry, out)
     if backend == "local" or address is None:  # the processes run on this machine

@@ -114,3 +114,30 @@ def test_folder_given_as_the_config_says_folder(tmp_path, capsys):
 def test_set_values_still_parse_as_yaml():
     out = apply_sets({"camera": {}}, ["camera.distance=[0.5,1.0]", "seed=3"])
     assert out == {"camera": {"distance": [0.5, 1.0]}, "seed": 3}
+
+
+def test_rerun_with_another_num_scenes_names_the_key(tmp_path):
+    from synth import bop
+    from synth.config import config_from_dict
+    from synth.generate import MANIFEST_FORMAT, config_hash, generate
+    from synth.testing import tiny_scene_config
+
+    old = config_from_dict(tiny_scene_config())
+    out = tmp_path / "d"
+    out.mkdir()
+    bop.write_json(out / "manifest.json", {"format": MANIFEST_FORMAT, "splits": {"test": {
+        "config_hash": config_hash(old), "config": old.to_dict(), "seed": 0, "completed": []}}})
+    new = config_from_dict({**tiny_scene_config(), "num_scenes": 2, "camera": {
+        **tiny_scene_config()["camera"], "lookat_jitter": 0.01}})
+    with pytest.raises(UserError, match=r"split 'test' was generated from a different config "
+                                        r"\(camera\.lookat_jitter: 0\.0 -> 0\.01; num_scenes: 1 -> 2\)"):
+        generate(new, out, progress=False)
+
+
+def test_config_diff_lists_keys_absent_on_one_side_and_caps_the_list():
+    from synth.config import config_diff
+
+    assert config_diff({"a": {"b": 1}}, {"a": {"b": 1}}) == []
+    assert config_diff({"a": {"b": 1}}, {"a": {}, "c": 2}) == ["a.b: 1 -> (absent)", "c: (absent) -> 2"]
+    many = config_diff({f"k{i}": 0 for i in range(8)}, {f"k{i}": 1 for i in range(8)}, limit=3)
+    assert many == ["k0: 0 -> 1", "k1: 0 -> 1", "k2: 0 -> 1", "... and 5 more"]
