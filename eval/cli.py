@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.cli_types import fraction, key_number, number
 from synth.errors import UserError
 
 EXIT_FAIL_UNDER = 3
@@ -26,6 +27,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
+        type=key_number("KEY=VALUE, e.g. add_s=0.5", number()),
         help=f"exit with status {EXIT_FAIL_UNDER} when score KEY (dots for nested keys) is below VALUE; repeatable",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -57,7 +59,8 @@ def register(subparsers) -> None:
     )
     b.add_argument("--metrics", default="vsd,mssd,mspd", help="comma-separated subset of vsd,mssd,mspd")
     b.add_argument("--protocol", choices=("bop19", "bop24"), default="bop19")
-    b.add_argument("--vsd-delta-mm", type=float, default=15.0, help="VSD visibility tolerance (mm)")
+    b.add_argument("--vsd-delta-mm", type=number(0.0, 1000.0, open_lo=True), default=15.0,
+                   help="VSD visibility tolerance (mm)")
     _add_min_visib(b)
     _add_strict(b)
     _add_common(b)
@@ -68,8 +71,10 @@ def register(subparsers) -> None:
     a.add_argument("results", help="BOP19 results CSV")
     a.add_argument("--split", default="test")
     a.add_argument("--targets", default=None)
-    a.add_argument("--fraction", type=float, default=0.1, help="ADD(-S) threshold as a fraction of the diameter")
-    a.add_argument("--auc-max-cm", type=float, default=10.0, help="upper limit of the AUC threshold range (cm)")
+    a.add_argument("--fraction", type=fraction(open_lo=True), default=0.1,
+                   help="ADD(-S) threshold as a fraction of the diameter")
+    a.add_argument("--auc-max-cm", type=number(0.0, 1000.0, open_lo=True), default=10.0,
+                   help="upper limit of the AUC threshold range (cm)")
     _add_min_visib(a)
     _add_strict(a)
     _add_common(a)
@@ -86,7 +91,7 @@ def register(subparsers) -> None:
     n.add_argument("--split", default="test", help="split of a BOP category dataset (default: test)")
     n.add_argument(
         "--min-visib",
-        type=float,
+        type=fraction(),
         default=0.1,
         help="BOP category dataset: GT instances with a smaller visib_fract are left out (default 0.1, as "
         "s2r predict with GT boxes)",
@@ -114,7 +119,7 @@ def register(subparsers) -> None:
              "split: <dataset>/test_targets_bop24.json, else test_targets_bop19.json, if present, else every image",
     )
     d.add_argument(
-        "--min-visib", type=float, default=None, metavar="V",
+        "--min-visib", type=fraction(), default=None, metavar="V",
         help="every image of the split, GT with visib_fract < V ignored (default 0.1, BOP24); cannot be combined "
              "with --targets",
     )
@@ -147,7 +152,7 @@ def check_out_folder(out: str | os.PathLike) -> None:
 
 def _add_min_visib(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "--min-visib", type=float, default=None, metavar="V",
+        "--min-visib", type=fraction(), default=None, metavar="V",
         help="targets: every GT instance with visib_fract >= V (bop_toolkit's visib_gt_min), instead of the "
              "dataset's test_targets_bop19.json; cannot be combined with --targets",
     )

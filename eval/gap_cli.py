@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from synth.cli_types import integer
+
 
 def _cmd_gap(args: argparse.Namespace) -> int:
     from eval.gap import gap
@@ -32,6 +34,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--out", required=True, help="folder for report.html, gap.json and the plots")
     g.add_argument("--synthetic-split", default=None, help="split of the synthetic set (default: test, else the first)")
     g.add_argument("--real-split", default=None, help="split of the real set (default: test, else the first)")
-    g.add_argument("--max-frames", type=int, default=None, help="read at most this many frames of each dataset")
+    g.add_argument("--max-frames", type=integer(1), default=None, help="read at most this many frames of each dataset")
     g.add_argument("--no-residuals", action="store_true", help="skip the depth residuals (no GT renders, no EGL)")
     g.set_defaults(func=_cmd_gap)

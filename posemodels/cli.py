@@ -22,6 +22,7 @@ from pathlib import Path
 import yaml
 
 from posemodels.precision import PRECISIONS
+from synth.cli_types import MAX_THREADS, fraction, integer, key_number, number, positive, seed, threads
 from synth.errors import UserError
 
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
@@ -254,22 +255,24 @@ def register(subparsers) -> None:
     t.add_argument("--out", required=True, help="run folder (checkpoints, log.jsonl)")
     t.add_argument("--split", default="train")
     t.add_argument("--val-split", default=None, help="validate on this split (default: last 10%% of the scenes)")
-    t.add_argument("--epochs", type=int, default=None)
-    t.add_argument("--batch-size", type=int, default=None, help="default 32 (detector: 8)")
-    t.add_argument("--lr", type=float, default=None, help="default 1e-3 (detector: 2e-3)")
+    t.add_argument("--epochs", type=integer(1), default=None)
+    t.add_argument("--batch-size", type=integer(1), default=None, help="default 32 (detector: 8)")
+    t.add_argument("--lr", type=positive(), default=None, help="default 1e-3 (detector: 2e-3)")
     t.add_argument("--lr-schedule", default="cosine", choices=("cosine", "step", "none"))
-    t.add_argument("--workers", type=int, default=None, help="DataLoader worker processes (default 0)")
-    t.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
-    t.add_argument("--val-max", type=int, default=500, help="at most this many validation objects per epoch")
+    t.add_argument("--workers", type=integer(0, MAX_THREADS), default=None,
+                   help="DataLoader worker processes (default 0)")
+    t.add_argument("--threads", type=threads(), default=None, help="torch threads (1 is fastest on a busy shared CPU)")
+    t.add_argument("--val-max", type=integer(1), default=500, help="at most this many validation objects per epoch")
     t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     t.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision; default auto: bf16 on CPUs with AMX/AVX-512 BF16, mixed on "
                         "CUDA, else fp32 (losses and geometry stay fp32); the detector: fp32 unless given")
-    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--seed", type=seed(), default=0)
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
     t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")
     t.add_argument("--object-weight", action="append", metavar="OBJ_ID=WEIGHT",
+                   type=key_number("OBJ_ID=WEIGHT, e.g. 9=3", number(0.0)),
                    help="draw each training object of OBJ_ID this many times per epoch on average (default 1; "
                         "0 leaves it out; e.g. 9=3 for an object the network fits worst); repeatable")
     t.add_argument("--resume", action="store_true", help="continue RUN/last.pt up to --epochs")
@@ -289,24 +292,24 @@ def register(subparsers) -> None:
     p.add_argument("--split", default="test")
     p.add_argument("--boxes", default=None, choices=("gt", "detector"), help="pose models: 2D boxes (default: gt)")
     p.add_argument("--detector", default=None, help="detector run folder, checkpoint or zoo:NAME (--boxes detector)")
-    p.add_argument("--refine", type=int, default=None,
+    p.add_argument("--refine", type=integer(0), default=None,
                    help="iterative refinement steps (thesis fig. 4.12; default 0)")
     p.add_argument("--icp", action="store_true",
                    help="depth ICP after the network (not in the thesis; posemodels.icp, default settings)")
     p.add_argument("--icp-set", action="append", metavar="KEY=VALUE",
                    help="ICP setting (implies --icp; e.g. iters=50, radius_end=0.02)")
-    p.add_argument("--min-visib", type=float, default=None, help="GT boxes: minimum visib_fract")
+    p.add_argument("--min-visib", type=fraction(), default=None, help="GT boxes: minimum visib_fract")
     p.add_argument("--voting", action="append", metavar="KEY=VALUE",
                    help="PointPoseNet: voting setting overriding the checkpoint's (e.g. tau=0.007, n_hypotheses=20000)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision (default auto for pose models: bf16 on CPUs with bf16 matrix "
                         "instructions, mixed on CUDA; fp32 for the detector, as it validates)")
-    p.add_argument("--score-thresh", type=float, default=None,
+    p.add_argument("--score-thresh", type=number(0.0, 1.0, open_hi=True), default=None,
                    help="detector: lowest detection score written (default 0.01, as AP needs the tail)")
-    p.add_argument("--max-per-class", type=int, default=None,
+    p.add_argument("--max-per-class", type=integer(1), default=None,
                    help="detector: detections per object and image (default 1: one instance of each in LM-O)")
-    p.add_argument("--threads", type=int, default=None, help="torch threads")
+    p.add_argument("--threads", type=threads(), default=None, help="torch threads")
     p.add_argument("--out", default=".",
                    help="results file (.csv; .json for FS-Net and the detector), or a folder that gets "
                         "METHOD_DATASET-SPLIT.csv (.json), the "
@@ -323,7 +326,7 @@ def register(subparsers) -> None:
     za.add_argument("--name", required=True)
     za.add_argument("--command", required=True, help="the s2r train command of this run")
     za.add_argument("--data-command", required=True, help="the s2r generate command(s) of its training data")
-    za.add_argument("--data-seed", type=int, default=None, help="master seed of the training split")
+    za.add_argument("--data-seed", type=seed(), default=None, help="master seed of the training split")
     za.add_argument("--data-commit", default=None,
                     help="the project commit the training data were generated at (default: the current one)")
     za.add_argument("--data-config", default=None, help="the data's scene config YAML (copied into the card)")

@@ -30,6 +30,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from synth.cli_types import MAX_WORKERS, fraction, integer, seed, threads
 from synth.errors import UserError
 from synth.resources import PRESETS_DIR
 
@@ -537,7 +538,7 @@ def register(subparsers) -> None:
                    help="intrinsics without a variations section: comma-separated camera presets, one dataset each")
     s.add_argument("--reference", default=None, help="factor value drops are measured against (default: the first)")
     s.add_argument("--metric", default="add_s", choices=("add_s", "nm"), help="ADD(-S) < 0.1 d, or 5°5cm")
-    s.add_argument("--max-drop", type=float, default=0.05,
+    s.add_argument("--max-drop", type=fraction(), default=0.05,
                    help="claim 'no drop larger than X' (fraction: 0.05 = 5 points); holds iff the CI upper bound <= X")
     s.add_argument("--no-control", action="store_true", help="intrinsics: leave out the positive control")
     s.add_argument("--boxes", default="gt", choices=("gt", "detector"))
@@ -545,24 +546,24 @@ def register(subparsers) -> None:
     s.add_argument("--icp", action="store_true",
                    help="also every model with depth ICP after the network (label RUN+icp; posemodels.icp)")
     s.add_argument("--device", default="cpu")
-    s.add_argument("--workers", type=int, default=1, help="generator processes")
-    s.add_argument("--n-boot", type=int, default=2000)
-    s.add_argument("--seed", type=int, default=0, help="bootstrap seed")
-    s.add_argument("--threads", type=int, default=None, help="torch threads (1 is fastest on a busy shared CPU)")
+    s.add_argument("--workers", type=integer(1, MAX_WORKERS), default=1, help="generator processes")
+    s.add_argument("--n-boot", type=integer(1), default=2000)
+    s.add_argument("--seed", type=seed(), default=0, help="bootstrap seed")
+    s.add_argument("--threads", type=threads(), default=None, help="torch threads (1 is fastest on a busy shared CPU)")
     s.add_argument("--real", default=None, help="sim2real: real BOP dataset (e.g. $BOP_PATH/lmo)")
     s.add_argument("--synthetic", default=None, help="sim2real: synthetic BOP dataset of the same meshes")
     s.set_defaults(func=cmd_study)
 
     d = subparsers.add_parser("demo", help="the main job: stress set, three pipelines trained briefly, a study report")
     d.add_argument("--out", default="out/demo")
-    d.add_argument("--workers", type=int, default=2)
-    d.add_argument("--epochs", type=int, default=30)
-    d.add_argument("--train-scenes", type=int, default=12)
-    d.add_argument("--test-scenes", type=int, default=6)
-    d.add_argument("--max-drop", type=float, default=0.05)
+    d.add_argument("--workers", type=integer(1, MAX_WORKERS), default=2)
+    d.add_argument("--epochs", type=integer(1), default=30)
+    d.add_argument("--train-scenes", type=integer(1), default=12)
+    d.add_argument("--test-scenes", type=integer(1), default=6)
+    d.add_argument("--max-drop", type=fraction(), default=0.05)
     d.add_argument("--train", action="store_true",
                    help="train every pipeline briefly instead of using the zoo's demo models (zoo:demo_*)")
-    d.add_argument("--threads", type=int, default=1,
+    d.add_argument("--threads", type=threads(), default=1,
                    help="torch threads (default 1: OpenMP threads spin-wait on a busy 2-core machine)")
     add_cache_arguments(d)
     d.set_defaults(func=cmd_demo)

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import os
 
+from synth.cli_types import MAX_WORKERS, integer, seed
+
 
 def read_meminfo_available(path: str = "/proc/meminfo") -> int | None:
     """``MemAvailable`` in bytes from ``/proc/meminfo`` (Linux), or None where it cannot be read.
@@ -63,7 +65,7 @@ def register(sub) -> None:
     g.add_argument("--out", required=True, help="dataset folder (created; re-running completes a partial one)")
     g.add_argument("--split", default=None, help="split to write (default: the config's 'split', e.g. train)")
     g.add_argument(
-        "--seed", type=int, default=None,
+        "--seed", type=seed(), default=None,
         help="master seed of this split (default: derived from the config's 'seed' and the split name, so "
              "train and test differ; the same --seed for two splits gives the same scenes)",
     )
@@ -73,7 +75,7 @@ def register(sub) -> None:
              "e.g. --set camera.distance=[0.5,1.0] --set assets.path=/data/lmo/models",
     )
     g.add_argument(
-        "--workers", type=int, default=None,
+        "--workers", type=integer(1, MAX_WORKERS), default=None,
         help="parallel processes, or Ray actors (default: 1 local; all cluster CPUs with Ray); output is identical",
     )
     g.add_argument(

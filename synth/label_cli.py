@@ -13,6 +13,7 @@ from pathlib import Path
 
 from synth import bop
 from synth.assets import load_mesh
+from synth.cli_types import number
 from synth.errors import UserError
 from synth.geometry import PIXEL_CENTERS, pixel_centre_offset, pixel_grid_K
 from synth.labels import DEFAULT_EPSILON_M, SurfaceIndex, label_depth, write_label_image
@@ -107,7 +108,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("label", help="point-wise labels (labels/*.png) for a BOP dataset with depth")
     p.add_argument("dataset", help="BOP dataset root (models/ + split folders)")
     p.add_argument("--split", default=None, help="split to label (default: all)")
-    p.add_argument("--epsilon-mm", type=float, default=DEFAULT_EPSILON_M * MM_PER_M,
+    p.add_argument("--epsilon-mm", type=number(0.0, 1000.0, open_lo=True), default=DEFAULT_EPSILON_M * MM_PER_M,
                    help="a point belongs to an object within this distance of its posed mesh (default 8)")
     p.add_argument("--out", default=None, help="write labels under this folder instead of into the dataset")
     p.add_argument("--eval-models", action="store_true", help="use models_eval/ when present")

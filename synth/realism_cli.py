@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 
+from synth.cli_types import seed
+
 
 def _cmd_fit_camera(args: argparse.Namespace) -> int:
     from synth.camera_fit import fit_camera_views
@@ -45,5 +47,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--split", default="test", help="split to read (default: test); every frame with depth is used")
     c.add_argument("--model", default="kinect_v1", help="depth model to fit (kinect_v1)")
     c.add_argument("--out", default=None, help="write the fitted sensor section here (YAML)")
-    c.add_argument("--seed", type=int, default=20261217, help="seed of the simulation's fixed random draws")
+    c.add_argument("--seed", type=seed(), default=20261217, help="seed of the simulation's fixed random draws")
     c.set_defaults(func=_cmd_calibrate_sensor)

@@ -48,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.bop import image_path, manifest_pixel_center, read_our_manifest
+from synth.cli_types import integer, seed
 from synth.errors import UserError
 from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
@@ -911,9 +912,9 @@ def register(subparsers) -> None:
     """Add ``s2r validate`` to the ``s2r`` dispatcher."""
     v = subparsers.add_parser("validate", help="check a BOP dataset: files, JSON, image sizes, masks, poses")
     v.add_argument("dataset", help="BOP dataset folder (models/ + split folders)")
-    v.add_argument("--sample", type=int, default=DEFAULT_SAMPLE,
+    v.add_argument("--sample", type=integer(0), default=DEFAULT_SAMPLE,
                    help=f"frames decoded and rendered for the content checks (default {DEFAULT_SAMPLE}; 0 = all)")
-    v.add_argument("--seed", type=int, default=0, help="seed of the frame sample")
+    v.add_argument("--seed", type=seed(), default=0, help="seed of the frame sample")
     v.add_argument("--strict", action="store_true",
                    help="require depth and masks for every frame (default: only for sim2real-pose datasets)")
     v.add_argument("--no-render", action="store_true", help="skip the checks that render models (no OpenGL)")
