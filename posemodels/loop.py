@@ -18,23 +18,37 @@ A checkpoint is the task's own dict (:attr:`Loop.checkpoint`) plus the loop's st
 resume. Saves are atomic (:func:`atomic_torch_save`: temporary file, fsync, rename). A run killed at any
 moment resumes from ``last.pt``: ``best.pt`` is written before ``last.pt``, and :func:`prepare_run_dir` rewrites
 ``log.jsonl`` from the checkpoint's history and removes stale temporary files.
+
+A run holds its folder for its whole length (:func:`lock_run_dir`, :mod:`synth.locking`): a second run into it is
+refused, naming the first; a new run into a folder that holds a run's files is refused (:func:`check_new_run_dir`).
 """
 
 from __future__ import annotations
 
+import contextlib
+import functools
+import inspect
 import json
 import os
+import pickle
+import re
 import time
-from collections.abc import Callable, Iterable
+import warnings
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
 import torch
 import torch.distributed as tdist
 
+from synth import locking
 from synth.errors import UserError
+from synth.ownership import check_only_ours, remove_temporaries
 
 SCHEDULER_STEPS = ("epoch", "iteration")
+RUN_FILES = ("last.pt", "best.pt", "log.jsonl")  # what run_epochs writes into a run folder
+RUN_LOCK = ".s2r-train.lock"
+_SAVE_TMP = re.compile(r"\..+\.pt\.\d+\.tmp")  # atomic_torch_save's temporary: .NAME.pt.PID.tmp
 
 
 def atomic_torch_save(obj: object, path: Path) -> None:
@@ -51,6 +65,52 @@ def atomic_torch_save(obj: object, path: Path) -> None:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def read_torch_file(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> object:
+    """What ``torch.load(path, weights_only=True)`` reads, every failure a one-line :class:`UserError`.
+
+    The one reader of checkpoint files (pose runs, detector runs, zoo entries): ``weights_only`` builds only
+    tensors and plain containers, so a file that pickles code is refused, never run.
+
+    Raises
+    ------
+    UserError
+        The file is empty, truncated or corrupt (a torch zip archive cut short), not a torch file at all, or
+        refused because it names a global other than tensors and containers (``posix.system``...); the
+        message names the file and the cause.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(4)
+    except IsADirectoryError:
+        raise UserError(f"{path}: a folder, not a checkpoint file") from None
+    if not head:
+        raise UserError(f"{path}: empty file, not a checkpoint")
+    try:
+        with warnings.catch_warnings():  # torch warns about legacy files on the way to its own error
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location=map_location, weights_only=True)
+    except pickle.UnpicklingError as e:
+        refused = re.search(r"GLOBAL ([\w.]+)", str(e))
+        if refused:
+            raise UserError(f"{path}: refused: it pickles the global {refused.group(1)} (code, not weights); "
+                            "only load checkpoints you trust with torch itself") from None
+        raise UserError(f"{path}: not a checkpoint (not a torch file)") from None
+    except (EOFError, RuntimeError) as e:
+        if head.startswith(b"PK"):  # torch's zip format, cut short or damaged
+            raise UserError(f"{path}: truncated or corrupt checkpoint ({str(e).splitlines()[0][:120]})") from None
+        raise UserError(f"{path}: not a checkpoint (not a torch file)") from None
+    except (KeyError, ValueError, TypeError, IndexError, AttributeError, OverflowError, MemoryError) as e:
+        raise UserError(f"{path}: not a checkpoint ({type(e).__name__} while reading it)") from None
+
+
+def check_finite_weights(state: Mapping[str, torch.Tensor], path: str | os.PathLike) -> None:
+    """UserError naming the first layer of ``state`` (a state dict read from ``path``) with a NaN or inf."""
+    for name, v in state.items():
+        if torch.is_tensor(v) and v.is_floating_point() and not bool(torch.isfinite(v).all()):
+            raise UserError(f"{path}: non-finite weights in layer {name} (a diverged or damaged run)")
 
 
 def module_generators(model: torch.nn.Module) -> dict[str, torch.Generator]:
@@ -91,17 +151,104 @@ def restore_loop_state(ck: dict, model: torch.nn.Module, opt: torch.optim.Optimi
     return int(ck["epoch"]), [dict(h) for h in ck["history"]]
 
 
+def _comparable(v: object) -> object:
+    """``v`` as a resume check compares it: tuples as lists, mapping keys as strings, numbers as floats (a
+    checkpoint's JSON-like copy of a setting equals the setting)."""
+    if isinstance(v, Mapping):
+        return {str(k): _comparable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_comparable(x) for x in v]
+    if isinstance(v, (int, float)) and not isinstance(v, bool):
+        return float(v)
+    return v
+
+
+def check_resume_settings(run: str | os.PathLike, what: str, given: Mapping[str, object],
+                          recorded: Mapping[str, object]) -> None:
+    """Refuse to resume ``run`` with settings other than its own: a resumed run keeps the settings it was started
+    with, so a different value would be ignored without a word.
+
+    ``given``: the settings of ``what`` (``--set``, ``--data-set``, ``train config``, ...) passed with the resume;
+    ``recorded``: the run's. A key given with the run's value passes; any other is a UserError naming the key, the
+    run's value and the given one (every differing key, in one line).
+    """
+    bad = []
+    for key, value in given.items():
+        if key not in recorded:
+            bad.append(f"{key}={value!r} (not a setting of this run; it has {sorted(recorded)})")
+        elif _comparable(recorded[key]) != _comparable(value):
+            bad.append(f"{key}={value!r} but the run has {key}={recorded[key]!r}")
+    if bad:
+        raise UserError(f"--resume {run}: {what} {'; '.join(bad)}; a resumed run keeps its own settings (resume "
+                        "without them, or train into another --out to change them)")
+
+
 def best_of(history: list[dict], key: str) -> float:
     """The best (largest) value of validation metric ``key`` in a history; -1 when none."""
     return max([float(h[key]) for h in history if key in h], default=-1.0)
+
+
+def run_lock_path(out: str | os.PathLike) -> Path:
+    """The lock file a training run holds in its run folder."""
+    return Path(out) / RUN_LOCK
+
+
+def lock_run_dir(out: str | os.PathLike, *, enabled: bool = True) -> contextlib.AbstractContextManager:
+    """Hold run folder ``out`` for a training run (``with``): another run into it is refused with a UserError that
+    names its pid, host and command. ``enabled=False`` (the other ranks of a multi-process run, whose rank 0
+    holds it): nothing."""
+    if not enabled:
+        return contextlib.nullcontext()
+    return locking.exclusive(run_lock_path(out), f"run folder {out}", "wait for it to finish, or choose another --out")
+
+
+def holding_run_dir(fn: Callable) -> Callable:
+    """Decorate a training entry point whose argument ``out_dir`` is its run folder: each call runs holding that
+    folder (:func:`lock_run_dir`), from before it looks into the folder until it returns."""
+    sig = inspect.signature(fn)
+
+    @functools.wraps(fn)
+    def locked(*args, **kwargs):
+        bound = sig.bind(*args, **kwargs)
+        bound.apply_defaults()
+        with lock_run_dir(bound.arguments["out_dir"]):
+            return fn(*args, **kwargs)
+
+    return locked
+
+
+def check_new_run_dir(out: Path, hint: str) -> None:
+    """UserError when ``out`` holds a run's files (a new run would overwrite its checkpoints and append to its log).
+
+    ``hint``: what the user can do (``"pass --resume or choose another --out"``)."""
+    have = [name for name in RUN_FILES if (out / name).exists()]
+    if have:
+        raise UserError(f"{out} already holds a run ({', '.join(have)}); {hint}")
+
+
+def is_run_file(entry: Path) -> bool:
+    """``entry`` of a run folder is a file a training run writes (checkpoints, log, a killed save's temporary)."""
+    return (entry.is_file() and not entry.is_symlink()
+            and (entry.name in RUN_FILES or _SAVE_TMP.fullmatch(entry.name) is not None))
+
+
+def clear_run_dir(out: Path) -> None:
+    """Remove a finished or killed run's files from ``out`` to train afresh in it (the demo's own runs), holding
+    its lock; a folder that holds anything else is refused (:func:`synth.ownership.check_only_ours`), untouched."""
+    if not out.is_dir():
+        return
+    with lock_run_dir(out):
+        check_only_ours(out, lambda p: is_run_file(p) or p.name == RUN_LOCK, "move them away, or use another --out")
+        for p in out.iterdir():
+            if is_run_file(p):
+                p.unlink()
 
 
 def prepare_run_dir(out: Path, history: list[dict] | None) -> None:
     """Create ``out``, remove temporaries of a killed save and, on resume, rewrite ``log.jsonl`` from the history
     (the log may lack the epoch whose checkpoint was written just before a kill)."""
     out.mkdir(parents=True, exist_ok=True)
-    for tmp in out.glob(".*.pt.*.tmp"):  # left by a process killed while saving (atomic_torch_save)
-        tmp.unlink(missing_ok=True)
+    remove_temporaries(out, _SAVE_TMP, folders=False)  # left by a process killed while saving (atomic_torch_save)
     if history is not None:
         write_log(out / "log.jsonl", history)
 
@@ -234,7 +381,11 @@ def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict
 
 
 __all__ = [
-    "SCHEDULER_STEPS", "Loop", "atomic_torch_save", "best_of", "loop_state", "module_generators",
-    "prepare_run_dir", "progress_bar", "restore_loop_state", "rng_snapshot", "run_epochs", "set_rng_snapshot",
-    "write_log",
+    "RUN_FILES", "RUN_LOCK", "SCHEDULER_STEPS", "Loop", "atomic_torch_save", "best_of", "check_finite_weights",
+    "clear_run_dir",
+    "check_resume_settings",
+    "check_new_run_dir", "holding_run_dir", "is_run_file", "lock_run_dir", "loop_state", "module_generators",
+    "prepare_run_dir",
+    "progress_bar", "read_torch_file", "restore_loop_state", "rng_snapshot", "run_epochs", "run_lock_path",
+    "set_rng_snapshot", "write_log",
 ]

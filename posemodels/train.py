@@ -49,7 +49,12 @@ from posemodels.loop import (
     Loop,
     atomic_torch_save,
     best_of,
+    check_finite_weights,
+    check_new_run_dir,
+    check_resume_settings,
+    lock_run_dir,
     prepare_run_dir,
+    read_torch_file,
     restore_loop_state,
     run_epochs,
 )
@@ -59,6 +64,7 @@ from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, gra
 from synth.errors import UserError
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
+RESUME_FREE = ("epochs", "workers", "threads")  # TrainConfig fields a resumed run may change (the rest are the run's)
 LR_SCHEDULES = ("cosine", "step", "none")
 
 
@@ -243,31 +249,63 @@ def to_device(batch: dict, device: torch.device) -> dict:
     return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
+def checkpoint_file(path: str | os.PathLike) -> Path:
+    """The file a checkpoint reference names: ``zoo:NAME``'s file, a run folder's best.pt (else last.pt), or
+    ``path`` itself (:func:`load_checkpoint` says when there is none)."""
+    from posemodels import zoo
+
+    if zoo.is_zoo_ref(path):
+        return zoo.zoo_path(str(path))
+    p = Path(path)
+    if p.is_dir():
+        p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"
+    return p
+
+
 def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> dict:
     """Read a checkpoint with ``weights_only=True``; ``path`` may be the run folder (reads best.pt, else last.pt)
-    or ``zoo:NAME`` (:mod:`posemodels.zoo`; its fp16/bf16 weights come back as fp32)."""
+    or ``zoo:NAME`` (:mod:`posemodels.zoo`; its fp16/bf16 weights come back as fp32).
+
+    Every way a file can be bad is a one-line UserError naming it: missing, empty, truncated, not a torch file,
+    a pickled payload (:func:`posemodels.loop.read_torch_file`), another format, non-finite weights."""
     from posemodels import zoo
 
     if zoo.is_zoo_ref(path):
         ck = load_checkpoint(zoo.zoo_path(str(path)), map_location=map_location)
         ck["model"] = {k: (v.float() if v.is_floating_point() else v) for k, v in ck["model"].items()}
         return ck
-    p = Path(path)
-    if p.is_dir():
-        p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"
+    p = checkpoint_file(path)
     if not p.is_file():
         raise UserError(f"no checkpoint at {path} (expected a run folder with best.pt/last.pt or a .pt file)")
-    ck = torch.load(p, map_location=map_location, weights_only=True)
-    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT:
+    ck = read_torch_file(p, map_location=map_location)
+    if not isinstance(ck, dict) or ck.get("format") != CHECKPOINT_FORMAT or not isinstance(ck.get("model"), dict):
         raise UserError(f"{p}: not a {CHECKPOINT_FORMAT} checkpoint")
+    check_finite_weights(ck["model"], p)
     return ck
+
+
+def load_weights(model: torch.nn.Module, ck: dict, path: str | os.PathLike) -> None:
+    """Load checkpoint ``ck``'s weights (read from ``path``) into ``model``; UserError when they do not fit,
+    naming the config keys that differ (``width 'small' checkpoint but the run asks for 'thesis'``)."""
+    try:
+        model.load_state_dict(ck["model"])
+    except RuntimeError as e:
+        ours = model.config() if hasattr(model, "config") else {}
+        theirs = dict(ck.get("model_config") or {})
+        differ = [f"{k} {theirs[k]!r} checkpoint but the run asks for {ours[k]!r}"
+                  for k in sorted(set(ours) & set(theirs)) if ours[k] != theirs[k] and k != "num_classes"]
+        if differ:
+            raise UserError(f"{path}: a {'; a '.join(differ)}") from None
+        detail = next((ln.strip() for ln in str(e).splitlines()[1:] if ln.strip()), str(e))
+        raise UserError(f"{path}: the weights do not fit the {ck.get('model_name')!r} model built from them "
+                        f"({detail[:300]})") from None
 
 
 def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[torch.nn.Module, dict]:
     """Rebuild the model of a checkpoint (eval mode) -> (model, checkpoint dict)."""
     ck = load_checkpoint(path, map_location=device)
     model = build_model(ck["model_name"], dict(ck["model_config"]))
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck, checkpoint_file(path))
     return model.to(device).eval(), ck
 
 
@@ -401,11 +439,15 @@ def train(
     Args:
         model_name: a key of :data:`posemodels.base.MODELS`.
         data_root: BOP dataset folder; split: training split.
-        out_dir: run folder (checkpoints, ``log.jsonl``); must not hold a checkpoint unless ``resume``.
+        out_dir: run folder (checkpoints, ``log.jsonl``); must not hold a run unless ``resume``. The run holds it
+            (:func:`posemodels.loop.lock_run_dir`; rank 0 of a multi-process run): another run into it is refused.
         model_config: constructor arguments of the pipeline (``build_model(name, config)``).
         data_config: how samples are cut (default: the pipeline's ``default_data_config()`` when it
             has one, else :class:`DataConfig` with jittered boxes).
-        resume: continue ``out_dir/last.pt`` up to ``train_config.epochs`` (configs come from it).
+        resume: continue ``out_dir/last.pt`` up to ``train_config.epochs`` (configs come from it). The
+            ``model_config`` keys, ``data_config`` and ``train_config`` given with it must be the run's (but for
+            :data:`RESUME_FREE`): another value is a UserError naming the key, the run's value and the given one
+            (:func:`posemodels.loop.check_resume_settings`), never silently the run's.
         stop_after_epoch: return after this epoch although the schedule runs to ``epochs`` (an
             interruption; ``resume`` continues it exactly).
         init_from: start from the weights of this run/checkpoint (same model config; fresh optimizer and
@@ -419,17 +461,19 @@ def train(
     """
     if model_name not in MODELS:
         raise UserError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
-    if dist is None or dist.world_size == 1:
-        return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
-                      resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1, cache_dir)
-    dev, created = _init_distributed(dist, device)
-    try:
-        return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed,
-                      resume, progress and dist.rank == 0, log if dist.rank == 0 else (lambda s: None),
-                      stop_after_epoch, init_from, dist.rank, dist.world_size, cache_dir)
-    finally:
-        if created and tdist.is_initialized():
-            tdist.destroy_process_group()
+    with lock_run_dir(out_dir, enabled=dist is None or dist.rank == 0):
+        if dist is None or dist.world_size == 1:
+            return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
+                          resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1,
+                          cache_dir)
+        dev, created = _init_distributed(dist, device)
+        try:
+            return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed,
+                          resume, progress and dist.rank == 0, log if dist.rank == 0 else (lambda s: None),
+                          stop_after_epoch, init_from, dist.rank, dist.world_size, cache_dir)
+        finally:
+            if created and tdist.is_initialized():
+                tdist.destroy_process_group()
 
 
 def _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed, resume,
@@ -442,13 +486,21 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
         ck = load_checkpoint(out / "last.pt", map_location="cpu")
         if ck["model_name"] != model_name:
             raise UserError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
+        check_resume_settings(out, "--set", model_config or {}, ck["model_config"])
         model_config = dict(ck["model_config"])
+        if data_config is not None:
+            check_resume_settings(out, "--data-set", data_config.to_dict(), ck["data_config"])
         data_config = DataConfig.from_dict(dict(ck["data_config"]))
-        epochs = train_config.epochs if train_config is not None else ck["train_config"]["epochs"]
-        train_config = TrainConfig(**{**dict(ck["train_config"]), "epochs": int(epochs)})
+        free = {k: ck["train_config"].get(k) for k in RESUME_FREE}  # these may change on resume
+        if train_config is not None:
+            given = asdict(train_config)
+            check_resume_settings(out, "train config", {k: v for k, v in given.items() if k not in RESUME_FREE},
+                                  ck["train_config"])
+            free = {k: given[k] for k in RESUME_FREE}
+        train_config = TrainConfig(**{**dict(ck["train_config"]), **free})
         seed = int(ck["seed"])
-    elif (out / "last.pt").exists():
-        raise UserError(f"{out} already holds a run (last.pt); pass --resume or choose another --out")
+    else:
+        check_new_run_dir(out, "pass --resume or choose another --out")
     train_config = train_config or TrainConfig()
     if train_config.deterministic:
         torch.use_deterministic_algorithms(True)
@@ -508,12 +560,16 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     start_epoch, history, best = 0, [], -1.0
     if init_from is not None and ck is None:
         init = load_checkpoint(init_from, map_location="cpu")
-        if init["model_name"] != model_name or [int(o) for o in init["class_map"]] != class_map:
-            raise UserError(f"--init-from {init_from}: a {init['model_name']!r} run with another class map")
-        model.load_state_dict(init["model"])
+        if init["model_name"] != model_name:
+            raise UserError(f"--init-from {init_from}: a {init['model_name']!r} run, and this trains {model_name!r}; "
+                            f"start from a {model_name!r} run (weights do not go from one pipeline to another)")
+        if [int(o) for o in init["class_map"]] != class_map:
+            raise UserError(f"--init-from {init_from}: its class map (obj_ids {[int(o) for o in init['class_map']]}) "
+                            f"is not this dataset's {class_map}")
+        load_weights(model, init, checkpoint_file(init_from))
         log(f"initialised from {init_from} (epoch {init['epoch']})")
     if ck is not None:
-        model.load_state_dict(ck["model"])
+        load_weights(model, ck, out / "last.pt")
         rngs = ck.get("rng_ranks")
         start_epoch, history = restore_loop_state(
             ck, model, opt, sched, rngs[rank] if world > 1 and rngs is not None and len(rngs) == world else None)
@@ -597,6 +653,6 @@ def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
 
 __all__ = [
     "CHECKPOINT_FORMAT", "LR_SCHEDULES", "DistConfig", "ShardedBatches", "TrainConfig", "TrainResult",
-    "add_s_errors", "atomic_torch_save",
-    "load_checkpoint", "load_model", "resolve_device", "split_scenes", "to_device", "train", "validate",
+    "add_s_errors", "atomic_torch_save", "checkpoint_file", "load_checkpoint", "load_model", "load_weights",
+    "resolve_device", "split_scenes", "to_device", "train", "validate",
 ]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import pickle
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -13,6 +12,7 @@ import torch
 
 from posemodels.detector.decoding import Detection, _resample_heatmap, decode
 from posemodels.detector.network import CenterNet, _check_rgb, _normalise, input_shape, resize_for_network
+from posemodels.loop import check_finite_weights, read_torch_file
 from synth.errors import UserError
 
 CHECKPOINT_NAME = "checkpoint.pt"  # the one checkpoint of runs made before the detector trained through posemodels.loop
@@ -42,8 +42,8 @@ def is_detector_run(run: str | os.PathLike) -> bool:
     if not p.is_file():
         return False
     try:
-        return is_detector_state(torch.load(p, map_location="cpu", weights_only=True))
-    except (RuntimeError, OSError, EOFError, pickle.UnpicklingError):  # not a torch file: the pose loader says so
+        return is_detector_state(read_torch_file(p))
+    except (UserError, OSError):  # not a checkpoint: the pose loader says so
         return False
 
 
@@ -121,10 +121,11 @@ class Detector:
         path = cls.checkpoint_path(run_dir)
         if not path.is_file():
             raise UserError(f"detector checkpoint not found: {path} (train one with train_detector / s2r train)")
-        ck = torch.load(path, map_location="cpu", weights_only=True)
-        if not is_detector_state(ck):
+        ck = read_torch_file(path)
+        if not is_detector_state(ck) or not isinstance(ck.get("state_dict"), dict):
             raise UserError(f"{path} is not a detector checkpoint (expected format {CHECKPOINT_FORMAT!r} or "
                              f"{RUN_FORMAT!r})")
+        check_finite_weights(ck["state_dict"], path)
         return ck
 
     @classmethod
@@ -135,7 +136,12 @@ class Detector:
         ck = cls.read_checkpoint(run_dir)
         config = cls.config_of(ck)
         net = CenterNet(len(config.class_ids), config.width)
-        net.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in ck["state_dict"].items()})
+        try:
+            net.load_state_dict({k: (v.float() if v.is_floating_point() else v) for k, v in ck["state_dict"].items()})
+        except RuntimeError as e:
+            detail = next((ln.strip() for ln in str(e).splitlines()[1:] if ln.strip()), str(e))
+            raise UserError(f"{cls.checkpoint_path(run_dir)}: the weights do not fit a width-{config.width} detector "
+                            f"of {len(config.class_ids)} classes, as its config says ({detail[:300]})") from None
         return cls(config, net, device)
 
     # -- inference ------------------------------------------------------------------------------

@@ -27,7 +27,17 @@ from posemodels.detector.evaluate import evaluate_detector
 from posemodels.detector.frames import _frames, category_classes, dataset_class_ids
 from posemodels.detector.network import INPUT_MULTIPLE, CenterNet
 from posemodels.detector.targets import detector_loss
-from posemodels.loop import Loop, best_of, prepare_run_dir, restore_loop_state, run_epochs
+from posemodels.loop import (
+    Loop,
+    best_of,
+    check_finite_weights,
+    check_new_run_dir,
+    holding_run_dir,
+    prepare_run_dir,
+    read_torch_file,
+    restore_loop_state,
+    run_epochs,
+)
 from posemodels.precision import autocast_forward, resolve_precision
 from synth.bop import atomic_write_bytes
 from synth.errors import UserError
@@ -85,6 +95,7 @@ class _Sized:
         return self.n
 
 
+@holding_run_dir  # a second run into out_dir is refused, naming this one
 def train_detector(
     data_root: str | os.PathLike,
     split: str = "train",
@@ -156,17 +167,18 @@ def train_detector(
             raise UserError("resume and init_from exclude each other (resume continues the run's own weights)")
         if not (out / "last.pt").is_file():
             raise UserError(f"resume: no checkpoint {out / 'last.pt'}")
-        ck = torch.load(out / "last.pt", map_location="cpu", weights_only=True)
-        if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT:
+        ck = read_torch_file(out / "last.pt")
+        if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT or not isinstance(ck.get("state_dict"), dict):
             raise UserError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
+        check_finite_weights(ck["state_dict"], out / "last.pt")
         args = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
         (split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by,
          num_scenes, precision) = (args[k] for k in TRAIN_ARGS if k != "epochs")
         if augment is True:  # a run made before augmentation presets
             augment = AUGMENT_PRESETS["v1"].to_dict()
         epochs = int(args["epochs"]) if epochs is None else epochs
-    elif (out / "last.pt").exists():
-        raise UserError(f"{out} already holds a run (last.pt); pass resume=True (--resume) or choose another out")
+    else:
+        check_new_run_dir(out, "pass resume=True (--resume) or choose another out")
     epochs = 30 if epochs is None else epochs
     if epochs < 1 or batch_size < 1 or lr <= 0:
         raise UserError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
