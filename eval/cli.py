@@ -197,15 +197,9 @@ def _load_bop(args):
 
 def _results_warnings(args, ds, ests) -> list[str]:
     """Counted warnings on the results file (stderr), or ValueError under ``--strict``; before any output."""
-    from eval.results import bop_results_warnings
-    from synth.bop import read_json
+    from eval.results import split_results_warnings
 
-    keys = set()
-    for sid in ds.scene_ids(args.split):
-        cams = read_json(ds.root / args.split / f"{sid:06d}" / "scene_camera.json", "scene camera file")
-        keys |= {(sid, int(k)) for k in cams}
-    diameters = {k: v.diameter for k, v in ds.models_info(eval_models=True).items()}
-    return _warn_or_refuse(args, bop_results_warnings(ests, keys, diameters, args.results))
+    return _warn_or_refuse(args, split_results_warnings(ds, args.split, ests, args.results)[0])
 
 
 def _warn_or_refuse(args, warnings: list[str]) -> list[str]:
@@ -351,8 +345,6 @@ def _ids_from_prefix(prefix: Path) -> tuple[int, int]:
 
 def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min_visib: float = 0.1):
     """(GT instances, notes) from a BOP category dataset, a category results JSON or a NOCS folder."""
-    import json
-
     from eval.nocs_data import list_nocs_frames, load_nocs_frame
     from eval.protocols.nocs import CategoryGT
     from eval.protocols.nocs_bop import MUG_HANDLE_NOTE, is_bop_category_dataset, load_bop_category_gt
@@ -370,7 +362,12 @@ def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min
         return gts, notes
     extents = None
     if extents_path:
-        extents = {k: np.asarray(v, dtype=np.float64) for k, v in json.loads(Path(extents_path).read_text()).items()}
+        from synth.bop import read_json
+
+        raw = read_json(extents_path, "extents file")
+        if not isinstance(raw, dict):
+            raise UserError(f"{extents_path}: the extents file must be an object {{model name: [x, y, z]}}")
+        extents = {k: np.asarray(v, dtype=np.float64) for k, v in raw.items()}
     gts = []
     for prefix in list_nocs_frames(path):
         fr = load_nocs_frame(prefix, model_extents=extents)

@@ -145,6 +145,24 @@ def bop_results_warnings(
     return out
 
 
+def split_results_warnings(dataset, split: str, ests: list[PoseEstimate],
+                           path: str | os.PathLike = "results") -> tuple[list[str], int]:
+    """:func:`bop_results_warnings` of ``ests`` against the images and objects of ``dataset`` (a
+    :class:`synth.bop.BopDataset`) ``split``, and how many rows name no image of it.
+
+    The one check that ``s2r evaluate`` and ``s2r study --predictions`` run on a results file."""
+    keys = set()
+    for sid in dataset.scene_ids(split):
+        cams = read_json(dataset.root / split / f"{sid:06d}" / "scene_camera.json", "scene camera file")
+        if not isinstance(cams, dict):
+            raise UserError(f"{dataset.root / split / f'{sid:06d}'}/scene_camera.json: expected a JSON object "
+                            f"keyed by image id, got {type(cams).__name__}")
+        keys |= {(sid, int(k)) for k in cams}
+    diameters = {k: v.diameter for k, v in dataset.models_info(eval_models=True).items()}
+    n_stray = sum((e.scene_id, e.im_id) not in keys for e in ests)
+    return bop_results_warnings(ests, keys, diameters, path), n_stray
+
+
 def read_bop_results(path: str | os.PathLike, check_rotation: bool = True) -> list[PoseEstimate]:
     """Read a BOP19 results CSV into :class:`PoseEstimate` (metres).
 

@@ -3,13 +3,20 @@
 ::
 
     s2r study intrinsics|occlusion|illumination|noise --config scenes/X.yaml --model RUN [--model RUN ...] --out DIR
+    s2r study KIND --data D --predictions NAME=RESULTS.csv [--predictions ...] [--model ...] --out DIR
     s2r study sim2real --model RUN --real $BOP_PATH/lmo --out DIR [--synthetic DATA | --config lmo_like.yaml]
+    s2r study sim2real --real R --synthetic D --predictions NAME=SYN.csv --real-predictions NAME=REAL.csv --out DIR
     s2r demo --out DIR [--train] [--no-cache | --cache-dir DIR]
 
 A study generates its stress set into ``DIR/data`` (or ``--data``; the generator resumes a finished or
-partial set and refuses one made from another config), runs ``s2r predict`` for each run on every
-factor value, scores per GT instance with :mod:`eval.studies` and writes ``DIR/results.json``,
-``DIR/report.md`` and ``DIR/report.html``. Intrinsics studies add the camera-dependent positive control
+partial set and refuses one made from another config), or with ``--data D`` and no ``--config`` reads a set
+generated before (factor and values from its ``scene_conditions.json``). Its models are trained runs and zoo
+models (``--model RUN|zoo:NAME``: ``s2r predict`` on every factor value), a user's in-process estimator
+(``--model py:MODULE:FACTORY``, the contract in :mod:`eval.estimator`) and any method's BOP19 results files
+(``--predictions NAME=CSV``). Every model's estimates go through a BOP19 CSV and are read back with the checks
+of ``s2r evaluate``, so a run and the CSV that ``s2r predict`` writes for it score the same, bit for bit. The
+study scores per GT instance with :mod:`eval.studies` and writes ``DIR/results.json``, ``DIR/report.md`` and
+``DIR/report.html``. Intrinsics studies add the camera-dependent positive control
 (:mod:`eval.studies.controls`) unless ``--no-control``.
 
 The stress set comes from the config's ``variations:`` section (one dataset, frames recorded with their
@@ -144,6 +151,83 @@ def run_label(run: str | os.PathLike, taken: set[str]) -> str:
     return label
 
 
+PREDICTIONS_FORMAT_HINT = "a BOP19 results CSV (scene_id,im_id,obj_id,score,R,t,time; t in mm)"
+NAME_MAX = 64
+
+
+def parse_named_paths(items: Sequence[str], option: str = "--predictions") -> list[tuple[str, Path]]:
+    """``NAME=PATH`` items as ``[(name, path)]``, in order; UserError naming the item on a bad form or name clash.
+
+    A name is what the report calls the method: 1-64 printable characters without ``/`` or ``=``.
+    """
+    out: list[tuple[str, Path]] = []
+    for item in items:
+        name, sep, path = str(item).partition("=")
+        name = name.strip()
+        if not sep or not name or not path:
+            raise UserError(f"{option} {item!r}: expected NAME=PATH, PATH {PREDICTIONS_FORMAT_HINT}")
+        if len(name) > NAME_MAX or "/" in name or not name.isprintable():
+            raise UserError(f"{option} {item!r}: the name must be 1-{NAME_MAX} printable characters without '/'")
+        if any(name == n for n, _ in out):
+            raise UserError(f"{option}: the name {name!r} is given twice")
+        out.append((name, Path(path)))
+    return out
+
+
+def _results_file_for(path: Path, root: Path, n_roots: int, option: str) -> Path:
+    """The CSV of ``path`` that holds the estimates for dataset ``root`` (a file for a one-dataset stress set, or
+    a folder with one ``*<dataset name>.csv`` per dataset, as ``OUT/predictions/MODEL/`` of a study)."""
+    if path.is_dir():
+        hits = sorted(p for p in path.glob("*.csv") if p.stem == root.name or p.stem.endswith(f"_{root.name}"))
+        if len(hits) != 1:
+            raise UserError(f"{option} {path}: a folder needs exactly one CSV named <dataset>.csv or NN_<dataset>.csv "
+                            f"for dataset {root.name}, found {[p.name for p in hits] or 'none'}")
+        return hits[0]
+    if not path.exists():
+        raise UserError(f"{option} {path}: no such file")
+    if path.suffix.lower() != ".csv":
+        raise UserError(f"{option} {path}: unknown format {path.suffix or '(no suffix)'!r}; expected "
+                        f"{PREDICTIONS_FORMAT_HINT}")
+    if n_roots > 1:
+        raise UserError(f"{option} {path}: this stress set has {n_roots} datasets (one per value); give a folder "
+                        "with one CSV per dataset")
+    return path
+
+
+def load_predictions(
+    name: str, path: Path, roots: Sequence[Path], split: str, strict: bool = False, option: str = "--predictions",
+) -> dict[str, list]:
+    """``{root: [PoseEstimate]}`` of a method's results for the stress set, read with ``s2r evaluate``'s checks.
+
+    Rows naming no image of the split, translations that look like metres and repeated rows are warned about
+    with counts (stderr), or refused under ``strict``; a file none of whose rows names an image of the split
+    (results for another dataset or split) and obj_ids the dataset does not have are refused always.
+    """
+    from eval.results import read_bop_results, split_results_warnings
+    from synth.bop import BopDataset
+
+    out: dict[str, list] = {}
+    for root in roots:
+        csv = _results_file_for(Path(path), Path(root), len(roots), option)
+        ds = BopDataset(root)
+        ests = read_bop_results(csv)
+        known = set(ds.models_info(eval_models=True))
+        unknown = sorted({e.obj_id for e in ests} - known)
+        if unknown:
+            raise UserError(f"{option} {name}={csv}: obj_id {unknown} not in {ds.root}'s models_info.json "
+                            f"({sorted(known)}); results for another dataset?")
+        warnings, n_stray = split_results_warnings(ds, split, ests, csv)
+        if ests and n_stray == len(ests):
+            raise UserError(f"{option} {name}={csv}: none of its {len(ests)} rows names an image of {ds.root / split}"
+                            "; results for another dataset or split?")
+        if warnings and strict:
+            raise UserError(f"--strict: {len(warnings)} problem(s) in {csv}: " + "; ".join(warnings))
+        for w in warnings:
+            print(f"s2r study: warning: {w}", file=sys.stderr)
+        out[str(root)] = ests
+    return out
+
+
 def predict_runs(
     runs: Sequence[str | os.PathLike],
     roots: Sequence[Path],
@@ -164,13 +248,31 @@ def predict_runs(
     """
     from dataclasses import replace
 
-    from eval.results import read_bop_results
+    from eval.estimator import is_estimator_spec, load_estimator, run_estimator
+    from eval.results import read_bop_results, write_bop_results
     from posemodels.icp import ICPParams
     from posemodels.predict import predict, write_results
 
     preds: dict[str, dict[str, list]] = {}
     notes: list[str] = []
     taken: set[str] = set()
+    estimators = [(run, *load_estimator(str(run))) for run in runs if is_estimator_spec(run)]  # fail fast
+    if estimators and boxes != "gt":
+        raise UserError(f"--model {estimators[0][0]}: an in-process estimator is given the GT boxes; use --boxes gt")
+    for spec, name, estimator in estimators:
+        label = run_label(name, taken)
+        per_root = {}
+        for i, root in enumerate(roots):
+            t0 = time.perf_counter()
+            est = run_estimator(str(spec), estimator, root, split, boxes=True)
+            csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
+            csv.parent.mkdir(parents=True, exist_ok=True)
+            write_bop_results(csv, est)
+            per_root[str(root)] = read_bop_results(csv)
+            log(f"estimate {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s")
+        preds[label] = per_root
+        notes.append(f"model {label}: in-process estimator {spec} (eval.estimator), GT 2D boxes")
+    runs = [run for run in runs if not is_estimator_spec(run)]
     jobs = [(run, None) for run in runs] + ([(run, ICPParams()) for run in runs] if icp else [])
     for run, icp_params in jobs:
         label = run_label(run, taken) if icp_params is None else run_label(f"{run_label(run, set())}+icp", taken)
@@ -316,26 +418,89 @@ def _set_threads(n: int | None) -> None:
         torch.set_num_threads(int(n))
 
 
+def read_stress_set(data: Path, study: str, split: str = "test",
+                    cameras: Sequence[str] | None = None) -> tuple[list, list[str]]:
+    """``(FrameConditions, notes)`` of a stress set generated before (``--data D`` without ``--config``).
+
+    With ``cameras``: one dataset per camera preset under ``data/<preset>``; otherwise ``data`` holds the frames
+    of a ``variations:`` sweep, whose factor and values come from its ``scene_conditions.json``.
+    """
+    from eval.studies.conditions import conditions_from_datasets, factor_values, read_variation_conditions
+    from synth.bop import check_split_name
+
+    check_split_name(split)
+    if not data.is_dir():
+        raise UserError(f"--data {data}: no such folder (generate the stress set with --config, or "
+                        f"'s2r generate CONFIG --out {data} --split {split}')")
+    if cameras:
+        if study != "intrinsics":
+            raise UserError(f"--cameras is for the intrinsics study, not {study!r}")
+        missing = [c for c in cameras if not (data / c / split).is_dir()]
+        if missing:
+            raise UserError(f"--data {data}: no {split} split for camera(s) {missing} (expected {data}/<preset>/)")
+        conds = conditions_from_datasets("camera", [(c, data / c) for c in cameras], split)
+        return conds, [f"stress set read from {data}: one dataset per camera ({', '.join(cameras)})"]
+    if not (data / split).is_dir():
+        raise UserError(f"--data {data}: no {split!r} split in it")
+    conds = read_variation_conditions(data, split)
+    if not conds:
+        raise UserError(f"--data {data}: the {split} split has no frames")
+    factor = conds[0].factor
+    if factor not in STUDY_FACTORS[study]:
+        raise UserError(f"--data {data}: the set varies {factor!r}, but the {study} study sweeps "
+                        f"{list(STUDY_FACTORS[study])}")
+    values = factor_values(conds)
+    return conds, [f"stress set read from {data} (factor {factor}, {len(values)} values: {', '.join(values)}; "
+                   "frames pair by scene and view)"]
+
+
+def add_predictions(preds: dict, notes: list[str], named: Sequence[tuple[str, Path]], roots: Sequence[Path],
+                    split: str, strict: bool, option: str = "--predictions") -> None:
+    """Read every ``NAME=PATH`` into ``preds[NAME]`` (names must not clash with the runs' labels)."""
+    for name, path in named:
+        if name in preds:
+            raise UserError(f"{option} {name}={path}: the name {name!r} is already a model of this study")
+        preds[name] = load_predictions(name, path, roots, split, strict, option)
+        notes.append(f"model {name}: results file {path} ({sum(map(len, preds[name].values()))} estimates)")
+
+
 def cmd_study(args: argparse.Namespace) -> int:
+    from synth.bop import check_writable_folder
+
     _set_threads(args.threads)
     if args.study == "sim2real":
         return cmd_sim2real(args)
-    if not args.config:
-        raise UserError(f"s2r study {args.study} needs --config scenes/X.yaml")
-    if not args.model:
-        raise UserError("give at least one --model RUN (a run folder of 's2r train')")
+    named = parse_named_paths(args.predictions)
+    if args.real_predictions:
+        raise UserError("--real-predictions is for the sim2real study")
+    if not args.model and not named:
+        raise UserError("give at least one --model RUN|zoo:NAME|py:MODULE:FACTORY or --predictions NAME=RESULTS.csv")
     out = Path(args.out)
-    data = Path(args.data) if args.data else out / "data"
+    check_writable_folder(out)
     cameras = [c.strip() for c in args.cameras.split(",") if c.strip()] if args.cameras else None
-    conds, notes = prepare_stress_set(args.config, data, args.study, split=args.split, workers=args.workers,
-                                      cameras=cameras, variables=os.environ)
+    if args.config:
+        data = Path(args.data) if args.data else out / "data"
+        conds, notes = prepare_stress_set(args.config, data, args.study, split=args.split, workers=args.workers,
+                                          cameras=cameras, variables=os.environ)
+    elif args.data:
+        conds, notes = read_stress_set(Path(args.data), args.study, args.split, cameras)
+    else:
+        raise UserError(f"s2r study {args.study} needs --config scenes/X.yaml (to generate the stress set) or "
+                        "--data D (a stress set generated before)")
     reference = check_reference(args.reference, conds)  # before minutes of prediction, not after
     roots = sorted({Path(c.root) for c in conds}, key=lambda r: min(c.index for c in conds if Path(c.root) == r))
-    preds, pnotes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
-                                 detector=args.detector, icp=args.icp)
+    given: dict = {}
+    pnotes: list[str] = []
+    add_predictions(given, pnotes, named, roots, args.split, args.strict)  # read and checked before predicting
+    preds, run_notes = predict_runs(args.model, roots, args.split, out, boxes=args.boxes, device=args.device,
+                                    detector=args.detector, icp=args.icp) if args.model else ({}, [])
+    for name in given:
+        if name in preds:
+            raise UserError(f"--predictions {name}=...: the name {name!r} is already a model of this study")
+    preds.update(given)
     paths = run_study(args.study, conds, preds, out, reference=reference, metric=args.metric,
                       max_drop=args.max_drop, control=not args.no_control, n_boot=args.n_boot, seed=args.seed,
-                      notes=notes + pnotes)
+                      notes=notes + run_notes + pnotes)
     print(f"report: {paths['html']}")
     return 0
 
@@ -350,8 +515,15 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
 
     if not args.real:
         raise UserError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. $BOP_PATH/lmo)")
-    if not args.model:
-        raise UserError("give at least one --model RUN")
+    syn_named = dict(parse_named_paths(args.predictions))
+    real_named = dict(parse_named_paths(args.real_predictions, "--real-predictions"))
+    if set(syn_named) != set(real_named):
+        raise UserError("sim2real: every method needs both --predictions NAME=SYNTHETIC.csv and --real-predictions "
+                        f"NAME=REAL.csv; unpaired: {sorted(set(syn_named) ^ set(real_named))}")
+    if not args.model and not syn_named:
+        raise UserError("give at least one --model RUN or --predictions NAME=SYN.csv --real-predictions NAME=REAL.csv")
+    if syn_named and not args.synthetic:
+        raise UserError("sim2real with --predictions: name the synthetic set the CSVs are for with --synthetic D")
     out = Path(args.out)
     real = Path(args.real)
     if args.synthetic:
@@ -373,8 +545,22 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     n_real = sum(c.value == "real" for c in conds)
     if n_real == 0:
         raise UserError(f"{real / args.split}: no frame has a depth image; nothing to compare")
-    preds, notes = predict_runs(args.model, [synth_root, real], args.split, out, boxes=args.boxes,
-                                device=args.device, detector=args.detector, icp=args.icp)
+    preds: dict = {}
+    pnotes: list[str] = []
+    for name in syn_named:  # each method's two files, read and checked before any prediction
+        if name in preds:
+            raise UserError(f"--predictions {name}: the name is given twice")
+        syn = load_predictions(name, syn_named[name], [synth_root], args.split, args.strict)
+        rea = load_predictions(name, real_named[name], [real], args.split, args.strict, "--real-predictions")
+        preds[name] = {**syn, **rea}
+        pnotes.append(f"model {name}: results files {syn_named[name]} (synthetic) and {real_named[name]} (real)")
+    ran, notes = predict_runs(args.model, [synth_root, real], args.split, out, boxes=args.boxes,
+                              device=args.device, detector=args.detector, icp=args.icp) if args.model else ({}, [])
+    clash = sorted(set(ran) & set(preds))
+    if clash:
+        raise UserError(f"--predictions: the name(s) {clash} are already models of this study")
+    preds = {**ran, **preds}
+    notes += pnotes
     table = score_study(conds, preds)
     res = analyse_unpaired(table, "domain", reference="synthetic", metric=args.metric, max_drop=args.max_drop,
                            n_boot=args.n_boot, seed=args.seed)
@@ -475,10 +661,10 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 def _fsnet_instance_config(data: Path) -> dict:
     """FS-Net is category level; on the built-in instances each object is its own category (name, model size)."""
-    from synth.bop import BopDataset
+    from synth.bop import BopDataset, load_models_meta
 
     ds = BopDataset(data)
-    meta = json.loads((ds.models_dir() / "models_meta.json").read_text())
+    meta = load_models_meta(ds.models_dir() / "models_meta.json")
     infos = ds.models_info()
     names = {int(k): (v.get("name") or f"obj_{int(k):06d}") for k, v in meta.items()}
     objects = {str(o): {"category": names[o], "size_mm": [float(x) * 1000.0 for x in infos[o].size_xyz]}
@@ -491,13 +677,11 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     """Train ``name`` briefly on ``data``'s train split into ``run`` (the demo's sizes); returns the
     :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.cli.
     cache_dir_from_args`), None to decode the images every epoch; the weights are the same either way."""
-    import shutil
-
     from posemodels.base import build_model
+    from posemodels.loop import clear_run_dir
     from posemodels.train import TrainConfig, train
 
-    if run.is_dir():  # the demo's own earlier run: train afresh
-        shutil.rmtree(run)
+    clear_run_dir(run)  # the demo's own earlier run: train afresh (a folder holding anything else is refused)
     model_cfg = dict(DEMO_MODEL_CONFIGS.get(name, {}))
     if name == "fsnet":
         model_cfg.update(_fsnet_instance_config(data))
@@ -530,14 +714,29 @@ def register(subparsers) -> None:
     s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
     s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))
     s.add_argument("--config", default=None, help="scene config YAML with a 'variations:' section (scenes/X.yaml)")
-    s.add_argument("--model", action="append", default=[], metavar="RUN", help="trained run folder; repeatable")
+    s.add_argument("--model", action="append", default=[], metavar="RUN",
+                   help="a trained run folder, zoo:NAME, or py:MODULE:FACTORY (your own estimator in-process, "
+                        "contract in eval/estimator.py); repeatable")
+    s.add_argument("--predictions", action="append", default=[], metavar="NAME=CSV",
+                   help="any method's BOP19 results CSV for the stress-set split (a folder of one CSV per dataset "
+                        "for a set of one dataset per camera); repeatable, combinable with --model")
+    s.add_argument("--real-predictions", action="append", default=[], metavar="NAME=CSV",
+                   help="sim2real: the same method's BOP19 results on --real (pairs with --predictions NAME=...)")
+    s.add_argument("--strict", action="store_true",
+                   help="refuse results files with rows matching no image, metre translations or repeated rows "
+                        "(warned about otherwise, as s2r evaluate does)")
     s.add_argument("--out", required=True, help="study folder: results.json, report.md, report.html")
-    s.add_argument("--data", default=None, help="where the stress set is generated / reused (default: OUT/data)")
+    s.add_argument("--data", default=None,
+                   help="where the stress set is generated / reused (default: OUT/data); without --config, a set "
+                        "generated before, read as it is")
     s.add_argument("--split", default="test")
     s.add_argument("--cameras", default=None,
                    help="intrinsics without a variations section: comma-separated camera presets, one dataset each")
     s.add_argument("--reference", default=None, help="factor value drops are measured against (default: the first)")
-    s.add_argument("--metric", default="add_s", choices=("add_s", "nm"), help="ADD(-S) < 0.1 d, or 5°5cm")
+    from eval.studies.scores import METRIC_TITLES, METRICS
+
+    s.add_argument("--metric", default="add_s", choices=METRICS,
+                   help="per-instance score: " + "; ".join(f"{m}: {METRIC_TITLES.get(m, m)}" for m in METRICS))
     s.add_argument("--max-drop", type=fraction(), default=0.05,
                    help="claim 'no drop larger than X' (fraction: 0.05 = 5 points); holds iff the CI upper bound <= X")
     s.add_argument("--no-control", action="store_true", help="intrinsics: leave out the positive control")

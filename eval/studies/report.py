@@ -234,6 +234,35 @@ def summary_lines(results: Mapping) -> list[str]:
     return out
 
 
+VERDICT_CLASSES = {"holds": "ok", "drop detected": "bad", "inconclusive": "warn", "untestable": "warn"}
+
+
+def verdict(paired: Mapping, testable: bool = True) -> str:
+    """One value's verdict: ``holds`` (the claim's bound is met), ``drop detected`` (the interval excludes 0 and
+    the claim fails), ``inconclusive`` (neither) or ``untestable`` (reference score <= X)."""
+    if not testable:
+        return "untestable"
+    if paired["claim_holds"]:
+        return "holds"
+    return "drop detected" if paired["detected"] else "inconclusive"
+
+
+def verdict_rows(results: Mapping) -> tuple[list[str], list[list[tuple[str, str]]]]:
+    """The report's first table: ``(header, rows)``; one row per model, one cell ``(verdict, paired drop in points
+    [interval])`` per non-reference value (the reference's own cell says its score)."""
+    values = [v for v in results["values"] if v != results["reference"]]
+    head = ["model", f"{results['reference']} (reference)", *values]
+    rows = []
+    for name, m in results["models"].items():
+        ref = m["per_value"].get(results["reference"], {})
+        row = [(name, ""), ("score", _interval(ref) if ref else "n/a")]
+        for v in values:
+            p = m["paired"][v]
+            row.append((verdict(p, m.get("claim_testable", True)), f"drop {_interval(p)}"))
+        rows.append(row)
+    return head, rows
+
+
 def _table_rows(results: Mapping, name: str) -> list[list[str]]:
     m = results["models"][name]
     rows = []
@@ -285,12 +314,16 @@ def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequenc
     X = 100 * results["claim"]["max_drop"]
     lines = [f"# {md_text(results['factor'])} study", "", f"Metric: {md_text(results['metric_title'])}. Reference "
              f"value: {md_text(results['reference'])}. Claim: no drop larger than {X:g} percentage points.", ""]
-    lines += [f"- {md_text(s)}" for s in summary_lines(results) + comparison_lines(results)]
-    lines += ["", f"Rule: {md_text(results['claim']['rule'])}.", ""]
 
     def table(head: Sequence[str], rows: Sequence[Sequence[str]]) -> list[str]:
         return (["| " + " | ".join(map(md_text, head)) + " |", "|" + "---|" * len(head)]
                 + ["| " + " | ".join(map(md_text, r)) + " |" for r in rows])
+
+    vhead, vrows = verdict_rows(results)
+    lines += ["## Verdict", "", *table(vhead, [[r[0][0]] + [f"{a}: {b}" if a else b for a, b in r[1:]]
+                                                for r in vrows]), ""]
+    lines += [f"- {md_text(s)}" for s in summary_lines(results) + comparison_lines(results)]
+    lines += ["", f"Rule: {md_text(results['claim']['rule'])}.", ""]
 
     for name in results["models"]:
         lines += [f"## {md_text(name)}", "", *table(headers(results), _table_rows(results, name)), ""]
@@ -306,7 +339,9 @@ def render_markdown(results: Mapping, notes: Sequence[str] = (), images: Sequenc
 CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;margin:24px;color:#222;max-width:1100px}
 table{border-collapse:collapse;margin:8px 0 20px}th,td{border:1px solid #ccc;padding:4px 8px;font-size:13px}
-th{background:#f2f2f2}td.ok{color:#176c17}td.bad{color:#b01515;font-weight:600}
+th{background:#f2f2f2}td.ok{color:#176c17}td.bad{color:#b01515;font-weight:600}td.warn{color:#8a5a00}
+table.verdict td.ok{background:#e3f4e3}table.verdict td.bad{background:#fbe3e3}table.verdict td.warn{background:#fdf1d8}
+table.verdict td small{display:block;color:#444;font-weight:400}
 img{max-width:100%;border:1px solid #ddd;margin:6px 0}.note{color:#555;font-size:13px}
 """
 
@@ -320,8 +355,15 @@ def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes
         f"<title>{e(results['factor'])} study</title><style>{CSS}</style></head><body>",
         f"<h1>{e(results['factor'])} study</h1>",
         f"<p>Metric: {e(results['metric_title'])}. Reference value: <code>{e(results['reference'])}</code>. "
-        f"Claim: no drop larger than {X:g} percentage points.</p><ul>",
+        f"Claim: no drop larger than {X:g} percentage points.</p>",
     ]
+    vhead, vrows = verdict_rows(results)
+    parts.append("<table class='verdict' id='verdict'><tr>" + "".join(f"<th>{e(h)}</th>" for h in vhead) + "</tr>")
+    for r in vrows:
+        cells = [f"<th>{e(r[0][0])}</th>", f"<td>{e(r[1][1])}</td>"]
+        cells += [f"<td class='{VERDICT_CLASSES[a]}'>{e(a)}<small>{e(b)} pts</small></td>" for a, b in r[2:]]
+        parts.append("<tr>" + "".join(cells) + "</tr>")
+    parts.append("</table><ul>")
     parts += [f"<li>{e(s)}</li>" for s in summary_lines(results) + comparison_lines(results)]
     parts += ["</ul>", f"<p class='note'>Rule: {e(results['claim']['rule'])}. Bootstrap: "
               f"{results['bootstrap']['n_boot']} resamples of {results['bootstrap']['unit']}s, "
