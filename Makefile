@@ -41,11 +41,11 @@ demo: setup
 	$(VENV)/bin/s2r demo --out $(OUT)
 
 test: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks
+	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
 	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider
 
 lint: setup
-	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks
+	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
 
 bench: setup
 	PYOPENGL_PLATFORM=egl $(PY) -m benchmarks.bench_generate
@@ -69,7 +69,7 @@ test-latest:
 	$(LATEST_VENV)/bin/pip install -q --upgrade $$($(PYTHON) tools/write_lock.py --unbounded-requirements)
 	$(LATEST_VENV)/bin/pip install -q --no-deps -e .
 	$(LATEST_VENV)/bin/pip freeze --exclude-editable | grep -i -E "^(numpy|scipy|trimesh|pyrender2|mujoco|opencv|openexr|coacd|manifold3d|ray|torch)=" || true
-	$(LATEST_VENV)/bin/ruff check synth eval posemodels tests tools benchmarks
+	$(LATEST_VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
 	PYOPENGL_PLATFORM=egl $(LATEST_VENV)/bin/python -m pytest -q -p no:cacheprovider
 
 clean:

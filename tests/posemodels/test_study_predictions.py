@@ -184,3 +184,37 @@ def test_an_estimator_that_breaks_the_contract_is_one_line_naming_it(sweep, tmp_
     line = _bad(capsys, ["study", "intrinsics", "--data", str(sweep), "--out", str(out), "--model", spec])
     assert spec in line and expect in line
     assert not (out / "results.json").exists()
+
+
+def test_sim2real_takes_one_methods_results_on_both_datasets(lmo_root, tmp_path, capsys):
+    from synth.config import load_config
+    from synth.generate import generate
+    from synth.resources import resolve_config_path
+
+    syn = tmp_path / "syn"
+    path = resolve_config_path("lmo_real")
+    cfg = load_config(path, overrides={"split": "test", "num_scenes": 1, "frames_per_scene": 1},
+                      variables={"BOP_PATH": str(lmo_root.parent)})
+    generate(cfg, syn, workers=1, config_dir=path.parent, progress=False)
+    write_bop_results(tmp_path / "syn.csv", gt_results_plain(syn))
+    write_bop_results(tmp_path / "real.csv", gt_results_plain(lmo_root))
+    out = tmp_path / "s2r"
+    assert main(["study", "sim2real", "--real", str(lmo_root), "--synthetic", str(syn), "--out", str(out),
+                 "--predictions", f"gt={tmp_path / 'syn.csv'}", "--real-predictions", f"gt={tmp_path / 'real.csv'}",
+                 "--n-boot", "200"]) == 0
+    m = json.loads((out / "results.json").read_text())["models"]["gt"]
+    assert m["per_value"]["synthetic"]["mean"] == 1.0 and m["per_value"]["real"]["mean"] == 1.0
+    line = _bad(capsys, ["study", "sim2real", "--real", str(lmo_root), "--synthetic", str(syn), "--out",
+                         str(tmp_path / "x"), "--predictions", f"gt={tmp_path / 'syn.csv'}"])
+    assert "unpaired: ['gt']" in line
+
+
+def gt_results_plain(root: Path) -> list[PoseEstimate]:
+    """The GT of every instance of a dataset's test split as estimates (no variation records needed)."""
+    ds = BopDataset(root)
+    out = []
+    for sid in ds.scene_ids("test"):
+        scene = ds.scene("test", sid)
+        out += [PoseEstimate(sid, im_id, g.obj_id, 1.0, np.asarray(g.R), np.asarray(g.t), 0.01)
+                for im_id in scene.image_ids for g in scene.gt[im_id]]
+    return out
