@@ -335,9 +335,25 @@ def _step(loop: Loop, loss: torch.Tensor) -> None:
         loop.scheduler.step()
 
 
+# A diverged run (a learning rate too large for the task): one line, and last.pt keeps the last finite epoch.
+DIVERGED = ("{what} non-finite at epoch {epoch} (lr {lr:g}): the training diverged; try a smaller --lr "
+            "(nothing of this epoch was saved; {kept})")
+
+
+def _lr(loop: Loop) -> float:
+    return float(loop.optimizer.param_groups[0]["lr"])
+
+
+def _kept(loop: Loop, epoch: int) -> str:
+    return f"last.pt keeps epoch {epoch}" if epoch > 0 and (loop.out / "last.pt").exists() else "no checkpoint written"
+
+
 def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict], best: float) -> float:
     """Train epochs ``start_epoch`` .. ``stop_epoch - 1`` (0-based), appending to ``history`` -> the best value of
-    ``loop.best_key`` (``best`` when it did not improve)."""
+    ``loop.best_key`` (``best`` when it did not improve).
+
+    A non-finite loss, or weights that are not finite after an epoch, is a :class:`UserError` (:data:`DIVERGED`)
+    raised before that epoch is validated or saved: ``best.pt`` and ``last.pt`` keep the last finite epoch."""
     for epoch in range(start_epoch, stop_epoch):
         loop.model.train()
         sums, n, t0 = {}, 0, time.time()
@@ -345,13 +361,15 @@ def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict
         for batch in bar:
             loss, parts, weight = loop.forward(batch)
             if not torch.isfinite(loss):
-                raise FloatingPointError(f"epoch {epoch + 1}: non-finite loss {parts}")
+                raise UserError(DIVERGED.format(what="loss", epoch=epoch + 1, lr=_lr(loop), kept=_kept(loop, epoch)))
             _step(loop, loss)
             for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * weight
             n += weight
             if loop.progress:
                 bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
+        if not all(bool(torch.isfinite(p).all()) for p in loop.model.parameters()):  # the last step diverged
+            raise UserError(DIVERGED.format(what="weights", epoch=epoch + 1, lr=_lr(loop), kept=_kept(loop, epoch)))
         if loop.scheduler_step == "epoch":
             loop.scheduler.step()
         extra = {}
