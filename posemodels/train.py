@@ -123,8 +123,13 @@ class TrainConfig:
             raise UserError(f"epochs={self.epochs!r}: need an integer >= 1")
         if not (isinstance(self.batch_size, int) and self.batch_size >= 1):
             raise UserError(f"batch_size={self.batch_size!r}: need an integer >= 1")
-        if not self.lr > 0:
-            raise UserError(f"lr={self.lr!r}: need a positive learning rate")
+        if not 0 < self.lr < float("inf"):
+            raise UserError(f"lr={self.lr!r}: need a positive, finite learning rate")
+        for key, lo in (("val_max", 1), ("workers", 0), ("threads", 1)):  # the CLI's ranges (synth.cli_types)
+            v = getattr(self, key)
+            optional = key == "threads"
+            if not (v is None and optional) and not (isinstance(v, int) and not isinstance(v, bool) and v >= lo):
+                raise UserError(f"{key}={v!r}: need an integer >= {lo}" + (" or None" if optional else ""))
         if self.lr_schedule not in LR_SCHEDULES:
             raise UserError(f"lr_schedule={self.lr_schedule!r}: allowed {LR_SCHEDULES}")
         if not 0 < self.val_fraction < 1:

@@ -116,3 +116,14 @@ def test_good_values_parse():
     args = build_parser().parse_args(["train", "g2l", "--data", "d", "--out", "o", "--lr", "1e-4", "--threads", "2",
                                       "--object-weight", "9=2.5", "--seed", "0"])
     assert (args.lr, args.threads, args.object_weight, args.seed) == (1e-4, 2, ["9=2.5"], 0)
+
+
+@pytest.mark.parametrize(("key", "value"), [("val_max", 0), ("val_max", -3), ("workers", -1), ("threads", 0),
+                                            ("lr", float("inf")), ("lr", float("nan"))])
+def test_train_config_refuses_what_the_options_refuse(key, value):
+    # the library entry point: val_max=0 ended in numpy's "need at least one array to concatenate"
+    from posemodels.train import TrainConfig
+    from synth.errors import UserError
+
+    with pytest.raises(UserError, match=rf"^{key}={value!r}: need"):
+        TrainConfig(**{key: value})
