@@ -56,7 +56,7 @@ import trimesh
 from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
-from synth.bop import BopDataset, BopScene, read_exr, read_mask
+from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask
 from synth.errors import UserError
 from synth.geometry import backproject_depth, backproject_uv, pixel_grid_K
 from synth.units import MM_PER_M
@@ -542,8 +542,6 @@ class PosePointDataset(Dataset):
             self.cache = open_or_build(self, cache_dir, box_reach(self.config), progress=progress, log=log)
 
     def _init_categories(self, infos: dict, mean_sizes: dict | None) -> None:
-        import json
-
         from synth.assets.categories import CATEGORIES
 
         path = self.ds.models_dir() / "models_meta.json"
@@ -552,10 +550,7 @@ class PosePointDataset(Dataset):
                 f"class_by='category' needs {path} (per obj_id name, category, size_mm; written by s2r generate "
                 "for category assets); use class_by='object' for instance-level data"
             )
-        try:
-            meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
-        except (ValueError, AttributeError) as e:
-            raise UserError(f"{path}: could not read ({e})") from None
+        meta = load_models_meta(path)
         self.categories = list(self.config.categories or CATEGORIES)
         for o, m in sorted(meta.items()):
             cat, size = m.get("category"), m.get("size_mm")

@@ -33,7 +33,6 @@ Batches of :mod:`posemodels.data` in object mode (classes = obj_ids, no ``size``
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 
 import torch
 from torch import nn
@@ -99,9 +98,9 @@ class FSNetConfig:
         if self.length_scale <= 0:
             raise UserError(f"length_scale must be > 0, got {self.length_scale}")
         if self.models_meta is not None and self.objects is None:
-            import json
+            from synth.bop import load_models_meta
 
-            meta = json.loads(Path(self.models_meta).read_text())
+            meta = load_models_meta(self.models_meta)
             object.__setattr__(self, "objects", {str(k): v for k, v in meta.items()})
         unknown = set(self.weights) - {"seg", "rec", "rot", "res"}
         if unknown:

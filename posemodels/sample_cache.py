@@ -39,6 +39,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import shutil
 import time
 from collections.abc import Mapping
@@ -47,6 +48,7 @@ from pathlib import Path
 import numpy as np
 
 from synth.errors import UserError
+from synth.ownership import remove_temporaries
 
 CACHE_FORMAT = "s2r-sample-cache/1"
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/samples")  # the CLI's default (expanded there)
@@ -314,19 +316,24 @@ def _prune(base: Path, keep: SampleCache) -> None:
             shutil.rmtree(d, ignore_errors=True)
 
 
+_BUILD_TMP = re.compile(r"\.tmp-.+-[0-9a-f]{16}-(\d+)")  # build_cache's .tmp-SPLIT-KEY-PID
+
+
+def _builder_alive(tmp: Path) -> bool:
+    """The process that builds into ``tmp`` (its pid ends the name) still runs (and is not this one)."""
+    pid = int(_BUILD_TMP.fullmatch(tmp.name).group(1))
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return pid != os.getpid()
+
+
 def _remove_dead_temporaries(base: Path) -> None:
-    """Remove ``.tmp-*-PID`` folders of builds whose process is gone (killed mid-build)."""
-    for d in base.glob(".tmp-*"):
-        try:
-            pid = int(d.name.rsplit("-", 1)[1])
-            os.kill(pid, 0)
-            alive = pid != os.getpid()
-        except (ValueError, IndexError, ProcessLookupError):
-            alive = False
-        except PermissionError:
-            alive = True
-        if not alive:
-            shutil.rmtree(d, ignore_errors=True)
+    """Remove the ``.tmp-SPLIT-KEY-PID`` folders of builds whose process is gone (killed mid-build); nothing else."""
+    remove_temporaries(base, _BUILD_TMP, folders=True, keep=_builder_alive)
 
 
 def _say(log, msg: str) -> None:

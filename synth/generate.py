@@ -143,9 +143,11 @@ def read_manifest(out: str | os.PathLike) -> dict:
     p = _manifest_path(Path(out))
     if not p.exists():
         return {"format": MANIFEST_FORMAT, "splits": {}}
-    m = bop.read_json(p)
-    if m.get("format") != MANIFEST_FORMAT:
-        raise UserError(f"{p}: not a sim2real-pose manifest (format {m.get('format')!r})")
+    m = bop.read_json(p, "manifest")
+    if not isinstance(m, dict) or m.get("format") != MANIFEST_FORMAT:
+        fmt = m.get("format") if isinstance(m, dict) else f"none: a JSON {type(m).__name__}"
+        raise UserError(f"{p}: not a sim2real-pose manifest (format {fmt!r})")
+    bop.check_manifest(m, p)
     return m
 
 

@@ -4,11 +4,14 @@
 prints them with the file and frame and exits 1 when any is an error. Checks:
 
 - **files**: ``models/models_info.json`` and one ``obj_XXXXXX.ply`` per object; per scene
-  ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json`` with the same frame ids; per frame an
+  ``scene_camera.json``, ``scene_gt.json``, ``scene_gt_info.json`` with the same frame ids; a readable
+  ``manifest.json`` (a truncated one, or ours with ``splits`` not an object, is an error); per frame an
   ``rgb/`` (or ``gray/``) image; depth and masks (see *completeness*); leftover temporary files.
-- **JSON fields and types**: ``cam_K`` (finite, fx, fy > 0, principal point inside the image),
-  ``depth_scale`` > 0, ``width``/``height``; ``obj_id`` known to ``models_info.json``, ``cam_R_m2c`` a
-  rotation, ``cam_t_m2c`` finite; gt_info counts and boxes, ``visib_fract`` in [0, 1] equal to
+- **JSON fields and types** (:mod:`synth.bop_records`, the checks the reader of :mod:`synth.bop` makes too, so
+  that ``s2r train``, ``predict`` and ``evaluate`` refuse what is an error here; JSON read by
+  :func:`synth.bop.read_json`, so a key given twice is one): ``cam_K`` (finite, fx, fy > 0, principal point inside
+  the image), ``depth_scale`` > 0 and present for every frame with a depth image, ``width``/``height``;
+  ``obj_id`` known to ``models_info.json``, ``cam_R_m2c`` a rotation, ``cam_t_m2c`` finite; gt_info counts and boxes, ``visib_fract`` in [0, 1] equal to
   ``px_count_visib / px_count_all``; ``models_info`` diameters and sizes (in mm).
 - **images** (every frame, header only): PNG/JPEG complete (no truncation), size equal to
   ``width``/``height`` of ``scene_camera.json`` when given, otherwise the same for all modalities of a
@@ -37,8 +40,6 @@ always an error.
 from __future__ import annotations
 
 import argparse
-import json
-import math
 import os
 import struct
 from collections.abc import Iterable
@@ -47,18 +48,30 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import image_path, manifest_pixel_center, read_our_manifest
+from synth.bop import image_path, manifest_pixel_center, read_json, read_our_manifest
+from synth.bop_records import (
+    ERROR,
+    WARNING,
+    ModelRecord,
+    check_camera,
+    check_frame_ids,
+    check_gt,
+    check_gt_info,
+    check_models_info,
+    depth_scale_problem,
+    frame_dict,
+    instance_count_problem,
+    is_int,
+    numbers,
+)
 from synth.cli_types import integer, seed
 from synth.errors import UserError
 from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
-ERROR, WARNING = "error", "warning"
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_IEND = b"IEND\xaeB`\x82"
 DEFAULT_SAMPLE = 50
 DEFAULT_DELTA_MM = 15.0
-MAX_TRANSLATION_MM = 1e5  # 100 m
-ROT_TOL = 1e-2  # real BOP annotations (LM-O) are orthonormal to only ~2e-3
 VISIB_FRACT_TOL = 0.03
 VISIB_FRACT_TOL_DEFAULT = VISIB_FRACT_TOL
 SILHOUETTE_MIN_IOU = 0.9
@@ -149,252 +162,46 @@ def _image_header(path: Path) -> tuple[_ImageHeader | None, str | None]:
     return _ImageHeader(w, h, channels, bit_depth), None
 
 
-# ------------------------------------------------------------------ JSON field checks
+# ------------------------------------------------------------------ JSON field checks (synth.bop_records)
 
 
-def _numbers(v: object, n: int) -> np.ndarray | None:
-    """(n,) float64 when ``v`` is a list of n finite numbers (not bools), else None."""
-    if not isinstance(v, list) or len(v) != n:
-        return None
-    if not all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v):
-        return None
-    a = np.asarray(v, dtype=np.float64)
-    return a if np.isfinite(a).all() else None
+def _reporter(c: _Collector, path: Path, im_id: int | None = None):
+    """A :data:`synth.bop_records.Report` that collects into ``c`` for ``path`` and frame ``im_id``."""
 
+    def report(check: str, message: str, level: str = ERROR) -> None:
+        c.add(path, im_id, check, message, level)
 
-def _is_int(v: object) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
+    return report
 
 
 def _load_json(c: _Collector, path: Path, required: bool = True) -> object | None:
+    """The parsed file, through the reader's :func:`synth.bop.read_json` (duplicate keys, non-UTF-8 and malformed
+    JSON are problems here as they are errors there), or None after reporting why not."""
     if not path.is_file():
         if required:
             c.add(path, None, "missing-file", "required BOP file is missing")
         return None
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        c.add(path, None, "bad-json", f"not valid JSON ({e})")
+        return read_json(path)
+    except UserError as e:
+        c.add(path, None, "bad-json", str(e).removeprefix(f"{path}: "))
     except OSError as e:
         c.add(path, None, "unreadable", str(e))
     return None
 
 
-def _frame_dict(c: _Collector, path: Path, raw: object) -> dict[int, object] | None:
-    if raw is None:
-        return None
-    if not isinstance(raw, dict):
-        c.add(path, None, "bad-json", f"top level must be an object keyed by image id, got {type(raw).__name__}")
-        return None
-    out = {}
-    for k, v in raw.items():
-        if not str(k).isdigit():
-            c.add(path, None, "bad-field", f"key {k!r} is not an image id (non-negative integer)")
-            continue
-        out[int(k)] = v
-    return dict(sorted(out.items()))
-
-
-@dataclass
-class _Model:
-    diameter_mm: float
-    min_xyz_mm: np.ndarray
-    size_xyz_mm: np.ndarray
-
-
-def _check_models(c: _Collector, root: Path) -> dict[int, _Model]:
+def _check_models(c: _Collector, root: Path) -> dict[int, ModelRecord]:
     mdir = root / "models"
     info_path = mdir / "models_info.json"
     raw = _load_json(c, info_path)
-    models: dict[int, _Model] = {}
     if raw is None:
-        return models
-    if not isinstance(raw, dict) or not raw:
-        c.add(info_path, None, "bad-json", "must be a non-empty object keyed by obj_id")
-        return models
-    for k, e in raw.items():
-        where = f"object {k}"
-        if not str(k).isdigit():
-            c.add(info_path, None, "bad-field", f"key {k!r} is not an obj_id (positive integer)")
-            continue
-        if not isinstance(e, dict):
-            c.add(info_path, None, "bad-field", f"{where}: entry must be an object")
-            continue
-        keys = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
-        missing = [f for f in keys if f not in e]
-        if missing:
-            c.add(info_path, None, "bad-field", f"{where}: missing {missing}")
-            continue
-        vals = _numbers([e[f] for f in keys], len(keys))
-        if vals is None:
-            c.add(info_path, None, "bad-field", f"{where}: {list(keys)} must be finite numbers")
-            continue
-        diameter = float(vals[0])
-        if diameter <= 0 or (vals[4:] < 0).any():
-            c.add(info_path, None, "bad-field", f"{where}: diameter {diameter} and sizes must be positive")
-            continue
-        if diameter < 1.0:
-            c.add(info_path, None, "model-units",
-                  f"{where}: diameter {diameter} mm is below 1 mm; models_info (and the PLY) look like metres, "
-                  "BOP uses millimetres")
-        elif diameter > 1e4:
-            c.add(info_path, None, "model-units", f"{where}: diameter {diameter} mm is above 10 m; wrong unit?")
-        if diameter + 1e-6 < float(np.linalg.norm(vals[4:])) * 0.5:
-            c.add(info_path, None, "bad-field",
-                  f"{where}: diameter {diameter} mm is smaller than half its box diagonal "
-                  f"{float(np.linalg.norm(vals[4:])):.3f} mm")
-        for f in ("symmetries_discrete", "symmetries_continuous"):
-            if f in e and not isinstance(e[f], list):
-                c.add(info_path, None, "bad-field", f"{where}: {f} must be a list")
-        ply = mdir / f"obj_{int(k):06d}.ply"
+        return {}
+    models = check_models_info(raw, _reporter(c, info_path))
+    for k in models:
+        ply = mdir / f"obj_{k:06d}.ply"
         if not ply.is_file():
             c.add(ply, None, "missing-file", f"model of object {k} listed in models_info.json is missing")
-        models[int(k)] = _Model(diameter, vals[1:4].copy(), vals[4:].copy())
     return models
-
-
-def _check_camera(c: _Collector, path: Path, im_id: int, e: object) -> dict | None:
-    """Parsed camera {K, depth_scale, width, height} or None when unusable."""
-    if not isinstance(e, dict):
-        c.add(path, im_id, "bad-field", "entry must be an object")
-        return None
-    if "cam_K" not in e:
-        c.add(path, im_id, "bad-field", "missing 'cam_K'")
-        return None
-    K = _numbers(e["cam_K"], 9)
-    if K is None:
-        c.add(path, im_id, "bad-field", f"cam_K must be 9 finite numbers, got {e['cam_K']!r}")
-        return None
-    K = K.reshape(3, 3)
-    ok = True
-    if K[0, 0] <= 0 or K[1, 1] <= 0:
-        c.add(path, im_id, "bad-intrinsics", f"focal lengths must be positive, got fx={K[0, 0]}, fy={K[1, 1]}")
-        ok = False
-    if not np.allclose(K[2], [0, 0, 1]) or K[1, 0] != 0:
-        c.add(path, im_id, "bad-intrinsics",
-              f"cam_K must be upper-triangular with last row [0, 0, 1], got {K.tolist()}")
-        ok = False
-    depth_scale = e.get("depth_scale", 1.0)
-    if not isinstance(depth_scale, (int, float)) or isinstance(depth_scale, bool) or not (
-        math.isfinite(depth_scale) and depth_scale > 0
-    ):
-        c.add(path, im_id, "bad-field", f"depth_scale must be a positive number, got {depth_scale!r}")
-        depth_scale = None
-    width = height = None
-    if "width" in e or "height" in e:
-        width, height = e.get("width"), e.get("height")
-        if not (_is_int(width) and _is_int(height) and width > 0 and height > 0):
-            c.add(path, im_id, "bad-field", f"width/height must be positive integers, got {width!r}/{height!r}")
-            width = height = None
-    for f, n in (("cam_R_w2c", 9), ("cam_t_w2c", 3)):
-        if f in e and _numbers(e[f], n) is None:
-            c.add(path, im_id, "bad-field", f"{f} must be {n} finite numbers")
-    if width is not None and not (0 <= K[0, 2] <= width and 0 <= K[1, 2] <= height):
-        c.add(path, im_id, "bad-intrinsics",
-              f"principal point ({K[0, 2]}, {K[1, 2]}) lies outside the {width}x{height} image")
-        ok = False
-    return {"K": K, "depth_scale": depth_scale, "width": width, "height": height, "ok": ok}
-
-
-def _check_gt(c: _Collector, path: Path, im_id: int, lst: object, models: dict[int, _Model]) -> list[dict] | None:
-    if not isinstance(lst, list):
-        c.add(path, im_id, "bad-field", "entry must be a list of instances")
-        return None
-    out = []
-    for i, e in enumerate(lst):
-        rec = {"obj_id": None, "R": None, "t_mm": None}
-        out.append(rec)
-        if not isinstance(e, dict):
-            c.add(path, im_id, "bad-field", f"instance {i}: must be an object")
-            continue
-        missing = [f for f in ("obj_id", "cam_R_m2c", "cam_t_m2c") if f not in e]
-        if missing:
-            c.add(path, im_id, "bad-field", f"instance {i}: missing {missing}")
-            continue
-        if not _is_int(e["obj_id"]):
-            c.add(path, im_id, "bad-field", f"instance {i}: obj_id must be an integer, got {e['obj_id']!r}")
-        elif models and e["obj_id"] not in models:
-            c.add(path, im_id, "unknown-object",
-                  f"instance {i}: obj_id {e['obj_id']} is not in models/models_info.json ({sorted(models)})")
-        else:
-            rec["obj_id"] = e["obj_id"]
-        R = _numbers(e["cam_R_m2c"], 9)
-        if R is None:
-            c.add(path, im_id, "bad-field", f"instance {i}: cam_R_m2c must be 9 finite numbers")
-        else:
-            R = R.reshape(3, 3)
-            err = float(np.abs(R @ R.T - np.eye(3)).max())
-            if err > ROT_TOL or np.linalg.det(R) < 0:
-                c.add(path, im_id, "bad-rotation", f"instance {i}: cam_R_m2c is not a rotation "
-                      f"(|R R^T - I| = {err:.2g}, det {np.linalg.det(R):.3f})")
-            else:
-                rec["R"] = R
-        t = _numbers(e["cam_t_m2c"], 3)
-        if t is None:
-            c.add(path, im_id, "bad-field", f"instance {i}: cam_t_m2c must be 3 finite numbers")
-        else:
-            if _check_translation(c, path, im_id, i, rec["obj_id"], t, models):
-                rec["t_mm"] = t  # only plausible translations go on to the image checks
-    return out
-
-
-def _check_translation(c, path, im_id, i, obj_id, t, models) -> bool:
-    """True when the translation is plausible (in front of the camera, millimetres)."""
-    norm = float(np.linalg.norm(t))
-    if t[2] <= 0:
-        c.add(path, im_id, "pose-behind-camera",
-              f"instance {i} (obj {obj_id}): t_z = {t[2]:.4g} mm <= 0 puts the model behind the camera")
-        return False
-    m = models.get(obj_id) if obj_id is not None else None
-    if m is not None and norm < 0.5 * m.diameter_mm:
-        c.add(path, im_id, "pose-units",
-              f"instance {i} (obj {obj_id}): |cam_t_m2c| = {norm:.4g} mm is less than the object's radius "
-              f"({0.5 * m.diameter_mm:.4g} mm): the camera would be inside the object; translation in metres "
-              "instead of millimetres?")
-        return False
-    if norm > MAX_TRANSLATION_MM:
-        c.add(path, im_id, "pose-units",
-              f"instance {i} (obj {obj_id}): |cam_t_m2c| = {norm:.4g} mm is over 100 m; wrong unit?")
-        return False
-    return True
-
-
-GT_INFO_INT_FIELDS = ("px_count_all", "px_count_valid", "px_count_visib")
-
-
-def _check_gt_info(c: _Collector, path: Path, im_id: int, lst: object) -> list[dict | None] | None:
-    if not isinstance(lst, list):
-        c.add(path, im_id, "bad-field", "entry must be a list of instances")
-        return None
-    out: list[dict | None] = []
-    for i, e in enumerate(lst):
-        out.append(None)
-        if not isinstance(e, dict):
-            c.add(path, im_id, "bad-field", f"instance {i}: must be an object")
-            continue
-        missing = [f for f in ("bbox_obj", "bbox_visib", *GT_INFO_INT_FIELDS, "visib_fract") if f not in e]
-        if missing:
-            c.add(path, im_id, "bad-field", f"instance {i}: missing {missing}")
-            continue
-        bad = [f for f in ("bbox_obj", "bbox_visib") if not (isinstance(e[f], list) and len(e[f]) == 4
-                                                             and all(_is_int(x) for x in e[f]))]
-        bad += [f for f in GT_INFO_INT_FIELDS if not (_is_int(e[f]) and e[f] >= 0)]
-        vf = e["visib_fract"]
-        if not (isinstance(vf, (int, float)) and not isinstance(vf, bool) and 0.0 <= vf <= 1.0):
-            bad.append("visib_fract")
-        if bad:
-            c.add(path, im_id, "bad-field", f"instance {i}: wrong type or range for {bad} "
-                  "(boxes: 4 ints; counts: ints >= 0; visib_fract: number in [0, 1])")
-            continue
-        a, v = e["px_count_all"], e["px_count_visib"]
-        if v > a:
-            c.add(path, im_id, "bad-gt-info", f"instance {i}: px_count_visib {v} > px_count_all {a}")
-        expect = v / a if a > 0 else 0.0
-        if abs(expect - vf) > 1e-3:
-            c.add(path, im_id, "bad-gt-info",
-                  f"instance {i}: visib_fract {vf:.4f} != px_count_visib / px_count_all = {expect:.4f}")
-        out[-1] = e
-    return out
 
 
 # ------------------------------------------------------------------ scenes
@@ -415,36 +222,34 @@ class _Frame:
 MODALITY_FOLDERS = ("depth", "mask", "mask_visib")
 
 
-def _check_scene(c: _Collector, sdir: Path, models: dict[int, _Model], strict: bool) -> list[_Frame]:
+def _scene_file(c: _Collector, path: Path) -> dict[int, object] | None:
+    raw = _load_json(c, path)
+    return None if raw is None else frame_dict(raw, _reporter(c, path))
+
+
+def _check_scene(c: _Collector, sdir: Path, models: dict[int, ModelRecord], strict: bool) -> list[_Frame]:
     cam_p, gt_p, info_p = sdir / "scene_camera.json", sdir / "scene_gt.json", sdir / "scene_gt_info.json"
-    cams = _frame_dict(c, cam_p, _load_json(c, cam_p))
-    gts = _frame_dict(c, gt_p, _load_json(c, gt_p))
-    infos = _frame_dict(c, info_p, _load_json(c, info_p))
+    cams, gts, infos = _scene_file(c, cam_p), _scene_file(c, gt_p), _scene_file(c, info_p)
     for leftover in sorted(sdir.glob(".*")):
         c.add(leftover, None, "leftover-temp", "temporary file of an interrupted write", WARNING)
     if cams is None:
         return []
     for name, d, p in (("scene_gt.json", gts, gt_p), ("scene_gt_info.json", infos, info_p)):
-        if d is None:
-            continue
-        extra, missing = sorted(set(d) - set(cams)), sorted(set(cams) - set(d))
-        if missing:
-            c.add(p, None, "frame-mismatch", f"frames {missing} of scene_camera.json have no entry in {name}")
-        if extra:
-            c.add(p, None, "frame-mismatch", f"frames {extra} are not in scene_camera.json")
+        if d is not None:
+            check_frame_ids(set(cams), name, set(d), _reporter(c, p))
+    diameters = {o: m.diameter_mm for o, m in models.items()}
 
     frames: list[_Frame] = []
     have = {m: 0 for m in MODALITY_FOLDERS}
     lacking: dict[str, list[tuple[int, Path]]] = {m: [] for m in MODALITY_FOLDERS}
     for im_id, e in cams.items():
-        cam = _check_camera(c, cam_p, im_id, e)
+        cam = check_camera(e, _reporter(c, cam_p, im_id))
         if cam is None:
             continue
-        gt = _check_gt(c, gt_p, im_id, gts[im_id], models) if gts and im_id in gts else None
-        info = _check_gt_info(c, info_p, im_id, infos[im_id]) if infos and im_id in infos else None
-        if gt is not None and info is not None and len(gt) != len(info):
-            c.add(info_p, im_id, "frame-mismatch",
-                  f"{len(info)} instances in scene_gt_info.json but {len(gt)} in scene_gt.json")
+        gt = check_gt(gts[im_id], _reporter(c, gt_p, im_id), diameters) if gts and im_id in gts else None
+        info = check_gt_info(infos[im_id], _reporter(c, info_p, im_id)) if infos and im_id in infos else None
+        if gt is not None and info is not None and (msg := instance_count_problem(len(gt), len(info))):
+            c.add(info_p, im_id, "frame-mismatch", msg)
             info = None
         rgb = image_path(sdir / "rgb", im_id) or image_path(sdir / "gray", im_id)
         if rgb is None:
@@ -454,6 +259,8 @@ def _check_scene(c: _Collector, sdir: Path, models: dict[int, _Model], strict: b
             lacking["depth"].append((im_id, sdir / "depth" / f"{im_id:06d}.png"))
         else:
             have["depth"] += 1
+            if (msg := depth_scale_problem(cam["depth_scale"], c.rel(depth))) is not None:
+                c.add(cam_p, im_id, "bad-field", msg)
         masks: dict[str, list[Path | None]] = {}
         for kind in ("mask", "mask_visib"):
             lst = []
@@ -549,7 +356,7 @@ def _read_mask_checked(c: _Collector, p: Path, im_id: int) -> np.ndarray | None:
     return m > 127
 
 
-def _check_content(c: _Collector, f: _Frame, models: dict[int, _Model], renderer, delta_mm: float,
+def _check_content(c: _Collector, f: _Frame, models: dict[int, ModelRecord], renderer, delta_mm: float,
                    pixel_center: str = UNRECORDED_PIXEL_CENTER) -> None:
     import cv2
 
@@ -671,8 +478,8 @@ def _check_models_geometry(c: _Collector, mdir: Path, mesh_dir: Path, rel_tol: f
     if not info_path.is_file():
         return
     try:
-        raw = json.loads(info_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+        raw = read_json(info_path)
+    except (UserError, OSError):
         return  # reported by _check_models (models/) or unreadable: nothing to compare
     if not isinstance(raw, dict):
         return
@@ -696,7 +503,7 @@ def _check_models_geometry(c: _Collector, mdir: Path, mesh_dir: Path, rel_tol: f
         want.update({f"size_{a}": float(x) for a, x in zip("xyz", v.max(axis=0) - lo, strict=True)})
         bad = []
         for f, w in want.items():
-            got = _numbers([e.get(f)], 1)
+            got = numbers([e.get(f)], 1)
             if got is not None and abs(float(got[0]) - w) > max(GEOMETRY_ABS_TOL_MM, rel_tol * want["diameter"]):
                 bad.append(f"{f} {float(got[0]):.4f} (mesh: {w:.4f})")
         if bad:
@@ -783,13 +590,17 @@ def validate_dataset(
     root = Path(root)
     if not root.is_dir():
         raise UserError(f"dataset folder not found: {root}")
-    if sample is not None and (not _is_int(sample) or sample < 1):
+    if sample is not None and (not is_int(sample) or sample < 1):
         raise UserError(f"sample must be a positive integer or None, got {sample!r}")
     if pixel_center is not None:
         pixel_centre_offset(pixel_center)  # raises on an unknown convention
     rng = np.random.default_rng(0) if rng is None else rng
     c = _Collector(root)
-    manifest = read_our_manifest(root)
+    try:
+        manifest = read_our_manifest(root)
+    except UserError as e:  # truncated, not JSON, or ours and malformed: reported, and checked as if absent
+        c.add(root / "manifest.json", None, "bad-manifest", str(e).removeprefix(f"{root / 'manifest.json'}: "))
+        manifest = None
     strict = manifest is not None if strict is None else strict
     models = _check_models(c, root)
     _check_models_geometry(c, root / "models", root / "models", GEOMETRY_REL_TOL)
@@ -880,7 +691,7 @@ def incomplete_split_message(split: str, entry: object, on_disk: set[int]) -> st
     if not isinstance(entry, dict):
         return None
     n = entry.get("config", {}).get("num_scenes") if isinstance(entry.get("config"), dict) else None
-    if not _is_int(n) or n < 1:
+    if not is_int(n) or n < 1:
         return None
     recorded = entry.get("failed")
     failed = {int(k) for k in recorded if str(k).isdigit()} if isinstance(recorded, dict) else set()

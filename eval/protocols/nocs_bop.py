@@ -18,7 +18,6 @@ instance of ``<split>/*/scene_gt.json`` becomes a :class:`eval.protocols.nocs.Ca
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
@@ -27,6 +26,7 @@ import numpy as np
 from eval.protocols.nocs import CategoryGT, category_accuracy
 from eval.results import read_category_results
 from synth.bop import BopDataset
+from synth.bop import load_models_meta as bop_models_meta
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
@@ -48,10 +48,7 @@ def load_models_meta(root: str | os.PathLike) -> dict[int, dict]:
     path = Path(root) / "models" / "models_meta.json"
     if not path.is_file():
         raise UserError(f"{path} not found: category GT needs models_meta.json (written by s2r generate)")
-    try:
-        return {int(k): dict(v) for k, v in json.loads(path.read_text()).items()}
-    except (ValueError, TypeError, AttributeError) as e:
-        raise UserError(f"{path}: could not read ({e})") from None
+    return bop_models_meta(path)
 
 
 def load_bop_category_gt(

@@ -19,7 +19,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from synth.bop import BopDataset
+from synth.bop import BopDataset, read_json
 from synth.errors import UserError
 
 
@@ -90,7 +90,7 @@ def read_variation_conditions(root: str | os.PathLike, split: str = "test") -> l
         path = ds.root / split / f"{sid:06d}" / "scene_conditions.json"
         if not path.exists():
             raise UserError(f"{path} is missing: not a stress set written by the generator")
-        conds = json.loads(path.read_text())
+        conds = read_json(path, "scene conditions file")
         for key, c in sorted(conds.items(), key=lambda kv: int(kv[0])):
             var = c.get("variation")
             if not isinstance(var, dict) or "value" not in var:

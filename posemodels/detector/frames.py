@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from synth.bop import BopDataset
+from synth.bop import BopDataset, load_models_meta
 from synth.errors import UserError
 
 VISIB_MIN = 0.1  # instances less visible than this are neither targets nor counted in AP (BOP24 rule)
@@ -44,7 +43,7 @@ def category_classes(
     if not path.is_file():
         raise UserError(f"class_by='category' needs {path} (per obj_id category; written by s2r generate for "
                          "category assets)")
-    meta = {int(k): v for k, v in json.loads(path.read_text()).items()}
+    meta = load_models_meta(path)
     cat = {o: str(m.get("category")) for o, m in meta.items()}
     if class_names is None:
         present = set(cat.values())

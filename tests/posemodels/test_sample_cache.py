@@ -145,6 +145,8 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  #
     dead = path.parent / ".tmp-train-0123456789abcdef-999999999"
     dead.mkdir()
     (dead / "depth.bin").write_bytes(b"\0" * 10)
+    mine = path.parent / ".tmp-notes"  # not a name build_cache gives: someone else's, it stays
+    mine.mkdir()
     ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
     assert ds.cache.path == path and log.built() == 1
     # a truncated file: reported, removed and rebuilt
@@ -154,7 +156,7 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  #
         SampleCache(path)
     plain = PosePointDataset(smoke_root, "train", JITTER)
     ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
-    assert log.built() == 2 and any("removing it" in m for m in log) and not dead.exists()
+    assert log.built() == 2 and any("removing it" in m for m in log) and not dead.exists() and mine.is_dir()
     assert all(_same(plain[i], ds[i]) for i in range(len(plain)))
     # no index (e.g. deleted by hand): rebuilt
     (ds.cache.path / "index.json").unlink()

@@ -1,0 +1,158 @@
+"""One checked reader: what ``s2r validate`` rejects in a dataset's JSON, ``s2r train``, ``s2r predict`` and the
+evaluation's GT loader refuse too, with one line naming the file (so the scene), the frame and the field.
+
+Each case below breaks one record of a generated smoke dataset (issue 27: a missing ``depth_scale`` read as 1.0,
+rotations that are not rotations, obj_ids missing from ``models_info.json`` dropped quietly, a frame missing from
+``scene_camera.json`` and a list for ``scene_gt.json`` as tracebacks, damaged manifests reported as 0 errors).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+
+from eval.protocols.data import load_bop_frames
+from posemodels.commands import main
+from posemodels.data import DataConfig, PosePointDataset
+from synth import bop
+from synth.config import load_config
+from synth.errors import UserError
+from synth.generate import generate
+from synth.validate import ERROR, validate_dataset
+
+SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
+S0 = Path("train") / "000000"
+SC, SG, SI = (f"train/000000/{name}" for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"))
+TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points=64", "--val-max", "2",
+              "--threads", "1", "--no-cache", "--quiet"]
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("records") / "smoke"
+    generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False, seed=0)
+    return out
+
+
+@pytest.fixture(scope="module")
+def run(smoke, tmp_path_factory) -> Path:
+    """A one-epoch g2l run on the intact smoke dataset (what predict is given)."""
+    out = tmp_path_factory.mktemp("records_run") / "run"
+    assert main(["train", "g2l", "--data", str(smoke), "--out", str(out), *TRAIN_OPTS]) == 0
+    return out
+
+
+def _edit(path: Path, change: Callable[[object], object]) -> None:
+    path.write_text(json.dumps(change(json.loads(path.read_text())), indent=1))
+
+
+def _entry(d: dict, frame: str, change: Callable[[dict], None]) -> dict:
+    change(d[frame][0] if isinstance(d[frame], list) else d[frame])
+    return d
+
+
+def _text(path: Path, old: str, new: str) -> None:
+    t = path.read_text()
+    assert old in t
+    path.write_text(t.replace(old, new, 1))
+
+
+# name: (file broken, relative to the root; how; the one-line message, after the root: the file it names first)
+CASES = {
+    "no depth_scale": (S0 / "scene_camera.json",
+                       lambda p: _edit(p, lambda d: _entry(d, "0", lambda e: e.pop("depth_scale"))),
+                       SC + r": frame 0: missing 'depth_scale' for depth image depth/000000.png"),
+    "negative depth_scale": (S0 / "scene_camera.json",
+                             lambda p: _edit(p, lambda d: _entry(d, "1", lambda e: e.update(depth_scale=-0.1))),
+                             SC + r": frame 1: depth_scale must be a positive number, got -0.1"),
+    "not a rotation": (S0 / "scene_gt.json",
+                       lambda p: _edit(p, lambda d: _entry(d, "0", lambda e: e.update(
+                           cam_R_m2c=[2 * x for x in e["cam_R_m2c"]]))),
+                       SG + r": frame 0: instance 0: cam_R_m2c is not a rotation"),
+    "obj_id not in models_info": (S0 / "scene_gt.json",
+                                  lambda p: _edit(p, lambda d: _entry(d, "1", lambda e: e.update(obj_id=99))),
+                                  SG + r": frame 1: instance 0: obj_id 99 is not in models/models_info.json"),
+    "pose behind the camera": (S0 / "scene_gt.json",
+                               lambda p: _edit(p, lambda d: _entry(d, "0", lambda e: e.update(
+                                   cam_t_m2c=[0.0, 0.0, -500.0]))),
+                               SG + r": frame 0: instance 0 \(obj \d+\): t_z = -500 mm <= 0 puts the model behind"),
+    "duplicate key": (S0 / "scene_gt_info.json", lambda p: _text(p, "{", '{"1": [], '),
+                      SI + r": key '1' appears twice in one JSON object"),
+    "frame missing from scene_camera": (S0 / "scene_camera.json",
+                                        lambda p: _edit(p, lambda d: {k: v for k, v in d.items() if k != "1"}),
+                                        SG + r": frames \[1\] are not in scene_camera.json"),
+    "scene_gt a list": (S0 / "scene_gt.json", lambda p: _edit(p, lambda d: list(d.values())),
+                        SG + r": top level must be an object keyed by image id, got list"),
+    "gt_info of fewer instances": (S0 / "scene_gt_info.json", lambda p: _edit(p, lambda d: {**d, "0": d["0"][:-1]}),
+                                   SI + r": frame 0: \d+ instances in scene_gt_info.json but \d+ in scene_gt.json"),
+    "visib_fract not a fraction": (S0 / "scene_gt_info.json",
+                                   lambda p: _edit(p, lambda d: _entry(d, "0", lambda e: e.update(visib_fract=1.5))),
+                                   SI + r": frame 0: instance 0: wrong type or range for \['visib_fract'\]"),
+    "negative diameter": (Path("models") / "models_info.json",
+                          lambda p: _edit(p, lambda d: {**d, "1": {**d["1"], "diameter": -1.0}}),
+                          r"models/models_info.json: object 1: diameter -1.0 and sizes must be positive"),
+    "manifest splits a list": (Path("manifest.json"), lambda p: _edit(p, lambda d: {**d, "splits": []}),
+                               r"manifest.json: 'splits' must be an object keyed by split name, got a list"),
+    "truncated manifest": (Path("manifest.json"), lambda p: p.write_bytes(p.read_bytes()[:200]),
+                           r"manifest.json: manifest is not valid JSON"),
+}
+
+
+def _broken(smoke: Path, tmp_path: Path, case: str) -> tuple[Path, Path, str]:
+    rel, damage, message = CASES[case]
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    damage(root / rel)
+    return root, message.split(":")[0], f"{root}/{message}"
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_validate_rejects_and_every_reader_refuses_with_the_file_frame_and_field(smoke, tmp_path, case):
+    root, named, pattern = _broken(smoke, tmp_path, case)
+    errors = [p for p in validate_dataset(root, sample=None, render=False) if p.level == ERROR]
+    assert [p for p in errors if p.file == named], f"s2r validate reports nothing in {named} for {case}: {errors}"
+    pattern = "^" + pattern
+    with pytest.raises(UserError, match=pattern):
+        PosePointDataset(root, "train", DataConfig(num_points=64))
+    if named != "manifest.json":  # the GT the evaluation reads (it reads no manifest)
+        with pytest.raises(UserError, match=pattern):
+            load_bop_frames(bop.BopDataset(root), "train")
+
+
+@pytest.mark.parametrize("case", ["no depth_scale", "obj_id not in models_info", "frame missing from scene_camera",
+                                  "scene_gt a list", "manifest splits a list"])
+def test_train_and_predict_refuse_the_dataset_in_one_line(smoke, run, tmp_path, capsys, case):
+    root, named, _ = _broken(smoke, tmp_path, case)
+    path = root / named
+    out = tmp_path / "run"
+    assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"s2r train: error: {path}") and not out.exists()
+    assert main(["predict", str(run), "--data", str(root), "--split", "train", "--out", str(tmp_path / "r.csv")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"s2r predict: error: {path}")
+    assert not (tmp_path / "r.csv").exists()
+
+
+def test_the_intact_dataset_and_the_real_lmo_slice_read(smoke, lmo_root):
+    assert not [p for p in validate_dataset(smoke, sample=None, render=False) if p.level == ERROR]
+    assert len(PosePointDataset(smoke, "train", DataConfig(num_points=64))) > 0
+    frames = load_bop_frames(bop.BopDataset(lmo_root), "test")
+    assert len(frames) == 24 and all(f.gts for f in frames.values())
+
+
+def test_models_meta_is_read_through_the_checked_reader(smoke, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    meta = root / "models" / "models_meta.json"
+    assert set(bop.load_models_meta(meta)) == set(bop.BopDataset(root).models_info())
+    _text(meta, "{", '{"1": {}, ')
+    with pytest.raises(UserError, match=f"^{meta}: key '1' appears twice"):
+        PosePointDataset(root, "train", DataConfig(num_points=64, class_by="category"))
+    meta.write_text('{"1": [1, 2]}')
+    with pytest.raises(UserError, match=f"^{meta}: object 1: entry must be an object"):
+        bop.load_models_meta(meta)
