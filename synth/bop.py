@@ -20,6 +20,19 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from synth.bop_records import (
+    ERROR,
+    Report,
+    check_camera,
+    check_frame_ids,
+    check_gt,
+    check_gt_info,
+    check_models_info,
+    depth_scale_problem,
+    frame_dict,
+    instance_count_problem,
+    numbers,
+)
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.units import MM_PER_M
@@ -104,20 +117,52 @@ def _fmt_json(obj: object) -> str:
     return json.dumps(obj, indent=1, sort_keys=False) + "\n"
 
 
-def read_our_manifest(root: str | os.PathLike) -> dict | None:
-    """The dataset's sim2real-pose ``manifest.json``, or None (no file, unreadable, or anyone else's).
+MANIFEST_PREFIX = "sim2real-pose/"  # the ``format`` of our manifests starts so (synth.generate.MANIFEST_FORMAT)
 
-    A manifest is ours when its ``format`` starts with ``sim2real-pose/`` and it has a ``splits`` mapping.
+
+def read_our_manifest(root: str | os.PathLike) -> dict | None:
+    """The dataset's sim2real-pose ``manifest.json``, checked (:func:`check_manifest`); None when there is none or it
+    is anyone else's (a JSON object whose ``format`` does not start with ``sim2real-pose/``).
+
+    Raises:
+        UserError: the file is there but cannot be read as JSON (a truncated file, bytes that are not UTF-8), or
+            it is ours and malformed.
     """
     p = Path(root) / "manifest.json"
-    if not p.is_file():
+    if not p.exists():
         return None
-    try:
-        m = json.loads(p.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError, OSError):
+    m = read_json(p, "manifest")
+    if not isinstance(m, dict) or not str(m.get("format", "")).startswith(MANIFEST_PREFIX):
         return None
-    ours = isinstance(m, dict) and str(m.get("format", "")).startswith("sim2real-pose/")
-    return m if ours and isinstance(m.get("splits"), dict) else None
+    check_manifest(m, p)
+    return m
+
+
+def check_manifest(manifest: dict, path: str | os.PathLike) -> None:
+    """UserError naming ``path`` and the field when our manifest's ``splits`` is not an object of split entries
+    (objects, keyed by split name), or an entry's ``config`` / ``failed`` is not an object or its ``completed``
+    not a list of scene ids."""
+    splits = manifest.get("splits")
+    if not isinstance(splits, dict):
+        raise UserError(f"{path}: 'splits' must be an object keyed by split name, got {_json_type(splits)}; "
+                        "a damaged manifest: restore it, or delete it and re-run s2r generate for each split")
+    for split, entry in splits.items():
+        where = f"{path}: splits.{split}"
+        if not isinstance(entry, dict):
+            raise UserError(f"{where} must be an object (config, config_hash, completed, ...), got {_json_type(entry)}")
+        for key in ("config", "failed"):
+            if key in entry and not isinstance(entry[key], dict):
+                raise UserError(f"{where}.{key} must be an object, got {_json_type(entry[key])}")
+        done = entry.get("completed", [])
+        if not (isinstance(done, list) and all(isinstance(s, int) and not isinstance(s, bool) and s >= 0
+                                               for s in done)):
+            raise UserError(f"{where}.completed must be a list of scene ids (integers >= 0), got {done!r:.80}")
+
+
+def _json_type(v: object) -> str:
+    """How a JSON value reads in a message: ``a list``, ``null``, ..."""
+    return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
+        type(v), "a number")
 
 
 def write_json(path: str | os.PathLike, obj: object) -> None:
@@ -299,14 +344,15 @@ class FrameCamera:
 
     Attributes:
         K: (3, 3) float64 intrinsics, pixels.
-        depth_scale: multiply a depth PNG value by this to get millimetres.
+        depth_scale: multiply a depth PNG value by this to get millimetres; None when ``scene_camera.json`` gives
+            none (a frame without depth).
         R_w2c: (3, 3) float64 world-to-camera rotation, or None when not stored.
         t_w2c: (3,) float64 world-to-camera translation in metres, or None.
         width, height: image size in pixels when stored (our extension), else None.
     """
 
     K: np.ndarray
-    depth_scale: float = 1.0
+    depth_scale: float | None = 1.0
     R_w2c: np.ndarray | None = None
     t_w2c: np.ndarray | None = None
     width: int | None = None
@@ -368,34 +414,39 @@ class ModelInfo:
 
 
 def _floats(v: object, n: int, where: str) -> np.ndarray:
-    a = np.asarray(v, dtype=np.float64).reshape(-1)
-    if a.size != n or not np.isfinite(a).all():
-        raise UserError(f"{where}: expected {n} finite numbers, got {v!r}")
+    a = numbers(v, n)
+    if a is None:
+        raise UserError(f"{where}: expected a list of {n} finite numbers, got {v!r}")
     return a
 
 
 # ------------------------------------------------------------------ scene files
 
 
+def _raise_at(path: str | os.PathLike, im_id: int | None = None) -> Report:
+    """A :data:`synth.bop_records.Report` that raises :class:`UserError` at the first error, naming the file (and so
+    its scene), the frame and the field; warnings pass."""
+
+    def report(check: str, message: str, level: str = ERROR) -> None:
+        if level == ERROR:
+            raise UserError(f"{path}{'' if im_id is None else f': frame {im_id}'}: {message}")
+
+    return report
+
+
 def load_scene_camera(path: str | os.PathLike) -> dict[int, FrameCamera]:
-    """Read ``scene_camera.json`` -> {im_id: FrameCamera} (metres)."""
-    raw = read_json(path)
+    """Read ``scene_camera.json`` -> {im_id: FrameCamera} (metres), each entry checked as ``s2r validate`` checks it
+    (:func:`synth.bop_records.check_camera`); UserError at the first error.
+
+    ``depth_scale`` is None for an entry without one (:class:`BopScene` refuses that for a frame with depth)."""
+    raw = frame_dict(read_json(path), _raise_at(path))
     out = {}
-    for k, v in raw.items():
-        where = f"{path}: frame {k}"
-        if "cam_K" not in v:
-            raise UserError(f"{where}: missing 'cam_K'")
-        R = _floats(v["cam_R_w2c"], 9, where + " cam_R_w2c").reshape(3, 3) if "cam_R_w2c" in v else None
-        t = _floats(v["cam_t_w2c"], 3, where + " cam_t_w2c") / MM_PER_M if "cam_t_w2c" in v else None
-        out[int(k)] = FrameCamera(
-            K=_floats(v["cam_K"], 9, where + " cam_K").reshape(3, 3),
-            depth_scale=float(v.get("depth_scale", 1.0)),
-            R_w2c=R,
-            t_w2c=t,
-            width=int(v["width"]) if "width" in v else None,
-            height=int(v["height"]) if "height" in v else None,
-        )
-    return dict(sorted(out.items()))
+    for im_id, e in raw.items():
+        c = check_camera(e, _raise_at(path, im_id))
+        t = c["t_w2c_mm"]
+        out[im_id] = FrameCamera(K=c["K"], depth_scale=c["depth_scale"], R_w2c=c["R_w2c"],
+                                 t_w2c=None if t is None else t / MM_PER_M, width=c["width"], height=c["height"])
+    return out
 
 
 def scene_camera_json(cams: dict[int, FrameCamera]) -> dict:
@@ -412,26 +463,16 @@ def scene_camera_json(cams: dict[int, FrameCamera]) -> dict:
     return out
 
 
-def load_scene_gt(path: str | os.PathLike) -> dict[int, list[GTPose]]:
-    """Read ``scene_gt.json`` -> {im_id: [GTPose, ...]} (translations in metres)."""
-    raw = read_json(path)
+def load_scene_gt(path: str | os.PathLike, diameters_mm: dict[int, float] | None = None) -> dict[int, list[GTPose]]:
+    """Read ``scene_gt.json`` -> {im_id: [GTPose, ...]} (translations in metres), checked as ``s2r validate`` checks it
+    (:func:`synth.bop_records.check_gt`: rotations, plausible translations, and with ``diameters_mm``
+    ``{obj_id: diameter}`` obj_ids known to ``models_info.json``); UserError at the first error."""
+    raw = frame_dict(read_json(path), _raise_at(path))
     out = {}
-    for k, lst in raw.items():
-        poses = []
-        for i, e in enumerate(lst):
-            where = f"{path}: frame {k} instance {i}"
-            for key in ("obj_id", "cam_R_m2c", "cam_t_m2c"):
-                if key not in e:
-                    raise UserError(f"{where}: missing '{key}'")
-            poses.append(
-                GTPose(
-                    obj_id=int(e["obj_id"]),
-                    R=_floats(e["cam_R_m2c"], 9, where + " cam_R_m2c").reshape(3, 3),
-                    t=_floats(e["cam_t_m2c"], 3, where + " cam_t_m2c") / MM_PER_M,
-                )
-            )
-        out[int(k)] = poses
-    return dict(sorted(out.items()))
+    for im_id, lst in raw.items():
+        recs = check_gt(lst, _raise_at(path, im_id), diameters_mm)
+        out[im_id] = [GTPose(obj_id=int(r["obj_id"]), R=r["R"], t=r["t_mm"] / MM_PER_M) for r in recs]
+    return out
 
 
 def scene_gt_json(gt: dict[int, list[GTPose]]) -> dict:
@@ -450,34 +491,29 @@ def scene_gt_json(gt: dict[int, list[GTPose]]) -> dict:
 
 
 def load_scene_gt_info(path: str | os.PathLike) -> dict[int, list[GTInfo]]:
-    """Read ``scene_gt_info.json`` -> {im_id: [GTInfo, ...]} in the order of ``scene_gt.json``."""
-    raw = read_json(path)
+    """Read ``scene_gt_info.json`` -> {im_id: [GTInfo, ...]} in the order of ``scene_gt.json``, checked as ``s2r
+    validate`` checks it (:func:`synth.bop_records.check_gt_info`); UserError at the first error."""
+    raw = frame_dict(read_json(path), _raise_at(path))
     out = {}
-    for k, lst in raw.items():
-        infos = []
-        for i, e in enumerate(lst):
-            try:
-                infos.append(
-                    GTInfo(
-                        bbox_obj=tuple(int(x) for x in e["bbox_obj"]),
-                        bbox_visib=tuple(int(x) for x in e["bbox_visib"]),
-                        px_count_all=int(e["px_count_all"]),
-                        px_count_valid=int(e["px_count_valid"]),
-                        px_count_visib=int(e["px_count_visib"]),
-                        visib_fract=float(e["visib_fract"]),
-                    )
-                )
-            except KeyError as err:
-                raise UserError(f"{path}: frame {k} instance {i}: missing {err}") from None
-        out[int(k)] = infos
-    return dict(sorted(out.items()))
+    for im_id, lst in raw.items():
+        out[im_id] = [
+            GTInfo(bbox_obj=tuple(e["bbox_obj"]), bbox_visib=tuple(e["bbox_visib"]), px_count_all=e["px_count_all"],
+                   px_count_valid=e["px_count_valid"], px_count_visib=e["px_count_visib"],
+                   visib_fract=float(e["visib_fract"]))
+            for e in check_gt_info(lst, _raise_at(path, im_id))
+        ]
+    return out
 
 
 def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
-    """Read ``models_info.json`` -> {obj_id: ModelInfo} (metres)."""
+    """Read ``models_info.json`` -> {obj_id: ModelInfo} (metres), checked as ``s2r validate`` checks it
+    (:func:`synth.bop_records.check_models_info`); UserError at the first error."""
     raw = read_json(path)
+    records = check_models_info(raw, _raise_at(path))
+    entries = frame_dict(raw, _raise_at(path), "obj_id")
     out = {}
-    for k, e in raw.items():
+    for k, m in records.items():
+        e = entries[k]
         where = f"{path}: object {k}"
         try:
             disc = tuple(
@@ -488,16 +524,23 @@ def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
                 (_floats(s["axis"], 3, where + " axis"), _floats(s["offset"], 3, where + " offset") / MM_PER_M)
                 for s in e.get("symmetries_continuous", [])
             )
-            out[int(k)] = ModelInfo(
-                diameter=float(e["diameter"]) / MM_PER_M,
-                min_xyz=np.array([e["min_x"], e["min_y"], e["min_z"]], dtype=np.float64) / MM_PER_M,
-                size_xyz=np.array([e["size_x"], e["size_y"], e["size_z"]], dtype=np.float64) / MM_PER_M,
-                symmetries_discrete=disc,
-                symmetries_continuous=cont,
-            )
-        except KeyError as err:
-            raise UserError(f"{where}: missing {err}") from None
-    return dict(sorted(out.items()))
+        except (KeyError, TypeError) as err:
+            raise UserError(f"{where}: symmetries_continuous entries need 'axis' and 'offset' ({err})") from None
+        out[k] = ModelInfo(diameter=m.diameter_mm / MM_PER_M, min_xyz=m.min_xyz_mm / MM_PER_M,
+                           size_xyz=m.size_xyz_mm / MM_PER_M, symmetries_discrete=disc, symmetries_continuous=cont)
+    return out
+
+
+def load_models_meta(path: str | os.PathLike) -> dict[int, dict]:
+    """Read ``models_meta.json`` (per obj_id ``name``, ``category``, ``size_mm``; written by :mod:`synth.assets.io`
+    for category assets) -> ``{obj_id: entry}``, through :func:`read_json`; UserError naming the file and the
+    object when it is not an object of objects keyed by obj_id."""
+    entries = frame_dict(read_json(path, "models_meta file"), _raise_at(path), "obj_id")
+    for k, e in entries.items():
+        if not isinstance(e, dict):
+            raise UserError(f"{path}: object {k}: entry must be an object (name, category, size_mm), got "
+                            f"{_json_type(e)}")
+    return entries
 
 
 def _disc_to_m(T: np.ndarray) -> np.ndarray:
@@ -548,18 +591,36 @@ def image_path(folder: Path, im_id: int) -> Path | None:
 
 
 class BopScene:
-    """One scene folder ``<split>/SSSSSS`` of a BOP dataset (lazy image reading)."""
+    """One scene folder ``<split>/SSSSSS`` of a BOP dataset (lazy image reading).
 
-    def __init__(self, path: str | os.PathLike):
+    Its three JSON files are read and checked once, here, as ``s2r validate`` checks them
+    (:mod:`synth.bop_records`): every record; the frames of ``scene_gt.json`` and ``scene_gt_info.json`` are
+    those of ``scene_camera.json``, with one info record per GT instance; a frame with a depth image has a
+    ``depth_scale``. With ``diameters_mm`` (``{obj_id: diameter}`` of the dataset's ``models_info.json``, what
+    :meth:`BopDataset.scene` passes) every GT obj_id must be in it. The first problem is a UserError.
+    """
+
+    def __init__(self, path: str | os.PathLike, diameters_mm: dict[int, float] | None = None):
         self.path = Path(path)
         if not self.path.is_dir():
             raise UserError(f"scene folder not found: {self.path}")
         self.scene_id = int(self.path.name)
-        self.camera = load_scene_camera(self.path / "scene_camera.json")
+        cam_path = self.path / "scene_camera.json"
+        self.camera = load_scene_camera(cam_path)
         gt_path = self.path / "scene_gt.json"
-        self.gt = load_scene_gt(gt_path) if gt_path.exists() else {}
+        self.gt = load_scene_gt(gt_path, diameters_mm) if gt_path.exists() else {}
         info_path = self.path / "scene_gt_info.json"
         self.gt_info = load_scene_gt_info(info_path) if info_path.exists() else {}
+        for name, path, frames in (("scene_gt.json", gt_path, self.gt), ("scene_gt_info.json", info_path,
+                                                                         self.gt_info)):
+            if path.exists():
+                check_frame_ids(set(self.camera), name, set(frames), _raise_at(path))
+        for im_id, infos in self.gt_info.items():
+            if im_id in self.gt and (msg := instance_count_problem(len(self.gt[im_id]), len(infos))):
+                raise UserError(f"{info_path}: frame {im_id}: {msg}")
+        for im_id, cam in self.camera.items():
+            if cam.depth_scale is None and (d := self.depth_path(im_id)) is not None:
+                raise UserError(f"{cam_path}: frame {im_id}: {depth_scale_problem(None, f'depth/{d.name}')}")
 
     @property
     def image_ids(self) -> list[int]:
@@ -580,7 +641,13 @@ class BopScene:
     def depth(self, im_id: int) -> np.ndarray | None:
         """Sensor z-depth (H, W) float32 metres, or None when the frame has no depth image."""
         p = self.depth_path(im_id)
-        return None if p is None else read_depth(p, self.camera[im_id].depth_scale)
+        if p is None:
+            return None
+        scale = self.camera[im_id].depth_scale
+        if scale is None:  # checked when the scene was read; a depth image added since
+            raise UserError(f"{self.path / 'scene_camera.json'}: frame {im_id}: "
+                            f"{depth_scale_problem(None, f'depth/{p.name}')}")
+        return read_depth(p, scale)
 
     def mask(self, im_id: int, gt_index: int, visible: bool = True) -> np.ndarray:
         folder = "mask_visib" if visible else "mask"
@@ -594,6 +661,7 @@ class BopDataset:
         self.root = Path(root)
         if not self.root.is_dir():
             raise UserError(f"dataset folder not found: {self.root}")
+        self._diameters_mm: dict[int, float] | None = None  # of models/models_info.json, read by the first scene()
 
     def models_dir(self, eval_models: bool = False) -> Path:
         """``models_eval/`` when asked for and present (as bop_toolkit scores on it), else ``models/``."""
@@ -619,15 +687,20 @@ class BopDataset:
         return sorted(int(p.name) for p in d.iterdir() if _is_scene_dir(p))
 
     def scene(self, split: str, scene_id: int) -> BopScene:
-        return BopScene(self.root / split / f"{scene_id:06d}")
+        """Scene ``scene_id`` of ``split``, read and checked (:class:`BopScene`), its obj_ids against
+        ``models/models_info.json`` when the dataset has one."""
+        if self._diameters_mm is None:
+            info = self.root / "models" / "models_info.json"
+            self._diameters_mm = ({o: m.diameter * MM_PER_M for o, m in load_models_info(info).items()}
+                                  if info.is_file() else {})
+        return BopScene(self.root / split / f"{scene_id:06d}", self._diameters_mm or None)
 
     def pixel_center(self, split: str) -> str:
         """Pixel-centre convention of ``split`` (:data:`synth.geometry.PIXEL_CENTERS`), from ``manifest.json``.
 
         See :func:`manifest_pixel_center`; a dataset without a manifest (real BOP data) reads as ``bop_renderer``.
         """
-        p = self.root / "manifest.json"
-        return manifest_pixel_center(read_json(p, "manifest") if p.is_file() else {}, split)
+        return manifest_pixel_center(read_our_manifest(self.root) or {}, split)
 
 
 def manifest_pixel_center(manifest: object, split: str) -> str:
