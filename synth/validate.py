@@ -11,8 +11,9 @@ prints them with the file and frame and exits 1 when any is an error. Checks:
   that ``s2r train``, ``predict`` and ``evaluate`` refuse what is an error here; JSON read by
   :func:`synth.bop.read_json`, so a key given twice is one): ``cam_K`` (finite, fx, fy > 0, principal point inside
   the image), ``depth_scale`` > 0 and present for every frame with a depth image, ``width``/``height``;
-  ``obj_id`` known to ``models_info.json``, ``cam_R_m2c`` a rotation, ``cam_t_m2c`` finite; gt_info counts and boxes, ``visib_fract`` in [0, 1] equal to
-  ``px_count_visib / px_count_all``; ``models_info`` diameters and sizes (in mm).
+  ``obj_id`` known to ``models_info.json``, ``cam_R_m2c`` a rotation, ``cam_t_m2c`` finite; gt_info
+  counts and boxes, ``visib_fract`` in [0, 1] equal to ``px_count_visib / px_count_all``; ``models_info``
+  diameters and sizes (in mm).
 - **images** (every frame, header only): PNG/JPEG complete (no truncation), size equal to
   ``width``/``height`` of ``scene_camera.json`` when given, otherwise the same for all modalities of a
   frame; depth a 16-bit single-channel PNG, masks 8-bit single-channel.
