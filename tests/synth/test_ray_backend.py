@@ -55,3 +55,22 @@ def test_ray_matches_local_and_resumes(ray_local, tmp_path):
     rep = generate(cfg, remote, backend="ray", config_dir=SMOKE.parent, progress=False)
     assert rep.scenes_written == [1] and rep.scenes_skipped == 1
     assert tree_hashes(remote) == tree_hashes(local)
+
+
+def test_the_ray_driver_holds_the_split_lock(ray_local, tmp_path):
+    """The driver (which alone writes the scenes the actors ship back) takes the lock: a split in use is refused
+    before any actor starts, and a Ray run leaves no lock behind."""
+    import os
+
+    from synth import locking
+    from synth.errors import UserError
+    from synth.generate import split_lock_path
+
+    cfg, out = load_config(SMOKE), tmp_path / "ds"
+    with locking.exclusive(split_lock_path(out, cfg.split), "the test"):
+        with pytest.raises(UserError, match=rf"split '{cfg.split}' of {out} is in use by another process "
+                                            rf"\(pid {os.getpid()} "):
+            generate(cfg, out, workers=2, backend="ray", config_dir=SMOKE.parent, progress=False)
+        assert not (out / cfg.split).exists()
+    generate(cfg, out, workers=2, backend="ray", config_dir=SMOKE.parent, progress=False)
+    assert not list(out.glob(".s2r-*.lock"))
