@@ -191,15 +191,24 @@ def _load_bop(args):
     if unknown:
         raise UserError(f"{args.results}: obj_id {unknown} not in the dataset's models_info.json ({sorted(known)})")
     models = load_eval_models(ds, obj_ids & known)
-    warnings = _results_warnings(args, ds, ests)
+    warnings = _results_warnings(args, ds, ests, _targets_warnings(targets, target_note))
     return ds, ests, targets, frames, models, [target_note, *(f"warning: {w}" for w in warnings)]
 
 
-def _results_warnings(args, ds, ests) -> list[str]:
-    """Counted warnings on the results file (stderr), or ValueError under ``--strict``; before any output."""
+NO_TARGETS = "no targets to score ({source}): every score is 0; give a targets file that lists GT instances"
+
+
+def _targets_warnings(targets: list, note: str) -> list[str]:
+    """A warning when the targets select nothing (an empty ``--targets`` file, a ``--min-visib`` above every GT)."""
+    return [] if targets else [NO_TARGETS.format(source=note.removeprefix("targets: "))]
+
+
+def _results_warnings(args, ds, ests, more: list[str] = ()) -> list[str]:
+    """Counted warnings on the targets (``more``) and the results file (stderr), or UserError under ``--strict``;
+    before any output."""
     from eval.results import split_results_warnings
 
-    return _warn_or_refuse(args, split_results_warnings(ds, args.split, ests, args.results)[0])
+    return _warn_or_refuse(args, [*more, *split_results_warnings(ds, args.split, ests, args.results)[0]])
 
 
 def _warn_or_refuse(args, warnings: list[str]) -> list[str]:
@@ -471,6 +480,9 @@ def cmd_detection2d(args) -> int:
     ds = BopDataset(args.dataset)
     ests, no_box = read_box_results(args.results)
     images, min_visib, image_note = _detection_images(args, ds)
+    if images is not None and not images:
+        raise UserError(f"no images to score: {image_note.split(';')[0]} lists none; give a targets file that lists "
+                        "images, or no --targets to score every image")
     frames = load_bop_frames(ds, args.split, images)
     if images is not None and (missing := sorted(images - set(frames))):
         raise UserError(f"{len(missing)} target image(s) have no GT in split {args.split} of {ds.root} (first: "
