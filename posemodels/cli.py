@@ -82,9 +82,15 @@ def cmd_train(args: argparse.Namespace) -> int:
                            ("init_from", args.init_from), ("precision", args.precision)):
             if value is not None:
                 kw.setdefault(key, value)
-        if args.resume and kw:
-            raise UserError(f"s2r train detector --resume: {', '.join(sorted(kw))} come(s) from the run's checkpoint "
-                             "(only --epochs, --device and --threads apply)")
+        if args.resume and (Path(args.out) / "last.pt").is_file():  # the run's settings, or a refusal naming them
+            from posemodels.detector.training import TRAIN_ARG_DEFAULTS
+            from posemodels.loop import check_resume_settings, read_torch_file
+
+            ck = read_torch_file(Path(args.out) / "last.pt")
+            if isinstance(ck, dict) and isinstance(ck.get("train_args"), dict):
+                check_resume_settings(args.out, "--set", {k: v for k, v in kw.items() if k != "init_from"},
+                                      {**TRAIN_ARG_DEFAULTS, **ck["train_args"]})
+            kw = {k: v for k, v in kw.items() if k == "init_from"}  # refused by train_detector with resume
         train_detector(args.data, args.split, args.out, epochs=args.epochs or (None if args.resume else 10),
                        device=args.device, seed=args.seed, progress=not args.quiet, resume=args.resume, **kw)
         return 0
@@ -98,23 +104,33 @@ def cmd_train(args: argparse.Namespace) -> int:
                          "torchrun --nproc-per-node N -m posemodels.cli train ...")
     if args.model not in MODELS:
         raise UserError(f"unknown model {args.model!r}; allowed: {sorted(MODELS)} and 'detector'")
-    tc = {"batch_size": 32 if args.batch_size is None else args.batch_size, "lr": 1e-3 if args.lr is None else args.lr,
-          "workers": args.workers or 0, "val_split": args.val_split,
-          "deterministic": args.deterministic, "lr_schedule": args.lr_schedule, "val_max": args.val_max,
-          "threads": args.threads, "precision": args.precision or "auto"}
-    if args.epochs is not None:
-        tc["epochs"] = args.epochs
+    # the training options given (a resumed run must have these values already: posemodels.train refuses others)
+    given = {key: value for key, value in (
+        ("batch_size", args.batch_size), ("lr", args.lr), ("workers", args.workers), ("val_split", args.val_split),
+        ("lr_schedule", args.lr_schedule), ("val_max", args.val_max), ("threads", args.threads),
+        ("precision", args.precision), ("epochs", args.epochs), ("deterministic", args.deterministic or None),
+    ) if value is not None}
     if args.object_weight:
         weights = _kv(args.object_weight, "--object-weight")
         if not all(isinstance(k, str) and k.isdigit() for k in weights):
             raise UserError(f"--object-weight {args.object_weight}: expected OBJ_ID=WEIGHT with an integer obj_id")
-        tc["object_weights"] = {int(k): v for k, v in weights.items()}
+        given["object_weights"] = {int(k): v for k, v in weights.items()}
+    tc = {"batch_size": 32, "lr": 1e-3, "workers": 0, "lr_schedule": "cosine", "val_max": 500, "precision": "auto",
+          **given}
     data_kw = _kv(args.data_set, "--data-set")
     if args.box_source:
         data_kw["box_source"] = args.box_source
     model_cfg = _kv(args.set, "--set")
-    data_cfg = None
-    if data_kw and not args.resume:
+    data_cfg, train_cfg = None, TrainConfig(**tc)
+    run_ck = Path(args.out) / "last.pt"
+    if args.resume and run_ck.is_file():  # the run's configs with the options given in place of theirs
+        from posemodels.train import load_checkpoint
+
+        recorded = load_checkpoint(run_ck)
+        train_cfg = TrainConfig(**{**dict(recorded["train_config"]), **given})
+        if data_kw:
+            data_cfg = DataConfig.from_dict(dict(recorded["data_config"])).replace(**data_kw)
+    elif data_kw and not args.resume:
         from posemodels.base import build_model
 
         probe = build_model(args.model, {"num_classes": 1, **model_cfg})
@@ -123,7 +139,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cache_dir = cache_dir_from_args(args)
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
-        train_config=TrainConfig(**tc), device=args.device, seed=args.seed, resume=args.resume,
+        train_config=train_cfg, device=args.device, seed=args.seed, resume=args.resume,
         progress=not args.quiet, init_from=args.init_from, dist=dist, cache_dir=cache_dir,
     )
     if dist is None or dist.rank == 0:
@@ -258,11 +274,12 @@ def register(subparsers) -> None:
     t.add_argument("--epochs", type=integer(1), default=None)
     t.add_argument("--batch-size", type=integer(1), default=None, help="default 32 (detector: 8)")
     t.add_argument("--lr", type=positive(), default=None, help="default 1e-3 (detector: 2e-3)")
-    t.add_argument("--lr-schedule", default="cosine", choices=("cosine", "step", "none"))
+    t.add_argument("--lr-schedule", default=None, choices=("cosine", "step", "none"), help="default cosine")
     t.add_argument("--workers", type=integer(0, MAX_THREADS), default=None,
                    help="DataLoader worker processes (default 0)")
     t.add_argument("--threads", type=threads(), default=None, help="torch threads (1 is fastest on a busy shared CPU)")
-    t.add_argument("--val-max", type=integer(1), default=500, help="at most this many validation objects per epoch")
+    t.add_argument("--val-max", type=integer(1), default=None,
+                   help="at most this many validation objects per epoch (default 500)")
     t.add_argument("--device", default="cpu", help="cpu, cuda or cuda:N")
     t.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision; default auto: bf16 on CPUs with AMX/AVX-512 BF16, mixed on "

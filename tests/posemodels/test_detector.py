@@ -375,7 +375,7 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
     assert rc == 2 and "--box-source do(es) not apply to the detector" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
     rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--set", "width=8"])
-    assert rc == 2 and "width come(s) from the run's checkpoint" in capsys.readouterr().err
+    assert rc == 2 and f"--resume {run}: --set width=8 but the run has width=4" in capsys.readouterr().err
     try:
         rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--epochs", "2",
                    "--threads", "1", "--quiet"])

@@ -237,3 +237,40 @@ def test_cli_object_weight(smoke_root, tmp_path, capsys):  # noqa: F811
     assert main([*base, "--out", str(tmp_path / "bad2"), "--object-weight", f"{obj}=-1"]) == 2
     assert "bad weights" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
+
+
+def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(smoke_root, tmp_path, capsys):  # noqa: F811
+    """Issue 27: ``--resume --set width=thesis`` on a ``small`` run kept ``small`` without a word; so did any other
+    model, data or training setting. The same values pass (the run continues)."""
+    from posemodels.commands import main
+
+    run = tmp_path / "run"
+    args = ["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--batch-size", "4", "--threads", "1",
+            "--quiet", "--no-cache", "--set", "width=small", "--data-set", "num_points=32", "--val-max", "4"]
+    assert main([*args, "--epochs", "1"]) == 0
+    before = (run / "last.pt").read_bytes()
+    for extra, named in (
+        (["--set", "width=thesis"], "--set width='thesis' but the run has width='small'"),
+        (["--data-set", "num_points=64"], "--data-set num_points=64 but the run has num_points=32"),
+        (["--lr", "0.01"], "train config lr=0.01 but the run has lr=0.001"),
+        (["--lr-schedule", "step"], "train config lr_schedule='step' but the run has lr_schedule='cosine'"),
+        (["--box-source", "gt"], "--data-set box_source='gt' but the run has box_source='jitter'"),
+    ):
+        assert main([*args, *extra, "--epochs", "2", "--resume"]) == 2
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1 and f"s2r train: error: --resume {run}: {named}" in err, err
+        assert (run / "last.pt").read_bytes() == before  # nothing trained
+    assert main([*args, "--epochs", "2", "--resume"]) == 0  # the run's own settings given again: it continues
+    assert load_checkpoint(run / "last.pt")["epoch"] == 2
+    with pytest.raises(ValueError, match=r"--set width='thesis' but the run has width='small'"):
+        train("g2l", smoke_root, run, model_config={"width": "thesis"}, resume=True, progress=False,
+              log=lambda s: None)
+
+
+def test_init_from_another_pipeline_names_both(trained, smoke_root, tmp_path, capsys):  # noqa: F811
+    from posemodels.commands import main
+
+    rc = main(["train", "pointposenet", "--data", str(smoke_root), "--out", str(tmp_path / "p"), "--epochs", "1",
+               "--threads", "1", "--quiet", "--no-cache", "--init-from", str(trained.run_dir)])
+    err = capsys.readouterr().err
+    assert rc == 2 and f"--init-from {trained.run_dir}: a 'g2l' run, and this trains 'pointposenet'" in err, err
