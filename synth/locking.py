@@ -88,9 +88,23 @@ def _missing_ancestors(folder: Path) -> list[Path]:
     return out
 
 
-def _acquire(path: Path, what: str, hint: str, wait: bool, log: Callable[[str], None] | None) -> int:
+def _flock_within(fd: int, seconds: float) -> bool:
+    """Try to take the lock on ``fd`` for up to ``seconds`` -> taken."""
+    deadline = time.monotonic() + seconds
+    while True:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except BlockingIOError:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.02)
+
+
+def _acquire(path: Path, what: str, hint: str, wait: bool, log: Callable[[str], None] | None,
+             quiet_s: float) -> int:
     said = False
-    for _ in range(100):  # each retry follows a holder's release racing with this open
+    for _ in range(10_000):  # each retry follows a holder's release racing with this open (after a wait)
         path.parent.mkdir(parents=True, exist_ok=True)
         try:
             fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
@@ -100,25 +114,26 @@ def _acquire(path: Path, what: str, hint: str, wait: bool, log: Callable[[str], 
             try:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
-                holder = read_holder(path).describe()
                 if not wait:
-                    raise UserError(LOCK_HELD.format(what=what, holder=holder, hint=hint)) from None
-                if log is not None and not said:
-                    log(WAITING.format(what=what, holder=holder))
-                    said = True
-                fcntl.flock(fd, fcntl.LOCK_EX)
+                    raise UserError(LOCK_HELD.format(what=what, holder=read_holder(path).describe(),
+                                                     hint=hint)) from None
+                if not _flock_within(fd, quiet_s):  # a short wait (the holder's brief update) goes unsaid
+                    if log is not None and not said:
+                        log(WAITING.format(what=what, holder=read_holder(path).describe()))
+                        said = True
+                    fcntl.flock(fd, fcntl.LOCK_EX)
             if _same_file(fd, path):
                 return fd
         except BaseException:
             os.close(fd)
             raise
         os.close(fd)
-    raise OSError(f"could not take the lock {path}: it was replaced 100 times while waiting")
+    raise OSError(f"could not take the lock {path}: it was replaced 10000 times while waiting")
 
 
 @contextlib.contextmanager
 def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to finish", *, wait: bool = False,
-              log: Callable[[str], None] | None = None) -> Iterator[Path]:
+              log: Callable[[str], None] | None = None, quiet_s: float = 2.0) -> Iterator[Path]:
     """Hold the lock file ``path`` for the ``with`` block.
 
     Args:
@@ -126,8 +141,8 @@ def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to fi
             created here and still empty on release are removed again, so a refused run leaves nothing).
         what: what the lock guards, for messages (``"split 'train' of out/"``).
         hint: what the user can do when it is held (``"wait for it to finish, or use another --out"``).
-        wait: wait for the holder to release it (``log`` is told once that this run waits); False: refuse.
-        log: where the waiting message goes (none when None).
+        wait: wait for the holder to release it; False: refuse.
+        log: told once, when the wait lasts longer than ``quiet_s`` seconds, whom this run waits for.
 
     Raises:
         UserError: ``wait=False`` and another process (or another ``with`` in this one) holds it; the message
@@ -135,7 +150,7 @@ def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to fi
     """
     path = Path(path)
     created = _missing_ancestors(path.parent)
-    fd = _acquire(path, what, hint, wait, log)
+    fd = _acquire(path, what, hint, wait, log, quiet_s)
     _HELD.add(fd)
     try:
         rec = {"pid": os.getpid(), "host": socket.gethostname(), "command": _command_line(),

@@ -95,7 +95,7 @@ def test_a_waiting_lock_waits_for_the_holder(tmp_path):
     proc, child = _start_holder(lock, 1)
     said = []
     try:
-        with locking.exclusive(lock, "the test's thing", wait=True, log=said.append):
+        with locking.exclusive(lock, "the test's thing", wait=True, log=said.append, quiet_s=0):
             assert proc.wait(timeout=30) == 0  # it had to release first
         assert said and said[0].startswith("waiting for the test's thing, in use by another process (pid ")
     finally:
