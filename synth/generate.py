@@ -452,6 +452,7 @@ def _generate_split(
         check_memory(cfg, min(procs, max(1, cfg.num_scenes)), available_memory_bytes)
     if entry is None:
         _refuse_unrecorded_scenes(out, cfg, master.seed)
+        _refuse_unrecorded_targets(out, split)
     run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed
     _check_confined(out, out / split)
     # Load and check the object library before anything is written, so a bad config leaves no trace.
@@ -555,6 +556,19 @@ def _refuse_unrecorded_scenes(out: Path, cfg: SceneConfig, seed: int) -> None:
         differ.append("their scene_conditions.json is missing or unreadable")
     text = f"; they differ from this config in: {', '.join(differ)}" if differ else ""
     raise UserError(UNRECORDED_SCENES.format(out=out, split=cfg.split, n=len(done), differ=text, where=out_split))
+
+
+def _refuse_unrecorded_targets(out: Path, split: str) -> None:
+    """Refuse test targets files at ``out`` when the manifest records no test split: they are not ours (the run
+    would replace them with those of its own split)."""
+    if split != bop_root.TARGETS_SPLIT:
+        return
+    for name in (bop_root.TARGETS_BOP19, bop_root.TARGETS_BOP24):
+        if (out / name).exists() or (out / name).is_symlink():
+            raise UserError(
+                f"{out / name} exists but manifest.json records no split {split!r}: sim2real-pose did not write it; "
+                f"refusing to replace it; move it away, or use another --out or --split"
+            )
 
 
 def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, out: Path) -> MasterSeed:

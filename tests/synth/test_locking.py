@@ -196,3 +196,17 @@ def test_a_scene_folder_the_project_did_not_write_is_refused_not_replaced(tmp_pa
     err = capsys.readouterr().err
     assert f"{scene} holds files that sim2real-pose did not write (notes.txt)" in err
     assert (scene / "notes.txt").read_text() == "mine" and (out / "a" / ".tmp-notes").is_dir()
+
+
+def test_test_targets_the_project_did_not_write_are_refused_not_replaced(tmp_path, capsys):
+    out = tmp_path / "D"
+    out.mkdir()
+    (out / "test_targets_bop19.json").write_text("[]  # theirs\n")
+    assert main(["generate", "smoke", "--out", str(out), "--split", "test", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert f"{out / 'test_targets_bop19.json'} exists but manifest.json records no split 'test'" in err
+    assert (out / "test_targets_bop19.json").read_text() == "[]  # theirs\n"
+    assert sorted(p.name for p in out.iterdir()) == ["test_targets_bop19.json"]
+    (out / "test_targets_bop19.json").unlink()
+    assert main(["generate", "smoke", "--out", str(out), "--split", "test", "--quiet"]) == 0
+    assert main(["generate", "smoke", "--out", str(out), "--split", "test", "--quiet"]) == 0  # ours now: rewritten
