@@ -9,7 +9,9 @@ from synth.cli_types import integer
 
 def _cmd_gap(args: argparse.Namespace) -> int:
     from eval.gap import gap
+    from synth.bop import check_writable_folder
 
+    check_writable_folder(args.out, "--out")  # before reading and rendering both datasets
     paths = gap(args.synthetic, args.real, args.out, synthetic_split=args.synthetic_split,
                 real_split=args.real_split, max_frames=args.max_frames, residuals=not args.no_residuals)
     import json

@@ -155,6 +155,7 @@ DETECTOR_ONLY_PREDICT = (("--score-thresh", "score_thresh"), ("--max-per-class",
 def cmd_predict(args: argparse.Namespace) -> int:
     from posemodels.detector.api import is_detector_run
 
+    _check_results_out(args.out)  # before any prediction: a read-only --out is refused at once
     if args.threads is not None:
         import torch
 
@@ -210,6 +211,21 @@ def _predict_detector(args: argparse.Namespace) -> int:
     return 0
 
 
+def _is_results_file(out: Path) -> bool:
+    """``--out`` names the results file itself (it ends in .csv or .json), not a folder to put it in."""
+    return out.suffix.lower() in (".csv", ".json") and not out.is_dir()
+
+
+def _check_results_out(out: str | os.PathLike) -> None:
+    """UserError when :func:`_results_path` could not write into ``--out`` (a file or a folder)."""
+    from synth.bop import check_writable_file, check_writable_folder
+
+    if _is_results_file(Path(out)):
+        check_writable_file(out, "--out")
+    else:
+        check_writable_folder(out, "--out")
+
+
 def _results_path(args: argparse.Namespace, ext: str) -> Path:
     """``--out`` as a file (it ends in .csv or .json), else a folder that gets ``METHOD_DATASET-SPLIT.EXT``
     (:mod:`eval.result_names`; ``ext`` ``json`` for category-level results and 2D detections). A file name
@@ -217,7 +233,7 @@ def _results_path(args: argparse.Namespace, ext: str) -> Path:
     from eval.result_names import method_name, parses_as_bop_result, results_filename
 
     out = Path(args.out)
-    if out.suffix.lower() in (".csv", ".json") and not out.is_dir():
+    if _is_results_file(out):
         if not parses_as_bop_result(out):
             print(f"s2r predict: warning: bop_toolkit's scripts reject the results name {out.name!r}; they need "
                   "METHOD_DATASET-SPLIT.csv (give a folder as --out to get one)", file=sys.stderr)

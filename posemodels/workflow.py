@@ -511,7 +511,7 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     from eval.studies.conditions import conditions_from_datasets
     from eval.studies.report import write_report
     from eval.studies.scores import score_study
-    from synth.bop import BopDataset
+    from synth.bop import BopDataset, check_writable_folder
 
     if not args.real:
         raise UserError("s2r study sim2real needs --real DIR (a real BOP dataset, e.g. $BOP_PATH/lmo)")
@@ -525,6 +525,7 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
     if syn_named and not args.synthetic:
         raise UserError("sim2real with --predictions: name the synthetic set the CSVs are for with --synthetic D")
     out = Path(args.out)
+    check_writable_folder(out)  # before generating, predicting and scoring
     real = Path(args.real)
     if args.synthetic:
         synth_root = Path(args.synthetic)

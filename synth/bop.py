@@ -113,6 +113,25 @@ def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
         raise UserError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
 
 
+def check_writable_file(path: str | os.PathLike, what: str = "--out") -> None:
+    """UserError when file ``path`` could not be written (:func:`atomic_write_bytes` creates its folders): it is a
+    folder, an existing file that is not writable, or its nearest existing ancestor is a file or not writable.
+
+    For commands that write one output file after their work (``s2r predict``, ``calibrate-sensor``): checked
+    before the work, so a read-only ``--out`` is refused at once, not after minutes of computing.
+    """
+    p = Path(path)
+    if p.is_dir():
+        raise UserError(f"{what} {p} is a folder, not a file")
+    if p.exists() and not os.access(p, os.W_OK):
+        raise UserError(f"{what} {p} is not writable (read-only file or filesystem, or no permission)")
+    folder = next((q for q in p.parents if q.exists()), Path("."))
+    if not folder.is_dir():
+        raise UserError(f"{what} {p}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UserError(f"{what} {p}: {folder} is not writable (read-only filesystem or no permission)")
+
+
 def _fmt_json(obj: object) -> str:
     return json.dumps(obj, indent=1, sort_keys=False) + "\n"
 
