@@ -196,7 +196,7 @@ def find_cache(base: Path, identity: dict, reach: float, log=None) -> SampleCach
     """A cache of ``identity`` in ``base`` whose reach covers ``reach`` (the smallest); corrupt ones are reported
     and removed."""
     best = None
-    for d in sorted(base.glob(f"{identity['split']}-*")) if base.is_dir() else []:
+    for d in _cache_folders(base, identity["split"]):
         try:
             index = json.loads((d / "index.json").read_text())
         except (OSError, ValueError):
@@ -302,9 +302,18 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
     return cache
 
 
+def _cache_folders(base: Path, split: str) -> list[Path]:
+    """The caches of ``split`` in ``base``: folders named ``SPLIT-KEY`` as :func:`build_cache` names them (not those
+    of split ``SPLIT-x``, nor anything else that is there)."""
+    name = re.compile(re.escape(split) + r"-[0-9a-f]{16}")
+    if not base.is_dir():
+        return []
+    return sorted(d for d in base.iterdir() if name.fullmatch(d.name) and d.is_dir() and not d.is_symlink())
+
+
 def _prune(base: Path, keep: SampleCache) -> None:
     """Remove the split's caches that ``keep`` supersedes: other versions of the dataset, or smaller reaches."""
-    for d in base.glob(f"{keep.identity['split']}-*"):
+    for d in _cache_folders(base, keep.identity["split"]):
         if d == keep.path:
             continue
         try:

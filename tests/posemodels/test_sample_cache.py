@@ -147,6 +147,8 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  #
     (dead / "depth.bin").write_bytes(b"\0" * 10)
     mine = path.parent / ".tmp-notes"  # not a name build_cache gives: someone else's, it stays
     mine.mkdir()
+    other = path.parent / "train-notes"  # nor is this (nor a cache of split 'train-x'): not train's, it stays
+    (other / "a").mkdir(parents=True)
     ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
     assert ds.cache.path == path and log.built() == 1
     # a truncated file: reported, removed and rebuilt
@@ -157,6 +159,7 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  #
     plain = PosePointDataset(smoke_root, "train", JITTER)
     ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
     assert log.built() == 2 and any("removing it" in m for m in log) and not dead.exists() and mine.is_dir()
+    assert (other / "a").is_dir()
     assert all(_same(plain[i], ds[i]) for i in range(len(plain)))
     # no index (e.g. deleted by hand): rebuilt
     (ds.cache.path / "index.json").unlink()
