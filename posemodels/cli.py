@@ -19,11 +19,10 @@ import os
 import sys
 from pathlib import Path
 
-import yaml
-
 from posemodels.precision import PRECISIONS
 from synth.cli_types import MAX_THREADS, fraction, integer, key_number, number, positive, seed, threads
 from synth.errors import UserError
+from synth.yaml_input import load_yaml, read_yaml_file
 
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
 
@@ -34,7 +33,7 @@ def _kv(items: list[str] | None, what: str) -> dict:
         if "=" not in it:
             raise UserError(f"{what} {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        out[k.strip()] = load_yaml(v, f"{what} {it!r}")  # the config limits: no alias bombs, no deep nesting
     return out
 
 
@@ -261,7 +260,7 @@ def cmd_zoo(args: argparse.Namespace) -> int:
     if args.data_commit:
         data["commit"] = args.data_commit
     if args.data_config:
-        data["config"] = yaml.safe_load(Path(args.data_config).read_text())
+        data["config"] = read_yaml_file(args.data_config, "--data-config")
     if args.requires:
         data["requires"] = args.requires
     heldout = {}

@@ -27,6 +27,7 @@ from synth.errors import ConfigError
 MAX_DEPTH = 64  # collections inside collections; a scene config has 5
 MAX_VALUES = 200_000  # scalars and collections, aliases expanded; a 1000-value camera sweep is about 20,000
 MAX_BYTES = 16 * 1024 * 1024  # a config file; the largest shipped preset is 5 KB
+MAX_WHERE = 100  # characters of a ``--set`` item shown in a message
 
 DUPLICATE_KEY = "{where}: key {key!r} appears twice in one mapping (line {first} and line {line}); keep one"
 TOO_DEEP = "{where}: the YAML nests more than {limit} levels deep (line {line}); allowed: at most {limit}"
@@ -145,6 +146,7 @@ def load_yaml(text: str, where: str | Path) -> Any:
         A duplicate key, nesting deeper than :data:`MAX_DEPTH`, more than :data:`MAX_VALUES` values with
         aliases expanded, a recursive alias, or text that is not YAML; the message names ``where``.
     """
+    where = str(where) if len(str(where)) <= MAX_WHERE else str(where)[:MAX_WHERE] + "..."  # one readable line
     try:
         return yaml.load(text, Loader=_LimitedLoader)  # noqa: S506 - a SafeLoader subclass
     except _Refused as e:

@@ -127,3 +127,17 @@ def test_train_config_refuses_what_the_options_refuse(key, value):
 
     with pytest.raises(UserError, match=rf"^{key}={value!r}: need"):
         TrainConfig(**{key: value})
+
+
+def test_key_value_options_read_yaml_with_the_config_limits(tmp_path, capsys):
+    # --set/--data-set/--icp-set/--voting values were yaml.safe_load'ed: an alias bomb or 20,000 brackets got through
+    bomb = "{a: &a [x,x,x,x,x,x,x,x,x,x], " + ", ".join(
+        f"b{i}: &b{i} [" + ",".join([f"*{'a' if i == 0 else f'b{i - 1}'}"] * 10) + "]" for i in range(6)) + "}"
+    code = main(["train", "g2l", "--data", str(tmp_path), "--out", str(tmp_path / "run"), "--set", f"width={bomb}"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("s2r train: error: --set 'width=") and "expands to more than" in err
+    code = main(["train", "g2l", "--data", str(tmp_path), "--out", str(tmp_path / "run"),
+                 "--data-set", "num_points=" + "[" * 20_000 + "]" * 20_000])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and "--data-set 'num_points=[[[[" in err and "nests more than" in err and len(err) < 300
+    assert not (tmp_path / "run").exists()

@@ -126,7 +126,7 @@ def test_rerun_with_another_num_scenes_names_the_key(tmp_path):
     out = tmp_path / "d"
     out.mkdir()
     bop.write_json(out / "manifest.json", {"format": MANIFEST_FORMAT, "splits": {"test": {
-        "config_hash": config_hash(old), "config": old.to_dict(), "seed": 0, "completed": []}}})
+        "config_hash": config_hash(old), "config": old.to_dict(), "seed": 0, "completed": [0]}}})
     new = config_from_dict({**tiny_scene_config(), "num_scenes": 2, "camera": {
         **tiny_scene_config()["camera"], "lookat_jitter": 0.01}})
     with pytest.raises(UserError, match=r"split 'test' was generated from a different config "
