@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from pathlib import Path
@@ -147,8 +148,29 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 POSE_ONLY_PREDICT = (("--boxes", "boxes"), ("--detector", "detector"), ("--refine", "refine"), ("--icp", "icp"),
-                     ("--icp-set", "icp_set"), ("--min-visib", "min_visib"), ("--voting", "voting"))
+                     ("--icp-set", "icp_set"), ("--min-visib", "min_visib"), ("--voting", "voting"),
+                     ("--allow-other-meshes", "allow_other_meshes"))
 DETECTOR_ONLY_PREDICT = (("--score-thresh", "score_thresh"), ("--max-per-class", "max_per_class"))
+
+
+class _StderrWarnings(logging.Handler):
+    """Warnings of the ``posemodels`` loggers as ``s2r COMMAND: warning: ...`` on the current ``sys.stderr``."""
+
+    def __init__(self, command: str) -> None:
+        super().__init__(logging.WARNING)
+        self.command = command
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"s2r {self.command}: warning: {record.getMessage()}", file=sys.stderr)
+
+
+def warnings_to_stderr(command: str) -> None:
+    """Show what the ``posemodels`` library logs as warnings (e.g. :mod:`posemodels.meshes`) on stderr, one line
+    each; idempotent (one handler, the latest command's name)."""
+    logger = logging.getLogger("posemodels")
+    for h in [h for h in logger.handlers if isinstance(h, _StderrWarnings)]:
+        logger.removeHandler(h)
+    logger.addHandler(_StderrWarnings(command))
 
 
 def cmd_predict(args: argparse.Namespace) -> int:
@@ -170,9 +192,11 @@ def cmd_predict(args: argparse.Namespace) -> int:
         from posemodels.icp import icp_params
 
         icp = icp_params(_kv(args.icp_set, "--icp-set"))
+    warnings_to_stderr("predict")
     est = predict(args.run, args.data, args.split, boxes=args.boxes or "gt", device=args.device,
                   detector_run=args.detector, refine_iters=args.refine or 0, min_visib_fract=args.min_visib, icp=icp,
-                  precision=args.precision or "auto", voting=_kv(args.voting, "--voting") or None)
+                  precision=args.precision or "auto", voting=_kv(args.voting, "--voting") or None,
+                  allow_other_meshes=args.allow_other_meshes)
     out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")
     write_results(est, out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
@@ -274,7 +298,7 @@ def cmd_zoo(args: argparse.Namespace) -> int:
                       "scores": json.loads(Path(path).read_text())})
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
                    description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine,
-                   voting=_kv(args.voting, "--voting") or None)
+                   voting=_kv(args.voting, "--voting") or None, meshes_from=args.meshes_from)
     print(f"added zoo:{args.name} ({card})")
     return 0
 
@@ -333,6 +357,9 @@ def register(subparsers) -> None:
     p.add_argument("--min-visib", type=fraction(), default=None, help="GT boxes: minimum visib_fract")
     p.add_argument("--voting", action="append", metavar="KEY=VALUE",
                    help="PointPoseNet: voting setting overriding the checkpoint's (e.g. tau=0.007, n_hypotheses=20000)")
+    p.add_argument("--allow-other-meshes", action="store_true",
+                   help="predict although the dataset's meshes under the model's obj_ids differ from those it was "
+                        "trained on (its fingerprint in the checkpoint or zoo card; an error without this flag)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision (default auto for pose models: bf16 on CPUs with bf16 matrix "
@@ -379,6 +406,9 @@ def register(subparsers) -> None:
     za.add_argument("--voting", action="append", metavar="KEY=VALUE",
                     help="PointPoseNet: voting setting the zoo model uses instead of its run's (e.g. "
                          "tau_diameter=0.06 chosen on a validation split); recorded in the card's stage")
+    za.add_argument("--meshes-from", default=None, metavar="DATASET",
+                    help="a dataset with the meshes the run was trained on, for a run that records no fingerprint of "
+                         "them (older runs): recorded, so that s2r predict refuses other meshes under its obj_ids")
     z.set_defaults(func=cmd_zoo)
 
 

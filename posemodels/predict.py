@@ -37,6 +37,7 @@ import torch
 from eval.results import PoseEstimate
 from posemodels.data import DataConfig, ObjectPoints, PosePointDataset, crop_box_points, load_detector, make_sample
 from posemodels.icp import ICPParams, icp_refine, load_surface
+from posemodels.meshes import check_meshes
 from posemodels.precision import autocast_forward, resolve_precision
 from posemodels.train import load_model, resolve_device
 from synth.errors import UserError
@@ -138,6 +139,7 @@ def predict(
     icp: ICPParams | None = None,
     precision: str = "fp32",
     voting: dict | None = None,
+    allow_other_meshes: bool = False,
 ) -> list[Estimate]:
     """Estimates of a trained model on one split (see the module docstring).
 
@@ -152,6 +154,8 @@ def predict(
         precision: of the network forward passes (:mod:`posemodels.precision`; voting, Kabsch, ICP stay fp32).
         voting: PointPoseNet only: voting settings that override the checkpoint's
             (:class:`posemodels.voting.VotingParams` fields, e.g. ``{'tau': 0.007}``).
+        allow_other_meshes: predict (with a warning) although the dataset's meshes under the model's obj_ids are not
+            those it was trained on (:func:`posemodels.meshes.check_meshes`; a UserError otherwise).
     """
     if boxes not in BOX_CHOICES:
         raise UserError(f"boxes={boxes!r}: allowed {BOX_CHOICES}")
@@ -180,6 +184,8 @@ def predict(
         # eq. 5.6: the means the model was trained against (recorded in the weights), not the test instances'
         mean_sizes = model.mean_sizes() if hasattr(model, "mean_sizes") else None
     ds = PosePointDataset(data_root, split, cfg, class_map=class_map, seed=int(ck["seed"]), mean_sizes=mean_sizes)
+    if cfg.class_by == "object":  # category models are for other instances
+        check_meshes(str(run), ck.get("meshes"), ds.ds, class_map, allow_other=allow_other_meshes)
     if icp is not None and cfg.class_by == "category":
         raise UserError("icp with a category-level checkpoint: ICP needs the instance's model")
     polish = _Polisher(ds, icp) if icp is not None else None

@@ -8,7 +8,8 @@ losses, validation after every epoch with ADD(-S) at 10 % of the diameter (:mod:
 ``RUN/last.pt`` (every epoch) and ``RUN/best.pt`` (best validation ADD(-S)); each is a dict of plain
 types and tensors (``torch.load(..., weights_only=True)`` reads it) with ``format``, ``model_name``,
 ``model_config``, ``data_config``, ``train_config``, ``class_map`` (obj_ids in one-hot order),
-``seed``, ``epoch`` (completed epochs), ``model`` (state dict), ``optimizer``, ``scheduler``,
+``seed``, ``epoch`` (completed epochs), ``model`` (state dict), ``meshes`` (the fingerprint of the meshes under
+the class map's obj_ids, :mod:`posemodels.meshes`; instance level only), ``optimizer``, ``scheduler``,
 ``torch_rng``, ``module_rngs`` (the model's own generators), ``history``, ``world_size`` and, for a
 multi-process run, ``rng_ranks`` (every rank's RNG states). Saves are atomic (temporary file, fsync,
 rename).
@@ -60,6 +61,7 @@ from posemodels.loop import (
 )
 from posemodels.loop import rng_snapshot as _rng_snapshot
 from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 - kept for callers of train
+from posemodels.meshes import mesh_fingerprint
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
 from synth.errors import UserError
 
@@ -538,6 +540,8 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
                                 cache_dir=cache_dir, progress=progress, log=log)
     class_map = train_ds.class_map
+    # the meshes it learns under those obj_ids (posemodels.meshes; predict refuses others); none at category level
+    meshes = mesh_fingerprint(train_ds.ds, class_map) if data_config.class_by == "object" else None
     if train_config.object_weights:
         present = sorted({int(r.obj_id) for r in train_ds.refs})
         unknown = sorted(set(train_config.object_weights) - set(present))
@@ -631,7 +635,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
             "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
             "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
             "seed": int(seed), "precision": precision, "machine": machine, "model": model.state_dict(),
-            "world_size": world,
+            "world_size": world, **({"meshes": meshes} if meshes is not None else {}),
         }
 
     def describe(rec: dict) -> str:

@@ -38,7 +38,7 @@ DTYPES = ("fp16", "bf16")
 CARD_FORMAT = "sim2real-pose/model-card-1"
 # Checkpoint entries a zoo model keeps (what predict and --init-from need, and the training history).
 _KEEP = ("format", "model_name", "model_config", "data_config", "train_config", "class_map", "seed", "epoch",
-         "precision", "machine", "history", "model")
+         "precision", "machine", "history", "model", "meshes")
 _KEEP_DETECTOR = ("config", "state_dict", "metrics", "train_args", "epoch", "history")  # + the detector's format
 
 
@@ -160,6 +160,22 @@ def _with_voting(pipeline: str, model_config: dict, voting: dict) -> dict:
     return {**model_config, "voting": merge_voting(model_config.get("voting"), voting)}
 
 
+def _meshes_from(run: str | os.PathLike, ck: dict, dataset: str | os.PathLike) -> dict:
+    """The fingerprint of ``dataset``'s meshes under ``ck``'s class map, for a run that records none; an error when
+    it records one that differs."""
+    from posemodels.meshes import fingerprint_differences, mesh_fingerprint
+    from synth.bop import BopDataset
+
+    if (ck.get("data_config") or {}).get("class_by") == "category":
+        raise UserError("--meshes-from: a category-level model has no meshes of its own (it is meant for other "
+                        "instances)")
+    fp = mesh_fingerprint(BopDataset(dataset), [int(o) for o in ck.get("class_map") or []])
+    if ck.get("meshes") is not None and (diff := fingerprint_differences(ck["meshes"], fp)):
+        raise UserError(f"--meshes-from {dataset}: {run} was trained on other meshes under obj_ids {sorted(diff)} "
+                        f"(obj {next(iter(diff))}: {next(iter(diff.values()))})")
+    return ck.get("meshes") or fp
+
+
 def _detector_checkpoint(run: str | os.PathLike) -> dict | None:
     """The checkpoint dict of ``run`` when it is a detector's (:mod:`posemodels.detector`), else None."""
     from posemodels.detector.api import Detector, is_detector_run
@@ -181,6 +197,7 @@ def add(
     extra_heldouts: list[dict] | None = None,
     machine: str | None = None,
     voting: dict | None = None,
+    meshes_from: str | os.PathLike | None = None,
 ) -> Path:
     """Put the checkpoint of ``run`` into the zoo as ``name``, with its card; returns the card's path.
 
@@ -200,6 +217,12 @@ def add(
         voting: PointPoseNet only: voting settings the zoo model is to use instead of its run's
             (:class:`posemodels.voting.VotingParams` fields, e.g. an inlier threshold chosen on a validation split);
             merged into its ``model_config`` and recorded in the stage.
+        meshes_from: a dataset with the meshes the run was trained on, for a checkpoint that records none (made
+            before fingerprints were): their fingerprint (:mod:`posemodels.meshes`) goes into the weights and the
+            card. A checkpoint's own fingerprint is kept; one that disagrees with ``meshes_from`` is an error.
+
+    The card's ``meshes`` is the fingerprint ``s2r predict`` checks the dataset's meshes against (null: unknown,
+    said once at predict).
 
     A pose model's or a detector's checkpoint (:func:`posemodels.detector.api.is_detector_state`) goes in alike; a
     detector keeps its own checkpoint format, its card says ``pipeline: detector``.
@@ -224,6 +247,8 @@ def add(
     if det is not None:
         if voting:
             raise UserError("voting settings apply to PointPoseNet; this run is the 2D detector")
+        if meshes_from is not None:
+            raise UserError("--meshes-from applies to pose models; this run is the 2D detector")
         from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
 
         ck = det
@@ -240,6 +265,8 @@ def add(
         precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
         if voting:
             model_config = small["model_config"] = _with_voting(pipeline, model_config, voting)
+        if meshes_from is not None:
+            small["meshes"] = _meshes_from(run, ck, meshes_from)
     small["zoo_dtype"] = dtype
     zoo_dir = Path(zoo_dir or ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
@@ -276,6 +303,7 @@ def add(
     card = {
         "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
         "model_config": model_config, "class_map": class_map,
+        "meshes": small.get("meshes"),  # posemodels.meshes: what predict checks a dataset's meshes against
         "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
         # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
         "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
