@@ -23,6 +23,7 @@ CVPR 2019 (the uncertainty-driven fit that "OPT" follows); Kabsch 1976 (:mod:`po
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -96,7 +97,8 @@ class VotingParams:
             "selection": (self.selection in SELECTIONS, f"one of {SELECTIONS}"),
         }
         for key, (ok, allowed) in checks.items():
-            if not ok:
+            value = getattr(self, key)
+            if not ok or (isinstance(value, float) and not math.isfinite(value)):  # inf passes the comparisons
                 raise UserError(f"voting parameter {key}={getattr(self, key)!r} is invalid; allowed: {allowed}")
 
     @classmethod

@@ -180,8 +180,9 @@ def train_detector(
     else:
         check_new_run_dir(out, "pass resume=True (--resume) or choose another out")
     epochs = 30 if epochs is None else epochs
-    if epochs < 1 or batch_size < 1 or lr <= 0:
-        raise UserError(f"epochs and batch_size must be >= 1 and lr > 0; got {epochs}, {batch_size}, {lr}")
+    if epochs < 1 or batch_size < 1 or not 0 < lr < math.inf:
+        raise UserError(f"epochs and batch_size must be >= 1 and lr a finite number > 0; got {epochs}, {batch_size}, "
+                        f"{lr}")
     if class_by not in ("obj_id", "category"):
         raise UserError(f"class_by={class_by!r}: allowed 'obj_id' or 'category'")
     class_names, obj_class = (), None

@@ -141,3 +141,24 @@ def test_key_value_options_read_yaml_with_the_config_limits(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert code == 2 and "--data-set 'num_points=[[[[" in err and "nests more than" in err and len(err) < 300
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("key", ["tau", "epsilon", "refine_radius"])
+def test_voting_settings_refuse_infinity(key):
+    # --voting tau=.inf passed VotingParams' comparisons (inf > 0)
+    from posemodels.voting import VotingParams
+    from synth.errors import UserError
+
+    with pytest.raises(UserError, match=rf"voting parameter {key}=inf is invalid"):
+        VotingParams(**{key: float("inf")})
+
+
+@pytest.mark.parametrize("lr", [float("nan"), float("inf")])
+def test_detector_training_refuses_a_non_finite_lr(tmp_path, lr):
+    # train detector --set lr=.nan passed 'lr <= 0'
+    from posemodels.detector import train_detector
+    from synth.errors import UserError
+
+    with pytest.raises(UserError, match=r"lr a finite number > 0; got 30, 8, (nan|inf)"):
+        train_detector(tmp_path / "data", "train", tmp_path / "run", lr=lr, progress=False)
+    assert not (tmp_path / "run").exists()
