@@ -10,6 +10,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -122,6 +123,26 @@ def test_two_splits_of_one_dataset_generated_at_once_are_both_recorded(tmp_path,
         assert main(["generate", "smoke", "--out", str(out), "--split", s, "--quiet"]) == 0
         assert "2 of 2 scenes were already complete" in capsys.readouterr().out
     assert not list(out.glob(".s2r-*.lock")) and not list(out.glob(".*.tmp"))
+
+
+def test_a_second_run_on_a_split_being_generated_is_refused_naming_the_first(tmp_path, capsys):
+    out = tmp_path / "D"
+    first = _generate(out, "a")
+    try:
+        lock = split_lock_path(out, "a")
+        deadline = time.monotonic() + 120
+        while first.poll() is None and time.monotonic() < deadline:  # until it holds the lock and says so
+            if lock.exists() and lock.stat().st_size > 0:
+                break
+            time.sleep(0.01)
+        assert main(["generate", "smoke", "--out", str(out), "--split", "a", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert f"split 'a' of {out} is in use by another process (pid {first.pid} on " in err
+        assert f"s2r generate smoke --out {out} --split a" in err  # its command
+    finally:
+        log = first.communicate(timeout=300)[0]
+    assert first.returncode == 0, log
+    assert json.loads((out / "manifest.json").read_text())["splits"]["a"]["completed"] == [0, 1]
 
 
 def test_a_split_in_use_is_refused_naming_the_other_process(tmp_path, capsys):
