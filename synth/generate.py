@@ -412,6 +412,10 @@ def generate(
     Raises:
         ValueError: bad arguments, Ray missing for ``backend="ray"``, or ``out`` holds this split
             generated from a different config.
+        UserError: another process is generating this split of ``out`` (the message names its pid, host and
+            command: :mod:`synth.locking`), or ``out`` holds files in the way that this project did not write
+            (``models/`` or ``models_eval/`` of someone else's, a scene folder, test targets: refused, never
+            replaced; :mod:`synth.ownership`).
     """
     if backend not in BACKENDS:
         raise UserError(f"backend must be one of {BACKENDS}, got {backend!r}")
