@@ -472,7 +472,9 @@ def scene_camera_json(cams: dict[int, FrameCamera]) -> dict:
     """Inverse of :func:`load_scene_camera`: the JSON-ready dict (mm)."""
     out = {}
     for im_id, c in sorted(cams.items()):
-        e: dict = {"cam_K": [float(x) for x in np.asarray(c.K).reshape(-1)], "depth_scale": float(c.depth_scale)}
+        e: dict = {"cam_K": [float(x) for x in np.asarray(c.K).reshape(-1)]}
+        if c.depth_scale is not None:  # None: read from a file that gives none (a frame without depth)
+            e["depth_scale"] = float(c.depth_scale)
         if c.R_w2c is not None:
             e["cam_R_w2c"] = [float(x) for x in np.asarray(c.R_w2c).reshape(-1)]
             e["cam_t_w2c"] = [float(x) for x in np.asarray(c.t_w2c).reshape(-1) * MM_PER_M]

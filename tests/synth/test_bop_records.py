@@ -156,3 +156,13 @@ def test_models_meta_is_read_through_the_checked_reader(smoke, tmp_path):
     meta.write_text('{"1": [1, 2]}')
     with pytest.raises(UserError, match=f"^{meta}: object 1: entry must be an object"):
         bop.load_models_meta(meta)
+
+
+def test_a_frame_without_depth_needs_no_depth_scale(smoke, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    (root / S0 / "depth" / "000001.png").unlink()
+    _edit(root / S0 / "scene_camera.json", lambda d: _entry(d, "1", lambda e: e.pop("depth_scale")))
+    sc = bop.BopDataset(root).scene("train", 0)
+    assert sc.camera[1].depth_scale is None and sc.depth(1) is None and sc.camera[0].depth_scale is not None
+    assert "depth_scale" not in bop.scene_camera_json(sc.camera)["1"]  # written back as read: no 1.0 made up
