@@ -17,6 +17,7 @@ Two kinds of use:
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -88,12 +89,31 @@ def _missing_ancestors(folder: Path) -> list[Path]:
     return out
 
 
-def _flock_within(fd: int, seconds: float) -> bool:
+NO_LOCKS = "{path}: cannot lock it ({error}): its filesystem does not support file locks (flock); use a local folder"
+
+
+class _NoLocks(UserError):
+    """The filesystem of a lock file does not support flock."""
+
+
+def _flock(fd: int, flags: int, path: Path) -> None:
+    """``fcntl.flock``; BlockingIOError when held; a filesystem without locks is a UserError naming ``path``."""
+    try:
+        fcntl.flock(fd, flags)
+    except BlockingIOError:
+        raise
+    except OSError as e:
+        if e.errno in (errno.ENOLCK, errno.EOPNOTSUPP, errno.ENOSYS, errno.EINVAL):
+            raise _NoLocks(NO_LOCKS.format(path=path, error=e.strerror or e)) from None
+        raise
+
+
+def _flock_within(fd: int, seconds: float, path: Path) -> bool:
     """Try to take the lock on ``fd`` for up to ``seconds`` -> taken."""
     deadline = time.monotonic() + seconds
     while True:
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            _flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB, path)
             return True
         except BlockingIOError:
             if time.monotonic() >= deadline:
@@ -112,18 +132,23 @@ def _acquire(path: Path, what: str, hint: str, wait: bool, log: Callable[[str], 
             continue
         try:
             try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                _flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB, path)
             except BlockingIOError:
                 if not wait:
                     raise UserError(LOCK_HELD.format(what=what, holder=read_holder(path).describe(),
                                                      hint=hint)) from None
-                if not _flock_within(fd, quiet_s):  # a short wait (the holder's brief update) goes unsaid
+                if not _flock_within(fd, quiet_s, path):  # a short wait (the holder's brief update) goes unsaid
                     if log is not None and not said:
                         log(WAITING.format(what=what, holder=read_holder(path).describe()))
                         said = True
-                    fcntl.flock(fd, fcntl.LOCK_EX)
+                    _flock(fd, fcntl.LOCK_EX, path)
             if _same_file(fd, path):
                 return fd
+        except _NoLocks:
+            os.close(fd)
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # a file nobody can lock is nobody's lock
+            raise
         except BaseException:
             os.close(fd)
             raise
@@ -150,7 +175,11 @@ def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to fi
     """
     path = Path(path)
     created = _missing_ancestors(path.parent)
-    fd = _acquire(path, what, hint, wait, log, quiet_s)
+    try:
+        fd = _acquire(path, what, hint, wait, log, quiet_s)
+    except BaseException:
+        _remove_empty(created)
+        raise
     _HELD.add(fd)
     try:
         rec = {"pid": os.getpid(), "host": socket.gethostname(), "command": _command_line(),
@@ -163,11 +192,16 @@ def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to fi
             os.unlink(path)  # while still held: a waiter finds the file gone and takes a new one
         _HELD.discard(fd)
         os.close(fd)
-        for folder in created:  # innermost first; a folder something was written into stays
-            try:
-                folder.rmdir()
-            except OSError:
-                break
+        _remove_empty(created)
+
+
+def _remove_empty(folders: list[Path]) -> None:
+    """Remove ``folders`` (innermost first) while they are empty; a folder something was written into stays."""
+    for folder in folders:
+        try:
+            folder.rmdir()
+        except OSError:
+            break
 
 
 def _close_in_child() -> None:
@@ -180,4 +214,4 @@ def _close_in_child() -> None:
 
 os.register_at_fork(after_in_child=_close_in_child)
 
-__all__ = ["LOCK_HELD", "WAITING", "Holder", "exclusive", "read_holder"]
+__all__ = ["LOCK_HELD", "NO_LOCKS", "WAITING", "Holder", "exclusive", "read_holder"]

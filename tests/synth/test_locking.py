@@ -76,6 +76,20 @@ def test_a_held_lock_refuses_a_second_holder_naming_the_first(tmp_path):
         pass
 
 
+def test_a_filesystem_without_locks_is_one_line_naming_the_file(tmp_path, monkeypatch):
+    import errno
+
+    def no_locks(fd, flags):
+        raise OSError(errno.ENOLCK, os.strerror(errno.ENOLCK))
+
+    monkeypatch.setattr(locking.fcntl, "flock", no_locks)
+    lock = tmp_path / "d" / ".x.lock"
+    with pytest.raises(UserError, match=rf"^{lock}: cannot lock it \(No locks available\): its filesystem does not "):
+        with locking.exclusive(lock, "thing d"):
+            pass
+    assert not (tmp_path / "d").exists()
+
+
 def test_a_sigkilled_holder_does_not_block_even_while_its_forked_child_lives(tmp_path):
     lock = tmp_path / ".x.lock"
     proc, child = _start_holder(lock)
