@@ -10,7 +10,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes
+from synth.bop import atomic_write_bytes, naming_os_errors
 from synth.errors import UserError
 
 
@@ -153,7 +153,8 @@ def plot_curves(
     fig.tight_layout()
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_path)
+    with naming_os_errors(out_path):
+        fig.savefig(out_path)
     plt.close(fig)
     return out_path
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes, read_json
+from synth.bop import atomic_write_bytes, load_scene_camera, read_json
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
@@ -153,11 +153,7 @@ def split_results_warnings(dataset, split: str, ests: list[PoseEstimate],
     The one check that ``s2r evaluate`` and ``s2r study --predictions`` run on a results file."""
     keys = set()
     for sid in dataset.scene_ids(split):
-        cams = read_json(dataset.root / split / f"{sid:06d}" / "scene_camera.json", "scene camera file")
-        if not isinstance(cams, dict):
-            raise UserError(f"{dataset.root / split / f'{sid:06d}'}/scene_camera.json: expected a JSON object "
-                            f"keyed by image id, got {type(cams).__name__}")
-        keys |= {(sid, int(k)) for k in cams}
+        keys |= {(sid, im_id) for im_id in load_scene_camera(dataset.root / split / f"{sid:06d}" / "scene_camera.json")}
     diameters = {k: v.diameter for k, v in dataset.models_info(eval_models=True).items()}
     n_stray = sum((e.scene_id, e.im_id) not in keys for e in ests)
     return bop_results_warnings(ests, keys, diameters, path), n_stray

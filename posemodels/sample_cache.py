@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from synth.bop import naming_os_errors
 from synth.errors import UserError
 from synth.ownership import remove_temporaries
 
@@ -253,7 +254,7 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
     rows, pixels = [], 0
     bar = progress_bar(len(frames), f"sample cache {ds.split}", progress, unit="frame")
     try:
-        with open(tmp / "depth.bin", "wb") as fd, open(tmp / "labels.bin", "wb") as fl:
+        with naming_os_errors(tmp), open(tmp / "depth.bin", "wb") as fd, open(tmp / "labels.bin", "wb") as fl:
             for sid, im_id, inst in frames:
                 sc = ds._scene(sid)
                 fr = ds._frame(sid, im_id)
@@ -278,11 +279,13 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
                 f.flush()
                 os.fsync(f.fileno())
         bar.close()
-        np.save(tmp / "windows.npy", np.asarray(rows, dtype=np.int64).reshape(-1, len(WINDOW_COLUMNS)))
+        with naming_os_errors(tmp / "windows.npy"):
+            np.save(tmp / "windows.npy", np.asarray(rows, dtype=np.int64).reshape(-1, len(WINDOW_COLUMNS)))
         index = {"format": CACHE_FORMAT, "identity": identity, "reach": float(reach), "instances": len(rows),
                  "frames": len(frames), "pixels": pixels, "columns": list(WINDOW_COLUMNS),
                  "bytes": pixels * 5, "build_seconds": round(time.time() - t0, 2)}
-        (tmp / "index.json").write_text(json.dumps(index, indent=1))
+        with naming_os_errors(tmp / "index.json"):
+            (tmp / "index.json").write_text(json.dumps(index, indent=1))
         try:
             os.rename(tmp, final)
         except OSError:  # built meanwhile by another process (same key): use that one

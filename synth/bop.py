@@ -10,6 +10,7 @@ Writes are atomic (temporary file + ``os.replace``) so a killed run never leaves
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -52,6 +53,22 @@ def default_mode(directory: bool = False) -> int:
     return (0o777 if directory else 0o666) & ~current_umask()
 
 
+@contextlib.contextmanager
+def naming_os_errors(path: str | os.PathLike):
+    """Re-raise an ``OSError`` that names no file with ``path`` as its file name.
+
+    ``write()`` and ``close()`` errors (a full disk: ``ENOSPC``, a quota, an I/O error) carry no file name, and the
+    CLI's one line (``posemodels.commands.os_error_line``) then read "(path unknown)". Every writer wraps its writes
+    in this (or writes through :func:`atomic_write_bytes`, which does).
+    """
+    try:
+        yield
+    except OSError as e:
+        if e.filename is None:
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
+        raise
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename).
 
@@ -66,12 +83,11 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
         os.replace(tmp, path)
-    except BaseException as e:
+    except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        if isinstance(e, OSError) and e.filename is None:  # write() errors (ENOSPC) name no file: name ours
-            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
-        raise
+        with naming_os_errors(path):  # write() errors (ENOSPC) name no file: name ours
+            raise
 
 
 def confined_path(root: str | os.PathLike, path: str | os.PathLike, what: str = "output") -> Path:
@@ -272,6 +288,19 @@ def read_rgb(path: str | os.PathLike) -> np.ndarray:
     return np.ascontiguousarray(img[..., ::-1])
 
 
+DEPTH_PNG_MAX = 65535  # uint16
+
+
+def max_depth_png_m(depth_scale: float) -> float:
+    """The largest z-depth, metres, a BOP uint16 depth PNG holds at ``depth_scale`` (mm per unit)."""
+    return DEPTH_PNG_MAX * float(depth_scale) / MM_PER_M
+
+
+def depth_png_fits(depth_max_m: float, depth_scale: float) -> bool:
+    """Whether a z-depth of ``depth_max_m`` metres is stored in a uint16 depth PNG at ``depth_scale``."""
+    return float(np.round(float(depth_max_m) * MM_PER_M / depth_scale)) <= DEPTH_PNG_MAX
+
+
 def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: float) -> None:
     """Write z-depth (H, W) float metres as a BOP uint16 PNG: ``value * depth_scale`` = mm.
 
@@ -283,7 +312,7 @@ def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: f
     if not np.isfinite(depth_m).all() or (depth_m < 0).any():
         raise UserError(f"{path}: depth contains NaN, inf or negative values")
     q = np.round(depth_m.astype(np.float64) * MM_PER_M / depth_scale)
-    if q.max(initial=0) > 65535:
+    if not depth_png_fits(depth_m.max(initial=0.0), depth_scale):
         raise UserError(
             f"{path}: depth {depth_m.max():.3f} m does not fit uint16 with depth_scale {depth_scale}; "
             "raise depth_scale"

@@ -5,7 +5,11 @@
 from __future__ import annotations
 
 import argparse
+import logging
 import os
+import shutil
+import sys
+from pathlib import Path
 
 from synth.cli_types import MAX_WORKERS, integer, seed
 
@@ -25,11 +29,51 @@ def read_meminfo_available(path: str = "/proc/meminfo") -> int | None:
     return None
 
 
+def free_disk_bytes(path: str | os.PathLike) -> int | None:
+    """Free bytes on the filesystem that ``path`` (or, not created yet, its nearest existing folder) lies on,
+    or None where it cannot be asked. Read here, in the CLI, as :func:`read_meminfo_available` is."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        return int(shutil.disk_usage(p).free)
+    except OSError:
+        return None
+
+
+class _StderrHandler(logging.StreamHandler):
+    """A handler that writes to whatever ``sys.stderr`` is when a record comes (pytest swaps it per test)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+
+    @property
+    def stream(self):
+        return sys.stderr
+
+    @stream.setter
+    def stream(self, value) -> None:  # logging.StreamHandler sets it in __init__; we always use sys.stderr
+        pass
+
+
+def log_to_stderr(command: str, quiet: bool) -> None:
+    """Show the library's ``synth.*`` progress lines (``logging`` INFO: what is being prepared, the disk estimate)
+    on stderr as ``s2r COMMAND: ...``; with ``quiet`` only its warnings. Idempotent: one handler, however often."""
+    logger = logging.getLogger("synth")
+    handler = next((h for h in logger.handlers if isinstance(h, _StderrHandler)), None)
+    if handler is None:
+        handler = _StderrHandler()
+        logger.addHandler(handler)
+    handler.setFormatter(logging.Formatter(f"s2r {command}: %(message)s"))
+    logger.setLevel(logging.WARNING if quiet else logging.INFO)
+
+
 def _cmd_generate(args: argparse.Namespace) -> int:
     from synth.config import load_config
     from synth.generate import generate
     from synth.resources import resolve_config_path
 
+    log_to_stderr("generate", args.quiet)
     path = resolve_config_path(args.config)
     cfg = load_config(path, overrides={"split": args.split}, sets=args.set, variables=os.environ)
     report = generate(
@@ -42,6 +86,7 @@ def _cmd_generate(args: argparse.Namespace) -> int:
         address=args.address,
         seed=args.seed,
         available_memory_bytes=read_meminfo_available(),
+        available_disk_bytes=free_disk_bytes(args.out),
     )
     print(report.summary())
     return 1 if report.scenes_failed else 0  # skipped scenes are recorded; the exit status says so
@@ -86,7 +131,7 @@ def register(sub) -> None:
         "--address", default=None,
         help="Ray cluster address for --backend ray (e.g. 'auto' or 'ray://head:10001'; default: start a local Ray)",
     )
-    g.add_argument("--quiet", action="store_true", help="no progress bar")
+    g.add_argument("--quiet", action="store_true", help="no progress bar and no progress lines (warnings only)")
     g.set_defaults(func=_cmd_generate)
 
     i = sub.add_parser("info", help="summarise a BOP dataset (scenes, frames, objects, visibility)")

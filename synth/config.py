@@ -22,7 +22,7 @@ from typing import Any, Union, get_args, get_origin, get_type_hints
 
 import numpy as np
 
-from synth.bop import check_split_name
+from synth.bop import check_split_name, max_depth_png_m
 from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, PIXEL_CENTERS, intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
@@ -389,9 +389,66 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     lo, hi = cfg.objects.targets
     if hi == 0 and cfg.objects.distractors[1] == 0:
         raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")
+    _check_assets(cfg.assets)
+    _check_depth_scale(cfg)
     _validate_plugins(cfg)
     resolve_variations(cfg)
     return cfg
+
+
+# Which assets.source reads each key of the assets section (a key set for another source would be ignored).
+ASSET_KEY_SOURCES: dict[str, tuple[str, ...]] = {
+    "path": ("bop", "files"),
+    "obj_ids": ("builtin", "bop", "files"),
+    "categories": ("category",),
+    "instances_per_category": ("category",),
+    "unit": ("files",),
+    "seed": ("category",),
+}
+IGNORED_ASSET_KEY = (
+    "assets.{key} = {value!r} is not used by assets.source {source!r} (it would be ignored); {key} is read by "
+    "source {users}: set assets.source to {first}{hint}, or leave assets.{key} out"
+)
+
+
+def _check_assets(a: AssetsConfig) -> None:
+    """ConfigError for a key of the ``assets`` section that its ``source`` does not read (``--set assets.path=...``
+    with the builtin source used to be ignored without a word)."""
+    defaults = AssetsConfig()
+    for key, sources in ASSET_KEY_SOURCES.items():
+        value = getattr(a, key)
+        if a.source in sources or value == getattr(defaults, key):
+            continue
+        hint = " (a BOP models/ folder) or files (mesh files)" if key == "path" else ""
+        raise ConfigError(IGNORED_ASSET_KEY.format(key=key, value=_to_plain(value), source=a.source,
+                                                   users=" or ".join(map(repr, sources)), first=sources[0],
+                                                   hint=hint))
+
+
+DEPTH_SCALE_TOO_SMALL = (
+    "output.depth_scale = {ds!r}: a uint16 depth PNG then holds depths up to {max_m:.4g} m, but this scene's "
+    "depths reach about {reach:.3g} m (camera.distance up to {dist:g} m, plus camera.lookat_jitter and the "
+    "workspace's half diagonal); allowed: depth_scale >= {need:.3g} (mm per unit; BOP's usual 0.1 holds 6.5 m)"
+)
+
+
+def _check_depth_scale(cfg: SceneConfig) -> None:
+    """ConfigError when ``output.depth_scale`` cannot encode the depths this config's camera certainly sees.
+
+    The look-at point on the table lies ``camera.distance`` away along the optical axis, and the table reaches
+    its half diagonal beyond it: a scale whose uint16 maximum is below that fails in the first scenes, after
+    rendering. (A room may reach farther; :mod:`synth.scene_builder` names the key when a frame exceeds it.)
+    ``camera.from_dataset`` draws distances from a dataset, read later: not checked here.
+    """
+    if cfg.camera.from_dataset is not None:
+        return
+    dist = float(cfg.camera.distance[1])
+    reach = dist + float(cfg.camera.lookat_jitter) + math.hypot(*cfg.workspace.half_extent)
+    ds = cfg.output.depth_scale
+    if max_depth_png_m(ds) < reach:
+        need = reach / max_depth_png_m(1.0)
+        raise ConfigError(DEPTH_SCALE_TOO_SMALL.format(ds=ds, max_m=max_depth_png_m(ds), reach=reach, dist=dist,
+                                                       need=need))
 
 
 @dataclass(frozen=True)

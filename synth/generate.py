@@ -48,6 +48,7 @@ from pathlib import Path
 
 from synth import bop, bop_root, locking
 from synth.config import SceneConfig, config_diff, config_from_dict, resolve_variations
+from synth.disk import check_disk, format_bytes
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
@@ -59,6 +60,7 @@ from synth.seeds import MasterSeed, master_seed
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
 BACKENDS = ("local", "ray")
+log = logging.getLogger(__name__)
 RAY_MISSING = "--backend ray needs Ray, an optional extra: pip install 'sim2real-pose[ray]' (or pip install 'ray>=2.9')"
 _PACKAGES = ("sim2real-pose", "numpy", "mujoco", "pyrender2", "trimesh", "opencv-python-headless", "coacd")
 
@@ -298,7 +300,8 @@ def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path
         for rel, data in files.items():
             p = tmp / rel
             p.parent.mkdir(parents=True, exist_ok=True)
-            p.write_bytes(data)
+            with bop.naming_os_errors(final / rel):
+                p.write_bytes(data)
         _move_scene_into_place(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -375,6 +378,15 @@ def _scene_done(out_split: Path, scene_index: int) -> bool:
     return (out_split / f"{scene_index:06d}" / "scene_gt_info.json").exists()
 
 
+def _scenes_done(out_split: Path, num_scenes: int | None = None) -> set[int]:
+    """Indices (below ``num_scenes`` when given) of the complete scene folders of ``out_split``: one listing of the
+    folder, not one look-up per index (a config of 10 million scenes would wait on them)."""
+    if not out_split.is_dir():
+        return set()
+    found = (int(p.name) for p in out_split.iterdir() if p.name.isdigit() and p.name == f"{int(p.name):06d}")
+    return {i for i in found if (num_scenes is None or i < num_scenes) and _scene_done(out_split, i)}
+
+
 def generate(
     cfg: SceneConfig,
     out: str | os.PathLike,
@@ -386,6 +398,7 @@ def generate(
     address: str | None = None,
     seed: int | None = None,
     available_memory_bytes: int | None = None,
+    available_disk_bytes: int | None = None,
 ) -> GenerationReport:
     """Generate (or complete) split ``cfg.split`` of the BOP dataset at ``out``.
 
@@ -408,6 +421,9 @@ def generate(
         available_memory_bytes: memory this run may use (the CLI passes ``MemAvailable``); a config whose
             estimated buffers (:func:`synth.memory.estimate_memory`, times the worker processes on this
             machine) do not fit is refused before any work. None: not checked.
+        available_disk_bytes: free bytes on the filesystem of ``out`` (the CLI asks ``shutil.disk_usage``); a run
+            whose scenes still to write need more (:func:`synth.disk.estimate_disk`) is refused before any
+            work. None: not checked.
 
     Raises:
         ValueError: bad arguments, Ray missing for ``backend="ray"``, or ``out`` holds this split
@@ -430,12 +446,14 @@ def generate(
     with locking.exclusive(split_lock_path(out, cfg.split), f"split {cfg.split!r} of {out}",
                            "wait for it to finish, or use another --out or --split"):
         return _generate_split(cfg, out, workers=workers, config_dir=config_dir, progress=progress, backend=backend,
-                               address=address, seed=seed, available_memory_bytes=available_memory_bytes)
+                               address=address, seed=seed, available_memory_bytes=available_memory_bytes,
+                               available_disk_bytes=available_disk_bytes)
 
 
 def _generate_split(
     cfg: SceneConfig, out: Path, *, workers: int | None, config_dir: str | os.PathLike | None, progress: bool,
     backend: str, address: str | None, seed: int | None, available_memory_bytes: int | None,
+    available_disk_bytes: int | None = None,
 ) -> GenerationReport:
     """:func:`generate`, its arguments checked, in the process that holds the split's lock."""
     t0 = time.perf_counter()
@@ -443,6 +461,16 @@ def _generate_split(
     split = cfg.split
     entry = manifest["splits"].get(split)
     chash = config_hash(cfg)
+    if (entry is not None and entry["config_hash"] != chash and not entry.get("completed")
+            and not _scenes_done(out / split)):
+        # nothing of that config was kept (a run that failed on its first scene): the corrected config takes over
+        log.info("split %r of %s holds no complete scene of its recorded config; recording this config instead",
+                 split, out)
+        entry = None
+        # camera.json (the dataset's first camera) came from that config when no other split has scenes either
+        replaced_camera = not any(e.get("completed") for k, e in manifest["splits"].items() if k != split)
+    else:
+        replaced_camera = False
     if entry is not None and entry["config_hash"] != chash:
         changed = config_diff(entry.get("config"), cfg.to_dict()) if isinstance(entry.get("config"), dict) else []
         what = "; ".join(changed) if changed else f"hash {entry['config_hash']}, now {chash}"
@@ -454,6 +482,12 @@ def _generate_split(
     if backend == "local" or address is None:  # the processes run on this machine
         procs = workers or (1 if backend == "local" else (os.cpu_count() or 1))
         check_memory(cfg, min(procs, max(1, cfg.num_scenes)), available_memory_bytes)
+    remaining = cfg.num_scenes - len(_scenes_done(out / split, cfg.num_scenes))
+    disk = check_disk(cfg, remaining, available_disk_bytes, str(out))
+    free = "" if available_disk_bytes is None else f", {format_bytes(available_disk_bytes)} free"
+    log.info("split %r: %d of %d scenes to write (%d frames each, %dx%d), about %s on disk%s",
+             split, remaining, cfg.num_scenes, disk.frames_per_scene, disk.width, disk.height,
+             format_bytes(disk.scenes(remaining)), free)
     if entry is None:
         _refuse_unrecorded_scenes(out, cfg, master.seed)
         _refuse_unrecorded_targets(out, split)
@@ -470,6 +504,8 @@ def _generate_split(
             _remove_stale_shared(out)
             builder.write_models(out / "models")  # writes models/, or refuses other meshes under the same ids
             K, width, height, _ = cfg.camera.intrinsics.resolve()
+            if replaced_camera:
+                (out / bop_root.CAMERA_JSON).unlink(missing_ok=True)
             bop_root.write_camera_json(out, K, width, height, cfg.output.depth_scale)  # the default camera, once
     except BaseException:
         builder.close()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import time
 from collections.abc import Mapping
@@ -56,6 +57,8 @@ from synth.textures import TextureParams, TextureSource, bake_planar, jitter_col
 from synth.units import MM_PER_M
 from synth.visibility import ObjectVisibility, frame_visibility, object_visibility, ray_lengths
 
+log = logging.getLogger(__name__)
+LARGE_MESH_FACES = 100_000  # a mesh this large gets a progress line when a process first uses it
 WORKSPACE_KEY = "__workspace__"
 DEFAULT_CLEAR_COLOR = (0.3, 0.3, 0.3)  # the RGB clear colour when ``background`` is a room (seen past no wall)
 
@@ -139,6 +142,23 @@ def workspace_mesh(kind: str, half_extent: tuple[float, float], wall_height: flo
     return mesh
 
 
+DEPTH_BEYOND_SCALE = (
+    "scene {scene} frame {frame}: depth reaches {depth:.3f} m, beyond the {max_m:.4g} m a uint16 depth PNG holds at "
+    "output.depth_scale = {ds!r}; raise output.depth_scale to at least {need:.3g} (the room or the table reaches "
+    "farther than the config check could know)"
+)
+
+
+def _check_depth_fits(depth: np.ndarray, depth_scale: float, scene: int, frame: int) -> None:
+    """UserError naming the scene, the frame and ``output.depth_scale`` when ``depth`` (H, W) float32 metres does
+    not fit the uint16 depth PNG (before the frame's files are written, so the message names no temporary file)."""
+    d = float(np.max(depth, initial=0.0))
+    if not bop.depth_png_fits(d, depth_scale):
+        need = d / bop.max_depth_png_m(1.0)
+        raise UserError(DEPTH_BEYOND_SCALE.format(scene=scene, frame=frame, depth=d, ds=depth_scale,
+                                                  max_m=bop.max_depth_png_m(depth_scale), need=need))
+
+
 def _same_model_info(a: dict, b: dict, rel: float = 1e-6) -> bool:
     """Two ``models_info.json`` entries describe the same mesh (diameter and box to ``rel``, same symmetries)."""
     keys = ("diameter", "min_x", "min_y", "min_z", "size_x", "size_y", "size_z")
@@ -156,6 +176,7 @@ class SceneBuilder:
         path = a.path
         if path is not None and not Path(path).is_absolute() and config_dir is not None:
             path = str((Path(config_dir) / path).resolve())
+        log.info("loading the object library (assets.source %r%s)", a.source, f", {path}" if path else "")
         self.library: list[ObjectModel] = load_library(
             a.source,
             path=path,
@@ -262,15 +283,24 @@ class SceneBuilder:
                     "seed or files under the same obj_ids); generate into another --out"
                 )
             if not (eval_dir / "models_info.json").exists():  # a dataset written before models_eval/ existed
-                write_bop_eval_models(load_bop_models(models_dir), eval_dir)
+                # from the config's meshes, which the check above matched to models/: the bytes of a fresh run
+                # (models/ holds them rounded to float32 mm, whose subdivision differs); objects of models/ that
+                # this config does not use are read from there
+                rest = sorted({int(k) for k in have} - want)
+                write_bop_eval_models([*self.library, *(load_bop_models(models_dir, rest) if rest else [])], eval_dir)
             return
         for folder in (models_dir, eval_dir):  # both refused before either is written
             check_replaceable(folder)
+        log.info("writing %s: %d objects (%s faces)", models_dir, len(self.library),
+                 f"{sum(len(m.mesh.faces) for m in self.library):,}")
         write_bop_models(self.library, models_dir)
         write_bop_eval_models(self.library, eval_dir)
 
     def _collision(self, key: str, model: ObjectModel) -> list[np.ndarray]:
         if key not in self._parts:
+            if len(model.mesh.faces) >= LARGE_MESH_FACES:
+                log.info("%s (%s faces): building its collision shape, render buffers and label index on first use "
+                         "(seconds)", model.name, f"{len(model.mesh.faces):,}")
             self._parts[key] = collision_parts(model)
         return self._parts[key]
 
@@ -695,6 +725,7 @@ class SceneBuilder:
                 tw, cw = time.perf_counter(), time.process_time()
                 cam = fd.camera
                 bop.write_rgb(folder / "rgb" / f"{f:06d}.{ext}", fd.rgb, png=cfg.output.rgb_png or "default")
+                _check_depth_fits(fd.depth, cfg.output.depth_scale, scene_index, f)
                 bop.write_depth_png(folder / "depth" / f"{f:06d}.png", fd.depth, cfg.output.depth_scale)
                 if cfg.output.write_exr:
                     bop.write_exr(folder / "depth_exr" / f"{f:06d}.exr", {"clean": fd.depth_clean, "sensor": fd.depth},

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import logging
 import os
 from pathlib import Path
 
@@ -24,6 +25,7 @@ from synth.bop import atomic_write_bytes
 from synth.errors import UserError
 
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/coacd")
+log = logging.getLogger(__name__)
 
 
 def _hull_vertices(points: np.ndarray) -> np.ndarray:
@@ -119,6 +121,8 @@ def collision_parts(
     if path.is_file():
         with np.load(path) as z:
             return [z[f"part_{i}"] for i in range(len(z.files))]
+    log.info("%s: %s faces, first use: convex decomposition with CoACD (seconds to minutes); cached in %s",
+             model.name, f"{len(mesh.faces):,}", cache)
     parts = _decompose(mesh, params)
     if not parts:
         raise UserError(f"{model.name}: convex decomposition returned no parts; try a smaller threshold")

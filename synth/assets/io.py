@@ -12,6 +12,7 @@ import contextlib
 import hashlib
 import io
 import json
+import logging
 import os
 import re
 import shutil
@@ -25,10 +26,12 @@ import trimesh
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
-from synth.bop import atomic_write_bytes, default_mode
+from synth.bop import atomic_write_bytes, default_mode, naming_os_errors
 from synth.errors import UserError
 from synth.ownership import check_only_ours
 from synth.units import m_to_mm, mm_to_m, unit_scale
+
+log = logging.getLogger(__name__)
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".glb", ".gltf")
 MODELS_INFO = "models_info.json"
@@ -59,6 +62,9 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
         raise UserError(f"{path}: unsupported mesh format {path.suffix!r}; allowed: {list(MESH_SUFFIXES)}")
     if not path.is_file():
         raise UserError(f"mesh file not found: {path}")
+    for missing in missing_textures(path):
+        log.warning("%s: %s not found; the mesh is coloured without it (plain grey where it has no vertex colours)",
+                    path, missing)
     key = _cache_key(path, scale)
     cached = _read_cached(key)
     if cached is not None:
@@ -73,6 +79,8 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
         raise UserError(f"{path}: could not read mesh ({type(e).__name__}: {e})") from None
     if not isinstance(loaded, trimesh.Trimesh):
         raise UserError(f"{path}: file holds no triangle mesh (got {type(loaded).__name__})")
+    log.info("%s: %s faces, %s vertices, first use: checking it (diameter, area); the result is cached in %s",
+             path, f"{len(loaded.faces):,}", f"{len(loaded.vertices):,}", MESH_CACHE_DIR)
     rgba = vertex_rgba(loaded)
     mesh = trimesh.Trimesh(
         np.asarray(loaded.vertices, dtype=np.float64) * scale, np.asarray(loaded.faces, dtype=np.int64),
@@ -81,6 +89,41 @@ def load_mesh(path: str | os.PathLike, unit: str) -> trimesh.Trimesh:
     check_mesh(mesh, str(path), unit)
     _write_cached(key, mesh)
     return mesh
+
+
+def missing_textures(path: str | os.PathLike) -> list[str]:
+    """The material and colour-texture files a mesh file names that do not exist, each as ``'texture T (named by
+    M)'``: an OBJ's ``mtllib`` files and their ``map_Kd`` images, a glTF's external ``images``. trimesh loads such a
+    mesh without them (untextured, grey) and says nothing."""
+    path = Path(path)
+    out: list[str] = []
+    suffix = path.suffix.lower()
+    if suffix == ".obj":
+        for mtl in _obj_statements(path, ("mtllib",)):
+            mtl_path = path.parent / mtl
+            if not mtl_path.is_file():
+                out.append(f"material file {mtl} (named by mtllib)")
+                continue
+            out += [f"texture {tex} (named by {mtl})" for tex in _obj_statements(mtl_path, ("map_kd",))
+                    if not (mtl_path.parent / tex).is_file()]
+    elif suffix == ".gltf":
+        try:
+            doc = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return out  # trimesh reports an unreadable file
+        images = doc.get("images", []) if isinstance(doc, dict) else []
+        for im in images if isinstance(images, list) else []:
+            uri = im.get("uri") if isinstance(im, dict) else None
+            if isinstance(uri, str) and not uri.startswith("data:") and not (path.parent / uri).is_file():
+                out.append(f"texture {uri} (named by images)")
+    return out
+
+
+def _obj_statements(path: Path, keywords: tuple[str, ...]) -> list[str]:
+    """The file names of an OBJ or MTL file's ``keyword name`` lines (options before the name skipped)."""
+    text = path.read_bytes().decode("utf-8", errors="replace")  # one regex pass: an OBJ can have millions of lines
+    pattern = re.compile(rf"^[ \t]*(?:{'|'.join(keywords)})[ \t]+(.+?)[ \t]*$", re.MULTILINE | re.IGNORECASE)
+    return [m.group(1).split()[-1] for m in pattern.finditer(text)]
 
 
 # Parsing an ASCII PLY with trimesh takes ~0.15 s per LM-O mesh and every generation worker process
@@ -314,14 +357,13 @@ def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -
         info, meta = {}, {}
         for m in sorted(models, key=lambda m: m.obj_id):
             ply = tmp / f"obj_{m.obj_id:06d}.ply"
-            try:
+            with naming_os_errors(out / ply.name):  # write() errors (ENOSPC) name no file: name the final path
                 ply.write_bytes(ply_bytes(m.mesh))
-            except OSError as e:  # write() errors (ENOSPC) name no file: name the model's final path
-                raise OSError(e.errno, e.strerror or str(e), str(out / ply.name)) from e
             info[str(m.obj_id)] = models_info_entry(m)
             meta[str(m.obj_id)] = _meta_entry(m)
-        (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
-        (tmp / MODELS_META).write_text(json.dumps(meta, indent=2) + "\n")
+        for name, doc in ((MODELS_INFO, info), (MODELS_META, meta)):
+            with naming_os_errors(out / name):
+                (tmp / name).write_text(json.dumps(doc, indent=2) + "\n")
 
 
 def write_bop_eval_models(
@@ -341,10 +383,13 @@ def write_bop_eval_models(
         max_edge_mm: the bound, millimetres, > 0.
     """
     comment = f"models_eval: midpoint subdivision of models/ to max edge {max_edge_mm:g} mm (same surface)"
-    with _models_folder(models, eval_dir, "write_bop_eval_models") as (tmp, _out):
+    log.info("writing %s: %d meshes subdivided to edges of at most %g mm", eval_dir, len(models), max_edge_mm)
+    with _models_folder(models, eval_dir, "write_bop_eval_models") as (tmp, out):
         info = {}
         for m in sorted(models, key=lambda m: m.obj_id):
             fine = subdivide_to_max_edge(m.mesh, mm_to_m(float(max_edge_mm)))
-            (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(fine, attributes=False, comment=comment))
+            with naming_os_errors(out / f"obj_{m.obj_id:06d}.ply"):
+                (tmp / f"obj_{m.obj_id:06d}.ply").write_bytes(ply_bytes(fine, attributes=False, comment=comment))
             info[str(m.obj_id)] = models_info_entry(m)
-        (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")
+        with naming_os_errors(out / MODELS_INFO):
+            (tmp / MODELS_INFO).write_text(json.dumps(info, indent=2) + "\n")

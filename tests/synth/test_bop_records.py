@@ -85,6 +85,8 @@ CASES = {
     "frame missing from scene_camera": (S0 / "scene_camera.json",
                                         lambda p: _edit(p, lambda d: {k: v for k, v in d.items() if k != "1"}),
                                         SG + r": frames \[1\] are not in scene_camera.json"),
+    "a key that is not an image id": (S0 / "scene_camera.json", lambda p: _edit(p, lambda d: {**d, "x": d["0"]}),
+                                      SC + r": key 'x' is not an image id"),
     "scene_gt a list": (S0 / "scene_gt.json", lambda p: _edit(p, lambda d: list(d.values())),
                         SG + r": top level must be an object keyed by image id, got list"),
     "gt_info of fewer instances": (S0 / "scene_gt_info.json", lambda p: _edit(p, lambda d: {**d, "0": d["0"][:-1]}),
@@ -166,3 +168,12 @@ def test_a_frame_without_depth_needs_no_depth_scale(smoke, tmp_path):
     sc = bop.BopDataset(root).scene("train", 0)
     assert sc.camera[1].depth_scale is None and sc.depth(1) is None and sc.camera[0].depth_scale is not None
     assert "depth_scale" not in bop.scene_camera_json(sc.camera)["1"]  # written back as read: no 1.0 made up
+
+
+def test_evaluate_refuses_a_scene_camera_key_that_is_not_an_image_id(smoke, tmp_path, capsys):
+    root, _, pattern = _broken(smoke, tmp_path, "a key that is not an image id")
+    results = tmp_path / "r.csv"
+    results.write_text("scene_id,im_id,obj_id,score,R,t,time\n0,0,1,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1\n")
+    assert main(["evaluate", "add", str(root), str(results), "--split", "train", "--out", str(tmp_path / "ev")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"{root}/train/000000/scene_camera.json: key 'x' is not an image id" in err
