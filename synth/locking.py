@@ -188,8 +188,9 @@ def exclusive(path: str | os.PathLike, what: str, hint: str = "wait for it to fi
         os.pwrite(fd, (json.dumps(rec) + "\n").encode("utf-8"), 0)
         yield path
     finally:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(path)  # while still held: a waiter finds the file gone and takes a new one
+        if _same_file(fd, path):  # (not when someone deleted it meanwhile and another run made a new one)
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(path)  # while still held: a waiter finds the file gone and takes a new one
         _HELD.discard(fd)
         os.close(fd)
         _remove_empty(created)
