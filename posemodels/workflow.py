@@ -737,7 +737,8 @@ def register(subparsers) -> None:
     from eval.studies.scores import METRIC_TITLES, METRICS
 
     s.add_argument("--metric", default="add_s", choices=METRICS,
-                   help="per-instance score: " + "; ".join(f"{m}: {METRIC_TITLES.get(m, m)}" for m in METRICS))
+                   help="per-instance score: " + "; ".join(f"{m}: {METRIC_TITLES.get(m, m)}" for m in METRICS).replace(
+                       "%", "%%"))  # argparse formats help with %
     s.add_argument("--max-drop", type=fraction(), default=0.05,
                    help="claim 'no drop larger than X' (fraction: 0.05 = 5 points); holds iff the CI upper bound <= X")
     s.add_argument("--no-control", action="store_true", help="intrinsics: leave out the positive control")
