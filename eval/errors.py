@@ -32,8 +32,8 @@ from synth.visibility import visib_mask
 
 Syms = tuple[np.ndarray, np.ndarray]
 
-# Rows of a batch processed at once, so that (chunk, N, 3) float64 buffers stay around 100 MB.
-_BATCH_POINTS = 4_000_000
+# Rows of a batch processed at once, so that each (chunk, N) float64 temporary stays around 8 MB.
+_BATCH_POINTS = 1_000_000
 
 
 # ---------------------------------------------------------------- input checks
@@ -280,46 +280,158 @@ def vsd(
 
 
 # ---------------------------------------------------------------- batched errors
+#
+# The ``*_pairs`` functions score B (estimate, GT) pairs of one object at once, each pair with its own GT pose
+# (a whole study's or results file's pairs in a few calls); the ``*_batch`` ones B estimates against one GT pose.
+# Points are transformed column by column in the order of :func:`synth.geometry.transform_points`
+# (``((x R_i0 + y R_i1) + z R_i2) + t_i``, elementwise IEEE operations, no BLAS), so the estimate and the GT
+# posed points of a pair are the bits the reference functions above compute, on every machine.
 
 
-def add_batch(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
-    """:func:`add` for B estimates against one GT pose: R_est (B, 3, 3), t_est (B, 3) -> (B,) metres."""
+def _pairs(R_est, t_est, R_gt, t_gt) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     R_e, t_e = _batch(R_est, t_est)
-    pts = _pts(pts)
-    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
+    R_g = np.asarray(R_gt, dtype=np.float64)
+    t_g = np.asarray(t_gt, dtype=np.float64)
+    t_g = t_g.reshape(len(t_g), -1) if t_g.ndim == 3 else t_g
+    if R_g.shape != R_e.shape or t_g.shape != t_e.shape:
+        raise UserError(f"R_gt and t_gt must have shapes {R_e.shape} and {t_e.shape} (one GT pose per estimate), "
+                        f"got {R_g.shape} and {t_g.shape}")
+    return R_e, t_e, R_g, t_g
+
+
+def _one_gt(R_gt, t_gt, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """One GT pose repeated for the n estimates of a ``*_batch`` call."""
+    return (np.broadcast_to(_rot("R_gt", R_gt), (n, 3, 3)), np.broadcast_to(_vec("t_gt", t_gt), (n, 3)))
+
+
+def _columns(pts: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The x, y, z columns of (N, 3) points as contiguous (N,) arrays."""
+    return tuple(np.ascontiguousarray(pts[:, j]) for j in range(3))
+
+
+def _transform(R: np.ndarray, t: np.ndarray, cols) -> list[np.ndarray]:
+    """``R_b @ p + t_b`` for R (B, 3, 3), t (B, 3) and points as columns (N,) x 3 -> [x, y, z], each (B, N).
+
+    The sums run in :func:`synth.linalg.matmul`'s order, so each row has the bits of
+    ``transform_points(R_b, t_b, pts)``.
+    """
+    x, y, z = cols
+    return [((x * R[:, i, 0, None] + y * R[:, i, 1, None]) + z * R[:, i, 2, None]) + t[:, i, None] for i in range(3)]
+
+
+def _project(p: list[np.ndarray], K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (u, v), each (B, N), of camera-frame points [x, y, z] (B, N) under K (B, 3, 3)."""
+    u, v, w = (((p[0] * K[:, i, 0, None] + p[1] * K[:, i, 1, None]) + p[2] * K[:, i, 2, None]) for i in range(3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return u / w, v / w
+
+
+def _dist(a: Sequence[np.ndarray], b: Sequence[np.ndarray]) -> np.ndarray:
+    """Row-wise Euclidean distances of points given as columns: (B, N) from [x, y, (z)] each (B, N)."""
+    s = (a[0] - b[0]) ** 2
+    for i in range(1, len(a)):
+        s = s + (a[i] - b[i]) ** 2
+    return np.sqrt(s)
+
+
+def _sym_poses(R_g: np.ndarray, t_g: np.ndarray, syms: Syms):
+    """Per symmetry S: the GT poses of the pairs composed with it, ``(R_g R_S, R_g t_S + t_g)``, (B, 3, 3), (B, 3).
+
+    numpy's matmul, as the reference functions' ``R_gt @ R_s`` (the same bits, row by row)."""
+    for R_s, t_s in zip(*_syms(syms), strict=True):
+        yield np.matmul(R_g, R_s), np.matmul(R_g, t_s[:, None])[..., 0] + t_g
+
+
+def add_pairs(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
+    """:func:`add` for B pairs: R_est, R_gt (B, 3, 3), t_est, t_gt (B, 3) metres -> (B,) metres."""
+    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(_pts(pts))
     out = np.empty(len(R_e))
-    for sl in _chunks(len(R_e), len(pts)):
-        a = np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]
-        out[sl] = np.linalg.norm(a - b[None], axis=2).mean(axis=1)
+    for sl in _chunks(len(R_e), len(cols[0])):
+        out[sl] = _dist(_transform(R_e[sl], t_e[sl], cols), _transform(R_g[sl], t_g[sl], cols)).mean(axis=1)
     return out
 
 
-_PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_batch queries with all cores
+_PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_pairs queries with all cores
 
 
-def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
-    """:func:`adi` for B estimates against one GT pose -> (B,) metres.
+def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
+    """:func:`adi` for B pairs (shapes as :func:`add_pairs`) -> (B,) metres.
 
     Rigid motions preserve distances, so each GT-posed point is mapped into the model frame of the
     estimate (``R_est^T (x - t_est)``) and queried against one KD-tree of the model points, built once
     (pass ``tree = cKDTree(pts)`` to reuse it across calls).
     """
-    R_e, t_e = _batch(R_est, t_est)
+    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
     pts = _pts(pts)
+    cols = _columns(pts)
     tree = cKDTree(pts) if tree is None else tree
-    b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
     out = np.empty(len(R_e))
     for sl in _chunks(len(R_e), len(pts)):
-        q = np.einsum("bji,bnj->bni", R_e[sl], b[None] - t_e[sl, None, :])  # R^T (b - t)
-        q = q.reshape(-1, 3)
+        b = _transform(R_g[sl], t_g[sl], cols)
+        d = [b[j] - t_e[sl, j, None] for j in range(3)]
+        R = R_e[sl]
+        q = np.stack([(d[0] * R[:, 0, i, None] + d[1] * R[:, 1, i, None]) + d[2] * R[:, 2, i, None]
+                      for i in range(3)], axis=-1).reshape(-1, 3)  # R^T (b - t)
         # threads pay off on large queries only; one object's few thousand points are faster on one
-        d, _ = tree.query(q, k=1, workers=-1 if len(q) >= _PARALLEL_QUERY_MIN else 1)
-        out[sl] = d.reshape(-1, len(pts)).mean(axis=1)
+        dist, _ = tree.query(q, k=1, workers=-1 if len(q) >= _PARALLEL_QUERY_MIN else 1)
+        out[sl] = dist.reshape(-1, len(pts)).mean(axis=1)
     return out
 
 
+def add_s_pairs(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | None = None) -> np.ndarray:
+    """:func:`add_s` for B pairs -> (B,) metres (``tree``: see :func:`adi_pairs`)."""
+    if symmetric:
+        return adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree=tree)
+    return add_pairs(R_est, t_est, R_gt, t_gt, pts)
+
+
+def mssd_pairs(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:
+    """:func:`mssd` for B pairs (shapes as :func:`add_pairs`) -> (B,) metres."""
+    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(_pts(pts))
+    out = np.full(len(R_e), np.inf)
+    for sl in _chunks(len(R_e), len(cols[0])):
+        a = _transform(R_e[sl], t_e[sl], cols)
+        for R_s, t_s in _sym_poses(R_g[sl], t_g[sl], syms):
+            out[sl] = np.minimum(out[sl], _dist(a, _transform(R_s, t_s, cols)).max(axis=1))
+    return out
+
+
+def mspd_pairs(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> np.ndarray:
+    """:func:`mspd` for B pairs (shapes as :func:`add_pairs`; K (3, 3) or one (B, 3, 3) per pair) -> (B,) pixels."""
+    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(_pts(pts))
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape == (3, 3):
+        K = np.broadcast_to(check_K(K), (len(R_e), 3, 3))
+    elif K.shape == (len(R_e), 3, 3):
+        for k in np.unique(K.reshape(len(K), -1), axis=0):
+            check_K(k.reshape(3, 3))
+    else:
+        raise UserError(f"K must have shape (3, 3) or ({len(R_e)}, 3, 3), got {K.shape}")
+    out = np.full(len(R_e), np.inf)
+    for sl in _chunks(len(R_e), len(cols[0])):
+        a = _project(_transform(R_e[sl], t_e[sl], cols), K[sl])
+        for R_s, t_s in _sym_poses(R_g[sl], t_g[sl], syms):
+            out[sl] = np.minimum(out[sl], _dist(a, _project(_transform(R_s, t_s, cols), K[sl])).max(axis=1))
+    return out
+
+
+def add_batch(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
+    """:func:`add` for B estimates against one GT pose: R_est (B, 3, 3), t_est (B, 3) -> (B,) metres."""
+    R_e, t_e = _batch(R_est, t_est)
+    return add_pairs(R_e, t_e, *_one_gt(R_gt, t_gt, len(R_e)), pts)
+
+
+def adi_batch(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
+    """:func:`adi` for B estimates against one GT pose -> (B,) metres (``tree``: see :func:`adi_pairs`)."""
+    R_e, t_e = _batch(R_est, t_est)
+    return adi_pairs(R_e, t_e, *_one_gt(R_gt, t_gt, len(R_e)), pts, tree=tree)
+
+
 def add_s_batch(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | None = None) -> np.ndarray:
-    """:func:`add_s` for B estimates against one GT pose -> (B,) metres (``tree``: see :func:`adi_batch`)."""
+    """:func:`add_s` for B estimates against one GT pose -> (B,) metres (``tree``: see :func:`adi_pairs`)."""
     if symmetric:
         return adi_batch(R_est, t_est, R_gt, t_gt, pts, tree=tree)
     return add_batch(R_est, t_est, R_gt, t_gt, pts)
@@ -328,34 +440,13 @@ def add_s_batch(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | 
 def mssd_batch(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:
     """:func:`mssd` for B estimates against one GT pose -> (B,) metres."""
     R_e, t_e = _batch(R_est, t_est)
-    pts = _pts(pts)
-    R_g, t_g = _rot("R_gt", R_gt), _vec("t_gt", t_gt)
-    gt_sym = [transform_points(R_g @ R1, R_g @ t1 + t_g, pts) for R1, t1 in zip(*_syms(syms), strict=True)]
-    out = np.full(len(R_e), np.inf)
-    for sl in _chunks(len(R_e), len(pts)):
-        a = np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]
-        for b in gt_sym:
-            out[sl] = np.minimum(out[sl], np.linalg.norm(a - b[None], axis=2).max(axis=1))
-    return out
+    return mssd_pairs(R_e, t_e, *_one_gt(R_gt, t_gt, len(R_e)), pts, syms)
 
 
 def mspd_batch(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> np.ndarray:
     """:func:`mspd` for B estimates against one GT pose -> (B,) pixels."""
     R_e, t_e = _batch(R_est, t_est)
-    pts = _pts(pts)
-    K = check_K(K)
-    R_g, t_g = _rot("R_gt", R_gt), _vec("t_gt", t_gt)
-    gt_sym = [
-        project_points(transform_points(R_g @ R1, R_g @ t1 + t_g, pts), K) for R1, t1 in zip(*_syms(syms), strict=True)
-    ]
-    out = np.full(len(R_e), np.inf)
-    for sl in _chunks(len(R_e), len(pts)):
-        p = (np.einsum("bij,nj->bni", R_e[sl], pts) + t_e[sl, None, :]) @ K.T
-        with np.errstate(divide="ignore", invalid="ignore"):
-            pe = p[..., :2] / p[..., 2:3]
-        for b in gt_sym:
-            out[sl] = np.minimum(out[sl], np.linalg.norm(pe - b[None], axis=2).max(axis=1))
-    return out
+    return mspd_pairs(R_e, t_e, *_one_gt(R_gt, t_gt, len(R_e)), check_K(K), pts, syms)
 
 
 def re_batch(R_est, R_gt) -> np.ndarray:

@@ -116,11 +116,23 @@ class InstanceErrors:
     est_index: np.ndarray  # (M,) int64, index of the matched estimate in ``estimates``, -1 = missed
 
 
+def _pair_arrays(estimates: Sequence[PoseEstimate], frames: Mapping[tuple[int, int], Frame],
+                 pairs: Sequence[tuple[int, tuple[int, int], int]]):
+    """``(R_est, t_est, R_gt, t_gt)`` stacked for (estimate index, frame key, GT index) pairs: (P, 3, 3), (P, 3)."""
+    R_e = np.stack([np.asarray(estimates[i].R, np.float64) for i, _, _ in pairs])
+    t_e = np.stack([np.asarray(estimates[i].t, np.float64).reshape(3) for i, _, _ in pairs])
+    gts = [frames[k].gts[g] for _, k, g in pairs]
+    R_g = np.stack([np.asarray(g.R, np.float64) for g in gts])
+    t_g = np.stack([np.asarray(g.t, np.float64).reshape(3) for g in gts])
+    return R_e, t_e, R_g, t_g
+
+
 def instance_errors(
     frames: Mapping[tuple[int, int], Frame],
     estimates: Sequence[PoseEstimate],
     models: Mapping[int, EvalModel],
     targets: Sequence[Target],
+    errors: str = "all",
 ) -> InstanceErrors:
     """Match estimates to GT instances and return the errors per valid GT instance.
 
@@ -128,40 +140,57 @@ def instance_errors(
     instance with the lowest ADD(-S) error (no threshold); valid instances are the ``inst_count`` most
     visible ones. Unmatched instances get inf and ``est_index`` -1. Rows follow ``targets``, and within a
     target its instances by decreasing ``visib_fract``.
+
+    The errors of all (estimate, GT instance) pairs of one object are computed in one batched call
+    (:func:`eval.errors.add_pairs`, :func:`eval.errors.adi_pairs`). ``errors='add_s'`` computes only the error
+    ADD(-S) takes for each object (ADD-S for symmetric ones, ADD for the others: what the matching and a study
+    need); the other of ``add`` / ``adds`` is then NaN.
     """
+    if errors not in ("all", "add_s"):
+        raise UserError(f"errors must be 'all' or 'add_s', got {errors!r}")
     groups: dict[tuple[int, int, int], list[int]] = {}
     for i, e in enumerate(estimates):
         groups.setdefault((e.scene_id, e.im_id, e.obj_id), []).append(i)
-    trees: dict[int, cKDTree] = {}
-    rows = []
+    plan = []  # per target: (frame, model, gt_idx, idx)
+    pairs: dict[int, list[tuple[int, tuple[int, int], int]]] = {}  # obj_id -> (estimate, frame key, gt index)
+    where: dict[int, list[tuple[int, int, int]]] = {}  # obj_id -> (plan row, estimate pos, gt pos) of each pair
     for tg in targets:
         fr = frames.get((tg.scene_id, tg.im_id))
         if fr is None:
             raise UserError(f"target scene {tg.scene_id} image {tg.im_id} has no ground truth frame")
         if tg.obj_id not in models:
             raise UserError(f"no model for object {tg.obj_id}; models: {sorted(models)}")
-        m = models[tg.obj_id]
         gt_idx = [g for g, inst in enumerate(fr.gts) if inst.obj_id == tg.obj_id]
         gt_idx = sorted(gt_idx, key=lambda g: fr.gts[g].visib_fract, reverse=True)[: tg.inst_count]
         idx = groups.get((tg.scene_id, tg.im_id, tg.obj_id), [])
         sc = np.array([estimates[i].score for i in idx], dtype=np.float64)
         idx = [idx[j] for j in score_order(sc)[: tg.inst_count]]
-        errs = np.full((3, len(idx), len(gt_idx)), np.inf)
-        if idx:
-            R_e = np.stack([estimates[i].R for i in idx])
-            t_e = np.stack([estimates[i].t for i in idx])
-            tree = trees.setdefault(m.obj_id, cKDTree(m.pts))
-            for j, g in enumerate(gt_idx):
-                gt = fr.gts[g]
-                errs[0, :, j] = E.add_batch(R_e, t_e, gt.R, gt.t, m.pts)
-                errs[1, :, j] = E.adi_batch(R_e, t_e, gt.R, gt.t, m.pts, tree=tree)
-        errs[2] = E.add_s_of(errs[0], errs[1], m.symmetric)
+        for a, i in enumerate(idx):
+            for b, g in enumerate(gt_idx):
+                pairs.setdefault(tg.obj_id, []).append((i, fr.key, g))
+                where.setdefault(tg.obj_id, []).append((len(plan), a, b))
+        plan.append((tg, fr, models[tg.obj_id], gt_idx, idx))
+    errs = [np.full((3, len(idx), len(gt_idx)), np.inf) for _, _, _, gt_idx, idx in plan]
+    for oid, prs in pairs.items():
+        m = models[oid]
+        R_e, t_e, R_g, t_g = _pair_arrays(estimates, frames, prs)
+        add = adds = None
+        if errors == "all" or not m.symmetric:
+            add = E.add_pairs(R_e, t_e, R_g, t_g, m.pts)
+        if errors == "all" or m.symmetric:
+            adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=cKDTree(m.pts))
+        nan = np.full(len(prs), np.nan)
+        vals = np.stack([nan if add is None else add, nan if adds is None else adds,
+                         E.add_s_of(add, adds, m.symmetric)])
+        for p, (row, a, b) in enumerate(where[oid]):
+            errs[row][:, a, b] = vals[:, p]
+    rows = []
+    for (tg, fr, m, gt_idx, idx), err in zip(plan, errs, strict=True):
         sc_top = np.array([estimates[i].score for i in idx], dtype=np.float64)
-        match = greedy_match(sc_top, errs[2], np.inf) if idx else np.full(len(gt_idx), -1)
-        for j in range(len(gt_idx)):
+        match = greedy_match(sc_top, err[2], np.inf) if idx else np.full(len(gt_idx), -1)
+        for j, g in enumerate(gt_idx):
             e = match[j]
-            vals = [errs[k, e, j] if e >= 0 else np.inf for k in range(3)]
-            g = gt_idx[j]
+            vals = [err[k, e, j] if e >= 0 else np.inf for k in range(3)]
             rows.append((tg.obj_id, *vals, m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract,
                          idx[e] if e >= 0 else -1))
     a = np.array(rows, dtype=np.float64).reshape(-1, 10)

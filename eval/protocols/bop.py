@@ -136,67 +136,91 @@ def compute_errors(
             keep.update(idx[j] for j in (order[:max_ests_per_image] if max_ests_per_image > 0 else order))
         todo = [(k, [i for i in idx if i in keep]) for k, idx in sorted(groups.items())]
 
-    it = todo
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(todo, desc=f"errors {metric}", unit="group")
-    out = []
     n_val = len(vsd_taus) if metric == "vsd" else 1
-    depth_cache: dict[tuple[int, int], np.ndarray | None] = {}
-    for (sid, iid, oid), idx in it:
+    plan = []  # (key, idx, frame, gt_index) of each group, in ``todo`` order
+    for (sid, iid, oid), idx in todo:
         fr = frames.get((sid, iid))
         if fr is None:
             if targets is not None:
                 raise UserError(f"target scene {sid} image {iid} has no ground truth frame")
             continue  # estimate for an image without GT: not scored (as bop_toolkit)
         gt_index = np.array([g for g, inst in enumerate(fr.gts) if inst.obj_id == oid], dtype=np.int64)
-        errs = np.full((len(idx), len(gt_index), n_val), np.inf)
-        if len(idx) and len(gt_index):
-            if oid not in models:
-                raise UserError(f"no model for object {oid} (scene {sid}, image {iid}); models: {sorted(models)}")
-            m = models[oid]
-            R_e = np.stack([estimates[i].R for i in idx])
-            t_e = np.stack([estimates[i].t for i in idx])
-            for j, g in enumerate(gt_index):
-                gt = fr.gts[g]
-                if metric == "mssd":
-                    v = E.mssd_batch(R_e, t_e, gt.R, gt.t, m.pts, m.syms) / m.diameter
-                    far = np.linalg.norm(t_e - gt.t[None], axis=1) >= m.diameter
-                    v[far] = np.inf
-                    errs[:, j, 0] = v
-                elif metric == "mspd":
-                    errs[:, j, 0] = E.mspd_batch(R_e, t_e, gt.R, gt.t, fr.K, m.pts, m.syms) * (640.0 / fr.width)
-                else:
-                    if (sid, iid) not in depth_cache:
-                        depth_cache.clear()
-                        depth_cache[(sid, iid)] = fr.load_depth()
-                    depth = depth_cache[(sid, iid)]
-                    if depth is None:
-                        raise UserError(
-                            f"scene {sid} image {iid} has no depth image; VSD needs depth "
-                            "(score MSSD and MSPD only with --metrics mssd,mspd)"
-                        )
-                    render = render_factory(m, fr.K, fr.width, fr.height)
-                    for k in range(len(idx)):
-                        if not _sphere_projections_overlap(0.5 * m.diameter, t_e[k], gt.t):
-                            errs[k, j, :] = 1.0
-                            continue
-                        errs[k, j, :] = E.vsd(
-                            R_e[k], t_e[k], gt.R, gt.t, depth, fr.K, render, vsd_delta, vsd_taus, m.diameter
-                        )
-        out.append(
-            ErrorGroup(
-                sid,
-                iid,
-                oid,
-                np.array([estimates[i].score for i in idx], dtype=np.float64),
-                np.array(idx, dtype=np.int64),
-                gt_index,
-                errs,
+        if len(idx) and len(gt_index) and oid not in models:
+            raise UserError(f"no model for object {oid} (scene {sid}, image {iid}); models: {sorted(models)}")
+        plan.append(((sid, iid, oid), idx, fr, gt_index))
+    errs = [np.full((len(idx), len(gt_index), n_val), np.inf) for _, idx, _, gt_index in plan]
+    if metric == "vsd":
+        _vsd_errors(plan, errs, estimates, models, render_factory, vsd_delta, vsd_taus, progress)
+    else:
+        _point_errors(plan, errs, estimates, models, metric)
+    return [
+        ErrorGroup(sid, iid, oid, np.array([estimates[i].score for i in idx], dtype=np.float64),
+                   np.array(idx, dtype=np.int64), gt_index, err)
+        for ((sid, iid, oid), idx, _, gt_index), err in zip(plan, errs, strict=True)
+    ]
+
+
+def _point_errors(plan, errs: list[np.ndarray], estimates: Sequence[PoseEstimate], models: Mapping[int, EvalModel],
+                  metric: str) -> None:
+    """MSSD / MSPD of every (estimate, GT) pair of the groups in ``plan``, one batched call per object, into ``errs``.
+
+    MSSD is divided by the diameter (inf when the translations are a diameter apart or more, bop_toolkit's
+    shortcut), MSPD multiplied by 640 / image width.
+    """
+    pairs: dict[int, list[tuple[int, int, int, int]]] = {}  # obj_id -> (group, estimate pos, gt pos, estimate)
+    for n, ((_, _, oid), idx, _, gt_index) in enumerate(plan):
+        for a, i in enumerate(idx):
+            pairs.setdefault(oid, []).extend((n, a, b, i) for b in range(len(gt_index)))
+    for oid, prs in pairs.items():
+        m = models[oid]
+        gts = [plan[n][2].gts[plan[n][3][b]] for n, _, b, _ in prs]
+        R_e = np.stack([np.asarray(estimates[i].R, np.float64) for *_, i in prs])
+        t_e = np.stack([np.asarray(estimates[i].t, np.float64).reshape(3) for *_, i in prs])
+        R_g = np.stack([np.asarray(g.R, np.float64) for g in gts])
+        t_g = np.stack([np.asarray(g.t, np.float64).reshape(3) for g in gts])
+        if metric == "mssd":
+            v = E.mssd_pairs(R_e, t_e, R_g, t_g, m.pts, m.syms) / m.diameter
+            v[np.linalg.norm(t_e - t_g, axis=1) >= m.diameter] = np.inf
+        else:
+            K = np.stack([plan[n][2].K for n, *_ in prs])
+            scale = np.array([640.0 / plan[n][2].width for n, *_ in prs])
+            v = E.mspd_pairs(R_e, t_e, R_g, t_g, K, m.pts, m.syms) * scale
+        for p, (n, a, b, _) in enumerate(prs):
+            errs[n][a, b, 0] = v[p]
+
+
+def _vsd_errors(plan, errs: list[np.ndarray], estimates: Sequence[PoseEstimate], models: Mapping[int, EvalModel],
+                render_factory: RenderFactory, vsd_delta: float, vsd_taus: Sequence[float], progress: bool) -> None:
+    """VSD of every (estimate, GT) pair of the groups in ``plan`` (two depth renders each), into ``errs``."""
+    it = zip(plan, errs, strict=True)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, total=len(plan), desc="errors vsd", unit="group")
+    depth_cache: dict[tuple[int, int], np.ndarray | None] = {}
+    for ((sid, iid, oid), idx, fr, gt_index), err in it:
+        if not (len(idx) and len(gt_index)):
+            continue
+        m = models[oid]
+        R_e = np.stack([estimates[i].R for i in idx])
+        t_e = np.stack([estimates[i].t for i in idx])
+        if (sid, iid) not in depth_cache:
+            depth_cache.clear()
+            depth_cache[(sid, iid)] = fr.load_depth()
+        depth = depth_cache[(sid, iid)]
+        if depth is None:
+            raise UserError(
+                f"scene {sid} image {iid} has no depth image; VSD needs depth "
+                "(score MSSD and MSPD only with --metrics mssd,mspd)"
             )
-        )
-    return out
+        render = render_factory(m, fr.K, fr.width, fr.height)
+        for j, g in enumerate(gt_index):
+            gt = fr.gts[g]
+            for k in range(len(idx)):
+                if not _sphere_projections_overlap(0.5 * m.diameter, t_e[k], gt.t):
+                    err[k, j, :] = 1.0
+                    continue
+                err[k, j, :] = E.vsd(R_e[k], t_e[k], gt.R, gt.t, depth, fr.K, render, vsd_delta, vsd_taus, m.diameter)
 
 
 def _valid_gts(frame: Frame, im_targets: Mapping[int, int]) -> np.ndarray:
@@ -231,6 +255,78 @@ class RecallCurve:
         return {o: float(r.mean()) for o, r in sorted(self.obj_recall.items())}
 
 
+def _im_targets(targets: Sequence[Target]) -> dict[tuple[int, int], dict[int, int]]:
+    im_targets: dict[tuple[int, int], dict[int, int]] = {}
+    for t in targets:
+        im_targets.setdefault((t.scene_id, t.im_id), {})[t.obj_id] = t.inst_count
+    return im_targets
+
+
+def _target_hits(grp: ErrorGroup | None, gt_valid: np.ndarray, thresholds: Sequence[float], n_v: int) -> np.ndarray:
+    """(n_v, n_thresholds, G) bool: which GT instances of one target the greedy matching (by score, error strictly
+    below the threshold, valid GT only) matches, per tau and threshold; all False without estimates."""
+    hits = np.zeros((n_v, len(thresholds), len(gt_valid)), dtype=bool)
+    if grp is None or len(grp.scores) == 0 or len(gt_valid) == 0:
+        return hits
+    for v in range(n_v):
+        for k, th in enumerate(thresholds):
+            hits[v, k] = greedy_match(grp.scores, grp.errors[:, :, v], th, gt_valid) >= 0
+    return hits
+
+
+@dataclass
+class InstanceHits:
+    """BOP19 matches per valid GT instance of the targets: the instance is (scene, image, index in
+    ``scene_gt.json``); ``hits`` (M, n_taus or 1, n_thresholds) bool says at which tau and threshold it was
+    matched. Its mean over the last two axes is the instance's share of the thresholds, and the mean of
+    ``hits`` over the instances is :class:`RecallCurve`'s ``recall``."""
+
+    scene_id: np.ndarray  # (M,) int64
+    im_id: np.ndarray  # (M,) int64
+    gt_index: np.ndarray  # (M,) int64
+    obj_id: np.ndarray  # (M,) int64
+    hits: np.ndarray  # (M, n_v, n_thresholds) bool
+
+    def fraction(self) -> np.ndarray:
+        """(M,) float64: share of the (tau, threshold) pairs at which each instance was matched."""
+        return self.hits.reshape(len(self.hits), -1).mean(axis=1) if len(self.hits) else np.zeros(0)
+
+
+def instance_hits(
+    groups: Sequence[ErrorGroup],
+    frames: Mapping[tuple[int, int], Frame],
+    targets: Sequence[Target],
+    thresholds: Sequence[float],
+    taus: Sequence[float] = (),
+) -> InstanceHits:
+    """Per valid GT instance of ``targets`` (bop_toolkit's: the ``inst_count`` most visible of each targeted object),
+    whether the BOP19 matching of :func:`compute_errors`'s ``groups`` matched it at each tau and threshold.
+
+    Rows follow ``targets`` grouped by image (first appearance), then the objects of that image in target order,
+    then each object's instances in ``scene_gt.json`` order. :func:`localization_recall` pools these hits.
+    """
+    by_key = {(g.scene_id, g.im_id, g.obj_id): g for g in groups}
+    n_v = max(1, len(taus))
+    cols: dict[str, list] = {"scene_id": [], "im_id": [], "gt_index": [], "obj_id": [], "hits": []}
+    for key, objs in _im_targets(targets).items():
+        fr = frames[key]
+        valid = _valid_gts(fr, objs)
+        for oid in objs:
+            gt_idx = np.array([g for g, inst in enumerate(fr.gts) if inst.obj_id == oid], dtype=np.int64)
+            keep = valid[gt_idx]  # the columns of the group's errors are these GT instances (compute_errors)
+            hits = _target_hits(by_key.get((key[0], key[1], oid)), keep, thresholds, n_v)
+            n = int(keep.sum())
+            cols["scene_id"] += [key[0]] * n
+            cols["im_id"] += [key[1]] * n
+            cols["obj_id"] += [oid] * n
+            cols["gt_index"] += gt_idx[keep].tolist()
+            cols["hits"].append(np.moveaxis(hits[:, :, keep], 2, 0))
+    i64 = np.int64
+    hits = np.concatenate(cols["hits"]) if cols["hits"] else np.zeros((0, n_v, len(thresholds)), dtype=bool)
+    return InstanceHits(np.array(cols["scene_id"], i64), np.array(cols["im_id"], i64), np.array(cols["gt_index"], i64),
+                        np.array(cols["obj_id"], i64), hits)
+
+
 def localization_recall(
     groups: Sequence[ErrorGroup],
     frames: Mapping[tuple[int, int], Frame],
@@ -239,33 +335,18 @@ def localization_recall(
     thresholds: Sequence[float],
     taus: Sequence[float] = (),
 ) -> RecallCurve:
-    """BOP19 recall per threshold (pooled over all targets, and per object) from :func:`compute_errors`."""
-    by_key = {(g.scene_id, g.im_id, g.obj_id): g for g in groups}
-    im_targets: dict[tuple[int, int], dict[int, int]] = {}
-    for t in targets:
-        im_targets.setdefault((t.scene_id, t.im_id), {})[t.obj_id] = t.inst_count
+    """BOP19 recall per threshold (pooled over all targets, and per object) from :func:`compute_errors`: the
+    matches of :func:`instance_hits` counted over the valid GT instances."""
+    ih = instance_hits(groups, frames, targets, thresholds, taus)
     n_v = max(1, len(taus))
-    tps = {}
-    tars: dict[int, int] = {}
-    for key, objs in im_targets.items():
-        fr = frames[key]
-        valid = _valid_gts(fr, objs)
-        for oid in objs:
-            gt_idx = np.array([g for g, inst in enumerate(fr.gts) if inst.obj_id == oid], dtype=np.int64)
-            tars[oid] = tars.get(oid, 0) + int(valid[gt_idx].sum()) if len(gt_idx) else tars.get(oid, 0)
-            tp = tps.setdefault(oid, np.zeros((n_v, len(thresholds)), dtype=np.int64))
-            grp = by_key.get((key[0], key[1], oid))
-            if grp is None or len(grp.scores) == 0 or len(gt_idx) == 0:
-                continue
-            gv = valid[grp.gt_index]
-            for v in range(n_v):
-                for k, th in enumerate(thresholds):
-                    m = greedy_match(grp.scores, grp.errors[:, :, v], th, gv)
-                    tp[v, k] += int((m >= 0).sum())
-    total = sum(tars.values())
-    tp_all = sum(tps.values()) if tps else np.zeros((n_v, len(thresholds)), dtype=np.int64)
+    tp_all = ih.hits.sum(axis=0, dtype=np.int64) if len(ih.hits) else np.zeros((n_v, len(thresholds)), np.int64)
+    total = len(ih.hits)
     recall = tp_all / total if total else np.zeros((n_v, len(thresholds)))
-    obj_recall = {o: (tps[o] / tars[o] if tars.get(o) else np.zeros((n_v, len(thresholds)))) for o in tps}
+    obj_recall = {}
+    for o in sorted({t.obj_id for t in targets}):
+        sel = ih.obj_id == o
+        obj_recall[o] = ih.hits[sel].sum(axis=0, dtype=np.int64) / sel.sum() if sel.any() else np.zeros(
+            (n_v, len(thresholds)))
     return RecallCurve(metric, tuple(thresholds), tuple(taus), recall, obj_recall, total)
 
 
@@ -347,6 +428,14 @@ def _thresholds(metric: str) -> tuple[float, ...]:
     return MSPD_THRESHOLDS_PX if metric == "mspd" else BOP_THRESHOLDS
 
 
+def bop19_thresholds(metric: str) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """``(thresholds, taus)`` of a BOP19 metric: MSSD 0.05..0.5 (x diameter), MSPD 5..50 px (x 640 / width),
+    VSD 0.05..0.5 with taus 0.05..0.5 (x diameter); taus are () for MSSD and MSPD."""
+    if metric not in METRICS:
+        raise UserError(f"unknown BOP metric {metric!r}; allowed: {list(METRICS)}")
+    return _thresholds(metric), (VSD_TAUS if metric == "vsd" else ())
+
+
 def _check_metrics(metrics: Sequence[str]) -> tuple[str, ...]:
     metrics = tuple(m.strip().lower() for m in metrics)
     bad = [m for m in metrics if m not in METRICS]
@@ -390,8 +479,8 @@ def evaluate_bop19(
             render_factory=render_factory,
             progress=progress,
         )
-        taus = VSD_TAUS if metric == "vsd" else ()
-        curve = localization_recall(groups, frames, targets, metric, _thresholds(metric), taus)
+        thresholds, taus = bop19_thresholds(metric)
+        curve = localization_recall(groups, frames, targets, metric, thresholds, taus)
         curves[metric] = curve
         scores[f"bop19_average_recall_{metric}"] = curve.average_recall
     ars = [scores[f"bop19_average_recall_{m}"] for m in METRICS if m in metrics]

@@ -34,10 +34,11 @@ def _values_in_order(table: ScoreTable) -> list[str]:
     return sorted(order, key=lambda v: (order[v], v))
 
 
-def _by_instance(table: ScoreTable, correct: np.ndarray, model: str, value: str) -> dict[tuple[int, int, int], float]:
-    """``correct`` of ``model``'s rows at ``value``, keyed by instance ``(scene_id, view, gt_index)`` (what pairs)."""
+def _by_instance(table: ScoreTable, score: np.ndarray, model: str, value: str) -> dict[tuple[int, int, int], float]:
+    """``score`` (per row, in [0, 1]) of ``model``'s rows at ``value``, keyed by instance ``(scene_id, view,
+    gt_index)`` (what pairs)."""
     sel = np.nonzero((table.model == model) & (table.value == value))[0]
-    return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): correct[i] for i in sel}
+    return {(int(table.scene_id[i]), int(table.view[i]), int(table.gt_index[i])): score[i] for i in sel}
 
 
 def paired_drop(
@@ -56,8 +57,8 @@ def paired_drop(
     Instances pair by ``(scene_id, view, gt_index)``; the interval resamples scenes.
     """
     rng = np.random.default_rng(0) if rng is None else rng
-    correct = table.correct(metric, **metric_kw).astype(np.float64)
-    ref, val = _by_instance(table, correct, model, reference), _by_instance(table, correct, model, value)
+    score = table.score(metric, **metric_kw)
+    ref, val = _by_instance(table, score, model, reference), _by_instance(table, score, model, value)
     keys = sorted(set(ref) & set(val))
     d = np.array([ref[k] - val[k] for k in keys], dtype=np.float64)
     scenes = np.array([k[0] for k in keys], dtype=np.int64)
@@ -84,8 +85,8 @@ def drop_difference(
     drops are not that test (they ignore that both models saw the same instances).
     """
     rng = np.random.default_rng(0) if rng is None else rng
-    correct = table.correct(metric, **metric_kw).astype(np.float64)
-    ra, va, rb, vb = (_by_instance(table, correct, m, v)
+    score = table.score(metric, **metric_kw)
+    ra, va, rb, vb = (_by_instance(table, score, m, v)
                       for m, v in ((model_a, reference), (model_a, value), (model_b, reference), (model_b, value)))
     keys = sorted(set(ra) & set(va) & set(rb) & set(vb))
     d = np.array([(ra[k] - va[k]) - (rb[k] - vb[k]) for k in keys], dtype=np.float64)
@@ -141,8 +142,11 @@ def analyse(
     factor : name of the varied factor (for the report).
     reference : the value drops are measured against (default: the first value of the sweep), e.g. the
         training camera.
-    metric : ``add_s`` (ADD(-S) < 10 % of the diameter) or ``nm`` (n°m cm; ``deg``/``cm`` keywords).
-    max_drop : X of the claim "no drop larger than X", as a fraction of instances (0.05 = 5 points).
+    metric : one of :data:`eval.studies.scores.METRICS`: ``add_s`` (ADD(-S) < 10 % of the diameter), ``nm`` (n°m cm;
+        ``deg``/``cm`` keywords), or a BOP19 recall per instance (``mssd``, ``mspd``, ``vsd``, ``ar``; the table must
+        have been scored with it, :func:`eval.studies.scores.score_study`'s ``metrics``). Each instance scores in
+        [0, 1] (:meth:`eval.studies.scores.ScoreTable.score`); means, drops and intervals are over those scores.
+    max_drop : X of the claim "no drop larger than X", in units of the metric (0.05 = 5 points).
     n_boot, ci, seed : bootstrap resamples, interval coverage, seed of the resampling generator.
 
     Returns
@@ -159,14 +163,14 @@ def analyse(
         raise UserError(f"reference value {reference!r} is not among the factor values {values}")
     if max_drop < 0:
         raise UserError(f"max_drop must be >= 0, got {max_drop}")
-    correct = table.correct(metric, **metric_kw).astype(np.float64)
+    score = table.score(metric, **metric_kw)
     models_out = {}
     for name in sorted({str(m) for m in table.model}, key=lambda s: list(table.model).index(s)):
         per_value, paired = {}, {}
         for v in values:
             sel = (table.model == name) & (table.value == v)
             rng = np.random.default_rng(seed)
-            per_value[v] = scene_bootstrap_mean(correct[sel], table.scene_id[sel], rng, n_boot, ci).to_dict()
+            per_value[v] = scene_bootstrap_mean(score[sel], table.scene_id[sel], rng, n_boot, ci).to_dict()
             if v == reference:
                 continue
             d = paired_drop(table, name, v, reference, metric, np.random.default_rng(seed), n_boot, ci, **metric_kw)
@@ -219,7 +223,7 @@ def analyse_unpaired(
     reference = values[0] if reference is None else str(reference)
     if reference not in values:
         raise UserError(f"reference value {reference!r} is not among the factor values {values}")
-    correct = table.correct(metric, **metric_kw).astype(np.float64)
+    score = table.score(metric, **metric_kw)
     frame = table.dataset * 10**12 + table.scene_id * 10**6 + table.im_id
     models_out = {}
     for name in sorted({str(m) for m in table.model}, key=lambda s: list(table.model).index(s)):
@@ -229,7 +233,7 @@ def analyse_unpaired(
             clusters, unit = frame[sel], "frame"
             if len(np.unique(clusters)) < 2:  # one frame (e.g. the LM-O slice): resampling it says nothing
                 clusters, unit = np.arange(int(sel.sum())), "instance"
-            draws[v] = bootstrap_draws(correct[sel], clusters, np.random.default_rng([seed, i]), n_boot)
+            draws[v] = bootstrap_draws(score[sel], clusters, np.random.default_rng([seed, i]), n_boot)
             pt, d, n, c = draws[v]
             per_value[v] = (interval(pt, d, n, c, ci) if n else IntervalEstimate(*(float("nan"),) * 3, 0, 0)).to_dict()
             per_value[v]["unit"] = unit

@@ -10,6 +10,13 @@ frames of one factor value is what ``s2r evaluate add`` reports on the same resu
 Per instance the table keeps the ADD(-S) error (ADD-S for symmetric objects; Hinterstoisser et al. 2012) and,
 of the same matched estimate, the rotation error (minimum over the object's symmetry transformations) and the
 translation error, so a study can score ADD(-S) at 10 % of the diameter or n°m cm on the same matches.
+
+BOP19 metrics per instance (``mssd``, ``mspd``, ``vsd``; ``ar`` averages the three): the errors, the matching
+(greedy by score, per error type and threshold) and the valid instances are those of ``s2r evaluate bop``
+(:func:`eval.protocols.bop.compute_errors` and :func:`eval.protocols.bop.instance_hits`, on ``models_eval/``); an
+instance scores the share of the metric's thresholds (VSD: of its (tau, threshold) pairs) at which it is matched,
+so the mean over the instances of a factor value is ``s2r evaluate bop``'s recall (``bop19_average_recall_X``) on
+the same results file and targets. Each row's score is :meth:`ScoreTable.score`, in [0, 1].
 """
 
 from __future__ import annotations
@@ -23,14 +30,38 @@ import numpy as np
 
 from eval.models import EvalModel, load_eval_models
 from eval.protocols.add import InstanceErrors, instance_errors
+from eval.protocols.bop import VSD_DELTA_M, RenderFactory, bop19_thresholds, compute_errors, instance_hits
 from eval.protocols.data import Frame, Target, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition, group_by_dataset
 from synth.bop import BopDataset
 from synth.errors import UserError
 
-METRICS = ("add_s", "nm")
-METRIC_TITLES = {"add_s": "ADD(-S) accuracy (error < 10 % of the diameter)", "nm": "n°m cm accuracy"}
+METRICS = ("add_s", "nm", "mssd", "mspd", "vsd", "ar")
+METRIC_TITLES = {
+    "add_s": "ADD(-S) accuracy (error < 10 % of the diameter)",
+    "nm": "n°m cm accuracy",
+    "mssd": "MSSD recall (BOP19: share of the thresholds 0.05..0.5 x diameter met)",
+    "mspd": "MSPD recall (BOP19: share of the thresholds 5..50 px x 640 / width met)",
+    "vsd": "VSD recall (BOP19: share of the 10 x 10 (tau, threshold) pairs met)",
+    "ar": "BOP19 AR (mean of the VSD, MSSD and MSPD recalls)",
+}
+# the BOP19 errors each study metric needs (the columns of ScoreTable that score_study fills)
+BOP_COLUMNS = ("vsd", "mssd", "mspd")
+BOP_ERRORS = {"mssd": ("mssd",), "mspd": ("mspd",), "vsd": ("vsd",), "ar": BOP_COLUMNS}
+
+
+def check_metric(metric: str) -> str:
+    """``metric`` if it is one of :data:`METRICS`, else a UserError naming it and the allowed ones."""
+    if metric not in METRICS:
+        raise UserError(f"unknown study metric {metric!r}; allowed: {list(METRICS)}")
+    return metric
+
+
+def bop_errors_for(metrics: Sequence[str]) -> tuple[str, ...]:
+    """The BOP19 errors (``vsd``, ``mssd``, ``mspd``, in that order) that scoring ``metrics`` needs."""
+    need = {e for m in metrics for e in BOP_ERRORS.get(check_metric(m), ())}
+    return tuple(e for e in BOP_COLUMNS if e in need)
 
 
 @dataclass
@@ -39,7 +70,9 @@ class ScoreTable:
 
     ``model``, ``value`` (str arrays); ``index`` (value order), ``dataset`` (index into ``roots``),
     ``scene_id``, ``view``, ``im_id``, ``gt_index``, ``obj_id`` (int64); ``visib_fract``; ``add_s_m``,
-    ``diameter_m``, ``trans_err_m`` (metres, inf = missed) and ``rot_err_deg`` (degrees, inf = missed).
+    ``diameter_m``, ``trans_err_m`` (metres, inf = missed) and ``rot_err_deg`` (degrees, inf = missed);
+    ``mssd``, ``mspd``, ``vsd`` (float64 in [0, 1]: the instance's share of the BOP19 thresholds met, 0 = missed;
+    NaN where the table was scored without that error).
     """
 
     model: np.ndarray
@@ -56,6 +89,9 @@ class ScoreTable:
     diameter_m: np.ndarray
     rot_err_deg: np.ndarray
     trans_err_m: np.ndarray
+    mssd: np.ndarray
+    mspd: np.ndarray
+    vsd: np.ndarray
     roots: tuple[str, ...] = ()
 
     def __len__(self) -> int:
@@ -65,23 +101,32 @@ class ScoreTable:
         kw = {f.name: getattr(self, f.name)[mask] for f in fields(self) if f.name != "roots"}
         return ScoreTable(**kw, roots=self.roots)
 
-    def correct(self, metric: str = "add_s", fraction: float = 0.1, deg: float = 5.0, cm: float = 5.0) -> np.ndarray:
-        """(M,) bool: ADD(-S) below ``fraction`` x diameter (``add_s``) or within ``deg``°/``cm`` cm (``nm``)."""
+    def score(self, metric: str = "add_s", fraction: float = 0.1, deg: float = 5.0, cm: float = 5.0) -> np.ndarray:
+        """(M,) float64 in [0, 1] per row: 1.0 / 0.0 for ADD(-S) below ``fraction`` x diameter (``add_s``) or within
+        ``deg``°/``cm`` cm (``nm``); the share of the BOP19 thresholds met for ``mssd``, ``mspd``, ``vsd``, and the
+        mean of the three for ``ar``."""
+        check_metric(metric)
         if metric == "add_s":
-            return self.add_s_m < fraction * self.diameter_m
+            return (self.add_s_m < fraction * self.diameter_m).astype(np.float64)
         if metric == "nm":
-            return (self.rot_err_deg < deg) & (self.trans_err_m < cm / 100.0)
-        raise UserError(f"unknown study metric {metric!r}; allowed: {list(METRICS)}")
+            return ((self.rot_err_deg < deg) & (self.trans_err_m < cm / 100.0)).astype(np.float64)
+        for e in BOP_ERRORS[metric]:
+            if np.isnan(getattr(self, e)).any():
+                raise UserError(f"study metric {metric!r} needs {e.upper()} scores, and this table was scored "
+                                f"without them (score_study(..., metrics=[{metric!r}]))")
+        if metric == "ar":
+            return (self.vsd + self.mssd + self.mspd) / 3.0
+        return np.asarray(getattr(self, metric), dtype=np.float64)
 
     @staticmethod
     def from_rows(rows: Sequence[dict], roots: Sequence[str] = ()) -> ScoreTable:
-        """Build from dicts with one key per column (tests, synthetic predictions)."""
+        """Build from dicts with one key per column (tests, synthetic predictions); a missing BOP score is NaN."""
         names = [f.name for f in fields(ScoreTable) if f.name != "roots"]
         strs = {"model", "value"}
-        floats = {"visib_fract", "add_s_m", "diameter_m", "rot_err_deg", "trans_err_m"}
+        floats = {"visib_fract", "add_s_m", "diameter_m", "rot_err_deg", "trans_err_m", *BOP_COLUMNS}
         cols = {}
         for n in names:
-            vals = [r.get(n, 0) for r in rows]
+            vals = [r.get(n, np.nan if n in BOP_COLUMNS else 0) for r in rows]
             dt = object if n in strs else (np.float64 if n in floats else np.int64)
             cols[n] = np.array(vals, dtype=dt).reshape(len(rows))
         return ScoreTable(**cols, roots=tuple(str(r) for r in roots))
@@ -141,11 +186,34 @@ def pose_errors(
     return rot, trans
 
 
+def bop_instance_scores(
+    frames: Mapping[tuple[int, int], Frame],
+    estimates: Sequence[PoseEstimate],
+    models: Mapping[int, EvalModel],
+    targets: Sequence[Target],
+    metric: str,
+    render_factory: RenderFactory | None = None,
+    vsd_delta: float = VSD_DELTA_M,
+) -> dict[tuple[int, int, int], float]:
+    """``{(scene_id, im_id, gt_index): share of the BOP19 thresholds met}`` for every valid GT instance of
+    ``targets``: ``s2r evaluate bop``'s errors and matching (:func:`eval.protocols.bop.compute_errors`,
+    :func:`eval.protocols.bop.instance_hits`) for ``metric`` in ``vsd``, ``mssd``, ``mspd``."""
+    thresholds, taus = bop19_thresholds(metric)
+    groups = compute_errors(frames, estimates, models, metric, targets, vsd_delta=vsd_delta,
+                            render_factory=render_factory)
+    ih = instance_hits(groups, frames, targets, thresholds, taus)
+    return dict(zip(zip(ih.scene_id.tolist(), ih.im_id.tolist(), ih.gt_index.tolist(), strict=True),
+                    ih.fraction().tolist(), strict=True))
+
+
 def score_study(
     conditions: Sequence[FrameCondition],
     predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]],
     visib_gt_min: float = 0.1,
     target_only: bool = False,
+    metrics: Sequence[str] = ("add_s", "nm"),
+    render_factory: RenderFactory | None = None,
+    vsd_delta: float = VSD_DELTA_M,
 ) -> ScoreTable:
     """Score every model on every frame of ``conditions``.
 
@@ -157,7 +225,26 @@ def score_study(
     visib_gt_min : GT instances less visible than this are not scored.
     target_only : score only each frame's ``target_gt`` instance (occlusion sets: the occluded target);
         frames without a target are skipped.
+    metrics : the study metrics the table must serve (:data:`METRICS`); ADD(-S) and n°m cm are always scored,
+        the BOP19 columns (``mssd``, ``mspd``, ``vsd``) only when a metric needs them (NaN otherwise).
+    render_factory : depth renderer for VSD (:class:`eval.render.SynthRenderFactory` by default, opened here).
+    vsd_delta : VSD visibility tolerance, metres.
     """
+    bop = bop_errors_for(metrics)
+    own_factory = None
+    if "vsd" in bop and render_factory is None:
+        from eval.render import SynthRenderFactory
+
+        render_factory = own_factory = SynthRenderFactory()
+    try:
+        return _score_study(conditions, predictions, visib_gt_min, target_only, bop, render_factory, vsd_delta)
+    finally:
+        if own_factory is not None:
+            own_factory.close()
+
+
+def _score_study(conditions, predictions, visib_gt_min: float, target_only: bool, bop: Sequence[str],
+                 render_factory: RenderFactory | None, vsd_delta: float) -> ScoreTable:
     groups = group_by_dataset(list(conditions))
     roots = sorted({str(Path(r).resolve()) for r, _ in groups})
     tables: list[ScoreTable] = []
@@ -172,23 +259,37 @@ def score_study(
         d_index = roots.index(str(Path(root).resolve()))
         for name, per_ds in predictions.items():
             ests = [e for r, es in per_ds.items() if Path(r).resolve() == Path(root).resolve() for e in es]
-            ie = instance_errors(frames, ests, models, targets)
+            ie = instance_errors(frames, ests, models, targets, errors="add_s")
             rot, trans = pose_errors(ie, frames, ests, models)
+            keys = list(zip(ie.scene_id.tolist(), ie.im_id.tolist(), ie.gt_index.tolist(), strict=True))
+            cols = {e: np.full(len(keys), np.nan) for e in BOP_COLUMNS}
+            for e in bop:
+                frac = bop_instance_scores(frames, ests, models, targets, e, render_factory, vsd_delta)
+                cols[e] = np.array([frac[k] for k in keys], dtype=np.float64).reshape(len(keys))
+            # rows in condition order, each frame's instances in instance_errors' order (as one table per frame)
             rows_of: dict[tuple[int, int], list[int]] = {}
-            for k, key in enumerate(zip(ie.scene_id.tolist(), ie.im_id.tolist(), strict=True)):
-                rows_of.setdefault(key, []).append(k)
-            for c in conds:
-                rows = np.array(rows_of.get((c.scene_id, c.im_id), []), dtype=np.int64)
+            for k, key in enumerate(keys):
+                rows_of.setdefault(key[:2], []).append(k)
+            parts, cond_of = [], []
+            for n, c in enumerate(conds):
+                r = np.array(rows_of.get((c.scene_id, c.im_id), []), dtype=np.int64)
                 if target_only:
-                    rows = rows[ie.gt_index[rows] == c.target_gt]
-                n = len(rows)
-                tables.append(ScoreTable(
-                    model=np.full(n, name, dtype=object), value=np.full(n, c.value, dtype=object),
-                    index=np.full(n, c.index, dtype=np.int64), dataset=np.full(n, d_index, dtype=np.int64),
-                    scene_id=ie.scene_id[rows], view=np.full(n, c.view, dtype=np.int64), im_id=ie.im_id[rows],
-                    gt_index=ie.gt_index[rows], obj_id=ie.obj_id[rows], visib_fract=ie.visib_fract[rows],
-                    add_s_m=ie.add_s[rows], diameter_m=ie.diameter[rows], rot_err_deg=rot[rows],
-                    trans_err_m=trans[rows], roots=tuple(roots)))
+                    r = r[ie.gt_index[r] == c.target_gt]
+                parts.append(r)
+                cond_of.append(np.full(len(r), n, dtype=np.int64))
+            rows = np.concatenate(parts) if parts else np.zeros(0, np.int64)
+            cn = np.concatenate(cond_of) if cond_of else np.zeros(0, np.int64)
+            value = np.array([c.value for c in conds] or [""], dtype=object)
+            index = np.array([c.index for c in conds] or [0], dtype=np.int64)
+            view = np.array([c.view for c in conds] or [0], dtype=np.int64)
+            n = len(rows)
+            tables.append(ScoreTable(
+                model=np.full(n, name, dtype=object), value=value[cn], index=index[cn],
+                dataset=np.full(n, d_index, dtype=np.int64), scene_id=ie.scene_id[rows], view=view[cn],
+                im_id=ie.im_id[rows], gt_index=ie.gt_index[rows], obj_id=ie.obj_id[rows],
+                visib_fract=ie.visib_fract[rows], add_s_m=ie.add_s[rows], diameter_m=ie.diameter[rows],
+                rot_err_deg=rot[rows], trans_err_m=trans[rows], **{e: v[rows] for e, v in cols.items()},
+                roots=tuple(roots)))
     return ScoreTable.concat(tables) if tables else ScoreTable.from_rows([], roots)
 
 

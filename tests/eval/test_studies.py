@@ -139,7 +139,9 @@ def test_nm_metric_and_errors():
     assert res["metric"] == "nm" and res["models"]["flat"]["per_value"]["0"]["mean"] == 1.0
     with pytest.raises(ValueError, match="reference value"):
         analyse(table, "f", reference="9")
-    with pytest.raises(ValueError, match="unknown study metric"):
+    with pytest.raises(ValueError, match="unknown study metric 'adds'"):
+        analyse(table, "f", metric="adds")
+    with pytest.raises(ValueError, match="'vsd' needs VSD scores"):  # a BOP metric the table was not scored with
         analyse(table, "f", metric="vsd")
 
 

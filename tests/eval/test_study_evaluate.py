@@ -91,7 +91,7 @@ def test_study_rows_are_evaluate_adds_instances_with_their_pose_errors(study_set
     assert len(rows) == len(table) > 10
     for k in range(len(table)):
         r = rows[(int(table.scene_id[k]), int(table.im_id[k]), int(table.gt_index[k]))]
-        assert r["obj_id"] == table.obj_id[k] and r["correct"] == bool(table.correct()[k])
+        assert r["obj_id"] == table.obj_id[k] and r["correct"] == bool(table.score()[k])
         assert r["add_s_mm"] == pytest.approx(1000.0 * table.add_s_m[k], rel=1e-12)
         assert np.isfinite(table.rot_err_deg[k]) == np.isfinite(table.add_s_m[k]) == np.isfinite(table.trans_err_m[k])
     # rotation and translation errors are those of the estimate the protocol matched (found again by its ADD(-S)),
