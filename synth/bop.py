@@ -31,6 +31,7 @@ from synth.bop_records import (
     check_models_info,
     depth_scale_problem,
     frame_dict,
+    image_size_problem,
     instance_count_problem,
     numbers,
 )
@@ -686,7 +687,15 @@ class BopScene:
         p = self.rgb_path(im_id)
         if p is None:
             raise UserError(f"{self.path}: no rgb image for frame {im_id}")
-        return read_rgb(p)
+        return self._sized(read_rgb(p), "rgb", p, im_id)
+
+    def _sized(self, img: np.ndarray, kind: str, path: Path, im_id: int) -> np.ndarray:
+        """``img`` when its size is the frame's ``width``/``height`` in ``scene_camera.json`` (when given; as ``s2r
+        validate`` checks), else UserError naming the image: intrinsics of another size would be silently wrong."""
+        cam = self.camera[im_id]
+        if (msg := image_size_problem(kind, (img.shape[1], img.shape[0]), (cam.width, cam.height))) is not None:
+            raise UserError(f"{path}: frame {im_id}: {msg}")
+        return img
 
     def depth(self, im_id: int) -> np.ndarray | None:
         """Sensor z-depth (H, W) float32 metres, or None when the frame has no depth image."""
@@ -697,7 +706,7 @@ class BopScene:
         if scale is None:  # checked when the scene was read; a depth image added since
             raise UserError(f"{self.path / 'scene_camera.json'}: frame {im_id}: "
                             f"{depth_scale_problem(None, f'depth/{p.name}')}")
-        return read_depth(p, scale)
+        return self._sized(read_depth(p, scale), "depth", p, im_id)
 
     def mask(self, im_id: int, gt_index: int, visible: bool = True) -> np.ndarray:
         folder = "mask_visib" if visible else "mask"

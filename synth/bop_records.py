@@ -292,6 +292,14 @@ def check_frame_ids(cam_ids: set[int], name: str, ids: set[int], report: Report)
         report("frame-mismatch", f"frames {extra} are not in scene_camera.json")
 
 
+def image_size_problem(kind: str, size: tuple[int, int], expected: tuple[int | None, int | None]) -> str | None:
+    """The message when a frame's ``kind`` image (``rgb``, ``depth``, ``mask``) of ``size`` (width, height) is not
+    the ``width``/``height`` its ``scene_camera.json`` entry gives (None: none given, not checked)."""
+    if expected[0] is None or tuple(size) == tuple(expected):
+        return None
+    return f"{kind} image is {size[0]}x{size[1]}, scene_camera.json says {expected[0]}x{expected[1]}"
+
+
 def instance_count_problem(n_gt: int, n_info: int) -> str | None:
     """The message when a frame's ``scene_gt_info.json`` entry does not list one record per GT instance."""
     return None if n_gt == n_info else f"{n_info} instances in scene_gt_info.json but {n_gt} in scene_gt.json"

@@ -61,6 +61,7 @@ from synth.bop_records import (
     check_models_info,
     depth_scale_problem,
     frame_dict,
+    image_size_problem,
     instance_count_problem,
     is_int,
     numbers,
@@ -318,8 +319,8 @@ def _check_headers(c: _Collector, f: _Frame) -> None:
             c.add(p, f.im_id, "bad-mask-format",
                   f"mask must be an 8-bit single-channel PNG, got {hdr.channels} channel(s) of {hdr.bit_depth} bit")
         size = (hdr.width, hdr.height)
-        if W is not None and size != (W, H):
-            c.add(p, f.im_id, "image-size", f"{kind} image is {size[0]}x{size[1]}, scene_camera.json says {W}x{H}")
+        if (msg := image_size_problem(kind, size, (W, H))) is not None:
+            c.add(p, f.im_id, "image-size", msg)
         sizes.setdefault(kind, size)
         if size != next(iter(sizes.values())):
             c.add(p, f.im_id, "image-size",

@@ -177,3 +177,27 @@ def test_evaluate_refuses_a_scene_camera_key_that_is_not_an_image_id(smoke, tmp_
     assert main(["evaluate", "add", str(root), str(results), "--split", "train", "--out", str(tmp_path / "ev")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and f"{root}/train/000000/scene_camera.json: key 'x' is not an image id" in err
+
+
+def test_an_image_of_another_size_than_scene_camera_says_is_refused_where_read(smoke, tmp_path):
+    import cv2
+
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    depth = root / S0 / "depth" / "000000.png"
+    d = cv2.imread(str(depth), cv2.IMREAD_ANYDEPTH)
+    cv2.imwrite(str(depth), cv2.resize(d, (d.shape[1] // 2, d.shape[0] // 2), interpolation=cv2.INTER_NEAREST))
+    w, h = d.shape[1], d.shape[0]
+    message = f"depth image is {w // 2}x{h // 2}, scene_camera.json says {w}x{h}"
+    problems = validate_dataset(root, sample=None, render=False)
+    assert [p for p in problems if p.check == "image-size" and p.file == f"{S0}/depth/000000.png" and p.frame == 0]
+    with pytest.raises(UserError, match=f"^{depth}: frame 0: {message}"):
+        bop.BopDataset(root).scene("train", 0).depth(0)
+    ds = PosePointDataset(root, "train", DataConfig(num_points=64))
+    with pytest.raises(UserError, match=message):
+        for i, ref in enumerate(ds.refs):
+            if (ref.scene_id, ref.im_id) == (0, 0):
+                ds[i]
+    frame = load_bop_frames(bop.BopDataset(root), "train")[(0, 0)]
+    with pytest.raises(UserError, match=message):
+        frame.load_depth()
