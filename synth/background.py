@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from synth.linalg import matmul, norm, transform
+from synth.linalg import matmul, norm, transform, vertex_normals
 from synth.params import param_pair, param_range, params_from_dict, validate_dataclass
 from synth.textures import TextureParams, TextureSource, bake_planar
 
@@ -154,7 +154,7 @@ def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trime
 def _fine(mesh: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh:
     """Subdivide ``mesh`` until every edge is below ``spacing`` (so a baked texture shows)."""
     v, f = trimesh.remesh.subdivide_to_size(mesh.vertices, mesh.faces, max_edge=spacing, max_iter=6)
-    return trimesh.Trimesh(v, f, process=False)
+    return trimesh.Trimesh(v, f, vertex_normals=vertex_normals(v, f), process=False)  # not trimesh's: CPU-free bits
 
 
 def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
@@ -185,7 +185,8 @@ def _yaw(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
     Products through :mod:`synth.linalg` (trimesh's ``apply_transform`` goes through BLAS)."""
     c, s = math.cos(yaw), math.sin(yaw)
     R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    normals = matmul(np.asarray(mesh.vertex_normals, dtype=np.float64), R.T)
+    n = mesh.vertex_normals if "vertex_normals" in mesh._cache else vertex_normals(mesh.vertices, mesh.faces)
+    normals = matmul(np.asarray(n, dtype=np.float64), R.T)
     out = mesh.copy(include_cache=True)
     out.vertices = transform(R, (float(xy[0]), float(xy[1]), 0.0), mesh.vertices)
     out.vertex_normals = normals
@@ -310,7 +311,7 @@ def build_background(
         use_mesh = bool(pool) and rng.random() < params.distractor_prob
         if use_mesh:
             model = pool[int(rng.integers(len(pool)))]
-            shape = model.mesh.copy()
+            shape = model.mesh.copy(include_cache=True)  # keeps the model's normals (read or stable ones)
             shape.apply_translation((-shape.centroid[0], -shape.centroid[1], -shape.bounds[0, 2]))
             kind, name = "mesh", model.name
         else:

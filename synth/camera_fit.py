@@ -20,6 +20,7 @@ uniformly, each quantity jittered with a Gaussian kernel (Silverman's bandwidth 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -119,10 +120,10 @@ def measure_view(center: np.ndarray, up: np.ndarray) -> np.ndarray | None:
     if not 0 < s < 20.0:
         return None
     L = np.array([0.0, 0.0, s])
-    elev = np.degrees(np.arcsin(np.clip(-nz, -1.0, 1.0)))
+    elev = math.degrees(math.asin(min(max(-float(nz), -1.0), 1.0)))  # libm: numpy's kernel varies by CPU
     R_la, _ = look_at_w2c(np.zeros(3), L, up=n)
     M = R_la.T  # the actual camera (identity) = Rz(roll) @ R_la
-    roll = np.degrees(np.arctan2(M[1, 0], M[0, 0]))
+    roll = math.degrees(math.atan2(float(M[1, 0]), float(M[0, 0])))
     f = L - dot(n, L) * n
     f = f / norm(f) if norm(f) > 1e-9 else np.array([0.0, 1.0, 0.0])
     lat = np.cross(n, f)

@@ -23,6 +23,8 @@ Conventions (see DESIGN.md):
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from synth.errors import UserError
@@ -324,7 +326,7 @@ def quaternion_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Angle (degrees) of the relative rotation ``R_a R_b^T``."""
     c = (np.trace(matmul(np.asarray(R_a), np.asarray(R_b).T)) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    return math.degrees(math.acos(min(max(float(c), -1.0), 1.0)))  # libm: numpy's kernel varies by CPU
 
 
 def look_at_w2c(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> tuple[np.ndarray, np.ndarray]:

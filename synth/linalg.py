@@ -1,5 +1,8 @@
 """Small linear algebra with the same bits on every machine: the one owner of products that are written.
 
+(It also owns the few functions whose numpy kernels differ by CPU feature rather than by BLAS kernel: trimesh's
+angle-weighted vertex normals and ``arccos`` on arrays; see :func:`vertex_normals` and :func:`arccos_unit`.)
+
 numpy hands ``@``, ``np.dot``, ``np.matmul``, ``np.linalg.inv`` and the 1-D ``np.linalg.norm`` to BLAS/LAPACK,
 and OpenBLAS picks a kernel per CPU (``OPENBLAS_CORETYPE`` overrides it: Haswell, SkylakeX, Zen, ...) whose
 summation order and fused multiply-adds differ. The same product then differs in its last bit from one machine
@@ -97,3 +100,47 @@ def transform(R: np.ndarray, t: np.ndarray, points: np.ndarray) -> np.ndarray:
     return matmul(np.asarray(points, dtype=np.float64), np.asarray(R, dtype=np.float64).T) + np.asarray(
         t, dtype=np.float64
     ).reshape(1, 3)
+
+
+def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Unit vertex normals (V, 3) float64: the sum of the adjacent faces' area-weighted normals, normalised.
+
+    trimesh weights by corner angles, through numpy's ``arccos``, whose SIMD kernel (and last bits) differ
+    between CPUs with and without AVX-512; cross products, sums and ``sqrt`` do not. A vertex of no face, or
+    whose faces cancel, gets (0, 0, 0), as trimesh gives it.
+
+    Parameters
+    ----------
+    vertices : (V, 3) float, any unit.  faces : (F, 3) int, counter-clockwise seen from outside.
+    """
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    a, b, c = v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
+    n = np.cross(b - a, c - a)  # |n| = twice the face area
+    acc = np.zeros_like(v)
+    for k in range(3):  # np.add.at adds in index order: the same sums everywhere
+        np.add.at(acc, f[:, k], n)
+    length = norm(acc)
+    out = np.zeros_like(acc)
+    ok = length > 0
+    out[ok] = acc[ok] / length[ok, None]
+    return out
+
+
+# Abramowitz & Stegun 4.4.46: arccos(x) = sqrt(1 - x) * sum_i a_i x^i on [0, 1], |error| <= 2e-8 rad.
+_ACOS_COEFFS = (1.5707963050, -0.2145988016, 0.0889789874, -0.0501743046, 0.0308918810, -0.0170881256,
+                0.0066700901, -0.0012624911)
+
+
+def arccos_unit(x: np.ndarray) -> np.ndarray:
+    """``arccos(x)`` for ``x`` in [0, 1] (clipped), float64, within 2e-8 rad (Abramowitz & Stegun 4.4.46).
+
+    numpy's ``arccos`` runs a SIMD kernel chosen per CPU (AVX-512, AVX2, SSE), whose last bits differ; this is a
+    polynomial and a square root (Horner's rule, one multiply and one add per step), the same bits everywhere.
+    For angles that feed written data (depth-noise incidence angles), where 2e-8 rad is far below any effect.
+    """
+    x = np.clip(np.asarray(x, dtype=np.float64), 0.0, 1.0)
+    p = np.full_like(x, _ACOS_COEFFS[-1])
+    for a in _ACOS_COEFFS[-2::-1]:
+        p = p * x + a
+    return np.sqrt(1.0 - x) * p

@@ -29,6 +29,7 @@ The lit RGB pass has a faster deferred-shading path on Mesa's software rasterise
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -241,6 +242,34 @@ class _GLRenderer(DeferredShadingMixin, pyrender.Renderer):
     ``self.target`` and reads back colour only (depth comes from our single-sample passes).
     Registered meshes stay resident: unlike pyrender, meshes that leave the scene are not freed.
     """
+
+    # pyrender computes these with np.linalg.inv, BLAS products and np.tan, whose last bits depend on the CPU's
+    # BLAS and SIMD kernels; the same matrices from synth.linalg and libm are the same bits on every machine.
+    def _get_camera_matrices(self, scene):
+        node = scene.main_camera_node
+        if node is None:
+            raise UserError("cannot render a scene without a camera")
+        P = node.camera.get_projection_matrix(width=self.viewport_width, height=self.viewport_height)
+        return invert_rigid(scene.get_pose(node)), P
+
+    def _get_light_cam_matrices(self, scene, light_node, flags):
+        light = light_node.light
+        pose = scene.get_pose(light_node).copy()
+        corners = [matmul(trimesh.bounds.corners(n.mesh.bounds), scene.get_pose(n)[:3, :3].T) + scene.get_pose(n)[:3, 3]
+                   for n in scene.mesh_nodes]
+        lo, hi = (np.min(np.vstack(corners), 0), np.max(np.vstack(corners), 0)) if corners else (np.zeros(3),) * 2
+        s = norm(hi - lo)  # pyrender's scene.scale: the bounding box diagonal
+        camera = light._get_shadow_camera(s)
+        if isinstance(light, pyrender.SpotLight):  # pyrender's PerspectiveCamera matrix, with libm's tan
+            t, n, f = math.tan(camera.yfov / 2.0), camera.znear, camera.zfar
+            P = np.zeros((4, 4))
+            P[0, 0], P[1, 1], P[3, 2] = 1.0 / t, 1.0 / t, -1.0  # aspect ratio 1
+            P[2, 2], P[2, 3] = (f + n) / (n - f), (2 * f * n) / (n - f)
+        else:
+            P = camera.get_projection_matrix()
+        if isinstance(light, pyrender.DirectionalLight):
+            pose[:3, 3] = (lo + hi) / 2.0 + pose[:3, 2] * s  # scene centroid - direction * scale
+        return invert_rigid(pose), P
 
     def __init__(self) -> None:
         super().__init__(1, 1)

@@ -40,9 +40,16 @@ def _encode(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1.0 / 2.4) - 0.055)
 
 
-_DECODE_U8 = _decode(np.arange(256, dtype=np.float64) / 255.0).astype(np.float32)
+def _table(fn, x: np.ndarray) -> np.ndarray:
+    """``fn`` per element through Python's libm: numpy's ``power`` kernel (and its last bits) varies by CPU."""
+    return np.array([fn(v) for v in x.tolist()], dtype=np.float64)
+
+
+_DECODE_U8 = _table(lambda v: v / 12.92 if v <= 0.04045 else ((v + 0.055) / 1.055) ** 2.4,
+                    np.arange(256, dtype=np.float64) / 255.0).astype(np.float32)
 _ENCODE_BITS = 16  # linear values are looked up at 1/65535 resolution when encoding to 8 bits
-_ENCODE_LUT = np.round(_encode(np.arange(2**_ENCODE_BITS) / (2**_ENCODE_BITS - 1)) * 255.0).astype(np.uint8)
+_ENCODE_LUT = np.round(_table(lambda v: 12.92 * v if v <= 0.0031308 else 1.055 * v ** (1.0 / 2.4) - 0.055,
+                              np.arange(2**_ENCODE_BITS) / (2**_ENCODE_BITS - 1)) * 255.0).astype(np.uint8)
 
 
 def srgb_to_linear(rgb: np.ndarray) -> np.ndarray:

@@ -46,6 +46,7 @@ from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.labels import SurfaceIndex, label_depth, write_label_image
 from synth.lighting import sample_lighting
+from synth.linalg import matmul, vertex_normals
 from synth.occlusion import NEAR_LIMIT_M, Placement, in_band, search_occluder
 from synth.physics import PhysicsParams, Workspace, simulate_drop
 from synth.rgb_sensor import make_rgb_sensor
@@ -138,6 +139,7 @@ def workspace_mesh(kind: str, half_extent: tuple[float, float], wall_height: flo
             T = trimesh.transformations.translation_matrix((sx, sy, wall_height / 2))
             parts.append(trimesh.creation.box((ex, ey, wall_height), T))
     mesh = trimesh.util.concatenate(parts)
+    mesh.vertex_normals = vertex_normals(mesh.vertices, mesh.faces)  # not trimesh's arccos-weighted: CPU-free bits
     mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.tile(rgba, (len(mesh.vertices), 1)))
     return mesh
 
@@ -355,7 +357,7 @@ class SceneBuilder:
             kept_c = np.asarray(settle.kept, dtype=bool)
             room = settle_clutter(room, bodies, np.asarray(settle.R), np.asarray(settle.t), kept_c,
                                   dict(settle.removed))
-            obstacles = [b[1] @ settle.R[k].T + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
+            obstacles = [matmul(b[1], settle.R[k].T) + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
             drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"], obstacles=obstacles)
         else:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rngs["physics"])
@@ -539,8 +541,8 @@ class SceneBuilder:
             items += [(k, cam.R_w2c, cam.t_w2c, 0) for k in bg_keys]
         for j, (m, key) in enumerate(zip(layout.models, layout.mesh_keys, strict=True)):
             self._ensure_mesh(key, m)
-            R_c = cam.R_w2c @ layout.R[j]
-            t_c = cam.R_w2c @ layout.t[j] + cam.t_w2c
+            R_c = matmul(cam.R_w2c, layout.R[j])
+            t_c = matmul(cam.R_w2c, layout.t[j]) + cam.t_w2c
             label = 0
             if layout.annotated[j]:
                 gt.append(bop.GTPose(obj_id=int(m.obj_id), R=R_c, t=t_c))
@@ -660,7 +662,7 @@ class SceneBuilder:
         k = eligible[int(pick.integers(len(eligible)))]
         key_t, model_t = gt_keys[k]
         c_m, r_t = self._sphere(key_t, model_t)
-        center = gt[k].R @ c_m + gt[k].t
+        center = matmul(gt[k].R, c_m) + gt[k].t
         pool_keys = [f"dis{i}" for i in range(len(self.distractors))]
         pool = [self._sphere(pk, m) for pk, m in zip(pool_keys, self.distractors, strict=True)]
 

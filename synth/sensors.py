@@ -41,7 +41,7 @@ import numpy as np
 from synth.errors import UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import pixel_centre_coordinates
-from synth.linalg import dot
+from synth.linalg import arccos_unit, dot
 from synth.params import param_choice, param_range, params_from_dict, validate_dataclass
 
 # ------------------------------------------------------------------ parameters of each model
@@ -267,7 +267,7 @@ def incidence_angles(depth: np.ndarray, K: np.ndarray, normals: np.ndarray | Non
                 raise UserError(f"normals must have shape {(h, w, 3)}, got {normals.shape}")
             dot = normals[..., 0] * x + normals[..., 1] * y + normals[..., 2]
             c = np.abs(dot) / (np.linalg.norm(normals, axis=2) * ray_norm)
-    theta = np.arccos(np.clip(np.nan_to_num(c, nan=1.0), 0.0, 1.0)).astype(np.float32)
+    theta = arccos_unit(np.nan_to_num(c, nan=1.0)).astype(np.float32)  # the same bits on every CPU
     theta[depth <= 0] = np.nan
     return theta
 

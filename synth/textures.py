@@ -19,6 +19,7 @@ A texture is a (S, S, 3) float32 array of colours in [0, 1] that tiles (wraps) i
 from __future__ import annotations
 
 import colorsys
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -235,7 +236,8 @@ def _clutter_texture(rng: np.random.Generator, size: int) -> np.ndarray:
     tex = np.empty((size, size, 3), np.float32)
     tex[:] = random_color(rng, value=(0.1, 0.9))
     n = int(rng.integers(40, 161))
-    sides = np.exp(rng.uniform(np.log(2.0), np.log(max(3.0, size / 3)), (n, 2)))
+    draws = rng.uniform(math.log(2.0), math.log(max(3.0, size / 3)), (n, 2))
+    sides = np.array([[math.exp(a), math.exp(b)] for a, b in draws])  # libm: numpy's exp varies by CPU
     thin = rng.random(n) < 0.25
     sides[thin, int(rng.integers(2))] = rng.uniform(1.0, 3.0, int(thin.sum()))
     sides = np.maximum(1, np.round(sides)).astype(np.int64)

@@ -15,7 +15,7 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from synth.errors import UserError
-from synth.linalg import matmul, norm
+from synth.linalg import matmul, norm, vertex_normals
 
 # Plausible diameters of a table-top object (metres, after unit conversion). Outside them a mesh was
 # almost surely declared with the wrong unit: a 135 mm mesh read as cm is 1.35 m and falls off the
@@ -360,6 +360,8 @@ class ObjectModel:
         if not isinstance(self.mesh, trimesh.Trimesh):
             raise UserError(f"{self.name}: mesh must be a trimesh.Trimesh, got {type(self.mesh).__name__}")
         _check_symmetries(self.symmetries_discrete, self.symmetries_continuous, self.name)
+        if "vertex_normals" not in self.mesh._cache:  # none read from a file: the same bits on every CPU
+            self.mesh.vertex_normals = vertex_normals(self.mesh.vertices, self.mesh.faces)
         if self.size is not None and np.asarray(self.size).shape != (3,):
             raise UserError(f"{self.name}: size must have shape (3,), got {np.asarray(self.size).shape}")
 

@@ -3,6 +3,8 @@
 OpenBLAS picks its kernel per CPU; machines here differ, and some set ``OPENBLAS_CORETYPE``. Everything that
 is written must not depend on it (``synth.linalg``). Each run below reports the kernel it actually ran on
 (``synth.machine.blas_kernel``), so the test knows it compared different kernels and says which one differs.
+``smoke`` also runs with numpy's AVX-512 and AVX2 kernels switched off (``NPY_DISABLE_CPU_FEATURES``), as numpy
+runs on CPUs without them.
 
 The smoke preset is also compared with golden hashes made at the commit that introduced them (same package
 versions only). Regenerate them, after a change that is meant to change the bytes, with
@@ -39,15 +41,25 @@ def _kernels(names=KERNELS) -> list[str]:
     return [k for k in names if _NEEDS.get(k) is None or _NEEDS[k] in flags]
 
 
-def _generate(out: Path, kernel: str, args: list[str], threads: str | None = None) -> str:
-    """Run ``s2r generate ARGS --out OUT`` under ``kernel``; returns the kernel OpenBLAS reports it ran."""
+def _generate(out: Path, kernel: str, args: list[str], threads: str | None = None, simd_off: str = "") -> str:
+    """Run ``s2r generate ARGS --out OUT`` under ``kernel`` (and numpy's SIMD levels ``simd_off`` disabled);
+    returns the kernel OpenBLAS reports it ran."""
     env = dict(os.environ, OPENBLAS_CORETYPE=kernel, PYOPENGL_PLATFORM="egl")
     if threads is not None:
         env["OPENBLAS_NUM_THREADS"] = threads
+    if simd_off:
+        env["NPY_DISABLE_CPU_FEATURES"] = simd_off
     r = subprocess.run([sys.executable, "-c", _RUN, "generate", *args, "--out", str(out)], env=env, cwd=REPO,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, f"generate under OPENBLAS_CORETYPE={kernel} failed:\n{r.stderr[-2000:]}"
     return next(line.split()[1] for line in r.stdout.splitlines() if line.startswith("KERNEL"))
+
+
+def _numpy_simd() -> set[str]:
+    """numpy's SIMD targets found on this CPU (disabling one it does not have is an error)."""
+    from numpy._core._multiarray_umath import __cpu_features__
+
+    return {k for k, v in __cpu_features__.items() if v}
 
 
 def _differences(a: dict[str, str], b: dict[str, str]) -> list[str]:
@@ -71,6 +83,12 @@ def test_smoke_is_the_same_bytes_under_every_kernel_and_thread_count(tmp_path):
         runs[k] = (_generate(tmp_path / k, k, ["smoke"]), tree_hashes(tmp_path / k))
     runs["Haswell/1 thread"] = (_generate(tmp_path / "t1", "Haswell", ["smoke"], threads="1"),
                                 tree_hashes(tmp_path / "t1"))
+    # numpy's own SIMD dispatch (exp, arccos, ... kernels) as on CPUs without AVX-512, and without AVX2
+    for level, off in (("AVX2", "X86_V4 AVX512_ICL"), ("SSE4", "X86_V3 X86_V4 AVX512_ICL")):
+        if not off.split()[0] in _numpy_simd():
+            continue
+        runs[f"Haswell/numpy {level}"] = (_generate(tmp_path / level, "Haswell", ["smoke"], simd_off=off),
+                                          tree_hashes(tmp_path / level))
     _compare_runs(runs, "smoke")
     golden = json.loads(GOLDEN.read_text())
     if package_versions() != golden["versions"]:
