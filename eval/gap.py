@@ -78,7 +78,8 @@ class DatasetStatistics:
     samples: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-def _pick_split(ds: BopDataset, split: str | None) -> str:
+def pick_split(ds: BopDataset, split: str | None) -> str:
+    """``split`` (checked to exist), else ``test`` when the dataset has it, else its first split."""
     if split is not None:
         ds.scene_ids(split)  # raises with the available splits
         return split
@@ -113,7 +114,7 @@ def collect_statistics(
         residuals: render the GT meshes (``models/``) and measure depth residuals; needs EGL.
     """
     ds = BopDataset(root)
-    split = _pick_split(ds, split)
+    split = pick_split(ds, split)
     st = DatasetStatistics(str(root), split)
     acc: dict[str, list] = {k: [] for k in STATISTICS}
     for sid in ds.scene_ids(split):
@@ -345,6 +346,9 @@ real: <code>{e(str(b['root']))}</code> split {e(b['split'])}
 {''.join(rows)}
 </table>
 <h2>Notes</h2><ul>{notes}</ul>
+<p>Look at the frames and their ground truth (the same drawing as <code>s2r study</code>'s contact sheets):
+<code>s2r show {e(str(a['root']))} --split {e(a['split'])} --out show_synthetic</code> and
+<code>s2r show {e(str(b['root']))} --split {e(b['split'])} --out show_real</code>.</p>
 <h2>Distributions</h2>
 {figs}
 </body></html>

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import eval.cli
 import eval.gap_cli
+import eval.show_cli
 import posemodels.cli
 import posemodels.workflow
 import synth.bop_params_cli
@@ -29,7 +30,7 @@ import synth.validate
 from synth.errors import UserError
 
 # The providers, in the order their sub-commands are listed in ``s2r --help``.
-PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli,
+PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli, eval.show_cli,
              posemodels.cli, posemodels.workflow, synth.bop_params_cli)
 
 # One example per sub-command, shown at the end of its --help.
@@ -47,6 +48,8 @@ EXAMPLES: dict[str, str] = {
     "fit-camera": "s2r fit-camera $BOP_PATH/lmo --split test",
     "calibrate-sensor": "s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 --out sensor.yaml",
     "gap": "s2r gap out/lmo_real $BOP_PATH/lmo --out out/gap",
+    "show": "s2r show out/lmo_real --split train --out out/show\n"
+            "  s2r show $BOP_PATH/lmo --results g2l=results/g2l_lmo-test.csv --worst 20 --out out/show_g2l",
     "zoo": "s2r zoo list\n  s2r predict zoo:NAME --data out/lmo --split test --out results/NAME_lmo-test.csv",
 }
 

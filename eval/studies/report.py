@@ -17,15 +17,13 @@ import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+from eval.overlays import EST_COLORS, GT_COLOR, box_corners, draw_box, encode_image, fit_width, grid, label
 from eval.report import md_image, md_text
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition
-from eval.studies.drawing import EST_COLORS, GT_COLOR, box_corners, draw_box, fit_width, grid, label
 from synth.bop import BopDataset, atomic_write_bytes
-from synth.errors import UserError
 
 
 def _clean(x):
@@ -184,16 +182,6 @@ def contact_sheet(
                 row.append(label(fit_width(img, tile_width), f"{name} | {c.value} | s{c.scene_id}", scale=0.33))
             rows.append(row)
     return grid(rows)
-
-
-def encode_image(img: np.ndarray, fmt: str = "png", quality: int = 85) -> bytes:
-    """Encode an (H, W, 3) uint8 RGB image as PNG or JPEG bytes."""
-    bgr = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2BGR)
-    params = [cv2.IMWRITE_JPEG_QUALITY, quality] if fmt == "jpg" else [cv2.IMWRITE_PNG_COMPRESSION, 9]
-    ok, buf = cv2.imencode("." + fmt, bgr, params)
-    if not ok:
-        raise UserError(f"could not encode image as {fmt}")
-    return buf.tobytes()
 
 
 # ---------------------------------------------------------------- text
@@ -389,6 +377,27 @@ def render_html(results: Mapping, images: Mapping[str, tuple[str, bytes]], notes
     return "\n".join(parts) + "\n"
 
 
+def show_commands(out_dir: Path, conditions: Sequence[FrameCondition],
+                  predictions: Mapping[str, Mapping[str | os.PathLike, Sequence[PoseEstimate]]]) -> list[str]:
+    """Write each model's estimates per dataset as BOP19 CSVs under ``out_dir/show_results/`` and return, per
+    dataset, the ``s2r show`` command that draws its frames with every model's worst instances first."""
+    from eval.results import write_bop_results
+
+    folder = out_dir / "show_results"
+    lines = []
+    for n, (root, split) in enumerate(sorted({(str(Path(c.root).resolve()), c.split) for c in conditions})):
+        args = []
+        for name, per_ds in predictions.items():
+            ests = [e for r, es in per_ds.items() if str(Path(r).resolve()) == root for e in es]
+            folder.mkdir(parents=True, exist_ok=True)
+            path = folder / f"{name}_{n}_{Path(root).name}-{split}.csv"
+            write_bop_results(path, ests)
+            args.append(f"--results {name}={path}")
+        lines.append(f"look at the frames, ground truth and estimates: s2r show {root} --split {split} "
+                     f"{' '.join(args)} --worst 20 --out {out_dir / f'show_{n}'}")
+    return lines
+
+
 def write_report(
     out_dir: str | os.PathLike,
     results: Mapping,
@@ -416,6 +425,7 @@ def write_report(
         f"{kind} drop vs {results['reference']}": ("image/png", drop_png),
     }
     if conditions and predictions:
+        notes = [*notes, *show_commands(out, conditions, predictions)]
         sheet = contact_sheet(conditions, predictions, max_scenes=max_scenes, paired=results.get("paired", True))
         sheet = encode_image(sheet, "jpg")
         atomic_write_bytes(out / "contact_sheet.jpg", sheet)
