@@ -1,37 +1,32 @@
 """The ``s2r`` command line: the dispatcher, at the top of the import graph.
 
 Every package contributes its sub-commands through a ``register(subparsers)`` function, and this module
-imports each provider directly (posemodels -> eval -> synth, nothing upward). The CLI, not the library,
-reads environment variables: ``PYOPENGL_PLATFORM`` defaults to ``egl`` here, and configs' ``${BOP_PATH}``
-expands from the environment.
+imports each provider (posemodels -> eval -> synth, nothing upward) when it builds the parser. The CLI, not the
+library, reads environment variables: ``PYOPENGL_PLATFORM`` defaults to ``egl`` here, and configs'
+``${BOP_PATH}`` expands from the environment.
 """
 
 from __future__ import annotations
 
+import _thread
 import argparse
+import importlib
 import os
 import shlex
+import signal
 import sys
 import tempfile
+import threading
 import traceback
 from importlib import metadata
 from pathlib import Path
 
-import eval.cli
-import eval.gap_cli
-import eval.show_cli
-import posemodels.cli
-import posemodels.workflow
-import synth.bop_params_cli
-import synth.cli
-import synth.label_cli
-import synth.realism_cli
-import synth.validate
 from synth.errors import UserError
 
-# The providers, in the order their sub-commands are listed in ``s2r --help``.
-PROVIDERS = (synth.cli, synth.label_cli, synth.validate, synth.realism_cli, eval.cli, eval.gap_cli, eval.show_cli,
-             posemodels.cli, posemodels.workflow, synth.bop_params_cli)
+# The providers, in the order their sub-commands are listed in ``s2r --help``. Imported by :func:`build_parser`
+# (not at this module's import) so that a Ctrl-C during their second of imports is the dispatcher's to handle.
+PROVIDERS = ("synth.cli", "synth.label_cli", "synth.validate", "synth.realism_cli", "eval.cli", "eval.gap_cli",
+             "eval.show_cli", "posemodels.cli", "posemodels.workflow", "synth.bop_params_cli")
 
 # One example per sub-command, shown at the end of its --help.
 EXAMPLES: dict[str, str] = {
@@ -95,8 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--debug", action="store_true",
                    help="print the full traceback of an unexpected error instead of writing it to a file")
     sub = p.add_subparsers(dest="command", required=True)
-    for provider in PROVIDERS:
-        provider.register(sub)
+    for name in PROVIDERS:
+        importlib.import_module(name).register(sub)
     _style(p)
     return p
 
@@ -118,45 +113,119 @@ def _resume_hint(command: str, argv: list[str]) -> str:
     return f"nothing was written half-way; run again: {again}"
 
 
-def _write_traceback(command: str) -> Path:
-    """The current exception's traceback in a new file under the temp folder (never in the user's data)."""
+def _write_traceback(command: str, e: BaseException) -> Path:
+    """The traceback of ``e`` in a new file under the temp folder (never in the user's data)."""
     fd, name = tempfile.mkstemp(prefix=f"s2r-{command}-bug-", suffix=".txt")
     with os.fdopen(fd, "w") as f:
         f.write(f"s2r {_version()}, python {sys.version.split()[0]}, argv: {shlex.join(sys.argv)}\n\n")
-        f.write(traceback.format_exc())
+        f.write("".join(traceback.format_exception(e)))
     return Path(name)
+
+
+class _Sigint:
+    """The dispatcher's SIGINT handler while ``main`` runs (main thread only; the previous one is restored).
+
+    Ctrl-C raises KeyboardInterrupt, as Python's own handler does, and is also noted in :attr:`received`: some
+    libraries swallow KeyboardInterrupt (trimesh's optional imports catch BaseException) and then fail on what
+    they left half-done, or go on, so the dispatcher looks at the note, not only at the exception. While
+    :attr:`deferred` (the providers' imports) it is only noted, and acted on once the imports are done.
+    A KeyboardInterrupt that lands where Python cannot raise it (a fork handler when a data-loader worker
+    starts, a ``__del__``) would print "Exception ignored ... Traceback": the unraisable hook keeps those
+    quiet and deliver the interrupt again a moment later, where it can be raised; so does the thread hook
+    for helper threads that fail once the worker processes they serve are gone.
+    """
+
+    def __init__(self) -> None:
+        self.received = False
+        self.deferred = False
+        self._previous = None
+        self._previous_hook = None
+        self._previous_thread_hook = None
+
+    def __enter__(self) -> _Sigint:
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+            self._previous_hook, sys.unraisablehook = sys.unraisablehook, self._unraisable
+            self._previous_thread_hook, threading.excepthook = threading.excepthook, self._thread_exception
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            sys.unraisablehook = self._previous_hook
+            threading.excepthook = self._previous_thread_hook
+
+    def _thread_exception(self, args) -> None:
+        """After Ctrl-C, a helper thread that fails because its peer process stopped (torch's file-descriptor
+        sharing with data-loader workers: ConnectionResetError) is a consequence of the interrupt, not news."""
+        if not (self.received and issubclass(args.exc_type, (OSError, EOFError, KeyboardInterrupt))):
+            self._previous_thread_hook(args)
+
+    def _unraisable(self, unraisable) -> None:
+        if not (self.received and issubclass(unraisable.exc_type, KeyboardInterrupt)):
+            self._previous_hook(unraisable)
+            return
+        # swallowed where it landed: deliver it again shortly, out of the fork handler or finaliser
+        timer = threading.Timer(0.05, _thread.interrupt_main)
+        timer.daemon = True
+        timer.start()
+
+    def _handle(self, signum, frame) -> None:
+        self.received = True
+        if not self.deferred:
+            raise KeyboardInterrupt
+
+
+def _interrupted(command: str, argv: list[str]) -> int:
+    """Print the one line of a Ctrl-C (with how to go on) and return the exit code 130."""
+    sub_argv = argv[argv.index(command):] if command in argv else argv
+    print(INTERRUPTED_LINE.format(command=command, hint=_resume_hint(command, sub_argv)), file=sys.stderr)
+    return EXIT_INTERRUPTED
 
 
 def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except UserError as e:  # input the user can fix: one clear line, no traceback
+    with _Sigint() as sigint:
+        sigint.deferred = True
+        parser = build_parser()
+        sigint.deferred = False
+        if sigint.received:  # Ctrl-C while the providers were imported: nothing has started
+            return _interrupted(next((a for a in argv if not a.startswith("-")), ""), argv)
+        args = parser.parse_args(argv)
+        try:
+            code = int(args.func(args) or 0)
+        except KeyboardInterrupt:  # Ctrl-C: every command leaves consistent state behind; say how to go on
+            return _interrupted(args.command, argv)
+        except Exception as e:
+            if sigint.received:  # a library swallowed the KeyboardInterrupt, then failed on what it left half-done
+                return _interrupted(args.command, argv)
+            return _report_error(args, e)
+        if sigint.received:  # a library swallowed the KeyboardInterrupt and the command went on to its end
+            return _interrupted(args.command, argv)
+        return code
+
+
+def _report_error(args: argparse.Namespace, e: Exception) -> int:
+    """The line (and exit code) of an exception that escaped command ``args.command``."""
+    if isinstance(e, UserError):  # input the user can fix: one clear line, no traceback
         print(f"s2r {args.command}: error: {e}", file=sys.stderr)
         return EXIT_USER
-    except KeyboardInterrupt:  # Ctrl-C: every command leaves consistent state behind; say how to go on
-        sub_argv = argv[argv.index(args.command):] if args.command in argv else argv
-        print(INTERRUPTED_LINE.format(command=args.command, hint=_resume_hint(args.command, sub_argv)),
-              file=sys.stderr)
-        return EXIT_INTERRUPTED
-    except BrokenPipeError:  # the reader went away (s2r ... | head): not an error of ours
+    if isinstance(e, BrokenPipeError):  # the reader went away (s2r ... | head): not an error of ours
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())  # so that the interpreter's final flush does not fail again
         return 0
-    except OSError as e:  # the filesystem refused (read-only, full, a file where a folder goes): say where
+    if isinstance(e, OSError):  # the filesystem refused (read-only, full, a file where a folder goes): say where
         print(f"s2r {args.command}: error: {os_error_line(e)}", file=sys.stderr)
         return EXIT_USER
-    except Exception as e:  # anything else is ours to fix: say so, keep the traceback
-        print(BUG_LINE.format(command=args.command, error=f"{type(e).__name__}: {e}".splitlines()[0][:300]),
-              file=sys.stderr)
-        if args.debug:
-            traceback.print_exc()
-        else:
-            print(BUG_FILE_LINE.format(command=args.command, path=_write_traceback(args.command)), file=sys.stderr)
-        return EXIT_BUG
+    # anything else is ours to fix: say so, keep the traceback
+    print(BUG_LINE.format(command=args.command, error=f"{type(e).__name__}: {e}".splitlines()[0][:300]),
+          file=sys.stderr)
+    if args.debug:
+        traceback.print_exception(e)
+    else:
+        print(BUG_FILE_LINE.format(command=args.command, path=_write_traceback(args.command, e)), file=sys.stderr)
+    return EXIT_BUG
 
 
 def os_error_line(e: OSError) -> str:

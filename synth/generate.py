@@ -37,6 +37,7 @@ import multiprocessing as mp
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import threading
@@ -243,6 +244,9 @@ def start_method() -> str:
 
 def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     global _BUILDER
+    # Ctrl-C reaches the whole process group: the driver alone handles it (it terminates the pool and says how to
+    # resume); a worker that raised KeyboardInterrupt too would print its own traceback
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     # One llvmpipe rasteriser thread per worker process: the pool already runs one worker per core,
     # and Mesa's default (one thread per CPU in every worker) makes the workers' threads contend.
@@ -642,9 +646,12 @@ def _run(
     _FORK_BUILDER = builder if method == "fork" else None
     if method == "fork":
         import synth.render  # noqa: F401
+    # forked workers start with SIGINT ignored (no window before _worker_init ignores it itself)
+    sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(cfg.to_dict(), cdir))
     finally:
+        signal.signal(signal.SIGINT, sigint)
         _FORK_BUILDER = None
     with pool:
         yield from pool.imap_unordered(_worker_scene, [(i, str(out_split)) for i in todo])
