@@ -89,6 +89,9 @@ def label_dataset(
 
 
 def _cmd_label(args: argparse.Namespace) -> int:
+    from synth.cli import log_to_stderr
+
+    log_to_stderr("label", args.quiet)  # a mesh's first use (face count, cache) and warnings such as a missing texture
     rep = label_dataset(
         args.dataset,
         splits=None if args.split is None else [args.split],

@@ -147,3 +147,19 @@ def test_pruned_farthest_pair_is_the_all_pairs_one(shape):
 def test_diameter_of_a_sphere_with_40k_hull_vertices_is_exact():
     sphere = trimesh.creation.icosphere(6, 0.05)  # 40,962 vertices, all on the hull
     assert mesh_diameter(sphere.vertices) == pytest.approx(0.1, rel=1e-9)
+
+
+def test_label_says_which_mesh_it_reads_on_first_use(tmp_path, capsys, monkeypatch):
+    from posemodels.commands import main as s2r
+    from synth.config import load_config
+    from synth.generate import generate
+
+    smoke = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
+    generate(load_config(smoke), tmp_path / "ds", progress=False)
+    monkeypatch.setattr("synth.assets.io.MESH_CACHE_DIR", tmp_path / "cache")  # a first use
+    assert s2r(["label", str(tmp_path / "ds"), "--out", str(tmp_path / "labels"), "--quiet"]) == 0
+    assert "first use" not in capsys.readouterr().err  # --quiet: warnings only
+    monkeypatch.setattr("synth.assets.io.MESH_CACHE_DIR", tmp_path / "cache2")
+    assert s2r(["label", str(tmp_path / "ds"), "--out", str(tmp_path / "labels2")]) == 0
+    err = capsys.readouterr().err
+    assert "ply: " in err and "faces" in err and "first use" in err, err
