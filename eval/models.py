@@ -11,10 +11,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from eval.symmetry import is_symmetric, symmetry_transformations
-from synth.bop import BopDataset
+from synth.bop import BopDataset, read_model_mesh
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
@@ -53,7 +52,7 @@ class EvalModel:
 
 def read_ply_points_m(path: str | Path) -> np.ndarray:
     """Vertices (N, 3) float64 metres of a BOP model PLY (stored in mm)."""
-    mesh = trimesh.load(str(path), process=False, force="mesh")
+    mesh = read_model_mesh(path, need_faces=False)
     v = np.asarray(mesh.vertices, dtype=np.float64)
     if v.ndim != 2 or len(v) == 0:
         raise UserError(f"{path}: no vertices")

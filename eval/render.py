@@ -8,6 +8,7 @@ import numpy as np
 import trimesh
 
 from eval.models import EvalModel
+from synth.bop import read_model_mesh
 from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M
@@ -45,7 +46,7 @@ class SynthRenderFactory:
         if key not in self._keys:
             if model.mesh_path is None:
                 raise UserError(f"object {model.obj_id}: no mesh file to render for VSD")
-            mesh = trimesh.load(str(model.mesh_path), process=False, force="mesh")
+            mesh = read_model_mesh(model.mesh_path)
             mesh = trimesh.Trimesh(np.asarray(mesh.vertices) / MM_PER_M, mesh.faces, process=False)
             self._renderer.add_mesh(key, mesh, smooth=False)
             self._keys.add(key)

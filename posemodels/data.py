@@ -56,7 +56,7 @@ import trimesh
 from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
-from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask
+from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask, read_model_mesh
 from synth.errors import UserError
 from synth.geometry import backproject_depth, backproject_uv, pixel_grid_K
 from synth.units import MM_PER_M
@@ -400,7 +400,7 @@ def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int
             raise UserError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
         scheme = (keypoints_by_object or {}).get(o, keypoints)
         path = ds.model_path(o)
-        mesh = trimesh.load(str(path), process=False, force="mesh")
+        mesh = read_model_mesh(path)
         mesh.apply_scale(1.0 / MM_PER_M)
         pts, _ = trimesh.sample.sample_surface(mesh, num_model_points, seed=o)
         if scheme == "bbx8":
@@ -638,7 +638,7 @@ class PosePointDataset(Dataset):
         objs = []
         for p in poses:
             if p.obj_id not in self._surface_index:
-                mesh = trimesh.load(str(self.ds.model_path(p.obj_id)), process=False, force="mesh")
+                mesh = read_model_mesh(self.ds.model_path(p.obj_id))
                 mesh.apply_scale(1.0 / MM_PER_M)
                 self._surface_index[p.obj_id] = SurfaceIndex.from_mesh(mesh, cover_m=0.002)
             objs.append((self._surface_index[p.obj_id], p.R, p.t))

@@ -101,9 +101,10 @@ class ModelSurface:
         """``count`` area-uniform samples of a BOP model (PLY in millimetres), seeded."""
         import trimesh
 
+        from synth.bop import read_model_mesh
         from synth.units import MM_PER_M
 
-        mesh = trimesh.load(str(path), process=False, force="mesh")
+        mesh = read_model_mesh(path)
         mesh.apply_scale(1.0 / MM_PER_M)
         pts, faces = trimesh.sample.sample_surface(mesh, int(count), seed=int(seed))
         return cls(np.asarray(pts), np.asarray(mesh.face_normals)[faces])

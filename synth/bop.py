@@ -582,6 +582,28 @@ def load_models_info(path: str | os.PathLike) -> dict[int, ModelInfo]:
     return out
 
 
+def read_model_mesh(path: str | os.PathLike, need_faces: bool = True):
+    """A BOP model file (``models*/obj_XXXXXX.ply``) as stored: one ``trimesh.Trimesh``, coordinates in millimetres,
+    vertices and faces in file order (nothing merged); UserError naming the file when it is missing or unreadable,
+    has no vertices, faces that index past them, or (``need_faces``) no triangles."""
+    import trimesh
+
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"missing model file {path} (its object is listed in models_info.json)")
+    try:
+        mesh = trimesh.load(str(path), process=False, force="mesh")
+    except Exception as e:  # trimesh raises many types for a damaged file: the file is the cause
+        raise UserError(f"{path}: not a readable mesh ({type(e).__name__}: {str(e)[:200]})") from None
+    n = len(mesh.vertices) if isinstance(mesh, trimesh.Trimesh) else 0
+    faces = np.asarray(mesh.faces) if n else np.zeros((0, 3), np.int64)
+    if n == 0 or (need_faces and len(faces) == 0):
+        raise UserError(f"{path}: the model has no {'vertices' if n == 0 else 'triangles'}")
+    if len(faces) and (faces.min() < 0 or faces.max() >= n):
+        raise UserError(f"{path}: a face indexes vertex {int(faces.max())} of {n} vertices (damaged file)")
+    return mesh
+
+
 def load_models_meta(path: str | os.PathLike) -> dict[int, dict]:
     """Read ``models_meta.json`` (per obj_id ``name``, ``category``, ``size_mm``; written by :mod:`synth.assets.io`
     for category assets) -> ``{obj_id: entry}``, through :func:`read_json`; UserError naming the file and the

@@ -201,3 +201,38 @@ def test_an_image_of_another_size_than_scene_camera_says_is_refused_where_read(s
     frame = load_bop_frames(bop.BopDataset(root), "train")[(0, 0)]
     with pytest.raises(UserError, match=message):
         frame.load_depth()
+
+
+PLY_BAD_FACE = """ply
+format ascii 1.0
+element vertex 3
+property float x
+property float y
+property float z
+element face 1
+property list uchar int vertex_indices
+end_header
+0 0 0
+10 0 0
+0 10 0
+3 0 1 7
+"""
+
+
+def test_model_meshes_are_read_through_one_checked_reader(smoke, tmp_path, capsys):
+    ply = tmp_path / "obj_000001.ply"
+    with pytest.raises(UserError, match=f"^missing model file {ply}"):
+        bop.read_model_mesh(ply)
+    ply.write_text("garbage")
+    with pytest.raises(UserError, match=f"^{ply}: not a readable mesh"):
+        bop.read_model_mesh(ply)
+    ply.write_text(PLY_BAD_FACE)
+    with pytest.raises(UserError, match=f"^{ply}: a face indexes vertex 7 of 3 vertices"):
+        bop.read_model_mesh(ply)
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    (root / "models" / "obj_000002.ply").write_text("garbage")  # a model the training reads (train, predict, ICP)
+    out = tmp_path / "run"
+    assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
+    err = capsys.readouterr().err
+    assert err == f"s2r train: error: {root}/models/obj_000002.ply: not a readable mesh (ValueError: Not a ply file!)\n"
