@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import json
 import os
 from collections.abc import Mapping
@@ -10,7 +11,7 @@ from urllib.parse import quote
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes, naming_os_errors
+from synth.bop import atomic_write_bytes
 from synth.errors import UserError
 
 
@@ -152,10 +153,10 @@ def plot_curves(
     ax.legend(fontsize=7)
     fig.tight_layout()
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    with naming_os_errors(out_path):
-        fig.savefig(out_path)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
     plt.close(fig)
+    atomic_write_bytes(out_path, buf.getvalue())  # replaces a file or link there, never writes through a link
     return out_path
 
 

@@ -34,7 +34,7 @@ from eval.protocols.data import Frame, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate, read_bop_results, split_results_warnings
 from eval.silhouettes import Pose, SilhouetteRenderer
 from eval.studies.conditions import FrameCondition, read_variation_conditions
-from synth.bop import BopDataset, atomic_write_bytes, check_writable_folder, read_mask
+from synth.bop import BopDataset, atomic_write_bytes, check_writable_folder, confined_path, read_mask
 from synth.errors import UserError
 from synth.progress import progress_bar
 
@@ -384,6 +384,7 @@ def show(
     ds = BopDataset(dataset)
     split = pick_split(ds, split)
     check_writable_folder(out_dir, "--out")
+    confined_path(out_dir, Path(out_dir) / "img", "pictures folder")  # before any work: img/ cannot link out
     infos = ds.models_info()
     if objects is not None:
         unknown = sorted(set(objects) - set(infos))

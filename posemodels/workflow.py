@@ -37,6 +37,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 
+from synth.bop import confined_path
 from synth.cli_types import MAX_WORKERS, fraction, integer, seed, threads
 from synth.errors import UserError
 from synth.resources import PRESETS_DIR
@@ -265,7 +266,8 @@ def predict_runs(
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
             est = run_estimator(str(spec), estimator, root, split, boxes=True)
-            csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
+            csv = confined_path(out_dir, out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv",
+                                "predictions file")  # a run name or a link in --out cannot lead out of it
             csv.parent.mkdir(parents=True, exist_ok=True)
             write_bop_results(csv, est)
             per_root[str(root)] = read_bop_results(csv)
@@ -280,7 +282,8 @@ def predict_runs(
         for i, root in enumerate(roots):
             t0 = time.perf_counter()
             est = predict(run, root, split, boxes=boxes, device=device, detector_run=detector, icp=icp_params)
-            csv = out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv"
+            csv = confined_path(out_dir, out_dir / "predictions" / label / f"{i:02d}_{Path(root).name}.csv",
+                                "predictions file")  # a run name or a link in --out cannot lead out of it
             csv.parent.mkdir(parents=True, exist_ok=True)
             if any(e.size is not None for e in est):
                 write_results(est, csv.with_suffix(".json"))

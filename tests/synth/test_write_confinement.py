@@ -78,3 +78,27 @@ def test_generate_refuses_a_folder_of_out_that_links_out_of_it(tmp_path, capsys,
     assert "outside" in err and linked.split("/")[-1] in err and len(err.strip().splitlines()) == 1
     assert sorted(p.name for p in outside.iterdir()) == ["theirs.txt"]
     assert not (out / "manifest.json").exists()  # refused before anything is written
+
+
+def test_show_refuses_an_img_folder_of_out_that_links_out_of_it(tmp_path, capsys):
+    ds, out, outside = tmp_path / "d", tmp_path / "page", tmp_path / "outside"
+    assert s2r(["generate", "smoke", "--out", str(ds), *SMALL]) == 0
+    outside.mkdir()
+    out.mkdir()
+    (out / "img").symlink_to(outside)
+    capsys.readouterr()
+    assert s2r(["show", str(ds), "--out", str(out)]) == 2
+    assert "img" in capsys.readouterr().err and list(outside.iterdir()) == []
+    assert not (out / "index.html").exists()
+
+
+def test_a_plot_replaces_a_symlink_in_out_instead_of_writing_through_it(tmp_path):
+    from eval.report import plot_curves
+
+    victim = tmp_path / "victim.txt"
+    victim.write_text("a user's file\n")
+    (tmp_path / "out").mkdir()
+    (tmp_path / "out" / "recall.png").symlink_to(victim)
+    plot_curves(tmp_path / "out" / "recall.png", "t", "x", "y", {"a": ([0, 1], [0, 1])})
+    assert victim.read_text() == "a user's file\n"
+    assert not (tmp_path / "out" / "recall.png").is_symlink()
