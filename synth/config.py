@@ -24,7 +24,7 @@ import numpy as np
 
 from synth.bop import check_split_name, max_depth_png_m
 from synth.errors import ConfigError
-from synth.geometry import DEFAULT_PIXEL_CENTER, PIXEL_CENTERS, intrinsics_matrix
+from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix
 from synth.params import in_range, param_choice, param_range
 from synth.yaml_input import MAX_DEPTH, load_yaml, read_yaml_file
 
@@ -432,8 +432,16 @@ DEPTH_SCALE_TOO_SMALL = (
 )
 
 
+BEYOND_FAR_PLANE = (
+    "camera.distance = {dist}: the objects at the look-at point lie up to {reach:.3g} m from the camera (plus "
+    "camera.lookat_jitter), beyond the {far:g} m the renderer draws (its far plane), so frames would show none of "
+    "them; allowed: camera.distance up to {allowed:.3g} m"
+)
+
+
 def _check_depth_scale(cfg: SceneConfig) -> None:
-    """ConfigError when ``output.depth_scale`` cannot encode the depths this config's camera certainly sees.
+    """ConfigError when ``output.depth_scale`` cannot encode the depths this config's camera certainly sees, or the
+    renderer's far plane (:data:`synth.geometry.FAR_PLANE_M`) would cut them off.
 
     The look-at point on the table lies ``camera.distance`` away along the optical axis, and the table reaches
     its half diagonal beyond it: a scale whose uint16 maximum is below that fails in the first scenes, after
@@ -443,7 +451,11 @@ def _check_depth_scale(cfg: SceneConfig) -> None:
     if cfg.camera.from_dataset is not None:
         return
     dist = float(cfg.camera.distance[1])
-    reach = dist + float(cfg.camera.lookat_jitter) + math.hypot(*cfg.workspace.half_extent)
+    jitter = float(cfg.camera.lookat_jitter)
+    if dist + jitter > FAR_PLANE_M:
+        raise ConfigError(BEYOND_FAR_PLANE.format(dist=list(cfg.camera.distance), reach=dist + jitter, far=FAR_PLANE_M,
+                                                  allowed=FAR_PLANE_M - jitter))
+    reach = dist + jitter + math.hypot(*cfg.workspace.half_extent)
     ds = cfg.output.depth_scale
     if max_depth_png_m(ds) < reach:
         need = reach / max_depth_png_m(1.0)

@@ -42,6 +42,9 @@ DEFAULT_PIXEL_CENTER = "opencv"
 UNRECORDED_PIXEL_CENTER = "bop_renderer"
 """The convention of datasets that record none: real BOP datasets, and ours made before it was recorded."""
 
+NEAR_PLANE_M, FAR_PLANE_M = 0.01, 10.0
+"""The renderer's clipping distances, metres (:class:`synth.render.Renderer`): nothing beyond the far plane is drawn."""
+
 
 def pixel_centre_offset(pixel_center: str) -> float:
     """Image coordinate (pixels) of pixel 0's centre under a convention of :data:`PIXEL_CENTERS`."""

@@ -43,8 +43,8 @@ from pyrender.constants import ProgramFlags, RenderFlags
 from pyrender.material import MetallicRoughnessMaterial
 
 from synth.errors import UserError
+from synth.geometry import FAR_PLANE_M, NEAR_PLANE_M, opengl_camera_pose, pose_matrix
 from synth.geometry import check_K as _check_K
-from synth.geometry import opengl_camera_pose, pose_matrix
 from synth.linalg import invert_rigid, matmul, norm
 from synth.render_deferred import DeferredShadingMixin, _GBuffer, _renderbuffer
 from synth.rgb_sensor import srgb_to_linear
@@ -473,7 +473,7 @@ class Renderer:
     """
 
     def __init__(
-        self, znear: float = 0.01, zfar: float = 10.0, device_index: int = 0, deferred_rgb: bool = True
+        self, znear: float = NEAR_PLANE_M, zfar: float = FAR_PLANE_M, device_index: int = 0, deferred_rgb: bool = True
     ) -> None:
         if not 0 < znear < zfar:
             raise UserError(f"need 0 < znear < zfar, got znear={znear}, zfar={zfar}")

@@ -93,6 +93,13 @@ def test_depth_scale_below_the_scene_depth_is_refused_at_load(tmp_path, capsys):
     assert not out.exists()
 
 
+def test_a_camera_beyond_the_far_plane_is_refused_at_load():
+    # the renderer draws nothing beyond 10 m: these frames were written empty (every visib_fract 0), without a word
+    d = _smoke(camera={"distance": [12.0, 12.5]}, output={"depth_scale": 0.5})
+    with pytest.raises(ConfigError, match=r"camera.distance = \[12.0, 12.5\]: .* beyond the 10 m the renderer draws"):
+        config_from_dict(d)
+
+
 def test_a_frame_beyond_depth_scale_names_the_key_and_the_corrected_rerun_goes_on(tmp_path, capsys):
     # walls 8 m away pass the config check (it knows the table, not the room) and exceed 1.3 m in the first frame
     room = "background={wall_distance_m: [8, 8], desk_clutter: 0, floor_clutter: 0}"
