@@ -27,7 +27,8 @@ def _loop(tmp_path, lr: float) -> Loop:
 
     return Loop(model=model, optimizer=opt, scheduler=torch.optim.lr_scheduler.LambdaLR(opt, lambda e: 1.0),
                 out=tmp_path, epochs=3, batches=lambda e: [(x[i:i + 8], y[i:i + 8]) for i in range(0, 64, 8)],
-                forward=forward, validate=validate, checkpoint=lambda e: {"format": "toy", "model": model.state_dict()}, best_key="score",
+                forward=forward, validate=validate, best_key="score",
+                checkpoint=lambda e: {"format": "toy", "model": model.state_dict()},
                 describe=lambda rec: f"epoch {rec['epoch']}", progress=False, log=lambda m: None)
 
 
