@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 
 from synth.bop import BopDataset, read_json
+from synth.bop_records import is_int
 from synth.errors import UserError
 
 
@@ -106,8 +107,8 @@ def _image_size(dataset: BopDataset, scene, im_id: int) -> tuple[int, int]:
         return int(cam.width), int(cam.height)
     cam_json = dataset.root / "camera.json"
     if cam_json.exists():
-        c = read_json(cam_json)
-        if "width" in c and "height" in c:
+        c = read_json(cam_json, "camera file")
+        if isinstance(c, dict) and is_int(c.get("width")) and is_int(c.get("height")):
             return int(c["width"]), int(c["height"])
     p = scene.rgb_path(im_id) or scene.depth_path(im_id)
     if p is not None:

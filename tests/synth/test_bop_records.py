@@ -236,3 +236,14 @@ def test_model_meshes_are_read_through_one_checked_reader(smoke, tmp_path, capsy
     assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
     err = capsys.readouterr().err
     assert err == f"s2r train: error: {root}/models/obj_000002.ply: not a readable mesh (ValueError: Not a ply file!)\n"
+
+
+def test_a_camera_json_without_integer_size_falls_back_to_the_image(smoke, tmp_path):
+    root = tmp_path / "ds"
+    shutil.copytree(smoke, root)
+    for sid in ("000000", "000001"):
+        _edit(root / "train" / sid / "scene_camera.json",
+              lambda d: {k: {f: v for f, v in e.items() if f not in ("width", "height")} for k, e in d.items()})
+    _edit(root / "camera.json", lambda d: {**d, "width": "wide"})
+    frames = load_bop_frames(bop.BopDataset(root), "train")
+    assert {(f.width, f.height) for f in frames.values()} == {(160, 120)}  # the smoke images' size
