@@ -42,6 +42,7 @@ import torch
 import torch.distributed as tdist
 
 from synth import locking
+from synth.bop import naming_os_errors
 from synth.errors import UserError
 from synth.ownership import check_only_ours, remove_temporaries
 
@@ -57,7 +58,7 @@ def atomic_torch_save(obj: object, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "wb") as f:
+        with naming_os_errors(path), open(tmp, "wb") as f:  # a full disk (ENOSPC) names the checkpoint
             torch.save(obj, f)
             f.flush()
             os.fsync(f.fileno())  # the rename must never expose a file whose data is not on disk
