@@ -217,7 +217,16 @@ def evaluate_add(
         estimate; None without any), ``matched`` (instances with an estimate), ``per_object`` {obj_id: {...}} and
         ``per_visibility_band`` (rows of :func:`accuracy_by_visibility` over :data:`VISIBILITY_BANDS`).
     errors : InstanceErrors
+
+    Raises
+    ------
+    UserError
+        ``fraction`` outside (0, 1] or ``auc_max_m`` not a finite number > 0 (NaN scored every estimate 0).
     """
+    if not 0.0 < fraction <= 1.0:
+        raise UserError(f"fraction={fraction!r}: need a fraction of the diameter in (0, 1]")
+    if not 0.0 < auc_max_m < np.inf:
+        raise UserError(f"auc_max_m={auc_max_m!r}: need a finite threshold > 0 metres")
     ie = instance_errors(frames, estimates, models, targets)
     correct = ie.add_s < fraction * ie.diameter
     per_obj = {}

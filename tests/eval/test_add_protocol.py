@@ -22,3 +22,15 @@ def test_accuracy_by_visibility_bins_half_open_and_keeps_visib_one():
 def test_accuracy_by_visibility_checks_shapes():
     with pytest.raises(ValueError, match=r"err_d and visib must both have shape \(N,\)"):
         accuracy_by_visibility(np.zeros(3), np.zeros(2))
+
+
+@pytest.mark.parametrize(("kw", "match"), [({"fraction": float("nan")}, r"fraction=nan: need a fraction"),
+                                           ({"fraction": 0.0}, r"fraction=0.0"),
+                                           ({"auc_max_m": float("inf")}, r"auc_max_m=inf: need a finite")])
+def test_evaluate_add_refuses_thresholds_that_score_everything_0(kw, match):
+    # fraction=nan made every 'error < nan * diameter' false: perfect estimates scored 0 (issue 27)
+    from eval.protocols.add import evaluate_add
+    from synth.errors import UserError
+
+    with pytest.raises(UserError, match=match):
+        evaluate_add({}, [], {}, [], **kw)
