@@ -27,9 +27,10 @@ a { color: #0645ad; }
 section.frame { display: none; }
 section.frame:target { display: block; }
 body:has(section.frame:target) #index, body:has(section.frame:target) header { display: none; }
-.panels figure { display: inline-block; margin: 0.3em; vertical-align: top; }
-.panels img { width: 480px; }
-figcaption { font-size: 0.8em; max-width: 480px; }
+.panels { display: flex; flex-wrap: wrap; }
+.panels figure { width: 460px; margin: 0.3em; }
+.panels img { width: 100%; }
+figcaption { font-size: 0.8em; }
 .siblings figure { display: inline-block; margin: 0.2em; }
 .siblings img { width: 240px; }
 table { border-collapse: collapse; font-size: 0.85em; margin: 0.5em 0; }
