@@ -286,12 +286,28 @@ def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> dic
     if tmp.exists():
         shutil.rmtree(tmp)
     try:
-        stats = builder.build_and_write(scene_index, tmp)
+        with _final_names(tmp, final):
+            stats = builder.build_and_write(scene_index, tmp)
         _move_scene_into_place(tmp, final)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return stats
+
+
+@contextlib.contextmanager
+def _final_names(tmp: Path, final: Path):
+    """Errors raised while a scene is written into its temporary folder name the scene's final folder: the
+    temporary one is removed at once, and a message about ``.tmp-000000-PID/depth/000000.png`` read as if the
+    file were the problem."""
+    try:
+        yield
+    except UserError as e:
+        raise type(e)(str(e).replace(str(tmp), str(final))) from None
+    except OSError as e:
+        if e.filename is None or str(tmp) not in str(e.filename):
+            raise
+        raise OSError(e.errno, e.strerror or str(e), str(e.filename).replace(str(tmp), str(final))) from e
 
 
 def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path) -> None:

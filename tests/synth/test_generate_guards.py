@@ -179,3 +179,17 @@ def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch, method, where
     assert rc == 2
     assert "(path unknown)" not in err
     assert f"{out / named}: No space left on device (ENOSPC)" in err
+
+
+def test_an_error_while_a_scene_is_written_names_its_final_folder(tmp_path, monkeypatch):
+    from synth.scene_builder import SceneBuilder
+
+    def fails(self, scene_index, folder):
+        raise UserError(f"{folder / 'depth' / '000000.png'}: depth contains NaN, inf or negative values")
+
+    monkeypatch.setattr(SceneBuilder, "build_and_write", fails)
+    out = tmp_path / "ds"
+    with pytest.raises(UserError) as e:
+        generate(config_from_dict(_smoke()), out, progress=False)
+    assert ".tmp-" not in str(e.value)
+    assert str(out / "train" / "000000" / "depth" / "000000.png") in str(e.value)
