@@ -464,8 +464,15 @@ def evaluate_bop19(
         scored ones) and ``skipped_metrics``; ``bop19_average_time_per_image`` (-1 when unknown);
         ``per_object`` {metric: {obj_id: AR}}; ``targets_count``.
     curves : {metric: RecallCurve}
+
+    Raises
+    ------
+    UserError
+        An unknown metric, or ``vsd_delta`` (metres) not a finite number > 0 (the visibility test compares with it).
     """
     metrics = _check_metrics(metrics)
+    if not 0.0 < vsd_delta < np.inf:
+        raise UserError(f"vsd_delta={vsd_delta!r}: need a finite visibility tolerance > 0 metres")
     scores: dict = {}
     curves: dict[str, RecallCurve] = {}
     for metric in metrics:

@@ -34,3 +34,12 @@ def test_evaluate_add_refuses_thresholds_that_score_everything_0(kw, match):
 
     with pytest.raises(UserError, match=match):
         evaluate_add({}, [], {}, [], **kw)
+
+
+@pytest.mark.parametrize("delta", [float("nan"), 0.0, float("inf")])
+def test_evaluate_bop19_refuses_a_vsd_delta_that_is_not_a_tolerance(delta):
+    from eval.protocols.bop import evaluate_bop19
+    from synth.errors import UserError
+
+    with pytest.raises(UserError, match=rf"vsd_delta={delta!r}: need a finite visibility tolerance"):
+        evaluate_bop19({}, [], {}, [], vsd_delta=delta)
