@@ -88,11 +88,12 @@ def cmd_train(args: argparse.Namespace) -> int:
 
             ck = read_torch_file(Path(args.out) / "last.pt")
             if isinstance(ck, dict) and isinstance(ck.get("train_args"), dict):
-                check_resume_settings(args.out, "--set", {k: v for k, v in kw.items() if k != "init_from"},
-                                      {**TRAIN_ARG_DEFAULTS, **ck["train_args"]})
+                recorded = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
+                check_resume_settings(args.out, "--set", {k: v for k, v in kw.items() if k != "init_from"}, recorded)
+                check_resume_settings(args.out, "--seed", {} if args.seed is None else {"seed": args.seed}, recorded)
             kw = {k: v for k, v in kw.items() if k == "init_from"}  # refused by train_detector with resume
         train_detector(args.data, args.split, args.out, epochs=args.epochs or (None if args.resume else 10),
-                       device=args.device, seed=args.seed, progress=not args.quiet, resume=args.resume, **kw)
+                       device=args.device, seed=args.seed or 0, progress=not args.quiet, resume=args.resume, **kw)
         return 0
     from posemodels.base import MODELS
     from posemodels.data import DataConfig
@@ -124,9 +125,12 @@ def cmd_train(args: argparse.Namespace) -> int:
     data_cfg, train_cfg = None, TrainConfig(**tc)
     run_ck = Path(args.out) / "last.pt"
     if args.resume and run_ck.is_file():  # the run's configs with the options given in place of theirs
+        from posemodels.loop import check_resume_settings
         from posemodels.train import load_checkpoint
 
         recorded = load_checkpoint(run_ck)
+        check_resume_settings(args.out, "--seed", {} if args.seed is None else {"seed": args.seed},
+                              {"seed": recorded["seed"]})
         train_cfg = TrainConfig(**{**dict(recorded["train_config"]), **given})
         if data_kw:
             data_cfg = DataConfig.from_dict(dict(recorded["data_config"])).replace(**data_kw)
@@ -139,7 +143,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     cache_dir = cache_dir_from_args(args)
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
-        train_config=train_cfg, device=args.device, seed=args.seed, resume=args.resume,
+        train_config=train_cfg, device=args.device, seed=args.seed or 0, resume=args.resume,
         progress=not args.quiet, init_from=args.init_from, dist=dist, cache_dir=cache_dir,
     )
     if dist is None or dist.rank == 0:
@@ -323,7 +327,7 @@ def register(subparsers) -> None:
     t.add_argument("--precision", default=None, choices=PRECISIONS,
                    help="network forward precision; default auto: bf16 on CPUs with AMX/AVX-512 BF16, mixed on "
                         "CUDA, else fp32 (losses and geometry stay fp32); the detector: fp32 unless given")
-    t.add_argument("--seed", type=seed(), default=0)
+    t.add_argument("--seed", type=seed(), default=None, help="default 0 (a resumed run keeps its own)")
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
     t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
     t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")

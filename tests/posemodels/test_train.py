@@ -255,6 +255,7 @@ def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(sm
         (["--lr", "0.01"], "train config lr=0.01 but the run has lr=0.001"),
         (["--lr-schedule", "step"], "train config lr_schedule='step' but the run has lr_schedule='cosine'"),
         (["--box-source", "gt"], "--data-set box_source='gt' but the run has box_source='jitter'"),
+        (["--seed", "5"], "--seed seed=5 but the run has seed=0"),
     ):
         assert main([*args, *extra, "--epochs", "2", "--resume"]) == 2
         err = capsys.readouterr().err
