@@ -16,7 +16,6 @@ The stages, each with its owner:
 
 from __future__ import annotations
 
-import logging
 import multiprocessing as mp
 import os
 import signal
@@ -37,8 +36,6 @@ from eval.studies.conditions import FrameCondition, read_variation_conditions
 from synth.bop import BopDataset, atomic_write_bytes, check_writable_folder, confined_path, read_mask
 from synth.errors import UserError
 from synth.progress import progress_bar
-
-log = logging.getLogger(__name__)
 
 DEFAULT_FRAMES = 100
 THUMB_WIDTH = 240
@@ -358,6 +355,15 @@ def _run(dataset: BopDataset, split: str, jobs: Sequence[FrameJob], img_dir: Pat
 # ---------------------------------------------------------------- the command
 
 
+@dataclass(frozen=True)
+class ShowResult:
+    """What :func:`show` wrote: the page, how many frames it shows, and the results files' warnings."""
+
+    page: Path
+    frames: int
+    warnings: tuple[str, ...]
+
+
 def show(
     dataset: str | os.PathLike,
     out_dir: str | os.PathLike,
@@ -370,8 +376,8 @@ def show(
     min_visib: float = 0.0,
     workers: int = 1,
     progress: bool = True,
-) -> Path:
-    """Write ``out_dir/index.html`` (and its pictures under ``out_dir/img/``); returns the page's path.
+) -> ShowResult:
+    """Write ``out_dir/index.html`` (and its pictures under ``out_dir/img/``).
 
     Every input is checked before anything is written. See :mod:`eval.show` for the stages.
     """
@@ -417,7 +423,7 @@ def show(
     pictures = draw_frames(ds, split, jobs, img_dir, workers, progress)
     page = render_page(ds, split, keys, pictures, shown, res, errors, worst_list, siblings)
     atomic_write_bytes(out / "index.html", page.encode())
-    return out / "index.html"
+    return ShowResult(out / "index.html", len(keys), tuple(w for r in res for w in r.warnings))
 
 
 def _job(frame: Frame, insts: Sequence[Instance], res: Sequence[ResultsFile], objects) -> FrameJob:

@@ -4,6 +4,7 @@ Registered by posemodels.commands."""
 from __future__ import annotations
 
 import argparse
+import sys
 
 from synth.cli_types import MAX_WORKERS, fraction, integer
 
@@ -13,9 +14,11 @@ def _cmd_show(args: argparse.Namespace) -> int:
 
     results = [parse_results_arg(r) for r in args.results]
     objects = parse_object_ids(args.objects) if args.objects is not None else None
-    page = show(args.dataset, args.out, split=args.split, results=results, frames=args.frames, worst=args.worst,
-                objects=objects, min_visib=args.min_visib, workers=args.workers, progress=not args.quiet)
-    print(f"wrote {page} (open it in a browser; pictures in {page.parent / 'img'})")
+    res = show(args.dataset, args.out, split=args.split, results=results, frames=args.frames, worst=args.worst,
+               objects=objects, min_visib=args.min_visib, workers=args.workers, progress=not args.quiet)
+    for w in res.warnings:
+        print(f"s2r show: warning: {w}", file=sys.stderr)
+    print(f"wrote {res.page}: {res.frames} frame(s) (open it in a browser; pictures in {res.page.parent / 'img'})")
     return 0
 
 

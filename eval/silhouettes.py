@@ -102,7 +102,7 @@ class SilhouetteRenderer:
         if not poses:
             return []
         K_px = pixel_grid_K(K, self.pixel_center)
-        res = self._renderer.render(self._items(poses), K_px, width, height, rgb=False, amodal=True)
+        res = self._renderer.render(self._items(poses), K_px, width, height, rgb=False, amodal=depth is not None)
         if depth is not None:
             if depth.shape != (height, width):
                 raise UserError(f"depth image {depth.shape} does not match the camera's {height}x{width}")

@@ -196,3 +196,14 @@ def test_bad_input_is_one_user_error_and_writes_nothing(sweep, tmp_path, capsys,
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("s2r show: error: ") and message in err[0], err
     assert not out.exists()
+
+
+def test_results_warnings_are_printed_and_on_the_page(sweep, tmp_path, capsys):
+    csv = tmp_path / "stray.csv"
+    write_bop_results(csv, [PoseEstimate(99, 0, 1, 1.0, np.eye(3), np.array([0, 0, 0.5]), -1.0)])
+    out = tmp_path / "show"
+    assert main(["show", str(sweep), "--results", f"stray={csv}", "--frames", "1", "--out", str(out), "--quiet"]) == 0
+    err = capsys.readouterr().err
+    assert err.startswith("s2r show: warning: ") and "stray.csv" in err
+    html = (out / "index.html").read_text()
+    assert "warning: " in html and html.count("<section class=frame") == 2  # frame 1 and its sibling view
