@@ -90,7 +90,9 @@ _finite = st.floats(allow_nan=False, allow_infinity=False, min_value=-1e6, max_v
 @given(lo=_finite, hi=_finite)
 def test_property_distance_range_accepted_iff_valid(lo, hi):
     data = {"camera": {"distance": [lo, hi]}}
-    valid = 0.05 <= lo <= hi <= 20.0
+    # in range, and the default depth_scale (0.1 mm: 6.55 m) holds the look-at point (default jitter 0.05 m) plus
+    # the default workspace's half diagonal (0.354 m); beyond, the refusal names camera.distance too
+    valid = 0.05 <= lo <= hi <= 20.0 and hi + 0.05 + math.hypot(0.25, 0.25) <= 65535 * 0.1 / 1000
     if valid:
         assert config_from_dict(data).camera.distance == (lo, hi)
     else:
