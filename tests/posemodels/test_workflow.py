@@ -24,7 +24,9 @@ def test_study_and_demo_arguments():
 def test_study_argument_errors_are_one_line(capsys, tmp_path):
     # through the s2r dispatcher: registered once (synth.cli no longer defines demo itself)
     assert main(["study", "intrinsics", "--out", str(tmp_path)]) == 2
-    assert "needs --config" in capsys.readouterr().err
+    assert "give at least one --model" in capsys.readouterr().err
+    assert main(["study", "intrinsics", "--model", "r", "--out", str(tmp_path)]) == 2
+    assert "needs --config scenes/X.yaml (to generate the stress set) or --data D" in capsys.readouterr().err
     assert main(["study", "sim2real", "--model", "r", "--out", str(tmp_path)]) == 2
     assert "--real" in capsys.readouterr().err
 

@@ -85,7 +85,7 @@ def test_smoke_is_the_same_bytes_under_every_kernel_and_thread_count(tmp_path):
                                 tree_hashes(tmp_path / "t1"))
     # numpy's own SIMD dispatch (exp, arccos, ... kernels) as on CPUs without AVX-512, and without AVX2
     for level, off in (("AVX2", "X86_V4 AVX512_ICL"), ("SSE4", "X86_V3 X86_V4 AVX512_ICL")):
-        if not off.split()[0] in _numpy_simd():
+        if off.split()[0] not in _numpy_simd():
             continue
         runs[f"Haswell/numpy {level}"] = (_generate(tmp_path / level, "Haswell", ["smoke"], simd_off=off),
                                           tree_hashes(tmp_path / level))
