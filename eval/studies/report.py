@@ -14,6 +14,7 @@ import io
 import json
 import math
 import os
+import shlex
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -386,15 +387,15 @@ def show_commands(out_dir: Path, conditions: Sequence[FrameCondition],
     folder = out_dir / "show_results"
     lines = []
     for n, (root, split) in enumerate(sorted({(str(Path(c.root).resolve()), c.split) for c in conditions})):
-        args = []
+        cmd = ["s2r", "show", root, "--split", split]
         for name, per_ds in predictions.items():
             ests = [e for r, es in per_ds.items() if str(Path(r).resolve()) == root for e in es]
             folder.mkdir(parents=True, exist_ok=True)
             path = folder / f"{name}_{n}_{Path(root).name}-{split}.csv"
             write_bop_results(path, ests)
-            args.append(f"--results {name}={path}")
-        lines.append(f"look at the frames, ground truth and estimates: s2r show {root} --split {split} "
-                     f"{' '.join(args)} --worst 20 --out {out_dir / f'show_{n}'}")
+            cmd += ["--results", f"{name}={path}"]
+        cmd += ["--worst", "20", "--out", str(out_dir / f"show_{n}")]
+        lines.append(f"look at the frames, ground truth and estimates: {shlex.join(cmd)}")
     return lines
 
 

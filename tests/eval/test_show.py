@@ -207,3 +207,19 @@ def test_results_warnings_are_printed_and_on_the_page(sweep, tmp_path, capsys):
     assert err.startswith("s2r show: warning: ") and "stray.csv" in err
     html = (out / "index.html").read_text()
     assert "warning: " in html and html.count("<section class=frame") == 2  # frame 1 and its sibling view
+
+
+def test_study_report_names_a_show_command_that_runs(sweep, tmp_path, capsys):
+    import shlex
+
+    from eval.results import read_bop_results
+    from eval.studies.conditions import read_variation_conditions
+    from eval.studies.report import show_commands
+
+    csv = tmp_path / "moved.csv"
+    _moved_results(sweep, csv)
+    (line,) = show_commands(tmp_path / "study", read_variation_conditions(sweep), {"m": {sweep: read_bop_results(csv)}})
+    cmd = shlex.split(line.split(": ", 1)[1])
+    assert cmd[:2] == ["s2r", "show"] and "--worst" in cmd
+    assert main([*cmd[1:], "--quiet"]) == 0
+    assert (tmp_path / "study" / "show_0" / "index.html").is_file()
