@@ -275,8 +275,12 @@ def _clean(x):
     return x
 
 
-def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatistics) -> dict[str, Path]:
-    """Write ``gap.json``, ``plot_<statistic>.png`` and ``report.html`` into ``out_dir``; returns their paths."""
+def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatistics,
+                     examples: bool = False) -> dict[str, Path]:
+    """Write ``gap.json``, ``plot_<statistic>.png`` and ``report.html`` into ``out_dir``; returns their paths.
+
+    ``examples``: add each dataset's first frames with their GT outlines (``examples_<dataset>.jpg``, drawn by
+    ``s2r show``'s code, :func:`eval.show.example_frames`; renders the meshes, needs EGL)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stats = compare(a, b)
@@ -302,12 +306,21 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
            "statistics": stats, "notes": notes}
     paths["json"] = out / "gap.json"
     atomic_write_bytes(paths["json"], (json.dumps(_clean(doc), indent=1) + "\n").encode())
+    sheets = {}
+    if examples:
+        from eval.overlays import encode_image
+        from eval.show import example_frames
+
+        for label, s in (("synthetic", a), ("real", b)):
+            sheets[label] = encode_image(example_frames(s.root, s.split), "jpg", 85)
+            paths[f"examples_{label}"] = out / f"examples_{label}.jpg"
+            atomic_write_bytes(paths[f"examples_{label}"], sheets[label])
     paths["html"] = out / "report.html"
-    atomic_write_bytes(paths["html"], _html(doc, pngs).encode())
+    atomic_write_bytes(paths["html"], _html(doc, pngs, sheets).encode())
     return paths
 
 
-def _html(doc: Mapping, pngs: Mapping[str, bytes]) -> str:
+def _html(doc: Mapping, pngs: Mapping[str, bytes], sheets: Mapping[str, bytes] | None = None) -> str:
     e = html.escape
     a, b = doc["synthetic"], doc["real"]
     def fmt(v) -> str:
@@ -325,6 +338,11 @@ def _html(doc: Mapping, pngs: Mapping[str, bytes]) -> str:
         f"<figcaption>{e(k)}</figcaption></figure>" for k, p in pngs.items()
     )
     notes = "".join(f"<li>{e(n)}</li>" for n in doc["notes"]) or "<li>none</li>"
+    examples = "".join(
+        f"<figure><img alt='{e(k)} frames' src='data:image/jpeg;base64,{base64.b64encode(j).decode()}'>"
+        f"<figcaption>{e(k)}: first frames, ground truth outlined (visible silhouettes, obj_id)</figcaption></figure>"
+        for k, j in (sheets or {}).items())
+    examples = f"<h2>Example frames</h2>{examples}" if examples else ""
     return f"""<!DOCTYPE html>
 <html lang="en"><head><meta charset="utf-8"><title>s2r domain gap</title>
 <style>
@@ -349,6 +367,7 @@ real: <code>{e(str(b['root']))}</code> split {e(b['split'])}
 <p>Look at the frames and their ground truth (the same drawing as <code>s2r study</code>'s contact sheets):
 <code>s2r show {e(str(a['root']))} --split {e(a['split'])} --out show_synthetic</code> and
 <code>s2r show {e(str(b['root']))} --split {e(b['split'])} --out show_real</code>.</p>
+{examples}
 <h2>Distributions</h2>
 {figs}
 </body></html>
@@ -360,4 +379,4 @@ def gap(synthetic: str | Path, real: str | Path, out_dir: str | Path, synthetic_
     """Measure both datasets and write the report (see :func:`write_gap_report`)."""
     a = collect_statistics(synthetic, synthetic_split, max_frames, residuals)
     b = collect_statistics(real, real_split, max_frames, residuals)
-    return write_gap_report(out_dir, a, b)
+    return write_gap_report(out_dir, a, b, examples=residuals)

@@ -37,5 +37,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--synthetic-split", default=None, help="split of the synthetic set (default: test, else the first)")
     g.add_argument("--real-split", default=None, help="split of the real set (default: test, else the first)")
     g.add_argument("--max-frames", type=integer(1), default=None, help="read at most this many frames of each dataset")
-    g.add_argument("--no-residuals", action="store_true", help="skip the depth residuals (no GT renders, no EGL)")
+    g.add_argument("--no-residuals", action="store_true",
+                   help="skip the depth residuals and the example frames (no GT renders, no EGL)")
     g.set_defaults(func=_cmd_gap)

@@ -263,9 +263,7 @@ def draw_frame(sil: SilhouetteRenderer, dataset: BopDataset, split: str, job: Fr
         raise UserError(f"{scene.rgb_path(job.im_id)}: image is {rgb.shape[1]}x{rgb.shape[0]}, the camera's "
                         f"{job.width}x{job.height}")
     depth = scene.depth(job.im_id)
-    poses = [p for _, p in job.gts]
-    visible = sil.visible(poses, job.K, job.width, job.height, depth)
-    est = sil.whole([p for _, p in job.estimates], job.K, job.width, job.height)
+    pose_img, visible = pose_picture(sil, rgb, job, depth)
     stem, panels = frame_stem((job.scene_id, job.im_id)), []
 
     def put(name: str, img: np.ndarray, caption: str) -> None:
@@ -273,8 +271,6 @@ def draw_frame(sil: SilhouetteRenderer, dataset: BopDataset, split: str, job: Fr
         atomic_write_bytes(img_dir / f, overlays.encode_image(img, "jpg", JPEG_QUALITY))
         panels.append((name, f, caption))
 
-    pose_img = overlays.pose_overlay(rgb, [(str(p.obj_id), m) for p, m in zip(poses, visible, strict=True)],
-                                     [(overlays.est_color(r), m) for (r, _), m in zip(job.estimates, est, strict=True)])
     put("poses", pose_img, "RGB, ground truth (visible silhouette, obj_id) and estimates (whole silhouettes)")
     if depth is not None:
         img, (lo, hi) = overlays.depth_colormap(depth)
@@ -295,6 +291,40 @@ def draw_frame(sil: SilhouetteRenderer, dataset: BopDataset, split: str, job: Fr
     thumb = f"{stem}_thumb.jpg"
     atomic_write_bytes(img_dir / thumb, overlays.encode_image(overlays.fit_width(pose_img, THUMB_WIDTH), "jpg", 80))
     return FramePictures(job.scene_id, job.im_id, tuple(panels), thumb)
+
+
+def pose_picture(sil: SilhouetteRenderer, rgb: np.ndarray, job: FrameJob, depth: np.ndarray | None
+                 ) -> tuple[np.ndarray, list[np.ndarray]]:
+    """The poses panel: ``rgb`` (H, W, 3) uint8 with the GT instances' visible silhouettes (``depth``: (H, W)
+    metres or None, see :meth:`eval.silhouettes.SilhouetteRenderer.visible`) and the estimates' whole ones
+    outlined (:func:`eval.overlays.pose_overlay`); returns it and the GT instances' visible (H, W) bool masks."""
+    poses = [p for _, p in job.gts]
+    visible = sil.visible(poses, job.K, job.width, job.height, depth)
+    est = sil.whole([p for _, p in job.estimates], job.K, job.width, job.height)
+    img = overlays.pose_overlay(rgb, [(str(p.obj_id), m) for p, m in zip(poses, visible, strict=True)],
+                                [(overlays.est_color(r), m) for (r, _), m in zip(job.estimates, est, strict=True)])
+    return img, visible
+
+
+def example_frames(root: str | os.PathLike, split: str, n: int = 3, width: int = 320) -> np.ndarray:
+    """(H, W, 3) uint8 RGB: the first ``n`` frames of ``root/split`` (scene, image order) side by side, each the
+    poses panel of ``s2r show`` (GT visible silhouettes and obj_ids) at ``width`` pixels, labelled."""
+    ds = BopDataset(root)
+    frames = load_bop_frames(ds, split)
+    keys = sorted(frames)[:n]
+    if not keys:
+        raise UserError(f"{ds.root / split}: no frame with ground truth (scene_gt.json) to draw")
+    tiles = []
+    with SilhouetteRenderer(ds, split) as sil:
+        scenes: dict = {}
+        for key in keys:
+            fr = frames[key]
+            job = FrameJob(key[0], key[1], np.asarray(fr.K, np.float64), fr.width, fr.height,
+                           tuple((g, Pose(i.obj_id, i.R, i.t)) for g, i in enumerate(fr.gts)), ())
+            scene = scenes.setdefault(key[0], ds.scene(split, key[0]))
+            img, _ = pose_picture(sil, overlays.to_rgb(scene.rgb(key[1])), job, scene.depth(key[1]))
+            tiles.append(overlays.label(overlays.fit_width(img, width), f"scene {key[0]} image {key[1]}"))
+    return overlays.grid([tiles])
 
 
 def _dataset_mask(scene, im_id: int, gt_index: int) -> np.ndarray | None:

@@ -56,7 +56,10 @@ def test_gap_of_a_dataset_against_itself_is_zero(tiny_dataset, tmp_path):
     p = _Refs()
     p.feed(page)
     imgs = [r for r in p.refs if r[0] == "img"]
-    assert len(imgs) == len(STATISTICS) and all(v.startswith("data:image/png;base64,") for _, _, v in imgs)
+    plots = [v for _, _, v in imgs if v.startswith("data:image/png;base64,")]
+    examples = [v for _, _, v in imgs if v.startswith("data:image/jpeg;base64,")]  # s2r show's GT outlines
+    assert len(plots) == len(STATISTICS) and len(examples) == 2 and len(imgs) == len(plots) + len(examples)
+    assert "s2r show" in page and (tmp_path / "self" / "examples_real.jpg").is_file()
     assert all(v.startswith("data:") for _, _, v in p.refs)  # nothing fetched
     assert not re.search(r"<(script|link|iframe)\b", page, re.I)
 
@@ -93,7 +96,7 @@ def test_report_renders_in_headless_chromium(tiny_dataset, tmp_path):
     args = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars", "--window-size=1100,1400"]
     dom = subprocess.run([*args, "--dump-dom", paths["html"].as_uri()], capture_output=True, text=True, timeout=120)
     assert dom.returncode == 0, dom.stderr[-2000:]
-    assert "Domain gap" in dom.stdout and dom.stdout.count("<img") == len(STATISTICS)
+    assert "Domain gap" in dom.stdout and dom.stdout.count("<img") == len(STATISTICS) + 2  # + example frames
     res = subprocess.run([*args, f"--screenshot={shot}", paths["html"].as_uri()], capture_output=True, text=True,
                          timeout=120)
     assert res.returncode == 0 and shot.exists(), res.stderr[-2000:]
