@@ -275,12 +275,16 @@ def draw_frame(sil: SilhouetteRenderer, dataset: BopDataset, split: str, job: Fr
     if depth is not None:
         img, (lo, hi) = overlays.depth_colormap(depth)
         put("depth", img, f"depth {lo:.3f} m (blue) to {hi:.3f} m (red); magenta: no measurement")
-    masks = [_dataset_mask(scene, job.im_id, g) for g, _ in job.gts]
-    if any(m is not None for m in masks):
-        put("mask_visib", overlays.instance_overlay(rgb, overlays.masks_to_instances(masks, rgb.shape[:2])),
+    # instance colours by index in scene_gt.json, as the label image's values: the same instance, the same colour
+    by_gt: list[np.ndarray | None] = [None] * (max((g for g, _ in job.gts), default=-1) + 1)
+    rendered = list(by_gt)
+    for (g, _), m in zip(job.gts, visible, strict=True):
+        by_gt[g], rendered[g] = _dataset_mask(scene, job.im_id, g), m
+    if any(m is not None for m in by_gt):
+        put("mask_visib", overlays.instance_overlay(rgb, overlays.masks_to_instances(by_gt, rgb.shape[:2])),
             "mask_visib/ of the dataset, one colour per instance")
     else:
-        put("mask_visib", overlays.instance_overlay(rgb, overlays.masks_to_instances(visible, rgb.shape[:2])),
+        put("mask_visib", overlays.instance_overlay(rgb, overlays.masks_to_instances(rendered, rgb.shape[:2])),
             "visible masks rendered from the meshes (the dataset has no mask_visib/), one colour per instance")
     lab_path = scene.path / "labels" / f"{job.im_id:06d}.png"
     if lab_path.is_file():
@@ -446,7 +450,12 @@ def show(
     siblings = variation_siblings(ds, split)
     keys = select_frames(list(shown), [(i.scene_id, i.im_id) for i in worst_list],
                          frames if frames is not None else DEFAULT_FRAMES, siblings)
-    jobs = [_job(all_frames[k], shown[k], res, objects) for k in keys]
+    by_frame: dict[FrameKey, list[tuple[int, PoseEstimate]]] = {}
+    for r, f in enumerate(res):
+        for e in f.estimates:
+            if objects is None or e.obj_id in objects:
+                by_frame.setdefault((e.scene_id, e.im_id), []).append((r, e))
+    jobs = [_job(all_frames[k], shown[k], by_frame.get(k, [])) for k in keys]
     out = Path(out_dir)
     img_dir = out / "img"
     img_dir.mkdir(parents=True, exist_ok=True)
@@ -456,8 +465,8 @@ def show(
     return ShowResult(out / "index.html", len(keys), tuple(w for r in res for w in r.warnings))
 
 
-def _job(frame: Frame, insts: Sequence[Instance], res: Sequence[ResultsFile], objects) -> FrameJob:
+def _job(frame: Frame, insts: Sequence[Instance], ests: Sequence[tuple[int, PoseEstimate]]) -> FrameJob:
+    """The drawing job of ``frame``: its shown GT instances and its estimates (results file index, estimate)."""
     gts = tuple((i.gt_index, Pose(i.obj_id, frame.gts[i.gt_index].R, frame.gts[i.gt_index].t)) for i in insts)
-    ests = tuple((r, Pose(e.obj_id, e.R, e.t)) for r, f in enumerate(res) for e in f.estimates
-                 if (e.scene_id, e.im_id) == frame.key and (objects is None or e.obj_id in objects))
+    ests = tuple((r, Pose(e.obj_id, e.R, e.t)) for r, e in ests)
     return FrameJob(frame.scene_id, frame.im_id, np.asarray(frame.K, np.float64), frame.width, frame.height, gts, ests)
