@@ -29,6 +29,7 @@ import contextlib
 import functools
 import inspect
 import json
+import math
 import os
 import pickle
 import re
@@ -341,28 +342,41 @@ DIVERGED = ("{what} non-finite at epoch {epoch} (lr {lr:g}): the training diverg
             "(nothing of this epoch was saved; {kept})")
 
 
-def _lr(loop: Loop) -> float:
-    return float(loop.optimizer.param_groups[0]["lr"])
+def _diverged(loop: Loop, what: str, epoch: int, lr: float) -> UserError:
+    """:data:`DIVERGED` for 0-based ``epoch``, trained at learning rate ``lr``."""
+    kept = f"last.pt keeps epoch {epoch}" if epoch > 0 and (loop.out / "last.pt").exists() else "no checkpoint written"
+    return UserError(DIVERGED.format(what=what, epoch=epoch + 1, lr=lr, kept=kept))
 
 
-def _kept(loop: Loop, epoch: int) -> str:
-    return f"last.pt keeps epoch {epoch}" if epoch > 0 and (loop.out / "last.pt").exists() else "no checkpoint written"
+@contextlib.contextmanager
+def _diverged_if_non_finite(loop: Loop, what: str, epoch: int, lr: float):
+    """Turn the error of a linear-algebra step fed non-finite values (a Kabsch SVD on the outputs of a diverged
+    network) into :data:`DIVERGED`; any other error passes."""
+    try:
+        yield
+    except torch.linalg.LinAlgError as e:
+        if "non-finite" not in str(e):
+            raise
+        raise _diverged(loop, what, epoch, lr) from None
 
 
 def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict], best: float) -> float:
     """Train epochs ``start_epoch`` .. ``stop_epoch - 1`` (0-based), appending to ``history`` -> the best value of
     ``loop.best_key`` (``best`` when it did not improve).
 
-    A non-finite loss, or weights that are not finite after an epoch, is a :class:`UserError` (:data:`DIVERGED`)
-    raised before that epoch is validated or saved: ``best.pt`` and ``last.pt`` keep the last finite epoch."""
+    A non-finite loss, weights that are not finite after an epoch, or network outputs that are (a Kabsch SVD
+    refusing them, a non-finite validation loss) is a :class:`UserError` (:data:`DIVERGED`) raised before that
+    epoch is saved: ``best.pt`` and ``last.pt`` keep the last finite epoch."""
     for epoch in range(start_epoch, stop_epoch):
         loop.model.train()
         sums, n, t0 = {}, 0, time.time()
+        lr = float(loop.optimizer.param_groups[0]["lr"])  # the epoch's (first) learning rate, for DIVERGED
         bar = progress_bar(loop.batches(epoch), loop.progress, f"epoch {epoch + 1}/{loop.epochs}")
         for batch in bar:
-            loss, parts, weight = loop.forward(batch)
+            with _diverged_if_non_finite(loop, "network outputs", epoch, lr):
+                loss, parts, weight = loop.forward(batch)
             if not torch.isfinite(loss):
-                raise UserError(DIVERGED.format(what="loss", epoch=epoch + 1, lr=_lr(loop), kept=_kept(loop, epoch)))
+                raise _diverged(loop, "loss", epoch, lr)
             _step(loop, loss)
             for k, v in {"loss": loss.item(), **parts}.items():
                 sums[k] = sums.get(k, 0.0) + float(v) * weight
@@ -370,7 +384,7 @@ def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict
             if loop.progress:
                 bar.set_postfix({k: f"{v / n:.4g}" for k, v in sums.items()})
         if not all(bool(torch.isfinite(p).all()) for p in loop.model.parameters()):  # the last step diverged
-            raise UserError(DIVERGED.format(what="weights", epoch=epoch + 1, lr=_lr(loop), kept=_kept(loop, epoch)))
+            raise _diverged(loop, "weights", epoch, lr)
         if loop.scheduler_step == "epoch":
             loop.scheduler.step()
         extra = {}
@@ -380,7 +394,10 @@ def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict
             history.append({"epoch": epoch + 1})
             tdist.barrier()  # rank 0 validates and saves
             continue
-        val = loop.validate(epoch)
+        with _diverged_if_non_finite(loop, "validation outputs", epoch, lr):
+            val = loop.validate(epoch)
+        if any(k.startswith("val_") and isinstance(v, float) and not math.isfinite(v) for k, v in val.items()):
+            raise _diverged(loop, "validation loss", epoch, lr)
         rec = {"epoch": epoch + 1, "lr": loop.optimizer.param_groups[0]["lr"], "seconds": round(time.time() - t0, 2),
                **{k: v / max(n, 1) for k, v in sums.items()}, **(loop.record(epoch) if loop.record else {}), **val}
         history.append(rec)

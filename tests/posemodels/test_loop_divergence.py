@@ -70,3 +70,38 @@ def test_weights_that_overflow_in_the_last_step_are_not_saved(tmp_path):
     with pytest.raises(UserError, match=r"^weights non-finite at epoch 1 \(lr 0\.0001\)"):
         run_epochs(loop, 0, 1, [], -1.0)
     assert not (tmp_path / "last.pt").exists()
+
+
+def test_a_kabsch_svd_on_diverged_outputs_is_named_as_divergence(tmp_path):
+    # s2r train g2l --lr 1e6: the weights stayed finite, the bf16 validation outputs did not, and Kabsch's SVD raised
+    loop = _loop(tmp_path, lr=1e-4)
+    loop.scheduler = torch.optim.lr_scheduler.StepLR(loop.optimizer, step_size=1, gamma=0.5)
+
+    def validate(epoch):
+        torch.linalg.svd(torch.full((3, 3), float("nan")))
+        return {}
+
+    loop.validate = validate
+    with pytest.raises(UserError, match=r"^validation outputs non-finite at epoch 1 \(lr 0\.0001\)"):
+        run_epochs(loop, 0, 1, [], -1.0)  # the lr of the epoch, not the scheduler's next one
+    assert not (tmp_path / "last.pt").exists()
+
+
+def test_a_non_finite_validation_loss_is_divergence(tmp_path):
+    loop = _loop(tmp_path, lr=1e-4)
+    loop.validate = lambda epoch: {"score": 0.0, "val_loss": float("nan")}
+    with pytest.raises(UserError, match=r"^validation loss non-finite at epoch 1"):
+        run_epochs(loop, 0, 1, [], -1.0)
+    assert not (tmp_path / "last.pt").exists()
+
+
+def test_other_linalg_errors_are_not_taken_for_divergence(tmp_path):
+    loop = _loop(tmp_path, lr=1e-4)
+
+    def validate(epoch):
+        torch.linalg.inv(torch.zeros(3, 3))  # singular, finite: a bug, not the user's learning rate
+        return {}
+
+    loop.validate = validate
+    with pytest.raises(torch.linalg.LinAlgError):
+        run_epochs(loop, 0, 1, [], -1.0)

@@ -234,8 +234,10 @@ def test_cli_object_weight(smoke_root, tmp_path, capsys):  # noqa: F811
     assert load_checkpoint(tmp_path / "ok")["train_config"]["object_weights"] == {obj: 0.5}
     assert main([*base, "--out", str(tmp_path / "bad"), "--object-weight", "duck=2"]) == 2
     assert "expected OBJ_ID=WEIGHT with an integer obj_id" in capsys.readouterr().err
-    assert main([*base, "--out", str(tmp_path / "bad2"), "--object-weight", f"{obj}=-1"]) == 2
-    assert "bad weights" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused while parsing (synth.cli_types.key_number), before any work
+        main([*base, "--out", str(tmp_path / "bad2"), "--object-weight", f"{obj}=-1"])
+    assert e.value.code == 2
+    assert f"argument --object-weight: '{obj}=-1': VALUE '-1' is out of range" in capsys.readouterr().err
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
 
 
