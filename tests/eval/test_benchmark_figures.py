@@ -108,8 +108,10 @@ def test_min_visib_is_checked(lmo_root, perturbed, tmp_path, capsys):
     tg.write_text(json.dumps([{"scene_id": ests[0].scene_id, "im_id": ests[0].im_id, "obj_id": ests[0].obj_id,
                                "inst_count": 1}]))
     base = ["evaluate", "add", str(lmo_root), str(csv), "--out", str(tmp_path / "o"), "--quiet"]
-    assert main(base + ["--min-visib", "1.5"]) == 2
-    assert "--min-visib 1.5: need a visible fraction in [0, 1]" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused while parsing (synth.cli_types.fraction)
+        main(base + ["--min-visib", "1.5"])
+    assert e.value.code == 2
+    assert "argument --min-visib: '1.5' is out of range; allowed: a number in [0.0, 1.0]" in capsys.readouterr().err
     assert main(base + ["--min-visib", "0.5", "--targets", str(tg)]) == 2
     assert "--targets and --min-visib cannot be combined" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()

@@ -249,5 +249,7 @@ def test_label_cli_skips_frames_without_depth(lmo_root, lmo_labelled):
 def test_label_cli_errors(tmp_path, capsys):
     assert s2r(["label", str(tmp_path / "nope")]) == 2
     assert "dataset folder not found" in capsys.readouterr().err
-    assert s2r(["label", str(tmp_path), "--epsilon-mm", "0"]) == 2
-    assert "epsilon must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:  # refused while parsing (synth.cli_types.number)
+        s2r(["label", str(tmp_path), "--epsilon-mm", "0"])
+    assert e.value.code == 2
+    assert "argument --epsilon-mm: '0' is out of range; allowed: a number in (0.0, 1000.0]" in capsys.readouterr().err
