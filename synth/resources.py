@@ -24,11 +24,12 @@ def resolve_config_path(config: str | os.PathLike) -> Path:
     """A config argument as a file: an existing path as given, else a shipped preset of that name.
 
     Raises:
-        UserError: neither a path nor a preset; the message says both and lists the presets. A folder is
-            returned as given, for :func:`synth.yaml_input.read_yaml_file` to refuse by name.
+        UserError: neither a path nor a preset; the message says both and lists the presets. A path that
+            exists but is no file (a folder, a device) is returned as given, for
+            :func:`synth.yaml_input.read_yaml_file` to refuse by name.
     """
     path = Path(config)
-    if path.is_file() or path.is_dir():  # a folder is refused by the reader, in those words
+    if path.exists():  # a folder or a device is refused by the reader (synth.yaml_input), in those words
         return path
     name = str(config)
     looks_like_name = "/" not in name and os.sep not in name

@@ -164,6 +164,8 @@ def read_yaml_file(path: str | Path, what: str = "config file") -> Any:
     path = Path(path)
     if path.is_dir():
         raise ConfigError(f"{what} {path} is a folder; allowed: a YAML file (or the name of a shipped preset)")
+    if path.exists() and not path.is_file():  # a device or a pipe (/dev/zero would be read for ever)
+        raise ConfigError(f"{what} {path} is not a regular file; allowed: a YAML file")
     if not path.is_file():
         raise ConfigError(f"{what} not found: {path}")
     size = path.stat().st_size

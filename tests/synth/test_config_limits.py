@@ -141,3 +141,10 @@ def test_config_diff_lists_keys_absent_on_one_side_and_caps_the_list():
     assert config_diff({"a": {"b": 1}}, {"a": {}, "c": 2}) == ["a.b: 1 -> (absent)", "c: (absent) -> 2"]
     many = config_diff({f"k{i}": 0 for i in range(8)}, {f"k{i}": 1 for i in range(8)}, limit=3)
     assert many == ["k0: 0 -> 1", "k1: 0 -> 1", "k2: 0 -> 1", "... and 5 more"]
+
+
+def test_a_device_given_as_the_config_is_refused_without_reading_it(capsys, tmp_path):
+    with pytest.raises(ConfigError, match=r"config file /dev/zero is not a regular file; allowed: a YAML file"):
+        load_config("/dev/zero")
+    assert main(["generate", "/dev/zero", "--out", str(tmp_path / "d")]) == 2
+    assert "/dev/zero is not a regular file" in capsys.readouterr().err
