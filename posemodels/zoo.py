@@ -24,10 +24,13 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import subprocess
 from pathlib import Path
 
+from synth import locking
+from synth.bop import atomic_write_bytes
 from synth.errors import UserError
 
 ZOO_DIR = Path(__file__).resolve().parent / "zoo"
@@ -141,6 +144,11 @@ def _commit() -> str:
         return "unknown"
 
 
+def zoo_lock_path(zoo_dir: Path | None = None) -> Path:
+    """The lock file :func:`add` holds while it reads and writes the zoo (cards, weights, the zoo's size)."""
+    return Path(zoo_dir or ZOO_DIR) / ".s2r-zoo.lock"
+
+
 def zoo_bytes(zoo_dir: Path | None = None) -> int:
     zoo_dir = Path(zoo_dir or ZOO_DIR)
     return sum(p.stat().st_size for p in zoo_dir.glob("*.pt"))
@@ -228,7 +236,8 @@ def add(
     detector keeps its own checkpoint format, its card says ``pipeline: detector``.
 
     A model already in the zoo under ``name`` keeps its earlier stages: this run becomes the next one. Each stage
-    records its own ``data``; the card's top-level ``data`` is the latest stage's.
+    records its own ``data``; the card's top-level ``data`` is the latest stage's. Adds run one at a time (the
+    zoo's lock, :func:`zoo_lock_path`): a second add waits for the first, so no stage is lost.
 
     Raises:
         ValueError: a bad name or dtype, or a file or zoo over the size limits (nothing is written).
@@ -270,52 +279,56 @@ def add(
     small["zoo_dtype"] = dtype
     zoo_dir = Path(zoo_dir or ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
-    tmp = zoo_dir / f".{name}.pt.check"
-    atomic_torch_save(small, tmp)
-    size = tmp.stat().st_size
-    old = zoo_dir / f"{name}.pt"
-    total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
-    if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
-        tmp.unlink()
-        raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
-                         f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or preset")
-    history = list(ck.get("history", []))
-    data = {**data, "commit": data.get("commit", _commit())}
-    stage = {
-        "run": str(run), "command": command, "data": data, "epochs_total": int(ck["epoch"]),
-        "epochs": len(history) if history else int(ck["epoch"]),
-        "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
-        "precision": precision,
-        "machine": machine or ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
-        "commit": _commit(), "scores": scores or {},
-        "val_add_s_last": history[-1].get("add_s") if history else None,
-    }
-    if voting:
-        stage["voting"] = dict(voting)
-    if det is not None:
-        stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
-    card_path = zoo_dir / f"{name}.json"
-    old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
-    stages = old_card.get("stages", [])
-    for st in stages:  # cards written before stages kept their data: the old card's data was theirs
-        st.setdefault("data", old_card.get("data", {}))
-    stages.append(stage)
-    card = {
-        "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
-        "model_config": model_config, "class_map": class_map,
-        "meshes": small.get("meshes"),  # posemodels.meshes: what predict checks a dataset's meshes against
-        "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
-        # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
-        "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
-                     "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
-                     "machine": stage["machine"]},
-        "scores": scores or {},
-        "heldout": heldout or {},
-        "extra_heldouts": list(extra_heldouts or []),
-        "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
-                    "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
-        "stages": stages,
-    }
-    os.replace(tmp, old)
-    card_path.write_text(json.dumps(card, indent=1) + "\n")
-    return card_path
+    # the card and the zoo's size are read, then written: one add at a time (another waits)
+    with locking.exclusive(zoo_lock_path(zoo_dir), f"the zoo {zoo_dir}", wait=True,
+                           log=logging.getLogger(__name__).warning):
+        tmp = zoo_dir / f".{name}.pt.check"
+        atomic_torch_save(small, tmp)
+        size = tmp.stat().st_size
+        old = zoo_dir / f"{name}.pt"
+        total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
+        if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
+            tmp.unlink()
+            raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
+                             f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or "
+                             "preset")
+        history = list(ck.get("history", []))
+        data = {**data, "commit": data.get("commit", _commit())}
+        stage = {
+            "run": str(run), "command": command, "data": data, "epochs_total": int(ck["epoch"]),
+            "epochs": len(history) if history else int(ck["epoch"]),
+            "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
+            "precision": precision,
+            "machine": machine or ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
+            "commit": _commit(), "scores": scores or {},
+            "val_add_s_last": history[-1].get("add_s") if history else None,
+        }
+        if voting:
+            stage["voting"] = dict(voting)
+        if det is not None:
+            stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
+        card_path = zoo_dir / f"{name}.json"
+        old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
+        stages = old_card.get("stages", [])
+        for st in stages:  # cards written before stages kept their data: the old card's data was theirs
+            st.setdefault("data", old_card.get("data", {}))
+        stages.append(stage)
+        card = {
+            "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
+            "model_config": model_config, "class_map": class_map,
+            "meshes": small.get("meshes"),  # posemodels.meshes: what predict checks a dataset's meshes against
+            "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
+            # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
+            "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
+                         "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
+                         "machine": stage["machine"]},
+            "scores": scores or {},
+            "heldout": heldout or {},
+            "extra_heldouts": list(extra_heldouts or []),
+            "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
+                        "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
+            "stages": stages,
+        }
+        os.replace(tmp, old)
+        atomic_write_bytes(card_path, (json.dumps(card, indent=1) + "\n").encode("utf-8"))
+        return card_path

@@ -176,3 +176,30 @@ def test_card_scores_print_numbers_headlines_and_name_the_rest():
     assert lines == ["  accuracy: iou50 0.75, 10deg5cm 0.25", "  accuracy_per_category (iou50): mug: 0.5",
                      "  add_s_accuracy: 0.5", "  per_object (add_s_accuracy): 1: 1",
                      "  also in the card: corrected, per_visibility_band (s2r zoo list --json)"]
+
+
+def test_zoo_add_waits_for_another_add_and_keeps_both_stages(smoke_root, tmp_path, tmp_zoo):  # noqa: F811
+    """Adding to the zoo reads the card and the zoo's size and writes both: a second add waits for the first (the
+    zoo's lock, synth.locking), so no stage is lost and the size limit holds for the two together."""
+    import threading
+
+    from synth import locking
+
+    res = _run(smoke_root, tmp_path / "run")
+    done = []
+
+    def add(i: int) -> None:
+        zoo.add(res.run_dir, "tiny_g2l", data={"seed": i}, command=f"stage {i}")
+        done.append(i)
+
+    with locking.exclusive(zoo.zoo_lock_path(tmp_zoo), "the test"):
+        t = threading.Thread(target=add, args=(1,))
+        t.start()
+        t.join(timeout=1.0)
+        assert t.is_alive() and not done  # waiting for the lock
+    t.join(timeout=60)
+    assert done == [1]
+    add(2)
+    card = zoo.read_card("tiny_g2l")
+    assert [st["command"] for st in card["stages"]] == ["stage 1", "stage 2"]
+    assert not zoo.zoo_lock_path(tmp_zoo).exists()
