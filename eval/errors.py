@@ -353,6 +353,14 @@ def add_pairs(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
 
 
 _PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_pairs queries with all cores
+# Leaves of 64 points: nearest-neighbour queries of posed model points 1.4x faster than scipy's default of 16 on
+# 18k-point models (the same neighbours and distances: the leaf size changes the search, not the result)
+_TREE_LEAFSIZE = 64
+
+
+def model_tree(pts: np.ndarray) -> cKDTree:
+    """KD-tree of (N, 3) model points for :func:`adi_pairs` / :func:`adi_batch` (build once per model, reuse)."""
+    return cKDTree(_pts(pts), leafsize=_TREE_LEAFSIZE)
 
 
 def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
@@ -360,12 +368,12 @@ def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
 
     Rigid motions preserve distances, so each GT-posed point is mapped into the model frame of the
     estimate (``R_est^T (x - t_est)``) and queried against one KD-tree of the model points, built once
-    (pass ``tree = cKDTree(pts)`` to reuse it across calls).
+    (pass ``tree = model_tree(pts)`` to reuse it across calls).
     """
     R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
     pts = _pts(pts)
     cols = _columns(pts)
-    tree = cKDTree(pts) if tree is None else tree
+    tree = model_tree(pts) if tree is None else tree
     out = np.empty(len(R_e))
     for sl in _chunks(len(R_e), len(pts)):
         b = _transform(R_g[sl], t_g[sl], cols)

@@ -14,7 +14,6 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from eval import errors as E
 from eval.models import EvalModel
@@ -178,7 +177,7 @@ def instance_errors(
         if errors == "all" or not m.symmetric:
             add = E.add_pairs(R_e, t_e, R_g, t_g, m.pts)
         if errors == "all" or m.symmetric:
-            adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=cKDTree(m.pts))
+            adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=E.model_tree(m.pts))
         nan = np.full(len(prs), np.nan)
         vals = np.stack([nan if add is None else add, nan if adds is None else adds,
                          E.add_s_of(add, adds, m.symmetric)])

@@ -301,7 +301,8 @@ def value_targets(
     Written as a BOP targets file (``s2r evaluate add DATASET RESULTS --targets FILE``), they make
     ``s2r evaluate add`` report a model's ADD(-S) accuracy at that value on the model's results file of that
     dataset: the same instances and matches as the study's (not for ``target_only`` studies, which keep one
-    instance of a target).
+    instance of a target); ``s2r evaluate bop DATASET RESULTS --targets FILE`` reports its BOP19 recalls, the
+    means of the study's ``mssd``, ``mspd`` and ``vsd`` scores at that value.
     """
     out: dict[tuple[str, str, str], list[Target]] = {}
     for (root, split), conds in group_by_dataset(list(conditions)).items():
