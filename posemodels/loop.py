@@ -219,11 +219,12 @@ def holding_run_dir(fn: Callable) -> Callable:
     return locked
 
 
-def check_new_run_dir(out: Path, hint: str) -> None:
+def check_new_run_dir(out: Path, hint: str, files: tuple[str, ...] = RUN_FILES) -> None:
     """UserError when ``out`` holds a run's files (a new run would overwrite its checkpoints and append to its log).
 
-    ``hint``: what the user can do (``"pass --resume or choose another --out"``)."""
-    have = [name for name in RUN_FILES if (out / name).exists()]
+    ``hint``: what the user can do (``"pass --resume or choose another --out"``); ``files``: the names a run of
+    the task writes (the detector's also ``metrics.json``)."""
+    have = [name for name in files if (out / name).exists()]
     if have:
         raise UserError(f"{out} already holds a run ({', '.join(have)}); {hint}")
 

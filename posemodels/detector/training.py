@@ -28,6 +28,7 @@ from posemodels.detector.frames import _frames, category_classes, dataset_class_
 from posemodels.detector.network import INPUT_MULTIPLE, CenterNet
 from posemodels.detector.targets import detector_loss
 from posemodels.loop import (
+    RUN_FILES,
     Loop,
     best_of,
     check_finite_weights,
@@ -178,7 +179,7 @@ def train_detector(
             augment = AUGMENT_PRESETS["v1"].to_dict()
         epochs = int(args["epochs"]) if epochs is None else epochs
     else:
-        check_new_run_dir(out, "pass resume=True (--resume) or choose another out")
+        check_new_run_dir(out, "pass resume=True (--resume) or choose another out", (*RUN_FILES, "metrics.json"))
     epochs = 30 if epochs is None else epochs
     if epochs < 1 or batch_size < 1 or not 0 < lr < math.inf:
         raise UserError(f"epochs and batch_size must be >= 1 and lr a finite number > 0; got {epochs}, {batch_size}, "

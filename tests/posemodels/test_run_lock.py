@@ -100,3 +100,14 @@ def test_prepare_run_dir_removes_only_the_temporaries_of_a_killed_save(tmp_path)
         (tmp_path / name).write_bytes(b"x")
     prepare_run_dir(tmp_path, None)
     assert sorted(p.name for p in tmp_path.iterdir()) == [".my.pt.tmp", ".notes.pt.backup.tmp"]
+
+
+def test_a_new_detector_run_never_overwrites_a_run_s_metrics(smoke_root, tmp_path):  # noqa: F811
+    from posemodels.detector import train_detector
+
+    run = tmp_path / "det"
+    run.mkdir()
+    (run / "metrics.json").write_text("theirs")
+    with pytest.raises(UserError, match=r"already holds a run \(metrics.json\); pass resume=True"):
+        train_detector(smoke_root, out_dir=run, epochs=1, progress=False)
+    assert (run / "metrics.json").read_text() == "theirs"
