@@ -53,8 +53,10 @@ class Holder:
 
 
 def _command_line() -> str:
-    argv = list(sys.argv) or ["python"]
-    return shlex.join([Path(argv[0]).name, *argv[1:]])
+    """This process's command line, for a refusal to name (``s2r generate smoke --out D``, ``python -c ...``)."""
+    argv = list(sys.argv) or [""]
+    first = ["python", argv[0]] if argv[0] in ("-c", "-m", "") else [Path(argv[0]).name]
+    return shlex.join([*first, *argv[1:]])
 
 
 def read_holder(path: str | os.PathLike) -> Holder:
