@@ -252,3 +252,28 @@ def test_bop_scores_of_a_results_file_match_evaluate_bop19_in_process(sweep):
         inst = bop_instance_scores(frames, ests, models, targets, m)
         assert len(inst) == curves[m].targets_count
         assert np.mean(list(inst.values())) == pytest.approx(scores[f"bop19_average_recall_{m}"], rel=1e-12)
+
+
+def test_add_s_only_errors_are_the_full_ones(sweep):
+    """A study's ``instance_errors(..., errors='add_s')`` (one of ADD / ADD-S per object) gives the ADD(-S) errors and
+    matches of the full computation, bit for bit; the error it skips is NaN."""
+    from eval.protocols.add import instance_errors
+    from eval.protocols.data import load_bop_frames, targets_from_gt
+
+    ds = BopDataset(sweep)
+    frames = load_bop_frames(ds, "test")
+    targets = targets_from_gt(frames.values())
+    models = load_eval_models(ds)
+    ests = _noisy(sweep, 3)
+    full = instance_errors(frames, ests, models, targets)
+    lean = instance_errors(frames, ests, models, targets, errors="add_s")
+    for col in ("add_s", "est_index", "obj_id", "scene_id", "im_id", "gt_index", "diameter"):
+        np.testing.assert_array_equal(getattr(lean, col), getattr(full, col))
+    sym = np.array([models[int(o)].symmetric for o in full.obj_id])
+    hit = lean.est_index >= 0
+    assert sym[hit].any() and (~sym[hit]).any()
+    assert np.isnan(lean.add[hit & sym]).all() and np.isnan(lean.adds[hit & ~sym]).all()
+    np.testing.assert_array_equal(lean.adds[sym], full.adds[sym])
+    np.testing.assert_array_equal(lean.add[~sym], full.add[~sym])
+    with pytest.raises(UserError, match="errors must be 'all' or 'add_s'"):
+        instance_errors(frames, ests, models, targets, errors="adds")
