@@ -6,6 +6,8 @@ Run them from the repository root as modules, ``python -m benchmarks.<script> --
 - ``bench_render``: rendering throughput on the real LM-O meshes;
 - ``bench_scale``: local worker scaling and the Ray backend's overhead;
 - ``bench_scoring``: time to score estimates with ADD(-S) and BOP19 MSSD + MSPD;
+- ``bench_study_scoring``: a study's scoring time per estimate (ADD(-S), MSSD, MSPD, VSD) on a generated stress
+  set, against an older checkout;
 - ``bench_detector``, ``bench_g2l``, ``bench_pointposenet``, ``bench_fsnet``, ``bench_icp``: the pose pipelines'
   accuracy and speed;
 - ``bench_precision``: training-step time in fp32 and bf16 per pipeline and width, and an fp32/bf16 parity run.
