@@ -27,8 +27,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from synth.errors import UserError
-from synth.geometry import check_K, depth_to_distance, project_points, transform_points
-from synth.visibility import visib_mask
+from synth.geometry import check_K, project_points, transform_points
+from synth.visibility import cached_ray_lengths, visib_mask
 
 Syms = tuple[np.ndarray, np.ndarray]
 
@@ -258,9 +258,8 @@ def vsd(
             raise UserError(
                 f"render_depth returned shape {d.shape} for the {name} pose; the test depth is {depth_test.shape}"
             )
-    dist_test = depth_to_distance(depth_test, K)
-    dist_est = depth_to_distance(depth_est, K)
-    dist_gt = depth_to_distance(depth_gt, K)
+    lengths = cached_ray_lengths(K, depth_test.shape[1], depth_test.shape[0])  # depth_to_distance's factors
+    dist_test, dist_est, dist_gt = depth_test * lengths, depth_est * lengths, depth_gt * lengths
 
     v_gt = visib_mask(dist_gt, dist_test, delta, mode="bop19")
     v_est = visib_mask(dist_est, dist_test, delta, mode="bop19") | (v_gt & (dist_est > 0))

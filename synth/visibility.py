@@ -73,6 +73,12 @@ def _cached_ray_lengths(K_bytes: bytes, width: int, height: int) -> np.ndarray:
     return lengths
 
 
+def cached_ray_lengths(K: np.ndarray, width: int, height: int) -> np.ndarray:
+    """:func:`ray_lengths`, read-only, computed once per (K, width, height) among the last 8 (frames of one camera
+    share it: VSD turns three depth images of each estimate into distances with it)."""
+    return _cached_ray_lengths(np.asarray(K, dtype=np.float64).tobytes(), int(width), int(height))
+
+
 def visib_mask(
     dist_obj: np.ndarray, dist_scene: np.ndarray, delta: float = DEFAULT_DELTA_M, mode: str = "bop19"
 ) -> np.ndarray:
