@@ -2,7 +2,8 @@
 
 Stages as in bop_toolkit (``eval_calc_errors.py``, ``eval_calc_scores.py``, ``eval_bop19_pose.py``,
 ``eval_bop24_pose.py``): :func:`compute_errors` -> :func:`localization_recall` / :func:`detection_ap` ->
-:func:`evaluate_bop19` / :func:`evaluate_bop24`.
+:func:`evaluate_bop19` / :func:`evaluate_bop24`. :func:`localization_recall` pools :func:`instance_hits`, the BOP19
+matches of each valid GT instance at each threshold (what a study scores per instance).
 
 BOP19 (Hodan et al., "BOP Challenge 2020 on 6D Object Localization", ECCVW 2020):
 
