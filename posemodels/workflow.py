@@ -365,7 +365,8 @@ def run_study(
                      f"from the GT amodal 2D box assuming the reference camera's K ({ref_value}); a study that "
                      "does not report a drop for it cannot detect camera dependence")
     t0 = time.perf_counter()
-    table = score_study(conditions, predictions, visib_gt_min=visib_gt_min, target_only=target_only)
+    table = score_study(conditions, predictions, visib_gt_min=visib_gt_min, target_only=target_only,
+                        metrics=_score_metrics(metric))
     if not target_only:
         notes += write_value_targets(out_dir, conditions, visib_gt_min)
     factor = conditions[0].factor
@@ -375,6 +376,12 @@ def run_study(
     notes.append(f"scored {len(table)} model x GT-instance rows (visib_fract >= {visib_gt_min}) in "
                  f"{time.perf_counter() - t0:.1f} s")
     return write_report(out_dir, res, conditions, predictions, notes=notes)
+
+
+def _score_metrics(metric: str) -> tuple[str, ...]:
+    """What :func:`eval.studies.scores.score_study` must compute for ``metric``: ADD(-S) and n°m cm always (the
+    report's contact sheet and the comparisons use them), the BOP19 errors only when asked for."""
+    return ("add_s", "nm") if metric in ("add_s", "nm") else ("add_s", "nm", metric)
 
 
 def _through_results_file(per_root: Mapping[str, Sequence], folder: Path) -> dict[str, list]:
@@ -565,7 +572,7 @@ def cmd_sim2real(args: argparse.Namespace) -> int:
         raise UserError(f"--predictions: the name(s) {clash} are already models of this study")
     preds = {**ran, **preds}
     notes += pnotes
-    table = score_study(conds, preds)
+    table = score_study(conds, preds, metrics=_score_metrics(args.metric))
     res = analyse_unpaired(table, "domain", reference="synthetic", metric=args.metric, max_drop=args.max_drop,
                            n_boot=args.n_boot, seed=args.seed)
     res["study"] = "sim2real"

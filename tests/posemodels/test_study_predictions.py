@@ -23,6 +23,12 @@ def sweep(tmp_path_factory) -> Path:
     return camera_sweep(tmp_path_factory.mktemp("sweep") / "ds", 6, CAMERAS)
 
 
+@pytest.fixture(scope="module")
+def asym_sweep(tmp_path_factory) -> Path:
+    """The same sweep with the built-in objects that have no symmetry (duck, drill, bracket, mug)."""
+    return camera_sweep(tmp_path_factory.mktemp("asym") / "ds", 6, CAMERAS, obj_ids=(5, 6, 7, 8))
+
+
 def _value_of(root: Path) -> dict[tuple[int, int], str]:
     out = {}
     for path in sorted((root / "test").glob("*/scene_conditions.json")):
@@ -32,12 +38,14 @@ def _value_of(root: Path) -> dict[tuple[int, int], str]:
 
 
 def gt_results(root: Path, planted: str | None = None, fraction: float = 0.4, shift: float = 0.3,
-               seed: int = 0) -> tuple[list[PoseEstimate], int, int]:
+               seed: int = 0, asymmetric_only: bool = False) -> tuple[list[PoseEstimate], int, int]:
     """Estimates equal to the GT of every instance with visib_fract >= 0.1; at factor value ``planted`` a chosen
-    ``fraction`` of them moved by ``shift`` x the object's diameter along x. Returns (estimates, moved, total at
-    the planted value)."""
+    ``fraction`` of them moved by ``shift`` x the object's diameter along x (``asymmetric_only``: chosen among the
+    objects without symmetries, so that ADD-S cannot forgive the shift). Returns (estimates, moved, total at the
+    planted value)."""
     ds = BopDataset(root)
-    diam = {k: v.diameter for k, v in ds.models_info().items()}
+    infos = ds.models_info()
+    diam = {k: v.diameter for k, v in infos.items()}
     value = _value_of(root)
     rows, planted_rows = [], []
     for sid in ds.scene_ids("test"):
@@ -50,7 +58,10 @@ def gt_results(root: Path, planted: str | None = None, fraction: float = 0.4, sh
                 if value[(sid, im_id)] == planted:
                     planted_rows.append(len(rows) - 1)
     rng = np.random.default_rng(seed)
-    moved = rng.choice(planted_rows, int(round(fraction * len(planted_rows))), replace=False) if planted else []
+    pool = [i for i in planted_rows if not (asymmetric_only and infos[rows[i].obj_id].is_symmetric)]
+    n_moved = int(round(fraction * len(planted_rows)))
+    assert n_moved <= len(pool), "not enough objects without symmetries to plant the drop"
+    moved = rng.choice(pool, n_moved, replace=False) if planted else []
     for i in moved:
         e = rows[i]
         rows[i] = PoseEstimate(e.scene_id, e.im_id, e.obj_id, e.score, e.R,
@@ -80,6 +91,20 @@ def test_a_planted_drop_is_found_where_planted_and_only_there(sweep, tmp_path):
     html = (tmp_path / "study" / "report.html").read_text()
     verdict = html[html.index("id='verdict'"):html.index("</table>", html.index("id='verdict'"))]
     assert "drop detected" in verdict and "holds" in verdict and verdict.index("tudl") < verdict.index("ycbv_uw")
+
+
+def test_a_planted_mssd_drop_is_found_where_planted_and_only_there(asym_sweep, tmp_path):
+    # 0.6 x diameter is beyond every MSSD threshold (0.05-0.5 d): a moved instance scores 0, an exact one 1
+    sweep = asym_sweep
+    ests, moved, total = gt_results(sweep, planted="tudl", shift=0.6, asymmetric_only=True)
+    csv = tmp_path / "planted.csv"
+    write_bop_results(csv, ests)
+    res = _study(sweep, tmp_path / "study", "--predictions", f"mine={csv}", "--metric", "mssd")
+    m = res["models"]["mine"]
+    assert res["metric"] == "mssd" and m["per_value"]["linemod"]["mean"] == 1.0
+    drop = m["paired"]["tudl"]
+    assert drop["detected"] and drop["lo"] <= 0.40 <= drop["hi"], (drop, moved, total)
+    assert m["paired"]["ycbv_uw"]["claim_holds"] and m["paired"]["ycbv_uw"]["mean"] == 0.0
 
 
 def test_a_run_and_the_csv_s2r_predict_writes_for_it_give_the_same_numbers(sweep, tmp_path):
