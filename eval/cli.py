@@ -16,6 +16,7 @@ import numpy as np
 
 from synth.cli_types import fraction, key_number, number
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 EXIT_FAIL_UNDER = 3
 
@@ -265,7 +266,7 @@ def cmd_bop(args) -> int:
                 targets,
                 metrics,
                 factory,
-                vsd_delta=args.vsd_delta_mm / 1000.0,
+                vsd_delta=args.vsd_delta_mm / MM_PER_M,
                 progress=not args.quiet,
             )
         finally:

@@ -44,6 +44,7 @@ import numpy as np
 from synth.bop import BopDataset, atomic_write_bytes
 from synth.camera_fit import frame_up, measure_view
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 FORMAT = "s2r-gap/1"
 STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
@@ -143,7 +144,7 @@ def collect_statistics(
                         continue
                     box = depth[max(y, 0): y + h, max(x, 0): x + w]
                     z = box[box > 0].astype(np.float64)
-                    rel = np.clip((z - g.t[2]) * 1000.0, -BOX_CLIP_MM, BOX_CLIP_MM)
+                    rel = np.clip((z - g.t[2]) * MM_PER_M, -BOX_CLIP_MM, BOX_CLIP_MM)
                     acc["depth_in_boxes"].append(_strided(rel, BOX_SAMPLES))
             if gts:
                 t = np.stack([g.t for g in gts])
@@ -179,7 +180,7 @@ def _residuals(root: Path, split: str, max_frames: int | None) -> list[np.ndarra
     out = []
     for f in frames:
         c = compare_depth(f, f.real)
-        out.append(_strided(c.residual_m[c.inlier] * 1000.0, 20000))
+        out.append(_strided(c.residual_m[c.inlier] * MM_PER_M, 20000))
     return out
 
 

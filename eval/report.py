@@ -13,6 +13,7 @@ import numpy as np
 
 from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 
 def _jsonable(x):
@@ -55,7 +56,7 @@ def write_instance_errors(out_dir: str | os.PathLike, errors, fraction: float) -
     w.writerow(INSTANCE_FIELDS)
     for k in range(len(errors.obj_id)):
         w.writerow([int(errors.scene_id[k]), int(errors.im_id[k]), int(errors.gt_index[k]), int(errors.obj_id[k]),
-                    repr(float(errors.visib_fract[k])), *(repr(float(1000.0 * e[k])) for e in
+                    repr(float(errors.visib_fract[k])), *(repr(float(MM_PER_M * e[k])) for e in
                                                            (errors.add, errors.adds, errors.add_s, errors.diameter)),
                     int(correct[k])])
     p = Path(out_dir) / "instances.csv"

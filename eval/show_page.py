@@ -17,6 +17,7 @@ from eval.protocols.bop import BOP_THRESHOLDS
 from eval.show import EstimateErrors, FrameKey, FramePictures, Instance, InstanceKey, ResultsFile, frame_stem
 from eval.studies.conditions import FrameCondition
 from synth.bop import BopDataset
+from synth.units import MM_PER_M
 
 CSS = """
 body { font-family: sans-serif; margin: 1em 1.5em; color: #222; }
@@ -46,7 +47,7 @@ def _rgb(c) -> str:
 
 
 def _mm(x: float) -> str:
-    return "missed" if not math.isfinite(x) else f"{x * 1000:.1f}"
+    return "missed" if not math.isfinite(x) else f"{x * MM_PER_M:.1f}"
 
 
 def anchor(key: FrameKey) -> str:

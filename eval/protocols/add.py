@@ -21,6 +21,7 @@ from eval.protocols.data import Frame, Target
 from eval.protocols.matching import greedy_match, score_order
 from eval.results import PoseEstimate
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 AUC_MAX_M = 0.10
 ADD_FRACTION = 0.1
@@ -91,7 +92,7 @@ def median_mm(errors_m: np.ndarray) -> float | None:
     """Median of the finite errors (instances with an estimate) in millimetres; None when there is none."""
     e = np.asarray(errors_m, dtype=np.float64)
     e = e[np.isfinite(e)]
-    return float(np.median(e) * 1000.0) if len(e) else None
+    return float(np.median(e) * MM_PER_M) if len(e) else None
 
 
 @dataclass
