@@ -48,6 +48,7 @@ from posemodels.rotations import (
 )
 from synth.assets.categories import SYMMETRIC_CATEGORIES
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 WIDTH_PRESETS = {
     "tiny": (16, 16, 32, 32, 64),
@@ -190,7 +191,7 @@ class FSNet(nn.Module):
             size = v.get("size_mm")
             if cat not in cfg.classes or size is None:
                 raise UserError(f"objects[{k}]: category {cat!r} not in classes {list(cfg.classes)} or no size_mm")
-            rows[int(k)] = (cfg.classes.index(cat), torch.tensor(size, dtype=torch.float32) / 1000.0)
+            rows[int(k)] = (cfg.classes.index(cat), torch.tensor(size, dtype=torch.float32) / MM_PER_M)
         means = {}
         for ci in {r[0] for r in rows.values()}:
             means[ci] = torch.stack([r[1] for r in rows.values() if r[0] == ci]).mean(0)
@@ -394,7 +395,7 @@ def objects_table(models, instance_level: bool = False) -> tuple[list[str], dict
         cls = m.name if instance_level else m.category
         if cls is None:
             raise UserError(f"{m.name}: no category; pass instance_level=True for instance-level objects")
-        objs[str(m.obj_id)] = {"category": cls, "size_mm": [float(x) * 1000.0 for x in size]}
+        objs[str(m.obj_id)] = {"category": cls, "size_mm": [float(x) * MM_PER_M for x in size]}
     present = {v["category"] for v in objs.values()}
     if instance_level:
         classes = [m.name for m in sorted(models, key=lambda m: m.obj_id)]

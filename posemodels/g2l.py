@@ -37,8 +37,7 @@ from torch import nn
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.kabsch import kabsch
 from synth.errors import UserError
-
-M_TO_MM = 1000.0
+from synth.units import MM_PER_M
 
 WIDTHS = {
     "thesis": {
@@ -368,13 +367,13 @@ class G2LNet(nn.Module):
             l_a = (err * objw).sum() / objw.sum().clamp_min(1.0)
             total = total + l2 * l_a
             parts["A"] = l_a.item()
-        e_b = (kp_gt - out["kp_b"]) * M_TO_MM
+        e_b = (kp_gt - out["kp_b"]) * MM_PER_M
         l_b = (e_b.norm(dim=-1).mean(-1) * valid).sum() / wsum  # eq. 4.4, mm
         total = total + l3 * l_b
         parts["B_mm"] = l_b.item()
         if "kp_c" in out:  # eq. 4.5: target is B's current error (online)
             target = e_b.detach()
-            l_c = ((target - out["kp_c"] * M_TO_MM).norm(dim=-1).mean(-1) * valid).sum() / wsum
+            l_c = ((target - out["kp_c"] * MM_PER_M).norm(dim=-1).mean(-1) * valid).sum() / wsum
             total = total + l4 * l_c
             parts["C_mm"] = l_c.item()
         return total, parts

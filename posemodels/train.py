@@ -64,6 +64,7 @@ from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 
 from posemodels.meshes import mesh_fingerprint
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
 from synth.errors import UserError
+from synth.units import MM_PER_M
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
 RESUME_FREE = ("epochs", "workers", "threads")  # TrainConfig fields a resumed run may change (the rest are the run's)
@@ -361,7 +362,7 @@ def validate(model: torch.nn.Module, loader: DataLoader, device: torch.device, e
     errs, diam = np.concatenate(errs), np.concatenate(diam)
     return {
         "add_s": float((errs < 0.1 * diam).mean()),
-        "add_s_err_mm_median": float(np.median(errs) * 1000),
+        "add_s_err_mm_median": float(np.median(errs) * MM_PER_M),
         **{f"val_{k}": v / max(n, 1) for k, v in sums.items()},
     }
 

@@ -41,6 +41,7 @@ from synth.bop import confined_path
 from synth.cli_types import MAX_WORKERS, fraction, integer, seed, threads
 from synth.errors import UserError
 from synth.resources import PRESETS_DIR
+from synth.units import MM_PER_M
 
 STUDY_FACTORS: dict[str, tuple[str, ...]] = {
     "intrinsics": ("camera",),
@@ -678,7 +679,7 @@ def _fsnet_instance_config(data: Path) -> dict:
     meta = load_models_meta(ds.models_dir() / "models_meta.json")
     infos = ds.models_info()
     names = {int(k): (v.get("name") or f"obj_{int(k):06d}") for k, v in meta.items()}
-    objects = {str(o): {"category": names[o], "size_mm": [float(x) * 1000.0 for x in infos[o].size_xyz]}
+    objects = {str(o): {"category": names[o], "size_mm": [float(x) * MM_PER_M for x in infos[o].size_xyz]}
                for o in sorted(infos) if o in names}
     return {"classes": [names[o] for o in sorted(infos) if o in names], "objects": objects}
 
