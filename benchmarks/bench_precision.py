@@ -23,7 +23,7 @@ from pathlib import Path
 
 import torch
 
-from posemodels.base import build_model
+from posemodels.base import build_model, default_data_config
 from posemodels.cli import add_cache_arguments, cache_dir_from_args
 from posemodels.data import PosePointDataset
 from posemodels.precision import autocast_forward, cpu_bf16_matmul, describe_cpu
@@ -44,11 +44,7 @@ def model_config(model_name: str, width: str, data: Path) -> dict:
 
 def _batch(model_name: str, width: str, data: Path, split: str, batch_size: int) -> tuple[dict, int]:
     cfg0 = model_config(model_name, width, data)
-    probe = build_model(model_name, {"num_classes": 1, **cfg0})
-    ds0 = PosePointDataset(data, split, probe.default_data_config())
-    model_cfg = {"num_classes": len(ds0.class_map), **cfg0}
-    model = build_model(model_name, model_cfg)
-    cfg = model.default_data_config()
+    cfg = default_data_config(model_name, cfg0)
     ds = PosePointDataset(data, split, cfg)
     items = [ds[i % len(ds)] for i in range(batch_size)]
     return torch.utils.data.default_collate(items), cfg.num_points

@@ -31,27 +31,35 @@ key                  shape           meaning
 
 Samples come from :class:`posemodels.data.PosePointDataset` (or :func:`posemodels.data.make_sample`).
 Every model config accepts ``num_classes`` (the training loop fills it from the dataset's class map, the
-sorted obj_ids of ``models_info.json``, stored in checkpoints). A model may define
-``default_data_config() -> posemodels.data.DataConfig`` (how :func:`posemodels.train.train` cuts samples
-when the caller gives none).
+sorted obj_ids of ``models_info.json``, stored in checkpoints).
 
-A pipeline is a ``torch.nn.Module`` implementing :class:`PoseModel`; :data:`MODELS` maps the CLI name
-to a ``build_model(config: dict) -> PoseModel`` factory (imported lazily).
+A pipeline is a ``torch.nn.Module`` implementing :class:`PoseModel`; :data:`MODELS` maps the CLI name to
+its module (imported lazily), which defines the two registry entries:
+
+- ``build_model(config: dict) -> PoseModel``: the model of a config dict (``--set``, a checkpoint's);
+- ``default_data_config(config: dict) -> posemodels.data.DataConfig``: how samples are cut for a model of
+  that config when the caller gives no data config (read from the config, no model built); the model's
+  ``default_data_config()`` method returns the same for its own config.
+
+Callers use :func:`build_model` and :func:`default_data_config` of this module, never the pipeline modules.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import torch
 
 from synth.errors import UserError
 
+if TYPE_CHECKING:
+    from posemodels.data import DataConfig
+
 MODELS: dict[str, str] = {
-    "g2l": "posemodels.g2l:build_model",
-    "pointposenet": "posemodels.pointposenet:build_model",
-    "fsnet": "posemodels.fsnet:build_model",
+    "g2l": "posemodels.g2l",
+    "pointposenet": "posemodels.pointposenet",
+    "fsnet": "posemodels.fsnet",
 }
 
 
@@ -70,10 +78,23 @@ class PoseModel(Protocol):
     def config(self) -> dict:
         """JSON-ready constructor arguments, stored in checkpoints to rebuild the model."""
 
+    def default_data_config(self) -> DataConfig:
+        """How samples are cut for this model when the caller gives no data config."""
+
+
+def _pipeline(name: str):
+    """The module of pipeline ``name`` (one of :data:`MODELS`)."""
+    if name not in MODELS:
+        raise UserError(f"unknown pose model {name!r}; allowed: {sorted(MODELS)}")
+    return importlib.import_module(MODELS[name])
+
 
 def build_model(name: str, config: dict) -> PoseModel:
     """Build pipeline ``name`` (one of :data:`MODELS`) from its config dict."""
-    if name not in MODELS:
-        raise UserError(f"unknown pose model {name!r}; allowed: {sorted(MODELS)}")
-    module, func = MODELS[name].split(":")
-    return getattr(importlib.import_module(module), func)(config)
+    return _pipeline(name).build_model(config)
+
+
+def default_data_config(name: str, config: dict) -> DataConfig:
+    """How pipeline ``name`` cuts samples for a model of ``config`` when the caller gives no data config (what
+    :func:`posemodels.train.train` uses, and what ``--data-set`` options change); no model is built."""
+    return _pipeline(name).default_data_config(config)

@@ -135,11 +135,9 @@ def cmd_train(args: argparse.Namespace) -> int:
         if data_kw:
             data_cfg = DataConfig.from_dict(dict(recorded["data_config"])).replace(**data_kw)
     elif data_kw and not args.resume:
-        from posemodels.base import build_model
+        from posemodels.base import default_data_config
 
-        probe = build_model(args.model, {"num_classes": 1, **model_cfg})
-        base = probe.default_data_config() if hasattr(probe, "default_data_config") else DataConfig()
-        data_cfg = base.replace(**data_kw)
+        data_cfg = default_data_config(args.model, model_cfg).replace(**data_kw)
     cache_dir = cache_dir_from_args(args)
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,

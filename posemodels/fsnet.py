@@ -38,6 +38,7 @@ import torch
 from torch import nn
 
 from posemodels.chamfer import chamfer_distance
+from posemodels.data import DataConfig
 from posemodels.deform import deform_batch, sample_deformation
 from posemodels.gcn3d import GCN3DEncoder
 from posemodels.rotations import (
@@ -255,15 +256,9 @@ class FSNet(nn.Module):
         new["mean_size"] = torch.stack([self._obj_table[o][2] for o in ids]).to(dev)
         return new
 
-    def default_data_config(self):
-        """Data cut for :func:`posemodels.train.train`: jittered GT boxes, 3D sphere, 512 points; classes by
-        category (``self.cfg.classes``) unless the config has an object table (instance level / obj_id classes)."""
-        from posemodels.data import DataConfig
-
-        if self.cfg.objects:
-            return DataConfig(num_points=512, box_source="jitter", sphere=True)
-        return DataConfig(num_points=512, box_source="jitter", sphere=True, class_by="category",
-                          categories=tuple(self.cfg.classes))
+    def default_data_config(self) -> DataConfig:
+        """Data cut for :func:`posemodels.train.train` (:func:`data_config_for`)."""
+        return data_config_for(self.cfg)
 
     # ------------------------------------------------------------------ forward
 
@@ -404,8 +399,8 @@ def objects_table(models, instance_level: bool = False) -> tuple[list[str], dict
     return classes, objs
 
 
-def build_model(config: dict) -> FSNet:
-    """Factory of :data:`posemodels.base.MODELS` ``"fsnet"``: ``config`` holds :class:`FSNetConfig` fields."""
+def parse_config(config: dict) -> FSNetConfig:
+    """``FSNetConfig(**config)`` from a JSON-ready dict (a checkpoint's, ``--set``'s); unknown keys refused."""
     allowed = set(FSNetConfig.__dataclass_fields__)
     unknown = set(config) - allowed
     if unknown:
@@ -416,4 +411,23 @@ def build_model(config: dict) -> FSNet:
             kw[key] = tuple(kw[key])
     if isinstance(kw.get("widths"), list):
         kw["widths"] = tuple(kw["widths"])
-    return FSNet(FSNetConfig(**kw))
+    return FSNetConfig(**kw)
+
+
+def data_config_for(cfg: FSNetConfig) -> DataConfig:
+    """Data cut for :func:`posemodels.train.train`: jittered GT boxes, 3D sphere, 512 points; classes by
+    category (``cfg.classes``) unless the config has an object table (instance level / obj_id classes)."""
+    if cfg.objects:
+        return DataConfig(num_points=512, box_source="jitter", sphere=True)
+    return DataConfig(num_points=512, box_source="jitter", sphere=True, class_by="category",
+                      categories=tuple(cfg.classes))
+
+
+def default_data_config(config: dict) -> DataConfig:
+    """Registry entry (:func:`posemodels.base.default_data_config`): the data cut of a model of ``config``."""
+    return data_config_for(parse_config(config))
+
+
+def build_model(config: dict) -> FSNet:
+    """Factory of :data:`posemodels.base.MODELS` ``"fsnet"``: ``config`` holds :class:`FSNetConfig` fields."""
+    return FSNet(parse_config(config))

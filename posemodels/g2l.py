@@ -300,11 +300,8 @@ class G2LNet(nn.Module):
         return d
 
     def default_data_config(self) -> DataConfig:
-        """Data cut for training: jittered boxes (Algorithm 1), sphere per the switch, N per the preset."""
-        return DataConfig(
-            num_points=WIDTHS[self.cfg.width]["num_points"], box_source="jitter", sphere=self.cfg.sphere,
-            keypoints=self.cfg.keypoints,
-        )
+        """Data cut for training (:func:`data_config_for`)."""
+        return data_config_for(self.cfg)
 
     # --- forward pieces
     def _check(self, batch: dict) -> None:
@@ -424,8 +421,8 @@ def symmetric_keypoint_targets(
     return cand[torch.arange(len(kp)), best]
 
 
-def build_model(config: dict) -> G2LNet:
-    """Registry factory (:data:`posemodels.base.MODELS`): ``G2LNet(G2LConfig(**config))``."""
+def parse_config(config: dict) -> G2LConfig:
+    """``G2LConfig(**config)`` from a JSON-ready dict (a checkpoint's, ``--set``'s); unknown keys refused."""
     config = dict(config)
     if "lambdas" in config:
         config["lambdas"] = tuple(float(x) for x in config["lambdas"])
@@ -433,4 +430,20 @@ def build_model(config: dict) -> G2LNet:
     unknown = sorted(set(config) - known)
     if unknown:
         raise UserError(f"g2l: unknown config keys {unknown}; allowed: {sorted(known)}")
-    return G2LNet(G2LConfig(**config))
+    return G2LConfig(**config)
+
+
+def data_config_for(cfg: G2LConfig) -> DataConfig:
+    """Data cut for training: jittered boxes (Algorithm 1), sphere per the switch, N per the preset."""
+    return DataConfig(num_points=WIDTHS[cfg.width]["num_points"], box_source="jitter", sphere=cfg.sphere,
+                      keypoints=cfg.keypoints)
+
+
+def default_data_config(config: dict) -> DataConfig:
+    """Registry entry (:func:`posemodels.base.default_data_config`): the data cut of a model of ``config``."""
+    return data_config_for(parse_config(config))
+
+
+def build_model(config: dict) -> G2LNet:
+    """Registry factory (:data:`posemodels.base.MODELS`): ``G2LNet(G2LConfig(**config))``."""
+    return G2LNet(parse_config(config))

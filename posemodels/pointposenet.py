@@ -171,9 +171,8 @@ class PointPoseNet(nn.Module):
         return asdict(self.cfg)
 
     def default_data_config(self) -> DataConfig:
-        """Training crops: jittered 2D boxes (thesis 3.4.1 augmentation), whole box region (no 3D sphere)."""
-        return DataConfig(num_points=WIDTHS[self.cfg.width]["num_points"], box_source="jitter", sphere=False,
-                          keypoints=self.cfg.keypoints)
+        """Training crops (:func:`data_config_for`)."""
+        return data_config_for(self.cfg)
 
     # --- network
     def _check(self, batch: dict) -> None:
@@ -346,8 +345,9 @@ class PointPoseNet(nn.Module):
         }
 
 
-def build_model(config: dict) -> PointPoseNet:
-    """Registry factory (:data:`posemodels.base.MODELS`): ``PointPoseNet(PointPoseNetConfig(**config))``."""
+def parse_config(config: dict) -> PointPoseNetConfig:
+    """``PointPoseNetConfig(**config)`` from a JSON-ready dict (a checkpoint's, ``--set``'s); unknown keys
+    refused."""
     config = dict(config)
     known = set(PointPoseNetConfig.__dataclass_fields__)
     unknown = sorted(set(config) - known)
@@ -355,4 +355,20 @@ def build_model(config: dict) -> PointPoseNet:
         raise UserError(f"pointposenet: unknown config keys {unknown}; allowed: {sorted(known)}")
     if "voting" in config:
         config["voting"] = dict(config["voting"])
-    return PointPoseNet(PointPoseNetConfig(**config))
+    return PointPoseNetConfig(**config)
+
+
+def data_config_for(cfg: PointPoseNetConfig) -> DataConfig:
+    """Training crops: jittered 2D boxes (thesis 3.4.1 augmentation), whole box region (no 3D sphere)."""
+    return DataConfig(num_points=WIDTHS[cfg.width]["num_points"], box_source="jitter", sphere=False,
+                      keypoints=cfg.keypoints)
+
+
+def default_data_config(config: dict) -> DataConfig:
+    """Registry entry (:func:`posemodels.base.default_data_config`): the data cut of a model of ``config``."""
+    return data_config_for(parse_config(config))
+
+
+def build_model(config: dict) -> PointPoseNet:
+    """Registry factory (:data:`posemodels.base.MODELS`): ``PointPoseNet(PointPoseNetConfig(**config))``."""
+    return PointPoseNet(parse_config(config))

@@ -44,7 +44,7 @@ import torch
 import torch.distributed as tdist
 from torch.utils.data import DataLoader
 
-from posemodels.base import MODELS, build_model
+from posemodels.base import MODELS, build_model, default_data_config
 from posemodels.data import DataConfig, PosePointDataset
 from posemodels.loop import (
     Loop,
@@ -526,9 +526,7 @@ def _train(model_name, data_root, out_dir, split, model_config, data_config, tra
     model_config.setdefault("num_classes", len(class_map))
     model = build_model(model_name, model_config)
     if data_config is None:
-        data_config = model.default_data_config() if hasattr(model, "default_data_config") else DataConfig(
-            box_source="jitter"
-        )
+        data_config = default_data_config(model_name, model_config)
 
     # data: training scenes and validation scenes (held out or another split)
     if train_config.val_split is None:

@@ -689,7 +689,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     """Train ``name`` briefly on ``data``'s train split into ``run`` (the demo's sizes); returns the
     :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.cli.
     cache_dir_from_args`), None to decode the images every epoch; the weights are the same either way."""
-    from posemodels.base import build_model
+    from posemodels.base import default_data_config
     from posemodels.loop import clear_run_dir
     from posemodels.train import TrainConfig, train
 
@@ -697,13 +697,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     model_cfg = dict(DEMO_MODEL_CONFIGS.get(name, {}))
     if name == "fsnet":
         model_cfg.update(_fsnet_instance_config(data))
-    probe = build_model(name, {"num_classes": 1, **model_cfg})
-    data_cfg = probe.default_data_config() if hasattr(probe, "default_data_config") else None
-    if data_cfg is None:
-        from posemodels.data import DataConfig
-
-        data_cfg = DataConfig()
-    data_cfg = data_cfg.replace(num_points=256)
+    data_cfg = default_data_config(name, model_cfg).replace(num_points=256)
     said: set[str] = set()
 
     def log(msg: str, *a, **k) -> None:  # the demo says where the cache is (once), and nothing else of training
