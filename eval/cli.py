@@ -47,7 +47,14 @@ def register(subparsers) -> None:
     object."""
     ev = subparsers.add_parser("evaluate", help="score pose estimates (BOP19/BOP24, ADD(-S), NOCS) and 2D detections")
     sub = ev.add_subparsers(dest="protocol_command", required=True)
+    _register_bop(sub)
+    _register_add(sub)
+    _register_nocs(sub)
+    _register_detection2d(sub)
 
+
+def _register_bop(sub) -> None:
+    """``evaluate bop``: BOP19 average recall or BOP24 detection mAP of a BOP19 results CSV."""
     b = sub.add_parser("bop", help="BOP19 average recall (VSD, MSSD, MSPD) or BOP24 detection mAP")
     b.add_argument("dataset", help="BOP dataset folder (models/, models_eval/, <split>/)")
     b.add_argument("results", help="BOP19 results CSV: scene_id,im_id,obj_id,score,R,t,time (t in mm)")
@@ -67,6 +74,9 @@ def register(subparsers) -> None:
     _add_common(b)
     b.set_defaults(func=cmd_bop)
 
+
+def _register_add(sub) -> None:
+    """``evaluate add``: ADD(-S) accuracy and the YCB-V AUCs of a BOP19 results CSV."""
     a = sub.add_parser("add", help="ADD(-S) accuracy at 10%% of the diameter and YCB-V ADD-S / ADD(-S) AUC")
     a.add_argument("dataset")
     a.add_argument("results", help="BOP19 results CSV")
@@ -81,6 +91,9 @@ def register(subparsers) -> None:
     _add_common(a)
     a.set_defaults(func=cmd_add)
 
+
+def _register_nocs(sub) -> None:
+    """``evaluate nocs``: NOCS 3D IoU and n°m cm mAP of a category-level results JSON."""
     n = sub.add_parser("nocs", help="NOCS 3D IoU and n°m cm mAP (corrected and legacy IoU, labelled)")
     n.add_argument(
         "gt",
@@ -105,6 +118,9 @@ def register(subparsers) -> None:
     _add_common(n)
     n.set_defaults(func=cmd_nocs)
 
+
+def _register_detection2d(sub) -> None:
+    """``evaluate detection2d``: COCO AP of a BOP 2D detection results JSON."""
     d = sub.add_parser(
         "detection2d",
         help="2D box detection: COCO 101-point AP at IoU 0.5 and 0.5:0.95 per object, BOP24-style (GT with "
@@ -222,9 +238,6 @@ def _warn_or_refuse(args, warnings: list[str]) -> list[str]:
 
 
 def cmd_bop(args) -> int:
-    from eval import report
-    from eval.protocols.bop import evaluate_bop19, evaluate_bop24
-
     metrics = parse_metrics(args.metrics)  # before any work or output
     check_out_folder(args.out)
     ds, ests, targets, frames, models, target_notes = _load_bop(args)
@@ -235,75 +248,96 @@ def cmd_bop(args) -> int:
         *target_notes,
         f"{len(ests)} estimates, {len(targets)} targets, errors on {ds.models_dir(True).name}/",
     ]
-    plots = []
     if args.protocol == "bop19":
-        if "vsd" in metrics:
-            missing = [k for k in sorted({(t.scene_id, t.im_id) for t in targets}) if frames[k].load_depth() is None]
-            if missing:
-                raise UserError(
-                    f"VSD needs depth but {len(missing)} target frame(s) have none (first: scene {missing[0][0]} "
-                    f"image {missing[0][1]}); score MSSD and MSPD alone with --metrics mssd,mspd"
-                )
-        skipped = [m for m in ("vsd", "mssd", "mspd") if m not in metrics]
-        if skipped:
-            msg = (
-                f"{', '.join(m.upper() for m in skipped)} skipped (--metrics {args.metrics}): "
-                "bop19_average_recall is not reported; bop19_average_recall_partial is the mean of "
-                + ", ".join(m.upper() for m in metrics)
-            )
-            print(f"s2r evaluate bop: note: {msg}", file=sys.stderr)
-            notes.append(msg)
-        factory = None
-        if "vsd" in metrics:
-            from eval.render import SynthRenderFactory
-
-            factory = SynthRenderFactory()
-        try:
-            scores, curves = evaluate_bop19(
-                frames,
-                ests,
-                models,
-                targets,
-                metrics,
-                factory,
-                vsd_delta=args.vsd_delta_mm / MM_PER_M,
-                progress=not args.quiet,
-            )
-        finally:
-            if factory is not None:
-                factory.close()
-        for m, c in curves.items():
-            xs = np.asarray(c.thresholds)
-            cur = {"all objects": (xs, c.recall.mean(axis=0))}
-            cur.update({f"obj {o}": (xs, r.mean(axis=0)) for o, r in sorted(c.obj_recall.items())})
-            unit = "px (x 640/width)" if m == "mspd" else "fraction of diameter"
-            plots.append(
-                str(
-                    report.plot_curves(
-                        out / f"recall_{m}.png", f"BOP19 {m.upper()} recall", f"threshold ({unit})", "recall", cur
-                    )
-                )
-            )
-            scores.setdefault("recall_curves", {})[m] = {
-                "thresholds": list(c.thresholds),
-                "taus": list(c.taus),
-                "recall": c.recall.tolist(),
-            }
+        scores, plots = _bop19(args, metrics, frames, ests, models, targets, out, notes)
         title = "BOP19 pose evaluation"
     else:
-        scores, curves = evaluate_bop24(
-            frames, ests, models, tuple(m for m in metrics if m != "vsd") or ("mssd", "mspd"), progress=not args.quiet
-        )
-        if "vsd" in metrics:
-            notes.append("VSD is not part of BOP24 detection; skipped")
-        for m, c in curves.items():
-            xs = np.asarray(c.thresholds)
-            cur = {"mean over objects": (xs, c.ap)}
-            cur.update({f"obj {o}": (xs, a) for o, a in sorted(c.obj_ap.items())})
-            plots.append(str(report.plot_curves(out / f"ap_{m}.png", f"BOP24 {m.upper()} AP", "threshold", "AP", cur)))
-            scores.setdefault("ap_curves", {})[m] = {"thresholds": list(c.thresholds), "ap": c.ap.tolist()}
+        scores, plots = _bop24(args, metrics, frames, ests, models, out, notes)
         title = "BOP24 6D detection evaluation"
     return _finish(args, out, scores, title, notes, scores.get("per_object"), plots)
+
+
+def _bop19(args, metrics, frames, ests, models, targets, out: Path, notes: list[str]) -> tuple[dict, list[str]]:
+    """BOP19 average recall of ``evaluate bop``: ``(scores, plot paths)``, the recall curves in ``scores`` and
+    plotted under ``out``; the metrics left out are noted on stderr and in ``notes``."""
+    from eval import report
+    from eval.protocols.bop import evaluate_bop19
+
+    plots = []
+    if "vsd" in metrics:
+        missing = [k for k in sorted({(t.scene_id, t.im_id) for t in targets}) if frames[k].load_depth() is None]
+        if missing:
+            raise UserError(
+                f"VSD needs depth but {len(missing)} target frame(s) have none (first: scene {missing[0][0]} "
+                f"image {missing[0][1]}); score MSSD and MSPD alone with --metrics mssd,mspd"
+            )
+    skipped = [m for m in ("vsd", "mssd", "mspd") if m not in metrics]
+    if skipped:
+        msg = (
+            f"{', '.join(m.upper() for m in skipped)} skipped (--metrics {args.metrics}): "
+            "bop19_average_recall is not reported; bop19_average_recall_partial is the mean of "
+            + ", ".join(m.upper() for m in metrics)
+        )
+        print(f"s2r evaluate bop: note: {msg}", file=sys.stderr)
+        notes.append(msg)
+    factory = None
+    if "vsd" in metrics:
+        from eval.render import SynthRenderFactory
+
+        factory = SynthRenderFactory()
+    try:
+        scores, curves = evaluate_bop19(
+            frames,
+            ests,
+            models,
+            targets,
+            metrics,
+            factory,
+            vsd_delta=args.vsd_delta_mm / MM_PER_M,
+            progress=not args.quiet,
+        )
+    finally:
+        if factory is not None:
+            factory.close()
+    for m, c in curves.items():
+        xs = np.asarray(c.thresholds)
+        cur = {"all objects": (xs, c.recall.mean(axis=0))}
+        cur.update({f"obj {o}": (xs, r.mean(axis=0)) for o, r in sorted(c.obj_recall.items())})
+        unit = "px (x 640/width)" if m == "mspd" else "fraction of diameter"
+        plots.append(
+            str(
+                report.plot_curves(
+                    out / f"recall_{m}.png", f"BOP19 {m.upper()} recall", f"threshold ({unit})", "recall", cur
+                )
+            )
+        )
+        scores.setdefault("recall_curves", {})[m] = {
+            "thresholds": list(c.thresholds),
+            "taus": list(c.taus),
+            "recall": c.recall.tolist(),
+        }
+    return scores, plots
+
+
+def _bop24(args, metrics, frames, ests, models, out: Path, notes: list[str]) -> tuple[dict, list[str]]:
+    """BOP24 detection mAP of ``evaluate bop`` (MSSD and MSPD; VSD is noted as skipped): ``(scores, plot paths)``,
+    the AP curves in ``scores`` and plotted under ``out``."""
+    from eval import report
+    from eval.protocols.bop import evaluate_bop24
+
+    plots = []
+    scores, curves = evaluate_bop24(
+        frames, ests, models, tuple(m for m in metrics if m != "vsd") or ("mssd", "mspd"), progress=not args.quiet
+    )
+    if "vsd" in metrics:
+        notes.append("VSD is not part of BOP24 detection; skipped")
+    for m, c in curves.items():
+        xs = np.asarray(c.thresholds)
+        cur = {"mean over objects": (xs, c.ap)}
+        cur.update({f"obj {o}": (xs, a) for o, a in sorted(c.obj_ap.items())})
+        plots.append(str(report.plot_curves(out / f"ap_{m}.png", f"BOP24 {m.upper()} AP", "threshold", "AP", cur)))
+        scores.setdefault("ap_curves", {})[m] = {"thresholds": list(c.thresholds), "ap": c.ap.tolist()}
+    return scores, plots
 
 
 def cmd_add(args) -> int:
