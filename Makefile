@@ -1,6 +1,7 @@
 # sim2real-pose: setup, demo and tests. See README.md ("Quick start").
 #   make demo          set up everything, then run the main job (the built-in demo)
-#   make test          set up everything, then run the test suite (what CI runs)
+#   make test          set up everything, then run the test suite (what CI runs), with the 20 slowest tests
+#   make test-fast     the suite without the tests marked slow (training, subprocesses): the edit-test loop
 #   make lock          regenerate requirements.lock from the newest releases within pyproject's ranges
 #   make test-latest   the suite in a throwaway venv with the newest releases and no lock (early warning; not in CI)
 VENV   ?= .venv
@@ -16,7 +17,7 @@ LATEST_VENV ?= /tmp/s2r-latest-venv
 # System packages for headless OpenGL (EGL through Mesa's software rasteriser; OSMesa as fallback).
 GL_PKGS = libegl1 libegl-mesa0 libgl1-mesa-dri libgl1 libosmesa6
 
-.PHONY: setup gl demo test lint bench lock test-latest clean
+.PHONY: setup gl demo test test-fast lint bench lock test-latest clean
 
 # Everything through the lock: the versions the suite passed with (see requirements.lock's header).
 $(VENV)/.installed: pyproject.toml $(LOCK)
@@ -42,7 +43,12 @@ demo: setup
 
 test: setup
 	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
-	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider
+	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider --durations=20
+
+# Everything but @pytest.mark.slow (pyproject's markers): under 3 minutes on 2 cores. CI runs `make test`.
+test-fast: setup
+	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
+	PYOPENGL_PLATFORM=egl $(PY) -m pytest -q -p no:cacheprovider -m "not slow" --durations=20
 
 lint: setup
 	$(VENV)/bin/ruff check synth eval posemodels tests tools benchmarks examples
