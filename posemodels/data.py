@@ -44,7 +44,6 @@ random draw stays here, online.
 
 from __future__ import annotations
 
-import math
 import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, fields
@@ -56,9 +55,18 @@ import trimesh
 from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
+from posemodels.crops import (
+    Region,
+    SampleRef,
+    box_reach_window,
+    box_window,
+    crop_box_points,
+    jitter_box,
+    relabel_augmented_box,
+)
 from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask, read_model_mesh
 from synth.errors import UserError
-from synth.geometry import backproject_depth, backproject_uv, pixel_grid_K
+from synth.geometry import backproject_uv, pixel_grid_K
 from synth.units import MM_PER_M
 
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
@@ -188,71 +196,6 @@ class DataConfig:
 # ------------------------------------------------------------------ pure functions
 
 
-def box_window(box: np.ndarray, width: int, height: int) -> tuple[int, int, int, int]:
-    """Integer pixel window ``(x0, y0, x1, y1)`` (exclusive ends) of box (x, y, w, h) pixels, clipped."""
-    x, y, w, h = (float(v) for v in box)
-    # floor/ceil of the clipped value = the clipped floor/ceil (integer bounds); scalars: no numpy calls (hot path)
-    x0, y0 = math.floor(min(max(x, 0.0), width)), math.floor(min(max(y, 0.0), height))
-    x1, y1 = math.ceil(min(max(x + w, 0.0), width)), math.ceil(min(max(y + h, 0.0), height))
-    return x0, y0, max(x0, x1), max(y0, y1)
-
-
-def _window_in(window: tuple[int, int, int, int], depth: np.ndarray, origin: tuple[int, int]) -> tuple[slice, slice]:
-    """Row and column slices of image ``window`` (x0, y0, x1, y1) in ``depth`` (a window of the image at ``origin``);
-    ValueError when the window does not lie inside it."""
-    x0, y0, x1, y1 = window
-    ox, oy = int(origin[0]), int(origin[1])
-    h, w = depth.shape
-    if x1 > x0 and y1 > y0 and not (ox <= x0 and oy <= y0 and x1 <= ox + w and y1 <= oy + h):
-        raise UserError(f"box window {window} is not inside the depth window ({ox}, {oy}, {ox + w}, {oy + h})")
-    return slice(max(y0 - oy, 0), max(y1 - oy, 0)), slice(max(x0 - ox, 0), max(x1 - ox, 0))
-
-
-def crop_box_points(
-    depth: np.ndarray, K: np.ndarray, box: np.ndarray, origin: tuple[int, int] = (0, 0),
-    image_size: tuple[int, int] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Back-project the valid depth inside a 2D box.
-
-    Args:
-        depth: (H, W) float z-depth, metres, 0 = none: the whole image, or a window of it that holds the box's
-            pixel window (:func:`box_window`), e.g. a cached crop (:mod:`posemodels.sample_cache`).
-        K: (3, 3) intrinsics, OpenCV's pixel centres (``synth.geometry.pixel_grid_K`` for another convention).
-        box: (4,) (x, y, w, h) pixels.
-        origin: (col, row) image pixel at ``depth[0, 0]``; image_size: (width, height) of the whole image
-            (default: ``depth``'s). The result is bitwise the same whether ``depth`` is the image or a window.
-
-    Returns:
-        points (n, 3) float32 metres camera frame, and their image pixels (n, 2) int64 (col, row), row-major.
-    """
-    h, w = depth.shape
-    width, height = (w, h) if image_size is None else image_size
-    rs, cs = _window_in(box_window(box, width, height), depth, origin)
-    sub = depth[rs, cs]  # only the box's window is read
-    o = (int(origin[0]) + cs.start, int(origin[1]) + rs.start)
-    pts = backproject_depth(sub, K, None, o)
-    rows, cols = np.nonzero(sub > 0)
-    return pts, np.stack([cols + o[0], rows + o[1]], axis=1).astype(np.int64)
-
-
-def jitter_box(
-    box: np.ndarray, rng: np.random.Generator, width: int, height: int, shift: float = 0.15,
-    scale: tuple[float, float] = (0.85, 1.2),
-) -> np.ndarray:
-    """Online 2D box augmentation: centre shifted by up to ``shift`` x size, size scaled in ``scale``.
-
-    Returns a (4,) float64 (x, y, w, h) box clipped to the image (at least 2 x 2 pixels). It lies inside
-    :func:`box_reach_window` of ``box`` with reach :func:`box_reach`.
-    """
-    x, y, w, h = (float(v) for v in box)
-    cx = x + w / 2 + rng.uniform(-shift, shift) * w
-    cy = y + h / 2 + rng.uniform(-shift, shift) * h
-    w2, h2 = w * rng.uniform(*scale), h * rng.uniform(*scale)
-    x0, y0 = np.clip(cx - w2 / 2, 0, width - 2), np.clip(cy - h2 / 2, 0, height - 2)
-    x1, y1 = np.clip(cx + w2 / 2, x0 + 2, width), np.clip(cy + h2 / 2, y0 + 2, height)
-    return np.array([x0, y0, x1 - x0, y1 - y0], dtype=np.float64)
-
-
 def box_reach(cfg: DataConfig) -> float | None:
     """How far the boxes of ``cfg`` reach from the GT box centre, in GT box sizes (per axis): 0.5 for GT boxes,
     ``jitter_shift + jitter_scale[1] / 2`` for jittered ones (:func:`jitter_box`), None for detector boxes
@@ -262,61 +205,6 @@ def box_reach(cfg: DataConfig) -> float | None:
     if cfg.box_source == "jitter":
         return max(0.5, cfg.jitter_shift + cfg.jitter_scale[1] / 2)
     return None
-
-
-def box_reach_window(box: np.ndarray, reach: float, width: int, height: int) -> tuple[int, int, int, int]:
-    """Pixel window (x0, y0, x1, y1) (exclusive ends, clipped) that holds the window of every box within ``reach``
-    box sizes of the centre of ``box`` (x, y, w, h), with 2 pixels to spare for :func:`jitter_box`'s minimum size."""
-    x, y, w, h = (float(v) for v in box)
-    cx, cy = x + w / 2, y + h / 2
-    return box_window(np.array([cx - reach * w - 2, cy - reach * h - 2, 2 * reach * w + 4, 2 * reach * h + 4]),
-                      width, height)
-
-
-def relabel_augmented_box(
-    depth: np.ndarray, K: np.ndarray, box_gt: np.ndarray, box_aug: np.ndarray,
-    points_gt: np.ndarray, pixels_gt: np.ndarray, labels_gt: np.ndarray,
-    origin: tuple[int, int] = (0, 0), image_size: tuple[int, int] | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Thesis Algorithm 1 (online 2D augmentation with fast point relabelling).
-
-    The GT box points keep their labels where they lie in the intersection of the two boxes; the
-    intersection's depth is set to zero, the augmented box back-projected, and those remaining points
-    labelled background. Exact when every object point of the GT box's object lies inside the GT box
-    (true for ``bbox_visib``).
-
-    Args:
-        depth: (H, W) float z-depth, metres: the image, or a window of it holding both boxes' windows.
-        K: (3, 3) intrinsics.
-        box_gt, box_aug: (4,) (x, y, w, h) pixels.
-        points_gt: (n, 3) float32 points of the GT box; pixels_gt: (n, 2) int64 (col, row);
-        labels_gt: (n,) labels (any dtype).
-        origin, image_size: as in :func:`crop_box_points`.
-
-    Returns:
-        points (m, 3) float32, pixels (m, 2) int64, labels (m,) of the augmented box.
-    """
-    h, w = depth.shape
-    width, height = (w, h) if image_size is None else image_size
-    gx0, gy0, gx1, gy1 = box_window(box_gt, width, height)
-    ax0, ay0, ax1, ay1 = box_window(box_aug, width, height)
-    rs, cs = _window_in((ax0, ay0, ax1, ay1), depth, origin)
-    d = depth[rs, cs].copy()  # the augmented box's window
-    o = (int(origin[0]) + cs.start, int(origin[1]) + rs.start)
-    ix0, iy0, ix1, iy1 = max(gx0, ax0), max(gy0, ay0), min(gx1, ax1), min(gy1, ay1)
-    c, r = pixels_gt[:, 0], pixels_gt[:, 1]
-    inter = (c >= ix0) & (c < ix1) & (r >= iy0) & (r < iy1)
-    if ix1 > ix0 and iy1 > iy0:
-        irs, ics = _window_in((ix0, iy0, ix1, iy1), d, o)
-        d[irs, ics] = 0.0  # step 3
-    # steps 4-5 (z = 0 removed by the back-projection)
-    rest_pts, rest_pix = crop_box_points(d, K, box_aug, o, (width, height))
-    rest_lab = np.zeros(len(rest_pts), dtype=labels_gt.dtype)  # step 6
-    return (
-        np.concatenate([points_gt[inter], rest_pts]).astype(np.float32, copy=False),
-        np.concatenate([pixels_gt[inter], rest_pix]),
-        np.concatenate([labels_gt[inter], rest_lab]),
-    )
 
 
 def sphere_mask(points: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
@@ -431,17 +319,6 @@ def symmetry_rotations(info, max_count: int = MAX_SYMMETRIES) -> np.ndarray:
 
 
 # ------------------------------------------------------------------ dataset
-
-
-@dataclass(frozen=True)
-class SampleRef:
-    """Where sample ``i`` comes from."""
-
-    scene_id: int
-    im_id: int
-    gt_index: int
-    obj_id: int
-    visib_fract: float
 
 
 class PosePointDataset(Dataset):
@@ -661,16 +538,16 @@ class PosePointDataset(Dataset):
         return max(cands, key=lambda d: (float(box_iou(d.box, box_gt)[0, 0]), d.score))
 
     # --- where a sample's crop comes from: the whole frame, or the instance's cached window
-    def _region(self, ref: SampleRef) -> _Region:
+    def _region(self, ref: SampleRef) -> Region:
         if self.cache is not None:
             reg = self.cache.region(ref.scene_id, ref.im_id, ref.gt_index)
             if reg is not None:
                 return reg
         fr = self._frame(ref.scene_id, ref.im_id)
         h, w = fr["depth"].shape
-        return _Region(fr["depth"], (0, 0), (w, h), None)
+        return Region(fr["depth"], (0, 0), (w, h), None)
 
-    def _region_labels(self, reg: _Region, ref: SampleRef, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
+    def _region_labels(self, reg: Region, ref: SampleRef, points: np.ndarray, pixels: np.ndarray) -> np.ndarray:
         if reg.labels is None:
             return self.point_labels(ref, points, pixels)
         return reg.labels[pixels[:, 1] - reg.origin[1], pixels[:, 0] - reg.origin[0]].astype(np.float32)
@@ -716,7 +593,7 @@ class PosePointDataset(Dataset):
                 if not reg.covers(box_window(box, *reg.size)):  # not expected (box_reach_window bounds jitter_box)
                     self.cache_fallbacks += 1
                     fr = self._frame(ref.scene_id, ref.im_id)
-                    reg = _Region(fr["depth"], (0, 0), reg.size, None)
+                    reg = Region(fr["depth"], (0, 0), reg.size, None)
                 pts, pix, lab = relabel_augmented_box(reg.depth, K_px, box_gt, box, pts_gt, pix_gt, lab_gt,
                                                       reg.origin, reg.size)
         return make_sample(
@@ -724,23 +601,6 @@ class PosePointDataset(Dataset):
             cfg, rng, center_uv=center_uv, random_center=cfg.box_source == "jitter", valid=valid,
             ids=(ref.scene_id, ref.im_id), extra=self.category_keys(ref.obj_id),
         )
-
-
-@dataclass(frozen=True)
-class _Region:
-    """The depth a sample is cut from: the whole frame (``labels`` None: labelled by
-    :meth:`PosePointDataset.point_labels`) or an instance's cached window (``labels``: (h, w) uint8, 1 on the
-    instance's points of its GT box)."""
-
-    depth: np.ndarray  # (h, w) float32 metres
-    origin: tuple[int, int]  # (col, row) image pixel at depth[0, 0]
-    size: tuple[int, int]  # (width, height) of the image
-    labels: np.ndarray | None
-
-    def covers(self, window: tuple[int, int, int, int]) -> bool:
-        x0, y0, x1, y1 = window
-        h, w = self.depth.shape
-        return self.origin[0] <= x0 and self.origin[1] <= y0 and x1 <= self.origin[0] + w and y1 <= self.origin[1] + h
 
 
 def make_sample(

@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from posemodels.crops import Region, SampleRef, box_reach_window, crop_box_points
 from synth.bop import naming_os_errors
 from synth.errors import UserError
 from synth.ownership import remove_temporaries
@@ -150,10 +151,8 @@ class SampleCache:
         return self._depth, self._labels
 
     def region(self, scene_id: int, im_id: int, gt_index: int):
-        """The instance's cached window as a :class:`posemodels.data._Region` (depth (h, w) float32 metres and
+        """The instance's cached window as a :class:`posemodels.crops.Region` (depth (h, w) float32 metres and
         labels (h, w) uint8, read-only views), or None when the cache does not hold it."""
-        from posemodels.data import _Region
-
         i = self.rows.get((int(scene_id), int(im_id), int(gt_index)))
         if i is None:
             return None
@@ -161,7 +160,7 @@ class SampleCache:
         depth, labels = self._arrays()
         a, b = int(self.offsets[i]), int(self.offsets[i + 1])
         shape = (y1 - y0, x1 - x0)
-        return _Region(depth[a:b].reshape(shape), (x0, y0), (width, height), labels[a:b].reshape(shape))
+        return Region(depth[a:b].reshape(shape), (x0, y0), (width, height), labels[a:b].reshape(shape))
 
 
 def check_cache(path: Path) -> dict:
@@ -229,7 +228,6 @@ def open_or_build(ds, cache_dir: str | os.PathLike, reach: float, progress: bool
 
 def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = False, log=None) -> SampleCache:
     """Build the cache of ``ds``'s split into ``base`` (temporary folder renamed into place) and open it."""
-    from posemodels.data import SampleRef, box_reach_window, crop_box_points
     from synth.progress import progress_bar
 
     key = cache_key(identity, reach)
