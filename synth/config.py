@@ -31,7 +31,7 @@ from synth.yaml_input import MAX_DEPTH, load_yaml, read_yaml_file
 EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
 
 
-# Camera intrinsics presets (fx, fy, cx, cy, width, height) -- the real values of DESIGN.md.
+# Camera intrinsics presets (fx, fy, cx, cy, width, height): the published intrinsics of each dataset's camera.
 CAMERA_PRESETS: dict[str, tuple[float, float, float, float, int, int]] = {
     "linemod": (572.4114, 573.57043, 325.2611, 242.04899, 640, 480),
     "ycbv_uw": (1066.778, 1067.487, 312.9869, 241.3109, 640, 480),

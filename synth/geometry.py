@@ -1,6 +1,6 @@
 """Camera frames, projection, rigid transforms and rotations: the single owner of these conventions.
 
-Conventions (see DESIGN.md):
+Conventions (docs/ARCHITECTURE.md, "Conventions", says the same for users):
 
 - Camera frame: OpenCV (x right, y down, z forward). Poses map model to camera:
   ``x_cam = R @ x_obj + t``, metres.

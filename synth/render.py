@@ -15,7 +15,7 @@ Lights (:class:`synth.scene.Lighting`) are given in the **world frame** together
 world-to-camera pose ``world_to_camera=(R_w2c, t_w2c)``; pass ``world_to_camera=None`` when the
 light positions and directions are already expressed in the OpenCV camera frame.
 
-Exactness (DESIGN.md "Pixel exactness"): depth, labels and amodal depth come from **single-sample**
+Exactness (docs/ARCHITECTURE.md, "Exact ground truth"): depth, labels and amodal depth come from **single-sample**
 framebuffers (no multisampling, no blit), so every value is the surface at the pixel centre. Only the
 RGB image may be anti-aliased (``antialias=True``: 4x MSAA, resolved by a linear blit).
 

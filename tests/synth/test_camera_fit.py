@@ -54,7 +54,7 @@ def test_fit_on_real_lmo(lmo_root):
     views = fit_camera_views(lmo_root, "test")
     assert len(views.values) == 24 and views.up_from[0] == "object z axes"
     d = views.object_distance_m
-    assert 0.8 < d.min() < 0.9 and 1.4 < d.max() < 1.5  # DESIGN.md: LM-O objects 346-1500 mm away
+    assert 0.8 < d.min() < 0.9 and 1.4 < d.max() < 1.5  # LM-O objects are 346-1500 mm away
     assert "little data" in views.summary()
     with pytest.raises(ValueError, match="split 'nope' not found"):
         fit_camera_views(lmo_root, "nope")
