@@ -425,13 +425,28 @@ def build_table(
 CLUTTER_LIFT_M = 0.003  # desk clutter is released this far above where it stood
 
 
-def clutter_bodies(background: Background) -> list[tuple[int, np.ndarray, np.ndarray]]:
-    """The desk clutter of ``background`` as rigid bodies for :func:`synth.physics.simulate_drop`.
+@dataclass(frozen=True)
+class ClutterBody:
+    """One desk clutter item as a rigid body.
 
-    Returns, per desk clutter item in record order, ``(mesh index in background.meshes, hull (M, 3) float64
-    metres in the item's frame, release translation (3,) metres, world frame)``: the item's frame is the world
-    frame shifted to its base point, so the identity rotation with that translation (lifted by
-    :data:`CLUTTER_LIFT_M`) releases it upright where :func:`build_background` stood it.
+    Attributes:
+        mesh_index: its index in ``Background.meshes``.
+        hull: (M, 3) float64 convex hull vertices, metres, in the item's frame (the world frame shifted to its
+            base point).
+        release_t: (3,) float64 release translation, metres, world frame (the base point lifted by
+            :data:`CLUTTER_LIFT_M`; the release rotation is the identity).
+    """
+
+    mesh_index: int
+    hull: np.ndarray
+    release_t: np.ndarray
+
+
+def clutter_bodies(background: Background) -> list[ClutterBody]:
+    """The desk clutter of ``background`` as rigid bodies for :func:`synth.physics.simulate_drop`, in record order.
+
+    The identity rotation with each body's ``release_t`` releases it upright where :func:`build_background`
+    stood it.
     """
     from scipy.spatial import ConvexHull
 
@@ -444,7 +459,7 @@ def clutter_bodies(background: Background) -> list[tuple[int, np.ndarray, np.nda
         base = np.asarray(c["position_m"], dtype=np.float64)
         v = np.asarray(background.meshes[i].mesh.vertices, dtype=np.float64) - base
         hull = v[np.sort(ConvexHull(v).vertices)]
-        out.append((i, hull, base + np.array([0.0, 0.0, CLUTTER_LIFT_M])))
+        out.append(ClutterBody(i, hull, base + np.array([0.0, 0.0, CLUTTER_LIFT_M])))
     return out
 
 
@@ -466,7 +481,7 @@ def desk_supports(background: Background, workspace) -> list[tuple[np.ndarray, n
     return boxes
 
 
-def settle_clutter(background: Background, bodies: list, R: np.ndarray, t: np.ndarray, kept: np.ndarray,
+def settle_clutter(background: Background, bodies: list[ClutterBody], R: np.ndarray, t: np.ndarray, kept: np.ndarray,
                    reasons: dict[int, str]) -> Background:
     """``background`` with its desk clutter moved to the poses physics gave it (and what fell off removed).
 
@@ -478,7 +493,8 @@ def settle_clutter(background: Background, bodies: list, R: np.ndarray, t: np.nd
     meshes = list(background.meshes)
     drop: set[int] = set()
     physics_of: dict[str, dict] = {}
-    for k, (i, _, _) in enumerate(bodies):
+    for k, body in enumerate(bodies):
+        i = body.mesh_index
         b = meshes[i]
         name = b.name
         if not kept[k]:

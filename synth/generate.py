@@ -57,6 +57,7 @@ from synth.ownership import check_only_ours, remove_temporaries
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
+from synth.scene_stats import SceneStats
 from synth.seeds import MasterSeed, master_seed
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
@@ -260,26 +261,26 @@ def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
     gc.freeze()
 
 
-def _worker_scene(args: tuple[int, str]) -> tuple[int, dict]:
+def _worker_scene(args: tuple[int, str]) -> tuple[int, SceneStats]:
     global _STARTUP_CPU_S
     scene_index, out_split = args
     assert _BUILDER is not None, "worker not initialised"
     if _STARTUP_CPU_S is None:
         _STARTUP_CPU_S = time.process_time()  # interpreter start, imports, library load, GL context
         stats = _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
-        return scene_index, {**stats, "startup_cpu_s": _STARTUP_CPU_S}
+        return scene_index, dataclasses.replace(stats, startup_cpu_s=_STARTUP_CPU_S)
     return scene_index, _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
 
 
-def _write_scene_or_skip(builder: SceneBuilder, scene_index: int, out_split: Path) -> dict:
+def _write_scene_or_skip(builder: SceneBuilder, scene_index: int, out_split: Path) -> SceneStats:
     """:func:`write_scene`, but a physics blow-up skips the scene (recorded) instead of ending the run."""
     try:
         return write_scene(builder, scene_index, out_split)
     except PhysicsBlowUpError as e:
-        return {"frames": 0, "timings_s": {}, "problems": [], "failed": str(e)}
+        return SceneStats.skipped(str(e))
 
 
-def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> dict:
+def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> SceneStats:
     """Build one scene and write it atomically to ``out_split/SSSSSS``; returns its timing/stats record."""
     final = out_split / f"{scene_index:06d}"
     tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
@@ -548,24 +549,24 @@ def _generate_split(
                 report.start_method = start_method()
             results = _run(builder, run_cfg, todo, out_split, workers or 1, config_dir, report.start_method)
         for scene_index, stats in results:
-            if "failed" in stats:  # recorded skip: no files, the reason in the report and the manifest
+            if stats.failed is not None:  # recorded skip: no files, the reason in the report and the manifest
                 report.scenes_failed.append(scene_index)
-                report.problems.append(f"scene {scene_index} skipped: {stats['failed']}")
-                entry.setdefault("failed", {})[str(scene_index)] = stats["failed"]
+                report.problems.append(f"scene {scene_index} skipped: {stats.failed}")
+                entry.setdefault("failed", {})[str(scene_index)] = stats.failed
                 _record_split(out, split, entry)
                 bar.update(1)
                 continue
             if entry.get("failed", {}).pop(str(scene_index), None) is not None and not entry["failed"]:
                 del entry["failed"]
             report.scenes_written.append(scene_index)
-            report.frames_written += stats["frames"]
-            for k, v in stats["timings_s"].items():
+            report.frames_written += stats.frames
+            for k, v in stats.timings_s.items():
                 report.timings_s[k] = report.timings_s.get(k, 0.0) + v
-            for k, v in stats.get("cpu_s", {}).items():
+            for k, v in stats.cpu_s.items():
                 report.cpu_s[k] = report.cpu_s.get(k, 0.0) + v
-            if "startup_cpu_s" in stats:
-                report.startup_cpu_s.append(stats["startup_cpu_s"])
-            report.problems += [f"scene {scene_index}: {p}" for p in stats.get("problems", [])]
+            if stats.startup_cpu_s is not None:
+                report.startup_cpu_s.append(stats.startup_cpu_s)
+            report.problems += [f"scene {scene_index}: {p}" for p in stats.problems]
             entry["completed"] = sorted({*entry["completed"], scene_index})
             _record_split(out, split, entry)
             bar.update(1)
@@ -647,7 +648,7 @@ def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, o
 def _run(
     builder: SceneBuilder, cfg: SceneConfig, todo: list[int], out_split: Path, workers: int, config_dir,
     method: str | None = None,
-) -> Iterator[tuple[int, dict]]:
+) -> Iterator[tuple[int, SceneStats]]:
     """Scenes in this process (one worker) or in a pool started by ``method`` (default :func:`start_method`)."""
     if workers == 1 or len(todo) <= 1:
         for i in todo:
@@ -692,13 +693,13 @@ class SceneWorker:
     def __init__(self, cfg_dict: dict, config_dir: str | None) -> None:
         self.builder = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
 
-    def build(self, scene_index: int) -> tuple[int, dict, dict[str, bytes]]:
+    def build(self, scene_index: int) -> tuple[int, SceneStats, dict[str, bytes]]:
         """Build scene ``scene_index``; returns (index, stats, files as {relative path: bytes})."""
         with tempfile.TemporaryDirectory(prefix=f"s2r-scene-{scene_index:06d}-") as d:
             try:
                 stats = self.builder.build_and_write(scene_index, Path(d))
             except PhysicsBlowUpError as e:
-                return scene_index, {"frames": 0, "timings_s": {}, "problems": [], "failed": str(e)}, {}
+                return scene_index, SceneStats.skipped(str(e)), {}
             return scene_index, stats, _folder_files(Path(d))
 
     def pid(self) -> int:
@@ -707,7 +708,7 @@ class SceneWorker:
 
 def _run_ray(
     cfg: SceneConfig, todo: list[int], out_split: Path, workers: int | None, config_dir, address: str | None
-) -> Iterator[tuple[int, dict]]:
+) -> Iterator[tuple[int, SceneStats]]:
     """Scenes as calls on Ray actors; the driver writes each returned scene atomically."""
     if not todo:
         return
@@ -728,7 +729,7 @@ def _run_ray(
         try:
             pool = ActorPool(actors)
             for scene_index, stats, files in pool.map_unordered(lambda a, i: a.build.remote(i), todo):
-                if "failed" not in stats:
+                if stats.failed is None:
                     write_scene_files(files, scene_index, out_split)
                 yield scene_index, stats
         finally:

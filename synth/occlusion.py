@@ -27,6 +27,8 @@ import numpy as np
 from synth.errors import UserError
 from synth.geometry import random_rotation
 from synth.linalg import matmul, norm
+from synth.seeds import stream_rng
+from synth.visibility import frame_visibility, object_visibility, ray_lengths
 
 NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
 ATTEMPTS = 3  # occluder models / orientations tried in turn
@@ -180,3 +182,129 @@ def search_occluder(
         reason = f"band not reached in {tries} tries"
         break
     return OcclusionResult(best[1], best[2], False, tries, f"{reason} (nearest {best[2]:.3f})")
+
+
+# ------------------------------------------------------------------ occluders in a scene
+
+
+def bounding_sphere(mesh) -> tuple[np.ndarray, float]:
+    """Bounding sphere of a mesh: centre (3,) float64 (the centre of its box), model frame, and radius, metres."""
+    v = np.asarray(mesh.vertices, dtype=np.float64)
+    c = 0.5 * (v.min(axis=0) + v.max(axis=0))
+    return c, float(np.linalg.norm(v - c, axis=1).max())
+
+
+class OccluderPlacer:
+    """Places one occluder per view of a scene, in front of one target (:func:`search_occluder`).
+
+    ``renderer`` is the process's :class:`synth.scene_render.SceneRenderer` (it measures every try, depth only);
+    ``pool`` the distractor models an occluder is drawn from (mesh keys ``distractor_key(i)``); ``params`` the
+    ``occlusion`` section; ``seed`` the split's master seed (streams 'occluder').
+    """
+
+    def __init__(self, renderer, pool: Sequence, params, seed: int):
+        from synth.scene_render import distractor_key
+
+        self._renderer = renderer
+        self._pool = list(pool)
+        self._keys = [distractor_key(i) for i in range(len(self._pool))]
+        self._params = params
+        self._seed = seed
+        self._spheres: dict[str, tuple[np.ndarray, float]] = {}
+        self._base: dict[tuple, tuple] = {}  # (scene, view, camera) -> unoccluded clean render
+
+    def forget(self) -> None:
+        """Drop the cached unoccluded render (at the end of a scene)."""
+        self._base.clear()
+
+    def _sphere(self, key: str, model) -> tuple[np.ndarray, float]:
+        if key not in self._spheres:
+            self._spheres[key] = bounding_sphere(model.mesh)
+        return self._spheres[key]
+
+    def _unoccluded(self, scene_index: int, view: int, cam, K_px: np.ndarray, frame, delta: float) -> tuple:
+        """``(amodal, ray lengths, visib_fract per target)`` of the view without occluders (cached per view)."""
+        base_key = (scene_index, view, cam.width, cam.height, *np.asarray(cam.K).reshape(-1).tolist())
+        if base_key not in self._base:
+            self._base.clear()
+            res = self._renderer.render(frame.items, K_px, cam, rgb=False)
+            lengths = ray_lengths(K_px, cam.width, cam.height)
+            base = frame_visibility([res.amodal[k + 1] for k in range(len(frame.gt))], res.depth, K_px, delta=delta)
+            self._base[base_key] = (res.amodal, lengths, [v.info.visib_fract for v in base])
+        return self._base[base_key]
+
+    def place(self, scene_index: int, view: int, value_index: int, cam, K_px: np.ndarray, frame,
+              band: tuple[float, float], delta: float, sensor) -> tuple[list[tuple], dict]:
+        """Search an occluder for one target of ``frame`` (:class:`synth.scene_render.FrameItems`).
+
+        Returns the occluder's draw items (empty or one) and the JSON-ready ``occlusion`` record of
+        ``scene_conditions.json`` (:meth:`finish` completes it with the written visible fraction).
+        """
+        oc, gt, items = self._params, frame.gt, frame.items
+        amodal, lengths, base_visib = self._unoccluded(scene_index, view, cam, K_px, frame, delta)
+        record = {"requested_band": [float(band[0]), float(band[1])], "target": None, "target_obj_id": None,
+                  "occluders": [], "tries": 0, "search_visib_fract": None, "visib_fract": None,
+                  "in_band": False, "reason": ""}
+        if not gt:
+            record["reason"] = "no annotated object in view"
+            return [], record
+        # the target depends on the view only, so every value of an occlusion sweep occludes the same object
+        pick = stream_rng(self._seed, scene_index, "occluder", view)
+        eligible = [k for k, v in enumerate(base_visib) if v >= oc.min_target_visib]
+        if not eligible:
+            record["reason"] = (f"no target with visib_fract >= {oc.min_target_visib} before occluding "
+                                f"(best {max(base_visib):.3f})")
+            return [], record
+        k = eligible[int(pick.integers(len(eligible)))]
+        target = frame.targets[k]
+        c_m, r_t = self._sphere(target.mesh_key, target.model)
+        center = matmul(gt[k].R, c_m) + gt[k].t
+        pool = [self._sphere(pk, m) for pk, m in zip(self._keys, self._pool, strict=True)]
+
+        def measure(p: Placement) -> float:
+            pk = self._keys[p.model]
+            self._renderer.ensure_mesh(pk, self._pool[p.model])
+            res = self._renderer.render(items + [(pk, p.R, p.t, 0)], K_px, cam, rgb=False, amodal=False)
+            dist = res.depth.astype(np.float64) * lengths
+            a = amodal[k + 1]
+            v = object_visibility(a.depth, dist, lengths, px_count_outside=a.px_count_outside, extent=a.extent,
+                                  delta=delta)
+            return v.info.visib_fract
+
+        rng = stream_rng(self._seed, scene_index, "occluder", view, value_index + 1)
+        # the search measures clean depth; the written visib_fract comes from the sensor depth, whose
+        # holes count as visible (bop19): aim inside the band, off its inner edges
+        margin = 0.15 * (band[1] - band[0]) if sensor.name != "none" else 0.0
+        inner = (band[0] + margin if band[0] > 0 else 0.0, band[1] - margin if band[1] < 1 else 1.0)
+        near = max(NEAR_LIMIT_M, float(getattr(sensor.params, "min_range_m", 0.0)) + 0.02)
+        out = search_occluder(inner, center, r_t, pool, base_visib[k], measure, rng,
+                              max_tries=oc.max_tries, gap_m=oc.gap_m, near_m=near)
+        record.update(target=k, target_obj_id=int(gt[k].obj_id), tries=out.tries,
+                      search_visib_fract=float(out.visib_fract), reason="" if out.hit else out.reason)
+        if out.placement is None:
+            return [], record
+        p = out.placement
+        pk = self._keys[p.model]
+        self._renderer.ensure_mesh(pk, self._pool[p.model])
+        record["occluders"].append({"name": self._pool[p.model].name,
+                                    "cam_R_m2c": [float(x) for x in p.R.reshape(-1)],
+                                    "cam_t_m2c_m": [float(x) for x in p.t]})
+        return [(pk, p.R, p.t, 0)], record
+
+
+def finish_record(record: dict, visibility: Sequence, band: tuple[float, float], view: int) -> list[str]:
+    """Complete an occlusion ``record`` of :meth:`OccluderPlacer.place` with the written (sensor depth) visible
+    fraction of its target (``visibility``: per target, :class:`synth.visibility.ObjectVisibility`); returns the
+    frame's problem lines (a missed band)."""
+    if record["target"] is None:
+        return [f"view {view}: occlusion band {list(band)} missed ({record['reason']})"]
+    measured = float(visibility[record["target"]].info.visib_fract)
+    record["visib_fract"] = measured  # the written value (sensor depth), not the search's
+    record["in_band"] = bool(in_band(measured, band))
+    if record["in_band"]:
+        return []
+    if not record["reason"]:
+        record["reason"] = (f"the search measured {record['search_visib_fract']:.3f} on the "
+                            f"clean depth, the sensor depth gives {measured:.3f}")
+    return [f"view {view}: occlusion band {list(band)} missed (target visib_fract "
+            f"{measured:.3f}; {record['reason']})"]

@@ -8,8 +8,12 @@ All lengths in metres, angles in radians, world frame z up (the table top is z =
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from synth.assets import ObjectModel
 
 
 @dataclass(frozen=True)
@@ -62,3 +66,40 @@ class Camera:
     R_w2c: np.ndarray
     t_w2c: np.ndarray
     preset: str = "custom"
+
+
+@dataclass(frozen=True)
+class Look:
+    """How one placed object is drawn when a ``textures`` section recolours it.
+
+    Attributes:
+        colors: (V, 4) uint8 vertex colours, one per vertex of the object's mesh.
+        metallic, roughness: material factors in [0, 1].
+        record: JSON-ready description for ``scene_conditions.json`` (``textures.targets`` / ``distractors``).
+    """
+
+    colors: np.ndarray
+    metallic: float
+    roughness: float
+    record: dict
+
+
+@dataclass(frozen=True)
+class PlacedObject:
+    """One object resting in a scene.
+
+    Attributes:
+        model: its :class:`synth.assets.ObjectModel` (mesh in metres, model frame).
+        mesh_key: the renderer and cache key of its mesh (:mod:`synth.scene_render` names them).
+        annotated: True for a target (written to ``scene_gt``), False for a distractor.
+        R: (3, 3) float64 model-to-world rotation, resting pose.
+        t: (3,) float64 model-to-world translation, metres.
+        look: its recoloured look, or None: the model as loaded.
+    """
+
+    model: ObjectModel
+    mesh_key: str
+    annotated: bool
+    R: np.ndarray
+    t: np.ndarray
+    look: Look | None = None

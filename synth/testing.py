@@ -119,7 +119,7 @@ def tiny_scene(
         depth = depth_sensor.apply(fd.depth_clean, K, stream_rng(seed, 0, "sensor", 0), rgb=fd.rgb)
     h, w = depth.shape
     stack = lambda ms: np.stack(ms) if ms else np.zeros((0, h, w), dtype=bool)  # noqa: E731
-    meshes = {int(m.obj_id): m.mesh for m, a in zip(layout.models, layout.annotated, strict=True) if a}
+    meshes = {int(o.model.obj_id): o.model.mesh for o in layout.objects if o.annotated}
     return TinyScene(
         rgb=fd.rgb,
         depth=np.asarray(depth, dtype=np.float32),

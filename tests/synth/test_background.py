@@ -411,8 +411,8 @@ def test_dropped_clutter_rests_on_the_desk_without_deep_interpenetration(drop_la
         items = [c for c in lay.background.record["clutter"] if c["on"] == "desk"]
         assert all("physics" in c for c in items)
         hulls = [np.asarray(meshes[c["surface"]].vertices) for c in items if c["physics"]["kept"]]
-        targets = [np.concatenate(builder._collision(k, m)) @ lay.R[j].T + lay.t[j]
-                   for j, (k, m) in enumerate(zip(lay.mesh_keys, lay.models, strict=True))]
+        targets = [np.concatenate(builder.layouts.collision(o.mesh_key, o.model)) @ o.R.T + o.t
+                   for o in lay.objects]
         for i, v in enumerate(hulls):
             lowest = float(v[:, 2].min()) - top
             assert lowest > -0.001  # not sunk into the desk
@@ -427,7 +427,9 @@ def test_dropped_clutter_is_deterministic(drop_layouts):
     again = SceneBuilder(config_from_dict({**TINY_DROP, "seed": TINY["seed"]}))
     for _, lay in drop_layouts:
         other = again.layout(lay.scene_index)
-        assert np.array_equal(other.R, lay.R) and np.array_equal(other.t, lay.t)
+        assert len(other.objects) == len(lay.objects)
+        assert all(np.array_equal(a.R, b.R) and np.array_equal(a.t, b.t)
+                   for a, b in zip(other.objects, lay.objects, strict=True))
         assert len(other.background.meshes) == len(lay.background.meshes)
         for a, b in zip(other.background.meshes, lay.background.meshes, strict=True):
             assert a.name == b.name and np.array_equal(a.mesh.vertices, b.mesh.vertices)

@@ -256,7 +256,7 @@ def test_objects_that_never_rest_are_recorded(tmp_path):
 
 
 def test_physics_blow_up_skips_the_scene_and_says_so(tmp_path, monkeypatch, capsys):
-    import synth.scene_builder as sb
+    import synth.layout as sb
 
     real = sb.simulate_drop
     calls = {"n": 0}
