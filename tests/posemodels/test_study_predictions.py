@@ -243,3 +243,25 @@ def gt_results_plain(root: Path) -> list[PoseEstimate]:
         out += [PoseEstimate(sid, im_id, g.obj_id, 1.0, np.asarray(g.R), np.asarray(g.t), 0.01)
                 for im_id in scene.image_ids for g in scene.gt[im_id]]
     return out
+
+
+def test_the_verdict_table_renders_first_in_headless_chromium(sweep, tmp_path):
+    import shutil
+    import subprocess
+
+    exe = next((shutil.which(n) for n in ("chromium", "chromium-browser", "google-chrome") if shutil.which(n)), None)
+    if exe is None:
+        pytest.skip("headless Chromium not found on PATH (apt-get install chromium) to render report.html")
+    ests, _, _ = gt_results(sweep, planted="tudl")
+    write_bop_results(tmp_path / "p.csv", ests)
+    _study(sweep, tmp_path / "s", "--predictions", f"mine={tmp_path / 'p.csv'}")
+    page = (tmp_path / "s" / "report.html").as_uri()
+    dom = subprocess.run([exe, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                          f"--user-data-dir={tmp_path / 'ud'}", "--dump-dom", page],
+                         capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    html = dom.stdout
+    first_table = html.index("<table")
+    assert "id=\"verdict\"" in html[first_table:html.index(">", first_table)]  # the page opens with the verdict
+    verdict = html[first_table:html.index("</table>", first_table)]
+    assert "<td class=\"bad\">drop detected" in verdict and "<td class=\"ok\">holds" in verdict
