@@ -81,14 +81,14 @@ def appearance(data: str, split: str, real: str | None, real_split: str, input_s
                seed: int = 0) -> dict:
     """Grey-level statistics at network scale: synthetic frames plain and augmented, real frames plain."""
     from posemodels.detector.augment import augment_config, augment_frame
-    from posemodels.detector.frames import _frames, dataset_class_ids
+    from posemodels.detector.frames import dataset_class_ids, load_frames
     from posemodels.detector.network import input_shape, resize_for_network
 
     cfg = augment_config(augment)
     rng = np.random.default_rng(seed)
     ids = dataset_class_ids(data)
     rows: dict[str, list] = {"synthetic": [], "synthetic augmented": [], "real": []}
-    frames = _frames(data, split, ids)
+    frames = load_frames(data, split, ids)
     for fr in [frames[i] for i in rng.choice(len(frames), min(n, len(frames)), replace=False)]:
         img = fr.scene.rgb(fr.im_id)
         h, w = img.shape[:2]
@@ -99,7 +99,7 @@ def appearance(data: str, split: str, real: str | None, real_split: str, input_s
         x, boxes, _ = augment_frame(img, fr.boxes, crop_wh, (w_in / w, h_in / h), rng, cfg)
         rows["synthetic augmented"].append(_grey_stats(np.round(x * 255).astype(np.uint8), boxes))
     if real:
-        for fr in _frames(real, real_split, dataset_class_ids(real)):
+        for fr in load_frames(real, real_split, dataset_class_ids(real)):
             small, (sx, sy) = resize_for_network(fr.scene.rgb(fr.im_id), input_size)
             rows["real"].append(_grey_stats(small, fr.boxes * [sx, sy, sx, sy]))
     out = {}

@@ -116,9 +116,9 @@ def main(argv: list[str] | None = None) -> dict:
     from benchmarks.figures import check_out
 
     out = check_out(a.out)
-    from posemodels.cli import _kv  # the CLI's own KEY=VALUE parsing (YAML values)
+    from posemodels.options import parse_kv  # the CLI's own KEY=VALUE parsing (YAML values)
 
-    params = icp_params(_kv(a.icp_set, "--icp-set"))
+    params = icp_params(parse_kv(a.icp_set, "--icp-set"))
     angles = [float(x) for x in a.angles.split(",")]
     report: dict = {"params": {k: getattr(params, k) for k in params.__dataclass_fields__}}
     if a.data is not None and Path(a.data, a.split).is_dir():

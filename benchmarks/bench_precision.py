@@ -24,8 +24,8 @@ from pathlib import Path
 import torch
 
 from posemodels.base import build_model, default_data_config
-from posemodels.cli import add_cache_arguments, cache_dir_from_args
 from posemodels.data import PosePointDataset
+from posemodels.options import add_cache_arguments, cache_dir_from_args
 from posemodels.precision import autocast_forward, cpu_bf16_matmul, describe_cpu
 from posemodels.train import TrainConfig, train
 
@@ -36,9 +36,9 @@ CASES = (("g2l", "small"), ("g2l", "thesis"), ("pointposenet", "small"), ("point
 def model_config(model_name: str, width: str, data: Path) -> dict:
     """The preset's model config (FS-Net: instance mode on the dataset's objects, ``widths`` preset)."""
     if model_name == "fsnet":
-        from posemodels.workflow import _fsnet_instance_config
+        from posemodels.workflow import fsnet_instance_config
 
-        return {**_fsnet_instance_config(data), "widths": width}
+        return {**fsnet_instance_config(data), "widths": width}
     return {"width": width}
 
 

@@ -24,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", default=None, help="work folder (default: a temporary one)")
     p.add_argument("--device", default="cuda")
     p.add_argument("--epochs", type=int, default=1)
-    from posemodels.cli import add_cache_arguments, cache_dir_from_args
+    from posemodels.options import add_cache_arguments, cache_dir_from_args
 
     add_cache_arguments(p)  # the pose pipelines read the sample cache, as s2r train does
     args = p.parse_args(argv)
@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     from posemodels.precision import resolve_precision
     from posemodels.predict import predict
     from posemodels.train import TrainConfig, train
-    from posemodels.workflow import _fsnet_instance_config
+    from posemodels.workflow import fsnet_instance_config
     from synth.config import load_config
     from synth.generate import generate
     from synth.resources import PRESETS_DIR
@@ -58,7 +58,7 @@ def main(argv: list[str] | None = None) -> int:
         if model == "pointposenet":
             cfg["voting"] = {"n_hypotheses": 1000}
         if model == "fsnet":
-            cfg = _fsnet_instance_config(data)
+            cfg = fsnet_instance_config(data)
         t0 = time.perf_counter()
         res = train(model, data, out / model, model_config=cfg, device=args.device, progress=False,
                     log=lambda s: None, cache_dir=cache_dir,

@@ -41,6 +41,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from eval.protocols.data import pick_split
 from synth.bop import BopDataset, atomic_write_bytes
 from synth.camera_fit import frame_up, measure_view
 from synth.errors import UserError
@@ -77,17 +78,6 @@ class DatasetStatistics:
     frames: int = 0
     depth_frames: int = 0
     samples: dict[str, np.ndarray] = field(default_factory=dict)
-
-
-def pick_split(ds: BopDataset, split: str | None) -> str:
-    """``split`` (checked to exist), else ``test`` when the dataset has it, else its first split."""
-    if split is not None:
-        ds.scene_ids(split)  # raises with the available splits
-        return split
-    splits = ds.splits()
-    if not splits:
-        raise UserError(f"{ds.root}: no split folder with scenes (expected e.g. test/000001/scene_camera.json)")
-    return "test" if "test" in splits else splits[0]
 
 
 def _strided(a: np.ndarray, n_max: int) -> np.ndarray:

@@ -12,6 +12,8 @@ The stages, each with its owner:
 4. pictures per frame (:func:`draw_frame`): silhouettes rendered from the meshes (:mod:`eval.silhouettes`, one
    renderer per worker process) drawn by :mod:`eval.overlays`;
 5. the page (:mod:`eval.show_page`).
+
+The records the stages pass to the page are :mod:`eval.show_records` (re-exported here).
 """
 
 from __future__ import annotations
@@ -26,11 +28,19 @@ from pathlib import Path
 import numpy as np
 
 from eval import overlays
-from eval.gap import pick_split
 from eval.protocols.add import ADD_FRACTION, instance_errors
 from eval.protocols.bop import BOP_THRESHOLDS, compute_errors, instance_hits
-from eval.protocols.data import Frame, load_bop_frames, targets_from_gt
+from eval.protocols.data import Frame, load_bop_frames, pick_split, targets_from_gt
 from eval.results import PoseEstimate, read_bop_results, split_results_warnings
+from eval.show_records import (
+    EstimateErrors,
+    FrameKey,
+    FramePictures,
+    Instance,
+    InstanceKey,
+    ResultsFile,
+    frame_stem,
+)
 from eval.silhouettes import Pose, SilhouetteRenderer
 from eval.studies.conditions import FrameCondition, read_variation_conditions
 from synth.bop import BopDataset, atomic_write_bytes, check_writable_folder, confined_path, read_mask
@@ -40,21 +50,9 @@ from synth.progress import progress_bar
 DEFAULT_FRAMES = 100
 THUMB_WIDTH = 240
 JPEG_QUALITY = 88
-FrameKey = tuple[int, int]  # (scene_id, im_id)
-InstanceKey = tuple[int, int, int]  # (scene_id, im_id, index in scene_gt.json)
 
 
 # ---------------------------------------------------------------- inputs
-
-
-@dataclass(frozen=True)
-class ResultsFile:
-    """One ``--results NAME=CSV``: its estimates (metres) and the warnings its check gave."""
-
-    name: str
-    path: Path
-    estimates: tuple[PoseEstimate, ...]
-    warnings: tuple[str, ...] = ()
 
 
 def parse_results_arg(text: str) -> tuple[str, Path]:
@@ -96,28 +94,6 @@ def read_results(dataset: BopDataset, split: str, specs: Sequence[tuple[str, Pat
 # ---------------------------------------------------------------- errors per instance
 
 
-@dataclass(frozen=True)
-class EstimateErrors:
-    """The errors of the estimate one results file matched to one GT instance (inf when none matched).
-
-    ``add_s``, ``mssd``: metres. ``add_s_pass``: ADD(-S) < :data:`eval.protocols.add.ADD_FRACTION` x diameter.
-    ``mssd_recall``: share of BOP19's MSSD thresholds (0.05 to 0.5 diameter) at which BOP19's matching matched
-    the instance. ``est_index``: the estimate in the results file's list, -1 when none matched.
-    """
-
-    add_s: float
-    add_s_pass: bool
-    mssd: float
-    mssd_recall: float
-    diameter: float
-    est_index: int
-
-    @property
-    def rank_error(self) -> float:
-        """ADD(-S) / diameter (inf when missed): the error ``--worst`` ranks by."""
-        return self.add_s / self.diameter if self.diameter > 0 else float("inf")
-
-
 def instance_table(
     frames: Mapping[FrameKey, Frame], estimates: Sequence[PoseEstimate], models: Mapping, min_visib: float = 0.0,
 ) -> dict[InstanceKey, EstimateErrors]:
@@ -152,21 +128,6 @@ def instance_table(
 
 
 # ---------------------------------------------------------------- frame selection
-
-
-@dataclass(frozen=True)
-class Instance:
-    """One GT instance shown: where it is, its object, its ``visib_fract``."""
-
-    scene_id: int
-    im_id: int
-    gt_index: int
-    obj_id: int
-    visib_fract: float
-
-    @property
-    def key(self) -> InstanceKey:
-        return (self.scene_id, self.im_id, self.gt_index)
 
 
 def shown_instances(frames: Mapping[FrameKey, Frame], objects: Sequence[int] | None,
@@ -233,20 +194,6 @@ class FrameJob:
     height: int
     gts: tuple[tuple[int, Pose], ...]  # (index in scene_gt.json, pose), the instances shown
     estimates: tuple[tuple[int, Pose], ...]  # (results file index, pose)
-
-
-@dataclass(frozen=True)
-class FramePictures:
-    """One frame's pictures: panel name -> (file name under ``img/``, caption); the thumbnail's file."""
-
-    scene_id: int
-    im_id: int
-    panels: tuple[tuple[str, str, str], ...]  # (panel, file, caption)
-    thumb: str
-
-
-def frame_stem(key: FrameKey) -> str:
-    return f"s{key[0]:06d}_i{key[1]:06d}"
 
 
 def draw_frame(sil: SilhouetteRenderer, dataset: BopDataset, split: str, job: FrameJob, scenes: dict,

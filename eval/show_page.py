@@ -14,7 +14,7 @@ from collections.abc import Mapping, Sequence
 from eval.overlays import GT_COLOR, INVALID_DEPTH_COLOR, est_color
 from eval.protocols.add import ADD_FRACTION
 from eval.protocols.bop import BOP_THRESHOLDS
-from eval.show import EstimateErrors, FrameKey, FramePictures, Instance, InstanceKey, ResultsFile, frame_stem
+from eval.show_records import EstimateErrors, FrameKey, FramePictures, Instance, InstanceKey, ResultsFile, frame_stem
 from eval.studies.conditions import FrameCondition
 from synth.bop import BopDataset
 from synth.units import MM_PER_M

@@ -20,42 +20,13 @@ import os
 import sys
 from pathlib import Path
 
+from posemodels.options import add_cache_arguments, cache_dir_from_args, parse_kv
 from posemodels.precision import PRECISIONS
 from synth.cli_types import MAX_THREADS, fraction, integer, key_number, number, positive, seed, threads
 from synth.errors import UserError
-from synth.yaml_input import load_yaml, read_yaml_file
+from synth.yaml_input import read_yaml_file
 
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
-
-
-def _kv(items: list[str] | None, what: str) -> dict:
-    out = {}
-    for it in items or []:
-        if "=" not in it:
-            raise UserError(f"{what} {it!r}: expected KEY=VALUE")
-        k, v = it.split("=", 1)
-        out[k.strip()] = load_yaml(v, f"{what} {it!r}")  # the config limits: no alias bombs, no deep nesting
-    return out
-
-
-def add_cache_arguments(p: argparse.ArgumentParser) -> None:
-    """``--cache/--no-cache`` and ``--cache-dir`` of every command that trains pose models (``s2r train``,
-    ``s2r demo``, the benchmarks); :func:`cache_dir_from_args` resolves them."""
-    p.add_argument("--cache", action=argparse.BooleanOptionalAction, default=None,
-                   help="read the crops from a memory-mapped sample cache of the split, built on first use (one pass "
-                        "over the images) and rebuilt when the dataset changes (default: on; --no-cache decodes the "
-                        "images every epoch; same samples either way)")
-    p.add_argument("--cache-dir", default=None,
-                   help="where sample caches live (default $S2R_CACHE_DIR, else ~/.cache/sim2real-pose/samples; the "
-                        "dataset folder is never written, so read-only datasets work)")
-
-
-def cache_dir_from_args(args: argparse.Namespace) -> Path | None:
-    """The sample cache folder that :func:`add_cache_arguments`' options and ``$S2R_CACHE_DIR`` name, or None
-    (``--no-cache``): :func:`posemodels.sample_cache.resolve_cache_dir` with this process's environment."""
-    from posemodels.sample_cache import resolve_cache_dir
-
-    return resolve_cache_dir(args.cache, args.cache_dir, os.environ)
 
 
 def cmd_train(args: argparse.Namespace) -> int:
@@ -77,7 +48,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             import torch
 
             torch.set_num_threads(args.threads)
-        kw = _kv(args.set, "--set")
+        kw = parse_kv(args.set, "--set")
         for key, value in (("batch_size", args.batch_size), ("lr", args.lr), ("val_split", args.val_split),
                            ("init_from", args.init_from), ("precision", args.precision)):
             if value is not None:
@@ -112,16 +83,16 @@ def cmd_train(args: argparse.Namespace) -> int:
         ("precision", args.precision), ("epochs", args.epochs), ("deterministic", args.deterministic or None),
     ) if value is not None}
     if args.object_weight:
-        weights = _kv(args.object_weight, "--object-weight")
+        weights = parse_kv(args.object_weight, "--object-weight")
         if not all(isinstance(k, str) and k.isdigit() for k in weights):
             raise UserError(f"--object-weight {args.object_weight}: expected OBJ_ID=WEIGHT with an integer obj_id")
         given["object_weights"] = {int(k): v for k, v in weights.items()}
     tc = {"batch_size": 32, "lr": 1e-3, "workers": 0, "lr_schedule": "cosine", "val_max": 500, "precision": "auto",
           **given}
-    data_kw = _kv(args.data_set, "--data-set")
+    data_kw = parse_kv(args.data_set, "--data-set")
     if args.box_source:
         data_kw["box_source"] = args.box_source
-    model_cfg = _kv(args.set, "--set")
+    model_cfg = parse_kv(args.set, "--set")
     data_cfg, train_cfg = None, TrainConfig(**tc)
     run_ck = Path(args.out) / "last.pt"
     if args.resume and run_ck.is_file():  # the run's configs with the options given in place of theirs
@@ -193,11 +164,11 @@ def cmd_predict(args: argparse.Namespace) -> int:
     if args.icp or args.icp_set:
         from posemodels.icp import icp_params
 
-        icp = icp_params(_kv(args.icp_set, "--icp-set"))
+        icp = icp_params(parse_kv(args.icp_set, "--icp-set"))
     warnings_to_stderr("predict")
     est = predict(args.run, args.data, args.split, boxes=args.boxes or "gt", device=args.device,
                   detector_run=args.detector, refine_iters=args.refine or 0, min_visib_fract=args.min_visib, icp=icp,
-                  precision=args.precision or "auto", voting=_kv(args.voting, "--voting") or None,
+                  precision=args.precision or "auto", voting=parse_kv(args.voting, "--voting") or None,
                   allow_other_meshes=args.allow_other_meshes)
     out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")
     write_results(est, out)
@@ -269,17 +240,17 @@ def _results_path(args: argparse.Namespace, ext: str) -> Path:
 
 
 def cmd_zoo(args: argparse.Namespace) -> int:
-    from posemodels import zoo
+    from posemodels import zoo, zoo_catalog
 
     if args.zoo_command == "list":
         cards = zoo.cards()
         if args.json:
             print(json.dumps(cards, indent=1))
         elif not cards:
-            print(f"the zoo is empty ({zoo.ZOO_DIR})")
+            print(f"the zoo is empty ({zoo_catalog.ZOO_DIR})")
         else:
             print("\n\n".join(zoo.format_card(c) for c in cards))
-            print(f"\n{len(cards)} models, {zoo.zoo_bytes() / 1e6:.1f} MB of weights in {zoo.ZOO_DIR}")
+            print(f"\n{len(cards)} models, {zoo.zoo_bytes() / 1e6:.1f} MB of weights in {zoo_catalog.ZOO_DIR}")
         return 0
     scores = json.loads(Path(args.scores).read_text()) if args.scores else {}
     data = {"command": args.data_command, "seed": args.data_seed}
@@ -300,7 +271,7 @@ def cmd_zoo(args: argparse.Namespace) -> int:
                       "scores": json.loads(Path(path).read_text())})
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
                    description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine,
-                   voting=_kv(args.voting, "--voting") or None, meshes_from=args.meshes_from)
+                   voting=parse_kv(args.voting, "--voting") or None, meshes_from=args.meshes_from)
     print(f"added zoo:{args.name} ({card})")
     return 0
 

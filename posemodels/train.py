@@ -63,6 +63,7 @@ from posemodels.loop import rng_snapshot as _rng_snapshot
 from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 - kept for callers of train
 from posemodels.meshes import mesh_fingerprint
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
+from posemodels.zoo_catalog import is_zoo_ref, zoo_path
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
@@ -260,10 +261,8 @@ def to_device(batch: dict, device: torch.device) -> dict:
 def checkpoint_file(path: str | os.PathLike) -> Path:
     """The file a checkpoint reference names: ``zoo:NAME``'s file, a run folder's best.pt (else last.pt), or
     ``path`` itself (:func:`load_checkpoint` says when there is none)."""
-    from posemodels import zoo
-
-    if zoo.is_zoo_ref(path):
-        return zoo.zoo_path(str(path))
+    if is_zoo_ref(path):
+        return zoo_path(str(path))
     p = Path(path)
     if p.is_dir():
         p = p / "best.pt" if (p / "best.pt").exists() else p / "last.pt"
@@ -276,10 +275,8 @@ def load_checkpoint(path: str | os.PathLike, map_location: str | torch.device = 
 
     Every way a file can be bad is a one-line UserError naming it: missing, empty, truncated, not a torch file,
     a pickled payload (:func:`posemodels.loop.read_torch_file`), another format, non-finite weights."""
-    from posemodels import zoo
-
-    if zoo.is_zoo_ref(path):
-        ck = load_checkpoint(zoo.zoo_path(str(path)), map_location=map_location)
+    if is_zoo_ref(path):
+        ck = load_checkpoint(zoo_path(str(path)), map_location=map_location)
         ck["model"] = {k: (v.float() if v.is_floating_point() else v) for k, v in ck["model"].items()}
         return ck
     p = checkpoint_file(path)

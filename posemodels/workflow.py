@@ -610,7 +610,7 @@ def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] 
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
     from posemodels import zoo
-    from posemodels.cli import cache_dir_from_args
+    from posemodels.options import cache_dir_from_args
     from synth.config import config_from_dict
     from synth.generate import generate
 
@@ -671,7 +671,7 @@ def cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
-def _fsnet_instance_config(data: Path) -> dict:
+def fsnet_instance_config(data: Path) -> dict:
     """FS-Net is category level; on the built-in instances each object is its own category (name, model size)."""
     from synth.bop import BopDataset, load_models_meta
 
@@ -687,7 +687,7 @@ def _fsnet_instance_config(data: Path) -> dict:
 def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str | os.PathLike | None = None,
                  seed: int = 0):
     """Train ``name`` briefly on ``data``'s train split into ``run`` (the demo's sizes); returns the
-    :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.cli.
+    :class:`posemodels.train.TrainResult`. ``cache_dir``: the sample cache folder (:func:`posemodels.options.
     cache_dir_from_args`), None to decode the images every epoch; the weights are the same either way."""
     from posemodels.base import default_data_config
     from posemodels.loop import clear_run_dir
@@ -696,7 +696,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     clear_run_dir(run)  # the demo's own earlier run: train afresh (a folder holding anything else is refused)
     model_cfg = dict(DEMO_MODEL_CONFIGS.get(name, {}))
     if name == "fsnet":
-        model_cfg.update(_fsnet_instance_config(data))
+        model_cfg.update(fsnet_instance_config(data))
     data_cfg = default_data_config(name, model_cfg).replace(num_points=256)
     said: set[str] = set()
 
@@ -715,7 +715,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
 
 def register(subparsers) -> None:
     """Add ``study`` and ``demo`` to the ``s2r`` dispatcher (:mod:`posemodels.commands`)."""
-    from posemodels.cli import add_cache_arguments
+    from posemodels.options import add_cache_arguments
 
     s = subparsers.add_parser("study", help="stress-set studies: occlusion, illumination, noise, intrinsics, sim2real")
     s.add_argument("study", choices=(*STUDY_FACTORS, "sim2real"))

@@ -17,6 +17,9 @@ A card's ``heldout`` says how its ``scores`` were made; ``extra_heldouts`` lists
 its own ``scores`` and either a ``command`` that regenerates it or the ``dataset`` it was read from (a real
 dataset, e.g. ``${BOP_PATH}/lmo``).
 
+Where the zoo is and how ``zoo:NAME`` resolves is :mod:`posemodels.zoo_catalog` (re-exported here); this
+module adds runs to it (:func:`add`) and shows it (:func:`format_card`).
+
 Size limits (repository policy): each weights file <= 10 MB, the whole zoo <= 40 MB.
 """
 
@@ -29,12 +32,19 @@ import os
 import subprocess
 from pathlib import Path
 
+from posemodels import zoo_catalog
+from posemodels.zoo_catalog import (  # noqa: F401  (re-exported: zoo.read_card, zoo.zoo_path, ... as before)
+    PREFIX,
+    cards,
+    is_zoo_ref,
+    names,
+    read_card,
+    zoo_path,
+)
 from synth import locking
 from synth.bop import atomic_write_bytes
 from synth.errors import UserError
 
-ZOO_DIR = Path(__file__).resolve().parent / "zoo"
-PREFIX = "zoo:"
 MAX_FILE_BYTES = 10 * 1000 * 1000
 MAX_ZOO_BYTES = 40 * 1000 * 1000
 DTYPES = ("fp16", "bf16")
@@ -43,41 +53,6 @@ CARD_FORMAT = "sim2real-pose/model-card-1"
 _KEEP = ("format", "model_name", "model_config", "data_config", "train_config", "class_map", "seed", "epoch",
          "precision", "machine", "history", "model", "meshes")
 _KEEP_DETECTOR = ("config", "state_dict", "metrics", "train_args", "epoch", "history")  # + the detector's format
-
-
-def is_zoo_ref(run: str | os.PathLike) -> bool:
-    return isinstance(run, str) and run.startswith(PREFIX)
-
-
-def names(zoo_dir: Path | None = None) -> list[str]:
-    """Names of the zoo models (those with both weights and a card), sorted."""
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
-    return sorted(p.stem for p in zoo_dir.glob("*.pt") if p.with_suffix(".json").is_file())
-
-
-def zoo_path(ref: str, zoo_dir: Path | None = None) -> Path:
-    """Weights file of ``zoo:NAME`` (or ``NAME``).
-
-    Raises:
-        ValueError: no such model; the message lists the zoo.
-    """
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
-    name = ref[len(PREFIX):] if is_zoo_ref(ref) else ref
-    p = zoo_dir / f"{name}.pt"
-    if "/" in name or not name or not p.is_file() or not p.with_suffix(".json").is_file():
-        raise UserError(f"no zoo model named {name!r}; the zoo has {names(zoo_dir) or 'no models'} "
-                         f"(s2r zoo list)")
-    return p
-
-
-def read_card(name: str, zoo_dir: Path | None = None) -> dict:
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
-    return json.loads(zoo_path(name, zoo_dir).with_suffix(".json").read_text())
-
-
-def cards(zoo_dir: Path | None = None) -> list[dict]:
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
-    return [read_card(n, zoo_dir) for n in names(zoo_dir)]
 
 
 def format_card(card: dict) -> str:
@@ -146,11 +121,11 @@ def _commit() -> str:
 
 def zoo_lock_path(zoo_dir: Path | None = None) -> Path:
     """The lock file :func:`add` holds while it reads and writes the zoo (cards, weights, the zoo's size)."""
-    return Path(zoo_dir or ZOO_DIR) / ".s2r-zoo.lock"
+    return Path(zoo_dir or zoo_catalog.ZOO_DIR) / ".s2r-zoo.lock"
 
 
 def zoo_bytes(zoo_dir: Path | None = None) -> int:
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    zoo_dir = Path(zoo_dir or zoo_catalog.ZOO_DIR)
     return sum(p.stat().st_size for p in zoo_dir.glob("*.pt"))
 
 
@@ -277,7 +252,7 @@ def add(
         if meshes_from is not None:
             small["meshes"] = _meshes_from(run, ck, meshes_from)
     small["zoo_dtype"] = dtype
-    zoo_dir = Path(zoo_dir or ZOO_DIR)
+    zoo_dir = Path(zoo_dir or zoo_catalog.ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     # the card and the zoo's size are read, then written: one add at a time (another waits)
     with locking.exclusive(zoo_lock_path(zoo_dir), f"the zoo {zoo_dir}", wait=True,

@@ -46,7 +46,7 @@ from synth.errors import UserError
 from synth.geometry import FAR_PLANE_M, NEAR_PLANE_M, opengl_camera_pose, pose_matrix
 from synth.geometry import check_K as _check_K
 from synth.linalg import invert_rigid, matmul, norm
-from synth.render_deferred import DeferredShadingMixin, _GBuffer, _renderbuffer
+from synth.render_deferred import DeferredShadingMixin, GBuffer, make_renderbuffer
 from synth.rgb_sensor import srgb_to_linear
 from synth.scene import Light, Lighting
 
@@ -202,9 +202,9 @@ class _Framebuffer:
 
     def __init__(self, width: int, height: int, samples: int = 0, depth: bool = True) -> None:
         self.width, self.height, self.samples = width, height, samples
-        self.rbs = [_renderbuffer(GL.GL_RGBA8, width, height, samples)]
+        self.rbs = [make_renderbuffer(GL.GL_RGBA8, width, height, samples)]
         if depth:
-            self.rbs.append(_renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, samples))
+            self.rbs.append(make_renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, samples))
         self.fbo = int(GL.glGenFramebuffers(1))
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
         GL.glFramebufferRenderbuffer(GL.GL_FRAMEBUFFER, GL.GL_COLOR_ATTACHMENT0, GL.GL_RENDERBUFFER, self.rbs[0])
@@ -226,7 +226,7 @@ class _SizeBuffers:
         self.exact = _Framebuffer(width, height, 0)
         self.msaa = _Framebuffer(width, height, _MSAA_SAMPLES)
         self.resolve = _Framebuffer(width, height, 0, depth=False)
-        self.gbuf: _GBuffer | None = None  # made on the first deferred RGB pass
+        self.gbuf: GBuffer | None = None  # made on the first deferred RGB pass
 
     def delete(self) -> None:
         for fb in (self.exact, self.msaa, self.resolve, self.gbuf):
@@ -747,7 +747,7 @@ class Renderer:
             meshes = [e.mesh for e, _, _ in parsed]
             plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None
             if plan is not None and buffers.gbuf is None:
-                buffers.gbuf = _GBuffer(width, height)
+                buffers.gbuf = GBuffer(width, height)
         # exact depth + labels: one single-sample pass, code = item index + 1, the nearest item first. The
         # deferred RGB pass's geometry pass is that pass (same vertex positions, order, depth test and
         # culling) unless some mesh is double-sided (the flat pass culls back faces of every mesh).

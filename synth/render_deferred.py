@@ -144,7 +144,7 @@ class _SourceProgram(ShaderProgram):
         return text
 
 
-def _renderbuffer(fmt: int, width: int, height: int, samples: int) -> int:
+def make_renderbuffer(fmt: int, width: int, height: int, samples: int) -> int:
     rb = GL.glGenRenderbuffers(1)
     GL.glBindRenderbuffer(GL.GL_RENDERBUFFER, rb)
     if samples:
@@ -164,15 +164,15 @@ def _texture(fmt: int, width: int, height: int) -> int:
     return tex
 
 
-class _GBuffer:
+class GBuffer:
     """An FBO for the deferred RGB pass: RGBA8 output, three RGBA32F input textures, R32I item codes,
     float32 depth."""
 
     def __init__(self, width: int, height: int) -> None:
         self.width, self.height = width, height
-        self.color = _renderbuffer(GL.GL_RGBA8, width, height, 0)
-        self.codes = _renderbuffer(GL.GL_R32I, width, height, 0)
-        self.depth = _renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, 0)
+        self.color = make_renderbuffer(GL.GL_RGBA8, width, height, 0)
+        self.codes = make_renderbuffer(GL.GL_R32I, width, height, 0)
+        self.depth = make_renderbuffer(GL.GL_DEPTH_COMPONENT32F, width, height, 0)
         self.textures = [_texture(GL.GL_RGBA32F, width, height) for _ in range(3)]
         self.fbo = int(GL.glGenFramebuffers(1))
         GL.glBindFramebuffer(GL.GL_FRAMEBUFFER, self.fbo)
@@ -250,7 +250,7 @@ class DeferredShadingMixin:
         return self._deferred[key]
 
     def render_deferred(
-        self, scene: pyrender.Scene, flags: int, gbuf: _GBuffer, plan: tuple, draws: list | None = None
+        self, scene: pyrender.Scene, flags: int, gbuf: GBuffer, plan: tuple, draws: list | None = None
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
         """The lit RGB image (H, W, 3) uint8 that pyrender's forward pass gives, shaded once per pixel.
 

@@ -154,3 +154,14 @@ def load_bop_frames(
                 sid, im_id, scene.camera[im_id].K, w, h, gts, lambda sc=scene, i=im_id: sc.depth(i)
             )
     return out
+
+
+def pick_split(ds: BopDataset, split: str | None) -> str:
+    """``split`` (checked to exist), else ``test`` when the dataset has it, else its first split."""
+    if split is not None:
+        ds.scene_ids(split)  # raises with the available splits
+        return split
+    splits = ds.splits()
+    if not splits:
+        raise UserError(f"{ds.root}: no split folder with scenes (expected e.g. test/000001/scene_camera.json)")
+    return "test" if "test" in splits else splits[0]

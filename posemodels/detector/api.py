@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from posemodels.detector.decoding import Detection, _resample_heatmap, decode
-from posemodels.detector.network import CenterNet, _check_rgb, _normalise, input_shape, resize_for_network
+from posemodels.detector.decoding import Detection, decode, resample_heatmap
+from posemodels.detector.network import CenterNet, check_rgb, input_shape, normalise, resize_for_network
 from posemodels.loop import check_finite_weights, read_torch_file
+from posemodels.zoo_catalog import is_zoo_ref, read_card, zoo_path
 from synth.errors import UserError
 
 CHECKPOINT_NAME = "checkpoint.pt"  # the one checkpoint of runs made before the detector trained through posemodels.loop
@@ -29,11 +30,9 @@ def is_detector_state(ck: object) -> bool:
 def is_detector_run(run: str | os.PathLike) -> bool:
     """Whether ``run`` (a run folder, a checkpoint file or ``zoo:NAME``) holds a detector rather than a pose model
     (what ``s2r predict`` dispatches on). False when there is no checkpoint (the caller's loader says why)."""
-    from posemodels import zoo
-
-    if zoo.is_zoo_ref(run):
+    if is_zoo_ref(run):
         try:
-            return zoo.read_card(str(run)).get("pipeline") == "detector"
+            return read_card(str(run)).get("pipeline") == "detector"
         except ValueError:
             return False
     p = Path(run)
@@ -105,10 +104,8 @@ class Detector:
     def checkpoint_path(run_dir: str | os.PathLike) -> Path:
         """The checkpoint file of a run folder (``best.pt``, else ``last.pt``, else ``checkpoint.pt``), of
         ``zoo:NAME`` (:mod:`posemodels.zoo`), or ``run_dir`` itself."""
-        from posemodels import zoo
-
-        if zoo.is_zoo_ref(run_dir):
-            return zoo.zoo_path(str(run_dir))
+        if is_zoo_ref(run_dir):
+            return zoo_path(str(run_dir))
         p = Path(run_dir)
         if p.is_dir():
             return next((p / n for n in RUN_CHECKPOINTS if (p / n).is_file()), p / RUN_CHECKPOINTS[0])
@@ -147,9 +144,9 @@ class Detector:
     # -- inference ------------------------------------------------------------------------------
     @torch.no_grad()
     def _forward(self, rgb: np.ndarray) -> tuple[dict[str, torch.Tensor], tuple[float, float]]:
-        rgb = _check_rgb(rgb)
+        rgb = check_rgb(rgb)
         img, scale = resize_for_network(rgb, self.config.input_size)
-        x = torch.from_numpy(_normalise(img))[None].to(self.device)
+        x = torch.from_numpy(normalise(img))[None].to(self.device)
         self.net.eval()
         out = self.net(x)
         return {"heat": torch.sigmoid(out["heat"][0]).cpu(), "size": out["size"][0].cpu(),
@@ -193,5 +190,5 @@ class Detector:
         """
         out, scale = self._forward(rgb)
         h, w = rgb.shape[:2]
-        return _resample_heatmap(out["heat"], scale, (w, h))
+        return resample_heatmap(out["heat"], scale, (w, h))
 

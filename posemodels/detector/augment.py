@@ -26,8 +26,8 @@ import cv2
 import numpy as np
 import torch
 
-from posemodels.detector.frames import _Frame
-from posemodels.detector.network import STRIDE, _check_rgb, _normalise, input_shape, resize_for_network
+from posemodels.detector.frames import DetectorFrame
+from posemodels.detector.network import STRIDE, check_rgb, input_shape, normalise, resize_for_network
 from posemodels.detector.targets import encode_targets
 from synth.errors import UserError
 
@@ -264,16 +264,16 @@ def augment(
     return crop, out, keep
 
 
-class _ImageCache:
+class ImageCache:
     def __init__(self, limit: int = 4000):
         self._d: dict[tuple[str, int], np.ndarray] = {}
         self._limit = limit
 
-    def get(self, fr: _Frame) -> np.ndarray:
+    def get(self, fr: DetectorFrame) -> np.ndarray:
         key = (str(fr.scene.path), fr.im_id)
         img = self._d.get(key)
         if img is None:
-            img = _check_rgb(fr.scene.rgb(fr.im_id))
+            img = check_rgb(fr.scene.rgb(fr.im_id))
             if len(self._d) < self._limit:
                 self._d[key] = img
         return img
@@ -302,9 +302,9 @@ def augment_frame(
     return x, boxes, keep
 
 
-def _batch(
-    frames: Sequence[_Frame],
-    cache: _ImageCache,
+def make_batch(
+    frames: Sequence[DetectorFrame],
+    cache: ImageCache,
     crop_wh: tuple[int, int],
     input_size: int,
     num_classes: int,
@@ -330,7 +330,7 @@ def _batch(
             x = crop.astype(np.float32) / 255.0
             wo, ho = w_in, h_in
         t = encode_targets(boxes, fr.class_index[keep], num_classes, (ho // STRIDE, wo // STRIDE))
-        imgs.append(_normalise(x))
+        imgs.append(normalise(x))
         heat.append(t.heat)
         index.append(t.index)
         size.append(t.size)

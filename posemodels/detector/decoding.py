@@ -113,7 +113,7 @@ def decode(
     return dets
 
 
-def _resample_heatmap(heat: torch.Tensor, scale_xy: tuple[float, float], image_wh: tuple[int, int]) -> np.ndarray:
+def resample_heatmap(heat: torch.Tensor, scale_xy: tuple[float, float], image_wh: tuple[int, int]) -> np.ndarray:
     """Net heatmap (C, Ho, Wo) -> (C, ceil(H/4), ceil(W/4)) on the stride-4 grid of the original image.
 
     Cell (row, col) of the result is the bilinear value at original pixel (4 col + 2, 4 row + 2).

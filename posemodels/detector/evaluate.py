@@ -12,7 +12,7 @@ import numpy as np
 from eval.protocols.detection import box_iou, detection_map
 from posemodels.detector.api import Detector
 from posemodels.detector.decoding import Detection
-from posemodels.detector.frames import _frames, category_classes
+from posemodels.detector.frames import category_classes, load_frames
 
 
 def class_agnostic(dets: list[Detection], nms_iou: float = 0.5) -> list[Detection]:
@@ -73,7 +73,7 @@ def evaluate_detector(
     obj_class = None
     if detector.config.class_names:
         _, obj_class = category_classes(data_root, detector.config.class_names)
-    frames = _frames(data_root, split, detector.class_ids, obj_class)
+    frames = load_frames(data_root, split, detector.class_ids, obj_class)
     dets, gtb, gto, gti = [], [], [], []
     t_total = 0.0
     it = frames

@@ -15,7 +15,7 @@ VISIB_MIN = 0.1  # instances less visible than this are neither targets nor coun
 
 
 @dataclass(frozen=True)
-class _Frame:
+class DetectorFrame:
     scene: object  # BopScene
     im_id: int
     boxes: np.ndarray  # (N, 4) bbox_visib of instances with visib_fract >= VISIB_MIN, original pixels
@@ -54,10 +54,10 @@ def category_classes(
     return names, {o: names.index(c) for o, c in sorted(cat.items())}
 
 
-def _frames(
+def load_frames(
     data_root: str | os.PathLike, split: str, class_ids: Sequence[int], obj_class: dict[int, int] | None = None,
     num_scenes: int | None = None,
-) -> list[_Frame]:
+) -> list[DetectorFrame]:
     """Frames with their boxes; ``obj_class`` maps obj_id -> channel (default: the position in ``class_ids``);
     ``num_scenes``: only the split's first that many scenes (by scene id; all when None)."""
     ds = BopDataset(data_root)
@@ -86,7 +86,7 @@ def _frames(
                     continue
                 (keep if info.visib_fract >= VISIB_MIN else ign).append(b)
                 (kc if info.visib_fract >= VISIB_MIN else ic).append(cmap[gt.obj_id])
-            frames.append(_Frame(sc, im, np.reshape(keep, (-1, 4)), np.asarray(kc, np.int64),
+            frames.append(DetectorFrame(sc, im, np.reshape(keep, (-1, 4)), np.asarray(kc, np.int64),
                                  np.reshape(ign, (-1, 4)), np.asarray(ic, np.int64)))
     if not frames:
         raise UserError(f"no frames in split {split!r} of {data_root}")

@@ -109,7 +109,7 @@ class CenterNet(nn.Module):
 
 
 
-def _check_rgb(rgb: np.ndarray) -> np.ndarray:
+def check_rgb(rgb: np.ndarray) -> np.ndarray:
     rgb = np.asarray(rgb)
     if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] < 1 or rgb.shape[1] < 1:
         raise UserError(f"rgb must be an (H, W, 3) uint8 image, got shape {rgb.shape}")
@@ -118,7 +118,7 @@ def _check_rgb(rgb: np.ndarray) -> np.ndarray:
     return rgb
 
 
-def _normalise(rgb: np.ndarray) -> np.ndarray:
+def normalise(rgb: np.ndarray) -> np.ndarray:
     """(H, W, 3) uint8 or float [0, 1] -> (3, H, W) float32 normalised."""
     x = rgb.astype(np.float32) / 255.0 if rgb.dtype == np.uint8 else rgb.astype(np.float32)
     return np.ascontiguousarray(((x - _MEAN) / _STD).transpose(2, 0, 1))

@@ -22,9 +22,9 @@ import numpy as np
 import torch
 
 from posemodels.detector.api import RUN_FORMAT, Detector, DetectorConfig
-from posemodels.detector.augment import AUGMENT_PRESETS, _batch, _ImageCache, augment_config
+from posemodels.detector.augment import AUGMENT_PRESETS, ImageCache, augment_config, make_batch
 from posemodels.detector.evaluate import evaluate_detector
-from posemodels.detector.frames import _frames, category_classes, dataset_class_ids
+from posemodels.detector.frames import category_classes, dataset_class_ids, load_frames
 from posemodels.detector.network import INPUT_MULTIPLE, CenterNet
 from posemodels.detector.targets import detector_loss
 from posemodels.loop import (
@@ -195,7 +195,7 @@ def train_detector(
     aug = augment_config(augment)
     augment = False if aug is None else aug.to_dict()
     prec = resolve_precision(precision, device)
-    frames = _frames(data_root, split, class_ids, obj_class, num_scenes)
+    frames = load_frames(data_root, split, class_ids, obj_class, num_scenes)
     config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
                             class_names=class_names)
     if ck is not None and config != Detector.config_of(ck):
@@ -217,7 +217,7 @@ def train_detector(
     dev = det.device
     autocast_forward(net, prec, dev.type)
     rng = np.random.default_rng(seed)
-    cache = _ImageCache()
+    cache = ImageCache()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     n_batches = max(1, len(frames) // batch_size) if len(frames) >= batch_size else 1
     total_iters = epochs * n_batches if max_iters is None else min(epochs * n_batches, max_iters)
@@ -245,7 +245,7 @@ def train_detector(
             idx = order[b * batch_size : (b + 1) * batch_size]
             if len(idx) < batch_size:
                 idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
-            yield _batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng,
+            yield make_batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng,
                          False if aug is None else aug)
 
     def batches(ep: int) -> _Sized:

@@ -436,11 +436,11 @@ def test_predict_refuses_options_of_the_other_kind(trained, smoke_data, tmp_path
 
 
 def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypatch, capsys):
-    from posemodels import zoo
+    from posemodels import zoo, zoo_catalog
     from posemodels.commands import main as s2r
     from synth.bop import BopDataset
 
-    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path / "zoo")
+    monkeypatch.setattr(zoo_catalog, "ZOO_DIR", tmp_path / "zoo")
     run, _ = trained
     card_path = zoo.add(run, "tiny_det", data={"command": "s2r generate smoke --out D", "seed": 0},
                         command="train_detector(...)", scores={"mAP50": 0.5},

@@ -12,15 +12,15 @@ from posemodels.detector.augment import (
     AUGMENT_PRESETS,
     KEEP_FRACTION,
     AugmentConfig,
-    _batch,
+    ImageCache,
     _color_jitter,
-    _ImageCache,
     augment_config,
     cutout,
     jpeg,
+    make_batch,
 )
 from posemodels.detector.evaluate import box_recall, class_agnostic
-from posemodels.detector.frames import _frames, dataset_class_ids
+from posemodels.detector.frames import dataset_class_ids, load_frames
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -123,10 +123,10 @@ def test_augment_config_presets_overrides_and_errors():
 
 def test_real_batches_are_deterministic_and_targets_follow_the_kept_boxes(smoke_data):
     ids = dataset_class_ids(smoke_data)
-    frames = _frames(smoke_data, "train", ids)[:4]
+    frames = load_frames(smoke_data, "train", ids)[:4]
     cfg = AugmentConfig(cutout_prob=1.0, cutout_size=(0.3, 0.6), jpeg_prob=1.0)
-    a = _batch(frames, _ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
-    b = _batch(frames, _ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
+    a = make_batch(frames, ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
+    b = make_batch(frames, ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
     for k in a:
         assert torch.equal(a[k], b[k]), k
     # every target centre is a heat peak of 1 in its class channel, and nothing else is
@@ -140,13 +140,13 @@ def test_real_batches_are_deterministic_and_targets_follow_the_kept_boxes(smoke_
 
 def test_num_scenes_restricts_the_training_frames(smoke_data, tmp_path):
     ids = dataset_class_ids(smoke_data)
-    one = _frames(smoke_data, "train", ids, num_scenes=1)
+    one = load_frames(smoke_data, "train", ids, num_scenes=1)
     assert {fr.scene.path.name for fr in one} == {"000000"}
-    assert len(one) < len(_frames(smoke_data, "train", ids))
+    assert len(one) < len(load_frames(smoke_data, "train", ids))
     with pytest.raises(ValueError, match="num_scenes=5: split 'train' of .* has only 2 scenes"):
-        _frames(smoke_data, "train", ids, num_scenes=5)
+        load_frames(smoke_data, "train", ids, num_scenes=5)
     with pytest.raises(ValueError, match="num_scenes=0: an integer >= 1"):
-        _frames(smoke_data, "train", ids, num_scenes=0)
+        load_frames(smoke_data, "train", ids, num_scenes=0)
     m = train_detector(smoke_data, out_dir=tmp_path / "r", epochs=1, batch_size=2, input_size=64, width=4,
                        progress=False, max_iters=1, num_scenes=1, precision="bf16")
     assert m["n_train_frames"] == len(one) and m["num_scenes"] == 1 and m["precision"] == "bf16"

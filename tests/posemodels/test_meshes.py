@@ -16,7 +16,7 @@ import pytest
 import torch
 import trimesh
 
-from posemodels import meshes, zoo
+from posemodels import meshes, zoo, zoo_catalog
 from posemodels.commands import main
 from posemodels.train import load_checkpoint
 from synth import bop
@@ -106,7 +106,7 @@ def test_zoo_demo_g2l_on_real_lmo_says_its_meshes_are_unchecked(lmo_root, tmp_pa
 
 
 def test_zoo_add_records_the_fingerprint(run, smoke_root, tmp_path, monkeypatch):  # noqa: F811
-    monkeypatch.setattr(zoo, "ZOO_DIR", tmp_path / "zoo")
+    monkeypatch.setattr(zoo_catalog, "ZOO_DIR", tmp_path / "zoo")
     ck = load_checkpoint(run / "last.pt")
     card = json.loads(zoo.add(run, "fp", data={"command": "x"}, command="y").read_text())
     assert card["meshes"] == ck["meshes"] and load_checkpoint("zoo:fp")["meshes"] == ck["meshes"]

@@ -69,7 +69,7 @@ def test_reference_is_checked_against_the_sweep_with_spaces_ignored():
 def test_demo_cache_options_resolve_as_s2r_trains(tmp_path, sample_cache_dir, capsys):
     import argparse
 
-    from posemodels.cli import cache_dir_from_args
+    from posemodels.options import cache_dir_from_args
 
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command", required=True))
@@ -87,7 +87,7 @@ def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, t
 
     import torch
 
-    from posemodels.cli import cache_dir_from_args
+    from posemodels.options import cache_dir_from_args
     from posemodels.sample_cache import dataset_cache_dir
     from posemodels.workflow import _train_brief
 

@@ -7,7 +7,7 @@ import json
 import pytest
 import torch
 
-from posemodels import zoo
+from posemodels import zoo, zoo_catalog
 from posemodels.predict import predict
 from posemodels.train import TrainConfig, load_checkpoint, train
 from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
@@ -16,7 +16,7 @@ from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixtur
 @pytest.fixture()
 def tmp_zoo(tmp_path, monkeypatch):
     d = tmp_path / "zoo"
-    monkeypatch.setattr(zoo, "ZOO_DIR", d)
+    monkeypatch.setattr(zoo_catalog, "ZOO_DIR", d)
     return d
 
 
