@@ -43,6 +43,7 @@ def perturbed(lmo_root):
     return ests, np.array(old)
 
 
+@pytest.mark.slow
 def test_benchmark_scoring_equals_s2r_evaluate_add_and_the_old_loop(lmo_root, perturbed, tmp_path):
     from benchmarks import figures as F
 

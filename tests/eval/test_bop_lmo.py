@@ -41,6 +41,7 @@ def test_models_come_from_models_eval(lmo):
     assert models[1].diameter == pytest.approx(0.102099)
 
 
+@pytest.mark.slow
 def test_ground_truth_as_results_scores_one(lmo):
     _, frames, models, targets = lmo
     scores, _ = evaluate_bop19(frames, _gt_estimates(frames), models, targets, metrics=("mssd", "mspd"))
@@ -55,6 +56,7 @@ def test_ground_truth_as_results_scores_one(lmo):
     assert sa["add_s_accuracy"] == 1.0 and sa["add_s_auc"] == pytest.approx(1.0, abs=1e-4)
 
 
+@pytest.mark.slow
 def test_perturbed_results_score_strictly_less(lmo):
     _, frames, models, targets = lmo
     ests = _gt_estimates(frames, np.random.default_rng(0))

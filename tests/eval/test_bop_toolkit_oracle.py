@@ -17,6 +17,7 @@ REPO = Path(__file__).resolve().parents[2]
 DEFAULT_TOOLKIT = REPO.parent / "shared" / "oracles" / "bop_toolkit"  # as benchmarks/check_bop_toolkit.py
 
 
+@pytest.mark.slow
 def test_bop_toolkit_scripts_run_unchanged_and_agree_with_our_scores(tmp_path):
     py = os.environ.get("S2R_BOP_PYTHON")
     if not py:

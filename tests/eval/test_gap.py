@@ -87,6 +87,7 @@ def _chromium() -> str | None:
     return None
 
 
+@pytest.mark.slow
 def test_report_renders_in_headless_chromium(tiny_dataset, tmp_path):
     exe = _chromium()
     if exe is None:

@@ -3,11 +3,14 @@
 
 from __future__ import annotations
 
+import pytest
+
 from posemodels.commands import main as s2r
 from tests.cli_interrupt import assert_clean_interrupt, interrupt, marker_prelude
 from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_gap_writes_no_report(smoke_root, tmp_path):  # noqa: F811
     marker, out = tmp_path / "measured", tmp_path / "gap"
     args = ["gap", str(smoke_root), str(smoke_root), "--out", str(out)]
@@ -16,6 +19,7 @@ def test_ctrl_c_in_gap_writes_no_report(smoke_root, tmp_path):  # noqa: F811
     assert not (out / "report.html").exists()
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_evaluate_writes_no_scores(smoke_root, tmp_path):  # noqa: F811
     from eval.results import PoseEstimate, write_bop_results
     from synth.bop import BopDataset

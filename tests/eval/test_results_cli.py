@@ -101,6 +101,7 @@ def test_cli_bop_without_depth_scores_mssd_mspd(lmo_root, gt_csv, tmp_path, caps
     assert "--metrics mssd,mspd" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_cli_fail_under_and_other_protocols(lmo_root, gt_csv, tmp_path):
     out = tmp_path / "o"
     args = ["evaluate", "bop", str(lmo_root), str(gt_csv), "--protocol", "bop24", "--out", str(out), "--quiet"]

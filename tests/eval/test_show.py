@@ -125,6 +125,7 @@ def test_show_real_lmo_slice_frames_without_depth(lmo_root, tmp_path):
     assert "rendered from the meshes (the dataset has no mask_visib/)" in html
 
 
+@pytest.mark.slow
 def test_workers_give_the_same_page(sweep, tmp_path):
     for n in (1, 2):
         assert main(["show", str(sweep), "--workers", str(n), "--out", str(tmp_path / f"w{n}"), "--quiet"]) == 0
@@ -148,6 +149,7 @@ _CHECK = """<script>window.addEventListener('load', () => {
 });</script>"""
 
 
+@pytest.mark.slow
 def test_page_renders_in_headless_chromium_without_errors(sweep, tmp_path):
     exe = _chromium()
     if exe is None:

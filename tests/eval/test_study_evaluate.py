@@ -49,6 +49,7 @@ def _noisy_model(root: Path, seed: int, t_sigma_m: float, deg: float) -> list[Po
     return out
 
 
+@pytest.mark.slow
 def test_study_add_s_per_value_is_what_evaluate_add_prints(study_set, tmp_path, capsys):
     conds = read_variation_conditions(study_set, "test")
     out = tmp_path / "study"
@@ -78,6 +79,7 @@ def test_study_add_s_per_value_is_what_evaluate_add_prints(study_set, tmp_path, 
     assert len(seen) >= 2 and all(0.0 < a < 1.0 for a in seen)  # the models sit around the threshold, not at 0 or 1
 
 
+@pytest.mark.slow
 def test_study_rows_are_evaluate_adds_instances_with_their_pose_errors(study_set, tmp_path):
     conds = read_variation_conditions(study_set, "test")
     ests = _noisy_model(study_set, 0, 0.006, 15.0)

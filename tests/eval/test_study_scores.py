@@ -117,6 +117,7 @@ def _noisy(root: Path, seed: int) -> list[PoseEstimate]:
     return out
 
 
+@pytest.mark.slow
 def test_mean_instance_score_is_evaluate_bop_recall(sweep, tmp_path, capsys):
     conds = read_variation_conditions(sweep, "test")
     csv = tmp_path / "noisy.csv"
@@ -167,6 +168,7 @@ def _planted(root: Path, planted_value: int, offset_d: float, n_values: int, see
 
 # 0.3 d is itself a BOP threshold (MSSD 0.05:0.05:0.5), where a strict "<" meets rounding: the MSSD cases move by
 # 0.33 d (still 4 of 10 thresholds met, as 0.3 d would) and by 0.6 d (none met)
+@pytest.mark.slow
 @pytest.mark.parametrize(("offset_d", "metric", "kept"), [(0.3, "add_s", 0.0), (0.33, "mssd", 0.4),
                                                           (0.6, "mssd", 0.0)])
 def test_planted_drop_is_detected_where_planted_and_holds_elsewhere(sweep, offset_d, metric, kept):
@@ -194,6 +196,7 @@ def test_planted_drop_is_detected_where_planted_and_holds_elsewhere(sweep, offse
     assert res["models"]["planted"]["per_value"]["linemod"]["mean"] == 1.0
 
 
+@pytest.mark.slow
 def test_study_add_s_and_nm_numbers_unchanged_by_bop_columns(sweep):
     """Scoring BOP columns as well leaves every ADD(-S) / n°m cm number of the table and of the analysis as is."""
     conds = read_variation_conditions(sweep, "test")
@@ -237,6 +240,7 @@ def test_pair_batched_errors_are_the_reference_bits():
         E.add_pairs(R_e, t_e, R_g[:2], t_g[:2], pts)
 
 
+@pytest.mark.slow
 def test_bop_scores_of_a_results_file_match_evaluate_bop19_in_process(sweep):
     """:func:`evaluate_bop19` (``s2r evaluate bop``'s call) on one value's frames: the same recalls as the per-instance
     scores, per metric and per object."""
@@ -254,6 +258,7 @@ def test_bop_scores_of_a_results_file_match_evaluate_bop19_in_process(sweep):
         assert np.mean(list(inst.values())) == pytest.approx(scores[f"bop19_average_recall_{m}"], rel=1e-12)
 
 
+@pytest.mark.slow
 def test_add_s_only_errors_are_the_full_ones(sweep):
     """A study's ``instance_errors(..., errors='add_s')`` (one of ADD / ADD-S per object) gives the ADD(-S) errors and
     matches of the full computation, bit for bit; the error it skips is NaN."""

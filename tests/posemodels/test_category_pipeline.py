@@ -48,6 +48,7 @@ def test_category_samples_carry_size_mean_size_and_category_class(category_data)
         DataConfig(class_by="instance")
 
 
+@pytest.mark.slow
 def test_train_predict_evaluate_on_held_out_instances(category_data):
     from eval.protocols.nocs_bop import load_bop_category_gt
     from posemodels.commands import main as evaluate_main

@@ -107,6 +107,7 @@ def test_cli_distributed_without_torchrun_says_how_to_start_it(smoke_root, tmp_p
     assert "torchrun --nproc-per-node" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not (tdist.is_available() and tdist.is_gloo_available()),
                     reason="torch.distributed with the gloo backend is not available in this torch build")
 def test_two_process_gloo_training_under_torchrun(smoke_root, tmp_path):  # noqa: F811

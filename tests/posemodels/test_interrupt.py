@@ -3,6 +3,7 @@ line with how to go on, no traceback from any process, and what is on disk lets 
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from posemodels.commands import main as s2r
@@ -11,6 +12,7 @@ from tests.posemodels.test_checkpoint_errors import OPTS, small_run  # noqa: F40
 from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_train_with_loader_workers_then_resume(smoke_root, tmp_path):  # noqa: F811
     run = tmp_path / "run"
     args = ["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "200", "--workers", "2", *OPTS]
@@ -23,6 +25,7 @@ def test_ctrl_c_in_train_with_loader_workers_then_resume(smoke_root, tmp_path): 
     assert int(torch.load(run / "last.pt", weights_only=True)["epoch"]) == done + 1
 
 
+@pytest.mark.slow
 def test_ctrl_c_in_predict_writes_nothing(small_run, smoke_root, tmp_path):  # noqa: F811
     marker, out = tmp_path / "predicted", tmp_path / "r.csv"
     args = ["predict", str(small_run), "--data", str(smoke_root), "--split", "train", "--out", str(out)]

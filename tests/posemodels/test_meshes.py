@@ -97,6 +97,7 @@ def test_a_model_without_fingerprint_is_said_once(smoke_root, caplog, monkeypatc
     assert len(said) == 1 and said[0].startswith("zoo:old records no fingerprint of the meshes it was trained on")
 
 
+@pytest.mark.slow
 def test_zoo_demo_g2l_on_real_lmo_says_its_meshes_are_unchecked(lmo_root, tmp_path, capsys, monkeypatch):
     monkeypatch.setattr(meshes, "_warned", set())
     assert zoo.read_card("demo_g2l").get("meshes") is None  # shipped before fingerprints: not retrained

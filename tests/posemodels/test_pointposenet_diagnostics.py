@@ -75,6 +75,7 @@ def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke
     assert rot < 3.0 and trans < 0.05 * diameter_mm, (rot, trans, diameter_mm)
 
 
+@pytest.mark.slow
 def test_ground_truth_vectors_on_the_real_lmo_meshes_recover_the_pose(lmo_root):
     """(a) on the real LM-O meshes (frame 3, real Kinect depth, real-data labeller): the keypoint frame of the LM-O
     models (mm on disk, metres here), the BBX-8 corners from models_info, the distance field from models/ and the
@@ -104,6 +105,7 @@ def test_ground_truth_vectors_on_the_real_lmo_meshes_recover_the_pose(lmo_root):
     assert sorted(checked) == [1, 5, 6, 8, 9, 12]
 
 
+@pytest.mark.slow
 def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):  # noqa: F811
     ds = _dataset(smoke_root, obj_ids=[NON_SYMMETRIC_SMOKE_OBJECT], num_points=256)
     assert not ds.objects[NON_SYMMETRIC_SMOKE_OBJECT].symmetric and len(ds) >= 2

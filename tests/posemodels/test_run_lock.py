@@ -43,6 +43,7 @@ def test_a_run_folder_in_use_is_refused_naming_the_other_process(smoke_root, tmp
     assert not run.exists()
 
 
+@pytest.mark.slow
 def test_two_trainings_into_one_folder_at_once_one_is_refused(smoke_root, tmp_path):  # noqa: F811
     run = tmp_path / "run"
     procs = [subprocess.Popen([str(S2R), *_args(smoke_root, run, epochs=2)], env=_env(), stdout=subprocess.PIPE,
@@ -57,6 +58,7 @@ def test_two_trainings_into_one_folder_at_once_one_is_refused(smoke_root, tmp_pa
     assert not run_lock_path(run).exists()
 
 
+@pytest.mark.slow
 def test_a_sigkilled_training_does_not_block_the_next_run(smoke_root, tmp_path, capsys):  # noqa: F811
     run = tmp_path / "run"
     proc, child = _start_holder(run_lock_path(run))

@@ -78,6 +78,7 @@ def test_cached_samples_equal_in_category_mode(category_data, tmp_path):
                  tmp_path)
 
 
+@pytest.mark.slow
 def test_cached_samples_equal_on_real_lmo(lmo_root, tmp_path):
     """Real data: labels from the posed meshes (:func:`synth.labels.label_points`), computed once at the build."""
     _check_equal(lmo_root, "test", DataConfig(num_points=256, box_source="jitter", min_visib_fract=0.5), tmp_path)

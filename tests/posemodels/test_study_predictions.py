@@ -107,6 +107,7 @@ def test_a_planted_mssd_drop_is_found_where_planted_and_only_there(asym_sweep, t
     assert m["paired"]["ycbv_uw"]["claim_holds"] and m["paired"]["ycbv_uw"]["mean"] == 0.0
 
 
+@pytest.mark.slow
 def test_a_run_and_the_csv_s2r_predict_writes_for_it_give_the_same_numbers(sweep, tmp_path):
     a = _study(sweep, tmp_path / "a", "--model", "zoo:demo_g2l", "--threads", "1")
     csv = tmp_path / "g2l.csv"
@@ -116,6 +117,7 @@ def test_a_run_and_the_csv_s2r_predict_writes_for_it_give_the_same_numbers(sweep
     assert a["values"] == b["values"] and a["reference"] == b["reference"]
 
 
+@pytest.mark.slow
 def test_an_in_process_estimator_runs_through_the_study(sweep, tmp_path):
     spec = f"py:{REPO / 'examples' / 'icp_estimator.py'}:make_estimator"
     res = _study(sweep, tmp_path / "s", "--model", spec)
@@ -211,6 +213,7 @@ def test_an_estimator_that_breaks_the_contract_is_one_line_naming_it(sweep, tmp_
     assert not (out / "results.json").exists()
 
 
+@pytest.mark.slow
 def test_sim2real_takes_one_methods_results_on_both_datasets(lmo_root, tmp_path, capsys):
     from synth.config import load_config
     from synth.generate import generate
@@ -245,6 +248,7 @@ def gt_results_plain(root: Path) -> list[PoseEstimate]:
     return out
 
 
+@pytest.mark.slow
 def test_the_verdict_table_renders_first_in_headless_chromium(sweep, tmp_path):
     import shutil
     import subprocess

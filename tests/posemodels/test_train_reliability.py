@@ -107,6 +107,7 @@ def _log(run: Path) -> list[dict]:
     return [{k: v for k, v in r.items() if k != "seconds"} for r in recs]
 
 
+@pytest.mark.slow
 def test_sigkill_during_training_then_resume_gives_the_uninterrupted_weights(smoke_root, tmp_path):  # noqa: F811
     # Kill once epoch 1 is saved; if a (much faster) machine finishes first, retry with more epochs.
     for epochs in (6, 24, 96):
@@ -145,6 +146,7 @@ torch.save = _dying_save
 """
 
 
+@pytest.mark.slow
 def test_sigkill_while_writing_a_checkpoint_leaves_the_previous_one_intact(smoke_root, tmp_path):  # noqa: F811
     run, epochs = tmp_path / "torn", 4
     proc = _start(_args(smoke_root, run, epochs), tmp_path / "torn.log", prelude=DIE_WHILE_SAVING)

@@ -178,6 +178,7 @@ def test_card_scores_print_numbers_headlines_and_name_the_rest():
                      "  also in the card: corrected, per_visibility_band (s2r zoo list --json)"]
 
 
+@pytest.mark.slow
 def test_zoo_add_waits_for_another_add_and_keeps_both_stages(smoke_root, tmp_path, tmp_zoo):  # noqa: F811
     """Adding to the zoo reads the card and the zoo's size and writes both: a second add waits for the first (the
     zoo's lock, synth.locking), so no stage is lost and the size limit holds for the two together."""

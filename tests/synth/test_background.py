@@ -93,6 +93,7 @@ def _ray_cast_distance(scene_mesh: trimesh.Trimesh, K, cols, rows) -> np.ndarray
 # ------------------------------------------------------------------ ground truth
 
 
+@pytest.mark.slow
 def test_background_depth_is_exact_and_valid_everywhere(tiny_dataset):
     """Clean depth covers every pixel (closed room) and equals an independent ray cast of objects + room."""
     cfg = config_from_dict(TINY)
@@ -220,6 +221,7 @@ def test_srgb_color_space_changes_the_rgb_only(tiny_dataset, tmp_path):
     assert "color_space" not in cond(tiny_dataset)["textures"]
 
 
+@pytest.mark.slow
 def test_target_color_clutter_paints_negatives_in_the_targets_colours(tiny_dataset, tmp_path):
     """textures.target_color_clutter: 1 paints every desk clutter item and every in-workspace distractor one plain
     colour of a target vertex (no jitter here: exactly one of them); 0 draws nothing (the bytes of unset)."""
@@ -248,6 +250,7 @@ def test_target_color_clutter_paints_negatives_in_the_targets_colours(tiny_datas
         {k: v for k, v in tree_hashes(tiny_dataset).items() if k != "manifest.json"}
 
 
+@pytest.mark.slow
 def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(config_from_dict(TINY), out2, workers=2, progress=False, seed=TINY["seed"])
@@ -436,6 +439,7 @@ def test_dropped_clutter_is_deterministic(drop_layouts):
     again.close()
 
 
+@pytest.mark.slow
 def test_dropped_clutter_writes_identical_bytes_with_1_or_2_workers(tmp_path):
     one, two = tmp_path / "w1", tmp_path / "w2"
     generate(config_from_dict(TINY_DROP), one, workers=1, progress=False, seed=TINY["seed"])

@@ -255,6 +255,7 @@ def test_objects_that_never_rest_are_recorded(tmp_path):
     assert phys["settled"] is False and phys["moving_obj_ids"]
 
 
+@pytest.mark.slow
 def test_physics_blow_up_skips_the_scene_and_says_so(tmp_path, monkeypatch, capsys):
     import synth.layout as sb
 

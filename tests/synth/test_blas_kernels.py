@@ -77,6 +77,7 @@ def _compare_runs(runs: dict[str, tuple[str, dict[str, str]]], what: str) -> Non
                           f"and {name} (kernel {used}), first: {diff[:5]}")
 
 
+@pytest.mark.slow
 def test_smoke_is_the_same_bytes_under_every_kernel_and_thread_count(tmp_path):
     runs = {}
     for k in _kernels():
@@ -99,6 +100,7 @@ def test_smoke_is_the_same_bytes_under_every_kernel_and_thread_count(tmp_path):
                           f"{GOLDEN.name}, first: {diff[:5]}; if the change is meant, regenerate (module docstring)")
 
 
+@pytest.mark.slow
 def test_lmo_real_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
     runs = {}  # conftest points BOP_PATH at the shared slice, and the subprocesses inherit it
     for k in _kernels(("Haswell", "SkylakeX", "Zen")):

@@ -42,6 +42,7 @@ def synthetic_frames():
     return frames
 
 
+@pytest.mark.slow
 def test_calibration_recovers_known_parameters(synthetic_frames, tmp_path):
     cal = fit_kinect_v1(synthetic_frames, seed=99)  # other draws than the data's
     assert cal.fitted == ("axial_noise_scale", "max_incidence_deg", "lateral_noise_scale")  # no RGB: no dark fit
@@ -57,6 +58,7 @@ def test_calibration_recovers_known_parameters(synthetic_frames, tmp_path):
     assert section["depth"]["model"] == "kinect_v1"
 
 
+@pytest.mark.slow
 def test_calibration_on_real_lmo_frame(lmo_root):
     frames = load_depth_frames(lmo_root, "test")
     assert [f.frame for f in frames] == [(2, 3)]  # the slice's only real depth frame

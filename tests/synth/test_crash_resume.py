@@ -85,6 +85,7 @@ def _done(out: Path) -> list[str]:
     return sorted(p.name for p in (out / "train").iterdir() if p.name.isdigit())
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers,kill_group", [(1, True), (2, False)], ids=["1-worker-group-kill", "2-workers-driver"])
 def test_sigkill_then_resume_is_byte_identical(config, reference, tmp_path, workers, kill_group):
     out = tmp_path / "ds"
@@ -104,6 +105,7 @@ def test_sigkill_then_resume_is_byte_identical(config, reference, tmp_path, work
     assert not [p for p in out.rglob(".*")], "temporary files left behind"
 
 
+@pytest.mark.slow
 def test_stale_temporaries_are_cleaned(config, reference, tmp_path):
     """What a kill can leave at any instant (half-built scene, models/ or manifest temp) is removed on resume."""
     out = tmp_path / "ds"

@@ -122,6 +122,7 @@ def test_visib_fract_matches_independent_ray_casting(smoke_dataset):
         assert abs(vf - sc.gt_info[im_id][k].visib_fract) < 0.005, (k, vf, sc.gt_info[im_id][k])
 
 
+@pytest.mark.slow
 def test_workers_1_and_2_write_identical_bytes(smoke_dataset, tmp_path):
     out2 = tmp_path / "w2"
     generate(load_config(SMOKE), out2, workers=2, config_dir=SMOKE.parent, progress=False)
@@ -188,6 +189,7 @@ def test_cli_info(smoke_dataset, capsys):
     assert "visible fraction: mean" in out
 
 
+@pytest.mark.slow
 def test_forked_workers_write_the_bytes_of_one_worker(smoke_dataset, tmp_path):
     # this test process has created GL contexts (the fixture rendered): its pools spawn. A fresh process, which
     # has none, forks its workers; both must write what one in-process worker wrote.

@@ -72,6 +72,7 @@ def test_disk_estimate_bounds_what_smoke_writes(tmp_path):
     assert est.per_frame < 10 * written / frames  # an upper bound, not an absurd one
 
 
+@pytest.mark.slow
 def test_generate_says_what_it_prepares(tmp_path, capsys):
     rc, err = _run(capsys, str(SMOKE), "--out", str(tmp_path / "ds"))
     assert rc == 0

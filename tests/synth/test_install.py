@@ -131,6 +131,7 @@ def _scene_bytes(root: Path, split: str) -> dict[str, bytes]:
     return {str(f.relative_to(d)): f.read_bytes() for f in sorted(d.rglob("*")) if f.is_file()}
 
 
+@pytest.mark.slow
 def test_test_split_is_not_a_copy_of_train_unless_the_same_seed_is_asked(tmp_path):
     cfg = _tiny(tmp_path)
     out = tmp_path / "ds"
@@ -158,6 +159,7 @@ def test_resuming_with_another_seed_is_refused(tmp_path, capsys):
     assert f"split 'train' was generated with master seed {split_seed(0, 'train')}, now 3 (explicit)" in err
 
 
+@pytest.mark.slow
 def test_a_manifest_from_before_split_seeds_completes_with_its_recorded_seed(tmp_path):
     cfg = load_config(_tiny(tmp_path), sets=["num_scenes=2"])
     out = tmp_path / "ds"
@@ -204,6 +206,7 @@ def _site_packages(venv: Path) -> Path:
     return Path(sysconfig.get_path("purelib", vars={"base": str(venv), "platbase": str(venv)}))
 
 
+@pytest.mark.slow
 def test_wheel_installs_and_runs_outside_the_checkout(tmp_path):
     """Build the wheel from a copy of the sources, install it into a fresh venv and generate with it.
 

@@ -20,6 +20,7 @@ def _completed(out) -> list[int]:
         return []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("workers", ["1", "2"])
 def test_ctrl_c_in_generate_is_one_line_and_the_rerun_completes(tmp_path, workers):
     out = tmp_path / "d"
@@ -32,6 +33,7 @@ def test_ctrl_c_in_generate_is_one_line_and_the_rerun_completes(tmp_path, worker
     assert read_manifest(out)["splits"]["train"]["completed"] == list(range(6))
 
 
+@pytest.mark.slow
 def test_ctrl_c_while_s2r_starts_is_one_line(tmp_path):
     """A Ctrl-C during the imports (trimesh swallows KeyboardInterrupt in its optional imports, so a half-imported
     module fails later) is an interruption, not a bug."""

@@ -56,6 +56,7 @@ def test_index_covers_every_surface_point_to_its_radius():
     assert (np.diff(idx.face_start) >= 1).all()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("knn", [64, 4])
 def test_exact_distance_below_equals_brute_force(monkeypatch, knn):
     """Small and large triangle pieces (separate size classes), points with more centres in reach than knn."""
@@ -229,6 +230,7 @@ def test_lmo_frame3_labels_cover_each_visible_object(lmo_root, lmo_labelled, cap
     assert set(np.unique(lab)) == set(range(len(gt) + 1))
 
 
+@pytest.mark.slow
 def test_label_cli_pixel_center_flag(lmo_root, tmp_path):
     """--pixel-center overrides the recorded convention (here: OpenCV's centres on the real LM-O depth)."""
     gt, K, depth, meshes, poses = _lmo_frame3(lmo_root)

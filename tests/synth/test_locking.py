@@ -90,6 +90,7 @@ def test_a_filesystem_without_locks_is_one_line_naming_the_file(tmp_path, monkey
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.slow
 def test_a_sigkilled_holder_does_not_block_even_while_its_forked_child_lives(tmp_path):
     lock = tmp_path / ".x.lock"
     proc, child = _start_holder(lock)
@@ -105,6 +106,7 @@ def test_a_sigkilled_holder_does_not_block_even_while_its_forked_child_lives(tmp
         _stop(proc, child)
 
 
+@pytest.mark.slow
 def test_a_waiting_lock_waits_for_the_holder(tmp_path):
     lock = tmp_path / ".x.lock"
     proc, child = _start_holder(lock, 1)
@@ -125,6 +127,7 @@ def _generate(out: Path, split: str) -> subprocess.Popen:
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
+@pytest.mark.slow
 def test_two_splits_of_one_dataset_generated_at_once_are_both_recorded(tmp_path, capsys):
     out = tmp_path / "D"
     procs = {s: _generate(out, s) for s in ("a", "b")}
@@ -139,6 +142,7 @@ def test_two_splits_of_one_dataset_generated_at_once_are_both_recorded(tmp_path,
     assert not list(out.glob(".s2r-*.lock")) and not list(out.glob(".*.tmp"))
 
 
+@pytest.mark.slow
 def test_a_second_run_on_a_split_being_generated_is_refused_naming_the_first(tmp_path, capsys):
     out = tmp_path / "D"
     first = _generate(out, "a")
@@ -159,6 +163,7 @@ def test_a_second_run_on_a_split_being_generated_is_refused_naming_the_first(tmp
     assert json.loads((out / "manifest.json").read_text())["splits"]["a"]["completed"] == [0, 1]
 
 
+@pytest.mark.slow
 def test_a_split_in_use_is_refused_naming_the_other_process(tmp_path, capsys):
     out = tmp_path / "D"
     with locking.exclusive(split_lock_path(out, "a"), "the test"):
@@ -173,6 +178,7 @@ def test_a_split_in_use_is_refused_naming_the_other_process(tmp_path, capsys):
     assert sorted(json.loads((out / "manifest.json").read_text())["splits"]) == ["a", "b"]
 
 
+@pytest.mark.slow
 def test_a_sigkilled_generate_does_not_block_the_next_run(tmp_path, capsys):
     out = tmp_path / "D"
     proc, child = _start_holder(split_lock_path(out, "a"))

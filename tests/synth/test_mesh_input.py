@@ -129,6 +129,7 @@ def test_gltf_with_a_missing_image_is_listed(tmp_path):
 # ------------------------------------------------------------------ diameter of many hull vertices
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("shape", ["sphere", "noisy_sphere", "ellipsoid", "cylinder", "gaussian"])
 def test_pruned_farthest_pair_is_the_all_pairs_one(shape):
     rng = np.random.default_rng(3)

@@ -39,6 +39,7 @@ def ray_local():
     ray.shutdown()
 
 
+@pytest.mark.slow
 def test_ray_matches_local_and_resumes(ray_local, tmp_path):
     cfg = load_config(SMOKE)
     local = tmp_path / "local"
@@ -57,6 +58,7 @@ def test_ray_matches_local_and_resumes(ray_local, tmp_path):
     assert tree_hashes(remote) == tree_hashes(local)
 
 
+@pytest.mark.slow
 def test_the_ray_driver_holds_the_split_lock(ray_local, tmp_path):
     """The driver (which alone writes the scenes the actors ship back) takes the lock: a split in use is refused
     before any actor starts, and a Ray run leaves no lock behind."""

@@ -302,6 +302,7 @@ def test_other_thread_is_refused(renderer):
     assert errors and "thread" in errors[0]
 
 
+@pytest.mark.slow
 def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
     """The deferred RGB pass (shaded once per pixel, its geometry pass also giving depth and labels) gives the
     bytes of the flat exact pass plus pyrender's forward pass, or is not used; meshes may differ in their

@@ -156,6 +156,7 @@ def _tiny_preset(name: str) -> dict:
     return d
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PRESETS))
 def test_stress_presets_generate_a_tiny_version(name, tmp_path):
     factor, n = PRESETS[name]
