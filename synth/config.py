@@ -228,18 +228,35 @@ class SceneConfig:
     assets: AssetsConfig = field(default_factory=AssetsConfig)
     objects: ObjectsConfig = field(default_factory=ObjectsConfig)
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
-    physics: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.physics.PhysicsParams
+    physics: Mapping[str, Any] = field(default_factory=dict)  # as written; parsed: sections.physics
     camera: CameraConfig = field(default_factory=CameraConfig)
-    lighting: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.lighting
-    sensor: Mapping[str, Any] = field(default_factory=dict)  # validated by synth.sensors
+    lighting: Mapping[str, Any] = field(default_factory=dict)  # as written; parsed: sections.lighting
+    sensor: Mapping[str, Any] = field(default_factory=dict)  # as written; parsed: sections.depth_sensor, rgb_sensor
     annotation: AnnotationConfig = field(default_factory=AnnotationConfig)
     output: OutputConfig = field(default_factory=OutputConfig)
-    # a colour: the RGB clear colour behind the table; a mapping: a room (validated by synth.background)
+    # a colour: the RGB clear colour behind the table; a mapping: a room (parsed: sections.background)
     background: tuple[float, float, float] | Mapping[str, Any] = field(default=(0.3, 0.3, 0.3),
                                                                        metadata=_rng(0.0, 1.0))
     occlusion: OcclusionConfig = field(default_factory=OcclusionConfig)
     variations: Mapping[str, Any] = field(default_factory=dict)  # {factor, values}: see resolve_variations
-    textures: Mapping[str, Any] | None = None  # validated by synth.textures; None: no textures section
+    textures: Mapping[str, Any] | None = None  # parsed: sections.textures; None: no textures section
+
+    @property
+    def sections(self) -> SceneSections:
+        """The sections their owners parse (physics, lighting, sensors, background, textures, variations), parsed
+        by :func:`config_from_dict` (or on first use for a config built otherwise)."""
+        sections = self.__dict__.get("_sections")
+        if sections is None:
+            sections = parse_sections(self)
+            object.__setattr__(self, "_sections", sections)
+        return sections
+
+    def with_seed(self, seed: int) -> SceneConfig:
+        """This config with another master ``seed`` (its parsed sections, which no seed enters, carried over)."""
+        out = dataclasses.replace(self, seed=seed)
+        if "_sections" in self.__dict__:
+            object.__setattr__(out, "_sections", self.__dict__["_sections"])
+        return out
 
     @property
     def num_values(self) -> int:
@@ -261,6 +278,31 @@ class SceneConfig:
         if out.get("textures") is None:
             del out["textures"]
         return out
+
+
+@dataclass(frozen=True)
+class SceneSections:
+    """The sections of a :class:`SceneConfig` that their owners parse, parsed once (:func:`parse_sections`).
+
+    The config keeps them as written (its manifest form, :meth:`SceneConfig.to_dict`); generation reads these.
+
+    Attributes:
+        physics: :class:`synth.physics.PhysicsParams` of ``physics``.
+        lighting: :class:`synth.lighting.LightingConfig` of ``lighting``.
+        depth_sensor: :class:`synth.sensors.DepthSensor` of ``sensor.depth`` (model 'none' without it).
+        rgb_sensor: :class:`synth.rgb_sensor.RgbSensor` of ``sensor.rgb``, or None without it.
+        background: :class:`synth.background.BackgroundParams` of a ``background`` room, or None (a colour).
+        textures: :class:`synth.textures.TextureParams` of ``textures``, or None without it.
+        variations: the resolved values of ``variations`` (one 'none' value without it).
+    """
+
+    physics: Any
+    lighting: Any
+    depth_sensor: Any
+    rgb_sensor: Any
+    background: Any
+    textures: Any
+    variations: tuple[VariationValue, ...]
 
 
 # ------------------------------------------------------------------ generic validating builder
@@ -391,8 +433,7 @@ def config_from_dict(data: Mapping) -> SceneConfig:
         raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")
     _check_assets(cfg.assets)
     _check_depth_scale(cfg)
-    _validate_plugins(cfg)
-    resolve_variations(cfg)
+    object.__setattr__(cfg, "_sections", parse_sections(cfg))  # once, here: every consumer reads cfg.sections
     return cfg
 
 
@@ -476,6 +517,9 @@ class VariationValue:
             ``color_temperature_override_k``) for the lighting factors, else empty.
         depth_sensor: the ``sensor.depth`` section to use (None: the config's).
         occlusion_band: requested (min, max) visible fraction for 'occlusion_band' (None: the config's).
+        lighting_config: the whole lighting section under this value, parsed
+            (:class:`synth.lighting.LightingConfig`; None: the config's).
+        sensor: ``depth_sensor`` parsed (:class:`synth.sensors.DepthSensor`; None: the config's).
     """
 
     factor: str
@@ -485,34 +529,12 @@ class VariationValue:
     lighting: Mapping[str, Any] = field(default_factory=dict)
     depth_sensor: Mapping[str, Any] | None = None
     occlusion_band: tuple[float, float] | None = None
+    lighting_config: Any = None
+    sensor: Any = None
 
     def record(self) -> dict:
         """``{'factor', 'value', 'index'}`` for scene_conditions.json."""
         return {"factor": self.factor, "value": _to_plain(self.value), "index": self.index}
-
-
-_NOISE_PARAMS = {  # depth sensor model -> parameters that ``noise_level`` multiplies
-    "kinect_v1": ("axial_noise_scale", "lateral_noise_scale"),
-    "realsense_d400": ("noise_scale",),
-    "gaussian": ("sigma_m",),
-}
-
-
-def scale_depth_noise(section: Mapping[str, Any] | None, level: float) -> dict:
-    """A ``sensor.depth`` section with its noise multiplied by ``level`` (see ``_NOISE_PARAMS``)."""
-    from synth.sensors import DEPTH_SENSORS
-
-    sec = dict(_to_plain(section or {}))
-    model = sec.get("model", "none")
-    if model not in _NOISE_PARAMS:
-        raise ConfigError(
-            f"variations: factor 'noise_level' needs a noisy sensor.depth model, got {model!r}; "
-            f"allowed: {sorted(_NOISE_PARAMS)}"
-        )
-    defaults = DEPTH_SENSORS[model][0]()
-    for key in _NOISE_PARAMS[model]:
-        sec[key] = float(sec.get(key, getattr(defaults, key))) * float(level)
-    return sec
 
 
 def _number(key: str, v: Any, lo: float, hi: float) -> float:
@@ -523,6 +545,12 @@ def _number(key: str, v: Any, lo: float, hi: float) -> float:
 
 
 def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
+    """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations): the
+    ``variations`` of :attr:`SceneConfig.sections` (see :func:`_resolve_variations`)."""
+    return list(cfg.sections.variations)
+
+
+def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
     """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations).
 
     Config syntax::
@@ -567,14 +595,13 @@ def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             name = {"lighting_level": "level", "light_azimuth_deg": "azimuth_override_deg",
                     "color_temperature_k": "color_temperature_override_k"}[factor]
             x = _check_number(key, v, False)
-            over = {**dict(_to_plain(cfg.lighting)), name: x}
-            from synth.lighting import validate_config as validate_lighting
+            from synth.lighting import LightingConfig
 
-            try:
-                validate_lighting(over)
+            try:  # the section itself was parsed before: only this value can be refused
+                lighting = LightingConfig.from_dict({**dict(cfg.lighting), name: x})
             except ValueError as e:
                 raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, x, lighting={name: x}))
+            out.append(VariationValue(factor, i, x, lighting={name: x}, lighting_config=lighting))
         elif factor == "depth_sensor":
             if isinstance(v, str):
                 sec_d = {"model": v}
@@ -585,47 +612,58 @@ def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             from synth.sensors import depth_sensor_from_config
 
             try:
-                depth_sensor_from_config(sec_d)
+                sensor = depth_sensor_from_config(sec_d)
             except ValueError as e:
                 raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, v, depth_sensor=sec_d))
+            out.append(VariationValue(factor, i, v, depth_sensor=sec_d, sensor=sensor))
         elif factor == "noise_level":
             x = _number(key, v, 0.0, 100.0)
-            out.append(VariationValue(factor, i, x, depth_sensor=scale_depth_noise(cfg.sensor.get("depth"), x)))
+            from synth.sensors import depth_sensor_from_config, scale_depth_noise
+
+            sec_d = scale_depth_noise(_to_plain(cfg.sensor.get("depth") or {}), x)
+            try:
+                sensor = depth_sensor_from_config(sec_d)
+            except ValueError as e:
+                raise ConfigError(f"{key}: {e}") from None
+            out.append(VariationValue(factor, i, x, depth_sensor=sec_d, sensor=sensor))
         else:  # occlusion_band
             band = _coerce(key, tuple[float, float], v, _rng(0.0, 1.0))
             out.append(VariationValue(factor, i, list(band), occlusion_band=band))
     return out
 
 
-def _validate_plugins(cfg: SceneConfig) -> None:
-    """Let the owners of the ``physics``, ``lighting`` and ``sensor`` sections validate them."""
+def parse_sections(cfg: SceneConfig) -> SceneSections:
+    """Let the owners of the ``physics``, ``lighting``, ``background``, ``textures``, ``sensor`` and ``variations``
+    sections parse them (in that order; each error names its section)."""
     from synth import lighting, sensors
     from synth.physics import PhysicsParams
 
     try:
-        PhysicsParams.from_dict(dict(cfg.physics))
+        physics = PhysicsParams.from_dict(dict(cfg.physics))
     except ValueError as e:  # synth.params' messages name the section ("physics.<key> = ...")
         raise ConfigError(str(e)) from None
     try:
-        lighting.validate_config(dict(cfg.lighting))
+        light = lighting.LightingConfig.from_dict(dict(cfg.lighting))
     except ValueError as e:
         raise ConfigError(f"lighting: {e}") from None
+    background = textures = None
     if isinstance(cfg.background, Mapping) or cfg.textures is not None:
         from synth.background import BackgroundParams
         from synth.textures import TextureParams
 
         try:
             if isinstance(cfg.background, Mapping):
-                BackgroundParams.from_dict(_to_plain(cfg.background))
+                background = BackgroundParams.from_dict(_to_plain(cfg.background))
             if cfg.textures is not None:
-                TextureParams.from_dict(_to_plain(cfg.textures))
+                textures = TextureParams.from_dict(_to_plain(cfg.textures))
         except ValueError as e:  # synth.params' messages name the section ("background.<key> = ...")
             raise ConfigError(str(e)) from None
     try:
-        sensors.validate_config(_to_plain(cfg.sensor))
+        depth_sensor, rgb_sensor = sensors.sensors_from_config(_to_plain(cfg.sensor))
     except ValueError as e:
         raise ConfigError(f"sensor: {e}") from None
+    return SceneSections(physics=physics, lighting=light, depth_sensor=depth_sensor, rgb_sensor=rgb_sensor,
+                         background=background, textures=textures, variations=tuple(_resolve_variations(cfg)))
 
 
 _VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")

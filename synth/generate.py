@@ -512,7 +512,7 @@ def _generate_split(
     if entry is None:
         _refuse_unrecorded_scenes(out, cfg, master.seed)
         _refuse_unrecorded_targets(out, split)
-    run_cfg = dataclasses.replace(cfg, seed=master.seed)  # the scenes' streams come from the master seed
+    run_cfg = cfg.with_seed(master.seed)  # the scenes' streams come from the master seed
     _check_confined(out, out / split)
     # Load and check the object library before anything is written, so a bad config leaves no trace.
     builder = SceneBuilder(run_cfg, config_dir=config_dir)

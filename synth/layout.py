@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import os
-from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -146,9 +145,7 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
             root = (Path(config_dir) / root).resolve()
         camera_views = fit_camera_views(root, fd.split)
     # background room and textures (synth.background, synth.textures); None: the plain table of old
-    background_params = (BackgroundParams.from_dict(dict(cfg.background))
-                         if isinstance(cfg.background, Mapping) else None)
-    texture_params = TextureParams.from_dict(dict(cfg.textures)) if cfg.textures is not None else None
+    background_params, texture_params = cfg.sections.background, cfg.sections.textures
     texture_source = None
     if texture_params is not None:
         images = list_images(_relative_to(texture_params.path, config_dir)) if texture_params.path is not None else []
@@ -186,9 +183,6 @@ class LayoutBuilder:
             self._parts[key] = collision_parts(model)
         return self._parts[key]
 
-    def lighting(self, rng: np.random.Generator, overrides: Mapping | None = None) -> Lighting:
-        """One draw of the config's lighting (with a variation's ``overrides``) from ``rng``."""
-        return sample_lighting({**dict(self.cfg.lighting), **(overrides or {})}, rng)
 
     def build(self, scene_index: int) -> SceneLayout:
         """Objects, resting poses, cameras and lights of scene ``scene_index`` (deterministic)."""
@@ -216,7 +210,7 @@ class LayoutBuilder:
         states, lightings = [], []
         for _ in cameras:
             states.append(rngs["lighting"].bit_generator.state)
-            lightings.append(self.lighting(rngs["lighting"]))
+            lightings.append(sample_lighting(cfg.sections.lighting, rngs["lighting"]))
         background, looks = self._background(scene_index, models, annotated, keep, room)
         R, t = np.asarray(drop.R)[keep], np.asarray(drop.t)[keep]
         kept = [j for j in range(len(models)) if keep[j]]
@@ -323,15 +317,15 @@ class LayoutBuilder:
         return None
 
 
-def view_setup(layout: SceneLayout, view: int, var: VariationValue, builder: LayoutBuilder) -> tuple[Camera, Lighting]:
+def view_setup(layout: SceneLayout, view: int, var: VariationValue) -> tuple[Camera, Lighting]:
     """Camera and lighting of ``view`` under variation value ``var`` (the same poses for every value)."""
     cam = layout.cameras[view]
     if var.intrinsics is not None:
         K, w, h, preset = var.intrinsics
         cam = dataclasses.replace(cam, K=np.array(K, dtype=np.float64), width=w, height=h, preset=preset)
     lighting = layout.lightings[view]
-    if var.lighting:
+    if var.lighting_config is not None:  # the view's lights drawn again, from the same state, with the overrides
         rng = np.random.default_rng()
         rng.bit_generator.state = layout.lighting_states[view]
-        lighting = builder.lighting(rng, dict(var.lighting))
+        lighting = sample_lighting(var.lighting_config, rng)
     return cam, lighting

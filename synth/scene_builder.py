@@ -26,12 +26,10 @@ from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.geometry import pixel_grid_K
 from synth.layout import LayoutBuilder, SceneLayout, load_scene_assets, view_setup
 from synth.occlusion import OccluderPlacer
-from synth.physics import PhysicsParams
-from synth.rgb_sensor import make_rgb_sensor
 from synth.scene_render import DEFAULT_CLEAR_COLOR, SceneRenderer
 from synth.scene_stats import SceneStats, StageClock
 from synth.scene_writer import SceneFiles, write_models
-from synth.sensors import DepthSensor, depth_sensor_from_config
+from synth.sensors import DepthSensor
 from synth.units import MM_PER_M
 
 __all__ = ["FrameData", "SceneBuilder", "SceneLayout"]
@@ -45,17 +43,13 @@ class SceneBuilder:
         self.variations: list[VariationValue] = resolve_variations(cfg)
         self.assets = load_scene_assets(cfg, self.variations, config_dir)
         self.library = self.assets.library
-        self.layouts = LayoutBuilder(cfg, self.assets, PhysicsParams.from_dict(dict(cfg.physics)))
+        self.layouts = LayoutBuilder(cfg, self.assets, cfg.sections.physics)
         tp = self.assets.texture_params
         self.scene_renderer = SceneRenderer(cfg.workspace, srgb_colors=tp is not None and tp.color_space == "srgb")
         self.occluders = OccluderPlacer(self.scene_renderer, self.assets.distractors, cfg.occlusion, cfg.seed)
-        sensor = dict(cfg.sensor)
-        self.sensor: DepthSensor = depth_sensor_from_config(sensor.get("depth"))
-        self._sensors = {
-            v.index: depth_sensor_from_config(v.depth_sensor) for v in self.variations if v.depth_sensor is not None
-        }
-        rgb_sensor = make_rgb_sensor(sensor["rgb"]) if sensor.get("rgb") is not None else None
-        self.annotator = FrameAnnotator(cfg, len(self.variations), rgb_sensor, self.assets.camera_views, tp)
+        self.sensor: DepthSensor = cfg.sections.depth_sensor
+        self.annotator = FrameAnnotator(cfg, len(self.variations), cfg.sections.rgb_sensor, self.assets.camera_views,
+                                        tp)
 
     @property
     def renderer(self):
@@ -79,10 +73,10 @@ class SceneBuilder:
         ``clock``: wall seconds of render and annotation, CPU seconds of render, sensor, visibility, labels)."""
         cfg, clock = self.cfg, StageClock() if clock is None else clock
         var = self.variations[value_index]
-        sensor = self._sensors.get(value_index, self.sensor)
+        sensor = var.sensor if var.sensor is not None else self.sensor
         band = var.occlusion_band if var.occlusion_band is not None else cfg.occlusion.band
         with clock.stage("render"):
-            cam, lighting = view_setup(layout, view, var, self.layouts)
+            cam, lighting = view_setup(layout, view, var)
             frame = self.scene_renderer.frame_items(layout, cam)
             K_px = pixel_grid_K(cam.K, cfg.annotation.pixel_center)  # where pixels meet rays; cam.K is recorded
             items, record = frame.items, None

@@ -38,7 +38,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from synth.errors import UserError
+from synth.errors import ConfigError, UserError
 from synth.geometry import check_K as _check_K
 from synth.geometry import pixel_centre_coordinates
 from synth.linalg import arccos_unit, dot
@@ -623,8 +623,9 @@ def depth_sensor_from_config(section: Mapping[str, Any] | None) -> DepthSensor:
     return make_depth_sensor(name, section)
 
 
-def validate_config(section: Mapping[str, Any]) -> None:
-    """Validate a scene config's ``sensor`` section: ``{'depth': {'model': ..., ...}, 'rgb': {...}}``.
+def sensors_from_config(section: Mapping[str, Any]) -> tuple[DepthSensor, Any]:
+    """The depth sensor and the RGB sensor (:class:`synth.rgb_sensor.RgbSensor`, None without ``rgb``) of a scene
+    config's ``sensor`` section: ``{'depth': {'model': ..., ...}, 'rgb': {...}}``.
 
     Both sub-sections are optional. Raises ValueError naming the offending key.
     """
@@ -635,5 +636,37 @@ def validate_config(section: Mapping[str, Any]) -> None:
     for k in section:
         if k not in ("depth", "rgb"):
             raise UserError(f"unknown sensor section key {k!r}; allowed: ['depth', 'rgb']")
-    depth_sensor_from_config(section.get("depth"))
-    make_rgb_sensor(section.get("rgb"))
+    depth = depth_sensor_from_config(section.get("depth"))
+    rgb = make_rgb_sensor(section.get("rgb"))
+    return depth, (rgb if section.get("rgb") is not None else None)
+
+
+def validate_config(section: Mapping[str, Any]) -> None:
+    """Validate a scene config's ``sensor`` section (see :func:`sensors_from_config`)."""
+    sensors_from_config(section)
+
+
+NOISE_PARAMS: dict[str, tuple[str, ...]] = {  # depth sensor model -> parameters that ``noise_level`` multiplies
+    "kinect_v1": ("axial_noise_scale", "lateral_noise_scale"),
+    "realsense_d400": ("noise_scale",),
+    "gaussian": ("sigma_m",),
+}
+
+
+def scale_depth_noise(section: Mapping[str, Any] | None, level: float) -> dict:
+    """A plain ``sensor.depth`` section with its noise multiplied by ``level`` (see :data:`NOISE_PARAMS`).
+
+    Raises:
+        ConfigError: the section's model has no noise to scale (the 'noise_level' variation needs one).
+    """
+    sec = dict(section or {})
+    model = sec.get("model", "none")
+    if model not in NOISE_PARAMS:
+        raise ConfigError(
+            f"variations: factor 'noise_level' needs a noisy sensor.depth model, got {model!r}; "
+            f"allowed: {sorted(NOISE_PARAMS)}"
+        )
+    defaults = DEPTH_SENSORS[model][0]()
+    for key in NOISE_PARAMS[model]:
+        sec[key] = float(sec.get(key, getattr(defaults, key))) * float(level)
+    return sec
