@@ -41,6 +41,7 @@ from posemodels.chamfer import chamfer_distance
 from posemodels.data import DataConfig
 from posemodels.deform import deform_batch, sample_deformation
 from posemodels.gcn3d import GCN3DEncoder
+from posemodels.layers import masked_max, masked_mean, relu_mlp
 from posemodels.rotations import (
     canonical_symmetric,
     representation,
@@ -119,37 +120,17 @@ class FSNetConfig:
         return tuple(self.circle_symmetric)
 
 
-def _mlp(sizes: list[int], last_act: bool = False) -> nn.Sequential:
-    layers: list[nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2 or last_act:
-            layers.append(nn.ReLU())
-    return nn.Sequential(*layers)
-
-
-def _masked_max(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """(B, N, C), (B, N) bool -> (B, C); all points where the mask is empty."""
-    mask = torch.where(mask.any(1, keepdim=True), mask, torch.ones_like(mask))
-    return x.masked_fill(~mask[..., None], float("-inf")).amax(dim=1)
-
-
-def _masked_mean(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    mask = torch.where(mask.any(1, keepdim=True), mask, torch.ones_like(mask)).to(x)
-    return (x * mask[..., None]).sum(1) / mask.sum(1, keepdim=True)
-
-
 class ResidualPointNet(nn.Module):
     """Tiny PointNet: centred segmented points (+ one-hot) -> translation residual (3) and size residual (3)."""
 
     def __init__(self, n_classes: int, width: int = 128) -> None:
         super().__init__()
-        self.point_mlp = _mlp([3 + n_classes, width // 2, width, 2 * width], last_act=True)
-        self.head = _mlp([2 * width + n_classes, width, 6])
+        self.point_mlp = relu_mlp([3 + n_classes, width // 2, width, 2 * width], last_act=True)
+        self.head = relu_mlp([2 * width + n_classes, width, 6])
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
         oh = one_hot[:, None].expand(-1, x.shape[1], -1)
-        f = _masked_max(self.point_mlp(torch.cat([x, oh], -1)), mask)
+        f = masked_max(self.point_mlp(torch.cat([x, oh], -1)), mask)
         return self.head(torch.cat([f, one_hot], -1))
 
 
@@ -165,13 +146,13 @@ class FSNet(nn.Module):
         self.encoder = GCN3DEncoder(cfg.width_tuple, cfg.neighbours, cfg.support_num)
         f = self.encoder.out_channels
         hid = max(64, cfg.width_tuple[-1])
-        self.seg_head = _mlp([2 * f + c, hid, hid // 2, 1])
-        self.rec_head = _mlp([2 * f + c, hid, hid // 2, 3])
+        self.seg_head = relu_mlp([2 * f + c, hid, hid // 2, 1])
+        self.rec_head = relu_mlp([2 * f + c, hid, hid // 2, 3])
         k, self._encode, self._decode = representation(cfg.rotation)
         if cfg.rotation == "vdr":  # two decoupled decoders
-            self.rot_heads = nn.ModuleList([_mlp([f + c, hid, hid // 2, 3]) for _ in range(2)])
+            self.rot_heads = nn.ModuleList([relu_mlp([f + c, hid, hid // 2, 3]) for _ in range(2)])
         else:
-            self.rot_heads = nn.ModuleList([_mlp([f + c, hid, hid // 2, k])])
+            self.rot_heads = nn.ModuleList([relu_mlp([f + c, hid, hid // 2, k])])
         self.residual = ResidualPointNet(c, max(64, cfg.width_tuple[-1] // 2))
         sym = torch.tensor([n in cfg.symmetric_classes for n in cfg.classes])
         self.register_buffer("class_symmetric", sym, persistent=False)
@@ -286,14 +267,14 @@ class FSNet(nn.Module):
         glob = feat.amax(dim=1, keepdim=True).expand(-1, n, -1)
         seg_logit = self.seg_head(torch.cat([feat, glob, oh], -1))[..., 0]
         mask = seg_logit > 0 if seg_mask is None else seg_mask.bool()
-        latent = _masked_max(feat, mask)
+        latent = masked_max(feat, mask)
         rec = None
         if self.cfg.reconstruct:
             lat = latent[:, None].expand(-1, n, -1)
             rec = self.rec_head(torch.cat([feat, lat, oh], -1)) * s
         rot_in = torch.cat([latent, one_hot], -1)
         rot = torch.cat([h(rot_in) for h in self.rot_heads], dim=-1)
-        centroid = _masked_mean(x, mask)
+        centroid = masked_mean(x, mask)
         res = self.residual(x - centroid[:, None], mask, one_hot)
         t = center + (centroid + res[:, :3]) * s
         return {"seg_logit": seg_logit, "rec": rec, "rot": rot, "t": t, "size_res": res[:, 3:] * s, "mask": mask}

@@ -36,6 +36,7 @@ from torch import nn
 
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
 from posemodels.kabsch import kabsch
+from posemodels.layers import MLP, LinBN, masked_max, masked_mean, small_init  # noqa: F401  (LinBN: re-exported)
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
@@ -96,103 +97,6 @@ class G2LConfig:
 # ------------------------------------------------------------------ building blocks
 
 
-def _small_init(layer: "LinBN", gain: float = 0.01) -> "LinBN":
-    """Output layers start near zero (residuals, keypoints in metres), so early steps are not spent shrinking them."""
-    with torch.no_grad():
-        layer.lin.weight.mul_(gain)
-        layer.lin.bias.zero_()
-    return layer
-
-
-class LinBN(nn.Module):
-    """Linear + BatchNorm + ReLU on (..., C) features; folded into one affine map in eval mode.
-
-    ``extra`` input dims are the per-object part of a concatenation ``[x_point; g_object]``: pass
-    ``bias_in`` (B, extra) and it is applied as a per-object bias (exactly ``W [x; g]``).
-    """
-
-    def __init__(self, c_in: int, c_out: int, extra: int = 0, bn: bool = True, relu: bool = True) -> None:
-        super().__init__()
-        self.lin = nn.Linear(c_in, c_out)
-        self.glob = nn.Linear(extra, c_out, bias=False) if extra else None
-        self.bn = nn.BatchNorm1d(c_out) if bn else None
-        self.relu = relu
-
-    def train(self, mode: bool = True) -> LinBN:
-        self._folded = None  # (re)fold on the next eval-mode call
-        return super().train(mode)
-
-    def affine(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
-        """(W (out, in), b (out,), W_glob (out, extra) or None) with eval-mode BN folded in."""
-        W, b = self.lin.weight, self.lin.bias
-        Wg = None if self.glob is None else self.glob.weight
-        if self.bn is not None and not self.training:
-            s = self.bn.weight * torch.rsqrt(self.bn.running_var + self.bn.eps)
-            W, b = W * s[:, None], (b - self.bn.running_mean) * s + self.bn.bias
-            Wg = None if Wg is None else Wg * s[:, None]
-        return W, b, Wg
-
-    def forward(self, x: torch.Tensor, bias_in: torch.Tensor | None = None) -> torch.Tensor:
-        if self.training or self.bn is None:
-            y = self.lin(x)
-            if self.glob is not None:
-                g = self.glob(bias_in)
-                y = y + (g[:, None, :] if y.dim() == 3 else g)
-            if self.bn is not None:
-                shape = y.shape
-                y = self.bn(y.reshape(-1, shape[-1])).reshape(shape)
-            return F.relu(y) if self.relu else y
-        # eval: folded weights, cached until the next train()/eval() call (under no_grad only)
-        if getattr(self, "_folded", None) is None or torch.is_grad_enabled():
-            with torch.no_grad():
-                W, b, Wg = self.affine()
-                folded = (W.T.contiguous(), b, None if Wg is None else Wg.T.contiguous())
-            if torch.is_grad_enabled():
-                W, b, Wg = self.affine()
-                folded = (W.T, b, None if Wg is None else Wg.T)
-            else:
-                self._folded = folded
-        WT, b, WgT = folded if torch.is_grad_enabled() else self._folded
-        bias = b if WgT is None else bias_in @ WgT + b  # global feature: a per-object bias, once per object
-        if x.dim() == 3 and x.shape[0] == 1:
-            y = torch.addmm(bias.reshape(1, -1), x[0], WT)[None]
-        elif x.dim() == 3:
-            y = torch.baddbmm(bias[:, None, :] if bias.dim() == 2 else bias, x, WT.expand(x.shape[0], -1, -1))
-        else:
-            y = torch.addmm(bias if bias.dim() == 2 else bias[None], x, WT)
-        return y.relu_() if self.relu else y
-
-
-class MLP(nn.Module):
-    """Stack of :class:`LinBN`; the first layer may take a per-object ``extra`` input."""
-
-    def __init__(self, c_in: int, widths: tuple[int, ...], extra: int = 0) -> None:
-        super().__init__()
-        layers, c = [], c_in
-        for i, w in enumerate(widths):
-            layers.append(LinBN(c, w, extra=extra if i == 0 else 0))
-            c = w
-        self.layers = nn.ModuleList(layers)
-        self.c_out = c
-
-    def forward(self, x: torch.Tensor, bias_in: torch.Tensor | None = None, keep: int | None = None):
-        """Returns the output, and the output of layer ``keep`` when asked (the local point feature)."""
-        kept = None
-        for i, layer in enumerate(self.layers):
-            x = layer(x, bias_in if i == 0 else None)
-            if keep is not None and i == keep:
-                kept = x
-        return (x, kept) if keep is not None else x
-
-
-def masked_max(x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
-    """Max over points (B, N, C) -> (B, C) of the points where mask (B, N) is true (all if none is)."""
-    if mask is None:
-        return x.amax(dim=1)
-    m = mask & mask.any(dim=1, keepdim=True) | ~mask.any(dim=1, keepdim=True)
-    return x.masked_fill(~m[..., None], float("-inf")).amax(dim=1)
-
-
 class SegNet(nn.Module):
     """PointNet segmentation (Frustum-PointNets v1 instance segmentation): per-point object logit."""
 
@@ -217,7 +121,7 @@ class TNet(nn.Module):
         super().__init__()
         self.point = MLP(3, w["tnet_point"])
         self.head = MLP(w["tnet_point"][-1] + C, w["tnet_head"])
-        self.out = _small_init(LinBN(self.head.c_out, 3, bn=False, relu=False))
+        self.out = small_init(LinBN(self.head.c_out, 3, bn=False, relu=False))
 
     def forward(self, pts_c: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
         g = masked_max(self.point(pts_c), mask)
@@ -263,7 +167,7 @@ class _Decoder(nn.Module):
         super().__init__()
         self.point = MLP(c_in, w["rot_dec_point"])
         self.head = MLP(w["rot_dec_point"][-1] + C, w["rot_dec_head"])
-        self.out = _small_init(LinBN(self.head.c_out, c_out, bn=False, relu=False), 0.1)
+        self.out = small_init(LinBN(self.head.c_out, c_out, bn=False, relu=False), 0.1)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None, one_hot: torch.Tensor) -> torch.Tensor:
         g = masked_max(self.point(x), mask)
@@ -271,13 +175,6 @@ class _Decoder(nn.Module):
 
 
 # ------------------------------------------------------------------ the pipeline
-
-
-def _masked_mean(pts: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Mean (B, 3) of the points (B, N, 3) where mask (B, N) holds; all points where none does."""
-    m = mask.float()
-    m = torch.where(m.sum(1, keepdim=True) > 0, m, torch.ones_like(m))
-    return (pts * m[..., None]).sum(1) / m.sum(1, keepdim=True)
 
 
 class G2LNet(nn.Module):
@@ -326,7 +223,7 @@ class G2LNet(nn.Module):
         x = pts - centre
         logits = self.seg(x, one_hot)
         mask = seg_mask if seg_mask is not None else torch.sigmoid(logits) > self.cfg.seg_threshold
-        mean = _masked_mean(x, mask)
+        mean = masked_mean(x, mask)
         dT = self.tnet(x - mean[:, None], mask, one_hot)
         T_local = mean + dT
         T_used = T_local.detach() if self.training else T_local

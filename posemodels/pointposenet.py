@@ -40,7 +40,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from posemodels.data import KEYPOINT_SCHEMES, DataConfig, num_keypoints
-from posemodels.g2l import masked_max
+from posemodels.layers import linear_bn_layers, masked_max, run_linear_bn
 from posemodels.voting import DistanceField, VotingParams, merge_voting, vote_pose
 from synth.errors import UserError
 
@@ -118,29 +118,6 @@ class PointPoseNetConfig:
         return VotingParams.from_dict(dict(self.voting))
 
 
-def _mlp(c_in: int, widths: tuple[int, ...]) -> nn.ModuleList:
-    """Linear+BN layers, registered: a plain list assigned to a module attribute is invisible to ``parameters()``,
-    ``state_dict()`` and ``eval()`` (issue 17: the whole PointNet trunk stayed at its random initialisation, was
-    not saved in checkpoints, and its BatchNorm used batch statistics at inference)."""
-    layers, c = [], c_in
-    for w in widths:
-        layers.append(nn.ModuleList([nn.Linear(c, w), nn.BatchNorm1d(w)]))
-        c = w
-    return nn.ModuleList(layers)
-
-
-def _run(layers: nn.ModuleList, x: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
-    """Per-point Linear+BN+ReLU stack on (B, N, C); ``bias`` (B, C1) is added after the first linear map
-    (the global feature's part of a concatenation ``W [x; g]``, computed once per object)."""
-    for i, (lin, bn) in enumerate(layers):
-        y = lin(x)
-        if i == 0 and bias is not None:
-            y = y + bias[:, None, :]
-        shape = y.shape
-        x = F.relu(bn(y.reshape(-1, shape[-1])).reshape(shape))
-    return x
-
-
 class PointPoseNet(nn.Module):
     """Implements :class:`posemodels.base.PoseModel`."""
 
@@ -151,18 +128,18 @@ class PointPoseNet(nn.Module):
         self.cfg = cfg
         w = WIDTHS[cfg.width]
         C, K = cfg.num_classes, cfg.num_keypoints
-        self.local = _mlp(3, w["local"])
-        self.glob = _mlp(w["local"][-1], w["glob"])
+        self.local = linear_bn_layers(3, w["local"])
+        self.glob = linear_bn_layers(w["local"][-1], w["glob"])
         c_global = w["glob"][-1] + C
         if cfg.vector_input == "object":  # a second trunk on the object points only (G2L-Net's block A input)
-            self.vec_local = _mlp(3, w["local"])
-            self.vec_glob = _mlp(w["local"][-1], w["glob"])
-            self.vec_head = _mlp(w["local"][-1], w["head"])
+            self.vec_local = linear_bn_layers(3, w["local"])
+            self.vec_glob = linear_bn_layers(w["local"][-1], w["glob"])
+            self.vec_head = linear_bn_layers(w["local"][-1], w["head"])
             self.vec_head_global = nn.Linear(c_global, w["head"][0], bias=False)
-        self.head = _mlp(w["local"][-1], w["head"])
+        self.head = linear_bn_layers(w["local"][-1], w["head"])
         self.head_global = nn.Linear(c_global, w["head"][0], bias=False)  # global part of the first head layer
-        self.seg_branch = _mlp(w["head"][-1], (w["branch"],))
-        self.vec_branch = _mlp(w["head"][-1], (w["branch"],))
+        self.seg_branch = linear_bn_layers(w["head"][-1], (w["branch"],))
+        self.vec_branch = linear_bn_layers(w["head"][-1], (w["branch"],))
         self.seg_out = nn.Linear(w["branch"], 2)
         self.vec_out = nn.Linear(w["branch"], 3 * K)
         self._fields: dict[tuple[int, int, float], DistanceField] = {}
@@ -201,14 +178,14 @@ class PointPoseNet(nn.Module):
         or displacements in diameters (``target='displacement'``).
         """
         x = points - points.median(dim=1, keepdim=True).values  # order-free (a selected value, not a sum)
-        local = _run(self.local, x)
-        g = torch.cat([_run(self.glob, local).max(dim=1).values, one_hot], dim=1)
-        h = _run(self.head, local, self.head_global(g))
-        seg = self.seg_out(_run(self.seg_branch, h))
+        local = run_linear_bn(self.local, x)
+        g = torch.cat([run_linear_bn(self.glob, local).max(dim=1).values, one_hot], dim=1)
+        h = run_linear_bn(self.head, local, self.head_global(g))
+        seg = self.seg_out(run_linear_bn(self.seg_branch, h))
         if self.cfg.vector_input == "object":
             mask = seg_mask if seg_mask is not None else seg.detach().argmax(-1) == 1
             h = self._object_features(points, mask, one_hot)
-        vec = self.vec_out(_run(self.vec_branch, h)).reshape(*h.shape[:2], self.cfg.num_keypoints, 3)
+        vec = self.vec_out(run_linear_bn(self.vec_branch, h)).reshape(*h.shape[:2], self.cfg.num_keypoints, 3)
         return {"seg_logits": seg, "vectors": vec}
 
     def _object_features(self, points: torch.Tensor, mask: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
@@ -220,9 +197,9 @@ class PointPoseNet(nn.Module):
         """
         m = mask & mask.any(dim=1, keepdim=True) | ~mask.any(dim=1, keepdim=True)
         centre = points.masked_fill(~m[..., None], float("nan")).nanmedian(dim=1, keepdim=True).values
-        local = _run(self.vec_local, points - centre)
-        g = torch.cat([masked_max(_run(self.vec_glob, local), m), one_hot], dim=1)
-        return _run(self.vec_head, local, self.vec_head_global(g))
+        local = run_linear_bn(self.vec_local, points - centre)
+        g = torch.cat([masked_max(run_linear_bn(self.vec_glob, local), m), one_hot], dim=1)
+        return run_linear_bn(self.vec_head, local, self.vec_head_global(g))
 
     # --- training
     def targets(self, batch: dict, sym: torch.Tensor | None = None) -> torch.Tensor:
