@@ -7,11 +7,10 @@ import pytest
 
 from posemodels.commands import main as s2r
 from tests.cli_interrupt import assert_clean_interrupt, interrupt, marker_prelude
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_gap_writes_no_report(smoke_root, tmp_path):  # noqa: F811
+def test_ctrl_c_in_gap_writes_no_report(smoke_root, tmp_path):
     marker, out = tmp_path / "measured", tmp_path / "gap"
     args = ["gap", str(smoke_root), str(smoke_root), "--out", str(out)]
     r = interrupt(args, marker.exists, tmp_path, prelude=marker_prelude("eval.gap", "write_gap_report", marker))
@@ -20,7 +19,7 @@ def test_ctrl_c_in_gap_writes_no_report(smoke_root, tmp_path):  # noqa: F811
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_evaluate_writes_no_scores(smoke_root, tmp_path):  # noqa: F811
+def test_ctrl_c_in_evaluate_writes_no_scores(smoke_root, tmp_path):
     from eval.results import PoseEstimate, write_bop_results
     from synth.bop import BopDataset
 

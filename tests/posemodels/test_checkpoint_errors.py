@@ -14,13 +14,12 @@ from posemodels.commands import main as s2r
 from posemodels.detector import Detector
 from posemodels.train import load_checkpoint
 from synth.errors import UserError
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 OPTS = ["--threads", "1", "--quiet", "--batch-size", "4", "--set", "width=small", "--data-set", "num_points=128"]
 
 
 @pytest.fixture(scope="module")
-def small_run(smoke_root, tmp_path_factory) -> Path:  # noqa: F811
+def small_run(smoke_root, tmp_path_factory) -> Path:
     """A 1-epoch g2l run of width 'small' on the smoke scenes."""
     run = tmp_path_factory.mktemp("ck") / "run"
     assert s2r(["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "1", *OPTS]) == 0
@@ -71,7 +70,7 @@ def _one_line(err: str, path: Path, cause: str) -> None:
 
 
 @pytest.mark.parametrize("kind", sorted(CAUSES))
-def test_predict_from_a_bad_checkpoint_is_one_line(small_run, smoke_root, tmp_path, capsys, kind):  # noqa: F811
+def test_predict_from_a_bad_checkpoint_is_one_line(small_run, smoke_root, tmp_path, capsys, kind):
     run = _bad_checkpoint(small_run, kind, tmp_path / "bad")
     capsys.readouterr()
     rc = s2r(["predict", str(run), "--data", str(smoke_root), "--split", "train", "--out", str(tmp_path / "r.csv")])
@@ -80,7 +79,7 @@ def test_predict_from_a_bad_checkpoint_is_one_line(small_run, smoke_root, tmp_pa
 
 
 @pytest.mark.parametrize("kind", ["truncated", "nan"])
-def test_resume_and_init_from_a_bad_checkpoint_are_one_line(small_run, smoke_root, tmp_path, capsys, kind):  # noqa: F811
+def test_resume_and_init_from_a_bad_checkpoint_are_one_line(small_run, smoke_root, tmp_path, capsys, kind):
     run = _bad_checkpoint(small_run, kind, tmp_path / "bad")
     capsys.readouterr()
     assert s2r(["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "2", "--resume",
@@ -91,7 +90,7 @@ def test_resume_and_init_from_a_bad_checkpoint_are_one_line(small_run, smoke_roo
     _one_line(capsys.readouterr().err, run / "best.pt", CAUSES[kind])
 
 
-def test_init_from_a_checkpoint_of_another_width_names_both(small_run, smoke_root, tmp_path, capsys):  # noqa: F811
+def test_init_from_a_checkpoint_of_another_width_names_both(small_run, smoke_root, tmp_path, capsys):
     capsys.readouterr()
     args = ["train", "g2l", "--data", str(smoke_root), "--out", str(tmp_path / "new"), "--epochs", "1",
             "--init-from", str(small_run), *OPTS, "--set", "width=thesis"]

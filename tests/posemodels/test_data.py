@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import torch
@@ -17,22 +15,8 @@ from posemodels.data import (
     relabel_augmented_box,
     sphere_mask,
 )
-from synth.config import load_config
-from synth.generate import generate
 
-SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 K = np.array([[100.0, 0, 40], [0, 100.0, 30], [0, 0, 1]])
-
-
-@pytest.fixture(scope="session")
-def smoke_root(tmp_path_factory) -> Path:
-    """The smoke scenes (2 scenes x 2 frames, 160x120), generated once per session."""
-    out = tmp_path_factory.mktemp("posemodels_smoke") / "ds"
-    # master seed 0: the scenes these tests were written against (before per-split seeds). On the derived
-    # seed's scenes test_icp's convergence check fails (the can and an occluded object stay 4-18 mm off):
-    # an open ICP question recorded in the closing note, not hidden by a looser bound.
-    generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False, seed=0)
-    return out
 
 
 def test_sphere_crop_keeps_exactly_the_points_inside():

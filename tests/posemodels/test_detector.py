@@ -467,3 +467,33 @@ def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypat
     out = capsys.readouterr().out
     assert "zoo:tiny_det  (detector, fp16" in out and "  mAP50: 0.5" in out
     assert "held out too: ${BOP_PATH}/lmo (test, s2r evaluate detection2d)" in out and "    mAP50: 0.25" in out
+
+
+def test_cli_train_detector_refuses_an_unknown_setting_naming_it(smoke_data, tmp_path, capsys):
+    from posemodels.commands import main
+
+    run = tmp_path / "typo"
+    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1", "--quiet",
+               "--set", "widht=8"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--set: unknown keys ['widht']" in err and "'width'" in err, err  # was a TypeError (bug)
+    assert not run.exists()
+
+
+def test_detector_class_by_speaks_the_data_vocabulary_and_reads_the_old_name(smoke_data, tmp_path, capsys):
+    from posemodels.commands import main
+    from posemodels.detector.training import DetectorTrainConfig, recorded_train_config
+
+    assert DetectorTrainConfig().class_by == "object"
+    with pytest.raises(ValueError, match="class_by='objects': allowed 'object' or 'category'"):
+        DetectorTrainConfig(class_by="objects")
+    run = tmp_path / "old_name"
+    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1", "--quiet",
+               "--threads", "1", "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=1",
+               "--set", "class_by=obj_id"])
+    err = capsys.readouterr().err
+    assert rc == 0 and "s2r train: warning: class_by='obj_id' is the old name of class_by='object'" in err, err
+    ck = torch.load(run / "last.pt", weights_only=True)
+    assert ck["train_args"]["class_by"] == "object" and Detector.load(run).class_by == "object"
+    # a run recorded with the old name resumes as before, without a warning
+    assert recorded_train_config({**ck["train_args"], "class_by": "obj_id"})[2].class_by == "object"

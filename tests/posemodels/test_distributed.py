@@ -25,7 +25,6 @@ import torch
 import torch.distributed as tdist
 
 from posemodels.train import DistConfig, FrameGroupedBatches, ShardedBatches, load_checkpoint, load_model
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 REPO = Path(__file__).resolve().parents[2]
 EPOCHS, BATCH, POINTS = 3, 4, 64
@@ -99,7 +98,7 @@ def test_dist_config_from_torchrun_environment():
         DistConfig.from_env({"WORLD_SIZE": "two"})
 
 
-def test_cli_distributed_without_torchrun_says_how_to_start_it(smoke_root, tmp_path, monkeypatch, capsys):  # noqa: F811
+def test_cli_distributed_without_torchrun_says_how_to_start_it(smoke_root, tmp_path, monkeypatch, capsys):
     from posemodels.commands import main
 
     monkeypatch.delenv("WORLD_SIZE", raising=False)
@@ -110,7 +109,7 @@ def test_cli_distributed_without_torchrun_says_how_to_start_it(smoke_root, tmp_p
 @pytest.mark.slow
 @pytest.mark.skipif(not (tdist.is_available() and tdist.is_gloo_available()),
                     reason="torch.distributed with the gloo backend is not available in this torch build")
-def test_two_process_gloo_training_under_torchrun(smoke_root, tmp_path):  # noqa: F811
+def test_two_process_gloo_training_under_torchrun(smoke_root, tmp_path):
     probe = tmp_path / "probe.py"
     probe.write_text(PROBE)
     # torchrun is `python -m torch.distributed.run`; --standalone: a free rendezvous port on localhost

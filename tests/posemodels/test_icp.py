@@ -9,7 +9,6 @@ import trimesh
 
 from posemodels.icp import ICPParams, ModelSurface, icp_params, icp_refine
 from synth.geometry import axis_angle_to_matrix
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 BOX = trimesh.creation.box(extents=(0.10, 0.06, 0.04))
 DIAMETER = float(np.linalg.norm([0.10, 0.06, 0.04]))
@@ -105,7 +104,7 @@ def test_icp_settings_and_inputs_are_checked(surface):
         ICPParams(method="icp")
 
 
-def test_predict_icp_pulls_perturbed_estimates_onto_rendered_depth(smoke_root):  # noqa: F811
+def test_predict_icp_pulls_perturbed_estimates_onto_rendered_depth(smoke_root):
     """The predict step on the smoke scenes' depth: GT poses turned by 4° and shifted by 6 mm come back.
 
     Scored with ADD-S (eval.errors.adi): ICP may slide a rotationally symmetric object (the soda can) about

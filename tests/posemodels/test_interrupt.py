@@ -9,11 +9,10 @@ import torch
 from posemodels.commands import main as s2r
 from tests.cli_interrupt import assert_clean_interrupt, interrupt, marker_prelude
 from tests.posemodels.test_checkpoint_errors import OPTS, small_run  # noqa: F401  (module fixture)
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 @pytest.mark.slow
-def test_ctrl_c_in_train_with_loader_workers_then_resume(smoke_root, tmp_path):  # noqa: F811
+def test_ctrl_c_in_train_with_loader_workers_then_resume(smoke_root, tmp_path):
     run = tmp_path / "run"
     args = ["train", "g2l", "--data", str(smoke_root), "--out", str(run), "--epochs", "200", "--workers", "2", *OPTS]
     r = interrupt(args, lambda: (run / "log.jsonl").is_file(), tmp_path)

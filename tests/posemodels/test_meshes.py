@@ -21,14 +21,13 @@ from posemodels.commands import main
 from posemodels.train import load_checkpoint
 from synth import bop
 from synth.errors import UserError
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points=64", "--val-max", "2",
               "--threads", "1", "--no-cache", "--quiet"]
 
 
 @pytest.fixture(scope="module")
-def run(smoke_root, tmp_path_factory) -> Path:  # noqa: F811
+def run(smoke_root, tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("meshes_run") / "run"
     assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), *TRAIN_OPTS]) == 0
     return out
@@ -51,7 +50,7 @@ def _other_mesh(root: Path, dst: Path, obj_id: int, scale: float) -> Path:
     return dst
 
 
-def test_fingerprint_is_the_diameter_and_box_and_tolerates_rounding(smoke_root, tmp_path):  # noqa: F811
+def test_fingerprint_is_the_diameter_and_box_and_tolerates_rounding(smoke_root, tmp_path):
     ds = bop.BopDataset(smoke_root)
     fp = meshes.mesh_fingerprint(ds, [1, 2, 99])
     assert sorted(fp) == ["1", "2"]  # an obj_id without a model has no fingerprint
@@ -65,12 +64,12 @@ def test_fingerprint_is_the_diameter_and_box_and_tolerates_rounding(smoke_root, 
     assert list(diff) == [2] and diff[2].startswith(f"diameter {fp['2']['diameter_mm']:.2f} mm trained, ")
 
 
-def test_checkpoint_records_the_fingerprint_of_its_class_map(run, smoke_root):  # noqa: F811
+def test_checkpoint_records_the_fingerprint_of_its_class_map(run, smoke_root):
     ck = load_checkpoint(run / "last.pt")
     assert ck["meshes"] == meshes.mesh_fingerprint(bop.BopDataset(smoke_root), ck["class_map"])
 
 
-def test_predict_on_other_meshes_is_refused_or_warned_with_the_flag(run, smoke_root, tmp_path, capsys):  # noqa: F811
+def test_predict_on_other_meshes_is_refused_or_warned_with_the_flag(run, smoke_root, tmp_path, capsys):
     other = _other_mesh(smoke_root, tmp_path / "other", 2, 1.5)
     out = tmp_path / "results"  # a folder: the file gets the name bop_toolkit parses (no warning about it)
     args = ["predict", str(run), "--data", str(other), "--split", "train", "--out", str(out)]
@@ -87,7 +86,7 @@ def test_predict_on_other_meshes_is_refused_or_warned_with_the_flag(run, smoke_r
     assert "warning" not in capsys.readouterr().err  # its own meshes: not a word
 
 
-def test_a_model_without_fingerprint_is_said_once(smoke_root, caplog, monkeypatch):  # noqa: F811
+def test_a_model_without_fingerprint_is_said_once(smoke_root, caplog, monkeypatch):
     monkeypatch.setattr(meshes, "_warned", set())
     ds = bop.BopDataset(smoke_root)
     with caplog.at_level(logging.WARNING, logger="posemodels.meshes"):
@@ -106,7 +105,7 @@ def test_zoo_demo_g2l_on_real_lmo_says_its_meshes_are_unchecked(lmo_root, tmp_pa
     assert rc == 0 and err.count("records no fingerprint of the meshes") == 1, err
 
 
-def test_zoo_add_records_the_fingerprint(run, smoke_root, tmp_path, monkeypatch):  # noqa: F811
+def test_zoo_add_records_the_fingerprint(run, smoke_root, tmp_path, monkeypatch):
     monkeypatch.setattr(zoo_catalog, "ZOO_DIR", tmp_path / "zoo")
     ck = load_checkpoint(run / "last.pt")
     card = json.loads(zoo.add(run, "fp", data={"command": "x"}, command="y").read_text())

@@ -18,7 +18,6 @@ from posemodels.data import DataConfig, PosePointDataset
 from posemodels.pointposenet import PointPoseNet, PointPoseNetConfig
 from posemodels.rotations import geodesic_deg
 from posemodels.voting import VotingParams, vote_pose
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -45,7 +44,7 @@ def _errors(R, t, sample) -> tuple[float, float]:
 
 
 @pytest.mark.parametrize("kind", ["non_symmetric", "symmetric"])
-def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke_root, kind):  # noqa: F811
+def test_voting_on_ground_truth_vectors_of_a_real_sample_recovers_the_pose(smoke_root, kind):
     ds = _dataset(smoke_root)
     sym = kind == "symmetric"
     i = next(i for i, r in enumerate(ds.refs) if ds.objects[r.obj_id].symmetric == sym)
@@ -106,7 +105,7 @@ def test_ground_truth_vectors_on_the_real_lmo_meshes_recover_the_pose(lmo_root):
 
 
 @pytest.mark.slow
-def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):  # noqa: F811
+def test_overfitting_a_few_samples_of_one_non_symmetric_object_learns_its_rotation(smoke_root):
     ds = _dataset(smoke_root, obj_ids=[NON_SYMMETRIC_SMOKE_OBJECT], num_points=256)
     assert not ds.objects[NON_SYMMETRIC_SMOKE_OBJECT].symmetric and len(ds) >= 2
     batch = default_collate([ds[i] for i in range(min(len(ds), 4))])

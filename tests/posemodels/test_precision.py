@@ -7,7 +7,6 @@ import torch
 
 from posemodels.precision import autocast_forward, cpu_bf16_matmul, cpu_flags, resolve_precision
 from posemodels.train import TrainConfig, load_checkpoint, train
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 def test_cpu_flags_and_bf16_detection(tmp_path):
@@ -56,7 +55,7 @@ def test_autocast_forward_runs_linear_layers_in_bf16_and_returns_fp32():
         autocast_forward(net, "auto", "cpu")
 
 
-def test_bf16_training_records_its_precision_and_keeps_losses_finite(smoke_root, tmp_path):  # noqa: F811
+def test_bf16_training_records_its_precision_and_keeps_losses_finite(smoke_root, tmp_path):
     res = train("g2l", smoke_root, tmp_path / "run", model_config={"width": "small"}, progress=False,
                 log=lambda s: None, train_config=TrainConfig(epochs=2, batch_size=8, lr=3e-3, threads=1,
                                                              precision="bf16"))

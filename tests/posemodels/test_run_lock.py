@@ -17,7 +17,6 @@ from posemodels.commands import main
 from posemodels.loop import clear_run_dir, prepare_run_dir, run_lock_path
 from synth import locking
 from synth.errors import UserError
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 from tests.synth.test_locking import _env, _start_holder, _stop
 
 S2R = Path(sys.executable).with_name("s2r")
@@ -28,7 +27,7 @@ def _args(root, run, epochs: int = 1) -> list[str]:
             "--threads", "1", "--quiet", "--set", "width=small", "--data-set", "num_points=32"]
 
 
-def test_a_run_folder_in_use_is_refused_naming_the_other_process(smoke_root, tmp_path, capsys):  # noqa: F811
+def test_a_run_folder_in_use_is_refused_naming_the_other_process(smoke_root, tmp_path, capsys):
     from posemodels.detector import train_detector
 
     run = tmp_path / "run"
@@ -44,7 +43,7 @@ def test_a_run_folder_in_use_is_refused_naming_the_other_process(smoke_root, tmp
 
 
 @pytest.mark.slow
-def test_two_trainings_into_one_folder_at_once_one_is_refused(smoke_root, tmp_path):  # noqa: F811
+def test_two_trainings_into_one_folder_at_once_one_is_refused(smoke_root, tmp_path):
     run = tmp_path / "run"
     procs = [subprocess.Popen([str(S2R), *_args(smoke_root, run, epochs=2)], env=_env(), stdout=subprocess.PIPE,
                               stderr=subprocess.STDOUT, text=True) for _ in range(2)]
@@ -59,7 +58,7 @@ def test_two_trainings_into_one_folder_at_once_one_is_refused(smoke_root, tmp_pa
 
 
 @pytest.mark.slow
-def test_a_sigkilled_training_does_not_block_the_next_run(smoke_root, tmp_path, capsys):  # noqa: F811
+def test_a_sigkilled_training_does_not_block_the_next_run(smoke_root, tmp_path, capsys):
     run = tmp_path / "run"
     proc, child = _start_holder(run_lock_path(run))
     try:
@@ -74,7 +73,7 @@ def test_a_sigkilled_training_does_not_block_the_next_run(smoke_root, tmp_path, 
 
 
 @pytest.mark.parametrize("name", ["best.pt", "log.jsonl"])
-def test_a_new_run_never_overwrites_a_run_s_files(smoke_root, tmp_path, capsys, name):  # noqa: F811
+def test_a_new_run_never_overwrites_a_run_s_files(smoke_root, tmp_path, capsys, name):
     run = tmp_path / "run"
     run.mkdir()
     (run / name).write_bytes(b"theirs")
@@ -104,7 +103,7 @@ def test_prepare_run_dir_removes_only_the_temporaries_of_a_killed_save(tmp_path)
     assert sorted(p.name for p in tmp_path.iterdir()) == [".my.pt.tmp", ".notes.pt.backup.tmp"]
 
 
-def test_a_new_detector_run_never_overwrites_a_run_s_metrics(smoke_root, tmp_path):  # noqa: F811
+def test_a_new_detector_run_never_overwrites_a_run_s_metrics(smoke_root, tmp_path):
     from posemodels.detector import train_detector
 
     run = tmp_path / "det"

@@ -14,7 +14,6 @@ import torch
 from posemodels.data import DataConfig, PosePointDataset, box_reach, box_reach_window, box_window, jitter_box
 from posemodels.sample_cache import SampleCache, dataset_cache_dir
 from posemodels.train import TrainConfig, train
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 JITTER = DataConfig(num_points=64, box_source="jitter")
 
@@ -45,7 +44,7 @@ class _Log(list):
     # wide jitter: boxes clipped at the image borders, the cached windows too
     DataConfig(num_points=64, box_source="jitter", jitter_shift=0.6, jitter_scale=(0.3, 2.5)),
 ], ids=["jitter", "gt", "jitter-nosphere", "jitter-wide"])
-def test_cached_samples_are_bitwise_the_uncached_ones(smoke_root, tmp_path, cfg):  # noqa: F811
+def test_cached_samples_are_bitwise_the_uncached_ones(smoke_root, tmp_path, cfg):
     plain = PosePointDataset(smoke_root, "train", cfg, seed=7)
     cached = PosePointDataset(smoke_root, "train", cfg, seed=7, cache_dir=tmp_path)
     assert cached.cache is not None and len(cached) == len(plain) >= 5
@@ -98,7 +97,7 @@ def test_reach_window_holds_every_jittered_box():
         assert x0 <= a0 and y0 <= b0 and a1 <= x1 and b1 <= y1
 
 
-def test_online_fields_reuse_the_cache_and_content_fields_rebuild_it(smoke_root, tmp_path):  # noqa: F811
+def test_online_fields_reuse_the_cache_and_content_fields_rebuild_it(smoke_root, tmp_path):
     log = _Log()
     first = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log).cache.path
     assert log.built() == 1 and _caches(tmp_path, smoke_root) == [first]
@@ -116,7 +115,7 @@ def test_online_fields_reuse_the_cache_and_content_fields_rebuild_it(smoke_root,
     assert box_reach(DataConfig(box_source="detector", detector_run="x")) is None
 
 
-def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path):  # noqa: F811
+def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path):
     root = tmp_path / "ds"
     shutil.copytree(smoke_root, root)
     cache_dir = tmp_path / "cache"
@@ -139,7 +138,7 @@ def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path):  # noqa: F8
     assert all(_same(plain[i], c[i]) for i in range(len(plain)))
 
 
-def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  # noqa: F811
+def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):
     log = _Log()
     path = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log).cache.path
     # a build killed midway leaves only a temporary folder, which is not read and is removed by the next build
@@ -168,14 +167,14 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):  #
     assert log.built() == 3 and (ds.cache.path / "index.json").is_file()
 
 
-def test_an_unwritable_cache_folder_is_refused_clearly(smoke_root, tmp_path):  # noqa: F811
+def test_an_unwritable_cache_folder_is_refused_clearly(smoke_root, tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a folder")
     with pytest.raises(ValueError, match=r"sample cache: cannot write .* pass --cache-dir .* or --no-cache"):
         PosePointDataset(smoke_root, "train", JITTER, cache_dir=blocker)
 
 
-def test_a_read_only_cache_is_used_without_writing(smoke_root, tmp_path):  # noqa: F811
+def test_a_read_only_cache_is_used_without_writing(smoke_root, tmp_path):
     path = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path).cache.path
     before = {p: p.stat().st_mtime_ns for p in path.parent.rglob("*")}
     ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path)
@@ -184,7 +183,7 @@ def test_a_read_only_cache_is_used_without_writing(smoke_root, tmp_path):  # noq
     assert not ds.cache.region(0, 0, 0).depth.flags.writeable
 
 
-def test_fixed_seed_training_is_the_same_with_and_without_the_cache(smoke_root, tmp_path):  # noqa: F811
+def test_fixed_seed_training_is_the_same_with_and_without_the_cache(smoke_root, tmp_path):
     runs = []
     for cache_dir in (None, tmp_path / "cache"):
         res = train("g2l", smoke_root, tmp_path / f"run_{cache_dir is not None}", model_config={"width": "small"},
@@ -198,7 +197,7 @@ def test_fixed_seed_training_is_the_same_with_and_without_the_cache(smoke_root, 
     assert _caches(tmp_path / "cache", smoke_root)  # the run did read a cache
 
 
-def test_cli_train_caches_by_default_and_takes_no_cache(smoke_root, tmp_path, capsys, sample_cache_dir):  # noqa: F811
+def test_cli_train_caches_by_default_and_takes_no_cache(smoke_root, tmp_path, capsys, sample_cache_dir):
     from posemodels.commands import main
 
     base = ["train", "g2l", "--data", str(smoke_root), "--epochs", "1", "--batch-size", "4", "--threads", "1",

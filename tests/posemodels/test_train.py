@@ -11,7 +11,6 @@ import torch
 from eval.results import read_bop_results
 from posemodels.data import DataConfig, PosePointDataset
 from posemodels.train import TrainConfig, load_checkpoint, load_model, train
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 SMALL = {"width": "small"}
 DATA = DataConfig(num_points=64, box_source="jitter")
@@ -26,7 +25,7 @@ def _train(root, out, epochs: int, resume: bool = False, deterministic: bool = F
 
 
 @pytest.fixture(scope="module")
-def trained(smoke_root, tmp_path_factory):  # noqa: F811
+def trained(smoke_root, tmp_path_factory):
     return _train(smoke_root, tmp_path_factory.mktemp("g2l_run") / "run", epochs=8)
 
 
@@ -47,7 +46,7 @@ def test_checkpoint_holds_config_seed_class_map_and_loads_weights_only(trained):
     assert not list(trained.run_dir.glob(".*.tmp"))
 
 
-def test_trained_then_reloaded_model_predicts_identically(trained, smoke_root):  # noqa: F811
+def test_trained_then_reloaded_model_predicts_identically(trained, smoke_root):
     model, ck = load_model(trained.run_dir / "last.pt")
     ds = PosePointDataset(smoke_root, "train", DataConfig.from_dict(ck["data_config"]).replace(box_source="gt"),
                           class_map=ck["class_map"])
@@ -56,7 +55,7 @@ def test_trained_then_reloaded_model_predicts_identically(trained, smoke_root): 
     assert torch.equal(a["R"], b["R"]) and torch.equal(a["t"], b["t"])
 
 
-def test_resume_gives_the_weights_of_an_uninterrupted_run(smoke_root, tmp_path):  # noqa: F811
+def test_resume_gives_the_weights_of_an_uninterrupted_run(smoke_root, tmp_path):
     full = _train(smoke_root, tmp_path / "full", epochs=2, deterministic=True)
     _train(smoke_root, tmp_path / "part", epochs=2, deterministic=True, stop=1)  # interrupted after epoch 1
     resumed = _train(smoke_root, tmp_path / "part", epochs=2, resume=True, deterministic=True)
@@ -65,7 +64,7 @@ def test_resume_gives_the_weights_of_an_uninterrupted_run(smoke_root, tmp_path):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
-def test_run_folder_errors(trained, smoke_root, tmp_path):  # noqa: F811
+def test_run_folder_errors(trained, smoke_root, tmp_path):
     with pytest.raises(ValueError, match="already holds a run"):
         _train(smoke_root, trained.run_dir, epochs=1)
     with pytest.raises(ValueError, match="no checkpoint"):
@@ -76,7 +75,7 @@ def test_run_folder_errors(trained, smoke_root, tmp_path):  # noqa: F811
         load_checkpoint(tmp_path)
 
 
-def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, capsys):  # noqa: F811
+def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, capsys):
     from posemodels.commands import main
 
     out = tmp_path / "res.csv"
@@ -113,7 +112,7 @@ def test_cli_predict_writes_a_bop_results_csv(trained, smoke_root, tmp_path, cap
     assert len(read_bop_results(named)) == len(read_bop_results(plain))
 
 
-def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  # noqa: F811
+def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):
     from posemodels.commands import main
 
     run = tmp_path / "cli_run"
@@ -125,7 +124,7 @@ def test_cli_train_runs_and_reports_bad_options(smoke_root, tmp_path, capsys):  
     assert "unknown config keys ['widht']" in capsys.readouterr().err
 
 
-def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, smoke_root, tmp_path):  # noqa: F811
+def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, smoke_root, tmp_path):
     from eval.results import PoseEstimate
     from posemodels.predict import Estimate, predict, write_results
 
@@ -141,7 +140,7 @@ def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, s
     assert all(abs(r.time - per_image[(r.scene_id, r.im_id)]) < 1e-5 for r in rows)
 
 
-def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_root, tmp_path):  # noqa: F811
+def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_root, tmp_path):
     from posemodels.workflow import predict_runs
 
     preds, notes = predict_runs([trained.run_dir], [smoke_root], "train", tmp_path, icp=True, log=lambda s: None)
@@ -187,7 +186,7 @@ def test_object_weights_draw_each_object_that_many_times_per_epoch():
         FrameGroupedBatches(refs, 4, torch.Generator(), drop_last=True, copies=copies[:-1])
 
 
-def test_a_copy_of_a_sample_is_the_same_object_with_its_own_draws(smoke_root):  # noqa: F811
+def test_a_copy_of_a_sample_is_the_same_object_with_its_own_draws(smoke_root):
     ds = PosePointDataset(smoke_root, "train", DATA)
     n = len(ds)
     a, again, copy = ds[1], ds[1], ds[1 + 2 * n]
@@ -199,7 +198,7 @@ def test_a_copy_of_a_sample_is_the_same_object_with_its_own_draws(smoke_root):  
         ds[-1]
 
 
-def test_object_weights_are_recorded_and_bad_ones_fail_before_anything_is_written(smoke_root, tmp_path):  # noqa: F811
+def test_object_weights_are_recorded_and_bad_ones_fail_before_anything_is_written(smoke_root, tmp_path):
     from posemodels.train import split_scenes
 
     train_scenes, _ = split_scenes(smoke_root, "train", TrainConfig().val_fraction)  # what train() holds out
@@ -224,7 +223,7 @@ def test_object_weights_are_recorded_and_bad_ones_fail_before_anything_is_writte
     assert not (tmp_path / "none" / "last.pt").exists()
 
 
-def test_cli_object_weight(smoke_root, tmp_path, capsys):  # noqa: F811
+def test_cli_object_weight(smoke_root, tmp_path, capsys):
     from posemodels.commands import main
 
     base = ["train", "g2l", "--data", str(smoke_root), "--epochs", "1", "--batch-size", "4", "--threads", "1",
@@ -241,7 +240,7 @@ def test_cli_object_weight(smoke_root, tmp_path, capsys):  # noqa: F811
     assert not (tmp_path / "bad").exists() and not (tmp_path / "bad2").exists()
 
 
-def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(smoke_root, tmp_path, capsys):  # noqa: F811
+def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(smoke_root, tmp_path, capsys):
     """Issue 27: ``--resume --set width=thesis`` on a ``small`` run kept ``small`` without a word; so did any other
     model, data or training setting. The same values pass (the run continues)."""
     from posemodels.commands import main
@@ -270,7 +269,7 @@ def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(sm
               log=lambda s: None)
 
 
-def test_init_from_another_pipeline_names_both(trained, smoke_root, tmp_path, capsys):  # noqa: F811
+def test_init_from_another_pipeline_names_both(trained, smoke_root, tmp_path, capsys):
     from posemodels.commands import main
 
     rc = main(["train", "pointposenet", "--data", str(smoke_root), "--out", str(tmp_path / "p"), "--epochs", "1",

@@ -19,7 +19,6 @@ import pytest
 import torch
 
 from posemodels.train import load_checkpoint
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 REPO = Path(__file__).resolve().parents[2]
 OPTS = ["--threads", "1", "--deterministic", "--quiet", "--batch-size", "2", "--lr", "3e-3",
@@ -108,7 +107,7 @@ def _log(run: Path) -> list[dict]:
 
 
 @pytest.mark.slow
-def test_sigkill_during_training_then_resume_gives_the_uninterrupted_weights(smoke_root, tmp_path):  # noqa: F811
+def test_sigkill_during_training_then_resume_gives_the_uninterrupted_weights(smoke_root, tmp_path):
     # Kill once epoch 1 is saved; if a (much faster) machine finishes first, retry with more epochs.
     for epochs in (6, 24, 96):
         run = tmp_path / f"killed_{epochs}"
@@ -147,7 +146,7 @@ torch.save = _dying_save
 
 
 @pytest.mark.slow
-def test_sigkill_while_writing_a_checkpoint_leaves_the_previous_one_intact(smoke_root, tmp_path):  # noqa: F811
+def test_sigkill_while_writing_a_checkpoint_leaves_the_previous_one_intact(smoke_root, tmp_path):
     run, epochs = tmp_path / "torn", 4
     proc = _start(_args(smoke_root, run, epochs), tmp_path / "torn.log", prelude=DIE_WHILE_SAVING)
     assert proc.wait(timeout=90) == -signal.SIGKILL, (tmp_path / "torn.log").read_text()

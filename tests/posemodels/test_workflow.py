@@ -8,7 +8,6 @@ import pytest
 
 from posemodels.commands import main
 from posemodels.workflow import _camera_override, _demo_config, prepare_stress_set, register, run_label
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 def test_study_and_demo_arguments():
@@ -81,7 +80,7 @@ def test_demo_cache_options_resolve_as_s2r_trains(tmp_path, sample_cache_dir, ca
     assert "--cache-dir and --no-cache contradict" in capsys.readouterr().err and not (tmp_path / "d").exists()
 
 
-def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, tmp_path, monkeypatch, capsys,  # noqa: F811
+def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, tmp_path, monkeypatch, capsys,
                                                                     one_torch_thread):
     import argparse
 

@@ -10,7 +10,6 @@ import torch
 from posemodels import zoo, zoo_catalog
 from posemodels.predict import predict
 from posemodels.train import TrainConfig, load_checkpoint, train
-from tests.posemodels.test_data import smoke_root  # noqa: F401  (session fixture)
 
 
 @pytest.fixture()
@@ -25,7 +24,7 @@ def _run(root, out, epochs=1, init_from=None):
                  init_from=init_from, train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1))
 
 
-def test_zoo_round_trip_stages_and_predict(smoke_root, tmp_path, tmp_zoo, capsys):  # noqa: F811
+def test_zoo_round_trip_stages_and_predict(smoke_root, tmp_path, tmp_zoo, capsys):
     res = _run(smoke_root, tmp_path / "run")
     card_path = zoo.add(res.run_dir, "tiny_g2l", data={"command": "s2r generate smoke --out D", "seed": 0},
                         command="s2r train g2l --data D --out R --epochs 1", scores={"add_s": 0.1})
@@ -179,7 +178,7 @@ def test_card_scores_print_numbers_headlines_and_name_the_rest():
 
 
 @pytest.mark.slow
-def test_zoo_add_waits_for_another_add_and_keeps_both_stages(smoke_root, tmp_path, tmp_zoo):  # noqa: F811
+def test_zoo_add_waits_for_another_add_and_keeps_both_stages(smoke_root, tmp_path, tmp_zoo):
     """Adding to the zoo reads the card and the zoo's size and writes both: a second add waits for the first (the
     zoo's lock, synth.locking), so no stage is lost and the size limit holds for the two together."""
     import threading

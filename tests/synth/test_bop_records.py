@@ -19,12 +19,9 @@ from eval.protocols.data import load_bop_frames
 from posemodels.commands import main
 from posemodels.data import DataConfig, PosePointDataset
 from synth import bop
-from synth.config import load_config
 from synth.errors import UserError
-from synth.generate import generate
 from synth.validate import ERROR, validate_dataset
 
-SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 S0 = Path("train") / "000000"
 SC, SG, SI = (f"train/000000/{name}" for name in ("scene_camera.json", "scene_gt.json", "scene_gt_info.json"))
 TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points=64", "--val-max", "2",
@@ -32,17 +29,10 @@ TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("records") / "smoke"
-    generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False, seed=0)
-    return out
-
-
-@pytest.fixture(scope="module")
-def run(smoke, tmp_path_factory) -> Path:
+def run(smoke_root, tmp_path_factory) -> Path:
     """A one-epoch g2l run on the intact smoke dataset (what predict is given)."""
     out = tmp_path_factory.mktemp("records_run") / "run"
-    assert main(["train", "g2l", "--data", str(smoke), "--out", str(out), *TRAIN_OPTS]) == 0
+    assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), *TRAIN_OPTS]) == 0
     return out
 
 
@@ -104,17 +94,17 @@ CASES = {
 }
 
 
-def _broken(smoke: Path, tmp_path: Path, case: str) -> tuple[Path, Path, str]:
+def _broken(smoke_root: Path, tmp_path: Path, case: str) -> tuple[Path, Path, str]:
     rel, damage, message = CASES[case]
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     damage(root / rel)
     return root, message.split(":")[0], f"{root}/{message}"
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
-def test_validate_rejects_and_every_reader_refuses_with_the_file_frame_and_field(smoke, tmp_path, case):
-    root, named, pattern = _broken(smoke, tmp_path, case)
+def test_validate_rejects_and_every_reader_refuses_with_the_file_frame_and_field(smoke_root, tmp_path, case):
+    root, named, pattern = _broken(smoke_root, tmp_path, case)
     errors = [p for p in validate_dataset(root, sample=None, render=False) if p.level == ERROR]
     assert [p for p in errors if p.file == named], f"s2r validate reports nothing in {named} for {case}: {errors}"
     pattern = "^" + pattern
@@ -127,8 +117,8 @@ def test_validate_rejects_and_every_reader_refuses_with_the_file_frame_and_field
 
 @pytest.mark.parametrize("case", ["no depth_scale", "obj_id not in models_info", "frame missing from scene_camera",
                                   "scene_gt a list", "manifest splits a list"])
-def test_train_and_predict_refuse_the_dataset_in_one_line(smoke, run, tmp_path, capsys, case):
-    root, named, _ = _broken(smoke, tmp_path, case)
+def test_train_and_predict_refuse_the_dataset_in_one_line(smoke_root, run, tmp_path, capsys, case):
+    root, named, _ = _broken(smoke_root, tmp_path, case)
     path = root / named
     out = tmp_path / "run"
     assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
@@ -140,16 +130,16 @@ def test_train_and_predict_refuse_the_dataset_in_one_line(smoke, run, tmp_path, 
     assert not (tmp_path / "r.csv").exists()
 
 
-def test_the_intact_dataset_and_the_real_lmo_slice_read(smoke, lmo_root):
-    assert not [p for p in validate_dataset(smoke, sample=None, render=False) if p.level == ERROR]
-    assert len(PosePointDataset(smoke, "train", DataConfig(num_points=64))) > 0
+def test_the_intact_dataset_and_the_real_lmo_slice_read(smoke_root, lmo_root):
+    assert not [p for p in validate_dataset(smoke_root, sample=None, render=False) if p.level == ERROR]
+    assert len(PosePointDataset(smoke_root, "train", DataConfig(num_points=64))) > 0
     frames = load_bop_frames(bop.BopDataset(lmo_root), "test")
     assert len(frames) == 24 and all(f.gts for f in frames.values())
 
 
-def test_models_meta_is_read_through_the_checked_reader(smoke, tmp_path):
+def test_models_meta_is_read_through_the_checked_reader(smoke_root, tmp_path):
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     meta = root / "models" / "models_meta.json"
     assert set(bop.load_models_meta(meta)) == set(bop.BopDataset(root).models_info())
     _text(meta, "{", '{"1": {}, ')
@@ -160,9 +150,9 @@ def test_models_meta_is_read_through_the_checked_reader(smoke, tmp_path):
         bop.load_models_meta(meta)
 
 
-def test_a_frame_without_depth_needs_no_depth_scale(smoke, tmp_path):
+def test_a_frame_without_depth_needs_no_depth_scale(smoke_root, tmp_path):
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     (root / S0 / "depth" / "000001.png").unlink()
     _edit(root / S0 / "scene_camera.json", lambda d: _entry(d, "1", lambda e: e.pop("depth_scale")))
     sc = bop.BopDataset(root).scene("train", 0)
@@ -170,8 +160,8 @@ def test_a_frame_without_depth_needs_no_depth_scale(smoke, tmp_path):
     assert "depth_scale" not in bop.scene_camera_json(sc.camera)["1"]  # written back as read: no 1.0 made up
 
 
-def test_evaluate_refuses_a_scene_camera_key_that_is_not_an_image_id(smoke, tmp_path, capsys):
-    root, _, pattern = _broken(smoke, tmp_path, "a key that is not an image id")
+def test_evaluate_refuses_a_scene_camera_key_that_is_not_an_image_id(smoke_root, tmp_path, capsys):
+    root, _, pattern = _broken(smoke_root, tmp_path, "a key that is not an image id")
     results = tmp_path / "r.csv"
     results.write_text("scene_id,im_id,obj_id,score,R,t,time\n0,0,1,1.0,1 0 0 0 1 0 0 0 1,0 0 500,-1\n")
     assert main(["evaluate", "add", str(root), str(results), "--split", "train", "--out", str(tmp_path / "ev")]) == 2
@@ -179,11 +169,11 @@ def test_evaluate_refuses_a_scene_camera_key_that_is_not_an_image_id(smoke, tmp_
     assert err.count("\n") == 1 and f"{root}/train/000000/scene_camera.json: key 'x' is not an image id" in err
 
 
-def test_an_image_of_another_size_than_scene_camera_says_is_refused_where_read(smoke, tmp_path):
+def test_an_image_of_another_size_than_scene_camera_says_is_refused_where_read(smoke_root, tmp_path):
     import cv2
 
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     depth = root / S0 / "depth" / "000000.png"
     d = cv2.imread(str(depth), cv2.IMREAD_ANYDEPTH)
     cv2.imwrite(str(depth), cv2.resize(d, (d.shape[1] // 2, d.shape[0] // 2), interpolation=cv2.INTER_NEAREST))
@@ -219,7 +209,7 @@ end_header
 """
 
 
-def test_model_meshes_are_read_through_one_checked_reader(smoke, tmp_path, capsys):
+def test_model_meshes_are_read_through_one_checked_reader(smoke_root, tmp_path, capsys):
     ply = tmp_path / "obj_000001.ply"
     with pytest.raises(UserError, match=f"^missing model file {ply}"):
         bop.read_model_mesh(ply)
@@ -230,7 +220,7 @@ def test_model_meshes_are_read_through_one_checked_reader(smoke, tmp_path, capsy
     with pytest.raises(UserError, match=f"^{ply}: a face indexes vertex 7 of 3 vertices"):
         bop.read_model_mesh(ply)
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     (root / "models" / "obj_000002.ply").write_text("garbage")  # a model the training reads (train, predict, ICP)
     out = tmp_path / "run"
     assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
@@ -238,9 +228,9 @@ def test_model_meshes_are_read_through_one_checked_reader(smoke, tmp_path, capsy
     assert err == f"s2r train: error: {root}/models/obj_000002.ply: not a readable mesh (ValueError: Not a ply file!)\n"
 
 
-def test_a_camera_json_without_integer_size_falls_back_to_the_image(smoke, tmp_path):
+def test_a_camera_json_without_integer_size_falls_back_to_the_image(smoke_root, tmp_path):
     root = tmp_path / "ds"
-    shutil.copytree(smoke, root)
+    shutil.copytree(smoke_root, root)
     for sid in ("000000", "000001"):
         _edit(root / "train" / sid / "scene_camera.json",
               lambda d: {k: {f: v for f, v in e.items() if f not in ("width", "height")} for k, e in d.items()})
