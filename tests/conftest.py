@@ -41,3 +41,16 @@ def smoke_root(tmp_path_factory) -> Path:
     # an open ICP question recorded in the closing note, not hidden by a looser bound.
     generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False, seed=0)
     return out
+
+
+@pytest.fixture(scope="session")
+def smoke_dataset(tmp_path_factory) -> Path:
+    """The smoke scenes as ``s2r generate scenes/smoke.yaml`` writes them (the split's seed derived from the
+    config's), generated once per session for every test module; read it, copy it to change it."""
+    from synth.config import load_config
+    from synth.generate import generate
+
+    out = tmp_path_factory.mktemp("smoke") / "ds"
+    rep = generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
+    assert rep.frames_written == 4 and rep.scenes_written == [0, 1]
+    return out

@@ -33,19 +33,9 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
-def smoke_data(tmp_path_factory):
-    from synth.config import load_config
-    from synth.generate import generate
-
-    out = tmp_path_factory.mktemp("det_smoke")
-    generate(load_config("scenes/smoke.yaml"), out, config_dir="scenes", progress=False)
-    return out
-
-
-@pytest.fixture(scope="module")
-def trained(smoke_data, tmp_path_factory):
+def trained(smoke_dataset, tmp_path_factory):
     run = tmp_path_factory.mktemp("det_run")
-    m = train_detector(smoke_data, out_dir=run, epochs=8, batch_size=4, input_size=128, width=8, lr=5e-3,
+    m = train_detector(smoke_dataset, out_dir=run, epochs=8, batch_size=4, input_size=128, width=8, lr=5e-3,
                        val_split="train", val_every=100, progress=False, augment=False)
     return run, m
 
@@ -244,23 +234,23 @@ def test_training_reduces_loss_and_writes_run(trained):
     assert 0.0 <= saved["final"]["val_mAP50_95"] <= saved["final"]["val_mAP50"] <= 1.0
 
 
-def test_training_is_deterministic(smoke_data, tmp_path):
+def test_training_is_deterministic(smoke_dataset, tmp_path):
     kw = dict(epochs=1, batch_size=2, input_size=64, width=4, progress=False, max_iters=2)
-    train_detector(smoke_data, out_dir=tmp_path / "a", **kw)
-    train_detector(smoke_data, out_dir=tmp_path / "b", **kw)
+    train_detector(smoke_dataset, out_dir=tmp_path / "a", **kw)
+    train_detector(smoke_dataset, out_dir=tmp_path / "b", **kw)
     a, b = Detector.load(tmp_path / "a"), Detector.load(tmp_path / "b")
     for (k, va), vb in zip(a.net.state_dict().items(), b.net.state_dict().values(), strict=True):
         assert torch.equal(va, vb), k
 
 
-def test_resume_continues_an_interrupted_run_exactly(smoke_data, tmp_path):
+def test_resume_continues_an_interrupted_run_exactly(smoke_dataset, tmp_path):
     kw = dict(epochs=3, batch_size=2, input_size=64, width=4, progress=False, val_split="train")
-    whole = train_detector(smoke_data, out_dir=tmp_path / "whole", **kw)
-    train_detector(smoke_data, out_dir=tmp_path / "cut", stop_after_epoch=1, **kw)
+    whole = train_detector(smoke_dataset, out_dir=tmp_path / "whole", **kw)
+    train_detector(smoke_dataset, out_dir=tmp_path / "cut", stop_after_epoch=1, **kw)
     assert torch.load(tmp_path / "cut" / "last.pt", weights_only=True)["epoch"] == 1
     with pytest.raises(ValueError, match="already holds a run"):
-        train_detector(smoke_data, out_dir=tmp_path / "cut", **kw)
-    resumed = train_detector(smoke_data, out_dir=tmp_path / "cut", resume=True, progress=False)
+        train_detector(smoke_dataset, out_dir=tmp_path / "cut", **kw)
+    resumed = train_detector(smoke_dataset, out_dir=tmp_path / "cut", resume=True, progress=False)
     drop = ("seconds", "time_s")
     assert [{k: v for k, v in h.items() if k not in drop} for h in resumed["history"]] == [
         {k: v for k, v in h.items() if k not in drop} for h in whole["history"]]
@@ -269,7 +259,7 @@ def test_resume_continues_an_interrupted_run_exactly(smoke_data, tmp_path):
         assert torch.equal(va, vb), k
     assert len((tmp_path / "cut" / "log.jsonl").read_text().splitlines()) == 3
     with pytest.raises(ValueError, match="resume: no checkpoint"):
-        train_detector(smoke_data, out_dir=tmp_path / "none", resume=True)
+        train_detector(smoke_dataset, out_dir=tmp_path / "none", resume=True)
 
 
 def test_warmup_cosine_scheduler_gives_the_schedule_and_resumes_into_a_longer_one():
@@ -304,12 +294,12 @@ def test_load_reads_runs_written_before_the_shared_loop(trained, tmp_path):
         assert torch.equal(va, vb), k
 
 
-def test_save_load_round_trip_predicts_identically(trained, smoke_data, tmp_path):
+def test_save_load_round_trip_predicts_identically(trained, smoke_dataset, tmp_path):
     from synth.bop import BopDataset
 
     run, _ = trained
     det = Detector.load(run)
-    rgb = BopDataset(smoke_data).scene("train", 0).rgb(0)
+    rgb = BopDataset(smoke_dataset).scene("train", 0).rgb(0)
     det.save(tmp_path / "copy.pt")
     again = Detector.load(tmp_path / "copy.pt")
     assert again.class_ids == det.class_ids == (1, 2, 3, 4, 5, 6)
@@ -345,22 +335,22 @@ def test_bad_inputs_raise_value_errors(tmp_path):
         train_detector(tmp_path / "missing", out_dir=tmp_path / "run")
 
 
-def test_warm_start_continues_and_checks_the_class_map(trained, smoke_data, tmp_path):
+def test_warm_start_continues_and_checks_the_class_map(trained, smoke_dataset, tmp_path):
     run, m = trained
     kw = dict(out_dir=tmp_path / "c", batch_size=4, input_size=128, progress=False, augment=False, lr=5e-3)
-    cont = train_detector(smoke_data, epochs=1, width=8, init_from=run, **kw)
+    cont = train_detector(smoke_dataset, epochs=1, width=8, init_from=run, **kw)
     assert cont["history"][0]["loss"] < m["history"][0]["loss"]  # starts from the trained weights
     with pytest.raises(ValueError, match="differ from this training"):  # another folder: "c" holds a run now
-        train_detector(smoke_data, epochs=1, width=4, init_from=run, **{**kw, "out_dir": tmp_path / "d"})
+        train_detector(smoke_dataset, epochs=1, width=4, init_from=run, **{**kw, "out_dir": tmp_path / "d"})
 
 
-def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(smoke_data, tmp_path, capsys):
+def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(smoke_dataset, tmp_path, capsys):
     from posemodels.commands import main
 
     run = tmp_path / "cli_det"
     before = torch.get_num_threads()
     try:
-        rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1",
+        rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(run), "--epochs", "1",
                    "--batch-size", "2", "--lr", "1e-3", "--threads", "1", "--quiet", "--precision", "fp32",
                    "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=2"])
     finally:
@@ -370,14 +360,14 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
     assert (metrics["batch_size"], metrics["lr"], metrics["precision"]) == (2, 1e-3, "fp32")
     capsys.readouterr()
     # --resume applies to the detector now (it trains through posemodels.loop); pose-only flags are still refused
-    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(tmp_path / "x"), "--resume",
+    rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(tmp_path / "x"), "--resume",
                "--box-source", "gt"])
     assert rc == 2 and "--box-source do(es) not apply to the detector" in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
-    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--set", "width=8"])
+    rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(run), "--resume", "--set", "width=8"])
     assert rc == 2 and f"--resume {run}: --set width=8 but the run has width=4" in capsys.readouterr().err
     try:
-        rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--resume", "--epochs", "2",
+        rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(run), "--resume", "--epochs", "2",
                    "--threads", "1", "--quiet"])
     finally:
         torch.set_num_threads(before)
@@ -390,17 +380,17 @@ def test_cli_train_detector_passes_batch_lr_threads_and_refuses_pose_only_flags(
 
 
 @pytest.fixture(scope="module")
-def trained_longer(smoke_data, tmp_path_factory):
+def trained_longer(smoke_dataset, tmp_path_factory):
     """30 epochs (about 7 s): a detector that finds the smoke objects (mAP@0.5 1.0 on its training frames, mAP@0.5:0.95
     about 0.6), so that two scorings agreeing means something."""
     run = tmp_path_factory.mktemp("det_run30")
-    train_detector(smoke_data, out_dir=run, epochs=30, batch_size=4, input_size=128, width=8, lr=5e-3, progress=False,
-                   augment=False)
+    train_detector(smoke_dataset, out_dir=run, epochs=30, batch_size=4, input_size=128, width=8, lr=5e-3,
+                   progress=False, augment=False)
     return run
 
 
 @pytest.mark.parametrize("max_per_class", [1, 3])
-def test_predict_then_evaluate_detection2d_equals_evaluate_detector(trained_longer, smoke_data, tmp_path,
+def test_predict_then_evaluate_detection2d_equals_evaluate_detector(trained_longer, smoke_dataset, tmp_path,
                                                                     max_per_class):
     """The results-file path (s2r predict RUN -> JSON -> s2r evaluate detection2d) gives exactly the figures of
     evaluate_detector on the same weights, split and decoding settings."""
@@ -408,11 +398,11 @@ def test_predict_then_evaluate_detection2d_equals_evaluate_detector(trained_long
     from posemodels.detector import evaluate_detector
 
     run = trained_longer
-    old = evaluate_detector(Detector.load(run), smoke_data, "train", score_thresh=0.01, max_per_class=max_per_class)
+    old = evaluate_detector(Detector.load(run), smoke_dataset, "train", score_thresh=0.01, max_per_class=max_per_class)
     res = tmp_path / "det_smoke-train.json"
-    assert s2r(["predict", str(run), "--data", str(smoke_data), "--split", "train", "--out", str(res),
+    assert s2r(["predict", str(run), "--data", str(smoke_dataset), "--split", "train", "--out", str(res),
                 "--max-per-class", str(max_per_class)]) == 0
-    assert s2r(["evaluate", "detection2d", str(smoke_data), str(res), "--split", "train", "--out",
+    assert s2r(["evaluate", "detection2d", str(smoke_dataset), str(res), "--split", "train", "--out",
                 str(tmp_path / "eval"), "--strict"]) == 0
     new = json.loads((tmp_path / "eval" / "scores.json").read_text())
     assert old["mAP50"] > 0.5 and 0.2 < old["mAP50_95"] < 0.95  # found, not perfectly: agreement means something
@@ -425,17 +415,17 @@ def test_predict_then_evaluate_detection2d_equals_evaluate_detector(trained_long
                for c in range(1, 7)) <= max_per_class
 
 
-def test_predict_refuses_options_of_the_other_kind(trained, smoke_data, tmp_path, capsys):
+def test_predict_refuses_options_of_the_other_kind(trained, smoke_dataset, tmp_path, capsys):
     from posemodels.commands import main as s2r
 
     run, _ = trained
-    assert s2r(["predict", str(run), "--data", str(smoke_data), "--split", "train", "--refine", "2", "--out",
+    assert s2r(["predict", str(run), "--data", str(smoke_dataset), "--split", "train", "--refine", "2", "--out",
                 str(tmp_path / "x.json")]) == 2
     assert "--refine apply to pose models; " in capsys.readouterr().err
     assert not (tmp_path / "x.json").exists()
 
 
-def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypatch, capsys):
+def test_detector_in_the_zoo_round_trip(trained, smoke_dataset, tmp_path, monkeypatch, capsys):
     from posemodels import zoo, zoo_catalog
     from posemodels.commands import main as s2r
     from synth.bop import BopDataset
@@ -457,10 +447,10 @@ def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypat
     assert load_detector("zoo:tiny_det").class_ids == (1, 2, 3, 4, 5, 6)
     det, full = Detector.load("zoo:tiny_det"), Detector.load(run)
     assert {v.dtype for v in det.net.state_dict().values() if v.is_floating_point()} == {torch.float32}
-    rgb = BopDataset(smoke_data).scene("train", 0).rgb(0)
+    rgb = BopDataset(smoke_dataset).scene("train", 0).rgb(0)
     np.testing.assert_allclose(det.heatmap(rgb), full.heatmap(rgb), atol=2e-2)
     res = tmp_path / "tiny-det_smoke-train.json"
-    assert s2r(["predict", "zoo:tiny_det", "--data", str(smoke_data), "--split", "train", "--out", str(res)]) == 0
+    assert s2r(["predict", "zoo:tiny_det", "--data", str(smoke_dataset), "--split", "train", "--out", str(res)]) == 0
     assert len(json.loads(res.read_text())) > 0
     capsys.readouterr()
     assert s2r(["zoo", "list"]) == 0
@@ -469,18 +459,18 @@ def test_detector_in_the_zoo_round_trip(trained, smoke_data, tmp_path, monkeypat
     assert "held out too: ${BOP_PATH}/lmo (test, s2r evaluate detection2d)" in out and "    mAP50: 0.25" in out
 
 
-def test_cli_train_detector_refuses_an_unknown_setting_naming_it(smoke_data, tmp_path, capsys):
+def test_cli_train_detector_refuses_an_unknown_setting_naming_it(smoke_dataset, tmp_path, capsys):
     from posemodels.commands import main
 
     run = tmp_path / "typo"
-    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1", "--quiet",
+    rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(run), "--epochs", "1", "--quiet",
                "--set", "widht=8"])
     err = capsys.readouterr().err
     assert rc == 2 and "--set: unknown keys ['widht']" in err and "'width'" in err, err  # was a TypeError (bug)
     assert not run.exists()
 
 
-def test_detector_class_by_speaks_the_data_vocabulary_and_reads_the_old_name(smoke_data, tmp_path, capsys):
+def test_detector_class_by_speaks_the_data_vocabulary_and_reads_the_old_name(smoke_dataset, tmp_path, capsys):
     from posemodels.commands import main
     from posemodels.detector.training import DetectorTrainConfig, recorded_train_config
 
@@ -488,7 +478,7 @@ def test_detector_class_by_speaks_the_data_vocabulary_and_reads_the_old_name(smo
     with pytest.raises(ValueError, match="class_by='objects': allowed 'object' or 'category'"):
         DetectorTrainConfig(class_by="objects")
     run = tmp_path / "old_name"
-    rc = main(["train", "detector", "--data", str(smoke_data), "--out", str(run), "--epochs", "1", "--quiet",
+    rc = main(["train", "detector", "--data", str(smoke_dataset), "--out", str(run), "--epochs", "1", "--quiet",
                "--threads", "1", "--set", "input_size=64", "--set", "width=4", "--set", "max_iters=1",
                "--set", "class_by=obj_id"])
     err = capsys.readouterr().err

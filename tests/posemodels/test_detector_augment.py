@@ -25,17 +25,6 @@ from posemodels.detector.frames import dataset_class_ids, load_frames
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-@pytest.fixture(scope="module")
-def smoke_data(tmp_path_factory):
-    from synth.config import load_config
-    from synth.generate import generate
-
-    out = tmp_path_factory.mktemp("det_aug_smoke")
-    cfg = load_config("scenes/smoke.yaml", overrides={"num_scenes": 2})
-    generate(cfg, out, config_dir="scenes", progress=False)
-    return out
-
-
 # -- cut-out --------------------------------------------------------------------------------------
 
 
@@ -121,9 +110,9 @@ def test_augment_config_presets_overrides_and_errors():
         AugmentConfig(jpeg_quality=(50, 120))
 
 
-def test_real_batches_are_deterministic_and_targets_follow_the_kept_boxes(smoke_data):
-    ids = dataset_class_ids(smoke_data)
-    frames = load_frames(smoke_data, "train", ids)[:4]
+def test_real_batches_are_deterministic_and_targets_follow_the_kept_boxes(smoke_dataset):
+    ids = dataset_class_ids(smoke_dataset)
+    frames = load_frames(smoke_dataset, "train", ids)[:4]
     cfg = AugmentConfig(cutout_prob=1.0, cutout_size=(0.3, 0.6), jpeg_prob=1.0)
     a = make_batch(frames, ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
     b = make_batch(frames, ImageCache(), (96, 64), 96, len(ids), np.random.default_rng(2), cfg)
@@ -138,16 +127,16 @@ def test_real_batches_are_deterministic_and_targets_follow_the_kept_boxes(smoke_
 # -- training options -----------------------------------------------------------------------------
 
 
-def test_num_scenes_restricts_the_training_frames(smoke_data, tmp_path):
-    ids = dataset_class_ids(smoke_data)
-    one = load_frames(smoke_data, "train", ids, num_scenes=1)
+def test_num_scenes_restricts_the_training_frames(smoke_dataset, tmp_path):
+    ids = dataset_class_ids(smoke_dataset)
+    one = load_frames(smoke_dataset, "train", ids, num_scenes=1)
     assert {fr.scene.path.name for fr in one} == {"000000"}
-    assert len(one) < len(load_frames(smoke_data, "train", ids))
+    assert len(one) < len(load_frames(smoke_dataset, "train", ids))
     with pytest.raises(ValueError, match="num_scenes=5: split 'train' of .* has only 2 scenes"):
-        load_frames(smoke_data, "train", ids, num_scenes=5)
+        load_frames(smoke_dataset, "train", ids, num_scenes=5)
     with pytest.raises(ValueError, match="num_scenes=0: an integer >= 1"):
-        load_frames(smoke_data, "train", ids, num_scenes=0)
-    m = train_detector(smoke_data, out_dir=tmp_path / "r", epochs=1, batch_size=2, input_size=64, width=4,
+        load_frames(smoke_dataset, "train", ids, num_scenes=0)
+    m = train_detector(smoke_dataset, out_dir=tmp_path / "r", epochs=1, batch_size=2, input_size=64, width=4,
                        progress=False, max_iters=1, num_scenes=1, precision="bf16")
     assert m["n_train_frames"] == len(one) and m["num_scenes"] == 1 and m["precision"] == "bf16"
     assert m["augment"] == AUGMENT_PRESETS["real"].to_dict()
@@ -157,16 +146,16 @@ def test_num_scenes_restricts_the_training_frames(smoke_data, tmp_path):
     assert "forward" not in det.net.__dict__
 
 
-def test_resume_of_a_run_made_before_presets_uses_v1(smoke_data, tmp_path):
+def test_resume_of_a_run_made_before_presets_uses_v1(smoke_dataset, tmp_path):
     kw = dict(epochs=2, batch_size=2, input_size=64, width=4, progress=False, augment="v1")
-    whole = train_detector(smoke_data, out_dir=tmp_path / "whole", **kw)
-    train_detector(smoke_data, out_dir=tmp_path / "cut", stop_after_epoch=1, **kw)
+    whole = train_detector(smoke_dataset, out_dir=tmp_path / "whole", **kw)
+    train_detector(smoke_dataset, out_dir=tmp_path / "cut", stop_after_epoch=1, **kw)
     ck = torch.load(tmp_path / "cut" / "last.pt", weights_only=True)
     for k in ("num_scenes", "precision"):  # what an old checkpoint lacks
         del ck["train_args"][k]
     ck["train_args"]["augment"] = True  # and what it stored for augmentation
     torch.save(ck, tmp_path / "cut" / "last.pt")
-    resumed = train_detector(smoke_data, out_dir=tmp_path / "cut", resume=True, progress=False)
+    resumed = train_detector(smoke_dataset, out_dir=tmp_path / "cut", resume=True, progress=False)
     assert resumed["augment"] == AUGMENT_PRESETS["v1"].to_dict() and resumed["precision"] == "fp32"
     a, b = Detector.load(tmp_path / "whole" / "last.pt"), Detector.load(tmp_path / "cut" / "last.pt")
     for (k, va), vb in zip(a.net.state_dict().items(), b.net.state_dict().values(), strict=True):

@@ -3,10 +3,6 @@
 from __future__ import annotations
 
 import json
-import shutil
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,7 +14,6 @@ from posemodels.voting import VotingParams
 from synth.geometry import random_rotation
 
 HALF = np.array([0.04, 0.03, 0.05])
-ROOT = Path(__file__).resolve().parents[2]
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -227,14 +222,6 @@ def test_tiny_overfit_lowers_the_loss():
         opt.step()
         losses.append(loss.item())
     assert losses[-1] < 0.5 * losses[0]
-
-
-@pytest.fixture(scope="module")
-def smoke_dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("ppn") / "smoke"
-    exe = shutil.which("s2r", path=str(Path(sys.executable).parent)) or "s2r"
-    subprocess.run([exe, "generate", str(ROOT / "scenes" / "smoke.yaml"), "--out", str(out), "--quiet"], check=True)
-    return out
 
 
 def test_training_loop_lowers_the_loss_on_smoke_scenes(smoke_dataset, tmp_path):

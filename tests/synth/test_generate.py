@@ -23,14 +23,6 @@ from synth.seeds import split_seed
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
 
-@pytest.fixture(scope="module")
-def smoke_dataset(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("smoke") / "ds"
-    rep = generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
-    assert rep.frames_written == 4 and rep.scenes_written == [0, 1]
-    return out
-
-
 def _models(ds: bop.BopDataset) -> dict[int, trimesh.Trimesh]:
     out = {}
     for obj_id in ds.models_info():

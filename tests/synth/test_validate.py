@@ -12,18 +12,7 @@ import pytest
 
 from posemodels.commands import main as s2r
 from synth import validate
-from synth.config import load_config
-from synth.generate import generate
 from synth.validate import ERROR, validate_dataset
-
-SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
-
-
-@pytest.fixture(scope="module")
-def clean(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("val") / "smoke"
-    generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
-    return out
 
 
 def _errors(problems):
@@ -36,9 +25,9 @@ def _find(problems, check: str, file: str, frame: int | None = None):
     return hits
 
 
-def test_clean_generated_dataset_passes(clean, capsys):
-    assert validate_dataset(clean, sample=None) == []
-    assert s2r(["validate", str(clean), "--sample", "0"]) == 0
+def test_clean_generated_dataset_passes(smoke_dataset, capsys):
+    assert validate_dataset(smoke_dataset, sample=None) == []
+    assert s2r(["validate", str(smoke_dataset), "--sample", "0"]) == 0
     assert "0 error(s), 0 warning(s)" in capsys.readouterr().out
 
 
@@ -50,9 +39,9 @@ def _swap(a: Path, b: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def corrupted(clean, tmp_path_factory) -> tuple[Path, list]:
+def corrupted(smoke_dataset, tmp_path_factory) -> tuple[Path, list]:
     root = tmp_path_factory.mktemp("bad") / "smoke"
-    shutil.copytree(clean, root)
+    shutil.copytree(smoke_dataset, root)
     s0, s1 = root / "train" / "000000", root / "train" / "000001"
     # 1. missing frame: rgb and depth of frame 1 of scene 0 are gone (the JSON still lists the frame)
     (s0 / "rgb" / "000001.png").unlink()
@@ -129,15 +118,15 @@ def test_cli_lists_problems_and_fails(corrupted, capsys):
     assert "train/000000/scene_gt.json [frame 0]: pose-units" in out
 
 
-def test_missing_models_and_scene_files(clean, tmp_path):
+def test_missing_models_and_scene_files(smoke_dataset, tmp_path):
     root = tmp_path / "ds"
-    shutil.copytree(clean, root)
+    shutil.copytree(smoke_dataset, root)
     shutil.rmtree(root / "models")
     (root / "train" / "000001" / "scene_gt_info.json").unlink()
     problems = validate_dataset(root, sample=1)
     _find(problems, "missing-file", "models/models_info.json")
     _find(problems, "missing-file", "train/000001/scene_gt_info.json")
-    info = json.loads((clean / "models" / "models_info.json").read_text())
+    info = json.loads((smoke_dataset / "models" / "models_info.json").read_text())
     (root / "models").mkdir()
     (root / "models" / "models_info.json").write_text(json.dumps({k: {**v, "diameter": v["diameter"] / 1000}
                                                                   for k, v in info.items()}))
@@ -160,9 +149,9 @@ def test_real_lmo_slice_passes(lmo_root, monkeypatch):
     assert {p.check for p in rest} <= {"partial-modality"}
 
 
-def test_sample_and_rng_are_checked(clean):
+def test_sample_and_rng_are_checked(smoke_dataset):
     with pytest.raises(ValueError, match="sample must be"):
-        validate_dataset(clean, sample=0)
+        validate_dataset(smoke_dataset, sample=0)
     with pytest.raises(ValueError, match="dataset folder not found"):
-        validate_dataset(clean / "nope")
-    assert validate_dataset(clean, sample=1, rng=np.random.default_rng(3)) == []
+        validate_dataset(smoke_dataset / "nope")
+    assert validate_dataset(smoke_dataset, sample=1, rng=np.random.default_rng(3)) == []
