@@ -7,10 +7,10 @@ The stress set: the ``intrinsics`` preset on the real LM-O meshes at 160x120 (76
     V='[{preset: linemod, width: 160, height: 120}, {preset: ycbv_uw, width: 160, height: 120},
         {preset: ycbv_cmu, width: 160, height: 120}, {preset: tudl, width: 160, height: 120},
         {preset: real275, width: 160, height: 120}, {preset: camera25, width: 160, height: 120}]'
-    BOP_PATH=../shared/real s2r generate intrinsics --out /tmp/stress --set num_scenes=76 \\
+    s2r generate intrinsics --out DIR --set num_scenes=76 \\
         --set "camera.intrinsics={preset: linemod, width: 160, height: 120}" --set "variations.values=$V"
 
-Then ``python -m benchmarks.bench_study_scoring --data /tmp/stress --out /tmp/bench [--reference OLD]`` writes
+Then ``python -m benchmarks.bench_study_scoring --data DIR --out OUT [--reference OLD]`` writes
 ``--n`` (10,000) estimates, the GT poses of the first ``--n`` scored instances with seeded noise (rotation up to
 15 deg, 1 cm translation; about half are correct at 10 % of the diameter), as a BOP19 CSV and times, on it:
 
@@ -19,7 +19,7 @@ Then ``python -m benchmarks.bench_study_scoring --data /tmp/stress --out /tmp/be
   does for that metric, and what a study adds for ``--metric mssd``/``mspd``);
 - ``vsd``: the same on the first ``--vsd-n`` estimates only (two depth renders per estimate).
 
-``OLD`` is a checkout of the code to compare with (e.g. ``git worktree add /tmp/old COMMIT``); the script runs
+``OLD`` is a checkout of the code to compare with (e.g. ``git worktree add OLD COMMIT``); the script runs
 itself there in a subprocess (``PYTHONPATH=OLD``), then compares the per-instance ADD(-S), rotation and translation
 errors, the 0/1 scores and the BOP19 recalls with the ones of this checkout.
 """
