@@ -50,7 +50,7 @@ import numpy as np
 from posemodels.crops import Region, SampleRef, box_reach_window, crop_box_points
 from synth.bop import naming_os_errors
 from synth.errors import UserError
-from synth.ownership import remove_temporaries
+from synth.ownership import remove_temporaries, staged_folder
 
 CACHE_FORMAT = "s2r-sample-cache/1"
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/samples")  # the CLI's default (expanded there)
@@ -226,6 +226,16 @@ def open_or_build(ds, cache_dir: str | os.PathLike, reach: float, progress: bool
     return build_cache(ds, base, identity, reach, progress, log)
 
 
+def _rename_or_theirs(tmp: Path, final: Path) -> None:
+    """Rename the built cache into place; when another process built the same key meanwhile, use that one."""
+    try:
+        os.rename(tmp, final)
+    except OSError:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if not final.is_dir():
+            raise
+
+
 def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = False, log=None) -> SampleCache:
     """Build the cache of ``ds``'s split into ``base`` (temporary folder renamed into place) and open it."""
     from synth.progress import progress_bar
@@ -252,50 +262,41 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
     rows, pixels = [], 0
     bar = progress_bar(len(frames), f"sample cache {ds.split}", progress, unit="frame")
     try:
-        with naming_os_errors(tmp), open(tmp / "depth.bin", "wb") as fd, open(tmp / "labels.bin", "wb") as fl:
-            for sid, im_id, inst in frames:
-                sc = ds._scene(sid)
-                fr = ds._frame(sid, im_id)
-                depth = fr["depth"]
-                if depth.dtype != np.float32:
-                    raise UserError(f"{sc.path}: depth of frame {im_id} read as {depth.dtype}, expected float32")
-                height, width = depth.shape
-                for k in inst:
-                    info = sc.gt_info[im_id][k]
-                    box = np.asarray(info.bbox_visib, dtype=np.float64)
-                    x0, y0, x1, y1 = box_reach_window(box, reach, width, height)
-                    pts, pix = crop_box_points(depth, fr["K_px"], box)
-                    ref = SampleRef(sid, im_id, k, sc.gt[im_id][k].obj_id, info.visib_fract)
-                    lab = np.zeros((y1 - y0, x1 - x0), np.uint8)
-                    lab[pix[:, 1] - y0, pix[:, 0] - x0] = ds.point_labels(ref, pts, pix) > 0.5
-                    fd.write(np.ascontiguousarray(depth[y0:y1, x0:x1]).tobytes())
-                    fl.write(lab.tobytes())
-                    rows.append((sid, im_id, k, x0, y0, x1, y1, width, height))
-                    pixels += lab.size
-                bar.update(1)
-            for f in (fd, fl):
-                f.flush()
-                os.fsync(f.fileno())
-        bar.close()
-        with naming_os_errors(tmp / "windows.npy"):
-            np.save(tmp / "windows.npy", np.asarray(rows, dtype=np.int64).reshape(-1, len(WINDOW_COLUMNS)))
-        index = {"format": CACHE_FORMAT, "identity": identity, "reach": float(reach), "instances": len(rows),
-                 "frames": len(frames), "pixels": pixels, "columns": list(WINDOW_COLUMNS),
-                 "bytes": pixels * 5, "build_seconds": round(time.time() - t0, 2)}
-        with naming_os_errors(tmp / "index.json"):
-            (tmp / "index.json").write_text(json.dumps(index, indent=1))
-        try:
-            os.rename(tmp, final)
-        except OSError:  # built meanwhile by another process (same key): use that one
-            shutil.rmtree(tmp, ignore_errors=True)
-            if not final.is_dir():
-                raise
+        with staged_folder(tmp, final, _rename_or_theirs):
+            with naming_os_errors(tmp), open(tmp / "depth.bin", "wb") as fd, open(tmp / "labels.bin", "wb") as fl:
+                for sid, im_id, inst in frames:
+                    sc = ds._scene(sid)
+                    fr = ds._frame(sid, im_id)
+                    depth = fr["depth"]
+                    if depth.dtype != np.float32:
+                        raise UserError(f"{sc.path}: depth of frame {im_id} read as {depth.dtype}, expected float32")
+                    height, width = depth.shape
+                    for k in inst:
+                        info = sc.gt_info[im_id][k]
+                        box = np.asarray(info.bbox_visib, dtype=np.float64)
+                        x0, y0, x1, y1 = box_reach_window(box, reach, width, height)
+                        pts, pix = crop_box_points(depth, fr["K_px"], box)
+                        ref = SampleRef(sid, im_id, k, sc.gt[im_id][k].obj_id, info.visib_fract)
+                        lab = np.zeros((y1 - y0, x1 - x0), np.uint8)
+                        lab[pix[:, 1] - y0, pix[:, 0] - x0] = ds.point_labels(ref, pts, pix) > 0.5
+                        fd.write(np.ascontiguousarray(depth[y0:y1, x0:x1]).tobytes())
+                        fl.write(lab.tobytes())
+                        rows.append((sid, im_id, k, x0, y0, x1, y1, width, height))
+                        pixels += lab.size
+                    bar.update(1)
+                for f in (fd, fl):
+                    f.flush()
+                    os.fsync(f.fileno())
+            bar.close()
+            with naming_os_errors(tmp / "windows.npy"):
+                np.save(tmp / "windows.npy", np.asarray(rows, dtype=np.int64).reshape(-1, len(WINDOW_COLUMNS)))
+            index = {"format": CACHE_FORMAT, "identity": identity, "reach": float(reach), "instances": len(rows),
+                     "frames": len(frames), "pixels": pixels, "columns": list(WINDOW_COLUMNS),
+                     "bytes": pixels * 5, "build_seconds": round(time.time() - t0, 2)}
+            with naming_os_errors(tmp / "index.json"):
+                (tmp / "index.json").write_text(json.dumps(index, indent=1))
     except OSError as e:
-        shutil.rmtree(tmp, ignore_errors=True)
         raise UserError(ERR_UNWRITABLE.format(path=tmp, error=e.strerror or e)) from None
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     cache = SampleCache(final)
     _prune(base, cache)
     _say(log, f"sample cache: built {final} ({len(cache)} instances of {len(frames)} frames, "

@@ -53,7 +53,7 @@ from synth.disk import check_disk, format_bytes
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.memory import check_memory
-from synth.ownership import check_only_ours, remove_temporaries
+from synth.ownership import check_only_ours, remove_temporaries, staged_folder
 from synth.physics import PhysicsBlowUpError
 from synth.progress import progress_bar
 from synth.scene_builder import SceneBuilder
@@ -283,17 +283,9 @@ def _write_scene_or_skip(builder: SceneBuilder, scene_index: int, out_split: Pat
 def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> SceneStats:
     """Build one scene and write it atomically to ``out_split/SSSSSS``; returns its timing/stats record."""
     final = out_split / f"{scene_index:06d}"
-    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    try:
+    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
         with _final_names(tmp, final):
-            stats = builder.build_and_write(scene_index, tmp)
-        _move_scene_into_place(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return stats
+            return builder.build_and_write(scene_index, tmp)
 
 
 @contextlib.contextmanager
@@ -314,19 +306,20 @@ def _final_names(tmp: Path, final: Path):
 def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path) -> None:
     """Write a scene shipped as ``{relative path: bytes}`` atomically to ``out_split/SSSSSS``."""
     final = out_split / f"{scene_index:06d}"
-    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    try:
+    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
         for rel, data in files.items():
             p = tmp / rel
             p.parent.mkdir(parents=True, exist_ok=True)
             with bop.naming_os_errors(final / rel):
                 p.write_bytes(data)
-        _move_scene_into_place(tmp, final)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+
+
+def _scene_temporary(out_split: Path, scene_index: int) -> Path:
+    """The temporary folder name of a scene this process writes (``.tmp-SCENE-PID``), a stale one removed."""
+    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    return tmp
 
 
 def _move_scene_into_place(tmp: Path, final: Path) -> None:

@@ -6,15 +6,18 @@ No command removes, empties or replaces a file or folder it cannot prove it wrot
 - temporaries of killed runs are removed only by the exact names their writers give them
   (:func:`remove_temporaries`, with each writer's pattern);
 - a folder is replaced only when every entry in it is one its writer proves its own (:func:`check_only_ours`);
-  anything else is refused with a :class:`~synth.errors.UserError`, and stays as it was.
+  anything else is refused with a :class:`~synth.errors.UserError`, and stays as it was;
+- a folder is written under a temporary name and renamed into place (:func:`staged_folder`), so a killed run
+  leaves a temporary (which :func:`remove_temporaries` knows by name), never a half-written folder.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 from synth.errors import UserError
@@ -73,4 +76,28 @@ def remove_temporaries(folder: str | os.PathLike, pattern: re.Pattern[str], *, f
     return removed
 
 
-__all__ = ["NOT_A_FOLDER", "NOT_OURS", "check_only_ours", "remove_temporaries"]
+@contextlib.contextmanager
+def staged_folder(tmp: str | os.PathLike, final: str | os.PathLike,
+                  move: Callable[[Path, Path], None] = os.replace) -> Iterator[Path]:
+    """Fill the temporary folder ``tmp`` (the caller names and creates it), then ``move(tmp, final)`` it into place.
+
+    The one "temporary folder, then rename" step of the project's writers (scenes, ``models/``, sample caches).
+    On any error, in the block or in ``move``, ``tmp`` is removed and the error goes on: nothing is left
+    half-written under ``final``.
+
+    Args:
+        tmp: the temporary folder, beside ``final`` (same file system, so the rename is atomic).
+        final: where the finished folder goes.
+        move: renames ``tmp`` to ``final`` (default :func:`os.replace`, which replaces only an empty folder);
+            a writer passes its own to check or swap an existing ``final``.
+    """
+    tmp, final = Path(tmp), Path(final)
+    try:
+        yield tmp
+        move(tmp, final)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+__all__ = ["NOT_A_FOLDER", "NOT_OURS", "check_only_ours", "remove_temporaries", "staged_folder"]

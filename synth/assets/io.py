@@ -28,7 +28,7 @@ from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
 from synth.bop import atomic_write_bytes, default_mode, naming_os_errors
 from synth.errors import UserError
-from synth.ownership import check_only_ours
+from synth.ownership import check_only_ours, staged_folder
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
 log = logging.getLogger(__name__)
@@ -333,13 +333,9 @@ def _models_folder(models: list[ObjectModel], folder: str | os.PathLike, what: s
     check_replaceable(out)  # before any work; checked again before the swap
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".tmp", dir=out.parent))
-    try:
+    with staged_folder(tmp, out, _swap_into_place):
         os.chmod(tmp, default_mode(directory=True))  # mkdtemp's 0o700 -> what mkdir gives
         yield tmp, out
-        _swap_into_place(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def write_bop_models(models: list[ObjectModel], models_dir: str | os.PathLike) -> None:
