@@ -285,7 +285,7 @@ def vsd(
 # Points are transformed column by column in the order of :func:`synth.geometry.transform_points`
 # (``((x R_i0 + y R_i1) + z R_i2) + t_i``, elementwise IEEE operations, no BLAS: the same bits on every machine), and a
 # symmetry is composed with the GT pose by numpy's matmul as in the reference functions above, so each pair's error
-# is the bits its reference function computes (tests/eval/test_study_scores.py).
+# is the bits its reference function computes (tests/eval/studies/test_study_scores.py).
 
 
 def _pairs(R_est, t_est, R_gt, t_gt) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -18,7 +18,7 @@ from eval.results import PoseEstimate, write_bop_results
 from eval.silhouettes import Pose, SilhouetteRenderer
 from posemodels.commands import main
 from synth.bop import BopDataset
-from tests.eval.study_data import camera_sweep
+from tests.eval.studies.study_data import camera_sweep
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

@@ -11,7 +11,7 @@ import pytest
 from eval.results import PoseEstimate, write_bop_results
 from posemodels.commands import main
 from synth.bop import BopDataset
-from tests.eval.study_data import camera_sweep
+from tests.eval.studies.study_data import camera_sweep
 
 CAMERAS = ("linemod", "tudl", "ycbv_uw")
 REPO = Path(__file__).resolve().parents[2]

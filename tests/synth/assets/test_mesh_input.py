@@ -155,7 +155,7 @@ def test_label_says_which_mesh_it_reads_on_first_use(tmp_path, capsys, monkeypat
     from synth.config import load_config
     from synth.generate import generate
 
-    smoke = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
+    smoke = Path(__file__).resolve().parents[3] / "scenes" / "smoke.yaml"
     generate(load_config(smoke), tmp_path / "ds", progress=False)
     monkeypatch.setattr("synth.assets.io.MESH_CACHE_DIR", tmp_path / "cache")  # a first use
     assert s2r(["label", str(tmp_path / "ds"), "--out", str(tmp_path / "labels"), "--quiet"]) == 0

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import yaml
 
-SCENES = Path(__file__).resolve().parents[2] / "scenes"
+SCENES = Path(__file__).resolve().parents[3] / "scenes"
 CAMERAS = ("linemod", "ycbv_uw")
 
 

@@ -28,7 +28,7 @@ from posemodels.commands import main
 from synth.bop import BopDataset
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
-from tests.eval.study_data import camera_sweep
+from tests.eval.studies.study_data import camera_sweep
 
 CAMERAS3 = ("linemod", "ycbv_uw", "tudl")
 K = np.array([[500.0, 0.0, 320.0], [0.0, 500.0, 240.0], [0.0, 0.0, 1.0]])

@@ -20,7 +20,7 @@ from posemodels.commands import main
 from posemodels.workflow import run_study
 from synth.bop import BopDataset
 from synth.geometry import axis_angle_to_matrix
-from tests.eval.study_data import CAMERAS, camera_sweep
+from tests.eval.studies.study_data import CAMERAS, camera_sweep
 
 
 @pytest.fixture(scope="module")

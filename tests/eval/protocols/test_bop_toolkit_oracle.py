@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[2]
+REPO = Path(__file__).resolve().parents[3]
 DEFAULT_TOOLKIT = REPO.parent / "shared" / "oracles" / "bop_toolkit"  # as benchmarks/check_bop_toolkit.py
 
 

@@ -16,7 +16,7 @@ from eval.studies.report import write_report
 from eval.studies.scores import score_study
 from synth.bop import BopDataset
 from synth.geometry import intrinsics_matrix, project_points, random_rotation, transform_points
-from tests.eval.study_data import CAMERAS, camera_sweep
+from tests.eval.studies.study_data import CAMERAS, camera_sweep
 
 
 def test_translation_from_box_is_exact_for_the_training_camera_and_biased_otherwise():
