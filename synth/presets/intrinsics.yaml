@@ -1,5 +1,5 @@
 # Intrinsics-invariance set: the same LM-O clutter scenes and camera poses rendered under every camera
-# preset of DESIGN.md (LINEMOD Kinect, YCB-V uw and cmu, TUD-L, REAL275, CAMERA25; 640x480 each). Only
+# preset of synth.config.CAMERA_PRESETS (LINEMOD Kinect, YCB-V uw and cmu, TUD-L, REAL275, CAMERA25; 640x480 each). Only
 # cam_K changes between the values of a view (scene_camera.json holds it per frame), so a model's drop
 # across values measures its dependence on the camera. Frames: im_id = view * 6 + value index.
 name: intrinsics
