@@ -3,7 +3,8 @@
 - Every ``s2r ...`` line of a ```bash block in README.md, docs/*.md, docs/benchmarks/*.md and the zoo's README is
   parsed by the real ``s2r`` parser (nothing runs), its sub-command's ``--help`` exits 0, and every ``zoo:NAME`` it
   names is in the zoo. A line may start with ``nice -n N``, ``VAR=value`` assignments or ``.venv/bin/``.
-- The docs and the zoo cards describe the present: no numbered sessions or rounds of work.
+- The docs and the zoo cards describe the present: no numbered sessions or rounds of work, and every `NAME.md` a
+  tracked file cites exists (the DESIGN.md class of stale reference).
 - No tracked text file outside ``tests/`` holds an absolute path of a run or scratch folder (``/work/``,
   ``/tmp/``, ``/root/``, ``/home/``): docs and cards write ``DIR``, ``RUN``, ``OUT`` or ``$BOP_PATH`` instead.
 """
@@ -150,3 +151,33 @@ def test_docs_and_cards_have_no_numbered_sessions():
     files = [ROOT / d for d in DOCS] + sorted((ROOT / "posemodels" / "zoo").glob("*.json"))
     bad = [f"{p.relative_to(ROOT)}: {m.group(0)!r}" for p in files for m in DIARY.finditer(p.read_text())]
     assert not bad, "numbered sessions or rounds (write the date and what was measured):\n" + "\n".join(bad)
+
+
+# Markdown files the code writes (study and evaluation reports), not documents of the repository.
+WRITTEN_MD = {"report.md", "summary.md"}
+MD_REF = re.compile(r"(?<![\w/.:-])((?:\.\./|[\w-]+/)*[\w.-]+\.md)\b")
+
+
+def missing_md_refs(path: Path, text: str) -> list[str]:
+    """The ``*.md`` files that ``text`` (of tracked file ``path``) names and the repository lacks; a name is looked
+    up from the root, beside ``path``, and in ``docs/`` and ``docs/benchmarks/`` (how the docs cite each other)."""
+    out = []
+    for ref in MD_REF.findall(text):
+        if Path(ref).name in WRITTEN_MD:
+            continue
+        bases = (ROOT, path.parent, ROOT / "docs", ROOT / "docs" / "benchmarks")
+        if not any((b / ref).exists() for b in bases):
+            out.append(ref)
+    return out
+
+
+def test_missing_md_refs_rule():
+    assert missing_md_refs(ROOT / "synth" / "render.py", "see DESIGN.md and docs/ARCHITECTURE.md, CLI.md") == [
+        "DESIGN.md"]
+    assert missing_md_refs(ROOT / "x.py", "writes DIR/report.md; https://host/a/b.md") == []
+
+
+def test_cited_markdown_files_exist():
+    bad = [f"{p.relative_to(ROOT)}: {ref}" for p in tracked_text_files()
+           for ref in missing_md_refs(p, p.read_text(encoding="utf-8"))]
+    assert not bad, "documents cited but not in the repository:\n" + "\n".join(bad)
