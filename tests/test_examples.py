@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -28,6 +30,7 @@ def test_generate_and_read_back_puts_depth_on_the_posed_meshes(tmp_path):
         assert r["median_gap_m"] < 0.003, r  # GT pose, depth and mask agree to the scoring mesh's 5 mm spacing
 
 
+@pytest.mark.slow  # a subprocess: a fresh interpreter and GL context
 def test_generate_and_read_runs_as_a_script(tmp_path):
     res = subprocess.run([sys.executable, str(ROOT / "examples" / "generate_and_read.py"), str(tmp_path / "ds")],
                          capture_output=True, text=True, cwd=ROOT, timeout=300,
