@@ -5,12 +5,16 @@
   names is in the zoo. A line may start with ``nice -n N``, ``VAR=value`` assignments or ``.venv/bin/``.
 - The docs and the zoo cards describe the present: no numbered sessions or rounds of work, and every `NAME.md` a
   tracked file cites exists (the DESIGN.md class of stale reference).
+- The guides (README, CLI, ARCHITECTURE, EXTENDING) name code that exists: files, dotted names, and the names a
+  table cell gives for a module.
 - No tracked text file outside ``tests/`` holds an absolute path of a run or scratch folder (``/work/``,
   ``/tmp/``, ``/root/``, ``/home/``): docs and cards write ``DIR``, ``RUN``, ``OUT`` or ``$BOP_PATH`` instead.
 """
 
 from __future__ import annotations
 
+import ast
+import importlib
 import re
 import shlex
 import subprocess
@@ -181,3 +185,63 @@ def test_cited_markdown_files_exist():
     bad = [f"{p.relative_to(ROOT)}: {ref}" for p in tracked_text_files()
            for ref in missing_md_refs(p, p.read_text(encoding="utf-8"))]
     assert not bad, "documents cited but not in the repository:\n" + "\n".join(bad)
+
+
+# The guides name code: files, dotted names and the names a table cell says a module defines must exist.
+GUIDES = ["README.md", "docs/CLI.md", "docs/ARCHITECTURE.md", "docs/EXTENDING.md"]
+PACKAGES = ("synth", "eval", "posemodels")
+
+
+def resolves(dotted: str) -> bool:
+    """``pkg.module.attr...`` names an importable module and attributes of it."""
+    parts = dotted.split(".")
+    for i in range(len(parts), 0, -1):
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+        except ModuleNotFoundError:
+            continue
+        for attr in parts[i:]:
+            if not hasattr(obj, attr):
+                return False
+            obj = getattr(obj, attr)
+        return True
+    return False
+
+
+def module_defines(path: Path) -> set[str]:
+    """Classes, functions and assigned names anywhere in the module at ``path`` (methods included)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    names = {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef | ast.ClassDef)}
+    for n in ast.walk(tree):
+        targets = n.targets if isinstance(n, ast.Assign) else [n.target] if isinstance(n, ast.AnnAssign) else []
+        names |= {t.id for t in targets if isinstance(t, ast.Name)}
+    return names
+
+
+def stale_code_names(text: str) -> list[str]:
+    bad = []
+    for tok in re.findall(r"`([^`\s]+)`", text):
+        tok = tok.strip("(),:;")
+        if re.fullmatch(rf"(?:{'|'.join(PACKAGES)}|benchmarks|tools|tests|examples)/[\w/.-]*", tok):
+            if not re.search(r"[A-Z]{3,}", tok) and not (ROOT / tok).exists():  # NAME.py, KIND.yaml: placeholders
+                bad.append(tok)
+        elif re.fullmatch(rf"(?:{'|'.join(PACKAGES)})(?:\.\w+)+", tok) and not resolves(tok):
+            bad.append(tok)
+    for path, inner in re.findall(rf"`((?:{'|'.join(PACKAGES)})/[\w/]+\.py)` \(([^)]*)\)", text):
+        if (ROOT / path).exists():
+            defined = module_defines(ROOT / path)
+            bad += [f"{path}: {n}" for n in re.findall(r"`([\w.]+)`", inner)
+                    if not n.startswith(PACKAGES) and any(part not in defined for part in n.split("."))]
+    return bad
+
+
+def test_stale_code_names_rule():
+    assert stale_code_names("`synth/scene.py` (`PlacedObject`), `synth.bop.read_json`, `posemodels/NAME.py`") == []
+    assert stale_code_names("`posemodels/detector.py`, `eval.studies.score_study`, `synth/scene.py` (`Nope`)") == [
+        "posemodels/detector.py", "eval.studies.score_study", "synth/scene.py: Nope"]
+
+
+@pytest.mark.parametrize("doc", GUIDES)
+def test_guides_name_code_that_exists(doc):
+    bad = stale_code_names((ROOT / doc).read_text(encoding="utf-8"))
+    assert not bad, f"{doc} names code that is not there (renamed or moved?): {bad}"
