@@ -5,7 +5,7 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 ::
 
     s2r train g2l --data DIR --out RUN [--epochs N] [--device cpu|cuda] [--set width=small] [--resume] [--no-cache]
-    s2r train detector --data DIR --out RUN [--epochs N] [--resume]
+    s2r train detector --data DIR --out RUN [--epochs N] [--set input_size=256 --set augment=real ...] [--resume]
     s2r predict RUN --data DIR --split test [--boxes gt|detector] [--out FOLDER|FILE]   # FOLDER/METHOD_DATASET-test.csv
     s2r predict DETECTOR_RUN|zoo:NAME --data DIR --split test --out FILE.json   # BOP 2D detection results
     torchrun --nproc-per-node 2 -m posemodels.cli train g2l --data DIR --out RUN ...   # data parallel (gloo on CPU)
@@ -18,6 +18,7 @@ import json
 import logging
 import os
 import sys
+from dataclasses import asdict
 from pathlib import Path
 
 from posemodels.options import add_cache_arguments, cache_dir_from_args, parse_kv
@@ -29,43 +30,59 @@ from synth.yaml_input import read_yaml_file
 TRAINABLE = ("g2l", "pointposenet", "fsnet", "detector")
 
 
-def cmd_train(args: argparse.Namespace) -> int:
-    if args.model == "detector":
-        try:
-            from posemodels.detector import train_detector
-        except ImportError as e:
-            raise UserError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
-        not_for_detector = [flag for flag, given in (
-            ("--box-source", args.box_source), ("--data-set", args.data_set), ("--object-weight", args.object_weight),
-            ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
-            ("--cache/--no-cache", args.cache is not None),
-            ("--cache-dir", args.cache_dir),
-        ) if given]
-        if not_for_detector:
-            raise UserError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
-                             "(detector options go through --set)")
-        if args.threads is not None:
-            import torch
+def _train_detector(args: argparse.Namespace) -> int:
+    """``s2r train detector``: a :class:`posemodels.detector.training.DetectorTrainConfig` from ``--set`` and the
+    shared options (``--epochs``, ``--batch-size``, ``--lr``, ``--val-split``, ``--precision``; a ``--set`` of the
+    same key wins), or on ``--resume`` the run's own settings (other values given are refused, naming both)."""
+    try:
+        from posemodels.detector.training import DetectorTrainConfig, recorded_train_config, train_detector
+    except ImportError as e:
+        raise UserError(f"the 2D detector (posemodels.detector) is not available: {e}") from None
+    not_for_detector = [flag for flag, given in (
+        ("--box-source", args.box_source), ("--data-set", args.data_set), ("--object-weight", args.object_weight),
+        ("--distributed", args.distributed), ("--deterministic", args.deterministic), ("--workers", args.workers),
+        ("--cache/--no-cache", args.cache is not None),
+        ("--cache-dir", args.cache_dir),
+    ) if given]
+    if not_for_detector:
+        raise UserError(f"s2r train detector: {', '.join(not_for_detector)} do(es) not apply to the detector "
+                         "(detector options go through --set)")
+    if args.threads is not None:
+        import torch
 
-            torch.set_num_threads(args.threads)
-        kw = parse_kv(args.set, "--set")
-        for key, value in (("batch_size", args.batch_size), ("lr", args.lr), ("val_split", args.val_split),
-                           ("init_from", args.init_from), ("precision", args.precision)):
-            if value is not None:
-                kw.setdefault(key, value)
-        if args.resume and (Path(args.out) / "last.pt").is_file():  # the run's settings, or a refusal naming them
-            from posemodels.detector.training import TRAIN_ARG_DEFAULTS
-            from posemodels.loop import check_resume_settings, read_torch_file
+        torch.set_num_threads(args.threads)
+    settings = parse_kv(args.set, "--set")
+    for key, value in (("batch_size", args.batch_size), ("lr", args.lr), ("val_split", args.val_split),
+                       ("init_from", args.init_from), ("precision", args.precision)):
+        if value is not None:
+            settings.setdefault(key, value)
+    init_from = settings.pop("init_from", None)
+    seed = args.seed or 0
+    if args.resume and (Path(args.out) / "last.pt").is_file():  # the run's settings, or a refusal naming them
+        from posemodels.loop import check_resume_settings, read_torch_file
 
-            ck = read_torch_file(Path(args.out) / "last.pt")
-            if isinstance(ck, dict) and isinstance(ck.get("train_args"), dict):
-                recorded = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
-                check_resume_settings(args.out, "--set", {k: v for k, v in kw.items() if k != "init_from"}, recorded)
-                check_resume_settings(args.out, "--seed", {} if args.seed is None else {"seed": args.seed}, recorded)
-            kw = {k: v for k, v in kw.items() if k == "init_from"}  # refused by train_detector with resume
-        train_detector(args.data, args.split, args.out, epochs=args.epochs or (None if args.resume else 10),
-                       device=args.device, seed=args.seed or 0, progress=not args.quiet, resume=args.resume, **kw)
+        ck = read_torch_file(Path(args.out) / "last.pt")
+        if isinstance(ck, dict) and isinstance(ck.get("train_args"), dict):
+            _, run_seed, recorded = recorded_train_config(ck["train_args"])
+            DetectorTrainConfig.from_dict(settings, "--set")  # unknown keys and old names, as for a new run
+            given = {k: ("object" if k == "class_by" and v == "obj_id" else v) for k, v in settings.items()}
+            check_resume_settings(args.out, "--set", given, asdict(recorded))
+            check_resume_settings(args.out, "--seed", {} if args.seed is None else {"seed": args.seed},
+                                  {"seed": run_seed})
+    if args.resume:
+        train_detector(args.data, args.split, args.out, device=args.device, progress=not args.quiet, resume=True,
+                       init_from=init_from, epochs=args.epochs)
         return 0
+    config = DetectorTrainConfig.from_dict({"epochs": args.epochs or 10, **settings}, "--set")
+    train_detector(args.data, args.split, args.out, config, device=args.device, seed=seed, progress=not args.quiet,
+                   init_from=init_from)
+    return 0
+
+
+def cmd_train(args: argparse.Namespace) -> int:
+    warnings_to_stderr("train")
+    if args.model == "detector":
+        return _train_detector(args)
     from posemodels.base import MODELS
     from posemodels.data import DataConfig
     from posemodels.train import DistConfig, TrainConfig, train
@@ -298,7 +315,10 @@ def register(subparsers) -> None:
                         "CUDA, else fp32 (losses and geometry stay fp32); the detector: fp32 unless given")
     t.add_argument("--seed", type=seed(), default=None, help="default 0 (a resumed run keeps its own)")
     t.add_argument("--box-source", default=None, choices=("gt", "jitter", "detector"))
-    t.add_argument("--set", action="append", metavar="KEY=VALUE", help="model config (e.g. width=small, rre=false)")
+    t.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="model config (e.g. width=small, rre=false); detector: its training settings "
+                        "(DetectorTrainConfig: input_size, width, augment=real|v1|false|{...}, val_every, num_scenes, "
+                        "max_iters, class_by=object|category, ...)")
     t.add_argument("--data-set", action="append", metavar="KEY=VALUE", help="data config (e.g. num_points=512)")
     t.add_argument("--object-weight", action="append", metavar="OBJ_ID=WEIGHT",
                    type=key_number("OBJ_ID=WEIGHT, e.g. 9=3", number(0.0)),

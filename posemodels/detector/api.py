@@ -179,8 +179,9 @@ class Detector:
 
     @property
     def class_by(self) -> str:
-        """``'category'`` when the channels are categories (:attr:`DetectorConfig.class_names`), else ``'obj_id'``."""
-        return "category" if self.config.class_names else "obj_id"
+        """``'category'`` when the channels are categories (:attr:`DetectorConfig.class_names`), else ``'object'``
+        (one channel per obj_id), the names of :attr:`posemodels.data.DataConfig.class_by`."""
+        return "category" if self.config.class_names else "object"
 
     def heatmap(self, rgb: np.ndarray) -> np.ndarray:
         """Class probability maps (C, ceil(H/4), ceil(W/4)) float32 in [0, 1], channel order :attr:`class_ids`.

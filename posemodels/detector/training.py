@@ -12,10 +12,11 @@ continues ``RUN/last.pt`` exactly (the numpy augmentation generator and torch's 
 from __future__ import annotations
 
 import json
+import logging
 import math
 import os
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -50,6 +51,88 @@ TRAIN_ARGS = ("split", "epochs", "seed", "val_split", "input_size", "batch_size"
               "max_iters", "augment", "class_by", "num_scenes", "precision")
 # what a checkpoint made before an argument existed trained with (augment=True then meant the 'v1' preset)
 TRAIN_ARG_DEFAULTS = {"num_scenes": None, "precision": "fp32"}
+CLASS_BY = ("object", "category")  # the vocabulary of posemodels.data.DataConfig.class_by
+OLD_CLASS_BY = {"obj_id": "object"}  # spellings of runs and callers made before the one vocabulary
+CLASS_BY_DEPRECATED = ("class_by='obj_id' is the old name of class_by='object' (one class per object of "
+                       "models_info.json), as posemodels.data.DataConfig names it; use 'object'")
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class DetectorTrainConfig:
+    """How a detector is trained (``s2r train detector --set KEY=VALUE``; recorded in the checkpoint's
+    ``train_args`` with the split and seed): the detector's counterpart of :class:`posemodels.train.TrainConfig`.
+
+    Attributes:
+        epochs: passes over the training frames.
+        val_split: split for the per-epoch detection mAP (none when None; then there is no ``best.pt``).
+        input_size: longer side of the network input in pixels (multiple of 16); the training crop is
+            ``input_size`` x ``3/4 input_size``.
+        batch_size, lr, width: optimisation and network width (base channels).
+        val_every: validate every this many epochs (and after the last).
+        max_iters: stop after this many iterations (smoke tests).
+        augment: True: the default preset (``'real'``, :data:`AUGMENT_PRESETS`); a preset name (``'v1'``: the
+            augmentation of runs made before presets); a dict of :class:`AugmentConfig` fields overriding
+            ``preset`` (default ``'real'``); False trains on the plain network-input resize (overfitting checks).
+        class_by: ``'object'`` (one class per object of ``models_info.json``) or ``'category'`` (one class per
+            category of ``models/models_meta.json``, :func:`category_classes`; detects instances never seen), the
+            names of :attr:`posemodels.data.DataConfig.class_by`. The old ``'obj_id'`` is read as ``'object'``
+            with a deprecation warning.
+        num_scenes: train on the split's first this many scenes only (e.g. a 100-scene budget of a 150-scene
+            split); all when None.
+        precision: ``fp32``, ``bf16`` or ``auto`` (:func:`posemodels.precision.resolve_precision`): the
+            network's forward pass in training runs under autocast; losses, validation and the saved weights
+            stay fp32. bf16 is about 2x faster per iteration on a CPU with AVX-512 BF16.
+    """
+
+    epochs: int = 30
+    val_split: str | None = None
+    input_size: int = 320
+    batch_size: int = 8
+    lr: float = 2e-3
+    width: int = 16
+    val_every: int = 1
+    max_iters: int | None = None
+    augment: bool | str | dict = True
+    class_by: str = "object"
+    num_scenes: int | None = None
+    precision: str = "fp32"
+
+    def __post_init__(self) -> None:
+        if self.class_by in OLD_CLASS_BY:
+            log.warning(CLASS_BY_DEPRECATED)
+            object.__setattr__(self, "class_by", OLD_CLASS_BY[self.class_by])
+        if self.class_by not in CLASS_BY:
+            raise UserError(f"class_by={self.class_by!r}: allowed 'object' or 'category'")
+        if self.epochs < 1 or self.batch_size < 1 or not 0 < self.lr < math.inf:
+            raise UserError(f"epochs and batch_size must be >= 1 and lr a finite number > 0; got {self.epochs}, "
+                            f"{self.batch_size}, {self.lr}")
+
+    @classmethod
+    def keys(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_dict(cls, d: dict, what: str = "detector training") -> DetectorTrainConfig:
+        """From ``--set`` options or a checkpoint's ``train_args`` (``split`` and ``seed`` left out); unknown
+        keys refused, naming them and the allowed ones."""
+        unknown = sorted(set(d) - set(cls.keys()))
+        if unknown:
+            raise UserError(f"{what}: unknown keys {unknown}; allowed: {cls.keys()}")
+        return cls(**d)
+
+
+def recorded_train_config(train_args: dict) -> tuple[str, int, DetectorTrainConfig]:
+    """``(split, seed, config)`` a checkpoint's ``train_args`` record (older runs: :data:`TRAIN_ARG_DEFAULTS`,
+    ``augment=True`` = the ``'v1'`` preset, ``class_by='obj_id'`` = ``'object'``, read without a warning)."""
+    args = {**TRAIN_ARG_DEFAULTS, **train_args}
+    if args["augment"] is True:  # a run made before augmentation presets
+        args["augment"] = AUGMENT_PRESETS["v1"].to_dict()
+    args["class_by"] = OLD_CLASS_BY.get(args["class_by"], args["class_by"])
+    split, seed = args.pop("split"), args.pop("seed")
+    return split, seed, DetectorTrainConfig.from_dict({k: args[k] for k in TRAIN_ARGS if k in args and
+                                                       k not in ("split", "seed")}, "the run's train_args")
 
 
 def warmup_cosine_lr(it: int, peak_lr: float, warm: int, total_iters: int) -> float:
@@ -101,24 +184,15 @@ def train_detector(
     data_root: str | os.PathLike,
     split: str = "train",
     out_dir: str | os.PathLike = "runs/detector",
-    epochs: int | None = None,
+    config: DetectorTrainConfig | None = None,
+    *,
     device: str = "cpu",
     seed: int = 0,
-    val_split: str | None = None,
-    input_size: int = 320,
-    batch_size: int = 8,
-    lr: float = 2e-3,
-    width: int = 16,
-    val_every: int = 1,
     progress: bool = True,
-    max_iters: int | None = None,
-    augment: bool | str | dict = True,
     init_from: str | os.PathLike | None = None,
-    class_by: str = "obj_id",
     resume: bool = False,
     stop_after_epoch: int | None = None,
-    num_scenes: int | None = None,
-    precision: str = "fp32",
+    **overrides,
 ) -> dict:
     """Train the detector from scratch on ``split`` of a BOP dataset; validate on ``val_split``.
 
@@ -132,30 +206,15 @@ def train_detector(
         split: training split.
         out_dir: run folder: ``last.pt`` (every epoch), ``best.pt`` (best validation mAP@0.5:0.95),
             ``log.jsonl`` and ``metrics.json``; must not hold a run unless ``resume``.
-        epochs: passes over the training frames (default 30; on resume, the checkpoint's).
-        val_split: split for the per-epoch detection mAP (none when None; then there is no ``best.pt``).
-        input_size: longer side of the network input in pixels (multiple of 16); the training crop is
-            ``input_size`` x ``3/4 input_size``.
-        batch_size, lr, width: optimisation and network width (base channels).
-        val_every: validate every this many epochs (and after the last).
-        max_iters: stop after this many iterations (smoke tests).
-        augment: True: the default preset (``'real'``, :data:`AUGMENT_PRESETS`); a preset name (``'v1'``: the
-            augmentation of runs made before presets); a dict of :class:`AugmentConfig` fields overriding
-            ``preset`` (default ``'real'``); False trains on the plain network-input resize (overfitting checks).
-            The checkpoint and ``metrics.json`` record the resolved fields.
+        config: the training settings (:class:`DetectorTrainConfig`; default its defaults); ``overrides``: its
+            fields by keyword (``epochs=8, input_size=128``), in place of the config's. The checkpoint and
+            ``metrics.json`` record the resolved augmentation fields.
         init_from: warm start from this run or checkpoint (same class map and width; the optimiser and the
             LR schedule start afresh), e.g. a new schedule after a finished one.
-        class_by: ``'obj_id'`` (one class per object of ``models_info.json``) or ``'category'`` (one class per
-            category of ``models/models_meta.json``, :func:`category_classes`; detects instances never seen).
-        resume: continue ``out_dir/last.pt`` exactly, up to ``epochs``; every other training argument comes from
-            the checkpoint.
+        resume: continue ``out_dir/last.pt`` exactly; every training setting comes from the checkpoint except
+            ``epochs`` when given (``overrides["epochs"]``, else ``config.epochs`` when a config is given).
         stop_after_epoch: return after this many epochs although the schedule runs to ``epochs`` (an
             interruption; ``resume`` continues it exactly).
-        num_scenes: train on the split's first this many scenes only (e.g. a 100-scene budget of a 150-scene
-            split); all when None.
-        precision: ``fp32``, ``bf16`` or ``auto`` (:func:`posemodels.precision.resolve_precision`): the
-            network's forward pass in training runs under autocast; losses, validation and the saved weights
-            stay fp32. bf16 is about 2x faster per iteration on a CPU with AVX-512 BF16.
 
     Returns:
         metrics dict (also in ``metrics.json``): per-epoch history (``epoch`` counts completed epochs), training
@@ -172,20 +231,20 @@ def train_detector(
         if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT or not isinstance(ck.get("state_dict"), dict):
             raise UserError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
         check_finite_weights(ck["state_dict"], out / "last.pt")
-        args = {**TRAIN_ARG_DEFAULTS, **ck["train_args"]}
-        (split, seed, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by,
-         num_scenes, precision) = (args[k] for k in TRAIN_ARGS if k != "epochs")
-        if augment is True:  # a run made before augmentation presets
-            augment = AUGMENT_PRESETS["v1"].to_dict()
-        epochs = int(args["epochs"]) if epochs is None else epochs
+        split, seed, cfg = recorded_train_config(ck["train_args"])
+        epochs = overrides.get("epochs") if overrides.get("epochs") is not None else (
+            None if config is None else config.epochs)
+        if epochs is not None:
+            cfg = replace(cfg, epochs=int(epochs))
     else:
         check_new_run_dir(out, "pass resume=True (--resume) or choose another out", (*RUN_FILES, "metrics.json"))
-    epochs = 30 if epochs is None else epochs
-    if epochs < 1 or batch_size < 1 or not 0 < lr < math.inf:
-        raise UserError(f"epochs and batch_size must be >= 1 and lr a finite number > 0; got {epochs}, {batch_size}, "
-                        f"{lr}")
-    if class_by not in ("obj_id", "category"):
-        raise UserError(f"class_by={class_by!r}: allowed 'obj_id' or 'category'")
+        unknown = sorted(set(overrides) - set(DetectorTrainConfig.keys()))
+        if unknown:
+            raise UserError(f"train_detector: unknown settings {unknown}; allowed: {DetectorTrainConfig.keys()}")
+        cfg = replace(config or DetectorTrainConfig(), **{k: v for k, v in overrides.items() if v is not None or
+                                                           k in ("val_split", "max_iters", "num_scenes")})
+    (epochs, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by, num_scenes,
+     precision) = (getattr(cfg, k) for k in DetectorTrainConfig.keys())
     class_names, obj_class = (), None
     if class_by == "category":
         class_names, obj_class = category_classes(data_root)
@@ -196,9 +255,9 @@ def train_detector(
     augment = False if aug is None else aug.to_dict()
     prec = resolve_precision(precision, device)
     frames = load_frames(data_root, split, class_ids, obj_class, num_scenes)
-    config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
+    net_config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
                             class_names=class_names)
-    if ck is not None and config != Detector.config_of(ck):
+    if ck is not None and net_config != Detector.config_of(ck):
         raise UserError(f"resume: the dataset's class map {class_ids} {list(class_names)} differs from the run's")
     crop_wh = (input_size, int(round(input_size * 0.75 / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
     gen = torch.Generator().manual_seed(seed)
@@ -213,7 +272,7 @@ def train_detector(
         net.load_state_dict(prev.net.state_dict())
     if ck is not None:
         net.load_state_dict(ck["state_dict"])
-    det = Detector(config, net, device)
+    det = Detector(net_config, net, device)
     dev = det.device
     autocast_forward(net, prec, dev.type)
     rng = np.random.default_rng(seed)
@@ -229,7 +288,7 @@ def train_detector(
         rng.bit_generator.state = json.loads(ck["np_rng"])
     train_args = dict(zip(TRAIN_ARGS, (split, epochs, seed, val_split, input_size, batch_size, lr, width, val_every,
                                        max_iters, augment, class_by, num_scenes, precision), strict=True))
-    metrics: dict = {"config": {**asdict(config), "class_ids": list(class_ids), "class_names": list(class_names)},
+    metrics: dict = {"config": {**asdict(net_config), "class_ids": list(class_ids), "class_names": list(class_names)},
                      "class_by": class_by, "data_root": str(data_root),
                      "split": split, "num_scenes": num_scenes, "val_split": val_split, "batch_size": batch_size,
                      "lr": lr, "augment": augment, "precision": prec,

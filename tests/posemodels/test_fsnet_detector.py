@@ -41,7 +41,7 @@ def test_category_detector_trains_detects_and_scores_held_out_instances(category
     assert len(dets) == 6 and all(d.category == det.config.class_names[d.obj_id - 1] for d in dets)
     res = evaluate_detector(det, test, "test")  # obj_ids of the test set are not the training ones
     assert set(res["AP50_per_obj"]) <= {1, 2, 3} and res["n_gt"] > 0 and 0.0 <= res["mAP50"] <= 1.0
-    with pytest.raises(ValueError, match="class_by='instance': allowed 'obj_id' or 'category'"):
+    with pytest.raises(ValueError, match="class_by='instance': allowed 'object' or 'category'"):
         train_detector(train, out_dir=tmp_path / "bad", class_by="instance")
     with pytest.raises(ValueError, match="differ from this training"):
         train_detector(train, out_dir=tmp_path / "c", epochs=1, input_size=64, width=4, progress=False,
