@@ -597,14 +597,15 @@ class PosePointDataset(Dataset):
                 pts, pix, lab = relabel_augmented_box(reg.depth, K_px, box_gt, box, pts_gt, pix_gt, lab_gt,
                                                       reg.origin, reg.size)
         return make_sample(
-            pts, lab, box, K, depth, obj, self.class_index[ref.obj_id], self.num_classes, pose.R, pose.t,
-            cfg, rng, center_uv=center_uv, random_center=cfg.box_source == "jitter", valid=valid,
+            pts, lab, box=box, K=K, depth=depth, obj=obj, class_index=self.class_index[ref.obj_id],
+            num_classes=self.num_classes, R=pose.R, t=pose.t, cfg=cfg, rng=rng, center_uv=center_uv,
+            random_center=cfg.box_source == "jitter", valid=valid,
             ids=(ref.scene_id, ref.im_id), extra=self.category_keys(ref.obj_id),
         )
 
 
 def make_sample(
-    points: np.ndarray, labels: np.ndarray, box: np.ndarray, K: np.ndarray, depth: np.ndarray | None,
+    points: np.ndarray, labels: np.ndarray, *, box: np.ndarray, K: np.ndarray, depth: np.ndarray | None,
     obj: ObjectPoints, class_index: int, num_classes: int, R: np.ndarray | None, t: np.ndarray | None,
     cfg: DataConfig, rng: np.random.Generator, center_uv: np.ndarray | None = None, random_center: bool = False,
     valid: bool = True, ids: tuple[int, int] = (-1, -1), extra: dict | None = None,

@@ -102,7 +102,7 @@ def _category(ds: PosePointDataset, obj_id: int, extra: dict) -> str | None:
     return ds.obj_category.get(obj_id) or f"obj_{obj_id:06d}"
 
 
-def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, center_uv, obj, device, ids,
+def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, *, depth, K, box, center_uv, obj, device, ids,
                   class_index: int | None = None, extra: dict | None = None):
     """One estimate from a 2D box; ``class_index`` / ``extra`` default to those of ``obj``'s obj_id (a category
     detection passes its category's, the instance being unknown). None when the box holds no usable points."""
@@ -111,8 +111,8 @@ def _estimate_box(model, ds: PosePointDataset, cfg: DataConfig, depth, K, box, c
     rng = np.random.default_rng([ds.seed, *ids])
     ci = ds.class_index[obj.obj_id] if class_index is None else class_index
     extra = ds.category_keys(obj.obj_id) if extra is None else extra
-    s = make_sample(pts, lab, box, K, depth, obj, ci, ds.num_classes, None, None, cfg,
-                    rng, center_uv=center_uv, ids=ids[:2], extra=extra)
+    s = make_sample(pts, lab, box=box, K=K, depth=depth, obj=obj, class_index=ci, num_classes=ds.num_classes,
+                    R=None, t=None, cfg=cfg, rng=rng, center_uv=center_uv, ids=ids[:2], extra=extra)
     if not bool(s["valid"]):
         return None
     return _run(model, s, device)
@@ -129,6 +129,7 @@ def predict(
     run: str | os.PathLike,
     data_root: str | os.PathLike,
     split: str = "test",
+    *,
     boxes: str = "gt",
     device: str | None = "cpu",
     detector_run: str | None = None,
@@ -225,8 +226,8 @@ def predict(
                 ds.objects.update(load_object_points(ds.ds, [det.obj_id], cfg.num_model_points, cfg.keypoints,
                                                       cfg.keypoints_by_object))
             obj = ds.objects[det.obj_id]
-            r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
-                              obj, dev, (sid, im_id, j))
+            r = _estimate_box(model, ds, cfg, depth=depth, K=K, box=np.asarray(det.box, float),
+                              center_uv=np.asarray(det.center_uv, float), obj=obj, device=dev, ids=(sid, im_id, j))
             if r is None:
                 continue
             R, t, dt, extra = r
@@ -267,8 +268,9 @@ def _predict_category_detections(model, ds, cfg, detector, frames, dev, max_obje
             if det.category not in placeholders:
                 continue
             ms = np.asarray(ds.mean_sizes[det.category], np.float32)
-            r = _estimate_box(model, ds, cfg, depth, K, np.asarray(det.box, float), np.asarray(det.center_uv, float),
-                              placeholders[det.category], dev, (sid, im_id, j), class_index=cats.index(det.category),
+            r = _estimate_box(model, ds, cfg, depth=depth, K=K, box=np.asarray(det.box, float),
+                              center_uv=np.asarray(det.center_uv, float), obj=placeholders[det.category], device=dev,
+                              ids=(sid, im_id, j), class_index=cats.index(det.category),
                               extra={"size": ms, "mean_size": ms})
             if r is None:
                 continue
@@ -288,7 +290,8 @@ def _refine(model, ds, cfg, sid, im_id, obj, R, t, dt, extra, dev, iters):
         nb = refined_box(obj, R, t, K, depth.shape[1], depth.shape[0])
         if nb is None:
             break
-        r = _estimate_box(model, ds, cfg, depth, K, nb[0], nb[1], obj, dev, (sid, im_id, 1000 + k))
+        r = _estimate_box(model, ds, cfg, depth=depth, K=K, box=nb[0], center_uv=nb[1], obj=obj, device=dev,
+                          ids=(sid, im_id, 1000 + k))
         if r is None:
             break
         R, t, d, extra = r

@@ -468,21 +468,29 @@ def train(
         raise UserError(f"unknown pose model {model_name!r}; allowed: {sorted(MODELS)}")
     with lock_run_dir(out_dir, enabled=dist is None or dist.rank == 0):
         if dist is None or dist.world_size == 1:
-            return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config,
-                          resolve_device(device), seed, resume, progress, log, stop_after_epoch, init_from, 0, 1,
-                          cache_dir)
+            return _train(model_name=model_name, data_root=data_root, out_dir=out_dir, split=split,
+                          model_config=model_config, data_config=data_config, train_config=train_config,
+                          dev=resolve_device(device), seed=seed, resume=resume, progress=progress, log=log,
+                          stop_after_epoch=stop_after_epoch, init_from=init_from, rank=0, world=1,
+                          cache_dir=cache_dir)
         dev, created = _init_distributed(dist, device)
         try:
-            return _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed,
-                          resume, progress and dist.rank == 0, log if dist.rank == 0 else (lambda s: None),
-                          stop_after_epoch, init_from, dist.rank, dist.world_size, cache_dir)
+            return _train(model_name=model_name, data_root=data_root, out_dir=out_dir, split=split,
+                          model_config=model_config, data_config=data_config, train_config=train_config, dev=dev,
+                          seed=seed, resume=resume, progress=progress and dist.rank == 0,
+                          log=log if dist.rank == 0 else (lambda s: None), stop_after_epoch=stop_after_epoch,
+                          init_from=init_from, rank=dist.rank, world=dist.world_size, cache_dir=cache_dir)
         finally:
             if created and tdist.is_initialized():
                 tdist.destroy_process_group()
 
 
-def _train(model_name, data_root, out_dir, split, model_config, data_config, train_config, dev, seed, resume,
-           progress, log, stop_after_epoch, init_from, rank: int, world: int, cache_dir=None) -> TrainResult:
+def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.PathLike, split: str,
+           model_config: dict | None, data_config: DataConfig | None, train_config: TrainConfig | None,
+           dev: torch.device, seed: int, resume: bool, progress: bool, log, stop_after_epoch: int | None,
+           init_from: str | os.PathLike | None, rank: int, world: int, cache_dir: str | os.PathLike | None
+           ) -> TrainResult:
+    """:func:`train` in this process (rank ``rank`` of ``world``), every argument by name."""
     out = Path(out_dir)
     ck = None
     if resume:
