@@ -127,6 +127,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         data_cfg = default_data_config(args.model, model_cfg).replace(**data_kw)
     cache_dir = cache_dir_from_args(args)
+    if dist is None or dist.rank == 0:
+        info_to_stdout("posemodels.sample_cache")
     res = train(
         args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
         train_config=train_cfg, device=args.device, seed=args.seed or 0, resume=args.resume,
@@ -152,6 +154,26 @@ class _StderrWarnings(logging.Handler):
 
     def emit(self, record: logging.LogRecord) -> None:
         print(f"s2r {self.command}: warning: {record.getMessage()}", file=sys.stderr)
+
+
+class _StdoutInfo(logging.Handler):
+    """INFO messages of a ``posemodels`` logger printed on the current ``sys.stdout``, as they are."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.levelno < logging.WARNING:  # warnings: warnings_to_stderr
+            print(record.getMessage())
+
+
+def info_to_stdout(name: str) -> None:
+    """Print what logger ``name`` logs at INFO on stdout, one line each (e.g. ``posemodels.sample_cache``'s
+    built/used lines under ``s2r train``); idempotent."""
+    logger = logging.getLogger(name)
+    if not any(isinstance(h, _StdoutInfo) for h in logger.handlers):
+        logger.addHandler(_StdoutInfo())
+    logger.setLevel(logging.INFO)
 
 
 def warnings_to_stderr(command: str) -> None:

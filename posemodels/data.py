@@ -340,7 +340,8 @@ class PosePointDataset(Dataset):
         cache_dir: read the crops from the split's sample cache in this folder (:mod:`posemodels.sample_cache`),
             building it first when it is missing, stale or corrupt; None reads the images every time. The
             samples are bitwise the same either way. Detector boxes (anywhere in the image) are never cached.
-        progress: a progress bar while the cache is built; log: where to say that it is built or used.
+        progress: a progress bar while the cache is built (that it is built or used is logged by
+            :mod:`posemodels.sample_cache` at INFO).
 
     Attributes (category mode): ``categories`` (class order), ``obj_category`` {obj_id: name},
     ``sizes`` {obj_id: (3,) metres}, ``mean_sizes`` {category: (3,) metres}.
@@ -350,7 +351,7 @@ class PosePointDataset(Dataset):
         self, root: str | os.PathLike, split: str, config: DataConfig | None = None,
         class_map: list[int] | None = None, seed: int = 0, obj_ids: list[int] | None = None,
         scene_ids: list[int] | None = None, mean_sizes: dict | None = None,
-        cache_dir: str | os.PathLike | None = None, progress: bool = False, log=None,
+        cache_dir: str | os.PathLike | None = None, progress: bool = False,
     ) -> None:
         self.ds = BopDataset(root)
         self.split = split
@@ -416,7 +417,7 @@ class PosePointDataset(Dataset):
         if cache_dir is not None and box_reach(self.config) is not None:
             from posemodels.sample_cache import open_or_build
 
-            self.cache = open_or_build(self, cache_dir, box_reach(self.config), progress=progress, log=log)
+            self.cache = open_or_build(self, cache_dir, box_reach(self.config), progress=progress)
 
     def _init_categories(self, infos: dict, mean_sizes: dict | None) -> None:
         from synth.assets.categories import CATEGORIES

@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import re
 import shutil
@@ -56,6 +57,8 @@ CACHE_FORMAT = "s2r-sample-cache/1"
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/samples")  # the CLI's default (expanded there)
 WINDOW_COLUMNS = ("scene_id", "im_id", "gt_index", "x0", "y0", "x1", "y1", "width", "height")
 ERR_UNWRITABLE = "sample cache: cannot write {path} ({error}); pass --cache-dir with a writable folder, or --no-cache"
+
+log = logging.getLogger(__name__)  # INFO: a cache built, used or removed (s2r train prints them)
 
 
 ERR_CACHE_CONTRADICTION = "--cache-dir and --no-cache contradict each other"
@@ -192,7 +195,7 @@ def check_cache(path: Path) -> dict:
     return index
 
 
-def find_cache(base: Path, identity: dict, reach: float, log=None) -> SampleCache | None:
+def find_cache(base: Path, identity: dict, reach: float) -> SampleCache | None:
     """A cache of ``identity`` in ``base`` whose reach covers ``reach`` (the smallest); corrupt ones are reported
     and removed."""
     best = None
@@ -206,7 +209,7 @@ def find_cache(base: Path, identity: dict, reach: float, log=None) -> SampleCach
         try:
             c = SampleCache(d)
         except ValueError as e:
-            _say(log, f"{e}: removing it")
+            log.info(f"{e}: removing it")
             shutil.rmtree(d, ignore_errors=True)
             continue
         if c.reach >= reach - 1e-12 and (best is None or c.reach < best.reach):
@@ -214,16 +217,16 @@ def find_cache(base: Path, identity: dict, reach: float, log=None) -> SampleCach
     return best
 
 
-def open_or_build(ds, cache_dir: str | os.PathLike, reach: float, progress: bool = False, log=None) -> SampleCache:
+def open_or_build(ds, cache_dir: str | os.PathLike, reach: float, progress: bool = False) -> SampleCache:
     """The cache of ``ds``'s split (:class:`posemodels.data.PosePointDataset`) with a reach of at least ``reach``:
     found in ``cache_dir``, else built there (ValueError when the folder cannot be written)."""
     identity = dataset_identity(ds.ds.root, ds.split)
     base = dataset_cache_dir(cache_dir, ds.ds.root)
-    found = find_cache(base, identity, reach, log)
+    found = find_cache(base, identity, reach)
     if found is not None:
-        _say(log, f"sample cache: {found.path} ({len(found)} instances, reach {found.reach:g})")
+        log.info(f"sample cache: {found.path} ({len(found)} instances, reach {found.reach:g})")
         return found
-    return build_cache(ds, base, identity, reach, progress, log)
+    return build_cache(ds, base, identity, reach, progress)
 
 
 def _rename_or_theirs(tmp: Path, final: Path) -> None:
@@ -236,7 +239,7 @@ def _rename_or_theirs(tmp: Path, final: Path) -> None:
             raise
 
 
-def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = False, log=None) -> SampleCache:
+def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = False) -> SampleCache:
     """Build the cache of ``ds``'s split into ``base`` (temporary folder renamed into place) and open it."""
     from synth.progress import progress_bar
 
@@ -299,7 +302,7 @@ def build_cache(ds, base: Path, identity: dict, reach: float, progress: bool = F
         raise UserError(ERR_UNWRITABLE.format(path=tmp, error=e.strerror or e)) from None
     cache = SampleCache(final)
     _prune(base, cache)
-    _say(log, f"sample cache: built {final} ({len(cache)} instances of {len(frames)} frames, "
+    log.info(f"sample cache: built {final} ({len(cache)} instances of {len(frames)} frames, "
               f"{pixels * 5 / 1e6:.0f} MB, reach {reach:g}, {time.time() - t0:.1f} s)")
     return cache
 
@@ -345,11 +348,6 @@ def _builder_alive(tmp: Path) -> bool:
 def _remove_dead_temporaries(base: Path) -> None:
     """Remove the ``.tmp-SPLIT-KEY-PID`` folders of builds whose process is gone (killed mid-build); nothing else."""
     remove_temporaries(base, _BUILD_TMP, folders=True, keep=_builder_alive)
-
-
-def _say(log, msg: str) -> None:
-    if log is not None:
-        log(msg)
 
 
 __all__ = [

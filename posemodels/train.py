@@ -542,7 +542,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
     else:
         tr_scenes, va_scenes, va_split = None, None, train_config.val_split
     train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
-                                cache_dir=cache_dir, progress=progress, log=log)
+                                cache_dir=cache_dir, progress=progress)
     class_map = train_ds.class_map
     # the meshes it learns under those obj_ids (posemodels.meshes; predict refuses others); none at category level
     meshes = mesh_fingerprint(train_ds.ds, class_map) if data_config.class_by == "object" else None
@@ -554,7 +554,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
                              f"present: {present}")
     val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
     val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes,
-                              cache_dir=cache_dir, progress=progress, log=log)
+                              cache_dir=cache_dir, progress=progress)
     val_sub = torch.utils.data.Subset(val_ds, _evenly(len(val_ds), train_config.val_max))
     val_loader = DataLoader(val_sub, batch_size=train_config.batch_size, shuffle=False,
                             num_workers=train_config.workers)

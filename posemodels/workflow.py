@@ -30,11 +30,13 @@ torch and the generator are imported inside the commands, so registering them co
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import os
 import sys
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
 from synth.bop import confined_path
@@ -698,16 +700,34 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     if name == "fsnet":
         model_cfg.update(fsnet_instance_config(data))
     data_cfg = default_data_config(name, model_cfg).replace(num_points=256)
+    with _cache_lines_once(name):  # the demo says where the cache is (once), and nothing else of training
+        return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
+                     train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu",
+                     seed=seed, progress=False, log=lambda msg: None, cache_dir=cache_dir)
+
+
+@contextlib.contextmanager
+def _cache_lines_once(name: str) -> Iterator[None]:
+    """While training pipeline ``name``: each distinct ``sample cache`` message of :mod:`posemodels.sample_cache`
+    said once through :func:`_log` as ``  NAME: MESSAGE``."""
     said: set[str] = set()
 
-    def log(msg: str, *a, **k) -> None:  # the demo says where the cache is (once), and nothing else of training
-        if str(msg).startswith("sample cache") and msg not in said:
-            said.add(msg)
-            _log(f"  {name}: {msg}")
+    class Once(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            msg = record.getMessage()
+            if msg.startswith("sample cache") and msg not in said:
+                said.add(msg)
+                _log(f"  {name}: {msg}")
 
-    return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
-                 train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu", seed=seed,
-                 progress=False, log=log, cache_dir=cache_dir)
+    logger, handler = logging.getLogger("posemodels.sample_cache"), Once(logging.INFO)
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+        logger.setLevel(level)
 
 
 # ---------------------------------------------------------------- registration

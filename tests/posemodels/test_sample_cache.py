@@ -4,6 +4,7 @@ interrupted or corrupt caches are never used, and fixed-seed training is unchang
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -29,12 +30,32 @@ def _caches(cache_dir: Path, root: Path) -> list[Path]:
     return sorted(p for p in base.glob("train-*")) if base.is_dir() else []
 
 
-class _Log(list):
-    def __call__(self, msg: str) -> None:
-        self.append(msg)
+class _Log(logging.Handler):
+    """What posemodels.sample_cache logs (a cache built, used, removed)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.INFO)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.messages.append(record.getMessage())
+
+    def __iter__(self):
+        return iter(self.messages)
 
     def built(self) -> int:
-        return sum("built" in m for m in self)
+        return sum("built" in m for m in self.messages)
+
+
+@pytest.fixture()
+def log():
+    handler, logger = _Log(), logging.getLogger("posemodels.sample_cache")
+    level = logger.level
+    logger.addHandler(handler)
+    logger.setLevel(logging.INFO)
+    yield handler
+    logger.removeHandler(handler)
+    logger.setLevel(level)
 
 
 @pytest.mark.parametrize("cfg", [
@@ -97,34 +118,32 @@ def test_reach_window_holds_every_jittered_box():
         assert x0 <= a0 and y0 <= b0 and a1 <= x1 and b1 <= y1
 
 
-def test_online_fields_reuse_the_cache_and_content_fields_rebuild_it(smoke_root, tmp_path):
-    log = _Log()
-    first = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log).cache.path
+def test_online_fields_reuse_the_cache_and_content_fields_rebuild_it(smoke_root, tmp_path, log):
+    first = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path).cache.path
     assert log.built() == 1 and _caches(tmp_path, smoke_root) == [first]
     # fields applied online: same cache, nothing built
     for online in (dict(num_points=200), dict(sphere=False), dict(sphere_radius=0.5), dict(keypoints="fps8"),
                    dict(min_visib_fract=0.5), dict(num_model_points=64), dict(jitter_scale=(0.5, 1.2)),
                    dict(box_source="gt"), dict(jitter_shift=0.05)):
-        ds = PosePointDataset(smoke_root, "train", JITTER.replace(**online), cache_dir=tmp_path, log=log)
+        ds = PosePointDataset(smoke_root, "train", JITTER.replace(**online), cache_dir=tmp_path)
         assert ds.cache.path == first and log.built() == 1, online
     # a wider reach changes what is stored: rebuilt, and the narrower cache it supersedes is removed
-    wide = PosePointDataset(smoke_root, "train", JITTER.replace(jitter_scale=(0.85, 2.0)), cache_dir=tmp_path, log=log)
+    wide = PosePointDataset(smoke_root, "train", JITTER.replace(jitter_scale=(0.85, 2.0)), cache_dir=tmp_path)
     assert log.built() == 2 and wide.cache.path != first and _caches(tmp_path, smoke_root) == [wide.cache.path]
     assert wide.cache.reach == pytest.approx(0.15 + 1.0)
     # detector boxes can lie anywhere: never cached
     assert box_reach(DataConfig(box_source="detector", detector_run="x")) is None
 
 
-def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path):
+def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path, log):
     root = tmp_path / "ds"
     shutil.copytree(smoke_root, root)
     cache_dir = tmp_path / "cache"
-    log = _Log()
-    a = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir, log=log).cache.path
+    a = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir).cache.path
     man = json.loads((root / "manifest.json").read_text())
     man["note"] = "edited"
     (root / "manifest.json").write_text(json.dumps(man))
-    b = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir, log=log)
+    b = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir)
     assert log.built() == 2 and b.cache.path != a and _caches(cache_dir, root) == [b.cache.path]
     # a new depth image (another size/mtime): rebuilt, and the samples follow the new depth
     depth = sorted((root / "train").glob("*/depth/*.png"))[0]
@@ -132,15 +151,14 @@ def test_a_changed_dataset_rebuilds_the_cache(smoke_root, tmp_path):
 
     d = cv2.imread(str(depth), cv2.IMREAD_ANYDEPTH)
     cv2.imwrite(str(depth), (d.astype(np.float64) * 1.01).astype(np.uint16))
-    c = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir, log=log)
+    c = PosePointDataset(root, "train", JITTER, seed=1, cache_dir=cache_dir)
     assert log.built() == 3 and c.cache.path not in (a, b.cache.path)
     plain = PosePointDataset(root, "train", JITTER, seed=1)
     assert all(_same(plain[i], c[i]) for i in range(len(plain)))
 
 
-def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):
-    log = _Log()
-    path = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log).cache.path
+def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path, log):
+    path = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path).cache.path
     # a build killed midway leaves only a temporary folder, which is not read and is removed by the next build
     dead = path.parent / ".tmp-train-0123456789abcdef-999999999"
     dead.mkdir()
@@ -149,7 +167,7 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):
     mine.mkdir()
     other = path.parent / "train-notes"  # nor is this (nor a cache of split 'train-x'): not train's, it stays
     (other / "a").mkdir(parents=True)
-    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
+    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path)
     assert ds.cache.path == path and log.built() == 1
     # a truncated file: reported, removed and rebuilt
     with open(path / "depth.bin", "r+b") as f:
@@ -157,13 +175,13 @@ def test_corrupt_and_interrupted_caches_are_never_used(smoke_root, tmp_path):
     with pytest.raises(ValueError, match="depth.bin has 100 bytes"):
         SampleCache(path)
     plain = PosePointDataset(smoke_root, "train", JITTER)
-    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
+    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path)
     assert log.built() == 2 and any("removing it" in m for m in log) and not dead.exists() and mine.is_dir()
     assert (other / "a").is_dir()
     assert all(_same(plain[i], ds[i]) for i in range(len(plain)))
     # no index (e.g. deleted by hand): rebuilt
     (ds.cache.path / "index.json").unlink()
-    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path, log=log)
+    ds = PosePointDataset(smoke_root, "train", JITTER, cache_dir=tmp_path)
     assert log.built() == 3 and (ds.cache.path / "index.json").is_file()
 
 
