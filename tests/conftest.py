@@ -54,3 +54,15 @@ def smoke_dataset(tmp_path_factory) -> Path:
     rep = generate(load_config(SMOKE), out, workers=1, config_dir=SMOKE.parent, progress=False)
     assert rep.frames_written == 4 and rep.scenes_written == [0, 1]
     return out
+
+
+@pytest.fixture(scope="session")
+def g2l_run(smoke_root, tmp_path_factory) -> Path:
+    """A one-epoch g2l run of width 'small' (64 points, no sample cache) on :func:`smoke_root`, trained once per
+    session: what predict, checkpoint and zoo tests are given. Read it; copy it to change it."""
+    from posemodels.commands import main
+
+    out = tmp_path_factory.mktemp("g2l_run") / "run"
+    assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), "--epochs", "1", "--set", "width=small",
+                 "--data-set", "num_points=64", "--val-max", "2", "--threads", "1", "--no-cache", "--quiet"]) == 0
+    return out

@@ -22,16 +22,6 @@ from posemodels.train import load_checkpoint
 from synth import bop
 from synth.errors import UserError
 
-TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points=64", "--val-max", "2",
-              "--threads", "1", "--no-cache", "--quiet"]
-
-
-@pytest.fixture(scope="module")
-def run(smoke_root, tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("meshes_run") / "run"
-    assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), *TRAIN_OPTS]) == 0
-    return out
-
 
 def _other_mesh(root: Path, dst: Path, obj_id: int, scale: float) -> Path:
     """A copy of dataset ``root`` whose object ``obj_id`` is another (scaled) mesh, with its models_info to match."""
@@ -64,25 +54,25 @@ def test_fingerprint_is_the_diameter_and_box_and_tolerates_rounding(smoke_root, 
     assert list(diff) == [2] and diff[2].startswith(f"diameter {fp['2']['diameter_mm']:.2f} mm trained, ")
 
 
-def test_checkpoint_records_the_fingerprint_of_its_class_map(run, smoke_root):
-    ck = load_checkpoint(run / "last.pt")
+def test_checkpoint_records_the_fingerprint_of_its_class_map(g2l_run, smoke_root):
+    ck = load_checkpoint(g2l_run / "last.pt")
     assert ck["meshes"] == meshes.mesh_fingerprint(bop.BopDataset(smoke_root), ck["class_map"])
 
 
-def test_predict_on_other_meshes_is_refused_or_warned_with_the_flag(run, smoke_root, tmp_path, capsys):
+def test_predict_on_other_meshes_is_refused_or_warned_with_the_flag(g2l_run, smoke_root, tmp_path, capsys):
     other = _other_mesh(smoke_root, tmp_path / "other", 2, 1.5)
     out = tmp_path / "results"  # a folder: the file gets the name bop_toolkit parses (no warning about it)
-    args = ["predict", str(run), "--data", str(other), "--split", "train", "--out", str(out)]
+    args = ["predict", str(g2l_run), "--data", str(other), "--split", "train", "--out", str(out)]
     assert main(args) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"s2r predict: error: {run} was trained on other meshes than those of " in err
+    assert err.count("\n") == 1 and f"s2r predict: error: {g2l_run} was trained on other meshes than those of " in err
     assert "under obj_ids [2] (obj 2: diameter " in err and "pass --allow-other-meshes" in err
     assert not out.exists()
     assert main([*args, "--allow-other-meshes"]) == 0
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "s2r predict: warning: " in err and "under obj_ids [2]" in err
     assert len(list(out.glob("*.csv"))) == 1
-    assert main(["predict", str(run), "--data", str(smoke_root), "--split", "train", "--out", str(out)]) == 0
+    assert main(["predict", str(g2l_run), "--data", str(smoke_root), "--split", "train", "--out", str(out)]) == 0
     assert "warning" not in capsys.readouterr().err  # its own meshes: not a word
 
 
@@ -105,10 +95,10 @@ def test_zoo_demo_g2l_on_real_lmo_says_its_meshes_are_unchecked(lmo_root, tmp_pa
     assert rc == 0 and err.count("records no fingerprint of the meshes") == 1, err
 
 
-def test_zoo_add_records_the_fingerprint(run, smoke_root, tmp_path, monkeypatch):
+def test_zoo_add_records_the_fingerprint(g2l_run, smoke_root, tmp_path, monkeypatch):
     monkeypatch.setattr(zoo_catalog, "ZOO_DIR", tmp_path / "zoo")
-    ck = load_checkpoint(run / "last.pt")
-    card = json.loads(zoo.add(run, "fp", data={"command": "x"}, command="y").read_text())
+    ck = load_checkpoint(g2l_run / "last.pt")
+    card = json.loads(zoo.add(g2l_run, "fp", data={"command": "x"}, command="y").read_text())
     assert card["meshes"] == ck["meshes"] and load_checkpoint("zoo:fp")["meshes"] == ck["meshes"]
     old = {k: v for k, v in ck.items() if k != "meshes"}  # a run from before fingerprints
     torch.save(old, tmp_path / "old.pt")
@@ -116,5 +106,5 @@ def test_zoo_add_records_the_fingerprint(run, smoke_root, tmp_path, monkeypatch)
     assert card["meshes"] == ck["meshes"]
     other = _other_mesh(smoke_root, tmp_path / "other", 3, 0.5)
     with pytest.raises(UserError, match=r"--meshes-from .*other meshes under obj_ids \[3\]"):
-        zoo.add(run, "fp2", data={}, command="y", meshes_from=other)
+        zoo.add(g2l_run, "fp2", data={}, command="y", meshes_from=other)
     assert not (tmp_path / "zoo" / "fp2.json").exists()

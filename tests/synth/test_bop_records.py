@@ -28,14 +28,6 @@ TRAIN_OPTS = ["--epochs", "1", "--set", "width=small", "--data-set", "num_points
               "--threads", "1", "--no-cache", "--quiet"]
 
 
-@pytest.fixture(scope="module")
-def run(smoke_root, tmp_path_factory) -> Path:
-    """A one-epoch g2l run on the intact smoke dataset (what predict is given)."""
-    out = tmp_path_factory.mktemp("records_run") / "run"
-    assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), *TRAIN_OPTS]) == 0
-    return out
-
-
 def _edit(path: Path, change: Callable[[object], object]) -> None:
     path.write_text(json.dumps(change(json.loads(path.read_text())), indent=1))
 
@@ -117,14 +109,15 @@ def test_validate_rejects_and_every_reader_refuses_with_the_file_frame_and_field
 
 @pytest.mark.parametrize("case", ["no depth_scale", "obj_id not in models_info", "frame missing from scene_camera",
                                   "scene_gt a list", "manifest splits a list"])
-def test_train_and_predict_refuse_the_dataset_in_one_line(smoke_root, run, tmp_path, capsys, case):
+def test_train_and_predict_refuse_the_dataset_in_one_line(smoke_root, g2l_run, tmp_path, capsys, case):
     root, named, _ = _broken(smoke_root, tmp_path, case)
     path = root / named
     out = tmp_path / "run"
     assert main(["train", "g2l", "--data", str(root), "--out", str(out), *TRAIN_OPTS]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"s2r train: error: {path}") and not out.exists()
-    assert main(["predict", str(run), "--data", str(root), "--split", "train", "--out", str(tmp_path / "r.csv")]) == 2
+    args = ["predict", str(g2l_run), "--data", str(root), "--split", "train", "--out", str(tmp_path / "r.csv")]
+    assert main(args) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"s2r predict: error: {path}")
     assert not (tmp_path / "r.csv").exists()
