@@ -270,7 +270,8 @@ def add(
         history = list(ck.get("history", []))
         data = {**data, "commit": data.get("commit", _commit())}
         stage = {
-            "run": str(run), "command": command, "data": data, "epochs_total": int(ck["epoch"]),
+            # the run's folder name, not its path: a card holds no path of one machine
+            "run": Path(str(run)).name, "command": command, "data": data, "epochs_total": int(ck["epoch"]),
             "epochs": len(history) if history else int(ck["epoch"]),
             "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
             "precision": precision,
