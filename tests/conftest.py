@@ -66,3 +66,19 @@ def g2l_run(smoke_root, tmp_path_factory) -> Path:
     assert main(["train", "g2l", "--data", str(smoke_root), "--out", str(out), "--epochs", "1", "--set", "width=small",
                  "--data-set", "num_points=64", "--val-max", "2", "--threads", "1", "--no-cache", "--quiet"]) == 0
     return out
+
+
+@pytest.fixture(scope="session")
+def smoke_2x1(tmp_path_factory) -> Path:
+    """Two one-frame smoke scenes (160x120, split 'train', the split's seed derived from the config's), generated
+    once per session; read it, copy it to change it."""
+    import yaml
+
+    from synth.config import config_from_dict
+    from synth.generate import generate
+
+    out = tmp_path_factory.mktemp("smoke_2x1") / "data"
+    cfg = yaml.safe_load(SMOKE.read_text())
+    cfg.update(num_scenes=2, frames_per_scene=1)
+    generate(config_from_dict(cfg), out, progress=False)
+    return out

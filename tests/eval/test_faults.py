@@ -2,18 +2,11 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import pytest
-import yaml
 
 from eval.results import PoseEstimate, read_bop_results, write_bop_results
 from posemodels.commands import main
 from synth.bop import BopDataset
-from synth.config import config_from_dict
-from synth.generate import generate
-
-SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
 HEADER = "scene_id,im_id,obj_id,score,R,t,time\n"
 
@@ -53,12 +46,9 @@ def test_evaluate_out_is_a_file(tmp_path, capsys, protocol):
 
 
 @pytest.fixture(scope="module")
-def tiny(tmp_path_factory):
-    """A two-scene, one-frame smoke dataset (split 'train') and the GT poses as estimates."""
-    out = tmp_path_factory.mktemp("tiny") / "data"
-    cfg = yaml.safe_load(SMOKE.read_text())
-    cfg.update(num_scenes=2, frames_per_scene=1)
-    generate(config_from_dict(cfg), out, progress=False)
+def tiny(smoke_2x1):
+    """The two-scene, one-frame smoke dataset (split 'train') and the GT poses as estimates."""
+    out = smoke_2x1
     ds = BopDataset(out)
     ests = [
         PoseEstimate(sid, im_id, g.obj_id, 1.0, g.R, g.t, 0.1)

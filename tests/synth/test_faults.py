@@ -20,16 +20,6 @@ from synth.generate import generate
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
 
-@pytest.fixture(scope="module")
-def tiny_dataset(tmp_path_factory) -> Path:
-    """Two one-frame smoke scenes (160x120), generated once per module; copy it before changing it."""
-    out = tmp_path_factory.mktemp("tiny") / "data"
-    cfg = yaml.safe_load(SMOKE.read_text())
-    cfg.update(num_scenes=2, frames_per_scene=1)
-    generate(config_from_dict(cfg), out, progress=False)
-    return out
-
-
 def _copy(src: Path, dst: Path) -> Path:
     shutil.copytree(src, dst)
     return dst
@@ -161,8 +151,8 @@ def test_targets_larger_than_the_library_are_refused_before_anything_is_written(
      (["--set", "camera.intrinsics.width=200", "--set", "camera.intrinsics.height=150"], "image size 160x120")],
     ids=["same-config", "other-seed", "other-size"],
 )
-def test_scenes_without_a_manifest_are_refused_naming_what_differs(tiny_dataset, tmp_path, capsys, argv, differ):
-    out = _copy(tiny_dataset, tmp_path / "data")
+def test_scenes_without_a_manifest_are_refused_naming_what_differs(smoke_2x1, tmp_path, capsys, argv, differ):
+    out = _copy(smoke_2x1, tmp_path / "data")
     (out / "manifest.json").unlink()
     before = sorted(p.relative_to(out) for p in out.rglob("*"))
     code = _cli("generate", str(SMOKE), "--out", str(out), "--quiet", "--set", "num_scenes=3",
@@ -237,11 +227,11 @@ def test_missing_bop_asset_folder_is_named(tmp_path):
 # ------------------------------------------------------------------ validate: models_info vs meshes (item 4)
 
 
-def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, tmp_path):
+def test_validate_recomputes_diameters_and_boxes_from_the_meshes(smoke_2x1, tmp_path):
     from synth.validate import validate_dataset
 
-    assert not [p for p in validate_dataset(tiny_dataset, render=False) if p.check == "models-info-mismatch"]
-    out = _copy(tiny_dataset, tmp_path / "data")
+    assert not [p for p in validate_dataset(smoke_2x1, render=False) if p.check == "models-info-mismatch"]
+    out = _copy(smoke_2x1, tmp_path / "data")
     info_path = out / "models" / "models_info.json"
     info = json.loads(info_path.read_text())
     k = sorted(info)[0]
@@ -254,7 +244,7 @@ def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, t
     assert "min_x" not in bad[0].message
     # models_eval/models_info.json (what evaluate scores with) is checked against the models/ meshes
     assert (out / "models_eval" / "models_info.json").is_file()  # generated datasets have models_eval/
-    shutil.copy(tiny_dataset / "models" / "models_info.json", info_path)
+    shutil.copy(smoke_2x1 / "models" / "models_info.json", info_path)
     ev = out / "models_eval" / "models_info.json"
     ev.write_text(json.dumps({**info, k: {**info[k], "size_y": info[k]["size_y"] - 1.0}}))
     (bad,) = [p for p in validate_dataset(out, render=False) if p.check == "models-info-mismatch"]
@@ -264,13 +254,13 @@ def test_validate_recomputes_diameters_and_boxes_from_the_meshes(tiny_dataset, t
 # ------------------------------------------------------------------ incomplete splits (item 9)
 
 
-def test_validate_and_info_report_a_split_with_fewer_scenes_than_the_manifest_expects(tiny_dataset, tmp_path):
+def test_validate_and_info_report_a_split_with_fewer_scenes_than_the_manifest_expects(smoke_2x1, tmp_path):
     from synth.info import dataset_summary
     from synth.validate import validate_dataset
 
-    assert not [p for p in validate_dataset(tiny_dataset, render=False) if p.check == "incomplete-split"]
-    assert "incomplete" not in dataset_summary(tiny_dataset)
-    out = _copy(tiny_dataset, tmp_path / "data")
+    assert not [p for p in validate_dataset(smoke_2x1, render=False) if p.check == "incomplete-split"]
+    assert "incomplete" not in dataset_summary(smoke_2x1)
+    out = _copy(smoke_2x1, tmp_path / "data")
     shutil.rmtree(out / "train" / "000001")  # a killed run: no .tmp left, manifest says 2 scenes
     m = json.loads((out / "manifest.json").read_text())
     m["splits"]["train"]["completed"] = [0]
