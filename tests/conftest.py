@@ -1,4 +1,11 @@
-"""Shared pytest fixtures. The real LM-O slice is read through ../shared when present.
+"""Shared pytest fixtures: the real LM-O slice and the generated datasets and runs that several test modules read.
+
+Each is made once per session and read-only; a test that changes one copies it first.
+
+- ``lmo_root``: the real BOP LM-O slice, read through ../shared when present (else the test is skipped);
+- ``smoke_root``: the smoke scenes (2 x 2 frames) with master seed 0; ``g2l_run``: a one-epoch g2l run on them;
+- ``smoke_dataset``: the smoke scenes as ``s2r generate scenes/smoke.yaml`` writes them (derived split seed);
+- ``smoke_2x1``: two one-frame smoke scenes.
 
 Users keep their BOP datasets under ``$BOP_PATH``; the tests point ``BOP_PATH`` at ``../shared/real`` (unless it
 is set already), so the presets' ``${BOP_PATH}/lmo/models`` resolve to the shared LM-O slice.
