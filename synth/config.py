@@ -13,20 +13,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import re
-import types
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Union, get_args, get_origin, get_type_hints
+from typing import Any
 
 import numpy as np
 
 from synth.bop import check_split_name, max_depth_png_m
+from synth.config_overrides import apply_sets, expand_variables
+from synth.config_schema import build_config, check_number, coerce, to_plain
 from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix
-from synth.params import in_range, param_choice, param_range
-from synth.yaml_input import MAX_DEPTH, load_yaml, read_yaml_file
+from synth.params import param_choice, param_range
+from synth.yaml_input import read_yaml_file
 
 EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
 
@@ -274,7 +274,7 @@ class SceneConfig:
         Sections added after a format was in use are left out while unset, so a config without them keeps
         its manifest bytes and config hash.
         """
-        out = _to_plain(self)
+        out = to_plain(self)
         if out.get("textures") is None:
             del out["textures"]
         return out
@@ -305,122 +305,11 @@ class SceneSections:
     variations: tuple[VariationValue, ...]
 
 
-# ------------------------------------------------------------------ generic validating builder
-
-
-def _to_plain(obj: Any) -> Any:
-    if dataclasses.is_dataclass(obj):
-        return {f.name: _to_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)
-                if not (f.metadata.get("omit_if_none") and getattr(obj, f.name) is None)}
-    if isinstance(obj, Mapping):
-        return {str(k): _to_plain(v) for k, v in obj.items()}
-    if isinstance(obj, tuple | list):
-        return [_to_plain(v) for v in obj]
-    return obj
-
-
-def _freeze(v: Any) -> Any:
-    if isinstance(v, Mapping):
-        return types.MappingProxyType({str(k): _freeze(x) for k, x in v.items()})
-    if isinstance(v, list | tuple):
-        return tuple(_freeze(x) for x in v)
-    return v
-
-
-def _check_number(key: str, v: Any, want_int: bool) -> float | int:
-    if isinstance(v, bool) or not isinstance(v, int | float):
-        raise ConfigError(f"{key}: expected {'an integer' if want_int else 'a number'}, got {v!r}")
-    if isinstance(v, float) and not math.isfinite(v):
-        raise ConfigError(f"{key}: value {v!r} is not finite; allowed: a finite number")
-    if want_int and not float(v).is_integer():
-        raise ConfigError(f"{key}: expected an integer, got {v!r}")
-    return int(v) if want_int else float(v)
-
-
-def _coerce(key: str, tp: Any, v: Any, meta: Mapping) -> Any:
-    origin, args = get_origin(tp), get_args(tp)
-    if origin in (Union, types.UnionType):
-        if v is None and type(None) in args:
-            return None
-        inner = [a for a in args if a is not type(None)]
-        if isinstance(v, Mapping):  # 'a colour or a section': a mapping takes the section
-            inner = [a for a in inner if a is Mapping or get_origin(a) is Mapping or dataclasses.is_dataclass(a)
-                     ] or inner
-        return _coerce(key, inner[0], v, meta)
-    if dataclasses.is_dataclass(tp):
-        if not isinstance(v, Mapping):
-            raise ConfigError(f"{key}: expected a mapping of {[f.name for f in dataclasses.fields(tp)]}, got {v!r}")
-        return _build(tp, v, key)
-    if tp is Mapping or origin is Mapping or (origin is not None and issubclass(origin, Mapping)):
-        if not isinstance(v, Mapping):
-            raise ConfigError(f"{key}: expected a mapping, got {v!r}")
-        _check_finite_tree(key, v)
-        return _freeze(v)
-    if origin is tuple:
-        if not isinstance(v, list | tuple):
-            v = [v, v] if len(args) == 2 and args[1] is not Ellipsis else [v]
-        if args and args[-1] is Ellipsis:
-            items = [_coerce(f"{key}[{i}]", args[0], x, meta) for i, x in enumerate(v)]
-        else:
-            if len(v) != len(args):
-                raise ConfigError(f"{key}: expected {len(args)} values, got {len(v)} ({v!r})")
-            items = [_coerce(f"{key}[{i}]", a, x, meta) for i, (a, x) in enumerate(zip(args, v, strict=True))]
-        if len(args) == 2 and args[1] is not Ellipsis and args[0] in (int, float) and items[0] > items[1]:
-            raise ConfigError(f"{key}: range {list(v)} has min > max; allowed: [min, max] with min <= max")
-        return tuple(items)
-    if tp is bool:
-        if not isinstance(v, bool):
-            raise ConfigError(f"{key}: expected true or false, got {v!r}")
-        return v
-    if tp in (int, float):
-        x = _check_number(key, v, tp is int)
-        if not in_range(x, meta):  # the rule is synth.params'; the message names the side that was crossed
-            lo, hi, open_lo, _ = meta["range"]
-            below = lo is not None and (x < lo or (open_lo and x == lo))
-            allowed = f"{'>' if open_lo else '>='} {lo}" if below else f"<= {hi}"
-            raise ConfigError(f"{key}: value {v!r} is out of range; allowed: {allowed}")
-        return x
-    if tp is str:
-        if not isinstance(v, str):
-            raise ConfigError(f"{key}: expected a string, got {v!r}")
-        choices = meta.get("choices")
-        if choices and v not in choices:
-            raise ConfigError(f"{key}: unknown value {v!r}; allowed: {list(choices)}")
-        return v
-    raise TypeError(f"unsupported config type {tp} at {key}")  # programming error
-
-
-def _check_finite_tree(key: str, v: Any) -> None:
-    if isinstance(v, Mapping):
-        for k, x in v.items():
-            _check_finite_tree(f"{key}.{k}", x)
-    elif isinstance(v, list | tuple):
-        for i, x in enumerate(v):
-            _check_finite_tree(f"{key}[{i}]", x)
-    elif isinstance(v, float) and not math.isfinite(v):
-        raise ConfigError(f"{key}: value {v!r} is not finite; allowed: a finite number")
-
-
-def _build(cls: type, data: Mapping, prefix: str = "") -> Any:
-    hints = get_type_hints(cls)
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(map(str, data)) - set(names))
-    if unknown:
-        where = f"{prefix}." if prefix else ""
-        raise ConfigError(f"unknown config key {where}{unknown[0]!r}; allowed keys{' in ' + prefix if prefix else ''}: "
-                          f"{sorted(names)}")
-    kwargs = {}
-    for name, value in data.items():
-        key = f"{prefix}.{name}" if prefix else str(name)
-        kwargs[name] = _coerce(key, hints[name], value, names[name].metadata)
-    return cls(**kwargs)
-
-
 def config_from_dict(data: Mapping) -> SceneConfig:
     """Build and validate a :class:`SceneConfig` from a plain mapping (e.g. parsed YAML)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
-    cfg = _build(SceneConfig, data)
+    cfg = build_config(SceneConfig, data)
     try:
         check_split_name(cfg.split)
     except ValueError as e:
@@ -461,7 +350,7 @@ def _check_assets(a: AssetsConfig) -> None:
         if a.source in sources or value == getattr(defaults, key):
             continue
         hint = " (a BOP models/ folder) or files (mesh files)" if key == "path" else ""
-        raise ConfigError(IGNORED_ASSET_KEY.format(key=key, value=_to_plain(value), source=a.source,
+        raise ConfigError(IGNORED_ASSET_KEY.format(key=key, value=to_plain(value), source=a.source,
                                                    users=" or ".join(map(repr, sources)), first=sources[0],
                                                    hint=hint))
 
@@ -534,11 +423,11 @@ class VariationValue:
 
     def record(self) -> dict:
         """``{'factor', 'value', 'index'}`` for scene_conditions.json."""
-        return {"factor": self.factor, "value": _to_plain(self.value), "index": self.index}
+        return {"factor": self.factor, "value": to_plain(self.value), "index": self.index}
 
 
 def _number(key: str, v: Any, lo: float, hi: float) -> float:
-    x = _check_number(key, v, False)
+    x = check_number(key, v, False)
     if not lo <= x <= hi:
         raise ConfigError(f"{key}: value {v!r} is out of range; allowed: [{lo}, {hi}]")
     return x
@@ -581,9 +470,9 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
         key = f"variations.values[{i}]"
         if factor == "camera":
             if isinstance(v, str):
-                ic = _coerce(key, IntrinsicsConfig, {"preset": v}, {})
+                ic = coerce(key, IntrinsicsConfig, {"preset": v}, {})
             elif isinstance(v, Mapping):
-                ic = _coerce(key, IntrinsicsConfig, v, {})
+                ic = coerce(key, IntrinsicsConfig, v, {})
             else:
                 raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
             try:
@@ -594,7 +483,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
         elif factor in ("lighting_level", "light_azimuth_deg", "color_temperature_k"):
             name = {"lighting_level": "level", "light_azimuth_deg": "azimuth_override_deg",
                     "color_temperature_k": "color_temperature_override_k"}[factor]
-            x = _check_number(key, v, False)
+            x = check_number(key, v, False)
             from synth.lighting import LightingConfig
 
             try:  # the section itself was parsed before: only this value can be refused
@@ -606,7 +495,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             if isinstance(v, str):
                 sec_d = {"model": v}
             elif isinstance(v, Mapping):
-                sec_d = dict(_to_plain(v))
+                sec_d = dict(to_plain(v))
             else:
                 raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
             from synth.sensors import depth_sensor_from_config
@@ -620,14 +509,14 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             x = _number(key, v, 0.0, 100.0)
             from synth.sensors import depth_sensor_from_config, scale_depth_noise
 
-            sec_d = scale_depth_noise(_to_plain(cfg.sensor.get("depth") or {}), x)
+            sec_d = scale_depth_noise(to_plain(cfg.sensor.get("depth") or {}), x)
             try:
                 sensor = depth_sensor_from_config(sec_d)
             except ValueError as e:
                 raise ConfigError(f"{key}: {e}") from None
             out.append(VariationValue(factor, i, x, depth_sensor=sec_d, sensor=sensor))
         else:  # occlusion_band
-            band = _coerce(key, tuple[float, float], v, _rng(0.0, 1.0))
+            band = coerce(key, tuple[float, float], v, _rng(0.0, 1.0))
             out.append(VariationValue(factor, i, list(band), occlusion_band=band))
     return out
 
@@ -653,108 +542,17 @@ def parse_sections(cfg: SceneConfig) -> SceneSections:
 
         try:
             if isinstance(cfg.background, Mapping):
-                background = BackgroundParams.from_dict(_to_plain(cfg.background))
+                background = BackgroundParams.from_dict(to_plain(cfg.background))
             if cfg.textures is not None:
-                textures = TextureParams.from_dict(_to_plain(cfg.textures))
+                textures = TextureParams.from_dict(to_plain(cfg.textures))
         except ValueError as e:  # synth.params' messages name the section ("background.<key> = ...")
             raise ConfigError(str(e)) from None
     try:
-        depth_sensor, rgb_sensor = sensors.sensors_from_config(_to_plain(cfg.sensor))
+        depth_sensor, rgb_sensor = sensors.sensors_from_config(to_plain(cfg.sensor))
     except ValueError as e:
         raise ConfigError(f"sensor: {e}") from None
     return SceneSections(physics=physics, lighting=light, depth_sensor=depth_sensor, rgb_sensor=rgb_sensor,
                          background=background, textures=textures, variations=tuple(_resolve_variations(cfg)))
-
-
-_VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")
-BOP_PATH_HINT = ("BOP_PATH is the folder that holds your BOP datasets (bop_toolkit's convention): "
-                 "export BOP_PATH=/path/to/bop, so that e.g. $BOP_PATH/lmo/models exists")
-
-
-def expand_variables(data: Any, variables: Mapping[str, str] | None, key: str = "") -> Any:
-    """``data`` with every ``${NAME}`` in its strings replaced by ``variables[NAME]``.
-
-    Raises:
-        ConfigError: a string names a variable that ``variables`` lacks (the message names the key,
-            the variable and, for ``BOP_PATH``, what it should point at).
-    """
-    if isinstance(data, Mapping):
-        return {k: expand_variables(v, variables, f"{key}.{k}" if key else str(k)) for k, v in data.items()}
-    if isinstance(data, list | tuple):
-        return [expand_variables(v, variables, f"{key}[{i}]") for i, v in enumerate(data)]
-    if not isinstance(data, str) or "${" not in data:
-        return data
-
-    def sub(m: re.Match) -> str:
-        name = m.group(1)
-        if variables is None or not variables.get(name):
-            hint = f"; {BOP_PATH_HINT}" if name == "BOP_PATH" else f"; set the environment variable {name}"
-            raise ConfigError(f"{key} = {data!r} uses ${{{name}}}, which is not set{hint}")
-        return str(variables[name])
-
-    return _VARIABLE.sub(sub, data)
-
-
-_MISSING = object()
-
-
-def config_diff(old: Any, new: Any, key: str = "", limit: int = 5) -> list[str]:
-    """The dotted keys whose values differ between two plain configs (``SceneConfig.to_dict()`` forms).
-
-    Each entry reads ``key: old -> new`` (``(absent)`` for a key one side lacks); at most ``limit`` entries,
-    in key order, with a last ``... and N more`` when there are more. Empty when the two are equal.
-    """
-    out: list[str] = []
-
-    def walk(a: Any, b: Any, k: str) -> None:
-        if isinstance(a, Mapping) and isinstance(b, Mapping):
-            for name in sorted(set(map(str, a)) | set(map(str, b))):
-                walk(a.get(name, _MISSING), b.get(name, _MISSING), f"{k}.{name}" if k else name)
-        elif a != b:
-            show = ["(absent)" if v is _MISSING else repr(v)[:60] for v in (a, b)]
-            out.append(f"{k}: {show[0]} -> {show[1]}")
-
-    walk(old, new, key)
-    if len(out) > limit:
-        out = [*out[:limit], f"... and {len(out) - limit} more"]
-    return out
-
-
-def apply_sets(data: Mapping[str, Any], sets: Sequence[str]) -> dict:
-    """``data`` with ``KEY=VALUE`` overrides applied (``camera.distance=[0.5,1.0]``; VALUE is YAML).
-
-    Nested keys are dotted; missing sections are created. The result still goes through the same
-    validation as the file, so an unknown key or a bad value gets the same message.
-
-    Raises:
-        ConfigError: an item without ``=``, an empty key, a VALUE that is not YAML, or a key path through
-            a value that is not a section.
-    """
-    out = _to_plain(data)  # a deep copy as dicts and lists: overrides never touch the original
-    for item in sets:
-        if "=" not in item:
-            raise ConfigError(f"--set {item!r}: expected KEY=VALUE (e.g. camera.distance=[0.5,1.0])")
-        key, text = item.split("=", 1)
-        parts = key.strip().split(".")
-        if not all(parts):
-            raise ConfigError(f"--set {item!r}: empty key; expected KEY=VALUE with a dotted KEY like camera.distance")
-        if len(parts) > MAX_DEPTH:
-            raise ConfigError(f"--set {item[:80]!r}...: a key {len(parts)} levels deep; allowed: at most {MAX_DEPTH}")
-        try:
-            value = load_yaml(text, f"--set {item!r}") if text.strip() else None
-        except ConfigError as e:  # the same limits as a file; the message keeps its old wording
-            raise ConfigError(str(e).replace(": not valid YAML", ": value is not valid YAML", 1)) from None
-        node = out
-        for i, part in enumerate(parts[:-1]):
-            nxt = node.get(part)
-            if nxt is None:
-                nxt = node[part] = {}
-            elif not isinstance(nxt, dict):
-                where = ".".join(parts[: i + 1])
-                raise ConfigError(f"--set {item!r}: {where} is {nxt!r}, not a section with keys")
-            node = nxt
-        node[parts[-1]] = value
-    return out
 
 
 def read_config_data(path: str | Path) -> dict:

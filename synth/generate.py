@@ -27,43 +27,35 @@ splits of one dataset generate their scenes in parallel and both are recorded.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import gc
-import glob
 import hashlib
 import json
 import logging
-import multiprocessing as mp
 import os
 import re
-import shutil
-import signal
-import sys
-import tempfile
-import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
 
 from synth import bop, bop_root, locking
-from synth.config import SceneConfig, config_diff, config_from_dict, resolve_variations
+from synth.config import SceneConfig, resolve_variations
+from synth.config_overrides import config_diff
 from synth.disk import check_disk, format_bytes
 from synth.errors import UserError
 from synth.geometry import UNRECORDED_PIXEL_CENTER
+from synth.local_backend import run_local, start_method
 from synth.memory import check_memory
-from synth.ownership import check_only_ours, remove_temporaries, staged_folder
-from synth.physics import PhysicsBlowUpError
+from synth.ownership import check_only_ours, remove_temporaries
 from synth.progress import progress_bar
+from synth.ray_backend import import_ray, run_ray
 from synth.scene_builder import SceneBuilder
 from synth.scene_stats import SceneStats
+from synth.scene_writer import FOREIGN_SCENE_HINT
 from synth.seeds import MasterSeed, master_seed
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
 BACKENDS = ("local", "ray")
 log = logging.getLogger(__name__)
-RAY_MISSING = "--backend ray needs Ray, an optional extra: pip install 'sim2real-pose[ray]' (or pip install 'ray>=2.9')"
 _PACKAGES = ("sim2real-pose", "numpy", "mujoco", "pyrender2", "trimesh", "opencv-python-headless", "coacd")
 
 
@@ -185,165 +177,6 @@ def _record_split(out: Path, split: str, entry: dict) -> None:
         _write_manifest(out, manifest)
 
 
-# ------------------------------------------------------------------ worker side
-
-_BUILDER: SceneBuilder | None = None
-
-
-def _die_with_parent() -> None:
-    """Linux: have the kernel SIGKILL this worker when the driver dies (no orphan finishing a scene later)."""
-    if not sys.platform.startswith("linux"):
-        return
-    try:
-        import ctypes
-        import signal
-
-        libc = ctypes.CDLL(None, use_errno=True)
-        libc.prctl(1, int(signal.SIGKILL))  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):  # best effort: without it an orphan only finishes its current scene
-        pass
-
-
-_STARTUP_CPU_S: float | None = None  # reported once, with the worker's first scene
-
-
-_FORK_BUILDER: SceneBuilder | None = None  # the driver's builder, inherited by forked workers (see _run)
-
-# Threads that Mesa starts with a GL context (llvmpipe rasterisers, its shader-cache queue) and keeps after the
-# context is destroyed: a process that has them must not fork workers that create GL contexts of their own.
-_GL_THREAD_NAMES = ("llvmpipe", "disk$", "gallium", "mesa")
-_HARMLESS_THREADS = ("TMonitor",)  # tqdm's progress-bar monitor (sleeps; no worker uses tqdm)
-
-
-def start_method() -> str:
-    """The multiprocessing start method of local workers: ``"fork"`` where it is safe, else ``"spawn"``.
-
-    Fork is safe here on Linux while this process has never created a GL context (:mod:`synth.render` records
-    every :class:`~synth.render.Renderer`, and no Mesa thread runs) and runs no Python thread besides the
-    main one and tqdm's monitor (BLAS thread pools are fork-safe). A forked worker then creates its own context,
-    as a spawned one does. Forking a process with a live GL driver would leave the child a driver whose
-    threads do not exist.
-    """
-    if not sys.platform.startswith("linux") or threading.current_thread() is not threading.main_thread():
-        return "spawn"
-    if any(t is not threading.main_thread() and type(t).__name__ not in _HARMLESS_THREADS
-           for t in threading.enumerate()):
-        return "spawn"
-    render = sys.modules.get("synth.render")
-    if render is not None and render.contexts_created() > 0:
-        return "spawn"
-    for path in glob.glob("/proc/self/task/*/comm"):
-        try:
-            with open(path) as f:
-                name = f.read().strip()
-        except OSError:  # a thread that just ended
-            continue
-        if any(k in name for k in _GL_THREAD_NAMES):
-            return "spawn"
-    return "fork"
-
-
-def _worker_init(cfg_dict: dict, config_dir: str | None) -> None:
-    global _BUILDER
-    # Ctrl-C reaches the whole process group: the driver alone handles it (it terminates the pool and says how to
-    # resume); a worker that raised KeyboardInterrupt too would print its own traceback
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
-    # One llvmpipe rasteriser thread per worker process: the pool already runs one worker per core,
-    # and Mesa's default (one thread per CPU in every worker) makes the workers' threads contend.
-    # Set here, in our own child process, before its GL context exists (Mesa reads it at context creation).
-    os.environ["LP_NUM_THREADS"] = "1"
-    # forked: the driver's builder (library, camera views) came along; spawned: build it from the config
-    _BUILDER = _FORK_BUILDER or SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
-    _BUILDER.renderer  # noqa: B018 - create the GL context now, so start-up cost is not billed to a scene
-    # What exists now (modules, library, renderer) lives as long as the worker: keep it out of the cyclic garbage
-    # collector's full passes, which walked all ~170k objects (~80 ms each, ~2.7 ms per lmo_real frame)
-    gc.freeze()
-
-
-def _worker_scene(args: tuple[int, str]) -> tuple[int, SceneStats]:
-    global _STARTUP_CPU_S
-    scene_index, out_split = args
-    assert _BUILDER is not None, "worker not initialised"
-    if _STARTUP_CPU_S is None:
-        _STARTUP_CPU_S = time.process_time()  # interpreter start, imports, library load, GL context
-        stats = _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
-        return scene_index, dataclasses.replace(stats, startup_cpu_s=_STARTUP_CPU_S)
-    return scene_index, _write_scene_or_skip(_BUILDER, scene_index, Path(out_split))
-
-
-def _write_scene_or_skip(builder: SceneBuilder, scene_index: int, out_split: Path) -> SceneStats:
-    """:func:`write_scene`, but a physics blow-up skips the scene (recorded) instead of ending the run."""
-    try:
-        return write_scene(builder, scene_index, out_split)
-    except PhysicsBlowUpError as e:
-        return SceneStats.skipped(str(e))
-
-
-def write_scene(builder: SceneBuilder, scene_index: int, out_split: Path) -> SceneStats:
-    """Build one scene and write it atomically to ``out_split/SSSSSS``; returns its timing/stats record."""
-    final = out_split / f"{scene_index:06d}"
-    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
-        with _final_names(tmp, final):
-            return builder.build_and_write(scene_index, tmp)
-
-
-@contextlib.contextmanager
-def _final_names(tmp: Path, final: Path):
-    """Errors raised while a scene is written into its temporary folder name the scene's final folder: the
-    temporary one is removed at once, and a message about ``.tmp-000000-PID/depth/000000.png`` read as if the
-    file were the problem."""
-    try:
-        yield
-    except UserError as e:
-        raise type(e)(str(e).replace(str(tmp), str(final))) from None
-    except OSError as e:
-        if e.filename is None or str(tmp) not in str(e.filename):
-            raise
-        raise OSError(e.errno, e.strerror or str(e), str(e.filename).replace(str(tmp), str(final))) from e
-
-
-def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path) -> None:
-    """Write a scene shipped as ``{relative path: bytes}`` atomically to ``out_split/SSSSSS``."""
-    final = out_split / f"{scene_index:06d}"
-    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
-        for rel, data in files.items():
-            p = tmp / rel
-            p.parent.mkdir(parents=True, exist_ok=True)
-            with bop.naming_os_errors(final / rel):
-                p.write_bytes(data)
-
-
-def _scene_temporary(out_split: Path, scene_index: int) -> Path:
-    """The temporary folder name of a scene this process writes (``.tmp-SCENE-PID``), a stale one removed."""
-    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    return tmp
-
-
-def _move_scene_into_place(tmp: Path, final: Path) -> None:
-    """Rename the finished scene ``tmp`` to ``final``; an existing ``final`` is replaced only when empty.
-
-    A complete scene is never generated again, and this module never leaves an incomplete one, so files in
-    ``final`` are someone else's (:func:`generate` refuses them before any work; this is the last guard).
-    """
-    try:
-        os.replace(tmp, final)  # replaces an empty folder; fails on one that holds anything
-    except OSError:
-        if not final.is_dir():
-            raise
-        check_only_ours(final, lambda p: False, FOREIGN_SCENE_HINT)
-        raise
-
-
-FOREIGN_SCENE_HINT = "move them away, or use another --out or --split"
-
-
-def _folder_files(folder: Path) -> dict[str, bytes]:
-    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
-
-
 # What a killed run can leave behind, by the exact names this project gives its temporaries (anything else,
 # however it is named, is not ours and stays): scene folders (write_scene, write_scene_files: .tmp-SCENE-PID),
 # models/ and models_eval/ built by synth.assets as .models.XXXXXXXX.tmp (tempfile.mkdtemp) and an old one
@@ -454,7 +287,7 @@ def generate(
     if workers is not None and (not isinstance(workers, int) or isinstance(workers, bool) or workers < 1):
         raise UserError(f"workers must be an integer >= 1, got {workers!r}")
     if backend == "ray":
-        _import_ray()  # fail before any work when the extra is missing
+        import_ray()  # fail before any work when the extra is missing
     out = Path(out)
     bop.check_writable_folder(out, "--out")
     with locking.exclusive(split_lock_path(out, cfg.split), f"split {cfg.split!r} of {out}",
@@ -536,31 +369,13 @@ def _generate_split(
     bar = progress_bar(len(todo), f"generate {split}", progress)
     try:
         if backend == "ray":
-            results = _run_ray(run_cfg, todo, out_split, workers, config_dir, address)
+            results = run_ray(run_cfg, todo, out_split, workers, config_dir, address)
         else:
             if (workers or 1) > 1 and len(todo) > 1:
                 report.start_method = start_method()
-            results = _run(builder, run_cfg, todo, out_split, workers or 1, config_dir, report.start_method)
+            results = run_local(builder, run_cfg, todo, out_split, workers or 1, config_dir, report.start_method)
         for scene_index, stats in results:
-            if stats.failed is not None:  # recorded skip: no files, the reason in the report and the manifest
-                report.scenes_failed.append(scene_index)
-                report.problems.append(f"scene {scene_index} skipped: {stats.failed}")
-                entry.setdefault("failed", {})[str(scene_index)] = stats.failed
-                _record_split(out, split, entry)
-                bar.update(1)
-                continue
-            if entry.get("failed", {}).pop(str(scene_index), None) is not None and not entry["failed"]:
-                del entry["failed"]
-            report.scenes_written.append(scene_index)
-            report.frames_written += stats.frames
-            for k, v in stats.timings_s.items():
-                report.timings_s[k] = report.timings_s.get(k, 0.0) + v
-            for k, v in stats.cpu_s.items():
-                report.cpu_s[k] = report.cpu_s.get(k, 0.0) + v
-            if stats.startup_cpu_s is not None:
-                report.startup_cpu_s.append(stats.startup_cpu_s)
-            report.problems += [f"scene {scene_index}: {p}" for p in stats.problems]
-            entry["completed"] = sorted({*entry["completed"], scene_index})
+            _record_scene(report, entry, scene_index, stats)
             _record_split(out, split, entry)
             bar.update(1)
     finally:
@@ -573,6 +388,28 @@ def _generate_split(
     report.scenes_failed.sort()
     report.wall_s = time.perf_counter() - t0
     return report
+
+
+def _record_scene(report: GenerationReport, entry: dict, scene_index: int, stats: SceneStats) -> None:
+    """Add one finished scene to the run's report and the split's manifest entry (a skip: no files, the reason
+    in both)."""
+    if stats.failed is not None:
+        report.scenes_failed.append(scene_index)
+        report.problems.append(f"scene {scene_index} skipped: {stats.failed}")
+        entry.setdefault("failed", {})[str(scene_index)] = stats.failed
+        return
+    if entry.get("failed", {}).pop(str(scene_index), None) is not None and not entry["failed"]:
+        del entry["failed"]
+    report.scenes_written.append(scene_index)
+    report.frames_written += stats.frames
+    for k, v in stats.timings_s.items():
+        report.timings_s[k] = report.timings_s.get(k, 0.0) + v
+    for k, v in stats.cpu_s.items():
+        report.cpu_s[k] = report.cpu_s.get(k, 0.0) + v
+    if stats.startup_cpu_s is not None:
+        report.startup_cpu_s.append(stats.startup_cpu_s)
+    report.problems += [f"scene {scene_index}: {p}" for p in stats.problems]
+    entry["completed"] = sorted({*entry["completed"], scene_index})
 
 
 UNRECORDED_SCENES = (
@@ -636,100 +473,3 @@ def _split_master_seed(cfg: SceneConfig, seed: int | None, entry: dict | None, o
             f"({master.origin}); pass --seed {entry['seed']} to complete it, or use another --out or --split"
         )
     return master
-
-
-def _run(
-    builder: SceneBuilder, cfg: SceneConfig, todo: list[int], out_split: Path, workers: int, config_dir,
-    method: str | None = None,
-) -> Iterator[tuple[int, SceneStats]]:
-    """Scenes in this process (one worker) or in a pool started by ``method`` (default :func:`start_method`)."""
-    if workers == 1 or len(todo) <= 1:
-        for i in todo:
-            yield i, _write_scene_or_skip(builder, i, out_split)
-        return
-    global _FORK_BUILDER
-    method = method or start_method()  # each worker creates its own GL context and renderer
-    ctx = mp.get_context(method)
-    cdir = None if config_dir is None else str(config_dir)
-    # a forked worker inherits the driver's builder (made from the same config; it holds no GL context) and
-    # the renderer's modules (pyrender, PyOpenGL: 0.4 s to import; importing starts no GL driver)
-    _FORK_BUILDER = builder if method == "fork" else None
-    if method == "fork":
-        import synth.render  # noqa: F401
-    # forked workers start with SIGINT ignored (no window before _worker_init ignores it itself)
-    sigint = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        pool = ctx.Pool(min(workers, len(todo)), initializer=_worker_init, initargs=(cfg.to_dict(), cdir))
-    finally:
-        signal.signal(signal.SIGINT, sigint)
-        _FORK_BUILDER = None
-    with pool:
-        yield from pool.imap_unordered(_worker_scene, [(i, str(out_split)) for i in todo])
-
-
-# ------------------------------------------------------------------ Ray backend
-
-
-def _import_ray():
-    try:
-        import ray
-    except ModuleNotFoundError as e:
-        if e.name != "ray":
-            raise
-        raise UserError(RAY_MISSING) from None
-    return ray
-
-
-class SceneWorker:
-    """One Ray actor: a :class:`SceneBuilder` (library, collision parts, renderer) reused across scenes."""
-
-    def __init__(self, cfg_dict: dict, config_dir: str | None) -> None:
-        self.builder = SceneBuilder(config_from_dict(cfg_dict), config_dir=config_dir)
-
-    def build(self, scene_index: int) -> tuple[int, SceneStats, dict[str, bytes]]:
-        """Build scene ``scene_index``; returns (index, stats, files as {relative path: bytes})."""
-        with tempfile.TemporaryDirectory(prefix=f"s2r-scene-{scene_index:06d}-") as d:
-            try:
-                stats = self.builder.build_and_write(scene_index, Path(d))
-            except PhysicsBlowUpError as e:
-                return scene_index, SceneStats.skipped(str(e)), {}
-            return scene_index, stats, _folder_files(Path(d))
-
-    def pid(self) -> int:
-        return os.getpid()
-
-
-def _run_ray(
-    cfg: SceneConfig, todo: list[int], out_split: Path, workers: int | None, config_dir, address: str | None
-) -> Iterator[tuple[int, SceneStats]]:
-    """Scenes as calls on Ray actors; the driver writes each returned scene atomically."""
-    if not todo:
-        return
-    ray = _import_ray()
-    from ray.util import ActorPool
-
-    started = not ray.is_initialized()
-    if started:
-        if address is None:  # a private local instance for this run
-            ray.init(include_dashboard=False, logging_level="WARNING")
-        else:
-            ray.init(address=address, logging_level="WARNING")
-    try:
-        n = workers if workers is not None else max(1, int(ray.cluster_resources().get("CPU", 1)))
-        cdir = None if config_dir is None else str(config_dir)
-        actor_cls = ray.remote(num_cpus=1)(SceneWorker)
-        actors = [actor_cls.remote(cfg.to_dict(), cdir) for _ in range(min(n, len(todo)))]
-        try:
-            pool = ActorPool(actors)
-            for scene_index, stats, files in pool.map_unordered(lambda a, i: a.build.remote(i), todo):
-                if stats.failed is None:
-                    write_scene_files(files, scene_index, out_split)
-                yield scene_index, stats
-        finally:
-            for a in actors:
-                ray.kill(a)
-    finally:
-        if started:
-            ray.shutdown()
-
-

@@ -5,8 +5,8 @@ A frozen dataclass declares each field's allowed values as metadata (:func:`para
 type: ``int``, ``float``, ``bool``, ``str`` or ``tuple[float, float]``), and is built from a plain mapping by
 :func:`params_from_dict` (unknown keys refused by name). Every message names ``section.key``, the value and
 what is allowed. Used by the depth and RGB sensor models, physics, and the pose models' ICP settings; the scene
-config tree (:mod:`synth.config`) declares its fields with the same metadata and judges numbers with :func:`in_range`,
-reporting its own key paths, and hands these sections to their owners.
+config tree (:mod:`synth.config`, built by :mod:`synth.config_schema`) declares its fields with the same metadata
+and judges numbers with :func:`in_range`, reporting its own key paths, and hands these sections to their owners.
 """
 
 from __future__ import annotations

@@ -2,15 +2,19 @@
 
 :class:`SceneFiles` writes into one scene folder (``rgb/``, ``depth/``, ``depth_exr/``, ``labels/``, ``mask/``,
 ``mask_visib/``, then ``scene_camera.json``, ``scene_gt.json``, ``scene_conditions.json`` and, last, the
-``scene_gt_info.json`` whose presence marks a complete folder). :func:`write_models` writes or checks the
-dataset's ``models/`` and ``models_eval/``.
+``scene_gt_info.json`` whose presence marks a complete folder). :func:`write_scene` and
+:func:`write_scene_files` put a scene folder in place atomically (written as ``.tmp-SCENE-PID``, then renamed).
+:func:`write_models` writes or checks the dataset's ``models/`` and ``models_eval/``.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
+import shutil
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +32,8 @@ from synth.assets import (
 from synth.config import OutputConfig
 from synth.errors import UserError
 from synth.labels import write_label_image
+from synth.ownership import check_only_ours, staged_folder
+from synth.scene_stats import SceneStats
 
 log = logging.getLogger(__name__)
 
@@ -136,3 +142,73 @@ def write_models(library: list[ObjectModel], models_dir: str | os.PathLike) -> N
              f"{sum(len(m.mesh.faces) for m in library):,}")
     write_bop_models(library, models_dir)
     write_bop_eval_models(library, eval_dir)
+
+
+# ------------------------------------------------------------------ a scene folder, atomically
+
+
+def write_scene(build: Callable[[Path], SceneStats], scene_index: int, out_split: Path) -> SceneStats:
+    """Write scene ``scene_index`` atomically to ``out_split/SSSSSS``: ``build(folder)`` (e.g.
+    :meth:`synth.scene_builder.SceneBuilder.build_and_write`) fills a temporary folder, renamed into place when it
+    returns; returns its stats."""
+    final = out_split / f"{scene_index:06d}"
+    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
+        with _final_names(tmp, final):
+            return build(tmp)
+
+
+@contextlib.contextmanager
+def _final_names(tmp: Path, final: Path):
+    """Errors raised while a scene is written into its temporary folder name the scene's final folder: the
+    temporary one is removed at once, and a message about ``.tmp-000000-PID/depth/000000.png`` read as if the
+    file were the problem."""
+    try:
+        yield
+    except UserError as e:
+        raise type(e)(str(e).replace(str(tmp), str(final))) from None
+    except OSError as e:
+        if e.filename is None or str(tmp) not in str(e.filename):
+            raise
+        raise OSError(e.errno, e.strerror or str(e), str(e.filename).replace(str(tmp), str(final))) from e
+
+
+def write_scene_files(files: dict[str, bytes], scene_index: int, out_split: Path) -> None:
+    """Write a scene shipped as ``{relative path: bytes}`` atomically to ``out_split/SSSSSS``."""
+    final = out_split / f"{scene_index:06d}"
+    with staged_folder(_scene_temporary(out_split, scene_index), final, _move_scene_into_place) as tmp:
+        for rel, data in files.items():
+            p = tmp / rel
+            p.parent.mkdir(parents=True, exist_ok=True)
+            with bop.naming_os_errors(final / rel):
+                p.write_bytes(data)
+
+
+def _scene_temporary(out_split: Path, scene_index: int) -> Path:
+    """The temporary folder name of a scene this process writes (``.tmp-SCENE-PID``), a stale one removed."""
+    tmp = out_split / f".tmp-{scene_index:06d}-{os.getpid()}"
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    return tmp
+
+
+def _move_scene_into_place(tmp: Path, final: Path) -> None:
+    """Rename the finished scene ``tmp`` to ``final``; an existing ``final`` is replaced only when empty.
+
+    A complete scene is never generated again, and this module never leaves an incomplete one, so files in
+    ``final`` are someone else's (:func:`synth.generate.generate` refuses them before any work; this is the last guard).
+    """
+    try:
+        os.replace(tmp, final)  # replaces an empty folder; fails on one that holds anything
+    except OSError:
+        if not final.is_dir():
+            raise
+        check_only_ours(final, lambda p: False, FOREIGN_SCENE_HINT)
+        raise
+
+
+FOREIGN_SCENE_HINT = "move them away, or use another --out or --split"
+
+
+def folder_files(folder: Path) -> dict[str, bytes]:
+    """Every file below ``folder`` as ``{relative POSIX path: bytes}`` (a scene shipped between processes)."""
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}

@@ -135,7 +135,7 @@ def test_rerun_with_another_num_scenes_names_the_key(tmp_path):
 
 
 def test_config_diff_lists_keys_absent_on_one_side_and_caps_the_list():
-    from synth.config import config_diff
+    from synth.config_overrides import config_diff
 
     assert config_diff({"a": {"b": 1}}, {"a": {"b": 1}}) == []
     assert config_diff({"a": {"b": 1}}, {"a": {}, "c": 2}) == ["a.b: 1 -> (absent)", "c: (absent) -> 2"]

@@ -10,7 +10,8 @@ import pytest
 
 from posemodels.commands import main as s2r
 from synth.config import load_config
-from synth.generate import RAY_MISSING, generate, tree_hashes
+from synth.generate import generate, tree_hashes
+from synth.ray_backend import RAY_MISSING
 
 SMOKE = Path(__file__).resolve().parents[2] / "scenes" / "smoke.yaml"
 
