@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             with tempfile.TemporaryDirectory() as tmp:
                 t0 = time.perf_counter()
                 res = train("g2l", data, Path(tmp) / "run", split=args.split, model_config={"width": "small"},
-                            progress=False, log=lambda s: None, seed=0, cache_dir=cache_dir,
+                            progress=False, seed=0, cache_dir=cache_dir,
                             train_config=TrainConfig(epochs=args.parity_epochs, batch_size=16, lr=2e-3,
                                                      threads=args.threads, precision=precision))
                 parity[precision] = {"val_add_s": res.history[-1]["add_s"], "loss": res.history[-1]["loss"],

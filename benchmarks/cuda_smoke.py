@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
             cfg = fsnet_instance_config(data)
         t0 = time.perf_counter()
         res = train(model, data, out / model, model_config=cfg, device=args.device, progress=False,
-                    log=lambda s: None, cache_dir=cache_dir,
+                    cache_dir=cache_dir,
                     train_config=TrainConfig(epochs=args.epochs, batch_size=8, precision="auto"))
         runs[model] = res.run_dir
         print(f"train {model}: {time.perf_counter() - t0:.1f} s, loss {res.history[-1]['loss']:.4f}")

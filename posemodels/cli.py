@@ -14,10 +14,12 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import sys
+from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
@@ -69,13 +71,14 @@ def _train_detector(args: argparse.Namespace) -> int:
             check_resume_settings(args.out, "--set", given, asdict(recorded))
             check_resume_settings(args.out, "--seed", {} if args.seed is None else {"seed": args.seed},
                                   {"seed": run_seed})
-    if args.resume:
-        train_detector(args.data, args.split, args.out, device=args.device, progress=not args.quiet, resume=True,
-                       init_from=init_from, epochs=args.epochs)
-        return 0
-    config = DetectorTrainConfig.from_dict({"epochs": args.epochs or 10, **settings}, "--set")
-    train_detector(args.data, args.split, args.out, config, device=args.device, seed=seed, progress=not args.quiet,
-                   init_from=init_from)
+    with info_to_stdout(*(() if args.quiet else ("posemodels.loop",))):  # --quiet: no epoch lines either
+        if args.resume:
+            train_detector(args.data, args.split, args.out, device=args.device, progress=not args.quiet,
+                           resume=True, init_from=init_from, epochs=args.epochs)
+            return 0
+        config = DetectorTrainConfig.from_dict({"epochs": args.epochs or 10, **settings}, "--set")
+        train_detector(args.data, args.split, args.out, config, device=args.device, seed=seed,
+                       progress=not args.quiet, init_from=init_from)
     return 0
 
 
@@ -127,13 +130,13 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         data_cfg = default_data_config(args.model, model_cfg).replace(**data_kw)
     cache_dir = cache_dir_from_args(args)
-    if dist is None or dist.rank == 0:
-        info_to_stdout("posemodels.sample_cache")
-    res = train(
-        args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
-        train_config=train_cfg, device=args.device, seed=args.seed or 0, resume=args.resume,
-        progress=not args.quiet, init_from=args.init_from, dist=dist, cache_dir=cache_dir,
-    )
+    said = ("posemodels.sample_cache", "posemodels.train", "posemodels.loop") if dist is None or dist.rank == 0 else ()
+    with info_to_stdout(*said):  # what the run says, as before (rank 0 only); --quiet drops the progress bar
+        res = train(
+            args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,
+            train_config=train_cfg, device=args.device, seed=args.seed or 0, resume=args.resume,
+            progress=not args.quiet, init_from=args.init_from, dist=dist, cache_dir=cache_dir,
+        )
     if dist is None or dist.rank == 0:
         print(f"done: {res.run_dir} best val ADD(-S)@0.1d {res.best_add_s:.3f}, {res.train_seconds:.0f} s")
     return 0
@@ -167,13 +170,22 @@ class _StdoutInfo(logging.Handler):
             print(record.getMessage())
 
 
-def info_to_stdout(name: str) -> None:
-    """Print what logger ``name`` logs at INFO on stdout, one line each (e.g. ``posemodels.sample_cache``'s
-    built/used lines under ``s2r train``); idempotent."""
-    logger = logging.getLogger(name)
-    if not any(isinstance(h, _StdoutInfo) for h in logger.handlers):
-        logger.addHandler(_StdoutInfo())
-    logger.setLevel(logging.INFO)
+@contextlib.contextmanager
+def info_to_stdout(*names: str) -> Iterator[None]:
+    """While the block runs, print what loggers ``names`` log at INFO on stdout, one line each, as the commands
+    printed them before they logged (``posemodels.train``'s run header, ``posemodels.loop``'s epoch lines,
+    ``posemodels.sample_cache``'s built/used lines); afterwards the loggers are as they were (silent)."""
+    loggers = [logging.getLogger(n) for n in names]
+    saved = [(lg, lg.level, _StdoutInfo()) for lg in loggers]
+    for lg, _, h in saved:
+        lg.addHandler(h)
+        lg.setLevel(logging.INFO)
+    try:
+        yield
+    finally:
+        for lg, level, h in saved:
+            lg.removeHandler(h)
+            lg.setLevel(level)
 
 
 def warnings_to_stderr(command: str) -> None:

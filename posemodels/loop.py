@@ -29,6 +29,7 @@ import contextlib
 import functools
 import inspect
 import json
+import logging
 import math
 import os
 import pickle
@@ -49,6 +50,7 @@ from synth.ownership import check_only_ours, remove_temporaries
 
 SCHEDULER_STEPS = ("epoch", "iteration")
 RUN_FILES = ("last.pt", "best.pt", "log.jsonl")  # what run_epochs writes into a run folder
+log = logging.getLogger(__name__)  # INFO: one line per epoch (Loop.describe); s2r train prints them
 RUN_LOCK = ".s2r-train.lock"
 _SAVE_TMP = re.compile(r"\..+\.pt\.\d+\.tmp")  # atomic_torch_save's temporary: .NAME.pt.PID.tmp
 
@@ -310,7 +312,6 @@ class Loop:
     clip_grad_norm: float | None = None
     scaler: object = None
     progress: bool = True
-    log: Callable[[str], None] = print
     rank: int = 0
     world: int = 1
 
@@ -413,7 +414,7 @@ def run_epochs(loop: Loop, start_epoch: int, stop_epoch: int, history: list[dict
             f.write(json.dumps(rec) + "\n")
         if loop.world > 1:
             tdist.barrier()
-        loop.log(loop.describe(rec))
+        log.info(loop.describe(rec))
     return best
 
 

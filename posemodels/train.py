@@ -34,6 +34,7 @@ to, not bitwise equal to, a single-process run with the same global batch.
 
 from __future__ import annotations
 
+import logging
 import os
 import time
 from dataclasses import asdict, dataclass, field
@@ -68,6 +69,7 @@ from synth.errors import UserError
 from synth.units import MM_PER_M
 
 CHECKPOINT_FORMAT = "s2r-posemodel/1"
+log = logging.getLogger(__name__)  # INFO: the run header and notes (s2r train prints them)
 RESUME_FREE = ("epochs", "workers", "threads")  # TrainConfig fields a resumed run may change (the rest are the run's)
 LR_SCHEDULES = ("cosine", "step", "none")
 
@@ -433,7 +435,6 @@ def train(
     seed: int = 0,
     resume: bool = False,
     progress: bool = True,
-    log=print,
     stop_after_epoch: int | None = None,
     init_from: str | os.PathLike | None = None,
     dist: DistConfig | None = None,
@@ -470,7 +471,7 @@ def train(
         if dist is None or dist.world_size == 1:
             return _train(model_name=model_name, data_root=data_root, out_dir=out_dir, split=split,
                           model_config=model_config, data_config=data_config, train_config=train_config,
-                          dev=resolve_device(device), seed=seed, resume=resume, progress=progress, log=log,
+                          dev=resolve_device(device), seed=seed, resume=resume, progress=progress,
                           stop_after_epoch=stop_after_epoch, init_from=init_from, rank=0, world=1,
                           cache_dir=cache_dir)
         dev, created = _init_distributed(dist, device)
@@ -478,8 +479,8 @@ def train(
             return _train(model_name=model_name, data_root=data_root, out_dir=out_dir, split=split,
                           model_config=model_config, data_config=data_config, train_config=train_config, dev=dev,
                           seed=seed, resume=resume, progress=progress and dist.rank == 0,
-                          log=log if dist.rank == 0 else (lambda s: None), stop_after_epoch=stop_after_epoch,
-                          init_from=init_from, rank=dist.rank, world=dist.world_size, cache_dir=cache_dir)
+                          stop_after_epoch=stop_after_epoch, init_from=init_from, rank=dist.rank,
+                          world=dist.world_size, cache_dir=cache_dir)
         finally:
             if created and tdist.is_initialized():
                 tdist.destroy_process_group()
@@ -487,7 +488,7 @@ def train(
 
 def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.PathLike, split: str,
            model_config: dict | None, data_config: DataConfig | None, train_config: TrainConfig | None,
-           dev: torch.device, seed: int, resume: bool, progress: bool, log, stop_after_epoch: int | None,
+           dev: torch.device, seed: int, resume: bool, progress: bool, stop_after_epoch: int | None,
            init_from: str | os.PathLike | None, rank: int, world: int, cache_dir: str | os.PathLike | None
            ) -> TrainResult:
     """:func:`train` in this process (rank ``rank`` of ``world``), every argument by name."""
@@ -538,7 +539,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         tr_scenes, va_scenes = split_scenes(data_root, split, train_config.val_fraction)
         va_split = split
         if tr_scenes == va_scenes:
-            log(f"note: split {split!r} has one scene; validating on the training scene")
+            log.info(f"note: split {split!r} has one scene; validating on the training scene")
     else:
         tr_scenes, va_scenes, va_split = None, None, train_config.val_split
     train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
@@ -580,14 +581,14 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
             raise UserError(f"--init-from {init_from}: its class map (obj_ids {[int(o) for o in init['class_map']]}) "
                             f"is not this dataset's {class_map}")
         load_weights(model, init, checkpoint_file(init_from))
-        log(f"initialised from {init_from} (epoch {init['epoch']})")
+        log.info(f"initialised from {init_from} (epoch {init['epoch']})")
     if ck is not None:
         load_weights(model, ck, out / "last.pt")
         rngs = ck.get("rng_ranks")
         start_epoch, history = restore_loop_state(
             ck, model, opt, sched, rngs[rank] if world > 1 and rngs is not None and len(rngs) == world else None)
         if int(ck.get("world_size", 1)) != world:
-            log(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
+            log.info(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
         best = best_of(history, "add_s")
     if rank == 0:
         prepare_run_dir(out, history if ck is not None else None)
@@ -598,7 +599,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         # a pipeline whose loss skips some parameters sets ddp_find_unused_parameters = True
         ddp = DistributedDataParallel(_LossForward(model), device_ids=[dev.index] if dev.type == "cuda" else None,
                                       find_unused_parameters=bool(getattr(model, "ddp_find_unused_parameters", False)))
-    log(
+    log.info(
         f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
         f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev} ({precision}), epochs {start_epoch}->"
         f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
@@ -649,7 +650,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
     loop = Loop(model=model, optimizer=opt, scheduler=sched, out=out, epochs=train_config.epochs, batches=batches,
                 forward=forward, validate=lambda epoch: validate(model, val_loader, dev, eval_pts),
                 checkpoint=checkpoint, best_key="add_s", describe=describe,
-                sync_epoch=sync_epoch if world > 1 else None, scaler=scaler, progress=progress, log=log,
+                sync_epoch=sync_epoch if world > 1 else None, scaler=scaler, progress=progress,
                 rank=rank, world=world)
     t_start = time.time()
     last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))

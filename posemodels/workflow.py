@@ -703,7 +703,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
     with _cache_lines_once(name):  # the demo says where the cache is (once), and nothing else of training
         return train(name, data, run, split="train", model_config=model_cfg, data_config=data_cfg,
                      train_config=TrainConfig(epochs=epochs, batch_size=8, lr=1e-3, val_max=16), device="cpu",
-                     seed=seed, progress=False, log=lambda msg: None, cache_dir=cache_dir)
+                     seed=seed, progress=False, cache_dir=cache_dir)
 
 
 @contextlib.contextmanager

@@ -336,8 +336,7 @@ def train_detector(
     loop = Loop(model=net, optimizer=opt, scheduler=sched, out=out, epochs=n_epochs, batches=batches,
                 forward=forward, validate=validate, checkpoint=checkpoint, best_key=BEST_KEY, describe=describe,
                 record=lambda ep: {"iters": iters[0], "time_s": time.perf_counter() - t_start},
-                scheduler_step="iteration", clip_grad_norm=35.0, progress=progress,
-                log=print if progress else (lambda s: None))
+                scheduler_step="iteration", clip_grad_norm=35.0, progress=progress)
     stop = n_epochs if stop_after_epoch is None else min(n_epochs, int(stop_after_epoch))
     run_epochs(loop, start_epoch, stop, history, best_of(history, BEST_KEY))
     autocast_forward(net, "fp32", dev.type)

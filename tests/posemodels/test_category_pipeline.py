@@ -67,7 +67,7 @@ def test_train_predict_evaluate_on_held_out_instances(category_data):
     data_cfg = build_model("fsnet", model_cfg).default_data_config().replace(num_points=64)
     assert data_cfg.class_by == "category"
     train("fsnet", train_root, run, model_config=model_cfg, data_config=data_cfg,
-          train_config=TrainConfig(epochs=1, batch_size=8, val_max=8), progress=False, log=lambda *a: None)
+          train_config=TrainConfig(epochs=1, batch_size=8, val_max=8), progress=False)
     ck = load_checkpoint(run)
     # the eq. 5.6 means of the categories seen in training are stored with the weights
     known = ck["model"]["train_mean_known"]

@@ -85,7 +85,7 @@ def test_predict_with_category_detector_boxes(category_data, monkeypatch):
     model_cfg = {"widths": "tiny", "support_num": 3, "neighbours": 8}
     data_cfg = build_model("fsnet", model_cfg).default_data_config().replace(num_points=64)
     train("fsnet", train_root, run, model_config=model_cfg, data_config=data_cfg,
-          train_config=TrainConfig(epochs=1, batch_size=8, val_max=8), progress=False, log=lambda *a: None)
+          train_config=TrainConfig(epochs=1, batch_size=8, val_max=8), progress=False)
     fake = _GTDetector(test_root)
     monkeypatch.setattr(pred, "load_detector", lambda run_dir: fake)
     est = pred.predict(run, test_root, "test", boxes="detector", detector_run="fake")

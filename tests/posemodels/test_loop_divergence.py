@@ -29,7 +29,7 @@ def _loop(tmp_path, lr: float) -> Loop:
                 out=tmp_path, epochs=3, batches=lambda e: [(x[i:i + 8], y[i:i + 8]) for i in range(0, 64, 8)],
                 forward=forward, validate=validate, best_key="score",
                 checkpoint=lambda e: {"format": "toy", "model": model.state_dict()},
-                describe=lambda rec: f"epoch {rec['epoch']}", progress=False, log=lambda m: None)
+                describe=lambda rec: f"epoch {rec['epoch']}", progress=False)
 
 
 def test_a_diverging_lr_is_a_user_error_naming_epoch_and_lr(tmp_path):

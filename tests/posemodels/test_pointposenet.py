@@ -233,7 +233,7 @@ def test_training_loop_lowers_the_loss_on_smoke_scenes(smoke_dataset, tmp_path):
         model_config={"width": "small", "voting": {"n_hypotheses": 300}},
         data_config=DataConfig(num_points=128, num_model_points=128, box_source="jitter", sphere=False),
         train_config=TrainConfig(epochs=4, batch_size=4, lr=3e-3, lr_schedule="none"),
-        progress=False, log=lambda *_: None,
+        progress=False,
     )
     losses = [h["loss"] for h in res.history]
     assert losses[-1] < losses[0]

@@ -57,7 +57,7 @@ def test_autocast_forward_runs_linear_layers_in_bf16_and_returns_fp32():
 
 def test_bf16_training_records_its_precision_and_keeps_losses_finite(smoke_root, tmp_path):
     res = train("g2l", smoke_root, tmp_path / "run", model_config={"width": "small"}, progress=False,
-                log=lambda s: None, train_config=TrainConfig(epochs=2, batch_size=8, lr=3e-3, threads=1,
+                train_config=TrainConfig(epochs=2, batch_size=8, lr=3e-3, threads=1,
                                                              precision="bf16"))
     ck = load_checkpoint(res.run_dir / "last.pt")
     assert ck["precision"] == "bf16" and ck["train_config"]["precision"] == "bf16"

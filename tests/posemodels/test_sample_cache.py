@@ -205,7 +205,7 @@ def test_fixed_seed_training_is_the_same_with_and_without_the_cache(smoke_root, 
     runs = []
     for cache_dir in (None, tmp_path / "cache"):
         res = train("g2l", smoke_root, tmp_path / f"run_{cache_dir is not None}", model_config={"width": "small"},
-                    data_config=JITTER, progress=False, log=lambda s: None, cache_dir=cache_dir, seed=3,
+                    data_config=JITTER, progress=False, cache_dir=cache_dir, seed=3,
                     train_config=TrainConfig(epochs=2, batch_size=4, lr=3e-3, threads=1, precision="fp32"))
         runs.append(res)
     losses = [[{k: v for k, v in h.items() if k != "seconds"} for h in r.history] for r in runs]

@@ -18,7 +18,7 @@ DATA = DataConfig(num_points=64, box_source="jitter")
 
 def _train(root, out, epochs: int, resume: bool = False, deterministic: bool = False, stop: int | None = None):
     return train(
-        "g2l", root, out, model_config=SMALL, data_config=DATA, resume=resume, progress=False, log=lambda s: None,
+        "g2l", root, out, model_config=SMALL, data_config=DATA, resume=resume, progress=False,
         stop_after_epoch=stop,
         train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1, deterministic=deterministic),
     )
@@ -143,7 +143,7 @@ def test_estimates_are_pose_estimates_and_the_csv_times_are_per_image(trained, s
 def test_study_predictions_with_icp_add_a_labelled_second_model(trained, smoke_root, tmp_path):
     from posemodels.workflow import predict_runs
 
-    preds, notes = predict_runs([trained.run_dir], [smoke_root], "train", tmp_path, icp=True, log=lambda s: None)
+    preds, notes = predict_runs([trained.run_dir], [smoke_root], "train", tmp_path, icp=True)
     name = trained.run_dir.name
     assert sorted(preds) == sorted([name, f"{name}+icp"])
     plain, refined = preds[name][str(smoke_root)], preds[f"{name}+icp"][str(smoke_root)]
@@ -206,7 +206,7 @@ def test_object_weights_are_recorded_and_bad_ones_fail_before_anything_is_writte
 
     def run(out, weights, epochs=1):
         return train("g2l", smoke_root, out, model_config=SMALL, data_config=DATA, progress=False,
-                     log=lambda s: None, train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1,
+                     train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1,
                                                                   object_weights=weights))
 
     res = run(tmp_path / "w", {obj_ids[0]: 2})
@@ -265,8 +265,7 @@ def test_resume_with_other_settings_is_refused_naming_the_key_and_both_values(sm
     assert main([*args, "--epochs", "2", "--resume"]) == 0  # the run's own settings given again: it continues
     assert load_checkpoint(run / "last.pt")["epoch"] == 2
     with pytest.raises(ValueError, match=r"--set width='thesis' but the run has width='small'"):
-        train("g2l", smoke_root, run, model_config={"width": "thesis"}, resume=True, progress=False,
-              log=lambda s: None)
+        train("g2l", smoke_root, run, model_config={"width": "thesis"}, resume=True, progress=False)
 
 
 def test_init_from_another_pipeline_names_both(trained, smoke_root, tmp_path, capsys):

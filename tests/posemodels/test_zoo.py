@@ -20,7 +20,7 @@ def tmp_zoo(tmp_path, monkeypatch):
 
 
 def _run(root, out, epochs=1, init_from=None):
-    return train("g2l", root, out, model_config={"width": "small"}, progress=False, log=lambda s: None,
+    return train("g2l", root, out, model_config={"width": "small"}, progress=False,
                  init_from=init_from, train_config=TrainConfig(epochs=epochs, batch_size=8, lr=3e-3, threads=1))
 
 
