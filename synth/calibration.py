@@ -35,9 +35,10 @@ import numpy as np
 import trimesh
 
 from synth.bop import BopDataset, GTPose
+from synth.depth_geometry import incidence_angles
 from synth.errors import UserError
 from synth.geometry import pixel_grid_K
-from synth.sensors import KinectV1Params, incidence_angles, kinect_v1, make_depth_sensor
+from synth.sensors import KinectV1Params, kinect_v1, make_depth_sensor
 from synth.units import MM_PER_M
 
 #: Models :func:`calibrate` can fit.

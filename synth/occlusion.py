@@ -90,8 +90,7 @@ def search_occluder(
         band: requested (min, max) visible fraction, 0 <= min <= max <= 1.
         target_center: (3,) float64 bounding-sphere centre of the target, metres, camera frame.
         target_radius: its bounding-sphere radius, metres.
-        pool: candidate occluders: per model ``(centre (3,) of its bounding sphere in the model
-            frame, radius)``, metres.
+        pool: candidate occluders: per model ``(centre (3,) of its bounding sphere, model frame, radius)``, m.
         base_visib: the target's visible fraction without occluder.
         measure: renders the scene plus one occluder and returns the target's visible fraction.
         rng: random generator (occluder choice, orientation, offset direction); draws a fixed
@@ -104,13 +103,7 @@ def search_occluder(
     Returns:
         :class:`OcclusionResult`.
     """
-    lo, hi = float(band[0]), float(band[1])
-    if not 0.0 <= lo <= hi <= 1.0:
-        raise UserError(f"band must satisfy 0 <= min <= max <= 1, got {band}")
-    if max_tries < 1:
-        raise UserError(f"max_tries must be >= 1, got {max_tries}")
-    if not pool:
-        raise UserError("no occluder models to place (the pool is empty)")
+    lo, hi = _check_search(band, max_tries, pool)
     c = np.asarray(target_center, dtype=np.float64).reshape(3)
     dist = norm(c)
     # fixed draws, one set per attempt: orientation, lateral direction, model choice
@@ -120,23 +113,11 @@ def search_occluder(
         return OcclusionResult(None, base_visib, False, 0, f"target visible fraction {base_visib:.3f} without "
                                f"occluders is already below the band {[lo, hi]}")
     radii = np.array([r for _, r in pool], dtype=np.float64)
-    big = np.nonzero(radii >= 0.7 * target_radius)[0]
+    big = np.nonzero(radii >= 0.7 * target_radius)[0]  # else the 3 largest
     choice = big if len(big) else np.argsort(-radii)[: max(1, min(3, len(radii)))]
-    ray = c / dist
-    e1 = np.cross(ray, [0.0, 1.0, 0.0] if abs(ray[1]) < 0.9 else [1.0, 0.0, 0.0])
-    e1 /= norm(e1)
-    e2 = np.cross(ray, e1)
-    tries, best = 0, (math.inf, None, base_visib)
+    ray, e1, e2 = _sight_axes(c, dist)
+    tr = _Tries(measure, band, base_visib)
     reason = ""
-
-    def try_(p: Placement) -> float:
-        nonlocal tries, best
-        tries += 1
-        v = float(measure(p))
-        if _band_gap(v, band) < best[0]:
-            best = (_band_gap(v, band), p, v)
-        return v
-
     for attempt, (R, phi, u_pick) in enumerate(draws):
         # a hollow or thin occluder (a nut seen through its hole) may not cover the target: the next
         # attempt takes another model and orientation
@@ -149,39 +130,89 @@ def search_occluder(
             reason = "no room for an occluder between camera and target"
             continue
         s = float(np.clip(r_o * dist / (1.5 * target_radius), s_min, s_max))
-        budget = tries + max(1, (max_tries - tries) // (ATTEMPTS - attempt))
+        budget = tr.n + max(1, (max_tries - tr.n) // (ATTEMPTS - attempt))
 
         def place(s_: float, offset: float, R=R, m=m, centre_m=centre_m, lateral_dir=lateral_dir) -> Placement:
             centre = ray * s_ + lateral_dir * offset
             return Placement(m, R, centre - matmul(R, centre_m))
 
-        # 1. centred; nearer the camera while the target stays too visible
-        while True:
-            v0 = try_(place(s, 0.0))
-            if in_band(v0, band):
-                return OcclusionResult(best[1], v0, True, tries)
-            if v0 < lo or s <= s_min * 1.0001 or tries >= budget:
-                break
-            s = max(s_min, s * 0.6)
+        v0, s = _centred(tr, place, s, s_min, budget)
+        if in_band(v0, band):
+            return OcclusionResult(tr.best[1], v0, True, tr.n)
         if v0 > hi:
             reason = f"occluder too small: target still {v0:.3f} visible when centred"
-            if tries >= max_tries:
+            if tr.n >= max_tries:
                 break
             continue
-        # 2. bisection on the lateral offset: [a (too occluded), b (visible enough)]
-        a, b = 0.0, 1.05 * s * (target_radius / dist + r_o / s)  # b: angular radii add up, side by side
-        while tries < max_tries:
-            mid = 0.5 * (a + b)
-            v = try_(place(s, mid))
-            if in_band(v, band):
-                return OcclusionResult(best[1], v, True, tries)
-            if v < lo:
-                a = mid
-            else:
-                b = mid
-        reason = f"band not reached in {tries} tries"
+        # b: the angular radii add up, side by side
+        v = _bisect(tr, place, s, 1.05 * s * (target_radius / dist + r_o / s), max_tries)
+        if v is not None:
+            return OcclusionResult(tr.best[1], v, True, tr.n)
+        reason = f"band not reached in {tr.n} tries"
         break
-    return OcclusionResult(best[1], best[2], False, tries, f"{reason} (nearest {best[2]:.3f})")
+    return OcclusionResult(tr.best[1], tr.best[2], False, tr.n, f"{reason} (nearest {tr.best[2]:.3f})")
+
+
+def _check_search(band: tuple[float, float], max_tries: int, pool: Sequence) -> tuple[float, float]:
+    """UserError unless the band is ordered inside [0, 1], ``max_tries`` >= 1 and the pool holds a model."""
+    lo, hi = float(band[0]), float(band[1])
+    if not 0.0 <= lo <= hi <= 1.0:
+        raise UserError(f"band must satisfy 0 <= min <= max <= 1, got {band}")
+    if max_tries < 1:
+        raise UserError(f"max_tries must be >= 1, got {max_tries}")
+    if not pool:
+        raise UserError("no occluder models to place (the pool is empty)")
+    return lo, hi
+
+
+def _sight_axes(c: np.ndarray, dist: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit line of sight to ``c`` (3,) (camera frame, ``dist`` = its norm) and two unit axes across it."""
+    ray = c / dist
+    e1 = np.cross(ray, [0.0, 1.0, 0.0] if abs(ray[1]) < 0.9 else [1.0, 0.0, 0.0])
+    e1 /= norm(e1)
+    return ray, e1, np.cross(ray, e1)
+
+
+class _Tries:
+    """The measurements of one search: how many, and the placement that came nearest the band."""
+
+    def __init__(self, measure: Callable[[Placement], float], band: tuple[float, float], base_visib: float):
+        self.measure, self.band = measure, band
+        self.n = 0
+        self.best: tuple[float, Placement | None, float] = (math.inf, None, base_visib)
+
+    def __call__(self, p: Placement) -> float:
+        self.n += 1
+        v = float(self.measure(p))
+        if _band_gap(v, self.band) < self.best[0]:
+            self.best = (_band_gap(v, self.band), p, v)
+        return v
+
+
+def _centred(tr: _Tries, place: Callable, s: float, s_min: float, budget: int) -> tuple[float, float]:
+    """Step 1: the occluder centred on the line of sight at distance ``s``, moved nearer the camera while the
+    target stays too visible; returns the last measurement and its distance."""
+    while True:
+        v0 = tr(place(s, 0.0))
+        if in_band(v0, tr.band) or v0 < tr.band[0] or s <= s_min * 1.0001 or tr.n >= budget:
+            return v0, s
+        s = max(s_min, s * 0.6)
+
+
+def _bisect(tr: _Tries, place: Callable, s: float, b: float, max_tries: int) -> float | None:
+    """Step 2: bisection on the lateral offset between 0 (too occluded) and ``b`` (visible enough); returns the
+    measurement inside the band, or None when ``max_tries`` ran out."""
+    a = 0.0
+    while tr.n < max_tries:
+        mid = 0.5 * (a + b)
+        v = tr(place(s, mid))
+        if in_band(v, tr.band):
+            return v
+        if v < tr.band[0]:
+            a = mid
+        else:
+            b = mid
+    return None
 
 
 # ------------------------------------------------------------------ occluders in a scene

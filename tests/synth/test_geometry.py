@@ -118,7 +118,7 @@ def test_pixel_centre_coordinates_match_pixel_rays_without_skew():
 def test_check_K_rejects_bad_intrinsics(bad):
     with pytest.raises(ValueError, match="K must"):
         g.check_K(bad)
-    from synth.sensors import surface_normals
+    from synth.depth_geometry import surface_normals
 
     with pytest.raises(ValueError, match="K must"):
         surface_normals(np.ones((4, 4), np.float32), bad)

@@ -10,19 +10,16 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
+from synth.depth_geometry import depth_discontinuities, incidence_angles, projector_shadow_mask, surface_normals
 from synth.geometry import intrinsics_matrix
 from synth.sensors import (
     DEPTH_SENSORS,
     KinectV1Params,
-    depth_discontinuities,
     depth_sensor_from_config,
-    incidence_angles,
     kinect_axial_sigma,
     kinect_lateral_sigma,
     kinect_v1,
     make_depth_sensor,
-    projector_shadow_mask,
-    surface_normals,
     validate_config,
 )
 
