@@ -14,15 +14,13 @@ torch is imported inside the command functions so that ``s2r generate`` stays fa
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import logging
 import os
 import sys
-from collections.abc import Iterator
 from dataclasses import asdict
 from pathlib import Path
 
+from posemodels.cli_logging import info_to_stdout, warnings_to_stderr
 from posemodels.options import add_cache_arguments, cache_dir_from_args, parse_kv
 from posemodels.precision import PRECISIONS
 from synth.cli_types import MAX_THREADS, fraction, integer, key_number, number, positive, seed, threads
@@ -146,55 +144,6 @@ POSE_ONLY_PREDICT = (("--boxes", "boxes"), ("--detector", "detector"), ("--refin
                      ("--icp-set", "icp_set"), ("--min-visib", "min_visib"), ("--voting", "voting"),
                      ("--allow-other-meshes", "allow_other_meshes"))
 DETECTOR_ONLY_PREDICT = (("--score-thresh", "score_thresh"), ("--max-per-class", "max_per_class"))
-
-
-class _StderrWarnings(logging.Handler):
-    """Warnings of the ``posemodels`` loggers as ``s2r COMMAND: warning: ...`` on the current ``sys.stderr``."""
-
-    def __init__(self, command: str) -> None:
-        super().__init__(logging.WARNING)
-        self.command = command
-
-    def emit(self, record: logging.LogRecord) -> None:
-        print(f"s2r {self.command}: warning: {record.getMessage()}", file=sys.stderr)
-
-
-class _StdoutInfo(logging.Handler):
-    """INFO messages of a ``posemodels`` logger printed on the current ``sys.stdout``, as they are."""
-
-    def __init__(self) -> None:
-        super().__init__(logging.INFO)
-
-    def emit(self, record: logging.LogRecord) -> None:
-        if record.levelno < logging.WARNING:  # warnings: warnings_to_stderr
-            print(record.getMessage())
-
-
-@contextlib.contextmanager
-def info_to_stdout(*names: str) -> Iterator[None]:
-    """While the block runs, print what loggers ``names`` log at INFO on stdout, one line each, as the commands
-    printed them before they logged (``posemodels.train``'s run header, ``posemodels.loop``'s epoch lines,
-    ``posemodels.sample_cache``'s built/used lines); afterwards the loggers are as they were (silent)."""
-    loggers = [logging.getLogger(n) for n in names]
-    saved = [(lg, lg.level, _StdoutInfo()) for lg in loggers]
-    for lg, _, h in saved:
-        lg.addHandler(h)
-        lg.setLevel(logging.INFO)
-    try:
-        yield
-    finally:
-        for lg, level, h in saved:
-            lg.removeHandler(h)
-            lg.setLevel(level)
-
-
-def warnings_to_stderr(command: str) -> None:
-    """Show what the ``posemodels`` library logs as warnings (e.g. :mod:`posemodels.meshes`) on stderr, one line
-    each; idempotent (one handler, the latest command's name)."""
-    logger = logging.getLogger("posemodels")
-    for h in [h for h in logger.handlers if isinstance(h, _StderrWarnings)]:
-        logger.removeHandler(h)
-    logger.addHandler(_StderrWarnings(command))
 
 
 def cmd_predict(args: argparse.Namespace) -> int:

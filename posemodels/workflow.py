@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import functools
 import json
 import logging
 import os
@@ -39,6 +40,7 @@ import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 
+from posemodels.cli_logging import info_to_stdout
 from synth.bop import confined_path
 from synth.cli_types import MAX_WORKERS, fraction, integer, seed, threads
 from synth.errors import UserError
@@ -54,8 +56,7 @@ STUDY_FACTORS: dict[str, tuple[str, ...]] = {
 REPO_SCENES = PRESETS_DIR  # the shipped presets (package data)
 
 
-def _log(msg: str) -> None:
-    print(msg, flush=True)
+log = logging.getLogger(__name__)  # INFO: what the stress sets, predictions, studies and the demo say (stdout)
 
 
 # ---------------------------------------------------------------- stress sets
@@ -81,7 +82,6 @@ def prepare_stress_set(
     workers: int = 1,
     cameras: Sequence[str] | None = None,
     config_dir: str | os.PathLike | None = None,
-    log: Callable[[str], None] = _log,
     variables: Mapping[str, str] | None = None,
 ) -> tuple[list, list[str]]:
     """Generate (or reuse) the stress set of ``study``; returns ``(FrameConditions, notes)``.
@@ -116,7 +116,7 @@ def prepare_stress_set(
             t0 = time.perf_counter()
             rep = generate(config_from_dict(_camera_override(base, preset)), root, workers=workers, config_dir=cdir,
                            progress=False)
-            log(f"stress set {preset}: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
+            log.info(f"stress set {preset}: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
                 f"({time.perf_counter() - t0:.1f} s) in {root}")
             datasets.append((preset, root))
         notes.append(f"one dataset per camera ({', '.join(cameras)}) from the same config and seed "
@@ -131,7 +131,7 @@ def prepare_stress_set(
         raise UserError(f"the {study} study sweeps {list(STUDY_FACTORS[study])}, but the config varies {factor!r}")
     t0 = time.perf_counter()
     rep = generate(cfg, data_dir, workers=workers, config_dir=cdir, progress=False)
-    log(f"stress set: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
+    log.info(f"stress set: {len(rep.scenes_written)} scenes written, {rep.scenes_skipped} reused "
         f"({time.perf_counter() - t0:.1f} s) in {data_dir}")
     conds = read_variation_conditions(data_dir, split)
     notes.append(f"paired stress set {data_dir} ({cfg.num_scenes} scenes, factor {factor}, "
@@ -240,7 +240,6 @@ def predict_runs(
     boxes: str = "gt",
     device: str = "cpu",
     detector: str | None = None,
-    log: Callable[[str], None] = _log,
     icp: bool = False,
 ) -> tuple[dict, list[str]]:
     """``({label: {root: [PoseEstimate]}}, notes)``; each run's results go to ``out_dir/predictions/<label>/``.
@@ -274,7 +273,7 @@ def predict_runs(
             csv.parent.mkdir(parents=True, exist_ok=True)
             write_bop_results(csv, est)
             per_root[str(root)] = read_bop_results(csv)
-            log(f"estimate {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s")
+            log.info(f"estimate {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s")
         preds[label] = per_root
         notes.append(f"model {label}: in-process estimator {spec} (eval.estimator), GT 2D boxes")
     runs = [run for run in runs if not is_estimator_spec(run)]
@@ -293,7 +292,7 @@ def predict_runs(
             write_results([replace(e, size=None) for e in est], csv)
             per_root[str(root)] = read_bop_results(csv)
             ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
-            log(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
+            log.info(f"predict {label} on {root}: {len(est)} estimates in {time.perf_counter() - t0:.1f} s "
                 f"({ms:.0f} ms/object pose time)")
         preds[label] = per_root
         notes.append(f"model {label}: run {run}, {boxes} 2D boxes"
@@ -338,7 +337,6 @@ def run_study(
     seed: int = 0,
     visib_gt_min: float = 0.1,
     notes: Sequence[str] = (),
-    log: Callable[[str], None] = _log,
 ) -> dict:
     """Score, analyse and report; returns the paths written (``results``, ``markdown``, ``html``, plots)."""
     from eval.studies.analysis import analyse
@@ -477,6 +475,18 @@ def add_predictions(preds: dict, notes: list[str], named: Sequence[tuple[str, Pa
         notes.append(f"model {name}: results file {path} ({sum(map(len, preds[name].values()))} estimates)")
 
 
+def _speaking(cmd: Callable[[argparse.Namespace], int]) -> Callable[[argparse.Namespace], int]:
+    """``cmd`` with what this module logs at INFO printed on stdout while it runs (as the commands printed it)."""
+
+    @functools.wraps(cmd)
+    def run(args: argparse.Namespace) -> int:
+        with info_to_stdout(__name__):
+            return cmd(args)
+
+    return run
+
+
+@_speaking
 def cmd_study(args: argparse.Namespace) -> int:
     from synth.bop import check_writable_folder
 
@@ -609,6 +619,7 @@ def _demo_config(split: str, num_scenes: int, seed: int, cameras: Sequence[str] 
     return d
 
 
+@_speaking
 def cmd_demo(args: argparse.Namespace) -> int:
     """The main job on the built-in objects: train set, intrinsics stress set, three pipelines, one study."""
     from posemodels import zoo
@@ -626,16 +637,18 @@ def cmd_demo(args: argparse.Namespace) -> int:
     in_zoo = [] if args.train else [n for n in DEMO_PIPELINES if f"demo_{n}" in zoo.names()]
     to_train = [n for n in DEMO_PIPELINES if n not in in_zoo]
     if to_train:
-        _log(f"[demo] 1/4 training set (built-in objects, LINEMOD camera) -> {data / 'train'}")
+        log.info(f"[demo] 1/4 training set (built-in objects, LINEMOD camera) -> {data / 'train'}")
         rep = generate(config_from_dict(_demo_config("train", args.train_scenes, 0)), data / "train",
                        workers=args.workers, config_dir=REPO_SCENES, progress=False)
-        _log(rep.summary().splitlines()[0])
+        log.info(rep.summary().splitlines()[0])
     else:
-        _log("[demo] 1/4 no training set needed: every pipeline comes from the zoo (s2r demo --train to train them)")
-    _log(f"[demo] 2/4 intrinsics stress set: the same {args.test_scenes} test scenes under {', '.join(DEMO_CAMERAS)}")
+        log.info("[demo] 1/4 no training set needed: every pipeline comes from the zoo (s2r demo --train to train "
+                 "them)")
+    log.info(f"[demo] 2/4 intrinsics stress set: the same {args.test_scenes} test scenes under "
+             f"{', '.join(DEMO_CAMERAS)}")
     conds, notes = prepare_stress_set(_demo_config("test", args.test_scenes, 1, DEMO_CAMERAS), data / "intrinsics",
                                       "intrinsics", workers=args.workers)
-    _log("[demo] 3/4 pipelines: " + ", ".join(
+    log.info("[demo] 3/4 pipelines: " + ", ".join(
         [f"{n} from the zoo (zoo:demo_{n})" for n in in_zoo]
         + ([f"{', '.join(to_train)} trained briefly ({args.epochs} epochs each, CPU)"] if to_train else [])))
     runs, failed = [], []
@@ -650,11 +663,11 @@ def cmd_demo(args: argparse.Namespace) -> int:
         try:
             _train_brief(name, data / "train", run, args.epochs, cache_dir=cache_dir)
             runs.append(run)
-            _log(f"  {name}: trained in {time.perf_counter() - t0:.0f} s -> {run}")
+            log.info(f"  {name}: trained in {time.perf_counter() - t0:.0f} s -> {run}")
         except Exception as e:  # noqa: BLE001 - a pipeline still being written must not stop the demo
             failed.append(f"{name}: {type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
-            _log(f"  {name}: could not be trained ({failed[-1]}); the study goes on without it")
-    _log("[demo] 4/4 intrinsics study (paired drop vs the training camera, positive control included)")
+            log.info(f"  {name}: could not be trained ({failed[-1]}); the study goes on without it")
+    log.info("[demo] 4/4 intrinsics study (paired drop vs the training camera, positive control included)")
     roots = [Path(c.root) for c in sorted({(c.index, str(c.root)): c for c in conds}.values(), key=lambda c: c.index)]
     roots = list(dict.fromkeys(roots))
     preds, pnotes = predict_runs(runs, roots, "test", out / "study_intrinsics", device="cpu") if runs else ({}, [])
@@ -668,8 +681,8 @@ def cmd_demo(args: argparse.Namespace) -> int:
     paths = run_study("intrinsics", conds, preds, out / "study_intrinsics", reference=DEMO_CAMERAS[0],
                       max_drop=args.max_drop, n_boot=1000, notes=notes)
     wall = time.perf_counter() - t_start
-    _log(f"[demo] done in {wall:.0f} s")
-    _log(f"report: {paths['html'].resolve()}")
+    log.info(f"[demo] done in {wall:.0f} s")
+    log.info(f"report: {paths['html'].resolve()}")
     return 0
 
 
@@ -709,7 +722,7 @@ def _train_brief(name: str, data: Path, run: Path, epochs: int, cache_dir: str |
 @contextlib.contextmanager
 def _cache_lines_once(name: str) -> Iterator[None]:
     """While training pipeline ``name``: each distinct ``sample cache`` message of :mod:`posemodels.sample_cache`
-    said once through :func:`_log` as ``  NAME: MESSAGE``."""
+    said once at INFO as ``  NAME: MESSAGE``."""
     said: set[str] = set()
 
     class Once(logging.Handler):
@@ -717,7 +730,7 @@ def _cache_lines_once(name: str) -> Iterator[None]:
             msg = record.getMessage()
             if msg.startswith("sample cache") and msg not in said:
                 said.add(msg)
-                _log(f"  {name}: {msg}")
+                log.info(f"  {name}: {msg}")
 
     logger, handler = logging.getLogger("posemodels.sample_cache"), Once(logging.INFO)
     level = logger.level

@@ -86,6 +86,7 @@ def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, t
 
     import torch
 
+    from posemodels.cli_logging import info_to_stdout
     from posemodels.options import cache_dir_from_args
     from posemodels.sample_cache import dataset_cache_dir
     from posemodels.workflow import _train_brief
@@ -94,8 +95,9 @@ def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, t
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command", required=True))
     cached_dir = cache_dir_from_args(p.parse_args(["demo"]))
-    runs = [_train_brief("g2l", smoke_root, tmp_path / name, epochs=1, cache_dir=c, seed=4)
-            for name, c in (("plain", None), ("cached", cached_dir))]
+    with info_to_stdout("posemodels.workflow"):  # as s2r demo shows what the workflow logs
+        runs = [_train_brief("g2l", smoke_root, tmp_path / name, epochs=1, cache_dir=c, seed=4)
+                for name, c in (("plain", None), ("cached", cached_dir))]
     caches = list(dataset_cache_dir(tmp_path / "cache", smoke_root).glob("train-*"))
     assert len(caches) == 1 and f"g2l: sample cache: built {caches[0]}" in capsys.readouterr().out
     hist = [[{k: v for k, v in h.items() if k != "seconds"} for h in r.history] for r in runs]
