@@ -3,7 +3,9 @@ the depth inside a box, box jitter and thesis Algorithm 1's fast relabelling of 
 
 Every crop is cut in the image's pixel coordinates: ``depth`` may be the whole image or a window of it at
 ``origin`` (a :class:`Region`, e.g. an instance's window of :mod:`posemodels.sample_cache`), and the result is
-bitwise the same. Depth in metres (z, 0 = none), boxes ``(x, y, w, h)`` pixels, points in the camera frame.
+bitwise the same. Then the 3D sphere around a centre (:func:`backproject_pixel` of the detector's peak, thesis
+eq. 4.1; :func:`sphere_mask`) and the sampling to N points (:func:`sample_indices`). Depth in metres (z, 0 = none),
+boxes ``(x, y, w, h)`` pixels, points in the camera frame.
 Used by :mod:`posemodels.data` (the samples) and :mod:`posemodels.sample_cache` (the cached windows).
 """
 
@@ -15,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from synth.errors import UserError
-from synth.geometry import backproject_depth
+from synth.geometry import backproject_depth, backproject_uv
 
 
 @dataclass(frozen=True)
@@ -164,3 +166,34 @@ def relabel_augmented_box(
         np.concatenate([pixels_gt[inter], rest_pix]),
         np.concatenate([labels_gt[inter], rest_lab]),
     )
+
+
+def sphere_mask(points: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
+    """(n,) bool: points (n, 3) within ``radius`` (metres, inclusive) of ``center`` (3,), same frame."""
+    d2 = ((np.asarray(points, np.float64) - np.asarray(center, np.float64).reshape(1, 3)) ** 2).sum(axis=1)
+    return d2 <= float(radius) ** 2
+
+
+def sample_indices(n: int, num: int, rng: np.random.Generator) -> np.ndarray:
+    """``num`` indices into ``n`` items: without replacement when ``n >= num``, else all plus repeats."""
+    if n <= 0:
+        raise UserError("cannot sample from zero points")
+    if n >= num:
+        return np.sort(rng.choice(n, size=num, replace=False))
+    return np.concatenate([np.arange(n), rng.choice(n, size=num - n, replace=True)])
+
+
+def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: int = 2) -> np.ndarray | None:
+    """Thesis eq. 4.1: the 3D point (3,) metres of continuous pixel ``uv`` with its depth.
+
+    The depth is the median of the valid depths within ``window`` pixels (the peak may sit on a hole);
+    None when there is none. The point is :func:`synth.geometry.backproject_uv` of ``uv`` at that depth.
+    """
+    h, w = depth.shape
+    c, r = int(np.floor(uv[0])), int(np.floor(uv[1]))
+    patch = depth[max(r - window, 0): r + window + 1, max(c - window, 0): c + window + 1]
+    z = patch[patch > 0]
+    if len(z) == 0:
+        return None
+    z = float(np.median(z))
+    return backproject_uv(np.asarray(uv, dtype=np.float64).reshape(1, 2), np.array([z]), K)[0]

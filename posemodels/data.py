@@ -47,40 +47,42 @@ from __future__ import annotations
 import os
 from collections import OrderedDict
 from dataclasses import asdict, dataclass, fields
-from pathlib import Path
 
 import numpy as np
 import torch
-import trimesh
 from torch.utils.data import Dataset
 
 from eval.protocols.detection import box_iou
 from posemodels.crops import (
     Region,
     SampleRef,
+    backproject_pixel,
     box_reach_window,
     box_window,
     crop_box_points,
     jitter_box,
     relabel_augmented_box,
+    sample_indices,
+    sphere_mask,
+)
+from posemodels.object_points import (  # noqa: F401  (re-exported: the data config names them)
+    KEYPOINT_SCHEMES,
+    MAX_SYMMETRIES,
+    ObjectPoints,
+    bbox_corners,
+    farthest_point_sampling,
+    load_object_points,
+    num_keypoints,
+    symmetry_rotations,
 )
 from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask, read_model_mesh
 from synth.errors import UserError
-from synth.geometry import backproject_uv, pixel_grid_K
+from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M
 
 LABEL_EPSILON_M = 0.008  # thesis 2.5.4
-MAX_SYMMETRIES = 36  # symmetry rotations per sample (``sym_R``), padded with the identity
 BOX_SOURCES = ("gt", "jitter", "detector")
 CLASS_BY = ("object", "category")
-KEYPOINT_SCHEMES = ("bbx8", "fps4", "fps8", "fps12")
-
-
-def num_keypoints(scheme: str) -> int:
-    """Keypoints of a scheme of :data:`KEYPOINT_SCHEMES` (``bbx8``: 8, ``fpsK``: K)."""
-    return 8 if scheme == "bbx8" else int(scheme[3:])
-
-
 # ------------------------------------------------------------------ configuration
 
 
@@ -205,117 +207,6 @@ def box_reach(cfg: DataConfig) -> float | None:
     if cfg.box_source == "jitter":
         return max(0.5, cfg.jitter_shift + cfg.jitter_scale[1] / 2)
     return None
-
-
-def sphere_mask(points: np.ndarray, center: np.ndarray, radius: float) -> np.ndarray:
-    """(n,) bool: points (n, 3) within ``radius`` (metres, inclusive) of ``center`` (3,), same frame."""
-    d2 = ((np.asarray(points, np.float64) - np.asarray(center, np.float64).reshape(1, 3)) ** 2).sum(axis=1)
-    return d2 <= float(radius) ** 2
-
-
-def sample_indices(n: int, num: int, rng: np.random.Generator) -> np.ndarray:
-    """``num`` indices into ``n`` items: without replacement when ``n >= num``, else all plus repeats."""
-    if n <= 0:
-        raise UserError("cannot sample from zero points")
-    if n >= num:
-        return np.sort(rng.choice(n, size=num, replace=False))
-    return np.concatenate([np.arange(n), rng.choice(n, size=num - n, replace=True)])
-
-
-def bbox_corners(min_xyz: np.ndarray, size_xyz: np.ndarray) -> np.ndarray:
-    """The 8 corners (8, 3) float64 of the model's axis-aligned box (metres, model frame)."""
-    lo, hi = np.asarray(min_xyz, np.float64), np.asarray(min_xyz, np.float64) + np.asarray(size_xyz, np.float64)
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-
-
-def farthest_point_sampling(points: np.ndarray, k: int) -> np.ndarray:
-    """Deterministic FPS: start at the point farthest from the centroid. Returns (k, 3) of ``points``."""
-    pts = np.asarray(points, np.float64)
-    if not 1 <= k <= len(pts):
-        raise UserError(f"FPS needs 1 <= k <= {len(pts)}, got {k}")
-    idx = [int(np.argmax(((pts - pts.mean(0)) ** 2).sum(1)))]
-    d = ((pts - pts[idx[0]]) ** 2).sum(1)
-    for _ in range(k - 1):
-        idx.append(int(np.argmax(d)))
-        d = np.minimum(d, ((pts - pts[idx[-1]]) ** 2).sum(1))
-    return pts[idx]
-
-
-def backproject_pixel(depth: np.ndarray, K: np.ndarray, uv: np.ndarray, window: int = 2) -> np.ndarray | None:
-    """Thesis eq. 4.1: the 3D point (3,) metres of continuous pixel ``uv`` with its depth.
-
-    The depth is the median of the valid depths within ``window`` pixels (the peak may sit on a hole);
-    None when there is none. The point is :func:`synth.geometry.backproject_uv` of ``uv`` at that depth.
-    """
-    h, w = depth.shape
-    c, r = int(np.floor(uv[0])), int(np.floor(uv[1]))
-    patch = depth[max(r - window, 0): r + window + 1, max(c - window, 0): c + window + 1]
-    z = patch[patch > 0]
-    if len(z) == 0:
-        return None
-    z = float(np.median(z))
-    return backproject_uv(np.asarray(uv, dtype=np.float64).reshape(1, 2), np.array([z]), K)[0]
-
-
-# ------------------------------------------------------------------ objects
-
-
-@dataclass(frozen=True)
-class ObjectPoints:
-    """What samples need of one object: surface points, keypoints, diameter, symmetry (metres, model frame)."""
-
-    obj_id: int
-    model_points: np.ndarray  # (M, 3) float32
-    keypoints: np.ndarray  # (K, 3) float32
-    diameter: float
-    symmetric: bool
-    mesh_path: Path
-    sym_R: np.ndarray  # (MAX_SYMMETRIES, 3, 3) float32 symmetry rotations, identity first and as padding
-
-
-def load_object_points(ds: BopDataset, obj_ids: list[int], num_model_points: int, keypoints: str,
-                       keypoints_by_object: dict[int, str] | None = None) -> dict:
-    """{obj_id: ObjectPoints} from ``models/`` (points sampled with a fixed seed per object); each object's keypoints
-    in its scheme, ``keypoints_by_object`` (see :class:`DataConfig`) or else ``keypoints``."""
-    infos = ds.models_info()
-    unknown = sorted(set(keypoints_by_object or {}) - set(infos))
-    if unknown:
-        raise UserError(f"keypoints_by_object: objects {unknown} not in {ds.models_dir() / 'models_info.json'}; "
-                         f"has {sorted(infos)}")
-    out = {}
-    for o in obj_ids:
-        if o not in infos:
-            raise UserError(f"object {o} not in {ds.models_dir() / 'models_info.json'}; has {sorted(infos)}")
-        scheme = (keypoints_by_object or {}).get(o, keypoints)
-        path = ds.model_path(o)
-        mesh = read_model_mesh(path)
-        mesh.apply_scale(1.0 / MM_PER_M)
-        pts, _ = trimesh.sample.sample_surface(mesh, num_model_points, seed=o)
-        if scheme == "bbx8":
-            kp = bbox_corners(infos[o].min_xyz, infos[o].size_xyz)
-        else:
-            dense, _ = trimesh.sample.sample_surface(mesh, 4096, seed=o)
-            kp = farthest_point_sampling(dense, num_keypoints(scheme))
-        out[o] = ObjectPoints(o, pts.astype(np.float32), kp.astype(np.float32), infos[o].diameter,
-                             infos[o].is_symmetric, path, symmetry_rotations(infos[o]))
-    return out
-
-
-def symmetry_rotations(info, max_count: int = MAX_SYMMETRIES) -> np.ndarray:
-    """(max_count, 3, 3) float32 rotations of the model's symmetries (:func:`eval.symmetry.symmetry_transformations`;
-    continuous ones discretised and thinned evenly to ``max_count``), identity first, padded with identity.
-
-    Losses take the minimum over them (symmetric objects have several correct keypoint sets); the
-    translation parts of the symmetries are ignored (LM-O: below 1 mm).
-    """
-    from eval.symmetry import symmetry_transformations
-
-    R_s, _ = symmetry_transformations(info, max_sym_disc_step=0.05)
-    if len(R_s) > max_count:
-        R_s = R_s[np.linspace(0, len(R_s) - 1, max_count).round().astype(int)]
-    out = np.tile(np.eye(3), (max_count, 1, 1))
-    out[: len(R_s)] = R_s
-    return out.astype(np.float32)
 
 
 # ------------------------------------------------------------------ dataset
