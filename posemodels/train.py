@@ -47,6 +47,15 @@ from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model, default_data_config
 from posemodels.data import DataConfig, PosePointDataset
+from posemodels.devices import (  # noqa: F401  (DistConfig, ShardedBatches, resolve_device, to_device: re-exported)
+    DistConfig,
+    LossForward,
+    ShardedBatches,
+    all_reduce_sums,
+    init_distributed,
+    resolve_device,
+    to_device,
+)
 from posemodels.loop import (
     Loop,
     atomic_torch_save,
@@ -152,112 +161,6 @@ class TrainResult:
     best_add_s: float = -1.0
     train_seconds: float = 0.0
     model: torch.nn.Module | None = None
-
-
-@dataclass(frozen=True)
-class DistConfig:
-    """One process of a multi-process data-parallel run (what ``torchrun`` puts in the environment).
-
-    Attributes:
-        rank, world_size: this process and the number of processes.
-        local_rank: the process on its node (picks ``cuda:local_rank`` on CUDA).
-        master_addr, master_port: rendezvous of rank 0 (``tcp://addr:port``).
-        backend: None: ``gloo`` on CPU, ``nccl`` on CUDA.
-        timeout_s: collective timeout (rank 0 validates while the others wait).
-    """
-
-    rank: int
-    world_size: int
-    local_rank: int = 0
-    master_addr: str = "127.0.0.1"
-    master_port: int = 29500
-    backend: str | None = None
-    timeout_s: float = 1800.0
-
-    def __post_init__(self) -> None:
-        if not (self.world_size >= 1 and 0 <= self.rank < self.world_size):
-            raise UserError(f"distributed: rank {self.rank} / world size {self.world_size} is not a valid process")
-
-    @classmethod
-    def from_env(cls, env) -> DistConfig | None:
-        """From torchrun's variables (``RANK``, ``WORLD_SIZE``, ``LOCAL_RANK``, ``MASTER_ADDR``,
-        ``MASTER_PORT``) in the mapping ``env``; None when ``WORLD_SIZE`` is not set."""
-        if "WORLD_SIZE" not in env:
-            return None
-        try:
-            return cls(rank=int(env.get("RANK", 0)), world_size=int(env["WORLD_SIZE"]),
-                       local_rank=int(env.get("LOCAL_RANK", 0)), master_addr=env.get("MASTER_ADDR", "127.0.0.1"),
-                       master_port=int(env.get("MASTER_PORT", 29500)))
-        except ValueError as e:
-            raise UserError(f"distributed: bad torchrun environment ({e})") from None
-
-
-class ShardedBatches(torch.utils.data.Sampler):
-    """Rank ``rank``'s share ``b[rank::world_size]`` of every global batch ``b`` of ``batches``.
-
-    Every rank iterates the same seeded global order, so the shards of one step partition the global
-    batch and all ranks take the same number of steps (which ``DistributedDataParallel`` requires);
-    the split depends only on (seed, epoch, rank), never on timing.
-    """
-
-    def __init__(self, batches, rank: int, world_size: int) -> None:
-        self.batches, self.rank, self.world_size = batches, rank, world_size
-
-    def __iter__(self):
-        for b in self.batches:
-            if len(b) < self.world_size:
-                raise UserError(f"a batch of {len(b)} objects cannot be split over {self.world_size} processes")
-            yield b[self.rank :: self.world_size]
-
-    def __len__(self) -> int:
-        return len(self.batches)
-
-
-class _LossForward(torch.nn.Module):
-    """``forward(batch) = model.loss(batch)``: DistributedDataParallel synchronises gradients of what
-    goes through ``forward``."""
-
-    def __init__(self, model: torch.nn.Module) -> None:
-        super().__init__()
-        self.model = model
-
-    def forward(self, batch: dict):
-        return self.model.loss(batch)
-
-
-def _init_distributed(dist: DistConfig, device: str | None) -> tuple[torch.device, bool]:
-    """Join the process group (unless already joined) -> (this rank's device, whether we created the group)."""
-    from datetime import timedelta
-
-    cuda = device is not None and device.startswith("cuda")
-    dev = torch.device(f"cuda:{dist.local_rank}") if cuda else resolve_device(device or "cpu")
-    if cuda:
-        resolve_device("cuda")
-        torch.cuda.set_device(dev)
-    if tdist.is_initialized():
-        if tdist.get_world_size() != dist.world_size or tdist.get_rank() != dist.rank:
-            raise UserError("distributed: the process group does not match the given rank/world size")
-        return dev, False
-    tdist.init_process_group(
-        backend=dist.backend or ("nccl" if cuda else "gloo"), init_method=f"tcp://{dist.master_addr}:{dist.master_port}",
-        rank=dist.rank, world_size=dist.world_size, timeout=timedelta(seconds=dist.timeout_s),
-    )
-    return dev, True
-
-
-def resolve_device(device: str | None) -> torch.device:
-    """``'cpu'``, ``'cuda'`` (error when unavailable) or None (CUDA when available)."""
-    if device is None:
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if device not in ("cpu", "cuda") and not device.startswith("cuda:"):
-        raise UserError(f"device={device!r}: allowed 'cpu', 'cuda' or 'cuda:N'")
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise UserError(f"device={device!r} requested but CUDA is not available; use --device cpu")
-    return torch.device(device)
-
-
-def to_device(batch: dict, device: torch.device) -> dict:
-    return {k: (v.to(device, non_blocking=True) if torch.is_tensor(v) else v) for k, v in batch.items()}
 
 
 def checkpoint_file(path: str | os.PathLike) -> Path:
@@ -474,7 +377,7 @@ def train(
                           dev=resolve_device(device), seed=seed, resume=resume, progress=progress,
                           stop_after_epoch=stop_after_epoch, init_from=init_from, rank=0, world=1,
                           cache_dir=cache_dir)
-        dev, created = _init_distributed(dist, device)
+        dev, created = init_distributed(dist, device)
         try:
             return _train(model_name=model_name, data_root=data_root, out_dir=out_dir, split=split,
                           model_config=model_config, data_config=data_config, train_config=train_config, dev=dev,
@@ -597,7 +500,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         from torch.nn.parallel import DistributedDataParallel
 
         # a pipeline whose loss skips some parameters sets ddp_find_unused_parameters = True
-        ddp = DistributedDataParallel(_LossForward(model), device_ids=[dev.index] if dev.type == "cuda" else None,
+        ddp = DistributedDataParallel(LossForward(model), device_ids=[dev.index] if dev.type == "cuda" else None,
                                       find_unused_parameters=bool(getattr(model, "ddp_find_unused_parameters", False)))
     log.info(
         f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
@@ -628,7 +531,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         return loss, parts, len(batch["points"])
 
     def sync_epoch(sums: dict, n: int):
-        sums, n = _all_reduce_sums(sums, n, dev)  # global training losses
+        sums, n = all_reduce_sums(sums, n, dev)  # global training losses
         for b in model.buffers():  # BatchNorm statistics are per rank: all ranks take rank 0's
             tdist.broadcast(b, 0)
         rngs = [None] * world
@@ -656,13 +559,6 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
     last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
     best = run_epochs(loop, start_epoch, last, history, best)
     return TrainResult(out, history, best, time.time() - t_start, model.eval())
-
-
-def _all_reduce_sums(sums: dict, n: int, dev: torch.device) -> tuple[dict, int]:
-    keys = sorted(sums)
-    t = torch.tensor([sums[k] for k in keys] + [float(n)], dtype=torch.float64, device=dev)
-    tdist.all_reduce(t)
-    return dict(zip(keys, t[:-1].tolist(), strict=True)), int(t[-1].item())
 
 
 __all__ = [
