@@ -36,7 +36,7 @@ CASES = (("g2l", "small"), ("g2l", "thesis"), ("pointposenet", "small"), ("point
 def model_config(model_name: str, width: str, data: Path) -> dict:
     """The preset's model config (FS-Net: instance mode on the dataset's objects, ``widths`` preset)."""
     if model_name == "fsnet":
-        from posemodels.workflow import fsnet_instance_config
+        from posemodels.demo import fsnet_instance_config
 
         return {**fsnet_instance_config(data), "widths": width}
     return {"width": width}

@@ -35,11 +35,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.device.startswith("cuda") and not torch.cuda.is_available():
         print(f"no CUDA device (torch {torch.__version__}, cuda build {torch.version.cuda}); nothing to check")
         return 2
+    from posemodels.demo import fsnet_instance_config
     from posemodels.detector import train_detector
     from posemodels.precision import resolve_precision
     from posemodels.predict import predict
     from posemodels.train import TrainConfig, train
-    from posemodels.workflow import fsnet_instance_config
     from synth.config import load_config
     from synth.generate import generate
     from synth.resources import PRESETS_DIR

@@ -26,7 +26,8 @@ from synth.errors import UserError
 # The providers, in the order their sub-commands are listed in ``s2r --help``. Imported by :func:`build_parser`
 # (not at this module's import) so that a Ctrl-C during their second of imports is the dispatcher's to handle.
 PROVIDERS = ("synth.cli", "synth.label_cli", "synth.validate", "synth.realism_cli", "eval.cli", "eval.gap_cli",
-             "eval.show_cli", "posemodels.cli", "posemodels.workflow", "synth.bop_params_cli")
+             "eval.show_cli", "posemodels.cli", "posemodels.workflow", "posemodels.demo",
+             "synth.bop_params_cli")
 
 # One example per sub-command, shown at the end of its --help.
 EXAMPLES: dict[str, str] = {

@@ -6,8 +6,16 @@ from pathlib import Path
 
 import pytest
 
+from posemodels import demo, workflow
 from posemodels.commands import main
-from posemodels.workflow import _camera_override, _demo_config, prepare_stress_set, register, run_label
+from posemodels.demo import _demo_config
+from posemodels.workflow import _camera_override, prepare_stress_set, run_label
+
+
+def register(subparsers) -> None:
+    """The study and demo providers, as the s2r dispatcher registers them (posemodels.commands.PROVIDERS)."""
+    workflow.register(subparsers)
+    demo.register(subparsers)
 
 
 def test_study_and_demo_arguments():
@@ -87,15 +95,15 @@ def test_demo_training_reads_the_cache_and_trains_the_same_weights(smoke_root, t
     import torch
 
     from posemodels.cli_logging import info_to_stdout
+    from posemodels.demo import _train_brief
     from posemodels.options import cache_dir_from_args
     from posemodels.sample_cache import dataset_cache_dir
-    from posemodels.workflow import _train_brief
 
     monkeypatch.setenv("S2R_CACHE_DIR", str(tmp_path / "cache"))  # a fresh one: no other test's cache counts
     p = argparse.ArgumentParser()
     register(p.add_subparsers(dest="command", required=True))
     cached_dir = cache_dir_from_args(p.parse_args(["demo"]))
-    with info_to_stdout("posemodels.workflow"):  # as s2r demo shows what the workflow logs
+    with info_to_stdout("posemodels.demo"):  # as s2r demo shows what it logs
         runs = [_train_brief("g2l", smoke_root, tmp_path / name, epochs=1, cache_dir=c, seed=4)
                 for name, c in (("plain", None), ("cached", cached_dir))]
     caches = list(dataset_cache_dir(tmp_path / "cache", smoke_root).glob("train-*"))
