@@ -277,6 +277,13 @@ def cmd_zoo(args: argparse.Namespace) -> int:
 
 
 def register(subparsers) -> None:
+    """Add ``train``, ``predict`` and ``zoo`` to the ``s2r`` dispatcher (:mod:`posemodels.commands`)."""
+    _register_train(subparsers)
+    _register_predict(subparsers)
+    _register_zoo(subparsers)
+
+
+def _register_train(subparsers) -> None:
     t = subparsers.add_parser("train", help="train a pose pipeline (g2l, pointposenet, fsnet) or the 2D detector")
     t.add_argument("model", choices=TRAINABLE)
     t.add_argument("--data", required=True, help="BOP dataset folder")
@@ -316,6 +323,8 @@ def register(subparsers) -> None:
                    help="require a torchrun environment (data parallel; used whenever torchrun's WORLD_SIZE is set)")
     t.set_defaults(func=cmd_train)
 
+
+def _register_predict(subparsers) -> None:
     p = subparsers.add_parser(
         "predict", help="estimate poses with a trained run (BOP19 results CSV), or 2D boxes with a detector (BOP 2D "
                         "detection results JSON)")
@@ -352,6 +361,8 @@ def register(subparsers) -> None:
                         "without '_', '-', '.'; default: the current folder)")
     p.set_defaults(func=cmd_predict)
 
+
+def _register_zoo(subparsers) -> None:
     z = subparsers.add_parser("zoo", help="the model zoo: trained models shipped with the package (zoo:NAME)")
     zs = z.add_subparsers(dest="zoo_command", required=True)
     zl = zs.add_parser("list", help="print the model cards")
