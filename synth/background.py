@@ -267,9 +267,45 @@ def build_background(
         texture_source = TextureSource(tex_params)
     painter = _Painter(rng, texture_source if textures is not None else None, tex_params, params.color_jitter)
     reach_xy, reach_z = camera_reach(camera_cfg)
-    need = reach_xy + CAMERA_CLEARANCE_M
     hx, hy = (float(x) for x in workspace.half_extent)
-    # --- room
+    meshes, walls, table_h, wall_h = _room(params, rng, painter, reach_xy + CAMERA_CLEARANCE_M, reach_z)
+    x0, x1, y0, y1 = -walls[0], walls[1], -walls[2], walls[3]
+    zf = -table_h
+    # --- desk: top at z = 0 (a bin stands on it), margins drawn per side, four legs
+    m = rng.uniform(*params.desk_margin_m, size=4)
+    dx0, dx1 = max(-hx - m[0], x0 + 0.05), min(hx + m[1], x1 - 0.05)
+    dy0, dy1 = max(-hy - m[2], y0 + 0.05), min(hy + m[3], y1 - 0.05)
+    top_z = -0.02 if workspace.kind == "bin" else 0.0
+    th = 0.03
+    desk = grid_box((dx0, dy0, top_z - th), (dx1, dy1, top_z), params.desk_grid_m, skip_bottom=True)
+    meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
+    leg = 0.05
+    legs = _mesh([
+        part for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
+        for part in _box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
+    ])
+    meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
+    # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
+    clutter: list[dict] = []
+    _desk_clutter(params, rng, painter, list(distractors or []), texture_source, target_colors, (dx0, dx1, dy0, dy1),
+                  (hx, hy), top_z, meshes, clutter)
+    _floor_clutter(params, rng, painter, (x0, x1, y0, y1), (dx0, dx1, dy0, dy1), zf, meshes, clutter)
+    record = {
+        "room": {"wall_distance_m": {"-x": float(walls[0]), "+x": float(walls[1]), "-y": float(walls[2]),
+                                     "+y": float(walls[3])},
+                 "table_height_m": table_h, "wall_height_m": wall_h, "ceiling": bool(params.ceiling)},
+        "desk": {"x_m": [float(dx0), float(dx1)], "y_m": [float(dy0), float(dy1)], "top_z_m": top_z},
+        "clutter": clutter,
+        "surfaces": painter.surfaces,
+        "triangles": int(sum(len(b.mesh.faces) for b in meshes)),
+    }
+    return Background(tuple(meshes), record, replaces_workspace=workspace.kind == "table")
+
+
+def _room(params: BackgroundParams, rng: np.random.Generator, painter: _Painter, need: float, reach_z: float
+          ) -> tuple[list[BackgroundMesh], np.ndarray, float, float]:
+    """Floor, walls (each at least ``need`` m from the centre) and ceiling, painted; returns the meshes, the four
+    wall distances (-x, +x, -y, +y), the table height and the wall height, metres."""
     walls = rng.uniform(*params.wall_distance_m, size=4)  # -x, +x, -y, +y
     walls = np.maximum(walls, need)
     table_h = float(rng.uniform(*params.table_height_m))
@@ -288,23 +324,29 @@ def build_background(
     if params.ceiling:
         ceiling = grid_quad((x0, y0, zc), (0, y1 - y0, 0), (x1 - x0, 0, 0), max(g, 0.25))
         meshes.append(painter.paint("ceiling", ceiling, (1.0, 3.0)))
-    # --- desk: top at z = 0 (a bin stands on it), margins drawn per side, four legs
-    m = rng.uniform(*params.desk_margin_m, size=4)
-    dx0, dx1 = max(-hx - m[0], x0 + 0.05), min(hx + m[1], x1 - 0.05)
-    dy0, dy1 = max(-hy - m[2], y0 + 0.05), min(hy + m[3], y1 - 0.05)
-    top_z = -0.02 if workspace.kind == "bin" else 0.0
-    th = 0.03
-    desk = grid_box((dx0, dy0, top_z - th), (dx1, dy1, top_z), params.desk_grid_m, skip_bottom=True)
-    meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
-    leg = 0.05
-    legs = _mesh([
-        part for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
-        for part in _box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
-    ])
-    meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
-    # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
-    clutter, placed = [], []
-    pool = list(distractors or [])
+    return meshes, walls, table_h, wall_h
+
+
+def _desk_spot(rng: np.random.Generator, desk: tuple, ws: tuple[float, float], r: float, placed: list):
+    """A free (x, y) on the desk ring for an item of radius ``r`` (30 draws at most), or None."""
+    dx0, dx1, dy0, dy1 = desk
+    hx, hy = ws
+    for _ in range(30):
+        p = rng.uniform((dx0 + r, dy0 + r), (dx1 - r, dy1 - r)) if dx1 - dx0 > 2 * r and dy1 - dy0 > 2 * r \
+            else None
+        if p is None:
+            return None
+        inside_ws = abs(p[0]) < hx + r and abs(p[1]) < hy + r
+        if not inside_ws and all(norm(p - q) > r + rq for q, rq in placed):
+            return p
+    return None
+
+
+def _desk_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _Painter, pool: list,
+                  texture_source: TextureSource | None, target_colors: np.ndarray | None, desk: tuple,
+                  ws: tuple[float, float], top_z: float, meshes: list, clutter: list) -> None:
+    """Draw the desk clutter (shapes, or meshes of ``pool``), appending to ``meshes`` and the ``clutter`` record."""
+    placed = []
     n_desk = int(rng.integers(params.desk_clutter // 2, params.desk_clutter + 1)) if params.desk_clutter else 0
     for k in range(n_desk):
         size = float(rng.uniform(*params.clutter_size_m))
@@ -319,42 +361,45 @@ def build_background(
             shape, name = _shape(kind, size, rng), kind
         r = float(np.linalg.norm(shape.vertices[:, :2], axis=1).max())
         yaw = float(rng.uniform(0, 2 * np.pi))
-        for _ in range(30):
-            p = rng.uniform((dx0 + r, dy0 + r), (dx1 - r, dy1 - r)) if dx1 - dx0 > 2 * r and dy1 - dy0 > 2 * r \
-                else None
-            if p is None:
-                break
-            inside_ws = abs(p[0]) < hx + r and abs(p[1]) < hy + r
-            if not inside_ws and all(norm(p - q) > r + rq for q, rq in placed):
-                break
-        else:
-            p = None
+        p = _desk_spot(rng, desk, ws, r, placed)
         if p is None:
             continue
         placed.append((p, r))
         item = _yaw(shape, yaw, p)
         item.apply_translation((0, 0, top_z))
-        plain = tex_params.target_colored(rng, target_colors, len(item.vertices))
-        if plain is not None:  # a hard negative in a target's colour
-            item.visual = trimesh.visual.ColorVisuals(item, vertex_colors=plain)
-            metallic = float(rng.uniform(*tex_params.metallic))
-            roughness = float(rng.uniform(*tex_params.roughness))
-            painter.surfaces[f"clutter{k}"] = {"kind": "target_color", "color": [int(x) for x in plain[0, :3]],
-                                               "metallic": metallic, "roughness": roughness}
-            bm = BackgroundMesh(f"clutter{k}", item, metallic, roughness)
-        elif kind != "mesh":
-            bm = painter.paint(f"clutter{k}", item, (0.05, 0.4))
-        else:
-            if texture_source is not None and rng.random() < 0.5:
-                bm = painter.paint(f"clutter{k}", item, (0.05, 0.4))
-            else:  # keep the model's own colours; draw the material alone
-                metallic = float(rng.uniform(*tex_params.metallic))
-                roughness = float(rng.uniform(*tex_params.roughness))
-                painter.surfaces[f"clutter{k}"] = {"kind": "model", "metallic": metallic, "roughness": roughness}
-                bm = BackgroundMesh(f"clutter{k}", item, metallic, roughness)
+        bm = _clutter_look(rng, painter, f"clutter{k}", item, kind, texture_source, target_colors)
         clutter.append({"on": "desk", "kind": kind, "name": name, "position_m": [float(p[0]), float(p[1]), top_z],
                         "yaw_deg": math.degrees(yaw), "radius_m": r, "surface": bm.name})
         meshes.append(bm)
+
+
+def _clutter_look(rng: np.random.Generator, painter: _Painter, name: str, item: trimesh.Trimesh, kind: str,
+                  texture_source: TextureSource | None, target_colors: np.ndarray | None) -> BackgroundMesh:
+    """A desk clutter item's look: a target's colour (``textures.target_color_clutter``), a texture, or (a mesh
+    item) its model's own colours with a drawn material."""
+    tex_params = painter.tex_params
+    plain = tex_params.target_colored(rng, target_colors, len(item.vertices))
+    if plain is not None:  # a hard negative in a target's colour
+        item.visual = trimesh.visual.ColorVisuals(item, vertex_colors=plain)
+        metallic = float(rng.uniform(*tex_params.metallic))
+        roughness = float(rng.uniform(*tex_params.roughness))
+        painter.surfaces[name] = {"kind": "target_color", "color": [int(x) for x in plain[0, :3]],
+                                  "metallic": metallic, "roughness": roughness}
+        return BackgroundMesh(name, item, metallic, roughness)
+    if kind != "mesh" or (texture_source is not None and rng.random() < 0.5):
+        return painter.paint(name, item, (0.05, 0.4))
+    # keep the model's own colours; draw the material alone
+    metallic = float(rng.uniform(*tex_params.metallic))
+    roughness = float(rng.uniform(*tex_params.roughness))
+    painter.surfaces[name] = {"kind": "model", "metallic": metallic, "roughness": roughness}
+    return BackgroundMesh(name, item, metallic, roughness)
+
+
+def _floor_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _Painter, room: tuple, desk: tuple,
+                   zf: float, meshes: list, clutter: list) -> None:
+    """Draw the boxes on the floor (outside the desk), appending to ``meshes`` and the ``clutter`` record."""
+    x0, x1, y0, y1 = room
+    dx0, dx1, dy0, dy1 = desk
     n_floor = int(rng.integers(params.floor_clutter // 2, params.floor_clutter + 1)) if params.floor_clutter else 0
     fplaced = []
     for k in range(n_floor):
@@ -378,16 +423,6 @@ def build_background(
         clutter.append({"on": "floor", "kind": "box", "name": "box", "position_m": [float(p[0]), float(p[1]), zf],
                         "yaw_deg": math.degrees(yaw), "size_m": [float(x) for x in ext], "surface": bm.name})
         meshes.append(bm)
-    record = {
-        "room": {"wall_distance_m": {"-x": float(walls[0]), "+x": float(walls[1]), "-y": float(walls[2]),
-                                     "+y": float(walls[3])},
-                 "table_height_m": table_h, "wall_height_m": wall_h, "ceiling": bool(params.ceiling)},
-        "desk": {"x_m": [float(dx0), float(dx1)], "y_m": [float(dy0), float(dy1)], "top_z_m": top_z},
-        "clutter": clutter,
-        "surfaces": painter.surfaces,
-        "triangles": int(sum(len(b.mesh.faces) for b in meshes)),
-    }
-    return Background(tuple(meshes), record, replaces_workspace=workspace.kind == "table")
 
 
 def merge_by_material(meshes: tuple[BackgroundMesh, ...]) -> list[BackgroundMesh]:
