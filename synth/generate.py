@@ -297,17 +297,13 @@ def generate(
                                available_disk_bytes=available_disk_bytes)
 
 
-def _generate_split(
-    cfg: SceneConfig, out: Path, *, workers: int | None, config_dir: str | os.PathLike | None, progress: bool,
-    backend: str, address: str | None, seed: int | None, available_memory_bytes: int | None,
-    available_disk_bytes: int | None = None,
-) -> GenerationReport:
-    """:func:`generate`, its arguments checked, in the process that holds the split's lock."""
-    t0 = time.perf_counter()
+def _split_entry(out: Path, cfg: SceneConfig, chash: str) -> tuple[dict | None, bool]:
+    """The manifest entry of ``cfg``'s split (None: a new split), and whether the dataset's ``camera.json`` came
+    from a recorded config that is replaced; UserError when the split holds scenes of another config."""
     manifest = read_manifest(out)
     split = cfg.split
     entry = manifest["splits"].get(split)
-    chash = config_hash(cfg)
+    replaced_camera = False
     if (entry is not None and entry["config_hash"] != chash and not entry.get("completed")
             and not _scenes_done(out / split)):
         # nothing of that config was kept (a run that failed on its first scene): the corrected config takes over
@@ -316,8 +312,6 @@ def _generate_split(
         entry = None
         # camera.json (the dataset's first camera) came from that config when no other split has scenes either
         replaced_camera = not any(e.get("completed") for k, e in manifest["splits"].items() if k != split)
-    else:
-        replaced_camera = False
     if entry is not None and entry["config_hash"] != chash:
         changed = config_diff(entry.get("config"), cfg.to_dict()) if isinstance(entry.get("config"), dict) else []
         what = "; ".join(changed) if changed else f"hash {entry['config_hash']}, now {chash}"
@@ -325,6 +319,19 @@ def _generate_split(
             f"{out}: split {split!r} was generated from a different config ({what}); "
             f"use another --out or --split, or delete {out / split}"
         )
+    return entry, replaced_camera
+
+
+def _generate_split(
+    cfg: SceneConfig, out: Path, *, workers: int | None, config_dir: str | os.PathLike | None, progress: bool,
+    backend: str, address: str | None, seed: int | None, available_memory_bytes: int | None,
+    available_disk_bytes: int | None = None,
+) -> GenerationReport:
+    """:func:`generate`, its arguments checked, in the process that holds the split's lock."""
+    t0 = time.perf_counter()
+    split = cfg.split
+    chash = config_hash(cfg)
+    entry, replaced_camera = _split_entry(out, cfg, chash)
     master = _split_master_seed(cfg, seed, entry, out)
     if backend == "local" or address is None:  # the processes run on this machine
         procs = workers or (1 if backend == "local" else (os.cpu_count() or 1))
