@@ -190,29 +190,44 @@ def predict(
     if icp is not None and cfg.class_by == "category":
         raise UserError("icp with a category-level checkpoint: ICP needs the instance's model")
     polish = _Polisher(ds, icp) if icp is not None else None
-    out: list[Estimate] = []
     if boxes == "gt":
-        for i, ref in enumerate(ds.refs):
-            if max_objects is not None and len(out) >= max_objects:
-                break
-            s = ds[i]
-            if not bool(s["valid"]):
-                continue
-            R, t, dt, extra = _run(model, s, dev)
-            if refine_iters:
-                R, t, dt, extra = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt,
-                                          extra, dev, refine_iters)
-            if polish is not None:
-                box = ds.scenes[ref.scene_id].gt_info[ref.im_id][ref.gt_index].bbox_visib
-                R, t, dt = polish(ref.scene_id, ref.im_id, ds.objects[ref.obj_id], box, R, t, dt)
-            out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract,
-                                _category(ds, ref.obj_id, extra), extra.get("size")))
-        return out
+        return _predict_gt_boxes(model, ds, cfg, dev=dev, refine_iters=refine_iters, polish=polish,
+                                 max_objects=max_objects)
     frames = sorted({(r.scene_id, r.im_id) for r in ds.refs})
     if cfg.class_by == "category":
         if refine_iters:
             raise UserError("refine_iters with a category detector: the refinement needs the instance's model")
         return _predict_category_detections(model, ds, cfg, detector, frames, dev, max_objects)
+    return _predict_detections(model, ds, cfg, detector=detector, frames=frames, dev=dev, refine_iters=refine_iters,
+                               polish=polish, max_objects=max_objects)
+
+
+def _predict_gt_boxes(model, ds: PosePointDataset, cfg: DataConfig, *, dev, refine_iters: int, polish,
+                      max_objects: int | None) -> list[Estimate]:
+    """:func:`predict` with GT boxes: one estimate per valid sample of ``ds``, in its order."""
+    out: list[Estimate] = []
+    for i, ref in enumerate(ds.refs):
+        if max_objects is not None and len(out) >= max_objects:
+            break
+        s = ds[i]
+        if not bool(s["valid"]):
+            continue
+        R, t, dt, extra = _run(model, s, dev)
+        if refine_iters:
+            R, t, dt, extra = _refine(model, ds, cfg, ref.scene_id, ref.im_id, ds.objects[ref.obj_id], R, t, dt,
+                                      extra, dev, refine_iters)
+        if polish is not None:
+            box = ds.scenes[ref.scene_id].gt_info[ref.im_id][ref.gt_index].bbox_visib
+            R, t, dt = polish(ref.scene_id, ref.im_id, ds.objects[ref.obj_id], box, R, t, dt)
+        out.append(Estimate(ref.scene_id, ref.im_id, ref.obj_id, 1.0, R, t, dt, ref.gt_index, ref.visib_fract,
+                            _category(ds, ref.obj_id, extra), extra.get("size")))
+    return out
+
+
+def _predict_detections(model, ds: PosePointDataset, cfg: DataConfig, *, detector, frames, dev, refine_iters: int,
+                        polish, max_objects: int | None) -> list[Estimate]:
+    """:func:`predict` with an instance-level detector's boxes: one estimate per detection of a known object."""
+    out: list[Estimate] = []
     for sid, im_id in frames:
         sc = ds.scenes[sid]
         K = sc.camera[im_id].K
