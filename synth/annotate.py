@@ -8,6 +8,7 @@ visibility of every target, the labels and the JSON-ready ``scene_conditions.jso
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -22,6 +23,13 @@ from synth.seeds import stream_rng
 from synth.sensors import DepthSensor
 from synth.units import MM_PER_M
 from synth.visibility import ObjectVisibility, frame_visibility
+
+if TYPE_CHECKING:  # annotations only (synth.render loads the GL stack)
+    from synth.camera_fit import CameraViews
+    from synth.layout import SceneLayout
+    from synth.render import RenderResult
+    from synth.rgb_sensor import RgbSensor
+    from synth.textures import TextureParams
 
 
 @dataclass(frozen=True)
@@ -68,7 +76,7 @@ class Shot:
         band: the requested occlusion band, or None.
     """
 
-    layout: object
+    layout: SceneLayout
     view: int
     value_index: int
     variation: VariationValue
@@ -76,7 +84,7 @@ class Shot:
     K_px: np.ndarray
     lighting: Lighting
     frame: FrameItems
-    render: object
+    render: RenderResult
     depth_sensor: DepthSensor
     occlusion: dict | None = None
     band: tuple[float, float] | None = None
@@ -85,7 +93,8 @@ class Shot:
 class FrameAnnotator:
     """Annotates the views of one config (caches each target's label surface index by mesh key)."""
 
-    def __init__(self, cfg: SceneConfig, n_values: int, rgb_sensor=None, camera_views=None, texture_params=None):
+    def __init__(self, cfg: SceneConfig, n_values: int, rgb_sensor: RgbSensor | None = None,
+                 camera_views: CameraViews | None = None, texture_params: TextureParams | None = None):
         self.cfg = cfg
         self.n_values = n_values
         self.rgb_sensor = rgb_sensor

@@ -16,7 +16,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,14 @@ from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix
 from synth.params import param_choice, param_range
 from synth.yaml_input import read_yaml_file
+
+if TYPE_CHECKING:  # annotations only: the owners are imported when a config is parsed
+    from synth.background import BackgroundParams
+    from synth.lighting import LightingConfig
+    from synth.physics import PhysicsParams
+    from synth.rgb_sensor import RgbSensor
+    from synth.sensors import DepthSensor
+    from synth.textures import TextureParams
 
 EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
 
@@ -296,12 +304,12 @@ class SceneSections:
         variations: the resolved values of ``variations`` (one 'none' value without it).
     """
 
-    physics: Any
-    lighting: Any
-    depth_sensor: Any
-    rgb_sensor: Any
-    background: Any
-    textures: Any
+    physics: PhysicsParams
+    lighting: LightingConfig
+    depth_sensor: DepthSensor
+    rgb_sensor: RgbSensor | None
+    background: BackgroundParams | None
+    textures: TextureParams | None
     variations: tuple[VariationValue, ...]
 
 
@@ -418,8 +426,8 @@ class VariationValue:
     lighting: Mapping[str, Any] = field(default_factory=dict)
     depth_sensor: Mapping[str, Any] | None = None
     occlusion_band: tuple[float, float] | None = None
-    lighting_config: Any = None
-    sensor: Any = None
+    lighting_config: LightingConfig | None = None
+    sensor: DepthSensor | None = None
 
     def record(self) -> dict:
         """``{'factor', 'value', 'index'}`` for scene_conditions.json."""

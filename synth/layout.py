@@ -14,6 +14,7 @@ import logging
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,6 +38,9 @@ from synth.scene import Camera, Lighting, Look, PlacedObject
 from synth.scene_render import distractor_key, target_key
 from synth.seeds import scene_rngs, stream_rng
 from synth.textures import TextureParams, TextureSource, bake_planar, jitter_colors, list_images
+
+if TYPE_CHECKING:  # annotations only (camera.from_dataset is imported when a config uses it)
+    from synth.camera_fit import CameraViews
 
 log = logging.getLogger(__name__)
 LARGE_MESH_FACES = 100_000  # a mesh this large gets a progress line when a process first uses it
@@ -95,7 +99,7 @@ class SceneAssets:
     texture_params: TextureParams | None
     texture_source: TextureSource | None
     target_colors: np.ndarray | None
-    camera_views: object | None
+    camera_views: CameraViews | None
 
 
 def _relative_to(path: str | os.PathLike, config_dir: str | os.PathLike | None) -> Path:

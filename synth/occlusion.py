@@ -21,14 +21,22 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from synth.errors import UserError
 from synth.geometry import random_rotation
 from synth.linalg import matmul, norm
+from synth.scene import Camera
+from synth.scene_render import FrameItems, SceneRenderer, distractor_key
 from synth.seeds import stream_rng
 from synth.visibility import frame_visibility, object_visibility, ray_lengths
+
+if TYPE_CHECKING:  # annotations only
+    from synth.assets import ObjectModel
+    from synth.config import OcclusionConfig
+    from synth.sensors import DepthSensor
 
 NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
 ATTEMPTS = 3  # occluder models / orientations tried in turn
@@ -233,9 +241,7 @@ class OccluderPlacer:
     ``occlusion`` section; ``seed`` the split's master seed (streams 'occluder').
     """
 
-    def __init__(self, renderer, pool: Sequence, params, seed: int):
-        from synth.scene_render import distractor_key
-
+    def __init__(self, renderer: SceneRenderer, pool: Sequence[ObjectModel], params: OcclusionConfig, seed: int):
         self._renderer = renderer
         self._pool = list(pool)
         self._keys = [distractor_key(i) for i in range(len(self._pool))]
@@ -253,7 +259,8 @@ class OccluderPlacer:
             self._spheres[key] = bounding_sphere(model.mesh)
         return self._spheres[key]
 
-    def _unoccluded(self, scene_index: int, view: int, cam, K_px: np.ndarray, frame, delta: float) -> tuple:
+    def _unoccluded(self, scene_index: int, view: int, cam: Camera, K_px: np.ndarray, frame: FrameItems,
+                    delta: float) -> tuple:
         """``(amodal, ray lengths, visib_fract per target)`` of the view without occluders (cached per view)."""
         base_key = (scene_index, view, cam.width, cam.height, *np.asarray(cam.K).reshape(-1).tolist())
         if base_key not in self._base:
@@ -264,9 +271,13 @@ class OccluderPlacer:
             self._base[base_key] = (res.amodal, lengths, [v.info.visib_fract for v in base])
         return self._base[base_key]
 
-    def place(self, scene_index: int, view: int, value_index: int, cam, K_px: np.ndarray, frame,
-              band: tuple[float, float], delta: float, sensor) -> tuple[list[tuple], dict]:
-        """Search an occluder for one target of ``frame`` (:class:`synth.scene_render.FrameItems`).
+    def place(self, scene_index: int, view: int, value_index: int, cam: Camera, K_px: np.ndarray, frame: FrameItems,
+              band: tuple[float, float], delta: float, sensor: DepthSensor) -> tuple[list[tuple], dict]:
+        """Search an occluder for one target of ``frame`` (what view ``view`` of scene ``scene_index`` draws).
+
+        ``K_px`` (3, 3) float64 is ``cam``'s pixel-grid intrinsics, ``band`` the requested (min, max) visible
+        fraction, ``delta`` the bop19 visibility tolerance (metres), ``sensor`` the value's depth sensor (its
+        minimum range keeps the occluder visible to it; a noisy one narrows the band searched for).
 
         Returns the occluder's draw items (empty or one) and the JSON-ready ``occlusion`` record of
         ``scene_conditions.json`` (:meth:`finish` completes it with the written visible fraction).

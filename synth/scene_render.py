@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import trimesh
@@ -19,6 +20,10 @@ from synth import bop
 from synth.assets import ObjectModel
 from synth.linalg import matmul, vertex_normals
 from synth.scene import Camera, Lighting, PlacedObject
+
+if TYPE_CHECKING:  # annotations only: synth.layout names its meshes with this module's keys
+    from synth.layout import SceneLayout
+    from synth.render import RenderResult
 
 WORKSPACE_KEY = "__workspace__"
 DEFAULT_CLEAR_COLOR = (0.3, 0.3, 0.3)  # the RGB clear colour when ``background`` is a room (seen past no wall)
@@ -99,7 +104,7 @@ class SceneRenderer:
             self._renderer.close()
             self._renderer = None
 
-    def _scene_meshes(self, layout) -> tuple[list[str], dict[int, str]]:
+    def _scene_meshes(self, layout: SceneLayout) -> tuple[list[str], dict[int, str]]:
         """Register this layout's background meshes and recoloured objects (dropping the previous scene's).
 
         Returns the background mesh keys and, per placed object index, the key of its recoloured copy.
@@ -124,7 +129,7 @@ class SceneRenderer:
             self._scene_meshes_of = (layout.scene_index, bg, obj)
         return self._scene_meshes_of[1], self._scene_meshes_of[2]
 
-    def frame_items(self, layout, cam: Camera) -> FrameItems:
+    def frame_items(self, layout: SceneLayout, cam: Camera) -> FrameItems:
         """The draw list of ``layout`` seen by ``cam``: workspace (unless the room replaces it), background, objects."""
         items, gt, targets = [(WORKSPACE_KEY, cam.R_w2c, cam.t_w2c, 0)], [], []
         recoloured: dict[int, str] = {}
@@ -146,7 +151,7 @@ class SceneRenderer:
         return FrameItems(items, gt, targets)
 
     def render(self, items: Sequence, K_px: np.ndarray, cam: Camera, lighting: Lighting | None = None, *,
-               bg_color: Sequence[float] = (0.0, 0.0, 0.0), rgb: bool = True, amodal: bool = True):
+               bg_color: Sequence[float] = (0.0, 0.0, 0.0), rgb: bool = True, amodal: bool = True) -> RenderResult:
         """:meth:`synth.render.Renderer.render` of ``items`` at ``cam``'s image size (``K_px``: its pixel grid)."""
         if lighting is None:
             return self.renderer.render(items, K_px, cam.width, cam.height, rgb=rgb, amodal=amodal)
