@@ -166,6 +166,65 @@ def _detector_checkpoint(run: str | os.PathLike) -> dict | None:
     return Detector.read_checkpoint(run) if is_detector_run(run) else None
 
 
+def _zoo_checkpoint(run: str | os.PathLike, *, dtype: str, voting: dict | None,
+                    meshes_from: str | os.PathLike | None) -> tuple[dict, dict | None, dict, str]:
+    """``(checkpoint, the detector's checkpoint or None, the zoo's copy, training precision)`` of ``run``: the copy
+    keeps what loading needs (:data:`_KEEP`, :data:`_KEEP_DETECTOR`), its floats stored as ``dtype``, a pose
+    model's config with ``voting`` merged in and the fingerprint of ``meshes_from`` (see :func:`add`)."""
+    import torch
+
+    from posemodels.train import load_checkpoint
+
+    cast = torch.float16 if dtype == "fp16" else torch.bfloat16
+    det = _detector_checkpoint(run)
+    if det is not None:
+        if voting:
+            raise UserError("voting settings apply to PointPoseNet; this run is the 2D detector")
+        if meshes_from is not None:
+            raise UserError("--meshes-from applies to pose models; this run is the 2D detector")
+        from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
+
+        ck = det
+        small = {k: ck[k] for k in _KEEP_DETECTOR if k in ck}
+        small["format"] = DETECTOR_FORMAT  # weights, config and metrics: what Detector.load reads
+        small["state_dict"] = _cast_floats(ck["state_dict"], cast)
+        precision = ck.get("metrics", {}).get("precision") or ck.get("train_args", {}).get("precision", "fp32")
+    else:
+        ck = load_checkpoint(run)
+        small = {k: ck[k] for k in _KEEP if k in ck}
+        small["model"] = _cast_floats(ck["model"], cast)
+        precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
+        if voting:
+            small["model_config"] = _with_voting(ck["model_name"], ck["model_config"], voting)
+        if meshes_from is not None:
+            small["meshes"] = _meshes_from(run, ck, meshes_from)
+    small["zoo_dtype"] = dtype
+    return ck, det, small, precision
+
+
+def _stage(run: str | os.PathLike, ck: dict, *, is_detector: bool, command: str, data: dict, scores: dict | None,
+           precision: str, machine: str | None, voting: dict | None) -> dict:
+    """The card's record of this training stage of ``run`` (checkpoint ``ck``)."""
+    from posemodels.precision import describe_cpu
+
+    history = list(ck.get("history", []))
+    stage = {
+        # the run's folder name, not its path: a card holds no path of one machine
+        "run": Path(str(run)).name, "command": command, "data": data, "epochs_total": int(ck["epoch"]),
+        "epochs": len(history) if history else int(ck["epoch"]),
+        "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
+        "precision": precision,
+        "machine": machine or ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
+        "commit": _commit(), "scores": scores or {},
+        "val_add_s_last": history[-1].get("add_s") if history else None,
+    }
+    if voting:
+        stage["voting"] = dict(voting)
+    if is_detector:
+        stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
+    return stage
+
+
 def add(
     run: str | os.PathLike,
     name: str,
@@ -217,41 +276,13 @@ def add(
     Raises:
         ValueError: a bad name or dtype, or a file or zoo over the size limits (nothing is written).
     """
-    import torch
-
-    from posemodels.precision import describe_cpu
-    from posemodels.train import atomic_torch_save, load_checkpoint
+    from posemodels.train import atomic_torch_save
 
     if not name or not all(c.isalnum() or c in "_-" for c in name):
         raise UserError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
     if dtype not in DTYPES:
         raise UserError(f"dtype={dtype!r}: allowed {list(DTYPES)}")
-    cast = torch.float16 if dtype == "fp16" else torch.bfloat16
-    det = _detector_checkpoint(run)
-    if det is not None:
-        if voting:
-            raise UserError("voting settings apply to PointPoseNet; this run is the 2D detector")
-        if meshes_from is not None:
-            raise UserError("--meshes-from applies to pose models; this run is the 2D detector")
-        from posemodels.detector.api import CHECKPOINT_FORMAT as DETECTOR_FORMAT
-
-        ck = det
-        small = {k: ck[k] for k in _KEEP_DETECTOR if k in ck}
-        small["format"] = DETECTOR_FORMAT  # weights, config and metrics: what Detector.load reads
-        small["state_dict"] = _cast_floats(ck["state_dict"], cast)
-        pipeline, model_config, class_map = "detector", dict(ck["config"]), list(ck["config"]["class_ids"])
-        precision = ck.get("metrics", {}).get("precision") or ck.get("train_args", {}).get("precision", "fp32")
-    else:
-        ck = load_checkpoint(run)
-        small = {k: ck[k] for k in _KEEP if k in ck}
-        small["model"] = _cast_floats(ck["model"], cast)
-        pipeline, model_config, class_map = ck["model_name"], ck["model_config"], ck.get("class_map")
-        precision = ck.get("precision", ck.get("train_config", {}).get("precision", "fp32"))
-        if voting:
-            model_config = small["model_config"] = _with_voting(pipeline, model_config, voting)
-        if meshes_from is not None:
-            small["meshes"] = _meshes_from(run, ck, meshes_from)
-    small["zoo_dtype"] = dtype
+    ck, det, small, precision = _zoo_checkpoint(run, dtype=dtype, voting=voting, meshes_from=meshes_from)
     zoo_dir = Path(zoo_dir or zoo_catalog.ZOO_DIR)
     zoo_dir.mkdir(parents=True, exist_ok=True)
     # the card and the zoo's size are read, then written: one add at a time (another waits)
@@ -267,28 +298,19 @@ def add(
             raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
                              f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or "
                              "preset")
-        history = list(ck.get("history", []))
         data = {**data, "commit": data.get("commit", _commit())}
-        stage = {
-            # the run's folder name, not its path: a card holds no path of one machine
-            "run": Path(str(run)).name, "command": command, "data": data, "epochs_total": int(ck["epoch"]),
-            "epochs": len(history) if history else int(ck["epoch"]),
-            "wall_s": round(sum(float(h.get("seconds", 0.0)) for h in history), 1),
-            "precision": precision,
-            "machine": machine or ck.get("machine") or describe_cpu(threads=ck.get("train_config", {}).get("threads")),
-            "commit": _commit(), "scores": scores or {},
-            "val_add_s_last": history[-1].get("add_s") if history else None,
-        }
-        if voting:
-            stage["voting"] = dict(voting)
-        if det is not None:
-            stage["val_last"] = {k: v for k, v in (history[-1] if history else {}).items() if k.startswith("val_")}
+        stage = _stage(run, ck, is_detector=det is not None, command=command, data=data, scores=scores,
+                       precision=precision, machine=machine, voting=voting)
         card_path = zoo_dir / f"{name}.json"
         old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
         stages = old_card.get("stages", [])
         for st in stages:  # cards written before stages kept their data: the old card's data was theirs
             st.setdefault("data", old_card.get("data", {}))
         stages.append(stage)
+        if det is not None:
+            pipeline, model_config, class_map = "detector", dict(ck["config"]), list(ck["config"]["class_ids"])
+        else:
+            pipeline, model_config, class_map = ck["model_name"], small["model_config"], ck.get("class_map")
         card = {
             "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
             "model_config": model_config, "class_map": class_map,
@@ -298,9 +320,7 @@ def add(
             "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
                          "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
                          "machine": stage["machine"]},
-            "scores": scores or {},
-            "heldout": heldout or {},
-            "extra_heldouts": list(extra_heldouts or []),
+            "scores": scores or {}, "heldout": heldout or {}, "extra_heldouts": list(extra_heldouts or []),
             "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
                         "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
             "stages": stages,
