@@ -163,9 +163,11 @@ class _Sigint:
             self._previous_thread_hook(args)
 
     def _unraisable(self, unraisable) -> None:
-        if not (self.received and issubclass(unraisable.exc_type, KeyboardInterrupt)):
+        if not self.received:
             self._previous_hook(unraisable)
             return
+        if not issubclass(unraisable.exc_type, KeyboardInterrupt):
+            return  # a finaliser of what the interrupt left half-built (a data-loader iterator's __del__): not news
         # swallowed where it landed: deliver it again shortly, out of the fork handler or finaliser
         timer = threading.Timer(0.05, _thread.interrupt_main)
         timer.daemon = True

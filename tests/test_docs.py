@@ -167,7 +167,7 @@ def missing_md_refs(path: Path, text: str) -> list[str]:
     up from the root, beside ``path``, and in ``docs/`` and ``docs/benchmarks/`` (how the docs cite each other)."""
     out = []
     for ref in MD_REF.findall(text):
-        if Path(ref).name in WRITTEN_MD:
+        if Path(ref).name in WRITTEN_MD or ref.startswith("../shared/"):  # outputs; the shared folder beside the repo
             continue
         bases = (ROOT, path.parent, ROOT / "docs", ROOT / "docs" / "benchmarks")
         if not any((b / ref).exists() for b in bases):
