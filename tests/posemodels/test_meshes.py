@@ -87,12 +87,19 @@ def test_a_model_without_fingerprint_is_said_once(smoke_root, caplog, monkeypatc
 
 
 @pytest.mark.slow
-def test_zoo_demo_g2l_on_real_lmo_says_its_meshes_are_unchecked(lmo_root, tmp_path, capsys, monkeypatch):
+def test_zoo_demo_g2l_on_real_lmo_is_refused_naming_the_other_meshes(lmo_root, tmp_path, capsys, monkeypatch):
+    # the demo models carry the fingerprint of the built-in objects they were trained on (added to the zoo with
+    # the fingerprint of `s2r generate smoke`'s models/, not retrained); LM-O's ape, can, cat... share their obj_ids
     monkeypatch.setattr(meshes, "_warned", set())
-    assert zoo.read_card("demo_g2l").get("meshes") is None  # shipped before fingerprints: not retrained
-    rc = main(["predict", "zoo:demo_g2l", "--data", str(lmo_root), "--split", "test", "--out", str(tmp_path / "r.csv")])
+    assert sorted(zoo.read_card("demo_g2l")["meshes"]) == ["1", "2", "3", "4", "5", "6"]
+    out = tmp_path / "r.csv"
+    rc = main(["predict", "zoo:demo_g2l", "--data", str(lmo_root), "--split", "test", "--out", str(out)])
     err = capsys.readouterr().err
-    assert rc == 0 and err.count("records no fingerprint of the meshes") == 1, err
+    assert rc == 2 and "was trained on other meshes than those of" in err and "--allow-other-meshes" in err, err
+    assert not out.exists()
+    rc = main(["predict", "zoo:demo_g2l", "--data", str(lmo_root), "--split", "test", "--out", str(out),
+               "--allow-other-meshes"])
+    assert rc == 0 and "warning" in capsys.readouterr().err and out.exists()
 
 
 def test_zoo_add_records_the_fingerprint(g2l_run, smoke_root, tmp_path, monkeypatch):
