@@ -14,6 +14,13 @@ from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M
 
 
+def render_mesh(path) -> trimesh.Trimesh:
+    """A BOP model file (PLY in mm, :func:`synth.bop.read_model_mesh`'s checks) as the metre mesh the renderer
+    draws: vertices and faces as stored, nothing merged or refused beyond what makes the file unreadable."""
+    mesh = read_model_mesh(path)
+    return trimesh.Trimesh(np.asarray(mesh.vertices) / MM_PER_M, mesh.faces, process=False)
+
+
 class SynthRenderFactory:
     """``(model, K, width, height) -> render_depth(R, t)`` using one ``synth.render.Renderer``.
 
@@ -46,9 +53,7 @@ class SynthRenderFactory:
         if key not in self._keys:
             if model.mesh_path is None:
                 raise UserError(f"object {model.obj_id}: no mesh file to render for VSD")
-            mesh = read_model_mesh(model.mesh_path)
-            mesh = trimesh.Trimesh(np.asarray(mesh.vertices) / MM_PER_M, mesh.faces, process=False)
-            self._renderer.add_mesh(key, mesh, smooth=False)
+            self._renderer.add_mesh(key, render_mesh(model.mesh_path), smooth=False)
             self._keys.add(key)
         return key
 

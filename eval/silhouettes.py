@@ -71,13 +71,11 @@ class SilhouetteRenderer:
 
     def _key(self, obj_id: int) -> str:
         if obj_id not in self._keys:
-            from synth.assets.io import load_mesh
+            from eval.render import render_mesh  # the VSD renderer's reading of a BOP model file
 
-            path = self.dataset.model_path(obj_id)
-            if not path.is_file():
-                raise UserError(f"object {obj_id}: mesh file not found: {path}")
-            self._keys[obj_id] = f"obj_{obj_id:06d}"
-            self._renderer.add_mesh(self._keys[obj_id], load_mesh(path, "mm"), smooth=False)
+            key = f"obj_{obj_id:06d}"
+            self._renderer.add_mesh(key, render_mesh(self.dataset.model_path(obj_id)), smooth=False)
+            self._keys[obj_id] = key
         return self._keys[obj_id]
 
     def _items(self, poses: Sequence[Pose]) -> list:
