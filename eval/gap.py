@@ -24,6 +24,14 @@ gradient_energy        per pixel (stride 4): Sobel gradient magnitude of the gre
                        image
 depth_residual         per object pixel with depth: measured minus the rendered     mm
                        GT depth, inliers (``|r| < 30 mm``), :mod:`synth.calibration`
+off_surface_fraction   per frame with depth and GT: share of valid pixels (stride   fraction
+                       4) more than 5 cm below the plane the objects stand on, or
+                       more than 1 m from their centroid along it
+                       (:mod:`eval.gap_layout`: walls, floor, the room)
+objects_per_frame      per frame: GT instances in scene_gt.json                     count
+visibility_per_object  per GT instance: (obj_id, ``visib_fract``); the distance is  fraction
+                       the mean over the obj_ids both datasets have of each
+                       object's W1 (``per_object`` in gap.json)
 =====================  ==========================================================  ==========
 """
 
@@ -57,7 +65,11 @@ STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
     "rgb_colour": ("0-255", "RGB levels (W1 averaged over channels)"),
     "gradient_energy": ("0-255/px", "image gradient magnitude"),
     "depth_residual": ("mm", "depth residual to the rendered GT (inliers)"),
+    "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or > 1 m away)"),
+    "objects_per_frame": ("count", "GT instances per frame"),
+    "visibility_per_object": ("fraction", "visible fraction per object (mean of per-object W1)"),
 }
+PAIRED = ("rgb_colour", "visibility_per_object")  # statistics whose samples are rows (N, 3) / (N, 2)
 PIXEL_STRIDE = 4
 BOX_SAMPLES = 2000  # at most this many pixels per box (fixed stride)
 BOX_CLIP_MM = 500.0
@@ -66,7 +78,8 @@ LITTLE_DATA_FRAMES = 5
 
 @dataclass
 class DatasetStatistics:
-    """Samples of every statistic for one dataset (1-D float64 arrays; ``rgb_colour`` is (N, 3)).
+    """Samples of every statistic for one dataset (1-D float64 arrays; ``rgb_colour`` is (N, 3) levels,
+    ``visibility_per_object`` (N, 2) rows of obj_id and visible fraction).
 
     Attributes:
         root, split: what was measured. frames: number of frames read; depth_frames: with depth.
@@ -108,59 +121,81 @@ def collect_statistics(
     split = pick_split(ds, split)
     st = DatasetStatistics(str(root), split)
     acc: dict[str, list] = {k: [] for k in STATISTICS}
+    models: dict[int, np.ndarray] = {}  # model vertices for the support plane, read on first use
     for sid in ds.scene_ids(split):
         sc = ds.scene(split, sid)
         for im_id in sc.image_ids:
             if max_frames is not None and st.frames >= max_frames:
                 break
             st.frames += 1
-            gts = sc.gt.get(im_id, [])
-            infos = sc.gt_info.get(im_id, [])
-            if sc.rgb_path(im_id) is not None:
-                rgb = sc.rgb(im_id)
-                if rgb.ndim == 2:
-                    rgb = np.repeat(rgb[..., None], 3, axis=2)
-                sub = rgb[::PIXEL_STRIDE, ::PIXEL_STRIDE, :3].reshape(-1, 3).astype(np.float64)
-                acc["rgb_colour"].append(sub)
-                grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
-                acc["gradient_energy"].append(gradient_magnitude(grey)[::PIXEL_STRIDE, ::PIXEL_STRIDE].ravel())
-            depth = sc.depth(im_id)
-            if depth is not None:
-                st.depth_frames += 1
-                acc["valid_depth_fraction"].append([float((depth > 0).mean())])
-                for g, info in zip(gts, infos, strict=False):
-                    x, y, w, h = info.bbox_visib
-                    if w <= 0 or h <= 0:
-                        continue
-                    box = depth[max(y, 0): y + h, max(x, 0): x + w]
-                    z = box[box > 0].astype(np.float64)
-                    rel = np.clip((z - g.t[2]) * MM_PER_M, -BOX_CLIP_MM, BOX_CLIP_MM)
-                    acc["depth_in_boxes"].append(_strided(rel, BOX_SAMPLES))
-            if gts:
-                t = np.stack([g.t for g in gts])
-                acc["object_distance"].append(np.linalg.norm(t, axis=1))
-                cam = sc.camera.get(im_id)
-                try:
-                    up, _ = frame_up(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
-                    v = measure_view(t.mean(axis=0), up)
-                except ValueError:
-                    v = None
-                if v is not None:
-                    acc["inplane_angle"].append([v[2]])
-            acc["visibility"].append([float(i.visib_fract) for i in infos])
+            _measure_frame(ds, sc, im_id, st, acc, models)
         if max_frames is not None and st.frames >= max_frames:
             break
     if residuals and st.depth_frames:
         acc["depth_residual"] = _residuals(ds.root, split, max_frames)
     for k in STATISTICS:
         parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
-        if k == "rgb_colour":
-            st.samples[k] = np.concatenate(parts) if parts else np.zeros((0, 3))
+        if k in PAIRED:
+            width = 3 if k == "rgb_colour" else 2
+            st.samples[k] = np.concatenate([p.reshape(-1, width) for p in parts]) if parts else np.zeros((0, width))
         else:
             st.samples[k] = np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
     if st.frames == 0:
         raise UserError(f"{root}/{split}: no frames to measure")
     return st
+
+
+def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: dict[str, list],
+                   models: dict[int, np.ndarray]) -> None:
+    """Append frame ``im_id`` of scene ``sc``'s samples to ``acc`` (and count its depth frame in ``st``)."""
+    from eval.gap_layout import back_project, model_points, off_surface_fraction, support_plane
+
+    gts = sc.gt.get(im_id, [])
+    infos = sc.gt_info.get(im_id, [])
+    cam = sc.camera.get(im_id)
+    if sc.rgb_path(im_id) is not None:
+        rgb = sc.rgb(im_id)
+        if rgb.ndim == 2:
+            rgb = np.repeat(rgb[..., None], 3, axis=2)
+        sub = rgb[::PIXEL_STRIDE, ::PIXEL_STRIDE, :3].reshape(-1, 3).astype(np.float64)
+        acc["rgb_colour"].append(sub)
+        grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
+        acc["gradient_energy"].append(gradient_magnitude(grey)[::PIXEL_STRIDE, ::PIXEL_STRIDE].ravel())
+    depth = sc.depth(im_id)
+    if depth is not None:
+        st.depth_frames += 1
+        acc["valid_depth_fraction"].append([float((depth > 0).mean())])
+        for g, info in zip(gts, infos, strict=False):
+            x, y, w, h = info.bbox_visib
+            if w <= 0 or h <= 0:
+                continue
+            box = depth[max(y, 0): y + h, max(x, 0): x + w]
+            z = box[box > 0].astype(np.float64)
+            rel = np.clip((z - g.t[2]) * MM_PER_M, -BOX_CLIP_MM, BOX_CLIP_MM)
+            acc["depth_in_boxes"].append(_strided(rel, BOX_SAMPLES))
+        if gts and cam is not None:
+            missing = {g.obj_id for g in gts} - set(models)
+            if missing:
+                models.update(model_points(ds.root, missing))
+            points = back_project(depth, cam.K)
+            plane = support_plane(gts, models, cam.R_w2c, points)
+            share = None if plane is None else off_surface_fraction(points, plane)
+            if share is not None:
+                acc["off_surface_fraction"].append([share])
+    if gts:
+        t = np.stack([g.t for g in gts])
+        acc["object_distance"].append(np.linalg.norm(t, axis=1))
+        try:
+            up, _ = frame_up(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
+            v = measure_view(t.mean(axis=0), up)
+        except ValueError:
+            v = None
+        if v is not None:
+            acc["inplane_angle"].append([v[2]])
+    acc["objects_per_frame"].append([float(len(gts))])
+    acc["visibility"].append([float(i.visib_fract) for i in infos])
+    acc["visibility_per_object"].append([[float(g.obj_id), float(i.visib_fract)]
+                                         for g, i in zip(gts, infos, strict=False)])
 
 
 def _residuals(root: Path, split: str, max_frames: int | None) -> list[np.ndarray]:
@@ -195,6 +230,9 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
             extra = {"per_channel": per,
                      "mean_rgb": {"synthetic": xa.mean(axis=0).tolist() if len(xa) else None,
                                   "real": xb.mean(axis=0).tolist() if len(xb) else None}}
+        elif k == "visibility_per_object":
+            d, extra = _per_object(xa, xb)
+            xa, xb = xa[:, 1], xb[:, 1]  # the medians below are of the visible fractions
         else:
             d, extra = w1(xa, xb), {}
         out[k] = {"distance": d, "metric": "wasserstein-1", "unit": unit, "title": title,
@@ -203,6 +241,22 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
                              "real": float(np.median(xb, axis=0).mean()) if len(xb) else None},
                   **extra}
     return out
+
+
+def _per_object(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
+    """Mean over the obj_ids both (N, 2) samples have of the W1 of their visible fractions, and per obj_id
+    ``{distance, n, median}`` (NaN distance and no mean when they share no object)."""
+    from eval.gap_layout import visibility_by_object
+
+    va, vb = visibility_by_object(a[:, 0], a[:, 1]), visibility_by_object(b[:, 0], b[:, 1])
+    per = {}
+    for o in sorted(set(va) | set(vb)):
+        xa, xb = va.get(o, np.zeros(0)), vb.get(o, np.zeros(0))
+        per[str(o)] = {"distance": w1(xa, xb), "n": {"synthetic": int(len(xa)), "real": int(len(xb))},
+                       "median": {"synthetic": float(np.median(xa)) if len(xa) else None,
+                                  "real": float(np.median(xb)) if len(xb) else None}}
+    shared = [e["distance"] for o, e in per.items() if int(o) in va and int(o) in vb]
+    return (float(np.mean(shared)) if shared else float("nan")), {"per_object": per}
 
 
 # ---------------------------------------------------------------- report
@@ -228,6 +282,8 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
                     if len(x):
                         ax.hist(x[:, c], bins=bins, density=True, histtype="step", color=col, ls=ls,
                                 label=f"{lab} {col.upper()}")
+        elif name == "visibility_per_object":
+            _plot_per_object(ax, a, b, entry)
         else:
             both = np.concatenate([a, b]) if len(a) + len(b) else np.zeros(1)
             lo, hi = float(np.min(both)), float(np.max(both))
@@ -240,7 +296,7 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
         d = entry["distance"]
         ax.set_title(f"{entry['title']}\nW1 = {d:.4g} {entry['unit']}" if np.isfinite(d) else entry["title"],
                      fontsize=9)
-        ax.set_xlabel(entry["unit"], fontsize=8)
+        ax.set_xlabel("obj_id" if name == "visibility_per_object" else entry["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6)
@@ -252,6 +308,28 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
         return buf.getvalue()
     finally:
         plt.close(fig)
+
+
+def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping) -> None:
+    """Box plots of each obj_id's visible fractions, synthetic beside real, each object's W1 above its pair."""
+    ids = sorted({int(o) for o in np.concatenate([a[:, 0], b[:, 0]])})
+    for side, (x, col, lab) in enumerate(((a, "tab:blue", "synthetic"), (b, "tab:orange", "real"))):
+        data = [x[x[:, 0] == o, 1] for o in ids]
+        pos = [i + (side - 0.5) * 0.36 for i, d in enumerate(data) if len(d)]
+        data = [d for d in data if len(d)]
+        if data:
+            ax.boxplot(data, positions=pos, widths=0.3, showfliers=False, patch_artist=False,
+                       boxprops={"color": col}, medianprops={"color": col}, whiskerprops={"color": col},
+                       capprops={"color": col})
+            ax.plot([], [], color=col, label=f"{lab} (n={len(x)})")
+    for i, o in enumerate(ids):
+        d = entry.get("per_object", {}).get(str(o), {}).get("distance")
+        if d is not None and np.isfinite(d):
+            ax.text(i, 1.04, f"{d:.2f}", ha="center", fontsize=6)
+    ax.set_xticks(range(len(ids)), [str(o) for o in ids])
+    ax.set_xlim(-0.7, max(len(ids), 1) - 0.3)
+    ax.set_ylim(0, 1.1)
+    ax.set_ylabel("visib_fract (W1 per obj_id above)", fontsize=7)
 
 
 def _clean(x):

@@ -116,3 +116,116 @@ def test_gap_cli(tiny_dataset, tmp_path, capsys):
     doc = json.loads((tmp_path / "gap" / "gap.json").read_text())
     assert doc["statistics"]["depth_residual"]["distance"] is None  # skipped: no samples
     assert all(s["distance"] == 0.0 for k, s in doc["statistics"].items() if k != "depth_residual")
+
+
+# ---------------------------------------------------------------- layout statistics (eval.gap_layout)
+
+
+def _cube_ply(path, half_mm: float) -> None:
+    import trimesh
+
+    trimesh.creation.box(extents=[2 * half_mm] * 3).export(str(path))
+
+
+def _hand_dataset(root):
+    """A 16x12 two-frame BOP dataset written by hand: a 10 cm cube (obj 1) and a copy (obj 2) seen from straight
+    above (model z towards the camera), table at z = 1.0 m; frame 0's bottom four rows see a floor at 1.3 m."""
+    import cv2
+
+    (root / "models").mkdir(parents=True)
+    info = {}
+    for o in (1, 2):
+        _cube_ply(root / "models" / f"obj_{o:06d}.ply", 50.0)
+        info[str(o)] = {"diameter": 173.2, "min_x": -50, "min_y": -50, "min_z": -50, "size_x": 100, "size_y": 100,
+                        "size_z": 100}
+    (root / "models" / "models_info.json").write_text(json.dumps(info))
+    sc = root / "test" / "000000"
+    (sc / "depth").mkdir(parents=True)
+    (sc / "rgb").mkdir()
+    K = [100.0, 0.0, 7.5, 0.0, 100.0, 5.5, 0.0, 0.0, 1.0]
+    R = [1, 0, 0, 0, -1, 0, 0, 0, -1]  # model z -> camera -z: up is towards the camera
+    depth0 = np.full((12, 16), 1000, np.uint16)
+    depth0[8:] = 1300  # rows 8-11: 30 cm below the table
+    depth1 = np.full((12, 16), 1000, np.uint16)
+    depth1[:, :4] = 0  # no measurement in columns 0-3
+    for im, d in ((0, depth0), (1, depth1)):
+        cv2.imwrite(str(sc / "depth" / f"{im:06d}.png"), d)
+        cv2.imwrite(str(sc / "rgb" / f"{im:06d}.png"), np.full((12, 16, 3), 128, np.uint8))
+    cams = {str(im): {"cam_K": K, "depth_scale": 1.0} for im in (0, 1)}
+    gt = {"0": [{"obj_id": 1, "cam_R_m2c": R, "cam_t_m2c": [0, 0, 950]},
+                {"obj_id": 2, "cam_R_m2c": R, "cam_t_m2c": [100, 0, 950]}],
+          "1": [{"obj_id": 1, "cam_R_m2c": R, "cam_t_m2c": [0, 0, 950]}]}
+
+    def entry(v):
+        return {"bbox_obj": [0, 0, 4, 4], "bbox_visib": [0, 0, 4, 4], "px_count_all": 16, "px_count_valid": 16,
+                "px_count_visib": int(16 * v), "visib_fract": v}
+
+    info_gt = {"0": [entry(0.5), entry(1.0)], "1": [entry(0.75)]}
+    for name, doc in (("scene_camera", cams), ("scene_gt", gt), ("scene_gt_info", info_gt)):
+        (sc / f"{name}.json").write_text(json.dumps(doc))
+    return root
+
+
+def test_off_surface_fraction_by_hand():
+    from eval.gap_layout import SupportPlane, off_surface_fraction
+
+    plane = SupportPlane(up=np.array([0.0, 0.0, -1.0]), offset=-1.0, centre=np.array([0.0, 0.0, 1.0]), refined=False)
+    pts = np.array([[0.0, 0.0, 1.0],  # on the plane
+                    [0.0, 0.0, 1.04],  # 4 cm below: still on the surface
+                    [0.0, 0.0, 1.1],  # 10 cm below: off
+                    [1.5, 0.0, 1.0],  # 1.5 m from the centre along the plane: off
+                    [0.5, 0.5, 0.7]])  # 30 cm above, 0.71 m away: on (something standing on the desk)
+    assert off_surface_fraction(pts, plane) == pytest.approx(2 / 5)
+    assert off_surface_fraction(np.zeros((0, 3)), plane) is None
+
+
+def test_support_plane_touches_the_lowest_object_point():
+    from eval.gap_layout import back_project, support_plane
+    from synth.bop import GTPose
+
+    cube = np.array([[x, y, z] for x in (-0.05, 0.05) for y in (-0.05, 0.05) for z in (-0.05, 0.05)])
+    R = np.diag([1.0, -1.0, -1.0])
+    gts = [GTPose(1, R, np.array([0.0, 0.0, 0.95])), GTPose(1, R, np.array([0.1, 0.0, 0.90]))]
+    p = support_plane(gts, {1: cube}, None)
+    np.testing.assert_allclose(p.up, [0, 0, -1])
+    assert p.offset == pytest.approx(-1.0) and not p.refined  # the first cube's bottom face, z = 1.0 m
+    np.testing.assert_allclose(p.centre, [0.05, 0.0, 0.925])
+    # refined on a depth image of a plane at z = 1.02 m seen straight on: the fit moves the plane there
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    q = support_plane(gts, {1: cube}, None, back_project(np.full((48, 64), 1.02), K, stride=2))
+    assert q.refined and q.offset == pytest.approx(-1.02) and q.up @ np.array([0, 0, -1.0]) == pytest.approx(1.0)
+    pts = back_project(np.array([[1.0, 0.0], [2.0, 1.0]]), np.array([[2.0, 0, 0.5], [0, 4.0, 0.5], [0, 0, 1]]), 1)
+    np.testing.assert_allclose(pts, [[-0.25, -0.125, 1.0], [-0.5, 0.25, 2.0], [0.25, 0.125, 1.0]])  # row-major
+
+
+def test_layout_statistics_of_a_hand_made_dataset(tmp_path):
+    root = _hand_dataset(tmp_path / "hand")
+    st = collect_statistics(root, residuals=False)
+    np.testing.assert_array_equal(st.samples["objects_per_frame"], [2, 1])
+    np.testing.assert_array_equal(st.samples["visibility_per_object"], [[1, 0.5], [2, 1.0], [1, 0.75]])
+    # stride 4 of 16x12: 4 x 3 samples; frame 0: row 8 of the three rows sees the floor at 1.3 m; frame 1: the
+    # valid ones (columns 4, 8, 12) all see the table
+    np.testing.assert_allclose(st.samples["off_surface_fraction"], [1 / 3, 0.0])
+    d = compare(st, st)
+    assert d["visibility_per_object"]["distance"] == 0.0 and set(d["visibility_per_object"]["per_object"]) == {"1", "2"}
+
+
+def test_visibility_per_object_distance_by_hand():
+    from eval.gap import DatasetStatistics
+
+    def stats(vis):
+        s = DatasetStatistics("x", "test", frames=1)
+        s.samples = {k: np.zeros((0, 3)) if k == "rgb_colour" else np.zeros(0) for k in STATISTICS}
+        s.samples["visibility_per_object"] = np.array(vis, dtype=np.float64)
+        s.samples["objects_per_frame"] = np.array([float(len(vis))])
+        return s
+
+    a = stats([[1, 0.5], [1, 0.7], [2, 1.0]])
+    b = stats([[1, 0.6], [2, 0.8], [3, 0.1]])
+    d = compare(a, b)
+    per = d["visibility_per_object"]["per_object"]
+    assert per["1"]["distance"] == pytest.approx(0.1) and per["2"]["distance"] == pytest.approx(0.2)
+    assert math.isnan(per["3"]["distance"]) and per["3"]["n"] == {"synthetic": 0, "real": 3 - 2}
+    assert d["visibility_per_object"]["distance"] == pytest.approx(0.15)  # obj 3 is only in b: left out
+    assert d["visibility_per_object"]["median"] == {"synthetic": 0.7, "real": 0.6}
+    assert d["objects_per_frame"]["distance"] == 0.0
