@@ -22,10 +22,9 @@ import numpy as np
 
 from synth.bop import check_split_name, max_depth_png_m
 from synth.config_overrides import apply_sets, expand_variables
-from synth.config_schema import build_config, check_number, coerce, to_plain
 from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix
-from synth.params import param_choice, param_range
+from synth.params import check_value, param_choice, param_pair, param_range, params_from_dict, to_plain
 from synth.yaml_input import read_yaml_file
 
 if TYPE_CHECKING:  # annotations only: the owners are imported when a config is parsed
@@ -55,6 +54,11 @@ def _rng(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = 
     return param_range(lo, hi, open_lo=strict_lo)
 
 
+def _band(lo: float | None = None, hi: float | None = None):
+    """Field metadata of a config range ``[min, max]``: both in ``[lo, hi]``, min <= max, one number for both."""
+    return param_pair(lo, hi, ordered=True, scalar=True)
+
+
 _choice = param_choice
 
 
@@ -75,15 +79,15 @@ class AssetsConfig:
 class ObjectsConfig:
     """How many library objects per scene: annotated targets and un-annotated distractors."""
 
-    targets: tuple[int, int] = field(default=(3, 3), metadata=_rng(0, 64))
-    distractors: tuple[int, int] = field(default=(0, 0), metadata=_rng(0, 64))
+    targets: tuple[int, int] = field(default=(3, 3), metadata=_band(0, 64))
+    distractors: tuple[int, int] = field(default=(0, 0), metadata=_band(0, 64))
     repeat_targets: bool = False  # allow the same object twice in one scene
 
 
 @dataclass(frozen=True)
 class WorkspaceConfig:
     kind: str = field(default="table", metadata=_choice("table", "bin"))
-    half_extent: tuple[float, float] = field(default=(0.25, 0.25), metadata=_rng(0.02, 10.0))
+    half_extent: tuple[float, float] = field(default=(0.25, 0.25), metadata=_band(0.02, 10.0))
     wall_height: float = field(default=0.12, metadata=_rng(0.01, 2.0))
     color: tuple[float, float, float] = field(default=(0.55, 0.5, 0.45), metadata=_rng(0.0, 1.0))
 
@@ -146,11 +150,11 @@ class CameraConfig:
     """
 
     intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
-    distance: tuple[float, float] = field(default=(0.5, 1.0), metadata=_rng(0.05, 20.0))
-    elevation_deg: tuple[float, float] = field(default=(25.0, 80.0), metadata=_rng(1.0, 89.9))
-    azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=_rng(-360.0, 720.0))
+    distance: tuple[float, float] = field(default=(0.5, 1.0), metadata=_band(0.05, 20.0))
+    elevation_deg: tuple[float, float] = field(default=(25.0, 80.0), metadata=_band(1.0, 89.9))
+    azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=_band(-360.0, 720.0))
     lookat_jitter: float = field(default=0.05, metadata=_rng(0.0, 1.0))
-    inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=_rng(-180.0, 180.0))
+    inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=_band(-180.0, 180.0))
     # absent from to_dict() when None, so configs without it keep their manifest bytes
     from_dataset: CameraFromDatasetConfig | None = field(default=None, metadata={"omit_if_none": True})
 
@@ -203,12 +207,16 @@ class OcclusionConfig:
     ``variations`` factor ``occlusion_band`` sets it per value). The search renders depth only,
     measures the target's bop19 visible fraction and adjusts the occluder for at most ``max_tries``
     renders; a frame that misses its band is written and recorded as a miss in scene_conditions.json.
+    ``mode`` says where the occluder is: floating on the line of sight (the default) or standing on the support.
     """
 
-    band: tuple[float, float] | None = field(default=None, metadata=_rng(0.0, 1.0))
+    band: tuple[float, float] | None = field(default=None, metadata=_band(0.0, 1.0))
     max_tries: int = field(default=12, metadata=_rng(1, 200))
     gap_m: float = field(default=0.02, metadata=_rng(0.0, 1.0))  # clearance occluder-target, bounding spheres
     min_target_visib: float = field(default=0.5, metadata=_rng(0.0, 1.0))  # targets eligible before occluding
+    # 'floating' (None, the default): the occluder floats on the line of sight (synth.occlusion); 'supported': it
+    # stands on the table or desk, at rest as MuJoCo settled it, clear of every object (synth.occlusion_supported)
+    mode: str | None = field(default=None, metadata={**_choice("floating", "supported"), "omit_if_none": True})
 
 
 # The factors a ``variations`` section can sweep, and what each value is.
@@ -317,7 +325,7 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     """Build and validate a :class:`SceneConfig` from a plain mapping (e.g. parsed YAML)."""
     if not isinstance(data, Mapping):
         raise ConfigError(f"a scene config must be a mapping at the top level, got {type(data).__name__}")
-    cfg = build_config(SceneConfig, data)
+    cfg = params_from_dict(SceneConfig, data, "")
     try:
         check_split_name(cfg.split)
     except ValueError as e:
@@ -434,13 +442,6 @@ class VariationValue:
         return {"factor": self.factor, "value": to_plain(self.value), "index": self.index}
 
 
-def _number(key: str, v: Any, lo: float, hi: float) -> float:
-    x = check_number(key, v, False)
-    if not lo <= x <= hi:
-        raise ConfigError(f"{key}: value {v!r} is out of range; allowed: [{lo}, {hi}]")
-    return x
-
-
 def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
     """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations): the
     ``variations`` of :attr:`SceneConfig.sections` (see :func:`_resolve_variations`)."""
@@ -464,25 +465,23 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
         return [VariationValue("none", 0, None)]
     unknown = sorted(set(sec) - {"factor", "values"})
     if unknown:
-        raise ConfigError(f"unknown config key variations.{unknown[0]!r}; allowed keys in variations: "
-                          "['factor', 'values']")
+        raise ConfigError(f"unknown variations parameter {unknown[0]!r}; allowed: ['factor', 'values']")
     factor = sec.get("factor")
-    if factor not in VARIATION_FACTORS:
-        raise ConfigError(f"variations.factor: unknown value {factor!r}; allowed: {list(VARIATION_FACTORS)}")
+    check_value("variations.factor", str, factor, param_choice(*VARIATION_FACTORS))
     values = sec.get("values")
     if not isinstance(values, list | tuple) or not 1 <= len(values) <= MAX_VARIATION_VALUES:
-        raise ConfigError(f"variations.values: expected a list of 1-{MAX_VARIATION_VALUES} values "
-                          f"({VARIATION_FACTORS[factor]}), got {values!r}")
+        raise ConfigError(f"variations.values = {values!r} is not allowed; allowed: a list of 1-"
+                          f"{MAX_VARIATION_VALUES} values ({VARIATION_FACTORS[factor]})")
     out = []
     for i, v in enumerate(values):
         key = f"variations.values[{i}]"
         if factor == "camera":
             if isinstance(v, str):
-                ic = coerce(key, IntrinsicsConfig, {"preset": v}, {})
+                ic = params_from_dict(IntrinsicsConfig, {"preset": v}, key)
             elif isinstance(v, Mapping):
-                ic = coerce(key, IntrinsicsConfig, v, {})
+                ic = params_from_dict(IntrinsicsConfig, v, key)
             else:
-                raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
+                raise ConfigError(f"{key} = {v!r} is not allowed; allowed: {VARIATION_FACTORS[factor]}")
             try:
                 resolved = ic.resolve()
             except ConfigError as e:
@@ -491,7 +490,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
         elif factor in ("lighting_level", "light_azimuth_deg", "color_temperature_k"):
             name = {"lighting_level": "level", "light_azimuth_deg": "azimuth_override_deg",
                     "color_temperature_k": "color_temperature_override_k"}[factor]
-            x = check_number(key, v, False)
+            x = check_value(key, float, v, {})
             from synth.lighting import LightingConfig
 
             try:  # the section itself was parsed before: only this value can be refused
@@ -505,7 +504,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
             elif isinstance(v, Mapping):
                 sec_d = dict(to_plain(v))
             else:
-                raise ConfigError(f"{key}: expected {VARIATION_FACTORS[factor]}, got {v!r}")
+                raise ConfigError(f"{key} = {v!r} is not allowed; allowed: {VARIATION_FACTORS[factor]}")
             from synth.sensors import depth_sensor_from_config
 
             try:
@@ -514,7 +513,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
                 raise ConfigError(f"{key}: {e}") from None
             out.append(VariationValue(factor, i, v, depth_sensor=sec_d, sensor=sensor))
         elif factor == "noise_level":
-            x = _number(key, v, 0.0, 100.0)
+            x = check_value(key, float, v, param_range(0.0, 100.0))
             from synth.sensors import depth_sensor_from_config, scale_depth_noise
 
             sec_d = scale_depth_noise(to_plain(cfg.sensor.get("depth") or {}), x)
@@ -524,7 +523,7 @@ def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
                 raise ConfigError(f"{key}: {e}") from None
             out.append(VariationValue(factor, i, x, depth_sensor=sec_d, sensor=sensor))
         else:  # occlusion_band
-            band = coerce(key, tuple[float, float], v, _rng(0.0, 1.0))
+            band = check_value(key, tuple[float, float], v, _band(0.0, 1.0))
             out.append(VariationValue(factor, i, list(band), occlusion_band=band))
     return out
 

@@ -8,8 +8,8 @@ import re
 from collections.abc import Mapping, Sequence
 from typing import Any
 
-from synth.config_schema import to_plain
 from synth.errors import ConfigError
+from synth.params import to_plain
 from synth.yaml_input import MAX_DEPTH, load_yaml
 
 _VARIABLE = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)\}")

@@ -270,7 +270,8 @@ def test_workers_1_and_2_write_identical_bytes(tiny_dataset, tmp_path):
     ({"background": {"desk_clutter": -1}}, r"background.desk_clutter = -1 is out of range; allowed: an integer in"),
     ({"background": {"grid_m": 0.0}}, r"background.grid_m = 0.0 is out of range; allowed: a number in \[0.005"),
     ({"background": {"ceiling": "yes"}}, "background.ceiling = 'yes' is not allowed; allowed: true or false"),
-    ({"background": [1.5, 0.0, 0.0]}, r"background\[0\]: value 1.5 is out of range; allowed: <= 1.0"),
+    ({"background": [1.5, 0.0, 0.0]}, r"background = \[1.5, 0.0, 0.0\] is out of range; "
+                                     r"allowed: 3 values, each a number in \[0.0, 1.0\]"),
     ({"textures": {"kind": ["wood"]}}, r"unknown textures parameter 'kind'; allowed: \['kinds'"),
     ({"textures": {"kinds": ["wood", "plaid"]}}, r"textures.kinds = \['wood', 'plaid'\] is not allowed; allowed"),
     ({"textures": {"kinds": []}}, "textures.kinds = "),

@@ -107,5 +107,6 @@ def test_unset_encoder_choices_stay_out_of_the_config_record():
     assert "exr_compression" not in config_from_dict(base).to_dict()["output"]
     out = config_from_dict({**base, "output": {"rgb_png": "fast", "exr_compression": "htj2k"}}).to_dict()["output"]
     assert out["rgb_png"] == "fast" and out["exr_compression"] == "htj2k"
-    with pytest.raises(ValueError, match=r"output.exr_compression: unknown value 'lzw'; allowed: \['zip', 'htj2k'"):
+    with pytest.raises(ValueError, match=r"output.exr_compression = 'lzw' is not allowed; "
+                                           r"allowed: one of \['zip', 'htj2k'"):
         config_from_dict({**base, "output": {"exr_compression": "lzw"}})

@@ -41,16 +41,18 @@ def test_presets_hold_the_real_values():
 @pytest.mark.parametrize(
     "data, message",
     [
-        ({"num_scene": 3}, "unknown config key 'num_scene'; allowed keys: ["),
-        ({"camera": {"distanse": [1, 2]}}, "unknown config key camera.'distanse'"),
-        ({"camera": {"distance": [1.0, 0.5]}}, "camera.distance: range [1.0, 0.5] has min > max"),
-        ({"camera": {"intrinsics": {"preset": "kinect2"}}}, "camera.intrinsics.preset: unknown value 'kinect2'"),
+        ({"num_scene": 3}, "unknown config parameter 'num_scene'; allowed: ["),
+        ({"camera": {"distanse": [1, 2]}}, "unknown camera parameter 'distanse'; allowed: ['intrinsics'"),
+        ({"camera": {"distance": [1.0, 0.5]}}, "camera.distance = [1.0, 0.5] has low > high; "
+                                              "allowed: (low, high), low <= high"),
+        ({"camera": {"intrinsics": {"preset": "kinect2"}}}, "camera.intrinsics.preset = 'kinect2' is not allowed; "
+                                                           "allowed: one of ['linemod'"),
         ({"camera": {"intrinsics": {"preset": None, "fx": -5, "fy": 5, "cx": 1, "cy": 1, "width": 8, "height": 8}}},
-         "camera.intrinsics.fx: value -5 is out of range; allowed: > 0.0"),
+         "camera.intrinsics.fx = -5 is out of range; allowed: a number > 0.0"),
         ({"camera": {"intrinsics": {"preset": None, "fx": 5, "fy": 5, "cx": 100, "cy": 1, "width": 8, "height": 8}}},
          "principal point (100.0, 1.0) lies outside the 8x8 image"),
-        ({"frames_per_scene": 0}, "frames_per_scene: value 0 is out of range; allowed: >= 1"),
-        ({"physics": {"max_time_s": math.inf}}, "physics.max_time_s: value inf is not finite"),
+        ({"frames_per_scene": 0}, "frames_per_scene = 0 is out of range; allowed: an integer in [1, 10000]"),
+        ({"physics": {"max_time_s": math.inf}}, "physics.max_time_s = inf is not allowed; allowed: a finite number"),
         ({"physics": {"timestep": 0.5}}, "physics.timestep = 0.5 is out of range; allowed: a number in (0.0, 0.01]"),
         (
             {"physics": {"placement": "lying"}},
@@ -62,10 +64,10 @@ def test_presets_hold_the_real_values():
             "each a number in [0.0, 90.0]",
         ),
         ({"physics": {"frction": 0.5}}, "unknown physics parameter 'frction'"),
-        ({"workspace": {"kind": "shelf"}}, "workspace.kind: unknown value 'shelf'; allowed: ['table', 'bin']"),
+        ({"workspace": {"kind": "shelf"}}, "workspace.kind = 'shelf' is not allowed; allowed: one of ['table', 'bin']"),
         ({"objects": {"targets": 0}}, "zero objects per scene"),
-        ({"seed": 1.5}, "seed: expected an integer, got 1.5"),
-        ({"output": {"write_exr": "yes"}}, "output.write_exr: expected true or false"),
+        ({"seed": 1.5}, "seed = 1.5 is not allowed; allowed: an integer >= 0"),
+        ({"output": {"write_exr": "yes"}}, "output.write_exr = 'yes' is not allowed; allowed: true or false"),
     ],
 )
 def test_bad_values_name_key_value_and_allowed(data, message):
@@ -77,7 +79,8 @@ def test_bad_values_name_key_value_and_allowed(data, message):
 def test_load_config_names_the_file(tmp_path):
     p = tmp_path / "bad.yaml"
     p.write_text(yaml.safe_dump({"camera": {"elevation_deg": [10, 95]}}))
-    with pytest.raises(ConfigError, match=r"bad.yaml: camera.elevation_deg\[1\]: value 95 is out of range"):
+    with pytest.raises(ConfigError, match=r"bad.yaml: camera.elevation_deg = \[10, 95\] is out of range; "
+                                         r"allowed: \(low, high\), low <= high, each a number in \[1.0, 89.9\]"):
         load_config(p)
     with pytest.raises(ConfigError, match="config file not found"):
         load_config(tmp_path / "nope.yaml")

@@ -29,7 +29,7 @@ def _bomb(levels: int, width: int = 10) -> str:
 def test_config_scalar_errors_are_user_errors():
     # synth.config had its own ConfigError(ValueError): the dispatcher took every bad config for a bug
     assert issubclass(ConfigError, UserError)
-    with pytest.raises(UserError, match=r"num_scenes: value -1 is out of range"):
+    with pytest.raises(UserError, match=r"num_scenes = -1 is out of range"):
         load_config(SMOKE, sets=["num_scenes=-1"])
 
 
@@ -37,7 +37,7 @@ def test_generate_with_a_bad_set_value_exits_2_naming_the_key(tmp_path, capsys):
     code = main(["generate", str(SMOKE), "--out", str(tmp_path / "d"), "--set", "num_scenes=-1"])
     err = capsys.readouterr().err
     assert code == 2, err
-    assert "s2r generate: error:" in err and "num_scenes: value -1 is out of range" in err
+    assert "s2r generate: error:" in err and "num_scenes = -1 is out of range" in err
     assert "bug" not in err
     assert not (tmp_path / "d").exists()
 

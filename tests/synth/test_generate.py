@@ -168,7 +168,7 @@ def test_cli_bad_config_fails_cleanly(tmp_path, capsys):
     code = s2r(["generate", str(bad), "--out", str(tmp_path / "never")])
     err = capsys.readouterr().err
     assert code == 2
-    assert "camera.intrinsics.fx: value -3 is out of range" in err
+    assert "camera.intrinsics.fx = -3 is out of range" in err
     assert not (tmp_path / "never").exists()
 
 

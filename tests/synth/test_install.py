@@ -77,9 +77,9 @@ def test_set_overrides_any_key_through_the_same_validation():
                                    "output.depth_scale=1"])
     assert cfg.camera.distance == (0.5, 1.0) and cfg.num_scenes == 1 and cfg.physics["max_time_s"] == 1.5
     assert cfg.output.depth_scale == 1.0
-    with pytest.raises(ConfigError, match=r"smoke.yaml: unknown config key camera.'focal'; allowed keys in camera"):
+    with pytest.raises(ConfigError, match=r"smoke.yaml: unknown camera parameter 'focal'; allowed: \['intrinsics'"):
         load_config(SMOKE, sets=["camera.focal=3"])
-    with pytest.raises(ConfigError, match=r"camera.distance: range \[1.0, 0.5\] has min > max"):
+    with pytest.raises(ConfigError, match=r"camera.distance = \[1.0, 0.5\] has low > high"):
         load_config(SMOKE, sets=["camera.distance=[1.0, 0.5]"])
     with pytest.raises(ConfigError, match=r"--set 'camera.distance': expected KEY=VALUE"):
         load_config(SMOKE, sets=["camera.distance"])

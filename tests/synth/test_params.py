@@ -58,6 +58,6 @@ def test_errors_name_section_key_value_and_what_is_allowed(key, value, message):
 def test_unknown_keys_and_non_mappings_are_refused():
     with pytest.raises(ValueError, match=r"unknown demo parameter 'nn'; allowed: \['n', 'x'"):
         params_from_dict(Demo, {"nn": 1}, "demo")
-    with pytest.raises(ValueError, match="demo parameters must be a mapping"):
+    with pytest.raises(ValueError, match=r"demo = \[1, 2\] is not a mapping; allowed: a mapping of \['n', 'x'"):
         params_from_dict(Demo, [1, 2], "demo")
     assert params_from_dict(Demo, None, "demo") == Demo()

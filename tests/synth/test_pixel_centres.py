@@ -89,6 +89,6 @@ def test_config_hash_of_old_configs_is_kept():
 
 
 def test_pixel_center_is_validated():
-    with pytest.raises(ConfigError, match=r"annotation.pixel_center: unknown value 'center'; allowed: "
-                                          r"\['opencv', 'bop_renderer'\]"):
+    with pytest.raises(ConfigError, match=r"annotation.pixel_center = 'center' is not allowed; allowed: "
+                                          r"one of \['opencv', 'bop_renderer'\]"):
         config_from_dict(_config("center"))

@@ -116,13 +116,15 @@ def test_noise_level_sweep(tmp_path):
 @pytest.mark.parametrize(
     "variations, message",
     [
-        ({"factor": "zoom", "values": [1]}, "variations.factor: unknown value 'zoom'; allowed: ['camera'"),
-        ({"factor": "camera", "values": []}, "variations.values: expected a list of 1-1000 values"),
-        ({"factor": "camera", "values": ["kinect2"]}, "variations.values[0].preset: unknown value 'kinect2'"),
+        ({"factor": "zoom", "values": [1]}, "variations.factor = 'zoom' is not allowed; allowed: one of ['camera'"),
+        ({"factor": "camera", "values": []}, "variations.values = () is not allowed; allowed: a list of 1-1000 values"),
+        ({"factor": "camera", "values": ["kinect2"]}, "variations.values[0].preset = 'kinect2' is not allowed; "
+                                                      "allowed: one of"),
         ({"factor": "lighting_level", "values": [-1]}, "variations.values[0]: lighting.level = -1.0 is out of range"),
         ({"factor": "noise_level", "values": [1.0]}, "factor 'noise_level' needs a noisy sensor.depth model"),
-        ({"factor": "occlusion_band", "values": [[0.5, 0.2]]}, "variations.values[0]: range [0.5, 0.2] has min > max"),
-        ({"factor": "camera", "values": ["tudl"], "step": 2}, "unknown config key variations.'step'"),
+        ({"factor": "occlusion_band", "values": [[0.5, 0.2]]}, "variations.values[0] = (0.5, 0.2) has low > high"),
+        ({"factor": "camera", "values": ["tudl"], "step": 2}, "unknown variations parameter 'step'; "
+                                                               "allowed: ['factor', 'values']"),
     ],
 )
 def test_bad_variations_name_key_value_and_allowed(variations, message):
