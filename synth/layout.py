@@ -29,6 +29,7 @@ from synth.background import (
     settle_clutter,
 )
 from synth.config import SceneConfig, VariationValue
+from synth.crowding import rest_record
 from synth.errors import UserError
 from synth.lighting import sample_lighting
 from synth.linalg import matmul
@@ -207,6 +208,8 @@ class LayoutBuilder:
             "sim_time_s": float(drop.sim_time_s),
             **{k: v for k, v in physics.items() if k != "settled"},
         }
+        if drop.placement:  # a crowded release: what it drew and how the objects came to rest
+            physics["crowding"] = {**drop.placement, **rest_record(drop.R, keep, drop.placement["placement"])}
         cameras = tuple(
             sample_camera(cfg.camera, rngs["camera"], views=self.assets.camera_views)
             for _ in range(cfg.frames_per_scene)

@@ -29,6 +29,7 @@ import mujoco
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from synth.crowding import crowded_initial_poses
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, matrix_to_quaternion_wxyz, random_rotation
 from synth.linalg import matmul
@@ -48,11 +49,13 @@ PLACEMENT_GAP_M = 0.001  # clearance between bounding spheres (and the workspace
 PLACEMENT_TRIES = 200  # rejection-sampling attempts per object before stacking it above the others
 PLACEMENT_TRIES_PER_LAYER = 20  # after this many failures the height band rises by one sphere radius
 GRAVITY_M_S2 = 9.81
-PLACEMENTS = ("random", "upright", "upright_z")  # PhysicsParams.placement
+PLACEMENTS = ("random", "upright", "upright_z", "crowded", "crowded_z")  # PhysicsParams.placement
+CROWDED = ("crowded", "crowded_z")  # packed close together at the centre (synth.crowding)
 # Upright base orientation: object +y (NOCS up) -> world +z, object +x -> world +x, object +z -> world -y.
 _Y_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 _UP = {"y": _Y_UP, "z": np.eye(3)}  # object axis -> world +z (upright_rotation's ``up``)
-_PLACEMENT_UP = {"upright": "y", "upright_z": "z"}  # upright placements and the object axis each stands on
+# upright placements and the object axis each stands on
+_PLACEMENT_UP = {"upright": "y", "upright_z": "z", "crowded": "y", "crowded_z": "z"}
 
 # Contact model: soft constraints stiff enough that a resting object sinks well under 0.1 mm
 # (solimp d = 0.99 beyond 1 mm of penetration, time constant 10 ms = 5 timesteps at 2 ms), elliptic
@@ -123,9 +126,14 @@ class PhysicsParams:
         release orientations: ``'random'`` (uniform over SO(3), the default) or ``'upright'`` (the
         object's +y axis, the NOCS "up", along the world table normal +z, a uniform random yaw about it,
         then tilted by ``upright_tilt_deg`` about a random horizontal axis), or ``'upright_z'`` (the same
-        with the object's +z up, as BOP's LINEMOD-family models stand); one of :data:`PLACEMENTS`.
-        With either upright placement the ``drop_height_m`` band is the height of the object's *lowest vertex*
+        with the object's +z up, as BOP's LINEMOD-family models stand), or ``'crowded'`` / ``'crowded_z'``
+        (oriented as ``'upright'`` / ``'upright_z'``, packed close together at the workspace centre,
+        ``cluster_gap_m`` apart: :mod:`synth.crowding`); one of :data:`PLACEMENTS`.
+        With an upright or crowded placement the ``drop_height_m`` band is the height of the object's *lowest vertex*
         (not of its bounding sphere) above z = 0, so a low band releases it just above the table.
+    cluster_gap_m
+        (low, high) clearance between neighbouring footprints of a crowded release, metres, drawn once per
+        scene, 0 <= low <= high <= 1 (ignored unless ``placement`` is crowded): the packing's knob.
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
         (ignored for ``'random'``).
@@ -154,6 +162,7 @@ class PhysicsParams:
     placement: str = field(default="random", metadata=param_choice(*PLACEMENTS))
     upright_tilt_deg: tuple[float, float] = field(default=(0.0, 3.0), metadata=param_pair(0.0, 90.0, ordered=True))
     max_hull_vertices: int = field(default=0, metadata=param_range(0, 100_000))
+    cluster_gap_m: tuple[float, float] = field(default=(0.0, 0.01), metadata=param_pair(0.0, 1.0, ordered=True))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")
@@ -226,6 +235,8 @@ class DropResult:
         simulated seconds.
     n_steps
         MuJoCo steps taken.
+    placement
+        what a crowded release drew (:func:`synth.crowding.crowded_initial_poses`' record), else empty.
     R_init
         (N, 3, 3) float64 rotations at release, world frame.
     t_init
@@ -243,6 +254,7 @@ class DropResult:
     n_steps: int
     R_init: np.ndarray
     t_init: np.ndarray
+    placement: Mapping[str, object] = field(default_factory=dict)
 
 
 # ---------------------------------------------------------------- inputs
@@ -384,6 +396,8 @@ def sample_initial_poses(
     _check_workspace(workspace, params)
     if not isinstance(rng, np.random.Generator):
         raise UserError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
+    if params.placement in CROWDED:
+        return crowded_initial_poses(_check_parts(parts), workspace, params, rng)[:2]
     centres, radii = bounding_spheres(parts)
     hx, hy = workspace.half_extent_xy
     lo, hi = params.drop_height_m
@@ -732,7 +746,10 @@ def simulate_drop(
     """
     _check_workspace(workspace, params)
     parts = _check_parts(parts)
-    if initial_poses is None:
+    record: dict = {}
+    if initial_poses is None and params.placement in CROWDED:
+        R0, t0, record = crowded_initial_poses(parts, workspace, params, rng)
+    elif initial_poses is None:
         R0, t0 = sample_initial_poses(parts, workspace, params, rng)
     else:
         R0, t0 = (np.array(a, dtype=np.float64) for a in initial_poses)
@@ -758,4 +775,5 @@ def simulate_drop(
         n_steps=steps,
         R_init=R0,
         t_init=t0,
+        placement=record,
     )

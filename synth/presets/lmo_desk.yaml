@@ -15,7 +15,9 @@ assets:
 objects:
   # LM-O: all 8 annotated objects in every real frame
   targets: [8, 8]
-  distractors: [0, 0]
+  # one or two built-in objects join the cluster, as the unannotated LINEMOD objects (the benchvise at the
+  # centre) stand among LM-O's eight and hide them
+  distractors: [1, 2]
 workspace:
   kind: table
   half_extent: [0.3, 0.3]
@@ -59,8 +61,13 @@ physics:
   # every real LM-O object stands with its model +z along the table normal: release the targets that way,
   # from just above the table (issue 15: with textures.color_space srgb, real LM-O detector mAP@0.5
   # 0.252 -> 0.305 at the issue's budget; docs/benchmarks/DETECTOR.md)
-  placement: upright_z
+  placement: crowded_z
   drop_height_m: [0.002, 0.01]
+  # crowded_z (synth.crowding): released upright as upright_z, but packed at the table's centre, each object's
+  # footprint 0-5 mm from its neighbours' (the gap drawn per scene, recorded in scene_conditions.json under
+  # physics.crowding with the cluster radius and the objects that came to rest leaning). Median target
+  # visibility 0.88-0.91 against real LM-O's 0.84 (lmo_real: 0.99).
+  cluster_gap_m: [0.0, 0.005]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
