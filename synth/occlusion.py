@@ -36,6 +36,7 @@ from synth.visibility import frame_visibility, object_visibility, ray_lengths
 if TYPE_CHECKING:  # annotations only
     from synth.assets import ObjectModel
     from synth.config import OcclusionConfig
+    from synth.layout import SceneLayout
     from synth.sensors import DepthSensor
 
 NEAR_LIMIT_M = 0.08  # default: occluder surfaces stay this far in front of the camera
@@ -271,9 +272,10 @@ class OccluderPlacer:
             self._base[base_key] = (res.amodal, lengths, [v.info.visib_fract for v in base])
         return self._base[base_key]
 
-    def place(self, scene_index: int, view: int, value_index: int, cam: Camera, K_px: np.ndarray, frame: FrameItems,
-              band: tuple[float, float], delta: float, sensor: DepthSensor) -> tuple[list[tuple], dict]:
-        """Search an occluder for one target of ``frame`` (what view ``view`` of scene ``scene_index`` draws).
+    def place(self, layout: SceneLayout, view: int, value_index: int, cam: Camera, K_px: np.ndarray,
+              frame: FrameItems, band: tuple[float, float], delta: float,
+              sensor: DepthSensor) -> tuple[list[tuple], dict]:
+        """Search an occluder for one target of ``frame`` (what view ``view`` of ``layout`` draws).
 
         ``K_px`` (3, 3) float64 is ``cam``'s pixel-grid intrinsics, ``band`` the requested (min, max) visible
         fraction, ``delta`` the bop19 visibility tolerance (metres), ``sensor`` the value's depth sensor (its
@@ -282,43 +284,24 @@ class OccluderPlacer:
         Returns the occluder's draw items (empty or one) and the JSON-ready ``occlusion`` record of
         ``scene_conditions.json`` (:meth:`finish` completes it with the written visible fraction).
         """
-        oc, gt, items = self._params, frame.gt, frame.items
-        amodal, lengths, base_visib = self._unoccluded(scene_index, view, cam, K_px, frame, delta)
-        record = {"requested_band": [float(band[0]), float(band[1])], "target": None, "target_obj_id": None,
-                  "occluders": [], "tries": 0, "search_visib_fract": None, "visib_fract": None,
-                  "in_band": False, "reason": ""}
-        if not gt:
-            record["reason"] = "no annotated object in view"
-            return [], record
-        # the target depends on the view only, so every value of an occlusion sweep occludes the same object
-        pick = stream_rng(self._seed, scene_index, "occluder", view)
-        eligible = [k for k, v in enumerate(base_visib) if v >= oc.min_target_visib]
-        if not eligible:
-            record["reason"] = (f"no target with visib_fract >= {oc.min_target_visib} before occluding "
-                                f"(best {max(base_visib):.3f})")
-            return [], record
-        k = eligible[int(pick.integers(len(eligible)))]
+        scene_index = layout.scene_index
+        start = self._start(scene_index, view, cam, K_px, frame, band, delta)
+        if isinstance(start, dict):
+            return [], start
+        record, k, base_visib, measure_at = start
+        gt = frame.gt
         target = frame.targets[k]
         c_m, r_t = self._sphere(target.mesh_key, target.model)
         center = matmul(gt[k].R, c_m) + gt[k].t
         pool = [self._sphere(pk, m) for pk, m in zip(self._keys, self._pool, strict=True)]
 
         def measure(p: Placement) -> float:
-            pk = self._keys[p.model]
-            self._renderer.ensure_mesh(pk, self._pool[p.model])
-            res = self._renderer.render(items + [(pk, p.R, p.t, 0)], K_px, cam, rgb=False, amodal=False)
-            dist = res.depth.astype(np.float64) * lengths
-            a = amodal[k + 1]
-            v = object_visibility(a.depth, dist, lengths, px_count_outside=a.px_count_outside, extent=a.extent,
-                                  delta=delta)
-            return v.info.visib_fract
+            return measure_at(p.model, p.R, p.t)
 
         rng = stream_rng(self._seed, scene_index, "occluder", view, value_index + 1)
-        # the search measures clean depth; the written visib_fract comes from the sensor depth, whose
-        # holes count as visible (bop19): aim inside the band, off its inner edges
-        margin = 0.15 * (band[1] - band[0]) if sensor.name != "none" else 0.0
-        inner = (band[0] + margin if band[0] > 0 else 0.0, band[1] - margin if band[1] < 1 else 1.0)
+        inner = inner_band(band, sensor)
         near = max(NEAR_LIMIT_M, float(getattr(sensor.params, "min_range_m", 0.0)) + 0.02)
+        oc = self._params
         out = search_occluder(inner, center, r_t, pool, base_visib[k], measure, rng,
                               max_tries=oc.max_tries, gap_m=oc.gap_m, near_m=near)
         record.update(target=k, target_obj_id=int(gt[k].obj_id), tries=out.tries,
@@ -326,12 +309,58 @@ class OccluderPlacer:
         if out.placement is None:
             return [], record
         p = out.placement
-        pk = self._keys[p.model]
-        self._renderer.ensure_mesh(pk, self._pool[p.model])
-        record["occluders"].append({"name": self._pool[p.model].name,
-                                    "cam_R_m2c": [float(x) for x in p.R.reshape(-1)],
-                                    "cam_t_m2c_m": [float(x) for x in p.t]})
-        return [(pk, p.R, p.t, 0)], record
+        record["occluders"].append(self._occluder_entry(p.model, p.R, p.t))
+        return [(self._keys[p.model], p.R, p.t, 0)], record
+
+    def _occluder_entry(self, model: int, R_c: np.ndarray, t_c: np.ndarray) -> dict:
+        """The record of one occluder (model-to-camera pose), its mesh registered for the frame's render."""
+        self._renderer.ensure_mesh(self._keys[model], self._pool[model])
+        return {"name": self._pool[model].name, "cam_R_m2c": [float(x) for x in R_c.reshape(-1)],
+                "cam_t_m2c_m": [float(x) for x in t_c]}
+
+    def _start(self, scene_index: int, view: int, cam: Camera, K_px: np.ndarray, frame: FrameItems,
+               band: tuple[float, float], delta: float, room: Callable[[int], bool] | None = None) -> dict | tuple:
+        """The view's record and target: a finished record (no target to occlude), or ``(record, target index,
+        unoccluded visible fractions, measure)``; ``measure(model, R_c, t_c)`` renders the view plus occluder
+        ``model`` at that model-to-camera pose (depth only) and returns the target's visible fraction.
+        ``room(k)``: target ``k`` has room for an occluder (None: every target has)."""
+        oc, gt, items = self._params, frame.gt, frame.items
+        amodal, lengths, base_visib = self._unoccluded(scene_index, view, cam, K_px, frame, delta)
+        record = {"requested_band": [float(band[0]), float(band[1])], "target": None, "target_obj_id": None,
+                  "occluders": [], "tries": 0, "search_visib_fract": None, "visib_fract": None,
+                  "in_band": False, "reason": ""}
+        if not gt:
+            record["reason"] = "no annotated object in view"
+            return record
+        # the target depends on the view only, so every value of an occlusion sweep occludes the same object
+        pick = stream_rng(self._seed, scene_index, "occluder", view)
+        eligible = [k for k, v in enumerate(base_visib) if v >= oc.min_target_visib]
+        if not eligible:
+            record["reason"] = (f"no target with visib_fract >= {oc.min_target_visib} before occluding "
+                                f"(best {max(base_visib):.3f})")
+            return record
+        if room is not None:
+            eligible = [k for k in eligible if room(k)] or eligible
+        k = eligible[int(pick.integers(len(eligible)))]
+
+        def measure_at(model: int, R_c: np.ndarray, t_c: np.ndarray) -> float:
+            pk = self._keys[model]
+            self._renderer.ensure_mesh(pk, self._pool[model])
+            res = self._renderer.render(items + [(pk, R_c, t_c, 0)], K_px, cam, rgb=False, amodal=False)
+            dist = res.depth.astype(np.float64) * lengths
+            a = amodal[k + 1]
+            v = object_visibility(a.depth, dist, lengths, px_count_outside=a.px_count_outside, extent=a.extent,
+                                  delta=delta)
+            return v.info.visib_fract
+
+        return record, k, base_visib, measure_at
+
+
+def inner_band(band: tuple[float, float], sensor: DepthSensor) -> tuple[float, float]:
+    """The band a search aims at: it measures clean depth, while the written visib_fract comes from the sensor
+    depth, whose holes count as visible (bop19); with a noisy sensor it aims inside the band, off its inner edges."""
+    margin = 0.15 * (band[1] - band[0]) if sensor.name != "none" else 0.0
+    return (band[0] + margin if band[0] > 0 else 0.0, band[1] - margin if band[1] < 1 else 1.0)
 
 
 def finish_record(record: dict, visibility: Sequence, band: tuple[float, float], view: int) -> list[str]:

@@ -7,7 +7,7 @@ generation path; each stage belongs to its owner:
    the objects, their resting poses, the room, cameras and lights (:class:`~synth.layout.SceneLayout`);
 2. :mod:`synth.scene_render`: the renderer and its mesh keys; one layout plus one camera gives a draw list;
 3. :mod:`synth.occlusion`: an occluder in front of one target (``occlusion`` section or an ``occlusion_band``
-   variation);
+   variation), floating on the line of sight or standing on the table (:mod:`synth.occlusion_supported`);
 4. :mod:`synth.annotate`: sensors, visibility, labels and the frame's conditions
    (:meth:`~synth.annotate.FrameAnnotator.annotate_frame`);
 5. :mod:`synth.scene_writer`: the scene's BOP files.
@@ -26,6 +26,7 @@ from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.geometry import pixel_grid_K
 from synth.layout import LayoutBuilder, SceneLayout, load_scene_assets, view_setup
 from synth.occlusion import OccluderPlacer
+from synth.occlusion_supported import SupportedOccluderPlacer
 from synth.scene_render import DEFAULT_CLEAR_COLOR, SceneRenderer
 from synth.scene_stats import SceneStats, StageClock
 from synth.scene_writer import SceneFiles, write_models
@@ -46,7 +47,12 @@ class SceneBuilder:
         self.layouts = LayoutBuilder(cfg, self.assets, cfg.sections.physics)
         tp = self.assets.texture_params
         self.scene_renderer = SceneRenderer(cfg.workspace, srgb_colors=tp is not None and tp.color_space == "srgb")
-        self.occluders = OccluderPlacer(self.scene_renderer, self.assets.distractors, cfg.occlusion, cfg.seed)
+        if cfg.occlusion.mode == "supported":
+            self.occluders = SupportedOccluderPlacer(
+                self.scene_renderer, self.assets.distractors, cfg.occlusion, cfg.seed,
+                collision=self.layouts.collision, physics=cfg.sections.physics, workspace=cfg.workspace)
+        else:
+            self.occluders = OccluderPlacer(self.scene_renderer, self.assets.distractors, cfg.occlusion, cfg.seed)
         self.sensor: DepthSensor = cfg.sections.depth_sensor
         self.annotator = FrameAnnotator(cfg, len(self.variations), cfg.sections.rgb_sensor, self.assets.camera_views,
                                         tp)
@@ -81,7 +87,7 @@ class SceneBuilder:
             K_px = pixel_grid_K(cam.K, cfg.annotation.pixel_center)  # where pixels meet rays; cam.K is recorded
             items, record = frame.items, None
             if band is not None:
-                extra, record = self.occluders.place(layout.scene_index, view, value_index, cam, K_px, frame, band,
+                extra, record = self.occluders.place(layout, view, value_index, cam, K_px, frame, band,
                                                      cfg.annotation.visib_delta_mm / MM_PER_M, sensor)
                 items = items + extra
             res = self.scene_renderer.render(

@@ -1,0 +1,522 @@
+"""Supported occluders: a distractor standing on the table between the camera and a target (``occlusion.mode:
+supported``).
+
+:mod:`synth.occlusion` floats its occluder on the line of sight. Here the occluder stands on the support surface
+(the workspace table, or the desk around it in a room) like an object someone put there:
+
+1. **Resting poses.** Each occluder model is released upright, on its side about x and on its side about y, a few
+   millimetres above a bare table, and MuJoCo (:func:`synth.physics.simulate_drop`) lets it settle. A pose at rest
+   on a flat table stays at rest when it is moved across the table and turned about the vertical, so one settle per
+   model and release gives a :class:`RestPose` the search can slide and turn (computed once per process; no
+   random numbers).
+2. **Where.** The occluder stands on the camera-target line's projection onto the table, at a distance from the
+   target's footprint (``gap_m`` between the two footprint circles) and a lateral offset from that line. The
+   search draws the resting pose (the tallest first: a tall occluder hides a low target), its turn about the
+   vertical and the side of the lateral offset, then, as the floating search does, measures the target's bop19
+   ``visib_fract`` on a depth render for every placement: centred first (most hidden; a target still too visible
+   means the occluder is too low and the next pose is tried), then bisection on the lateral offset until the
+   measurement lies in the band.
+3. **Clear of everything.** Every placement is checked against the scene's objects and desk clutter with MuJoCo
+   contacts (:class:`Clearance`, the same convex collision parts the drop used, as static bodies): a placement
+   whose hulls overlap another body by more than :data:`CLEARANCE_TOL_M` is moved away from the target in 5 mm
+   steps; one that leaves the support surface is refused.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
+
+import mujoco
+import numpy as np
+
+from synth.geometry import matrix_to_quaternion_wxyz
+from synth.linalg import matmul, norm
+from synth.occlusion import ATTEMPTS, OccluderPlacer, in_band, inner_band
+from synth.physics import PhysicsParams, Workspace, build_mjcf, compile_model, simulate_drop
+from synth.scene import Camera
+from synth.scene_render import FrameItems, SceneRenderer
+from synth.seeds import stream_rng
+
+if TYPE_CHECKING:  # annotations only
+    from synth.assets import ObjectModel
+    from synth.config import OcclusionConfig
+    from synth.layout import SceneLayout
+    from synth.scene import PlacedObject
+    from synth.sensors import DepthSensor
+
+REST_RELEASE_M = 0.003  # an occluder model is released this far above the table to find its resting poses
+CLEARANCE_TOL_M = 0.0005  # hull overlap tolerated (a resting hull dips about this far into the table)
+PUSH_STEP_M = 0.005  # a placement that touches another body moves this far away from the target, ...
+PUSH_STEPS = 12  # ... at most this many times
+SMALL_CLUTTER_M = 0.005  # desk items thinner than this (papers, boards) are part of the support surface
+ROOM_M = 0.05  # a target is picked among those with a free footprint this wide in front of them, where any are
+_BARE_TABLE = Workspace(kind="table", half_extent_xy=(1.0, 1.0))
+# release orientations (model to world): upright, on its side about x, on its side about y
+_RELEASES = (np.eye(3),
+             np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]]),
+             np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]]))
+
+
+@dataclass(frozen=True)
+class RestPose:
+    """One occluder model at rest on a flat table.
+
+    Attributes:
+        model: index of the model in the occluder pool.
+        index: which release (0 upright, 1 and 2 on a side) it came from.
+        R: (3, 3) float64 model-to-world rotation at rest, turned so that the footprint's long side lies along
+            world x.
+        offset: (3,) float64 metres: the model origin relative to the footprint centre on the table (z: its height
+            above the table), so that the pose standing at footprint centre ``q`` (2,) turned by ``yaw`` is
+            ``Rz(yaw) R`` and ``Rz(yaw) offset + (q, 0)``.
+        width: the footprint's long side (along x at ``yaw`` 0), metres.
+        depth: its short side (along y at ``yaw`` 0), metres.
+        height: top of the model above the table, metres.
+    """
+
+    model: int
+    index: int
+    R: np.ndarray
+    offset: np.ndarray
+    width: float
+    depth: float
+    height: float
+
+    def world_pose(self, q: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        """Model-to-world ``(R (3, 3), t (3,) metres)`` standing at footprint centre ``q`` (2,), turned by ``yaw``."""
+        Rz = _rz(yaw)
+        return matmul(Rz, self.R), matmul(Rz, self.offset) + np.array([q[0], q[1], 0.0])
+
+
+_ROOM_POSE = RestPose(-1, -1, np.eye(3), np.zeros(3), 2 * ROOM_M, 2 * ROOM_M, 0.0)  # the footprint ``room`` tests
+
+
+def _rz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def _long_axis(xy: np.ndarray) -> float:
+    """The angle (radians, 5 degree steps in [0, pi)) of the direction along which the points ``xy`` (N, 2) spread
+    farthest (elementwise products only: the same bits under every BLAS kernel)."""
+    best, angle = -1.0, 0.0
+    for i in range(36):
+        a = i * math.pi / 36
+        p = xy[:, 0] * math.cos(a) + xy[:, 1] * math.sin(a)
+        if float(p.max() - p.min()) > best + 1e-12:
+            best, angle = float(p.max() - p.min()), a
+    return angle
+
+
+def rest_poses(model: int, parts: Sequence[np.ndarray], params: PhysicsParams) -> list[RestPose]:
+    """The resting poses of one occluder model (``parts``: its convex collision parts, (M, 3) float64 metres, model
+    frame), one per release of :data:`_RELEASES` that settles (MuJoCo drop on a bare table; deterministic)."""
+    params = replace(params, drop_height_m=(REST_RELEASE_M, REST_RELEASE_M))
+    verts = np.concatenate([np.asarray(p, dtype=np.float64) for p in parts])
+    out = []
+    for j, R0 in enumerate(_RELEASES):
+        low = float(matmul(verts, R0.T)[:, 2].min())
+        t0 = np.array([0.0, 0.0, REST_RELEASE_M - low])
+        drop = simulate_drop([list(parts)], _BARE_TABLE, params, None, initial_poses=(R0[None], t0[None]))
+        if not (drop.settled and drop.kept[0]):
+            continue
+        Rz = _rz(-_long_axis(matmul(verts, np.asarray(drop.R[0]).T)[:, :2]))  # long side along x
+        R, t = matmul(Rz, np.asarray(drop.R[0])), matmul(Rz, np.asarray(drop.t[0]))
+        w = matmul(verts, R.T) + t
+        lo, hi = w[:, :2].min(axis=0), w[:, :2].max(axis=0)
+        c = 0.5 * (lo + hi)
+        out.append(RestPose(model, j, R, t - np.array([c[0], c[1], 0.0]), float(hi[0] - lo[0]),
+                            float(hi[1] - lo[1]), float(w[:, 2].max())))
+    return out
+
+
+class Clearance:
+    """Does an occluder pose overlap the scene's static bodies? MuJoCo contacts of one free body (the occluder's
+    convex parts) against static hulls (``obstacles``: (M, 3) float64 vertices, metres, world frame) and the table.
+
+    The table itself is not checked (a resting pose touches it by construction); every other contact deeper than
+    ``tol_m`` is an overlap.
+    """
+
+    def __init__(self, parts: Sequence[np.ndarray], obstacles: Sequence[np.ndarray], params: PhysicsParams,
+                 tol_m: float = CLEARANCE_TOL_M):
+        xml = build_mjcf([list(parts)], _BARE_TABLE, params, np.eye(3)[None], np.array([[0.0, 0.0, 1.0]]),
+                         obstacles=list(obstacles))
+        self._model = compile_model(xml)
+        self._data = mujoco.MjData(self._model)
+        self._body = self._model.body("obj_0").id
+        self._table = self._model.geom("table").id
+        self._tol = tol_m
+
+    def depth(self, R: np.ndarray, t: np.ndarray) -> float:
+        """Deepest overlap (metres, >= 0) of the occluder at model-to-world ``R`` (3, 3), ``t`` (3,) with an
+        obstacle."""
+        m, d = self._model, self._data
+        d.qpos[:3] = t
+        d.qpos[3:7] = matrix_to_quaternion_wxyz(R)
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_collision(m, d)
+        deepest = 0.0
+        for c in d.contact[: d.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if self._table in (g1, g2):
+                continue
+            if self._body in (int(m.geom_bodyid[g1]), int(m.geom_bodyid[g2])):
+                deepest = max(deepest, -float(c.dist))
+        return deepest
+
+    def clear(self, R: np.ndarray, t: np.ndarray) -> bool:
+        """The pose overlaps no obstacle by more than the tolerance."""
+        return self.depth(R, t) <= self._tol
+
+
+@dataclass(frozen=True)
+class SupportGeometry:
+    """Where a supported occluder may stand for one target and camera (world frame, metres).
+
+    Attributes:
+        target_xy: (2,) the target's footprint centre on the table.
+        target_depth: how far the target reaches from there towards the camera.
+        target_width: the target's extent across the camera-target line, on the table.
+        target_height: the top of the target above the table.
+        toward: (2,) unit vector from the target towards the camera, on the table.
+        bounds: (x0, x1, y0, y1) the support surface (the desk top in a room, else the workspace table).
+        table: (hx, hy) half extent of the workspace table (a footprint centre outside it stands on the desk).
+        rise: how fast the line of sight from the target's middle rises towards the camera (the tangent of its
+            elevation): an occluder ``d`` in front of the target must be ``rise * d`` taller to hide the same part.
+    """
+
+    target_xy: np.ndarray
+    target_depth: float
+    target_width: float
+    target_height: float
+    toward: np.ndarray
+    bounds: tuple[float, float, float, float]
+    table: tuple[float, float]
+    rise: float = 0.0
+
+    @property
+    def side(self) -> np.ndarray:
+        """(2,) unit vector across the camera-target line (``toward`` turned by +90 degrees)."""
+        return np.array([-self.toward[1], self.toward[0]])
+
+    def at(self, distance: float, lateral: float) -> np.ndarray:
+        """(2,) footprint centre ``distance`` towards the camera and ``lateral`` along :attr:`side`."""
+        return self.target_xy + self.toward * distance + self.side * lateral
+
+    def on_support(self, q: np.ndarray, pose: RestPose, yaw: float) -> bool:
+        """The footprint of ``pose`` at ``q`` turned by ``yaw`` lies on the support surface."""
+        x0, x1, y0, y1 = self.bounds
+        c, s = math.cos(yaw), math.sin(yaw)
+        for sx, sy in ((1, 1), (1, -1), (-1, 1), (-1, -1)):
+            u, v = 0.5 * sx * pose.width, 0.5 * sy * pose.depth
+            x, y = q[0] + c * u - s * v, q[1] + s * u + c * v
+            if not (x0 <= x <= x1 and y0 <= y <= y1):
+                return False
+        return True
+
+    def support_of(self, q: np.ndarray) -> str:
+        """'table' when the footprint centre is on the workspace table, else 'desk'."""
+        return "table" if abs(q[0]) <= self.table[0] and abs(q[1]) <= self.table[1] else "desk"
+
+
+@dataclass(frozen=True)
+class Standing:
+    """A supported occluder placement: ``pose`` standing at footprint centre ``q`` (2,) m turned by ``yaw`` rad;
+    ``R`` (3, 3), ``t`` (3,) metres its model-to-world pose; ``distance``/``lateral`` where it stands relative to
+    the target (metres, :meth:`SupportGeometry.at`); ``support`` 'table' or 'desk'; ``pushed`` the 5 mm steps
+    taken away from other bodies."""
+
+    pose: RestPose
+    q: np.ndarray
+    yaw: float
+    R: np.ndarray
+    t: np.ndarray
+    distance: float
+    lateral: float
+    support: str
+    pushed: int
+
+
+@dataclass(frozen=True)
+class SupportedResult:
+    """Outcome of :func:`search_supported` (as :class:`synth.occlusion.OcclusionResult`, with a :class:`Standing`)."""
+
+    placement: Standing | None
+    visib_fract: float
+    hit: bool
+    tries: int
+    reason: str = ""
+
+
+def _gap(v: float, band: tuple[float, float]) -> float:
+    return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
+
+
+def candidate_poses(poses: Sequence[RestPose], geo: SupportGeometry, band: tuple[float, float],
+                    gap_m: float) -> list[RestPose]:
+    """The resting poses able to hide enough of the target for ``band``, standing right in front of it: at least
+    ``1 - band[0]`` of the target's width, and as tall as that part of its height plus the rise of the line of
+    sight over the distance between the two (:attr:`SupportGeometry.rise`); the three tallest when none is."""
+    need = 1.0 - float(band[0])
+
+    def tall_enough(p: RestPose) -> bool:
+        d = geo.target_depth + 0.5 * p.depth + gap_m
+        return p.height >= need * geo.target_height + geo.rise * d
+
+    ranked = sorted(poses, key=lambda p: (-p.width * p.height, p.model, p.index))
+    fit = [p for p in ranked if p.width >= need * geo.target_width and tall_enough(p)]
+    return fit or sorted(poses, key=lambda p: (-p.height, p.model, p.index))[:3]
+
+
+def search_supported(
+    band: tuple[float, float],
+    geo: SupportGeometry,
+    poses: Sequence[RestPose],
+    base_visib: float,
+    measure: Callable[[Standing], float],
+    clearance: Callable[[RestPose], Clearance],
+    rng: np.random.Generator,
+    *,
+    max_tries: int = 12,
+    gap_m: float = 0.02,
+) -> SupportedResult:
+    """Find a standing occluder giving the target a visible fraction inside ``band``.
+
+    Args:
+        band: requested (min, max) visible fraction, 0 <= min <= max <= 1.
+        geo: the target, the camera direction and the support surface (:class:`SupportGeometry`).
+        poses: the occluder pool's resting poses (:func:`rest_poses`).
+        base_visib: the target's visible fraction without occluder.
+        measure: renders the scene plus the standing occluder and returns the target's visible fraction.
+        clearance: the :class:`Clearance` of a resting pose's model against the scene.
+        rng: random generator; draws a fixed sequence (pose pick, turns, sides) whatever the measurements.
+        max_tries: measurements allowed (>= 1).
+        gap_m: clearance between the occluder's footprint and the target's, along the camera-target line, metres.
+
+    Returns:
+        :class:`SupportedResult`; ``reason`` says why a band was missed. A target already inside the band gets no
+        occluder.
+    """
+    lo, hi = float(band[0]), float(band[1])
+    draws = [(float(rng.random()), float(rng.uniform(-0.25, 0.25)), 1.0 if rng.random() < 0.5 else -1.0)
+             for _ in range(ATTEMPTS)]
+    if base_visib < lo:
+        return SupportedResult(None, base_visib, False, 0, f"target visible fraction {base_visib:.3f} without "
+                               f"occluders is already below the band {[lo, hi]}")
+    if in_band(base_visib, band):
+        return SupportedResult(None, base_visib, True, 0)
+    if not poses:
+        return SupportedResult(None, base_visib, False, 0, "no occluder model comes to rest on the table")
+    fit = candidate_poses(poses, geo, band, gap_m)
+    facing = math.atan2(float(geo.side[1]), float(geo.side[0]))  # the long side across the line of sight
+    tr = _Tries(measure, band, base_visib)
+    reason = ""
+    for attempt, (u_pick, turn, side) in enumerate(draws):
+        pose = fit[(min(int(u_pick * len(fit)), len(fit) - 1) + attempt) % len(fit)]
+        stand = _Stander(geo, pose, facing + turn, clearance(pose))
+        d0 = geo.target_depth + 0.5 * pose.depth + gap_m
+        s = stand(d0, 0.0)
+        if s is None:
+            reason = stand.why
+            continue
+        v0 = tr(s)
+        if in_band(v0, band):
+            return SupportedResult(s, v0, True, tr.n)
+        if v0 > hi:
+            reason = f"occluder too small: target still {v0:.3f} visible behind it"
+            if tr.n >= max_tries:
+                break
+            continue
+        v = _bisect(tr, stand, d0, side * 0.55 * (geo.target_width + pose.width) * 1.1, max_tries)
+        if v is not None:
+            return SupportedResult(tr.best[1], v, True, tr.n)
+        reason = stand.why or f"band not reached in {tr.n} tries"
+        if tr.n >= max_tries:
+            break
+    return SupportedResult(tr.best[1], tr.best[2], False, tr.n, f"{reason} (nearest {tr.best[2]:.3f})")
+
+
+class _Tries:
+    """The measurements of one search: how many, and the placement that came nearest the band."""
+
+    def __init__(self, measure: Callable[[Standing], float], band: tuple[float, float], base_visib: float):
+        self.measure, self.band = measure, band
+        self.n = 0
+        self.best: tuple[float, Standing | None, float] = (math.inf, None, base_visib)
+
+    def __call__(self, s: Standing) -> float:
+        self.n += 1
+        v = float(self.measure(s))
+        if _gap(v, self.band) < self.best[0]:
+            self.best = (_gap(v, self.band), s, v)
+        return v
+
+
+def _bisect(tr: _Tries, stand: _Stander, d0: float, b: float, max_tries: int) -> float | None:
+    """Bisection on the lateral offset between 0 (too occluded) and ``b`` (beside the target); the measurement
+    inside the band, or None (``max_tries`` ran out, or no clear spot: ``stand.why`` says so)."""
+    a = 0.0
+    stand.why = ""
+    while tr.n < max_tries:
+        mid = 0.5 * (a + b)
+        s = stand(d0, mid)
+        if s is None:
+            return None
+        v = tr(s)
+        if in_band(v, tr.band):
+            return v
+        a, b = (mid, b) if v < tr.band[0] else (a, mid)
+    return None
+
+
+class _Stander:
+    """Placements of one resting pose and turn, moved off other bodies; ``why`` says why the last one failed."""
+
+    def __init__(self, geo: SupportGeometry, pose: RestPose, yaw: float, clearance: Clearance):
+        self.geo, self.pose, self.yaw, self.clearance = geo, pose, yaw, clearance
+        self.why = ""
+
+    def __call__(self, distance: float, lateral: float) -> Standing | None:
+        for k in range(PUSH_STEPS + 1):
+            d = distance + k * PUSH_STEP_M
+            q = self.geo.at(d, lateral)
+            if not self.geo.on_support(q, self.pose, self.yaw):
+                self.why = "no room on the support surface between the camera and the target"
+                return None
+            R, t = self.pose.world_pose(q, self.yaw)
+            if self.clearance.clear(R, t):
+                return Standing(self.pose, q, self.yaw, R, t, d, lateral, self.geo.support_of(q), k)
+        self.why = "every spot in front of the target is taken by other objects"
+        return None
+
+
+# ------------------------------------------------------------------ supported occluders in a scene
+
+
+class SupportedOccluderPlacer(OccluderPlacer):
+    """:class:`synth.occlusion.OccluderPlacer` with the occluder standing on the support (``occlusion.mode:
+    supported``): the same target pick, measurements and record, plus the occluder's ``mode``, ``support`` and
+    world pose in the record.
+
+    ``collision(key, model)`` gives a model's convex collision parts (:meth:`synth.layout.LayoutBuilder.collision`),
+    ``physics`` the drop settings (hull size, friction), ``workspace`` the ``workspace`` section.
+    """
+
+    def __init__(self, renderer: SceneRenderer, pool: Sequence[ObjectModel], params: OcclusionConfig, seed: int, *,
+                 collision: Callable[[str, ObjectModel], list[np.ndarray]], physics: PhysicsParams, workspace):
+        super().__init__(renderer, pool, params, seed)
+        self._collision, self._physics, self._workspace = collision, physics, workspace
+        self._rest: list[RestPose] | None = None
+        self._clear: tuple[int, dict[int, Clearance]] = (-1, {})
+
+    def _rest_poses(self) -> list[RestPose]:
+        if self._rest is None:
+            self._rest = [p for m, (k, model) in enumerate(zip(self._keys, self._pool, strict=True))
+                          for p in rest_poses(m, self._collision(k, model), self._physics)]
+        return self._rest
+
+    def _clearance(self, layout: SceneLayout, model: int) -> Clearance:
+        """The occluder model's clearance against ``layout``'s objects and desk clutter (cached per scene)."""
+        if self._clear[0] != layout.scene_index:
+            self._clear = (layout.scene_index, {})
+        cache = self._clear[1]
+        if model not in cache:
+            cache[model] = Clearance(self._collision(self._keys[model], self._pool[model]),
+                                     scene_obstacles(layout, self._collision), self._physics)
+        return cache[model]
+
+    def place(self, layout: SceneLayout, view: int, value_index: int, cam: Camera, K_px: np.ndarray,
+              frame: FrameItems, band: tuple[float, float], delta: float,
+              sensor: DepthSensor) -> tuple[list[tuple], dict]:
+        """As :meth:`synth.occlusion.OccluderPlacer.place`, with the occluder standing on the support surface."""
+        geos: dict[int, SupportGeometry] = {}
+
+        def geo_of(k: int) -> SupportGeometry:
+            if k not in geos:
+                geos[k] = support_geometry(layout, frame.targets[k], cam, self._workspace)
+            return geos[k]
+
+        def room(k: int) -> bool:  # a 5 cm footprint fits on the support in front of the target
+            g = geo_of(k)
+            return g.on_support(g.at(g.target_depth + ROOM_M, 0.0), _ROOM_POSE, 0.0)
+
+        start = self._start(layout.scene_index, view, cam, K_px, frame, band, delta, room)
+        if isinstance(start, dict):
+            start["mode"] = "supported"
+            return [], start
+        record, k, base_visib, measure_at = start
+        record["mode"] = "supported"
+        geo = geo_of(k)
+
+        def measure(s: Standing) -> float:
+            R_c = matmul(cam.R_w2c, s.R)
+            return measure_at(s.pose.model, R_c, matmul(cam.R_w2c, s.t) + cam.t_w2c)
+
+        rng = stream_rng(self._seed, layout.scene_index, "occluder", view, value_index + 1)
+        oc = self._params
+        out = search_supported(inner_band(band, sensor), geo, self._rest_poses(), base_visib[k], measure,
+                               lambda p: self._clearance(layout, p.model), rng, max_tries=oc.max_tries,
+                               gap_m=oc.gap_m)
+        record.update(target=k, target_obj_id=int(frame.gt[k].obj_id), tries=out.tries,
+                      search_visib_fract=float(out.visib_fract), reason="" if out.hit else out.reason)
+        if out.placement is None:
+            return [], record
+        s = out.placement
+        R_c, t_c = matmul(cam.R_w2c, s.R), matmul(cam.R_w2c, s.t) + cam.t_w2c
+        entry = self._occluder_entry(s.pose.model, R_c, t_c)
+        entry.update(support=s.support, rest_pose=s.pose.index, world_R=[float(x) for x in s.R.reshape(-1)],
+                     world_t_m=[float(x) for x in s.t], distance_m=float(s.distance), lateral_m=float(s.lateral),
+                     yaw_rad=float(s.yaw))
+        record["occluders"].append(entry)
+        return [(self._keys[s.pose.model], R_c, t_c, 0)], record
+
+
+def scene_obstacles(layout: SceneLayout, collision: Callable) -> list[np.ndarray]:
+    """Static hulls an occluder must keep clear of: every placed object's convex parts and the desk clutter
+    (thicker than :data:`SMALL_CLUTTER_M`), (M, 3) float64 vertices, metres, world frame."""
+    from scipy.spatial import ConvexHull
+
+    out = [matmul(np.asarray(p, dtype=np.float64), o.R.T) + o.t for o in layout.objects
+           for p in collision(o.mesh_key, o.model)]
+    bg = layout.background
+    if bg is not None:
+        by_name = {b.name: b for b in bg.meshes}
+        for c in bg.record.get("clutter", ()):
+            b = by_name.get(c.get("surface"))
+            if c.get("on") != "desk" or b is None:
+                continue
+            v = np.asarray(b.mesh.vertices, dtype=np.float64)
+            if v[:, 2].max() - v[:, 2].min() >= SMALL_CLUTTER_M:
+                out.append(v[np.sort(ConvexHull(v).vertices)])
+    return out
+
+
+def support_geometry(layout: SceneLayout, target: PlacedObject, cam: Camera, workspace) -> SupportGeometry:
+    """:class:`SupportGeometry` of ``target`` (a placed object) seen by ``cam`` in ``layout`` (``workspace``: the
+    config's ``workspace`` section; a room's desk top, when level with the table, widens the support)."""
+    v = matmul(np.asarray(target.model.mesh.vertices, dtype=np.float64), target.R.T) + target.t
+    eye = -matmul(cam.R_w2c.T, cam.t_w2c)  # camera centre, world frame
+    c0 = 0.5 * (v[:, :2].min(axis=0) + v[:, :2].max(axis=0))
+    toward = eye[:2] - c0
+    n = float(norm(toward))
+    toward = toward / n if n > 1e-9 else np.array([1.0, 0.0])
+    side = np.array([-toward[1], toward[0]])
+    along = v[:, 0] * toward[0] + v[:, 1] * toward[1]
+    across = v[:, 0] * side[0] + v[:, 1] * side[1]
+    # the footprint centre: the middle of the target's extent along and across the line of sight
+    ma, mc = 0.5 * (along.min() + along.max()), 0.5 * (across.min() + across.max())
+    c = toward * ma + side * mc
+    hx, hy = (float(x) for x in workspace.half_extent)
+    bounds = (-hx, hx, -hy, hy)
+    bg = layout.background
+    desk = None if bg is None else bg.record.get("desk")
+    if desk is not None and abs(float(desk["top_z_m"])) < 1e-6:
+        bounds = (float(desk["x_m"][0]), float(desk["x_m"][1]), float(desk["y_m"][0]), float(desk["y_m"][1]))
+    mid_z = 0.5 * float(v[:, 2].max() + v[:, 2].min())
+    rise = max(0.0, float(eye[2]) - mid_z) / max(n, 1e-6)
+    return SupportGeometry(c, float(along.max() - ma), float(across.max() - across.min()), float(v[:, 2].max()),
+                           toward, bounds, (hx, hy), rise)
