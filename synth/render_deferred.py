@@ -192,7 +192,7 @@ class GBuffer:
 
 
 class DeferredShadingMixin:
-    """The deferred RGB pass, mixed into :class:`synth.render`'s pyrender renderer subclass.
+    """The deferred RGB pass, mixed into :class:`synth.render_gl.GLRenderer`, the renderer's pyrender subclass.
 
     Needs pyrender's ``Renderer`` methods (``_compute_max_n_lights``, ``_get_primitive_program``,
     ``_get_camera_matrices``, ``_sorted_mesh_nodes``, ``_bind_lighting``) next to it in the MRO.
