@@ -76,12 +76,26 @@ class AssetsConfig:
 
 
 @dataclass(frozen=True)
+class DatasetSourceConfig:
+    """A BOP dataset root (relative paths are relative to the config file) and split, e.g. ``${BOP_PATH}/lmo``."""
+
+    path: str = ""
+    split: str = "test"
+
+
+@dataclass(frozen=True)
 class ObjectsConfig:
-    """How many library objects per scene: annotated targets and un-annotated distractors."""
+    """How many library objects per scene: annotated targets and un-annotated distractors.
+
+    ``from_dataset``: each scene's targets are the objects of one scene of that dataset, drawn uniformly
+    (:mod:`synth.layout_fit`), instead of ``targets`` (then left out) library objects drawn at random.
+    """
 
     targets: tuple[int, int] = field(default=(3, 3), metadata=_band(0, 64))
     distractors: tuple[int, int] = field(default=(0, 0), metadata=_band(0, 64))
     repeat_targets: bool = False  # allow the same object twice in one scene
+    # absent from to_dict() when None, so configs without it keep their manifest bytes
+    from_dataset: DatasetSourceConfig | None = field(default=None, metadata={"omit_if_none": True})
 
 
 @dataclass(frozen=True)
@@ -293,6 +307,8 @@ class SceneConfig:
         out = to_plain(self)
         if out.get("textures") is None:
             del out["textures"]
+        if "from_dataset" in out["objects"]:  # it replaces targets (config_from_dict refuses both)
+            del out["objects"]["targets"]
         return out
 
 
@@ -333,13 +349,26 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     cfg.camera.intrinsics.resolve()  # fail early on inconsistent intrinsics
     if cfg.camera.from_dataset is not None and not cfg.camera.from_dataset.path:
         raise ConfigError("camera.from_dataset.path: missing; allowed: a BOP dataset root (e.g. the LM-O folder)")
+    _check_objects_from_dataset(cfg.objects, data.get("objects"))
     lo, hi = cfg.objects.targets
-    if hi == 0 and cfg.objects.distractors[1] == 0:
+    if hi == 0 and cfg.objects.distractors[1] == 0 and cfg.objects.from_dataset is None:
         raise ConfigError("objects: zero objects per scene (targets and distractors are both 0); allowed: >= 1")
     _check_assets(cfg.assets)
     _check_depth_scale(cfg)
     object.__setattr__(cfg, "_sections", parse_sections(cfg))  # once, here: every consumer reads cfg.sections
     return cfg
+
+
+def _check_objects_from_dataset(objects: ObjectsConfig, raw: object) -> None:
+    """ConfigError for an ``objects.from_dataset`` without a path, or beside the ``targets`` it replaces."""
+    fd = objects.from_dataset
+    if fd is None:
+        return
+    if not fd.path:
+        raise ConfigError("objects.from_dataset.path: missing; allowed: a BOP dataset root (e.g. the LM-O folder)")
+    if isinstance(raw, Mapping) and "targets" in raw:
+        raise ConfigError(f"objects.targets = {to_plain(objects.targets)} beside objects.from_dataset (which draws "
+                          "the targets from the dataset's scenes); allowed: one of the two")
 
 
 # Which assets.source reads each key of the assets section (a key set for another source would be ignored).

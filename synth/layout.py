@@ -91,6 +91,7 @@ class SceneAssets:
         texture_source: the images and procedural textures ``textures`` draws from, or None.
         target_colors: (C, 3) uint8 pool of target vertex colours (``textures.target_color_clutter``), or None.
         camera_views: views fitted to a real dataset (``camera.from_dataset``), or None.
+        target_sets: per scene of ``objects.from_dataset``'s dataset, the library indices of its objects, or None.
     """
 
     library: list[ObjectModel]
@@ -101,6 +102,7 @@ class SceneAssets:
     texture_source: TextureSource | None
     target_colors: np.ndarray | None
     camera_views: CameraViews | None
+    target_sets: tuple[np.ndarray, ...] | None = None
 
 
 def _relative_to(path: str | os.PathLike, config_dir: str | os.PathLike | None) -> Path:
@@ -121,7 +123,8 @@ def _load_library(cfg: SceneConfig, config_dir) -> list[ObjectModel]:
     if len(set(ids)) != len(ids):
         raise UserError(f"assets: object ids must be unique, got {ids}")
     # Checks that would otherwise fail in the first scene, after manifest.json and models/ exist.
-    check_library_fits(cfg.objects, len(library))
+    if cfg.objects.from_dataset is None:  # else the dataset's scenes decide (load_scene_assets)
+        check_library_fits(cfg.objects, len(library))
     for m in library:
         check_solid(m)
     return library
@@ -149,6 +152,13 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
         if not root.is_absolute() and config_dir is not None:
             root = (Path(config_dir) / root).resolve()
         camera_views = fit_camera_views(root, fd.split)
+    target_sets = None  # objects.from_dataset: the object sets of the dataset's scenes
+    if cfg.objects.from_dataset is not None:
+        from synth.layout_fit import fit_layout
+
+        od = cfg.objects.from_dataset
+        target_sets = fit_layout(_relative_to(od.path, config_dir).resolve(), od.split).target_sets(
+            [m.obj_id for m in library])
     # background room and textures (synth.background, synth.textures); None: the plain table of old
     background_params, texture_params = cfg.sections.background, cfg.sections.textures
     texture_source = None
@@ -165,7 +175,7 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
                 if getattr(m.mesh.visual, "vertex_colors", None) is not None]
         target_colors = np.concatenate(cols).astype(np.uint8) if cols else None
     return SceneAssets(library, distractors, clutter_models, background_params, texture_params, texture_source,
-                       target_colors, camera_views)
+                       target_colors, camera_views, target_sets)
 
 
 class LayoutBuilder:
@@ -193,7 +203,7 @@ class LayoutBuilder:
         """Objects, resting poses, cameras and lights of scene ``scene_index`` (deterministic)."""
         cfg, lib, dis_pool = self.cfg, self.assets.library, self.assets.distractors
         rngs = scene_rngs(cfg.seed, scene_index)
-        tgt, dis = sample_object_indices(cfg.objects, len(lib), rngs["assets"], len(dis_pool))
+        tgt, dis = sample_object_indices(cfg.objects, len(lib), rngs["assets"], len(dis_pool), self.assets.target_sets)
         models = [lib[i] for i in tgt] + [dis_pool[i] for i in dis]
         keys = [target_key(i) for i in tgt] + [distractor_key(i) for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))

@@ -13,10 +13,15 @@ from synth.cli_types import seed
 
 def _cmd_fit_camera(args: argparse.Namespace) -> int:
     from synth.camera_fit import fit_camera_views
+    from synth.layout_fit import fit_layout
 
     views = fit_camera_views(args.dataset, args.split)
+    layout = fit_layout(args.dataset, args.split)
     print(views.summary())
-    print(f"use in a scene config:  camera: {{from_dataset: {{path: {args.dataset}, split: {args.split}}}}}")
+    print(layout.summary())
+    src = f"{{from_dataset: {{path: {args.dataset}, split: {args.split}}}}}"
+    print(f"use in a scene config:  camera: {src}")
+    print(f"                        objects: {src}   (the targets: the objects of one real scene, drawn per scene)")
     return 0
 
 
@@ -36,7 +41,8 @@ def _cmd_calibrate_sensor(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     f = sub.add_parser(
         "fit-camera",
-        help="print camera distance/elevation/in-plane/look-at ranges fitted to a BOP dataset's ground truth",
+        help="print camera distance/elevation/in-plane/look-at ranges, objects per scene and frame and visibility "
+             "fitted to a BOP dataset's ground truth",
     )
     f.add_argument("dataset", help="BOP dataset root (holds models/ and the split folders)")
     f.add_argument("--split", default="test", help="split to measure (default: test)")

@@ -6,6 +6,8 @@ World frame: z up, table top at z = 0, workspace centred on the origin; metres.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from synth.camera_fit import CameraViews, sample_fitted_view
@@ -28,7 +30,8 @@ def check_library_fits(cfg: ObjectsConfig, n_library: int) -> None:
 
 
 def sample_object_indices(
-    cfg: ObjectsConfig, n_library: int, rng: np.random.Generator, n_distractor_library: int | None = None
+    cfg: ObjectsConfig, n_library: int, rng: np.random.Generator, n_distractor_library: int | None = None,
+    target_sets: Sequence[np.ndarray] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Draw target and distractor indices into the object library.
 
@@ -37,21 +40,32 @@ def sample_object_indices(
         n_library: number of objects available as targets.
         rng: random stream of the scene ('assets').
         n_distractor_library: size of the distractor library (defaults to ``n_library``).
+        target_sets: the target sets of ``objects.from_dataset`` (library indices per real scene,
+            :meth:`synth.layout_fit.LayoutFit.target_sets`): one is drawn uniformly instead of ``cfg.targets``.
 
     Returns:
         ``(targets (T,) int64, distractors (D,) int64)``; targets are distinct unless
         ``cfg.repeat_targets``.
     """
-    check_library_fits(cfg, n_library)
+    if target_sets is not None:
+        targets = np.asarray(target_sets[int(rng.integers(len(target_sets)))], dtype=np.int64)
+    else:
+        check_library_fits(cfg, n_library)
+        targets = _draw_targets(cfg, n_library, rng)
+    n_d = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
+    nd_lib = n_library if n_distractor_library is None else n_distractor_library
+    distractors = rng.integers(0, nd_lib, size=n_d) if n_d and nd_lib else np.zeros(0, dtype=np.int64)
+    return targets.astype(np.int64), np.asarray(distractors, dtype=np.int64)
+
+
+def _draw_targets(cfg: ObjectsConfig, n_library: int, rng: np.random.Generator) -> np.ndarray:
+    """``cfg.targets`` library indices, sorted: distinct unless ``cfg.repeat_targets``."""
     n_t = int(rng.integers(cfg.targets[0], cfg.targets[1] + 1))
     if not cfg.repeat_targets:
         targets = np.sort(rng.choice(n_library, size=n_t, replace=False))
     else:
         targets = np.sort(rng.integers(0, n_library, size=n_t))
-    n_d = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
-    nd_lib = n_library if n_distractor_library is None else n_distractor_library
-    distractors = rng.integers(0, nd_lib, size=n_d) if n_d and nd_lib else np.zeros(0, dtype=np.int64)
-    return targets.astype(np.int64), np.asarray(distractors, dtype=np.int64)
+    return targets
 
 
 def sample_camera(

@@ -13,8 +13,10 @@ assets:
   path: ${BOP_PATH}/lmo/models   # BOP datasets live under $BOP_PATH (bop_toolkit convention)
   unit: mm
 objects:
-  # LM-O: all 8 annotated objects in every real frame
-  targets: [8, 8]
+  # the targets of each scene: the objects of one real LM-O scene (synth.layout_fit; `s2r fit-camera
+  # $BOP_PATH/lmo` prints them): all 8, in every scene. A real frame annotates 7 of them when one is out of
+  # view (2 of the 24); a generated frame's GT has all 8, visible or not.
+  from_dataset: {path: "${BOP_PATH}/lmo", split: test}
   # one or two built-in objects join the cluster, as the unannotated LINEMOD objects (the benchvise at the
   # centre) stand among LM-O's eight and hide them
   distractors: [1, 2]

@@ -1,0 +1,111 @@
+"""Scene layout fitted to a real BOP dataset: which objects stand in a scene, and how visible they are.
+
+:func:`fit_layout` reads a dataset's ``scene_gt.json`` and ``scene_gt_info.json`` and measures
+
+- per real scene, the set of objects annotated in any of its frames: the objects that stand in it. A generated
+  scene with ``objects: {from_dataset: ...}`` takes its targets from one of these sets, drawn uniformly
+  (:meth:`LayoutFit.target_sets`). Real LM-O's scene holds all 8 objects in every frame; a frame annotates 7 when
+  one is out of view, so a generated frame's GT count follows from what the camera sees, as the real one does;
+- per frame, the number of annotated instances (what ``s2r gap`` compares as objects per frame);
+- per instance, ``visib_fract`` (bop19 rule of the dataset's own ``calc_gt_info``): the distribution that a
+  crowded placement's ``physics.cluster_gap_m`` is tuned against (``s2r gap`` shows the difference).
+
+``s2r fit-camera DIR`` prints them (:meth:`LayoutFit.summary`) after the camera views (:mod:`synth.camera_fit`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from synth.bop import BopDataset
+from synth.errors import UserError
+
+NO_LIBRARY_OBJECT = ("objects.from_dataset: no object of {source} is in the object library (dataset obj_ids "
+                     "{ids}, library obj_ids {lib}); allowed: a dataset whose models are the assets' (assets.path)")
+
+
+@dataclass(frozen=True)
+class LayoutFit:
+    """What stands in a dataset's scenes and how much of it is seen.
+
+    Attributes:
+        scene_objects: per real scene (sorted by scene id), the sorted distinct ``obj_id`` annotated in it.
+        objects_per_frame: (F,) int64, GT instances of each frame.
+        visib_fract: (M,) float64, ``visib_fract`` of every GT instance that has a ``scene_gt_info.json`` entry.
+        visib_obj_ids: (M,) int64, the ``obj_id`` of each of them.
+        source: the dataset root and split measured.
+    """
+
+    scene_objects: tuple[tuple[int, ...], ...]
+    objects_per_frame: np.ndarray
+    visib_fract: np.ndarray
+    visib_obj_ids: np.ndarray
+    source: str
+
+    def target_sets(self, library_ids: Sequence[int]) -> tuple[np.ndarray, ...]:
+        """Per real scene, the library indices of its objects (sorted, int64): the targets a generated scene draws.
+
+        Args:
+            library_ids: the ``obj_id`` of each library object, in library order.
+
+        Raises:
+            UserError: no scene holds an object of the library.
+        """
+        index = {int(o): i for i, o in enumerate(library_ids)}
+        sets = [np.array(sorted(index[o] for o in objs if o in index), dtype=np.int64) for objs in self.scene_objects]
+        sets = [s for s in sets if len(s)]
+        if not sets:
+            ids = sorted({o for objs in self.scene_objects for o in objs})
+            raise UserError(NO_LIBRARY_OBJECT.format(source=self.source, ids=ids, lib=sorted(index)))
+        return tuple(sets)
+
+    def summary(self) -> str:
+        """Printable lines: objects per scene and per frame, visibility quantiles (all and per object)."""
+        sizes = [len(s) for s in self.scene_objects]
+        n = self.objects_per_frame
+        counts = ", ".join(f"{k}: {int(c)}" for k, c in enumerate(np.bincount(n)) if c)
+        lines = [f"layout fitted to {self.source}: {len(sizes)} scenes, {len(n)} frames",
+                 f"objects per scene (distinct obj_ids annotated): {sorted(set(sizes))}; obj_ids "
+                 f"{sorted({o for s in self.scene_objects for o in s})}",
+                 f"objects per frame (GT instances): mean {n.mean():.2f}, frames per count {{{counts}}}"]
+        if len(self.visib_fract):
+            lines.append(f"{'visib_fract':<22}{'min':>9}{'p10':>9}{'p25':>9}{'median':>9}{'p75':>9}{'max':>9}"
+                         f"{'n':>6}")
+            rows = [("all", self.visib_fract)] + [
+                (f"obj {o}", self.visib_fract[self.visib_obj_ids == o]) for o in np.unique(self.visib_obj_ids)]
+            for name, v in rows:
+                q = np.percentile(v, [0, 10, 25, 50, 75, 100])
+                lines.append(f"{name:<22}" + "".join(f"{x:9.3f}" for x in q) + f"{len(v):6d}")
+        else:
+            lines.append("visib_fract: no scene_gt_info.json in this split")
+        return "\n".join(lines)
+
+
+def fit_layout(root: str | Path, split: str = "test") -> LayoutFit:
+    """Measure the scenes of ``root/split`` (see the module docstring).
+
+    Raises:
+        UserError: missing dataset or split, or no frame with ground truth.
+    """
+    ds = BopDataset(root)
+    scene_objects, per_frame, visib, visib_ids = [], [], [], []
+    for sid in ds.scene_ids(split):
+        sc = ds.scene(split, sid)
+        objs: set[int] = set()
+        for im_id in sorted(sc.gt):
+            gts = sc.gt[im_id]
+            per_frame.append(len(gts))
+            objs.update(int(g.obj_id) for g in gts)
+            for g, info in zip(gts, sc.gt_info.get(im_id, ()), strict=False):
+                visib.append(float(info.visib_fract))
+                visib_ids.append(int(g.obj_id))
+        if objs:
+            scene_objects.append(tuple(sorted(objs)))
+    if not scene_objects:
+        raise UserError(f"{root}/{split}: no frame with ground truth to fit the layout to")
+    return LayoutFit(tuple(scene_objects), np.array(per_frame, dtype=np.int64), np.array(visib, dtype=np.float64),
+                     np.array(visib_ids, dtype=np.int64), f"{Path(root)} split {split!r}")
