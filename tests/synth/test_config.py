@@ -56,7 +56,8 @@ def test_presets_hold_the_real_values():
         ({"physics": {"timestep": 0.5}}, "physics.timestep = 0.5 is out of range; allowed: a number in (0.0, 0.01]"),
         (
             {"physics": {"placement": "lying"}},
-            "physics.placement = 'lying' is not allowed; allowed: one of ['random', 'upright', 'upright_z', 'crowded', 'crowded_z']",
+            "physics.placement = 'lying' is not allowed; allowed: one of ['random', 'upright', 'upright_z', 'crowded', "
+            "'crowded_z']",
         ),
         (
             {"physics": {"upright_tilt_deg": [10, 5]}},
