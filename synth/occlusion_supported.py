@@ -52,7 +52,8 @@ CLEARANCE_TOL_M = 0.0005  # hull overlap tolerated (a resting hull dips about th
 PUSH_STEP_M = 0.005  # a placement that touches another body moves this far away from the target, ...
 PUSH_STEPS = 12  # ... at most this many times
 SMALL_CLUTTER_M = 0.005  # desk items thinner than this (papers, boards) are part of the support surface
-ROOM_M = 0.05  # a target is picked among those with a free footprint this wide in front of them, where any are
+HIDE_ENOUGH = 0.85  # a target is picked among those an occluder standing clear in front of them would hide this
+HIDE_POSES = 4  # much of (estimated, :func:`coverage`; the best this many poses tried), where any are
 _BARE_TABLE = Workspace(kind="table", half_extent_xy=(1.0, 1.0))
 # release orientations (model to world): upright, on its side about x, on its side about y
 _RELEASES = (np.eye(3),
@@ -89,9 +90,6 @@ class RestPose:
         """Model-to-world ``(R (3, 3), t (3,) metres)`` standing at footprint centre ``q`` (2,), turned by ``yaw``."""
         Rz = _rz(yaw)
         return matmul(Rz, self.R), matmul(Rz, self.offset) + np.array([q[0], q[1], 0.0])
-
-
-_ROOM_POSE = RestPose(-1, -1, np.eye(3), np.zeros(3), 2 * ROOM_M, 2 * ROOM_M, 0.0)  # the footprint ``room`` tests
 
 
 def _rz(yaw: float) -> np.ndarray:
@@ -256,6 +254,15 @@ def _gap(v: float, band: tuple[float, float]) -> float:
     return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
 
 
+def coverage(pose: RestPose, geo: SupportGeometry, gap_m: float) -> float:
+    """A rough estimate, in [0, 1], of how much of the target ``pose`` hides standing right in front of it, facing
+    the camera: the share of the target's width it spans times the share of its height below the line of sight
+    over the occluder's top."""
+    d = geo.target_depth + 0.5 * pose.depth + gap_m
+    h = (pose.height - geo.rise * d) / max(geo.target_height, 1e-6)
+    return min(1.0, max(0.0, h)) * min(1.0, pose.width / max(geo.target_width, 1e-6))
+
+
 def candidate_poses(poses: Sequence[RestPose], geo: SupportGeometry, band: tuple[float, float],
                     gap_m: float) -> list[RestPose]:
     """The resting poses able to hide enough of the target for ``band``, standing right in front of it: at least
@@ -312,6 +319,11 @@ def search_supported(
     if not poses:
         return SupportedResult(None, base_visib, False, 0, "no occluder model comes to rest on the table")
     fit = candidate_poses(poses, geo, band, gap_m)
+    if len(fit) > 1:  # after the first (drawn) pick, the attempts go down the estimated coverage
+        first = fit[min(int(draws[0][0] * len(fit)), len(fit) - 1)]
+        rest = sorted((p for p in fit if p is not first), key=lambda p: (-coverage(p, geo, gap_m), p.model, p.index))
+        fit = [first, *rest]
+        draws = [(0.0, *d[1:]) for d in draws]
     facing = math.atan2(float(geo.side[1]), float(geo.side[0]))  # the long side across the line of sight
     tr = _Tries(measure, band, base_visib)
     reason = ""
@@ -419,6 +431,20 @@ class SupportedOccluderPlacer(OccluderPlacer):
                           for p in rest_poses(m, self._collision(k, model), self._physics)]
         return self._rest
 
+    def _hideable(self, layout: SceneLayout, geo: SupportGeometry) -> bool:
+        """A target worth occluding: some resting pose stands clear right in front of it, on the support, and
+        would hide at least :data:`HIDE_ENOUGH` of it (:func:`coverage`; the same answer for every band)."""
+        gap = self._params.gap_m
+        facing = math.atan2(float(geo.side[1]), float(geo.side[0]))
+        ranked = sorted(self._rest_poses(), key=lambda p: (-coverage(p, geo, gap), p.model, p.index))
+        for p in ranked[:HIDE_POSES]:
+            if coverage(p, geo, gap) < HIDE_ENOUGH:
+                return False
+            if _Stander(geo, p, facing, self._clearance(layout, p.model))(geo.target_depth + 0.5 * p.depth + gap,
+                                                                          0.0) is not None:
+                return True
+        return False
+
     def _clearance(self, layout: SceneLayout, model: int) -> Clearance:
         """The occluder model's clearance against ``layout``'s objects and desk clutter (cached per scene)."""
         if self._clear[0] != layout.scene_index:
@@ -440,9 +466,8 @@ class SupportedOccluderPlacer(OccluderPlacer):
                 geos[k] = support_geometry(layout, frame.targets[k], cam, self._workspace)
             return geos[k]
 
-        def room(k: int) -> bool:  # a 5 cm footprint fits on the support in front of the target
-            g = geo_of(k)
-            return g.on_support(g.at(g.target_depth + ROOM_M, 0.0), _ROOM_POSE, 0.0)
+        def room(k: int) -> bool:
+            return self._hideable(layout, geo_of(k))
 
         start = self._start(layout.scene_index, view, cam, K_px, frame, band, delta, room)
         if isinstance(start, dict):
