@@ -162,7 +162,7 @@ def parse_metrics(text: str) -> tuple[str, ...]:
 
 def check_out_folder(out: str | os.PathLike) -> None:
     """ValueError when ``--out`` exists but is not a folder, or cannot be written (checked before scoring)."""
-    from synth.bop import check_writable_folder
+    from synth.files import check_writable_folder
 
     check_writable_folder(out, "--out")
 
@@ -406,7 +406,7 @@ def _load_nocs_gt(path: Path, extents_path: str | None, split: str = "test", min
         return gts, notes
     extents = None
     if extents_path:
-        from synth.bop import read_json
+        from synth.files import read_json
 
         raw = read_json(extents_path, "extents file")
         if not isinstance(raw, dict):

@@ -50,9 +50,10 @@ import cv2
 import numpy as np
 
 from eval.protocols.data import pick_split
-from synth.bop import BopDataset, atomic_write_bytes
+from synth.bop import BopDataset
 from synth.camera_fit import frame_up, measure_view
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 from synth.units import MM_PER_M
 
 FORMAT = "s2r-gap/1"

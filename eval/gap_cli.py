@@ -9,7 +9,7 @@ from synth.cli_types import integer
 
 def _cmd_gap(args: argparse.Namespace) -> int:
     from eval.gap import gap
-    from synth.bop import check_writable_folder
+    from synth.files import check_writable_folder
 
     check_writable_folder(args.out, "--out")  # before reading and rendering both datasets
     paths = gap(args.synthetic, args.real, args.out, synthetic_split=args.synthetic_split,

@@ -11,8 +11,8 @@ from urllib.parse import quote
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 from synth.units import MM_PER_M
 
 

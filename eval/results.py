@@ -40,8 +40,9 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import atomic_write_bytes, load_scene_camera, read_json
+from synth.bop import load_scene_camera
 from synth.errors import UserError
+from synth.files import atomic_write_bytes, read_json
 from synth.units import MM_PER_M
 
 BOP_CSV_FIELDS = ("scene_id", "im_id", "obj_id", "score", "R", "t", "time")

@@ -43,8 +43,10 @@ from eval.show_records import (
 )
 from eval.silhouettes import Pose, SilhouetteRenderer
 from eval.studies.conditions import FrameCondition, read_variation_conditions
-from synth.bop import BopDataset, atomic_write_bytes, check_writable_folder, confined_path, read_mask
+from synth.bop import BopDataset
+from synth.bop_images import read_mask
 from synth.errors import UserError
+from synth.files import atomic_write_bytes, check_writable_folder, confined_path
 from synth.progress import progress_bar
 
 DEFAULT_FRAMES = 100

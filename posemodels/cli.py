@@ -214,7 +214,7 @@ def _is_results_file(out: Path) -> bool:
 
 def _check_results_out(out: str | os.PathLike) -> None:
     """UserError when :func:`_results_path` could not write into ``--out`` (a file or a folder)."""
-    from synth.bop import check_writable_file, check_writable_folder
+    from synth.files import check_writable_file, check_writable_folder
 
     if _is_results_file(Path(out)):
         check_writable_file(out, "--out")

@@ -75,7 +75,8 @@ from posemodels.object_points import (  # noqa: F401  (re-exported: the data con
     num_keypoints,
     symmetry_rotations,
 )
-from synth.bop import BopDataset, BopScene, load_models_meta, read_exr, read_mask, read_model_mesh
+from synth.bop import BopDataset, BopScene, load_models_meta, read_model_mesh
+from synth.bop_images import read_exr, read_mask
 from synth.errors import UserError
 from synth.geometry import pixel_grid_K
 from synth.units import MM_PER_M

@@ -44,8 +44,8 @@ import torch
 import torch.distributed as tdist
 
 from synth import locking
-from synth.bop import naming_os_errors
 from synth.errors import UserError
+from synth.files import naming_os_errors
 from synth.ownership import check_only_ours, remove_temporaries
 
 SCHEDULER_STEPS = ("epoch", "iteration")

@@ -49,8 +49,8 @@ from pathlib import Path
 import numpy as np
 
 from posemodels.crops import Region, SampleRef, box_reach_window, crop_box_points
-from synth.bop import naming_os_errors
 from synth.errors import UserError
+from synth.files import naming_os_errors
 from synth.ownership import remove_temporaries, staged_folder
 
 CACHE_FORMAT = "s2r-sample-cache/1"

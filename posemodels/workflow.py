@@ -46,9 +46,9 @@ from posemodels.study_inputs import (  # noqa: F401  (re-exported: parse_named_p
     parse_named_paths,
     run_label,
 )
-from synth.bop import confined_path
 from synth.cli_types import MAX_WORKERS, fraction, integer, seed, threads
 from synth.errors import UserError
+from synth.files import confined_path
 from synth.resources import PRESETS_DIR
 
 STUDY_FACTORS: dict[str, tuple[str, ...]] = {

@@ -42,8 +42,8 @@ from posemodels.zoo_catalog import (  # noqa: F401  (re-exported: zoo.read_card,
     zoo_path,
 )
 from synth import locking
-from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 
 MAX_FILE_BYTES = 10 * 1000 * 1000
 MAX_ZOO_BYTES = 40 * 1000 * 1000

@@ -5,22 +5,37 @@ existing tools read our output unchanged, and reads any BOP dataset (LM, LM-O, Y
 On disk poses, model coordinates and depth (times ``depth_scale``) are millimetres; everything this
 module returns is metres (conversion through :mod:`synth.units`, here and nowhere else).
 
-Writes are atomic (temporary file + ``os.replace``) so a killed run never leaves a half-written file.
+Writes are atomic (temporary file + ``os.replace``) so a killed run never leaves a half-written file
+(:mod:`synth.files`). The image files (RGB, depth, masks, EXR) are :mod:`synth.bop_images`'; both are
+re-exported here. This module owns our manifest, the records and scene files, and the dataset and scene views.
 """
 
 from __future__ import annotations
 
-import contextlib
-import json
 import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import cv2
 import numpy as np
 
+# The file primitives (synth.files) and image codecs (synth.bop_images) of the format, re-exported: the names
+# tests, docs and users import from synth.bop.
+from synth.bop_images import (  # noqa: F401
+    DEPTH_PNG_MAX,
+    EXR_COMPRESSIONS,
+    RGB_PNG_PARAMS,
+    depth_png_fits,
+    max_depth_png_m,
+    read_depth,
+    read_exr,
+    read_mask,
+    read_rgb,
+    write_depth_png,
+    write_exr,
+    write_mask,
+    write_rgb,
+)
 from synth.bop_records import (
     ERROR,
     Report,
@@ -36,121 +51,21 @@ from synth.bop_records import (
     numbers,
 )
 from synth.errors import UserError
+from synth.files import (  # noqa: F401
+    atomic_write_bytes,
+    check_writable_file,
+    check_writable_folder,
+    confined_path,
+    current_umask,
+    default_mode,
+    naming_os_errors,
+    read_json,
+    write_json,
+)
 from synth.geometry import UNRECORDED_PIXEL_CENTER
 from synth.units import MM_PER_M
 
-# ------------------------------------------------------------------ low-level atomic I/O
-
-
-def current_umask() -> int:
-    """The process's file-mode creation mask (read and restored at once: POSIX has no read-only call)."""
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-def default_mode(directory: bool = False) -> int:
-    """Permission bits a plain ``open()`` / ``mkdir()`` would give now: 0o666 (0o777) less the umask."""
-    return (0o777 if directory else 0o666) & ~current_umask()
-
-
-@contextlib.contextmanager
-def naming_os_errors(path: str | os.PathLike):
-    """Re-raise an ``OSError`` that names no file with ``path`` as its file name.
-
-    ``write()`` and ``close()`` errors (a full disk: ``ENOSPC``, a quota, an I/O error) carry no file name, and the
-    CLI's one line (``posemodels.commands.os_error_line``) then read "(path unknown)". Every writer wraps its writes
-    in this (or writes through :func:`atomic_write_bytes`, which does).
-    """
-    try:
-        yield
-    except OSError as e:
-        if e.filename is None:
-            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
-        raise
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (same-directory temporary file, then rename).
-
-    The file gets the permissions a plain ``open()`` would give (0o666 less the umask), not
-    ``mkstemp``'s private 0o600.
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        os.fchmod(fd, default_mode())
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        with naming_os_errors(path):  # write() errors (ENOSPC) name no file: name ours
-            raise
-
-
-def confined_path(root: str | os.PathLike, path: str | os.PathLike, what: str = "output") -> Path:
-    """``path`` unchanged when it lies inside ``root`` once every symlink on the way is followed.
-
-    The one guard of "no content of a dataset can make a command write outside the dataset or its ``--out``":
-    every writer that composes a target from a dataset's folders (a symlinked ``labels/``, split or scene
-    folder, ``models/``) passes the target through here before it writes or deletes. ``root`` itself may be a
-    symlink (the user named it); links inside it may point anywhere inside it.
-
-    Raises
-    ------
-    UserError
-        ``path`` resolves outside ``root``: the message names the path, where it leads and the fix.
-    """
-    root_real = Path(root).resolve()
-    target = Path(path).resolve()
-    if target != root_real and root_real not in target.parents:
-        link = next((q for q in (Path(path), *Path(path).parents) if q.is_symlink()), None)
-        via = f" (through the symlink {link})" if link is not None else ""
-        raise UserError(f"{what} {path} leads to {target}{via}, outside {root}; refusing to write there "
-                        f"(replace the link by a folder, or write elsewhere with --out)")
-    return Path(path)
-
-
-def check_writable_folder(path: str | os.PathLike, what: str = "--out") -> None:
-    """ValueError when ``path`` exists but is not a folder, or its nearest existing ancestor is not writable.
-
-    Lets commands refuse an output they cannot create before doing any work (as root the permission
-    bits do not stop writes, but a read-only filesystem still does).
-    """
-    p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise UserError(f"{what} {p} is a file, not a folder")
-    parent = next((q for q in p.parents if q.exists()), Path(".")) if not p.exists() else p
-    if not parent.is_dir():
-        raise UserError(f"{what} {p}: {parent} is a file, not a folder")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise UserError(f"{what} {p}: {parent} is not writable (read-only filesystem or no permission)")
-
-
-def check_writable_file(path: str | os.PathLike, what: str = "--out") -> None:
-    """UserError when file ``path`` could not be written (:func:`atomic_write_bytes` creates its folders): it is a
-    folder, an existing file that is not writable, or its nearest existing ancestor is a file or not writable.
-
-    For commands that write one output file after their work (``s2r predict``, ``calibrate-sensor``): checked
-    before the work, so a read-only ``--out`` is refused at once, not after minutes of computing.
-    """
-    p = Path(path)
-    if p.is_dir():
-        raise UserError(f"{what} {p} is a folder, not a file")
-    if p.exists() and not os.access(p, os.W_OK):
-        raise UserError(f"{what} {p} is not writable (read-only file or filesystem, or no permission)")
-    folder = next((q for q in p.parents if q.exists()), Path("."))
-    if not folder.is_dir():
-        raise UserError(f"{what} {p}: {folder} is a file, not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise UserError(f"{what} {p}: {folder} is not writable (read-only filesystem or no permission)")
-
-
-def _fmt_json(obj: object) -> str:
-    return json.dumps(obj, indent=1, sort_keys=False) + "\n"
+# ------------------------------------------------------------------ our manifest
 
 
 MANIFEST_PREFIX = "sim2real-pose/"  # the ``format`` of our manifests starts so (synth.generate.MANIFEST_FORMAT)
@@ -199,189 +114,6 @@ def _json_type(v: object) -> str:
     """How a JSON value reads in a message: ``a list``, ``null``, ..."""
     return {dict: "an object", list: "a list", str: "a string", bool: "a boolean", type(None): "null"}.get(
         type(v), "a number")
-
-
-def write_json(path: str | os.PathLike, obj: object) -> None:
-    """Write a JSON file atomically, with the indentation bop_toolkit uses (stable bytes)."""
-    atomic_write_bytes(path, _fmt_json(obj).encode("utf-8"))
-
-
-def _no_duplicate_keys(path: Path):
-    """A ``json`` object hook that refuses a key given twice in one object (Python keeps the last silently)."""
-
-    def hook(pairs: list[tuple[str, object]]) -> dict:
-        out: dict = {}
-        for k, v in pairs:
-            if k in out:
-                raise UserError(f"{path}: key {k!r} appears twice in one JSON object")
-            out[k] = v
-        return out
-
-    return hook
-
-
-def read_json(path: str | os.PathLike, what: str = "BOP file") -> object:
-    """The parsed content of a JSON file a user's dataset holds; every problem is a :class:`UserError`.
-
-    A missing file, a folder, bytes that are not UTF-8, malformed JSON and a key given twice in one object
-    are each one line naming ``what`` and ``path``.
-    """
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"missing {what}: {path}" + (" (a folder)" if path.is_dir() else ""))
-    try:
-        text = path.read_bytes().decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise UserError(f"{path}: {what} is not text (byte {e.start} is not UTF-8)") from None
-    try:
-        return json.loads(text, object_pairs_hook=_no_duplicate_keys(path))
-    except json.JSONDecodeError as e:
-        raise UserError(f"{path}: {what} is not valid JSON ({e})") from None
-    except RecursionError:
-        raise UserError(f"{path}: {what} is nested too deeply to read") from None
-
-
-_PNG_DEFAULT = (cv2.IMWRITE_PNG_COMPRESSION, 3)
-# Measured on lmo_like 640x480 frames (CPU ms per image, loaded 2-core machine): cv2's adaptive row
-# filters dominate the encoding time, not zlib. Depth: SUB filter + level 1 2.5 ms (was 5.8, files +15 %).
-# Binary masks: no filter + run-length zlib 0.6 ms (was 1.6-2.5, files 3x smaller).
-_PNG_DEPTH = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
-_PNG_MASK = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
-             cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE)
-
-
-_PNG_FAST = (cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB)
-RGB_PNG_PARAMS = {"default": _PNG_DEFAULT, "fast": _PNG_FAST}  # output.rgb_png (synth.config.OutputConfig)
-
-
-def _encode_png(img: np.ndarray, params: tuple[int, ...] = _PNG_DEFAULT) -> bytes:
-    ok, buf = cv2.imencode(".png", img, list(params))
-    if not ok:
-        raise UserError(f"could not encode PNG from array of shape {img.shape} dtype {img.dtype}")
-    return buf.tobytes()
-
-
-def write_rgb(path: str | os.PathLike, rgb: np.ndarray, jpg_quality: int = 95, png: str = "default") -> None:
-    """Write an RGB image (H, W, 3) uint8; format from the suffix (.png or .jpg).
-
-    ``png``: PNG encoder settings, a key of :data:`RGB_PNG_PARAMS` (same pixels, other bytes and speed).
-    """
-    rgb = np.asarray(rgb)
-    if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.dtype != np.uint8:
-        raise UserError(f"rgb must be (H, W, 3) uint8, got {rgb.shape} {rgb.dtype}")
-    if png not in RGB_PNG_PARAMS:
-        raise UserError(f"unknown PNG setting {png!r}; allowed: {sorted(RGB_PNG_PARAMS)}")
-    bgr = np.ascontiguousarray(rgb[..., ::-1])
-    if str(path).lower().endswith((".jpg", ".jpeg")):
-        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, jpg_quality])
-        if not ok:
-            raise UserError("could not encode JPEG")
-        atomic_write_bytes(path, buf.tobytes())
-    else:
-        atomic_write_bytes(path, _encode_png(bgr, RGB_PNG_PARAMS[png]))
-
-
-def read_rgb(path: str | os.PathLike) -> np.ndarray:
-    """Read an RGB image as (H, W, 3) uint8 (a grey image is expanded to 3 channels)."""
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if img is None:
-        raise UserError(f"could not read image {path} (missing or corrupt)")
-    return np.ascontiguousarray(img[..., ::-1])
-
-
-DEPTH_PNG_MAX = 65535  # uint16
-
-
-def max_depth_png_m(depth_scale: float) -> float:
-    """The largest z-depth, metres, a BOP uint16 depth PNG holds at ``depth_scale`` (mm per unit)."""
-    return DEPTH_PNG_MAX * float(depth_scale) / MM_PER_M
-
-
-def depth_png_fits(depth_max_m: float, depth_scale: float) -> bool:
-    """Whether a z-depth of ``depth_max_m`` metres is stored in a uint16 depth PNG at ``depth_scale``."""
-    return float(np.round(float(depth_max_m) * MM_PER_M / depth_scale)) <= DEPTH_PNG_MAX
-
-
-def write_depth_png(path: str | os.PathLike, depth_m: np.ndarray, depth_scale: float) -> None:
-    """Write z-depth (H, W) float metres as a BOP uint16 PNG: ``value * depth_scale`` = mm.
-
-    Raises ValueError when a depth does not fit in uint16 at this ``depth_scale``.
-    """
-    depth_m = np.asarray(depth_m)
-    if depth_m.ndim != 2:
-        raise UserError(f"depth must have shape (H, W), got {depth_m.shape}")
-    if not np.isfinite(depth_m).all() or (depth_m < 0).any():
-        raise UserError(f"{path}: depth contains NaN, inf or negative values")
-    q = np.round(depth_m.astype(np.float64) * MM_PER_M / depth_scale)
-    if not depth_png_fits(depth_m.max(initial=0.0), depth_scale):
-        raise UserError(
-            f"{path}: depth {depth_m.max():.3f} m does not fit uint16 with depth_scale {depth_scale}; "
-            "raise depth_scale"
-        )
-    atomic_write_bytes(path, _encode_png(q.astype(np.uint16), _PNG_DEPTH))
-
-
-def read_depth(path: str | os.PathLike, depth_scale: float) -> np.ndarray:
-    """Read a BOP depth PNG as z-depth (H, W) float32 metres (0 = no measurement)."""
-    d = cv2.imread(str(path), cv2.IMREAD_ANYDEPTH)
-    if d is None:
-        raise UserError(f"could not read depth image {path} (missing or corrupt)")
-    return (d.astype(np.float64) * (depth_scale / MM_PER_M)).astype(np.float32)
-
-
-def write_mask(path: str | os.PathLike, mask: np.ndarray) -> None:
-    """Write a binary mask (H, W) bool as an 8-bit PNG with values 0/255 (BOP convention)."""
-    mask = np.asarray(mask)
-    if mask.ndim != 2:
-        raise UserError(f"mask must have shape (H, W), got {mask.shape}")
-    # a bool mask's bytes are 0/1 already: viewing them as uint8 spares two full-image copies (0.3 of 0.9 ms)
-    img = mask.view(np.uint8) if mask.dtype == bool else mask.astype(bool).view(np.uint8)
-    atomic_write_bytes(path, _encode_png(img * np.uint8(255), _PNG_MASK))
-
-
-def read_mask(path: str | os.PathLike) -> np.ndarray:
-    """Read a BOP mask PNG as (H, W) bool."""
-    m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if m is None:
-        raise UserError(f"could not read mask {path} (missing or corrupt)")
-    return m > 127
-
-
-EXR_COMPRESSIONS = {"zip": "ZIP_COMPRESSION", "htj2k": "HTJ2K256_COMPRESSION", "none": "NO_COMPRESSION"}
-"""Lossless OpenEXR codecs of :func:`write_exr` (``output.exr_compression``), by OpenEXR constant name."""
-
-
-def write_exr(path: str | os.PathLike, channels: dict[str, np.ndarray], compression: str = "zip") -> None:
-    """Write float32 (H, W) channels to one OpenEXR file, atomically, with a lossless codec.
-
-    ``compression``: a key of :data:`EXR_COMPRESSIONS` (``zip`` by default; ``htj2k`` needs OpenEXR >= 3.4
-    to write and to read).
-    """
-    import OpenEXR
-
-    if compression not in EXR_COMPRESSIONS:
-        raise UserError(f"unknown EXR compression {compression!r}; allowed: {sorted(EXR_COMPRESSIONS)}")
-    codec = getattr(OpenEXR, EXR_COMPRESSIONS[compression], None)
-    if codec is None:
-        raise UserError(f"EXR compression {compression!r} needs a newer OpenEXR than {OpenEXR.__version__}")
-    chans = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
-    header = {"compression": codec, "type": OpenEXR.scanlineimage}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with OpenEXR.File(header, chans) as f:
-        f.write(str(tmp))
-    os.replace(tmp, path)
-
-
-def read_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:
-    """Read all channels of an OpenEXR file as float32 (H, W) arrays."""
-    import OpenEXR
-
-    if not Path(path).is_file():
-        raise UserError(f"missing EXR file: {path}")
-    with OpenEXR.File(str(path)) as f:
-        return {k: np.array(c.pixels, dtype=np.float32) for k, c in f.channels().items()}
 
 
 # ------------------------------------------------------------------ records

@@ -465,7 +465,7 @@ def write_sensor_yaml(path: str | Path, cal: Calibration) -> Path:
     body = yaml.safe_dump(cal.sensor_section(), sort_keys=False)
     path.parent.mkdir(parents=True, exist_ok=True)
     title = "# sensor section fitted by s2r calibrate-sensor; use as `sensor:` in a scene config\n"
-    from synth.bop import naming_os_errors
+    from synth.files import naming_os_errors
 
     with naming_os_errors(path):
         path.write_text(f"{title}{head}{body}")

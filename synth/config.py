@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from synth.bop import check_split_name, max_depth_png_m
+from synth.bop import check_split_name
+from synth.bop_images import max_depth_png_m
 from synth.config_overrides import apply_sets, expand_variables
 from synth.errors import ConfigError
 from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix

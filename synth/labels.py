@@ -29,8 +29,8 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
-from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 from synth.geometry import backproject_depth, check_K
 from synth.linalg import matmul
 

@@ -26,8 +26,8 @@ def _cmd_fit_camera(args: argparse.Namespace) -> int:
 
 
 def _cmd_calibrate_sensor(args: argparse.Namespace) -> int:
-    from synth.bop import check_writable_file
     from synth.calibration import calibrate, write_sensor_yaml
+    from synth.files import check_writable_file
 
     if args.out:
         check_writable_file(args.out, "--out")  # before the fit, which renders every frame

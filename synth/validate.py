@@ -49,7 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
-from synth.bop import image_path, manifest_pixel_center, read_json, read_our_manifest
+from synth.bop import image_path, manifest_pixel_center, read_our_manifest
 from synth.bop_records import (
     ERROR,
     WARNING,
@@ -68,6 +68,7 @@ from synth.bop_records import (
 )
 from synth.cli_types import integer, seed
 from synth.errors import UserError
+from synth.files import read_json
 from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -10,9 +10,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from synth.bop import BopDataset, read_json
+from synth.bop import BopDataset
 from synth.bop_records import is_int
 from synth.errors import UserError
+from synth.files import read_json
 
 
 @dataclass(frozen=True)

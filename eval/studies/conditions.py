@@ -19,8 +19,9 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from synth.bop import BopDataset, read_json
+from synth.bop import BopDataset
 from synth.errors import UserError
+from synth.files import read_json
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ from eval.overlays import EST_COLORS, GT_COLOR, box_corners, draw_box, encode_im
 from eval.report import md_image, md_text
 from eval.results import PoseEstimate
 from eval.studies.conditions import FrameCondition
-from synth.bop import BopDataset, atomic_write_bytes
+from synth.bop import BopDataset
+from synth.files import atomic_write_bytes
 
 
 def _clean(x):

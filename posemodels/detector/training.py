@@ -41,8 +41,8 @@ from posemodels.loop import (
     run_epochs,
 )
 from posemodels.precision import autocast_forward, resolve_precision
-from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 
 BEST_KEY = "val_mAP50_95"
 

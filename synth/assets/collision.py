@@ -21,8 +21,8 @@ import trimesh
 from scipy.spatial import ConvexHull, QhullError
 
 from synth.assets.model import ObjectModel
-from synth.bop import atomic_write_bytes
 from synth.errors import UserError
+from synth.files import atomic_write_bytes
 
 DEFAULT_CACHE_DIR = Path("~/.cache/sim2real-pose/coacd")
 log = logging.getLogger(__name__)

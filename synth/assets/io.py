@@ -26,8 +26,8 @@ import trimesh
 from synth.assets.model import ObjectModel, cached_diameter, check_mesh, set_cached_diameter, vertex_rgba
 from synth.assets.remesh import EVAL_MAX_EDGE_MM, subdivide_to_max_edge
 from synth.assets.symmetry import continuous_from_bop, continuous_to_bop, discrete_from_bop, discrete_to_bop
-from synth.bop import atomic_write_bytes, default_mode, naming_os_errors
 from synth.errors import UserError
+from synth.files import atomic_write_bytes, default_mode, naming_os_errors
 from synth.ownership import check_only_ours, staged_folder
 from synth.units import m_to_mm, mm_to_m, unit_scale
 
