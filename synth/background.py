@@ -53,6 +53,17 @@ class BackgroundParams:
     desk_grid_m : vertex spacing of the desk top.
     clutter_physics : drop the desk clutter with MuJoCo before the targets (a desk ring around the workspace
         holds it up; the targets then meet it as static obstacles), instead of standing it upright unsimulated.
+    desk_fine_reach_m : 0: the whole desk top has vertices ``desk_grid_m`` apart; > 0: only within this distance
+        of the workspace centre (along x and y), 4 times farther apart beyond (a desk that fills the view, at a
+        third of the triangles).
+    clutter_reach_m : 0: desk clutter stands anywhere on the desk ring; > 0: within this distance of the
+        workspace's edge (dense around the objects on a desk that fills the view).
+    flat_items : at most this many papers, boards and printed patterns lie flat on the desk (drawn in [half, all];
+        :mod:`synth.desk`), anywhere within ``flat_reach_m`` of the workspace centre (under the targets too).
+    flat_size_m : (low, high) long side of a flat item.
+    flat_reach_m : flat items' centres stay within this distance of the workspace centre along x and y.
+    marker_board_m : side of a marker board (white, a ring of black square markers, as in LM-O) under the
+        workspace; 0: none.
     color_jitter : without a ``textures`` section, surfaces get plain random colours; this scales their
         noise (0: flat).
     """
@@ -70,6 +81,12 @@ class BackgroundParams:
     desk_grid_m: float = field(default=0.015, metadata=param_range(0.002, 1.0))
     clutter_physics: bool = False
     color_jitter: float = field(default=1.0, metadata=param_range(0.0, 1.0))
+    desk_fine_reach_m: float = field(default=0.0, metadata=param_range(0.0, 50.0))
+    clutter_reach_m: float = field(default=0.0, metadata=param_range(0.0, 50.0))
+    flat_items: int = field(default=0, metadata=param_range(0, 200))
+    flat_size_m: tuple[float, float] = field(default=(0.15, 0.45), metadata=param_pair(0.01, 5.0, ordered=True))
+    flat_reach_m: float = field(default=0.8, metadata=param_range(0.05, 50.0))
+    marker_board_m: float = field(default=0.0, metadata=param_range(0.0, 5.0))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "background")
@@ -277,7 +294,9 @@ def build_background(
     dy0, dy1 = max(-hy - m[2], y0 + 0.05), min(hy + m[3], y1 - 0.05)
     top_z = -0.02 if workspace.kind == "bin" else 0.0
     th = 0.03
-    desk = grid_box((dx0, dy0, top_z - th), (dx1, dy1, top_z), params.desk_grid_m, skip_bottom=True)
+    from synth.desk import desk_slab, draw_desk_flats  # the desk top, and what lies flat on it
+
+    desk, n_flat, face_z = desk_slab(params, rng, (dx0, dx1, dy0, dy1), top_z, th)
     meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
     leg = 0.05
     legs = _mesh([
@@ -287,14 +306,17 @@ def build_background(
     meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
     # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
     clutter: list[dict] = []
-    _desk_clutter(params, rng, painter, list(distractors or []), texture_source, target_colors, (dx0, dx1, dy0, dy1),
-                  (hx, hy), top_z, meshes, clutter)
+    if n_flat or params.marker_board_m:
+        draw_desk_flats(params, rng, painter, (dx0, dx1, dy0, dy1), n_flat, top_z, meshes, clutter)
+    _desk_clutter(params, rng, painter, list(distractors or []), texture_source, target_colors,
+                  _clutter_ring(params, (dx0, dx1, dy0, dy1), (hx, hy)), (hx, hy), top_z, meshes, clutter)
     _floor_clutter(params, rng, painter, (x0, x1, y0, y1), (dx0, dx1, dy0, dy1), zf, meshes, clutter)
     record = {
         "room": {"wall_distance_m": {"-x": float(walls[0]), "+x": float(walls[1]), "-y": float(walls[2]),
                                      "+y": float(walls[3])},
                  "table_height_m": table_h, "wall_height_m": wall_h, "ceiling": bool(params.ceiling)},
-        "desk": {"x_m": [float(dx0), float(dx1)], "y_m": [float(dy0), float(dy1)], "top_z_m": top_z},
+        "desk": {"x_m": [float(dx0), float(dx1)], "y_m": [float(dy0), float(dy1)], "top_z_m": top_z,
+                 **({"face_z_m": face_z} if face_z != top_z else {})},
         "clutter": clutter,
         "surfaces": painter.surfaces,
         "triangles": int(sum(len(b.mesh.faces) for b in meshes)),
@@ -325,6 +347,15 @@ def _room(params: BackgroundParams, rng: np.random.Generator, painter: _Painter,
         ceiling = grid_quad((x0, y0, zc), (0, y1 - y0, 0), (x1 - x0, 0, 0), max(g, 0.25))
         meshes.append(painter.paint("ceiling", ceiling, (1.0, 3.0)))
     return meshes, walls, table_h, wall_h
+
+
+def _clutter_ring(params: BackgroundParams, desk: tuple, ws: tuple[float, float]) -> tuple:
+    """The part of the desk (x0, x1, y0, y1) where standing clutter may go: all of it, or (``clutter_reach_m``)
+    what lies within that distance of the workspace's edge."""
+    if params.clutter_reach_m <= 0:
+        return desk
+    r = float(params.clutter_reach_m)
+    return (max(desk[0], -ws[0] - r), min(desk[1], ws[0] + r), max(desk[2], -ws[1] - r), min(desk[3], ws[1] + r))
 
 
 def _desk_spot(rng: np.random.Generator, desk: tuple, ws: tuple[float, float], r: float, placed: list):
