@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -11,6 +12,7 @@ import yaml
 
 from synth import bop
 from synth.config import ConfigError, config_from_dict
+from synth.config_overrides import expand_variables
 from synth.generate import generate
 from synth.labels import read_label_image
 
@@ -155,6 +157,8 @@ def _tiny_preset(name: str) -> dict:
         d["objects"]["targets"] = [3, 3]
     if d.get("variations", {}).get("factor") == "camera":
         d["variations"]["values"] = [{"preset": v, "width": 80, "height": 60} for v in d["variations"]["values"]]
+    if "from_dataset" in d["camera"]:  # the camera fitted to the real LM-O frames under $BOP_PATH (tests/conftest.py)
+        d["camera"] = expand_variables(d["camera"], {"BOP_PATH": os.environ["BOP_PATH"]})
     return d
 
 
