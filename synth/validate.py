@@ -64,58 +64,24 @@ from synth.bop_records import (
     image_size_problem,
     instance_count_problem,
     is_int,
-    numbers,
 )
 from synth.cli_types import integer, seed
 from synth.errors import UserError
 from synth.files import read_json
-from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset, pixel_grid_K
+from synth.geometry import PIXEL_CENTERS, UNRECORDED_PIXEL_CENTER, pixel_centre_offset
+from synth.validate_content import (
+    GEOMETRY_REL_TOL,
+    GEOMETRY_REL_TOL_EVAL,
+    ModelRenderer,
+    check_frame_content,
+    check_models_geometry,
+)
+from synth.validate_records import Collector, Frame, Problem
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PNG_IEND = b"IEND\xaeB`\x82"
 DEFAULT_SAMPLE = 50
 DEFAULT_DELTA_MM = 15.0
-VISIB_FRACT_TOL = 0.03
-VISIB_FRACT_TOL_DEFAULT = VISIB_FRACT_TOL
-SILHOUETTE_MIN_IOU = 0.9
-
-
-@dataclass(frozen=True)
-class Problem:
-    """One finding.
-
-    Attributes:
-        file: path relative to the dataset root (``"."`` for the root itself).
-        frame: image id it concerns, or None.
-        check: short category, e.g. ``missing-file``, ``truncated-image``, ``pose-units``.
-        message: what is wrong, with the values, and where possible what to do.
-        level: ``"error"`` or ``"warning"`` (warnings do not fail validation).
-    """
-
-    file: str
-    frame: int | None
-    check: str
-    message: str
-    level: str = ERROR
-
-    def __str__(self) -> str:
-        where = self.file if self.frame is None else f"{self.file} [frame {self.frame}]"
-        return f"{self.level.upper()} {where}: {self.check}: {self.message}"
-
-
-class _Collector:
-    def __init__(self, root: Path) -> None:
-        self.root = root
-        self.problems: list[Problem] = []
-
-    def rel(self, p: Path) -> str:
-        try:
-            return p.relative_to(self.root).as_posix() or "."
-        except ValueError:
-            return str(p)
-
-    def add(self, path: Path, frame: int | None, check: str, message: str, level: str = ERROR) -> None:
-        self.problems.append(Problem(self.rel(path), frame, check, message, level))
 
 
 # ------------------------------------------------------------------ image headers
@@ -168,7 +134,7 @@ def _image_header(path: Path) -> tuple[_ImageHeader | None, str | None]:
 # ------------------------------------------------------------------ JSON field checks (synth.bop_records)
 
 
-def _reporter(c: _Collector, path: Path, im_id: int | None = None):
+def _reporter(c: Collector, path: Path, im_id: int | None = None):
     """A :data:`synth.bop_records.Report` that collects into ``c`` for ``path`` and frame ``im_id``."""
 
     def report(check: str, message: str, level: str = ERROR) -> None:
@@ -177,7 +143,7 @@ def _reporter(c: _Collector, path: Path, im_id: int | None = None):
     return report
 
 
-def _load_json(c: _Collector, path: Path, required: bool = True) -> object | None:
+def _load_json(c: Collector, path: Path, required: bool = True) -> object | None:
     """The parsed file, through the reader's :func:`synth.bop.read_json` (duplicate keys, non-UTF-8 and malformed
     JSON are problems here as they are errors there), or None after reporting why not."""
     if not path.is_file():
@@ -193,7 +159,7 @@ def _load_json(c: _Collector, path: Path, required: bool = True) -> object | Non
     return None
 
 
-def _check_models(c: _Collector, root: Path) -> dict[int, ModelRecord]:
+def _check_models(c: Collector, root: Path) -> dict[int, ModelRecord]:
     mdir = root / "models"
     info_path = mdir / "models_info.json"
     raw = _load_json(c, info_path)
@@ -210,27 +176,15 @@ def _check_models(c: _Collector, root: Path) -> dict[int, ModelRecord]:
 # ------------------------------------------------------------------ scenes
 
 
-@dataclass
-class _Frame:
-    scene_dir: Path
-    im_id: int
-    cam: dict
-    gt: list[dict]
-    info: list[dict | None] | None
-    rgb: Path | None
-    depth: Path | None
-    masks: dict[str, list[Path | None]]
-
-
 MODALITY_FOLDERS = ("depth", "mask", "mask_visib")
 
 
-def _scene_file(c: _Collector, path: Path) -> dict[int, object] | None:
+def _scene_file(c: Collector, path: Path) -> dict[int, object] | None:
     raw = _load_json(c, path)
     return None if raw is None else frame_dict(raw, _reporter(c, path))
 
 
-def _check_scene(c: _Collector, sdir: Path, models: dict[int, ModelRecord], strict: bool) -> list[_Frame]:
+def _check_scene(c: Collector, sdir: Path, models: dict[int, ModelRecord], strict: bool) -> list[Frame]:
     cam_p, gt_p, info_p = sdir / "scene_camera.json", sdir / "scene_gt.json", sdir / "scene_gt_info.json"
     cams, gts, infos = _scene_file(c, cam_p), _scene_file(c, gt_p), _scene_file(c, info_p)
     for leftover in sorted(sdir.glob(".*")):
@@ -242,7 +196,7 @@ def _check_scene(c: _Collector, sdir: Path, models: dict[int, ModelRecord], stri
             check_frame_ids(set(cams), name, set(d), _reporter(c, p))
     diameters = {o: m.diameter_mm for o, m in models.items()}
 
-    frames: list[_Frame] = []
+    frames: list[Frame] = []
     have = {m: 0 for m in MODALITY_FOLDERS}
     lacking: dict[str, list[tuple[int, Path]]] = {m: [] for m in MODALITY_FOLDERS}
     for im_id, e in cams.items():
@@ -276,7 +230,7 @@ def _check_scene(c: _Collector, sdir: Path, models: dict[int, ModelRecord], stri
                     lacking[kind].append((im_id, p))
                     lst.append(None)
             masks[kind] = lst
-        frame = _Frame(sdir, im_id, cam, gt or [], info, rgb, depth, masks)
+        frame = Frame(sdir, im_id, cam, gt or [], info, rgb, depth, masks)
         _check_headers(c, frame)
         frames.append(frame)
 
@@ -298,7 +252,7 @@ def _check_scene(c: _Collector, sdir: Path, models: dict[int, ModelRecord], stri
     return frames
 
 
-def _check_headers(c: _Collector, f: _Frame) -> None:
+def _check_headers(c: Collector, f: Frame) -> None:
     """Completeness, format and size of every image of a frame (headers only)."""
     W, H = f.cam["width"], f.cam["height"]
     sizes: dict[str, tuple[int, int]] = {}
@@ -341,207 +295,6 @@ def _check_headers(c: _Collector, f: _Frame) -> None:
             c.add(f.scene_dir / "scene_camera.json", f.im_id, "bad-intrinsics",
                   f"principal point ({K[0, 2]}, {K[1, 2]}) lies outside the {w}x{h} image")
             f.cam["ok"] = False
-
-
-# ------------------------------------------------------------------ content checks (sampled frames)
-
-
-def _read_mask_checked(c: _Collector, p: Path, im_id: int) -> np.ndarray | None:
-    import cv2
-
-    m = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
-    if m is None or m.ndim != 2:
-        c.add(p, im_id, "corrupt-image", "mask could not be decoded as a single-channel image")
-        return None
-    vals = np.unique(m)
-    if not set(vals.tolist()) <= {0, 255}:
-        c.add(p, im_id, "bad-mask-format", f"mask values must be 0 or 255, found {vals[:6].tolist()}")
-    return m > 127
-
-
-def _check_content(c: _Collector, f: _Frame, models: dict[int, ModelRecord], renderer, delta_mm: float,
-                   pixel_center: str = UNRECORDED_PIXEL_CENTER) -> None:
-    import cv2
-
-    if f.rgb is not None and cv2.imread(str(f.rgb), cv2.IMREAD_UNCHANGED) is None:
-        c.add(f.rgb, f.im_id, "corrupt-image", "rgb image could not be decoded")
-    depth_m = None
-    if f.depth is not None and f.cam["depth_scale"] is not None:
-        d = cv2.imread(str(f.depth), cv2.IMREAD_UNCHANGED)
-        if d is None:
-            c.add(f.depth, f.im_id, "corrupt-image", "depth image could not be decoded")
-        else:
-            depth_m = d.astype(np.float64) * f.cam["depth_scale"] / 1000.0
-            if not (depth_m > 0).any():
-                c.add(f.depth, f.im_id, "empty-depth", "depth image has no valid (non-zero) pixel")
-    masks = {kind: [None if p is None else _read_mask_checked(c, p, f.im_id) for p in f.masks[kind]]
-             for kind in ("mask", "mask_visib")}
-    for k, g in enumerate(f.gt):
-        mv = masks["mask_visib"][k] if k < len(masks["mask_visib"]) else None
-        ma = masks["mask"][k] if k < len(masks["mask"]) else None
-        pv = f.masks["mask_visib"][k] if k < len(f.masks["mask_visib"]) else None
-        if mv is not None and ma is not None and mv.shape == ma.shape:
-            outside = int((mv & ~ma).sum())
-            if outside > max(2, 0.01 * mv.sum()):
-                c.add(pv, f.im_id, "mask-mismatch",
-                      f"instance {k}: {outside} of {int(mv.sum())} visible pixels lie outside the amodal mask "
-                      f"{f.masks['mask'][k].name}")
-        info = f.info[k] if f.info is not None and k < len(f.info) else None
-        if mv is not None and info is not None:
-            n = int(mv.sum())
-            if abs(n - info["px_count_visib"]) > max(2, 0.01 * info["px_count_visib"]):
-                c.add(pv, f.im_id, "mask-mismatch",
-                      f"instance {k}: mask has {n} pixels but scene_gt_info.json px_count_visib is "
-                      f"{info['px_count_visib']}")
-        m = models.get(g["obj_id"]) if g["obj_id"] is not None else None
-        if mv is not None and depth_m is not None and m is not None and g["t_mm"] is not None \
-                and mv.shape == depth_m.shape and g["t_mm"][2] > 0:
-            z = depth_m[mv & (depth_m > 0)] * 1000.0
-            if len(z) >= 10:
-                med, tz = float(np.median(z)), float(g["t_mm"][2])
-                if abs(med - tz) > m.diameter_mm + 0.05 * tz:
-                    c.add(pv, f.im_id, "mask-depth",
-                          f"instance {k} (obj {g['obj_id']}): depth under the visible mask is {med:.0f} mm "
-                          f"(median) but the object is at t_z = {tz:.0f} mm (diameter {m.diameter_mm:.0f} mm): "
-                          "wrong mask (swapped?), wrong pose or wrong depth_scale")
-    if renderer is not None:
-        _check_rendered(c, f, models, renderer, masks, depth_m, delta_mm, pixel_center)
-
-
-def _check_rendered(c: _Collector, f: _Frame, models, renderer, masks, depth_m, delta_mm: float,
-                    pixel_center: str = UNRECORDED_PIXEL_CENTER) -> None:
-    from synth.visibility import frame_visibility
-
-    usable = [k for k, g in enumerate(f.gt)
-              if g["obj_id"] in models and g["R"] is not None and g["t_mm"] is not None and g["t_mm"][2] > 0]
-    if not usable or f.cam["width"] is None or not f.cam["ok"]:
-        return
-    if not any(m is not None for m in masks["mask"]) and depth_m is None:
-        return
-    K, W, H = pixel_grid_K(f.cam["K"], pixel_center), f.cam["width"], f.cam["height"]  # K: pixels meet rays
-    amodal = {}
-    for k in usable:
-        g = f.gt[k]
-        key = renderer.ensure(g["obj_id"])
-        if key is None:
-            continue
-        amodal[k] = renderer.r.render_amodal(key, g["R"], g["t_mm"] / 1000.0, K, W, H)
-    sil = {k: a.depth > 0 for k, a in amodal.items()}
-    for k, s in sil.items():
-        ma = masks["mask"][k] if k < len(masks["mask"]) else None
-        if ma is None or ma.shape != s.shape:
-            continue
-        iou = _iou(ma, s)
-        if iou < SILHOUETTE_MIN_IOU and (ma.any() or s.any()):
-            best = max(((_iou(ma, s2), j) for j, s2 in sil.items() if j != k), default=(0.0, None))
-            hint = (f"; it matches instance {best[1]} (IoU {best[0]:.2f}): masks swapped?"
-                    if best[1] is not None and best[0] > max(iou, 0.5) else "; wrong mask or wrong pose?")
-            c.add(f.masks["mask"][k], f.im_id, "mask-mismatch",
-                  f"instance {k} (obj {f.gt[k]['obj_id']}): mask differs from the model rendered at its GT pose "
-                  f"(IoU {iou:.2f}){hint}")
-    if depth_m is None or f.info is None or depth_m.shape != (H, W):
-        return
-    keys = sorted(amodal)
-    vis = frame_visibility([amodal[k] for k in keys], depth_m.astype(np.float32), K, delta=delta_mm / 1000.0)
-    p_info = f.scene_dir / "scene_gt_info.json"
-    for k, v in zip(keys, vis, strict=True):
-        info = f.info[k] if k < len(f.info) else None
-        if info is None:
-            continue
-        a, a_rec = info["px_count_all"], v.info.px_count_all
-        if abs(a - a_rec) > max(10, 0.02 * a):
-            c.add(p_info, f.im_id, "visib-recompute",
-                  f"instance {k} (obj {f.gt[k]['obj_id']}): px_count_all {a} but the model rendered at its pose "
-                  f"covers {a_rec} px")
-        if abs(info["visib_fract"] - v.info.visib_fract) > VISIB_FRACT_TOL:
-            c.add(p_info, f.im_id, "visib-recompute",
-                  f"instance {k} (obj {f.gt[k]['obj_id']}): visib_fract {info['visib_fract']:.3f} but recomputed "
-                  f"{v.info.visib_fract:.3f} (bop19, delta {delta_mm:g} mm, on this frame's depth)")
-
-
-def _iou(a: np.ndarray, b: np.ndarray) -> float:
-    u = int((a | b).sum())
-    return 1.0 if u == 0 else int((a & b).sum()) / u
-
-
-GEOMETRY_ABS_TOL_MM = 0.01  # models_info.json values are rounded; BOP's own agree with the meshes to 1e-3 mm
-GEOMETRY_REL_TOL = 1e-4  # of the diameter
-GEOMETRY_REL_TOL_EVAL = 1e-2  # models_eval/: its info describes models/, its meshes are re-sampled
-
-
-def _check_models_geometry(c: _Collector, mdir: Path, mesh_dir: Path, rel_tol: float) -> None:
-    """Recompute each model's diameter and box from its PLY and report ``models_info.json`` values that differ.
-
-    Metrics scale their thresholds by the diameter, so a wrong one silently changes every score
-    (doubling one moved a BOP19 AR from 0.8917 to 0.9010). Recomputed as bop_toolkit does: the
-    exact largest vertex distance, and the axis-aligned box of the vertices, in millimetres, from the
-    PLYs in ``mesh_dir``; a value is reported when it differs by more than ``rel_tol`` x diameter.
-    """
-    info_path = mdir / "models_info.json"
-    if not info_path.is_file():
-        return
-    try:
-        raw = read_json(info_path)
-    except (UserError, OSError):
-        return  # reported by _check_models (models/) or unreadable: nothing to compare
-    if not isinstance(raw, dict):
-        return
-    from synth.assets.io import load_mesh
-    from synth.assets.model import cached_diameter
-
-    for k, e in raw.items():
-        ply = mesh_dir / f"obj_{int(k):06d}.ply" if str(k).isdigit() else None
-        if ply is None or not isinstance(e, dict) or not ply.is_file():
-            continue
-        try:
-            mesh = load_mesh(ply, "mm")
-        except ValueError as err:
-            if mdir == mesh_dir:
-                c.add(ply, None, "bad-model", str(err))
-            continue
-        v = np.asarray(mesh.vertices, dtype=np.float64) * 1000.0
-        lo = v.min(axis=0)
-        want = {"diameter": cached_diameter(mesh) * 1000.0}
-        want.update({f"min_{a}": float(x) for a, x in zip("xyz", lo, strict=True)})
-        want.update({f"size_{a}": float(x) for a, x in zip("xyz", v.max(axis=0) - lo, strict=True)})
-        bad = []
-        for f, w in want.items():
-            got = numbers([e.get(f)], 1)
-            if got is not None and abs(float(got[0]) - w) > max(GEOMETRY_ABS_TOL_MM, rel_tol * want["diameter"]):
-                bad.append(f"{f} {float(got[0]):.4f} (mesh: {w:.4f})")
-        if bad:
-            c.add(info_path, None, "models-info-mismatch",
-                  f"object {k}: {', '.join(bad)} mm; {c.rel(info_path)} does not describe {c.rel(ply)} "
-                  "(metrics scale by the diameter); recompute it from the mesh")
-
-
-class _ModelRenderer:
-    """Renderer with the dataset's models loaded on demand (metres)."""
-
-    def __init__(self, c: _Collector, root: Path) -> None:
-        from synth.render import Renderer
-
-        self.c, self.root = c, root
-        self.r = Renderer()
-        self.keys: dict[int, str | None] = {}
-
-    def ensure(self, obj_id: int) -> str | None:
-        if obj_id not in self.keys:
-            from synth.assets.io import load_mesh
-
-            p = self.root / "models" / f"obj_{obj_id:06d}.ply"
-            key = None
-            if p.is_file():
-                try:
-                    self.r.add_mesh(f"obj{obj_id}", load_mesh(p, "mm"))
-                    key = f"obj{obj_id}"
-                except ValueError as e:
-                    self.c.add(p, None, "bad-model", str(e))
-            self.keys[obj_id] = key
-        return self.keys[obj_id]
-
-    def close(self) -> None:
-        self.r.close()
 
 
 # ------------------------------------------------------------------ dataset
@@ -598,22 +351,45 @@ def validate_dataset(
     if pixel_center is not None:
         pixel_centre_offset(pixel_center)  # raises on an unknown convention
     rng = np.random.default_rng(0) if rng is None else rng
-    c = _Collector(root)
+    c = Collector(root)
     try:
         manifest = read_our_manifest(root)
     except UserError as e:  # truncated, not JSON, or ours and malformed: reported, and checked as if absent
         c.add(root / "manifest.json", None, "bad-manifest", str(e).removeprefix(f"{root / 'manifest.json'}: "))
         manifest = None
     strict = manifest is not None if strict is None else strict
+    models = _check_root(c, root)
+    found, wanted = _select_splits(c, root, splits)
+    if manifest is not None:
+        _check_manifest(c, root, manifest, found, None if wanted is None else set(wanted))
+    frames, delta_mm = _check_splits(c, root, found, manifest, models, strict)
+    if not frames:
+        return c.problems
+    idx = np.arange(len(frames))
+    if sample is not None and sample < len(frames):
+        idx = np.sort(rng.choice(len(frames), size=sample, replace=False))
+    renderer = _model_renderer(c, root) if render and models else None
+    centres = _pixel_centres(c, root, found, manifest, pixel_center)
+    _check_sampled(c, [frames[int(i)] for i in idx], models, renderer, delta_mm, centres)
+    return c.problems
+
+
+def _check_root(c: Collector, root: Path) -> dict[int, ModelRecord]:
+    """The models (``models_info.json``, PLYs, their geometry) and leftover temporary files of the root."""
     models = _check_models(c, root)
-    _check_models_geometry(c, root / "models", root / "models", GEOMETRY_REL_TOL)
+    check_models_geometry(c, root / "models", root / "models", GEOMETRY_REL_TOL)
     # BOP's models_eval/models_info.json repeats the full models' values (LM-O: identical files), while its
     # resampled meshes differ from them by up to ~0.5 % of the diameter: compare with models/, loosely.
-    _check_models_geometry(c, root / "models_eval", root / "models", GEOMETRY_REL_TOL_EVAL)
+    check_models_geometry(c, root / "models_eval", root / "models", GEOMETRY_REL_TOL_EVAL)
     for leftover in sorted(root.glob(".*")):
         if leftover.name.endswith(".tmp") or leftover.name.startswith(".models."):
             c.add(leftover, None, "leftover-temp", "temporary file/folder of an interrupted write", WARNING)
+    return models
 
+
+def _select_splits(c: Collector, root: Path, splits: Iterable[str] | None) -> tuple[dict[str, list[Path]],
+                                                                                     list[str] | None]:
+    """``(split -> scene folders, the splits asked for or None)``; a split asked for and absent is a problem."""
     found = _scene_dirs(root)
     wanted = None
     if splits is not None:
@@ -624,10 +400,15 @@ def validate_dataset(
         found = {s: v for s, v in found.items() if s in wanted}
     if not found:
         c.add(root, None, "missing-file", "no split folder with scene folders (SSSSSS/) found")
+    return found, wanted
+
+
+def _check_splits(c: Collector, root: Path, found: dict[str, list[Path]], manifest: dict | None,
+                  models: dict[int, ModelRecord], strict: bool) -> tuple[list[Frame], float]:
+    """Every scene of ``found`` checked (files, JSON, headers, poses): ``(its frames, the visibility delta, mm)``,
+    the delta from our manifest's config where it records one."""
     delta_mm = DEFAULT_DELTA_MM
-    if manifest is not None:
-        _check_manifest(c, root, manifest, found, None if wanted is None else set(wanted))
-    frames: list[_Frame] = []
+    frames: list[Frame] = []
     for split, scenes in found.items():
         for leftover in sorted((root / split).glob(".*")):
             c.add(leftover, None, "leftover-temp", "temporary folder of an interrupted run", WARNING)
@@ -638,37 +419,44 @@ def validate_dataset(
             cfg_delta = entry.get("config", {}).get("annotation", {}).get("visib_delta_mm")
             if isinstance(cfg_delta, (int, float)) and cfg_delta > 0:
                 delta_mm = float(cfg_delta)
+    return frames, delta_mm
 
-    if not frames:
-        return c.problems
-    idx = np.arange(len(frames))
-    if sample is not None and sample < len(frames):
-        idx = np.sort(rng.choice(len(frames), size=sample, replace=False))
-    renderer = None
-    if render and models:
-        try:
-            renderer = _ModelRenderer(c, root)
-        except Exception as e:  # no OpenGL on this machine: the rendered checks are skipped, and said so
-            c.add(root, None, "render-skipped", f"rendered checks skipped: no OpenGL renderer ({e})", WARNING)
+
+def _pixel_centres(c: Collector, root: Path, found: dict[str, list[Path]], manifest: dict | None,
+                   pixel_center: str | None) -> dict[str, str]:
+    """The pixel-centre convention of each split's rendered checks (an unknown recorded one is a problem)."""
     centres = {split: pixel_center or manifest_pixel_center(manifest or {}, split) for split in found}
     for split, pc in centres.items():
         if pc not in PIXEL_CENTERS:
             c.add(root / "manifest.json", None, "bad-field",
                   f"split {split!r}: unknown annotation.pixel_center {pc!r}; allowed: {sorted(PIXEL_CENTERS)}")
             centres[split] = UNRECORDED_PIXEL_CENTER
+    return centres
+
+
+def _model_renderer(c: Collector, root: Path) -> ModelRenderer | None:
+    """The renderer of the rendered checks, or None (and a warning) where this machine has no OpenGL."""
     try:
-        for i in idx:
-            f = frames[int(i)]
-            _check_content(c, f, models, renderer, delta_mm, centres.get(f.scene_dir.parent.name,
-                                                                         UNRECORDED_PIXEL_CENTER))
+        return ModelRenderer(c, root)
+    except Exception as e:  # no OpenGL on this machine: the rendered checks are skipped, and said so
+        c.add(root, None, "render-skipped", f"rendered checks skipped: no OpenGL renderer ({e})", WARNING)
+        return None
+
+
+def _check_sampled(c: Collector, frames: list[Frame], models: dict[int, ModelRecord], renderer: ModelRenderer | None,
+                   delta_mm: float, centres: dict[str, str]) -> None:
+    """The content checks of the sampled ``frames`` (rendered ones where ``renderer``, which is closed after)."""
+    try:
+        for f in frames:
+            check_frame_content(c, f, models, renderer, delta_mm, centres.get(f.scene_dir.parent.name,
+                                                                              UNRECORDED_PIXEL_CENTER))
     finally:
         if renderer is not None:
             renderer.close()
-    return c.problems
 
 
 def _check_manifest(
-    c: _Collector, root: Path, manifest: dict, found: dict[str, list[Path]], selected: set[str] | None = None
+    c: Collector, root: Path, manifest: dict, found: dict[str, list[Path]], selected: set[str] | None = None
 ) -> None:
     p = root / "manifest.json"
     for split, entry in manifest.get("splits", {}).items():

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from posemodels.commands import main as s2r
-from synth import validate
+from synth import validate_content
 from synth.validate import ERROR, validate_dataset
 
 
@@ -137,12 +137,12 @@ def test_missing_models_and_scene_files(smoke_dataset, tmp_path):
 
 def test_real_lmo_slice_passes(lmo_root, monkeypatch):
     # zero visib_fract tolerance: proves the recomputation really ran (on frame 3, the frame with depth)
-    monkeypatch.setattr(validate, "VISIB_FRACT_TOL", -1.0)
+    monkeypatch.setattr(validate_content, "VISIB_FRACT_TOL", -1.0)
     problems = validate_dataset(lmo_root, sample=None)
     recomputed = [p for p in problems if p.check == "visib-recompute"]
     assert {p.frame for p in recomputed} == {3} and len(recomputed) == 8
     pairs = [re.search(r"visib_fract ([\d.]+) but recomputed ([\d.]+)", p.message).groups() for p in recomputed]
-    assert max(abs(float(a) - float(b)) for a, b in pairs) < validate.VISIB_FRACT_TOL_DEFAULT
+    assert max(abs(float(a) - float(b)) for a, b in pairs) < validate_content.VISIB_FRACT_TOL_DEFAULT
     rest = [p for p in problems if p.check != "visib-recompute"]
     assert _errors(rest) == [], "\n".join(map(str, rest))
     # depth exists for 1 of 24 frames and there are no masks: warnings, not errors
