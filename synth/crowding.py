@@ -8,14 +8,16 @@ released anywhere on the table (:func:`synth.physics.sample_initial_poses`) stan
 (:func:`synth.physics.upright_rotation`, tilted by ``physics.upright_tilt_deg``); its *footprint* is the
 projection of its collision parts on the table, described by its support function along
 :data:`FOOTPRINT_AXES` fixed directions. The widest footprint goes to the centre. Each next one slides in
-towards the centre along :data:`SLIDE_DIRECTIONS` random directions and stops at the first position (steps of
-:data:`SLIDE_STEP_M`) where, along one of the fixed directions, it is separated from every placed footprint by
-at least the scene's gap (a separating-axis test: a certificate that the projections, and so the 3-D parts, are
-at least that far apart). The direction that stops nearest the centre wins. The gap is drawn once per scene from
+towards the centre along :data:`SLIDE_DIRECTIONS` random rays and stops at the first point where, along one of
+the fixed directions, it is separated from every placed footprint by at least the scene's gap (a separating-axis
+test: a certificate that the projections, and so the 3-D parts, are at least that far apart). Per ray and placed
+footprint the points that fail the test form one open interval, found in closed form (:func:`_blocked`), so the
+stop is exact, not stepped. The ray that stops nearest the centre wins. The gap is drawn once per scene from
 ``physics.cluster_gap_m``: the knob that sets how tightly the scene is packed, and so how much the objects
 hide each other. The cluster is then moved so that the mean of its footprint centres is the workspace centre,
 where the camera looks. MuJoCo starts without contacts; an object released tilted falls against its
-neighbours and leans on them (:func:`rest_record` counts them).
+neighbours and leans on them (:func:`rest_record` counts them; LM-O's objects stand upright, and
+lmo_desk releases them nearly upright, so few lean there).
 
 Everything is elementwise numpy over candidate positions and axes, in a fixed order (no BLAS, no numpy
 transcendental kernels: :mod:`synth.linalg`, ``math``), so the poses are the same bits on every machine.
@@ -28,16 +30,19 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.spatial import ConvexHull, QhullError
 
 from synth.linalg import matmul
 
 if TYPE_CHECKING:  # annotations only: synth.physics imports this module
     from synth.physics import PhysicsParams, Workspace
 
-FOOTPRINT_AXES = 64  # fixed directions of the footprint separation test (an error of at most 0.12 % of a radius)
+# fixed directions of the footprint separation test, 0.5 deg apart: two footprints stop at most about
+# 0.0087 x their size farther apart than the gap (0.4 mm for 5 cm objects; never closer)
+FOOTPRINT_AXES = 720
 SLIDE_DIRECTIONS = 8  # random directions each object tries to slide in along
-SLIDE_STEP_M = 0.001  # candidate positions along a direction, metres apart
-LEAN_DEG = 5.0  # a resting object whose up axis is tilted more than this from the table normal leans
+LEAN_DEG = 5.0  # a resting object whose up axis is tilted more than this from the table normal leans ...
+ON_SIDE_DEG = 80.0  # ... unless it is tilted this much or more: then it lies on its side
 
 _ANGLES = [2.0 * math.pi * k / FOOTPRINT_AXES for k in range(FOOTPRINT_AXES)]
 _AXES = np.array([[math.cos(a), math.sin(a)] for a in _ANGLES])  # (A, 2) unit directions, libm
@@ -53,37 +58,58 @@ def footprint_support(v: np.ndarray) -> np.ndarray:
     Returns:
         (A,) float64, metres.
     """
-    proj = v[:, 0, None] * _AXES[None, :, 0] + v[:, 1, None] * _AXES[None, :, 1]
+    xy = np.ascontiguousarray(v[:, :2], dtype=np.float64)
+    try:  # only the 2-D hull's vertices can be extreme: the same maxima from a few dozen points
+        xy = xy[ConvexHull(xy).vertices]
+    except QhullError:  # collinear or too few points: all of them
+        pass
+    proj = xy[:, 0, None] * _AXES[None, :, 0] + xy[:, 1, None] * _AXES[None, :, 1]
     return proj.max(axis=0)
 
 
-def _separated(cand: np.ndarray, centre: np.ndarray, h_placed: np.ndarray, h_new: np.ndarray, gap: float
-               ) -> np.ndarray:
-    """(C,) bool: the new footprint at each of ``cand`` (C, 2) is ``gap`` metres clear of the placed one at
-    ``centre`` (2,) along at least one axis (support functions ``h_placed``, ``h_new``, (A,))."""
-    d = cand - centre
-    proj = d[:, 0, None] * _AXES[None, :, 0] + d[:, 1, None] * _AXES[None, :, 1]  # (C, A)
-    need = h_placed + h_new[_OPPOSITE] + gap
-    return (proj >= need).any(axis=1)
+def _blocked(u: np.ndarray, centre: np.ndarray, h_placed: np.ndarray, h_new: np.ndarray, gap: float
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Where a footprint sliding along the rays ``s * u[d]`` (s >= 0) is closer than ``gap`` to a placed one.
+
+    The new footprint at ``p`` is ``gap`` clear of the placed one at ``centre`` (support functions ``h_new``,
+    ``h_placed``, (A,)) when ``(p - centre) . a >= h_placed(a) + h_new(-a) + gap`` along some axis ``a``; it is
+    not when ``s (u . a) < N(a)`` for every axis, with ``N(a) = h_placed(a) + h_new(-a) + gap + centre . a``: a
+    convex set, so an open interval of ``s`` per ray.
+
+    Args:
+        u: (D, 2) unit ray directions.
+        centre: (2,) the placed footprint's centre, metres.
+
+    Returns:
+        ``(lo, hi)``, (D,) each, metres: the blocked interval ``lo < s < hi`` of each ray (empty when lo >= hi).
+    """
+    need = h_placed + h_new[_OPPOSITE] + gap + (centre[0] * _AXES[:, 0] + centre[1] * _AXES[:, 1])  # (A,)
+    ua = u[:, 0, None] * _AXES[None, :, 0] + u[:, 1, None] * _AXES[None, :, 1]  # (D, A)
+    safe = np.where(ua == 0.0, 1.0, ua)
+    ratio = need[None, :] / safe
+    lo = np.where(ua < 0.0, ratio, -np.inf).max(axis=1)
+    hi = np.where(ua > 0.0, ratio, np.inf).min(axis=1)
+    never = ((ua == 0.0) & (need[None, :] <= 0.0)).any(axis=1)  # parallel to a separating axis: never blocked
+    return lo, np.where(never, -np.inf, hi)
 
 
 def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndarray, h: np.ndarray, gap: float
               ) -> np.ndarray:
-    """Where a footprint with support ``h`` stops sliding in towards the origin (2,), metres: the nearest of
-    :data:`SLIDE_DIRECTIONS` random directions (``rng``: that many uniforms)."""
-    reach = float(np.max(np.sqrt(placed_xy[:, 0] ** 2 + placed_xy[:, 1] ** 2) + placed_h.max(axis=1)))
-    s = np.arange(0.0, reach + h.max() + gap + 2 * SLIDE_STEP_M, SLIDE_STEP_M)  # (S,) beyond reach: always free
+    """Where a footprint with support ``h`` stops sliding in towards the origin (2,), metres: the first point of
+    each of :data:`SLIDE_DIRECTIONS` random rays from the origin (``rng``: that many uniforms) that is ``gap``
+    clear of every placed footprint; the nearest of them."""
     theta = rng.random(SLIDE_DIRECTIONS) * (2.0 * math.pi)
-    u = np.array([[math.cos(float(a)), math.sin(float(a))] for a in theta])  # (D, 2)
-    cand = s[None, :, None] * u[:, None, :]  # (D, S, 2)
-    flat = cand.reshape(-1, 2)
-    free = np.ones(len(flat), dtype=bool)
-    for c, hp in zip(placed_xy, placed_h, strict=True):
-        free &= _separated(flat, c, hp, h, gap)
-    free = free.reshape(SLIDE_DIRECTIONS, len(s))
-    first = np.where(free.any(axis=1), free.argmax(axis=1), len(s) - 1)  # first free step per direction
-    d = int(np.argmin(first))  # nearest the centre; ties: the first direction drawn
-    return cand[d, first[d]]
+    u = np.array([[math.cos(float(a)), math.sin(float(a))] for a in theta])  # (D, 2), libm
+    lo, hi = zip(*(_blocked(u, c, hp, h, gap) for c, hp in zip(placed_xy, placed_h, strict=True)), strict=True)
+    lo, hi = np.stack(lo), np.stack(hi)  # (P, D)
+    s = np.zeros(SLIDE_DIRECTIONS)
+    for _ in range(len(placed_xy) + 1):  # each pass moves every ray past the intervals it stood in
+        inside = (lo < s) & (s < hi)
+        s = np.where(inside, hi, s).max(axis=0)
+        if not ((lo < s) & (s < hi)).any():
+            break
+    d = int(np.argmin(s))  # nearest the centre; ties: the first direction drawn
+    return s[d] * u[d]
 
 
 def crowded_initial_poses(
@@ -136,8 +162,9 @@ def crowded_initial_poses(
 
 
 def rest_record(R: np.ndarray, kept: np.ndarray, placement: str) -> dict:
-    """How the crowded objects came to rest (JSON-ready): ``leaning`` (kept objects whose up axis is more than
-    :data:`LEAN_DEG` from the table normal) and ``max_tilt_deg``.
+    """How the crowded objects came to rest (JSON-ready): ``tilt_deg`` (per kept object, the angle of its up axis
+    from the table normal), ``leaning`` (how many rest tilted by more than :data:`LEAN_DEG` and less than
+    :data:`ON_SIDE_DEG`: on a neighbour or on a clutter item) and ``on_side`` (tilted by :data:`ON_SIDE_DEG` or more).
 
     Args:
         R: (N, 3, 3) float64 resting rotations, world frame (z up).
@@ -147,4 +174,5 @@ def rest_record(R: np.ndarray, kept: np.ndarray, placement: str) -> dict:
     axis = 1 if placement == "crowded" else 2
     up_z = np.clip(np.asarray(R)[np.asarray(kept, dtype=bool), 2, axis], -1.0, 1.0)
     tilt = [math.degrees(math.acos(float(c))) for c in up_z]  # libm: numpy's arccos kernel varies by CPU
-    return {"leaning": int(sum(a > LEAN_DEG for a in tilt)), "max_tilt_deg": max(tilt, default=0.0)}
+    return {"tilt_deg": tilt, "leaning": int(sum(LEAN_DEG < a < ON_SIDE_DEG for a in tilt)),
+            "on_side": int(sum(a >= ON_SIDE_DEG for a in tilt))}

@@ -1,0 +1,220 @@
+"""Crowded placement (synth.crowding): packed release poses, determinism over workers, exact GT on crowded and
+leaning objects, and visib_fract recomputed by bop_toolkit's own visibility rule."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import ConvexHull
+
+from synth import bop
+from synth.config import config_from_dict
+from synth.crowding import crowded_initial_poses
+from synth.generate import generate, tree_hashes
+from synth.geometry import backproject_depth, pixel_grid_K, transform_points
+from synth.physics import PhysicsParams, Workspace, simulate_drop
+from synth.testing import tiny_scene_config
+
+BOP_TOOLKIT = Path(__file__).resolve().parents[3] / "shared" / "oracles" / "bop_toolkit"
+
+
+def _box(hx: float, hy: float, hz: float) -> list[np.ndarray]:
+    return [np.array([[sx * hx, sy * hy, sz * hz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])]
+
+
+PARTS = [_box(0.04, 0.03, 0.05), _box(0.02, 0.02, 0.08), _box(0.05, 0.015, 0.03), _box(0.03, 0.03, 0.03),
+         _box(0.015, 0.04, 0.06)]
+
+
+def _point_segment(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(P, S) distances of points p (P, 2) to the segments a[s]-b[s] (S, 2)."""
+    ab = b - a
+    w = p[:, None, :] - a[None]
+    u = np.clip((w * ab[None]).sum(-1) / (ab * ab).sum(-1)[None], 0.0, 1.0)
+    return np.linalg.norm(w - u[..., None] * ab[None], axis=-1)
+
+
+def _distance_2d(a: np.ndarray, b: np.ndarray) -> float:
+    """Exact distance between the convex hulls of two disjoint 2-D point sets (vertex to edge, both ways)."""
+    ha, hb = a[ConvexHull(a).vertices], b[ConvexHull(b).vertices]
+    d1 = _point_segment(ha, hb, np.roll(hb, -1, axis=0)).min()
+    d2 = _point_segment(hb, ha, np.roll(ha, -1, axis=0)).min()
+    return float(min(d1, d2))
+
+
+def _footprints(R: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
+    return [(np.concatenate(p) @ R[i].T + t[i])[:, :2] for i, p in enumerate(PARTS)]
+
+
+def test_crowded_release_packs_the_footprints_the_drawn_gap_apart():
+    params = PhysicsParams(placement="crowded_z", cluster_gap_m=(0.004, 0.004), upright_tilt_deg=(0.0, 0.0))
+    R, t, rec = crowded_initial_poses(PARTS, Workspace(), params, np.random.default_rng(3))
+    assert rec["placement"] == "crowded_z" and rec["gap_m"] == 0.004
+    feet = _footprints(R, t)
+    nearest = [min(_distance_2d(f, g) for j, g in enumerate(feet) if j != i) for i, f in enumerate(feet)]
+    # never closer than the gap (3-D parts disjoint at release), and each one stops at it (within the fixed
+    # axes' 0.87 % of a footprint's size)
+    assert min(nearest) >= 0.004 - 1e-9, nearest
+    assert max(nearest) <= 0.004 + 0.001, nearest
+    centres = np.array([0.5 * (f.min(0) + f.max(0)) for f in feet])
+    np.testing.assert_allclose(centres.mean(0), 0.0, atol=1e-12)  # centred where the camera looks
+    assert rec["radius_m"] == pytest.approx(np.max(np.linalg.norm(centres, axis=1)), abs=1e-12)
+    # every lowest vertex in the drop band (the default 0.05-0.4 m) above the table, standing on +z
+    low = np.array([(np.concatenate(p) @ R[i].T + t[i])[:, 2].min() for i, p in enumerate(PARTS)])
+    assert np.all(low >= 0.05) and np.all(low <= 0.4 + 0.002)
+    np.testing.assert_allclose(R[:, :, 2], np.tile([0.0, 0.0, 1.0], (len(PARTS), 1)), atol=1e-12)
+
+
+def test_a_wider_gap_spreads_the_cluster_and_one_seed_gives_the_same_bits():
+    tight = PhysicsParams(placement="crowded", cluster_gap_m=(0.0, 0.0))
+    loose = PhysicsParams(placement="crowded", cluster_gap_m=(0.05, 0.05))
+    r1 = crowded_initial_poses(PARTS, Workspace(), tight, np.random.default_rng(5))
+    r2 = crowded_initial_poses(PARTS, Workspace(), tight, np.random.default_rng(5))
+    assert r1[0].tobytes() == r2[0].tobytes() and r1[1].tobytes() == r2[1].tobytes() and r1[2] == r2[2]
+    assert crowded_initial_poses(PARTS, Workspace(), loose, np.random.default_rng(5))[2]["radius_m"] > r1[2]["radius_m"]
+
+
+def test_crowded_drop_settles_deterministically_and_records_the_draw():
+    params = PhysicsParams(placement="crowded_z", cluster_gap_m=(0.0, 0.002), upright_tilt_deg=(10.0, 20.0),
+                           max_time_s=3.0)
+    a = simulate_drop(PARTS, Workspace(), params, np.random.default_rng(11))
+    b = simulate_drop(PARTS, Workspace(), params, np.random.default_rng(11))
+    assert a.R.tobytes() == b.R.tobytes() and a.t.tobytes() == b.t.tobytes()
+    assert a.placement["placement"] == "crowded_z" and 0.0 <= a.placement["gap_m"] <= 0.002
+    assert a.kept.all()
+    # the default placement draws as before: no record
+    assert simulate_drop(PARTS, Workspace(), PhysicsParams(max_time_s=3.0), np.random.default_rng(11)).placement == {}
+
+
+def test_crowded_placement_rejects_a_reversed_gap():
+    with pytest.raises(ValueError, match="cluster_gap_m"):
+        PhysicsParams.from_dict({"placement": "crowded", "cluster_gap_m": [0.02, 0.01]})
+
+
+# ---------------------------------------------------------------- generated crowded scenes
+
+def _crowded_config() -> dict:
+    d = tiny_scene_config(seed=4, num_objects=6)
+    d.update(num_scenes=2, frames_per_scene=2, split="train")
+    d["workspace"] = {"kind": "table", "half_extent": [0.35, 0.35]}
+    # released 15-25 deg off upright, 0-2 mm apart: they fall against each other and several lean
+    d["physics"] = {"max_time_s": 3.0, "placement": "crowded", "cluster_gap_m": [0.0, 0.002],
+                    "upright_tilt_deg": [15.0, 25.0]}
+    d["camera"]["elevation_deg"] = [30, 40]
+    return d
+
+
+@pytest.fixture(scope="module")
+def crowded_dataset(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("crowded") / "ds"
+    generate(config_from_dict(_crowded_config()), out, workers=1, progress=False)
+    return out
+
+
+def _models(ds: bop.BopDataset) -> dict[int, trimesh.Trimesh]:
+    out = {}
+    for obj_id in ds.models_info():
+        m = trimesh.load(ds.model_path(obj_id), process=False)
+        m.apply_scale(1e-3)
+        out[obj_id] = m
+    return out
+
+
+def test_crowded_scenes_record_the_draw_and_lean(crowded_dataset):
+    leaning = 0
+    for sid in (0, 1):
+        cond = json.loads((crowded_dataset / "train" / f"{sid:06d}" / "scene_conditions.json").read_text())
+        crowd = cond["0"]["physics"]["crowding"]
+        assert crowd["placement"] == "crowded" and 0.0 <= crowd["gap_m"] <= 0.002 and crowd["radius_m"] > 0
+        assert len(crowd["tilt_deg"]) == 6 - len(cond["0"]["physics"]["removed"])
+        leaning += crowd["leaning"]
+    assert leaning >= 2  # the exact-GT tests below see leaning objects
+
+
+@pytest.mark.slow
+def test_crowded_generation_writes_the_same_bytes_with_1_and_2_workers(crowded_dataset, tmp_path):
+    generate(config_from_dict(_crowded_config()), tmp_path / "w2", workers=2, progress=False)
+    assert tree_hashes(crowded_dataset) == tree_hashes(tmp_path / "w2")
+
+
+def test_backprojected_depth_of_crowded_leaning_objects_lies_on_the_posed_meshes(crowded_dataset):
+    ds = bop.BopDataset(crowded_dataset)
+    models = _models(ds)
+    checked = 0
+    for sid in ds.scene_ids("train"):
+        sc = ds.scene("train", sid)
+        for im_id in sc.image_ids:
+            clean = bop.read_exr(sc.path / "depth_exr" / f"{im_id:06d}.exr")["clean"]
+            for k, gt in enumerate(sc.gt[im_id]):
+                mv = sc.mask(im_id, k, visible=True)
+                if mv.sum() < 10:
+                    continue
+                pts = backproject_depth(clean, sc.camera[im_id].K, mask=mv).astype(np.float64)
+                pts_obj = transform_points(gt.R.T, -gt.R.T @ gt.t, pts)
+                _, dist, _ = trimesh.proximity.closest_point(models[gt.obj_id], pts_obj)
+                assert np.median(dist) < 1e-3 and np.percentile(dist, 95) < 3e-3, (sid, im_id, k)
+                checked += 1
+    assert checked >= 12
+
+
+def _bop_toolkit():
+    """bop_toolkit's ``misc`` and ``visibility`` modules from the oracle beside the checkout (numpy only)."""
+    if not (BOP_TOOLKIT / "bop_toolkit_lib" / "visibility.py").is_file():
+        pytest.skip(f"bop_toolkit not found at {BOP_TOOLKIT} (../shared/oracles/README.md)")
+    sys.path.insert(0, str(BOP_TOOLKIT))
+    try:
+        return importlib.import_module("bop_toolkit_lib.misc"), importlib.import_module("bop_toolkit_lib.visibility")
+    finally:
+        sys.path.remove(str(BOP_TOOLKIT))
+
+
+def _ray_cast_depth(mesh: trimesh.Trimesh, R, t, K, w: int, h: int) -> np.ndarray:
+    """z-depth (3h, 3w) of the posed mesh alone on calc_gt_info's 3x canvas (the image at offset (w, h)),
+    ray-cast with trimesh (no OpenGL), pixel (col, row) on the ray through (col, row) of ``K``."""
+    posed = mesh.copy()
+    posed.apply_transform(np.vstack([np.hstack([R, t[:, None]]), [0, 0, 0, 1]]))
+    uv = posed.vertices @ K.T
+    uv = uv[:, :2] / uv[:, 2:3]
+    c0, r0 = np.maximum(np.floor(uv.min(0)).astype(int) - 1, [-w, -h])
+    c1, r1 = np.minimum(np.ceil(uv.max(0)).astype(int) + 1, [2 * w - 1, 2 * h - 1])
+    cols, rows = (a.ravel() for a in np.meshgrid(np.arange(c0, c1 + 1), np.arange(r0, r1 + 1)))
+    dirs = np.stack([(cols - K[0, 2]) / K[0, 0], (rows - K[1, 2]) / K[1, 1], np.ones(cols.size)], 1)
+    locs, idx, _ = posed.ray.intersects_location(np.zeros_like(dirs), dirs / np.linalg.norm(dirs, axis=1,
+                                                                                              keepdims=True),
+                                                 multiple_hits=False)
+    depth = np.zeros((3 * h, 3 * w))
+    depth[rows[idx] + h, cols[idx] + w] = locs[:, 2]
+    return depth
+
+
+@pytest.mark.slow  # ray-casting every object on the 3x canvas: about 30 s on 2 cores
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")  # bop_toolkit's docstrings' escapes
+def test_visib_fract_of_crowded_scenes_follows_bop_toolkits_rule(crowded_dataset):
+    misc, visibility = _bop_toolkit()
+    ds = bop.BopDataset(crowded_dataset)
+    models = _models(ds)
+    occluded = 0
+    for sid in ds.scene_ids("train"):
+        sc = ds.scene("train", sid)
+        im_id = 0
+        K = pixel_grid_K(sc.camera[im_id].K, ds.pixel_center("train"))
+        depth = sc.depth(im_id)
+        h, w = depth.shape
+        dist_im = misc.depth_im_to_dist_im_fast(depth, K)
+        for k, gt in enumerate(sc.gt[im_id]):
+            large = _ray_cast_depth(models[gt.obj_id], gt.R, gt.t, K, w, h)  # as calc_gt_info.py renders it
+            dist_gt = misc.depth_im_to_dist_im_fast(large[h:2 * h, w:2 * w], K)
+            visib = visibility.estimate_visib_mask_gt(dist_im, dist_gt, 0.015, visib_mode="bop19")
+            px_all = int((large > 0).sum())
+            vf = visib.sum() / px_all if px_all else 0.0
+            info = sc.gt_info[im_id][k]
+            assert abs(vf - info.visib_fract) < 0.01, (sid, k, vf, info)
+            assert abs(px_all - info.px_count_all) <= max(4, 0.01 * px_all), (sid, k, px_all, info)
+            occluded += info.visib_fract < 0.9
+    assert occluded >= 2  # the crowding hides objects: the rule was checked on occluded ones
