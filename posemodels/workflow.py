@@ -265,6 +265,7 @@ def run_study(
     if study == "occlusion":
         # score the occluded target only, at any visibility; the least occluded band is the reference
         misses = [c for c in conditions if not c.in_band]
+        notes.append(band_hit_rate(conditions, values))
         conditions = [c for c in conditions if c.in_band]
         target_only, visib_gt_min = True, 0.0
         reference = values[-1] if reference is None else reference
@@ -291,6 +292,18 @@ def run_study(
     notes.append(f"scored {len(table)} model x GT-instance rows (visib_fract >= {visib_gt_min}) in "
                  f"{time.perf_counter() - t0:.1f} s")
     return write_report(out_dir, res, conditions, predictions, notes=notes)
+
+
+def band_hit_rate(conditions: Sequence, values: Sequence) -> str:
+    """The occlusion set's band hit rate, one line: frames whose target's written visib_fract lies in the requested
+    band, overall and per band (``conditions``: :class:`eval.studies.conditions.FrameCondition` of every frame)."""
+    per = []
+    for v in values:
+        of = [c for c in conditions if c.value == v]
+        per.append(f"{v}: {sum(c.in_band for c in of)}/{len(of)}")
+    hits = sum(c.in_band for c in conditions)
+    return (f"occlusion: band hit rate {hits}/{len(conditions)} = {hits / max(len(conditions), 1):.3f} of the frames "
+            f"in their requested band (per band {', '.join(per)})")
 
 
 def _score_metrics(metric: str) -> tuple[str, ...]:
