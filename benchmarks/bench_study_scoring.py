@@ -14,13 +14,16 @@ Then ``python -m benchmarks.bench_study_scoring --data DIR --out OUT [--referenc
 ``--n`` (10,000) estimates, the GT poses of the first ``--n`` scored instances with seeded noise (rotation up to
 15 deg, 1 cm translation; about half are correct at 10 % of the diameter), as a BOP19 CSV and times, on it:
 
-- ``add_s``: :func:`eval.studies.scores.score_study` (frames, models, matching, ADD(-S) and n°m cm errors);
+- ``add_s``: :func:`eval.studies.scores.score_study` (frames, models, matching, ADD(-S) and n°m cm errors; the ADD-S
+  of symmetric objects decided at 10 % of the diameter by :mod:`eval.adi_bounds`, computed where the bounds straddle
+  it);
 - ``mssd``, ``mspd``: :func:`eval.protocols.bop.compute_errors` + the BOP19 matching (the work ``s2r evaluate bop``
   does for that metric, and what a study adds for ``--metric mssd``/``mspd``);
 - ``vsd``: the same on the first ``--vsd-n`` estimates only (two depth renders per estimate).
 
 ``OLD`` is a checkout of the code to compare with (e.g. ``git worktree add OLD COMMIT``); the script runs
-itself there in a subprocess (``PYTHONPATH=OLD``), then compares the per-instance ADD(-S), rotation and translation
+itself there in a subprocess (``PYTHONPATH=OLD``), then compares the per-instance ADD(-S) (on the rows where this
+checkout computed it; the old error must lie inside this checkout's bounds on every row), rotation and translation
 errors, the 0/1 scores and the BOP19 recalls with the ones of this checkout.
 """
 
@@ -90,7 +93,11 @@ def measure(data: Path, split: str, csv: Path, metrics: list[str], vsd_n: int, l
         out["rot_err_deg"] = table.rot_err_deg.tolist()
         out["trans_err_m"] = table.trans_err_m.tolist()
         out["key"] = np.stack([table.scene_id, table.im_id, table.gt_index], axis=1).tolist()
-        out["correct_add_s"] = (table.add_s_m < 0.1 * table.diameter_m).tolist()  # ScoreTable.score's rules
+        old_rule = not hasattr(table, "add_s_lo")  # code from before the bounds: every error computed
+        out["correct_add_s"] = ((table.add_s_m < 0.1 * table.diameter_m) if old_rule else table.score("add_s") > 0
+                                ).tolist()
+        out["add_s_bounds"] = [getattr(table, "add_s_lo", table.add_s_m).tolist(),
+                               getattr(table, "add_s_hi", table.add_s_m).tolist()]
         out["correct_nm"] = ((table.rot_err_deg < 5.0) & (table.trans_err_m < 0.05)).tolist()
     ds = BopDataset(data)
     frames = load_bop_frames(ds, split, keys)
@@ -155,7 +162,13 @@ def _compare(new: dict, old: dict) -> list[str]:
     lines = []
     if "add_s_m" in new and "add_s_m" in old:
         assert new["key"] == old["key"], "the two checkouts scored other instances"
-        for col in ("add_s_m", "rot_err_deg", "trans_err_m"):
+        a, b = np.asarray(new["add_s_m"]), np.asarray(old["add_s_m"])
+        computed = ~np.isnan(a)  # elsewhere ADD-S was decided by bounds (eval.adi_bounds), not computed
+        lo, hi = (np.asarray(x) for x in new["add_s_bounds"])
+        inside = bool(np.all((lo <= b) & (b <= hi)))
+        lines.append(f"add_s_m: {int(computed.sum())}/{len(a)} rows computed, {int(np.sum(a == b))} of them "
+                     f"bit-identical; the old error inside the new bounds on every row: {inside}")
+        for col in ("rot_err_deg", "trans_err_m"):
             a, b = np.asarray(new[col]), np.asarray(old[col])
             fin = np.isfinite(a) & np.isfinite(b)
             same_inf = bool(np.array_equal(np.isfinite(a), np.isfinite(b)))

@@ -53,7 +53,8 @@ def _vec(name: str, t: np.ndarray) -> np.ndarray:
     return t.reshape(3)
 
 
-def _pts(pts: np.ndarray) -> np.ndarray:
+def check_points(pts: np.ndarray) -> np.ndarray:
+    """Model points as (N, 3) float64 (N > 0), else a UserError naming ``pts`` and its shape."""
     pts = np.asarray(pts, dtype=np.float64)
     if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) == 0:
         raise UserError(f"pts must have shape (N, 3) with N > 0, got {pts.shape}")
@@ -92,7 +93,7 @@ def add(R_est, t_est, R_gt, t_gt, pts) -> float:
 
     ``e = mean_i || (R_est p_i + t_est) - (R_gt p_i + t_gt) ||``, metres.
     """
-    pts = _pts(pts)
+    pts = check_points(pts)
     a = transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts)
     b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
     return float(np.linalg.norm(a - b, axis=1).mean())
@@ -104,7 +105,7 @@ def adi(R_est, t_est, R_gt, t_gt, pts) -> float:
     Hinterstoisser et al., ACCV 2012 (for objects with indistinguishable views); nearest neighbours with
     a KD-tree (``scipy.spatial.cKDTree``) as in bop_toolkit. Metres.
     """
-    pts = _pts(pts)
+    pts = check_points(pts)
     a = transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts)
     b = transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts)
     d, _ = cKDTree(a).query(b, k=1)
@@ -135,7 +136,7 @@ def mssd(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> float:
 
     ``e = min_s max_i || (R_est p_i + t_est) - (R_gt (R_s p_i + t_s) + t_gt) ||``, metres.
     """
-    pts = _pts(pts)
+    pts = check_points(pts)
     R_e, t_e, R_g, t_g = _rot("R_est", R_est), _vec("t_est", t_est), _rot("R_gt", R_gt), _vec("t_gt", t_gt)
     a = transform_points(R_e, t_e, pts)
     best = np.inf
@@ -151,7 +152,7 @@ def mspd(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> float:
     ``e = min_s max_i || proj(R_est p_i + t_est) - proj(R_gt (R_s p_i + t_s) + t_gt) ||``, pixels,
     unnormalised (the BOP protocol scales the threshold by image width / 640).
     """
-    pts = _pts(pts)
+    pts = check_points(pts)
     K = check_K(K)
     R_e, t_e, R_g, t_g = _rot("R_est", R_est), _vec("t_est", t_est), _rot("R_gt", R_gt), _vec("t_gt", t_gt)
     a = project_points(transform_points(R_e, t_e, pts), K)
@@ -176,7 +177,7 @@ def te(t_est, t_gt) -> float:
 
 def proj(R_est, t_est, R_gt, t_gt, K, pts) -> float:
     """Proj (2D projection error): mean distance of projected model points, pixels (Brachmann et al., CVPR 2016)."""
-    pts = _pts(pts)
+    pts = check_points(pts)
     K = check_K(K)
     a = project_points(transform_points(_rot("R_est", R_est), _vec("t_est", t_est), pts), K)
     b = project_points(transform_points(_rot("R_gt", R_gt), _vec("t_gt", t_gt), pts), K)
@@ -288,7 +289,8 @@ def vsd(
 # is the bits its reference function computes (tests/eval/studies/test_study_scores.py).
 
 
-def _pairs(R_est, t_est, R_gt, t_gt) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def check_pairs(R_est, t_est, R_gt, t_gt) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """B (estimate, GT) pose pairs as float64 R_est, R_gt (B, 3, 3), t_est, t_gt (B, 3), else a UserError."""
     R_e, t_e = _batch(R_est, t_est)
     R_g = np.asarray(R_gt, dtype=np.float64)
     t_g = np.asarray(t_gt, dtype=np.float64)
@@ -344,15 +346,15 @@ def _sym_poses(R_g: np.ndarray, t_g: np.ndarray, syms: Syms):
 
 def add_pairs(R_est, t_est, R_gt, t_gt, pts) -> np.ndarray:
     """:func:`add` for B pairs: R_est, R_gt (B, 3, 3), t_est, t_gt (B, 3) metres -> (B,) metres."""
-    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
-    cols = _columns(_pts(pts))
+    R_e, t_e, R_g, t_g = check_pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(check_points(pts))
     out = np.empty(len(R_e))
     for sl in _chunks(len(R_e), len(cols[0])):
         out[sl] = _dist(_transform(R_e[sl], t_e[sl], cols), _transform(R_g[sl], t_g[sl], cols)).mean(axis=1)
     return out
 
 
-_PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_pairs queries with all cores
+PARALLEL_QUERY_MIN = 200_000  # KD-tree queries (points) above which adi_pairs queries with all cores
 # Leaves of 64 points: nearest-neighbour queries of posed model points 1.4x faster than scipy's default of 16 on
 # 18k-point models (the same neighbours and distances: the leaf size changes the search, not the result)
 _TREE_LEAFSIZE = 64
@@ -360,7 +362,7 @@ _TREE_LEAFSIZE = 64
 
 def model_tree(pts: np.ndarray) -> cKDTree:
     """KD-tree of (N, 3) model points for :func:`adi_pairs` / :func:`adi_batch` (build once per model, reuse)."""
-    return cKDTree(_pts(pts), leafsize=_TREE_LEAFSIZE)
+    return cKDTree(check_points(pts), leafsize=_TREE_LEAFSIZE)
 
 
 def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.ndarray:
@@ -370,8 +372,8 @@ def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
     estimate (``R_est^T (x - t_est)``) and queried against one KD-tree of the model points, built once
     (pass ``tree = model_tree(pts)`` to reuse it across calls).
     """
-    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
-    pts = _pts(pts)
+    R_e, t_e, R_g, t_g = check_pairs(R_est, t_est, R_gt, t_gt)
+    pts = check_points(pts)
     cols = _columns(pts)
     tree = model_tree(pts) if tree is None else tree
     out = np.empty(len(R_e))
@@ -382,7 +384,7 @@ def adi_pairs(R_est, t_est, R_gt, t_gt, pts, tree: cKDTree | None = None) -> np.
         q = np.stack([(d[0] * R[:, 0, i, None] + d[1] * R[:, 1, i, None]) + d[2] * R[:, 2, i, None]
                       for i in range(3)], axis=-1).reshape(-1, 3)  # R^T (b - t)
         # threads pay off on large queries only; one object's few thousand points are faster on one
-        dist, _ = tree.query(q, k=1, workers=-1 if len(q) >= _PARALLEL_QUERY_MIN else 1)
+        dist, _ = tree.query(q, k=1, workers=-1 if len(q) >= PARALLEL_QUERY_MIN else 1)
         out[sl] = dist.reshape(-1, len(pts)).mean(axis=1)
     return out
 
@@ -396,8 +398,8 @@ def add_s_pairs(R_est, t_est, R_gt, t_gt, pts, symmetric: bool, tree: cKDTree | 
 
 def mssd_pairs(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:
     """:func:`mssd` for B pairs (shapes as :func:`add_pairs`) -> (B,) metres."""
-    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
-    cols = _columns(_pts(pts))
+    R_e, t_e, R_g, t_g = check_pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(check_points(pts))
     out = np.full(len(R_e), np.inf)
     for sl in _chunks(len(R_e), len(cols[0])):
         a = _transform(R_e[sl], t_e[sl], cols)
@@ -408,8 +410,8 @@ def mssd_pairs(R_est, t_est, R_gt, t_gt, pts, syms: Syms) -> np.ndarray:
 
 def mspd_pairs(R_est, t_est, R_gt, t_gt, K, pts, syms: Syms) -> np.ndarray:
     """:func:`mspd` for B pairs (shapes as :func:`add_pairs`; K (3, 3) or one (B, 3, 3) per pair) -> (B,) pixels."""
-    R_e, t_e, R_g, t_g = _pairs(R_est, t_est, R_gt, t_gt)
-    cols = _columns(_pts(pts))
+    R_e, t_e, R_g, t_g = check_pairs(R_est, t_est, R_gt, t_gt)
+    cols = _columns(check_points(pts))
     K = np.asarray(K, dtype=np.float64)
     if K.shape == (3, 3):
         K = np.broadcast_to(check_K(K), (len(R_e), 3, 3))

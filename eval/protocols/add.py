@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eval import adi_bounds
 from eval import errors as E
 from eval.models import EvalModel
 from eval.protocols.data import Frame, Target
@@ -99,6 +100,8 @@ def median_mm(errors_m: np.ndarray) -> float | None:
 class InstanceErrors:
     """Per GT instance of the targets: object id, ADD, ADD-S and ADD(-S) errors (metres, inf = missed), where
     the instance is (scene, image, index in ``scene_gt.json``), its ``visib_fract`` and which estimate it matched.
+    ``add_s`` is NaN where :func:`instance_errors` was asked only to decide thresholds (``fractions``) and bounds
+    ``add_s_lo``, ``add_s_hi`` decided them.
 
     ``est_index`` indexes the ``estimates`` sequence given to :func:`instance_errors`, so that other errors of
     the same matches (rotation, translation: :mod:`eval.studies.scores`) need no matching of their own.
@@ -114,6 +117,8 @@ class InstanceErrors:
     gt_index: np.ndarray  # (M,) int64, index of the instance in its frame's scene_gt.json list
     visib_fract: np.ndarray  # (M,) float64
     est_index: np.ndarray  # (M,) int64, index of the matched estimate in ``estimates``, -1 = missed
+    add_s_lo: np.ndarray  # (M,) float64 metres, add_s_lo <= ADD(-S) <= add_s_hi (both add_s where it is computed)
+    add_s_hi: np.ndarray
 
 
 def _pair_arrays(estimates: Sequence[PoseEstimate], frames: Mapping[tuple[int, int], Frame],
@@ -133,6 +138,7 @@ def instance_errors(
     models: Mapping[int, EvalModel],
     targets: Sequence[Target],
     errors: str = "all",
+    fractions: Sequence[float] = (),
 ) -> InstanceErrors:
     """Match estimates to GT instances and return the errors per valid GT instance.
 
@@ -145,9 +151,17 @@ def instance_errors(
     (:func:`eval.errors.add_pairs`, :func:`eval.errors.adi_pairs`). ``errors='add_s'`` computes only the error
     ADD(-S) takes for each object (ADD-S for symmetric ones, ADD for the others: what the matching and a study
     need); the other of ``add`` / ``adds`` is then NaN.
+
+    ``fractions`` (``errors='add_s'`` only; fractions of the diameter): only ``ADD(-S) < fraction x diameter`` is
+    needed at each. The ADD-S of a symmetric object's target with one instance (its match needs no error) is then
+    computed by :func:`eval.adi_bounds.decide_adi_pairs`: exact (the same bits) where certified bounds straddle a
+    threshold, NaN elsewhere, with ``add_s_lo`` / ``add_s_hi`` on the same side of every threshold as the error.
+    Matches, and every decision at those thresholds, are those of the exact errors.
     """
     if errors not in ("all", "add_s"):
         raise UserError(f"errors must be 'all' or 'add_s', got {errors!r}")
+    if fractions and errors != "add_s":
+        raise UserError(f"fractions={list(fractions)} needs errors='add_s' (errors={errors!r} computes them all)")
     groups: dict[tuple[int, int, int], list[int]] = {}
     for i, e in enumerate(estimates):
         groups.setdefault((e.scene_id, e.im_id, e.obj_id), []).append(i)
@@ -170,33 +184,55 @@ def instance_errors(
                 pairs.setdefault(tg.obj_id, []).append((i, fr.key, g))
                 where.setdefault(tg.obj_id, []).append((len(plan), a, b))
         plan.append((tg, fr, models[tg.obj_id], gt_idx, idx))
-    errs = [np.full((3, len(idx), len(gt_idx)), np.inf) for _, _, _, gt_idx, idx in plan]
+    # per target (5, estimates, GT): ADD, ADD-S, ADD(-S), and the bounds on ADD(-S) (lo, hi: itself where computed)
+    errs = [np.full((5, len(idx), len(gt_idx)), np.inf) for _, _, _, gt_idx, idx in plan]
     for oid, prs in pairs.items():
-        m = models[oid]
-        R_e, t_e, R_g, t_g = _pair_arrays(estimates, frames, prs)
-        add = adds = None
-        if errors == "all" or not m.symmetric:
-            add = E.add_pairs(R_e, t_e, R_g, t_g, m.pts)
-        if errors == "all" or m.symmetric:
-            adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=E.model_tree(m.pts))
-        nan = np.full(len(prs), np.nan)
-        vals = np.stack([nan if add is None else add, nan if adds is None else adds,
-                         E.add_s_of(add, adds, m.symmetric)])
+        single = np.array([len(plan[row][3]) == 1 for row, _, _ in where[oid]])  # the target's only instance
+        vals = _pair_errors(estimates, frames, prs, models[oid], errors, fractions, single)
         for p, (row, a, b) in enumerate(where[oid]):
             errs[row][:, a, b] = vals[:, p]
     rows = []
     for (tg, fr, m, gt_idx, idx), err in zip(plan, errs, strict=True):
         sc_top = np.array([estimates[i].score for i in idx], dtype=np.float64)
-        match = greedy_match(sc_top, err[2], np.inf) if idx else np.full(len(gt_idx), -1)
+        # hi is the error where it was computed; elsewhere the target has one instance, matched whatever its error
+        match = greedy_match(sc_top, err[4], np.inf) if idx else np.full(len(gt_idx), -1)
         for j, g in enumerate(gt_idx):
             e = match[j]
-            vals = [err[k, e, j] if e >= 0 else np.inf for k in range(3)]
-            rows.append((tg.obj_id, *vals, m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract,
-                         idx[e] if e >= 0 else -1))
-    a = np.array(rows, dtype=np.float64).reshape(-1, 10)
+            vals = [err[k, e, j] if e >= 0 else np.inf for k in range(5)]
+            rows.append((tg.obj_id, *vals[:3], m.diameter, tg.scene_id, tg.im_id, g, fr.gts[g].visib_fract,
+                         idx[e] if e >= 0 else -1, *vals[3:]))
+    a = np.array(rows, dtype=np.float64).reshape(-1, 12)
     i64 = np.int64
     return InstanceErrors(a[:, 0].astype(i64), a[:, 1], a[:, 2], a[:, 3], a[:, 4], a[:, 5].astype(i64),
-                          a[:, 6].astype(i64), a[:, 7].astype(i64), a[:, 8], a[:, 9].astype(i64))
+                          a[:, 6].astype(i64), a[:, 7].astype(i64), a[:, 8], a[:, 9].astype(i64), a[:, 10], a[:, 11])
+
+
+def _pair_errors(estimates: Sequence[PoseEstimate], frames: Mapping[tuple[int, int], Frame],
+                 prs: Sequence[tuple[int, tuple[int, int], int]], m: EvalModel, errors: str,
+                 fractions: Sequence[float], single: np.ndarray) -> np.ndarray:
+    """(5, P) float64 metres for the P pairs of one object: ADD, ADD-S, ADD(-S) (NaN where not computed) and the
+    bounds lo, hi on ADD(-S) (:func:`instance_errors`; ``single``: (P,) bool, pairs that may be bounded)."""
+    R_e, t_e, R_g, t_g = _pair_arrays(estimates, frames, prs)
+    nan = np.full(len(prs), np.nan)
+    add = adds = None
+    if errors == "all" or not m.symmetric:
+        add = E.add_pairs(R_e, t_e, R_g, t_g, m.pts)
+    if errors == "all" or m.symmetric:
+        tree = E.model_tree(m.pts)
+        if fractions and single.any():
+            adds = nan.copy()
+            lo, hi = adds.copy(), adds.copy()
+            tau = np.array([f * m.diameter for f in fractions], dtype=np.float64)
+            s = np.nonzero(single)[0]
+            adds[s], lo[s], hi[s] = adi_bounds.decide_adi_pairs(R_e[s], t_e[s], R_g[s], t_g[s], m.pts,
+                                                              np.broadcast_to(tau, (len(s), len(tau))), tree=tree)
+            o = np.nonzero(~single)[0]
+            if len(o):
+                adds[o] = lo[o] = hi[o] = E.adi_pairs(R_e[o], t_e[o], R_g[o], t_g[o], m.pts, tree=tree)
+            return np.stack([nan if add is None else add, adds, E.add_s_of(add, adds, m.symmetric), lo, hi])
+        adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=tree)
+    add_s = E.add_s_of(add, adds, m.symmetric)
+    return np.stack([nan if add is None else add, nan if adds is None else adds, add_s, add_s, add_s])
 
 
 def evaluate_add(

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from eval.models import EvalModel, load_eval_models
-from eval.protocols.add import InstanceErrors, instance_errors
+from eval.protocols.add import ADD_FRACTION, InstanceErrors, instance_errors
 from eval.protocols.bop import VSD_DELTA_M, RenderFactory, bop19_thresholds, compute_errors, instance_hits
 from eval.protocols.data import Frame, Target, load_bop_frames, targets_from_gt
 from eval.results import PoseEstimate
@@ -71,6 +71,8 @@ class ScoreTable:
     ``model``, ``value`` (str arrays); ``index`` (value order), ``dataset`` (index into ``roots``),
     ``scene_id``, ``view``, ``im_id``, ``gt_index``, ``obj_id`` (int64); ``visib_fract``; ``add_s_m``,
     ``diameter_m``, ``trans_err_m`` (metres, inf = missed) and ``rot_err_deg`` (degrees, inf = missed);
+    ``add_s_lo``, ``add_s_hi`` (metres): bounds on the ADD(-S) error, both ``add_s_m`` where it was computed; where
+    :func:`score_study` decided a threshold by the bounds alone, ``add_s_m`` is NaN (``add_s_fractions``);
     ``mssd``, ``mspd``, ``vsd`` (float64 in [0, 1]: the instance's share of the BOP19 thresholds met, 0 = missed;
     NaN where the table was scored without that error).
     """
@@ -86,6 +88,8 @@ class ScoreTable:
     obj_id: np.ndarray
     visib_fract: np.ndarray
     add_s_m: np.ndarray
+    add_s_lo: np.ndarray
+    add_s_hi: np.ndarray
     diameter_m: np.ndarray
     rot_err_deg: np.ndarray
     trans_err_m: np.ndarray
@@ -104,10 +108,19 @@ class ScoreTable:
     def score(self, metric: str = "add_s", fraction: float = 0.1, deg: float = 5.0, cm: float = 5.0) -> np.ndarray:
         """(M,) float64 in [0, 1] per row: 1.0 / 0.0 for ADD(-S) below ``fraction`` x diameter (``add_s``) or within
         ``deg``°/``cm`` cm (``nm``); the share of the BOP19 thresholds met for ``mssd``, ``mspd``, ``vsd``, and the
-        mean of the three for ``ar``."""
+        mean of the three for ``ar``. ADD(-S) is decided by the bounds where the error was not computed; a row whose
+        bounds straddle ``fraction`` x diameter is a UserError (score the table with that fraction)."""
         check_metric(metric)
         if metric == "add_s":
-            return (self.add_s_m < fraction * self.diameter_m).astype(np.float64)
+            tau = fraction * self.diameter_m
+            bounded = np.isnan(self.add_s_m)
+            if not bounded.any():
+                return (self.add_s_m < tau).astype(np.float64)
+            open_ = bounded & ~((self.add_s_hi < tau) | (self.add_s_lo >= tau))
+            if open_.any():
+                raise UserError(f"ADD(-S) at fraction {fraction} of the diameter: {int(open_.sum())} rows were scored "
+                                f"with bounds that do not decide it (score_study(..., add_s_fractions=[{fraction}]))")
+            return np.where(bounded, self.add_s_hi < tau, self.add_s_m < tau).astype(np.float64)
         if metric == "nm":
             return ((self.rot_err_deg < deg) & (self.trans_err_m < cm / 100.0)).astype(np.float64)
         for e in BOP_ERRORS[metric]:
@@ -123,10 +136,12 @@ class ScoreTable:
         """Build from dicts with one key per column (tests, synthetic predictions); a missing BOP score is NaN."""
         names = [f.name for f in fields(ScoreTable) if f.name != "roots"]
         strs = {"model", "value"}
-        floats = {"visib_fract", "add_s_m", "diameter_m", "rot_err_deg", "trans_err_m", *BOP_COLUMNS}
+        floats = {"visib_fract", "add_s_m", "add_s_lo", "add_s_hi", "diameter_m", "rot_err_deg", "trans_err_m",
+                  *BOP_COLUMNS}
         cols = {}
         for n in names:
-            vals = [r.get(n, np.nan if n in BOP_COLUMNS else 0) for r in rows]
+            vals = [r.get(n, np.nan if n in BOP_COLUMNS else r.get("add_s_m", 0) if n in ("add_s_lo", "add_s_hi")
+                          else 0) for r in rows]
             dt = object if n in strs else (np.float64 if n in floats else np.int64)
             cols[n] = np.array(vals, dtype=dt).reshape(len(rows))
         return ScoreTable(**cols, roots=tuple(str(r) for r in roots))
@@ -214,6 +229,7 @@ def score_study(
     metrics: Sequence[str] = ("add_s", "nm"),
     render_factory: RenderFactory | None = None,
     vsd_delta: float = VSD_DELTA_M,
+    add_s_fractions: Sequence[float] = (ADD_FRACTION,),
 ) -> ScoreTable:
     """Score every model on every frame of ``conditions``.
 
@@ -229,6 +245,11 @@ def score_study(
         the BOP19 columns (``mssd``, ``mspd``, ``vsd``) only when a metric needs them (NaN otherwise).
     render_factory : depth renderer for VSD (:class:`eval.render.SynthRenderFactory` by default, opened here).
     vsd_delta : VSD visibility tolerance, metres.
+    add_s_fractions : the fractions of the diameter :meth:`ScoreTable.score` must decide ADD(-S) at. The ADD-S of
+        a symmetric object (a nearest-neighbour search per model point) is computed only where certified bounds
+        cannot decide ``error < fraction x diameter`` (:func:`eval.protocols.add.instance_errors`' ``fractions``;
+        ``add_s_m`` NaN elsewhere), so the scores, matches and analysis are those of the exact errors. ``()``:
+        every error computed (``add_s_m`` is then ``s2r evaluate add``'s ADD(-S) of each instance).
     """
     bop = bop_errors_for(metrics)
     own_factory = None
@@ -237,14 +258,15 @@ def score_study(
 
         render_factory = own_factory = SynthRenderFactory()
     try:
-        return _score_study(conditions, predictions, visib_gt_min, target_only, bop, render_factory, vsd_delta)
+        return _score_study(conditions, predictions, visib_gt_min, target_only, bop, render_factory, vsd_delta,
+                            tuple(add_s_fractions))
     finally:
         if own_factory is not None:
             own_factory.close()
 
 
 def _score_study(conditions, predictions, visib_gt_min: float, target_only: bool, bop: Sequence[str],
-                 render_factory: RenderFactory | None, vsd_delta: float) -> ScoreTable:
+                 render_factory: RenderFactory | None, vsd_delta: float, fractions: tuple[float, ...]) -> ScoreTable:
     groups = group_by_dataset(list(conditions))
     roots = sorted({str(Path(r).resolve()) for r, _ in groups})
     tables: list[ScoreTable] = []
@@ -259,7 +281,7 @@ def _score_study(conditions, predictions, visib_gt_min: float, target_only: bool
         d_index = roots.index(str(Path(root).resolve()))
         for name, per_ds in predictions.items():
             ests = [e for r, es in per_ds.items() if Path(r).resolve() == Path(root).resolve() for e in es]
-            ie = instance_errors(frames, ests, models, targets, errors="add_s")
+            ie = instance_errors(frames, ests, models, targets, errors="add_s", fractions=fractions)
             rot, trans = pose_errors(ie, frames, ests, models)
             keys = list(zip(ie.scene_id.tolist(), ie.im_id.tolist(), ie.gt_index.tolist(), strict=True))
             cols = {e: np.full(len(keys), np.nan) for e in BOP_COLUMNS}
@@ -287,7 +309,8 @@ def _score_study(conditions, predictions, visib_gt_min: float, target_only: bool
                 model=np.full(n, name, dtype=object), value=value[cn], index=index[cn],
                 dataset=np.full(n, d_index, dtype=np.int64), scene_id=ie.scene_id[rows], view=view[cn],
                 im_id=ie.im_id[rows], gt_index=ie.gt_index[rows], obj_id=ie.obj_id[rows],
-                visib_fract=ie.visib_fract[rows], add_s_m=ie.add_s[rows], diameter_m=ie.diameter[rows],
+                visib_fract=ie.visib_fract[rows], add_s_m=ie.add_s[rows], add_s_lo=ie.add_s_lo[rows],
+                add_s_hi=ie.add_s_hi[rows], diameter_m=ie.diameter[rows],
                 rot_err_deg=rot[rows], trans_err_m=trans[rows], **{e: v[rows] for e, v in cols.items()},
                 roots=tuple(roots)))
     return ScoreTable.concat(tables) if tables else ScoreTable.from_rows([], roots)

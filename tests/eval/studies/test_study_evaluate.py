@@ -85,7 +85,13 @@ def test_study_rows_are_evaluate_adds_instances_with_their_pose_errors(study_set
     ests = _noisy_model(study_set, 0, 0.006, 15.0)
     csv = tmp_path / "noisy_study-test.csv"
     write_bop_results(csv, ests)
-    table = score_study(conds, {"noisy": {str(study_set): read_bop_results(csv)}})
+    table = score_study(conds, {"noisy": {str(study_set): read_bop_results(csv)}}, add_s_fractions=())  # exact
+    fast = score_study(conds, {"noisy": {str(study_set): read_bop_results(csv)}})  # ADD-S decided by bounds
+    np.testing.assert_array_equal(fast.score(), table.score())
+    np.testing.assert_array_equal(fast.rot_err_deg, table.rot_err_deg)
+    computed = ~np.isnan(fast.add_s_m)
+    np.testing.assert_array_equal(fast.add_s_m[computed], table.add_s_m[computed])
+    assert (fast.add_s_lo <= table.add_s_m).all() and (table.add_s_m <= fast.add_s_hi).all()
     assert main(["evaluate", "add", str(study_set), str(csv), "--min-visib", "0.1", "--out", str(tmp_path / "ev"),
                  "--quiet"]) == 0
     inst = read_instance_errors(tmp_path / "ev" / "instances.csv")
