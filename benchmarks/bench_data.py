@@ -4,14 +4,14 @@
         [--cases g2l:small,g2l:thesis,pointposenet:small] [--cache-dir DIR] [--json out.json]
 
 For each pipeline and width preset it runs the first ``--steps`` training steps of epoch 0 the way
-:func:`posemodels.train.train` does (the preset's default data config, :class:`posemodels.train.FrameGroupedBatches`
-batches of ``--batch-size`` objects, a DataLoader in the main process, Adam, the ``--precision`` that training
-would resolve), and times separately the data (drawing the next batch from the DataLoader: reading,
-cutting, sampling and collating the samples) and the step (forward, loss, backward, optimiser step). The
-first step is a warm-up and is not counted. Each is timed in wall-clock and in CPU seconds of this process
-(the machine may be shared). It does so once reading the images (``--no-cache``, the code before the cache)
-and once reading the cache, which is built first (the build is timed and reported on its own; an existing
-cache in ``--cache-dir`` is reused). The batches of the two modes are checked to be identical.
+:func:`posemodels.train.train` does (the preset's default data config,
+:class:`posemodels.train_data.FrameGroupedBatches` batches of ``--batch-size`` objects, a DataLoader in the main
+process, Adam, the ``--precision`` that training would resolve), and times separately the data (drawing the next
+batch from the DataLoader: reading, cutting, sampling and collating the samples) and the step (forward, loss,
+backward, optimiser step). The first step is a warm-up and is not counted. Each is timed in wall-clock and in CPU
+seconds of this process (the machine may be shared). It does so once reading the images (``--no-cache``, the code
+before the cache) and once reading the cache, which is built first (the build is timed and reported on its own; an
+existing cache in ``--cache-dir`` is reused). The batches of the two modes are checked to be identical.
 """
 
 from __future__ import annotations
@@ -30,7 +30,7 @@ from torch.utils.data import DataLoader
 from posemodels.base import build_model
 from posemodels.data import PosePointDataset
 from posemodels.precision import autocast_forward, describe_cpu, resolve_precision
-from posemodels.train import FrameGroupedBatches
+from posemodels.train_data import FrameGroupedBatches
 
 DEFAULT_CASES = "g2l:small:128,g2l:thesis,pointposenet:small"
 

@@ -128,7 +128,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
         data_cfg = default_data_config(args.model, model_cfg).replace(**data_kw)
     cache_dir = cache_dir_from_args(args)
-    said = ("posemodels.sample_cache", "posemodels.train", "posemodels.loop") if dist is None or dist.rank == 0 else ()
+    said = (("posemodels.sample_cache", "posemodels.train", "posemodels.train_data", "posemodels.loop")
+            if dist is None or dist.rank == 0 else ())
     with info_to_stdout(*said):  # what the run says, as before (rank 0 only); --quiet drops the progress bar
         res = train(
             args.model, args.data, args.out, split=args.split, model_config=model_cfg, data_config=data_cfg,

@@ -46,7 +46,7 @@ import torch.distributed as tdist
 from torch.utils.data import DataLoader
 
 from posemodels.base import MODELS, build_model, default_data_config
-from posemodels.data import DataConfig, PosePointDataset
+from posemodels.data import DataConfig
 from posemodels.devices import (  # noqa: F401  (DistConfig, ShardedBatches, resolve_device, to_device: re-exported)
     DistConfig,
     LossForward,
@@ -71,8 +71,13 @@ from posemodels.loop import (
 )
 from posemodels.loop import rng_snapshot as _rng_snapshot
 from posemodels.loop import set_rng_snapshot as _set_rng_snapshot  # noqa: F401 - kept for callers of train
-from posemodels.meshes import mesh_fingerprint
 from posemodels.precision import PRECISIONS, autocast_forward, describe_cpu, grad_scaler, resolve_precision
+from posemodels.train_data import (  # noqa: F401  (FrameGroupedBatches, object_copies, split_scenes: re-exported)
+    FrameGroupedBatches,
+    TrainData,
+    object_copies,
+    split_scenes,
+)
 from posemodels.zoo_catalog import is_zoo_ref, zoo_path
 from synth.errors import UserError
 from synth.units import MM_PER_M
@@ -219,18 +224,6 @@ def load_model(path: str | os.PathLike, device: str | torch.device = "cpu") -> t
     return model.to(device).eval(), ck
 
 
-def split_scenes(ds_root: str | os.PathLike, split: str, val_fraction: float) -> tuple[list[int], list[int]]:
-    """Training and validation scenes of one split: the last ``val_fraction`` of the scenes validate."""
-    from synth.bop import BopDataset
-
-    ids = BopDataset(ds_root).scene_ids(split)
-    if len(ids) < 2:
-        return ids, ids  # too few scenes to hold any out: validate on the training scene (stated in the log)
-    n_val = max(1, int(round(len(ids) * val_fraction)))
-    return ids[:-n_val], ids[-n_val:]
-
-
-@torch.no_grad()
 def add_s_errors(est: dict, batch: dict, eval_pts: dict[int, np.ndarray]) -> np.ndarray:
     """ADD (ADD-S for symmetric objects) error per sample (B,) metres, from :mod:`eval.errors`."""
     from eval import errors as E
@@ -267,54 +260,6 @@ def validate(model: torch.nn.Module, loader: DataLoader, device: torch.device, e
         "add_s_err_mm_median": float(np.median(errs) * MM_PER_M),
         **{f"val_{k}": v / max(n, 1) for k, v in sums.items()},
     }
-
-
-def _evenly(n: int, k: int) -> list[int]:
-    return list(range(n)) if n <= k else np.linspace(0, n - 1, k).round().astype(int).tolist()
-
-
-def object_copies(refs: list, weights: dict[int, float], rng: np.random.Generator) -> np.ndarray:
-    """Copies (len(refs),) int of each training object in one epoch under ``TrainConfig.object_weights``:
-    ``floor(w)`` plus one more with probability ``w - floor(w)`` (``rng``); objects not in ``weights``: 1."""
-    w = np.array([float(weights.get(int(r.obj_id), 1.0)) for r in refs])
-    whole = np.floor(w)
-    return (whole + (rng.random(len(refs)) < w - whole)).astype(np.int64)
-
-
-class FrameGroupedBatches(torch.utils.data.Sampler):
-    """Shuffled batches that take the objects of a frame together (each frame is decoded once per epoch
-    instead of once per object). Frames and the objects within them are shuffled by ``generator``.
-
-    ``copies`` (len(refs),) ints: sample ``i`` is drawn ``copies[i]`` times, copy ``r`` as dataset index
-    ``i + r * len(refs)`` (a separate sample with its own random draws, :class:`posemodels.data.PosePointDataset`);
-    None: every sample once (the same batches as without the argument)."""
-
-    def __init__(self, refs: list, batch_size: int, generator: torch.Generator, drop_last: bool,
-                 copies: np.ndarray | None = None) -> None:
-        if copies is not None and len(copies) != len(refs):
-            raise UserError(f"copies must have one count per sample ({len(refs)}), got {len(copies)}")
-        self.groups: dict[tuple[int, int], list[int]] = {}
-        n_refs = len(refs)
-        for i, r in enumerate(refs):
-            g = self.groups.setdefault((r.scene_id, r.im_id), [])
-            g += [i] if copies is None else [i + c * n_refs for c in range(int(copies[i]))]
-        self.groups = {k: g for k, g in self.groups.items() if g}
-        self.batch_size, self.generator, self.drop_last = batch_size, generator, drop_last
-        self.n = sum(len(g) for g in self.groups.values())
-
-    def __iter__(self):
-        keys = list(self.groups)
-        order = []
-        for f in torch.randperm(len(keys), generator=self.generator).tolist():
-            g = self.groups[keys[f]]
-            order += [g[j] for j in torch.randperm(len(g), generator=self.generator).tolist()]
-        for k in range(0, len(order), self.batch_size):
-            b = order[k : k + self.batch_size]
-            if len(b) == self.batch_size or not self.drop_last:
-                yield b
-
-    def __len__(self) -> int:
-        return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
 
 
 def make_scheduler(opt: torch.optim.Optimizer, cfg: TrainConfig):
@@ -398,24 +343,8 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
     out = Path(out_dir)
     ck = None
     if resume:
-        if not (out / "last.pt").exists():
-            raise UserError(f"--resume: no checkpoint {out / 'last.pt'}")
-        ck = load_checkpoint(out / "last.pt", map_location="cpu")
-        if ck["model_name"] != model_name:
-            raise UserError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
-        check_resume_settings(out, "--set", model_config or {}, ck["model_config"])
-        model_config = dict(ck["model_config"])
-        if data_config is not None:
-            check_resume_settings(out, "--data-set", data_config.to_dict(), ck["data_config"])
-        data_config = DataConfig.from_dict(dict(ck["data_config"]))
-        free = {k: ck["train_config"].get(k) for k in RESUME_FREE}  # these may change on resume
-        if train_config is not None:
-            given = asdict(train_config)
-            check_resume_settings(out, "train config", {k: v for k, v in given.items() if k not in RESUME_FREE},
-                                  ck["train_config"])
-            free = {k: given[k] for k in RESUME_FREE}
-        train_config = TrainConfig(**{**dict(ck["train_config"]), **free})
-        seed = int(ck["seed"])
+        ck, model_config, data_config, train_config, seed = _resumed_settings(
+            out, model_name=model_name, model_config=model_config, data_config=data_config, train_config=train_config)
     else:
         check_new_run_dir(out, "pass --resume or choose another --out")
     train_config = train_config or TrainConfig()
@@ -426,73 +355,21 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
     torch.manual_seed(seed)
 
     model_config = dict(model_config or {})
-    if ck is None:
-        from synth.bop import BopDataset
-
-        class_map = sorted(BopDataset(data_root).models_info())
-    else:
-        class_map = [int(o) for o in ck["class_map"]]
+    class_map = _dataset_class_map(data_root) if ck is None else [int(o) for o in ck["class_map"]]
     model_config.setdefault("num_classes", len(class_map))
     model = build_model(model_name, model_config)
     if data_config is None:
         data_config = default_data_config(model_name, model_config)
-
-    # data: training scenes and validation scenes (held out or another split)
-    if train_config.val_split is None:
-        tr_scenes, va_scenes = split_scenes(data_root, split, train_config.val_fraction)
-        va_split = split
-        if tr_scenes == va_scenes:
-            log.info(f"note: split {split!r} has one scene; validating on the training scene")
-    else:
-        tr_scenes, va_scenes, va_split = None, None, train_config.val_split
-    train_ds = PosePointDataset(data_root, split, data_config, class_map=class_map, seed=seed, scene_ids=tr_scenes,
-                                cache_dir=cache_dir, progress=progress)
-    class_map = train_ds.class_map
-    # the meshes it learns under those obj_ids (posemodels.meshes; predict refuses others); none at category level
-    meshes = mesh_fingerprint(train_ds.ds, class_map) if data_config.class_by == "object" else None
-    if train_config.object_weights:
-        present = sorted({int(r.obj_id) for r in train_ds.refs})
-        unknown = sorted(set(train_config.object_weights) - set(present))
-        if unknown:
-            raise UserError(f"object_weights: obj_id(s) {unknown} have no training object in {data_root} ({split}); "
-                             f"present: {present}")
-    val_cfg = data_config if data_config.box_source == "detector" else data_config.replace(box_source="gt")
-    val_ds = PosePointDataset(data_root, va_split, val_cfg, class_map=class_map, seed=seed + 1, scene_ids=va_scenes,
-                              cache_dir=cache_dir, progress=progress)
-    val_sub = torch.utils.data.Subset(val_ds, _evenly(len(val_ds), train_config.val_max))
-    val_loader = DataLoader(val_sub, batch_size=train_config.batch_size, shuffle=False,
-                            num_workers=train_config.workers)
-    from eval.models import load_eval_models
-
-    eval_pts = {o: m.pts for o, m in load_eval_models(train_ds.ds, class_map).items()}
+    data = TrainData.load(data_root=data_root, split=split, data_config=data_config, train_config=train_config,
+                           class_map=class_map, seed=seed, cache_dir=cache_dir, progress=progress)
 
     model_config = model.config()
-    model.to(dev)
-    precision = resolve_precision(train_config.precision, dev)
-    autocast_forward(model, precision, dev.type)
-    scaler = grad_scaler(precision, dev.type)
-    machine = describe_cpu() if dev.type == "cpu" else f"{torch.cuda.get_device_name(dev)} ({dev})"
-    opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
-    sched = make_scheduler(opt, train_config)
+    precision, scaler, machine, opt, sched = _on_device(model, train_config, dev)
     start_epoch, history, best = 0, [], -1.0
     if init_from is not None and ck is None:
-        init = load_checkpoint(init_from, map_location="cpu")
-        if init["model_name"] != model_name:
-            raise UserError(f"--init-from {init_from}: a {init['model_name']!r} run, and this trains {model_name!r}; "
-                            f"start from a {model_name!r} run (weights do not go from one pipeline to another)")
-        if [int(o) for o in init["class_map"]] != class_map:
-            raise UserError(f"--init-from {init_from}: its class map (obj_ids {[int(o) for o in init['class_map']]}) "
-                            f"is not this dataset's {class_map}")
-        load_weights(model, init, checkpoint_file(init_from))
-        log.info(f"initialised from {init_from} (epoch {init['epoch']})")
+        _init_from(model, init_from, model_name=model_name, class_map=data.class_map)
     if ck is not None:
-        load_weights(model, ck, out / "last.pt")
-        rngs = ck.get("rng_ranks")
-        start_epoch, history = restore_loop_state(
-            ck, model, opt, sched, rngs[rank] if world > 1 and rngs is not None and len(rngs) == world else None)
-        if int(ck.get("world_size", 1)) != world:
-            log.info(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
-        best = best_of(history, "add_s")
+        start_epoch, history, best = _restore(ck, model, opt, sched, out=out, rank=rank, world=world)
     if rank == 0:
         prepare_run_dir(out, history if ck is not None else None)
     ddp = None
@@ -503,32 +380,112 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         ddp = DistributedDataParallel(LossForward(model), device_ids=[dev.index] if dev.type == "cuda" else None,
                                       find_unused_parameters=bool(getattr(model, "ddp_find_unused_parameters", False)))
     log.info(
-        f"train {model_name}: {len(train_ds)} objects ({split}), {len(val_sub)} validation objects ({va_split}), "
-        f"{sum(p.numel() for p in model.parameters()):,} parameters, device {dev} ({precision}), epochs {start_epoch}->"
-        f"{train_config.epochs}" + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
+        f"train {model_name}: {len(data.train)} objects ({split}), {len(data.val_sub)} validation objects "
+        f"({data.val_split}), {sum(p.numel() for p in model.parameters()):,} parameters, device {dev} ({precision}), "
+        f"epochs {start_epoch}->{train_config.epochs}"
+        + (f", {world} processes, global batch {train_config.batch_size}" if world > 1 else "")
         + (f", object weights {train_config.object_weights}" if train_config.object_weights else "")
     )
-
-    def batches(epoch: int) -> DataLoader:
-        train_ds.set_epoch(epoch)
-        gen = torch.Generator().manual_seed(int(seed) * 100_003 + epoch)
-        copies = None
-        if train_config.object_weights is not None:
-            copies = object_copies(train_ds.refs, train_config.object_weights,
-                                   np.random.default_rng([int(seed), epoch, 0, 1]))
-        n_epoch = len(train_ds) if copies is None else int(copies.sum())
-        if n_epoch == 0:
-            raise UserError(f"object_weights={train_config.object_weights}: no training object left in epoch {epoch}")
-        sampler = FrameGroupedBatches(train_ds.refs, train_config.batch_size, gen,
-                                      drop_last=n_epoch > train_config.batch_size, copies=copies)
-        if world > 1:
-            sampler = ShardedBatches(sampler, rank, world)
-        return DataLoader(train_ds, batch_sampler=sampler, num_workers=train_config.workers, generator=gen)
 
     def forward(batch: dict):
         batch = to_device(batch, dev)
         loss, parts = model.loss(batch) if ddp is None else ddp(batch)
         return loss, parts, len(batch["points"])
+
+    def checkpoint(epoch: int) -> dict:
+        return {
+            "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
+            "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": data.class_map,
+            "seed": int(seed), "precision": precision, "machine": machine, "model": model.state_dict(),
+            "world_size": world, **({"meshes": data.meshes} if data.meshes is not None else {}),
+        }
+
+    def describe(rec: dict) -> str:
+        return (f"epoch {rec['epoch']}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d "
+                f"{rec['add_s']:.3f} (median err {rec['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s")
+
+    loop = Loop(model=model, optimizer=opt, scheduler=sched, out=out, epochs=train_config.epochs,
+                batches=data.batches_of(train_config, seed=seed, rank=rank, world=world), forward=forward,
+                validate=lambda epoch: validate(model, data.val_loader, dev, data.eval_pts),
+                checkpoint=checkpoint, best_key="add_s", describe=describe,
+                sync_epoch=_epoch_sync(model, dev, world) if world > 1 else None, scaler=scaler, progress=progress,
+                rank=rank, world=world)
+    t_start = time.time()
+    last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
+    best = run_epochs(loop, start_epoch, last, history, best)
+    return TrainResult(out, history, best, time.time() - t_start, model.eval())
+
+
+def _resumed_settings(out: Path, *, model_name: str, model_config: dict | None, data_config: DataConfig | None,
+                      train_config: TrainConfig | None) -> tuple[dict, dict, DataConfig, TrainConfig, int]:
+    """``(checkpoint, model config, data config, train config, seed)`` of the run in ``out`` to resume; settings
+    given again must be the run's, but for :data:`RESUME_FREE`."""
+    if not (out / "last.pt").exists():
+        raise UserError(f"--resume: no checkpoint {out / 'last.pt'}")
+    ck = load_checkpoint(out / "last.pt", map_location="cpu")
+    if ck["model_name"] != model_name:
+        raise UserError(f"--resume: {out} holds a {ck['model_name']!r} run, not {model_name!r}")
+    check_resume_settings(out, "--set", model_config or {}, ck["model_config"])
+    model_config = dict(ck["model_config"])
+    if data_config is not None:
+        check_resume_settings(out, "--data-set", data_config.to_dict(), ck["data_config"])
+    data_config = DataConfig.from_dict(dict(ck["data_config"]))
+    free = {k: ck["train_config"].get(k) for k in RESUME_FREE}  # these may change on resume
+    if train_config is not None:
+        given = asdict(train_config)
+        check_resume_settings(out, "train config", {k: v for k, v in given.items() if k not in RESUME_FREE},
+                              ck["train_config"])
+        free = {k: given[k] for k in RESUME_FREE}
+    train_config = TrainConfig(**{**dict(ck["train_config"]), **free})
+    return ck, model_config, data_config, train_config, int(ck["seed"])
+
+
+def _on_device(model: torch.nn.Module, train_config: TrainConfig, dev: torch.device) -> tuple:
+    """``model`` moved to ``dev`` under its precision: ``(precision, grad scaler, machine, Adam, LR scheduler)``."""
+    model.to(dev)
+    precision = resolve_precision(train_config.precision, dev)
+    autocast_forward(model, precision, dev.type)
+    scaler = grad_scaler(precision, dev.type)
+    machine = describe_cpu() if dev.type == "cpu" else f"{torch.cuda.get_device_name(dev)} ({dev})"
+    opt = torch.optim.Adam(model.parameters(), lr=train_config.lr, weight_decay=train_config.weight_decay)
+    return precision, scaler, machine, opt, make_scheduler(opt, train_config)
+
+
+def _dataset_class_map(data_root: str | os.PathLike) -> list[int]:
+    """The obj_ids of the dataset's ``models_info.json``, sorted: the one-hot order of a new run."""
+    from synth.bop import BopDataset
+
+    return sorted(BopDataset(data_root).models_info())
+
+
+def _restore(ck: dict, model: torch.nn.Module, opt: torch.optim.Optimizer, sched, *, out: Path, rank: int,
+             world: int) -> tuple[int, list, float]:
+    """Weights, optimizer, scheduler and RNG states of the checkpoint ``ck`` to resume: ``(start epoch, history,
+    best validation ADD(-S))``."""
+    load_weights(model, ck, out / "last.pt")
+    rngs = ck.get("rng_ranks")
+    start_epoch, history = restore_loop_state(
+        ck, model, opt, sched, rngs[rank] if world > 1 and rngs is not None and len(rngs) == world else None)
+    if int(ck.get("world_size", 1)) != world:
+        log.info(f"note: resuming a {ck.get('world_size', 1)}-process run with {world} processes (not exact)")
+    return start_epoch, history, best_of(history, "add_s")
+
+
+def _init_from(model: torch.nn.Module, init_from: str | os.PathLike, *, model_name: str, class_map: list[int]) -> None:
+    """Load the weights of another run of the same pipeline and class map (``--init-from``)."""
+    init = load_checkpoint(init_from, map_location="cpu")
+    if init["model_name"] != model_name:
+        raise UserError(f"--init-from {init_from}: a {init['model_name']!r} run, and this trains {model_name!r}; "
+                        f"start from a {model_name!r} run (weights do not go from one pipeline to another)")
+    if [int(o) for o in init["class_map"]] != class_map:
+        raise UserError(f"--init-from {init_from}: its class map (obj_ids {[int(o) for o in init['class_map']]}) "
+                        f"is not this dataset's {class_map}")
+    load_weights(model, init, checkpoint_file(init_from))
+    log.info(f"initialised from {init_from} (epoch {init['epoch']})")
+
+
+def _epoch_sync(model: torch.nn.Module, dev: torch.device, world: int):
+    """The loop's ``sync_epoch`` of a multi-process run: global losses, rank 0's BatchNorm buffers, each rank's RNGs."""
 
     def sync_epoch(sums: dict, n: int):
         sums, n = all_reduce_sums(sums, n, dev)  # global training losses
@@ -538,27 +495,7 @@ def _train(*, model_name: str, data_root: str | os.PathLike, out_dir: str | os.P
         tdist.all_gather_object(rngs, _rng_snapshot(model))
         return sums, n, {"rng_ranks": rngs}
 
-    def checkpoint(epoch: int) -> dict:
-        return {
-            "format": CHECKPOINT_FORMAT, "model_name": model_name, "model_config": model_config,
-            "data_config": data_config.to_dict(), "train_config": asdict(train_config), "class_map": class_map,
-            "seed": int(seed), "precision": precision, "machine": machine, "model": model.state_dict(),
-            "world_size": world, **({"meshes": meshes} if meshes is not None else {}),
-        }
-
-    def describe(rec: dict) -> str:
-        return (f"epoch {rec['epoch']}/{train_config.epochs}: loss {rec['loss']:.4f}, val ADD(-S)@0.1d "
-                f"{rec['add_s']:.3f} (median err {rec['add_s_err_mm_median']:.1f} mm), {rec['seconds']:.1f} s")
-
-    loop = Loop(model=model, optimizer=opt, scheduler=sched, out=out, epochs=train_config.epochs, batches=batches,
-                forward=forward, validate=lambda epoch: validate(model, val_loader, dev, eval_pts),
-                checkpoint=checkpoint, best_key="add_s", describe=describe,
-                sync_epoch=sync_epoch if world > 1 else None, scaler=scaler, progress=progress,
-                rank=rank, world=world)
-    t_start = time.time()
-    last = train_config.epochs if stop_after_epoch is None else min(train_config.epochs, int(stop_after_epoch))
-    best = run_epochs(loop, start_epoch, last, history, best)
-    return TrainResult(out, history, best, time.time() - t_start, model.eval())
+    return sync_epoch
 
 
 __all__ = [

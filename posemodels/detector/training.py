@@ -11,6 +11,7 @@ continues ``RUN/last.pt`` exactly (the numpy augmentation generator and torch's 
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -223,92 +224,57 @@ def train_detector(
     out = Path(out_dir)
     ck = None
     if resume:
-        if init_from is not None:
-            raise UserError("resume and init_from exclude each other (resume continues the run's own weights)")
-        if not (out / "last.pt").is_file():
-            raise UserError(f"resume: no checkpoint {out / 'last.pt'}")
-        ck = read_torch_file(out / "last.pt")
-        if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT or not isinstance(ck.get("state_dict"), dict):
-            raise UserError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
-        check_finite_weights(ck["state_dict"], out / "last.pt")
-        split, seed, cfg = recorded_train_config(ck["train_args"])
-        epochs = overrides.get("epochs") if overrides.get("epochs") is not None else (
-            None if config is None else config.epochs)
-        if epochs is not None:
-            cfg = replace(cfg, epochs=int(epochs))
+        ck, split, seed, cfg = _resumed(out, config, overrides, init_from)
     else:
-        check_new_run_dir(out, "pass resume=True (--resume) or choose another out", (*RUN_FILES, "metrics.json"))
-        unknown = sorted(set(overrides) - set(DetectorTrainConfig.keys()))
-        if unknown:
-            raise UserError(f"train_detector: unknown settings {unknown}; allowed: {DetectorTrainConfig.keys()}")
-        cfg = replace(config or DetectorTrainConfig(), **{k: v for k, v in overrides.items() if v is not None or
-                                                           k in ("val_split", "max_iters", "num_scenes")})
+        cfg = _new_run_config(out, config, overrides)
     (epochs, val_split, input_size, batch_size, lr, width, val_every, max_iters, augment, class_by, num_scenes,
      precision) = (getattr(cfg, k) for k in DetectorTrainConfig.keys())
-    class_names, obj_class = (), None
-    if class_by == "category":
-        class_names, obj_class = category_classes(data_root)
-        class_ids = tuple(range(1, len(class_names) + 1))
-    else:
-        class_ids = dataset_class_ids(data_root)
+    class_names, obj_class, class_ids = _classes(data_root, class_by)
     aug = augment_config(augment)
     augment = False if aug is None else aug.to_dict()
     prec = resolve_precision(precision, device)
     frames = load_frames(data_root, split, class_ids, obj_class, num_scenes)
     net_config = DetectorConfig(class_ids=class_ids, width=width, input_size=input_size, seed=seed,
-                            class_names=class_names)
+                                class_names=class_names)
     if ck is not None and net_config != Detector.config_of(ck):
         raise UserError(f"resume: the dataset's class map {class_ids} {list(class_names)} differs from the run's")
     crop_wh = (input_size, int(round(input_size * 0.75 / INPUT_MULTIPLE)) * INPUT_MULTIPLE)
-    gen = torch.Generator().manual_seed(seed)
-    net = CenterNet(len(class_ids), width)
-    net.init_weights(gen)
-    if init_from is not None:
-        prev = Detector.load(init_from)
-        if prev.class_ids != class_ids or prev.config.class_names != class_names or prev.config.width != width:
-            raise UserError(f"init_from {init_from}: class map {prev.class_ids} {list(prev.config.class_names)} / "
-                             f"width {prev.config.width} differ from this training's {class_ids} "
-                             f"{list(class_names)} / {width}")
-        net.load_state_dict(prev.net.state_dict())
-    if ck is not None:
-        net.load_state_dict(ck["state_dict"])
+    net = _network(net_config, init_from, ck)
     det = Detector(net_config, net, device)
     dev = det.device
     autocast_forward(net, prec, dev.type)
     rng = np.random.default_rng(seed)
-    cache = ImageCache()
     opt = torch.optim.Adam(net.parameters(), lr=lr)
-    n_batches = max(1, len(frames) // batch_size) if len(frames) >= batch_size else 1
-    total_iters = epochs * n_batches if max_iters is None else min(epochs * n_batches, max_iters)
+    n_batches, total_iters, n_epochs = _iterations(len(frames), batch_size, epochs, max_iters)
     sched = WarmupCosine(opt, lr, total_iters, warm=max(1, min(100, total_iters // 10)))
-    n_epochs = -(-total_iters // n_batches)  # max_iters may end the run early
     start_epoch, history = 0, []
     if ck is not None:
         start_epoch, history = restore_loop_state(ck, net, opt, sched)
         rng.bit_generator.state = json.loads(ck["np_rng"])
     train_args = dict(zip(TRAIN_ARGS, (split, epochs, seed, val_split, input_size, batch_size, lr, width, val_every,
                                        max_iters, augment, class_by, num_scenes, precision), strict=True))
-    metrics: dict = {"config": {**asdict(net_config), "class_ids": list(class_ids), "class_names": list(class_names)},
-                     "class_by": class_by, "data_root": str(data_root),
-                     "split": split, "num_scenes": num_scenes, "val_split": val_split, "batch_size": batch_size,
-                     "lr": lr, "augment": augment, "precision": prec,
-                     "init_from": None if init_from is None else str(init_from),
-                     "epochs": epochs, "device": str(dev), "n_train_frames": len(frames)}
+    metrics = _run_metrics(net_config, train_args, data_root=data_root, prec=prec, init_from=init_from, dev=dev,
+                           n_frames=len(frames))
     prepare_run_dir(out, history if ck is not None else None)
+    return _run(out=out, det=det, opt=opt, sched=sched, rng=rng, frames=frames, cfg=cfg, aug=aug, crop_wh=crop_wh,
+                data_root=data_root, prec=prec, n_batches=n_batches, total_iters=total_iters, n_epochs=n_epochs,
+                start_epoch=start_epoch, history=history, metrics=metrics, train_args=train_args, progress=progress,
+                stop_after_epoch=stop_after_epoch)
+
+
+def _run(*, out: Path, det: Detector, opt: torch.optim.Optimizer, sched: WarmupCosine, rng: np.random.Generator,
+         frames: list, cfg: DetectorTrainConfig, aug, crop_wh: tuple[int, int], data_root: str | os.PathLike, prec: str,
+         n_batches: int, total_iters: int, n_epochs: int, start_epoch: int, history: list, metrics: dict,
+         train_args: dict, progress: bool, stop_after_epoch: int | None) -> dict:
+    """The epochs of :func:`train_detector` through the loop, from ``start_epoch``; then ``metrics.json``."""
+    net, dev, cache = det.net, det.device, ImageCache()
     iters = [start_epoch * n_batches]
     t_start = time.perf_counter()
 
-    def draw(ep: int):  # the order is drawn when the epoch starts, each batch (and its augmentation) when used
-        order = rng.permutation(len(frames))
-        for b in range(min(n_batches, total_iters - ep * n_batches)):
-            idx = order[b * batch_size : (b + 1) * batch_size]
-            if len(idx) < batch_size:
-                idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
-            yield make_batch([frames[i] for i in idx], cache, crop_wh, input_size, len(class_ids), rng,
-                         False if aug is None else aug)
-
-    def batches(ep: int) -> _Sized:
-        return _Sized(draw(ep), min(n_batches, total_iters - ep * n_batches))
+    def batches(ep: int) -> _Sized:  # the order is drawn when the epoch starts, each batch (and its augmentation)
+        n = min(n_batches, total_iters - ep * n_batches)  # when used
+        return _Sized(_draw(frames, rng, n, batch_size=cfg.batch_size, cache=cache, crop_wh=crop_wh,
+                            input_size=cfg.input_size, n_classes=len(det.class_ids), aug=aug), n)
 
     def forward(batch: dict):
         batch = {k: v.to(dev) for k, v in batch.items()}
@@ -317,34 +283,134 @@ def train_detector(
         return loss, parts, 1
 
     def validate(ep: int) -> dict:
-        if val_split is None or ((ep + 1) % val_every != 0 and ep != n_epochs - 1):
+        if cfg.val_split is None or ((ep + 1) % cfg.val_every != 0 and ep != n_epochs - 1):
             return {}
-        net.eval()
-        autocast_forward(net, "fp32", dev.type)  # validation in fp32, as the saved weights are used
-        val = evaluate_detector(det, data_root, val_split)
-        autocast_forward(net, prec, dev.type)
-        return {"val_mAP50": val["mAP50"], BEST_KEY: val["mAP50_95"]}
-
-    def describe(rec: dict) -> str:
-        val = (f", val mAP@0.5 {rec['val_mAP50']:.3f}  mAP@0.5:0.95 {rec[BEST_KEY]:.3f}" if BEST_KEY in rec else "")
-        return f"epoch {rec['epoch']}/{n_epochs}: loss {rec['loss']:.3f}{val}, {rec['seconds']:.1f} s"
+        return _validate(det, data_root, cfg.val_split, prec)
 
     def checkpoint(ep: int) -> dict:
         return {**det.state(metrics), "format": RUN_FORMAT, "train_args": train_args,
                 "np_rng": json.dumps(rng.bit_generator.state)}
 
     loop = Loop(model=net, optimizer=opt, scheduler=sched, out=out, epochs=n_epochs, batches=batches,
-                forward=forward, validate=validate, checkpoint=checkpoint, best_key=BEST_KEY, describe=describe,
+                forward=forward, validate=validate, checkpoint=checkpoint, best_key=BEST_KEY,
+                describe=functools.partial(_describe, n_epochs=n_epochs),
                 record=lambda ep: {"iters": iters[0], "time_s": time.perf_counter() - t_start},
                 scheduler_step="iteration", clip_grad_norm=35.0, progress=progress)
     stop = n_epochs if stop_after_epoch is None else min(n_epochs, int(stop_after_epoch))
     run_epochs(loop, start_epoch, stop, history, best_of(history, BEST_KEY))
     autocast_forward(net, "fp32", dev.type)
     net.eval()
+    return _write_metrics(out, metrics, history, train_time_s=time.perf_counter() - t_start, iters=iters[0])
+
+
+def _run_metrics(net_config: DetectorConfig, train_args: dict, *, data_root: str | os.PathLike, prec: str,
+                 init_from: str | os.PathLike | None, dev: torch.device, n_frames: int) -> dict:
+    """The run's record of ``metrics.json`` (and of its checkpoints) before it trains."""
+    a = train_args
+    return {"config": {**asdict(net_config), "class_ids": list(net_config.class_ids),
+                       "class_names": list(net_config.class_names)},
+            "class_by": a["class_by"], "data_root": str(data_root),
+            "split": a["split"], "num_scenes": a["num_scenes"], "val_split": a["val_split"],
+            "batch_size": a["batch_size"], "lr": a["lr"], "augment": a["augment"], "precision": prec,
+            "init_from": None if init_from is None else str(init_from),
+            "epochs": a["epochs"], "device": str(dev), "n_train_frames": n_frames}
+
+
+def _iterations(n_frames: int, batch_size: int, epochs: int, max_iters: int | None) -> tuple[int, int, int]:
+    """``(batches per epoch, iterations of the run, epochs of the run)``: ``max_iters`` may end the run early."""
+    n_batches = max(1, n_frames // batch_size) if n_frames >= batch_size else 1
+    total_iters = epochs * n_batches if max_iters is None else min(epochs * n_batches, max_iters)
+    return n_batches, total_iters, -(-total_iters // n_batches)
+
+
+def _write_metrics(out: Path, metrics: dict, history: list, *, train_time_s: float, iters: int) -> dict:
+    """``metrics`` completed with the history, training time and iterations, written to ``metrics.json``."""
     metrics["history"] = history
-    metrics["train_time_s"] = time.perf_counter() - t_start
-    metrics["iters"] = iters[0]
+    metrics["train_time_s"] = train_time_s
+    metrics["iters"] = iters
     if history:
         metrics["final"] = history[-1]
     atomic_write_bytes(out / "metrics.json", json.dumps(metrics, indent=1).encode("utf-8"))
     return metrics
+
+
+def _resumed(out: Path, config: DetectorTrainConfig | None, overrides: dict, init_from) -> tuple:
+    """``(checkpoint, split, seed, settings)`` of the run in ``out`` to resume (``epochs`` may be given anew)."""
+    if init_from is not None:
+        raise UserError("resume and init_from exclude each other (resume continues the run's own weights)")
+    if not (out / "last.pt").is_file():
+        raise UserError(f"resume: no checkpoint {out / 'last.pt'}")
+    ck = read_torch_file(out / "last.pt")
+    if not isinstance(ck, dict) or ck.get("format") != RUN_FORMAT or not isinstance(ck.get("state_dict"), dict):
+        raise UserError(f"resume: {out / 'last.pt'} is not a {RUN_FORMAT} checkpoint")
+    check_finite_weights(ck["state_dict"], out / "last.pt")
+    split, seed, cfg = recorded_train_config(ck["train_args"])
+    epochs = overrides.get("epochs") if overrides.get("epochs") is not None else (
+        None if config is None else config.epochs)
+    if epochs is not None:
+        cfg = replace(cfg, epochs=int(epochs))
+    return ck, split, seed, cfg
+
+
+def _new_run_config(out: Path, config: DetectorTrainConfig | None, overrides: dict) -> DetectorTrainConfig:
+    """The settings of a new run into ``out`` (which must hold none): ``config`` with ``overrides`` by name."""
+    check_new_run_dir(out, "pass resume=True (--resume) or choose another out", (*RUN_FILES, "metrics.json"))
+    unknown = sorted(set(overrides) - set(DetectorTrainConfig.keys()))
+    if unknown:
+        raise UserError(f"train_detector: unknown settings {unknown}; allowed: {DetectorTrainConfig.keys()}")
+    return replace(config or DetectorTrainConfig(), **{k: v for k, v in overrides.items() if v is not None or
+                                                       k in ("val_split", "max_iters", "num_scenes")})
+
+
+def _classes(data_root: str | os.PathLike, class_by: str) -> tuple[tuple[str, ...], dict | None, tuple[int, ...]]:
+    """``(class names, obj_id -> class, class ids)``: one class per object, or per category of the models."""
+    if class_by == "category":
+        class_names, obj_class = category_classes(data_root)
+        return class_names, obj_class, tuple(range(1, len(class_names) + 1))
+    return (), None, dataset_class_ids(data_root)
+
+
+def _network(net_config: DetectorConfig, init_from: str | os.PathLike | None, ck: dict | None) -> CenterNet:
+    """The network, its weights drawn from ``torch.Generator`` seeded with the config's seed, then those of
+    ``init_from`` (same class map and width) or of the checkpoint to resume."""
+    class_ids, class_names, width = net_config.class_ids, net_config.class_names, net_config.width
+    gen = torch.Generator().manual_seed(net_config.seed)
+    net = CenterNet(len(class_ids), width)
+    net.init_weights(gen)
+    if init_from is not None:
+        prev = Detector.load(init_from)
+        if prev.class_ids != class_ids or prev.config.class_names != class_names or prev.config.width != width:
+            raise UserError(f"init_from {init_from}: class map {prev.class_ids} {list(prev.config.class_names)} / "
+                            f"width {prev.config.width} differ from this training's {class_ids} "
+                            f"{list(class_names)} / {width}")
+        net.load_state_dict(prev.net.state_dict())
+    if ck is not None:
+        net.load_state_dict(ck["state_dict"])
+    return net
+
+
+def _draw(frames: list, rng: np.random.Generator, n: int, *, batch_size: int, cache: ImageCache, crop_wh: tuple,
+          input_size: int, n_classes: int, aug):
+    """``n`` augmented batches of ``frames`` in an order drawn from ``rng`` (a short last batch filled at random)."""
+    order = rng.permutation(len(frames))
+    for b in range(n):
+        idx = order[b * batch_size : (b + 1) * batch_size]
+        if len(idx) < batch_size:
+            idx = np.concatenate([idx, rng.choice(len(frames), batch_size - len(idx))])
+        yield make_batch([frames[i] for i in idx], cache, crop_wh, input_size, n_classes, rng,
+                         False if aug is None else aug)
+
+
+def _validate(det: Detector, data_root: str | os.PathLike, val_split: str, prec: str) -> dict:
+    """Detection mAP on ``val_split``, in fp32 as the saved weights are used (the training precision after)."""
+    net, dev = det.net, det.device
+    net.eval()
+    autocast_forward(net, "fp32", dev.type)
+    val = evaluate_detector(det, data_root, val_split)
+    autocast_forward(net, prec, dev.type)
+    return {"val_mAP50": val["mAP50"], BEST_KEY: val["mAP50_95"]}
+
+
+def _describe(rec: dict, n_epochs: int) -> str:
+    val = (f", val mAP@0.5 {rec['val_mAP50']:.3f}  mAP@0.5:0.95 {rec[BEST_KEY]:.3f}" if BEST_KEY in rec else "")
+    return f"epoch {rec['epoch']}/{n_epochs}: loss {rec['loss']:.3f}{val}, {rec['seconds']:.1f} s"
