@@ -9,10 +9,10 @@ Every function takes ``(R_est, t_est, R_gt, t_gt, ...)`` with
 - ``syms``: ``(R_syms (S, 3, 3), t_syms (S, 3) metres)`` from :func:`eval.symmetry.symmetry_transformations`;
 - ``K``: (3, 3) float64 intrinsics, pixels.
 
-ADD(-S) (ADD-S for symmetric objects, ADD otherwise) is chosen in :func:`add_s`, :func:`add_s_batch` and
-:func:`add_s_of` only. Distances are returned in metres, projection errors in pixels, angles in degrees. The ``*_batch``
-variants score B estimates of one object against one ground-truth pose at once and are tested against
-the reference functions.
+ADD(-S) (ADD-S for symmetric objects, ADD otherwise) is chosen in :func:`add_s`, :func:`add_s_pairs`,
+:func:`add_s_batch` and :func:`add_s_of` only (and :func:`eval.add_bounds.decide_add_s_pairs`, which bounds it).
+Distances are returned in metres, projection errors in pixels, angles in degrees. The ``*_batch`` variants score B
+estimates of one object against one ground-truth pose at once and are tested against the reference functions.
 
 References: Hinterstoisser et al., ACCV 2012 (ADD, ADI); Hodan et al., ECCVW 2016 and Hodan, Michel et al.,
 ECCV 2018 (VSD); Hodan et al., ECCVW 2020 / BOP Challenge 2019 (MSSD, MSPD); Brachmann et al., CVPR 2016

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eval import adi_bounds
+from eval import add_bounds
 from eval import errors as E
 from eval.models import EvalModel
 from eval.protocols.data import Frame, Target
@@ -153,9 +153,10 @@ def instance_errors(
     need); the other of ``add`` / ``adds`` is then NaN.
 
     ``fractions`` (``errors='add_s'`` only; fractions of the diameter): only ``ADD(-S) < fraction x diameter`` is
-    needed at each. The ADD-S of a symmetric object's target with one instance (its match needs no error) is then
-    computed by :func:`eval.adi_bounds.decide_adi_pairs`: exact (the same bits) where certified bounds straddle a
-    threshold, NaN elsewhere, with ``add_s_lo`` / ``add_s_hi`` on the same side of every threshold as the error.
+    needed at each. The ADD(-S) of a target with one instance (its match needs no error) is then computed by
+    :func:`eval.add_bounds.decide_add_s_pairs`: exact (the same bits) where certified bounds straddle a threshold,
+    NaN elsewhere (``add`` / ``adds`` too), with ``add_s_lo`` / ``add_s_hi`` on the same side of every threshold as
+    the error.
     Matches, and every decision at those thresholds, are those of the exact errors.
     """
     if errors not in ("all", "add_s"):
@@ -214,22 +215,21 @@ def _pair_errors(estimates: Sequence[PoseEstimate], frames: Mapping[tuple[int, i
     bounds lo, hi on ADD(-S) (:func:`instance_errors`; ``single``: (P,) bool, pairs that may be bounded)."""
     R_e, t_e, R_g, t_g = _pair_arrays(estimates, frames, prs)
     nan = np.full(len(prs), np.nan)
+    tree = E.model_tree(m.pts) if errors == "all" or m.symmetric else None
+    if fractions and single.any():
+        add_s, lo, hi = nan.copy(), nan.copy(), nan.copy()
+        tau = np.array([f * m.diameter for f in fractions], dtype=np.float64)
+        s, o = np.nonzero(single)[0], np.nonzero(~single)[0]
+        add_s[s], lo[s], hi[s] = add_bounds.decide_add_s_pairs(R_e[s], t_e[s], R_g[s], t_g[s], m.pts, m.symmetric,
+                                                               np.broadcast_to(tau, (len(s), len(tau))), tree=tree)
+        if len(o):
+            add_s[o] = lo[o] = hi[o] = E.add_s_pairs(R_e[o], t_e[o], R_g[o], t_g[o], m.pts, m.symmetric, tree=tree)
+        add, adds = (nan, add_s) if m.symmetric else (add_s, nan)
+        return np.stack([add, adds, add_s, lo, hi])
     add = adds = None
     if errors == "all" or not m.symmetric:
         add = E.add_pairs(R_e, t_e, R_g, t_g, m.pts)
     if errors == "all" or m.symmetric:
-        tree = E.model_tree(m.pts)
-        if fractions and single.any():
-            adds = nan.copy()
-            lo, hi = adds.copy(), adds.copy()
-            tau = np.array([f * m.diameter for f in fractions], dtype=np.float64)
-            s = np.nonzero(single)[0]
-            adds[s], lo[s], hi[s] = adi_bounds.decide_adi_pairs(R_e[s], t_e[s], R_g[s], t_g[s], m.pts,
-                                                              np.broadcast_to(tau, (len(s), len(tau))), tree=tree)
-            o = np.nonzero(~single)[0]
-            if len(o):
-                adds[o] = lo[o] = hi[o] = E.adi_pairs(R_e[o], t_e[o], R_g[o], t_g[o], m.pts, tree=tree)
-            return np.stack([nan if add is None else add, adds, E.add_s_of(add, adds, m.symmetric), lo, hi])
         adds = E.adi_pairs(R_e, t_e, R_g, t_g, m.pts, tree=tree)
     add_s = E.add_s_of(add, adds, m.symmetric)
     return np.stack([nan if add is None else add, nan if adds is None else adds, add_s, add_s, add_s])

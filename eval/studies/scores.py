@@ -245,11 +245,11 @@ def score_study(
         the BOP19 columns (``mssd``, ``mspd``, ``vsd``) only when a metric needs them (NaN otherwise).
     render_factory : depth renderer for VSD (:class:`eval.render.SynthRenderFactory` by default, opened here).
     vsd_delta : VSD visibility tolerance, metres.
-    add_s_fractions : the fractions of the diameter :meth:`ScoreTable.score` must decide ADD(-S) at. The ADD-S of
-        a symmetric object (a nearest-neighbour search per model point) is computed only where certified bounds
-        cannot decide ``error < fraction x diameter`` (:func:`eval.protocols.add.instance_errors`' ``fractions``;
-        ``add_s_m`` NaN elsewhere), so the scores, matches and analysis are those of the exact errors. ``()``:
-        every error computed (``add_s_m`` is then ``s2r evaluate add``'s ADD(-S) of each instance).
+    add_s_fractions : the fractions of the diameter :meth:`ScoreTable.score` must decide ADD(-S) at. The error
+        (ADD-S of a symmetric object: a nearest-neighbour search per model point) is computed only where certified
+        bounds cannot decide ``error < fraction x diameter`` (:func:`eval.protocols.add.instance_errors`'
+        ``fractions``; ``add_s_m`` NaN elsewhere), so the scores, matches and analysis are those of the exact errors.
+        ``()``: every error computed (``add_s_m`` is then ``s2r evaluate add``'s ADD(-S) of each instance).
     """
     bop = bop_errors_for(metrics)
     own_factory = None

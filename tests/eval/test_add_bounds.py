@@ -1,13 +1,13 @@
-"""ADD-S decided by certified bounds (eval.adi_bounds): the same decisions and, where computed, the same bits as the
-exact error, checked against a brute-force nearest-neighbour reference on tiny point sets, right at the threshold
-too; and the study's table scored that way gives the exact table's scores and matches."""
+"""ADD and ADD-S decided by certified bounds (eval.add_bounds): the same decisions and, where computed, the same bits
+as the exact errors, checked against brute-force references on tiny point sets, right at the threshold too; and the
+study's table scored that way gives the exact table's scores and matches."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from eval import adi_bounds as AB
+from eval import add_bounds as AB
 from eval import errors as E
 from eval.models import EvalModel
 from eval.protocols.add import instance_errors
@@ -19,10 +19,12 @@ from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix
 
 
-def _brute_adi(R_e, t_e, R_g, t_g, pts) -> float:
-    """ADD-S by brute force: every GT-posed point against every estimate-posed point."""
+def _brute(R_e, t_e, R_g, t_g, pts, symmetric: bool) -> float:
+    """ADD by the definition, ADD-S by brute force (every GT-posed point against every estimate-posed point)."""
     a = pts @ R_e.T + t_e
     b = pts @ R_g.T + t_g
+    if not symmetric:
+        return float(np.sqrt(((a - b) ** 2).sum(-1)).mean())
     return float(np.sqrt(((b[:, None, :] - a[None, :, :]) ** 2).sum(-1)).min(axis=1).mean())
 
 
@@ -34,28 +36,30 @@ def _poses(rng, n: int, deg: float, t_m: float):
     return R_e, t_e, R_g, t_g
 
 
-def test_two_points_shifted_across_their_line_give_the_shift():
-    """Hand-checked: two points 10 cm apart moved 3 cm sideways: each is 3 cm from its nearest, ADD-S = 0.03 m."""
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_two_points_shifted_across_their_line_give_the_shift(symmetric):
+    """Hand-checked: two points 10 cm apart moved 3 cm sideways: each is 3 cm from its own and its nearest point, so
+    ADD = ADD-S = 0.03 m; 0.02 fails, 0.04 passes."""
     pts = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0]])
     R, t = np.eye(3)[None], np.array([[0.0, 0.0, 1.0]])
-    value, lo, hi = AB.decide_adi_pairs(R, t + [0.0, 0.03, 0.0], R, t, pts, np.array([[0.02, 0.04]]))
+    value, lo, hi = AB.decide_add_s_pairs(R, t + [0.0, 0.03, 0.0], R, t, pts, symmetric, np.array([[0.02, 0.04]]))
     assert lo[0] <= 0.03 <= hi[0]
     if not np.isnan(value[0]):
         assert value[0] == pytest.approx(0.03, abs=1e-15)
-    # 0.02 fails and 0.04 passes: decided either way
     assert lo[0] >= 0.02 and hi[0] < 0.04
 
 
+@pytest.mark.parametrize("symmetric", [True, False])
 @pytest.mark.parametrize("n_pts", [1, 8, 60])
-def test_decisions_are_the_brute_force_ones_and_computed_values_its_bits(n_pts):
+def test_decisions_are_the_brute_force_ones_and_computed_values_its_bits(n_pts, symmetric):
     rng = np.random.default_rng(n_pts)
     pts = rng.normal(0, 0.04, (n_pts, 3))
     R_e, t_e, R_g, t_g = _poses(rng, 40, 40.0, 0.01)
-    exact = E.adi_pairs(R_e, t_e, R_g, t_g, pts)
-    brute = np.array([_brute_adi(*p, pts) for p in zip(R_e, t_e, R_g, t_g, strict=True)])
+    exact = E.add_s_pairs(R_e, t_e, R_g, t_g, pts, symmetric)
+    brute = np.array([_brute(*p, pts, symmetric) for p in zip(R_e, t_e, R_g, t_g, strict=True)])
     np.testing.assert_allclose(exact, brute, rtol=1e-12, atol=1e-15)
     tau = np.array([0.005, 0.01, 0.02, 0.04])  # thresholds around the errors
-    value, lo, hi = AB.decide_adi_pairs(R_e, t_e, R_g, t_g, pts, np.broadcast_to(tau, (40, 4)))
+    value, lo, hi = AB.decide_add_s_pairs(R_e, t_e, R_g, t_g, pts, symmetric, np.broadcast_to(tau, (40, 4)))
     computed = ~np.isnan(value)
     np.testing.assert_array_equal(value[computed], exact[computed])
     assert (lo <= exact).all() and (exact <= hi).all()
@@ -65,15 +69,16 @@ def test_decisions_are_the_brute_force_ones_and_computed_values_its_bits(n_pts):
     assert computed.sum() < 40  # the bounds decide most pairs
 
 
-def test_thresholds_at_the_error_itself_get_the_exact_value():
-    """A threshold equal to the error (fails: strict <) or one float above it (passes): the bounds cannot decide, so
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_thresholds_at_the_error_itself_get_the_exact_value(symmetric):
+    """A threshold equal to the error (fails: strict <) or one float either side of it: the bounds cannot decide, so
     the exact error is computed, with its bits."""
     rng = np.random.default_rng(7)
     pts = rng.normal(0, 0.03, (30, 3))
     R_e, t_e, R_g, t_g = _poses(rng, 6, 20.0, 0.005)
-    exact = E.adi_pairs(R_e, t_e, R_g, t_g, pts)
+    exact = E.add_s_pairs(R_e, t_e, R_g, t_g, pts, symmetric)
     for tau in (exact, np.nextafter(exact, np.inf), np.nextafter(exact, -np.inf)):
-        value, lo, hi = AB.decide_adi_pairs(R_e, t_e, R_g, t_g, pts, tau)
+        value, lo, hi = AB.decide_add_s_pairs(R_e, t_e, R_g, t_g, pts, symmetric, tau)
         np.testing.assert_array_equal(value, exact)
         np.testing.assert_array_equal(value < tau, exact < tau)
         np.testing.assert_array_equal(lo, exact)
@@ -81,29 +86,32 @@ def test_thresholds_at_the_error_itself_get_the_exact_value():
 
 
 def test_bounds_hold_for_rounded_rotations():
-    """Results files round rotations: with R_est 1e-6 off orthonormal the bounds still contain the error."""
+    """Results files round rotations: with R_est 1e-6 off orthonormal the bounds still contain the errors."""
     rng = np.random.default_rng(3)
     pts = rng.normal(0, 0.05, (50, 3))
     R_e, t_e, R_g, t_g = _poses(rng, 30, 60.0, 0.02)
     R_e = np.round(R_e * (1 + 1e-6), 6)
-    exact = E.adi_pairs(R_e, t_e, R_g, t_g, pts)
+    adi, add = E.adi_pairs(R_e, t_e, R_g, t_g, pts), E.add_pairs(R_e, t_e, R_g, t_g, pts)
     for cl in AB.model_levels(pts):
-        lo, hi = AB.adi_bounds_pairs(R_e, t_e, R_g, t_g, cl, E.model_tree(pts))
-        assert (lo <= exact).all() and (exact <= hi).all()
-        assert (hi - lo < 0.2).all()
+        for (lo, hi), exact in ((AB.adi_bounds_pairs(R_e, t_e, R_g, t_g, cl, E.model_tree(pts)), adi),
+                                (AB.add_bounds_pairs(R_e, t_e, R_g, t_g, cl), add)):
+            assert (lo <= exact).all() and (exact <= hi).all()
+            assert (hi - lo < 0.2).all()
 
 
-def _sym_box(obj_id: int = 5) -> EvalModel:
+def _box(symmetric: bool, obj_id: int = 5) -> EvalModel:
+    """200 points in a 10 x 6 x 4 cm box; symmetric: a 180 deg turn about z (else no symmetry)."""
     rng = np.random.default_rng(obj_id)
     pts = rng.uniform(-1, 1, (200, 3)) * [0.05, 0.03, 0.02]
-    R_s, t_s = symmetry_transformations({"symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0,
-                                                                  1]]})
-    return EvalModel(obj_id, pts, float(np.linalg.norm([0.1, 0.06, 0.04])), R_s, t_s, True)
+    info = {"symmetries_discrete": [[-1, 0, 0, 0, 0, -1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]]} if symmetric else {}
+    R_s, t_s = symmetry_transformations(info)
+    return EvalModel(obj_id, pts, float(np.linalg.norm([0.1, 0.06, 0.04])), R_s, t_s, symmetric)
 
 
-def test_instance_errors_with_fractions_keep_matches_and_decisions():
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_instance_errors_with_fractions_keep_matches_and_decisions(symmetric):
     """Frames with one instance (bounded) and one with two instances of the object (matched on exact errors)."""
-    m = _sym_box()
+    m = _box(symmetric)
     rng = np.random.default_rng(0)
     K = np.array([[500.0, 0, 320], [0, 500.0, 240], [0, 0, 1]])
     frames, ests, targets = {}, [], []
