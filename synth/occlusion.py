@@ -321,8 +321,9 @@ class OccluderPlacer:
     def _start(self, scene_index: int, view: int, cam: Camera, K_px: np.ndarray, frame: FrameItems,
                band: tuple[float, float], delta: float, room: Callable[[int], bool] | None = None) -> dict | tuple:
         """The view's record and target: a finished record (no target to occlude), or ``(record, target index,
-        unoccluded visible fractions, measure)``; ``measure(model, R_c, t_c)`` renders the view plus occluder
-        ``model`` at that model-to-camera pose (depth only) and returns the target's visible fraction.
+        unoccluded visible fractions, measure)``; ``measure(model, R_c, t_c, extra=())`` renders the view plus
+        the draw items ``extra`` plus occluder ``model`` at that model-to-camera pose (depth only) and returns the
+        target's visible fraction.
         ``room(k)``: target ``k`` has room for an occluder (None: every target has)."""
         oc, gt, items = self._params, frame.gt, frame.items
         amodal, lengths, base_visib = self._unoccluded(scene_index, view, cam, K_px, frame, delta)
@@ -343,10 +344,11 @@ class OccluderPlacer:
             eligible = [k for k in eligible if room(k)] or eligible
         k = eligible[int(pick.integers(len(eligible)))]
 
-        def measure_at(model: int, R_c: np.ndarray, t_c: np.ndarray) -> float:
+        def measure_at(model: int, R_c: np.ndarray, t_c: np.ndarray, extra: Sequence[tuple] = ()) -> float:
             pk = self._keys[model]
             self._renderer.ensure_mesh(pk, self._pool[model])
-            res = self._renderer.render(items + [(pk, R_c, t_c, 0)], K_px, cam, rgb=False, amodal=False)
+            res = self._renderer.render(items + list(extra) + [(pk, R_c, t_c, 0)], K_px, cam, rgb=False,
+                                        amodal=False)
             dist = res.depth.astype(np.float64) * lengths
             a = amodal[k + 1]
             v = object_visibility(a.depth, dist, lengths, px_count_outside=a.px_count_outside, extent=a.extent,

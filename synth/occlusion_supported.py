@@ -34,7 +34,7 @@ import numpy as np
 
 from synth.geometry import matrix_to_quaternion_wxyz
 from synth.linalg import matmul, norm
-from synth.occlusion import ATTEMPTS, OccluderPlacer, in_band, inner_band
+from synth.occlusion import OccluderPlacer, in_band, inner_band
 from synth.physics import PhysicsParams, Workspace, build_mjcf, compile_model, simulate_drop
 from synth.scene import Camera
 from synth.scene_render import FrameItems, SceneRenderer
@@ -50,9 +50,16 @@ if TYPE_CHECKING:  # annotations only
 REST_RELEASE_M = 0.003  # an occluder model is released this far above the table to find its resting poses
 CLEARANCE_TOL_M = 0.0005  # hull overlap tolerated (a resting hull dips about this far into the table)
 PUSH_STEP_M = 0.005  # a placement that touches another body moves this far away from the target, ...
-PUSH_STEPS = 12  # ... at most this many times
+PUSH_STEPS = 16  # ... at most this many times
+CLOSER_M = 0.03  # a search starts this much nearer the target than the footprints allow and moves out until clear
+TURN_RAD = 0.1  # the occluder's long side faces the camera, turned by at most this much
+STAND_ATTEMPTS = 5  # resting poses tried standing in front of the target
+STACK_TRIES = 8  # measurements of occluders stacked on the target, after the standing ones
+STACK_POSES = 3  # the widest resting poses tried on top
+STACK_DROP_M = 0.005  # released this far above the target's top
+ON_TABLE_M = 0.002  # a stacked occluder whose lowest point is this near the table slid off onto it
 SMALL_CLUTTER_M = 0.005  # desk items thinner than this (papers, boards) are part of the support surface
-HIDE_ENOUGH = 0.85  # a target is picked among those an occluder standing clear in front of them would hide this
+HIDE_ENOUGH = 0.95  # a target is picked among those an occluder standing clear in front of them would hide this
 HIDE_POSES = 4  # much of (estimated, :func:`coverage`; the best this many poses tried), where any are
 _BARE_TABLE = Workspace(kind="table", half_extent_xy=(1.0, 1.0))
 # release orientations (model to world): upright, on its side about x, on its side about y
@@ -169,6 +176,28 @@ class Clearance:
     def clear(self, R: np.ndarray, t: np.ndarray) -> bool:
         """The pose overlaps no obstacle by more than the tolerance."""
         return self.depth(R, t) <= self._tol
+
+    def settle(self, R0: np.ndarray, t0: np.ndarray, params: PhysicsParams) -> tuple[np.ndarray, np.ndarray] | None:
+        """Release the occluder at model-to-world ``R0`` (3, 3), ``t0`` (3,) metres, at rest, and let MuJoCo settle
+        it on the obstacles and the table (``params``: time step, limits, rest tolerances); its pose at rest, or
+        None when it did not come to rest within ``params.max_time_s`` or fell below the table."""
+        m, d = self._model, self._data
+        mujoco.mj_resetData(m, d)
+        d.qpos[:3] = t0
+        d.qpos[3:7] = matrix_to_quaternion_wxyz(R0)
+        still, steps = 0.0, int(math.ceil(params.max_time_s / m.opt.timestep - 1e-9))
+        k = params.check_every_steps
+        for _ in range(0, steps, k):
+            mujoco.mj_step(m, d, k)
+            if not (np.isfinite(d.qpos).all() and float(d.qpos[2]) > -params.removal_margin_m):
+                return None
+            slow = float(norm(d.qvel[:3])) < params.lin_vel_tol and float(norm(d.qvel[3:6])) < params.ang_vel_tol
+            still = still + k * m.opt.timestep if slow else 0.0
+            if still >= params.hold_time_s:
+                mujoco.mj_kinematics(m, d)
+                site = m.site("obj_0").id
+                return d.site_xmat[site].reshape(3, 3).copy(), d.site_xpos[site].copy()
+        return None
 
 
 @dataclass(frozen=True)
@@ -290,6 +319,7 @@ def search_supported(
     *,
     max_tries: int = 12,
     gap_m: float = 0.02,
+    stack: Callable[[RestPose, float], Standing | None] | None = None,
 ) -> SupportedResult:
     """Find a standing occluder giving the target a visible fraction inside ``band``.
 
@@ -303,14 +333,18 @@ def search_supported(
         rng: random generator; draws a fixed sequence (pose pick, turns, sides) whatever the measurements.
         max_tries: measurements allowed (>= 1).
         gap_m: clearance between the occluder's footprint and the target's, along the camera-target line, metres.
+        stack: when no standing placement reaches the band (a camera looking down over the occluder),
+            ``stack(pose, lateral)`` releases ``pose`` above the target, ``lateral`` metres across the line of sight,
+            and returns where MuJoCo settled it (on the target, another object or the table; None: nowhere at
+            rest); up to :data:`STACK_TRIES` more measurements.
 
     Returns:
         :class:`SupportedResult`; ``reason`` says why a band was missed. A target already inside the band gets no
         occluder.
     """
     lo, hi = float(band[0]), float(band[1])
-    draws = [(float(rng.random()), float(rng.uniform(-0.25, 0.25)), 1.0 if rng.random() < 0.5 else -1.0)
-             for _ in range(ATTEMPTS)]
+    draws = [(float(rng.random()), float(rng.uniform(-TURN_RAD, TURN_RAD)), 1.0 if rng.random() < 0.5 else -1.0)
+             for _ in range(STAND_ATTEMPTS)]
     if base_visib < lo:
         return SupportedResult(None, base_visib, False, 0, f"target visible fraction {base_visib:.3f} without "
                                f"occluders is already below the band {[lo, hi]}")
@@ -330,7 +364,7 @@ def search_supported(
     for attempt, (u_pick, turn, side) in enumerate(draws):
         pose = fit[(min(int(u_pick * len(fit)), len(fit) - 1) + attempt) % len(fit)]
         stand = _Stander(geo, pose, facing + turn, clearance(pose))
-        d0 = geo.target_depth + 0.5 * pose.depth + gap_m
+        d0 = max(geo.target_depth + 0.5 * pose.depth + gap_m - CLOSER_M, 0.0)  # pushed out until clear
         s = stand(d0, 0.0)
         if s is None:
             reason = stand.why
@@ -343,13 +377,53 @@ def search_supported(
             if tr.n >= max_tries:
                 break
             continue
-        v = _bisect(tr, stand, d0, side * 0.55 * (geo.target_width + pose.width) * 1.1, max_tries)
+        b = side * 0.55 * (geo.target_width + pose.width) * 1.1
+        v = _bisect(tr, stand, d0, b, max_tries)
+        if v is None and stand.why and tr.n < max_tries:  # blocked on that side: the other one
+            v = _bisect(tr, stand, d0, -b, max_tries)
         if v is not None:
             return SupportedResult(tr.best[1], v, True, tr.n)
         reason = stand.why or f"band not reached in {tr.n} tries"
         if tr.n >= max_tries:
             break
+    if stack is not None:
+        v = _stack(tr, stack, poses, geo, draws[0][2], tr.n + STACK_TRIES)
+        if v is not None:
+            return SupportedResult(tr.best[1], v, True, tr.n)
+        reason += "; stacked on the target too"
     return SupportedResult(tr.best[1], tr.best[2], False, tr.n, f"{reason} (nearest {tr.best[2]:.3f})")
+
+
+def _stack(tr: _Tries, stack: Callable, poses: Sequence[RestPose], geo: SupportGeometry, side: float,
+           max_tries: int) -> float | None:
+    """Occluders released above the target, the widest footprints first: over the target's middle (most hidden),
+    then, while that hides too much, bisection on how far across the line of sight it is released (it hides less
+    as it slides off); the measurement inside the band, or None."""
+    flat = sorted(poses, key=lambda p: (-p.width * p.depth, p.model, p.index))[:STACK_POSES]
+    for i, p in enumerate(flat):
+        if tr.n >= max_tries:
+            return None
+        s = stack(p, 0.0)
+        if s is None:
+            continue
+        v = tr(s)
+        if in_band(v, tr.band):
+            return v
+        if v > tr.band[1]:
+            continue
+        a, b = 0.0, side * 0.9 * 0.5 * (geo.target_width + p.width)
+        budget = tr.n + max(1, (max_tries - tr.n) // (len(flat) - i))
+        while tr.n < min(budget, max_tries):
+            mid = 0.5 * (a + b)
+            s = stack(p, mid)
+            if s is None:
+                b = mid
+                continue
+            v = tr(s)
+            if in_band(v, tr.band):
+                return v
+            a, b = (mid, b) if v < tr.band[0] else (a, mid)
+    return None
 
 
 class _Tries:
@@ -440,10 +514,32 @@ class SupportedOccluderPlacer(OccluderPlacer):
         for p in ranked[:HIDE_POSES]:
             if coverage(p, geo, gap) < HIDE_ENOUGH:
                 return False
-            if _Stander(geo, p, facing, self._clearance(layout, p.model))(geo.target_depth + 0.5 * p.depth + gap,
-                                                                          0.0) is not None:
+            d0 = max(geo.target_depth + 0.5 * p.depth + gap - CLOSER_M, 0.0)
+            if _Stander(geo, p, facing, self._clearance(layout, p.model))(d0, 0.0) is not None:
                 return True
         return False
+
+    def _stack(self, geo: SupportGeometry, pose: RestPose, lateral: float, clearance: Clearance) -> Standing | None:
+        """``pose`` released just above the target, ``lateral`` metres across the line of sight, its long side
+        facing the camera, and settled by MuJoCo against the scene; None when it did not come to rest clear of
+        every body and on the support surface."""
+        yaw = math.atan2(float(geo.side[1]), float(geo.side[0]))
+        R0, t0 = pose.world_pose(geo.at(0.0, lateral), yaw)
+        t0 = t0 + np.array([0.0, 0.0, geo.target_height + STACK_DROP_M])
+        rest = clearance.settle(R0, t0, self._physics)
+        if rest is None or not clearance.clear(*rest):
+            return None
+        R, t = rest
+        w = matmul(np.concatenate(self._collision(self._keys[pose.model], self._pool[pose.model])), R.T) + t
+        lo, hi = w[:, :2].min(axis=0), w[:, :2].max(axis=0)
+        x0, x1, y0, y1 = geo.bounds
+        if not (x0 <= lo[0] and hi[0] <= x1 and y0 <= lo[1] and hi[1] <= y1):
+            return None
+        q = 0.5 * (lo + hi)
+        rel = q - geo.target_xy
+        support = "object" if float(w[:, 2].min()) > ON_TABLE_M else geo.support_of(q)
+        return Standing(pose, q, yaw, R, t, float(rel[0] * geo.toward[0] + rel[1] * geo.toward[1]),
+                        float(rel[0] * geo.side[0] + rel[1] * geo.side[1]), support, 0)
 
     def _clearance(self, layout: SceneLayout, model: int) -> Clearance:
         """The occluder model's clearance against ``layout``'s objects and desk clutter (cached per scene)."""
@@ -477,27 +573,64 @@ class SupportedOccluderPlacer(OccluderPlacer):
         record["mode"] = "supported"
         geo = geo_of(k)
 
-        def measure(s: Standing) -> float:
-            R_c = matmul(cam.R_w2c, s.R)
-            return measure_at(s.pose.model, R_c, matmul(cam.R_w2c, s.t) + cam.t_w2c)
-
         rng = stream_rng(self._seed, layout.scene_index, "occluder", view, value_index + 1)
-        oc = self._params
-        out = search_supported(inner_band(band, sensor), geo, self._rest_poses(), base_visib[k], measure,
-                               lambda p: self._clearance(layout, p.model), rng, max_tries=oc.max_tries,
-                               gap_m=oc.gap_m)
+        inner = inner_band(band, sensor)
+        out = self._search(layout, geo, inner, base_visib[k], measure_at, cam, rng, ())
+        placed = [] if out.placement is None else [out.placement]
+        if not out.hit and out.placement is not None and out.visib_fract > inner[1]:
+            # one occluder hides too little (a camera looking down over it): a second one, with the first in place
+            rng2 = stream_rng(self._seed, layout.scene_index, "occluder", view, value_index + 1, 1)
+            out2 = self._search(layout, geo, inner, out.visib_fract, measure_at, cam, rng2, (out.placement,))
+            if out2.placement is not None and _gap(out2.visib_fract, inner) < _gap(out.visib_fract, inner):
+                out = SupportedResult(out2.placement, out2.visib_fract, out2.hit, out.tries + out2.tries,
+                                      out2.reason)
+                placed.append(out2.placement)
+            else:
+                out = replace(out, tries=out.tries + out2.tries)
         record.update(target=k, target_obj_id=int(frame.gt[k].obj_id), tries=out.tries,
                       search_visib_fract=float(out.visib_fract), reason="" if out.hit else out.reason)
-        if out.placement is None:
-            return [], record
-        s = out.placement
-        R_c, t_c = matmul(cam.R_w2c, s.R), matmul(cam.R_w2c, s.t) + cam.t_w2c
-        entry = self._occluder_entry(s.pose.model, R_c, t_c)
-        entry.update(support=s.support, rest_pose=s.pose.index, world_R=[float(x) for x in s.R.reshape(-1)],
-                     world_t_m=[float(x) for x in s.t], distance_m=float(s.distance), lateral_m=float(s.lateral),
-                     yaw_rad=float(s.yaw))
-        record["occluders"].append(entry)
-        return [(self._keys[s.pose.model], R_c, t_c, 0)], record
+        items = []
+        for s in placed:
+            R_c, t_c = self._camera_pose(s, cam)
+            entry = self._occluder_entry(s.pose.model, R_c, t_c)
+            entry.update(support=s.support, rest_pose=s.pose.index, world_R=[float(x) for x in s.R.reshape(-1)],
+                         world_t_m=[float(x) for x in s.t], distance_m=float(s.distance),
+                         lateral_m=float(s.lateral), yaw_rad=float(s.yaw))
+            record["occluders"].append(entry)
+            items.append((self._keys[s.pose.model], R_c, t_c, 0))
+        return items, record
+
+    @staticmethod
+    def _camera_pose(s: Standing, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
+        return matmul(cam.R_w2c, s.R), matmul(cam.R_w2c, s.t) + cam.t_w2c
+
+    def _search(self, layout: SceneLayout, geo: SupportGeometry, band: tuple[float, float], base_visib: float,
+                measure_at: Callable, cam: Camera, rng: np.random.Generator,
+                placed: Sequence[Standing]) -> SupportedResult:
+        """:func:`search_supported` for one occluder, the occluders ``placed`` already standing (rendered, and
+        obstacles to it)."""
+        extra = [(self._keys[s.pose.model], *self._camera_pose(s, cam), 0) for s in placed]
+        extra_hulls = [matmul(np.asarray(p, dtype=np.float64), s.R.T) + s.t for s in placed
+                       for p in self._collision(self._keys[s.pose.model], self._pool[s.pose.model])]
+        own: dict[int, Clearance] = {}
+
+        def clear_of(model: int) -> Clearance:
+            if not placed:
+                return self._clearance(layout, model)
+            if model not in own:
+                own[model] = Clearance(self._collision(self._keys[model], self._pool[model]),
+                                       scene_obstacles(layout, self._collision) + extra_hulls, self._physics)
+            return own[model]
+
+        def measure(s: Standing) -> float:
+            return measure_at(s.pose.model, *self._camera_pose(s, cam), extra)
+
+        def stack(p: RestPose, lateral: float) -> Standing | None:
+            return self._stack(geo, p, lateral, clear_of(p.model))
+
+        oc = self._params
+        return search_supported(band, geo, self._rest_poses(), base_visib, measure, lambda p: clear_of(p.model), rng,
+                                max_tries=oc.max_tries, gap_m=oc.gap_m, stack=stack)
 
 
 def scene_obstacles(layout: SceneLayout, collision: Callable) -> list[np.ndarray]:

@@ -1,5 +1,6 @@
-"""Supported occluders (``occlusion.mode: supported``): they rest on the table, touch no other body, and the frames
-requested in a band measure inside it; the same bytes with 1 and 2 workers."""
+"""Supported occluders (``occlusion.mode: supported``): they rest on the table, the desk or the target, touch no
+other body (nor each other), and the frames requested in a band measure inside it; the same bytes with 1 and 2
+workers."""
 
 from __future__ import annotations
 
@@ -43,12 +44,22 @@ def _read(sc: Path) -> tuple[dict, dict]:
             json.loads((sc / "scene_gt_info.json").read_text()))
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory) -> Path:
+# low: the occluders stand in front of the targets; high (a camera looking down): some rest on the target, some
+# frames need a second occluder
+ELEVATIONS = {"low": [25, 45], "high": [60, 75]}
+
+
+def _config(elevation: str) -> dict:
+    return {**TINY, "camera": {**TINY["camera"], "elevation_deg": ELEVATIONS[elevation]}}
+
+
+@pytest.fixture(scope="module", params=sorted(ELEVATIONS))
+def dataset(request, tmp_path_factory) -> tuple[dict, Path]:
+    d = _config(request.param)
     out = tmp_path_factory.mktemp("occ_sup") / "ds"
     # master seed = the config seed, so that SceneBuilder(cfg).layout(i) rebuilds the scenes' layouts
-    generate(config_from_dict(TINY), out, workers=1, progress=False, seed=TINY["seed"])
-    return out
+    generate(config_from_dict(d), out, workers=1, progress=False, seed=TINY["seed"])
+    return d, out
 
 
 def test_mode_is_checked():
@@ -70,8 +81,9 @@ def test_a_box_rests_on_each_face():
 
 
 def test_frames_in_a_band_measure_in_it(dataset):
+    _, root = dataset
     n = hits = 0
-    for sc in sorted((dataset / "test").iterdir()):
+    for sc in sorted((root / "test").iterdir()):
         cond, info = _read(sc)
         for im_id, c in cond.items():
             o = c["occlusion"]
@@ -79,7 +91,7 @@ def test_frames_in_a_band_measure_in_it(dataset):
             assert o["mode"] == "supported"
             assert o["requested_band"] == BANDS[c["variation"]["index"]]
             for e in o["occluders"]:
-                assert e["support"] in ("table", "desk") and e["rest_pose"] in (0, 1, 2)
+                assert e["support"] in ("table", "desk", "object") and e["rest_pose"] in (0, 1, 2)
             if o["in_band"]:
                 hits += 1
                 v = info[im_id][o["target"]]["visib_fract"]  # what the dataset says, measured on the render
@@ -87,7 +99,7 @@ def test_frames_in_a_band_measure_in_it(dataset):
                 assert v == pytest.approx(o["visib_fract"])
             else:
                 assert o["reason"]
-    assert n == 12 and hits >= 10, hits
+    assert n == 12 and hits >= 10, hits  # measured: 12 (low) and 10 (high)
 
 
 def _hulls_world(layout, builder) -> list[np.ndarray]:
@@ -110,37 +122,46 @@ def _depth_inside(points: np.ndarray, hull_vertices: np.ndarray) -> float:
 
 
 def test_no_occluder_intersects_the_table_or_another_body(dataset):
-    builder = SceneBuilder(config_from_dict(TINY))
+    d, root = dataset
+    builder = SceneBuilder(config_from_dict(d))
     pool = {m.name: m for m in builder.assets.distractors}
-    checked = 0
+    checked, supports = 0, set()
     try:
-        for s, sc in enumerate(sorted((dataset / "test").iterdir())):
+        for s, sc in enumerate(sorted((root / "test").iterdir())):
             layout = builder.layout(s)
             hulls = _hulls_world(layout, builder)
             cond, _ = _read(sc)
             for c in cond.values():
+                placed = []  # (mesh vertices, convex parts), world frame, of the frame's occluders
                 for e in c["occlusion"]["occluders"]:
                     m = pool[e["name"]]
                     R, t = np.array(e["world_R"]).reshape(3, 3), np.array(e["world_t_m"])
                     pts = matmul(np.asarray(m.mesh.vertices, dtype=np.float64), R.T) + t
                     assert pts[:, 2].min() > -TOL_M  # on the table, not in it
-                    for h in hulls:  # the occluder's mesh in no other body
-                        assert _depth_inside(pts, h) < TOL_M
                     parts = [matmul(np.asarray(p), R.T) + t for p in collision_parts(m)]
-                    for o in layout.objects:  # and no other mesh in the occluder
-                        ov = matmul(np.asarray(o.model.mesh.vertices, dtype=np.float64), o.R.T) + o.t
+                    others = [h for _, ps in placed for h in ps]
+                    for h in hulls + others:  # the occluder's mesh in no other body
+                        assert _depth_inside(pts, h) < TOL_M
+                    meshes = [matmul(np.asarray(o.model.mesh.vertices, dtype=np.float64), o.R.T) + o.t
+                              for o in layout.objects] + [v for v, _ in placed]
+                    for ov in meshes:  # and no other mesh in the occluder
                         for p in parts:
                             assert _depth_inside(ov, p) < TOL_M
+                    placed.append((pts, parts))
+                    supports.add(e["support"])
                     checked += 1
     finally:
         builder.close()
     assert checked >= 6
+    assert supports & {"table", "desk"}
+    assert d["camera"]["elevation_deg"] == ELEVATIONS["low"] or "object" in supports  # some rest on the target
 
 
 @pytest.mark.slow
 def test_the_same_bytes_with_one_and_two_workers(dataset, tmp_path):
+    d, dataset = dataset
     two = tmp_path / "two"
-    generate(config_from_dict(TINY), two, workers=2, progress=False, seed=TINY["seed"])
+    generate(config_from_dict(d), two, workers=2, progress=False, seed=TINY["seed"])
     a = sorted(p.relative_to(dataset) for p in dataset.rglob("*") if p.is_file())
     b = sorted(p.relative_to(two) for p in two.rglob("*") if p.is_file())
     assert a == b
