@@ -1,21 +1,21 @@
 """Benchmark: a study's scoring time per estimate (ADD(-S), MSSD, MSPD, VSD) on a generated stress set, and the
 same figures from a checkout of older code (``--reference``), with the numbers compared.
 
-The stress set: the ``intrinsics`` preset on the real LM-O meshes at 160x120 (76 scenes x 4 views x 6 cameras,
-1,824 frames, ~10,300 GT instances with visib_fract >= 0.1; about 3 min on 2 cores)::
+The stress set: the ``intrinsics`` preset on the real LM-O meshes at 160x120 (80 scenes x 4 views x 6 cameras,
+1,920 frames, 10,325 GT instances with visib_fract >= 0.1; about 4 min on 2 cores)::
 
     V='[{preset: linemod, width: 160, height: 120}, {preset: ycbv_uw, width: 160, height: 120},
         {preset: ycbv_cmu, width: 160, height: 120}, {preset: tudl, width: 160, height: 120},
         {preset: real275, width: 160, height: 120}, {preset: camera25, width: 160, height: 120}]'
-    s2r generate intrinsics --out DIR --set num_scenes=76 \\
+    s2r generate intrinsics --out DIR --set num_scenes=80 \\
         --set "camera.intrinsics={preset: linemod, width: 160, height: 120}" --set "variations.values=$V"
 
 Then ``python -m benchmarks.bench_study_scoring --data DIR --out OUT [--reference OLD]`` writes
 ``--n`` (10,000) estimates, the GT poses of the first ``--n`` scored instances with seeded noise (rotation up to
 15 deg, 1 cm translation; about half are correct at 10 % of the diameter), as a BOP19 CSV and times, on it:
 
-- ``add_s``: :func:`eval.studies.scores.score_study` (frames, models, matching, ADD(-S) and n°m cm errors; the ADD-S
-  of symmetric objects decided at 10 % of the diameter by :mod:`eval.adi_bounds`, computed where the bounds straddle
+- ``add_s``: :func:`eval.studies.scores.score_study` (frames, models, matching, ADD(-S) and n°m cm errors; ADD(-S)
+  decided at 10 % of the diameter by the certified bounds of :mod:`eval.add_bounds`, computed where they straddle
   it);
 - ``mssd``, ``mspd``: :func:`eval.protocols.bop.compute_errors` + the BOP19 matching (the work ``s2r evaluate bop``
   does for that metric, and what a study adds for ``--metric mssd``/``mspd``);
@@ -163,7 +163,7 @@ def _compare(new: dict, old: dict) -> list[str]:
     if "add_s_m" in new and "add_s_m" in old:
         assert new["key"] == old["key"], "the two checkouts scored other instances"
         a, b = np.asarray(new["add_s_m"]), np.asarray(old["add_s_m"])
-        computed = ~np.isnan(a)  # elsewhere ADD-S was decided by bounds (eval.adi_bounds), not computed
+        computed = ~np.isnan(a)  # elsewhere ADD(-S) was decided by bounds (eval.add_bounds), not computed
         lo, hi = (np.asarray(x) for x in new["add_s_bounds"])
         inside = bool(np.all((lo <= b) & (b <= hi)))
         lines.append(f"add_s_m: {int(computed.sum())}/{len(a)} rows computed, {int(np.sum(a == b))} of them "
