@@ -1,5 +1,5 @@
-"""Supported occluders: a distractor standing on the table between the camera and a target (``occlusion.mode:
-supported``).
+"""Supported occluders: a distractor standing on the table (or resting on the target) between the camera and a
+target (``occlusion.mode: supported``; the scene side is :mod:`synth.occlusion_placer`).
 
 :mod:`synth.occlusion` floats its occluder on the line of sight. Here the occluder stands on the support surface
 (the workspace table, or the desk around it in a room) like an object someone put there:
@@ -9,14 +9,16 @@ supported``).
    on a flat table stays at rest when it is moved across the table and turned about the vertical, so one settle per
    model and release gives a :class:`RestPose` the search can slide and turn (computed once per process; no
    random numbers).
-2. **Where.** The occluder stands on the camera-target line's projection onto the table, at a distance from the
-   target's footprint (``gap_m`` between the two footprint circles) and a lateral offset from that line. The
-   search draws the resting pose (the tallest first: a tall occluder hides a low target), its turn about the
-   vertical and the side of the lateral offset, then, as the floating search does, measures the target's bop19
-   ``visib_fract`` on a depth render for every placement: centred first (most hidden; a target still too visible
-   means the occluder is too low and the next pose is tried), then bisection on the lateral offset until the
-   measurement lies in the band.
-3. **Clear of everything.** Every placement is checked against the scene's objects and desk clutter with MuJoCo
+2. **Standing in front.** The occluder stands on the camera-target line's projection onto the table, right in
+   front of the target, its long side facing the camera. The search takes the resting poses wide and tall enough
+   for the band (:func:`candidate_poses`: one drawn, then by estimated :func:`coverage`), and, as the floating
+   search does, measures the target's bop19 ``visib_fract`` on a depth render for every placement: centred first
+   (most hidden; still too visible: the next pose), then bisection on the lateral offset until the measurement lies
+   in the band.
+3. **On the target.** A camera looking down sees over a standing occluder. Then the widest resting poses are
+   released just above the target and MuJoCo settles them on it (:meth:`Clearance.settle`; one that slides off
+   comes to rest on the table), with bisection on how far across the line of sight it is released.
+4. **Clear of everything.** Every placement is checked against the scene's objects and desk clutter with MuJoCo
    contacts (:class:`Clearance`, the same convex collision parts the drop used, as static bodies): a placement
    whose hulls overlap another body by more than :data:`CLEARANCE_TOL_M` is moved away from the target in 5 mm
    steps; one that leaves the support surface is refused.
@@ -27,25 +29,14 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from synth.geometry import matrix_to_quaternion_wxyz
 from synth.linalg import matmul, norm
-from synth.occlusion import OccluderPlacer, in_band, inner_band
+from synth.occlusion import in_band
 from synth.physics import PhysicsParams, Workspace, build_mjcf, compile_model, simulate_drop
-from synth.scene import Camera
-from synth.scene_render import FrameItems, SceneRenderer
-from synth.seeds import stream_rng
-
-if TYPE_CHECKING:  # annotations only
-    from synth.assets import ObjectModel
-    from synth.config import OcclusionConfig
-    from synth.layout import SceneLayout
-    from synth.scene import PlacedObject
-    from synth.sensors import DepthSensor
 
 REST_RELEASE_M = 0.003  # an occluder model is released this far above the table to find its resting poses
 CLEARANCE_TOL_M = 0.0005  # hull overlap tolerated (a resting hull dips about this far into the table)
@@ -279,7 +270,7 @@ class SupportedResult:
     reason: str = ""
 
 
-def _gap(v: float, band: tuple[float, float]) -> float:
+def band_gap(v: float, band: tuple[float, float]) -> float:
     return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
 
 
@@ -306,6 +297,14 @@ def candidate_poses(poses: Sequence[RestPose], geo: SupportGeometry, band: tuple
     ranked = sorted(poses, key=lambda p: (-p.width * p.height, p.model, p.index))
     fit = [p for p in ranked if p.width >= need * geo.target_width and tall_enough(p)]
     return fit or sorted(poses, key=lambda p: (-p.height, p.model, p.index))[:3]
+
+
+def _attempt_order(fit: list[RestPose], u_pick: float, geo: SupportGeometry, gap_m: float) -> list[RestPose]:
+    """The poses in the order the attempts take them: one drawn by ``u_pick`` in [0, 1), then the others by
+    estimated coverage, largest first."""
+    first = fit[min(int(u_pick * len(fit)), len(fit) - 1)]
+    rest = sorted((p for p in fit if p is not first), key=lambda p: (-coverage(p, geo, gap_m), p.model, p.index))
+    return [first, *rest]
 
 
 def search_supported(
@@ -352,18 +351,13 @@ def search_supported(
         return SupportedResult(None, base_visib, True, 0)
     if not poses:
         return SupportedResult(None, base_visib, False, 0, "no occluder model comes to rest on the table")
-    fit = candidate_poses(poses, geo, band, gap_m)
-    if len(fit) > 1:  # after the first (drawn) pick, the attempts go down the estimated coverage
-        first = fit[min(int(draws[0][0] * len(fit)), len(fit) - 1)]
-        rest = sorted((p for p in fit if p is not first), key=lambda p: (-coverage(p, geo, gap_m), p.model, p.index))
-        fit = [first, *rest]
-        draws = [(0.0, *d[1:]) for d in draws]
+    fit = _attempt_order(candidate_poses(poses, geo, band, gap_m), draws[0][0], geo, gap_m)
     facing = math.atan2(float(geo.side[1]), float(geo.side[0]))  # the long side across the line of sight
     tr = _Tries(measure, band, base_visib)
     reason = ""
-    for attempt, (u_pick, turn, side) in enumerate(draws):
-        pose = fit[(min(int(u_pick * len(fit)), len(fit) - 1) + attempt) % len(fit)]
-        stand = _Stander(geo, pose, facing + turn, clearance(pose))
+    for attempt, (_, turn, side) in enumerate(draws):
+        pose = fit[attempt % len(fit)]
+        stand = Stander(geo, pose, facing + turn, clearance(pose))
         d0 = max(geo.target_depth + 0.5 * pose.depth + gap_m - CLOSER_M, 0.0)  # pushed out until clear
         s = stand(d0, 0.0)
         if s is None:
@@ -437,12 +431,12 @@ class _Tries:
     def __call__(self, s: Standing) -> float:
         self.n += 1
         v = float(self.measure(s))
-        if _gap(v, self.band) < self.best[0]:
-            self.best = (_gap(v, self.band), s, v)
+        if band_gap(v, self.band) < self.best[0]:
+            self.best = (band_gap(v, self.band), s, v)
         return v
 
 
-def _bisect(tr: _Tries, stand: _Stander, d0: float, b: float, max_tries: int) -> float | None:
+def _bisect(tr: _Tries, stand: Stander, d0: float, b: float, max_tries: int) -> float | None:
     """Bisection on the lateral offset between 0 (too occluded) and ``b`` (beside the target); the measurement
     inside the band, or None (``max_tries`` ran out, or no clear spot: ``stand.why`` says so)."""
     a = 0.0
@@ -459,8 +453,9 @@ def _bisect(tr: _Tries, stand: _Stander, d0: float, b: float, max_tries: int) ->
     return None
 
 
-class _Stander:
-    """Placements of one resting pose and turn, moved off other bodies; ``why`` says why the last one failed."""
+class Stander:
+    """Placements of one resting pose and turn, moved off other bodies: ``stander(distance, lateral)`` is the
+    :class:`Standing` there (moved away from the target until clear) or None; ``why`` says why the last failed."""
 
     def __init__(self, geo: SupportGeometry, pose: RestPose, yaw: float, clearance: Clearance):
         self.geo, self.pose, self.yaw, self.clearance = geo, pose, yaw, clearance
@@ -478,203 +473,3 @@ class _Stander:
                 return Standing(self.pose, q, self.yaw, R, t, d, lateral, self.geo.support_of(q), k)
         self.why = "every spot in front of the target is taken by other objects"
         return None
-
-
-# ------------------------------------------------------------------ supported occluders in a scene
-
-
-class SupportedOccluderPlacer(OccluderPlacer):
-    """:class:`synth.occlusion.OccluderPlacer` with the occluder standing on the support (``occlusion.mode:
-    supported``): the same target pick, measurements and record, plus the occluder's ``mode``, ``support`` and
-    world pose in the record.
-
-    ``collision(key, model)`` gives a model's convex collision parts (:meth:`synth.layout.LayoutBuilder.collision`),
-    ``physics`` the drop settings (hull size, friction), ``workspace`` the ``workspace`` section.
-    """
-
-    def __init__(self, renderer: SceneRenderer, pool: Sequence[ObjectModel], params: OcclusionConfig, seed: int, *,
-                 collision: Callable[[str, ObjectModel], list[np.ndarray]], physics: PhysicsParams, workspace):
-        super().__init__(renderer, pool, params, seed)
-        self._collision, self._physics, self._workspace = collision, physics, workspace
-        self._rest: list[RestPose] | None = None
-        self._clear: tuple[int, dict[int, Clearance]] = (-1, {})
-
-    def _rest_poses(self) -> list[RestPose]:
-        if self._rest is None:
-            self._rest = [p for m, (k, model) in enumerate(zip(self._keys, self._pool, strict=True))
-                          for p in rest_poses(m, self._collision(k, model), self._physics)]
-        return self._rest
-
-    def _hideable(self, layout: SceneLayout, geo: SupportGeometry) -> bool:
-        """A target worth occluding: some resting pose stands clear right in front of it, on the support, and
-        would hide at least :data:`HIDE_ENOUGH` of it (:func:`coverage`; the same answer for every band)."""
-        gap = self._params.gap_m
-        facing = math.atan2(float(geo.side[1]), float(geo.side[0]))
-        ranked = sorted(self._rest_poses(), key=lambda p: (-coverage(p, geo, gap), p.model, p.index))
-        for p in ranked[:HIDE_POSES]:
-            if coverage(p, geo, gap) < HIDE_ENOUGH:
-                return False
-            d0 = max(geo.target_depth + 0.5 * p.depth + gap - CLOSER_M, 0.0)
-            if _Stander(geo, p, facing, self._clearance(layout, p.model))(d0, 0.0) is not None:
-                return True
-        return False
-
-    def _stack(self, geo: SupportGeometry, pose: RestPose, lateral: float, clearance: Clearance) -> Standing | None:
-        """``pose`` released just above the target, ``lateral`` metres across the line of sight, its long side
-        facing the camera, and settled by MuJoCo against the scene; None when it did not come to rest clear of
-        every body and on the support surface."""
-        yaw = math.atan2(float(geo.side[1]), float(geo.side[0]))
-        R0, t0 = pose.world_pose(geo.at(0.0, lateral), yaw)
-        t0 = t0 + np.array([0.0, 0.0, geo.target_height + STACK_DROP_M])
-        rest = clearance.settle(R0, t0, self._physics)
-        if rest is None or not clearance.clear(*rest):
-            return None
-        R, t = rest
-        w = matmul(np.concatenate(self._collision(self._keys[pose.model], self._pool[pose.model])), R.T) + t
-        lo, hi = w[:, :2].min(axis=0), w[:, :2].max(axis=0)
-        x0, x1, y0, y1 = geo.bounds
-        if not (x0 <= lo[0] and hi[0] <= x1 and y0 <= lo[1] and hi[1] <= y1):
-            return None
-        q = 0.5 * (lo + hi)
-        rel = q - geo.target_xy
-        support = "object" if float(w[:, 2].min()) > ON_TABLE_M else geo.support_of(q)
-        return Standing(pose, q, yaw, R, t, float(rel[0] * geo.toward[0] + rel[1] * geo.toward[1]),
-                        float(rel[0] * geo.side[0] + rel[1] * geo.side[1]), support, 0)
-
-    def _clearance(self, layout: SceneLayout, model: int) -> Clearance:
-        """The occluder model's clearance against ``layout``'s objects and desk clutter (cached per scene)."""
-        if self._clear[0] != layout.scene_index:
-            self._clear = (layout.scene_index, {})
-        cache = self._clear[1]
-        if model not in cache:
-            cache[model] = Clearance(self._collision(self._keys[model], self._pool[model]),
-                                     scene_obstacles(layout, self._collision), self._physics)
-        return cache[model]
-
-    def place(self, layout: SceneLayout, view: int, value_index: int, cam: Camera, K_px: np.ndarray,
-              frame: FrameItems, band: tuple[float, float], delta: float,
-              sensor: DepthSensor) -> tuple[list[tuple], dict]:
-        """As :meth:`synth.occlusion.OccluderPlacer.place`, with the occluder standing on the support surface."""
-        geos: dict[int, SupportGeometry] = {}
-
-        def geo_of(k: int) -> SupportGeometry:
-            if k not in geos:
-                geos[k] = support_geometry(layout, frame.targets[k], cam, self._workspace)
-            return geos[k]
-
-        def room(k: int) -> bool:
-            return self._hideable(layout, geo_of(k))
-
-        start = self._start(layout.scene_index, view, cam, K_px, frame, band, delta, room)
-        if isinstance(start, dict):
-            start["mode"] = "supported"
-            return [], start
-        record, k, base_visib, measure_at = start
-        record["mode"] = "supported"
-        geo = geo_of(k)
-
-        rng = stream_rng(self._seed, layout.scene_index, "occluder", view, value_index + 1)
-        inner = inner_band(band, sensor)
-        out = self._search(layout, geo, inner, base_visib[k], measure_at, cam, rng, ())
-        placed = [] if out.placement is None else [out.placement]
-        if not out.hit and out.placement is not None and out.visib_fract > inner[1]:
-            # one occluder hides too little (a camera looking down over it): a second one, with the first in place
-            rng2 = stream_rng(self._seed, layout.scene_index, "occluder", view, value_index + 1, 1)
-            out2 = self._search(layout, geo, inner, out.visib_fract, measure_at, cam, rng2, (out.placement,))
-            if out2.placement is not None and _gap(out2.visib_fract, inner) < _gap(out.visib_fract, inner):
-                out = SupportedResult(out2.placement, out2.visib_fract, out2.hit, out.tries + out2.tries,
-                                      out2.reason)
-                placed.append(out2.placement)
-            else:
-                out = replace(out, tries=out.tries + out2.tries)
-        record.update(target=k, target_obj_id=int(frame.gt[k].obj_id), tries=out.tries,
-                      search_visib_fract=float(out.visib_fract), reason="" if out.hit else out.reason)
-        items = []
-        for s in placed:
-            R_c, t_c = self._camera_pose(s, cam)
-            entry = self._occluder_entry(s.pose.model, R_c, t_c)
-            entry.update(support=s.support, rest_pose=s.pose.index, world_R=[float(x) for x in s.R.reshape(-1)],
-                         world_t_m=[float(x) for x in s.t], distance_m=float(s.distance),
-                         lateral_m=float(s.lateral), yaw_rad=float(s.yaw))
-            record["occluders"].append(entry)
-            items.append((self._keys[s.pose.model], R_c, t_c, 0))
-        return items, record
-
-    @staticmethod
-    def _camera_pose(s: Standing, cam: Camera) -> tuple[np.ndarray, np.ndarray]:
-        return matmul(cam.R_w2c, s.R), matmul(cam.R_w2c, s.t) + cam.t_w2c
-
-    def _search(self, layout: SceneLayout, geo: SupportGeometry, band: tuple[float, float], base_visib: float,
-                measure_at: Callable, cam: Camera, rng: np.random.Generator,
-                placed: Sequence[Standing]) -> SupportedResult:
-        """:func:`search_supported` for one occluder, the occluders ``placed`` already standing (rendered, and
-        obstacles to it)."""
-        extra = [(self._keys[s.pose.model], *self._camera_pose(s, cam), 0) for s in placed]
-        extra_hulls = [matmul(np.asarray(p, dtype=np.float64), s.R.T) + s.t for s in placed
-                       for p in self._collision(self._keys[s.pose.model], self._pool[s.pose.model])]
-        own: dict[int, Clearance] = {}
-
-        def clear_of(model: int) -> Clearance:
-            if not placed:
-                return self._clearance(layout, model)
-            if model not in own:
-                own[model] = Clearance(self._collision(self._keys[model], self._pool[model]),
-                                       scene_obstacles(layout, self._collision) + extra_hulls, self._physics)
-            return own[model]
-
-        def measure(s: Standing) -> float:
-            return measure_at(s.pose.model, *self._camera_pose(s, cam), extra)
-
-        def stack(p: RestPose, lateral: float) -> Standing | None:
-            return self._stack(geo, p, lateral, clear_of(p.model))
-
-        oc = self._params
-        return search_supported(band, geo, self._rest_poses(), base_visib, measure, lambda p: clear_of(p.model), rng,
-                                max_tries=oc.max_tries, gap_m=oc.gap_m, stack=stack)
-
-
-def scene_obstacles(layout: SceneLayout, collision: Callable) -> list[np.ndarray]:
-    """Static hulls an occluder must keep clear of: every placed object's convex parts and the desk clutter
-    (thicker than :data:`SMALL_CLUTTER_M`), (M, 3) float64 vertices, metres, world frame."""
-    from scipy.spatial import ConvexHull
-
-    out = [matmul(np.asarray(p, dtype=np.float64), o.R.T) + o.t for o in layout.objects
-           for p in collision(o.mesh_key, o.model)]
-    bg = layout.background
-    if bg is not None:
-        by_name = {b.name: b for b in bg.meshes}
-        for c in bg.record.get("clutter", ()):
-            b = by_name.get(c.get("surface"))
-            if c.get("on") != "desk" or b is None:
-                continue
-            v = np.asarray(b.mesh.vertices, dtype=np.float64)
-            if v[:, 2].max() - v[:, 2].min() >= SMALL_CLUTTER_M:
-                out.append(v[np.sort(ConvexHull(v).vertices)])
-    return out
-
-
-def support_geometry(layout: SceneLayout, target: PlacedObject, cam: Camera, workspace) -> SupportGeometry:
-    """:class:`SupportGeometry` of ``target`` (a placed object) seen by ``cam`` in ``layout`` (``workspace``: the
-    config's ``workspace`` section; a room's desk top, when level with the table, widens the support)."""
-    v = matmul(np.asarray(target.model.mesh.vertices, dtype=np.float64), target.R.T) + target.t
-    eye = -matmul(cam.R_w2c.T, cam.t_w2c)  # camera centre, world frame
-    c0 = 0.5 * (v[:, :2].min(axis=0) + v[:, :2].max(axis=0))
-    toward = eye[:2] - c0
-    n = float(norm(toward))
-    toward = toward / n if n > 1e-9 else np.array([1.0, 0.0])
-    side = np.array([-toward[1], toward[0]])
-    along = v[:, 0] * toward[0] + v[:, 1] * toward[1]
-    across = v[:, 0] * side[0] + v[:, 1] * side[1]
-    # the footprint centre: the middle of the target's extent along and across the line of sight
-    ma, mc = 0.5 * (along.min() + along.max()), 0.5 * (across.min() + across.max())
-    c = toward * ma + side * mc
-    hx, hy = (float(x) for x in workspace.half_extent)
-    bounds = (-hx, hx, -hy, hy)
-    bg = layout.background
-    desk = None if bg is None else bg.record.get("desk")
-    if desk is not None and abs(float(desk["top_z_m"])) < 1e-6:
-        bounds = (float(desk["x_m"][0]), float(desk["x_m"][1]), float(desk["y_m"][0]), float(desk["y_m"][1]))
-    mid_z = 0.5 * float(v[:, 2].max() + v[:, 2].min())
-    rise = max(0.0, float(eye[2]) - mid_z) / max(n, 1e-6)
-    return SupportGeometry(c, float(along.max() - ma), float(across.max() - across.min()), float(v[:, 2].max()),
-                           toward, bounds, (hx, hy), rise)

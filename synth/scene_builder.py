@@ -7,7 +7,7 @@ generation path; each stage belongs to its owner:
    the objects, their resting poses, the room, cameras and lights (:class:`~synth.layout.SceneLayout`);
 2. :mod:`synth.scene_render`: the renderer and its mesh keys; one layout plus one camera gives a draw list;
 3. :mod:`synth.occlusion`: an occluder in front of one target (``occlusion`` section or an ``occlusion_band``
-   variation), floating on the line of sight or standing on the table (:mod:`synth.occlusion_supported`);
+   variation), floating on the line of sight or standing on the table (:mod:`synth.occlusion_placer`);
 4. :mod:`synth.annotate`: sensors, visibility, labels and the frame's conditions
    (:meth:`~synth.annotate.FrameAnnotator.annotate_frame`);
 5. :mod:`synth.scene_writer`: the scene's BOP files.
@@ -26,7 +26,7 @@ from synth.config import SceneConfig, VariationValue, resolve_variations
 from synth.geometry import pixel_grid_K
 from synth.layout import LayoutBuilder, SceneLayout, load_scene_assets, view_setup
 from synth.occlusion import OccluderPlacer
-from synth.occlusion_supported import SupportedOccluderPlacer
+from synth.occlusion_placer import SupportedOccluderPlacer
 from synth.scene_render import DEFAULT_CLEAR_COLOR, SceneRenderer
 from synth.scene_stats import SceneStats, StageClock
 from synth.scene_writer import SceneFiles, write_models
