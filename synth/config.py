@@ -148,12 +148,16 @@ class CameraFromDatasetConfig:
 
     ``path`` is the dataset root (relative paths are relative to the config file), ``split`` its split;
     ``jitter`` scales the Gaussian kernel of the smoothed bootstrap (0: only measured views). See
-    :mod:`synth.camera_fit`. Azimuth and intrinsics still come from the camera section.
+    :mod:`synth.camera_fit`. Azimuth and intrinsics still come from the camera section. ``look_at``: the point
+    the fitted look-at offset is taken from, ``table`` (unset: the workspace centre on the table top) or
+    ``objects`` (the centroid of the scene's targets at rest, as the fit measures it on the real frames).
     """
 
     path: str = ""
     split: str = "test"
     jitter: float = field(default=1.0, metadata=_rng(0.0, 10.0))
+    # absent from to_dict() when None, so configs without it keep their manifest bytes
+    look_at: str | None = field(default=None, metadata={**_choice("table", "objects"), "omit_if_none": True})
 
 
 @dataclass(frozen=True)

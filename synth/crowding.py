@@ -14,10 +14,10 @@ test: a certificate that the projections, and so the 3-D parts, are at least tha
 footprint the points that fail the test form one open interval, found in closed form (:func:`_blocked`), so the
 stop is exact, not stepped. The ray that stops nearest the centre wins. The gap is drawn once per scene from
 ``physics.cluster_gap_m``: the knob that sets how tightly the scene is packed, and so how much the objects
-hide each other. The cluster is then moved so that the mean of its footprint centres is the workspace centre,
-where the camera looks. MuJoCo starts without contacts; an object released tilted falls against its
-neighbours and leans on them (:func:`rest_record` counts them; LM-O's objects stand upright, and
-lmo_desk releases them nearly upright, so few lean there).
+hide each other. The cluster is then moved so that the mean of its objects' origins (a layout's: its targets')
+is the workspace centre, where the camera looks. MuJoCo starts without contacts; an object released tilted
+falls against its neighbours and leans on them (:func:`rest_record` counts them; LM-O's objects stand upright,
+and lmo_desk releases them nearly upright, so few lean there).
 
 Everything is elementwise numpy over candidate positions and axes, in a fixed order (no BLAS, no numpy
 transcendental kernels: :mod:`synth.linalg`, ``math``), so the poses are the same bits on every machine.
@@ -113,7 +113,8 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
 
 
 def crowded_initial_poses(
-    parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator
+    parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
+    centre_on: Sequence[bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Release poses of a crowded placement (see the module docstring).
 
@@ -124,11 +125,14 @@ def crowded_initial_poses(
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), then per object in
             placement order :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
+        centre_on: (N,) bool, the objects whose object-frame origins' mean is put on the workspace centre
+            (default: all). A layout centres its annotated targets, as ``camera.from_dataset``'s look-at offsets
+            are measured from the GT objects' centroid.
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
-        footprint centre from the cluster centre at release).
+        footprint centre from the workspace centre at release).
     """
     from synth.physics import _PLACEMENT_UP, PLACEMENT_GAP_M, bounding_spheres, upright_rotation
 
@@ -154,9 +158,11 @@ def crowded_initial_poses(
             done = order[:k]
             xy[i] = _slide_in(rng, xy[done], h[done], h[i], clear)
         z[i] = rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
-    xy = xy - xy.mean(axis=0)
     c = np.concatenate([xy, z[:, None]], axis=1)
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
+    sel = np.ones(n, dtype=bool) if centre_on is None else np.asarray(centre_on, dtype=bool)
+    shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
+    xy, t[:, :2] = xy - shift, t[:, :2] - shift
     radius = float(np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2).max())
     return R, t, {"placement": params.placement, "gap_m": gap, "radius_m": radius}
 

@@ -29,11 +29,11 @@ from synth.background import (
     settle_clutter,
 )
 from synth.config import SceneConfig, VariationValue
-from synth.crowding import rest_record
+from synth.crowding import crowded_initial_poses, rest_record
 from synth.errors import UserError
 from synth.lighting import sample_lighting
 from synth.linalg import matmul
-from synth.physics import PhysicsParams, Workspace, simulate_drop
+from synth.physics import CROWDED, PhysicsParams, Workspace, simulate_drop
 from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting, Look, PlacedObject
 from synth.scene_render import distractor_key, target_key
@@ -208,7 +208,7 @@ class LayoutBuilder:
         keys = [target_key(i) for i in tgt] + [distractor_key(i) for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))
         parts = [self.collision(k, m) for k, m in zip(keys, models, strict=True)]
-        drop, room, physics = self._drop(scene_index, parts, rngs["physics"])
+        drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated)
         keep = np.asarray(drop.kept, dtype=bool)
         physics = {
             "settled": bool(drop.settled) and physics.get("settled", True),
@@ -220,8 +220,12 @@ class LayoutBuilder:
         }
         if drop.placement:  # a crowded release: what it drew and how the objects came to rest
             physics["crowding"] = {**drop.placement, **rest_record(drop.R, keep, drop.placement["placement"])}
+        centre = None  # camera.from_dataset.look_at objects: the kept targets' centroid, as the fit measures it
+        fd = cfg.camera.from_dataset
+        if fd is not None and fd.look_at == "objects" and (keep & annotated).any():
+            centre = np.asarray(drop.t)[keep & annotated].mean(axis=0)
         cameras = tuple(
-            sample_camera(cfg.camera, rngs["camera"], views=self.assets.camera_views)
+            sample_camera(cfg.camera, rngs["camera"], center=centre, views=self.assets.camera_views)
             for _ in range(cfg.frames_per_scene)
         )
         states, lightings = [], []
@@ -237,8 +241,9 @@ class LayoutBuilder:
                            physics=physics, lighting_states=tuple(states), background=background,
                            textured=self.assets.texture_params is not None)
 
-    def _drop(self, scene_index: int, parts: list, rng: np.random.Generator):
-        """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room).
+    def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray):
+        """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room); a crowded placement
+        centres the ``annotated`` targets (:func:`synth.crowding.crowded_initial_poses`).
 
         Returns the targets' :class:`synth.physics.DropResult`, the room (None unless clutter physics built it)
         and the clutter's part of the physics record (``settled`` and the ``clutter_*`` keys; empty without).
@@ -248,8 +253,13 @@ class LayoutBuilder:
         if bp is not None and bp.clutter_physics:
             room = self.room(scene_index)  # the 'background' stream: the same room as without clutter physics
             bodies = clutter_bodies(room)
+        release, record = None, {}
+        if self.physics_params.placement in CROWDED:  # the targets' centroid where the camera looks
+            R0, t0, record = crowded_initial_poses(parts, self.workspace, self.physics_params, rng, annotated)
+            release = (R0, t0)
         if not bodies:
-            return simulate_drop(parts, self.workspace, self.physics_params, rng), room, {}
+            drop = simulate_drop(parts, self.workspace, self.physics_params, rng, initial_poses=release)
+            return dataclasses.replace(drop, placement=record), room, {}
         # clutter first, released where it stood: it settles in a fraction of a second on the desk ring;
         # then the targets drop as they would without it (same release poses) with the settled clutter as
         # static obstacles they can hit and lean on. Simulating both together doubled the physics time
@@ -265,10 +275,12 @@ class LayoutBuilder:
         kept_c = np.asarray(settle.kept, dtype=bool)
         room = settle_clutter(room, bodies, np.asarray(settle.R), np.asarray(settle.t), kept_c, dict(settle.removed))
         obstacles = [matmul(b.hull, settle.R[k].T) + settle.t[k] for k, b in enumerate(bodies) if kept_c[k]]
-        drop = simulate_drop(parts, self.workspace, self.physics_params, rng, obstacles=obstacles)
-        return drop, room, {"settled": bool(settle.settled), "clutter_bodies": len(bodies),
-                            "clutter_sim_time_s": float(settle.sim_time_s),
-                            "moving_clutter": [clutter_names[i] for i in settle.moving]}
+        drop = simulate_drop(parts, self.workspace, self.physics_params, rng, initial_poses=release,
+                             obstacles=obstacles)
+        return dataclasses.replace(drop, placement=record), room, {
+            "settled": bool(settle.settled), "clutter_bodies": len(bodies),
+            "clutter_sim_time_s": float(settle.sim_time_s),
+            "moving_clutter": [clutter_names[i] for i in settle.moving]}
 
     def room(self, scene_index: int) -> Background:
         """The scene's room (``background`` section), drawn from its 'background' stream, key 0."""

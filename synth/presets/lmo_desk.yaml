@@ -25,21 +25,36 @@ workspace:
   half_extent: [0.3, 0.3]
 camera:
   intrinsics: {preset: linemod}
-  from_dataset: {path: "${BOP_PATH}/lmo", split: test}
+  # the fitted look-at offsets are measured from the real GT objects' centroid: apply them from the targets'
+  # centroid at rest (look_at: objects), not from the table top 5 cm below it (lmo_real: objects 3 cm nearer
+  # than in real LM-O, median camera-to-object distance 1.05 m against 1.08 m)
+  from_dataset: {path: "${BOP_PATH}/lmo", split: test, look_at: objects}
 sensor:
   # s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 (real frame 3; W1 of object-centred
   # interior residuals to the real ones: default 1.397 mm, fitted 0.545 mm)
   depth: {model: kinect_v1, axial_noise_scale: 1.8, dark_dropout_prob: 0.0, max_incidence_deg: 76.5,
           lateral_noise_scale: 1.0}
 background:
-  wall_distance_m: [1.6, 3.2]
+  # a work surface like LM-O's (synth/desk.py): the desk reaches 0.1-0.8 m beyond the workspace on each side
+  # (walls 1.2-2.4 m away), LM-O's marker board under the objects, up to 10 papers, boards and prints around
+  # and under it, up to 30 shapes and distractor meshes standing within 0.5 m of the workspace's edge.
+  # s2r gap against $BOP_PATH/lmo (20 scenes x 5 frames) against lmo_real's keys: RGB W1 15.8 -> 11.1, gradient
+  # 7.0 -> 4.9, off-surface share 0.16 -> 0.16, valid depth 0.046 -> 0.043 (a desk reaching 2.5 m filled more
+  # of the picture, but seen at LM-O's low elevations its grazing top loses the Kinect's depth: 0.068)
+  wall_distance_m: [1.2, 2.4]
   table_height_m: [0.7, 0.8]
   wall_height_m: [2.4, 3.0]
-  desk_margin_m: [0.15, 0.7]
-  desk_clutter: 10
+  desk_margin_m: [0.1, 0.8]
+  desk_fine_reach_m: 0.9
+  desk_clutter: 30
+  clutter_reach_m: 0.5
   floor_clutter: 4
   clutter_size_m: [0.05, 0.25]
   distractor_prob: 0.4
+  flat_items: 10
+  flat_size_m: [0.15, 0.5]
+  flat_reach_m: 0.7
+  marker_board_m: 0.5
 lighting:
   # LM-O's brightness with the colours decoded (textures.color_space: srgb): mean RGB of 500 frames
   # [91, 80, 73] against the 24 real frames' [84, 80, 77], colours in the GT boxes near the real ones
