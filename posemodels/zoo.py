@@ -225,6 +225,60 @@ def _stage(run: str | os.PathLike, ck: dict, *, is_detector: bool, command: str,
     return stage
 
 
+def _sized_weights(zoo_dir: Path, name: str, small: dict) -> Path:
+    """``small`` saved beside the zoo's files (``.NAME.pt.check``), refused (and removed) over the size limits."""
+    from posemodels.train import atomic_torch_save
+
+    tmp = zoo_dir / f".{name}.pt.check"
+    atomic_torch_save(small, tmp)
+    size = tmp.stat().st_size
+    old = zoo_dir / f"{name}.pt"
+    total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
+    if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
+        tmp.unlink()
+        raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
+                        f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or "
+                        "preset")
+    return tmp
+
+
+def _earlier_stages(card_path: Path) -> list[dict]:
+    """The stages of the model's card in the zoo (none for a new model), each with its ``data``."""
+    old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
+    stages = old_card.get("stages", [])
+    for st in stages:  # cards written before stages kept their data: the old card's data was theirs
+        st.setdefault("data", old_card.get("data", {}))
+    return stages
+
+
+def _card_model(ck: dict, small: dict, *, is_detector: bool) -> dict:
+    """The card's ``pipeline``, ``model_config`` and ``class_map`` of a pose checkpoint or a detector's."""
+    if is_detector:
+        return {"pipeline": "detector", "model_config": dict(ck["config"]),
+                "class_map": list(ck["config"]["class_ids"])}
+    return {"pipeline": ck["model_name"], "model_config": small["model_config"], "class_map": ck.get("class_map")}
+
+
+def _card(name: str, model: dict, *, small: dict, tmp: Path, dtype: str, description: str, data: dict, command: str,
+          stages: list[dict], scores: dict | None, heldout: dict | None, extra_heldouts: list[dict] | None) -> dict:
+    """The model card of :func:`add` (its weights the file ``tmp``), the latest stage last in ``stages``."""
+    stage, size = stages[-1], tmp.stat().st_size
+    return {
+        "format": CARD_FORMAT, "name": name, "pipeline": model["pipeline"], "description": description,
+        "model_config": model["model_config"], "class_map": model["class_map"],
+        "meshes": small.get("meshes"),  # posemodels.meshes: what predict checks a dataset's meshes against
+        "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
+        # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
+        "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
+                     "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
+                     "machine": stage["machine"]},
+        "scores": scores or {}, "heldout": heldout or {}, "extra_heldouts": list(extra_heldouts or []),
+        "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
+                    "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
+        "stages": stages,
+    }
+
+
 def add(
     run: str | os.PathLike,
     name: str,
@@ -276,8 +330,6 @@ def add(
     Raises:
         ValueError: a bad name or dtype, or a file or zoo over the size limits (nothing is written).
     """
-    from posemodels.train import atomic_torch_save
-
     if not name or not all(c.isalnum() or c in "_-" for c in name):
         raise UserError(f"zoo name {name!r}: use letters, digits, '_' and '-'")
     if dtype not in DTYPES:
@@ -288,43 +340,16 @@ def add(
     # the card and the zoo's size are read, then written: one add at a time (another waits)
     with locking.exclusive(zoo_lock_path(zoo_dir), f"the zoo {zoo_dir}", wait=True,
                            log=logging.getLogger(__name__).warning):
-        tmp = zoo_dir / f".{name}.pt.check"
-        atomic_torch_save(small, tmp)
-        size = tmp.stat().st_size
+        tmp = _sized_weights(zoo_dir, name, small)
         old = zoo_dir / f"{name}.pt"
-        total = zoo_bytes(zoo_dir) - (old.stat().st_size if old.exists() else 0) + size
-        if size > MAX_FILE_BYTES or total > MAX_ZOO_BYTES:
-            tmp.unlink()
-            raise UserError(f"zoo {name}: {size / 1e6:.2f} MB weights (limit {MAX_FILE_BYTES / 1e6:.0f} MB), zoo "
-                             f"{total / 1e6:.2f} MB (limit {MAX_ZOO_BYTES / 1e6:.0f} MB); use a smaller width or "
-                             "preset")
         data = {**data, "commit": data.get("commit", _commit())}
         stage = _stage(run, ck, is_detector=det is not None, command=command, data=data, scores=scores,
                        precision=precision, machine=machine, voting=voting)
         card_path = zoo_dir / f"{name}.json"
-        old_card = json.loads(card_path.read_text()) if card_path.exists() else {}
-        stages = old_card.get("stages", [])
-        for st in stages:  # cards written before stages kept their data: the old card's data was theirs
-            st.setdefault("data", old_card.get("data", {}))
-        stages.append(stage)
-        if det is not None:
-            pipeline, model_config, class_map = "detector", dict(ck["config"]), list(ck["config"]["class_ids"])
-        else:
-            pipeline, model_config, class_map = ck["model_name"], small["model_config"], ck.get("class_map")
-        card = {
-            "format": CARD_FORMAT, "name": name, "pipeline": pipeline, "description": description,
-            "model_config": model_config, "class_map": class_map,
-            "meshes": small.get("meshes"),  # posemodels.meshes: what predict checks a dataset's meshes against
-            "data": data,  # the latest stage's; each stage keeps its own (a later stage may train on more data)
-            # a model trained in stages (--init-from zoo:NAME): epochs and wall time summed over the stages
-            "training": {"command": command, "epochs": sum(int(st["epochs"]) for st in stages),
-                         "wall_s": round(sum(s["wall_s"] for s in stages), 1), "precision": stage["precision"],
-                         "machine": stage["machine"]},
-            "scores": scores or {}, "heldout": heldout or {}, "extra_heldouts": list(extra_heldouts or []),
-            "weights": {"file": f"{name}.pt", "bytes": size, "dtype": dtype,
-                        "sha256": hashlib.sha256(tmp.read_bytes()).hexdigest()},
-            "stages": stages,
-        }
+        stages = [*_earlier_stages(card_path), stage]
+        card = _card(name, _card_model(ck, small, is_detector=det is not None), small=small, tmp=tmp, dtype=dtype,
+                     description=description, data=data, command=command, stages=stages, scores=scores,
+                     heldout=heldout, extra_heldouts=extra_heldouts)
         os.replace(tmp, old)
         atomic_write_bytes(card_path, (json.dumps(card, indent=1) + "\n").encode("utf-8"))
         return card_path
