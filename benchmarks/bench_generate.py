@@ -53,8 +53,10 @@ def main(argv: list[str] | None = None) -> int:
         cfg = config_from_dict(d)
     K, w, h, _ = cfg.camera.intrinsics.resolve()
     sensor = (dict(cfg.sensor).get("depth") or {"model": "none"})
+    fd = cfg.objects.from_dataset
+    objects = cfg.objects.targets if fd is None else f"from {fd.path} ({fd.split})"
     print(f"config {args.config}: {args.scenes} scenes x {cfg.frames_per_scene} frames, {w}x{h}, "
-          f"objects {cfg.objects.targets}, depth sensor {dict(sensor).get('model')}, "
+          f"objects {objects}, depth sensor {dict(sensor).get('model')}, "
           f"labels {'on' if cfg.output.write_labels else 'off'}, "
           f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
     for n in args.workers:
