@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from synth import bop
-from synth.config import SceneConfig, VariationValue
+from synth.config import SceneConfig
 from synth.labels import SurfaceIndex, label_depth
 from synth.occlusion import finish_record
 from synth.scene import Camera, Lighting
@@ -22,6 +22,7 @@ from synth.scene_stats import StageClock
 from synth.seeds import stream_rng
 from synth.sensors import DepthSensor
 from synth.units import MM_PER_M
+from synth.variations import VariationValue
 from synth.visibility import ObjectVisibility, frame_visibility
 
 if TYPE_CHECKING:  # annotations only (synth.render loads the GL stack)

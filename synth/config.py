@@ -18,14 +18,25 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-import numpy as np
-
 from synth.bop import check_split_name
 from synth.bop_images import max_depth_png_m
+from synth.camera_config import (  # noqa: F401  (CAMERA_PRESETS, IntrinsicsConfig: re-exported)
+    CAMERA_PRESETS,
+    CameraConfig,
+    CameraFromDatasetConfig,
+    IntrinsicsConfig,
+)
 from synth.config_overrides import apply_sets, expand_variables
 from synth.errors import ConfigError
-from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS, intrinsics_matrix
-from synth.params import check_value, param_choice, param_pair, param_range, params_from_dict, to_plain
+from synth.geometry import DEFAULT_PIXEL_CENTER, FAR_PLANE_M, PIXEL_CENTERS
+from synth.params import param_band, param_choice, param_range, params_from_dict, to_plain
+from synth.variations import (  # noqa: F401  (re-exported: the factors, their values and their resolution)
+    MAX_VARIATION_VALUES,
+    VARIATION_FACTORS,
+    VariationValue,
+    parse_variations,
+    resolve_variations,
+)
 from synth.yaml_input import read_yaml_file
 
 if TYPE_CHECKING:  # annotations only: the owners are imported when a config is parsed
@@ -39,25 +50,9 @@ if TYPE_CHECKING:  # annotations only: the owners are imported when a config is 
 EMPTY_CONFIG = "{path}: the config file is empty; write at least one key (an empty file would run every default)"
 
 
-# Camera intrinsics presets (fx, fy, cx, cy, width, height): the published intrinsics of each dataset's camera.
-CAMERA_PRESETS: dict[str, tuple[float, float, float, float, int, int]] = {
-    "linemod": (572.4114, 573.57043, 325.2611, 242.04899, 640, 480),
-    "ycbv_uw": (1066.778, 1067.487, 312.9869, 241.3109, 640, 480),
-    "ycbv_cmu": (1077.836, 1078.189, 323.7872, 279.6921, 640, 480),
-    "tudl": (515.0, 515.0, 321.566, 214.08, 640, 480),
-    "real275": (591.0125, 590.16775, 322.525, 244.11084, 640, 480),
-    "camera25": (577.5, 577.5, 319.5, 239.5, 640, 480),
-}
-
-
 def _rng(lo: float | None = None, hi: float | None = None, *, strict_lo: bool = False):
     """Field metadata: numeric range check (applies to each element of a tuple); :mod:`synth.params`' format."""
     return param_range(lo, hi, open_lo=strict_lo)
-
-
-def _band(lo: float | None = None, hi: float | None = None):
-    """Field metadata of a config range ``[min, max]``: both in ``[lo, hi]``, min <= max, one number for both."""
-    return param_pair(lo, hi, ordered=True, scalar=True)
 
 
 _choice = param_choice
@@ -92,8 +87,8 @@ class ObjectsConfig:
     (:mod:`synth.layout_fit`), instead of ``targets`` (then left out) library objects drawn at random.
     """
 
-    targets: tuple[int, int] = field(default=(3, 3), metadata=_band(0, 64))
-    distractors: tuple[int, int] = field(default=(0, 0), metadata=_band(0, 64))
+    targets: tuple[int, int] = field(default=(3, 3), metadata=param_band(0, 64))
+    distractors: tuple[int, int] = field(default=(0, 0), metadata=param_band(0, 64))
     repeat_targets: bool = False  # allow the same object twice in one scene
     # absent from to_dict() when None, so configs without it keep their manifest bytes
     from_dataset: DatasetSourceConfig | None = field(default=None, metadata={"omit_if_none": True})
@@ -102,80 +97,9 @@ class ObjectsConfig:
 @dataclass(frozen=True)
 class WorkspaceConfig:
     kind: str = field(default="table", metadata=_choice("table", "bin"))
-    half_extent: tuple[float, float] = field(default=(0.25, 0.25), metadata=_band(0.02, 10.0))
+    half_extent: tuple[float, float] = field(default=(0.25, 0.25), metadata=param_band(0.02, 10.0))
     wall_height: float = field(default=0.12, metadata=_rng(0.01, 2.0))
     color: tuple[float, float, float] = field(default=(0.55, 0.5, 0.45), metadata=_rng(0.0, 1.0))
-
-
-@dataclass(frozen=True)
-class IntrinsicsConfig:
-    """A named preset (optionally rescaled to ``width`` x ``height``) or explicit fx, fy, cx, cy."""
-
-    preset: str | None = field(default="linemod", metadata=_choice(*CAMERA_PRESETS))
-    fx: float | None = field(default=None, metadata=_rng(0.0, None, strict_lo=True))
-    fy: float | None = field(default=None, metadata=_rng(0.0, None, strict_lo=True))
-    cx: float | None = None
-    cy: float | None = None
-    width: int | None = field(default=None, metadata=_rng(8, 8192))
-    height: int | None = field(default=None, metadata=_rng(8, 8192))
-
-    def resolve(self) -> tuple[np.ndarray, int, int, str]:
-        """``(K (3, 3), width, height, preset name or 'custom')``."""
-        explicit = [self.fx, self.fy, self.cx, self.cy]
-        if self.preset is None or any(v is not None for v in explicit):
-            if any(v is None for v in explicit) or self.width is None or self.height is None:
-                raise ConfigError(
-                    "camera.intrinsics: explicit intrinsics need all of fx, fy, cx, cy, width, height "
-                    f"(got fx={self.fx}, fy={self.fy}, cx={self.cx}, cy={self.cy}, width={self.width}, "
-                    f"height={self.height}); or give a preset: {sorted(CAMERA_PRESETS)}"
-                )
-            fx, fy, cx, cy, w, h, name = self.fx, self.fy, self.cx, self.cy, self.width, self.height, "custom"
-        else:
-            fx, fy, cx, cy, w0, h0 = CAMERA_PRESETS[self.preset]
-            w, h = self.width or w0, self.height or h0
-            sx, sy = w / w0, h / h0
-            fx, fy, cx, cy, name = fx * sx, fy * sy, cx * sx, cy * sy, self.preset
-        if not (0 <= cx <= w and 0 <= cy <= h):
-            raise ConfigError(
-                f"camera.intrinsics: principal point ({cx}, {cy}) lies outside the {w}x{h} image"
-            )
-        return intrinsics_matrix(fx, fy, cx, cy), int(w), int(h), name
-
-
-@dataclass(frozen=True)
-class CameraFromDatasetConfig:
-    """Draw distance, elevation, in-plane angle and look-at offset from a BOP dataset's ground truth.
-
-    ``path`` is the dataset root (relative paths are relative to the config file), ``split`` its split;
-    ``jitter`` scales the Gaussian kernel of the smoothed bootstrap (0: only measured views). See
-    :mod:`synth.camera_fit`. Azimuth and intrinsics still come from the camera section. ``look_at``: the point
-    the fitted look-at offset is taken from, ``table`` (unset: the workspace centre on the table top) or
-    ``objects`` (the centroid of the scene's targets at rest, as the fit measures it on the real frames).
-    """
-
-    path: str = ""
-    split: str = "test"
-    jitter: float = field(default=1.0, metadata=_rng(0.0, 10.0))
-    # absent from to_dict() when None, so configs without it keep their manifest bytes
-    look_at: str | None = field(default=None, metadata={**_choice("table", "objects"), "omit_if_none": True})
-
-
-@dataclass(frozen=True)
-class CameraConfig:
-    """Camera placement on a shell around the workspace centre, plus intrinsics.
-
-    With ``from_dataset`` set, ``distance``, ``elevation_deg``, ``inplane_deg`` and ``lookat_jitter``
-    are replaced by views fitted to that dataset (:mod:`synth.camera_fit`).
-    """
-
-    intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
-    distance: tuple[float, float] = field(default=(0.5, 1.0), metadata=_band(0.05, 20.0))
-    elevation_deg: tuple[float, float] = field(default=(25.0, 80.0), metadata=_band(1.0, 89.9))
-    azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=_band(-360.0, 720.0))
-    lookat_jitter: float = field(default=0.05, metadata=_rng(0.0, 1.0))
-    inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=_band(-180.0, 180.0))
-    # absent from to_dict() when None, so configs without it keep their manifest bytes
-    from_dataset: CameraFromDatasetConfig | None = field(default=None, metadata={"omit_if_none": True})
 
 
 @dataclass(frozen=True)
@@ -229,26 +153,13 @@ class OcclusionConfig:
     ``mode`` says where the occluder is: floating on the line of sight (the default) or standing on the support.
     """
 
-    band: tuple[float, float] | None = field(default=None, metadata=_band(0.0, 1.0))
+    band: tuple[float, float] | None = field(default=None, metadata=param_band(0.0, 1.0))
     max_tries: int = field(default=12, metadata=_rng(1, 200))
     gap_m: float = field(default=0.02, metadata=_rng(0.0, 1.0))  # clearance occluder-target, bounding spheres
     min_target_visib: float = field(default=0.5, metadata=_rng(0.0, 1.0))  # targets eligible before occluding
     # 'floating' (None, the default): the occluder floats on the line of sight (synth.occlusion); 'supported': it
     # stands on the table or desk, at rest as MuJoCo settled it, clear of every object (synth.occlusion_supported)
     mode: str | None = field(default=None, metadata={**_choice("floating", "supported"), "omit_if_none": True})
-
-
-# The factors a ``variations`` section can sweep, and what each value is.
-VARIATION_FACTORS: dict[str, str] = {
-    "camera": "an intrinsics preset name or an intrinsics mapping (preset/fx/fy/cx/cy/width/height)",
-    "lighting_level": "a number >= 0 (lighting.level: multiplies every light and the ambient level)",
-    "light_azimuth_deg": "a number in [-720, 720] (lighting.azimuth_override_deg)",
-    "color_temperature_k": "a colour temperature in kelvin (lighting.color_temperature_override_k)",
-    "depth_sensor": "a depth sensor model name or a sensor.depth mapping ({model: ..., params})",
-    "noise_level": "a number >= 0 multiplying the configured depth sensor's noise",
-    "occlusion_band": "a [min, max] visible-fraction band in [0, 1] for the occluded target",
-}
-MAX_VARIATION_VALUES = 1000
 
 
 @dataclass(frozen=True)
@@ -443,125 +354,6 @@ def _check_depth_scale(cfg: SceneConfig) -> None:
                                                        need=need))
 
 
-@dataclass(frozen=True)
-class VariationValue:
-    """One value of the swept factor, resolved.
-
-    Attributes:
-        factor: one of :data:`VARIATION_FACTORS` (or 'none' without variations).
-        index: position in ``variations.values``.
-        value: the value as written in the config, JSON-ready (recorded per frame).
-        intrinsics: ``(K (3, 3), width, height, preset name)`` for 'camera', else None.
-        lighting: lighting section overrides (``level``, ``azimuth_override_deg``,
-            ``color_temperature_override_k``) for the lighting factors, else empty.
-        depth_sensor: the ``sensor.depth`` section to use (None: the config's).
-        occlusion_band: requested (min, max) visible fraction for 'occlusion_band' (None: the config's).
-        lighting_config: the whole lighting section under this value, parsed
-            (:class:`synth.lighting.LightingConfig`; None: the config's).
-        sensor: ``depth_sensor`` parsed (:class:`synth.sensors.DepthSensor`; None: the config's).
-    """
-
-    factor: str
-    index: int
-    value: Any
-    intrinsics: tuple | None = None
-    lighting: Mapping[str, Any] = field(default_factory=dict)
-    depth_sensor: Mapping[str, Any] | None = None
-    occlusion_band: tuple[float, float] | None = None
-    lighting_config: LightingConfig | None = None
-    sensor: DepthSensor | None = None
-
-    def record(self) -> dict:
-        """``{'factor', 'value', 'index'}`` for scene_conditions.json."""
-        return {"factor": self.factor, "value": to_plain(self.value), "index": self.index}
-
-
-def resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
-    """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations): the
-    ``variations`` of :attr:`SceneConfig.sections` (see :func:`_resolve_variations`)."""
-    return list(cfg.sections.variations)
-
-
-def _resolve_variations(cfg: SceneConfig) -> list[VariationValue]:
-    """The values of ``cfg.variations``, validated and resolved (one 'none' value without variations).
-
-    Config syntax::
-
-        variations:
-          factor: camera          # one of VARIATION_FACTORS
-          values: [linemod, ycbv_uw, {preset: null, fx: 600, fy: 600, cx: 320, cy: 240, width: 640, height: 480}]
-
-    Raises:
-        ConfigError: unknown factor or key, empty values, or a value the factor does not accept.
-    """
-    sec = cfg.variations
-    if not sec:
-        return [VariationValue("none", 0, None)]
-    unknown = sorted(set(sec) - {"factor", "values"})
-    if unknown:
-        raise ConfigError(f"unknown variations parameter {unknown[0]!r}; allowed: ['factor', 'values']")
-    factor = sec.get("factor")
-    check_value("variations.factor", str, factor, param_choice(*VARIATION_FACTORS))
-    values = sec.get("values")
-    if not isinstance(values, list | tuple) or not 1 <= len(values) <= MAX_VARIATION_VALUES:
-        raise ConfigError(f"variations.values = {values!r} is not allowed; allowed: a list of 1-"
-                          f"{MAX_VARIATION_VALUES} values ({VARIATION_FACTORS[factor]})")
-    out = []
-    for i, v in enumerate(values):
-        key = f"variations.values[{i}]"
-        if factor == "camera":
-            if isinstance(v, str):
-                ic = params_from_dict(IntrinsicsConfig, {"preset": v}, key)
-            elif isinstance(v, Mapping):
-                ic = params_from_dict(IntrinsicsConfig, v, key)
-            else:
-                raise ConfigError(f"{key} = {v!r} is not allowed; allowed: {VARIATION_FACTORS[factor]}")
-            try:
-                resolved = ic.resolve()
-            except ConfigError as e:
-                raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, v, intrinsics=resolved))
-        elif factor in ("lighting_level", "light_azimuth_deg", "color_temperature_k"):
-            name = {"lighting_level": "level", "light_azimuth_deg": "azimuth_override_deg",
-                    "color_temperature_k": "color_temperature_override_k"}[factor]
-            x = check_value(key, float, v, {})
-            from synth.lighting import LightingConfig
-
-            try:  # the section itself was parsed before: only this value can be refused
-                lighting = LightingConfig.from_dict({**dict(cfg.lighting), name: x})
-            except ValueError as e:
-                raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, x, lighting={name: x}, lighting_config=lighting))
-        elif factor == "depth_sensor":
-            if isinstance(v, str):
-                sec_d = {"model": v}
-            elif isinstance(v, Mapping):
-                sec_d = dict(to_plain(v))
-            else:
-                raise ConfigError(f"{key} = {v!r} is not allowed; allowed: {VARIATION_FACTORS[factor]}")
-            from synth.sensors import depth_sensor_from_config
-
-            try:
-                sensor = depth_sensor_from_config(sec_d)
-            except ValueError as e:
-                raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, v, depth_sensor=sec_d, sensor=sensor))
-        elif factor == "noise_level":
-            x = check_value(key, float, v, param_range(0.0, 100.0))
-            from synth.sensors import depth_sensor_from_config, scale_depth_noise
-
-            sec_d = scale_depth_noise(to_plain(cfg.sensor.get("depth") or {}), x)
-            try:
-                sensor = depth_sensor_from_config(sec_d)
-            except ValueError as e:
-                raise ConfigError(f"{key}: {e}") from None
-            out.append(VariationValue(factor, i, x, depth_sensor=sec_d, sensor=sensor))
-        else:  # occlusion_band
-            band = check_value(key, tuple[float, float], v, _band(0.0, 1.0))
-            out.append(VariationValue(factor, i, list(band), occlusion_band=band))
-    return out
-
-
 def parse_sections(cfg: SceneConfig) -> SceneSections:
     """Let the owners of the ``physics``, ``lighting``, ``background``, ``textures``, ``sensor`` and ``variations``
     sections parse them (in that order; each error names its section)."""
@@ -593,7 +385,7 @@ def parse_sections(cfg: SceneConfig) -> SceneSections:
     except ValueError as e:
         raise ConfigError(f"sensor: {e}") from None
     return SceneSections(physics=physics, lighting=light, depth_sensor=depth_sensor, rgb_sensor=rgb_sensor,
-                         background=background, textures=textures, variations=tuple(_resolve_variations(cfg)))
+                         background=background, textures=textures, variations=tuple(parse_variations(cfg)))
 
 
 def read_config_data(path: str | Path) -> dict:

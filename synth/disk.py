@@ -26,8 +26,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from synth.config import SceneConfig, resolve_variations
+from synth.config import SceneConfig
 from synth.errors import UserError
+from synth.variations import resolve_variations
 
 RGB_BYTES_PER_PX = {"png": 1.5, "jpg": 0.5}
 DEPTH_BYTES_PER_PX = 1.5

@@ -38,7 +38,7 @@ from importlib import metadata
 from pathlib import Path
 
 from synth import bop, bop_root, locking
-from synth.config import SceneConfig, resolve_variations
+from synth.config import SceneConfig
 from synth.config_overrides import config_diff
 from synth.disk import check_disk, format_bytes
 from synth.errors import UserError
@@ -52,6 +52,7 @@ from synth.scene_builder import SceneBuilder
 from synth.scene_stats import SceneStats
 from synth.scene_writer import FOREIGN_SCENE_HINT
 from synth.seeds import MasterSeed, master_seed
+from synth.variations import resolve_variations
 
 MANIFEST_FORMAT = "sim2real-pose/manifest-1"
 BACKENDS = ("local", "ray")

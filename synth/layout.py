@@ -28,7 +28,7 @@ from synth.background import (
     desk_supports,
     settle_clutter,
 )
-from synth.config import SceneConfig, VariationValue
+from synth.config import SceneConfig
 from synth.crowding import crowded_initial_poses, rest_record
 from synth.errors import UserError
 from synth.lighting import sample_lighting
@@ -39,6 +39,7 @@ from synth.scene import Camera, Lighting, Look, PlacedObject
 from synth.scene_render import distractor_key, target_key
 from synth.seeds import scene_rngs, stream_rng
 from synth.textures import TextureParams, TextureSource, bake_planar, jitter_colors, list_images
+from synth.variations import VariationValue
 
 if TYPE_CHECKING:  # annotations only (camera.from_dataset is imported when a config uses it)
     from synth.camera_fit import CameraViews

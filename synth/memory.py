@@ -24,8 +24,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from synth.config import SceneConfig, resolve_variations
+from synth.config import SceneConfig
 from synth.errors import UserError
+from synth.variations import resolve_variations
 
 RENDER_BYTES_PER_PX = 112
 CANVAS_FACTOR = 9  # 3W x 3H

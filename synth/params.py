@@ -50,6 +50,12 @@ def param_pair(lo: float | None = None, hi: float | None = None, *, open_lo: boo
     return {"range": (lo, hi, open_lo, open_hi), "pair": {"ordered": ordered, "scalar": scalar}}
 
 
+def param_band(lo: float | None = None, hi: float | None = None):
+    """Field metadata of a range ``[min, max]`` as a scene config writes one: both values in ``[lo, hi]``, min <=
+    max, and one number for both (``distance: 0.8`` is ``[0.8, 0.8]``)."""
+    return param_pair(lo, hi, ordered=True, scalar=True)
+
+
 def allowed_text(meta: Mapping, kind: type) -> str:
     """What a field's metadata allows, in words (``'an integer in [1, 64]'``, ``"one of ['a', 'b']"``)."""
     if "choices" in meta:
@@ -261,5 +267,5 @@ def to_plain(obj: Any) -> Any:
     return obj
 
 
-__all__ = ["allowed_text", "check_param", "check_value", "freeze", "in_range", "param_choice", "param_pair",
-           "param_range", "params_from_dict", "to_plain", "validate_dataclass"]
+__all__ = ["allowed_text", "check_param", "check_value", "freeze", "in_range", "param_band", "param_choice",
+           "param_pair", "param_range", "params_from_dict", "to_plain", "validate_dataclass"]

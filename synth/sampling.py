@@ -10,8 +10,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from synth.camera_config import CameraConfig
 from synth.camera_fit import CameraViews, sample_fitted_view
-from synth.config import CameraConfig, ObjectsConfig
+from synth.config import ObjectsConfig
 from synth.errors import UserError
 from synth.geometry import axis_angle_to_matrix, look_at_w2c
 from synth.linalg import matmul

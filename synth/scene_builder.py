@@ -22,7 +22,7 @@ import os
 from collections.abc import Mapping
 
 from synth.annotate import FrameAnnotator, FrameData, Shot
-from synth.config import SceneConfig, VariationValue, resolve_variations
+from synth.config import SceneConfig
 from synth.geometry import pixel_grid_K
 from synth.layout import LayoutBuilder, SceneLayout, load_scene_assets, view_setup
 from synth.occlusion import OccluderPlacer
@@ -32,6 +32,7 @@ from synth.scene_stats import SceneStats, StageClock
 from synth.scene_writer import SceneFiles, write_models
 from synth.sensors import DepthSensor
 from synth.units import MM_PER_M
+from synth.variations import VariationValue, resolve_variations
 
 __all__ = ["FrameData", "SceneBuilder", "SceneLayout"]
 
