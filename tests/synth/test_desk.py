@@ -147,3 +147,9 @@ def test_clutter_keeps_clear_of_the_targets():
             assert (hull.find_simplex(v) < 0).all(), c["surface"]  # no target point inside a clutter item
     for v in targets:  # flat items lie at z <= 0: a target rests on them within the table's contact tolerance
         assert v[:, 2].min() > -1e-3
+
+
+def test_the_desk_is_seeded_per_scene():
+    bg = {**TINY_BG, **FLATS, "desk_margin_m": [0.5, 1.5], "desk_fine_reach_m": 0.3, "clutter_reach_m": 0.3}
+    assert _digest(_room(bg, seed=3)) == _digest(_room(bg, seed=3))
+    assert _digest(_room(bg, seed=3)) != _digest(_room(bg, seed=4))
