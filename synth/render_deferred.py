@@ -261,9 +261,16 @@ class DeferredShadingMixin:
         """
         defines, material = plan
         gprog, sprog = self._deferred_programs(defines)
-        w, h = gbuf.width, gbuf.height
         V, P = self._get_camera_matrices(scene)
         cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+        depth, codes = self._geometry_pass(scene, gbuf, gprog, V, P, draws)
+        return self._shading_pass(scene, flags, gbuf, sprog, material, cam_pos), depth, codes
+
+    def _geometry_pass(self, scene: pyrender.Scene, gbuf: GBuffer, gprog: _SourceProgram, V: np.ndarray,
+                       P: np.ndarray, draws: list | None) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Pass 1 of :meth:`render_deferred` into ``gbuf``: ``(window depth, item codes)`` of ``draws``, or
+        ``(None, None)`` for the scene's meshes."""
+        w, h = gbuf.width, gbuf.height
         # 1. geometry: pyrender's vertex shader and depth test, the winning fragment's inputs as float32
         GL.glBindFramebuffer(GL.GL_DRAW_FRAMEBUFFER, gbuf.fbo)
         GL.glViewport(0, 0, w, h)
@@ -319,6 +326,12 @@ class DeferredShadingMixin:
             GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
             depth = np.frombuffer(GL.glReadPixels(0, 0, w, h, GL.GL_DEPTH_COMPONENT, GL.GL_FLOAT), np.float32)
             depth = depth.reshape(h, w)
+        return depth, codes
+
+    def _shading_pass(self, scene: pyrender.Scene, flags: int, gbuf: GBuffer, sprog: _SourceProgram, material,
+                      cam_pos: np.ndarray) -> np.ndarray:
+        """Pass 2 of :meth:`render_deferred`: the lit RGB image (H, W, 3) uint8 shaded from ``gbuf``."""
+        w, h = gbuf.width, gbuf.height
         # 2. shading: pyrender's mesh.frag once per covered pixel, blended over the background as pyrender does
         GL.glDrawBuffers(1, [GL.GL_COLOR_ATTACHMENT0])
         GL.glClearColor(*scene.bg_color)
@@ -352,7 +365,7 @@ class DeferredShadingMixin:
         GL.glReadBuffer(GL.GL_COLOR_ATTACHMENT0)
         GL.glPixelStorei(GL.GL_PACK_ALIGNMENT, 1)
         buf = GL.glReadPixels(0, 0, w, h, GL.GL_RGB, GL.GL_UNSIGNED_BYTE)
-        return np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)[::-1].copy(), depth, codes
+        return np.frombuffer(buf, dtype=np.uint8).reshape(h, w, 3)[::-1].copy()
 
     def delete_deferred(self) -> None:
         for gbuf, shade in self._deferred.values():
