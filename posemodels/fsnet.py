@@ -6,10 +6,14 @@ Pipeline of one sample (points in metres, camera frame, cut by the 2D box and th
 2. 3DGC encoder (:mod:`posemodels.gcn3d`) on the sphere points; per-point heads for the segmentation
    (cross entropy) and the reconstruction of the *observed* object points with the rotation kept and
    the translation removed (``p - t``), trained with the Chamfer distance (eq. 5.1, :mod:`posemodels.chamfer`);
-3. the latent feature (max over the object points) decoded into the rotation: VDR = two decoders for the
-   green (y, up) and red (x, front) vectors, loss eq. 5.4/5.5, Kabsch to a rotation; the red vector is
+3. the rotation decoded from the per-point features of the object points: VDR = two decoders for the
+   green (y, up) and red (x) vectors, loss eq. 5.4/5.5, Kabsch to a rotation; the red vector is
    dropped for circle-symmetric classes. Other representations of :mod:`posemodels.rotations` (one head,
-   MSE, as in Table 5.6 'w/o decoupled') for the comparison;
+   MSE, as in Table 5.6 'w/o decoupled') for the comparison. Each decoder (``rot_head='pointwise'``, the
+   layout of the released FS-Net's ``Rot_green`` / ``Rot_red``) runs an MLP on every object point's features
+   (all 3DGC levels and the one-hot; ``'pointwise_xyz'`` adds the point's offset from the object centroid) and
+   max-pools its output over the object points; ``rot_head='pooled'`` max-pools the raw 3DGC features first and
+   decodes that one vector (the layout of checkpoints from before the key existed; they load as such);
 4. a small PointNet on the segmented points predicts the residual of the translation to their centroid
    and of the size to the mean size of the class (eq. 5.6).
 
@@ -52,6 +56,7 @@ from synth.assets.categories import SYMMETRIC_CATEGORIES
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
+ROT_HEADS = ("pointwise", "pointwise_xyz", "pooled")
 WIDTH_PRESETS = {
     "tiny": (16, 16, 32, 32, 64),
     "small": (32, 32, 64, 64, 128),
@@ -68,6 +73,7 @@ class FSNetConfig:
     circle_symmetric: classes symmetric about their y axis (red vector dropped); None = the REAL275 ones.
     widths: 3DGC widths (conv0..conv4) or a name of :data:`WIDTH_PRESETS`.
     rotation: representation name (:data:`posemodels.rotations.REPRESENTATIONS`).
+    rot_head: one of :data:`ROT_HEADS` (module docstring, step 3).
     reconstruct: observed points reconstruction (OPR) on/off; deform: online deformation on/off.
     length_scale: metres per network unit (inputs are divided by it; residuals are in it).
     num_classes: passed by :func:`posemodels.train.train` (its class map counts objects); unused here.
@@ -82,6 +88,7 @@ class FSNetConfig:
     neighbours: int = 10
     support_num: int = 7
     rotation: str = "vdr"
+    rot_head: str = "pointwise"
     reconstruct: bool = True
     deform: bool = True
     scale_range: tuple[float, float] = (0.8, 1.2)
@@ -98,6 +105,8 @@ class FSNetConfig:
         if isinstance(self.widths, str) and self.widths not in WIDTH_PRESETS:
             raise UserError(f"widths {self.widths!r}: allowed presets {sorted(WIDTH_PRESETS)} or 5 ints")
         representation(self.rotation)
+        if self.rot_head not in ROT_HEADS:
+            raise UserError(f"rot_head {self.rot_head!r}: allowed {list(ROT_HEADS)}")
         if self.length_scale <= 0:
             raise UserError(f"length_scale must be > 0, got {self.length_scale}")
         if self.models_meta is not None and self.objects is None:
@@ -134,6 +143,28 @@ class ResidualPointNet(nn.Module):
         return self.head(torch.cat([f, one_hot], -1))
 
 
+class PointwiseRotationHead(nn.Module):
+    """Rotation decoder: MLP per object point on its features (+ one-hot), max over the object points, MLP -> k."""
+
+    def __init__(self, c_in: int, n_classes: int, hid: int, k: int) -> None:
+        super().__init__()
+        self.point_mlp = relu_mlp([c_in + n_classes, 2 * hid, hid], last_act=True)
+        self.head = relu_mlp([hid, hid, k])
+
+    def forward(self, feat: torch.Tensor, mask: torch.Tensor, one_hot: torch.Tensor) -> torch.Tensor:
+        oh = one_hot[:, None].expand(-1, feat.shape[1], -1)
+        return self.head(masked_max(self.point_mlp(torch.cat([feat, oh], -1)), mask))
+
+
+def rotation_heads(cfg: FSNetConfig, f: int, c: int, hid: int, k: int) -> nn.ModuleList:
+    """The rotation decoders: two of 3 outputs for VDR (green, red), else one of ``k``."""
+    outs = [3, 3] if cfg.rotation == "vdr" else [k]
+    if cfg.rot_head == "pooled":
+        return nn.ModuleList([relu_mlp([f + c, hid, hid // 2, o]) for o in outs])
+    xyz = 3 if cfg.rot_head == "pointwise_xyz" else 0
+    return nn.ModuleList([PointwiseRotationHead(f + xyz, c, hid, o) for o in outs])
+
+
 class FSNet(nn.Module):
     """FS-Net pose model (implements :class:`posemodels.base.PoseModel`)."""
 
@@ -149,10 +180,7 @@ class FSNet(nn.Module):
         self.seg_head = relu_mlp([2 * f + c, hid, hid // 2, 1])
         self.rec_head = relu_mlp([2 * f + c, hid, hid // 2, 3])
         k, self._encode, self._decode = representation(cfg.rotation)
-        if cfg.rotation == "vdr":  # two decoupled decoders
-            self.rot_heads = nn.ModuleList([relu_mlp([f + c, hid, hid // 2, 3]) for _ in range(2)])
-        else:
-            self.rot_heads = nn.ModuleList([relu_mlp([f + c, hid, hid // 2, k])])
+        self.rot_heads = rotation_heads(cfg, f, c, hid, k)
         self.residual = ResidualPointNet(c, max(64, cfg.width_tuple[-1] // 2))
         sym = torch.tensor([n in cfg.symmetric_classes for n in cfg.classes])
         self.register_buffer("class_symmetric", sym, persistent=False)
@@ -181,11 +209,23 @@ class FSNet(nn.Module):
 
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         """As :meth:`torch.nn.Module.load_state_dict`; checkpoints from before the recorded mean sizes load
-        with none recorded."""
+        with none recorded, those from before ``rot_head`` with the pooled rotation decoders."""
         state_dict = dict(state_dict)
+        if self.cfg.rot_head != "pooled" and "rot_heads.0.0.weight" in state_dict:  # before rot_head existed
+            self._use_pooled_heads()
         for k in ("train_mean_size", "train_mean_known"):
             state_dict.setdefault(k, getattr(self, k).detach().clone())
         return super().load_state_dict(state_dict, strict=strict, assign=assign)
+
+    def _use_pooled_heads(self) -> None:
+        """Rebuild the rotation decoders as ``rot_head='pooled'`` (the layout of checkpoints without the key)."""
+        from dataclasses import replace
+
+        self.cfg = replace(self.cfg, rot_head="pooled")
+        c, f = len(self.cfg.classes), self.encoder.out_channels
+        dev = self.train_mean_size.device
+        self.rot_heads = rotation_heads(self.cfg, f, c, max(64, self.cfg.width_tuple[-1]),
+                                        representation(self.cfg.rotation)[0]).to(dev)
 
     def mean_sizes(self) -> dict[str, list[float]]:
         """{class: (3,) metres} eq. 5.6 mean sizes recorded in training (category-mode batches)."""
@@ -272,9 +312,13 @@ class FSNet(nn.Module):
         if self.cfg.reconstruct:
             lat = latent[:, None].expand(-1, n, -1)
             rec = self.rec_head(torch.cat([feat, lat, oh], -1)) * s
-        rot_in = torch.cat([latent, one_hot], -1)
-        rot = torch.cat([h(rot_in) for h in self.rot_heads], dim=-1)
         centroid = masked_mean(x, mask)
+        if self.cfg.rot_head == "pooled":
+            rot_in = torch.cat([latent, one_hot], -1)
+            rot = torch.cat([h(rot_in) for h in self.rot_heads], dim=-1)
+        else:
+            pf = feat if self.cfg.rot_head == "pointwise" else torch.cat([feat, x - centroid[:, None]], -1)
+            rot = torch.cat([h(pf, mask, one_hot) for h in self.rot_heads], dim=-1)
         res = self.residual(x - centroid[:, None], mask, one_hot)
         t = center + (centroid + res[:, :3]) * s
         return {"seg_logit": seg_logit, "rec": rec, "rot": rot, "t": t, "size_res": res[:, 3:] * s, "mask": mask}

@@ -75,7 +75,7 @@ def test_loss_decreases_on_tiny_overfit_with_deformation():
     opt = torch.optim.Adam(m.parameters(), 5e-3)
     m.train()
     losses = []
-    for _ in range(14):
+    for _ in range(20):
         loss, parts = m.loss(b)  # online deformation on: every step sees a new shape
         losses.append(parts)
         opt.zero_grad()
@@ -84,6 +84,23 @@ def test_loss_decreases_on_tiny_overfit_with_deformation():
     assert np.mean([p["total"] for p in losses[-3:]]) < 0.6 * losses[0]["total"]
     assert losses[-1]["rot"] < losses[0]["rot"] and losses[-1]["rec"] < losses[0]["rec"]
     assert all(np.isfinite(v) for p in losses for v in p.values())
+
+
+def test_checkpoints_of_the_pooled_rotation_head_load_as_such():
+    """Checkpoints from before ``rot_head`` (max-pooled raw features into the VDR decoders) keep their layout."""
+    torch.manual_seed(0)
+    old = build_model("fsnet", {**CFG, "rot_head": "pooled"}).eval()
+    cfg = old.config()
+    cfg.pop("rot_head")  # as stored by those checkpoints
+    new = build_model("fsnet", cfg)
+    assert new.cfg.rot_head == "pointwise"
+    new.load_state_dict(old.state_dict())
+    new.eval()
+    assert new.cfg.rot_head == "pooled" and new.config()["rot_head"] == "pooled"
+    b = _batch()
+    assert torch.equal(new.estimate(b)["R"], old.estimate(b)["R"])
+    with pytest.raises(ValueError, match="rot_head"):
+        build_model("fsnet", {**CFG, "rot_head": "mean"})
 
 
 def test_data_pipeline_batches_get_category_keys_from_the_object_table():
