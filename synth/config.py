@@ -42,7 +42,7 @@ from synth.yaml_input import read_yaml_file
 if TYPE_CHECKING:  # annotations only: the owners are imported when a config is parsed
     from synth.background import BackgroundParams
     from synth.lighting import LightingConfig
-    from synth.physics import PhysicsParams
+    from synth.physics_params import PhysicsParams
     from synth.rgb_sensor import RgbSensor
     from synth.sensors import DepthSensor
     from synth.textures import TextureParams
@@ -358,7 +358,7 @@ def parse_sections(cfg: SceneConfig) -> SceneSections:
     """Let the owners of the ``physics``, ``lighting``, ``background``, ``textures``, ``sensor`` and ``variations``
     sections parse them (in that order; each error names its section)."""
     from synth import lighting, sensors
-    from synth.physics import PhysicsParams
+    from synth.physics_params import PhysicsParams
 
     try:
         physics = PhysicsParams.from_dict(dict(cfg.physics))

@@ -35,7 +35,7 @@ from scipy.spatial import ConvexHull, QhullError
 from synth.linalg import matmul
 
 if TYPE_CHECKING:  # annotations only: synth.physics imports this module
-    from synth.physics import PhysicsParams, Workspace
+    from synth.physics_params import PhysicsParams, Workspace
 
 # fixed directions of the footprint separation test, 0.5 deg apart: two footprints stop at most about
 # 0.0087 x their size farther apart than the gap (0.4 mm for 5 cm objects; never closer)
@@ -134,7 +134,8 @@ def crowded_initial_poses(
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
         footprint centre from the workspace centre at release).
     """
-    from synth.physics import _PLACEMENT_UP, PLACEMENT_GAP_M, bounding_spheres, upright_rotation
+    from synth.drop_geometry import PLACEMENT_GAP_M, bounding_spheres, upright_rotation
+    from synth.physics_params import PLACEMENT_UP
 
     del workspace  # the cluster is centred on the workspace centre, the origin; objects that end off it are removed
     centres, radii = bounding_spheres(parts)
@@ -143,7 +144,7 @@ def crowded_initial_poses(
     below = np.empty(n)
     h = np.empty((n, FOOTPRINT_AXES))
     for i, obj in enumerate(parts):
-        R[i] = upright_rotation(rng, params.upright_tilt_deg, up=_PLACEMENT_UP[params.placement])
+        R[i] = upright_rotation(rng, params.upright_tilt_deg, up=PLACEMENT_UP[params.placement])
         v = matmul(np.concatenate([np.asarray(p, dtype=np.float64) for p in obj], axis=0) - centres[i], R[i].T)
         below[i] = float(-v[:, 2].min())
         h[i] = footprint_support(v)

@@ -33,7 +33,8 @@ from synth.crowding import crowded_initial_poses, rest_record
 from synth.errors import UserError
 from synth.lighting import sample_lighting
 from synth.linalg import matmul
-from synth.physics import CROWDED, PhysicsParams, Workspace, simulate_drop
+from synth.physics import simulate_drop
+from synth.physics_params import CROWDED, PhysicsParams, Workspace
 from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting, Look, PlacedObject
 from synth.scene_render import distractor_key, target_key

@@ -32,7 +32,7 @@ from synth.occlusion_supported import (
     rest_poses,
     search_supported,
 )
-from synth.physics import PhysicsParams
+from synth.physics_params import PhysicsParams
 from synth.scene import Camera
 from synth.scene_render import FrameItems, SceneRenderer
 from synth.seeds import stream_rng

@@ -35,8 +35,10 @@ import numpy as np
 
 from synth.geometry import matrix_to_quaternion_wxyz
 from synth.linalg import matmul, norm
+from synth.mjcf import build_mjcf, compile_model
 from synth.occlusion import in_band
-from synth.physics import PhysicsParams, Workspace, build_mjcf, compile_model, simulate_drop
+from synth.physics import simulate_drop
+from synth.physics_params import PhysicsParams, Workspace
 
 REST_RELEASE_M = 0.003  # an occluder model is released this far above the table to find its resting poses
 CLEARANCE_TOL_M = 0.0005  # hull overlap tolerated (a resting hull dips about this far into the table)

@@ -8,7 +8,7 @@ import pytest
 import trimesh
 from scipy.spatial import ConvexHull
 
-from synth import physics
+from synth import drop_geometry, mjcf, physics
 from synth.geometry import axis_angle_to_matrix
 from synth.physics import (
     BLOWUP_MSG,
@@ -247,7 +247,7 @@ def test_upright_z_puts_the_object_z_axis_up_and_draws_the_same_yaw_and_tilt_as_
     for seed in range(5):
         Rz = upright_rotation(np.random.default_rng(seed), (2.0, 5.0), up="z")
         Ry = upright_rotation(np.random.default_rng(seed), (2.0, 5.0), up="y")
-        np.testing.assert_allclose(Rz @ physics._Y_UP, Ry, atol=1e-12)
+        np.testing.assert_allclose(Rz @ drop_geometry.Y_UP, Ry, atol=1e-12)
         tilt = np.degrees(np.arccos(np.clip(Rz[2, 2], -1, 1)))  # angle of R @ e_z to world +z
         assert 2.0 - 1e-9 <= tilt <= 5.0 + 1e-9
     np.testing.assert_allclose(upright_rotation(np.random.default_rng(1), up="z")[:, 2], [0.0, 0.0, 1.0], atol=1e-12)
@@ -522,7 +522,7 @@ def test_part_text_and_volume_are_remembered_by_content_not_identity():
     assert build_mjcf(copies, TABLE, PARAMS, R0, t0) == first
     moved = [[p + 0.001 for p in obj] for obj in parts]  # other values: other text, never a stale hit
     assert build_mjcf(moved, TABLE, PARAMS, R0, t0) != first
-    assert physics._part_record(parts[0][0]) == (ConvexHull(parts[0][0]).volume, physics._fmt(parts[0][0]))
+    assert mjcf.part_record(parts[0][0]) == (ConvexHull(parts[0][0]).volume, mjcf.mjcf_floats(parts[0][0]))
 
 
 def test_max_hull_vertices_caps_the_collision_hull_and_the_object_still_rests_on_the_table():
