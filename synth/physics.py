@@ -15,6 +15,10 @@ whose origin lies far from their centre of mass, with and without ``alignfree``.
 The scene description is not touched: :func:`simulate_drop` returns a new :class:`DropResult`.
 All randomness (initial orientations and positions) comes from the explicit generator; the simulation
 itself is deterministic, so one seed gives bitwise-identical poses.
+
+The settings (:class:`PhysicsParams`, :class:`Workspace`) are :mod:`synth.physics_params`', the MuJoCo model
+(:func:`build_mjcf`, :func:`object_poses`) :mod:`synth.mjcf`'s and the release geometry (:func:`bounding_spheres`,
+:func:`upright_rotation`) :mod:`synth.drop_geometry`'s; this module re-exports them.
 """
 
 from __future__ import annotations
