@@ -26,8 +26,8 @@ depth_residual         per object pixel with depth: measured minus the rendered 
                        GT depth, inliers (``|r| < 30 mm``), :mod:`synth.calibration`
 off_surface_fraction   per frame with depth and GT: share of valid pixels (stride   fraction
                        4) more than 5 cm below the plane the objects stand on, or
-                       more than 1 m from their centroid along it
-                       (:mod:`eval.gap_layout`: walls, floor, the room)
+                       more than 5 cm above it and 1 m from their centroid along
+                       it (:mod:`eval.gap_layout`: walls, floor, the room)
 objects_per_frame      per frame: GT instances in scene_gt.json                     count
 visibility_per_object  per GT instance: (obj_id, ``visib_fract``); the distance is  fraction
                        the mean over the obj_ids both datasets have of each
@@ -66,7 +66,7 @@ STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
     "rgb_colour": ("0-255", "RGB levels (W1 averaged over channels)"),
     "gradient_energy": ("0-255/px", "image gradient magnitude"),
     "depth_residual": ("mm", "depth residual to the rendered GT (inliers)"),
-    "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or > 1 m away)"),
+    "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or above it > 1 m away)"),
     "objects_per_frame": ("count", "GT instances per frame"),
     "visibility_per_object": ("fraction", "visible fraction per object (mean of per-object W1)"),
 }

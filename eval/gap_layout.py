@@ -7,9 +7,10 @@ files and ``scene_gt_info.json``. Nothing here needs a render.
 **Off-surface fraction** (``off_surface_fraction``, per frame with depth and GT): the share of the frame's
 valid-depth pixels (every :data:`PIXEL_STRIDE`-th row and column) whose back-projected point is *not on the work
 surface the objects stand on*: more than :data:`BELOW_M` below its plane (floor seen past the desk's edge, things
-under it), or more than :data:`REACH_M` from the GT objects' centroid measured along the plane (walls, the room).
-A desk that fills the picture around the objects gives 0; a small table in a room gives the share of the picture
-taken by walls and floor. The plane, per frame (:func:`support_plane`):
+under it), or more than :data:`ABOVE_M` above it *and* more than :data:`REACH_M` from the GT objects' centroid
+measured along the plane (walls, the room; what stands on the desk near the objects is not counted, nor is the
+desk top itself however far it reaches). A desk that fills the picture around the objects gives 0; a small table
+in a room gives the share of the picture taken by walls and floor. The plane, per frame (:func:`support_plane`):
 
 1. normal "up": :func:`synth.camera_fit.frame_up` (``cam_R_w2c``'s world z when stored, else the mean z axis of
    the GT objects' model frames: LINEMOD, LM-O and YCB-V models are modelled upright);
@@ -40,6 +41,7 @@ from synth.units import MM_PER_M
 
 PIXEL_STRIDE = 4
 BELOW_M = 0.05
+ABOVE_M = 0.05
 REACH_M = 1.0
 REFINE_BAND_M = 0.03
 REFINE_REACH_M = 0.6
@@ -143,15 +145,15 @@ def support_plane(gts: list[GTPose], models: dict[int, np.ndarray], R_w2c: np.nd
 
 
 def off_surface_fraction(points: np.ndarray, plane: SupportPlane, below_m: float = BELOW_M,
-                         reach_m: float = REACH_M) -> float | None:
-    """Share of ``points`` ((N, 3) camera frame, metres) more than ``below_m`` below ``plane`` or more than
-    ``reach_m`` from its centre along the plane; None for no points."""
+                         above_m: float = ABOVE_M, reach_m: float = REACH_M) -> float | None:
+    """Share of ``points`` ((N, 3) camera frame, metres) more than ``below_m`` below ``plane``, or more than
+    ``above_m`` above it and more than ``reach_m`` from its centre along it; None for no points."""
     if len(points) == 0:
         return None
     h = points @ plane.up - plane.offset
     rel = points - plane.centre
     along = rel - np.outer(rel @ plane.up, plane.up)
-    off = (h < -below_m) | (np.linalg.norm(along, axis=1) > reach_m)
+    off = (h < -below_m) | ((h > above_m) & (np.linalg.norm(along, axis=1) > reach_m))
     return float(off.mean())
 
 

@@ -173,9 +173,10 @@ def test_off_surface_fraction_by_hand():
     pts = np.array([[0.0, 0.0, 1.0],  # on the plane
                     [0.0, 0.0, 1.04],  # 4 cm below: still on the surface
                     [0.0, 0.0, 1.1],  # 10 cm below: off
-                    [1.5, 0.0, 1.0],  # 1.5 m from the centre along the plane: off
+                    [1.5, 0.0, 0.7],  # 30 cm above, 1.5 m from the centre along the plane: off (a wall)
+                    [1.5, 0.0, 1.0],  # on the plane 1.5 m away: on (the desk reaches that far)
                     [0.5, 0.5, 0.7]])  # 30 cm above, 0.71 m away: on (something standing on the desk)
-    assert off_surface_fraction(pts, plane) == pytest.approx(2 / 5)
+    assert off_surface_fraction(pts, plane) == pytest.approx(2 / 6)
     assert off_surface_fraction(np.zeros((0, 3)), plane) is None
 
 
