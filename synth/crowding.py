@@ -7,7 +7,8 @@ released anywhere on the table (:func:`synth.physics.sample_initial_poses`) stan
 :func:`crowded_initial_poses` releases them as a cluster. Each object gets an upright rotation
 (:func:`synth.physics.upright_rotation`, tilted by ``physics.upright_tilt_deg``); its *footprint* is the
 projection of its collision parts on the table, described by its support function along
-:data:`FOOTPRINT_AXES` fixed directions. The widest footprint goes to the centre. Each next one slides in
+:data:`FOOTPRINT_AXES` fixed directions. The objects take their places in a random order (so that each is
+sometimes in the middle, hidden, and sometimes outside): the first at the centre, each next one slides in
 towards the centre along :data:`SLIDE_DIRECTIONS` random rays and stops at the first point where, along one of
 the fixed directions, it is separated from every placed footprint by at least the scene's gap (a separating-axis
 test: a certificate that the projections, and so the 3-D parts, are at least that far apart). Per ray and placed
@@ -123,8 +124,8 @@ def crowded_initial_poses(
         workspace: the table or bin (its centre is the cluster's).
         params: ``placement`` (``'crowded'``: object +y up, ``'crowded_z'``: +z up), ``cluster_gap_m``,
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
-        rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), then per object in
-            placement order :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
+        rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
+            placement order), then per object in that order :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
         centre_on: (N,) bool, the objects whose object-frame origins' mean is put on the workspace centre
             (default: all). A layout centres its annotated targets, as ``camera.from_dataset``'s look-at offsets
             are measured from the GT objects' centroid.
@@ -150,7 +151,7 @@ def crowded_initial_poses(
         h[i] = footprint_support(v)
     gap = float(rng.uniform(*params.cluster_gap_m))
     clear = max(gap, PLACEMENT_GAP_M)
-    order = [int(i) for i in np.argsort(-h.max(axis=1), kind="stable")]  # widest footprint first
+    order = [int(i) for i in rng.permutation(n)]  # each object sometimes in the middle (hidden), sometimes outside
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
