@@ -24,8 +24,17 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from synth.linalg import matmul, norm, transform, vertex_normals
+from synth.linalg import matmul, norm, vertex_normals
 from synth.params import param_pair, param_range, params_from_dict, validate_dataclass
+from synth.room_geometry import (  # noqa: F401  (grid_box, grid_quad: re-exported)
+    BackgroundMesh,
+    box_arrays,
+    grid_arrays,
+    grid_box,
+    grid_quad,
+    merge_grids,
+    yaw_mesh,
+)
 from synth.textures import TextureParams, TextureSource, bake_planar
 
 # Shapes of procedural clutter; distractor meshes come from the builder's distractor library.
@@ -97,16 +106,6 @@ class BackgroundParams:
 
 
 @dataclass(frozen=True)
-class BackgroundMesh:
-    """One background surface group: world-frame mesh with vertex colours and its material factors."""
-
-    name: str
-    mesh: trimesh.Trimesh
-    metallic: float
-    roughness: float
-
-
-@dataclass(frozen=True)
 class Background:
     """What :func:`build_background` built: meshes (world frame) and a JSON-ready record."""
 
@@ -116,56 +115,6 @@ class Background:
 
 
 # ------------------------------------------------------------------ geometry helpers
-
-
-def _grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
-    origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
-    nu = max(1, math.ceil(norm(u) / spacing))
-    nv = max(1, math.ceil(norm(v) / spacing))
-    a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
-    verts = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
-    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
-    p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
-    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
-    n = np.cross(u, v)
-    normals = np.tile(n / norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
-    return verts, faces, normals
-
-
-def _mesh(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> trimesh.Trimesh:
-    """One mesh (with its exact vertex normals) from grid arrays; a single Trimesh, so no per-part overhead."""
-    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
-    verts = np.concatenate([p[0] for p in parts])
-    faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
-    normals = np.concatenate([p[2] for p in parts])
-    return trimesh.Trimesh(verts, faces, vertex_normals=normals, process=False)
-
-
-def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
-    """A planar grid from ``origin`` spanning vectors ``u`` and ``v`` (metres), front face along u x v."""
-    return _mesh([_grid_arrays(origin, u, v, spacing)])
-
-
-def _box_arrays(lo, hi, spacing: float, skip_bottom: bool = False) -> list:
-    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
-    dx, dy, dz = hi - lo
-    X, Y, Z = np.array([dx, 0, 0]), np.array([0, dy, 0]), np.array([0, 0, dz])
-    faces = [
-        _grid_arrays(lo + Z, X, Y, spacing),  # top (+z)
-        _grid_arrays(lo, Z, Y, spacing),  # -x
-        _grid_arrays(lo + X, Y, Z, spacing),  # +x
-        _grid_arrays(lo, X, Z, spacing),  # -y
-        _grid_arrays(lo + Y, Z, X, spacing),  # +y
-    ]
-    if not skip_bottom:
-        faces.append(_grid_arrays(lo, Y, X, spacing))  # bottom (-z)
-    return faces
-
-
-def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
-    """An axis-aligned box [lo, hi] (metres) of six outward-facing grids (unshared corners: sharp shading)."""
-    return _mesh(_box_arrays(lo, hi, spacing, skip_bottom))
 
 
 def _fine(mesh: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh:
@@ -194,20 +143,6 @@ def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
     m = trimesh.Trimesh(m.vertices[m.faces].reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3),
                         process=False)  # unshared vertices: flat facets, one texture sample per corner
     return _fine(m, max(size / 10, 0.005))
-
-
-def _yaw(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
-    """``mesh`` turned by ``yaw`` radians about world z and moved by ``xy`` (metres); normals turned with it.
-
-    Products through :mod:`synth.linalg` (trimesh's ``apply_transform`` goes through BLAS)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    n = mesh.vertex_normals if "vertex_normals" in mesh._cache else vertex_normals(mesh.vertices, mesh.faces)
-    normals = matmul(np.asarray(n, dtype=np.float64), R.T)
-    out = mesh.copy(include_cache=True)
-    out.vertices = transform(R, (float(xy[0]), float(xy[1]), 0.0), mesh.vertices)
-    out.vertex_normals = normals
-    return out
 
 
 # ------------------------------------------------------------------ drawing one room
@@ -299,9 +234,9 @@ def build_background(
     desk, n_flat, face_z = desk_slab(params, rng, (dx0, dx1, dy0, dy1), top_z, th)
     meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
     leg = 0.05
-    legs = _mesh([
+    legs = merge_grids([
         part for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
-        for part in _box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
+        for part in box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
     ])
     meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
     # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
@@ -336,11 +271,11 @@ def _room(params: BackgroundParams, rng: np.random.Generator, painter: _Painter,
     zf, zc = -table_h, -table_h + wall_h
     g = params.grid_m
     floor = grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), g)
-    wall_meshes = _mesh([
-        _grid_arrays((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
-        _grid_arrays((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
-        _grid_arrays((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
-        _grid_arrays((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
+    wall_meshes = merge_grids([
+        grid_arrays((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
+        grid_arrays((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
+        grid_arrays((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
+        grid_arrays((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
     ])
     meshes = [painter.paint("floor", floor, (0.3, 1.5)), painter.paint("walls", wall_meshes, (0.5, 2.5))]
     if params.ceiling:
@@ -396,7 +331,7 @@ def _desk_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _
         if p is None:
             continue
         placed.append((p, r))
-        item = _yaw(shape, yaw, p)
+        item = yaw_mesh(shape, yaw, p)
         item.apply_translation((0, 0, top_z))
         bm = _clutter_look(rng, painter, f"clutter{k}", item, kind, texture_source, target_colors)
         clutter.append({"on": "desk", "kind": kind, "name": name, "position_m": [float(p[0]), float(p[1]), top_z],
@@ -448,7 +383,7 @@ def _floor_clutter(params: BackgroundParams, rng: np.random.Generator, painter: 
             continue
         fplaced.append((p, r))
         box = grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), 0.05)
-        item = _yaw(box, yaw, p)
+        item = yaw_mesh(box, yaw, p)
         item.apply_translation((0, 0, zf))
         bm = painter.paint(f"floor_clutter{k}", item, (0.2, 1.0))
         clutter.append({"on": "floor", "kind": "box", "name": "box", "position_m": [float(p[0]), float(p[1]), zf],

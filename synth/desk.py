@@ -20,18 +20,18 @@ import math
 import numpy as np
 import trimesh
 
-from synth.background import BackgroundMesh, _box_arrays, _grid_arrays, _mesh, _yaw, grid_box, grid_quad  # lazily
+from synth.room_geometry import BackgroundMesh, box_arrays, grid_arrays, grid_box, grid_quad, merge_grids, yaw_mesh
 
 
 def quad_arrays(x0: float, y0: float, size: float, z: float, spacing: float):
     """Grid arrays of the upward-facing square [x0, x0 + size] x [y0, y0 + size] at height ``z``, metres."""
-    return _grid_arrays((x0, y0, z), (size, 0.0, 0.0), (0.0, size, 0.0), spacing)
+    return grid_arrays((x0, y0, z), (size, 0.0, 0.0), (0.0, size, 0.0), spacing)
 
 
 def yawed(mesh: trimesh.Trimesh, yaw: float, xyz) -> trimesh.Trimesh:
     """``mesh`` turned by ``yaw`` radians about world z and moved by ``xyz`` (metres); its normals turned with it
     (:func:`synth.background._yaw` with a height)."""
-    out = _yaw(mesh, yaw, xyz[:2])
+    out = yaw_mesh(mesh, yaw, xyz[:2])
     normals = np.asarray(out.vertex_normals)
     out.vertices = np.asarray(out.vertices) + np.array([0.0, 0.0, float(xyz[2])])
     out.vertex_normals = normals  # setting the vertices clears the cache
@@ -148,7 +148,7 @@ def draw_marker_board(params, rng: np.random.Generator, painter, top_z: float, m
     }
     metallic, roughness = 0.0, float(rng.uniform(0.5, 0.9))
     for name, (arrays, grey) in parts.items():
-        mesh = _mesh(arrays)
+        mesh = merge_grids(arrays)
         cols = np.empty((len(mesh.vertices), 4), np.uint8)
         cols[:, :3] = int(round(grey))
         cols[:, 3] = 255
@@ -198,8 +198,8 @@ def graded_desk(lo, hi, fine: float, reach: float) -> trimesh.Trimesh:
     p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
     top = (verts, faces, np.tile([0.0, 0.0, 1.0], (len(verts), 1)))
-    sides = _box_arrays(lo, hi, coarse, skip_bottom=True)[1:]
-    return _mesh([top, *sides])
+    sides = box_arrays(lo, hi, coarse, skip_bottom=True)[1:]
+    return merge_grids([top, *sides])
 
 
 def desk_slab(params, rng: np.random.Generator, desk: tuple, top_z: float, thickness: float

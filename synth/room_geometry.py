@@ -1,0 +1,89 @@
+"""Geometry of a room's surfaces (:mod:`synth.background`, :mod:`synth.desk`): planar grids and boxes with exact
+vertex normals, meshes turned about world z through :mod:`synth.linalg`, and the :class:`BackgroundMesh` record of
+one surface group. World frame, metres.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import trimesh
+
+from synth.linalg import matmul, norm, transform, vertex_normals
+
+
+@dataclass(frozen=True)
+class BackgroundMesh:
+    """One background surface group: world-frame mesh with vertex colours and its material factors."""
+
+    name: str
+    mesh: trimesh.Trimesh
+    metallic: float
+    roughness: float
+
+
+def grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
+    origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
+    nu = max(1, math.ceil(norm(u) / spacing))
+    nv = max(1, math.ceil(norm(v) / spacing))
+    a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
+    verts = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+    idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
+    p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
+    faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
+    n = np.cross(u, v)
+    normals = np.tile(n / norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
+    return verts, faces, normals
+
+
+def merge_grids(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> trimesh.Trimesh:
+    """One mesh (with its exact vertex normals) from grid arrays; a single Trimesh, so no per-part overhead."""
+    offsets = np.cumsum([0] + [len(p[0]) for p in parts[:-1]])
+    verts = np.concatenate([p[0] for p in parts])
+    faces = np.concatenate([p[1] + o for p, o in zip(parts, offsets, strict=True)])
+    normals = np.concatenate([p[2] for p in parts])
+    return trimesh.Trimesh(verts, faces, vertex_normals=normals, process=False)
+
+
+def grid_quad(origin, u, v, spacing: float) -> trimesh.Trimesh:
+    """A planar grid from ``origin`` spanning vectors ``u`` and ``v`` (metres), front face along u x v."""
+    return merge_grids([grid_arrays(origin, u, v, spacing)])
+
+
+def box_arrays(lo, hi, spacing: float, skip_bottom: bool = False) -> list:
+    """The grid arrays of :func:`grid_box`'s faces (top, -x, +x, -y, +y, then bottom unless ``skip_bottom``)."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    dx, dy, dz = hi - lo
+    X, Y, Z = np.array([dx, 0, 0]), np.array([0, dy, 0]), np.array([0, 0, dz])
+    faces = [
+        grid_arrays(lo + Z, X, Y, spacing),  # top (+z)
+        grid_arrays(lo, Z, Y, spacing),  # -x
+        grid_arrays(lo + X, Y, Z, spacing),  # +x
+        grid_arrays(lo, X, Z, spacing),  # -y
+        grid_arrays(lo + Y, Z, X, spacing),  # +y
+    ]
+    if not skip_bottom:
+        faces.append(grid_arrays(lo, Y, X, spacing))  # bottom (-z)
+    return faces
+
+
+def grid_box(lo, hi, spacing: float, skip_bottom: bool = False) -> trimesh.Trimesh:
+    """An axis-aligned box [lo, hi] (metres) of six outward-facing grids (unshared corners: sharp shading)."""
+    return merge_grids(box_arrays(lo, hi, spacing, skip_bottom))
+
+
+def yaw_mesh(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
+    """``mesh`` turned by ``yaw`` radians about world z and moved by ``xy`` (metres); normals turned with it.
+
+    Products through :mod:`synth.linalg` (trimesh's ``apply_transform`` goes through BLAS)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    n = mesh.vertex_normals if "vertex_normals" in mesh._cache else vertex_normals(mesh.vertices, mesh.faces)
+    normals = matmul(np.asarray(n, dtype=np.float64), R.T)
+    out = mesh.copy(include_cache=True)
+    out.vertices = transform(R, (float(xy[0]), float(xy[1]), 0.0), mesh.vertices)
+    out.vertex_normals = normals
+    return out
