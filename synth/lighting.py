@@ -19,14 +19,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from synth.errors import UserError
 from synth.linalg import dot, matmul, norm
-from synth.params import params_from_dict
+from synth.params import param_band, param_choice, param_range, params_from_dict, validate_dataclass
 from synth.scene import Light, Lighting
 
 LIGHT_KINDS = ("point", "spot", "directional")
@@ -85,34 +85,6 @@ def luminance(rgb_linear: np.ndarray) -> float:
 # ------------------------------------------------------------------ config
 
 
-def _pair(where: str, key: str, v: Any, lo: float, hi: float, integer: bool = False) -> tuple:
-    """Validate a [min, max] range (a scalar means [v, v]) inside [lo, hi]."""
-    name = f"{where}.{key}"
-    allowed = f"[min, max] with {lo} <= min <= max <= {hi}" + (" (integers)" if integer else "")
-    vals = list(v) if isinstance(v, list | tuple) else [v, v]
-    if len(vals) != 2:
-        raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
-    for x in vals:
-        if isinstance(x, bool) or not isinstance(x, int | float) or not math.isfinite(x):
-            raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
-        if integer and not float(x).is_integer():
-            raise UserError(f"{name} = {v!r} is not allowed; allowed: {allowed}")
-    a, b = (int(x) if integer else float(x) for x in vals)
-    if not (lo <= a <= b <= hi):
-        raise UserError(f"{name} = {v!r} is out of range; allowed: {allowed}")
-    return (a, b)
-
-
-def _scalar(where: str, key: str, v: Any, lo: float, hi: float, optional: bool = False) -> float | None:
-    name = f"{where}.{key}"
-    if v is None and optional:
-        return None
-    allowed = f"a number in [{lo}, {hi}]" + (" or null" if optional else "")
-    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or not lo <= v <= hi:
-        raise UserError(f"{name} = {v!r} is out of range; allowed: {allowed}")
-    return float(v)
-
-
 @dataclass(frozen=True)
 class LightingConfig:
     """Lighting sampling config (build from a dict with :meth:`from_dict`). Ranges are (min, max).
@@ -136,55 +108,32 @@ class LightingConfig:
     color_temperature_override_k : if set, every light gets this colour temperature.
     """
 
-    ambient: tuple[float, float] = (0.1, 0.3)
-    num_lights: tuple[int, int] = (1, 3)
-    kinds: tuple[str, ...] = ("point",)
-    radius_m: tuple[float, float] = (1.0, 1.5)
-    elevation_deg: tuple[float, float] = (20.0, 80.0)
-    azimuth_deg: tuple[float, float] = (0.0, 360.0)
-    intensity: tuple[float, float] = (2.0, 6.0)
-    color_temperature_k: tuple[float, float] = (3500.0, 7500.0)
-    spot_angle_deg: tuple[float, float] = (20.0, 45.0)
+    MAX_LIGHTS = 16  # class constant (not a field: unannotated)
+
+    ambient: tuple[float, float] = field(default=(0.1, 0.3), metadata=param_band(0.0, 1.0))
+    num_lights: tuple[int, int] = field(default=(1, 3), metadata=param_band(0, MAX_LIGHTS))
+    kinds: tuple[str, ...] = field(default=("point",), metadata=param_choice(*LIGHT_KINDS))
+    radius_m: tuple[float, float] = field(default=(1.0, 1.5), metadata=param_band(1e-3, 1e3))
+    elevation_deg: tuple[float, float] = field(default=(20.0, 80.0), metadata=param_band(-90.0, 90.0))
+    azimuth_deg: tuple[float, float] = field(default=(0.0, 360.0), metadata=param_band(-720.0, 720.0))
+    intensity: tuple[float, float] = field(default=(2.0, 6.0), metadata=param_band(0.0, 1e6))
+    color_temperature_k: tuple[float, float] = field(default=(3500.0, 7500.0),
+                                                     metadata=param_band(MIN_KELVIN, MAX_KELVIN))
+    spot_angle_deg: tuple[float, float] = field(default=(20.0, 45.0), metadata=param_band(0.1, 89.9))
     shadows: bool = False
     target: tuple[float, float, float] = (0.0, 0.0, 0.0)
     constant_luminance: bool = True
-    level: float = 1.0
-    azimuth_override_deg: float | None = None
-    color_temperature_override_k: float | None = None
-
-    MAX_LIGHTS = 16  # class constant (not a field: unannotated)
+    level: float = field(default=1.0, metadata=param_range(0.0, 1e6))
+    azimuth_override_deg: float | None = field(default=None, metadata=param_range(-720.0, 720.0))
+    color_temperature_override_k: float | None = field(default=None, metadata=param_range(MIN_KELVIN, MAX_KELVIN))
 
     def __post_init__(self) -> None:
-        w = "lighting"
-        s = object.__setattr__
-        s(self, "ambient", _pair(w, "ambient", self.ambient, 0.0, 1.0))
-        s(self, "num_lights", _pair(w, "num_lights", self.num_lights, 0, self.MAX_LIGHTS, integer=True))
-        kinds = self.kinds if isinstance(self.kinds, list | tuple) else [self.kinds]
-        if not kinds or any(k not in LIGHT_KINDS for k in kinds):
-            raise UserError(f"lighting.kinds = {self.kinds!r} is not allowed; allowed: a non-empty list of "
-                             f"{list(LIGHT_KINDS)}")
-        s(self, "kinds", tuple(kinds))
-        s(self, "radius_m", _pair(w, "radius_m", self.radius_m, 1e-3, 1e3))
-        s(self, "elevation_deg", _pair(w, "elevation_deg", self.elevation_deg, -90.0, 90.0))
-        s(self, "azimuth_deg", _pair(w, "azimuth_deg", self.azimuth_deg, -720.0, 720.0))
-        s(self, "intensity", _pair(w, "intensity", self.intensity, 0.0, 1e6))
-        s(self, "color_temperature_k",
-          _pair(w, "color_temperature_k", self.color_temperature_k, MIN_KELVIN, MAX_KELVIN))
-        s(self, "spot_angle_deg", _pair(w, "spot_angle_deg", self.spot_angle_deg, 0.1, 89.9))
-        for key in ("shadows", "constant_luminance"):
-            if not isinstance(getattr(self, key), bool):
-                raise UserError(f"lighting.{key} = {getattr(self, key)!r} is not allowed; allowed: true or false")
-        t = self.target
-        if not (isinstance(t, list | tuple | np.ndarray) and len(t) == 3
-                and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in t)):
-            raise UserError(f"lighting.target = {t!r} is not allowed; allowed: [x, y, z] finite metres")
-        s(self, "target", tuple(float(x) for x in t))
-        s(self, "level", _scalar(w, "level", self.level, 0.0, 1e6))
-        s(self, "azimuth_override_deg", _scalar(w, "azimuth_override_deg", self.azimuth_override_deg,
-                                                -720.0, 720.0, optional=True))
-        s(self, "color_temperature_override_k",
-          _scalar(w, "color_temperature_override_k", self.color_temperature_override_k, MIN_KELVIN, MAX_KELVIN,
-                  optional=True))
+        if isinstance(self.target, np.ndarray):  # a point given as an array reads as its three values
+            object.__setattr__(self, "target", tuple(self.target.tolist()))
+        validate_dataclass(self, "lighting")  # synth.params: ranges, pairs (one number for both), types
+        if not self.kinds:
+            raise UserError(f"lighting.kinds = {list(self.kinds)!r} is not allowed; allowed: a non-empty list of "
+                            f"{list(LIGHT_KINDS)}")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any] | None) -> LightingConfig:

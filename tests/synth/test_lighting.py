@@ -149,9 +149,9 @@ def test_record_is_json_and_config_describes_itself():
     "bad, words",
     [
         ({"ambiant": [0.1, 0.2]}, ["ambiant", "ambient"]),
-        ({"ambient": [0.5, 0.1]}, ["ambient", "min <= max"]),
+        ({"ambient": [0.5, 0.1]}, ["ambient", "low > high", "low <= high"]),
         ({"num_lights": [1, 40]}, ["num_lights", "40"]),
-        ({"num_lights": [1.5, 2]}, ["num_lights", "integers"]),
+        ({"num_lights": [1.5, 2]}, ["num_lights", "an integer"]),
         ({"kinds": ["laser"]}, ["kinds", "laser", "point"]),
         ({"level": -1}, ["level", "-1"]),
         ({"color_temperature_k": [1000, 3000]}, ["color_temperature_k", "1667"]),
