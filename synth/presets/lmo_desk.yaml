@@ -35,16 +35,17 @@ sensor:
   depth: {model: kinect_v1, axial_noise_scale: 1.8, dark_dropout_prob: 0.0, max_incidence_deg: 76.5,
           lateral_noise_scale: 1.0}
 background:
-  # a work surface like LM-O's (synth/desk.py): the desk reaches 0.1-0.8 m beyond the workspace on each side
+  # a work surface like LM-O's (synth/desk.py): the desk reaches 0.2-1.2 m beyond the workspace on each side
   # (walls 1.2-2.4 m away), LM-O's marker board under the objects, up to 10 papers, boards and prints around
   # and under it, up to 30 shapes and distractor meshes standing within 0.5 m of the workspace's edge.
-  # s2r gap against $BOP_PATH/lmo (20 scenes x 5 frames) against lmo_real's keys: RGB W1 15.8 -> 11.1, gradient
-  # 7.0 -> 4.9, off-surface share 0.16 -> 0.16, valid depth 0.046 -> 0.043 (a desk reaching 2.5 m filled more
-  # of the picture, but seen at LM-O's low elevations its grazing top loses the Kinect's depth: 0.068)
+  # s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames, with lmo_real's background keys -> these: RGB W1
+  # 14.0 -> 12.9, gradient 6.4 -> 4.8, off-surface share 0.155 -> 0.143 (lmo_real 0.148), valid depth
+  # 0.030 -> 0.042 (lmo_real 0.046). A desk reaching 2 m leaves less room in the picture but, seen at LM-O's
+  # low elevations, its grazing top loses the Kinect's depth (valid depth 0.051, off-surface 0.150).
   wall_distance_m: [1.2, 2.4]
   table_height_m: [0.7, 0.8]
   wall_height_m: [2.4, 3.0]
-  desk_margin_m: [0.1, 0.8]
+  desk_margin_m: [0.2, 1.2]
   desk_fine_reach_m: 0.9
   desk_clutter: 30
   clutter_reach_m: 0.5
@@ -80,11 +81,13 @@ physics:
   # 0.252 -> 0.305 at the issue's budget; docs/benchmarks/DETECTOR.md)
   placement: crowded_z
   drop_height_m: [0.002, 0.01]
-  # crowded_z (synth.crowding): released upright as upright_z, but packed at the table's centre, each object's
-  # footprint 0-5 mm from its neighbours' (the gap drawn per scene, recorded in scene_conditions.json under
-  # physics.crowding with the cluster radius and the objects that came to rest leaning). Median target
-  # visibility 0.88-0.91 against real LM-O's 0.84 (lmo_real: 0.99).
-  cluster_gap_m: [0.0, 0.005]
+  # crowded_z (synth.crowding): released upright as upright_z, but packed at the table's centre in a random
+  # order, each object's footprint 0-10 mm from its neighbours' (the gap drawn per scene, recorded in
+  # scene_conditions.json under physics.crowding with the cluster radius and the objects that came to rest
+  # leaning). s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames: visibility W1 0.064 (lmo_real 0.157);
+  # visib_fract quartiles 0.69, 0.93, 0.99 (real LM-O 0.52, 0.84, 0.96). A gap of 0-5 mm hides more (W1 0.056)
+  # but puts more occluders in the boxes than real frame 3 shows (depth_in_boxes 26.4 mm against 25.3)
+  cluster_gap_m: [0.0, 0.01]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
