@@ -108,6 +108,16 @@ def test_lmo_real_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
     _compare_runs(runs, "lmo_real (2 scenes)")
 
 
+@pytest.mark.slow
+def test_lmo_desk_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
+    """The crowded placement's packing and the fitted targets and look-at (issue 31) too."""
+    runs = {}
+    for k in _kernels(("Haswell", "SkylakeX", "Zen")):
+        runs[k] = (_generate(tmp_path / k, k, ["lmo_desk", "--set", "num_scenes=1", "--set", "frames_per_scene=2"]),
+                   tree_hashes(tmp_path / k))
+    _compare_runs(runs, "lmo_desk (1 scene x 2 frames)")
+
+
 def _kept(hashes: dict[str, str]) -> dict[str, str]:
     """The golden files: all but ``manifest.json``, which records package versions and paths."""
     return {k: v for k, v in hashes.items() if k != "manifest.json"}
