@@ -93,7 +93,7 @@ def test_generated_scenes_take_a_real_scenes_objects_and_look_at_their_centroid(
         ds = bop.BopDataset(out)
         for sid in ds.scene_ids("train"):
             objs = {g.obj_id for gts in ds.scene("train", sid).gt.values() for g in gts}
-            assert any(objs <= set(s) for s in real_sets), (objs, real_sets)  # a real scene's objects (less the removed)
+            assert any(objs <= set(s) for s in real_sets), (objs, real_sets)  # a real set, less the removed
         views = fit_camera_views(out, "train").values
         # each generated view against its nearest measured one: distance, elevation, in-plane, offsets
         err[look_at] = max(float(np.min(np.abs(real_views - v).max(axis=1))) for v in views)
