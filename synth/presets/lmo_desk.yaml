@@ -37,18 +37,19 @@ sensor:
 background:
   # a work surface like LM-O's (synth/desk.py): the desk reaches 0.2-1.2 m beyond the workspace on each side
   # (walls 1.2-2.4 m away), LM-O's marker board under the objects, up to 10 papers, boards and prints around
-  # and under it, up to 30 shapes and distractor meshes standing within 0.5 m of the workspace's edge.
-  # s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames, with lmo_real's background keys -> these: RGB W1
-  # 14.0 -> 12.9, gradient 6.4 -> 4.8, off-surface share 0.155 -> 0.143 (lmo_real 0.148), valid depth
-  # 0.030 -> 0.042 (lmo_real 0.046). A desk reaching 2 m leaves less room in the picture but, seen at LM-O's
-  # low elevations, its grazing top loses the Kinect's depth (valid depth 0.051, off-surface 0.150).
+  # and under it, up to 24 shapes and distractor meshes standing within 0.8 m of the workspace's edge.
+  # s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames, lmo_real's background keys -> these (same code): RGB
+  # W1 15.2 -> 13.1, gradient 6.9 -> 4.9, off-surface share 0.166 -> 0.142 (lmo_real 0.148), valid depth
+  # 0.039 -> 0.041 (lmo_real 0.046), depth in boxes 23.6 -> 22.4 mm. A desk reaching 2 m leaves less room
+  # in the picture but, seen at LM-O's low elevations, its grazing top loses the Kinect's depth (valid depth
+  # W1 0.05-0.07); 30 items within 0.5 m stood in front of the targets (depth in boxes 31.7 mm).
   wall_distance_m: [1.2, 2.4]
   table_height_m: [0.7, 0.8]
   wall_height_m: [2.4, 3.0]
   desk_margin_m: [0.2, 1.2]
   desk_fine_reach_m: 0.9
-  desk_clutter: 30
-  clutter_reach_m: 0.5
+  desk_clutter: 24
+  clutter_reach_m: 0.8
   floor_clutter: 4
   clutter_size_m: [0.05, 0.25]
   distractor_prob: 0.4
