@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from scipy.spatial import ConvexHull
 
 from synth.assets import collision_parts
@@ -169,3 +170,11 @@ def test_the_same_bytes_with_one_and_two_workers(dataset, tmp_path):
     for rel in a:
         if rel.name not in skip:
             assert (dataset / rel).read_bytes() == (two / rel).read_bytes(), rel
+
+
+def test_the_occlusion_preset_stands_its_occluders_and_says_so():
+    text = (Path(__file__).resolve().parents[2] / "scenes" / "occlusion.yaml").read_text()
+    assert "Occluder in use: `occlusion.mode: supported`" in text
+    d = yaml.safe_load(text)
+    assert d["occlusion"]["mode"] == "supported"
+    assert "from_dataset" in d["camera"] and "background" in d and "textures" in d  # lmo_real's world
