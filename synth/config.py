@@ -272,6 +272,11 @@ def config_from_dict(data: Mapping) -> SceneConfig:
     _check_assets(cfg.assets)
     _check_depth_scale(cfg)
     object.__setattr__(cfg, "_sections", parse_sections(cfg))  # once, here: every consumer reads cfg.sections
+    placement = cfg.sections.physics.placement
+    if placement in ("crowded", "crowded_z") and cfg.workspace.kind != "table":
+        raise ConfigError(f"physics.placement = {placement!r} with workspace.kind = {cfg.workspace.kind!r}: a crowded "
+                          "placement packs the objects at the centre of a table and does not keep them off bin walls; "
+                          "allowed: workspace.kind 'table', or another placement")
     return cfg
 
 

@@ -121,7 +121,8 @@ def crowded_initial_poses(
 
     Args:
         parts: N sequences of (M, 3) float64 convex parts, metres, object frame (checked by the caller).
-        workspace: the table or bin (its centre is the cluster's).
+        workspace: the table (its centre is the cluster's; a bin's walls are not kept clear, and a config with
+            a crowded placement in a bin is refused: :func:`synth.config.config_from_dict`).
         params: ``placement`` (``'crowded'``: object +y up, ``'crowded_z'``: +z up), ``cluster_gap_m``,
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the

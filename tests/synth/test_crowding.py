@@ -16,6 +16,7 @@ from scipy.spatial import ConvexHull
 from synth import bop
 from synth.config import config_from_dict
 from synth.crowding import crowded_initial_poses
+from synth.errors import ConfigError
 from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, pixel_grid_K, transform_points
 from synth.physics import PhysicsParams, Workspace, simulate_drop
@@ -92,9 +93,11 @@ def test_crowded_drop_settles_deterministically_and_records_the_draw():
     assert simulate_drop(PARTS, Workspace(), PhysicsParams(max_time_s=3.0), np.random.default_rng(11)).placement == {}
 
 
-def test_crowded_placement_rejects_a_reversed_gap():
+def test_crowded_placement_rejects_a_reversed_gap_and_a_bin():
     with pytest.raises(ValueError, match="cluster_gap_m"):
         PhysicsParams.from_dict({"placement": "crowded", "cluster_gap_m": [0.02, 0.01]})
+    with pytest.raises(ConfigError, match="physics.placement = 'crowded_z' with workspace.kind = 'bin'"):
+        config_from_dict({"physics": {"placement": "crowded_z"}, "workspace": {"kind": "bin"}})
 
 
 # ---------------------------------------------------------------- generated crowded scenes
