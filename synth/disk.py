@@ -28,6 +28,7 @@ from dataclasses import dataclass
 
 from synth.config import SceneConfig
 from synth.errors import UserError
+from synth.layout_fit import most_targets
 from synth.variations import resolve_variations
 
 RGB_BYTES_PER_PX = {"png": 1.5, "jpg": 0.5}
@@ -97,7 +98,7 @@ def estimate_disk(cfg: SceneConfig) -> DiskEstimate:
             w, h = v.intrinsics[1], v.intrinsics[2]
     px = float(int(w) * int(h))
     out = cfg.output
-    objects = int(cfg.objects.targets[1])
+    objects = most_targets(cfg.objects)
     exr = _file_bytes(px * EXR_BYTES_PER_PX[out.exr_compression or "zip"]) if out.write_exr else 0.0
     return DiskEstimate(
         width=int(w), height=int(h), objects=objects, frames_per_scene=cfg.images_per_scene,

@@ -18,12 +18,17 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from synth.bop import BopDataset
 from synth.errors import UserError
 
+if TYPE_CHECKING:  # annotations only
+    from synth.config import ObjectsConfig
+
+MAX_TARGETS = 64  # objects.targets' own limit: the bound when a dataset cannot be read up front
 NO_LIBRARY_OBJECT = ("objects.from_dataset: no object of {source} is in the object library (dataset obj_ids "
                      "{ids}, library obj_ids {lib}); allowed: a dataset whose models are the assets' (assets.path)")
 
@@ -83,6 +88,19 @@ class LayoutFit:
         else:
             lines.append("visib_fract: no scene_gt_info.json in this split")
         return "\n".join(lines)
+
+
+def most_targets(objects: ObjectsConfig) -> int:
+    """The most targets a scene of ``objects`` can hold: ``targets``' upper end, or under ``from_dataset`` the
+    largest object set of that dataset's scenes (:data:`MAX_TARGETS` when it cannot be read here: a relative
+    path, or a dataset that generation will then refuse by name). For up-front disk and memory estimates."""
+    fd = objects.from_dataset
+    if fd is None:
+        return int(objects.targets[1])
+    try:
+        return max(len(s) for s in fit_layout(fd.path, fd.split).scene_objects)
+    except (UserError, OSError):
+        return MAX_TARGETS
 
 
 def fit_layout(root: str | Path, split: str = "test") -> LayoutFit:

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 from synth.config import SceneConfig
 from synth.errors import UserError
+from synth.layout_fit import most_targets
 from synth.variations import resolve_variations
 
 RENDER_BYTES_PER_PX = 112
@@ -67,7 +68,7 @@ def estimate_memory(cfg: SceneConfig) -> MemoryEstimate:
     for v in resolve_variations(cfg):
         if v.intrinsics is not None and v.intrinsics[1] * v.intrinsics[2] > w * h:
             w, h = v.intrinsics[1], v.intrinsics[2]
-    objects = cfg.objects.targets[1] + cfg.objects.distractors[1] + (1 if cfg.occlusion.band is not None else 0)
+    objects = most_targets(cfg.objects) + cfg.objects.distractors[1] + (1 if cfg.occlusion.band is not None else 0)
     px = int(w) * int(h)
     return MemoryEstimate(
         width=int(w), height=int(h), objects=objects,

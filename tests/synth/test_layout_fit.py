@@ -99,3 +99,18 @@ def test_generated_scenes_take_a_real_scenes_objects_and_look_at_their_centroid(
         err[look_at] = max(float(np.min(np.abs(real_views - v).max(axis=1))) for v in views)
     assert err["objects"] < 1e-6, err
     assert err[None] > 1e-3, err  # from the table top the measured offsets and distances come out shifted
+
+
+def test_disk_and_memory_estimates_count_the_dataset_scenes_targets(smoke_dataset, tmp_path):
+    from synth.disk import estimate_disk
+    from synth.layout_fit import MAX_TARGETS, most_targets
+    from synth.memory import estimate_memory
+
+    largest = max(len(s) for s in fit_layout(smoke_dataset, "train").scene_objects)
+    cfg = config_from_dict({"objects": {"from_dataset": {"path": str(smoke_dataset), "split": "train"},
+                                        "distractors": [0, 2]}})
+    assert most_targets(cfg.objects) == largest == estimate_disk(cfg).objects
+    assert estimate_memory(cfg).objects == largest + 2
+    missing = config_from_dict({"objects": {"from_dataset": {"path": str(tmp_path / "none")}}})
+    assert most_targets(missing.objects) == MAX_TARGETS  # refused by name later, when generation reads it
+    assert most_targets(config_from_dict({"objects": {"targets": [2, 5]}}).objects) == 5
