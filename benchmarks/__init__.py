@@ -10,6 +10,7 @@ Run them from the repository root as modules, ``python -m benchmarks.<script> --
   set, against an older checkout;
 - ``bench_detector``, ``bench_g2l``, ``bench_pointposenet``, ``bench_fsnet``, ``bench_icp``: the pose pipelines'
   accuracy and speed;
+- ``fsnet_red_vector``: whether FS-Net's red vector can be learnt from the centred object points (a PointNet probe);
 - ``bench_precision``: training-step time in fp32 and bf16 per pipeline and width, and an fp32/bf16 parity run.
 
 Their accuracy figures come from ``s2r evaluate`` on results files they write under ``--out`` (outside the

@@ -267,8 +267,11 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         if args.heldout_protocol != "detection2d":
             heldout["boxes"] = "gt"
     extra = []
-    for dataset, split, path in args.extra_heldout or []:
-        extra.append({"dataset": dataset, "split": split, "protocol": args.heldout_protocol,
+    for dataset, split, path in args.extra_heldout or []:  # a dataset read as it is, or the command that made it
+        where = {"command": dataset} if dataset.startswith("s2r generate ") else {"dataset": dataset}
+        if args.heldout_protocol != "detection2d" and "command" in where:
+            where["boxes"] = "gt"
+        extra.append({**where, "split": split, "protocol": args.heldout_protocol,
                       "scores": json.loads(Path(path).read_text())})
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
                    description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine,
@@ -385,8 +388,9 @@ def _register_zoo(subparsers) -> None:
     za.add_argument("--heldout-protocol", default="add", choices=("add", "bop", "nocs", "detection2d"),
                     help="the s2r evaluate protocol of --scores (detection2d for a detector)")
     za.add_argument("--extra-heldout", nargs=3, action="append", metavar=("DATASET", "SPLIT", "SCORES"),
-                    help="another held-out set read as it is (e.g. '${BOP_PATH}/lmo' test, real frames) and the "
-                         "scores.json of s2r evaluate on it (same protocol); repeatable")
+                    help="another held-out set read as it is (e.g. '${BOP_PATH}/lmo' test, real frames), or the "
+                         "'s2r generate ... --out DIR ...' command that makes it (re-run by the zoo re-scoring test), "
+                         "and the scores.json of s2r evaluate on it (same protocol); repeatable")
     za.add_argument("--machine", default=None,
                     help="where the run was trained, when its checkpoint does not say (detector runs)")
     za.add_argument("--description", default="")

@@ -9,11 +9,16 @@ Pipeline of one sample (points in metres, camera frame, cut by the 2D box and th
 3. the rotation decoded from the per-point features of the object points: VDR = two decoders for the
    green (y, up) and red (x) vectors, loss eq. 5.4/5.5, Kabsch to a rotation; the red vector is
    dropped for circle-symmetric classes. Other representations of :mod:`posemodels.rotations` (one head,
-   MSE, as in Table 5.6 'w/o decoupled') for the comparison. Each decoder (``rot_head='pointwise'``, the
-   layout of the released FS-Net's ``Rot_green`` / ``Rot_red``) runs an MLP on every object point's features
-   (all 3DGC levels and the one-hot; ``'pointwise_xyz'`` adds the point's offset from the object centroid) and
-   max-pools its output over the object points; ``rot_head='pooled'`` max-pools the raw 3DGC features first and
-   decodes that one vector (the layout of checkpoints from before the key existed; they load as such);
+   MSE, as in Table 5.6 'w/o decoupled') for the comparison. Each decoder runs an MLP on every object point's
+   features and max-pools its output over the object points (the layout of the released FS-Net's
+   ``Rot_green`` / ``Rot_red``). ``rot_head='pointwise_xyz'`` (default) feeds it the point's 3DGC features
+   (all levels), its offset from the centroid of the object points (network units) and the one-hot;
+   ``'pointwise'`` the features and one-hot only; ``'pooled'`` max-pools the raw 3DGC features first and
+   decodes that one vector (the layout of checkpoints from before the key existed; they load as such).
+   Why the offset: the 3DGC features see only directions to neighbours, so they tell the up vector (table
+   normal, top faces) fast but not where the mug's handle or the camera's lens lies relative to the body; on
+   the category preset a plain PointNet on the centred object points learns the red vector in a few hundred
+   steps where the 3DGC-only decoders stay near chance (``benchmarks/fsnet_red_vector.py``);
 4. a small PointNet on the segmented points predicts the residual of the translation to their centroid
    and of the size to the mean size of the class (eq. 5.6).
 
@@ -56,7 +61,7 @@ from synth.assets.categories import SYMMETRIC_CATEGORIES
 from synth.errors import UserError
 from synth.units import MM_PER_M
 
-ROT_HEADS = ("pointwise", "pointwise_xyz", "pooled")
+ROT_HEADS = ("pointwise_xyz", "pointwise", "pooled")
 WIDTH_PRESETS = {
     "tiny": (16, 16, 32, 32, 64),
     "small": (32, 32, 64, 64, 128),
@@ -88,7 +93,7 @@ class FSNetConfig:
     neighbours: int = 10
     support_num: int = 7
     rotation: str = "vdr"
-    rot_head: str = "pointwise"
+    rot_head: str = "pointwise_xyz"
     reconstruct: bool = True
     deform: bool = True
     scale_range: tuple[float, float] = (0.8, 1.2)

@@ -93,7 +93,7 @@ def test_checkpoints_of_the_pooled_rotation_head_load_as_such():
     cfg = old.config()
     cfg.pop("rot_head")  # as stored by those checkpoints
     new = build_model("fsnet", cfg)
-    assert new.cfg.rot_head == "pointwise"
+    assert new.cfg.rot_head == "pointwise_xyz"
     new.load_state_dict(old.state_dict())
     new.eval()
     assert new.cfg.rot_head == "pooled" and new.config()["rot_head"] == "pooled"

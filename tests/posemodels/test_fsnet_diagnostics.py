@@ -4,9 +4,11 @@ the symmetric ones.
 What they establish (thesis chapter 5 against the code): the VDR targets built from the GT pose give back the GT
 rotation exactly (green = object y, red = object x, both signed), the red vector is dropped for bottle, bowl and can
 only, the category frames are the same for every instance (mug handle +x, camera lens +z, laptop lid at -z), the
-NOCS protocol scores mug as non-symmetric, and a handful of rendered non-symmetric samples is fitted to a small
-rotation error in a short CPU run. The targets and the network can fit; what failed was generalising the red vector
-from the few resting poses of the 26-scene training set (posemodels/zoo/README.md, FS-Net row).
+NOCS protocol scores mug as non-symmetric, and six posed camera, laptop and mug instances are fitted to a small
+rotation error in a short CPU run. Targets, masking, frames and scoring are right and the network can fit: what
+failed was learning the red vector across poses from the 3DGC features alone (directions to neighbours), which a
+PointNet on the centred object points learns in a few hundred steps (``benchmarks/fsnet_red_vector.py``); the
+rotation decoders now also see each point's offset from the object centroid (``rot_head='pointwise_xyz'``).
 """
 
 from __future__ import annotations
@@ -86,10 +88,12 @@ def test_only_bottle_bowl_and_can_drop_the_red_vector():
         "bottle": True, "bowl": True, "camera": False, "can": True, "laptop": False, "mug": False}
     R = _rotations(6, seed=3)
     Ry = torch.tensor(axis_angle_to_matrix([0, 1, 0], 1.0), dtype=torch.float32)
-    m.eval()
-    for ci in (2, 4, 5):  # a yaw about y changes the loss of every non-symmetric class
+    m = _with_rotation_output(m.eval(), vdr_encode(R))  # predicts the vectors of R exactly
+    for ci, sym in ((2, False), (4, False), (5, False), (0, True), (1, True), (3, True)):
         b = _batch(R, [ci] * 6)
-        assert abs(m.loss(b)[1]["rot"] - m.loss(dict(b, R=R @ Ry))[1]["rot"]) > 1e-3
+        assert m.loss(b)[1]["rot"] < 1e-6
+        yawed = m.loss(dict(b, R=R @ Ry))[1]["rot"]  # GT turned 1 rad about y: only the red vector moves
+        assert yawed < 1e-6 if sym else yawed == pytest.approx(2 * np.sin(0.5), abs=1e-4)
 
 
 def test_deformation_keeps_non_symmetric_x_and_z_scales_independent():
