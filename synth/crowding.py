@@ -1,14 +1,15 @@
 """Crowded release poses: the objects packed close together at the workspace centre, as LM-O's stand.
 
 In the real LM-O frames the eight objects stand a few millimetres to a few centimetres apart, touch and lean on
-each other, and hide each other: the median object is 88 % visible (``s2r fit-camera $BOP_PATH/lmo``). Objects
+each other, and hide each other: the median object is 84 % visible (``s2r fit-camera $BOP_PATH/lmo``). Objects
 released anywhere on the table (:func:`synth.physics.sample_initial_poses`) stand apart and are 99 % visible.
 
 :func:`crowded_initial_poses` releases them as a cluster. Each object gets an upright rotation
 (:func:`synth.physics.upright_rotation`, tilted by ``physics.upright_tilt_deg``); its *footprint* is the
 projection of its collision parts on the table, described by its support function along
-:data:`FOOTPRINT_AXES` fixed directions. The objects take their places in a random order (so that each is
-sometimes in the middle, hidden, and sometimes outside): the first at the centre, each next one slides in
+:data:`FOOTPRINT_AXES` fixed directions. The objects take their places in a random order (so that each target is
+sometimes in the middle, hidden, and sometimes outside), the unannotated ones (distractors) first, in the middle,
+as LM-O's unannotated benchvise stands among its eight objects: the first at the centre, each next one slides in
 towards the centre along :data:`SLIDE_DIRECTIONS` random rays and stops at the first point where, along one of
 the fixed directions, it is separated from every placed footprint by at least the scene's gap (a separating-axis
 test: a certificate that the projections, and so the 3-D parts, are at least that far apart). Per ray and placed
@@ -115,7 +116,7 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
 
 def crowded_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
-    centre_on: Sequence[bool] | None = None,
+    targets: Sequence[bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Release poses of a crowded placement (see the module docstring).
 
@@ -127,9 +128,9 @@ def crowded_initial_poses(
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
             placement order), then per object in that order :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
-        centre_on: (N,) bool, the objects whose object-frame origins' mean is put on the workspace centre
-            (default: all). A layout centres its annotated targets, as ``camera.from_dataset``'s look-at offsets
-            are measured from the GT objects' centroid.
+        targets: (N,) bool, a layout's annotated targets (default: all): the others are placed first, in the
+            middle, and the targets' object-frame origins' mean is put on the workspace centre, as
+            ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
@@ -152,7 +153,9 @@ def crowded_initial_poses(
         h[i] = footprint_support(v)
     gap = float(rng.uniform(*params.cluster_gap_m))
     clear = max(gap, PLACEMENT_GAP_M)
-    order = [int(i) for i in rng.permutation(n)]  # each object sometimes in the middle (hidden), sometimes outside
+    sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
+    order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
+    order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
@@ -163,7 +166,6 @@ def crowded_initial_poses(
         z[i] = rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
     c = np.concatenate([xy, z[:, None]], axis=1)
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
-    sel = np.ones(n, dtype=bool) if centre_on is None else np.asarray(centre_on, dtype=bool)
     shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
     xy, t[:, :2] = xy - shift, t[:, :2] - shift
     radius = float(np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2).max())

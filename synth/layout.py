@@ -245,7 +245,8 @@ class LayoutBuilder:
 
     def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray):
         """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room); a crowded placement
-        centres the ``annotated`` targets (:func:`synth.crowding.crowded_initial_poses`).
+        puts the distractors in the middle and centres the ``annotated`` targets
+        (:func:`synth.crowding.crowded_initial_poses`).
 
         Returns the targets' :class:`synth.physics.DropResult`, the room (None unless clutter physics built it)
         and the clutter's part of the physics record (``settled`` and the ``clutter_*`` keys; empty without).

@@ -82,13 +82,14 @@ physics:
   # 0.252 -> 0.305 at the issue's budget; docs/benchmarks/DETECTOR.md)
   placement: crowded_z
   drop_height_m: [0.002, 0.01]
-  # crowded_z (synth.crowding): released upright as upright_z, but packed at the table's centre in a random
-  # order, each object's footprint 0-10 mm from its neighbours' (the gap drawn per scene, recorded in
+  # crowded_z (synth.crowding): released upright as upright_z, but packed at the table's centre, the
+  # distractors in the middle (as LM-O's unannotated benchvise stands among its eight), the targets around them
+  # in a random order, each footprint 0-5 mm from its neighbours' (the gap drawn per scene, recorded in
   # scene_conditions.json under physics.crowding with the cluster radius and the objects that came to rest
-  # leaning). s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames: visibility W1 0.064 (lmo_real 0.157);
-  # visib_fract quartiles 0.69, 0.93, 0.99 (real LM-O 0.52, 0.84, 0.96). A gap of 0-5 mm hides more (W1 0.056)
-  # but puts more occluders in the boxes than real frame 3 shows (depth_in_boxes 26.4 mm against 25.3)
-  cluster_gap_m: [0.0, 0.01]
+  # leaning). s2r gap against $BOP_PATH/lmo, 20 scenes x 5 frames: visibility W1 0.069 (lmo_real 0.157),
+  # depth_in_boxes 24.0 mm (24.4); 0-10 mm: 0.073 and 23.3; 2-3 distractors: 0.065 and 26.9 (more occluders in
+  # the boxes than real frame 3, the one real frame with depth, shows); targets first, widest first: 0.041, 35.3
+  cluster_gap_m: [0.0, 0.005]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
