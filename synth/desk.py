@@ -30,7 +30,7 @@ def quad_arrays(x0: float, y0: float, size: float, z: float, spacing: float):
 
 def yawed(mesh: trimesh.Trimesh, yaw: float, xyz) -> trimesh.Trimesh:
     """``mesh`` turned by ``yaw`` radians about world z and moved by ``xyz`` (metres); its normals turned with it
-    (:func:`synth.background._yaw` with a height)."""
+    (:func:`synth.room_geometry.yaw_mesh` with a height)."""
     out = yaw_mesh(mesh, yaw, xyz[:2])
     normals = np.asarray(out.vertex_normals)
     out.vertices = np.asarray(out.vertices) + np.array([0.0, 0.0, float(xyz[2])])
