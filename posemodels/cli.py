@@ -240,6 +240,18 @@ def _results_path(args: argparse.Namespace, ext: str) -> Path:
     return out / name
 
 
+def extra_heldouts(items: list, protocol: str) -> list[dict]:
+    """The card's ``extra_heldouts`` from ``--extra-heldout DATASET SPLIT SCORES`` triples: DATASET is a dataset read
+    as it is, or the ``s2r generate ...`` command that makes it (recorded as ``command``, with GT boxes)."""
+    out = []
+    for dataset, split, path in items:
+        where = {"command": dataset} if dataset.startswith("s2r generate ") else {"dataset": dataset}
+        if protocol != "detection2d" and "command" in where:
+            where["boxes"] = "gt"
+        out.append({**where, "split": split, "protocol": protocol, "scores": json.loads(Path(path).read_text())})
+    return out
+
+
 def cmd_zoo(args: argparse.Namespace) -> int:
     from posemodels import zoo, zoo_catalog
 
@@ -266,13 +278,7 @@ def cmd_zoo(args: argparse.Namespace) -> int:
         heldout = {"command": args.heldout_command, "split": args.heldout_split, "protocol": args.heldout_protocol}
         if args.heldout_protocol != "detection2d":
             heldout["boxes"] = "gt"
-    extra = []
-    for dataset, split, path in args.extra_heldout or []:  # a dataset read as it is, or the command that made it
-        where = {"command": dataset} if dataset.startswith("s2r generate ") else {"dataset": dataset}
-        if args.heldout_protocol != "detection2d" and "command" in where:
-            where["boxes"] = "gt"
-        extra.append({**where, "split": split, "protocol": args.heldout_protocol,
-                      "scores": json.loads(Path(path).read_text())})
+    extra = extra_heldouts(args.extra_heldout or [], args.heldout_protocol)
     card = zoo.add(args.run, args.name, data=data, command=args.command, scores=scores, heldout=heldout,
                    description=args.description, dtype=args.dtype, extra_heldouts=extra, machine=args.machine,
                    voting=parse_kv(args.voting, "--voting") or None, meshes_from=args.meshes_from)

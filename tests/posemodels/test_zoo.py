@@ -203,3 +203,15 @@ def test_zoo_add_waits_for_another_add_and_keeps_both_stages(smoke_root, tmp_pat
     card = zoo.read_card("tiny_g2l")
     assert [st["command"] for st in card["stages"]] == ["stage 1", "stage 2"]
     assert not zoo.zoo_lock_path(tmp_zoo).exists()
+
+
+def test_extra_heldouts_record_a_dataset_or_the_command_that_makes_it(tmp_path):
+    from posemodels.cli import extra_heldouts
+
+    scores = tmp_path / "scores.json"
+    scores.write_text('{"nocs_mAP_10deg5cm": 0.5}')
+    gen = "s2r generate category --out DIR --split test --set seed=7"
+    out = extra_heldouts([(gen, "test", str(scores)), ("${BOP_PATH}/lmo", "test", str(scores))], "nocs")
+    assert out[0] == {"command": gen, "boxes": "gt", "split": "test", "protocol": "nocs",
+                      "scores": {"nocs_mAP_10deg5cm": 0.5}}
+    assert out[1]["dataset"] == "${BOP_PATH}/lmo" and "command" not in out[1]
