@@ -76,7 +76,8 @@ def in_band(v: float, band: tuple[float, float]) -> bool:
     return band[0] <= v <= band[1]
 
 
-def _band_gap(v: float, band: tuple[float, float]) -> float:
+def band_gap(v: float, band: tuple[float, float]) -> float:
+    """Distance of ``v`` from the band (0 inside it)."""
     return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
 
 
@@ -125,7 +126,7 @@ def search_occluder(
     big = np.nonzero(radii >= 0.7 * target_radius)[0]  # else the 3 largest
     choice = big if len(big) else np.argsort(-radii)[: max(1, min(3, len(radii)))]
     ray, e1, e2 = _sight_axes(c, dist)
-    tr = _Tries(measure, band, base_visib)
+    tr = Tries(measure, band, base_visib)
     reason = ""
     for attempt, (R, phi, u_pick) in enumerate(draws):
         # a hollow or thin occluder (a nut seen through its hole) may not cover the target: the next
@@ -182,23 +183,24 @@ def _sight_axes(c: np.ndarray, dist: float) -> tuple[np.ndarray, np.ndarray, np.
     return ray, e1, np.cross(ray, e1)
 
 
-class _Tries:
-    """The measurements of one search: how many, and the placement that came nearest the band."""
+class Tries:
+    """The measurements of one occluder search: how many, and the placement that came nearest the band (any
+    placement type: a floating :class:`Placement` or a supported occluder's standing)."""
 
-    def __init__(self, measure: Callable[[Placement], float], band: tuple[float, float], base_visib: float):
+    def __init__(self, measure: Callable, band: tuple[float, float], base_visib: float):
         self.measure, self.band = measure, band
         self.n = 0
-        self.best: tuple[float, Placement | None, float] = (math.inf, None, base_visib)
+        self.best: tuple[float, object, float] = (math.inf, None, base_visib)
 
-    def __call__(self, p: Placement) -> float:
+    def __call__(self, p) -> float:
         self.n += 1
         v = float(self.measure(p))
-        if _band_gap(v, self.band) < self.best[0]:
-            self.best = (_band_gap(v, self.band), p, v)
+        if band_gap(v, self.band) < self.best[0]:
+            self.best = (band_gap(v, self.band), p, v)
         return v
 
 
-def _centred(tr: _Tries, place: Callable, s: float, s_min: float, budget: int) -> tuple[float, float]:
+def _centred(tr: Tries, place: Callable, s: float, s_min: float, budget: int) -> tuple[float, float]:
     """Step 1: the occluder centred on the line of sight at distance ``s``, moved nearer the camera while the
     target stays too visible; returns the last measurement and its distance."""
     while True:
@@ -208,7 +210,7 @@ def _centred(tr: _Tries, place: Callable, s: float, s_min: float, budget: int) -
         s = max(s_min, s * 0.6)
 
 
-def _bisect(tr: _Tries, place: Callable, s: float, b: float, max_tries: int) -> float | None:
+def _bisect(tr: Tries, place: Callable, s: float, b: float, max_tries: int) -> float | None:
     """Step 2: bisection on the lateral offset between 0 (too occluded) and ``b`` (visible enough); returns the
     measurement inside the band, or None when ``max_tries`` ran out."""
     a = 0.0

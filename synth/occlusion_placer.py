@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from synth.linalg import matmul, norm
-from synth.occlusion import OccluderPlacer, inner_band
+from synth.occlusion import OccluderPlacer, band_gap, inner_band
 from synth.occlusion_supported import (
     CLOSER_M,
     HIDE_ENOUGH,
@@ -27,7 +27,6 @@ from synth.occlusion_supported import (
     Standing,
     SupportedResult,
     SupportGeometry,
-    band_gap,
     coverage,
     rest_poses,
     search_supported,

@@ -36,7 +36,7 @@ import numpy as np
 from synth.geometry import matrix_to_quaternion_wxyz
 from synth.linalg import matmul, norm
 from synth.mjcf import build_mjcf, compile_model
-from synth.occlusion import in_band
+from synth.occlusion import Tries, in_band
 from synth.physics import simulate_drop
 from synth.physics_params import PhysicsParams, Workspace
 
@@ -272,10 +272,6 @@ class SupportedResult:
     reason: str = ""
 
 
-def band_gap(v: float, band: tuple[float, float]) -> float:
-    return 0.0 if in_band(v, band) else min(abs(v - band[0]), abs(v - band[1]))
-
-
 def coverage(pose: RestPose, geo: SupportGeometry, gap_m: float) -> float:
     """A rough estimate, in [0, 1], of how much of the target ``pose`` hides standing right in front of it, facing
     the camera: the share of the target's width it spans times the share of its height below the line of sight
@@ -355,7 +351,7 @@ def search_supported(
         return SupportedResult(None, base_visib, False, 0, "no occluder model comes to rest on the table")
     fit = _attempt_order(candidate_poses(poses, geo, band, gap_m), draws[0][0], geo, gap_m)
     facing = math.atan2(float(geo.side[1]), float(geo.side[0]))  # the long side across the line of sight
-    tr = _Tries(measure, band, base_visib)
+    tr = Tries(measure, band, base_visib)
     reason = ""
     for attempt, (_, turn, side) in enumerate(draws):
         pose = fit[attempt % len(fit)]
@@ -390,7 +386,7 @@ def search_supported(
     return SupportedResult(tr.best[1], tr.best[2], False, tr.n, f"{reason} (nearest {tr.best[2]:.3f})")
 
 
-def _stack(tr: _Tries, stack: Callable, poses: Sequence[RestPose], geo: SupportGeometry, side: float,
+def _stack(tr: Tries, stack: Callable, poses: Sequence[RestPose], geo: SupportGeometry, side: float,
            max_tries: int) -> float | None:
     """Occluders released above the target, the widest footprints first: over the target's middle (most hidden),
     then, while that hides too much, bisection on how far across the line of sight it is released (it hides less
@@ -422,23 +418,7 @@ def _stack(tr: _Tries, stack: Callable, poses: Sequence[RestPose], geo: SupportG
     return None
 
 
-class _Tries:
-    """The measurements of one search: how many, and the placement that came nearest the band."""
-
-    def __init__(self, measure: Callable[[Standing], float], band: tuple[float, float], base_visib: float):
-        self.measure, self.band = measure, band
-        self.n = 0
-        self.best: tuple[float, Standing | None, float] = (math.inf, None, base_visib)
-
-    def __call__(self, s: Standing) -> float:
-        self.n += 1
-        v = float(self.measure(s))
-        if band_gap(v, self.band) < self.best[0]:
-            self.best = (band_gap(v, self.band), s, v)
-        return v
-
-
-def _bisect(tr: _Tries, stand: Stander, d0: float, b: float, max_tries: int) -> float | None:
+def _bisect(tr: Tries, stand: Stander, d0: float, b: float, max_tries: int) -> float | None:
     """Bisection on the lateral offset between 0 (too occluded) and ``b`` (beside the target); the measurement
     inside the band, or None (``max_tries`` ran out, or no clear spot: ``stand.why`` says so)."""
     a = 0.0
