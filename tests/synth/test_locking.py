@@ -23,16 +23,21 @@ from synth.generate import split_lock_path
 REPO = Path(__file__).resolve().parents[2]
 S2R = Path(sys.executable).with_name("s2r")
 
-# takes the lock named by argv[1], forks a child that sleeps (it must not keep the lock alive), says "held CHILD_PID",
-# holds it for argv[2] seconds (default 60)
+# takes the lock named by argv[1], forks a child that sleeps (it must not keep the lock alive), says "held CHILD_PID"
+# once the child runs Python code (so after the fork hooks that close its copy of the lock: on a loaded machine
+# the parent could otherwise be killed before the child was first scheduled), holds it for argv[2] seconds
+# (default 60)
 HOLDER = textwrap.dedent("""
     import os, sys, time
     from synth import locking
     with locking.exclusive(sys.argv[1], "the test's thing"):
+        ready, say_ready = os.pipe()
         child = os.fork()
         if child == 0:
+            os.write(say_ready, b"r")
             time.sleep(60)
             os._exit(0)
+        os.read(ready, 1)
         print("held", child, flush=True)
         time.sleep(float(sys.argv[2]) if len(sys.argv) > 2 else 60)
 """)
