@@ -171,7 +171,7 @@ def cmd_predict(args: argparse.Namespace) -> int:
                   detector_run=args.detector, refine_iters=args.refine or 0, min_visib_fract=args.min_visib, icp=icp,
                   precision=args.precision or "auto", voting=parse_kv(args.voting, "--voting") or None,
                   allow_other_meshes=args.allow_other_meshes)
-    out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")
+    out = _results_path(args, "json" if any(e.size is not None for e in est) else "csv")  # FS-Net to X.csv: BOP CSV
     write_results(est, out)
     ms = 1000 * sum(e.time for e in est) / max(len(est), 1)
     print(json.dumps({"estimates": len(est), "out": str(out), "pose_ms_per_object": round(ms, 2)}))

@@ -336,10 +336,20 @@ class _Polisher:
 
 def write_results(estimates: list[Estimate], path: str | os.PathLike) -> Path:
     """Write estimates: the category-level JSON (:func:`eval.results.write_category_results`) when they carry a
-    ``size`` (FS-Net), else a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image)."""
+    ``size`` (FS-Net), else a BOP19 CSV (:func:`eval.results.write_bop_results`; time per image).
+
+    A ``path`` ending in ``.csv`` always gets the BOP19 CSV: FS-Net at instance level (every object its own class,
+    thesis Table 5.5) estimates the pose of a known GT object, so ``s2r evaluate add`` / ``bop`` can score it as
+    any instance-level method (the size estimate is dropped). Estimates without an object (``obj_id`` 0: a
+    category detector's) cannot go into a BOP CSV: a UserError says so.
+    """
     from eval.results import CategoryEstimate, write_bop_results, write_category_results
 
-    if any(e.size is not None for e in estimates):
+    as_csv = Path(path).suffix.lower() == ".csv"
+    if as_csv and (unknown := sum(1 for e in estimates if e.obj_id <= 0)):
+        raise UserError(f"{path}: {unknown} of {len(estimates)} estimates have no obj_id (category detections); "
+                        "a BOP results CSV needs one per row: write the category results JSON (a .json path)")
+    if not as_csv and any(e.size is not None for e in estimates):
         if missing := [e for e in estimates if e.size is None or e.category is None]:
             raise UserError(f"{len(missing)} of {len(estimates)} estimates have no size/category; cannot mix "
                              "instance- and category-level results in one file")
