@@ -117,8 +117,8 @@ def table(rows: list[dict]) -> str:
     for r in rows:
         per = ", ".join(f"{100 * r['per_object'].get(o, float('nan')):.0f}" for o in objs)
         lines.append(f"| {NAMES[r['pipeline']]} | {r['epochs']} | {r['objects']:,} | {r['samples_seen']:,} | "
-                     f"{r['train_s']:.0f} | {100 * r['add_s']:.1f} % ({r['instances']}) | {100 * r['add_s_icp']:.1f} % | "
-                     f"{per} |")
+                     f"{r['train_s']:.0f} | {100 * r['add_s']:.1f} % ({r['instances']}) | "
+                     f"{100 * r['add_s_icp']:.1f} % | {per} |")
     return "\n".join(lines)
 
 
