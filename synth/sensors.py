@@ -72,6 +72,10 @@ class KinectV1Params:
     min_range_m, max_range_m : working range; measurements outside are dropped, metres.
     dark_threshold : linear luminance (0-1) below which a surface counts as dark (needs ``rgb``).
     dark_dropout_prob : probability that a dark pixel is dropped.
+    invalid_margin_px : ``(left, top, right, bottom)`` bands of the image, pixels, that hold no depth: where
+        the depth camera's view, registered to the RGB camera, does not reach (real LM-O frame 3: the left 7
+        columns and the top rows are empty). Applied last; ``(0, 0, 0, 0)`` (the default) none, and then the
+        parameter is left out of :meth:`DepthSensor.describe` (the records of configs without it unchanged).
     """
 
     baseline_m: float = field(default=0.075, metadata=param_range(0.0, 1.0, open_lo=True))
@@ -86,6 +90,7 @@ class KinectV1Params:
     max_range_m: float = field(default=6.0, metadata=param_range(0.0, 100.0, open_lo=True))
     dark_threshold: float = field(default=0.02, metadata=param_range(0.0, 1.0))
     dark_dropout_prob: float = field(default=0.5, metadata=param_range(0.0, 1.0))
+    invalid_margin_px: tuple[int, int, int, int] = field(default=(0, 0, 0, 0), metadata=param_range(0, 4096))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "kinect_v1")
@@ -284,7 +289,20 @@ def kinect_v1(
         meas &= d > 0
     meas &= (z1 >= p.min_range_m) & (z1 <= p.max_range_m)
     z = np.where(meas, z1, np.float32(0.0))
+    clear_margins(z, p.invalid_margin_px)
     return z.astype(np.float32)
+
+
+def clear_margins(z: np.ndarray, margins: tuple[int, int, int, int]) -> None:
+    """Set the ``(left, top, right, bottom)`` pixel bands of depth image ``z`` to 0 (no measurement), in place."""
+    left, top, right, bottom = (int(m) for m in margins)
+    h, w = z.shape
+    z[:, : min(left, w)] = 0
+    z[: min(top, h)] = 0
+    if right:
+        z[:, max(w - right, 0):] = 0
+    if bottom:
+        z[max(h - bottom, 0):] = 0
 
 
 def realsense_d400(
@@ -412,8 +430,18 @@ class DepthSensor:
         return DEPTH_SENSORS[self.name][1](depth, K, rng, self.params, rgb=rgb, normals=normals)
 
     def describe(self) -> dict[str, Any]:
-        """``{'model': name, 'params': {every parameter: value}}``, plain JSON-ready data."""
-        return {"model": self.name, "params": dataclasses.asdict(self.params)}
+        """``{'model': name, 'params': {every parameter: value}}``, plain JSON-ready data (parameters added after
+        records were first written, :data:`OMITTED_AT_DEFAULT`, only when set)."""
+        params = dataclasses.asdict(self.params)
+        for key, default in OMITTED_AT_DEFAULT.items():
+            if key in params and tuple(params[key]) == default:
+                del params[key]
+        return {"model": self.name, "params": params}
+
+
+# parameters left out of DepthSensor.describe() at their default, so that the scene records of every config
+# without them keep their bytes
+OMITTED_AT_DEFAULT: dict[str, tuple] = {"invalid_margin_px": (0, 0, 0, 0)}
 
 
 def make_depth_sensor(name: str, params: Mapping[str, Any] | None = None) -> DepthSensor:

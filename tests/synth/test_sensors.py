@@ -258,6 +258,19 @@ def test_working_range():
     assert (out == 0).all()
 
 
+def test_invalid_margins_empty_the_bands_and_leave_every_other_pixel_as_it_was():
+    depth = box_on_wall()
+    plain = make_depth_sensor("kinect_v1", {}).apply(depth, K_LM, np.random.default_rng(5))
+    s = make_depth_sensor("kinect_v1", {"invalid_margin_px": [8, 4, 3, 2]})
+    out = s.apply(depth, K_LM, np.random.default_rng(5))
+    band = np.zeros((H, W), bool)
+    band[:, :8] = band[:4] = band[:, W - 3:] = band[H - 2:] = True
+    assert (out[band] == 0).all() and (plain[band] > 0).mean() > 0.9  # the bands had depth before
+    np.testing.assert_array_equal(out[~band], plain[~band])  # the same draws: only the bands differ
+    assert s.describe()["params"]["invalid_margin_px"] == (8, 4, 3, 2)
+    assert "invalid_margin_px" not in make_depth_sensor("kinect_v1", {}).describe()["params"]  # records unchanged
+
+
 # ------------------------------------------------------------------ realsense_d400
 
 
@@ -343,6 +356,8 @@ def test_describe_round_trips_and_is_json(name):
         ("kinect_v1", {"projector_side": "up"}, ["projector_side", "'up'", "+x"]),
         ("kinect_v1", {"projector_shadow": 1}, ["projector_shadow", "true or false"]),
         ("kinect_v1", {"min_range_m": 3.0, "max_range_m": 2.0}, ["min_range_m", "max_range_m"]),
+        ("kinect_v1", {"invalid_margin_px": [8, 4]}, ["invalid_margin_px", "4 values"]),
+        ("kinect_v1", {"invalid_margin_px": [8, 4, 0, 1.5]}, ["invalid_margin_px", "integer"]),
         ("realsense_d400", {"edge_width_px": 1.5}, ["edge_width_px", "1.5", "integer"]),
         ("gaussian", {"dropout": 1.5}, ["dropout", "1.5", "[0.0, 1.0]"]),
         ("gaussian", {"sigma_m": "big"}, ["sigma_m", "'big'"]),
