@@ -45,6 +45,7 @@ from synth.errors import UserError
 from synth.geometry import FAR_PLANE_M, NEAR_PLANE_M, opengl_camera_pose, pose_matrix
 from synth.geometry import check_K as _check_K
 from synth.linalg import invert_rigid, matmul
+from synth.render_cull import outside_clip_volume
 from synth.render_deferred import GBuffer
 from synth.render_gl import (
     Framebuffer,
@@ -56,6 +57,7 @@ from synth.render_gl import (
     SizeBuffers,
     code_color,
     decode_colors,
+    depth_order_primitives,
     gl_K,
     linear_depth,
     projection_matrix,
@@ -304,7 +306,8 @@ class Renderer:
         prim._add_to_context()
         pm = pyrender.Mesh(primitives=[prim])
         self._gl._meshes.add(pm)
-        self._meshes[key] = MeshEntry(pm, None, [], src.vertices, src.center)  # the same positions
+        # the same positions: the same bounds, and the source's depth-pass copy
+        self._meshes[key] = MeshEntry(pm, None, [], src.vertices, src.center, src.corners, depth_owner=src)
 
     def remove_mesh(self, key: str) -> None:
         """Unregister a mesh and free its GPU buffers."""
@@ -319,6 +322,10 @@ class Renderer:
             for tex in prim.material.textures & self._gl._mesh_textures:
                 tex.delete()
                 self._gl._mesh_textures.discard(tex)
+        for prim in entry.depth or []:  # its own depth-pass copies (copies sharing them make their own now)
+            if not any(prim is q for q in entry.mesh.primitives):
+                prim.delete()
+        entry.depth, entry.removed = None, True
         self._gl._meshes.discard(entry.mesh)
         del self._meshes[key]
 
@@ -452,6 +459,9 @@ class Renderer:
         # is drawn before the floor it hides. Only depth ties between items could depend on the order.
         near = [(matmul(M[:3, :3], e.center) + M[:3, 3])[2] for e, M, _ in parsed]
         order = np.lexsort((near, [M[2, 3] for _, M, _ in parsed]))
+        if parsed:  # an item wholly outside the clip volume draws nothing: leave it out (codes stay item index + 1)
+            clip = matmul(matmul(P, V), np.stack([M for _, M, _ in parsed]))
+            order = order[~outside_clip_volume(np.stack([e.corners for e, _, _ in parsed]), clip)[order]]
         # exact depth + labels: one single-sample pass, code = item index + 1, the nearest item first. The
         # deferred RGB pass's geometry pass is that pass (same vertex positions, order, depth test and
         # culling) unless some mesh is double-sided (the flat pass culls back faces of every mesh).
@@ -528,7 +538,7 @@ class Renderer:
         Kw[1, 2] -= y0
         V = invert_rigid(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(Kw, ww, wh, self.znear, self.zfar)
-        self._gl.draw_flat(fb, ww, wh, [(prim, M, None) for prim in entry.mesh.primitives], V, P)
+        self._gl.draw_flat(fb, ww, wh, [(prim, M, None) for prim in self._depth_primitives(entry)], V, P)
         win = self._gl.read_depth(fb, ww, wh, self.znear, self.zfar)
         ys, xs = np.nonzero(win)
         if len(xs) == 0:
@@ -540,6 +550,14 @@ class Renderer:
         outside = len(xs) - int(np.count_nonzero(depth))
         extent = (int(xs.min()) + x0, int(ys.min()) + y0, int(xs.max()) + x0, int(ys.max()) + y0)
         return AmodalDepth(depth, outside, extent)
+
+    def _depth_primitives(self, entry: MeshEntry) -> list:
+        """``entry``'s primitives for a depth-only pass (:func:`synth.render_gl.depth_order_primitives`), shared
+        with the registered mesh it was recoloured from."""
+        owner = entry.depth_owner if entry.depth_owner is not None and not entry.depth_owner.removed else entry
+        if owner.depth is None:
+            owner.depth = depth_order_primitives(owner.mesh)
+        return owner.depth
 
     def _set_nodes(self, parsed: list) -> None:
         """Put exactly the items' meshes in the scene, reusing pooled nodes and updating poses."""

@@ -18,10 +18,11 @@ import numpy as np
 import pyrender
 import trimesh
 from OpenGL import GL
-from pyrender.constants import ProgramFlags, RenderFlags
+from pyrender.constants import GLTF, ProgramFlags, RenderFlags
 
 from synth.errors import UserError
 from synth.linalg import invert_rigid, matmul, norm
+from synth.render_cull import box_corners, depth_pass_order
 from synth.render_deferred import DeferredShadingMixin, GBuffer, make_renderbuffer
 from synth.rgb_sensor import srgb_to_linear
 from synth.scene import Light, Lighting
@@ -338,14 +339,29 @@ class MeshEntry:
     nodes: list  # pyrender.Node pool for the RGB pass
     _vertices: np.ndarray | None = None
     _center: np.ndarray | None = None
+    _corners: np.ndarray | None = None
+    depth_owner: MeshEntry | None = None  # the entry (same positions) whose depth-pass copy this one shares
+    depth: list | None = None  # primitives of depth-only passes (depth_order_primitives), made on first use
+    removed: bool = False
 
     @property
     def center(self) -> np.ndarray:
         """(3,) float64, metres, model frame: centre of the bounding box of the mesh's vertex positions."""
         if self._center is None:
-            pos = np.concatenate([np.asarray(p.positions, dtype=np.float64) for p in self.mesh.primitives])
-            self._center = 0.5 * (pos.min(axis=0) + pos.max(axis=0))
+            lo, hi = self._bounds()
+            self._center = 0.5 * (lo + hi)
         return self._center
+
+    @property
+    def corners(self) -> np.ndarray:
+        """(8, 4) float64 homogeneous corners, metres, model frame, of the bounding box of the vertex positions."""
+        if self._corners is None:
+            self._corners = box_corners(*self._bounds())
+        return self._corners
+
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        pos = np.concatenate([np.asarray(p.positions, dtype=np.float64) for p in self.mesh.primitives])
+        return pos.min(axis=0), pos.max(axis=0)
 
     @property
     def vertices(self) -> np.ndarray:
@@ -355,6 +371,28 @@ class MeshEntry:
             self._vertices = bounding_vertices(self.source)
             self.source = None
         return self._vertices
+
+
+_VERTEX_ATTRIBUTES = ("normals", "tangents", "texcoord_0", "texcoord_1", "color_0", "joints_0", "weights_0")
+
+
+def depth_order_primitives(mesh: pyrender.Mesh) -> list:
+    """Primitives of ``mesh`` for depth-only passes, uploaded to the current context: indexed triangle lists
+    with their faces in :func:`synth.render_cull.depth_pass_order` (same depths, fewer vertices transformed), the
+    same vertex attributes (so the same shader program) and material; other primitives as they are."""
+    out = []
+    for p in mesh.primitives:
+        if p.indices is None or p.mode != GLTF.TRIANGLES or p.poses is not None:
+            out.append(p)
+            continue
+        ids, faces = depth_pass_order(p.positions, p.indices)
+        attrs = {a: None if getattr(p, a) is None else np.asarray(getattr(p, a))[ids] for a in _VERTEX_ATTRIBUTES}
+        q = pyrender.Primitive(positions=np.asarray(p.positions)[ids], indices=faces, material=p.material,
+                               mode=p.mode, **attrs)
+        q._add_to_context()
+        out.append(q)
+    return out
+
 
 class LightRig:
     """The lights of a pyrender scene, set from a :class:`synth.scene.Lighting` per frame.

@@ -1,0 +1,99 @@
+"""What a render pass skips or reorders (synth.render_cull) changes no pixel: culled items, depth-pass face order."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from synth.geometry import intrinsics_matrix
+from synth.render import Renderer
+from synth.render_cull import box_corners, depth_pass_order, outside_clip_volume
+
+K_LMO = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+W, H = 640, 480
+
+
+def _scan_order_sphere(seed: int) -> trimesh.Trimesh:
+    """An icosphere (r = 5 cm) with its faces shuffled, as a scanned mesh's faces come."""
+    m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
+    faces = m.faces[np.random.default_rng(seed).permutation(len(m.faces))]
+    return trimesh.Trimesh(m.vertices, faces, process=False)
+
+
+@pytest.fixture(scope="module")
+def renderer():
+    r = Renderer()
+    r.add_mesh("box", trimesh.creation.box((0.04, 0.06, 0.03)))
+    r.add_mesh("scan", _scan_order_sphere(0))
+    yield r
+    r.close()
+
+
+def test_box_outside_clip_volume_by_hand():
+    inside = box_corners([-0.5, -0.5, -0.5], [0.5, 0.5, 0.5])
+    right = box_corners([2.0, -0.5, -0.5], [3.0, 0.5, 0.5])
+    straddles = box_corners([0.5, -0.5, -0.5], [3.0, 0.5, 0.5])
+    touches = box_corners([1.0, -0.5, -0.5], [3.0, 0.5, 0.5])  # a corner on the plane x = w: kept
+    below = box_corners([-0.5, -3.0, -0.5], [0.5, -2.0, 0.5])
+    far = box_corners([-0.5, -0.5, 1.5], [0.5, 0.5, 2.0])
+    eye = np.tile(np.eye(4), (6, 1, 1))
+    got = outside_clip_volume(np.stack([inside, right, straddles, touches, below, far]), eye)
+    np.testing.assert_array_equal(got, [False, True, False, False, True, True])
+    behind = np.diag([1.0, 1.0, 1.0, -1.0])  # w = -1 at every corner: beyond x + w >= 0 (and z + w >= 0)
+    assert outside_clip_volume(inside[None], behind[None]).tolist() == [True]
+    assert box_corners([0, 0, 0], [1, 2, 3]).tolist()[7] == [1, 2, 3, 1]
+
+
+def test_items_outside_the_view_change_no_pixel(renderer):
+    """Off-screen and behind-camera items (one annotated) are left out of the passes: the same RGB, depth and labels
+    as without them, the later items keep their labels, and the annotated one has an empty amodal render."""
+    seen = [("box", np.eye(3), [0.0, 0.0, 0.6], 1), ("scan", np.eye(3), [0.03, 0.02, 0.5], 2)]
+    unseen = [("box", np.eye(3), [3.0, 0.0, 0.6], 0), ("scan", np.eye(3), [0.0, 0.0, -0.5], 3)]
+    a = renderer.render(seen, K_LMO, W, H)
+    b = renderer.render(unseen[:1] + seen + unseen[1:], K_LMO, W, H)
+    np.testing.assert_array_equal(a.rgb, b.rgb)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.labels, b.labels)
+    assert set(np.unique(b.labels)) == {-1, 1, 2}
+    assert b.amodal[3].px_count_all == 0
+    np.testing.assert_array_equal(a.amodal[2].depth, b.amodal[2].depth)
+
+
+def test_depth_pass_order_keeps_every_face_and_its_winding():
+    m = _scan_order_sphere(1)
+    ids, faces = depth_pass_order(m.vertices, m.faces)
+    assert faces.dtype == np.uint32 and faces.shape == m.faces.shape
+    assert sorted(ids.tolist()) == list(range(len(m.vertices)))
+    new = np.asarray(m.vertices)[ids][faces.astype(np.int64)]  # (F, 3, 3) corners, in each face's own order
+    old = np.asarray(m.vertices)[m.faces]
+
+    def canonical(tri: np.ndarray) -> list:  # a face as its corner rotation that starts at its smallest corner
+        out = []
+        for t in tri:
+            k = min(range(3), key=lambda i: tuple(t[i]))
+            out.append(tuple(map(tuple, np.roll(t, -k, axis=0))))
+        return sorted(out)
+
+    assert canonical(new) == canonical(old)
+
+
+def test_amodal_in_depth_pass_order_equals_the_mesh_in_its_own_order(renderer, monkeypatch):
+    """The amodal pass draws a reordered copy of the faces: the same depth as the mesh's own faces in their own order
+    (the pass before the copy), for a recoloured copy too, also once its source mesh is gone."""
+    R = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    t = [0.01, -0.02, 0.45]
+    renderer.add_mesh("scan2", _scan_order_sphere(0))
+    colours = np.full((len(renderer._entry("scan2").mesh.primitives[0].positions), 4), 200, np.uint8)
+    renderer.add_recoloured("scan2_grey", "scan2", colours)
+    reordered = [renderer.render_amodal(k, R, t, K_LMO, W, H) for k in ("scan", "scan2", "scan2_grey")]
+    with monkeypatch.context() as m:
+        m.setattr(Renderer, "_depth_primitives", lambda self, entry: entry.mesh.primitives)
+        own = renderer.render_amodal("scan", R, t, K_LMO, W, H)
+    assert own.px_count_all > 10_000
+    for a in reordered:
+        np.testing.assert_array_equal(a.depth, own.depth)
+        assert (a.px_count_outside, a.extent) == (own.px_count_outside, own.extent)
+    renderer.remove_mesh("scan2")
+    np.testing.assert_array_equal(renderer.render_amodal("scan2_grey", R, t, K_LMO, W, H).depth, own.depth)
+    renderer.remove_mesh("scan2_grey")
