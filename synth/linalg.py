@@ -80,7 +80,9 @@ def dot(a: np.ndarray, b: np.ndarray) -> np.ndarray | float:
 
 def norm(v: np.ndarray, axis: int = -1) -> np.ndarray | float:
     """Euclidean norm over ``axis`` (``sqrt(dot(v, v))``); a float for a vector."""
-    v = np.moveaxis(np.asarray(v), axis, -1)
+    v = np.asarray(v)
+    if axis != -1 and axis != v.ndim - 1:  # moveaxis costs more than a 3-vector's norm: only where it moves one
+        v = np.moveaxis(v, axis, -1)
     return np.sqrt(dot(v, v)) if v.ndim > 1 else float(np.sqrt(dot(v, v)))
 
 

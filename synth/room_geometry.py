@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from synth.linalg import matmul, norm, transform, vertex_normals
+from synth.linalg import matmul, transform, vertex_normals
 
 
 @dataclass(frozen=True)
@@ -26,16 +26,23 @@ class BackgroundMesh:
 
 def grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
+    # A room draws a few hundred of these per scene (a marker board's cells, boxes' faces), most of them a few
+    # quads: numpy's per-call overhead, not the arithmetic, is their cost, so the scalar parts are Python floats
+    # (the same IEEE operations in the same order as np.cross and synth.linalg.norm: the same bits).
     origin, u, v = (np.asarray(x, dtype=np.float64) for x in (origin, u, v))
-    nu = max(1, math.ceil(norm(u) / spacing))
-    nv = max(1, math.ceil(norm(v) / spacing))
-    a, b = np.meshgrid(np.linspace(0, 1, nu + 1), np.linspace(0, 1, nv + 1), indexing="ij")
-    verts = origin + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+    (u0, u1, u2), (v0, v1, v2) = u.tolist(), v.tolist()
+    nu = max(1, math.ceil(math.sqrt(u0 * u0 + u1 * u1 + u2 * u2) / spacing))
+    nv = max(1, math.ceil(math.sqrt(v0 * v0 + v1 * v1 + v2 * v2) / spacing))
+    a = np.repeat(np.linspace(0, 1, nu + 1), nv + 1)  # np.meshgrid(..., indexing="ij"), raveled
+    b = np.tile(np.linspace(0, 1, nv + 1), nu + 1)
+    verts = origin + a[:, None] * u + b[:, None] * v
     idx = np.arange((nu + 1) * (nv + 1)).reshape(nu + 1, nv + 1)
     p00, p10, p01, p11 = idx[:-1, :-1].ravel(), idx[1:, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel()
     faces = np.concatenate([np.stack([p00, p10, p11], 1), np.stack([p00, p11, p01], 1)])
-    n = np.cross(u, v)
-    normals = np.tile(n / norm(n), (len(verts), 1))  # exact, and spares trimesh's angle weighting
+    n = (u1 * v2 - u2 * v1, u2 * v0 - u0 * v2, u0 * v1 - u1 * v0)  # u x v
+    length = math.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    unit = np.array([n[0] / length, n[1] / length, n[2] / length])
+    normals = np.repeat(unit[None], len(verts), axis=0)  # exact, and spares trimesh's angle weighting
     return verts, faces, normals
 
 
