@@ -459,9 +459,10 @@ class Renderer:
         # is drawn before the floor it hides. Only depth ties between items could depend on the order.
         near = [(matmul(M[:3, :3], e.center) + M[:3, 3])[2] for e, M, _ in parsed]
         order = np.lexsort((near, [M[2, 3] for _, M, _ in parsed]))
-        if parsed:  # an item wholly outside the clip volume draws nothing: leave it out (codes stay item index + 1)
-            clip = matmul(matmul(P, V), np.stack([M for _, M, _ in parsed]))
-            order = order[~outside_clip_volume(np.stack([e.corners for e, _, _ in parsed]), clip)[order]]
+        corners = [e.corners for e, _, _ in parsed]
+        if parsed and all(c is not None for c in corners):  # an item wholly outside the clip volume draws nothing:
+            clip = matmul(matmul(P, V), np.stack([M for _, M, _ in parsed]))  # leave it out (codes stay index + 1)
+            order = order[~outside_clip_volume(np.stack(corners), clip)[order]]
         # exact depth + labels: one single-sample pass, code = item index + 1, the nearest item first. The
         # deferred RGB pass's geometry pass is that pass (same vertex positions, order, depth test and
         # culling) unless some mesh is double-sided (the flat pass culls back faces of every mesh).

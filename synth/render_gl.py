@@ -353,9 +353,10 @@ class MeshEntry:
         return self._center
 
     @property
-    def corners(self) -> np.ndarray:
-        """(8, 4) float64 homogeneous corners, metres, model frame, of the bounding box of the vertex positions."""
-        if self._corners is None:
+    def corners(self) -> np.ndarray | None:
+        """(8, 4) float64 homogeneous corners, metres, model frame, of the bounding box of the vertex positions;
+        None for an instanced mesh (its instances' poses move it beyond that box)."""
+        if self._corners is None and not any(p.poses is not None for p in self.mesh.primitives):
             self._corners = box_corners(*self._bounds())
         return self._corners
 

@@ -18,13 +18,22 @@ def _scan_order_sphere(seed: int) -> trimesh.Trimesh:
     """An icosphere (r = 5 cm) with its faces shuffled, as a scanned mesh's faces come."""
     m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
     faces = m.faces[np.random.default_rng(seed).permutation(len(m.faces))]
-    return trimesh.Trimesh(m.vertices, faces, process=False)
+    out = trimesh.Trimesh(m.vertices, faces, process=False)
+    out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.full((len(m.vertices), 4), 180, np.uint8))
+    return out
+
+
+def _box() -> trimesh.Trimesh:
+    """A vertex-coloured box (4 x 6 x 3 cm): vertex colours keep the generation's deferred RGB pass."""
+    m = trimesh.creation.box((0.04, 0.06, 0.03))
+    m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.full((len(m.vertices), 4), 120, np.uint8))
+    return m
 
 
 @pytest.fixture(scope="module")
 def renderer():
     r = Renderer()
-    r.add_mesh("box", trimesh.creation.box((0.04, 0.06, 0.03)))
+    r.add_mesh("box", _box())
     r.add_mesh("scan", _scan_order_sphere(0))
     yield r
     r.close()
