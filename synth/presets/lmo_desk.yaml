@@ -31,9 +31,12 @@ camera:
   from_dataset: {path: "${BOP_PATH}/lmo", split: test, look_at: objects}
 sensor:
   # s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 (real frame 3; W1 of object-centred
-  # interior residuals to the real ones: default 1.397 mm, fitted 0.545 mm)
+  # interior residuals to the real ones: default 1.397 mm, fitted 0.545 mm). invalid_margin_px: real frame 3's
+  # registered Kinect depth has no pixel in its left 7 columns (87-44 % empty in the next 5) and top 2 rows
+  # (96-62 % in the next 3), 1.2 % + 0.5 % of the frame where the rest loses 1.9 %: the bands the depth camera
+  # does not see once registered to the RGB camera (lmo_real, whose bytes the zoo's cards pin, has none)
   depth: {model: kinect_v1, axial_noise_scale: 1.8, dark_dropout_prob: 0.0, max_incidence_deg: 76.5,
-          lateral_noise_scale: 1.0}
+          lateral_noise_scale: 1.0, invalid_margin_px: [8, 4, 0, 0]}
 background:
   # a work surface like LM-O's (synth/desk.py): the desk reaches 0.2-1.2 m beyond the workspace on each side
   # (walls 1.2-2.4 m away), LM-O's marker board under the objects, up to 10 papers, boards and prints around
