@@ -16,10 +16,13 @@ test: a certificate that the projections, and so the 3-D parts, are at least tha
 footprint the points that fail the test form one open interval, found in closed form (:func:`_blocked`), so the
 stop is exact, not stepped. The ray that stops nearest the centre wins. The gap is drawn once per scene from
 ``physics.cluster_gap_m``: the knob that sets how tightly the scene is packed, and so how much the objects
-hide each other. The cluster is then moved so that the mean of its objects' origins (a layout's: its targets')
-is the workspace centre, where the camera looks. MuJoCo starts without contacts; an object released tilted
-falls against its neighbours and leans on them (:func:`rest_record` counts them; LM-O's objects stand upright,
-and lmo_desk releases them nearly upright, so few lean there).
+hide each other. With ``physics.scatter_fraction`` > 0 each target may instead stand apart: it stops at a
+clearance drawn from ``physics.scatter_gap_m`` (a few centimetres) from the objects placed before it, as real
+LM-O's eggbox stands at the board's corner, away from the other seven. The cluster is then moved so that the
+mean of its objects' origins (a layout's: its targets') is the workspace centre, where the camera looks. MuJoCo
+starts without contacts; an object released tilted falls against its neighbours and leans on them
+(:func:`rest_record` counts them; LM-O's objects stand upright, and lmo_desk releases them nearly upright, so few
+lean there).
 
 Everything is elementwise numpy over candidate positions and axes, in a fixed order (no BLAS, no numpy
 transcendental kernels: :mod:`synth.linalg`, ``math``), so the poses are the same bits on every machine.
@@ -127,7 +130,8 @@ def crowded_initial_poses(
         params: ``placement`` (``'crowded'``: object +y up, ``'crowded_z'``: +z up), ``cluster_gap_m``,
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
-            placement order), then per object in that order :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
+            placement order), then per object in that order (with ``scatter_fraction`` > 0: 2, whether it stands
+            apart and its clearance then) :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
         targets: (N,) bool, a layout's annotated targets (default: all): the others are placed first, in the
             middle, and the targets' object-frame origins' mean is put on the workspace centre, as
             ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
@@ -159,17 +163,27 @@ def crowded_initial_poses(
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
+    apart = []
     for k, i in enumerate(order):
+        clear_i = clear
+        if params.scatter_fraction > 0:  # 2 uniforms per object, only then: a config without it draws as before
+            u, g = rng.random(), rng.uniform(*params.scatter_gap_m)
+            if sel[i] and k > 0 and u < params.scatter_fraction:
+                clear_i = max(float(g), PLACEMENT_GAP_M)
+                apart.append(i)
         if k > 0:
             done = order[:k]
-            xy[i] = _slide_in(rng, xy[done], h[done], h[i], clear)
+            xy[i] = _slide_in(rng, xy[done], h[done], h[i], clear_i)
         z[i] = rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
     c = np.concatenate([xy, z[:, None]], axis=1)
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
     shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
     xy, t[:, :2] = xy - shift, t[:, :2] - shift
     radius = float(np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2).max())
-    return R, t, {"placement": params.placement, "gap_m": gap, "radius_m": radius}
+    record = {"placement": params.placement, "gap_m": gap, "radius_m": radius}
+    if params.scatter_fraction > 0:
+        record["scattered"] = sorted(apart)  # indices of the targets set apart
+    return R, t, record
 
 
 def rest_record(R: np.ndarray, kept: np.ndarray, placement: str) -> dict:

@@ -68,6 +68,12 @@ class PhysicsParams:
     cluster_gap_m
         (low, high) clearance between neighbouring footprints of a crowded release, metres, drawn once per
         scene, 0 <= low <= high <= 1 (ignored unless ``placement`` is crowded): the packing's knob.
+    scatter_fraction
+        crowded placement: the probability, per annotated target, that it stands apart from the cluster, as real
+        LM-O's eggbox stands at the marker board's corner; 0 (the default) draws nothing, in [0, 1].
+    scatter_gap_m
+        (low, high) clearance of a target set apart from every footprint placed before it, metres, drawn per
+        scattered target, 0 <= low <= high <= 1.
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
         (ignored for ``'random'``).
@@ -97,6 +103,8 @@ class PhysicsParams:
     upright_tilt_deg: tuple[float, float] = field(default=(0.0, 3.0), metadata=param_pair(0.0, 90.0, ordered=True))
     max_hull_vertices: int = field(default=0, metadata=param_range(0, 100_000))
     cluster_gap_m: tuple[float, float] = field(default=(0.0, 0.01), metadata=param_pair(0.0, 1.0, ordered=True))
+    scatter_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
+    scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")

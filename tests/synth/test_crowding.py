@@ -221,3 +221,25 @@ def test_visib_fract_of_crowded_scenes_follows_bop_toolkits_rule(crowded_dataset
             assert abs(px_all - info.px_count_all) <= max(4, 0.01 * px_all), (sid, k, px_all, info)
             occluded += info.visib_fract < 0.9
     assert occluded >= 2  # the crowding hides objects: the rule was checked on occluded ones
+
+
+def test_scattered_targets_stand_their_drawn_clearance_apart_and_scatter_off_draws_as_before():
+    base = PhysicsParams(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0))
+    off = PhysicsParams(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0),
+                        scatter_fraction=0.0, scatter_gap_m=(0.2, 0.3))
+    a = crowded_initial_poses(PARTS, Workspace(), base, np.random.default_rng(7))
+    b = crowded_initial_poses(PARTS, Workspace(), off, np.random.default_rng(7))
+    assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes() and a[2] == b[2]
+    assert "scattered" not in a[2]
+    apart = PhysicsParams(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0),
+                          scatter_fraction=1.0, scatter_gap_m=(0.06, 0.06))
+    R, t, rec = crowded_initial_poses(PARTS, Workspace(), apart, np.random.default_rng(7))
+    assert len(rec["scattered"]) == len(PARTS) - 1  # every target but the first, which stands at the centre
+    feet = _footprints(R, t)
+    nearest = [min(_distance_2d(f, g) for j, g in enumerate(feet) if j != i) for i, f in enumerate(feet)]
+    # each scattered target stops 6 cm from those placed before it, so every footprint's nearest neighbour is at
+    # least that far (within the fixed axes' 0.87 % of a footprint's size above it)
+    assert min(nearest) >= 0.06 - 1e-9 and max(nearest) <= 0.06 + 0.001, nearest
+    assert rec["radius_m"] > a[2]["radius_m"]
+    with pytest.raises(ConfigError, match="scatter_fraction"):
+        PhysicsParams(placement="crowded_z", scatter_fraction=1.5)
