@@ -67,11 +67,12 @@ def fsnet_objects(data: Path) -> list[str]:
     return ["--set", f"classes={json.dumps(classes)}", "--set", f"objects={json.dumps(objects)}"]
 
 
-def epochs_done(run: Path) -> int:
+def history(run: Path) -> list[dict]:
+    """The epoch records of ``run``'s ``log.jsonl`` (none when it has no log yet)."""
     log = run / "log.jsonl"
     if not log.is_file():
-        return 0
-    return sum(1 for line in log.read_text().splitlines() if line.strip())
+        return []
+    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
 
 
 def train(pipeline: str, args: argparse.Namespace, run: Path) -> int:
@@ -80,7 +81,7 @@ def train(pipeline: str, args: argparse.Namespace, run: Path) -> int:
     if pipeline == "fsnet":
         extra = [*extra, *fsnet_objects(Path(args.data))]
     log = run.parent / f"{pipeline}_train.log"
-    done = epochs_done(run)
+    done = len(history(run))
     if done >= args.epochs and (run / "last.pt").is_file():
         print(f"{pipeline}: {run} holds {done} epochs: reused", flush=True)
     else:
@@ -149,10 +150,10 @@ def main(argv: list[str] | None = None) -> int:
     for pipeline in args.pipelines:
         run = out / pipeline
         n = train(pipeline, args, run)
-        history = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines() if line.strip()]
+        epochs = history(run)
         plain, icp = score(pipeline, args, run, False), score(pipeline, args, run, True)
         rows.append({"pipeline": pipeline, "epochs": args.epochs, "objects": n, "samples_seen": n * args.epochs,
-                     "train_s": sum(float(h.get("seconds", 0.0)) for h in history),
+                     "train_s": sum(float(h.get("seconds", 0.0)) for h in epochs),
                      "add_s": plain["add_s_accuracy"], "add_s_icp": icp["add_s_accuracy"],
                      "instances": plain["instances"],
                      "per_object": {k: v["add_s_accuracy"] for k, v in plain["per_object"].items()}})

@@ -297,12 +297,10 @@ def clear_margins(z: np.ndarray, margins: tuple[int, int, int, int]) -> None:
     """Set the ``(left, top, right, bottom)`` pixel bands of depth image ``z`` to 0 (no measurement), in place."""
     left, top, right, bottom = (int(m) for m in margins)
     h, w = z.shape
-    z[:, : min(left, w)] = 0
-    z[: min(top, h)] = 0
-    if right:
-        z[:, max(w - right, 0):] = 0
-    if bottom:
-        z[max(h - bottom, 0):] = 0
+    z[:, :left] = 0
+    z[:top] = 0
+    z[:, max(w - right, 0):] = 0  # right = 0: an empty slice
+    z[max(h - bottom, 0):] = 0
 
 
 def realsense_d400(
