@@ -32,7 +32,17 @@ objects_per_frame      per frame: GT instances in scene_gt.json                 
 visibility_per_object  per GT instance: (obj_id, ``visib_fract``); the distance is  fraction
                        the mean over the obj_ids both datasets have of each
                        object's W1 (``per_object`` in gap.json)
+object_colour          per GT instance at least half visible: (obj_id, median R,    0-255
+                       G, B of the middle fifth of its visible box, in each
+                       direction); the distance is the mean over the shared
+                       obj_ids and the channels of W1 (``per_object``), and
+                       ``linear_gains`` the per-channel gains (G = 1) that would
+                       carry the synthetic objects' linear colour to the real
+                       ones' (:func:`colour_gains`)
 =====================  ==========================================================  ==========
+
+``object_colour`` reads the box, not a mask (real datasets often ship no masks): at half visible or more the box's
+middle is the object's own surface in nearly every frame, so an occluder moves few of the medians.
 """
 
 from __future__ import annotations
@@ -69,8 +79,12 @@ STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
     "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or above it > 1 m away)"),
     "objects_per_frame": ("count", "GT instances per frame"),
     "visibility_per_object": ("fraction", "visible fraction per object (mean of per-object W1)"),
+    "object_colour": ("0-255", "colour in the middle of each visible object box"),
 }
-PAIRED = ("rgb_colour", "visibility_per_object")  # statistics whose samples are rows (N, 3) / (N, 2)
+SAMPLE_WIDTH = {"rgb_colour": 3, "visibility_per_object": 2, "object_colour": 4}  # statistics sampled in rows
+COLOUR_MIN_VISIB = 0.5  # object_colour: instances at least this visible
+COLOUR_WINDOW = 0.2  # object_colour: the middle fraction of the visible box, in each direction
+GAIN_MIN_LINEAR = 0.02  # colour_gains: a channel darker than this (linear) on either side tells no gain
 PIXEL_STRIDE = 4
 BOX_SAMPLES = 2000  # at most this many pixels per box (fixed stride)
 BOX_CLIP_MM = 500.0
@@ -81,6 +95,8 @@ LITTLE_DATA_FRAMES = 5
 class DatasetStatistics:
     """Samples of every statistic for one dataset (1-D float64 arrays; ``rgb_colour`` is (N, 3) levels,
     ``visibility_per_object`` (N, 2) rows of obj_id and visible fraction).
+
+    ``object_colour`` (N, 4) rows of obj_id and the R, G, B medians.
 
     Attributes:
         root, split: what was measured. frames: number of frames read; depth_frames: with depth.
@@ -136,8 +152,8 @@ def collect_statistics(
         acc["depth_residual"] = _residuals(ds.root, split, max_frames)
     for k in STATISTICS:
         parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
-        if k in PAIRED:
-            width = 3 if k == "rgb_colour" else 2
+        if k in SAMPLE_WIDTH:
+            width = SAMPLE_WIDTH[k]
             st.samples[k] = np.concatenate([p.reshape(-1, width) for p in parts]) if parts else np.zeros((0, width))
         else:
             st.samples[k] = np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
@@ -162,6 +178,7 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
         acc["rgb_colour"].append(sub)
         grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
         acc["gradient_energy"].append(gradient_magnitude(grey)[::PIXEL_STRIDE, ::PIXEL_STRIDE].ravel())
+        acc["object_colour"].append(object_colours(rgb[..., :3], gts, infos))
     depth = sc.depth(im_id)
     if depth is not None:
         st.depth_frames += 1
@@ -199,6 +216,52 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
                                          for g, i in zip(gts, infos, strict=False)])
 
 
+def object_colours(rgb: np.ndarray, gts, infos) -> np.ndarray:
+    """(N, 4) float64 rows of obj_id and the median R, G, B of the middle of each instance's visible box.
+
+    The instances at least :data:`COLOUR_MIN_VISIB` visible; the window is the middle :data:`COLOUR_WINDOW` of
+    the box (clipped to the image) in each direction, at least one pixel."""
+    rows = []
+    h_img, w_img = rgb.shape[:2]
+    for g, info in zip(gts, infos, strict=False):
+        x, y, w, h = info.bbox_visib
+        if info.visib_fract < COLOUR_MIN_VISIB or w <= 0 or h <= 0:
+            continue
+        cx, cy, hw, hh = x + w / 2, y + h / 2, max(w * COLOUR_WINDOW / 2, 0.5), max(h * COLOUR_WINDOW / 2, 0.5)
+        x0, x1 = max(math.floor(cx - hw), 0), min(math.ceil(cx + hw), w_img)
+        y0, y1 = max(math.floor(cy - hh), 0), min(math.ceil(cy + hh), h_img)
+        if x1 <= x0 or y1 <= y0:
+            continue
+        px = rgb[y0:y1, x0:x1].reshape(-1, 3).astype(np.float64)
+        rows.append([float(g.obj_id), *np.median(px, axis=0).tolist()])
+    return np.array(rows, dtype=np.float64).reshape(-1, 4)
+
+
+def colour_gains(a: np.ndarray, b: np.ndarray) -> list[float | None] | None:
+    """Per-channel gains (G = 1) on linear colour that carry ``a``'s objects to ``b``'s: for each obj_id both
+    (N, 4) ``object_colour`` samples have, the ratio of the linear values (sRGB decoded) of its per-channel
+    medians, normalised to green; per channel, the median over the objects (a channel under
+    :data:`GAIN_MIN_LINEAR` on either side is left out for that object). None when no object is shared.
+
+    For a synthetic set ``a`` against a real ``b`` these are the ``sensor.rgb`` white-balance gains
+    (``wb_r``, ``wb_g``, ``wb_b``, times any the synthetic set already had) under which the synthetic objects'
+    colours would match the real ones' in the middle."""
+    from synth.rgb_sensor import srgb_to_linear
+
+    ratios = []
+    for o in sorted(set(a[:, 0].tolist()) & set(b[:, 0].tolist())):
+        la = srgb_to_linear(np.median(a[a[:, 0] == o, 1:], axis=0) / 255.0).astype(np.float64)
+        lb = srgb_to_linear(np.median(b[b[:, 0] == o, 1:], axis=0) / 255.0).astype(np.float64)
+        if min(la[1], lb[1]) < GAIN_MIN_LINEAR:
+            continue
+        ok = np.minimum(la, lb) >= GAIN_MIN_LINEAR
+        ratios.append(np.where(ok, (lb / np.where(ok, la, 1.0)) / (lb[1] / la[1]), np.nan))
+    if not ratios:
+        return None
+    r = np.array(ratios)
+    return [None if np.isnan(r[:, c]).all() else float(np.nanmedian(r[:, c])) for c in range(3)]
+
+
 def _residuals(root: Path, split: str, max_frames: int | None) -> list[np.ndarray]:
     from synth.calibration import compare_depth, load_depth_frames
 
@@ -234,6 +297,10 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
         elif k == "visibility_per_object":
             d, extra = _per_object(xa, xb)
             xa, xb = xa[:, 1], xb[:, 1]  # the medians below are of the visible fractions
+        elif k == "object_colour":
+            xa, xb = xa.reshape(-1, 4), xb.reshape(-1, 4)
+            d, extra = _per_object_colour(xa, xb)
+            xa, xb = xa[:, 1:], xb[:, 1:]  # the medians below are of the levels
         else:
             d, extra = w1(xa, xb), {}
         out[k] = {"distance": d, "metric": "wasserstein-1", "unit": unit, "title": title,
@@ -258,6 +325,21 @@ def _per_object(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
                                   "real": float(np.median(xb)) if len(xb) else None}}
     shared = [e["distance"] for o, e in per.items() if int(o) in va and int(o) in vb]
     return (float(np.mean(shared)) if shared else float("nan")), {"per_object": per}
+
+
+def _per_object_colour(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
+    """Mean over the shared obj_ids of the mean of the three channels' W1, per obj_id its distance, counts and
+    median R, G, B, and the :func:`colour_gains`."""
+    per = {}
+    for o in sorted({int(v) for v in np.concatenate([a[:, 0], b[:, 0]])}):
+        xa, xb = a[a[:, 0] == o, 1:], b[b[:, 0] == o, 1:]
+        dist = float(np.mean([w1(xa[:, c], xb[:, c]) for c in range(3)])) if len(xa) and len(xb) else float("nan")
+        per[str(o)] = {"distance": dist, "n": {"synthetic": int(len(xa)), "real": int(len(xb))},
+                       "median_rgb": {"synthetic": np.median(xa, axis=0).tolist() if len(xa) else None,
+                                      "real": np.median(xb, axis=0).tolist() if len(xb) else None}}
+    shared = [e["distance"] for e in per.values() if np.isfinite(e["distance"])]
+    return (float(np.mean(shared)) if shared else float("nan")), {"per_object": per,
+                                                                   "linear_gains": colour_gains(a, b)}
 
 
 # ---------------------------------------------------------------- report
@@ -285,6 +367,8 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
                                 label=f"{lab} {col.upper()}")
         elif name == "visibility_per_object":
             _plot_per_object(ax, a, b, entry)
+        elif name == "object_colour":
+            _plot_object_colour(ax, entry)
         else:
             both = np.concatenate([a, b]) if len(a) + len(b) else np.zeros(1)
             lo, hi = float(np.min(both)), float(np.max(both))
@@ -297,7 +381,7 @@ def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
         d = entry["distance"]
         ax.set_title(f"{entry['title']}\nW1 = {d:.4g} {entry['unit']}" if np.isfinite(d) else entry["title"],
                      fontsize=9)
-        ax.set_xlabel("obj_id" if name == "visibility_per_object" else entry["unit"], fontsize=8)
+        ax.set_xlabel("obj_id" if name in ("visibility_per_object", "object_colour") else entry["unit"], fontsize=8)
         ax.tick_params(labelsize=7)
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=6)
@@ -331,6 +415,28 @@ def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping) -> None:
     ax.set_xlim(-0.7, max(len(ids), 1) - 0.3)
     ax.set_ylim(0, 1.1)
     ax.set_ylabel("visib_fract (W1 per obj_id above)", fontsize=7)
+
+
+def _plot_object_colour(ax, entry: Mapping) -> None:
+    """Per obj_id two swatches, its median synthetic colour beside its median real one, each object's W1 above."""
+    per = entry.get("per_object", {})
+    for i, e in enumerate(per.values()):
+        for side, lab in enumerate(("synthetic", "real")):
+            c = e["median_rgb"][lab]
+            if c is not None:
+                ax.bar(i + (side - 0.5) * 0.4, 1.0, width=0.38, color=np.clip(np.asarray(c) / 255.0, 0, 1),
+                       edgecolor="k", lw=0.5, hatch="//" if side == 0 else None)
+        if np.isfinite(e["distance"]):
+            ax.text(i, 1.04, f"{e['distance']:.0f}", ha="center", fontsize=6)
+    for hatch, lab in (("//", "synthetic (left, hatched)"), (None, "real (right)")):
+        ax.bar([0], [0.0], width=0.0, color="w", edgecolor="k", hatch=hatch, label=lab)  # legend entries
+    ax.set_xticks(range(len(per)), list(per))
+    ax.set_xlim(-0.7, max(len(per), 1) - 0.3)
+    ax.set_ylim(0, 1.15)
+    ax.set_yticks([])
+    g = entry.get("linear_gains")
+    if g:
+        ax.set_ylabel("linear gains R G B: " + " ".join("-" if v is None else f"{v:.2f}" for v in g), fontsize=6)
 
 
 def _clean(x):

@@ -21,6 +21,11 @@ def _cmd_gap(args: argparse.Namespace) -> int:
     for k, s in doc["statistics"].items():
         d = s["distance"]
         print(f"{k:<22}{'-' if d is None else f'{d:12.4g}':>12}  {s['unit']}")
+    gains = doc["statistics"].get("object_colour", {}).get("linear_gains")
+    if gains:
+        print("object colour: linear gains R, G, B (G = 1) that carry the synthetic objects to the real ones: "
+              + ", ".join("-" if v is None else f"{v:.3f}" for v in gains)
+              + " (sensor.rgb wb_r, wb_g, wb_b, times the synthetic set's own)")
     for n in doc["notes"]:
         print(f"note: {n}")
     print(f"wrote {paths['html']} and {paths['json']}")

@@ -230,3 +230,52 @@ def test_visibility_per_object_distance_by_hand():
     assert d["visibility_per_object"]["distance"] == pytest.approx(0.15)  # obj 3 is only in b: left out
     assert d["visibility_per_object"]["median"] == {"synthetic": 0.7, "real": 0.6}
     assert d["objects_per_frame"]["distance"] == 0.0
+
+
+def test_object_colour_reads_the_middle_of_the_visible_box_by_hand():
+    from eval.gap import object_colours
+    from synth.bop import GTInfo, GTPose
+
+    rgb = np.zeros((40, 60, 3), np.uint8)
+    rgb[16:24, 26:34] = (200, 100, 50)  # the middle fifth of the box (10, 0, 40, 40); the rest of it is black
+    rgb[16:24, 34] = (255, 255, 255)  # just outside the window
+    R, t = np.eye(3), np.zeros(3)
+    gts = [GTPose(7, R, t), GTPose(8, R, t), GTPose(9, R, t)]
+
+    def info(box, v):
+        return GTInfo(bbox_obj=box, bbox_visib=box, px_count_all=1, px_count_valid=1, px_count_visib=1,
+                      visib_fract=v)
+
+    # obj 8 is under half visible and obj 9's box has no width: both left out
+    rows = object_colours(rgb, gts, [info((10, 0, 40, 40), 0.6), info((10, 0, 40, 40), 0.4), info((5, 5, 0, 3), 1.0)])
+    np.testing.assert_array_equal(rows, [[7, 200, 100, 50]])
+
+
+def test_colour_gains_by_hand():
+    from eval.gap import colour_gains
+
+    # sRGB 188 is linear 0.50289 (IEC 61966-2-1), 255 is 1.0
+    a = np.array([[1, 188, 188, 188], [2, 255, 255, 255], [3, 10, 10, 10]], np.float64)
+    b = np.array([[1, 255, 188, 188], [2, 188, 188, 0], [4, 50, 50, 50]], np.float64)
+    g = colour_gains(a, b)
+    # obj 1: R 1 / 0.50289 = 1.98851 against G 1; obj 2: all 0.50289, so 1 after normalising to G, and its
+    # blue (0 in b) tells nothing; objects 3 and 4 are on one side only
+    assert g == pytest.approx([(1 / 0.502886 + 1.0) / 2, 1.0, 1.0], abs=1e-4)
+    assert colour_gains(a[:1], b[1:]) is None  # no shared object
+    d = compare(_stats_with(object_colour=a), _stats_with(object_colour=b))["object_colour"]
+    assert d["linear_gains"] == pytest.approx(g)
+    # per object mean of the three channels' W1 (one sample each side): obj 1 (67 + 0 + 0) / 3, obj 2 67 * 2 / 3
+    # + 255 / 3
+    assert d["per_object"]["1"]["distance"] == pytest.approx(67 / 3)
+    assert d["per_object"]["2"]["distance"] == pytest.approx((67 + 67 + 255) / 3)
+    assert d["distance"] == pytest.approx((67 / 3 + (67 + 67 + 255) / 3) / 2)
+    assert math.isnan(d["per_object"]["3"]["distance"]) and d["per_object"]["4"]["median_rgb"]["synthetic"] is None
+
+
+def _stats_with(**samples):
+    from eval.gap import SAMPLE_WIDTH, DatasetStatistics
+
+    s = DatasetStatistics("x", "test", frames=1)
+    s.samples = {k: np.zeros((0, SAMPLE_WIDTH[k])) if k in SAMPLE_WIDTH else np.zeros(0) for k in STATISTICS}
+    s.samples.update({k: np.asarray(v, np.float64) for k, v in samples.items()})
+    return s
