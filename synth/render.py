@@ -212,6 +212,23 @@ class Renderer:
         eglDestroyContext(p._egl_display, p._egl_context)
         self._platform = None
 
+    def __del__(self) -> None:
+        # A renderer dropped without close() is freed in its own context, and the context that was current is
+        # made current again: the garbage collector may run this in the middle of another renderer's frame.
+        if getattr(self, "_platform", None) is None or threading.get_ident() != self._thread:
+            return  # never started, closed, or another thread's: that one's context stays until the process ends
+        try:
+            from OpenGL import EGL
+
+            saved = (EGL.eglGetCurrentDisplay(), EGL.eglGetCurrentSurface(EGL.EGL_DRAW),
+                     EGL.eglGetCurrentSurface(EGL.EGL_READ), EGL.eglGetCurrentContext())
+            own = self._platform._egl_context
+            self.close()
+            if saved[3] and saved[3] != own:
+                EGL.eglMakeCurrent(*saved)
+        except Exception:  # a finaliser must not raise (at interpreter exit EGL may be gone): the OS frees it
+            pass
+
     def _enter(self) -> None:
         if self._platform is None:
             raise RuntimeError("renderer is closed")

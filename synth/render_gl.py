@@ -239,6 +239,12 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         self.delete_deferred()
         super().delete()
 
+    def __del__(self) -> None:
+        """Nothing: pyrender's finaliser deletes the renderer's GL objects by name in whatever context is current
+        when the garbage collector runs, which may be another renderer's, whose objects carry the same names (its
+        framebuffers, programs and buffers then vanish mid-frame). :meth:`synth.render.Renderer.close` (or its
+        finaliser) frees them in their own context."""
+
     # --- our single-sample passes
     def draw_flat(self, fb: Framebuffer, width: int, height: int, draws: list, V: np.ndarray, P: np.ndarray) -> None:
         """Draw ``(primitive, model pose (4, 4), rgb code (3,) in [0, 1] or None)`` into ``fb``.

@@ -405,3 +405,32 @@ def test_srgb_colors_are_decoded_to_linear_albedo():
     expected_linear = 255 * (np.array([200, 100, 30]) / 255) ** (1 / 2.2)  # about (228, 166, 96)
     np.testing.assert_allclose(out[(200, 100, 30), "lin"], expected_linear, atol=2)
     assert (out[(14, 14, 14), "srgb"] > out[(12, 12, 12), "srgb"]).all()
+
+
+def test_a_renderer_dropped_without_close_leaves_the_others_working():
+    """A renderer that is garbage collected frees its GL objects in its own context and gives the current one
+    back: pyrender's finaliser used to delete them by name in whatever context was current, which took another
+    renderer's framebuffers (the next frame raised GL_INVALID_OPERATION/VALUE in the forward pass of meshes
+    without vertex colours)."""
+    import gc
+
+    L = Lighting(ambient=np.full(3, 0.2), lights=(Light("point", np.zeros(3), np.array([0, 0, 1.0]), np.ones(3), 3.0),))
+    item = [("box", np.eye(3), [0.0, 0.0, 0.5], 1)]
+
+    def renderer_with_box() -> Renderer:
+        r = Renderer()
+        r.add_mesh("box", trimesh.creation.box((0.04, 0.06, 0.03)))  # no vertex colours: pyrender's forward pass
+        return r
+
+    a = renderer_with_box()
+    a.render(item, K_LMO, 320, 240, L, amodal=False)
+    b = renderer_with_box()
+    first = b.render(item, K_LMO, 320, 240, L, amodal=False).rgb.copy()
+    cycle = renderer_with_box()
+    cycle.me = cycle  # only the cyclic collector frees this one
+    del a, cycle  # a goes at once, while b's context is current; the cycle at the collect below
+    gc.collect()
+    again = b.render(item, K_LMO, 320, 240, L, amodal=False)
+    np.testing.assert_array_equal(again.rgb, first)
+    assert again.rgb.max() > 0  # the box was drawn
+    b.close()
