@@ -18,7 +18,10 @@ stop is exact, not stepped. The ray that stops nearest the centre wins. The gap 
 ``physics.cluster_gap_m``: the knob that sets how tightly the scene is packed, and so how much the objects
 hide each other. With ``physics.scatter_fraction`` > 0 each target may instead stand apart: it stops at a
 clearance drawn from ``physics.scatter_gap_m`` (a few centimetres) from the objects placed before it, as real
-LM-O's eggbox stands at the board's corner, away from the other seven. The cluster is then moved so that the
+LM-O's eggbox stands at the board's corner, away from the other seven. With ``physics.stack_fraction`` > 0 each
+distractor may instead rest on a target: it is released last, centred over a target drawn uniformly, its lowest
+vertex the drop height above the target's highest (as real LM-O's toy car lies on its eggbox, hiding its top
+half), and MuJoCo settles it there or lets it slide off. The cluster is then moved so that the
 mean of its objects' origins (a layout's: its targets') is the workspace centre, where the camera looks. MuJoCo
 starts without contacts; an object released tilted falls against its neighbours and leans on them
 (:func:`rest_record` counts them; LM-O's objects stand upright, and lmo_desk releases them nearly upright, so few
@@ -130,8 +133,10 @@ def crowded_initial_poses(
         params: ``placement`` (``'crowded'``: object +y up, ``'crowded_z'``: +z up), ``cluster_gap_m``,
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
-            placement order), then per object in that order (with ``scatter_fraction`` > 0: 2, whether it stands
-            apart and its clearance then) :data:`SLIDE_DIRECTIONS` + 1 (directions, height).
+            placement order), with ``stack_fraction`` > 0 2 per object (whether a distractor rests on a
+            target, and which), then per object in that order (with ``scatter_fraction`` > 0: 2, whether it
+            stands apart and its clearance then) :data:`SLIDE_DIRECTIONS` + 1 (directions, height); a stacked
+            distractor draws its height only, after the others.
         targets: (N,) bool, a layout's annotated targets (default: all): the others are placed first, in the
             middle, and the targets' object-frame origins' mean is put on the workspace centre, as
             ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
@@ -139,7 +144,9 @@ def crowded_initial_poses(
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
-        footprint centre from the workspace centre at release).
+        footprint centre from the workspace centre at release); with ``scatter_fraction`` > 0 ``scattered``
+        (the targets set apart), with ``stack_fraction`` > 0 ``stacked`` (``[distractor, target]`` index pairs
+        of the distractors released on a target).
     """
     from synth.drop_geometry import PLACEMENT_GAP_M, bounding_spheres, upright_rotation
     from synth.physics_params import PLACEMENT_UP
@@ -148,18 +155,27 @@ def crowded_initial_poses(
     centres, radii = bounding_spheres(parts)
     n = len(radii)
     R = np.empty((n, 3, 3))
-    below = np.empty(n)
+    below, above = np.empty(n), np.empty(n)
     h = np.empty((n, FOOTPRINT_AXES))
     for i, obj in enumerate(parts):
         R[i] = upright_rotation(rng, params.upright_tilt_deg, up=PLACEMENT_UP[params.placement])
         v = matmul(np.concatenate([np.asarray(p, dtype=np.float64) for p in obj], axis=0) - centres[i], R[i].T)
-        below[i] = float(-v[:, 2].min())
+        below[i], above[i] = float(-v[:, 2].min()), float(v[:, 2].max())
         h[i] = footprint_support(v)
     gap = float(rng.uniform(*params.cluster_gap_m))
     clear = max(gap, PLACEMENT_GAP_M)
     sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
     order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
     order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
+    stacked: list[tuple[int, int]] = []  # (distractor, target) released on top of it
+    if params.stack_fraction > 0:  # 2 uniforms per object, only then: a config without it draws as before
+        on_top = rng.random(n) < params.stack_fraction
+        pick = rng.random(n)
+        tg = np.flatnonzero(sel)
+        if len(tg):
+            stacked = [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in order
+                       if not sel[i] and on_top[i]]
+            order = [i for i in order if i not in {d for d, _ in stacked}]
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
@@ -175,6 +191,11 @@ def crowded_initial_poses(
             done = order[:k]
             xy[i] = _slide_in(rng, xy[done], h[done], h[i], clear_i)
         z[i] = rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
+    tops: dict[int, float] = {}  # target -> the highest point released over it so far
+    for i, j in stacked:  # centred over target j, clear of its top and of whatever was stacked on it before
+        xy[i] = xy[j]
+        z[i] = tops.get(j, z[j] + above[j]) + rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
+        tops[j] = z[i] + above[i]
     c = np.concatenate([xy, z[:, None]], axis=1)
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
     shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
@@ -183,6 +204,8 @@ def crowded_initial_poses(
     record = {"placement": params.placement, "gap_m": gap, "radius_m": radius}
     if params.scatter_fraction > 0:
         record["scattered"] = sorted(apart)  # indices of the targets set apart
+    if params.stack_fraction > 0:
+        record["stacked"] = [[i, j] for i, j in stacked]
     return R, t, record
 
 

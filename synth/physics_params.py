@@ -74,6 +74,11 @@ class PhysicsParams:
     scatter_gap_m
         (low, high) clearance of a target set apart from every footprint placed before it, metres, drawn per
         scattered target, 0 <= low <= high <= 1.
+    stack_fraction
+        crowded placement: the probability, per unannotated object (distractor), that it is released on top of
+        a target drawn uniformly, centred over it, instead of in the middle of the cluster, as real LM-O's toy
+        car rests on its eggbox; MuJoCo settles it there or lets it slide off. 0 (the default) draws nothing,
+        in [0, 1].
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
         (ignored for ``'random'``).
@@ -105,6 +110,7 @@ class PhysicsParams:
     cluster_gap_m: tuple[float, float] = field(default=(0.0, 0.01), metadata=param_pair(0.0, 1.0, ordered=True))
     scatter_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
+    stack_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")

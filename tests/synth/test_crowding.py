@@ -243,3 +243,39 @@ def test_scattered_targets_stand_their_drawn_clearance_apart_and_scatter_off_dra
     assert rec["radius_m"] > a[2]["radius_m"]
     with pytest.raises(ConfigError, match="scatter_fraction"):
         PhysicsParams(placement="crowded_z", scatter_fraction=1.5)
+
+
+def test_stacked_distractors_rest_on_their_target_and_stack_off_draws_as_before():
+    parts = PARTS[:4] + [_box(0.015, 0.015, 0.01), _box(0.02, 0.01, 0.008)]  # two flat distractors
+    targets = [True, True, True, True, False, False]
+
+    def params(**kw) -> PhysicsParams:
+        return PhysicsParams(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0),
+                             drop_height_m=(0.002, 0.004), **kw)
+
+    a = crowded_initial_poses(parts, Workspace(), params(), np.random.default_rng(5), targets)
+    b = crowded_initial_poses(parts, Workspace(), params(stack_fraction=0.0), np.random.default_rng(5), targets)
+    assert a[0].tobytes() == b[0].tobytes() and a[1].tobytes() == b[1].tobytes() and a[2] == b[2]
+    assert "stacked" not in a[2]
+    on = params(stack_fraction=1.0)
+    R, t, rec = crowded_initial_poses(parts, Workspace(), on, np.random.default_rng(5), targets)
+    assert sorted(d for d, _ in rec["stacked"]) == [4, 5] and all(targets[j] for _, j in rec["stacked"])
+    pts = [np.concatenate(p) @ R[i].T + t[i] for i, p in enumerate(parts)]
+    tops = {}
+    for d, j in rec["stacked"]:  # in release order: each clears its target's top and what lies on it already
+        # centred over its target (the boxes' centres are their origins)
+        np.testing.assert_allclose(pts[d][:, :2].mean(axis=0), pts[j][:, :2].mean(axis=0), atol=1e-12)
+        floor = tops.get(j, pts[j][:, 2].max())
+        from synth.drop_geometry import PLACEMENT_GAP_M  # the release clearance, on top of the drop band
+
+        assert floor + 0.002 + PLACEMENT_GAP_M - 1e-12 <= pts[d][:, 2].min() <= floor + 0.004 + PLACEMENT_GAP_M + 1e-12
+        tops[j] = pts[d][:, 2].max()
+    res = simulate_drop(parts, Workspace(), on, np.random.default_rng(0), initial_poses=(R, t))
+    assert res.settled and res.kept.all()
+    rest = [np.concatenate(p) @ res.R[i].T + res.t[i] for i, p in enumerate(parts)]
+    for d, j in rec["stacked"]:  # settled on the target's top face (or on the distractor below), not the table
+        assert rest[d][:, 2].min() > 0.02
+        assert rest[d][:, 2].min() == pytest.approx(rest[j][:, 2].max(), abs=0.003) or j in {
+            jj for dd, jj in rec["stacked"] if dd != d}
+    with pytest.raises(ConfigError, match="stack_fraction"):
+        PhysicsParams(placement="crowded_z", stack_fraction=-0.1)
