@@ -295,7 +295,7 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
                      "mean_rgb": {"synthetic": xa.mean(axis=0).tolist() if len(xa) else None,
                                   "real": xb.mean(axis=0).tolist() if len(xb) else None}}
         elif k == "visibility_per_object":
-            d, extra = _per_object(xa, xb)
+            d, extra = per_object_w1(xa, xb)
             xa, xb = xa[:, 1], xb[:, 1]  # the medians below are of the visible fractions
         elif k == "object_colour":
             xa, xb = xa.reshape(-1, 4), xb.reshape(-1, 4)
@@ -311,7 +311,7 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
     return out
 
 
-def _per_object(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
+def per_object_w1(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
     """Mean over the obj_ids both (N, 2) samples have of the W1 of their visible fractions, and per obj_id
     ``{distance, n, median}`` (NaN distance and no mean when they share no object)."""
     from eval.gap_layout import visibility_by_object

@@ -1,4 +1,6 @@
-"""``s2r gap``: the domain-gap report between two BOP datasets (:mod:`eval.gap`). Registered by posemodels.commands."""
+"""``s2r gap``: the domain-gap report between two BOP datasets (:mod:`eval.gap`), and ``s2r fit-crowding``: a
+crowded placement's gap fitted to a real dataset's visibility (:mod:`eval.crowding_fit`). Registered by
+posemodels.commands."""
 
 from __future__ import annotations
 
@@ -32,6 +34,25 @@ def _cmd_gap(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_fit_crowding(args: argparse.Namespace) -> int:
+    import os
+
+    import numpy as np
+
+    from eval.crowding_fit import fit_crowding, summary
+    from synth.cli import log_to_stderr
+    from synth.files import check_writable_folder
+    from synth.layout_fit import fit_layout
+
+    check_writable_folder(args.out, "--out")
+    log_to_stderr("fit-crowding", args.quiet)
+    found = fit_crowding(args.config, args.dataset, args.gaps, args.out, split=args.split, scenes=args.scenes,
+                         workers=args.workers, sets=args.set, variables=os.environ, progress=not args.quiet)
+    print(summary(found, float(np.median(fit_layout(args.dataset, args.split).visib_fract))))
+    print(f"wrote {args.out}/fit.json (the scenes: {args.out}/gap_K)")
+    return 0
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     g = sub.add_parser(
         "gap", help="domain-gap report (report.html, gap.json) between a synthetic and a real BOP dataset"
@@ -45,3 +66,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-residuals", action="store_true",
                    help="skip the depth residuals and the example frames (no GT renders, no EGL)")
     g.set_defaults(func=_cmd_gap)
+    from eval.crowding_fit import DEFAULT_BANDS, parse_band
+
+    def band(text: str) -> tuple[float, float]:
+        try:
+            return parse_band(text)
+        except ValueError as e:
+            raise argparse.ArgumentTypeError(str(e)) from None
+
+    f = sub.add_parser(
+        "fit-crowding",
+        help="fit a crowded placement's physics.cluster_gap_m to a real dataset's visib_fract (W1 per candidate)",
+    )
+    f.add_argument("config", help="scene config (a YAML path or a preset name) with a crowded physics.placement")
+    f.add_argument("dataset", help="real BOP dataset root (its scene_gt_info.json visib_fract is the target)")
+    f.add_argument("--gaps", nargs="+", type=band, default=list(DEFAULT_BANDS), metavar="LOW,HIGH",
+                   help="candidate physics.cluster_gap_m bands, metres (default: "
+                        + " ".join(f"{lo:g},{hi:g}" for lo, hi in DEFAULT_BANDS) + ")")
+    f.add_argument("--out", required=True, help="folder for the generated scenes (gap_K) and fit.json")
+    f.add_argument("--split", default="test", help="split of the real dataset")
+    f.add_argument("--scenes", type=integer(1), default=8, help="scenes generated per candidate")
+    f.add_argument("--workers", type=integer(1), default=1, help="worker processes of the generation")
+    f.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="more config overrides")
+    f.add_argument("--quiet", action="store_true", help="no progress bars or progress lines")
+    f.set_defaults(func=_cmd_fit_crowding)
