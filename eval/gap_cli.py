@@ -39,17 +39,21 @@ def _cmd_fit_crowding(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from eval.crowding_fit import fit_crowding, summary
+    from eval.crowding_fit import DEFAULT_BANDS, GAP_KEY, fit_crowding, summary
     from synth.cli import log_to_stderr
+    from synth.errors import UserError
     from synth.files import check_writable_folder
     from synth.layout_fit import fit_layout
 
+    if args.values is None and args.key != GAP_KEY:
+        raise UserError(f"--values is needed with --key {args.key} (the default values are {GAP_KEY}'s)")
     check_writable_folder(args.out, "--out")
     log_to_stderr("fit-crowding", args.quiet)
-    found = fit_crowding(args.config, args.dataset, args.gaps, args.out, split=args.split, scenes=args.scenes,
-                         workers=args.workers, sets=args.set, variables=os.environ, progress=not args.quiet)
-    print(summary(found, float(np.median(fit_layout(args.dataset, args.split).visib_fract))))
-    print(f"wrote {args.out}/fit.json (the scenes: {args.out}/gap_K)")
+    found = fit_crowding(args.config, args.dataset, args.out, DEFAULT_BANDS if args.values is None else args.values,
+                         key=args.key, split=args.split, scenes=args.scenes, workers=args.workers, sets=args.set,
+                         variables=os.environ, progress=not args.quiet)
+    print(summary(found, float(np.median(fit_layout(args.dataset, args.split).visib_fract)), args.key))
+    print(f"wrote {args.out}/fit.json (the scenes: {args.out}/candidate_K)")
     return 0
 
 
@@ -66,24 +70,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--no-residuals", action="store_true",
                    help="skip the depth residuals and the example frames (no GT renders, no EGL)")
     g.set_defaults(func=_cmd_gap)
-    from eval.crowding_fit import DEFAULT_BANDS, parse_band
+    from eval.crowding_fit import DEFAULT_BANDS, GAP_KEY, parse_value
 
-    def band(text: str) -> tuple[float, float]:
+    def value(text: str):
         try:
-            return parse_band(text)
+            return parse_value(text)
         except ValueError as e:
             raise argparse.ArgumentTypeError(str(e)) from None
 
     f = sub.add_parser(
         "fit-crowding",
-        help="fit a crowded placement's physics.cluster_gap_m to a real dataset's visib_fract (W1 per candidate)",
+        help="fit a layout knob (default physics.cluster_gap_m) to a real dataset's visib_fract (W1 per candidate)",
     )
-    f.add_argument("config", help="scene config (a YAML path or a preset name) with a crowded physics.placement")
+    f.add_argument("config", help="scene config (a YAML path or a preset name)")
     f.add_argument("dataset", help="real BOP dataset root (its scene_gt_info.json visib_fract is the target)")
-    f.add_argument("--gaps", nargs="+", type=band, default=list(DEFAULT_BANDS), metavar="LOW,HIGH",
-                   help="candidate physics.cluster_gap_m bands, metres (default: "
-                        + " ".join(f"{lo:g},{hi:g}" for lo, hi in DEFAULT_BANDS) + ")")
-    f.add_argument("--out", required=True, help="folder for the generated scenes (gap_K) and fit.json")
+    f.add_argument("--key", default=GAP_KEY, help="the dotted config key swept (e.g. objects.distractors)")
+    f.add_argument("--values", nargs="+", type=value, default=None, metavar="YAML",
+                   help="candidate values of --key (default, for the gap: "
+                        + " ".join(f"[{lo:g},{hi:g}]" for lo, hi in DEFAULT_BANDS) + ")")
+    f.add_argument("--out", required=True, help="folder for the generated scenes (candidate_K) and fit.json")
     f.add_argument("--split", default="test", help="split of the real dataset")
     f.add_argument("--scenes", type=integer(1), default=8, help="scenes generated per candidate")
     f.add_argument("--workers", type=integer(1), default=1, help="worker processes of the generation")

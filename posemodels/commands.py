@@ -44,7 +44,9 @@ EXAMPLES: dict[str, str] = {
     "fit-camera": "s2r fit-camera $BOP_PATH/lmo --split test",
     "calibrate-sensor": "s2r calibrate-sensor $BOP_PATH/lmo --split test --model kinect_v1 --out sensor.yaml",
     "gap": "s2r gap out/lmo_real $BOP_PATH/lmo --out out/gap",
-    "fit-crowding": "s2r fit-crowding lmo_desk $BOP_PATH/lmo --gaps 0,0.005 0,0.01 0,0.03 --out out/fit_crowding",
+    "fit-crowding": "s2r fit-crowding lmo_desk $BOP_PATH/lmo --out out/fit_crowding\n"
+                    "  s2r fit-crowding lmo_desk $BOP_PATH/lmo --key objects.distractors --values [1,2] [2,4] \\\n"
+                    "    --out out/fit_d",
     "show": "s2r show out/lmo_real --split train --out out/show\n"
             "  s2r show $BOP_PATH/lmo --results g2l=results/g2l_lmo-test.csv --worst 20 --out out/show_g2l",
     "zoo": "s2r zoo list\n  s2r predict zoo:NAME --data out/lmo --split test --out results/NAME_lmo-test.csv",
