@@ -120,6 +120,22 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
     return s[d] * u[d]
 
 
+def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int], sel: np.ndarray
+                  ) -> list[tuple[int, int]]:
+    """The ``(distractor, target)`` pairs of the distractors released on a target, in placement order: each
+    distractor with probability ``fraction``, on a target drawn uniformly. With ``fraction`` 0 nothing is drawn
+    (a config without stacking draws as before); else 2 uniforms per object."""
+    if fraction <= 0:
+        return []
+    n = len(sel)
+    on_top = rng.random(n) < fraction
+    pick = rng.random(n)
+    tg = np.flatnonzero(sel)
+    if not len(tg):
+        return []
+    return [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in order if not sel[i] and on_top[i]]
+
+
 def crowded_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
     targets: Sequence[bool] | None = None,
@@ -167,15 +183,8 @@ def crowded_initial_poses(
     sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
     order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
     order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
-    stacked: list[tuple[int, int]] = []  # (distractor, target) released on top of it
-    if params.stack_fraction > 0:  # 2 uniforms per object, only then: a config without it draws as before
-        on_top = rng.random(n) < params.stack_fraction
-        pick = rng.random(n)
-        tg = np.flatnonzero(sel)
-        if len(tg):
-            stacked = [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in order
-                       if not sel[i] and on_top[i]]
-            order = [i for i in order if i not in {d for d, _ in stacked}]
+    stacked = _draw_stacked(rng, params.stack_fraction, order, sel)  # (distractor, target) pairs
+    order = [i for i in order if i not in {d for d, _ in stacked}]
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
