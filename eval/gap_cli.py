@@ -35,15 +35,14 @@ def _cmd_gap(args: argparse.Namespace) -> int:
 
 
 def _cmd_fit_crowding(args: argparse.Namespace) -> int:
+    import json
     import os
-
-    import numpy as np
+    from pathlib import Path
 
     from eval.crowding_fit import DEFAULT_BANDS, GAP_KEY, fit_crowding, summary
     from synth.cli import log_to_stderr
     from synth.errors import UserError
     from synth.files import check_writable_folder
-    from synth.layout_fit import fit_layout
 
     if args.values is None and args.key != GAP_KEY:
         raise UserError(f"--values is needed with --key {args.key} (the default values are {GAP_KEY}'s)")
@@ -52,7 +51,8 @@ def _cmd_fit_crowding(args: argparse.Namespace) -> int:
     found = fit_crowding(args.config, args.dataset, args.out, DEFAULT_BANDS if args.values is None else args.values,
                          key=args.key, split=args.split, scenes=args.scenes, workers=args.workers, sets=args.set,
                          variables=os.environ, progress=not args.quiet)
-    print(summary(found, float(np.median(fit_layout(args.dataset, args.split).visib_fract)), args.key))
+    real = json.loads((Path(args.out) / "fit.json").read_text())["real"]  # measured once, by fit_crowding
+    print(summary(found, real["median"], args.key))
     print(f"wrote {args.out}/fit.json (the scenes: {args.out}/candidate_K)")
     return 0
 

@@ -184,7 +184,7 @@ def crowded_initial_poses(
     order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
     order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
     stacked = _draw_stacked(rng, params.stack_fraction, order, sel)  # (distractor, target) pairs
-    order = [i for i in order if i not in {d for d, _ in stacked}]
+    order = [i for i in order if all(i != d for d, _ in stacked)]
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
