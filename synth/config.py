@@ -277,6 +277,12 @@ def config_from_dict(data: Mapping) -> SceneConfig:
         raise ConfigError(f"physics.placement = {placement!r} with workspace.kind = {cfg.workspace.kind!r}: a crowded "
                           "placement packs the objects at the centre of a table and does not keep them off bin walls; "
                           "allowed: workspace.kind 'table', or another placement")
+    if cfg.sections.physics.crowding_order == "visibility" and (
+            placement not in ("crowded", "crowded_z") or cfg.objects.from_dataset is None):
+        raise ConfigError(f"physics.crowding_order = 'visibility' with physics.placement = {placement!r} and "
+                          f"objects.from_dataset {'unset' if cfg.objects.from_dataset is None else 'set'}: the "
+                          "targets are ordered by the real visibility of their objects in a crowded placement; "
+                          "allowed: a crowded placement with objects.from_dataset, or crowding_order 'random'")
     return cfg
 
 

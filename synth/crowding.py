@@ -21,7 +21,13 @@ clearance drawn from ``physics.scatter_gap_m`` (a few centimetres) from the obje
 LM-O's eggbox stands at the board's corner, away from the other seven. With ``physics.stack_fraction`` > 0 each
 distractor may instead rest on a target: it is released last, centred over a target drawn uniformly, its lowest
 vertex the drop height above the target's highest (as real LM-O's toy car lies on its eggbox, hiding its top
-half), and MuJoCo settles it there or lets it slide off. The cluster is then moved so that the
+half), and MuJoCo settles it there or lets it slide off. With ``physics.crowding_order: visibility`` the targets
+do not take their places in a random order: each draws an *aimed visibility*, one real instance's ``visib_fract``
+of its object, drawn uniformly from ``objects.from_dataset``'s ground truth (:mod:`synth.layout_fit`), and they take
+their places least visible first, so that the objects a real dataset hides most (LM-O's eggbox, ape and driller)
+stand next to the middle, among the others, and those it shows whole stand outside; stacked distractors go on the
+least visible targets first. This aims by rank, not by measurement: the visibility a frame shows depends on its
+view, and ``s2r gap``'s visibility per object shows how close it comes. The cluster is then moved so that the
 mean of its objects' origins (a layout's: its targets') is the workspace centre, where the camera looks. MuJoCo
 starts without contacts; an object released tilted falls against its neighbours and leans on them
 (:func:`rest_record` counts them; LM-O's objects stand upright, and lmo_desk releases them nearly upright, so few
@@ -40,6 +46,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 
+from synth.errors import UserError
 from synth.linalg import matmul
 
 if TYPE_CHECKING:  # annotations only: synth.physics imports this module
@@ -120,11 +127,12 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
     return s[d] * u[d]
 
 
-def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int], sel: np.ndarray
-                  ) -> list[tuple[int, int]]:
+def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int], sel: np.ndarray,
+                  aims: Sequence[float | None] = ()) -> list[tuple[int, int]]:
     """The ``(distractor, target)`` pairs of the distractors released on a target, in placement order: each
-    distractor with probability ``fraction``, on a target drawn uniformly. With ``fraction`` 0 nothing is drawn
-    (a config without stacking draws as before); else 2 uniforms per object."""
+    distractor with probability ``fraction``, on a target drawn uniformly, or with ``aims`` (the targets' aimed
+    visibility) on the least visible target not yet stacked on (then cycling). With ``fraction`` 0 nothing is
+    drawn (a config without stacking draws as before); else 2 uniforms per object."""
     if fraction <= 0:
         return []
     n = len(sel)
@@ -133,12 +141,63 @@ def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int
     tg = np.flatnonzero(sel)
     if not len(tg):
         return []
-    return [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in order if not sel[i] and on_top[i]]
+    chosen = [i for i in order if not sel[i] and on_top[i]]
+    if aims:  # least visible first; ties and targets without an aim in placement order
+        ranked = [i for i in order if sel[i]]
+        return [(d, ranked[k % len(ranked)]) for k, d in enumerate(chosen)]
+    return [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in chosen]
+
+
+def _draw_aims(rng: np.random.Generator, visib: Sequence[np.ndarray | None]) -> list[float | None]:
+    """Per object, one of its real ``visib_fract`` values drawn uniformly (None for an object without any: a
+    distractor); ``len(visib)`` uniforms."""
+    u = rng.random(len(visib))
+    return [None if v is None or not len(v) else float(v[min(int(u[i] * len(v)), len(v) - 1)])
+            for i, v in enumerate(visib)]
+
+
+def _visibility_order(order: list[int], sel: np.ndarray, aims: list[float | None]) -> list[int]:
+    """``order`` (distractors first) with the targets sorted by aimed visibility, least visible first; ties (and
+    targets without an aim, last) keep their random order."""
+    tg = [i for i in order if sel[i]]
+    rank = {i: k for k, i in enumerate(tg)}
+    tg.sort(key=lambda i: (aims[i] is None, aims[i] if aims[i] is not None else 0.0, rank[i]))
+    return [i for i in order if not sel[i]] + tg
+
+
+def _release_stacked(rng: np.random.Generator, stacked: Sequence[tuple[int, int]], xy: np.ndarray, z: np.ndarray,
+                     below: np.ndarray, above: np.ndarray, drop: tuple[float, float]) -> None:
+    """Release each stacked distractor (in place: ``xy`` (N, 2), ``z`` (N,) its centre) centred over its target,
+    clear of the target's top and of whatever was stacked on it before: one uniform (its height) each."""
+    from synth.drop_geometry import PLACEMENT_GAP_M
+
+    tops: dict[int, float] = {}  # target -> the highest point released over it so far
+    for i, j in stacked:
+        xy[i] = xy[j]
+        z[i] = tops.get(j, z[j] + above[j]) + rng.uniform(*drop) + below[i] + PLACEMENT_GAP_M
+        tops[j] = z[i] + above[i]
+
+
+def _placement_order(rng: np.random.Generator, crowding_order: str, sel: np.ndarray,
+                     visib: Sequence[np.ndarray | None] | None) -> tuple[list[int], list[float | None]]:
+    """The order the objects take their places in (distractors first, in the middle) and, with ``crowding_order``
+    ``'visibility'``, the aims (else empty): ``permutation(N)``, then N uniforms only then (a config without it
+    draws as before)."""
+    n = len(sel)
+    order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
+    order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
+    if crowding_order != "visibility":
+        return order, []
+    if visib is None or len(visib) != n:
+        raise UserError(f"physics.crowding_order 'visibility' needs the real visib_fract of each of the {n} "
+                        "objects (objects.from_dataset)")
+    aims = _draw_aims(rng, visib)
+    return _visibility_order(order, sel, aims), aims
 
 
 def crowded_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
-    targets: Sequence[bool] | None = None,
+    targets: Sequence[bool] | None = None, visib: Sequence[np.ndarray | None] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Release poses of a crowded placement (see the module docstring).
 
@@ -149,20 +208,23 @@ def crowded_initial_poses(
         params: ``placement`` (``'crowded'``: object +y up, ``'crowded_z'``: +z up), ``cluster_gap_m``,
             ``upright_tilt_deg``, ``drop_height_m`` (the lowest vertex's height above the table).
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
-            placement order), with ``stack_fraction`` > 0 2 per object (whether a distractor rests on a
-            target, and which), then per object in that order (with ``scatter_fraction`` > 0: 2, whether it
-            stands apart and its clearance then) :data:`SLIDE_DIRECTIONS` + 1 (directions, height); a stacked
-            distractor draws its height only, after the others.
+            placement order), with ``crowding_order`` ``'visibility'`` N (the aims), with ``stack_fraction`` > 0
+            2 per object (whether a distractor rests on a target, and which), then per object in that order
+            (with ``scatter_fraction`` > 0: 2, whether it stands apart and its clearance then)
+            :data:`SLIDE_DIRECTIONS` + 1 (directions, height); a stacked distractor draws its height only, last.
         targets: (N,) bool, a layout's annotated targets (default: all): the others are placed first, in the
             middle, and the targets' object-frame origins' mean is put on the workspace centre, as
             ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
+        visib: per object the real ``visib_fract`` values of its ``obj_id`` (None or empty for none, as a
+            distractor has), read by (and required by) ``crowding_order`` ``'visibility'``.
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
         footprint centre from the workspace centre at release); with ``scatter_fraction`` > 0 ``scattered``
         (the targets set apart), with ``stack_fraction`` > 0 ``stacked`` (``[distractor, target]`` index pairs
-        of the distractors released on a target).
+        of the distractors released on a target), with ``crowding_order`` ``'visibility'`` ``visib_aim`` (per
+        object its aimed visibility, None for a distractor).
     """
     from synth.drop_geometry import PLACEMENT_GAP_M, bounding_spheres, upright_rotation
     from synth.physics_params import PLACEMENT_UP
@@ -181,9 +243,8 @@ def crowded_initial_poses(
     gap = float(rng.uniform(*params.cluster_gap_m))
     clear = max(gap, PLACEMENT_GAP_M)
     sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
-    order = [int(i) for i in rng.permutation(n)]  # each target sometimes in the middle (hidden), sometimes outside
-    order = [i for i in order if not sel[i]] + [i for i in order if sel[i]]  # distractors in the middle
-    stacked = _draw_stacked(rng, params.stack_fraction, order, sel)  # (distractor, target) pairs
+    order, aims = _placement_order(rng, params.crowding_order, sel, visib)
+    stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims)  # (distractor, target) pairs
     order = [i for i in order if all(i != d for d, _ in stacked)]
     xy = np.zeros((n, 2))
     z = np.empty(n)
@@ -200,11 +261,7 @@ def crowded_initial_poses(
             done = order[:k]
             xy[i] = _slide_in(rng, xy[done], h[done], h[i], clear_i)
         z[i] = rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
-    tops: dict[int, float] = {}  # target -> the highest point released over it so far
-    for i, j in stacked:  # centred over target j, clear of its top and of whatever was stacked on it before
-        xy[i] = xy[j]
-        z[i] = tops.get(j, z[j] + above[j]) + rng.uniform(lo, hi) + below[i] + PLACEMENT_GAP_M
-        tops[j] = z[i] + above[i]
+    _release_stacked(rng, stacked, xy, z, below, above, params.drop_height_m)
     c = np.concatenate([xy, z[:, None]], axis=1)
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
     shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
@@ -215,6 +272,8 @@ def crowded_initial_poses(
         record["scattered"] = sorted(apart)  # indices of the targets set apart
     if params.stack_fraction > 0:
         record["stacked"] = [[i, j] for i, j in stacked]
+    if aims:
+        record["visib_aim"] = aims
     return R, t, record
 
 

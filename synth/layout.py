@@ -94,6 +94,7 @@ class SceneAssets:
         target_colors: (C, 3) uint8 pool of target vertex colours (``textures.target_color_clutter``), or None.
         camera_views: views fitted to a real dataset (``camera.from_dataset``), or None.
         target_sets: per scene of ``objects.from_dataset``'s dataset, the library indices of its objects, or None.
+        target_visib: per library object, the sorted real ``visib_fract`` of its obj_id in that dataset, or None.
     """
 
     library: list[ObjectModel]
@@ -105,6 +106,7 @@ class SceneAssets:
     target_colors: np.ndarray | None
     camera_views: CameraViews | None
     target_sets: tuple[np.ndarray, ...] | None = None
+    target_visib: tuple[np.ndarray, ...] | None = None
 
 
 def _relative_to(path: str | os.PathLike, config_dir: str | os.PathLike | None) -> Path:
@@ -154,13 +156,14 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
         if not root.is_absolute() and config_dir is not None:
             root = (Path(config_dir) / root).resolve()
         camera_views = fit_camera_views(root, fd.split)
-    target_sets = None  # objects.from_dataset: the object sets of the dataset's scenes
+    target_sets = target_visib = None  # objects.from_dataset: the object sets of the dataset's scenes
     if cfg.objects.from_dataset is not None:
         from synth.layout_fit import fit_layout
 
         od = cfg.objects.from_dataset
-        target_sets = fit_layout(_relative_to(od.path, config_dir).resolve(), od.split).target_sets(
-            [m.obj_id for m in library])
+        fit = fit_layout(_relative_to(od.path, config_dir).resolve(), od.split)
+        target_sets = fit.target_sets([m.obj_id for m in library])
+        target_visib = fit.visib_per_object([m.obj_id for m in library])
     # background room and textures (synth.background, synth.textures); None: the plain table of old
     background_params, texture_params = cfg.sections.background, cfg.sections.textures
     texture_source = None
@@ -177,7 +180,7 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
                 if getattr(m.mesh.visual, "vertex_colors", None) is not None]
         target_colors = np.concatenate(cols).astype(np.uint8) if cols else None
     return SceneAssets(library, distractors, clutter_models, background_params, texture_params, texture_source,
-                       target_colors, camera_views, target_sets)
+                       target_colors, camera_views, target_sets, target_visib)
 
 
 class LayoutBuilder:
@@ -210,7 +213,9 @@ class LayoutBuilder:
         keys = [target_key(i) for i in tgt] + [distractor_key(i) for i in dis]
         annotated = np.array([True] * len(tgt) + [False] * len(dis))
         parts = [self.collision(k, m) for k, m in zip(keys, models, strict=True)]
-        drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated)
+        tv = self.assets.target_visib
+        visib = None if tv is None else [tv[i] for i in tgt] + [None] * len(dis)
+        drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated, visib)
         keep = np.asarray(drop.kept, dtype=bool)
         physics = {
             "settled": bool(drop.settled) and physics.get("settled", True),
@@ -243,9 +248,11 @@ class LayoutBuilder:
                            physics=physics, lighting_states=tuple(states), background=background,
                            textured=self.assets.texture_params is not None)
 
-    def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray):
+    def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray,
+              visib: list | None = None):
         """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room); a crowded placement
-        puts the distractors in the middle and centres the ``annotated`` targets
+        puts the distractors in the middle and centres the ``annotated`` targets, ordered by ``visib`` (per object
+        its real ``visib_fract`` values) under ``crowding_order: visibility``
         (:func:`synth.crowding.crowded_initial_poses`).
 
         Returns the targets' :class:`synth.physics.DropResult`, the room (None unless clutter physics built it)
@@ -258,7 +265,8 @@ class LayoutBuilder:
             bodies = clutter_bodies(room)
         release, record = None, {}
         if self.physics_params.placement in CROWDED:  # the targets' centroid where the camera looks
-            R0, t0, record = crowded_initial_poses(parts, self.workspace, self.physics_params, rng, annotated)
+            R0, t0, record = crowded_initial_poses(parts, self.workspace, self.physics_params, rng, annotated,
+                                                       visib)
             release = (R0, t0)
         if not bodies:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rng, initial_poses=release)

@@ -68,6 +68,11 @@ class LayoutFit:
             raise UserError(NO_LIBRARY_OBJECT.format(source=self.source, ids=ids, lib=sorted(index)))
         return tuple(sets)
 
+    def visib_per_object(self, library_ids: Sequence[int]) -> tuple[np.ndarray, ...]:
+        """Per library object (in library order), the sorted real ``visib_fract`` of its ``obj_id`` ((0,) when the
+        dataset has none): what ``physics.crowding_order: visibility`` draws a target's aimed visibility from."""
+        return tuple(np.sort(self.visib_fract[self.visib_obj_ids == int(o)]) for o in library_ids)
+
     def summary(self) -> str:
         """Printable lines: objects per scene and per frame, visibility quantiles (all and per object)."""
         sizes = [len(s) for s in self.scene_objects]

@@ -14,6 +14,7 @@ from synth.params import param_choice, param_pair, param_range, params_from_dict
 
 PLACEMENTS = ("random", "upright", "upright_z", "crowded", "crowded_z")  # PhysicsParams.placement
 CROWDED = ("crowded", "crowded_z")  # packed close together at the centre (synth.crowding)
+CROWDING_ORDERS = ("random", "visibility")  # PhysicsParams.crowding_order
 # upright placements and the object axis each stands on (synth.drop_geometry.UP_AXES)
 PLACEMENT_UP = {"upright": "y", "upright_z": "z", "crowded": "y", "crowded_z": "z"}
 
@@ -79,6 +80,11 @@ class PhysicsParams:
         a target drawn uniformly, centred over it, instead of in the middle of the cluster, as real LM-O's toy
         car rests on its eggbox; MuJoCo settles it there or lets it slide off. 0 (the default) draws nothing,
         in [0, 1].
+    crowding_order
+        crowded placement: the order the targets take their places in, ``'random'`` (the default) or
+        ``'visibility'``: each target draws an aimed visibility from the real ``visib_fract`` of its object in
+        ``objects.from_dataset``'s ground truth (required then), and the least visible take their places first,
+        next to the middle; stacked distractors go on the least visible targets (:mod:`synth.crowding`).
     upright_tilt_deg
         (low, high) tilt of an upright release, degrees, drawn uniformly, 0 <= low <= high <= 90
         (ignored for ``'random'``).
@@ -111,6 +117,7 @@ class PhysicsParams:
     scatter_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
     stack_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
+    crowding_order: str = field(default="random", metadata=param_choice(*CROWDING_ORDERS))
 
     def __post_init__(self) -> None:
         validate_dataclass(self, "physics")

@@ -16,7 +16,7 @@ from scipy.spatial import ConvexHull
 from synth import bop
 from synth.config import config_from_dict
 from synth.crowding import crowded_initial_poses
-from synth.errors import ConfigError
+from synth.errors import ConfigError, UserError
 from synth.generate import generate, tree_hashes
 from synth.geometry import backproject_depth, pixel_grid_K, transform_points
 from synth.physics import PhysicsParams, Workspace, simulate_drop
@@ -49,8 +49,8 @@ def _distance_2d(a: np.ndarray, b: np.ndarray) -> float:
     return float(min(d1, d2))
 
 
-def _footprints(R: np.ndarray, t: np.ndarray) -> list[np.ndarray]:
-    return [(np.concatenate(p) @ R[i].T + t[i])[:, :2] for i, p in enumerate(PARTS)]
+def _footprints(R: np.ndarray, t: np.ndarray, parts=PARTS) -> list[np.ndarray]:
+    return [(np.concatenate(p) @ R[i].T + t[i])[:, :2] for i, p in enumerate(parts)]
 
 
 def test_crowded_release_packs_the_footprints_the_drawn_gap_apart():
@@ -279,3 +279,57 @@ def test_stacked_distractors_rest_on_their_target_and_stack_off_draws_as_before(
             jj for dd, jj in rec["stacked"] if dd != d}
     with pytest.raises(ConfigError, match="stack_fraction"):
         PhysicsParams(placement="crowded_z", stack_fraction=-0.1)
+
+
+EIGHT = PARTS + [_box(0.025, 0.035, 0.04), _box(0.03, 0.02, 0.07), _box(0.02, 0.03, 0.05)]
+
+
+def _order_params(**kw) -> PhysicsParams:
+    return PhysicsParams(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0), **kw)
+
+
+def test_visibility_order_places_the_least_visible_targets_first_in_the_middle():
+    aims = [0.9, 0.3, 0.95, 0.5, 0.8, 0.2, 0.99, 0.7]
+    visib = [np.array([a]) for a in aims]  # one real value per object: the aim drawn is that value
+    rng = np.random.default_rng
+    off = crowded_initial_poses(EIGHT, Workspace(), _order_params(), rng(4))
+    same = crowded_initial_poses(EIGHT, Workspace(), _order_params(), rng(4), visib=visib)
+    assert off[1].tobytes() == same[1].tobytes() and "visib_aim" not in same[2]  # random order ignores visib
+    on = _order_params(crowding_order="visibility")
+    ranks = []
+    for aim_list in (aims, aims[::-1]):
+        R, t, rec = crowded_initial_poses(EIGHT, Workspace(), on, rng(4), visib=[np.array([a]) for a in aim_list])
+        assert rec["visib_aim"] == aim_list
+        c = np.array([f.mean(axis=0) for f in _footprints(R, t, EIGHT)])
+        dist = np.linalg.norm(c - c.mean(axis=0), axis=1)
+        least, most = int(np.argmin(aim_list)), int(np.argmax(aim_list))
+        assert dist[least] < np.median(dist) < dist[most], (aim_list, dist)
+        ranks.append(np.argsort(dist))
+    assert not np.array_equal(ranks[0], ranks[1])  # the aims, not the seed, decide who stands in the middle
+    # many real values: the aim is one of them, each drawn (uniformly) across scenes
+    many = [np.linspace(0.1, 0.9, 9)] * len(EIGHT)
+    drawn = {a for s in range(30) for a in crowded_initial_poses(EIGHT, Workspace(), on, rng(s), visib=many)[2]
+             ["visib_aim"]}
+    assert drawn == set(np.linspace(0.1, 0.9, 9).tolist())
+
+
+def test_visibility_order_stacks_on_the_least_visible_target_and_needs_the_real_values():
+    parts = PARTS[:4] + [_box(0.015, 0.015, 0.01)]
+    targets = [True, True, True, True, False]
+    visib = [np.array([0.9]), np.array([0.6]), np.array([0.2]), np.array([0.7]), None]
+    on = _order_params(crowding_order="visibility", stack_fraction=1.0, drop_height_m=(0.002, 0.004))
+    rec = crowded_initial_poses(parts, Workspace(), on, np.random.default_rng(1), targets, visib)[2]
+    assert rec["stacked"] == [[4, 2]] and rec["visib_aim"] == [0.9, 0.6, 0.2, 0.7, None]
+    with pytest.raises(UserError, match="crowding_order 'visibility' needs the real visib_fract of each of the 5"):
+        crowded_initial_poses(parts, Workspace(), on, np.random.default_rng(1), targets)
+    with pytest.raises(ConfigError, match="crowding_order"):
+        PhysicsParams(placement="crowded_z", crowding_order="hidden")
+    d = tiny_scene_config(seed=1, num_objects=2)
+    d["physics"] = {"placement": "crowded_z", "crowding_order": "visibility"}
+    d["workspace"] = {"kind": "table", "half_extent": [0.3, 0.3]}
+    with pytest.raises(ConfigError, match="crowding_order = 'visibility' .* objects.from_dataset unset"):
+        config_from_dict(d)
+    d["physics"]["placement"] = "upright_z"
+    d["objects"] = {"from_dataset": {"path": "x"}}
+    with pytest.raises(ConfigError, match="crowding_order = 'visibility' with physics.placement = 'upright_z'"):
+        config_from_dict(d)

@@ -3,6 +3,8 @@ draws a real scene's objects; camera.from_dataset.look_at: objects applies the f
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -114,3 +116,25 @@ def test_disk_and_memory_estimates_count_the_dataset_scenes_targets(smoke_datase
     missing = config_from_dict({"objects": {"from_dataset": {"path": str(tmp_path / "none")}}})
     assert most_targets(missing.objects) == MAX_TARGETS  # refused by name later, when generation reads it
     assert most_targets(config_from_dict({"objects": {"targets": [2, 5]}}).objects) == 5
+
+
+def test_visibility_order_draws_each_targets_aim_from_its_own_objects_real_visibility(smoke_dataset, tmp_path):
+    fit = fit_layout(smoke_dataset, "train")
+    per_obj = fit.visib_per_object([1, 2, 3, 4, 5, 6, 99])
+    for o, v in zip([1, 2, 3, 4, 5, 6], per_obj, strict=False):
+        assert v.tolist() == sorted(fit.visib_fract[fit.visib_obj_ids == o].tolist())
+    assert per_obj[-1].shape == (0,)  # an obj_id the dataset does not hold: no value
+    d = _fitted_config(smoke_dataset, "objects")
+    d["physics"]["crowding_order"] = "visibility"
+    d["objects"]["distractors"] = [1, 1]
+    generate(config_from_dict(d), tmp_path, workers=1, progress=False)
+    ds = bop.BopDataset(tmp_path)
+    for sid in ds.scene_ids("train"):
+        sc = ds.scene("train", sid)
+        cond = json.loads((tmp_path / "train" / f"{sid:06d}" / "scene_conditions.json").read_text())
+        aims = cond[str(min(sc.gt))]["physics"]["crowding"]["visib_aim"]
+        assert aims[-1] is None and all(a is not None for a in aims[:-1])  # the distractor has none
+        ids = [g.obj_id for g in sc.gt[min(sc.gt)]]  # the kept targets, in object order (none is removed here)
+        assert len(ids) == len(aims) - 1
+        for o, a in zip(ids, aims, strict=False):
+            assert a in per_obj[o - 1].tolist(), (o, a)
