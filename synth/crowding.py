@@ -21,7 +21,8 @@ clearance drawn from ``physics.scatter_gap_m`` (a few centimetres) from the obje
 LM-O's eggbox stands at the board's corner, away from the other seven. With ``physics.stack_fraction`` > 0 each
 distractor may instead rest on a target: it is released last, centred over a target drawn uniformly, its lowest
 vertex the drop height above the target's highest (as real LM-O's toy car lies on its eggbox, hiding its top
-half), and MuJoCo settles it there or lets it slide off. With ``physics.crowding_order: visibility`` the targets
+half), and MuJoCo settles it there or lets it slide off; ``physics.stack_on`` (obj_ids) limits the targets it is
+released on to those objects, when the scene holds any. With ``physics.crowding_order: visibility`` the targets
 do not take their places in a random order: each draws an *aimed visibility*, one real instance's ``visib_fract``
 of its object, drawn uniformly from ``objects.from_dataset``'s ground truth (:mod:`synth.layout_fit`), and they take
 their places least visible first, so that the objects a real dataset hides most (LM-O's eggbox, ape and driller)
@@ -128,22 +129,24 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
 
 
 def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int], sel: np.ndarray,
-                  aims: Sequence[float | None] = ()) -> list[tuple[int, int]]:
+                  aims: Sequence[float | None] = (), on: np.ndarray | None = None) -> list[tuple[int, int]]:
     """The ``(distractor, target)`` pairs of the distractors released on a target, in placement order: each
     distractor with probability ``fraction``, on a target drawn uniformly, or with ``aims`` (the targets' aimed
-    visibility) on the least visible target not yet stacked on (then cycling). With ``fraction`` 0 nothing is
-    drawn (a config without stacking draws as before); else 2 uniforms per object."""
+    visibility) on the least visible target not yet stacked on (then cycling); ``on`` ((N,) bool, when any
+    target is marked) limits the targets to those marked. With ``fraction`` 0 nothing is drawn (a config
+    without stacking draws as before); else 2 uniforms per object."""
     if fraction <= 0:
         return []
     n = len(sel)
     on_top = rng.random(n) < fraction
     pick = rng.random(n)
-    tg = np.flatnonzero(sel)
+    eligible = sel if on is None or not (sel & on).any() else sel & on
+    tg = np.flatnonzero(eligible)
     if not len(tg):
         return []
     chosen = [i for i in order if not sel[i] and on_top[i]]
     if aims:  # least visible first; ties and targets without an aim in placement order
-        ranked = [i for i in order if sel[i]]
+        ranked = [i for i in order if eligible[i]]
         return [(d, ranked[k % len(ranked)]) for k, d in enumerate(chosen)]
     return [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in chosen]
 
@@ -198,6 +201,7 @@ def _placement_order(rng: np.random.Generator, crowding_order: str, sel: np.ndar
 def crowded_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
     targets: Sequence[bool] | None = None, visib: Sequence[np.ndarray | None] | None = None,
+    obj_ids: Sequence[int] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Release poses of a crowded placement (see the module docstring).
 
@@ -217,6 +221,7 @@ def crowded_initial_poses(
             ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
         visib: per object the real ``visib_fract`` values of its ``obj_id`` (None or empty for none, as a
             distractor has), read by (and required by) ``crowding_order`` ``'visibility'``.
+        obj_ids: per object its ``obj_id``, read by ``stack_on`` (without them it is ignored).
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
@@ -244,7 +249,8 @@ def crowded_initial_poses(
     clear = max(gap, PLACEMENT_GAP_M)
     sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
     order, aims = _placement_order(rng, params.crowding_order, sel, visib)
-    stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims)  # (distractor, target) pairs
+    on = None if not params.stack_on or obj_ids is None else np.isin(np.asarray(obj_ids), params.stack_on)
+    stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims, on)  # (distractor, target) pairs
     order = [i for i in order if all(i != d for d, _ in stacked)]
     xy = np.zeros((n, 2))
     z = np.empty(n)

@@ -215,7 +215,8 @@ class LayoutBuilder:
         parts = [self.collision(k, m) for k, m in zip(keys, models, strict=True)]
         tv = self.assets.target_visib
         visib = None if tv is None else [tv[i] for i in tgt] + [None] * len(dis)
-        drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated, visib)
+        drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated, visib,
+                                         [int(m.obj_id) for m in models])
         keep = np.asarray(drop.kept, dtype=bool)
         physics = {
             "settled": bool(drop.settled) and physics.get("settled", True),
@@ -249,11 +250,11 @@ class LayoutBuilder:
                            textured=self.assets.texture_params is not None)
 
     def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray,
-              visib: list | None = None):
+              visib: list | None = None, obj_ids: list[int] | None = None):
         """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room); a crowded placement
         puts the distractors in the middle and centres the ``annotated`` targets, ordered by ``visib`` (per object
-        its real ``visib_fract`` values) under ``crowding_order: visibility``
-        (:func:`synth.crowding.crowded_initial_poses`).
+        its real ``visib_fract`` values) under ``crowding_order: visibility``, stacking on the ``obj_ids`` of
+        ``stack_on`` (:func:`synth.crowding.crowded_initial_poses`).
 
         Returns the targets' :class:`synth.physics.DropResult`, the room (None unless clutter physics built it)
         and the clutter's part of the physics record (``settled`` and the ``clutter_*`` keys; empty without).
@@ -266,7 +267,7 @@ class LayoutBuilder:
         release, record = None, {}
         if self.physics_params.placement in CROWDED:  # the targets' centroid where the camera looks
             R0, t0, record = crowded_initial_poses(parts, self.workspace, self.physics_params, rng, annotated,
-                                                       visib)
+                                                       visib, obj_ids)
             release = (R0, t0)
         if not bodies:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rng, initial_poses=release)

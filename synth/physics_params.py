@@ -80,6 +80,10 @@ class PhysicsParams:
         a target drawn uniformly, centred over it, instead of in the middle of the cluster, as real LM-O's toy
         car rests on its eggbox; MuJoCo settles it there or lets it slide off. 0 (the default) draws nothing,
         in [0, 1].
+    stack_on
+        obj_ids (each >= 1) of the targets a stacked distractor is released on (as real LM-O's toy car always
+        rests on its eggbox, obj_id 10); empty (the default): any target. A scene that holds none of them
+        stacks on any target.
     crowding_order
         crowded placement: the order the targets take their places in, ``'random'`` (the default) or
         ``'visibility'``: each target draws an aimed visibility from the real ``visib_fract`` of its object in
@@ -117,6 +121,7 @@ class PhysicsParams:
     scatter_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
     stack_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
+    stack_on: tuple[int, ...] = field(default=(), metadata=param_range(1))
     crowding_order: str = field(default="random", metadata=param_choice(*CROWDING_ORDERS))
 
     def __post_init__(self) -> None:

@@ -333,3 +333,24 @@ def test_visibility_order_stacks_on_the_least_visible_target_and_needs_the_real_
     d["objects"] = {"from_dataset": {"path": "x"}}
     with pytest.raises(ConfigError, match="crowding_order = 'visibility' with physics.placement = 'upright_z'"):
         config_from_dict(d)
+
+
+def test_stack_on_releases_the_stacked_distractors_on_the_listed_objects_only():
+    parts = PARTS[:4] + [_box(0.015, 0.015, 0.01), _box(0.02, 0.01, 0.008)]
+    targets = [True, True, True, True, False, False]
+    ids = [1, 5, 10, 12, 101, 102]
+
+    def stacked(seed: int, on: tuple, obj_ids=ids) -> list:
+        p = _order_params(stack_fraction=1.0, stack_on=on, drop_height_m=(0.002, 0.004))
+        return crowded_initial_poses(parts, Workspace(), p, np.random.default_rng(seed), targets,
+                                     obj_ids=obj_ids)[2]["stacked"]
+
+    assert {j for s in range(12) for _, j in stacked(s, (10,))} == {2}  # obj_id 10 is object 2
+    assert {j for s in range(12) for _, j in stacked(s, (5, 12))} == {1, 3}
+    anywhere = {j for s in range(12) for _, j in stacked(s, ())}
+    assert anywhere == {0, 1, 2, 3}
+    # none of the listed objects in the scene (or no obj_ids given): any target, the same draws as without
+    assert [stacked(s, (99,)) for s in range(4)] == [stacked(s, ()) for s in range(4)]
+    assert [stacked(s, (10,), None) for s in range(4)] == [stacked(s, ()) for s in range(4)]
+    with pytest.raises(ConfigError, match=r"physics.stack_on\[0\] = 0 is out of range"):
+        PhysicsParams(placement="crowded_z", stack_on=[0])
