@@ -272,6 +272,12 @@ def crowded_initial_poses(
     t = c - matmul(R, centres[:, :, None])[:, :, 0]
     shift = t[sel, :2].mean(axis=0) if sel.any() else np.zeros(2)
     xy, t[:, :2] = xy - shift, t[:, :2] - shift
+    return R, t, _record(params, gap, xy, apart, stacked, aims)
+
+
+def _record(params: PhysicsParams, gap: float, xy: np.ndarray, apart: list[int], stacked: list[tuple[int, int]],
+            aims: list[float | None]) -> dict:
+    """What a crowded release drew (:func:`crowded_initial_poses`' record); ``xy`` (N, 2): footprint centres."""
     radius = float(np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2).max())
     record = {"placement": params.placement, "gap_m": gap, "radius_m": radius}
     if params.scatter_fraction > 0:
@@ -280,7 +286,7 @@ def crowded_initial_poses(
         record["stacked"] = [[i, j] for i, j in stacked]
     if aims:
         record["visib_aim"] = aims
-    return R, t, record
+    return record
 
 
 def rest_record(R: np.ndarray, kept: np.ndarray, placement: str) -> dict:
