@@ -93,6 +93,13 @@ physics:
   # depth_in_boxes 24.0 mm (24.4); 0-10 mm: 0.073 and 23.3; 2-3 distractors: 0.065 and 26.9 (more occluders in
   # the boxes than real frame 3, the one real frame with depth, shows); targets first, widest first: 0.041, 35.3
   cluster_gap_m: [0.0, 0.005]
+  # the targets take their places least visible first (synth.crowding): each draws an aimed visibility from its
+  # own object's real visib_fract in objects.from_dataset (LM-O hides its ape and eggbox most, median 40 % and
+  # 46 % visible, and shows its duck and holepuncher whole), so the most hidden stand next to the middle.
+  # s2r gap (test split): visible fraction per object W1 0.152 -> 0.139, visibility 0.053 -> 0.059, depth in
+  # boxes 25.7 -> 26.3 mm; real LM-O detector mAP@0.5 at the issue's budget, seeds 0-3: 0.392, 0.381, 0.396,
+  # 0.406 -> 0.442, 0.394, 0.409, 0.433 (docs/benchmarks/DETECTOR.md)
+  crowding_order: visibility
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
