@@ -136,12 +136,16 @@ class _Sigint:
     A KeyboardInterrupt that lands where Python cannot raise it (a fork handler when a data-loader worker
     starts, a ``__del__``) would print "Exception ignored ... Traceback": the unraisable hook keeps those
     quiet and deliver the interrupt again a moment later, where it can be raised; so does the thread hook
-    for helper threads that fail once the worker processes they serve are gone.
+    for helper threads that fail once the worker processes they serve are gone. A forked child inherits the
+    handler: Ctrl-C that reaches it (the whole process group gets it) while multiprocessing is still starting
+    it, before its target runs, is dropped there (raised, multiprocessing prints it as a traceback), since the
+    parent gets the same signal and stops its workers.
     """
 
     def __init__(self) -> None:
         self.received = False
         self.deferred = False
+        self._pid = os.getpid()
         self._previous = None
         self._previous_hook = None
         self._previous_thread_hook = None
@@ -177,9 +181,26 @@ class _Sigint:
         timer.start()
 
     def _handle(self, signum, frame) -> None:
+        if os.getpid() != self._pid and _starting_child(frame):
+            return  # a forked worker not yet running its target: the parent stops it
         self.received = True
         if not self.deferred:
             raise KeyboardInterrupt
+
+
+_PROCESS_PY = os.path.join("multiprocessing", "process.py")
+
+
+def _starting_child(frame) -> bool:
+    """Whether ``frame`` runs inside multiprocessing's ``BaseProcess._bootstrap`` but not inside the ``run`` it
+    calls (a child's start-up: its fork handlers, stdio and finaliser set-up; or its exit)."""
+    callee = None
+    while frame is not None:
+        code = frame.f_code
+        if code.co_name == "_bootstrap" and code.co_filename.endswith(_PROCESS_PY):
+            return callee is None or callee.f_code.co_name != "run"
+        callee, frame = frame, frame.f_back
+    return False
 
 
 def _interrupted(command: str, argv: list[str]) -> int:

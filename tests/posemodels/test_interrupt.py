@@ -3,9 +3,16 @@ line with how to go on, no traceback from any process, and what is on disk lets 
 
 from __future__ import annotations
 
+import multiprocessing
+import multiprocessing.util
+import os
+import signal
+from pathlib import Path
+
 import pytest
 import torch
 
+from posemodels import commands
 from posemodels.commands import main as s2r
 from tests.cli_interrupt import assert_clean_interrupt, interrupt, marker_prelude
 from tests.posemodels.test_checkpoint_errors import OPTS, small_run  # noqa: F401  (module fixture)
@@ -32,3 +39,37 @@ def test_ctrl_c_in_predict_writes_nothing(small_run, smoke_root, tmp_path):  # n
                   prelude=marker_prelude("posemodels.predict", "write_results", marker))  # after the predictions
     assert_clean_interrupt(r, "predict", "nothing was written half-way; run again: s2r predict")
     assert not out.exists()
+
+
+class _Hook:
+    """Sends this process SIGINT from multiprocessing's after-fork handlers, in a child's start-up."""
+
+    def __call__(self, _obj) -> None:
+        os.kill(os.getpid(), signal.SIGINT)
+
+
+def _child(path: str, interrupt_in_target: bool) -> None:
+    if interrupt_in_target:
+        os.kill(os.getpid(), signal.SIGINT)  # raises KeyboardInterrupt here, in the target, as before
+    Path(path).write_text("ran")
+
+
+def test_ctrl_c_reaching_a_forked_worker_in_its_start_up_is_left_to_the_parent(tmp_path, capfd):
+    """A data-loader worker forked just as Ctrl-C reaches the process group used to raise the dispatcher's
+    KeyboardInterrupt inside multiprocessing's fork handlers, which printed 'Process Process-N: Traceback'
+    (the flake of test_ctrl_c_in_train_with_loader_workers_then_resume); the start-up now lets it pass, and a
+    child's own target still gets it."""
+    ctx = multiprocessing.get_context("fork")
+    hook = _Hook()
+    with commands._Sigint():
+        multiprocessing.util.register_after_fork(hook, hook)
+        p = ctx.Process(target=_child, args=(str(tmp_path / "a"), False))
+        p.start()
+        p.join(20)
+        q = ctx.Process(target=_child, args=(str(tmp_path / "b"), True))
+        q.start()
+        q.join(20)
+    err = capfd.readouterr().err
+    assert p.exitcode == 0 and (tmp_path / "a").read_text() == "ran", err
+    assert q.exitcode == 1 and not (tmp_path / "b").exists() and "KeyboardInterrupt" in err
+    assert err.count("Traceback") == 1  # the target's, not a start-up's
