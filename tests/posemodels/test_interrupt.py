@@ -41,11 +41,13 @@ def test_ctrl_c_in_predict_writes_nothing(small_run, smoke_root, tmp_path):  # n
     assert not out.exists()
 
 
-class _Hook:
-    """Sends this process SIGINT from multiprocessing's after-fork handlers, in a child's start-up."""
+class _Token:
+    """What the after-fork handler below is registered on: while it lives, every fork runs the handler."""
 
-    def __call__(self, _obj) -> None:
-        os.kill(os.getpid(), signal.SIGINT)
+
+def _sigint_self(_token: _Token) -> None:
+    """An after-fork handler: sends the new child SIGINT in its start-up."""
+    os.kill(os.getpid(), signal.SIGINT)
 
 
 def _child(path: str, interrupt_in_target: bool) -> None:
@@ -60,15 +62,19 @@ def test_ctrl_c_reaching_a_forked_worker_in_its_start_up_is_left_to_the_parent(t
     (the flake of test_ctrl_c_in_train_with_loader_workers_then_resume); the start-up now lets it pass, and a
     child's own target still gets it."""
     ctx = multiprocessing.get_context("fork")
-    hook = _Hook()
-    with commands._Sigint():
-        multiprocessing.util.register_after_fork(hook, hook)
-        p = ctx.Process(target=_child, args=(str(tmp_path / "a"), False))
-        p.start()
-        p.join(20)
-        q = ctx.Process(target=_child, args=(str(tmp_path / "b"), True))
-        q.start()
-        q.join(20)
+    token = _Token()
+    multiprocessing.util.register_after_fork(token, _sigint_self)  # held weakly: gone with the token
+    try:
+        with commands._Sigint():
+            p = ctx.Process(target=_child, args=(str(tmp_path / "a"), False))
+            p.start()
+            p.join(20)
+            q = ctx.Process(target=_child, args=(str(tmp_path / "b"), True))
+            q.start()
+            q.join(20)
+    finally:
+        del token  # later forks of this test process (data-loader workers) must not get the SIGINT
+    assert not any(f is _sigint_self for _, _, f in multiprocessing.util._afterfork_registry)
     err = capfd.readouterr().err
     assert p.exitcode == 0 and (tmp_path / "a").read_text() == "ran", err
     assert q.exitcode == 1 and not (tmp_path / "b").exists() and "KeyboardInterrupt" in err
