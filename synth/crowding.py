@@ -161,10 +161,8 @@ def _draw_aims(rng: np.random.Generator, visib: Sequence[np.ndarray | None]) -> 
 
 def _visibility_order(order: list[int], sel: np.ndarray, aims: list[float | None]) -> list[int]:
     """``order`` (distractors first) with the targets sorted by aimed visibility, least visible first; ties (and
-    targets without an aim, last) keep their random order."""
-    tg = [i for i in order if sel[i]]
-    rank = {i: k for k, i in enumerate(tg)}
-    tg.sort(key=lambda i: (aims[i] is None, aims[i] if aims[i] is not None else 0.0, rank[i]))
+    targets without an aim, last) keep their random order (a stable sort)."""
+    tg = sorted((i for i in order if sel[i]), key=lambda i: (aims[i] is None, aims[i] or 0.0))
     return [i for i in order if not sel[i]] + tg
 
 
