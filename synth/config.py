@@ -283,6 +283,10 @@ def config_from_dict(data: Mapping) -> SceneConfig:
                           f"objects.from_dataset {'unset' if cfg.objects.from_dataset is None else 'set'}: the "
                           "targets are ordered by the real visibility of their objects in a crowded placement; "
                           "allowed: a crowded placement with objects.from_dataset, or crowding_order 'random'")
+    if cfg.sections.physics.stack_models and placement not in ("crowded", "crowded_z"):
+        raise ConfigError(f"physics.stack_models = {list(cfg.sections.physics.stack_models)} with physics.placement = "
+                          f"{placement!r}: they are released on a target of a crowded placement; allowed: "
+                          "placement 'crowded' or 'crowded_z', or no stack_models")
     return cfg
 
 

@@ -5,34 +5,34 @@ each other, and hide each other: the median object is 84 % visible (``s2r fit-ca
 released anywhere on the table (:func:`synth.physics.sample_initial_poses`) stand apart and are 99 % visible.
 
 :func:`crowded_initial_poses` releases them as a cluster. Each object gets an upright rotation
-(:func:`synth.physics.upright_rotation`, tilted by ``physics.upright_tilt_deg``); its *footprint* is the
-projection of its collision parts on the table, described by its support function along
-:data:`FOOTPRINT_AXES` fixed directions. The objects take their places in a random order (so that each target is
-sometimes in the middle, hidden, and sometimes outside), the unannotated ones (distractors) first, in the middle,
-as LM-O's unannotated benchvise stands among its eight objects: the first at the centre, each next one slides in
-towards the centre along :data:`SLIDE_DIRECTIONS` random rays and stops at the first point where, along one of
-the fixed directions, it is separated from every placed footprint by at least the scene's gap (a separating-axis
-test: a certificate that the projections, and so the 3-D parts, are at least that far apart). Per ray and placed
-footprint the points that fail the test form one open interval, found in closed form (:func:`_blocked`), so the
-stop is exact, not stepped. The ray that stops nearest the centre wins. The gap is drawn once per scene from
-``physics.cluster_gap_m``: the knob that sets how tightly the scene is packed, and so how much the objects
-hide each other. With ``physics.scatter_fraction`` > 0 each target may instead stand apart: it stops at a
-clearance drawn from ``physics.scatter_gap_m`` (a few centimetres) from the objects placed before it, as real
-LM-O's eggbox stands at the board's corner, away from the other seven. With ``physics.stack_fraction`` > 0 each
-distractor may instead rest on a target: it is released last, centred over a target drawn uniformly, its lowest
-vertex the drop height above the target's highest (as real LM-O's toy car lies on its eggbox, hiding its top
-half), and MuJoCo settles it there or lets it slide off; ``physics.stack_on`` (obj_ids) limits the targets it is
-released on to those objects, when the scene holds any. With ``physics.crowding_order: visibility`` the targets
-do not take their places in a random order: each draws an *aimed visibility*, one real instance's ``visib_fract``
-of its object, drawn uniformly from ``objects.from_dataset``'s ground truth (:mod:`synth.layout_fit`), and they take
-their places least visible first, so that the objects a real dataset hides most (LM-O's eggbox, ape and driller)
-stand next to the middle, among the others, and those it shows whole stand outside; stacked distractors go on the
-least visible targets first. This aims by rank, not by measurement: the visibility a frame shows depends on its
-view, and ``s2r gap``'s visibility per object shows how close it comes. The cluster is then moved so that the
-mean of its objects' origins (a layout's: its targets') is the workspace centre, where the camera looks. MuJoCo
-starts without contacts; an object released tilted falls against its neighbours and leans on them
-(:func:`rest_record` counts them; LM-O's objects stand upright, and lmo_desk releases them nearly upright, so few
-lean there).
+(:func:`synth.physics.upright_rotation`, tilted by ``physics.upright_tilt_deg``); its *footprint* is the projection
+of its collision parts on the table, described by its support function along :data:`FOOTPRINT_AXES` fixed
+directions. The objects take their places in a random order (so that each target is sometimes in the middle, hidden,
+and sometimes outside), the unannotated ones (distractors) first, in the middle, as LM-O's unannotated benchvise
+stands among its eight objects: the first at the centre, each next one slides in towards the centre along
+:data:`SLIDE_DIRECTIONS` random rays and stops at the first point where, along one of the fixed directions, it is
+separated from every placed footprint by at least the scene's gap (a separating-axis test: a certificate that the
+projections, and so the 3-D parts, are at least that far apart). Per ray and placed footprint the points that fail
+the test form one open interval, found in closed form (:func:`_blocked`), so the stop is exact, not stepped. The ray
+that stops nearest the centre wins. The gap is drawn once per scene from ``physics.cluster_gap_m``: the knob that
+sets how tightly the scene is packed, and so how much the objects hide each other. With ``physics.scatter_fraction``
+> 0 each target may instead stand apart: it stops at a clearance drawn from ``physics.scatter_gap_m`` (a few
+centimetres) from the objects placed before it, as real LM-O's eggbox stands at the board's corner, away from the
+other seven. With ``physics.stack_fraction`` > 0 each distractor may instead rest on a target: it is released last,
+centred over a target drawn uniformly, its lowest vertex the drop height above the target's highest (as real LM-O's
+toy car lies on its eggbox, hiding its top half), and MuJoCo settles it there or lets it slide off;
+``physics.stack_on`` (obj_ids) limits the targets it is released on to those objects, when the scene holds any;
+``physics.stack_models`` adds named built-in models (LM-O's toy car) that every scene releases so, whatever
+``stack_fraction`` draws. With ``physics.crowding_order: visibility`` the targets do not take their places in a
+random order: each draws an *aimed visibility*, one real instance's ``visib_fract`` of its object, drawn uniformly
+from ``objects.from_dataset``'s ground truth (:mod:`synth.layout_fit`), and they take their places least visible
+first, so that the objects a real dataset hides most (LM-O's eggbox, ape and driller) stand next to the middle,
+among the others, and those it shows whole stand outside; stacked distractors go on the least visible targets first.
+This aims by rank, not by measurement: the visibility a frame shows depends on its view, and ``s2r gap``'s
+visibility per object shows how close it comes. The cluster is then moved so that the mean of its objects' origins
+(a layout's: its targets') is the workspace centre, where the camera looks. MuJoCo starts without contacts; an
+object released tilted falls against its neighbours and leans on them (:func:`rest_record` counts them; LM-O's
+objects stand upright, and lmo_desk releases them nearly upright, so few lean there).
 
 Everything is elementwise numpy over candidate positions and axes, in a fixed order (no BLAS, no numpy
 transcendental kernels: :mod:`synth.linalg`, ``math``), so the poses are the same bits on every machine.
@@ -129,24 +129,27 @@ def _slide_in(rng: np.random.Generator, placed_xy: np.ndarray, placed_h: np.ndar
 
 
 def _draw_stacked(rng: np.random.Generator, fraction: float, order: Sequence[int], sel: np.ndarray,
-                  aims: Sequence[float | None] = (), on: np.ndarray | None = None) -> list[tuple[int, int]]:
+                  aims: Sequence[float | None] = (), on: np.ndarray | None = None,
+                  always: np.ndarray | None = None) -> list[tuple[int, int]]:
     """The ``(distractor, target)`` pairs of the distractors released on a target, in placement order: each
-    distractor with probability ``fraction``, on a target drawn uniformly, or with ``aims`` (the targets' aimed
-    visibility) on the least visible target not yet stacked on (then cycling); ``on`` ((N,) bool, when any
-    target is marked) limits the targets to those marked. With ``fraction`` 0 nothing is drawn (a config
-    without stacking draws as before); else 2 uniforms per object."""
-    if fraction <= 0:
-        return []
+    distractor with probability ``fraction`` (and each marked in ``always`` (N,) bool), on a target drawn
+    uniformly, or with ``aims`` (the targets' aimed visibility) on the least visible target not yet stacked on
+    (then cycling); ``on`` ((N,) bool, when any target is marked) limits the targets to those marked. With
+    ``fraction`` 0 nothing is drawn (a config without stacking draws as before; the ``always`` ones go on the
+    first eligible target in placement order, or the least visible); else 2 uniforms per object."""
     n = len(sel)
-    on_top = rng.random(n) < fraction
-    pick = rng.random(n)
+    always = np.zeros(n, dtype=bool) if always is None else np.asarray(always, dtype=bool)
+    if fraction <= 0 and not always.any():
+        return []
+    on_top, pick = (rng.random(n) < fraction, rng.random(n)) if fraction > 0 else (np.zeros(n, bool), None)
+    on_top = on_top | always
     eligible = sel if on is None or not (sel & on).any() else sel & on
     tg = np.flatnonzero(eligible)
     if not len(tg):
         return []
     chosen = [i for i in order if not sel[i] and on_top[i]]
-    if aims:  # least visible first; ties and targets without an aim in placement order
-        ranked = [i for i in order if eligible[i]]
+    ranked = [i for i in order if eligible[i]]  # placement order: with aims, least visible first
+    if aims or pick is None:
         return [(d, ranked[k % len(ranked)]) for k, d in enumerate(chosen)]
     return [(i, int(tg[min(int(pick[i] * len(tg)), len(tg) - 1)])) for i in chosen]
 
@@ -199,7 +202,7 @@ def _placement_order(rng: np.random.Generator, crowding_order: str, sel: np.ndar
 def crowded_initial_poses(
     parts: Sequence[Sequence[np.ndarray]], workspace: Workspace, params: PhysicsParams, rng: np.random.Generator,
     targets: Sequence[bool] | None = None, visib: Sequence[np.ndarray | None] | None = None,
-    obj_ids: Sequence[int] | None = None,
+    obj_ids: Sequence[int] | None = None, always_stacked: Sequence[bool] | None = None,
 ) -> tuple[np.ndarray, np.ndarray, dict]:
     """Release poses of a crowded placement (see the module docstring).
 
@@ -220,14 +223,16 @@ def crowded_initial_poses(
         visib: per object the real ``visib_fract`` values of its ``obj_id`` (None or empty for none, as a
             distractor has), read by (and required by) ``crowding_order`` ``'visibility'``.
         obj_ids: per object its ``obj_id``, read by ``stack_on`` (without them it is ignored).
+        always_stacked: (N,) bool, the unannotated objects always released on a target (``stack_models``),
+            whatever ``stack_fraction`` draws; with ``stack_fraction`` 0 they draw nothing but their heights.
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
         footprint centre from the workspace centre at release); with ``scatter_fraction`` > 0 ``scattered``
-        (the targets set apart), with ``stack_fraction`` > 0 ``stacked`` (``[distractor, target]`` index pairs
-        of the distractors released on a target), with ``crowding_order`` ``'visibility'`` ``visib_aim`` (per
-        object its aimed visibility, None for a distractor).
+        (the targets set apart), with ``stack_fraction`` > 0 or ``always_stacked`` ``stacked`` (``[distractor,
+        target]`` index pairs of the distractors released on a target), with ``crowding_order``
+        ``'visibility'`` ``visib_aim`` (per object its aimed visibility, None for a distractor).
     """
     from synth.drop_geometry import PLACEMENT_GAP_M, bounding_spheres, upright_rotation
     from synth.physics_params import PLACEMENT_UP
@@ -248,7 +253,7 @@ def crowded_initial_poses(
     sel = np.ones(n, dtype=bool) if targets is None else np.asarray(targets, dtype=bool)
     order, aims = _placement_order(rng, params.crowding_order, sel, visib)
     on = None if not params.stack_on or obj_ids is None else np.isin(np.asarray(obj_ids), params.stack_on)
-    stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims, on)  # (distractor, target) pairs
+    stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims, on, always_stacked)  # (distractor, target)
     order = [i for i in order if all(i != d for d, _ in stacked)]
     xy = np.zeros((n, 2))
     z = np.empty(n)
@@ -280,7 +285,7 @@ def _record(params: PhysicsParams, gap: float, xy: np.ndarray, apart: list[int],
     record = {"placement": params.placement, "gap_m": gap, "radius_m": radius}
     if params.scatter_fraction > 0:
         record["scattered"] = sorted(apart)  # indices of the targets set apart
-    if params.stack_fraction > 0:
+    if params.stack_fraction > 0 or stacked:
         record["stacked"] = [[i, j] for i, j in stacked]
     if aims:
         record["visib_aim"] = aims

@@ -37,7 +37,7 @@ from synth.physics import simulate_drop
 from synth.physics_params import CROWDED, PhysicsParams, Workspace
 from synth.sampling import check_library_fits, sample_camera, sample_object_indices
 from synth.scene import Camera, Lighting, Look, PlacedObject
-from synth.scene_render import distractor_key, target_key
+from synth.scene_render import distractor_key, stacked_key, target_key
 from synth.seeds import scene_rngs, stream_rng
 from synth.textures import TextureParams, TextureSource, bake_planar, jitter_colors, list_images
 from synth.variations import VariationValue
@@ -95,6 +95,7 @@ class SceneAssets:
         camera_views: views fitted to a real dataset (``camera.from_dataset``), or None.
         target_sets: per scene of ``objects.from_dataset``'s dataset, the library indices of its objects, or None.
         target_visib: per library object, the sorted real ``visib_fract`` of its obj_id in that dataset, or None.
+        stack_models: the ``physics.stack_models`` (built-in extras every scene releases on a target).
     """
 
     library: list[ObjectModel]
@@ -107,6 +108,7 @@ class SceneAssets:
     camera_views: CameraViews | None
     target_sets: tuple[np.ndarray, ...] | None = None
     target_visib: tuple[np.ndarray, ...] | None = None
+    stack_models: tuple[ObjectModel, ...] = ()
 
 
 def _relative_to(path: str | os.PathLike, config_dir: str | os.PathLike | None) -> Path:
@@ -179,8 +181,13 @@ def load_scene_assets(cfg: SceneConfig, variations: list[VariationValue],
         cols = [np.asarray(m.mesh.visual.vertex_colors)[::16, :3] for m in library
                 if getattr(m.mesh.visual, "vertex_colors", None) is not None]
         target_colors = np.concatenate(cols).astype(np.uint8) if cols else None
+    stack_models = ()
+    if names := cfg.sections.physics.stack_models:
+        from synth.assets.procedural import extra_instances
+
+        stack_models = tuple(extra_instances(list(names)))
     return SceneAssets(library, distractors, clutter_models, background_params, texture_params, texture_source,
-                       target_colors, camera_views, target_sets, target_visib)
+                       target_colors, camera_views, target_sets, target_visib, stack_models)
 
 
 class LayoutBuilder:
@@ -209,14 +216,16 @@ class LayoutBuilder:
         cfg, lib, dis_pool = self.cfg, self.assets.library, self.assets.distractors
         rngs = scene_rngs(cfg.seed, scene_index)
         tgt, dis = sample_object_indices(cfg.objects, len(lib), rngs["assets"], len(dis_pool), self.assets.target_sets)
-        models = [lib[i] for i in tgt] + [dis_pool[i] for i in dis]
-        keys = [target_key(i) for i in tgt] + [distractor_key(i) for i in dis]
-        annotated = np.array([True] * len(tgt) + [False] * len(dis))
+        tops = self.assets.stack_models  # last: the others keep their indices, mesh keys and looks
+        models = [lib[i] for i in tgt] + [dis_pool[i] for i in dis] + list(tops)
+        keys = ([target_key(i) for i in tgt] + [distractor_key(i) for i in dis]
+                + [stacked_key(i) for i in range(len(tops))])
+        annotated = np.array([True] * len(tgt) + [False] * (len(dis) + len(tops)))
         parts = [self.collision(k, m) for k, m in zip(keys, models, strict=True)]
         tv = self.assets.target_visib
-        visib = None if tv is None else [tv[i] for i in tgt] + [None] * len(dis)
+        visib = None if tv is None else [tv[i] for i in tgt] + [None] * (len(dis) + len(tops))
         drop, room, physics = self._drop(scene_index, parts, rngs["physics"], annotated, visib,
-                                         [int(m.obj_id) for m in models])
+                                         [int(m.obj_id) for m in models], len(tops))
         keep = np.asarray(drop.kept, dtype=bool)
         physics = {
             "settled": bool(drop.settled) and physics.get("settled", True),
@@ -250,11 +259,12 @@ class LayoutBuilder:
                            textured=self.assets.texture_params is not None)
 
     def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray,
-              visib: list | None = None, obj_ids: list[int] | None = None):
+              visib: list | None = None, obj_ids: list[int] | None = None, stacked_last: int = 0):
         """Drop the objects (after settling the desk clutter of a ``clutter_physics`` room); a crowded placement
         puts the distractors in the middle and centres the ``annotated`` targets, ordered by ``visib`` (per object
         its real ``visib_fract`` values) under ``crowding_order: visibility``, stacking on the ``obj_ids`` of
-        ``stack_on`` (:func:`synth.crowding.crowded_initial_poses`).
+        ``stack_on`` (:func:`synth.crowding.crowded_initial_poses`); the last ``stacked_last`` objects (the
+        ``stack_models``) are always released on a target.
 
         Returns the targets' :class:`synth.physics.DropResult`, the room (None unless clutter physics built it)
         and the clutter's part of the physics record (``settled`` and the ``clutter_*`` keys; empty without).
@@ -266,8 +276,9 @@ class LayoutBuilder:
             bodies = clutter_bodies(room)
         release, record = None, {}
         if self.physics_params.placement in CROWDED:  # the targets' centroid where the camera looks
+            always = np.arange(len(parts)) >= len(parts) - stacked_last
             R0, t0, record = crowded_initial_poses(parts, self.workspace, self.physics_params, rng, annotated,
-                                                       visib, obj_ids)
+                                                   visib, obj_ids, always)
             release = (R0, t0)
         if not bodies:
             drop = simulate_drop(parts, self.workspace, self.physics_params, rng, initial_poses=release)
@@ -318,7 +329,9 @@ class LayoutBuilder:
             return background, ()
         rng_t = stream_rng(cfg.seed, scene_index, "background", 1)
         rng_d = stream_rng(cfg.seed, scene_index, "background", 2)
-        looks = [self._look(m, a_, k, rng_t, rng_d) for m, a_, k in zip(models, annotated, keep, strict=True)]
+        own = len(models) - len(a.stack_models)  # the stack_models (last) keep their own colours
+        looks = [self._look(m, a_, k, rng_t, rng_d) if j < own else None
+                 for j, (m, a_, k) in enumerate(zip(models, annotated, keep, strict=True))]
         return background, tuple(lk for lk, k in zip(looks, keep, strict=True) if k)
 
     def _look(self, m: ObjectModel, annotated: bool, kept: bool, rng_t: np.random.Generator,

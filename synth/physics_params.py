@@ -84,6 +84,13 @@ class PhysicsParams:
         obj_ids (each >= 1) of the targets a stacked distractor is released on (as real LM-O's toy car always
         rests on its eggbox, obj_id 10); empty (the default): any target. A scene that holds none of them
         stacks on any target.
+    stack_models
+        names of built-in extra models (``synth/assets/manifest.yaml`` ``extras``, e.g. ``toy_car``) that every
+        scene of a crowded placement adds as unannotated objects, each released on a target as a stacked
+        distractor is (on a ``stack_on`` target when the scene holds one, under ``crowding_order: visibility`` the
+        least visible such target, else the first in placement order), as real LM-O's red toy car lies on its
+        eggbox in every frame. They keep their own colours (no ``textures`` look); a config with none (the
+        default) draws as before.
     crowding_order
         crowded placement: the order the targets take their places in, ``'random'`` (the default) or
         ``'visibility'``: each target draws an aimed visibility from the real ``visib_fract`` of its object in
@@ -122,6 +129,7 @@ class PhysicsParams:
     scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
     stack_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     stack_on: tuple[int, ...] = field(default=(), metadata=param_range(1))
+    stack_models: tuple[str, ...] = ()
     crowding_order: str = field(default="random", metadata=param_choice(*CROWDING_ORDERS))
 
     def __post_init__(self) -> None:
@@ -132,6 +140,12 @@ class PhysicsParams:
         if self.hold_time_s >= self.max_time_s:
             raise UserError(f"physics.hold_time_s = {self.hold_time_s!r} is out of range; allowed: a number in "
                              f"[0.0, max_time_s) (max_time_s = {self.max_time_s!r})")
+        if self.stack_models:
+            from synth.assets.procedural import extra_names
+
+            if unknown := [n for n in self.stack_models if n not in extra_names()]:
+                raise UserError(f"physics.stack_models: unknown models {unknown}; allowed: the built-in extra "
+                                f"models {extra_names()}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:

@@ -39,6 +39,11 @@ def distractor_key(i: int) -> str:
     return f"dis{i}"
 
 
+def stacked_key(i: int) -> str:
+    """Mesh key of ``physics.stack_models`` model ``i``."""
+    return f"top{i}"
+
+
 def workspace_mesh(kind: str, half_extent: tuple[float, float], wall_height: float, color) -> trimesh.Trimesh:
     """Render geometry of the workspace: a 2 cm thick table top at z <= 0, or a bin (floor + 4 walls)."""
     hx, hy = half_extent

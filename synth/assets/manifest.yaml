@@ -62,3 +62,11 @@ objects:
     parameters: {across_flats_mm: 80, thickness_mm: 34, hole_radius_mm: 21}
     symmetry:
       discrete: [{axis: [0, 0, 1], angle_deg: 60}, {axis: [1, 0, 0], angle_deg: 180}]
+# Extra built-in models, outside the set above (never drawn as a distractor, a clutter item or a 'builtin'
+# library object, so adding one changes no config's draws): a config names them, e.g. physics.stack_models.
+extras:
+  - name: toy_car
+    obj_id: 101
+    generator: toy_car
+    parameters: {length_mm: 150, width_mm: 72, height_mm: 58, wheel_radius_mm: 12}
+    symmetry: none

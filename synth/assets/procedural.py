@@ -21,7 +21,7 @@ from synth.units import mm_to_m
 
 MANIFEST_PATH = Path(__file__).resolve().parent / "manifest.yaml"  # package data (pyproject: package-data)
 
-_TOP_KEYS = {"version", "seed", "objects"}
+_TOP_KEYS = {"version", "seed", "objects", "extras"}
 _OBJ_KEYS = {"name", "obj_id", "generator", "parameters", "symmetry", "concave"}
 _SYM_KEYS = {"discrete", "continuous"}
 
@@ -40,33 +40,45 @@ def read_manifest(path: str | os.PathLike | None = None) -> dict:
         _fail(str(path), "expected a mapping with an 'objects' list")
     if extra := set(data) - _TOP_KEYS:
         _fail(str(path), f"unknown top-level keys {sorted(extra)}; allowed: {sorted(_TOP_KEYS)}")
+    extras = data.get("extras", [])
+    if not isinstance(extras, list):
+        _fail(str(path), f"'extras' must be a list, got {extras!r}")
     seen: set[int] = set()
-    for i, obj in enumerate(data["objects"]):
-        where = f"{path} objects[{i}]"
-        if not isinstance(obj, dict):
-            _fail(where, f"expected a mapping, got {obj!r}")
-        if extra := set(obj) - _OBJ_KEYS:
-            _fail(where, f"unknown keys {sorted(extra)}; allowed: {sorted(_OBJ_KEYS)}")
-        for k in ("name", "obj_id", "generator"):
-            if k not in obj:
-                _fail(where, f"missing key {k!r}")
-        if obj["obj_id"] in seen:
-            _fail(where, f"duplicate obj_id {obj['obj_id']}")
-        seen.add(obj["obj_id"])
-        gen = GENERATORS.get(obj["generator"])
-        if gen is None:
-            _fail(where, f"unknown generator {obj['generator']!r}; allowed: {sorted(GENERATORS)}")
-        sig = inspect.signature(gen).parameters
-        allowed = {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY}
-        params = obj.get("parameters") or {}
-        if extra := set(params) - allowed:
-            _fail(where, f"unknown parameters {sorted(extra)} for {obj['generator']}; allowed: {sorted(allowed)}")
-        if missing := {k for k in allowed if sig[k].default is inspect.Parameter.empty} - set(params):
-            _fail(where, f"missing parameters {sorted(missing)} for {obj['generator']}")
-        sym = obj.get("symmetry", "none")
-        if sym != "none" and (not isinstance(sym, dict) or set(sym) - _SYM_KEYS):
-            _fail(where, f"symmetry must be 'none' or a mapping with keys {sorted(_SYM_KEYS)}, got {sym!r}")
+    names: set[str] = set()
+    for section in ("objects", "extras"):
+        for i, obj in enumerate(data.get(section, [])):
+            _check_entry(obj, f"{path} {section}[{i}]", seen, names)
     return data
+
+
+def _check_entry(obj: object, where: str, seen: set[int], names: set[str]) -> None:
+    """UserError for a manifest entry with unknown keys, generator or parameters, or an obj_id or name used before."""
+    if not isinstance(obj, dict):
+        _fail(where, f"expected a mapping, got {obj!r}")
+    if extra := set(obj) - _OBJ_KEYS:
+        _fail(where, f"unknown keys {sorted(extra)}; allowed: {sorted(_OBJ_KEYS)}")
+    for k in ("name", "obj_id", "generator"):
+        if k not in obj:
+            _fail(where, f"missing key {k!r}")
+    if obj["obj_id"] in seen:
+        _fail(where, f"duplicate obj_id {obj['obj_id']}")
+    if obj["name"] in names:
+        _fail(where, f"duplicate name {obj['name']!r}")
+    seen.add(obj["obj_id"])
+    names.add(obj["name"])
+    gen = GENERATORS.get(obj["generator"])
+    if gen is None:
+        _fail(where, f"unknown generator {obj['generator']!r}; allowed: {sorted(GENERATORS)}")
+    sig = inspect.signature(gen).parameters
+    allowed = {k for k, p in sig.items() if p.kind is p.KEYWORD_ONLY}
+    params = obj.get("parameters") or {}
+    if extra := set(params) - allowed:
+        _fail(where, f"unknown parameters {sorted(extra)} for {obj['generator']}; allowed: {sorted(allowed)}")
+    if missing := {k for k in allowed if sig[k].default is inspect.Parameter.empty} - set(params):
+        _fail(where, f"missing parameters {sorted(missing)} for {obj['generator']}")
+    sym = obj.get("symmetry", "none")
+    if sym != "none" and (not isinstance(sym, dict) or set(sym) - _SYM_KEYS):
+        _fail(where, f"symmetry must be 'none' or a mapping with keys {sorted(_SYM_KEYS)}, got {sym!r}")
 
 
 def _symmetries(sym: object) -> tuple[tuple[np.ndarray, ...], tuple[dict, ...]]:
@@ -97,12 +109,29 @@ def builtin_instances(
     if obj_ids is not None and (unknown := set(obj_ids) - set(entries)):
         raise UserError(f"unknown built-in obj_ids {sorted(unknown)}; available: {sorted(entries)}")
     seed = int(data.get("seed", 0))
-    out = []
-    for oid in sorted(entries if obj_ids is None else set(obj_ids)):
-        e = entries[oid]
-        rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(oid,)))
-        mesh = to_trimesh(GENERATORS[e["generator"]](rng, **(e.get("parameters") or {})))
-        check_mesh(mesh, f"built-in object {e['name']!r}")
-        disc, cont = _symmetries(e.get("symmetry"))
-        out.append(ObjectModel(oid, e["name"], mesh, disc, cont, concave=bool(e.get("concave", False))))
-    return out
+    return [_build(entries[oid], seed) for oid in sorted(entries if obj_ids is None else set(obj_ids))]
+
+
+def extra_names(manifest: str | os.PathLike | None = None) -> list[str]:
+    """The names of the manifest's ``extras``: built-in models outside the built-in set, named by a config."""
+    return [o["name"] for o in read_manifest(manifest).get("extras", [])]
+
+
+def extra_instances(names: list[str], manifest: str | os.PathLike | None = None) -> list[ObjectModel]:
+    """The manifest's ``extras`` named ``names``, in that order (deterministic, as :func:`builtin_instances`);
+    an unknown name raises UserError naming the ones there are."""
+    data = read_manifest(manifest)
+    entries = {o["name"]: o for o in data.get("extras", [])}
+    if unknown := [n for n in names if n not in entries]:
+        raise UserError(f"unknown built-in extra models {unknown}; available: {sorted(entries)}")
+    return [_build(entries[n], int(data.get("seed", 0))) for n in names]
+
+
+def _build(e: dict, seed: int) -> ObjectModel:
+    """One manifest entry's model: its colours varied by a generator seeded with (manifest seed, obj_id)."""
+    oid = e["obj_id"]
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(oid,)))
+    mesh = to_trimesh(GENERATORS[e["generator"]](rng, **(e.get("parameters") or {})))
+    check_mesh(mesh, f"built-in object {e['name']!r}")
+    disc, cont = _symmetries(e.get("symmetry"))
+    return ObjectModel(oid, e["name"], mesh, disc, cont, concave=bool(e.get("concave", False)))

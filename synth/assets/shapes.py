@@ -216,4 +216,39 @@ def hex_nut(
     return extrude(hexagon, t, _c(rgb, rng)) - cylinder(rh, 2 * t, _c(bore_rgb, rng), 48)
 
 
-GENERATORS = {f.__name__: f for f in (lidded_box, bossed_cross, can, bottle, duck, drill, l_bracket, mug, hex_nut)}
+def toy_car(
+    rng: np.random.Generator,
+    *,
+    length_mm: float,
+    width_mm: float,
+    height_mm: float,
+    wheel_radius_mm: float,
+    body_rgb: Sequence[float] = (0.62, 0.03, 0.03),
+    stripe_rgb: Sequence[float] = (0.9, 0.9, 0.88),
+    glass_rgb: Sequence[float] = (0.06, 0.06, 0.08),
+    tyre_rgb: Sequence[float] = (0.04, 0.04, 0.04),
+) -> Solid:
+    """Toy car: a body over four wheels, a cabin with dark windows and a red roof, two white racing stripes
+    along hood and roof (as the red toy car that lies on LM-O's eggbox; no symmetry)."""
+    L, W, H, r = (mm_to_m(x) for x in (length_mm, width_mm, height_mm, wheel_radius_mm))
+    red, white, glass, tyre = _c(body_rgb, rng), _c(stripe_rgb, rng), _c(glass_rgb, rng), _c(tyre_rgb, rng)
+    z0, hb = 0.6 * r, 0.45 * H  # the body's underside (above the road) and height
+    hc = H - z0 - hb  # the cabin's height
+    body = place(box((L, W, hb), red), t=(0, 0, z0 + hb / 2))
+    # the cabin's side profile (x, z), extruded across the car: a trapezoid over the body's rear two thirds
+    xs = np.array([[-0.36 * L, 0.0], [0.2 * L, 0.0], [0.06 * L, hc], [-0.28 * L, hc]])
+    across = rot((1, 0, 0), 90)  # the extrusion's z along -y
+    cabin = place(extrude(xs, 0.84 * W, glass), across, (0, 0, z0 + hb - 1e-4))
+    roof = place(box((0.34 * L - 0.002, 0.86 * W, 0.12 * hc - 0.001), red),
+                 t=(-0.11 * L, 0, z0 + hb + 0.94 * hc - 0.0005))  # its top 1 mm under the stripes' (H)
+    stripes = [place(box((0.8 * L, 0.1 * W, 0.004), white), t=(0.0, s * 0.12 * W, z0 + hb + 0.0015))
+               for s in (-1, 1)]
+    roof_stripes = [place(box((0.3 * L, 0.1 * W, 0.003), white), t=(-0.11 * L, s * 0.12 * W, H - 0.0015))
+                    for s in (-1, 1)]
+    wheels = [place(cylinder(r, 0.2 * W, tyre, 32), across, (sx * 0.32 * L, sy * 0.4 * W, r))
+              for sx in (-1, 1) for sy in (-1, 1)]
+    return union([body, cabin, roof, *stripes, *roof_stripes, *wheels])
+
+
+GENERATORS = {f.__name__: f for f in (lidded_box, bossed_cross, can, bottle, duck, drill, l_bracket, mug, hex_nut,
+                                      toy_car)}

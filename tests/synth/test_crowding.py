@@ -354,3 +354,71 @@ def test_stack_on_releases_the_stacked_distractors_on_the_listed_objects_only():
     assert [stacked(s, (10,), None) for s in range(4)] == [stacked(s, ()) for s in range(4)]
     with pytest.raises(ConfigError, match=r"physics.stack_on\[0\] = 0 is out of range"):
         PhysicsParams(placement="crowded_z", stack_on=[0])
+
+
+def test_always_stacked_objects_go_on_their_target_whatever_stack_fraction_draws():
+    parts = PARTS[:4] + [_box(0.015, 0.015, 0.01), _box(0.05, 0.025, 0.02)]  # a flat distractor, a "car"
+    targets = [True, True, True, True, False, False]
+    ids = [1, 5, 10, 12, 3, 101]
+    car = [False] * 5 + [True]
+
+    def release(seed: int, always=car, **kw):
+        p = _order_params(drop_height_m=(0.002, 0.004), **kw)
+        return crowded_initial_poses(parts, Workspace(), p, np.random.default_rng(seed), targets, obj_ids=ids,
+                                     always_stacked=always)
+
+    for seed in range(6):
+        R, t, rec = release(seed, stack_on=(10,))
+        assert rec["stacked"] == [[5, 2]]  # on obj_id 10 (object 2); the flat distractor stays in the middle
+        pts = [np.concatenate(p) @ R[i].T + t[i] for i, p in enumerate(parts)]
+        np.testing.assert_allclose(pts[5][:, :2].mean(axis=0), pts[2][:, :2].mean(axis=0), atol=1e-12)
+        assert pts[5][:, 2].min() > pts[2][:, 2].max()
+        assert sorted(release(seed, stack_on=(10,), stack_fraction=1.0)[2]["stacked"]) == [[4, 2], [5, 2]]
+        # without stack_on: the first target in placement order, a target
+        assert targets[release(seed)[2]["stacked"][0][1]]
+    # nothing marked: the draws of a release without stack_models
+    a, b = release(3, always=None), release(3, always=[False] * 6)
+    assert a[1].tobytes() == b[1].tobytes() and a[2] == b[2] and "stacked" not in a[2]
+    # no target to go on: it stands in the middle with the distractors
+    rec = crowded_initial_poses(parts, Workspace(), _order_params(), np.random.default_rng(0), [False] * 6,
+                                always_stacked=car)[2]
+    assert "stacked" not in rec
+
+
+def test_stack_models_are_named_extras_outside_the_builtin_set():
+    from synth.assets.procedural import builtin_instances, extra_instances, extra_names
+
+    assert "toy_car" in extra_names() and "toy_car" not in {m.name for m in builtin_instances()}
+    car, again = extra_instances(["toy_car"])[0], extra_instances(["toy_car"])[0]
+    assert car.obj_id == 101 and car.mesh.vertices.tobytes() == again.mesh.vertices.tobytes()
+    np.testing.assert_allclose(car.mesh.extents, [0.150, 0.072, 0.058], atol=1e-9)  # the manifest's mm
+    with pytest.raises(UserError, match=r"unknown built-in extra models \['truck'\]; available: \['toy_car'\]"):
+        extra_instances(["truck"])
+    with pytest.raises(UserError, match=r"physics.stack_models: unknown models \['truck'\]"):
+        PhysicsParams(placement="crowded_z", stack_models=("truck",))
+    d = tiny_scene_config(seed=1, num_objects=2)
+    d["physics"] = {"placement": "upright_z", "stack_models": ["toy_car"]}
+    with pytest.raises(ConfigError, match=r"physics.stack_models = \['toy_car'\] with physics.placement = 'upright_z'"):
+        config_from_dict(d)
+
+
+def test_a_stack_model_rests_on_its_target_unannotated_in_its_own_colours():
+    from synth.layout import LayoutBuilder, load_scene_assets
+
+    d = tiny_scene_config(seed=2, num_objects=3)
+    d["assets"] = {"source": "builtin", "obj_ids": [1, 2, 3]}  # red_cross (2): a wide, flat support
+    d["workspace"] = {"kind": "table", "half_extent": [0.3, 0.3]}
+    d["physics"] = {"max_time_s": 3.0, "placement": "crowded_z", "stack_models": ["toy_car"], "stack_on": [2],
+                    "drop_height_m": [0.002, 0.004]}
+    d["textures"] = {"kinds": ["plain"], "target_hue_jitter_deg": 5.0}
+    cfg = config_from_dict(d)
+    layout = LayoutBuilder(cfg, load_scene_assets(cfg, []), cfg.sections.physics).build(0)
+    by_name = {o.model.name: o for o in layout.objects}
+    car, cross = by_name["toy_car"], by_name["red_cross"]
+    assert not car.annotated and car.look is None and cross.look is not None
+    assert [o.model.name for o in layout.objects if o.annotated] == ["tea_box", "red_cross", "soda_can"]
+    crowd = layout.physics["crowding"]
+    assert crowd["stacked"] == [[3, 1]]  # the car (object 3) on the red cross (target 1)
+    on_cross = car.model.mesh.vertices @ car.R.T + car.t
+    top = (cross.model.mesh.vertices @ cross.R.T + cross.t)[:, 2].max()
+    assert on_cross[:, 2].min() == pytest.approx(top, abs=0.003)  # settled on the cross, not the table
