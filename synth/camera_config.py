@@ -84,7 +84,9 @@ class CameraConfig:
     """Camera placement on a shell around the workspace centre, plus intrinsics.
 
     With ``from_dataset`` set, ``distance``, ``elevation_deg``, ``inplane_deg`` and ``lookat_jitter``
-    are replaced by views fitted to that dataset (:mod:`synth.camera_fit`).
+    are replaced by views fitted to that dataset (:mod:`synth.camera_fit`). ``aim_views`` K: each frame draws K
+    candidate views and keeps the one whose estimated visibility is nearest to the targets' aimed visibility
+    (``physics.crowding_order: visibility``, required then; :mod:`synth.view_aim`).
     """
 
     intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
@@ -95,3 +97,6 @@ class CameraConfig:
     inplane_deg: tuple[float, float] = field(default=(-15.0, 15.0), metadata=param_band(-180.0, 180.0))
     # absent from to_dict() when None, so configs without it keep their manifest bytes
     from_dataset: CameraFromDatasetConfig | None = field(default=None, metadata={"omit_if_none": True})
+    # camera.aim_views (synth.view_aim): candidate views per frame, the one nearest to the crowding's visibility
+    # aims kept; absent from to_dict() while None (off), so configs without it keep their bytes
+    aim_views: int | None = field(default=None, metadata={"omit_if_none": True, **param_range(1, 64)})

@@ -283,6 +283,11 @@ def config_from_dict(data: Mapping) -> SceneConfig:
                           f"objects.from_dataset {'unset' if cfg.objects.from_dataset is None else 'set'}: the "
                           "targets are ordered by the real visibility of their objects in a crowded placement; "
                           "allowed: a crowded placement with objects.from_dataset, or crowding_order 'random'")
+    if (cfg.camera.aim_views or 1) > 1 and cfg.sections.physics.crowding_order != "visibility":
+        raise ConfigError(f"camera.aim_views = {cfg.camera.aim_views} with physics.crowding_order = "
+                          f"{cfg.sections.physics.crowding_order!r}: the views are chosen for the targets' aimed "
+                          "visibility, which only the visibility order draws; allowed: crowding_order 'visibility' "
+                          "(a crowded placement with objects.from_dataset), or aim_views 1 or unset")
     if cfg.sections.physics.stack_models and placement not in ("crowded", "crowded_z"):
         raise ConfigError(f"physics.stack_models = {list(cfg.sections.physics.stack_models)} with physics.placement = "
                           f"{placement!r}: they are released on a target of a crowded placement; allowed: "

@@ -40,6 +40,7 @@ from synth.scene import Camera, Lighting, Look, PlacedObject
 from synth.scene_render import distractor_key, stacked_key, target_key
 from synth.seeds import scene_rngs, stream_rng
 from synth.textures import TextureParams, TextureSource, bake_planar, jitter_colors, list_images
+from synth.units import MM_PER_M
 from synth.variations import VariationValue
 
 if TYPE_CHECKING:  # annotations only (camera.from_dataset is imported when a config uses it)
@@ -200,6 +201,7 @@ class LayoutBuilder:
         w = cfg.workspace
         self.workspace = Workspace(kind=w.kind, half_extent_xy=w.half_extent, wall_height=w.wall_height)
         self._parts: dict[str, list[np.ndarray]] = {}
+        self._points: dict[str, np.ndarray] = {}  # camera.aim_views: surface points per mesh key
 
     def collision(self, key: str, model: ObjectModel) -> list[np.ndarray]:
         """Convex collision parts of ``model`` (cached under its mesh key)."""
@@ -241,10 +243,7 @@ class LayoutBuilder:
         fd = cfg.camera.from_dataset
         if fd is not None and fd.look_at == "objects" and (keep & annotated).any():
             centre = np.asarray(drop.t)[keep & annotated].mean(axis=0)
-        cameras = tuple(
-            sample_camera(cfg.camera, rngs["camera"], center=centre, views=self.assets.camera_views)
-            for _ in range(cfg.frames_per_scene)
-        )
+        cameras = self._cameras(rngs["camera"], centre, drop, keys, models, keep, physics)
         states, lightings = [], []
         for _ in cameras:
             states.append(rngs["lighting"].bit_generator.state)
@@ -257,6 +256,30 @@ class LayoutBuilder:
         return SceneLayout(scene_index=scene_index, objects=objects, cameras=cameras, lightings=tuple(lightings),
                            physics=physics, lighting_states=tuple(states), background=background,
                            textured=self.assets.texture_params is not None)
+
+    def _cameras(self, rng: np.random.Generator, centre, drop, keys, models, keep, physics: dict) -> tuple:
+        """The scene's cameras: one view per frame, or with ``camera.aim_views`` K > 1 the best of K candidates
+        for the crowding's visibility aims (:func:`synth.view_aim.choose_view`; recorded in ``physics`` under
+        ``crowding.view_aim``, one record per frame)."""
+        cfg = self.cfg
+        k = cfg.camera.aim_views or 1
+        aims = (drop.placement or {}).get("visib_aim")
+        draw = [[sample_camera(cfg.camera, rng, center=centre, views=self.assets.camera_views) for _ in range(k)]
+                for _ in range(cfg.frames_per_scene)]
+        if k == 1 or not aims:
+            return tuple(c[0] for c in draw)
+        from synth.view_aim import choose_view, surface_points
+
+        kept = [j for j in range(len(models)) if keep[j]]
+        pts = []
+        for j in kept:
+            if keys[j] not in self._points:
+                self._points[keys[j]] = surface_points(models[j].mesh.vertices, models[j].mesh.faces)
+            pts.append(matmul(self._points[keys[j]], np.asarray(drop.R[j]).T) + np.asarray(drop.t[j]))
+        delta = cfg.annotation.visib_delta_mm / MM_PER_M
+        chosen = [choose_view(c, pts, [aims[j] for j in kept], delta) for c in draw]
+        physics["crowding"]["view_aim"] = [rec for _, rec in chosen]
+        return tuple(c[i] for c, (i, _) in zip(draw, chosen, strict=True))
 
     def _drop(self, scene_index: int, parts: list, rng: np.random.Generator, annotated: np.ndarray,
               visib: list | None = None, obj_ids: list[int] | None = None, stacked_last: int = 0):

@@ -109,13 +109,16 @@ def test_lmo_real_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
 
 
 @pytest.mark.slow
-def test_lmo_desk_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
-    """The crowded placement's packing and the fitted targets and look-at (issue 31) too."""
+@pytest.mark.parametrize("extra", [[], ["--set", "camera.aim_views=4", "--set", "physics.stack_models=[toy_car]",
+                                        "--set", "physics.stack_on=[10]"]], ids=["preset", "aimed_views_and_car"])
+def test_lmo_desk_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root, extra):
+    """The crowded placement's packing and the fitted targets and look-at (issue 31) too; and the views chosen
+    for the visibility aims (their estimated visibility) with a stacked model."""
     runs = {}
     for k in _kernels(("Haswell", "SkylakeX", "Zen")):
-        runs[k] = (_generate(tmp_path / k, k, ["lmo_desk", "--set", "num_scenes=1", "--set", "frames_per_scene=2"]),
-                   tree_hashes(tmp_path / k))
-    _compare_runs(runs, "lmo_desk (1 scene x 2 frames)")
+        args = ["lmo_desk", "--set", "num_scenes=1", "--set", "frames_per_scene=2", *extra]
+        runs[k] = (_generate(tmp_path / k, k, args), tree_hashes(tmp_path / k))
+    _compare_runs(runs, f"lmo_desk (1 scene x 2 frames{', ' if extra else ''}{' '.join(extra[1::2])})")
 
 
 def _kept(hashes: dict[str, str]) -> dict[str, str]:
