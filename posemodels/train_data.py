@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
+import sys
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -88,6 +90,23 @@ class FrameGroupedBatches(torch.utils.data.Sampler):
         return self.n // self.batch_size if self.drop_last else -(-self.n // self.batch_size)
 
 
+def loader_worker_init(_worker_id: int) -> None:
+    """A data-loader worker leaves Ctrl-C to the main process, which stops its workers (torch's shutdown: the done
+    event, then join or terminate), and keeps quiet about a connection the main process dropped
+    (:func:`worker_excepthook`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    sys.excepthook = worker_excepthook
+
+
+def worker_excepthook(kind: type[BaseException], value: BaseException, tb) -> None:
+    """A data-loader worker's hook for exceptions nothing caught: a ``ConnectionError`` is the main process gone
+    or interrupted while it fetched a tensor's file descriptor from the worker's fd-sharing thread
+    (``multiprocessing.resource_sharer``, which reports it here), and the main process reports what stopped it;
+    anything else goes to Python's own hook."""
+    if not issubclass(kind, ConnectionError):
+        sys.__excepthook__(kind, value, tb)
+
+
 @dataclass(frozen=True)
 class TrainData:
     """The data of one training run: training objects, the validation subset and its loader, the evaluation
@@ -128,7 +147,7 @@ class TrainData:
                                   scene_ids=va_scenes, cache_dir=cache_dir, progress=progress)
         val_sub = torch.utils.data.Subset(val_ds, evenly(len(val_ds), train_config.val_max))
         val_loader = DataLoader(val_sub, batch_size=train_config.batch_size, shuffle=False,
-                                num_workers=train_config.workers)
+                                num_workers=train_config.workers, worker_init_fn=loader_worker_init)
         from eval.models import load_eval_models
 
         eval_pts = {o: m.pts for o, m in load_eval_models(train_ds.ds, class_map).items()}
@@ -154,6 +173,7 @@ class TrainData:
                                           drop_last=n_epoch > train_config.batch_size, copies=copies)
             if world > 1:
                 sampler = ShardedBatches(sampler, rank, world)
-            return DataLoader(train_ds, batch_sampler=sampler, num_workers=train_config.workers, generator=gen)
+            return DataLoader(train_ds, batch_sampler=sampler, num_workers=train_config.workers, generator=gen,
+                              worker_init_fn=loader_worker_init)
 
         return batches

@@ -7,6 +7,7 @@ import multiprocessing
 import multiprocessing.util
 import os
 import signal
+import sys
 from pathlib import Path
 
 import pytest
@@ -79,3 +80,37 @@ def test_ctrl_c_reaching_a_forked_worker_in_its_start_up_is_left_to_the_parent(t
     assert p.exitcode == 0 and (tmp_path / "a").read_text() == "ran", err
     assert q.exitcode == 1 and not (tmp_path / "b").exists() and "KeyboardInterrupt" in err
     assert err.count("Traceback") == 1  # the target's, not a start-up's
+
+
+class _Disposition(torch.utils.data.Dataset):
+    """Each item: whether SIGINT is ignored in the process that loads it."""
+
+    def __len__(self) -> int:
+        return 2
+
+    def __getitem__(self, i: int) -> bool:
+        from posemodels.train_data import worker_excepthook
+
+        return signal.getsignal(signal.SIGINT) is signal.SIG_IGN and sys.excepthook is worker_excepthook
+
+
+def test_data_loader_workers_leave_ctrl_c_to_the_main_process():
+    from posemodels.train_data import loader_worker_init
+
+    before = signal.getsignal(signal.SIGINT)
+    loader = torch.utils.data.DataLoader(_Disposition(), batch_size=None, num_workers=2,
+                                         worker_init_fn=loader_worker_init)
+    assert list(loader) == [True, True]  # in each worker
+    assert signal.getsignal(signal.SIGINT) is before  # not in this process
+    plain = torch.utils.data.DataLoader(_Disposition(), batch_size=None, num_workers=2)
+    assert list(plain) == [False, False]
+
+
+def test_a_worker_keeps_quiet_about_a_dropped_connection_only(capsys):
+    from posemodels.train_data import worker_excepthook
+
+    for e in (ConnectionResetError(104, "Connection reset by peer"), BrokenPipeError(32, "Broken pipe")):
+        worker_excepthook(type(e), e, None)
+    assert capsys.readouterr().err == ""
+    worker_excepthook(ValueError, ValueError("a real error"), None)
+    assert "ValueError: a real error" in capsys.readouterr().err
