@@ -143,9 +143,10 @@ class PhysicsParams:
         if self.stack_models:
             from synth.assets.procedural import extra_names
 
-            if unknown := [n for n in self.stack_models if n not in extra_names()]:
+            known = extra_names()  # reads the asset manifest: once, not per name
+            if unknown := [n for n in self.stack_models if n not in known]:
                 raise UserError(f"physics.stack_models: unknown models {unknown}; allowed: the built-in extra "
-                                f"models {extra_names()}")
+                                f"models {known}")
 
     @classmethod
     def from_dict(cls, d: Mapping[str, object]) -> PhysicsParams:
