@@ -411,7 +411,7 @@ class Renderer:
             width, height: image size, pixels.
             lighting: ambient + lights in the world frame (see ``world_to_camera``); None uses
                 :data:`DEFAULT_LIGHTING`. ``lighting.shadows`` enables shadow maps for directional and
-                spot lights (pyrender has none for point lights).
+                spot lights (pyrender has none for point lights); the deferred RGB pass draws them too.
             world_to_camera: ``(R_w2c (3, 3), t_w2c (3,) metres)`` mapping light positions and
                 directions into the camera frame; None: lights are already in the OpenCV camera frame.
             bg_color: (3,) linear RGB in [0, 1] of the RGB background.
@@ -455,9 +455,9 @@ class Renderer:
         self._scene.bg_color = np.append(bg, 1.0)
         self._gl.target = buffers.msaa if antialias else buffers.exact
         self._gl.resolve = buffers.resolve
-        flags = RenderFlags.OFFSCREEN
-        if (lighting or DEFAULT_LIGHTING).shadows:
-            flags |= RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT
+        shadows = (lighting or DEFAULT_LIGHTING).shadows
+        flags = RenderFlags.OFFSCREEN | (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT if shadows else 0)
+        self._gl.shadow_casters = [(e.mesh, M) for e, M, _ in parsed] if shadows else None  # in view or not
         self._gl.viewport_width, self._gl.viewport_height = buffers.exact.width, buffers.exact.height
         meshes = [e.mesh for e, _, _ in parsed]
         plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None

@@ -55,8 +55,10 @@ def deferred_supported() -> bool:
 # Same inputs, same shader code: the same bytes (checked against the forward pass in the tests). Each
 # mesh's metallic and roughness factors travel in the G-buffer too (position.w, normal.w; a covered pixel
 # is one with position z != 0, as every visible point lies beyond the near plane), so meshes may differ in
-# those two factors. Scenes it cannot reproduce that way (textures, shadows, MSAA, per-object light
-# selection, other differing material factors or shader variants) use pyrender's forward pass.
+# those two factors. Shadows of directional and spot lights: pyrender's shadow-map pass runs first (over the
+# frame's items, :meth:`GLRenderer.shadow_pass`) and the shading pass samples the maps as mesh.frag does, from
+# the same world positions. Scenes it cannot reproduce that way (textures, point-light shadows, MSAA,
+# per-object light selection, other differing material factors or shader variants) use pyrender's forward pass.
 
 _GBUF_FRAG = """#version 330 core
 in vec3 frag_position;
@@ -104,7 +106,8 @@ _DEFERRED_INPUTS = (
 )
 # the only shader variant the deferred path reproduces: normals and vertex colours, metallic material
 _DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MATERIAL",
-                     "MAX_DIRECTIONAL_LIGHTS", "MAX_SPOT_LIGHTS", "MAX_POINT_LIGHTS"}
+                     "MAX_DIRECTIONAL_LIGHTS", "MAX_SPOT_LIGHTS", "MAX_POINT_LIGHTS",
+                     "DIRECTIONAL_LIGHT_SHADOWS", "SPOT_LIGHT_SHADOWS"}
 
 
 def _deferred_fragment_source() -> str | None:
@@ -195,7 +198,8 @@ class DeferredShadingMixin:
     """The deferred RGB pass, mixed into :class:`synth.render_gl.GLRenderer`, the renderer's pyrender subclass.
 
     Needs pyrender's ``Renderer`` methods (``_compute_max_n_lights``, ``_get_primitive_program``,
-    ``_get_camera_matrices``, ``_sorted_mesh_nodes``, ``_bind_lighting``) next to it in the MRO.
+    ``_get_camera_matrices``, ``_sorted_mesh_nodes``, ``_bind_lighting``) and the renderer's ``shadow_pass``
+    next to it in the MRO.
     """
 
     def init_deferred(self) -> None:
@@ -208,7 +212,7 @@ class DeferredShadingMixin:
         ``meshes``: the pyrender meshes to draw; None: those of the scene's mesh nodes. The scene's lights
         count either way.
         """
-        if flags & (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT | RenderFlags.SHADOWS_POINT):
+        if flags & RenderFlags.SHADOWS_POINT:
             return None
         if not deferred_supported():
             return None
@@ -261,6 +265,8 @@ class DeferredShadingMixin:
         """
         defines, material = plan
         gprog, sprog = self._deferred_programs(defines)
+        if flags & (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT):
+            self.shadow_pass(scene, flags)
         V, P = self._get_camera_matrices(scene)
         cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
         depth, codes = self._geometry_pass(scene, gbuf, gprog, V, P, draws)
@@ -347,18 +353,22 @@ class DeferredShadingMixin:
         sprog.set_uniform("cam_pos", cam_pos)
         sprog.set_uniform("material.emissive_factor", material.emissiveFactor)
         sprog.set_uniform("material.base_color_factor", material.baseColorFactor)
-        self._bind_lighting(scene, sprog, None, flags)
-        for i, name in enumerate(("gbuf_position", "gbuf_normal", "gbuf_color")):
-            GL.glActiveTexture(GL.GL_TEXTURE0 + i)
-            GL.glBindTexture(GL.GL_TEXTURE_2D, gbuf.textures[i])
-            sprog.set_uniform(name, i)
+        self._reset_active_textures()
+        self._bind_lighting(scene, sprog, None, flags)  # the shadow maps, if any, take the first texture units
+        units = [self._get_next_active_texture() for _ in range(3)]
+        for unit, tex, name in zip(units, gbuf.textures, ("gbuf_position", "gbuf_normal", "gbuf_color"),
+                                   strict=True):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
+            GL.glBindTexture(GL.GL_TEXTURE_2D, tex)
+            sprog.set_uniform(name, unit)
         GL.glBindVertexArray(self._empty_vao)
         GL.glDrawArrays(GL.GL_TRIANGLES, 0, 3)
         GL.glBindVertexArray(0)
-        for i in range(3):
-            GL.glActiveTexture(GL.GL_TEXTURE0 + i)
+        for unit in range(units[-1] + 1):
+            GL.glActiveTexture(GL.GL_TEXTURE0 + unit)
             GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
         GL.glActiveTexture(GL.GL_TEXTURE0)
+        self._reset_active_textures()
         sprog._unbind()
         GL.glEnable(GL.GL_DEPTH_TEST)
         GL.glBindFramebuffer(GL.GL_READ_FRAMEBUFFER, gbuf.fbo)

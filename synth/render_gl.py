@@ -143,6 +143,12 @@ class SizeBuffers:
                 fb.delete()
 
 
+def _shadowed(light: pyrender.Light, flags: int) -> bool:
+    """Whether ``flags`` ask for ``light``'s shadow map (pyrender has none for point lights)."""
+    return bool((isinstance(light, pyrender.DirectionalLight) and flags & RenderFlags.SHADOWS_DIRECTIONAL)
+                or (isinstance(light, pyrender.SpotLight) and flags & RenderFlags.SHADOWS_SPOT))
+
+
 class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
     """pyrender's renderer drawing into framebuffers we own (cached per size, optionally single-sample).
 
@@ -164,8 +170,8 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
     def _get_light_cam_matrices(self, scene, light_node, flags):
         light = light_node.light
         pose = scene.get_pose(light_node).copy()
-        corners = [matmul(trimesh.bounds.corners(n.mesh.bounds), scene.get_pose(n)[:3, :3].T) + scene.get_pose(n)[:3, 3]
-                   for n in scene.mesh_nodes]
+        casters = self._casters(scene)
+        corners = [matmul(trimesh.bounds.corners(mesh.bounds), M[:3, :3].T) + M[:3, 3] for mesh, M in casters]
         lo, hi = (np.min(np.vstack(corners), 0), np.max(np.vstack(corners), 0)) if corners else (np.zeros(3),) * 2
         s = norm(hi - lo)  # pyrender's scene.scale: the bounding box diagonal
         camera = light._get_shadow_camera(s)
@@ -180,8 +186,42 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
             pose[:3, 3] = (lo + hi) / 2.0 + pose[:3, 2] * s  # scene centroid - direction * scale
         return invert_rigid(pose), P
 
+    def _casters(self, scene) -> list:
+        """``(mesh, model pose (4, 4))`` of what casts shadows: :attr:`shadow_casters` when set (the deferred
+        one pass puts no nodes in the scene), else the scene's mesh nodes (pyrender's choice)."""
+        if self.shadow_casters is not None:
+            return self.shadow_casters
+        return [(n.mesh, scene.get_pose(n)) for n in scene.mesh_nodes]
+
+    def shadow_pass(self, scene: pyrender.Scene, flags: int) -> None:
+        """pyrender's shadow-map pass (``Renderer.render`` runs it before its forward pass) for the deferred RGB
+        pass: every caster drawn, depth only, into the map of each light whose shadows ``flags`` ask for. The
+        same program, matrices and depth test as pyrender's; the order of the draws differs, which a depth-only
+        ``GL_LESS`` pass does not see (each texel keeps its least depth)."""
+        self._update_context(scene, flags)
+        cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+        for node in scene.light_nodes:
+            if not _shadowed(node.light, flags):
+                continue
+            self._configure_shadow_mapping_viewport(node.light, flags)
+            V, P = self._get_light_cam_matrices(scene, node, flags)
+            for mesh, pose in self._casters(scene):
+                if not mesh.is_visible:
+                    continue
+                for prim in mesh.primitives:
+                    program = self._get_primitive_program(prim, flags, ProgramFlags.NONE)
+                    program._bind()
+                    program.set_uniform("V", V)
+                    program.set_uniform("P", P)
+                    program.set_uniform("cam_pos", cam_pos)
+                    self._bind_and_draw_primitive(primitive=prim, pose=pose, program=program,
+                                                  flags=RenderFlags.DEPTH_ONLY)
+                    self._reset_active_textures()
+                    program._unbind()
+
     def __init__(self) -> None:
         super().__init__(1, 1)
+        self.shadow_casters: list | None = None  # set per frame by synth.render when shadows are on
         self.target: Framebuffer | None = None
         self.resolve: Framebuffer | None = None
         self._max_n_lights: dict[int, list[int]] = {}
@@ -213,11 +253,7 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         # Meshes are uploaded by Renderer.add_mesh and freed by remove_mesh; only shadow maps here.
         shadow_textures = set()
         for light in scene.lights:
-            active = (
-                (isinstance(light, pyrender.DirectionalLight) and flags & RenderFlags.SHADOWS_DIRECTIONAL)
-                or (isinstance(light, pyrender.SpotLight) and flags & RenderFlags.SHADOWS_SPOT)
-            )
-            if active and light.shadow_texture is None:
+            if _shadowed(light, flags) and light.shadow_texture is None:
                 light._generate_shadow_texture()
             if light.shadow_texture is not None:
                 shadow_textures.add(light.shadow_texture)

@@ -8,6 +8,7 @@ A failing image comparison leaves the images under pytest's tmp_path.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import cv2
@@ -306,7 +307,7 @@ def test_other_thread_is_refused(renderer):
 def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
     """The deferred RGB pass (shaded once per pixel, its geometry pass also giving depth and labels) gives the
     bytes of the flat exact pass plus pyrender's forward pass, or is not used; meshes may differ in their
-    metallic and roughness factors."""
+    metallic and roughness factors; with shadows, every item casts, in the view or not."""
     gt = json.loads((lmo_root / "test" / "000002" / "scene_gt.json").read_text())["3"]
     plate = trimesh.creation.box((0.6, 0.6, 0.01))
     plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([90, 110, 130, 255], (8, 1)))
@@ -329,29 +330,46 @@ def test_deferred_rgb_is_the_forward_pass(lmo_root, tmp_path):
             mesh.apply_scale(1e-3)
             r.add_mesh(key, mesh)
             items.append((key, np.array(g["cam_R_m2c"]).reshape(3, 3), np.array(g["cam_t_m2c"]) / 1000.0, i + 1))
-        for frame in range(3):
+        # shadows of the spot and the directional light: the maps drawn from the frame's items; frame 3 has an
+        # object out of the view, which still casts
+        dim = tuple(dataclasses.replace(li, intensity=li.intensity / 4) for li in lighting.lights)
+        shadowed = Lighting(np.full(3, 0.1), dim, shadows=True)
+        for frame, light in ((0, lighting), (1, lighting), (2, lighting), (0, shadowed), (3, shadowed)):
             turn = [axis_angle_to_matrix(rng.normal(size=3), 0.3 * frame) for _ in items]
             jittered = [(k, dR @ R, t, lab) for dR, (k, R, t, lab) in zip(turn, items, strict=True)]
+            if frame == 3:  # the first object out of the view, near the camera, in the directional light's way
+                k, R, _, lab = jittered[1]
+                jittered[1] = (k, R, np.array([-0.28, -0.1, 0.3]), lab)
+            n = len(used)
             r.deferred_rgb = True
-            a = r.render(jittered, K_LMO, W, H, lighting, bg_color=(0.1, 0.2, 0.3), amodal=False)
+            a = r.render(jittered, K_LMO, W, H, light, bg_color=(0.1, 0.2, 0.3), amodal=False)
             r.deferred_rgb = False
-            b = r.render(jittered, K_LMO, W, H, lighting, bg_color=(0.1, 0.2, 0.3), amodal=False)
+            b = r.render(jittered, K_LMO, W, H, light, bg_color=(0.1, 0.2, 0.3), amodal=False)
             if not np.array_equal(a.rgb, b.rgb):
-                _save(tmp_path, f"deferred{frame}", a.rgb)
-                _save(tmp_path, f"forward{frame}", b.rgb)
+                _save(tmp_path, f"deferred{frame}_{light.shadows}", a.rgb)
+                _save(tmp_path, f"forward{frame}_{light.shadows}", b.rgb)
             np.testing.assert_array_equal(a.rgb, b.rgb)
             np.testing.assert_array_equal(a.depth, b.depth)  # the geometry pass doubles as the exact pass
             np.testing.assert_array_equal(a.labels, b.labels)
-            assert len(used) == frame + 1
+            assert len(used) == n + 1
+            if light.shadows:  # the maps darken some pixels
+                c = r.render(jittered, K_LMO, W, H, Lighting(shadowed.ambient, dim), bg_color=(0.1, 0.2, 0.3),
+                             amodal=False)
+                assert (a.rgb.astype(int).sum(-1) < c.rgb.astype(int).sum(-1) - 10).mean() > 0.005
+            if frame == 3:  # the object out of the view casts its shadow into it
+                assert 1 not in a.labels
+                c = r.render(jittered[:1] + jittered[2:], K_LMO, W, H, shadowed, bg_color=(0.1, 0.2, 0.3),
+                             amodal=False)
+                assert (a.rgb.astype(int).sum(-1) < c.rgb.astype(int).sum(-1) - 10).mean() > 0.001
         # what the deferred pass cannot reproduce goes through the forward pass
         r.deferred_rgb = True
-        r.render(jittered, K_LMO, W, H, Lighting(lighting.ambient, lighting.lights, shadows=True), amodal=False)
+        n = len(used)
         r.render(jittered, K_LMO, W, H, lighting, antialias=True, amodal=False)
         r.render([("plate", np.eye(3), [0.0, 0.0, 1.1], 0)], K_LMO, W, H, lighting, amodal=False)
         uncoloured = trimesh.creation.box((0.05, 0.05, 0.05))
         r.add_mesh("uncoloured", uncoloured)
         r.render(items + [("uncoloured", np.eye(3), [0.0, 0.0, 0.5], 0)], K_LMO, W, H, lighting, amodal=False)
-        assert len(used) == 4  # only the plate alone
+        assert len(used) == n + 1  # only the plate alone
 
 
 def test_add_recoloured_renders_as_a_recoloured_add_mesh(lmo_root):
