@@ -66,6 +66,14 @@ lighting:
   # (level 0.15 matched the mean with the colours read as linear, every object grey and flat; issue 15:
   # real LM-O detector mAP@0.5 0.191 -> 0.252 at the issue's budget, docs/benchmarks/DETECTOR.md)
   level: 0.5
+  # directional lights that cast shadows (synth.render: pyrender's shadow maps, drawn by the deferred pass too):
+  # the objects shade the desk and each other as under real LM-O's room light. Real LM-O detector mAP@0.5 at
+  # the issue's budget, with the toy car below: seeds 0-3 0.527, 0.428, 0.449, 0.432 (mean 0.459); the same
+  # lights unshadowed, seeds 0, 1: 0.423, 0.410; the detector's boxes on the real frames 1.21 -> 1.07-1.12 x
+  # the real bbox_visib (median width). Costs ~2x the render stage (one more geometry pass per light;
+  # docs/benchmarks/DETECTOR.md, REALISM.md)
+  kinds: [directional]
+  shadows: true
 textures:
   kinds: [plain, noise, stripes, checker, wood, marble]
   roughness: [0.4, 1.0]
@@ -100,6 +108,9 @@ physics:
   # boxes 25.7 -> 26.3 mm; real LM-O detector mAP@0.5 at the issue's budget, seeds 0-3: 0.392, 0.381, 0.396,
   # 0.406 -> 0.442, 0.394, 0.409, 0.433 (docs/benchmarks/DETECTOR.md)
   crowding_order: visibility
+  # LM-O's red toy car (a built-in extra, synth/assets/manifest.yaml), unannotated, released on the least
+  # visible target of every scene, as real LM-O's lies on its eggbox in every frame
+  stack_models: [toy_car]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
