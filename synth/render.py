@@ -11,9 +11,8 @@ bop_toolkit's renderer convention pass ``synth.geometry.pixel_grid_K(K, "bop_ren
 ``K`` as-is to GL). The pyrender world *is* the OpenCV camera frame; the pyrender camera node gets
 :func:`synth.geometry.opengl_camera_pose` of the identity.
 
-Lights (:class:`synth.scene.Lighting`) are given in the **world frame** together with the camera's
-world-to-camera pose ``world_to_camera=(R_w2c, t_w2c)``; pass ``world_to_camera=None`` when the
-light positions and directions are already expressed in the OpenCV camera frame.
+Lights (:class:`synth.scene.Lighting`) are given in the **world frame** with the camera's world-to-camera pose
+``world_to_camera=(R_w2c, t_w2c)``; ``world_to_camera=None``: their positions and directions are camera frame.
 
 Exactness (docs/ARCHITECTURE.md, "Exact ground truth"): depth, labels and amodal depth come from **single-sample**
 framebuffers (no multisampling, no blit), so every value is the surface at the pixel centre. Only the
@@ -457,7 +456,8 @@ class Renderer:
         self._gl.resolve = buffers.resolve
         shadows = (lighting or DEFAULT_LIGHTING).shadows
         flags = RenderFlags.OFFSCREEN | (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT if shadows else 0)
-        self._gl.shadow_casters = [(e.mesh, M) for e, M, _ in parsed] if shadows else None  # in view or not
+        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e) if e.mesh.is_visible else [], M)
+                                   for e, M, _ in parsed] if shadows else None  # in view or not
         self._gl.viewport_width, self._gl.viewport_height = buffers.exact.width, buffers.exact.height
         meshes = [e.mesh for e, _, _ in parsed]
         plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None

@@ -170,8 +170,7 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
     def _get_light_cam_matrices(self, scene, light_node, flags):
         light = light_node.light
         pose = scene.get_pose(light_node).copy()
-        casters = self._casters(scene)
-        corners = [matmul(trimesh.bounds.corners(mesh.bounds), M[:3, :3].T) + M[:3, 3] for mesh, M in casters]
+        corners = [matmul(trimesh.bounds.corners(b), M[:3, :3].T) + M[:3, 3] for b, _, M in self._casters(scene)]
         lo, hi = (np.min(np.vstack(corners), 0), np.max(np.vstack(corners), 0)) if corners else (np.zeros(3),) * 2
         s = norm(hi - lo)  # pyrender's scene.scale: the bounding box diagonal
         camera = light._get_shadow_camera(s)
@@ -187,17 +186,20 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         return invert_rigid(pose), P
 
     def _casters(self, scene) -> list:
-        """``(mesh, model pose (4, 4))`` of what casts shadows: :attr:`shadow_casters` when set (the deferred
-        one pass puts no nodes in the scene), else the scene's mesh nodes (pyrender's choice)."""
+        """``(mesh bounds (2, 3), primitives to draw, model pose (4, 4))`` of what casts shadows:
+        :attr:`shadow_casters` when set (the deferred one pass puts no nodes in the scene), else the scene's
+        visible mesh nodes (pyrender's choice; the bounds of all of them)."""
         if self.shadow_casters is not None:
             return self.shadow_casters
-        return [(n.mesh, scene.get_pose(n)) for n in scene.mesh_nodes]
+        return [(n.mesh.bounds, n.mesh.primitives if n.mesh.is_visible else [], scene.get_pose(n))
+                for n in scene.mesh_nodes]
 
     def shadow_pass(self, scene: pyrender.Scene, flags: int) -> None:
         """pyrender's shadow-map pass (``Renderer.render`` runs it before its forward pass) for the deferred RGB
         pass: every caster drawn, depth only, into the map of each light whose shadows ``flags`` ask for. The
-        same program, matrices and depth test as pyrender's; the order of the draws differs, which a depth-only
-        ``GL_LESS`` pass does not see (each texel keeps its least depth)."""
+        same program, matrices and depth test as pyrender's; the order of the draws and of the faces differs
+        (the casters' primitives may be :func:`depth_order_primitives`), which a depth-only ``GL_LESS`` pass
+        does not see (each texel keeps its least depth)."""
         self._update_context(scene, flags)
         cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
         for node in scene.light_nodes:
@@ -205,10 +207,8 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
                 continue
             self._configure_shadow_mapping_viewport(node.light, flags)
             V, P = self._get_light_cam_matrices(scene, node, flags)
-            for mesh, pose in self._casters(scene):
-                if not mesh.is_visible:
-                    continue
-                for prim in mesh.primitives:
+            for _, prims, pose in self._casters(scene):
+                for prim in prims:
                     program = self._get_primitive_program(prim, flags, ProgramFlags.NONE)
                     program._bind()
                     program.set_uniform("V", V)

@@ -109,11 +109,12 @@ def test_lmo_real_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("extra", [[], ["--set", "camera.aim_views=4", "--set", "physics.stack_models=[toy_car]",
-                                        "--set", "physics.stack_on=[10]"]], ids=["preset", "aimed_views_and_car"])
+@pytest.mark.parametrize("extra", [[], ["--set", "camera.aim_views=4", "--set", "physics.stack_on=[10]",
+                                        "--set", "lighting.shadows=false"]], ids=["preset", "aimed_car_eggbox"])
 def test_lmo_desk_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root, extra):
     """The crowded placement's packing and the fitted targets and look-at (issue 31) too; and the views chosen
-    for the visibility aims (their estimated visibility) with a stacked model."""
+    for the visibility aims (their estimated visibility) with a stacked model; the preset with its shadow maps,
+    the other without."""
     runs = {}
     for k in _kernels(("Haswell", "SkylakeX", "Zen")):
         args = ["lmo_desk", "--set", "num_scenes=1", "--set", "frames_per_scene=2", *extra]
