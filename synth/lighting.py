@@ -100,7 +100,7 @@ class LightingConfig:
     intensity : illuminance range at the target, renderer units (see the module docstring).
     color_temperature_k : colour temperature range, kelvin.
     spot_angle_deg : spot cone half-angle range, degrees.
-    shadows : render shadows.
+    shadows : render shadows: shadow maps of the directional and spot lights (point lights cast none).
     target : (3,) point the lights face, metres, world frame.
     constant_luminance : divide intensities by the colour's luminance (colour sweeps keep brightness).
     level : illumination level: multiplies every intensity and the ambient level (sweeps).
