@@ -402,22 +402,19 @@ class Renderer:
         """Render one frame.
 
         Args:
-            items: sequence of ``(mesh_key, R (3, 3), t (3,) metres, label)`` poses model-to-camera
-                (OpenCV camera frame). Labels >= 1 are annotated objects (unique); 0 is un-annotated
-                geometry (table, bin, distractors) that occludes but gets no amodal depth.
+            items: sequence of ``(mesh_key, R (3, 3), t (3,) metres, label)`` model-to-camera poses (OpenCV
+                camera frame); label >= 1: an annotated object (unique), 0: occluding geometry without amodal depth.
             K: (3, 3) intrinsics, pixels; pixel ``(col, row)`` samples the ray through ``(col, row)`` (OpenCV's
                 centres; ``synth.geometry.pixel_grid_K(K, "bop_renderer")`` gives bop_toolkit's renderer's).
             width, height: image size, pixels.
-            lighting: ambient + lights in the world frame (see ``world_to_camera``); None uses
-                :data:`DEFAULT_LIGHTING`. ``lighting.shadows`` enables shadow maps for directional and
-                spot lights (pyrender has none for point lights); the deferred RGB pass draws them too.
+            lighting: ambient + lights, world frame (see ``world_to_camera``); None: :data:`DEFAULT_LIGHTING`.
+                ``lighting.shadows``: shadow maps of directional and spot lights (none for point lights), deferred too.
             world_to_camera: ``(R_w2c (3, 3), t_w2c (3,) metres)`` mapping light positions and
                 directions into the camera frame; None: lights are already in the OpenCV camera frame.
             bg_color: (3,) linear RGB in [0, 1] of the RGB background.
             rgb: render the lit colour image (False skips that pass).
-            antialias: 4x MSAA for the RGB image (depth and labels are always single-sample). Off by
-                default: on Mesa's software rasteriser it about doubles the frame time (LM-O, 640x480),
-                and the RGB sensor model blurs the image anyway.
+            antialias: 4x MSAA for the RGB image only (depth and labels stay single-sample); off by default: on Mesa
+                it about doubles the frame time, and the RGB sensor model blurs anyway.
             amodal: render every annotated object alone (see :meth:`render_amodal`).
 
         Returns:
@@ -456,7 +453,7 @@ class Renderer:
         self._gl.resolve = buffers.resolve
         shadows = (lighting or DEFAULT_LIGHTING).shadows
         flags = RenderFlags.OFFSCREEN | (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT if shadows else 0)
-        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e) if e.mesh.is_visible else [], M)
+        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e, False) if e.mesh.is_visible else [], M)
                                    for e, M, _ in parsed] if shadows else None  # in view or not
         self._gl.viewport_width, self._gl.viewport_height = buffers.exact.width, buffers.exact.height
         meshes = [e.mesh for e, _, _ in parsed]
@@ -569,11 +566,14 @@ class Renderer:
         extent = (int(xs.min()) + x0, int(ys.min()) + y0, int(xs.max()) + x0, int(ys.max()) + y0)
         return AmodalDepth(depth, outside, extent)
 
-    def _depth_primitives(self, entry: MeshEntry) -> list:
+    def _depth_primitives(self, entry: MeshEntry, make: bool = True) -> list:
         """``entry``'s primitives for a depth-only pass (:func:`synth.render_gl.depth_order_primitives`), shared
-        with the registered mesh it was recoloured from."""
+        with the registered mesh it was recoloured from; ``make=False`` (shadow maps): its own where none was made
+        (the same texels; a scene's room and clutter, new in each scene, cost more to copy than to draw)."""
         owner = entry.depth_owner if entry.depth_owner is not None and not entry.depth_owner.removed else entry
         if owner.depth is None:
+            if not make:
+                return entry.mesh.primitives
             owner.depth = depth_order_primitives(owner.mesh)
         return owner.depth
 
