@@ -18,7 +18,8 @@ that stops nearest the centre wins. The gap is drawn once per scene from ``physi
 sets how tightly the scene is packed, and so how much the objects hide each other. With ``physics.scatter_fraction``
 > 0 each target may instead stand apart: it stops at a clearance drawn from ``physics.scatter_gap_m`` (a few
 centimetres) from the objects placed before it, as real LM-O's eggbox stands at the board's corner, away from the
-other seven. With ``physics.stack_fraction`` > 0 each distractor may instead rest on a target: it is released last,
+other seven; ``physics.scatter_on`` (obj_ids) sets those targets apart always, placed last, at the cluster's edge.
+With ``physics.stack_fraction`` > 0 each distractor may instead rest on a target: it is released last,
 centred over a target drawn uniformly, its lowest vertex the drop height above the target's highest (as real LM-O's
 toy car lies on its eggbox, hiding its top half), and MuJoCo settles it there or lets it slide off;
 ``physics.stack_on`` (obj_ids) limits the targets it is released on to those objects, when the scene holds any;
@@ -215,23 +216,23 @@ def crowded_initial_poses(
         rng: the drop's generator: 3 uniforms per object (rotations), 1 (the gap), ``permutation(N)`` (the
             placement order), with ``crowding_order`` ``'visibility'`` N (the aims), with ``stack_fraction`` > 0
             2 per object (whether a distractor rests on a target, and which), then per object in that order
-            (with ``scatter_fraction`` > 0: 2, whether it stands apart and its clearance then)
+            (with ``scatter_fraction`` > 0 or ``scatter_on``: 2, whether it stands apart and its clearance then)
             :data:`SLIDE_DIRECTIONS` + 1 (directions, height); a stacked distractor draws its height only, last.
         targets: (N,) bool, a layout's annotated targets (default: all): the others are placed first, in the
             middle, and the targets' object-frame origins' mean is put on the workspace centre, as
             ``camera.from_dataset``'s look-at offsets are measured from the GT objects' centroid.
         visib: per object the real ``visib_fract`` values of its ``obj_id`` (None or empty for none, as a
             distractor has), read by (and required by) ``crowding_order`` ``'visibility'``.
-        obj_ids: per object its ``obj_id``, read by ``stack_on`` (without them it is ignored).
+        obj_ids: per object its ``obj_id``, read by ``stack_on`` and ``scatter_on`` (without them they are ignored).
         always_stacked: (N,) bool, the unannotated objects always released on a target (``stack_models``),
             whatever ``stack_fraction`` draws; with ``stack_fraction`` 0 they draw nothing but their heights.
 
     Returns:
         ``(R (N, 3, 3), t (N, 3), record)``: rotations and object-frame origins, world frame, metres; the
         record of what was drawn (JSON-ready): placement, ``gap_m``, ``radius_m`` (the largest distance of a
-        footprint centre from the workspace centre at release); with ``scatter_fraction`` > 0 ``scattered``
-        (the targets set apart), with ``stack_fraction`` > 0 or ``always_stacked`` ``stacked`` (``[distractor,
-        target]`` index pairs of the distractors released on a target), with ``crowding_order``
+        footprint centre from the workspace centre at release); with ``scatter_fraction`` > 0 or ``scatter_on``
+        ``scattered`` (the targets set apart), with ``stack_fraction`` > 0 or ``always_stacked`` ``stacked``
+        (``[distractor, target]`` index pairs of the distractors released on a target), with ``crowding_order``
         ``'visibility'`` ``visib_aim`` (per object its aimed visibility, None for a distractor).
     """
     from synth.drop_geometry import PLACEMENT_GAP_M, bounding_spheres, upright_rotation
@@ -255,15 +256,18 @@ def crowded_initial_poses(
     on = None if not params.stack_on or obj_ids is None else np.isin(np.asarray(obj_ids), params.stack_on)
     stacked = _draw_stacked(rng, params.stack_fraction, order, sel, aims, on, always_stacked)  # (distractor, target)
     order = [i for i in order if all(i != d for d, _ in stacked)]
+    last = np.zeros(n, dtype=bool) if not params.scatter_on or obj_ids is None else (
+        np.isin(np.asarray(obj_ids), params.scatter_on) & sel)
+    order = [i for i in order if not last[i]] + [i for i in order if last[i]]  # scatter_on targets: apart, last
     xy = np.zeros((n, 2))
     z = np.empty(n)
     lo, hi = params.drop_height_m
     apart = []
     for k, i in enumerate(order):
         clear_i = clear
-        if params.scatter_fraction > 0:  # 2 uniforms per object, only then: a config without it draws as before
+        if params.scatter_fraction > 0 or params.scatter_on:  # 2 uniforms per object, only then (as before without)
             u, g = rng.random(), rng.uniform(*params.scatter_gap_m)
-            if sel[i] and k > 0 and u < params.scatter_fraction:
+            if sel[i] and k > 0 and (u < params.scatter_fraction or last[i]):
                 clear_i = max(float(g), PLACEMENT_GAP_M)
                 apart.append(i)
         if k > 0:
@@ -283,7 +287,7 @@ def _record(params: PhysicsParams, gap: float, xy: np.ndarray, apart: list[int],
     """What a crowded release drew (:func:`crowded_initial_poses`' record); ``xy`` (N, 2): footprint centres."""
     radius = float(np.sqrt(xy[:, 0] ** 2 + xy[:, 1] ** 2).max())
     record = {"placement": params.placement, "gap_m": gap, "radius_m": radius}
-    if params.scatter_fraction > 0:
+    if params.scatter_fraction > 0 or params.scatter_on:
         record["scattered"] = sorted(apart)  # indices of the targets set apart
     if params.stack_fraction > 0 or stacked:
         record["stacked"] = [[i, j] for i, j in stacked]

@@ -75,6 +75,10 @@ class PhysicsParams:
     scatter_gap_m
         (low, high) clearance of a target set apart from every footprint placed before it, metres, drawn per
         scattered target, 0 <= low <= high <= 1.
+    scatter_on
+        crowded placement: obj_ids (each >= 1) of the targets that always stand apart: they take their places
+        last, each at a ``scatter_gap_m`` clearance from the footprints placed before it, at the cluster's edge (as
+        real LM-O's eggbox, its toy car on it, stands at the marker board's corner); empty (the default): none.
     stack_fraction
         crowded placement: the probability, per unannotated object (distractor), that it is released on top of
         a target drawn uniformly, centred over it, instead of in the middle of the cluster, as real LM-O's toy
@@ -127,6 +131,7 @@ class PhysicsParams:
     cluster_gap_m: tuple[float, float] = field(default=(0.0, 0.01), metadata=param_pair(0.0, 1.0, ordered=True))
     scatter_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     scatter_gap_m: tuple[float, float] = field(default=(0.03, 0.1), metadata=param_pair(0.0, 1.0, ordered=True))
+    scatter_on: tuple[int, ...] = field(default=(), metadata=param_range(1))
     stack_fraction: float = field(default=0.0, metadata=param_range(0.0, 1.0))
     stack_on: tuple[int, ...] = field(default=(), metadata=param_range(1))
     stack_models: tuple[str, ...] = ()

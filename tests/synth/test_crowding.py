@@ -245,6 +245,29 @@ def test_scattered_targets_stand_their_drawn_clearance_apart_and_scatter_off_dra
         PhysicsParams(placement="crowded_z", scatter_fraction=1.5)
 
 
+def test_scatter_on_targets_take_their_places_last_at_their_clearance_and_nothing_else_moves():
+    n = len(PARTS)
+    ids = list(range(1, n + 1))
+    base = dict(placement="crowded_z", cluster_gap_m=(0.002, 0.002), upright_tilt_deg=(0.0, 0.0))
+    # scatter_on names an obj_id the scene does not hold: nothing is set apart
+    absent = PhysicsParams(**base, scatter_on=(99,), scatter_gap_m=(0.05, 0.05))
+    rec = crowded_initial_poses(PARTS, Workspace(), absent, np.random.default_rng(3), obj_ids=ids)[2]
+    assert rec["scattered"] == []
+    on = PhysicsParams(**base, scatter_on=(2,), scatter_gap_m=(0.05, 0.05))
+    R, t, rec = crowded_initial_poses(PARTS, Workspace(), on, np.random.default_rng(3), obj_ids=ids)
+    assert rec["scattered"] == [1]  # obj_id 2 (index 1), set apart in every scene, not by chance
+    feet = _footprints(R, t)
+    # placed last, it stops 5 cm from every other footprint (within the fixed axes' 0.87 % of a footprint's size)
+    gaps = [_distance_2d(feet[1], g) for j, g in enumerate(feet) if j != 1]
+    assert min(gaps) >= 0.05 - 1e-9 and min(gaps) <= 0.05 + 0.001, gaps
+    # the others pack as tightly as without it: no other pair is 5 cm apart at its nearest
+    others = [min(_distance_2d(f, g) for j, g in enumerate(feet) if j not in (i, 1)) for i, f in enumerate(feet)
+              if i != 1]
+    assert max(others) < 0.02, others
+    with pytest.raises(ConfigError, match="scatter_on"):
+        PhysicsParams(placement="crowded_z", scatter_on=(0,))
+
+
 def test_stacked_distractors_rest_on_their_target_and_stack_off_draws_as_before():
     parts = PARTS[:4] + [_box(0.015, 0.015, 0.01), _box(0.02, 0.01, 0.008)]  # two flat distractors
     targets = [True, True, True, True, False, False]
