@@ -68,5 +68,5 @@ extras:
   - name: toy_car
     obj_id: 101
     generator: toy_car
-    parameters: {length_mm: 150, width_mm: 72, height_mm: 58, wheel_radius_mm: 12}
+    parameters: {length_mm: 150, width_mm: 72, height_mm: 58, wheel_radius_mm: 14}
     symmetry: none

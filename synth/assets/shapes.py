@@ -224,30 +224,45 @@ def toy_car(
     height_mm: float,
     wheel_radius_mm: float,
     body_rgb: Sequence[float] = (0.62, 0.03, 0.03),
-    stripe_rgb: Sequence[float] = (0.9, 0.9, 0.88),
     glass_rgb: Sequence[float] = (0.06, 0.06, 0.08),
+    screen_rgb: Sequence[float] = (0.88, 0.88, 0.86),
     tyre_rgb: Sequence[float] = (0.04, 0.04, 0.04),
+    hub_rgb: Sequence[float] = (0.5, 0.5, 0.52),
 ) -> Solid:
-    """Toy car: a body over four wheels, a cabin with dark windows and a red roof, two white racing stripes
-    along hood and roof (as the red toy car that lies on LM-O's eggbox; no symmetry)."""
+    """Toy hatchback as the red model car that lies on LM-O's eggbox (no symmetry): a red body with a sloping
+    nose, a cabin of dark side windows under a red roof, windscreen and rear window light (the room light's
+    reflection that the real car's glass shows from the camera's height), four black tyres with grey hubs in
+    wheel wells, white headlights. +x is the front; the extents are ``length x width x height``."""
     L, W, H, r = (mm_to_m(x) for x in (length_mm, width_mm, height_mm, wheel_radius_mm))
-    red, white, glass, tyre = _c(body_rgb, rng), _c(stripe_rgb, rng), _c(glass_rgb, rng), _c(tyre_rgb, rng)
-    z0, hb = 0.6 * r, 0.45 * H  # the body's underside (above the road) and height
-    hc = H - z0 - hb  # the cabin's height
-    body = place(box((L, W, hb), red), t=(0, 0, z0 + hb / 2))
-    # the cabin's side profile (x, z), extruded across the car: a trapezoid over the body's rear two thirds
-    xs = np.array([[-0.36 * L, 0.0], [0.2 * L, 0.0], [0.06 * L, hc], [-0.28 * L, hc]])
-    across = rot((1, 0, 0), 90)  # the extrusion's z along -y
-    cabin = place(extrude(xs, 0.84 * W, glass), across, (0, 0, z0 + hb - 1e-4))
-    roof = place(box((0.34 * L - 0.002, 0.86 * W, 0.12 * hc - 0.001), red),
-                 t=(-0.11 * L, 0, z0 + hb + 0.94 * hc - 0.0005))  # its top 1 mm under the stripes' (H)
-    stripes = [place(box((0.8 * L, 0.1 * W, 0.004), white), t=(0.0, s * 0.12 * W, z0 + hb + 0.0015))
-               for s in (-1, 1)]
-    roof_stripes = [place(box((0.3 * L, 0.1 * W, 0.003), white), t=(-0.11 * L, s * 0.12 * W, H - 0.0015))
-                    for s in (-1, 1)]
-    wheels = [place(cylinder(r, 0.2 * W, tyre, 32), across, (sx * 0.32 * L, sy * 0.4 * W, r))
-              for sx in (-1, 1) for sy in (-1, 1)]
-    return union([body, cabin, roof, *stripes, *roof_stripes, *wheels])
+    red, glass, screen = _c(body_rgb, rng), _c(glass_rgb, rng), _c(screen_rgb, rng)
+    tyre, hub = _c(tyre_rgb, rng), _c(hub_rgb, rng)
+    across = rot((1, 0, 0), 90)  # an (x, z) side profile extruded across the car (its extrusion axis along -y)
+    z0, hb = 0.55 * r, 0.42 * H  # the body's underside (above the road) and its height to the window line
+    zb, roof = z0 + hb, 0.1 * (H - z0 - hb)  # the window line; the roof's thickness
+    hc = H - zb - roof  # the windows' height
+    body = np.array([[-0.5 * L, z0 + 0.2 * hb], [-0.47 * L, z0], [0.46 * L, z0], [0.5 * L, z0 + 0.25 * hb],
+                     [0.49 * L, z0 + 0.65 * hb], [0.26 * L, zb], [-0.47 * L, zb], [-0.5 * L, z0 + 0.85 * hb]])
+    # the cabin's side profile over the body: rear window almost upright (a hatchback), windscreen sloping
+    back0, back1, front1, front0 = (-0.45 * L, 0.0), (-0.40 * L, hc), (0.02 * L, hc), (0.24 * L, 0.0)
+    wheels = [(sx, sy) for sx in (-0.3 * L, 0.31 * L) for sy in (-1, 1)]
+    tw = 0.1 * W  # half the tyre's width; the hubs stand 0.8 mm out of the tyres, flush with the body's sides
+    arches = union([place(cylinder(1.12 * r, 2 * tw + 0.002, tyre, 32), across, (sx, sy * (0.5 * W - tw + 0.001), r))
+                    for sx, sy in wheels])
+    parts = [place(extrude(body, W, red), across, (0, 0, 0)) - arches,  # the wheel wells take the tyres' black
+             place(extrude(np.array([back0, front0, front1, back1]), 0.86 * W, glass), across, (0, 0, zb - 1e-4)),
+             place(box((0.42 * L + 0.01 * L, 0.88 * W, roof), red), t=(-0.19 * L + 0.005 * L, 0, H - roof / 2))]
+    for a, b in ((front0, front1), (back1, back0)):  # windscreen and rear window: thin slabs on the slopes
+        a, b = np.asarray(a), np.asarray(b)
+        n = np.array([b[1] - a[1], a[0] - b[0]]) / np.hypot(*(b - a))  # outward normal of the slope a -> b
+        slab = np.array([a - 3e-4 * n, b - 3e-4 * n, b + 1.2e-3 * n, a + 1.2e-3 * n])
+        parts.append(place(extrude(slab, 0.8 * W, screen), across, (0, 0, zb - 1e-4)))
+    for sx, sy in wheels:
+        cy = sy * (0.5 * W - tw - 8e-4)
+        parts += [place(cylinder(r, 2 * tw, tyre, 32), across, (sx, cy, r)),
+                  place(cylinder(0.55 * r, 2 * tw + 1.6e-3, hub, 24), across, (sx, cy, r))]
+    lamps = [place(box((0.004, 0.16 * W, 0.12 * hb), screen), t=(0.5 * L - 0.002, sy * 0.32 * W, z0 + 0.45 * hb))
+             for sy in (-1, 1)]
+    return union(parts + lamps)
 
 
 GENERATORS = {f.__name__: f for f in (lidded_box, bossed_cross, can, bottle, duck, drill, l_bracket, mug, hex_nut,
