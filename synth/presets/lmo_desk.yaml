@@ -117,9 +117,9 @@ physics:
   # LM-O's red toy car (a built-in extra, synth/assets/manifest.yaml: a red hatchback), unannotated, released on
   # the eggbox (obj_id 10) of every scene, as real LM-O's lies on its eggbox in every frame, and the eggbox stands
   # apart at the cluster's edge, 3-10 cm from the others (scatter_gap_m; placed last), as real LM-O's stands at
-  # the marker board's corner. Real LM-O detector mAP@0.5 at the issue's budget, seeds 0-3: 0.485, 0.443, 0.433,
-  # 0.412 (eggbox AP50 0.28, 0.13, 0.08, 0.11); the car on the least visible target, in the middle (the preset
-  # before): 0.527, 0.428, 0.449, 0.432 (eggbox 0.00-0.06); docs/benchmarks/DETECTOR.md
+  # the marker board's corner. Real LM-O detector mAP@0.5 at the issue's budget (the default ambient light), seeds
+  # 0-3: 0.485, 0.443, 0.433, 0.412 (eggbox AP50 0.28, 0.13, 0.08, 0.11); the car on the least visible target, in
+  # the middle: 0.527, 0.428, 0.449, 0.432 (eggbox 0.00-0.06); docs/benchmarks/DETECTOR.md
   stack_models: [toy_car]
   stack_on: [10]
   scatter_on: [10]
