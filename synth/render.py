@@ -453,8 +453,8 @@ class Renderer:
         self._gl.resolve = buffers.resolve
         shadows = (lighting or DEFAULT_LIGHTING).shadows
         flags = RenderFlags.OFFSCREEN | (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT if shadows else 0)
-        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e, False) if e.mesh.is_visible else [], M)
-                                   for e, M, _ in parsed] if shadows else None  # in view or not
+        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e, make=False) if e.mesh.is_visible
+                                    else [], M) for e, M, _ in parsed] if shadows else None  # in view or not
         self._gl.viewport_width, self._gl.viewport_height = buffers.exact.width, buffers.exact.height
         meshes = [e.mesh for e, _, _ in parsed]
         plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None

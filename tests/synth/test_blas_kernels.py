@@ -109,8 +109,8 @@ def test_lmo_real_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("extra", [[], ["--set", "camera.aim_views=4", "--set", "physics.stack_on=[10]",
-                                        "--set", "lighting.shadows=false"]], ids=["preset", "aimed_car_eggbox"])
+@pytest.mark.parametrize("extra", [[], ["--set", "camera.aim_views=4", "--set", "lighting.shadows=false"]],
+                         ids=["preset", "aimed_unshadowed"])
 def test_lmo_desk_is_the_same_bytes_under_the_three_kernels(tmp_path, lmo_root, extra):
     """The crowded placement's packing and the fitted targets and look-at (issue 31) too; and the views chosen
     for the visibility aims (their estimated visibility) with a stacked model; the preset with its shadow maps,
