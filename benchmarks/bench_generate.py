@@ -40,12 +40,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--sensor", default=None, choices=["none", "gaussian", "kinect_v1", "realsense_d400"],
                    help="depth sensor model replacing the config's (default: the config's)")
+    p.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value, as s2r generate --set does (repeatable)")
     args = p.parse_args(argv)
     try:
         config_path = resolve_config_path(args.config)
     except ValueError as e:
         p.error(str(e))
-    cfg = load_config(config_path, variables=config_variables())
+    cfg = load_config(config_path, sets=args.sets, variables=config_variables())
     cfg = dataclasses.replace(cfg, num_scenes=args.scenes)
     if args.sensor is not None:
         d = cfg.to_dict()
@@ -55,7 +57,8 @@ def main(argv: list[str] | None = None) -> int:
     sensor = (dict(cfg.sensor).get("depth") or {"model": "none"})
     fd = cfg.objects.from_dataset
     objects = cfg.objects.targets if fd is None else f"from {fd.path} ({fd.split})"
-    print(f"config {args.config}: {args.scenes} scenes x {cfg.frames_per_scene} frames, {w}x{h}, "
+    sets = "".join(" --set " + x for x in args.sets)
+    print(f"config {args.config}{sets}: {args.scenes} scenes x {cfg.frames_per_scene} frames, {w}x{h}, "
           f"objects {objects}, depth sensor {dict(sensor).get('model')}, "
           f"labels {'on' if cfg.output.write_labels else 'off'}, "
           f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")

@@ -51,16 +51,15 @@ from synth.render_gl import (
     GLRenderer,
     KCamera,
     LightRig,
-    MeshEntry,
     OrderedLightScene,
     SizeBuffers,
     code_color,
     decode_colors,
-    depth_order_primitives,
     gl_K,
     linear_depth,
     projection_matrix,
 )
+from synth.render_mesh import MeshEntry, no_primitives
 from synth.scene import Lighting
 
 BACKGROUND_LABEL = -1
@@ -338,10 +337,7 @@ class Renderer:
             for tex in prim.material.textures & self._gl._mesh_textures:
                 tex.delete()
                 self._gl._mesh_textures.discard(tex)
-        for prim in entry.depth or []:  # its own depth-pass copies (copies sharing them make their own now)
-            if not any(prim is q for q in entry.mesh.primitives):
-                prim.delete()
-        entry.depth, entry.removed = None, True
+        entry.delete_copies()
         self._gl._meshes.discard(entry.mesh)
         del self._meshes[key]
 
@@ -453,8 +449,8 @@ class Renderer:
         self._gl.resolve = buffers.resolve
         shadows = (lighting or DEFAULT_LIGHTING).shadows
         flags = RenderFlags.OFFSCREEN | (RenderFlags.SHADOWS_DIRECTIONAL | RenderFlags.SHADOWS_SPOT if shadows else 0)
-        self._gl.shadow_casters = [(e.mesh.bounds, self._depth_primitives(e, make=False) if e.mesh.is_visible
-                                    else [], M) for e, M, _ in parsed] if shadows else None  # in view or not
+        self._gl.shadow_casters = [(e.mesh.bounds, e.shadow_primitives if e.mesh.is_visible else no_primitives, M)
+                                   for e, M, _ in parsed] if shadows else None  # in view or not
         self._gl.viewport_width, self._gl.viewport_height = buffers.exact.width, buffers.exact.height
         meshes = [e.mesh for e, _, _ in parsed]
         plan = self._gl.deferred_plan(self._scene, flags, meshes) if self.deferred_rgb and not antialias else None
@@ -553,7 +549,7 @@ class Renderer:
         Kw[1, 2] -= y0
         V = invert_rigid(self._scene.get_pose(self._scene.main_camera_node))
         P = projection_matrix(Kw, ww, wh, self.znear, self.zfar)
-        self._gl.draw_flat(fb, ww, wh, [(prim, M, None) for prim in self._depth_primitives(entry)], V, P)
+        self._gl.draw_flat(fb, ww, wh, [(prim, M, None) for prim in entry.depth_primitives()], V, P)
         win = self._gl.read_depth(fb, ww, wh, self.znear, self.zfar)
         ys, xs = np.nonzero(win)
         if len(xs) == 0:
@@ -565,17 +561,6 @@ class Renderer:
         outside = len(xs) - int(np.count_nonzero(depth))
         extent = (int(xs.min()) + x0, int(ys.min()) + y0, int(xs.max()) + x0, int(ys.max()) + y0)
         return AmodalDepth(depth, outside, extent)
-
-    def _depth_primitives(self, entry: MeshEntry, make: bool = True) -> list:
-        """``entry``'s primitives for a depth-only pass (:func:`synth.render_gl.depth_order_primitives`), shared
-        with the registered mesh it was recoloured from; ``make=False`` (shadow maps): its own where none was made
-        (the same texels; a scene's room and clutter, new in each scene, cost more to copy than to draw)."""
-        owner = entry.depth_owner if entry.depth_owner is not None and not entry.depth_owner.removed else entry
-        if owner.depth is None:
-            if not make:
-                return entry.mesh.primitives
-            owner.depth = depth_order_primitives(owner.mesh)
-        return owner.depth
 
     def _set_nodes(self, parsed: list) -> None:
         """Put exactly the items' meshes in the scene, reusing pooled nodes and updating poses."""

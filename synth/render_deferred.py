@@ -18,11 +18,12 @@ import re
 from importlib import metadata
 
 import numpy as np
+import OpenGL.contextdata
 import pyrender
 from OpenGL import GL
 from pyrender.constants import GLTF, ProgramFlags, RenderFlags
 from pyrender.material import MetallicRoughnessMaterial
-from pyrender.shader_program import ShaderProgram
+from pyrender.shader_program import ShaderProgram, ShaderProgramCache
 
 # pyrender2 releases whose mesh.vert / mesh.frag and private renderer hooks this path was checked against
 # (the forward pass is compared with it pixel for pixel in tests/synth/test_render.py).
@@ -55,10 +56,11 @@ def deferred_supported() -> bool:
 # Same inputs, same shader code: the same bytes (checked against the forward pass in the tests). Each
 # mesh's metallic and roughness factors travel in the G-buffer too (position.w, normal.w; a covered pixel
 # is one with position z != 0, as every visible point lies beyond the near plane), so meshes may differ in
-# those two factors. Shadows of directional and spot lights: pyrender's shadow-map pass runs first (over the
-# frame's items, :meth:`GLRenderer.shadow_pass`) and the shading pass samples the maps as mesh.frag does, from
-# the same world positions. Scenes it cannot reproduce that way (textures, point-light shadows, MSAA,
-# per-object light selection, other differing material factors or shader variants) use pyrender's forward pass.
+# those two factors. Shadows of directional and spot lights: the shadow-map pass runs first (over the frame's
+# items, :meth:`GLRenderer.shadow_pass`, as the forward pass draws them) and the shading pass samples the maps as
+# mesh.frag does (both passes comparing in the sampler, :data:`_SAMPLED_SHADOWS`), from the same world positions.
+# Scenes it cannot reproduce that way (textures, point-light shadows, MSAA, per-object light selection, other
+# differing material factors or shader variants) use pyrender's forward pass.
 
 _GBUF_FRAG = """#version 330 core
 in vec3 frag_position;
@@ -110,23 +112,81 @@ _DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MA
                      "DIRECTIONAL_LIGHT_SHADOWS", "SPOT_LIGHT_SHADOWS"}
 
 
+# Shadows: mesh.frag's PCF averages 9 bilinear interpolations of depth comparisons (3 x 3 offsets a texel apart),
+# each made in GLSL of 4 nearest-texel fetches: 36 fetches per light and pixel, most of a shadowed frame's shading
+# pass on llvmpipe. The same filter from the sampler: the shadow maps compare in the texture unit
+# (:func:`compare_in_sampler`: GL_GREATER, 1 where the reference lies behind the map's depth, as mesh.frag's
+# texture2DCompare) with GL_LINEAR filtering, so that one texture() call is one bilinear comparison (texel
+# centres at (i + 0.5) / size; mesh.frag's lerp puts them half a texel off). Both passes use it: the forward
+# pass through :class:`SampledShadowPrograms`, the deferred one in :func:`_deferred_fragment_source`.
+_PCF_SAMPLED = """float PCF_sampled(sampler2DShadow depths, vec2 size, vec2 uv, float compare){
+    float result = 0.0;
+    for(int x=-1; x<=1; x++){
+        for(int y=-1; y<=1; y++){
+            result += texture(depths, vec3(uv + vec2(x,y)/size, compare));
+        }
+    }
+    return result/9.0;
+}
+
+"""
+_SAMPLED_SHADOWS = (  # (old, new, occurrences)
+    ("sampler2D shadow_map;", "sampler2DShadow shadow_map;", 2),  # the spot and directional light structs
+    ("float shadow_calc(mat4 light_matrix, sampler2D shadow_map, float nl)",
+     _PCF_SAMPLED + "float shadow_calc(mat4 light_matrix, sampler2DShadow shadow_map, float nl)", 1),
+    ("float shadow = PCF(shadow_map, ", "float shadow = PCF_sampled(shadow_map, ", 1),
+)
+
+
+def _patched(text: str, patches) -> str:
+    """``text`` with each ``(old, new[, count])`` replaced; "" if any ``old`` occurs other than ``count`` (1) times."""
+    for old, new, *count in patches:
+        if text.count(old) != (count[0] if count else 1):  # another pyrender version
+            return ""
+        text = text.replace(old, new)
+    return text
+
+
+@functools.cache
+def _mesh_frag(deferred: bool) -> str:
+    """pyrender's ``mesh.frag`` with sampled shadows, its inputs read from the G-buffer if ``deferred``; "" if its
+    text is not as expected."""
+    with open(os.path.join(os.path.dirname(pyrender.__file__), "shaders", "mesh.frag")) as f:
+        text = _patched(f.read(), _SAMPLED_SHADOWS)
+    return _patched(text, _DEFERRED_INPUTS) if deferred and text else text
+
+
 def _deferred_fragment_source() -> str | None:
     """pyrender's ``mesh.frag`` with its inputs read from the G-buffer; None if its text is not as expected."""
-    global _DEFERRED_SOURCE
-    if _DEFERRED_SOURCE is None:
-        path = os.path.join(os.path.dirname(pyrender.__file__), "shaders", "mesh.frag")
-        with open(path) as f:
-            text = f.read()
-        for old, new in _DEFERRED_INPUTS:
-            if text.count(old) != 1:  # another pyrender version: keep its forward pass
-                text = ""
-                break
-            text = text.replace(old, new)
-        _DEFERRED_SOURCE = text
-    return _DEFERRED_SOURCE or None
+    return _mesh_frag(True) or None
 
 
-_DEFERRED_SOURCE: str | None = None
+def sampled_shadows() -> bool:
+    """Whether the shadow maps compare in the sampler (:data:`_SAMPLED_SHADOWS` patches this pyrender's mesh.frag)."""
+    return bool(_mesh_frag(False))
+
+
+def compare_in_sampler(texture) -> None:
+    """Set a shadow map's (pyrender ``Texture`` in the context) sampler to return bilinear depth comparisons."""
+    GL.glBindTexture(GL.GL_TEXTURE_2D, texture._texid)
+    for param, value in ((GL.GL_TEXTURE_MIN_FILTER, GL.GL_LINEAR), (GL.GL_TEXTURE_MAG_FILTER, GL.GL_LINEAR),
+                         (GL.GL_TEXTURE_COMPARE_MODE, GL.GL_COMPARE_REF_TO_TEXTURE),
+                         (GL.GL_TEXTURE_COMPARE_FUNC, GL.GL_GREATER)):
+        GL.glTexParameteri(GL.GL_TEXTURE_2D, param, value)
+    GL.glBindTexture(GL.GL_TEXTURE_2D, 0)
+
+
+class SampledShadowPrograms(ShaderProgramCache):
+    """pyrender's program cache, its ``mesh.frag`` programs built from :func:`_mesh_frag` (sampled shadows)."""
+
+    def get_program(self, vertex_shader, fragment_shader, geometry_shader=None, defines=None):
+        if fragment_shader != "mesh.frag" or geometry_shader is not None or not sampled_shadows():
+            return super().get_program(vertex_shader, fragment_shader, geometry_shader, defines)
+        defines = dict(defines or {})
+        key = (OpenGL.contextdata.getContext(), vertex_shader, tuple(sorted(defines.items())))
+        if key not in self._program_cache:
+            self._program_cache[key] = _SourceProgram(vertex_shader, _mesh_frag(False), defines=defines)
+        return self._program_cache[key]
 
 
 class _SourceProgram(ShaderProgram):

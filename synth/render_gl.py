@@ -2,8 +2,11 @@
 
 What the renderer's frames are drawn with: the OpenCV-centred projection (:func:`gl_K`, :func:`projection_matrix`),
 a scene whose lights iterate in a fixed order, single-sample and multisample framebuffers per image size, and
-:class:`GLRenderer`, pyrender's renderer with the BLAS-free camera matrices, our flat (depth and label) pass and
-the deferred RGB pass of :mod:`synth.render_deferred`. Frames and pixel centres: see :mod:`synth.render`.
+:class:`GLRenderer`, pyrender's renderer with the BLAS-free camera matrices, our flat (depth and label) pass,
+the deferred RGB pass of :mod:`synth.render_deferred` and the shadow maps (both passes: pyrender's shader and
+matrices; a directional light's map fitted to the casters' bounding sphere, the casters merged into one mesh per
+frame and clustered to the map's texel, :mod:`synth.shadow_casters`; the PCF's comparisons made by the
+sampler). Frames and pixel centres: see :mod:`synth.render`.
 
 pyrender and PyOpenGL pick the GL platform when first imported, from ``PYOPENGL_PLATFORM`` (see
 :mod:`synth.render`); this module is imported only by it.
@@ -12,7 +15,6 @@ pyrender and PyOpenGL pick the GL platform when first imported, from ``PYOPENGL_
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 import pyrender
@@ -22,12 +24,32 @@ from pyrender.constants import GLTF, ProgramFlags, RenderFlags
 
 from synth.errors import UserError
 from synth.linalg import invert_rigid, matmul, norm
-from synth.render_cull import box_corners, depth_pass_order
-from synth.render_deferred import DeferredShadingMixin, GBuffer, make_renderbuffer
+from synth.render_deferred import (
+    DeferredShadingMixin,
+    GBuffer,
+    SampledShadowPrograms,
+    compare_in_sampler,
+    make_renderbuffer,
+    sampled_shadows,
+)
+from synth.render_mesh import no_primitives
 from synth.rgb_sensor import srgb_to_linear
 from synth.scene import Light, Lighting
+from synth.shadow_casters import caster_cell
 
 MSAA_SAMPLES = 4  # samples of the anti-aliased RGB framebuffer
+# A directional light's shadow map: pyrender's orthographic shadow camera spans twice the casters' bounding-box
+# diagonal s (xmag = s) over 2048 texels, a square four times the area any view along the light can see of the
+# casters (their bounding sphere, radius s / 2). Ours spans that sphere over 1024 texels: the same texel size,
+# a quarter of the texels to clear and draw and a quarter of the memory. Spot lights keep pyrender's 2048 texels
+# over their cone.
+DIRECTIONAL_SHADOW_PX = 1024
+
+
+def _sphere_half_width(s: float) -> float:
+    """Half the width of a directional light's shadow map, metres, for casters of bounding-box diagonal ``s``: the
+    bounding sphere's radius and 4 texels more, so that the PCF's taps about the sphere's rim stay on the map."""
+    return 0.5 * s * (1.0 + 8.0 / DIRECTIONAL_SHADOW_PX)
 
 
 def gl_K(K: np.ndarray) -> np.ndarray:
@@ -170,10 +192,12 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
     def _get_light_cam_matrices(self, scene, light_node, flags):
         light = light_node.light
         pose = scene.get_pose(light_node).copy()
-        corners = [matmul(trimesh.bounds.corners(b), M[:3, :3].T) + M[:3, 3] for b, _, M in self._casters(scene)]
-        lo, hi = (np.min(np.vstack(corners), 0), np.max(np.vstack(corners), 0)) if corners else (np.zeros(3),) * 2
+        lo, hi = self._casters_box(scene)
         s = norm(hi - lo)  # pyrender's scene.scale: the bounding box diagonal
         camera = light._get_shadow_camera(s)
+        if isinstance(light, pyrender.DirectionalLight):  # the casters' bounding sphere, not twice its diameter
+            half = _sphere_half_width(s)
+            camera = pyrender.OrthographicCamera(znear=camera.znear, zfar=camera.zfar, xmag=half, ymag=half)
         if isinstance(light, pyrender.SpotLight):  # pyrender's PerspectiveCamera matrix, with libm's tan
             t, n, f = math.tan(camera.yfov / 2.0), camera.znear, camera.zfar
             P = np.zeros((4, 4))
@@ -186,42 +210,97 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         return invert_rigid(pose), P
 
     def _casters(self, scene) -> list:
-        """``(mesh bounds (2, 3), primitives to draw, model pose (4, 4))`` of what casts shadows:
-        :attr:`shadow_casters` when set (the deferred one pass puts no nodes in the scene), else the scene's
-        visible mesh nodes (pyrender's choice; the bounds of all of them)."""
+        """``(mesh bounds (2, 3), primitives to draw (a function of the map's cell, MeshEntry.shadow_primitives),
+        model pose (4, 4))`` of what casts shadows: :attr:`shadow_casters` when set (the deferred one pass puts
+        no nodes in the scene), else the scene's visible mesh nodes as they are (pyrender's choice; the bounds
+        of all of them)."""
         if self.shadow_casters is not None:
             return self.shadow_casters
-        return [(n.mesh.bounds, n.mesh.primitives if n.mesh.is_visible else [], scene.get_pose(n))
-                for n in scene.mesh_nodes]
+        return [(n.mesh.bounds, (lambda cell, p=n.mesh.primitives: p) if n.mesh.is_visible else no_primitives,
+                 scene.get_pose(n)) for n in scene.mesh_nodes]
+
+    def _casters_box(self, scene) -> tuple[np.ndarray, np.ndarray]:
+        """``(lo (3,), hi (3,))``: the bounding box of the casters' posed bounding boxes, camera frame (once per
+        frame's :attr:`shadow_casters`: each light's matrices ask for it twice)."""
+        casters = self._casters(scene)
+        if self._box[0] is not casters:
+            corners = [matmul(trimesh.bounds.corners(b), M[:3, :3].T) + M[:3, 3] for b, _, M in casters]
+            box = (np.min(np.vstack(corners), 0), np.max(np.vstack(corners), 0)) if corners else (np.zeros(3),) * 2
+            self._box = (casters, box)
+        return self._box[1]
 
     def shadow_pass(self, scene: pyrender.Scene, flags: int) -> None:
         """pyrender's shadow-map pass (``Renderer.render`` runs it before its forward pass) for the deferred RGB
-        pass: every caster drawn, depth only, into the map of each light whose shadows ``flags`` ask for. The
-        same program, matrices and depth test as pyrender's; the order of the draws and of the faces differs
-        (the casters' primitives may be :func:`depth_order_primitives`), which a depth-only ``GL_LESS`` pass
-        does not see (each texel keeps its least depth)."""
+        pass: :meth:`_shadow_mapping_pass` for each light whose shadows ``flags`` ask for."""
         self._update_context(scene, flags)
-        cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
         for node in scene.light_nodes:
-            if not _shadowed(node.light, flags):
-                continue
-            self._configure_shadow_mapping_viewport(node.light, flags)
-            V, P = self._get_light_cam_matrices(scene, node, flags)
-            for _, prims, pose in self._casters(scene):
-                for prim in prims:
-                    program = self._get_primitive_program(prim, flags, ProgramFlags.NONE)
-                    program._bind()
-                    program.set_uniform("V", V)
-                    program.set_uniform("P", P)
-                    program.set_uniform("cam_pos", cam_pos)
-                    self._bind_and_draw_primitive(primitive=prim, pose=pose, program=program,
-                                                  flags=RenderFlags.DEPTH_ONLY)
-                    self._reset_active_textures()
-                    program._unbind()
+            if _shadowed(node.light, flags):
+                self._shadow_mapping_pass(scene, node, flags)
+
+    def _shadow_mapping_pass(self, scene: pyrender.Scene, light_node: pyrender.Node, flags: int) -> None:
+        """pyrender's per-light shadow-map pass (its forward ``render`` calls it too): the casters drawn, depth
+        only, into the light's map with pyrender's program, matrices and depth test, as one mesh in the camera
+        frame (:meth:`_merged_casters`; pyrender draws each mesh in turn, which on llvmpipe costs more per draw
+        than per triangle), a directional light's clustered to its texel (:mod:`synth.shadow_casters`). The order
+        of the draws and of the faces differs from pyrender's, which a depth-only ``GL_LESS`` pass does not see
+        (each texel keeps its least depth)."""
+        light = light_node.light
+        self._configure_shadow_mapping_viewport(light, flags)
+        V, P = self._get_light_cam_matrices(scene, light_node, flags)
+        cell = None
+        if isinstance(light, pyrender.DirectionalLight):
+            lo, hi = self._casters_box(scene)
+            texel = 2.0 * _sphere_half_width(norm(hi - lo)) / DIRECTIONAL_SHADOW_PX
+            cell = caster_cell(texel) if texel > 0 else None
+        cam_pos = scene.get_pose(scene.main_camera_node)[:3, 3]
+        for prim, pose in self._merged_casters(scene, cell):
+            program = self._get_primitive_program(prim, flags, ProgramFlags.NONE)
+            program._bind()
+            program.set_uniform("V", V)
+            program.set_uniform("P", P)
+            program.set_uniform("cam_pos", cam_pos)
+            self._bind_and_draw_primitive(primitive=prim, pose=pose, program=program, flags=RenderFlags.DEPTH_ONLY)
+            self._reset_active_textures()
+            program._unbind()
+
+    def _merged_casters(self, scene: pyrender.Scene, cell: float | None) -> list:
+        """``(primitive, pose (4, 4))`` draws of the frame's casters at ``cell``: their indexed triangle lists
+        posed into the camera frame and merged into one primitive (identity pose), made once per frame and cell;
+        other primitives (instanced, not triangles) as they are, at their own pose."""
+        casters = self._casters(scene)
+        if self._merged[0] is not casters:
+            self._delete_merged()
+            self._merged = (casters, {})
+        if cell not in self._merged[1]:
+            positions, faces, other, n = [], [], [], 0
+            for _, prims_at, M in casters:
+                for p in prims_at(cell):
+                    if p.indices is None or p.mode != GLTF.TRIANGLES or p.poses is not None:
+                        other.append((p, M))
+                        continue
+                    positions.append(matmul(np.asarray(p.positions, dtype=np.float64), M[:3, :3].T) + M[:3, 3])
+                    faces.append(np.asarray(p.indices, dtype=np.int64).reshape(-1, 3) + n)
+                    n += len(positions[-1])
+            merged = None
+            if faces:
+                merged = pyrender.Primitive(positions=np.concatenate(positions).astype(np.float32),
+                                            indices=np.concatenate(faces).astype(np.uint32), mode=GLTF.TRIANGLES)
+                merged._add_to_context()
+            self._merged[1][cell] = (merged, ([(merged, np.eye(4))] if merged is not None else []) + other)
+        return self._merged[1][cell][1]
+
+    def _delete_merged(self) -> None:
+        for merged, _ in self._merged[1].values():
+            if merged is not None:
+                merged.delete()
+        self._merged = (None, {})
 
     def __init__(self) -> None:
         super().__init__(1, 1)
+        self._program_cache = SampledShadowPrograms()  # pyrender's, mesh.frag sampling the shadow maps' comparisons
         self.shadow_casters: list | None = None  # set per frame by synth.render when shadows are on
+        self._merged: tuple = (None, {})  # (casters, {cell: draws}) of the last shadow pass (_merged_casters)
+        self._box: tuple = (None, None)  # (casters, their box) of the last shadow pass (_casters_box)
         self.target: Framebuffer | None = None
         self.resolve: Framebuffer | None = None
         self._max_n_lights: dict[int, list[int]] = {}
@@ -254,14 +333,22 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         shadow_textures = set()
         for light in scene.lights:
             if _shadowed(light, flags) and light.shadow_texture is None:
-                light._generate_shadow_texture()
+                light._generate_shadow_texture(
+                    DIRECTIONAL_SHADOW_PX if isinstance(light, pyrender.DirectionalLight) else None)
             if light.shadow_texture is not None:
                 shadow_textures.add(light.shadow_texture)
         for tex in shadow_textures - self._shadow_textures:
             tex._add_to_context()
+            if sampled_shadows():  # mesh.frag's PCF then samples the maps with sampler2DShadow
+                compare_in_sampler(tex)
         for tex in self._shadow_textures - shadow_textures:
             tex.delete()
         self._shadow_textures = shadow_textures
+
+    def _configure_shadow_mapping_viewport(self, light, flags) -> None:
+        super()._configure_shadow_mapping_viewport(light, flags)
+        tex = light.shadow_texture  # pyrender's viewport is its constant SHADOW_TEX_SZ, whatever the map's size
+        GL.glViewport(0, 0, tex.width, tex.height)
 
     def _compute_max_n_lights(self, flags: int) -> list[int]:
         # pyrender's, which asks GL for its texture units on every call (once per drawn primitive and frame);
@@ -272,6 +359,7 @@ class GLRenderer(DeferredShadingMixin, pyrender.Renderer):
         return list(self._max_n_lights[key])
 
     def delete(self) -> None:
+        self._delete_merged()
         self.delete_deferred()
         super().delete()
 
@@ -360,81 +448,6 @@ def linear_depth(window: np.ndarray, znear: float, zfar: float) -> np.ndarray:
 def code_color(code: int) -> np.ndarray:
     """Flat colour (3,) in [0, 1] whose RGBA8 encoding is ``R | G << 8 | B << 16 == code``."""
     return np.array([code & 0xFF, (code >> 8) & 0xFF, (code >> 16) & 0xFF], dtype=np.float64) / 255.0
-
-
-def bounding_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
-    """Vertices (N, 3) float64 whose projections bound the mesh's: the convex hull's when it exists."""
-    vertices = np.asarray(mesh.vertices, dtype=np.float64)
-    try:
-        hull = np.asarray(mesh.convex_hull.vertices, dtype=np.float64)
-    except Exception:  # degenerate (flat) meshes have no 3D hull; all vertices bound it too
-        return vertices
-    return hull if len(hull) >= 4 else vertices
-
-
-@dataclass
-class MeshEntry:
-    """A mesh registered with the renderer: its pyrender mesh, the node pool of the RGB pass and its bounds."""
-
-    mesh: pyrender.Mesh
-    source: trimesh.Trimesh | None  # kept until the bounding vertices are first needed
-    nodes: list  # pyrender.Node pool for the RGB pass
-    _vertices: np.ndarray | None = None
-    _center: np.ndarray | None = None
-    _corners: np.ndarray | None = None
-    depth_owner: MeshEntry | None = None  # the entry (same positions) whose depth-pass copy this one shares
-    depth: list | None = None  # primitives of depth-only passes (depth_order_primitives), made on first use
-    removed: bool = False
-
-    @property
-    def center(self) -> np.ndarray:
-        """(3,) float64, metres, model frame: centre of the bounding box of the mesh's vertex positions."""
-        if self._center is None:
-            lo, hi = self._bounds()
-            self._center = 0.5 * (lo + hi)
-        return self._center
-
-    @property
-    def corners(self) -> np.ndarray | None:
-        """(8, 4) float64 homogeneous corners, metres, model frame, of the bounding box of the vertex positions;
-        None for an instanced mesh (its instances' poses move it beyond that box)."""
-        if self._corners is None and not any(p.poses is not None for p in self.mesh.primitives):
-            self._corners = box_corners(*self._bounds())
-        return self._corners
-
-    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        pos = np.concatenate([np.asarray(p.positions, dtype=np.float64) for p in self.mesh.primitives])
-        return pos.min(axis=0), pos.max(axis=0)
-
-    @property
-    def vertices(self) -> np.ndarray:
-        """(N, 3) float64, metres, model frame: vertices bounding the mesh's projection (computed when an
-        amodal render first needs them; label-0 geometry never does)."""
-        if self._vertices is None:
-            self._vertices = bounding_vertices(self.source)
-            self.source = None
-        return self._vertices
-
-
-_VERTEX_ATTRIBUTES = ("normals", "tangents", "texcoord_0", "texcoord_1", "color_0", "joints_0", "weights_0")
-
-
-def depth_order_primitives(mesh: pyrender.Mesh) -> list:
-    """Primitives of ``mesh`` for depth-only passes, uploaded to the current context: indexed triangle lists
-    with their faces in :func:`synth.render_cull.depth_pass_order` (same depths, fewer vertices transformed), the
-    same vertex attributes (so the same shader program) and material; other primitives as they are."""
-    out = []
-    for p in mesh.primitives:
-        if p.indices is None or p.mode != GLTF.TRIANGLES or p.poses is not None:
-            out.append(p)
-            continue
-        ids, faces = depth_pass_order(p.positions, p.indices)
-        attrs = {a: None if getattr(p, a) is None else np.asarray(getattr(p, a))[ids] for a in _VERTEX_ATTRIBUTES}
-        q = pyrender.Primitive(positions=np.asarray(p.positions)[ids], indices=faces, material=p.material,
-                               mode=p.mode, **attrs)
-        q._add_to_context()
-        out.append(q)
-    return out
 
 
 class LightRig:

@@ -9,6 +9,7 @@ import trimesh
 from synth.geometry import intrinsics_matrix
 from synth.render import Renderer
 from synth.render_cull import box_corners, depth_pass_order, outside_clip_volume
+from synth.render_mesh import MeshEntry
 
 K_LMO = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
 W, H = 640, 480
@@ -97,7 +98,7 @@ def test_amodal_in_depth_pass_order_equals_the_mesh_in_its_own_order(renderer, m
     renderer.add_recoloured("scan2_grey", "scan2", colours)
     reordered = [renderer.render_amodal(k, R, t, K_LMO, W, H) for k in ("scan", "scan2", "scan2_grey")]
     with monkeypatch.context() as m:
-        m.setattr(Renderer, "_depth_primitives", lambda self, entry: entry.mesh.primitives)
+        m.setattr(MeshEntry, "depth_primitives", lambda self, make=True: self.mesh.primitives)
         own = renderer.render_amodal("scan", R, t, K_LMO, W, H)
     assert own.px_count_all > 10_000
     for a in reordered:

@@ -1,0 +1,75 @@
+"""What the shadow maps draw of a caster: vertex clustering to the map's texel (synth.shadow_casters)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import trimesh
+
+from synth.render import Renderer
+from synth.shadow_casters import MIN_FACES, caster_cell, caster_primitives, cluster_vertices
+
+
+def test_cluster_vertices_merges_each_cube_into_its_mean_and_drops_collapsed_and_repeated_faces():
+    cell = 0.01
+    p = np.array([
+        [0.001, 0.001, 0.001], [0.003, 0.005, 0.007],  # cube (0, 0, 0)
+        [0.015, 0.002, 0.000],  # cube (1, 0, 0)
+        [0.002, 0.018, 0.004],  # cube (0, 1, 0)
+        [-0.001, 0.0, 0.0],  # cube (-1, 0, 0)
+    ])
+    faces = np.array([
+        [0, 2, 3],  # -> (0, 1, 0)-(1, 0, 0)-... a real triangle
+        [1, 2, 3],  # the same triangle once clustered: dropped
+        [3, 2, 1],  # the same again, the other winding: dropped
+        [0, 1, 2],  # two vertices in one cube: collapsed, dropped
+        [4, 0, 3],  # a second triangle
+    ])
+    pos, f = cluster_vertices(p, faces, cell)
+    assert pos.dtype == np.float32 and f.dtype == np.uint32
+    assert len(pos) == 4 and len(f) == 2
+    tri = [tuple(np.round(pos[i].astype(np.float64), 6)) for i in f[0]]
+    assert tri == [(0.002, 0.003, 0.004), (0.015, 0.002, 0.0), (0.002, 0.018, 0.004)]  # winding of the first
+    second = [tuple(np.round(pos[i].astype(np.float64), 6)) for i in f[1]]
+    assert second == [(-0.001, 0.0, 0.0), (0.002, 0.003, 0.004), (0.002, 0.018, 0.004)]
+    # the same input, the same bytes; nothing clusters at a cell finer than the vertex spacing
+    again = cluster_vertices(p, faces, cell)
+    assert again[0].tobytes() == pos.tobytes() and again[1].tobytes() == f.tobytes()
+    fine_pos, fine_faces = cluster_vertices(p, faces, 1e-5)
+    assert len(fine_pos) == 5 and len(fine_faces) == 4  # the two windings of one triangle are one
+
+
+def test_cluster_cell_and_bad_input_say_what_is_wrong():
+    assert caster_cell(0.006) == 2.0 ** -8  # 3.9 mm
+    assert caster_cell(2.0 ** -7) == 2.0 ** -7
+    with pytest.raises(ValueError, match="texel size must be positive"):
+        caster_cell(0.0)
+    with pytest.raises(ValueError, match="cell must be positive"):
+        cluster_vertices(np.zeros((3, 3)), np.array([[0, 1, 2]]), -1.0)
+
+
+def test_caster_copy_stays_within_a_cell_of_the_surface_or_is_not_made():
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.05)  # 20480 faces, edges ~2 mm
+    small = trimesh.creation.icosphere(subdivisions=2, radius=0.05)  # 320 faces
+    assert len(small.faces) < MIN_FACES <= len(sphere.faces)
+    with Renderer() as r:
+        r.add_mesh("sphere", sphere)
+        r.add_mesh("small", small)
+        cell = caster_cell(0.006)
+        prims = caster_primitives(r._entry("sphere").mesh, cell)
+        assert caster_primitives(r._entry("small").mesh, cell) is None  # too few faces to pay
+        assert caster_primitives(r._entry("sphere").mesh, 1e-5) is None  # nothing merges: no gain
+        # shared by a recoloured copy, made once per cell
+        r.add_recoloured("grey", "sphere", np.full((len(sphere.vertices), 4), 128, np.uint8))
+        assert r._entry("grey").shadow_primitives(cell) is r._entry("sphere").shadow_primitives(cell)
+        assert r._entry("grey").shadow_primitives(None) is not r._entry("sphere").shadow_primitives(cell)
+    assert len(prims) == 1
+    pos, faces = np.asarray(prims[0].positions, np.float64), np.asarray(prims[0].indices)
+    assert len(faces) * 4 < len(sphere.faces)
+    radius = np.linalg.norm(pos, axis=1)
+    assert np.abs(radius - 0.05).max() < cell * np.sqrt(3)  # a cube's mean lies in the cube
+    # it still closes around the centre: rays from the centre meet it in every direction
+    dirs = trimesh.creation.icosphere(subdivisions=1).vertices
+    hull = trimesh.Trimesh(pos, faces, process=False)
+    hits = trimesh.ray.ray_triangle.RayMeshIntersector(hull).intersects_any(np.zeros_like(dirs), dirs)
+    assert hits.all()
