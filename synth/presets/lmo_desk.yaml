@@ -70,8 +70,9 @@ lighting:
   # the objects shade the desk and each other as under real LM-O's room light. Real LM-O detector mAP@0.5 at
   # the issue's budget, with the toy car on the least visible target: seeds 0-3 0.527, 0.428, 0.449, 0.432 (mean
   # 0.459); the same lights unshadowed, seeds 0, 1: 0.423, 0.410; the detector's boxes on the real frames 1.21 ->
-  # 1.07-1.12 x the real bbox_visib (median width). Costs ~2x the render stage (one more geometry pass per light;
-  # docs/benchmarks/DETECTOR.md, REALISM.md)
+  # 1.07-1.12 x the real bbox_visib (median width). Each light's map is one more pass over the casters (merged
+  # into one mesh, clustered to the map's texel: synth.shadow_casters) and 9 shadow comparisons per pixel: the
+  # render stage ~170 -> ~290 ms of CPU per frame (docs/benchmarks/DETECTOR.md, REALISM.md)
   kinds: [directional]
   shadows: true
   # a room's diffuse light: ambient 0.3-0.5 (the default 0.1-0.3), times the level, lifts the shadowed sides

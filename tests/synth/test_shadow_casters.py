@@ -73,3 +73,32 @@ def test_caster_copy_stays_within_a_cell_of_the_surface_or_is_not_made():
     hull = trimesh.Trimesh(pos, faces, process=False)
     hits = trimesh.ray.ray_triangle.RayMeshIntersector(hull).intersects_any(np.zeros_like(dirs), dirs)
     assert hits.all()
+
+
+def test_a_clustered_caster_casts_the_shadow_of_the_whole_mesh(monkeypatch):
+    """The shadow a scanned-size mesh casts from its clustered copy covers the pixels its full mesh's shadow does,
+    but for the shadow's rim (a room-sized plate: texels of 5.6 mm, clustered at 3.9 mm)."""
+    import synth.shadow_casters as sc
+    from synth.geometry import intrinsics_matrix
+    from synth.scene import Light, Lighting
+
+    K = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+    plate = trimesh.creation.box((4.0, 4.0, 0.01))
+    plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([150, 150, 150, 255], (8, 1)))
+    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.04)
+    sun = Light("directional", np.zeros(3), np.array([0.3, 0.2, 1.0]), np.ones(3), 3.0)
+    items = [("plate", np.eye(3), [0.0, 0.0, 0.7], 0), ("sphere", np.eye(3), [0.0, 0.0, 0.5], 1)]
+    with Renderer() as r:
+        r.add_mesh("plate", plate)
+        r.add_mesh("sphere", sphere)
+        lit = r.render(items, K, 640, 480, Lighting(np.full(3, 0.1), (sun,), shadows=True), amodal=False)
+        assert any(v is not None for v in r._entry("sphere").shadow.values())  # drawn from its clustered copy
+        r._entry("sphere").shadow = None
+        monkeypatch.setattr(sc, "MIN_FACES", 10**9)
+        full = r.render(items, K, 640, 480, Lighting(np.full(3, 0.1), (sun,), shadows=True), amodal=False)
+        assert all(v is None for v in r._entry("sphere").shadow.values())  # drawn as it is
+        flat = r.render(items, K, 640, 480, Lighting(np.full(3, 0.1), (sun,), shadows=False), amodal=False)
+    on_plate = lit.labels == 0
+    shade = [(flat.rgb.astype(int).sum(-1) - x.rgb.astype(int).sum(-1) > 30) & on_plate for x in (lit, full)]
+    assert shade[1].sum() > 500  # the sphere shadows the plate
+    assert (shade[0] & shade[1]).sum() / (shade[0] | shade[1]).sum() > 0.9
