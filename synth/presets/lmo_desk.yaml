@@ -78,8 +78,9 @@ lighting:
   # a room's diffuse light: ambient 0.3-0.5 (the default 0.1-0.3), times the level, lifts the shadowed sides
   # as real LM-O's room light does. s2r gap (test split) object colour 21.8 -> 16.8 (lmo_real 18.8), RGB levels
   # 9.0 -> 10.9 (12.2); real LM-O detector mAP@0.5 at the issue's budget, seeds 0-3: 0.548, 0.484, 0.498, 0.506,
-  # every object's AP50 >= 0.1 on seeds 0, 1, 3 (0.485, 0.443, 0.433, 0.412 with the default ambient;
-  # docs/benchmarks/DETECTOR.md)
+  # every object's AP50 >= 0.1 on seeds 0, 1, 3 (0.485, 0.443, 0.433, 0.412 with the default ambient); with the
+  # faster shadow maps of now (the images differ a little): 0.502, 0.489, 0.472, 0.454, every object >= 0.12
+  # (docs/benchmarks/DETECTOR.md)
   ambient: [0.3, 0.5]
 textures:
   kinds: [plain, noise, stripes, checker, wood, marble]
