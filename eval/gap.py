@@ -43,6 +43,11 @@ object_colour          per GT instance at least half visible: (obj_id, median R,
 
 ``object_colour`` reads the box, not a mask (real datasets often ship no masks): at half visible or more the box's
 middle is the object's own surface in nearly every frame, so an occluder moves few of the medians.
+
+Real datasets often have depth for a few frames only (LM-O: one), and the depth statistics depend on the view (a low
+camera looks through the boxes of tall objects at what stands behind them): :func:`gap` with ``depth_views='matched'``
+takes the synthetic ones only from the frames whose camera elevation above the support plane lies within
+``view_tol_deg`` of the real depth frames' elevations (their range widened by it on both sides).
 """
 
 from __future__ import annotations
@@ -89,6 +94,7 @@ PIXEL_STRIDE = 4
 BOX_SAMPLES = 2000  # at most this many pixels per box (fixed stride)
 BOX_CLIP_MM = 500.0
 LITTLE_DATA_FRAMES = 5
+DEPTH_VIEW_TOL_DEG = 10.0  # gap(depth_views='matched'): camera elevations this close to the real depth frames'
 
 
 @dataclass
@@ -99,8 +105,12 @@ class DatasetStatistics:
     ``object_colour`` (N, 4) rows of obj_id and the R, G, B medians.
 
     Attributes:
-        root, split: what was measured. frames: number of frames read; depth_frames: with depth.
+        root, split: what was measured. frames: number of frames read; depth_frames: with depth (within
+            ``depth_band`` when one is set).
         samples: statistic name -> samples (see the module table).
+        depth_elevations: the camera's elevation above the objects' support plane (deg,
+            :func:`synth.camera_fit.measure_view`) of each depth frame measured, where the frame has GT.
+        depth_band: :func:`collect_statistics`'s ``depth_band``.
     """
 
     root: str
@@ -108,6 +118,8 @@ class DatasetStatistics:
     frames: int = 0
     depth_frames: int = 0
     samples: dict[str, np.ndarray] = field(default_factory=dict)
+    depth_elevations: list[float] = field(default_factory=list)  # camera elevation (deg) of each depth frame used
+    depth_band: tuple[float, float] | None = None  # the depth frames kept: camera elevation in [lo, hi] deg
 
 
 def _strided(a: np.ndarray, n_max: int) -> np.ndarray:
@@ -124,7 +136,8 @@ def gradient_magnitude(grey: np.ndarray) -> np.ndarray:
 
 
 def collect_statistics(
-    root: str | Path, split: str | None = None, max_frames: int | None = None, residuals: bool = True
+    root: str | Path, split: str | None = None, max_frames: int | None = None, residuals: bool = True,
+    depth_band: tuple[float, float] | None = None,
 ) -> DatasetStatistics:
     """Measure every frame of ``root/split`` (the first ``max_frames`` in scene, image order when given).
 
@@ -133,11 +146,15 @@ def collect_statistics(
         split: split folder (default: 'test' if present, else the first split).
         max_frames: cap on frames read (None: all).
         residuals: render the GT meshes (``models/``) and measure depth residuals; needs EGL.
+        depth_band: ``(lo, hi)`` degrees: the depth statistics (valid fraction, boxes, residuals, off surface)
+            only from frames whose camera elevation above the support plane lies in it (frames without GT have
+            none and are left out); None: from every frame with depth. The other statistics use every frame.
     """
     ds = BopDataset(root)
     split = pick_split(ds, split)
-    st = DatasetStatistics(str(root), split)
+    st = DatasetStatistics(str(root), split, depth_band=depth_band)
     acc: dict[str, list] = {k: [] for k in STATISTICS}
+    acc["_depth_ids"] = []  # (scene_id, im_id) of the depth frames measured
     models: dict[int, np.ndarray] = {}  # model vertices for the support plane, read on first use
     for sid in ds.scene_ids(split):
         sc = ds.scene(split, sid)
@@ -149,7 +166,7 @@ def collect_statistics(
         if max_frames is not None and st.frames >= max_frames:
             break
     if residuals and st.depth_frames:
-        acc["depth_residual"] = _residuals(ds.root, split, max_frames)
+        acc["depth_residual"] = _residuals(ds.root, split, max_frames, acc.pop("_depth_ids", None))
     for k in STATISTICS:
         parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
         if k in SAMPLE_WIDTH:
@@ -179,9 +196,24 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
         grey = cv2.cvtColor(np.ascontiguousarray(rgb[..., :3]), cv2.COLOR_RGB2GRAY)
         acc["gradient_energy"].append(gradient_magnitude(grey)[::PIXEL_STRIDE, ::PIXEL_STRIDE].ravel())
         acc["object_colour"].append(object_colours(rgb[..., :3], gts, infos))
+    v = None
+    if gts:
+        t = np.stack([g.t for g in gts])
+        acc["object_distance"].append(np.linalg.norm(t, axis=1))
+        try:
+            up, _ = frame_up(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
+            v = measure_view(t.mean(axis=0), up)
+        except ValueError:
+            v = None
+        if v is not None:
+            acc["inplane_angle"].append([v[2]])
     depth = sc.depth(im_id)
-    if depth is not None:
+    band = st.depth_band
+    if depth is not None and (band is None or (v is not None and band[0] <= v[1] <= band[1])):
         st.depth_frames += 1
+        acc["_depth_ids"].append((sc.scene_id, im_id))
+        if v is not None:
+            st.depth_elevations.append(float(v[1]))
         acc["valid_depth_fraction"].append([float((depth > 0).mean())])
         for g, info in zip(gts, infos, strict=False):
             x, y, w, h = info.bbox_visib
@@ -200,16 +232,6 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
             share = None if plane is None else off_surface_fraction(points, plane)
             if share is not None:
                 acc["off_surface_fraction"].append([share])
-    if gts:
-        t = np.stack([g.t for g in gts])
-        acc["object_distance"].append(np.linalg.norm(t, axis=1))
-        try:
-            up, _ = frame_up(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
-            v = measure_view(t.mean(axis=0), up)
-        except ValueError:
-            v = None
-        if v is not None:
-            acc["inplane_angle"].append([v[2]])
     acc["objects_per_frame"].append([float(len(gts))])
     acc["visibility"].append([float(i.visib_fract) for i in infos])
     acc["visibility_per_object"].append([[float(g.obj_id), float(i.visib_fract)]
@@ -262,12 +284,15 @@ def colour_gains(a: np.ndarray, b: np.ndarray) -> list[float | None] | None:
     return [None if np.isnan(r[:, c]).all() else float(np.nanmedian(r[:, c])) for c in range(3)]
 
 
-def _residuals(root: Path, split: str, max_frames: int | None) -> list[np.ndarray]:
+def _residuals(root: Path, split: str, max_frames: int | None, ids: list | None = None) -> list[np.ndarray]:
     from synth.calibration import compare_depth, load_depth_frames
 
     frames = load_depth_frames(root, split, max_frames=max_frames)
+    keep = None if ids is None else set(ids)
     out = []
     for f in frames:
+        if keep is not None and tuple(f.frame) not in keep:
+            continue
         c = compare_depth(f, f.real)
         out.append(_strided(c.residual_m[c.inlier] * MM_PER_M, 20000))
     return out
@@ -476,8 +501,12 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
         atomic_write_bytes(p, png)
         entry["plot"] = p.name
         paths[f"plot_{k}"] = p
+    if a.depth_band is not None:
+        notes.append(f"synthetic: the depth statistics come from the {a.depth_frames} frames whose camera elevation "
+                     f"lies within {a.depth_band[0]:.1f}-{a.depth_band[1]:.1f} deg (the real depth frames' views)")
     doc = {"format": FORMAT,
-           "synthetic": {"root": a.root, "split": a.split, "frames": a.frames, "depth_frames": a.depth_frames},
+           "synthetic": {"root": a.root, "split": a.split, "frames": a.frames, "depth_frames": a.depth_frames,
+                         "depth_views": None if a.depth_band is None else {"band_deg": list(a.depth_band)}},
            "real": {"root": b.root, "split": b.split, "frames": b.frames, "depth_frames": b.depth_frames},
            "statistics": stats, "notes": notes}
     paths["json"] = out / "gap.json"
@@ -551,8 +580,20 @@ real: <code>{e(str(b['root']))}</code> split {e(b['split'])}
 
 
 def gap(synthetic: str | Path, real: str | Path, out_dir: str | Path, synthetic_split: str | None = None,
-        real_split: str | None = None, max_frames: int | None = None, residuals: bool = True) -> dict[str, Path]:
-    """Measure both datasets and write the report (see :func:`write_gap_report`)."""
-    a = collect_statistics(synthetic, synthetic_split, max_frames, residuals)
+        real_split: str | None = None, max_frames: int | None = None, residuals: bool = True,
+        depth_views: str = "all", view_tol_deg: float = DEPTH_VIEW_TOL_DEG) -> dict[str, Path]:
+    """Measure both datasets and write the report (see :func:`write_gap_report`); ``depth_views``: 'all' or
+    'matched' (the module docstring), ``view_tol_deg`` the matched band's margin."""
+    if depth_views not in ("all", "matched"):
+        raise UserError(f"depth_views must be 'all' or 'matched', got {depth_views!r}")
     b = collect_statistics(real, real_split, max_frames, residuals)
+    band = None
+    if depth_views == "matched":
+        if not b.depth_elevations:
+            raise UserError(f"{real}: no frame with depth and ground truth to match the synthetic views to")
+        band = (min(b.depth_elevations) - view_tol_deg, max(b.depth_elevations) + view_tol_deg)
+    a = collect_statistics(synthetic, synthetic_split, max_frames, residuals, depth_band=band)
+    if band is not None and not a.depth_frames:
+        raise UserError(f"{synthetic}: no frame with depth has its camera elevation within "
+                        f"{band[0]:.1f}-{band[1]:.1f} deg (the real depth frames' views); try depth_views 'all'")
     return write_gap_report(out_dir, a, b, examples=residuals)

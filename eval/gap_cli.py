@@ -15,7 +15,8 @@ def _cmd_gap(args: argparse.Namespace) -> int:
 
     check_writable_folder(args.out, "--out")  # before reading and rendering both datasets
     paths = gap(args.synthetic, args.real, args.out, synthetic_split=args.synthetic_split,
-                real_split=args.real_split, max_frames=args.max_frames, residuals=not args.no_residuals)
+                real_split=args.real_split, max_frames=args.max_frames, residuals=not args.no_residuals,
+                depth_views=args.depth_views, view_tol_deg=args.view_tol)
     import json
 
     doc = json.loads(paths["json"].read_text())
@@ -69,6 +70,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--max-frames", type=integer(1), default=None, help="read at most this many frames of each dataset")
     g.add_argument("--no-residuals", action="store_true",
                    help="skip the depth residuals and the example frames (no GT renders, no EGL)")
+    g.add_argument("--depth-views", choices=["all", "matched"], default="all",
+                   help="synthetic frames the depth statistics come from: all (default), or matched: those whose "
+                        "camera elevation lies within --view-tol of the real depth frames' (a real set with depth "
+                        "for a few views only)")
+    g.add_argument("--view-tol", type=float, default=10.0, metavar="DEG",
+                   help="--depth-views matched: elevation tolerance, degrees (default 10)")
     g.set_defaults(func=_cmd_gap)
     from eval.crowding_fit import DEFAULT_BANDS, GAP_KEY, parse_value
 

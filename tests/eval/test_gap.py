@@ -279,3 +279,37 @@ def _stats_with(**samples):
     s.samples = {k: np.zeros((0, SAMPLE_WIDTH[k])) if k in SAMPLE_WIDTH else np.zeros(0) for k in STATISTICS}
     s.samples.update({k: np.asarray(v, np.float64) for k, v in samples.items()})
     return s
+
+
+def test_matched_depth_views_keep_the_synthetic_depth_frames_near_the_real_ones(tiny_dataset, lmo_root, tmp_path):
+    """--depth-views matched: the synthetic depth statistics come only from frames whose camera elevation lies
+    within the tolerance of the real depth frames' (LM-O: frame 3 alone, 63.2 deg); the other statistics from
+    every frame."""
+    from synth.errors import UserError
+
+    real = collect_statistics(lmo_root, "test", residuals=False)
+    assert len(real.depth_elevations) == 1 and 55 < real.depth_elevations[0] < 70
+    full = collect_statistics(tiny_dataset, residuals=False)
+    elev = sorted(full.depth_elevations)
+    assert full.depth_frames == len(elev) == 2 and elev[0] < elev[1]
+    cut = (elev[0] + elev[1]) / 2
+    one = collect_statistics(tiny_dataset, residuals=False, depth_band=(cut, 90.0))
+    assert one.depth_frames == 1 and one.depth_elevations == [elev[1]]
+    assert len(one.samples["valid_depth_fraction"]) == 1 and len(full.samples["valid_depth_fraction"]) == 2
+    assert 0 < len(one.samples["depth_in_boxes"]) < len(full.samples["depth_in_boxes"])
+    for k in ("rgb_colour", "visibility", "inplane_angle", "objects_per_frame"):  # from every frame
+        np.testing.assert_array_equal(one.samples[k], full.samples[k])
+    # through gap(): the band is the real frames' elevations +- the tolerance, recorded in gap.json and its notes
+    r = real.depth_elevations[0]
+    tol = max(abs(e - r) for e in elev) + 1.0  # wide enough for both frames
+    doc = json.loads(gap(tiny_dataset, lmo_root, tmp_path / "m", residuals=False, depth_views="matched",
+                         view_tol_deg=tol)["json"].read_text())
+    assert doc["synthetic"]["depth_frames"] == 2
+    assert doc["synthetic"]["depth_views"]["band_deg"] == pytest.approx([r - tol, r + tol])
+    assert any("camera elevation lies within" in n for n in doc["notes"])
+    narrow = min(abs(e - r) for e in elev) / 2  # no synthetic view that close: a clear error, nothing written
+    with pytest.raises(UserError, match="no frame with depth has its camera elevation within"):
+        gap(tiny_dataset, lmo_root, tmp_path / "none", residuals=False, depth_views="matched", view_tol_deg=narrow)
+    assert not (tmp_path / "none").exists()
+    with pytest.raises(UserError, match="depth_views must be 'all' or 'matched'"):
+        gap(tiny_dataset, lmo_root, tmp_path / "bad", residuals=False, depth_views="some")
