@@ -32,7 +32,8 @@ def caster_cell(texel_m: float) -> float:
     that frames of one room, whose texels differ a little, share a mesh's clustered copy)."""
     if not texel_m > 0:
         raise ValueError(f"texel size must be positive, got {texel_m}")
-    return 2.0 ** math.floor(math.log2(texel_m))
+    _, e = math.frexp(texel_m)  # texel = m * 2**e, 0.5 <= m < 1: exact, no libm rounding at a power of two
+    return math.ldexp(1.0, e - 1)
 
 
 def cluster_vertices(positions: np.ndarray, faces: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray]:
