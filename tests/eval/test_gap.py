@@ -313,3 +313,18 @@ def test_matched_depth_views_keep_the_synthetic_depth_frames_near_the_real_ones(
     assert not (tmp_path / "none").exists()
     with pytest.raises(UserError, match="depth_views must be 'all' or 'matched'"):
         gap(tiny_dataset, lmo_root, tmp_path / "bad", residuals=False, depth_views="some")
+
+
+def test_s2r_gap_depth_views_flag(tiny_dataset, lmo_root, tmp_path, capsys):
+    """`s2r gap --depth-views matched --view-tol DEG` reaches gap(); a bad choice is refused by the parser."""
+    from posemodels.commands import main
+
+    out = tmp_path / "cli"
+    args = ["gap", str(tiny_dataset), str(lmo_root), "--out", str(out), "--no-residuals"]
+    assert main([*args, "--depth-views", "matched", "--view-tol", "90"]) == 0
+    doc = json.loads((out / "gap.json").read_text())
+    assert doc["synthetic"]["depth_frames"] == 2 and len(doc["synthetic"]["depth_views"]["band_deg"]) == 2
+    assert "camera elevation lies within" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        main([*args, "--depth-views", "some"])
+    assert "invalid choice: 'some'" in capsys.readouterr().err
