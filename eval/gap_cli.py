@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import argparse
 
-from synth.cli_types import integer
+from synth.cli_types import integer, number
 
 
 def _cmd_gap(args: argparse.Namespace) -> int:
@@ -74,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="synthetic frames the depth statistics come from: all (default), or matched: those whose "
                         "camera elevation lies within --view-tol of the real depth frames' (a real set with depth "
                         "for a few views only)")
-    g.add_argument("--view-tol", type=float, default=10.0, metavar="DEG",
+    g.add_argument("--view-tol", type=number(0.0, 90.0, open_lo=True), default=10.0, metavar="DEG",
                    help="--depth-views matched: elevation tolerance, degrees (default 10)")
     g.set_defaults(func=_cmd_gap)
     from eval.crowding_fit import DEFAULT_BANDS, GAP_KEY, parse_value
