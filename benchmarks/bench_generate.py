@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
-import platform
 import shutil
 import tempfile
 from pathlib import Path
@@ -31,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
     from synth.config import config_from_dict, load_config
     from synth.generate import generate
+    from synth.machine import describe_machine
     from synth.resources import resolve_config_path
 
     p = argparse.ArgumentParser(description=__doc__)
@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"config {args.config}{sets}: {args.scenes} scenes x {cfg.frames_per_scene} frames, {w}x{h}, "
           f"objects {objects}, depth sensor {dict(sensor).get('model')}, "
           f"labels {'on' if cfg.output.write_labels else 'off'}, "
-          f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs")
+          f"machine: {describe_machine()}")
     for n in args.workers:
         tmp = Path(tempfile.mkdtemp(prefix="s2r-bench-"))
         load0 = os.getloadavg()[0]
