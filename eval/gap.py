@@ -154,7 +154,7 @@ def collect_statistics(
     split = pick_split(ds, split)
     st = DatasetStatistics(str(root), split, depth_band=depth_band)
     acc: dict[str, list] = {k: [] for k in STATISTICS}
-    acc["_depth_ids"] = []  # (scene_id, im_id) of the depth frames measured
+    depth_ids: set[tuple[int, int]] = set()  # (scene_id, im_id) of the depth frames measured
     models: dict[int, np.ndarray] = {}  # model vertices for the support plane, read on first use
     for sid in ds.scene_ids(split):
         sc = ds.scene(split, sid)
@@ -162,11 +162,11 @@ def collect_statistics(
             if max_frames is not None and st.frames >= max_frames:
                 break
             st.frames += 1
-            _measure_frame(ds, sc, im_id, st, acc, models)
+            _measure_frame(ds, sc, im_id, st, acc, models, depth_ids)
         if max_frames is not None and st.frames >= max_frames:
             break
     if residuals and st.depth_frames:
-        acc["depth_residual"] = _residuals(ds.root, split, max_frames, acc.pop("_depth_ids", None))
+        acc["depth_residual"] = _residuals(ds.root, split, max_frames, depth_ids)
     for k in STATISTICS:
         parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
         if k in SAMPLE_WIDTH:
@@ -180,8 +180,9 @@ def collect_statistics(
 
 
 def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: dict[str, list],
-                   models: dict[int, np.ndarray]) -> None:
-    """Append frame ``im_id`` of scene ``sc``'s samples to ``acc`` (and count its depth frame in ``st``)."""
+                   models: dict[int, np.ndarray], depth_ids: set) -> None:
+    """Append frame ``im_id`` of scene ``sc``'s samples to ``acc`` (and count its depth frame in ``st`` and
+    ``depth_ids``)."""
     from eval.gap_layout import back_project, model_points, off_surface_fraction, support_plane
 
     gts = sc.gt.get(im_id, [])
@@ -211,7 +212,7 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
     band = st.depth_band
     if depth is not None and (band is None or (v is not None and band[0] <= v[1] <= band[1])):
         st.depth_frames += 1
-        acc["_depth_ids"].append((sc.scene_id, im_id))
+        depth_ids.add((sc.scene_id, im_id))
         if v is not None:
             st.depth_elevations.append(float(v[1]))
         acc["valid_depth_fraction"].append([float((depth > 0).mean())])
@@ -284,15 +285,11 @@ def colour_gains(a: np.ndarray, b: np.ndarray) -> list[float | None] | None:
     return [None if np.isnan(r[:, c]).all() else float(np.nanmedian(r[:, c])) for c in range(3)]
 
 
-def _residuals(root: Path, split: str, max_frames: int | None, ids: list | None = None) -> list[np.ndarray]:
+def _residuals(root: Path, split: str, max_frames: int | None, ids: set) -> list[np.ndarray]:
     from synth.calibration import compare_depth, load_depth_frames
 
-    frames = load_depth_frames(root, split, max_frames=max_frames)
-    keep = None if ids is None else set(ids)
     out = []
-    for f in frames:
-        if keep is not None and tuple(f.frame) not in keep:
-            continue
+    for f in load_depth_frames(root, split, max_frames=max_frames, only=ids):  # the frames measured, no others
         c = compare_depth(f, f.real)
         out.append(_strided(c.residual_m[c.inlier] * MM_PER_M, 20000))
     return out

@@ -203,7 +203,8 @@ def render_gt_depth(renderer, keys: list[str], gts: list[GTPose], K: np.ndarray,
 
 
 def load_depth_frames(
-    root: str | Path, split: str = "test", renderer=None, max_frames: int | None = None
+    root: str | Path, split: str = "test", renderer=None, max_frames: int | None = None,
+    only: set[tuple[int, int]] | None = None,
 ) -> list[DepthFrame]:
     """Every frame of ``root/split`` that has a depth image and GT, rendered and cropped.
 
@@ -212,6 +213,7 @@ def load_depth_frames(
         split: split folder.
         renderer: a :class:`synth.render.Renderer` to reuse (one is created and closed otherwise).
         max_frames: stop after this many frames with depth (None: all), in scene and image order.
+        only: the ``(scene_id, im_id)`` frames to read (None: every frame); the others are not rendered.
 
     Raises:
         ValueError: no frame with both depth and ground truth.
@@ -230,6 +232,8 @@ def load_depth_frames(
             for im_id in sc.image_ids:
                 if max_frames is not None and len(frames) >= max_frames:
                     break
+                if only is not None and (sid, im_id) not in only:
+                    continue
                 gts = sc.gt.get(im_id, [])
                 real = sc.depth(im_id)
                 if real is None or not gts:
