@@ -58,7 +58,8 @@ def deferred_supported() -> bool:
 # is one with position z != 0, as every visible point lies beyond the near plane), so meshes may differ in
 # those two factors. Shadows of directional and spot lights: the shadow-map pass runs first (over the frame's
 # items, :meth:`GLRenderer.shadow_pass`, as the forward pass draws them) and the shading pass samples the maps as
-# mesh.frag does (both passes comparing in the sampler, :data:`_SAMPLED_SHADOWS`), from the same world positions.
+# mesh.frag does (both passes comparing in the sampler, :func:`_sampled_shadow_patches`), from the same world
+# positions.
 # Scenes it cannot reproduce that way (textures, point-light shadows, MSAA, per-object light selection, other
 # differing material factors or shader variants) use pyrender's forward pass.
 
@@ -116,9 +117,13 @@ _DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MA
 # each made in GLSL of 4 nearest-texel fetches: 36 fetches per light and pixel, most of a shadowed frame's shading
 # pass on llvmpipe. The same filter from the sampler: the shadow maps compare in the texture unit
 # (:func:`compare_in_sampler`: GL_GREATER, 1 where the reference lies behind the map's depth, as mesh.frag's
-# texture2DCompare) with GL_LINEAR filtering, so that one texture() call is one bilinear comparison (texel
-# centres at (i + 0.5) / size; mesh.frag's lerp puts them half a texel off). Both passes use it: the forward
-# pass through :class:`SampledShadowPrograms`, the deferred one in :func:`_deferred_fragment_source`.
+# texture2DCompare), and the 9 bilinear taps, which together weigh a 4 x 4 block of texels, are made of the block's
+# 16 comparisons: 4 ``textureGather`` calls (GLSL 4.00, :data:`_PCF_GATHERED`) and the taps' summed weights (along
+# each axis [1 - f, 1, 1, f] / 3, f the sample's fraction past the block's second texel centre). Where the context
+# has no GLSL 4.00 (pyrender's OSMesa context asks for 3.3), 9 ``texture()`` calls with GL_LINEAR filtering give
+# the same filter (:data:`_PCF_SAMPLED`, 36 comparisons; the last bit of a few pixels may differ). Texel centres at
+# (i + 0.5) / size; mesh.frag's lerp puts them half a texel off. Both passes use it: the forward pass through
+# :class:`SampledShadowPrograms`, the deferred one in :func:`_deferred_fragment_source`.
 _PCF_SAMPLED = """float PCF_sampled(sampler2DShadow depths, vec2 size, vec2 uv, float compare){
     float result = 0.0;
     for(int x=-1; x<=1; x++){
@@ -130,12 +135,43 @@ _PCF_SAMPLED = """float PCF_sampled(sampler2DShadow depths, vec2 size, vec2 uv, 
 }
 
 """
-_SAMPLED_SHADOWS = (  # (old, new, occurrences)
-    ("sampler2D shadow_map;", "sampler2DShadow shadow_map;", 2),  # the spot and directional light structs
-    ("float shadow_calc(mat4 light_matrix, sampler2D shadow_map, float nl)",
-     _PCF_SAMPLED + "float shadow_calc(mat4 light_matrix, sampler2DShadow shadow_map, float nl)", 1),
-    ("float shadow = PCF(shadow_map, ", "float shadow = PCF_sampled(shadow_map, ", 1),
-)
+_PCF_GATHERED = """float PCF_sampled(sampler2DShadow depths, vec2 size, vec2 uv, float compare){
+    vec2 t = uv * size - 0.5;
+    vec2 b = floor(t);  // texel b's centre lies at or left of the sample: the block is texels b - 1 .. b + 2
+    vec2 f = t - b;
+    // each gather at the corner between its 2 x 2 texels' centres: (u0, v1), (u1, v1), (u1, v0), (u0, v0)
+    vec4 c00 = textureGather(depths, b / size, compare);
+    vec4 c10 = textureGather(depths, (b + vec2(2.0, 0.0)) / size, compare);
+    vec4 c01 = textureGather(depths, (b + vec2(0.0, 2.0)) / size, compare);
+    vec4 c11 = textureGather(depths, (b + vec2(2.0, 2.0)) / size, compare);
+    float gx = 1.0 - f.x, gy = 1.0 - f.y;
+    float result = gy * (gx * c00.w + c00.z + c10.w + f.x * c10.z);
+    result += gx * c00.x + c00.y + c10.x + f.x * c10.y;
+    result += gx * c01.w + c01.z + c11.w + f.x * c11.z;
+    result += f.y * (gx * c01.x + c01.y + c11.x + f.x * c11.y);
+    return result/9.0;
+}
+
+"""
+
+
+def _sampled_shadow_patches(gather: bool) -> tuple:
+    """``(old, new, occurrences)`` patches of mesh.frag: its PCF made of the sampler's comparisons."""
+    pcf = _PCF_GATHERED if gather else _PCF_SAMPLED
+    return ((("#version 330 core", "#version 400 core", 1),) if gather else ()) + (
+        ("sampler2D shadow_map;", "sampler2DShadow shadow_map;", 2),  # the spot and directional light structs
+        ("float shadow_calc(mat4 light_matrix, sampler2D shadow_map, float nl)",
+         pcf + "float shadow_calc(mat4 light_matrix, sampler2DShadow shadow_map, float nl)", 1),
+        ("float shadow = PCF(shadow_map, ", "float shadow = PCF_sampled(shadow_map, ", 1),
+    )
+
+
+@functools.cache
+def gathered_shadows() -> bool:
+    """Whether the current context's GLSL has ``textureGather`` of shadow maps (4.00; asked once per process, with
+    one context per process)."""
+    found = re.match(rb"\s*(\d+)\.(\d+)", GL.glGetString(GL.GL_SHADING_LANGUAGE_VERSION) or b"")
+    return found is not None and (int(found[1]), int(found[2])) >= (4, 0)
 
 
 def _patched(text: str, patches) -> str:
@@ -148,21 +184,22 @@ def _patched(text: str, patches) -> str:
 
 
 @functools.cache
-def _mesh_frag(deferred: bool) -> str:
-    """pyrender's ``mesh.frag`` with sampled shadows, its inputs read from the G-buffer if ``deferred``; "" if its
-    text is not as expected."""
+def _mesh_frag(deferred: bool, gather: bool = False) -> str:
+    """pyrender's ``mesh.frag`` with sampled shadows (``gather``: :data:`_PCF_GATHERED`), its inputs read from the
+    G-buffer if ``deferred``; "" if its text is not as expected."""
     with open(os.path.join(os.path.dirname(pyrender.__file__), "shaders", "mesh.frag")) as f:
-        text = _patched(f.read(), _SAMPLED_SHADOWS)
+        text = _patched(f.read(), _sampled_shadow_patches(gather))
     return _patched(text, _DEFERRED_INPUTS) if deferred and text else text
 
 
-def _deferred_fragment_source() -> str | None:
+def _deferred_fragment_source(gather: bool = False) -> str | None:
     """pyrender's ``mesh.frag`` with its inputs read from the G-buffer; None if its text is not as expected."""
-    return _mesh_frag(True) or None
+    return _mesh_frag(True, gather) or None
 
 
 def sampled_shadows() -> bool:
-    """Whether the shadow maps compare in the sampler (:data:`_SAMPLED_SHADOWS` patches this pyrender's mesh.frag)."""
+    """Whether the shadow maps compare in the sampler (:func:`_sampled_shadow_patches` patch this pyrender's
+    mesh.frag)."""
     return bool(_mesh_frag(False))
 
 
@@ -185,7 +222,8 @@ class SampledShadowPrograms(ShaderProgramCache):
         defines = dict(defines or {})
         key = (OpenGL.contextdata.getContext(), vertex_shader, tuple(sorted(defines.items())))
         if key not in self._program_cache:
-            self._program_cache[key] = _SourceProgram(vertex_shader, _mesh_frag(False), defines=defines)
+            self._program_cache[key] = _SourceProgram(vertex_shader, _mesh_frag(False, gathered_shadows()),
+                                                      defines=defines)
         return self._program_cache[key]
 
 
@@ -305,7 +343,8 @@ class DeferredShadingMixin:
         key = tuple(sorted(defines.items()))
         if key not in self._deferred:
             gbuf = _SourceProgram("mesh.vert", _GBUF_FRAG, defines=dict(defines))
-            shade = _SourceProgram(_FULLSCREEN_VERT, _deferred_fragment_source(), defines=dict(defines))
+            shade = _SourceProgram(_FULLSCREEN_VERT, _deferred_fragment_source(gathered_shadows()),
+                                   defines=dict(defines))
             for prog in (gbuf, shade):
                 prog._add_to_context()
             self._deferred[key] = (gbuf, shade)
