@@ -166,12 +166,17 @@ def _sampled_shadow_patches(gather: bool) -> tuple:
     )
 
 
-@functools.cache
+_GATHER: dict = {}  # {GL context: whether its GLSL gathers shadow maps}
+
+
 def gathered_shadows() -> bool:
-    """Whether the current context's GLSL has ``textureGather`` of shadow maps (4.00; asked once per process, with
-    one context per process)."""
-    found = re.match(rb"\s*(\d+)\.(\d+)", GL.glGetString(GL.GL_SHADING_LANGUAGE_VERSION) or b"")
-    return found is not None and (int(found[1]), int(found[2])) >= (4, 0)
+    """Whether the current GL context's GLSL has ``textureGather`` of shadow maps (4.00; asked once per context;
+    with no current context PyOpenGL raises)."""
+    ctx = OpenGL.contextdata.getContext()
+    if ctx not in _GATHER:
+        found = re.match(rb"\s*(\d+)\.(\d+)", GL.glGetString(GL.GL_SHADING_LANGUAGE_VERSION) or b"")
+        _GATHER[ctx] = found is not None and (int(found[1]), int(found[2])) >= (4, 0)
+    return _GATHER[ctx]
 
 
 def _patched(text: str, patches) -> str:
