@@ -27,6 +27,7 @@ import trimesh
 from synth.linalg import matmul, norm, vertex_normals
 from synth.params import param_pair, param_range, params_from_dict, validate_dataclass
 from synth.room_geometry import (  # noqa: F401  (grid_box, grid_quad: re-exported)
+    UNCUT,
     BackgroundMesh,
     box_arrays,
     grid_arrays,
@@ -123,12 +124,14 @@ def _fine(mesh: trimesh.Trimesh, spacing: float) -> trimesh.Trimesh:
     return trimesh.Trimesh(v, f, vertex_normals=vertex_normals(v, f), process=False)  # not trimesh's: CPU-free bits
 
 
-def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
-    """A procedural clutter shape standing on z = 0, centred on the z axis, largest dimension ``size``."""
+def _shape(kind: str, size: float, rng: np.random.Generator) -> tuple[trimesh.Trimesh, trimesh.Trimesh]:
+    """A procedural clutter shape standing on z = 0, centred on the z axis, largest dimension ``size``, and its
+    uncut copy (:attr:`BackgroundMesh.shadow`)."""
     if kind == "box":
         ext = size * rng.uniform(0.3, 1.0, size=3)
         ext[int(rng.integers(3))] = size
-        return grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), max(size / 12, 0.005))
+        lo, hi = -ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1])
+        return grid_box(lo, hi, max(size / 12, 0.005)), grid_box(lo, hi, UNCUT)
     if kind == "cylinder":
         r = size * rng.uniform(0.15, 0.5)
         h = size if 2 * r < size else rng.uniform(0.3, 1.0) * size
@@ -142,7 +145,7 @@ def _shape(kind: str, size: float, rng: np.random.Generator) -> trimesh.Trimesh:
         m = trimesh.creation.cone(radius=r, height=size, sections=24)
     m = trimesh.Trimesh(m.vertices[m.faces].reshape(-1, 3), np.arange(3 * len(m.faces)).reshape(-1, 3),
                         process=False)  # unshared vertices: flat facets, one texture sample per corner
-    return _fine(m, max(size / 10, 0.005))
+    return _fine(m, max(size / 10, 0.005)), m
 
 
 # ------------------------------------------------------------------ drawing one room
@@ -166,7 +169,8 @@ class _Painter:
     color_jitter: float
     surfaces: dict = field(default_factory=dict)
 
-    def paint(self, name: str, mesh: trimesh.Trimesh, tile_m: tuple[float, float]) -> BackgroundMesh:
+    def paint(self, name: str, mesh: trimesh.Trimesh, tile_m: tuple[float, float],
+              shadow: trimesh.Trimesh | None = None) -> BackgroundMesh:
         rng = self.rng
         if self.source is not None:
             tex, rec = self.source.draw(rng)
@@ -184,7 +188,7 @@ class _Painter:
         metallic = float(rng.uniform(*self.tex_params.metallic))
         roughness = float(rng.uniform(*self.tex_params.roughness))
         self.surfaces[name] = {**rec, "tile_m": tile, "metallic": metallic, "roughness": roughness}
-        return BackgroundMesh(name, mesh, metallic, roughness)
+        return BackgroundMesh(name, mesh, metallic, roughness, shadow)
 
 
 def build_background(
@@ -232,13 +236,14 @@ def build_background(
     from synth.desk import desk_slab, draw_desk_flats  # the desk top, and what lies flat on it
 
     desk, n_flat, face_z = desk_slab(params, rng, (dx0, dx1, dy0, dy1), top_z, th)
-    meshes.append(painter.paint("desk", desk, (0.2, 1.0)))
+    uncut = grid_box((dx0, dy0, face_z - th), (dx1, dy1, face_z), UNCUT, skip_bottom=True)
+    meshes.append(painter.paint("desk", desk, (0.2, 1.0), shadow=uncut))
     leg = 0.05
-    legs = merge_grids([
+    legs = [merge_grids([
         part for lx in (dx0 + 0.03, dx1 - 0.03 - leg) for ly in (dy0 + 0.03, dy1 - 0.03 - leg)
-        for part in box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), 0.05, skip_bottom=True)
-    ])
-    meshes.append(painter.paint("legs", legs, (0.2, 1.0)))
+        for part in box_arrays((lx, ly, zf), (lx + leg, ly + leg, top_z - th), spacing, skip_bottom=True)
+    ]) for spacing in (0.05, UNCUT)]
+    meshes.append(painter.paint("legs", legs[0], (0.2, 1.0), shadow=legs[1]))
     # --- clutter on the desk ring (outside the workspace) and on the floor (outside the desk)
     clutter: list[dict] = []
     if n_flat or params.marker_board_m:
@@ -270,17 +275,17 @@ def _room(params: BackgroundParams, rng: np.random.Generator, painter: _Painter,
     x0, x1, y0, y1 = -walls[0], walls[1], -walls[2], walls[3]
     zf, zc = -table_h, -table_h + wall_h
     g = params.grid_m
-    floor = grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), g)
-    wall_meshes = merge_grids([
-        grid_arrays((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h), g),  # -x wall, faces +x
-        grid_arrays((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0), g),  # +x wall, faces -x
-        grid_arrays((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0), g),  # -y wall, faces +y
-        grid_arrays((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h), g),  # +y wall, faces -y
-    ])
-    meshes = [painter.paint("floor", floor, (0.3, 1.5)), painter.paint("walls", wall_meshes, (0.5, 2.5))]
+    floor = [grid_quad((x0, y0, zf), (x1 - x0, 0, 0), (0, y1 - y0, 0), s) for s in (g, UNCUT)]
+    walls_at = [((x0, y0, zf), (0, y1 - y0, 0), (0, 0, wall_h)),  # -x wall, faces +x
+                ((x1, y0, zf), (0, 0, wall_h), (0, y1 - y0, 0)),  # +x wall, faces -x
+                ((x0, y0, zf), (0, 0, wall_h), (x1 - x0, 0, 0)),  # -y wall, faces +y
+                ((x0, y1, zf), (x1 - x0, 0, 0), (0, 0, wall_h))]  # +y wall, faces -y
+    wall_meshes = [merge_grids([grid_arrays(*w, s) for w in walls_at]) for s in (g, UNCUT)]
+    meshes = [painter.paint("floor", floor[0], (0.3, 1.5), shadow=floor[1]),
+              painter.paint("walls", wall_meshes[0], (0.5, 2.5), shadow=wall_meshes[1])]
     if params.ceiling:
-        ceiling = grid_quad((x0, y0, zc), (0, y1 - y0, 0), (x1 - x0, 0, 0), max(g, 0.25))
-        meshes.append(painter.paint("ceiling", ceiling, (1.0, 3.0)))
+        ceiling = [grid_quad((x0, y0, zc), (0, y1 - y0, 0), (x1 - x0, 0, 0), s) for s in (max(g, 0.25), UNCUT)]
+        meshes.append(painter.paint("ceiling", ceiling[0], (1.0, 3.0), shadow=ceiling[1]))
     return meshes, walls, table_h, wall_h
 
 
@@ -321,28 +326,31 @@ def _desk_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _
             model = pool[int(rng.integers(len(pool)))]
             shape = model.mesh.copy(include_cache=True)  # keeps the model's normals (read or stable ones)
             shape.apply_translation((-shape.centroid[0], -shape.centroid[1], -shape.bounds[0, 2]))
-            kind, name = "mesh", model.name
+            kind, name, uncut = "mesh", model.name, None
         else:
             kind = CLUTTER_SHAPES[int(rng.integers(len(CLUTTER_SHAPES)))]
-            shape, name = _shape(kind, size, rng), kind
+            (shape, uncut), name = _shape(kind, size, rng), kind
         r = float(np.linalg.norm(shape.vertices[:, :2], axis=1).max())
         yaw = float(rng.uniform(0, 2 * np.pi))
         p = _desk_spot(rng, desk, ws, r, placed)
         if p is None:
             continue
         placed.append((p, r))
-        item = yaw_mesh(shape, yaw, p)
-        item.apply_translation((0, 0, top_z))
-        bm = _clutter_look(rng, painter, f"clutter{k}", item, kind, texture_source, target_colors)
+        item, shadow = (None if m is None else yaw_mesh(m, yaw, p) for m in (shape, uncut))
+        for m in (item, shadow):
+            if m is not None:
+                m.apply_translation((0, 0, top_z))
+        bm = _clutter_look(rng, painter, f"clutter{k}", item, kind, texture_source, target_colors, shadow)
         clutter.append({"on": "desk", "kind": kind, "name": name, "position_m": [float(p[0]), float(p[1]), top_z],
                         "yaw_deg": math.degrees(yaw), "radius_m": r, "surface": bm.name})
         meshes.append(bm)
 
 
 def _clutter_look(rng: np.random.Generator, painter: _Painter, name: str, item: trimesh.Trimesh, kind: str,
-                  texture_source: TextureSource | None, target_colors: np.ndarray | None) -> BackgroundMesh:
+                  texture_source: TextureSource | None, target_colors: np.ndarray | None,
+                  shadow: trimesh.Trimesh | None = None) -> BackgroundMesh:
     """A desk clutter item's look: a target's colour (``textures.target_color_clutter``), a texture, or (a mesh
-    item) its model's own colours with a drawn material."""
+    item) its model's own colours with a drawn material; ``shadow``: its :attr:`BackgroundMesh.shadow`."""
     tex_params = painter.tex_params
     plain = tex_params.target_colored(rng, target_colors, len(item.vertices))
     if plain is not None:  # a hard negative in a target's colour
@@ -351,14 +359,14 @@ def _clutter_look(rng: np.random.Generator, painter: _Painter, name: str, item: 
         roughness = float(rng.uniform(*tex_params.roughness))
         painter.surfaces[name] = {"kind": "target_color", "color": [int(x) for x in plain[0, :3]],
                                   "metallic": metallic, "roughness": roughness}
-        return BackgroundMesh(name, item, metallic, roughness)
+        return BackgroundMesh(name, item, metallic, roughness, shadow)
     if kind != "mesh" or (texture_source is not None and rng.random() < 0.5):
-        return painter.paint(name, item, (0.05, 0.4))
+        return painter.paint(name, item, (0.05, 0.4), shadow=shadow)
     # keep the model's own colours; draw the material alone
     metallic = float(rng.uniform(*tex_params.metallic))
     roughness = float(rng.uniform(*tex_params.roughness))
     painter.surfaces[name] = {"kind": "model", "metallic": metallic, "roughness": roughness}
-    return BackgroundMesh(name, item, metallic, roughness)
+    return BackgroundMesh(name, item, metallic, roughness, shadow)
 
 
 def _floor_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _Painter, room: tuple, desk: tuple,
@@ -382,10 +390,11 @@ def _floor_clutter(params: BackgroundParams, rng: np.random.Generator, painter: 
         if p is None:
             continue
         fplaced.append((p, r))
-        box = grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), 0.05)
-        item = yaw_mesh(box, yaw, p)
-        item.apply_translation((0, 0, zf))
-        bm = painter.paint(f"floor_clutter{k}", item, (0.2, 1.0))
+        item, shadow = (yaw_mesh(grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), s), yaw, p)
+                        for s in (0.05, UNCUT))
+        for m in (item, shadow):
+            m.apply_translation((0, 0, zf))
+        bm = painter.paint(f"floor_clutter{k}", item, (0.2, 1.0), shadow=shadow)
         clutter.append({"on": "floor", "kind": "box", "name": "box", "position_m": [float(p[0]), float(p[1]), zf],
                         "yaw_deg": math.degrees(yaw), "size_m": [float(x) for x in ext], "surface": bm.name})
         meshes.append(bm)
@@ -398,8 +407,14 @@ def merge_by_material(meshes: tuple[BackgroundMesh, ...]) -> list[BackgroundMesh
         groups.setdefault((b.metallic, b.roughness), []).append(b)
     out = []
     for (metallic, roughness), bs in groups.items():
-        mesh = bs[0].mesh if len(bs) == 1 else trimesh.util.concatenate([b.mesh for b in bs])
-        out.append(BackgroundMesh("+".join(b.name for b in bs), mesh, metallic, roughness))
+        if len(bs) == 1:
+            out.append(bs[0])
+            continue
+        mesh = trimesh.util.concatenate([b.mesh for b in bs])
+        shadow = None
+        if any(b.shadow is not None for b in bs):
+            shadow = trimesh.util.concatenate([b.mesh if b.shadow is None else b.shadow for b in bs])
+        out.append(BackgroundMesh("+".join(b.name for b in bs), mesh, metallic, roughness, shadow))
     return out
 
 
@@ -417,7 +432,7 @@ def build_table(
     painter = _Painter(rng, source, textures, 1.0)
     hx, hy = (float(x) for x in workspace.half_extent)
     slab = grid_box((-hx, -hy, -0.02), (hx, hy, 0.0), 0.012)
-    mesh = painter.paint("table", slab, (0.2, 1.0))
+    mesh = painter.paint("table", slab, (0.2, 1.0), shadow=grid_box((-hx, -hy, -0.02), (hx, hy, 0.0), UNCUT))
     return Background((mesh,), {"surfaces": painter.surfaces}, replaces_workspace=True)
 
 
@@ -507,7 +522,11 @@ def settle_clutter(background: Background, bodies: list[ClutterBody], R: np.ndar
         n = matmul(np.asarray(b.mesh.vertex_normals, dtype=np.float64), R[k].T)
         mesh = trimesh.Trimesh(v, np.asarray(b.mesh.faces), vertex_normals=n, process=False)
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=np.asarray(b.mesh.visual.vertex_colors))
-        meshes[i] = BackgroundMesh(name, mesh, b.metallic, b.roughness)
+        shadow = None
+        if b.shadow is not None:
+            sv = matmul(np.asarray(b.shadow.vertices, dtype=np.float64) - base, R[k].T) + t[k]
+            shadow = trimesh.Trimesh(sv, np.asarray(b.shadow.faces), process=False)
+        meshes[i] = BackgroundMesh(name, mesh, b.metallic, b.roughness, shadow)
         physics_of[name] = {"kept": True, "R": [float(x) for x in R[k].reshape(-1)],
                             "t_m": [float(x) for x in t[k]]}
     record = dict(background.record)

@@ -20,6 +20,7 @@ import math
 import numpy as np
 import trimesh
 
+from synth import room_geometry
 from synth.room_geometry import BackgroundMesh, box_arrays, grid_arrays, grid_box, grid_quad, merge_grids, yaw_mesh
 
 
@@ -60,8 +61,9 @@ def _painted_flat(painter, name: str, kind: str, w: float, h: float, rng: np.ran
                   ) -> BackgroundMesh:
     """A ``w`` x ``h`` quad centred on the origin at z = 0, painted: a print takes a texture as drawn, a board a
     texture darkened a little, a paper a texture faded towards off-white."""
-    mesh = grid_quad((-w / 2, -h / 2, 0.0), (w, 0.0, 0.0), (0.0, h, 0.0), max(min(w, h) / 16, 0.004))
-    bm = painter.paint(name, mesh, (0.05, 0.5) if kind == "print" else (0.1, 0.6))
+    mesh, uncut = (grid_quad((-w / 2, -h / 2, 0.0), (w, 0.0, 0.0), (0.0, h, 0.0), s)
+                   for s in (max(min(w, h) / 16, 0.004), room_geometry.UNCUT))
+    bm = painter.paint(name, mesh, (0.05, 0.5) if kind == "print" else (0.1, 0.6), shadow=uncut)
     if kind != "print":
         rgb = np.asarray(bm.mesh.visual.vertex_colors[:, :3], dtype=np.float64)
         if kind == "paper":
@@ -101,8 +103,8 @@ def draw_flat_items(params, rng: np.random.Generator, painter, desk: tuple, n: i
         name = f"flat{k}"
         bm = _painted_flat(painter, name, kind, w, h, rng)
         z = top_z - (slots - 1 - k) * FLAT_STEP_M
-        item = yawed(bm.mesh, yaw, (float(p[0]), float(p[1]), z))
-        meshes.append(BackgroundMesh(name, item, bm.metallic, bm.roughness))
+        item, shadow = (yawed(m, yaw, (float(p[0]), float(p[1]), z)) for m in (bm.mesh, bm.shadow))
+        meshes.append(BackgroundMesh(name, item, bm.metallic, bm.roughness, shadow))
         clutter.append({"on": "desk_flat", "kind": "flat", "name": kind,
                         "position_m": [float(p[0]), float(p[1]), float(z)], "yaw_deg": math.degrees(yaw),
                         "size_m": [w, h], "surface": name})
@@ -139,9 +141,9 @@ def draw_marker_board(params, rng: np.random.Generator, painter, top_z: float, m
     black, white = _marker_cells(rng, side)
     board_grey = float(rng.uniform(200, 245))
     black_grey = float(rng.uniform(10, 40))
+    board_at = (-side / 2, -side / 2, side, top_z - 2 * FLAT_STEP_M)
     parts = {
-        "marker_board": ([quad_arrays(-side / 2, -side / 2, side, top_z - 2 * FLAT_STEP_M, max(side / 30, 0.01))],
-                         board_grey),
+        "marker_board": ([quad_arrays(*board_at, max(side / 30, 0.01))], board_grey),
         "marker_board_black": ([quad_arrays(x, y, s, top_z - FLAT_STEP_M, s) for x, y, s in black], black_grey),
         "marker_board_white": ([quad_arrays(x, y, s, top_z, s) for x, y, s in white] or
                                [quad_arrays(0.0, 0.0, 1e-4, top_z, 1e-4)], board_grey),
@@ -154,7 +156,11 @@ def draw_marker_board(params, rng: np.random.Generator, painter, top_z: float, m
         cols[:, 3] = 255
         mesh.visual = trimesh.visual.ColorVisuals(mesh, vertex_colors=cols)
         item = yawed(mesh, yaw, (float(p[0]), float(p[1]), 0.0))
-        meshes.append(BackgroundMesh(name, item, metallic, roughness))
+        shadow = None  # the markers' cells are single quads already
+        if name == "marker_board":
+            uncut = merge_grids([quad_arrays(*board_at, room_geometry.UNCUT)])
+            shadow = yawed(uncut, yaw, (float(p[0]), float(p[1]), 0.0))
+        meshes.append(BackgroundMesh(name, item, metallic, roughness, shadow))
         painter.surfaces[name] = {"kind": "marker_board", "grey": grey, "metallic": metallic, "roughness": roughness}
     clutter.append({"on": "desk_flat", "kind": "marker_board", "name": "marker_board",
                     "position_m": [float(p[0]), float(p[1]), float(top_z)], "yaw_deg": math.degrees(yaw),

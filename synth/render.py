@@ -59,7 +59,7 @@ from synth.render_gl import (
     linear_depth,
     projection_matrix,
 )
-from synth.render_mesh import MeshEntry, no_primitives
+from synth.render_mesh import MeshEntry, no_primitives, shadow_proxy
 from synth.scene import Lighting
 
 BACKGROUND_LABEL = -1
@@ -242,7 +242,7 @@ class Renderer:
 
     def add_mesh(
         self, key: str, mesh: trimesh.Trimesh, smooth: bool = True, material: tuple[float, float] | None = None,
-        srgb_colors: bool = False,
+        srgb_colors: bool = False, shadow_mesh: trimesh.Trimesh | None = None,
     ) -> None:
         """Register a mesh once; its GPU buffers are reused by every later frame.
 
@@ -255,6 +255,9 @@ class Renderer:
                 differ only in these stay on the deferred RGB path.
             srgb_colors: the per-vertex colours are sRGB-encoded: decode them to linear albedo (float32,
                 IEC 61966-2-1) before upload. False: pyrender's reading, the 8-bit values as linear albedo.
+            shadow_mesh: the same surface in fewer triangles (a room's grids before they were cut for their vertex
+                colours), drawn instead of ``mesh`` into the shadow maps; its bounds must be ``mesh``'s (within
+                1 um). None: the shadow maps draw ``mesh`` (:mod:`synth.shadow_casters`).
         """
         if not isinstance(key, str) or not key:
             raise UserError(f"mesh key must be a non-empty string, got {key!r}")
@@ -266,6 +269,7 @@ class Renderer:
             mr = np.asarray(material, dtype=np.float64).reshape(-1)
             if mr.shape != (2,) or not ((mr >= 0) & (mr <= 1)).all():
                 raise UserError(f"mesh {key!r}: material must be (metallic, roughness) in [0, 1], got {material!r}")
+        proxy = None if shadow_mesh is None else shadow_proxy(key, mesh, shadow_mesh)
         self._enter()
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
         for prim in pm.primitives:
@@ -278,7 +282,7 @@ class Renderer:
                 tex._add_to_context()
                 self._gl._mesh_textures.add(tex)
         self._gl._meshes.add(pm)
-        self._meshes[key] = MeshEntry(pm, mesh, [])
+        self._meshes[key] = MeshEntry(pm, mesh, [], proxy=proxy)
 
     def add_recoloured(
         self, key: str, like: str, vertex_colors: np.ndarray, material: tuple[float, float] | None = None,

@@ -1,6 +1,6 @@
 """The renderer's record of a registered mesh (:class:`MeshEntry`): its pyrender mesh, node pool and bounds, and
 the copies the depth-only passes and the shadow maps draw instead of it (:func:`depth_order_primitives`,
-:mod:`synth.shadow_casters`)."""
+:mod:`synth.shadow_casters`, a caller's coarser copy of the same surface: :func:`shadow_proxy`)."""
 
 from __future__ import annotations
 
@@ -11,8 +11,25 @@ import pyrender
 import trimesh
 from pyrender.constants import GLTF
 
+from synth.errors import UserError
 from synth.render_cull import box_corners, depth_pass_order
 from synth.shadow_casters import caster_primitives
+
+PROXY_BOUNDS_M = 1e-6  # a shadow proxy's bounds may differ from its mesh's by this much, metres
+
+
+def shadow_proxy(key: str, mesh: trimesh.Trimesh, shadow_mesh: trimesh.Trimesh) -> list:
+    """``shadow_mesh`` as the shadow-map primitives of the registered ``mesh`` (positions only, not uploaded: the
+    shadow pass merges the frame's casters); a :class:`synth.errors.UserError` naming ``key`` when it is no
+    mesh or its bounds are not ``mesh``'s."""
+    if not isinstance(shadow_mesh, trimesh.Trimesh) or len(shadow_mesh.faces) == 0:
+        raise UserError(f"mesh {key!r}: shadow_mesh must be a trimesh.Trimesh with at least one face")
+    off = float(np.abs(np.asarray(shadow_mesh.bounds, np.float64) - np.asarray(mesh.bounds, np.float64)).max())
+    if not off <= PROXY_BOUNDS_M:
+        raise UserError(f"mesh {key!r}: shadow_mesh's bounds differ from the mesh's by {off:.3g} m (at most "
+                        f"{PROXY_BOUNDS_M:g}: it must be the same surface)")
+    return [pyrender.Primitive(positions=np.asarray(shadow_mesh.vertices, dtype=np.float32),
+                               indices=np.asarray(shadow_mesh.faces, dtype=np.uint32), mode=GLTF.TRIANGLES)]
 
 
 def bounding_vertices(mesh: trimesh.Trimesh) -> np.ndarray:
@@ -43,6 +60,7 @@ class MeshEntry:
     depth_owner: MeshEntry | None = None  # the entry (same positions) whose depth-pass copy this one shares
     depth: list | None = None  # primitives of depth-only passes (depth_order_primitives), made on first use
     shadow: dict | None = None  # {cell: clustered shadow-map primitives or None} (synth.shadow_casters)
+    proxy: list | None = None  # the caller's shadow-map primitives (shadow_proxy): drawn at every cell
     removed: bool = False
 
     def _owner(self) -> MeshEntry:
@@ -62,8 +80,11 @@ class MeshEntry:
     def shadow_primitives(self, cell: float | None) -> list:
         """Primitives for a shadow map whose texels round down to ``cell`` metres (a directional light's:
         :func:`synth.shadow_casters.caster_primitives`, made once per cell and shared like the depth copies);
-        None (a spot light's map, whose texels grow with distance): :meth:`depth_primitives` ``(make=False)``."""
+        None (a spot light's map, whose texels grow with distance): :meth:`depth_primitives` ``(make=False)``. A
+        mesh registered with a ``shadow_mesh`` (:func:`shadow_proxy`) draws that at every cell."""
         owner = self._owner()
+        if owner.proxy is not None:
+            return owner.proxy
         if cell is not None:
             if owner.shadow is None:
                 owner.shadow = {}

@@ -16,16 +16,23 @@ from synth.linalg import matmul, transform, vertex_normals
 
 @dataclass(frozen=True)
 class BackgroundMesh:
-    """One background surface group: world-frame mesh with vertex colours and its material factors."""
+    """One background surface group: world-frame mesh with vertex colours and its material factors; ``shadow``:
+    the same surface in fewer triangles (its grids uncut, no colours), which the shadow maps draw instead (None:
+    the mesh itself)."""
 
     name: str
     mesh: trimesh.Trimesh
     metallic: float
     roughness: float
+    shadow: trimesh.Trimesh | None = None
+
+
+UNCUT = math.inf  # a grid's spacing for its shadow copy: one quad (BackgroundMesh.shadow)
 
 
 def grid_arrays(origin, u, v, spacing: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad`."""
+    """``(vertices (V, 3), faces (F, 3), normals (V, 3))`` of :func:`grid_quad` (``spacing`` :data:`UNCUT`: its
+    two triangles)."""
     # A room draws a few hundred of these per scene (a marker board's cells, boxes' faces), most of them a few
     # quads: numpy's per-call overhead, not the arithmetic, is their cost, so the scalar parts are Python floats
     # (the same IEEE operations in the same order as np.cross and synth.linalg.norm: the same bits).

@@ -124,7 +124,8 @@ class SceneRenderer:
             if layout.background is not None:
                 for i, b in enumerate(layout.background.meshes):
                     bg.append(f"{prefix}bg{i}__")
-                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness), srgb_colors=self._srgb)
+                    r.add_mesh(bg[-1], b.mesh, material=(b.metallic, b.roughness), srgb_colors=self._srgb,
+                               shadow_mesh=b.shadow)
             for j, o in enumerate(layout.objects):
                 if o.look is not None:
                     obj[j] = f"{prefix}obj{j}__"

@@ -153,3 +153,37 @@ def test_the_desk_is_seeded_per_scene():
     bg = {**TINY_BG, **FLATS, "desk_margin_m": [0.5, 1.5], "desk_fine_reach_m": 0.3, "clutter_reach_m": 0.3}
     assert _digest(_room(bg, seed=3)) == _digest(_room(bg, seed=3))
     assert _digest(_room(bg, seed=3)) != _digest(_room(bg, seed=4))
+
+
+def test_each_surfaces_shadow_copy_is_the_same_surface_in_fewer_triangles():
+    """What the shadow maps draw of a room (BackgroundMesh.shadow): its grids uncut, the clutter shapes before their
+    subdivision. The same bounds and area, every vertex of the drawn mesh on the copy's surface; the copy moves
+    with its clutter item when physics settles it."""
+    from synth.background import clutter_bodies, settle_clutter
+    from synth.labels import point_triangle_distances
+
+    def same_surface(fine, coarse):
+        assert np.abs(np.asarray(fine.bounds) - np.asarray(coarse.bounds)).max() <= 1e-9
+        assert abs(fine.area - coarse.area) <= 1e-9 * fine.area
+        v, tri = np.asarray(fine.vertices), np.asarray(coarse.triangles)
+        d = point_triangle_distances(np.repeat(v, len(tri), axis=0), np.tile(tri, (len(v), 1, 1)))
+        assert d.reshape(len(v), len(tri)).min(axis=1).max() <= 1e-9
+
+    bg = _room({**TINY_BG, **FLATS, "desk_fine_reach_m": 0.2, "ceiling": True})
+    copies = {b.name: b for b in bg.meshes if b.shadow is not None}
+    assert {"floor", "walls", "ceiling", "desk", "legs", "marker_board"} <= set(copies)
+    assert any(n.startswith("flat") for n in copies) and any(n.startswith("floor_clutter") for n in copies)
+    shapes = [c["surface"] for c in bg.record["clutter"] if c["on"] == "desk" and c["kind"] != "mesh"]
+    assert shapes and set(shapes) <= set(copies)
+    for b in copies.values():
+        assert len(b.shadow.faces) * 4 <= len(b.mesh.faces) or b.name == "legs"
+        same_surface(b.mesh, b.shadow)
+    assert sum(len(b.shadow.faces) for b in copies.values()) * 20 < sum(len(b.mesh.faces) for b in copies.values())
+    bodies = clutter_bodies(bg)
+    c, s = np.cos(0.4), np.sin(0.4)
+    R = np.tile(np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), (len(bodies), 1, 1))
+    t = np.array([b.release_t for b in bodies]) + [0.01, -0.02, 0.0]
+    settled = settle_clutter(bg, bodies, R, t, np.ones(len(bodies), bool), {})
+    for b in settled.meshes:
+        if b.name in shapes:
+            same_surface(b.mesh, b.shadow)

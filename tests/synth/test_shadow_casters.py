@@ -102,3 +102,39 @@ def test_a_clustered_caster_casts_the_shadow_of_the_whole_mesh(monkeypatch):
     shade = [(flat.rgb.astype(int).sum(-1) - x.rgb.astype(int).sum(-1) > 30) & on_plate for x in (lit, full)]
     assert shade[1].sum() > 500  # the sphere shadows the plate
     assert (shade[0] & shade[1]).sum() / (shade[0] | shade[1]).sum() > 0.9
+
+
+def test_a_shadow_mesh_is_drawn_instead_and_casts_the_same_shadow():
+    """add_mesh(shadow_mesh=...): the shadow maps draw the caller's copy of the same surface (a box cut into 4.7k
+    triangles for its colours, drawn as its 12), with the same shadow; a copy of other bounds is refused."""
+    from synth.errors import UserError
+    from synth.geometry import intrinsics_matrix
+    from synth.room_geometry import UNCUT, grid_box
+    from synth.scene import Light, Lighting
+
+    K = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+    plate = trimesh.creation.box((1.0, 1.0, 0.01))
+    lo, hi = (-0.05, -0.04, -0.03), (0.05, 0.04, 0.03)
+    box, uncut = grid_box(lo, hi, 0.004), grid_box(lo, hi, UNCUT)
+    sun = Light("directional", np.zeros(3), np.array([0.4, 0.3, 1.0]), np.ones(3), 3.0)
+    items = [("plate", np.eye(3), [0.0, 0.0, 0.7], 0), ("box", np.eye(3), [0.0, 0.0, 0.55], 1)]
+    lighting = Lighting(np.full(3, 0.1), (sun,), shadows=True)
+    images = {}
+    for name, shadow_mesh in (("copy", uncut), ("mesh", None)):
+        with Renderer() as r:
+            r.add_mesh("plate", plate)
+            r.add_mesh("box", box, shadow_mesh=shadow_mesh)
+            images[name] = r.render(items, K, 640, 480, lighting, amodal=False).rgb.astype(int)
+            if name == "mesh":
+                images["no box"] = r.render(items[:1], K, 640, 480, lighting, amodal=False).rgb.astype(int)
+            drawn = r._entry("box").shadow_primitives(0.004)
+            assert sum(len(p.indices) for p in drawn) == (12 if shadow_mesh is not None else len(box.faces))
+            with pytest.raises(UserError, match="'moved'.*bounds differ from the mesh's by 0.01 m"):
+                r.add_mesh("moved", box, shadow_mesh=uncut.copy().apply_translation((0.0, 0.0, 0.01)))
+            with pytest.raises(UserError, match="'odd'.*shadow_mesh must be a trimesh.Trimesh"):
+                r.add_mesh("odd", box, shadow_mesh="box")
+            assert "moved" not in r.mesh_keys and "odd" not in r.mesh_keys
+    shade = {k: images["no box"].sum(-1) - images[k].sum(-1) > 30 for k in ("copy", "mesh")}
+    assert shade["mesh"].sum() > 2000  # the box shadows the plate
+    assert (shade["copy"] ^ shade["mesh"]).sum() <= 0.01 * shade["mesh"].sum()
+    assert np.abs(images["copy"] - images["mesh"]).max() <= 2 and (images["copy"] != images["mesh"]).mean() < 1e-3
