@@ -10,7 +10,9 @@ mesh within about half a cell of the original, with some 5-10x fewer triangles, 
 where that pays (:func:`caster_primitives`). The shadow test's bias (mesh.frag: at least 1e-4 of the map's
 depth range, 10x the bounding-box diagonal: some 6 mm in such a room) exceeds that distance, so a surface does
 not shadow itself where its clustered copy lies in front of it. Only the shadow maps change: the exact depth,
-labels and masks, and the lit image's geometry, draw the meshes as they are.
+labels and masks, and the lit image's geometry, draw the meshes as they are. A mesh registered with a copy of
+its surface in fewer triangles (``Renderer.add_mesh(shadow_mesh=...)``: a room's grids uncut,
+:attr:`synth.room_geometry.BackgroundMesh.shadow`) casts from that copy instead, at every texel size.
 """
 
 from __future__ import annotations

@@ -71,8 +71,9 @@ lighting:
   # the issue's budget, with the toy car on the least visible target: seeds 0-3 0.527, 0.428, 0.449, 0.432 (mean
   # 0.459); the same lights unshadowed, seeds 0, 1: 0.423, 0.410; the detector's boxes on the real frames 1.21 ->
   # 1.07-1.12 x the real bbox_visib (median width). Each light's map is one more pass over the casters (merged
-  # into one mesh, clustered to the map's texel: synth.shadow_casters) and 9 shadow comparisons per pixel: the
-  # render stage ~170 -> ~290 ms of CPU per frame (docs/benchmarks/DETECTOR.md, REALISM.md)
+  # into one mesh: LM-O's scans clustered to the map's texel, the room's surfaces uncut, synth.shadow_casters and
+  # BackgroundMesh.shadow) and 16 gathered comparisons per pixel: the render stage ~150 -> ~225 ms of CPU per
+  # frame (docs/benchmarks/DETECTOR.md, REALISM.md)
   kinds: [directional]
   shadows: true
   # a room's diffuse light: ambient 0.3-0.5 (the default 0.1-0.3), times the level, lifts the shadowed sides
