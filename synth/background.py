@@ -35,6 +35,7 @@ from synth.room_geometry import (  # noqa: F401  (grid_box, grid_quad: re-export
     grid_quad,
     merge_grids,
     yaw_mesh,
+    yaw_surface,
 )
 from synth.textures import TextureParams, TextureSource, bake_planar
 
@@ -336,10 +337,9 @@ def _desk_clutter(params: BackgroundParams, rng: np.random.Generator, painter: _
         if p is None:
             continue
         placed.append((p, r))
-        item, shadow = (None if m is None else yaw_mesh(m, yaw, p) for m in (shape, uncut))
-        for m in (item, shadow):
-            if m is not None:
-                m.apply_translation((0, 0, top_z))
+        item = yaw_mesh(shape, yaw, p)
+        item.apply_translation((0, 0, top_z))
+        shadow = None if uncut is None else yaw_surface(uncut, yaw, (p[0], p[1], top_z))
         bm = _clutter_look(rng, painter, f"clutter{k}", item, kind, texture_source, target_colors, shadow)
         clutter.append({"on": "desk", "kind": kind, "name": name, "position_m": [float(p[0]), float(p[1]), top_z],
                         "yaw_deg": math.degrees(yaw), "radius_m": r, "surface": bm.name})
@@ -390,10 +390,10 @@ def _floor_clutter(params: BackgroundParams, rng: np.random.Generator, painter: 
         if p is None:
             continue
         fplaced.append((p, r))
-        item, shadow = (yaw_mesh(grid_box(-ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1]), s), yaw, p)
-                        for s in (0.05, UNCUT))
-        for m in (item, shadow):
-            m.apply_translation((0, 0, zf))
+        lo, hi = -ext / 2 * np.array([1, 1, 0]), ext * np.array([0.5, 0.5, 1])
+        item = yaw_mesh(grid_box(lo, hi, 0.05), yaw, p)
+        item.apply_translation((0, 0, zf))
+        shadow = yaw_surface(grid_box(lo, hi, UNCUT), yaw, (p[0], p[1], zf))
         bm = painter.paint(f"floor_clutter{k}", item, (0.2, 1.0), shadow=shadow)
         clutter.append({"on": "floor", "kind": "box", "name": "box", "position_m": [float(p[0]), float(p[1]), zf],
                         "yaw_deg": math.degrees(yaw), "size_m": [float(x) for x in ext], "surface": bm.name})

@@ -103,7 +103,8 @@ def draw_flat_items(params, rng: np.random.Generator, painter, desk: tuple, n: i
         name = f"flat{k}"
         bm = _painted_flat(painter, name, kind, w, h, rng)
         z = top_z - (slots - 1 - k) * FLAT_STEP_M
-        item, shadow = (yawed(m, yaw, (float(p[0]), float(p[1]), z)) for m in (bm.mesh, bm.shadow))
+        item = yawed(bm.mesh, yaw, (float(p[0]), float(p[1]), z))
+        shadow = room_geometry.yaw_surface(bm.shadow, yaw, (float(p[0]), float(p[1]), z))
         meshes.append(BackgroundMesh(name, item, bm.metallic, bm.roughness, shadow))
         clutter.append({"on": "desk_flat", "kind": "flat", "name": kind,
                         "position_m": [float(p[0]), float(p[1]), float(z)], "yaw_deg": math.degrees(yaw),
@@ -159,7 +160,7 @@ def draw_marker_board(params, rng: np.random.Generator, painter, top_z: float, m
         shadow = None  # the markers' cells are single quads already
         if name == "marker_board":
             uncut = merge_grids([quad_arrays(*board_at, room_geometry.UNCUT)])
-            shadow = yawed(uncut, yaw, (float(p[0]), float(p[1]), 0.0))
+            shadow = room_geometry.yaw_surface(uncut, yaw, (float(p[0]), float(p[1]), 0.0))
         meshes.append(BackgroundMesh(name, item, metallic, roughness, shadow))
         painter.surfaces[name] = {"kind": "marker_board", "grey": grey, "metallic": metallic, "roughness": roughness}
     clutter.append({"on": "desk_flat", "kind": "marker_board", "name": "marker_board",

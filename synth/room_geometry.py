@@ -101,3 +101,13 @@ def yaw_mesh(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
     out.vertices = transform(R, (float(xy[0]), float(xy[1]), 0.0), mesh.vertices)
     out.vertex_normals = normals
     return out
+
+
+def yaw_surface(mesh: trimesh.Trimesh, yaw: float, xyz) -> trimesh.Trimesh:
+    """``mesh``'s surface turned by ``yaw`` radians about world z and moved by ``xyz`` (metres), as
+    :func:`yaw_mesh` and a lift by ``xyz[2]`` move it, without normals or colours: a shadow copy
+    (:attr:`BackgroundMesh.shadow`; no trimesh copy, no normals: 23 against 85 us for a box)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    v = transform(R, (float(xyz[0]), float(xyz[1]), 0.0), mesh.vertices) + np.array([0.0, 0.0, float(xyz[2])])
+    return trimesh.Trimesh(v, np.asarray(mesh.faces), process=False)
