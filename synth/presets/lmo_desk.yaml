@@ -72,7 +72,7 @@ lighting:
   # 0.459); the same lights unshadowed, seeds 0, 1: 0.423, 0.410; the detector's boxes on the real frames 1.21 ->
   # 1.07-1.12 x the real bbox_visib (median width). Each light's map is one more pass over the casters (merged
   # into one mesh: LM-O's scans clustered to the map's texel, the room's surfaces uncut, synth.shadow_casters and
-  # BackgroundMesh.shadow) and 16 gathered comparisons per pixel: the render stage ~150 -> ~225 ms of CPU per
+  # BackgroundMesh.shadow) and 16 gathered comparisons per pixel: the render stage ~160 -> ~250 ms of CPU per
   # frame (docs/benchmarks/DETECTOR.md, REALISM.md)
   kinds: [directional]
   shadows: true
