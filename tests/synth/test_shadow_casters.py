@@ -1,4 +1,5 @@
-"""What the shadow maps draw of a caster: vertex clustering to the map's texel (synth.shadow_casters)."""
+"""What the shadow maps draw of a caster (vertex clustering to the map's texel, synth.shadow_casters; a caller's
+uncut copy) and how the shading pass filters the maps (synth.render_deferred's gathered PCF)."""
 
 from __future__ import annotations
 
@@ -75,19 +76,28 @@ def test_caster_copy_stays_within_a_cell_of_the_surface_or_is_not_made():
     assert hits.all()
 
 
+def _sphere_over_plate(plate_m: float, subdivisions: int, sphere_z: float, sun_direction) -> tuple:
+    """``(K, plate, sphere, sun, items)``: LM-O's intrinsics, a grey plate ``plate_m`` wide 0.7 m from the camera, an
+    icosphere of 4 cm radius at depth ``sphere_z`` over it, a directional light along ``sun_direction``."""
+    from synth.geometry import intrinsics_matrix
+    from synth.scene import Light
+
+    K = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
+    plate = trimesh.creation.box((plate_m, plate_m, 0.01))
+    plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([150, 150, 150, 255], (8, 1)))
+    sphere = trimesh.creation.icosphere(subdivisions=subdivisions, radius=0.04)
+    sun = Light("directional", np.zeros(3), np.asarray(sun_direction, dtype=np.float64), np.ones(3), 3.0)
+    items = [("plate", np.eye(3), [0.0, 0.0, 0.7], 0), ("sphere", np.eye(3), [0.0, 0.0, sphere_z], 1)]
+    return K, plate, sphere, sun, items
+
+
 def test_a_clustered_caster_casts_the_shadow_of_the_whole_mesh(monkeypatch):
     """The shadow a scanned-size mesh casts from its clustered copy covers the pixels its full mesh's shadow does,
     but for the shadow's rim (a room-sized plate: texels of 5.6 mm, clustered at 3.9 mm)."""
     import synth.shadow_casters as sc
-    from synth.geometry import intrinsics_matrix
-    from synth.scene import Light, Lighting
+    from synth.scene import Lighting
 
-    K = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
-    plate = trimesh.creation.box((4.0, 4.0, 0.01))
-    plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([150, 150, 150, 255], (8, 1)))
-    sphere = trimesh.creation.icosphere(subdivisions=5, radius=0.04)
-    sun = Light("directional", np.zeros(3), np.array([0.3, 0.2, 1.0]), np.ones(3), 3.0)
-    items = [("plate", np.eye(3), [0.0, 0.0, 0.7], 0), ("sphere", np.eye(3), [0.0, 0.0, 0.5], 1)]
+    K, plate, sphere, sun, items = _sphere_over_plate(4.0, 5, 0.5, [0.3, 0.2, 1.0])
     with Renderer() as r:
         r.add_mesh("plate", plate)
         r.add_mesh("sphere", sphere)
@@ -138,3 +148,39 @@ def test_a_shadow_mesh_is_drawn_instead_and_casts_the_same_shadow():
     assert shade["mesh"].sum() > 2000  # the box shadows the plate
     assert (shade["copy"] ^ shade["mesh"]).sum() <= 0.01 * shade["mesh"].sum()
     assert np.abs(images["copy"] - images["mesh"]).max() <= 2 and (images["copy"] != images["mesh"]).mean() < 1e-3
+
+
+def _shadowed_plate(shadows: bool = True) -> np.ndarray:
+    """RGB (480, 640, 3) of a sphere over a plate under a low sun, in a fresh renderer (fresh shader programs)."""
+    from synth.scene import Lighting
+
+    K, plate, sphere, sun, items = _sphere_over_plate(1.0, 3, 0.6, [0.5, 0.3, 1.0])
+    with Renderer() as r:
+        r.add_mesh("plate", plate)
+        r.add_mesh("sphere", sphere)
+        res = r.render(items, K, 640, 480, Lighting(np.full(3, 0.1), (sun,), shadows=shadows), amodal=False)
+        assert res.labels[240, 320] == 1
+    return res.rgb.astype(int)
+
+
+def test_gathered_pcf_gives_the_nine_tap_filter(monkeypatch):
+    """The shadow maps' PCF (synth.render_deferred): 4 gathers of a 4 x 4 texel block with the 9 bilinear taps'
+    weights. The same weights over the same 16 comparisons: the gathered and the sampled filter's images agree but
+    for a last bit here and there, and both shade the plate where the sphere hides the sun."""
+    import synth.render_deferred as rd
+
+    with Renderer() as r:
+        r._enter()  # its context current
+        if not rd.gathered_shadows():
+            pytest.skip("this GL context has no GLSL 4.00 (textureGather of shadow maps): the 9 taps are used")
+    gathered = _shadowed_plate()
+    monkeypatch.setattr(rd, "gathered_shadows", lambda: False)
+    sampled = _shadowed_plate()
+    unshadowed = _shadowed_plate(shadows=False)
+    diff = np.abs(gathered - sampled)
+    assert diff.max() <= 1 and (diff > 0).mean() < 1e-3
+    shade = unshadowed.sum(-1) - gathered.sum(-1) > 30
+    assert shade.sum() > 500
+    soft = (unshadowed.sum(-1) - gathered.sum(-1) > 5) & ~shade  # the filter's penumbra: a rim, not a step
+    assert soft.sum() > 0.05 * shade.sum()
+
