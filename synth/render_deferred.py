@@ -123,7 +123,7 @@ _DEFERRED_DEFINES = {"NORMAL_LOC", "COLOR_0_LOC", "INST_M_LOC", "USE_METALLIC_MA
 # has no GLSL 4.00 (pyrender's OSMesa context asks for 3.3), 9 ``texture()`` calls with GL_LINEAR filtering give
 # the same filter (:data:`_PCF_SAMPLED`, 36 comparisons; the last bit of a few pixels may differ). Texel centres at
 # (i + 0.5) / size; mesh.frag's lerp puts them half a texel off. Both passes use it: the forward pass through
-# :class:`SampledShadowPrograms`, the deferred one in :func:`_deferred_fragment_source`.
+# :class:`SampledShadowPrograms`, the deferred one in its shading pass, both from :func:`_shadow_frag`.
 _PCF_SAMPLED = """float PCF_sampled(sampler2DShadow depths, vec2 size, vec2 uv, float compare){
     float result = 0.0;
     for(int x=-1; x<=1; x++){
@@ -197,9 +197,15 @@ def _mesh_frag(deferred: bool, gather: bool = False) -> str:
     return _patched(text, _DEFERRED_INPUTS) if deferred and text else text
 
 
-def _deferred_fragment_source(gather: bool = False) -> str | None:
+def _deferred_fragment_source() -> str | None:
     """pyrender's ``mesh.frag`` with its inputs read from the G-buffer; None if its text is not as expected."""
-    return _mesh_frag(True, gather) or None
+    return _mesh_frag(True) or None
+
+
+def _shadow_frag(deferred: bool) -> str:
+    """The ``mesh.frag`` both passes compile: the gathered PCF where this context has it (:func:`gathered_shadows`)
+    and this pyrender's text takes that patch too, else the 9 sampled taps; "" as :func:`_mesh_frag`."""
+    return (gathered_shadows() and _mesh_frag(deferred, True)) or _mesh_frag(deferred, False)
 
 
 def sampled_shadows() -> bool:
@@ -227,8 +233,7 @@ class SampledShadowPrograms(ShaderProgramCache):
         defines = dict(defines or {})
         key = (OpenGL.contextdata.getContext(), vertex_shader, tuple(sorted(defines.items())))
         if key not in self._program_cache:
-            self._program_cache[key] = _SourceProgram(vertex_shader, _mesh_frag(False, gathered_shadows()),
-                                                      defines=defines)
+            self._program_cache[key] = _SourceProgram(vertex_shader, _shadow_frag(False), defines=defines)
         return self._program_cache[key]
 
 
@@ -348,8 +353,7 @@ class DeferredShadingMixin:
         key = tuple(sorted(defines.items()))
         if key not in self._deferred:
             gbuf = _SourceProgram("mesh.vert", _GBUF_FRAG, defines=dict(defines))
-            shade = _SourceProgram(_FULLSCREEN_VERT, _deferred_fragment_source(gathered_shadows()),
-                                   defines=dict(defines))
+            shade = _SourceProgram(_FULLSCREEN_VERT, _shadow_frag(True), defines=dict(defines))
             for prog in (gbuf, shade):
                 prog._add_to_context()
             self._deferred[key] = (gbuf, shade)
