@@ -99,11 +99,12 @@ def loader_worker_init(_worker_id: int) -> None:
 
 
 def worker_excepthook(kind: type[BaseException], value: BaseException, tb) -> None:
-    """A data-loader worker's hook for exceptions nothing caught: a ``ConnectionError`` is the main process gone
-    or interrupted while it fetched a tensor's file descriptor from the worker's fd-sharing thread
-    (``multiprocessing.resource_sharer``, which reports it here), and the main process reports what stopped it;
-    anything else goes to Python's own hook."""
-    if not issubclass(kind, ConnectionError):
+    """A data-loader worker's hook for exceptions nothing caught: a ``ConnectionError`` or ``EOFError`` is the
+    main process gone or interrupted while it fetched a tensor's file descriptor from the worker's fd-sharing
+    thread (``multiprocessing.resource_sharer``, which reports it here: reset mid-transfer, or closed between
+    connecting and asking), and the main process reports what stopped it; anything else goes to Python's own
+    hook."""
+    if not issubclass(kind, (ConnectionError, EOFError)):
         sys.__excepthook__(kind, value, tb)
 
 

@@ -109,8 +109,34 @@ def test_data_loader_workers_leave_ctrl_c_to_the_main_process():
 def test_a_worker_keeps_quiet_about_a_dropped_connection_only(capsys):
     from posemodels.train_data import worker_excepthook
 
-    for e in (ConnectionResetError(104, "Connection reset by peer"), BrokenPipeError(32, "Broken pipe")):
+    for e in (ConnectionResetError(104, "Connection reset by peer"), BrokenPipeError(32, "Broken pipe"),
+              EOFError()):  # the main process connected to the fd-sharing thread, then was stopped before asking
         worker_excepthook(type(e), e, None)
     assert capsys.readouterr().err == ""
     worker_excepthook(ValueError, ValueError("a real error"), None)
     assert "ValueError: a real error" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("quiet", [True, False])
+def test_the_fd_sharing_thread_closed_on_before_a_request_reports_through_the_hook(quiet, capfd, monkeypatch):
+    """The race behind a traceback after Ctrl-C in training with loader workers: the main process connects to a
+    worker's fd-sharing thread and is stopped before it sends its request; the thread reports the EOFError
+    through ``sys.excepthook``, which the worker's hook keeps quiet (and Python's own would print)."""
+    from multiprocessing import connection, process, resource_sharer
+
+    from posemodels.train_data import worker_excepthook
+
+    if quiet:
+        monkeypatch.setattr(sys, "excepthook", worker_excepthook)
+    r, w = os.pipe()
+    try:
+        shared = resource_sharer.DupFd(r)  # starts this process's sharing thread
+        address, _key = shared._id
+        client = connection.Client(address, authkey=process.current_process().authkey)
+        client.close()  # connected, never asked
+        os.close(shared.detach())  # a real request after it: the thread has dealt with the closed one
+    finally:
+        resource_sharer._resource_sharer.stop()
+        os.close(r), os.close(w)
+    err = capfd.readouterr().err
+    assert (err == "") if quiet else ("EOFError" in err), err
