@@ -59,7 +59,7 @@ from synth.render_gl import (
     linear_depth,
     projection_matrix,
 )
-from synth.render_mesh import MeshEntry, no_primitives, shadow_proxy
+from synth.render_mesh import MeshEntry, no_primitives, order_faces_spatially, shadow_proxy
 from synth.scene import Lighting
 
 BACKGROUND_LABEL = -1
@@ -242,7 +242,7 @@ class Renderer:
 
     def add_mesh(
         self, key: str, mesh: trimesh.Trimesh, smooth: bool = True, material: tuple[float, float] | None = None,
-        srgb_colors: bool = False, shadow_mesh: trimesh.Trimesh | None = None,
+        srgb_colors: bool = False, shadow_mesh: trimesh.Trimesh | None = None, spatial_order: bool = False,
     ) -> None:
         """Register a mesh once; its GPU buffers are reused by every later frame.
 
@@ -258,6 +258,11 @@ class Renderer:
             shadow_mesh: the same surface in fewer triangles (a room's grids before they were cut for their vertex
                 colours), drawn instead of ``mesh`` into the shadow maps; its bounds must be ``mesh``'s (within
                 1 um). None: the shadow maps draw ``mesh`` (:mod:`synth.shadow_casters`).
+            spatial_order: draw the faces along a Morton curve over their centres
+                (:func:`synth.render_mesh.order_faces_spatially`) in every pass: Mesa's rasteriser re-uses more
+                transformed vertices (LM-O's scans, in scan order, draw about a fifth faster). Depth, item codes
+                and shadow maps stay the same; an RGB pixel can change only where two faces of this mesh have the
+                same depth at its centre. A sort at registration: for meshes drawn in many frames.
         """
         if not isinstance(key, str) or not key:
             raise UserError(f"mesh key must be a non-empty string, got {key!r}")
@@ -272,6 +277,7 @@ class Renderer:
         proxy = None if shadow_mesh is None else shadow_proxy(key, mesh, shadow_mesh)
         self._enter()
         pm = pyrender.Mesh.from_trimesh(mesh, smooth=smooth)
+        given = order_faces_spatially(pm) if spatial_order else None
         for prim in pm.primitives:
             if srgb_colors and prim.color_0 is not None:
                 prim.color_0 = decode_colors(prim.color_0)
@@ -282,7 +288,10 @@ class Renderer:
                 tex._add_to_context()
                 self._gl._mesh_textures.add(tex)
         self._gl._meshes.add(pm)
-        self._meshes[key] = MeshEntry(pm, mesh, [], proxy=proxy)
+        # every primitive's faces in depth-pass order already: the depth-only passes draw the mesh itself (a copy
+        # would only renumber its vertices, which measures no faster)
+        depth = list(pm.primitives) if given is not None and all(g is not None for g in given) else None
+        self._meshes[key] = MeshEntry(pm, mesh, [], proxy=proxy, depth=depth, given_faces=given)
 
     def add_recoloured(
         self, key: str, like: str, vertex_colors: np.ndarray, material: tuple[float, float] | None = None,

@@ -6,10 +6,14 @@ frame per vertex and per triangle, not per pixel).
   draw order and their codes).
 - :func:`depth_pass_order`: a *depth-only* pass keeps, per pixel, the least depth of the fragments that cover it;
   each triangle's coverage and depth depend on that triangle alone, so the faces may be drawn in any order. In
-  an order that keeps neighbouring faces together (a Morton curve over the face centres) the rasteriser's
-  vertex cache re-uses transformed vertices: LM-O's scanned meshes come with their faces in scan order, and
-  their amodal passes cost about a quarter less so. Passes that keep a fragment's attributes (colour, normal,
-  item code) keep the meshes' own order: the first of two equal depths wins there.
+  an order that keeps neighbouring faces together (a Morton curve over the face centres,
+  :func:`spatial_face_order`) the rasteriser's vertex cache re-uses transformed vertices: LM-O's scanned meshes
+  come with their faces in scan order, and their amodal passes cost about a quarter less so.
+- Passes that keep a fragment's attributes (colour, normal, item code) draw each mesh's faces in its registered
+  order: the first of two equal depths wins there. Between items that order is the draw list's; within a mesh
+  registered in :func:`spatial_face_order` (``Renderer.add_mesh(spatial_order=True)``) it is that one, which
+  changes a pixel only where two faces of that one mesh have the same depth at the pixel's centre (the item
+  code and the depth are the same either way).
 """
 
 from __future__ import annotations
@@ -62,6 +66,26 @@ def _spread_bits(q: np.ndarray) -> np.ndarray:
     return out
 
 
+def spatial_face_order(positions: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """The order (F,) int64 of ``faces`` along a Morton curve over their centres (stable: faces whose centres share
+    a cell keep their order).
+
+    Args:
+        positions: (V, 3) float vertex positions, any frame and unit.
+        faces: (F, 3) int vertex indices.
+    """
+    p = np.asarray(positions, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        return np.zeros(0, dtype=np.int64)
+    centres = p[f].mean(axis=1)
+    lo = centres.min(axis=0)
+    span = np.maximum(centres.max(axis=0) - lo, 1e-12)
+    q = np.clip(((centres - lo) / span * (2**MORTON_BITS - 1)).astype(np.int64), 0, 2**MORTON_BITS - 1)
+    key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
+    return np.argsort(key, kind="stable")
+
+
 def depth_pass_order(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Faces along a Morton curve over their centres, vertices renumbered in first use.
 
@@ -77,12 +101,7 @@ def depth_pass_order(positions: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     """
     p = np.asarray(positions, dtype=np.float64)
     f = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    centres = p[f].mean(axis=1)
-    lo = centres.min(axis=0)
-    span = np.maximum(centres.max(axis=0) - lo, 1e-12)
-    q = np.clip(((centres - lo) / span * (2**MORTON_BITS - 1)).astype(np.int64), 0, 2**MORTON_BITS - 1)
-    key = _spread_bits(q[:, 0]) | (_spread_bits(q[:, 1]) << 1) | (_spread_bits(q[:, 2]) << 2)
-    f = f[np.argsort(key, kind="stable")]
+    f = f[spatial_face_order(p, f)]
     used, first = np.unique(f.reshape(-1), return_index=True)
     vertex_ids = used[np.argsort(first, kind="stable")]
     new_of_old = np.zeros(len(p), dtype=np.int64)

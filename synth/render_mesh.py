@@ -12,7 +12,7 @@ import trimesh
 from pyrender.constants import GLTF
 
 from synth.errors import UserError
-from synth.render_cull import box_corners, depth_pass_order
+from synth.render_cull import box_corners, depth_pass_order, spatial_face_order
 from synth.shadow_casters import caster_primitives
 
 PROXY_BOUNDS_M = 1e-6  # a shadow proxy's bounds may differ from its mesh's by this much, metres
@@ -61,6 +61,7 @@ class MeshEntry:
     depth: list | None = None  # primitives of depth-only passes (depth_order_primitives), made on first use
     shadow: dict | None = None  # {cell: clustered shadow-map primitives or None} (synth.shadow_casters)
     proxy: list | None = None  # the caller's shadow-map primitives (shadow_proxy): drawn at every cell
+    given_faces: list | None = None  # per primitive, the order back to its faces as given (order_faces_spatially)
     removed: bool = False
 
     def _owner(self) -> MeshEntry:
@@ -89,7 +90,7 @@ class MeshEntry:
             if owner.shadow is None:
                 owner.shadow = {}
             if cell not in owner.shadow:
-                owner.shadow[cell] = caster_primitives(owner.mesh, cell)
+                owner.shadow[cell] = caster_primitives(owner.mesh, cell, owner.given_faces)
             if owner.shadow[cell] is not None:
                 return owner.shadow[cell]
         return self.depth_primitives(make=False)
@@ -132,6 +133,25 @@ class MeshEntry:
 
 
 _VERTEX_ATTRIBUTES = ("normals", "tangents", "texcoord_0", "texcoord_1", "color_0", "joints_0", "weights_0")
+
+
+def order_faces_spatially(mesh: pyrender.Mesh) -> list:
+    """Put the faces of each of ``mesh``'s indexed, uninstanced triangle lists in
+    :func:`synth.render_cull.spatial_face_order`, in place and before upload (the vertex buffers stay as they are,
+    so per-vertex data such as a recoloured copy's colours keeps its order).
+
+    Returns, per primitive, the order (F,) int64 that puts its faces back as they were given (None for a primitive
+    left as it was): the shadow maps cluster the faces in that order (:func:`synth.shadow_casters.caster_primitives`
+    keeps the first of a face's repeats), so they stay the same whatever order the mesh is drawn in."""
+    given = []
+    for p in mesh.primitives:
+        if p.indices is None or p.mode != GLTF.TRIANGLES or p.poses is not None:
+            given.append(None)
+            continue
+        order = spatial_face_order(p.positions, p.indices)
+        p.indices = p.indices[order]
+        given.append(np.argsort(order))
+    return given
 
 
 def depth_order_primitives(mesh: pyrender.Mesh) -> list:

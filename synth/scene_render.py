@@ -99,10 +99,11 @@ class SceneRenderer:
         return self._renderer
 
     def ensure_mesh(self, key: str, model: ObjectModel) -> None:
-        """Register ``model``'s mesh under ``key`` unless it is already."""
+        """Register ``model``'s mesh under ``key`` unless it is already (its faces in spatial order: drawn in every
+        frame of every scene)."""
         r = self.renderer
         if key not in r.mesh_keys:
-            r.add_mesh(key, model.mesh)
+            r.add_mesh(key, model.mesh, spatial_order=True)
 
     def close(self) -> None:
         if self._renderer is not None:

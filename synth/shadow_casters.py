@@ -71,19 +71,23 @@ def cluster_vertices(positions: np.ndarray, faces: np.ndarray, cell: float) -> t
     return mean.astype(np.float32), g.astype(np.uint32)
 
 
-def caster_primitives(mesh: pyrender.Mesh, cell: float) -> list | None:
+def caster_primitives(mesh: pyrender.Mesh, cell: float, given_faces: list | None = None) -> list | None:
     """``mesh``'s primitives for a shadow map of texel ``cell`` (:func:`caster_cell`), not uploaded (the shadow
     pass merges the frame's casters into one mesh): each indexed triangle list clustered
     (:func:`cluster_vertices`, faces along :func:`synth.render_cull.depth_pass_order`), positions only. None when
     that would not pay: fewer than :data:`MIN_FACES` triangles in all, fewer than :data:`MIN_GAIN` x fewer
-    after clustering, or instanced and other primitives."""
+    after clustering, or instanced and other primitives. ``given_faces``: per primitive, None or the order that
+    puts its faces back as they were registered (:func:`synth.render_mesh.order_faces_spatially`); the clustering
+    runs in that order, since which of a face's repeats it keeps (and so that face's winding) is the first."""
     prims = mesh.primitives
     if any(p.indices is None or p.mode != GLTF.TRIANGLES or p.poses is not None for p in prims):
         return None
     total = sum(len(p.indices) for p in prims)
     if total < MIN_FACES:
         return None
-    clustered = [cluster_vertices(p.positions, p.indices, cell) for p in prims]
+    given = given_faces or [None] * len(prims)
+    clustered = [cluster_vertices(p.positions, p.indices if g is None else p.indices[g], cell)
+                 for p, g in zip(prims, given, strict=True)]
     if sum(len(f) for _, f in clustered) * MIN_GAIN > total:
         return None
     out = []

@@ -15,12 +15,16 @@ K_LMO = intrinsics_matrix(572.4114, 573.57043, 325.2611, 242.04899)
 W, H = 640, 480
 
 
-def _scan_order_sphere(seed: int) -> trimesh.Trimesh:
-    """An icosphere (r = 5 cm) with its faces shuffled, as a scanned mesh's faces come."""
-    m = trimesh.creation.icosphere(subdivisions=4, radius=0.05)
-    faces = m.faces[np.random.default_rng(seed).permutation(len(m.faces))]
-    out = trimesh.Trimesh(m.vertices, faces, process=False)
-    out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.full((len(m.vertices), 4), 180, np.uint8))
+def _scan_order_sphere(seed: int, shell: bool = False) -> trimesh.Trimesh:
+    """An icosphere (r = 5 cm) with its faces shuffled, as a scanned mesh's faces come; ``shell``: finer (2.5 mm
+    edges), with an inner wall 0.5 mm inside facing in, as a scan's double surfaces."""
+    m = trimesh.creation.icosphere(subdivisions=5 if shell else 4, radius=0.05)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces)
+    if shell:
+        v, f = np.vstack([v, 0.99 * v]), np.vstack([f, f[:, ::-1] + len(v)])
+    faces = f[np.random.default_rng(seed).permutation(len(f))]
+    out = trimesh.Trimesh(v, faces, process=False)
+    out.visual = trimesh.visual.ColorVisuals(out, vertex_colors=np.full((len(v), 4), 180, np.uint8))
     return out
 
 
@@ -107,3 +111,48 @@ def test_amodal_in_depth_pass_order_equals_the_mesh_in_its_own_order(renderer, m
     renderer.remove_mesh("scan2")
     np.testing.assert_array_equal(renderer.render_amodal("scan2_grey", R, t, K_LMO, W, H).depth, own.depth)
     renderer.remove_mesh("scan2_grey")
+
+
+def test_a_mesh_in_spatial_order_renders_as_in_its_own_order():
+    """add_mesh(spatial_order=True) draws the faces along a Morton curve in every pass: the same RGB (lit, with shadow
+    maps), depth, labels and amodal depth as the faces in their scan order, for a recoloured copy too; the depth
+    passes draw the mesh itself. The shell's 2.5 mm triangles over a room-sized plate are clustered for the shadow
+    map (texels of 5.6 mm), where its two walls' faces repeat each other with either winding: the clustering keeps
+    the first of them in the order they were given, or the shadow changes."""
+    from synth.render_cull import spatial_face_order
+    from synth.scene import Light, Lighting
+
+    rng = np.random.default_rng(3)
+    scan = _scan_order_sphere(2, shell=True)
+    def opaque_colours() -> np.ndarray:  # pyrender blends vertex-coloured meshes: below 255, draw order shows
+        c = rng.integers(60, 250, (len(scan.vertices), 4), dtype=np.uint8)
+        c[:, 3] = 255
+        return c
+
+    scan.visual = trimesh.visual.ColorVisuals(scan, vertex_colors=opaque_colours())
+    plate = trimesh.creation.box((4.0, 4.0, 0.01))
+    plate.visual = trimesh.visual.ColorVisuals(plate, vertex_colors=np.tile([150, 150, 150, 255], (8, 1)))
+    sun = Light("directional", np.zeros(3), np.array([0.3, 0.2, 1.0]), np.ones(3), 3.0)
+    lighting = Lighting(np.full(3, 0.1), (sun,), shadows=True)
+    R = trimesh.transformations.rotation_matrix(0.7, [1, 2, 3])[:3, :3]
+    colours = opaque_colours()
+    with Renderer() as r:
+        r.add_mesh("plate", plate)
+        r.add_mesh("given", scan)
+        r.add_mesh("spatial", scan, spatial_order=True)
+        r.add_recoloured("given_look", "given", colours)
+        r.add_recoloured("spatial_look", "spatial", colours)
+        prim = r._entry("spatial").mesh.primitives[0]
+        assert not np.array_equal(prim.indices, scan.faces)
+        assert (spatial_face_order(prim.positions, prim.indices) == np.arange(len(scan.faces))).all()
+        assert r._entry("spatial").depth_primitives() == r._entry("spatial").mesh.primitives
+        for a, b in (("given", "spatial"), ("given_look", "spatial_look")):
+            got = [r.render([("plate", np.eye(3), [0.0, 0.0, 0.6], 0), (k, R, [0.01, -0.02, 0.5], 1)], K_LMO, W, H,
+                            lighting) for k in (a, b)]
+            assert got[0].amodal[1].px_count_all > 10_000
+            assert (got[0].labels == 0).sum() > 10_000  # the plate around it, in its shadow
+            assert any(v is not None for v in r._entry("spatial").shadow.values())  # its clustered copy
+            np.testing.assert_array_equal(got[0].rgb, got[1].rgb)
+            np.testing.assert_array_equal(got[0].depth, got[1].depth)
+            np.testing.assert_array_equal(got[0].labels, got[1].labels)
+            np.testing.assert_array_equal(got[0].amodal[1].depth, got[1].amodal[1].depth)
