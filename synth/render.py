@@ -262,7 +262,8 @@ class Renderer:
                 (:func:`synth.render_mesh.order_faces_spatially`) in every pass: Mesa's rasteriser re-uses more
                 transformed vertices (LM-O's scans, in scan order, draw about a fifth faster). Depth, item codes
                 and shadow maps stay the same; an RGB pixel can change only where two faces of this mesh have the
-                same depth at its centre. A sort at registration: for meshes drawn in many frames.
+                same depth at its centre, or, for vertex colours with alpha below 255 (pyrender blends them),
+                where faces of it overlap. A sort at registration: for meshes drawn in many frames.
         """
         if not isinstance(key, str) or not key:
             raise UserError(f"mesh key must be a non-empty string, got {key!r}")

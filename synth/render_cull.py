@@ -13,7 +13,8 @@ frame per vertex and per triangle, not per pixel).
   order: the first of two equal depths wins there. Between items that order is the draw list's; within a mesh
   registered in :func:`spatial_face_order` (``Renderer.add_mesh(spatial_order=True)``) it is that one, which
   changes a pixel only where two faces of that one mesh have the same depth at the pixel's centre (the item
-  code and the depth are the same either way).
+  code and the depth are the same either way), or where faces of it overlap if its colours are translucent
+  (pyrender blends vertex colours whose alpha is below 255).
 """
 
 from __future__ import annotations
