@@ -88,7 +88,13 @@ textures:
   roughness: [0.4, 1.0]
   metallic: [0.0, 0.3]
   target_hue_jitter_deg: 6
-  target_brightness_jitter: 0.15
+  # each target's colours scaled by 0.7-1.3 per scene (lmo_real's 0.85-1.15): the real frames show LM-O's objects
+  # darker or brighter than the renders by more than that (s2r gap's object colour: the cat's box middle 132/81/79
+  # against the rendered 153/97/102, the can 188/188/172 against 160/149/138). Real LM-O detector mAP@0.5 at the
+  # issue's budget, seeds 0-3: 0.461, 0.458, 0.463, 0.495 -> 0.543, 0.547, 0.478, 0.489, every object's AP50 >= 0.1
+  # on seeds 0, 1, 3 (before: 1, 3; the eggbox 0.03-0.40 -> 0.20-0.51); the hue jitter widened too (12 deg) lifts
+  # the mAP less and loses the cat (docs/benchmarks/DETECTOR.md)
+  target_brightness_jitter: 0.3
   # the BOP models' vertex colours are camera sRGB: decode them to linear albedo before shading
   color_space: srgb
 annotation:
