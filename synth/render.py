@@ -335,8 +335,9 @@ class Renderer:
         prim._add_to_context()
         pm = pyrender.Mesh(primitives=[prim])
         self._gl._meshes.add(pm)
-        # the same positions: the same bounds, and the source's depth-pass copy
-        self._meshes[key] = MeshEntry(pm, None, [], src.vertices, src.center, src.corners, depth_owner=src)
+        # the same positions and faces: the same bounds, the source's depth-pass copy and its faces' given order
+        self._meshes[key] = MeshEntry(pm, None, [], src.vertices, src.center, src.corners, depth_owner=src,
+                                      given_faces=src.given_faces)
 
     def remove_mesh(self, key: str) -> None:
         """Unregister a mesh and free its GPU buffers."""

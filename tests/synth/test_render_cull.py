@@ -115,10 +115,10 @@ def test_amodal_in_depth_pass_order_equals_the_mesh_in_its_own_order(renderer, m
 
 def test_a_mesh_in_spatial_order_renders_as_in_its_own_order():
     """add_mesh(spatial_order=True) draws the faces along a Morton curve in every pass: the same RGB (lit, with shadow
-    maps), depth, labels and amodal depth as the faces in their scan order, for a recoloured copy too; the depth
-    passes draw the mesh itself. The shell's 2.5 mm triangles over a room-sized plate are clustered for the shadow
-    map (texels of 5.6 mm), where its two walls' faces repeat each other with either winding: the clustering keeps
-    the first of them in the order they were given, or the shadow changes."""
+    maps), depth, labels and amodal depth as the faces in their scan order, for a recoloured copy too, also once
+    its source is gone; the depth passes draw the mesh itself. The shell's 2.5 mm triangles over a room-sized plate
+    are clustered for the shadow map (texels of 5.6 mm), where its two walls' faces repeat each other with either
+    winding: the clustering keeps the first of them in the order they were given, or the shadow changes."""
     from synth.render_cull import spatial_face_order
     from synth.scene import Light, Lighting
 
@@ -156,3 +156,8 @@ def test_a_mesh_in_spatial_order_renders_as_in_its_own_order():
             np.testing.assert_array_equal(got[0].depth, got[1].depth)
             np.testing.assert_array_equal(got[0].labels, got[1].labels)
             np.testing.assert_array_equal(got[0].amodal[1].depth, got[1].amodal[1].depth)
+        r.remove_mesh("given")
+        r.remove_mesh("spatial")  # the copies draw their own faces from now on, the shadow maps in the given order
+        got = [r.render([("plate", np.eye(3), [0.0, 0.0, 0.6], 0), (k, R, [0.01, -0.02, 0.5], 1)], K_LMO, W, H,
+                        lighting) for k in ("given_look", "spatial_look")]
+        np.testing.assert_array_equal(got[0].rgb, got[1].rgb)
