@@ -164,7 +164,9 @@ def _tiny_preset(name: str) -> dict:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(PRESETS))
-def test_stress_presets_generate_a_tiny_version(name, tmp_path):
+def test_stress_presets_generate_a_tiny_version(name, tmp_path, request):
+    if "from_dataset" in yaml.safe_load((SCENES / name).read_text())["camera"]:
+        request.getfixturevalue("lmo_root")  # its camera is fitted to the real LM-O frames: skips without them
     factor, n = PRESETS[name]
     sc = _gen(tmp_path, name.split(".")[0], _tiny_preset(name))
     cond = _conditions(sc)
