@@ -10,7 +10,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from synth.errors import UserError
-from synth.geometry import axis_angle_to_matrix
+from synth.geometry import axis_angle_to_matrix, yaw_matrix
 from synth.linalg import matmul
 from synth.mjcf import check_parts
 
@@ -58,6 +58,5 @@ def upright_rotation(
     yaw *= 2.0 * np.pi
     tilt = math.radians(tilt_deg[0] + tilt_u * (tilt_deg[1] - tilt_deg[0]))
     az *= 2.0 * np.pi
-    c, s = math.cos(yaw), math.sin(yaw)
-    rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rz = yaw_matrix(yaw)
     return matmul(matmul(axis_angle_to_matrix(np.array([math.cos(az), math.sin(az), 0.0]), tilt), rz), UP_AXES[up])

@@ -262,6 +262,12 @@ def depth_to_distance(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- rotations
 
 
+def yaw_matrix(yaw_rad: float) -> np.ndarray:
+    """(3, 3) float64 rotation by ``yaw_rad`` about +z (counter-clockwise seen from +z)."""
+    c, s = math.cos(yaw_rad), math.sin(yaw_rad)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def axis_angle_to_matrix(axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rotation (3, 3) float64 of ``angle_rad`` radians about ``axis`` (3,), Rodrigues' formula."""
     axis = np.asarray(axis, dtype=np.float64).reshape(3)

@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 import mujoco
 import numpy as np
 
-from synth.geometry import matrix_to_quaternion_wxyz
+from synth.geometry import matrix_to_quaternion_wxyz, yaw_matrix
 from synth.linalg import matmul, norm
 from synth.mjcf import build_mjcf, compile_model
 from synth.occlusion import Tries, in_band
@@ -88,13 +88,8 @@ class RestPose:
 
     def world_pose(self, q: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
         """Model-to-world ``(R (3, 3), t (3,) metres)`` standing at footprint centre ``q`` (2,), turned by ``yaw``."""
-        Rz = _rz(yaw)
+        Rz = yaw_matrix(yaw)
         return matmul(Rz, self.R), matmul(Rz, self.offset) + np.array([q[0], q[1], 0.0])
-
-
-def _rz(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _long_axis(xy: np.ndarray) -> float:
@@ -121,7 +116,7 @@ def rest_poses(model: int, parts: Sequence[np.ndarray], params: PhysicsParams) -
         drop = simulate_drop([list(parts)], _BARE_TABLE, params, None, initial_poses=(R0[None], t0[None]))
         if not (drop.settled and drop.kept[0]):
             continue
-        Rz = _rz(-_long_axis(matmul(verts, np.asarray(drop.R[0]).T)[:, :2]))  # long side along x
+        Rz = yaw_matrix(-_long_axis(matmul(verts, np.asarray(drop.R[0]).T)[:, :2]))  # long side along x
         R, t = matmul(Rz, np.asarray(drop.R[0])), matmul(Rz, np.asarray(drop.t[0]))
         w = matmul(verts, R.T) + t
         lo, hi = w[:, :2].min(axis=0), w[:, :2].max(axis=0)

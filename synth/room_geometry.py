@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
+from synth.geometry import yaw_matrix
 from synth.linalg import matmul, transform, vertex_normals
 
 
@@ -93,8 +94,7 @@ def yaw_mesh(mesh: trimesh.Trimesh, yaw: float, xy) -> trimesh.Trimesh:
     """``mesh`` turned by ``yaw`` radians about world z and moved by ``xy`` (metres); normals turned with it.
 
     Products through :mod:`synth.linalg` (trimesh's ``apply_transform`` goes through BLAS)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    R = yaw_matrix(yaw)
     n = mesh.vertex_normals if "vertex_normals" in mesh._cache else vertex_normals(mesh.vertices, mesh.faces)
     normals = matmul(np.asarray(n, dtype=np.float64), R.T)
     out = mesh.copy(include_cache=True)
@@ -107,7 +107,6 @@ def yaw_surface(mesh: trimesh.Trimesh, yaw: float, xyz) -> trimesh.Trimesh:
     """``mesh``'s surface turned by ``yaw`` radians about world z and moved by ``xyz`` (metres), as
     :func:`yaw_mesh` and a lift by ``xyz[2]`` move it, without normals or colours: a shadow copy
     (:attr:`BackgroundMesh.shadow`; no trimesh copy, no normals: 23 against 85 us for a box)."""
-    c, s = math.cos(yaw), math.sin(yaw)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    R = yaw_matrix(yaw)
     v = transform(R, (float(xyz[0]), float(xyz[1]), 0.0), mesh.vertices) + np.array([0.0, 0.0, float(xyz[2])])
     return trimesh.Trimesh(v, np.asarray(mesh.faces), process=False)
