@@ -14,7 +14,8 @@ from synth.camera_fit import fit_camera_views
 from synth.config import config_from_dict
 from synth.errors import ConfigError, UserError
 from synth.generate import generate
-from synth.layout_fit import fit_layout
+from synth.geometry import yaw_matrix
+from synth.layout_fit import LayoutFit, fit_layout, neighbour_distances
 from synth.sampling import sample_object_indices
 from synth.testing import tiny_scene_config
 
@@ -32,7 +33,41 @@ def test_fit_camera_prints_the_layout(lmo_root, capsys):
     out = capsys.readouterr().out
     assert "objects per scene (distinct obj_ids annotated): [8]" in out
     assert "frames per count {7: 2, 8: 22}" in out and "obj 10" in out
+    # LM-O's cat and eggbox stand 23 cm from their nearest annotated neighbour in every frame, the ape and driller
+    # 8 cm; the holepuncher 10-25 cm, moved during the recording: apart in some frames only
+    assert "standing apart (p10 >= 1.5 x all's median): obj_ids [6, 10] (physics.scatter_on)" in out
+    assert "obj 6 0.231 / 0.231" in out and "obj 12 0.100 / 0.202" in out
     assert "objects: {from_dataset: {path:" in out
+
+
+def test_neighbour_distances_are_measured_along_the_support_plane():
+    # upright objects (model z = camera z): the plane is the camera's xy, so depth differences do not count
+    t = np.array([[0.0, 0.0, 1.0], [0.1, 0.0, 1.2], [0.5, 0.0, 1.0]])
+    R = np.stack([np.eye(3)] * 3)
+    assert neighbour_distances(R, t) == pytest.approx([0.1, 0.1, 0.4], abs=1e-12)
+    # the same scene seen tilted 40 deg about the camera x axis (and yawed): the same distances
+    c, s = np.cos(np.radians(40.0)), np.sin(np.radians(40.0))
+    Q = np.array([[1.0, 0, 0], [0, c, -s], [0, s, c]]) @ yaw_matrix(0.7)
+    assert neighbour_distances(Q @ R, t @ Q.T) == pytest.approx([0.1, 0.1, 0.4], abs=1e-12)
+    # a stored world-to-camera rotation gives the normal instead of the model axes
+    lying = np.stack([np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]])] * 3)  # model z along camera -y
+    assert neighbour_distances(lying, t, R_w2c=np.eye(3)) == pytest.approx([0.1, 0.1, 0.4], abs=1e-12)
+
+
+def test_apart_lists_the_objects_apart_in_nine_frames_of_ten_by_half_again_the_median():
+    # obj 3 stands 0.16 m from its nearest neighbour in every frame, obj 4 0.30 m in 9 frames of 10 and 0.05 m
+    # in one, obj 5 0.40 m in half of them: the median of all is 0.10, so the bar is 0.15 m
+    near = np.concatenate([[0.08] * 20, [0.10] * 14, [0.16] * 10, [0.30] * 9 + [0.05], [0.40] * 5 + [0.09] * 5])
+    ids = np.repeat([1, 2, 3, 4, 5], [20, 14, 10, 10, 10])
+    assert np.median(near) == pytest.approx(0.10)
+    fit = LayoutFit(((1, 2, 3, 4, 5),), np.array([5]), np.zeros(0), np.zeros(0, dtype=np.int64), "x", near, ids)
+    assert fit.neighbour_percentiles(50.0) == pytest.approx({1: 0.08, 2: 0.10, 3: 0.16, 4: 0.30, 5: 0.245})
+    assert fit.neighbour_percentiles(10.0)[4] == pytest.approx(0.275)  # numpy's linear interpolation
+    assert fit.apart() == (3, 4)  # obj 5's median clears the bar, its p10 (0.09) does not
+    assert "standing apart (p10 >= 1.5 x all's median): obj_ids [3, 4]" in fit.summary()
+    alone = LayoutFit(((1,),), np.array([1]), np.zeros(0), np.zeros(0, dtype=np.int64), "x", np.zeros(0),
+                      np.zeros(0, dtype=np.int64))
+    assert alone.apart() == () and "standing apart" not in alone.summary()
 
 
 def test_target_sets_map_obj_ids_to_the_library_and_refuse_a_foreign_dataset(smoke_dataset):
