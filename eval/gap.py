@@ -32,6 +32,10 @@ objects_per_frame      per frame: GT instances in scene_gt.json                 
 visibility_per_object  per GT instance: (obj_id, ``visib_fract``); the distance is  fraction
                        the mean over the obj_ids both datasets have of each
                        object's W1 (``per_object`` in gap.json)
+neighbour_per_object   per GT instance of a frame with two or more: (obj_id,       m
+                       distance along the support plane to the nearest other GT
+                       centre, :func:`synth.layout_fit.neighbour_distances`);
+                       distance as ``visibility_per_object``'s
 object_colour          per GT instance at least half visible: (obj_id, median R,    0-255
                        G, B of the middle fifth of its visible box, in each
                        direction); the distance is the mean over the shared
@@ -54,7 +58,6 @@ from __future__ import annotations
 
 import base64
 import html
-import io
 import json
 import math
 from collections.abc import Mapping
@@ -84,9 +87,12 @@ STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
     "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or above it > 1 m away)"),
     "objects_per_frame": ("count", "GT instances per frame"),
     "visibility_per_object": ("fraction", "visible fraction per object (mean of per-object W1)"),
+    "neighbour_per_object": ("m", "distance to the nearest other object, per object (mean of per-object W1)"),
     "object_colour": ("0-255", "colour in the middle of each visible object box"),
 }
-SAMPLE_WIDTH = {"rgb_colour": 3, "visibility_per_object": 2, "object_colour": 4}  # statistics sampled in rows
+# statistics sampled in rows
+SAMPLE_WIDTH = {"rgb_colour": 3, "visibility_per_object": 2, "neighbour_per_object": 2, "object_colour": 4}
+PER_OBJECT = {"visibility_per_object": "visib_fract", "neighbour_per_object": "m"}  # (obj_id, value) rows
 COLOUR_MIN_VISIB = 0.5  # object_colour: instances at least this visible
 COLOUR_WINDOW = 0.2  # object_colour: the middle fraction of the visible box, in each direction
 GAIN_MIN_LINEAR = 0.02  # colour_gains: a channel darker than this (linear) on either side tells no gain
@@ -184,6 +190,7 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
     """Append frame ``im_id`` of scene ``sc``'s samples to ``acc`` (and count its depth frame in ``st`` and
     ``depth_ids``)."""
     from eval.gap_layout import back_project, model_points, off_surface_fraction, support_plane
+    from synth.layout_fit import neighbour_distances
 
     gts = sc.gt.get(im_id, [])
     infos = sc.gt_info.get(im_id, [])
@@ -237,6 +244,9 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
     acc["visibility"].append([float(i.visib_fract) for i in infos])
     acc["visibility_per_object"].append([[float(g.obj_id), float(i.visib_fract)]
                                          for g, i in zip(gts, infos, strict=False)])
+    if len(gts) >= 2:
+        near = neighbour_distances(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
+        acc["neighbour_per_object"].append(np.stack([[float(g.obj_id) for g in gts], near], axis=1))
 
 
 def object_colours(rgb: np.ndarray, gts, infos) -> np.ndarray:
@@ -316,9 +326,9 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
             extra = {"per_channel": per,
                      "mean_rgb": {"synthetic": xa.mean(axis=0).tolist() if len(xa) else None,
                                   "real": xb.mean(axis=0).tolist() if len(xb) else None}}
-        elif k == "visibility_per_object":
+        elif k in PER_OBJECT:
             d, extra = per_object_w1(xa, xb)
-            xa, xb = xa[:, 1], xb[:, 1]  # the medians below are of the visible fractions
+            xa, xb = xa[:, 1], xb[:, 1]  # the medians below are of the values, not the obj_ids
         elif k == "object_colour":
             xa, xb = xa.reshape(-1, 4), xb.reshape(-1, 4)
             d, extra = _per_object_colour(xa, xb)
@@ -334,8 +344,8 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
 
 
 def per_object_w1(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
-    """Mean over the obj_ids both (N, 2) samples have of the W1 of their visible fractions, and per obj_id
-    ``{distance, n, median}`` (NaN distance and no mean when they share no object)."""
+    """Mean over the obj_ids both (N, 2) samples (rows of obj_id, value) have of the W1 of their values, and per
+    obj_id ``{distance, n, median}`` (NaN distance and no mean when they share no object)."""
     from eval.gap_layout import visibility_by_object
 
     va, vb = visibility_by_object(a[:, 0], a[:, 1]), visibility_by_object(b[:, 0], b[:, 1])
@@ -367,100 +377,6 @@ def _per_object_colour(a: np.ndarray, b: np.ndarray) -> tuple[float, dict]:
 # ---------------------------------------------------------------- report
 
 
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=True)
-    import matplotlib.pyplot as plt
-
-    return plt
-
-
-def _plot(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping) -> bytes:
-    plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=100)
-    try:
-        if name == "rgb_colour":
-            bins = np.linspace(0, 255, 52)
-            for c, col in enumerate(("r", "g", "b")):
-                for x, ls, lab in ((a, "-", "synthetic"), (b, "--", "real")):
-                    if len(x):
-                        ax.hist(x[:, c], bins=bins, density=True, histtype="step", color=col, ls=ls,
-                                label=f"{lab} {col.upper()}")
-        elif name == "visibility_per_object":
-            _plot_per_object(ax, a, b, entry)
-        elif name == "object_colour":
-            _plot_object_colour(ax, entry)
-        else:
-            both = np.concatenate([a, b]) if len(a) + len(b) else np.zeros(1)
-            lo, hi = float(np.min(both)), float(np.max(both))
-            if hi <= lo:
-                hi = lo + 1.0
-            bins = np.linspace(lo, hi, 41)
-            for x, col, lab in ((a, "tab:blue", "synthetic"), (b, "tab:orange", "real")):
-                if len(x):
-                    ax.hist(x, bins=bins, density=True, histtype="step", lw=1.5, color=col, label=f"{lab} (n={len(x)})")
-        d = entry["distance"]
-        ax.set_title(f"{entry['title']}\nW1 = {d:.4g} {entry['unit']}" if np.isfinite(d) else entry["title"],
-                     fontsize=9)
-        ax.set_xlabel("obj_id" if name in ("visibility_per_object", "object_colour") else entry["unit"], fontsize=8)
-        ax.tick_params(labelsize=7)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=6)
-        else:
-            ax.text(0.5, 0.5, "no samples", transform=ax.transAxes, ha="center", va="center")
-        fig.tight_layout()
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png")
-        return buf.getvalue()
-    finally:
-        plt.close(fig)
-
-
-def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping) -> None:
-    """Box plots of each obj_id's visible fractions, synthetic beside real, each object's W1 above its pair."""
-    ids = sorted({int(o) for o in np.concatenate([a[:, 0], b[:, 0]])})
-    for side, (x, col, lab) in enumerate(((a, "tab:blue", "synthetic"), (b, "tab:orange", "real"))):
-        data = [x[x[:, 0] == o, 1] for o in ids]
-        pos = [i + (side - 0.5) * 0.36 for i, d in enumerate(data) if len(d)]
-        data = [d for d in data if len(d)]
-        if data:
-            ax.boxplot(data, positions=pos, widths=0.3, showfliers=False, patch_artist=False,
-                       boxprops={"color": col}, medianprops={"color": col}, whiskerprops={"color": col},
-                       capprops={"color": col})
-            ax.plot([], [], color=col, label=f"{lab} (n={len(x)})")
-    for i, o in enumerate(ids):
-        d = entry.get("per_object", {}).get(str(o), {}).get("distance")
-        if d is not None and np.isfinite(d):
-            ax.text(i, 1.04, f"{d:.2f}", ha="center", fontsize=6)
-    ax.set_xticks(range(len(ids)), [str(o) for o in ids])
-    ax.set_xlim(-0.7, max(len(ids), 1) - 0.3)
-    ax.set_ylim(0, 1.1)
-    ax.set_ylabel("visib_fract (W1 per obj_id above)", fontsize=7)
-
-
-def _plot_object_colour(ax, entry: Mapping) -> None:
-    """Per obj_id two swatches, its median synthetic colour beside its median real one, each object's W1 above."""
-    per = entry.get("per_object", {})
-    for i, e in enumerate(per.values()):
-        for side, lab in enumerate(("synthetic", "real")):
-            c = e["median_rgb"][lab]
-            if c is not None:
-                ax.bar(i + (side - 0.5) * 0.4, 1.0, width=0.38, color=np.clip(np.asarray(c) / 255.0, 0, 1),
-                       edgecolor="k", lw=0.5, hatch="//" if side == 0 else None)
-        if np.isfinite(e["distance"]):
-            ax.text(i, 1.04, f"{e['distance']:.0f}", ha="center", fontsize=6)
-    for hatch, lab in (("//", "synthetic (left, hatched)"), (None, "real (right)")):
-        ax.bar([0], [0.0], width=0.0, color="w", edgecolor="k", hatch=hatch, label=lab)  # legend entries
-    ax.set_xticks(range(len(per)), list(per))
-    ax.set_xlim(-0.7, max(len(per), 1) - 0.3)
-    ax.set_ylim(0, 1.15)
-    ax.set_yticks([])
-    g = entry.get("linear_gains")
-    if g:
-        ax.set_ylabel("linear gains R G B: " + " ".join("-" if v is None else f"{v:.2f}" for v in g), fontsize=6)
-
-
 def _clean(x):
     if isinstance(x, Mapping):
         return {str(k): _clean(v) for k, v in x.items()}
@@ -479,6 +395,8 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
 
     ``examples``: add each dataset's first frames with their GT outlines (``examples_<dataset>.jpg``, drawn by
     ``s2r show``'s code, :func:`eval.show.example_frames`; renders the meshes, needs EGL)."""
+    from eval.gap_plots import plot_statistic
+
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     stats = compare(a, b)
@@ -492,7 +410,7 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
     paths: dict[str, Path] = {}
     pngs = {}
     for k, entry in stats.items():
-        png = _plot(k, a.samples[k], b.samples[k], entry)
+        png = plot_statistic(k, a.samples[k], b.samples[k], entry, PER_OBJECT)
         pngs[k] = png
         p = out / f"plot_{k}.png"
         atomic_write_bytes(p, png)

@@ -204,19 +204,22 @@ def test_layout_statistics_of_a_hand_made_dataset(tmp_path):
     st = collect_statistics(root, residuals=False)
     np.testing.assert_array_equal(st.samples["objects_per_frame"], [2, 1])
     np.testing.assert_array_equal(st.samples["visibility_per_object"], [[1, 0.5], [2, 1.0], [1, 0.75]])
+    # frame 0: the cubes' centres 10 cm apart along the table (the same depth); frame 1 holds one object: none
+    np.testing.assert_allclose(st.samples["neighbour_per_object"], [[1, 0.1], [2, 0.1]], atol=1e-12)
     # stride 4 of 16x12: 4 x 3 samples; frame 0: row 8 of the three rows sees the floor at 1.3 m; frame 1: the
     # valid ones (columns 4, 8, 12) all see the table
     np.testing.assert_allclose(st.samples["off_surface_fraction"], [1 / 3, 0.0])
     d = compare(st, st)
     assert d["visibility_per_object"]["distance"] == 0.0 and set(d["visibility_per_object"]["per_object"]) == {"1", "2"}
+    assert d["neighbour_per_object"]["distance"] == 0.0 and d["neighbour_per_object"]["median"]["real"] == 0.1
 
 
 def test_visibility_per_object_distance_by_hand():
-    from eval.gap import DatasetStatistics
+    from eval.gap import SAMPLE_WIDTH, DatasetStatistics
 
     def stats(vis):
         s = DatasetStatistics("x", "test", frames=1)
-        s.samples = {k: np.zeros((0, 3)) if k == "rgb_colour" else np.zeros(0) for k in STATISTICS}
+        s.samples = {k: np.zeros((0, SAMPLE_WIDTH[k])) if k in SAMPLE_WIDTH else np.zeros(0) for k in STATISTICS}
         s.samples["visibility_per_object"] = np.array(vis, dtype=np.float64)
         s.samples["objects_per_frame"] = np.array([float(len(vis))])
         return s

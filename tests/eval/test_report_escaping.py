@@ -49,9 +49,11 @@ def test_study_report_escapes_model_factor_and_value_names(tmp_path):
 
 def test_gap_report_escapes_roots_and_splits(tmp_path):
     rng = np.random.default_rng(0)
-    shapes = {"rgb_colour": (20, 3), "visibility_per_object": (20, 2), "object_colour": (20, 4)}  # rows
+    shapes = {"rgb_colour": (20, 3), "visibility_per_object": (20, 2), "neighbour_per_object": (20, 2),
+              "object_colour": (20, 4)}  # rows
     samples = {k: rng.uniform(0, 1, shapes.get(k, 20)) for k in STATISTICS}
     samples["visibility_per_object"][:, 0] = np.arange(20) % 3 + 1
+    samples["neighbour_per_object"][:, 0] = np.arange(20) % 3 + 1
     samples["object_colour"][:, 0] = np.arange(20) % 3 + 1
     a = DatasetStatistics(f"/data/{EVIL}", EVIL, 10, 10, samples)
     b = DatasetStatistics("/data/real", "test", 10, 10, samples)
