@@ -131,7 +131,14 @@ physics:
   # the middle: 0.527, 0.428, 0.449, 0.432 (eggbox 0.00-0.06); docs/benchmarks/DETECTOR.md
   stack_models: [toy_car]
   stack_on: [10]
-  scatter_on: [10]
+  # the cat (obj_id 6) stands apart too: `s2r fit-camera $BOP_PATH/lmo` measures real LM-O's cat and eggbox 0.23 m
+  # from their nearest annotated neighbour in every frame, the other six 0.08-0.10 m (10th percentile; its
+  # "standing apart" line). Packed among the others in every render, the cat was the object the detector missed on
+  # the real frames. Real LM-O detector mAP@0.5 at the issue's budget, seeds 0-3: 0.543, 0.547, 0.478, 0.489 (cat
+  # AP50 0.13, 0.13, 0.07, 0.17) -> 0.577, 0.487, 0.477, 0.525 (cat 0.33-0.53), every object's AP50 >= 0.1 on all
+  # four seeds (before: three); the holepuncher apart as well (apart in some real frames only): seeds 0, 1 0.600,
+  # 0.453, glue 0.117, 0.025 (docs/benchmarks/DETECTOR.md)
+  scatter_on: [6, 10]
 output:
   depth_scale: 0.1
   # faster lossless encoders (same pixels and depths): RGB PNG at zlib level 1 with the SUB filter, HTJ2K EXR
