@@ -245,8 +245,12 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
     acc["visibility_per_object"].append([[float(g.obj_id), float(i.visib_fract)]
                                          for g, i in zip(gts, infos, strict=False)])
     if len(gts) >= 2:
-        near = neighbour_distances(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
-        acc["neighbour_per_object"].append(np.stack([[float(g.obj_id) for g in gts], near], axis=1))
+        try:
+            near = neighbour_distances(np.stack([g.R for g in gts]), t, None if cam is None else cam.R_w2c)
+        except ValueError:  # no support-plane normal (model z axes that cancel out): no sample, as for the view
+            near = None
+        if near is not None:
+            acc["neighbour_per_object"].append(np.stack([[float(g.obj_id) for g in gts], near], axis=1))
 
 
 def object_colours(rgb: np.ndarray, gts, infos) -> np.ndarray:

@@ -167,8 +167,12 @@ def fit_layout(root: str | Path, split: str = "test") -> LayoutFit:
                 visib_ids.append(int(g.obj_id))
             if len(gts) >= 2:
                 cam = sc.camera.get(im_id)
-                near.append(neighbour_distances(np.stack([g.R for g in gts]), np.stack([g.t for g in gts]),
-                                                None if cam is None else cam.R_w2c))
+                try:
+                    d = neighbour_distances(np.stack([g.R for g in gts]), np.stack([g.t for g in gts]),
+                                            None if cam is None else cam.R_w2c)
+                except UserError:  # no support-plane normal (model z axes that cancel out): the frame tells none
+                    continue
+                near.append(d)
                 near_ids.extend(int(g.obj_id) for g in gts)
         if objs:
             scene_objects.append(tuple(sorted(objs)))

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from eval.gap import STATISTICS, collect_statistics, compare, gap, w1
+from synth.errors import UserError
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
@@ -212,6 +213,23 @@ def test_layout_statistics_of_a_hand_made_dataset(tmp_path):
     d = compare(st, st)
     assert d["visibility_per_object"]["distance"] == 0.0 and set(d["visibility_per_object"]["per_object"]) == {"1", "2"}
     assert d["neighbour_per_object"]["distance"] == 0.0 and d["neighbour_per_object"]["median"]["real"] == 0.1
+
+
+def test_a_frame_without_a_support_plane_normal_gives_no_neighbour_distances(tmp_path):
+    from synth.layout_fit import fit_layout, neighbour_distances
+
+    root = _hand_dataset(tmp_path / "hand")
+    gt_path = root / "test" / "000000" / "scene_gt.json"
+    gt = json.loads(gt_path.read_text())
+    gt["0"][1]["cam_R_m2c"] = [1, 0, 0, 0, 1, 0, 0, 0, 1]  # obj 2 upside down: the two model z axes cancel out
+    gt_path.write_text(json.dumps(gt))
+    R = np.stack([np.diag([1.0, -1.0, -1.0]), np.eye(3)])
+    with pytest.raises(UserError, match="cancel out"):
+        neighbour_distances(R, np.array([[0.0, 0.0, 0.95], [0.1, 0.0, 0.95]]))
+    st = collect_statistics(root, residuals=False)  # the frame's other statistics are still measured
+    assert st.samples["neighbour_per_object"].shape == (0, 2) and len(st.samples["objects_per_frame"]) == 2
+    fit = fit_layout(root, "test")
+    assert len(fit.neighbour_m) == 0 and fit.apart() == () and fit.objects_per_frame.tolist() == [2, 1]
 
 
 def test_visibility_per_object_distance_by_hand():
