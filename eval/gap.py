@@ -87,12 +87,13 @@ STATISTICS: dict[str, tuple[str, str]] = {  # name -> (unit, title)
     "off_surface_fraction": ("fraction", "share of pixels off the work surface (below it, or above it > 1 m away)"),
     "objects_per_frame": ("count", "GT instances per frame"),
     "visibility_per_object": ("fraction", "visible fraction per object (mean of per-object W1)"),
-    "neighbour_per_object": ("m", "distance to the nearest other object, per object (mean of per-object W1)"),
+    "neighbour_per_object": ("m", "nearest-object distance per object (mean of per-object W1)"),
     "object_colour": ("0-255", "colour in the middle of each visible object box"),
 }
 # statistics sampled in rows
 SAMPLE_WIDTH = {"rgb_colour": 3, "visibility_per_object": 2, "neighbour_per_object": 2, "object_colour": 4}
-PER_OBJECT = {"visibility_per_object": "visib_fract", "neighbour_per_object": "m"}  # (obj_id, value) rows
+# statistics sampled as (obj_id, value) rows: their plots' value label and fixed top (None: the data's largest)
+PER_OBJECT = {"visibility_per_object": ("visib_fract", 1.0), "neighbour_per_object": ("m", None)}
 COLOUR_MIN_VISIB = 0.5  # object_colour: instances at least this visible
 COLOUR_WINDOW = 0.2  # object_colour: the middle fraction of the visible box, in each direction
 GAIN_MIN_LINEAR = 0.02  # colour_gains: a channel darker than this (linear) on either side tells no gain

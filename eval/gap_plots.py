@@ -17,10 +17,12 @@ def _pyplot():
     return plt
 
 
-def plot_statistic(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping, per_object: Mapping[str, str]) -> bytes:
+def plot_statistic(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping,
+                   per_object: Mapping[str, tuple[str, float | None]]) -> bytes:
     """PNG bytes of one statistic's plot: histograms of both samples (RGB: per channel), box plots per obj_id for
-    the ``per_object`` statistics (name -> value label), colour swatches for ``object_colour``; ``entry`` is the
-    statistic's :func:`eval.gap.compare` entry (title, unit, distance)."""
+    the ``per_object`` statistics (name -> value label and the y axis' top, None for the data's largest value),
+    colour swatches for ``object_colour``; ``entry`` is the statistic's :func:`eval.gap.compare` entry (title,
+    unit, distance)."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.0, 3.2), dpi=100)
     try:
@@ -32,7 +34,7 @@ def plot_statistic(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping, per_
                         ax.hist(x[:, c], bins=bins, density=True, histtype="step", color=col, ls=ls,
                                 label=f"{lab} {col.upper()}")
         elif name in per_object:
-            _plot_per_object(ax, a, b, entry, per_object[name])
+            _plot_per_object(ax, a, b, entry, *per_object[name])
         elif name == "object_colour":
             _plot_object_colour(ax, entry)
         else:
@@ -61,9 +63,9 @@ def plot_statistic(name: str, a: np.ndarray, b: np.ndarray, entry: Mapping, per_
         plt.close(fig)
 
 
-def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping, what: str) -> None:
-    """Box plots of each obj_id's values (``what``: their axis label), synthetic beside real, each object's W1
-    above its pair."""
+def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping, what: str, top: float | None) -> None:
+    """Box plots of each obj_id's values (``what``: their axis label; ``top``: the axis' top, None for the largest
+    value), synthetic beside real, each object's W1 above its pair."""
     ids = sorted({int(o) for o in np.concatenate([a[:, 0], b[:, 0]])})
     for side, (x, col, lab) in enumerate(((a, "tab:blue", "synthetic"), (b, "tab:orange", "real"))):
         data = [x[x[:, 0] == o, 1] for o in ids]
@@ -74,7 +76,8 @@ def _plot_per_object(ax, a: np.ndarray, b: np.ndarray, entry: Mapping, what: str
                        boxprops={"color": col}, medianprops={"color": col}, whiskerprops={"color": col},
                        capprops={"color": col})
             ax.plot([], [], color=col, label=f"{lab} (n={len(x)})")
-    top = max(1.0, float(np.max(np.concatenate([a[:, 1], b[:, 1]]), initial=0.0)))
+    if top is None:
+        top = float(np.max(np.concatenate([a[:, 1], b[:, 1]]), initial=0.0)) or 1.0
     for i, o in enumerate(ids):
         d = entry.get("per_object", {}).get(str(o), {}).get("distance")
         if d is not None and np.isfinite(d):
