@@ -85,7 +85,8 @@ def fit_crowding(config: str | Path, dataset: str | Path, out: str | Path, value
         UserError: no value, the gap swept on a config whose placement is not crowded, a value the config refuses
             (the config's own message), a dataset without ``visib_fract``.
     """
-    from eval.gap import per_object_w1, w1  # here, not at import: `s2r --help` builds this module's parser
+    from eval.gap import per_object_w1
+    from eval.gap_reference import w1  # here, not at import: `s2r --help` builds this module's parser
     from synth.config import load_config
     from synth.generate import generate
     from synth.layout_fit import fit_layout

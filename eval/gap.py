@@ -51,7 +51,10 @@ middle is the object's own surface in nearly every frame, so an occluder moves f
 Real datasets often have depth for a few frames only (LM-O: one), and the depth statistics depend on the view (a low
 camera looks through the boxes of tall objects at what stands behind them): :func:`gap` with ``depth_views='matched'``
 takes the synthetic ones only from the frames whose camera elevation above the support plane lies within
-``view_tol_deg`` of the real depth frames' elevations (their range widened by it on both sides).
+``view_tol_deg`` of the real depth frames' elevations (their range widened by it on both sides). With fewer than
+:data:`LITTLE_DATA_FRAMES` real depth frames, each depth statistic also gets ``own_frames``: the synthetic set's own
+depth frames, in groups of as many, measured against its others (:mod:`eval.gap_reference`), which tells whether the
+real frames differ from the synthetic ones more than those differ among themselves.
 """
 
 from __future__ import annotations
@@ -67,6 +70,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from eval.gap_reference import DEPTH_STATISTICS, own_frame_reference, w1
 from eval.protocols.data import pick_split
 from synth.bop import BopDataset
 from synth.camera_fit import frame_up, measure_view
@@ -115,6 +119,8 @@ class DatasetStatistics:
         root, split: what was measured. frames: number of frames read; depth_frames: with depth (within
             ``depth_band`` when one is set).
         samples: statistic name -> samples (see the module table).
+        frame_of: per statistic of :data:`eval.gap_reference.DEPTH_STATISTICS`, the (N,) int ordinal (0, 1, ...
+            in scene and image order) of the depth frame each of its samples came from.
         depth_elevations: the camera's elevation above the objects' support plane (deg,
             :func:`synth.camera_fit.measure_view`) of each depth frame measured, where the frame has GT.
         depth_band: :func:`collect_statistics`'s ``depth_band``.
@@ -125,6 +131,7 @@ class DatasetStatistics:
     frames: int = 0
     depth_frames: int = 0
     samples: dict[str, np.ndarray] = field(default_factory=dict)
+    frame_of: dict[str, np.ndarray] = field(default_factory=dict)  # depth statistic -> (N,) depth frame of each sample
     depth_elevations: list[float] = field(default_factory=list)  # camera elevation (deg) of each depth frame used
     depth_band: tuple[float, float] | None = None  # the depth frames kept: camera elevation in [lo, hi] deg
 
@@ -161,7 +168,8 @@ def collect_statistics(
     split = pick_split(ds, split)
     st = DatasetStatistics(str(root), split, depth_band=depth_band)
     acc: dict[str, list] = {k: [] for k in STATISTICS}
-    depth_ids: set[tuple[int, int]] = set()  # (scene_id, im_id) of the depth frames measured
+    depth_ids: dict[tuple[int, int], int] = {}  # (scene_id, im_id) of the depth frames measured -> their ordinal
+    owner: dict[str, list[int]] = {k: [] for k in DEPTH_STATISTICS}  # per acc[k] entry, its depth frame's ordinal
     models: dict[int, np.ndarray] = {}  # model vertices for the support plane, read on first use
     for sid in ds.scene_ids(split):
         sc = ds.scene(split, sid)
@@ -169,11 +177,14 @@ def collect_statistics(
             if max_frames is not None and st.frames >= max_frames:
                 break
             st.frames += 1
+            before = {k: len(acc[k]) for k in DEPTH_STATISTICS}
             _measure_frame(ds, sc, im_id, st, acc, models, depth_ids)
+            for k in DEPTH_STATISTICS:  # this frame's samples, if it was measured as a depth frame
+                owner[k] += [st.depth_frames - 1] * (len(acc[k]) - before[k])
         if max_frames is not None and st.frames >= max_frames:
             break
     if residuals and st.depth_frames:
-        acc["depth_residual"] = _residuals(ds.root, split, max_frames, depth_ids)
+        acc["depth_residual"], owner["depth_residual"] = _residuals(ds.root, split, max_frames, depth_ids)
     for k in STATISTICS:
         parts = [np.asarray(p, dtype=np.float64) for p in acc[k]]
         if k in SAMPLE_WIDTH:
@@ -181,15 +192,19 @@ def collect_statistics(
             st.samples[k] = np.concatenate([p.reshape(-1, width) for p in parts]) if parts else np.zeros((0, width))
         else:
             st.samples[k] = np.concatenate([p.reshape(-1) for p in parts]) if parts else np.zeros(0)
+        if k in DEPTH_STATISTICS:
+            st.frame_of[k] = (np.concatenate([np.full(p.size, f, dtype=np.int64) for p, f in zip(parts, owner[k],
+                                                                                              strict=True)])
+                              if parts else np.zeros(0, dtype=np.int64))
     if st.frames == 0:
         raise UserError(f"{root}/{split}: no frames to measure")
     return st
 
 
 def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: dict[str, list],
-                   models: dict[int, np.ndarray], depth_ids: set) -> None:
+                   models: dict[int, np.ndarray], depth_ids: dict) -> None:
     """Append frame ``im_id`` of scene ``sc``'s samples to ``acc`` (and count its depth frame in ``st`` and
-    ``depth_ids``)."""
+    ``depth_ids``, with its ordinal)."""
     from eval.gap_layout import back_project, model_points, off_surface_fraction, support_plane
     from synth.layout_fit import neighbour_distances
 
@@ -219,8 +234,8 @@ def _measure_frame(ds: BopDataset, sc, im_id: int, st: DatasetStatistics, acc: d
     depth = sc.depth(im_id)
     band = st.depth_band
     if depth is not None and (band is None or (v is not None and band[0] <= v[1] <= band[1])):
+        depth_ids[(sc.scene_id, im_id)] = st.depth_frames
         st.depth_frames += 1
-        depth_ids.add((sc.scene_id, im_id))
         if v is not None:
             st.depth_elevations.append(float(v[1]))
         acc["valid_depth_fraction"].append([float((depth > 0).mean())])
@@ -300,24 +315,16 @@ def colour_gains(a: np.ndarray, b: np.ndarray) -> list[float | None] | None:
     return [None if np.isnan(r[:, c]).all() else float(np.nanmedian(r[:, c])) for c in range(3)]
 
 
-def _residuals(root: Path, split: str, max_frames: int | None, ids: set) -> list[np.ndarray]:
+def _residuals(root: Path, split: str, max_frames: int | None, ids: dict) -> tuple[list[np.ndarray], list[int]]:
+    """Per depth frame of ``ids`` with GT its residual samples (mm), and those frames' ordinals (``ids``' values)."""
     from synth.calibration import compare_depth, load_depth_frames
 
-    out = []
-    for f in load_depth_frames(root, split, max_frames=max_frames, only=ids):  # the frames measured, no others
+    out, owner = [], []
+    for f in load_depth_frames(root, split, max_frames=max_frames, only=set(ids)):  # the frames measured, no others
         c = compare_depth(f, f.real)
         out.append(_strided(c.residual_m[c.inlier] * MM_PER_M, 20000))
-    return out
-
-
-def w1(a: np.ndarray, b: np.ndarray) -> float:
-    """Wasserstein-1 distance of two 1-D samples; NaN when either is empty."""
-    from scipy.stats import wasserstein_distance
-
-    a, b = np.asarray(a, dtype=np.float64).reshape(-1), np.asarray(b, dtype=np.float64).reshape(-1)
-    if len(a) == 0 or len(b) == 0:
-        return float("nan")
-    return float(wasserstein_distance(a, b))
+        owner.append(ids[tuple(f.frame)])
+    return out, owner
 
 
 def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
@@ -345,6 +352,9 @@ def compare(a: DatasetStatistics, b: DatasetStatistics) -> dict[str, dict]:
                   "median": {"synthetic": float(np.median(xa, axis=0).mean()) if len(xa) else None,
                              "real": float(np.median(xb, axis=0).mean()) if len(xb) else None},
                   **extra}
+        real_frames = len(np.unique(b.frame_of[k])) if k in b.frame_of else 0
+        if k in a.frame_of and 0 < real_frames < LITTLE_DATA_FRAMES:  # few real frames: the set's own as yardstick
+            out[k]["own_frames"] = own_frame_reference(xa, a.frame_of[k], real_frames, d)
     return out
 
 
@@ -421,6 +431,13 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
         atomic_write_bytes(p, png)
         entry["plot"] = p.name
         paths[f"plot_{k}"] = p
+    own = [k for k, e in stats.items() if e.get("own_frames")]
+    if own:
+        n = stats[own[0]]["own_frames"]["frames_per_group"]
+        notes.append(f"{', '.join(own)} against {n} real frame(s): 'own frames' compares each group of {n} of the "
+                     "synthetic depth frames with the others; 'farther' is the share of those groups farther from "
+                     "the rest than the real frames are (near 0: the real frames differ; well above: they are as far "
+                     "as the synthetic set's own frames, and the distance tells no difference)")
     if a.depth_band is not None:
         notes.append(f"synthetic: the depth statistics come from the {a.depth_frames} frames whose camera elevation "
                      f"lies within {a.depth_band[0]:.1f}-{a.depth_band[1]:.1f} deg (the real depth frames' views)")
@@ -454,9 +471,12 @@ def _html(doc: Mapping, pngs: Mapping[str, bytes], sheets: Mapping[str, bytes] |
     rows = []
     for k, s in doc["statistics"].items():
         med, n = s["median"], s["n"]
+        own = s.get("own_frames")
         cells = [e(k), e(s["title"]), fmt(s["distance"]), e(s["unit"]), str(n["synthetic"]), str(n["real"]),
-                 fmt(med["synthetic"]), fmt(med["real"])]
-        rows.append("<tr>" + "".join(f"<td class=n>{c}</td>" if i in (2, 4, 5, 6, 7) else f"<td>{c}</td>"
+                 fmt(med["synthetic"]), fmt(med["real"]),
+                 "" if not own else f"{fmt(own['median'])} ({fmt(own['p10'])}-{fmt(own['p90'])}), "
+                                    f"{100 * own['farther']:.0f} % farther"]
+        rows.append("<tr>" + "".join(f"<td class=n>{c}</td>" if i in (2, 4, 5, 6, 7, 8) else f"<td>{c}</td>"
                                      for i, c in enumerate(cells)) + "</tr>")
     figs = "".join(
         f"<figure><img alt='{e(k)}' src='data:image/png;base64,{base64.b64encode(p).decode()}'>"
@@ -485,7 +505,8 @@ real: <code>{e(str(b['root']))}</code> split {e(b['split'])}
 ({b['frames']} frames, {b['depth_frames']} with depth)</p>
 <p>Distances are Wasserstein-1 between the two datasets' samples, in the statistic's unit (0 = same distribution).</p>
 <table><tr><th>statistic</th><th>what</th><th>W1</th><th>unit</th><th>n synthetic</th><th>n real</th>
-<th>median synthetic</th><th>median real</th></tr>
+<th>median synthetic</th><th>median real</th>
+<th>own frames: W1 median (p10-p90), share farther than the real</th></tr>
 {''.join(rows)}
 </table>
 <h2>Notes</h2><ul>{notes}</ul>

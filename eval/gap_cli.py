@@ -20,10 +20,12 @@ def _cmd_gap(args: argparse.Namespace) -> int:
     import json
 
     doc = json.loads(paths["json"].read_text())
-    print(f"{'statistic':<22}{'W1':>12}  unit")
+    print(f"{'statistic':<22}{'W1':>12}  unit      own frames: W1 median (p10-p90), share farther than the real")
     for k, s in doc["statistics"].items():
-        d = s["distance"]
-        print(f"{k:<22}{'-' if d is None else f'{d:12.4g}':>12}  {s['unit']}")
+        d, own = s["distance"], s.get("own_frames")
+        ref = "" if not own else (f"{own['median']:.4g} ({own['p10']:.4g}-{own['p90']:.4g}), "
+                                  f"{100 * own['farther']:.0f} % farther")
+        print(f"{k:<22}{'-' if d is None else f'{d:12.4g}':>12}  {s['unit']:<10}{ref}".rstrip())
     gains = doc["statistics"].get("object_colour", {}).get("linear_gains")
     if gains:
         print("object colour: linear gains R, G, B (G = 1) that carry the synthetic objects to the real ones: "

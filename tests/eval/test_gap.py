@@ -12,7 +12,8 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-from eval.gap import STATISTICS, collect_statistics, compare, gap, w1
+from eval.gap import STATISTICS, collect_statistics, compare, gap
+from eval.gap_reference import w1
 from synth.errors import UserError
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
@@ -349,3 +350,76 @@ def test_s2r_gap_depth_views_flag(tiny_dataset, lmo_root, tmp_path, capsys):
     with pytest.raises(SystemExit):
         main([*args, "--depth-views", "some"])
     assert "invalid choice: 'some'" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- own frames as the yardstick (eval.gap_reference)
+
+
+def test_own_frame_distances_by_hand():
+    """Each group of frames against the others: four one-sample frames 0, 1, 2, 3 (W1 to a point = the mean
+    absolute distance to it), in pairs, with a frame left over, and strided to at most max_groups."""
+    from eval.gap_reference import own_frame_distances, own_frame_reference
+
+    x, f = np.array([0.0, 1.0, 2.0, 3.0]), np.array([7, 8, 9, 10])
+    np.testing.assert_allclose(own_frame_distances(x, f, 1), [2.0, 4 / 3, 4 / 3, 2.0])
+    np.testing.assert_allclose(own_frame_distances(x, f, 2), [2.0, 2.0])  # {0, 1} vs {2, 3} and back
+    # five frames in pairs: frame 4 is in no group and stays among the others ({0, 1} vs {2, 3, 4}: 3 - 0.5)
+    np.testing.assert_allclose(own_frame_distances(np.arange(5.0), np.arange(5), 2), [2.5, 1.5])
+    # samples of one frame are kept together, whatever their order
+    np.testing.assert_allclose(own_frame_distances(np.array([0.0, 5.0, 1.0, 5.0]), np.array([0, 1, 0, 1]), 1),
+                               [4.5, 4.5])
+    assert len(own_frame_distances(np.arange(10.0), np.arange(10), 1, max_groups=3)) == 3  # groups 0, 4, 8
+    assert own_frame_distances(x, f, 3).size == 0  # one group only: no yardstick
+    ref = own_frame_reference(x, f, 1, w1(x, [1.5]))  # the real frame at 1.5: W1 1.0, every own frame farther
+    assert ref == pytest.approx({"groups": 4, "frames_per_group": 1, "median": 5 / 3, "p10": 4 / 3,
+                                 "p90": 2.0, "farther": 1.0})
+    assert own_frame_reference(x, f, 1, 1.5)["farther"] == 0.5  # the two ends only
+    assert own_frame_reference(x, f, 0, 1.0) is None and own_frame_reference(x, f, 1, float("nan")) is None
+    assert own_frame_reference(x, f, 3, 1.0) is None
+    with pytest.raises(ValueError, match="group_size must be >= 1"):
+        own_frame_distances(x, f, 0)
+    with pytest.raises(ValueError, match="4 samples but 3 frame ids"):
+        own_frame_distances(x, f[:3], 1)
+
+
+def test_depth_samples_carry_their_frame(tiny_dataset):
+    """collect_statistics tags each depth sample with its depth frame (0, 1 in scene and image order): frame 0's
+    are exactly what measuring the first frame alone gives."""
+    from eval.gap_reference import DEPTH_STATISTICS
+
+    full = collect_statistics(tiny_dataset, residuals=True)
+    first = collect_statistics(tiny_dataset, residuals=True, max_frames=1)
+    for k in DEPTH_STATISTICS:
+        assert full.frame_of[k].shape == full.samples[k].shape, k
+        assert set(full.frame_of[k].tolist()) == {0, 1}, k
+        np.testing.assert_array_equal(full.samples[k][full.frame_of[k] == 0], first.samples[k], err_msg=k)
+    assert not set(full.frame_of) - set(DEPTH_STATISTICS)
+
+
+def test_gap_gives_the_depth_statistics_their_own_frames_against_one_real_frame(tiny_dataset, lmo_root, tmp_path,
+                                                                               capsys):
+    """Against LM-O's one depth frame, each depth statistic is also measured between the synthetic set's own
+    frames: with two, both groups lie |v0 - v1| from the other (valid-depth fraction: one sample per frame)."""
+    from posemodels.commands import main
+
+    a = collect_statistics(tiny_dataset, residuals=False)
+    assert main(["gap", str(tiny_dataset), str(lmo_root), "--out", str(tmp_path / "g"), "--no-residuals"]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads((tmp_path / "g" / "gap.json").read_text())
+    v = doc["statistics"]["valid_depth_fraction"]
+    v0, v1 = a.samples["valid_depth_fraction"]
+    own = v["own_frames"]
+    assert own["groups"] == 2 and own["frames_per_group"] == 1
+    assert own["median"] == pytest.approx(abs(v0 - v1)) and own["farther"] == float(abs(v0 - v1) > v["distance"])
+    assert "own_frames" in doc["statistics"]["depth_in_boxes"]
+    assert doc["statistics"]["depth_residual"].get("own_frames") is None  # skipped: no distance
+    assert all("own_frames" not in s for k, s in doc["statistics"].items()
+               if k not in ("valid_depth_fraction", "depth_in_boxes", "depth_residual", "off_surface_fraction"))
+    assert "% farther" in out and any("'own frames' compares each group of 1" in n for n in doc["notes"])
+    assert "share farther than the real" in (tmp_path / "g" / "report.html").read_text()
+    # five or more real depth frames are data enough: no yardstick
+    from eval.gap_reference import DEPTH_STATISTICS
+
+    many = _stats_with(valid_depth_fraction=np.linspace(0.5, 0.9, 5))
+    many.frame_of = {k: np.arange(len(many.samples[k])) for k in DEPTH_STATISTICS}
+    assert "own_frames" not in compare(a, many)["valid_depth_fraction"]
