@@ -433,11 +433,11 @@ def write_gap_report(out_dir: str | Path, a: DatasetStatistics, b: DatasetStatis
         paths[f"plot_{k}"] = p
     own = [k for k, e in stats.items() if e.get("own_frames")]
     if own:
-        n = stats[own[0]]["own_frames"]["frames_per_group"]
-        notes.append(f"{', '.join(own)} against {n} real frame(s): 'own frames' compares each group of {n} of the "
-                     "synthetic depth frames with the others; 'farther' is the share of those groups farther from "
-                     "the rest than the real frames are (near 0: the real frames differ; well above: they are as far "
-                     "as the synthetic set's own frames, and the distance tells no difference)")
+        sizes = sorted({stats[k]["own_frames"]["frames_per_group"] for k in own})
+        notes.append(f"{', '.join(own)} against {'/'.join(map(str, sizes))} real frame(s): 'own frames' compares each "
+                     "group of as many synthetic depth frames with the others; 'farther' is the share of those groups "
+                     "farther from the rest than the real frames are (near 0: the real frames differ; well above: they "
+                     "are as far as the synthetic set's own frames, and the distance tells no difference)")
     if a.depth_band is not None:
         notes.append(f"synthetic: the depth statistics come from the {a.depth_frames} frames whose camera elevation "
                      f"lies within {a.depth_band[0]:.1f}-{a.depth_band[1]:.1f} deg (the real depth frames' views)")

@@ -415,7 +415,7 @@ def test_gap_gives_the_depth_statistics_their_own_frames_against_one_real_frame(
     assert doc["statistics"]["depth_residual"].get("own_frames") is None  # skipped: no distance
     assert all("own_frames" not in s for k, s in doc["statistics"].items()
                if k not in ("valid_depth_fraction", "depth_in_boxes", "depth_residual", "off_surface_fraction"))
-    assert "% farther" in out and any("'own frames' compares each group of 1" in n for n in doc["notes"])
+    assert "% farther" in out and any("against 1 real frame(s): 'own frames'" in n for n in doc["notes"])
     assert "share farther than the real" in (tmp_path / "g" / "report.html").read_text()
     # five or more real depth frames are data enough: no yardstick
     from eval.gap_reference import DEPTH_STATISTICS
