@@ -56,6 +56,10 @@ class BackgroundParams:
     wall_height_m : (low, high) height of the walls (and ceiling) above the floor.
     ceiling : close the room with a ceiling.
     desk_margin_m : (low, high) how far the desk extends beyond the workspace on each side.
+    desk_front_m : (low, high) or None: the desk's front edge, on the +x side (where ``camera.azimuth_deg`` 0
+        stands), at a distance drawn in this band from the workspace centre instead of a ``desk_margin_m``
+        beyond the workspace; at least the workspace's half extent along x (the physics table stays on the desk).
+        Real LM-O's desk ends about 0.35 m in front of its objects, with the cameras on that side.
     desk_clutter : at most this many objects stand on the desk outside the workspace (drawn in [half, all]).
     floor_clutter : at most this many larger objects (boxes, cabinets) stand on the floor.
     clutter_size_m : (low, high) size of desk clutter (the largest dimension).
@@ -84,6 +88,8 @@ class BackgroundParams:
     wall_height_m: tuple[float, float] = field(default=(2.4, 3.0), metadata=param_pair(0.5, 20.0, ordered=True))
     ceiling: bool = True
     desk_margin_m: tuple[float, float] = field(default=(0.1, 0.6), metadata=param_pair(0.0, 10.0, ordered=True))
+    desk_front_m: tuple[float, float] | None = field(
+        default=None, metadata={**param_pair(0.0, 10.0, ordered=True), "omit_if_none": True})
     desk_clutter: int = field(default=8, metadata=param_range(0, 200))
     floor_clutter: int = field(default=4, metadata=param_range(0, 200))
     clutter_size_m: tuple[float, float] = field(default=(0.05, 0.25), metadata=param_pair(0.005, 2.0, ordered=True))
@@ -232,6 +238,8 @@ def build_background(
     m = rng.uniform(*params.desk_margin_m, size=4)
     dx0, dx1 = max(-hx - m[0], x0 + 0.05), min(hx + m[1], x1 - 0.05)
     dy0, dy1 = max(-hy - m[2], y0 + 0.05), min(hy + m[3], y1 - 0.05)
+    if params.desk_front_m is not None:  # the front edge at a drawn distance (one more draw, only then)
+        dx1 = min(float(rng.uniform(*params.desk_front_m)), x1 - 0.05)
     top_z = -0.02 if workspace.kind == "bin" else 0.0
     th = 0.03
     from synth.desk import desk_slab, draw_desk_flats  # the desk top, and what lies flat on it

@@ -400,6 +400,11 @@ def parse_sections(cfg: SceneConfig) -> SceneSections:
                 textures = TextureParams.from_dict(to_plain(cfg.textures))
         except ValueError as e:  # synth.params' messages name the section ("background.<key> = ...")
             raise ConfigError(str(e)) from None
+        front, hx = background and background.desk_front_m, float(cfg.workspace.half_extent[0])
+        if front and front[0] < hx:
+            raise ConfigError(f"background.desk_front_m = {list(front)}: the desk's front edge must lie at least "
+                              f"workspace.half_extent along x ({hx} m) from the centre, or the physics table would "
+                              "reach past the desk")
     try:
         depth_sensor, rgb_sensor = sensors.sensors_from_config(to_plain(cfg.sensor))
     except ValueError as e:

@@ -370,6 +370,36 @@ def test_room_surfaces_face_inwards_and_hold_every_camera():
     assert len(q.faces) == 32 and (q.face_normals[:, 2] == 1).all()
 
 
+def test_desk_front_edge_at_the_drawn_distance_and_nothing_else_moved():
+    """background.desk_front_m puts the desk's +x edge (the side camera azimuth 0 looks from) at a distance drawn
+    from the band; the other three sides keep their desk_margin_m draws, and without the key the room is the
+    one drawn before (one more draw, only when set)."""
+    cfg = config_from_dict(TINY)
+    front = config_from_dict({**TINY, "background": {**TINY["background"], "desk_front_m": [0.2, 0.2]}})
+    args = (cfg.workspace, cfg.camera)
+    plain = build_background(BackgroundParams.from_dict(dict(cfg.background)), *args, np.random.default_rng(0))
+    edged = build_background(BackgroundParams.from_dict(dict(front.background)), *args, np.random.default_rng(0))
+    assert edged.record["desk"]["x_m"][1] == 0.2
+    assert edged.record["desk"]["x_m"][0] == plain.record["desk"]["x_m"][0]
+    assert edged.record["desk"]["y_m"] == plain.record["desk"]["y_m"]
+    assert edged.record["room"] == plain.record["room"]
+    hx = 0.12 + 0.25  # TINY's half extent and the lower desk margin: the plain desk reaches farther
+    assert plain.record["desk"]["x_m"][1] >= hx
+    desk = {b.name: b.mesh for b in edged.meshes}["desk"]
+    assert desk.vertices[:, 0].max() == pytest.approx(0.2)
+    # the draws after the desk's (flats, clutter) come one later: the golden-bytes tests hold the presets without it
+
+
+def test_desk_front_edge_inside_the_workspace_is_refused():
+    """A front edge nearer than the workspace's half extent would leave the physics table past the desk: refused
+    when the config is read, naming the key, the value and the half extent."""
+    with pytest.raises(ConfigError, match=r"background.desk_front_m = \[0.1, 0.3\]: the desk's front edge must lie "
+                                          r"at least workspace.half_extent along x \(0.12 m\)"):
+        config_from_dict({**TINY, "background": {**TINY["background"], "desk_front_m": [0.1, 0.3]}})
+    with pytest.raises(ConfigError, match=r"background.desk_front_m = \[0.4, 0.3\]"):
+        config_from_dict({**TINY, "background": {**TINY["background"], "desk_front_m": [0.4, 0.3]}})
+
+
 def test_background_is_seeded_per_scene():
     cfg = config_from_dict(TINY)
     b = SceneBuilder(cfg)
