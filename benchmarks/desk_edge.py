@@ -20,7 +20,8 @@ frame:
 
 It ends with the W1 of the modelled shares to the depth frame's measured one, over all frames and over the frames
 whose elevation lies within ``--view-tol`` of it: how far the dataset's own frames would lie from its one depth
-frame on ``off_surface_fraction``. Prints figures only.
+frame on ``off_surface_fraction``; with ``--compare DIR ...``, how far each synthetic set's measured shares lie from
+those modelled ones. Prints figures only.
 """
 
 from __future__ import annotations
@@ -135,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("dataset", help="BOP dataset root with depth for at least one frame ($BOP_PATH/lmo)")
     ap.add_argument("--split", default="test")
     ap.add_argument("--view-tol", type=float, default=10.0, help="elevation band about the depth frame's, degrees")
+    ap.add_argument("--compare", nargs="*", default=[], metavar="DIR",
+                    help="synthetic BOP datasets whose measured off-surface shares (s2r gap's samples, their test "
+                         "split) are compared with the modelled real ones: W1, all frames and within --view-tol")
     args = ap.parse_args(argv)
     m = measure(args.dataset, args.split)
     rows = m["frames"]
@@ -154,6 +158,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"W1 of the modelled shares to the depth frame's measured {m['measured_off']:.3f}: all {len(off)} frames "
           f"{w1(off, [m['measured_off']]):.3f}; the {int(near.sum())} within {args.view_tol:g} deg of its elevation "
           f"{w1(off[near], [m['measured_off']]):.3f}")
+    band = (e0 - args.view_tol, e0 + args.view_tol)
+    for d in args.compare:
+        from eval.gap import collect_statistics
+
+        syn = collect_statistics(d, "test", residuals=False)
+        kept = collect_statistics(d, "test", residuals=False, depth_band=band)
+        a, b = syn.samples["off_surface_fraction"], kept.samples["off_surface_fraction"]
+        print(f"{d}: its off-surface shares (mean {a.mean():.3f}) lie {w1(a, off):.3f} from the modelled real ones "
+              f"(mean {off.mean():.3f}), all frames; {w1(b, off[near]):.3f} on the {len(b)} within "
+              f"{args.view_tol:g} deg")
     return 0
 
 

@@ -9,7 +9,7 @@ import pytest
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 
 
-def test_finds_the_front_edge_and_the_azimuth_lmo_desk_was_generated_with(lmo_root, tmp_path):
+def test_finds_the_front_edge_and_the_azimuth_lmo_desk_was_generated_with(lmo_root, tmp_path, capsys):
     """lmo_desk with its front edge at 0.4 m and every camera at azimuth 0 (facing the edge, about its look-at
     point): the edge comes out within 2 cm, every azimuth within 1 deg, on the Kinect model's depth."""
     from benchmarks.desk_edge import measure
@@ -25,6 +25,10 @@ def test_finds_the_front_edge_and_the_azimuth_lmo_desk_was_generated_with(lmo_ro
     assert m["edge_m"] == pytest.approx(0.4, abs=0.02)
     assert len(m["frames"]) == 3 and all(abs(r["azimuth_deg"]) < 1.0 for r in m["frames"])
     assert m["depth_frame"] == (0, 0) and 0.0 <= m["measured_off"] <= 1.0
+    from benchmarks.desk_edge import main
+
+    assert main([str(lmo_root), "--compare", str(tmp_path / "ds")]) == 0  # its measured shares against LM-O's modelled
+    assert f"{tmp_path / 'ds'}: its off-surface shares" in capsys.readouterr().out
 
 
 def test_lmo_cameras_stand_on_the_front_side_of_its_desk(lmo_root, capsys):
