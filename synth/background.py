@@ -59,7 +59,7 @@ class BackgroundParams:
     desk_front_m : (low, high) or None: the desk's front edge, on the +x side (where ``camera.azimuth_deg`` 0
         stands), at a distance drawn in this band from the workspace centre instead of a ``desk_margin_m``
         beyond the workspace; at least the workspace's half extent along x (the physics table stays on the desk).
-        Real LM-O's desk ends about 0.35 m in front of its objects, with the cameras on that side.
+        Real LM-O's desk ends 0.37 m in front of its objects, its cameras on that side (benchmarks.desk_edge).
     desk_clutter : at most this many objects stand on the desk outside the workspace (drawn in [half, all]).
     floor_clutter : at most this many larger objects (boxes, cabinets) stand on the floor.
     clutter_size_m : (low, high) size of desk clutter (the largest dimension).
