@@ -101,7 +101,8 @@ def measure(root: str, split: str = "test") -> dict:
     sc0, im0 = depth_frames[0]
     gts0, cam0 = sc0.gt[im0], sc0.camera[im0]
     models = model_points(root, [g.obj_id for g in gts0])
-    points = back_project(sc0.depth(im0), cam0.K, 2)
+    depth0 = sc0.depth(im0)
+    points = back_project(depth0, cam0.K, 2)
     plane = support_plane(gts0, models, cam0.R_w2c, points)
     point, normal, dist = _edge(points, plane)
     up = plane.up
@@ -127,7 +128,7 @@ def measure(root: str, split: str = "test") -> dict:
         beyond = hit & (((t + s[:, None] * d) - point) @ normal > 0)
         rows.append({"frame": (sc.scene_id, im), "azimuth_deg": az, "elevation_deg": None if v is None else float(v[1]),
                      "modelled_off": float((beyond | ~hit).mean())})
-    measured = off_surface_fraction(back_project(sc0.depth(im0), cam0.K), plane)
+    measured = off_surface_fraction(back_project(depth0, cam0.K), plane)  # at s2r gap's stride, as it measures
     return {"edge_m": dist, "depth_frame": (sc0.scene_id, im0), "measured_off": measured, "frames": rows}
 
 

@@ -59,12 +59,9 @@ def own_frame_distances(samples: np.ndarray, frame_of: np.ndarray, group_size: i
     n = len(frames) // group_size
     if n < MIN_GROUPS:
         return np.zeros(0)
+    group = np.searchsorted(frames, frame_of) // group_size  # each sample's group (n and above: leftover frames)
     picks = range(0, n, max(1, math.ceil(n / max_groups)))
-    out = []
-    for g in picks:
-        inside = np.isin(frame_of, frames[g * group_size: (g + 1) * group_size])
-        out.append(w1(samples[~inside], samples[inside]))
-    return np.asarray(out, dtype=np.float64)
+    return np.asarray([w1(samples[group != g], samples[group == g]) for g in picks], dtype=np.float64)
 
 
 def own_frame_reference(samples: np.ndarray, frame_of: np.ndarray, real_frames: int, distance: float) -> dict | None:
